@@ -57,6 +57,7 @@ from hallnb.rod import Rod, strain_and_residual_from_relative_pose
 
 __all__ = [
     "AXES",
+    "FIT_AT_BOUND",
     "FIT_ILL_CONDITIONED",
     "FIT_MAX_ITER",
     "FIT_OK",
@@ -88,6 +89,9 @@ FIT_OK = 0  #: converged
 FIT_MAX_ITER = 1  #: the iteration limit was reached (the last iterate is kept)
 FIT_TOO_FEW_MARKERS = 2  #: fewer scalar equations than strains: NaN
 FIT_ILL_CONDITIONED = 3  #: enough markers, but the Jacobian is (near) singular: NaN
+#: the best fit inside the strain bound lies on it (the unbounded optimum is a strain the
+#: rod cannot take, a wrong minimum): NaN
+FIT_AT_BOUND = 4
 
 _SERIES_BELOW = 0.1  # rad; below it the coefficient functions use their Taylor series
 
@@ -323,8 +327,8 @@ class MarkerFit:
     cost : (n,) array
         ``sum_i |p_i^m - p_i(q)|^2`` (m^2), the objective of eq. (7).
     status : (n,) int8 array
-        :data:`FIT_OK`, :data:`FIT_MAX_ITER`, :data:`FIT_TOO_FEW_MARKERS` or
-        :data:`FIT_ILL_CONDITIONED`.
+        :data:`FIT_OK`, :data:`FIT_MAX_ITER`, :data:`FIT_TOO_FEW_MARKERS`,
+        :data:`FIT_ILL_CONDITIONED` or :data:`FIT_AT_BOUND`.
     iterations : (n,) int array
         Levenberg-Marquardt iterations spent on each frame.
     n_markers : (n,) int array
@@ -451,6 +455,17 @@ class _Lanes:
             cost = np.einsum("maK,maK->K", r, r)
             Jw = self.J if fit.all_present else self.J * self.w[:, None, None, None]
             H, g = _normal_equations(Jw, r, kin.beyond)
+            if fit.bounded:
+                # strains held at the bound where the descent direction points outside it
+                # (active set): those rows and columns drop out of the step
+                b = fit.bound
+                act = ((self.q >= b * (1 - 1e-12)) & (g < 0)) | (
+                    (self.q <= -b * (1 - 1e-12)) & (g > 0)
+                )
+                if np.any(act):
+                    H = np.where(act[:, None] | act[None], 0.0, H)
+                    H[dg, dg] = np.where(act, 1.0, H[dg, dg])
+                    g = np.where(act, 0.0, g)
             # Levenberg-Marquardt step with Marquardt scaling diag(J^T J)
             d = H[dg, dg]
             d = np.maximum(d, 1e-12 * d.max(axis=0) + 1e-300)
@@ -476,6 +491,8 @@ class _Lanes:
             if stop.size:
                 # finished frames; the converged ones take their last, tiny step unevaluated
                 q_fin = self.q[:, stop] + np.where(conv[stop], dq[:, stop], 0.0)
+                if fit.bounded:
+                    q_fin = np.clip(q_fin, -fit.bound, fit.bound)
                 status = np.where(out_of_iter[stop], FIT_MAX_ITER, FIT_OK).astype(np.int8)
                 fs = self.f[stop]
                 go = fit.record(
@@ -515,6 +532,9 @@ class _Lanes:
             rot = np.sqrt(np.einsum("jaK,jaK->jK", rot, rot)).max(axis=0)
             dt *= np.minimum(1.0, self.cap / np.maximum(rot, 1e-300)) * self.alpha
             qt = self.q + dt
+            if fit.bounded:
+                qt = np.clip(qt, -fit.bound, fit.bound)
+                dt = qt - self.q
             pt, Jt = kin.eval(qt.reshape(kin.N, 3, K))
             rt = (pt - self.y) * self.w[:, None]
             ct = np.einsum("maK,maK->K", rt, rt)
@@ -551,6 +571,9 @@ class _Fit:
         self.n_q = 3 * kin.N
         self.n = n = y.shape[0]
         self.__dict__.update(opts)
+        b = np.broadcast_to(np.asarray(opts["bound"], dtype=float), (self.n_q,))
+        self.bounded = bool(np.any(np.isfinite(b)))
+        self.bound = b.reshape(-1, 1).copy()
         self.yT = np.ascontiguousarray(np.nan_to_num(y).transpose(1, 2, 0))  # (M, 3, n)
         self.wT = np.ascontiguousarray(w.T)  # (M, n)
         self.all_present = bool(np.all(w[det] > 0))
@@ -638,6 +661,21 @@ def _jtj_stats(H: np.ndarray, rcond_min: float, chunk: int = 8192):
     return smin, rcond, crb
 
 
+def _strain_bound(bound: object, N: int) -> np.ndarray:
+    """``(3N,)`` bound on ``|q|`` (rad/m) from None (no bound), a number, one per axis
+    ``(3,)`` or one per segment and axis ``(N, 3)``."""
+    if bound is None:
+        return np.full(3 * N, np.inf)
+    b = np.asarray(bound, dtype=float)
+    if b.shape not in ((), (3,), (N, 3)):
+        raise InputError(
+            f"bound (rad/m): expected a number, 3 values or ({N}, 3), got shape {b.shape}"
+        )
+    if np.any(np.isnan(b)) or np.any(b <= 0):
+        raise InputError(f"bound (rad/m): expected positive values, got {b.tolist()}")
+    return np.broadcast_to(b, (N, 3)).reshape(-1).copy()
+
+
 def fit_strains(
     markers: np.ndarray,
     rod: Rod,
@@ -660,6 +698,7 @@ def fit_strains(
     merge_tol: float = 1e-6,
     repair_gain: float = 1e-4,
     outlier: float = 10.0,
+    bound: object = None,
 ) -> MarkerFit:
     """Strains of every frame from the marker positions, eq. (7), batched.
 
@@ -718,6 +757,16 @@ def fit_strains(
     rcond_min : float
         Frames whose Jacobian (present markers) has ``sigma_min / sigma_max`` below this
         are ill-conditioned: NaN and :data:`FIT_ILL_CONDITIONED`.
+    bound : float, (3,) or (N, 3) array, optional
+        Largest ``|q|`` (rad/m) per strain component, per axis or per segment and axis; no
+        bound by default. The fit is then a projected Levenberg-Marquardt: components at
+        the bound whose descent points outside it are held there (active set) and trial
+        steps are clipped into the box. A frame whose best fit inside the box lies on its
+        surface is NaN with :data:`FIT_AT_BOUND`: eq. (7) has minima at strains the rod
+        cannot take (a segment that curls through a full turn brings its markers back near
+        their places), and with model error they can fit better than the true shape
+        (docs/groundtruth.md). :func:`process_take` passes the manipulator's
+        :attr:`~hallnb.manipulator.Manipulator.strain_bound`.
 
     Returns
     -------
@@ -747,6 +796,7 @@ def fit_strains(
         merge_tol=float(merge_tol),
         repair_gain=float(repair_gain),
         outlier=float(outlier),
+        bound=_strain_bound(bound, N),
     )
     fit = _Fit(kin, y, w, determined, opts)
 
@@ -865,6 +915,9 @@ def fit_strains(
     smin, rcond, crb = _jtj_stats(fit.H, rcond_min) if n else (np.zeros(0),) * 3
     ill = determined & (rcond < rcond_min)
     out_status[ill] = FIT_ILL_CONDITIONED
+    if fit.bounded:
+        at = np.any(np.abs(out_q.reshape(n, -1)) >= fit.bound[:, 0] * (1 - 1e-9), axis=1)
+        out_status[determined & ~ill & at] = FIT_AT_BOUND
     bad = out_status >= FIT_TOO_FEW_MARKERS
     out_q[bad] = np.nan
     out_cost[bad] = np.nan
@@ -879,6 +932,7 @@ def fit_strains(
         "max_iter": int(np.sum(out_status == FIT_MAX_ITER)),
         "too_few_markers": int(np.sum(out_status == FIT_TOO_FEW_MARKERS)),
         "ill_conditioned": int(np.sum(out_status == FIT_ILL_CONDITIONED)),
+        "at_bound": int(np.sum(out_status == FIT_AT_BOUND)),
         "frames_with_missing_markers": int(np.sum(n_present < M)),
         "blocks": int(n_blocks),
         "blocks_refitted": int(refitted),
@@ -1234,6 +1288,18 @@ def _on_grid(t: np.ndarray, x: np.ndarray, grid: np.ndarray, sigma: float) -> np
     return g / s if s > 0 else g
 
 
+def _smooth_nan(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian smoothing along axis 0 (``sigma`` in samples) that skips NaN samples and
+    leaves NaN where less than half of the kernel's weight is data."""
+    ok = np.isfinite(x)
+    num = gaussian_filter1d(np.where(ok, x, 0.0), sigma, axis=0, mode="nearest")
+    den = gaussian_filter1d(ok.astype(float), sigma, axis=0, mode="nearest")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = num / den
+    out[den < 0.5] = np.nan
+    return out
+
+
 def _poly_features(z: np.ndarray, degree: int) -> np.ndarray:
     """Monomials of the columns of ``z`` (n, k) up to ``degree``, constant included."""
     from itertools import combinations_with_replacement
@@ -1348,6 +1414,7 @@ def _refine_by_field_model(
     min_drift_span_s,
     max_lag_s=None,
     max_drift=5e-4,
+    max_samples=16000,
 ):
     """Offset and drift refined by matching the field to its polynomial model in the mocap
     features (see :func:`estimate_clock_map`). Returns ``offset, drift, residual, lags``."""
@@ -1361,7 +1428,7 @@ def _refine_by_field_model(
     a = offset  # lag at tc (drift 0 so far)
     lag_start = float(tm[0] - ts[0])  # both streams starting together
     b = 0.0
-    stride = max(1, ts.size // 4000)
+    stride = max(1, ts.size // max_samples)
     tsub, Ysub = ts[::stride], Y[::stride]
 
     def cost(a_, b_, sub=1, with_rows=False):
@@ -1446,6 +1513,7 @@ def estimate_clock_map(
     features: np.ndarray | None = None,
     feature_groups: list | None = None,
     degree: int | None = None,
+    feature_smooth_s: float = 0.04,
 ) -> ClockMap:
     """Offset and drift of the mocap clock against the board clock.
 
@@ -1467,7 +1535,11 @@ def estimate_clock_map(
     polynomial in them (degree ``degree``, default 3 up to three features per group; per
     sensor the columns ``feature_groups[i]``), refitted at every trial map; the map with
     the smallest misfit wins (docs/groundtruth.md). The drift is then fitted when the
-    take spans ``min_drift_span_model_s`` or more.
+    take spans ``min_drift_span_model_s`` or more. Before that, the features and the field
+    are both smoothed by a Gaussian of ``feature_smooth_s`` (zero phase, so no lag of its
+    own): frame-to-frame scatter of fitted strains (marker noise through eq. (7)) flattens
+    the misfit curve until its minimum wanders by several ms, and the motion is far slower
+    than the smoothing.
 
     Parameters
     ----------
@@ -1519,6 +1591,12 @@ def estimate_clock_map(
                 f"frame), got {fv.shape}"
             )
         fv = fv.reshape(tm.size, -1)
+        Bm = Bv
+        if feature_smooth_s > 0:
+            fv = _smooth_nan(fv, feature_smooth_s / float(np.median(np.diff(tm))))
+            Bm = _smooth_nan(
+                Bv.reshape(ts.size, -1), feature_smooth_s / float(np.median(np.diff(ts)))
+            ).reshape(Bv.shape)
         n_s = Bv.reshape(Bv.shape[0], -1, 3).shape[1]
         groups = None
         if feature_groups is not None:
@@ -1535,7 +1613,7 @@ def estimate_clock_map(
         deg = _default_degree(k) if degree is None else int(degree)
         offset, drift, resid, W = _refine_by_field_model(
             ts,
-            Bv,
+            Bm,
             tm,
             fv,
             tm0 - ts0 + c0 * dt,
@@ -1798,7 +1876,9 @@ def process_take(
         n_ref = n_reference(x)
         calib = calibrate_markers(g_base[:n_ref], x[:n_ref], man.rod, man.markers)
         y = markers_in_rod_frame(g_base, x, calib)
-        fit = fit_strains(y, man.rod, man.markers, **(fit_options or {}))
+        fit = fit_strains(
+            y, man.rod, man.markers, **{"bound": man.strain_bound, **(fit_options or {})}
+        )
         q_m = fit.q
         motion = x
         fit_status = fit.status

@@ -18,7 +18,7 @@ from hallnb._checks import positive_lengths
 from hallnb.errors import InputError
 from hallnb.rod import Rod
 
-__all__ = ["MARKER_LAYOUTS", "Manipulator", "MarkerLayout"]
+__all__ = ["DEFAULT_MARKER_LAYOUT", "MARKER_LAYOUTS", "Manipulator", "MarkerLayout"]
 
 
 @dataclass(frozen=True)
@@ -106,7 +106,11 @@ class MarkerLayout:
 def _three_segment_layouts() -> dict[str, MarkerLayout]:
     L = 0.24
     return {
-        # default: off-axis and spread along the rod, every 48 mm (well posed, SPEC section 6)
+        # default: one marker at the end of the first segment, one on the second and three
+        # on the distal segment (which only its own markers see), off-axis
+        # (docs/groundtruth.md: well posed, and robust to the PCAS model error)
+        "tip-weighted": MarkerLayout.rings(np.array([80.0, 140.0, 180.0, 210.0, 240.0]) * 1e-3),
+        # off-axis and spread along the rod, every 48 mm (well posed, SPEC section 6)
         "spread": MarkerLayout.rings(np.linspace(L / 5, L, 5)),
         # the paper's reading: five markers 20 mm apart from the tip, off-axis
         "tip-crowded": MarkerLayout.rings(L - 0.02 * np.arange(4, -1, -1)),
@@ -115,8 +119,10 @@ def _three_segment_layouts() -> dict[str, MarkerLayout]:
     }
 
 
-#: Marker layouts offered for the three-segment manipulator; ``"spread"`` is the default.
+#: Marker layouts offered for the three-segment manipulator.
 MARKER_LAYOUTS: dict[str, MarkerLayout] = _three_segment_layouts()
+#: The layout of :meth:`Manipulator.three_segment` and of the simulator's rig.
+DEFAULT_MARKER_LAYOUT = "tip-weighted"
 
 
 @dataclass(frozen=True)
@@ -134,6 +140,11 @@ class Manipulator:
         tracked by its ``tip_body`` rigid body (eq. (6)).
     base_body, tip_body : str
         Names of the Motive rigid bodies on the clamp and on the tip.
+    max_strain : float, optional
+        Largest strain magnitude the rod can take, per component (rad/m): the bound of the
+        eq. (7) fit (:attr:`strain_bound`). By default half a turn per segment,
+        ``pi / L_i``: no segment twists or bends through more than 180 degrees about one
+        axis.
     """
 
     lengths: tuple[float, ...]
@@ -142,8 +153,20 @@ class Manipulator:
     base_body: str = "Base"
     tip_body: str | None = "Tip"
     name: str = field(default="manipulator")
+    max_strain: float | None = None
 
     def __post_init__(self) -> None:
+        if self.max_strain is not None:
+            try:
+                m = float(self.max_strain)
+            except (TypeError, ValueError):
+                m = float("nan")
+            if not np.isfinite(m) or m <= 0:
+                raise InputError(
+                    f"Manipulator.max_strain: expected a positive number (rad/m), "
+                    f"got {self.max_strain!r}"
+                )
+            object.__setattr__(self, "max_strain", m)
         object.__setattr__(self, "lengths", positive_lengths(self.lengths))
         s = tuple(float(v) for v in np.atleast_1d(np.asarray(self.sensor_s, dtype=float)))
         if len(s) != len(self.lengths):
@@ -166,6 +189,14 @@ class Manipulator:
     def n_segments(self) -> int:
         return len(self.lengths)
 
+    @property
+    def strain_bound(self) -> np.ndarray:
+        """Bound on ``|q|`` per segment and component ``(N, 3)`` (rad/m): ``max_strain``,
+        or ``pi / L_i`` when it is not given."""
+        L = np.asarray(self.lengths, dtype=float)
+        b = np.full(L.size, self.max_strain) if self.max_strain is not None else np.pi / L
+        return np.repeat(b[:, None], 3, axis=1)
+
     # ------------------------------------------------------------------ presets
     @classmethod
     def one_segment(cls, length: float = 0.05) -> Manipulator:
@@ -174,7 +205,7 @@ class Manipulator:
 
     @classmethod
     def three_segment(
-        cls, length: float = 0.08, markers: str | MarkerLayout = "spread"
+        cls, length: float = 0.08, markers: str | MarkerLayout = DEFAULT_MARKER_LAYOUT
     ) -> Manipulator:
         """The paper's three-segment rod: 3 x 80 mm, sensors at mid-segment, five markers."""
         layout = MARKER_LAYOUTS[markers] if isinstance(markers, str) else markers
@@ -192,6 +223,7 @@ class Manipulator:
             "markers": None if self.markers is None else self.markers.to_dict(),
             "base_body": self.base_body,
             "tip_body": self.tip_body,
+            "max_strain_rad_per_m": self.max_strain,
         }
 
     @classmethod
@@ -205,6 +237,7 @@ class Manipulator:
                 base_body=d.get("base_body", "Base"),
                 tip_body=d.get("tip_body"),
                 name=d.get("name", "manipulator"),
+                max_strain=d.get("max_strain_rad_per_m"),
             )
         except KeyError as exc:
             raise InputError(f"{source}: missing key {exc}") from exc

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from hallnb import groundtruth as gt
 from hallnb.errors import InputError
 from hallnb.lie import exp_se3, inverse_se3
-from hallnb.manipulator import MARKER_LAYOUTS
+from hallnb.manipulator import MARKER_LAYOUTS, Manipulator
 from hallnb.rod import Rod, screw_strain
 
 from .conftest import TIGHT
@@ -183,17 +183,80 @@ def test_centreline_layout_is_ill_conditioned_near_straight(take3):
 def test_fit_input_checks():
     with pytest.raises(InputError, match="markers"):
         gt.fit_strains(np.zeros((10, 4, 3)), ROD3, SPREAD)
+    with pytest.raises(InputError, match=r"bound \(rad/m\): expected a number"):
+        gt.fit_strains(np.zeros((10, 5, 3)), ROD3, SPREAD, bound=[1.0, 2.0])
+    with pytest.raises(InputError, match="expected positive values"):
+        gt.fit_strains(np.zeros((10, 5, 3)), ROD3, SPREAD, bound=-1.0)
+
+
+def test_bounded_fit_inside_equals_unbounded_and_flags_the_bound(take3):
+    q, y, noise = take3
+    ym = y + noise
+    free = gt.fit_strains(ym, ROD3, SPREAD)
+    b = 8.0  # the take's strains reach about 10 rad/m: some frames need more
+    fit = gt.fit_strains(ym, ROD3, SPREAD, bound=b)
+    outside = np.any(np.abs(free.q.reshape(len(q), -1)) > b, axis=1)
+    assert 0.05 < outside.mean() < 0.95
+    # where the unbounded optimum lies inside the box, the bounded fit finds it
+    inside = ~outside & (fit.status == gt.FIT_OK)
+    assert inside.sum() > 0.9 * (~outside).sum()
+    assert np.allclose(fit.q[inside], free.q[inside], atol=1e-6)
+    # where it lies outside, the box's optimum is on its surface: flagged, no strain
+    assert np.all(fit.status[outside] == gt.FIT_AT_BOUND)
+    assert np.isnan(fit.q[outside]).all() and np.isnan(fit.cost[outside]).all()
+    assert fit.counts["at_bound"] == int(outside.sum())
+    # the box's optimum is the one of scipy's bounded trust-region fit
+    k = int(np.flatnonzero(outside)[len(np.flatnonzero(outside)) // 2])
+    r = least_squares(
+        lambda x: (ROD3.points(x.reshape(3, 3), SPREAD.s_array, SPREAD.p_array) - ym[k]).ravel(),
+        np.clip(free.q[k].ravel(), -b, b),
+        bounds=(-b, b),
+        method="trf",
+        xtol=1e-14,
+        ftol=1e-14,
+        gtol=1e-14,
+    )
+    assert np.isclose(np.abs(r.x).max(), b)
+    # per-segment bounds: a loose bound on the segments that need it changes nothing
+    per = np.full((3, 3), 50.0)
+    fit2 = gt.fit_strains(ym, ROD3, SPREAD, bound=per)
+    assert fit2.counts["at_bound"] == 0
+    assert np.allclose(fit2.q, free.q, atol=1e-6)
+
+
+def test_eq7_has_curled_minima_beyond_the_default_bound():
+    """Why the fit is bounded: with two markers on the distal segment ("spread") eq. (7)
+    has local minima where that segment curls through more than a turn. Started there,
+    the unbounded fit stays; inside the default bound (half a turn, pi / L) it cannot."""
+    y = ROD3.points(np.zeros((1, 3, 3)), SPREAD.s_array, SPREAD.p_array)
+    q0 = np.zeros((3, 3))
+    q0[2] = [-180.0, -39.0, 107.0]
+    free = gt.fit_strains(y, ROD3, SPREAD, q0=q0)
+    assert free.status[0] == gt.FIT_OK
+    assert np.abs(free.q[0, 2]).max() > 2 * np.pi / 0.08  # a local minimum, curled
+    assert free.cost[0] > 1e-6  # m^2: not the straight rod (cost 0)
+    bound = Manipulator.three_segment(markers="spread").strain_bound
+    assert np.allclose(bound, np.pi / 0.08)
+    fit = gt.fit_strains(y, ROD3, SPREAD, q0=np.clip(q0, -bound, bound), bound=bound)
+    assert fit.status[0] in (gt.FIT_OK, gt.FIT_AT_BOUND)
+    if fit.status[0] == gt.FIT_OK:
+        assert np.abs(fit.q[0]).max() < np.pi / 0.08
 
 
 # ----------------------------------------------------------------------------- conditioning
 def test_conditioning_table_ranks_layouts():
     tab = gt.conditioning_table(n_samples=40)
     assert set(tab["layout"]) == set(MARKER_LAYOUTS)
-    assert len(tab) == 3 * 9
+    assert len(tab) == len(MARKER_LAYOUTS) * 9
+    crb = tab.set_index(["layout", "segment", "axis"])["crb_std_median_rad_per_m"]
     by = tab.groupby("layout")
     smin = by["sigma_min_median_m_per_rad_per_m"].first()
     posed = by["well_posed"].first()
-    assert posed["spread"] and not posed["centreline"]
+    assert posed["spread"] and posed["tip-weighted"] and not posed["centreline"]
+    # the default puts three markers on the distal segment: a larger smallest singular
+    # value and a tighter bound there than "spread"
+    assert smin["tip-weighted"] > smin["spread"]
+    assert (crb["tip-weighted"].xs(3, level="segment") < crb["spread"].xs(3, level="segment")).all()
     assert smin["tip-crowded"] < smin["spread"]
     straight = by["sigma_min_straight_m_per_rad_per_m"].first()
     # singular at the straight pose: torsion of the centreline, and the torsions of
@@ -202,7 +265,6 @@ def test_conditioning_table_ranks_layouts():
     assert not posed["tip-crowded"]
     crb0 = tab.set_index(["layout", "segment", "axis"])["crb_std_straight_rad_per_m"]
     assert np.isinf(crb0["centreline"].xs("torsion", level="axis")).all()
-    crb = tab.set_index(["layout", "segment", "axis"])["crb_std_median_rad_per_m"]
     assert (crb["tip-crowded"] > crb["spread"]).mean() > 0.8
     # sigma_min agrees with a plain SVD of Rod.points_jacobian
     q = np.random.default_rng(0).uniform(-10, 10, (40, 3, 3))

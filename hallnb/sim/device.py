@@ -16,7 +16,7 @@ import numpy as np
 from hallnb.errors import InputError
 from hallnb.lie import exp_so3
 from hallnb.magnetics import EARTH_FIELD_WORLD, RIG_LAYOUT, Layout
-from hallnb.manipulator import MARKER_LAYOUTS, Manipulator
+from hallnb.manipulator import DEFAULT_MARKER_LAYOUT, MARKER_LAYOUTS, Manipulator
 from hallnb.mlx90393 import STATUS_SM, MLX90393Settings
 
 __all__ = ["DeviceParams", "SimDevice", "make_device"]
@@ -38,7 +38,7 @@ class DeviceParams:
 
     segments: int = 3
     segment_length: float | None = None  # None: 0.05 m (one segment) or 0.08 m (three)
-    marker_layout: str = "spread"
+    marker_layout: str = DEFAULT_MARKER_LAYOUT
     layout: Layout = RIG_LAYOUT
     settings: MLX90393Settings = field(default_factory=MLX90393Settings)
     address_base: int = 0x0C
