@@ -13,6 +13,11 @@ what one can see.
   strains against the true segment strains (``sensor_pcas``: eq. (6) on each segment's
   true end-to-end pose; ``sensor_u``: the segment-mean strain), beside the Cramér-Rao
   bound of the marker fit for the take's marker noise.
+- :func:`error_budget`: the error of the eq. (7) strains split into its two causes,
+  the PCAS model error (the same fit on the noiseless markers) and the marker noise and
+  base calibration (the fit against that noiseless fit), beside the Cramér-Rao bound.
+- :func:`layout_study`: that budget and the clock map's error on a simulated take per
+  marker layout (which layout to build).
 - :func:`marker_residuals`: the eq. (7) fit residual per marker.
 - :func:`plot_alignment`, :func:`plot_strain_truth`: figures (no pyplot).
 """
@@ -26,10 +31,14 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from hallnb.errors import InputError
-from hallnb.groundtruth import AXES, ClockMap, MarkerFit, ProcessedTake
+from hallnb.groundtruth import AXES, ClockMap, MarkerFit, ProcessedTake, fit_strains
+from hallnb.lie import inverse_se3
+from hallnb.manipulator import Manipulator
 
 __all__ = [
     "clock_error",
+    "error_budget",
+    "layout_study",
     "marker_residuals",
     "plot_alignment",
     "plot_strain_truth",
@@ -130,6 +139,128 @@ def truth_comparison(res: ProcessedTake, truth: Any, *, sigma: float | None = No
                 row["crb_median"] = float(crb[i, a])
             rows.append(row)
     return pd.DataFrame(rows)
+
+
+def error_budget(
+    res: ProcessedTake,
+    truth: Any,
+    manipulator: Manipulator,
+    *,
+    sigma: float | None = None,
+    fit_options: dict | None = None,
+    outlier: float = 10.0,
+) -> pd.DataFrame:
+    """Where the error of the eq. (7) ground truth comes from, per segment and axis.
+
+    On every mocap frame, against ``mocap_pcas`` (eq. (6) on each segment's true
+    end-to-end pose):
+
+    - ``total_rms``: the take's fit (``res.fit``: noisy markers, calibrated base frame);
+    - ``model_rms``: the same fit (same options and strain bound) on the noiseless
+      markers in the true base frame: what a perfect mocap would give, the PCAS model
+      error alone (a strain that varies along the segment cannot be matched by one
+      constant strain at every marker);
+    - ``noise_rms``: the take's fit against that noiseless fit: marker noise and base
+      calibration, to compare with ``crb_median`` (the Cramér-Rao bound for ``sigma``,
+      by default the RMS of the take's marker noise). Above the bound where the noise
+      moves the fit between the several nearby minima that model error leaves;
+    - ``total_over``/``model_over``: frames more than ``outlier`` rad/m off.
+
+    All in rad/m, over the frames both fits give a strain for.
+    """
+    fit: MarkerFit | None = res.fit
+    if fit is None or manipulator.markers is None:
+        raise InputError("error_budget: expected a marker (eq. (7)) take")
+    gb = np.asarray(truth["mocap_base_pose"], dtype=float)
+    pw = np.asarray(truth["mocap_markers"], dtype=float)
+    if gb.shape[0] != fit.q.shape[0]:
+        raise InputError(
+            f"error_budget: the truth has {gb.shape[0]} mocap frames, the fit {fit.q.shape[0]}"
+        )
+    gi = inverse_se3(gb)
+    y0 = np.einsum("kab,kmb->kma", gi[:, :3, :3], pw) + gi[:, None, :3, 3]
+    opts = {"bound": manipulator.strain_bound, **(fit_options or {})}
+    oracle = fit_strains(y0, manipulator.rod, manipulator.markers, **opts)
+    mp = np.asarray(truth["mocap_pcas"], dtype=float)
+    if sigma is None:
+        sigma = float(np.sqrt(np.mean(np.asarray(truth["mocap_marker_noise"]) ** 2)))
+    crb = np.nanmedian(fit.crb_std(sigma), axis=0)
+    n = len(mp)
+    ok = np.all(np.isfinite(fit.q.reshape(n, -1)), axis=1)
+    ok &= np.all(np.isfinite(oracle.q.reshape(n, -1)), axis=1)
+    e_tot, e_mod, e_noi = fit.q[ok] - mp[ok], oracle.q[ok] - mp[ok], fit.q[ok] - oracle.q[ok]
+
+    def rms(e):
+        return np.sqrt(np.mean(e**2, axis=0))
+
+    r_tot, r_mod, r_noi = rms(e_tot), rms(e_mod), rms(e_noi)
+    rows = []
+    for i in range(mp.shape[1]):
+        for a, ax in enumerate(AXES):
+            rows.append(
+                {
+                    "segment": i + 1,
+                    "axis": ax,
+                    "frames": int(ok.sum()),
+                    "total_rms": float(r_tot[i, a]),
+                    "model_rms": float(r_mod[i, a]),
+                    "noise_rms": float(r_noi[i, a]),
+                    "crb_median": float(crb[i, a]),
+                    "total_over": int(np.sum(np.abs(e_tot[:, i, a]) > outlier)),
+                    "model_over": int(np.sum(np.abs(e_mod[:, i, a]) > outlier)),
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def layout_study(
+    layouts: list[str] | None = None,
+    *,
+    program: str = "train",
+    seconds: float = 60.0,
+    seeds: tuple[int, ...] = (6,),
+    device_seed: int = 0,
+    workdir: str | None = None,
+    progress: bool = True,
+) -> pd.DataFrame:
+    """:func:`error_budget` and :func:`clock_error` on simulated three-segment takes, one
+    per marker layout of :data:`hallnb.manipulator.MARKER_LAYOUTS` (default: all) and
+    take seed: the same device, motion and noise, only the markers move.
+
+    One row per (layout, seed, segment, axis) with the budget's columns, ``clock_max_ms``
+    and ``ill_conditioned`` / ``at_bound`` (frames the fit left without a strain).
+    """
+    import tempfile
+    from pathlib import Path
+
+    from tqdm.auto import tqdm
+
+    from hallnb.groundtruth import process_take
+    from hallnb.manipulator import MARKER_LAYOUTS
+    from hallnb.sim import load_truth, make_device, simulate_take, write_take
+
+    names = list(MARKER_LAYOUTS) if layouts is None else list(layouts)
+    bad = [n for n in names if n not in MARKER_LAYOUTS]
+    if bad:
+        raise InputError(f"layout_study: unknown layouts {bad}; offered: {sorted(MARKER_LAYOUTS)}")
+    rows = []
+    with tempfile.TemporaryDirectory(dir=workdir) as tmp:
+        jobs = [(n, s) for n in names for s in seeds]
+        for name, seed in tqdm(jobs, desc="layouts", disable=not progress):
+            folder = Path(tmp) / f"{name}_{seed}"
+            dev = make_device(3, device_seed, marker_layout=name)
+            write_take(simulate_take(dev, program, seconds, seed), folder)
+            truth = load_truth(folder)
+            res = process_take(folder)
+            man = Manipulator.load(folder / "manipulator.json")
+            bud = error_budget(res, truth, man)
+            bud.insert(0, "seed", seed)
+            bud.insert(0, "layout", name)
+            bud["clock_max_ms"] = clock_error(res.clock, truth)["error_max_ms"]
+            bud["ill_conditioned"] = res.fit.counts["ill_conditioned"]
+            bud["at_bound"] = res.fit.counts["at_bound"]
+            rows.append(bud)
+    return pd.concat(rows, ignore_index=True)
 
 
 def marker_residuals(fit: MarkerFit, names: list[str] | None = None) -> pd.DataFrame:

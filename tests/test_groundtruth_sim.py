@@ -5,6 +5,7 @@ import pytest
 
 from hallnb import groundtruth as gt
 from hallnb import groundtruth_eval as ge
+from hallnb.manipulator import Manipulator
 from hallnb.sim import load_truth, simulate
 
 
@@ -18,7 +19,7 @@ def take1(tmp_path_factory):
 @pytest.fixture(scope="module")
 def take3(tmp_path_factory):
     folder = tmp_path_factory.mktemp("sim3") / "take"
-    simulate(3, "train", 6.0, 4, 0, folder, progress=False)
+    simulate(3, "train", 12.0, 4, 0, folder, progress=False)
     return folder
 
 
@@ -87,27 +88,41 @@ def test_no_interpolation_across_occlusion(take1, processed1, tmp_path):
     assert res.table["truth_ok"].to_numpy()[near].mean() > 0.9
 
 
-@pytest.mark.xfail(
-    reason="on a 6 s three-segment take the eq. (7) fit leaves too few good frames and the "
-    "clock map picks a false minimum (measured 4.3 s off); needs the faster, more reliable "
-    "fit_strains",
-    strict=False,
-)
 def test_three_segments_end_to_end(take3):
     res = gt.process_take(take3)
     truth = load_truth(take3)
     assert res.fit is not None and res.counts["fit_frames"] == res.counts["mocap_frames"]
-    # a 6 s take: the capture starts 1-3 s before the mocap, and eq. (7) frames the fit
-    # leaves NaN (ill-conditioned) have no truth
-    assert res.counts["valid_samples"] > 0.25 * res.counts["sensor_samples"]
+    # a 12 s take: 3 s straight rest, then motion; the capture starts 1-3 s before the
+    # mocap, so some samples have no truth
+    assert res.counts["valid_samples"] > 0.7 * res.counts["sensor_samples"]
     err = ge.clock_error(res.clock, truth)
     assert err["error_max_ms"] < 30.0, err
     cmp = ge.truth_comparison(res, truth)
-    # segment 1 (PCAS model error and marker noise; see docs/groundtruth.md)
-    seg1 = cmp[cmp["segment"] == 1]
-    assert np.all(seg1["mean_abs_vs_pcas"] < 3.0), cmp
+    # every segment, the distal one included (three markers of the default layout sit on
+    # it): PCAS model error and marker noise, a few rad/m (docs/groundtruth.md)
+    assert np.all(cmp["mean_abs_vs_pcas"] < 2.5), cmp
+    assert np.all(cmp["max_abs_vs_pcas"] < 40.0), cmp
+    # no fitted strain beyond the manipulator's bound
+    man = Manipulator.load(take3 / "manipulator.json")
+    q = ge.table_arrays(res.table)
+    assert np.nanmax(np.abs(q) / man.strain_bound) < 1.0
     res_m = ge.marker_residuals(res.fit)
-    assert len(res_m) == 5 and np.all(res_m["mean_mm"] < 20.0)
+    assert len(res_m) == 5 and np.all(res_m["mean_mm"] < 2.0)
+
+
+def test_error_budget_splits_model_error_from_noise(take3):
+    res = gt.process_take(take3)
+    truth = load_truth(take3)
+    man = Manipulator.load(take3 / "manipulator.json")
+    bud = ge.error_budget(res, truth, man)
+    assert len(bud) == 9 and set(bud["segment"]) == {1, 2, 3}
+    # the noiseless markers through the same fit leave only the model error; with the
+    # noise the total is larger, and the noise part is at least the Cramer-Rao bound
+    assert np.all(bud["model_rms"] > 0) and np.all(bud["total_rms"] > 0)
+    assert np.all(bud["noise_rms"] > 0.8 * bud["crb_median"])
+    # errors add roughly in quadrature (they are nearly independent)
+    quad = np.sqrt(bud["model_rms"] ** 2 + bud["noise_rms"] ** 2)
+    assert np.all(bud["total_rms"] < 1.5 * quad) and np.all(bud["total_rms"] > 0.5 * quad)
 
 
 def test_reference_pose_detection_with_realistic_marker_noise():
