@@ -1,12 +1,14 @@
 """Benchmark: batched eq. (7) fit against scipy.optimize.least_squares once per frame.
 
 Synthetic take: smooth random strains of three 80 mm segments (``synthetic_strains``),
-markers of the default ("spread") layout from ``Rod.points``, 0.2 mm noise per coordinate.
+markers of the default ("tip-weighted") layout (``--layout``) from ``Rod.points``, 0.2 mm
+noise per coordinate.
 Both fits use the same analytic kinematics and Jacobian (``Rod.points`` /
 ``Rod.points_jacobian`` for scipy) and the same warm start: the solution of the previous
 frame. The baseline runs on a seeded sample of frames and is scaled per frame.
 
     PYTHONPATH=. python benchmarks/bench_marker_fit.py [--frames 150000] [--sample 200]
+        [--layout tip-weighted]
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from hallnb import groundtruth as gt
-from hallnb.manipulator import MARKER_LAYOUTS
+from hallnb.manipulator import DEFAULT_MARKER_LAYOUT, MARKER_LAYOUTS
 from hallnb.rod import Rod
 
 
@@ -29,11 +31,12 @@ def main() -> None:
     ap.add_argument("--sample", type=int, default=200, help="frames fitted by the baseline")
     ap.add_argument("--noise", type=float, default=2e-4, help="marker noise (m)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--layout", default=DEFAULT_MARKER_LAYOUT, choices=sorted(MARKER_LAYOUTS))
     args = ap.parse_args()
 
     rng = np.random.default_rng(args.seed)
     rod = Rod((0.08, 0.08, 0.08))
-    lay = MARKER_LAYOUTS["spread"]
+    lay = MARKER_LAYOUTS[args.layout]
     q_true = gt.synthetic_strains(args.frames, 3, rng)
     y = rod.points(q_true, lay.s_array, lay.p_array)
     y = y + args.noise * rng.standard_normal(y.shape)
@@ -42,7 +45,10 @@ def main() -> None:
     fit = gt.fit_strains(y, rod, lay)
     t_batch, c_batch = time.perf_counter() - t0, time.process_time() - c0
     per_batch = t_batch / args.frames
-    print(f"take: {args.frames} frames, 3 x 80 mm, 'spread' markers, noise {args.noise * 1e3:g} mm")
+    print(
+        f"take: {args.frames} frames, 3 x 80 mm, {args.layout!r} markers, "
+        f"noise {args.noise * 1e3:g} mm"
+    )
     print(
         f"batched fit: {t_batch:.2f} s for the full take ({per_batch * 1e6:.1f} us/frame; "
         f"CPU time {c_batch:.2f} s), {fit.counts['ok']} ok, {fit.counts['max_iter']} at the "

@@ -21,6 +21,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from hallnb.errors import InputError
 from hallnb.outputs import output_root
 
 __all__ = [
@@ -100,9 +101,11 @@ def ensure_sim_take(
     """The folder of a simulated take, simulating and writing it if it is missing.
 
     A take already on disk is reused when its ``take.json`` says it has the requested
-    length; otherwise it is made again. Prints what it did.
+    length and its ``manipulator.json`` is the simulator's rig as it is now (the marker
+    layout, say, after an upgrade); otherwise it is made again. Prints what it did.
     """
-    from hallnb.sim import default_seconds, simulate
+    from hallnb.manipulator import Manipulator
+    from hallnb.sim import default_seconds, make_device, simulate
 
     want = float(seconds) if seconds is not None else default_seconds(program, segments)
     name = sim_take_name(segments, program, seed, device_seed)
@@ -113,7 +116,13 @@ def ensure_sim_take(
             have = float(json.loads(meta.read_text()).get("seconds", -1))
         except (ValueError, json.JSONDecodeError):
             have = -1.0
-        if abs(have - want) < 1e-6:
+        try:
+            same_rig = Manipulator.load(folder / "manipulator.json") == (
+                make_device(segments, device_seed).manipulator
+            )
+        except InputError:
+            same_rig = False
+        if abs(have - want) < 1e-6 and same_rig:
             return folder
     print(f"simulating {name} ({want:g} s) into {folder}")
     simulate(segments, program, want, seed, device_seed, folder, progress=progress)
@@ -184,7 +193,8 @@ def ensure_models(
     force: bool = False,
     **train_options: object,
 ) -> Path:
-    """The strain networks of a device (one per sensor), trained if missing.
+    """The strain networks of a device (one per sensor), trained if missing or older than
+    the processed training table.
 
     Trains on the processed training take of the run (made if missing: the simulator at
     :func:`sizes`, then :func:`ensure_processed`), with time-ordered 70/15/15 splits and
@@ -196,8 +206,6 @@ def ensure_models(
 
     root = data_root(data_dir, out_dir)
     path = model_path(segments, seed, device_seed, root)
-    if path.exists() and not force:
-        return path
     sz = sizes(segments, quick)
     take = ensure_sim_take(
         segments,
@@ -208,6 +216,8 @@ def ensure_models(
         data_dir=root,
     )
     table = ensure_processed(take, data_dir=root)
+    if path.exists() and not force and path.stat().st_mtime >= table.stat().st_mtime:
+        return path
     _, B, q = load_table_arrays(table)
     opts = {"epochs": 300, "time_limit": 60.0} if quick else {"epochs": 1000, "time_limit": 150.0}
     opts.update(train_options)

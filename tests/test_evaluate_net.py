@@ -122,3 +122,34 @@ def test_ensure_models_one_segment_round_trip(tmp_path, monkeypatch):
     assert hist.n_train == time_ordered_split(len(B)).sizes()[0]
     assert 0 < hist.epochs <= 20 and min(hist.train_mse) < hist.train_mse[0]
     assert net[0].metadata["train_data_sha256"]
+
+
+def test_cached_takes_and_models_follow_the_rig_and_the_table(tmp_path, monkeypatch):
+    """A cached take whose manipulator.json is not the simulator's rig any more (an older
+    marker layout, say) is simulated again; a model older than its table is retrained."""
+    import json
+    import os
+
+    monkeypatch.setattr(pipeline, "sizes", lambda segments, quick: pipeline.Sizes(20.0, 5.0))
+    path = pipeline.ensure_models(1, data_dir=tmp_path, epochs=5, time_limit=10.0)
+    take = tmp_path / "takes" / pipeline.sim_take_name(1, "train", pipeline.take_seed(0, "train"))
+    table = pipeline.processed_path(take, tmp_path)
+    # unchanged: nothing is made again
+    stamp = (take / "serial.log").stat().st_mtime_ns, path.stat().st_mtime_ns
+    assert pipeline.ensure_models(1, data_dir=tmp_path, epochs=5, time_limit=10.0) == path
+    assert ((take / "serial.log").stat().st_mtime_ns, path.stat().st_mtime_ns) == stamp
+    # a table newer than the model: retrained
+    os.utime(table, ns=(stamp[1] + 10**9, stamp[1] + 10**9))
+    pipeline.ensure_models(1, data_dir=tmp_path, epochs=5, time_limit=10.0)
+    assert path.stat().st_mtime_ns > stamp[1]
+    # a take of another rig: simulated again, with the simulator's rig
+    d = json.loads((take / "manipulator.json").read_text())
+    d["lengths_m"] = [0.06]
+    d["sensor_s_m"] = [0.03]
+    (take / "manipulator.json").write_text(json.dumps(d))
+    again = pipeline.ensure_sim_take(
+        1, "train", seconds=20.0, seed=pipeline.take_seed(0, "train"), data_dir=tmp_path
+    )
+    assert again == take
+    assert json.loads((take / "manipulator.json").read_text())["lengths_m"] == [0.05]
+    assert (take / "serial.log").stat().st_mtime_ns > stamp[0]
