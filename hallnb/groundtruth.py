@@ -1415,6 +1415,7 @@ def _refine_by_field_model(
     max_lag_s=None,
     max_drift=5e-4,
     max_samples=16000,
+    drift_sigmas=3.0,
 ):
     """Offset and drift refined by matching the field to its polynomial model in the mocap
     features (see :func:`estimate_clock_map`). Returns ``offset, drift, residual, lags``."""
@@ -1467,29 +1468,52 @@ def _refine_by_field_model(
     a = search(lambda v: cost(v, b), a, 0.01, 0.002)
     a = search(lambda v: cost(v, b), a, 0.002, 0.0004)
     span_all = float(ts[-1] - ts[0])
-    if fit_drift is None:
-        fit_drift = span_all >= min_drift_span_s
-    if fit_drift:
-        b = search(lambda v: cost(a, v), 0.0, max_drift, max_drift / 5)
-        b = search(lambda v: cost(a, v), b, max_drift / 5, max_drift / 25)
-        a = search(lambda v: cost(v, b), a, 0.002, 0.0004)
-    # window lags against the final model (a diagnostic of the line's fit)
-    tq = ts + a + b * (ts - tc)
-    P = model.fit(tq[::stride], Y[::stride])
     if window_s is None:
         window_s = float(np.clip(span_all / 6.0, 5.0, 30.0))
-    lags = np.arange(-0.03, 0.0305, 0.001)
-    rows = []
-    w0 = ts[0]
-    while w0 + window_s <= ts[-1] + 1e-9:
-        sel = (ts >= w0) & (ts < w0 + window_s)
-        sse, n_ok = _sse_lag(tq[sel], Y[sel], tm, P, lags)
-        if n_ok >= 0.5 * sel.sum() and np.all(np.isfinite(sse)):
-            d = _parabola_min(lags, sse)
-            t_w = float(np.mean(ts[sel]))
-            rows.append((t_w, a + b * (t_w - tc) + d, 1.0 - float(np.min(sse)) / Y.shape[1]))
-        w0 += 0.5 * window_s
-    W = np.asarray(rows).reshape(-1, 3)
+
+    def window_lags(a_, b_):
+        # the lag of each window (50 % overlap) against the model fitted at the map (a_, b_)
+        tq = ts + a_ + b_ * (ts - tc)
+        P = model.fit(tq[::stride], Y[::stride])
+        lags = np.arange(-0.03, 0.0305, 0.001)
+        rows = []
+        w0 = ts[0]
+        while w0 + window_s <= ts[-1] + 1e-9:
+            sel = (ts >= w0) & (ts < w0 + window_s)
+            sse, n_ok = _sse_lag(tq[sel], Y[sel], tm, P, lags)
+            if n_ok >= 0.5 * sel.sum() and np.all(np.isfinite(sse)):
+                d = _parabola_min(lags, sse)
+                t_w = float(np.mean(ts[sel]))
+                rows.append((t_w, a_ + b_ * (t_w - tc) + d, 1.0 - float(np.min(sse)) / Y.shape[1]))
+            w0 += 0.5 * window_s
+        return np.asarray(rows).reshape(-1, 3)
+
+    if fit_drift is None:
+        # fit the drift only where the take is long enough and the window lags of the
+        # offset-only map show a slope (a flat, noisy misfit otherwise walks the drift
+        # search to its bounds): |slope| above drift_sigmas standard errors
+        fit_drift = span_all >= min_drift_span_s
+        if fit_drift:
+            W0 = window_lags(a, 0.0)
+            fit_drift = len(W0) >= 4
+            if fit_drift:
+                x = W0[:, 0] - W0[:, 0].mean()
+                slope = float(np.sum(x * (W0[:, 1] - W0[:, 1].mean())) / np.sum(x**2))
+                r = W0[:, 1] - W0[:, 1].mean() - slope * x
+                se = float(np.sqrt(np.sum(r**2) / (len(W0) - 2) / np.sum(x**2)))
+                fit_drift = abs(slope) > drift_sigmas * se
+    if fit_drift:
+        # the drift from the slope of the window lags (the misfit of the whole take is too
+        # flat in the drift to search it directly), the offset searched again at it
+        for _ in range(3):
+            Wd = window_lags(a, b)
+            if len(Wd) < 3:
+                break
+            c1 = np.polyfit(Wd[:, 0] - tc, Wd[:, 1], 1)
+            b = float(np.clip(c1[0], -max_drift, max_drift))
+            a = search(lambda v, b=b: cost(v, b), float(c1[1]), 0.004, 0.0004)
+    # window lags against the final model (a diagnostic of the line's fit)
+    W = window_lags(a, b)
     line = a + b * (W[:, 0] - tc)
     resid = float(np.sqrt(np.mean((W[:, 1] - line) ** 2))) if len(W) else float("nan")
     return a - b * tc, b, resid, W
@@ -1509,11 +1533,12 @@ def estimate_clock_map(
     min_corr: float = 0.3,
     fit_drift: bool | None = None,
     min_drift_span_s: float = 120.0,
-    min_drift_span_model_s: float = 30.0,
+    min_drift_span_model_s: float = 90.0,
     features: np.ndarray | None = None,
     feature_groups: list | None = None,
     degree: int | None = None,
     feature_smooth_s: float = 0.04,
+    drift_sigmas: float = 3.0,
 ) -> ClockMap:
     """Offset and drift of the mocap clock against the board clock.
 
@@ -1535,7 +1560,10 @@ def estimate_clock_map(
     polynomial in them (degree ``degree``, default 3 up to three features per group; per
     sensor the columns ``feature_groups[i]``), refitted at every trial map; the map with
     the smallest misfit wins (docs/groundtruth.md). The drift is then fitted when the
-    take spans ``min_drift_span_model_s`` or more. Before that, the features and the field
+    take spans ``min_drift_span_model_s`` or more and the lags of windows along the take
+    (against the offset-only map) have a slope of more than ``drift_sigmas`` standard
+    errors; it is the slope of the window lags (the misfit of the whole take is too flat
+    in the drift to search directly), refined twice. Before that, the features and the field
     are both smoothed by a Gaussian of ``feature_smooth_s`` (zero phase, so no lag of its
     own): frame-to-frame scatter of fitted strains (marker noise through eq. (7)) flattens
     the misfit curve until its minimum wanders by several ms, and the motion is far slower
@@ -1624,6 +1652,7 @@ def estimate_clock_map(
             search_s=search_s,
             fit_drift=fit_drift,
             min_drift_span_s=min_drift_span_model_s,
+            drift_sigmas=drift_sigmas,
         )
         return ClockMap(offset, drift, resid, W)
     if window_s is None:

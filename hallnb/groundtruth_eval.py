@@ -13,9 +13,9 @@ what one can see.
   strains against the true segment strains (``sensor_pcas``: eq. (6) on each segment's
   true end-to-end pose; ``sensor_u``: the segment-mean strain), beside the Cramér-Rao
   bound of the marker fit for the take's marker noise.
-- :func:`error_budget`: the error of the eq. (7) strains split into its two causes,
-  the PCAS model error (the same fit on the noiseless markers) and the marker noise and
-  base calibration (the fit against that noiseless fit), beside the Cramér-Rao bound.
+- :func:`error_budget`: the error of the eq. (7) strains split into its causes: the PCAS
+  model error (the same fit on the noiseless markers), the base frame (Base body noise,
+  calibration) and the marker noise, beside the Cramér-Rao bound.
 - :func:`layout_study`: that budget and the clock map's error on a simulated take per
   marker layout (which layout to build).
 - :func:`marker_residuals`: the eq. (7) fit residual per marker.
@@ -40,6 +40,7 @@ __all__ = [
     "error_budget",
     "layout_study",
     "marker_residuals",
+    "noise_bound",
     "plot_alignment",
     "plot_strain_truth",
     "table_arrays",
@@ -141,35 +142,98 @@ def truth_comparison(res: ProcessedTake, truth: Any, *, sigma: float | None = No
     return pd.DataFrame(rows)
 
 
+def noise_bound(
+    rod: Any, layout: Any, q: np.ndarray, y: np.ndarray, sigma: float, h: float = 1e-5
+) -> tuple[np.ndarray, np.ndarray]:
+    """Standard deviation of the eq. (7) strains for marker noise ``sigma`` (m) about the
+    minima ``q (n, N, 3)`` of markers ``y (n, M, 3)`` (NaN: missing), two ways:
+
+    - the Cramér-Rao (Gauss-Newton) bound ``sigma^2 (J^T J)^-1``;
+    - the sandwich ``sigma^2 H^-1 J^T J H^-1`` with the full Hessian ``H`` of the cost
+      (``J^T J`` plus the residual's curvature, by central differences of ``J^T r``): with
+      model error the residual at the minimum is not small, and ``H`` differs from
+      ``J^T J`` (NaN where ``H`` is not positive definite).
+
+    Returns ``(crb, sandwich)``, each ``(n, N, 3)`` (rad/m).
+    """
+    q = np.asarray(q, dtype=float)
+    n, N = q.shape[:2]
+    w = np.all(np.isfinite(y), axis=-1)[..., None].astype(float)  # (n, M, 1)
+    y0 = np.nan_to_num(y)
+
+    def grad(qq):
+        P = rod.points(qq, layout.s_array, layout.p_array)
+        J = rod.points_jacobian(qq, layout.s_array, layout.p_array).reshape(n, -1, 3 * N)
+        J = J * np.repeat(w.reshape(n, -1), 3, axis=1)[..., None]
+        r = ((P - y0) * w).reshape(n, -1)
+        return np.einsum("kij,ki->kj", J, r), J
+
+    _, J = grad(q)
+    H = np.empty((n, 3 * N, 3 * N))
+    for k in range(3 * N):
+        dq = np.zeros(3 * N)
+        dq[k] = h
+        gp, _ = grad(q + dq.reshape(N, 3))
+        gm, _ = grad(q - dq.reshape(N, 3))
+        H[:, :, k] = (gp - gm) / (2 * h)
+    H = 0.5 * (H + H.transpose(0, 2, 1))
+    JtJ = np.einsum("kij,kil->kjl", J, J)
+    crb = np.full((n, 3 * N), np.nan)
+    sand = np.full((n, 3 * N), np.nan)
+    okj = np.linalg.eigvalsh(JtJ)[:, 0] > 0
+    crb[okj] = sigma * np.sqrt(np.einsum("kii->ki", np.linalg.inv(JtJ[okj])))
+    okh = okj & (np.linalg.eigvalsh(H)[:, 0] > 0)
+    Hi = np.linalg.inv(H[okh])
+    sand[okh] = sigma * np.sqrt(np.einsum("kii->ki", Hi @ JtJ[okh] @ Hi))
+    return crb.reshape(n, N, 3), sand.reshape(n, N, 3)
+
+
 def error_budget(
     res: ProcessedTake,
     truth: Any,
-    manipulator: Manipulator,
+    take_dir: Any,
     *,
     sigma: float | None = None,
     fit_options: dict | None = None,
     outlier: float = 10.0,
+    basin_sigmas: float = 5.0,
+    bound_stride: int = 5,
 ) -> pd.DataFrame:
     """Where the error of the eq. (7) ground truth comes from, per segment and axis.
 
-    On every mocap frame, against ``mocap_pcas`` (eq. (6) on each segment's true
-    end-to-end pose):
+    The take's fit (``res.fit``: noisy markers in the base frame from the tracked Base
+    body and the calibration) is compared, on every mocap frame, with two more fits of the
+    same function, options and strain bound: on the noiseless markers in the true base
+    frame (*oracle*) and on the noiseless markers in the take's own base frame
+    (*base*). Against ``mocap_pcas`` (eq. (6) on each segment's true end-to-end pose):
 
-    - ``total_rms``: the take's fit (``res.fit``: noisy markers, calibrated base frame);
-    - ``model_rms``: the same fit (same options and strain bound) on the noiseless
-      markers in the true base frame: what a perfect mocap would give, the PCAS model
-      error alone (a strain that varies along the segment cannot be matched by one
-      constant strain at every marker);
-    - ``noise_rms``: the take's fit against that noiseless fit: marker noise and base
-      calibration, to compare with ``crb_median`` (the Cramér-Rao bound for ``sigma``,
-      by default the RMS of the take's marker noise). Above the bound where the noise
-      moves the fit between the several nearby minima that model error leaves;
+    - ``total_rms``: the take's fit;
+    - ``model_rms``: the oracle, the PCAS model error alone (a strain that varies along the
+      segment cannot be matched by one constant strain at every marker);
+    - ``base_rms``: base against oracle: the tracked Base body's noise and the
+      calibration's error;
+    - ``noise_rms``: the take's fit against base: the marker noise alone, to compare with
+      ``crb_median`` (the Cramér-Rao bound for ``sigma``, by default the RMS of the take's
+      marker noise). Where model error leaves several nearby minima, the noise moves some
+      frames to another one: ``other_basin`` counts the frames more than ``basin_sigmas``
+      bounds off, and ``noise_rms_same_basin`` leaves them out. It compares with
+      ``crb_rms`` and ``sandwich_rms`` (:func:`noise_bound` at the base fit's minima, RMS
+      over every ``bound_stride``-th frame): the Gauss-Newton bound and the one with the
+      residual's curvature, which model error makes larger;
     - ``total_over``/``model_over``: frames more than ``outlier`` rad/m off.
 
-    All in rad/m, over the frames both fits give a strain for.
+    All in rad/m, over the frames all fits give a strain for. ``take_dir`` is the take
+    folder (``manipulator.json`` and ``motive.csv`` are read from it).
     """
+    from pathlib import Path
+
+    from hallnb.groundtruth import markers_in_rod_frame
+    from hallnb.mocap import read_motive
+
     fit: MarkerFit | None = res.fit
-    if fit is None or manipulator.markers is None:
+    take_dir = Path(take_dir)
+    man = Manipulator.load(take_dir / "manipulator.json")
+    if fit is None or man.markers is None:
         raise InputError("error_budget: expected a marker (eq. (7)) take")
     gb = np.asarray(truth["mocap_base_pose"], dtype=float)
     pw = np.asarray(truth["mocap_markers"], dtype=float)
@@ -177,23 +241,36 @@ def error_budget(
         raise InputError(
             f"error_budget: the truth has {gb.shape[0]} mocap frames, the fit {fit.q.shape[0]}"
         )
+    opts = {"bound": man.strain_bound, **(fit_options or {})}
     gi = inverse_se3(gb)
-    y0 = np.einsum("kab,kmb->kma", gi[:, :3, :3], pw) + gi[:, None, :3, 3]
-    opts = {"bound": manipulator.strain_bound, **(fit_options or {})}
-    oracle = fit_strains(y0, manipulator.rod, manipulator.markers, **opts)
+    y_true = np.einsum("kab,kmb->kma", gi[:, :3, :3], pw) + gi[:, None, :3, 3]
+    oracle = fit_strains(y_true, man.rod, man.markers, **opts)
+    g_base = read_motive(take_dir / "motive.csv").rigid_body_poses(man.base_body)
+    y_base = markers_in_rod_frame(g_base, pw, res.calibration)
+    based = fit_strains(y_base, man.rod, man.markers, **opts)
     mp = np.asarray(truth["mocap_pcas"], dtype=float)
     if sigma is None:
         sigma = float(np.sqrt(np.mean(np.asarray(truth["mocap_marker_noise"]) ** 2)))
-    crb = np.nanmedian(fit.crb_std(sigma), axis=0)
+    crb_f = fit.crb_std(sigma)
+    crb = np.nanmedian(crb_f, axis=0)
     n = len(mp)
-    ok = np.all(np.isfinite(fit.q.reshape(n, -1)), axis=1)
-    ok &= np.all(np.isfinite(oracle.q.reshape(n, -1)), axis=1)
-    e_tot, e_mod, e_noi = fit.q[ok] - mp[ok], oracle.q[ok] - mp[ok], fit.q[ok] - oracle.q[ok]
+    ok = np.ones(n, dtype=bool)
+    for q in (fit.q, oracle.q, based.q):
+        ok &= np.all(np.isfinite(q.reshape(n, -1)), axis=1)
+    e_tot, e_mod = fit.q[ok] - mp[ok], oracle.q[ok] - mp[ok]
+    e_base, e_noi = based.q[ok] - oracle.q[ok], fit.q[ok] - based.q[ok]
+    other = np.any(np.abs(e_noi) > basin_sigmas * crb_f[ok], axis=(1, 2))
+    # the bound the noise part should meet, on every bound_stride-th frame
+    sub = np.flatnonzero(ok)[::bound_stride]
+    crb_s, sand_s = noise_bound(man.rod, man.markers, based.q[sub], y_base[sub], sigma)
+    b_crb = np.sqrt(np.nanmean(crb_s**2, axis=0))
+    b_sand = np.sqrt(np.nanmean(sand_s**2, axis=0))
 
     def rms(e):
-        return np.sqrt(np.mean(e**2, axis=0))
+        return np.sqrt(np.mean(e**2, axis=0)) if len(e) else np.full(e.shape[1:], np.nan)
 
-    r_tot, r_mod, r_noi = rms(e_tot), rms(e_mod), rms(e_noi)
+    r_tot, r_mod, r_base, r_noi = rms(e_tot), rms(e_mod), rms(e_base), rms(e_noi)
+    r_same = rms(e_noi[~other])
     rows = []
     for i in range(mp.shape[1]):
         for a, ax in enumerate(AXES):
@@ -204,8 +281,13 @@ def error_budget(
                     "frames": int(ok.sum()),
                     "total_rms": float(r_tot[i, a]),
                     "model_rms": float(r_mod[i, a]),
+                    "base_rms": float(r_base[i, a]),
                     "noise_rms": float(r_noi[i, a]),
+                    "noise_rms_same_basin": float(r_same[i, a]),
                     "crb_median": float(crb[i, a]),
+                    "crb_rms": float(b_crb[i, a]),
+                    "sandwich_rms": float(b_sand[i, a]),
+                    "other_basin": int(other.sum()),
                     "total_over": int(np.sum(np.abs(e_tot[:, i, a]) > outlier)),
                     "model_over": int(np.sum(np.abs(e_mod[:, i, a]) > outlier)),
                 }
@@ -252,8 +334,7 @@ def layout_study(
             write_take(simulate_take(dev, program, seconds, seed), folder)
             truth = load_truth(folder)
             res = process_take(folder)
-            man = Manipulator.load(folder / "manipulator.json")
-            bud = error_budget(res, truth, man)
+            bud = error_budget(res, truth, folder)
             bud.insert(0, "seed", seed)
             bud.insert(0, "layout", name)
             bud["clock_max_ms"] = clock_error(res.clock, truth)["error_max_ms"]

@@ -113,15 +113,18 @@ def test_three_segments_end_to_end(take3):
 def test_error_budget_splits_model_error_from_noise(take3):
     res = gt.process_take(take3)
     truth = load_truth(take3)
-    man = Manipulator.load(take3 / "manipulator.json")
-    bud = ge.error_budget(res, truth, man)
+    bud = ge.error_budget(res, truth, take3)
     assert len(bud) == 9 and set(bud["segment"]) == {1, 2, 3}
-    # the noiseless markers through the same fit leave only the model error; with the
-    # noise the total is larger, and the noise part is at least the Cramer-Rao bound
-    assert np.all(bud["model_rms"] > 0) and np.all(bud["total_rms"] > 0)
-    assert np.all(bud["noise_rms"] > 0.8 * bud["crb_median"])
-    # errors add roughly in quadrature (they are nearly independent)
-    quad = np.sqrt(bud["model_rms"] ** 2 + bud["noise_rms"] ** 2)
+    # the noiseless markers through the same fit leave only the model error; the marker
+    # noise alone, in the frames that stay in the same minimum, is at the bound (the fit
+    # is efficient), and the parts add up to about the total
+    assert np.all(bud["model_rms"] > 0) and np.all(bud["base_rms"] > 0)
+    # the residual's curvature moves the bound, by a few to tens of percent
+    assert np.all(np.abs(bud["sandwich_rms"] / bud["crb_rms"] - 1) < 0.5)
+    ratio = bud["noise_rms_same_basin"] / bud["sandwich_rms"]
+    assert np.all((ratio > 0.7) & (ratio < 1.5)), ratio
+    assert bud["other_basin"].iloc[0] < 0.1 * bud["frames"].iloc[0]
+    quad = np.sqrt(bud["model_rms"] ** 2 + bud["base_rms"] ** 2 + bud["noise_rms"] ** 2)
     assert np.all(bud["total_rms"] < 1.5 * quad) and np.all(bud["total_rms"] > 0.5 * quad)
 
 
