@@ -40,6 +40,7 @@ Nothing here reads a simulator's truth file; real and simulated takes take the s
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -1195,11 +1196,12 @@ def calibrate_markers(
 
 
 def markers_in_rod_frame(
-    g_base: np.ndarray, markers_world: np.ndarray, calib: BaseCalibration
+    g_base: np.ndarray, markers_world: np.ndarray, calib: BaseCalibration | None
 ) -> np.ndarray:
     """Marker positions in the rod's base frame: ``(g_w,B C)^-1 x``, ``(n, M, 3)`` (m);
-    NaN where the marker or the Base body is missing."""
-    g = g_base @ calib.base_to_rod
+    NaN where the marker or the Base body is missing. ``calib=None``: ``g_base`` already
+    is the rod's base frame (``C`` the identity)."""
+    g = g_base if calib is None else g_base @ calib.base_to_rod
     ok = _finite_poses(g)
     gi = np.full_like(g, np.nan)
     gi[ok] = inverse_se3(g[ok])
@@ -1471,6 +1473,7 @@ def _refine_by_field_model(
     if window_s is None:
         window_s = float(np.clip(span_all / 6.0, 5.0, 30.0))
 
+    @functools.cache  # the drift test, its fit and the diagnostic share maps
     def window_lags(a_, b_):
         # the lag of each window (50 % overlap) against the model fitted at the map (a_, b_)
         tq = ts + a_ + b_ * (ts - tc)

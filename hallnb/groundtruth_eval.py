@@ -31,8 +31,14 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from hallnb.errors import InputError
-from hallnb.groundtruth import AXES, ClockMap, MarkerFit, ProcessedTake, fit_strains
-from hallnb.lie import inverse_se3
+from hallnb.groundtruth import (
+    AXES,
+    ClockMap,
+    MarkerFit,
+    ProcessedTake,
+    fit_strains,
+    markers_in_rod_frame,
+)
 from hallnb.manipulator import Manipulator
 
 __all__ = [
@@ -94,6 +100,11 @@ def table_arrays(table: pd.DataFrame) -> np.ndarray:
     return table[cols].to_numpy(float).reshape(len(table), n_q, 3)
 
 
+def _marker_sigma(truth: Any) -> float:
+    """RMS of the take's per-marker noise (m, per coordinate)."""
+    return float(np.sqrt(np.mean(np.asarray(truth["mocap_marker_noise"]) ** 2)))
+
+
 def truth_comparison(res: ProcessedTake, truth: Any, *, sigma: float | None = None) -> pd.DataFrame:
     """Error of the extracted ground truth against the simulator's truth.
 
@@ -115,7 +126,7 @@ def truth_comparison(res: ProcessedTake, truth: Any, *, sigma: float | None = No
     fit: MarkerFit | None = res.fit
     if fit is not None:
         if sigma is None:
-            sigma = float(np.sqrt(np.mean(np.asarray(truth["mocap_marker_noise"]) ** 2)))
+            sigma = _marker_sigma(truth)
         crb = np.nanmedian(fit.crb_std(sigma), axis=0)
         mp = np.asarray(truth["mocap_pcas"])
         okf = np.all(np.isfinite(fit.q.reshape(len(fit.q), -1)), axis=1)
@@ -227,7 +238,6 @@ def error_budget(
     """
     from pathlib import Path
 
-    from hallnb.groundtruth import markers_in_rod_frame
     from hallnb.mocap import read_motive
 
     fit: MarkerFit | None = res.fit
@@ -242,15 +252,14 @@ def error_budget(
             f"error_budget: the truth has {gb.shape[0]} mocap frames, the fit {fit.q.shape[0]}"
         )
     opts = {"bound": man.strain_bound, **(fit_options or {})}
-    gi = inverse_se3(gb)
-    y_true = np.einsum("kab,kmb->kma", gi[:, :3, :3], pw) + gi[:, None, :3, 3]
+    y_true = markers_in_rod_frame(gb, pw, None)
     oracle = fit_strains(y_true, man.rod, man.markers, **opts)
     g_base = read_motive(take_dir / "motive.csv").rigid_body_poses(man.base_body)
     y_base = markers_in_rod_frame(g_base, pw, res.calibration)
     based = fit_strains(y_base, man.rod, man.markers, **opts)
     mp = np.asarray(truth["mocap_pcas"], dtype=float)
     if sigma is None:
-        sigma = float(np.sqrt(np.mean(np.asarray(truth["mocap_marker_noise"]) ** 2)))
+        sigma = _marker_sigma(truth)
     crb_f = fit.crb_std(sigma)
     crb = np.nanmedian(crb_f, axis=0)
     n = len(mp)
