@@ -47,7 +47,6 @@ __all__ = [
     "plot_strain_state",
     "rig_layout_study",
     "sampling_study",
-    "strain_explorer",
     "strain_grid",
     "table2",
     "table2_layouts",
@@ -661,7 +660,7 @@ def grid_search(
         (microtesla per rad/m, the paper's unit), ``peak_component_mT`` and ``note``
         (why a design was not buildable; its Omega is NaN), sorted by the design.
     """
-    from tqdm.auto import tqdm
+    from hallnb.interactive import progress as tqdm
 
     axes = []
     for name, v in (("h_mm", h_mm), ("d_mm", d_mm), ("theta_deg", theta_deg)):
@@ -916,32 +915,3 @@ def plot_strain_state(layout: Layout, q: np.ndarray, length: float = 50e-3, ax=N
     ax[1].set_ylim(-60, 60)
     ax[1].set_ylabel("field at the sensor (mT); range +-50")
     return ax[0].figure
-
-
-def strain_explorer(layout: Layout, length: float = 50e-3):
-    """Sliders for the three strains showing the rod and the field (ipywidgets).
-
-    Returns the widget, or ``None`` when ipywidgets cannot build one; the caller then
-    keeps the static figure of :func:`plot_strain_state`.
-    """
-    try:
-        import ipywidgets as w
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return None
-
-    def show(k1: float = 10.0, k2: float = 0.0, k3: float = 0.0) -> None:
-        fig = plot_strain_state(layout, [k1, k2, k3], length)
-        plt.show()
-        plt.close(fig)
-
-    sl = dict(min=-30.0, max=30.0, step=1.0)
-    try:
-        return w.interactive(
-            show,
-            k1=w.FloatSlider(10.0, description="torsion", **sl),
-            k2=w.FloatSlider(0.0, description="bend y", **sl),
-            k3=w.FloatSlider(0.0, description="bend z", **sl),
-        )
-    except Exception:  # no widget front end: fall back to the static figure
-        return None

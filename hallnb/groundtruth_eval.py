@@ -324,9 +324,8 @@ def layout_study(
     import tempfile
     from pathlib import Path
 
-    from tqdm.auto import tqdm
-
     from hallnb.groundtruth import process_take
+    from hallnb.interactive import progress as tqdm
     from hallnb.manipulator import MARKER_LAYOUTS
     from hallnb.sim import load_truth, make_device, simulate_take, write_take
 

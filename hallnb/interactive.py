@@ -25,6 +25,10 @@ When is a session interactive? :func:`is_interactive` applies these rules in ord
    pytest/nbmake, ``jupyter nbconvert`` or ``jupyter execute``; checked on Linux
    through ``/proc``): not interactive;
 5. otherwise (JupyterLab, Notebook, VS Code, Voila): interactive.
+
+Progress bars follow the same switch (:func:`progress`): a widget bar in a live
+notebook, a text bar everywhere else. ``tqdm.auto`` would build a widget in any kernel,
+papermill's and nbmake's included, so nothing else in the package imports it.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from typing import Any
 
 from hallnb.errors import InputError
 
-__all__ = ["default_values", "is_interactive", "slider_or_static"]
+__all__ = ["default_values", "is_interactive", "progress", "slider_or_static"]
 
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off"}
@@ -83,6 +87,22 @@ def is_interactive() -> bool:
     if shell is None or getattr(shell, "kernel", None) is None:
         return False
     return not _is_batch_argv(_parent_argv())
+
+
+def progress(iterable: Any = None, **kwargs: Any) -> Any:
+    """A tqdm progress bar: the notebook widget when :func:`is_interactive`, else text.
+
+    Takes tqdm's arguments (``desc``, ``total``, ``unit``, ``leave``, ``disable`` ...).
+    Under papermill and nbmake the text bar goes to the cell's stderr, no widget is built.
+    """
+    if is_interactive():
+        try:
+            from tqdm.notebook import tqdm
+        except ImportError:  # pragma: no cover - ipywidgets is a dependency
+            from tqdm import tqdm
+    else:
+        from tqdm import tqdm
+    return tqdm(iterable, **kwargs)
 
 
 def _spec(name: str, spec: Any) -> tuple[Any, Any]:

@@ -44,6 +44,8 @@ import multiprocessing
 import os
 import platform
 import re
+import shutil
+import tempfile
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
@@ -58,6 +60,7 @@ import nbformat
 from hallnb.errors import InputError
 
 __all__ = [
+    "DEFAULT_CELL_TIMEOUT_S",
     "ENV_INTERACTIVE",
     "ENV_OUT",
     "NOTEBOOK_NAME",
@@ -84,6 +87,12 @@ NOTEBOOK_NAME = re.compile(r"^(?P<number>\d{2})_(?P<name>[a-z0-9][a-z0-9_]*)\.ip
 
 #: Parameters with one meaning in every notebook (docs/reproduce.md).
 STANDARD_PARAMETERS = ("out_dir", "data_dir", "seed", "quick")
+
+#: Seconds one cell may run under ``hallnb reproduce`` before the run fails with that cell
+#: named (``--timeout``; 0 waits as long as it takes). The longest cell at the paper's
+#: sizes takes about 4 minutes on a 2-core machine, so this only catches a stalled kernel
+#: or client.
+DEFAULT_CELL_TIMEOUT_S = 1800.0
 
 #: Environment variables set for the kernels.
 ENV_OUT = "HALLNB_OUT"
@@ -436,8 +445,23 @@ def _kernel_manager_class(env: Mapping[str, str]) -> type:
     from jupyter_client.manager import AsyncKernelManager
 
     extra = dict(env)
+    local_ipc = os.name == "posix"
 
     class HallnbKernelManager(AsyncKernelManager):
+        def __init__(self, **kw: Any) -> None:
+            super().__init__(**kw)
+            if local_ipc:
+                # the kernel is local: Unix sockets instead of TCP on the loopback (nothing
+                # to eavesdrop on, and no "running over TCP without encryption" warning)
+                self._ipc_dir = tempfile.mkdtemp(prefix="hallnb-kernel-")
+                self.transport = "ipc"
+                self.ip = str(Path(self._ipc_dir) / "kernel")
+
+        async def _async_cleanup_resources(self, restart: bool = False) -> None:
+            await super()._async_cleanup_resources(restart=restart)
+            if local_ipc and not restart:
+                shutil.rmtree(self._ipc_dir, ignore_errors=True)
+
         async def start_kernel(self, **kw: Any) -> None:
             base = dict(kw.pop("env", None) or os.environ)
             await super().start_kernel(env={**base, **extra}, **kw)
@@ -553,16 +577,39 @@ def _run_chain(chain: _Chain, log: Log = _print) -> list[NotebookRun]:
         log(f"{chain.label}[{i}/{n}] {nb.stem} ...")
         # results of an earlier run of this notebook must not outlive a failure now
         (chain.out_dir / "tables" / f"results_{nb.stem}.json").unlink(missing_ok=True)
-        run = run_notebook(
-            nb,
-            chain.executed_dir / f"{nb.stem}.ipynb",
-            params,
-            chain.out_dir,
-            seed=chain.seed,
-            progress_bar=chain.progress_bar,
-            cell_timeout=chain.cell_timeout,
-            kernel_name=chain.kernel_name,
-        )
+        executed = chain.executed_dir / f"{nb.stem}.ipynb"
+        t0 = time.perf_counter()
+        try:
+            run = run_notebook(
+                nb,
+                executed,
+                params,
+                chain.out_dir,
+                seed=chain.seed,
+                progress_bar=chain.progress_bar,
+                cell_timeout=chain.cell_timeout,
+                kernel_name=chain.kernel_name,
+            )
+        except KeyboardInterrupt as exc:
+            where = _failure_from_copy(executed, exc)
+            failure = replace(
+                where or CellFailure(0, None, "", "", ""),
+                ename="KeyboardInterrupt",
+                evalue="interrupted (Ctrl-C or a signal)",
+            )
+            run = NotebookRun(
+                nb.stem,
+                chain.seed,
+                str(executed),
+                str(chain.out_dir),
+                dict(params),
+                time.perf_counter() - t0,
+                False,
+                failure,
+            )
+            runs.append(run)
+            log(f"{chain.label}[{i}/{n}] {nb.stem} INTERRUPTED in {failure.describe()}")
+            raise _Interrupted(runs) from exc
         runs.append(run)
         status = "ok" if run.ok else "FAILED"
         where = f" in {run.failure.describe()}" if run.failure else ""
@@ -573,6 +620,14 @@ def _run_chain(chain: _Chain, log: Log = _print) -> list[NotebookRun]:
                 log(f"{chain.label}skipping the notebooks after it: {', '.join(skipped)}")
             break
     return runs
+
+
+class _Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a chain, carrying the runs so far (the last one interrupted)."""
+
+    def __init__(self, runs: list[NotebookRun]) -> None:
+        super().__init__()
+        self.runs = runs
 
 
 def _run_chain_in_worker(chain: _Chain) -> list[NotebookRun]:
@@ -707,6 +762,7 @@ def reproduce(
     common = {"cell_timeout": cell_timeout, "kernel_name": kernel_name}
     runs: list[NotebookRun] = []
     results_dirs: dict[int, Path] = {}
+    interrupted = False
     if multi and not any(nb.seeded for nb in notebooks):
         log("note: no selected notebook is data-dependent; --seeds has nothing to repeat")
     shared = [nb for nb in notebooks if not (multi and nb.seeded)]
@@ -722,10 +778,14 @@ def reproduce(
             progress_bar,
             **common,
         )
-        runs += _run_chain(chain, log)
+        try:
+            runs += _run_chain(chain, log)
+        except _Interrupted as exc:
+            runs += exc.runs
+            interrupted = True
         if not multi:
             results_dirs[seeds[0]] = results_root
-    if seeded and all(r.ok for r in runs):
+    if seeded and all(r.ok for r in runs) and not interrupted:
         chains = [
             _Chain(
                 tuple(seeded),
@@ -761,6 +821,7 @@ def reproduce(
             {"stem": nb.stem, "seeded": multi and nb.seeded, "declares": sorted(nb.parameters)}
             for nb in notebooks
         ],
+        "interrupted": interrupted,
         "runs": [asdict(r) for r in runs],
         "wall_s": result.wall_s,
         "versions": versions,
@@ -781,6 +842,11 @@ def reproduce(
         f"hallnb reproduce: {sum(r.ok for r in runs)}/{len(runs)} notebook run(s) ok "
         f"in {result.wall_s:.1f} s"
     )
+    if interrupted:
+        raise KeyboardInterrupt(
+            f"interrupted in {runs[-1].describe_failure()}; run.json and the report "
+            f"of what finished are in {run_dir}"
+        )
     return result
 
 

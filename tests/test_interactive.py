@@ -156,3 +156,77 @@ def test_a_kernel_run_by_a_batch_executor_is_not_interactive(monkeypatch):
     )
     NotebookClient(nb, timeout=120).execute()
     assert nb.cells[0].outputs[0]["text"].strip() == "False None"
+
+
+# ------------------------------------------------------------- one switch for every widget
+
+
+def _imports(tree):
+    import ast
+
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            yield from (a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            yield node.module
+
+
+def test_only_hallnb_interactive_builds_widgets():
+    """Every widget goes through slider_or_static: no other module or notebook touches
+    ipywidgets, so HALLNB_INTERACTIVE=0 (papermill, nbmake) can never be bypassed."""
+    import ast
+
+    import nbformat
+
+    offenders = []
+    for path in sorted((ROOT / "hallnb").rglob("*.py")):
+        if path.name == "interactive.py":
+            continue
+        mods = set(_imports(ast.parse(path.read_text())))
+        if any(
+            m.split(".")[0] == "ipywidgets" or m in ("tqdm.auto", "tqdm.notebook") for m in mods
+        ):
+            offenders.append(str(path.relative_to(ROOT)))
+    for path in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        nb = nbformat.read(path, as_version=4)
+        for i, cell in enumerate(nb.cells, 1):
+            if cell.cell_type == "code" and (
+                "ipywidgets" in cell.source or "interact(" in cell.source
+            ):
+                offenders.append(f"{path.name} cell {i}")
+    assert not offenders, f"build widgets only through hallnb.interactive: {offenders}"
+
+
+@pytest.mark.slow
+@pytest.mark.notebooks
+def test_notebook_01_never_builds_a_widget_under_papermill(tmp_path):
+    """Regression: notebook 01 stalled in its explorer cell under papermill and nbmake when a
+    widget was built there. Run its whole sequence several times under a per-cell time
+    limit; no widget may reach the executed copy and the static figure must be saved."""
+    import nbformat
+
+    from hallnb.reproduce import find_notebooks, run_notebook
+
+    nb = find_notebooks(ROOT / "notebooks", ["01"])[0]
+    for attempt in range(3):
+        out = tmp_path / f"run{attempt}"
+        run = run_notebook(
+            nb,
+            out / "01.ipynb",
+            {"out_dir": str(out), "quick": True, "seed": attempt},
+            out,
+            progress_bar=False,
+            cell_timeout=120,
+        )
+        assert run.ok, run.describe_failure()
+        executed = nbformat.read(out / "01.ipynb", as_version=4)
+        assert "widgets" not in executed.metadata, f"run {attempt}: widget state was saved"
+        kinds = {
+            k
+            for c in executed.cells
+            if c.cell_type == "code"
+            for o in c.outputs
+            for k in o.get("data", {})
+        }
+        assert "application/vnd.jupyter.widget-view+json" not in kinds, f"run {attempt}"
+        assert (out / "figures" / "01_strain_state.png").is_file()

@@ -419,3 +419,70 @@ def test_markdown_to_html_small_converter():
     assert "<h1>T</h1>" in page and "<li>a <code>b</code></li>" in page
     assert "<th>x</th>" in page and '<td><a href="p.md">l</a></td>' in page
     assert 'src="f.png"' in page and "<p>para graph</p>" in page
+
+
+def test_interrupting_reproduce_names_the_cell_and_keeps_a_manifest(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    d = tmp_path / "nb"
+    write_notebook(d / "01_fast.ipynb", STANDARD, "x = 1")
+    write_notebook(d / "02_slow.ipynb", STANDARD, "import time", "time.sleep(120)")
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "hallnb",
+            "reproduce",
+            "--quick",
+            "--no-progress",
+            "--notebooks",
+            str(d),
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    deadline = time.monotonic() + 90
+    started = False
+    lines = []
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        lines.append(line)
+        if "[2/2] 02_slow ..." in line:
+            started = True
+            break
+    assert started, "".join(lines)
+    time.sleep(6)  # let the kernel enter the sleeping cell
+    proc.send_signal(signal.SIGINT)
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    assert proc.returncode == 130, err
+    assert "interrupted in 02_slow (seed 0) failed in cell 3" in err, err
+    manifest = json.loads((out / "run.json").read_text())
+    assert manifest["interrupted"] is True
+    assert [r["ok"] for r in manifest["runs"]] == [True, False]
+    assert manifest["runs"][1]["failure"]["ename"] == "KeyboardInterrupt"
+    assert (out / "report.md").is_file()
+
+
+def test_reproduce_has_a_default_cell_timeout():
+    from hallnb.cli import build_parser
+    from hallnb.cli.reproduce import _cell_timeout
+    from hallnb.reproduce import DEFAULT_CELL_TIMEOUT_S
+
+    args = build_parser().parse_args(["reproduce"])
+    assert _cell_timeout(args.timeout, DEFAULT_CELL_TIMEOUT_S) == DEFAULT_CELL_TIMEOUT_S > 0
+    assert _cell_timeout(0.0, DEFAULT_CELL_TIMEOUT_S) is None
+    with pytest.raises(InputError, match="--timeout -1"):
+        _cell_timeout(-1.0, DEFAULT_CELL_TIMEOUT_S)

@@ -45,6 +45,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except HallnbError as exc:
         print(f"hallnb {args.command}: error: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"hallnb {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        why = f": {exc}" if str(exc) else ""
+        print(f"hallnb {args.command}: interrupted{why}", file=sys.stderr)
         return 130

@@ -9,10 +9,14 @@ import argparse
 import shlex
 import sys
 
+from hallnb.errors import InputError
+
 __all__ = ["register", "run"]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    from hallnb.reproduce import DEFAULT_CELL_TIMEOUT_S
+
     p = subparsers.add_parser(
         "reproduce",
         help="run the notebooks in order (papermill) and write the results report",
@@ -52,7 +56,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--notebooks", metavar="DIR", help="notebooks folder (default: the checkout's)")
     p.add_argument(
-        "--timeout", type=float, metavar="S", help="seconds allowed per cell (default: no limit)"
+        "--timeout",
+        type=float,
+        metavar="S",
+        default=None,
+        help="seconds one cell may run before the run fails naming that notebook and cell "
+        f"(default: {DEFAULT_CELL_TIMEOUT_S:g}; 0: no limit)",
     )
     p.add_argument("--no-progress", action="store_true", help="no per-cell progress bar")
     p.add_argument(
@@ -63,8 +72,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _cell_timeout(given: float | None, default: float) -> float | None:
+    if given is None:
+        return default
+    if given < 0 or given != given:
+        raise InputError(f"--timeout {given:g}: expected seconds >= 0 (0: no limit)")
+    return given or None
+
+
 def run(args: argparse.Namespace) -> int:
-    from hallnb.reproduce import default_notebooks_dir, parse_param, reproduce
+    from hallnb.reproduce import (
+        DEFAULT_CELL_TIMEOUT_S,
+        default_notebooks_dir,
+        parse_param,
+        reproduce,
+    )
 
     if args.report_only:
         from hallnb.report import rewrite_report
@@ -83,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
         only=args.only,
         params=params,
         jobs=args.jobs,
-        cell_timeout=args.timeout,
+        cell_timeout=_cell_timeout(args.timeout, DEFAULT_CELL_TIMEOUT_S),
         progress_bar=not args.no_progress,
         command=shlex.join(["hallnb", *sys.argv[1:]])
         if sys.argv and sys.argv[1:2] == ["reproduce"]

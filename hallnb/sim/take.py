@@ -277,7 +277,7 @@ def _no_progress(it, desc):
 
 
 def _tqdm_progress(it, desc):
-    from tqdm.auto import tqdm
+    from hallnb.interactive import progress as tqdm
 
     return tqdm(it, desc=desc, unit="block", leave=False)
 
