@@ -26,6 +26,7 @@ from hallnb.outputs import output_root
 
 __all__ = [
     "TEST_PROGRAMS",
+    "TRAIN_TIME_LIMIT_S",
     "Sizes",
     "data_root",
     "ensure_models",
@@ -37,6 +38,7 @@ __all__ = [
     "sim_take_name",
     "sizes",
     "take_seed",
+    "training_budget",
 ]
 
 #: The test programs of the paper, per number of segments (Sec. III-B, IV-B, Table III).
@@ -62,6 +64,27 @@ def sizes(segments: int, quick: bool) -> Sizes:
     if quick:
         return Sizes(60.0 if segments == 1 else 150.0, 40.0)
     return Sizes(300.0 if segments == 1 else 1500.0, None)
+
+
+#: Safety net on the training seconds of one network. Epochs and validation early stopping
+#: (:func:`training_budget`) end the training, so a seed gives the same networks on any
+#: machine; a network that this limit stopped has ``history.stop_reason == "time"``.
+TRAIN_TIME_LIMIT_S = 900.0
+
+
+def training_budget(segments: int, quick: bool) -> dict[str, float]:
+    """Most Levenberg-Marquardt epochs per strain network, and the safety time limit.
+
+    Quick: 15 epochs. The paper's sizes: 150 epochs for the one-segment rig (about 19k
+    training rows) and 25 for the three-segment one (about 95k rows per network, an
+    epoch several times dearer); validation early stopping (6 epochs without a new best)
+    may end either sooner. Returns ``{"epochs", "time_limit"}`` for
+    :class:`hallnb.strainnet.TrainOptions`.
+    """
+    if segments not in (1, 3):
+        raise ValueError(f"segments: expected 1 or 3, got {segments!r}")
+    epochs = 15 if quick else (150 if segments == 1 else 25)
+    return {"epochs": epochs, "time_limit": TRAIN_TIME_LIMIT_S}
 
 
 def take_seed(seed: int, program: str) -> int:
@@ -199,8 +222,7 @@ def ensure_models(
     Trains on the processed training take of the run (made if missing: the simulator at
     :func:`sizes`, then :func:`ensure_processed`), with time-ordered 70/15/15 splits and
     Levenberg-Marquardt (:func:`hallnb.strainnet.train_strainnet`); ``train_options`` go
-    to :class:`hallnb.strainnet.TrainOptions` (default: 300 epochs, 60 s per network when
-    quick; 1000 epochs, 150 s per network otherwise).
+    to :class:`hallnb.strainnet.TrainOptions` (default: :func:`training_budget`).
     """
     from hallnb.strainnet import StrainNet, StrainNetSet, train_strainnet
 
@@ -219,7 +241,7 @@ def ensure_models(
     if path.exists() and not force and path.stat().st_mtime >= table.stat().st_mtime:
         return path
     _, B, q = load_table_arrays(table)
-    opts = {"epochs": 300, "time_limit": 60.0} if quick else {"epochs": 1000, "time_limit": 150.0}
+    opts: dict[str, object] = dict(training_budget(segments, quick))
     opts.update(train_options)
     print(f"training {segments} strain network(s) on {len(B)} samples of {take.name}")
     net, _ = train_strainnet(B, q, seed=seed, **opts)
