@@ -27,12 +27,14 @@ import pandas as pd
 from hallnb._checks import as_batch
 from hallnb.errors import InputError
 from hallnb.magnetics import Layout, field_at_sensor
+from hallnb.mlx90393 import ANALOG_RANGE_T
 
 __all__ = [
     "INTERPRETATIONS",
     "PAPER_TABLE2",
     "TABLE1_RANGES",
     "Interpretation",
+    "best_feasible",
     "fabrication_corners",
     "field_range",
     "grid_search",
@@ -604,16 +606,32 @@ def _evaluate_designs(args: tuple) -> list[dict]:
             lay = interp.layout(h_mm, d_mm, theta_deg, **layout_kw)
         except InputError as exc:
             out.append(
-                {**rec, "omega_uT_per_rad_m": np.nan, "peak_component_mT": np.nan, "note": str(exc)}
+                {
+                    **rec,
+                    "omega_uT_per_rad_m": np.nan,
+                    "peak_component_mT": np.nan,
+                    "worst_case_peak_mT": np.nan,
+                    "feasible": False,
+                    "note": str(exc),
+                }
             )
             continue
         B = field_at_sensor(lay, q)
+        worst = max(float(np.abs(field_at_sensor(c, q)).max()) for c in fabrication_corners(lay))
+        feasible = worst < ANALOG_RANGE_T
         out.append(
             {
                 **rec,
                 "omega_uT_per_rad_m": omega(B, q) * 1e6,
                 "peak_component_mT": float(np.abs(B).max() * 1e3),
-                "note": "",
+                "worst_case_peak_mT": worst * 1e3,
+                "feasible": feasible,
+                "note": ""
+                if feasible
+                else (
+                    f"field beyond the sensor's {ANALOG_RANGE_T * 1e3:g} mT range "
+                    f"({worst * 1e3:.1f} mT worst case over the fabrication tolerances)"
+                ),
             }
         )
     return out
@@ -656,9 +674,14 @@ def grid_search(
     Returns
     -------
     pandas.DataFrame
-        One row per design: ``h_mm, d_mm, theta_deg, omega_uT_per_rad_m``
-        (microtesla per rad/m, the paper's unit), ``peak_component_mT`` and ``note``
-        (why a design was not buildable; its Omega is NaN), sorted by the design.
+        One row per design, sorted by the design: ``h_mm, d_mm, theta_deg,
+        omega_uT_per_rad_m`` (microtesla per rad/m, the paper's unit),
+        ``peak_component_mT`` (largest field component over the strain samples, nominal
+        design), ``worst_case_peak_mT`` (the same over the fabrication tolerances of
+        :func:`fabrication_corners`), ``feasible`` (buildable and the worst case inside the
+        MLX90393's range, :data:`~hallnb.mlx90393.ANALOG_RANGE_T`), ``rank`` (1 for the
+        feasible design of largest Omega, 2 for the next...; NaN for infeasible designs,
+        which are never ranked) and ``note`` (why a design is infeasible).
     """
     from hallnb.interactive import progress as tqdm
 
@@ -695,7 +718,17 @@ def grid_search(
         if own:
             ex.shutdown()
     df = pd.DataFrame(rows).sort_values(["h_mm", "d_mm", "theta_deg"]).reset_index(drop=True)
+    df["feasible"] = df["feasible"].astype(bool)
+    om = df["omega_uT_per_rad_m"].where(df["feasible"])
+    df.insert(len(df.columns) - 1, "rank", om.rank(ascending=False, method="min"))
     return df
+
+
+def best_feasible(grid: pd.DataFrame) -> pd.Series | None:
+    """The feasible design of largest Omega in a :func:`grid_search` table (``None`` if no
+    design is feasible)."""
+    ok = grid[grid["feasible"]]
+    return None if ok.empty else ok.loc[ok["omega_uT_per_rad_m"].idxmax()]
 
 
 # --------------------------------------------------------------------------- studies

@@ -176,11 +176,11 @@ def test_cli_design_writes_a_csv(tmp_path, capsys):
     from hallnb.cli import main
 
     out = tmp_path / "grid.csv"
-    argv = ["design", "--h", "1", "--d", "1", "--theta", "2", "--n-per-axis", "4"]
+    argv = ["design", "--h-count", "1", "--d-mm", "6", "--theta-count", "2", "--n-per-axis", "4"]
     assert main([*argv, "--workers", "1", "--quiet", "-o", str(out)]) == 0
     df = pd.read_csv(out)
     assert len(df) == 2 and df.omega_uT_per_rad_m.notna().all()
-    assert "best Omega" in capsys.readouterr().out
+    assert "best feasible design" in capsys.readouterr().out
     assert main([*argv, "--interpretation", "nope", "-o", str(out)]) == 1
     assert "expected one of" in capsys.readouterr().err
 
@@ -191,3 +191,51 @@ def test_omega_other_dimensions(m, k, rng):
     B = np.tanh(xi @ rng.normal(size=(k, m))) + 0.1 * rng.normal(size=(400, m))
     _agree(B, xi)
     _agree(B, xi, leaf_size=2)
+
+
+def test_grid_search_marks_designs_beyond_the_sensor_range_infeasible():
+    # the box corner (1.5, 4, 90) puts far more than 50 mT on the sensor; (1.8, 6, 65) is
+    # the simulated rig's layout, inside the range with its tolerances
+    df = design.grid_search(
+        h_mm=[1.5, 1.8],
+        d_mm=[4.0, 6.0],
+        theta_deg=[65.0, 90.0],
+        n_per_axis=5,
+        executor=cf.ThreadPoolExecutor(1),
+        progress=False,
+    )
+    interp = design.INTERPRETATIONS[0]
+    for row in df.itertuples():
+        worst = design.worst_case_peak_field(
+            interp.layout(row.h_mm, row.d_mm, row.theta_deg), n_per_axis=5
+        )
+        assert row.worst_case_peak_mT == pytest.approx(worst * 1e3)
+        assert row.feasible == (worst < 50e-3)
+        assert np.isnan(row.rank) != row.feasible
+        if not row.feasible:
+            assert "beyond the sensor's 50 mT range" in row.note
+    assert df.feasible.any() and not df.feasible.all()
+    ok = df[df.feasible].sort_values("omega_uT_per_rad_m", ascending=False)
+    assert ok["rank"].tolist() == list(range(1, len(ok) + 1))
+    best = design.best_feasible(df)
+    assert best is not None and best.feasible and best["rank"] == 1
+    assert best.omega_uT_per_rad_m < df.omega_uT_per_rad_m.max()  # the raw optimum is not
+    assert design.best_feasible(df[~df.feasible]) is None
+
+
+def test_design_cli_counts_and_values(tmp_path, capsys):
+    import pandas as pd
+
+    from hallnb.cli import main
+
+    out = tmp_path / "g.csv"
+    common = ["--n-per-axis", "3", "--workers", "1", "--quiet", "-o", str(out)]
+    assert main(["design", "--h-count", "1", "--d-mm", "6.0", "--theta-deg", "65", *common]) == 0
+    df = pd.read_csv(out)
+    assert df.h_mm.tolist() == [2.25] and df.d_mm.tolist() == [6.0]  # a count, the middle
+    assert "best feasible design" in capsys.readouterr().out
+    assert main(["design", "--h-mm", "1.5", "--d-mm", "4", "--theta-deg", "90", *common]) == 1
+    said = capsys.readouterr().out
+    assert "1 infeasible" in said and "no feasible design" in said
+    assert main(["design", "--h-count", "0", *common]) == 1
+    assert "--h-count: expected at least 1" in capsys.readouterr().err

@@ -360,15 +360,14 @@ def test_cli_writes_a_take(tmp_path, capsys):
 
 
 def _fixture(name: str):
-    from pathlib import Path
+    from tests.fixtures import SKIP_REASON, motive_fixtures_dir
 
-    for root in (
-        Path(__file__).parent / "fixtures" / "motive",
-        Path("/work/shared/fixtures/motive"),
-    ):
-        if (root / name).exists():
-            return root / name
-    pytest.skip(f"Motive fixture {name} not available")
+    root = motive_fixtures_dir()
+    if root is None:
+        pytest.skip(SKIP_REASON)
+    if not (root / name).is_file():
+        pytest.fail(f"{root} has no {name}")
+    return root / name
 
 
 def test_rigid_body_columns_match_a_real_export(take1):

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from hallnb.errors import InputError
+from hallnb.mlx90393 import ANALOG_RANGE_T
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -15,14 +16,32 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Evaluate Omega of eq. (5) (exact) over a grid of designs in the box of Table I "
             "and write a tidy CSV (h_mm, d_mm, theta_deg, omega_uT_per_rad_m, "
-            "peak_component_mT, note)."
+            "peak_component_mT, worst_case_peak_mT, feasible, rank, note). A design whose "
+            "field leaves the MLX90393's range anywhere over the fabrication tolerances is "
+            "infeasible and not ranked; the best feasible one is printed."
         ),
     )
-    p.add_argument("--h", type=int, default=4, help="values of h over [1.5, 3] mm (default 4)")
-    p.add_argument("--d", type=int, default=5, help="values of d over [4, 6] mm (default 5)")
-    p.add_argument(
-        "--theta", type=int, default=9, help="values of theta over [10, 90] deg (default 9)"
-    )
+    for name, (lo, hi), unit, n in (
+        ("h", (1.5, 3.0), "mm", 4),
+        ("d", (4.0, 6.0), "mm", 5),
+        ("theta", (10.0, 90.0), "deg", 9),
+    ):
+        g = p.add_mutually_exclusive_group()
+        g.add_argument(
+            f"--{name}-count",
+            type=int,
+            metavar="N",
+            help=f"how many values of {name}, evenly spread over Table I's [{lo:g}, {hi:g}] "
+            f"{unit} (default {n})",
+        )
+        g.add_argument(
+            f"--{name}-{unit}",
+            type=float,
+            nargs="+",
+            metavar="V",
+            help=f"the values of {name} themselves, in {unit} (instead of --{name}-count)",
+        )
+        p.set_defaults(**{f"{name}_default": n})
     p.add_argument(
         "--n-per-axis", type=int, default=11, help="strain samples per axis (default 11)"
     )
@@ -47,20 +66,47 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(
             f"--interpretation: expected one of {sorted(names)}, got {args.interpretation!r}"
         )
+    axes = {}
+    for name, unit in (("h", "mm"), ("d", "mm"), ("theta", "deg")):
+        values = getattr(args, f"{name}_{unit}")
+        count = getattr(args, f"{name}_count")
+        if values is not None:
+            axes[name] = values
+        elif count is not None:
+            if count < 1:
+                raise InputError(f"--{name}-count: expected at least 1 value, got {count}")
+            axes[name] = count
+        else:
+            axes[name] = getattr(args, f"{name}_default")
     with cf.ProcessPoolExecutor(args.workers) as ex:
         df = design.grid_search(
-            args.h,
-            args.d,
-            args.theta,
+            axes["h"],
+            axes["d"],
+            axes["theta"],
             interp=names[args.interpretation],
             n_per_axis=args.n_per_axis,
             executor=ex,
             progress=not args.quiet,
         )
     df.to_csv(args.output, index=False)
-    best = df.loc[df.omega_uT_per_rad_m.idxmax()]
+    n_bad = int((~df.feasible).sum())
     print(
-        f"{len(df)} designs -> {args.output}; best Omega {best.omega_uT_per_rad_m:.3g} uT/(rad/m) "
-        f"at h={best.h_mm:g} mm, d={best.d_mm:g} mm, theta={best.theta_deg:g} deg"
+        f"{len(df)} designs -> {args.output}; {n_bad} infeasible (field beyond the sensor's "
+        f"{ANALOG_RANGE_T * 1e3:g} mT range over the fabrication tolerances, or not buildable)"
     )
+    best = design.best_feasible(df)
+    if best is None:
+        print("no feasible design in the grid: widen the gap d or lower the magnet strength")
+        return 1
+    print(
+        f"best feasible design: Omega {best.omega_uT_per_rad_m:.3g} uT/(rad/m) at "
+        f"h={best.h_mm:g} mm, d={best.d_mm:g} mm, theta={best.theta_deg:g} deg "
+        f"(peak field {best.peak_component_mT:.1f} mT, worst case {best.worst_case_peak_mT:.1f} mT)"
+    )
+    top = df.loc[df.omega_uT_per_rad_m.idxmax()] if df.omega_uT_per_rad_m.notna().any() else None
+    if top is not None and not top.feasible:
+        print(
+            f"(the largest Omega, {top.omega_uT_per_rad_m:.3g} at h={top.h_mm:g}, d={top.d_mm:g},"
+            f" theta={top.theta_deg:g}, is infeasible: {top.note})"
+        )
     return 0
