@@ -50,8 +50,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="axis-tangential",
         help="geometry reading (see hallnb.design.INTERPRETATIONS; default axis-tangential)",
     )
-    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    p.add_argument("-o", "--output", type=Path, default=Path("design_grid.csv"))
+    p.add_argument(
+        "--workers", type=int, default=None, metavar="N", help="processes (default: all cores)"
+    )
+    p.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        default=Path("design_grid.csv"),
+        help="CSV file to write (default design_grid.csv)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 

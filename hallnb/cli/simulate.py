@@ -22,8 +22,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             + "."
         ),
     )
-    p.add_argument("--segments", type=int, choices=(1, 3), default=3)
-    p.add_argument("--program", default="train")
+    p.add_argument(
+        "--segments",
+        type=int,
+        choices=(1, 3),
+        default=3,
+        help="the rig: 1 segment (Sec. III-B) or 3 segments (Sec. IV; default 3)",
+    )
+    p.add_argument(
+        "--program",
+        default="train",
+        help="the motion: 'train' (the long training take) or a test program of the rig, "
+        "see above (default train)",
+    )
     p.add_argument(
         "--seconds",
         type=float,
