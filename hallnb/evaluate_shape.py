@@ -361,20 +361,38 @@ def tracking_errors(evals: Sequence[ShapeEvaluation]) -> pd.DataFrame:
 
 
 def headline_results(
-    tip_table: pd.DataFrame | None = None, table3: pd.DataFrame | None = None
+    tip_table: pd.DataFrame | None = None,
+    table3: pd.DataFrame | None = None,
+    lengths_mm: dict[int, float] | None = None,
 ) -> dict:
     """The headline numbers of notebook 05 (hallnb.report.HEADLINES), in mm.
 
     ``tip_table`` from :func:`tip_error_table`; ``table3`` from
-    :func:`hallnb.reconstruct.table_iii` (mean Euclidean error cells).
+    :func:`hallnb.reconstruct.table_iii` (mean Euclidean error cells). ``lengths_mm``
+    (rod length per number of segments, ``{1: 50.0, 3: 240.0}``) adds the paper's
+    percentages of the length: the one-segment tip error (abstract: "less than 2 %") and
+    the three-segment max marker error (Sec. IV-B: "less than 5 %" of 240 mm).
     """
     res: dict = {}
+    lengths_mm = lengths_mm or {}
     if tip_table is not None:
         col = tip_table["vs tracked"]
         res["one_segment"] = {
             "tip_error_mean": {"ours": float(col["mean"]), "paper": 1.0, "unit": "mm"},
             "tip_error_max": {"ours": float(col["max"]), "paper": 3.1, "unit": "mm"},
         }
+        if 1 in lengths_mm:
+            L = float(lengths_mm[1])
+            res["one_segment"]["tip_error_mean_percent_of_length"] = {
+                "ours": 100 * float(col["mean"]) / L,
+                "paper": "< 2",
+                "unit": f"% of the rod length ({L:g} mm)",
+            }
+            res["one_segment"]["tip_error_max_percent_of_length"] = {
+                "ours": 100 * float(col["max"]) / L,
+                "paper": 6.2,
+                "unit": f"% of the rod length ({L:g} mm; paper: 3.1 of 50 mm)",
+            }
     if table3 is not None:
         t3: dict = {}
         for label, key in TABLE3_KEYS.items():
@@ -390,6 +408,13 @@ def headline_results(
             res["three_segments"] = {
                 "marker_error_max": {"ours": float(np.max(cells)), "paper": 11.0, "unit": "mm"}
             }
+            if 3 in lengths_mm:
+                L = float(lengths_mm[3])
+                res["three_segments"]["marker_error_max_percent_of_length"] = {
+                    "ours": 100 * float(np.max(cells)) / L,
+                    "paper": "< 5",
+                    "unit": f"% of the rod length ({L:g} mm)",
+                }
     return res
 
 

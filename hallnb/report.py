@@ -32,11 +32,14 @@ import numpy as np
 from hallnb.errors import InputError
 
 __all__ = [
+    "DERIVED_PERCENT",
+    "FIGURE_CAPTIONS",
     "HEADLINES",
     "STAGES",
     "Entry",
     "Headline",
     "aggregate_seeds",
+    "figure_caption",
     "flatten_results",
     "gather",
     "load_results",
@@ -71,7 +74,16 @@ class Headline:
     unit: str
     stage: str
     labels: tuple[str, ...] | None = None
+    note: str | None = None
 
+
+_TABLE3_NOTE = (
+    "Table III: the paper's m1..m5 sit 160-240 mm along the rod; ours are the markers of the "
+    "rig's manipulator.json (the simulated rig: 80, 140, 180, 210 and 240 mm), so our m1-m2 "
+    "are nearer the clamped base and much smaller. Our cells are the mean Euclidean error "
+    "per marker (docs/reconstruct.md; RMSE and max are in tables/05_table3_*); the paper's "
+    "header says MSE, but its values read as millimetres of distance."
+)
 
 #: Every headline number of the paper (SPEC section 8), keyed as notebooks record them.
 HEADLINES: tuple[Headline, ...] = (
@@ -139,6 +151,7 @@ HEADLINES: tuple[Headline, ...] = (
         "mm",
         "05",
         _MARKERS,
+        note=_TABLE3_NOTE,
     ),
     Headline(
         "table3.c_s_bending_yz",
@@ -147,6 +160,7 @@ HEADLINES: tuple[Headline, ...] = (
         "mm",
         "05",
         _MARKERS,
+        note=_TABLE3_NOTE,
     ),
     Headline(
         "table3.c_bending_yz_torsion",
@@ -155,6 +169,7 @@ HEADLINES: tuple[Headline, ...] = (
         "mm",
         "05",
         _MARKERS,
+        note=_TABLE3_NOTE,
     ),
     Headline(
         "table3.s_bending_yz_torsion",
@@ -163,6 +178,7 @@ HEADLINES: tuple[Headline, ...] = (
         "mm",
         "05",
         _MARKERS,
+        note=_TABLE3_NOTE,
     ),
     Headline(
         "table3.combined_bending_torsion",
@@ -171,9 +187,117 @@ HEADLINES: tuple[Headline, ...] = (
         "mm",
         "05",
         _MARKERS,
+        note=_TABLE3_NOTE,
     ),
     Headline("three_segments.marker_error_max", "three segments: max marker error", 11, "mm", "05"),
+    Headline(
+        "one_segment.tip_error_mean_percent_of_length",
+        "one segment: mean tip error, % of the rod length (abstract: less than 2 %)",
+        "< 2",
+        "%",
+        "05",
+    ),
+    Headline(
+        "one_segment.tip_error_max_percent_of_length",
+        "one segment: max tip error, % of the rod length (3.1 of 50 mm)",
+        6.2,
+        "%",
+        "05",
+    ),
+    Headline(
+        "three_segments.marker_error_max_percent_of_length",
+        "three segments: max marker error, % of the rod length (Sec. IV-B: less than 5 %)",
+        "< 5",
+        "%",
+        "05",
+    ),
+    Headline(
+        "earth_field.orientation_percent_of_deformation",
+        "Earth field: orientation over deformation (Sec. III-A: less than 3 %)",
+        "< 3",
+        "%",
+        "02",
+    ),
 )
+
+#: Headline keys the report computes from two recorded numbers: ``key -> (numerator,
+#: denominator)``, in percent, when the notebooks did not record the key themselves.
+DERIVED_PERCENT: dict[str, tuple[str, str]] = {
+    "earth_field.orientation_percent_of_deformation": (
+        "earth_field.orientation",
+        "earth_field.deformation",
+    ),
+}
+
+#: Captions of the figures in the report, by file-name pattern (fnmatch, first match).
+#: ``{n}`` is the number of segments and ``{take}`` the take named in the file, when the
+#: pattern has them.
+FIGURE_CAPTIONS: tuple[tuple[str, str], ...] = (
+    ("00_environment_rod", "A PCAS rod drawn by the installation check (notebook 00)."),
+    ("01_layout", "The sensor/magnet layout: offset h, gap d and tilt theta (Sec. II-B)."),
+    (
+        "01_omega_slices",
+        "Omega of eq. (5) over h and d at four tilts, on one shared colour scale (robust: "
+        "the 98th percentile); hatched cells are infeasible (field beyond the sensor's range).",
+    ),
+    ("01_omega_vs_tilt", "Omega against the tilt at h = 1.8, d = 4.8 mm (Fig. 3f style)."),
+    ("01_field_vs_strain", "Field components at the sensor against each strain alone."),
+    ("01_strain_state", "One strain state: the rod and the field at its sensor (range +-50 mT)."),
+    ("02_fields_recorded", "Field of a short recording through the serial driver."),
+    ("02_fields_train_*", "Field of the training take at the sensor(s)."),
+    (
+        "03_alignment_*",
+        "Clock alignment of the board's stamps to Motive time: misfit against the lag.",
+    ),
+    (
+        "03_strain_vs_truth_*",
+        "Ground truth (eq. 6 / eq. 7 from the markers) against the simulator's true PCAS "
+        "strains, over the whole training take.",
+    ),
+    ("04_training_curve_*", "Training and validation MSE of each strain network per epoch."),
+    ("04_error_histogram_*", "Distribution of the strain-network errors on the test takes."),
+    (
+        "04_timeseries_*_truth",
+        "Predicted strains against the simulator's true strains over a test take.",
+    ),
+    (
+        "04_timeseries_*",
+        "Predicted strains against the mocap ground truth over a test take (Fig. 7-8 style).",
+    ),
+    (
+        "04_strain_rate",
+        "Does the error grow with the speed of the motion? Network error against the strain "
+        "rate, on takes of the same motion at several periods.",
+    ),
+    (
+        "05_snapshots_*",
+        "Reconstructed rod (PCAS from the predicted strains) over the tracked "
+        "markers, at four instants of a test take.",
+    ),
+    (
+        "05_errors_*",
+        "Distance between reconstructed and tracked markers (or tip) over a test take.",
+    ),
+    ("05_scrub", "One instant of a test take: field, predicted and true strains, and the rod."),
+    ("05_animation_*", "Animation of a test take: reconstructed rod and tracked markers."),
+    (
+        "06_learning_curve_*",
+        "Error against the share of the training take used: network, calibrated inversion "
+        "and their hybrid.",
+    ),
+    ("06_coverage", "How often the inversion's stated 1-sigma covers the true error."),
+    ("06_inversion_timeseries", "Calibrated inversion against the truth over a test take."),
+)
+
+
+def figure_caption(stem: str) -> str | None:
+    """The caption of a figure by its file name without extension, or ``None``."""
+    import fnmatch
+
+    for pattern, caption in FIGURE_CAPTIONS:
+        if fnmatch.fnmatchcase(stem, pattern):
+            return caption
+    return None
 
 
 # --------------------------------------------------------------------- reading results
@@ -386,6 +510,23 @@ def _missing_reason(stage: str, manifest: Mapping[str, Any]) -> str:
     return f"{mine[0]} ran but did not record it"
 
 
+def _derived(
+    key: str,
+    results: Mapping[str, Mapping[str, Entry]],
+    summary: Mapping[str, Any],
+) -> tuple[str, str, Any] | None:
+    """A :data:`DERIVED_PERCENT` key computed from its two recorded numbers (one run)."""
+    if key not in DERIVED_PERCENT or summary:
+        return None
+    num_key, den_key = DERIVED_PERCENT[key]
+    for stage, flat in results.items():
+        num, den = flat.get(num_key), flat.get(den_key)
+        if num is not None and den is not None and _is_number(num.ours) and _is_number(den.ours):
+            if den.ours:
+                return _fmt(100 * float(num.ours) / float(den.ours)), stage, None
+    return None
+
+
 @dataclass
 class Gathered:
     """What a run left: seeds summary, single-run results, problems, output folders."""
@@ -469,32 +610,57 @@ def write_report(run_dir: str | Path, manifest: Mapping[str, Any]) -> Path:
         "",
     ]
 
+    source = (
+        f"your takes in {manifest['data_dir']}"
+        if manifest.get("data_dir")
+        else "the simulated manipulator"
+    )
     md += ["## Headline numbers: the paper beside ours", ""]
-    md += ["| what | | paper | ours | unit | from |", "|---|---|---|---|---|---|"]
+    md += [
+        f"Every number in the column *ours* comes from {source}; *from* names the notebook "
+        "that recorded it.",
+        "",
+    ]
+    md += [f"| what | | paper | ours ({source}) | unit | from |", "|---|---|---|---|---|---|"]
     missing: list[str] = []
+    notes: list[str] = []
     catalogued: set[str] = set()
     for h in HEADLINES:
         absent = []
+        mark = ""
+        if h.note:
+            if h.note not in notes:
+                notes.append(h.note)
+            mark = f" [{notes.index(h.note) + 1}]"
         for j, (key, label, paper) in enumerate(_expand(h)):
             catalogued.add(key)
-            found = _lookup(key, results, summary)
+            found = _lookup(key, results, summary) or _derived(key, results, summary)
             if found is None:
                 absent.append(label or key)
             ours, src, theirs = found if found is not None else ("missing", "", None)
             if _disagrees(theirs, paper):
                 ours += f" (its paper value {_fmt(theirs)} differs)"
-            what = h.what if j == 0 else ""
+            what = h.what + mark if j == 0 else ""
             md.append(f"| {what} | {label} | {_fmt(paper)} | {ours} | {h.unit} | {src} |")
         if absent:
             which = "all" if len(absent) == len(_expand(h)) else ", ".join(absent)
             missing.append(f"{h.what} (`{h.key}`, {which}): {_missing_reason(h.stage, manifest)}")
     md.append("")
+    md += [f"[{i}] {n}" for i, n in enumerate(notes, 1)]
+    if notes:
+        md.append("")
     if missing:
         md += ["### Missing", ""]
         md += [f"- {m}" for m in missing]
         md.append("")
 
     md += ["## Everything else the notebooks recorded", ""]
+    md += [
+        "Every other number, per notebook, folded (click to open). Keys are the notebooks' "
+        "own names (`a.b[i]`: element i of the list b in a); the unit column says what each "
+        "one measures.",
+        "",
+    ]
     others: dict[str, list[str]] = {}
     for name, s in summary.items():
         stage, _, key = name.partition(":")
@@ -511,8 +677,10 @@ def write_report(run_dir: str | Path, manifest: Mapping[str, Any]) -> Path:
     if not others:
         md += ["(nothing)", ""]
     for stage in sorted(others):
-        md += [f"### {stage}", "", "| key | | ours | paper | unit |", "|---|---|---|---|---|"]
-        md += others[stage] + [""]
+        title = f"{stage} ({len(others[stage])} numbers)"
+        md += [f'<details markdown="1"><summary>{html.escape(title)}</summary>', ""]
+        md += ["| key | label | ours | paper | unit |", "|---|---|---|---|---|"]
+        md += others[stage] + ["", "</details>", ""]
 
     md += ["## Notebooks", ""]
     md += ["| notebook | seed | status | wall time | executed copy | parameters |"]
@@ -537,13 +705,20 @@ def write_report(run_dir: str | Path, manifest: Mapping[str, Any]) -> Path:
         md += ["Stages without a notebook in this run: " + "; ".join(absent) + ".", ""]
 
     md += ["## Figures", ""]
-    figs = [
-        p for root, keep in gathered.output_roots for p in _outputs(root, "figures", "*.png", keep)
-    ]
+    figs = sorted(
+        (
+            p
+            for root, keep in gathered.output_roots
+            for pattern in ("*.png", "*.gif")
+            for p in _outputs(root, "figures", pattern, keep)
+        ),
+        key=lambda p: p.name,
+    )
     if not figs:
         md += ["(no figures were written)", ""]
     for p in figs:
-        md += [f"### {p.stem}", "", f"![{p.stem}]({_rel(p, run_dir)})", ""]
+        caption = figure_caption(p.stem) or "(no caption)"
+        md += [f"### {p.stem}", "", f"![{p.stem}]({_rel(p, run_dir)})", "", f"*{caption}*", ""]
 
     md += ["## Tables", ""]
     tables = [
@@ -584,6 +759,7 @@ def rewrite_report(run_dir: str | Path) -> Path:
 def _inline(text: str) -> str:
     t = html.escape(text, quote=False)
     t = re.sub(r"`([^`]+)`", r"<code>\1</code>", t)
+    t = re.sub(r"(?<![\w*])\*([^*\s][^*]*?)\*(?![\w*])", r"<em>\1</em>", t)
     t = re.sub(r"!\[([^\]]*)\]\(([^)]+)\)", r'<img alt="\1" src="\2" style="max-width:100%">', t)
     return re.sub(r"\[([^\]]+)\]\(([^)]+)\)", r'<a href="\2">\1</a>', t)
 
@@ -602,7 +778,7 @@ def markdown_to_html(text: str, title: str = "report") -> str:
     except ImportError:
         body = _small_markdown(text)
     else:
-        body = markdown.markdown(text, extensions=["tables"])
+        body = markdown.markdown(text, extensions=["tables", "md_in_html"])
     return (
         f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>{html.escape(title)}"
         "</title><style>body{font-family:sans-serif;max-width:70em;margin:auto}"
@@ -618,6 +794,9 @@ def _small_markdown(text: str) -> str:
     while i < len(lines):
         line = lines[i]
         if not line.strip():
+            i += 1
+        elif re.match(r"^</?details", line):
+            out.append(re.sub(r' markdown="1"', "", line))  # HTML of the report's own folds
             i += 1
         elif m := re.match(r"^(#{1,6}) (.*)", line):
             n = len(m.group(1))
@@ -641,7 +820,11 @@ def _small_markdown(text: str) -> str:
             out.append("</ul>")
         else:
             para = []
-            while i < len(lines) and lines[i].strip() and not re.match(r"^(#|\||- )", lines[i]):
+            while (
+                i < len(lines)
+                and lines[i].strip()
+                and not re.match(r"^(#|\||- |</?details)", lines[i])
+            ):
                 para.append(lines[i])
                 i += 1
             out.append(f"<p>{_inline(' '.join(para))}</p>")

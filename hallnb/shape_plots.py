@@ -124,6 +124,10 @@ def plot_marker_errors(
         Euclidean error per frame and marker (m), NaN where occluded
         (:func:`hallnb.reconstruct.marker_distances`); ``(T,)`` for a tip error.
     names : sequence of M str
+    title : str
+    ylabel : str
+        What is plotted (default "position error"); the unit, mm, is added here because
+        this function scales the errors to mm.
     """
     t = as_batch(t, (), "t (s)").reshape(-1)
     e = np.asarray(errors, dtype=float)
@@ -137,7 +141,7 @@ def plot_marker_errors(
     for j, name in enumerate(names):
         ax.plot(t, e[:, j] * _MM, lw=1, label=str(name))
     ax.set_xlabel("time (s)")
-    ax.set_ylabel(ylabel or "position error (mm)")
+    ax.set_ylabel(f"{ylabel or 'position error'} (mm)")
     ax.grid(alpha=0.3)
     ax.legend(ncol=min(5, len(names)), fontsize="small")
     if title:

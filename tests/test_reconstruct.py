@@ -199,8 +199,13 @@ def test_plots_return_figures_and_the_animation_is_small(tmp_path, rng):
     fig = plot_snapshots(rec.backbone, [0, 10, 29], true, rec.markers, times=t, title="x")
     assert len(fig.axes) == 3
     plt.close(fig)
-    fig = plot_marker_errors(t, marker_distances(rec.markers, true), rec.marker_names)
+    err = marker_distances(rec.markers, true)
+    fig = plot_marker_errors(t, err, rec.marker_names, ylabel="distance")
     assert len(fig.axes[0].lines) == 5
+    # the errors are metres in, millimetres on the axis, and the label says so
+    assert fig.axes[0].get_ylabel() == "distance (mm)"
+    y = fig.axes[0].lines[0].get_ydata()
+    assert np.allclose(y, err[:, 0] * 1e3, equal_nan=True)
     plt.close(fig)
     gif = animate_take(rec.backbone, true, t, tmp_path / "take.gif", every=5)
     assert gif.read_bytes()[:6] in (b"GIF89a", b"GIF87a")

@@ -391,9 +391,14 @@ def test_report_puts_the_paper_beside_ours_and_names_what_is_missing(tmp_path):
     path = write_report(tmp_path / "out", manifest)
     md = path.read_text()
     assert "| one segment: mean tip error |  | < 1 | 0.84 | mm | 05_shape |" in md
-    assert "| Table III: C & S bending (y) | m1 | 4.3 | 4 | mm | 05_shape |" in md
+    assert "| Table III: C & S bending (y) [1] | m1 | 4.3 | 4 | mm | 05_shape |" in md
+    assert "[1] Table III: the paper's m1..m5 sit 160-240 mm along the rod" in md
+    assert "mean Euclidean error per marker" in md and "header says MSE" in md
+    assert "| what | | paper | ours (the simulated manipulator) | unit | from |" in md
     assert "|  | m5 | 5.5 | 5 | mm | 05_shape |" in md
     assert "| extra |  | 1.25 | 2 | s |" in md
+    assert '<details markdown="1"><summary>05_shape (1 numbers)</summary>' in md
+    assert "*Reconstructed rod" not in md and "*(no caption)*" in md  # 05_shape.png
     assert "| 3.1 | 2.5 (its paper value 3 differs) | mm | 05_shape |" in md
     assert "`table2.omega`, all): notebook 01 (layout design (Table II)) was not run" in md
     assert "`one_segment.strain_error_max`, all): 04_net failed" in md
@@ -486,3 +491,48 @@ def test_reproduce_has_a_default_cell_timeout():
     assert _cell_timeout(0.0, DEFAULT_CELL_TIMEOUT_S) is None
     with pytest.raises(InputError, match="--timeout -1"):
         _cell_timeout(-1.0, DEFAULT_CELL_TIMEOUT_S)
+
+
+def test_report_derives_the_papers_percentages_and_captions_figures(tmp_path):
+    from hallnb.evaluate_shape import headline_results
+    from hallnb.report import figure_caption
+
+    root = tmp_path / "res"
+    (root / "tables").mkdir(parents=True)
+    (root / "figures").mkdir()
+    for name in ("05_snapshots_3seg_cs-y.png", "05_animation_3seg_combined.gif"):
+        (root / "figures" / name).write_bytes(b"x")
+    import pandas as pd
+
+    tip = pd.DataFrame({"vs tracked": {"mean": 0.5, "max": 1.5}})
+    t3 = pd.DataFrame({f"m{i} ours": [float(i)] for i in range(1, 6)}, index=["C & S bending (y-axis)"])
+    res = headline_results(tip, t3, {1: 50.0, 3: 240.0})
+    assert res["one_segment"]["tip_error_mean_percent_of_length"]["ours"] == pytest.approx(1.0)
+    assert res["one_segment"]["tip_error_max_percent_of_length"]["ours"] == pytest.approx(3.0)
+    pct = res["three_segments"]["marker_error_max_percent_of_length"]["ours"]
+    assert pct == pytest.approx(100 * 5 / 240)
+    (root / "tables" / "results_05_shape.json").write_text(json.dumps(res))
+    (root / "tables" / "results_02_acq.json").write_text(
+        json.dumps({"earth_field": {"orientation": {"ours": 40.0}, "deformation": {"ours": 2000}}})
+    )
+    manifest = {
+        "seeds": [0],
+        "results_root": str(root),
+        "results_dirs": {"0": str(root)},
+        "data_dir": "/data/my rig",
+        "notebooks": [{"stem": "02_acq"}, {"stem": "05_shape"}],
+        "runs": [],
+    }
+    md = write_report(tmp_path / "out", manifest).read_text()
+    assert "| one segment: mean tip error, % of the rod length" in md
+    assert "| < 2 | 1 | % | 05_shape |" in md
+    assert "| < 5 | 2.08 | % | 05_shape |" in md
+    assert "| < 3 | 2 | % | 02_acq |" in md  # 40 / 2000 uT, computed by the report
+    assert "ours (your takes in /data/my rig)" in md
+    assert "![05_animation_3seg_combined](../res/figures/05_animation_3seg_combined.gif)" in md
+    assert f"*{figure_caption('05_snapshots_3seg_cs-y')}*" in md
+    assert figure_caption("05_errors_1seg_twist-circle").startswith("Distance between")
+    assert figure_caption("04_timeseries_3seg_cs-y_truth") != figure_caption(
+        "04_timeseries_3seg_cs-y"
+    )
+    assert figure_caption("99_unknown") is None
