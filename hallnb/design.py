@@ -905,20 +905,45 @@ def plot_field_vs_strain(layout: Layout, n: int = 121, strain_range=(-30.0, 30.0
 
 
 def plot_omega_slices(df: pd.DataFrame, n_panels: int = 4):
-    """Omega over (h, d) at a few tilts, from a :func:`grid_search` table."""
+    """Omega over (h, d) at a few tilts, from a :func:`grid_search` table.
+
+    The panels share one logarithmic colour scale from the 2nd to the 98th percentile of
+    Omega (one extreme cell would otherwise leave the other panels uniformly dark), and
+    a cross marks each infeasible design (``feasible`` column, when present).
+    """
     import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
 
     thetas = np.unique(df["theta_deg"])
     pick = thetas[np.linspace(0, len(thetas) - 1, min(n_panels, len(thetas))).round().astype(int)]
-    fig, ax = plt.subplots(1, len(pick), figsize=(3.4 * len(pick), 3.2), squeeze=False)
-    vmax = np.nanmax(df["omega_uT_per_rad_m"])
+    fig, ax = plt.subplots(
+        1,
+        len(pick),
+        figsize=(2.9 * len(pick) + 1.2, 3.3),
+        squeeze=False,
+        sharey=True,
+        layout="constrained",
+    )
+    om = df["omega_uT_per_rad_m"].to_numpy(dtype=float)
+    pos = om[np.isfinite(om) & (om > 0)]
+    lo, hi = np.percentile(pos, [2, 98]) if pos.size else (1e-3, 1.0)
+    norm = LogNorm(vmin=lo, vmax=max(hi, lo * 1.01), clip=True)
+    im = None
     for a, t in zip(ax[0], pick):
-        sub = df[df.theta_deg == t].pivot(index="h_mm", columns="d_mm", values="omega_uT_per_rad_m")
-        im = a.pcolormesh(sub.columns, sub.index, sub.values, vmin=0, vmax=vmax, shading="nearest")
-        a.set_title(f"theta = {t:g} deg")
+        sub = df[df.theta_deg == t]
+        grid = sub.pivot(index="h_mm", columns="d_mm", values="omega_uT_per_rad_m")
+        im = a.pcolormesh(grid.columns, grid.index, grid.values, norm=norm, shading="nearest")
+        if "feasible" in sub:
+            bad = sub[~sub["feasible"].astype(bool)]
+            a.scatter(bad.d_mm, bad.h_mm, marker="x", color="w", s=18, lw=1)
+        a.set_title(f"theta = {t:g} deg", fontsize=10)
         a.set_xlabel("d (mm)")
     ax[0, 0].set_ylabel("h (mm)")
-    fig.colorbar(im, ax=ax[0].tolist(), label="Omega (uT per rad/m)")
+    fig.colorbar(im, ax=ax[0].tolist(), label="Omega (uT per rad/m), log scale")
+    if "feasible" in df:
+        fig.suptitle(
+            "x: infeasible (field beyond the sensor's range)", fontsize=9, x=0.01, ha="left"
+        )
     return fig
 
 
@@ -931,20 +956,34 @@ def plot_strain_state(layout: Layout, q: np.ndarray, length: float = 50e-3, ax=N
 
     q = np.asarray(q, dtype=float)
     if ax is None:
-        fig = plt.figure(figsize=(9, 4))
-        ax = (fig.add_subplot(1, 2, 1, projection="3d"), fig.add_subplot(1, 2, 2))
+        fig = plt.figure(figsize=(10, 4.2))
+        gs = fig.add_gridspec(1, 2, width_ratios=(1.25, 1), wspace=0.3)
+        ax = (fig.add_subplot(gs[0], projection="3d"), fig.add_subplot(gs[1]))
     X = np.linspace(0, length, 40)
     g = exp_se3(screw_strain(q)[None] * X[:, None])
     p = g[:, :3, 3] * 1e3
     ax[0].plot(p[:, 0], p[:, 1], p[:, 2], lw=3)
-    ax[0].set_xlabel("x mm")
-    ax[0].set_ylabel("y mm")
-    ax[0].set_zlabel("z mm")
-    ax[0].set_title(f"q = ({q[0]:.0f}, {q[1]:.0f}, {q[2]:.0f}) rad/m")
+    ax[0].scatter(*p[0], color="k", s=20, label="clamped base")
+    span = max(float(np.ptp(p, axis=0).max()), 1.0)
+    mid = (p.max(axis=0) + p.min(axis=0)) / 2
+    for set_lim, m in zip((ax[0].set_xlim, ax[0].set_ylim, ax[0].set_zlim), mid):
+        set_lim(m - span / 2, m + span / 2)  # equal scale on the three axes
+    ax[0].set_xlabel("x (mm)", labelpad=2)
+    ax[0].set_ylabel("y (mm)", labelpad=2)
+    ax[0].set_zlabel("z (mm)", labelpad=2)
+    ax[0].tick_params(labelsize=7, pad=0)
+    ax[0].set_title(
+        f"rod, q = ({q[0]:.0f}, {q[1]:.0f}, {q[2]:.0f}) rad/m\n(torsion, bend y, bend z)",
+        fontsize=10,
+    )
     B = field_at_sensor(layout, q) * 1e3
     ax[1].bar(["Bx", "By", "Bz"], B, color=["tab:blue", "tab:orange", "tab:green"])
-    ax[1].axhline(50, color="r", ls="--", lw=0.8)
-    ax[1].axhline(-50, color="r", ls="--", lw=0.8)
-    ax[1].set_ylim(-60, 60)
-    ax[1].set_ylabel("field at the sensor (mT); range +-50")
+    lim = ANALOG_RANGE_T * 1e3
+    ax[1].axhline(lim, color="r", ls="--", lw=0.8, label=f"sensor range +-{lim:g} mT")
+    ax[1].axhline(-lim, color="r", ls="--", lw=0.8)
+    ax[1].set_ylim(-1.2 * lim, 1.2 * lim)
+    ax[1].set_ylabel("field (mT)")
+    ax[1].set_title("field at the sensor", fontsize=10)
+    ax[1].legend(loc="lower left", fontsize=8)
+    ax[1].grid(axis="y", alpha=0.3)
     return ax[0].figure

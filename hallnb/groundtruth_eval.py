@@ -48,6 +48,7 @@ __all__ = [
     "marker_residuals",
     "noise_bound",
     "plot_alignment",
+    "plot_strain_error_over_take",
     "plot_strain_truth",
     "table_arrays",
     "true_clock_map",
@@ -397,6 +398,51 @@ def plot_alignment(clock: ClockMap, truth: Any | None = None, title: str = "") -
     return fig
 
 
+def plot_strain_error_over_take(
+    res: ProcessedTake, truth: Any, title: str = "", threshold: float = 5.0
+) -> Figure:
+    """Ground truth minus the true PCAS strain (``sensor_pcas``) over the *whole* take,
+    one panel per segment and axis, with its RMS and the share of frames more than
+    ``threshold`` rad/m off: where the eq. (7) fit switched minima shows as spikes."""
+    table = res.table
+    q = table_arrays(table)
+    rows_i = truth_rows(table, truth)
+    t = table["t"].to_numpy(float)
+    t = t - t[0]
+    keep = rows_i >= 0
+    err = q[keep] - np.asarray(truth["sensor_pcas"])[rows_i[keep]]
+    tk = t[keep]
+    N = q.shape[1]
+    fig = Figure(figsize=(9, 1.7 * N + 0.8), constrained_layout=True)
+    axs = fig.subplots(N, 3, squeeze=False, sharex=True, sharey=True)
+    for i in range(N):
+        for a in range(3):
+            ax = axs[i, a]
+            e = err[:, i, a]
+            ok = np.isfinite(e)
+            ax.plot(tk, e, lw=0.5, color="tab:red")
+            ax.axhline(0, color="k", lw=0.5)
+            rms = float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else float("nan")
+            far = float(np.mean(np.abs(e[ok]) > threshold)) if ok.any() else float("nan")
+            ax.set_title(
+                f"segment {i + 1}, {AXES[a]}: RMS {rms:.2f}, {100 * far:.1f} % > {threshold:g}",
+                fontsize=8,
+            )
+            ax.grid(alpha=0.3)
+            if a == 0:
+                ax.set_ylabel("error (rad/m)")
+    for a in range(3):
+        axs[-1, a].set_xlabel("board time (s)")
+    lim = np.nanpercentile(np.abs(err), 99.9) if np.isfinite(err).any() else 1.0
+    axs[0, 0].set_ylim(-1.2 * lim, 1.2 * lim)
+    span = f"the whole {tk[-1] - tk[0]:.0f} s take" if tk.size else "the take"
+    fig.suptitle(
+        (f"{title}: " if title else "") + f"ground truth minus the true PCAS strain over {span}",
+        fontsize=10,
+    )
+    return fig
+
+
 def plot_strain_truth(
     res: ProcessedTake, truth: Any, seconds: float = 20.0, title: str = ""
 ) -> Figure:
@@ -435,6 +481,7 @@ def plot_strain_truth(
     for a in range(3):
         axs[-1, a].set_xlabel("board time (s)")
     axs[0, 0].legend(fontsize=7)
-    if title:
-        fig.suptitle(title)
+    fig.suptitle(
+        (f"{title}: " if title else "") + f"the first {seconds:g} s of the take", fontsize=10
+    )
     return fig

@@ -238,21 +238,31 @@ FIGURE_CAPTIONS: tuple[tuple[str, str], ...] = (
     (
         "01_omega_slices",
         "Omega of eq. (5) over h and d at four tilts, on one shared colour scale (robust: "
-        "the 98th percentile); hatched cells are infeasible (field beyond the sensor's range).",
+        "2nd to 98th percentile, log scale); a cross marks an infeasible design (field "
+        "beyond the sensor's range).",
     ),
     ("01_omega_vs_tilt", "Omega against the tilt at h = 1.8, d = 4.8 mm (Fig. 3f style)."),
     ("01_field_vs_strain", "Field components at the sensor against each strain alone."),
     ("01_strain_state", "One strain state: the rod and the field at its sensor (range +-50 mT)."),
-    ("02_fields_recorded", "Field of a short recording through the serial driver."),
+    (
+        "02_fields_recorded",
+        "Field of a recording through the serial driver, against board time (with speed=0 "
+        "the simulated board delivers as fast as it is read: more board time than wall time).",
+    ),
     ("02_fields_train_*", "Field of the training take at the sensor(s)."),
     (
         "03_alignment_*",
         "Clock alignment of the board's stamps to Motive time: misfit against the lag.",
     ),
     (
+        "03_strain_vs_truth_*_first20s",
+        "Ground truth (eq. 6 / eq. 7 from the markers) and the simulator's true PCAS strains "
+        "over the first 20 s of the training take.",
+    ),
+    (
         "03_strain_vs_truth_*",
-        "Ground truth (eq. 6 / eq. 7 from the markers) against the simulator's true PCAS "
-        "strains, over the whole training take.",
+        "Ground truth minus the simulator's true PCAS strain over the whole training take; "
+        "spikes are frames where the eq. (7) fit switched to a neighbouring minimum.",
     ),
     ("04_training_curve_*", "Training and validation MSE of each strain network per epoch."),
     ("04_error_histogram_*", "Distribution of the strain-network errors on the test takes."),

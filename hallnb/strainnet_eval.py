@@ -25,6 +25,7 @@ __all__ = [
     "PAPER_STRAIN_ERRORS",
     "compare_with_paper",
     "plot_error_histogram",
+    "plot_rate_check",
     "plot_strain_timeseries",
     "plot_training_curve",
     "strain_errors",
@@ -211,4 +212,45 @@ def plot_training_curve(
     ax.set_title(f"training ({hs[0].method}); vertical line: best validation epoch")
     ax.legend(fontsize="small")
     ax.grid(alpha=0.3, which="both")
+    return fig
+
+
+def plot_rate_check(rate_table: pd.DataFrame, title: str = "") -> Figure:
+    """The strain-rate check of notebook 04 as a picture: mean and max absolute error
+    (rad/m) of each comparison against the period of the motion block of a ``rate``
+    take (shorter period = faster motion). A flat line says the error does not grow
+    with the strain rate; the peak-amplitude ratio beside it says whether the network
+    keeps up with the motion (1 = same amplitude).
+
+    Parameters
+    ----------
+    rate_table : DataFrame
+        From :func:`hallnb.evaluate_net.rate_check` (``compared``, ``period_s``,
+        ``mean_abs``, ``max_abs``, ``peak_ratio``).
+    """
+    need = {"compared", "period_s", "mean_abs", "max_abs", "peak_ratio"}
+    if not need <= set(rate_table.columns):
+        raise InputError(f"rate_table: expected columns {sorted(need)}, got {list(rate_table)}")
+    fig = Figure(figsize=(9, 3.4), constrained_layout=True)
+    ax_e, ax_r = fig.subplots(1, 2, gridspec_kw={"width_ratios": (1.6, 1)})
+    for k, (name, d) in enumerate(rate_table.groupby("compared", sort=False)):
+        d = d.sort_values("period_s")
+        color = f"C{k}"
+        ax_e.plot(d.period_s, d.mean_abs, "o-", color=color, label=f"{name}: mean")
+        ax_e.plot(d.period_s, d.max_abs, "^:", color=color, ms=4, label=f"{name}: max")
+        ax_r.plot(d.period_s, d.peak_ratio, "o-", color=color, label=name)
+    for ax in (ax_e, ax_r):
+        ax.set_xscale("log")
+        ax.set_xlabel("period of the motion (s); left = faster")
+        ax.grid(alpha=0.3, which="both")
+    ax_e.set_yscale("log")
+    ax_e.set_ylabel("absolute strain error (rad/m)")
+    ax_e.legend(fontsize=7, ncol=2)
+    ax_r.axhline(1.0, color="k", lw=0.8)
+    ax_r.set_ylabel("peak amplitude, predicted / reference")
+    fig.suptitle(
+        (f"{title}: " if title else "")
+        + "does the error grow with the strain rate? (the same motion at faster periods)",
+        fontsize=10,
+    )
     return fig

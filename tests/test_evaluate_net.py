@@ -153,3 +153,28 @@ def test_cached_takes_and_models_follow_the_rig_and_the_table(tmp_path, monkeypa
     assert again == take
     assert json.loads((take / "manipulator.json").read_text())["lengths_m"] == [0.05]
     assert (take / "serial.log").stat().st_mtime_ns > stamp[0]
+
+
+def test_rate_check_figure_plots_the_table():
+    import pandas as pd
+
+    from hallnb.strainnet_eval import plot_rate_check
+
+    tab = pd.DataFrame(
+        {
+            "compared": ["a", "a", "b", "b"],
+            "period_s": [4.0, 1.0, 4.0, 1.0],
+            "mean_abs": [0.1, 0.2, 0.3, 0.4],
+            "max_abs": [1.0, 2.0, 3.0, 4.0],
+            "peak_ratio": [1.0, 0.9, 1.0, 0.8],
+        }
+    )
+    fig = plot_rate_check(tab, title="x")
+    ax_e, ax_r = fig.axes
+    lines = {ln.get_label(): ln for ln in ax_e.lines}
+    assert list(lines["a: mean"].get_xdata()) == [1.0, 4.0]  # sorted by period
+    assert list(lines["b: max"].get_ydata()) == [4.0, 3.0]
+    assert "strain rate" in fig._suptitle.get_text()
+    assert ax_r.get_ylabel().startswith("peak amplitude")
+    with pytest.raises(InputError, match="rate_table: expected columns"):
+        plot_rate_check(tab.drop(columns="peak_ratio"))
