@@ -77,6 +77,7 @@ __all__ = [
     "parameters_cell",
     "parse_param",
     "parse_parameters",
+    "refresh_readme_figures",
     "reproduce",
     "run_notebook",
     "select_parameters",
@@ -835,6 +836,9 @@ def reproduce(
         result.seeds_summary = gathered.summary
         report_mod.write_seeds_summary(result.seeds_summary, run_dir)
         log(report_mod.seeds_summary_markdown(result.seeds_summary))
+    at_checkout = out is None and data_dir is None and not multi and not only
+    if at_checkout and all(r.ok for r in runs) and not interrupted:
+        refresh_readme_figures(results_root, log)
     if write_report:
         result.report = report_mod.write_report(run_dir, manifest)
         log(f"report: {result.report}")
@@ -848,6 +852,39 @@ def reproduce(
             f"of what finished are in {run_dir}"
         )
     return result
+
+
+_README_FIGURE = re.compile(r"\]\(docs/figures/([A-Za-z0-9_.-]+\.(?:png|gif))\)")
+
+
+def refresh_readme_figures(checkout: str | Path, log: Log = _print) -> list[Path]:
+    """Copy the figures the README shows (``docs/figures/NAME``) from the run's ``figures/``.
+
+    Every ``](docs/figures/NAME.png)`` (or ``.gif``) in ``<checkout>/README.md`` whose
+    ``<checkout>/figures/NAME`` exists is copied over, so the README's pictures are those
+    of the last run at the checkout; the names not produced by the run are listed.
+    Returns the copied files.
+    """
+    root = Path(checkout)
+    readme = root / "README.md"
+    if not readme.is_file():
+        return []
+    names = list(dict.fromkeys(_README_FIGURE.findall(readme.read_text(encoding="utf-8"))))
+    copied, absent = [], []
+    for name in names:
+        src = root / "figures" / name
+        if not src.is_file():
+            absent.append(name)
+            continue
+        dst = root / "docs" / "figures" / name
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, dst)
+        copied.append(dst)
+    if copied:
+        log(f"README figures refreshed from this run: {len(copied)} in {root / 'docs' / 'figures'}")
+    if absent:
+        log(f"README figures this run did not make (left as they were): {', '.join(absent)}")
+    return copied
 
 
 def _run_chains(

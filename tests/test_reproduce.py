@@ -536,3 +536,24 @@ def test_report_derives_the_papers_percentages_and_captions_figures(tmp_path):
         "04_timeseries_3seg_cs-y"
     )
     assert figure_caption("99_unknown") is None
+
+
+def test_readme_figures_are_refreshed_from_the_run(tmp_path):
+    from hallnb.reproduce import refresh_readme_figures
+
+    (tmp_path / "README.md").write_text(
+        "![a](docs/figures/01_a.png)\n![b](docs/figures/02_b.gif) ![c](docs/figures/03_c.png)\n"
+    )
+    (tmp_path / "figures").mkdir()
+    (tmp_path / "docs" / "figures").mkdir(parents=True)
+    (tmp_path / "figures" / "01_a.png").write_bytes(b"new a")
+    (tmp_path / "figures" / "02_b.gif").write_bytes(b"new b")
+    (tmp_path / "docs" / "figures" / "01_a.png").write_bytes(b"old a")
+    (tmp_path / "docs" / "figures" / "03_c.png").write_bytes(b"old c")
+    said = []
+    copied = refresh_readme_figures(tmp_path, said.append)
+    assert sorted(p.name for p in copied) == ["01_a.png", "02_b.gif"]
+    assert (tmp_path / "docs" / "figures" / "01_a.png").read_bytes() == b"new a"
+    assert (tmp_path / "docs" / "figures" / "02_b.gif").read_bytes() == b"new b"
+    assert (tmp_path / "docs" / "figures" / "03_c.png").read_bytes() == b"old c"
+    assert any("did not make" in s and "03_c.png" in s for s in said)
