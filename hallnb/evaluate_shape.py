@@ -196,6 +196,7 @@ def evaluate_take(
     n_points: int = 50,
     truth: bool = True,
     clock_options: Mapping | None = None,
+    length_units: str | None = None,
 ) -> ShapeEvaluation:
     """Reconstruct a take from its sensor samples and align the tracked shape to them.
 
@@ -216,6 +217,8 @@ def evaluate_take(
     n_points : backbone points.
     truth : read ``truth.npz`` when it exists (simulated takes).
     clock_options : passed to :func:`hallnb.groundtruth.estimate_clock_map`.
+    length_units : unit of a ``motive.csv`` without a ``Length Units`` key
+        (:func:`hallnb.mocap.read_motive`).
 
     Returns
     -------
@@ -231,7 +234,7 @@ def evaluate_take(
             raise InputError(f"{take_dir}: not a take folder (no {f}; see docs/data.md)")
     man = Manipulator.load(take_dir / "manipulator.json")
     cap = read_capture(take_dir / "serial.log")
-    mo = read_motive(take_dir / "motive.csv")
+    mo = read_motive(take_dir / "motive.csv", length_units=length_units)
     t_all = np.asarray(cap.t_board_s, dtype=float)
     B_all = np.asarray(cap.B, dtype=float)
     seq_all = np.asarray(getattr(cap, "seq", np.arange(t_all.size)))
@@ -240,7 +243,13 @@ def evaluate_take(
         raise InputError(f"{take_dir / 'serial.log'}: no intact sensor sample")
 
     g_base = mo.rigid_body_poses(man.base_body)
-    gt = process_take(take_dir, ref_s=ref_s, clock=clock, clock_options=clock_options)
+    gt = process_take(
+        take_dir,
+        ref_s=ref_s,
+        clock=clock,
+        clock_options=clock_options,
+        length_units=length_units,
+    )
     calib, clock = gt.calibration, gt.clock
     tracked_tip_m = tracked_markers_m = None
     if man.markers is not None:

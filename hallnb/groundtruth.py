@@ -1842,6 +1842,7 @@ def process_take(
     fit_options: dict | None = None,
     clock_options: dict | None = None,
     clock_max_strain: float = 60.0,
+    length_units: str | None = None,
 ) -> ProcessedTake:
     """Turn a take folder into the training table (docs/groundtruth.md).
 
@@ -1856,14 +1857,15 @@ def process_take(
     table to ``out`` (Parquet) when given.
 
     ``base="tracked"`` uses the Base body's pose of every frame; ``"static"`` its mean over
-    the take (a clamp that does not move; less noise).
+    the take (a clamp that does not move; less noise). ``length_units`` is the unit of a
+    ``motive.csv`` without a ``Length Units`` key (:func:`hallnb.mocap.read_motive`).
     """
     from hallnb.device.reader import read_capture  # the capture reader (rig stage)
     from hallnb.mocap import read_motive
 
     take_dir = Path(take_dir)
     man = Manipulator.load(take_dir / "manipulator.json")
-    mo = read_motive(take_dir / "motive.csv")
+    mo = read_motive(take_dir / "motive.csv", length_units=length_units)
     cap = read_capture(take_dir / "serial.log")
     t_board = np.asarray(cap.t_board_s, dtype=float)
     B = np.asarray(cap.B, dtype=float)

@@ -209,6 +209,7 @@ def error_budget(
     outlier: float = 10.0,
     basin_sigmas: float = 5.0,
     bound_stride: int = 5,
+    length_units: str | None = None,
 ) -> pd.DataFrame:
     """Where the error of the eq. (7) ground truth comes from, per segment and axis.
 
@@ -234,7 +235,8 @@ def error_budget(
     - ``total_over``/``model_over``: frames more than ``outlier`` rad/m off.
 
     All in rad/m, over the frames all fits give a strain for. ``take_dir`` is the take
-    folder (``manipulator.json`` and ``motive.csv`` are read from it).
+    folder (``manipulator.json`` and ``motive.csv`` are read from it; ``length_units``: the
+    unit of a ``motive.csv`` without a ``Length Units`` key, :func:`hallnb.mocap.read_motive`).
     """
     from pathlib import Path
 
@@ -254,7 +256,8 @@ def error_budget(
     opts = {"bound": man.strain_bound, **(fit_options or {})}
     y_true = markers_in_rod_frame(gb, pw, None)
     oracle = fit_strains(y_true, man.rod, man.markers, **opts)
-    g_base = read_motive(take_dir / "motive.csv").rigid_body_poses(man.base_body)
+    mo = read_motive(take_dir / "motive.csv", length_units=length_units)
+    g_base = mo.rigid_body_poses(man.base_body)
     y_base = markers_in_rod_frame(g_base, pw, res.calibration)
     based = fit_strains(y_base, man.rod, man.markers, **opts)
     mp = np.asarray(truth["mocap_pcas"], dtype=float)

@@ -8,9 +8,16 @@ The layout of an export (SPEC section 6):
 - header rows ``Type``, ``Name``, ``ID`` and, in later versions, ``Parent``; format 1.23
   writes these words in the second cell (the first is empty), format 1.21 leaves both
   cells empty and the rows are recognised by their order;
-- a quantity row (``Rotation``, ``Position``, ``Mean Marker Error``, ``Marker Quality``);
+- a quantity row (``Rotation``, ``Position``, ``Mean Marker Error``, ``Marker Quality``;
+  1.21 writes ``Error Per Marker`` for ``Mean Marker Error`` and is read under that name);
 - the axis row, ``Frame,Time (Seconds),X,Y,Z,W,...`` (1.21: ``Frame,Time,...``);
-- one data row per frame; occluded values are blank cells.
+- one data row per frame; occluded values are blank cells. Frame numbers are integers
+  that increase from row to row; they may start anywhere and jump (stitched segments).
+
+The file is UTF-8 (a byte-order mark is skipped) or UTF-16 (with a byte-order mark, or
+without one when it starts with ``Format Version``), with CRLF, LF or CR-only line ends; a
+carriage return inside a line is an error. ``Length Units`` is required: a file without
+the key is read only with the unit passed as ``read_motive(path, length_units=...)``.
 
 Every data column is keyed by ``(type, name, id, quantity, axis)``: names repeat across
 types (a rigid body marker ``Box:Marker1`` and the labelled marker ``Box:Marker1``), so
@@ -38,6 +45,7 @@ writes ``X, Y, Z, W`` (scalar last), the order scipy uses.
 
 from __future__ import annotations
 
+import codecs
 import csv
 import io
 import re
@@ -63,9 +71,14 @@ LENGTH_UNITS: dict[str, float] = {"Millimeters": 1e-3, "Centimeters": 1e-2, "Met
 EULER_ORDERS: tuple[str, ...] = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
 #: Quantities whose values are lengths (converted to metres).
 LENGTH_QUANTITIES = frozenset({"Position", "Mean Marker Error"})
+#: Quantity names of older formats and the name they are read under (Motive 1.21).
+QUANTITY_ALIASES: dict[str, str] = {"Error Per Marker": "Mean Marker Error"}
 COLUMN_LEVELS = ("type", "name", "id", "quantity", "axis")
 _HEADER_WORDS = ("Type", "Name", "ID", "Parent")
 _BLOCK_BYTES = 8 << 20
+_HEAD_BYTES = 64 << 10  # what is looked at to find the encoding and the line ends
+_MAX_FRAME = 2.0**53  # frame numbers beyond it are not exact integers in float64
+_MAX_NAMES_SHOWN = 20
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,7 +102,7 @@ class MotiveTake:
     euler : str
         ``"extrinsic"`` or ``"intrinsic"``; how Euler angles compose (module docstring).
     frame : (n,) int64 array
-        Frame numbers as exported (they may start anywhere and jump).
+        Frame numbers as exported, increasing (they may start anywhere and jump).
     time : (n,) float array
         ``frame / frame_rate`` (s), Motive's clock.
     time_column : (n,) float array
@@ -99,6 +112,10 @@ class MotiveTake:
         MultiIndex ``(type, name, id, quantity, axis)``; lengths in metres, Euler angles
         in degrees, NaN where Motive left the cell blank (occlusion). The axis of a
         single-valued quantity (``Mean Marker Error``) is ``""``.
+
+    The accessors raise :class:`~hallnb.errors.MocapFormatError` for a name the file
+    lacks (the message names the file and the names it has) or an asset without the
+    columns asked for.
     """
 
     path: Path
@@ -135,15 +152,36 @@ class MotiveTake:
             out[key] = (n, i)
         return out
 
+    def _missing(self, type_: str, key: str, assets: dict) -> MocapFormatError:
+        types = list(dict.fromkeys(self.data.columns.get_level_values(0)))
+        if assets:
+            shown = [repr(k) for k in list(assets)[:_MAX_NAMES_SHOWN]]
+            more = f" ... ({len(assets)} in all)" if len(assets) > _MAX_NAMES_SHOWN else ""
+            have = f"its {type_} names are {', '.join(shown)}{more}"
+        else:
+            have = f"the file has no {type_} (its types: {', '.join(types) or 'none'})"
+        other = [t for t in types if t != type_ and key in self._assets(t)]
+        also = f"; {key!r} is a {' and a '.join(other)}, not a {type_}" if other else ""
+        return MocapFormatError(f"{self.path}: no {type_} named {key!r}{also}; {have}")
+
     def _asset_frame(self, type_: str, key: str) -> pd.DataFrame:
         assets = self._assets(type_)
         if key not in assets:
-            raise KeyError(f"{self.path.name}: no {type_} named {key!r}; have {list(assets)}")
+            raise self._missing(type_, key, assets)
         name, id_ = assets[key]
         sub = self.data.xs((type_, name, id_), axis=1, level=(0, 1, 2))
         sub = sub.copy()
         sub.columns = [_short(qty, ax, self.rotation_type) for qty, ax in sub.columns]
         return sub
+
+    def _values(self, df: pd.DataFrame, type_: str, key: str, quantity: str, cols: list[str]):
+        """``df[cols]`` as an array, or an error naming the file, the asset and the columns."""
+        if not all(c in df.columns for c in cols):
+            raise MocapFormatError(
+                f"{self.path}: {type_} {key!r}: expected the {quantity} columns "
+                f"{', '.join(cols)}, got columns {', '.join(df.columns) or 'none'}"
+            )
+        return df[cols].to_numpy()
 
     def rigid_body(self, name: str) -> pd.DataFrame:
         """One rigid body: columns ``qx qy qz qw`` (quaternion) or ``rx ry rz`` (Euler,
@@ -172,15 +210,13 @@ class MotiveTake:
     def marker_positions(self, names: list[str] | tuple[str, ...]) -> np.ndarray:
         """Positions of labelled markers, ``(n_frames, len(names), 3)`` (m), NaN if occluded.
 
-        Raises ``KeyError`` naming the missing marker.
+        Raises :class:`~hallnb.errors.MocapFormatError` naming the file, the missing marker
+        and the markers the file has.
         """
-        assets = self._assets("Marker")
         out = np.full((self.n_frames, len(names), 3), np.nan)
         for k, nm in enumerate(names):
-            df = self._asset_frame("Marker", nm) if nm in assets else None
-            if df is None:
-                raise KeyError(f"{self.path.name}: no marker named {nm!r}; have {list(assets)}")
-            out[:, k] = df[["x", "y", "z"]].to_numpy()
+            df = self._asset_frame("Marker", nm)
+            out[:, k] = self._values(df, "Marker", nm, "Position", ["x", "y", "z"])
         return out
 
     def rotations(self, name: str) -> tuple[Rotation, np.ndarray]:
@@ -188,11 +224,11 @@ class MotiveTake:
         a ``(n,)`` bool mask of the frames where it is valid."""
         df = self.rigid_body(name)
         if self.rotation_type == "Quaternion":
-            q = df[["qx", "qy", "qz", "qw"]].to_numpy()
+            q = self._values(df, "Rigid Body", name, "Rotation", ["qx", "qy", "qz", "qw"])
             ok = np.all(np.isfinite(q), axis=1) & (np.linalg.norm(q, axis=1) > 0.5)
             q = np.where(ok[:, None], q, [0.0, 0.0, 0.0, 1.0])
             return Rotation.from_quat(q), ok
-        ang = df[["rx", "ry", "rz"]].to_numpy()
+        ang = self._values(df, "Rigid Body", name, "Rotation", ["rx", "ry", "rz"])
         ok = np.all(np.isfinite(ang), axis=1)
         ang = np.where(ok[:, None], ang, 0.0)
         order = self.rotation_type.lower() if self.euler == "extrinsic" else self.rotation_type
@@ -205,7 +241,7 @@ class MotiveTake:
         occluded. The world is right-handed and Y-up."""
         rot, ok = self.rotations(name)
         df = self.rigid_body(name)
-        pos = df[["x", "y", "z"]].to_numpy()
+        pos = self._values(df, "Rigid Body", name, "Position", ["x", "y", "z"])
         ok = ok & np.all(np.isfinite(pos), axis=1)
         g = np.zeros((self.n_frames, 4, 4))
         g[:, :3, :3] = rot.as_matrix()
@@ -225,50 +261,62 @@ def _short(quantity: str, axis: str, rotation_type: str) -> str:
 
 
 # ---------------------------------------------------------------------------- parsing
-def _header_cells(text: str) -> list[str]:
-    return next(csv.reader([text]), [])
+def _header_cells(text: str, path: Path, line: int) -> list[str]:
+    try:
+        return next(csv.reader([text]), [])
+    except csv.Error as exc:
+        raise MocapFormatError(
+            f"{path}: line {line}: expected comma-separated text, got a line the csv module "
+            f"refuses ({exc})"
+        ) from exc
 
 
-def read_motive(path: str | Path, *, euler: str = "extrinsic") -> MotiveTake:
+def read_motive(
+    path: str | Path, *, euler: str = "extrinsic", length_units: str | None = None
+) -> MotiveTake:
     """Read a Motive CSV export (format 1.21, 1.23 or later) into a :class:`MotiveTake`.
 
     Parameters
     ----------
     path : str or Path
-        The ``.csv`` file (CRLF or LF line endings).
+        The ``.csv`` file: UTF-8 (with or without a byte-order mark) or UTF-16; CRLF, LF
+        or CR-only line ends.
     euler : {"extrinsic", "intrinsic"}
         How Euler angles compose when ``Rotation Type`` is an order such as ``XYZ``.
+    length_units : {"Millimeters", "Centimeters", "Meters"}, optional
+        The unit of a file whose first line has no ``Length Units`` key (such a file is
+        refused without it). Where the file has the key, the two must agree.
 
     Raises
     ------
     MocapFormatError
-        For a truncated header, a row with the wrong number of cells, an unknown length
-        unit or rotation type, or a non-numeric cell; the message names the file and the
-        1-based line number.
+        For a truncated header, a row with the wrong number of cells, a missing or
+        unknown length unit, an unknown rotation type, a non-numeric cell, a frame
+        number that is not a finite integer or does not increase, or a carriage return
+        inside a line; the message names the file and the 1-based line number.
     """
     path = Path(path)
     if euler not in ("extrinsic", "intrinsic"):
         raise MocapFormatError(f"euler: expected 'extrinsic' or 'intrinsic', got {euler!r}")
+    if length_units is not None and length_units not in LENGTH_UNITS:
+        raise MocapFormatError(
+            f"length_units: expected one of {', '.join(LENGTH_UNITS)}, got {length_units!r}"
+        )
     try:
         fh = open(path, "rb")
     except OSError as exc:
         raise MocapFormatError(f"{path}: cannot open ({exc.strerror})") from exc
     with fh:
-        header, n_header_lines, n_cols = _read_header(fh, path)
-        frames, times, values = _read_rows(fh, path, n_header_lines, n_cols)
+        src = _source(fh)
+        header, n_header_lines, n_cols = _read_header(src, path, length_units)
+        frames, times, values = _read_rows(src, path, n_header_lines, n_cols)
     meta, fmt, rate, rot_type, unit = header["meta"], *header["info"]
 
     cols = header["columns"]
     scale = np.array([LENGTH_UNITS[unit] if c[3] in LENGTH_QUANTITIES else 1.0 for c in cols])
     if np.any(scale != 1.0):
         values *= scale
-    if values.size and np.any(np.abs(frames - np.round(frames)) > 0):
-        bad = int(np.flatnonzero(np.abs(frames - np.round(frames)) > 0)[0])
-        raise MocapFormatError(
-            f"{path}: line {n_header_lines + 1 + bad}: expected an integer frame number, "
-            f"got {frames[bad]!r}"
-        )
-    frame = np.round(frames).astype(np.int64)
+    frame = frames.astype(np.int64)  # finite integers, checked block by block
     data = pd.DataFrame(
         values,
         index=pd.Index(frame, name="frame"),
@@ -290,7 +338,51 @@ def read_motive(path: str | Path, *, euler: str = "extrinsic") -> MotiveTake:
     )
 
 
-def _read_header(fh: io.BufferedReader, path: Path) -> tuple[dict, int, int]:
+class _Recoded:
+    """A text stream read back as UTF-8 bytes, with the two methods the parser uses."""
+
+    def __init__(self, text: io.TextIOWrapper) -> None:
+        self._text = text
+
+    def readline(self) -> bytes:
+        return self._text.readline().encode("utf-8", "surrogateescape")
+
+    def read(self, n: int) -> bytes:
+        return self._text.read(n).encode("utf-8", "surrogateescape")
+
+
+def _source(fh: io.BufferedReader) -> io.BufferedReader | _Recoded:
+    """The open file as UTF-8 bytes with CRLF or LF line ends: ``fh`` itself for UTF-8
+    (past a byte-order mark), a re-encoding reader for UTF-16 or CR-only line ends."""
+    head = fh.read(_HEAD_BYTES)
+    fh.seek(0)
+    encoding = None
+    if head.startswith(codecs.BOM_UTF8):
+        encoding = "utf-8-sig"
+    elif head.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
+        encoding = "utf-16"
+    elif head.startswith(b"F\x00"):  # "Format Version" without a byte-order mark
+        encoding = "utf-16-le"
+    elif head.startswith(b"\x00F"):
+        encoding = "utf-16-be"
+    utf16 = encoding is not None and encoding.startswith("utf-16")
+    sample = head[: len(head) // 2 * 2].decode(encoding, "replace").encode() if utf16 else head
+    cr_only = b"\r" in sample and b"\n" not in sample
+    if not utf16 and not cr_only:
+        fh.seek(len(codecs.BOM_UTF8) if encoding else 0)
+        return fh
+    text = io.TextIOWrapper(
+        fh,
+        encoding=encoding or "utf-8",
+        errors="replace" if utf16 else "surrogateescape",
+        newline=None if cr_only else "\n",  # None: CR read as LF; "\n": kept as it is
+    )
+    return _Recoded(text)
+
+
+def _read_header(
+    fh: io.BufferedReader | _Recoded, path: Path, length_units: str | None
+) -> tuple[dict, int, int]:
     lines: list[list[str]] = []
     while True:
         raw = fh.readline()
@@ -299,8 +391,12 @@ def _read_header(fh: io.BufferedReader, path: Path) -> tuple[dict, int, int]:
                 f"{path}: line {len(lines) + 1}: the header ends before the "
                 "'Frame,Time...' row (truncated file?)"
             )
-        text = raw.decode("utf-8", errors="replace").rstrip("\r\n")
-        cells = _header_cells(text)
+        text = raw.decode("utf-8", errors="replace")
+        text = text[:-1] if text.endswith("\n") else text
+        text = text[:-1] if text.endswith("\r") else text
+        if "\r" in text:
+            raise _stray_cr(path, len(lines) + 1)
+        cells = _header_cells(text, path, len(lines) + 1)
         lines.append(cells)
         if len(lines) == 1:
             _parse_meta(cells, path)  # fail early on a file that is not an export
@@ -313,7 +409,7 @@ def _read_header(fh: io.BufferedReader, path: Path) -> tuple[dict, int, int]:
             )
     n_header = len(lines)
     meta = _parse_meta(lines[0], path)
-    info = _check_meta(meta, path)
+    info = _check_meta(meta, path, length_units)
 
     axis_row = lines[-1]
     n_cols = len(axis_row)
@@ -351,12 +447,13 @@ def _read_header(fh: io.BufferedReader, path: Path) -> tuple[dict, int, int]:
                 f"{path}: line {line}: expected {n_cols} cells in the {label} row (as in the "
                 f"axis row, line {n_header}), got {len(cells)}"
             )
+    quantities = [rows["Quantity"][c].strip() for c in range(n_cols)]
     columns = [
         (
             rows["Type"][c].strip(),
             rows["Name"][c].strip(),
             rows["ID"][c].strip().strip('"'),
-            rows["Quantity"][c].strip(),
+            QUANTITY_ALIASES.get(quantities[c], quantities[c]),
             axis_row[c].strip(),
         )
         for c in range(2, n_cols)
@@ -386,7 +483,9 @@ def _parse_meta(cells: list[str], path: Path) -> dict[str, str]:
     return meta
 
 
-def _check_meta(meta: dict[str, str], path: Path) -> tuple[str, float, str, str]:
+def _check_meta(
+    meta: dict[str, str], path: Path, length_units: str | None
+) -> tuple[str, float, str, str]:
     fmt = meta.get("Format Version", "")
     rate_txt = meta.get("Export Frame Rate", meta.get("Capture Frame Rate", ""))
     try:
@@ -403,7 +502,21 @@ def _check_meta(meta: dict[str, str], path: Path) -> tuple[str, float, str, str]
             f"{path}: line 1: unknown Rotation Type {rot!r}; expected Quaternion or one of "
             f"{', '.join(EULER_ORDERS)}"
         )
-    unit = meta.get("Length Units", "Meters")
+    unit = meta.get("Length Units") or None
+    if unit is None:
+        if length_units is None:
+            raise MocapFormatError(
+                f"{path}: line 1: no 'Length Units' key; expected 'Length Units,<unit>' with "
+                f"<unit> one of {', '.join(LENGTH_UNITS)}, or the unit passed as "
+                "read_motive(path, length_units='Millimeters') (process_take, evaluate_take "
+                "and error_budget take the same length_units argument)"
+            )
+        unit = length_units
+    elif length_units is not None and unit != length_units:
+        raise MocapFormatError(
+            f"{path}: line 1: Length Units is {unit!r} but length_units={length_units!r} was "
+            "passed; expected the two to agree (or no length_units argument)"
+        )
     if unit not in LENGTH_UNITS:
         raise MocapFormatError(
             f"{path}: line 1: unknown Length Units {unit!r}; expected one of "
@@ -412,12 +525,41 @@ def _check_meta(meta: dict[str, str], path: Path) -> tuple[str, float, str, str]
     return fmt, rate, rot, unit
 
 
+def _stray_cr(path: Path, line: int) -> MocapFormatError:
+    return MocapFormatError(
+        f"{path}: line {line}: expected the line to end with CRLF or LF (or every line with "
+        "CR), got a carriage return (CR) inside it"
+    )
+
+
+def _check_frames(frames: np.ndarray, lines: np.ndarray, last: float, path: Path) -> float:
+    """Frame numbers of one block: finite integers, each larger than the one before
+    (``last``: the previous block's last frame); returns the block's last frame."""
+    bad = ~(np.abs(frames) <= _MAX_FRAME) | (frames != np.round(frames))
+    if np.any(bad):
+        k = int(np.flatnonzero(bad)[0])
+        got = "a blank cell" if np.isnan(frames[k]) else repr(float(frames[k]))
+        raise MocapFormatError(
+            f"{path}: line {lines[k]}: expected an integer frame number, got {got}"
+        )
+    prev = np.concatenate([[last], frames[:-1]])
+    down = frames <= prev
+    if np.any(down):
+        k = int(np.flatnonzero(down)[0])
+        raise MocapFormatError(
+            f"{path}: line {lines[k]}: expected frame numbers that increase from row to row "
+            f"(gaps are allowed), got frame {int(frames[k])} after frame {int(prev[k])}"
+        )
+    return float(frames[-1])
+
+
 def _read_rows(
-    fh: io.BufferedReader, path: Path, first_line: int, n_cols: int
+    fh: io.BufferedReader | _Recoded, path: Path, first_line: int, n_cols: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Parse the data rows block by block; returns frame, time column, values."""
     blocks: list[np.ndarray] = []
     line0 = first_line + 1  # 1-based number of the next line to parse
+    last_frame = -np.inf
     tail = b""
     while True:
         chunk = fh.read(_BLOCK_BYTES)
@@ -433,8 +575,9 @@ def _read_rows(
                 tail = buf
                 continue
             buf, tail = buf[:cut], buf[cut:]
-        arr, n_lines = _parse_block(buf, path, line0, n_cols)
+        arr, n_lines, row_lines = _parse_block(buf, path, line0, n_cols)
         if arr is not None:
+            last_frame = _check_frames(arr[:, 0], row_lines, last_frame, path)
             blocks.append(arr)
         line0 += n_lines
         if not chunk:
@@ -446,10 +589,18 @@ def _read_rows(
     return full[:, 0].copy(), full[:, 1].copy(), np.ascontiguousarray(full[:, 2:])
 
 
-def _parse_block(buf: bytes, path: Path, line0: int, n_cols: int) -> tuple[np.ndarray | None, int]:
+def _parse_block(
+    buf: bytes, path: Path, line0: int, n_cols: int
+) -> tuple[np.ndarray | None, int, np.ndarray]:
+    """Parse whole lines (``buf`` ends with LF); returns the values, the number of lines
+    and the 1-based line number of each row."""
     raw = np.frombuffer(buf, dtype=np.uint8)
     nl = np.flatnonzero(raw == 10)
     n_lines = nl.size
+    cr = np.flatnonzero(raw == 13)
+    stray = cr[raw[cr + 1] != 10]
+    if stray.size:
+        raise _stray_cr(path, line0 + int(np.searchsorted(nl, stray[0])))
     commas = np.cumsum(raw == 44, dtype=np.int64)[nl]
     per_line = np.diff(commas, prepend=0)
     starts = np.concatenate([[0], nl[:-1] + 1])
@@ -463,7 +614,7 @@ def _parse_block(buf: bytes, path: Path, line0: int, n_cols: int) -> tuple[np.nd
             f"{per_line[k] + 1}"
         )
     if np.all(blank):
-        return None, n_lines
+        return None, n_lines, np.zeros(0, dtype=np.int64)
     try:
         df = pd.read_csv(
             io.BytesIO(buf),
@@ -477,7 +628,7 @@ def _parse_block(buf: bytes, path: Path, line0: int, n_cols: int) -> tuple[np.nd
         )
     except (ValueError, pd.errors.ParserError) as exc:
         raise _locate_bad_cell(buf, path, line0, n_cols) from exc
-    return df.to_numpy(dtype=np.float64), n_lines
+    return df.to_numpy(dtype=np.float64), n_lines, line0 + np.flatnonzero(~blank)
 
 
 def _locate_bad_cell(buf: bytes, path: Path, line0: int, n_cols: int) -> MocapFormatError:
@@ -495,3 +646,4 @@ def _locate_bad_cell(buf: bytes, path: Path, line0: int, n_cols: int) -> MocapFo
                     f"cell, got {cell[:40]!r}"
                 )
     return MocapFormatError(f"{path}: lines {line0}..: could not parse the data rows")
+

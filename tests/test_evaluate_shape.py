@@ -144,3 +144,23 @@ def test_with_strains_checks_the_shape(one_take):
     assert same.name == "again" and same.true_tip is ev.true_tip
     with pytest.raises(InputError, match="q: expected shape"):
         with_strains(ev, ev.q_true[:, :, :2])
+
+
+def test_length_units_reach_evaluate_take(three_take, tmp_path):
+    import shutil
+
+    from hallnb.errors import MocapFormatError
+
+    copy = tmp_path / "combined"
+    shutil.copytree(three_take, copy)
+    raw = (copy / "motive.csv").read_bytes()
+    first, rest = raw.split(b"\r\n", 1)
+    first = first.replace(b"Length Units,Millimeters,", b"")
+    (copy / "motive.csv").write_bytes(first + b"\r\n" + rest)
+    kw = {"name": "combined", "clock": true_clock_map(three_take), "ref_s": 0.1}
+    with pytest.raises(MocapFormatError, match="length_units="):
+        evaluate_take(copy, TruthModel(three_take), **kw)
+    ev = evaluate_take(copy, TruthModel(three_take), length_units="Millimeters", **kw)
+    ref = evaluate_take(three_take, TruthModel(three_take), **kw)
+    assert np.array_equal(ev.tracked_markers, ref.tracked_markers, equal_nan=True)
+    assert np.nanmax(np.abs(ev.tracked_markers)) > 0.01  # metres, not kilometres or microns

@@ -136,3 +136,34 @@ def test_reference_pose_detection_with_realistic_marker_noise():
     x[300:] += np.linspace(0, 0.03, 300)[:, None, None]
     k = gt.reference_frames(x)
     assert 280 <= k <= 305
+
+
+def _without_length_units(take_dir, tmp_path):
+    """A copy of a take folder whose motive.csv has no Length Units key."""
+    import shutil
+
+    copy = tmp_path / "no_units"
+    shutil.copytree(take_dir, copy)
+    raw = (copy / "motive.csv").read_bytes()
+    first, rest = raw.split(b"\r\n", 1)
+    assert b"Length Units,Millimeters," in first
+    first = first.replace(b"Length Units,Millimeters,", b"")
+    (copy / "motive.csv").write_bytes(first + b"\r\n" + rest)
+    return copy
+
+
+def test_length_units_reach_process_take_and_error_budget(take3, tmp_path):
+    from hallnb.errors import MocapFormatError
+
+    copy = _without_length_units(take3, tmp_path)
+    no_key = r"motive.csv: line 1: no 'Length Units'.*length_units="
+    with pytest.raises(MocapFormatError, match=no_key):
+        gt.process_take(copy)
+    res = gt.process_take(take3)
+    got = gt.process_take(copy, length_units="Millimeters")
+    assert got.table.equals(res.table)
+    truth = load_truth(take3)
+    with pytest.raises(MocapFormatError, match="Length Units"):
+        ge.error_budget(res, truth, copy)
+    bud = ge.error_budget(res, truth, copy, length_units="Millimeters")
+    assert bud.equals(ge.error_budget(res, truth, take3))

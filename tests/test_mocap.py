@@ -121,7 +121,7 @@ def test_rofunc_millimetres_and_repeated_names():
     assert left.iloc[0]["x"] == pytest.approx(-79.610710e-3)
     pos = take.marker_positions(["Box:Marker1", "Box:Marker2"])
     assert pos.shape == (4, 2, 3)
-    with pytest.raises(KeyError, match="Nope"):
+    with pytest.raises(MocapFormatError, match="Nope"):
         take.marker_positions(["Nope"])
 
 
@@ -299,3 +299,236 @@ def test_rotation_mean_is_scipy_quaternion_order():
     # Motive's X,Y,Z,W is scipy's scalar-last order: a 90 deg turn about Y
     r = Rotation.from_quat([0.0, np.sin(np.pi / 4), 0.0, np.cos(np.pi / 4)])
     assert np.allclose(r.apply([1.0, 0.0, 0.0]), [0.0, 0.0, -1.0])
+
+
+# ------------------------------------------------------------------ frame numbers
+def _set_frame(k: int, text: str):
+    """Edit: the Frame cell of data line ``k`` (0-based list index) becomes ``text``."""
+
+    def edit(lines):
+        lines[k] = text + "," + lines[k].split(",", 1)[1]
+
+    return edit
+
+
+def _swap_rows(lines):
+    lines[8], lines[9] = lines[9], lines[8]
+
+
+@needs_fixtures
+@pytest.mark.parametrize(
+    ("name", "edit", "line", "what"),
+    [
+        ("blank_frame", _set_frame(8, ""), 9, "blank"),
+        ("inf_frame", _set_frame(9, "inf"), 10, "inf"),
+        ("huge_frame", _set_frame(10, "1e30"), 11, "1e+30"),
+        ("minus_inf_frame", _set_frame(7, "-inf"), 8, "inf"),
+        ("fraction_frame", _set_frame(8, "1.5"), 9, "1.5"),
+        ("out_of_order", _swap_rows, 10, "increase"),
+        ("repeated_frame", _set_frame(9, "1"), 10, "increase"),
+        ("backwards_to_start", _set_frame(10, "0"), 11, "increase"),
+    ],
+)
+def test_frames_must_be_finite_increasing_integers(tmp_path, name, edit, line, what):
+    path = _variant(tmp_path, name, edit)
+    with pytest.raises(MocapFormatError) as exc:
+        read_motive(path)
+    msg = str(exc.value)
+    assert path.name in msg and f"line {line}:" in msg and what in msg and "frame" in msg
+
+
+@needs_fixtures
+def test_frame_errors_give_the_line_across_blocks_and_blank_lines(tmp_path, monkeypatch):
+    lines = _text(RIGID).replace("\r\n", "\n").rstrip("\n").split("\n")
+    head, rows = lines[:7], lines[7:]
+    big = [f"{k},{k / 100:.2f}," + rows[k % len(rows)].split(",", 2)[2] for k in range(3000)]
+    big[2500] = "17," + big[2500].split(",", 1)[1]  # line 7 + 2500 + 1, after 2 blank lines
+    body = [*big[:100], "", "", *big[100:]]
+    p = tmp_path / "late_backwards.csv"
+    p.write_text("\n".join(head + body) + "\n")
+    for block in (mocap._BLOCK_BYTES, 4096):
+        monkeypatch.setattr(mocap, "_BLOCK_BYTES", block)
+        with pytest.raises(MocapFormatError, match=rf"line {7 + 2500 + 1 + 2}: .*frame 17"):
+            read_motive(p)
+
+
+@needs_fixtures
+def test_frames_may_start_anywhere_and_jump(tmp_path):
+    # stitched segments: increasing, not consecutive, not from 0 (as in the RIGID fixture)
+    frames = [5, 6, 40, 41]
+    lines = _text(ROFUNC).split("\n")
+    for k, f in enumerate(frames):
+        lines[7 + k] = f"{f}," + lines[7 + k].split(",", 1)[1]
+    p = tmp_path / "jumps.csv"
+    p.write_text("\n".join(lines), encoding="utf-8")
+    take = read_motive(p)
+    assert take.frame.tolist() == frames
+    assert take.time.tolist() == [f / 120 for f in frames]
+    assert take.data.to_numpy().tobytes() == read_motive(_fixture(ROFUNC)).data.to_numpy().tobytes()
+
+
+# ------------------------------------------------------------------ length units
+def _without_units(lines):
+    lines[0] = lines[0].replace("Length Units,Millimeters,", "")
+    assert "Length Units" not in lines[0]
+
+
+@needs_fixtures
+def test_length_units_key_required_or_passed(tmp_path):
+    ref = read_motive(_fixture(ROFUNC))
+    path = _variant(tmp_path, "no_units", _without_units)
+    with pytest.raises(MocapFormatError) as exc:
+        read_motive(path)
+    msg = str(exc.value)
+    assert path.name in msg and "line 1" in msg and "Length Units" in msg
+    assert "length_units=" in msg  # says how to pass it
+    take = read_motive(path, length_units="Millimeters")
+    assert take.length_unit == "Millimeters" and take.data.equals(ref.data)
+    assert read_motive(path, length_units="Meters").data.iloc[0, 4] == pytest.approx(
+        1e3 * ref.data.iloc[0, 4]
+    )
+    # the argument agrees with the key, or the file is refused
+    assert read_motive(_fixture(ROFUNC), length_units="Millimeters").data.equals(ref.data)
+    with pytest.raises(MocapFormatError, match=r"Millimeters.*Meters|Meters.*Millimeters"):
+        read_motive(_fixture(ROFUNC), length_units="Meters")
+    with pytest.raises(MocapFormatError, match=r"length_units: expected one of .*got 'mm'"):
+        read_motive(path, length_units="mm")
+
+
+# ------------------------------------------------------------------ encodings, line ends
+@needs_fixtures
+@pytest.mark.parametrize("name", [RIGID, ROFUNC])
+@pytest.mark.parametrize(
+    "recode",
+    [
+        pytest.param(lambda t: b"\xef\xbb\xbf" + t.encode("utf-8"), id="utf8-bom"),
+        pytest.param(
+            lambda t: t.replace("\r\n", "\n").replace("\n", "\r").encode("utf-8"), id="cr-only"
+        ),
+        pytest.param(lambda t: t.encode("utf-16"), id="utf16-bom"),
+        pytest.param(lambda t: t.encode("utf-16-le"), id="utf16le"),
+        pytest.param(lambda t: t.encode("utf-16-be"), id="utf16be"),
+        pytest.param(
+            lambda t: t.replace("\r\n", "\n").replace("\n", "\r").encode("utf-16"),
+            id="utf16-cr-only",
+        ),
+    ],
+)
+def test_bom_cr_only_and_utf16_read_as_the_original(tmp_path, name, recode):
+    with open(_fixture(name), encoding="utf-8", newline="") as fh:
+        text = fh.read()
+    ref = read_motive(_fixture(name))
+    p = tmp_path / "recoded.csv"
+    p.write_bytes(recode(text))
+    take = read_motive(p)
+    assert take.meta == ref.meta
+    assert take.data.columns.equals(ref.data.columns)
+    assert take.data.equals(ref.data) and np.array_equal(take.frame, ref.frame)
+    assert np.array_equal(take.time_column, ref.time_column)
+
+
+@needs_fixtures
+def test_cr_only_file_reads_across_blocks(tmp_path, monkeypatch):
+    ref = read_motive(_fixture(RIGID))
+    p = tmp_path / "cr.csv"
+    p.write_bytes(_fixture(RIGID).read_bytes().replace(b"\r\n", b"\r"))
+    monkeypatch.setattr(mocap, "_BLOCK_BYTES", 4096)
+    take = read_motive(p)
+    assert take.data.equals(ref.data) and np.array_equal(take.frame, ref.frame)
+
+
+def _lone_cr(k: int, cut: int):
+    def edit(lines):
+        lines[k] = lines[k][:cut] + "\r" + lines[k][cut:]
+
+    return edit
+
+
+@needs_fixtures
+@pytest.mark.parametrize(
+    ("name", "edit", "line"),
+    [
+        ("cr_in_meta", _lone_cr(0, 30), 1),
+        ("cr_in_name_row", _lone_cr(3, 20), 4),
+        ("cr_in_axis_row", _lone_cr(6, 18), 7),
+        ("cr_in_data_row", _lone_cr(9, 40), 10),
+        ("huge_cell_in_id_row", lambda ls: ls.__setitem__(4, ls[4] + "x" * 200_000), 5),
+    ],
+)
+def test_stray_cr_or_unreadable_header_names_file_and_line(tmp_path, name, edit, line):
+    path = _variant(tmp_path, name, edit)
+    with pytest.raises(MocapFormatError) as exc:
+        read_motive(path)
+    msg = str(exc.value)
+    assert path.name in msg and f"line {line}:" in msg
+
+
+@needs_fixtures
+def test_stray_cr_in_a_crlf_file(tmp_path):
+    raw = _fixture(RIGID).read_bytes()
+    lines = raw.split(b"\r\n")
+    lines[3] = lines[3][:15] + b"\r" + lines[3][15:]
+    p = tmp_path / "crlf_stray_cr.csv"
+    p.write_bytes(b"\r\n".join(lines))
+    with pytest.raises(MocapFormatError, match=r"line 4: .*carriage return"):
+        read_motive(p)
+
+
+# ------------------------------------------------------------------ asset names
+@needs_fixtures
+def test_missing_names_name_file_and_the_names_it_has():
+    take = read_motive(_fixture(ROFUNC))
+    calls = [
+        lambda: take.rigid_body("Nope"),
+        lambda: take.rotations("Nope"),
+        lambda: take.rigid_body_poses("Nope"),
+        lambda: take.marker_positions(["Box:Marker1", "Nope"]),
+    ]
+    for call in calls:
+        with pytest.raises(MocapFormatError) as exc:
+            call()
+        msg = str(exc.value)
+        assert ROFUNC in msg and "'Nope'" in msg
+        assert "'Left'" in msg or "'Box:Marker1'" in msg  # the names the file has
+    with pytest.raises(MocapFormatError, match=r"'Box:Marker2' is a .*Marker.*not a Rigid Body"):
+        take.rigid_body_poses("Box:Marker2")
+    none = read_motive(_fixture(EULER))
+    with pytest.raises(MocapFormatError, match=r"'Base'.*no Rigid Body"):
+        none.rigid_body_poses("Base")
+
+
+@needs_fixtures
+def test_rigid_body_without_rotation_columns(tmp_path):
+    # a rigid body exported with positions only: a clear error, not a pandas KeyError
+    head = (
+        "Format Version,1.23,Export Frame Rate,100.0,Rotation Type,Quaternion,"
+        "Length Units,Meters\n\n"
+        ",Type,Rigid Body,Rigid Body,Rigid Body\n,Name,RB,RB,RB\n,ID,1,1,1\n"
+        ",,Position,Position,Position\nFrame,Time (Seconds),X,Y,Z\n"
+        "0,0.0,1,2,3\n1,0.01,1,2,3\n"
+    )
+    p = tmp_path / "pos_only.csv"
+    p.write_text(head)
+    take = read_motive(p)
+    assert take.rigid_body("RB")["x"].tolist() == [1.0, 1.0]
+    with pytest.raises(MocapFormatError, match=r"pos_only.csv: .*'RB'.*Rotation"):
+        take.rigid_body_poses("RB")
+
+
+# ------------------------------------------------------------------ Motive 1.21 columns
+@needs_fixtures
+def test_error_per_marker_of_121_is_mean_marker_error_in_metres(tmp_path):
+    ref = read_motive(_fixture(RIGID))
+    raw = _fixture(RIGID).read_bytes()
+    lines = raw.split(b"\r\n")
+    assert b"Mean Marker Error" in lines[5]
+    lines[0] = lines[0].replace(b"Length Units,Meters", b"Length Units,Millimeters")
+    lines[5] = lines[5].replace(b"Mean Marker Error", b"Error Per Marker")
+    p = tmp_path / "v121_error_per_marker.csv"
+    p.write_bytes(b"\r\n".join(lines))
+    take = read_motive(p)
+    assert take.data.columns.equals(ref.data.columns)
+    err = take.data.xs("Mean Marker Error", axis=1, level="quantity")
+    want = ref.data.xs("Mean Marker Error", axis=1, level="quantity")
+    assert np.allclose(err.to_numpy(), 1e-3 * want.to_numpy(), rtol=1e-12, equal_nan=True)
+    assert "mean_marker_error" in take.rigid_body("device02").columns
