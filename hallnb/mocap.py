@@ -636,14 +636,21 @@ def _locate_bad_cell(buf: bytes, path: Path, line0: int, n_cols: int) -> MocapFo
     for k, line in enumerate(buf.decode("utf-8", errors="replace").split("\n")):
         for c, cell in enumerate(line.rstrip("\r").split(",")):
             cell = cell.strip()
-            if not cell:
-                continue
-            try:
-                float(cell)
-            except ValueError:
+            if cell and not _is_number(cell):
                 return MocapFormatError(
                     f"{path}: line {line0 + k}, column {c + 1}: expected a number or a blank "
                     f"cell, got {cell[:40]!r}"
                 )
     return MocapFormatError(f"{path}: lines {line0}..: could not parse the data rows")
 
+
+def _is_number(cell: str) -> bool:
+    """Whether pandas' C parser reads ``cell`` as a float (``float()`` also takes ``nan``,
+    ``1_000`` and non-ASCII digits, which it refuses)."""
+    if not cell.isascii() or "_" in cell or "nan" in cell.lower():
+        return False
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True

@@ -231,6 +231,15 @@ def _non_numeric(lines):
     lines[8] = ",".join(cells)
 
 
+def _cell(k: int, c: int, text: str):
+    def edit(lines):
+        cells = lines[k].split(",")
+        cells[c] = text
+        lines[k] = ",".join(cells)
+
+    return edit
+
+
 def _extra_cell(lines):
     lines[7] = lines[7] + ",0.5"
 
@@ -256,6 +265,9 @@ def _extra_cell(lines):
             "Rotation Type",
         ),
         ("non_numeric", _non_numeric, 9, "1.2.3x"),
+        # what float() takes and the C parser does not: still located
+        ("nan_cell", _cell(9, 6, "nan"), 10, "'nan'"),
+        ("underscore_cell", _cell(8, 4, "1_000"), 9, "'1_000'"),
         ("short_header_row", lambda ls: ls.__setitem__(3, ls[3].rsplit(",", 1)[0]), 4, "Name row"),
     ],
 )
