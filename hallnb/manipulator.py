@@ -18,7 +18,73 @@ from hallnb._checks import positive_lengths
 from hallnb.errors import InputError
 from hallnb.rod import Rod
 
-__all__ = ["DEFAULT_MARKER_LAYOUT", "MARKER_LAYOUTS", "Manipulator", "MarkerLayout"]
+__all__ = [
+    "DEFAULT_MARKER_LAYOUT",
+    "MANIPULATOR_FORMAT",
+    "MARKER_LAYOUTS",
+    "Manipulator",
+    "MarkerLayout",
+]
+
+#: The ``format`` field of ``manipulator.json`` (docs/data.md).
+MANIPULATOR_FORMAT = "hallnb-manipulator 1"
+
+
+# ------------------------------------------------------------------ JSON field checks
+def _show(value: object) -> str:
+    """A JSON value as the file spells it (``true``, ``"0.08"``, ``[1]``), shortened."""
+    try:
+        text = json.dumps(value)
+    except (TypeError, ValueError):
+        text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _json_number(
+    value: object, where: str, what: str, minimum: float | None = None, strict: bool = False
+) -> float:
+    """A finite JSON number (``true`` and ``false`` are not numbers), at least ``minimum``
+    (above it with ``strict``); ``what`` says what was expected."""
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    v = float("nan")
+    if ok:
+        try:
+            v = float(value)
+        except OverflowError:  # an integer with hundreds of digits
+            v = float("inf")
+    if ok and np.isfinite(v) and minimum is not None:
+        ok = v > minimum if strict else v >= minimum
+    if not ok or not np.isfinite(v):
+        raise InputError(f"{where}: expected {what}, got {_show(value)}")
+    return v
+
+
+def _json_list(value: object, where: str, what: str) -> list:
+    """A JSON list; ``what`` names its elements (plural)."""
+    if not isinstance(value, list):
+        raise InputError(f"{where}: expected a list of {what}, got {_show(value)}")
+    return value
+
+
+def _json_numbers(
+    value: object, where: str, each: str, plural: str, minimum: float, strict: bool = False
+) -> tuple[float, ...]:
+    """A non-empty JSON list of numbers (see :func:`_json_number`); ``each`` describes one
+    element, ``plural`` the list's elements."""
+    items = _json_list(value, where, plural)
+    if not items:
+        raise InputError(f"{where}: expected a non-empty list of {plural}, got []")
+    return tuple(
+        _json_number(v, f"{where}[{i}]", each, minimum, strict) for i, v in enumerate(items)
+    )
+
+
+def _json_str(d: dict, key: str, where: str, default: object, nullable: bool = False) -> object:
+    value = d.get(key, default)
+    if isinstance(value, str) or (nullable and value is None):
+        return value
+    want = "a string or null" if nullable else "a string"
+    raise InputError(f"{where}{key}: expected {want}, got {_show(value)}")
 
 
 @dataclass(frozen=True)
@@ -96,11 +162,42 @@ class MarkerLayout:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> MarkerLayout:
+    def from_dict(cls, d: object, source: str = "markers") -> MarkerLayout:
+        """A layout from its JSON object (``to_dict``); every field is checked, and a
+        message names ``source`` and the field (``markers.s[2]``)."""
+        if not isinstance(d, dict):
+            raise InputError(
+                f"{source}: expected an object with names, s and p_local, got {_show(d)}"
+            )
+        for key in ("names", "s", "p_local"):
+            if key not in d:
+                raise InputError(f"{source}: missing key {key!r}")
+        names = _json_list(d["names"], f"{source}.names", "strings")
+        for i, n in enumerate(names):
+            if not isinstance(n, str):
+                raise InputError(f"{source}.names[{i}]: expected a string, got {_show(n)}")
+        s = _json_list(d["s"], f"{source}.s", "numbers of metres >= 0")
+        s = [
+            _json_number(v, f"{source}.s[{i}]", "a number of metres >= 0", 0.0)
+            for i, v in enumerate(s)
+        ]
+        rows = _json_list(d["p_local"], f"{source}.p_local", "[x, y, z] offsets in metres")
+        p_local = []
+        for i, row in enumerate(rows):
+            if not isinstance(row, list) or len(row) != 3:
+                raise InputError(
+                    f"{source}.p_local[{i}]: expected 3 numbers [x, y, z] (m), got {_show(row)}"
+                )
+            p_local.append(
+                tuple(
+                    _json_number(v, f"{source}.p_local[{i}][{j}]", "a number (m)")
+                    for j, v in enumerate(row)
+                )
+            )
         try:
-            return cls(tuple(d["names"]), tuple(d["s"]), tuple(tuple(p) for p in d["p_local"]))
-        except KeyError as exc:
-            raise InputError(f"marker layout: missing key {exc}") from exc
+            return cls(tuple(names), tuple(s), tuple(p_local))
+        except InputError as exc:
+            raise InputError(f"{source}: {exc}") from exc
 
 
 def _three_segment_layouts() -> dict[str, MarkerLayout]:
@@ -227,20 +324,56 @@ class Manipulator:
         }
 
     @classmethod
-    def from_dict(cls, d: dict, source: str = "manipulator description") -> Manipulator:
-        try:
-            markers = None if d.get("markers") is None else MarkerLayout.from_dict(d["markers"])
-            return cls(
-                tuple(d["lengths_m"]),
-                tuple(d["sensor_s_m"]),
-                markers,
-                base_body=d.get("base_body", "Base"),
-                tip_body=d.get("tip_body"),
-                name=d.get("name", "manipulator"),
-                max_strain=d.get("max_strain_rad_per_m"),
+    def from_dict(cls, d: object, source: str = "manipulator description") -> Manipulator:
+        """A manipulator from its JSON object (docs/data.md). Every field's type is checked
+        (``true`` is not a length) and ``format``, when present, must be
+        :data:`MANIPULATOR_FORMAT`; messages name ``source`` and the field."""
+        if not isinstance(d, dict):
+            kind = "a list" if isinstance(d, list) else _show(d)
+            raise InputError(f"{source}: expected a JSON object, got {kind}")
+        where = f"{source}: "
+        fmt = d.get("format", MANIPULATOR_FORMAT)
+        if fmt != MANIPULATOR_FORMAT or not isinstance(fmt, str):
+            raise InputError(f'{where}format: expected "{MANIPULATOR_FORMAT}", got {_show(fmt)}')
+        for key in ("lengths_m", "sensor_s_m"):
+            if key not in d:
+                raise InputError(f"{where}missing key {key!r}")
+        lengths = _json_numbers(
+            d["lengths_m"],
+            f"{where}lengths_m",
+            "a positive number of metres",
+            "positive numbers of metres",
+            0.0,
+            strict=True,
+        )
+        sensor_s = _json_numbers(
+            d["sensor_s_m"],
+            f"{where}sensor_s_m",
+            "a number of metres >= 0",
+            "numbers of metres >= 0",
+            0.0,
+        )
+        raw = d.get("markers")
+        markers = None if raw is None else MarkerLayout.from_dict(raw, f"{where}markers")
+        max_strain = d.get("max_strain_rad_per_m")
+        if max_strain is not None:
+            max_strain = _json_number(
+                max_strain,
+                f"{where}max_strain_rad_per_m",
+                "a positive number (rad/m) or null",
+                0.0,
+                strict=True,
             )
-        except KeyError as exc:
-            raise InputError(f"{source}: missing key {exc}") from exc
+        try:
+            return cls(
+                lengths,
+                sensor_s,
+                markers,
+                base_body=_json_str(d, "base_body", where, "Base"),
+                tip_body=_json_str(d, "tip_body", where, None, nullable=True),
+                name=_json_str(d, "name", where, "manipulator"),
+                max_strain=max_strain,
+            )
         except InputError as exc:
             raise InputError(f"{source}: {exc}") from exc
 
@@ -251,11 +384,36 @@ class Manipulator:
 
     @classmethod
     def load(cls, path: str | Path) -> Manipulator:
+        """Read ``manipulator.json`` (UTF-8, with or without a byte-order mark).
+
+        Raises
+        ------
+        InputError
+            The file is missing, a folder, not UTF-8 or not JSON, or a field is missing
+            or of the wrong type (the message names the file and the field).
+        """
         path = Path(path)
         try:
-            d = json.loads(path.read_text())
+            raw = path.read_bytes()
         except FileNotFoundError as exc:
             raise InputError(f"{path}: no manipulator description (manipulator.json)") from exc
+        except IsADirectoryError as exc:
+            raise InputError(f"{path}: expected a manipulator.json file, got a folder") from exc
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read the manipulator description ({exc})") from exc
+        try:
+            text = raw.decode("utf-8-sig")
+        except UnicodeDecodeError as exc:
+            line = raw[: exc.start].count(b"\n") + 1
+            raise InputError(
+                f"{path}: line {line}: expected UTF-8 text, got byte 0x{raw[exc.start]:02x}"
+            ) from exc
+        try:
+            d = json.loads(text)
         except json.JSONDecodeError as exc:
             raise InputError(f"{path}: line {exc.lineno}: not valid JSON ({exc.msg})") from exc
+        except RecursionError as exc:
+            raise InputError(
+                f"{path}: expected a manipulator description, got JSON nested too deep"
+            ) from exc
         return cls.from_dict(d, source=str(path))

@@ -48,5 +48,76 @@ def test_bad_descriptions(tmp_path):
     with pytest.raises(InputError, match="missing key 'sensor_s_m'"):
         Manipulator.load(bad)
     bad.write_text('{"lengths_m": [0.05], "sensor_s_m": [0.025], "max_strain_rad_per_m": "x"}')
-    with pytest.raises(InputError, match=r"m.json: Manipulator.max_strain: expected a positive"):
+    with pytest.raises(
+        InputError, match=r"m.json: max_strain_rad_per_m: expected a positive .*, got \"x\""
+    ):
         Manipulator.load(bad)
+
+
+GOOD = (
+    '{"format": "hallnb-manipulator 1", "lengths_m": [0.08, 0.08, 0.08],'
+    ' "sensor_s_m": [0.04, 0.12, 0.2], "markers": {"names": ["M1"], "s": [0.24],'
+    ' "p_local": [[0, 0.012, 0]]}, "tip_body": null}'
+)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "match"),
+    [
+        (GOOD, "[0.08, 0.04]", r"expected a JSON object, got a list"),
+        ("[0.08, 0.08, 0.08]", '"0.24"', r"lengths_m: expected a list of .*, got \"0.24\""),
+        ("[0.08, 0.08, 0.08]", "0.24", r"lengths_m: expected a list of .*, got 0.24"),
+        ("[0.08, 0.08, 0.08]", "[true, true, true]", r"lengths_m\[0\]: expected a positive"),
+        (
+            "[0.08, 0.08, 0.08]",
+            "[0.08, true, 0.08]",
+            r"m.json: lengths_m\[1\]: expected a positive number of metres, got true",
+        ),
+        ("[0.08, 0.08, 0.08]", '[0.08, "8", 0.08]', r"lengths_m\[1\]: .*, got \"8\""),
+        ("[0.08, 0.08, 0.08]", "[0.08, 0.08, 1" + "0" * 400 + "]", r"lengths_m\[2\]: expected"),
+        ("[0.08, 0.08, 0.08]", "[]", r"lengths_m: expected a non-empty list"),
+        ("[0.04, 0.12, 0.2]", "[0.04, null, 0.2]", r"sensor_s_m\[1\]: expected a number"),
+        ('"markers": {', '"markers": [1], "x": {', r"markers: expected an object .*, got \[1\]"),
+        ('["M1"]', '"M1"', r"markers.names: expected a list of strings, got \"M1\""),
+        ('["M1"]', "[1]", r"markers.names\[0\]: expected a string, got 1"),
+        ("[0.24]", "[false]", r"markers.s\[0\]: expected a number of metres >= 0, got false"),
+        ("[[0, 0.012, 0]]", "[[0, 0.012]]", r"markers.p_local\[0\]: expected 3 numbers"),
+        ("[[0, 0.012, 0]]", '[[0, "a", 0]]', r"markers.p_local\[0\]\[1\]: expected a number"),
+        (
+            "hallnb-manipulator 1",
+            "hallnb-manipulator 2",
+            r"format: expected \"hallnb-manipulator 1\"",
+        ),
+        ('"hallnb-manipulator 1"', "1", r"format: expected \"hallnb-manipulator 1\", got 1"),
+        ('"tip_body": null', '"tip_body": 3', r"tip_body: expected a string or null, got 3"),
+        ('"tip_body": null', '"base_body": ["B"]', r"base_body: expected a string, got \[\"B\"\]"),
+        ('"tip_body": null', '"name": 7', r"name: expected a string, got 7"),
+        ('"tip_body": null', '"max_strain_rad_per_m": true', r"max_strain_rad_per_m: expected a"),
+    ],
+)
+def test_load_checks_every_field(tmp_path, old, new, match):
+    path = tmp_path / "m.json"
+    path.write_text(GOOD.replace(old, new, 1))
+    assert path.read_text() != GOOD
+    with pytest.raises(InputError, match=match):
+        Manipulator.load(path)
+
+
+def test_load_accepts_bom_and_refuses_what_is_not_utf8_json(tmp_path):
+    path = tmp_path / "manipulator.json"
+    path.write_bytes(b"\xef\xbb\xbf" + GOOD.encode())  # as Windows editors save UTF-8
+    man = Manipulator.load(path)
+    assert man.lengths == (0.08, 0.08, 0.08) and man.markers.names == ("M1",)
+    assert man.tip_body is None
+    path.write_bytes(GOOD.replace('"M1"', '"M\xe91"').encode("latin-1"))
+    with pytest.raises(
+        InputError, match=r"manipulator.json: line 1: expected UTF-8 text, got byte 0xe9"
+    ):
+        Manipulator.load(path)
+    folder = tmp_path / "take"
+    folder.mkdir()
+    with pytest.raises(InputError, match=r"take: expected a manipulator.json file, got a folder"):
+        Manipulator.load(folder)
+    # a format that is absent is version 1 (descriptions written by hand)
+    path.write_text(GOOD.replace('"format": "hallnb-manipulator 1", ', ""))
+    assert Manipulator.load(path) == man
