@@ -21,10 +21,11 @@ Stages, in the order data flows (ARCHITECTURE in the README):
 """
 
 from hallnb._version import __version__
-from hallnb.errors import HallnbError, InputError, MocapFormatError, ProtocolError
+from hallnb.errors import HallnbError, HallnbWarning, InputError, MocapFormatError, ProtocolError
 
 __all__ = [
     "HallnbError",
+    "HallnbWarning",
     "InputError",
     "MocapFormatError",
     "ProtocolError",

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 __all__ = [
     "HallnbError",
+    "HallnbWarning",
     "InputError",
     "MocapFormatError",
     "ProtocolError",
@@ -28,3 +29,7 @@ class ProtocolError(HallnbError, ValueError):
 
 class MocapFormatError(HallnbError, ValueError):
     """A Motive CSV export is malformed; the message names the file and line."""
+
+
+class HallnbWarning(UserWarning):
+    """Data that hallnb processed but that looks wrong (the message says why)."""

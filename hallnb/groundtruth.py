@@ -41,6 +41,7 @@ Nothing here reads a simulator's truth file; real and simulated takes take the s
 from __future__ import annotations
 
 import functools
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -51,7 +52,7 @@ from scipy.signal import correlate
 from scipy.spatial.transform import Rotation
 
 from hallnb._checks import as_batch
-from hallnb.errors import InputError
+from hallnb.errors import HallnbWarning, InputError
 from hallnb.lie import exp_se3, inverse_se3
 from hallnb.manipulator import MARKER_LAYOUTS, Manipulator, MarkerLayout
 from hallnb.rod import Rod, strain_and_residual_from_relative_pose
@@ -1247,13 +1248,18 @@ class ClockMap:
 
     ``t_mocap = offset + (1 + drift) * t_board`` (s). ``lags`` holds, per window used, the
     board time of its centre, the measured lag ``t_mocap - t_board`` (s) and the peak
-    correlation; ``residual_s`` is the RMS misfit of the lags to the line.
+    correlation; ``residual_s`` is the RMS misfit of the lags to the line. ``correlation``
+    is that of the field with the field its model in the mocap features predicts at the
+    map, over the whole take (NaN when the map was found without features): near 1 when
+    the field follows the tracked strains, lower when the two files are not of the same
+    take (:func:`process_take` checks it).
     """
 
     offset: float
     drift: float
     residual_s: float = float("nan")
     lags: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
+    correlation: float = float("nan")
 
     def to_mocap(self, t_board: np.ndarray) -> np.ndarray:
         return self.offset + (1.0 + self.drift) * np.asarray(t_board, dtype=float)
@@ -1420,7 +1426,8 @@ def _refine_by_field_model(
     drift_sigmas=3.0,
 ):
     """Offset and drift refined by matching the field to its polynomial model in the mocap
-    features (see :func:`estimate_clock_map`). Returns ``offset, drift, residual, lags``."""
+    features (see :func:`estimate_clock_map`). Returns ``offset, drift, residual, lags,
+    correlation``."""
     Y = Bv.reshape(Bv.shape[0], -1)
     Y = (Y - np.nanmean(Y, axis=0)) / (np.nanstd(Y, axis=0) + 1e-300)
     feats = feats.reshape(feats.shape[0], -1)
@@ -1519,7 +1526,23 @@ def _refine_by_field_model(
     W = window_lags(a, b)
     line = a + b * (W[:, 0] - tc)
     resid = float(np.sqrt(np.mean((W[:, 1] - line) ** 2))) if len(W) else float("nan")
-    return a - b * tc, b, resid, W
+    return a - b * tc, b, resid, W, _model_correlation(model, tsub + a + b * (tsub - tc), Ysub)
+
+
+def _model_correlation(model: _FieldModel, tq: np.ndarray, Y: np.ndarray) -> float:
+    """Correlation of the standardised field ``Y (n, c)`` at mocap times ``tq`` with the
+    field the model, fitted there, predicts (all columns pooled); NaN without overlap."""
+    try:
+        P = _interp_rows(tq, model.t, model.fit(tq, Y))
+    except InputError:
+        return float("nan")
+    ok = np.all(np.isfinite(P), axis=1) & np.all(np.isfinite(Y), axis=1)
+    if ok.sum() < 2:
+        return float("nan")
+    y = Y[ok] - Y[ok].mean(axis=0)
+    p = P[ok] - P[ok].mean(axis=0)
+    den = float(np.sqrt(np.sum(y * y) * np.sum(p * p)))
+    return float(np.sum(y * p) / den) if den > 0 else 0.0
 
 
 def estimate_clock_map(
@@ -1642,7 +1665,7 @@ def estimate_clock_map(
             ]
         k = fv.shape[1] if groups is None else max(g[1].size for g in groups)
         deg = _default_degree(k) if degree is None else int(degree)
-        offset, drift, resid, W = _refine_by_field_model(
+        offset, drift, resid, W, corr = _refine_by_field_model(
             ts,
             Bm,
             tm,
@@ -1657,7 +1680,7 @@ def estimate_clock_map(
             min_drift_span_s=min_drift_span_model_s,
             drift_sigmas=drift_sigmas,
         )
-        return ClockMap(offset, drift, resid, W)
+        return ClockMap(offset, drift, resid, W, corr)
     if window_s is None:
         window_s = float(np.clip(ua[-1] / 6.0, 5.0, 30.0))
 
@@ -1832,6 +1855,39 @@ def _nearest(t_src: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.where(np.abs(t - t_src[i - 1]) <= np.abs(t_src[i] - t), i - 1, i)
 
 
+#: Below this correlation of the field with its model in the tracked strains
+#: (:attr:`ClockMap.correlation`) :func:`process_take` refuses a take unless forced.
+MIN_CLOCK_CORRELATION = 0.95
+#: Below this correlation :func:`process_take` warns (docs/groundtruth.md).
+WARN_CLOCK_CORRELATION = 0.98
+
+
+def _check_correlation(
+    clock: ClockMap, serial: Path, motive: Path, min_correlation: float, force: bool
+) -> None:
+    """Refuse (or, forced, warn about) a take whose field does not follow its strains."""
+    r = clock.correlation
+    if not np.isfinite(r) or r >= max(min_correlation, WARN_CLOCK_CORRELATION):
+        return
+    if r < min_correlation:
+        what = (
+            f"{serial} and {motive}: the field does not follow the tracked strains (expected "
+            f"a correlation of at least {min_correlation:g} of the field with its model in "
+            f"the strains at the clock map, got {r:.3f}); are the serial capture and the "
+            "mocap export of the same take?"
+        )
+        if not force:
+            raise InputError(f"{what} process_take(..., force=True) processes it anyway")
+        what += " Processed anyway (force=True)."
+    else:
+        what = (
+            f"{serial} and {motive}: the field follows the tracked strains less well than "
+            f"usual (correlation {r:.3f}, below {WARN_CLOCK_CORRELATION:g}); check that "
+            "they are of the same take"
+        )
+    warnings.warn(what, HallnbWarning, stacklevel=3)
+
+
 def process_take(
     take_dir: str | Path,
     out: str | Path | None = None,
@@ -1842,6 +1898,8 @@ def process_take(
     fit_options: dict | None = None,
     clock_options: dict | None = None,
     clock_max_strain: float = 60.0,
+    min_correlation: float = MIN_CLOCK_CORRELATION,
+    force: bool = False,
 ) -> ProcessedTake:
     """Turn a take folder into the training table (docs/groundtruth.md).
 
@@ -1857,11 +1915,24 @@ def process_take(
 
     ``base="tracked"`` uses the Base body's pose of every frame; ``"static"`` its mean over
     the take (a clamp that does not move; less noise).
+
+    The estimated clock map's :attr:`ClockMap.correlation` (the field against its model
+    in the tracked strains) tells whether ``serial.log`` and ``motive.csv`` are of the
+    same take: below ``min_correlation`` (default :data:`MIN_CLOCK_CORRELATION`, 0.95)
+    the take is refused with an :class:`~hallnb.errors.InputError` naming both files,
+    unless ``force``; below :data:`WARN_CLOCK_CORRELATION` (0.98), or forced, a
+    :class:`~hallnb.errors.HallnbWarning` is given. A ``clock`` passed in is not checked.
     """
     from hallnb.device.reader import read_capture  # the capture reader (rig stage)
     from hallnb.mocap import read_motive
 
     take_dir = Path(take_dir)
+    try:
+        r_min = float(min_correlation)
+    except (TypeError, ValueError):
+        r_min = float("nan")
+    if not -1.0 <= r_min <= 1.0:
+        raise InputError(f"min_correlation: expected a number in [-1, 1], got {min_correlation!r}")
     man = Manipulator.load(take_dir / "manipulator.json")
     mo = read_motive(take_dir / "motive.csv")
     cap = read_capture(take_dir / "serial.log")
@@ -1930,6 +2001,9 @@ def process_take(
             **(clock_options or {}),
         }
         clock = estimate_clock_map(t_board, B, mo.time, motion, **opts)
+        _check_correlation(
+            clock, take_dir / "serial.log", take_dir / "motive.csv", r_min, bool(force)
+        )
     tq = clock.to_mocap(t_board)
     q_s, n_missing = resample(tq, mo.time, q_m)
     near = _nearest(mo.time, tq)

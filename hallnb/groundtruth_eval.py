@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from hallnb.errors import InputError
+from hallnb.errors import HallnbWarning, InputError
 from hallnb.groundtruth import (
     AXES,
     ClockMap,
@@ -318,10 +318,14 @@ def layout_study(
     per marker layout of :data:`hallnb.manipulator.MARKER_LAYOUTS` (default: all) and
     take seed: the same device, motion and noise, only the markers move.
 
-    One row per (layout, seed, segment, axis) with the budget's columns, ``clock_max_ms``
-    and ``ill_conditioned`` / ``at_bound`` (frames the fit left without a strain).
+    One row per (layout, seed, segment, axis) with the budget's columns, ``clock_max_ms``,
+    ``clock_correlation`` (:attr:`~hallnb.groundtruth.ClockMap.correlation`; the poor
+    layouts fall below the threshold of :func:`~hallnb.groundtruth.process_take`, which is
+    forced here) and ``ill_conditioned`` / ``at_bound`` (frames the fit left without a
+    strain).
     """
     import tempfile
+    import warnings
     from pathlib import Path
 
     from tqdm.auto import tqdm
@@ -342,11 +346,14 @@ def layout_study(
             dev = make_device(3, device_seed, marker_layout=name)
             write_take(simulate_take(dev, program, seconds, seed), folder)
             truth = load_truth(folder)
-            res = process_take(folder)
+            with warnings.catch_warnings():  # the correlation is kept in the table
+                warnings.simplefilter("ignore", HallnbWarning)
+                res = process_take(folder, force=True)
             bud = error_budget(res, truth, folder)
             bud.insert(0, "seed", seed)
             bud.insert(0, "layout", name)
             bud["clock_max_ms"] = clock_error(res.clock, truth)["error_max_ms"]
+            bud["clock_correlation"] = res.clock.correlation
             bud["ill_conditioned"] = res.fit.counts["ill_conditioned"]
             bud["at_bound"] = res.fit.counts["at_bound"]
             rows.append(bud)

@@ -1,10 +1,13 @@
 """Ground truth on the simulator's takes: process_take end to end against the truth."""
 
+import shutil
+
 import numpy as np
 import pytest
 
 from hallnb import groundtruth as gt
 from hallnb import groundtruth_eval as ge
+from hallnb.errors import HallnbWarning, InputError
 from hallnb.manipulator import Manipulator
 from hallnb.sim import load_truth, simulate
 
@@ -136,3 +139,28 @@ def test_reference_pose_detection_with_realistic_marker_noise():
     x[300:] += np.linspace(0, 0.03, 300)[:, None, None]
     k = gt.reference_frames(x)
     assert 280 <= k <= 305
+
+
+def test_serial_log_of_another_take_is_refused(tmp_path):
+    # two 30 s takes of the same rig, different seeds: the serial.log of one beside the
+    # motive.csv of the other gave a plausible clock map and a full table, without a word
+    a = simulate(1, "train", 30.0, 1, 0, tmp_path / "a", progress=False)
+    b = simulate(1, "train", 30.0, 2, 0, tmp_path / "b", progress=False)
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    for name in ("manipulator.json", "motive.csv"):
+        shutil.copy(a / name, mixed / name)
+    shutil.copy(b / "serial.log", mixed / "serial.log")
+    right = gt.process_take(a)  # no warning (warnings are errors here)
+    assert right.clock.correlation > gt.WARN_CLOCK_CORRELATION
+    pattern = r"mixed/serial.log and .*mixed/motive.csv: .*got 0\.\d{3}\).*force=True"
+    with pytest.raises(InputError, match=pattern):
+        gt.process_take(mixed)
+    with pytest.warns(HallnbWarning, match=r"got 0\.\d{3}\).*Processed anyway"):
+        forced = gt.process_take(mixed, force=True)
+    assert forced.clock.correlation < gt.MIN_CLOCK_CORRELATION < right.clock.correlation
+    # a lower threshold of one's own: only the warning below 0.98
+    with pytest.warns(HallnbWarning, match=r"less well than usual"):
+        gt.process_take(mixed, min_correlation=0.5)
+    with pytest.raises(InputError, match=r"min_correlation: expected a number in \[-1, 1\]"):
+        gt.process_take(a, min_correlation=2)
