@@ -505,7 +505,9 @@ def test_report_derives_the_papers_percentages_and_captions_figures(tmp_path):
     import pandas as pd
 
     tip = pd.DataFrame({"vs tracked": {"mean": 0.5, "max": 1.5}})
-    t3 = pd.DataFrame({f"m{i} ours": [float(i)] for i in range(1, 6)}, index=["C & S bending (y-axis)"])
+    t3 = pd.DataFrame(
+        {f"m{i} ours": [float(i)] for i in range(1, 6)}, index=["C & S bending (y-axis)"]
+    )
     res = headline_results(tip, t3, {1: 50.0, 3: 240.0})
     assert res["one_segment"]["tip_error_mean_percent_of_length"]["ours"] == pytest.approx(1.0)
     assert res["one_segment"]["tip_error_max_percent_of_length"]["ours"] == pytest.approx(3.0)
