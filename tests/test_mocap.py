@@ -13,20 +13,10 @@ from scipy.spatial.transform import Rotation
 import hallnb.mocap as mocap
 from hallnb.errors import MocapFormatError
 from hallnb.mocap import read_motive
+from tests.fixtures import SKIP_REASON, motive_fixtures_dir
 
-
-def _fixture_dir() -> Path | None:
-    for p in Path(__file__).resolve().parents:
-        d = p / "shared" / "fixtures" / "motive"
-        if d.is_dir():
-            return d
-    return None
-
-
-FIXTURES = _fixture_dir()
-needs_fixtures = pytest.mark.skipif(
-    FIXTURES is None, reason="no shared/fixtures/motive folder above the test file"
-)
+FIXTURES = motive_fixtures_dir()
+needs_fixtures = pytest.mark.skipif(FIXTURES is None, reason=SKIP_REASON)
 RIGID = "motive_pathviewr_rigidbody_100hz_meters.csv"
 EULER = "motive_pathviewr_unlabeled_100hz_meters_euler.csv"
 ROFUNC = "motive_rofunc_v1.23_rb_markers_120hz_mm_EXCERPT.csv"
