@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from hallnb import InputError
-from hallnb.device.protocol import UINT32, Banner, format_data_line
+from hallnb.device.protocol import UINT32, Banner, format_data_line, parse_data_line
 from hallnb.device.reader import Diagnostic, Frame, StreamReader
 from hallnb.mlx90393 import MLX90393Settings
 
@@ -82,6 +82,8 @@ def test_firmware_lines_equal_python_and_parse_exactly(host_bin, rng, banner):
     want = (banner.format() + "\r\n").encode() + b"! i2c addr=0x0D op=RM err=2\r\n"
     want += b"".join(format_data_line(seq[i], t_us[i], status[i], counts[i]) for i in range(n))
     assert out == want  # byte for byte what hallnb's formatter writes
+    data = out.split(b"\r\n")[2:-1]
+    assert len(data) == n and all(parse_data_line(ln, k).seq == seq[i] for i, ln in enumerate(data))
     r = StreamReader()
     ev = r.feed(out) + r.flush()
     assert r.banner == banner

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from hallnb import ProtocolError
+from hallnb import InputError, ProtocolError
 from hallnb.device.protocol import Banner, checksum, format_data_line, parse_data_line
+from hallnb.device.reader import Frame, StreamReader
 from hallnb.mlx90393 import MLX90393Settings
 
 SPEC_BANNER = (
@@ -40,7 +43,7 @@ def test_data_line_round_trip(rng):
         (b"1,2,00,1,2,3*00", "'\\$' first"),
         (b"$1,2,00,1,2*", "at the end"),
         (b"$1,2,00,1,2,3,4*" + f"{checksum(b'1,2,00,1,2,3,4'):02X}".encode(), "fields"),
-        (b"$1,2,00,a,2,3*" + f"{checksum(b'1,2,00,a,2,3'):02X}".encode(), "non-numeric"),
+        (b"$1,2,00,a,2,3*" + f"{checksum(b'1,2,00,a,2,3'):02X}".encode(), r"field 4 \(x1\)"),
     ],
 )
 def test_bad_lines_are_refused(line, match):
@@ -51,7 +54,172 @@ def test_bad_lines_are_refused(line, match):
 def test_bad_banner():
     with pytest.raises(ProtocolError, match="missing field"):
         Banner.parse("# hallnb-fw 1 sensors=1 addr=0x0C")
+    with pytest.raises(ProtocolError, match="starting"):
+        Banner.parse(" " + SPEC_BANNER)  # the reader takes it as garbage, then the banner
     with pytest.raises(ProtocolError, match="not supported"):
         Banner.parse(SPEC_BANNER.replace("fw 1", "fw 2"))
     with pytest.raises(ProtocolError, match="bad value"):
         Banner.parse(SPEC_BANNER.replace("filt=2", "filt=0"))
+
+
+# --------------------------------------------------------------------------- one strict grammar
+def with_cc(payload: bytes) -> bytes:
+    """``$payload*CC`` with the checksum that the payload really has."""
+    return b"$" + payload + b"*" + f"{checksum(payload):02X}".encode()
+
+
+GOOD_SENSOR = b",00,1,-2,3"
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b"1,2,0a,1,-2,3" + GOOD_SENSOR * 2,  # lowercase status
+        b"1,2,00, 1,-2,3" + GOOD_SENSOR * 2,  # a space
+        b"1,2,00,+1,-2,3" + GOOD_SENSOR * 2,  # a plus sign
+        b"1,2,00,1_0,-2,3" + GOOD_SENSOR * 2,  # an underscore
+        b"1,2,00,1234567,-2,3" + GOOD_SENSOR * 2,  # 7 digits
+        b"1,2,00,123456,-2,3" + GOOD_SENSOR * 2,  # 6 digits (counts are 16 bits)
+        b"1,2,00,007,-2,3" + GOOD_SENSOR * 2,  # leading zeros in a count
+        b"1,2,00,-0,-2,3" + GOOD_SENSOR * 2,  # minus zero
+        b"01,2,00,1,-2,3" + GOOD_SENSOR * 2,  # leading zero in seq
+        b"1,02,00,1,-2,3" + GOOD_SENSOR * 2,  # leading zero in t_us
+        b"4294967296,2,00,1,-2,3" + GOOD_SENSOR * 2,  # seq past uint32
+        b"12345678901,2,00,1,-2,3" + GOOD_SENSOR * 2,  # 11 digits
+        b"1,2,0,1,-2,3" + GOOD_SENSOR * 2,  # one status digit
+        b"1,2,000,1,-2,3" + GOOD_SENSOR * 2,  # three status digits
+        b"1,2,00,1,-2,3,00,1,2" + GOOD_SENSOR,  # a count missing
+        b"\xd9\xa3,2,00,1,-2,3" + GOOD_SENSOR * 2,  # a non-ASCII digit
+    ],
+)
+def test_parse_data_line_refuses_what_the_reader_refuses(payload):
+    line = with_cc(payload)
+    with pytest.raises(ProtocolError, match="data line: "):
+        parse_data_line(line, n_sensors=3)
+    r = StreamReader()
+    r.feed((Banner().format() + "\r\n").encode() + line + b"\r\n")
+    assert r.counters.frames == 0 and r.counters.malformed == 1
+
+
+def test_parse_data_line_names_the_field_and_what_it_expected():
+    with pytest.raises(ProtocolError, match=r"field 4 \(x1\).*expected.*got b'\+1'"):
+        parse_data_line(with_cc(b"1,2,00,+1,-2,3"))
+    with pytest.raises(ProtocolError, match=r"field 1 \(seq\).*no leading zeros.*got b'01'"):
+        parse_data_line(with_cc(b"01,2,00,1,-2,3"))
+    with pytest.raises(ProtocolError, match=r"field 3 \(st1\).*uppercase hex.*got b'0a'"):
+        parse_data_line(with_cc(b"1,2,0a,1,-2,3"))
+    with pytest.raises(ProtocolError, match=r"checksum b'3f'.*uppercase hex"):
+        parse_data_line(b"$1,2,00,1,-2,3*3f")
+
+
+def test_a_leading_zero_seq_does_not_shadow_the_real_line():
+    b = Banner()
+    good = [format_data_line(i, 1000 * i, [0] * 3, [[i, 0, 0]] * 3) for i in range(3)]
+    r = StreamReader()
+    ev = r.feed(
+        (b.format() + "\r\n").encode()
+        + good[0]
+        + with_cc(b"01,1000,00,9,9,9,00,9,9,9,00,9,9,9")
+        + b"\r\n"
+        + good[1]
+        + good[2]
+    )
+    assert [e.raw_seq for e in ev if isinstance(e, Frame)] == [0, 1, 2]
+    assert r.counters.seq_duplicates == 0 and r.counters.malformed == 1
+
+
+# hypothesis: lines near the grammar, with their true checksum most of the time
+_field_text = st.text(alphabet="0123456789ABCDEFabcdef+-_ .x*#", min_size=0, max_size=12)
+_canonical = st.one_of(
+    st.integers(0, 2**32 - 1).map(str),
+    st.integers(-99999, 99999).map(str),
+    st.integers(0, 255).map(lambda v: f"{v:02X}"),
+)
+_field = st.one_of(_canonical, _canonical, _canonical, _field_text)
+
+GRAMMAR_EXAMPLES = 600
+
+
+@settings(max_examples=GRAMMAR_EXAMPLES, deadline=None)
+@given(
+    fields=st.lists(_field, min_size=1, max_size=16),
+    cc=st.one_of(st.none(), st.text(alphabet="0123456789ABCDEFabcdef", min_size=0, max_size=3)),
+    n_banner=st.sampled_from([1, 3]),
+)
+def test_parse_data_line_and_reader_accept_the_same_lines(fields, cc, n_banner):
+    payload = ",".join(fields).encode("ascii")
+    line = b"$" + payload + b"*" + (f"{checksum(payload):02X}" if cc is None else cc).encode()
+    banner = Banner(addresses=tuple(range(0x0C, 0x0C + n_banner)))
+    r = StreamReader()
+    got = [e for e in r.feed((banner.format() + "\r\n").encode() + line + b"\r\n")]
+    frames = [e for e in got if isinstance(e, Frame)]
+    try:
+        d = parse_data_line(line, n_sensors=n_banner)
+    except ProtocolError:
+        assert frames == []
+        assert r.counters.dropped_lines == 1
+    else:
+        assert len(frames) == 1
+        f = frames[0]
+        assert (f.raw_seq, f.raw_t_us, f.status) == (d.seq, d.t_us, d.status)
+        assert np.array_equal(f.counts, d.counts)
+        assert format_data_line(d.seq, d.t_us, d.status, d.counts) == line + b"\r\n"
+
+
+def test_format_data_line_refuses_counts_the_grammar_cannot_carry():
+    with pytest.raises(ProtocolError, match="at most 5 digits"):
+        format_data_line(1, 2, [0], [[100000, 0, 0]])
+
+
+# --------------------------------------------------------------------------- strict banner
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        (SPEC_BANNER.replace("addr=0x0C", "addr=-0x0C"), "addr"),
+        (SPEC_BANNER.replace("addr=0x0C", "addr=0x0c"), "addr"),
+        (SPEC_BANNER.replace("addr=0x0C", "addr=0xC"), "addr"),
+        (SPEC_BANNER.replace("addr=0x0C", "addr=0x80"), "7-bit"),
+        (SPEC_BANNER.replace("rate=90", "rate=inf"), "rate"),
+        (SPEC_BANNER.replace("rate=90", "rate=nan"), "rate"),
+        (SPEC_BANNER.replace("rate=90", "rate=1e2"), "rate"),
+        (SPEC_BANNER.replace("rate=90", "rate=-90"), "rate"),
+        (SPEC_BANNER.replace("rate=90", "rate=0"), "rate"),
+        (SPEC_BANNER.replace("rate=90", "rate=1" + "0" * 400), "rate"),
+        (SPEC_BANNER.replace("sensors=3", "sensors=+3"), "sensors"),
+        (SPEC_BANNER.replace("gain=0", "gain= 0"), "gain"),
+        (SPEC_BANNER.replace("gain=0", "gain=0_0"), "gain"),
+        (SPEC_BANNER.replace("hallconf=0xC", "hallconf=0xc"), "hallconf"),
+        (SPEC_BANNER.replace("fw 1", "fw 01"), "version"),
+        (SPEC_BANNER.replace("fw 1", "fw +1"), "version"),
+        (SPEC_BANNER.replace(" gain", "  gain"), "single spaces"),
+        (SPEC_BANNER + " ", "single spaces"),
+        (SPEC_BANNER + " rate=91", "twice"),
+        (SPEC_BANNER + " speed=3", "unknown field"),
+        (SPEC_BANNER + "\t", "rate"),
+    ],
+)
+def test_banner_grammar_is_strict(text, match):
+    with pytest.raises(ProtocolError, match=match):
+        Banner.parse(text)
+    r = StreamReader()
+    r.feed(text.encode() + b"\r\n")
+    assert r.banner is None
+
+
+@pytest.mark.parametrize("rate", [90.0, 45.5, 0.25, 1e-5, 2e6, 1 / 3])
+def test_banner_format_round_trips_through_the_strict_grammar(rate):
+    b = Banner(rate=rate)
+    assert Banner.parse(b.format()) == b
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"addresses": (-12,)}, "7-bit"),
+        ({"addresses": ()}, "at least one"),
+        ({"rate": np.inf}, "rate"),
+    ],
+)
+def test_banner_refuses_values_it_cannot_write(kw, match):
+    with pytest.raises(InputError, match=match):
+        Banner(**kw)

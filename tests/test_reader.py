@@ -298,3 +298,37 @@ def test_feed_refuses_text_but_takes_bytearray():
     with pytest.raises(InputError, match="expected bytes, got str"):
         r.feed("# hallnb-fw 1")
     assert isinstance(r.feed(bytearray((Banner().format() + "\r\n").encode()))[0], BannerEvent)
+
+
+def test_data_line_that_lost_its_line_end_before_a_reset_banner(rng):
+    s1 = make_stream(rng, 4, BANNERS[0], seq0=10)
+    s2 = make_stream(rng, 3, BANNERS[1], seq0=0)
+    cut = s1.lines[2][:20]  # a line cut short by the reset
+    stream = (
+        s1.bytes()[: -len(s1.lines[3]) - len(s1.lines[2])]
+        + cut  # its tail and line end lost
+        + s1.lines[3][:-2]  # intact, line end lost just before the banner
+        + s2.bytes()
+    )
+    r = StreamReader()
+    ev = feed_chunked(r, stream, rng)
+    fr = frames_of(ev)
+    assert [(f.segment, f.raw_seq) for f in fr] == [(0, 10), (0, 11), (0, 13)] + [
+        (1, i) for i in range(3)
+    ]
+    assert np.array_equal(fr[2].counts, s1.counts[3])
+    c = r.counters
+    assert c.resets == 1 and c.seq_gaps == 1 and c.seq_missing == 1
+    assert c.garbage_bytes == len(cut) and c.malformed == 0 and c.dropped_lines == 0
+
+
+def test_damaged_line_before_a_banner_is_counted(rng):
+    s = make_stream(rng, 3)
+    bad = s.lines[2][:-4] + (b"00" if s.lines[2][-4:-2] != b"00" else b"11")
+    cut = s.lines[2][:25]
+    for tail, counter in ((bad, "bad_checksum"), (cut, "malformed")):
+        r = StreamReader()
+        ev = r.feed(s.banner_line + b"".join(s.lines[:2]) + tail + s.bytes())
+        assert [f.raw_seq for f in frames_of(ev)] == [0, 1, 0, 1, 2]
+        assert getattr(r.counters, counter) == 1 and r.counters.dropped_lines == 1
+        assert r.counters.garbage_bytes == 0 and r.counters.resets == 1

@@ -15,9 +15,11 @@ It never raises on bad input; every byte or line it drops is counted in
 
 Line framing: CR and LF both end a line (CRLF, LF, CR and LFCR all work); empty lines are
 ignored. Inside a line, the reader looks for the *last* ``$`` (a data line contains only
-one), so garbage glued in front of an intact line does not cost the line. A data line is
-accepted only if it matches protocol v1 exactly (decimal fields, status as two uppercase hex
-digits, ``*CC``) and its XOR checksum agrees. See docs/protocol.md.
+one), so garbage glued in front of an intact line does not cost the line; the text in front
+of a banner (a data line or diagnostic that lost its line end before a reset) is read as a
+line of its own. A data line is accepted only if it matches the grammar of
+:func:`~hallnb.device.protocol.data_line_re` (the one :func:`~hallnb.device.protocol.
+parse_data_line` uses) and its XOR checksum agrees. See docs/protocol.md.
 
 Unwrapping: within one *segment* (the frames between two resets), ``seq`` and ``t_us``
 (uint32 on the board) are unwrapped into monotonic Python ints / int64 by adding the
@@ -38,7 +40,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hallnb.device.protocol import BANNER_PREFIX, UINT32, Banner
+from hallnb.device.protocol import BANNER_PREFIX, UINT32, Banner, data_line_re
 from hallnb.errors import InputError, ProtocolError
 from hallnb.mlx90393 import STATUS_ERROR
 
@@ -62,12 +64,7 @@ _BANNER = BANNER_PREFIX.encode("ascii")
 _BANNER_START = _BANNER[:1]
 
 
-def _data_re(n: int) -> re.Pattern[bytes]:
-    sensor = rb",[0-9A-F]{2},-?\d{1,6},-?\d{1,6},-?\d{1,6}"
-    return re.compile(rb"\$(\d{1,10},\d{1,10}" + sensor * n + rb")\*([0-9A-F]{2})")
-
-
-_ANY_DATA = re.compile(rb"\$(\d{1,10},\d{1,10}(?:,[0-9A-F]{2}(?:,-?\d{1,6}){3})+)\*([0-9A-F]{2})")
+_ANY_DATA = data_line_re(None)
 
 
 def _has_error(status: tuple[int, ...]) -> bool:
@@ -327,35 +324,43 @@ class StreamReader:
             self.counters.garbage_bytes += n
 
     def _line(self, line: bytes, offset: int, out: list[tuple]) -> None:
-        c = self.counters
-        c.lines += 1
-        d = line.rfind(b"$")
+        self.counters.lines += 1
         b = line.find(_BANNER)
-        if d >= 0 and b < d:
-            # data from the last '$'; before it maybe a banner or a diagnostic that lost
-            # its line end, else garbage
-            if b >= 0:
-                if b:
-                    self._garbage(b)
+        if b < 0:
+            self._piece(line, offset, out, alone=True)
+            return
+        if b:
+            # a data line, a diagnostic or garbage that lost its line end before a banner
+            self._piece(line[:b], offset, out, alone=False)
+        while b >= 0:
+            nxt = line.find(_BANNER, b + 1)
+            end = len(line) if nxt < 0 else nxt
+            d = line.rfind(b"$", b, end)
+            if d < 0:
+                self._banner_line(line[b:end], offset + b, out)
+            else:  # a banner that lost its line end before a data line
                 self._banner_line(line[b:d], offset + b, out)
-            elif d and line.startswith(b"! "):
+                self._data(line[d:end], out)
+            b = nxt
+
+    def _piece(self, line: bytes, offset: int, out: list[tuple], alone: bool) -> None:
+        """A line, or the part of one in front of a banner: data from the last ``$`` (a
+        diagnostic or garbage before it), a diagnostic, or garbage (``alone``: a line of
+        its own, counted ``malformed`` after the first banner)."""
+        c = self.counters
+        d = line.rfind(b"$")
+        if d >= 0:
+            if d and line.startswith(b"! "):
                 self._diagnostic(line[:d], offset, out)
             elif d:
                 self._garbage(d)
-            self._data(line[d:] if d else line, out)
-            return
-        if b >= 0:
-            if b:
-                self._garbage(b)
-            self._banner_line(line[b:], offset + b, out)
-            return
-        if line.startswith(b"! "):
+            self._data(line[d:], out)
+        elif line.startswith(b"! "):
             self._diagnostic(line, offset, out)
-            return
-        if self.banner is None:
+        elif self.banner is None:
             c.garbage_bytes_before_banner += len(line)
         else:
-            c.malformed += 1
+            c.malformed += alone
             c.garbage_bytes += len(line)
 
     def _diagnostic(self, line: bytes, offset: int, out: list[tuple]) -> None:
@@ -381,7 +386,7 @@ class StreamReader:
         self.banners.append(banner)
         self.segment += 1
         self._seg_sens.append(banner.settings.sensitivity)
-        self._re = _data_re(banner.n_sensors)
+        self._re = data_line_re(banner.n_sensors)
         self._last_seq = None
         eb = self.counters.error_bits
         if len(eb) < banner.n_sensors:
