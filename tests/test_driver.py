@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import signal
 import subprocess
 import sys
@@ -15,7 +16,7 @@ import numpy as np
 import pytest
 import serial
 
-from hallnb import ProtocolError
+from hallnb import InputError, ProtocolError
 from hallnb.cli import main
 from hallnb.device import register_url_handlers
 from hallnb.device.driver import Disconnected, Driver, Stall
@@ -217,3 +218,87 @@ def test_record_through_a_stall_counts_it_and_keeps_the_data(tmp_path, rng):
         summary = record(srv.url, 1.5, tmp_path, stall_timeout=0.3)
     assert summary.end_reason == "duration" and summary.stalls >= 1 and summary.frames == 40
     assert np.array_equal(read_capture(tmp_path / LOG_NAME).counts, s.counts)
+
+
+# --------------------------------------------------------------------------- acquire's edges
+SIM_URL = "hallsim://?segments=3&seed=0&faults=none&speed=0"
+
+
+def test_acquire_out_must_be_a_folder(tmp_path, capsys, monkeypatch):
+    a_file = tmp_path / "take.txt"
+    a_file.write_text("not a folder")
+    for out, match in ((str(a_file), "an existing file"), (str(a_file / "take"), "cannot create")):
+        rc = main(["acquire", "--port", SIM_URL, "--seconds", "0.2", "--out", out, "--quiet"])
+        err = capsys.readouterr().err
+        assert rc == 1 and "--out" in err and match in err and "Traceback" not in err
+    monkeypatch.chdir(tmp_path)
+    rc = main(["acquire", "--port", SIM_URL, "--seconds", "0.2", "--out", "", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "--out: expected a take folder, got ''" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["take.txt"]
+    with pytest.raises(InputError, match="out: expected a take folder"):
+        record(SIM_URL, 0.2, "")
+
+
+def test_acquire_on_a_full_disk_keeps_whole_lines_and_says_what_was_lost(tmp_path):
+    """``ulimit -f``: the log keeps the whole lines that fit, the summary counts exactly
+    them, the message says how much was lost, exit status 1."""
+    limit = 100_000
+
+    def small_files():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    cmd = [sys.executable, "-m", "hallnb", "acquire", "--port", SIM_URL, "--seconds", "20"]
+    cmd += ["--out", str(tmp_path), "--quiet"]
+    out = subprocess.run(
+        cmd, env=env, capture_output=True, text=True, timeout=120, preexec_fn=small_files
+    )
+    assert out.returncode == 1, out.stderr
+    assert "Traceback" not in out.stderr
+    assert "serial.log" in out.stderr and "File too large" in out.stderr
+    raw = (tmp_path / LOG_NAME).read_bytes()
+    assert 0 < len(raw) <= limit and raw[-1:] in (b"\n", b"\r")
+    meta = json.loads((tmp_path / SUMMARY_NAME).read_text())
+    assert meta["bytes"] == len(raw) and meta["bytes_lost"] > 0
+    assert meta["bytes_read"] == meta["bytes"] + meta["bytes_lost"]
+    assert f"lost {meta['bytes_lost']:,} bytes" in out.stderr
+    assert meta["end_reason"].startswith("error: ") and "File too large" in meta["end_reason"]
+    # the whole lines as read: the port's own bytes, and the summary counts what is kept
+    register_url_handlers()
+    with serial.serial_for_url(SIM_URL, timeout=1) as port:
+        want = port.read(len(raw))
+    assert raw == want
+    cap = read_capture(tmp_path / LOG_NAME)
+    assert cap.counters.malformed == 0
+    assert meta["frames"] == cap.n_frames and meta["counters"] == cap.counters.as_dict()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
+def test_termination_signals_end_a_take_like_ctrl_c(tmp_path, sig):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    port = "hallsim://?segments=1&seed=0&faults=none&speed=1"
+    cmd = [sys.executable, "-m", "hallnb", "acquire", "--port", port, "--seconds", "60"]
+    cmd += ["--out", str(tmp_path), "--quiet"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    log = tmp_path / LOG_NAME
+    try:
+        deadline = time.monotonic() + 30
+        while (not log.exists() or log.stat().st_size < 2000) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert log.exists(), "acquire wrote nothing"
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    name = signal.Signals(sig).name
+    assert proc.returncode == 128 + sig, err.decode(errors="replace")
+    assert f"interrupted ({name})" in err.decode()
+    meta = json.loads((tmp_path / SUMMARY_NAME).read_text())
+    assert meta["end_reason"] == f"interrupted: {name}"
+    cap = read_capture(log)
+    assert meta["bytes"] == log.stat().st_size and meta["bytes_lost"] == 0
+    assert meta["frames"] == cap.n_frames > 0

@@ -4,7 +4,8 @@
     hallnb acquire --port "hallsim://?segments=3&seed=0" --seconds 60 --out /tmp/take
 
 Writes ``<out>/serial.log`` (raw bytes, synced every 0.5 s) and ``serial.summary.json``;
-prints a live progress line to stderr.
+prints a live progress line to stderr. Ctrl-C, SIGTERM and SIGHUP end the take with the
+log closed and the summary written (exit status 130, 143, 129: 128 + the signal).
 """
 
 from __future__ import annotations
@@ -13,7 +14,13 @@ import argparse
 import sys
 
 from hallnb.device.driver import DEFAULT_BAUD
-from hallnb.device.recorder import Progress, record
+from hallnb.device.recorder import (
+    Interrupted,
+    Progress,
+    check_take_folder,
+    interrupt_on_signals,
+    record,
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -42,20 +49,26 @@ def _show(p: Progress) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    out = check_take_folder(args.out, "--out")
     try:
-        summary = record(
-            args.port,
-            args.seconds,
-            args.out,
-            baudrate=args.baud,
-            reset=not args.no_reset,
-            banner_timeout=args.banner_timeout,
-            stall_timeout=args.stall_timeout,
-            progress=None if args.quiet else _show,
-        )
-    finally:
-        if not args.quiet:
-            sys.stderr.write("\n")  # end the progress line
+        try:
+            with interrupt_on_signals():
+                summary = record(
+                    args.port,
+                    args.seconds,
+                    out,
+                    baudrate=args.baud,
+                    reset=not args.no_reset,
+                    banner_timeout=args.banner_timeout,
+                    stall_timeout=args.stall_timeout,
+                    progress=None if args.quiet else _show,
+                )
+        finally:
+            if not args.quiet:
+                sys.stderr.write("\n")  # end the progress line
+    except Interrupted as exc:
+        print(f"hallnb acquire: interrupted ({exc.name})", file=sys.stderr)
+        return 128 + exc.signum
     c = summary.counters
     print(
         f"{summary.log_path}: {summary.frames} frames in {summary.elapsed_s:.1f} s "

@@ -7,6 +7,11 @@ the last second. The file is always readable by :func:`hallnb.device.reader.read
 (a cut last line is counted, not fatal). At the end, when it can, the recorder writes a
 sidecar ``<out>/serial.summary.json`` (port, banner, end reason, counters).
 
+When the log cannot be written (a full disk, a file size limit), the recorder cuts it back
+to the last whole line, stops, writes the summary of what the log holds, and raises a
+:class:`~hallnb.errors.HallnbError` saying how many bytes were kept and lost.
+:func:`interrupt_on_signals` makes SIGTERM and SIGHUP end a take as Ctrl-C does.
+
 :func:`record_take` records and reads the log back (a :class:`Recording`: the summary and
 the :class:`~hallnb.device.reader.Capture`); :func:`counters_table` puts the reader
 counters of several takes side by side (docs/acquisition.md).
@@ -16,31 +21,68 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from hallnb.device.driver import DEFAULT_BAUD, Disconnected, Driver
 from hallnb.device.protocol import Banner
-from hallnb.device.reader import Capture, Frame, ReaderCounters, read_capture
-from hallnb.errors import InputError, ProtocolError
+from hallnb.device.reader import Capture, Frame, ReaderCounters, StreamReader, read_capture
+from hallnb.errors import HallnbError, InputError, ProtocolError
 
 __all__ = [
     "COUNTER_HELP",
     "LOG_NAME",
     "SUMMARY_NAME",
+    "Interrupted",
     "Progress",
     "RecordSummary",
     "Recorder",
     "Recording",
+    "check_take_folder",
     "counters_table",
+    "interrupt_on_signals",
     "record",
     "record_take",
 ]
 
 LOG_NAME = "serial.log"
 SUMMARY_NAME = "serial.summary.json"
+
+
+def check_take_folder(out: object, name: str = "out") -> Path:
+    """The take folder ``out`` as a Path, refused before anything is opened.
+
+    Parameters
+    ----------
+    out : str or os.PathLike
+        The folder (it may not exist yet).
+    name : str
+        How the messages call it (``"--out"`` for the command line).
+
+    Raises
+    ------
+    InputError
+        ``out`` is empty, names an existing file, or lies under one.
+    """
+    if not isinstance(out, (str, os.PathLike)):
+        raise InputError(f"{name}: expected a take folder (a path), got {type(out).__name__}")
+    if not str(out).strip():
+        raise InputError(f"{name}: expected a take folder, got {str(out)!r}")
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{name} {path}: expected a take folder, got an existing file")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(
+                    f"{name} {path}: cannot create the take folder, {parent} is a file"
+                )
+            break
+    return path
 
 
 class Recorder:
@@ -52,19 +94,46 @@ class Recorder:
         The take folder (created if missing).
     sync_interval : float
         Longest time (s) between ``fsync`` calls while data comes in.
+
+    Raises
+    ------
+    InputError
+        The take folder or the log cannot be created (the message says why).
     """
 
     def __init__(self, out: str | Path, *, sync_interval: float = 0.5) -> None:
         if not sync_interval > 0:
             raise InputError(f"sync_interval: expected seconds > 0, got {sync_interval!r}")
-        self.out = Path(out)
-        self.out.mkdir(parents=True, exist_ok=True)
+        self.out = check_take_folder(out)
         self.path = self.out / LOG_NAME
         self.sync_interval = float(sync_interval)
-        self._f = open(self.path, "ab", buffering=0)  # closed in close()
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+            self._f = open(self.path, "ab", buffering=0)  # closed in close()
+        except OSError as exc:
+            raise InputError(
+                f"take folder {self.out}: cannot write {LOG_NAME} there ({exc.strerror or exc})"
+            ) from exc
+        #: Size of the log when this session opened it (a second session appends).
+        self.start = os.fstat(self._f.fileno()).st_size
+        self._size = self.start  # what the file holds
+        self._line_end = self.start  # just after the last line end written
         self._dirty = False
         self._last_sync = time.monotonic()
-        self.bytes_written = 0
+        #: Bytes handed to :meth:`write` (kept or not).
+        self.bytes_received = 0
+        #: Why the log could not be written (None while it can).
+        self.error: str | None = None
+
+    @property
+    def bytes_written(self) -> int:
+        """Bytes this session put in the log (after a failed write: whole lines only)."""
+        return self._size - self.start
+
+    @property
+    def bytes_lost(self) -> int:
+        """Bytes handed to :meth:`write` that the log does not hold."""
+        return self.bytes_received - self.bytes_written
 
     @property
     def synced(self) -> bool:
@@ -72,15 +141,42 @@ class Recorder:
         return not self._dirty
 
     def write(self, data: bytes) -> None:
-        """Append ``data`` (one unbuffered write); sync if the interval has passed."""
+        """Append ``data`` (unbuffered); sync if the interval has passed.
+
+        Raises
+        ------
+        HallnbError
+            The log cannot take the bytes (a full disk, a file size limit): the log is cut
+            back to its last whole line, and nothing more is written.
+        """
         if data:
+            self.bytes_received += len(data)
+            if self.error is not None:
+                return
             view = memoryview(data)
-            while view:
-                n = self._f.write(view)
-                view = view[n:]
-            self.bytes_written += len(data)
+            done = 0
+            try:
+                while done < len(data):
+                    done += self._f.write(view[done:])
+            except OSError as exc:
+                self._fail(exc, data[:done])
+            end = max(data.rfind(b"\n"), data.rfind(b"\r"))
+            if end >= 0:
+                self._line_end = self._size + end + 1
+            self._size += len(data)
             self._dirty = True
         self.tick()
+
+    def _fail(self, exc: OSError, written: bytes) -> None:
+        end = max(written.rfind(b"\n"), written.rfind(b"\r"))
+        keep = self._size + end + 1 if end >= 0 else self._line_end
+        try:
+            os.ftruncate(self._f.fileno(), keep)
+        except OSError:
+            keep = self._size + len(written)  # could not cut: it holds what fitted
+        self._size = keep
+        self.error = f"cannot write {self.path} ({exc.strerror or exc})"
+        raise HallnbError(self.error) from exc
 
     def tick(self) -> None:
         """Sync if there is unsynced data and ``sync_interval`` has passed; call often."""
@@ -88,8 +184,12 @@ class Recorder:
             self.sync()
 
     def sync(self) -> None:
-        """``fsync`` the log now."""
-        os.fsync(self._f.fileno())
+        """``fsync`` the log now; raises :class:`~hallnb.errors.HallnbError` if it fails."""
+        try:
+            os.fsync(self._f.fileno())
+        except OSError as exc:
+            self.error = f"cannot write {self.path} ({exc.strerror or exc})"
+            raise HallnbError(self.error) from exc
         self._dirty = False
         self._last_sync = time.monotonic()
 
@@ -97,13 +197,26 @@ class Recorder:
         """Write ``serial.summary.json`` (atomically: a temporary file, then rename)."""
         path = self.out / SUMMARY_NAME
         tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(summary, indent=2) + "\n")
-        os.replace(tmp, path)
+        try:
+            tmp.write_text(json.dumps(summary, indent=2) + "\n")
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
         return path
 
     def close(self) -> None:
-        if not self._f.closed:
-            self.sync()
+        """Sync (a failure is kept in :attr:`error`) and close the log."""
+        if self._f.closed:
+            return
+        try:
+            if self.error is None:
+                self.sync()
+        except HallnbError:
+            pass
+        finally:
+            if self.error is None:
+                self._size = os.fstat(self._f.fileno()).st_size
             self._f.close()
 
     def __enter__(self) -> Recorder:
@@ -111,6 +224,49 @@ class Recorder:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class Interrupted(KeyboardInterrupt):
+    """A termination signal (SIGTERM, SIGHUP) raised as an interrupt.
+
+    :func:`record` ends on it as on Ctrl-C (the log closed, the summary written, then the
+    exception re-raised); ``signum`` and ``name`` say which signal came.
+    """
+
+    def __init__(self, signum: int) -> None:
+        self.signum = int(signum)
+        self.name = signal.Signals(signum).name
+        super().__init__(self.name)
+
+
+@contextmanager
+def interrupt_on_signals(signums: tuple[int, ...] | None = None) -> Iterator[None]:
+    """Within the block, the first of ``signums`` to arrive raises :class:`Interrupted`.
+
+    Parameters
+    ----------
+    signums : tuple of int, optional
+        Default SIGTERM and SIGHUP (where the platform has it). Signals after the first are
+        ignored until the block ends, so they cannot cut the writing of the summary. The
+        previous handlers come back at the end. Main thread only.
+    """
+    if signums is None:
+        signums = tuple(
+            s for s in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)) if s
+        )
+    fired: list[int] = []
+
+    def handler(signum: int, frame: object) -> None:
+        if not fired:
+            fired.append(signum)
+            raise Interrupted(signum)
+
+    old = {s: signal.signal(s, handler) for s in signums}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 @dataclass(frozen=True)
@@ -134,10 +290,12 @@ class RecordSummary:
     end_reason: str
     elapsed_s: float
     frames: int
-    bytes: int
+    bytes: int  # bytes this session put in the log
     stalls: int
     banner: Banner | None
     counters: ReaderCounters = field(repr=False)
+    bytes_read: int = 0  # bytes read from the port
+    bytes_lost: int = 0  # read but not in the log (it could not be written)
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -148,6 +306,8 @@ class RecordSummary:
             "elapsed_s": round(self.elapsed_s, 3),
             "frames": self.frames,
             "bytes": self.bytes,
+            "bytes_read": self.bytes_read,
+            "bytes_lost": self.bytes_lost,
             "stalls": self.stalls,
             "banner": None if self.banner is None else self.banner.format(),
             "counters": self.counters.as_dict(),
@@ -170,18 +330,26 @@ def record(
     """Record ``seconds`` of a board on ``port`` into the take folder ``out``.
 
     Stops early, keeping everything, when the port fails (``end_reason`` starts
-    ``"disconnected"``) or on ``KeyboardInterrupt`` (``"interrupted"``, then re-raised
-    after the log is closed and the summary written). A stall is reported and recording
-    goes on. ``on_event`` receives every driver event (frames for a live plot).
+    ``"disconnected"``) or on ``KeyboardInterrupt`` (``"interrupted"``; an
+    :class:`Interrupted` from :func:`interrupt_on_signals` gives ``"interrupted: SIGTERM"``
+    and so on), which is re-raised after the log is closed and the summary written. A stall
+    is reported and recording goes on. ``on_event`` receives every driver event (frames for
+    a live plot).
 
     Raises
     ------
+    InputError
+        ``out`` is not a usable take folder (checked before the port is opened).
     ProtocolError
         The port cannot be opened (nothing is written), or it sends no banner (the bytes
         read are in the log, the summary says why).
+    HallnbError
+        The log could not be written (a full disk): it keeps the whole lines that fitted,
+        the summary counts exactly those, and the message says how many bytes were lost.
     """
     if not seconds > 0:
         raise InputError(f"seconds: expected a duration > 0, got {seconds!r}")
+    out = check_take_folder(out)
     drv = Driver(
         port, baudrate, reset=reset, banner_timeout=banner_timeout, stall_timeout=stall_timeout
     )
@@ -197,7 +365,8 @@ def record(
     frames = 0
     first: float | None = None  # time of the first frame (for the rate)
     next_report = t0
-    interrupted = False
+    interrupted: KeyboardInterrupt | None = None
+    write_failed = False
     try:
         drv.wait_banner()
         end = time.monotonic() + float(seconds)
@@ -221,37 +390,69 @@ def record(
                 break
             if not evs:
                 time.sleep(drv.poll_s)
-    except KeyboardInterrupt:
-        interrupted = True
-        reason = "interrupted"
+    except KeyboardInterrupt as exc:
+        interrupted = exc
+        reason = f"interrupted: {exc.name}" if isinstance(exc, Interrupted) else "interrupted"
     except ProtocolError as exc:
         reason = f"error: {exc}"
         raise
+    except HallnbError:
+        if rec.error is None:
+            raise
+        write_failed = True
+        reason = f"error: {rec.error}"
     finally:
         for ev in drv.close():
             frames += isinstance(ev, Frame)
         elapsed = time.monotonic() - t0
+        rec.close()
+        counters, banner = drv.counters.copy(), drv.banner
+        if rec.error is not None:  # count what the log holds, not what was read
+            counters, banner = _read_back(rec)
+            frames = counters.frames
+            reason = f"error: {rec.error}"
         summary = RecordSummary(
             log_path=rec.path,
             port=port,
             end_reason=reason,
             elapsed_s=elapsed,
             frames=frames,
-            bytes=drv.bytes_read,
+            bytes=rec.bytes_written,
             stalls=drv.stalls,
-            banner=drv.banner,
-            counters=drv.counters.copy(),
+            banner=banner,
+            counters=counters,
+            bytes_read=drv.bytes_read,
+            bytes_lost=drv.bytes_read - rec.bytes_written,
         )
-        rec.close()
         try:
             rec.write_summary(summary.as_dict())
-        except OSError:
-            pass
+            saved = f"the summary is in {SUMMARY_NAME}"
+        except OSError as exc:
+            saved = f"{SUMMARY_NAME} could not be written either ({exc.strerror or exc})"
         if progress is not None:
             progress(_progress(drv, elapsed, frames, first, time.monotonic()))
-    if interrupted:
-        raise KeyboardInterrupt
+    if interrupted is not None:
+        raise interrupted
+    if write_failed or rec.error is not None:
+        raise HallnbError(
+            f"{rec.error}: kept {summary.bytes:,} bytes of whole lines ({summary.frames} "
+            f"frames), lost {summary.bytes_lost:,} bytes read after them; the take stopped "
+            f"after {elapsed:.1f} s; {saved}"
+        )
     return summary
+
+
+def _read_back(rec: Recorder) -> tuple[ReaderCounters, Banner | None]:
+    """The reader's counters and first banner of what this session's log holds."""
+    reader = StreamReader()
+    with open(rec.path, "rb") as f:
+        f.seek(rec.start)
+        left = rec.bytes_written
+        while left > 0 and (chunk := f.read(min(left, 1 << 22))):
+            reader.feed(chunk)
+            left -= len(chunk)
+    reader.flush()
+    return reader.counters.copy(), (reader.banners[0] if reader.banners else None)
 
 
 def _progress(
