@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hallnb import InputError, ProtocolError
-from hallnb.device.protocol import UINT32, Banner, checksum, format_data_line
+from hallnb.device.protocol import UINT32, Banner, checksum, format_data_line, parse_data_line
 from hallnb.device.reader import (
     MAX_LINE,
     BannerEvent,
@@ -243,7 +243,10 @@ def test_fuzz_never_raises_and_recovers_every_intact_line(ops, seed, pre, banner
     assert r.counters.frames == len(frames)
 
 
-@settings(max_examples=200, deadline=None)
+ARBITRARY_EXAMPLES = 200
+
+
+@settings(max_examples=ARBITRARY_EXAMPLES, deadline=None)
 @given(chunks=st.lists(st.binary(max_size=200), max_size=20), with_banner=st.booleans())
 def test_fuzz_arbitrary_bytes_never_raise(chunks, with_banner):
     r = StreamReader()
@@ -332,3 +335,97 @@ def test_damaged_line_before_a_banner_is_counted(rng):
         assert [f.raw_seq for f in frames_of(ev)] == [0, 1, 0, 1, 2]
         assert getattr(r.counters, counter) == 1 and r.counters.dropped_lines == 1
         assert r.counters.garbage_bytes == 0 and r.counters.resets == 1
+
+
+# --------------------------------------------------------------------------- seeded fuzz run
+#: The seeded fuzz run and what it measured (docs/protocol.md, "Fuzz tests of the reader").
+SEEDED_FUZZ_SEED = 20240501
+SEEDED_FUZZ_CASES = 3000
+SEEDED_FUZZ_REFUSED = 2707
+SEEDED_FUZZ_ACCEPTED = 293  # XOR-8: swapped neighbours, deleted bytes that XOR to 0
+NOISE = np.array([0x00, 0xFF, 0x0D, 0x0A, 0x24, 0x2A, 0x2C, 0x30, 0x39, 0x41, 0x2D], np.uint8)
+
+
+def damage(line: bytes, rng: np.random.Generator) -> bytes:
+    """One random change to a data line (CRLF included): a byte changed, the line cut,
+    noise inserted, bytes deleted, or two neighbours swapped (which XOR-8 cannot see)."""
+    body = line[:-2]
+    k = int(rng.integers(0, len(body) - 1))
+    kind = int(rng.integers(5))
+    if kind == 4 and body[k] != body[k + 1]:
+        return body[:k] + body[k + 1 : k + 2] + body[k : k + 1] + body[k + 2 :] + b"\r\n"
+    if kind == 1:
+        return body[:k] + (b"\r\n" if rng.random() < 0.5 else b"")
+    if kind == 2:  # inside the line (garbage in front of it costs nothing)
+        junk = bytes(rng.choice(NOISE, size=int(rng.integers(1, 6))))
+        return body[: k + 1] + junk + body[k + 1 :] + b"\r\n"
+    if kind == 3:
+        return body[:k] + body[k + int(rng.integers(1, 9)) :] + b"\r\n"
+    new = (body[k] + int(rng.integers(1, 256))) % 256
+    return body[:k] + bytes([new]) + body[k + 1 :] + b"\r\n"
+
+
+def seeded_fuzz_run(seed: int, n: int) -> dict[str, int]:
+    """``n`` damaged data lines, each between two intact ones, through parse_data_line and
+    the reader; returns what they accepted and refused."""
+    rng = np.random.default_rng(seed)
+    s = make_stream(rng, 2 * n + 1, BANNERS[0])
+    refused = accepted = 0
+    out = [s.banner_line, s.lines[0]]
+    for i in range(n):
+        bad = damage(s.lines[2 * i + 1], rng)
+        try:
+            parse_data_line(bad, n_sensors=3)
+            accepted += 1
+        except ProtocolError:
+            refused += 1
+        out += [bad, s.lines[2 * i + 2]]
+    r = StreamReader()
+    frames = frames_of(feed_chunked(r, b"".join(out), rng))
+    key = lambda q, t, st, c: (int(q), int(t), tuple(map(int, st)), np.asarray(c).tobytes())  # noqa: E731
+    intact = {key(s.seq[i], s.t_us[i], s.status[i], s.counts[i]) for i in range(0, 2 * n + 1, 2)}
+    got = [key(f.raw_seq, f.raw_t_us, f.status, f.counts) for f in frames]
+    return {
+        "cases": n,
+        "refused": refused,
+        "accepted": accepted,
+        "intact_lost": len(intact - set(got)),
+        "reader_accepted_damaged": sum(1 for g in got if g not in intact),
+    }
+
+
+def test_seeded_fuzz_run_measures_what_the_docs_say():
+    got = seeded_fuzz_run(SEEDED_FUZZ_SEED, SEEDED_FUZZ_CASES)
+    assert got["intact_lost"] == 0
+    assert got["refused"] + got["accepted"] == SEEDED_FUZZ_CASES
+    assert got["reader_accepted_damaged"] == got["accepted"]  # one grammar for both
+    assert (got["refused"], got["accepted"]) == (SEEDED_FUZZ_REFUSED, SEEDED_FUZZ_ACCEPTED)
+
+
+def test_docs_fuzz_table_matches_the_tests():
+    """docs/protocol.md keeps the fuzz tests' case counts and the seeded run's measured
+    counts; a change in either shows here."""
+    from pathlib import Path
+
+    from tests.test_protocol import GRAMMAR_EXAMPLES
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
+    section = text.split("## Fuzz tests of the reader")[1].split("\n## ")[0]
+    table = next(b for b in section.split("\n\n") if b.startswith("| test |"))
+    rows = {}
+    for line in table.splitlines()[2:]:
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        rows[cells[0].strip("`").split("::")[-1]] = cells
+    want = {
+        "test_fuzz_never_raises_and_recovers_every_intact_line": FUZZ_EXAMPLES,
+        "test_fuzz_arbitrary_bytes_never_raise": ARBITRARY_EXAMPLES,
+        "test_parse_data_line_and_reader_accept_the_same_lines": GRAMMAR_EXAMPLES,
+        "test_seeded_fuzz_run_measures_what_the_docs_say": SEEDED_FUZZ_CASES,
+    }
+    assert set(rows) == set(want)
+    for name, n in want.items():
+        assert rows[name][1].startswith(f"{n:,} "), (name, rows[name][1])
+    measured = rows["test_seeded_fuzz_run_measures_what_the_docs_say"][3]
+    assert f"{SEEDED_FUZZ_REFUSED:,} refused" in measured
+    assert f"{SEEDED_FUZZ_ACCEPTED} accepted" in measured
+    assert f"seed {SEEDED_FUZZ_SEED}" in rows["test_seeded_fuzz_run_measures_what_the_docs_say"][1]
