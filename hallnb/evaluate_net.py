@@ -388,13 +388,16 @@ def prepare_device(
         load_strainnet,
         time_ordered_split,
         train_strainnet,
+        training_source,
     )
 
     root = pipeline.data_root(data_dir, out_dir)
     sz = pipeline.sizes(segments, quick)
 
+    folders: dict[str, Path] = {}
+
     def take(program: str, seconds: float | None) -> TakeArrays:
-        folder = pipeline.ensure_sim_take(
+        folder = folders[program] = pipeline.ensure_sim_take(
             segments,
             program,
             seconds=seconds,
@@ -418,6 +421,8 @@ def prepare_device(
         net_t, _ = train_strainnet(train.B, train.q_truth, seed=seed, **train_options)
         if isinstance(net_t, StrainNet):
             net_t = StrainNetSet([net_t])
+        for n in net_t.nets:
+            n.metadata["trained_on"] = training_source(folders["train"], "truth")
         path_t = pipeline.model_path(segments, seed, 0, root, tag="truth")
         net_t.save(path_t)
     tests = {p: take(p, sz.test_seconds) for p in test_programs}

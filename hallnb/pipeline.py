@@ -224,7 +224,7 @@ def ensure_models(
     Levenberg-Marquardt (:func:`hallnb.strainnet.train_strainnet`); ``train_options`` go
     to :class:`hallnb.strainnet.TrainOptions` (default: :func:`training_budget`).
     """
-    from hallnb.strainnet import StrainNet, StrainNetSet, train_strainnet
+    from hallnb.strainnet import StrainNet, StrainNetSet, train_strainnet, training_source
 
     root = data_root(data_dir, out_dir)
     path = model_path(segments, seed, device_seed, root)
@@ -247,6 +247,8 @@ def ensure_models(
     net, _ = train_strainnet(B, q, seed=seed, **opts)
     if isinstance(net, StrainNet):  # always a set: load_strainnet(path).predict((n, N, 3))
         net = StrainNetSet([net])
+    for n in net.nets:  # which device and take, for hallnb live and readers of the file
+        n.metadata["trained_on"] = training_source(take, "mocap")
     path.parent.mkdir(parents=True, exist_ok=True)
     net.save(path)
     return path

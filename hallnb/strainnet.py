@@ -64,8 +64,10 @@ __all__ = [
     "arrays_from_table",
     "data_hash",
     "load_strainnet",
+    "same_device",
     "time_ordered_split",
     "train_strainnet",
+    "training_source",
 ]
 
 #: Hidden layer sizes of the paper's network (Sec. III-A).
@@ -1367,3 +1369,51 @@ def train_strainnet(
         B[split.train], q[split.train], B[split.val], q[split.val], options=options, **overrides
     )
     return net, split
+
+
+def training_source(take_dir: str | Path, labels: str = "mocap") -> dict[str, Any]:
+    """What a network was trained on, for its metadata (``metadata["trained_on"]``).
+
+    ``take`` is the take folder's name; ``labels`` what the targets were (``"mocap"``:
+    the ground truth of the take's markers, ``"truth"``: the simulator's true strains).
+    For a simulated take (its ``take.json`` says ``"source": "hallnb simulator"``)
+    ``simulated`` is true and ``device_seed`` / ``segments`` / ``seed`` name the simulated
+    device and take, so that a port of another device can be told apart
+    (:func:`same_device`).
+    """
+    take_dir = Path(take_dir)
+    out: dict[str, Any] = {"take": take_dir.name, "labels": str(labels), "simulated": False}
+    meta = take_dir / "take.json"
+    try:
+        info = json.loads(meta.read_text(encoding="utf-8")) if meta.is_file() else {}
+    except (OSError, ValueError):
+        info = {}
+    if isinstance(info, dict) and info.get("source") == "hallnb simulator":
+        out["simulated"] = True
+        for key in ("device_seed", "segments", "seed", "program"):
+            if key in info:
+                out[key] = info[key]
+    return out
+
+
+def same_device(trained_on: dict[str, Any] | None, segments: int, device_seed: int) -> str:
+    """One line saying whether a model's training take (``metadata["trained_on"]``) comes
+    from the simulated device ``(segments, device_seed)`` of a ``hallsim://`` port."""
+    if not trained_on:
+        return "the model file does not say which device it was trained on"
+    if not trained_on.get("simulated"):
+        return (
+            f"the model was trained on the recorded take {trained_on.get('take')!r}, "
+            f"this port simulates device {device_seed}: not the same device"
+        )
+    seg, dev = trained_on.get("segments"), trained_on.get("device_seed")
+    if seg == segments and dev == device_seed:
+        return (
+            f"the model was trained on simulated device {dev} ({trained_on.get('take')}), "
+            f"the device this port simulates"
+        )
+    return (
+        f"the model was trained on simulated device {dev} with {seg} segment(s), this port "
+        f"simulates device {device_seed} with {segments}: not the same device, expect "
+        "errors well beyond the model's own"
+    )

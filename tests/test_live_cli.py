@@ -77,3 +77,31 @@ def test_plot_without_a_display_prints(model_file, capsys, monkeypatch):
     cap = capsys.readouterr()
     assert "no display; printing instead of plotting" in cap.err
     assert "frames; tip error vs the simulator's truth" in cap.out.splitlines()[-1]
+
+
+def test_live_says_whether_the_model_is_of_the_ports_device(take, model_file, tmp_path, capsys):
+    from hallnb.strainnet import load_strainnet, training_source
+
+    net = load_strainnet(model_file)
+    # the take folder of the same device says so; another device seed, or a file that
+    # says nothing, is named as such
+    for dev, expect in ((0, "the device this port simulates"), (7, "not the same device")):
+        src = training_source(take, "truth")
+        assert src["simulated"] and src["device_seed"] == 0 and src["segments"] == 1
+        src["device_seed"] = dev
+        net.metadata["trained_on"] = src
+        path = tmp_path / f"net{dev}.npz"
+        net.save(path)
+        assert load_strainnet(path).metadata["trained_on"]["device_seed"] == dev
+        assert main(["live", "--port", URL, "--model", str(path), "--seconds", "0.5"]) == 0
+        lines = capsys.readouterr().out.splitlines()
+        assert lines[0].startswith("# hallnb-fw 1")
+        assert (
+            lines[1].startswith("# the model was trained on simulated device")
+            and expect in lines[1]
+        )
+    assert main(["live", "--port", URL, "--model", str(model_file), "--seconds", "0.5"]) == 0
+    assert "does not say which device" in capsys.readouterr().out
+    recorded = tmp_path / "my-take"
+    recorded.mkdir()
+    assert training_source(recorded)["simulated"] is False

@@ -242,6 +242,13 @@ def run(args: argparse.Namespace) -> int:
         banner = drv.open()
         est.set_banner(banner)
         print(banner.format())
+        if truth is not None:
+            from hallnb.device.protocol_hallsim import parse_url
+            from hallnb.strainnet import same_device
+
+            o = parse_url(args.port)
+            trained_on = getattr(model, "nets", [model])[0].metadata.get("trained_on")
+            print(f"# {same_device(trained_on, o['segments'], o['device_seed'])}")
         print(f"{head}  {qcols} (rad/m)", flush=True)
         for ev in drv.events(seconds=args.seconds):
             if isinstance(ev, BannerEvent):
@@ -276,6 +283,10 @@ def run(args: argparse.Namespace) -> int:
     msg = f"# {n} frames"
     if errs:
         e = 1e3 * np.asarray(errs)
+        msg = (
+            "# (beyond the device: the network's own error; fitted to the whole training take, "
+            "it may be off by about 1 rad/m even at rest, a few mm at a 240 mm tip)\n" + msg
+        )
         msg += f"; tip error vs the simulator's truth: mean {e.mean():.2f} mm, max {e.max():.2f} mm"
     print(msg, flush=True)
     return 0
