@@ -22,7 +22,7 @@ import numpy as np
 
 from hallnb._checks import as_batch, positive_lengths
 from hallnb.errors import InputError
-from hallnb.lie import exp_se3, hat_so3, log_se3, right_jacobian_se3
+from hallnb.lie import _hat_so3, exp_se3, log_se3, right_jacobian_se3
 
 __all__ = ["E_AXIAL", "Rod", "screw_strain", "strain_from_relative_pose"]
 
@@ -240,7 +240,7 @@ class Rod:
             # point relative to that frame, in that frame's axes: y = R^T (p - origin)
             y = np.einsum("...mji,...mj->...mi", R, p_world - origin)
             block = np.concatenate(
-                [-hat_so3(y), np.broadcast_to(np.eye(3), (*y.shape[:-1], 3, 3))], axis=-1
+                [-_hat_so3(y), np.broadcast_to(np.eye(3), (*y.shape[:-1], 3, 3))], axis=-1
             )  # (..., M, 3, 6)
             Jj = R @ block @ T  # (..., M, 3, 3)
             J[..., 3 * j : 3 * j + 3] = np.where(active[:, None, None], Jj, 0.0)

@@ -151,3 +151,100 @@ def test_bad_input_messages():
         exp_se3(np.array([np.nan, 0, 0, 1, 0, 0]))
     with pytest.raises(ValueError, match=r"\(\.\.\., 4, 4\)"):
         log_se3(np.eye(3))
+
+
+@pytest.mark.parametrize(
+    ("func", "arg", "shape"),
+    [
+        (hat_so3, np.zeros(4), r"\(\.\.\., 3\), got \(4,\)"),
+        (hat_so3, np.float64(1.0), r"\(\.\.\., 3\), got \(\)"),
+        (vee_so3, np.zeros((3, 4)), r"\(\.\.\., 3, 3\), got \(3, 4\)"),
+        (vee_so3, np.zeros(3), r"\(\.\.\., 3, 3\), got \(3,\)"),
+        (hat_se3, np.zeros((2, 5)), r"\(\.\.\., 6\), got \(2, 5\)"),
+        (vee_se3, np.zeros((3, 3)), r"\(\.\.\., 4, 4\), got \(3, 3\)"),
+        (ad_se3, np.zeros(3), r"\(\.\.\., 6\), got \(3,\)"),
+        (ad_se3, np.zeros((2, 7)), r"\(\.\.\., 6\), got \(2, 7\)"),
+    ],
+)
+def test_hat_vee_ad_refuse_wrong_shapes(func, arg, shape):
+    with pytest.raises(InputError, match="expected shape " + shape):
+        func(arg)
+
+
+@pytest.mark.parametrize("func", [hat_so3, hat_se3, ad_se3, vee_so3, vee_se3])
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_hat_vee_ad_refuse_non_finite(func, bad):
+    n = {hat_so3: (3,), hat_se3: (6,), ad_se3: (6,), vee_so3: (3, 3), vee_se3: (4, 4)}[func]
+    x = np.zeros((2, *n))
+    x[1].flat[1] = bad
+    with pytest.raises(InputError, match="expected finite values"):
+        func(x)
+
+
+@pytest.mark.parametrize(
+    "w",
+    [
+        [1e155, 1e155, 0.0],  # |w| overflows
+        [1.2e154, 1.2e154, 0.0],  # |w| finite, |w|^2 overflows in hat(w)^2
+        [1e300, 0.0, 0.0],
+    ],
+)
+def test_exp_refuses_overflowing_angles(w):
+    with pytest.raises(InputError, match=r"rotation vector: expected .*overflow"):
+        exp_so3(np.array(w))
+    with pytest.raises(InputError, match=r"twist: expected .*overflow"):
+        exp_se3(np.array([*w, 0.0, 0.0, 0.0]))
+    with pytest.raises(InputError, match=r"twist: expected .*overflow"):
+        right_jacobian_se3(np.array([*w, 0.0, 0.0, 0.0]))
+    # a batch with one bad row is refused as a whole, and says which row
+    batch = np.zeros((3, 3))
+    batch[2] = w
+    with pytest.raises(InputError, match=r"index \(2,\)"):
+        exp_so3(batch)
+
+
+def test_exp_large_but_finite_angles_stay_finite():
+    w = np.array([[1e100, 0.0, 0.0], [3e5, -2e5, 1e5]])
+    R = exp_so3(w)
+    assert np.all(np.isfinite(R))
+    assert np.allclose(R @ np.swapaxes(R, -1, -2), np.eye(3), atol=1e-12)
+
+
+def _pose(R, r=(0.1, 0.0, 0.0)):
+    g = np.eye(4)
+    g[:3, :3] = R
+    g[:3, 3] = r
+    return g
+
+
+@pytest.mark.parametrize(
+    ("R", "what"),
+    [
+        (np.zeros((3, 3)), "zero"),
+        (np.diag([1.0, 1.0, -1.0]), "reflection"),
+        (2.0 * np.eye(3), "scaled"),
+        (np.array([[1.0, 0.1, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), "sheared"),
+    ],
+)
+def test_logs_refuse_non_rotations(R, what):
+    with pytest.raises(InputError, match=r"rotation matrix: expected .*orthonormal.*det \+1"):
+        log_so3(R)
+    with pytest.raises(InputError, match=r"pose: expected .*orthonormal.*det \+1"):
+        log_se3(_pose(R))
+    batch = np.stack([np.eye(3), np.eye(3), R])
+    with pytest.raises(InputError, match=r"index \(2,\)"):
+        log_so3(batch)
+
+
+def test_log_se3_refuses_a_bad_last_row():
+    g = _pose(np.eye(3))
+    g[3] = [0.0, 0.0, 0.0, 2.0]
+    with pytest.raises(InputError, match=r"pose: expected last row \(0, 0, 0, 1\)"):
+        log_se3(g)
+
+
+def test_logs_accept_rotations_within_tolerance(rng):
+    R = Rotation.random(20, random_state=5).as_matrix()
+    R_noisy = R + 1e-9 * rng.normal(size=R.shape)  # e.g. from rounded quaternions
+    assert np.allclose(log_so3(R_noisy), log_so3(R), atol=1e-8)
+

@@ -142,3 +142,16 @@ def test_bad_q_messages():
         rod.poses(np.zeros((3, 3)), [0.3])
     with pytest.raises(ValueError):  # InputError is a ValueError
         rod.points(np.zeros((3, 3)), [0.1, 0.2], np.zeros((3, 3)))
+
+
+@pytest.mark.parametrize(
+    "R", [np.zeros((3, 3)), np.diag([1.0, -1.0, 1.0]), np.full((3, 3), 1.0 / 3.0)]
+)
+def test_strain_from_relative_pose_refuses_non_rotations(R):
+    g = np.eye(4)
+    g[:3, :3] = R
+    g[:3, 3] = [0.08, 0.0, 0.0]
+    with pytest.raises(InputError, match=r"pose: expected .*orthonormal.*det \+1.*got 1 of 1"):
+        strain_from_relative_pose(g, 0.08)
+    with pytest.raises(InputError, match=r"pose: expected last row \(0, 0, 0, 1\)"):
+        strain_from_relative_pose(np.zeros((4, 4)), 0.08)
