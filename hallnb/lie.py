@@ -301,12 +301,18 @@ def _exp_se3(xi: np.ndarray) -> np.ndarray:
 
 
 def _coef_vinv(t: np.ndarray) -> np.ndarray:
-    """(1 - t sin t / (2 (1 - cos t))) / t^2, the W^2 coefficient of V^-1; finite on [0, pi]."""
+    """(1 - t sin t / (2 (1 - cos t))) / t^2, the W^2 coefficient of V^-1; finite on [0, pi].
+
+    Evaluated in the half-angle form ``(1 - (t/2) / tan(t/2)) / t^2``: ``1 - cos t``
+    cancels for small ``t`` (it lost 3-4 digits just above :data:`SMALL_ANGLE`), while
+    ``tan(t/2)`` is accurate to the last bit.
+    """
     small = t < SMALL_ANGLE
     ts = np.where(small, 1.0, t)
     t2 = t * t
     series = 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0
-    exact = (1.0 - ts * np.sin(ts) / (2.0 * (1.0 - np.cos(ts)))) / (ts * ts)
+    half = 0.5 * ts
+    exact = (1.0 - half / np.tan(half)) / (ts * ts)
     return np.where(small, series, exact)
 
 

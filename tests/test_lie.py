@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mpmath
 import numpy as np
 import pytest
 import scipy.linalg
@@ -248,3 +249,34 @@ def test_logs_accept_rotations_within_tolerance(rng):
     R_noisy = R + 1e-9 * rng.normal(size=R.shape)  # e.g. from rounded quaternions
     assert np.allclose(log_so3(R_noisy), log_so3(R), atol=1e-8)
 
+
+def _mp_exp_se3(xi):
+    """exp of a twist ``[w; v]`` in 80-digit arithmetic: ``(R, r)`` as mpmath matrices."""
+    mp = mpmath.mp
+    w = mpmath.matrix([mp.mpf(x) for x in xi[:3]])
+    v = mpmath.matrix([mp.mpf(x) for x in xi[3:]])
+    t = mpmath.sqrt(sum(x * x for x in w))
+    W = mpmath.matrix([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    W2 = W * W
+    a, b, c = mpmath.sin(t) / t, (1 - mpmath.cos(t)) / t**2, (t - mpmath.sin(t)) / t**3
+    eye = mpmath.eye(3)
+    return eye + a * W + b * W2, (eye + b * W + c * W2) * v
+
+
+@pytest.mark.parametrize(
+    "angle",
+    [1e-4, 0.009, 0.0099999, 0.01, 0.0100001, 0.0101, 0.011, 0.015, 0.02, 0.05, 0.1, 0.7, 2.0, 3.0],
+)
+def test_log_se3_linear_part_against_mpmath(angle, rng):
+    mpmath.mp.dps = 80
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    xi = np.concatenate([axis * angle, rng.normal(scale=0.05, size=3)])
+    R_mp, r_mp = _mp_exp_se3(xi)
+    g = np.eye(4)
+    g[:3, :3] = np.array(R_mp.tolist(), dtype=float)
+    g[:3, 3] = np.array(r_mp.tolist(), dtype=float).ravel()
+    # xi is the exact log of the exact g; g holds it rounded to double (1e-16 relative)
+    v = log_se3(g)[3:]
+    rel = np.linalg.norm(v - xi[3:]) / np.linalg.norm(xi[3:])
+    assert rel < 1e-14, rel
