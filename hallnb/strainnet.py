@@ -38,7 +38,6 @@ import io
 import json
 import time
 import warnings
-import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -941,7 +940,7 @@ class StrainNet:
             theta = arrays[f"{prefix}theta"]
             xs = MinMaxScaler(arrays[f"{prefix}x_min"], arrays[f"{prefix}x_max"])
             ys = MinMaxScaler(arrays[f"{prefix}y_min"], arrays[f"{prefix}y_max"])
-        except (KeyError, TypeError, InputError) as exc:
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ModelFileError(f"{src}: incomplete network description ({exc})") from exc
         if theta.shape != (net.n_params,) or any(
             a.shape != (3,) for a in (xs.xmin, xs.xmax, ys.xmin, ys.xmax)
@@ -960,9 +959,13 @@ class StrainNet:
 
     @classmethod
     def load(cls, path: str | Path) -> StrainNet:
-        """Read a file written by :meth:`save`; checks format, version and SHA-256."""
+        """Read a file written by :meth:`save`; checks format, version and SHA-256.
+
+        Any damaged, truncated or foreign file raises :class:`ModelFileError`
+        naming it.
+        """
         arrays, header = _read(path, _MAGIC)
-        return cls._from_state(arrays, header["net"], "", str(path))
+        return cls._from_state(arrays, header.get("net"), "", str(path))
 
     # ---- export ----------------------------------------------------------------------
 
@@ -1143,6 +1146,10 @@ class StrainNetSet:
             heads = header["net"]["nets"]
         except (KeyError, TypeError) as exc:
             raise ModelFileError(f"{path}: no list of networks in the header") from exc
+        if not isinstance(heads, list) or not heads:
+            raise ModelFileError(
+                f"{path}: expected a non-empty list of networks in the header, got {heads!r}"
+            )
         return cls(
             [StrainNet._from_state(arrays, h, f"net{i}/", str(path)) for i, h in enumerate(heads)]
         )
@@ -1162,7 +1169,7 @@ def load_strainnet(path: str | Path) -> StrainNet | StrainNetSet:
     """Load either kind of saved file (one network or one per segment)."""
     arrays, header = _read(path, None)
     if header["magic"] == _MAGIC:
-        return StrainNet._from_state(arrays, header["net"], "", str(path))
+        return StrainNet._from_state(arrays, header.get("net"), "", str(path))
     return StrainNetSet.load(path)
 
 
@@ -1204,12 +1211,20 @@ def _read(path: str | Path, magic: str | None) -> tuple[dict[str, np.ndarray], d
     if not path.is_file():
         raise ModelFileError(f"{path}: no such file")
     try:
-        with np.load(io.BytesIO(path.read_bytes()), allow_pickle=False) as z:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ModelFileError(f"{path}: cannot read the file ({exc})") from exc
+    try:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-    except (ValueError, OSError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+    except Exception as exc:
+        # A damaged zip or .npy header fails in many ways: zipfile raises BadZipFile,
+        # NotImplementedError (an unknown compression method) or RuntimeError (the
+        # encryption flag), numpy ValueError, EOFError or OSError. All of them mean the
+        # same thing here.
         raise ModelFileError(
             f"{path}: not a hallnb strain-network file (expected an .npz written by"
-            f" StrainNet.save): {exc}"
+            f" StrainNet.save): {type(exc).__name__}: {exc}"
         ) from exc
     if "__header__" not in data or "__sha256__" not in data:
         raise ModelFileError(f"{path}: not a hallnb strain-network file (no header)")
@@ -1229,7 +1244,11 @@ def _read(path: str | Path, magic: str | None) -> tuple[dict[str, np.ndarray], d
     if magic is not None and header["magic"] != magic:
         want = "one network (StrainNet)" if magic == _MAGIC else "a set (StrainNetSet)"
         raise ModelFileError(f"{path}: expected {want}, got {header['magic']!r}")
-    if _digest(data, header_json) != stored:
+    try:
+        digest = _digest(data, header_json)
+    except (TypeError, ValueError) as exc:
+        raise ModelFileError(f"{path}: expected arrays of numbers, got {exc}") from exc
+    if digest != stored:
         raise ModelFileError(
             f"{path}: checksum mismatch: the weights or header were changed after saving"
         )

@@ -6,7 +6,9 @@ for random strains of the simulated rig's layout; the network has to invert that
 
 from __future__ import annotations
 
+import io
 import shutil
+import struct
 import subprocess
 import warnings
 import zipfile
@@ -407,3 +409,69 @@ def test_float32_gauss_newton_option() -> None:
     a, _ = train_strainnet(B, q, epochs=20, seed=1)
     b, _ = train_strainnet(B, q, epochs=20, seed=1, jtj_float32=True)
     assert b.history.best_val_mse < 3 * a.history.best_val_mse
+
+
+def _small_net() -> StrainNet:
+    """A fitted 3-4-3 network with seeded weights and scaling (a file of about 3 kB)."""
+    rng = np.random.default_rng(7)
+    net = StrainNet((4,), name="small")
+    theta = _init_weights(net._shapes, torch.Generator().manual_seed(7))
+    net._set(
+        theta,
+        MinMaxScaler.fit(rng.uniform(-1e-3, 1e-3, (50, 3))),
+        MinMaxScaler.fit(rng.uniform(-20.0, 20.0, (50, 3))),
+    )
+    return net
+
+
+def _zip_header_bytes(data: bytes) -> list[int]:
+    """Byte offsets of every local file header, the central directory and the end records."""
+    with zipfile.ZipFile(io.BytesIO(data)) as z:
+        infos = z.infolist()
+    offsets: list[int] = []
+    end_of_data = 0
+    for info in infos:
+        at = info.header_offset
+        name_len, extra_len = struct.unpack("<HH", data[at + 26 : at + 30])
+        size = 30 + name_len + extra_len
+        offsets.extend(range(at, at + size))
+        end_of_data = max(end_of_data, at + size + info.compress_size)
+    central = data.index(b"PK\x01\x02", end_of_data)
+    offsets.extend(range(central, len(data)))  # central headers, zip64 and end records
+    return offsets
+
+
+#: Outcome of the bit-flip test below for the file of ``_small_net`` (docs/strainnet.md,
+#: "File format"): cases, clear ModelFileError, loads that gave the same weights.
+BITFLIP_COUNTS = (8056, 4209, 3847)
+
+
+def test_every_bit_flip_in_the_zip_structure_is_caught_or_harmless(tmp_path) -> None:
+    net = _small_net()
+    good = net.save(tmp_path / "small.npz").read_bytes()
+    n_bits = 8 * len(good)
+    bits = {8 * b + k for b in _zip_header_bytes(good) for k in range(8)}
+    bits |= set(range(8 * 64))  # the first 64 bytes
+    bits |= {int(b) for b in np.random.default_rng(11).choice(n_bits, 2000, replace=False)}
+    path = tmp_path / "flipped.npz"
+    clear = accepted = 0
+    for bit in sorted(bits):
+        data = bytearray(good)
+        data[bit // 8] ^= 1 << (bit % 8)
+        path.write_bytes(bytes(data))
+        try:
+            back = StrainNet.load(path)
+        except ModelFileError as exc:
+            assert str(path) in str(exc)
+            clear += 1
+            continue
+        assert torch.equal(back.theta, net.theta), bit
+        for a, b in ((back.x_scaler, net.x_scaler), (back.y_scaler, net.y_scaler)):
+            np.testing.assert_array_equal(a.xmin, b.xmin)
+            np.testing.assert_array_equal(a.xmax, b.xmax)
+        accepted += 1
+    counts = (len(bits), clear, accepted)
+    print("bit flips: cases, clear errors, accepted (same weights):", counts)
+    assert clear + accepted == len(bits)
+    assert counts == BITFLIP_COUNTS, "update BITFLIP_COUNTS and docs/strainnet.md"
+
