@@ -953,7 +953,11 @@ class StrainNet:
         return net
 
     def save(self, path: str | Path) -> Path:
-        """Write weights, scaling, metadata and training history to one ``.npz`` file."""
+        """Write weights, scaling, metadata and training history to one ``.npz`` file.
+
+        Raises :class:`~hallnb.errors.InputError` (naming the file and the array) and
+        writes nothing when a weight or a scaling bound is NaN or infinite.
+        """
         arrays, header = self._state()
         return _write(path, _MAGIC, arrays, header)
 
@@ -961,7 +965,7 @@ class StrainNet:
     def load(cls, path: str | Path) -> StrainNet:
         """Read a file written by :meth:`save`; checks format, version and SHA-256.
 
-        Any damaged, truncated or foreign file raises :class:`ModelFileError`
+        Any damaged, truncated, foreign or non-finite file raises :class:`ModelFileError`
         naming it.
         """
         arrays, header = _read(path, _MAGIC)
@@ -1191,6 +1195,13 @@ def _digest(arrays: dict[str, np.ndarray], header_json: str) -> str:
 def _write(path: str | Path, magic: str, arrays: dict[str, np.ndarray], net: dict) -> Path:
     path = Path(path)
     arrays = {k: np.asarray(v, dtype=np.float64) for k, v in arrays.items()}
+    for k, a in arrays.items():
+        n_bad = int(a.size - np.count_nonzero(np.isfinite(a)))
+        if n_bad:
+            raise InputError(
+                f"{path}: refusing to save array {k!r}: expected finite weights and scaling,"
+                f" got {n_bad} NaN or infinite values"
+            )
     header_json = json.dumps(
         {"magic": magic, "format_version": FORMAT_VERSION, "net": net}, sort_keys=True
     )
@@ -1252,6 +1263,14 @@ def _read(path: str | Path, magic: str | None) -> tuple[dict[str, np.ndarray], d
         raise ModelFileError(
             f"{path}: checksum mismatch: the weights or header were changed after saving"
         )
+    data = {k: np.asarray(v, dtype=np.float64) for k, v in data.items()}
+    for k, a in data.items():
+        n_bad = int(a.size - np.count_nonzero(np.isfinite(a)))
+        if n_bad:
+            raise ModelFileError(
+                f"{path}: array {k!r} holds {n_bad} NaN or infinite values; expected finite"
+                " weights and scaling"
+            )
     return data, header
 
 

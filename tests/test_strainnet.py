@@ -475,3 +475,42 @@ def test_every_bit_flip_in_the_zip_structure_is_caught_or_harmless(tmp_path) -> 
     assert clear + accepted == len(bits)
     assert counts == BITFLIP_COUNTS, "update BITFLIP_COUNTS and docs/strainnet.md"
 
+
+def _write_unchecked(path, arrays: dict, header_json: str) -> None:
+    """Write a model file with a valid checksum over whatever ``arrays`` hold."""
+    from hallnb.strainnet import _digest
+
+    np.savez(
+        path,
+        __header__=np.frombuffer(header_json.encode(), dtype=np.uint8),
+        __sha256__=np.frombuffer(_digest(arrays, header_json).encode(), dtype=np.uint8),
+        **arrays,
+    )
+
+
+@pytest.mark.parametrize(("key", "bad"), [("theta", np.nan), ("x_max", np.inf), ("y_min", -np.inf)])
+def test_non_finite_weights_are_refused_at_load(tmp_path, key, bad) -> None:
+    path = _small_net().save(tmp_path / "net.npz")
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    header_json = arrays.pop("__header__").tobytes().decode()
+    arrays.pop("__sha256__")
+    arrays[key] = arrays[key].copy()
+    arrays[key][1] = bad
+    nan_file = tmp_path / "nan.npz"
+    _write_unchecked(nan_file, arrays, header_json)
+    with pytest.raises(ModelFileError, match=rf"nan\.npz: array '{key}' holds 1 NaN or infinite"):
+        StrainNet.load(nan_file)
+    with pytest.raises(ModelFileError, match=rf"array '{key}'"):
+        load_strainnet(nan_file)
+
+
+def test_non_finite_weights_are_refused_at_save(tmp_path) -> None:
+    net = _small_net()
+    net.theta[3] = float("nan")
+    with pytest.raises(InputError, match=r"net\.npz: refusing to save array 'theta'.*1 NaN"):
+        net.save(tmp_path / "net.npz")
+    assert not (tmp_path / "net.npz").exists()
+    nets = StrainNetSet([_small_net(), net])
+    with pytest.raises(InputError, match=r"set\.npz: refusing to save array 'net1/theta'"):
+        nets.save(tmp_path / "set.npz")
