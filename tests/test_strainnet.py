@@ -6,7 +6,9 @@ for random strains of the simulated rig's layout; the network has to invert that
 
 from __future__ import annotations
 
+import io
 import shutil
+import struct
 import subprocess
 import warnings
 import zipfile
@@ -407,3 +409,108 @@ def test_float32_gauss_newton_option() -> None:
     a, _ = train_strainnet(B, q, epochs=20, seed=1)
     b, _ = train_strainnet(B, q, epochs=20, seed=1, jtj_float32=True)
     assert b.history.best_val_mse < 3 * a.history.best_val_mse
+
+
+def _small_net() -> StrainNet:
+    """A fitted 3-4-3 network with seeded weights and scaling (a file of about 3 kB)."""
+    rng = np.random.default_rng(7)
+    net = StrainNet((4,), name="small")
+    theta = _init_weights(net._shapes, torch.Generator().manual_seed(7))
+    net._set(
+        theta,
+        MinMaxScaler.fit(rng.uniform(-1e-3, 1e-3, (50, 3))),
+        MinMaxScaler.fit(rng.uniform(-20.0, 20.0, (50, 3))),
+    )
+    return net
+
+
+def _zip_header_bytes(data: bytes) -> list[int]:
+    """Byte offsets of every local file header, the central directory and the end records."""
+    with zipfile.ZipFile(io.BytesIO(data)) as z:
+        infos = z.infolist()
+    offsets: list[int] = []
+    end_of_data = 0
+    for info in infos:
+        at = info.header_offset
+        name_len, extra_len = struct.unpack("<HH", data[at + 26 : at + 30])
+        size = 30 + name_len + extra_len
+        offsets.extend(range(at, at + size))
+        end_of_data = max(end_of_data, at + size + info.compress_size)
+    central = data.index(b"PK\x01\x02", end_of_data)
+    offsets.extend(range(central, len(data)))  # central headers, zip64 and end records
+    return offsets
+
+
+#: Outcome of the bit-flip test below for the file of ``_small_net`` (docs/strainnet.md,
+#: "File format"): cases, clear ModelFileError, loads that gave the same weights.
+BITFLIP_COUNTS = (8056, 4209, 3847)
+
+
+def test_every_bit_flip_in_the_zip_structure_is_caught_or_harmless(tmp_path) -> None:
+    net = _small_net()
+    good = net.save(tmp_path / "small.npz").read_bytes()
+    n_bits = 8 * len(good)
+    bits = {8 * b + k for b in _zip_header_bytes(good) for k in range(8)}
+    bits |= set(range(8 * 64))  # the first 64 bytes
+    bits |= {int(b) for b in np.random.default_rng(11).choice(n_bits, 2000, replace=False)}
+    path = tmp_path / "flipped.npz"
+    clear = accepted = 0
+    for bit in sorted(bits):
+        data = bytearray(good)
+        data[bit // 8] ^= 1 << (bit % 8)
+        path.write_bytes(bytes(data))
+        try:
+            back = StrainNet.load(path)
+        except ModelFileError as exc:
+            assert str(path) in str(exc)
+            clear += 1
+            continue
+        assert torch.equal(back.theta, net.theta), bit
+        for a, b in ((back.x_scaler, net.x_scaler), (back.y_scaler, net.y_scaler)):
+            np.testing.assert_array_equal(a.xmin, b.xmin)
+            np.testing.assert_array_equal(a.xmax, b.xmax)
+        accepted += 1
+    counts = (len(bits), clear, accepted)
+    print("bit flips: cases, clear errors, accepted (same weights):", counts)
+    assert clear + accepted == len(bits)
+    assert counts == BITFLIP_COUNTS, "update BITFLIP_COUNTS and docs/strainnet.md"
+
+
+def _write_unchecked(path, arrays: dict, header_json: str) -> None:
+    """Write a model file with a valid checksum over whatever ``arrays`` hold."""
+    from hallnb.strainnet import _digest
+
+    np.savez(
+        path,
+        __header__=np.frombuffer(header_json.encode(), dtype=np.uint8),
+        __sha256__=np.frombuffer(_digest(arrays, header_json).encode(), dtype=np.uint8),
+        **arrays,
+    )
+
+
+@pytest.mark.parametrize(("key", "bad"), [("theta", np.nan), ("x_max", np.inf), ("y_min", -np.inf)])
+def test_non_finite_weights_are_refused_at_load(tmp_path, key, bad) -> None:
+    path = _small_net().save(tmp_path / "net.npz")
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    header_json = arrays.pop("__header__").tobytes().decode()
+    arrays.pop("__sha256__")
+    arrays[key] = arrays[key].copy()
+    arrays[key][1] = bad
+    nan_file = tmp_path / "nan.npz"
+    _write_unchecked(nan_file, arrays, header_json)
+    with pytest.raises(ModelFileError, match=rf"nan\.npz: array '{key}' holds 1 NaN or infinite"):
+        StrainNet.load(nan_file)
+    with pytest.raises(ModelFileError, match=rf"array '{key}'"):
+        load_strainnet(nan_file)
+
+
+def test_non_finite_weights_are_refused_at_save(tmp_path) -> None:
+    net = _small_net()
+    net.theta[3] = float("nan")
+    with pytest.raises(InputError, match=r"net\.npz: refusing to save array 'theta'.*1 NaN"):
+        net.save(tmp_path / "net.npz")
+    assert not (tmp_path / "net.npz").exists()
+    nets = StrainNetSet([_small_net(), net])
+    with pytest.raises(InputError, match=r"set\.npz: refusing to save array 'net1/theta'"):
+        nets.save(tmp_path / "set.npz")
