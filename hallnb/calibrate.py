@@ -1292,19 +1292,27 @@ def plot_learning_curve(df: pd.DataFrame, segment: int | None = None) -> Any:
     agg = d.groupby(["estimator", "fraction", "axis"], as_index=False).agg(
         mean_abs=("mean_abs", "mean"), max_abs=("max_abs", "max")
     )
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), sharey=True)
+    from matplotlib.lines import Line2D
+
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4.0), sharey=True, layout="constrained")
+    names = list(dict.fromkeys(agg["estimator"]))
+    colour = {name: f"C{i}" for i, name in enumerate(names)}
     for ax, axis in zip(axes, AXIS_NAMES):
-        for i, (name, g) in enumerate(agg[agg["axis"] == axis].groupby("estimator", sort=False)):
+        for name, g in agg[agg["axis"] == axis].groupby("estimator", sort=False):
             g = g.sort_values("fraction")
-            c = f"C{i}"
-            ax.plot(g["fraction"] * 100, g["mean_abs"], "o-", color=c, label=f"{name} mean")
-            ax.plot(g["fraction"] * 100, g["max_abs"], "s--", color=c, alpha=0.6, label="max")
+            c = colour[name]
+            ax.plot(g["fraction"] * 100, g["mean_abs"], "o-", color=c)
+            ax.plot(g["fraction"] * 100, g["max_abs"], "s--", color=c, alpha=0.6, ms=4)
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel("training data (%)")
+        ax.set_xlabel("share of the training take used (%)")
         ax.set_title(axis.replace("_", " "))
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_ylabel("strain error (rad/m)")
-    axes[-1].legend(fontsize=7)
-    fig.tight_layout()
+    axes[0].set_ylabel("absolute strain error (rad/m)")
+    handles = [Line2D([], [], color=colour[n], lw=2, label=n) for n in names]
+    handles += [
+        Line2D([], [], color="k", marker="o", label="mean"),
+        Line2D([], [], color="k", marker="s", ls="--", alpha=0.6, label="max"),
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8)
     return fig

@@ -885,22 +885,32 @@ def plot_layout(layout: Layout, ax=None):
 
 
 def plot_field_vs_strain(layout: Layout, n: int = 121, strain_range=(-30.0, 30.0)):
-    """Field components (mT) against each strain axis, the other two at zero."""
+    """Field components (mT) against each strain axis, the other two at zero, with the
+    sensor's range; the title names the layout."""
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 3, figsize=(12, 3.5), sharey=True)
+    fig, ax = plt.subplots(1, 3, figsize=(12, 3.8), sharey=True, layout="constrained")
     s = np.linspace(*strain_range, n)
     names = ("torsion k1", "bending y k2", "bending z k3")
+    lim = ANALOG_RANGE_T * 1e3
     for i, a in enumerate(ax):
         q = np.zeros((n, 3))
         q[:, i] = s
         B = field_at_sensor(layout, q) * 1e3
         for c, lab in enumerate("xyz"):
             a.plot(s, B[:, c], label=f"B{lab}")
+        for sign in (1, -1):
+            a.axhline(sign * lim, color="r", ls="--", lw=0.8,
+                      label=f"sensor range +-{lim:g} mT" if sign > 0 else None)  # fmt: skip
         a.set_xlabel(f"{names[i]} (rad/m)")
         a.grid(alpha=0.3)
     ax[0].set_ylabel("field at the sensor (mT)")
-    ax[0].legend()
+    ax[0].legend(fontsize=8, loc="center left")
+    fig.suptitle(
+        f"layout h = {layout.h * 1e3:.2g} mm, d = {layout.d * 1e3:.2g} mm, "
+        f"theta = {np.rad2deg(layout.theta):.0f} deg: field against each strain alone",
+        fontsize=10,
+    )
     return fig
 
 

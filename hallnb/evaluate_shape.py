@@ -457,38 +457,63 @@ def scrub_figure(ev: ShapeEvaluation, frame: int = 0):
     Returns a matplotlib Figure (for :func:`hallnb.interactive.slider_or_static`).
     """
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     k = int(np.clip(frame, 0, ev.t.size - 1))
     t = ev.t - ev.t[0]
-    fig = plt.figure(figsize=(12, 4.2))
-    ax_b = fig.add_subplot(1, 3, 1)
-    ax_q = fig.add_subplot(1, 3, 2)
-    ax_r = fig.add_subplot(1, 3, 3, projection="3d")
+    fig = plt.figure(figsize=(13, 4.6))
+    gs = fig.add_gridspec(1, 3, width_ratios=(1, 1, 1.05), wspace=0.28, bottom=0.27)
+    ax_b = fig.add_subplot(gs[0])
+    ax_q = fig.add_subplot(gs[1])
+    ax_r = fig.add_subplot(gs[2], projection="3d")
+    colours = ("C0", "C1", "C2")
+    styles = ("-", "--", ":", "-.")
     S = ev.B.shape[1]
     for i in range(S):
-        for a, c in zip(range(3), ("C0", "C1", "C2")):
-            ax_b.plot(t, 1e3 * ev.B[:, i, a], c, lw=0.7, alpha=1.0 - 0.25 * i)
+        for a, c in enumerate(colours):
+            ax_b.plot(t, 1e3 * ev.B[:, i, a], color=c, ls=styles[i % 4], lw=0.8)
+            ax_b.plot(t[k], 1e3 * ev.B[k, i, a], "o", color=c, ms=4)
     ax_b.axvline(t[k], color="k", lw=0.8)
-    ax_b.set(xlabel="time (s)", ylabel="B (mT)", title="measured field (x, y, z per sensor)")
+    ax_b.set(xlabel="time (s)", ylabel="B (mT)", title="measured field")
+    comp = [Line2D([], [], color=c, label=f"B{x}") for c, x in zip(colours, "xyz")]
+    sens = [Line2D([], [], color="k", ls=styles[i % 4], label=f"sensor {i + 1}") for i in range(S)]
+    ax_b.legend(
+        handles=comp + sens, fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.17)
+    )
     names = ("torsion", "bend y", "bend z")
-    for a, c in zip(range(3), ("C0", "C1", "C2")):
-        ax_q.plot(t, ev.q_pred[:, -1, a], c, lw=0.8, label=f"{names[a]} predicted")
+    for a, c in enumerate(colours):
+        ax_q.plot(t, ev.q_pred[:, -1, a], color=c, lw=0.9)
         if ev.q_true is not None:
-            ax_q.plot(t, ev.q_true[:, -1, a], c + "--", lw=0.8, label="true")
+            ax_q.plot(t, ev.q_true[:, -1, a], color=c, ls="--", lw=0.8)
     ax_q.axvline(t[k], color="k", lw=0.8)
-    ax_q.set(xlabel="time (s)", ylabel="strain (rad/m)", title=f"segment {ev.n_segments} strains")
-    ax_q.legend(fontsize=7, ncol=2, loc="upper left")
+    ax_q.set(
+        xlabel="time (s)", ylabel="strain (rad/m)", title=f"segment {ev.n_segments} (tip) strains"
+    )
+    handles = [Line2D([], [], color=c, label=n) for c, n in zip(colours, names)]
+    handles.append(Line2D([], [], color="k", label="predicted (network)"))
+    if ev.q_true is not None:
+        handles.append(Line2D([], [], color="k", ls="--", label="true (simulator)"))
+    ax_q.legend(
+        handles=handles, fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.17)
+    )
+    L = 1e3 * ev.manipulator.rod.total_length
+    ax_r.plot([0, L], [0, 0], [0, 0], ":", color="0.5", lw=1, label="straight rod")
     bb = 1e3 * ev.shape.backbone[k]
-    ax_r.plot(bb[:, 0], bb[:, 1], bb[:, 2], "k-", lw=2, label="reconstructed")
+    ax_r.plot(bb[:, 0], bb[:, 1], bb[:, 2], "-", color="C0", lw=2.5, label="reconstructed rod")
+    if ev.shape.markers is not None:
+        m = 1e3 * ev.shape.markers[k]
+        ax_r.scatter(m[:, 0], m[:, 1], m[:, 2], color="C0", marker="x", s=22,
+                     label="reconstructed markers")  # fmt: skip
     pts = tracked_points(ev)
     if pts is not None:
         p = 1e3 * pts[k]
-        ax_r.scatter(p[:, 0], p[:, 1], p[:, 2], c="r", s=18, label="tracked")
-    L = 1e3 * ev.manipulator.rod.total_length
+        ax_r.scatter(p[:, 0], p[:, 1], p[:, 2], facecolors="none", edgecolors="C3", s=30,
+                     label="tracked (mocap)")  # fmt: skip
     ax_r.set(xlim=(0, L), ylim=(-L / 2, L / 2), zlim=(-L / 2, L / 2))
+    ax_r.set_box_aspect((1, 1, 1))
+    ax_r.tick_params(labelsize=7, pad=0)
     ax_r.set(xlabel="x (mm)", ylabel="y (mm)", zlabel="z (mm)", title=f"t = {t[k]:.2f} s")
-    ax_r.legend(fontsize=7, loc="upper left")
-    fig.tight_layout()
+    ax_r.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.02))
     return fig
 
 

@@ -90,24 +90,33 @@ def plot_snapshots(
     centre, half = _limits(bb[frames], None if mt is None else mt[frames])
     ncols = max(1, min(int(ncols), len(frames)))
     nrows = -(-len(frames) // ncols)
-    fig = plt.figure(figsize=(3.2 * ncols, 3.2 * nrows))
+    fig = plt.figure(figsize=(3.4 * ncols, 3.4 * nrows + 0.7))
+    length = float(np.linalg.norm(np.diff(bb[frames[0]], axis=0), axis=1).sum()) * _MM
     for k, f in enumerate(frames):
         ax = fig.add_subplot(nrows, ncols, k + 1, projection="3d")
+        ax.plot([0, length], [0, 0], [0, 0], ":", color="0.5", lw=1, label="straight rod")
         p = bb[f] * _MM
-        ax.plot(p[:, 0], p[:, 1], p[:, 2], "-", color="C0", lw=2.5, label="reconstructed")
-        if mt is not None:
-            m = mt[f] * _MM
-            ax.scatter(m[:, 0], m[:, 1], m[:, 2], color="C3", s=18, label="tracked markers")
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], "-", color="C0", lw=2.5, label="reconstructed rod")
         if mp is not None:
             m = mp[f] * _MM
-            ax.scatter(m[:, 0], m[:, 1], m[:, 2], color="C0", marker="x", s=18, label="markers")
+            ax.scatter(
+                m[:, 0], m[:, 1], m[:, 2], color="C0", marker="x", s=22,
+                label="reconstructed markers",
+            )  # fmt: skip
+        if mt is not None:
+            m = mt[f] * _MM
+            ax.scatter(
+                m[:, 0], m[:, 1], m[:, 2], facecolors="none", edgecolors="C3", s=30,
+                label="tracked markers (mocap)",
+            )  # fmt: skip
         _setup_axes(ax, centre, half)
+        ax.tick_params(labelsize=7, pad=0)
         ax.set_title(f"t = {float(np.asarray(times)[f]):.2f} s" if times is not None else f"#{f}")
-        if k == 0:
-            ax.legend(loc="upper left", fontsize="x-small")
+    handles, labels = fig.axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize="small")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.02, right=0.98, top=0.86, bottom=0.14, wspace=0.1)
     return fig
 
 

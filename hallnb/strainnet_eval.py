@@ -198,19 +198,29 @@ def plot_training_curve(
     if not hs or not all(hasattr(h, "train_mse") for h in hs):
         raise InputError(f"history: expected TrainHistory objects, got {history!r}")
     labels = list(labels) if labels is not None else [f"segment {i + 1}" for i in range(len(hs))]
-    fig = Figure(figsize=(6.0, 4.0), layout="constrained")
+    from matplotlib.lines import Line2D
+
+    fig = Figure(figsize=(6.4, 4.2), layout="constrained")
     ax = fig.subplots()
+    handles = []
     for i, h in enumerate(hs):
         ep = np.arange(1, len(h.train_mse) + 1)
-        pre = f"{labels[i]} " if len(hs) > 1 else ""
-        line = ax.semilogy(ep, h.train_mse, label=f"{pre}train")[0]
-        ax.semilogy(ep, h.val_mse, ls="--", color=line.get_color(), label=f"{pre}validation")
+        line = ax.semilogy(ep, h.train_mse)[0]
+        c = line.get_color()
+        ax.semilogy(ep, h.val_mse, ls="--", color=c)
         if h.best_epoch:
-            ax.axvline(h.best_epoch, color=line.get_color(), lw=0.6, alpha=0.5)
+            ax.axvline(h.best_epoch, color=c, lw=0.6, alpha=0.5)
+        stop = f", stopped by {h.stop_reason}" if getattr(h, "stop_reason", None) else ""
+        handles.append(Line2D([], [], color=c, label=f"{labels[i]}{stop}"))
+    handles += [
+        Line2D([], [], color="k", label="train"),
+        Line2D([], [], color="k", ls="--", label="validation"),
+        Line2D([], [], color="k", lw=0.6, alpha=0.5, label="best validation epoch"),
+    ]
     ax.set_xlabel("epoch")
     ax.set_ylabel("MSE (scaled)")
-    ax.set_title(f"training ({hs[0].method}); vertical line: best validation epoch")
-    ax.legend(fontsize="small")
+    ax.set_title(f"{hs[0].method.upper()} training", fontsize=9)
+    ax.legend(handles=handles, fontsize="small")
     ax.grid(alpha=0.3, which="both")
     return fig
 
