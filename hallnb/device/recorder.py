@@ -407,10 +407,13 @@ def record(
         elapsed = time.monotonic() - t0
         rec.close()
         counters, banner = drv.counters.copy(), drv.banner
-        if rec.error is not None:  # count what the log holds, not what was read
+        if rec.error is not None or interrupted is not None:
+            # count what the log holds, not what was read: a write that failed, or a signal
+            # between the write of a chunk and the counting of its frames, set them apart
             counters, banner = _read_back(rec)
             frames = counters.frames
-            reason = f"error: {rec.error}"
+            if rec.error is not None:
+                reason = f"error: {rec.error}"
         summary = RecordSummary(
             log_path=rec.path,
             port=port,
