@@ -435,7 +435,8 @@ def plot_strain_error_over_take(
             rms = float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else float("nan")
             far = float(np.mean(np.abs(e[ok]) > threshold)) if ok.any() else float("nan")
             ax.set_title(
-                f"segment {i + 1}, {AXES[a]}: RMS {rms:.2f}, {100 * far:.1f} % > {threshold:g}",
+                f"segment {i + 1}, {AXES[a].replace('_', ' ')}: RMS {rms:.2f}, "
+                f"{100 * far:.1f} % > {threshold:g}",
                 fontsize=8,
             )
             ax.grid(alpha=0.3)
@@ -485,7 +486,7 @@ def plot_strain_truth(
                 label="truth (mean)",
             )
             ax.plot(t[keep], q[keep, i, a], lw=0.8, label="ground truth")
-            ax.set_title(f"segment {i + 1}, {AXES[a]}", fontsize=8)
+            ax.set_title(f"segment {i + 1}, {AXES[a].replace('_', ' ')}", fontsize=8)
             if a == 0:
                 ax.set_ylabel("rad/m")
     for a in range(3):
