@@ -65,7 +65,7 @@ def plot_snapshots(
     markers_pred: object | None = None,
     times: object | None = None,
     title: str = "",
-    ncols: int = 4,
+    ncols: int = 2,
 ):
     """The reconstructed rod at several instants over the tracked markers (Fig. 9/10).
 

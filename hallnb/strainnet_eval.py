@@ -249,11 +249,19 @@ def plot_rate_check(rate_table: pd.DataFrame, title: str = "") -> Figure:
         ax_e.plot(d.period_s, d.mean_abs, "o-", color=color, label=f"{name}: mean")
         ax_e.plot(d.period_s, d.max_abs, "^:", color=color, ms=4, label=f"{name}: max")
         ax_r.plot(d.period_s, d.peak_ratio, "o-", color=color, label=name)
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    periods = np.unique(rate_table["period_s"].to_numpy(dtype=float))
     for ax in (ax_e, ax_r):
         ax.set_xscale("log")
+        ax.set_xticks(periods)
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.tick_params(axis="x", labelsize=8)
         ax.set_xlabel("period of the motion (s); left = faster")
-        ax.grid(alpha=0.3, which="both")
+        ax.grid(alpha=0.3, which="major")
     ax_e.set_yscale("log")
+    ax_e.yaxis.set_minor_formatter(NullFormatter())
     ax_e.set_ylabel("absolute strain error (rad/m)")
     ax_e.legend(fontsize=7, ncol=2)
     ax_r.axhline(1.0, color="k", lw=0.8)
