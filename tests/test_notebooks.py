@@ -107,3 +107,22 @@ def test_outputs_go_through_out_dir(path):
             if not ok:
                 bad.append(f"cell {i + 1}, line {node.lineno}: {name}(...)")
     assert not bad, f"{path.name}: pass out_dir to {bad}"
+
+
+def test_every_figure_the_notebooks_save_has_a_caption_in_the_report():
+    import re
+
+    from hallnb.report import figure_caption
+
+    names = set()
+    for path in NOTEBOOKS:
+        for cell in nbformat.read(path, as_version=4).cells:
+            if cell.cell_type != "code":
+                continue
+            names |= set(re.findall(r'save_figure\(\s*\w+,\s*f?"([^"]+)"', cell.source))
+            names |= set(re.findall(r'save_as="([^"]+)"', cell.source))
+            names |= set(re.findall(r'f?"(\d\d_[^"/]+)\.gif"', cell.source))
+    assert len(names) > 15, names
+    # f-string fields become a sample value, as in 04_timeseries_3seg_cs-y
+    missing = [n for n in sorted(names) if figure_caption(re.sub(r"\{[^}]*\}", "3", n)) is None]
+    assert not missing, f"figures without a caption in hallnb.report.FIGURE_CAPTIONS: {missing}"
