@@ -48,6 +48,7 @@ __all__ = [
     "MODE_LABELS",
     "TABLE3_KEYS",
     "ShapeEvaluation",
+    "clock_error_text",
     "evaluate_take",
     "find_test_take",
     "headline_results",
@@ -197,6 +198,8 @@ def evaluate_take(
     truth: bool = True,
     clock_options: Mapping | None = None,
     length_units: str | None = None,
+    drift_ppm: float | None = None,
+    drift_from: str | None = None,
 ) -> ShapeEvaluation:
     """Reconstruct a take from its sensor samples and align the tracked shape to them.
 
@@ -219,6 +222,8 @@ def evaluate_take(
     clock_options : passed to :func:`hallnb.groundtruth.estimate_clock_map`.
     length_units : unit of a ``motive.csv`` without a ``Length Units`` key
         (:func:`hallnb.mocap.read_motive`).
+    drift_ppm, drift_from : the board's clock drift from a longer take of the same rig and
+        that take's name (:func:`hallnb.groundtruth.process_take`).
 
     Returns
     -------
@@ -249,6 +254,8 @@ def evaluate_take(
         clock=clock,
         clock_options=clock_options,
         length_units=length_units,
+        drift_ppm=drift_ppm,
+        drift_from=drift_from,
     )
     calib, clock = gt.calibration, gt.clock
     tracked_tip_m = tracked_markers_m = None
@@ -300,6 +307,18 @@ def evaluate_take(
         clock=clock,
         clock_error_s=clock_err,
     )
+
+
+def clock_error_text(ev: ShapeEvaluation) -> str:
+    """The clock map of an evaluated take for people: the Motive time of its first sensor
+    line, its drift and where that came from, and, on a simulated take, its mean error
+    against the truth (``"+2 ms"``); a recorded take has no truth to compare with
+    (``"n/a (recorded take: no truth)"``)."""
+    err = ev.clock_error_s
+    vs = f"{1e3 * err:+.1f} ms" if np.isfinite(err) else "n/a (recorded take: no truth)"
+    clock = ev.clock
+    about = clock.summary() if hasattr(clock, "summary") else repr(clock)
+    return f"clock map: {about}; error vs the truth {vs}"
 
 
 # ----------------------------------------------------------------------------- tables

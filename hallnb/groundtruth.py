@@ -41,6 +41,7 @@ Nothing here reads a simulator's truth file; real and simulated takes take the s
 from __future__ import annotations
 
 import functools
+import json
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,6 +60,10 @@ from hallnb.rod import Rod, strain_and_residual_from_relative_pose
 
 __all__ = [
     "AXES",
+    "CLOCK_FORMAT",
+    "DRIFT_FITTED",
+    "DRIFT_GIVEN",
+    "DRIFT_NONE",
     "FIT_AT_BOUND",
     "FIT_ILL_CONDITIONED",
     "FIT_MAX_ITER",
@@ -71,16 +76,20 @@ __all__ = [
     "calibrate_markers",
     "calibrate_tip",
     "conditioning_table",
+    "drift_from_take",
     "estimate_clock_map",
     "fit_strains",
     "marker_conditioning",
     "markers_in_rod_frame",
+    "process_rig_takes",
     "process_take",
+    "read_clock_json",
     "reference_frames",
     "resample",
     "strains_from_tip",
     "synthetic_strains",
     "training_table",
+    "write_clock_json",
 ]
 
 #: Names of the three strain components (SPEC section 2).
@@ -1242,6 +1251,19 @@ def strains_from_tip(
 
 
 # =============================================================================== clocks
+#: :attr:`ClockMap.drift_source` of a drift fitted on the take's own window lags.
+DRIFT_FITTED = "fitted on this take"
+#: :attr:`ClockMap.drift_source` of a map without drift (not fitted, no prior).
+DRIFT_NONE = "none"
+#: :attr:`ClockMap.drift_source` of a map made by hand (``ClockMap(offset, drift)``).
+DRIFT_GIVEN = "given"
+
+
+def drift_from_take(name: str) -> str:
+    """:attr:`ClockMap.drift_source` of a drift taken from another take: ``"from take <name>"``."""
+    return f"from take {name}"
+
+
 @dataclass(frozen=True)
 class ClockMap:
     """Affine map from the board clock to the mocap clock.
@@ -1253,6 +1275,15 @@ class ClockMap:
     map, over the whole take (NaN when the map was found without features): near 1 when
     the field follows the tracked strains, lower when the two files are not of the same
     take (:func:`process_take` checks it).
+
+    How it was found: ``drift_source`` is :data:`DRIFT_FITTED` (``"fitted on this take"``),
+    ``"from take <name>"`` (:func:`drift_from_take`, a prior from a longer take of the same
+    board), :data:`DRIFT_NONE` (``"none"``: drift 0) or :data:`DRIFT_GIVEN` (made by hand);
+    ``drift_se`` is the standard error of the slope of the take's own window lags (NaN where
+    it was not tested); ``method`` is ``"field model"``, ``"activity correlation"`` or
+    ``"given"``; ``window_s`` the window length; ``t_board_first`` the board time of the
+    take's first sensor line (s), so that :attr:`first_line_mocap_s` gives the offset in a
+    form that does not depend on how long the board had been running.
     """
 
     offset: float
@@ -1260,12 +1291,50 @@ class ClockMap:
     residual_s: float = float("nan")
     lags: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
     correlation: float = float("nan")
+    drift_source: str = DRIFT_GIVEN
+    drift_se: float = float("nan")
+    method: str = "given"
+    window_s: float = float("nan")
+    t_board_first: float = float("nan")
 
     def to_mocap(self, t_board: np.ndarray) -> np.ndarray:
         return self.offset + (1.0 + self.drift) * np.asarray(t_board, dtype=float)
 
     def to_board(self, t_mocap: np.ndarray) -> np.ndarray:
         return (np.asarray(t_mocap, dtype=float) - self.offset) / (1.0 + self.drift)
+
+    def with_first_line(self, t_board_first: float) -> ClockMap:
+        """The same map with ``t_board_first`` set (the board time of the first line, s)."""
+        from dataclasses import replace
+
+        return replace(self, t_board_first=float(t_board_first))
+
+    @property
+    def drift_ppm(self) -> float:
+        """The drift in parts per million, ``1e6 drift``."""
+        return 1e6 * self.drift
+
+    @property
+    def first_line_mocap_s(self) -> float:
+        """Mocap (Motive) time of the take's first sensor line (s; NaN when
+        ``t_board_first`` is unknown): the offset relative to the first line. ``offset``
+        itself is the mocap time at board time 0, the board's start, and reads as about
+        -4.2e3 s on a board that had been running for 70 minutes."""
+        return float(self.to_mocap(self.t_board_first))
+
+    def summary(self) -> str:
+        """One line for people: the Motive time of the first sensor line, the drift and
+        where it came from, the window-lag misfit."""
+        first = self.first_line_mocap_s
+        head = (
+            f"Motive time of the first sensor line {first:.4f} s"
+            if np.isfinite(first)
+            else f"offset {self.offset:.4f} s (first sensor line unknown)"
+        )
+        text = f"{head}, drift {self.drift_ppm:+.1f} ppm ({self.drift_source})"
+        if np.isfinite(self.residual_s):
+            text += f", window lags {1e3 * self.residual_s:.2f} ms RMS about the line"
+        return text
 
 
 def _activity_field(t: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1424,10 +1493,12 @@ def _refine_by_field_model(
     max_drift=5e-4,
     max_samples=16000,
     drift_sigmas=3.0,
+    drift_prior=None,
+    prior_source=DRIFT_GIVEN,
 ):
     """Offset and drift refined by matching the field to its polynomial model in the mocap
     features (see :func:`estimate_clock_map`). Returns ``offset, drift, residual, lags,
-    correlation``."""
+    correlation, drift_se, drift_source``."""
     Y = Bv.reshape(Bv.shape[0], -1)
     Y = (Y - np.nanmean(Y, axis=0)) / (np.nanstd(Y, axis=0) + 1e-300)
     feats = feats.reshape(feats.shape[0], -1)
@@ -1498,21 +1569,22 @@ def _refine_by_field_model(
             w0 += 0.5 * window_s
         return np.asarray(rows).reshape(-1, 3)
 
+    se = float("nan")
     if fit_drift is None:
         # fit the drift only where the take is long enough and the window lags of the
         # offset-only map show a slope (a flat, noisy misfit otherwise walks the drift
         # search to its bounds): |slope| above drift_sigmas standard errors
-        fit_drift = span_all >= min_drift_span_s
-        if fit_drift:
+        fit_own = span_all >= min_drift_span_s
+        if fit_own:
             W0 = window_lags(a, 0.0)
-            fit_drift = len(W0) >= 4
-            if fit_drift:
-                x = W0[:, 0] - W0[:, 0].mean()
-                slope = float(np.sum(x * (W0[:, 1] - W0[:, 1].mean())) / np.sum(x**2))
-                r = W0[:, 1] - W0[:, 1].mean() - slope * x
-                se = float(np.sqrt(np.sum(r**2) / (len(W0) - 2) / np.sum(x**2)))
-                fit_drift = abs(slope) > drift_sigmas * se
-    if fit_drift:
+            fit_own = len(W0) >= 4
+            if fit_own:
+                slope, se = _slope_se(W0[:, 0], W0[:, 1])
+                fit_own = abs(slope) > drift_sigmas * se
+    else:
+        fit_own = bool(fit_drift)
+    a0 = a
+    if fit_own:
         # the drift from the slope of the window lags (the misfit of the whole take is too
         # flat in the drift to search it directly), the offset searched again at it
         for _ in range(3):
@@ -1522,11 +1594,32 @@ def _refine_by_field_model(
             c1 = np.polyfit(Wd[:, 0] - tc, Wd[:, 1], 1)
             b = float(np.clip(c1[0], -max_drift, max_drift))
             a = search(lambda v, b=b: cost(v, b), float(c1[1]), 0.004, 0.0004)
+    source = DRIFT_FITTED if fit_own else DRIFT_NONE
+    # the prior (the board's drift from a longer take) unless the drift was asked for, or
+    # the take's own drift is significant and differs from it by drift_sigmas errors
+    if drift_prior is not None and fit_drift is not True:
+        if not fit_own or abs(b - drift_prior) <= drift_sigmas * se:
+            b, source = float(drift_prior), prior_source
+            a = search(lambda v: cost(v, b), a0, 0.004, 0.0004)
     # window lags against the final model (a diagnostic of the line's fit)
     W = window_lags(a, b)
     line = a + b * (W[:, 0] - tc)
     resid = float(np.sqrt(np.mean((W[:, 1] - line) ** 2))) if len(W) else float("nan")
-    return a - b * tc, b, resid, W, _model_correlation(model, tsub + a + b * (tsub - tc), Ysub)
+    corr = _model_correlation(model, tsub + a + b * (tsub - tc), Ysub)
+    return a - b * tc, b, resid, W, corr, se, source
+
+
+def _slope_se(t: np.ndarray, lag: np.ndarray) -> tuple[float, float]:
+    """Least-squares slope of ``lag`` on ``t`` and its standard error (NaN below three
+    points)."""
+    x = np.asarray(t, dtype=float) - np.mean(t)
+    y = np.asarray(lag, dtype=float) - np.mean(lag)
+    sxx = float(np.sum(x**2))
+    if len(x) < 3 or sxx <= 0:
+        return float("nan"), float("nan")
+    slope = float(np.sum(x * y) / sxx)
+    r = y - slope * x
+    return slope, float(np.sqrt(np.sum(r**2) / (len(x) - 2) / sxx))
 
 
 def _model_correlation(model: _FieldModel, tq: np.ndarray, Y: np.ndarray) -> float:
@@ -1565,6 +1658,8 @@ def estimate_clock_map(
     degree: int | None = None,
     feature_smooth_s: float = 0.04,
     drift_sigmas: float = 3.0,
+    drift_ppm: float | None = None,
+    drift_from: str | None = None,
 ) -> ClockMap:
     """Offset and drift of the mocap clock against the board clock.
 
@@ -1595,6 +1690,18 @@ def estimate_clock_map(
     the misfit curve until its minimum wanders by several ms, and the motion is far slower
     than the smoothing.
 
+    The drift is the board crystal's, the same on every take of a board, but a short take
+    cannot measure it (100 ppm moves the lag by 6 ms over 60 s, the scatter of a few window
+    lags). ``drift_ppm`` gives it from a longer take of the same board (``drift_from``: that
+    take's name, recorded as ``drift_source = "from take <name>"``; :func:`process_rig_takes`
+    passes the longest take's): the offset is still found on this take, at that drift. The
+    take's own drift is used instead only where it is fitted by the rule above (long enough,
+    significant slope) and differs from ``drift_ppm`` by more than ``drift_sigmas`` of its
+    standard errors, or where ``fit_drift`` is true. ``fit_drift=False`` with ``drift_ppm``
+    uses the prior. Without the features the same holds with ``min_drift_span_s`` for the
+    rule (the line through the window lags, no significance test; it is used in place of
+    the prior only where it differs from it by ``drift_sigmas`` standard errors).
+
     Parameters
     ----------
     t_sensor : (n,) board timestamps (s), increasing.
@@ -1604,13 +1711,20 @@ def estimate_clock_map(
         (m) whose mean speed is used.
     max_lag_s : bound on the coarse lag ``|t_mocap - t_board - (t_mocap[0] - t_sensor[0])|``
         (s); the whole take by default.
+    drift_ppm : prior drift of the board (ppm of ``drift``: ``t_mocap = offset + (1 +
+        drift_ppm 1e-6) t_board``), within +-500 ppm; ``None``: none.
+    drift_from : name of the take ``drift_ppm`` was estimated on (``drift_source``
+        ``"from take <name>"``; without it ``"given"``).
 
     Returns
     -------
     ClockMap
+        With ``drift_source``, ``drift_se``, ``method``, ``window_s`` and
+        ``t_board_first = t_sensor[0]``.
     """
     ts = as_batch(t_sensor, (), "t_sensor (s)").ravel()
     tm = as_batch(t_mocap, (), "t_mocap (s)").ravel()
+    prior, prior_source = _drift_prior(drift_ppm, drift_from)
     Bv = as_batch(B, (3,), "B (T)", finite=False)
     mo = as_batch(motion, (), "motion", finite=False)
     if Bv.shape[0] != ts.size or mo.shape[0] != tm.size:
@@ -1665,7 +1779,7 @@ def estimate_clock_map(
             ]
         k = fv.shape[1] if groups is None else max(g[1].size for g in groups)
         deg = _default_degree(k) if degree is None else int(degree)
-        offset, drift, resid, W, corr = _refine_by_field_model(
+        offset, drift, resid, W, corr, se, source = _refine_by_field_model(
             ts,
             Bm,
             tm,
@@ -1679,10 +1793,16 @@ def estimate_clock_map(
             fit_drift=fit_drift,
             min_drift_span_s=min_drift_span_model_s,
             drift_sigmas=drift_sigmas,
+            drift_prior=prior,
+            prior_source=prior_source,
         )
-        return ClockMap(offset, drift, resid, W, corr)
+        win = float(np.clip((ts[-1] - ts0) / 6.0, 5.0, 30.0)) if window_s is None else window_s
+        return ClockMap(
+            offset, drift, resid, W, corr, source, se, "field model", float(win), float(ts0)
+        )
     if window_s is None:
         window_s = float(np.clip(ua[-1] / 6.0, 5.0, 30.0))
+    meta = {"method": "activity correlation", "window_s": float(window_s), "t_board_first": ts0}
 
     nw = round(window_s * grid_hz)
     ns = round(search_s * grid_hz)
@@ -1715,12 +1835,19 @@ def estimate_clock_map(
         )
     W = np.asarray(rows)
     span = float(W[:, 0].max() - W[:, 0].min())
-    if fit_drift is None:
-        fit_drift = span >= min_drift_span_s
-    if len(W) < 3 or not fit_drift:  # offset only
-        med = float(np.median(W[:, 1]))
-        keep = np.abs(W[:, 1] - med) <= max(3 * 1.4826 * np.median(np.abs(W[:, 1] - med)), 1e-4)
-        return ClockMap(float(np.mean(W[keep, 1])), 0.0, float(np.std(W[keep, 1])), W[keep])
+    fit_own = span >= min_drift_span_s if fit_drift is None else bool(fit_drift)
+
+    def at_drift(b: float, source: str, se: float) -> ClockMap:  # offset only, drift b
+        lag = W[:, 1] - b * W[:, 0]
+        med = float(np.median(lag))
+        keep = np.abs(lag - med) <= max(3 * 1.4826 * np.median(np.abs(lag - med)), 1e-4)
+        off = float(np.mean(lag[keep]))
+        return ClockMap(off, b, float(np.std(lag[keep])), W[keep], float("nan"), source, se, **meta)
+
+    if len(W) < 3 or not fit_own:
+        if prior is not None:
+            return at_drift(prior, prior_source, float("nan"))
+        return at_drift(0.0, DRIFT_NONE, float("nan"))
     keep = np.ones(len(W), dtype=bool)
     for _ in range(3):
         coef = np.polyfit(W[keep, 0], W[keep, 1], 1)
@@ -1732,8 +1859,26 @@ def estimate_clock_map(
         keep = new
     coef = np.polyfit(W[keep, 0], W[keep, 1], 1)
     drift, offset = float(coef[0]), float(coef[1])
+    se = _slope_se(W[keep, 0], W[keep, 1])[1]
+    if prior is not None and fit_drift is not True and not abs(drift - prior) > drift_sigmas * se:
+        return at_drift(prior, prior_source, se)
     resid = float(np.sqrt(np.mean((W[keep, 1] - np.polyval(coef, W[keep, 0])) ** 2)))
-    return ClockMap(offset, drift, resid, W[keep])
+    return ClockMap(offset, drift, resid, W[keep], float("nan"), DRIFT_FITTED, se, **meta)
+
+
+def _drift_prior(drift_ppm: object, drift_from: object) -> tuple[float | None, str]:
+    """The checked prior drift (dimensionless, or ``None``) and its ``drift_source``."""
+    if drift_ppm is None:
+        return None, DRIFT_NONE
+    try:
+        v = float(drift_ppm)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        v = float("nan")
+    if isinstance(drift_ppm, bool) or not abs(v) <= 500.0:
+        raise InputError(f"drift_ppm: expected a number of ppm in [-500, 500], got {drift_ppm!r}")
+    if drift_from is None:
+        return 1e-6 * v, DRIFT_GIVEN
+    return 1e-6 * v, drift_from_take(str(drift_from))
 
 
 def resample(
@@ -1901,6 +2046,8 @@ def process_take(
     length_units: str | None = None,
     min_correlation: float = MIN_CLOCK_CORRELATION,
     force: bool = False,
+    drift_ppm: float | None = None,
+    drift_from: str | None = None,
 ) -> ProcessedTake:
     """Turn a take folder into the training table (docs/groundtruth.md).
 
@@ -1924,6 +2071,10 @@ def process_take(
     the take is refused with an :class:`~hallnb.errors.InputError` naming both files,
     unless ``force``; below :data:`WARN_CLOCK_CORRELATION` (0.98), or forced, a
     :class:`~hallnb.errors.HallnbWarning` is given. A ``clock`` passed in is not checked.
+
+    ``drift_ppm`` (and ``drift_from``, the name of the take it was found on) is the board's
+    clock drift from a longer take of the same rig, for a take too short to measure its own
+    (:func:`estimate_clock_map`; :func:`process_rig_takes` does this for a rig's takes).
     """
     from hallnb.device.reader import read_capture  # the capture reader (rig stage)
     from hallnb.mocap import read_motive
@@ -2000,12 +2151,16 @@ def process_take(
         opts = {
             "features": feats,
             "feature_groups": [[3 * j, 3 * j + 1, 3 * j + 2] for j in seg_of_sensor],
+            "drift_ppm": drift_ppm,
+            "drift_from": drift_from,
             **(clock_options or {}),
         }
         clock = estimate_clock_map(t_board, B, mo.time, motion, **opts)
         _check_correlation(
             clock, take_dir / "serial.log", take_dir / "motive.csv", r_min, bool(force)
         )
+    elif not np.isfinite(clock.t_board_first) and t_board.size:
+        clock = clock.with_first_line(float(t_board[0]))
     tq = clock.to_mocap(t_board)
     q_s, n_missing = resample(tq, mo.time, q_m)
     near = _nearest(mo.time, tq)
@@ -2031,6 +2186,208 @@ def process_take(
         out.parent.mkdir(parents=True, exist_ok=True)
         table.to_parquet(out, index=False)
     return ProcessedTake(table, clock, calib, fit, counts)
+
+
+# =============================================================================== a rig's takes
+def _take_span_s(take_dir: Path) -> float:
+    """Board-time span of a take's sensor lines (s)."""
+    from hallnb.device.reader import read_capture
+
+    if not (take_dir / "serial.log").exists():
+        raise InputError(f"{take_dir}: not a take folder (no serial.log; see docs/data.md)")
+    t = np.asarray(read_capture(take_dir / "serial.log").t_board_s, dtype=float)
+    return float(t.max() - t.min()) if t.size else 0.0
+
+
+def process_rig_takes(
+    take_dirs, out_dir: str | Path | None = None, **options: object
+) -> dict[str, ProcessedTake]:
+    """Process the takes of one rig, the board's clock drift measured on the longest.
+
+    The drift is the board crystal's, the same on every take, but a take shorter than
+    ``min_drift_span_model_s`` (90 s), or one whose window lags show no significant slope,
+    cannot measure it and gets drift 0 (docs/groundtruth.md). So the longest take (by the
+    board-time span of ``serial.log``) is processed first; where its drift was fitted
+    (``drift_source == "fitted on this take"``), every other take is processed with it as
+    the prior (``drift_ppm``, ``drift_from=<its folder name>``; :func:`estimate_clock_map`):
+    each take still gets its own offset, and its own drift only where that is fitted and
+    differs from the prior by more than ``drift_sigmas`` (3) standard errors.
+
+    Parameters
+    ----------
+    take_dirs : take folders of one rig (one board), named uniquely.
+    out_dir : when given, each table goes to ``<out_dir>/<name>.parquet`` and its clock
+        file to ``<out_dir>/<name>.clock.json`` (:func:`write_clock_json`).
+    **options : passed to :func:`process_take` for every take (not ``clock``,
+        ``drift_ppm`` or ``drift_from``, which this sets).
+
+    Returns
+    -------
+    dict
+        Folder name -> :class:`ProcessedTake`, in the order of ``take_dirs``; each one's
+        ``counts["process_s"]`` is its processing wall time (s).
+    """
+    import time
+
+    folders = [Path(d) for d in take_dirs]
+    if not folders:
+        raise InputError("take_dirs: expected at least one take folder, got none")
+    names = [f.name for f in folders]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise InputError(f"take_dirs: expected folders with distinct names, got {dup} twice")
+    bad = sorted({"clock", "drift_ppm", "drift_from", "out"} & set(options))
+    if bad:
+        raise InputError(f"process_rig_takes: {bad} are set per take here; expected none of them")
+    spans = [_take_span_s(f) for f in folders]
+    first = int(np.argmax(spans))
+    order = [first] + [i for i in range(len(folders)) if i != first]
+    done: dict[str, ProcessedTake] = {}
+    prior: dict[str, object] = {}
+    for i in order:
+        folder = folders[i]
+        out = None if out_dir is None else Path(out_dir) / f"{folder.name}.parquet"
+        t0 = time.perf_counter()
+        res = process_take(folder, out, **prior, **options)  # type: ignore[arg-type]
+        res.counts["process_s"] = time.perf_counter() - t0
+        if out is not None:
+            write_clock_json(res, out.with_suffix(".clock.json"), take=folder.name)
+        if i == first and res.clock.drift_source == DRIFT_FITTED:
+            prior = {"drift_ppm": res.clock.drift_ppm, "drift_from": folder.name}
+        done[folder.name] = res
+    return {n: done[n] for n in names}
+
+
+# =============================================================================== clock.json
+#: The ``format`` of a clock file (docs/data.md).
+CLOCK_FORMAT = "hallnb-clock 1"
+
+
+def _finite_or_none(v: float) -> float | None:
+    return float(v) if np.isfinite(v) else None
+
+
+def write_clock_json(
+    processed: ProcessedTake | ClockMap, path: str | Path, *, take: str | None = None
+) -> Path:
+    """Write the clock map of a processed take to a JSON file (format in docs/data.md).
+
+    The relation is ``t_motive = offset_s + (1 + drift_ppm 1e-6) t_board`` with ``t_board``
+    the ``t_us`` of serial.log in seconds (unwrapped) and ``t_motive`` in the Motive CSV's
+    own time base, ``Frame / Export Frame Rate``; ``first_line_motive_s`` is the Motive time
+    of the first sensor line (``first_line_board_s``), the offset a person can check
+    against the recording. How the map was found: ``method``, ``window_s``, the window lags
+    ``windows``, their RMS ``window_lag_rms_ms`` about the line, ``correlation``, and where
+    the drift came from (``drift_source``, ``drift_se_ppm``).
+
+    Parameters
+    ----------
+    processed : a :class:`ProcessedTake` (the board time of the first line is its
+        table's first ``t`` when the map does not hold it) or a :class:`ClockMap`.
+    path : the file to write (its folder is made).
+    take : the take's name, recorded as ``take``.
+
+    Returns
+    -------
+    Path
+    """
+    if isinstance(processed, ProcessedTake):
+        clock = processed.clock
+        if not np.isfinite(clock.t_board_first) and len(processed.table):
+            clock = clock.with_first_line(float(processed.table["t"].iloc[0]))
+    elif isinstance(processed, ClockMap):
+        clock = processed
+    else:
+        raise InputError(
+            f"write_clock_json: expected a ProcessedTake or a ClockMap, got {type(processed)}"
+        )
+    W = np.asarray(clock.lags, dtype=float).reshape(-1, 3)
+    doc = {
+        "format": CLOCK_FORMAT,
+        "take": take,
+        "relation": "t_motive = offset_s + (1 + drift_ppm * 1e-6) * t_board",
+        "t_board": "serial.log t_us * 1e-6 (s), unwrapped",
+        "t_motive": "motive.csv Frame / Export Frame Rate (s)",
+        "first_line_board_s": _finite_or_none(clock.t_board_first),
+        "first_line_motive_s": _finite_or_none(clock.first_line_mocap_s),
+        "offset_s": float(clock.offset),
+        "drift_ppm": float(clock.drift_ppm),
+        "drift_source": clock.drift_source,
+        "drift_se_ppm": _finite_or_none(1e6 * clock.drift_se),
+        "method": clock.method,
+        "window_s": _finite_or_none(clock.window_s),
+        "window_lag_rms_ms": _finite_or_none(1e3 * clock.residual_s),
+        "correlation": _finite_or_none(clock.correlation),
+        "windows_columns": ["t_board_s", "lag_s", "score"],
+        "windows": [[_finite_or_none(v) for v in row] for row in W],
+    }
+    # one key per line, one window per line
+    lines = [f" {json.dumps(k)}: {json.dumps(v)}" for k, v in doc.items() if k != "windows"]
+    rows = ",\n".join(f"  {json.dumps(r)}" for r in doc["windows"])
+    lines.append(f' "windows": [\n{rows}\n ]' if rows else ' "windows": []')
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("{\n" + ",\n".join(lines) + "\n}\n")
+    return path
+
+
+def _clock_number(doc: dict, key: str, path: Path, *, optional: bool = False) -> float:
+    if key not in doc:
+        raise InputError(f"{path}: field {key!r}: expected a number, got nothing (missing)")
+    v = doc[key]
+    if v is None and optional:
+        return float("nan")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+        want = "a number or null" if optional else "a number"
+        raise InputError(f"{path}: field {key!r}: expected {want}, got {v!r}")
+    return float(v)
+
+
+def read_clock_json(path: str | Path) -> ClockMap:
+    """The :class:`ClockMap` of a clock file written by :func:`write_clock_json`.
+
+    Every field the map needs is checked; a message names the file and the field.
+    """
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such clock file") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(
+            f"{path}: line {exc.lineno}: expected JSON (a clock file, docs/data.md), "
+            f"got {exc.msg}"
+        ) from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: expected UTF-8 JSON text, got binary data") from None
+    if not isinstance(doc, dict):
+        raise InputError(f"{path}: expected a JSON object, got {type(doc).__name__}")
+    if doc.get("format") != CLOCK_FORMAT:
+        raise InputError(
+            f"{path}: field 'format': expected {CLOCK_FORMAT!r}, got {doc.get('format')!r}"
+        )
+    W = doc.get("windows", [])
+    try:
+        lags = np.asarray(W, dtype=float).reshape(-1, 3)
+    except (TypeError, ValueError):
+        raise InputError(
+            f"{path}: field 'windows': expected rows of 3 numbers [t_board_s, lag_s, score]"
+        ) from None
+    for key in ("drift_source", "method"):
+        if not isinstance(doc.get(key), str):
+            raise InputError(f"{path}: field {key!r}: expected a string, got {doc.get(key)!r}")
+    return ClockMap(
+        offset=_clock_number(doc, "offset_s", path),
+        drift=1e-6 * _clock_number(doc, "drift_ppm", path),
+        residual_s=1e-3 * _clock_number(doc, "window_lag_rms_ms", path, optional=True),
+        lags=lags,
+        correlation=_clock_number(doc, "correlation", path, optional=True),
+        drift_source=doc["drift_source"],
+        drift_se=1e-6 * _clock_number(doc, "drift_se_ppm", path, optional=True),
+        method=doc["method"],
+        window_s=_clock_number(doc, "window_s", path, optional=True),
+        t_board_first=_clock_number(doc, "first_line_board_s", path, optional=True),
+    )
 
 
 # =============================================================================== synthetic

@@ -66,21 +66,29 @@ def true_clock_map(truth: Any) -> ClockMap:
     c = np.polyfit(tb - tb[0], tm, 1)
     drift = float(c[0] - 1.0)
     offset = float(c[1] - (1.0 + drift) * tb[0])
-    return ClockMap(offset, drift, float(np.std(tm - np.polyval(c, tb - tb[0]))))
+    resid = float(np.std(tm - np.polyval(c, tb - tb[0])))
+    return ClockMap(offset, drift, resid, t_board_first=float(tb[0]))
 
 
-def clock_error(clock: ClockMap, truth: Any) -> dict[str, float]:
-    """Estimated against true clock map: offsets (s), drifts (ppm) and the error of the
-    mapped time over the take's sensor samples (ms, maximum and RMS)."""
+def clock_error(clock: ClockMap, truth: Any) -> dict[str, Any]:
+    """Estimated against true clock map, over the take's sensor samples.
+
+    The offsets as the Motive time of the first sensor sample (s; the board clock is never
+    rebased, so ``offset`` itself is the mocap time at the board's start), the drifts
+    (ppm) and where the estimated one came from (:attr:`ClockMap.drift_source`), and the
+    error of the mapped time (ms: maximum, mean and RMS of its absolute value).
+    """
     true = true_clock_map(truth)
     tb = np.asarray(truth["sensor_t_us"], dtype=float) * 1e-6
     err = clock.to_mocap(tb) - true.to_mocap(tb)
     return {
-        "offset_s": clock.offset,
-        "offset_true_s": true.offset,
+        "first_line_motive_s": float(clock.to_mocap(tb[0])),
+        "first_line_motive_true_s": float(true.to_mocap(tb[0])),
         "drift_ppm": 1e6 * clock.drift,
         "drift_true_ppm": 1e6 * true.drift,
+        "drift_source": clock.drift_source,
         "error_max_ms": 1e3 * float(np.max(np.abs(err))),
+        "error_mean_ms": 1e3 * float(np.mean(np.abs(err))),
         "error_rms_ms": 1e3 * float(np.sqrt(np.mean(err**2))),
         "window_lag_rms_ms": 1e3 * clock.residual_s,
     }
@@ -385,25 +393,34 @@ def marker_residuals(fit: MarkerFit, names: list[str] | None = None) -> pd.DataF
 
 
 def plot_alignment(clock: ClockMap, truth: Any | None = None, title: str = "") -> Figure:
-    """Window lags ``t_mocap - t_board`` (ms, relative to the estimated offset) against
-    board time, the estimated line and, when given, the true one."""
+    """Window lags ``t_mocap - t_board`` (ms) against board time since the first sensor
+    line, relative to the estimated lag at that line (the board clock is never rebased:
+    the lag itself is about -4.2e3 s on a board that had been running for 70 minutes),
+    with the estimated line and, when given, the true one."""
     fig = Figure(figsize=(6.4, 3.2), constrained_layout=True)
     ax = fig.add_subplot()
     W = np.asarray(clock.lags).reshape(-1, 3)
-    if len(W):
-        ax.plot(W[:, 0], 1e3 * (W[:, 1] - clock.offset), "o", ms=4, label="window lags")
     tb = (
         np.asarray(truth["sensor_t_us"], dtype=float) * 1e-6
         if truth is not None
         else (W[:, 0] if len(W) else np.zeros(2))
     )
-    ax.plot(tb, 1e3 * (clock.to_mocap(tb) - tb - clock.offset), "-", label="estimated map")
+    t0 = float(clock.t_board_first) if np.isfinite(clock.t_board_first) else float(tb[0])
+    lag0 = float(clock.to_mocap(t0)) - t0  # the estimated lag at the first line
+    if len(W):
+        ax.plot(W[:, 0] - t0, 1e3 * (W[:, 1] - lag0), "o", ms=4, label="window lags")
+    ax.plot(tb - t0, 1e3 * (clock.to_mocap(tb) - tb - lag0), "-", label="estimated map")
     if truth is not None:
         tr = true_clock_map(truth)
-        ax.plot(tb, 1e3 * (tr.to_mocap(tb) - tb - clock.offset), "--", label="true map")
-    ax.set_xlabel("board time (s)")
-    ax.set_ylabel(f"lag - ({clock.offset:.4f} s) (ms)")
-    ax.set_title(title)
+        ax.plot(tb - t0, 1e3 * (tr.to_mocap(tb) - tb - lag0), "--", label="true map")
+    ax.set_xlabel("board time since the first sensor line (s)")
+    ax.set_ylabel("lag - lag at the first line (ms)")
+    ax.set_title(
+        (f"{title}\n" if title else "")
+        + f"first line at Motive {clock.to_mocap(t0):.4f} s, drift {1e6 * clock.drift:+.1f} ppm "
+        f"({clock.drift_source})",
+        fontsize=9,
+    )
     ax.legend(fontsize=8)
     return fig
 

@@ -9,15 +9,22 @@ Folder layout under the data root (``data_dir``, default ``<output root>/data``)
     takes/<name>/               take folders (docs/data.md); simulated ones are named
                                 sim-<N>seg-<program>-dev<device_seed>-seed<seed>
     processed/<name>.parquet    training tables (docs/groundtruth.md)
+    processed/<name>.clock.json their clock maps (docs/data.md)
     models/<name>.npz           trained strain networks (docs/strainnet.md)
 
 A real rig's takes go in ``takes/`` under any name; notebooks take their names as
 parameters.
+
+A take too short to measure the board's clock drift gets the drift of a longer take of the
+same board (docs/groundtruth.md): :func:`ensure_processed` gives a simulated test take its
+device's training take's drift (:func:`drift_take`); a real rig's takes go through
+:func:`hallnb.groundtruth.process_rig_takes`.
 """
 
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,7 +35,9 @@ __all__ = [
     "TEST_PROGRAMS",
     "TRAIN_TIME_LIMIT_S",
     "Sizes",
+    "clock_path",
     "data_root",
+    "drift_take",
     "ensure_models",
     "ensure_processed",
     "ensure_sim_take",
@@ -156,23 +165,69 @@ def processed_path(take_dir: str | Path, data_dir: str | Path | None = None) -> 
     return data_root(data_dir) / "processed" / f"{Path(take_dir).name}.parquet"
 
 
+def clock_path(take_dir: str | Path, data_dir: str | Path | None = None) -> Path:
+    """``processed/<name>.clock.json``: the clock map of a processed take (docs/data.md)."""
+    return data_root(data_dir) / "processed" / f"{Path(take_dir).name}.clock.json"
+
+
+def drift_take(take_dir: str | Path) -> Path | None:
+    """The take whose clock drift a simulated test take of the pipeline is processed with.
+
+    The board's drift is measured best on its longest take; in the pipeline that is the
+    device's training take of the same run (:func:`sizes`): for
+    ``sim-<N>seg-<program>-dev<D>-seed<S>`` it is ``sim-<N>seg-train-dev<D>-seed<T>`` in the
+    same folder, ``T = take_seed(S // 1000, "train")``, when that folder is there. ``None``
+    for a training take, a take under another name (a real rig's) or when it is missing.
+    """
+    take_dir = Path(take_dir)
+    m = re.fullmatch(r"sim-(\d+)seg-(.+)-dev(\d+)-seed(\d+)", take_dir.name)
+    if m is None or m.group(2) == "train":
+        return None
+    seed = take_seed(int(m.group(4)) // 1000, "train")
+    train = take_dir.parent / sim_take_name(int(m.group(1)), "train", seed, int(m.group(3)))
+    return train if (train / "serial.log").exists() else None
+
+
 def ensure_processed(
     take_dir: str | Path,
     *,
     data_dir: str | Path | None = None,
     out_dir: str | Path | None = None,
     force: bool = False,
+    drift_from: str | Path | None = "auto",
 ) -> Path:
     """The processed training table of a take (Parquet), made by
-    :func:`hallnb.groundtruth.process_take` when missing or older than the take."""
-    from hallnb.groundtruth import process_take
+    :func:`hallnb.groundtruth.process_take` when missing or older than the take, with its
+    clock map beside it (:func:`clock_path`, :func:`hallnb.groundtruth.write_clock_json`).
+
+    ``drift_from`` is a longer take of the same board whose clock drift is the prior of
+    this take's (``"auto"``: :func:`drift_take`; ``None``: none): it is processed first
+    (this function), and its drift, where it was fitted on it, goes to ``process_take``
+    (``drift_ppm``, ``drift_from``); the table is made again when that take's clock file is
+    newer.
+    """
+    from hallnb.groundtruth import DRIFT_FITTED, process_take, read_clock_json, write_clock_json
 
     take_dir = Path(take_dir)
-    out = data_root(data_dir, out_dir) / "processed" / f"{take_dir.name}.parquet"
+    root = data_root(data_dir, out_dir)
+    out = root / "processed" / f"{take_dir.name}.parquet"
+    clock_out = clock_path(take_dir, root)
     newest = max((p.stat().st_mtime for p in take_dir.iterdir() if p.is_file()), default=0.0)
-    if force or not out.exists() or out.stat().st_mtime < newest:
-        print(f"processing {take_dir.name} into {out}")
-        process_take(take_dir, out)
+    auto = isinstance(drift_from, str) and drift_from == "auto"
+    src = drift_take(take_dir) if auto else drift_from
+    prior: dict[str, object] = {}
+    if src is not None and Path(src).resolve() != take_dir.resolve():
+        src = Path(src)
+        ensure_processed(src, data_dir=root, drift_from=None)
+        src_clock = read_clock_json(clock_path(src, root))
+        if src_clock.drift_source == DRIFT_FITTED:
+            prior = {"drift_ppm": src_clock.drift_ppm, "drift_from": src.name}
+            newest = max(newest, clock_path(src, root).stat().st_mtime)
+    if force or not out.exists() or not clock_out.exists() or out.stat().st_mtime < newest:
+        via = f" (clock drift of {prior['drift_from']})" if prior else ""
+        print(f"processing {take_dir.name} into {out}{via}")
+        res = process_take(take_dir, out, **prior)  # type: ignore[arg-type]
+        write_clock_json(res, clock_out, take=take_dir.name)
     return out
 
 

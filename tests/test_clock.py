@@ -1,0 +1,241 @@
+"""The clock map of a rig's takes: the board's drift from its longest take, clock.json."""
+
+import json
+
+import numpy as np
+import pytest
+
+from hallnb import groundtruth as gt
+from hallnb import groundtruth_eval as ge
+from hallnb.device.reader import read_capture
+from hallnb.errors import InputError
+from hallnb.sim import load_truth, make_device, simulate_take, write_take
+
+#: what a clock map must meet on a short take (ms, mean and max over the take)
+CLOCK_TOL_MS = 2.0
+#: board micros() when the sketch starts: a board that had been running for 70 minutes
+#: (the raw offset reads about -4.2e3 s); it wraps 95 s later
+MICROS_AT_START = 4_200_000_000
+LONG_S = 180.0  # the rig's longest take (a 300 s one takes 17 s to process)
+
+
+@pytest.fixture(scope="module")
+def rigs(tmp_path_factory):
+    """Per board drift (+-100 ppm): a 180 s training take and 60 s and 120 s test takes of
+    one one-segment device, processed together by process_rig_takes."""
+    out = {}
+    for ppm in (100.0, -100.0):
+        dev = make_device(1, 0, clock_drift_ppm=ppm, micros_at_start=MICROS_AT_START)
+        root = tmp_path_factory.mktemp(f"rig{ppm:+.0f}")
+        folders = {
+            "long": write_take(simulate_take(dev, "train", LONG_S, 1), root / "train-180"),
+            "60": write_take(simulate_take(dev, "twist-circle", 60.0, 2), root / "twist-60"),
+            "120": write_take(simulate_take(dev, "twist-circle", 120.0, 3), root / "twist-120"),
+        }
+        done = gt.process_rig_takes(
+            [folders["60"], folders["long"], folders["120"]], out_dir=root / "processed"
+        )
+        out[ppm] = (folders, done, root / "processed")
+    return out
+
+
+@pytest.mark.parametrize("ppm", [100.0, -100.0])
+def test_short_takes_use_the_drift_of_the_longest(rigs, ppm):
+    folders, done, _ = rigs[ppm]
+    assert list(done) == ["twist-60", "train-180", "twist-120"]  # the order given
+    long = done["train-180"].clock
+    assert long.drift_source == gt.DRIFT_FITTED
+    assert long.drift_ppm == pytest.approx(-ppm, abs=3.0)  # the board runs fast: map drift < 0
+    for key, name in (("60", "twist-60"), ("120", "twist-120")):
+        res = done[name]
+        err = ge.clock_error(res.clock, load_truth(folders[key]))
+        assert res.clock.drift_source == "from take train-180", (name, res.clock)
+        assert res.clock.drift == pytest.approx(long.drift, rel=1e-12)
+        assert err["error_mean_ms"] < CLOCK_TOL_MS and err["error_max_ms"] < CLOCK_TOL_MS, err
+        assert res.counts["process_s"] > 0
+
+
+@pytest.mark.parametrize("ppm", [100.0, -100.0])
+def test_without_the_prior_a_short_take_is_worse(rigs, ppm):
+    # 60 s: too short to fit its own drift (drift 0): ~3.5 ms max at 100 ppm
+    folders, done, _ = rigs[ppm]
+    truth = load_truth(folders["60"])
+    alone = gt.process_take(folders["60"])
+    assert alone.clock.drift_source == gt.DRIFT_NONE and alone.clock.drift == 0.0
+    e_alone = ge.clock_error(alone.clock, truth)
+    e_prior = ge.clock_error(done["twist-60"].clock, truth)
+    assert e_alone["error_max_ms"] > CLOCK_TOL_MS > e_prior["error_max_ms"], (e_alone, e_prior)
+    assert e_alone["error_mean_ms"] > 1.5 * e_prior["error_mean_ms"]
+    # 120 s: the simulator's take fits its own drift (within 3 standard errors of the prior,
+    # so the prior is kept); where the drift is not fitted (as on the rig) it is ~6 ms off
+    truth = load_truth(folders["120"])
+    unfitted = gt.process_take(folders["120"], clock_options={"fit_drift": False})
+    e_unfit = ge.clock_error(unfitted.clock, truth)
+    e_prior = ge.clock_error(done["twist-120"].clock, truth)
+    assert unfitted.clock.drift_source == gt.DRIFT_NONE
+    assert e_unfit["error_max_ms"] > 2 * CLOCK_TOL_MS > 2 * e_prior["error_max_ms"]
+    assert e_unfit["error_mean_ms"] > CLOCK_TOL_MS > e_prior["error_mean_ms"]
+    # fit_drift=False with the prior: the prior, the offset of this take
+    with_prior = gt.process_take(
+        folders["120"], clock_options={"fit_drift": False}, drift_ppm=-ppm, drift_from="x"
+    )
+    assert with_prior.clock.drift_source == "from take x"
+    assert ge.clock_error(with_prior.clock, truth)["error_max_ms"] < CLOCK_TOL_MS
+
+
+def test_a_take_whose_own_drift_differs_keeps_it(rigs):
+    # a prior of the wrong sign: the 120 s take's own slope is significant and differs
+    folders, _, _ = rigs[100.0]
+    res = gt.process_take(folders["120"], drift_ppm=+100.0, drift_from="another board")
+    assert res.clock.drift_source == gt.DRIFT_FITTED
+    assert res.clock.drift_ppm == pytest.approx(-100.0, abs=10.0)
+    assert np.isfinite(res.clock.drift_se) and res.clock.drift_se > 0
+    # a short take cannot tell: it takes the prior
+    res60 = gt.process_take(folders["60"], drift_ppm=+100.0)
+    assert res60.clock.drift_source == gt.DRIFT_GIVEN
+    assert res60.clock.drift_ppm == pytest.approx(100.0, rel=1e-12)
+
+
+def test_drift_prior_input_is_checked(rigs):
+    folders, _, _ = rigs[100.0]
+    for bad in ("fast", float("nan"), 2000.0, True):
+        with pytest.raises(InputError, match="drift_ppm: expected a number of ppm"):
+            gt.process_take(folders["60"], drift_ppm=bad)
+    with pytest.raises(InputError, match="distinct names"):
+        gt.process_rig_takes([folders["60"], folders["60"]])
+    with pytest.raises(InputError, match="drift_ppm"):
+        gt.process_rig_takes([folders["60"]], drift_ppm=1.0)
+
+
+def test_offset_is_reported_at_the_first_sensor_line(rigs):
+    # the board had been running 70 minutes: the raw offset is about -4.2e3 s, the Motive
+    # time of the first sensor line a few seconds
+    folders, done, _ = rigs[-100.0]
+    clock = done["twist-60"].clock
+    truth = load_truth(folders["60"])
+    assert clock.offset < -4000.0
+    first = read_capture(folders["60"] / "serial.log").t_board_s[0]
+    assert clock.t_board_first == first
+    assert clock.first_line_mocap_s == pytest.approx(float(truth.sensor_t_stamp[0]), abs=2e-3)
+    assert abs(clock.first_line_mocap_s) < 10.0
+    text = clock.summary()
+    assert f"{clock.first_line_mocap_s:.4f} s" in text and "from take train-180" in text
+    assert f"{clock.offset:.1f}" not in text
+    err = ge.clock_error(clock, truth)
+    assert err["first_line_motive_s"] == pytest.approx(err["first_line_motive_true_s"], abs=2e-3)
+    assert "offset_s" not in err
+
+
+def test_clock_json_round_trip(rigs):
+    folders, done, processed = rigs[100.0]
+    res = done["twist-60"]
+    path = processed / "twist-60.clock.json"  # written by process_rig_takes
+    assert path.exists()
+    back = gt.read_clock_json(path)
+    c = res.clock
+    assert (back.offset, back.drift, back.drift_source, back.method) == (
+        c.offset,
+        c.drift,
+        c.drift_source,
+        c.method,
+    )
+    assert back.t_board_first == c.t_board_first and back.window_s == c.window_s
+    assert back.correlation == c.correlation and back.residual_s == pytest.approx(c.residual_s)
+    np.testing.assert_array_equal(back.lags, c.lags)
+    doc = json.loads(path.read_text())
+    assert doc["take"] == "twist-60" and doc["drift_source"] == "from take train-180"
+    # the first sensor line of serial.log, mapped, is the field (Motive's Frame / rate)
+    t0 = read_capture(folders["60"] / "serial.log").t_board_s[0]
+    assert doc["first_line_board_s"] == t0
+    assert float(back.to_mocap(t0)) == pytest.approx(doc["first_line_motive_s"], abs=1e-9)
+    assert doc["drift_ppm"] == pytest.approx(1e6 * c.drift)
+    # a hand-made map of a ProcessedTake gets its first line from the table
+    p2 = gt.write_clock_json(gt.ClockMap(c.offset, c.drift), processed / "given.json")
+    assert gt.read_clock_json(p2).drift_source == gt.DRIFT_GIVEN
+
+
+def test_clock_json_errors_name_the_file_and_field(tmp_path, rigs):
+    _, _, processed = rigs[100.0]
+    doc = json.loads((processed / "twist-60.clock.json").read_text())
+    bad = tmp_path / "bad.json"
+    for key, value, match in (
+        ("drift_ppm", "fast", "field 'drift_ppm': expected a number, got 'fast'"),
+        ("offset_s", None, "field 'offset_s': expected a number"),
+        ("format", "other", "field 'format': expected 'hallnb-clock 1'"),
+        ("windows", [[1, 2]], "field 'windows': expected rows of 3 numbers"),
+    ):
+        bad.write_text(json.dumps({**doc, key: value}))
+        with pytest.raises(InputError, match=match) as exc:
+            gt.read_clock_json(bad)
+        assert str(bad) in str(exc.value)
+    bad.write_text('{"format": "hallnb-clock 1",\n "drift_ppm": }')
+    with pytest.raises(InputError, match="line 2: expected JSON"):
+        gt.read_clock_json(bad)
+
+
+def test_pipeline_gives_a_test_take_the_drift_of_its_training_take(tmp_path, capsys):
+    from hallnb import pipeline
+
+    train = pipeline.ensure_sim_take(
+        1, "train", seconds=100.0, seed=pipeline.take_seed(0, "train"), data_dir=tmp_path
+    )
+    test = pipeline.ensure_sim_take(
+        1, "twist-circle", seconds=30.0, seed=pipeline.take_seed(0, "twist-circle"),
+        data_dir=tmp_path,
+    )
+    assert pipeline.drift_take(test) == train and pipeline.drift_take(train) is None
+    assert pipeline.drift_take(tmp_path / "my-rig-take") is None
+    capsys.readouterr()
+    table = pipeline.ensure_processed(test, data_dir=tmp_path)
+    said = capsys.readouterr().out
+    assert said.index(train.name) < said.index(f"processing {test.name}")  # train first
+    c_train = gt.read_clock_json(pipeline.clock_path(train, tmp_path))
+    c_test = gt.read_clock_json(pipeline.clock_path(test, tmp_path))
+    assert table == pipeline.processed_path(test, tmp_path) and table.exists()
+    assert c_train.drift_source == gt.DRIFT_FITTED
+    assert c_test.drift_source == f"from take {train.name}"
+    assert c_test.drift == pytest.approx(c_train.drift, rel=1e-12)
+    assert ge.clock_error(c_test, load_truth(test))["error_max_ms"] < CLOCK_TOL_MS
+    # made once: a second call finds both tables and clock files up to date
+    pipeline.ensure_processed(test, data_dir=tmp_path)
+    assert "processing" not in capsys.readouterr().out
+    alone = pipeline.ensure_processed(test, data_dir=tmp_path, drift_from=None, force=True)
+    assert alone == table
+    assert gt.read_clock_json(pipeline.clock_path(test, tmp_path)).drift_source == gt.DRIFT_NONE
+
+
+class _StraightRod:
+    """A strain model that predicts the straight rod (what evaluate_take needs of one)."""
+
+    def predict(self, B):
+        return np.zeros((len(B), 1, 3))
+
+
+def test_clock_error_is_printed_only_where_there_is_a_truth(rigs, tmp_path):
+    import shutil
+
+    from hallnb import evaluate_shape as E
+
+    folders, _, _ = rigs[100.0]
+    recorded = tmp_path / "recorded"
+    shutil.copytree(folders["60"], recorded)
+    (recorded / "truth.npz").unlink()  # as a real rig's take
+    ev = E.evaluate_take(recorded, _StraightRod())
+    text = E.clock_error_text(ev)
+    assert "n/a (recorded take: no truth)" in text and "nan" not in text
+    assert f"{ev.clock.first_line_mocap_s:.4f} s" in text
+    sim = E.evaluate_take(folders["60"], _StraightRod(), drift_ppm=-100.0, drift_from="long")
+    text = E.clock_error_text(sim)
+    assert f"{1e3 * sim.clock_error_s:+.1f} ms" in text and "from take long" in text
+
+
+def test_alignment_plot_is_relative_to_the_first_line(rigs):
+    folders, done, _ = rigs[-100.0]
+    clock = done["twist-120"].clock
+    fig = ge.plot_alignment(clock, load_truth(folders["120"]), title="t")
+    ax = fig.axes[0]
+    assert f"{clock.offset:.1f}" not in ax.get_ylabel() + ax.get_title()
+    assert f"{clock.first_line_mocap_s:.4f} s" in ax.get_title()
+    for line in ax.get_lines():  # lags within a few ms of the first line's, from 0 s
+        x, y = line.get_data()
+        assert np.min(x) > -1.0 and np.max(x) < 125.0 and np.max(np.abs(y)) < 50.0
