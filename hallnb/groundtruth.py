@@ -71,10 +71,12 @@ __all__ = [
     "FIT_TOO_FEW_MARKERS",
     "BaseCalibration",
     "ClockMap",
+    "LayoutCheck",
     "MarkerFit",
     "ProcessedTake",
     "calibrate_markers",
     "calibrate_tip",
+    "check_marker_layout",
     "conditioning_table",
     "drift_from_take",
     "estimate_clock_map",
@@ -1011,8 +1013,7 @@ def conditioning_table(
     """
     layouts = MARKER_LAYOUTS if layouts is None else layouts
     rod = Rod((0.08, 0.08, 0.08)) if rod is None else rod
-    rng = np.random.default_rng(seed)
-    q = rng.uniform(-q_max, q_max, (n_samples, rod.n_segments, 3))
+    q = _condition_samples(rod, n_samples, q_max, seed)
     rows = []
     for name, layout in layouts.items():
         smin, crb = marker_conditioning(rod, layout, q, sigma)
@@ -1036,6 +1037,153 @@ def conditioning_table(
                     }
                 )
     return pd.DataFrame(rows)
+
+
+def _condition_samples(rod: Rod, n_samples: int, q_max: float, seed: int) -> np.ndarray:
+    """The strains of the conditioning study: ``(n_samples, N, 3)`` uniform in ``+-q_max``."""
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-q_max, q_max, (n_samples, rod.n_segments, 3))
+
+
+@dataclass(frozen=True, eq=False)
+class LayoutCheck:
+    """The conditioning of eq. (7) for one manipulator's marker layout
+    (:func:`check_marker_layout`).
+
+    ``table``: :func:`conditioning_table`'s rows for the layout (per segment and axis),
+    with ``over_bound`` where the median Cramér-Rao bound exceeds ``max_bound``;
+    ``candidates``: per flagged segment, one added marker at each position tried and the
+    segment's worst median bound with it; ``messages``: what to tell the user (empty
+    when every segment is within the bound and the layout is well posed).
+    """
+
+    table: pd.DataFrame
+    candidates: pd.DataFrame
+    messages: list[str]
+    max_bound: float
+
+    @property
+    def ok(self) -> bool:
+        return not self.messages
+
+    def results(self) -> dict:
+        """An entry for :func:`hallnb.outputs.record_results` (the report shows it)."""
+        worst = self.table.groupby("segment")["crb_std_median_rad_per_m"].max()
+        out: dict = {
+            "well_posed": bool(self.table["well_posed"].all()),
+            "crb_median_worst_per_segment": {
+                "ours": [float(v) for v in worst.to_numpy()],
+                "unit": "rad/m",
+                "labels": [f"segment {int(i)}" for i in worst.index],
+            },
+            "max_bound_rad_per_m": float(self.max_bound),
+            "warnings": list(self.messages),
+        }
+        if len(self.candidates):
+            best = self.candidates.loc[self.candidates.groupby("segment")["bound_after"].idxmin()]
+            out["suggested_marker"] = [
+                {
+                    "segment": int(r.segment),
+                    "s_mm": 1e3 * float(r.s_m),
+                    "angle_deg": float(r.angle_deg),
+                    "radius_mm": 1e3 * float(r.radius_m),
+                    "crb_before_rad_per_m": float(r.bound_before),
+                    "crb_after_rad_per_m": float(r.bound_after),
+                }
+                for r in best.itertuples()
+            ]
+        return out
+
+
+def check_marker_layout(
+    manipulator: Manipulator,
+    *,
+    sigma: float = 2e-4,
+    n_samples: int = 200,
+    q_max: float = 10.0,
+    seed: int = 0,
+    max_bound: float = 1.0,
+    fractions: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0),
+    angles_deg: tuple[float, ...] = (0.0, 90.0, 180.0, 270.0),
+) -> LayoutCheck:
+    """The conditioning and Cramér-Rao bound of eq. (7) for a manipulator's own markers.
+
+    :func:`conditioning_table` for ``manipulator.markers`` on ``manipulator.rod`` (marker
+    noise ``sigma``, strains uniform in ``+-q_max``, ``n_samples`` seeded frames and the
+    straight rod). A segment whose median bound exceeds ``max_bound`` rad/m on any axis is
+    flagged: one marker is added at ``fractions`` of its length from its start, at
+    ``angles_deg`` about the axis and at the existing markers' median distance from the
+    centreline (12 mm if all are on it), and the position that lowers the segment's worst
+    median bound most is suggested. A layout that is singular (not ``well_posed``) is
+    flagged too. Nothing is raised or warned through :mod:`warnings`: the messages are
+    returned for the caller to print and record.
+
+    Returns
+    -------
+    LayoutCheck
+    """
+    layout = manipulator.markers
+    if layout is None:
+        raise InputError(
+            f"check_marker_layout: expected a manipulator with markers (eq. (7)), got "
+            f"{manipulator.name!r} without (a tip body: eq. (6))"
+        )
+    rod = manipulator.rod
+    name = manipulator.name
+    tab = conditioning_table(
+        {name: layout}, rod, sigma=sigma, n_samples=n_samples, q_max=q_max, seed=seed
+    )
+    tab["over_bound"] = tab["crb_std_median_rad_per_m"] > max_bound
+    q = _condition_samples(rod, n_samples, q_max, seed)  # the frames of the table
+    radii = np.hypot(layout.p_array[:, 1], layout.p_array[:, 2])
+    radius = float(np.median(radii[radii > 0])) if np.any(radii > 0) else 12e-3
+    starts = np.asarray(rod.segment_starts, dtype=float)
+    messages, rows = [], []
+    if not bool(tab["well_posed"].iloc[0]):
+        messages.append(
+            f"{name}: the marker layout is singular (the marker Jacobian of eq. (7) loses "
+            "rank over the sampled strains or at the straight rod, where every take "
+            "starts): some strains cannot be told apart from the markers"
+        )
+    for seg, grp in tab[tab["over_bound"]].groupby("segment"):
+        i = int(seg) - 1
+        worst = grp.loc[grp["crb_std_median_rad_per_m"].idxmax()]
+        before = float(worst["crb_std_median_rad_per_m"])
+        for f in fractions:
+            s_new = float(starts[i] + f * rod.lengths[i])
+            for a in angles_deg:
+                ar = np.deg2rad(a)
+                p_new = (0.0, radius * np.cos(ar), radius * np.sin(ar))
+                trial = MarkerLayout(
+                    (*layout.names, "candidate"), (*layout.s, s_new), (*layout.p_local, p_new)
+                )
+                _, crb = marker_conditioning(rod, trial, q, sigma)
+                after = float(np.max(np.median(crb[:, i, :], axis=0)))
+                rows.append(
+                    {
+                        "segment": int(seg),
+                        "s_m": s_new,
+                        "angle_deg": float(a),
+                        "radius_m": radius,
+                        "bound_before": before,
+                        "bound_after": after,
+                    }
+                )
+        best = min((r for r in rows if r["segment"] == int(seg)), key=lambda r: r["bound_after"])
+        n_tried = len(fractions) * len(angles_deg)
+        messages.append(
+            f"{name}, segment {int(seg)}: the Cramér-Rao bound of {worst['axis']} is "
+            f"{before:.2f} rad/m for {1e3 * sigma:g} mm marker noise (median over strains in "
+            f"+-{q_max:g} rad/m), above {max_bound:g} rad/m: the markers pin this segment's "
+            f"strains down poorly. One more marker at s = {1e3 * best['s_m']:.0f} mm "
+            f"({1e3 * radius:.0f} mm off the axis at {best['angle_deg']:.0f} deg) lowers the "
+            f"segment's worst bound to {best['bound_after']:.2f} rad/m (best of {n_tried} "
+            "positions tried)"
+        )
+    cand = pd.DataFrame(
+        rows, columns=["segment", "s_m", "angle_deg", "radius_m", "bound_before", "bound_after"]
+    )
+    return LayoutCheck(tab, cand, messages, float(max_bound))
 
 
 # =============================================================================== frames
