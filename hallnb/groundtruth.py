@@ -2348,7 +2348,7 @@ def _take_span_s(take_dir: Path) -> float:
 
 
 def process_rig_takes(
-    take_dirs, out_dir: str | Path | None = None, **options: object
+    take_dirs: list[str | Path], out_dir: str | Path | None = None, **options: object
 ) -> dict[str, ProcessedTake]:
     """Process the takes of one rig, the board's clock drift measured on the longest.
 
