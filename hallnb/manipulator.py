@@ -22,6 +22,7 @@ __all__ = [
     "DEFAULT_MARKER_LAYOUT",
     "MANIPULATOR_FORMAT",
     "MARKER_LAYOUTS",
+    "BodyOffset",
     "Manipulator",
     "MarkerLayout",
 ]
@@ -85,6 +86,109 @@ def _json_str(d: dict, key: str, where: str, default: object, nullable: bool = F
         return value
     want = "a string or null" if nullable else "a string"
     raise InputError(f"{where}{key}: expected {want}, got {_show(value)}")
+
+
+#: How far from orthonormal a given ``R_body_to_frame`` may be (largest entry of
+#: ``R^T R - I``); it is then made exactly orthonormal (nearest rotation).
+ROTATION_INPUT_TOL = 1e-3
+
+
+@dataclass(frozen=True)
+class BodyOffset:
+    """Where a Motive rigid body sits on the rod frame it stands for, as measured.
+
+    The body's pose in that frame (the ``Base`` body in the rod's base frame, the ``Tip``
+    body in the rod's tip frame): a point with body coordinates ``x`` has frame
+    coordinates ``R_body_to_frame x + p_m`` (docs/data.md).
+
+    Parameters
+    ----------
+    R_body_to_frame : 3 x 3 rotation (rows)
+        The body's axes in the frame's coordinates (columns: body x, y, z).
+    p_m : (x, y, z)
+        The body's pivot in the frame (m).
+    """
+
+    R_body_to_frame: tuple[tuple[float, float, float], ...]
+    p_m: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        R = np.asarray(self.R_body_to_frame, dtype=float)
+        p = np.asarray(self.p_m, dtype=float)
+        if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+            raise InputError(f"BodyOffset.R_body_to_frame: expected a finite 3 x 3 matrix, got {R}")
+        err = float(np.max(np.abs(R.T @ R - np.eye(3))))
+        if err > ROTATION_INPUT_TOL or np.linalg.det(R) <= 0:
+            raise InputError(
+                "BodyOffset.R_body_to_frame: expected a rotation matrix (orthonormal within "
+                f"{ROTATION_INPUT_TOL:g}, determinant +1), got one with |R^T R - I| = "
+                f"{err:.2g} and determinant {np.linalg.det(R):.3g}"
+            )
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise InputError(f"BodyOffset.p_m: expected 3 finite numbers (m), got {p}")
+        if err > 1e-9:  # rounded by hand: the nearest rotation (a stored one stays as is)
+            U, _, Vt = np.linalg.svd(R)
+            R = U @ Vt
+        object.__setattr__(self, "R_body_to_frame", tuple(tuple(float(v) for v in r) for r in R))
+        object.__setattr__(self, "p_m", tuple(float(v) for v in p))
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """The body's pose in the rod frame, ``(4, 4)`` (m)."""
+        g = np.eye(4)
+        g[:3, :3] = self.R_body_to_frame
+        g[:3, 3] = self.p_m
+        return g
+
+    @classmethod
+    def from_matrix(cls, g: np.ndarray) -> BodyOffset:
+        """From a ``(4, 4)`` pose of the body in the rod frame."""
+        g = np.asarray(g, dtype=float)
+        if g.shape != (4, 4):
+            raise InputError(f"BodyOffset.from_matrix: expected a (4, 4) pose, got {g.shape}")
+        return cls(tuple(map(tuple, g[:3, :3])), tuple(g[:3, 3]))
+
+    def to_dict(self) -> dict:
+        return {"R_body_to_frame": [list(r) for r in self.R_body_to_frame], "p_m": list(self.p_m)}
+
+    @classmethod
+    def from_dict(cls, d: object, source: str) -> BodyOffset:
+        """An offset from its JSON object; messages name ``source`` and the field."""
+        if not isinstance(d, dict):
+            raise InputError(
+                f"{source}: expected an object with R_body_to_frame and p_m, got {_show(d)}"
+            )
+        for key in ("R_body_to_frame", "p_m"):
+            if key not in d:
+                raise InputError(f"{source}: missing key {key!r}")
+        extra = sorted(set(d) - {"R_body_to_frame", "p_m"})
+        if extra:
+            raise InputError(f"{source}: unknown key(s) {extra}; expected R_body_to_frame, p_m")
+        rows = _json_list(d["R_body_to_frame"], f"{source}.R_body_to_frame", "3 rows")
+        if len(rows) != 3:
+            raise InputError(
+                f"{source}.R_body_to_frame: expected 3 rows of 3 numbers, got {_show(rows)}"
+            )
+        R = []
+        for i, row in enumerate(rows):
+            if not isinstance(row, list) or len(row) != 3:
+                raise InputError(
+                    f"{source}.R_body_to_frame[{i}]: expected 3 numbers, got {_show(row)}"
+                )
+            R.append(
+                tuple(
+                    _json_number(v, f"{source}.R_body_to_frame[{i}][{j}]", "a number")
+                    for j, v in enumerate(row)
+                )
+            )
+        p = _json_list(d["p_m"], f"{source}.p_m", "3 numbers (m)")
+        if len(p) != 3:
+            raise InputError(f"{source}.p_m: expected 3 numbers [x, y, z] (m), got {_show(p)}")
+        pm = tuple(_json_number(v, f"{source}.p_m[{j}]", "a number (m)") for j, v in enumerate(p))
+        try:
+            return cls(tuple(R), pm)
+        except InputError as exc:
+            raise InputError(f"{source}: {exc}") from exc
 
 
 @dataclass(frozen=True)
@@ -242,6 +346,10 @@ class Manipulator:
         eq. (7) fit (:attr:`strain_bound`). By default half a turn per segment,
         ``pi / L_i``: no segment twists or bends through more than 180 degrees about one
         axis.
+    rigid_bodies : dict of str to BodyOffset, optional
+        Measured offsets of the rigid bodies (``base_body``, ``tip_body``) from the rod
+        frames they stand for; a body left out is calibrated from the take
+        (docs/groundtruth.md). Stored as sorted ``(name, BodyOffset)`` pairs.
     """
 
     lengths: tuple[float, ...]
@@ -251,8 +359,27 @@ class Manipulator:
     tip_body: str | None = "Tip"
     name: str = field(default="manipulator")
     max_strain: float | None = None
+    rigid_bodies: tuple[tuple[str, BodyOffset], ...] = ()
 
     def __post_init__(self) -> None:
+        bodies = self.rigid_bodies
+        items = bodies.items() if isinstance(bodies, dict) else tuple(bodies or ())
+        pairs = []
+        for item in items:
+            name, off = item
+            if name not in (self.base_body, self.tip_body):
+                known = [b for b in (self.base_body, self.tip_body) if b is not None]
+                raise InputError(
+                    f"Manipulator.rigid_bodies: expected offsets of {known}, got one for "
+                    f"{name!r}"
+                )
+            if not isinstance(off, BodyOffset):
+                raise InputError(
+                    f"Manipulator.rigid_bodies[{name!r}]: expected a BodyOffset, got "
+                    f"{type(off).__name__}"
+                )
+            pairs.append((str(name), off))
+        object.__setattr__(self, "rigid_bodies", tuple(sorted(pairs, key=lambda x: x[0])))
         if self.max_strain is not None:
             try:
                 m = float(self.max_strain)
@@ -281,6 +408,14 @@ class Manipulator:
     @property
     def rod(self) -> Rod:
         return Rod(self.lengths)
+
+    def body_offset(self, name: str | None) -> np.ndarray | None:
+        """The measured pose ``(4, 4)`` of rigid body ``name`` in its rod frame, or None
+        when ``manipulator.json`` does not give it."""
+        for n, off in self.rigid_bodies:
+            if n == name:
+                return off.matrix
+        return None
 
     @property
     def n_segments(self) -> int:
@@ -321,6 +456,11 @@ class Manipulator:
             "base_body": self.base_body,
             "tip_body": self.tip_body,
             "max_strain_rad_per_m": self.max_strain,
+            **(
+                {"rigid_bodies": {n: off.to_dict() for n, off in self.rigid_bodies}}
+                if self.rigid_bodies
+                else {}
+            ),
         }
 
     @classmethod
@@ -364,6 +504,16 @@ class Manipulator:
                 0.0,
                 strict=True,
             )
+        raw_bodies = d.get("rigid_bodies")
+        bodies = {}
+        if raw_bodies is not None:
+            if not isinstance(raw_bodies, dict):
+                raise InputError(
+                    f"{where}rigid_bodies: expected an object of body name to "
+                    f'{{"R_body_to_frame": ..., "p_m": ...}}, got {_show(raw_bodies)}'
+                )
+            for bname, off in raw_bodies.items():
+                bodies[bname] = BodyOffset.from_dict(off, f"{where}rigid_bodies.{bname}")
         try:
             return cls(
                 lengths,
@@ -373,6 +523,7 @@ class Manipulator:
                 tip_body=_json_str(d, "tip_body", where, None, nullable=True),
                 name=_json_str(d, "name", where, "manipulator"),
                 max_strain=max_strain,
+                rigid_bodies=bodies,
             )
         except InputError as exc:
             raise InputError(f"{source}: {exc}") from exc

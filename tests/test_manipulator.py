@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
 from hallnb import InputError
-from hallnb.manipulator import MARKER_LAYOUTS, Manipulator, MarkerLayout
+from hallnb.manipulator import MARKER_LAYOUTS, BodyOffset, Manipulator, MarkerLayout
 
 
 def test_presets_and_round_trip(tmp_path):
@@ -121,3 +123,62 @@ def test_load_accepts_bom_and_refuses_what_is_not_utf8_json(tmp_path):
     # a format that is absent is version 1 (descriptions written by hand)
     path.write_text(GOOD.replace('"format": "hallnb-manipulator 1", ', ""))
     assert Manipulator.load(path) == man
+
+
+def _offset_json(tmp_path, bodies):
+    d = Manipulator.one_segment().to_dict()
+    d["rigid_bodies"] = bodies
+    path = tmp_path / "manipulator.json"
+    path.write_text(json.dumps(d))
+    return path
+
+
+def test_rigid_body_offsets_round_trip_and_are_checked(tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_rotvec([0.1, -0.4, 0.2]).as_matrix()
+    off = BodyOffset(tuple(map(tuple, R)), (0.004, -0.002, 0.007))
+    one = Manipulator.one_segment()
+    m = Manipulator(one.lengths, one.sensor_s, rigid_bodies={"Tip": off}, name="one-segment")
+    back = Manipulator.load(m.save(tmp_path / "m.json"))
+    assert back == m and np.allclose(back.body_offset("Tip")[:3, :3], R)
+    assert np.allclose(back.body_offset("Tip")[:3, 3], [0.004, -0.002, 0.007])
+    assert back.body_offset("Base") is None and one.body_offset("Tip") is None
+    # a matrix rounded to 4 digits by hand is a rotation; a scaled one is not
+    rounded = np.round(R, 4).tolist()
+    got = Manipulator.load(
+        _offset_json(tmp_path, {"Tip": {"R_body_to_frame": rounded, "p_m": [0, 0, 0]}})
+    )
+    assert np.allclose(got.body_offset("Tip")[:3, :3], R, atol=1e-3)
+    bad = [
+        ({"Tip": [1, 2]}, r"rigid_bodies.Tip: expected an object with R_body_to_frame and p_m"),
+        ({"Tip": {"p_m": [0, 0, 0]}}, r"rigid_bodies.Tip: missing key 'R_body_to_frame'"),
+        (
+            {"Tip": {"R_body_to_frame": (2 * R).tolist(), "p_m": [0, 0, 0]}},
+            r"rigid_bodies.Tip: .*expected a rotation matrix",
+        ),
+        (
+            {"Tip": {"R_body_to_frame": (-np.eye(3)).tolist(), "p_m": [0, 0, 0]}},
+            r"determinant \+1\), got .* determinant -1",
+        ),
+        (
+            {"Tip": {"R_body_to_frame": [[1, 0, 0], [0, 1, 0]], "p_m": [0, 0, 0]}},
+            r"R_body_to_frame: expected 3 rows of 3 numbers",
+        ),
+        (
+            {"Tip": {"R_body_to_frame": np.eye(3).tolist(), "p_m": [0, "1", 0]}},
+            r"rigid_bodies.Tip.p_m\[1\]: expected a number \(m\), got \"1\"",
+        ),
+        (
+            {"Tip": {"R_body_to_frame": np.eye(3).tolist(), "p_m": [0, 0]}},
+            r"p_m: expected 3 numbers \[x, y, z\] \(m\), got \[0, 0\]",
+        ),
+        (
+            {"Clamp": {"R_body_to_frame": np.eye(3).tolist(), "p_m": [0, 0, 0]}},
+            r"expected offsets of \['Base', 'Tip'\], got one for 'Clamp'",
+        ),
+        ([1], r"rigid_bodies: expected an object of body name"),
+    ]
+    for bodies, match in bad:
+        with pytest.raises(InputError, match=match):
+            Manipulator.load(_offset_json(tmp_path, bodies))
