@@ -84,8 +84,18 @@ class DeviceParams:
     body_n_markers: int = 4
     base_body_radius: float = 25e-3
     tip_body_radius: float = 12e-3
-    body_frame_rot_std: float = float(np.deg2rad(0.3))
-    body_frame_pos_std: float = 0.2e-3
+    # where Motive put the rigid bodies' frames on the rod frames they stand for (drawn per
+    # device, docs/simulator.md): pivots anywhere in a ball of body_pivot_max (the markers'
+    # centroid); the Tip body's axes turned about a random axis by up to tip_body_turn_max;
+    # the Base body's likewise by up to base_body_turn_max (None: that with markers, 0 for
+    # one segment, whose bending axes are the clamp's), then by N(0, base_body_rot_std)
+    # per axis
+    body_pivot_max: float = 10e-3
+    tip_body_turn_max: float = float(np.deg2rad(30.0))
+    base_body_turn_max: float | None = None
+    base_body_rot_std: float = float(np.deg2rad(0.3))
+    # the first Frame number of a Motive export (uniform integers in [lo, hi), per take)
+    mocap_first_frame: tuple[int, int] = (1000, 200_000)
     marker_occlusion_rate_hz: float = 0.05
     body_occlusion_rate_hz: float = 0.01
     occlusion_median_s: float = 0.1
@@ -110,6 +120,12 @@ class DeviceParams:
         lo, hi = self.marker_noise_range
         if not 0 <= lo <= hi:
             raise InputError(f"marker_noise_range: expected 0 <= lo <= hi, got {lo}, {hi}")
+        lo, hi = self.mocap_first_frame
+        if not 0 <= int(lo) < int(hi):
+            raise InputError(f"mocap_first_frame: expected 0 <= lo < hi, got {lo}, {hi}")
+        for name in ("body_pivot_max", "tip_body_turn_max", "base_body_rot_std"):
+            if not getattr(self, name) >= 0:
+                raise InputError(f"{name}: expected >= 0, got {getattr(self, name)!r}")
 
 
 @dataclass(frozen=True)
@@ -135,7 +151,8 @@ class SimDevice:
         Pose of the rod's base frame in the mocap world at rest.
     base_body_offset, tip_body_offset : (4, 4) arrays
         Pose of the Base / Tip rigid-body frames relative to the rod's base / tip frames
-        (calibration error of where Motive puts the body frames).
+        (where Motive put the body frames: pivot at the markers' centroid, axes where the
+        user left them); in the truth file only, never in ``manipulator.json``.
     """
 
     params: DeviceParams
@@ -180,11 +197,31 @@ class SimDevice:
         }
 
 
-def _small_pose(rng: np.random.Generator, rot_std: float, pos_std: float) -> np.ndarray:
-    g = np.eye(4)
-    g[:3, :3] = exp_so3(rng.normal(size=3) * rot_std)
-    g[:3, 3] = rng.normal(size=3) * pos_std
-    return g
+def _in_ball(rng: np.random.Generator, radius: float) -> np.ndarray:
+    """A point drawn uniformly in a ball of ``radius`` about the origin ``(3,)``."""
+    d = rng.normal(size=3)
+    return d / np.linalg.norm(d) * radius * rng.uniform() ** (1 / 3)
+
+
+def _turn(rng: np.random.Generator, max_angle: float) -> np.ndarray:
+    """A rotation about a uniformly drawn axis by an angle uniform in [0, max_angle]."""
+    axis = rng.normal(size=3)
+    return exp_so3(axis / np.linalg.norm(axis) * rng.uniform(0, max_angle))
+
+
+def _body_offsets(
+    rng: np.random.Generator, p: DeviceParams, markers: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Poses of the Base and Tip rigid bodies in the rod's base and tip frames (4, 4)."""
+    base, tip = np.eye(4), np.eye(4)
+    turn = p.base_body_turn_max
+    if turn is None:
+        turn = p.tip_body_turn_max if markers else 0.0
+    base[:3, :3] = _turn(rng, turn) @ exp_so3(rng.normal(size=3) * p.base_body_rot_std)
+    base[:3, 3] = _in_ball(rng, p.body_pivot_max)
+    tip[:3, :3] = _turn(rng, p.tip_body_turn_max)
+    tip[:3, 3] = _in_ball(rng, p.body_pivot_max)
+    return base, tip
 
 
 def make_device(segments: int, device_seed: int = 0, **overrides: object) -> SimDevice:
@@ -247,8 +284,7 @@ def make_device(segments: int, device_seed: int = 0, **overrides: object) -> Sim
     R0 = R_HANGING if params.rod_direction == "down" else R_STANDING
     R_clamp = exp_so3(rng.normal(size=3) * params.clamp_tilt_std) @ R0
     p_clamp = np.asarray(params.clamp_position) + rng.normal(size=3) * params.clamp_position_std
-    base_off = _small_pose(rng, params.body_frame_rot_std, params.body_frame_pos_std)
-    tip_off = _small_pose(rng, params.body_frame_rot_std, params.body_frame_pos_std)
+    base_off, tip_off = _body_offsets(rng, params, man.markers is not None)
     return SimDevice(
         params=params,
         device_seed=int(device_seed),

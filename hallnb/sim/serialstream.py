@@ -131,8 +131,10 @@ def parse_faults(text: str | None) -> SerialFaults:
 class BoardClock:
     """Timing of one board session (from the reset on opening the port).
 
-    All ``t`` are on the mocap clock (s). ``micros() = offset_us + (1 + drift) * 1e6 * t``
-    (before the uint32 wrap), with ``drift = ppm * 1e-6``.
+    All ``t`` are on the mocap clock (s): Motive's, frame ``f`` at ``f / rate``; the take's
+    first frame, where its motion starts, is at ``t_start``.
+    ``micros() = offset_us + (1 + drift) * 1e6 * t`` (before the uint32 wrap), with
+    ``drift = ppm * 1e-6``.
     """
 
     t_open: float
@@ -141,6 +143,7 @@ class BoardClock:
     boot_delay_s: float
     setup_s: float
     rate_hz: float
+    t_start: float = 0.0
 
     @property
     def scale(self) -> float:
@@ -268,9 +271,9 @@ def sensor_chunk(
     t_meas = t_stamp + latency / clock.scale
     t_emit = t_stamp + (settings.conversion_time + n * READ_TIME_S) / clock.scale
 
-    u = motion.strains(t_meas)
+    u = motion.strains(t_meas - clock.t_start)
     G, steps = node_poses(grid, u)
-    base = world_base_pose(device, motion, t_meas)
+    base = world_base_pose(device, motion, t_meas - clock.t_start)
     B_mag = np.empty((k.size, n, 3))
     B_earth = np.empty((k.size, n, 3))
     for i, lay in enumerate(device.layouts):

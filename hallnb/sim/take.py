@@ -25,7 +25,7 @@ from hallnb.sim.serialstream import (
     world_base_pose,
 )
 
-__all__ = ["SimTake", "board_clock", "simulate_take"]
+__all__ = ["SimTake", "board_clock", "first_frame", "simulate_take"]
 
 #: Mocap frames per computation block.
 MOCAP_BLOCK = 10_000
@@ -96,17 +96,31 @@ class SimTake:
 
 
 def board_clock(device: SimDevice, seed: int) -> BoardClock:
-    """The board session of a take: when the port opens (mocap clock) and the board's clock."""
+    """The board session of a take: when the port opens (mocap clock) and the board's clock.
+
+    The take's first mocap frame is ``first_frame(device, seed)``, at mocap time
+    ``t_start = first_frame / mocap_rate_hz``; the port opens ``open_before_s`` earlier."""
     rng = np.random.default_rng([int(seed), 4])
     p = device.params
+    before = float(rng.uniform(*p.open_before_s))
+    t_start = first_frame(device, seed) / p.mocap_rate_hz
     return BoardClock(
-        t_open=-float(rng.uniform(*p.open_before_s)),
+        t_open=t_start - before,
         drift_ppm=device.clock_drift_ppm,
         micros_at_start=int(p.micros_at_start),
         boot_delay_s=p.boot_delay_s,
         setup_s=p.setup_s,
         rate_hz=p.rate_hz,
+        t_start=t_start,
     )
+
+
+def first_frame(device: SimDevice, seed: int) -> int:
+    """Frame number of a take's first exported mocap frame (uniform in
+    ``DeviceParams.mocap_first_frame``, from the take seed): a Motive export starts
+    wherever the exported range of the take starts."""
+    lo, hi = device.params.mocap_first_frame
+    return int(np.random.default_rng([int(seed), 5]).integers(int(lo), int(hi)))
 
 
 def _field_s(device: SimDevice) -> np.ndarray:
@@ -145,7 +159,15 @@ def _quat_xyzw(R: np.ndarray) -> np.ndarray:
     return q.reshape(*R.shape[:-2], 4)
 
 
-def _mocap(device: SimDevice, motion: Motion, grid: Grid, seconds: float, seed: int, progress):
+def _mocap(
+    device: SimDevice,
+    motion: Motion,
+    grid: Grid,
+    seconds: float,
+    seed: int,
+    progress,
+    frame0: int = 0,
+):
     p = device.params
     man = device.manipulator
     fps = p.mocap_rate_hz
@@ -162,9 +184,9 @@ def _mocap(device: SimDevice, motion: Motion, grid: Grid, seconds: float, seed: 
     marker_gaps = [_gaps(rng, F, p.marker_occlusion_rate_hz, fps, p) for _ in range(M)]
     field_s = _field_s(device)
     n = device.n_segments
-    t_all = np.arange(F) / fps
+    t_all = np.arange(F) / fps  # the motion's time
     tr = {
-        "mocap_t": t_all,
+        "mocap_t": (frame0 + np.arange(F)) / fps,  # Motive's clock
         "mocap_u": np.empty((F, n, 3)),
         "mocap_pcas": np.empty((F, n, 3)),
         "mocap_field": np.empty((F, field_s.size, 3), np.float32),
@@ -174,8 +196,8 @@ def _mocap(device: SimDevice, motion: Motion, grid: Grid, seconds: float, seed: 
     }
     ncol = 2 + 8 * n_b + 3 * M
     data = np.empty((F, ncol))
-    data[:, 0] = np.arange(F)
-    data[:, 1] = t_all
+    data[:, 0] = frame0 + np.arange(F)
+    data[:, 1] = tr["mocap_t"]
     sig_pos = p.body_marker_noise / np.sqrt(p.body_n_markers)
     blocks = range(0, F, MOCAP_BLOCK)
     for a in progress(blocks, "mocap"):
@@ -233,14 +255,17 @@ def _mocap(device: SimDevice, motion: Motion, grid: Grid, seconds: float, seed: 
     return data, columns, tr
 
 
-def motive_header(columns: list, n_frames: int, fps: float, take_name: str, seed: int) -> str:
-    """Rows 1-7 of a Motive 1.23 CSV export (CRLF line endings)."""
+def motive_header(
+    columns: list, n_frames: int, fps: float, take_name: str, seed: int, first_frame: int = 0
+) -> str:
+    """Rows 1-7 of a Motive 1.23 CSV export (CRLF line endings) of frames
+    ``first_frame .. first_frame + n_frames - 1`` of the take."""
     minute = int(seed) % 600
     start = f"2025-05-12 {(minute // 60) % 12 + 1:02d}.{minute % 60:02d}.00.000 AM"
     row1 = [
         "Format Version", "1.23", "Take Name", take_name, "Take Notes", "",
         "Capture Frame Rate", f"{fps:.6f}", "Export Frame Rate", f"{fps:.6f}",
-        "Capture Start Time", start, "Total Frames in Take", str(n_frames),
+        "Capture Start Time", start, "Total Frames in Take", str(first_frame + n_frames),
         "Total Exported Frames", str(n_frames), "Rotation Type", "Quaternion",
         "Length Units", "Millimeters", "Coordinate Space", "Global",
     ]  # fmt: skip
@@ -317,7 +342,7 @@ def simulate_take(
     T = motion.duration
     grid = make_grid(device)
     clock = board_clock(device, seed)
-    n_samples = clock.n_samples_until(T + device.params.serial_tail_s)
+    n_samples = clock.n_samples_until(clock.t_start + T + device.params.serial_tail_s)
     chunks = [
         sensor_chunk(device, motion, grid, clock, seed, faults, c)
         for c in prog(range(-(-n_samples // CHUNK)), "sensor")
@@ -333,7 +358,8 @@ def simulate_take(
     truth["sensor_status"] = truth["sensor_status"].astype(np.uint8)
     truth["sensor_line_state"] = truth["sensor_line_state"].astype(np.uint8)
 
-    data, columns, mtruth = _mocap(device, motion, grid, T, seed, prog)
+    frame0 = first_frame(device, seed)
+    data, columns, mtruth = _mocap(device, motion, grid, T, seed, prog, frame0)
     truth.update(mtruth)
     truth["mocap_csv_values"] = data
     truth["mocap_csv_columns"] = np.array(["|".join(c) for c in columns])
@@ -355,7 +381,9 @@ def simulate_take(
         }
     )
     take_name = f"sim-{program}-seed{seed}-device{device.device_seed}"
-    header = motive_header(columns, data.shape[0], device.params.mocap_rate_hz, take_name, seed)
+    header = motive_header(
+        columns, data.shape[0], device.params.mocap_rate_hz, take_name, seed, frame0
+    )
     counts = np.bincount(truth["sensor_line_state"], minlength=4)
     meta = {
         "format": TAKE_FORMAT,
@@ -375,6 +403,7 @@ def simulate_take(
         "sensor_lines_dropped_bytes": int(counts[2]),
         "sensor_diagnostics": int(counts[3]),
         "mocap_frames": int(data.shape[0]),
+        "mocap_first_frame": frame0,
         "clock": {
             "offset_us": clock.offset_us,
             "drift_ppm": clock.drift_ppm,
