@@ -7,12 +7,15 @@ paper; format in docs/groundtruth.md):
 
 1. **Robot base frame.** The rigid body ``Base`` on the clamp gives ``g_w,B(t)``; a fixed
    calibration ``C`` (Base body -> rod base frame, rod x axis along its length) comes from
-   the straight reference pose held at the start of every take:
+   the straight reference pose held at the start of every take, and, for one segment,
+   from the motion of the whole take (or from ``manipulator.json``, where measured):
 
-   - one segment (:func:`calibrate_tip`): in the straight pose the rod's tip frame is its
-     base frame moved by ``L`` along x, so ``C = g_w,B^-1 g_w,T D exp(-L e_x)``, averaged
-     over the first ``ref_s`` seconds; ``D`` (Tip body -> rod tip frame) is the identity
-     when the Tip body's pivot and axes are set to the tip cross-section in Motive;
+   - one segment (:func:`calibrate_bodies`): the relative pose of the Base and Tip bodies
+     must stay on the PCAS family ``O_B^-1 exp(L [k; e_x]^) O_T``; the straight pose
+     (``k = 0``) fixes one relation and a least squares over the whole take the Tip
+     body's offset ``O_T`` and the Base body's pivot (the Base body's axes are the
+     clamp's: a roll shared by both bodies cannot be seen), hand-eye style, with the
+     uncertainty of the estimate; ``C = O_B^-1``, ``D = O_T^-1``;
    - markers (:func:`calibrate_markers`): the straight-pose model positions
      ``p_i = (s_i, 0, 0) + p_i,l`` are matched to the markers seen in the Base frame by
      Kabsch/Procrustes.
@@ -51,14 +54,17 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.signal import correlate
 from scipy.spatial.transform import Rotation
 
-from hallnb._checks import as_batch
+from hallnb._checks import as_batch, positive_lengths
 from hallnb.errors import HallnbWarning, InputError
-from hallnb.lie import exp_se3, inverse_se3
+from hallnb.lie import exp_se3, exp_so3, inverse_se3, log_se3
 from hallnb.manipulator import MARKER_LAYOUTS, Manipulator, MarkerLayout
 from hallnb.rod import Rod, strain_and_residual_from_relative_pose
 
 __all__ = [
     "AXES",
+    "CALIB_MAX_CONDITION",
+    "CALIB_MAX_STD_DEG",
+    "CALIB_MAX_STD_MM",
     "FIT_AT_BOUND",
     "FIT_ILL_CONDITIONED",
     "FIT_MAX_ITER",
@@ -68,6 +74,7 @@ __all__ = [
     "ClockMap",
     "MarkerFit",
     "ProcessedTake",
+    "calibrate_bodies",
     "calibrate_markers",
     "calibrate_tip",
     "conditioning_table",
@@ -1030,9 +1037,9 @@ def conditioning_table(
 
 
 # =============================================================================== frames
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class BaseCalibration:
-    """Fixed transforms found from the straight reference pose at the start of a take.
+    """Fixed transforms between the rigid bodies and the rod frames of a take.
 
     Attributes
     ----------
@@ -1044,10 +1051,32 @@ class BaseCalibration:
     n_frames : int
         Reference frames used.
     residual_m : float
-        RMS misfit of the reference pose (m): marker distances (Kabsch) or the spread of
-        the per-frame calibrations (tip).
+        RMS misfit (m): marker distances in the reference pose (markers), the spread of
+        the per-frame calibrations (:func:`calibrate_tip`) or the residual of the
+        body-offset fit (:func:`calibrate_bodies`).
     method : str
-        ``"tip"`` or ``"markers"``.
+        ``"tip"``, ``"bodies"`` or ``"markers"``.
+    body_offsets : dict of str to (4, 4) arrays
+        Pose of each rigid body in the rod frame it stands for (``"Base"``: rod base
+        frame, ``"Tip"``: rod tip frame; the inverses of ``base_to_rod`` and
+        ``tip_to_rod_tip``), keyed ``"Base"`` / ``"Tip"``.
+    offset_std : dict of str to (6,) arrays
+        Standard deviation of each body's offset as estimated: rotation (deg, about the
+        rod frame's x, y, z) then pivot (mm, along x, y, z); NaN where not estimated
+        (given in ``manipulator.json``, or the Base body's roll about the rod axis,
+        which no motion shows: docs/groundtruth.md).
+    offset_source : dict of str to str
+        ``"given"`` (``manipulator.json``), ``"estimated"`` (from the take) or
+        ``"markers"`` (Kabsch on the straight-pose markers).
+    condition : float
+        Condition number of the body-offset fit's Jacobian, columns scaled to unit norm
+        (NaN when nothing was fitted).
+    n_motion_frames : int
+        Frames of the motion the body-offset fit used (besides the reference frames).
+    poorly_determined : bool
+        The fit's stated uncertainty or condition number is above
+        :data:`CALIB_MAX_STD_DEG`, :data:`CALIB_MAX_STD_MM` or
+        :data:`CALIB_MAX_CONDITION`: too little motion to see the offsets.
     """
 
     base_to_rod: np.ndarray
@@ -1055,6 +1084,31 @@ class BaseCalibration:
     n_frames: int
     residual_m: float
     method: str
+    body_offsets: dict = field(default_factory=dict)
+    offset_std: dict = field(default_factory=dict)
+    offset_source: dict = field(default_factory=dict)
+    condition: float = float("nan")
+    n_motion_frames: int = 0
+    poorly_determined: bool = False
+
+    def offsets_table(self) -> pd.DataFrame:
+        """One row per rigid body: the offset's rotation vector (deg) and pivot (mm) in
+        its rod frame, their standard deviations (NaN: not estimated) and the source."""
+        rows = []
+        for name, g in self.body_offsets.items():
+            rv = np.rad2deg(Rotation.from_matrix(g[:3, :3]).as_rotvec())
+            sd = self.offset_std.get(name, np.full(6, np.nan))
+            row = {"body": name, "source": self.offset_source.get(name, "")}
+            for i, ax in enumerate("xyz"):
+                row[f"rot_{ax}_deg"] = float(rv[i])
+            for i, ax in enumerate("xyz"):
+                row[f"pivot_{ax}_mm"] = float(1e3 * g[i, 3])
+            for i, ax in enumerate("xyz"):
+                row[f"rot_{ax}_std_deg"] = float(sd[i])
+            for i, ax in enumerate("xyz"):
+                row[f"pivot_{ax}_std_mm"] = float(sd[3 + i])
+            rows.append(row)
+        return pd.DataFrame(rows)
 
 
 def _ref_frames(n_ref: int | None, n: int) -> int:
@@ -1148,11 +1202,250 @@ def calibrate_tip(
     mean[:3, :3] = rot.mean().as_matrix()
     mean[:3, 3] = C[:, :3, 3].mean(axis=0)
     spread = float(np.sqrt(np.mean(np.sum((C[:, :3, 3] - mean[:3, 3]) ** 2, axis=1))))
-    return BaseCalibration(mean, D, int(ok.sum()), spread, "tip")
+    offsets = {"Base": inverse_se3(mean), "Tip": inverse_se3(D)}
+    source = {"Base": "estimated", "Tip": "given" if tip_to_rod_tip is not None else "identity"}
+    return BaseCalibration(
+        mean, D, int(ok.sum()), spread, "tip", body_offsets=offsets, offset_source=source
+    )
+
+
+#: :func:`process_take` warns when a body offset estimated from the take has a stated
+#: standard deviation (:attr:`BaseCalibration.offset_std`) above these: rotation, deg ...
+CALIB_MAX_STD_DEG = 0.5
+#: ... pivot, mm ...
+CALIB_MAX_STD_MM = 0.5
+#: ... or a condition number of the fit (:attr:`BaseCalibration.condition`) above this.
+CALIB_MAX_CONDITION = 1e4
+
+
+def _mean_pose(g: np.ndarray) -> np.ndarray:
+    """Mean of poses ``(n, 4, 4)``: scipy's rotation mean and the mean translation."""
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_matrix(g[:, :3, :3]).mean().as_matrix()
+    out[:3, 3] = g[:, :3, 3].mean(axis=0)
+    return out
+
+
+def _spread_frames(k: np.ndarray, candidates: np.ndarray, bin_size: float, max_frames: int):
+    """At most ``max_frames`` of the frames ``candidates``, spread over their strains
+    ``k (n, 3)``: all of them if they are few enough, else the first frame of every
+    occupied cell of a strain grid, the cells ``bin_size`` (rad/m) or, while that leaves
+    more than ``max_frames``, 1.5 times larger each round."""
+    if candidates.size <= max_frames:
+        return candidates
+    kc = k[candidates]
+    while True:
+        cells = np.floor(kc / bin_size).astype(np.int64)
+        _, first = np.unique(cells, axis=0, return_index=True)
+        if first.size <= max_frames:
+            return np.sort(candidates[first])
+        bin_size *= 1.5
+
+
+def calibrate_bodies(
+    g_base: np.ndarray,
+    g_tip: np.ndarray,
+    length: float,
+    n_ref: int,
+    *,
+    base_offset: np.ndarray | None = None,
+    tip_offset: np.ndarray | None = None,
+    max_frames: int = 3000,
+    bin_rad_per_m: float = 0.5,
+    max_strain: float | None = None,
+) -> BaseCalibration:
+    """Offsets of the Base and Tip rigid bodies from the rod frames, from a whole take.
+
+    The relative pose ``A = g_w,B^-1 g_w,T`` of the two bodies is ``O_B^-1 P(k) O_T``
+    with ``O_B``, ``O_T`` the bodies' poses in the rod's base and tip frames and
+    ``P(k) = exp(L [k; 1, 0, 0]^)`` the one-segment PCAS family (eq. (2)). In the
+    straight reference pose (the first ``n_ref`` frames) ``k = 0``; in every other frame
+    ``k`` is a nuisance, eliminated in closed form: ``log(O_B A O_T^-1)^vee = L [k; v]``
+    and only ``L (v - e_x)`` (zero on the PCAS family) is left. A nonlinear least squares
+    (:func:`scipy.optimize.least_squares`, Levenberg-Marquardt) over the unknown offsets
+    minimises ``L (v - e_x)`` on up to ``max_frames`` frames of motion (all of them, or
+    one per cell of a strain grid of at least ``bin_rad_per_m``, :func:`_spread_frames`)
+    and ``L (xi - [0; e_x])`` (rotation weighted by ``L``) on
+    up to 200 reference frames.
+
+    Unknowns (docs/groundtruth.md): a roll about the rod axis shared by both bodies
+    leaves every relative pose on the family, so no motion shows it, and a tilt of the
+    rod axis against the Base body is confused with PCAS model error; the rod's base
+    frame is the clamp's, so the Base body's axes are taken as the clamp's (they fix the
+    bending axes) unless ``base_offset`` is given. Estimated: the Base body's pivot (3)
+    and the Tip body's rotation and pivot (6). The strains of eq. (6) depend on the
+    rotations alone; the pivots place the tip. A given offset is used as it is (with a
+    given ``tip_offset`` alone, the Base body's offset is estimated whole, 6).
+
+    The uncertainty is ``s^2 (J^T J)^-1`` with the Jacobian ``J`` at the solution and
+    ``s^2`` the residual variance (independent residuals assumed).
+
+    Parameters
+    ----------
+    g_base, g_tip : (n, 4, 4) poses of the Base and Tip rigid bodies in the mocap world
+        over the take (m); NaN where occluded.
+    length : segment length ``L`` (m).
+    n_ref : number of frames at the start in the straight reference pose.
+    base_offset, tip_offset : (4, 4), optional
+        Measured poses of the Base body in the rod's base frame and of the Tip body in
+        the rod's tip frame (``manipulator.json``).
+    max_frames : most motion frames in the fit.
+    bin_rad_per_m : smallest cell of the strain grid the motion frames are spread over.
+    max_strain : frames whose strain (with the starting offsets) exceeds this are left
+        out (rad/m); default ``pi / L``.
+
+    Returns
+    -------
+    BaseCalibration
+        ``method="bodies"``, with ``body_offsets``, ``offset_std``, ``condition`` and
+        ``poorly_determined``.
+    """
+    from scipy.optimize import least_squares
+
+    L = float(positive_lengths([length], "length")[0])
+    gb = as_batch(g_base, (4, 4), "g_base", finite=False).reshape(-1, 4, 4)
+    gtp = as_batch(g_tip, (4, 4), "g_tip", finite=False).reshape(-1, 4, 4)
+    if gb.shape != gtp.shape:
+        raise InputError(
+            f"calibrate_bodies: expected as many Base as Tip poses, got {gb.shape[0]} and "
+            f"{gtp.shape[0]}"
+        )
+    ok = _finite_poses(gb) & _finite_poses(gtp)
+    n_ref = int(max(1, min(int(n_ref), gb.shape[0])))
+    ref = np.flatnonzero(ok[:n_ref])
+    if ref.size == 0:
+        raise InputError("calibrate_bodies: no reference frame with both Base and Tip tracked")
+    A = np.full_like(gb, np.nan)
+    A[ok] = inverse_se3(gb[ok]) @ gtp[ok]
+    if ref.size > 200:
+        ref = ref[np.linspace(0, ref.size - 1, 200).round().astype(int)]
+    A0 = _mean_pose(A[ref])
+    TL = exp_se3(np.array([0.0, 0.0, 0.0, L, 0.0, 0.0]))
+    TLi = inverse_se3(TL)
+    given_b = None if base_offset is None else as_batch(base_offset, (4, 4), "base offset")
+    given_t = None if tip_offset is None else as_batch(tip_offset, (4, 4), "tip offset")
+    # starting offsets: at rest O_B A0 O_T^-1 = T_L
+    if given_b is not None:
+        OB0 = given_b
+    elif given_t is not None:
+        OB0 = TL @ given_t @ inverse_se3(A0)
+    else:
+        OB0 = np.eye(4)
+    OT0 = given_t if given_t is not None else TLi @ OB0 @ A0
+    # free parameters: (which rotation components, pivot?) per body
+    if given_b is not None:
+        b_rot, b_piv = [], False
+    elif given_t is not None:
+        b_rot, b_piv = [0, 1, 2], True
+    else:
+        b_rot, b_piv = [], True  # the Base body's axes are the clamp's
+    t_rot, t_piv = ([], False) if given_t is not None else ([0, 1, 2], True)
+    n_p = len(b_rot) + 3 * b_piv + len(t_rot) + 3 * t_piv
+
+    def offsets(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        i = 0
+        out = []
+        for g0, rot, piv in ((OB0, b_rot, b_piv), (OT0, t_rot, t_piv)):
+            w = np.zeros(3)
+            w[rot] = theta[i : i + len(rot)]
+            i += len(rot)
+            g = g0.copy()
+            g[:3, :3] = exp_so3(w) @ g0[:3, :3]
+            if piv:
+                g[:3, 3] = g0[:3, 3] + theta[i : i + 3]
+                i += 3
+            out.append(g)
+        return out[0], out[1]
+
+    ex = np.array([L, 0.0, 0.0])
+    if max_strain is None:
+        max_strain = np.pi / L
+    with np.errstate(invalid="ignore"):
+        G0 = OB0 @ A[ok] @ inverse_se3(OT0)
+        k0 = np.full((gb.shape[0], 3), np.nan)
+        k0[ok] = log_se3(G0)[:, :3] / L
+        cand = np.flatnonzero(
+            ok & (np.arange(gb.shape[0]) >= n_ref) & np.all(np.abs(k0) <= max_strain, axis=1)
+        )
+    mot = _spread_frames(k0, cand, float(bin_rad_per_m), int(max_frames))
+    A_ref, A_mot = A[ref], A[mot]
+
+    def residual(theta: np.ndarray) -> np.ndarray:
+        OB, OT = offsets(theta)
+        OTi = inverse_se3(OT)
+        xr = log_se3(OB @ A_ref @ OTi)
+        xm = log_se3(OB @ A_mot @ OTi)
+        return np.concatenate(
+            [(L * xr[:, :3]).ravel(), (xr[:, 3:] - ex).ravel(), (xm[:, 3:] - ex).ravel()]
+        )
+
+    theta = np.zeros(n_p)
+    std = np.full(n_p, np.nan)
+    cond = float("nan")
+    if n_p:
+        r0 = residual(theta)
+        if r0.size > n_p:
+            sol = least_squares(residual, theta, method="lm", x_scale="jac")
+            theta, J, r = sol.x, sol.jac, sol.fun
+            s2 = float(r @ r) / max(r.size - n_p, 1)
+            _, S, Vt = np.linalg.svd(J, full_matrices=False)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                var = np.sum((Vt.T / np.where(S > 0, S, 0.0)) ** 2, axis=1) * s2
+                cn = np.linalg.norm(J, axis=0)
+                Sn = np.linalg.svd(J / np.where(cn > 0, cn, 1.0), compute_uv=False)
+                cond = float(Sn[0] / Sn[-1]) if Sn[-1] > 0 else float("inf")
+            std = np.sqrt(np.where(np.isfinite(var), var, np.inf))
+        else:
+            std[:] = np.inf
+            cond = float("inf")
+    OB, OT = offsets(theta)
+    res_all = residual(theta)
+    # standard deviations per body: rotation (deg) then pivot (mm), NaN where not fitted
+    sd = {}
+    i = 0
+    for name, rot, piv in (("Base", b_rot, b_piv), ("Tip", t_rot, t_piv)):
+        v = np.full(6, np.nan)
+        v[rot] = np.rad2deg(std[i : i + len(rot)])
+        i += len(rot)
+        if piv:
+            v[3:] = 1e3 * std[i : i + 3]
+            i += 3
+        sd[name] = v
+    rot_sd = np.concatenate([sd["Base"][:3], sd["Tip"][:3]])
+    piv_sd = np.concatenate([sd["Base"][3:], sd["Tip"][3:]])
+    poor = bool(
+        n_p > 0
+        and (
+            not cond <= CALIB_MAX_CONDITION
+            or np.any(np.nan_to_num(rot_sd, nan=0.0) > CALIB_MAX_STD_DEG)
+            or np.any(np.nan_to_num(piv_sd, nan=0.0) > CALIB_MAX_STD_MM)
+        )
+    )
+    source = {
+        "Base": "given" if given_b is not None else "estimated",
+        "Tip": "given" if given_t is not None else "estimated",
+    }
+    return BaseCalibration(
+        inverse_se3(OB),
+        inverse_se3(OT),
+        int(ref.size),
+        float(np.sqrt(np.mean(res_all**2))) if res_all.size else 0.0,
+        "bodies",
+        body_offsets={"Base": OB, "Tip": OT},
+        offset_std=sd,
+        offset_source=source,
+        condition=cond,
+        n_motion_frames=int(mot.size),
+        poorly_determined=poor,
+    )
 
 
 def calibrate_markers(
-    g_base: np.ndarray, markers_world: np.ndarray, rod: Rod, layout: MarkerLayout
+    g_base: np.ndarray,
+    markers_world: np.ndarray,
+    rod: Rod,
+    layout: MarkerLayout,
+    base_offset: np.ndarray | None = None,
 ) -> BaseCalibration:
     """Base calibration from markers in the straight reference pose (Kabsch/Procrustes).
 
@@ -1162,10 +1455,18 @@ def calibrate_markers(
     reflection guard). With collinear markers (the centreline layout) the roll about
     their line is undetermined; the result is then one of the equally good frames.
 
+    The markers fix the whole rod base frame, its roll about the rod axis included (the
+    ring of off-axis markers turns with it), so the Base body's own axes do not matter.
+    A ``base_offset`` (the Base body's pose in the rod's base frame, measured:
+    ``manipulator.json``) is used instead of the Kabsch estimate; ``residual_m`` is then
+    the markers' misfit under it.
+
     Parameters
     ----------
     g_base : (n, 4, 4) Base rigid-body poses in the mocap world (m).
     markers_world : (n, M, 3) marker positions in the mocap world (m), NaN if occluded.
+    base_offset : (4, 4), optional
+        The measured pose of the Base body in the rod's base frame.
     """
     g_base = as_batch(g_base, (4, 4), "g_base", finite=False).reshape(-1, 4, 4)
     x = as_batch(markers_world, (len(layout), 3), "markers_world", finite=False)
@@ -1192,8 +1493,20 @@ def calibrate_markers(
     C = np.eye(4)
     C[:3, :3] = R
     C[:3, 3] = yc - R @ pc
+    source = "markers"
+    if base_offset is not None:
+        C = inverse_se3(as_batch(base_offset, (4, 4), "base offset"))
+        R, source = C[:3, :3], "given"
     res = float(np.sqrt(np.mean(np.sum((P @ R.T + C[:3, 3] - Ys) ** 2, axis=1))))
-    return BaseCalibration(C, None, int(ok.sum()), res, "markers")
+    return BaseCalibration(
+        C,
+        None,
+        int(ok.sum()),
+        res,
+        "markers",
+        body_offsets={"Base": inverse_se3(C)},
+        offset_source={"Base": source},
+    )
 
 
 def markers_in_rod_frame(
@@ -1888,6 +2201,27 @@ def _check_correlation(
     warnings.warn(what, HallnbWarning, stacklevel=3)
 
 
+def _check_calibration(calib: BaseCalibration, motive: Path) -> None:
+    """Warn about a take whose body offsets its motion does not determine."""
+    if not calib.poorly_determined:
+        return
+    sd = np.concatenate([v for _, v in sorted(calib.offset_std.items())])
+    rot = float(np.nanmax(np.concatenate([sd[:3], sd[6:9], [0.0]])))
+    piv = float(np.nanmax(np.concatenate([sd[3:6], sd[9:12], [0.0]])))
+    warnings.warn(
+        f"{motive}: the rigid bodies' offsets from the rod are poorly determined by this "
+        f"take (expected standard deviations up to {CALIB_MAX_STD_DEG:g} deg and "
+        f"{CALIB_MAX_STD_MM:g} mm and a condition number up to {CALIB_MAX_CONDITION:g}, "
+        f"got {rot:.3g} deg, {piv:.3g} mm and {calib.condition:.3g} from "
+        f"{calib.n_motion_frames} frames of motion): the take bends the rod too little or "
+        "in too few directions, so the tip position (and, with a large rotation "
+        "uncertainty, the strains) may be off; give the offsets in manipulator.json "
+        "(rigid_bodies, docs/data.md) or calibrate on a take that bends the rod every way",
+        HallnbWarning,
+        stacklevel=3,
+    )
+
+
 def process_take(
     take_dir: str | Path,
     out: str | Path | None = None,
@@ -1909,8 +2243,12 @@ def process_take(
     (``hallnb.device.reader.read_capture``: ``t_board_s`` (n,), ``B`` (n, S, 3) T, ``seq``,
     ``status``); calibrates the base frame from the first ``ref_s`` seconds (straight
     reference pose; by default the frames before the rod first moves,
-    :func:`reference_frames`); finds the strains per mocap frame by eq. (6) (one segment, ``Tip``
-    rigid body) or eq. (7) (markers); estimates the clock map (unless ``clock`` is given);
+    :func:`reference_frames`) and, for one segment, the rigid bodies' offsets from the
+    whole take (:func:`calibrate_bodies`; offsets given in ``manipulator.json`` are used
+    as they are; a :class:`~hallnb.errors.HallnbWarning` naming ``motive.csv`` when the
+    take determines them poorly, :attr:`BaseCalibration.poorly_determined`); finds the
+    strains per mocap frame by eq. (6) (one segment, ``Tip`` rigid body) or eq. (7)
+    (markers); estimates the clock map (unless ``clock`` is given);
     resamples the strains onto the sensor timestamps without bridging gaps; and writes the
     table to ``out`` (Parquet) when given.
 
@@ -1971,7 +2309,15 @@ def process_take(
         arm = np.array([[0.0, 0.0, 0.0], [0.0, 0.02, 0.0], [0.0, 0.0, 0.02]])
         pts = np.einsum("kab,mb->kma", g_tip[:, :3, :3], arm) + g_tip[:, None, :3, 3]
         n_ref = n_reference(pts)
-        calib = calibrate_tip(g_base[:n_ref], g_tip[:n_ref], man.lengths[0])
+        calib = calibrate_bodies(
+            g_base,
+            g_tip,
+            man.lengths[0],
+            n_ref,
+            base_offset=man.body_offset(man.base_body),
+            tip_offset=man.body_offset(man.tip_body),
+        )
+        _check_calibration(calib, take_dir / "motive.csv")
         q_m = strains_from_tip(g_base, g_tip, man.lengths[0], calib)
         motion = g_tip[:, :3, 3]
         fit_status = np.zeros(mo.n_frames, dtype=np.int8)
@@ -1979,7 +2325,9 @@ def process_take(
     else:
         x = mo.marker_positions(man.markers.names)
         n_ref = n_reference(x)
-        calib = calibrate_markers(g_base[:n_ref], x[:n_ref], man.rod, man.markers)
+        calib = calibrate_markers(
+            g_base[:n_ref], x[:n_ref], man.rod, man.markers, man.body_offset(man.base_body)
+        )
         y = markers_in_rod_frame(g_base, x, calib)
         fit = fit_strains(
             y, man.rod, man.markers, **{"bound": man.strain_bound, **(fit_options or {})}

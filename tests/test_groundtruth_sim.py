@@ -83,7 +83,10 @@ def test_no_interpolation_across_occlusion(take1, processed1, tmp_path):
         lines[head + f] = b",".join(cells)
     (folder / "motive.csv").write_bytes(b"\r\n".join(lines))
     res = gt.process_take(folder, clock=processed1.clock)
-    tq = res.clock.to_mocap(res.table["t"].to_numpy())
+    # the export's first frame is not 0 (the mocap clock is Motive's: Frame / 100 Hz)
+    t0 = int(lines[head].split(b",")[0]) / 100.0
+    assert t0 > 0
+    tq = res.clock.to_mocap(res.table["t"].to_numpy()) - t0
     in_gap = (tq > 5.99) & (tq < 6.30)
     assert in_gap.sum() >= 25
     assert not res.table["truth_ok"].to_numpy()[in_gap].any()
@@ -195,3 +198,203 @@ def test_serial_log_of_another_take_is_refused(tmp_path):
         gt.process_take(mixed, min_correlation=0.5)
     with pytest.raises(InputError, match=r"min_correlation: expected a number in \[-1, 1\]"):
         gt.process_take(a, min_correlation=2)
+
+
+# ------------------------------------------------------------------ rigid-body offsets
+def _pose(rotvec_deg, pivot_mm):
+    from scipy.spatial.transform import Rotation
+
+    g = np.eye(4)
+    g[:3, :3] = Rotation.from_rotvec(np.deg2rad(rotvec_deg)).as_matrix()
+    g[:3, 3] = np.asarray(pivot_mm, dtype=float) * 1e-3
+    return g
+
+
+def _offset_take(folder, device_seed, base, tip, seconds=20.0, program="train", **over):
+    """A one-segment take whose Base and Tip bodies sit at ``base`` and ``tip`` (body
+    poses in the rod's base and tip frames)."""
+    import dataclasses
+
+    from hallnb.sim import make_device, simulate_take, write_take
+
+    dev = make_device(1, device_seed, **over)
+    dev = dataclasses.replace(dev, base_body_offset=base, tip_body_offset=tip)
+    return write_take(simulate_take(dev, program, seconds, device_seed), folder)
+
+
+#: A PCAS rod (no strain profile along the segment): no model error biases the offsets
+NO_MODEL_ERROR = {
+    "profile_slope_bending": 0.0,
+    "profile_slope_torsion": 0.0,
+    "profile_coef_std": 0.0,
+}
+
+
+@pytest.mark.parametrize(
+    "device_seed, base_pivot, tip_rot, tip_pivot",
+    [
+        (1, (10, 0, 0), (0, 0, 30), (0, 10, 0)),
+        (2, (-3, 6, -7), (17, -17, 17), (-7, 0, 7)),
+        (3, (0, -10, 0), (-25, 10, 0), (5, 5, -5)),
+    ],
+)
+def test_body_offsets_are_recovered(tmp_path, device_seed, base_pivot, tip_rot, tip_pivot):
+    from scipy.spatial.transform import Rotation
+
+    base, tip = _pose((0, 0, 0), base_pivot), _pose(tip_rot, tip_pivot)
+    assert np.rad2deg(Rotation.from_matrix(tip[:3, :3]).magnitude()) <= 30.0 + 1e-9
+    folder = _offset_take(tmp_path / "take", device_seed, base, tip, **NO_MODEL_ERROR)
+    cal = gt.process_take(folder).calibration  # no warning: well determined
+    assert cal.method == "bodies" and not cal.poorly_determined
+    assert cal.offset_source == {"Base": "estimated", "Tip": "estimated"}
+    # the Base body's axes are the clamp's: not estimated
+    assert np.array_equal(cal.body_offsets["Base"][:3, :3], np.eye(3))
+    assert np.all(np.isnan(cal.offset_std["Base"][:3]))
+    # the stated uncertainty is what the body noise allows: the Tip rotation at most
+    # that of the mean of the 200 reference frames (Tip 0.15 mm / 2 / 12 mm, Base
+    # 0.15 mm / 2 / 25 mm rad per frame and axis); pivots a few hundredths of a mm
+    sd_rot_ref = np.rad2deg(np.hypot(0.15 / 2 / 12, 0.15 / 2 / 25)) / np.sqrt(200)
+    sd = cal.offset_std
+    assert np.all(sd["Tip"][:3] < 1.2 * sd_rot_ref), sd
+    assert np.all(sd["Tip"][3:] < 0.05) and np.all(sd["Base"][3:] < 0.05), sd
+    # and the estimates are within 4 of their standard deviations of the truth
+    dR = cal.body_offsets["Tip"][:3, :3] @ tip[:3, :3].T
+    err_rot = np.rad2deg(Rotation.from_matrix(dR).as_rotvec())
+    assert np.all(np.abs(err_rot) < 4 * sd["Tip"][:3]), (err_rot, sd["Tip"])
+    for name, g in (("Base", base), ("Tip", tip)):
+        err_mm = 1e3 * (cal.body_offsets[name][:3, 3] - g[:3, 3])
+        assert np.all(np.abs(err_mm) < 4 * sd[name][3:] + 0.01), (name, err_mm, sd[name])
+    table = cal.offsets_table()
+    assert list(table["body"]) == ["Base", "Tip"]
+    assert np.allclose(
+        table.loc[1, ["pivot_x_mm", "pivot_y_mm", "pivot_z_mm"]], tip_pivot, atol=0.2
+    )
+
+
+def test_offset_bodies_give_the_ground_truth_of_perfectly_placed_ones(tmp_path):
+    # the same device, motion and noise, with the bodies placed perfectly and with the
+    # Tip body turned by 30 deg and both pivots 8-10 mm off (what Motive gives on a real
+    # rig): putting the whole mismatch on the Base side rotated every bending strain by
+    # the Tip body's turn (several rad/m); now both sit at the noise floor
+    perfect = _offset_take(tmp_path / "perfect", 5, np.eye(4), np.eye(4))
+    offset = _offset_take(
+        tmp_path / "offset", 5, _pose((0, 0, 0), (6, -6, 5)), _pose((10, -20, 20), (-8, 4, 4))
+    )
+    rms = {}
+    for name, folder in (("perfect", perfect), ("offset", offset)):
+        res = gt.process_take(folder)
+        rms[name] = ge.truth_comparison(res, load_truth(folder))["rms_vs_pcas"].to_numpy()
+    assert np.all(rms["perfect"] < 0.2), rms  # the noise floor of this rig (rad/m)
+    assert np.all(rms["offset"] < 1.05 * rms["perfect"] + 0.005), rms
+
+
+def test_given_body_offsets_are_used_instead_of_the_estimate(tmp_path):
+    base, tip = _pose((0, 0, 0), (4, 0, -3)), _pose((0, 20, 0), (0, 5, 0))
+    folder = _offset_take(tmp_path / "take", 6, base, tip, seconds=15.0)
+    estimated = gt.process_take(folder)
+    man = Manipulator.load(folder / "manipulator.json")
+    assert man.rigid_bodies == ()  # the simulator never writes the true offsets there
+    # a measured Tip offset (here 3 deg off the truth, so that its use shows)
+    from hallnb.manipulator import BodyOffset
+
+    wrong_tip = _pose((0, 20, 3), (0, 5, 0))
+    given = Manipulator(
+        man.lengths,
+        man.sensor_s,
+        name=man.name,
+        rigid_bodies={"Tip": BodyOffset.from_matrix(wrong_tip)},
+    )
+    given.save(folder / "manipulator.json")
+    res = gt.process_take(folder, clock=estimated.clock)
+    cal = res.calibration
+    assert cal.offset_source == {"Base": "estimated", "Tip": "given"}
+    assert np.allclose(cal.body_offsets["Tip"], wrong_tip)
+    assert np.allclose(cal.tip_to_rod_tip, np.linalg.inv(wrong_tip))
+    assert np.all(np.isnan(cal.offset_std["Tip"]))
+    # the 3 deg turn about z now sits on the Base side: its rotation is estimated too
+    assert np.all(np.isfinite(cal.offset_std["Base"]))
+    q_est = ge.table_arrays(estimated.table)
+    q_given = ge.table_arrays(res.table)
+    ok = np.all(np.isfinite(q_est) & np.isfinite(q_given), axis=(1, 2))
+    assert np.sqrt(np.mean((q_est[ok] - q_given[ok]) ** 2)) > 0.1
+    # both given: nothing is estimated, the strains follow them
+    both = Manipulator(
+        man.lengths,
+        man.sensor_s,
+        name=man.name,
+        rigid_bodies={"Base": BodyOffset.from_matrix(base), "Tip": BodyOffset.from_matrix(tip)},
+    )
+    both.save(folder / "manipulator.json")
+    res2 = gt.process_take(folder, clock=estimated.clock)
+    assert res2.calibration.offset_source == {"Base": "given", "Tip": "given"}
+    assert np.allclose(res2.calibration.base_to_rod, np.linalg.inv(base))
+    assert np.isnan(res2.calibration.condition)
+    rms = ge.truth_comparison(res2, load_truth(folder))["rms_vs_pcas"].to_numpy()
+    assert np.all(rms < 0.2), rms
+
+
+def test_poorly_determined_calibration_warns(tmp_path, processed1):
+    # a take without deformation (the rod only turned with its clamp) shows nothing of
+    # the pivots; a normal training take is well determined (processed1 gave no warning)
+    cal = processed1.calibration
+    assert not cal.poorly_determined and cal.condition < gt.CALIB_MAX_CONDITION
+    folder = simulate(1, "rotate", 12.0, 1, 0, tmp_path / "still", progress=False)
+    with pytest.warns(
+        HallnbWarning, match=r"still/motive.csv: the rigid bodies' offsets .*poorly determined"
+    ):
+        res = gt.process_take(folder, clock=gt.ClockMap(0.0, 0.0))
+    assert res.calibration.poorly_determined
+
+
+def test_exports_start_at_a_nonzero_frame(take1, processed1):
+    import json
+
+    from hallnb.mocap import read_motive
+
+    meta = json.loads((take1 / "take.json").read_text())
+    mo = read_motive(take1 / "motive.csv")
+    first = meta["mocap_first_frame"]
+    assert first > 0 and mo.frame[0] == first and np.all(np.diff(mo.frame) == 1)
+    assert mo.time[0] == pytest.approx(first / 100.0)
+    truth = load_truth(take1)
+    assert truth["mocap_t"][0] == pytest.approx(first / 100.0)
+    # the clock map lands on the true one (a few ms, as from frame 0)
+    assert ge.clock_error(processed1.clock, truth)["error_max_ms"] < 5.0
+
+
+def test_three_segments_base_body_turned_or_given(take3, tmp_path):
+    # the markers fix the whole base frame (Kabsch): the Base body's axes may be anywhere
+    # (the simulator turns the three-segment rod's Base body by up to 30 deg); a Base
+    # offset given in manipulator.json is used instead
+    from scipy.spatial.transform import Rotation
+
+    from hallnb.manipulator import BodyOffset
+
+    truth = load_truth(take3)
+    true_off = truth["base_body_offset"]
+    turn = np.rad2deg(Rotation.from_matrix(true_off[:3, :3]).magnitude())
+    assert turn > 5.0, turn
+    res = gt.process_take(take3)
+    cal = res.calibration
+    assert cal.offset_source == {"Base": "markers"}
+    err = Rotation.from_matrix(cal.body_offsets["Base"][:3, :3] @ true_off[:3, :3].T)
+    assert np.rad2deg(err.magnitude()) < 0.5
+    folder = tmp_path / "given"
+    shutil.copytree(take3, folder)
+    man = Manipulator.load(folder / "manipulator.json")
+    given = Manipulator(
+        man.lengths,
+        man.sensor_s,
+        man.markers,
+        tip_body=None,
+        name=man.name,
+        rigid_bodies={"Base": BodyOffset.from_matrix(true_off)},
+    )
+    given.save(folder / "manipulator.json")
+    res2 = gt.process_take(folder, clock=res.clock)
+    assert res2.calibration.offset_source == {"Base": "given"}
+    assert np.allclose(res2.calibration.base_to_rod, np.linalg.inv(true_off))
+    # the true offset fits the straight-pose markers about as well as Kabsch does
+    assert res2.calibration.residual_m < 2 * cal.residual_m + 2e-4
+    cmp = ge.truth_comparison(res2, truth)
+    assert np.all(cmp["mean_abs_vs_pcas"] < 2.5), cmp
