@@ -108,16 +108,17 @@ def test_drift_prior_input_is_checked(rigs):
 
 
 def test_offset_is_reported_at_the_first_sensor_line(rigs):
-    # the board had been running 70 minutes: the raw offset is about -4.2e3 s, the Motive
-    # time of the first sensor line a few seconds
+    # the board had been running 70 minutes: the raw offset is thousands of seconds (4.2e3 s
+    # of board time against a Motive export whose first Frame is below 200,000 at 100 Hz);
+    # the Motive time of the first sensor line is what a user can check in the CSV
     folders, done, _ = rigs[-100.0]
     clock = done["twist-60"].clock
     truth = load_truth(folders["60"])
-    assert clock.offset < -4000.0
+    assert -4300.0 < clock.offset < -2100.0
     first = read_capture(folders["60"] / "serial.log").t_board_s[0]
     assert clock.t_board_first == first
     assert clock.first_line_mocap_s == pytest.approx(float(truth.sensor_t_stamp[0]), abs=2e-3)
-    assert abs(clock.first_line_mocap_s) < 10.0
+    assert abs(clock.first_line_mocap_s - (clock.offset + 4200.03 * (1 + clock.drift))) < 1.0
     text = clock.summary()
     assert f"{clock.first_line_mocap_s:.4f} s" in text and "from take train-180" in text
     assert f"{clock.offset:.1f}" not in text
