@@ -200,6 +200,7 @@ def evaluate_take(
     length_units: str | None = None,
     drift_ppm: float | None = None,
     drift_from: str | None = None,
+    manipulator: str | Path | Manipulator | None = None,
 ) -> ShapeEvaluation:
     """Reconstruct a take from its sensor samples and align the tracked shape to them.
 
@@ -224,6 +225,8 @@ def evaluate_take(
         (:func:`hallnb.mocap.read_motive`).
     drift_ppm, drift_from : the board's clock drift from a longer take of the same rig and
         that take's name (:func:`hallnb.groundtruth.process_take`).
+    manipulator : the rig (its ``manipulator.json`` or a Manipulator) when the take folder
+        has none of its own (docs/data.md, a rig's folder).
 
     Returns
     -------
@@ -234,10 +237,14 @@ def evaluate_take(
     from hallnb.mocap import read_motive
 
     take_dir = Path(take_dir)
-    for f in ("manipulator.json", "serial.log", "motive.csv"):
+    needed = ("serial.log", "motive.csv") + (("manipulator.json",) if manipulator is None else ())
+    for f in needed:
         if not (take_dir / f).exists():
             raise InputError(f"{take_dir}: not a take folder (no {f}; see docs/data.md)")
-    man = Manipulator.load(take_dir / "manipulator.json")
+    if isinstance(manipulator, Manipulator):
+        man = manipulator
+    else:
+        man = Manipulator.load(manipulator or take_dir / "manipulator.json")
     cap = read_capture(take_dir / "serial.log")
     mo = read_motive(take_dir / "motive.csv", length_units=length_units)
     t_all = np.asarray(cap.t_board_s, dtype=float)
@@ -256,6 +263,7 @@ def evaluate_take(
         length_units=length_units,
         drift_ppm=drift_ppm,
         drift_from=drift_from,
+        manipulator=man,
     )
     calib, clock = gt.calibration, gt.clock
     tracked_tip_m = tracked_markers_m = None

@@ -2530,10 +2530,12 @@ def process_take(
     force: bool = False,
     drift_ppm: float | None = None,
     drift_from: str | None = None,
+    manipulator: str | Path | Manipulator | None = None,
 ) -> ProcessedTake:
     """Turn a take folder into the training table (docs/groundtruth.md).
 
-    Reads ``manipulator.json`` (:class:`~hallnb.manipulator.Manipulator`), ``motive.csv``
+    Reads ``manipulator.json`` (:class:`~hallnb.manipulator.Manipulator`; or
+    ``manipulator``, a file or a Manipulator, when given: a rig's, docs/data.md), ``motive.csv``
     (:func:`hallnb.mocap.read_motive`) and ``serial.log``
     (``hallnb.device.reader.read_capture``: ``t_board_s`` (n,), ``B`` (n, S, 3) T, ``seq``,
     ``status``); calibrates the base frame from the first ``ref_s`` seconds (straight
@@ -2572,7 +2574,7 @@ def process_take(
         r_min = float("nan")
     if not -1.0 <= r_min <= 1.0:
         raise InputError(f"min_correlation: expected a number in [-1, 1], got {min_correlation!r}")
-    man = Manipulator.load(take_dir / "manipulator.json")
+    man = _manipulator_of(take_dir, manipulator)
     mo = read_motive(take_dir / "motive.csv", length_units=length_units)
     cap = read_capture(take_dir / "serial.log")
     t_board = np.asarray(cap.t_board_s, dtype=float)
@@ -2684,6 +2686,15 @@ def process_take(
     return ProcessedTake(table, clock, calib, fit, counts)
 
 
+def _manipulator_of(take_dir: Path, manipulator: str | Path | Manipulator | None) -> Manipulator:
+    """The take's rig: ``manipulator`` when given (a Manipulator or its file), else the
+    take folder's ``manipulator.json``."""
+    if isinstance(manipulator, Manipulator):
+        return manipulator
+    path = manipulator if manipulator is not None else take_dir / "manipulator.json"
+    return Manipulator.load(path)
+
+
 # =============================================================================== a rig's takes
 def _take_span_s(take_dir: Path) -> float:
     """Board-time span of a take's sensor lines (s)."""
@@ -2696,7 +2707,11 @@ def _take_span_s(take_dir: Path) -> float:
 
 
 def process_rig_takes(
-    take_dirs: list[str | Path], out_dir: str | Path | None = None, **options: object
+    take_dirs: list[str | Path],
+    out_dir: str | Path | None = None,
+    *,
+    manipulators: list[str | Path | Manipulator | None] | None = None,
+    **options: object,
 ) -> dict[str, ProcessedTake]:
     """Process the takes of one rig, the board's clock drift measured on the longest.
 
@@ -2714,8 +2729,10 @@ def process_rig_takes(
     take_dirs : take folders of one rig (one board), named uniquely.
     out_dir : when given, each table goes to ``<out_dir>/<name>.parquet`` and its clock
         file to ``<out_dir>/<name>.clock.json`` (:func:`write_clock_json`).
+    manipulators : per take, its rig (a ``manipulator.json`` or a Manipulator; ``None``:
+        the take folder's own), as :func:`process_take`'s ``manipulator``.
     **options : passed to :func:`process_take` for every take (not ``clock``,
-        ``drift_ppm`` or ``drift_from``, which this sets).
+        ``drift_ppm``, ``drift_from`` or ``manipulator``, which this sets).
 
     Returns
     -------
@@ -2732,7 +2749,12 @@ def process_rig_takes(
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise InputError(f"take_dirs: expected folders with distinct names, got {dup} twice")
-    bad = sorted({"clock", "drift_ppm", "drift_from", "out"} & set(options))
+    mans = list(manipulators) if manipulators is not None else [None] * len(folders)
+    if len(mans) != len(folders):
+        raise InputError(
+            f"manipulators: expected one per take ({len(folders)}), got {len(mans)}"
+        )
+    bad = sorted({"clock", "drift_ppm", "drift_from", "out", "manipulator"} & set(options))
     if bad:
         raise InputError(f"process_rig_takes: {bad} are set per take here; expected none of them")
     spans = [_take_span_s(f) for f in folders]
@@ -2744,7 +2766,9 @@ def process_rig_takes(
         folder = folders[i]
         out = None if out_dir is None else Path(out_dir) / f"{folder.name}.parquet"
         t0 = time.perf_counter()
-        res = process_take(folder, out, **prior, **options)  # type: ignore[arg-type]
+        res = process_take(
+            folder, out, manipulator=mans[i], **prior, **options  # type: ignore[arg-type]
+        )
         res.counts["process_s"] = time.perf_counter() - t0
         if out is not None:
             write_clock_json(res, out.with_suffix(".clock.json"), take=folder.name)

@@ -63,6 +63,7 @@ __all__ = [
     "LENGTH_UNITS",
     "MotiveTake",
     "read_motive",
+    "read_motive_assets",
 ]
 
 #: Length units Motive writes, and their size in metres.
@@ -336,6 +337,28 @@ def read_motive(
         time_column=times,
         data=data,
     )
+
+
+def read_motive_assets(path: str | Path, *, length_units: str | None = None) -> dict[str, list]:
+    """The assets a Motive CSV export tracks, from its header alone (the rows are not read).
+
+    Returns ``{type: [name, ...]}`` in file order (``"Rigid Body"``, ``"Marker"``, ...).
+    Raises :class:`MocapFormatError` naming the file and line for a header that
+    :func:`read_motive` would refuse (``length_units`` as there).
+    """
+    path = Path(path)
+    try:
+        fh = open(path, "rb")
+    except OSError as exc:
+        raise MocapFormatError(f"{path}: cannot open ({exc.strerror})") from exc
+    with fh:
+        header, _, _ = _read_header(_source(fh), path, length_units)
+    out: dict[str, list] = {}
+    for type_, name, *_ in header["columns"]:
+        names = out.setdefault(type_, [])
+        if name not in names:
+            names.append(name)
+    return out
 
 
 class _Recoded:

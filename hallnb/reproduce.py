@@ -215,6 +215,13 @@ def notebook_parameters(path: str | Path) -> dict[str, dict[str, Any]]:
     return parse_parameters(nb.cells[i].source, f"{path}, cell {i + 1} (parameters)")
 
 
+def _own_data(path: Path) -> bool:
+    """Whether a notebook runs with ``--data`` (notebook metadata ``hallnb.own_data``,
+    default true); one that runs on the simulator only is left out of such a run."""
+    meta = nbformat.read(str(path), as_version=4).metadata.get("hallnb", {})
+    return bool(meta.get("own_data", True))
+
+
 def _seeded(path: Path, parameters: Mapping[str, Any]) -> bool:
     meta = nbformat.read(str(path), as_version=4).metadata.get("hallnb", {})
     if "seeded" in meta:
@@ -735,11 +742,33 @@ def reproduce(
         raise InputError(f"--seeds {seeds}: each seed once, please")
 
     offered: dict[str, Any] = {"quick": bool(quick)}
+    skipped: list[str] = []
     if data_dir is not None:
+        from hallnb.rigdata import check_out_dir, check_rigs, find_rigs
+
         data = Path(data_dir).resolve()
-        takes = find_takes(data)
-        log(f"--data {data}: {len(takes)} take folder(s)")
+        rigs = find_rigs(data)
+        problems = check_rigs(rigs)
+        if problems:
+            raise InputError(
+                f"--data {data}: {len(problems)} problem(s), nothing was run:\n  "
+                + "\n  ".join(problems)
+            )
+        if out is None:
+            out = Path.cwd() / "out"
+            log(f"--data without --out: the results go to {out}")
+        run_dir = check_out_dir(data, out)
+        results_root = run_dir
+        for rig in rigs:
+            log(
+                f"--data {data}: rig {rig.name}: {len(rig.train)} training and "
+                f"{len(rig.test)} test take(s)"
+            )
         offered["data_dir"] = str(data)
+        skipped = [nb.stem for nb in notebooks if not _own_data(nb.path)]
+        for stem in skipped:
+            log(f"{stem}: runs on the simulator only; not run with --data")
+        notebooks = [nb for nb in notebooks if nb.stem not in skipped]
         if not any("data_dir" in nb.parameters for nb in notebooks):
             log("note: no selected notebook declares data_dir; --data is not used")
     for name, value in (params or {}).items():
@@ -815,6 +844,7 @@ def reproduce(
         "quick": bool(quick),
         "seeds": seeds,
         "data_dir": offered.get("data_dir"),
+        "skipped_with_data": skipped,
         "params": {k: v for k, v in offered.items() if k not in ("quick", "data_dir")},
         "results_root": str(results_root),
         "results_dirs": {str(k): str(v) for k, v in results_dirs.items()},

@@ -14,6 +14,7 @@ import pytest
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
 from hallnb.cli import main
+from tests.rigs import make_rig
 from hallnb.errors import InputError
 from hallnb.report import (
     HEADLINES,
@@ -186,10 +187,8 @@ def test_find_takes_and_a_clear_error_for_a_wrong_folder(tmp_path):
 
 
 def test_quick_run_writes_results_executed_copies_and_report(notebooks, tmp_path, capsys):
-    takes = tmp_path / "takes"
-    for f in TAKE_FILES:  # a take folder's files (their contents are the notebooks' business)
-        (takes / "one_segment").mkdir(parents=True, exist_ok=True)
-        (takes / "one_segment" / f).write_text("")
+    takes = tmp_path / "takes"  # a rig of one short take, checked before anything runs
+    make_rig(takes, "one_segment", 1, {"t": ("train", "train", 5.0, 0)})
     out = tmp_path / "out"
     argv = ["reproduce", "--quick", "--notebooks", str(notebooks), "--out", str(out)]
     rc = main([*argv, "--only", "01", "02", "--data", str(takes), "--no-progress"])

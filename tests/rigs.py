@@ -1,0 +1,70 @@
+"""Small simulated rigs in the data-folder layout (docs/data.md), for the tests.
+
+The simulator writes a take folder with its own ``manipulator.json`` and ``truth.npz``;
+here the manipulator moves up to the rig's folder and the truth out of the data folder
+(a recorded rig has none), into ``truth_dir/<rig>/<take>.npz``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import stat
+from pathlib import Path
+
+from hallnb.sim import simulate
+
+
+def make_rig(
+    data_dir: Path,
+    name: str,
+    segments: int,
+    takes: dict[str, tuple[str, str, float, int]],
+    truth_dir: Path | None = None,
+) -> Path:
+    """Simulate the takes ``{folder name: (role, program, seconds, seed)}`` of one device
+    into ``data_dir/<name>/<role>/<folder name>/``; returns the rig's folder."""
+    rig = Path(data_dir) / name
+    for take, (role, program, seconds, seed) in takes.items():
+        folder = rig / role / take
+        simulate(segments, program, seconds, seed, 0, folder)
+        shutil.move(folder / "manipulator.json", rig / "manipulator.json")
+        truth = folder / "truth.npz"
+        if truth_dir is not None:
+            (truth_dir / name).mkdir(parents=True, exist_ok=True)
+            shutil.move(truth, truth_dir / name / f"{take}.npz")
+        else:
+            truth.unlink()
+    return rig
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    """Relative path -> SHA-256 of every file under ``folder`` (and its folders as ``/``)."""
+    out = {}
+    for p in sorted(Path(folder).rglob("*")):
+        rel = str(p.relative_to(folder))
+        out[rel] = "/" if p.is_dir() else hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def make_read_only(folder: Path) -> None:
+    """Take the write permission off ``folder`` and everything under it."""
+    for root, _dirs, files in os.walk(folder):
+        for f in files:
+            p = Path(root) / f
+            p.chmod(p.stat().st_mode & ~(stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
+    for root, dirs, _ in sorted(os.walk(folder), key=lambda x: -len(x[0])):
+        for d in dirs:
+            p = Path(root) / d
+            p.chmod(p.stat().st_mode & ~(stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
+    Path(folder).chmod(Path(folder).stat().st_mode & ~(stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
+
+
+def make_writable(folder: Path) -> None:
+    """Give the write permission back (so pytest can remove the folder)."""
+    Path(folder).chmod(Path(folder).stat().st_mode | stat.S_IWUSR)
+    for root, dirs, files in os.walk(folder):
+        for n in dirs + files:
+            p = Path(root) / n
+            p.chmod(p.stat().st_mode | stat.S_IWUSR)
