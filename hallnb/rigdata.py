@@ -41,6 +41,7 @@ __all__ = [
     "predict_rig",
     "process_rig",
     "rig_outputs",
+    "shape_rows",
     "strain_errors_from_files",
     "train_rig",
 ]
@@ -396,13 +397,14 @@ def train_rig(
 
     The valid rows of the training takes (in the order of their names) are concatenated
     and split in time order 70/15/15 (:func:`hallnb.strainnet.train_strainnet`); the set
-    is saved to ``OUT/data/models/<rig>/strainnet.npz``.
+    is saved to ``OUT/data/models/<rig>/strainnet.npz``. ``processed`` maps each take's
+    name to its :class:`hallnb.groundtruth.ProcessedTake` or its processed table.
     """
     from hallnb.strainnet import StrainNet, StrainNetSet, train_strainnet
 
     if not rig.train:
         raise InputError(f"{rig.path / 'train'}: no training take")
-    parts = [_arrays(processed[t.name].table) for t in rig.train]
+    parts = [_arrays(getattr(processed[t.name], "table", processed[t.name])) for t in rig.train]
     B = np.concatenate([p[1] for p in parts])
     q = np.concatenate([p[2] for p in parts])
     if len(B) < 20:
@@ -428,13 +430,12 @@ def train_rig(
     return RigModel(net, path, split, B, q)
 
 
-def predict_rig(
-    rig: Rig, model: Any, processed: dict[str, Any], out_root: str | Path, **options: Any
-) -> dict[str, Any]:
+def predict_rig(rig: Rig, model: Any, out_root: str | Path, **options: Any) -> dict[str, Any]:
     """Notebook 05's step: the shape of every test take of ``rig`` from its networks.
 
     Each test take is evaluated (:func:`hallnb.evaluate_shape.evaluate_take`) with its
-    manipulator and the clock map of its ground truth (so the files agree), and
+    manipulator and the clock map of its ground truth, read from
+    ``OUT/tables/clock/<rig>/<take>.json`` (:func:`process_rig`), so the files agree; and
     ``OUT/tables/predictions/<rig>/<take>.csv`` is written: ``seq``, ``t_us``,
     ``t_mocap_s``, ``q{i}_k1..k3`` (rad/m) from the networks and ``tip_x``, ``tip_y``,
     ``tip_z`` (m, in the rod's base frame: x along the clamped rod).
@@ -445,12 +446,13 @@ def predict_rig(
         Test take name -> :class:`hallnb.evaluate_shape.ShapeEvaluation`.
     """
     from hallnb.evaluate_shape import evaluate_take
+    from hallnb.groundtruth import read_clock_json
 
     out = rig_outputs(out_root, rig)
     out.predictions.mkdir(parents=True, exist_ok=True)
     evals = {}
     for take in rig.test:
-        clock = processed[take.name].clock
+        clock = read_clock_json(out.clock / f"{take.name}.json")
         ev = evaluate_take(
             take.path,
             model,
@@ -511,3 +513,34 @@ def strain_errors_from_files(rig: Rig, out_root: str | Path) -> pd.DataFrame:
         )
     df = error_rows(cases)
     return df.rename(columns={"case": "take"})
+
+
+def shape_rows(rig: Rig, evals: dict[str, Any]) -> pd.DataFrame:
+    """One row per test take (named after its folder): the reconstruction against the
+    tracked shape on the sensor samples, mm. A tip rigid body gives ``tip_mean_mm`` and
+    ``tip_max_mm``; markers give ``m{j}_mean_mm`` per marker and ``marker_max_mm``; with
+    ``samples`` (sensor samples) and ``tracked`` (those with a tracked reference).
+    """
+    from hallnb.reconstruct import marker_distances, tip_errors
+
+    rows = []
+    for name, ev in evals.items():
+        row: dict[str, Any] = {
+            "rig": rig.name,
+            "take": name,
+            "segments": ev.manipulator.n_segments,
+            "samples": int(ev.t.size),
+        }
+        if ev.tracked_tip is not None:
+            e = 1e3 * tip_errors(ev.shape.tip, ev.tracked_tip)
+            ok = np.isfinite(e)
+            row.update(tracked=int(ok.sum()), tip_mean_mm=float(np.mean(e[ok])))
+            row["tip_max_mm"] = float(np.max(e[ok]))
+        elif ev.tracked_markers is not None and ev.shape.markers is not None:
+            e = 1e3 * marker_distances(ev.shape.markers, ev.tracked_markers)
+            row["tracked"] = int(np.all(np.isfinite(e), axis=1).sum())
+            for j in range(e.shape[1]):
+                row[f"m{j + 1}_mean_mm"] = float(np.nanmean(e[:, j]))
+            row["marker_max_mm"] = float(np.nanmax(e))
+        rows.append(row)
+    return pd.DataFrame(rows)

@@ -139,7 +139,7 @@ def test_the_steps_write_their_files_under_out_and_nothing_under_a_read_only_dat
         out = tmp_path / "out"
         done = R.process_rig(rig, out)
         model = R.train_rig(rig, done, out, epochs=5, time_limit=60.0)
-        evals = R.predict_rig(rig, model.net, done, out)
+        evals = R.predict_rig(rig, model.net, out)
     finally:
         make_writable(data)
     assert snapshot(data) == before
@@ -160,5 +160,7 @@ def test_the_steps_write_their_files_under_out_and_nothing_under_a_read_only_dat
     ev = evals["twist-circle"]
     assert np.allclose(pr[["tip_x", "tip_y", "tip_z"]].to_numpy(), ev.shape.tip)
     assert o.model.is_file()
+    rows = R.shape_rows(rig, evals)
+    assert list(rows["take"]) == ["twist-circle"] and rows["tip_mean_mm"].iloc[0] > 0
     errs = R.strain_errors_from_files(rig, out)
     assert set(errs["take"]) == {"twist-circle"} and (errs["n"] > 100).all()
