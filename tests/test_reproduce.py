@@ -14,7 +14,6 @@ import pytest
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
 from hallnb.cli import main
-from tests.rigs import make_rig
 from hallnb.errors import InputError
 from hallnb.report import (
     HEADLINES,
@@ -33,6 +32,7 @@ from hallnb.reproduce import (
     reproduce,
     select_parameters,
 )
+from tests.rigs import make_rig
 
 STANDARD = "out_dir: str | None = None  # results root\nseed: int = 0  # root of the generators\n"
 
