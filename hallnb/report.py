@@ -520,6 +520,21 @@ def _missing_reason(stage: str, manifest: Mapping[str, Any]) -> str:
     return f"{mine[0]} ran but did not record it"
 
 
+def _stage_source(
+    stage: str, results: Mapping[str, Mapping[str, Entry]], manifest: Mapping[str, Any]
+) -> str:
+    """What a notebook's numbers were computed on: its recorded ``source``, else the
+    simulated manipulator (or, for the design stage, the magnetic model alone)."""
+    flat = results.get(stage, {})
+    if "source" in flat and isinstance(flat["source"].ours, str):
+        return flat["source"].ours
+    if stage.startswith("01"):
+        return "the magnetic model (Magpylib), no takes"
+    if manifest.get("data_dir"):
+        return "the simulated manipulator (this notebook does not read your takes)"
+    return "the simulated manipulator"
+
+
 def _derived(
     key: str,
     results: Mapping[str, Mapping[str, Entry]],
@@ -627,11 +642,11 @@ def write_report(run_dir: str | Path, manifest: Mapping[str, Any]) -> Path:
     )
     md += ["## Headline numbers: the paper beside ours", ""]
     md += [
-        f"Every number in the column *ours* comes from {source}; *from* names the notebook "
-        "that recorded it.",
+        "*from* names the notebook that recorded a number and *source* what it was computed "
+        f"on (this run's data: {source}).",
         "",
     ]
-    md += [f"| what | | paper | ours ({source}) | unit | from |", "|---|---|---|---|---|---|"]
+    md += ["| what | | paper | ours | unit | from | source |", "|---|---|---|---|---|---|---|"]
     missing: list[str] = []
     notes: list[str] = []
     catalogued: set[str] = set()
@@ -651,13 +666,27 @@ def write_report(run_dir: str | Path, manifest: Mapping[str, Any]) -> Path:
             if _disagrees(theirs, paper):
                 ours += f" (its paper value {_fmt(theirs)} differs)"
             what = h.what + mark if j == 0 else ""
-            md.append(f"| {what} | {label} | {_fmt(paper)} | {ours} | {h.unit} | {src} |")
+            where = _stage_source(src, results, manifest) if src else ""
+            md.append(f"| {what} | {label} | {_fmt(paper)} | {ours} | {h.unit} | {src} | {where} |")
         if absent:
             which = "all" if len(absent) == len(_expand(h)) else ", ".join(absent)
             missing.append(f"{h.what} (`{h.key}`, {which}): {_missing_reason(h.stage, manifest)}")
     md.append("")
     md += [f"[{i}] {n}" for i, n in enumerate(notes, 1)]
     if notes:
+        md.append("")
+    warned = [
+        (stage, key, e.ours)
+        for stage, flat in results.items()
+        for key, e in flat.items()
+        if re.search(r"(^|\.)warnings\[\d+\]$", key) and isinstance(e.ours, str)
+    ]
+    if warned:
+        md += ["## Warnings from the notebooks", ""]
+        md += [
+            f"- {stage} ({_stage_source(stage, results, manifest)}): {_cell(text, 400)}"
+            for stage, _, text in warned
+        ]
         md.append("")
     if missing:
         md += ["### Missing", ""]

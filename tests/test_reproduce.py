@@ -389,11 +389,12 @@ def test_report_puts_the_paper_beside_ours_and_names_what_is_missing(tmp_path):
     }
     path = write_report(tmp_path / "out", manifest)
     md = path.read_text()
-    assert "| one segment: mean tip error |  | < 1 | 0.84 | mm | 05_shape |" in md
+    assert "| one segment: mean tip error |  | < 1 | 0.84 | mm | 05_shape | the simulated" in md
     assert "| Table III: C & S bending (y) [1] | m1 | 4.3 | 4 | mm | 05_shape |" in md
     assert "[1] Table III: the paper's m1..m5 sit 160-240 mm along the rod" in md
     assert "mean Euclidean error per marker" in md and "header says MSE" in md
-    assert "| what | | paper | ours (the simulated manipulator) | unit | from |" in md
+    assert "| what | | paper | ours | unit | from | source |" in md
+    assert "this run's data: the simulated manipulator" in md
     assert "|  | m5 | 5.5 | 5 | mm | 05_shape |" in md
     assert "| extra |  | 1.25 | 2 | s |" in md
     assert '<details markdown="1"><summary>05_shape (1 numbers)</summary>' in md
@@ -526,10 +527,10 @@ def test_report_derives_the_papers_percentages_and_captions_figures(tmp_path):
     }
     md = write_report(tmp_path / "out", manifest).read_text()
     assert "| one segment: mean tip error, % of the rod length" in md
-    assert "| < 2 | 1 | % | 05_shape |" in md
+    assert "| < 2 | 1 | % | 05_shape | the simulated manipulator (this notebook does" in md
     assert "| < 5 | 2.08 | % | 05_shape |" in md
     assert "| < 3 | 2 | % | 02_acq |" in md  # 40 / 2000 uT, computed by the report
-    assert "ours (your takes in /data/my rig)" in md
+    assert "this run's data: your takes in /data/my rig" in md
     assert "![05_animation_3seg_combined](../res/figures/05_animation_3seg_combined.gif)" in md
     assert f"*{figure_caption('05_snapshots_3seg_cs-y')}*" in md
     assert figure_caption("05_errors_1seg_twist-circle").startswith("Distance between")
@@ -558,3 +559,38 @@ def test_readme_figures_are_refreshed_from_the_run(tmp_path):
     assert (tmp_path / "docs" / "figures" / "02_b.gif").read_bytes() == b"new b"
     assert (tmp_path / "docs" / "figures" / "03_c.png").read_bytes() == b"old c"
     assert any("did not make" in s and "03_c.png" in s for s in said)
+
+
+def test_report_says_per_number_what_it_was_computed_on_and_lists_warnings(tmp_path):
+    root = tmp_path / "res"
+    (root / "tables").mkdir(parents=True)
+    (root / "tables" / "results_05_shape.json").write_text(
+        json.dumps(
+            {
+                "source": "your takes in /data/rigs",
+                "one_segment": {"tip_error_mean": {"ours": 0.9, "unit": "mm"}},
+            }
+        )
+    )
+    (root / "tables" / "results_02_acq.json").write_text(
+        json.dumps({"earth_field": {"orientation": {"ours": 40.0}, "deformation": {"ours": 2e3}}})
+    )
+    (root / "tables" / "results_03_gt.json").write_text(
+        json.dumps(
+            {"marker_layout_check": {"rig-a": {"warnings": ["segment 3: torsion bound 4.7"]}}}
+        )
+    )
+    manifest = {
+        "seeds": [0],
+        "results_root": str(root),
+        "results_dirs": {"0": str(root)},
+        "data_dir": "/data/rigs",
+        "notebooks": [{"stem": "02_acq"}, {"stem": "03_gt"}, {"stem": "05_shape"}],
+        "runs": [],
+    }
+    md = write_report(tmp_path / "out", manifest).read_text()
+    assert "| < 1 | 0.9 | mm | 05_shape | your takes in /data/rigs |" in md
+    assert "| 02_acq | the simulated manipulator (this notebook does not read your takes) |" in md
+    assert "## Warnings from the notebooks" in md
+    assert "- 03_gt (the simulated manipulator (this notebook does not read your takes)): " in md
+    assert "segment 3: torsion bound 4.7" in md
