@@ -28,6 +28,13 @@ def test_reproduce_on_a_read_only_rig_folder_gives_its_own_numbers_and_files(tmp
         },
         truth_dir,
     )
+    make_rig(
+        data,
+        "three",
+        3,
+        {"train-a": ("train", "train", 40.0, 0), "cs-y": ("test", "cs-y", 20.0, 101)},
+        truth_dir,
+    )
     before = snapshot(data)
     make_read_only(data)
     try:
@@ -74,6 +81,28 @@ def test_reproduce_on_a_read_only_rig_folder_gives_its_own_numbers_and_files(tmp
     tip_true = reconstruct(man, tr["sensor_pcas"][k]).tip
     err_mm = 1e3 * np.linalg.norm(pr[["tip_x", "tip_y", "tip_z"]].to_numpy() - tip_true, axis=1)
     assert np.mean(err_mm) < 5.0, np.mean(err_mm)
+    # the three-segment rig: eq. (7) ground truth and predictions against the truth
+    for take in ("train-a", "cs-y"):
+        gt = pd.read_csv(tables / "groundtruth" / "three" / f"{take}.csv")
+        tr = load_truth(truth_dir / "three" / f"{take}.npz")
+        k = np.searchsorted(tr["sensor_seq"], gt["seq"].to_numpy())
+        assert np.all(tr["sensor_seq"][k] == gt["seq"].to_numpy())
+        clock_err = gt["t_mocap_s"].to_numpy() - tr["sensor_t_meas"][k]
+        assert abs(np.median(clock_err)) < 0.01  # 10 ms on a 20-40 s take
+        ok = (gt["status"] == "ok").to_numpy()
+        assert ok.mean() > 0.8
+        cols = [f"q{i}_k{a}" for i in (1, 2, 3) for a in (1, 2, 3)]
+        q_gt = gt[cols].to_numpy()[ok].reshape(-1, 3, 3)
+        med = np.median(np.abs(q_gt - tr["sensor_pcas"][k][ok]), axis=0)
+        assert np.all(med < 2.0), med  # rad/m per segment and axis (PCAS model error)
+    pr = pd.read_csv(tables / "predictions" / "three" / "cs-y.csv")
+    tr = load_truth(truth_dir / "three" / "cs-y.npz")
+    k = np.searchsorted(tr["sensor_seq"], pr["seq"].to_numpy())
+    cols = [f"q{i}_k{a}" for i in (1, 2, 3) for a in (1, 2, 3)]
+    mae = np.mean(np.abs(pr[cols].to_numpy().reshape(-1, 3, 3) - tr["sensor_pcas"][k]), axis=0)
+    assert np.all(mae < 4.0), mae
+    r03 = json.loads((tables / "results_03_ground_truth.json").read_text())
+    assert r03["marker_layout_check"]["three"]["warnings"] == []  # the default layout
     # the report's numbers are the rig's, and say so
     r05 = json.loads((tables / "results_05_shape_reconstruction.json").read_text())
     assert r05["source"] == f"your takes in {data.resolve()}"
