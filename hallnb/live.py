@@ -1,4 +1,4 @@
-"""Live proprioception: protocol v1 frames in, strains and the backbone out, per frame.
+"""Live proprioception: protocol v1 or v2 frames in, strains and the backbone out, per frame.
 
 A :class:`LiveEstimator` takes the board's banner (for the counts-to-tesla scale) and a
 strain model, and turns each data line (bytes, str or a parsed
@@ -45,7 +45,14 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from hallnb._checks import as_batch
-from hallnb.device.protocol import BANNER_PREFIX, Banner, DataLine, parse_data_line
+from hallnb.device.protocol import (
+    BANNER_PREFIX,
+    PROTOCOL_VERSION,
+    PROTOCOL_VERSIONS,
+    Banner,
+    DataLine,
+    parse_data_line,
+)
 from hallnb.errors import InputError, ProtocolError
 from hallnb.manipulator import Manipulator, MarkerLayout
 from hallnb.rod import Rod
@@ -596,15 +603,57 @@ _P10 = 10 ** np.arange(19, dtype=np.int64)
 _P16 = 16 ** np.arange(16, dtype=np.int64)
 
 
-def _parse_spans(
-    arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, n_sensors: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorised protocol v1 parse of the lines ``arr[starts[j]:ends[j]]`` (CRLF removed).
+def _crc16_table() -> np.ndarray:
+    """CRC-16/CCITT-FALSE (poly 0x1021) of each byte value, for the byte-wise update."""
+    crc = np.arange(256, dtype=np.int64) << 8
+    for _ in range(8):
+        crc = np.where(crc & 0x8000, (crc << 1) ^ 0x1021, crc << 1) & 0xFFFF
+    return crc
 
-    Same checks as :func:`~hallnb.device.protocol.parse_data_line`: ``$`` first, ``*CC``
-    last, the XOR checksum, ``2 + 4 n`` fields, decimal numbers (counts may be negative,
-    ``seq`` and ``t_us`` uint32), status as two hex digits. Returns ``seq, t_us, status,
-    counts`` of the intact lines and the ``ok`` mask over all lines.
+
+_CRC16 = _crc16_table()
+
+
+def _crc16_spans(arr: np.ndarray, ps: np.ndarray, pe: np.ndarray) -> np.ndarray:
+    """CRC-16/CCITT-FALSE of each span ``arr[ps[j]:pe[j]]`` (empty spans give 0xFFFF)."""
+    n = np.maximum(pe - ps, 0)
+    crc = np.full(ps.shape, 0xFFFF, dtype=np.int64)
+    if arr.size == 0:
+        return crc
+    for j in range(int(n.max(initial=0))):  # over byte positions, all lines at once
+        live = j < n
+        byte = np.take(arr, np.minimum(ps + j, arr.size - 1)).astype(np.int64)
+        nxt = ((crc << 8) & 0xFFFF) ^ _CRC16[(crc >> 8) ^ byte]
+        crc = np.where(live, nxt, crc)
+    return crc
+
+
+def _xor_spans(arr: np.ndarray, ps: np.ndarray, pe: np.ndarray) -> np.ndarray:
+    """XOR of each span ``arr[ps[j]:pe[j]]``."""
+    # pairs of reduceat bounds, every other result
+    bounds = np.column_stack([ps, pe]).ravel()
+    if np.all(np.diff(bounds) >= 0) and np.all(pe > ps) and pe[-1] < arr.size:
+        return np.bitwise_xor.reduceat(arr, bounds)[::2].astype(np.int64)
+    # overlapping or empty spans: only from malformed input; do it line by line
+    return np.array(
+        [np.bitwise_xor.reduce(arr[i:j]) if j > i else 0 for i, j in zip(ps, pe)], np.int64
+    )
+
+
+def _parse_spans(
+    arr: np.ndarray,
+    starts: np.ndarray,
+    ends: np.ndarray,
+    n_sensors: int,
+    version: int | np.ndarray = PROTOCOL_VERSION,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorised parse of the data lines ``arr[starts[j]:ends[j]]`` (CRLF removed).
+
+    Same checks as :func:`~hallnb.device.protocol.parse_data_line`: ``$`` first, ``*``
+    and the check last (``*HHHH``, the CRC-16, in protocol v2; ``*HH``, the XOR-8, in v1;
+    ``version`` per line or for all), ``2 + 4 n`` fields, decimal numbers (counts may be
+    negative, ``seq`` and ``t_us`` uint32), status as two hex digits. Returns ``seq, t_us,
+    status, counts`` of the intact lines and the ``ok`` mask over all lines.
     """
     F = 2 + 4 * n_sensors
     size = arr.size
@@ -614,20 +663,25 @@ def _parse_spans(
         return empty, empty, empty.reshape(0, n_sensors), empty.reshape(0, n_sensors, 3), ok
     starts = np.asarray(starts, dtype=np.int64)
     ends = np.asarray(ends, dtype=np.int64)
-    ok = (ends - starts) > 4
+    v2 = np.broadcast_to(np.asarray(version) == 2, starts.shape)
+    k = np.where(v2, 4, 2)  # hex digits of the check
+    ok = (ends - starts) > 2 + k
     ok &= np.take(arr, np.minimum(starts, size - 1)) == 36  # "$"
-    ok &= np.take(arr, np.clip(ends - 3, 0, size - 1)) == 42  # "*"
-    ps, pe = starts + 1, np.clip(ends - 3, starts + 1, size - 1)
-    # the XOR of each payload arr[ps:pe] (pairs of reduceat bounds, every other result)
-    bounds = np.column_stack([ps, pe]).ravel()
-    inc = np.all(np.diff(bounds) >= 0)
-    if inc:
-        xor = np.bitwise_xor.reduceat(arr, bounds)[::2].astype(np.int64)
-    else:  # overlapping spans: only from malformed input; do it line by line
-        xor = np.array([np.bitwise_xor.reduce(arr[i:j]) if j > i else 0 for i, j in zip(ps, pe)])
-    hi = _HEX[np.take(arr, np.clip(ends - 2, 0, size - 1))]
-    lo = _HEX[np.take(arr, np.clip(ends - 1, 0, size - 1))]
-    ok &= (hi >= 0) & (lo >= 0) & (xor == hi * 16 + lo)
+    ok &= np.take(arr, np.clip(ends - 1 - k, 0, size - 1)) == 42  # "*"
+    ps, pe = starts + 1, np.clip(ends - 1 - k, starts + 1, size - 1)
+    want = np.zeros(starts.shape, dtype=np.int64)
+    for d in range(4):  # the check's hex digits, from the last
+        h = _HEX[np.take(arr, np.clip(ends - 1 - d, 0, size - 1))]
+        ok &= (h >= 0) | (d >= k)
+        want += np.where(d < k, np.maximum(h, 0) << (4 * d), 0)
+    got = np.zeros(starts.shape, dtype=np.int64)
+    if np.any(v2 & ok):
+        i = np.flatnonzero(v2 & ok)
+        got[i] = _crc16_spans(arr, ps[i], pe[i])
+    if np.any(~v2 & ok):
+        i = np.flatnonzero(~v2 & ok)
+        got[i] = _xor_spans(arr, ps[i], pe[i])
+    ok &= got == want
     commas = np.flatnonzero(arr == 44)
     first_comma = np.searchsorted(commas, ps)
     ok &= (np.searchsorted(commas, pe) - first_comma) == F - 1
@@ -687,9 +741,9 @@ def _line_spans(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def parse_data_lines(
-    lines: Sequence[bytes], n_sensors: int
+    lines: Sequence[bytes], n_sensors: int, version: int = PROTOCOL_VERSION
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Parse many protocol v1 data lines at once (the batch twin of ``parse_data_line``).
+    """Parse many data lines at once (the batch twin of ``parse_data_line``).
 
     Parameters
     ----------
@@ -697,6 +751,8 @@ def parse_data_lines(
         Data lines (CRLF optional), without other newlines inside.
     n_sensors : int
         Sensors per line (from the banner).
+    version : int
+        Protocol version of the lines (the banner's): 2 (CRC-16) or 1 (XOR-8).
 
     Returns
     -------
@@ -710,10 +766,12 @@ def parse_data_lines(
     lines = [bytes(ln).rstrip(b"\r\n") for ln in lines]
     if any(b"\n" in ln for ln in lines):
         raise InputError("parse_data_lines: a line holds a newline; pass one line per item")
+    if version not in PROTOCOL_VERSIONS or isinstance(version, bool):
+        raise InputError(f"parse_data_lines: version: expected 1 or 2, got {version!r}")
     arr, starts, ends = _line_spans(b"\n".join(lines))
     if not lines:
         starts = ends = np.zeros(0, dtype=np.int64)
-    return _parse_spans(arr, starts, ends, int(n_sensors))
+    return _parse_spans(arr, starts, ends, int(n_sensors), int(version))
 
 
 # ============================================================================ estimator
@@ -754,7 +812,7 @@ class LiveBatch:
 
 
 class LiveEstimator:
-    """Strains, backbone, tip and markers from protocol v1 frames, frame by frame.
+    """Strains, backbone, tip and markers from protocol frames (v1 or v2), frame by frame.
 
     Parameters
     ----------
@@ -893,7 +951,8 @@ class LiveEstimator:
                     return None
                 return self._bad(ProtocolError(f"line: not a data line, got {bytes(item[:20])!r}"))
             try:
-                frame = parse_data_line(bytes(item), self._need_banner().n_sensors)
+                banner = self._need_banner()
+                frame = parse_data_line(bytes(item), banner.n_sensors, banner.version)
             except ProtocolError as exc:
                 return self._bad(exc)
         banner = self._need_banner()
@@ -988,8 +1047,16 @@ class LiveEstimator:
         if banners[0] is None and np.any(run == 0):
             raise ProtocolError("data lines before any banner: pass banner= to the estimator")
         S = self.rod.n_segments
+        versions = np.array([PROTOCOL_VERSION if b is None else b.version for b in banners])
+        ver = versions[run]
         parts = [
-            _parse_spans(arr, starts[rows[a : a + _BLOCK]], ends[rows[a : a + _BLOCK]], S)
+            _parse_spans(
+                arr,
+                starts[rows[a : a + _BLOCK]],
+                ends[rows[a : a + _BLOCK]],
+                S,
+                ver[a : a + _BLOCK],
+            )
             for a in range(0, max(rows.size, 1), _BLOCK)  # blocks of lines, for the cache
         ]
         seq, t_us, counts, ok = (np.concatenate([p[i] for p in parts]) for i in (0, 1, 3, 4))

@@ -1,4 +1,4 @@
-"""Protocol v1 test streams built with hallnb.device.protocol (the formatter under test
+"""Protocol v1 and v2 test streams built with hallnb.device.protocol (the formatter under test
 elsewhere), with the values they carry, for exact round trips."""
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ def make_stream(
     period_us: int = 11_111,
 ) -> Stream:
     """``n`` consecutive frames (seq + 1, t + period), counts over the full signed range
-    of the banner's settings, a few ERROR bits."""
+    of the banner's settings, a few ERROR bits; lines in the banner's protocol version."""
     banner = banner or Banner()
     k = banner.n_sensors
     lo, hi = banner.settings.count_limits
@@ -45,5 +45,6 @@ def make_stream(
     status = np.where(rng.random((n, k)) < 0.05, 0x10, 0x00) | rng.integers(0, 4, (n, k))
     seq = (seq0 + np.arange(n)) % UINT32
     t_us = (t0 + period_us * np.arange(n)) % UINT32
-    lines = [format_data_line(seq[i], t_us[i], status[i], counts[i]) for i in range(n)]
+    v = banner.version
+    lines = [format_data_line(seq[i], t_us[i], status[i], counts[i], v) for i in range(n)]
     return Stream(banner, seq, t_us, status, counts, lines)

@@ -82,7 +82,7 @@ def test_no_banner_is_a_clear_error(rng):
     s = make_stream(rng, 50)
     with BoardServer([(0.0, b"".join(s.lines))], close_at_end=False, max_seconds=3) as srv:
         drv = Driver(srv.url, banner_timeout=0.5)
-        with pytest.raises(ProtocolError, match=r"no protocol v1 banner within 0.5 s.*50 data"):
+        with pytest.raises(ProtocolError, match=r"no protocol banner within 0.5 s.*50 data"):
             drv.open()
         assert not drv.is_open
     with pytest.raises(ProtocolError, match="cannot open"):
@@ -187,7 +187,7 @@ def test_killed_recorder_loses_at_most_the_last_second(tmp_path, rng):
 def test_record_without_banner_keeps_the_bytes_and_says_why(tmp_path, rng):
     s = make_stream(rng, 20)
     with BoardServer([(0.0, b"".join(s.lines))], close_at_end=False, max_seconds=3) as srv:
-        with pytest.raises(ProtocolError, match="no protocol v1 banner"):
+        with pytest.raises(ProtocolError, match="no protocol banner"):
             record(srv.url, 5, tmp_path / "take", banner_timeout=0.6)
     assert (tmp_path / "take" / LOG_NAME).read_bytes() == b"".join(s.lines)
     meta = json.loads((tmp_path / "take" / SUMMARY_NAME).read_text())

@@ -1,5 +1,6 @@
-"""The firmware's line building (firmware/hallnb_fw/protocol_v1.h), compiled on the host
-with the machine's C++ compiler against a small Arduino shim, parsed by hallnb's reader."""
+"""The firmware's line building (firmware/hallnb_fw/protocol_v1.h and protocol_v2.h),
+compiled on the host with the machine's C++ compiler against a small Arduino shim, parsed
+by hallnb's reader."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 
 from hallnb import InputError
-from hallnb.device.protocol import UINT32, Banner, format_data_line, parse_data_line
+from hallnb.device.protocol import UINT32, Banner, crc16, format_data_line, parse_data_line
 from hallnb.device.reader import Diagnostic, Frame, StreamReader
 from hallnb.mlx90393 import MLX90393Settings
 
@@ -65,8 +66,11 @@ BANNERS = [
 ]
 
 
+@pytest.mark.parametrize("version", [1, 2])
 @pytest.mark.parametrize("banner", BANNERS, ids=["default", "one", "five-mixed-res"])
-def test_firmware_lines_equal_python_and_parse_exactly(host_bin, rng, banner):
+def test_firmware_lines_equal_python_and_parse_exactly(host_bin, rng, banner, version):
+    b = banner
+    banner = Banner(addresses=b.addresses, settings=b.settings, rate=b.rate, version=version)
     n, k = 400, banner.n_sensors
     lo, hi = banner.settings.count_limits
     counts = rng.integers(lo, hi + 1, size=(n, k, 3))
@@ -75,15 +79,20 @@ def test_firmware_lines_equal_python_and_parse_exactly(host_bin, rng, banner):
     status = rng.integers(0, 256, size=(n, k))
     seq = (UINT32 - 150 + np.arange(n)) % UINT32  # seq wraps
     t_us = (UINT32 - 2_000_000 + 11_111 * np.arange(n)) % UINT32  # micros() wraps
-    cmds = [banner_cmd(banner), "E D RM 2"]
+    cmds = [f"V {version}", banner_cmd(banner), "E D RM 2"]
     cmds += [data_cmd(seq[i], t_us[i], status[i], counts[i]) for i in range(n)]
     out, err = run(host_bin, cmds)
     assert err == ""
     want = (banner.format() + "\r\n").encode() + b"! i2c addr=0x0D op=RM err=2\r\n"
-    want += b"".join(format_data_line(seq[i], t_us[i], status[i], counts[i]) for i in range(n))
+    want += b"".join(
+        format_data_line(seq[i], t_us[i], status[i], counts[i], version) for i in range(n)
+    )
     assert out == want  # byte for byte what hallnb's formatter writes
+    assert out.startswith(f"# hallnb-fw {version} ".encode())
     data = out.split(b"\r\n")[2:-1]
-    assert len(data) == n and all(parse_data_line(ln, k).seq == seq[i] for i, ln in enumerate(data))
+    assert len(data) == n
+    assert all(parse_data_line(ln, k, version).seq == seq[i] for i, ln in enumerate(data))
+    assert {len(ln) - ln.rindex(b"*") - 1 for ln in data} == {2 * version}
     r = StreamReader()
     ev = r.feed(out) + r.flush()
     assert r.banner == banner
@@ -97,6 +106,25 @@ def test_firmware_lines_equal_python_and_parse_exactly(host_bin, rng, banner):
     c = r.counters
     assert c.seq_wraps == 1 and c.t_wraps == 1 and c.dropped_lines == 0 and c.diagnostics == 1
     assert c.error_bits == list(((status & 0x10) != 0).sum(axis=0))
+
+
+def test_firmware_crc16_is_crc16_ccitt_false(host_bin, rng):
+    data = [b"123456789", b"$", b"\x00", b"\xff" * 3]
+    data += [rng.integers(0, 256, int(rng.integers(1, 120))).astype(np.uint8).tobytes()]
+    data += [ln[1 : ln.index(b"*")] for ln in [format_data_line(7, 8, [0x10], [[-1, 2, -3]])]]
+    data += [rng.integers(0, 256, 60).astype(np.uint8).tobytes() for _ in range(200)]
+    _, err = run(host_bin, [f"C {d.hex()}" for d in data])
+    got = [int(line.split()[1]) for line in err.splitlines()]
+    assert got[0] == 0x29B1  # the catalogued check value
+    assert got == [crc16(d) for d in data]
+
+
+def test_sketch_writes_protocol_v2():
+    """The sketch that a lab flashes uses protocol_v2.h's banner and data line."""
+    ino = (FW / "hallnb_fw" / "hallnb_fw.ino").read_text()
+    assert '#include "protocol_v2.h"' in ino
+    assert "hallnb::v2::format_banner(" in ino and "hallnb::v2::format_data_line(" in ino
+    assert "hallnb::format_banner(" not in ino and "hallnb::format_data_line(" not in ino
 
 
 def test_raw_to_counts_res_offsets(host_bin, rng):

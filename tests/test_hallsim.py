@@ -59,14 +59,14 @@ def test_dtr_reset_prints_the_banner_again():
     again = port.read(2000)
     port.close()
     assert first == again
-    assert first.count(b"# hallnb-fw 1 sensors=1") == 1
+    assert first.count(b"# hallnb-fw 2 sensors=1") == 1
 
 
 def test_flushing_right_after_open_keeps_the_banner():
     for speed in ("0", "1"):
         port = open_url(f"segments=1&seed=0&program=rate&speed={speed}&faults=none", timeout=2.0)
         port.reset_input_buffer()  # as drivers do after opening; the board is still booting
-        assert port.readline().startswith(b"# hallnb-fw 1 sensors=1")
+        assert port.readline().startswith(b"# hallnb-fw 2 sensors=1")
         port.close()
 
 
@@ -111,10 +111,39 @@ def test_faults_through_the_url():
 
 def test_stall_through_the_url():
     port = open_url("segments=1&seed=0&program=rate&speed=0&faults=stall:1/2")
-    lines = [ln for ln in port.read(4 * 40 * 90).split(b"\r\n") if ln.startswith(b"$")]
+    whole = port.read(4 * 40 * 90).split(b"\r\n")[:-1]  # the last line may be cut
+    lines = [ln for ln in whole if ln.startswith(b"$")]
     port.close()
     t = np.array([parse_data_line(ln).t_us for ln in lines])
     assert np.diff(t).max() > 1.9e6
+
+
+def test_protocol_1_through_the_url():
+    q = "segments=3&seed=4&program=cs-y&seconds=3&speed=0&faults=corrupt:0.05,drop:0.05"
+    faults = parse_faults("corrupt:0.05,drop:0.05")
+    for version in (1, 2):
+        take = simulate_take(
+            make_device(3, 0), "cs-y", seconds=3.0, seed=4, faults=faults, protocol=version
+        )
+        port = open_url(q + ("&protocol=1" if version == 1 else ""))
+        got = port.read(len(take.serial))
+        port.close()
+        assert got == take.serial
+        assert got.count(f"# hallnb-fw {version} sensors=3".encode()) == 1
+        data = [ln for ln in got.split(b"\r\n") if ln.startswith(b"$")]
+        ok = [_parses(ln, version) for ln in data]
+        assert not any(_parses(ln, 3 - version) for ln in data)  # the other version's form
+        assert sum(ok) == take.meta["sensor_lines_intact"] and not all(ok)
+    with pytest.raises(serial.SerialException, match="protocol must be 1 or 2, got 3"):
+        open_url("protocol=3")
+
+
+def _parses(line: bytes, version: int) -> bool:
+    try:
+        parse_data_line(line, 3, version=version)
+    except ProtocolError:
+        return False
+    return True
 
 
 def test_bad_urls_are_named():

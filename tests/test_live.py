@@ -130,7 +130,8 @@ def test_specialised_kinematics_equal_the_rod(man, rng):
 def _take(rng, n, banner, t0=0):
     counts = banner.settings.tesla_to_counts(_fields(rng, n, banner.n_sensors))
     lines = [
-        format_data_line(i, t0 + 11111 * i, [0] * banner.n_sensors, c) for i, c in enumerate(counts)
+        format_data_line(i, t0 + 11111 * i, [0] * banner.n_sensors, c, banner.version)
+        for i, c in enumerate(counts)
     ]
     return counts, lines
 
@@ -165,9 +166,10 @@ def test_stream_equals_batch_frame_by_frame(three, rng, fast):
     assert np.allclose(f.backbone, frames[5].backbone, atol=TIGHT)
 
 
-def test_replay_drops_bad_lines_and_follows_banner_changes(three, rng):
-    b1 = Banner()
-    b2 = Banner(settings=MLX90393Settings(gain=3, res=0, osr=0, filt=2))
+@pytest.mark.parametrize("versions", [(2, 2), (1, 2), (2, 1)])
+def test_replay_drops_bad_lines_and_follows_banner_changes(three, rng, versions):
+    b1 = Banner(version=versions[0])
+    b2 = Banner(settings=MLX90393Settings(gain=3, res=0, osr=0, filt=2), version=versions[1])
     est = LiveEstimator([WithWeights(s) for s in (1, 2, 3)], three, b1)
     c1, l1 = _take(rng, 20, b1)
     c2, l2 = _take(rng, 10, b2, t0=5)
@@ -187,16 +189,23 @@ def test_replay_drops_bad_lines_and_follows_banner_changes(three, rng):
     assert np.allclose(np.stack([f.B for f in got]), want, atol=TIGHT)
 
 
-def test_batch_parser_equals_the_line_parser(rng):
-    banner = Banner()
+@pytest.mark.parametrize("version", [1, 2])
+def test_batch_parser_equals_the_line_parser(rng, version):
+    banner = Banner(version=version)
     _, lines = _take(rng, 30, banner)
+    _, other = _take(rng, 3, Banner(version=3 - version))
     lines[7] = lines[7].replace(b"*", b"x")
     lines[9] = lines[9][:-4] + b"ZZ\r\n"
-    seq, t_us, status, counts, ok = parse_data_lines(lines, 3)
+    lines[11] = lines[11][:-3] + (b"0" if lines[11][-3:-2] != b"0" else b"1") + b"\r\n"
+    lines[13] = other[2]  # the other version's form
+    star = lines[15].rindex(b"*")  # two bytes swapped: XOR-8 cannot see it, CRC-16 can
+    lines[15] = lines[15][:1] + lines[15][2:3] + lines[15][1:2] + lines[15][3:]
+    seq, t_us, status, counts, ok = parse_data_lines(lines, 3, version)
+    assert star and not ok[13] and not ok[11] and ok[15] == (version == 1)
     ref = []
     for ln in lines:
         try:
-            ref.append(parse_data_line(ln, 3))
+            ref.append(parse_data_line(ln, 3, version))
         except ProtocolError:
             ref.append(None)
     assert list(ok) == [r is not None for r in ref]

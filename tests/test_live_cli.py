@@ -46,7 +46,7 @@ def test_live_prints_tip_and_error(model_file, capsys):
     out = capsys.readouterr().out
     assert rc == 0
     lines = out.splitlines()
-    assert lines[0].startswith("# hallnb-fw 1 sensors=1")
+    assert lines[0].startswith("# hallnb-fw 2 sensors=1")
     rows = [ln.split() for ln in lines if ln and ln[0] != "#" and not ln.lstrip().startswith("seq")]
     assert len(rows) >= 5
     vals = np.array([[float(x) for x in r] for r in rows])
@@ -95,7 +95,7 @@ def test_live_says_whether_the_model_is_of_the_ports_device(take, model_file, tm
         assert load_strainnet(path).metadata["trained_on"]["device_seed"] == dev
         assert main(["live", "--port", URL, "--model", str(path), "--seconds", "0.5"]) == 0
         lines = capsys.readouterr().out.splitlines()
-        assert lines[0].startswith("# hallnb-fw 1")
+        assert lines[0].startswith("# hallnb-fw 2")
         assert (
             lines[1].startswith("# the model was trained on simulated device")
             and expect in lines[1]

@@ -1,4 +1,4 @@
-"""Protocol v1 line format: round trips and refusals."""
+"""Protocol v1 and v2 line format: round trips and refusals."""
 
 from __future__ import annotations
 
@@ -8,7 +8,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hallnb import InputError, ProtocolError
-from hallnb.device.protocol import Banner, checksum, format_data_line, parse_data_line
+from hallnb.device.protocol import (
+    Banner,
+    checksum,
+    crc16,
+    format_data_line,
+    parse_data_line,
+)
 from hallnb.device.reader import Frame, StreamReader
 from hallnb.mlx90393 import MLX90393Settings
 
@@ -30,7 +36,7 @@ def test_data_line_round_trip(rng):
     line = format_data_line(4294967295, 123456, [0x00, 0x10, 0xFF], counts)
     assert line.endswith(b"\r\n")
     payload = line[1 : line.index(b"*")]
-    assert int(line[-4:-2], 16) == checksum(payload)
+    assert int(line[-6:-2], 16) == checksum(payload) == crc16(payload)
     d = parse_data_line(line, n_sensors=3)
     assert d.seq == 4294967295 and d.t_us == 123456 and d.status == (0, 0x10, 0xFF)
     assert np.array_equal(d.counts, counts)
@@ -42,8 +48,10 @@ def test_data_line_round_trip(rng):
         (b"$1,2,00,1,2,3*00", "checksum mismatch"),
         (b"1,2,00,1,2,3*00", "'\\$' first"),
         (b"$1,2,00,1,2*", "at the end"),
-        (b"$1,2,00,1,2,3,4*" + f"{checksum(b'1,2,00,1,2,3,4'):02X}".encode(), "fields"),
-        (b"$1,2,00,a,2,3*" + f"{checksum(b'1,2,00,a,2,3'):02X}".encode(), r"field 4 \(x1\)"),
+        (b"$1,2,00,1,2,3,4*" + f"{checksum(b'1,2,00,1,2,3,4', 1):02X}".encode(), "fields"),
+        (b"$1,2,00,a,2,3*" + f"{checksum(b'1,2,00,a,2,3', 1):02X}".encode(), r"field 4 \(x1\)"),
+        (b"$1,2,00,a,2,3*" + f"{checksum(b'1,2,00,a,2,3'):04X}".encode(), r"field 4 \(x1\)"),
+        (b"$1,2,00,1,2,3*123", "2 \\(v1\\) or 4 \\(v2\\) uppercase hex digits"),
     ],
 )
 def test_bad_lines_are_refused(line, match):
@@ -57,15 +65,15 @@ def test_bad_banner():
     with pytest.raises(ProtocolError, match="starting"):
         Banner.parse(" " + SPEC_BANNER)  # the reader takes it as garbage, then the banner
     with pytest.raises(ProtocolError, match="not supported"):
-        Banner.parse(SPEC_BANNER.replace("fw 1", "fw 2"))
+        Banner.parse(SPEC_BANNER.replace("fw 1", "fw 3"))
     with pytest.raises(ProtocolError, match="bad value"):
         Banner.parse(SPEC_BANNER.replace("filt=2", "filt=0"))
 
 
 # --------------------------------------------------------------------------- one strict grammar
-def with_cc(payload: bytes) -> bytes:
-    """``$payload*CC`` with the checksum that the payload really has."""
-    return b"$" + payload + b"*" + f"{checksum(payload):02X}".encode()
+def with_cc(payload: bytes, version: int = 2) -> bytes:
+    """``$payload*check`` with the check that the payload really has in ``version``."""
+    return b"$" + payload + b"*" + f"{checksum(payload, version):0{2 * version}X}".encode()
 
 
 GOOD_SENSOR = b",00,1,-2,3"
@@ -92,12 +100,13 @@ GOOD_SENSOR = b",00,1,-2,3"
         b"\xd9\xa3,2,00,1,-2,3" + GOOD_SENSOR * 2,  # a non-ASCII digit
     ],
 )
-def test_parse_data_line_refuses_what_the_reader_refuses(payload):
-    line = with_cc(payload)
+@pytest.mark.parametrize("version", [1, 2])
+def test_parse_data_line_refuses_what_the_reader_refuses(payload, version):
+    line = with_cc(payload, version)
     with pytest.raises(ProtocolError, match="data line: "):
-        parse_data_line(line, n_sensors=3)
+        parse_data_line(line, n_sensors=3, version=version)
     r = StreamReader()
-    r.feed((Banner().format() + "\r\n").encode() + line + b"\r\n")
+    r.feed((Banner(version=version).format() + "\r\n").encode() + line + b"\r\n")
     assert r.counters.frames == 0 and r.counters.malformed == 1
 
 
@@ -143,18 +152,26 @@ GRAMMAR_EXAMPLES = 600
 @settings(max_examples=GRAMMAR_EXAMPLES, deadline=None)
 @given(
     fields=st.lists(_field, min_size=1, max_size=16),
-    cc=st.one_of(st.none(), st.text(alphabet="0123456789ABCDEFabcdef", min_size=0, max_size=3)),
+    cc=st.one_of(
+        st.none(),
+        st.sampled_from([1, 2]),  # the true check in this version's form
+        st.text(alphabet="0123456789ABCDEFabcdef", min_size=0, max_size=5),
+    ),
     n_banner=st.sampled_from([1, 3]),
+    version=st.sampled_from([1, 2]),
 )
-def test_parse_data_line_and_reader_accept_the_same_lines(fields, cc, n_banner):
+def test_parse_data_line_and_reader_accept_the_same_lines(fields, cc, n_banner, version):
     payload = ",".join(fields).encode("ascii")
-    line = b"$" + payload + b"*" + (f"{checksum(payload):02X}" if cc is None else cc).encode()
-    banner = Banner(addresses=tuple(range(0x0C, 0x0C + n_banner)))
+    if cc is None or isinstance(cc, int):
+        v = version if cc is None else cc
+        cc = f"{checksum(payload, v):0{2 * v}X}"
+    line = b"$" + payload + b"*" + cc.encode()
+    banner = Banner(addresses=tuple(range(0x0C, 0x0C + n_banner)), version=version)
     r = StreamReader()
     got = [e for e in r.feed((banner.format() + "\r\n").encode() + line + b"\r\n")]
     frames = [e for e in got if isinstance(e, Frame)]
     try:
-        d = parse_data_line(line, n_sensors=n_banner)
+        d = parse_data_line(line, n_sensors=n_banner, version=version)
     except ProtocolError:
         assert frames == []
         assert r.counters.dropped_lines == 1
@@ -163,7 +180,7 @@ def test_parse_data_line_and_reader_accept_the_same_lines(fields, cc, n_banner):
         f = frames[0]
         assert (f.raw_seq, f.raw_t_us, f.status) == (d.seq, d.t_us, d.status)
         assert np.array_equal(f.counts, d.counts)
-        assert format_data_line(d.seq, d.t_us, d.status, d.counts) == line + b"\r\n"
+        assert format_data_line(d.seq, d.t_us, d.status, d.counts, version) == line + b"\r\n"
 
 
 def test_format_data_line_refuses_counts_the_grammar_cannot_carry():
@@ -223,3 +240,63 @@ def test_banner_format_round_trips_through_the_strict_grammar(rate):
 def test_banner_refuses_values_it_cannot_write(kw, match):
     with pytest.raises(InputError, match=match):
         Banner(**kw)
+
+
+# --------------------------------------------------------------------------- protocol v2
+def crc16_bitwise(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE bit by bit, straight from its definition (the oracle)."""
+    crc = 0xFFFF
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else crc << 1
+            crc &= 0xFFFF
+    return crc
+
+
+def test_crc16_check_value_and_oracle(rng):
+    assert crc16(b"123456789") == 0x29B1  # the catalogued check value
+    assert crc16(b"") == 0xFFFF
+    for n in (1, 2, 17, 90):
+        data = rng.integers(0, 256, n).astype(np.uint8).tobytes()
+        assert crc16(data) == crc16_bitwise(data)
+    assert checksum(b"123456789", 2) == 0x29B1 and checksum(b"123456789", 1) == 0x31
+
+
+def test_v2_data_line_round_trip(rng):
+    counts = rng.integers(-32768, 32768, size=(3, 3))
+    line = format_data_line(4294967295, 123456, [0x00, 0x10, 0xFF], counts, version=2)
+    star = line.index(b"*")
+    assert line[star + 1 : -2] == f"{crc16_bitwise(line[1:star]):04X}".encode()
+    assert line == format_data_line(4294967295, 123456, [0x00, 0x10, 0xFF], counts)  # default
+    for version in (2, None):
+        d = parse_data_line(line, n_sensors=3, version=version)
+        assert (d.seq, d.t_us, d.status) == (4294967295, 123456, (0, 0x10, 0xFF))
+        assert np.array_equal(d.counts, counts)
+
+
+def test_each_version_reads_only_its_own_checksum_form():
+    v1 = format_data_line(7, 8, [0], [[1, -2, 3]], version=1)
+    v2 = format_data_line(7, 8, [0], [[1, -2, 3]], version=2)
+    assert v1.rstrip()[-3:-2] == b"*" and v2.rstrip()[-5:-4] == b"*"
+    assert parse_data_line(v1, version=1).seq == parse_data_line(v1).seq == 7
+    assert parse_data_line(v2, version=2).seq == parse_data_line(v2).seq == 7
+    with pytest.raises(ProtocolError, match=r"'\*' and 4 uppercase hex digits \(protocol v2\)"):
+        parse_data_line(v1, version=2)
+    with pytest.raises(ProtocolError, match=r"'\*' and 2 uppercase hex digits \(protocol v1\)"):
+        parse_data_line(v2, version=1)
+    with pytest.raises(ProtocolError, match=r"CRC-16 checksum mismatch \(line says 0000"):
+        parse_data_line(v2[: v2.index(b"*")] + b"*0000", version=2)
+    with pytest.raises(ProtocolError, match="unknown protocol version 3"):
+        parse_data_line(v2, version=3)
+
+
+def test_banner_carries_the_version():
+    v2 = SPEC_BANNER.replace("fw 1", "fw 2")
+    assert Banner.parse(SPEC_BANNER).version == 1
+    assert Banner.parse(v2).version == 2 and Banner.parse(v2).format() == v2
+    assert Banner().version == 2 and Banner().format().startswith("# hallnb-fw 2 ")
+    with pytest.raises(ProtocolError, match=r"version 3 is not supported \(want 1 or 2\)"):
+        Banner.parse(SPEC_BANNER.replace("fw 1", "fw 3"))
+    with pytest.raises(InputError, match="banner version: expected 1 or 2, got 0"):
+        Banner(version=0)

@@ -8,7 +8,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hallnb import InputError, ProtocolError
-from hallnb.device.protocol import UINT32, Banner, checksum, format_data_line, parse_data_line
+from hallnb.device.protocol import (
+    UINT32,
+    Banner,
+    checksum,
+    crc16,
+    format_data_line,
+    parse_data_line,
+)
 from hallnb.device.reader import (
     MAX_LINE,
     BannerEvent,
@@ -93,7 +100,7 @@ def test_read_capture_errors_name_the_file(tmp_path):
         read_capture(tmp_path / "nope.log")
     p = tmp_path / "serial.log"
     p.write_bytes(b"hello\r\n" + format_data_line(1, 2, [0], [[1, 2, 3]]))
-    with pytest.raises(ProtocolError, match=r"serial\.log: no protocol v1 banner"):
+    with pytest.raises(ProtocolError, match=r"serial\.log: no protocol banner"):
         read_capture(p)
 
 
@@ -340,43 +347,110 @@ def test_damaged_line_before_a_banner_is_counted(rng):
 # --------------------------------------------------------------------------- seeded fuzz run
 #: The seeded fuzz run and what it measured (docs/protocol.md, "Fuzz tests of the reader").
 SEEDED_FUZZ_SEED = 20240501
-SEEDED_FUZZ_CASES = 3000
-SEEDED_FUZZ_REFUSED = 2707
-SEEDED_FUZZ_ACCEPTED = 293  # XOR-8: swapped neighbours, deleted bytes that XOR to 0
+SEEDED_FUZZ_CASES = 8000
+#: The kinds of damage, in the order ``damage`` draws them (an equal share each).
+DAMAGE_KINDS = (
+    "byte changed",
+    "line cut",
+    "noise inserted",
+    "1-8 bytes deleted",
+    "neighbours swapped",
+    "two equal bytes lost",
+    "two bytes reordered",
+    "same bit flipped in two bytes",
+)
+#: Damaged lines drawn of each kind (the same for both versions: one seed).
+SEEDED_FUZZ_KIND_CASES = {
+    "byte changed": 1006,
+    "line cut": 1028,
+    "noise inserted": 965,
+    "1-8 bytes deleted": 1009,
+    "neighbours swapped": 996,
+    "two equal bytes lost": 984,
+    "two bytes reordered": 1044,
+    "same bit flipped in two bytes": 968,
+}
+#: Damaged lines accepted, per protocol version and kind (measured; docs/protocol.md).
+SEEDED_FUZZ_ACCEPTED = {
+    1: {
+        "1-8 bytes deleted": 10,
+        "neighbours swapped": 635,
+        "two equal bytes lost": 566,
+        "two bytes reordered": 596,
+        "same bit flipped in two bytes": 173,
+    },
+    2: {},
+}
+#: Intact lines the reader lost: an accepted damaged line took their seq (a duplicate).
+SEEDED_FUZZ_INTACT_LOST = {1: 2, 2: 0}
 NOISE = np.array([0x00, 0xFF, 0x0D, 0x0A, 0x24, 0x2A, 0x2C, 0x30, 0x39, 0x41, 0x2D], np.uint8)
 
 
-def damage(line: bytes, rng: np.random.Generator) -> bytes:
-    """One random change to a data line (CRLF included): a byte changed, the line cut,
-    noise inserted, bytes deleted, or two neighbours swapped (which XOR-8 cannot see)."""
+def damage(line: bytes, rng: np.random.Generator) -> tuple[str, bytes]:
+    """One random change to a data line (CRLF included) and its kind (:data:`DAMAGE_KINDS`):
+    a byte changed, the line cut, noise inserted, bytes deleted, two neighbours swapped,
+    and, inside the payload, two equal bytes lost, two bytes far apart swapped, or the
+    same bit flipped in two bytes (the last four keep an XOR-8 checksum)."""
     body = line[:-2]
+    star = body.rindex(b"*")
     k = int(rng.integers(0, len(body) - 1))
-    kind = int(rng.integers(5))
-    if kind == 4 and body[k] != body[k + 1]:
-        return body[:k] + body[k + 1 : k + 2] + body[k : k + 1] + body[k + 2 :] + b"\r\n"
+    kind = int(rng.integers(len(DAMAGE_KINDS)))
+    name = DAMAGE_KINDS[kind]
+    if kind == 0:
+        new = (body[k] + int(rng.integers(1, 256))) % 256
+        return name, body[:k] + bytes([new]) + body[k + 1 :] + b"\r\n"
     if kind == 1:
-        return body[:k] + (b"\r\n" if rng.random() < 0.5 else b"")
+        return name, body[:k] + (b"\r\n" if rng.random() < 0.5 else b"")
     if kind == 2:  # inside the line (garbage in front of it costs nothing)
         junk = bytes(rng.choice(NOISE, size=int(rng.integers(1, 6))))
-        return body[: k + 1] + junk + body[k + 1 :] + b"\r\n"
+        return name, body[: k + 1] + junk + body[k + 1 :] + b"\r\n"
     if kind == 3:
-        return body[:k] + body[k + int(rng.integers(1, 9)) :] + b"\r\n"
-    new = (body[k] + int(rng.integers(1, 256))) % 256
-    return body[:k] + bytes([new]) + body[k + 1 :] + b"\r\n"
+        return name, body[:k] + body[k + int(rng.integers(1, 9)) :] + b"\r\n"
+    b = bytearray(body)
+    while True:  # two positions in the payload (between '$' and '*')
+        i, j = sorted(int(v) for v in rng.integers(1, star, size=2))
+        if kind == 4:
+            j = i + 1
+            if j < star and b[i] != b[j]:
+                break
+        elif kind == 5:
+            if i != j and b[i] == b[j]:
+                break
+        elif kind == 6:
+            if j > i + 1 and b[i] != b[j]:
+                break
+        elif i != j:
+            break
+    if kind in (4, 6):
+        b[i], b[j] = b[j], b[i]
+    elif kind == 5:
+        del b[j], b[i]
+    else:
+        bit = 1 << int(rng.integers(8))
+        b[i] ^= bit
+        b[j] ^= bit
+    return name, bytes(b) + b"\r\n"
 
 
-def seeded_fuzz_run(seed: int, n: int) -> dict[str, int]:
-    """``n`` damaged data lines, each between two intact ones, through parse_data_line and
-    the reader; returns what they accepted and refused."""
+def seeded_fuzz_run(seed: int, n: int, version: int) -> dict:
+    """``n`` damaged data lines of protocol ``version``, each between two intact ones,
+    through parse_data_line and the reader; returns what they accepted and refused, in
+    all and per kind of damage."""
     rng = np.random.default_rng(seed)
-    s = make_stream(rng, 2 * n + 1, BANNERS[0])
+    b = BANNERS[0]
+    banner = Banner(addresses=b.addresses, settings=b.settings, rate=b.rate, version=version)
+    s = make_stream(rng, 2 * n + 1, banner)
     refused = accepted = 0
+    cases = dict.fromkeys(DAMAGE_KINDS, 0)
+    kinds_accepted = dict.fromkeys(DAMAGE_KINDS, 0)
     out = [s.banner_line, s.lines[0]]
     for i in range(n):
-        bad = damage(s.lines[2 * i + 1], rng)
+        kind, bad = damage(s.lines[2 * i + 1], rng)
+        cases[kind] += 1
         try:
-            parse_data_line(bad, n_sensors=3)
+            parse_data_line(bad, n_sensors=3, version=version)
             accepted += 1
+            kinds_accepted[kind] += 1
         except ProtocolError:
             refused += 1
         out += [bad, s.lines[2 * i + 2]]
@@ -391,15 +465,23 @@ def seeded_fuzz_run(seed: int, n: int) -> dict[str, int]:
         "accepted": accepted,
         "intact_lost": len(intact - set(got)),
         "reader_accepted_damaged": sum(1 for g in got if g not in intact),
+        "kind_cases": cases,
+        "kind_accepted": {k: v for k, v in kinds_accepted.items() if v},
     }
 
 
-def test_seeded_fuzz_run_measures_what_the_docs_say():
-    got = seeded_fuzz_run(SEEDED_FUZZ_SEED, SEEDED_FUZZ_CASES)
-    assert got["intact_lost"] == 0
+@pytest.mark.parametrize("version", [1, 2])
+def test_seeded_fuzz_run_measures_what_the_docs_say(version):
+    got = seeded_fuzz_run(SEEDED_FUZZ_SEED, SEEDED_FUZZ_CASES, version)
     assert got["refused"] + got["accepted"] == SEEDED_FUZZ_CASES
-    assert got["reader_accepted_damaged"] == got["accepted"]  # one grammar for both
-    assert (got["refused"], got["accepted"]) == (SEEDED_FUZZ_REFUSED, SEEDED_FUZZ_ACCEPTED)
+    # one grammar for both; an accepted damaged line can still be dropped as a duplicate,
+    # or take the seq of the intact line after it
+    assert got["reader_accepted_damaged"] <= got["accepted"]
+    assert got["intact_lost"] == SEEDED_FUZZ_INTACT_LOST[version] <= got["accepted"]
+    if got["accepted"] == 0:
+        assert got["reader_accepted_damaged"] == 0
+    assert got["kind_cases"] == SEEDED_FUZZ_KIND_CASES
+    assert got["kind_accepted"] == SEEDED_FUZZ_ACCEPTED[version]
 
 
 def test_docs_fuzz_table_matches_the_tests():
@@ -421,11 +503,145 @@ def test_docs_fuzz_table_matches_the_tests():
         "test_fuzz_arbitrary_bytes_never_raise": ARBITRARY_EXAMPLES,
         "test_parse_data_line_and_reader_accept_the_same_lines": GRAMMAR_EXAMPLES,
         "test_seeded_fuzz_run_measures_what_the_docs_say": SEEDED_FUZZ_CASES,
+        "test_random_corruptions_keep_the_check_at_its_rate": RANDOM_CORRUPTIONS,
     }
     assert set(rows) == set(want)
     for name, n in want.items():
         assert rows[name][1].startswith(f"{n:,} "), (name, rows[name][1])
-    measured = rows["test_seeded_fuzz_run_measures_what_the_docs_say"][3]
-    assert f"{SEEDED_FUZZ_REFUSED:,} refused" in measured
-    assert f"{SEEDED_FUZZ_ACCEPTED} accepted" in measured
-    assert f"seed {SEEDED_FUZZ_SEED}" in rows["test_seeded_fuzz_run_measures_what_the_docs_say"][1]
+    row = rows["test_seeded_fuzz_run_measures_what_the_docs_say"]
+    assert f"seed {SEEDED_FUZZ_SEED}" in row[1]
+    for v in (1, 2):
+        acc = sum(SEEDED_FUZZ_ACCEPTED[v].values())
+        assert f"v{v}: {SEEDED_FUZZ_CASES - acc:,} refused, {acc:,} accepted" in row[3]
+        assert f"{SEEDED_FUZZ_INTACT_LOST[v]} intact lost" in row[3]
+    row = rows["test_random_corruptions_keep_the_check_at_its_rate"]
+    assert f"seed {RANDOM_CORRUPTIONS_SEED}" in row[1]
+    assert f"v1: {RANDOM_CORRUPTIONS_KEPT[1]:,} kept" in row[3]
+    assert f"v2: {RANDOM_CORRUPTIONS_KEPT[2]:,} kept" in row[3]
+    # the table of damage kinds, v1 and v2 side by side
+    kinds = next(b for b in section.split("\n\n") if b.startswith("| damage |"))
+    got = {}
+    for line in kinds.splitlines()[2:]:
+        cells = [c.strip().strip("*") for c in line.strip("|").split("|")]
+        got[cells[0]] = tuple(int(c.replace(",", "")) for c in cells[1:4])
+    want = {
+        k: (n, SEEDED_FUZZ_ACCEPTED[1].get(k, 0), SEEDED_FUZZ_ACCEPTED[2].get(k, 0))
+        for k, n in SEEDED_FUZZ_KIND_CASES.items()
+    }
+    want["all"] = tuple(sum(w[i] for w in want.values()) for i in range(3))
+    assert got == want
+
+
+
+# --------------------------------------------------------------------------- v1 and v2
+def test_v1_capture_and_the_same_samples_as_v2_read_the_same(tmp_path, rng):
+    b2 = BANNERS[2]
+    b1 = Banner(addresses=b2.addresses, settings=b2.settings, rate=b2.rate, version=1)
+    s = make_stream(rng, 200, b2)
+    v1 = b1.format().encode() + b"\r\n"
+    v1 += b"".join(
+        format_data_line(s.seq[i], s.t_us[i], s.status[i], s.counts[i], version=1)
+        for i in range(200)
+    )
+    assert v1 != s.bytes() and s.lines[0].rstrip()[-5:-4] == b"*"
+    (tmp_path / "v1.log").write_bytes(v1)
+    (tmp_path / "v2.log").write_bytes(s.bytes())
+    c1, c2 = read_capture(tmp_path / "v1.log"), read_capture(tmp_path / "v2.log")
+    assert c1.banner.version == 1 and c2.banner.version == 2
+    assert c1.n_frames == c2.n_frames == 200
+    for name in ("seq", "t_us", "t_board_s", "counts", "B", "status", "segment"):
+        assert np.array_equal(getattr(c1, name), getattr(c2, name)), name
+    assert np.array_equal(c2.counts, s.counts)
+    assert c1.counters.as_dict() == {**c2.counters.as_dict(), "bytes": c1.counters.bytes}
+
+
+def test_the_latest_banner_sets_the_version(rng):
+    b1 = Banner(version=1)
+    one = [format_data_line(i, 10 * i, [0] * 3, [[i, 2, 3]] * 3, version=1) for i in range(4)]
+    two = [format_data_line(i, 10 * i, [0] * 3, [[i, 2, 3]] * 3, version=2) for i in range(4)]
+    stream = (
+        (b1.format() + "\r\n").encode()
+        + one[0]
+        + two[1]  # a v2 line under a v1 banner: malformed
+        + one[2]
+        + (Banner().format() + "\r\n").encode()  # reset into v2
+        + two[0]
+        + one[1]  # a v1 line under a v2 banner: malformed
+        + two[2]
+        + two[3][:-6]
+        + b"0000\r\n"  # a wrong CRC
+    )
+    r = StreamReader()
+    ev = feed_chunked(r, stream, rng, 11)
+    assert [(f.segment, f.raw_seq) for f in frames_of(ev)] == [(0, 0), (0, 2), (1, 0), (1, 2)]
+    assert [b.version for b in r.banners] == [1, 2]
+    c = r.counters
+    assert c.malformed == 2 and c.bad_checksum == 1 and c.dropped_lines == 3
+
+
+def test_before_any_banner_a_line_is_judged_by_its_own_check(rng):
+    good = [format_data_line(i, i, [0], [[1, 2, 3]], version=v) for v in (1, 2) for i in (0, 1)]
+    bad = [ln[:-3] + (b"0" if ln[-3:-2] != b"0" else b"1") + b"\r\n" for ln in good[::2]]
+    r = StreamReader()
+    r.feed(b"".join(good + bad))
+    c = r.counters
+    assert c.data_before_banner == 4 and c.frames == 0
+    assert c.garbage_bytes_before_banner == sum(len(ln) - 2 for ln in bad)
+
+
+# --------------------------------------------------------------------------- the checks' rate
+#: Random corruptions of data line payloads (seeded), and how many kept the line's check.
+RANDOM_CORRUPTIONS = 1 << 20
+RANDOM_CORRUPTIONS_SEED = 20240502
+RANDOM_CORRUPTIONS_KEPT = {1: 3941, 2: 14}
+
+
+def _crc16_rows(rows: np.ndarray) -> np.ndarray:
+    """CRC-16/CCITT-FALSE of each row of uint8 ``rows`` (a table over the byte values)."""
+    table = np.arange(256, dtype=np.int64) << 8
+    for _ in range(8):
+        table = np.where(table & 0x8000, (table << 1) ^ 0x1021, table << 1) & 0xFFFF
+    crc = np.full(rows.shape[0], 0xFFFF, dtype=np.int64)
+    for j in range(rows.shape[1]):
+        crc = ((crc << 8) & 0xFFFF) ^ table[(crc >> 8) ^ rows[:, j]]
+    return crc
+
+
+def random_corruptions(seed: int, n: int) -> dict[int, int]:
+    """``n`` payloads of random data lines, each with 2-8 of its bytes replaced by random
+    values (at least one of them changed); returns per protocol version how many still
+    have the check of the intact payload."""
+    rng = np.random.default_rng(seed)
+    kept = {1: 0, 2: 0}
+    block, width = 1 << 16, 60
+    lines = make_stream(rng, 4096, BANNERS[0]).lines
+    payloads = np.zeros((len(lines), width), dtype=np.uint8)
+    for i, ln in enumerate(lines):
+        p = ln[1 : ln.index(b"*")][:width]
+        payloads[i, : len(p)] = np.frombuffer(p, np.uint8)  # zero-padded: one length
+    for a in range(0, n, block):
+        m = min(block, n - a)
+        rows = payloads[rng.integers(0, len(lines), size=m)]
+        bad = rows.copy()
+        k = rng.integers(2, 9, size=m)
+        for j in range(8):
+            pos = rng.integers(0, width, size=m)
+            val = rng.integers(0, 256, size=m).astype(np.uint8)
+            sel = j < k
+            bad[np.flatnonzero(sel), pos[sel]] = val[sel]
+        changed = (bad != rows).any(axis=1)
+        xor_kept = np.bitwise_xor.reduce(bad, axis=1) == np.bitwise_xor.reduce(rows, axis=1)
+        crc_kept = _crc16_rows(bad) == _crc16_rows(rows)
+        kept[1] += int((xor_kept & changed).sum())
+        kept[2] += int((crc_kept & changed).sum())
+        if a == 0:  # the table-driven CRC is the protocol's
+            assert all(_crc16_rows(rows[:50])[i] == crc16(rows[i].tobytes()) for i in range(50))
+    return kept
+
+
+def test_random_corruptions_keep_the_check_at_its_rate():
+    kept = random_corruptions(RANDOM_CORRUPTIONS_SEED, RANDOM_CORRUPTIONS)
+    assert kept == RANDOM_CORRUPTIONS_KEPT
+    for version, bits in ((1, 8), (2, 16)):  # about 2**-bits, within 4 standard deviations
+        mean = RANDOM_CORRUPTIONS / 2**bits
+        assert abs(kept[version] - mean) < 4 * mean**0.5, (version, kept[version], mean)

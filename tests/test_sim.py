@@ -11,6 +11,7 @@ import pytest
 
 from hallnb.cli import main
 from hallnb.device.protocol import Banner, format_data_line, parse_data_line
+from hallnb.device.reader import read_capture
 from hallnb.errors import InputError, ProtocolError
 from hallnb.magnetics import field_at_sensor
 from hallnb.mlx90393 import ANALOG_RANGE_T, STATUS_ERROR
@@ -174,15 +175,20 @@ def test_uniform_strain_matches_the_pcas_rod():
 
 
 # ----------------------------------------------------------------------------- serial
-def test_vectorised_lines_equal_the_protocol_formatter(rng):
+@pytest.mark.parametrize("version", [1, 2])
+def test_vectorised_lines_equal_the_protocol_formatter(rng, version):
     n = 50
     seq = rng.integers(0, 2**32, n)
     t_us = rng.integers(0, 2**32, n)
     status = rng.integers(0, 256, (n, 3))
     counts = rng.integers(-32768, 32768, (n, 3, 3))
-    lines = format_lines(seq, t_us, status, counts)
+    lines = format_lines(seq, t_us, status, counts, version)
     for i in range(n):
-        assert lines[i] == format_data_line(seq[i], t_us[i], status[i], counts[i])
+        assert lines[i] == format_data_line(seq[i], t_us[i], status[i], counts[i], version)
+    if version == 2:
+        assert lines == format_lines(seq, t_us, status, counts)  # the default
+    with pytest.raises(InputError, match="protocol: expected 1 or 2, got 3"):
+        format_lines(seq, t_us, status, counts, 3)
 
 
 def test_serial_log_round_trip(take3):
@@ -355,7 +361,18 @@ def test_cli_writes_a_take(tmp_path, capsys):
          "--out", str(out), "--quiet", "--faults", "none"]
     )  # fmt: skip
     assert rc == 0 and "wrote" in capsys.readouterr().out
-    assert (out / "serial.log").read_bytes().startswith(b"# hallnb-fw 1 sensors=1 addr=0x0C")
+    v2 = (out / "serial.log").read_bytes()
+    assert v2.startswith(b"# hallnb-fw 2 sensors=1 addr=0x0C")
+    assert json.loads((out / "take.json").read_text())["protocol"] == 2
+    rc = main(
+        ["simulate", "--segments", "1", "--program", "rotate", "--seconds", "2", "--seed", "1",
+         "--out", str(tmp_path / "v1"), "--quiet", "--faults", "none", "--protocol", "1"]
+    )  # fmt: skip
+    v1 = (tmp_path / "v1" / "serial.log").read_bytes()
+    assert rc == 0 and v1.startswith(b"# hallnb-fw 1 sensors=1 addr=0x0C")
+    assert v1.count(b"\r\n") == v2.count(b"\r\n") and len(v2) - len(v1) == 2 * v1.count(b"*")
+    a, b = read_capture(out / "serial.log"), read_capture(tmp_path / "v1" / "serial.log")
+    assert np.array_equal(a.counts, b.counts) and np.array_equal(a.t_us, b.t_us)
     assert main(["simulate", "--segments", "1", "--program", "cs-y", "--out", str(out)]) == 1
 
 

@@ -3,7 +3,7 @@
     hallnb live --port /dev/ttyACM0 --model data/models/strainnet-3seg.npz --manipulator m.json
     hallnb live --port "hallsim://?segments=1&program=twist-circle" --model net.npz --plot
 
-Feeds the protocol v1 frames of the port (:class:`hallnb.device.driver.Driver`, any
+Feeds the protocol frames of the port (:class:`hallnb.device.driver.Driver`, any
 pyserial URL) into :class:`hallnb.live.LiveEstimator` and prints, as they arrive, the
 estimated tip position (mm, rod base frame) and strains (rad/m) of every ``--every``-th
 frame; with ``--plot`` and a display, plots them instead. On a ``hallsim://`` port it

@@ -14,7 +14,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="simulate a take of the virtual rig (serial.log, motive.csv, truth.npz)",
         description=(
             "Simulate one take of the virtual manipulator and write its folder: manipulator.json,"
-            " serial.log (protocol v1 bytes), motive.csv (Motive 1.23), take.json, truth.npz."
+            " serial.log (protocol v2 bytes, or v1), motive.csv (Motive 1.23), take.json,"
+            " truth.npz."
             " Programs: one segment "
             + ", ".join(PROGRAMS[1])
             + "; three segments "
@@ -48,6 +49,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="",
         help="serial faults, e.g. 'corrupt:0.01,drop:0.01,diag:0.001,stall:10/5' or 'none'",
     )
+    p.add_argument(
+        "--protocol",
+        type=int,
+        choices=(1, 2),
+        default=2,
+        help="serial protocol of serial.log: 2 (CRC-16, default) or 1 (XOR-8, as old takes)",
+    )
     p.add_argument("--out", required=True, help="take folder to write")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -67,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
         out=args.out,
         faults=args.faults,
         progress=not args.quiet,
+        protocol=args.protocol,
     )
     print(
         f"hallnb simulate: wrote {out} ({args.segments} segment(s), program {args.program},"

@@ -1,4 +1,4 @@
-"""The rig side: serial protocol v1, the stream reader, the driver and the recorder.
+"""The rig side: serial protocol v1 and v2, the stream reader, the driver and the recorder.
 
 - :mod:`hallnb.device.protocol` -- one line: banner, data line, checksum;
 - :mod:`hallnb.device.reader` -- a byte stream: :class:`~hallnb.device.reader.StreamReader`,

@@ -1,4 +1,4 @@
-"""The acquisition driver: a protocol v1 board on any pyserial URL.
+"""The acquisition driver: a protocol v1 or v2 board on any pyserial URL.
 
 :class:`Driver` opens ``/dev/ttyACM0``, ``COM3``, ``socket://host:port``, ``loop://`` or the
 simulated board ``hallsim://...`` (through :func:`hallnb.device.register_url_handlers`)
@@ -59,7 +59,7 @@ DriverEvent = Event | Stall | Disconnected
 
 
 class Driver:
-    """A protocol v1 board on a pyserial URL.
+    """A protocol v1 or v2 board on a pyserial URL.
 
     Parameters
     ----------
@@ -161,7 +161,7 @@ class Driver:
         self._last_data = time.monotonic()
 
     def write(self, data: bytes) -> None:
-        """Send bytes to the board (the firmware of protocol v1 ignores them)."""
+        """Send bytes to the board (the firmware ignores them)."""
         if self._ser is None:
             raise ProtocolError(f"serial port {self.port}: not open")
         self._ser.write(data)
@@ -194,7 +194,7 @@ class Driver:
                 c = self.reader.counters
                 self.close()
                 raise ProtocolError(
-                    f"serial port {self.port}: no protocol v1 banner within "
+                    f"serial port {self.port}: no protocol banner within "
                     f"{self.banner_timeout:g} s ({self.bytes_read} bytes, {c.lines} lines, "
                     f"{c.data_before_banner} data line(s) read; is it a hallnb-fw board, "
                     "at the right baud rate?)"

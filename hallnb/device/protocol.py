@@ -1,11 +1,13 @@
-"""Serial protocol v1: banner, data lines and diagnostics (docs/protocol.md, SPEC section 5).
+"""Serial protocols v1 and v2: banner, data lines and diagnostics (docs/protocol.md).
 
 ASCII lines ending in CRLF:
 
-- banner, after each reset:
-  ``# hallnb-fw 1 sensors=3 addr=0x0C,0x0D,0x0E gain=0 res=1 osr=0 filt=2 hallconf=0xC rate=90``
-- data: ``$<seq>,<t_us>,<st1>,<x1>,<y1>,<z1>,...,<stN>,<xN>,<yN>,<zN>*<CC>`` where ``CC`` is
-  the XOR of every byte between ``$`` and ``*`` as two uppercase hex digits;
+- banner, after each reset, with the protocol version:
+  ``# hallnb-fw 2 sensors=3 addr=0x0C,0x0D,0x0E gain=0 res=1 osr=0 filt=2 hallconf=0xC rate=90``
+- data: ``$<seq>,<t_us>,<st1>,<x1>,<y1>,<z1>,...,<stN>,<xN>,<yN>,<zN>*<check>`` where
+  ``check`` covers every byte between ``$`` and ``*``: in v2 (written by the firmware and
+  the simulator) the CRC-16/CCITT-FALSE as four uppercase hex digits, in v1 (read for old
+  takes) their XOR as two uppercase hex digits;
 - diagnostics: lines starting with ``! ``.
 
 This module formats and parses single lines; the stream reader (with counters, resync and
@@ -14,6 +16,7 @@ unwrapping) builds on it.
 
 from __future__ import annotations
 
+import binascii
 import math
 import re
 from dataclasses import dataclass, field
@@ -28,23 +31,54 @@ from hallnb.mlx90393 import MLX90393Settings
 
 __all__ = [
     "BANNER_PREFIX",
+    "CHECK_DIGITS",
     "PROTOCOL_VERSION",
+    "PROTOCOL_VERSIONS",
     "Banner",
     "DataLine",
     "checksum",
+    "crc16",
     "data_line_re",
     "format_data_line",
+    "line_version",
     "parse_data_line",
+    "xor8",
 ]
 
-PROTOCOL_VERSION = 1
+#: The version the firmware and the simulator write.
+PROTOCOL_VERSION = 2
+#: The versions the readers accept.
+PROTOCOL_VERSIONS = (1, 2)
+#: Hex digits of the check after ``*``, per version.
+CHECK_DIGITS = {1: 2, 2: 4}
 BANNER_PREFIX = "# hallnb-fw "
 UINT32 = 1 << 32
 
 
-def checksum(payload: bytes) -> int:
-    """XOR of all bytes of ``payload`` (the text between ``$`` and ``*``)."""
+def xor8(payload: bytes) -> int:
+    """XOR of all bytes of ``payload`` (protocol v1's checksum)."""
     return reduce(xor, payload, 0)
+
+
+def crc16(payload: bytes) -> int:
+    """CRC-16/CCITT-FALSE of ``payload`` (protocol v2's check).
+
+    Polynomial 0x1021, initial value 0xFFFF, no reflection of input or output, no final
+    XOR; the check value of ``b"123456789"`` is 0x29B1.
+    """
+    return binascii.crc_hqx(payload, 0xFFFF)
+
+
+def _check_version(version: object, what: str) -> int:
+    if version not in PROTOCOL_VERSIONS or isinstance(version, bool):
+        raise ProtocolError(f"{what}: unknown protocol version {version!r}; expected 1 or 2")
+    return int(version)
+
+
+def checksum(payload: bytes, version: int = PROTOCOL_VERSION) -> int:
+    """The check of ``payload`` (the text between ``$`` and ``*``) in protocol ``version``:
+    :func:`crc16` for 2, :func:`xor8` for 1."""
+    return crc16(payload) if _check_version(version, "checksum") == 2 else xor8(payload)
 
 
 #: Grammar of each banner field's value (ASCII only; ``fullmatch``).
@@ -86,7 +120,8 @@ class Banner:
     rate : float
         Nominal sampling rate (Hz), finite and > 0.
     version : int
-        Protocol version (1).
+        Protocol version of the data lines that follow: 2 (CRC-16, the default) or 1
+        (XOR-8).
 
     Raises
     ------
@@ -110,6 +145,9 @@ class Banner:
             raise InputError(f"banner addresses: expected at most 999, got {len(addr)}")
         if not (math.isfinite(self.rate) and self.rate > 0):
             raise InputError(f"banner rate: expected a finite rate > 0 Hz, got {self.rate!r}")
+        if self.version not in PROTOCOL_VERSIONS or isinstance(self.version, bool):
+            raise InputError(f"banner version: expected 1 or 2, got {self.version!r}")
+        object.__setattr__(self, "version", int(self.version))
         object.__setattr__(self, "addresses", tuple(int(a) for a in addr))
 
     @property
@@ -146,8 +184,10 @@ class Banner:
         if _VERSION.fullmatch(parts[0]) is None:
             raise ProtocolError(f"banner: version must be an integer, got {parts[0]!r}")
         version = int(parts[0])
-        if version != PROTOCOL_VERSION:
-            raise ProtocolError(f"banner: protocol version {version} is not supported (want 1)")
+        if version not in PROTOCOL_VERSIONS:
+            raise ProtocolError(
+                f"banner: protocol version {version} is not supported (want 1 or 2)"
+            )
         kv: dict[str, str] = {}
         for p in parts[1:]:
             k, eq, v = p.partition("=")
@@ -207,11 +247,12 @@ class DataLine:
 
 # The data line grammar (docs/protocol.md), one definition for parse_data_line and the
 # stream reader: decimal uint32 without leading zeros, counts of at most 5 digits (16-bit
-# counts after the RES offset) without leading zeros or "-0", status and checksum as two
-# uppercase hex digits, ASCII only, nothing else.
+# counts after the RES offset) without leading zeros or "-0", status as two uppercase hex
+# digits, the check as two (v1) or four (v2) uppercase hex digits, ASCII only, nothing else.
 _UINT = rb"(?:0|[1-9][0-9]{0,9})"
 _COUNT = rb"(?:0|-?[1-9][0-9]{0,4})"
 _HEX2 = rb"[0-9A-F]{2}"
+_CHECK = {1: _HEX2, 2: rb"[0-9A-F]{4}", None: rb"[0-9A-F]{2}(?:[0-9A-F]{2})?"}
 _SENSOR = rb"," + _HEX2 + (rb"," + _COUNT) * 3
 #: Most digits a count may have in a data line.
 MAX_COUNT_DIGITS = 5
@@ -226,19 +267,31 @@ _FIELD_RE = {
 
 
 @cache
-def data_line_re(n_sensors: int | None = None) -> re.Pattern[bytes]:
+def data_line_re(n_sensors: int | None = None, version: int | None = None) -> re.Pattern[bytes]:
     """The compiled data line grammar (``fullmatch`` a line without its line end).
 
-    Group 1 is the payload (between ``$`` and ``*``), group 2 the checksum. With
-    ``n_sensors`` the line must carry exactly that many sensors, else one or more. A line
-    is a valid data line when it matches, its checksum agrees, and ``seq`` and ``t_us``
-    are below 2**32; :func:`parse_data_line` and the stream reader test exactly that.
+    Group 1 is the payload (between ``$`` and ``*``), group 2 the check. With
+    ``n_sensors`` the line must carry exactly that many sensors, else one or more. With
+    ``version`` (1 or 2) the check must have that version's form (2 or 4 hex digits); with
+    None either form (the version is then the line's, by the check's length: see
+    :func:`line_version`). A line is a valid data line when it matches, its check agrees,
+    and ``seq`` and ``t_us`` are below 2**32; :func:`parse_data_line` and the stream reader
+    test exactly that.
     """
+    if version is not None:
+        _check_version(version, "data_line_re")
     body = _SENSOR * n_sensors if n_sensors else rb"(?:" + _SENSOR + rb")+"
-    return re.compile(rb"\$(" + _UINT + rb"," + _UINT + body + rb")\*(" + _HEX2 + rb")")
+    return re.compile(rb"\$(" + _UINT + rb"," + _UINT + body + rb")\*(" + _CHECK[version] + rb")")
 
 
-def format_data_line(seq: int, t_us: int, status: object, counts: object) -> bytes:
+def line_version(check: bytes) -> int:
+    """The protocol version a matched check field belongs to: 4 hex digits v2, 2 v1."""
+    return 2 if len(check) == 4 else 1
+
+
+def format_data_line(
+    seq: int, t_us: int, status: object, counts: object, version: int = PROTOCOL_VERSION
+) -> bytes:
     """A complete data line, CRLF included.
 
     Parameters
@@ -249,13 +302,16 @@ def format_data_line(seq: int, t_us: int, status: object, counts: object) -> byt
         Status byte of each sensor (taken modulo 256).
     counts : (n_sensors, 3) ints
         Signed counts after the RES offset, at most 5 digits each.
+    version : int
+        Protocol version: 2 (CRC-16, ``*HHHH``, the default) or 1 (XOR-8, ``*HH``).
 
     Raises
     ------
     ProtocolError
-        Status and counts disagree in the number of sensors, or a count has more digits
-        than the grammar allows.
+        Status and counts disagree in the number of sensors, a count has more digits
+        than the grammar allows, or ``version`` is not 1 or 2.
     """
+    version = _check_version(version, "data line")
     counts = np.asarray(counts, dtype=np.int64).reshape(-1, 3)
     status = list(status)
     if len(status) != len(counts):
@@ -268,33 +324,50 @@ def format_data_line(seq: int, t_us: int, status: object, counts: object) -> byt
     for st, (x, y, z) in zip(status, counts):
         fields += [f"{int(st) & 0xFF:02X}", str(int(x)), str(int(y)), str(int(z))]
     payload = ",".join(fields).encode("ascii")
-    return b"$" + payload + b"*" + f"{checksum(payload):02X}".encode("ascii") + b"\r\n"
+    check = f"{checksum(payload, version):0{CHECK_DIGITS[version]}X}".encode("ascii")
+    return b"$" + payload + b"*" + check + b"\r\n"
 
 
-def parse_data_line(line: bytes | str, n_sensors: int | None = None) -> DataLine:
+def parse_data_line(
+    line: bytes | str, n_sensors: int | None = None, version: int | None = None
+) -> DataLine:
     """Parse one data line (with or without its line end).
 
-    Accepts exactly the lines the stream reader accepts (:func:`data_line_re`, the
-    checksum, uint32 ``seq`` and ``t_us``).
+    Accepts exactly the lines the stream reader accepts (:func:`data_line_re`, the check,
+    uint32 ``seq`` and ``t_us``) under a banner of protocol ``version``.
+
+    Parameters
+    ----------
+    line : bytes or str
+        The line.
+    n_sensors : int, optional
+        The number of sensors the line must carry.
+    version : int, optional
+        1 (``*HH``, XOR-8) or 2 (``*HHHH``, CRC-16); None: the line's own form, by the
+        check's length (the reader's rule for lines before any banner).
 
     Raises
     ------
     ProtocolError
-        Saying what is wrong: no ``$``/``*CC``, a bad checksum, a wrong number of fields
-        (for ``n_sensors`` sensors, if given), or which field breaks the grammar, what it
-        expected and what it got.
+        Saying what is wrong: no ``$``, no check of the version's form at the end, a bad
+        check, a wrong number of fields (for ``n_sensors`` sensors, if given), or which
+        field breaks the grammar, what it expected and what it got.
     """
+    if version is not None:
+        version = _check_version(version, "data line")
     if isinstance(line, str):
         line = line.encode("ascii", errors="replace")
     text = line.rstrip(b"\r\n")
-    m = data_line_re(None).fullmatch(text)
+    m = data_line_re(None, version).fullmatch(text)
     if m is None:
-        _explain(text)
+        _explain(text, version)
     payload, cc = m.groups()
-    want, got = int(cc, 16), checksum(payload)
+    v = line_version(cc)
+    want, got = int(cc, 16), checksum(payload, v)
     if got != want:
+        what, k = ("CRC-16 checksum", 4) if v == 2 else ("checksum", 2)
         raise ProtocolError(
-            f"data line: checksum mismatch (line says {want:02X}, bytes give {got:02X})"
+            f"data line: {what} mismatch (line says {want:0{k}X}, bytes give {got:0{k}X})"
         )
     parts = payload.split(b",")
     n = (len(parts) - 2) // 4
@@ -316,16 +389,23 @@ def _field_name(i: int) -> str:
     return f"{('st', 'x', 'y', 'z')[j]}{k + 1}"
 
 
-def _explain(text: bytes) -> NoReturn:
-    """Raise the :class:`ProtocolError` saying why ``text`` is not a data line."""
+def _explain(text: bytes, version: int | None) -> NoReturn:
+    """Raise the :class:`ProtocolError` saying why ``text`` is not a data line (of
+    ``version``; None: of either)."""
     if not text.startswith(b"$"):
         raise ProtocolError(f"data line: expected '$' first, got {text[:20]!r}")
     star = text.rfind(b"*")
-    if star < 0 or len(text) - star != 3:
-        raise ProtocolError(f"data line: expected '*CC' at the end, got {text[-6:]!r}")
+    k = len(text) - star - 1 if star >= 0 else -1
+    if version is None:
+        want, ok = "'*' and 2 (v1) or 4 (v2) uppercase hex digits", k in (2, 4)
+    else:
+        want = f"'*' and {CHECK_DIGITS[version]} uppercase hex digits (protocol v{version})"
+        ok = k == CHECK_DIGITS[version]
+    if not ok:
+        raise ProtocolError(f"data line: expected {want} at the end, got {text[-6:]!r}")
     payload, cc = text[1:star], text[star + 1 :]
-    if _FIELD_RE["status"][0].fullmatch(cc) is None:
-        raise ProtocolError(f"data line: checksum {cc!r}: expected two uppercase hex digits")
+    if re.fullmatch(rb"[0-9A-F]+", cc) is None:
+        raise ProtocolError(f"data line: checksum {cc!r}: expected uppercase hex digits")
     parts = payload.split(b",")
     if (len(parts) - 2) % 4 != 0 or len(parts) < 6:
         raise ProtocolError(f"data line: expected 2 + 4 * n_sensors fields, got {len(parts)}")
@@ -336,4 +416,4 @@ def _explain(text: bytes) -> NoReturn:
             raise ProtocolError(
                 f"data line: field {i + 1} ({_field_name(i)}): expected {what}, got {v!r}"
             )
-    raise ProtocolError(f"data line: does not follow protocol v1: {text[:60]!r}")
+    raise ProtocolError(f"data line: does not follow the protocol: {text[:60]!r}")

@@ -16,7 +16,8 @@ URL options
 segments (3), seed (0), device_seed (0), program (train), seconds (program default),
 speed (1.0; 0 = no pacing), faults (``garbage:24,corrupt:0.01,drop:0.01,diag:0.001,
 error:0.001,stall:10/5`` or ``none``; see :func:`hallnb.sim.parse_faults`),
-micros_at_start (0), drift_ppm (device default).
+micros_at_start (0), drift_ppm (device default), protocol (2: CRC-16 lines; 1: XOR-8
+lines, as the firmware before protocol v2 wrote them).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ _OPTIONS = (
     "faults",
     "micros_at_start",
     "drift_ppm",
+    "protocol",
 )
 
 
@@ -59,6 +61,7 @@ def parse_url(url: str) -> dict:
         "faults": "",
         "micros_at_start": 0,
         "drift_ppm": None,
+        "protocol": 2,
     }
     for key, values in urllib.parse.parse_qs(parts.query, keep_blank_values=True).items():
         if key not in _OPTIONS:
@@ -67,7 +70,7 @@ def parse_url(url: str) -> dict:
             )
         val = values[-1]
         try:
-            if key in ("segments", "seed", "device_seed", "micros_at_start"):
+            if key in ("segments", "seed", "device_seed", "micros_at_start", "protocol"):
                 opts[key] = int(val)
             elif key in ("seconds", "speed", "drift_ppm"):
                 opts[key] = float(val)
@@ -77,6 +80,10 @@ def parse_url(url: str) -> dict:
             raise SerialException(f"hallsim URL {url!r}: bad value {val!r} for {key}") from exc
     if opts["speed"] < 0:
         raise SerialException(f"hallsim URL {url!r}: speed must be >= 0, got {opts['speed']}")
+    if opts["protocol"] not in (1, 2):
+        raise SerialException(
+            f"hallsim URL {url!r}: protocol must be 1 or 2, got {opts['protocol']}"
+        )
     return opts
 
 
@@ -132,7 +139,8 @@ class Serial(SerialBase):
             "faults": faults,
             "seed": o["seed"],
             "speed": o["speed"],
-            "preamble": preamble(device, o["seed"], faults),
+            "protocol": o["protocol"],
+            "preamble": preamble(device, o["seed"], faults, o["protocol"]),
         }
 
     def close(self) -> None:
@@ -170,6 +178,7 @@ class Serial(SerialBase):
             b["seed"],
             b["faults"],
             self._next_chunk,
+            b["protocol"],
         )
         self._next_chunk += 1
         t0 = b["clock"].t_open

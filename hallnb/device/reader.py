@@ -1,4 +1,4 @@
-"""Incremental reader of a protocol v1 byte stream, and the whole-capture reader.
+"""Incremental reader of a protocol v1 or v2 byte stream, and the whole-capture reader.
 
 :class:`StreamReader` is fed arbitrary byte chunks (as a serial port delivers them:
 partial lines, garbage, noise bytes, CR/LF oddities) and returns events:
@@ -19,7 +19,10 @@ one), so garbage glued in front of an intact line does not cost the line; the te
 of a banner (a data line or diagnostic that lost its line end before a reset) is read as a
 line of its own. A data line is accepted only if it matches the grammar of
 :func:`~hallnb.device.protocol.data_line_re` (the one :func:`~hallnb.device.protocol.
-parse_data_line` uses) and its XOR checksum agrees. See docs/protocol.md.
+parse_data_line` uses) and its check agrees: the CRC-16 (``*HHHH``) under a version 2
+banner, the XOR-8 (``*HH``) under a version 1 banner; the most recent banner decides, and
+a line in the other form is ``malformed``. Before any banner a line is judged by its own
+form (the check's length). See docs/protocol.md.
 
 Unwrapping: within one *segment* (the frames between two resets), ``seq`` and ``t_us``
 (uint32 on the board) are unwrapped into monotonic Python ints / int64 by adding the
@@ -33,14 +36,19 @@ from __future__ import annotations
 import dataclasses
 import re
 from dataclasses import dataclass, field
-from functools import reduce
-from operator import xor
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from hallnb.device.protocol import BANNER_PREFIX, UINT32, Banner, data_line_re
+from hallnb.device.protocol import (
+    BANNER_PREFIX,
+    UINT32,
+    Banner,
+    checksum,
+    data_line_re,
+    line_version,
+)
 from hallnb.errors import InputError, ProtocolError
 from hallnb.mlx90393 import STATUS_ERROR
 
@@ -67,6 +75,11 @@ _BANNER_START = _BANNER[:1]
 _ANY_DATA = data_line_re(None)
 
 
+def _check_ok(payload: bytes, cc: bytes) -> bool:
+    """The check ``cc`` (2 hex digits: XOR-8, 4: CRC-16) agrees with ``payload``."""
+    return checksum(payload, line_version(cc)) == int(cc, 16)
+
+
 def _has_error(status: tuple[int, ...]) -> bool:
     return any(st & STATUS_ERROR for st in status)
 
@@ -89,10 +102,10 @@ class ReaderCounters:
     diagnostics : int
         ``! `` lines.
     bad_checksum : int
-        Well-formed data lines whose XOR checksum disagrees (dropped).
+        Well-formed data lines whose check (XOR-8 in v1, CRC-16 in v2) disagrees (dropped).
     malformed : int
         Lines after the first banner that are none of banner, data or diagnostic, or data
-        lines that break the format (dropped).
+        lines that break the format, a check of the other version's form included (dropped).
     wrong_sensor_count : int
         Data lines with a valid checksum but not the banner's number of sensors (dropped).
     garbage_bytes_before_banner, garbage_bytes : int
@@ -227,7 +240,7 @@ Event = BannerEvent | Frame | Diagnostic
 
 
 class StreamReader:
-    """Incremental protocol v1 parser with counters; see the module docstring.
+    """Incremental protocol v1/v2 parser with counters; see the module docstring.
 
     Examples
     --------
@@ -247,6 +260,7 @@ class StreamReader:
         self._buf = b""
         self._offset = 0  # stream offset of _buf[0]
         self._re: re.Pattern[bytes] | None = None
+        self._any: re.Pattern[bytes] = _ANY_DATA  # any sensor count, the banner's version
         self._sens: np.ndarray | None = None
         self._last_seq: int | None = None  # raw
         self._last_t: int = 0
@@ -386,7 +400,8 @@ class StreamReader:
         self.banners.append(banner)
         self.segment += 1
         self._seg_sens.append(banner.settings.sensitivity)
-        self._re = data_line_re(banner.n_sensors)
+        self._re = data_line_re(banner.n_sensors, banner.version)
+        self._any = data_line_re(None, banner.version)
         self._last_seq = None
         eb = self.counters.error_bits
         if len(eb) < banner.n_sensors:
@@ -396,14 +411,14 @@ class StreamReader:
         c = self.counters
         m = self._re.fullmatch(line) if self._re is not None else None
         if m is None:
-            m2 = _ANY_DATA.fullmatch(line)
+            m2 = self._any.fullmatch(line)
             if m2 is None:
                 if self.banner is None:
                     c.garbage_bytes_before_banner += len(line)
                 else:
                     c.malformed += 1
                 return
-            if reduce(xor, m2.group(1), 0) != int(m2.group(2), 16):
+            if not _check_ok(*m2.groups()):
                 if self.banner is None:
                     c.garbage_bytes_before_banner += len(line)
                 else:
@@ -414,7 +429,7 @@ class StreamReader:
                 c.wrong_sensor_count += 1
             return
         payload, cc = m.groups()
-        if reduce(xor, payload, 0) != int(cc, 16):
+        if not _check_ok(payload, cc):
             c.bad_checksum += 1
             return
         parts = payload.split(b",")
@@ -578,7 +593,7 @@ def read_capture(path: str | Path, *, chunk_size: int = 1 << 22) -> Capture:
     if not reader.banners:
         c = reader.counters
         raise ProtocolError(
-            f"serial capture {path}: no protocol v1 banner (a line starting "
+            f"serial capture {path}: no protocol banner (a line starting "
             f"{BANNER_PREFIX!r}) in {c.bytes} bytes / {c.lines} lines"
             + (f"; {c.bad_banner} malformed banner line(s)" if c.bad_banner else "")
         )

@@ -484,7 +484,7 @@ COUNTER_HELP: dict[str, str] = {
     "resets_unannounced": "resets seen as a backwards seq jump",
     "bad_banner": "banner lines that do not parse (dropped)",
     "diagnostics": "'! ' lines from the board",
-    "bad_checksum": "data lines with a wrong XOR checksum (dropped)",
+    "bad_checksum": "data lines with a wrong check (XOR-8 in v1, CRC-16 in v2) (dropped)",
     "malformed": "lines that break the format, e.g. a cut last line (dropped)",
     "wrong_sensor_count": "data lines with another number of sensors (dropped)",
     "garbage_bytes_before_banner": "bytes before the first banner",

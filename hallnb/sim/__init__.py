@@ -4,7 +4,7 @@ A device (:func:`make_device`, fixed by ``device_seed``) is a rod of one 50 mm o
 80 mm segments with one MLX90393/magnet pair per segment, its fabrication errors, its
 board and where it is clamped in the mocap world. A take (:func:`simulate_take`, fixed by
 ``seed``) runs an actuation program on it and yields what a real rig yields: the serial
-capture (protocol v1), a Motive 1.23 CSV, and, kept apart, the truth. The same stream
+capture (protocol v2; v1 on request), a Motive 1.23 CSV, and, kept apart, the truth. The same stream
 stands behind ``hallsim://`` (:mod:`hallnb.device.protocol_hallsim`).
 
 >>> from hallnb.sim import make_device, simulate_take, write_take
@@ -51,10 +51,17 @@ def simulate(
     out: str | Path = "take",
     faults: SerialFaults | str | None = None,
     progress: bool = False,
+    protocol: int = 2,
 ) -> Path:
-    """Make a device, simulate one take and write its folder to ``out``; returns ``out``."""
+    """Make a device, simulate one take and write its folder to ``out``; returns ``out``.
+
+    ``protocol`` is the serial protocol version of ``serial.log``: 2 (CRC-16, the
+    default) or 1 (XOR-8, as old takes).
+    """
     if isinstance(faults, str):
         faults = parse_faults(faults)
     device = make_device(segments, device_seed)
-    take = simulate_take(device, program, seconds, seed, faults, progress=progress)
+    take = simulate_take(
+        device, program, seconds, seed, faults, protocol=protocol, progress=progress
+    )
     return write_take(take, out)

@@ -1,4 +1,5 @@
-"""The simulated board's serial output: protocol v1 bytes, built in chunks, with faults.
+"""The simulated board's serial output: protocol v2 bytes (v1 on request), built in chunks,
+with faults.
 
 The board runs at ``rate_hz`` on its own clock. Sample ``k`` is stamped with
 ``micros() = micros_at_start + setup + round(k * 1e6 / rate) + jitter`` (uint32, wraps at
@@ -11,11 +12,12 @@ bytes.
 
 from __future__ import annotations
 
+import binascii
 from dataclasses import dataclass, fields
 
 import numpy as np
 
-from hallnb.device.protocol import Banner, parse_data_line
+from hallnb.device.protocol import PROTOCOL_VERSION, PROTOCOL_VERSIONS, Banner, parse_data_line
 from hallnb.errors import InputError, ProtocolError
 from hallnb.lie import exp_so3
 from hallnb.magnetics import field_from_relative_pose
@@ -24,7 +26,14 @@ from hallnb.sim.device import SimDevice
 from hallnb.sim.kinematics import Grid, node_poses, relative_pose
 from hallnb.sim.programs import Motion
 
-__all__ = ["CHUNK", "BoardClock", "SensorChunk", "SerialFaults", "parse_faults"]
+__all__ = [
+    "CHUNK",
+    "BoardClock",
+    "SensorChunk",
+    "SerialFaults",
+    "check_protocol",
+    "parse_faults",
+]
 
 #: Samples per generated chunk (10 s at 90 Hz).
 CHUNK = 900
@@ -49,8 +58,8 @@ class SerialFaults:
         Probability that a data line has one byte changed (bad checksum).
     drop_rate : float
         Probability that 1-8 consecutive bytes of a data line are lost (possibly its CRLF,
-        merging it with the next line). Losses that leave a valid line (dropped bytes
-        whose XOR is 0) are redrawn, so every damaged line fails its checksum.
+        merging it with the next line). Losses that leave a valid line (in v1, dropped
+        bytes whose XOR is 0) are redrawn, so every damaged line fails its check.
     diag_rate : float
         Probability per sampling instant of an I2C error: the board prints
         ``! i2c error addr=0x.. nack`` instead of the data line (seq still advances).
@@ -176,14 +185,27 @@ class BoardClock:
         return max(0, int(np.floor((us - self.first_sample_us) * self.rate_hz / 1e6)) + 1)
 
 
-def format_lines(
-    seq: np.ndarray, t_us: np.ndarray, status: np.ndarray, counts: np.ndarray
-) -> list[bytes]:
-    """Protocol v1 data lines for a block of samples, CRLF included (vectorised, equal
-    byte for byte to :func:`hallnb.device.protocol.format_data_line` for each row).
+def check_protocol(version: object) -> int:
+    """``version`` as the protocol version the simulated board writes (1 or 2)."""
+    if version not in PROTOCOL_VERSIONS or isinstance(version, bool):
+        raise InputError(f"protocol: expected 1 or 2, got {version!r}")
+    return int(version)
 
-    seq, t_us : (S,) ints (taken modulo 2**32); status : (S, N); counts : (S, N, 3).
+
+def format_lines(
+    seq: np.ndarray,
+    t_us: np.ndarray,
+    status: np.ndarray,
+    counts: np.ndarray,
+    version: int = PROTOCOL_VERSION,
+) -> list[bytes]:
+    """Data lines for a block of samples, CRLF included (vectorised, equal byte for byte
+    to :func:`hallnb.device.protocol.format_data_line` for each row and ``version``).
+
+    seq, t_us : (S,) ints (taken modulo 2**32); status : (S, N); counts : (S, N, 3);
+    version : 2 (CRC-16, the default) or 1 (XOR-8).
     """
+    version = check_protocol(version)
     S, N = status.shape
     if S == 0:
         return []
@@ -195,6 +217,12 @@ def format_lines(
         block[:, 3 + k :: 4] = counts[:, :, k]
     fmt = "%d,%d" + ",%02X,%d,%d,%d" * N
     text = ((fmt + "\n") * S) % tuple(block.ravel().tolist())
+    if version == 2:
+        out = "".join(
+            f"${p}*{binascii.crc_hqx(p.encode('ascii'), 0xFFFF):04X}\r\n"
+            for p in text.split("\n")[:-1]
+        ).encode("ascii")
+        return out.splitlines(keepends=True)
     raw = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
     nl = np.flatnonzero(raw == 10)
     cum = np.bitwise_xor.accumulate(raw.astype(np.uint8))
@@ -245,8 +273,10 @@ def sensor_chunk(
     seed: int,
     faults: SerialFaults,
     chunk: int,
+    protocol: int = PROTOCOL_VERSION,
 ) -> SensorChunk:
-    """Simulate sampling instants ``chunk * CHUNK .. (chunk + 1) * CHUNK - 1``."""
+    """Simulate sampling instants ``chunk * CHUNK .. (chunk + 1) * CHUNK - 1``; the lines
+    in protocol version ``protocol`` (2 or 1)."""
     p = device.params
     n = device.n_segments
     rng = np.random.default_rng([int(seed), 7, int(chunk)])
@@ -294,7 +324,7 @@ def sensor_chunk(
     starts = np.concatenate([np.broadcast_to(np.eye(4), (k.size, 1, 4, 4)), ends[:, :-1]], axis=1)
     seg_rel = np.linalg.solve(starts, ends)
 
-    lines = format_lines(seq, t_us, status, counts)
+    lines = format_lines(seq, t_us, status, counts, protocol)
     state = np.full(k.size, LINE_INTACT)
     r = rng.uniform(size=(3, k.size))
     for j in np.flatnonzero(r[0] < faults.diag_rate):
@@ -312,11 +342,11 @@ def sensor_chunk(
         state[j] = LINE_CORRUPT
     for j in np.flatnonzero((r[2] < faults.drop_rate) & (state == LINE_INTACT)):
         b = lines[j]
-        for _ in range(8):  # skip the rare losses that an XOR checksum cannot see
+        for _ in range(8):  # skip the rare losses that the check cannot see
             m = int(rng.integers(1, 9))
             pos = int(rng.integers(0, len(b) - m + 1))
             cut = b[:pos] + b[pos + m :]
-            if not _parses(cut):
+            if not _parses(cut, protocol):
                 break
         lines[j] = cut
         state[j] = LINE_DROPPED
@@ -342,16 +372,19 @@ def sensor_chunk(
     )
 
 
-def _parses(line: bytes) -> bool:
+def _parses(line: bytes, version: int) -> bool:
     try:
-        parse_data_line(line.split(b"\r\n")[0])
+        parse_data_line(line.split(b"\r\n")[0], version=version)
         return True
     except ProtocolError:
         return False
 
 
-def preamble(device: SimDevice, seed: int, faults: SerialFaults) -> bytes:
-    """Bytes from the reset to the end of the banner: garbage (ending in CRLF) + banner."""
+def preamble(
+    device: SimDevice, seed: int, faults: SerialFaults, protocol: int = PROTOCOL_VERSION
+) -> bytes:
+    """Bytes from the reset to the end of the banner: garbage (ending in CRLF) + banner
+    (of protocol version ``protocol``)."""
     rng = np.random.default_rng([int(seed), 3])
     out = b""
     if faults.garbage_bytes > 0:
@@ -362,6 +395,9 @@ def preamble(device: SimDevice, seed: int, faults: SerialFaults) -> bytes:
         noise[(noise == 10) | (noise == 13) | (noise == ord("#")) | (noise == ord("$"))] = 0xFF
         out = tail + bytes(noise) + b"\r\n"
     banner = Banner(
-        addresses=device.addresses, settings=device.settings, rate=device.params.rate_hz
+        addresses=device.addresses,
+        settings=device.settings,
+        rate=device.params.rate_hz,
+        version=check_protocol(protocol),
     )
     return out + banner.format().encode("ascii") + b"\r\n"

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from hallnb.device.protocol import PROTOCOL_VERSION
 from hallnb.errors import InputError
 from hallnb.lie import exp_so3
 from hallnb.rod import strain_from_relative_pose
@@ -20,6 +21,7 @@ from hallnb.sim.serialstream import (
     BoardClock,
     SensorChunk,
     SerialFaults,
+    check_protocol,
     preamble,
     sensor_chunk,
     world_base_pose,
@@ -314,6 +316,7 @@ def simulate_take(
     seed: int = 0,
     faults: SerialFaults | None = None,
     *,
+    protocol: int = PROTOCOL_VERSION,
     progress: bool = False,
 ) -> SimTake:
     """Simulate one take of ``program`` on ``device``.
@@ -330,12 +333,16 @@ def simulate_take(
         Take seed: motion, noise, occlusions, faults, when the port opens.
     faults : SerialFaults or None
         None: the default (a little garbage before the banner).
+    protocol : int
+        Serial protocol version of ``serial.log``: 2 (CRC-16, the default) or 1 (XOR-8,
+        as old takes).
     progress : bool
         Show tqdm progress bars.
     """
     if not isinstance(device, SimDevice):
         raise InputError(f"device: expected a SimDevice (make_device), got {type(device).__name__}")
     faults = SerialFaults() if faults is None else faults
+    protocol = check_protocol(protocol)
     prog = _tqdm_progress if progress else _no_progress
     n = device.n_segments
     motion = make_motion(program, n, seconds, np.random.default_rng([int(seed), 1]))
@@ -344,11 +351,11 @@ def simulate_take(
     clock = board_clock(device, seed)
     n_samples = clock.n_samples_until(clock.t_start + T + device.params.serial_tail_s)
     chunks = [
-        sensor_chunk(device, motion, grid, clock, seed, faults, c)
+        sensor_chunk(device, motion, grid, clock, seed, faults, c, protocol)
         for c in prog(range(-(-n_samples // CHUNK)), "sensor")
     ]
     lines = [ln for c in chunks for ln, k in zip(c.lines, c.k) if k < n_samples]
-    serial = preamble(device, seed, faults) + b"".join(lines)
+    serial = preamble(device, seed, faults, protocol) + b"".join(lines)
     n_keep = sum(int(np.sum(c.k < n_samples)) for c in chunks)
     truth = _concat(chunks, n_keep)
     truth["sensor_pcas"] = _pcas(truth.pop("sensor_seg_rel"), device.manipulator.lengths)
@@ -395,6 +402,7 @@ def simulate_take(
         "device_seed": device.device_seed,
         "segments": n,
         "faults": faults.as_dict(),
+        "protocol": protocol,
         "sensor_rate_hz": device.params.rate_hz,
         "mocap_rate_hz": device.params.mocap_rate_hz,
         "sensor_samples": int(n_keep),
