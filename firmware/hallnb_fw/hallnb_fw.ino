@@ -1,14 +1,14 @@
-// hallnb-fw: N Melexis MLX90393 3-axis Hall sensors on I2C, serial protocol v1.
+// hallnb-fw: N Melexis MLX90393 3-axis Hall sensors on I2C, serial protocol v2.
 //
 // After reset it configures every sensor (GAIN_SEL, RES, OSR, DIG_FILT; registers 0x00 and
 // 0x02, read-modify-write with RR/WR), prints the banner, then at RATE_HZ triggers a single
 // x, y, z measurement (SM) on all sensors, waits the conversion time, reads them (RM) and
-// prints one data line:  $<seq>,<t_us>,<st1>,<x1>,<y1>,<z1>,...*CC
+// prints one data line:  $<seq>,<t_us>,<st1>,<x1>,<y1>,<z1>,...*HHHH (CRC-16)
 // I2C failures print a "! " diagnostic and give that sensor status 0x10 (ERROR), counts 0.
 // See firmware/README.md (wiring, build) and docs/protocol.md (the format).
 #include <Wire.h>
 
-#include "protocol_v1.h"
+#include "protocol_v2.h"
 
 // ----------------------------------------------------------------- configuration
 // 7-bit addresses, in the order the data line lists the sensors (0x0C | A1 << 1 | A0 for
@@ -23,7 +23,8 @@ static const uint32_t BAUD = 115200;
 static const uint32_t I2C_HZ = 400000;
 
 // ----------------------------------------------------------------- state
-static char line[hallnb::max_data_line(N_SENSORS) > 128 ? hallnb::max_data_line(N_SENSORS) : 128];
+static char line[hallnb::v2::max_data_line(N_SENSORS) > 128 ? hallnb::v2::max_data_line(N_SENSORS)
+                                                             : 128];
 static uint32_t seq = 0;
 static uint32_t next_us = 0;
 static uint32_t period_us = 1000000UL / RATE_HZ;
@@ -94,7 +95,7 @@ void setup() {
   }
   for (uint8_t i = 0; i < N_SENSORS; ++i) configure(ADDRS[i]);
   hallnb::emit(Serial, line,
-               hallnb::format_banner(line, sizeof line, N_SENSORS, ADDRS, SETTINGS, RATE_HZ));
+               hallnb::v2::format_banner(line, sizeof line, N_SENSORS, ADDRS, SETTINGS, RATE_HZ));
   if (hallnb::conversion_time_us(SETTINGS) + 2000UL > period_us)
     Serial.print("! conversion time exceeds the period: the rate will be lower\r\n");
   next_us = micros();
@@ -133,8 +134,8 @@ void loop() {
       counts[3 * i + k] = hallnb::counts_from_raw(raw, SETTINGS.res[k]);
     }
   }
-  hallnb::emit(Serial, line, hallnb::format_data_line(line, sizeof line, seq, t_us, N_SENSORS,
-                                                      status, counts));
+  hallnb::emit(Serial, line, hallnb::v2::format_data_line(line, sizeof line, seq, t_us, N_SENSORS,
+                                                          status, counts));
   ++seq;
   if ((int32_t)(micros() - next_us) > (int32_t)period_us) next_us = micros();  // fell behind
 }

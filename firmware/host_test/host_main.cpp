@@ -1,9 +1,14 @@
-// Host test driver for firmware/hallnb_fw/protocol_v1.h (run by tests/test_firmware.py).
+// Host test driver for firmware/hallnb_fw/protocol_v1.h and protocol_v2.h (run by
+// tests/test_firmware.py).
 //
 // Reads commands on stdin, one per line, and answers with what the firmware would send
 // (protocol lines on stdout, through the Print shim) or with helper results (stderr):
+//   V version                                          -> banner and data lines of that
+//                                                         protocol from now on (1 or 2;
+//                                                         default 1)
 //   B n gain rx ry rz osr filt hallconf rate addr...   -> banner line
 //   D n seq t_us st x y z [st x y z ...]               -> data line
+//   C hexbytes                                         -> stderr "C <crc16>" (v2's CRC)
 //   E addr op err                                      -> "! i2c ..." line
 //   R raw res                                          -> stderr "R <counts>"
 //   W old0 old2 gain rx ry rz osr filt hallconf        -> stderr "W reg0 reg2 legal conv_us"
@@ -11,6 +16,7 @@
 #include <string.h>
 
 #include "../hallnb_fw/protocol_v1.h"
+#include "../hallnb_fw/protocol_v2.h"
 #include "arduino_shim.h"
 
 static StdoutSerial Serial;
@@ -18,8 +24,21 @@ static StdoutSerial Serial;
 int main() {
   char cmd[4];
   char buf[1024];
+  unsigned version = 1;
   while (scanf("%3s", cmd) == 1) {
-    if (!strcmp(cmd, "B")) {
+    if (!strcmp(cmd, "V")) {
+      if (scanf("%u", &version) != 1 || version < 1 || version > 2) return 2;
+    } else if (!strcmp(cmd, "C")) {
+      char hex[1024];
+      if (scanf("%1023s", hex) != 1) return 2;
+      size_t n = strlen(hex) / 2;
+      for (size_t i = 0; i < n; ++i) {
+        unsigned v;
+        if (sscanf(hex + 2 * i, "%2x", &v) != 1) return 2;
+        buf[i] = (char)v;
+      }
+      fprintf(stderr, "C %u\n", (unsigned)hallnb::v2::crc16(buf, n));
+    } else if (!strcmp(cmd, "B")) {
       unsigned n, g, rx, ry, rz, osr, filt, hc, rate;
       if (scanf("%u %u %u %u %u %u %u %x %u", &n, &g, &rx, &ry, &rz, &osr, &filt, &hc, &rate) != 9)
         return 2;
@@ -31,8 +50,12 @@ int main() {
       }
       hallnb::Settings s = {(uint8_t)g, {(uint8_t)rx, (uint8_t)ry, (uint8_t)rz},
                             (uint8_t)osr, (uint8_t)filt, (uint8_t)hc};
-      hallnb::emit(Serial, buf, hallnb::format_banner(buf, sizeof buf, (uint8_t)n, addr, s,
-                                                      (uint16_t)rate));
+      size_t len = version == 2
+                       ? hallnb::v2::format_banner(buf, sizeof buf, (uint8_t)n, addr, s,
+                                                   (uint16_t)rate)
+                       : hallnb::format_banner(buf, sizeof buf, (uint8_t)n, addr, s,
+                                               (uint16_t)rate);
+      hallnb::emit(Serial, buf, len);
     } else if (!strcmp(cmd, "D")) {
       unsigned n;
       unsigned long seq, t;
@@ -48,8 +71,12 @@ int main() {
         counts[3 * i + 1] = (int32_t)y;
         counts[3 * i + 2] = (int32_t)z;
       }
-      size_t len = hallnb::format_data_line(buf, hallnb::max_data_line((uint8_t)n), (uint32_t)seq,
-                                            (uint32_t)t, (uint8_t)n, st, counts);
+      size_t len =
+          version == 2
+              ? hallnb::v2::format_data_line(buf, hallnb::v2::max_data_line((uint8_t)n),
+                                             (uint32_t)seq, (uint32_t)t, (uint8_t)n, st, counts)
+              : hallnb::format_data_line(buf, hallnb::max_data_line((uint8_t)n), (uint32_t)seq,
+                                         (uint32_t)t, (uint8_t)n, st, counts);
       if (len == 0) fprintf(stderr, "overflow\n");
       hallnb::emit(Serial, buf, len);
     } else if (!strcmp(cmd, "E")) {
