@@ -24,7 +24,7 @@ class InputError(HallnbError, ValueError):
 
 
 class ProtocolError(HallnbError, ValueError):
-    """A serial line or banner does not follow protocol v1 (docs/protocol.md)."""
+    """A serial line or banner does not follow protocol v1 or v2 (docs/protocol.md)."""
 
 
 class MocapFormatError(HallnbError, ValueError):

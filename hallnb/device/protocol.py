@@ -168,10 +168,11 @@ class Banner:
     def parse(cls, line: str | bytes) -> Banner:
         """Parse a banner line (a trailing CR/LF is allowed, nothing else).
 
-        The grammar is strict (docs/protocol.md): single spaces between fields, each field
-        once, no unknown field, values as the firmware writes them (decimal without sign
-        or leading zeros, uppercase hex ``0xHH`` addresses of 7 bits, a positional decimal
-        rate > 0). Raises :class:`ProtocolError` saying which field breaks it.
+        The grammar is strict (docs/protocol.md): version 1 or 2, single spaces between
+        fields, each field once, no unknown field, values as the firmware writes them
+        (decimal without sign or leading zeros, uppercase hex ``0xHH`` addresses of 7 bits,
+        a positional decimal rate > 0). Raises :class:`ProtocolError` saying which field
+        breaks it.
         """
         if isinstance(line, bytes):
             line = line.decode("ascii", errors="replace")
