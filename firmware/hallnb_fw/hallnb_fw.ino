@@ -13,14 +13,33 @@
 // ----------------------------------------------------------------- configuration
 // 7-bit addresses, in the order the data line lists the sensors (0x0C | A1 << 1 | A0 for
 // the MLX90393SLW-011; put sensors with equal addresses on separate buses or a mux).
-static const uint8_t ADDRS[] = {0x0C, 0x0D, 0x0E};
+// Each HALLNB_* macro may also be set at compile time (make DEFS="-DHALLNB_RATE_HZ=300 ...").
+#ifndef HALLNB_ADDRS
+#define HALLNB_ADDRS 0x0C, 0x0D, 0x0E
+#endif
+#ifndef HALLNB_OSR
+#define HALLNB_OSR 0
+#endif
+#ifndef HALLNB_FILT
+#define HALLNB_FILT 2
+#endif
+#ifndef HALLNB_RATE_HZ
+#define HALLNB_RATE_HZ 90
+#endif
+#ifndef HALLNB_BAUD
+#define HALLNB_BAUD 115200
+#endif
+#ifndef HALLNB_I2C_HZ
+#define HALLNB_I2C_HZ 400000
+#endif
+static const uint8_t ADDRS[] = {HALLNB_ADDRS};
 static const uint8_t N_SENSORS = sizeof(ADDRS) / sizeof(ADDRS[0]);
 // gain, {res_x, res_y, res_z}, osr, dig_filt, hallconf. Must be legal: DIG_FILT 0-1 with
 // OSR 0-1 is not allowed at HALLCONF 0xC. Low gain near a magnet, or the field clips.
-static const hallnb::Settings SETTINGS = {0, {1, 1, 1}, 0, 2, 0xC};
-static const uint16_t RATE_HZ = 90;
-static const uint32_t BAUD = 115200;
-static const uint32_t I2C_HZ = 400000;
+static const hallnb::Settings SETTINGS = {0, {1, 1, 1}, HALLNB_OSR, HALLNB_FILT, 0xC};
+static const uint16_t RATE_HZ = HALLNB_RATE_HZ;
+static const uint32_t BAUD = HALLNB_BAUD;
+static const uint32_t I2C_HZ = HALLNB_I2C_HZ;
 
 // ----------------------------------------------------------------- state
 static char line[hallnb::max_data_line(N_SENSORS) > 128 ? hallnb::max_data_line(N_SENSORS) : 128];
