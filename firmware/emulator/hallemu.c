@@ -25,6 +25,7 @@
 #include <fcntl.h>
 #include <math.h>
 #include <signal.h>
+#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -179,6 +180,13 @@ static int open_pty(void) {
   return fd;
 }
 
+/* simavr's own messages ("Loaded ... .text", traces) would mix with the UART's bytes on
+ * stdout: only its errors pass, to stderr. */
+static void quiet_logger(avr_t *avr, const int level, const char *fmt, va_list ap) {
+  (void)avr;
+  if (level <= LOG_ERROR) vfprintf(stderr, fmt, ap);
+}
+
 /* ----------------------------------------------------------------- main */
 static double wall(void) {
   struct timespec ts;
@@ -229,6 +237,7 @@ int main(int argc, char **argv) {
   if (!elf) die("expected a firmware .elf (usage: hallemu [options] FIRMWARE.elf)%s%.0ld", "", 0L);
 
   signal(SIGPIPE, SIG_IGN);
+  avr_global_logger_set(quiet_logger);
   elf_firmware_t fw;
   memset(&fw, 0, sizeof fw);
   if (elf_read_firmware(elf, &fw)) die("%s: cannot read the firmware%.0ld", elf, 0L);
@@ -302,8 +311,14 @@ int main(int argc, char **argv) {
   double t0 = wall();
   uint64_t next_pace = 16000;
   int state = cpu_Running;
+#ifdef HALLEMU_PROFILE
+  FILE *prof = getenv("HALLEMU_PROFILE") ? fopen(getenv("HALLEMU_PROFILE"), "w") : NULL;
+#endif
   while (avr->cycle < limit && !out.closed) {
     state = avr_run(avr);
+#ifdef HALLEMU_PROFILE
+    if (avr->cycle > 16000000 && avr->cycle % 7 == 0 && prof) fprintf(prof, "%x\n", avr->pc);
+#endif
     if (state == cpu_Done || state == cpu_Crashed) break;
     if (speed > 0 && avr->cycle >= next_pace) {
       next_pace = avr->cycle + 16000; /* every emulated millisecond */

@@ -32,6 +32,11 @@
 #ifndef HALLNB_I2C_HZ
 #define HALLNB_I2C_HZ 400000
 #endif
+// 1: send each instant's line during the next instant's conversion (one period later), so
+// that formatting and the UART overlap the wait; for rates above about 250 Hz.
+#ifndef HALLNB_OVERLAP
+#define HALLNB_OVERLAP 0
+#endif
 static const uint8_t ADDRS[] = {HALLNB_ADDRS};
 static const uint8_t N_SENSORS = sizeof(ADDRS) / sizeof(ADDRS[0]);
 // gain, {res_x, res_y, res_z}, osr, dig_filt, hallconf. Must be legal: DIG_FILT 0-1 with
@@ -114,29 +119,57 @@ void setup() {
   for (uint8_t i = 0; i < N_SENSORS; ++i) configure(ADDRS[i]);
   hallnb::emit(Serial, line,
                hallnb::format_banner(line, sizeof line, N_SENSORS, ADDRS, SETTINGS, RATE_HZ));
-  if (hallnb::conversion_time_us(SETTINGS) + 2000UL > period_us)
+  // The loop's time besides the conversion (an estimate from the emulated board at 400 kHz
+  // I2C, firmware/README.md): with HALLNB_OVERLAP the sensors' SM and RM transfers, about
+  // 450 us each; without it also the line's formatting and sending.
+  const uint32_t loop_us = HALLNB_OVERLAP ? 100UL + 450UL * N_SENSORS : 2000UL;
+  if (hallnb::conversion_time_us(SETTINGS) + loop_us > period_us)
     Serial.print("! conversion time exceeds the period: the rate will be lower\r\n");
   next_us = micros();
+}
+
+// One sampling instant: what the data line carries.
+struct FrameData {
+  uint32_t seq, t_us;
+  uint8_t status[N_SENSORS];
+  int32_t counts[3 * N_SENSORS];
+};
+static FrameData frame;
+#if HALLNB_OVERLAP
+static FrameData prev;  // read, its line not sent yet
+static bool have_prev = false;
+#endif
+
+static void send_line(const FrameData& f) {
+  hallnb::emit(Serial, line, hallnb::format_data_line(line, sizeof line, f.seq, f.t_us, N_SENSORS,
+                                                      f.status, f.counts));
 }
 
 void loop() {
   if (halted) return;
   if ((int32_t)(micros() - next_us) < 0) return;
   next_us += period_us;
-  uint32_t t_us = micros();
-  uint8_t status[N_SENSORS];
-  int32_t counts[3 * N_SENSORS];
+  frame.seq = seq;
+  frame.t_us = micros();
+  uint8_t* status = frame.status;
+  int32_t* counts = frame.counts;
   bool ok[N_SENSORS];
+  uint32_t sm_us[N_SENSORS];
   for (uint8_t i = 0; i < N_SENSORS; ++i) {
+    sm_us[i] = micros();
     uint8_t err = mlx_cmd(ADDRS[i], hallnb::CMD_SM | hallnb::AXES_XYZ, &status[i]);
     ok[i] = err == 0;
     if (!ok[i]) i2c_error(ADDRS[i], "SM", err);
   }
+#if HALLNB_OVERLAP
+  if (have_prev) send_line(prev);  // the previous instant's line, while these convert
+#endif
+  // Each sensor is read once its own conversion has had its time (counted from before its
+  // SM was sent), so the later sensors' waits overlap the earlier ones' reads.
   uint32_t wait = hallnb::conversion_time_us(SETTINGS) + 100;
-  uint32_t start = micros();
-  while (micros() - start < wait) {
-  }
   for (uint8_t i = 0; i < N_SENSORS; ++i) {
+    while (micros() - sm_us[i] < wait) {
+    }
     uint8_t rx[7];
     uint8_t cmd = hallnb::CMD_RM | hallnb::AXES_XYZ;
     uint8_t err = ok[i] ? mlx_xfer(ADDRS[i], &cmd, 1, rx, 7) : 0;
@@ -152,8 +185,12 @@ void loop() {
       counts[3 * i + k] = hallnb::counts_from_raw(raw, SETTINGS.res[k]);
     }
   }
-  hallnb::emit(Serial, line, hallnb::format_data_line(line, sizeof line, seq, t_us, N_SENSORS,
-                                                      status, counts));
+#if HALLNB_OVERLAP
+  prev = frame;
+  have_prev = true;
+#else
+  send_line(frame);
+#endif
   ++seq;
   if ((int32_t)(micros() - next_us) > (int32_t)period_us) next_us = micros();  // fell behind
 }

@@ -75,11 +75,18 @@ class LineBuilder {
     if (len_ + 1 < cap_) buf_[len_++] = c; else ok_ = false;
   }
   void str(const char* s) { while (*s) put(*s++); }
+  // Decimal digits by subtracting powers of ten: no 32-bit division, which costs an AVR
+  // about 40 us per digit (the emulated board's timing, firmware/README.md).
   void u32(uint32_t v) {
-    char tmp[10];
-    int n = 0;
-    do { tmp[n++] = (char)('0' + v % 10); v /= 10; } while (v);
-    while (n) put(tmp[--n]);
+    static const uint32_t P10[9] = {1000000000ul, 100000000ul, 10000000ul, 1000000ul,
+                                    100000ul,     10000ul,     1000ul,     100ul, 10ul};
+    bool started = false;
+    for (int i = 0; i < 9; ++i) {
+      char d = '0';
+      while (v >= P10[i]) { v -= P10[i]; ++d; }
+      if (d != '0' || started) { put(d); started = true; }
+    }
+    put((char)('0' + v));
   }
   void i32(int32_t v) {
     if (v < 0) { put('-'); u32((uint32_t)(-(int64_t)v)); } else { u32((uint32_t)v); }
