@@ -5,7 +5,8 @@
  *   hallemu [options] build/hallnb_fw.elf
  *     --fields FILE|-      field source (default: zero field); see firmware/README.md
  *     --sensors LIST       7-bit addresses of the models (default 0x0C,0x0D,0x0E)
- *     --seconds S          emulated seconds to run (default: until the output is closed)
+ *     --seconds S          emulated seconds to run, the output ending at the last complete
+ *                          line (default: until the output is closed)
  *     --speed X            pace at X times real time (default 0: as fast as it runs)
  *     --out FILE|-         the UART's bytes (default -: stdout)
  *     --pty                the UART's bytes to a new pty; its path is printed on stdout
@@ -311,20 +312,21 @@ int main(int argc, char **argv) {
   double t0 = wall();
   uint64_t next_pace = 16000;
   int state = cpu_Running;
-#ifdef HALLEMU_PROFILE
-  FILE *prof = getenv("HALLEMU_PROFILE") ? fopen(getenv("HALLEMU_PROFILE"), "w") : NULL;
-#endif
   while (avr->cycle < limit && !out.closed) {
     state = avr_run(avr);
-#ifdef HALLEMU_PROFILE
-    if (avr->cycle > 16000000 && avr->cycle % 7 == 0 && prof) fprintf(prof, "%x\n", avr->pc);
-#endif
     if (state == cpu_Done || state == cpu_Crashed) break;
     if (speed > 0 && avr->cycle >= next_pace) {
       next_pace = avr->cycle + 16000; /* every emulated millisecond */
       double ahead = (double)avr->cycle / 16e6 / speed - (wall() - t0);
       if (ahead > 0.002) usleep((useconds_t)(ahead * 1e6));
     }
+  }
+  /* --seconds ends the output at the last complete line (a line cut at the limit is not
+   * sent; bytes before it already went out at each line end). */
+  if (avr->cycle >= limit) {
+    size_t keep = out.n;
+    while (keep && out.buf[keep - 1] != '\n') --keep;
+    out.n = keep;
   }
   out_flush(&out);
   if (log) {

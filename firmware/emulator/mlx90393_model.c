@@ -216,7 +216,7 @@ static void execute(mlx90393 *m) {
       violation(m, "RM: expected a 1-byte command");
       err = 1;
     } else if (!m->have_data) {
-      violation(m, m->cfg_error ? "RM after a refused SM (no measurement)"
+      violation(m, m->cfg_error ? "RM without a measurement (the SM was refused)"
                                 : "RM without a measurement (missing SM)");
       err = 1;
     } else if (m->avr->cycle < m->t_done) {

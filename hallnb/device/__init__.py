@@ -7,7 +7,9 @@
   disconnects;
 - :mod:`hallnb.device.recorder` -- the raw bytes to ``<take>/serial.log`` as they come;
 - :mod:`hallnb.device.fields` -- the field per sensor: figures (after and during a take);
-- :mod:`hallnb.device.protocol_hallsim` -- the simulated board behind ``hallsim://``.
+- :mod:`hallnb.device.protocol_hallsim` -- the simulated board behind ``hallsim://``;
+- :mod:`hallnb.device.protocol_hallemu` -- the emulated board behind ``hallemu://`` (the
+  real firmware on simavr against MLX90393 models).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ __all__ = ["register_url_handlers"]
 
 
 def register_url_handlers() -> None:
-    """Make pyserial find the URL handlers of this package (``hallsim://``).
+    """Make pyserial find the URL handlers of this package (``hallsim://``, ``hallemu://``).
 
     Appends ``'hallnb.device'`` to ``serial.protocol_handler_packages``; idempotent.
     """
