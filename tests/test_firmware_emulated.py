@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 FW = ROOT / "firmware"
 ADDRS = (0x0C, 0x0D, 0x0E)
 #: The sketch's fast setting (firmware/README.md, "The board's rate").
-FAST_DEFS = "-DHALLNB_RATE_HZ=300 -DHALLNB_BAUD=500000 -DHALLNB_OVERLAP=1"
+FAST_DEFS = "-DHALLNB_RATE_HZ=300 -DHALLNB_BAUD=1000000 -DHALLNB_OVERLAP=1"
 TOOLS = ("make", "avr-gcc", "avr-g++", "avr-gcc-ar", "avr-objcopy", "cc")
 HEADERS = (
     Path("/usr/share/arduino/hardware/arduino/avr/cores/arduino/Arduino.h"),
@@ -241,7 +241,7 @@ def test_sketch_with_illegal_settings_sends_nothing_to_the_sensors(build, tmp_pa
 
 
 def test_fast_setting_three_sensors_at_300_hz(build, sim_fields, tmp_path):
-    """HALLNB_RATE_HZ=300, 500000 baud, lines sent during the next conversion: 300 Hz with
+    """HALLNB_RATE_HZ=300, 1000000 baud, lines sent during the next conversion: 300 Hz with
     three sensors, every RM after its conversion time, no line lost."""
     path, _, _ = sim_fields
     log_path = tmp_path / "emu.log"

@@ -188,6 +188,21 @@ static void quiet_logger(avr_t *avr, const int level, const char *fmt, va_list a
   if (level <= LOG_ERROR) vfprintf(stderr, fmt, ap);
 }
 
+/* simavr 1.6 counts a parity bit in every character, parity or not (11 bits for 8N1): the
+ * sketch's Serial is 8N1, so the character time is corrected to 10 bits, the hardware's. */
+static avr_uart_t *find_uart(avr_t *avr) {
+  for (avr_io_t *io = avr->io_port; io; io = io->next)
+    if (io->kind && !strcmp(io->kind, "uart") && ((avr_uart_t *)io)->name == '0')
+      return (avr_uart_t *)io;
+  return NULL;
+}
+
+static void fix_uart_timing(avr_uart_t *u, avr_cycle_count_t *seen) {
+  if (!u || u->cycles_per_byte == *seen) return;
+  if (u->cycles_per_byte % 11 == 0) u->cycles_per_byte = u->cycles_per_byte / 11 * 10;
+  *seen = u->cycles_per_byte;
+}
+
 /* ----------------------------------------------------------------- main */
 static double wall(void) {
   struct timespec ts;
@@ -312,8 +327,11 @@ int main(int argc, char **argv) {
   double t0 = wall();
   uint64_t next_pace = 16000;
   int state = cpu_Running;
+  avr_uart_t *uart = find_uart(avr);
+  avr_cycle_count_t uart_seen = 0;
   while (avr->cycle < limit && !out.closed) {
     state = avr_run(avr);
+    fix_uart_timing(uart, &uart_seen);
     if (state == cpu_Done || state == cpu_Crashed) break;
     if (speed > 0 && avr->cycle >= next_pace) {
       next_pace = avr->cycle + 16000; /* every emulated millisecond */
