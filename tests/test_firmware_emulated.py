@@ -19,6 +19,7 @@ import serial
 from hallnb.device import register_url_handlers
 from hallnb.device.driver import Disconnected, Driver
 from hallnb.device.protocol_hallemu import (
+    F_CPU,
     parse_url,
     read_log,
     simulated_fields,
@@ -211,7 +212,12 @@ def test_model_refuses_wrong_sequences_and_forbidden_registers(build, tmp_path):
     assert steps["rt"][0] & 0x04  # RS after a reset
     assert steps["sm"][0] & 0x20  # SM mode
     assert steps["no_device"][1] == 3  # simavr; 2 (address NACK) on hardware
-    texts = [v[2] for v in read_log(log_path).violations]
+    # the UART's character time: 10 bits (8N1) at Serial's 115200 setting, UBRR 16 with U2X
+    # (117647 baud, 136 cycles a bit), as on hardware (simavr alone counts 11 bits)
+    log = read_log(log_path)
+    per_char = np.diff(log.lines[:, 0])[-8:] / log.lines[1:, 1][-8:] * F_CPU
+    np.testing.assert_allclose(per_char, 1360, atol=15)
+    texts = [v[2] for v in log.violations]
     assert len(texts) == sum(CHECK_ERRORS.values())
     expect = [
         "measurement refused: DIG_FILT 0 with OSR 0",
