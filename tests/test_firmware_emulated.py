@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import serial
 
+from hallnb import InputError
 from hallnb.device import register_url_handlers
 from hallnb.device.driver import Disconnected, Driver
 from hallnb.device.protocol_hallemu import (
@@ -278,3 +279,27 @@ def test_hallemu_url_is_checked(build):
         serial.serial_for_url("hallemu://?elf=/nonexistent.elf")
     with pytest.raises(serial.SerialException, match="speed must be >= 0"):
         parse_url(f"hallemu://?elf={build['elf']}&speed=-1")
+
+
+def test_bad_field_file_and_fault_are_named(build, tmp_path):
+    """A malformed field file and a bad fault spec stop the emulated board with the file and
+    line, or the option, and what was expected; the port reports the reason."""
+    bad = tmp_path / "fields.txt"
+    bad.write_text("# units=tesla\n0 0 0 0 0 0 0 0 0 0\n0.5 1e-3 2e-3\n")
+    register_url_handlers()
+    port = serial.serial_for_url(f"hallemu://?elf={build['elf']}&fields={bad}&speed=0", timeout=5)
+    with pytest.raises(serial.SerialException) as exc:
+        while True:
+            port.read(4096)
+    port.close()
+    msg = str(exc.value)
+    assert f"{bad} line 3: expected 10 numbers (t_s, then x y z per sensor), got 3" in msg
+    out = subprocess.run(
+        [str(build["emu"]), "--fault", "0x0D:late:5", str(build["elf"])],
+        capture_output=True, text=True, timeout=30,
+    )
+    assert out.returncode == 2
+    assert "--fault 0x0D:late:5: expected ADDR:nack|dead|error:FROM_MS[:N]" in out.stderr
+    with pytest.raises(InputError, match="line 2: expected a hallemu log line"):
+        (tmp_path / "bad.log").write_text("# hallemu\nsm x\n")
+        read_log(tmp_path / "bad.log")

@@ -25,6 +25,7 @@ from __future__ import annotations
 import os
 import select
 import subprocess
+import tempfile
 import time
 import urllib.parse
 from dataclasses import dataclass
@@ -303,6 +304,7 @@ class Serial(SerialBase):
         self._rx = bytearray()
         self._eof = False
         self._last_dtr = True
+        self._stderr = None
         super().__init__(*args, **kwargs)
 
     # ------------------------------------------------------------------ open / close
@@ -336,6 +338,9 @@ class Serial(SerialBase):
     def close(self) -> None:
         self.is_open = False
         self._stop()
+        if self._stderr is not None:
+            self._stderr.close()
+            self._stderr = None
         self._rx.clear()
         super().close()
 
@@ -348,12 +353,15 @@ class Serial(SerialBase):
         self._stop()
         self._rx.clear()
         self._eof = False
+        if self._stderr is not None:
+            self._stderr.close()
+        self._stderr = tempfile.TemporaryFile()
         try:
             self._proc = subprocess.Popen(
                 emulator_command(self._opts),
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE,
-                stderr=subprocess.DEVNULL,
+                stderr=self._stderr,
             )
         except OSError as exc:
             raise SerialException(f"hallemu: cannot start the emulator ({exc})") from exc
@@ -374,7 +382,13 @@ class Serial(SerialBase):
 
     def _gone(self) -> SerialException:
         rc = self._proc.wait() if self._proc is not None else None
-        return SerialException(f"hallemu: the emulated board stopped (exit status {rc})")
+        why = ""
+        if self._stderr is not None:
+            self._stderr.seek(0)
+            why = self._stderr.read()[-2000:].decode("utf-8", "replace").strip()
+        return SerialException(
+            f"hallemu: the emulated board stopped (exit status {rc})" + (f": {why}" if why else "")
+        )
 
     # ------------------------------------------------------------------ pyserial API
     @property
