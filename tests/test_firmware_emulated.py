@@ -188,6 +188,12 @@ CHECK_ERRORS = {
     "rm_after_wait": False,
     "sm2": False,
     "rm_ok": False,
+    "sb": False,
+    "rm_burst_too_early": True,
+    "sm_in_burst": True,
+    "rm_burst": False,
+    "ex": False,
+    "nop": False,
 }
 
 
@@ -212,6 +218,8 @@ def test_model_refuses_wrong_sequences_and_forbidden_registers(build, tmp_path):
         assert steps[name][1] == 0, name
     assert steps["rt"][0] & 0x04  # RS after a reset
     assert steps["sm"][0] & 0x20  # SM mode
+    assert steps["sb"][0] == 0x80 and steps["rm_burst"][0] == 0x82  # BURST, D = 2: x, y, z
+    assert steps["ex"][0] == 0 and steps["nop"][0] == 0
     assert steps["no_device"][1] == 3  # simavr; 2 (address NACK) on hardware
     # the UART's character time: 10 bits (8N1) at Serial's 115200 setting, UBRR 16 with U2X
     # (117647 baud, 136 cycles a bit), as on hardware (simavr alone counts 11 bits)
@@ -226,6 +234,8 @@ def test_model_refuses_wrong_sequences_and_forbidden_registers(build, tmp_path):
         "WR reg 0x00 = 0x0000 refused: HALLCONF 0x0",
         "RM without a measurement",
         "before the conversion finished",
+        "while a mode is active",
+        "RM before the first burst measurement finished",
         "while a mode is active",
     ]
     for text, want in zip(texts, expect):

@@ -123,22 +123,17 @@ static int32_t counts_of(uint16_t raw, unsigned res) {
   return (int32_t)raw - 0x4000;
 }
 
-/* The burst (or wake-on-change, modelled as a burst) measurement in progress is done:
- * start the next one. */
-static void burst_update(mlx90393 *m) {
-  if (!(m->mode & (MLX_ST_BURST | MLX_ST_WOC))) return;
-  while (m->avr->cycle >= m->t_done) {
-    uint64_t conv = (uint64_t)(mlx_conversion_us(m, m->zyxt) * m->avr->frequency / 1e6);
-    uint64_t period = m->burst_period > conv ? m->burst_period : conv;
-    if (m->avr->cycle - m->t_done < period) {
-      m->t_start = m->t_done + (period - conv);
-      m->t_done = m->t_start + conv;
-      measure(m);
-      m->have_data = 1;
-      break;
-    }
-    m->t_done = m->avr->cycle; /* fell far behind: restart now */
-  }
+/* In burst (and wake-on-change, modelled as a burst) mode the sensor measures every
+ * max(BURST_DATA_RATE * 20 ms, conversion time) from the SB/SW; RM returns the latest
+ * finished measurement. Returns 0 if none has finished yet. */
+static int burst_latest(mlx90393 *m) {
+  uint64_t conv = m->t_done - m->burst_t0; /* the first measurement's */
+  uint64_t period = m->burst_period > conv ? m->burst_period : conv;
+  if (m->avr->cycle < m->burst_t0 + conv) return 0;
+  uint64_t k = (m->avr->cycle - m->burst_t0 - conv) / period;
+  m->t_start = m->burst_t0 + k * period;
+  measure(m);
+  return 1;
 }
 
 static uint8_t status_byte(mlx90393 *m, uint8_t d, int error) {
@@ -176,7 +171,6 @@ static void execute(mlx90393 *m) {
   int n = m->n_cmd;
   m->n_reply = m->i_reply = 0;
   m->reply_valid = 1;
-  burst_update(m);
   if (hi == 0x30 || hi == 0x10 || hi == 0x20) { /* SM, SB, SW */
     int err = 0;
     if (n != 1) {
@@ -202,6 +196,7 @@ static void execute(mlx90393 *m) {
         m->burst_period = (uint64_t)rate * 20000u * (m->avr->frequency / 1000000u);
       }
       start_measurement(m, zyxt, mode);
+      m->burst_t0 = m->t_start;
       ++m->n_sm;
       if (m->log)
         fprintf(m->log, "sm %llu 0x%02X %X %.3f\n", (unsigned long long)m->avr->cycle, m->addr,
@@ -219,6 +214,11 @@ static void execute(mlx90393 *m) {
       violation(m, m->cfg_error ? "RM without a measurement (the SM was refused)"
                                 : "RM without a measurement (missing SM)");
       err = 1;
+    } else if (m->mode & (MLX_ST_BURST | MLX_ST_WOC)) {
+      if (!burst_latest(m)) {
+        violation(m, "RM before the first burst measurement finished");
+        err = 1;
+      }
     } else if (m->avr->cycle < m->t_done) {
       snprintf(msg, sizeof msg, "RM %.1f us before the conversion finished (%.1f us)",
                (double)(m->t_done - m->avr->cycle) * 1e6 / m->avr->frequency,

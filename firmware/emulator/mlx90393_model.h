@@ -61,6 +61,7 @@ typedef struct mlx90393 {
   uint16_t data[4]; /* T, X, Y, Z raw words of the measurement */
   int clip;         /* an axis of it clipped */
   uint64_t burst_period; /* cycles, 0: back to back */
+  uint64_t burst_t0;     /* cycle of the SB/SW */
 
   /* the I2C transaction */
   int selected;      /* 1 write, 2 read, 0 not addressed */

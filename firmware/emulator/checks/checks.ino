@@ -18,8 +18,8 @@ static uint8_t xfer(const uint8_t* tx, uint8_t n_tx, uint8_t* rx, uint8_t n_rx) 
 
 // Results are kept and printed at the end: printing takes milliseconds at 115200 baud and
 // would let the conversions finish between the steps.
-static const char* names[16];
-static uint8_t sts[16], errs[16], n_steps = 0;
+static const char* names[24];
+static uint8_t sts[24], errs[24], n_steps = 0;
 
 static void report(const char* name, uint8_t st, uint8_t err) {
   names[n_steps] = name;
@@ -65,6 +65,13 @@ void setup() {
   cmd("sm2", 0x3E);
   delay(3);
   rm("rm_ok");
+  cmd("sb", 0x1E);  // burst mode, back to back (BURST_DATA_RATE 0)
+  rm("rm_burst_too_early");
+  cmd("sm_in_burst", 0x3E);
+  delay(3);
+  rm("rm_burst");
+  cmd("ex", 0x80);
+  cmd("nop", 0x00);
   Wire.beginTransmission(0x0F);  // no device there
   report("no_device", 0, Wire.endTransmission());
   for (uint8_t i = 0; i < n_steps; ++i) {
