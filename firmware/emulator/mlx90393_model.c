@@ -23,10 +23,6 @@ static const double ANALOG_RANGE_T = 50e-3;
  * combination at HALLCONF 0xC, so a sensor that was never configured refuses SM). */
 static const uint16_t REG0_DEFAULT = 0x007C;
 
-static double now_us(const mlx90393 *m) {
-  return (double)m->avr->cycle * 1e6 / (double)m->avr->frequency;
-}
-
 static void violation(mlx90393 *m, const char *what) {
   ++*m->violations;
   if (m->log)
@@ -309,7 +305,6 @@ static void execute(mlx90393 *m) {
     violation(m, msg);
     m->reply[m->n_reply++] = status_byte(m, 0, 1);
   }
-  (void)now_us;
 }
 
 static void twi_hook(struct avr_irq_t *irq, uint32_t value, void *param) {
