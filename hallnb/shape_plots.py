@@ -116,7 +116,9 @@ def plot_snapshots(
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize="small")
     if title:
         fig.suptitle(title)
-    fig.subplots_adjust(left=0.02, right=0.98, top=0.86, bottom=0.14, wspace=0.1)
+    top = 1 - 0.55 / fig.get_figheight()
+    fig.subplots_adjust(left=0.02, right=0.98, top=top, bottom=0.45 / fig.get_figheight(),
+                        wspace=0.1, hspace=0.3)  # fmt: skip
     return fig
 
 
