@@ -90,7 +90,7 @@ def plot_snapshots(
     centre, half = _limits(bb[frames], None if mt is None else mt[frames])
     ncols = max(1, min(int(ncols), len(frames)))
     nrows = -(-len(frames) // ncols)
-    fig = plt.figure(figsize=(3.4 * ncols, 3.4 * nrows + 0.7))
+    fig = plt.figure(figsize=(3.4 * ncols, 3.4 * nrows + 1.4))
     length = float(np.linalg.norm(np.diff(bb[frames[0]], axis=0), axis=1).sum()) * _MM
     for k, f in enumerate(frames):
         ax = fig.add_subplot(nrows, ncols, k + 1, projection="3d")
@@ -116,8 +116,8 @@ def plot_snapshots(
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize="small")
     if title:
         fig.suptitle(title)
-    top = 1 - 0.55 / fig.get_figheight()
-    fig.subplots_adjust(left=0.02, right=0.98, top=top, bottom=0.45 / fig.get_figheight(),
+    top = 1 - 0.75 / fig.get_figheight()
+    fig.subplots_adjust(left=0.02, right=0.98, top=top, bottom=0.95 / fig.get_figheight(),
                         wspace=0.1, hspace=0.3)  # fmt: skip
     return fig
 
