@@ -239,3 +239,13 @@ def test_design_cli_counts_and_values(tmp_path, capsys):
     assert "1 infeasible" in said and "no feasible design" in said
     assert main(["design", "--h-count", "0", *common]) == 1
     assert "--h-count: expected at least 1" in capsys.readouterr().err
+
+
+def test_design_cli_rejects_a_worker_count_below_one(tmp_path, capsys):
+    from hallnb.cli import main
+
+    out = tmp_path / "g.csv"
+    argv = ["design", "--h-count", "1", "--d-count", "1", "--theta-count", "1", "--quiet"]
+    assert main([*argv, "--n-per-axis", "3", "--workers", "0", "-o", str(out)]) == 1
+    assert "--workers: expected at least 1 process, got 0" in capsys.readouterr().err
+    assert not out.exists()

@@ -86,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
             axes[name] = count
         else:
             axes[name] = getattr(args, f"{name}_default")
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers: expected at least 1 process, got {args.workers}")
     with cf.ProcessPoolExecutor(args.workers) as ex:
         df = design.grid_search(
             axes["h"],
