@@ -20,6 +20,7 @@ import concurrent.futures as cf
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -644,7 +645,7 @@ def grid_search(
     *,
     interp: Interpretation = INTERPRETATIONS[0],
     n_per_axis: int = 11,
-    executor: cf.Executor | None = None,
+    executor: cf.Executor | Any | None = None,
     batch: int = 4,
     progress: bool = True,
     layout_kw: dict | None = None,
@@ -660,10 +661,12 @@ def grid_search(
         The geometry reading.
     n_per_axis : int
         Strain samples per axis (``n_per_axis**3`` samples over Table I's cube).
-    executor : concurrent.futures.Executor, optional
+    executor : concurrent.futures.Executor or distributed.Client, optional
         Where to run the batches: any Executor (a process pool, a thread pool, a cluster
-        executor such as dask.distributed's ``Client.get_executor()``). By default a
-        ``ProcessPoolExecutor`` is created and shut down here.
+        executor such as dask.distributed's ``Client.get_executor()``) or a
+        ``distributed.Client`` itself (its executor is used); neither is shut down here.
+        By default a ``ProcessPoolExecutor`` is created and shut down here. The batches
+        and their results travel by pickle; the workers need the same ``hallnb``.
     batch : int
         Designs per task.
     progress : bool
@@ -704,8 +707,12 @@ def grid_search(
         (designs[i : i + batch], interp, int(n_per_axis), dict(layout_kw or {}))
         for i in range(0, len(designs), batch)
     ]
+    from hallnb.cluster import is_client
+
     own = executor is None
     ex = cf.ProcessPoolExecutor() if own else executor
+    if is_client(ex):
+        ex = ex.get_executor(pure=False)
     rows: list[dict] = []
     try:
         futures = [ex.submit(_evaluate_designs, t) for t in tasks]

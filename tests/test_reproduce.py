@@ -53,7 +53,11 @@ def write_notebook(path: Path, parameters: str, *cells: str, markdown_first: boo
 
 @pytest.fixture
 def notebooks(tmp_path) -> Path:
-    d = tmp_path / "notebooks"
+    return make_notebooks(tmp_path / "notebooks")
+
+
+def make_notebooks(d: Path) -> Path:
+    """The throwaway notebooks 01 to 04 (02 declares data_dir: the per-seed one) in ``d``."""
     write_notebook(
         d / "01_alpha.ipynb",
         STANDARD + "quick: bool = True  # small sizes; reproduce passes quick=False\n"

@@ -51,7 +51,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="geometry reading (see hallnb.design.INTERPRETATIONS; default axis-tangential)",
     )
     p.add_argument(
-        "--workers", type=int, default=None, metavar="N", help="processes (default: all cores)"
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="processes (default: all cores); with --scheduler local, the local cluster's workers",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="evaluate the designs on a dask.distributed cluster: its scheduler's address "
+        "(tcp://host:8786), or 'local' to start one here; needs the cluster extra "
+        '(pip install -e ".[cluster]"); see docs/design.md',
     )
     p.add_argument(
         "-o",
@@ -88,7 +99,13 @@ def run(args: argparse.Namespace) -> int:
             axes[name] = getattr(args, f"{name}_default")
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers: expected at least 1 process, got {args.workers}")
-    with cf.ProcessPoolExecutor(args.workers) as ex:
+    if args.scheduler is not None:
+        from hallnb.cluster import connect
+
+        pool = connect(args.scheduler, workers=args.workers)
+    else:
+        pool = cf.ProcessPoolExecutor(args.workers)
+    with pool as ex:
         df = design.grid_search(
             axes["h"],
             axes["d"],

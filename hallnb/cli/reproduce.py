@@ -6,8 +6,12 @@ See :mod:`hallnb.reproduce` and docs/reproduce.md.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import shlex
 import sys
+from collections.abc import Iterator
+from typing import Any
 
 from hallnb.errors import InputError
 
@@ -47,6 +51,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--jobs", type=int, metavar="N", help="seed runs in parallel (default: min(seeds, CPUs))"
     )
     p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the per-seed chains on a dask.distributed cluster: its scheduler's address "
+        "(tcp://host:8786), or 'local' to start one here with --jobs workers; needs the "
+        'cluster extra (pip install -e ".[cluster]"); see docs/reproduce.md',
+    )
+    p.add_argument(
         "-p",
         "--param",
         action="append",
@@ -81,12 +92,7 @@ def _cell_timeout(given: float | None, default: float) -> float | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hallnb.reproduce import (
-        DEFAULT_CELL_TIMEOUT_S,
-        default_notebooks_dir,
-        parse_param,
-        reproduce,
-    )
+    from hallnb.reproduce import default_notebooks_dir, parse_param
 
     if args.report_only:
         from hallnb.report import rewrite_report
@@ -96,7 +102,43 @@ def run(args: argparse.Namespace) -> int:
         return 0
 
     params = dict(parse_param(t) for t in args.param)
-    result = reproduce(
+    cluster = (
+        _cluster(args.scheduler, args.seeds, args.jobs)
+        if args.scheduler is not None
+        else contextlib.nullcontext((None, args.jobs))
+    )
+    with cluster as (executor, jobs):
+        result = _reproduce(args, params, jobs, executor)
+    for r in result.failures:
+        print(f"hallnb reproduce: error: {r.describe_failure()}", file=sys.stderr)
+    return 0 if result.ok else 1
+
+
+@contextlib.contextmanager
+def _cluster(
+    scheduler: str, seeds: list[int] | None, jobs: int | None
+) -> Iterator[tuple[Any, int | None]]:
+    """``(client, jobs)`` for ``--scheduler``; ``(None, jobs)`` when there is one seed."""
+    from hallnb.cluster import LOCAL, connect, require_distributed
+
+    require_distributed("--scheduler")
+    if len(set(seeds or [0])) < 2:
+        print("--scheduler: one seed, no per-seed chains to spread; everything runs here")
+        yield None, jobs
+        return
+    workers = jobs
+    if scheduler.strip() == LOCAL and workers is None:
+        workers = min(len(seeds), os.cpu_count() or 1)
+    with connect(scheduler, workers=workers) as client:
+        n = len(client.nthreads())
+        print(f"--scheduler {scheduler}: {client.scheduler.address}, {n} worker(s)")
+        yield client, None
+
+
+def _reproduce(args: argparse.Namespace, params: dict, jobs: int | None, executor: Any) -> Any:
+    from hallnb.reproduce import DEFAULT_CELL_TIMEOUT_S, reproduce
+
+    return reproduce(
         args.notebooks,
         out=args.out,
         quick=args.quick,
@@ -104,13 +146,11 @@ def run(args: argparse.Namespace) -> int:
         data_dir=args.data,
         only=args.only,
         params=params,
-        jobs=args.jobs,
+        jobs=jobs,
+        executor=executor,
         cell_timeout=_cell_timeout(args.timeout, DEFAULT_CELL_TIMEOUT_S),
         progress_bar=not args.no_progress,
         command=shlex.join(["hallnb", *sys.argv[1:]])
         if sys.argv and sys.argv[1:2] == ["reproduce"]
         else None,
     )
-    for r in result.failures:
-        print(f"hallnb reproduce: error: {r.describe_failure()}", file=sys.stderr)
-    return 0 if result.ok else 1
