@@ -32,8 +32,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from serial.serialutil import PortNotOpenError, SerialBase, SerialException
+from serial.serialutil import PortNotOpenError, SerialException
 
+from hallnb.device._boardport import BoardPort
 from hallnb.errors import InputError
 
 __all__ = [
@@ -295,7 +296,7 @@ def read_log(path: str | Path) -> EmulatorLog:
     )
 
 
-class Serial(SerialBase):
+class Serial(BoardPort):
     """A pyserial port whose other end is the emulated board (see the module doc)."""
 
     def __init__(self, *args, **kwargs) -> None:
@@ -414,50 +415,8 @@ class Serial(SerialBase):
         del self._rx[:size]
         return out
 
-    def write(self, data: bytes) -> int:
-        """The firmware reads nothing; bytes are accepted and ignored."""
-        if not self.is_open:
-            raise PortNotOpenError()
-        return len(memoryview(data).cast("B")) if not isinstance(data, str) else len(data)
-
     def reset_input_buffer(self) -> None:
         if not self.is_open:
             raise PortNotOpenError()
         self._pump(0)
         self._rx.clear()
-
-    def reset_output_buffer(self) -> None:
-        if not self.is_open:
-            raise PortNotOpenError()
-
-    @property
-    def out_waiting(self) -> int:
-        return 0
-
-    def _update_dtr_state(self) -> None:
-        """Asserting DTR again resets the board, as on an Arduino."""
-        if self.is_open and self._dtr_state and not self._last_dtr:
-            self._reset_board()
-        self._last_dtr = bool(self._dtr_state)
-
-    def _update_rts_state(self) -> None:
-        pass
-
-    def _update_break_state(self) -> None:
-        pass
-
-    @property
-    def cts(self) -> bool:
-        return True
-
-    @property
-    def dsr(self) -> bool:
-        return True
-
-    @property
-    def ri(self) -> bool:
-        return False
-
-    @property
-    def cd(self) -> bool:
-        return True

@@ -27,7 +27,9 @@ import urllib.parse
 from collections import deque
 
 import numpy as np
-from serial.serialutil import PortNotOpenError, SerialBase, SerialException
+from serial.serialutil import PortNotOpenError, SerialException
+
+from hallnb.device._boardport import BoardPort
 
 __all__ = ["Serial", "parse_url"]
 
@@ -87,7 +89,7 @@ def parse_url(url: str) -> dict:
     return opts
 
 
-class Serial(SerialBase):
+class Serial(BoardPort):
     """A pyserial port whose other end is the simulated board (see the module doc)."""
 
     def __init__(self, *args, **kwargs) -> None:
@@ -243,51 +245,9 @@ class Serial(SerialBase):
         del self._rx[:size]
         return out
 
-    def write(self, data: bytes) -> int:
-        """The board reads nothing; bytes are accepted and ignored."""
-        if not self.is_open:
-            raise PortNotOpenError()
-        return len(memoryview(data).cast("B")) if not isinstance(data, str) else len(data)
-
     def reset_input_buffer(self) -> None:
         if not self.is_open:
             raise PortNotOpenError()
         if self._board["speed"] > 0:  # with no pacing nothing has arrived before a read
             self._pump()
         self._rx.clear()
-
-    def reset_output_buffer(self) -> None:
-        if not self.is_open:
-            raise PortNotOpenError()
-
-    @property
-    def out_waiting(self) -> int:
-        return 0
-
-    def _update_dtr_state(self) -> None:
-        """Asserting DTR again resets the board, as on an Arduino."""
-        if self.is_open and self._dtr_state and not self._last_dtr:
-            self._reset_board()
-        self._last_dtr = bool(self._dtr_state)
-
-    def _update_rts_state(self) -> None:
-        pass
-
-    def _update_break_state(self) -> None:
-        pass
-
-    @property
-    def cts(self) -> bool:
-        return True
-
-    @property
-    def dsr(self) -> bool:
-        return True
-
-    @property
-    def ri(self) -> bool:
-        return False
-
-    @property
-    def cd(self) -> bool:
-        return True
