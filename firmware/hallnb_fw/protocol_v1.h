@@ -149,12 +149,10 @@ inline size_t format_banner(char* buf, size_t cap, uint8_t n, const uint8_t* add
   return b.finish();
 }
 
-// A data line, CRLF included: "$<seq>,<t_us>,<st1>,<x1>,<y1>,<z1>,...*CC".
-// `status` has n bytes, `counts` n * 3 values (x, y, z per sensor).
-// Returns the length, or 0 if `cap` is too small.
-inline size_t format_data_line(char* buf, size_t cap, uint32_t seq, uint32_t t_us, uint8_t n,
-                               const uint8_t* status, const int32_t* counts) {
-  LineBuilder b(buf, cap);
+// "$<seq>,<t_us>,<st1>,<x1>,<y1>,<z1>,..." into `b`: the part of a data line before the
+// check, the same in protocol v1 and v2 (protocol_v2.h).
+inline void put_payload(LineBuilder& b, uint32_t seq, uint32_t t_us, uint8_t n,
+                        const uint8_t* status, const int32_t* counts) {
   b.put('$');
   b.u32(seq);
   b.put(',');
@@ -167,6 +165,15 @@ inline size_t format_data_line(char* buf, size_t cap, uint32_t seq, uint32_t t_u
       b.i32(counts[3 * i + k]);
     }
   }
+}
+
+// A data line, CRLF included: "$<seq>,<t_us>,<st1>,<x1>,<y1>,<z1>,...*CC".
+// `status` has n bytes, `counts` n * 3 values (x, y, z per sensor).
+// Returns the length, or 0 if `cap` is too small.
+inline size_t format_data_line(char* buf, size_t cap, uint32_t seq, uint32_t t_us, uint8_t n,
+                               const uint8_t* status, const int32_t* counts) {
+  LineBuilder b(buf, cap);
+  put_payload(b, seq, t_us, n, status, counts);
   if (!b.ok()) return b.finish();
   uint8_t cc = xor_checksum(b.data() + 1, b.len() - 1);
   b.put('*');

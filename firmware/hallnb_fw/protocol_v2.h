@@ -50,18 +50,7 @@ inline size_t format_banner(char* buf, size_t cap, uint8_t n, const uint8_t* add
 inline size_t format_data_line(char* buf, size_t cap, uint32_t seq, uint32_t t_us, uint8_t n,
                                const uint8_t* status, const int32_t* counts) {
   LineBuilder b(buf, cap);
-  b.put('$');
-  b.u32(seq);
-  b.put(',');
-  b.u32(t_us);
-  for (uint8_t i = 0; i < n; ++i) {
-    b.put(',');
-    b.hex2(status[i]);
-    for (uint8_t k = 0; k < 3; ++k) {
-      b.put(',');
-      b.i32(counts[3 * i + k]);
-    }
-  }
+  put_payload(b, seq, t_us, n, status, counts);
   if (!b.ok()) return b.finish();
   uint16_t crc = crc16(b.data() + 1, b.len() - 1);
   b.put('*');
