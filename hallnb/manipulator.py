@@ -60,6 +60,18 @@ def _json_number(
     return v
 
 
+def _json_triples(rows: list, field: str, row_what: str, item_what: str) -> list[tuple]:
+    """Rows of 3 numbers from JSON, each row and number checked and named in the error."""
+    out = []
+    for i, row in enumerate(rows):
+        if not isinstance(row, list) or len(row) != 3:
+            raise InputError(f"{field}[{i}]: expected {row_what}, got {_show(row)}")
+        out.append(
+            tuple(_json_number(v, f"{field}[{i}][{j}]", item_what) for j, v in enumerate(row))
+        )
+    return out
+
+
 def _json_list(value: object, where: str, what: str) -> list:
     """A JSON list; ``what`` names its elements (plural)."""
     if not isinstance(value, list):
@@ -169,18 +181,7 @@ class BodyOffset:
             raise InputError(
                 f"{source}.R_body_to_frame: expected 3 rows of 3 numbers, got {_show(rows)}"
             )
-        R = []
-        for i, row in enumerate(rows):
-            if not isinstance(row, list) or len(row) != 3:
-                raise InputError(
-                    f"{source}.R_body_to_frame[{i}]: expected 3 numbers, got {_show(row)}"
-                )
-            R.append(
-                tuple(
-                    _json_number(v, f"{source}.R_body_to_frame[{i}][{j}]", "a number")
-                    for j, v in enumerate(row)
-                )
-            )
+        R = _json_triples(rows, f"{source}.R_body_to_frame", "3 numbers", "a number")
         p = _json_list(d["p_m"], f"{source}.p_m", "3 numbers (m)")
         if len(p) != 3:
             raise InputError(f"{source}.p_m: expected 3 numbers [x, y, z] (m), got {_show(p)}")
@@ -286,18 +287,9 @@ class MarkerLayout:
             for i, v in enumerate(s)
         ]
         rows = _json_list(d["p_local"], f"{source}.p_local", "[x, y, z] offsets in metres")
-        p_local = []
-        for i, row in enumerate(rows):
-            if not isinstance(row, list) or len(row) != 3:
-                raise InputError(
-                    f"{source}.p_local[{i}]: expected 3 numbers [x, y, z] (m), got {_show(row)}"
-                )
-            p_local.append(
-                tuple(
-                    _json_number(v, f"{source}.p_local[{i}][{j}]", "a number (m)")
-                    for j, v in enumerate(row)
-                )
-            )
+        p_local = _json_triples(
+            rows, f"{source}.p_local", "3 numbers [x, y, z] (m)", "a number (m)"
+        )
         try:
             return cls(tuple(names), tuple(s), tuple(p_local))
         except InputError as exc:
@@ -370,8 +362,7 @@ class Manipulator:
             if name not in (self.base_body, self.tip_body):
                 known = [b for b in (self.base_body, self.tip_body) if b is not None]
                 raise InputError(
-                    f"Manipulator.rigid_bodies: expected offsets of {known}, got one for "
-                    f"{name!r}"
+                    f"Manipulator.rigid_bodies: expected offsets of {known}, got one for {name!r}"
                 )
             if not isinstance(off, BodyOffset):
                 raise InputError(
