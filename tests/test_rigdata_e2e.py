@@ -52,6 +52,7 @@ def test_reproduce_on_a_read_only_rig_folder_gives_its_own_numbers_and_files(tmp
     # no simulator output in OUT: no simulated take folders, no truth, no sim-named file
     assert not list(out.rglob("truth.npz")) and not list(out.rglob("take.json"))
     assert not [p for p in out.rglob("*") if p.name.startswith("sim-")]
+    assert not list(out.rglob("serial.summary.json"))  # the simulated board was not recorded
     assert "06_calibrated_inversion: runs on the simulator only" in printed
     tables = out / "tables"
     for take in ("train-a", "twist-circle"):
