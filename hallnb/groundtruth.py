@@ -75,6 +75,10 @@ __all__ = [
     "FIT_MAX_ITER",
     "FIT_OK",
     "FIT_TOO_FEW_MARKERS",
+    "LABEL_BRIDGED",
+    "LABEL_NONE",
+    "LABEL_OK",
+    "LABEL_UNCERTAIN",
     "BaseCalibration",
     "ClockMap",
     "LayoutCheck",
@@ -112,6 +116,16 @@ FIT_ILL_CONDITIONED = 3  #: enough markers, but the Jacobian is (near) singular:
 #: the best fit inside the strain bound lies on it (the unbounded optimum is a strain the
 #: rod cannot take, a wrong minimum): NaN
 FIT_AT_BOUND = 4
+
+#: Label status per frame (the ``label_status`` column of the processed table): a label
+#: whose uncertainty is within the rule of docs/groundtruth.md ...
+LABEL_OK = 0
+#: ... one whose standard deviation exceeds it (kept, flagged: not used for training) ...
+LABEL_UNCERTAIN = 1
+#: ... one bridged over an occlusion gap by the smoother's motion prior, within the rule ...
+LABEL_BRIDGED = 2
+#: ... and no label (too few markers and no informative prior, or outside the take).
+LABEL_NONE = 3
 
 _SERIES_BELOW = 0.1  # rad; below it the coefficient functions use their Taylor series
 
@@ -2400,6 +2414,8 @@ def training_table(
     sensor_status: np.ndarray | None = None,
     fit_status: np.ndarray | None = None,
     fit_rms_m: np.ndarray | None = None,
+    q_sd: np.ndarray | None = None,
+    label_status: np.ndarray | None = None,
 ) -> pd.DataFrame:
     """The processed training table (docs/groundtruth.md), one row per sensor sample.
 
@@ -2410,6 +2426,13 @@ def training_table(
     q : (n, N, 3) strains per segment (rad/m), NaN where there is no ground truth.
     seq, sensor_status, fit_status, fit_rms_m : optional quality columns, (n,), (n, S),
         (n,) and (n,).
+    q_sd : (n, N, 3), optional
+        Standard deviation of each strain label (rad/m): columns ``q{i}_{a}_sd``.
+    label_status : (n,), optional
+        :data:`LABEL_OK`, :data:`LABEL_UNCERTAIN`, :data:`LABEL_BRIDGED` or
+        :data:`LABEL_NONE` per row (column ``label_status``); ``label_ok`` is
+        ``truth_ok`` and the status :data:`LABEL_OK` or :data:`LABEL_BRIDGED`. Without
+        it ``label_ok`` equals ``truth_ok``.
     """
     t = np.asarray(t, dtype=float).ravel()
     B = np.asarray(B, dtype=float)
@@ -2439,9 +2462,24 @@ def training_table(
         cols["fit_status"] = np.asarray(fit_status).astype(np.int8)
     if fit_rms_m is not None:
         cols["fit_rms_m"] = np.asarray(fit_rms_m, dtype=float)
+    if q_sd is not None:
+        sd = np.asarray(q_sd, dtype=float)
+        if sd.shape != q.shape:
+            raise InputError(f"q_sd (rad/m): expected shape {q.shape}, got {sd.shape}")
+        for i in range(q.shape[1]):
+            for a in range(3):
+                cols[f"q{i + 1}_{a + 1}_sd"] = sd[:, i, a]
+    label_ok = truth_ok.copy()
+    if label_status is not None:
+        ls = np.asarray(label_status).astype(np.int8).ravel()
+        if ls.shape != (n,):
+            raise InputError(f"label_status: expected shape ({n},), got {ls.shape}")
+        cols["label_status"] = ls
+        label_ok &= (ls == LABEL_OK) | (ls == LABEL_BRIDGED)
     cols["sensor_ok"] = sensor_ok
     cols["truth_ok"] = truth_ok
     cols["valid"] = sensor_ok & truth_ok
+    cols["label_ok"] = label_ok
     return pd.DataFrame(cols)
 
 
