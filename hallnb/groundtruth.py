@@ -2492,6 +2492,9 @@ class ProcessedTake:
     calibration: BaseCalibration
     fit: MarkerFit | None
     counts: dict
+    #: The smoothed eq. (7) ground truth (:func:`hallnb.smoother.smooth_strains`) where
+    #: the table holds it (``ground_truth="smoothed"``, marker takes), else None.
+    smoothed: object | None = None
 
 
 def _nearest(t_src: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -2569,6 +2572,8 @@ def process_take(
     drift_ppm: float | None = None,
     drift_from: str | None = None,
     manipulator: str | Path | Manipulator | None = None,
+    ground_truth: str = "smoothed",
+    smooth_options: dict | None = None,
 ) -> ProcessedTake:
     """Turn a take folder into the training table (docs/groundtruth.md).
 
@@ -2601,6 +2606,15 @@ def process_take(
     ``drift_ppm`` (and ``drift_from``, the name of the take it was found on) is the board's
     clock drift from a longer take of the same rig, for a take too short to measure its own
     (:func:`estimate_clock_map`; :func:`process_rig_takes` does this for a rig's takes).
+
+    ``ground_truth`` (marker takes): ``"smoothed"`` (default) estimates the strains of the
+    whole take at once with a motion prior (:func:`hallnb.smoother.smooth_strains`, options
+    ``smooth_options``), starting from the per-frame eq. (7) fit; ``"per-frame"`` keeps the
+    per-frame fit, as the paper does. Either way the table gets each label's standard
+    deviation (``q{i}_{a}_sd``) and ``label_status`` (docs/groundtruth.md); for the
+    per-frame fit the standard deviation is the smoother's covariance model at the
+    per-frame strains and no frame is bridged. One-segment (eq. (6)) takes have no
+    standard deviation (NaN) and status ok wherever there is a strain.
     """
     from hallnb.device.reader import read_capture  # the capture reader (rig stage)
     from hallnb.mocap import read_motive
@@ -2612,6 +2626,10 @@ def process_take(
         r_min = float("nan")
     if not -1.0 <= r_min <= 1.0:
         raise InputError(f"min_correlation: expected a number in [-1, 1], got {min_correlation!r}")
+    if ground_truth not in ("smoothed", "per-frame"):
+        raise InputError(
+            f"ground_truth: expected 'smoothed' or 'per-frame', got {ground_truth!r}"
+        )
     man = _manipulator_of(take_dir, manipulator)
     mo = read_motive(take_dir / "motive.csv", length_units=length_units)
     cap = read_capture(take_dir / "serial.log")
@@ -2630,6 +2648,7 @@ def process_take(
     elif base != "tracked":
         raise InputError(f"base: expected 'tracked' or 'static', got {base!r}")
     fit = None
+    smoothed = None
     gi = np.full_like(g_base, np.nan)
     okb = _finite_poses(g_base)
     gi[okb] = inverse_se3(g_base[okb])
@@ -2661,6 +2680,9 @@ def process_take(
         motion = g_tip[:, :3, 3]
         fit_status = np.zeros(mo.n_frames, dtype=np.int8)
         fit_rms = np.full(mo.n_frames, np.nan)
+        q_sd = np.full(q_m.shape, np.nan)
+        has_q = np.all(np.isfinite(q_m.reshape(len(q_m), -1)), axis=1)
+        label = np.where(has_q, LABEL_OK, LABEL_NONE)
     else:
         x = mo.marker_positions(man.markers.names)
         n_ref = n_reference(x)
@@ -2671,7 +2693,20 @@ def process_take(
         fit = fit_strains(
             y, man.rod, man.markers, **{"bound": man.strain_bound, **(fit_options or {})}
         )
-        q_m = fit.q
+        from hallnb.smoother import smooth_strains
+
+        smoothed = smooth_strains(
+            y,
+            man.rod,
+            man.markers,
+            fit,
+            bound=man.strain_bound,
+            per_frame_only=ground_truth == "per-frame",
+            **(smooth_options or {}),
+        )
+        q_m = smoothed.q
+        q_sd = smoothed.sd
+        label = smoothed.status
         motion = x
         fit_status = fit.status
         r2 = np.where(np.isfinite(fit.residual), fit.residual**2, 0.0)
@@ -2700,6 +2735,9 @@ def process_take(
     tq = clock.to_mocap(t_board)
     q_s, n_missing = resample(tq, mo.time, q_m)
     near = _nearest(mo.time, tq)
+    label_s = np.where(
+        np.all(np.isfinite(q_s.reshape(len(q_s), -1)), axis=1), label[near], LABEL_NONE
+    )
     table = training_table(
         t_board,
         B,
@@ -2708,6 +2746,8 @@ def process_take(
         sensor_status=getattr(cap, "status", None),
         fit_status=fit_status[near],
         fit_rms_m=fit_rms[near],
+        q_sd=np.where(np.isfinite(q_s), q_sd[near], np.nan),
+        label_status=label_s,
     )
     counts = {
         "sensor_samples": int(t_board.size),
@@ -2715,13 +2755,20 @@ def process_take(
         "samples_without_truth": n_missing,
         "valid_samples": int(table["valid"].sum()),
         "reference_frames": int(n_ref),
+        "ground_truth": "eq. (6)" if fit is None else ground_truth,
+        "labels_flagged": int(np.sum(table["valid"] & ~table["label_ok"])),
         **({} if fit is None else {f"fit_{k}": v for k, v in fit.counts.items()}),
+        **(
+            {}
+            if smoothed is None
+            else {f"smooth_{k}": v for k, v in smoothed.counts.items() if k != "steps"}
+        ),
     }
     if out is not None:
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         table.to_parquet(out, index=False)
-    return ProcessedTake(table, clock, calib, fit, counts)
+    return ProcessedTake(table, clock, calib, fit, counts, smoothed)
 
 
 def _manipulator_of(take_dir: Path, manipulator: str | Path | Manipulator | None) -> Manipulator:
