@@ -27,7 +27,9 @@ import pandas as pd
 from hallnb.errors import InputError
 
 __all__ = [
+    "ERROR_COLUMNS",
     "TRUTH_TARGETS",
+    "UNFLAGGED",
     "DeviceRun",
     "TakeArrays",
     "earth_field_summary",
@@ -286,7 +288,11 @@ class TakeArrays:
     ``t`` (n,) board time (s); ``B`` (n, S, 3) field (T); ``q`` (n, N, 3) strains of the
     ground-truth stage (mocap, rad/m); ``q_truth`` (n, N, 3) the true strains of the same
     rows (:func:`truth_on_samples`; NaN where unmatched) or None for a real take;
-    ``truth`` the :class:`hallnb.sim.Truth` or None.
+    ``truth`` the :class:`hallnb.sim.Truth` or None. ``label_ok`` (n,) bool: the rows
+    whose label may train (all of them where the table does not flag its labels);
+    ``label_flagged`` (n,) bool: the rows whose label is flagged, or None where the table
+    does not say (an older table); ``q_sd`` (n, N, 3) the labels' standard deviations
+    (rad/m, NaN where unknown). See :class:`hallnb.pipeline.TableArrays`.
     """
 
     name: str
@@ -295,45 +301,108 @@ class TakeArrays:
     q: np.ndarray
     q_truth: np.ndarray | None
     truth: Any
+    label_ok: np.ndarray | None = None
+    label_flagged: np.ndarray | None = None
+    q_sd: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.label_ok is None:
+            self.label_ok = np.ones(len(self.t), bool)
 
 
 def load_take_arrays(take_dir: str | Path, table: str | Path, target: str = "pcas") -> TakeArrays:
-    """:func:`hallnb.pipeline.load_table_arrays` of ``table`` (valid rows), plus the true
-    strains of those rows when ``take_dir`` holds a ``truth.npz`` (simulated takes)."""
-    from hallnb.pipeline import load_table_arrays
+    """:func:`hallnb.pipeline.load_table` of ``table`` (valid rows, flagged labels
+    included: scores need them), plus the true strains of those rows when ``take_dir``
+    holds a ``truth.npz`` (simulated takes)."""
+    from hallnb.pipeline import load_table
     from hallnb.sim import load_truth
 
     take_dir = Path(take_dir)
-    t, B, q = load_table_arrays(table)
+    d = load_table(table)
     truth = q_truth = None
     if (take_dir / "truth.npz").exists():
         truth = load_truth(take_dir)
-        q_truth, _ = truth_on_samples(t, truth, target)
-    return TakeArrays(take_dir.name, t, B, q, q_truth, truth)
+        q_truth, _ = truth_on_samples(d.t, truth, target)
+    return TakeArrays(
+        take_dir.name, d.t, d.B, d.q, q_truth, truth, d.label_ok, d.label_flagged, d.q_sd
+    )
 
 
-def error_rows(cases: Mapping[str, tuple[Any, Any]]) -> pd.DataFrame:
+#: Columns of :func:`error_rows`.
+ERROR_COLUMNS = (
+    "case",
+    "axis",
+    "max_abs",
+    "mean_abs",
+    "median_abs",
+    "p95_abs",
+    "p99_abs",
+    "rmse",
+    "n",
+    "label_flagged",
+)
+
+#: What :func:`error_rows` appends to a case's label for its errors over the frames whose
+#: label is not flagged.
+UNFLAGGED = " (unflagged labels)"
+
+
+def error_rows(cases: Mapping[str, tuple[Any, ...]], *, unflagged: bool = True) -> pd.DataFrame:
     """Per-axis errors of several comparisons in one long table.
 
-    ``cases`` maps a label to ``(q_reference, q_predicted)``, each ``(n, N, 3)`` rad/m;
-    rows where either has a NaN are left out (and counted in ``n``). Returns one row per
-    (case, axis) with ``max_abs``, ``mean_abs``, ``rmse`` (rad/m, segments pooled as the
-    paper does, :func:`hallnb.strainnet_eval.strain_errors`) and ``n`` frames.
+    Parameters
+    ----------
+    cases : mapping
+        A label to ``(q_reference, q_predicted)`` or ``(q_reference, q_predicted,
+        flagged)``: strains ``(n, N, 3)`` (rad/m) and, where the label flags are known,
+        ``flagged`` (n,) bool, true where the reference's label is flagged
+        (``label_status`` 1 in the processed table, docs/groundtruth.md; ``None``:
+        unknown). Rows where either strain has a NaN are left out (and counted in ``n``).
+    unflagged : bool
+        Where some scored frame of a case is flagged, add the case again over its
+        unflagged frames only, labelled ``"<label> (unflagged labels)"``
+        (:data:`UNFLAGGED`), so that a label outlier cannot pass for a network error.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per (case, axis): ``max_abs``, ``mean_abs``, ``median_abs``, ``p95_abs``,
+        ``p99_abs``, ``rmse`` (rad/m, segments pooled as the paper does,
+        :func:`hallnb.strainnet_eval.strain_errors`), ``n`` frames and ``label_flagged``,
+        the fraction of those frames whose label is flagged (NaN where unknown).
     """
     from hallnb.strainnet_eval import strain_errors
 
     out = []
-    for label, (qt, qp) in cases.items():
-        qt = np.asarray(qt, dtype=float)
-        qp = np.asarray(qp, dtype=float)
+    for label, pair in cases.items():
+        if len(pair) not in (2, 3):
+            raise InputError(
+                f"cases[{label!r}]: expected (q_reference, q_predicted[, flagged]), "
+                f"got {len(pair)} items"
+            )
+        qt = np.asarray(pair[0], dtype=float)
+        qp = np.asarray(pair[1], dtype=float)
+        flagged = pair[2] if len(pair) == 3 else None
         ok = np.all(np.isfinite(qt) & np.isfinite(qp), axis=tuple(range(1, qt.ndim)))
+        if flagged is not None:
+            flagged = np.asarray(flagged, dtype=bool)
+            if flagged.shape != ok.shape:
+                raise InputError(
+                    f"flags of {label!r}: expected shape {ok.shape} like the strains, "
+                    f"got {flagged.shape}"
+                )
         if not ok.any():
             continue
-        df = strain_errors(qt[ok], qp[ok]).reset_index()
-        df.insert(0, "case", label)
-        out.append(df)
+        subsets = [(label, ok)]
+        if unflagged and flagged is not None and (ok & flagged).any() and (ok & ~flagged).any():
+            subsets.append((f"{label}{UNFLAGGED}", ok & ~flagged))
+        for name, rows in subsets:
+            df = strain_errors(qt[rows], qp[rows]).reset_index()
+            df.insert(0, "case", name)
+            df["label_flagged"] = np.nan if flagged is None else float(flagged[rows].mean())
+            out.append(df)
     if not out:
-        return pd.DataFrame(columns=["case", "axis", "max_abs", "mean_abs", "rmse", "n"])
+        return pd.DataFrame(columns=list(ERROR_COLUMNS))
     return pd.concat(out, ignore_index=True)
 
 
@@ -345,7 +414,9 @@ class DeviceRun:
     ``net``: the networks trained on the ground truth of the processed table (saved at
     ``model_path``, what notebook 05 loads); ``net_truth``: the same training on the
     simulator's true strains of the same rows (None for a real take), saved at
-    ``truth_model_path``; ``tests``: the test-program takes by program name.
+    ``truth_model_path``; ``tests``: the test-program takes by program name;
+    ``training_rows``: what the training rule left out
+    (:func:`hallnb.pipeline.training_row_counts`).
     """
 
     segments: int
@@ -356,6 +427,7 @@ class DeviceRun:
     net_truth: Any
     truth_model_path: Path | None
     tests: dict[str, TakeArrays]
+    training_rows: dict[str, int] | None = None
 
 
 def prepare_device(
@@ -377,9 +449,11 @@ def prepare_device(
     networks are (re)trained by :func:`~hallnb.pipeline.ensure_models` with
     ``train_options`` (:class:`hallnb.strainnet.TrainOptions`), so notebook 05 finds them
     at :func:`~hallnb.pipeline.model_path`. With ``truth_net`` and a simulated take, a
-    second set is trained with the same options and split on the true strains
-    (``target``) of the same rows and saved under the tag ``truth``. Each test program is
-    simulated at the pipeline's test length and processed likewise.
+    second set is trained with the same options, split and rows on the true strains
+    (``target``) and saved under the tag ``truth``. Both train on the rows whose label is
+    ok (``label_ok``; flagged labels are left out of the training and validation blocks,
+    docs/strainnet.md); ``train`` and the test takes keep every valid row, for scoring.
+    Each test program is simulated at the pipeline's test length and processed likewise.
     """
     from hallnb import pipeline
     from hallnb.strainnet import (
@@ -418,7 +492,9 @@ def prepare_device(
         if not np.all(np.isfinite(train.q_truth)):
             raise InputError(f"{train.name}: some table rows match no simulator sample")
         print(f"training {segments} network(s) on the true strains ({target}) of the same rows")
-        net_t, _ = train_strainnet(train.B, train.q_truth, seed=seed, **train_options)
+        net_t, _ = train_strainnet(
+            train.B, train.q_truth, seed=seed, train_rows=train.label_ok, **train_options
+        )
         if isinstance(net_t, StrainNet):
             net_t = StrainNetSet([net_t])
         for n in net_t.nets:
@@ -426,7 +502,8 @@ def prepare_device(
         path_t = pipeline.model_path(segments, seed, 0, root, tag="truth")
         net_t.save(path_t)
     tests = {p: take(p, sz.test_seconds) for p in test_programs}
-    return DeviceRun(segments, train, split, net, path, net_t, path_t, tests)
+    counts = pipeline.training_row_counts(train.label_ok, split)
+    return DeviceRun(segments, train, split, net, path, net_t, path_t, tests, counts)
 
 
 def evaluate_device(run: DeviceRun) -> pd.DataFrame:
@@ -434,10 +511,14 @@ def evaluate_device(run: DeviceRun) -> pd.DataFrame:
 
     Rows: ``data`` (``test split`` or ``new experiment: <program>``, and ``new experiment:
     all`` pooling the programs), ``network`` (``mocap-trained`` / ``truth-trained``),
-    ``reference`` (``mocap``: the processed table's strains, what the paper compares with;
-    ``truth``: the simulator's), then :func:`error_rows`' columns. On simulated takes the
-    rows with network ``none (tracking)`` are the ground truth's own error (the processed
-    table's strains against the truth).
+    ``reference`` (``truth``: the simulator's true strains, the reference of a simulated
+    take, first; ``mocap``: the processed table's strains, what the paper compares with),
+    then :func:`error_rows`' columns (``label_flagged``: the fraction of the scored frames
+    whose mocap label is flagged). Where some scored label is flagged, the comparisons
+    that involve the labels come again over the unflagged frames only, the reference
+    ``mocap (unflagged labels)`` (and ``truth (unflagged labels)`` for the tracking row).
+    On simulated takes the rows with network ``none (tracking)`` are the ground truth's
+    own error (the processed table's strains against the truth).
     """
     sets = {"test split": _subset(run.train, run.split.test)}
     sets.update({f"new experiment: {p}": d for p, d in run.tests.items()})
@@ -445,41 +526,56 @@ def evaluate_device(run: DeviceRun) -> pd.DataFrame:
         sets["new experiment: all"] = _concat_takes(list(run.tests.values()))
     nets = {"mocap-trained": run.net, "truth-trained": run.net_truth}
     out = []
+
+    def rows(data: str, network: str, cases: dict, unflagged: bool = True) -> None:
+        df = error_rows(cases, unflagged=unflagged).rename(columns={"case": "reference"})
+        df.insert(0, "network", network)
+        df.insert(0, "data", data)
+        out.append(df)
+
     for data, d in sets.items():
+        f = d.label_flagged
         if d.q_truth is not None:  # the ground truth's own error: tracking against truth
-            df = error_rows({"": (d.q_truth, d.q)}).drop(columns="case")
-            df.insert(0, "reference", "truth")
-            df.insert(0, "network", "none (tracking)")
-            df.insert(0, "data", data)
-            out.append(df)
+            rows(data, "none (tracking)", {"truth": (d.q_truth, d.q, f)})
         for name, net in nets.items():
             if net is None:
                 continue
             q_hat = net.predict(d.B)
-            refs = {"mocap": d.q, "truth": d.q_truth}
-            for ref, q in refs.items():
-                if q is None:
-                    continue
-                df = error_rows({"": (q, q_hat)}).drop(columns="case")
-                df.insert(0, "reference", ref)
-                df.insert(0, "network", name)
-                df.insert(0, "data", data)
-                out.append(df)
+            if d.q_truth is not None:
+                rows(data, name, {"truth": (d.q_truth, q_hat, f)}, unflagged=False)
+            rows(data, name, {"mocap": (d.q, q_hat, f)})
     return pd.concat(out, ignore_index=True)
 
 
 def _subset(d: TakeArrays, idx: Any) -> TakeArrays:
-    qt = None if d.q_truth is None else d.q_truth[idx]
-    return TakeArrays(d.name, d.t[idx], d.B[idx], d.q[idx], qt, d.truth)
+    def part(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else a[idx]
+
+    return TakeArrays(
+        d.name,
+        d.t[idx],
+        d.B[idx],
+        d.q[idx],
+        part(d.q_truth),
+        d.truth,
+        part(d.label_ok),
+        part(d.label_flagged),
+        part(d.q_sd),
+    )
 
 
 def _concat_takes(ds: list[TakeArrays]) -> TakeArrays:
-    has_truth = all(d.q_truth is not None for d in ds)
+    def cat(arrays: list[np.ndarray | None]) -> np.ndarray | None:
+        return None if any(a is None for a in arrays) else np.concatenate(arrays)
+
     return TakeArrays(
         "+".join(d.name for d in ds),
         np.concatenate([d.t for d in ds]),
         np.concatenate([d.B for d in ds]),
         np.concatenate([d.q for d in ds]),
-        np.concatenate([d.q_truth for d in ds]) if has_truth else None,
+        cat([d.q_truth for d in ds]),
         None,
+        cat([d.label_ok for d in ds]),
+        cat([d.label_flagged for d in ds]),
+        cat([d.q_sd for d in ds]),
     )

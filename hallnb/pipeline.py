@@ -27,6 +27,9 @@ import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from hallnb.errors import InputError
 from hallnb.outputs import output_root
@@ -35,12 +38,14 @@ __all__ = [
     "TEST_PROGRAMS",
     "TRAIN_TIME_LIMIT_S",
     "Sizes",
+    "TableArrays",
     "clock_path",
     "data_root",
     "drift_take",
     "ensure_models",
     "ensure_processed",
     "ensure_sim_take",
+    "load_table",
     "load_table_arrays",
     "model_path",
     "processed_path",
@@ -48,6 +53,8 @@ __all__ = [
     "sizes",
     "take_seed",
     "training_budget",
+    "training_row_counts",
+    "training_rows_text",
 ]
 
 #: The test programs of the paper, per number of segments (Sec. III-B, IV-B, Table III).
@@ -231,25 +238,166 @@ def ensure_processed(
     return out
 
 
-def load_table_arrays(path: str | Path, valid_only: bool = True):
-    """``(t, B (n, S, 3), q (n, N, 3))`` from a processed table (docs/groundtruth.md).
+@dataclass
+class TableArrays:
+    """Rows of a processed table (docs/groundtruth.md) as arrays, in time order.
 
-    With ``valid_only`` the rows without ground truth or with a sensor error are dropped.
+    Attributes
+    ----------
+    t : (n,) board time (s).
+    B : (n, S, 3) field (T).
+    q : (n, N, 3) strain labels (rad/m).
+    label_ok : (n,) bool
+        ``label_ok`` of the table: a label to train on. A table without ``label_status``
+        (an older one) has every label ok.
+    label_status : (n,) int8 or None
+        ``label_status`` (:data:`hallnb.groundtruth.LABEL_OK` ...), None where the table
+        has none.
+    q_sd : (n, N, 3)
+        Standard deviation of each label (rad/m), NaN where the table does not give it.
+    """
+
+    t: np.ndarray
+    B: np.ndarray
+    q: np.ndarray
+    label_ok: np.ndarray
+    label_status: np.ndarray | None
+    q_sd: np.ndarray
+
+    @property
+    def flags_known(self) -> bool:
+        """Whether the table flags its labels (it has a ``label_status`` column)."""
+        return self.label_status is not None
+
+    @property
+    def label_flagged(self) -> np.ndarray | None:
+        """(n,) bool: a label that is there but not ok (flagged as uncertain); None where
+        the table does not flag its labels."""
+        if self.label_status is None:
+            return None
+        return np.all(np.isfinite(self.q.reshape(len(self.q), -1)), axis=1) & ~self.label_ok
+
+
+def load_table(
+    path: str | Path, *, valid_only: bool = True, label_ok_only: bool = False
+) -> TableArrays:
+    """The rows of a processed table with their label flags and standard deviations.
+
+    Parameters
+    ----------
+    path : str or Path
+        A processed table (Parquet, docs/groundtruth.md).
+    valid_only : bool
+        Keep the rows with ground truth and no sensor error (``valid``).
+    label_ok_only : bool
+        Keep the rows whose label is ok as well (``label_ok``: not flagged; a label
+        bridged over an occlusion gap is ok): the rows to train on
+        (docs/strainnet.md, *Which rows train*). A table without these columns (an older
+        one) counts every label as ok.
+
+    Returns
+    -------
+    TableArrays
     """
     import pandas as pd
 
     from hallnb.strainnet import arrays_from_table
 
     df = pd.read_parquet(path)
+    if "t" not in df:
+        raise InputError(f"{path}: expected a processed table with a 't' column, got {list(df)}")
+    df = df.sort_values("t", kind="stable")
+    keep = np.ones(len(df), bool)
     if valid_only and "valid" in df:
-        df = df[df["valid"].to_numpy(bool)]
+        keep &= df["valid"].to_numpy(bool)
     n_s = sum(1 for c in df.columns if c.endswith("_x") and c.startswith("B"))
-    n_q = sum(1 for c in df.columns if c.startswith("q") and c.endswith("_1"))
-    fields = [[f"B{i}_{a}" for a in "xyz"] for i in range(1, n_s + 1)]
+    n_q = sum(1 for c in df.columns if re.fullmatch(r"q\d+_1", str(c)))
     strains = [[f"q{i}_{a}" for a in (1, 2, 3)] for i in range(1, n_q + 1)]
-    t, B, q = arrays_from_table(df, fields, strains, "t")
+    if "label_ok" in df and "label_status" in df:
+        label_ok = df["label_ok"].to_numpy(bool)
+    elif "label_status" in df:
+        from hallnb.groundtruth import LABEL_BRIDGED, LABEL_OK
+
+        st = df["label_status"].to_numpy()
+        label_ok = (st == LABEL_OK) | (st == LABEL_BRIDGED)
+    else:  # an older table: every label is ok
+        label_ok = np.ones(len(df), bool)
+    if label_ok_only:
+        keep &= label_ok
+    df = df[keep]
+    label_ok = label_ok[keep]
+    fields = [[f"B{i}_{a}" for a in "xyz"] for i in range(1, n_s + 1)]
+    try:
+        t, B, q = arrays_from_table(df, fields, strains, "t")
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from exc
+    status = df["label_status"].to_numpy().astype(np.int8) if "label_status" in df else None
+    sd = np.full((len(df), n_q, 3), np.nan)
+    for i in range(n_q):
+        for a in range(3):
+            col = f"q{i + 1}_{a + 1}_sd"
+            if col in df:
+                sd[:, i, a] = df[col].to_numpy(float)
     # arrays_from_table gives (n, 3) for one group; keep the segment axis: (n, 1, 3)
-    return t, B.reshape(len(B), n_s, 3), q.reshape(len(q), n_q, 3)
+    return TableArrays(
+        t, B.reshape(len(B), n_s, 3), q.reshape(len(q), n_q, 3), label_ok, status, sd
+    )
+
+
+def load_table_arrays(path: str | Path, valid_only: bool = True, *, label_ok_only: bool = False):
+    """``(t, B (n, S, 3), q (n, N, 3))`` from a processed table (docs/groundtruth.md).
+
+    With ``valid_only`` the rows without ground truth or with a sensor error are dropped;
+    with ``label_ok_only`` the rows with a flagged label too (the rows to train on). The
+    label flags and standard deviations of the rows: :func:`load_table`.
+    """
+    d = load_table(path, valid_only=valid_only, label_ok_only=label_ok_only)
+    return d.t, d.B, d.q
+
+
+def training_row_counts(train_rows: Any, split: Any) -> dict[str, int]:
+    """What the training rule leaves out of a time-ordered split.
+
+    Parameters
+    ----------
+    train_rows : (n,) bool
+        The rows whose label may train (``label_ok``), in the split's order.
+    split : hallnb.strainnet.TimeSplit
+        The split of all ``n`` rows.
+
+    Returns
+    -------
+    dict
+        ``valid`` (n), ``trained`` (rows of the training and validation blocks that
+        train), ``left_out_flagged`` (rows of those blocks left out: flagged labels),
+        ``test_block`` and ``test_block_flagged`` (the test block keeps every row; how
+        many of them are flagged).
+    """
+    rows = np.asarray(train_rows, dtype=bool)
+    if rows.shape != (split.n,):
+        raise InputError(
+            f"train_rows: expected shape ({split.n},) like the split, got {rows.shape}"
+        )
+    fit = np.r_[rows[split.train], rows[split.val]]
+    test = rows[split.test]
+    return {
+        "valid": int(split.n),
+        "trained": int(fit.sum()),
+        "left_out_flagged": int((~fit).sum()),
+        "test_block": int(test.size),
+        "test_block_flagged": int((~test).sum()),
+    }
+
+
+def training_rows_text(counts: dict[str, int]) -> str:
+    """One line saying how many rows :func:`training_row_counts` left out, and why."""
+    fit = counts["trained"] + counts["left_out_flagged"]
+    return (
+        f"{counts['trained']} of {fit} training/validation rows train; "
+        f"{counts['left_out_flagged']} of {counts['valid']} valid rows left out "
+        f"(flagged labels); the test block keeps its {counts['test_block']} rows "
+        f"({counts['test_block_flagged']} flagged)"
+    )
 
 
 def model_path(segments: int, seed: int, device_seed: int = 0, data_dir=None, tag: str = "mocap"):
@@ -275,11 +423,18 @@ def ensure_models(
     the processed training table.
 
     Trains on the processed training take of the run (made if missing: the simulator at
-    :func:`sizes`, then :func:`ensure_processed`), with time-ordered 70/15/15 splits and
+    :func:`sizes`, then :func:`ensure_processed`), with time-ordered 70/15/15 splits of its
+    valid rows, on those whose label is ok (``label_ok``: the flagged ones are left out of
+    the training and validation blocks, docs/strainnet.md; printed), and
     Levenberg-Marquardt (:func:`hallnb.strainnet.train_strainnet`); ``train_options`` go
     to :class:`hallnb.strainnet.TrainOptions` (default: :func:`training_budget`).
     """
-    from hallnb.strainnet import StrainNet, StrainNetSet, train_strainnet, training_source
+    from hallnb.strainnet import (
+        StrainNet,
+        StrainNetSet,
+        train_strainnet,
+        training_source,
+    )
 
     root = data_root(data_dir, out_dir)
     path = model_path(segments, seed, device_seed, root)
@@ -295,11 +450,15 @@ def ensure_models(
     table = ensure_processed(take, data_dir=root)
     if path.exists() and not force and path.stat().st_mtime >= table.stat().st_mtime:
         return path
-    _, B, q = load_table_arrays(table)
+    d = load_table(table)
     opts: dict[str, object] = dict(training_budget(segments, quick))
     opts.update(train_options)
-    print(f"training {segments} strain network(s) on {len(B)} samples of {take.name}")
-    net, _ = train_strainnet(B, q, seed=seed, **opts)
+    print(
+        f"training {segments} strain network(s) on {take.name}: {len(d.B)} valid samples,"
+        f" {int((~d.label_ok).sum())} of them with a flagged label"
+    )
+    net, split = train_strainnet(d.B, d.q, seed=seed, train_rows=d.label_ok, **opts)
+    print(f"  {training_rows_text(training_row_counts(d.label_ok, split))}")
     if isinstance(net, StrainNet):  # always a set: load_strainnet(path).predict((n, N, 3))
         net = StrainNetSet([net])
     for n in net.nets:  # which device and take, for hallnb live and readers of the file

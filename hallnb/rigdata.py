@@ -372,15 +372,40 @@ def _arrays(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return tab["t"].to_numpy(float), B, q
 
 
+def _label_arrays(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(label_ok, label_flagged)`` of the valid rows of a processed table, in the order
+    of :func:`_arrays`: the labels to train on, and the flagged ones (``label_ok`` false),
+    None where the table does not flag its labels (an older one: every label ok)."""
+    tab = table[table["valid"].to_numpy(bool)]
+    if "label_status" not in tab:
+        return np.ones(len(tab), bool), None
+    if "label_ok" in tab:
+        ok = tab["label_ok"].to_numpy(bool)
+    else:
+        from hallnb.groundtruth import LABEL_BRIDGED, LABEL_OK
+
+        ok = tab["label_status"].isin([LABEL_OK, LABEL_BRIDGED]).to_numpy(bool)
+    return ok, ~ok
+
+
 @dataclass
 class RigModel:
-    """What :func:`train_rig` made: the networks, where they are, and the data they saw."""
+    """What :func:`train_rig` made: the networks, where they are, and the data they saw.
+
+    ``B``, ``q``: the valid rows of the training takes, in the order of the split;
+    ``label_ok``: those that trained (within the training and validation blocks);
+    ``label_flagged``: those whose label is flagged, None where a table does not say;
+    ``training_rows``: :func:`hallnb.pipeline.training_row_counts`.
+    """
 
     net: Any
     path: Path
     split: Any
     B: np.ndarray
     q: np.ndarray
+    label_ok: np.ndarray | None = None
+    label_flagged: np.ndarray | None = None
+    training_rows: dict[str, int] | None = None
 
 
 def train_rig(
@@ -396,24 +421,38 @@ def train_rig(
     """Notebook 04's step: one strain network per sensor on the rig's training takes.
 
     The valid rows of the training takes (in the order of their names) are concatenated
-    and split in time order 70/15/15 (:func:`hallnb.strainnet.train_strainnet`); the set
-    is saved to ``OUT/data/models/<rig>/strainnet.npz``. ``processed`` maps each take's
-    name to its :class:`hallnb.groundtruth.ProcessedTake` or its processed table.
+    and split in time order 70/15/15 (:func:`hallnb.strainnet.train_strainnet`); those
+    whose label is flagged (``label_ok`` false in the processed table) are left out of the
+    training and validation blocks (docs/strainnet.md). The set is saved to
+    ``OUT/data/models/<rig>/strainnet.npz``. ``processed`` maps each take's name to its
+    :class:`hallnb.groundtruth.ProcessedTake` or its processed table.
     """
+    from hallnb.pipeline import training_row_counts
     from hallnb.strainnet import StrainNet, StrainNetSet, train_strainnet
 
     if not rig.train:
         raise InputError(f"{rig.path / 'train'}: no training take")
-    parts = [_arrays(getattr(processed[t.name], "table", processed[t.name])) for t in rig.train]
+    tables = [getattr(processed[t.name], "table", processed[t.name]) for t in rig.train]
+    parts = [_arrays(tab) for tab in tables]
+    labels = [_label_arrays(tab) for tab in tables]
     B = np.concatenate([p[1] for p in parts])
     q = np.concatenate([p[2] for p in parts])
+    label_ok = np.concatenate([lab[0] for lab in labels])
+    flags = [lab[1] for lab in labels]
+    flagged = None if any(f is None for f in flags) else np.concatenate(flags)
     if len(B) < 20:
         raise InputError(
             f"{rig.path / 'train'}: expected at least 20 sensor samples with ground truth, "
             f"got {len(B)}"
         )
     net, split = train_strainnet(
-        B, q, seed=seed, epochs=epochs, time_limit=time_limit, **train_options
+        B,
+        q,
+        seed=seed,
+        epochs=epochs,
+        time_limit=time_limit,
+        train_rows=label_ok,
+        **train_options,
     )
     if isinstance(net, StrainNet):
         net = StrainNetSet([net])
@@ -427,7 +466,8 @@ def train_rig(
     path = rig_outputs(out_root, rig).model
     path.parent.mkdir(parents=True, exist_ok=True)
     net.save(path)
-    return RigModel(net, path, split, B, q)
+    counts = training_row_counts(label_ok, split)
+    return RigModel(net, path, split, B, q, label_ok, flagged, counts)
 
 
 def predict_rig(rig: Rig, model: Any, out_root: str | Path, **options: Any) -> dict[str, Any]:
@@ -478,13 +518,43 @@ def predict_rig(rig: Rig, model: Any, out_root: str | Path, **options: Any) -> d
     return evals
 
 
+def _flags_of_take(out: RigOutputs, name: str) -> pd.DataFrame | None:
+    """``seq``, ``t_us`` and ``label_flagged`` of the rows of a take's processed table, or
+    None where the table is missing or does not flag its labels."""
+    path = out.processed / f"{name}.parquet"
+    if not path.is_file():
+        return None
+    tab = pd.read_parquet(path)
+    if "label_status" not in tab or "t" not in tab:
+        return None
+    t = tab["t"].to_numpy(float)
+    ok = tab["label_ok"].to_numpy(bool) if "label_ok" in tab else None
+    if ok is None:
+        from hallnb.groundtruth import LABEL_BRIDGED, LABEL_OK
+
+        ok = tab["label_status"].isin([LABEL_OK, LABEL_BRIDGED]).to_numpy(bool)
+    has = tab["truth_ok"].to_numpy(bool) if "truth_ok" in tab else np.ones(t.size, bool)
+    return pd.DataFrame(
+        {
+            "seq": tab["seq"].to_numpy(np.int64) if "seq" in tab else np.arange(t.size),
+            "t_us": _t_us_printed(t),
+            "label_flagged": has & ~ok,
+        }
+    )
+
+
 def strain_errors_from_files(rig: Rig, out_root: str | Path) -> pd.DataFrame:
     """Per-axis strain errors (rad/m) of each test take, from its output files.
 
     The predictions CSV against the ground-truth CSV, matched on ``(seq, t_us)``, rows
-    with status ``ok`` only; one row per (take, axis) with ``max_abs``, ``mean_abs``,
-    ``rmse`` and ``n`` (:func:`hallnb.evaluate_net.error_rows`), plus ``all`` pooling the
-    test takes.
+    with status ``ok`` only; one row per (take, axis) with :func:`hallnb.evaluate_net.
+    error_rows`' columns (``max_abs``, ``mean_abs``, ``median_abs``, ``p95_abs``,
+    ``p99_abs``, ``rmse``, ``n``, ``label_flagged``), plus ``all`` pooling the test takes.
+    The label flags come from the take's processed table
+    (``OUT/data/processed/<rig>/<take>.parquet``, matched on ``(seq, t_us)``); where some
+    scored label is flagged, the take comes again over its unflagged labels only
+    (``<take> (unflagged labels)``). Without flags (no table, or an older one)
+    ``label_flagged`` is NaN.
     """
     from hallnb.evaluate_net import error_rows
 
@@ -504,12 +574,19 @@ def strain_errors_from_files(rig: Rig, out_root: str | Path) -> pd.DataFrame:
         n_seg = len(cols) // 3
         qt = m[[f"{c}_gt" for c in cols]].to_numpy(float).reshape(-1, n_seg, 3)
         qp = m[[f"{c}_pred" for c in cols]].to_numpy(float).reshape(-1, n_seg, 3)
-        cases[take.name] = (qt, qp)
-        pooled.append((qt, qp))
+        fl = _flags_of_take(out, take.name)
+        flagged = None
+        if fl is not None:
+            mf = m[["seq", "t_us"]].merge(fl, on=["seq", "t_us"], how="left")
+            flagged = mf["label_flagged"].eq(True).to_numpy(bool)  # unmatched: not flagged
+        cases[take.name] = (qt, qp, flagged)
+        pooled.append((qt, qp, flagged))
     if len(pooled) > 1:
+        fs = [f for _, _, f in pooled]
         cases["all"] = (
-            np.concatenate([a for a, _ in pooled]),
-            np.concatenate([b for _, b in pooled]),
+            np.concatenate([a for a, _, _ in pooled]),
+            np.concatenate([b for _, b, _ in pooled]),
+            None if any(f is None for f in fs) else np.concatenate(fs),
         )
     df = error_rows(cases)
     return df.rename(columns={"case": "take"})

@@ -1367,6 +1367,7 @@ def train_strainnet(
     options: TrainOptions | None = None,
     layout: Any = None,
     sensor: Any = None,
+    train_rows: Any = None,
     **overrides: Any,
 ) -> tuple[StrainNet | StrainNetSet, TimeSplit]:
     """Split a recording in time and train on its first part (what notebook 04 calls).
@@ -1381,6 +1382,11 @@ def train_strainnet(
         See :func:`time_ordered_split`.
     hidden, layout, sensor
         See :class:`StrainNet` (for several segments, layout and sensor may be lists).
+    train_rows : (n,) bool, optional
+        The frames whose labels may train: the others are left out of the training and
+        validation blocks (a flagged label, ``label_ok`` false in the processed table;
+        docs/strainnet.md). The split is made over all ``n`` frames, so the test block
+        keeps every frame. Default: all.
     options, overrides
         See :class:`TrainOptions`.
 
@@ -1388,7 +1394,7 @@ def train_strainnet(
     -------
     net : StrainNet for ``(n, 3)`` input, StrainNetSet for ``(n, n_segments, 3)``
     split : TimeSplit
-        Evaluate on ``B[split.test]``, ``q[split.test]``.
+        Of all ``n`` frames: evaluate on ``B[split.test]``, ``q[split.test]``.
     """
     B = np.asarray(B, dtype=float)
     if B.ndim not in (2, 3):
@@ -1403,9 +1409,22 @@ def train_strainnet(
     q = np.asarray(q, dtype=float)
     if q.shape != B.shape:
         raise InputError(f"q (strains, rad/m): expected shape {B.shape} like B, got {q.shape}")
-    net.fit(
-        B[split.train], q[split.train], B[split.val], q[split.val], options=options, **overrides
-    )
+    tr = np.arange(split.n)[split.train]
+    va = np.arange(split.n)[split.val]
+    if train_rows is not None:
+        rows = np.asarray(train_rows)
+        if rows.shape != (len(B),) or rows.dtype != bool:
+            raise InputError(
+                f"train_rows: expected ({len(B)},) booleans like the frames, got "
+                f"{rows.dtype} of shape {rows.shape}"
+            )
+        tr, va = tr[rows[tr]], va[rows[va]]
+        if len(tr) < 2 or len(va) < 1:
+            raise InputError(
+                f"train_rows: expected at least 2 training and 1 validation frames to keep, "
+                f"got {len(tr)} and {len(va)}"
+            )
+    net.fit(B[tr], q[tr], B[va], q[va], options=options, **overrides)
     return net, split
 
 

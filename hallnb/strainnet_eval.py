@@ -1,11 +1,12 @@
 """Errors of strain predictions, the paper's numbers beside ours, and the figures.
 
 Per-axis maximum and mean absolute error and RMSE in rad/m (Sec. III-C and III-D of
-the paper report the first two), a comparison frame with the paper's values (SPEC
-section 8), and matplotlib figures in the style of the paper's Fig. 6 and Fig. 8 (true
-against predicted strain over time), an error histogram and the training curve. The
-figures are :class:`matplotlib.figure.Figure` objects built without pyplot; save them
-with :func:`hallnb.outputs.save_figure`.
+the paper report the first two), with the median and the 95th and 99th percentile of the
+absolute error beside them (one wrong label can make the maximum), a comparison frame
+with the paper's values (SPEC section 8), and matplotlib figures in the style of the
+paper's Fig. 6 and Fig. 8 (true against predicted strain over time), an error histogram
+and the training curve. The figures are :class:`matplotlib.figure.Figure` objects built
+without pyplot; save them with :func:`hallnb.outputs.save_figure`.
 """
 
 from __future__ import annotations
@@ -67,7 +68,9 @@ def strain_errors(q_true: Any, q_pred: Any, *, per_segment: bool = False) -> pd.
     -------
     pandas.DataFrame
         Index: axis names (torsion, bending y, bending z), or (segment, axis); columns
-        ``max_abs``, ``mean_abs``, ``rmse`` in rad/m, and ``n`` frames.
+        ``max_abs``, ``mean_abs``, ``median_abs``, ``p95_abs``, ``p99_abs`` (the median
+        and the 95th and 99th percentile of the absolute error, numpy's linear
+        interpolation), ``rmse`` in rad/m, and ``n`` frames.
     """
     a, b = _pair(q_true, q_pred)
     e = b - a
@@ -79,10 +82,15 @@ def strain_errors(q_true: Any, q_pred: Any, *, per_segment: bool = False) -> pd.
             rows.append(df)
         return pd.concat(rows)
     e = e.reshape(-1, 3)
+    a = np.abs(e)
+    p50, p95, p99 = np.percentile(a, [50.0, 95.0, 99.0], axis=0)
     df = pd.DataFrame(
         {
-            "max_abs": np.abs(e).max(axis=0),
-            "mean_abs": np.abs(e).mean(axis=0),
+            "max_abs": a.max(axis=0),
+            "mean_abs": a.mean(axis=0),
+            "median_abs": p50,
+            "p95_abs": p95,
+            "p99_abs": p99,
             "rmse": np.sqrt(np.mean(e**2, axis=0)),
             "n": np.full(3, len(e)),
         },
@@ -97,7 +105,8 @@ def compare_with_paper(errors: pd.DataFrame, case: str) -> pd.DataFrame:
     Parameters
     ----------
     errors : DataFrame
-        From :func:`strain_errors` (pooled over segments).
+        From :func:`strain_errors` (pooled over segments); only its ``max_abs``,
+        ``mean_abs`` and ``rmse`` are used (the paper gives no percentiles).
     case : {"one segment", "three segments"}
 
     Returns

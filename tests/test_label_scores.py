@@ -1,0 +1,346 @@
+"""Label flags of the processed table in training and in the scores: the training filter
+(``valid & label_ok``), the robust error figures and the flagged fraction."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hallnb import pipeline
+from hallnb import rigdata as R
+from hallnb.errors import InputError
+from hallnb.evaluate_net import error_rows, evaluate_device
+from hallnb.groundtruth import LABEL_BRIDGED, LABEL_NONE, LABEL_OK, LABEL_UNCERTAIN, training_table
+from hallnb.strainnet import load_strainnet, time_ordered_split, train_strainnet
+from hallnb.strainnet_eval import compare_with_paper, strain_errors
+
+
+def _arrays(n=400, n_seg=1, seed=0):
+    """A smooth field-to-strain relation, so that a network can learn it."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / 90.0
+    q = (
+        np.stack(
+            [
+                np.stack([np.sin(t + s), np.cos(0.7 * t + s), np.sin(1.3 * t - s)], -1)
+                for s in range(n_seg)
+            ],
+            axis=1,
+        )
+        * 5.0
+    )
+    B = 1e-3 * np.tanh(0.1 * q) + 1e-7 * rng.standard_normal(q.shape)
+    return t, B, q
+
+
+def _status(n, seed=1):
+    """OK everywhere, some rows flagged, some bridged, a gap without a label."""
+    st = np.full(n, LABEL_OK, dtype=np.int8)
+    rng = np.random.default_rng(seed)
+    st[rng.choice(n, n // 8, replace=False)] = LABEL_UNCERTAIN
+    st[10:20] = LABEL_BRIDGED
+    st[30:35] = LABEL_NONE
+    return st
+
+
+def _table(n=400, n_seg=1, status=True, seed=0):
+    t, B, q = _arrays(n, n_seg, seed)
+    st = _status(n) if status else None
+    q = q.copy()
+    if st is not None:
+        q[st == LABEL_NONE] = np.nan  # no label: no ground truth
+    sd = np.full(q.shape, 0.1)
+    if st is not None:
+        sd[st == LABEL_UNCERTAIN] = 5.0
+    sensor_status = np.zeros((n, n_seg), dtype=np.int8)
+    sensor_status[40:43] = 0x10  # the ERROR bit: not valid
+    tab = training_table(
+        t,
+        B,
+        q,
+        seq=np.arange(n),
+        sensor_status=sensor_status,
+        q_sd=sd if status else None,
+        label_status=st,
+    )
+    if not status:  # an older table: neither label_status nor label_ok
+        tab = tab.drop(columns=["label_ok"])
+    return tab
+
+
+def test_strain_errors_robust_figures_are_numpy_percentiles():
+    rng = np.random.default_rng(3)
+    q_true = rng.normal(size=(501, 2, 3))
+    q_pred = q_true + rng.standard_t(2, size=q_true.shape)
+    e = strain_errors(q_true, q_pred)
+    a = np.abs(q_pred - q_true).reshape(-1, 3)
+    np.testing.assert_allclose(e["median_abs"], np.median(a, axis=0), rtol=1e-12)
+    np.testing.assert_allclose(e["p95_abs"], np.percentile(a, 95, axis=0), rtol=1e-12)
+    np.testing.assert_allclose(e["p99_abs"], np.percentile(a, 99, axis=0), rtol=1e-12)
+    np.testing.assert_allclose(e["max_abs"], a.max(axis=0), rtol=1e-12)
+    assert (e["median_abs"] < e["p95_abs"]).all() and (e["p95_abs"] < e["p99_abs"]).all()
+    assert (e["p99_abs"] <= e["max_abs"]).all()
+    # closed form: |e| = 1..100 on every axis
+    k = np.arange(1.0, 101.0)
+    c = strain_errors(np.zeros((100, 3)), np.stack([k, -k, k], 1))
+    np.testing.assert_allclose(c["median_abs"], 50.5)
+    np.testing.assert_allclose(c["p95_abs"], 1 + 0.95 * 99)
+    per = strain_errors(q_true, q_pred, per_segment=True)
+    np.testing.assert_allclose(
+        per.loc[2, "p99_abs"], np.percentile(np.abs(q_pred - q_true)[:, 1], 99, axis=0)
+    )
+    # the paper's comparison still takes the frame
+    assert compare_with_paper(e, "one segment").shape == (3, 5)
+
+
+def test_error_rows_flagged_fraction_and_the_unflagged_row():
+    rng = np.random.default_rng(4)
+    n = 300
+    qt = rng.normal(size=(n, 3, 3))
+    qp = qt + 0.1 * rng.normal(size=qt.shape)
+    flagged = np.zeros(n, bool)
+    flagged[::7] = True
+    qt[::7] += 30.0  # the flagged labels are the outliers
+    qt[5, 0, 0] = np.nan  # an unscored row, not flagged
+    qt[14, 1, 2] = np.nan  # an unscored row, flagged
+    df = error_rows({"take": (qt, qp, flagged)})
+    assert list(df["case"].unique()) == ["take", "take (unflagged labels)"]
+    scored = np.all(np.isfinite(qt), axis=(1, 2))
+    allr = df[df.case == "take"]
+    np.testing.assert_allclose(allr["label_flagged"], flagged[scored].mean())
+    assert (allr["n"] == 3 * scored.sum()).all()  # frames of the three segments pooled
+    keep = scored & ~flagged
+    ref = strain_errors(qt[keep], qp[keep])
+    un = df[df.case == "take (unflagged labels)"].set_index("axis")
+    for col in ("max_abs", "mean_abs", "median_abs", "p95_abs", "p99_abs", "rmse", "n"):
+        np.testing.assert_allclose(un[col].to_numpy(), ref[col].to_numpy(), rtol=1e-12)
+    np.testing.assert_allclose(un["label_flagged"], 0.0)
+    assert (un["max_abs"] < 1.0).all() and (allr["max_abs"] > 25.0).all()
+    # without flags: the fraction is unknown and there is no second row
+    plain = error_rows({"take": (qt, qp)})
+    assert list(plain["case"].unique()) == ["take"] and plain["label_flagged"].isna().all()
+    # flags, none set: the fraction is 0, no second row
+    none = error_rows({"take": (qt, qp, np.zeros(n, bool))})
+    assert list(none["case"].unique()) == ["take"] and (none["label_flagged"] == 0).all()
+    # the unflagged row is optional
+    one = error_rows({"take": (qt, qp, flagged)}, unflagged=False)
+    assert list(one["case"].unique()) == ["take"]
+    with pytest.raises(InputError, match="flags of 'take'"):
+        error_rows({"take": (qt, qp, flagged[:-1])})
+    empty = error_rows({})
+    assert {"median_abs", "p95_abs", "p99_abs", "label_flagged"} <= set(empty.columns)
+
+
+def test_load_table_trains_on_valid_and_label_ok_rows_only(tmp_path):
+    tab = _table()
+    path = tmp_path / "take.parquet"
+    tab.to_parquet(path, index=False)
+    st = tab["label_status"].to_numpy()
+    valid = tab["valid"].to_numpy(bool)
+    want = valid & np.isin(st, [LABEL_OK, LABEL_BRIDGED])
+    assert 0 < want.sum() < valid.sum() < len(tab)
+    t, _, _ = pipeline.load_table_arrays(path, label_ok_only=True)
+    assert len(t) == want.sum()
+    np.testing.assert_array_equal(t, tab["t"].to_numpy()[want])
+    # the current callers: every valid row, flagged ones included
+    t_all, B_all, _ = pipeline.load_table_arrays(path)
+    assert len(t_all) == valid.sum() and B_all.shape == (valid.sum(), 1, 3)
+    # the flags and standard deviations of the rows returned
+    d = pipeline.load_table(path)
+    assert d.flags_known and len(d.t) == valid.sum()
+    np.testing.assert_array_equal(d.label_flagged, st[valid] == LABEL_UNCERTAIN)
+    np.testing.assert_array_equal(d.label_ok, want[valid])
+    np.testing.assert_array_equal(d.label_status, st[valid])
+    np.testing.assert_allclose(d.q_sd[d.label_flagged], 5.0)
+    np.testing.assert_allclose(d.q_sd[~d.label_flagged], 0.1)
+    ok = pipeline.load_table(path, label_ok_only=True)
+    assert len(ok.t) == want.sum() and not ok.label_flagged.any()
+
+
+def test_an_older_table_without_label_columns_still_loads(tmp_path):
+    tab = _table(status=False)
+    assert not {"label_status", "label_ok", "q1_1_sd"} & set(tab.columns)
+    path = tmp_path / "old.parquet"
+    tab.to_parquet(path, index=False)
+    valid = tab["valid"].to_numpy(bool)
+    d = pipeline.load_table(path)
+    assert not d.flags_known and d.label_flagged is None and d.label_status is None
+    assert d.label_ok.all() and len(d.t) == valid.sum()
+    assert d.q_sd.shape == d.q.shape and np.isnan(d.q_sd).all()
+    t, _, _ = pipeline.load_table_arrays(path, label_ok_only=True)
+    assert len(t) == valid.sum()
+    # and so does one of the processed tables that have label_ok but no label_status
+    tab2 = _table(status=False)
+    tab2["label_ok"] = tab2["truth_ok"]
+    tab2.to_parquet(path, index=False)
+    d2 = pipeline.load_table(path)
+    assert not d2.flags_known and d2.label_ok.all() and len(d2.t) == valid.sum()
+
+
+def test_load_table_names_the_file_of_a_bad_table(tmp_path):
+    path = tmp_path / "bad.parquet"
+    _table().drop(columns=["t"]).to_parquet(path, index=False)
+    with pytest.raises(InputError, match=r"bad\.parquet"):
+        pipeline.load_table(path)
+
+
+def test_train_strainnet_leaves_the_rows_out_of_training_and_validation_only():
+    t, B, q = _arrays(600)
+    rows = np.ones(len(t), bool)
+    rows[::5] = False
+    split = time_ordered_split(len(t))
+    net, sp = train_strainnet(B[:, 0], q[:, 0], epochs=2, train_rows=rows)
+    assert sp == split  # the split is over every row: the test block keeps them all
+    assert net.history.n_train == rows[split.train].sum()
+    assert net.history.n_val == rows[split.val].sum()
+    # a flagged label far off changes nothing: it is not trained on
+    q2 = q.copy()
+    q2[~rows] += 1e3
+    net2, _ = train_strainnet(B[:, 0], q2[:, 0], epochs=2, train_rows=rows)
+    np.testing.assert_array_equal(net2.predict(B[:50, 0]), net.predict(B[:50, 0]))
+    with pytest.raises(InputError, match="train_rows"):
+        train_strainnet(B[:, 0], q[:, 0], epochs=1, train_rows=rows[:-1])
+    with pytest.raises(InputError, match="train_rows"):
+        train_strainnet(B[:, 0], q[:, 0], epochs=1, train_rows=np.zeros(len(t), bool))
+
+
+def test_training_row_counts_say_what_was_left_out():
+    rows = np.ones(100, bool)
+    rows[[3, 50, 80, 90, 95]] = False
+    split = time_ordered_split(100)
+    c = pipeline.training_row_counts(rows, split)
+    assert c == {
+        "valid": 100,
+        "trained": 70 - 2 + 15 - 1,
+        "left_out_flagged": 3,
+        "test_block": 15,
+        "test_block_flagged": 2,
+    }
+    assert "3 of 100" in pipeline.training_rows_text(c)
+
+
+def test_train_rig_and_its_scores_use_the_flags(tmp_path):
+    tabs = {"a": _table(500, seed=0), "b": _table(300, seed=5)}
+    rig = R.Rig(
+        "rig",
+        tmp_path / "rig",
+        None,
+        (R.Take("a", tmp_path / "a", None), R.Take("b", tmp_path / "b", None)),
+        (),
+    )
+    model = R.train_rig(rig, tabs, tmp_path / "out", epochs=2, time_limit=30.0)
+    valid = np.concatenate([tb["valid"].to_numpy(bool) for tb in tabs.values()])
+    ok = np.concatenate([tb["label_ok"].to_numpy(bool) for tb in tabs.values()])[valid]
+    st = np.concatenate([tb["label_status"].to_numpy() for tb in tabs.values()])[valid]
+    assert len(model.B) == valid.sum()
+    np.testing.assert_array_equal(model.label_ok, ok)
+    np.testing.assert_array_equal(model.label_flagged, st == LABEL_UNCERTAIN)
+    sp = model.split
+    n_block = len(range(*sp.train.indices(sp.n)))
+    assert model.net.nets[0].history.n_train == ok[sp.train].sum() < n_block
+    assert model.net.nets[0].history.n_val == ok[sp.val].sum()
+    assert model.training_rows == pipeline.training_row_counts(ok, sp)
+
+
+def test_strain_errors_from_files_reads_the_flags_of_the_processed_table(tmp_path):
+    n = 200
+    tab = _table(n)
+    rig = R.Rig("rig", tmp_path / "rig", None, (), (R.Take("cs-y", tmp_path / "cs-y", None),))
+    o = R.rig_outputs(tmp_path / "out", rig)
+    for d in (o.groundtruth, o.predictions, o.processed):
+        d.mkdir(parents=True, exist_ok=True)
+    t_us = R._t_us_printed(tab["t"].to_numpy())
+    gt = pd.DataFrame({"seq": np.arange(n), "t_us": t_us, "t_mocap_s": tab["t"]})
+    pr = gt.copy()
+    for k in (1, 2, 3):
+        gt[f"q1_k{k}"] = tab[f"q1_{k}"]
+        pr[f"q1_k{k}"] = tab[f"q1_{k}"] + 0.5
+    pr.loc[tab["label_status"] == LABEL_UNCERTAIN, "q1_k2"] += 20.0
+    gt["status"] = np.where(tab["valid"], "ok", "no_mocap")
+    gt.to_csv(o.groundtruth / "cs-y.csv", index=False)
+    pr.to_csv(o.predictions / "cs-y.csv", index=False)
+    # without the processed table: flags unknown
+    plain = R.strain_errors_from_files(rig, tmp_path / "out")
+    assert list(plain["take"].unique()) == ["cs-y"] and plain["label_flagged"].isna().all()
+    tab.to_parquet(o.processed / "cs-y.parquet", index=False)
+    errs = R.strain_errors_from_files(rig, tmp_path / "out")
+    assert list(errs["take"].unique()) == ["cs-y", "cs-y (unflagged labels)"]
+    valid = tab["valid"].to_numpy(bool)
+    flagged = tab["label_status"].to_numpy()[valid] == LABEL_UNCERTAIN
+    np.testing.assert_allclose(errs[errs["take"] == "cs-y"]["label_flagged"], flagged.mean())
+    un = errs[errs["take"] == "cs-y (unflagged labels)"]
+    np.testing.assert_allclose(un["max_abs"], 0.5, rtol=1e-9)
+    assert (un["n"] == (~flagged).sum()).all()
+
+
+def test_ensure_models_trains_on_the_rows_whose_label_is_ok(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(pipeline, "sizes", lambda segments, quick: pipeline.Sizes(20.0, 5.0))
+    path = pipeline.ensure_models(1, data_dir=tmp_path, epochs=2, time_limit=20.0)
+    take = tmp_path / "takes" / pipeline.sim_take_name(1, "train", pipeline.take_seed(0, "train"))
+    table = pipeline.processed_path(take, tmp_path)
+    tab = pd.read_parquet(table)
+    valid = tab["valid"].to_numpy(bool)
+    n_all = time_ordered_split(valid.sum()).sizes()[0]
+    assert load_strainnet(path)[0].history.n_train == n_all  # nothing flagged yet
+    # the ground-truth stage flags every 4th row: they are left out of training
+    st = np.where(np.arange(len(tab)) % 4 == 0, LABEL_UNCERTAIN, LABEL_OK).astype(np.int8)
+    tab["label_status"] = st
+    tab["label_ok"] = tab["truth_ok"] & (st == LABEL_OK)
+    tab.to_parquet(table, index=False)
+    capsys.readouterr()
+    pipeline.ensure_models(1, data_dir=tmp_path, epochs=2, time_limit=20.0, force=True)
+    ok = tab["label_ok"].to_numpy(bool)[np.argsort(tab["t"].to_numpy(), kind="stable")]
+    ok = ok[valid[np.argsort(tab["t"].to_numpy(), kind="stable")]]
+    split = time_ordered_split(len(ok))
+    hist = load_strainnet(path)[0].history
+    assert hist.n_train == ok[split.train].sum() < n_all
+    assert hist.n_val == ok[split.val].sum()
+    left = (~ok[split.train]).sum() + (~ok[split.val]).sum()
+    assert f"{left} of {len(ok)} valid rows left out" in capsys.readouterr().out
+
+
+def _device_run(flags=True):
+    """A DeviceRun of synthetic takes: labels = truth, plus 40 rad/m on the flagged rows."""
+    from hallnb.evaluate_net import DeviceRun, TakeArrays
+
+    def take(name, n, seed):
+        t, B, q_truth = _arrays(n, 1, seed)
+        flagged = np.zeros(n, bool)
+        flagged[np.random.default_rng(seed).choice(n, n // 10, replace=False)] = True
+        q = q_truth.copy()
+        q[flagged] += 40.0
+        return TakeArrays(name, t, B, q, q_truth, None, ~flagged, flagged if flags else None, None)
+
+    train = take("train", 600, 0)
+    net, split = train_strainnet(train.B, train.q_truth, epochs=3, train_rows=train.label_ok)
+    tests = {"cs-y": take("cs-y", 300, 7)}
+    return DeviceRun(1, train, split, net, None, None, None, tests)
+
+
+def test_evaluate_device_scores_against_the_truth_first_and_without_flagged_labels():
+    run = _device_run()
+    df = evaluate_device(run)
+    d = df[(df.data == "new experiment: cs-y") & (df.network == "mocap-trained")]
+    assert list(d.reference.unique()) == ["truth", "mocap", "mocap (unflagged labels)"]
+    test = run.tests["cs-y"]
+    q_hat = run.net.predict(test.B)
+    np.testing.assert_allclose(d[d.reference == "mocap"].label_flagged, test.label_flagged.mean())
+    keep = ~test.label_flagged
+    ref = strain_errors(test.q[keep], q_hat[keep])
+    un = d[d.reference == "mocap (unflagged labels)"].set_index("axis")
+    np.testing.assert_allclose(un["p99_abs"].to_numpy(), ref["p99_abs"].to_numpy(), rtol=1e-12)
+    np.testing.assert_allclose(un["max_abs"].to_numpy(), ref["max_abs"].to_numpy(), rtol=1e-12)
+    # the flagged labels make the maximum against mocap, not the network
+    assert (d[d.reference == "mocap"].max_abs > 30).all() and (un.max_abs < 30).all()
+    tr = df[(df.data == "new experiment: cs-y") & (df.network == "none (tracking)")]
+    assert list(tr.reference) == ["truth"] * 3 + ["truth (unflagged labels)"] * 3
+    np.testing.assert_allclose(tr[tr.reference == "truth (unflagged labels)"].max_abs, 0.0)
+    # the test split is scored on every row of the test block, flagged ones included
+    ts = df[(df.data == "test split") & (df.reference == "mocap")]
+    f = run.train.label_flagged[run.split.test]
+    np.testing.assert_allclose(ts.label_flagged, f.mean())
+    assert (ts.n == len(f)).all()
+    # a take whose table does not flag its labels: the fraction is unknown, no second row
+    old = evaluate_device(_device_run(flags=False))
+    assert not old.reference.str.contains("unflagged").any() and old.label_flagged.isna().all()
