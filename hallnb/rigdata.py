@@ -21,6 +21,7 @@ folder (it holds ``train/`` or ``test/``) or one take folder of the older layout
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -294,9 +295,11 @@ def groundtruth_frame(processed: Any) -> pd.DataFrame:
     One row per intact sensor line: ``seq``, ``t_us`` (as the board printed it, modulo
     2**32), ``t_mocap_s`` (the clock map's Motive time, s, in the CSV's own time base
     Frame / rate), ``q{i}_k1..k3`` per segment (rad/m: torsion, bending y, bending z; NaN
-    where there is no ground truth) and ``status`` (:data:`STATUS`: ``ok``,
-    ``sensor_error``, ``fit_failed`` (the marker fit did not converge) or ``no_mocap``
-    (occluded, or outside the mocap recording)).
+    where there is no ground truth), ``q{i}_k1_sd..k3_sd`` (the label's standard deviation,
+    rad/m; NaN where unknown), ``label`` (``ok``, ``uncertain`` (flagged: left out of
+    training), ``bridged`` (over an occlusion gap by the motion prior) or ``none``) and
+    ``status`` (:data:`STATUS`: ``ok``, ``sensor_error``, ``fit_failed`` (the marker fit did
+    not converge) or ``no_mocap`` (occluded, or outside the mocap recording)).
     """
     tab = processed.table
     t = tab["t"].to_numpy(float)
@@ -311,6 +314,16 @@ def groundtruth_frame(processed: Any) -> pd.DataFrame:
     for i in range(1, n_seg + 1):
         for k in (1, 2, 3):
             out[f"q{i}_k{k}"] = tab[f"q{i}_{k}"].to_numpy(float)
+    for i in range(1, n_seg + 1):
+        for k in (1, 2, 3):
+            col = f"q{i}_{k}_sd"
+            out[f"q{i}_k{k}_sd"] = tab[col].to_numpy(float) if col in tab else np.nan
+    names = np.array(["ok", "uncertain", "bridged", "none"])
+    if "label_status" in tab:
+        ls = np.clip(tab["label_status"].to_numpy(np.int64), 0, 3)
+    else:
+        ls = np.where(tab["truth_ok"].to_numpy(bool), 0, 3)
+    out["label"] = names[ls]
     fit_bad = tab["fit_status"].to_numpy() != 0 if "fit_status" in tab else np.zeros(t.size, bool)
     status = np.where(
         tab["valid"].to_numpy(bool),
@@ -569,14 +582,16 @@ def strain_errors_from_files(rig: Rig, out_root: str | Path) -> pd.DataFrame:
         gt = pd.read_csv(gt_path)
         pr = pd.read_csv(pr_path)
         gt = gt[gt["status"] == "ok"]
-        cols = [c for c in gt.columns if c.startswith("q")]
+        cols = [c for c in gt.columns if re.fullmatch(r"q\d+_k\d", c)]
         m = gt.merge(pr, on=["seq", "t_us"], suffixes=("_gt", "_pred"))
         n_seg = len(cols) // 3
         qt = m[[f"{c}_gt" for c in cols]].to_numpy(float).reshape(-1, n_seg, 3)
         qp = m[[f"{c}_pred" for c in cols]].to_numpy(float).reshape(-1, n_seg, 3)
         fl = _flags_of_take(out, take.name)
         flagged = None
-        if fl is not None:
+        if "label" in m:  # the ground-truth CSV says which labels are flagged
+            flagged = m["label"].eq("uncertain").to_numpy(bool)
+        elif fl is not None:
             mf = m[["seq", "t_us"]].merge(fl, on=["seq", "t_us"], how="left")
             flagged = mf["label_flagged"].eq(True).to_numpy(bool)  # unmatched: not flagged
         cases[take.name] = (qt, qp, flagged)

@@ -146,7 +146,11 @@ def test_the_steps_write_their_files_under_out_and_nothing_under_a_read_only_dat
     o = R.rig_outputs(out, rig)
     for take in ("train-a", "twist-circle"):
         gt = pd.read_csv(o.groundtruth / f"{take}.csv")
-        assert list(gt.columns) == ["seq", "t_us", "t_mocap_s", "q1_k1", "q1_k2", "q1_k3", "status"]
+        assert list(gt.columns) == [
+            "seq", "t_us", "t_mocap_s", "q1_k1", "q1_k2", "q1_k3",
+            "q1_k1_sd", "q1_k2_sd", "q1_k3_sd", "label", "status",
+        ]  # fmt: skip
+        assert set(gt["label"]) <= {"ok", "uncertain", "bridged", "none"}
         assert set(gt["status"]) <= set(R.STATUS) and (gt["status"] == "ok").mean() > 0.8
         assert gt["t_us"].max() < 2**32
         clock = json.loads((o.clock / f"{take}.json").read_text())
