@@ -18,6 +18,10 @@ what one can see.
   calibration) and the marker noise, beside the Cramér-Rao bound.
 - :func:`layout_study`: that budget and the clock map's error on a simulated take per
   marker layout (which layout to build).
+- :func:`smoothing_study` / :func:`smoothing_errors`: the smoothed ground truth
+  (:func:`hallnb.smoother.smooth_strains`) beside the per-frame eq. (7) fit and beside the
+  per-frame fit of the noiseless markers (the PCAS model error alone), against the true
+  PCAS strains, per marker layout; :func:`plot_smoothing` shows them over a stretch.
 - :func:`marker_residuals`: the eq. (7) fit residual per marker.
 - :func:`plot_alignment`, :func:`plot_strain_truth`: figures (no pyplot).
 """
@@ -48,8 +52,11 @@ __all__ = [
     "marker_residuals",
     "noise_bound",
     "plot_alignment",
+    "plot_smoothing",
     "plot_strain_error_over_take",
     "plot_strain_truth",
+    "smoothing_errors",
+    "smoothing_study",
     "table_arrays",
     "true_clock_map",
     "truth_comparison",
@@ -369,6 +376,192 @@ def layout_study(
             bud["at_bound"] = res.fit.counts["at_bound"]
             rows.append(bud)
     return pd.concat(rows, ignore_index=True)
+
+
+def smoothing_errors(
+    res: ProcessedTake, truth: Any, take_dir: Any, *, threshold: float = 5.0
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The ground truth of a marker take, per-frame and smoothed, against the true PCAS
+    strains (``mocap_pcas``, every mocap frame).
+
+    Methods: ``per-frame`` (eq. (7) frame by frame, as the paper: ``res.fit``),
+    ``smoothed`` (``res.smoothed``), ``smoothed, unflagged`` (its frames with
+    ``label_status`` ok or bridged) and ``noiseless per-frame`` (eq. (7) on the noiseless
+    markers in the true base frame: the PCAS model error, which no motion prior can
+    remove). ``res`` must come from :func:`hallnb.groundtruth.process_take` with the
+    default ``ground_truth="smoothed"``.
+
+    Returns
+    -------
+    summary : DataFrame
+        One row per method: ``frames`` (with a strain), ``over`` (share of them with some
+        strain more than ``threshold`` rad/m off), ``max_abs`` (rad/m), ``flagged`` (share
+        of the take's frames whose label is flagged, smoothed only).
+    detail : DataFrame
+        One row per method, segment and axis: ``rms``, ``max_abs``, ``over`` and, for the
+        smoothed labels, ``coverage`` (share of frames whose error is within the stated
+        standard deviation) and ``sd_median``.
+    """
+    from pathlib import Path
+
+    from hallnb.groundtruth import LABEL_BRIDGED, LABEL_OK
+
+    sm = res.smoothed
+    if res.fit is None or sm is None:
+        raise InputError("smoothing_errors: expected a marker take processed with smoothing")
+    man = Manipulator.load(Path(take_dir) / "manipulator.json")
+    mp = np.asarray(truth["mocap_pcas"], dtype=float)
+    gb = np.asarray(truth["mocap_base_pose"], dtype=float)
+    pw = np.asarray(truth["mocap_markers"], dtype=float)
+    oracle = fit_strains(markers_in_rod_frame(gb, pw, None), man.rod, man.markers,
+                         bound=man.strain_bound)  # fmt: skip
+    ok_lab = (sm.status == LABEL_OK) | (sm.status == LABEL_BRIDGED)
+    methods = {
+        "per-frame": (res.fit.q, None),
+        "smoothed": (sm.q, sm.sd),
+        "smoothed, unflagged": (np.where(ok_lab[:, None, None], sm.q, np.nan), sm.sd),
+        "noiseless per-frame": (oracle.q, None),
+    }
+    n = len(mp)
+    summary, detail = [], []
+    for name, (q, sd) in methods.items():
+        e = q - mp
+        have = np.all(np.isfinite(e.reshape(n, -1)), axis=1)
+        eh = np.abs(e[have])
+        over = np.any(eh > threshold, axis=(1, 2))
+        summary.append(
+            {
+                "method": name,
+                "frames": int(have.sum()),
+                "over": float(np.mean(over)) if have.any() else np.nan,
+                "max_abs": float(eh.max()) if have.any() else np.nan,
+                "flagged": float(np.mean(~ok_lab)) if name == "smoothed" else np.nan,
+            }
+        )
+        for i in range(mp.shape[1]):
+            for a, ax in enumerate(AXES):
+                ea = eh[:, i, a]
+                row = {
+                    "method": name,
+                    "segment": i + 1,
+                    "axis": ax,
+                    "rms": float(np.sqrt(np.mean(ea**2))) if ea.size else np.nan,
+                    "max_abs": float(ea.max()) if ea.size else np.nan,
+                    "over": float(np.mean(ea > threshold)) if ea.size else np.nan,
+                }
+                if sd is not None:
+                    s = sd[have][:, i, a]
+                    row["coverage"] = float(np.mean(ea <= s)) if ea.size else np.nan
+                    row["sd_median"] = float(np.median(s)) if ea.size else np.nan
+                detail.append(row)
+    return pd.DataFrame(summary), pd.DataFrame(detail)
+
+
+def smoothing_study(
+    layouts: tuple[str, ...] = ("tip-weighted", "two-distal"),
+    *,
+    program: str = "train",
+    seconds: float = 60.0,
+    seed: int = 6,
+    device_seed: int = 0,
+    workdir: str | None = None,
+    progress: bool = True,
+) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+    """:func:`smoothing_errors` on simulated three-segment takes, one per marker layout:
+    the same device, motion and noise, only the markers move.
+
+    Returns the summary and detail tables (column ``layout`` first) and, per layout, the
+    processed take and its truth (``{layout: (ProcessedTake, truth, folder)}``, for
+    :func:`plot_smoothing`; the folders are kept in ``workdir`` when given).
+    """
+    import tempfile
+    import warnings
+    from pathlib import Path
+
+    from hallnb.groundtruth import process_take
+    from hallnb.interactive import progress as tqdm
+    from hallnb.manipulator import MARKER_LAYOUTS
+    from hallnb.sim import load_truth, make_device, simulate_take, write_take
+
+    bad = [n for n in layouts if n not in MARKER_LAYOUTS]
+    if bad:
+        raise InputError(
+            f"smoothing_study: unknown layouts {bad}; offered: {sorted(MARKER_LAYOUTS)}"
+        )
+    tmp = tempfile.mkdtemp(dir=workdir) if workdir is not None else None
+    ctx = tempfile.TemporaryDirectory() if tmp is None else None
+    base = Path(tmp if tmp is not None else ctx.name)  # type: ignore[union-attr]
+    summaries, details, kept = [], [], {}
+    try:
+        for name in tqdm(list(layouts), desc="layouts", disable=not progress):
+            folder = base / f"smoothing_{name}_{seed}"
+            dev = make_device(3, device_seed, marker_layout=name)
+            write_take(simulate_take(dev, program, seconds, seed), folder)
+            truth = load_truth(folder)
+            with warnings.catch_warnings():  # a poor layout's clock correlation warns
+                warnings.simplefilter("ignore", HallnbWarning)
+                res = process_take(folder, force=True)
+            summ, det = smoothing_errors(res, truth, folder)
+            summ.insert(0, "layout", name)
+            det.insert(0, "layout", name)
+            summaries.append(summ)
+            details.append(det)
+            kept[name] = (res, truth, folder)
+    finally:
+        if ctx is not None:
+            ctx.cleanup()
+    return pd.concat(summaries, ignore_index=True), pd.concat(details, ignore_index=True), kept
+
+
+def plot_smoothing(
+    res: ProcessedTake,
+    truth: Any,
+    *,
+    segment: int = 3,
+    start_s: float = 0.0,
+    seconds: float = 20.0,
+    title: str = "",
+) -> Figure:
+    """One segment's three strains over a stretch of the take (mocap frames): the true
+    PCAS strain, the per-frame eq. (7) fit (dots), the smoothed ground truth with its
+    1-sigma band, and the flagged frames shaded."""
+    from hallnb.groundtruth import LABEL_BRIDGED, LABEL_OK
+
+    sm = res.smoothed
+    if res.fit is None or sm is None:
+        raise InputError("plot_smoothing: expected a marker take processed with smoothing")
+    t = np.asarray(truth["mocap_t"], dtype=float)
+    t = t - t[0]
+    keep = (t >= start_s) & (t <= start_s + seconds)
+    mp = np.asarray(truth["mocap_pcas"], dtype=float)
+    i = int(segment) - 1
+    flagged = ~((sm.status == LABEL_OK) | (sm.status == LABEL_BRIDGED))
+    fig = Figure(figsize=(9, 6), constrained_layout=True)
+    axs = fig.subplots(3, 1, sharex=True)
+    for a, ax in enumerate(axs):
+        tk = t[keep]
+        q, s = sm.q[keep, i, a], sm.sd[keep, i, a]
+        ax.fill_between(tk, q - s, q + s, color="tab:green", alpha=0.2, lw=0, label="1 sigma")
+        ax.plot(tk, mp[keep, i, a], color="k", lw=1.4, label="truth (PCAS)")
+        ax.plot(tk, res.fit.q[keep, i, a], ".", ms=1.5, color="tab:red", label="per-frame")
+        ax.plot(tk, q, color="tab:green", lw=1.0, label="smoothed")
+        lo, hi = np.nanmin(mp[keep, i, a]), np.nanmax(mp[keep, i, a])
+        pad = 0.3 * (hi - lo) + 3.0
+        ax.set_ylim(lo - pad, hi + pad)
+        fk = flagged[keep]
+        if fk.any():
+            ax.fill_between(tk, lo - pad, hi + pad, where=fk, color="0.85", lw=0,
+                            label="flagged", zorder=0)  # fmt: skip
+        ax.set_ylabel(f"{AXES[a].replace('_', ' ')} (rad/m)", fontsize=8)
+        ax.grid(alpha=0.3)
+    axs[0].legend(fontsize=7, ncol=5, loc="upper right")
+    axs[-1].set_xlabel("mocap time (s)")
+    fig.suptitle(
+        (f"{title}: " if title else "") + f"segment {segment}, per-frame and smoothed ground "
+        "truth against the true PCAS strain",
+        fontsize=10,
+    )
+    return fig
 
 
 def marker_residuals(fit: MarkerFit, names: list[str] | None = None) -> pd.DataFrame:

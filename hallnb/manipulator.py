@@ -309,6 +309,9 @@ def _three_segment_layouts() -> dict[str, MarkerLayout]:
         "tip-crowded": MarkerLayout.rings(L - 0.02 * np.arange(4, -1, -1)),
         # on the centreline: torsion does not move them, eq. (7) is singular
         "centreline": MarkerLayout.rings(np.linspace(L / 5, L, 5), radius=0.0),
+        # only two on the distal segment, one near its start and one at the tip (as rigs
+        # are often marked): the distal torsion is poorly determined
+        "two-distal": MarkerLayout.rings(np.array([80.0, 110.0, 140.0, 170.0, 240.0]) * 1e-3),
     }
 
 
