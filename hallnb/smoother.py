@@ -235,7 +235,7 @@ def flicks(y: np.ndarray, sigma: float, sigmas: float = 5.0) -> np.ndarray:
         return out
     dd = np.linalg.norm(y[2:] - 2.0 * y[1:-1] + y[:-2], axis=-1)  # (n - 2, M)
     with np.errstate(all="ignore"):
-        med = np.nanmedian(np.where(np.isfinite(dd), dd, np.nan), axis=1)
+        med = np.ma.median(np.ma.masked_invalid(dd), axis=1).filled(np.nan)  # no All-NaN warning
     big = np.zeros(n, dtype=bool)
     big[1:-1] = med > sigmas * np.sqrt(18.0) * sigma
     out |= big
