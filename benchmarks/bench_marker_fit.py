@@ -1,4 +1,5 @@
-"""Benchmark: batched eq. (7) fit against scipy.optimize.least_squares once per frame.
+"""Benchmark: batched eq. (7) fit against scipy.optimize.least_squares once per frame,
+and the ground-truth smoother over the whole take after it.
 
 Synthetic take: smooth random strains of three 80 mm segments (``synthetic_strains``),
 markers of the default ("tip-weighted") layout (``--layout``) from ``Rod.points``, 0.2 mm
@@ -6,6 +7,13 @@ noise per coordinate.
 Both fits use the same analytic kinematics and Jacobian (``Rod.points`` /
 ``Rod.points_jacobian`` for scipy) and the same warm start: the solution of the previous
 frame. The baseline runs on a seeded sample of frames and is scaled per frame.
+
+Then ``hallnb.smoother.smooth_strains`` (the per-frame fit given, as
+``process_take`` does) is timed in the same process: its time, the per-frame fit's, the
+total against the target (per-frame fit + smoother < 20 s) and their ratio; the RMS error
+of the smoothed strains against the truth per segment and axis beside the per-frame fit's
+and the Cramér-Rao bound; and the smoother's counts (frames per label status,
+iterations, frames moved more than 5 rad/m from the per-frame fit).
 
     PYTHONPATH=. python benchmarks/bench_marker_fit.py [--frames 150000] [--sample 200]
         [--layout tip-weighted]
@@ -23,6 +31,7 @@ from scipy.optimize import least_squares
 from hallnb import groundtruth as gt
 from hallnb.manipulator import DEFAULT_MARKER_LAYOUT, MARKER_LAYOUTS
 from hallnb.rod import Rod
+from hallnb.smoother import smooth_strains
 
 
 def main() -> None:
@@ -124,6 +133,37 @@ def main() -> None:
     print(
         "batched vs per-frame scipy (per frame; the baseline timed on the seeded sample and "
         f"scaled per frame): speed-up {per_scipy / per_batch:.1f}x"
+    )
+
+    # the smoother over the whole take, from the per-frame fit above
+    t0, c0 = time.perf_counter(), time.process_time()
+    sm = smooth_strains(y, rod, lay, fit)
+    t_sm, c_sm = time.perf_counter() - t0, time.process_time() - c0
+    print(
+        f"smoother (smooth_strains, per-frame fit given): {t_sm:.2f} s wall, {c_sm:.2f} s CPU; "
+        f"per-frame fit {t_batch:.2f} s; total {t_batch + t_sm:.2f} s "
+        f"(target: per-frame fit + smoother < 20 s); smoother / per-frame fit "
+        f"{t_sm / t_batch:.2f}x (same process)"
+    )
+    err_sm = np.sqrt(np.nanmean((sm.q - q_true) ** 2, axis=0))
+    print(
+        "RMS error smoothed / per-frame / Cramér-Rao bound per segment "
+        "(torsion, bending y, bending z):"
+    )
+    for i in range(3):
+        print(
+            f"  segment {i + 1}: "
+            + "  ".join(
+                f"{s_:.3f}/{e:.3f}/{c:.3f} rad/m" for s_, e, c in zip(err_sm[i], err[i], crb[i])
+            )
+        )
+    c = sm.counts
+    print(
+        f"smoother counts: {c['ok']} ok, {c['uncertain']} uncertain, {c['bridged']} bridged, "
+        f"{c['none']} without a label; {c['iterations']} iterations (largest step per "
+        f"iteration {c['steps']} rad/m), {c['rejected']} frames rejected, "
+        f"{c['changed_gt_5']} frames moved more than 5 rad/m from the per-frame fit; "
+        f"marker noise estimated {sm.noise['marker_sigma_estimated_m'] * 1e3:.3f} mm"
     )
 
 
