@@ -40,12 +40,14 @@ determine (occluded, too few markers, ill-conditioned, or rejected by the robust
 *bridged* by the prior from its measured neighbours ``a`` and ``b`` at ``tau_a`` and
 ``tau_b`` frames: its variance is the neighbours' (interpolated) plus the prior's
 ``v tau_a^3 tau_b^3 / (2 (tau_a^3 + tau_b^3))`` (two one-sided extrapolations of a white
-acceleration, ``v tau^3 / 2`` each with ``v`` the second-difference variance, combined);
-where that standard deviation exceeds ``max_bridge_sd`` the frame has no label.
+acceleration, ``v tau^3 / 2`` each with ``v`` the second-difference variance, combined).
 
-Label status (:data:`hallnb.groundtruth.LABEL_OK` ...): a frame whose standard deviation
-exceeds ``max_label_sd`` on any strain is :data:`~hallnb.groundtruth.LABEL_UNCERTAIN`
-(kept in the tables, left out of training).
+Label status (:data:`hallnb.groundtruth.LABEL_OK` ...): a label whose standard deviation
+on some strain exceeds ``flag_factor`` (3) times the take's median for that strain, or that
+lies on the strain bound, is :data:`~hallnb.groundtruth.LABEL_UNCERTAIN` (kept in the
+tables, left out of training); a bridged frame within that limit is
+:data:`~hallnb.groundtruth.LABEL_BRIDGED`, beyond it :data:`~hallnb.groundtruth.LABEL_NONE`
+(no strain).
 """
 
 from __future__ import annotations
@@ -494,13 +496,19 @@ def smooth_strains(
         ta = (kb - prev[kb]).astype(float)
         tb = (nxt[kb] - kb).astype(float)
         has_a, has_b = prev[kb] >= 0, nxt[kb] < n
-        va = np.where(has_a[:, None], var[np.maximum(prev[kb], 0)], np.inf)
-        vb = np.where(has_b[:, None], var[np.minimum(nxt[kb], n - 1)], np.inf)
-        # one-sided extrapolations of a white acceleration: v tau^3 / 2 each, combined
-        ea = np.where(has_a[:, None], va + 0.5 * v * ta[:, None] ** 3, np.inf)
-        eb = np.where(has_b[:, None], vb + 0.5 * v * tb[:, None] ** 3, np.inf)
+        va = var[np.maximum(prev[kb], 0)]
+        vb = var[np.minimum(nxt[kb], n - 1)]
+        # the neighbours' variance, interpolated (their errors are alike: model error is
+        # smooth in time), plus the prior's: one-sided extrapolations of a white
+        # acceleration, v tau^3 / 2 each, combined
+        both = (has_a & has_b)[:, None]
+        fa = (tb / np.maximum(ta + tb, 1.0))[:, None]
+        vn = np.where(both, fa * va + (1.0 - fa) * vb, np.where(has_a[:, None], va, vb))
+        ea = np.where(has_a[:, None], 0.5 * v * ta[:, None] ** 3, np.inf)
+        eb = np.where(has_b[:, None], 0.5 * v * tb[:, None] ** 3, np.inf)
         with np.errstate(divide="ignore", invalid="ignore"):
-            vbr = 1.0 / (1.0 / ea + 1.0 / eb)
+            vbr = vn + 1.0 / (1.0 / ea + 1.0 / eb)
+        vbr = np.where((has_a | has_b)[:, None], vbr, np.inf)
         var[kb] = vbr
         cov[kb] = 0.0
         cov[kb[:, None], np.arange(d), np.arange(d)] = vbr
@@ -619,11 +627,14 @@ def label_covariance(
     G = np.linalg.solve(JtJ[ks], np.einsum("kri,krm->kim", J, D))
     rD = D - np.einsum("kri,kim->krm", J, G)
     T = np.einsum("krm,krm->k", rD, rD)
-    excess = r2[ks] - sigma**2 * 3.0 * wm.sum(axis=1)
+    # the misfit beyond the noise, a running median over every measured frame (a noise-
+    # only take gives about zero: the median of a chi-square is below its mean)
+    m_all = np.all(np.isfinite(y[km]), axis=-1).sum(axis=1)
+    excess = np.zeros(n)
+    excess[km] = median_filter(r2[km] - sigma**2 * 3.0 * m_all, size=max(1, int(window)),
+                               mode="nearest")  # fmt: skip
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(T > 0, excess / T, 0.0)
-    tau2 = median_filter(ratio, size=max(3, int(window) // max(1, int(stride)) | 1), mode="nearest")
-    tau2 = np.maximum(tau2, 0.0)
+        tau2 = np.where(T > 0, np.maximum(excess[ks], 0.0) / T, 0.0)
     B = tau2[:, None, None] * np.einsum("kim,kjm->kij", G, G)
     # linear interpolation of the model-error part between the sampled frames
     j = np.clip(np.searchsorted(ks, km), 1, max(1, ks.size - 1))

@@ -156,18 +156,13 @@ def test_constant_take_is_smoothed_below_the_per_frame_bound(constant_take):
     assert sm.counts["none"] == 0 and sm.counts["bridged"] == 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="label_covariance switches the model-error term on from the marker noise "
-    "alone: a take without model error gets about a third of its labels flagged",
-)
 def test_noise_only_take_flags_almost_no_label(constant_take):
     # every frame of a held pose has the same markers' geometry and the same noise:
     # nothing tells one frame's label from another's, so (almost) none is flagged
     _, y, fit = constant_take
     sm = smooth_strains(y, ROD3, LAYOUT, fit, marker_sigma=NOISE)
-    # measured: 28-34% uncertain over three seeds, every one with a standard deviation
-    # more than twice the marker-noise part (the residual's scatter read as model error)
+    # (the model-error term once read the residual's scatter as model error and flagged
+    # 28-34% of such a take; the running median of the misfit over every frame reads 0)
     assert np.mean(sm.status == gt.LABEL_UNCERTAIN) < 0.05
 
 
@@ -221,19 +216,13 @@ def test_short_gap_is_bridged_and_long_gap_has_no_label(gap_take):
     assert sm.counts["none"] >= 100 and sm.counts["bridged"] >= 5
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="smooth_strains combines the two neighbours' variances as independent "
-    "measurements: a bridged label gets about half their variance, not their variance "
-    "plus the prior's",
-)
 def test_bridged_label_is_less_certain_than_its_neighbours(gap_take):
     _, y, fit = gap_take
     sm = smooth_strains(y, ROD3, LAYOUT, fit)
     # the module docs: the neighbours' variance (interpolated) plus the prior's
     # v tau_a^3 tau_b^3 / (2 (tau_a^3 + tau_b^3)) over the gap, so never below theirs
-    # (measured: frame 1002 gets 0.71-0.92 of frame 998's standard deviation on eight of
-    # the nine strains)
+    # (combining the neighbours as independent measurements gave frame 1002 0.71-0.92 of
+    # frame 998's standard deviation on eight of the nine strains)
     assert np.all(sm.status[1000:1005] == gt.LABEL_BRIDGED)
     assert np.all(sm.sd[1002] >= np.minimum(sm.sd[999], sm.sd[1005]))
 
