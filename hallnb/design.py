@@ -53,6 +53,7 @@ __all__ = [
     "strain_grid",
     "table2",
     "table2_layouts",
+    "update_strain_state",
     "worst_case_peak_field",
 ]
 
@@ -964,37 +965,63 @@ def plot_omega_slices(df: pd.DataFrame, n_panels: int = 4):
     return fig
 
 
-def plot_strain_state(layout: Layout, q: np.ndarray, length: float = 50e-3, ax=None):
-    """The rod (PCAS, constant strain) and the field at its sensor for one strain."""
-    import matplotlib.pyplot as plt
-
+def _strain_state_data(layout: Layout, q: np.ndarray, length: float):
+    """Rod points (40, 3) mm, the equal-scale axis limits and the field (3,) mT."""
     from hallnb.lie import exp_se3
     from hallnb.rod import screw_strain
+
+    X = np.linspace(0, length, 40)
+    p = exp_se3(screw_strain(q)[None] * X[:, None])[:, :3, 3] * 1e3
+    span = max(float(np.ptp(p, axis=0).max()), 1.0)
+    mid = (p.max(axis=0) + p.min(axis=0)) / 2
+    limits = [(m - span / 2, m + span / 2) for m in mid]
+    return p, limits, field_at_sensor(layout, q) * 1e3
+
+
+def _strain_state_title(q: np.ndarray) -> str:
+    return f"rod, q = ({q[0]:.0f}, {q[1]:.0f}, {q[2]:.0f}) rad/m\n(torsion, bend y, bend z)"
+
+
+def plot_strain_state(layout: Layout, q: np.ndarray, length: float = 50e-3, ax=None):
+    """The rod (PCAS, constant strain) and the field at its sensor for one strain.
+
+    Parameters
+    ----------
+    layout : Layout
+        The sensor/magnet pair.
+    q : array_like, shape (3,)
+        Torsion, bending y and bending z (rad/m).
+    length : float
+        Rod length (m).
+    ax : pair of Axes, optional
+        A 3D axes for the rod and an axes for the field; default a new figure.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Redraw it for another strain with :func:`update_strain_state`.
+    """
+    import matplotlib.pyplot as plt
 
     q = np.asarray(q, dtype=float)
     if ax is None:
         fig = plt.figure(figsize=(10, 4.2))
         gs = fig.add_gridspec(1, 2, width_ratios=(1.25, 1), wspace=0.3)
         ax = (fig.add_subplot(gs[0], projection="3d"), fig.add_subplot(gs[1]))
-    X = np.linspace(0, length, 40)
-    g = exp_se3(screw_strain(q)[None] * X[:, None])
-    p = g[:, :3, 3] * 1e3
-    ax[0].plot(p[:, 0], p[:, 1], p[:, 2], lw=3)
+    p, limits, B = _strain_state_data(layout, q, length)
+    ax[0].plot(p[:, 0], p[:, 1], p[:, 2], lw=3, gid="strain-state-rod")
     ax[0].scatter(*p[0], color="k", s=20, label="clamped base")
-    span = max(float(np.ptp(p, axis=0).max()), 1.0)
-    mid = (p.max(axis=0) + p.min(axis=0)) / 2
-    for set_lim, m in zip((ax[0].set_xlim, ax[0].set_ylim, ax[0].set_zlim), mid):
-        set_lim(m - span / 2, m + span / 2)  # equal scale on the three axes
+    for set_lim, lim in zip((ax[0].set_xlim, ax[0].set_ylim, ax[0].set_zlim), limits):
+        set_lim(*lim)  # equal scale on the three axes
     ax[0].set_xlabel("x (mm)", labelpad=2)
     ax[0].set_ylabel("y (mm)", labelpad=2)
     ax[0].set_zlabel("z (mm)", labelpad=2)
     ax[0].tick_params(labelsize=7, pad=0)
-    ax[0].set_title(
-        f"rod, q = ({q[0]:.0f}, {q[1]:.0f}, {q[2]:.0f}) rad/m\n(torsion, bend y, bend z)",
-        fontsize=10,
-    )
-    B = field_at_sensor(layout, q) * 1e3
-    ax[1].bar(["Bx", "By", "Bz"], B, color=["tab:blue", "tab:orange", "tab:green"])
+    ax[0].set_title(_strain_state_title(q), fontsize=10)
+    ax[0].set_gid("strain-state-rod-axes")
+    bars = ax[1].bar(["Bx", "By", "Bz"], B, color=["tab:blue", "tab:orange", "tab:green"])
+    for i, bar in enumerate(bars):
+        bar.set_gid(f"strain-state-B{i}")
     lim = ANALOG_RANGE_T * 1e3
     ax[1].axhline(lim, color="r", ls="--", lw=0.8, label=f"sensor range +-{lim:g} mT")
     ax[1].axhline(-lim, color="r", ls="--", lw=0.8)
@@ -1004,3 +1031,30 @@ def plot_strain_state(layout: Layout, q: np.ndarray, length: float = 50e-3, ax=N
     ax[1].legend(loc="lower left", fontsize=8)
     ax[1].grid(axis="y", alpha=0.3)
     return ax[0].figure
+
+
+def _by_gid(fig, gid: str):
+    found = fig.findobj(lambda a: a.get_gid() == gid)
+    if not found:
+        raise InputError(f"fig: expected a figure of plot_strain_state, found no {gid!r}")
+    return found[0]
+
+
+def update_strain_state(fig, layout: Layout, q: np.ndarray, length: float = 50e-3):
+    """Redraw a figure of :func:`plot_strain_state` in place for the strain ``q``.
+
+    One field evaluation and the rod's 40 points; the artists are moved, not rebuilt
+    (for a live canvas: :func:`hallnb.interactive.slider_or_static` with ``update``).
+    Returns the figure.
+    """
+    q = np.asarray(q, dtype=float)
+    p, limits, B = _strain_state_data(layout, q, length)
+    rod = _by_gid(fig, "strain-state-rod")
+    rod.set_data_3d(p[:, 0], p[:, 1], p[:, 2])
+    ax = _by_gid(fig, "strain-state-rod-axes")
+    for set_lim, lim in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), limits):
+        set_lim(*lim)
+    ax.set_title(_strain_state_title(q), fontsize=10)
+    for i in range(3):
+        _by_gid(fig, f"strain-state-B{i}").set_height(B[i])
+    return fig

@@ -15,6 +15,17 @@ In JupyterLab this shows three sliders and redraws the figure as they move; unde
 and (with ``save_as``) saves it through :func:`hallnb.outputs.save_figure`, so the
 executed notebook and ``figures/`` hold a static picture.
 
+A slider that must answer at once passes ``update(fig, **values)`` as well, a function
+that changes the figure ``plot_fn`` drew in place (``set_data`` and friends, no new
+figure)::
+
+    view = slider_or_static(show_strain, update=move_strain, k1=(-30, 30, 0.5), ...)
+
+In a live notebook the figure is then drawn once on matplotlib's interactive canvas
+(ipympl, a widget: the 3D axes turn with the mouse), and each slider move calls
+``update`` and redraws that canvas, while the slider is dragged as well; without
+``update`` each move draws a new figure and shows it as a PNG.
+
 When is a session interactive? :func:`is_interactive` applies these rules in order:
 
 1. ``HALLNB_INTERACTIVE`` set to ``1/true/yes/on`` or ``0/false/no/off`` decides
@@ -42,7 +53,7 @@ from typing import Any
 
 from hallnb.errors import InputError
 
-__all__ = ["default_values", "is_interactive", "progress", "slider_or_static"]
+__all__ = ["default_values", "is_interactive", "live_canvas", "progress", "slider_or_static"]
 
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off"}
@@ -141,7 +152,7 @@ def default_values(**ranges: Any) -> dict[str, Any]:
     return {k: _spec(k, v)[1] for k, v in ranges.items()}
 
 
-def _widget(name: str, spec: Any, default: Any) -> Any:
+def _widget(name: str, spec: Any, default: Any, continuous: bool = False) -> Any:
     import ipywidgets as w
 
     if isinstance(spec, tuple):
@@ -150,7 +161,12 @@ def _widget(name: str, spec: Any, default: Any) -> Any:
         step = spec[2] if len(spec) > 2 else (1 if is_int else (hi - lo) / 100)
         cls = w.IntSlider if is_int else w.FloatSlider
         return cls(
-            value=default, min=lo, max=hi, step=step, description=name, continuous_update=False
+            value=default,
+            min=lo,
+            max=hi,
+            step=step,
+            description=name,
+            continuous_update=continuous,
         )
     if isinstance(spec, list):
         return w.Dropdown(options=spec, value=default, description=name)
@@ -160,6 +176,7 @@ def _widget(name: str, spec: Any, default: Any) -> Any:
 def slider_or_static(
     plot_fn: Callable[..., Any],
     *,
+    update: Callable[..., Any] | None = None,
     interactive: bool | None = None,
     save_as: str | None = None,
     out_dir: str | Path | None = None,
@@ -172,6 +189,12 @@ def slider_or_static(
     plot_fn : callable
         ``plot_fn(**values) -> matplotlib.figure.Figure``; called with one value per
         range.
+    update : callable, optional
+        ``update(fig, **values)``: show ``values`` on the figure ``fig`` that
+        ``plot_fn`` returned, in place. In a live notebook with ipympl the figure is
+        then drawn once on an interactive canvas that each slider move redraws (sliders
+        follow the drag); without it, each move calls ``plot_fn`` and shows a new PNG.
+        Not called in the static mode.
     interactive : bool, optional
         Force the mode; default :func:`is_interactive`.
     save_as : str, optional
@@ -184,8 +207,9 @@ def slider_or_static(
     Returns
     -------
     ipywidgets.interactive or matplotlib.figure.Figure
-        The widget (interactive) or the figure at the default values (static). Either
-        has been displayed already when running in IPython; assign the result.
+        The widget (interactive; with ``update`` its last child is the figure's canvas)
+        or the figure at the default values (static). Either has been displayed already
+        when running in IPython; assign the result.
     """
     specs = {k: _spec(k, v) for k, v in ranges.items()}
     defaults = {k: d for k, (_, d) in specs.items()}
@@ -207,6 +231,13 @@ def slider_or_static(
             _close(fig)
         return fig
 
+    if update is not None:
+        view = _live_canvas_view(plot_fn, update, specs, defaults, save_as, out_dir)
+        if view is not None:
+            if display is not None:
+                display(view)
+            return view
+
     if save_as is not None:
         from hallnb.outputs import save_figure
 
@@ -224,6 +255,71 @@ def slider_or_static(
     view = ipywidgets.interactive(redraw, **widgets)
     if display is not None:
         display(view)
+    return view
+
+
+#: Widest live canvas (pixels): a notebook's output area, where a wider one is cut off.
+MAX_CANVAS_PX = 960
+
+
+def live_canvas(fig: Any, max_width_px: float = MAX_CANVAS_PX) -> Any:
+    """Put a matplotlib figure on an interactive ipympl canvas (a widget), or None.
+
+    The figure leaves pyplot (the inline backend does not show it as a PNG as well) and
+    its dpi shrinks so that it is at most ``max_width_px`` wide on screen;
+    ``fig.canvas.draw_idle()`` redraws the canvas in the notebook. None where ipympl is
+    not installed.
+    """
+    try:
+        from ipympl.backend_nbagg import Canvas, FigureManager
+    except ImportError:  # pragma: no cover - ipympl is a dependency
+        return None
+    _close(fig)
+    width_px = fig.get_figwidth() * fig.dpi
+    if width_px > max_width_px:
+        fig.set_dpi(fig.dpi * max_width_px / width_px)
+    canvas = Canvas(fig)
+    FigureManager(canvas, 0)
+    canvas.header_visible = False
+    canvas.footer_visible = False
+    canvas.resizable = False
+    canvas.toolbar_position = "right"
+    return canvas
+
+
+def _live_canvas_view(
+    plot_fn: Callable[..., Any],
+    update: Callable[..., Any],
+    specs: dict[str, tuple[Any, Any]],
+    defaults: dict[str, Any],
+    save_as: str | None,
+    out_dir: str | Path | None,
+) -> Any:
+    """Sliders over one ipympl canvas that ``update`` changes in place (or None)."""
+    import ipywidgets
+
+    fig = plot_fn(**defaults)
+    if save_as is not None:
+        from hallnb.outputs import save_figure
+
+        save_figure(fig, save_as, out_dir)
+    canvas = live_canvas(fig)
+    if canvas is None:  # pragma: no cover - ipympl is a dependency
+        _close(fig)
+        return None
+    shown = dict(defaults)
+
+    def apply(**values: Any) -> None:
+        if values == shown:  # ipywidgets.interactive calls once at the start
+            return
+        update(fig, **values)
+        shown.clear()
+        shown.update(values)
+        canvas.draw_idle()
+
+    widgets = {k: _widget(k, spec, d, continuous=True) for k, (spec, d) in specs.items()}
+    view = ipywidgets.interactive(apply, **widgets)
+    view.children = (*view.children, canvas)
     return view
 
 

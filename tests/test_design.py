@@ -249,3 +249,45 @@ def test_design_cli_rejects_a_worker_count_below_one(tmp_path, capsys):
     assert main([*argv, "--n-per-axis", "3", "--workers", "0", "-o", str(out)]) == 1
     assert "--workers: expected at least 1 process, got 0" in capsys.readouterr().err
     assert not out.exists()
+
+
+def _strain_state_artists(fig):
+    """What a figure of plot_strain_state shows: rod points, field bars, title, limits."""
+    import matplotlib.pyplot as plt
+
+    rod = fig.findobj(lambda a: a.get_gid() == "strain-state-rod")[0]
+    ax = rod.axes
+    bars = [fig.findobj(lambda a, i=i: a.get_gid() == f"strain-state-B{i}")[0] for i in range(3)]
+    got = {
+        "rod": np.array(rod.get_data_3d()),
+        "bars": np.array([b.get_height() for b in bars]),
+        "title": ax.get_title(),
+        "limits": np.array([ax.get_xlim(), ax.get_ylim(), ax.get_zlim()]),
+    }
+    plt.close(fig)
+    return got
+
+
+def test_update_strain_state_moves_the_figure_to_the_new_strain():
+    """The live explorer of notebook 01 changes one figure in place: after the update it
+    shows what a fresh figure of the new strain shows (rod, field, limits, title)."""
+    import matplotlib.pyplot as plt
+
+    from hallnb.magnetics import RIG_LAYOUT
+
+    q0, q1 = [15.0, -10.0, 20.0], [-25.0, 5.0, 0.0]
+    fig = design.plot_strain_state(RIG_LAYOUT, q0)
+    before = _strain_state_artists(design.plot_strain_state(RIG_LAYOUT, q0))
+    assert design.update_strain_state(fig, RIG_LAYOUT, q1) is fig
+    moved = _strain_state_artists(fig)
+    fresh = _strain_state_artists(design.plot_strain_state(RIG_LAYOUT, q1))
+    np.testing.assert_allclose(moved["rod"], fresh["rod"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(moved["bars"], fresh["bars"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(moved["limits"], fresh["limits"], rtol=0, atol=1e-12)
+    assert moved["title"] == fresh["title"] != before["title"]
+    assert not np.allclose(moved["bars"], before["bars"])
+    np.testing.assert_allclose(fresh["bars"], field_at_sensor(RIG_LAYOUT, q1) * 1e3)
+    other, _ = plt.subplots()
+    with pytest.raises(InputError, match="expected a figure of plot_strain_state"):
+        design.update_strain_state(other, RIG_LAYOUT, q1)
+    plt.close(other)

@@ -18,6 +18,7 @@ from hallnb.evaluate_shape import (
     tip_error_table,
     tracking_errors,
     true_clock_map,
+    update_scrub_figure,
     with_strains,
 )
 from hallnb.reconstruct import PAPER_TABLE_III, table_iii
@@ -97,6 +98,48 @@ def test_tracked_markers_follow_the_truth_and_gaps_stay_open(three_take):
     fig = scrub_figure(ev, 10)
     assert len(fig.axes) == 3
     assert len(snapshot_frames(ev, 4)) >= 2
+    _check_scrub_update(ev, fig)
+
+
+def _scrub_state(fig):
+    """Every moving part of a scrub figure: the gid-named artists' data and the title."""
+    import matplotlib.pyplot as plt
+
+    state = {}
+    for a in fig.findobj(lambda a: a.get_gid() is not None):
+        if hasattr(a, "get_data_3d"):
+            state[a.get_gid()] = np.array(a.get_data_3d(), dtype=float)
+        elif hasattr(a, "get_xydata"):
+            state[a.get_gid()] = np.array(a.get_xydata(), dtype=float)
+        else:
+            state[a.get_gid()] = a.get_title()
+    plt.close(fig)
+    return state
+
+
+def _check_scrub_update(ev, fig):
+    """Scrubbing moves the figure in place to what a fresh figure of that frame shows."""
+    import matplotlib.pyplot as plt
+
+    before = _scrub_state(scrub_figure(ev, 10))
+    bb = ev.shape.backbone
+    k = int(np.argmax(np.abs(bb - bb[10]).reshape(len(bb), -1).max(axis=1)))  # most bent
+    assert update_scrub_figure(fig, ev, k) is fig
+    moved = _scrub_state(fig)
+    fresh = _scrub_state(scrub_figure(ev, k))
+    assert set(moved) == set(fresh) >= {
+        "scrub-rod", "scrub-markers", "scrub-tracked", "scrub-cursor-B", "scrub-B0"
+    }  # fmt: skip
+    for gid, want in fresh.items():
+        if isinstance(want, str):
+            assert moved[gid] == want != before[gid]
+        else:
+            np.testing.assert_array_equal(moved[gid], want, err_msg=gid)
+    assert not np.allclose(moved["scrub-rod"], before["scrub-rod"])
+    other, _ = plt.subplots()
+    with pytest.raises(InputError, match="expected a figure of scrub_figure"):
+        update_scrub_figure(other, ev, 3)
+    plt.close(other)
 
 
 def test_headlines_have_the_report_keys(three_take, one_take):

@@ -97,29 +97,25 @@ def test_batch_executors_are_recognised_by_their_command_line(argv, batch):
     assert _is_batch_argv(argv) is batch
 
 
-def test_a_live_kernel_with_a_frontend_gets_sliders(tmp_path):
-    """A kernel driven by a client that is not a batch executor, as JupyterLab drives it."""
+def _run_in_live_kernel(tmp_path, code: str) -> str:
+    """Run ``code`` in a kernel driven by a client that is not a batch executor, as
+    JupyterLab drives it; returns its printed text, then one ``MIME <types>`` line per
+    display message."""
     client = tmp_path / "frontend.py"
     client.write_text(
         textwrap.dedent(
             """
+            import sys
             from jupyter_client.manager import start_new_kernel
 
-            code = '''
-            import matplotlib.pyplot as plt
-            from hallnb.interactive import is_interactive, slider_or_static
-            def plot(a=1.0):
-                fig, ax = plt.subplots()
-                ax.plot([0, a])
-                return fig
-            view = slider_or_static(plot, a=(0.0, 2.0, 0.1))
-            print("RESULT", is_interactive(), type(view).__name__, view.children[0].value)
-            '''
+            code = open(sys.argv[1]).read()
             km, kc = start_new_kernel(kernel_name="python3", startup_timeout=120)
             lines = []
             def hook(msg):
                 if msg["msg_type"] == "stream":
                     lines.append(msg["content"]["text"])
+                if msg["msg_type"] in ("display_data", "execute_result"):
+                    lines.append("MIME " + " ".join(sorted(msg["content"]["data"])) + "\\n")
                 if msg["msg_type"] == "error":
                     lines.append("\\n".join(msg["content"]["traceback"]))
             try:
@@ -131,12 +127,68 @@ def test_a_live_kernel_with_a_frontend_gets_sliders(tmp_path):
             """
         )
     )
+    source = tmp_path / "code.py"
+    source.write_text(textwrap.dedent(code))
     env = {k: v for k, v in os.environ.items() if k not in ("HALLNB_INTERACTIVE",)}
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
     out = subprocess.run(
-        [sys.executable, str(client)], capture_output=True, text=True, env=env, timeout=180
+        [sys.executable, str(client), str(source)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=180,
     )
-    assert "RESULT True interactive 1.0" in out.stdout, out.stdout + out.stderr
+    return out.stdout + out.stderr
+
+
+def test_a_live_kernel_with_a_frontend_gets_sliders(tmp_path):
+    """A kernel driven by a client that is not a batch executor, as JupyterLab drives it."""
+    out = _run_in_live_kernel(
+        tmp_path,
+        """
+        import matplotlib.pyplot as plt
+        from hallnb.interactive import is_interactive, slider_or_static
+        def plot(a=1.0):
+            fig, ax = plt.subplots()
+            ax.plot([0, a])
+            return fig
+        view = slider_or_static(plot, a=(0.0, 2.0, 0.1))
+        print("RESULT", is_interactive(), type(view).__name__, view.children[0].value)
+        """,
+    )
+    assert "RESULT True interactive 1.0" in out, out
+
+
+def test_an_update_function_moves_one_live_canvas_in_place(tmp_path):
+    """With ``update`` the figure is drawn once on an ipympl canvas; a slider move calls
+    ``update`` on that figure (no new figure, no PNG) and the slider follows the drag."""
+    out = _run_in_live_kernel(
+        tmp_path,
+        """
+        import matplotlib.pyplot as plt
+        from hallnb.interactive import slider_or_static
+        calls = []
+        def plot(a=1.0):
+            calls.append(("plot", a))
+            fig, ax = plt.subplots()
+            ax.plot([0, 1], [0, a], gid="line")
+            return fig
+        def move(fig, a):
+            calls.append(("update", a))
+            fig.findobj(lambda x: x.get_gid() == "line")[0].set_ydata([0, a])
+        view = slider_or_static(plot, update=move, a=(0.0, 2.0, 0.1))
+        slider, canvas = view.children[0], view.children[-1]
+        slider.value = 1.5
+        line = canvas.figure.findobj(lambda x: x.get_gid() == "line")[0]
+        print("RESULT", type(canvas).__module__, type(canvas).__name__,
+              slider.continuous_update, calls, [float(y) for y in line.get_ydata()])
+        """,
+    )
+    want = "RESULT ipympl.backend_nbagg Canvas True [('plot', 1.0), ('update', 1.5)] [0.0, 1.5]"
+    assert want in out, out
+    mimes = [ln for ln in out.splitlines() if ln.startswith("MIME")]
+    assert mimes and all("image/png" not in m for m in mimes), out
+    assert any("application/vnd.jupyter.widget-view+json" in m for m in mimes), out
 
 
 def test_a_kernel_run_by_a_batch_executor_is_not_interactive(monkeypatch):
@@ -173,8 +225,10 @@ def _imports(tree):
 
 def test_only_hallnb_interactive_builds_widgets():
     """Every widget goes through slider_or_static: no other module or notebook touches
-    ipywidgets, so HALLNB_INTERACTIVE=0 (papermill, nbmake) can never be bypassed."""
+    ipywidgets or ipympl (``%matplotlib widget`` would put a widget canvas under papermill
+    and nbmake too), so HALLNB_INTERACTIVE=0 can never be bypassed."""
     import ast
+    import re
 
     import nbformat
 
@@ -184,14 +238,16 @@ def test_only_hallnb_interactive_builds_widgets():
             continue
         mods = set(_imports(ast.parse(path.read_text())))
         if any(
-            m.split(".")[0] == "ipywidgets" or m in ("tqdm.auto", "tqdm.notebook") for m in mods
+            m.split(".")[0] in ("ipywidgets", "ipympl") or m in ("tqdm.auto", "tqdm.notebook")
+            for m in mods
         ):
             offenders.append(str(path.relative_to(ROOT)))
     for path in sorted((ROOT / "notebooks").glob("*.ipynb")):
         nb = nbformat.read(path, as_version=4)
         for i, cell in enumerate(nb.cells, 1):
             if cell.cell_type == "code" and (
-                "ipywidgets" in cell.source or "interact(" in cell.source
+                any(w in cell.source for w in ("ipywidgets", "interact(", "ipympl"))
+                or re.search(r"%matplotlib\s+(widget|ipympl)", cell.source)
             ):
                 offenders.append(f"{path.name} cell {i}")
     assert not offenders, f"build widgets only through hallnb.interactive: {offenders}"
