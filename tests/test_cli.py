@@ -39,3 +39,133 @@ def test_every_option_of_every_command_says_what_it_does():
         and (action.help is None or not action.help.strip())
     ]
     assert not missing, f"options without help text: {missing}"
+
+
+# ------------------------------------------------------------------------------ hallnb lab
+
+
+def _lab_env(tmp_path):
+    """Temporary Jupyter and IPython folders: nothing of the user's is read or written."""
+    import os
+
+    env = dict(os.environ, JUPYTER_PLATFORM_DIRS="1")
+    for var in ("JUPYTER_CONFIG_DIR", "JUPYTER_DATA_DIR", "JUPYTER_RUNTIME_DIR", "IPYTHONDIR"):
+        (tmp_path / var).mkdir()
+        env[var] = str(tmp_path / var)
+    return env
+
+
+def _free_port():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _get(url, token=None):
+    import json
+    import urllib.error
+    import urllib.request
+
+    headers = {"Authorization": f"token {token}"} if token else {}
+    try:
+        with urllib.request.urlopen(urllib.request.Request(url, headers=headers), timeout=10) as r:
+            return r.status, json.loads(r.read())
+    except urllib.error.HTTPError as exc:
+        return exc.code, None
+
+
+def test_lab_serves_the_checkout_notebooks_with_this_python(tmp_path):
+    import queue
+    import signal
+    import socket
+    import threading
+    from pathlib import Path
+    from urllib.parse import parse_qs, urlparse
+
+    port = _free_port()
+    log = (tmp_path / "lab.log").open("w")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hallnb", "lab", "--no-browser", "--port", str(port)],
+        stdout=subprocess.PIPE,
+        stderr=log,
+        text=True,
+        env=_lab_env(tmp_path),
+    )
+    lines = queue.Queue()
+    reader = threading.Thread(target=lambda: [lines.put(ln) for ln in proc.stdout], daemon=True)
+    reader.start()
+    try:
+        url = None
+        while url is None:
+            line = lines.get(timeout=120)
+            if line.startswith("URL: "):
+                url = line.split(" ", 1)[1].strip()
+        parts = urlparse(url)
+        assert (parts.hostname, parts.port, parts.path) == ("127.0.0.1", port, "/lab"), url
+        token = parse_qs(parts.query)["token"][0]
+        base = f"http://127.0.0.1:{port}"
+        status, body = _get(f"{base}/api/status", token)
+        assert status == 200 and "started" in body, (status, body)
+        assert _get(f"{base}/api/status")[0] == 403  # the token is needed
+        _, contents = _get(f"{base}/api/contents", token)
+        names = {c["name"] for c in contents["content"]}
+        checkout = Path(__file__).resolve().parents[1]
+        assert names >= {p.name for p in (checkout / "notebooks").glob("*.ipynb")}, names
+        _, specs = _get(f"{base}/api/kernelspecs", token)
+        assert specs["kernelspecs"]["python3"]["spec"]["argv"][:3] == [
+            sys.executable,
+            "-m",
+            "ipykernel_launcher",
+        ]
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            code = proc.wait(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            reader.join(timeout=10)
+            proc.stdout.close()
+            log.close()
+    assert code == 0, (tmp_path / "lab.log").read_text()[-2000:]
+    with socket.socket() as s:
+        assert s.connect_ex(("127.0.0.1", port)) != 0, "the server still answers"
+
+
+def test_lab_names_a_port_in_use(tmp_path):
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        out = subprocess.run(
+            [sys.executable, "-m", "hallnb", "lab", "--no-browser", "--port", str(port)],
+            capture_output=True,
+            text=True,
+            env=_lab_env(tmp_path),
+            timeout=180,
+        )
+    assert out.returncode == 1, out.stderr[-2000:]
+    want = f"hallnb lab: error: JupyterLab exited with status 1 before it answered at {port}"
+    assert want.replace(f"at {port}", f"at http://127.0.0.1:{port}") in out.stderr, out.stderr
+
+
+def test_lab_needs_a_checkout_and_a_port_number(tmp_path, capsys):
+    import pytest
+
+    from hallnb.cli.lab import checkout_notebooks
+    from hallnb.errors import InputError
+
+    (tmp_path / "site-packages" / "hallnb").mkdir(parents=True)
+    with pytest.raises(InputError, match=r"no notebooks/ folder in .*site-packages: expected"):
+        checkout_notebooks(tmp_path / "site-packages" / "hallnb")
+    assert main(["lab", "--no-browser", "--notebook-dir", str(tmp_path / "nope")]) == 1
+    err = capsys.readouterr().err
+    assert f"--notebook-dir {tmp_path / 'nope'}: expected a folder" in err
+    with pytest.raises(SystemExit) as exc:
+        main(["lab", "--port", "0"])
+    assert exc.value.code == 2
+    assert "expected a port number 1-65535, got '0'" in capsys.readouterr().err

@@ -15,7 +15,7 @@ from hallnb._version import __version__
 from hallnb.errors import HallnbError
 
 #: Subcommand modules, in the order they appear in ``hallnb --help``.
-COMMANDS: list[str] = ["design", "simulate", "acquire", "live", "reproduce"]
+COMMANDS: list[str] = ["design", "simulate", "acquire", "live", "reproduce", "lab"]
 
 
 def build_parser() -> argparse.ArgumentParser:
