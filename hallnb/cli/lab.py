@@ -191,11 +191,12 @@ def run(args: argparse.Namespace) -> int:
         env["JUPYTER_PATH"] = os.pathsep.join(
             [data, *filter(None, env.get("JUPYTER_PATH", "").split(os.pathsep))]
         )
-        env["PYTHONPATH"] = os.pathsep.join(
-            dict.fromkeys(
-                [str(checkout), *filter(None, env.get("PYTHONPATH", "").split(os.pathsep))]
+        if (checkout / "notebooks").is_dir():  # a checkout, not site-packages
+            env["PYTHONPATH"] = os.pathsep.join(
+                dict.fromkeys(
+                    [str(checkout), *filter(None, env.get("PYTHONPATH", "").split(os.pathsep))]
+                )
             )
-        )
         previous = signal.signal(signal.SIGTERM, _interrupt)
         proc = subprocess.Popen(
             lab_command(notebooks, args.port, token, browser=not args.no_browser), env=env
