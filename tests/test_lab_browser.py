@@ -328,8 +328,14 @@ def _move_and_compare(
     t0 = time.monotonic()
     handle.send_keys(getattr(Keys, key))
     _wait(f"{label} to move", lambda: readout.text != value, 10, shots, poll=0.05)
-    _wait(f"the figure to change after moving {label}", lambda: el.screenshot_as_png != before,
-          30, shots, poll=0)  # fmt: skip
+    try:
+        _wait(f"the figure to change after moving {label}",
+              lambda: el.screenshot_as_png != before, 30, shots, poll=0)  # fmt: skip
+    except AssertionError as exc:
+        stuck = tmp_path / f"{stem}_after.png"
+        stuck.write_bytes(el.screenshot_as_png)
+        driver.save_screenshot(str(tmp_path / f"{stem}_page.png"))
+        raise AssertionError(f"{exc}, {stuck}, {tmp_path / f'{stem}_page.png'}") from None
     response_s = time.monotonic() - t0
     for _ in range(presses - 1):
         handle.send_keys(getattr(Keys, key))
