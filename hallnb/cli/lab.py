@@ -156,6 +156,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--notebook-dir",
         type=Path,
         default=None,
+        metavar="DIR",
         help="the folder to open (default: notebooks/ of the checkout)",
     )
     p.set_defaults(func=run)
