@@ -264,6 +264,12 @@ FIGURE_CAPTIONS: tuple[tuple[str, str], ...] = (
         "Ground truth minus the simulator's true PCAS strain over the whole training take; "
         "spikes are frames where the eq. (7) fit switched to a neighbouring minimum.",
     ),
+    (
+        "03_smoothing_*",
+        "Simulated three-segment take, distal segment: the true PCAS strain, the per-frame "
+        "eq. (7) fit (dots) and the smoothed ground truth with its 1-sigma band; flagged "
+        "labels shaded (default layout and two markers on the distal segment).",
+    ),
     ("04_training_curve_*", "Training and validation MSE of each strain network per epoch."),
     ("04_error_histogram_*", "Distribution of the strain-network errors on the test takes."),
     (
