@@ -195,6 +195,17 @@ def drift_take(take_dir: str | Path) -> Path | None:
     return train if (train / "serial.log").exists() else None
 
 
+def _has_label_columns(table: Path) -> bool:
+    """Whether a processed table has the label columns (``label_status``; tables made
+    before the smoothed ground truth do not, and are made again)."""
+    import pyarrow.parquet as pq
+
+    try:
+        return "label_status" in pq.read_schema(table).names
+    except (OSError, ValueError):
+        return False
+
+
 def ensure_processed(
     take_dir: str | Path,
     *,
@@ -204,7 +215,8 @@ def ensure_processed(
     drift_from: str | Path | None = "auto",
 ) -> Path:
     """The processed training table of a take (Parquet), made by
-    :func:`hallnb.groundtruth.process_take` when missing or older than the take, with its
+    :func:`hallnb.groundtruth.process_take` when missing, older than the take or without the
+    label columns (made before the smoothed ground truth), with its
     clock map beside it (:func:`clock_path`, :func:`hallnb.groundtruth.write_clock_json`).
 
     ``drift_from`` is a longer take of the same board whose clock drift is the prior of
@@ -230,7 +242,14 @@ def ensure_processed(
         if src_clock.drift_source == DRIFT_FITTED:
             prior = {"drift_ppm": src_clock.drift_ppm, "drift_from": src.name}
             newest = max(newest, clock_path(src, root).stat().st_mtime)
-    if force or not out.exists() or not clock_out.exists() or out.stat().st_mtime < newest:
+    stale = out.exists() and not _has_label_columns(out)  # made before the label columns
+    if (
+        force
+        or stale
+        or not out.exists()
+        or not clock_out.exists()
+        or out.stat().st_mtime < newest
+    ):
         via = f" (clock drift of {prior['drift_from']})" if prior else ""
         print(f"processing {take_dir.name} into {out}{via}")
         res = process_take(take_dir, out, **prior)  # type: ignore[arg-type]

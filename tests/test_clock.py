@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from hallnb import groundtruth as gt
@@ -200,6 +201,13 @@ def test_pipeline_gives_a_test_take_the_drift_of_its_training_take(tmp_path, cap
     # made once: a second call finds both tables and clock files up to date
     pipeline.ensure_processed(test, data_dir=tmp_path)
     assert "processing" not in capsys.readouterr().out
+    # a table made before the label columns (label_status, q*_sd) is made again
+    old = pd.read_parquet(table)
+    old.drop(columns=[c for c in old.columns if c.startswith("label_") or c.endswith("_sd")])\
+        .to_parquet(table, index=False)  # fmt: skip
+    pipeline.ensure_processed(test, data_dir=tmp_path)
+    assert f"processing {test.name}" in capsys.readouterr().out
+    assert "label_status" in pd.read_parquet(table).columns
     alone = pipeline.ensure_processed(test, data_dir=tmp_path, drift_from=None, force=True)
     assert alone == table
     assert gt.read_clock_json(pipeline.clock_path(test, tmp_path)).drift_source == gt.DRIFT_NONE
