@@ -16,6 +16,7 @@ Stages, in the order data flows (ARCHITECTURE in the README):
 - learn: :mod:`hallnb.strainnet` (the strain network), :mod:`hallnb.calibrate`
   (calibrated physics inversion);
 - shape: :mod:`hallnb.reconstruct`, :mod:`hallnb.live`;
+- the paper's numbers, typed in once: :mod:`hallnb.paper` (a leaf);
 - face: :mod:`hallnb.cli`, :mod:`hallnb.pipeline`, :mod:`hallnb.reproduce`,
   :mod:`hallnb.report`, :mod:`hallnb.outputs`, :mod:`hallnb.interactive`.
 """

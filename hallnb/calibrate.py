@@ -42,13 +42,15 @@ from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
 from hallnb._checks import as_batch, positive_lengths
+from hallnb._poly import poly_features
 from hallnb.errors import InputError
 from hallnb.lie import exp_so3
 from hallnb.magnetics import RIG_LAYOUT, Layout, field_at_sensor
 from hallnb.mlx90393 import MLX90393Settings
+from hallnb.paper import TABLE1_RANGES
+from hallnb.rod import STRAIN_AXES
 
 __all__ = [
-    "AXIS_NAMES",
     "DEFAULT_FRACTIONS",
     "PARAM_NAMES",
     "STRAIN_LIMIT",
@@ -72,10 +74,7 @@ __all__ = [
 ]
 
 #: Table I of the paper: every strain in [-30, 30] rad/m.
-STRAIN_LIMIT = 30.0
-
-#: Names of the strain axes, in the order of ``q``.
-AXIS_NAMES = ("torsion", "bending_y", "bending_z")
+STRAIN_LIMIT = TABLE1_RANGES["strain"][1]
 
 #: Calibration parameters, in the order of the parameter vector (SI units: m, m, rad,
 #: T, rad x3, T x3, T x3). ``sensor_r*`` is the mounting rotation vector, ``offset_*``
@@ -1090,20 +1089,6 @@ class InversionEstimator:
         return self.invert(B).q
 
 
-def _poly_features(X: np.ndarray, degree: int) -> np.ndarray:
-    """All monomials of the columns of ``X (n, k)`` up to ``degree`` (with the constant)."""
-    cols = [np.ones(len(X))]
-    prev = [(np.ones(len(X)), 0)]
-    for _ in range(degree):
-        nxt = []
-        for base, start in prev:
-            for j in range(start, X.shape[1]):
-                nxt.append((base * X[:, j], j))
-        cols.extend(c for c, _ in nxt)
-        prev = nxt
-    return np.column_stack(cols)
-
-
 @dataclass
 class ResidualModel:
     """Polynomial ridge regression from ``(B, q_inv)`` to ``q_true - q_inv``.
@@ -1121,7 +1106,7 @@ class ResidualModel:
 
     def _features(self, B: np.ndarray, q_inv: np.ndarray) -> np.ndarray:
         X = (np.concatenate([B, q_inv], axis=1) - self._mu) / self._sd
-        return _poly_features(X, self.degree)
+        return poly_features(X, self.degree)
 
     def fit(self, B: np.ndarray, q_inv: np.ndarray, q_true: np.ndarray) -> ResidualModel:
         if int(self.degree) < 1:
@@ -1212,7 +1197,7 @@ def learning_curve(
     -------
     pandas.DataFrame
         One row per estimator, fraction, segment and axis: ``estimator``, ``fraction``,
-        ``n_train``, ``segment``, ``axis`` (:data:`AXIS_NAMES`), ``mean_abs``,
+        ``n_train``, ``segment``, ``axis`` (:data:`hallnb.rod.STRAIN_AXES`), ``mean_abs``,
         ``max_abs``, ``rmse`` (rad/m), ``fit_s``, ``predict_s`` (wall time, s).
     """
     Btr, _ = _pairs_view(B_train, "B_train (field, T)")
@@ -1249,7 +1234,7 @@ def learning_curve(
                 )
             err = np.abs(p3 - qte)
             for s in range(err.shape[1]):
-                for a, axis in enumerate(AXIS_NAMES):
+                for a, axis in enumerate(STRAIN_AXES):
                     e = err[:, s, a]
                     rows.append(
                         {
@@ -1276,7 +1261,7 @@ def learning_curve_table(df: pd.DataFrame, stat: str = "mean_abs") -> pd.DataFra
     wide = df.pivot_table(
         index=["estimator", "fraction", "n_train", "segment"], columns="axis", values=stat
     )
-    return wide[[a for a in AXIS_NAMES if a in wide.columns]]
+    return wide[[a for a in STRAIN_AXES if a in wide.columns]]
 
 
 def plot_learning_curve(df: pd.DataFrame, segment: int | None = None) -> Any:
@@ -1297,7 +1282,7 @@ def plot_learning_curve(df: pd.DataFrame, segment: int | None = None) -> Any:
     fig, axes = plt.subplots(1, 3, figsize=(12, 4.0), sharey=True, layout="constrained")
     names = list(dict.fromkeys(agg["estimator"]))
     colour = {name: f"C{i}" for i, name in enumerate(names)}
-    for ax, axis in zip(axes, AXIS_NAMES):
+    for ax, axis in zip(axes, STRAIN_AXES):
         for name, g in agg[agg["axis"] == axis].groupby("estimator", sort=False):
             g = g.sort_values("fraction")
             c = colour[name]

@@ -29,11 +29,10 @@ from hallnb._checks import as_batch
 from hallnb.errors import InputError
 from hallnb.magnetics import Layout, field_at_sensor
 from hallnb.mlx90393 import ANALOG_RANGE_T
+from hallnb.paper import TABLE1_RANGES, table2_frame
 
 __all__ = [
     "INTERPRETATIONS",
-    "PAPER_TABLE2",
-    "TABLE1_RANGES",
     "Interpretation",
     "best_feasible",
     "fabrication_corners",
@@ -56,31 +55,6 @@ __all__ = [
     "update_strain_state",
     "worst_case_peak_field",
 ]
-
-#: Table I of the paper: strain ranges (rad/m) and the design box (mm, mm, deg).
-TABLE1_RANGES = {
-    "strain": (-30.0, 30.0),
-    "h_mm": (1.5, 3.0),
-    "d_mm": (4.0, 6.0),
-    "theta_deg": (10.0, 90.0),
-}
-
-#: Table II of the paper: (h mm, d mm, theta deg, Omega in 1e-3 mT per rad/m = uT/(rad/m)).
-PAPER_TABLE2 = pd.DataFrame(
-    [
-        ("vertex", 1.5, 4.0, 10.0, 2.6),
-        ("vertex", 1.5, 4.0, 90.0, 0.44),
-        ("vertex", 1.5, 6.0, 10.0, 0.33),
-        ("vertex", 1.5, 6.0, 90.0, 11.3),
-        ("vertex", 3.0, 4.0, 10.0, 0.311),
-        ("vertex", 3.0, 4.0, 90.0, 20.6),
-        ("vertex", 3.0, 6.0, 10.0, 0.15),
-        ("vertex", 3.0, 6.0, 90.0, 9.6),
-        ("centroid", 2.25, 5.0, 50.0, 0.92),
-        ("chosen", 1.8, 4.8, 65.0, 23.6),
-    ],
-    columns=["row", "h_mm", "d_mm", "theta_deg", "omega_paper_uT_per_rad_m"],
-)
 
 LEAF_SIZE = 8  # points per leaf cell of the tree (brute-forced)
 _N_SEED = 8  # tree-order neighbours used for the first upper bound
@@ -441,7 +415,9 @@ def omega(B: np.ndarray, xi: np.ndarray, leaf_size: int = LEAF_SIZE) -> float:
 # --------------------------------------------------------------------------- layouts
 
 
-def strain_grid(n_per_axis: int = 31, strain_range: tuple[float, float] = (-30.0, 30.0)):
+def strain_grid(
+    n_per_axis: int = 31, strain_range: tuple[float, float] = TABLE1_RANGES["strain"]
+):
     """Regular grid of strains over the cube of Table I: ``(n_per_axis**3, 3)`` rad/m."""
     if int(n_per_axis) != n_per_axis or n_per_axis < 2:
         raise InputError(f"strain_grid: expected n_per_axis >= 2 (an int), got {n_per_axis!r}")
@@ -552,7 +528,7 @@ def worst_case_peak_field(layout: Layout, n_per_axis: int = 11, **tolerances: fl
 def table2_layouts(interp: Interpretation = INTERPRETATIONS[0]) -> pd.DataFrame:
     """The ten rows of Table II with their layouts (``None`` where not buildable)."""
     rows = []
-    for rec in PAPER_TABLE2.itertuples(index=False):
+    for rec in table2_frame().itertuples(index=False):
         try:
             lay = interp.layout(rec.h_mm, rec.d_mm, rec.theta_deg)
             note = ""
@@ -892,7 +868,7 @@ def plot_layout(layout: Layout, ax=None):
     return ax[0].figure
 
 
-def plot_field_vs_strain(layout: Layout, n: int = 121, strain_range=(-30.0, 30.0)):
+def plot_field_vs_strain(layout: Layout, n: int = 121, strain_range=TABLE1_RANGES["strain"]):
     """Field components (mT) against each strain axis, the other two at zero, with the
     sensor's range; the title names the layout."""
     import matplotlib.pyplot as plt

@@ -32,7 +32,6 @@ import numpy as np
 import pandas as pd
 
 from hallnb.calibrate import (
-    AXIS_NAMES,
     DEFAULT_FRACTIONS,
     STRAIN_LIMIT,
     Calibration,
@@ -43,6 +42,7 @@ from hallnb.calibrate import (
     invert_pairs,
 )
 from hallnb.errors import InputError
+from hallnb.rod import STRAIN_AXES
 
 __all__ = [
     "Comparison",
@@ -163,7 +163,7 @@ def coverage_table(inv: Inversion, errors: Mapping[str, np.ndarray]) -> pd.DataF
         c1, c2 = coverage(e, std, 1.0), coverage(e, std, 2.0)
         z = e / std
         for s in range(e.shape[1]):
-            for a, axis in enumerate(AXIS_NAMES):
+            for a, axis in enumerate(STRAIN_AXES):
                 zs = z[:, s, a][np.isfinite(z[:, s, a])]
                 rows.append(
                     {
@@ -220,7 +220,7 @@ def _error_rows(pred: np.ndarray, refs: Mapping[str, np.ndarray], base: dict) ->
     for ref, q in refs.items():
         err = np.abs(pred - q)
         for s in range(err.shape[1]):
-            for a, axis in enumerate(AXIS_NAMES):
+            for a, axis in enumerate(STRAIN_AXES):
                 e = err[:, s, a]
                 e = e[np.isfinite(e)]
                 rows.append(
@@ -441,7 +441,7 @@ def winners(curve: pd.DataFrame, reference: str, stat: str = "mean_abs") -> pd.D
     best = agg.loc[agg.groupby(["fraction", "axis"])[stat].idxmin()]
     best = best.assign(winner=[f"{e} {v:.3g}" for e, v in zip(best["estimator"], best[stat])])
     wide = best.pivot(index="fraction", columns="axis", values="winner")
-    return wide[[a for a in AXIS_NAMES if a in wide.columns]]
+    return wide[[a for a in STRAIN_AXES if a in wide.columns]]
 
 
 # ----------------------------------------------------------------------------- shape

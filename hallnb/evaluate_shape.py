@@ -37,8 +37,8 @@ import pandas as pd
 from hallnb.errors import InputError
 from hallnb.lie import inverse_se3
 from hallnb.manipulator import Manipulator
+from hallnb.paper import TABLE3, THREE_SEGMENT, TIP_ERROR
 from hallnb.reconstruct import (
-    PAPER_TABLE_III,
     Reconstruction,
     marker_errors,
     reconstruct,
@@ -54,24 +54,24 @@ __all__ = [
     "headline_results",
     "marker_error_tables",
     "scrub_figure",
+    "simulator_clock_map",
     "snapshot_frames",
     "tip_error_table",
     "tracked_points",
     "tracking_errors",
-    "true_clock_map",
     "update_scrub_figure",
     "with_strains",
 ]
 
 #: Simulator test program -> the paper's Table III row label.
 MODE_LABELS: dict[str, str] = dict(
-    zip(("cs-y", "cs-yz", "c-torsion", "s-torsion", "combined"), PAPER_TABLE_III)
+    zip(("cs-y", "cs-yz", "c-torsion", "s-torsion", "combined"), TABLE3)
 )
 
 #: Table III row label -> headline key (``table3.<key>``, hallnb.report.HEADLINES).
 TABLE3_KEYS: dict[str, str] = dict(
     zip(
-        PAPER_TABLE_III,
+        TABLE3,
         (
             "c_s_bending_y",
             "c_s_bending_yz",
@@ -172,10 +172,15 @@ def _truth_at(take_dir: Path, seq: np.ndarray, man: Manipulator):
     return true_markers, true_tip, q_true, t_stamp
 
 
-def true_clock_map(take_dir: str | Path):
+def simulator_clock_map(take_dir: str | Path):
     """The simulator's own board-to-mocap clock map of a simulated take (``truth.npz``),
     as a :class:`hallnb.groundtruth.ClockMap` for :func:`evaluate_take` (``clock=``):
     evaluation with it shows how much of the error the estimated clock map adds.
+
+    It is built from the simulated board clock's offset and drift (no fit; the
+    stamp-to-sample latency is not in it), unlike
+    :func:`hallnb.groundtruth_eval.sample_time_clock_map`, the line fitted to the
+    samples' true measurement times.
 
     The board time of the capture is the unwrapped ``micros()`` in seconds, and
     ``micros = clock_offset_us + (1 + ppm 1e-6) 1e6 t_mocap`` (docs/data.md).
@@ -412,23 +417,25 @@ def headline_results(
     """
     res: dict = {}
     lengths_mm = lengths_mm or {}
+    P = TIP_ERROR
     if tip_table is not None:
         col = tip_table["vs tracked"]
         res["one_segment"] = {
-            "tip_error_mean": {"ours": float(col["mean"]), "paper": 1.0, "unit": "mm"},
-            "tip_error_max": {"ours": float(col["max"]), "paper": 3.1, "unit": "mm"},
+            "tip_error_mean": {"ours": float(col["mean"]), "paper": P.mean_mm, "unit": "mm"},
+            "tip_error_max": {"ours": float(col["max"]), "paper": P.max_mm, "unit": "mm"},
         }
         if 1 in lengths_mm:
             L = float(lengths_mm[1])
             res["one_segment"]["tip_error_mean_percent_of_length"] = {
                 "ours": 100 * float(col["mean"]) / L,
-                "paper": "< 2",
+                "paper": f"< {TIP_ERROR.pct_of_length:g}",
                 "unit": f"% of the rod length ({L:g} mm)",
             }
             res["one_segment"]["tip_error_max_percent_of_length"] = {
                 "ours": 100 * float(col["max"]) / L,
-                "paper": 6.2,
-                "unit": f"% of the rod length ({L:g} mm; paper: 3.1 of 50 mm)",
+                "paper": TIP_ERROR.max_pct_of_length,
+                "unit": f"% of the rod length ({L:g} mm; paper: {TIP_ERROR.max_mm:g} of "
+                f"{TIP_ERROR.length_mm:g} mm)",
             }
     if table3 is not None:
         t3: dict = {}
@@ -438,18 +445,22 @@ def headline_results(
             ours = [float(table3.loc[label, f"m{i} ours"]) for i in range(1, 6)]
             if not np.all(np.isfinite(ours)):
                 continue
-            t3[key] = {"ours": ours, "paper": list(PAPER_TABLE_III[label]), "unit": "mm"}
+            t3[key] = {"ours": ours, "paper": list(TABLE3[label]), "unit": "mm"}
         if t3:
             res["table3"] = t3
             cells = [v for d in t3.values() for v in d["ours"]]
             res["three_segments"] = {
-                "marker_error_max": {"ours": float(np.max(cells)), "paper": 11.0, "unit": "mm"}
+                "marker_error_max": {
+                    "ours": float(np.max(cells)),
+                    "paper": THREE_SEGMENT.max_marker_mm,
+                    "unit": "mm",
+                }
             }
             if 3 in lengths_mm:
                 L = float(lengths_mm[3])
                 res["three_segments"]["marker_error_max_percent_of_length"] = {
                     "ours": 100 * float(np.max(cells)) / L,
-                    "paper": "< 5",
+                    "paper": f"< {THREE_SEGMENT.pct_of_length:g}",
                     "unit": f"% of the rod length ({L:g} mm)",
                 }
     return res

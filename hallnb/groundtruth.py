@@ -56,13 +56,13 @@ from scipy.signal import correlate
 from scipy.spatial.transform import Rotation
 
 from hallnb._checks import as_batch, positive_lengths
+from hallnb._poly import poly_features
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.lie import exp_se3, exp_so3, inverse_se3, log_se3
 from hallnb.manipulator import MARKER_LAYOUTS, Manipulator, MarkerLayout
-from hallnb.rod import Rod, strain_and_residual_from_relative_pose
+from hallnb.rod import STRAIN_AXES, Rod, strain_and_residual_from_relative_pose
 
 __all__ = [
-    "AXES",
     "CALIB_MAX_CONDITION",
     "CALIB_MAX_STD_DEG",
     "CALIB_MAX_STD_MM",
@@ -104,9 +104,6 @@ __all__ = [
     "training_table",
     "write_clock_json",
 ]
-
-#: Names of the three strain components (SPEC section 2).
-AXES = ("torsion", "bending_y", "bending_z")
 
 #: Status codes of :class:`MarkerFit` (per frame).
 FIT_OK = 0  #: converged
@@ -1042,7 +1039,7 @@ def conditioning_table(
         posed = bool(np.all(np.isfinite(crb)) and np.all(np.isfinite(crb0)))
         posed &= bool(np.median(smin) > 1e-9 and s0[0] > 1e-9)
         for i in range(rod.n_segments):
-            for a, axis in enumerate(AXES):
+            for a, axis in enumerate(STRAIN_AXES):
                 c = crb[:, i, a]
                 rows.append(
                     {
@@ -1852,17 +1849,6 @@ def _smooth_nan(x: np.ndarray, sigma: float) -> np.ndarray:
     return out
 
 
-def _poly_features(z: np.ndarray, degree: int) -> np.ndarray:
-    """Monomials of the columns of ``z`` (n, k) up to ``degree``, constant included."""
-    from itertools import combinations_with_replacement
-
-    cols = [np.ones(z.shape[0])]
-    for d in range(1, degree + 1):
-        for idx in combinations_with_replacement(range(z.shape[1]), d):
-            cols.append(np.prod(z[:, list(idx)], axis=1))
-    return np.stack(cols, axis=1)
-
-
 def _default_degree(k: int) -> int:
     """Polynomial degree of the field model in ``k`` features: 3 up to three features
     (a sensor on its own segment's strains), 2 up to nine, else 1."""
@@ -1890,7 +1876,7 @@ class _FieldModel:
             zg = self.z[:, fc]
             okm = np.all(np.isfinite(zg), axis=1)
             Phi = np.full((zg.shape[0], _n_terms(len(fc), degree)), np.nan)
-            Phi[okm] = _poly_features(zg[okm], degree)
+            Phi[okm] = poly_features(zg[okm], degree)
             self.phi_m.append(Phi)
 
     def fit(self, t_query, Y, stride=1):

@@ -6,7 +6,7 @@ ground-truth stage itself (:mod:`hallnb.groundtruth`) never reads it. A real rig
 truth; there the fit residuals (:func:`marker_residuals`) and the Cramér-Rao bound are
 what one can see.
 
-- :func:`true_clock_map` / :func:`clock_error`: the board-to-mocap map that the truth
+- :func:`sample_time_clock_map` / :func:`clock_error`: the board-to-mocap map that the truth
   implies (board stamp -> mocap time at which the field was sampled) and the error of an
   estimated :class:`~hallnb.groundtruth.ClockMap` against it.
 - :func:`truth_comparison`: per segment and axis, the error of the processed table's
@@ -36,7 +36,6 @@ from matplotlib.figure import Figure
 
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.groundtruth import (
-    AXES,
     ClockMap,
     MarkerFit,
     ProcessedTake,
@@ -44,6 +43,7 @@ from hallnb.groundtruth import (
     markers_in_rod_frame,
 )
 from hallnb.manipulator import Manipulator
+from hallnb.rod import STRAIN_AXES, STRAIN_AXIS_LABELS
 
 __all__ = [
     "clock_error",
@@ -55,19 +55,21 @@ __all__ = [
     "plot_smoothing",
     "plot_strain_error_over_take",
     "plot_strain_truth",
+    "sample_time_clock_map",
     "smoothing_errors",
     "smoothing_study",
     "table_arrays",
-    "true_clock_map",
     "truth_comparison",
     "truth_rows",
 ]
 
 
-def true_clock_map(truth: Any) -> ClockMap:
-    """The affine map board stamp (s) -> mocap time of the field sample (s) of a
-    simulated take: a line fitted to ``(sensor_t_us * 1e-6, sensor_t_meas)`` (exact up to
-    the 8 us stamp jitter)."""
+def sample_time_clock_map(truth: Any) -> ClockMap:
+    """The affine map board stamp (s) -> mocap time at which the field was sampled (s)
+    of a simulated take: a line fitted to ``(sensor_t_us * 1e-6, sensor_t_meas)`` (exact
+    up to the 8 us stamp jitter). This is what the ground truth's clock alignment
+    estimates (the stamp-to-sample latency included); the board clock's own map is
+    :func:`hallnb.evaluate_shape.simulator_clock_map`."""
     tb = np.asarray(truth["sensor_t_us"], dtype=float) * 1e-6
     tm = np.asarray(truth["sensor_t_meas"], dtype=float)
     c = np.polyfit(tb - tb[0], tm, 1)
@@ -85,7 +87,7 @@ def clock_error(clock: ClockMap, truth: Any) -> dict[str, Any]:
     (ppm) and where the estimated one came from (:attr:`ClockMap.drift_source`), and the
     error of the mapped time (ms: maximum, mean and RMS of its absolute value).
     """
-    true = true_clock_map(truth)
+    true = sample_time_clock_map(truth)
     tb = np.asarray(truth["sensor_t_us"], dtype=float) * 1e-6
     err = clock.to_mocap(tb) - true.to_mocap(tb)
     return {
@@ -149,7 +151,7 @@ def truth_comparison(res: ProcessedTake, truth: Any, *, sigma: float | None = No
         fit_rms = np.sqrt(np.mean((fit.q[okf] - mp[okf]) ** 2, axis=0))
     rows = []
     for i in range(q.shape[1]):
-        for a, ax in enumerate(AXES):
+        for a, ax in enumerate(STRAIN_AXES):
             ep, eu = qs[:, i, a] - pcas[:, i, a], qs[:, i, a] - u[:, i, a]
             row = {
                 "segment": i + 1,
@@ -301,7 +303,7 @@ def error_budget(
     r_same = rms(e_noi[~other])
     rows = []
     for i in range(mp.shape[1]):
-        for a, ax in enumerate(AXES):
+        for a, ax in enumerate(STRAIN_AXES):
             rows.append(
                 {
                     "segment": i + 1,
@@ -439,7 +441,7 @@ def smoothing_errors(
             }
         )
         for i in range(mp.shape[1]):
-            for a, ax in enumerate(AXES):
+            for a, ax in enumerate(STRAIN_AXES):
                 ea = eh[:, i, a]
                 row = {
                     "method": name,
@@ -552,7 +554,7 @@ def plot_smoothing(
         if fk.any():
             ax.fill_between(tk, lo - pad, hi + pad, where=fk, color="0.85", lw=0,
                             label="flagged", zorder=0)  # fmt: skip
-        ax.set_ylabel(f"{AXES[a].replace('_', ' ')} (rad/m)", fontsize=8)
+        ax.set_ylabel(f"{STRAIN_AXIS_LABELS[a]} (rad/m)", fontsize=8)
         ax.grid(alpha=0.3)
     axs[0].legend(fontsize=7, ncol=5, loc="upper right")
     axs[-1].set_xlabel("mocap time (s)")
@@ -604,7 +606,7 @@ def plot_alignment(clock: ClockMap, truth: Any | None = None, title: str = "") -
         ax.plot(W[:, 0] - t0, 1e3 * (W[:, 1] - lag0), "o", ms=4, label="window lags")
     ax.plot(tb - t0, 1e3 * (clock.to_mocap(tb) - tb - lag0), "-", label="estimated map")
     if truth is not None:
-        tr = true_clock_map(truth)
+        tr = sample_time_clock_map(truth)
         ax.plot(tb - t0, 1e3 * (tr.to_mocap(tb) - tb - lag0), "--", label="true map")
     ax.set_xlabel("board time since the first sensor line (s)")
     ax.set_ylabel("lag - lag at the first line (ms)")
@@ -645,7 +647,7 @@ def plot_strain_error_over_take(
             rms = float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else float("nan")
             far = float(np.mean(np.abs(e[ok]) > threshold)) if ok.any() else float("nan")
             ax.set_title(
-                f"segment {i + 1}, {AXES[a].replace('_', ' ')}: RMS {rms:.2f}, "
+                f"segment {i + 1}, {STRAIN_AXIS_LABELS[a]}: RMS {rms:.2f}, "
                 f"{100 * far:.1f} % > {threshold:g}",
                 fontsize=8,
             )
@@ -696,7 +698,7 @@ def plot_strain_truth(
                 label="truth (mean)",
             )
             ax.plot(t[keep], q[keep, i, a], lw=0.8, label="ground truth")
-            ax.set_title(f"segment {i + 1}, {AXES[a].replace('_', ' ')}", fontsize=8)
+            ax.set_title(f"segment {i + 1}, {STRAIN_AXIS_LABELS[a]}", fontsize=8)
             if a == 0:
                 ax.set_ylabel("rad/m")
     for a in range(3):

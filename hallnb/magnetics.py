@@ -22,6 +22,7 @@ from magpylib.func import cylinder_field
 from hallnb._checks import as_batch
 from hallnb.errors import InputError
 from hallnb.lie import exp_se3, exp_so3
+from hallnb.paper import CHOSEN_DESIGN, MAGNET
 from hallnb.rod import screw_strain
 
 __all__ = [
@@ -58,7 +59,7 @@ class Layout:
     theta : float
         Tilt of the magnet's axis (rad), in ``[0, pi/2]``.
     magnet_diameter, magnet_height : float
-        Cylinder size (m). Default 6 x 2 mm (paper, Sec. II-C).
+        Cylinder size (m). Default 6 x 2 mm (paper, Sec. II-C; :data:`hallnb.paper.MAGNET`).
     polarization : float
         Remanent polarisation ``J`` (T). Default 1.44 T (N52, SPEC section 3).
     tilt_from : {"axis", "plane"}
@@ -77,11 +78,11 @@ class Layout:
         tilt (fabrication error). Zero for a perfect build.
     """
 
-    h: float = 1.8e-3
-    d: float = 4.8e-3
-    theta: float = float(np.deg2rad(65.0))
-    magnet_diameter: float = 6e-3
-    magnet_height: float = 2e-3
+    h: float = CHOSEN_DESIGN.h_mm / 1e3
+    d: float = CHOSEN_DESIGN.d_mm / 1e3
+    theta: float = float(np.deg2rad(CHOSEN_DESIGN.theta_deg))
+    magnet_diameter: float = MAGNET.diameter_mm / 1e3
+    magnet_height: float = MAGNET.height_mm / 1e3
     polarization: float = 1.44
     tilt_from: Literal["axis", "plane"] = "axis"
     tilt_azimuth: float = float(np.pi / 2)
@@ -169,7 +170,8 @@ def magnet_rotation(layout: Layout) -> np.ndarray:
     return exp_so3(np.asarray(layout.magnet_rotvec)) @ R
 
 
-#: The chosen design of the paper (Table II, last row): h = 1.8 mm, d = 4.8 mm, 65 deg.
+#: The chosen design of the paper (Table II, last row; :data:`hallnb.paper.CHOSEN_DESIGN`):
+#: h = 1.8 mm, d = 4.8 mm, 65 deg.
 PAPER_LAYOUT = Layout()
 
 
@@ -239,4 +241,4 @@ def earth_field_in_sensor(
 #: 42.5 mT at the worst fabrication corner (+-0.3 mm in h and d, +-3 deg, +-5 % strength),
 #: where the literal paper design peaks at 59.6 mT (88.7 mT worst case). Notebook 01 and
 #: docs/design.md show the study; tests/test_magnetics.py checks the range.
-RIG_LAYOUT = Layout.from_mm_deg(1.8, 6.0, 65.0)
+RIG_LAYOUT = Layout.from_mm_deg(CHOSEN_DESIGN.h_mm, 6.0, CHOSEN_DESIGN.theta_deg)

@@ -33,6 +33,7 @@ import numpy as np
 
 from hallnb.errors import InputError
 from hallnb.outputs import output_root
+from hallnb.paper import DATA
 
 __all__ = [
     "TEST_PROGRAMS",
@@ -73,13 +74,14 @@ class Sizes:
 
 
 def sizes(segments: int, quick: bool) -> Sizes:
-    """The training-take length: the paper's 5 min (one segment) and 25 min (three), or a
-    quick 60 s / 150 s; test programs at their natural length, or cut to 40 s when quick."""
+    """The training-take length: the paper's 5 min (one segment) and 25 min (three;
+    :data:`hallnb.paper.DATA`), or a quick 60 s / 150 s; test programs at their natural
+    length, or cut to 40 s when quick."""
     if segments not in (1, 3):
         raise ValueError(f"segments: expected 1 or 3, got {segments!r}")
     if quick:
         return Sizes(60.0 if segments == 1 else 150.0, 40.0)
-    return Sizes(300.0 if segments == 1 else 1500.0, None)
+    return Sizes(60.0 * DATA[segments].minutes, None)
 
 
 #: Safety net on the training seconds of one network. Epochs and validation early stopping

@@ -39,12 +39,10 @@ import pandas as pd
 from hallnb._checks import as_batch
 from hallnb.errors import InputError
 from hallnb.manipulator import Manipulator, MarkerLayout
+from hallnb.paper import TABLE3, THREE_SEGMENT, TIP_ERROR
 from hallnb.rod import Rod
 
 __all__ = [
-    "PAPER_TABLE_III",
-    "PAPER_THREE_SEGMENT",
-    "PAPER_TIP_ERROR",
     "Reconstruction",
     "marker_distances",
     "marker_error_summary",
@@ -55,32 +53,6 @@ __all__ = [
     "tip_error_summary",
     "tip_errors",
 ]
-
-#: Table III of the paper: error per marker m1..m5 (mm), three 80 mm segments, by
-#: deformation mode (SPEC section 8). The only place these numbers are typed in.
-PAPER_TABLE_III: dict[str, tuple[float, float, float, float, float]] = {
-    "C & S bending (y-axis)": (4.3, 4.3, 3.5, 4.3, 5.5),
-    "C & S bending (y & z axes)": (6.1, 5.9, 6.5, 7.0, 9.5),
-    "C bending (y & z axes); Torsion": (5.7, 5.3, 5.1, 6.0, 7.8),
-    "S bending (y & z axes); Torsion": (4.1, 5.1, 6.3, 7.5, 9.0),
-    "Combined bending with Torsion": (3.4, 5.5, 6.5, 8.9, 11.5),
-}
-
-#: Sec. IV-A: tip position error of the 50 mm single segment. ``mean_mm`` and
-#: ``pct_of_length`` are upper bounds ("less than"); ``max_mm`` is a value.
-PAPER_TIP_ERROR: dict[str, float] = {
-    "length_mm": 50.0,
-    "mean_mm": 1.0,
-    "max_mm": 3.1,
-    "pct_of_length": 2.0,
-}
-
-#: Sec. IV-B: the largest marker error (a value) and its bound as % of the total length.
-PAPER_THREE_SEGMENT: dict[str, float] = {
-    "length_mm": 240.0,
-    "max_marker_mm": 11.0,
-    "pct_of_length": 5.0,
-}
 
 _MM = 1e3
 
@@ -299,7 +271,7 @@ def table_iii(
         Our statistic in the ``ours`` columns; the paper's cells are read as the mean
         Euclidean error (module docstring), so ``"mean_mm"`` is the like-for-like one.
     labels : mapping, optional
-        Our mode name -> the paper's row label (keys of :data:`PAPER_TABLE_III`), for
+        Our mode name -> the paper's row label (keys of :data:`hallnb.paper.TABLE3`), for
         modes that are not named like the paper's rows.
 
     Returns
@@ -308,7 +280,7 @@ def table_iii(
         Index: mode (the paper's five rows first, in its order, then any others);
         columns ``m1 ours``, ``m1 paper``, ..., ``m5 ours``, ``m5 paper``, and
         ``max ours``, ``max paper`` (largest cell of the row). Cells we have no value for
-        are NaN; paper cells come only from :data:`PAPER_TABLE_III`.
+        are NaN; paper cells come only from :data:`hallnb.paper.TABLE3`.
     """
     if stat not in ("mean_mm", "rmse_mm", "max_mm"):
         raise InputError(f"stat: expected 'mean_mm', 'rmse_mm' or 'max_mm', got {stat!r}")
@@ -325,13 +297,13 @@ def table_iii(
         )
     ours = df.pivot_table(index="mode", columns="m", values=stat, aggfunc="first", dropna=False)
     ms = sorted(set(ours.columns) | {f"m{i}" for i in range(1, 6)}, key=lambda m: int(m[1:]))
-    modes = list(PAPER_TABLE_III) + [m for m in ours.index if m not in PAPER_TABLE_III]
+    modes = list(TABLE3) + [m for m in ours.index if m not in TABLE3]
     out = pd.DataFrame(index=pd.Index(modes, name="mode"))
     for m in ms:
         k = int(m[1:]) - 1
         out[f"{m} ours"] = ours[m].reindex(modes) if m in ours.columns else np.nan
         out[f"{m} paper"] = [
-            PAPER_TABLE_III[mode][k] if mode in PAPER_TABLE_III and k < 5 else np.nan
+            TABLE3[mode][k] if mode in TABLE3 and k < 5 else np.nan
             for mode in modes
         ]
     our_cols = [f"{m} ours" for m in ms]
@@ -359,10 +331,10 @@ def marker_error_summary(
     cell = float(np.nanmax(df["mean_mm"])) if df["mean_mm"].notna().any() else np.nan
     rms = float(np.nanmax(df["rmse_mm"])) if df["rmse_mm"].notna().any() else np.nan
     peak = float(np.nanmax(df["max_mm"])) if df["max_mm"].notna().any() else np.nan
-    P = PAPER_THREE_SEGMENT
+    P = THREE_SEGMENT
     rows = [
-        ("largest mean marker error", cell, P["max_marker_mm"], "value", "mm"),
-        ("largest mean marker error / length", 100 * cell / L_mm, P["pct_of_length"],
+        ("largest mean marker error", cell, P.max_marker_mm, "value", "mm"),
+        ("largest mean marker error / length", 100 * cell / L_mm, P.pct_of_length,
          "upper bound", "%"),
         ("largest marker RMSE", rms, np.nan, "not reported", "mm"),
         ("largest single-frame marker error", peak, np.nan, "not reported", "mm"),
@@ -407,13 +379,13 @@ def tip_error_summary(pred_tip: object, true_tip: object, length: float) -> pd.D
     st = _stats(e[:, None])
     mean, rmse, mx = (float(st[k][0]) for k in ("mean_mm", "rmse_mm", "max_mm"))
     L_mm = length * _MM
-    P = PAPER_TIP_ERROR
+    P = TIP_ERROR
     rows = [
-        ("mean", mean, P["mean_mm"], "upper bound", "mm"),
+        ("mean", mean, P.mean_mm, "upper bound", "mm"),
         ("rmse", rmse, np.nan, "not reported", "mm"),
-        ("max", mx, P["max_mm"], "value", "mm"),
-        ("mean / length", 100 * mean / L_mm, P["pct_of_length"], "upper bound", "%"),
-        ("max / length", 100 * mx / L_mm, 100 * P["max_mm"] / P["length_mm"],
+        ("max", mx, P.max_mm, "value", "mm"),
+        ("mean / length", 100 * mean / L_mm, P.pct_of_length, "upper bound", "%"),
+        ("max / length", 100 * mx / L_mm, P.max_pct_of_length,
          "value (derived)", "%"),
         ("frames", float(st["n_frames"][0]), np.nan, "not reported", "count"),
     ]  # fmt: skip

@@ -30,6 +30,16 @@ from typing import Any
 import numpy as np
 
 from hallnb.errors import InputError
+from hallnb.paper import (
+    DATA,
+    EARTH_FIELD,
+    STRAIN_ERRORS,
+    TABLE2,
+    TABLE3,
+    THREE_SEGMENT,
+    TIP_ERROR,
+)
+from hallnb.rod import STRAIN_AXIS_LABELS
 
 __all__ = [
     "DERIVED_PERCENT",
@@ -60,8 +70,22 @@ STAGES: dict[str, str] = {
     "06": "calibrated inversion (beyond the paper)",
 }
 
-_AXES = ("torsion", "bending y", "bending z")
 _MARKERS = ("m1", "m2", "m3", "m4", "m5")
+#: Table III's rows (hallnb.paper.TABLE3 order): results key and the headline's wording.
+_TABLE3_KEYS = (
+    "c_s_bending_y",
+    "c_s_bending_yz",
+    "c_bending_yz_torsion",
+    "s_bending_yz_torsion",
+    "combined_bending_torsion",
+)
+_TABLE3_WHAT = (
+    "C & S bending (y)",
+    "C & S bending (y & z)",
+    "C bending (y & z) + torsion",
+    "S bending (y & z) + torsion",
+    "combined bending with torsion",
+)
 
 
 @dataclass(frozen=True)
@@ -85,136 +109,128 @@ _TABLE3_NOTE = (
     "header says MSE, but its values read as millimetres of distance."
 )
 
-#: Every headline number of the paper (SPEC section 8), keyed as notebooks record them.
+#: Every headline number of the paper (SPEC section 8, values from :mod:`hallnb.paper`),
+#: keyed as notebooks record them.
 HEADLINES: tuple[Headline, ...] = (
     Headline(
         "table2.omega",
         "Table II: Omega at the cube's vertices, centroid and the chosen design",
-        [2.6, 0.44, 0.33, 11.3, 0.311, 20.6, 0.15, 9.6, 0.92, 23.6],
+        [r.omega for r in TABLE2],
         "1e-3 mT/(rad/m)",
         "01",
-        (
-            "h 1.5 d 4 th 10",
-            "h 1.5 d 4 th 90",
-            "h 1.5 d 6 th 10",
-            "h 1.5 d 6 th 90",
-            "h 3 d 4 th 10",
-            "h 3 d 4 th 90",
-            "h 3 d 6 th 10",
-            "h 3 d 6 th 90",
-            "centroid",
-            "h 1.8 d 4.8 th 65",
+        tuple(
+            r.row if r.row == "centroid" else f"h {r.h_mm:g} d {r.d_mm:g} th {r.theta_deg:g}"
+            for r in TABLE2
         ),
     ),
-    Headline("earth_field.orientation", "field change from orientation alone", 37, "uT", "02"),
-    Headline("earth_field.deformation", "field change from deformation", 1500, "uT", "02"),
-    Headline("one_segment.samples", "one segment: samples in the take", 28450, "", "02"),
-    Headline("three_segments.samples", "three segments: samples in the take", 150054, "", "02"),
+    Headline(
+        "earth_field_measured.orientation",
+        "field change from orientation alone",
+        EARTH_FIELD.orientation_uT,
+        "uT",
+        "02",
+    ),
+    Headline(
+        "earth_field_measured.deformation",
+        "field change from deformation",
+        EARTH_FIELD.deformation_uT,
+        "uT",
+        "02",
+    ),
+    Headline("one_segment.samples", "one segment: samples in the take", DATA[1].samples, "", "02"),
+    Headline(
+        "three_segments.samples", "three segments: samples in the take", DATA[3].samples, "", "02"
+    ),
     Headline(
         "one_segment.strain_error_max",
         "one segment: max strain error",
-        [3, 3.4, 3],
+        list(STRAIN_ERRORS["one segment"].max_abs),
         "rad/m",
         "04",
-        _AXES,
+        STRAIN_AXIS_LABELS,
     ),
     Headline(
         "one_segment.strain_error_mean",
         "one segment: mean absolute strain error",
-        [0.89, 0.82, 0.6],
+        list(STRAIN_ERRORS["one segment"].mean_abs),
         "rad/m",
         "04",
-        _AXES,
+        STRAIN_AXIS_LABELS,
     ),
     Headline(
         "three_segments.strain_error_max",
         "three segments: max strain error",
-        [5.17, 4.61, 3.39],
+        list(STRAIN_ERRORS["three segments"].max_abs),
         "rad/m",
         "04",
-        _AXES,
+        STRAIN_AXIS_LABELS,
     ),
     Headline(
         "three_segments.strain_error_mean",
         "three segments: mean absolute strain error",
-        [0.73, 0.48, 0.53],
+        list(STRAIN_ERRORS["three segments"].mean_abs),
         "rad/m",
         "04",
-        _AXES,
-    ),
-    Headline("one_segment.tip_error_mean", "one segment: mean tip error", "< 1", "mm", "05"),
-    Headline("one_segment.tip_error_max", "one segment: max tip error", 3.1, "mm", "05"),
-    Headline(
-        "table3.c_s_bending_y",
-        "Table III: C & S bending (y)",
-        [4.3, 4.3, 3.5, 4.3, 5.5],
-        "mm",
-        "05",
-        _MARKERS,
-        note=_TABLE3_NOTE,
+        STRAIN_AXIS_LABELS,
     ),
     Headline(
-        "table3.c_s_bending_yz",
-        "Table III: C & S bending (y & z)",
-        [6.1, 5.9, 6.5, 7.0, 9.5],
+        "one_segment.tip_error_mean",
+        "one segment: mean tip error",
+        f"< {TIP_ERROR.mean_mm:g}",
         "mm",
         "05",
-        _MARKERS,
-        note=_TABLE3_NOTE,
     ),
     Headline(
-        "table3.c_bending_yz_torsion",
-        "Table III: C bending (y & z) + torsion",
-        [5.7, 5.3, 5.1, 6.0, 7.8],
-        "mm",
-        "05",
-        _MARKERS,
-        note=_TABLE3_NOTE,
+        "one_segment.tip_error_max", "one segment: max tip error", TIP_ERROR.max_mm, "mm", "05"
+    ),
+    *(
+        Headline(
+            f"table3.{key}",
+            f"Table III: {what}",
+            list(TABLE3[label]),
+            "mm",
+            "05",
+            _MARKERS,
+            note=_TABLE3_NOTE,
+        )
+        for label, key, what in zip(TABLE3, _TABLE3_KEYS, _TABLE3_WHAT)
     ),
     Headline(
-        "table3.s_bending_yz_torsion",
-        "Table III: S bending (y & z) + torsion",
-        [4.1, 5.1, 6.3, 7.5, 9.0],
+        "three_segments.marker_error_max",
+        "three segments: max marker error",
+        THREE_SEGMENT.max_marker_mm,
         "mm",
         "05",
-        _MARKERS,
-        note=_TABLE3_NOTE,
     ),
-    Headline(
-        "table3.combined_bending_torsion",
-        "Table III: combined bending with torsion",
-        [3.4, 5.5, 6.5, 8.9, 11.5],
-        "mm",
-        "05",
-        _MARKERS,
-        note=_TABLE3_NOTE,
-    ),
-    Headline("three_segments.marker_error_max", "three segments: max marker error", 11, "mm", "05"),
     Headline(
         "one_segment.tip_error_mean_percent_of_length",
-        "one segment: mean tip error, % of the rod length (abstract: less than 2 %)",
-        "< 2",
+        f"one segment: mean tip error, % of the rod length (abstract: less than "
+        f"{TIP_ERROR.pct_of_length:g} %)",
+        f"< {TIP_ERROR.pct_of_length:g}",
         "%",
         "05",
     ),
     Headline(
         "one_segment.tip_error_max_percent_of_length",
-        "one segment: max tip error, % of the rod length (3.1 of 50 mm)",
-        6.2,
+        f"one segment: max tip error, % of the rod length ({TIP_ERROR.max_mm:g} of "
+        f"{TIP_ERROR.length_mm:g} mm)",
+        TIP_ERROR.max_pct_of_length,
         "%",
         "05",
     ),
     Headline(
         "three_segments.marker_error_max_percent_of_length",
-        "three segments: max marker error, % of the rod length (Sec. IV-B: less than 5 %)",
-        "< 5",
+        f"three segments: max marker error, % of the rod length (Sec. IV-B: less than "
+        f"{THREE_SEGMENT.pct_of_length:g} %)",
+        f"< {THREE_SEGMENT.pct_of_length:g}",
         "%",
         "05",
     ),
     Headline(
-        "earth_field.orientation_percent_of_deformation",
-        "Earth field: orientation over deformation (Sec. III-A: less than 3 %)",
-        "< 3",
+        "earth_field_measured.orientation_percent_of_deformation",
+        f"Earth field: orientation over deformation (Sec. III-A: less than "
+        f"{EARTH_FIELD.pct_of_deformation:g} %)",
+        f"< {EARTH_FIELD.pct_of_deformation:g}",
         "%",
         "02",
     ),
@@ -223,9 +239,9 @@ HEADLINES: tuple[Headline, ...] = (
 #: Headline keys the report computes from two recorded numbers: ``key -> (numerator,
 #: denominator)``, in percent, when the notebooks did not record the key themselves.
 DERIVED_PERCENT: dict[str, tuple[str, str]] = {
-    "earth_field.orientation_percent_of_deformation": (
-        "earth_field.orientation",
-        "earth_field.deformation",
+    "earth_field_measured.orientation_percent_of_deformation": (
+        "earth_field_measured.orientation",
+        "earth_field_measured.deformation",
     ),
 }
 

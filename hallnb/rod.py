@@ -24,10 +24,24 @@ from hallnb._checks import as_batch, positive_lengths
 from hallnb.errors import InputError
 from hallnb.lie import _hat_so3, exp_se3, log_se3, right_jacobian_se3
 
-__all__ = ["E_AXIAL", "Rod", "screw_strain", "strain_from_relative_pose"]
+__all__ = [
+    "E_AXIAL",
+    "STRAIN_AXES",
+    "STRAIN_AXIS_LABELS",
+    "Rod",
+    "screw_strain",
+    "strain_from_relative_pose",
+]
 
 #: Linear strain of an inextensible, unsheared rod along its local +x axis (eq. (1)).
 E_AXIAL = np.array([1.0, 0.0, 0.0])
+
+#: Names of the three angular strains, in the order of ``q`` (SPEC section 2): torsion
+#: about local x, bending about local y, bending about local z. Column and key names.
+STRAIN_AXES: tuple[str, str, str] = ("torsion", "bending_y", "bending_z")
+
+#: :data:`STRAIN_AXES` for display (tables, figure labels): ``"bending y"``.
+STRAIN_AXIS_LABELS: tuple[str, str, str] = tuple(a.replace("_", " ") for a in STRAIN_AXES)
 
 
 def screw_strain(q: np.ndarray) -> np.ndarray:

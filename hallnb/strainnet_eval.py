@@ -20,10 +20,10 @@ from matplotlib.figure import Figure
 
 from hallnb._checks import as_batch
 from hallnb.errors import InputError
+from hallnb.paper import STRAIN_ERRORS
+from hallnb.rod import STRAIN_AXIS_LABELS
 
 __all__ = [
-    "AXES",
-    "PAPER_STRAIN_ERRORS",
     "compare_with_paper",
     "plot_error_histogram",
     "plot_rate_check",
@@ -31,17 +31,6 @@ __all__ = [
     "plot_training_curve",
     "strain_errors",
 ]
-
-#: Names of the three strain axes, in the order of q.
-AXES = ("torsion", "bending y", "bending z")
-
-#: The paper's strain errors (rad/m) per axis (torsion, bending y, bending z):
-#: one segment (Sec. III-C, Fig. 6) and three segments (Sec. III-D, Fig. 8).
-PAPER_STRAIN_ERRORS: dict[str, dict[str, tuple[float, float, float]]] = {
-    "one segment": {"max_abs": (3.0, 3.4, 3.0), "mean_abs": (0.89, 0.82, 0.6)},
-    "three segments": {"max_abs": (5.17, 4.61, 3.39), "mean_abs": (0.73, 0.48, 0.53)},
-}
-
 
 def _pair(q_true: Any, q_pred: Any) -> tuple[np.ndarray, np.ndarray]:
     a = as_batch(q_true, (3,), "q_true (strains, rad/m)")
@@ -94,7 +83,7 @@ def strain_errors(q_true: Any, q_pred: Any, *, per_segment: bool = False) -> pd.
             "rmse": np.sqrt(np.mean(e**2, axis=0)),
             "n": np.full(3, len(e)),
         },
-        index=pd.Index(AXES, name="axis"),
+        index=pd.Index(STRAIN_AXIS_LABELS, name="axis"),
     )
     return df
 
@@ -115,24 +104,25 @@ def compare_with_paper(errors: pd.DataFrame, case: str) -> pd.DataFrame:
         Index: axis; columns ``max_abs ours``, ``max_abs paper``, ``mean_abs ours``,
         ``mean_abs paper``, ``rmse ours`` (rad/m; the paper gives no RMSE).
     """
-    if case not in PAPER_STRAIN_ERRORS:
-        raise InputError(f"case: expected one of {list(PAPER_STRAIN_ERRORS)}, got {case!r}")
+    if case not in STRAIN_ERRORS:
+        raise InputError(f"case: expected one of {list(STRAIN_ERRORS)}, got {case!r}")
     missing = {"max_abs", "mean_abs", "rmse"} - set(errors.columns)
-    if missing or list(errors.index) != list(AXES):
+    if missing or list(errors.index) != list(STRAIN_AXIS_LABELS):
         raise InputError(
-            f"errors: expected the pooled frame of strain_errors (index {list(AXES)}),"
+            "errors: expected the pooled frame of strain_errors (index "
+            f"{list(STRAIN_AXIS_LABELS)}),"
             f" got index {list(errors.index)} and columns {list(errors.columns)}"
         )
-    paper = PAPER_STRAIN_ERRORS[case]
+    paper = STRAIN_ERRORS[case]
     return pd.DataFrame(
         {
             "max_abs ours": errors["max_abs"].to_numpy(),
-            "max_abs paper": paper["max_abs"],
+            "max_abs paper": paper.max_abs,
             "mean_abs ours": errors["mean_abs"].to_numpy(),
-            "mean_abs paper": paper["mean_abs"],
+            "mean_abs paper": paper.mean_abs,
             "rmse ours": errors["rmse"].to_numpy(),
         },
-        index=pd.Index(AXES, name="axis"),
+        index=pd.Index(STRAIN_AXIS_LABELS, name="axis"),
     )
 
 
@@ -169,7 +159,7 @@ def plot_strain_timeseries(
             ax.plot(t, a[:, s, k], color="k", lw=1.0, label=labels[0])
             ax.plot(t, b[:, s, k], color="tab:red", lw=0.8, ls="--", label=labels[1])
             if s == 0:
-                ax.set_ylabel(f"{AXES[k]} (rad/m)")
+                ax.set_ylabel(f"{STRAIN_AXIS_LABELS[k]} (rad/m)")
             if k == 0 and n_seg > 1:
                 ax.set_title(f"segment {s + 1}")
             ax.grid(alpha=0.3)
@@ -189,7 +179,7 @@ def plot_error_histogram(q_true: Any, q_pred: Any, *, bins: int = 60) -> Figure:
     axs = fig.subplots(1, 3, sharey=True)
     for k, ax in enumerate(axs):
         ax.hist(e[:, k], bins=bins, color="tab:blue", alpha=0.8)
-        ax.set_title(f"{AXES[k]}: mean |e| {np.abs(e[:, k]).mean():.3g}")
+        ax.set_title(f"{STRAIN_AXIS_LABELS[k]}: mean |e| {np.abs(e[:, k]).mean():.3g}")
         ax.set_xlabel("error (rad/m)")
     axs[0].set_ylabel("frames")
     return fig

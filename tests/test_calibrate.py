@@ -12,7 +12,6 @@ import pytest
 from scipy.optimize import least_squares
 
 from hallnb.calibrate import (
-    AXIS_NAMES,
     PARAM_NAMES,
     STRAIN_LIMIT,
     Calibration,
@@ -34,7 +33,7 @@ from hallnb.errors import InputError
 from hallnb.lie import exp_so3
 from hallnb.magnetics import EARTH_FIELD_WORLD, RIG_LAYOUT, earth_field_in_sensor, field_at_sensor
 from hallnb.mlx90393 import MLX90393Settings
-from hallnb.rod import Rod
+from hallnb.rod import STRAIN_AXES, Rod
 
 #: Strain recovery without noise or fabrication error (rad/m), issue 9.
 EXACT_TOL = 1e-6
@@ -171,7 +170,7 @@ def test_one_sigma_bounds_cover_68_percent(rng):
     inv = invert(Calibration.nominal(lay, off), measured(lay, q, rng, off))
     inside = np.abs(inv.q - q) < inv.std
     for a in range(3):
-        assert 0.60 < inside[:, a].mean() < 0.76, (AXIS_NAMES[a], inside[:, a].mean())
+        assert 0.60 < inside[:, a].mean() < 0.76, (STRAIN_AXES[a], inside[:, a].mean())
     # and 2 sigma about 95 %
     assert 0.92 < (np.abs(inv.q - q) < 2 * inv.std).mean() < 0.98
 
@@ -278,7 +277,7 @@ def test_learning_curve_table_and_plot(rng):
         predictions=preds,
     )
     assert len(df) == 2 * 3 * 3
-    assert set(df["axis"]) == set(AXIS_NAMES)
+    assert set(df["axis"]) == set(STRAIN_AXES)
     assert sorted(set(df["n_train"])) == [200, 600, 2000]
     # the numbers are the errors of the stored predictions
     p = preds[("inversion", 1.0)]

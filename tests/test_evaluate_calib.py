@@ -8,11 +8,12 @@ import pytest
 from scipy.stats import norm
 
 from hallnb import evaluate_calib as ec
-from hallnb.calibrate import AXIS_NAMES, Calibration, measurement_sigma
+from hallnb.calibrate import Calibration, measurement_sigma
 from hallnb.errors import InputError
 from hallnb.magnetics import RIG_LAYOUT, field_at_sensor
 from hallnb.manipulator import Manipulator
 from hallnb.mlx90393 import MLX90393Settings
+from hallnb.rod import STRAIN_AXES
 
 SETTINGS = MLX90393Settings()
 RATE_HZ = 90.0
@@ -73,7 +74,7 @@ def test_noise_only_errors_are_covered_by_the_stated_sigma():
     assert np.all((within > 0.62) & (within < 0.74)), within
     np.testing.assert_allclose(tab.loc["noise only"]["rms_z"], 1.0, atol=0.12)
     assert np.all(tab.loc["biased"]["within_2sigma"] < 0.01)
-    assert list(tab.loc["noise only"].index.get_level_values("axis")) == list(AXIS_NAMES)
+    assert list(tab.loc["noise only"].index.get_level_values("axis")) == list(STRAIN_AXES)
 
 
 # ----------------------------------------------------------------------------- learning curve
@@ -138,7 +139,7 @@ def test_compare_estimators_on_a_fabricated_pair(synthetic_pair):
     # the test predictions agree with the stored inversion (same frames, stride 2)
     np.testing.assert_array_equal(comp.inversions[1.0].q, comp.predictions[("inversion", 1.0)])
     win = ec.winners(c[~c.estimator.str.contains("biased")], "truth")
-    assert list(win.columns) == list(AXIS_NAMES)
+    assert list(win.columns) == list(STRAIN_AXES)
     assert all(w.split()[0] in ("inversion", "hybrid") for w in win.loc[1.0])
 
 
@@ -155,7 +156,7 @@ def test_compare_estimators_rejects_bad_input(synthetic_pair):
 def test_winners_picks_the_lowest_error():
     rows = []
     for est, errs in {"a": (1.0, 2.0, 3.0), "b": (2.0, 1.0, 0.5)}.items():
-        for axis, e in zip(AXIS_NAMES, errs):
+        for axis, e in zip(STRAIN_AXES, errs):
             for seg in (1, 2):
                 rows.append(
                     dict(

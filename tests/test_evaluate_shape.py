@@ -14,14 +14,15 @@ from hallnb.evaluate_shape import (
     headline_results,
     marker_error_tables,
     scrub_figure,
+    simulator_clock_map,
     snapshot_frames,
     tip_error_table,
     tracking_errors,
-    true_clock_map,
     update_scrub_figure,
     with_strains,
 )
-from hallnb.reconstruct import PAPER_TABLE_III, table_iii
+from hallnb.paper import TABLE3
+from hallnb.reconstruct import table_iii
 from hallnb.report import HEADLINES
 from hallnb.sim import load_truth, simulate
 
@@ -58,7 +59,7 @@ def three_take(tmp_path_factory):
 
 def test_true_strains_give_the_true_tip(one_take):
     # (the take is too short for the clock estimate: use the simulator's clock map)
-    clock = true_clock_map(one_take)
+    clock = simulator_clock_map(one_take)
     ev = evaluate_take(one_take, TruthModel(one_take), name="twist-circle", clock=clock)
     assert abs(ev.clock_error_s) < 1e-3  # stamps, not the later measuring instants
     e = np.linalg.norm(ev.shape.tip - ev.true_tip, axis=1)
@@ -78,7 +79,7 @@ def test_tracked_markers_follow_the_truth_and_gaps_stay_open(three_take):
         three_take,
         TruthModel(three_take),
         name="combined",
-        clock=true_clock_map(three_take),
+        clock=simulator_clock_map(three_take),
         ref_s=0.1,  # the 5 s take rests for 0.15 s only
     )
     assert ev.tracked_markers.shape == ev.true_markers.shape == ev.shape.markers.shape
@@ -147,7 +148,7 @@ def test_headlines_have_the_report_keys(three_take, one_take):
         three_take,
         TruthModel(three_take),
         name="combined",
-        clock=true_clock_map(three_take),
+        clock=simulator_clock_map(three_take),
         ref_s=0.1,  # the 5 s take rests for 0.15 s only
     )
     ev1 = evaluate_take(one_take, TruthModel(one_take), name="twist-circle")
@@ -159,12 +160,12 @@ def test_headlines_have_the_report_keys(three_take, one_take):
     assert got <= keys
     assert list(res["table3"]) == ["combined_bending_torsion"]
     c = res["table3"]["combined_bending_torsion"]
-    assert c["paper"] == list(PAPER_TABLE_III[MODE_LABELS["combined"]])
+    assert c["paper"] == list(TABLE3[MODE_LABELS["combined"]])
     assert c["ours"] == pytest.approx(
         [t3.loc[MODE_LABELS["combined"], f"m{i} ours"] for i in range(1, 6)]
     )
     assert res["three_segments"]["marker_error_max"]["ours"] == pytest.approx(max(c["ours"]))
-    assert set(TABLE3_KEYS) == set(PAPER_TABLE_III)
+    assert set(TABLE3_KEYS) == set(TABLE3)
 
 
 def test_bad_take_folder(tmp_path):
@@ -180,7 +181,7 @@ def test_recorded_takes_are_found_by_program_name(one_take, three_take):
 
 
 def test_with_strains_checks_the_shape(one_take):
-    ev = evaluate_take(one_take, TruthModel(one_take), clock=true_clock_map(one_take))
+    ev = evaluate_take(one_take, TruthModel(one_take), clock=simulator_clock_map(one_take))
     same = with_strains(ev, ev.q_pred, name="again")
     np.testing.assert_allclose(same.shape.tip, ev.shape.tip, rtol=0, atol=1e-15)
     np.testing.assert_allclose(same.shape.backbone, ev.shape.backbone, rtol=0, atol=1e-15)
@@ -200,7 +201,7 @@ def test_length_units_reach_evaluate_take(three_take, tmp_path):
     first, rest = raw.split(b"\r\n", 1)
     first = first.replace(b"Length Units,Millimeters,", b"")
     (copy / "motive.csv").write_bytes(first + b"\r\n" + rest)
-    kw = {"name": "combined", "clock": true_clock_map(three_take), "ref_s": 0.1}
+    kw = {"name": "combined", "clock": simulator_clock_map(three_take), "ref_s": 0.1}
     with pytest.raises(MocapFormatError, match="length_units="):
         evaluate_take(copy, TruthModel(three_take), **kw)
     ev = evaluate_take(copy, TruthModel(three_take), length_units="Millimeters", **kw)

@@ -15,8 +15,8 @@ from scipy.linalg import expm
 from hallnb import InputError
 from hallnb.lie import hat_se3
 from hallnb.manipulator import Manipulator, MarkerLayout
+from hallnb.paper import TABLE3
 from hallnb.reconstruct import (
-    PAPER_TABLE_III,
     marker_distances,
     marker_error_summary,
     marker_errors,
@@ -124,13 +124,13 @@ def test_table_iii_puts_the_papers_cells_beside_ours():
     ours = marker_errors(pred5, true5, names, mode)
     other = marker_errors(2 * pred5, true5, names, "our extra mode")
     tab = table_iii({mode: ours, "our extra mode": other})
-    assert list(tab.index[:5]) == list(PAPER_TABLE_III)
+    assert list(tab.index[:5]) == list(TABLE3)
     assert tab.index[5] == "our extra mode"
     for k in range(5):
         # ours come from the data, the paper's from the one constant
         assert tab.loc[mode, f"m{k + 1} ours"] == ours["mean_mm"].iloc[k]
         assert tab.loc["our extra mode", f"m{k + 1} ours"] == other["mean_mm"].iloc[k]
-        for row, vals in PAPER_TABLE_III.items():
+        for row, vals in TABLE3.items():
             assert tab.loc[row, f"m{k + 1} paper"] == vals[k]
     assert np.isnan(tab.loc["our extra mode", "m1 paper"])
     # modes we did not run stay empty on our side

@@ -519,7 +519,9 @@ def test_report_derives_the_papers_percentages_and_captions_figures(tmp_path):
     assert pct == pytest.approx(100 * 5 / 240)
     (root / "tables" / "results_05_shape.json").write_text(json.dumps(res))
     (root / "tables" / "results_02_acq.json").write_text(
-        json.dumps({"earth_field": {"orientation": {"ours": 40.0}, "deformation": {"ours": 2000}}})
+        json.dumps(
+            {"earth_field_measured": {"orientation": {"ours": 40.0}, "deformation": {"ours": 2000}}}
+        )
     )
     manifest = {
         "seeds": [0],
@@ -577,7 +579,9 @@ def test_report_says_per_number_what_it_was_computed_on_and_lists_warnings(tmp_p
         )
     )
     (root / "tables" / "results_02_acq.json").write_text(
-        json.dumps({"earth_field": {"orientation": {"ours": 40.0}, "deformation": {"ours": 2e3}}})
+        json.dumps(
+            {"earth_field_measured": {"orientation": {"ours": 40.0}, "deformation": {"ours": 2e3}}}
+        )
     )
     (root / "tables" / "results_03_gt.json").write_text(
         json.dumps(
@@ -598,3 +602,23 @@ def test_report_says_per_number_what_it_was_computed_on_and_lists_warnings(tmp_p
     assert "## Warnings from the notebooks" in md
     assert "- 03_gt (the simulated manipulator (this notebook does not read your takes)): " in md
     assert "segment 3: torsion bound 4.7" in md
+
+
+def _recorded_earth_keys(stem: str) -> set[str]:
+    """Top-level results keys of the Earth-field checks that notebook ``stem`` records."""
+    import re
+
+    nb = nbformat.read(Path(__file__).resolve().parents[1] / "notebooks" / f"{stem}.ipynb", 4)
+    src = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
+    return set(re.findall(r'results\["(earth_field[a-z_]*)"\]\s*=', src))
+
+
+def test_the_two_earth_field_checks_record_distinct_keys_and_the_report_reads_02s():
+    measured = _recorded_earth_keys("02_acquisition")  # the captures alone
+    truth = _recorded_earth_keys("04_strain_network")  # the simulator's Earth part
+    assert len(measured) == 1 and len(truth) == 1
+    assert measured != truth
+    (key,) = measured
+    earth = [h for h in HEADLINES if h.key.startswith("earth_field")]
+    assert len(earth) == 3
+    assert all(h.key.split(".")[0] == key and h.stage == "02" for h in earth)

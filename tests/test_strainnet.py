@@ -40,7 +40,6 @@ from hallnb.strainnet import (
     train_strainnet,
 )
 from hallnb.strainnet_eval import (
-    PAPER_STRAIN_ERRORS,
     compare_with_paper,
     plot_error_histogram,
     plot_strain_timeseries,
@@ -373,8 +372,9 @@ def test_error_metrics_closed_form_and_paper_frame() -> None:
     cmp_ = compare_with_paper(e, "three segments")
     assert cmp_["max_abs paper"].tolist() == [5.17, 4.61, 3.39]
     assert cmp_["mean_abs paper"].tolist() == [0.73, 0.48, 0.53]
-    assert PAPER_STRAIN_ERRORS["one segment"]["max_abs"] == (3.0, 3.4, 3.0)
-    assert PAPER_STRAIN_ERRORS["one segment"]["mean_abs"] == (0.89, 0.82, 0.6)
+    one = compare_with_paper(e, "one segment")
+    assert one["max_abs paper"].tolist() == [3.0, 3.4, 3.0]
+    assert one["mean_abs paper"].tolist() == [0.89, 0.82, 0.6]
     with pytest.raises(InputError, match="case"):
         compare_with_paper(e, "two segments")
     with pytest.raises(InputError, match="same shape"):

@@ -15,6 +15,7 @@ import numpy as np
 
 from hallnb.errors import InputError
 from hallnb.lie import exp_so3
+from hallnb.paper import TABLE1_RANGES
 
 __all__ = ["PROGRAMS", "Motion", "default_seconds", "make_motion"]
 
@@ -25,7 +26,7 @@ PROGRAMS: dict[int, tuple[str, ...]] = {
 }
 
 #: Strain limit of the training program (rad/m): Table I's range, approached softly.
-TRAIN_LIMIT = 30.0
+TRAIN_LIMIT = TABLE1_RANGES["strain"][1]
 #: Standard deviation of the training signal before the soft limit, as a fraction of it.
 TRAIN_SPREAD = 0.4
 #: Frequency band of the training signal (Hz): slow tendon motion.
