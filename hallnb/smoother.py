@@ -25,22 +25,27 @@ Where the noise levels come from (:func:`noise_levels`; nothing is taken from a 
   the second differences of each strain at lags of 1 and ``lag`` frames (the motion's part
   grows as ``lag^3``, the noise's does not), divided by the median Cramér-Rao factor
   ``sqrt((J^T J)^-1)`` of that strain; the median over the strains;
-- the *process noise* ``v_j``: the same two second differences solved for the motion's part;
+- the *process noise* ``v_j``: the same two second differences solved for the motion's part,
+  at least the per-frame noise variance over ``max_window^4`` (the prior never averages over
+  more than about ``max_window`` frames);
 - robust (median absolute deviation) variances throughout, so that the frames in a wrong
   minimum do not set the noise levels.
 
-The labels' uncertainty (:attr:`SmoothedStrains.sd`): on a real rig, as on the simulator,
-the error of eq. (7) is mostly PCAS model error, not marker noise: the markers sit
-millimetres off the best constant-strain fit, the error is smooth in time, and no motion
-prior removes it. Its covariance is that of a least-squares fit whose residual is the
-noise, ``s_k^2 (J_k^T J_k)^-1`` (the sandwich covariance of eq. (7) with the residual
-variance ``s_k^2 = |r_k|^2 / (3 m_k - 3N)`` of the frames around frame ``k``, a running
-median over ``resid_window`` frames), at the smoothed strains. A frame the markers do not
-determine (occluded, too few markers, ill-conditioned, or rejected by the robust weight) is
-*bridged* by the prior from its measured neighbours ``a`` and ``b`` at ``tau_a`` and
-``tau_b`` frames: its variance is the neighbours' (interpolated) plus the prior's
-``v tau_a^3 tau_b^3 / (2 (tau_a^3 + tau_b^3))`` (two one-sided extrapolations of a white
-acceleration, ``v tau^3 / 2`` each with ``v`` the second-difference variance, combined).
+The labels' uncertainty (:attr:`SmoothedStrains.sd`, :func:`label_covariance`): on a real
+rig, as on the simulator, the error of eq. (7) is mostly PCAS model error, not marker
+noise: the markers sit millimetres off the best constant-strain fit, the error is smooth in
+time, and no motion prior removes it. The covariance has two parts: the marker noise,
+``sigma^2 (J^T J)^-1`` scaled by what the prior leaves of it (:func:`smoothing_factor`),
+and the model error of a strain that varies along each segment (Legendre profiles P1, P2
+relative to the strain, of a size that makes the expected misfit match the markers'
+residual at the label, a running median over ``resid_window`` frames).
+
+A frame the markers do not determine (occluded, too few markers, ill-conditioned, at the
+strain bound, or rejected by the robust weight) is *bridged* by the prior from its
+measured neighbours ``a`` and ``b`` at ``tau_a`` and ``tau_b`` frames: its variance is the
+neighbours' (interpolated) plus the prior's ``v tau_a^3 tau_b^3 / (2 (tau_a^3 +
+tau_b^3))`` (two one-sided extrapolations of a white acceleration, ``v tau^3 / 2`` each
+with ``v`` the second-difference variance, combined).
 
 Label status (:data:`hallnb.groundtruth.LABEL_OK` ...): a label whose standard deviation
 on some strain exceeds ``flag_factor`` (3) times the take's median for that strain, or that
