@@ -2681,15 +2681,18 @@ def process_take(
         )
         from hallnb.smoother import smooth_strains
 
-        smoothed = smooth_strains(
-            y,
-            man.rod,
-            man.markers,
-            fit,
-            bound=man.strain_bound,
-            per_frame_only=ground_truth == "per-frame",
-            **(smooth_options or {}),
-        )
+        try:
+            smoothed = smooth_strains(
+                y,
+                man.rod,
+                man.markers,
+                fit,
+                bound=man.strain_bound,
+                per_frame_only=ground_truth == "per-frame",
+                **(smooth_options or {}),
+            )
+        except InputError as exc:
+            raise InputError(f"{take_dir / 'motive.csv'}: {exc}") from None
         q_m = smoothed.q
         q_sd = smoothed.sd
         label = smoothed.status

@@ -176,7 +176,11 @@ def _crb_diag(JtJ: np.ndarray, ok: np.ndarray) -> np.ndarray:
 
 
 def noise_levels(
-    q: np.ndarray, crb2: np.ndarray, lag: int = 8, max_window: float = 10.0
+    q: np.ndarray,
+    crb2: np.ndarray,
+    lag: int = 8,
+    *,
+    need_sigma: bool = True,
 ) -> tuple[float, np.ndarray]:
     """Marker noise and process noise from the per-frame strains (module docs).
 
@@ -202,7 +206,8 @@ def noise_levels(
         Marker noise (m, per coordinate).
     v : (d,) array
         Variance of each strain's second difference over three consecutive frames
-        ((rad/m)^2) under the motion prior.
+        ((rad/m)^2) under the motion prior, before :func:`smooth_strains` raises it to its
+        floor (``max_window``).
     """
     q = np.asarray(q, dtype=float)
     if q.shape[0] < 2 * lag + 3:
@@ -218,7 +223,7 @@ def noise_levels(
     ratio = s2 / c
     ratio = ratio[np.isfinite(ratio) & (ratio > 0)]
     sigma = float(np.sqrt(np.median(ratio))) if ratio.size else float("nan")
-    if not np.isfinite(sigma) or sigma <= 0:
+    if need_sigma and not (np.isfinite(sigma) and sigma > 0):
         raise InputError(
             "smooth_strains: could not estimate the marker noise from the per-frame strains "
             "(a take without motion or without fitted frames); pass marker_sigma="
@@ -227,7 +232,11 @@ def noise_levels(
 
 
 def _process_floor(v: np.ndarray, noise_var: np.ndarray, max_window: float) -> np.ndarray:
-    """``v`` raised to at least ``noise_var / max_window^4`` (see :func:`noise_levels`)."""
+    """``v`` raised to at least ``noise_var / max_window^4``: the prior never averages over
+    more than about ``max_window`` frames (the steady-state smoother of a white acceleration
+    averages over about ``(s^2 / v)^(1/4)`` frames for per-frame noise variance ``s^2``).
+    Where the motion's part of the second differences is lost in the noise (slow motion, a
+    noisy strain), this floor is the prior."""
     floor = np.where(np.isfinite(noise_var), noise_var, 1.0) / float(max_window) ** 4
     return np.maximum(v, np.maximum(floor, 1e-300))
 
@@ -369,8 +378,8 @@ def smooth_strains(
     lag : int
         Longer lag (frames) of the noise estimate.
     max_window : float
-        The motion prior never averages over more than about this many frames
-        (:func:`noise_levels`).
+        The motion prior never averages over more than about this many frames: the process
+        noise is at least the per-frame noise variance over ``max_window^4``.
     nu : float
         Degrees of freedom of the Student-t weight of each frame's markers: smaller is
         more robust.
@@ -432,8 +441,9 @@ def smooth_strains(
     fitted = np.all(np.isfinite(q_pf), axis=1)
     if fitted.sum() < 2 * lag + 3:
         raise InputError(
-            f"smooth_strains: expected at least {2 * lag + 3} fitted frames, got "
-            f"{int(fitted.sum())}"
+            f"a take too short for the smoothed ground truth: expected at least {2 * lag + 3} "
+            f"frames fitted by eq. (7) (the noise levels come from their scatter), got "
+            f"{int(fitted.sum())} of {n}"
         )
 
     # the start: the per-frame fit, NaN frames filled by linear interpolation
@@ -444,7 +454,9 @@ def smooth_strains(
 
     # noise levels from the per-frame fit
     crb2 = np.where(fitted[:, None], np.asarray(fit.crb_unit).reshape(n, d) ** 2, np.inf)
-    sig_est, v = noise_levels(np.where(fitted[:, None], q_pf, np.nan), crb2, lag)
+    sig_est, v = noise_levels(
+        np.where(fitted[:, None], q_pf, np.nan), crb2, lag, need_sigma=marker_sigma is None
+    )
     sigma = float(marker_sigma) if marker_sigma is not None else sig_est
     inv_s2 = 1.0 / sigma**2
     noise_var = sigma**2 * np.nanmedian(np.where(np.isfinite(crb2), crb2, np.nan), axis=0)

@@ -308,3 +308,11 @@ def test_process_take_refuses_an_unknown_ground_truth(sim3):
     folder, _ = sim3
     with pytest.raises(InputError, match="ground_truth: expected 'smoothed' or 'per-frame'"):
         gt.process_take(folder, ground_truth="smooth")
+
+
+def test_a_take_too_short_to_smooth_says_so():
+    rng = np.random.default_rng(5)
+    q = gt.synthetic_strains(12, 3, rng)
+    y = ROD3.points(q, LAYOUT.s_array, LAYOUT.p_array) + NOISE * rng.standard_normal((12, 5, 3))
+    with pytest.raises(InputError, match=r"too short for the smoothed ground truth.*got 12 of 12"):
+        smooth_strains(y, ROD3, LAYOUT)
