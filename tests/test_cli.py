@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import subprocess
 import sys
 
@@ -92,6 +94,7 @@ def test_lab_serves_the_checkout_notebooks_with_this_python(tmp_path):
         stderr=log,
         text=True,
         env=_lab_env(tmp_path),
+        start_new_session=True,  # its own process group: the cleanup reaches JupyterLab too
     )
     lines = queue.Queue()
     reader = threading.Thread(target=lambda: [lines.put(ln) for ln in proc.stdout], daemon=True)
@@ -126,8 +129,11 @@ def test_lab_serves_the_checkout_notebooks_with_this_python(tmp_path):
         finally:
             if proc.poll() is None:
                 proc.kill()
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)  # whatever it left of JupyterLab
             reader.join(timeout=10)
-            proc.stdout.close()
+            if not reader.is_alive():  # closing a pipe another thread reads would block
+                proc.stdout.close()
             log.close()
     assert code == 0, (tmp_path / "lab.log").read_text()[-2000:]
     with socket.socket() as s:

@@ -17,6 +17,7 @@ and the server is stopped at the end.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -116,7 +117,13 @@ class Lab:
         cmd.append(f"--notebook-dir={self.notebooks}")
         self._log = self.log.open("w")
         self.proc = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=self._log, text=True, env=env, cwd=base
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=self._log,
+            text=True,
+            env=env,
+            cwd=base,
+            start_new_session=True,  # its own process group: stop() reaches JupyterLab too
         )
         lines: queue.Queue[str] = queue.Queue()
         self._reader = threading.Thread(target=self._read, args=(lines,), daemon=True)
@@ -152,8 +159,11 @@ class Lab:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self.proc.pid, signal.SIGKILL)  # whatever it left of JupyterLab
         self._reader.join(timeout=10)
-        self.proc.stdout.close()
+        if not self._reader.is_alive():  # closing a pipe another thread reads would block
+            self.proc.stdout.close()
         self._log.close()
 
 

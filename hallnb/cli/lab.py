@@ -198,7 +198,10 @@ def run(args: argparse.Namespace) -> int:
                     [str(checkout), *filter(None, env.get("PYTHONPATH", "").split(os.pathsep))]
                 )
             )
-        previous = signal.signal(signal.SIGTERM, _interrupt)
+        # Ctrl-C and SIGTERM stop the server; SIGINT explicitly, since a shell that starts
+        # a command in the background leaves SIGINT ignored, and Python then never turns
+        # it into KeyboardInterrupt
+        previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGTERM, signal.SIGINT)}
         proc = subprocess.Popen(
             lab_command(notebooks, args.port, token, browser=not args.no_browser), env=env
         )
@@ -217,4 +220,5 @@ def run(args: argparse.Namespace) -> int:
             return 0 if status == 0 else 1
         finally:
             _stop(proc)
-            signal.signal(signal.SIGTERM, previous)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
