@@ -7,20 +7,34 @@ connected USB-serial adapter's, and asserting DTR again resets the board
 
 from __future__ import annotations
 
-from serial.serialutil import PortNotOpenError, SerialBase
+from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
 __all__ = ["BoardPort"]
 
 
 class BoardPort(SerialBase):
     """Base of a pyserial port whose other end is a simulated board; subclasses define
-    ``open``, ``close``, ``read``, ``in_waiting``, ``reset_input_buffer`` and
-    ``_reset_board``, and set ``self._last_dtr`` when they open."""
+    ``from_url`` (read the URL's options), ``close``, ``read``, ``in_waiting``,
+    ``reset_input_buffer`` and ``_reset_board``."""
 
     _last_dtr = True
 
+    def from_url(self, url: str) -> None:  # pragma: no cover - every port defines it
+        raise NotImplementedError
+
     def _reset_board(self) -> None:  # pragma: no cover - every port defines it
         raise NotImplementedError
+
+    def open(self) -> None:
+        """Read the URL's options and start the board, as plugging it in does."""
+        if self.is_open:
+            raise SerialException("Port is already open.")
+        if self._port is None:
+            raise SerialException("Port must be configured before it can be used.")
+        self.from_url(self._port)
+        self.is_open = True
+        self._last_dtr = bool(self._dtr_state)
+        self._reset_board()
 
     def write(self, data: bytes) -> int:
         """The board reads nothing; bytes are accepted and ignored."""

@@ -309,16 +309,6 @@ class Serial(BoardPort):
         super().__init__(*args, **kwargs)
 
     # ------------------------------------------------------------------ open / close
-    def open(self) -> None:
-        if self.is_open:
-            raise SerialException("Port is already open.")
-        if self._port is None:
-            raise SerialException("Port must be configured before it can be used.")
-        self.from_url(self._port)
-        self.is_open = True
-        self._last_dtr = bool(self._dtr_state)
-        self._reset_board()
-
     def from_url(self, url: str) -> None:
         self._opts = parse_url(url)
 
