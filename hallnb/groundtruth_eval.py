@@ -325,6 +325,26 @@ def error_budget(
     return pd.DataFrame(rows)
 
 
+def _layout_take(
+    folder: Any, layout: str, program: str, seconds: float, seed: int, device_seed: int
+) -> tuple[ProcessedTake, Any]:
+    """Simulate a three-segment take with the marker layout ``layout`` into ``folder`` and
+    process it (forced: a poor layout's clock correlation is reported, not refused);
+    returns the processed take and its truth."""
+    import warnings
+
+    from hallnb.groundtruth import process_take
+    from hallnb.sim import load_truth, make_device, simulate_take, write_take
+
+    dev = make_device(3, device_seed, marker_layout=layout)
+    write_take(simulate_take(dev, program, seconds, seed), folder)
+    truth = load_truth(folder)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HallnbWarning)
+        res = process_take(folder, force=True)
+    return res, truth
+
+
 def layout_study(
     layouts: list[str] | None = None,
     *,
@@ -346,13 +366,10 @@ def layout_study(
     strain).
     """
     import tempfile
-    import warnings
     from pathlib import Path
 
-    from hallnb.groundtruth import process_take
     from hallnb.interactive import progress as tqdm
     from hallnb.manipulator import MARKER_LAYOUTS
-    from hallnb.sim import load_truth, make_device, simulate_take, write_take
 
     names = list(MARKER_LAYOUTS) if layouts is None else list(layouts)
     bad = [n for n in names if n not in MARKER_LAYOUTS]
@@ -363,12 +380,7 @@ def layout_study(
         jobs = [(n, s) for n in names for s in seeds]
         for name, seed in tqdm(jobs, desc="layouts", disable=not progress):
             folder = Path(tmp) / f"{name}_{seed}"
-            dev = make_device(3, device_seed, marker_layout=name)
-            write_take(simulate_take(dev, program, seconds, seed), folder)
-            truth = load_truth(folder)
-            with warnings.catch_warnings():  # the correlation is kept in the table
-                warnings.simplefilter("ignore", HallnbWarning)
-                res = process_take(folder, force=True)
+            res, truth = _layout_take(folder, name, program, seconds, seed, device_seed)
             bud = error_budget(res, truth, folder)
             bud.insert(0, "seed", seed)
             bud.insert(0, "layout", name)
@@ -477,13 +489,10 @@ def smoothing_study(
     :func:`plot_smoothing`; the folders are kept in ``workdir`` when given).
     """
     import tempfile
-    import warnings
     from pathlib import Path
 
-    from hallnb.groundtruth import process_take
     from hallnb.interactive import progress as tqdm
     from hallnb.manipulator import MARKER_LAYOUTS
-    from hallnb.sim import load_truth, make_device, simulate_take, write_take
 
     bad = [n for n in layouts if n not in MARKER_LAYOUTS]
     if bad:
@@ -497,12 +506,7 @@ def smoothing_study(
     try:
         for name in tqdm(list(layouts), desc="layouts", disable=not progress):
             folder = base / f"smoothing_{name}_{seed}"
-            dev = make_device(3, device_seed, marker_layout=name)
-            write_take(simulate_take(dev, program, seconds, seed), folder)
-            truth = load_truth(folder)
-            with warnings.catch_warnings():  # a poor layout's clock correlation warns
-                warnings.simplefilter("ignore", HallnbWarning)
-                res = process_take(folder, force=True)
+            res, truth = _layout_take(folder, name, program, seconds, seed, device_seed)
             summ, det = smoothing_errors(res, truth, folder)
             summ.insert(0, "layout", name)
             det.insert(0, "layout", name)
