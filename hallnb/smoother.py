@@ -158,23 +158,6 @@ def _jacobians(kin, q: np.ndarray, y: np.ndarray, w: np.ndarray, chunk: int = 20
     return JtJ, Jtr, r2, res
 
 
-def _crb_diag(JtJ: np.ndarray, ok: np.ndarray) -> np.ndarray:
-    """``diag((J^T J)^-1)`` per frame (inf where not ``ok`` or singular)."""
-    n, d = JtJ.shape[:2]
-    out = np.full((n, d), np.inf)
-    if np.any(ok):
-        try:
-            inv = np.linalg.inv(JtJ[ok])
-            out[ok] = np.einsum("kii->ki", inv)
-        except np.linalg.LinAlgError:
-            for k in np.flatnonzero(ok):
-                try:
-                    out[k] = np.diag(np.linalg.inv(JtJ[k]))
-                except np.linalg.LinAlgError:
-                    pass
-    return np.where(out > 0, out, np.inf)
-
-
 def noise_levels(
     q: np.ndarray,
     crb2: np.ndarray,
