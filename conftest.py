@@ -8,7 +8,7 @@
 - ``HALLNB_OUT``: one folder per test session under pytest's temporary directory, shared
   by the notebooks (a later notebook finds an earlier one's outputs) and never the
   checkout's own ``figures/`` and ``tables/``;
-- ``HALLNB_INTERACTIVE=0``: widget cells draw static figures (hallnb.interactive).
+- ``HALLNB_INTERACTIVE=0``: widget cells draw static figures (hallnb.face.interactive).
 
 Notebook items carry the ``notebooks`` marker: ``python -m pytest -m "not notebooks"``
 runs the unit tests alone.

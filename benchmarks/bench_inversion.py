@@ -3,7 +3,7 @@
 A simulated pair with fabrication errors (h, d, theta, J, sensor mounting, field
 offset) is driven through a smooth random take at 90 Hz; the MLX90393 adds noise and
 quantisation. The pair is calibrated on the first 30 s, then the whole take is inverted
-by :func:`hallnb.calibrate.invert`. The baseline solves each frame on its own with
+by :func:`hallnb.learn.calibration.invert`. The baseline solves each frame on its own with
 ``scipy.optimize.least_squares`` (same model, same bounds, started from the previous
 frame's solution) on a seeded sample of consecutive frames; its time per frame is
 scaled to the full take.
@@ -19,9 +19,9 @@ import time
 import numpy as np
 from scipy.optimize import least_squares
 
-from hallnb.calibrate import STRAIN_LIMIT, calibrate, invert, measurement_sigma, model_field
-from hallnb.magnetics import RIG_LAYOUT, field_at_sensor
-from hallnb.mlx90393 import MLX90393Settings
+from hallnb.learn.calibration import STRAIN_LIMIT, calibrate, invert, measurement_sigma, model_field
+from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
+from hallnb.physics.mlx90393 import MLX90393Settings
 
 RATE_HZ = 90.0
 

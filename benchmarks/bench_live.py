@@ -3,7 +3,7 @@
 Per frame (a parsed protocol v1 frame -> strains, backbone, tip, markers):
     fast path   LiveEstimator.update(DataLine) (numpy MLP from weights, FrameKinematics)
     baseline    the generic batch code called per frame: counts_to_tesla,
-                NumpyMLPSet.predict(B[None]) and hallnb.reconstruct.reconstruct (Rod)
+                NumpyMLPSet.predict(B[None]) and hallnb.shape.reconstruct.reconstruct (Rod)
 Batch replay (serial.log bytes -> all frames):
     fast path   LiveEstimator.replay(log)
     baseline    parse_data_line per line, then the same batch network and Rod reconstruction
@@ -23,10 +23,10 @@ from itertools import pairwise
 
 import numpy as np
 
-from hallnb.device.protocol import Banner, format_data_line, parse_data_line
-from hallnb.live import LiveEstimator, NumpyMLP, NumpyMLPSet
-from hallnb.manipulator import Manipulator
-from hallnb.reconstruct import reconstruct
+from hallnb.kernels.manipulator import Manipulator
+from hallnb.rig.board.protocol import Banner, format_data_line, parse_data_line
+from hallnb.shape.live import LiveEstimator, NumpyMLP, NumpyMLPSet
+from hallnb.shape.reconstruct import reconstruct
 
 RATE_HZ = 90.0
 SIZES = (3, 10, 8, 6, 3)

@@ -8,7 +8,7 @@ Both fits use the same analytic kinematics and Jacobian (``Rod.points`` /
 ``Rod.points_jacobian`` for scipy) and the same warm start: the solution of the previous
 frame. The baseline runs on a seeded sample of frames and is scaled per frame.
 
-Then ``hallnb.smoother.smooth_strains`` (the per-frame fit given, as
+Then ``hallnb.data.smoother.smooth_strains`` (the per-frame fit given, as
 ``process_take`` does) is timed in the same process: its time, the per-frame fit's, the
 total against the target (per-frame fit + smoother < 20 s) and their ratio; the RMS error
 of the smoothed strains against the truth per segment and axis beside the per-frame fit's
@@ -28,10 +28,10 @@ import time
 import numpy as np
 from scipy.optimize import least_squares
 
-from hallnb import groundtruth as gt
-from hallnb.manipulator import DEFAULT_MARKER_LAYOUT, MARKER_LAYOUTS
-from hallnb.rod import Rod
-from hallnb.smoother import smooth_strains
+from hallnb.data import groundtruth as gt
+from hallnb.data.smoother import smooth_strains
+from hallnb.kernels.manipulator import DEFAULT_MARKER_LAYOUT, MARKER_LAYOUTS
+from hallnb.kernels.rod import Rod
 
 
 def main() -> None:

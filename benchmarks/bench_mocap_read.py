@@ -2,7 +2,7 @@
 
 Writes a synthetic export (format 1.23, millimetres, 3 rigid bodies with mean marker error
 and 5 labelled markers: 39 value columns, some occluded cells) of ``--frames`` frames to a
-temporary folder, then reads it with ``hallnb.mocap.read_motive``; the baseline is
+temporary folder, then reads it with ``hallnb.data.mocap.read_motive``; the baseline is
 ``pandas.read_csv`` of the same rows in one go (no checks), in the same process.
 Peak Python-visible memory by tracemalloc; the process's peak resident size by resource.
 
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hallnb.mocap import read_motive
+from hallnb.data.mocap import read_motive
 
 
 def write_take(path: Path, n: int, rng: np.random.Generator) -> None:

@@ -17,8 +17,8 @@ import tracemalloc
 
 import numpy as np
 
-from hallnb.design import omega, omega_bruteforce, strain_grid
-from hallnb.magnetics import PAPER_LAYOUT, field_at_sensor
+from hallnb.physics.design import omega, omega_bruteforce, strain_grid
+from hallnb.physics.magnetics import PAPER_LAYOUT, field_at_sensor
 
 
 def _run(fn, *args, repeat=1, traced_timing=False):

@@ -1,7 +1,7 @@
 """read_capture on a 25-min three-sensor capture (135,000 lines at 90 Hz).
 
 Baseline, in the same process: the same file split into lines and parsed line by line
-with ``hallnb.device.protocol.parse_data_line`` (no unwrapping, no counters).
+with ``hallnb.rig.board.protocol.parse_data_line`` (no unwrapping, no counters).
 
     PYTHONPATH=. python benchmarks/bench_read_capture.py [--lines 135000]
 """
@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hallnb.device.protocol import Banner, format_data_line, parse_data_line
-from hallnb.device.reader import read_capture
+from hallnb.rig.board.protocol import Banner, format_data_line, parse_data_line
+from hallnb.rig.board.reader import read_capture
 
 
 def main() -> None:

@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 
-from hallnb.device.protocol import format_data_line
-from hallnb.sim import format_lines
-from hallnb.sim.files import format_motive_rows
+from hallnb.rig.board.protocol import format_data_line
+from hallnb.rig.sim import format_lines
+from hallnb.rig.sim.files import format_motive_rows
 
 
 def timed(f, *args):

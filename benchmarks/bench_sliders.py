@@ -1,7 +1,7 @@
 """The notebooks' live sliders: one move on a live figure against a new PNG per move.
 
 Per slider move, as the kernel does it in JupyterLab:
-    live        the ``update`` of :func:`hallnb.interactive.slider_or_static` on the one
+    live        the ``update`` of :func:`hallnb.face.interactive.slider_or_static` on the one
                 figure (notebook 01: ``design.update_strain_state``, one field evaluation;
                 notebook 05: ``evaluate_shape.update_scrub_figure``, nothing computed),
                 then the Agg redraw that ipympl's canvas sends to the browser
@@ -27,10 +27,10 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from hallnb import design
-from hallnb import evaluate_shape as E
-from hallnb.magnetics import RIG_LAYOUT
-from hallnb.sim import simulate
+from hallnb.evaluation import shape as E
+from hallnb.physics import design
+from hallnb.physics.magnetics import RIG_LAYOUT
+from hallnb.rig.sim import simulate
 
 
 class RandomStrains:

@@ -6,7 +6,7 @@ of one network on 100,000 samples in under 2 minutes. Baselines run in the same 
 - prediction: a per-frame Python loop over ``StrainNet.predict`` (timed on a sample and
   scaled), and torch's default float32 module on the whole batch;
 - training: one LM epoch with the Jacobian from ``torch.func`` (vmap of jacrev) against
-  the closed-form back-propagated Jacobian of hallnb.strainnet, both accumulating
+  the closed-form back-propagated Jacobian of hallnb.learn.strainnet, both accumulating
   ``J^T J`` in the same chunks.
 
 Data: a smooth random strain trajectory at 90 Hz (sums of sinusoids, about +-20 rad/m),
@@ -23,9 +23,7 @@ import time
 import numpy as np
 import torch
 
-from hallnb.magnetics import RIG_LAYOUT, field_at_sensor
-from hallnb.mlx90393 import MLX90393Settings
-from hallnb.strainnet import (
+from hallnb.learn.strainnet import (
     StrainNetSet,
     TrainOptions,
     _forward,
@@ -35,6 +33,8 @@ from hallnb.strainnet import (
     _unflatten,
     train_strainnet,
 )
+from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
+from hallnb.physics.mlx90393 import MLX90393Settings
 
 
 def smooth_strains(n: int, rng: np.random.Generator, rate: float = 90.0) -> np.ndarray:

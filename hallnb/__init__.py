@@ -3,22 +3,20 @@
 A reproduction of Adamu et al., "3-Axis Angular Strain Estimation With Hall Effect
 Sensors for Proprioception of Soft Robotic Manipulators", IEEE RA-L 10(9), 2025.
 
-Stages, in the order data flows (ARCHITECTURE in the README):
+Each stage of the pipeline is one subpackage, in the order data flows
+(ARCHITECTURE in the README):
 
-- kernels: :mod:`hallnb.lie` (SO(3)/SE(3)), :mod:`hallnb.rod` (PCAS, eq. 2, 4, 6, and
-  the marker Jacobian), :mod:`hallnb.manipulator` (segments, sensors, marker layout);
-- physics: :mod:`hallnb.magnetics` (field at the sensor), :mod:`hallnb.mlx90393`,
-  :mod:`hallnb.design` (Omega, eq. 5; Table II);
-- rig: :mod:`hallnb.sim` (the simulated manipulator), :mod:`hallnb.device` (protocol v1,
-  reader, driver, recorder, ``hallsim://``);
-- data: :mod:`hallnb.mocap` (Motive CSV), :mod:`hallnb.groundtruth` (eq. 6, eq. 7,
-  clock alignment, training tables);
-- learn: :mod:`hallnb.strainnet` (the strain network), :mod:`hallnb.calibrate`
-  (calibrated physics inversion);
-- shape: :mod:`hallnb.reconstruct`, :mod:`hallnb.live`;
-- the paper's numbers, typed in once: :mod:`hallnb.paper` (a leaf);
-- face: :mod:`hallnb.cli`, :mod:`hallnb.pipeline`, :mod:`hallnb.reproduce`,
-  :mod:`hallnb.report`, :mod:`hallnb.outputs`, :mod:`hallnb.interactive`.
+- :mod:`hallnb.kernels`: SO(3)/SE(3), PCAS kinematics (eq. 2, 4), the manipulator's geometry;
+- :mod:`hallnb.physics`: the magnet's field at the sensor, the MLX90393, Omega (eq. 5), Table II;
+- :mod:`hallnb.rig`: the simulated manipulator and the board over serial (protocol, reader,
+  driver, recorder, ``hallsim://``, ``hallemu://``);
+- :mod:`hallnb.data`: Motive CSV, the base frame and eq. (6), the marker fit eq. (7), clock
+  alignment, training tables;
+- :mod:`hallnb.learn`: the strain network, the calibrated physics inversion, error metrics;
+- :mod:`hallnb.shape`: shape reconstruction and the live estimator;
+- :mod:`hallnb.evaluation`: scores against the simulator's truth, one module per notebook;
+- :mod:`hallnb.face`: the command line, the wiring of stages, ``hallnb reproduce``, the report;
+- :mod:`hallnb.paper`: the paper's numbers, typed in once.
 """
 
 from hallnb._version import __version__

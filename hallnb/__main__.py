@@ -1,5 +1,5 @@
 """``python -m hallnb`` runs the command line."""
 
-from hallnb.cli import main
+from hallnb.face.cli import main
 
 raise SystemExit(main())

@@ -13,7 +13,7 @@ import shutil
 import stat
 from pathlib import Path
 
-from hallnb.sim import simulate
+from hallnb.rig.sim import simulate
 
 
 def make_rig(

@@ -1,4 +1,4 @@
-"""Protocol v1 and v2 test streams built with hallnb.device.protocol (the formatter under test
+"""Protocol v1 and v2 test streams built with hallnb.rig.board.protocol (the formatter under test
 elsewhere), with the values they carry, for exact round trips."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hallnb.device.protocol import UINT32, Banner, format_data_line
+from hallnb.rig.board.protocol import UINT32, Banner, format_data_line
 
 
 @dataclass

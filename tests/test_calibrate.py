@@ -11,7 +11,10 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from hallnb.calibrate import (
+from hallnb.errors import InputError
+from hallnb.kernels.lie import exp_so3
+from hallnb.kernels.rod import STRAIN_AXES, Rod
+from hallnb.learn.calibration import (
     PARAM_NAMES,
     STRAIN_LIMIT,
     Calibration,
@@ -29,11 +32,13 @@ from hallnb.calibrate import (
     plot_learning_curve,
     section_rotations,
 )
-from hallnb.errors import InputError
-from hallnb.lie import exp_so3
-from hallnb.magnetics import EARTH_FIELD_WORLD, RIG_LAYOUT, earth_field_in_sensor, field_at_sensor
-from hallnb.mlx90393 import MLX90393Settings
-from hallnb.rod import STRAIN_AXES, Rod
+from hallnb.physics.magnetics import (
+    EARTH_FIELD_WORLD,
+    RIG_LAYOUT,
+    earth_field_in_sensor,
+    field_at_sensor,
+)
+from hallnb.physics.mlx90393 import MLX90393Settings
 
 #: Strain recovery without noise or fabrication error (rad/m), issue 9.
 EXACT_TOL = 1e-6

@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 from hallnb import __version__
-from hallnb.cli import main
+from hallnb.face.cli import main
 
 
 def test_version_and_help(capsys):
@@ -29,7 +29,7 @@ def test_module_entry_point():
 def test_every_option_of_every_command_says_what_it_does():
     import argparse
 
-    from hallnb.cli import build_parser
+    from hallnb.face.cli import build_parser
 
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
@@ -162,8 +162,8 @@ def test_lab_names_a_port_in_use(tmp_path):
 def test_lab_needs_a_checkout_and_a_port_number(tmp_path, capsys):
     import pytest
 
-    from hallnb.cli.lab import checkout_notebooks
     from hallnb.errors import InputError
+    from hallnb.face.cli.lab import checkout_notebooks
 
     (tmp_path / "site-packages" / "hallnb").mkdir(parents=True)
     with pytest.raises(InputError, match=r"no notebooks/ folder in .*site-packages: expected"):

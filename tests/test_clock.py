@@ -6,11 +6,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hallnb import groundtruth as gt
-from hallnb import groundtruth_eval as ge
-from hallnb.device.reader import read_capture
+from hallnb.data import groundtruth as gt
 from hallnb.errors import InputError
-from hallnb.sim import load_truth, make_device, simulate_take, write_take
+from hallnb.evaluation import groundtruth as ge
+from hallnb.rig.board.reader import read_capture
+from hallnb.rig.sim import load_truth, make_device, simulate_take, write_take
 
 #: what a clock map must meet on a short take (ms, mean and max over the take)
 CLOCK_TOL_MS = 2.0
@@ -176,13 +176,16 @@ def test_clock_json_errors_name_the_file_and_field(tmp_path, rigs):
 
 
 def test_pipeline_gives_a_test_take_the_drift_of_its_training_take(tmp_path, capsys):
-    from hallnb import pipeline
+    from hallnb.face import pipeline
 
     train = pipeline.ensure_sim_take(
         1, "train", seconds=100.0, seed=pipeline.take_seed(0, "train"), data_dir=tmp_path
     )
     test = pipeline.ensure_sim_take(
-        1, "twist-circle", seconds=30.0, seed=pipeline.take_seed(0, "twist-circle"),
+        1,
+        "twist-circle",
+        seconds=30.0,
+        seed=pipeline.take_seed(0, "twist-circle"),
         data_dir=tmp_path,
     )
     assert pipeline.drift_take(test) == train and pipeline.drift_take(train) is None
@@ -223,7 +226,7 @@ class _StraightRod:
 def test_clock_error_is_printed_only_where_there_is_a_truth(rigs, tmp_path):
     import shutil
 
-    from hallnb import evaluate_shape as E
+    from hallnb.evaluation import shape as E
 
     folders, _, _ = rigs[100.0]
     recorded = tmp_path / "recorded"

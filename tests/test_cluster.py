@@ -14,10 +14,10 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from hallnb.cli import main
-from hallnb.cluster import connect
 from hallnb.errors import InputError
-from hallnb.reproduce import reproduce
+from hallnb.face.cli import main
+from hallnb.face.cluster import connect
+from hallnb.face.reproduce import reproduce
 from tests.test_reproduce import STANDARD, make_notebooks, read_results, write_notebook
 
 SEEDS = [0, 3]
@@ -109,9 +109,7 @@ def test_two_seed_reproduce_on_a_local_cluster_matches_the_process_pool(tmp_path
     assert (cluster / "report.md").is_file()
 
 
-def test_without_dask_distributed_the_commands_say_how_to_install_it(
-    tmp_path, capsys, monkeypatch
-):
+def test_without_dask_distributed_the_commands_say_how_to_install_it(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)  # as if not installed
     design = ["design", "--h-count", "1", "--d-count", "1", "--theta-count", "1"]
     assert main([*design, "--scheduler", "local", "-o", str(tmp_path / "g.csv")]) == 1

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hallnb import design
 from hallnb.errors import InputError
-from hallnb.magnetics import PAPER_LAYOUT, field_at_sensor
+from hallnb.physics import design
+from hallnb.physics.magnetics import PAPER_LAYOUT, field_at_sensor
 
 REL = 1e-9  # "exact": omega equals brute force to this relative tolerance
 
@@ -173,7 +173,7 @@ def test_strain_grid():
 def test_cli_design_writes_a_csv(tmp_path, capsys):
     import pandas as pd
 
-    from hallnb.cli import main
+    from hallnb.face.cli import main
 
     out = tmp_path / "grid.csv"
     argv = ["design", "--h-count", "1", "--d-mm", "6", "--theta-count", "2", "--n-per-axis", "4"]
@@ -226,7 +226,7 @@ def test_grid_search_marks_designs_beyond_the_sensor_range_infeasible():
 def test_design_cli_counts_and_values(tmp_path, capsys):
     import pandas as pd
 
-    from hallnb.cli import main
+    from hallnb.face.cli import main
 
     out = tmp_path / "g.csv"
     common = ["--n-per-axis", "3", "--workers", "1", "--quiet", "-o", str(out)]
@@ -242,7 +242,7 @@ def test_design_cli_counts_and_values(tmp_path, capsys):
 
 
 def test_design_cli_rejects_a_worker_count_below_one(tmp_path, capsys):
-    from hallnb.cli import main
+    from hallnb.face.cli import main
 
     out = tmp_path / "g.csv"
     argv = ["design", "--h-count", "1", "--d-count", "1", "--theta-count", "1", "--quiet"]
@@ -273,7 +273,7 @@ def test_update_strain_state_moves_the_figure_to_the_new_strain():
     shows what a fresh figure of the new strain shows (rod, field, limits, title)."""
     import matplotlib.pyplot as plt
 
-    from hallnb.magnetics import RIG_LAYOUT
+    from hallnb.physics.magnetics import RIG_LAYOUT
 
     q0, q1 = [15.0, -10.0, 20.0], [-25.0, 5.0, 0.0]
     fig = design.plot_strain_state(RIG_LAYOUT, q0)

@@ -17,11 +17,11 @@ import pytest
 import serial
 
 from hallnb import InputError, ProtocolError
-from hallnb.cli import main
-from hallnb.device import register_url_handlers
-from hallnb.device.driver import Disconnected, Driver, Stall
-from hallnb.device.reader import BannerEvent, Frame, read_capture
-from hallnb.device.recorder import LOG_NAME, SUMMARY_NAME, Recorder, record
+from hallnb.face.cli import main
+from hallnb.rig.board import register_url_handlers
+from hallnb.rig.board.driver import Disconnected, Driver, Stall
+from hallnb.rig.board.reader import BannerEvent, Frame, read_capture
+from hallnb.rig.board.recorder import LOG_NAME, SUMMARY_NAME, Recorder, record
 from tests.serial_server import BoardServer
 from tests.streams import make_stream
 
@@ -43,7 +43,7 @@ def frames(events):
 def test_register_url_handlers_is_idempotent():
     register_url_handlers()
     register_url_handlers()
-    assert serial.protocol_handler_packages.count("hallnb.device") == 1
+    assert serial.protocol_handler_packages.count("hallnb.rig.board") == 1
 
 
 def test_loop_url_round_trip(rng):

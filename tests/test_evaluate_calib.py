@@ -7,13 +7,13 @@ import pandas as pd
 import pytest
 from scipy.stats import norm
 
-from hallnb import evaluate_calib as ec
-from hallnb.calibrate import Calibration, measurement_sigma
 from hallnb.errors import InputError
-from hallnb.magnetics import RIG_LAYOUT, field_at_sensor
-from hallnb.manipulator import Manipulator
-from hallnb.mlx90393 import MLX90393Settings
-from hallnb.rod import STRAIN_AXES
+from hallnb.evaluation import inversion as ec
+from hallnb.kernels.manipulator import Manipulator
+from hallnb.kernels.rod import STRAIN_AXES
+from hallnb.learn.calibration import Calibration, measurement_sigma
+from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
+from hallnb.physics.mlx90393 import MLX90393Settings
 
 SETTINGS = MLX90393Settings()
 RATE_HZ = 90.0
@@ -193,7 +193,7 @@ def test_shape_errors_of_a_constant_bend_match_the_circular_arc():
 
 # ----------------------------------------------------------------------------- truth lookup
 def test_truth_at_table_matches_rows_by_stamp(tmp_path):
-    from hallnb.sim import load_truth, simulate
+    from hallnb.rig.sim import load_truth, simulate
 
     take = simulate(1, "train", 3.0, seed=5, device_seed=0, out=tmp_path / "take")
     truth = load_truth(take)
@@ -212,7 +212,7 @@ def test_inversion_covariance_of_a_nearly_singular_jacobian_matches_the_pseudo_i
     """The per-frame covariance (J^T S^-1 J)^-1 comes from the SVD: a Jacobian with
     condition number 1e9 (its J^T J has 1e18) gives the pseudo-inverse's answer instead of
     failing in a matrix inverse (this happened for calibrations on a few dozen frames)."""
-    from hallnb.calibrate import _uncertainty
+    from hallnb.learn.calibration import _uncertainty
 
     rng = np.random.default_rng(4)
     U, _ = np.linalg.qr(rng.normal(size=(3, 3)))

@@ -1,5 +1,5 @@
-"""Evaluation against the simulator's truth (hallnb.evaluate_net) and the one-segment
-model round trip through hallnb.pipeline.ensure_models."""
+"""Evaluation against the simulator's truth (hallnb.evaluation.strainnet) and the one-segment
+model round trip through hallnb.face.pipeline.ensure_models."""
 
 from __future__ import annotations
 
@@ -7,18 +7,18 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from hallnb import pipeline
-from hallnb.device.reader import read_capture
 from hallnb.errors import InputError
-from hallnb.evaluate_net import (
+from hallnb.evaluation.strainnet import (
     earth_field_summary,
     field_change,
     motion_blocks,
     rate_check,
     truth_on_samples,
 )
-from hallnb.sim import load_truth, simulate
-from hallnb.strainnet import StrainNetSet, load_strainnet, time_ordered_split
+from hallnb.face import pipeline
+from hallnb.learn.strainnet import StrainNetSet, load_strainnet, time_ordered_split
+from hallnb.rig.board.reader import read_capture
+from hallnb.rig.sim import load_truth, simulate
 
 
 @pytest.fixture(scope="module")
@@ -158,7 +158,7 @@ def test_cached_takes_and_models_follow_the_rig_and_the_table(tmp_path, monkeypa
 def test_rate_check_figure_plots_the_table():
     import pandas as pd
 
-    from hallnb.strainnet_eval import plot_rate_check
+    from hallnb.learn.metrics import plot_rate_check
 
     tab = pd.DataFrame(
         {

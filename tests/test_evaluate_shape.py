@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hallnb import InputError
-from hallnb.evaluate_shape import (
+from hallnb.evaluation.shape import (
     MODE_LABELS,
     TABLE3_KEYS,
     evaluate_take,
@@ -21,10 +21,10 @@ from hallnb.evaluate_shape import (
     update_scrub_figure,
     with_strains,
 )
+from hallnb.face.report import HEADLINES
 from hallnb.paper import TABLE3
-from hallnb.reconstruct import table_iii
-from hallnb.report import HEADLINES
-from hallnb.sim import load_truth, simulate
+from hallnb.rig.sim import load_truth, simulate
+from hallnb.shape.reconstruct import table_iii
 
 
 class TruthModel:
@@ -33,7 +33,7 @@ class TruthModel:
 
     def __init__(self, take_dir) -> None:
         tr = load_truth(take_dir)
-        from hallnb.device.reader import read_capture
+        from hallnb.rig.board.reader import read_capture
 
         cap = read_capture(take_dir / "serial.log")
         idx = np.searchsorted(tr.sensor_seq, cap.seq)
@@ -90,7 +90,7 @@ def test_tracked_markers_follow_the_truth_and_gaps_stay_open(three_take):
     res = marker_error_tables([ev], "truth")
     assert res["mean_mm"].max() < 3.0
     # occluded mocap frames stay NaN on the sensor samples (never bridged)
-    from hallnb.mocap import read_motive
+    from hallnb.data.mocap import read_motive
 
     mo = read_motive(three_take / "motive.csv")
     occluded = np.isnan(mo.marker_positions(ev.manipulator.markers.names)).any(-1).any(0)

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from hallnb import InputError
-from hallnb.device.protocol import UINT32, Banner, crc16, format_data_line, parse_data_line
-from hallnb.device.reader import Diagnostic, Frame, StreamReader
-from hallnb.mlx90393 import MLX90393Settings
+from hallnb.physics.mlx90393 import MLX90393Settings
+from hallnb.rig.board.protocol import UINT32, Banner, crc16, format_data_line, parse_data_line
+from hallnb.rig.board.reader import Diagnostic, Frame, StreamReader
 
 ROOT = Path(__file__).resolve().parents[1]
 FW = ROOT / "firmware"

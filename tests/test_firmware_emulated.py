@@ -17,17 +17,17 @@ import pytest
 import serial
 
 from hallnb import InputError
-from hallnb.device import register_url_handlers
-from hallnb.device.driver import Disconnected, Driver
-from hallnb.device.protocol_hallemu import (
+from hallnb.physics.mlx90393 import STATUS_ERROR, MLX90393Settings
+from hallnb.rig.board import register_url_handlers
+from hallnb.rig.board.driver import Disconnected, Driver
+from hallnb.rig.board.protocol_hallemu import (
     F_CPU,
     parse_url,
     read_log,
     simulated_fields,
     write_fields,
 )
-from hallnb.device.reader import BannerEvent, Diagnostic, Frame
-from hallnb.mlx90393 import STATUS_ERROR, MLX90393Settings
+from hallnb.rig.board.reader import BannerEvent, Diagnostic, Frame
 
 ROOT = Path(__file__).resolve().parents[1]
 FW = ROOT / "firmware"
@@ -202,9 +202,18 @@ def test_model_refuses_wrong_sequences_and_forbidden_registers(build, tmp_path):
     register value and each wrong sequence gets the ERROR status bit and a violation."""
     log_path = tmp_path / "emu.log"
     out = subprocess.run(
-        [str(build["emu"]), "--seconds", "0.1", "--log", str(log_path), "--strict",
-         str(build["checks"])],
-        capture_output=True, text=True, timeout=60,
+        [
+            str(build["emu"]),
+            "--seconds",
+            "0.1",
+            "--log",
+            str(log_path),
+            "--strict",
+            str(build["checks"]),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert out.returncode == 3, out.stderr  # --strict: violations seen
     steps = {}
@@ -247,9 +256,17 @@ def test_sketch_with_illegal_settings_sends_nothing_to_the_sensors(build, tmp_pa
     make("BUILD=build/illegal", "DEFS=-DHALLNB_OSR=0 -DHALLNB_FILT=1")
     log_path = tmp_path / "emu.log"
     out = subprocess.run(
-        [str(build["emu"]), "--seconds", "0.2", "--log", str(log_path), "--strict",
-         str(FW / "build" / "illegal" / "hallnb_fw.elf")],
-        capture_output=True, timeout=60,
+        [
+            str(build["emu"]),
+            "--seconds",
+            "0.2",
+            "--log",
+            str(log_path),
+            "--strict",
+            str(FW / "build" / "illegal" / "hallnb_fw.elf"),
+        ],
+        capture_output=True,
+        timeout=60,
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout == b"! settings not legal (DIG_FILT 0-1 with OSR 0-1, or out of range)\r\n"
@@ -274,8 +291,9 @@ def test_fast_setting_three_sensors_at_300_hz(build, sim_fields, tmp_path):
     conv = MLX90393Settings().conversion_time
     for a in ADDRS:
         assert np.all(log.rm_t[a] - log.rm_sm_t[a] >= conv)
-        np.testing.assert_array_equal(np.array([f.counts[ADDRS.index(a)] for f in frames]),
-                                      log.rm_counts[a][: len(frames)])
+        np.testing.assert_array_equal(
+            np.array([f.counts[ADDRS.index(a)] for f in frames]), log.rm_counts[a][: len(frames)]
+        )
     # at the 2 s limit the next instant's SM may be out, its line not yet
     assert log.end[0x0C]["sm"] - log.end[0x0C]["rm"] in (0, 1)
     assert log.end[0x0C]["rm"] - len(frames) in (0, 1)
@@ -306,7 +324,9 @@ def test_bad_field_file_and_fault_are_named(build, tmp_path):
     assert f"{bad} line 3: expected 10 numbers (t_s, then x y z per sensor), got 3" in msg
     out = subprocess.run(
         [str(build["emu"]), "--fault", "0x0D:late:5", str(build["elf"])],
-        capture_output=True, text=True, timeout=30,
+        capture_output=True,
+        text=True,
+        timeout=30,
     )
     assert out.returncode == 2
     assert "--fault 0x0D:late:5: expected ADDR:nack|dead|error:FROM_MS[:N]" in out.stderr

@@ -8,11 +8,11 @@ import pytest
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from hallnb import groundtruth as gt
+from hallnb.data import groundtruth as gt
 from hallnb.errors import InputError
-from hallnb.lie import exp_se3, inverse_se3
-from hallnb.manipulator import MARKER_LAYOUTS, Manipulator
-from hallnb.rod import Rod, screw_strain
+from hallnb.kernels.lie import exp_se3, inverse_se3
+from hallnb.kernels.manipulator import MARKER_LAYOUTS, Manipulator
+from hallnb.kernels.rod import Rod, screw_strain
 
 from .conftest import TIGHT
 

@@ -5,11 +5,11 @@ import shutil
 import numpy as np
 import pytest
 
-from hallnb import groundtruth as gt
-from hallnb import groundtruth_eval as ge
+from hallnb.data import groundtruth as gt
 from hallnb.errors import HallnbWarning, InputError
-from hallnb.manipulator import Manipulator
-from hallnb.sim import load_truth, simulate
+from hallnb.evaluation import groundtruth as ge
+from hallnb.kernels.manipulator import Manipulator
+from hallnb.rig.sim import load_truth, simulate
 
 
 @pytest.fixture(scope="module")
@@ -215,7 +215,7 @@ def _offset_take(folder, device_seed, base, tip, seconds=20.0, program="train", 
     poses in the rod's base and tip frames)."""
     import dataclasses
 
-    from hallnb.sim import make_device, simulate_take, write_take
+    from hallnb.rig.sim import make_device, simulate_take, write_take
 
     dev = make_device(1, device_seed, **over)
     dev = dataclasses.replace(dev, base_body_offset=base, tip_body_offset=tip)
@@ -295,7 +295,7 @@ def test_given_body_offsets_are_used_instead_of_the_estimate(tmp_path):
     man = Manipulator.load(folder / "manipulator.json")
     assert man.rigid_bodies == ()  # the simulator never writes the true offsets there
     # a measured Tip offset (here 3 deg off the truth, so that its use shows)
-    from hallnb.manipulator import BodyOffset
+    from hallnb.kernels.manipulator import BodyOffset
 
     wrong_tip = _pose((0, 20, 3), (0, 5, 0))
     given = Manipulator(
@@ -349,7 +349,7 @@ def test_poorly_determined_calibration_warns(tmp_path, processed1):
 def test_exports_start_at_a_nonzero_frame(take1, processed1):
     import json
 
-    from hallnb.mocap import read_motive
+    from hallnb.data.mocap import read_motive
 
     meta = json.loads((take1 / "take.json").read_text())
     mo = read_motive(take1 / "motive.csv")
@@ -368,7 +368,7 @@ def test_three_segments_base_body_turned_or_given(take3, tmp_path):
     # offset given in manipulator.json is used instead
     from scipy.spatial.transform import Rotation
 
-    from hallnb.manipulator import BodyOffset
+    from hallnb.kernels.manipulator import BodyOffset
 
     truth = load_truth(take3)
     true_off = truth["base_body_offset"]

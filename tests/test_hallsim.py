@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import serial
 
-from hallnb.device import register_url_handlers
-from hallnb.device.protocol import Banner, parse_data_line
 from hallnb.errors import ProtocolError
-from hallnb.sim import make_device, parse_faults, simulate_take
+from hallnb.rig.board import register_url_handlers
+from hallnb.rig.board.protocol import Banner, parse_data_line
+from hallnb.rig.sim import make_device, parse_faults, simulate_take
 
 register_url_handlers()
 
@@ -23,7 +23,7 @@ def open_url(query: str, timeout: float | None = 1.0) -> serial.SerialBase:
 def test_register_is_idempotent():
     register_url_handlers()
     register_url_handlers()
-    assert serial.protocol_handler_packages.count("hallnb.device") == 1
+    assert serial.protocol_handler_packages.count("hallnb.rig.board") == 1
 
 
 def test_port_delivers_the_simulators_bytes():

@@ -15,7 +15,7 @@ from nbclient import NotebookClient
 from nbformat.v4 import new_code_cell, new_notebook
 
 from hallnb.errors import InputError
-from hallnb.interactive import (
+from hallnb.face.interactive import (
     _is_batch_argv,
     default_values,
     is_interactive,
@@ -147,7 +147,7 @@ def test_a_live_kernel_with_a_frontend_gets_sliders(tmp_path):
         tmp_path,
         """
         import matplotlib.pyplot as plt
-        from hallnb.interactive import is_interactive, slider_or_static
+        from hallnb.face.interactive import is_interactive, slider_or_static
         def plot(a=1.0):
             fig, ax = plt.subplots()
             ax.plot([0, a])
@@ -166,7 +166,7 @@ def test_an_update_function_moves_one_live_canvas_in_place(tmp_path):
         tmp_path,
         """
         import matplotlib.pyplot as plt
-        from hallnb.interactive import slider_or_static
+        from hallnb.face.interactive import slider_or_static
         calls = []
         def plot(a=1.0):
             calls.append(("plot", a))
@@ -199,7 +199,7 @@ def test_a_kernel_run_by_a_batch_executor_is_not_interactive(monkeypatch):
     nb = new_notebook(
         cells=[
             new_code_cell(
-                "from hallnb.interactive import is_interactive, slider_or_static\n"
+                "from hallnb.face.interactive import is_interactive, slider_or_static\n"
                 "view = slider_or_static(lambda a=0: None, a=(0, 4))\n"
                 "print(is_interactive(), view)"
             )
@@ -250,7 +250,7 @@ def test_only_hallnb_interactive_builds_widgets():
                 or re.search(r"%matplotlib\s+(widget|ipympl)", cell.source)
             ):
                 offenders.append(f"{path.name} cell {i}")
-    assert not offenders, f"build widgets only through hallnb.interactive: {offenders}"
+    assert not offenders, f"build widgets only through hallnb.face.interactive: {offenders}"
 
 
 @pytest.mark.slow
@@ -261,7 +261,7 @@ def test_notebook_01_never_builds_a_widget_under_papermill(tmp_path):
     limit; no widget may reach the executed copy and the static figure must be saved."""
     import nbformat
 
-    from hallnb.reproduce import find_notebooks, run_notebook
+    from hallnb.face.reproduce import find_notebooks, run_notebook
 
     nb = find_notebooks(ROOT / "notebooks", ["01"])[0]
     for attempt in range(3):

@@ -7,13 +7,19 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hallnb import pipeline
-from hallnb import rigdata as R
+from hallnb.data.groundtruth import (
+    LABEL_BRIDGED,
+    LABEL_NONE,
+    LABEL_OK,
+    LABEL_UNCERTAIN,
+    training_table,
+)
 from hallnb.errors import InputError
-from hallnb.evaluate_net import error_rows, evaluate_device
-from hallnb.groundtruth import LABEL_BRIDGED, LABEL_NONE, LABEL_OK, LABEL_UNCERTAIN, training_table
-from hallnb.strainnet import load_strainnet, time_ordered_split, train_strainnet
-from hallnb.strainnet_eval import compare_with_paper, strain_errors
+from hallnb.evaluation.strainnet import error_rows, evaluate_device
+from hallnb.face import pipeline
+from hallnb.face import rigdata as R
+from hallnb.learn.metrics import compare_with_paper, strain_errors
+from hallnb.learn.strainnet import load_strainnet, time_ordered_split, train_strainnet
 
 
 def _arrays(n=400, n_seg=1, seed=0):
@@ -302,7 +308,7 @@ def test_ensure_models_trains_on_the_rows_whose_label_is_ok(tmp_path, monkeypatc
 
 def _device_run(flags=True):
     """A DeviceRun of synthetic takes: labels = truth, plus 40 rad/m on the flagged rows."""
-    from hallnb.evaluate_net import DeviceRun, TakeArrays
+    from hallnb.evaluation.strainnet import DeviceRun, TakeArrays
 
     def take(name, n, seed):
         t, B, q_truth = _arrays(n, 1, seed)

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from hallnb import groundtruth as gt
+from hallnb.data import groundtruth as gt
 from hallnb.errors import InputError
-from hallnb.manipulator import Manipulator, MarkerLayout
+from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 
 #: two markers on the distal segment (160-240 mm): one 5 mm past its start, one at the tip
 TWO_DISTAL = MarkerLayout.rings(np.array([80.0, 140.0, 165.0, 240.0]) * 1e-3)

@@ -9,7 +9,7 @@ import scipy.linalg
 from scipy.spatial.transform import Rotation
 
 from hallnb import InputError
-from hallnb.lie import (
+from hallnb.kernels.lie import (
     ad_se3,
     adjoint,
     exp_se3,

@@ -9,8 +9,10 @@ import pytest
 import torch
 
 from hallnb import InputError, ProtocolError
-from hallnb.device.protocol import Banner, format_data_line, parse_data_line
-from hallnb.live import (
+from hallnb.kernels.manipulator import Manipulator
+from hallnb.physics.mlx90393 import MLX90393Settings
+from hallnb.rig.board.protocol import Banner, format_data_line, parse_data_line
+from hallnb.shape.live import (
     FrameKinematics,
     LiveEstimator,
     NumpyMLP,
@@ -20,9 +22,7 @@ from hallnb.live import (
     fast_model,
     parse_data_lines,
 )
-from hallnb.manipulator import Manipulator
-from hallnb.mlx90393 import MLX90393Settings
-from hallnb.reconstruct import reconstruct
+from hallnb.shape.reconstruct import reconstruct
 
 from .conftest import TIGHT
 
@@ -265,9 +265,9 @@ def test_bad_inputs_give_clear_errors(three, rng):
 
 def test_strainnet_fast_path_equals_predict():
     """The live fast path built from a trained StrainNetSet gives its predictions."""
-    from hallnb.live import fast_model
-    from hallnb.magnetics import RIG_LAYOUT, field_at_sensor
-    from hallnb.strainnet import StrainNetSet
+    from hallnb.learn.strainnet import StrainNetSet
+    from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
+    from hallnb.shape.live import fast_model
 
     rng = np.random.default_rng(3)
     q = rng.uniform(-20, 20, size=(600, 2, 3))

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hallnb.cli import main
-from hallnb.cli.live import HallsimTruth
-from hallnb.sim import load_truth, simulate
-from hallnb.strainnet import train_strainnet
+from hallnb.face.cli import main
+from hallnb.face.cli.live import HallsimTruth
+from hallnb.learn.strainnet import train_strainnet
+from hallnb.rig.sim import load_truth, simulate
 
 URL = "hallsim://?segments=1&program=twist-circle&seconds=20&seed=3&speed=0&faults=none"
 
@@ -80,7 +80,7 @@ def test_plot_without_a_display_prints(model_file, capsys, monkeypatch):
 
 
 def test_live_says_whether_the_model_is_of_the_ports_device(take, model_file, tmp_path, capsys):
-    from hallnb.strainnet import load_strainnet, training_source
+    from hallnb.learn.strainnet import load_strainnet, training_source
 
     net = load_strainnet(model_file)
     # the take folder of the same device says so; another device seed, or a file that

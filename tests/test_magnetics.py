@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hallnb import design
 from hallnb.errors import InputError
-from hallnb.lie import exp_se3, exp_so3
-from hallnb.magnetics import (
+from hallnb.kernels.lie import exp_se3, exp_so3
+from hallnb.kernels.rod import screw_strain
+from hallnb.physics import design
+from hallnb.physics.magnetics import (
     EARTH_FIELD_WORLD,
     PAPER_LAYOUT,
     RIG_LAYOUT,
@@ -18,8 +19,7 @@ from hallnb.magnetics import (
     field_at_sensor,
     magnet_pose,
 )
-from hallnb.mlx90393 import ANALOG_RANGE_T
-from hallnb.rod import screw_strain
+from hallnb.physics.mlx90393 import ANALOG_RANGE_T
 
 DIPOLE_TOL = 0.01  # far field against the dipole: 1 %
 CLOSED_FORM_TOL = 1e-9

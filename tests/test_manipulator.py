@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hallnb import InputError
-from hallnb.manipulator import MARKER_LAYOUTS, BodyOffset, Manipulator, MarkerLayout
+from hallnb.kernels.manipulator import MARKER_LAYOUTS, BodyOffset, Manipulator, MarkerLayout
 
 
 def test_presets_and_round_trip(tmp_path):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hallnb import InputError
-from hallnb.mlx90393 import MLX90393Settings, i2c_address, temperature_from_raw
+from hallnb.physics.mlx90393 import MLX90393Settings, i2c_address, temperature_from_raw
 
 
 def test_sensitivity_table_and_res_scaling():

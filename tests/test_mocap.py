@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-import hallnb.mocap as mocap
+import hallnb.data.mocap as mocap
+from hallnb.data.mocap import read_motive
 from hallnb.errors import MocapFormatError
-from hallnb.mocap import read_motive
 from tests.fixtures import SKIP_REASON, motive_fixtures_dir
 
 FIXTURES = motive_fixtures_dir()

@@ -11,7 +11,12 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from hallnb.reproduce import NOTEBOOK_NAME, find_notebooks, notebook_parameters, parameters_cell
+from hallnb.face.reproduce import (
+    NOTEBOOK_NAME,
+    find_notebooks,
+    notebook_parameters,
+    parameters_cell,
+)
 
 NOTEBOOKS_DIR = Path(__file__).resolve().parents[1] / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOKS_DIR.glob("*.ipynb"))
@@ -84,7 +89,7 @@ OUTPUT_CALLS = {"save_figure": 2, "save_table": 2, "record_results": 2}  # out_d
 
 
 def test_outputs_go_through_out_dir(path):
-    """Every hallnb.outputs call (and slider_or_static with save_as) passes out_dir on."""
+    """Every hallnb.face.outputs call (and slider_or_static with save_as) passes out_dir on."""
     nb = nbformat.read(path, as_version=4)
     bad = []
     for i, cell in enumerate(nb.cells):
@@ -112,7 +117,7 @@ def test_outputs_go_through_out_dir(path):
 def test_every_figure_the_notebooks_save_has_a_caption_in_the_report():
     import re
 
-    from hallnb.report import figure_caption
+    from hallnb.face.report import figure_caption
 
     names = set()
     for path in NOTEBOOKS:
@@ -125,4 +130,6 @@ def test_every_figure_the_notebooks_save_has_a_caption_in_the_report():
     assert len(names) > 15, names
     # f-string fields become a sample value, as in 04_timeseries_3seg_cs-y
     missing = [n for n in sorted(names) if figure_caption(re.sub(r"\{[^}]*\}", "3", n)) is None]
-    assert not missing, f"figures without a caption in hallnb.report.FIGURE_CAPTIONS: {missing}"
+    assert not missing, (
+        f"figures without a caption in hallnb.face.report.FIGURE_CAPTIONS: {missing}"
+    )

@@ -1,4 +1,4 @@
-"""Tests of hallnb._poly: the polynomial features of the field model and the calibration."""
+"""Tests of hallnb.kernels._poly: the polynomial features of the field model and the calibration."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from hallnb._poly import poly_features
+from hallnb.kernels._poly import poly_features
 
 
 @pytest.mark.parametrize(("k", "degree"), [(1, 0), (1, 3), (3, 3), (6, 2), (9, 2), (12, 1)])
@@ -20,7 +20,7 @@ def test_poly_features_are_every_monomial_in_order(rng, k, degree):
     for d in range(degree + 1):
         for idx in itertools.combinations_with_replacement(range(k), d):
             alpha = np.bincount(np.array(idx, dtype=int), minlength=k)
-            expected.append(np.prod(X ** alpha, axis=1))
+            expected.append(np.prod(X**alpha, axis=1))
     assert Phi.shape == (7, math.comb(k + degree, degree))
     np.testing.assert_allclose(Phi, np.column_stack(expected), rtol=1e-13, atol=0)
     np.testing.assert_array_equal(Phi[:, 0], 1.0)

@@ -8,15 +8,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hallnb import InputError, ProtocolError
-from hallnb.device.protocol import (
+from hallnb.physics.mlx90393 import MLX90393Settings
+from hallnb.rig.board.protocol import (
     Banner,
     checksum,
     crc16,
     format_data_line,
     parse_data_line,
 )
-from hallnb.device.reader import Frame, StreamReader
-from hallnb.mlx90393 import MLX90393Settings
+from hallnb.rig.board.reader import Frame, StreamReader
 
 SPEC_BANNER = (
     "# hallnb-fw 1 sensors=3 addr=0x0C,0x0D,0x0E gain=0 res=1 osr=0 filt=2 hallconf=0xC rate=90"

@@ -8,7 +8,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hallnb import InputError, ProtocolError
-from hallnb.device.protocol import (
+from hallnb.physics.mlx90393 import MLX90393Settings
+from hallnb.rig.board.protocol import (
     UINT32,
     Banner,
     checksum,
@@ -16,7 +17,7 @@ from hallnb.device.protocol import (
     format_data_line,
     parse_data_line,
 )
-from hallnb.device.reader import (
+from hallnb.rig.board.reader import (
     MAX_LINE,
     BannerEvent,
     Diagnostic,
@@ -24,7 +25,6 @@ from hallnb.device.reader import (
     StreamReader,
     read_capture,
 )
-from hallnb.mlx90393 import MLX90393Settings
 from tests.streams import make_stream
 
 BANNERS = [
@@ -530,7 +530,6 @@ def test_docs_fuzz_table_matches_the_tests():
     }
     want["all"] = tuple(sum(w[i] for w in want.values()) for i in range(3))
     assert got == want
-
 
 
 # --------------------------------------------------------------------------- v1 and v2

@@ -13,10 +13,12 @@ import pytest
 from scipy.linalg import expm
 
 from hallnb import InputError
-from hallnb.lie import hat_se3
-from hallnb.manipulator import Manipulator, MarkerLayout
+from hallnb.kernels.lie import hat_se3
+from hallnb.kernels.manipulator import Manipulator, MarkerLayout
+from hallnb.kernels.rod import screw_strain
 from hallnb.paper import TABLE3
-from hallnb.reconstruct import (
+from hallnb.shape._plot import animate_take, plot_marker_errors, plot_snapshots
+from hallnb.shape.reconstruct import (
     marker_distances,
     marker_error_summary,
     marker_errors,
@@ -24,8 +26,6 @@ from hallnb.reconstruct import (
     table_iii,
     tip_error_summary,
 )
-from hallnb.rod import screw_strain
-from hallnb.shape_plots import animate_take, plot_marker_errors, plot_snapshots
 
 from .conftest import TIGHT
 

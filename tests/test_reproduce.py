@@ -13,9 +13,9 @@ import nbformat
 import pytest
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
-from hallnb.cli import main
 from hallnb.errors import InputError
-from hallnb.report import (
+from hallnb.face.cli import main
+from hallnb.face.report import (
     HEADLINES,
     aggregate_seeds,
     flatten_results,
@@ -23,7 +23,7 @@ from hallnb.report import (
     markdown_to_html,
     write_report,
 )
-from hallnb.reproduce import (
+from hallnb.face.reproduce import (
     TAKE_FILES,
     find_notebooks,
     find_takes,
@@ -63,8 +63,8 @@ def make_notebooks(d: Path) -> Path:
         STANDARD + "quick: bool = True  # small sizes; reproduce passes quick=False\n"
         "n: int | None = None  # None: 2 if quick else 5\n",
         "import os\n"
-        "from hallnb.interactive import is_interactive\n"
-        "from hallnb.outputs import record_results\n"
+        "from hallnb.face.interactive import is_interactive\n"
+        "from hallnb.face.outputs import record_results\n"
         "n = (2 if quick else 5) if n is None else n",
         'record_results("01_alpha", {\n'
         '    "quick": quick, "n": n, "interactive": is_interactive(),\n'
@@ -78,7 +78,7 @@ def make_notebooks(d: Path) -> Path:
         STANDARD + "data_dir: str | None = None  # the user's takes\n",
         'assert "quick" not in dir(), "quick was passed although 02 does not declare it"\n'
         "import os\n"
-        "from hallnb.outputs import record_results\n"
+        "from hallnb.face.outputs import record_results\n"
         'record_results("02_beta", {"data_dir": data_dir, "samples": 100 + seed,'
         ' "env_out": os.environ["HALLNB_OUT"],'
         ' "nested": {"errors": [seed, 2 * seed]}}, out_dir)',
@@ -486,9 +486,9 @@ def test_interrupting_reproduce_names_the_cell_and_keeps_a_manifest(tmp_path):
 
 
 def test_reproduce_has_a_default_cell_timeout():
-    from hallnb.cli import build_parser
-    from hallnb.cli.reproduce import _cell_timeout
-    from hallnb.reproduce import DEFAULT_CELL_TIMEOUT_S
+    from hallnb.face.cli import build_parser
+    from hallnb.face.cli.reproduce import _cell_timeout
+    from hallnb.face.reproduce import DEFAULT_CELL_TIMEOUT_S
 
     args = build_parser().parse_args(["reproduce"])
     assert _cell_timeout(args.timeout, DEFAULT_CELL_TIMEOUT_S) == DEFAULT_CELL_TIMEOUT_S > 0
@@ -498,8 +498,8 @@ def test_reproduce_has_a_default_cell_timeout():
 
 
 def test_report_derives_the_papers_percentages_and_captions_figures(tmp_path):
-    from hallnb.evaluate_shape import headline_results
-    from hallnb.report import figure_caption
+    from hallnb.evaluation.shape import headline_results
+    from hallnb.face.report import figure_caption
 
     root = tmp_path / "res"
     (root / "tables").mkdir(parents=True)
@@ -547,7 +547,7 @@ def test_report_derives_the_papers_percentages_and_captions_figures(tmp_path):
 
 
 def test_readme_figures_are_refreshed_from_the_run(tmp_path):
-    from hallnb.reproduce import refresh_readme_figures
+    from hallnb.face.reproduce import refresh_readme_figures
 
     (tmp_path / "README.md").write_text(
         "![a](docs/figures/01_a.png)\n![b](docs/figures/02_b.gif) ![c](docs/figures/03_c.png)\n"

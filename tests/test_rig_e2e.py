@@ -18,21 +18,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hallnb.cli import main
-from hallnb.device.driver import Driver
-from hallnb.device.fields import LiveFieldPlot, earth_field_check, field_variation, plot_fields
-from hallnb.device.reader import BannerEvent, Diagnostic, Frame, StreamReader, read_capture
-from hallnb.device.recorder import (
+from hallnb.data.mocap import read_motive
+from hallnb.errors import InputError
+from hallnb.face.cli import main
+from hallnb.physics.mlx90393 import STATUS_ERROR
+from hallnb.rig._plot import LiveFieldPlot, earth_field_check, field_variation, plot_fields
+from hallnb.rig.board.driver import Driver
+from hallnb.rig.board.reader import BannerEvent, Diagnostic, Frame, StreamReader, read_capture
+from hallnb.rig.board.recorder import (
     LOG_NAME,
     SUMMARY_NAME,
     Recording,
     counters_table,
     record_take,
 )
-from hallnb.errors import InputError
-from hallnb.mlx90393 import STATUS_ERROR
-from hallnb.mocap import read_motive
-from hallnb.sim import load_truth, make_device, parse_faults, simulate_take, write_take
+from hallnb.rig.sim import load_truth, make_device, parse_faults, simulate_take, write_take
 
 ROOT = Path(__file__).resolve().parents[1]
 FAULTS = "garbage:48,corrupt:0.03,drop:0.03,diag:0.02,error:0.02"

@@ -1,4 +1,4 @@
-"""The data folder of rigs and takes (hallnb.rigdata, docs/data.md)."""
+"""The data folder of rigs and takes (hallnb.face.rigdata, docs/data.md)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hallnb import rigdata as R
 from hallnb.errors import InputError
-from hallnb.manipulator import Manipulator
-from hallnb.reproduce import reproduce
+from hallnb.face import rigdata as R
+from hallnb.face.reproduce import reproduce
+from hallnb.kernels.manipulator import Manipulator
 from tests.rigs import make_read_only, make_rig, make_writable, snapshot
 
 
@@ -159,7 +159,15 @@ def test_the_steps_write_their_files_under_out_and_nothing_under_a_read_only_dat
         assert gt["t_mocap_s"].iloc[0] == pytest.approx(first, abs=1e-6)
     pr = pd.read_csv(o.predictions / "twist-circle.csv")
     assert list(pr.columns) == [
-        "seq", "t_us", "t_mocap_s", "q1_k1", "q1_k2", "q1_k3", "tip_x", "tip_y", "tip_z"
+        "seq",
+        "t_us",
+        "t_mocap_s",
+        "q1_k1",
+        "q1_k2",
+        "q1_k3",
+        "tip_x",
+        "tip_y",
+        "tip_z",
     ]
     ev = evals["twist-circle"]
     assert np.allclose(pr[["tip_x", "tip_y", "tip_z"]].to_numpy(), ev.shape.tip)

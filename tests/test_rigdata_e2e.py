@@ -8,10 +8,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hallnb.cli import main
-from hallnb.manipulator import Manipulator
-from hallnb.reconstruct import reconstruct
-from hallnb.sim import load_truth
+from hallnb.face.cli import main
+from hallnb.kernels.manipulator import Manipulator
+from hallnb.rig.sim import load_truth
+from hallnb.shape.reconstruct import reconstruct
 from tests.rigs import make_read_only, make_rig, make_writable, snapshot
 
 

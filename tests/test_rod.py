@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from hallnb import InputError
-from hallnb.lie import exp_se3, inverse_se3
-from hallnb.rod import Rod, screw_strain, strain_from_relative_pose
+from hallnb.kernels.lie import exp_se3, inverse_se3
+from hallnb.kernels.rod import Rod, screw_strain, strain_from_relative_pose
 
 from .conftest import FD_TOL, TIGHT
 

@@ -9,14 +9,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hallnb.cli import main
-from hallnb.device.protocol import Banner, format_data_line, parse_data_line
-from hallnb.device.reader import read_capture
 from hallnb.errors import InputError, ProtocolError
-from hallnb.magnetics import field_at_sensor
-from hallnb.mlx90393 import ANALOG_RANGE_T, STATUS_ERROR
-from hallnb.rod import Rod
-from hallnb.sim import (
+from hallnb.face.cli import main
+from hallnb.kernels.rod import Rod
+from hallnb.physics.magnetics import field_at_sensor
+from hallnb.physics.mlx90393 import ANALOG_RANGE_T, STATUS_ERROR
+from hallnb.rig.board.protocol import Banner, format_data_line, parse_data_line
+from hallnb.rig.board.reader import read_capture
+from hallnb.rig.sim import (
     PROGRAMS,
     SerialFaults,
     format_lines,
@@ -26,7 +26,7 @@ from hallnb.sim import (
     simulate_take,
     write_take,
 )
-from hallnb.sim.programs import TRAIN_LIMIT
+from hallnb.rig.sim.programs import TRAIN_LIMIT
 from tests.conftest import TIGHT
 
 #: A rig without fabrication errors or strain variation (for closed-form checks).
@@ -158,7 +158,7 @@ def test_strain_varies_along_each_segment(take3):
 
 def test_uniform_strain_matches_the_pcas_rod():
     """Without strain variation the integrated rod is PCAS: eq. (6) returns the strain and
-    the markers sit where hallnb.rod puts them."""
+    the markers sit where hallnb.kernels.rod puts them."""
     dev = make_device(3, 0, **IDEAL)
     take = simulate_take(dev, "combined", seconds=4.0, seed=1)
     tr = take.truth
@@ -333,7 +333,7 @@ def test_occlusion_gaps_are_blank_cells():
     assert np.all(gaps.all(-1) == gaps.any(-1))  # a marker is blank in all three axes
     assert 0.02 < gaps.any(-1).mean() < 0.6
     assert np.isnan(data[:, 2:10]).any()
-    from hallnb.sim.files import format_motive_rows
+    from hallnb.rig.sim.files import format_motive_rows
 
     text = format_motive_rows(data)
     assert ",,," in text and "nan" not in text

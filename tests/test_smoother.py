@@ -1,4 +1,4 @@
-"""Ground truth over the whole take: the motion-prior smoother of eq. (7) (hallnb.smoother)."""
+"""Ground truth over the whole take: the motion-prior smoother of eq. (7) (hallnb.data.smoother)."""
 
 from __future__ import annotations
 
@@ -7,20 +7,20 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hallnb import groundtruth as gt
-from hallnb import groundtruth_eval as ge
-from hallnb.errors import InputError
-from hallnb.manipulator import MARKER_LAYOUTS
-from hallnb.mocap import read_motive
-from hallnb.rod import Rod
-from hallnb.sim import load_truth, simulate
-from hallnb.smoother import (
+from hallnb.data import groundtruth as gt
+from hallnb.data.mocap import read_motive
+from hallnb.data.smoother import (
     _banded_solve,
     flicks,
     noise_levels,
     smooth_strains,
     smoothing_factor,
 )
+from hallnb.errors import InputError
+from hallnb.evaluation import groundtruth as ge
+from hallnb.kernels.manipulator import MARKER_LAYOUTS
+from hallnb.kernels.rod import Rod
+from hallnb.rig.sim import load_truth, simulate
 
 ROD3 = Rod((0.08, 0.08, 0.08))
 LAYOUT = MARKER_LAYOUTS["tip-weighted"]

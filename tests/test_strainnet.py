@@ -1,6 +1,6 @@
-"""Tests of the strain network (hallnb.strainnet) and its evaluation (hallnb.strainnet_eval).
+"""Tests of the strain network (hallnb.learn.strainnet) and its evaluation (hallnb.learn.metrics).
 
-The oracle is the physics itself: fields from Magpylib (hallnb.magnetics.field_at_sensor)
+The oracle is the physics itself: fields from Magpylib (hallnb.physics.magnetics.field_at_sensor)
 for random strains of the simulated rig's layout; the network has to invert that map.
 """
 
@@ -19,9 +19,14 @@ import pytest
 import torch
 
 from hallnb.errors import HallnbError, InputError
-from hallnb.magnetics import RIG_LAYOUT, field_at_sensor
-from hallnb.mlx90393 import MLX90393Settings
-from hallnb.strainnet import (
+from hallnb.learn.metrics import (
+    compare_with_paper,
+    plot_error_histogram,
+    plot_strain_timeseries,
+    plot_training_curve,
+    strain_errors,
+)
+from hallnb.learn.strainnet import (
     MinMaxScaler,
     ModelFileError,
     StrainNet,
@@ -39,13 +44,8 @@ from hallnb.strainnet import (
     time_ordered_split,
     train_strainnet,
 )
-from hallnb.strainnet_eval import (
-    compare_with_paper,
-    plot_error_histogram,
-    plot_strain_timeseries,
-    plot_training_curve,
-    strain_errors,
-)
+from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
+from hallnb.physics.mlx90393 import MLX90393Settings
 
 #: Strain range of the synthetic data (rad/m) and the stated accuracy of a trained net.
 Q_RANGE = 20.0
@@ -478,7 +478,7 @@ def test_every_bit_flip_in_the_zip_structure_is_caught_or_harmless(tmp_path) -> 
 
 def _write_unchecked(path, arrays: dict, header_json: str) -> None:
     """Write a model file with a valid checksum over whatever ``arrays`` hold."""
-    from hallnb.strainnet import _digest
+    from hallnb.learn.strainnet import _digest
 
     np.savez(
         path,

@@ -26,7 +26,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from hallnb.device.protocol_hallemu import read_log, simulated_fields, write_fields  # noqa: E402
+from hallnb.rig.board.protocol_hallemu import read_log, simulated_fields, write_fields  # noqa: E402
 
 FW = ROOT / "firmware"
 #: (label, sensors, RATE_HZ, BAUD, OVERLAP)
@@ -64,9 +64,20 @@ def measure(elf: Path, fields: Path, n: int, seconds: float, baud: int) -> dict:
         log_path = Path(tmp) / "emu.log"
         addrs = ["0x0C", "0x0D", "0x0E"][:n]
         run = subprocess.run(
-            [str(FW / "build" / "hallemu"), "--fields", str(fields), "--sensors", ",".join(addrs),
-             "--seconds", str(seconds), "--log", str(log_path), str(elf)],
-            check=True, capture_output=True,
+            [
+                str(FW / "build" / "hallemu"),
+                "--fields",
+                str(fields),
+                "--sensors",
+                ",".join(addrs),
+                "--seconds",
+                str(seconds),
+                "--log",
+                str(log_path),
+                str(elf),
+            ],
+            check=True,
+            capture_output=True,
         )
         log = read_log(log_path)
     lines = run.stdout.split(b"\r\n")[:-1]
@@ -97,8 +108,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         t, B = simulated_fields(args.seconds + 1, segments=3, seed=0)
         fields = {n: write_fields(Path(tmp) / f"fields{n}.txt", t, B[:, :n]) for n in (1, 3)}
-        print("| setting | sensors | RATE_HZ | baud | overlap | frame rate (Hz) | latency (ms) "
-              "| line (bytes) | UART bound (Hz) | I2C bytes/frame | hardware estimate (Hz) |")
+        print(
+            "| setting | sensors | RATE_HZ | baud | overlap | frame rate (Hz) | latency (ms) "
+            "| line (bytes) | UART bound (Hz) | I2C bytes/frame | hardware estimate (Hz) |"
+        )
         print("|---|---|---|---|---|---|---|---|---|---|---|")
         for k, (label, addrs, rate, baud, overlap) in enumerate(CONFIGS):
             n = addrs.count("0x")
@@ -106,9 +119,11 @@ def main() -> None:
             m = measure(elf, fields[n], n, args.seconds, baud)
             assert m["violations"] == 0, (label, addrs, m)
             hw = f"{m['hw_rate']:.0f}" if label == "free" else "-"
-            print(f"| {label} | {n} | {rate} | {baud} | {overlap} | {m['rate']:.1f} | "
-                  f"{m['lat_us'] / 1e3:.2f} | {m['length']:.0f} | {m['uart_hz']:.0f} | "
-                  f"{m['i2c']:.0f} | {hw} |")
+            print(
+                f"| {label} | {n} | {rate} | {baud} | {overlap} | {m['rate']:.1f} | "
+                f"{m['lat_us'] / 1e3:.2f} | {m['length']:.0f} | {m['uart_hz']:.0f} | "
+                f"{m['i2c']:.0f} | {hw} |"
+            )
 
 
 if __name__ == "__main__":

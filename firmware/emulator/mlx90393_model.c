@@ -106,7 +106,7 @@ static void measure(mlx90393 *m) {
     }
     int32_t v;
     m->data[1 + k] = raw_from_counts(c, res[k], &v);
-    /* clipped: at the counts limits, or at the analog range (hallnb.mlx90393 .clipped) */
+    /* clipped: at the counts limits, or at the analog range (hallnb.physics.mlx90393 .clipped) */
     double s = (k < 2 ? SENS_XY_UT[gain] : SENS_Z_UT[gain]) * 1e-6 * pow(2.0, res[k]);
     int32_t lo = res[k] == 3 ? -0x4000 : -32768, hi = res[k] == 3 ? 0xFFFF - 0x4000 : 32767;
     if (v <= lo || v >= hi || fabs((double)v) >= rint(ANALOG_RANGE_T / s)) m->clip = 1;

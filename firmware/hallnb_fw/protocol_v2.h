@@ -7,7 +7,7 @@
 //
 // Plain C++ (C++11, no Arduino, no heap, no printf, no table): the sketch hallnb_fw.ino
 // uses it on the board, and tests/test_firmware.py compiles it on the host and checks its
-// lines byte for byte against hallnb.device.protocol. docs/protocol.md describes the format.
+// lines byte for byte against hallnb.rig.board.protocol. docs/protocol.md describes the format.
 #ifndef HALLNB_PROTOCOL_V2_H
 #define HALLNB_PROTOCOL_V2_H
 

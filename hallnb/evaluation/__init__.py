@@ -1,0 +1,3 @@
+"""Evaluation: the only code that reads the simulator's truth; one module per notebook. No
+stage imports it.
+"""

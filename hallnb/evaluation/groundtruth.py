@@ -1,0 +1,714 @@
+"""How good is the ground truth of a simulated take? Clock map and strains against the truth.
+
+Evaluation only (ARCHITECTURE.md): these functions take the simulator's truth
+(:func:`hallnb.rig.sim.load_truth`, or any object with the same arrays) as an argument; the
+ground-truth stage itself (:mod:`hallnb.data.groundtruth`) never reads it. A real rig has no
+truth; there the fit residuals (:func:`marker_residuals`) and the Cramér-Rao bound are
+what one can see.
+
+- :func:`sample_time_clock_map` / :func:`clock_error`: the board-to-mocap map that the truth
+  implies (board stamp -> mocap time at which the field was sampled) and the error of an
+  estimated :class:`~hallnb.data.groundtruth.ClockMap` against it.
+- :func:`truth_comparison`: per segment and axis, the error of the processed table's
+  strains against the true segment strains (``sensor_pcas``: eq. (6) on each segment's
+  true end-to-end pose; ``sensor_u``: the segment-mean strain), beside the Cramér-Rao
+  bound of the marker fit for the take's marker noise.
+- :func:`error_budget`: the error of the eq. (7) strains split into its causes: the PCAS
+  model error (the same fit on the noiseless markers), the base frame (Base body noise,
+  calibration) and the marker noise, beside the Cramér-Rao bound.
+- :func:`layout_study`: that budget and the clock map's error on a simulated take per
+  marker layout (which layout to build).
+- :func:`smoothing_study` / :func:`smoothing_errors`: the smoothed ground truth
+  (:func:`hallnb.data.smoother.smooth_strains`) beside the per-frame eq. (7) fit and beside the
+  per-frame fit of the noiseless markers (the PCAS model error alone), against the true
+  PCAS strains, per marker layout; :func:`plot_smoothing` shows them over a stretch.
+- :func:`marker_residuals`: the eq. (7) fit residual per marker.
+- :func:`plot_alignment`, :func:`plot_strain_truth`: figures (no pyplot).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from hallnb.data.groundtruth import (
+    ClockMap,
+    MarkerFit,
+    ProcessedTake,
+    fit_strains,
+    markers_in_rod_frame,
+)
+from hallnb.errors import HallnbWarning, InputError
+from hallnb.kernels.manipulator import Manipulator
+from hallnb.kernels.rod import STRAIN_AXES, STRAIN_AXIS_LABELS
+
+__all__ = [
+    "clock_error",
+    "error_budget",
+    "layout_study",
+    "marker_residuals",
+    "noise_bound",
+    "plot_alignment",
+    "plot_smoothing",
+    "plot_strain_error_over_take",
+    "plot_strain_truth",
+    "sample_time_clock_map",
+    "smoothing_errors",
+    "smoothing_study",
+    "table_arrays",
+    "truth_comparison",
+    "truth_rows",
+]
+
+
+def sample_time_clock_map(truth: Any) -> ClockMap:
+    """The affine map board stamp (s) -> mocap time at which the field was sampled (s)
+    of a simulated take: a line fitted to ``(sensor_t_us * 1e-6, sensor_t_meas)`` (exact
+    up to the 8 us stamp jitter). This is what the ground truth's clock alignment
+    estimates (the stamp-to-sample latency included); the board clock's own map is
+    :func:`hallnb.evaluation.shape.simulator_clock_map`."""
+    tb = np.asarray(truth["sensor_t_us"], dtype=float) * 1e-6
+    tm = np.asarray(truth["sensor_t_meas"], dtype=float)
+    c = np.polyfit(tb - tb[0], tm, 1)
+    drift = float(c[0] - 1.0)
+    offset = float(c[1] - (1.0 + drift) * tb[0])
+    resid = float(np.std(tm - np.polyval(c, tb - tb[0])))
+    return ClockMap(offset, drift, resid, t_board_first=float(tb[0]))
+
+
+def clock_error(clock: ClockMap, truth: Any) -> dict[str, Any]:
+    """Estimated against true clock map, over the take's sensor samples.
+
+    The offsets as the Motive time of the first sensor sample (s; the board clock is never
+    rebased, so ``offset`` itself is the mocap time at the board's start), the drifts
+    (ppm) and where the estimated one came from (:attr:`ClockMap.drift_source`), and the
+    error of the mapped time (ms: maximum, mean and RMS of its absolute value).
+    """
+    true = sample_time_clock_map(truth)
+    tb = np.asarray(truth["sensor_t_us"], dtype=float) * 1e-6
+    err = clock.to_mocap(tb) - true.to_mocap(tb)
+    return {
+        "first_line_motive_s": float(clock.to_mocap(tb[0])),
+        "first_line_motive_true_s": float(true.to_mocap(tb[0])),
+        "drift_ppm": 1e6 * clock.drift,
+        "drift_true_ppm": 1e6 * true.drift,
+        "drift_source": clock.drift_source,
+        "error_max_ms": 1e3 * float(np.max(np.abs(err))),
+        "error_mean_ms": 1e3 * float(np.mean(np.abs(err))),
+        "error_rms_ms": 1e3 * float(np.sqrt(np.mean(err**2))),
+        "window_lag_rms_ms": 1e3 * clock.residual_s,
+    }
+
+
+def truth_rows(table: pd.DataFrame, truth: Any) -> np.ndarray:
+    """Index into the truth's sensor arrays of every row of a processed table, matched by
+    the board stamp (``t`` against ``sensor_t_us``); -1 where none matches."""
+    return truth.sample_index(table["t"].to_numpy(float))
+
+
+def table_arrays(table: pd.DataFrame) -> np.ndarray:
+    """Strains ``(n, N, 3)`` (rad/m) of a processed table (columns ``q{i}_{a}``)."""
+    n_q = sum(1 for c in table.columns if c.startswith("q") and c.endswith("_1"))
+    if n_q == 0:
+        raise InputError("table: expected strain columns q1_1, q1_2, q1_3, ...")
+    cols = [f"q{i}_{a}" for i in range(1, n_q + 1) for a in (1, 2, 3)]
+    return table[cols].to_numpy(float).reshape(len(table), n_q, 3)
+
+
+def _marker_sigma(truth: Any) -> float:
+    """RMS of the take's per-marker noise (m, per coordinate)."""
+    return float(np.sqrt(np.mean(np.asarray(truth["mocap_marker_noise"]) ** 2)))
+
+
+def truth_comparison(res: ProcessedTake, truth: Any, *, sigma: float | None = None) -> pd.DataFrame:
+    """Error of the extracted ground truth against the simulator's truth.
+
+    One row per segment and strain axis, over the table's rows with ground truth:
+    ``rms_vs_pcas``, ``mean_abs_vs_pcas``, ``max_abs_vs_pcas`` against ``sensor_pcas``
+    (eq. (6) on the true end-to-end pose of each segment, what a perfect PCAS fit would
+    give), the same against ``sensor_u`` (the segment-mean strain), and for marker fits the
+    RMS error of the mocap-frame fit against ``mocap_pcas`` with the median Cramér-Rao
+    bound ``crb_median`` (``MarkerFit.crb_std(sigma)``; ``sigma`` default: the RMS of the
+    take's per-marker noise). All in rad/m.
+    """
+    table = res.table
+    rows_i = truth_rows(table, truth)
+    q = table_arrays(table)
+    have = (rows_i >= 0) & np.all(np.isfinite(q.reshape(len(q), -1)), axis=1)
+    qs = q[have]
+    pcas = np.asarray(truth["sensor_pcas"])[rows_i[have]]
+    u = np.asarray(truth["sensor_u"])[rows_i[have]]
+    fit: MarkerFit | None = res.fit
+    if fit is not None:
+        if sigma is None:
+            sigma = _marker_sigma(truth)
+        crb = np.nanmedian(fit.crb_std(sigma), axis=0)
+        mp = np.asarray(truth["mocap_pcas"])
+        okf = np.all(np.isfinite(fit.q.reshape(len(fit.q), -1)), axis=1)
+        fit_rms = np.sqrt(np.mean((fit.q[okf] - mp[okf]) ** 2, axis=0))
+    rows = []
+    for i in range(q.shape[1]):
+        for a, ax in enumerate(STRAIN_AXES):
+            ep, eu = qs[:, i, a] - pcas[:, i, a], qs[:, i, a] - u[:, i, a]
+            row = {
+                "segment": i + 1,
+                "axis": ax,
+                "samples": int(have.sum()),
+                "rms_vs_pcas": float(np.sqrt(np.mean(ep**2))),
+                "mean_abs_vs_pcas": float(np.mean(np.abs(ep))),
+                "max_abs_vs_pcas": float(np.max(np.abs(ep))),
+                "bias_vs_pcas": float(np.mean(ep)),
+                "rms_vs_mean_strain": float(np.sqrt(np.mean(eu**2))),
+                "mean_abs_vs_mean_strain": float(np.mean(np.abs(eu))),
+            }
+            if fit is not None:
+                row["fit_rms_vs_pcas_mocap"] = float(fit_rms[i, a])
+                row["crb_median"] = float(crb[i, a])
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def noise_bound(
+    rod: Any, layout: Any, q: np.ndarray, y: np.ndarray, sigma: float, h: float = 1e-5
+) -> tuple[np.ndarray, np.ndarray]:
+    """Standard deviation of the eq. (7) strains for marker noise ``sigma`` (m) about the
+    minima ``q (n, N, 3)`` of markers ``y (n, M, 3)`` (NaN: missing), two ways:
+
+    - the Cramér-Rao (Gauss-Newton) bound ``sigma^2 (J^T J)^-1``;
+    - the sandwich ``sigma^2 H^-1 J^T J H^-1`` with the full Hessian ``H`` of the cost
+      (``J^T J`` plus the residual's curvature, by central differences of ``J^T r``): with
+      model error the residual at the minimum is not small, and ``H`` differs from
+      ``J^T J`` (NaN where ``H`` is not positive definite).
+
+    Returns ``(crb, sandwich)``, each ``(n, N, 3)`` (rad/m).
+    """
+    q = np.asarray(q, dtype=float)
+    n, N = q.shape[:2]
+    w = np.all(np.isfinite(y), axis=-1)[..., None].astype(float)  # (n, M, 1)
+    y0 = np.nan_to_num(y)
+
+    def grad(qq):
+        P = rod.points(qq, layout.s_array, layout.p_array)
+        J = rod.points_jacobian(qq, layout.s_array, layout.p_array).reshape(n, -1, 3 * N)
+        J = J * np.repeat(w.reshape(n, -1), 3, axis=1)[..., None]
+        r = ((P - y0) * w).reshape(n, -1)
+        return np.einsum("kij,ki->kj", J, r), J
+
+    _, J = grad(q)
+    H = np.empty((n, 3 * N, 3 * N))
+    for k in range(3 * N):
+        dq = np.zeros(3 * N)
+        dq[k] = h
+        gp, _ = grad(q + dq.reshape(N, 3))
+        gm, _ = grad(q - dq.reshape(N, 3))
+        H[:, :, k] = (gp - gm) / (2 * h)
+    H = 0.5 * (H + H.transpose(0, 2, 1))
+    JtJ = np.einsum("kij,kil->kjl", J, J)
+    crb = np.full((n, 3 * N), np.nan)
+    sand = np.full((n, 3 * N), np.nan)
+    okj = np.linalg.eigvalsh(JtJ)[:, 0] > 0
+    crb[okj] = sigma * np.sqrt(np.einsum("kii->ki", np.linalg.inv(JtJ[okj])))
+    okh = okj & (np.linalg.eigvalsh(H)[:, 0] > 0)
+    Hi = np.linalg.inv(H[okh])
+    sand[okh] = sigma * np.sqrt(np.einsum("kii->ki", Hi @ JtJ[okh] @ Hi))
+    return crb.reshape(n, N, 3), sand.reshape(n, N, 3)
+
+
+def error_budget(
+    res: ProcessedTake,
+    truth: Any,
+    take_dir: Any,
+    *,
+    sigma: float | None = None,
+    fit_options: dict | None = None,
+    outlier: float = 10.0,
+    basin_sigmas: float = 5.0,
+    bound_stride: int = 5,
+    length_units: str | None = None,
+) -> pd.DataFrame:
+    """Where the error of the eq. (7) ground truth comes from, per segment and axis.
+
+    The take's fit (``res.fit``: noisy markers in the base frame from the tracked Base
+    body and the calibration) is compared, on every mocap frame, with two more fits of the
+    same function, options and strain bound: on the noiseless markers in the true base
+    frame (*oracle*) and on the noiseless markers in the take's own base frame
+    (*base*). Against ``mocap_pcas`` (eq. (6) on each segment's true end-to-end pose):
+
+    - ``total_rms``: the take's fit;
+    - ``model_rms``: the oracle, the PCAS model error alone (a strain that varies along the
+      segment cannot be matched by one constant strain at every marker);
+    - ``base_rms``: base against oracle: the tracked Base body's noise and the
+      calibration's error;
+    - ``noise_rms``: the take's fit against base: the marker noise alone, to compare with
+      ``crb_median`` (the Cramér-Rao bound for ``sigma``, by default the RMS of the take's
+      marker noise). Where model error leaves several nearby minima, the noise moves some
+      frames to another one: ``other_basin`` counts the frames more than ``basin_sigmas``
+      bounds off, and ``noise_rms_same_basin`` leaves them out. It compares with
+      ``crb_rms`` and ``sandwich_rms`` (:func:`noise_bound` at the base fit's minima, RMS
+      over every ``bound_stride``-th frame): the Gauss-Newton bound and the one with the
+      residual's curvature, which model error makes larger;
+    - ``total_over``/``model_over``: frames more than ``outlier`` rad/m off.
+
+    All in rad/m, over the frames all fits give a strain for. ``take_dir`` is the take
+    folder (``manipulator.json`` and ``motive.csv`` are read from it; ``length_units``: the
+    unit of a ``motive.csv`` without a ``Length Units`` key, :func:`hallnb.data.mocap.read_motive`).
+    """
+    from pathlib import Path
+
+    from hallnb.data.mocap import read_motive
+
+    fit: MarkerFit | None = res.fit
+    take_dir = Path(take_dir)
+    man = Manipulator.load(take_dir / "manipulator.json")
+    if fit is None or man.markers is None:
+        raise InputError("error_budget: expected a marker (eq. (7)) take")
+    gb = np.asarray(truth["mocap_base_pose"], dtype=float)
+    pw = np.asarray(truth["mocap_markers"], dtype=float)
+    if gb.shape[0] != fit.q.shape[0]:
+        raise InputError(
+            f"error_budget: the truth has {gb.shape[0]} mocap frames, the fit {fit.q.shape[0]}"
+        )
+    opts = {"bound": man.strain_bound, **(fit_options or {})}
+    y_true = markers_in_rod_frame(gb, pw, None)
+    oracle = fit_strains(y_true, man.rod, man.markers, **opts)
+    mo = read_motive(take_dir / "motive.csv", length_units=length_units)
+    g_base = mo.rigid_body_poses(man.base_body)
+    y_base = markers_in_rod_frame(g_base, pw, res.calibration)
+    based = fit_strains(y_base, man.rod, man.markers, **opts)
+    mp = np.asarray(truth["mocap_pcas"], dtype=float)
+    if sigma is None:
+        sigma = _marker_sigma(truth)
+    crb_f = fit.crb_std(sigma)
+    crb = np.nanmedian(crb_f, axis=0)
+    n = len(mp)
+    ok = np.ones(n, dtype=bool)
+    for q in (fit.q, oracle.q, based.q):
+        ok &= np.all(np.isfinite(q.reshape(n, -1)), axis=1)
+    e_tot, e_mod = fit.q[ok] - mp[ok], oracle.q[ok] - mp[ok]
+    e_base, e_noi = based.q[ok] - oracle.q[ok], fit.q[ok] - based.q[ok]
+    other = np.any(np.abs(e_noi) > basin_sigmas * crb_f[ok], axis=(1, 2))
+    # the bound the noise part should meet, on every bound_stride-th frame
+    sub = np.flatnonzero(ok)[::bound_stride]
+    crb_s, sand_s = noise_bound(man.rod, man.markers, based.q[sub], y_base[sub], sigma)
+    b_crb = np.sqrt(np.nanmean(crb_s**2, axis=0))
+    b_sand = np.sqrt(np.nanmean(sand_s**2, axis=0))
+
+    def rms(e):
+        return np.sqrt(np.mean(e**2, axis=0)) if len(e) else np.full(e.shape[1:], np.nan)
+
+    r_tot, r_mod, r_base, r_noi = rms(e_tot), rms(e_mod), rms(e_base), rms(e_noi)
+    r_same = rms(e_noi[~other])
+    rows = []
+    for i in range(mp.shape[1]):
+        for a, ax in enumerate(STRAIN_AXES):
+            rows.append(
+                {
+                    "segment": i + 1,
+                    "axis": ax,
+                    "frames": int(ok.sum()),
+                    "total_rms": float(r_tot[i, a]),
+                    "model_rms": float(r_mod[i, a]),
+                    "base_rms": float(r_base[i, a]),
+                    "noise_rms": float(r_noi[i, a]),
+                    "noise_rms_same_basin": float(r_same[i, a]),
+                    "crb_median": float(crb[i, a]),
+                    "crb_rms": float(b_crb[i, a]),
+                    "sandwich_rms": float(b_sand[i, a]),
+                    "other_basin": int(other.sum()),
+                    "total_over": int(np.sum(np.abs(e_tot[:, i, a]) > outlier)),
+                    "model_over": int(np.sum(np.abs(e_mod[:, i, a]) > outlier)),
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def _layout_take(
+    folder: Any, layout: str, program: str, seconds: float, seed: int, device_seed: int
+) -> tuple[ProcessedTake, Any]:
+    """Simulate a three-segment take with the marker layout ``layout`` into ``folder`` and
+    process it (forced: a poor layout's clock correlation is reported, not refused);
+    returns the processed take and its truth."""
+    import warnings
+
+    from hallnb.data.groundtruth import process_take
+    from hallnb.rig.sim import load_truth, make_device, simulate_take, write_take
+
+    dev = make_device(3, device_seed, marker_layout=layout)
+    write_take(simulate_take(dev, program, seconds, seed), folder)
+    truth = load_truth(folder)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HallnbWarning)
+        res = process_take(folder, force=True)
+    return res, truth
+
+
+def layout_study(
+    layouts: list[str] | None = None,
+    *,
+    program: str = "train",
+    seconds: float = 60.0,
+    seeds: tuple[int, ...] = (6,),
+    device_seed: int = 0,
+    workdir: str | None = None,
+    progress: bool = True,
+) -> pd.DataFrame:
+    """:func:`error_budget` and :func:`clock_error` on simulated three-segment takes, one
+    per marker layout of :data:`hallnb.kernels.manipulator.MARKER_LAYOUTS` (default: all) and
+    take seed: the same device, motion and noise, only the markers move.
+
+    One row per (layout, seed, segment, axis) with the budget's columns, ``clock_max_ms``,
+    ``clock_correlation`` (:attr:`~hallnb.data.groundtruth.ClockMap.correlation`; the poor
+    layouts fall below the threshold of :func:`~hallnb.data.groundtruth.process_take`, which is
+    forced here) and ``ill_conditioned`` / ``at_bound`` (frames the fit left without a
+    strain).
+    """
+    import tempfile
+    from pathlib import Path
+
+    from hallnb.face.interactive import progress as tqdm
+    from hallnb.kernels.manipulator import MARKER_LAYOUTS
+
+    names = list(MARKER_LAYOUTS) if layouts is None else list(layouts)
+    bad = [n for n in names if n not in MARKER_LAYOUTS]
+    if bad:
+        raise InputError(f"layout_study: unknown layouts {bad}; offered: {sorted(MARKER_LAYOUTS)}")
+    rows = []
+    with tempfile.TemporaryDirectory(dir=workdir) as tmp:
+        jobs = [(n, s) for n in names for s in seeds]
+        for name, seed in tqdm(jobs, desc="layouts", disable=not progress):
+            folder = Path(tmp) / f"{name}_{seed}"
+            res, truth = _layout_take(folder, name, program, seconds, seed, device_seed)
+            bud = error_budget(res, truth, folder)
+            bud.insert(0, "seed", seed)
+            bud.insert(0, "layout", name)
+            bud["clock_max_ms"] = clock_error(res.clock, truth)["error_max_ms"]
+            bud["clock_correlation"] = res.clock.correlation
+            bud["ill_conditioned"] = res.fit.counts["ill_conditioned"]
+            bud["at_bound"] = res.fit.counts["at_bound"]
+            rows.append(bud)
+    return pd.concat(rows, ignore_index=True)
+
+
+def smoothing_errors(
+    res: ProcessedTake, truth: Any, take_dir: Any, *, threshold: float = 5.0
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The ground truth of a marker take, per-frame and smoothed, against the true PCAS
+    strains (``mocap_pcas``, every mocap frame).
+
+    Methods: ``per-frame`` (eq. (7) frame by frame, as the paper: ``res.fit``),
+    ``smoothed`` (``res.smoothed``), ``smoothed, unflagged`` (its frames with
+    ``label_status`` ok or bridged) and ``noiseless per-frame`` (eq. (7) on the noiseless
+    markers in the true base frame: the PCAS model error, which no motion prior can
+    remove). ``res`` must come from :func:`hallnb.data.groundtruth.process_take` with the
+    default ``ground_truth="smoothed"``.
+
+    Returns
+    -------
+    summary : DataFrame
+        One row per method: ``frames`` (with a strain), ``over`` (share of them with some
+        strain more than ``threshold`` rad/m off), ``max_abs`` (rad/m), ``flagged`` (share
+        of the take's frames whose label is flagged, smoothed only).
+    detail : DataFrame
+        One row per method, segment and axis: ``rms``, ``max_abs``, ``over`` and, for the
+        smoothed labels, ``coverage`` (share of frames whose error is within the stated
+        standard deviation) and ``sd_median``.
+    """
+    from pathlib import Path
+
+    from hallnb.data.groundtruth import LABEL_BRIDGED, LABEL_OK
+
+    sm = res.smoothed
+    if res.fit is None or sm is None:
+        raise InputError("smoothing_errors: expected a marker take processed with smoothing")
+    man = Manipulator.load(Path(take_dir) / "manipulator.json")
+    mp = np.asarray(truth["mocap_pcas"], dtype=float)
+    gb = np.asarray(truth["mocap_base_pose"], dtype=float)
+    pw = np.asarray(truth["mocap_markers"], dtype=float)
+    oracle = fit_strains(markers_in_rod_frame(gb, pw, None), man.rod, man.markers,
+                         bound=man.strain_bound)  # fmt: skip
+    ok_lab = (sm.status == LABEL_OK) | (sm.status == LABEL_BRIDGED)
+    methods = {
+        "per-frame": (res.fit.q, None),
+        "smoothed": (sm.q, sm.sd),
+        "smoothed, unflagged": (np.where(ok_lab[:, None, None], sm.q, np.nan), sm.sd),
+        "noiseless per-frame": (oracle.q, None),
+    }
+    n = len(mp)
+    summary, detail = [], []
+    for name, (q, sd) in methods.items():
+        e = q - mp
+        have = np.all(np.isfinite(e.reshape(n, -1)), axis=1)
+        eh = np.abs(e[have])
+        over = np.any(eh > threshold, axis=(1, 2))
+        summary.append(
+            {
+                "method": name,
+                "frames": int(have.sum()),
+                "over": float(np.mean(over)) if have.any() else np.nan,
+                "max_abs": float(eh.max()) if have.any() else np.nan,
+                "flagged": float(np.mean(~ok_lab)) if name == "smoothed" else np.nan,
+            }
+        )
+        for i in range(mp.shape[1]):
+            for a, ax in enumerate(STRAIN_AXES):
+                ea = eh[:, i, a]
+                row = {
+                    "method": name,
+                    "segment": i + 1,
+                    "axis": ax,
+                    "rms": float(np.sqrt(np.mean(ea**2))) if ea.size else np.nan,
+                    "max_abs": float(ea.max()) if ea.size else np.nan,
+                    "over": float(np.mean(ea > threshold)) if ea.size else np.nan,
+                }
+                if sd is not None:
+                    s = sd[have][:, i, a]
+                    row["coverage"] = float(np.mean(ea <= s)) if ea.size else np.nan
+                    row["sd_median"] = float(np.median(s)) if ea.size else np.nan
+                detail.append(row)
+    return pd.DataFrame(summary), pd.DataFrame(detail)
+
+
+def smoothing_study(
+    layouts: tuple[str, ...] = ("tip-weighted", "two-distal"),
+    *,
+    program: str = "train",
+    seconds: float = 60.0,
+    seed: int = 6,
+    device_seed: int = 0,
+    workdir: str | None = None,
+    progress: bool = True,
+) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+    """:func:`smoothing_errors` on simulated three-segment takes, one per marker layout:
+    the same device, motion and noise, only the markers move.
+
+    Returns the summary and detail tables (column ``layout`` first) and, per layout, the
+    processed take and its truth (``{layout: (ProcessedTake, truth, folder)}``, for
+    :func:`plot_smoothing`; the folders are kept in ``workdir`` when given).
+    """
+    import tempfile
+    from pathlib import Path
+
+    from hallnb.face.interactive import progress as tqdm
+    from hallnb.kernels.manipulator import MARKER_LAYOUTS
+
+    bad = [n for n in layouts if n not in MARKER_LAYOUTS]
+    if bad:
+        raise InputError(
+            f"smoothing_study: unknown layouts {bad}; offered: {sorted(MARKER_LAYOUTS)}"
+        )
+    tmp = tempfile.mkdtemp(dir=workdir) if workdir is not None else None
+    ctx = tempfile.TemporaryDirectory() if tmp is None else None
+    base = Path(tmp if tmp is not None else ctx.name)  # type: ignore[union-attr]
+    summaries, details, kept = [], [], {}
+    try:
+        for name in tqdm(list(layouts), desc="layouts", disable=not progress):
+            folder = base / f"smoothing_{name}_{seed}"
+            res, truth = _layout_take(folder, name, program, seconds, seed, device_seed)
+            summ, det = smoothing_errors(res, truth, folder)
+            summ.insert(0, "layout", name)
+            det.insert(0, "layout", name)
+            summaries.append(summ)
+            details.append(det)
+            kept[name] = (res, truth, folder)
+    finally:
+        if ctx is not None:
+            ctx.cleanup()
+    return pd.concat(summaries, ignore_index=True), pd.concat(details, ignore_index=True), kept
+
+
+def plot_smoothing(
+    res: ProcessedTake,
+    truth: Any,
+    *,
+    segment: int = 3,
+    start_s: float = 0.0,
+    seconds: float = 20.0,
+    title: str = "",
+) -> Figure:
+    """One segment's three strains over a stretch of the take (mocap frames): the true
+    PCAS strain, the per-frame eq. (7) fit (dots), the smoothed ground truth with its
+    1-sigma band, and the flagged frames shaded."""
+    from hallnb.data.groundtruth import LABEL_BRIDGED, LABEL_OK
+
+    sm = res.smoothed
+    if res.fit is None or sm is None:
+        raise InputError("plot_smoothing: expected a marker take processed with smoothing")
+    t = np.asarray(truth["mocap_t"], dtype=float)
+    t = t - t[0]
+    keep = (t >= start_s) & (t <= start_s + seconds)
+    mp = np.asarray(truth["mocap_pcas"], dtype=float)
+    i = int(segment) - 1
+    flagged = ~((sm.status == LABEL_OK) | (sm.status == LABEL_BRIDGED))
+    fig = Figure(figsize=(9, 6), constrained_layout=True)
+    axs = fig.subplots(3, 1, sharex=True)
+    for a, ax in enumerate(axs):
+        tk = t[keep]
+        q, s = sm.q[keep, i, a], sm.sd[keep, i, a]
+        ax.fill_between(tk, q - s, q + s, color="tab:green", alpha=0.2, lw=0, label="1 sigma")
+        ax.plot(tk, mp[keep, i, a], color="k", lw=1.4, label="truth (PCAS)")
+        ax.plot(tk, res.fit.q[keep, i, a], ".", ms=1.5, color="tab:red", label="per-frame")
+        ax.plot(tk, q, color="tab:green", lw=1.0, label="smoothed")
+        lo, hi = np.nanmin(mp[keep, i, a]), np.nanmax(mp[keep, i, a])
+        pad = 0.3 * (hi - lo) + 3.0
+        ax.set_ylim(lo - pad, hi + pad)
+        fk = flagged[keep]
+        if fk.any():
+            ax.fill_between(tk, lo - pad, hi + pad, where=fk, color="0.85", lw=0,
+                            label="flagged", zorder=0)  # fmt: skip
+        ax.set_ylabel(f"{STRAIN_AXIS_LABELS[a]} (rad/m)", fontsize=8)
+        ax.grid(alpha=0.3)
+    axs[0].legend(fontsize=7, ncol=5, loc="upper right")
+    axs[-1].set_xlabel("mocap time (s)")
+    fig.suptitle(
+        (f"{title}: " if title else "") + f"segment {segment}, per-frame and smoothed ground "
+        "truth against the true PCAS strain",
+        fontsize=10,
+    )
+    return fig
+
+
+def marker_residuals(fit: MarkerFit, names: list[str] | None = None) -> pd.DataFrame:
+    """Distance of each measured marker from the fitted model (eq. (7)), per marker:
+    mean, RMS, 95th percentile and maximum (mm) over the fitted frames."""
+    r = 1e3 * np.asarray(fit.residual)
+    names = names or [f"M{i + 1}" for i in range(r.shape[1])]
+    rows = []
+    for i, nm in enumerate(names):
+        v = r[:, i][np.isfinite(r[:, i])]
+        rows.append(
+            {
+                "marker": nm,
+                "frames": int(v.size),
+                "mean_mm": float(v.mean()) if v.size else np.nan,
+                "rms_mm": float(np.sqrt(np.mean(v**2))) if v.size else np.nan,
+                "p95_mm": float(np.percentile(v, 95)) if v.size else np.nan,
+                "max_mm": float(v.max()) if v.size else np.nan,
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def plot_alignment(clock: ClockMap, truth: Any | None = None, title: str = "") -> Figure:
+    """Window lags ``t_mocap - t_board`` (ms) against board time since the first sensor
+    line, relative to the estimated lag at that line (the board clock is never rebased:
+    the lag itself is about -4.2e3 s on a board that had been running for 70 minutes),
+    with the estimated line and, when given, the true one."""
+    fig = Figure(figsize=(6.4, 3.2), constrained_layout=True)
+    ax = fig.add_subplot()
+    W = np.asarray(clock.lags).reshape(-1, 3)
+    tb = (
+        np.asarray(truth["sensor_t_us"], dtype=float) * 1e-6
+        if truth is not None
+        else (W[:, 0] if len(W) else np.zeros(2))
+    )
+    t0 = float(clock.t_board_first) if np.isfinite(clock.t_board_first) else float(tb[0])
+    lag0 = float(clock.to_mocap(t0)) - t0  # the estimated lag at the first line
+    if len(W):
+        ax.plot(W[:, 0] - t0, 1e3 * (W[:, 1] - lag0), "o", ms=4, label="window lags")
+    ax.plot(tb - t0, 1e3 * (clock.to_mocap(tb) - tb - lag0), "-", label="estimated map")
+    if truth is not None:
+        tr = sample_time_clock_map(truth)
+        ax.plot(tb - t0, 1e3 * (tr.to_mocap(tb) - tb - lag0), "--", label="true map")
+    ax.set_xlabel("board time since the first sensor line (s)")
+    ax.set_ylabel("lag - lag at the first line (ms)")
+    ax.set_title(
+        (f"{title}\n" if title else "")
+        + f"first line at Motive {clock.to_mocap(t0):.4f} s, drift {1e6 * clock.drift:+.1f} ppm "
+        f"({clock.drift_source})",
+        fontsize=9,
+    )
+    ax.legend(fontsize=8)
+    return fig
+
+
+def plot_strain_error_over_take(
+    res: ProcessedTake, truth: Any, title: str = "", threshold: float = 5.0
+) -> Figure:
+    """Ground truth minus the true PCAS strain (``sensor_pcas``) over the *whole* take,
+    one panel per segment and axis, with its RMS and the share of frames more than
+    ``threshold`` rad/m off: where the eq. (7) fit switched minima shows as spikes."""
+    table = res.table
+    q = table_arrays(table)
+    rows_i = truth_rows(table, truth)
+    t = table["t"].to_numpy(float)
+    t = t - t[0]
+    keep = rows_i >= 0
+    err = q[keep] - np.asarray(truth["sensor_pcas"])[rows_i[keep]]
+    tk = t[keep]
+    N = q.shape[1]
+    fig = Figure(figsize=(9, 1.7 * N + 0.8), constrained_layout=True)
+    axs = fig.subplots(N, 3, squeeze=False, sharex=True, sharey=True)
+    for i in range(N):
+        for a in range(3):
+            ax = axs[i, a]
+            e = err[:, i, a]
+            ok = np.isfinite(e)
+            ax.plot(tk, e, lw=0.5, color="tab:red")
+            ax.axhline(0, color="k", lw=0.5)
+            rms = float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else float("nan")
+            far = float(np.mean(np.abs(e[ok]) > threshold)) if ok.any() else float("nan")
+            ax.set_title(
+                f"segment {i + 1}, {STRAIN_AXIS_LABELS[a]}: RMS {rms:.2f}, "
+                f"{100 * far:.1f} % > {threshold:g}",
+                fontsize=8,
+            )
+            ax.grid(alpha=0.3)
+            if a == 0:
+                ax.set_ylabel("error (rad/m)")
+    for a in range(3):
+        axs[-1, a].set_xlabel("board time (s)")
+    lim = np.nanpercentile(np.abs(err), 99.9) if np.isfinite(err).any() else 1.0
+    axs[0, 0].set_ylim(-1.2 * lim, 1.2 * lim)
+    span = f"the whole {tk[-1] - tk[0]:.0f} s take" if tk.size else "the take"
+    fig.suptitle(
+        (f"{title}: " if title else "") + f"ground truth minus the true PCAS strain over {span}",
+        fontsize=10,
+    )
+    return fig
+
+
+def plot_strain_truth(
+    res: ProcessedTake, truth: Any, seconds: float = 20.0, title: str = ""
+) -> Figure:
+    """Ground-truth strains of the table against the truth (``sensor_pcas``, and
+    ``sensor_u`` dotted) over the first ``seconds`` of the take, one panel per segment
+    and axis."""
+    table = res.table
+    q = table_arrays(table)
+    rows_i = truth_rows(table, truth)
+    t = table["t"].to_numpy(float)
+    t = t - t[0]
+    keep = (t <= seconds) & (rows_i >= 0)
+    N = q.shape[1]
+    fig = Figure(figsize=(9, 1.9 * N + 0.6), constrained_layout=True)
+    axs = fig.subplots(N, 3, squeeze=False, sharex=True)
+    for i in range(N):
+        for a in range(3):
+            ax = axs[i, a]
+            ax.plot(
+                t[keep],
+                np.asarray(truth["sensor_pcas"])[rows_i[keep], i, a],
+                lw=1.5,
+                label="truth (PCAS)",
+            )
+            ax.plot(
+                t[keep],
+                np.asarray(truth["sensor_u"])[rows_i[keep], i, a],
+                ":",
+                lw=1,
+                label="truth (mean)",
+            )
+            ax.plot(t[keep], q[keep, i, a], lw=0.8, label="ground truth")
+            ax.set_title(f"segment {i + 1}, {STRAIN_AXIS_LABELS[a]}", fontsize=8)
+            if a == 0:
+                ax.set_ylabel("rad/m")
+    for a in range(3):
+        axs[-1, a].set_xlabel("board time (s)")
+    axs[0, 0].legend(fontsize=7)
+    fig.suptitle(
+        (f"{title}: " if title else "") + f"the first {seconds:g} s of the take", fontsize=10
+    )
+    return fig

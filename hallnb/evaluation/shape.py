@@ -1,0 +1,637 @@
+"""Shape evaluation of whole takes: Section IV's tables from a take folder and a network.
+
+This is part of the face (ARCHITECTURE.md): it wires the stages together for notebook 05
+and the reproduction, and no stage imports it.
+
+For one take folder (docs/data.md) and a strain model, :func:`evaluate_take`
+
+1. reads the capture (``serial.log``) and predicts the strains of every intact sensor
+   sample (``model.predict(B)``, ``(n, N, 3)`` rad/m);
+2. reconstructs the shape (eq. (2), (4); :func:`hallnb.shape.reconstruct.reconstruct`):
+   backbone, tip and marker positions in the rod's base frame;
+3. brings the tracked markers (or, with one segment, the ``Tip`` body) into the rod's
+   base frame with the base calibration of the ground truth
+   (:func:`hallnb.data.groundtruth.calibrate_markers` /
+   :func:`~hallnb.data.groundtruth.calibrate_tip`
+   on the first ``ref_s`` seconds) and onto the sensor samples with the take's clock map
+   (:func:`hallnb.data.groundtruth.estimate_clock_map`, the same call and inputs as
+   :func:`hallnb.data.groundtruth.process_take`), interpolating linearly without bridging
+   occlusion gaps (:func:`hallnb.data.groundtruth.resample`);
+4. on a simulated take (``truth.npz``; evaluation only) also the true marker and tip
+   positions at the instant each sample was measured, in the true rod base frame, and
+   the true strains (``sensor_pcas``).
+
+The errors against the tracked positions are the paper's numbers; the errors against the
+truth separate the estimation error from the mocap and alignment error (marker noise,
+base calibration, clock map), which :func:`tracking_errors` measures on its own.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from hallnb.errors import InputError
+from hallnb.kernels.lie import inverse_se3
+from hallnb.kernels.manipulator import Manipulator
+from hallnb.paper import TABLE3, THREE_SEGMENT, TIP_ERROR
+from hallnb.shape.reconstruct import (
+    Reconstruction,
+    marker_errors,
+    reconstruct,
+)
+
+__all__ = [
+    "MODE_LABELS",
+    "TABLE3_KEYS",
+    "ShapeEvaluation",
+    "clock_error_text",
+    "evaluate_take",
+    "find_test_take",
+    "headline_results",
+    "marker_error_tables",
+    "scrub_figure",
+    "simulator_clock_map",
+    "snapshot_frames",
+    "tip_error_table",
+    "tracked_points",
+    "tracking_errors",
+    "update_scrub_figure",
+    "with_strains",
+]
+
+#: Simulator test program -> the paper's Table III row label.
+MODE_LABELS: dict[str, str] = dict(
+    zip(("cs-y", "cs-yz", "c-torsion", "s-torsion", "combined"), TABLE3)
+)
+
+#: Table III row label -> headline key (``table3.<key>``, hallnb.face.report.HEADLINES).
+TABLE3_KEYS: dict[str, str] = dict(
+    zip(
+        TABLE3,
+        (
+            "c_s_bending_y",
+            "c_s_bending_yz",
+            "c_bending_yz_torsion",
+            "s_bending_yz_torsion",
+            "combined_bending_torsion",
+        ),
+    )
+)
+
+
+@dataclass(frozen=True, eq=False)
+class ShapeEvaluation:
+    """One take, reconstructed and aligned; all positions in the rod base frame (m).
+
+    Attributes
+    ----------
+    name : the take's name (its program for simulated takes).
+    manipulator : the take's Manipulator.
+    t : (n,) board time of each used sensor sample (s); ``seq`` (n,) its sequence number.
+    B : (n, S, 3) measured field (T).
+    q_pred : (n, N, 3) predicted strains (rad/m).
+    shape : the reconstruction of ``q_pred`` (backbone, tip, markers).
+    tracked_markers : (n, M, 3) tracked markers on the sensor samples, NaN in gaps;
+        ``None`` without a marker layout.
+    tracked_tip : (n, 3) tracked tip (one segment, ``Tip`` body), else ``None``.
+    true_markers, true_tip : the same from the simulator's truth (noise free, true base
+        frame), ``None`` for a real take.
+    q_true : (n, N, 3) true strains (eq. (6) on each segment's true end pose), or ``None``.
+    clock : the clock map used (:class:`hallnb.data.groundtruth.ClockMap`).
+    clock_error_s : mean of (estimated - true) mocap time of the samples (s), simulated
+        takes only (NaN otherwise).
+    """
+
+    name: str
+    manipulator: Manipulator
+    t: np.ndarray
+    seq: np.ndarray
+    B: np.ndarray
+    q_pred: np.ndarray
+    shape: Reconstruction
+    tracked_markers: np.ndarray | None
+    tracked_tip: np.ndarray | None
+    true_markers: np.ndarray | None
+    true_tip: np.ndarray | None
+    q_true: np.ndarray | None
+    clock: object
+    clock_error_s: float
+
+    @property
+    def marker_names(self) -> tuple[str, ...]:
+        return self.shape.marker_names
+
+    @property
+    def n_segments(self) -> int:
+        return self.manipulator.n_segments
+
+
+def _sensor_ok(status: np.ndarray | None, B: np.ndarray) -> np.ndarray:
+    ok = np.all(np.isfinite(B.reshape(B.shape[0], -1)), axis=1)
+    if status is not None:
+        st = np.asarray(status).reshape(B.shape[0], -1).astype(np.int64)
+        ok &= np.all((st & 0x10) == 0, axis=1)  # ERROR bit (SPEC section 4)
+    return ok
+
+
+def _in_base(g: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """World points ``x`` (n, M, 3) in frames ``g`` (n, 4, 4): ``g^-1 x``; NaN frames stay NaN."""
+    ok = np.all(np.isfinite(g), axis=(-2, -1))
+    gi = np.full_like(g, np.nan)
+    gi[ok] = inverse_se3(g[ok])
+    return np.einsum("kab,kmb->kma", gi[:, :3, :3], x) + gi[:, None, :3, 3]
+
+
+def _truth_at(take_dir: Path, seq: np.ndarray, man: Manipulator):
+    """True markers, tip, strains at the samples ``seq`` and their true mocap times."""
+    from hallnb.data.groundtruth import resample
+    from hallnb.rig.sim import load_truth
+
+    tr = load_truth(take_dir)
+    sseq = np.asarray(tr.sensor_seq)
+    order = np.argsort(sseq, kind="stable")
+    pos = np.clip(np.searchsorted(sseq[order], seq), 0, sseq.size - 1)
+    idx = order[pos]
+    if not np.array_equal(sseq[idx], seq):
+        raise InputError(f"{take_dir}: truth.npz does not hold every sample seq of serial.log")
+    t_meas = np.asarray(tr.sensor_t_meas)[idx]
+    g_base = np.asarray(tr.sensor_base_pose)[idx]
+    mt = np.asarray(tr.mocap_t)
+    tip_w, _ = resample(t_meas, mt, np.asarray(tr.mocap_tip_pose)[:, :3, 3], max_gap=1.0)
+    true_tip = _in_base(g_base, tip_w[:, None, :])[:, 0]
+    true_markers = None
+    if man.markers is not None:
+        mk_w, _ = resample(t_meas, mt, np.asarray(tr.mocap_markers), max_gap=1.0)
+        true_markers = _in_base(g_base, mk_w)
+    q_true = np.asarray(tr.sensor_pcas)[idx]
+    t_stamp = np.asarray(tr.sensor_t_stamp)[idx]
+    return true_markers, true_tip, q_true, t_stamp
+
+
+def simulator_clock_map(take_dir: str | Path):
+    """The simulator's own board-to-mocap clock map of a simulated take (``truth.npz``),
+    as a :class:`hallnb.data.groundtruth.ClockMap` for :func:`evaluate_take` (``clock=``):
+    evaluation with it shows how much of the error the estimated clock map adds.
+
+    It is built from the simulated board clock's offset and drift (no fit; the
+    stamp-to-sample latency is not in it), unlike
+    :func:`hallnb.evaluation.groundtruth.sample_time_clock_map`, the line fitted to the
+    samples' true measurement times.
+
+    The board time of the capture is the unwrapped ``micros()`` in seconds, and
+    ``micros = clock_offset_us + (1 + ppm 1e-6) 1e6 t_mocap`` (docs/data.md).
+    """
+    from hallnb.data.groundtruth import ClockMap
+    from hallnb.rig.sim import load_truth
+
+    tr = load_truth(take_dir)
+    scale = 1.0 + float(tr.clock_drift_ppm) * 1e-6
+    return ClockMap(offset=-float(tr.clock_offset_us) * 1e-6 / scale, drift=1.0 / scale - 1.0)
+
+
+def evaluate_take(
+    take_dir: str | Path,
+    model: object,
+    *,
+    name: str | None = None,
+    ref_s: float | None = None,
+    clock: object | None = None,
+    n_points: int = 50,
+    truth: bool = True,
+    clock_options: Mapping | None = None,
+    length_units: str | None = None,
+    drift_ppm: float | None = None,
+    drift_from: str | None = None,
+    manipulator: str | Path | Manipulator | None = None,
+) -> ShapeEvaluation:
+    """Reconstruct a take from its sensor samples and align the tracked shape to them.
+
+    Parameters
+    ----------
+    take_dir : take folder (``manipulator.json``, ``serial.log``, ``motive.csv``;
+        ``truth.npz`` if simulated).
+    model : a strain model, ``predict((n, S, 3) T) -> (n, N, 3) rad/m`` (for example
+        :func:`hallnb.learn.strainnet.load_strainnet`).
+    name : label of the take (default: its folder name).
+    ref_s : seconds of straight reference pose at the start, for the base calibration;
+        ``None`` detects the held pose (:func:`hallnb.data.groundtruth.reference_frames`).
+    clock : a :class:`hallnb.data.groundtruth.ClockMap` to use instead of estimating one.
+
+    The base calibration and the clock map are those of the ground-truth stage
+    (:func:`hallnb.data.groundtruth.process_take`), so the tracked shape is aligned exactly as
+    the training tables are.
+    n_points : backbone points.
+    truth : read ``truth.npz`` when it exists (simulated takes).
+    clock_options : passed to :func:`hallnb.data.groundtruth.estimate_clock_map`.
+    length_units : unit of a ``motive.csv`` without a ``Length Units`` key
+        (:func:`hallnb.data.mocap.read_motive`).
+    drift_ppm, drift_from : the board's clock drift from a longer take of the same rig and
+        that take's name (:func:`hallnb.data.groundtruth.process_take`).
+    manipulator : the rig (its ``manipulator.json`` or a Manipulator) when the take folder
+        has none of its own (docs/data.md, a rig's folder).
+
+    Returns
+    -------
+    ShapeEvaluation
+    """
+    from hallnb.data.groundtruth import markers_in_rod_frame, process_take, resample
+    from hallnb.data.mocap import read_motive
+    from hallnb.rig.board.reader import read_capture
+
+    take_dir = Path(take_dir)
+    needed = ("serial.log", "motive.csv") + (("manipulator.json",) if manipulator is None else ())
+    for f in needed:
+        if not (take_dir / f).exists():
+            raise InputError(f"{take_dir}: not a take folder (no {f}; see docs/data.md)")
+    if isinstance(manipulator, Manipulator):
+        man = manipulator
+    else:
+        man = Manipulator.load(manipulator or take_dir / "manipulator.json")
+    cap = read_capture(take_dir / "serial.log")
+    mo = read_motive(take_dir / "motive.csv", length_units=length_units)
+    t_all = np.asarray(cap.t_board_s, dtype=float)
+    B_all = np.asarray(cap.B, dtype=float)
+    seq_all = np.asarray(getattr(cap, "seq", np.arange(t_all.size)))
+    ok = _sensor_ok(getattr(cap, "status", None), B_all)
+    if not np.any(ok):
+        raise InputError(f"{take_dir / 'serial.log'}: no intact sensor sample")
+
+    g_base = mo.rigid_body_poses(man.base_body)
+    gt = process_take(
+        take_dir,
+        ref_s=ref_s,
+        clock=clock,
+        clock_options=clock_options,
+        length_units=length_units,
+        drift_ppm=drift_ppm,
+        drift_from=drift_from,
+        manipulator=man,
+    )
+    calib, clock = gt.calibration, gt.clock
+    tracked_tip_m = tracked_markers_m = None
+    if man.markers is not None:
+        x = mo.marker_positions(man.markers.names)
+        tracked_markers_m = markers_in_rod_frame(g_base, x, calib)
+    elif man.tip_body is not None:
+        g_tip = mo.rigid_body_poses(man.tip_body)
+        D = np.eye(4) if calib.tip_to_rod_tip is None else calib.tip_to_rod_tip
+        tip_w = (g_tip @ D)[:, :3, 3]
+        tracked_tip_m = _in_base(g_base @ calib.base_to_rod, tip_w[:, None, :])[:, 0]
+    else:
+        raise InputError(f"{take_dir}: manipulator has neither markers nor a tip body")
+
+    t, B, seq = t_all[ok], B_all[ok], seq_all[ok]
+    q_pred = np.asarray(model.predict(B), dtype=float)
+    if q_pred.shape != (B.shape[0], man.n_segments, 3):
+        raise InputError(
+            f"model: expected predictions of shape {(B.shape[0], man.n_segments, 3)} for a "
+            f"{man.n_segments}-segment rod, got {q_pred.shape}"
+        )
+    shape = reconstruct(man, q_pred, n_points=n_points)
+    tq = clock.to_mocap(t)
+    tracked_markers = tracked_tip = None
+    if tracked_markers_m is not None:
+        tracked_markers, _ = resample(tq, mo.time, tracked_markers_m)
+        # the tip of a marker rod: not tracked as a body, left None
+    if tracked_tip_m is not None:
+        tracked_tip, _ = resample(tq, mo.time, tracked_tip_m)
+
+    true_markers = true_tip = q_true = None
+    clock_err = float("nan")
+    if truth and (take_dir / "truth.npz").exists():
+        true_markers, true_tip, q_true, t_stamp = _truth_at(take_dir, seq, man)
+        clock_err = float(np.mean(tq - t_stamp))
+    return ShapeEvaluation(
+        name=str(name if name is not None else take_dir.name),
+        manipulator=man,
+        t=t,
+        seq=seq,
+        B=B,
+        q_pred=q_pred,
+        shape=shape,
+        tracked_markers=tracked_markers,
+        tracked_tip=tracked_tip,
+        true_markers=true_markers,
+        true_tip=true_tip,
+        q_true=q_true,
+        clock=clock,
+        clock_error_s=clock_err,
+    )
+
+
+def clock_error_text(ev: ShapeEvaluation) -> str:
+    """The clock map of an evaluated take for people: the Motive time of its first sensor
+    line, its drift and where that came from, and, on a simulated take, its mean error
+    against the truth (``"+2 ms"``); a recorded take has no truth to compare with
+    (``"n/a (recorded take: no truth)"``)."""
+    err = ev.clock_error_s
+    vs = f"{1e3 * err:+.1f} ms" if np.isfinite(err) else "n/a (recorded take: no truth)"
+    clock = ev.clock
+    about = clock.summary() if hasattr(clock, "summary") else repr(clock)
+    return f"clock map: {about}; error vs the truth {vs}"
+
+
+# ----------------------------------------------------------------------------- tables
+_AGAINST = ("tracked", "truth")
+
+
+def _check_against(against: str) -> None:
+    if against not in _AGAINST:
+        raise InputError(f"against: expected 'tracked' or 'truth', got {against!r}")
+
+
+def tip_error_table(ev: ShapeEvaluation) -> pd.DataFrame:
+    """Tip error of a one-segment take beside the paper's (Sec. IV-A), three ways.
+
+    Columns: ``vs tracked`` (reconstruction against the tracked tip on the sensor
+    samples: the paper's number), ``vs truth`` (against the simulator's true tip: the
+    estimation error alone), ``tracked vs truth`` (the mocap/alignment error), then
+    ``paper``, ``paper is``, ``unit``; rows as :func:`hallnb.shape.reconstruct.tip_error_summary`.
+    """
+    from hallnb.shape.reconstruct import tip_error_summary
+
+    if ev.tracked_tip is None:
+        raise InputError(f"{ev.name}: no tracked tip (a one-segment take with a Tip body)")
+    L = float(ev.manipulator.rod.total_length)
+    base = tip_error_summary(ev.shape.tip, ev.tracked_tip, L)
+    out = pd.DataFrame(index=base.index)
+    out["vs tracked"] = base["ours"]
+    if ev.true_tip is not None:
+        out["vs truth"] = tip_error_summary(ev.shape.tip, ev.true_tip, L)["ours"]
+        ok = np.all(np.isfinite(ev.tracked_tip), axis=1)
+        tt = np.where(ok[:, None], ev.true_tip, np.nan)
+        out["tracked vs truth"] = tip_error_summary(np.nan_to_num(ev.tracked_tip), tt, L)["ours"]
+    for c in ("paper", "paper is", "unit"):
+        out[c] = base[c]
+    return out
+
+
+def marker_error_tables(evals: Sequence[ShapeEvaluation], against: str = "tracked") -> pd.DataFrame:
+    """Per-marker errors of the three-segment takes, one :func:`marker_errors` table for
+    all modes (mode = the paper's Table III label where the take's name is a test program).
+
+    ``against="tracked"``: reconstruction vs the tracked markers (Table III's numbers);
+    ``"truth"``: vs the simulator's true markers.
+    """
+    _check_against(against)
+    parts = []
+    for ev in evals:
+        ref = ev.tracked_markers if against == "tracked" else ev.true_markers
+        if ev.shape.markers is None or ref is None:
+            raise InputError(f"{ev.name}: no {against} markers to compare with")
+        mode = MODE_LABELS.get(ev.name, ev.name)
+        parts.append(marker_errors(ev.shape.markers, ref, ev.marker_names, mode))
+    return pd.concat(parts, ignore_index=True)
+
+
+def tracking_errors(evals: Sequence[ShapeEvaluation]) -> pd.DataFrame:
+    """The mocap/alignment error alone: tracked vs true markers on the sensor samples
+    (marker noise, base calibration and clock-map error), per mode and marker."""
+    parts = []
+    for ev in evals:
+        if ev.tracked_markers is None or ev.true_markers is None:
+            raise InputError(f"{ev.name}: needs tracked and true markers")
+        ok = np.all(np.isfinite(ev.tracked_markers), axis=-1, keepdims=True)
+        tm = np.where(ok, ev.true_markers, np.nan)
+        mode = MODE_LABELS.get(ev.name, ev.name)
+        parts.append(marker_errors(np.nan_to_num(ev.tracked_markers), tm, ev.marker_names, mode))
+    return pd.concat(parts, ignore_index=True)
+
+
+def headline_results(
+    tip_table: pd.DataFrame | None = None,
+    table3: pd.DataFrame | None = None,
+    lengths_mm: dict[int, float] | None = None,
+) -> dict:
+    """The headline numbers of notebook 05 (hallnb.face.report.HEADLINES), in mm.
+
+    ``tip_table`` from :func:`tip_error_table`; ``table3`` from
+    :func:`hallnb.shape.reconstruct.table_iii` (mean Euclidean error cells). ``lengths_mm``
+    (rod length per number of segments, ``{1: 50.0, 3: 240.0}``) adds the paper's
+    percentages of the length: the one-segment tip error (abstract: "less than 2 %") and
+    the three-segment max marker error (Sec. IV-B: "less than 5 %" of 240 mm).
+    """
+    res: dict = {}
+    lengths_mm = lengths_mm or {}
+    P = TIP_ERROR
+    if tip_table is not None:
+        col = tip_table["vs tracked"]
+        res["one_segment"] = {
+            "tip_error_mean": {"ours": float(col["mean"]), "paper": P.mean_mm, "unit": "mm"},
+            "tip_error_max": {"ours": float(col["max"]), "paper": P.max_mm, "unit": "mm"},
+        }
+        if 1 in lengths_mm:
+            L = float(lengths_mm[1])
+            res["one_segment"]["tip_error_mean_percent_of_length"] = {
+                "ours": 100 * float(col["mean"]) / L,
+                "paper": f"< {TIP_ERROR.pct_of_length:g}",
+                "unit": f"% of the rod length ({L:g} mm)",
+            }
+            res["one_segment"]["tip_error_max_percent_of_length"] = {
+                "ours": 100 * float(col["max"]) / L,
+                "paper": TIP_ERROR.max_pct_of_length,
+                "unit": f"% of the rod length ({L:g} mm; paper: {TIP_ERROR.max_mm:g} of "
+                f"{TIP_ERROR.length_mm:g} mm)",
+            }
+    if table3 is not None:
+        t3: dict = {}
+        for label, key in TABLE3_KEYS.items():
+            if label not in table3.index:
+                continue
+            ours = [float(table3.loc[label, f"m{i} ours"]) for i in range(1, 6)]
+            if not np.all(np.isfinite(ours)):
+                continue
+            t3[key] = {"ours": ours, "paper": list(TABLE3[label]), "unit": "mm"}
+        if t3:
+            res["table3"] = t3
+            cells = [v for d in t3.values() for v in d["ours"]]
+            res["three_segments"] = {
+                "marker_error_max": {
+                    "ours": float(np.max(cells)),
+                    "paper": THREE_SEGMENT.max_marker_mm,
+                    "unit": "mm",
+                }
+            }
+            if 3 in lengths_mm:
+                L = float(lengths_mm[3])
+                res["three_segments"]["marker_error_max_percent_of_length"] = {
+                    "ours": 100 * float(np.max(cells)) / L,
+                    "paper": f"< {THREE_SEGMENT.pct_of_length:g}",
+                    "unit": f"% of the rod length ({L:g} mm)",
+                }
+    return res
+
+
+# ----------------------------------------------------------------------------- figures
+def snapshot_frames(ev: ShapeEvaluation, n: int = 4) -> list[int]:
+    """``n`` sample indices spread over the take (10 % to 90 %), each with the tracked
+    shape seen (all markers, or the tip), for :func:`hallnb.shape._plot.plot_snapshots`."""
+    ref = ev.tracked_markers if ev.tracked_markers is not None else ev.tracked_tip[:, None]
+    seen = np.flatnonzero(np.all(np.isfinite(ref), axis=(1, 2)))
+    if seen.size == 0:
+        return []
+    want = np.linspace(0.1, 0.9, int(n)) * (ev.t.size - 1)
+    pick = seen[np.clip(np.searchsorted(seen, want), 0, seen.size - 1)]
+    return sorted({int(k) for k in pick})
+
+
+def tracked_points(ev: ShapeEvaluation, against: str = "tracked") -> np.ndarray | None:
+    """The markers (or, with one segment, the tip as one point) to compare with, (n, M, 3)."""
+    _check_against(against)
+    mk = ev.tracked_markers if against == "tracked" else ev.true_markers
+    tip = ev.tracked_tip if against == "tracked" else ev.true_tip
+    if mk is not None:
+        return mk
+    return None if tip is None else tip[:, None, :]
+
+
+def scrub_figure(ev: ShapeEvaluation, frame: int = 0):
+    """One instant of a take: the measured field, the predicted (and true) strains over
+    the take with a cursor at ``frame``, and the rod then over the tracked points.
+
+    Parameters
+    ----------
+    ev : ShapeEvaluation
+        The evaluated take (:func:`evaluate_take`).
+    frame : int
+        The sample shown (clipped to the take).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        For :func:`hallnb.face.interactive.slider_or_static`; :func:`update_scrub_figure`
+        moves it to another frame in place.
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    k = int(np.clip(frame, 0, ev.t.size - 1))
+    t = ev.t - ev.t[0]
+    fig = plt.figure(figsize=(13, 4.6))
+    gs = fig.add_gridspec(1, 3, width_ratios=(1, 1, 1.05), wspace=0.28, bottom=0.27)
+    ax_b = fig.add_subplot(gs[0])
+    ax_q = fig.add_subplot(gs[1])
+    ax_r = fig.add_subplot(gs[2], projection="3d", gid="scrub-rod-axes")
+    colours = ("C0", "C1", "C2")
+    styles = ("-", "--", ":", "-.")
+    S = ev.B.shape[1]
+    for i in range(S):
+        for a, c in enumerate(colours):
+            ax_b.plot(t, 1e3 * ev.B[:, i, a], color=c, ls=styles[i % 4], lw=0.8)
+    # one line per component through the sensors' values at the frame, markers only
+    for a, c in enumerate(colours):
+        ax_b.plot(np.full(S, t[k]), 1e3 * ev.B[k, :, a], "o", color=c, ms=4, gid=f"scrub-B{a}")
+    ax_b.axvline(t[k], color="k", lw=0.8, gid="scrub-cursor-B")
+    ax_b.set(xlabel="time (s)", ylabel="B (mT)", title="measured field")
+    comp = [Line2D([], [], color=c, label=f"B{x}") for c, x in zip(colours, "xyz")]
+    sens = [Line2D([], [], color="k", ls=styles[i % 4], label=f"sensor {i + 1}") for i in range(S)]
+    ax_b.legend(
+        handles=comp + sens, fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.17)
+    )
+    names = ("torsion", "bend y", "bend z")
+    for a, c in enumerate(colours):
+        ax_q.plot(t, ev.q_pred[:, -1, a], color=c, lw=0.9)
+        if ev.q_true is not None:
+            ax_q.plot(t, ev.q_true[:, -1, a], color=c, ls="--", lw=0.8)
+    ax_q.axvline(t[k], color="k", lw=0.8, gid="scrub-cursor-q")
+    ax_q.set(
+        xlabel="time (s)", ylabel="strain (rad/m)", title=f"segment {ev.n_segments} (tip) strains"
+    )
+    handles = [Line2D([], [], color=c, label=n) for c, n in zip(colours, names)]
+    handles.append(Line2D([], [], color="k", label="predicted (network)"))
+    if ev.q_true is not None:
+        handles.append(Line2D([], [], color="k", ls="--", label="true (simulator)"))
+    ax_q.legend(
+        handles=handles, fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.17)
+    )
+    L = 1e3 * ev.manipulator.rod.total_length
+    ax_r.plot([0, L], [0, 0], [0, 0], ":", color="0.5", lw=1, label="straight rod")
+    bb = 1e3 * ev.shape.backbone[k]
+    ax_r.plot(bb[:, 0], bb[:, 1], bb[:, 2], "-", color="C0", lw=2.5, label="reconstructed rod",
+              gid="scrub-rod")  # fmt: skip
+    if ev.shape.markers is not None:
+        m = 1e3 * ev.shape.markers[k]
+        ax_r.plot(m[:, 0], m[:, 1], m[:, 2], "x", color="C0", ms=5,
+                  label="reconstructed markers", gid="scrub-markers")  # fmt: skip
+    pts = tracked_points(ev)
+    if pts is not None:
+        p = 1e3 * pts[k]
+        ax_r.plot(p[:, 0], p[:, 1], p[:, 2], "o", mfc="none", mec="C3", ms=6,
+                  label="tracked (mocap)", gid="scrub-tracked")  # fmt: skip
+    ax_r.set(xlim=(0, L), ylim=(-L / 2, L / 2), zlim=(-L / 2, L / 2))
+    ax_r.set_box_aspect((1, 1, 1))
+    ax_r.tick_params(labelsize=7, pad=0)
+    ax_r.set(xlabel="x (mm)", ylabel="y (mm)", zlabel="z (mm)", title=f"t = {t[k]:.2f} s")
+    ax_r.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.02))
+    return fig
+
+
+def update_scrub_figure(fig, ev: ShapeEvaluation, frame: int):
+    """Move a figure of :func:`scrub_figure` to another ``frame`` of the same take.
+
+    Everything it shows is in ``ev`` already (the reconstructed rod of every sample):
+    the cursors, the field markers, the rod and the points move; nothing is computed
+    or rebuilt. Returns the figure.
+    """
+    found = {a.get_gid(): a for a in fig.findobj(lambda a: a.get_gid() is not None)}
+    if "scrub-rod" not in found:
+        raise InputError("fig: expected a figure of scrub_figure (no reconstructed rod in it)")
+    k = int(np.clip(frame, 0, ev.t.size - 1))
+    tk = float(ev.t[k] - ev.t[0])
+    for a in range(3):
+        found[f"scrub-B{a}"].set_data(np.full(ev.B.shape[1], tk), 1e3 * ev.B[k, :, a])
+    for name in ("scrub-cursor-B", "scrub-cursor-q"):
+        found[name].set_xdata([tk, tk])
+    bb = 1e3 * ev.shape.backbone[k]
+    found["scrub-rod"].set_data_3d(bb[:, 0], bb[:, 1], bb[:, 2])
+    if "scrub-markers" in found:
+        m = 1e3 * ev.shape.markers[k]
+        found["scrub-markers"].set_data_3d(m[:, 0], m[:, 1], m[:, 2])
+    if "scrub-tracked" in found:
+        p = 1e3 * tracked_points(ev)[k]
+        found["scrub-tracked"].set_data_3d(p[:, 0], p[:, 1], p[:, 2])
+    found["scrub-rod-axes"].set_title(f"t = {tk:.2f} s")
+    return fig
+
+
+def with_strains(ev: ShapeEvaluation, q: np.ndarray, name: str | None = None) -> ShapeEvaluation:
+    """The same take reconstructed from other strains ``q`` (n, N, 3) rad/m, for example
+    the simulator's ``ev.q_true``: its error against the true markers is the floor of
+    the PCAS model (three strains per segment) under the true strain profile."""
+    import dataclasses
+
+    q = np.asarray(q, dtype=float)
+    if q.shape != ev.q_pred.shape:
+        raise InputError(f"q: expected shape {ev.q_pred.shape}, got {q.shape}")
+    n_points = ev.shape.s.size
+    shape = reconstruct(ev.manipulator, q, n_points=n_points)
+    return dataclasses.replace(ev, q_pred=q, shape=shape, name=ev.name if name is None else name)
+
+
+def find_test_take(data_dir: str | Path | None, segments: int, program: str) -> Path | None:
+    """A recorded take of a test program in ``data_dir``, or ``None`` (then simulate).
+
+    Looks up to two levels down for a take folder (one with ``manipulator.json``) named
+    like the program (``cs-y``), its headline key (``c_s_bending_y``), or, for the
+    one-segment program, ``one_segment``; real takes have no ``truth.npz``, so only the
+    tracked comparison is made for them.
+    """
+    if data_dir is None:
+        return None
+    root = Path(data_dir)
+    names = {program, program.replace("-", "_")}
+    label = MODE_LABELS.get(program)
+    if label is not None:
+        names.add(TABLE3_KEYS[label])
+    if segments == 1:
+        names.add("one_segment")
+    for pattern in ("*", "*/*"):
+        for p in sorted(root.glob(pattern)):
+            if p.name in names and (p / "manipulator.json").is_file() and "takes" not in p.parts:
+                return p
+    return None

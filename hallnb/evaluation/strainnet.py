@@ -1,0 +1,581 @@
+"""Evaluation of the strain networks against the simulator's truth (notebook 04).
+
+Evaluation code, not a stage: it may read a simulated take's ``truth.npz``
+(:func:`hallnb.rig.sim.load_truth`), which no stage ever does. Three pieces:
+
+- :func:`truth_on_samples` puts the true strains on the rows of a processed table
+  (docs/groundtruth.md), matching each row to the board sample it came from by its stamp;
+- :func:`earth_field_summary` compares the field change of turning the whole rod with no
+  deformation (the ``rotate`` program) with the change that deformation makes (Sec. III-A:
+  about 37 against 1500 microtesla);
+- :func:`rate_check` splits a take of the same deformation at several speeds (the
+  ``rate`` program, Fig. 7) into its blocks and gives the error of each.
+
+Units: SI inside (T, s, rad/m); the summaries say which unit each column has.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from hallnb.errors import InputError
+
+__all__ = [
+    "ERROR_COLUMNS",
+    "TRUTH_TARGETS",
+    "UNFLAGGED",
+    "DeviceRun",
+    "TakeArrays",
+    "earth_field_summary",
+    "error_rows",
+    "evaluate_device",
+    "field_change",
+    "load_take_arrays",
+    "motion_blocks",
+    "prepare_device",
+    "rate_check",
+    "truth_on_samples",
+]
+
+#: The truth arrays that can stand for "the true strain" of a sensor sample
+#: (docs/data.md): ``pcas`` is eq. (6) on each segment's true end-to-end pose, the target
+#: of the PCAS model and what a perfect mocap ground truth would give (default); ``u`` is
+#: the segment-mean strain (the tendon command).
+TRUTH_TARGETS = {"pcas": "sensor_pcas", "u": "sensor_u"}
+
+
+def truth_on_samples(
+    t_board_s: Any, truth: Any, target: str = "pcas", *, tol_us: float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """The true strains at the rows of a processed table.
+
+    Each row's board time ``t`` (s, micros() unwrapped, the table's ``t`` column) is the
+    stamp of the sample it came from; it is matched to the simulator's ``sensor_t_us``
+    (unwrapped micros() of every sample the board took), and the truth of that sample
+    (taken at the instant the field was measured, ``sensor_t_meas``) is returned. No
+    resampling and no clock map are involved, so the result does not depend on how well
+    the ground-truth stage aligned the clocks.
+
+    Parameters
+    ----------
+    t_board_s : (n,)
+        Board time of each row (s).
+    truth : hallnb.rig.sim.Truth
+        ``load_truth(take_dir)``.
+    target : {"pcas", "u"}
+        See :data:`TRUTH_TARGETS`.
+    tol_us : float
+        Largest stamp difference accepted as the same sample (us).
+
+    Returns
+    -------
+    q : (n, N, 3)
+        True strains (rad/m); NaN for a row that matches no sample.
+    index : (n,) int
+        The truth sample of each row, -1 where none matched.
+    """
+    if target not in TRUTH_TARGETS:
+        raise InputError(f"target: expected one of {sorted(TRUTH_TARGETS)}, got {target!r}")
+    t = np.asarray(t_board_s, dtype=float)
+    if t.ndim != 1:
+        raise InputError(f"t_board_s: expected shape (n,), got {t.shape}")
+    q_all = np.asarray(truth[TRUTH_TARGETS[target]], dtype=float)
+    index = truth.sample_index(t, tol_us)
+    ok = index >= 0
+    q = np.full((len(t), *q_all.shape[1:]), np.nan)
+    q[ok] = q_all[index[ok]]
+    return q, index
+
+
+def field_change(B: Any, rest: Any | None = None) -> np.ndarray:
+    """``|B - B_rest|`` per sample and sensor, ``(n, S)`` (T).
+
+    ``B`` is ``(n, S, 3)`` (T); ``rest`` is ``(S, 3)``, default the first sample.
+    """
+    B = np.asarray(B, dtype=float)
+    if B.ndim != 3 or B.shape[-1] != 3 or len(B) == 0:
+        raise InputError(f"B (field, T): expected shape (n, S, 3) with n >= 1, got {B.shape}")
+    ref = B[0] if rest is None else np.asarray(rest, dtype=float)
+    return np.linalg.norm(B - ref, axis=-1)
+
+
+def earth_field_summary(
+    B_rotate: Any,
+    B_deform: Any,
+    *,
+    B_rotate_measured: Any | None = None,
+    rest_samples: int = 45,
+) -> pd.DataFrame:
+    """Field change from orientation alone against the change from deformation (uT).
+
+    The paper (Sec. III-A) saw about 37 uT from orientation alone and, "on average",
+    about 1500 uT from deformation.
+
+    Parameters
+    ----------
+    B_rotate : (n, S, 3)
+        Field while the whole rod turns with no deformation (T), e.g. the simulator's
+        ``sensor_B_earth`` of a ``rotate`` take (the Earth's part alone).
+    B_deform : (m, S, 3)
+        Measured field over a take with deformation (T), e.g. the training take.
+    B_rotate_measured : (n', S, 3), optional
+        The measured field of the rotation take (with noise), reported beside it.
+    rest_samples : int
+        The reference of each take is the mean of its first ``rest_samples`` samples
+        (the straight rod at rest; 0.5 s at 90 Hz).
+
+    Returns
+    -------
+    DataFrame, one row per (what, sensor): ``max`` and ``mean`` of ``|B - B_rest|`` and the
+    largest per-axis peak-to-peak ``ptp_max`` (all uT). The ``orientation`` row's ``max``
+    and the ``deformation`` row's ``mean`` are the paper's two numbers.
+    """
+    rows = []
+    cases = [("orientation", B_rotate), ("deformation", B_deform)]
+    if B_rotate_measured is not None:
+        cases.insert(1, ("orientation, measured", B_rotate_measured))
+    for what, B in cases:
+        B = np.asarray(B, dtype=float)
+        if B.ndim != 3 or B.shape[-1] != 3 or len(B) < 2:
+            raise InputError(f"{what} field: expected shape (n, S, 3) with n >= 2, got {B.shape}")
+        ok = np.all(np.isfinite(B), axis=(1, 2))
+        B = B[ok]
+        rest = B[: max(1, int(rest_samples))].mean(axis=0)
+        d = field_change(B, rest) * 1e6
+        ptp = np.ptp(B, axis=0) * 1e6
+        for s in range(B.shape[1]):
+            rows.append(
+                {
+                    "what": what,
+                    "sensor": s + 1,
+                    "max_uT": float(d[:, s].max()),
+                    "mean_uT": float(d[:, s].mean()),
+                    "ptp_max_uT": float(ptp[s].max()),
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def motion_blocks(
+    t: Any, reference: Any, *, rest_fraction: float = 0.05, min_rest_s: float = 0.3
+) -> list[tuple[int, int, float]]:
+    """Blocks of motion separated by rests, with the period of each.
+
+    Parameters
+    ----------
+    t : (n,)
+        Time (s), increasing.
+    reference : (n,)
+        A strain that moves in every block (rad/m), e.g. bending y of the ``rate``
+        program.
+    rest_fraction : float
+        ``|reference|`` below this fraction of its maximum counts as rest.
+    min_rest_s : float
+        Shorter stretches of rest are zero crossings inside a block, not rests.
+
+    Returns
+    -------
+    list of ``(start, stop, period_s)``: sample index range of each block and its period,
+    ``2 * duration / (zero crossings + 1)``.
+    """
+    t = np.asarray(t, dtype=float)
+    r = np.asarray(reference, dtype=float)
+    if t.shape != r.shape or t.ndim != 1:
+        raise InputError(f"t and reference: expected the same shape (n,), got {t.shape}, {r.shape}")
+    ok = np.isfinite(r)
+    peak = np.max(np.abs(r[ok])) if ok.any() else 0.0
+    if peak <= 0:
+        return []
+    active = ok & (np.abs(r) > rest_fraction * peak)
+    # fill short inactive gaps (zero crossings)
+    idx = np.flatnonzero(active)
+    if idx.size == 0:
+        return []
+    cut = np.flatnonzero(np.diff(t[idx]) > min_rest_s)
+    starts = np.concatenate([[idx[0]], idx[cut + 1]])
+    stops = np.concatenate([idx[cut] + 1, [idx[-1] + 1]])
+    blocks = list(zip(starts.tolist(), stops.tolist(), strict=True))
+    out = []
+    for a, b in blocks:
+        seg = r[a:b]
+        s = np.sign(seg[np.abs(seg) > rest_fraction * peak])
+        n_cross = int(np.count_nonzero(s[1:] != s[:-1]))
+        dur = float(t[b - 1] - t[a])
+        if dur <= 0:
+            continue
+        out.append((int(a), int(b), 2.0 * dur / (n_cross + 1)))
+    return out
+
+
+def rate_check(
+    t: Any,
+    q_reference: Any,
+    predictions: dict[str, Any],
+    *,
+    axis: int = 1,
+    segment: int = 0,
+    blocks: list[tuple[int, int, float]] | None = None,
+) -> pd.DataFrame:
+    """Error of the predicted strain at each speed of a ``rate`` take (Fig. 7).
+
+    Parameters
+    ----------
+    t : (n,)
+        Time (s).
+    q_reference : (n, N, 3)
+        The strains the blocks are found in (rad/m), e.g. the simulator's truth.
+    predictions : dict name -> (q_pred (n, N, 3), q_true (n, N, 3))
+        Each pair is compared per block: e.g. ``{"vs truth": (q_hat, q_truth),
+        "vs mocap": (q_hat, q_mocap)}``.
+    axis, segment : int
+        The strain whose blocks are found (default bending y of segment 1).
+    blocks : list, optional
+        From :func:`motion_blocks` (default: found on ``q_reference``).
+
+    Returns
+    -------
+    DataFrame, one row per block and comparison: ``period_s``, ``peak_rate`` (largest
+    ``|dq/dt|`` of the reference, rad/m/s), ``mean_abs`` and ``max_abs`` error over all
+    axes and segments (rad/m), ``mean_abs_axis`` (the chosen axis), ``peak_ratio``
+    (largest ``|q_pred|`` over largest ``|q_true|`` of that axis; 1 = same amplitude).
+    """
+    t = np.asarray(t, dtype=float)
+    qr = np.asarray(q_reference, dtype=float)
+    if qr.ndim != 3 or len(qr) != len(t):
+        raise InputError(f"q_reference: expected shape ({len(t)}, N, 3), got {qr.shape}")
+    ref = qr[:, segment, axis]
+    if blocks is None:
+        blocks = motion_blocks(t, ref)
+    rate = np.gradient(ref, t)
+    rows = []
+    for k, (a, b, period) in enumerate(blocks):
+        for name, (qp, qt) in predictions.items():
+            qp = np.asarray(qp, dtype=float)[a:b]
+            qt = np.asarray(qt, dtype=float)[a:b]
+            ok = np.all(np.isfinite(qp) & np.isfinite(qt), axis=(1, 2))
+            if not ok.any():
+                continue
+            e = np.abs(qp[ok] - qt[ok])
+            rows.append(
+                {
+                    "block": k + 1,
+                    "compared": name,
+                    "period_s": period,
+                    "peak_rate": float(np.nanmax(np.abs(rate[a:b]))),
+                    "mean_abs": float(e.mean()),
+                    "max_abs": float(e.max()),
+                    "mean_abs_axis": float(e[:, segment, axis].mean()),
+                    "peak_ratio": float(
+                        np.max(np.abs(qp[ok][:, segment, axis]))
+                        / max(np.max(np.abs(qt[ok][:, segment, axis])), 1e-12)
+                    ),
+                    "n": int(ok.sum()),
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+@dataclass
+class TakeArrays:
+    """The valid rows of a processed table, with the simulator's truth when there is one.
+
+    ``t`` (n,) board time (s); ``B`` (n, S, 3) field (T); ``q`` (n, N, 3) strains of the
+    ground-truth stage (mocap, rad/m); ``q_truth`` (n, N, 3) the true strains of the same
+    rows (:func:`truth_on_samples`; NaN where unmatched) or None for a real take;
+    ``truth`` the :class:`hallnb.rig.sim.Truth` or None. ``label_ok`` (n,) bool: the rows
+    whose label may train (all of them where the table does not flag its labels);
+    ``label_flagged`` (n,) bool: the rows whose label is flagged, or None where the table
+    does not say (an older table); ``q_sd`` (n, N, 3) the labels' standard deviations
+    (rad/m, NaN where unknown). See :class:`hallnb.face.pipeline.TableArrays`.
+    """
+
+    name: str
+    t: np.ndarray
+    B: np.ndarray
+    q: np.ndarray
+    q_truth: np.ndarray | None
+    truth: Any
+    label_ok: np.ndarray | None = None
+    label_flagged: np.ndarray | None = None
+    q_sd: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.label_ok is None:
+            self.label_ok = np.ones(len(self.t), bool)
+
+
+def load_take_arrays(take_dir: str | Path, table: str | Path, target: str = "pcas") -> TakeArrays:
+    """:func:`hallnb.face.pipeline.load_table` of ``table`` (valid rows, flagged labels
+    included: scores need them), plus the true strains of those rows when ``take_dir``
+    holds a ``truth.npz`` (simulated takes)."""
+    from hallnb.face.pipeline import load_table
+    from hallnb.rig.sim import load_truth
+
+    take_dir = Path(take_dir)
+    d = load_table(table)
+    truth = q_truth = None
+    if (take_dir / "truth.npz").exists():
+        truth = load_truth(take_dir)
+        q_truth, _ = truth_on_samples(d.t, truth, target)
+    return TakeArrays(
+        take_dir.name, d.t, d.B, d.q, q_truth, truth, d.label_ok, d.label_flagged, d.q_sd
+    )
+
+
+#: Columns of :func:`error_rows`.
+ERROR_COLUMNS = (
+    "case",
+    "axis",
+    "max_abs",
+    "mean_abs",
+    "median_abs",
+    "p95_abs",
+    "p99_abs",
+    "rmse",
+    "n",
+    "label_flagged",
+)
+
+#: What :func:`error_rows` appends to a case's label for its errors over the frames whose
+#: label is not flagged.
+UNFLAGGED = " (unflagged labels)"
+
+
+def error_rows(cases: Mapping[str, tuple[Any, ...]], *, unflagged: bool = True) -> pd.DataFrame:
+    """Per-axis errors of several comparisons in one long table.
+
+    Parameters
+    ----------
+    cases : mapping
+        A label to ``(q_reference, q_predicted)`` or ``(q_reference, q_predicted,
+        flagged)``: strains ``(n, N, 3)`` (rad/m) and, where the label flags are known,
+        ``flagged`` (n,) bool, true where the reference's label is flagged
+        (``label_status`` 1 in the processed table, docs/groundtruth.md; ``None``:
+        unknown). Rows where either strain has a NaN are left out (and counted in ``n``).
+    unflagged : bool
+        Where some scored frame of a case is flagged, add the case again over its
+        unflagged frames only, labelled ``"<label> (unflagged labels)"``
+        (:data:`UNFLAGGED`), so that a label outlier cannot pass for a network error.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per (case, axis): ``max_abs``, ``mean_abs``, ``median_abs``, ``p95_abs``,
+        ``p99_abs``, ``rmse`` (rad/m, segments pooled as the paper does,
+        :func:`hallnb.learn.metrics.strain_errors`), ``n`` frames and ``label_flagged``,
+        the fraction of those frames whose label is flagged (NaN where unknown).
+    """
+    from hallnb.learn.metrics import strain_errors
+
+    out = []
+    for label, pair in cases.items():
+        if len(pair) not in (2, 3):
+            raise InputError(
+                f"cases[{label!r}]: expected (q_reference, q_predicted[, flagged]), "
+                f"got {len(pair)} items"
+            )
+        qt = np.asarray(pair[0], dtype=float)
+        qp = np.asarray(pair[1], dtype=float)
+        flagged = pair[2] if len(pair) == 3 else None
+        ok = np.all(np.isfinite(qt) & np.isfinite(qp), axis=tuple(range(1, qt.ndim)))
+        if flagged is not None:
+            flagged = np.asarray(flagged, dtype=bool)
+            if flagged.shape != ok.shape:
+                raise InputError(
+                    f"flags of {label!r}: expected shape {ok.shape} like the strains, "
+                    f"got {flagged.shape}"
+                )
+        if not ok.any():
+            continue
+        subsets = [(label, ok)]
+        if unflagged and flagged is not None and (ok & flagged).any() and (ok & ~flagged).any():
+            subsets.append((f"{label}{UNFLAGGED}", ok & ~flagged))
+        for name, rows in subsets:
+            df = strain_errors(qt[rows], qp[rows]).reset_index()
+            df.insert(0, "case", name)
+            df["label_flagged"] = np.nan if flagged is None else float(flagged[rows].mean())
+            out.append(df)
+    if not out:
+        return pd.DataFrame(columns=list(ERROR_COLUMNS))
+    return pd.concat(out, ignore_index=True)
+
+
+@dataclass
+class DeviceRun:
+    """What notebook 04 trains and evaluates for one manipulator (one or three segments).
+
+    ``train``: the training take's valid rows; ``split``: its time-ordered 70/15/15 split;
+    ``net``: the networks trained on the ground truth of the processed table (saved at
+    ``model_path``, what notebook 05 loads); ``net_truth``: the same training on the
+    simulator's true strains of the same rows (None for a real take), saved at
+    ``truth_model_path``; ``tests``: the test-program takes by program name;
+    ``training_rows``: what the training rule left out
+    (:func:`hallnb.face.pipeline.training_row_counts`).
+    """
+
+    segments: int
+    train: TakeArrays
+    split: Any
+    net: Any
+    model_path: Path
+    net_truth: Any
+    truth_model_path: Path | None
+    tests: dict[str, TakeArrays]
+    training_rows: dict[str, int] | None = None
+
+
+def prepare_device(
+    segments: int,
+    *,
+    seed: int = 0,
+    quick: bool = True,
+    data_dir: str | Path | None = None,
+    out_dir: str | Path | None = None,
+    test_programs: list[str] | tuple[str, ...] = (),
+    target: str = "pcas",
+    truth_net: bool = True,
+    **train_options: Any,
+) -> DeviceRun:
+    """Train a device's networks and load its test takes (made if missing).
+
+    The training take and its table come from :mod:`hallnb.face.pipeline` at
+    :func:`~hallnb.face.pipeline.sizes` (``ensure_sim_take``, ``ensure_processed``); the
+    networks are (re)trained by :func:`~hallnb.face.pipeline.ensure_models` with
+    ``train_options`` (:class:`hallnb.learn.strainnet.TrainOptions`), so notebook 05 finds them
+    at :func:`~hallnb.face.pipeline.model_path`. With ``truth_net`` and a simulated take, a
+    second set is trained with the same options, split and rows on the true strains
+    (``target``) and saved under the tag ``truth``. Both train on the rows whose label is
+    ok (``label_ok``; flagged labels are left out of the training and validation blocks,
+    docs/strainnet.md); ``train`` and the test takes keep every valid row, for scoring.
+    Each test program is simulated at the pipeline's test length and processed likewise.
+    """
+    from hallnb.face import pipeline
+    from hallnb.learn.strainnet import (
+        StrainNet,
+        StrainNetSet,
+        load_strainnet,
+        time_ordered_split,
+        train_strainnet,
+        training_source,
+    )
+
+    root = pipeline.data_root(data_dir, out_dir)
+    sz = pipeline.sizes(segments, quick)
+
+    folders: dict[str, Path] = {}
+
+    def take(program: str, seconds: float | None) -> TakeArrays:
+        folder = folders[program] = pipeline.ensure_sim_take(
+            segments,
+            program,
+            seconds=seconds,
+            seed=pipeline.take_seed(seed, program),
+            data_dir=root,
+            progress=False,
+        )
+        return load_take_arrays(folder, pipeline.ensure_processed(folder, data_dir=root), target)
+
+    train = take("train", sz.train_seconds)
+    path = pipeline.ensure_models(
+        segments, seed=seed, quick=quick, data_dir=root, force=True, **train_options
+    )
+    net = load_strainnet(path)
+    split = time_ordered_split(len(train.t))
+    net_t, path_t = None, None
+    if truth_net and train.q_truth is not None:
+        if not np.all(np.isfinite(train.q_truth)):
+            raise InputError(f"{train.name}: some table rows match no simulator sample")
+        print(f"training {segments} network(s) on the true strains ({target}) of the same rows")
+        net_t, _ = train_strainnet(
+            train.B, train.q_truth, seed=seed, train_rows=train.label_ok, **train_options
+        )
+        if isinstance(net_t, StrainNet):
+            net_t = StrainNetSet([net_t])
+        for n in net_t.nets:
+            n.metadata["trained_on"] = training_source(folders["train"], "truth")
+        path_t = pipeline.model_path(segments, seed, 0, root, tag="truth")
+        net_t.save(path_t)
+    tests = {p: take(p, sz.test_seconds) for p in test_programs}
+    counts = pipeline.training_row_counts(train.label_ok, split)
+    return DeviceRun(segments, train, split, net, path, net_t, path_t, tests, counts)
+
+
+def evaluate_device(run: DeviceRun) -> pd.DataFrame:
+    """Per-axis errors (rad/m) of a :class:`DeviceRun` on the test split and each test take.
+
+    Rows: ``data`` (``test split`` or ``new experiment: <program>``, and ``new experiment:
+    all`` pooling the programs), ``network`` (``mocap-trained`` / ``truth-trained``),
+    ``reference`` (``truth``: the simulator's true strains, the reference of a simulated
+    take, first; ``mocap``: the processed table's strains, what the paper compares with),
+    then :func:`error_rows`' columns (``label_flagged``: the fraction of the scored frames
+    whose mocap label is flagged). Where some scored label is flagged, the comparisons
+    that involve the labels come again over the unflagged frames only, the reference
+    ``mocap (unflagged labels)`` (and ``truth (unflagged labels)`` for the tracking row).
+    On simulated takes the rows with network ``none (tracking)`` are the ground truth's
+    own error (the processed table's strains against the truth).
+    """
+    sets = {"test split": _subset(run.train, run.split.test)}
+    sets.update({f"new experiment: {p}": d for p, d in run.tests.items()})
+    if len(run.tests) > 1:
+        sets["new experiment: all"] = _concat_takes(list(run.tests.values()))
+    nets = {"mocap-trained": run.net, "truth-trained": run.net_truth}
+    out = []
+
+    def rows(data: str, network: str, cases: dict, unflagged: bool = True) -> None:
+        df = error_rows(cases, unflagged=unflagged).rename(columns={"case": "reference"})
+        df.insert(0, "network", network)
+        df.insert(0, "data", data)
+        out.append(df)
+
+    for data, d in sets.items():
+        f = d.label_flagged
+        if d.q_truth is not None:  # the ground truth's own error: tracking against truth
+            rows(data, "none (tracking)", {"truth": (d.q_truth, d.q, f)})
+        for name, net in nets.items():
+            if net is None:
+                continue
+            q_hat = net.predict(d.B)
+            if d.q_truth is not None:
+                rows(data, name, {"truth": (d.q_truth, q_hat, f)}, unflagged=False)
+            rows(data, name, {"mocap": (d.q, q_hat, f)})
+    return pd.concat(out, ignore_index=True)
+
+
+def _subset(d: TakeArrays, idx: Any) -> TakeArrays:
+    def part(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else a[idx]
+
+    return TakeArrays(
+        d.name,
+        d.t[idx],
+        d.B[idx],
+        d.q[idx],
+        part(d.q_truth),
+        d.truth,
+        part(d.label_ok),
+        part(d.label_flagged),
+        part(d.q_sd),
+    )
+
+
+def _concat_takes(ds: list[TakeArrays]) -> TakeArrays:
+    def cat(arrays: list[np.ndarray | None]) -> np.ndarray | None:
+        return None if any(a is None for a in arrays) else np.concatenate(arrays)
+
+    return TakeArrays(
+        "+".join(d.name for d in ds),
+        np.concatenate([d.t for d in ds]),
+        np.concatenate([d.B for d in ds]),
+        np.concatenate([d.q for d in ds]),
+        cat([d.q_truth for d in ds]),
+        None,
+        cat([d.label_ok for d in ds]),
+        cat([d.label_flagged for d in ds]),
+        cat([d.q_sd for d in ds]),
+    )

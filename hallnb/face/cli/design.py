@@ -1,0 +1,141 @@
+"""``hallnb design``: grid search of the sensor/magnet layout (Table II) to a CSV file."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from hallnb.errors import InputError
+from hallnb.physics.mlx90393 import ANALOG_RANGE_T
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "design",
+        help="grid search of the layout (h, d, theta) by Omega, eq. (5)",
+        description=(
+            "Evaluate Omega of eq. (5) (exact) over a grid of designs in the box of Table I "
+            "and write a tidy CSV (h_mm, d_mm, theta_deg, omega_uT_per_rad_m, "
+            "peak_component_mT, worst_case_peak_mT, feasible, rank, note). A design whose "
+            "field leaves the MLX90393's range anywhere over the fabrication tolerances is "
+            "infeasible and not ranked; the best feasible one is printed."
+        ),
+    )
+    for name, (lo, hi), unit, n in (
+        ("h", (1.5, 3.0), "mm", 4),
+        ("d", (4.0, 6.0), "mm", 5),
+        ("theta", (10.0, 90.0), "deg", 9),
+    ):
+        g = p.add_mutually_exclusive_group()
+        g.add_argument(
+            f"--{name}-count",
+            type=int,
+            metavar="N",
+            help=f"how many values of {name}, evenly spread over Table I's [{lo:g}, {hi:g}] "
+            f"{unit} (default {n})",
+        )
+        g.add_argument(
+            f"--{name}-{unit}",
+            type=float,
+            nargs="+",
+            metavar="V",
+            help=f"the values of {name} themselves, in {unit} (instead of --{name}-count)",
+        )
+        p.set_defaults(**{f"{name}_default": n})
+    p.add_argument(
+        "--n-per-axis", type=int, default=11, help="strain samples per axis (default 11)"
+    )
+    p.add_argument(
+        "--interpretation",
+        default="axis-tangential",
+        help=(
+            "geometry reading (see hallnb.physics.design.INTERPRETATIONS; default axis-tangential)"
+        ),
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="processes (default: all cores); with --scheduler local, the local cluster's workers",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="evaluate the designs on a dask.distributed cluster: its scheduler's address "
+        "(tcp://host:8786), or 'local' to start one here; needs the cluster extra "
+        '(pip install -e ".[cluster]"); see docs/design.md',
+    )
+    p.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        default=Path("design_grid.csv"),
+        help="CSV file to write (default design_grid.csv)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import concurrent.futures as cf
+
+    from hallnb.physics import design
+
+    names = {it.name: it for it in design.INTERPRETATIONS}
+    if args.interpretation not in names:
+        raise InputError(
+            f"--interpretation: expected one of {sorted(names)}, got {args.interpretation!r}"
+        )
+    axes = {}
+    for name, unit in (("h", "mm"), ("d", "mm"), ("theta", "deg")):
+        values = getattr(args, f"{name}_{unit}")
+        count = getattr(args, f"{name}_count")
+        if values is not None:
+            axes[name] = values
+        elif count is not None:
+            if count < 1:
+                raise InputError(f"--{name}-count: expected at least 1 value, got {count}")
+            axes[name] = count
+        else:
+            axes[name] = getattr(args, f"{name}_default")
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers: expected at least 1 process, got {args.workers}")
+    if args.scheduler is not None:
+        from hallnb.face.cluster import connect
+
+        pool = connect(args.scheduler, workers=args.workers)
+    else:
+        pool = cf.ProcessPoolExecutor(args.workers)
+    with pool as ex:
+        df = design.grid_search(
+            axes["h"],
+            axes["d"],
+            axes["theta"],
+            interp=names[args.interpretation],
+            n_per_axis=args.n_per_axis,
+            executor=ex,
+            progress=not args.quiet,
+        )
+    df.to_csv(args.output, index=False)
+    n_bad = int((~df.feasible).sum())
+    print(
+        f"{len(df)} designs -> {args.output}; {n_bad} infeasible (field beyond the sensor's "
+        f"{ANALOG_RANGE_T * 1e3:g} mT range over the fabrication tolerances, or not buildable)"
+    )
+    best = design.best_feasible(df)
+    if best is None:
+        print("no feasible design in the grid: widen the gap d or lower the magnet strength")
+        return 1
+    print(
+        f"best feasible design: Omega {best.omega_uT_per_rad_m:.3g} uT/(rad/m) at "
+        f"h={best.h_mm:g} mm, d={best.d_mm:g} mm, theta={best.theta_deg:g} deg "
+        f"(peak field {best.peak_component_mT:.1f} mT, worst case {best.worst_case_peak_mT:.1f} mT)"
+    )
+    top = df.loc[df.omega_uT_per_rad_m.idxmax()] if df.omega_uT_per_rad_m.notna().any() else None
+    if top is not None and not top.feasible:
+        print(
+            f"(the largest Omega, {top.omega_uT_per_rad_m:.3g} at h={top.h_mm:g}, d={top.d_mm:g},"
+            f" theta={top.theta_deg:g}, is infeasible: {top.note})"
+        )
+    return 0

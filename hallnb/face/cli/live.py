@@ -1,0 +1,292 @@
+"""hallnb live: live proprioception from a board (or the simulated board).
+
+    hallnb live --port /dev/ttyACM0 --model data/models/strainnet-3seg.npz --manipulator m.json
+    hallnb live --port "hallsim://?segments=1&program=twist-circle" --model net.npz --plot
+
+Feeds the protocol frames of the port (:class:`hallnb.rig.board.driver.Driver`, any
+pyserial URL) into :class:`hallnb.shape.live.LiveEstimator` and prints, as they arrive, the
+estimated tip position (mm, rod base frame) and strains (rad/m) of every ``--every``-th
+frame; with ``--plot`` and a display, plots them instead. On a ``hallsim://`` port it
+also shows the simulator's true tip for the same sample (:class:`HallsimTruth`), so
+the error is visible live.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+
+from hallnb.errors import HallnbError, InputError
+from hallnb.rig.board.driver import DEFAULT_BAUD
+
+__all__ = ["HallsimTruth", "register", "run"]
+
+
+class HallsimTruth:
+    """The true shape behind a ``hallsim://`` stream, looked up by sequence number.
+
+    The simulated board is deterministic given its URL options: this object makes the
+    same device, motion and clock as the port (:mod:`hallnb.rig.board.protocol_hallsim`) and
+    simulates the chunk of samples that holds a requested ``seq``
+    (:func:`hallnb.rig.sim.serialstream.sensor_chunk`), keeping a few chunks cached.
+
+    :meth:`tip` gives the true tip position in the rod's base frame (m), the frame the
+    estimator reconstructs in; :meth:`strains` the commanded segment-mean strains.
+    """
+
+    def __init__(self, url: str, cache: int = 4) -> None:
+        from hallnb.rig.board.protocol_hallsim import parse_url
+        from hallnb.rig.sim import make_device, parse_faults
+        from hallnb.rig.sim.kinematics import make_grid
+        from hallnb.rig.sim.programs import make_motion
+        from hallnb.rig.sim.take import board_clock
+
+        o = parse_url(url)
+        over = {"micros_at_start": o["micros_at_start"]}
+        if o["drift_ppm"] is not None:
+            over["clock_drift_ppm"] = o["drift_ppm"]
+        self.device = make_device(o["segments"], o["device_seed"], **over)
+        self.motion = make_motion(
+            o["program"],
+            self.device.n_segments,
+            o["seconds"],
+            np.random.default_rng([o["seed"], 1]),
+        )
+        self.grid = make_grid(self.device)
+        self.clock = board_clock(self.device, o["seed"])
+        self.faults = parse_faults(o["faults"])
+        self.seed = o["seed"]
+        self._cache: OrderedDict[int, tuple] = OrderedDict()
+        self._size = int(cache)
+
+    @property
+    def manipulator(self):
+        """The nominal manipulator of the simulated device (``manipulator.json``)."""
+        return self.device.manipulator
+
+    def _chunk(self, c: int) -> tuple:
+        from hallnb.rig.sim.serialstream import sensor_chunk
+
+        if c in self._cache:
+            self._cache.move_to_end(c)
+            return self._cache[c]
+        ch = sensor_chunk(
+            self.device, self.motion, self.grid, self.clock, self.seed, self.faults, c
+        )
+        g = ch.seg_rel[:, 0]
+        for i in range(1, ch.seg_rel.shape[1]):
+            g = g @ ch.seg_rel[:, i]
+        entry = (np.asarray(ch.seq), g[:, :3, 3].copy(), np.asarray(ch.u))
+        self._cache[c] = entry
+        while len(self._cache) > self._size:
+            self._cache.popitem(last=False)
+        return entry
+
+    def _find(self, seq: int) -> tuple[tuple, int]:
+        from hallnb.rig.sim.serialstream import CHUNK
+
+        c = max(int(seq) // CHUNK, 0)
+        for _ in range(64):  # a stall shifts seq below k: look further on
+            entry = self._chunk(c)
+            s = entry[0]
+            if s.size and s[0] <= seq <= s[-1]:
+                j = int(np.searchsorted(s, seq))
+                if s[j] == seq:
+                    return entry, j
+            if s.size and s[0] > seq:
+                break
+            c += 1
+        raise InputError(f"hallsim truth: no sample with seq {seq}")
+
+    def tip(self, seq: int) -> np.ndarray:
+        """True tip position (3,) in the rod base frame (m) of sample ``seq``."""
+        entry, j = self._find(seq)
+        return entry[1][j]
+
+    def strains(self, seq: int) -> np.ndarray:
+        """Commanded segment-mean strains (N, 3) rad/m of sample ``seq``."""
+        entry, j = self._find(seq)
+        return entry[2][j]
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "live",
+        help="estimate strains and the tip position live from a board or a pyserial URL",
+        description=__doc__.split("\n\n")[0],
+    )
+    p.add_argument("--port", required=True, help="device (/dev/ttyACM0, COM3) or pyserial URL")
+    p.add_argument("--model", required=True, help="strain-network file (.npz, docs/strainnet.md)")
+    p.add_argument(
+        "--manipulator",
+        default=None,
+        help="manipulator.json of the rod (default: the simulated device's with hallsim://)",
+    )
+    p.add_argument("--seconds", type=float, default=None, help="stop after this long (s)")
+    p.add_argument("--every", type=int, default=10, help="show every N-th frame (default 10)")
+    p.add_argument("--plot", action="store_true", help="plot with matplotlib (needs a display)")
+    p.add_argument("--baud", type=int, default=DEFAULT_BAUD, help=f"default {DEFAULT_BAUD}")
+    p.add_argument("--banner-timeout", type=float, default=5.0, help="seconds (default 5)")
+    p.set_defaults(func=run)
+
+
+def _load_model(path: str):
+    from hallnb.learn.strainnet import load_strainnet
+
+    if not Path(path).is_file():
+        raise InputError(f"--model {path}: no such file (a strain-network .npz)")
+    try:
+        return load_strainnet(path)
+    except HallnbError as exc:
+        raise InputError(f"--model {path}: {exc}") from exc
+    except (ValueError, KeyError, OSError) as exc:
+        raise InputError(
+            f"--model {path}: not a hallnb strain-network file ({type(exc).__name__}: {exc})"
+        ) from exc
+
+
+def _has_display() -> bool:
+    if sys.platform.startswith(("win", "darwin")):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+class _Plot:
+    """Tip position (estimated, true) and strains over time, redrawn a few times a second."""
+
+    def __init__(self, n_seg: int, with_truth: bool, window: int = 900) -> None:
+        import matplotlib.pyplot as plt
+
+        self.plt = plt
+        plt.ion()
+        self.fig, (self.ax_tip, self.ax_q) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        self.ax_tip.set_ylabel("tip (mm)")
+        self.ax_q.set_ylabel("strain (rad/m)")
+        self.ax_q.set_xlabel("board time (s)")
+        self.window = window
+        self.t: list[float] = []
+        self.tip: list[np.ndarray] = []
+        self.true: list[np.ndarray] = []
+        self.q: list[np.ndarray] = []
+        self.with_truth = with_truth
+        self.n_seg = n_seg
+
+    def add(self, t: float, tip: np.ndarray, q: np.ndarray, true: np.ndarray | None) -> None:
+        for lst, v in ((self.t, t), (self.tip, tip), (self.q, q.ravel()), (self.true, true)):
+            lst.append(v)
+            del lst[: max(0, len(lst) - self.window)]
+
+    def draw(self) -> None:
+        t = np.asarray(self.t)
+        self.ax_tip.cla()
+        self.ax_q.cla()
+        tip = 1e3 * np.asarray(self.tip)
+        for a, c in zip(range(3), "rgb"):
+            self.ax_tip.plot(t, tip[:, a], c, label=f"{'xyz'[a]} est")
+            if self.with_truth and all(v is not None for v in self.true):
+                self.ax_tip.plot(t, 1e3 * np.asarray(self.true)[:, a], c + "--", label="true")
+        self.ax_tip.legend(loc="upper left", fontsize=7, ncol=3)
+        self.ax_q.plot(t, np.asarray(self.q))
+        self.plt.pause(0.001)
+
+
+def _fmt(v: np.ndarray, scale: float = 1.0, w: int = 6, d: int = 1) -> str:
+    return " ".join(f"{x * scale:{w}.{d}f}" for x in np.ravel(v))
+
+
+def run(args: argparse.Namespace) -> int:
+    from hallnb.kernels.manipulator import Manipulator
+    from hallnb.rig.board.driver import Disconnected, Driver, Stall
+    from hallnb.rig.board.reader import BannerEvent, Diagnostic, Frame
+    from hallnb.shape.live import LiveEstimator
+
+    if args.every < 1:
+        raise InputError(f"--every: expected an integer >= 1, got {args.every}")
+    if args.seconds is not None and not args.seconds > 0:
+        raise InputError(f"--seconds: expected a duration > 0, got {args.seconds}")
+    model = _load_model(args.model)
+    truth = None
+    if args.port.startswith("hallsim://"):
+        try:
+            truth = HallsimTruth(args.port)
+        except Exception as exc:  # a bad URL: the driver names it clearly below
+            if isinstance(exc, HallnbError):
+                raise InputError(f"--port {args.port}: {exc}") from exc
+            truth = None
+    if args.manipulator is not None:
+        man = Manipulator.load(args.manipulator)
+    elif truth is not None:
+        man = truth.manipulator
+    else:
+        raise InputError("--manipulator: needed for a real board (the rod's manipulator.json)")
+    est = LiveEstimator(model, man)
+    plot = None
+    if args.plot:
+        if _has_display():
+            plot = _Plot(man.n_segments, truth is not None)
+        else:
+            print("hallnb live: no display; printing instead of plotting", file=sys.stderr)
+    n_seg = man.n_segments
+    qcols = " ".join(f"q{i + 1}(tor,by,bz)" for i in range(n_seg))
+    head = f"{'seq':>7} {'t (s)':>8}  {'tip x y z (mm)':>20}"
+    if truth is not None:
+        head += f"  {'true x y z (mm)':>20} {'err mm':>7}"
+    errs: list[float] = []
+    n = 0
+    with Driver(args.port, args.baud, banner_timeout=args.banner_timeout) as drv:
+        banner = drv.open()
+        est.set_banner(banner)
+        print(banner.format())
+        if truth is not None:
+            from hallnb.learn.strainnet import same_device
+            from hallnb.rig.board.protocol_hallsim import parse_url
+
+            o = parse_url(args.port)
+            trained_on = getattr(model, "nets", [model])[0].metadata.get("trained_on")
+            print(f"# {same_device(trained_on, o['segments'], o['device_seed'])}")
+        print(f"{head}  {qcols} (rad/m)", flush=True)
+        for ev in drv.events(seconds=args.seconds):
+            if isinstance(ev, BannerEvent):
+                est.set_banner(ev.banner)
+                print("# board reset", flush=True)
+                continue
+            if isinstance(ev, (Diagnostic, Stall)):
+                print(f"# {ev}", file=sys.stderr)
+                continue
+            if isinstance(ev, Disconnected):
+                print(f"hallnb live: port closed: {ev}", file=sys.stderr)
+                break
+            if not isinstance(ev, Frame) or ev.error:
+                continue
+            q, pts = est.estimate_frame(np.asarray(ev.B, dtype=float))
+            tip = pts[est.s.size - 1]
+            true = truth.tip(ev.seq) if truth is not None else None
+            if true is not None:
+                errs.append(float(np.linalg.norm(tip - true)))
+            n += 1
+            if plot is not None:
+                plot.add(ev.t_board_s, tip, q, true)
+                if n % args.every == 0:
+                    plot.draw()
+                continue
+            if n % args.every:
+                continue
+            line = f"{ev.seq:7d} {ev.t_board_s:8.3f}  {_fmt(tip, 1e3, 7, 2)}"
+            if true is not None:
+                line += f"  {_fmt(true, 1e3, 7, 2)} {errs[-1] * 1e3:7.2f}"
+            print(f"{line}  {_fmt(q, 1.0, 5, 1)}", flush=True)
+    msg = f"# {n} frames"
+    if errs:
+        e = 1e3 * np.asarray(errs)
+        msg = (
+            "# (beyond the device: the network's own error; fitted to the whole training take, "
+            "it may be off by about 1 rad/m even at rest, a few mm at a 240 mm tip)\n" + msg
+        )
+        msg += f"; tip error vs the simulator's truth: mean {e.mean():.2f} mm, max {e.max():.2f} mm"
+    print(msg, flush=True)
+    return 0

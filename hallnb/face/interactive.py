@@ -1,0 +1,339 @@
+"""Widgets in a live notebook, static figures under papermill and nbmake.
+
+A notebook cell that explores something with sliders calls :func:`slider_or_static`::
+
+    from hallnb.face.interactive import slider_or_static
+
+    def show(k1=0.0, k2=10.0, k3=0.0):          # returns a matplotlib Figure
+        ...
+
+    view = slider_or_static(show, k1=(-30, 30, 0.5), k2=(-30, 30, 0.5, 10.0),
+                            k3=(-30, 30, 0.5), save_as="01_rod_and_field")
+
+In JupyterLab this shows three sliders and redraws the figure as they move; under
+``hallnb reproduce``, papermill or nbmake it draws the figure once at the default values
+and (with ``save_as``) saves it through :func:`hallnb.face.outputs.save_figure`, so the
+executed notebook and ``figures/`` hold a static picture.
+
+A slider that must answer at once passes ``update(fig, **values)`` as well, a function
+that changes the figure ``plot_fn`` drew in place (``set_data`` and friends, no new
+figure)::
+
+    view = slider_or_static(show_strain, update=move_strain, k1=(-30, 30, 0.5), ...)
+
+In a live notebook the figure is then drawn once on matplotlib's interactive canvas
+(ipympl, a widget: the 3D axes turn with the mouse), and each slider move calls
+``update`` and redraws that canvas, while the slider is dragged as well; without
+``update`` each move draws a new figure and shows it as a PNG.
+
+When is a session interactive? :func:`is_interactive` applies these rules in order:
+
+1. ``HALLNB_INTERACTIVE`` set to ``1/true/yes/on`` or ``0/false/no/off`` decides
+   (``hallnb reproduce`` and the test suite set it to ``0``);
+2. ``PAPERMILL_EXECUTION`` set (to anything but ``0`` or empty): not interactive;
+3. not inside an IPython *kernel* (a plain script, a terminal IPython): not interactive;
+4. the kernel was started by a batch executor (its parent process runs papermill,
+   pytest/nbmake, ``jupyter nbconvert`` or ``jupyter execute``; checked on Linux
+   through ``/proc``): not interactive;
+5. otherwise (JupyterLab, Notebook, VS Code, Voila): interactive.
+
+Progress bars follow the same switch (:func:`progress`): a widget bar in a live
+notebook, a text bar everywhere else. ``tqdm.auto`` would build a widget in any kernel,
+papermill's and nbmake's included, so nothing else in the package imports it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from hallnb.errors import InputError
+
+__all__ = ["default_values", "is_interactive", "live_canvas", "progress", "slider_or_static"]
+
+_TRUE = {"1", "true", "yes", "on"}
+_FALSE = {"0", "false", "no", "off"}
+_BATCH = {
+    "papermill",
+    "pytest",
+    "py.test",
+    "nbmake",
+    "nbconvert",
+    "nbclient",
+    "jupyter-nbconvert",
+    "jupyter-execute",
+}
+
+
+def _parent_argv() -> list[str]:
+    try:
+        raw = Path(f"/proc/{os.getppid()}/cmdline").read_bytes()
+    except OSError:
+        return []
+    return [a for a in raw.decode(errors="replace").split("\0") if a]
+
+
+def _is_batch_argv(argv: list[str]) -> bool:
+    names = [os.path.basename(a).removesuffix(".py").removesuffix("-script") for a in argv]
+    if any(n in _BATCH for n in names):
+        return True
+    return any(a == "jupyter" and b == "execute" for a, b in itertools.pairwise(names))
+
+
+def is_interactive() -> bool:
+    """Whether widgets would reach a person: a live kernel with a frontend (module docs)."""
+    forced = os.environ.get("HALLNB_INTERACTIVE", "").strip().lower()
+    if forced in _TRUE:
+        return True
+    if forced in _FALSE:
+        return False
+    if os.environ.get("PAPERMILL_EXECUTION", "0").strip() not in ("", "0"):
+        return False
+    ipython = sys.modules.get("IPython")
+    shell = ipython.get_ipython() if ipython is not None else None
+    if shell is None or getattr(shell, "kernel", None) is None:
+        return False
+    return not _is_batch_argv(_parent_argv())
+
+
+def progress(iterable: Any = None, **kwargs: Any) -> Any:
+    """A tqdm progress bar: the notebook widget when :func:`is_interactive`, else text.
+
+    Takes tqdm's arguments (``desc``, ``total``, ``unit``, ``leave``, ``disable`` ...).
+    Under papermill and nbmake the text bar goes to the cell's stderr, no widget is built.
+    """
+    if is_interactive():
+        try:
+            from tqdm.notebook import tqdm
+        except ImportError:  # pragma: no cover - ipywidgets is a dependency
+            from tqdm import tqdm
+    else:
+        from tqdm import tqdm
+    return tqdm(iterable, **kwargs)
+
+
+def _spec(name: str, spec: Any) -> tuple[Any, Any]:
+    """(widget abbreviation, default value) of one range."""
+    if isinstance(spec, tuple):
+        if len(spec) not in (2, 3, 4) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in spec
+        ):
+            raise InputError(
+                f"range {name}={spec!r}: expected (min, max), (min, max, step) or "
+                "(min, max, step, default) numbers"
+            )
+        lo, hi = spec[0], spec[1]
+        if not lo < hi:
+            raise InputError(f"range {name}={spec!r}: expected min < max")
+        default = spec[3] if len(spec) > 3 else (lo + hi) / 2
+        if all(isinstance(v, int) for v in spec[:3]) and len(spec) < 4:
+            default = (lo + hi) // 2
+        if not lo <= default <= hi:
+            raise InputError(f"range {name}={spec!r}: default {default} outside [{lo}, {hi}]")
+        return spec, default
+    if isinstance(spec, list):
+        if not spec:
+            raise InputError(f"range {name}=[]: expected at least one option")
+        return spec, spec[0]
+    return spec, spec  # a fixed value
+
+
+def default_values(**ranges: Any) -> dict[str, Any]:
+    """The values :func:`slider_or_static` uses for a static figure.
+
+    A tuple ``(min, max[, step[, default]])`` defaults to its ``default``, else the middle
+    of the range (as ipywidgets does); a list defaults to its first option; anything else
+    is a fixed value.
+    """
+    return {k: _spec(k, v)[1] for k, v in ranges.items()}
+
+
+def _widget(name: str, spec: Any, default: Any, continuous: bool = False) -> Any:
+    import ipywidgets as w
+
+    if isinstance(spec, tuple):
+        lo, hi = spec[0], spec[1]
+        is_int = all(isinstance(v, int) for v in spec)
+        step = spec[2] if len(spec) > 2 else (1 if is_int else (hi - lo) / 100)
+        cls = w.IntSlider if is_int else w.FloatSlider
+        return cls(
+            value=default,
+            min=lo,
+            max=hi,
+            step=step,
+            description=name,
+            continuous_update=continuous,
+        )
+    if isinstance(spec, list):
+        return w.Dropdown(options=spec, value=default, description=name)
+    return w.fixed(spec)
+
+
+def slider_or_static(
+    plot_fn: Callable[..., Any],
+    *,
+    update: Callable[..., Any] | None = None,
+    interactive: bool | None = None,
+    save_as: str | None = None,
+    out_dir: str | Path | None = None,
+    **ranges: Any,
+) -> Any:
+    """Sliders in a live notebook, else one static figure at the default values.
+
+    Parameters
+    ----------
+    plot_fn : callable
+        ``plot_fn(**values) -> matplotlib.figure.Figure``; called with one value per
+        range.
+    update : callable, optional
+        ``update(fig, **values)``: show ``values`` on the figure ``fig`` that
+        ``plot_fn`` returned, in place. In a live notebook with ipympl the figure is
+        then drawn once on an interactive canvas that each slider move redraws (sliders
+        follow the drag); without it, each move calls ``plot_fn`` and shows a new PNG.
+        Not called in the static mode.
+    interactive : bool, optional
+        Force the mode; default :func:`is_interactive`.
+    save_as : str, optional
+        Save the figure at the default values as ``figures/<save_as>.png``
+        (:func:`hallnb.face.outputs.save_figure`, into ``out_dir``), in both modes.
+    **ranges
+        ``name=(min, max[, step[, default]])`` for a slider (ints give an integer
+        slider), ``name=[options]`` for a drop-down, anything else for a fixed value.
+
+    Returns
+    -------
+    ipywidgets.interactive or matplotlib.figure.Figure
+        The widget (interactive; with ``update`` its last child is the figure's canvas)
+        or the figure at the default values (static). Either has been displayed already
+        when running in IPython; assign the result.
+    """
+    specs = {k: _spec(k, v) for k, v in ranges.items()}
+    defaults = {k: d for k, (_, d) in specs.items()}
+    live = is_interactive() if interactive is None else bool(interactive)
+    if live:
+        try:
+            import ipywidgets
+        except ImportError:  # pragma: no cover - ipywidgets is a dependency
+            live = False
+    display = _display()
+    if not live:
+        fig = plot_fn(**defaults)
+        if save_as is not None:
+            from hallnb.face.outputs import save_figure
+
+            save_figure(fig, save_as, out_dir)
+        if display is not None and fig is not None:
+            display(fig)
+            _close(fig)
+        return fig
+
+    if update is not None:
+        view = _live_canvas_view(plot_fn, update, specs, defaults, save_as, out_dir)
+        if view is not None:
+            if display is not None:
+                display(view)
+            return view
+
+    if save_as is not None:
+        from hallnb.face.outputs import save_figure
+
+        fig = plot_fn(**defaults)
+        save_figure(fig, save_as, out_dir)
+        _close(fig)
+
+    def redraw(**values: Any) -> None:
+        fig = plot_fn(**values)
+        if fig is not None and display is not None:
+            display(fig)
+            _close(fig)
+
+    widgets = {k: _widget(k, spec, d) for k, (spec, d) in specs.items()}
+    view = ipywidgets.interactive(redraw, **widgets)
+    if display is not None:
+        display(view)
+    return view
+
+
+#: Widest live canvas (pixels): a notebook's output area, where a wider one is cut off.
+MAX_CANVAS_PX = 960
+
+
+def live_canvas(fig: Any, max_width_px: float = MAX_CANVAS_PX) -> Any:
+    """Put a matplotlib figure on an interactive ipympl canvas (a widget), or None.
+
+    The figure leaves pyplot (the inline backend does not show it as a PNG as well) and
+    its dpi shrinks so that it is at most ``max_width_px`` wide on screen;
+    ``fig.canvas.draw_idle()`` redraws the canvas in the notebook. None where ipympl is
+    not installed.
+    """
+    try:
+        from ipympl.backend_nbagg import Canvas, FigureManager
+    except ImportError:  # pragma: no cover - ipympl is a dependency
+        return None
+    _close(fig)
+    width_px = fig.get_figwidth() * fig.dpi
+    if width_px > max_width_px:
+        fig.set_dpi(fig.dpi * max_width_px / width_px)
+    canvas = Canvas(fig)
+    FigureManager(canvas, 0)
+    canvas.header_visible = False
+    canvas.footer_visible = False
+    canvas.resizable = False
+    canvas.toolbar_position = "right"
+    return canvas
+
+
+def _live_canvas_view(
+    plot_fn: Callable[..., Any],
+    update: Callable[..., Any],
+    specs: dict[str, tuple[Any, Any]],
+    defaults: dict[str, Any],
+    save_as: str | None,
+    out_dir: str | Path | None,
+) -> Any:
+    """Sliders over one ipympl canvas that ``update`` changes in place (or None)."""
+    import ipywidgets
+
+    fig = plot_fn(**defaults)
+    if save_as is not None:
+        from hallnb.face.outputs import save_figure
+
+        save_figure(fig, save_as, out_dir)
+    canvas = live_canvas(fig)
+    if canvas is None:  # pragma: no cover - ipympl is a dependency
+        _close(fig)
+        return None
+    shown = dict(defaults)
+
+    def apply(**values: Any) -> None:
+        if values == shown:  # ipywidgets.interactive calls once at the start
+            return
+        update(fig, **values)
+        shown.clear()
+        shown.update(values)
+        canvas.draw_idle()
+
+    widgets = {k: _widget(k, spec, d, continuous=True) for k, (spec, d) in specs.items()}
+    view = ipywidgets.interactive(apply, **widgets)
+    view.children = (*view.children, canvas)
+    return view
+
+
+def _display() -> Callable[[Any], None] | None:
+    ipython = sys.modules.get("IPython")
+    if ipython is None or ipython.get_ipython() is None:
+        return None
+    from IPython.display import display
+
+    return display
+
+
+def _close(fig: Any) -> None:
+    """Detach a figure from pyplot so the inline backend does not show it a second time."""
+    plt = sys.modules.get("matplotlib.pyplot")
+    if plt is not None:
+        plt.close(fig)

@@ -1,0 +1,418 @@
+"""Lie-group kernels for SO(3) and SE(3), batch-first.
+
+Conventions (SPEC section 2): a twist or screw strain is ``xi = [w; v]`` with the
+angular part first (SoRoSim order). Every function takes any leading batch shape:
+``(..., 3) <-> (..., 3, 3)`` and ``(..., 6) <-> (..., 4, 4)``. No Python loops over
+samples.
+
+Every public function checks its argument once, vectorised, and raises
+:class:`~hallnb.errors.InputError` for a wrong trailing shape (``expected shape (..., 3),
+got (4,)``) or NaN/infinite entries. The exponentials also refuse inputs so large that
+their powers overflow float64 (instead of returning NaN); the logarithms refuse matrices
+that are not rotations (orthonormal, ``det = +1``, within :data:`ROTATION_TOL`). The
+private ``_``-prefixed kernels skip these checks for callers whose inputs are checked.
+
+References
+----------
+Adamu et al., "3-Axis Angular Strain Estimation With Hall Effect Sensors for
+Proprioception of Soft Robotic Manipulators", IEEE RA-L 10(9), 2025: eq. (2) and
+the Appendix (closed-form exponential).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hallnb.errors import InputError
+from hallnb.kernels._checks import as_batch
+
+__all__ = [
+    "ROTATION_TOL",
+    "SMALL_ANGLE",
+    "ad_se3",
+    "adjoint",
+    "exp_se3",
+    "exp_so3",
+    "hat_se3",
+    "hat_so3",
+    "inverse_se3",
+    "log_se3",
+    "log_so3",
+    "right_jacobian_se3",
+    "vee_se3",
+    "vee_so3",
+]
+
+#: Below this rotation angle (rad) the closed forms switch to their Taylor series.
+SMALL_ANGLE = 1e-2
+
+#: Largest ``|R^T R - I|`` entry, and ``|det R - 1|``, that :func:`log_so3` and
+#: :func:`log_se3` accept as a rotation: loose enough for a rotation built from data rounded
+#: to 6 decimals (a Motive export), tight enough to refuse a zero, scaled, sheared or
+#: reflected matrix.
+ROTATION_TOL = 1e-5
+
+#: The exponentials of inputs whose entries all lie below this magnitude cannot overflow
+#: float64 (their highest power, ``t^5`` in :func:`right_jacobian_se3`, stays below 1e251),
+#: so they skip the overflow check on the result.
+_SAFE_MAGNITUDE = 1e50
+
+
+# ----------------------------------------------------------------------------- checks
+def _first_bad(bad: np.ndarray) -> tuple[int, ...]:
+    """Batch index of the first True entry of ``bad`` (shape = batch shape)."""
+    return tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), bad.shape))
+
+
+def _require_finite_result(out: np.ndarray, x: np.ndarray, name: str, k: int) -> np.ndarray:
+    """Raise if the result ``out`` of an exponential (``k`` matrix axes) overflowed.
+
+    The input ``x`` (``(..., 3)`` or ``(..., 6)``) is finite (checked at entry); a
+    non-finite result means powers of its angle or length overflowed float64.
+    """
+    ok = np.isfinite(out)
+    if ok.all():
+        return out
+    bad = ~ok.all(axis=tuple(range(-k, 0)))
+    idx = _first_bad(bad)
+    row = x[idx]
+    with np.errstate(over="ignore"):
+        t = float(np.linalg.norm(row[:3]))
+    lin = f", |v| = {float(np.max(np.abs(row[3:]))):.3g}" if row.shape[-1] == 6 else ""
+    raise InputError(
+        f"{name}: expected a rotation angle (and length) whose powers stay finite in float64,"
+        f" got an overflow (|w| = {t:.3g}{lin}) at index {idx}"
+    )
+
+
+def _check_rotation(R: np.ndarray, name: str) -> None:
+    """Refuse matrices ``(..., 3, 3)`` that are not rotations within :data:`ROTATION_TOL`.
+
+    Cheap and vectorised: ``max |R^T R - I|`` and the sign of ``det R`` (the triple
+    product of the rows).
+    """
+    E = np.swapaxes(R, -1, -2) @ R - np.eye(3)
+    err = np.max(np.abs(E), axis=(-2, -1))
+    det = np.einsum("...i,...i->...", R[..., 0, :], np.cross(R[..., 1, :], R[..., 2, :]))
+    bad = (err > ROTATION_TOL) | (np.abs(det - 1.0) > ROTATION_TOL)
+    if np.any(bad):
+        idx = _first_bad(np.asarray(bad))
+        n_bad, n = int(np.count_nonzero(bad)), int(np.size(bad))
+        raise InputError(
+            f"{name}: expected an orthonormal rotation part with det +1 (|R^T R - I| and"
+            f" |det R - 1| <= {ROTATION_TOL:g}), got {n_bad} of {n} matrices off, the first"
+            f" at index {idx} with max |R^T R - I| = {float(np.asarray(err)[idx]):.3g} and"
+            f" det R = {float(np.asarray(det)[idx]):.3g}"
+        )
+
+
+# ----------------------------------------------------------------------------- hat / vee
+# The public functions check their argument once (shape, finite values); the private
+# ``_hat_so3`` and ``_vee_so3`` skip that for the kernels below, whose inputs are checked.
+def _hat_so3(w: np.ndarray) -> np.ndarray:
+    out = np.zeros((*w.shape[:-1], 3, 3))
+    out[..., 0, 1] = -w[..., 2]
+    out[..., 0, 2] = w[..., 1]
+    out[..., 1, 0] = w[..., 2]
+    out[..., 1, 2] = -w[..., 0]
+    out[..., 2, 0] = -w[..., 1]
+    out[..., 2, 1] = w[..., 0]
+    return out
+
+
+def _vee_so3(W: np.ndarray) -> np.ndarray:
+    return 0.5 * np.stack(
+        [W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0], W[..., 1, 0] - W[..., 0, 1]],
+        axis=-1,
+    )
+
+
+def _hat_se3(xi: np.ndarray) -> np.ndarray:
+    out = np.zeros((*xi.shape[:-1], 4, 4))
+    out[..., :3, :3] = _hat_so3(xi[..., :3])
+    out[..., :3, 3] = xi[..., 3:]
+    return out
+
+
+def _ad_se3(xi: np.ndarray) -> np.ndarray:
+    W = _hat_so3(xi[..., :3])
+    out = np.zeros((*xi.shape[:-1], 6, 6))
+    out[..., :3, :3] = W
+    out[..., 3:, 3:] = W
+    out[..., 3:, :3] = _hat_so3(xi[..., 3:])
+    return out
+
+
+def hat_so3(w: np.ndarray) -> np.ndarray:
+    """Skew-symmetric matrix of ``w``: ``(..., 3) -> (..., 3, 3)``, ``hat(w) @ u = w x u``.
+
+    Raises :class:`~hallnb.errors.InputError` for another trailing shape or non-finite
+    values.
+    """
+    return _hat_so3(as_batch(w, (3,), "vector"))
+
+
+def vee_so3(W: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`hat_so3` (of the skew part): ``(..., 3, 3) -> (..., 3)``."""
+    return _vee_so3(as_batch(W, (3, 3), "skew matrix"))
+
+
+def hat_se3(xi: np.ndarray) -> np.ndarray:
+    """Twist ``[w; v]`` to its 4x4 matrix in se(3): ``(..., 6) -> (..., 4, 4)``."""
+    return _hat_se3(as_batch(xi, (6,), "twist"))
+
+
+def vee_se3(X: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`hat_se3`: ``(..., 4, 4) -> (..., 6)``, angular part first."""
+    X = as_batch(X, (4, 4), "se(3) matrix")
+    return np.concatenate([_vee_so3(X[..., :3, :3]), X[..., :3, 3]], axis=-1)
+
+
+def ad_se3(xi: np.ndarray) -> np.ndarray:
+    """Adjoint matrix of a twist, ``ad_xi = [[w^, 0], [v^, w^]]``: ``(..., 6) -> (..., 6, 6)``."""
+    return _ad_se3(as_batch(xi, (6,), "twist"))
+
+
+# ----------------------------------------------------------------------------- coefficients
+def _coef_1mcos_over_t2(t: np.ndarray) -> np.ndarray:
+    """(1 - cos t) / t^2, with its series below :data:`SMALL_ANGLE`."""
+    small = t < SMALL_ANGLE
+    ts = np.where(small, 1.0, t)
+    t2 = t * t
+    series = 0.5 - t2 / 24.0 + t2 * t2 / 720.0 - t2**3 / 40320.0
+    return np.where(small, series, (1.0 - np.cos(ts)) / (ts * ts))
+
+
+def _coef_tmsin_over_t3(t: np.ndarray) -> np.ndarray:
+    """(t - sin t) / t^3, with its series below :data:`SMALL_ANGLE`."""
+    small = t < SMALL_ANGLE
+    ts = np.where(small, 1.0, t)
+    t2 = t * t
+    series = 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0 - t2**3 / 362880.0
+    return np.where(small, series, (ts - np.sin(ts)) / ts**3)
+
+
+def _coef_sin_over_t(t: np.ndarray) -> np.ndarray:
+    """sin t / t, with its series below :data:`SMALL_ANGLE`."""
+    small = t < SMALL_ANGLE
+    ts = np.where(small, 1.0, t)
+    t2 = t * t
+    series = 1.0 - t2 / 6.0 + t2 * t2 / 120.0 - t2**3 / 5040.0
+    return np.where(small, series, np.sin(ts) / ts)
+
+
+# ----------------------------------------------------------------------------- SO(3)
+def exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula, ``(..., 3) -> (..., 3, 3)``, series branch near zero.
+
+    Raises :class:`~hallnb.errors.InputError` for a wrong shape, non-finite values, or an
+    angle so large (above about 1e154 rad) that its square overflows float64.
+    """
+    w = as_batch(w, (3,), "rotation vector")
+    if np.max(np.abs(w), initial=0.0) < _SAFE_MAGNITUDE:
+        return _exp_so3(w)
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = _exp_so3(w)
+    return _require_finite_result(out, w, "rotation vector", 2)
+
+
+def _exp_so3(w: np.ndarray) -> np.ndarray:
+    """:func:`exp_so3` of a checked rotation vector."""
+    t = np.linalg.norm(w, axis=-1)[..., None, None]
+    W = _hat_so3(w)
+    eye = np.broadcast_to(np.eye(3), W.shape)
+    return eye + _coef_sin_over_t(t) * W + _coef_1mcos_over_t2(t) * (W @ W)
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of ``R``: ``(..., 3, 3) -> (..., 3)`` with norm in ``[0, pi]``.
+
+    The angle comes from ``atan2(|vee(R - R^T)| / 2, (tr R - 1) / 2)``, accurate over the
+    whole range. Near zero the axis scaling uses the series of ``t / sin t``; beyond
+    ``3 pi / 4`` the axis is taken from the symmetric part ``(R + R^T) / 2 - cos t I =
+    (1 - cos t) a a^T`` and its sign from the skew part, so the result stays finite and
+    accurate up to and at ``pi``.
+
+    Raises :class:`~hallnb.errors.InputError` unless ``R`` is orthonormal with
+    ``det R = +1`` within :data:`ROTATION_TOL` (a zero matrix, a reflection or a scaled
+    matrix has no rotation vector).
+    """
+    R = as_batch(R, (3, 3), "rotation matrix")
+    _check_rotation(R, "rotation matrix")
+    return _log_so3(R)
+
+
+def _log_so3(R: np.ndarray) -> np.ndarray:
+    """:func:`log_so3` of checked rotations."""
+    s = _vee_so3(R)  # = sin(t) * axis
+    sin_t = np.linalg.norm(s, axis=-1)
+    cos_t = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
+    t = np.arctan2(sin_t, cos_t)
+
+    # generic / small-angle branch: w = s * t / sin t
+    w_gen = s / _coef_sin_over_t(t)[..., None]
+
+    # near-pi branch
+    near_pi = t > 0.75 * np.pi
+    if np.any(near_pi):
+        S = 0.5 * (R + np.swapaxes(R, -1, -2)) - cos_t[..., None, None] * np.eye(3)
+        one_m_cos = np.where(near_pi, 1.0 - cos_t, 1.0)
+        aat = S / one_m_cos[..., None, None]
+        diag = np.diagonal(aat, axis1=-2, axis2=-1)
+        j = np.argmax(diag, axis=-1)
+        col = np.take_along_axis(aat, j[..., None, None], axis=-1)[..., 0]
+        a = col / np.sqrt(np.maximum(np.take_along_axis(diag, j[..., None], -1), 1e-300))
+        sign = np.where(np.sum(a * s, axis=-1) < 0.0, -1.0, 1.0)
+        w_pi = a * (sign * t)[..., None]
+        return np.where(near_pi[..., None], w_pi, w_gen)
+    return w_gen
+
+
+# ----------------------------------------------------------------------------- SE(3)
+def exp_se3(xi: np.ndarray) -> np.ndarray:
+    """Exponential map of se(3), ``(..., 6) -> (..., 4, 4)``.
+
+    The closed form of the paper's Appendix (used in eq. (2), ``g_i(X) = exp(X xi^)``):
+
+    .. math::
+        \\exp(\\hat\\Omega) = I_4 + \\hat\\Omega + \\frac{1-\\cos\\theta}{\\theta^2}\\hat\\Omega^2
+        + \\frac{\\theta - \\sin\\theta}{\\theta^3}\\hat\\Omega^3,
+        \\quad \\theta = \\|\\Omega_{1:3}\\|,
+
+    with the Taylor series of both coefficients below :data:`SMALL_ANGLE`. Raises
+    :class:`~hallnb.errors.InputError` for a wrong shape, non-finite values, or a twist
+    so large that the powers of ``Omega^`` overflow float64.
+    """
+    xi = as_batch(xi, (6,), "twist")
+    if np.max(np.abs(xi), initial=0.0) < _SAFE_MAGNITUDE:
+        return _exp_se3(xi)
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = _exp_se3(xi)
+    return _require_finite_result(out, xi, "twist", 2)
+
+
+def _exp_se3(xi: np.ndarray) -> np.ndarray:
+    """:func:`exp_se3` of a checked twist."""
+    t = np.linalg.norm(xi[..., :3], axis=-1)[..., None, None]
+    X = _hat_se3(xi)
+    X2 = X @ X
+    eye = np.broadcast_to(np.eye(4), X.shape)
+    return eye + X + _coef_1mcos_over_t2(t) * X2 + _coef_tmsin_over_t3(t) * (X2 @ X)
+
+
+def _coef_vinv(t: np.ndarray) -> np.ndarray:
+    """(1 - t sin t / (2 (1 - cos t))) / t^2, the W^2 coefficient of V^-1; finite on [0, pi].
+
+    Evaluated in the half-angle form ``(1 - (t/2) / tan(t/2)) / t^2``: ``1 - cos t``
+    cancels for small ``t`` (it lost 3-4 digits just above :data:`SMALL_ANGLE`), while
+    ``tan(t/2)`` is accurate to the last bit.
+    """
+    small = t < SMALL_ANGLE
+    ts = np.where(small, 1.0, t)
+    t2 = t * t
+    series = 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0
+    half = 0.5 * ts
+    exact = (1.0 - half / np.tan(half)) / (ts * ts)
+    return np.where(small, series, exact)
+
+
+def log_se3(g: np.ndarray) -> np.ndarray:
+    """Logarithm of SE(3), ``(..., 4, 4) -> (..., 6)`` twist ``[w; v]``.
+
+    ``w = log_so3(R)`` and ``v = V(w)^{-1} r`` with
+    ``V^{-1} = I - W/2 + c(t) W^2``. Exact near zero (series) and finite up to ``pi``;
+    it replaces the Appendix's closed form, which is singular at ``theta = 0``.
+    Used by eq. (6): ``xi_1 = log(g_tr)^vee / L_1``.
+
+    Raises :class:`~hallnb.errors.InputError` unless the rotation part is orthonormal
+    with ``det = +1`` and the last row is ``(0, 0, 0, 1)``, both within
+    :data:`ROTATION_TOL`.
+    """
+    g = as_batch(g, (4, 4), "pose")
+    last = np.max(np.abs(g[..., 3, :] - (0.0, 0.0, 0.0, 1.0)), axis=-1)
+    if np.any(last > ROTATION_TOL):
+        idx = _first_bad(np.asarray(last > ROTATION_TOL))
+        raise InputError(
+            f"pose: expected last row (0, 0, 0, 1) of a rigid transform, got"
+            f" {np.asarray(g[idx][3]).tolist()} at index {idx}"
+        )
+    _check_rotation(g[..., :3, :3], "pose")
+    w = _log_so3(g[..., :3, :3])
+    t = np.linalg.norm(w, axis=-1)[..., None, None]
+    W = _hat_so3(w)
+    Vinv = np.eye(3) - 0.5 * W + _coef_vinv(t) * (W @ W)
+    v = np.einsum("...ij,...j->...i", Vinv, g[..., :3, 3])
+    return np.concatenate([w, v], axis=-1)
+
+
+def inverse_se3(g: np.ndarray) -> np.ndarray:
+    """Inverse of rigid transforms, ``(..., 4, 4) -> (..., 4, 4)``: ``[R^T, -R^T r]``."""
+    g = as_batch(g, (4, 4), "pose")
+    Rt = np.swapaxes(g[..., :3, :3], -1, -2)
+    out = np.zeros_like(g)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, g[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def adjoint(g: np.ndarray) -> np.ndarray:
+    """Adjoint of a pose, ``Ad_g = [[R, 0], [r^ R, R]]`` (angular first): ``(..., 6, 6)``."""
+    g = as_batch(g, (4, 4), "pose")
+    R = g[..., :3, :3]
+    out = np.zeros((*g.shape[:-2], 6, 6))
+    out[..., :3, :3] = R
+    out[..., 3:, 3:] = R
+    out[..., 3:, :3] = _hat_so3(g[..., :3, 3]) @ R
+    return out
+
+
+def right_jacobian_se3(xi: np.ndarray, terms: int = 8) -> np.ndarray:
+    """Tangent operator ``T(xi)`` of the SE(3) exponential: ``(..., 6) -> (..., 6, 6)``.
+
+    It satisfies ``exp(xi + d)  = exp(xi) exp((T(xi) d)^)`` to first order in ``d``, i.e.
+    ``T = sum_k (-ad_xi)^k / (k+1)!``. Closed form (Boyer/Renda, as in SoRoSim):
+
+    .. math::
+        T = I - c_1 ad + c_2 ad^2 - c_3 ad^3 + c_4 ad^4
+
+    with ``c_1 = (4 - 4 cos t - t sin t) / (2 t^2)``, ``c_2 = (4 t - 5 sin t + t cos t) /
+    (2 t^3)``, ``c_3 = (2 - 2 cos t - t sin t) / (2 t^4)``, ``c_4 = (2 t - 3 sin t +
+    t cos t) / (2 t^5)``; below :data:`SMALL_ANGLE` the power series (``terms`` terms).
+    Raises :class:`~hallnb.errors.InputError` for a wrong shape, non-finite values, or a
+    twist so large that these powers overflow float64.
+    """
+    xi = as_batch(xi, (6,), "twist")
+    if np.max(np.abs(xi), initial=0.0) < _SAFE_MAGNITUDE:
+        return _right_jacobian_se3(xi, terms)
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = _right_jacobian_se3(xi, terms)
+    return _require_finite_result(out, xi, "twist", 2)
+
+
+def _right_jacobian_se3(xi: np.ndarray, terms: int) -> np.ndarray:
+    """:func:`right_jacobian_se3` of a checked twist."""
+    A = -_ad_se3(xi)
+    t = np.linalg.norm(xi[..., :3], axis=-1)[..., None, None]
+    eye = np.broadcast_to(np.eye(6), A.shape)
+    A2 = A @ A
+    A3 = A2 @ A
+    A4 = A3 @ A
+    small = t < SMALL_ANGLE
+    ts = np.where(small, 1.0, t)
+    c, s = np.cos(ts), np.sin(ts)
+    c1 = (4.0 - 4.0 * c - ts * s) / (2.0 * ts**2)
+    c2 = (4.0 * ts - 5.0 * s + ts * c) / (2.0 * ts**3)
+    c3 = (2.0 - 2.0 * c - ts * s) / (2.0 * ts**4)
+    c4 = (2.0 * ts - 3.0 * s + ts * c) / (2.0 * ts**5)
+    closed = eye + c1 * A + c2 * A2 + c3 * A3 + c4 * A4
+    if not np.any(small):
+        return closed
+    series = np.array(eye)
+    term = np.array(eye)
+    fact = 1.0
+    for k in range(1, terms):
+        term = term @ A
+        fact *= k + 1
+        series = series + term / fact
+    return np.where(small, series, closed)

@@ -1,0 +1,564 @@
+"""Description of a sensorised manipulator: segments, sensors, mocap markers.
+
+This is the part of a take that a lab writes once for its rig (``manipulator.json`` in a
+take folder, docs/data.md), and that the simulator writes for its virtual rig. The
+ground-truth stage reads it with the take: the marker layout is data, not code, because
+where the markers sit decides whether eq. (7) can be solved at all (SPEC section 6).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hallnb.errors import InputError
+from hallnb.kernels._checks import positive_lengths
+from hallnb.kernels.rod import Rod
+
+__all__ = [
+    "DEFAULT_MARKER_LAYOUT",
+    "MANIPULATOR_FORMAT",
+    "MARKER_LAYOUTS",
+    "BodyOffset",
+    "Manipulator",
+    "MarkerLayout",
+]
+
+#: The ``format`` field of ``manipulator.json`` (docs/data.md).
+MANIPULATOR_FORMAT = "hallnb-manipulator 1"
+
+
+# ------------------------------------------------------------------ JSON field checks
+def _show(value: object) -> str:
+    """A JSON value as the file spells it (``true``, ``"0.08"``, ``[1]``), shortened."""
+    try:
+        text = json.dumps(value)
+    except (TypeError, ValueError):
+        text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _json_number(
+    value: object, where: str, what: str, minimum: float | None = None, strict: bool = False
+) -> float:
+    """A finite JSON number (``true`` and ``false`` are not numbers), at least ``minimum``
+    (above it with ``strict``); ``what`` says what was expected."""
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    v = float("nan")
+    if ok:
+        try:
+            v = float(value)
+        except OverflowError:  # an integer with hundreds of digits
+            v = float("inf")
+    if ok and np.isfinite(v) and minimum is not None:
+        ok = v > minimum if strict else v >= minimum
+    if not ok or not np.isfinite(v):
+        raise InputError(f"{where}: expected {what}, got {_show(value)}")
+    return v
+
+
+def _json_triples(rows: list, field: str, row_what: str, item_what: str) -> list[tuple]:
+    """Rows of 3 numbers from JSON, each row and number checked and named in the error."""
+    out = []
+    for i, row in enumerate(rows):
+        if not isinstance(row, list) or len(row) != 3:
+            raise InputError(f"{field}[{i}]: expected {row_what}, got {_show(row)}")
+        out.append(
+            tuple(_json_number(v, f"{field}[{i}][{j}]", item_what) for j, v in enumerate(row))
+        )
+    return out
+
+
+def _json_list(value: object, where: str, what: str) -> list:
+    """A JSON list; ``what`` names its elements (plural)."""
+    if not isinstance(value, list):
+        raise InputError(f"{where}: expected a list of {what}, got {_show(value)}")
+    return value
+
+
+def _json_numbers(
+    value: object, where: str, each: str, plural: str, minimum: float, strict: bool = False
+) -> tuple[float, ...]:
+    """A non-empty JSON list of numbers (see :func:`_json_number`); ``each`` describes one
+    element, ``plural`` the list's elements."""
+    items = _json_list(value, where, plural)
+    if not items:
+        raise InputError(f"{where}: expected a non-empty list of {plural}, got []")
+    return tuple(
+        _json_number(v, f"{where}[{i}]", each, minimum, strict) for i, v in enumerate(items)
+    )
+
+
+def _json_str(d: dict, key: str, where: str, default: object, nullable: bool = False) -> object:
+    value = d.get(key, default)
+    if isinstance(value, str) or (nullable and value is None):
+        return value
+    want = "a string or null" if nullable else "a string"
+    raise InputError(f"{where}{key}: expected {want}, got {_show(value)}")
+
+
+#: How far from orthonormal a given ``R_body_to_frame`` may be (largest entry of
+#: ``R^T R - I``); it is then made exactly orthonormal (nearest rotation).
+ROTATION_INPUT_TOL = 1e-3
+
+
+@dataclass(frozen=True)
+class BodyOffset:
+    """Where a Motive rigid body sits on the rod frame it stands for, as measured.
+
+    The body's pose in that frame (the ``Base`` body in the rod's base frame, the ``Tip``
+    body in the rod's tip frame): a point with body coordinates ``x`` has frame
+    coordinates ``R_body_to_frame x + p_m`` (docs/data.md).
+
+    Parameters
+    ----------
+    R_body_to_frame : 3 x 3 rotation (rows)
+        The body's axes in the frame's coordinates (columns: body x, y, z).
+    p_m : (x, y, z)
+        The body's pivot in the frame (m).
+    """
+
+    R_body_to_frame: tuple[tuple[float, float, float], ...]
+    p_m: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        R = np.asarray(self.R_body_to_frame, dtype=float)
+        p = np.asarray(self.p_m, dtype=float)
+        if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+            raise InputError(f"BodyOffset.R_body_to_frame: expected a finite 3 x 3 matrix, got {R}")
+        err = float(np.max(np.abs(R.T @ R - np.eye(3))))
+        if err > ROTATION_INPUT_TOL or np.linalg.det(R) <= 0:
+            raise InputError(
+                "BodyOffset.R_body_to_frame: expected a rotation matrix (orthonormal within "
+                f"{ROTATION_INPUT_TOL:g}, determinant +1), got one with |R^T R - I| = "
+                f"{err:.2g} and determinant {np.linalg.det(R):.3g}"
+            )
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise InputError(f"BodyOffset.p_m: expected 3 finite numbers (m), got {p}")
+        if err > 1e-9:  # rounded by hand: the nearest rotation (a stored one stays as is)
+            U, _, Vt = np.linalg.svd(R)
+            R = U @ Vt
+        object.__setattr__(self, "R_body_to_frame", tuple(tuple(float(v) for v in r) for r in R))
+        object.__setattr__(self, "p_m", tuple(float(v) for v in p))
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """The body's pose in the rod frame, ``(4, 4)`` (m)."""
+        g = np.eye(4)
+        g[:3, :3] = self.R_body_to_frame
+        g[:3, 3] = self.p_m
+        return g
+
+    @classmethod
+    def from_matrix(cls, g: np.ndarray) -> BodyOffset:
+        """From a ``(4, 4)`` pose of the body in the rod frame."""
+        g = np.asarray(g, dtype=float)
+        if g.shape != (4, 4):
+            raise InputError(f"BodyOffset.from_matrix: expected a (4, 4) pose, got {g.shape}")
+        return cls(tuple(map(tuple, g[:3, :3])), tuple(g[:3, 3]))
+
+    def to_dict(self) -> dict:
+        return {"R_body_to_frame": [list(r) for r in self.R_body_to_frame], "p_m": list(self.p_m)}
+
+    @classmethod
+    def from_dict(cls, d: object, source: str) -> BodyOffset:
+        """An offset from its JSON object; messages name ``source`` and the field."""
+        if not isinstance(d, dict):
+            raise InputError(
+                f"{source}: expected an object with R_body_to_frame and p_m, got {_show(d)}"
+            )
+        for key in ("R_body_to_frame", "p_m"):
+            if key not in d:
+                raise InputError(f"{source}: missing key {key!r}")
+        extra = sorted(set(d) - {"R_body_to_frame", "p_m"})
+        if extra:
+            raise InputError(f"{source}: unknown key(s) {extra}; expected R_body_to_frame, p_m")
+        rows = _json_list(d["R_body_to_frame"], f"{source}.R_body_to_frame", "3 rows")
+        if len(rows) != 3:
+            raise InputError(
+                f"{source}.R_body_to_frame: expected 3 rows of 3 numbers, got {_show(rows)}"
+            )
+        R = _json_triples(rows, f"{source}.R_body_to_frame", "3 numbers", "a number")
+        p = _json_list(d["p_m"], f"{source}.p_m", "3 numbers (m)")
+        if len(p) != 3:
+            raise InputError(f"{source}.p_m: expected 3 numbers [x, y, z] (m), got {_show(p)}")
+        pm = tuple(_json_number(v, f"{source}.p_m[{j}]", "a number (m)") for j, v in enumerate(p))
+        try:
+            return cls(tuple(R), pm)
+        except InputError as exc:
+            raise InputError(f"{source}: {exc}") from exc
+
+
+@dataclass(frozen=True)
+class MarkerLayout:
+    """Labelled mocap markers fixed in cross-sections of the rod.
+
+    Parameters
+    ----------
+    names : tuple of str
+        Marker names as Motive labels them (for example ``"Rod:M1"``).
+    s : tuple of float
+        Arc length of each marker's cross-section from the clamped base (m).
+    p_local : tuple of (x, y, z)
+        Position of each marker in its cross-section's frame (m): ``p_i,l`` of eq. (7).
+    """
+
+    names: tuple[str, ...]
+    s: tuple[float, ...]
+    p_local: tuple[tuple[float, float, float], ...]
+
+    def __post_init__(self) -> None:
+        names = tuple(str(n) for n in self.names)
+        s = tuple(float(v) for v in np.atleast_1d(np.asarray(self.s, dtype=float)))
+        p = np.asarray(self.p_local, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise InputError(f"MarkerLayout.p_local: expected shape (n, 3), got {p.shape}")
+        if not (len(names) == len(s) == len(p)):
+            raise InputError(
+                f"MarkerLayout: {len(names)} names, {len(s)} arc lengths and {len(p)} offsets;"
+                " expected one of each per marker"
+            )
+        if len(set(names)) != len(names):
+            raise InputError(f"MarkerLayout.names: expected unique names, got {names}")
+        if not np.all(np.isfinite(s)) or not np.all(np.isfinite(p)) or min(s, default=0) < 0:
+            raise InputError("MarkerLayout: expected finite offsets and arc lengths >= 0")
+        object.__setattr__(self, "names", names)
+        object.__setattr__(self, "s", s)
+        object.__setattr__(self, "p_local", tuple(tuple(float(v) for v in row) for row in p))
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    @property
+    def s_array(self) -> np.ndarray:
+        """Arc lengths as an array ``(n,)`` (m)."""
+        return np.asarray(self.s)
+
+    @property
+    def p_array(self) -> np.ndarray:
+        """Local offsets as an array ``(n, 3)`` (m)."""
+        return np.asarray(self.p_local).reshape(-1, 3)
+
+    @classmethod
+    def rings(
+        cls,
+        s: object,
+        radius: float = 12e-3,
+        angles_deg: object = None,
+        prefix: str = "Rod:M",
+    ) -> MarkerLayout:
+        """Markers at ``radius`` from the centreline, at ``angles_deg`` about the rod axis
+        (default: evenly spread over the markers, 0, 72, 144, ... for five)."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        if angles_deg is None:
+            angles_deg = np.arange(len(s)) * 360.0 / len(s)
+        a = np.deg2rad(np.asarray(angles_deg, dtype=float))
+        p = np.stack([np.zeros_like(a), radius * np.cos(a), radius * np.sin(a)], axis=1)
+        return cls(tuple(f"{prefix}{i + 1}" for i in range(len(s))), tuple(s), tuple(map(tuple, p)))
+
+    def to_dict(self) -> dict:
+        return {
+            "names": list(self.names),
+            "s": list(self.s),
+            "p_local": [list(p) for p in self.p_local],
+        }
+
+    @classmethod
+    def from_dict(cls, d: object, source: str = "markers") -> MarkerLayout:
+        """A layout from its JSON object (``to_dict``); every field is checked, and a
+        message names ``source`` and the field (``markers.s[2]``)."""
+        if not isinstance(d, dict):
+            raise InputError(
+                f"{source}: expected an object with names, s and p_local, got {_show(d)}"
+            )
+        for key in ("names", "s", "p_local"):
+            if key not in d:
+                raise InputError(f"{source}: missing key {key!r}")
+        names = _json_list(d["names"], f"{source}.names", "strings")
+        for i, n in enumerate(names):
+            if not isinstance(n, str):
+                raise InputError(f"{source}.names[{i}]: expected a string, got {_show(n)}")
+        s = _json_list(d["s"], f"{source}.s", "numbers of metres >= 0")
+        s = [
+            _json_number(v, f"{source}.s[{i}]", "a number of metres >= 0", 0.0)
+            for i, v in enumerate(s)
+        ]
+        rows = _json_list(d["p_local"], f"{source}.p_local", "[x, y, z] offsets in metres")
+        p_local = _json_triples(
+            rows, f"{source}.p_local", "3 numbers [x, y, z] (m)", "a number (m)"
+        )
+        try:
+            return cls(tuple(names), tuple(s), tuple(p_local))
+        except InputError as exc:
+            raise InputError(f"{source}: {exc}") from exc
+
+
+def _three_segment_layouts() -> dict[str, MarkerLayout]:
+    L = 0.24
+    return {
+        # default: one marker at the end of the first segment, one on the second and three
+        # on the distal segment (which only its own markers see), off-axis
+        # (docs/groundtruth.md: well posed, and robust to the PCAS model error)
+        "tip-weighted": MarkerLayout.rings(np.array([80.0, 140.0, 180.0, 210.0, 240.0]) * 1e-3),
+        # off-axis and spread along the rod, every 48 mm (well posed, SPEC section 6)
+        "spread": MarkerLayout.rings(np.linspace(L / 5, L, 5)),
+        # the paper's reading: five markers 20 mm apart from the tip, off-axis
+        "tip-crowded": MarkerLayout.rings(L - 0.02 * np.arange(4, -1, -1)),
+        # on the centreline: torsion does not move them, eq. (7) is singular
+        "centreline": MarkerLayout.rings(np.linspace(L / 5, L, 5), radius=0.0),
+        # only two on the distal segment, one near its start and one at the tip (as rigs
+        # are often marked): the distal torsion is poorly determined
+        "two-distal": MarkerLayout.rings(np.array([80.0, 110.0, 140.0, 170.0, 240.0]) * 1e-3),
+    }
+
+
+#: Marker layouts offered for the three-segment manipulator.
+MARKER_LAYOUTS: dict[str, MarkerLayout] = _three_segment_layouts()
+#: The layout of :meth:`Manipulator.three_segment` and of the simulator's rig.
+DEFAULT_MARKER_LAYOUT = "tip-weighted"
+
+
+@dataclass(frozen=True)
+class Manipulator:
+    """A sensorised PCAS manipulator as the rig is built.
+
+    Parameters
+    ----------
+    lengths : tuple of float
+        Segment lengths (m).
+    sensor_s : tuple of float
+        Arc length of each segment's sensor from the base (m); one sensor per segment.
+    markers : MarkerLayout or None
+        Labelled markers for eq. (7) (several segments); ``None`` for a single segment
+        tracked by its ``tip_body`` rigid body (eq. (6)).
+    base_body, tip_body : str
+        Names of the Motive rigid bodies on the clamp and on the tip.
+    max_strain : float, optional
+        Largest strain magnitude the rod can take, per component (rad/m): the bound of the
+        eq. (7) fit (:attr:`strain_bound`). By default half a turn per segment,
+        ``pi / L_i``: no segment twists or bends through more than 180 degrees about one
+        axis.
+    rigid_bodies : dict of str to BodyOffset, optional
+        Measured offsets of the rigid bodies (``base_body``, ``tip_body``) from the rod
+        frames they stand for; a body left out is calibrated from the take
+        (docs/groundtruth.md). Stored as sorted ``(name, BodyOffset)`` pairs.
+    """
+
+    lengths: tuple[float, ...]
+    sensor_s: tuple[float, ...]
+    markers: MarkerLayout | None = None
+    base_body: str = "Base"
+    tip_body: str | None = "Tip"
+    name: str = field(default="manipulator")
+    max_strain: float | None = None
+    rigid_bodies: tuple[tuple[str, BodyOffset], ...] = ()
+
+    def __post_init__(self) -> None:
+        bodies = self.rigid_bodies
+        items = bodies.items() if isinstance(bodies, dict) else tuple(bodies or ())
+        pairs = []
+        for item in items:
+            name, off = item
+            if name not in (self.base_body, self.tip_body):
+                known = [b for b in (self.base_body, self.tip_body) if b is not None]
+                raise InputError(
+                    f"Manipulator.rigid_bodies: expected offsets of {known}, got one for {name!r}"
+                )
+            if not isinstance(off, BodyOffset):
+                raise InputError(
+                    f"Manipulator.rigid_bodies[{name!r}]: expected a BodyOffset, got "
+                    f"{type(off).__name__}"
+                )
+            pairs.append((str(name), off))
+        object.__setattr__(self, "rigid_bodies", tuple(sorted(pairs, key=lambda x: x[0])))
+        if self.max_strain is not None:
+            try:
+                m = float(self.max_strain)
+            except (TypeError, ValueError):
+                m = float("nan")
+            if not np.isfinite(m) or m <= 0:
+                raise InputError(
+                    f"Manipulator.max_strain: expected a positive number (rad/m), "
+                    f"got {self.max_strain!r}"
+                )
+            object.__setattr__(self, "max_strain", m)
+        object.__setattr__(self, "lengths", positive_lengths(self.lengths))
+        s = tuple(float(v) for v in np.atleast_1d(np.asarray(self.sensor_s, dtype=float)))
+        if len(s) != len(self.lengths):
+            raise InputError(
+                f"Manipulator.sensor_s: expected one sensor per segment ({len(self.lengths)}),"
+                f" got {len(s)}"
+            )
+        total = float(np.sum(self.lengths))
+        if any(v < 0 or v > total for v in s):
+            raise InputError(f"Manipulator.sensor_s: expected values in [0, {total:g}] m, got {s}")
+        object.__setattr__(self, "sensor_s", s)
+        if self.markers is not None and any(v > total + 1e-12 for v in self.markers.s):
+            raise InputError(f"Manipulator.markers: arc lengths beyond the rod's {total:g} m")
+
+    @property
+    def rod(self) -> Rod:
+        return Rod(self.lengths)
+
+    def body_offset(self, name: str | None) -> np.ndarray | None:
+        """The measured pose ``(4, 4)`` of rigid body ``name`` in its rod frame, or None
+        when ``manipulator.json`` does not give it."""
+        for n, off in self.rigid_bodies:
+            if n == name:
+                return off.matrix
+        return None
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.lengths)
+
+    @property
+    def strain_bound(self) -> np.ndarray:
+        """Bound on ``|q|`` per segment and component ``(N, 3)`` (rad/m): ``max_strain``,
+        or ``pi / L_i`` when it is not given."""
+        L = np.asarray(self.lengths, dtype=float)
+        b = np.full(L.size, self.max_strain) if self.max_strain is not None else np.pi / L
+        return np.repeat(b[:, None], 3, axis=1)
+
+    # ------------------------------------------------------------------ presets
+    @classmethod
+    def one_segment(cls, length: float = 0.05) -> Manipulator:
+        """The paper's single-segment rod: 50 mm, sensor at mid-segment, tip rigid body."""
+        return cls((length,), (length / 2,), None, name="one-segment")
+
+    @classmethod
+    def three_segment(
+        cls, length: float = 0.08, markers: str | MarkerLayout = DEFAULT_MARKER_LAYOUT
+    ) -> Manipulator:
+        """The paper's three-segment rod: 3 x 80 mm, sensors at mid-segment, five markers."""
+        layout = MARKER_LAYOUTS[markers] if isinstance(markers, str) else markers
+        lengths = (length,) * 3
+        sensors = tuple(length * (i + 0.5) for i in range(3))
+        return cls(lengths, sensors, layout, tip_body=None, name="three-segment")
+
+    # ------------------------------------------------------------------ JSON
+    def to_dict(self) -> dict:
+        return {
+            "format": "hallnb-manipulator 1",
+            "name": self.name,
+            "lengths_m": list(self.lengths),
+            "sensor_s_m": list(self.sensor_s),
+            "markers": None if self.markers is None else self.markers.to_dict(),
+            "base_body": self.base_body,
+            "tip_body": self.tip_body,
+            "max_strain_rad_per_m": self.max_strain,
+            **(
+                {"rigid_bodies": {n: off.to_dict() for n, off in self.rigid_bodies}}
+                if self.rigid_bodies
+                else {}
+            ),
+        }
+
+    @classmethod
+    def from_dict(cls, d: object, source: str = "manipulator description") -> Manipulator:
+        """A manipulator from its JSON object (docs/data.md). Every field's type is checked
+        (``true`` is not a length) and ``format``, when present, must be
+        :data:`MANIPULATOR_FORMAT`; messages name ``source`` and the field."""
+        if not isinstance(d, dict):
+            kind = "a list" if isinstance(d, list) else _show(d)
+            raise InputError(f"{source}: expected a JSON object, got {kind}")
+        where = f"{source}: "
+        fmt = d.get("format", MANIPULATOR_FORMAT)
+        if fmt != MANIPULATOR_FORMAT or not isinstance(fmt, str):
+            raise InputError(f'{where}format: expected "{MANIPULATOR_FORMAT}", got {_show(fmt)}')
+        for key in ("lengths_m", "sensor_s_m"):
+            if key not in d:
+                raise InputError(f"{where}missing key {key!r}")
+        lengths = _json_numbers(
+            d["lengths_m"],
+            f"{where}lengths_m",
+            "a positive number of metres",
+            "positive numbers of metres",
+            0.0,
+            strict=True,
+        )
+        sensor_s = _json_numbers(
+            d["sensor_s_m"],
+            f"{where}sensor_s_m",
+            "a number of metres >= 0",
+            "numbers of metres >= 0",
+            0.0,
+        )
+        raw = d.get("markers")
+        markers = None if raw is None else MarkerLayout.from_dict(raw, f"{where}markers")
+        max_strain = d.get("max_strain_rad_per_m")
+        if max_strain is not None:
+            max_strain = _json_number(
+                max_strain,
+                f"{where}max_strain_rad_per_m",
+                "a positive number (rad/m) or null",
+                0.0,
+                strict=True,
+            )
+        raw_bodies = d.get("rigid_bodies")
+        bodies = {}
+        if raw_bodies is not None:
+            if not isinstance(raw_bodies, dict):
+                raise InputError(
+                    f"{where}rigid_bodies: expected an object of body name to "
+                    f'{{"R_body_to_frame": ..., "p_m": ...}}, got {_show(raw_bodies)}'
+                )
+            for bname, off in raw_bodies.items():
+                bodies[bname] = BodyOffset.from_dict(off, f"{where}rigid_bodies.{bname}")
+        try:
+            return cls(
+                lengths,
+                sensor_s,
+                markers,
+                base_body=_json_str(d, "base_body", where, "Base"),
+                tip_body=_json_str(d, "tip_body", where, None, nullable=True),
+                name=_json_str(d, "name", where, "manipulator"),
+                max_strain=max_strain,
+                rigid_bodies=bodies,
+            )
+        except InputError as exc:
+            raise InputError(f"{source}: {exc}") from exc
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> Manipulator:
+        """Read ``manipulator.json`` (UTF-8, with or without a byte-order mark).
+
+        Raises
+        ------
+        InputError
+            The file is missing, a folder, not UTF-8 or not JSON, or a field is missing
+            or of the wrong type (the message names the file and the field).
+        """
+        path = Path(path)
+        try:
+            raw = path.read_bytes()
+        except FileNotFoundError as exc:
+            raise InputError(f"{path}: no manipulator description (manipulator.json)") from exc
+        except IsADirectoryError as exc:
+            raise InputError(f"{path}: expected a manipulator.json file, got a folder") from exc
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read the manipulator description ({exc})") from exc
+        try:
+            text = raw.decode("utf-8-sig")
+        except UnicodeDecodeError as exc:
+            line = raw[: exc.start].count(b"\n") + 1
+            raise InputError(
+                f"{path}: line {line}: expected UTF-8 text, got byte 0x{raw[exc.start]:02x}"
+            ) from exc
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{path}: line {exc.lineno}: not valid JSON ({exc.msg})") from exc
+        except RecursionError as exc:
+            raise InputError(
+                f"{path}: expected a manipulator description, got JSON nested too deep"
+            ) from exc
+        return cls.from_dict(d, source=str(path))

@@ -1,0 +1,28 @@
+"""The rig side: serial protocol v1 and v2, the stream reader, the driver and the recorder.
+
+- :mod:`hallnb.rig.board.protocol` -- one line: banner, data line, checksum;
+- :mod:`hallnb.rig.board.reader` -- a byte stream: :class:`~hallnb.rig.board.reader.StreamReader`,
+  :func:`~hallnb.rig.board.reader.read_capture`;
+- :mod:`hallnb.rig.board.driver` -- a serial port (any pyserial URL): reset, banner, stalls,
+  disconnects;
+- :mod:`hallnb.rig.board.recorder` -- the raw bytes to ``<take>/serial.log`` as they come;
+- :mod:`hallnb.rig._plot` -- the field per sensor: figures (after and during a take);
+- :mod:`hallnb.rig.board.protocol_hallsim` -- the simulated board behind ``hallsim://``;
+- :mod:`hallnb.rig.board.protocol_hallemu` -- the emulated board behind ``hallemu://`` (the
+  real firmware on simavr against MLX90393 models).
+"""
+
+from __future__ import annotations
+
+__all__ = ["register_url_handlers"]
+
+
+def register_url_handlers() -> None:
+    """Make pyserial find the URL handlers of this package (``hallsim://``, ``hallemu://``).
+
+    Appends ``'hallnb.rig.board'`` to ``serial.protocol_handler_packages``; idempotent.
+    """
+    import serial
+
+    if "hallnb.rig.board" not in serial.protocol_handler_packages:
+        serial.protocol_handler_packages.append("hallnb.rig.board")

@@ -1,0 +1,3 @@
+"""Shape: reconstruction from strains (:mod:`.reconstruct`) and the live estimator
+(:mod:`.live`).
+"""

@@ -1,0 +1,233 @@
+"""Figures of the reconstructed shape (Sec. IV, Fig. 9 and 10 style); each returns its figure.
+
+- :func:`plot_snapshots`: the reconstructed rod over the tracked markers at several
+  instants, one 3D panel each;
+- :func:`plot_marker_errors`: the error of each marker (or of the tip) over time;
+- :func:`animate_take`: an animation of one take, written to a GIF (Pillow) or returned
+  as HTML (``to_jshtml``).
+
+Inputs are in metres in the base frame (x along the straight rod); the axes are in mm.
+Save figures with :func:`hallnb.face.outputs.save_figure`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib import animation
+
+from hallnb.errors import InputError
+from hallnb.kernels._checks import as_batch
+
+__all__ = ["animate_take", "plot_marker_errors", "plot_snapshots"]
+
+_MM = 1e3
+
+
+def _check_take(backbone: object, markers: object | None) -> tuple[np.ndarray, np.ndarray | None]:
+    bb = as_batch(backbone, (None, 3), "backbone (m)")
+    if bb.ndim != 3:
+        raise InputError(f"backbone (m): expected shape (T, P, 3), got {bb.shape}")
+    if markers is None:
+        return bb, None
+    mk = as_batch(markers, (None, 3), "markers (m)", finite=False)
+    if mk.ndim != 3 or mk.shape[0] != bb.shape[0]:
+        raise InputError(
+            f"markers (m): expected shape ({bb.shape[0]}, M, 3) like the backbone's frames, got "
+            f"{mk.shape}"
+        )
+    return bb, mk
+
+
+def _limits(*arrays: np.ndarray | None) -> tuple[np.ndarray, float]:
+    pts = np.concatenate([a.reshape(-1, 3) for a in arrays if a is not None]) * _MM
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    return 0.5 * (lo + hi), 0.5 * float(np.max(hi - lo)) * 1.1 + 1.0
+
+
+def _setup_axes(ax, centre: np.ndarray, half: float) -> None:
+    for c, setter in zip(centre, (ax.set_xlim, ax.set_ylim, ax.set_zlim)):
+        setter(c - half, c + half)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
+    ax.set_box_aspect((1, 1, 1))
+
+
+def plot_snapshots(
+    backbone: object,
+    frames: Sequence[int],
+    markers_true: object | None = None,
+    markers_pred: object | None = None,
+    times: object | None = None,
+    title: str = "",
+    ncols: int = 2,
+):
+    """The reconstructed rod at several instants over the tracked markers (Fig. 9/10).
+
+    Parameters
+    ----------
+    backbone : (T, P, 3) array
+        Reconstructed centreline (m), base first.
+    frames : sequence of int
+        Frame indices to draw, one panel each.
+    markers_true : (T, M, 3) array, optional
+        Tracked markers (m); NaN (occluded) ones are not drawn.
+    markers_pred : (T, M, 3) array, optional
+        Markers of the reconstructed shape (m), drawn as crosses.
+    times : (T,) array, optional
+        Time of each frame (s), for the panel titles.
+    """
+    bb, mt = _check_take(backbone, markers_true)
+    _, mp = _check_take(bb, markers_pred)
+    frames = [int(f) for f in frames]
+    if not frames or min(frames) < -bb.shape[0] or max(frames) >= bb.shape[0]:
+        raise InputError(f"frames: expected indices in [0, {bb.shape[0]}), got {frames}")
+    centre, half = _limits(bb[frames], None if mt is None else mt[frames])
+    ncols = max(1, min(int(ncols), len(frames)))
+    nrows = -(-len(frames) // ncols)
+    fig = plt.figure(figsize=(3.4 * ncols, 3.4 * nrows + 1.4))
+    length = float(np.linalg.norm(np.diff(bb[frames[0]], axis=0), axis=1).sum()) * _MM
+    for k, f in enumerate(frames):
+        ax = fig.add_subplot(nrows, ncols, k + 1, projection="3d")
+        ax.plot([0, length], [0, 0], [0, 0], ":", color="0.5", lw=1, label="straight rod")
+        p = bb[f] * _MM
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], "-", color="C0", lw=2.5, label="reconstructed rod")
+        if mp is not None:
+            m = mp[f] * _MM
+            ax.scatter(
+                m[:, 0], m[:, 1], m[:, 2], color="C0", marker="x", s=22,
+                label="reconstructed markers",
+            )  # fmt: skip
+        if mt is not None:
+            m = mt[f] * _MM
+            ax.scatter(
+                m[:, 0], m[:, 1], m[:, 2], facecolors="none", edgecolors="C3", s=30,
+                label="tracked markers (mocap)",
+            )  # fmt: skip
+        _setup_axes(ax, centre, half)
+        ax.tick_params(labelsize=7, pad=0)
+        ax.set_title(f"t = {float(np.asarray(times)[f]):.2f} s" if times is not None else f"#{f}")
+    handles, labels = fig.axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize="small")
+    if title:
+        fig.suptitle(title)
+    top = 1 - 0.75 / fig.get_figheight()
+    fig.subplots_adjust(left=0.02, right=0.98, top=top, bottom=0.95 / fig.get_figheight(),
+                        wspace=0.1, hspace=0.3)  # fmt: skip
+    return fig
+
+
+def plot_marker_errors(
+    t: object, errors: object, names: Sequence[str], title: str = "", ylabel: str = ""
+):
+    """Error of each marker over time.
+
+    Parameters
+    ----------
+    t : (T,) array
+        Time (s).
+    errors : (T, M) array
+        Euclidean error per frame and marker (m), NaN where occluded
+        (:func:`hallnb.shape.reconstruct.marker_distances`); ``(T,)`` for a tip error.
+    names : sequence of M str
+    title : str
+    ylabel : str
+        What is plotted (default "position error"); the unit, mm, is added here because
+        this function scales the errors to mm.
+    """
+    t = as_batch(t, (), "t (s)").reshape(-1)
+    e = np.asarray(errors, dtype=float)
+    if e.ndim == 1:
+        e = e[:, None]
+    if e.ndim != 2 or e.shape[0] != t.size:
+        raise InputError(f"errors (m): expected shape ({t.size}, M), got {e.shape}")
+    if len(names) != e.shape[1]:
+        raise InputError(f"names: expected {e.shape[1]} names, got {len(names)}")
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    for j, name in enumerate(names):
+        ax.plot(t, e[:, j] * _MM, lw=1, label=str(name))
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(f"{ylabel or 'position error'} (mm)")
+    ax.grid(alpha=0.3)
+    ax.legend(ncol=min(5, len(names)), fontsize="small")
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    return fig
+
+
+def animate_take(
+    backbone: object,
+    markers_true: object | None = None,
+    times: object | None = None,
+    path: str | Path | None = None,
+    every: int = 5,
+    fps: int = 15,
+    max_frames: int = 120,
+    dpi: int = 72,
+):
+    """An animation of one take: the reconstructed rod over the tracked markers.
+
+    Parameters
+    ----------
+    backbone : (T, P, 3) array
+        Reconstructed centreline (m).
+    markers_true : (T, M, 3) array, optional
+        Tracked markers (m), NaN where occluded.
+    times : (T,) array, optional
+        Time of each frame (s).
+    path : str or Path, optional
+        ``*.gif`` (written with Pillow) or ``*.html`` (``to_jshtml``); without a path the
+        HTML text is returned.
+    every : int
+        Draw every ``every``-th frame; at most ``max_frames`` frames are drawn (the step
+        grows to keep files small).
+    fps, dpi : int
+        Playback rate and resolution.
+
+    Returns
+    -------
+    Path or str
+        The written file, or the HTML text when ``path`` is ``None``.
+    """
+    bb, mt = _check_take(backbone, markers_true)
+    if path is not None:
+        path = Path(path)
+        if path.suffix.lower() not in (".gif", ".html", ".htm"):
+            raise InputError(f"path: expected a .gif or .html file, got {path.name!r}")
+    step = max(int(every), 1, -(-bb.shape[0] // int(max_frames)))
+    idx = np.arange(0, bb.shape[0], step)
+    centre, half = _limits(bb[idx], None if mt is None else mt[idx])
+    fig = plt.figure(figsize=(4, 4))
+    ax = fig.add_subplot(projection="3d")
+    _setup_axes(ax, centre, half)
+    (line,) = ax.plot([], [], [], "-", color="C0", lw=2.5)
+    (dots,) = ax.plot([], [], [], "o", color="C3", ms=4)
+    label = ax.set_title("")
+
+    def draw(k: int):
+        f = idx[k]
+        p = bb[f] * _MM
+        line.set_data_3d(p[:, 0], p[:, 1], p[:, 2])
+        if mt is not None:
+            m = mt[f] * _MM
+            dots.set_data_3d(m[:, 0], m[:, 1], m[:, 2])
+        label.set_text(f"t = {float(np.asarray(times)[f]):.2f} s" if times is not None else f"#{f}")
+        return line, dots, label
+
+    anim = animation.FuncAnimation(fig, draw, frames=len(idx), interval=1000 / fps, blit=False)
+    try:
+        if path is None:
+            return anim.to_jshtml(fps=fps)
+        if path.suffix.lower() == ".gif":
+            anim.save(path, writer=animation.PillowWriter(fps=fps), dpi=dpi)
+        else:
+            path.write_text(anim.to_jshtml(fps=fps))
+        return path
+    finally:
+        plt.close(fig)

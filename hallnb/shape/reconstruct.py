@@ -1,0 +1,393 @@
+"""Shape reconstruction from predicted strains, and the errors of Section IV.
+
+Predicted strains ``q`` ``(T, N, 3)`` rad/m of a PCAS rod give, through eq. (2) and
+eq. (4) (:class:`hallnb.kernels.rod.Rod`), the poses along the rod, its backbone, its tip and
+the positions of the tracked markers (eq. (7)'s ``p_i = g_s(s_i) p_i,l``). Comparing
+those with the tracked ones gives the paper's error figures:
+
+- one segment (Sec. IV-A): the tip position error, mean and maximum, and as % of the
+  rod's length (paper: mean < 1 mm, max 3.1 mm, "< 2 %" of 50 mm);
+- several segments (Sec. IV-B, Table III): the error of each marker ``m1 .. m5`` per
+  deformation mode, and the largest as % of the total length (paper: 11 mm, < 5 % of
+  240 mm).
+
+What the statistics are
+-----------------------
+The error of a marker in one frame is the Euclidean distance ``e = |p_pred - p_true|``
+(m). Over the frames of a take, per marker: ``mean = mean(e)``, ``rmse = sqrt(mean(e^2))``
+and ``max = max(e)``. Table III's header says "MSE Marker Positions (mm)", but a mean
+*squared* error would be in mm², and the text calls the table's largest cell (11.5 mm,
+m5) "the maximum marker position error of 11 mm": the cells must be distances averaged
+over the take. We read them as the mean Euclidean error (the plain reading of "mean ...
+error" in mm) and report the RMSE (the root of an MSE over distances, the other
+possible reading) and the per-frame maximum beside it. docs/reconstruct.md says more.
+
+Occluded markers are NaN in the tracked positions; they are left out frame by frame
+and counted (``n_missing``).
+
+All inputs are SI (metres); the tables are printed in mm like the paper.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from hallnb.errors import InputError
+from hallnb.kernels._checks import as_batch
+from hallnb.kernels.manipulator import Manipulator, MarkerLayout
+from hallnb.kernels.rod import Rod
+from hallnb.paper import TABLE3, THREE_SEGMENT, TIP_ERROR
+
+__all__ = [
+    "Reconstruction",
+    "marker_distances",
+    "marker_error_summary",
+    "marker_errors",
+    "marker_positions",
+    "reconstruct",
+    "table_iii",
+    "tip_error_summary",
+    "tip_errors",
+]
+
+_MM = 1e3
+
+
+# ----------------------------------------------------------------------------- shapes
+@dataclass(frozen=True)
+class Reconstruction:
+    """The reconstructed shape of a take, all in the base frame (m).
+
+    Attributes
+    ----------
+    q : (T, N, 3) strains (rad/m) it was made from.
+    backbone : (T, P, 3) centreline points at ``s`` (m).
+    s : (P,) arc lengths of the backbone points (m).
+    tip : (T, 3) tip position (m).
+    tip_pose : (T, 4, 4) tip frame.
+    markers : (T, M, 3) marker positions, or ``None`` without a marker layout.
+    marker_names : names of the markers (empty without a layout).
+    """
+
+    q: np.ndarray
+    backbone: np.ndarray
+    s: np.ndarray
+    tip: np.ndarray
+    tip_pose: np.ndarray
+    markers: np.ndarray | None
+    marker_names: tuple[str, ...]
+
+
+def _rod_of(model: Manipulator | Rod) -> Rod:
+    if isinstance(model, Manipulator):
+        return model.rod
+    if isinstance(model, Rod):
+        return model
+    raise InputError(f"expected a Manipulator or a Rod, got {type(model).__name__}")
+
+
+def marker_positions(rod: Rod, q: object, layout: MarkerLayout) -> np.ndarray:
+    """Marker positions ``g_s(s_i) p_i,l`` (eq. (4), (7)): ``(..., N, 3) -> (..., M, 3)`` m."""
+    if not isinstance(layout, MarkerLayout):
+        raise InputError(f"layout: expected a MarkerLayout, got {type(layout).__name__}")
+    return rod.points(q, layout.s_array, layout.p_array)
+
+
+def reconstruct(
+    model: Manipulator | Rod,
+    q: object,
+    n_points: int = 50,
+    markers: MarkerLayout | None = None,
+) -> Reconstruction:
+    """Shape of the rod for strains ``q`` ``(T, N, 3)`` rad/m: eq. (2) and (4).
+
+    Parameters
+    ----------
+    model : Manipulator or Rod
+        The rod; a Manipulator also brings its marker layout.
+    q : (T, N, 3) array, or (N, 3) for one frame
+        Strains per segment (rad/m), for example a network's predictions.
+    n_points : int
+        Backbone points, evenly spaced from base to tip (>= 2).
+    markers : MarkerLayout, optional
+        Overrides the Manipulator's layout.
+
+    Returns
+    -------
+    Reconstruction
+        With a leading frame axis even for a single ``(N, 3)`` frame.
+    """
+    rod = _rod_of(model)
+    q = rod.check_q(q)
+    if q.ndim == 2:
+        q = q[None]
+    if q.ndim != 3:
+        raise InputError(f"q (strains, rad/m): expected shape (T, N, 3), got {q.shape}")
+    if int(n_points) < 2:
+        raise InputError(f"n_points: expected an integer >= 2, got {n_points}")
+    layout = markers
+    if layout is None and isinstance(model, Manipulator):
+        layout = model.markers
+    s = np.linspace(0.0, rod.total_length, int(n_points))
+    poses = rod.poses(q, s)
+    tip_pose = poses[:, -1]
+    pts = None if layout is None else marker_positions(rod, q, layout)
+    return Reconstruction(
+        q=q,
+        backbone=poses[..., :3, 3],
+        s=s,
+        tip=tip_pose[:, :3, 3],
+        tip_pose=tip_pose,
+        markers=pts,
+        marker_names=() if layout is None else layout.names,
+    )
+
+
+# ----------------------------------------------------------------------------- errors
+def _points_pair(pred: object, true: object, what: str) -> tuple[np.ndarray, np.ndarray]:
+    p = as_batch(pred, (3,), f"{what} predicted (m)")
+    t = as_batch(true, (3,), f"{what} tracked (m)", finite=False)
+    if p.shape != t.shape:
+        raise InputError(
+            f"{what}: predicted and tracked positions must have the same shape, got "
+            f"{p.shape} and {t.shape}"
+        )
+    if np.any(np.isinf(t)):
+        raise InputError(f"{what} tracked (m): expected finite values or NaN (occluded), got inf")
+    return p, t
+
+
+def marker_distances(pred_pts: object, true_pts: object) -> np.ndarray:
+    """Euclidean distance per frame and marker, ``(T, M, 3) x2 -> (T, M)`` m.
+
+    NaN where the tracked marker is occluded (any NaN coordinate).
+    """
+    p, t = _points_pair(pred_pts, true_pts, "marker positions")
+    return np.linalg.norm(p - t, axis=-1)
+
+
+def _stats(e: np.ndarray) -> dict[str, float]:
+    """Mean, RMSE, max (mm) and counts of distances ``e`` (m) along axis 0, NaN skipped."""
+    ok = np.isfinite(e)
+    n = ok.sum(axis=0)
+    ez = np.where(ok, e, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(n > 0, ez.sum(axis=0) / np.maximum(n, 1), np.nan)
+        rmse = np.where(n > 0, np.sqrt((ez**2).sum(axis=0) / np.maximum(n, 1)), np.nan)
+    mx = np.where(n > 0, np.where(ok, e, -np.inf).max(axis=0, initial=-np.inf), np.nan)
+    return {
+        "mean_mm": mean * _MM,
+        "rmse_mm": rmse * _MM,
+        "max_mm": mx * _MM,
+        "n_frames": n,
+        "n_missing": e.shape[0] - n,
+    }
+
+
+def marker_errors(
+    pred_pts: object, true_pts: object, names: Sequence[str], mode: str = ""
+) -> pd.DataFrame:
+    """Error of each marker over a take, as a tidy table (one row per marker).
+
+    Parameters
+    ----------
+    pred_pts : (T, M, 3) array
+        Marker positions from the reconstructed shape (m), finite.
+    true_pts : (T, M, 3) array
+        Tracked marker positions (m); NaN where occluded, left out frame by frame.
+    names : sequence of M str
+        Marker names in layout order (m1 first, ``m5`` at the tip on our rig).
+    mode : str
+        Deformation mode (a row label of Table III, or any name).
+
+    Returns
+    -------
+    DataFrame
+        Columns ``mode``, ``marker`` (name), ``m`` (``"m1"`` .. in order), ``mean_mm``
+        (mean Euclidean error), ``rmse_mm`` (root mean square of the distances),
+        ``max_mm`` (largest single-frame distance), ``n_frames`` (frames with the marker
+        seen), ``n_missing`` (occluded frames). Statistics are NaN for a marker never seen.
+    """
+    p, t = _points_pair(pred_pts, true_pts, "marker positions")
+    if p.ndim != 3:
+        raise InputError(f"marker positions: expected shape (T, M, 3), got {p.shape}")
+    names = [str(n) for n in names]
+    if len(names) != p.shape[1]:
+        raise InputError(f"names: expected {p.shape[1]} marker names, got {len(names)}")
+    st = _stats(np.linalg.norm(p - t, axis=-1))
+    return pd.DataFrame(
+        {
+            "mode": str(mode),
+            "marker": names,
+            "m": [f"m{i + 1}" for i in range(len(names))],
+            **st,
+        }
+    )
+
+
+def _errors_frame(results_by_mode: Mapping[str, pd.DataFrame] | pd.DataFrame) -> pd.DataFrame:
+    if isinstance(results_by_mode, pd.DataFrame):
+        df = results_by_mode
+    elif isinstance(results_by_mode, Mapping):
+        parts = []
+        for mode, part in results_by_mode.items():
+            if not isinstance(part, pd.DataFrame):
+                raise InputError(
+                    f"results_by_mode[{mode!r}]: expected a DataFrame from marker_errors, got "
+                    f"{type(part).__name__}"
+                )
+            parts.append(part.assign(mode=str(mode)))
+        df = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+    else:
+        raise InputError(
+            "results_by_mode: expected a mapping mode -> marker_errors() DataFrame, or one "
+            f"concatenated DataFrame, got {type(results_by_mode).__name__}"
+        )
+    missing = {"mode", "m", "mean_mm", "rmse_mm", "max_mm"} - set(df.columns)
+    if missing:
+        raise InputError(
+            f"results_by_mode: expected the columns of marker_errors(), missing {sorted(missing)}"
+        )
+    return df
+
+
+def table_iii(
+    results_by_mode: Mapping[str, pd.DataFrame] | pd.DataFrame,
+    stat: str = "mean_mm",
+    labels: Mapping[str, str] | None = None,
+) -> pd.DataFrame:
+    """Table III with our values beside the paper's, cell by cell.
+
+    Parameters
+    ----------
+    results_by_mode : mapping mode -> DataFrame, or one DataFrame
+        Outputs of :func:`marker_errors` (several modes concatenated, or keyed by mode;
+        with a mapping the key sets the mode).
+    stat : {"mean_mm", "rmse_mm", "max_mm"}
+        Our statistic in the ``ours`` columns; the paper's cells are read as the mean
+        Euclidean error (module docstring), so ``"mean_mm"`` is the like-for-like one.
+    labels : mapping, optional
+        Our mode name -> the paper's row label (keys of :data:`hallnb.paper.TABLE3`), for
+        modes that are not named like the paper's rows.
+
+    Returns
+    -------
+    DataFrame
+        Index: mode (the paper's five rows first, in its order, then any others);
+        columns ``m1 ours``, ``m1 paper``, ..., ``m5 ours``, ``m5 paper``, and
+        ``max ours``, ``max paper`` (largest cell of the row). Cells we have no value for
+        are NaN; paper cells come only from :data:`hallnb.paper.TABLE3`.
+    """
+    if stat not in ("mean_mm", "rmse_mm", "max_mm"):
+        raise InputError(f"stat: expected 'mean_mm', 'rmse_mm' or 'max_mm', got {stat!r}")
+    df = _errors_frame(results_by_mode).copy()
+    labels = dict(labels or {})
+    df["mode"] = df["mode"].map(lambda m: labels.get(m, m))
+    dup = df.duplicated(["mode", "m"])
+    if dup.any():
+        first = df.loc[dup, ["mode", "m"]].iloc[0].tolist()
+        raise InputError(
+            f"results_by_mode: marker {first[1]} of mode {first[0]!r} appears more than once; "
+            "expected one marker_errors() table per mode (concatenate the frames of several "
+            "takes of one mode before computing it)"
+        )
+    ours = df.pivot_table(index="mode", columns="m", values=stat, aggfunc="first", dropna=False)
+    ms = sorted(set(ours.columns) | {f"m{i}" for i in range(1, 6)}, key=lambda m: int(m[1:]))
+    modes = list(TABLE3) + [m for m in ours.index if m not in TABLE3]
+    out = pd.DataFrame(index=pd.Index(modes, name="mode"))
+    for m in ms:
+        k = int(m[1:]) - 1
+        out[f"{m} ours"] = ours[m].reindex(modes) if m in ours.columns else np.nan
+        out[f"{m} paper"] = [
+            TABLE3[mode][k] if mode in TABLE3 and k < 5 else np.nan for mode in modes
+        ]
+    our_cols = [f"{m} ours" for m in ms]
+    paper_cols = [f"{m} paper" for m in ms]
+    out["max ours"] = out[our_cols].max(axis=1, skipna=True)
+    out["max paper"] = out[paper_cols].max(axis=1, skipna=True)
+    return out.astype(float)
+
+
+def marker_error_summary(
+    results_by_mode: Mapping[str, pd.DataFrame] | pd.DataFrame, total_length: float
+) -> pd.DataFrame:
+    """The headline of Sec. IV-B: the largest marker error and its share of the length.
+
+    Rows: ``largest table cell`` (the largest per-marker mean error over all modes, the
+    statistic the paper's "maximum marker position error of 11 mm" refers to), the same
+    as % of ``total_length``, the largest RMSE cell, and the largest single-frame error
+    (mm and %), which the paper does not give. Columns ``ours``, ``paper``, ``paper is``
+    (``"value"``, ``"upper bound"`` or ``"not reported"``), ``unit``.
+    """
+    if not (np.isfinite(total_length) and total_length > 0):
+        raise InputError(f"total_length: expected a positive length in m, got {total_length}")
+    df = _errors_frame(results_by_mode)
+    L_mm = total_length * _MM
+    cell = float(np.nanmax(df["mean_mm"])) if df["mean_mm"].notna().any() else np.nan
+    rms = float(np.nanmax(df["rmse_mm"])) if df["rmse_mm"].notna().any() else np.nan
+    peak = float(np.nanmax(df["max_mm"])) if df["max_mm"].notna().any() else np.nan
+    P = THREE_SEGMENT
+    rows = [
+        ("largest mean marker error", cell, P.max_marker_mm, "value", "mm"),
+        ("largest mean marker error / length", 100 * cell / L_mm, P.pct_of_length,
+         "upper bound", "%"),
+        ("largest marker RMSE", rms, np.nan, "not reported", "mm"),
+        ("largest single-frame marker error", peak, np.nan, "not reported", "mm"),
+        ("largest single-frame marker error / length", 100 * peak / L_mm, np.nan,
+         "not reported", "%"),
+    ]  # fmt: skip
+    return pd.DataFrame(rows, columns=["statistic", "ours", "paper", "paper is", "unit"]).set_index(
+        "statistic"
+    )
+
+
+def tip_errors(pred_tip: object, true_tip: object) -> np.ndarray:
+    """Tip position error per frame, ``(T, 3) x2 -> (T,)`` m; NaN where not tracked."""
+    p, t = _points_pair(pred_tip, true_tip, "tip positions")
+    return np.linalg.norm(p - t, axis=-1)
+
+
+def tip_error_summary(pred_tip: object, true_tip: object, length: float) -> pd.DataFrame:
+    """Tip position error of a single segment beside the paper's (Sec. IV-A).
+
+    Parameters
+    ----------
+    pred_tip, true_tip : (T, 3) arrays
+        Reconstructed and tracked tip positions (m); tracked NaN frames are left out.
+    length : float
+        Rod length (m), for the % figures.
+
+    Returns
+    -------
+    DataFrame
+        Rows ``mean``, ``rmse``, ``max`` (mm), ``mean / length``, ``max / length`` (%),
+        ``frames``; columns ``ours``, ``paper``, ``paper is`` (``"upper bound"``,
+        ``"value"``, ``"not reported"``), ``unit``. The paper's "< 2 % of the length"
+        bounds the mean (1 mm of 50 mm); its max of 3.1 mm is 6.2 % of 50 mm, shown
+        as a value derived from the paper's two numbers.
+    """
+    if not (np.isfinite(length) and length > 0):
+        raise InputError(f"length: expected a positive length in m, got {length}")
+    e = tip_errors(pred_tip, true_tip)
+    if e.ndim != 1:
+        raise InputError(f"tip positions: expected shape (T, 3), got {(*e.shape, 3)}")
+    st = _stats(e[:, None])
+    mean, rmse, mx = (float(st[k][0]) for k in ("mean_mm", "rmse_mm", "max_mm"))
+    L_mm = length * _MM
+    P = TIP_ERROR
+    rows = [
+        ("mean", mean, P.mean_mm, "upper bound", "mm"),
+        ("rmse", rmse, np.nan, "not reported", "mm"),
+        ("max", mx, P.max_mm, "value", "mm"),
+        ("mean / length", 100 * mean / L_mm, P.pct_of_length, "upper bound", "%"),
+        ("max / length", 100 * mx / L_mm, P.max_pct_of_length,
+         "value (derived)", "%"),
+        ("frames", float(st["n_frames"][0]), np.nan, "not reported", "count"),
+    ]  # fmt: skip
+    return pd.DataFrame(rows, columns=["statistic", "ours", "paper", "paper is", "unit"]).set_index(
+        "statistic"
+    )
