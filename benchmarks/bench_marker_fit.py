@@ -28,7 +28,7 @@ import time
 import numpy as np
 from scipy.optimize import least_squares
 
-from hallnb.data import groundtruth as gt
+from hallnb import data as gt
 from hallnb.data.smoother import smooth_strains
 from hallnb.kernels.manipulator import DEFAULT_MARKER_LAYOUT, MARKER_LAYOUTS
 from hallnb.kernels.rod import Rod

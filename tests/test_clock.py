@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hallnb.data import groundtruth as gt
+from hallnb import data as gt
 from hallnb.errors import InputError
 from hallnb.evaluation import groundtruth as ge
 from hallnb.rig.board.reader import read_capture

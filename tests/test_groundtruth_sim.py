@@ -5,7 +5,7 @@ import shutil
 import numpy as np
 import pytest
 
-from hallnb.data import groundtruth as gt
+from hallnb import data as gt
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.evaluation import groundtruth as ge
 from hallnb.kernels.manipulator import Manipulator

@@ -7,13 +7,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hallnb.data.groundtruth import (
-    LABEL_BRIDGED,
-    LABEL_NONE,
-    LABEL_OK,
-    LABEL_UNCERTAIN,
-    training_table,
-)
+from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_NONE, LABEL_OK, LABEL_UNCERTAIN
+from hallnb.data.takes import training_table
 from hallnb.errors import InputError
 from hallnb.evaluation.strainnet import error_rows, evaluate_device
 from hallnb.face import pipeline

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from hallnb.data import groundtruth as gt
+from hallnb import data as gt
 from hallnb.errors import InputError
 from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hallnb.data import groundtruth as gt
+from hallnb import data as gt
 from hallnb.data.mocap import read_motive
 from hallnb.data.smoother import (
     _banded_solve,

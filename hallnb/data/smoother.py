@@ -1,6 +1,6 @@
 """Ground truth over the whole take: eq. (7) with a motion prior, and the labels' uncertainty.
 
-The paper fits eq. (7) frame by frame (:func:`hallnb.data.groundtruth.fit_strains`). Where the
+The paper fits eq. (7) frame by frame (:func:`hallnb.data.markerfit.fit_strains`). Where the
 markers determine a segment poorly, that fit switches between neighbouring minima for runs
 of frames whose residual is as low as the right answer's. A soft rod moves smoothly at the
 mocap rate, so :func:`smooth_strains` estimates the strains of all frames of a take at once:
@@ -47,12 +47,12 @@ neighbours' (interpolated) plus the prior's ``v tau_a^3 tau_b^3 / (2 (tau_a^3 +
 tau_b^3))`` (two one-sided extrapolations of a white acceleration, ``v tau^3 / 2`` each
 with ``v`` the second-difference variance, combined).
 
-Label status (:data:`hallnb.data.groundtruth.LABEL_OK` ...): a label whose standard deviation
+Label status (:data:`hallnb.data.markerfit.LABEL_OK` ...): a label whose standard deviation
 on some strain exceeds ``flag_factor`` (3) times the take's median for that strain, or that
-lies on the strain bound, is :data:`~hallnb.data.groundtruth.LABEL_UNCERTAIN` (kept in the
+lies on the strain bound, is :data:`~hallnb.data.markerfit.LABEL_UNCERTAIN` (kept in the
 tables, left out of training); a bridged frame within that limit is
-:data:`~hallnb.data.groundtruth.LABEL_BRIDGED`, beyond it
-:data:`~hallnb.data.groundtruth.LABEL_NONE`
+:data:`~hallnb.data.markerfit.LABEL_BRIDGED`, beyond it
+:data:`~hallnb.data.markerfit.LABEL_NONE`
 (no strain).
 """
 
@@ -99,13 +99,13 @@ class SmoothedStrains:
     ----------
     q : (n, N, 3) array
         Smoothed strains (rad/m); NaN where the frame has no label
-        (:data:`~hallnb.data.groundtruth.LABEL_NONE`).
+        (:data:`~hallnb.data.markerfit.LABEL_NONE`).
     sd : (n, N, 3) array
         Standard deviation of each label (rad/m), see the module docs.
     cov : (n, 3N, 3N) array
         The label's covariance (rad^2/m^2); diagonal on bridged frames.
     status : (n,) int8 array
-        :data:`~hallnb.data.groundtruth.LABEL_OK`, ``LABEL_UNCERTAIN``, ``LABEL_BRIDGED`` or
+        :data:`~hallnb.data.markerfit.LABEL_OK`, ``LABEL_UNCERTAIN``, ``LABEL_BRIDGED`` or
         ``LABEL_NONE``.
     weight : (n,) array
         The robust weight of each frame's markers in the last iteration (0 for frames
@@ -137,7 +137,7 @@ class SmoothedStrains:
 def _jacobians(kin, q: np.ndarray, y: np.ndarray, w: np.ndarray, chunk: int = 20000):
     """``J^T J (n, d, d)``, ``J^T r (n, d)`` and ``|r|^2 (n,)`` at strains ``q (n, d)``
     for markers ``y (n, M, 3)`` with presence weights ``w (n, M)``, in chunks of frames."""
-    from hallnb.data.groundtruth import _normal_equations
+    from hallnb.data.markerfit import _normal_equations
 
     n, d = q.shape
     N = d // 3
@@ -347,11 +347,11 @@ def smooth_strains(
     ----------
     markers : (n, M, 3) array
         Measured marker positions in the rod's base frame (m), NaN where occluded, frames
-        at the mocap rate (:func:`hallnb.data.groundtruth.markers_in_rod_frame`).
+        at the mocap rate (:func:`hallnb.data.baseframe.markers_in_rod_frame`).
     rod : Rod
     layout : MarkerLayout
     fit : MarkerFit, optional
-        The per-frame eq. (7) fit of the same markers (:func:`hallnb.data.groundtruth.fit_strains`,
+        The per-frame eq. (7) fit of the same markers (:func:`hallnb.data.markerfit.fit_strains`,
         made with ``bound`` and ``fit_options`` when not given): the start of the
         iteration and the source of the noise levels.
     bound : float, (3,) or (N, 3), optional
@@ -380,15 +380,15 @@ def smooth_strains(
     flag_factor : float
         A label whose standard deviation on some strain exceeds ``flag_factor`` times the
         take's median for that strain (over the measured frames) is flagged
-        (:data:`~hallnb.data.groundtruth.LABEL_UNCERTAIN`); a frame the markers do not
+        (:data:`~hallnb.data.markerfit.LABEL_UNCERTAIN`); a frame the markers do not
         determine is bridged by the prior only within the same limit, else it has no label
-        (:data:`~hallnb.data.groundtruth.LABEL_NONE`).
+        (:data:`~hallnb.data.markerfit.LABEL_NONE`).
     min_weight : float
         Frames whose robust weight ends below this count as not measured (bridged).
     per_frame_only : bool
         No smoothing: the per-frame fit's strains with the same covariance model (the
         marker-noise part without the prior's reduction) and status (nothing bridged):
-        the ``"per-frame"`` ground truth of :func:`hallnb.data.groundtruth.process_take`.
+        the ``"per-frame"`` ground truth of :func:`hallnb.data.takes.process_take`.
     cov_stride : int
         The model-error part of the labels' covariance is computed on every
         ``cov_stride``-th measured frame and interpolated between them
@@ -398,16 +398,16 @@ def smooth_strains(
     -------
     SmoothedStrains
     """
-    from hallnb.data.groundtruth import (
+    from hallnb.data.markerfit import (
         FIT_AT_BOUND,
         LABEL_BRIDGED,
         LABEL_NONE,
         LABEL_OK,
         LABEL_UNCERTAIN,
-        _MarkerKinematics,
         _strain_bound,
         fit_strains,
     )
+    from hallnb.kernels.lanes import _MarkerKinematics
 
     y = np.asarray(markers, dtype=float)
     N = rod.n_segments
@@ -568,7 +568,7 @@ def smooth_strains(
 def _profile_modes(rod: Rod, layout, sub: int = 4):
     """Kinematics of the rod cut into ``sub`` equal pieces per segment, and the weights
     ``(2, sub)`` of the Legendre profiles P1, P2 at the pieces' midpoints."""
-    from hallnb.data.groundtruth import _MarkerKinematics
+    from hallnb.kernels.lanes import _MarkerKinematics
 
     L = np.asarray(rod.lengths, dtype=float)
     fine = Rod(tuple(np.repeat(L / sub, sub)))

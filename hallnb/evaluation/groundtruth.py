@@ -2,13 +2,13 @@
 
 Evaluation only (ARCHITECTURE.md): these functions take the simulator's truth
 (:func:`hallnb.rig.sim.load_truth`, or any object with the same arrays) as an argument; the
-ground-truth stage itself (:mod:`hallnb.data.groundtruth`) never reads it. A real rig has no
+ground-truth stage itself (:mod:`hallnb.data`) never reads it. A real rig has no
 truth; there the fit residuals (:func:`marker_residuals`) and the Cramér-Rao bound are
 what one can see.
 
 - :func:`sample_time_clock_map` / :func:`clock_error`: the board-to-mocap map that the truth
   implies (board stamp -> mocap time at which the field was sampled) and the error of an
-  estimated :class:`~hallnb.data.groundtruth.ClockMap` against it.
+  estimated :class:`~hallnb.data.clock.ClockMap` against it.
 - :func:`truth_comparison`: per segment and axis, the error of the processed table's
   strains against the true segment strains (``sensor_pcas``: eq. (6) on each segment's
   true end-to-end pose; ``sensor_u``: the segment-mean strain), beside the Cramér-Rao
@@ -34,13 +34,10 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from hallnb.data.groundtruth import (
-    ClockMap,
-    MarkerFit,
-    ProcessedTake,
-    fit_strains,
-    markers_in_rod_frame,
-)
+from hallnb.data.baseframe import markers_in_rod_frame
+from hallnb.data.clock import ClockMap
+from hallnb.data.markerfit import MarkerFit, fit_strains
+from hallnb.data.takes import ProcessedTake
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.kernels.rod import STRAIN_AXES, STRAIN_AXIS_LABELS
@@ -333,7 +330,7 @@ def _layout_take(
     returns the processed take and its truth."""
     import warnings
 
-    from hallnb.data.groundtruth import process_take
+    from hallnb.data.takes import process_take
     from hallnb.rig.sim import load_truth, make_device, simulate_take, write_take
 
     dev = make_device(3, device_seed, marker_layout=layout)
@@ -360,8 +357,8 @@ def layout_study(
     take seed: the same device, motion and noise, only the markers move.
 
     One row per (layout, seed, segment, axis) with the budget's columns, ``clock_max_ms``,
-    ``clock_correlation`` (:attr:`~hallnb.data.groundtruth.ClockMap.correlation`; the poor
-    layouts fall below the threshold of :func:`~hallnb.data.groundtruth.process_take`, which is
+    ``clock_correlation`` (:attr:`~hallnb.data.clock.ClockMap.correlation`; the poor
+    layouts fall below the threshold of :func:`~hallnb.data.takes.process_take`, which is
     forced here) and ``ill_conditioned`` / ``at_bound`` (frames the fit left without a
     strain).
     """
@@ -402,7 +399,7 @@ def smoothing_errors(
     ``smoothed`` (``res.smoothed``), ``smoothed, unflagged`` (its frames with
     ``label_status`` ok or bridged) and ``noiseless per-frame`` (eq. (7) on the noiseless
     markers in the true base frame: the PCAS model error, which no motion prior can
-    remove). ``res`` must come from :func:`hallnb.data.groundtruth.process_take` with the
+    remove). ``res`` must come from :func:`hallnb.data.takes.process_take` with the
     default ``ground_truth="smoothed"``.
 
     Returns
@@ -418,7 +415,7 @@ def smoothing_errors(
     """
     from pathlib import Path
 
-    from hallnb.data.groundtruth import LABEL_BRIDGED, LABEL_OK
+    from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_OK
 
     sm = res.smoothed
     if res.fit is None or sm is None:
@@ -531,7 +528,7 @@ def plot_smoothing(
     """One segment's three strains over a stretch of the take (mocap frames): the true
     PCAS strain, the per-frame eq. (7) fit (dots), the smoothed ground truth with its
     1-sigma band, and the flagged frames shaded."""
-    from hallnb.data.groundtruth import LABEL_BRIDGED, LABEL_OK
+    from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_OK
 
     sm = res.smoothed
     if res.fit is None or sm is None:

@@ -11,12 +11,12 @@ For one take folder (docs/data.md) and a strain model, :func:`evaluate_take`
    backbone, tip and marker positions in the rod's base frame;
 3. brings the tracked markers (or, with one segment, the ``Tip`` body) into the rod's
    base frame with the base calibration of the ground truth
-   (:func:`hallnb.data.groundtruth.calibrate_markers` /
-   :func:`~hallnb.data.groundtruth.calibrate_tip`
+   (:func:`hallnb.data.baseframe.calibrate_markers` /
+   :func:`~hallnb.data.baseframe.calibrate_tip`
    on the first ``ref_s`` seconds) and onto the sensor samples with the take's clock map
-   (:func:`hallnb.data.groundtruth.estimate_clock_map`, the same call and inputs as
-   :func:`hallnb.data.groundtruth.process_take`), interpolating linearly without bridging
-   occlusion gaps (:func:`hallnb.data.groundtruth.resample`);
+   (:func:`hallnb.data.clock.estimate_clock_map`, the same call and inputs as
+   :func:`hallnb.data.takes.process_take`), interpolating linearly without bridging
+   occlusion gaps (:func:`hallnb.data.takes.resample`);
 4. on a simulated take (``truth.npz``; evaluation only) also the true marker and tip
    positions at the instant each sample was measured, in the true rod base frame, and
    the true strains (``sensor_pcas``).
@@ -102,7 +102,7 @@ class ShapeEvaluation:
     true_markers, true_tip : the same from the simulator's truth (noise free, true base
         frame), ``None`` for a real take.
     q_true : (n, N, 3) true strains (eq. (6) on each segment's true end pose), or ``None``.
-    clock : the clock map used (:class:`hallnb.data.groundtruth.ClockMap`).
+    clock : the clock map used (:class:`hallnb.data.clock.ClockMap`).
     clock_error_s : mean of (estimated - true) mocap time of the samples (s), simulated
         takes only (NaN otherwise).
     """
@@ -149,7 +149,7 @@ def _in_base(g: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 def _truth_at(take_dir: Path, seq: np.ndarray, man: Manipulator):
     """True markers, tip, strains at the samples ``seq`` and their true mocap times."""
-    from hallnb.data.groundtruth import resample
+    from hallnb.data.takes import resample
     from hallnb.rig.sim import load_truth
 
     tr = load_truth(take_dir)
@@ -175,7 +175,7 @@ def _truth_at(take_dir: Path, seq: np.ndarray, man: Manipulator):
 
 def simulator_clock_map(take_dir: str | Path):
     """The simulator's own board-to-mocap clock map of a simulated take (``truth.npz``),
-    as a :class:`hallnb.data.groundtruth.ClockMap` for :func:`evaluate_take` (``clock=``):
+    as a :class:`hallnb.data.clock.ClockMap` for :func:`evaluate_take` (``clock=``):
     evaluation with it shows how much of the error the estimated clock map adds.
 
     It is built from the simulated board clock's offset and drift (no fit; the
@@ -186,7 +186,7 @@ def simulator_clock_map(take_dir: str | Path):
     The board time of the capture is the unwrapped ``micros()`` in seconds, and
     ``micros = clock_offset_us + (1 + ppm 1e-6) 1e6 t_mocap`` (docs/data.md).
     """
-    from hallnb.data.groundtruth import ClockMap
+    from hallnb.data.clock import ClockMap
     from hallnb.rig.sim import load_truth
 
     tr = load_truth(take_dir)
@@ -219,19 +219,19 @@ def evaluate_take(
         :func:`hallnb.learn.strainnet.load_strainnet`).
     name : label of the take (default: its folder name).
     ref_s : seconds of straight reference pose at the start, for the base calibration;
-        ``None`` detects the held pose (:func:`hallnb.data.groundtruth.reference_frames`).
-    clock : a :class:`hallnb.data.groundtruth.ClockMap` to use instead of estimating one.
+        ``None`` detects the held pose (:func:`hallnb.data.baseframe.reference_frames`).
+    clock : a :class:`hallnb.data.clock.ClockMap` to use instead of estimating one.
 
     The base calibration and the clock map are those of the ground-truth stage
-    (:func:`hallnb.data.groundtruth.process_take`), so the tracked shape is aligned exactly as
+    (:func:`hallnb.data.takes.process_take`), so the tracked shape is aligned exactly as
     the training tables are.
     n_points : backbone points.
     truth : read ``truth.npz`` when it exists (simulated takes).
-    clock_options : passed to :func:`hallnb.data.groundtruth.estimate_clock_map`.
+    clock_options : passed to :func:`hallnb.data.clock.estimate_clock_map`.
     length_units : unit of a ``motive.csv`` without a ``Length Units`` key
         (:func:`hallnb.data.mocap.read_motive`).
     drift_ppm, drift_from : the board's clock drift from a longer take of the same rig and
-        that take's name (:func:`hallnb.data.groundtruth.process_take`).
+        that take's name (:func:`hallnb.data.takes.process_take`).
     manipulator : the rig (its ``manipulator.json`` or a Manipulator) when the take folder
         has none of its own (docs/data.md, a rig's folder).
 
@@ -239,8 +239,9 @@ def evaluate_take(
     -------
     ShapeEvaluation
     """
-    from hallnb.data.groundtruth import markers_in_rod_frame, process_take, resample
+    from hallnb.data.baseframe import markers_in_rod_frame
     from hallnb.data.mocap import read_motive
+    from hallnb.data.takes import process_take, resample
     from hallnb.rig.board.reader import read_capture
 
     take_dir = Path(take_dir)

@@ -18,7 +18,7 @@ parameters.
 A take too short to measure the board's clock drift gets the drift of a longer take of the
 same board (docs/groundtruth.md): :func:`ensure_processed` gives a simulated test take its
 device's training take's drift (:func:`drift_take`); a real rig's takes go through
-:func:`hallnb.data.groundtruth.process_rig_takes`.
+:func:`hallnb.data.takes.process_rig_takes`.
 """
 
 from __future__ import annotations
@@ -217,9 +217,9 @@ def ensure_processed(
     drift_from: str | Path | None = "auto",
 ) -> Path:
     """The processed training table of a take (Parquet), made by
-    :func:`hallnb.data.groundtruth.process_take` when missing, older than the take or without the
+    :func:`hallnb.data.takes.process_take` when missing, older than the take or without the
     label columns (made before the smoothed ground truth), with its
-    clock map beside it (:func:`clock_path`, :func:`hallnb.data.groundtruth.write_clock_json`).
+    clock map beside it (:func:`clock_path`, :func:`hallnb.data.clock.write_clock_json`).
 
     ``drift_from`` is a longer take of the same board whose clock drift is the prior of
     this take's (``"auto"``: :func:`drift_take`; ``None``: none): it is processed first
@@ -227,12 +227,8 @@ def ensure_processed(
     (``drift_ppm``, ``drift_from``); the table is made again when that take's clock file is
     newer.
     """
-    from hallnb.data.groundtruth import (
-        DRIFT_FITTED,
-        process_take,
-        read_clock_json,
-        write_clock_json,
-    )
+    from hallnb.data.clock import DRIFT_FITTED, read_clock_json, write_clock_json
+    from hallnb.data.takes import process_take
 
     take_dir = Path(take_dir)
     root = data_root(data_dir, out_dir)
@@ -271,7 +267,7 @@ class TableArrays:
         ``label_ok`` of the table: a label to train on. A table without ``label_status``
         (an older one) has every label ok.
     label_status : (n,) int8 or None
-        ``label_status`` (:data:`hallnb.data.groundtruth.LABEL_OK` ...), None where the table
+        ``label_status`` (:data:`hallnb.data.markerfit.LABEL_OK` ...), None where the table
         has none.
     q_sd : (n, N, 3)
         Standard deviation of each label (rad/m), NaN where the table does not give it.
@@ -336,7 +332,7 @@ def load_table(
     if "label_ok" in df and "label_status" in df:
         label_ok = df["label_ok"].to_numpy(bool)
     elif "label_status" in df:
-        from hallnb.data.groundtruth import LABEL_BRIDGED, LABEL_OK
+        from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_OK
 
         st = df["label_status"].to_numpy()
         label_ok = (st == LABEL_OK) | (st == LABEL_BRIDGED)

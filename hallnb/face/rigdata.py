@@ -290,7 +290,7 @@ def _t_us_printed(t_board_s: np.ndarray) -> np.ndarray:
 
 
 def groundtruth_frame(processed: Any) -> pd.DataFrame:
-    """The ground-truth CSV of a processed take (:class:`hallnb.data.groundtruth.ProcessedTake`).
+    """The ground-truth CSV of a processed take (:class:`hallnb.data.takes.ProcessedTake`).
 
     One row per intact sensor line: ``seq``, ``t_us`` (as the board printed it, modulo
     2**32), ``t_mocap_s`` (the clock map's Motive time, s, in the CSV's own time base
@@ -344,19 +344,20 @@ def groundtruth_frame(processed: Any) -> pd.DataFrame:
 def process_rig(rig: Rig, out_root: str | Path, **options: Any) -> dict[str, Any]:
     """Notebook 03's step: the ground truth of every take of ``rig``.
 
-    The takes go through :func:`hallnb.data.groundtruth.process_rig_takes` (the longest first,
+    The takes go through :func:`hallnb.data.takes.process_rig_takes` (the longest first,
     its clock drift the prior of the others), each with its manipulator. Writes, per take,
     ``OUT/tables/groundtruth/<rig>/<take>.csv`` (:func:`groundtruth_frame`),
-    ``OUT/tables/clock/<rig>/<take>.json`` (:func:`hallnb.data.groundtruth.write_clock_json`) and
+    ``OUT/tables/clock/<rig>/<take>.json`` (:func:`hallnb.data.clock.write_clock_json`) and
     the training table ``OUT/data/processed/<rig>/<take>.parquet``; nothing under the
-    rig's folder. ``options`` go to :func:`hallnb.data.groundtruth.process_take`.
+    rig's folder. ``options`` go to :func:`hallnb.data.takes.process_take`.
 
     Returns
     -------
     dict
-        Take name -> :class:`hallnb.data.groundtruth.ProcessedTake`, training takes first.
+        Take name -> :class:`hallnb.data.takes.ProcessedTake`, training takes first.
     """
-    from hallnb.data.groundtruth import process_rig_takes, write_clock_json
+    from hallnb.data.clock import write_clock_json
+    from hallnb.data.takes import process_rig_takes
 
     out = rig_outputs(out_root, rig)
     takes = list(rig.takes)
@@ -395,7 +396,7 @@ def _label_arrays(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray | None]:
     if "label_ok" in tab:
         ok = tab["label_ok"].to_numpy(bool)
     else:
-        from hallnb.data.groundtruth import LABEL_BRIDGED, LABEL_OK
+        from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_OK
 
         ok = tab["label_status"].isin([LABEL_OK, LABEL_BRIDGED]).to_numpy(bool)
     return ok, ~ok
@@ -438,7 +439,7 @@ def train_rig(
     whose label is flagged (``label_ok`` false in the processed table) are left out of the
     training and validation blocks (docs/strainnet.md). The set is saved to
     ``OUT/data/models/<rig>/strainnet.npz``. ``processed`` maps each take's name to its
-    :class:`hallnb.data.groundtruth.ProcessedTake` or its processed table.
+    :class:`hallnb.data.takes.ProcessedTake` or its processed table.
     """
     from hallnb.face.pipeline import training_row_counts
     from hallnb.learn.strainnet import StrainNet, StrainNetSet, train_strainnet
@@ -498,7 +499,7 @@ def predict_rig(rig: Rig, model: Any, out_root: str | Path, **options: Any) -> d
     dict
         Test take name -> :class:`hallnb.evaluation.shape.ShapeEvaluation`.
     """
-    from hallnb.data.groundtruth import read_clock_json
+    from hallnb.data.clock import read_clock_json
     from hallnb.evaluation.shape import evaluate_take
 
     out = rig_outputs(out_root, rig)
@@ -543,7 +544,7 @@ def _flags_of_take(out: RigOutputs, name: str) -> pd.DataFrame | None:
     t = tab["t"].to_numpy(float)
     ok = tab["label_ok"].to_numpy(bool) if "label_ok" in tab else None
     if ok is None:
-        from hallnb.data.groundtruth import LABEL_BRIDGED, LABEL_OK
+        from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_OK
 
         ok = tab["label_status"].isin([LABEL_OK, LABEL_BRIDGED]).to_numpy(bool)
     has = tab["truth_ok"].to_numpy(bool) if "truth_ok" in tab else np.ones(t.size, bool)

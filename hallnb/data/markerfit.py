@@ -1,0 +1,941 @@
+"""The marker fit, eq. (7): strains of every frame from the marker positions, batched;
+its conditioning, the marker-layout check, and smooth synthetic strains for checks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from scipy.ndimage import gaussian_filter1d
+
+from hallnb.errors import InputError
+from hallnb.kernels._checks import as_batch
+from hallnb.kernels.lanes import _MarkerKinematics
+from hallnb.kernels.manipulator import MARKER_LAYOUTS, Manipulator, MarkerLayout
+from hallnb.kernels.rod import STRAIN_AXES, Rod
+
+__all__ = [
+    "FIT_AT_BOUND",
+    "FIT_ILL_CONDITIONED",
+    "FIT_MAX_ITER",
+    "FIT_OK",
+    "FIT_TOO_FEW_MARKERS",
+    "LABEL_BRIDGED",
+    "LABEL_NONE",
+    "LABEL_OK",
+    "LABEL_UNCERTAIN",
+    "LayoutCheck",
+    "MarkerFit",
+    "check_marker_layout",
+    "conditioning_table",
+    "fit_strains",
+    "marker_conditioning",
+    "synthetic_strains",
+]
+
+#: Status codes of :class:`MarkerFit` (per frame).
+FIT_OK = 0  #: converged
+FIT_MAX_ITER = 1  #: the iteration limit was reached (the last iterate is kept)
+FIT_TOO_FEW_MARKERS = 2  #: fewer scalar equations than strains: NaN
+FIT_ILL_CONDITIONED = 3  #: enough markers, but the Jacobian is (near) singular: NaN
+#: the best fit inside the strain bound lies on it (the unbounded optimum is a strain the
+#: rod cannot take, a wrong minimum): NaN
+FIT_AT_BOUND = 4
+
+#: Label status per frame (the ``label_status`` column of the processed table): a label
+#: whose uncertainty is within the rule of docs/groundtruth.md ...
+LABEL_OK = 0
+#: ... one whose standard deviation exceeds it (kept, flagged: not used for training) ...
+LABEL_UNCERTAIN = 1
+#: ... one bridged over an occlusion gap by the smoother's motion prior, within the rule ...
+LABEL_BRIDGED = 2
+#: ... and no label (too few markers and no informative prior, or outside the take).
+LABEL_NONE = 3
+
+
+# =============================================================================== eq. (7)
+@dataclass(frozen=True, eq=False)
+class MarkerFit:
+    """Result of the batched eq. (7) fit, one row per mocap frame.
+
+    Attributes
+    ----------
+    q : (n, N, 3) array
+        Fitted strains (rad/m); NaN where the frame could not be fitted (see ``status``).
+    residual : (n, M) array
+        Distance between each measured marker and the model's (m); NaN where missing.
+    cost : (n,) array
+        ``sum_i |p_i^m - p_i(q)|^2`` (m^2), the objective of eq. (7).
+    status : (n,) int8 array
+        :data:`FIT_OK`, :data:`FIT_MAX_ITER`, :data:`FIT_TOO_FEW_MARKERS`,
+        :data:`FIT_ILL_CONDITIONED` or :data:`FIT_AT_BOUND`.
+    iterations : (n,) int array
+        Levenberg-Marquardt iterations spent on each frame.
+    n_markers : (n,) int array
+        Markers present in each frame.
+    sigma_min : (n,) array
+        Smallest singular value of the (present markers') Jacobian at the solution
+        (m per rad/m).
+    crb_unit : (n, N, 3) array
+        ``sqrt(diag((J^T J)^-1))`` at the solution (rad/m per m of marker noise): the
+        Cramér-Rao standard deviation of each strain is ``sigma * crb_unit``.
+    counts : dict
+        Number of frames per status; ``blocks`` (lanes of the forward pass),
+        ``blocks_refitted`` (block starts the repair improved) and ``frames_repaired``
+        (frames whose cost the repair lowered).
+    """
+
+    q: np.ndarray
+    residual: np.ndarray
+    cost: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    n_markers: np.ndarray
+    sigma_min: np.ndarray
+    crb_unit: np.ndarray
+    counts: dict = field(default_factory=dict)
+
+    def crb_std(self, sigma: float) -> np.ndarray:
+        """Cramér-Rao standard deviation ``(n, N, 3)`` (rad/m) for marker noise ``sigma``
+        (m, per coordinate)."""
+        return float(sigma) * self.crb_unit
+
+
+def _chol(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lanes-last Cholesky factor ``L (n, n, K)`` of symmetric ``A (n, n, K)`` and a mask
+    ``(K,)`` of the lanes that were positive definite (the others get a unit pivot)."""
+    n, K = A.shape[0], A.shape[-1]
+    L = np.zeros_like(A)
+    ok = np.ones(K, dtype=bool)
+    for j in range(n):
+        d = A[j, j] - np.einsum("aK,aK->K", L[j, :j], L[j, :j]) if j else A[0, 0].copy()
+        pos = d > 0
+        ok &= pos
+        dj = np.sqrt(np.where(pos, d, 1.0))
+        L[j, j] = dj
+        if j + 1 < n:
+            s = A[j + 1 :, j]
+            if j:
+                s = s - np.einsum("iaK,aK->iK", L[j + 1 :, :j], L[j, :j])
+            L[j + 1 :, j] = s / dj
+    return L, ok
+
+
+def _chol_solve(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve ``A x = b`` for lanes-last symmetric positive definite ``A (n, n, K)`` and
+    ``b (n, K)`` by Cholesky, unrolled over the small dimension ``n`` so that every numpy
+    call runs over all ``K`` systems; returns ``x`` and a mask of the positive definite
+    systems."""
+    L, ok = _chol(A)
+    n = A.shape[0]
+    y = np.empty_like(b)
+    for i in range(n):  # forward substitution
+        s = b[i] - np.einsum("aK,aK->K", L[i, :i], y[:i]) if i else b[0]
+        y[i] = s / L[i, i]
+    x = np.empty_like(b)
+    for i in range(n - 1, -1, -1):  # back substitution
+        s = y[i] - np.einsum("aK,aK->K", L[i + 1 :, i], x[i + 1 :]) if i < n - 1 else y[i]
+        x[i] = s / L[i, i]
+    return x, ok
+
+
+def _normal_equations(J: np.ndarray, r: np.ndarray, beyond) -> tuple[np.ndarray, np.ndarray]:
+    """Lanes last: ``J^T J (3N, 3N, K)`` and ``J^T r (3N, K)`` from the (weighted)
+    Jacobian ``(M, N, 3, 3, K)`` and residual ``(M, 3, K)``. Block ``(i, j)`` of ``J^T J``
+    sums only over ``beyond[j]``, the markers moved by segment ``j >= i`` (the other
+    markers' blocks are zero)."""
+    N, K = J.shape[1], J.shape[-1]
+    H = np.empty((N, 3, N, 3, K))
+    for j in range(N):
+        S = beyond[j]
+        blk = np.einsum("mjabK,macK->jbcK", J[S, : j + 1], J[S, j])  # blocks (i <= j, j)
+        H[: j + 1, :, j] = blk
+        H[j, :, :j] = blk[:j].transpose(2, 0, 1, 3)
+    g = np.einsum("mjabK,maK->jbK", J, r)
+    return H.reshape(3 * N, 3 * N, K), g.reshape(3 * N, K)
+
+
+class _Lanes:
+    """The lanes of the batched fit, lanes last: each lane fits one frame at a time and
+    walks through its range of frames; all lanes take one LM iteration per step."""
+
+    def __init__(self, fit, f, q, lam, lo, hi, step, repair, cap):
+        self.fit = fit
+        self.f, self.lo, self.hi, self.step = f, lo, hi, step
+        self.cap = cap  # largest rotation of a segment per step (rad)
+        self.q = q  # (3N, K) current iterate
+        self.lam = lam
+        self.repair = repair
+        self.p, self.J = fit.kin.eval(q.reshape(fit.N, 3, -1))  # at q
+        self.it = np.zeros(f.size, dtype=np.int64)
+        self.y, self.w = fit.yT[..., f], fit.wT[:, f]
+        self.alpha = np.ones(f.size)
+
+    def keep(self, k):
+        for name in ("f", "lo", "hi", "step", "cap", "alpha", "q", "lam", "p", "J", "it", "y", "w"):
+            setattr(self, name, getattr(self, name)[..., k])
+
+    def run(self):
+        fit = self.fit
+        kin = fit.kin
+        n_q = fit.n_q
+        dg = np.arange(n_q)
+        seg_len = np.repeat(kin.L, 3)[:, None]
+        alive = np.ones(self.f.size, dtype=bool)
+        while True:
+            if not np.all(alive):
+                if not np.any(alive):
+                    return
+                if alive.sum() < 0.75 * alive.size or alive.size < 64:
+                    self.keep(np.flatnonzero(alive))
+                    alive = np.ones(self.f.size, dtype=bool)
+            K = self.f.size
+            # residual and normal equations at the current iterate and frame
+            r = (self.p - self.y) * self.w[:, None]
+            cost = np.einsum("maK,maK->K", r, r)
+            Jw = self.J if fit.all_present else self.J * self.w[:, None, None, None]
+            H, g = _normal_equations(Jw, r, kin.beyond)
+            if fit.bounded:
+                # strains held at the bound where the descent direction points outside it
+                # (active set): those rows and columns drop out of the step
+                b = fit.bound
+                act = ((self.q >= b * (1 - 1e-12)) & (g < 0)) | (
+                    (self.q <= -b * (1 - 1e-12)) & (g > 0)
+                )
+                if np.any(act):
+                    H = np.where(act[:, None] | act[None], 0.0, H)
+                    H[dg, dg] = np.where(act, 1.0, H[dg, dg])
+                    g = np.where(act, 0.0, g)
+            # Levenberg-Marquardt step with Marquardt scaling diag(J^T J)
+            d = H[dg, dg]
+            d = np.maximum(d, 1e-12 * d.max(axis=0) + 1e-300)
+            A = H.copy()
+            A[dg, dg] += self.lam * d
+            dq, pd = _chol_solve(A, -g)
+            dq = np.where(pd, dq, 0.0)
+            # predicted reduction of the linear model; relative convergence tests
+            Hdq = np.einsum("ijK,jK->iK", H, dq)
+            pred = -np.einsum("iK,iK->K", dq, 2.0 * g + Hdq)
+            qn = np.sqrt(np.einsum("iK,iK->K", self.q, self.q))
+            dn = np.sqrt(np.einsum("iK,iK->K", dq, dq))
+            # (a slowly converging frame, a weak direction with model error, stops on the
+            # predicted reduction alone after a quarter of max_iter)
+            small = (pred <= fit.ftol * cost + 1e-30) & (
+                (dn <= fit.qtol) | (self.it >= fit.max_iter // 4)
+            )
+            conv = pd & (small | (dn <= fit.xtol * (qn + fit.xtol)))
+            self.it += 1
+            stuck = self.lam > 1e10
+            out_of_iter = (self.it >= fit.max_iter) & ~conv & ~stuck
+            stop = np.flatnonzero(alive & (conv | stuck | out_of_iter))
+            if stop.size:
+                # finished frames; the converged ones take their last, tiny step unevaluated
+                q_fin = self.q[:, stop] + np.where(conv[stop], dq[:, stop], 0.0)
+                if fit.bounded:
+                    q_fin = np.clip(q_fin, -fit.bound, fit.bound)
+                status = np.where(out_of_iter[stop], FIT_MAX_ITER, FIT_OK).astype(np.int8)
+                fs = self.f[stop]
+                go = fit.record(
+                    fs,
+                    q_fin,
+                    self.q[:, stop],
+                    cost[stop],
+                    H[..., stop],
+                    self.it[stop],
+                    status,
+                    self.repair,
+                )
+                # the next frame starts from this one's solution, damping carried
+                nxt = np.where(
+                    self.step[stop] > 0, fit.ge[np.minimum(fs + 1, fit.n)], fit.le_prev(fs)
+                )
+                inside = go & (nxt >= self.lo[stop]) & (nxt < self.hi[stop])
+                inside &= (nxt >= 0) & (nxt < fit.n)
+                alive[stop[~inside]] = False
+                cont = stop[inside]
+                if cont.size:
+                    fc = nxt[inside]
+                    self.f[cont] = fc
+                    self.y[..., cont] = fit.yT[..., fc]
+                    self.w[:, cont] = fit.wT[:, fc]
+                    self.it[cont] = 0
+                    self.lam[cont] = np.clip(self.lam[cont] * 10.0, fit.warm_damping, fit.damping)
+                    self.cap[cont] = fit.max_step
+                    self.alpha[cont] = 1.0
+            # trial step for the lanes still iterating on their frame
+            trial = alive.copy()
+            trial[stop] = False
+            if not np.any(trial):
+                continue
+            dt = np.where(trial & pd, dq, 0.0)
+            rot = (dt * seg_len).reshape(kin.N, 3, K)
+            rot = np.sqrt(np.einsum("jaK,jaK->jK", rot, rot)).max(axis=0)
+            dt *= np.minimum(1.0, self.cap / np.maximum(rot, 1e-300)) * self.alpha
+            qt = self.q + dt
+            if fit.bounded:
+                qt = np.clip(qt, -fit.bound, fit.bound)
+                dt = qt - self.q
+            pt, Jt = kin.eval(qt.reshape(kin.N, 3, K))
+            rt = (pt - self.y) * self.w[:, None]
+            ct = np.einsum("maK,maK->K", rt, rt)
+            acc = trial & pd & np.isfinite(ct) & (ct < cost)
+            # gain ratio of the step (actual over predicted reduction): large residuals
+            # (model error) make the Gauss-Newton model too flat along weak directions;
+            # the damping follows the ratio (Nielsen) and the next step is shortened to
+            # the minimum of the parabola through the cost along this one
+            a = -2.0 * np.einsum("iK,iK->K", g, dt)
+            p_t = a - np.einsum("iK,ijK,jK->K", dt, H, dt)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rho = (cost - ct) / p_t
+                b_true = ct - cost + a
+                alpha = np.where(b_true > 0, a / (2.0 * b_true), 1.0)
+            rho = np.where(np.isfinite(rho), rho, 0.0)
+            up = np.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            self.alpha = np.where(acc, np.clip(np.nan_to_num(alpha, nan=1.0), 0.25, 1.0), 1.0)
+            self.q = np.where(acc, qt, self.q)
+            self.p = np.where(acc, pt, self.p)
+            self.J = np.where(acc, Jt, self.J)
+            self.lam = np.where(
+                acc,
+                np.maximum(self.lam * up, 1e-9),
+                np.where(trial, self.lam * 10.0, self.lam),
+            )
+
+
+class _Fit:
+    """Data, options and per-frame results of one :func:`fit_strains` call."""
+
+    def __init__(self, kin, y, w, det, opts):
+        self.kin = kin
+        self.M, self.N = kin.M, kin.N
+        self.n_q = 3 * kin.N
+        self.n = n = y.shape[0]
+        self.__dict__.update(opts)
+        b = np.broadcast_to(np.asarray(opts["bound"], dtype=float), (self.n_q,))
+        self.bounded = bool(np.any(np.isfinite(b)))
+        self.bound = b.reshape(-1, 1).copy()
+        self.yT = np.ascontiguousarray(np.nan_to_num(y).transpose(1, 2, 0))  # (M, 3, n)
+        self.wT = np.ascontiguousarray(w.T)  # (M, n)
+        self.all_present = bool(np.all(w[det] > 0))
+        self.det = det
+        idx = np.arange(n)
+        # first determined frame >= f (n if none) and last <= f (-1 if none)
+        self.ge = np.append(np.minimum.accumulate(np.where(det, idx, n)[::-1])[::-1], n)
+        self.le = np.maximum.accumulate(np.where(det, idx, -1))
+        self.q = np.full((n, self.n_q), np.nan)
+        self.qe = np.full((n, self.n_q), np.nan)
+        self.cost = np.full(n, np.inf)
+        self.H = np.zeros((n, self.n_q, self.n_q))
+        self.iters = np.zeros(n, dtype=np.int64)
+        self.status = np.where(det, FIT_MAX_ITER, FIT_TOO_FEW_MARKERS).astype(np.int8)
+        self.changed = np.zeros(n, dtype=bool)
+        self.level = np.inf
+        self.n_improved = 0
+
+    def le_prev(self, f):
+        return np.where(f > 0, self.le[np.maximum(f - 1, 0)], -1)
+
+    def record(self, f, q_fin, q_eval, cost, H, it, status, repair):
+        """Store finished frames; in repair mode only where the cost is lower. Returns
+        whether each lane goes on."""
+        dof = np.maximum(3.0 * self.wT[:, f].sum(axis=0) - self.n_q, 1.0)
+        if repair:
+            old = self.cost[f]
+            # kept where it is lower by more than the convergence tolerance; propagated on
+            # only where it is clearly another minimum (a gain of repair_gain), not the
+            # same one reached a little closer (slow convergence under model error)
+            better = cost < old * (1.0 - 1e-7) - 1e-30
+            moved = np.max(np.abs(q_eval.T - self.qe[f]) * np.repeat(self.kin.L, 3), axis=1)
+            moved = np.where(np.isfinite(old), moved, np.inf)
+            go = (cost < old * (1.0 - self.repair_gain) - 1e-30) & (moved > self.merge_tol)
+            k = np.flatnonzero(better)
+            self.n_improved += int(k.size)
+            self.changed[f[k]] = True
+            self.iters[f] += it
+        else:
+            # a lane whose frame is stuck, or fits far worse than the others (a wrong
+            # minimum, slow to converge), stops; the repair fills its block from either end
+            k = np.arange(f.size)
+            per = cost / dof
+            if f.size >= 8:
+                self.level = float(np.median(per))
+            go = (status == FIT_OK) & (per <= self.outlier * self.level + 1e-24)
+            self.iters[f] = it
+        fk = f[k]
+        self.q[fk] = q_fin[:, k].T
+        self.qe[fk] = q_eval[:, k].T
+        self.cost[fk] = cost[k]
+        self.H[fk] = np.moveaxis(H[..., k], -1, 0)
+        self.status[fk] = status[k]
+        return go
+
+    def sweep(self, f, q_start, lo, hi, step, lam, repair, cap):
+        if f.size:
+            q = np.ascontiguousarray(q_start.T)
+            lanes = _Lanes(self, f, q, lam, lo, hi, step, repair, np.full(f.size, float(cap)))
+            lanes.run()
+
+
+def _jtj_stats(H: np.ndarray, rcond_min: float, chunk: int = 8192):
+    """Smallest singular value, reciprocal condition and ``sqrt(diag(H^-1))`` of a stack of
+    normal matrices ``(n, m, m)`` (``inf`` where ill-conditioned)."""
+    n, m = H.shape[:2]
+    smin, rcond, crb = np.zeros(n), np.zeros(n), np.full((n, m), np.inf)
+    for a in range(0, n, chunk):
+        Hc = H[a : a + chunk]
+        ev = np.linalg.eigvalsh(Hc)
+        lo_, hi_ = np.maximum(ev[:, 0], 0.0), np.maximum(ev[:, -1], 1e-300)
+        smin[a : a + chunk] = np.sqrt(lo_)
+        rc = np.sqrt(lo_ / hi_)
+        rcond[a : a + chunk] = rc
+        # diag(H^-1) = column sums of squares of L^-1 (lanes-last Cholesky)
+        L, ok = _chol(np.ascontiguousarray(Hc.transpose(1, 2, 0)))
+        X = np.zeros_like(L)  # X = L^-1, lower triangular
+        for i in range(m):
+            X[i, i] = 1.0 / L[i, i]
+            for j in range(i):
+                X[i, j] = -np.einsum("aK,aK->K", L[i, j:i], X[j:i, j]) / L[i, i]
+        var = np.einsum("kiK,kiK->iK", X, X).T
+        good = ok & (rc >= rcond_min)
+        crb[a : a + chunk] = np.where(good[:, None], np.sqrt(var), np.inf)
+    return smin, rcond, crb
+
+
+def _strain_bound(bound: object, N: int) -> np.ndarray:
+    """``(3N,)`` bound on ``|q|`` (rad/m) from None (no bound), a number, one per axis
+    ``(3,)`` or one per segment and axis ``(N, 3)``."""
+    if bound is None:
+        return np.full(3 * N, np.inf)
+    b = np.asarray(bound, dtype=float)
+    if b.shape not in ((), (3,), (N, 3)):
+        raise InputError(
+            f"bound (rad/m): expected a number, 3 values or ({N}, 3), got shape {b.shape}"
+        )
+    if np.any(np.isnan(b)) or np.any(b <= 0):
+        raise InputError(f"bound (rad/m): expected positive values, got {b.tolist()}")
+    return np.broadcast_to(b, (N, 3)).reshape(-1).copy()
+
+
+def fit_strains(
+    markers: np.ndarray,
+    rod: Rod,
+    layout: MarkerLayout,
+    q0: np.ndarray | None = None,
+    *,
+    damping: float = 1.0,
+    warm_damping: float = 1e-4,
+    max_iter: int = 40,
+    ftol: float = 1e-7,
+    xtol: float = 1e-10,
+    qtol: float = 1e-4,
+    max_step: float = 1.0,
+    cold_step: float = 1.0,
+    min_block: int = 32,
+    max_blocks: int = 2048,
+    rcond_min: float = 1e-6,
+    repair_rounds: int = 4,
+    jump_factor: float = 8.0,
+    merge_tol: float = 1e-6,
+    repair_gain: float = 1e-4,
+    outlier: float = 10.0,
+    bound: object = None,
+) -> MarkerFit:
+    """Strains of every frame from the marker positions, eq. (7), batched.
+
+    For each frame, ``min_q sum_i |p_i^m - p_i(q)|^2`` over the markers present, with
+    ``p_i(q) = g_s(s_i; q) p_i,l`` by eq. (4) (``Rod.points``) and its closed-form
+    Jacobian, by Levenberg-Marquardt with per-frame damping and Marquardt scaling
+    (``diag(J^T J)``).
+
+    The frames are cut into at most ``max_blocks`` contiguous blocks of at least
+    ``min_block`` frames, one *lane* each; all lanes step together, one LM iteration per
+    step, so every numpy call runs over all lanes (strains, Jacobians and ``3N x 3N``
+    normal equations are stored lanes-last and solved by an unrolled batched Cholesky).
+    When a lane's frame has converged it moves on to the next frame of its block, started
+    from this frame's solution, whose positions and Jacobian are already known (a new
+    frame costs no extra kinematics). The first frame of a block starts from ``q0`` (the
+    straight rod by default, as every take starts straight) with damping ``damping``
+    (1.0; the pre-study's 0.1 left 1.5% of cold starts in a wrong minimum here, 1.0 0.7%);
+    later frames carry their predecessor's final damping, bounded to
+    ``[warm_damping, damping]``. A step turns no segment by more than ``max_step`` rad
+    (cold starts otherwise walk into the torsion aliases ``2 pi / L`` away).
+
+    Convergence is relative, so that it does not assume that the residual reaches the
+    marker noise (model error): a frame is done when the damped Gauss-Newton step
+    predicts a cost reduction below ``ftol`` times the cost and is shorter than ``qtol``
+    (rad/m; waived after ``max_iter // 4`` iterations), and that last, tiny step is taken
+    without evaluating it; or when the step is below ``xtol`` relative to ``q``, or no step
+    lowers the cost; ``max_iter`` iterations at most (:data:`FIT_MAX_ITER`). With large
+    residuals the Gauss-Newton model is too flat along weak directions: the damping
+    follows the gain ratio (actual over predicted reduction, Nielsen's rule) and the next
+    step is shortened to the minimum of the parabola through the cost along the last one.
+    A lane whose frame stalls, or fits ``outlier`` times worse per degree of freedom than
+    the frames finishing with it (a wrong minimum), stops; the repair fills the rest of
+    its block from either end.
+
+    Repair, only where needed: across every block boundary, across every jump of the
+    solution between consecutive fitted frames larger than ``jump_factor`` times its
+    running median, and around frames at the iteration limit, a frame is refitted from its
+    neighbour's solution; where that lowers the cost (by more than 1e-7 relative) it is
+    kept, and where it lowers it by more than ``repair_gain`` (another minimum, not the
+    same one reached a little closer) the new solution is propagated frame by frame in
+    that direction for as long as it keeps doing so and differs from the old one (by more
+    than ``merge_tol`` rad in some segment), so a block
+    that started in a wrong minimum, or a run of frames that tracked one, is replaced from
+    either end. The ends of the replaced runs are checked again (``repair_rounds``).
+
+    Parameters
+    ----------
+    markers : (n, M, 3) array
+        Measured marker positions in the rod's base frame (m), NaN where occluded
+        (:func:`markers_in_rod_frame`).
+    rod : Rod
+    layout : MarkerLayout
+        Arc length and local offset of each marker, in the order of ``markers``.
+    q0 : (N, 3) array, optional
+        Start of the first frame of each block (rad/m); zeros by default.
+    rcond_min : float
+        Frames whose Jacobian (present markers) has ``sigma_min / sigma_max`` below this
+        are ill-conditioned: NaN and :data:`FIT_ILL_CONDITIONED`.
+    bound : float, (3,) or (N, 3) array, optional
+        Largest ``|q|`` (rad/m) per strain component, per axis or per segment and axis; no
+        bound by default. The fit is then a projected Levenberg-Marquardt: components at
+        the bound whose descent points outside it are held there (active set) and trial
+        steps are clipped into the box. A frame whose best fit inside the box lies on its
+        surface is NaN with :data:`FIT_AT_BOUND`: eq. (7) has minima at strains the rod
+        cannot take (a segment that curls through a full turn brings its markers back near
+        their places), and with model error they can fit better than the true shape
+        (docs/groundtruth.md). :func:`process_take` passes the manipulator's
+        :attr:`~hallnb.kernels.manipulator.Manipulator.strain_bound`.
+
+    Returns
+    -------
+    MarkerFit
+        Frames with fewer than ``3N`` scalar equations (fewer than ``N`` markers) are NaN
+        with :data:`FIT_TOO_FEW_MARKERS`; their successors start from the last fitted
+        frame.
+    """
+    y = as_batch(markers, (len(layout), 3), "markers (m)", finite=False)
+    if y.ndim != 3:
+        raise InputError(f"markers (m): expected shape (n, {len(layout)}, 3), got {y.shape}")
+    kin = _MarkerKinematics(rod, layout)
+    n, M = y.shape[:2]
+    N = rod.n_segments
+    start_q = np.zeros((N, 3)) if q0 is None else rod.check_q(q0).reshape(N, 3)
+    w = np.all(np.isfinite(y), axis=-1).astype(float)
+    n_present = w.sum(axis=1).astype(np.int64)
+    determined = 3 * n_present >= 3 * N
+    opts = dict(
+        damping=float(damping),
+        warm_damping=float(warm_damping),
+        max_iter=int(max_iter),
+        ftol=float(ftol),
+        xtol=float(xtol),
+        qtol=float(qtol),
+        max_step=float(max_step),
+        merge_tol=float(merge_tol),
+        repair_gain=float(repair_gain),
+        outlier=float(outlier),
+        bound=_strain_bound(bound, N),
+    )
+    fit = _Fit(kin, y, w, determined, opts)
+
+    # forward pass: one lane per block
+    n_blocks = int(max(1, min(max_blocks, n // max(1, min_block))))
+    edges = np.linspace(0, n, n_blocks + 1).round().astype(np.int64)
+    starts, ends = edges[:-1], edges[1:]
+    first = fit.ge[starts] if n else starts
+    ok = first < ends
+    fit.sweep(
+        first[ok],
+        np.broadcast_to(start_q.reshape(-1), (int(ok.sum()), 3 * N)),
+        starts[ok],
+        ends[ok],
+        np.ones(int(ok.sum()), dtype=np.int64),
+        np.full(int(ok.sum()), float(damping)),
+        repair=False,
+        cap=cold_step,
+    )
+
+    # repair: refit from neighbours where a wrong minimum may sit, propagate improvements
+    seg = np.repeat(kin.L, 3)
+    refitted = 0
+    fitted_idx = np.flatnonzero(np.isfinite(fit.qe[:, 0]))
+    seeds_f: list[np.ndarray] = []  # frames to refit from their predecessor (forward)
+    seeds_b: list[np.ndarray] = []  # frames to refit from their successor (backward)
+    if n_blocks > 1 and fitted_idx.size > 1:
+        seeds_f.append(first[1:][ok[1:]])
+        seeds_b.append(fit.le_prev(starts[1:]))
+    for rnd in range(repair_rounds + 1 if fitted_idx.size > 1 else 0):
+        fi = np.flatnonzero(np.isfinite(fit.qe[:, 0]))
+        if rnd == 0:
+            # jumps between consecutive fitted frames, and frames at the iteration limit
+            dq = np.abs(np.diff(fit.qe[fi], axis=0)) * seg
+            jump = np.sqrt(np.add.reduceat(dq**2, np.arange(0, 3 * N, 3), axis=1)).max(axis=1)
+            from scipy.ndimage import median_filter
+
+            med = median_filter(jump, size=101, mode="nearest")
+            t = np.flatnonzero(jump > jump_factor * med + 1e-12)
+            seeds_f.append(fi[t + 1])
+            seeds_b.append(fi[t])
+            mi = np.flatnonzero(fit.status == FIT_MAX_ITER)
+            seeds_f.append(mi)
+            seeds_b.append(mi)
+        else:
+            ch = fit.changed.copy()
+            fit.changed[:] = False
+            c = np.flatnonzero(ch)
+            if c.size:
+                run_start = c[np.r_[True, np.diff(c) > 1]]
+                run_end = c[np.r_[np.diff(c) > 1, True]]
+                # the frames just outside a replaced run, refitted from the run's ends
+                seeds_f.append(fit.ge[np.minimum(run_end + 1, n)])
+                seeds_b.append(fit.le_prev(run_start))
+        # frames not fitted yet (the rest of a block whose lane stopped), from either side
+        unfitted = np.flatnonzero(determined & ~np.isfinite(fit.qe[:, 0]))
+        if rnd and not seeds_f and unfitted.size == 0:
+            break
+        seeds_f.append(unfitted)
+        seeds_b.append(unfitted)
+        sf = np.unique(np.concatenate(seeds_f)) if seeds_f else np.zeros(0, np.int64)
+        sb = np.unique(np.concatenate(seeds_b)) if seeds_b else np.zeros(0, np.int64)
+        seeds_f, seeds_b = [], []
+        sf = sf[(sf >= 0) & (sf < n)]
+        sb = sb[(sb >= 0) & (sb < n)]
+        src_f = fit.le_prev(sf)
+        src_b = fit.ge[np.minimum(sb + 1, n)]
+        okf = (src_f >= 0) & determined[sf] if sf.size else np.zeros(0, bool)
+        okb = (src_b < n) & determined[sb] if sb.size else np.zeros(0, bool)
+        okf[okf] = np.isfinite(fit.qe[src_f[okf], 0])
+        okb[okb] = np.isfinite(fit.qe[src_b[okb], 0])
+        sf, src_f, sb, src_b = sf[okf], src_f[okf], sb[okb], src_b[okb]
+        f_all = np.concatenate([sf, sb])
+        if f_all.size == 0:
+            continue
+        fit.sweep(
+            f_all,
+            fit.qe[np.concatenate([src_f, src_b])],
+            np.zeros(f_all.size, dtype=np.int64),
+            np.full(f_all.size, n, dtype=np.int64),
+            np.concatenate([np.ones(sf.size, np.int64), -np.ones(sb.size, np.int64)]),
+            np.full(f_all.size, float(warm_damping)),
+            repair=True,
+            cap=max_step,
+        )
+        if rnd == 0:
+            refitted = int(np.sum(fit.changed[first[1:][ok[1:]]]))
+
+    left = np.flatnonzero(determined & ~np.isfinite(fit.qe[:, 0]))
+    if left.size:  # no fitted neighbour reached them: cold starts, frame by frame
+        fit.sweep(
+            left,
+            np.broadcast_to(start_q.reshape(-1), (left.size, 3 * N)),
+            left,
+            left + 1,
+            np.ones(left.size, dtype=np.int64),
+            np.full(left.size, float(damping)),
+            repair=False,
+            cap=cold_step,
+        )
+
+    # the last, unevaluated step of converged frames: keep it where it lowers the cost
+    out_q = fit.q.reshape(n, N, 3)
+    p = kin.points(np.nan_to_num(out_q)) if n else np.zeros((0, M, 3))
+    res2 = np.where(w[:, :, None] > 0, p - np.nan_to_num(y), 0.0)
+    c_fin = np.einsum("kma,kma->k", res2, res2)
+    back = np.flatnonzero(determined & ~(c_fin <= fit.cost))
+    if back.size:
+        out_q[back] = fit.qe[back].reshape(-1, N, 3)
+        p[back] = kin.points(out_q[back])
+        r_b = np.where(w[back, :, None] > 0, p[back] - np.nan_to_num(y[back]), 0.0)
+        c_fin[back] = np.einsum("kma,kma->k", r_b, r_b)
+    out_cost = np.where(determined, c_fin, np.nan)
+    out_status = fit.status
+
+    smin, rcond, crb = _jtj_stats(fit.H, rcond_min) if n else (np.zeros(0),) * 3
+    ill = determined & (rcond < rcond_min)
+    out_status[ill] = FIT_ILL_CONDITIONED
+    if fit.bounded:
+        at = np.any(np.abs(out_q.reshape(n, -1)) >= fit.bound[:, 0] * (1 - 1e-9), axis=1)
+        out_status[determined & ~ill & at] = FIT_AT_BOUND
+    bad = out_status >= FIT_TOO_FEW_MARKERS
+    out_q[bad] = np.nan
+    out_cost[bad] = np.nan
+    crb = crb.reshape(n, N, 3)
+    crb[bad] = np.nan
+    smin = np.where(bad & ~ill, np.nan, smin)
+    resid = np.linalg.norm(p - y, axis=-1)
+    resid[bad] = np.nan
+    counts = {
+        "frames": int(n),
+        "ok": int(np.sum(out_status == FIT_OK)),
+        "max_iter": int(np.sum(out_status == FIT_MAX_ITER)),
+        "too_few_markers": int(np.sum(out_status == FIT_TOO_FEW_MARKERS)),
+        "ill_conditioned": int(np.sum(out_status == FIT_ILL_CONDITIONED)),
+        "at_bound": int(np.sum(out_status == FIT_AT_BOUND)),
+        "frames_with_missing_markers": int(np.sum(n_present < M)),
+        "blocks": int(n_blocks),
+        "blocks_refitted": int(refitted),
+        "frames_repaired": int(fit.n_improved),
+    }
+    return MarkerFit(out_q, resid, out_cost, out_status, fit.iters, n_present, smin, crb, counts)
+
+
+# =============================================================================== conditioning
+def marker_conditioning(
+    rod: Rod, layout: MarkerLayout, q: np.ndarray, sigma: float = 2e-4
+) -> tuple[np.ndarray, np.ndarray]:
+    """Conditioning of eq. (7) at strains ``q``.
+
+    Parameters
+    ----------
+    q : (K, N, 3) strains (rad/m).
+    sigma : marker noise (m, standard deviation per coordinate).
+
+    Returns
+    -------
+    sigma_min : (K,) smallest singular value of the ``3M x 3N`` marker Jacobian
+        (m per rad/m).
+    crb_std : (K, N, 3) Cramér-Rao bound of the strains' standard deviation,
+        ``sqrt(diag(sigma^2 (J^T J)^-1))`` (rad/m); ``inf`` along a null direction.
+    """
+    q = rod.check_q(q)
+    if q.ndim == 2:
+        q = q[None]
+    kin = _MarkerKinematics(rod, layout)
+    _, J = kin.points_and_jacobian(q.reshape(-1, rod.n_segments, 3))
+    Jf = J.reshape(J.shape[0], -1, J.shape[-1])
+    sv = np.linalg.svd(Jf, compute_uv=False)
+    smin = sv[:, -1]
+    good = sv > 1e-9 * sv[:, :1]
+    _, _, Vt = np.linalg.svd(Jf, full_matrices=False)
+    inv = np.where(good, 1.0 / np.where(good, sv, 1.0) ** 2, 0.0)
+    var = np.einsum("kji,kj->ki", Vt * Vt, inv)
+    null = np.einsum("kji,kj->ki", Vt * Vt, (~good).astype(float)) > 1e-9
+    var = np.where(null, np.inf, var)
+    return smin, sigma * np.sqrt(var).reshape(-1, rod.n_segments, 3)
+
+
+def conditioning_table(
+    layouts: dict[str, MarkerLayout] | None = None,
+    rod: Rod | None = None,
+    *,
+    sigma: float = 2e-4,
+    n_samples: int = 200,
+    q_max: float = 10.0,
+    seed: int = 0,
+) -> pd.DataFrame:
+    """The marker-layout conditioning study of SPEC section 6, as a tidy table.
+
+    Strains are drawn uniformly in ``[-q_max, q_max]`` rad/m (``n_samples`` frames, seeded).
+    One row per (layout, segment, axis): the median smallest singular value of the Jacobian
+    over the samples and at the straight rod (m per rad/m, the same for all rows of a
+    layout), the median and RMS Cramér-Rao bound of that strain over the samples and its
+    value at the straight rod (rad/m) for marker noise ``sigma``, and whether the layout is
+    well posed (non-singular over the samples and at the straight reference pose, where
+    every take starts). Markers on the centreline see torsion only through the helix a
+    bent, twisted segment makes: their Jacobian is singular at the straight rod and
+    weak near it.
+    Defaults: :data:`hallnb.kernels.manipulator.MARKER_LAYOUTS` on three 80 mm segments.
+    """
+    layouts = MARKER_LAYOUTS if layouts is None else layouts
+    rod = Rod((0.08, 0.08, 0.08)) if rod is None else rod
+    q = _condition_samples(rod, n_samples, q_max, seed)
+    rows = []
+    for name, layout in layouts.items():
+        smin, crb = marker_conditioning(rod, layout, q, sigma)
+        s0, crb0 = marker_conditioning(rod, layout, np.zeros((1, rod.n_segments, 3)), sigma)
+        posed = bool(np.all(np.isfinite(crb)) and np.all(np.isfinite(crb0)))
+        posed &= bool(np.median(smin) > 1e-9 and s0[0] > 1e-9)
+        for i in range(rod.n_segments):
+            for a, axis in enumerate(STRAIN_AXES):
+                c = crb[:, i, a]
+                rows.append(
+                    {
+                        "layout": name,
+                        "segment": i + 1,
+                        "axis": axis,
+                        "sigma_min_median_m_per_rad_per_m": float(np.median(smin)),
+                        "sigma_min_straight_m_per_rad_per_m": float(s0[0]),
+                        "crb_std_median_rad_per_m": float(np.median(c)),
+                        "crb_std_rms_rad_per_m": float(np.sqrt(np.mean(c**2))),
+                        "crb_std_straight_rad_per_m": float(crb0[0, i, a]),
+                        "well_posed": posed,
+                    }
+                )
+    return pd.DataFrame(rows)
+
+
+def _condition_samples(rod: Rod, n_samples: int, q_max: float, seed: int) -> np.ndarray:
+    """The strains of the conditioning study: ``(n_samples, N, 3)`` uniform in ``+-q_max``."""
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-q_max, q_max, (n_samples, rod.n_segments, 3))
+
+
+@dataclass(frozen=True, eq=False)
+class LayoutCheck:
+    """The conditioning of eq. (7) for one manipulator's marker layout
+    (:func:`check_marker_layout`).
+
+    ``table``: :func:`conditioning_table`'s rows for the layout (per segment and axis),
+    with ``over_bound`` where the median Cramér-Rao bound exceeds ``max_bound``;
+    ``candidates``: per flagged segment, one added marker at each position tried and the
+    segment's worst median bound with it; ``messages``: what to tell the user (empty
+    when every segment is within the bound and the layout is well posed).
+    """
+
+    table: pd.DataFrame
+    candidates: pd.DataFrame
+    messages: list[str]
+    max_bound: float
+
+    @property
+    def ok(self) -> bool:
+        return not self.messages
+
+    def results(self) -> dict:
+        """An entry for :func:`hallnb.face.outputs.record_results` (the report shows it)."""
+        worst = self.table.groupby("segment")["crb_std_median_rad_per_m"].max()
+        out: dict = {
+            "well_posed": bool(self.table["well_posed"].all()),
+            "crb_median_worst_per_segment": {
+                "ours": [float(v) for v in worst.to_numpy()],
+                "unit": "rad/m",
+                "labels": [f"segment {int(i)}" for i in worst.index],
+            },
+            "max_bound_rad_per_m": float(self.max_bound),
+            "warnings": list(self.messages),
+        }
+        if len(self.candidates):
+            best = self.candidates.loc[self.candidates.groupby("segment")["bound_after"].idxmin()]
+            out["suggested_marker"] = [
+                {
+                    "segment": int(r.segment),
+                    "s_mm": 1e3 * float(r.s_m),
+                    "angle_deg": float(r.angle_deg),
+                    "radius_mm": 1e3 * float(r.radius_m),
+                    "crb_before_rad_per_m": float(r.bound_before),
+                    "crb_after_rad_per_m": float(r.bound_after),
+                }
+                for r in best.itertuples()
+            ]
+        return out
+
+
+def check_marker_layout(
+    manipulator: Manipulator,
+    *,
+    sigma: float = 2e-4,
+    n_samples: int = 200,
+    q_max: float = 10.0,
+    seed: int = 0,
+    max_bound: float = 1.0,
+    fractions: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0),
+    angles_deg: tuple[float, ...] = (0.0, 90.0, 180.0, 270.0),
+) -> LayoutCheck:
+    """The conditioning and Cramér-Rao bound of eq. (7) for a manipulator's own markers.
+
+    :func:`conditioning_table` for ``manipulator.markers`` on ``manipulator.rod`` (marker
+    noise ``sigma``, strains uniform in ``+-q_max``, ``n_samples`` seeded frames and the
+    straight rod). A segment whose median bound exceeds ``max_bound`` rad/m on any axis is
+    flagged: one marker is added at ``fractions`` of its length from its start, at
+    ``angles_deg`` about the axis and at the existing markers' median distance from the
+    centreline (12 mm if all are on it), and the position that lowers the segment's worst
+    median bound most is suggested. A layout that is singular (not ``well_posed``) is
+    flagged too. Nothing is raised or warned through :mod:`warnings`: the messages are
+    returned for the caller to print and record.
+
+    Returns
+    -------
+    LayoutCheck
+    """
+    layout = manipulator.markers
+    if layout is None:
+        raise InputError(
+            f"check_marker_layout: expected a manipulator with markers (eq. (7)), got "
+            f"{manipulator.name!r} without (a tip body: eq. (6))"
+        )
+    rod = manipulator.rod
+    name = manipulator.name
+    tab = conditioning_table(
+        {name: layout}, rod, sigma=sigma, n_samples=n_samples, q_max=q_max, seed=seed
+    )
+    tab["over_bound"] = tab["crb_std_median_rad_per_m"] > max_bound
+    q = _condition_samples(rod, n_samples, q_max, seed)  # the frames of the table
+    radii = np.hypot(layout.p_array[:, 1], layout.p_array[:, 2])
+    radius = float(np.median(radii[radii > 0])) if np.any(radii > 0) else 12e-3
+    starts = np.asarray(rod.segment_starts, dtype=float)
+    messages, rows = [], []
+    if not bool(tab["well_posed"].iloc[0]):
+        messages.append(
+            f"{name}: the marker layout is singular (the marker Jacobian of eq. (7) loses "
+            "rank over the sampled strains or at the straight rod, where every take "
+            "starts): some strains cannot be told apart from the markers"
+        )
+    for seg, grp in tab[tab["over_bound"]].groupby("segment"):
+        i = int(seg) - 1
+        worst = grp.loc[grp["crb_std_median_rad_per_m"].idxmax()]
+        before = float(worst["crb_std_median_rad_per_m"])
+        for f in fractions:
+            s_new = float(starts[i] + f * rod.lengths[i])
+            for a in angles_deg:
+                ar = np.deg2rad(a)
+                p_new = (0.0, radius * np.cos(ar), radius * np.sin(ar))
+                trial = MarkerLayout(
+                    (*layout.names, "candidate"), (*layout.s, s_new), (*layout.p_local, p_new)
+                )
+                _, crb = marker_conditioning(rod, trial, q, sigma)
+                after = float(np.max(np.median(crb[:, i, :], axis=0)))
+                rows.append(
+                    {
+                        "segment": int(seg),
+                        "s_m": s_new,
+                        "angle_deg": float(a),
+                        "radius_m": radius,
+                        "bound_before": before,
+                        "bound_after": after,
+                    }
+                )
+        best = min((r for r in rows if r["segment"] == int(seg)), key=lambda r: r["bound_after"])
+        n_tried = len(fractions) * len(angles_deg)
+        messages.append(
+            f"{name}, segment {int(seg)}: the Cramér-Rao bound of {worst['axis']} is "
+            f"{before:.2f} rad/m for {1e3 * sigma:g} mm marker noise (median over strains in "
+            f"+-{q_max:g} rad/m), above {max_bound:g} rad/m: the markers pin this segment's "
+            f"strains down poorly. One more marker at s = {1e3 * best['s_m']:.0f} mm "
+            f"({1e3 * radius:.0f} mm off the axis at {best['angle_deg']:.0f} deg) lowers the "
+            f"segment's worst bound to {best['bound_after']:.2f} rad/m (best of {n_tried} "
+            "positions tried)"
+        )
+    cand = pd.DataFrame(
+        rows, columns=["segment", "s_m", "angle_deg", "radius_m", "bound_before", "bound_after"]
+    )
+    return LayoutCheck(tab, cand, messages, float(max_bound))
+
+
+# =============================================================================== synthetic
+def synthetic_strains(
+    n_frames: int,
+    n_segments: int,
+    rng: np.random.Generator,
+    *,
+    rate_hz: float = 100.0,
+    q_max: float = 10.0,
+    corr_s: float = 0.5,
+) -> np.ndarray:
+    """Smooth random strain trajectories for checks and benchmarks, ``(n, N, 3)`` rad/m.
+
+    Gaussian-filtered white noise (time scale ``corr_s``), standardised and squashed by
+    ``q_max tanh(z / 1.5)`` so that every strain stays inside ``(-q_max, q_max)``; the
+    first ``0.05 n`` frames (at most 1 s) ramp up from the straight rod.
+    """
+    z = rng.standard_normal((int(n_frames), int(n_segments), 3))
+    z = gaussian_filter1d(z, corr_s * rate_hz, axis=0, mode="reflect")
+    z /= z.std(axis=0, keepdims=True) + 1e-300
+    q = q_max * np.tanh(z / 1.5)
+    n_ramp = int(min(rate_hz, 0.05 * n_frames))
+    if n_ramp > 1:
+        q[:n_ramp] *= (0.5 - 0.5 * np.cos(np.linspace(0, np.pi, n_ramp)))[:, None, None]
+    return q

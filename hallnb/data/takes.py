@@ -1,0 +1,548 @@
+"""Take processing: resampling onto the sensor samples, training tables, whole takes."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.spatial.transform import Rotation
+
+from hallnb.data.baseframe import (
+    CALIB_MAX_CONDITION,
+    CALIB_MAX_STD_DEG,
+    CALIB_MAX_STD_MM,
+    BaseCalibration,
+    _finite_poses,
+    calibrate_bodies,
+    calibrate_markers,
+    markers_in_rod_frame,
+    reference_frames,
+    strains_from_tip,
+)
+from hallnb.data.clock import DRIFT_FITTED, ClockMap, estimate_clock_map, write_clock_json
+from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_NONE, LABEL_OK, MarkerFit, fit_strains
+from hallnb.errors import HallnbWarning, InputError
+from hallnb.kernels._checks import as_batch
+from hallnb.kernels.lie import inverse_se3
+from hallnb.kernels.manipulator import Manipulator
+
+__all__ = [
+    "ProcessedTake",
+    "process_rig_takes",
+    "process_take",
+    "resample",
+    "training_table",
+]
+
+
+def resample(
+    t_target: np.ndarray,
+    t_source: np.ndarray,
+    values: np.ndarray,
+    *,
+    max_gap: float | None = None,
+) -> tuple[np.ndarray, int]:
+    """Linear interpolation of ``values`` onto ``t_target`` that never bridges a gap.
+
+    Parameters
+    ----------
+    t_target : (k,) times on the source's clock (s): map board times first with
+        :meth:`ClockMap.to_mocap`.
+    t_source : (n,) increasing source times (s).
+    values : (n, ...) samples; NaN marks an occluded or unfitted sample.
+    max_gap : largest source spacing to interpolate across (s); default 1.5 times the
+        median spacing, so dropped frames count as gaps.
+
+    Returns
+    -------
+    out : (k, ...) array
+        NaN where a bracketing sample is NaN, the bracketing samples are further apart
+        than ``max_gap``, or ``t_target`` lies outside the source's span.
+    n_missing : int
+        Number of target samples with any NaN.
+    """
+    tt = as_batch(t_target, (), "t_target (s)", finite=False).ravel()
+    ts = as_batch(t_source, (), "t_source (s)").ravel()
+    v = np.asarray(values, dtype=float)
+    if v.shape[0] != ts.size:
+        raise InputError(f"values: expected {ts.size} rows (one per source time), got {v.shape}")
+    if ts.size < 2 or np.any(np.diff(ts) <= 0):
+        raise InputError("t_source (s): expected at least two strictly increasing times")
+    gap = 1.5 * float(np.median(np.diff(ts))) if max_gap is None else float(max_gap)
+    i = np.clip(np.searchsorted(ts, tt, side="right") - 1, 0, ts.size - 2)
+    w = (tt - ts[i]) / (ts[i + 1] - ts[i])
+    inside = np.isfinite(tt) & (tt >= ts[0]) & (tt <= ts[-1]) & (ts[i + 1] - ts[i] <= gap)
+    wb = w.reshape(-1, *([1] * (v.ndim - 1)))
+    with np.errstate(invalid="ignore"):
+        out = (1.0 - wb) * v[i] + wb * v[i + 1]
+    # a NaN neighbour poisons the sample even with weight 0
+    nan_nb = ~np.isfinite(v[i]) | ~np.isfinite(v[i + 1])
+    out = np.where(nan_nb, np.nan, out)
+    out[~inside] = np.nan
+    missing = ~np.all(np.isfinite(out.reshape(out.shape[0], -1)), axis=1)
+    return out, int(missing.sum())
+
+
+# =============================================================================== tables
+def training_table(
+    t: np.ndarray,
+    B: np.ndarray,
+    q: np.ndarray,
+    *,
+    seq: np.ndarray | None = None,
+    sensor_status: np.ndarray | None = None,
+    fit_status: np.ndarray | None = None,
+    fit_rms_m: np.ndarray | None = None,
+    q_sd: np.ndarray | None = None,
+    label_status: np.ndarray | None = None,
+) -> pd.DataFrame:
+    """The processed training table (docs/groundtruth.md), one row per sensor sample.
+
+    Parameters
+    ----------
+    t : (n,) sensor time on the board clock (s).
+    B : (n, S, 3) field per sensor (T).
+    q : (n, N, 3) strains per segment (rad/m), NaN where there is no ground truth.
+    seq, sensor_status, fit_status, fit_rms_m : optional quality columns, (n,), (n, S),
+        (n,) and (n,).
+    q_sd : (n, N, 3), optional
+        Standard deviation of each strain label (rad/m): columns ``q{i}_{a}_sd``.
+    label_status : (n,), optional
+        :data:`LABEL_OK`, :data:`LABEL_UNCERTAIN`, :data:`LABEL_BRIDGED` or
+        :data:`LABEL_NONE` per row (column ``label_status``); ``label_ok`` is
+        ``truth_ok`` and the status :data:`LABEL_OK` or :data:`LABEL_BRIDGED`. Without
+        it ``label_ok`` equals ``truth_ok``.
+    """
+    t = np.asarray(t, dtype=float).ravel()
+    B = np.asarray(B, dtype=float)
+    q = np.asarray(q, dtype=float)
+    n = t.size
+    if B.shape[0] != n or B.ndim != 3 or B.shape[-1] != 3:
+        raise InputError(f"B (T): expected shape ({n}, S, 3), got {B.shape}")
+    if q.shape[0] != n or q.ndim != 3 or q.shape[-1] != 3:
+        raise InputError(f"q (rad/m): expected shape ({n}, N, 3), got {q.shape}")
+    cols: dict[str, np.ndarray] = {"t": t}
+    if seq is not None:
+        cols["seq"] = np.asarray(seq).astype(np.int64)
+    for i in range(B.shape[1]):
+        for a, ax in enumerate("xyz"):
+            cols[f"B{i + 1}_{ax}"] = B[:, i, a]
+    for i in range(q.shape[1]):
+        for a in range(3):
+            cols[f"q{i + 1}_{a + 1}"] = q[:, i, a]
+    sensor_ok = np.all(np.isfinite(B.reshape(n, -1)), axis=1)
+    if sensor_status is not None:
+        st = np.asarray(sensor_status).astype(np.uint8).reshape(n, -1)
+        for i in range(st.shape[1]):
+            cols[f"st{i + 1}"] = st[:, i]
+        sensor_ok &= np.all((st & 0x10) == 0, axis=1)  # ERROR bit (SPEC section 4)
+    truth_ok = np.all(np.isfinite(q.reshape(n, -1)), axis=1)
+    if fit_status is not None:
+        cols["fit_status"] = np.asarray(fit_status).astype(np.int8)
+    if fit_rms_m is not None:
+        cols["fit_rms_m"] = np.asarray(fit_rms_m, dtype=float)
+    if q_sd is not None:
+        sd = np.asarray(q_sd, dtype=float)
+        if sd.shape != q.shape:
+            raise InputError(f"q_sd (rad/m): expected shape {q.shape}, got {sd.shape}")
+        for i in range(q.shape[1]):
+            for a in range(3):
+                cols[f"q{i + 1}_{a + 1}_sd"] = sd[:, i, a]
+    label_ok = truth_ok.copy()
+    if label_status is not None:
+        ls = np.asarray(label_status).astype(np.int8).ravel()
+        if ls.shape != (n,):
+            raise InputError(f"label_status: expected shape ({n},), got {ls.shape}")
+        cols["label_status"] = ls
+        label_ok &= (ls == LABEL_OK) | (ls == LABEL_BRIDGED)
+    cols["sensor_ok"] = sensor_ok
+    cols["truth_ok"] = truth_ok
+    cols["valid"] = sensor_ok & truth_ok
+    cols["label_ok"] = label_ok
+    return pd.DataFrame(cols)
+
+
+@dataclass(frozen=True, eq=False)
+class ProcessedTake:
+    """What :func:`process_take` found: the table and how it was made."""
+
+    table: pd.DataFrame
+    clock: ClockMap
+    calibration: BaseCalibration
+    fit: MarkerFit | None
+    counts: dict
+    #: The smoothed eq. (7) ground truth (:func:`hallnb.data.smoother.smooth_strains`) where
+    #: the table holds it (``ground_truth="smoothed"``, marker takes), else None.
+    smoothed: object | None = None
+
+
+def _nearest(t_src: np.ndarray, t: np.ndarray) -> np.ndarray:
+    i = np.clip(np.searchsorted(t_src, t), 1, t_src.size - 1)
+    return np.where(np.abs(t - t_src[i - 1]) <= np.abs(t_src[i] - t), i - 1, i)
+
+
+#: Below this correlation of the field with its model in the tracked strains
+#: (:attr:`ClockMap.correlation`) :func:`process_take` refuses a take unless forced.
+MIN_CLOCK_CORRELATION = 0.95
+#: Below this correlation :func:`process_take` warns (docs/groundtruth.md).
+WARN_CLOCK_CORRELATION = 0.98
+
+
+def _check_correlation(
+    clock: ClockMap, serial: Path, motive: Path, min_correlation: float, force: bool
+) -> None:
+    """Refuse (or, forced, warn about) a take whose field does not follow its strains."""
+    r = clock.correlation
+    if not np.isfinite(r) or r >= max(min_correlation, WARN_CLOCK_CORRELATION):
+        return
+    if r < min_correlation:
+        what = (
+            f"{serial} and {motive}: the field does not follow the tracked strains (expected "
+            f"a correlation of at least {min_correlation:g} of the field with its model in "
+            f"the strains at the clock map, got {r:.3f}); are the serial capture and the "
+            "mocap export of the same take?"
+        )
+        if not force:
+            raise InputError(f"{what} process_take(..., force=True) processes it anyway")
+        what += " Processed anyway (force=True)."
+    else:
+        what = (
+            f"{serial} and {motive}: the field follows the tracked strains less well than "
+            f"usual (correlation {r:.3f}, below {WARN_CLOCK_CORRELATION:g}); check that "
+            "they are of the same take"
+        )
+    warnings.warn(what, HallnbWarning, stacklevel=3)
+
+
+def _check_calibration(calib: BaseCalibration, motive: Path) -> None:
+    """Warn about a take whose body offsets its motion does not determine."""
+    if not calib.poorly_determined:
+        return
+    sd = np.concatenate([v for _, v in sorted(calib.offset_std.items())])
+    rot = float(np.nanmax(np.concatenate([sd[:3], sd[6:9], [0.0]])))
+    piv = float(np.nanmax(np.concatenate([sd[3:6], sd[9:12], [0.0]])))
+    warnings.warn(
+        f"{motive}: the rigid bodies' offsets from the rod are poorly determined by this "
+        f"take (expected standard deviations up to {CALIB_MAX_STD_DEG:g} deg and "
+        f"{CALIB_MAX_STD_MM:g} mm and a condition number up to {CALIB_MAX_CONDITION:g}, "
+        f"got {rot:.3g} deg, {piv:.3g} mm and {calib.condition:.3g} from "
+        f"{calib.n_motion_frames} frames of motion): the take bends the rod too little or "
+        "in too few directions, so the tip position (and, with a large rotation "
+        "uncertainty, the strains) may be off; give the offsets in manipulator.json "
+        "(rigid_bodies, docs/data.md) or calibrate on a take that bends the rod every way",
+        HallnbWarning,
+        stacklevel=3,
+    )
+
+
+def process_take(
+    take_dir: str | Path,
+    out: str | Path | None = None,
+    *,
+    ref_s: float | None = None,
+    base: str = "tracked",
+    clock: ClockMap | None = None,
+    fit_options: dict | None = None,
+    clock_options: dict | None = None,
+    clock_max_strain: float = 60.0,
+    length_units: str | None = None,
+    min_correlation: float = MIN_CLOCK_CORRELATION,
+    force: bool = False,
+    drift_ppm: float | None = None,
+    drift_from: str | None = None,
+    manipulator: str | Path | Manipulator | None = None,
+    ground_truth: str = "smoothed",
+    smooth_options: dict | None = None,
+) -> ProcessedTake:
+    """Turn a take folder into the training table (docs/groundtruth.md).
+
+    Reads ``manipulator.json`` (:class:`~hallnb.kernels.manipulator.Manipulator`; or
+    ``manipulator``, a file or a Manipulator, when given: a rig's, docs/data.md), ``motive.csv``
+    (:func:`hallnb.data.mocap.read_motive`) and ``serial.log``
+    (``hallnb.rig.board.reader.read_capture``: ``t_board_s`` (n,), ``B`` (n, S, 3) T, ``seq``,
+    ``status``); calibrates the base frame from the first ``ref_s`` seconds (straight
+    reference pose; by default the frames before the rod first moves,
+    :func:`reference_frames`) and, for one segment, the rigid bodies' offsets from the
+    whole take (:func:`calibrate_bodies`; offsets given in ``manipulator.json`` are used
+    as they are; a :class:`~hallnb.errors.HallnbWarning` naming ``motive.csv`` when the
+    take determines them poorly, :attr:`BaseCalibration.poorly_determined`); finds the
+    strains per mocap frame by eq. (6) (one segment, ``Tip`` rigid body) or eq. (7)
+    (markers); estimates the clock map (unless ``clock`` is given);
+    resamples the strains onto the sensor timestamps without bridging gaps; and writes the
+    table to ``out`` (Parquet) when given.
+
+    ``base="tracked"`` uses the Base body's pose of every frame; ``"static"`` its mean over
+    the take (a clamp that does not move; less noise). ``length_units`` is the unit of a
+    ``motive.csv`` without a ``Length Units`` key (:func:`hallnb.data.mocap.read_motive`).
+
+    The estimated clock map's :attr:`ClockMap.correlation` (the field against its model
+    in the tracked strains) tells whether ``serial.log`` and ``motive.csv`` are of the
+    same take: below ``min_correlation`` (default :data:`MIN_CLOCK_CORRELATION`, 0.95)
+    the take is refused with an :class:`~hallnb.errors.InputError` naming both files,
+    unless ``force``; below :data:`WARN_CLOCK_CORRELATION` (0.98), or forced, a
+    :class:`~hallnb.errors.HallnbWarning` is given. A ``clock`` passed in is not checked.
+
+    ``drift_ppm`` (and ``drift_from``, the name of the take it was found on) is the board's
+    clock drift from a longer take of the same rig, for a take too short to measure its own
+    (:func:`estimate_clock_map`; :func:`process_rig_takes` does this for a rig's takes).
+
+    ``ground_truth`` (marker takes): ``"smoothed"`` (default) estimates the strains of the
+    whole take at once with a motion prior (:func:`hallnb.data.smoother.smooth_strains`, options
+    ``smooth_options``), starting from the per-frame eq. (7) fit; ``"per-frame"`` keeps the
+    per-frame fit, as the paper does. Either way the table gets each label's standard
+    deviation (``q{i}_{a}_sd``) and ``label_status`` (docs/groundtruth.md); for the
+    per-frame fit the standard deviation is the smoother's covariance model at the
+    per-frame strains and no frame is bridged. One-segment (eq. (6)) takes have no
+    standard deviation (NaN) and status ok wherever there is a strain.
+    """
+    from hallnb.data.mocap import read_motive
+    from hallnb.rig.board.reader import read_capture  # the capture reader (rig stage)
+
+    take_dir = Path(take_dir)
+    try:
+        r_min = float(min_correlation)
+    except (TypeError, ValueError):
+        r_min = float("nan")
+    if not -1.0 <= r_min <= 1.0:
+        raise InputError(f"min_correlation: expected a number in [-1, 1], got {min_correlation!r}")
+    if ground_truth not in ("smoothed", "per-frame"):
+        raise InputError(f"ground_truth: expected 'smoothed' or 'per-frame', got {ground_truth!r}")
+    man = _manipulator_of(take_dir, manipulator)
+    mo = read_motive(take_dir / "motive.csv", length_units=length_units)
+    cap = read_capture(take_dir / "serial.log")
+    t_board = np.asarray(cap.t_board_s, dtype=float)
+    B = np.asarray(cap.B, dtype=float)
+
+    g_base = mo.rigid_body_poses(man.base_body)
+    if base == "static":
+        ok = _finite_poses(g_base)
+        if not np.any(ok):
+            raise InputError(f"{mo.path}: the {man.base_body} rigid body is never tracked")
+        mean = np.eye(4)
+        mean[:3, :3] = Rotation.from_matrix(g_base[ok, :3, :3]).mean().as_matrix()
+        mean[:3, 3] = g_base[ok, :3, 3].mean(axis=0)
+        g_base = np.broadcast_to(mean, g_base.shape).copy()
+    elif base != "tracked":
+        raise InputError(f"base: expected 'tracked' or 'static', got {base!r}")
+    fit = None
+    smoothed = None
+    gi = np.full_like(g_base, np.nan)
+    okb = _finite_poses(g_base)
+    gi[okb] = inverse_se3(g_base[okb])
+
+    def n_reference(points_world: np.ndarray) -> int:
+        if ref_s is not None:
+            return max(1, int(np.sum(mo.time < mo.time[0] + ref_s)))
+        pb = np.einsum("kab,kmb->kma", gi[:, :3, :3], points_world) + gi[:, None, :3, 3]
+        return reference_frames(pb, max_frames=int(np.sum(mo.time < mo.time[0] + 5.0)))
+
+    if man.markers is None:
+        if man.tip_body is None:
+            raise InputError(f"{take_dir}: manipulator has neither markers nor a tip body")
+        g_tip = mo.rigid_body_poses(man.tip_body)
+        # the tip body's origin and two points 20 mm off it: twisting moves only these
+        arm = np.array([[0.0, 0.0, 0.0], [0.0, 0.02, 0.0], [0.0, 0.0, 0.02]])
+        pts = np.einsum("kab,mb->kma", g_tip[:, :3, :3], arm) + g_tip[:, None, :3, 3]
+        n_ref = n_reference(pts)
+        calib = calibrate_bodies(
+            g_base,
+            g_tip,
+            man.lengths[0],
+            n_ref,
+            base_offset=man.body_offset(man.base_body),
+            tip_offset=man.body_offset(man.tip_body),
+        )
+        _check_calibration(calib, take_dir / "motive.csv")
+        q_m = strains_from_tip(g_base, g_tip, man.lengths[0], calib)
+        motion = g_tip[:, :3, 3]
+        fit_status = np.zeros(mo.n_frames, dtype=np.int8)
+        fit_rms = np.full(mo.n_frames, np.nan)
+        q_sd = np.full(q_m.shape, np.nan)
+        has_q = np.all(np.isfinite(q_m.reshape(len(q_m), -1)), axis=1)
+        label = np.where(has_q, LABEL_OK, LABEL_NONE)
+    else:
+        x = mo.marker_positions(man.markers.names)
+        n_ref = n_reference(x)
+        calib = calibrate_markers(
+            g_base[:n_ref], x[:n_ref], man.rod, man.markers, man.body_offset(man.base_body)
+        )
+        y = markers_in_rod_frame(g_base, x, calib)
+        fit = fit_strains(
+            y, man.rod, man.markers, **{"bound": man.strain_bound, **(fit_options or {})}
+        )
+        from hallnb.data.smoother import smooth_strains
+
+        try:
+            smoothed = smooth_strains(
+                y,
+                man.rod,
+                man.markers,
+                fit,
+                bound=man.strain_bound,
+                per_frame_only=ground_truth == "per-frame",
+                **(smooth_options or {}),
+            )
+        except InputError as exc:
+            raise InputError(f"{take_dir / 'motive.csv'}: {exc}") from None
+        q_m = smoothed.q
+        q_sd = smoothed.sd
+        label = smoothed.status
+        motion = x
+        fit_status = fit.status
+        r2 = np.where(np.isfinite(fit.residual), fit.residual**2, 0.0)
+        n_r = np.sum(np.isfinite(fit.residual), axis=1)
+        fit_rms = np.where(n_r > 0, np.sqrt(r2.sum(axis=1) / np.maximum(n_r, 1)), np.nan)
+    if clock is None:
+        # the field is a smooth function of the strains of the sensor's own segment: match
+        # it to a polynomial in them (see estimate_clock_map)
+        seg_of_sensor, _ = man.rod.segment_of(np.asarray(man.sensor_s, dtype=float))
+        feats = q_m.reshape(q_m.shape[0], -1).copy()
+        # frames with implausible strains (a wrong minimum) would only blur the model
+        feats[np.any(np.abs(feats) > clock_max_strain, axis=1)] = np.nan
+        opts = {
+            "features": feats,
+            "feature_groups": [[3 * j, 3 * j + 1, 3 * j + 2] for j in seg_of_sensor],
+            "drift_ppm": drift_ppm,
+            "drift_from": drift_from,
+            **(clock_options or {}),
+        }
+        clock = estimate_clock_map(t_board, B, mo.time, motion, **opts)
+        _check_correlation(
+            clock, take_dir / "serial.log", take_dir / "motive.csv", r_min, bool(force)
+        )
+    elif not np.isfinite(clock.t_board_first) and t_board.size:
+        clock = clock.with_first_line(float(t_board[0]))
+    tq = clock.to_mocap(t_board)
+    q_s, n_missing = resample(tq, mo.time, q_m)
+    near = _nearest(mo.time, tq)
+    label_s = np.where(
+        np.all(np.isfinite(q_s.reshape(len(q_s), -1)), axis=1), label[near], LABEL_NONE
+    )
+    table = training_table(
+        t_board,
+        B,
+        q_s,
+        seq=getattr(cap, "seq", None),
+        sensor_status=getattr(cap, "status", None),
+        fit_status=fit_status[near],
+        fit_rms_m=fit_rms[near],
+        q_sd=np.where(np.isfinite(q_s), q_sd[near], np.nan),
+        label_status=label_s,
+    )
+    counts = {
+        "sensor_samples": int(t_board.size),
+        "mocap_frames": int(mo.n_frames),
+        "samples_without_truth": n_missing,
+        "valid_samples": int(table["valid"].sum()),
+        "reference_frames": int(n_ref),
+        "ground_truth": "eq. (6)" if fit is None else ground_truth,
+        "labels_flagged": int(np.sum(table["valid"] & ~table["label_ok"])),
+        **({} if fit is None else {f"fit_{k}": v for k, v in fit.counts.items()}),
+        **(
+            {}
+            if smoothed is None
+            else {f"smooth_{k}": v for k, v in smoothed.counts.items() if k != "steps"}
+        ),
+    }
+    if out is not None:
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        table.to_parquet(out, index=False)
+    return ProcessedTake(table, clock, calib, fit, counts, smoothed)
+
+
+def _manipulator_of(take_dir: Path, manipulator: str | Path | Manipulator | None) -> Manipulator:
+    """The take's rig: ``manipulator`` when given (a Manipulator or its file), else the
+    take folder's ``manipulator.json``."""
+    if isinstance(manipulator, Manipulator):
+        return manipulator
+    path = manipulator if manipulator is not None else take_dir / "manipulator.json"
+    return Manipulator.load(path)
+
+
+# =============================================================================== a rig's takes
+def _take_span_s(take_dir: Path) -> float:
+    """Board-time span of a take's sensor lines (s)."""
+    from hallnb.rig.board.reader import read_capture
+
+    if not (take_dir / "serial.log").exists():
+        raise InputError(f"{take_dir}: not a take folder (no serial.log; see docs/data.md)")
+    t = np.asarray(read_capture(take_dir / "serial.log").t_board_s, dtype=float)
+    return float(t.max() - t.min()) if t.size else 0.0
+
+
+def process_rig_takes(
+    take_dirs: list[str | Path],
+    out_dir: str | Path | None = None,
+    *,
+    manipulators: list[str | Path | Manipulator | None] | None = None,
+    **options: object,
+) -> dict[str, ProcessedTake]:
+    """Process the takes of one rig, the board's clock drift measured on the longest.
+
+    The drift is the board crystal's, the same on every take, but a take shorter than
+    ``min_drift_span_model_s`` (90 s), or one whose window lags show no significant slope,
+    cannot measure it and gets drift 0 (docs/groundtruth.md). So the longest take (by the
+    board-time span of ``serial.log``) is processed first; where its drift was fitted
+    (``drift_source == "fitted on this take"``), every other take is processed with it as
+    the prior (``drift_ppm``, ``drift_from=<its folder name>``; :func:`estimate_clock_map`):
+    each take still gets its own offset, and its own drift only where that is fitted and
+    differs from the prior by more than ``drift_sigmas`` (3) standard errors.
+
+    Parameters
+    ----------
+    take_dirs : take folders of one rig (one board), named uniquely.
+    out_dir : when given, each table goes to ``<out_dir>/<name>.parquet`` and its clock
+        file to ``<out_dir>/<name>.clock.json`` (:func:`write_clock_json`).
+    manipulators : per take, its rig (a ``manipulator.json`` or a Manipulator; ``None``:
+        the take folder's own), as :func:`process_take`'s ``manipulator``.
+    **options : passed to :func:`process_take` for every take (not ``clock``,
+        ``drift_ppm``, ``drift_from`` or ``manipulator``, which this sets).
+
+    Returns
+    -------
+    dict
+        Folder name -> :class:`ProcessedTake`, in the order of ``take_dirs``; each one's
+        ``counts["process_s"]`` is its processing wall time (s).
+    """
+    import time
+
+    folders = [Path(d) for d in take_dirs]
+    if not folders:
+        raise InputError("take_dirs: expected at least one take folder, got none")
+    names = [f.name for f in folders]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise InputError(f"take_dirs: expected folders with distinct names, got {dup} twice")
+    mans = list(manipulators) if manipulators is not None else [None] * len(folders)
+    if len(mans) != len(folders):
+        raise InputError(f"manipulators: expected one per take ({len(folders)}), got {len(mans)}")
+    bad = sorted({"clock", "drift_ppm", "drift_from", "out", "manipulator"} & set(options))
+    if bad:
+        raise InputError(f"process_rig_takes: {bad} are set per take here; expected none of them")
+    spans = [_take_span_s(f) for f in folders]
+    first = int(np.argmax(spans))
+    order = [first] + [i for i in range(len(folders)) if i != first]
+    done: dict[str, ProcessedTake] = {}
+    prior: dict[str, object] = {}
+    for i in order:
+        folder = folders[i]
+        out = None if out_dir is None else Path(out_dir) / f"{folder.name}.parquet"
+        t0 = time.perf_counter()
+        res = process_take(
+            folder,
+            out,
+            manipulator=mans[i],
+            **prior,
+            **options,  # type: ignore[arg-type]
+        )
+        res.counts["process_s"] = time.perf_counter() - t0
+        if out is not None:
+            write_clock_json(res, out.with_suffix(".clock.json"), take=folder.name)
+        if i == first and res.clock.drift_source == DRIFT_FITTED:
+            prior = {"drift_ppm": res.clock.drift_ppm, "drift_from": folder.name}
+        done[folder.name] = res
+    return {n: done[n] for n in names}
