@@ -17,8 +17,9 @@ import tracemalloc
 
 import numpy as np
 
-from hallnb.physics.design import omega, omega_bruteforce, strain_grid
+from hallnb.physics.design import strain_grid
 from hallnb.physics.magnetics import PAPER_LAYOUT, field_at_sensor
+from hallnb.physics.omega import omega, omega_bruteforce
 
 
 def _run(fn, *args, repeat=1, traced_timing=False):

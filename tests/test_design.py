@@ -1,4 +1,5 @@
-"""Omega of eq. (5): the fast exact search against brute force; grid search; Table II."""
+"""Omega of eq. (5): the fast exact search against brute force; grid search; Table II; the
+strain-state figure."""
 
 from __future__ import annotations
 
@@ -10,15 +11,16 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hallnb.errors import InputError
-from hallnb.physics import design
+from hallnb.physics import _plot, design
 from hallnb.physics.magnetics import PAPER_LAYOUT, field_at_sensor
+from hallnb.physics.omega import omega, omega_bruteforce
 
 REL = 1e-9  # "exact": omega equals brute force to this relative tolerance
 
 
 def _agree(B, xi, **kw):
-    want = design.omega_bruteforce(B, xi, chunk=37)
-    got = design.omega(B, xi, **kw)
+    want = omega_bruteforce(B, xi, chunk=37)
+    got = omega(B, xi, **kw)
     assert got == pytest.approx(want, rel=REL, abs=0.0)
     return got
 
@@ -65,12 +67,12 @@ KINDS = ["random", "smooth", "nonsmooth", "tied", "clustered", "singular", "grid
 def test_omega_equals_bruteforce_fuzz(kind, n, seed, leaf):
     B, xi = _make(kind, n, np.random.default_rng(seed))
     try:
-        want = design.omega_bruteforce(B, xi)
+        want = omega_bruteforce(B, xi)
     except InputError:
         with pytest.raises(InputError, match="same strain"):
-            design.omega(B, xi, leaf_size=leaf)
+            omega(B, xi, leaf_size=leaf)
         return
-    assert design.omega(B, xi, leaf_size=leaf) == pytest.approx(want, rel=REL, abs=0.0)
+    assert omega(B, xi, leaf_size=leaf) == pytest.approx(want, rel=REL, abs=0.0)
 
 
 @pytest.mark.parametrize("n", [2, 3, 9, 100, 1000])
@@ -85,27 +87,27 @@ def test_omega_seeded_sizes(n, rng):
 def test_omega_n2_is_the_single_ratio():
     B = np.array([[0.0, 0.0, 0.0], [3.0, 4.0, 0.0]])
     xi = np.array([[1.0, 1.0, 1.0], [1.0, 1.0, 3.0]])
-    assert design.omega(B, xi) == pytest.approx(2.5, rel=1e-15)
-    assert design.omega_bruteforce(B, xi) == pytest.approx(2.5, rel=1e-15)
+    assert omega(B, xi) == pytest.approx(2.5, rel=1e-15)
+    assert omega_bruteforce(B, xi) == pytest.approx(2.5, rel=1e-15)
 
 
 def test_duplicate_strains_are_skipped():
     xi = np.array([[0.0, 0, 0], [0.0, 0, 0], [1.0, 0, 0]])
     B = np.array([[0.0, 0, 0], [5.0, 0, 0], [2.0, 0, 0]])  # the duplicate pair would be inf
     # pairs left: (0, 2) ratio 2, (1, 2) ratio 3
-    assert design.omega(B, xi) == pytest.approx(2.0)
-    assert design.omega_bruteforce(B, xi) == pytest.approx(2.0)
+    assert omega(B, xi) == pytest.approx(2.0)
+    assert omega_bruteforce(B, xi) == pytest.approx(2.0)
     with pytest.raises(InputError, match="same strain"):
-        design.omega(B[:2], xi[:2])
+        omega(B[:2], xi[:2])
     with pytest.raises(InputError, match="same strain"):
-        design.omega(np.ones((50, 3)), np.zeros((50, 3)))
+        omega(np.ones((50, 3)), np.zeros((50, 3)))
 
 
 def test_omega_equal_fields_give_zero(rng):
     xi = rng.normal(size=(40, 3))
     B = rng.normal(size=(40, 3))
     B[17] = B[3]
-    assert design.omega(B, xi) == 0.0
+    assert omega(B, xi) == 0.0
 
 
 @pytest.mark.parametrize(
@@ -119,7 +121,7 @@ def test_omega_equal_fields_give_zero(rng):
 )
 def test_omega_bad_input(B, xi, match):
     with pytest.raises(InputError, match=match):
-        design.omega(B, xi)
+        omega(B, xi)
 
 
 def test_omega_on_the_layouts_matches_bruteforce():
@@ -276,11 +278,11 @@ def test_update_strain_state_moves_the_figure_to_the_new_strain():
     from hallnb.physics.magnetics import RIG_LAYOUT
 
     q0, q1 = [15.0, -10.0, 20.0], [-25.0, 5.0, 0.0]
-    fig = design.plot_strain_state(RIG_LAYOUT, q0)
-    before = _strain_state_artists(design.plot_strain_state(RIG_LAYOUT, q0))
-    assert design.update_strain_state(fig, RIG_LAYOUT, q1) is fig
+    fig = _plot.plot_strain_state(RIG_LAYOUT, q0)
+    before = _strain_state_artists(_plot.plot_strain_state(RIG_LAYOUT, q0))
+    assert _plot.update_strain_state(fig, RIG_LAYOUT, q1) is fig
     moved = _strain_state_artists(fig)
-    fresh = _strain_state_artists(design.plot_strain_state(RIG_LAYOUT, q1))
+    fresh = _strain_state_artists(_plot.plot_strain_state(RIG_LAYOUT, q1))
     np.testing.assert_allclose(moved["rod"], fresh["rod"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(moved["bars"], fresh["bars"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(moved["limits"], fresh["limits"], rtol=0, atol=1e-12)
@@ -289,5 +291,48 @@ def test_update_strain_state_moves_the_figure_to_the_new_strain():
     np.testing.assert_allclose(fresh["bars"], field_at_sensor(RIG_LAYOUT, q1) * 1e3)
     other, _ = plt.subplots()
     with pytest.raises(InputError, match="expected a figure of plot_strain_state"):
-        design.update_strain_state(other, RIG_LAYOUT, q1)
+        _plot.update_strain_state(other, RIG_LAYOUT, q1)
     plt.close(other)
+
+
+class _FakeClient:
+    """What grid_search needs of a distributed.Client: its executor, and the look of one."""
+
+    def __init__(self, ex):
+        self.ex, self.asked = ex, []
+
+    def submit(self, *a, **kw):  # a Client's futures are not concurrent.futures ones
+        raise AssertionError("grid_search must use the client's executor")
+
+    def gather(self, *a):
+        raise AssertionError("grid_search must use the client's executor")
+
+    def scheduler_info(self):
+        return {}
+
+    def get_executor(self, **kw):
+        self.asked.append(kw)
+        return self.ex
+
+
+def test_grid_search_runs_on_a_client_through_its_executor():
+    kw = dict(h_mm=[1.8], d_mm=[6.0], theta_deg=[45.0, 65.0], n_per_axis=4, progress=False)
+    with cf.ThreadPoolExecutor(1) as ex:
+        client = _FakeClient(ex)
+        df = design.grid_search(**kw, executor=client)
+        assert client.asked == [{"pure": False}]
+        pd_ref = design.grid_search(**kw, executor=ex)
+    np.testing.assert_array_equal(df["omega_uT_per_rad_m"], pd_ref["omega_uT_per_rad_m"])
+
+
+def test_physics_imports_neither_matplotlib_nor_the_face():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; import hallnb.physics.design, hallnb.physics.omega; "
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('matplotlib', 'ipywidgets') "
+        "or m.startswith('hallnb.face')]; print(bad); sys.exit(bool(bad))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr

@@ -20,6 +20,7 @@ from hallnb.physics.magnetics import (
     magnet_pose,
 )
 from hallnb.physics.mlx90393 import ANALOG_RANGE_T
+from hallnb.physics.omega import omega
 
 DIPOLE_TOL = 0.01  # far field against the dipole: 1 %
 CLOSED_FORM_TOL = 1e-9
@@ -73,8 +74,8 @@ def test_coaxial_magnet_cannot_see_torsion():
     coax = Layout(h=0.0, d=4.8e-3, theta=0.0)
     B = field_at_sensor(coax, q)
     assert np.allclose(B, B[::-1], rtol=0, atol=1e-15)
-    assert design.omega(B, q) < 1e-12
-    assert design.omega(field_at_sensor(PAPER_LAYOUT, q), q) > 1e-6  # T per rad/m
+    assert omega(B, q) < 1e-12
+    assert omega(field_at_sensor(PAPER_LAYOUT, q), q) > 1e-6  # T per rad/m
 
 
 def test_batch_equals_loop(rng):

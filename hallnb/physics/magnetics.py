@@ -131,15 +131,45 @@ class Layout:
 
     @classmethod
     def from_mm_deg(cls, h_mm: float, d_mm: float, theta_deg: float, **kw: object) -> Layout:
-        """Build a layout from the paper's units (mm, mm, deg)."""
+        """Build a layout from the paper's units (mm, mm, deg).
+
+        Parameters
+        ----------
+        h_mm, d_mm : float
+            Offset and gap (mm).
+        theta_deg : float
+            Tilt (deg).
+        **kw
+            The other fields, SI units.
+
+        Returns
+        -------
+        Layout
+        """
         return cls(h=h_mm * 1e-3, d=d_mm * 1e-3, theta=float(np.deg2rad(theta_deg)), **kw)
 
     def with_(self, **changes: object) -> Layout:
-        """A copy with some fields changed (validated again)."""
+        """A copy with some fields changed (validated again).
+
+        Parameters
+        ----------
+        **changes
+            Field names and their new values (SI units).
+
+        Returns
+        -------
+        Layout
+        """
         return replace(self, **changes)
 
     def clearance(self) -> float:
-        """Distance (m) from the sensing point to the magnet's surface at rest."""
+        """Distance from the sensing point to the magnet's surface at rest.
+
+        Returns
+        -------
+        float
+            The clearance (m); negative inside the magnet.
+        """
         R = magnet_rotation(self)
         o = -R.T @ np.array([self.d, self.h, 0.0])  # sensor in the magnet's frame
         r = np.hypot(o[0], o[1]) - self.magnet_diameter / 2
@@ -150,7 +180,20 @@ class Layout:
 
 
 def magnet_axis(layout: Layout) -> np.ndarray:
-    """Unit magnetisation axis in the magnet's cross-section frame, ``(3,)``, no errors."""
+    """Unit magnetisation axis in the magnet's cross-section frame, without fabrication errors.
+
+    Parameters
+    ----------
+    layout : Layout
+        Its ``theta``, ``tilt_from`` and ``tilt_azimuth`` are used.
+
+    Returns
+    -------
+    (3,) array
+        ``cos(theta) x + sin(theta) r`` for ``tilt_from="axis"`` (``r`` the radial
+        direction at ``tilt_azimuth`` from +y), ``sin(theta) x + cos(theta) r`` for
+        ``"plane"``.
+    """
     t = layout.theta
     radial = np.array([0.0, np.cos(layout.tilt_azimuth), np.sin(layout.tilt_azimuth)])
     if layout.tilt_from == "axis":
@@ -159,8 +202,19 @@ def magnet_axis(layout: Layout) -> np.ndarray:
 
 
 def magnet_rotation(layout: Layout) -> np.ndarray:
-    """Rotation (3, 3) from the magnet's own frame (axis along z, as Magpylib's cylinder)
-    to its cross-section frame, including the fabrication rotation ``magnet_rotvec``."""
+    """Rotation from the magnet's own frame (axis along z, as Magpylib's cylinder) to its
+    cross-section frame, including the fabrication rotation ``magnet_rotvec``.
+
+    Parameters
+    ----------
+    layout : Layout
+        The sensor/magnet pair.
+
+    Returns
+    -------
+    (3, 3) array
+        Its third column is :func:`magnet_axis` turned by ``magnet_rotvec``.
+    """
     m = magnet_axis(layout)
     ref = np.array([1.0, 0.0, 0.0]) if abs(m[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     e1 = np.cross(ref, m)
@@ -176,19 +230,44 @@ PAPER_LAYOUT = Layout()
 
 
 def magnet_pose(layout: Layout, g_rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Centre ``(..., 3)`` and rotation ``(..., 3, 3)`` of the magnet in the sensor's
-    cross-section frame, given the pose ``g_rel (..., 4, 4)`` of the magnet's
-    cross-section relative to the sensor's."""
+    """Centre and rotation of the magnet in the sensor's cross-section frame.
+
+    Parameters
+    ----------
+    layout : Layout
+        The sensor/magnet pair.
+    g_rel : (..., 4, 4) array
+        Pose of the magnet's cross-section relative to the sensor's (SE(3), m).
+
+    Returns
+    -------
+    centre : (..., 3) array
+        The magnet's centre (m).
+    R : (..., 3, 3) array
+        Rotation from the magnet's own frame (:func:`magnet_rotation`).
+    """
     g_rel = as_batch(g_rel, (4, 4), "g_rel (pose of the magnet section)")
     centre = g_rel[..., :3, :3] @ np.array([0.0, layout.h, 0.0]) + g_rel[..., :3, 3]
     return centre, g_rel[..., :3, :3] @ magnet_rotation(layout)
 
 
 def field_from_relative_pose(layout: Layout, g_rel: np.ndarray) -> np.ndarray:
-    """Magnet field at the sensor, in the sensor's frame, ``(..., 3)`` tesla.
+    """Magnet field at the sensor, in the sensor's frame.
 
     One vectorised Magpylib call for all samples: the sensing point is expressed in each
     magnet's own frame, the cylinder field is evaluated there and rotated back.
+
+    Parameters
+    ----------
+    layout : Layout
+        The sensor/magnet pair, ``sensor_rotvec`` included.
+    g_rel : (..., 4, 4) array
+        Pose of the magnet's cross-section relative to the sensor's (SE(3), m).
+
+    Returns
+    -------
+    (..., 3) array
+        Field (T), without the Earth's field or noise.
     """
     centre, R = magnet_pose(layout, g_rel)
     batch = centre.shape[:-1]
@@ -208,11 +287,22 @@ def field_from_relative_pose(layout: Layout, g_rel: np.ndarray) -> np.ndarray:
 
 
 def field_at_sensor(layout: Layout, q: np.ndarray) -> np.ndarray:
-    """Magnet field at the sensor for constant angular strains ``q (..., 3)`` (rad/m).
+    """Magnet field at the sensor for constant angular strains.
 
     The magnet's cross-section sits at ``g(d) = exp(d xi(q)^)`` (eq. (2)) from the
-    sensor's. Returns ``(..., 3)`` tesla in the sensor frame, without the Earth's field
-    or noise.
+    sensor's.
+
+    Parameters
+    ----------
+    layout : Layout
+        The sensor/magnet pair.
+    q : (..., 3) array
+        Strains of the segment (torsion, bending y, bending z), rad/m.
+
+    Returns
+    -------
+    (..., 3) array
+        Field (T) in the sensor frame, without the Earth's field or noise.
     """
     q = as_batch(q, (3,), "q (strains, rad/m)")
     return field_from_relative_pose(layout, exp_se3(screw_strain(q) * layout.d))
@@ -229,6 +319,11 @@ def earth_field_in_sensor(
         Orientation of the sensor in the world frame.
     B_world : (3,)
         The field in the world frame (T).
+
+    Returns
+    -------
+    (..., 3) array
+        The field in the sensor frame (T).
     """
     R = as_batch(R_world_sensor, (3, 3), "R_world_sensor")
     return np.einsum("...ji,j->...i", R, np.asarray(B_world, dtype=float))

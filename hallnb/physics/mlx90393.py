@@ -47,14 +47,38 @@ NOISE_REF_OSR, NOISE_REF_FILT = 0, 2
 
 
 def i2c_address(a1: int = 0, a0: int = 0, base: int = 0x0C) -> int:
-    """7-bit I2C address ``base | A1 << 1 | A0`` (base 0x0C for the -011 part)."""
+    """7-bit I2C address of the sensor from its address pins.
+
+    Parameters
+    ----------
+    a1, a0 : {0, 1}
+        Levels of the A1 and A0 pins.
+    base : int
+        Base address (0x0C for the -011 part).
+
+    Returns
+    -------
+    int
+        ``base | A1 << 1 | A0``.
+    """
     if a0 not in (0, 1) or a1 not in (0, 1):
         raise InputError(f"address pins: expected A0, A1 in {{0, 1}}, got A0={a0}, A1={a1}")
     return base | (a1 << 1) | a0
 
 
 def temperature_from_raw(raw: np.ndarray) -> np.ndarray:
-    """Temperature in deg C from the raw T reading: ``25 + (raw - 46244) / 45.2``."""
+    """Temperature from the raw T reading.
+
+    Parameters
+    ----------
+    raw : (...) array
+        Raw T counts (uint16).
+
+    Returns
+    -------
+    (...) array
+        Temperature (deg C), ``25 + (raw - 46244) / 45.2``.
+    """
     return 25.0 + (np.asarray(raw, dtype=float) - 46244.0) / 45.2
 
 
@@ -106,7 +130,13 @@ class MLX90393Settings:
     # -------------------------------------------------------------- conversion
     @property
     def sensitivity(self) -> np.ndarray:
-        """Tesla per LSB for x, y, z: the table value times ``2**RES``."""
+        """Tesla per LSB for x, y, z: the table value times ``2**RES``.
+
+        Returns
+        -------
+        (3,) array
+            Sensitivity (T per count).
+        """
         base = np.array([SENS_XY_UT[self.gain], SENS_XY_UT[self.gain], SENS_Z_UT[self.gain]])
         return base * 1e-6 * 2.0 ** np.asarray(self.res)
 
@@ -115,6 +145,11 @@ class MLX90393Settings:
         """Smallest and largest signed count per axis after the RES offset.
 
         RES 0/1 give int16; RES 2 is ``uint16 - 0x8000``; RES 3 is ``uint16 - 0x4000``.
+
+        Returns
+        -------
+        lo, hi : (3,) int arrays
+            Smallest and largest count of x, y, z.
         """
         lo = np.array([-32768 if r < 3 else -0x4000 for r in self.res])
         hi = np.array([32767 if r < 3 else 0xFFFF - 0x4000 for r in self.res])
@@ -122,7 +157,13 @@ class MLX90393Settings:
 
     @property
     def full_scale(self) -> np.ndarray:
-        """Largest representable |field| per axis (T): counts range or the analog range."""
+        """Largest representable |field| per axis: counts range or the analog range.
+
+        Returns
+        -------
+        (3,) array
+            Full scale (T) of x, y, z.
+        """
         lo, hi = self.count_limits
         digital = np.minimum(-lo, hi) * self.sensitivity
         return np.minimum(digital, ANALOG_RANGE_T)
@@ -132,17 +173,49 @@ class MLX90393Settings:
 
         The field first saturates at the analog range, then the counts clip at the
         representable range.
+
+        Parameters
+        ----------
+        B : (..., 3) array
+            Field (T).
+
+        Returns
+        -------
+        (..., 3) int64 array
+            Signed counts (after the RES offset).
         """
         B = np.clip(np.asarray(B, dtype=float), -ANALOG_RANGE_T, ANALOG_RANGE_T)
         lo, hi = self.count_limits
         return np.clip(np.rint(B / self.sensitivity), lo, hi).astype(np.int64)
 
     def counts_to_tesla(self, counts: np.ndarray) -> np.ndarray:
-        """Signed counts ``(..., 3)`` (after the RES offset) -> tesla."""
+        """Signed counts to tesla.
+
+        Parameters
+        ----------
+        counts : (..., 3) array
+            Signed counts (after the RES offset).
+
+        Returns
+        -------
+        (..., 3) array
+            Field (T).
+        """
         return np.asarray(counts, dtype=float) * self.sensitivity
 
     def clipped(self, counts: np.ndarray) -> np.ndarray:
-        """Boolean mask ``(..., 3)`` of counts at the limits (likely saturated)."""
+        """Which counts are at the limits (likely saturated).
+
+        Parameters
+        ----------
+        counts : (..., 3) array
+            Signed counts (after the RES offset).
+
+        Returns
+        -------
+        (..., 3) bool array
+            True at the count limits or at the analog range.
+        """
         counts = np.asarray(counts)
         lo, hi = self.count_limits
         sat = np.rint(ANALOG_RANGE_T / self.sensitivity)
@@ -151,12 +224,24 @@ class MLX90393Settings:
     # -------------------------------------------------------------- timing and noise
     @property
     def conversion_time_per_axis(self) -> float:
-        """``67 + 64 * 2**OSR * (2 + 2**DIG_FILT)`` microseconds, in seconds."""
+        """Conversion time of one axis (datasheet formula).
+
+        Returns
+        -------
+        float
+            ``67 + 64 * 2**OSR * (2 + 2**DIG_FILT)`` microseconds, in s.
+        """
         return (67.0 + 64.0 * 2**self.osr * (2 + 2**self.filt)) * 1e-6
 
     @property
     def conversion_time(self) -> float:
-        """Time of one x, y, z measurement (s), temperature not included."""
+        """Time of one x, y, z measurement, temperature not included.
+
+        Returns
+        -------
+        float
+            Three times :attr:`conversion_time_per_axis` (s).
+        """
         return 3.0 * self.conversion_time_per_axis
 
     @property
@@ -167,14 +252,34 @@ class MLX90393Settings:
         scaled by ``sqrt(t_ref / t)`` of the averaging part of the conversion time
         (white noise averaged over longer integration; a stated guess, not a datasheet
         figure). Quantisation is added separately by :meth:`tesla_to_counts`.
+
+        Returns
+        -------
+        (3,) array
+            Noise RMS of x, y, z (T).
         """
         t_ref = 2**NOISE_REF_OSR * (2 + 2**NOISE_REF_FILT)
         t = 2**self.osr * (2 + 2**self.filt)
         return np.asarray(NOISE_REF_T) * np.sqrt(t_ref / t)
 
     def measure(self, B: np.ndarray, rng: np.random.Generator, *, noise: bool = True) -> np.ndarray:
-        """Counts that the sensor reports for true fields ``B`` (..., 3): noise, then
-        quantisation and clipping."""
+        """Counts that the sensor reports for true fields: noise, then quantisation and
+        clipping.
+
+        Parameters
+        ----------
+        B : (..., 3) array
+            True field (T).
+        rng : numpy.random.Generator
+            Source of the white noise (:attr:`noise_rms`).
+        noise : bool
+            False: quantisation and clipping only.
+
+        Returns
+        -------
+        (..., 3) int64 array
+            Signed counts (:meth:`tesla_to_counts`).
+        """
         B = np.asarray(B, dtype=float)
         if noise:
             B = B + rng.normal(size=B.shape) * self.noise_rms
@@ -182,7 +287,14 @@ class MLX90393Settings:
 
     # -------------------------------------------------------------- banner fields
     def banner_fields(self) -> dict[str, str]:
-        """The settings as protocol v1 banner fields (docs/protocol.md)."""
+        """The settings as protocol v1 banner fields (docs/protocol.md).
+
+        Returns
+        -------
+        dict of str to str
+            ``gain``, ``res`` (one digit, or ``x:y:z``), ``osr``, ``filt`` and
+            ``hallconf`` (hex).
+        """
         res = str(self.res[0]) if len(set(self.res)) == 1 else ":".join(map(str, self.res))
         return {
             "gain": str(self.gain),
