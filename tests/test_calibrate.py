@@ -14,6 +14,7 @@ from scipy.optimize import least_squares
 from hallnb.errors import InputError
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.rod import STRAIN_AXES, Rod
+from hallnb.learn._plot import plot_learning_curve
 from hallnb.learn.calibration import (
     PARAM_NAMES,
     STRAIN_LIMIT,
@@ -29,7 +30,6 @@ from hallnb.learn.calibration import (
     learning_curve_table,
     measurement_sigma,
     model_field,
-    plot_learning_curve,
     section_rotations,
 )
 from hallnb.physics.magnetics import (
@@ -381,3 +381,17 @@ def test_three_segments_turn_the_earth_field_through_the_previous_segments(rng):
     assert np.abs(inv.q - q).max() < 1e-4  # noiseless: exact up to the calibration's fit
     with pytest.raises(InputError, match="lengths"):
         invert_pairs(est.calibrations, B)
+
+
+def test_calibration_and_metrics_import_no_matplotlib():
+    """Only the _plot modules draw: the maths of learn imports no matplotlib."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; import hallnb.learn.calibration, hallnb.learn.metrics; "
+        "bad = [m for m in sys.modules if m.split('.')[0] == 'matplotlib' "
+        "or m.startswith('hallnb.face')]; print(bad); sys.exit(bool(bad))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr

@@ -158,7 +158,7 @@ def test_cached_takes_and_models_follow_the_rig_and_the_table(tmp_path, monkeypa
 def test_rate_check_figure_plots_the_table():
     import pandas as pd
 
-    from hallnb.learn.metrics import plot_rate_check
+    from hallnb.learn._plot import plot_rate_check
 
     tab = pd.DataFrame(
         {

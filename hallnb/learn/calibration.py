@@ -21,8 +21,8 @@ actual fabrication from a short take with ground-truth strains (default: its fir
 
 On top: :class:`ResidualModel` / :class:`HybridEstimator` (the inversion refined by a
 polynomial regression on its residual), :class:`InversionEstimator`, and
-:func:`learning_curve` with :func:`learning_curve_table` and
-:func:`plot_learning_curve` for the comparison against the strain network.
+:func:`learning_curve` with :func:`learning_curve_table` for the comparison against the
+strain network (its figure: :func:`hallnb.learn._plot.plot_learning_curve`).
 
 Conventions: SI units (T, rad/m, m, rad), strains ``q = (torsion, bending y,
 bending z)``; a pair's field depends only on its own segment's constant strain
@@ -69,7 +69,6 @@ __all__ = [
     "learning_curve_table",
     "measurement_sigma",
     "model_field",
-    "plot_learning_curve",
     "section_rotations",
 ]
 
@@ -418,95 +417,24 @@ def calibrate(
     arc = _check_arc(sensor_arc)
     R_prev = _check_R_prev(R_prev, len(B))
     settings = MLX90393Settings() if settings is None else settings
-    expand = {
-        "sensor_rotvec": ("sensor_rx", "sensor_ry", "sensor_rz"),
-        "offset": ("offset_x", "offset_y", "offset_z"),
-        "earth": ("earth_x", "earth_y", "earth_z"),
-    }
-    names_fixed: set[str] = set()
-    for name in fixed:
-        if name in expand:
-            names_fixed.update(expand[name])
-        elif name in PARAM_NAMES:
-            names_fixed.add(name)
-        else:
-            raise InputError(
-                f"calibrate fixed: expected names from {PARAM_NAMES + tuple(expand)}, got {name!r}"
-            )
-    if arc is None:
-        names_fixed.update(expand["earth"])
-    keep = _take_window(len(B), t, duration, rate_hz)
-    idx = np.flatnonzero(keep)
-    if max_frames is not None:
-        if int(max_frames) < 10:
-            raise InputError(f"max_frames: expected at least 10, got {max_frames!r}")
-        if idx.size > max_frames:
-            idx = idx[np.linspace(0, idx.size - 1, int(max_frames)).round().astype(int)]
-    n_free = _N_PARAMS - len(names_fixed)
-    if 3 * idx.size <= n_free:
-        raise InputError(
-            f"calibrate: expected more than {n_free // 3 + 1} frames in the window, got {idx.size}"
-        )
-    Bc, qc = B[idx], q[idx]
-    Rc = None if R_prev is None else R_prev[idx]
-    sigma = measurement_sigma(settings)
-
-    p0 = _params_of(layout0, np.zeros(3))
-    free = np.array([n not in names_fixed for n in PARAM_NAMES])
-    scale = _PARAM_SCALE
-    dev = _PARAM_MAX_DEV.copy()
-    dev[3] *= layout0.polarization
-    lo = p0 - dev
-    hi = p0 + dev
-    lo[0] = max(lo[0], 0.0)
-    hi[2] = min(hi[2], np.pi / 2)
-    lo[2] = max(lo[2], 0.0)
-    lo[1] = max(lo[1], 1e-4)
-    z_lo = ((lo - p0) / scale)[free]
-    z_hi = ((hi - p0) / scale)[free]
-
-    def params(z: np.ndarray) -> np.ndarray:
-        p = p0.copy()
-        p[free] = p0[free] + z * scale[free]
-        return p
-
-    def model(p: np.ndarray) -> np.ndarray:
-        lay = _layout_of(layout0, p)
-        return model_field(lay, p[7:10], qc, earth=p[10:], sensor_arc=arc, R_prev=Rc)
-
-    def residual(z: np.ndarray) -> np.ndarray:
-        return ((model(params(z)) - Bc) / sigma).ravel()
-
-    cols = np.flatnonzero(free)  # parameter index of each column
-
-    def jacobian(z: np.ndarray) -> np.ndarray:
-        # geometric columns by forward differences (one model call each); offset and
-        # Earth enter linearly, so their columns are exact
-        p = params(z)
-        F0 = model(p)
-        lay = _layout_of(layout0, p)
-        Jz = np.zeros((3 * len(qc), z.size))
-        for c, k in enumerate(cols):
-            if k < 7:
-                pk = p.copy()
-                step = _FIT_STEP * scale[k]
-                pk[k] += step
-                Jz[:, c] = ((model(pk) - F0) / sigma).ravel() * (scale[k] / step)
-            elif k < 10:
-                col = np.zeros((len(qc), 3))
-                col[:, k - 7] = scale[k] / sigma[k - 7]
-                Jz[:, c] = col.ravel()
-            else:
-                e = np.zeros(3)
-                e[k - 10] = scale[k]
-                Jz[:, c] = (_earth_in_sensor(lay, e, arc, qc, Rc) / sigma).ravel()
-        return Jz
-
+    names_fixed = _fixed_names(fixed, arc)
+    idx = _calibration_frames(
+        len(B), t, duration, rate_hz, max_frames, n_free=_N_PARAMS - len(names_fixed)
+    )
+    problem = _FitProblem(
+        layout0,
+        names_fixed,
+        B[idx],
+        q[idx],
+        measurement_sigma(settings),
+        arc,
+        None if R_prev is None else R_prev[idx],
+    )
     res = least_squares(
-        residual,
-        np.zeros(cols.size),
-        jac=jacobian,
-        bounds=(z_lo, z_hi),
+        problem.residual,
+        np.zeros(problem.cols.size),
+        jac=problem.jacobian,
+        bounds=(problem.z_lo, problem.z_hi),
         method="trf",
         x_scale=1.0,
         xtol=1e-8,
@@ -514,25 +442,161 @@ def calibrate(
         gtol=1e-10,
         max_nfev=100,
     )
-    p = params(res.x)
-    dof = max(res.fun.size - res.x.size, 1)
-    s2 = 2.0 * res.cost / dof
-    cov_z = s2 * np.linalg.pinv(res.jac.T @ res.jac)
-    cov = np.zeros((_N_PARAMS, _N_PARAMS))
-    cov[np.ix_(free, free)] = cov_z * np.outer(scale[free], scale[free])
-    stderr = dict(zip(PARAM_NAMES, np.sqrt(np.clip(np.diag(cov), 0.0, None)).tolist()))
-    r = res.fun.reshape(-1, 3) * sigma
-    return Calibration(
-        layout=_layout_of(layout0, p),
-        offset=p[7:10].copy(),
-        stderr=stderr,
-        residual_rms=np.sqrt(np.mean(r**2, axis=0)),
-        n_frames=int(idx.size),
-        settings=settings,
-        cov=cov,
-        earth=p[10:].copy(),
-        sensor_arc=arc,
-    )
+    return problem.calibration(res, settings)
+
+
+#: Names of :data:`PARAM_NAMES` that ``calibrate(fixed=...)`` takes for all three of theirs.
+_PARAM_GROUPS = {
+    "sensor_rotvec": ("sensor_rx", "sensor_ry", "sensor_rz"),
+    "offset": ("offset_x", "offset_y", "offset_z"),
+    "earth": ("earth_x", "earth_y", "earth_z"),
+}
+
+
+def _fixed_names(fixed: Collection[str], arc: float | None) -> set[str]:
+    """The parameters :func:`calibrate` holds fixed: ``fixed`` expanded, and the Earth's
+    field unless it is modelled (``arc``)."""
+    names_fixed: set[str] = set()
+    for name in fixed:
+        if name in _PARAM_GROUPS:
+            names_fixed.update(_PARAM_GROUPS[name])
+        elif name in PARAM_NAMES:
+            names_fixed.add(name)
+        else:
+            raise InputError(
+                f"calibrate fixed: expected names from {PARAM_NAMES + tuple(_PARAM_GROUPS)}, "
+                f"got {name!r}"
+            )
+    if arc is None:
+        names_fixed.update(_PARAM_GROUPS["earth"])
+    return names_fixed
+
+
+def _calibration_frames(
+    n: int,
+    t: np.ndarray | None,
+    duration: float | None,
+    rate_hz: float,
+    max_frames: int | None,
+    n_free: int,
+) -> np.ndarray:
+    """Indices of the frames :func:`calibrate` fits: the first ``duration`` seconds, at
+    most ``max_frames`` of them evenly spaced, more residuals than ``n_free`` parameters."""
+    idx = np.flatnonzero(_take_window(n, t, duration, rate_hz))
+    if max_frames is not None:
+        if int(max_frames) < 10:
+            raise InputError(f"max_frames: expected at least 10, got {max_frames!r}")
+        if idx.size > max_frames:
+            idx = idx[np.linspace(0, idx.size - 1, int(max_frames)).round().astype(int)]
+    if 3 * idx.size <= n_free:
+        raise InputError(
+            f"calibrate: expected more than {n_free // 3 + 1} frames in the window, got {idx.size}"
+        )
+    return idx
+
+
+class _FitProblem:
+    """The least squares of :func:`calibrate` in dimensionless parameters ``z``.
+
+    ``p = p0 + z * scale`` on the free parameters (the others stay at ``p0``, the nominal
+    layout with zero offset and Earth); residuals ``(B_model(q; p) - B) / sigma``,
+    ``(3 N,)``; bounds ``z_lo, z_hi`` from :data:`_PARAM_MAX_DEV` around ``p0``.
+    """
+
+    def __init__(
+        self,
+        layout0: Layout,
+        names_fixed: set[str],
+        B: np.ndarray,
+        q: np.ndarray,
+        sigma: np.ndarray,
+        arc: float | None,
+        R_prev: np.ndarray | None,
+    ) -> None:
+        self.layout0, self.B, self.q, self.sigma = layout0, B, q, sigma
+        self.arc, self.R_prev = arc, R_prev
+        self.p0 = _params_of(layout0, np.zeros(3))
+        self.free = np.array([n not in names_fixed for n in PARAM_NAMES])
+        self.scale = _PARAM_SCALE
+        self.cols = np.flatnonzero(self.free)  # parameter index of each column
+        self.z_lo, self.z_hi = self._bounds()
+
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        p0, scale, free = self.p0, self.scale, self.free
+        dev = _PARAM_MAX_DEV.copy()
+        dev[3] *= self.layout0.polarization
+        lo = p0 - dev
+        hi = p0 + dev
+        lo[0] = max(lo[0], 0.0)
+        hi[2] = min(hi[2], np.pi / 2)
+        lo[2] = max(lo[2], 0.0)
+        lo[1] = max(lo[1], 1e-4)
+        return ((lo - p0) / scale)[free], ((hi - p0) / scale)[free]
+
+    def params(self, z: np.ndarray) -> np.ndarray:
+        """The parameter vector (SI, :data:`PARAM_NAMES` order) of ``z``."""
+        p = self.p0.copy()
+        p[self.free] = self.p0[self.free] + z * self.scale[self.free]
+        return p
+
+    def model(self, p: np.ndarray) -> np.ndarray:
+        """Modelled reading ``(N, 3)`` T of the fitted frames at parameters ``p``."""
+        lay = _layout_of(self.layout0, p)
+        return model_field(
+            lay, p[7:10], self.q, earth=p[10:], sensor_arc=self.arc, R_prev=self.R_prev
+        )
+
+    def residual(self, z: np.ndarray) -> np.ndarray:
+        """Whitened residuals ``(3 N,)``."""
+        return ((self.model(self.params(z)) - self.B) / self.sigma).ravel()
+
+    def jacobian(self, z: np.ndarray) -> np.ndarray:
+        """``d residual / d z``, ``(3 N, free)``: geometric columns by forward differences
+        (one model call each); offset and Earth enter linearly, so their columns are exact."""
+        scale, sigma, qc = self.scale, self.sigma, self.q
+        p = self.params(z)
+        F0 = self.model(p)
+        lay = _layout_of(self.layout0, p)
+        Jz = np.zeros((3 * len(qc), z.size))
+        for c, k in enumerate(self.cols):
+            if k < 7:
+                pk = p.copy()
+                step = _FIT_STEP * scale[k]
+                pk[k] += step
+                Jz[:, c] = ((self.model(pk) - F0) / sigma).ravel() * (scale[k] / step)
+            elif k < 10:
+                col = np.zeros((len(qc), 3))
+                col[:, k - 7] = scale[k] / sigma[k - 7]
+                Jz[:, c] = col.ravel()
+            else:
+                e = np.zeros(3)
+                e[k - 10] = scale[k]
+                Jz[:, c] = (_earth_in_sensor(lay, e, self.arc, qc, self.R_prev) / sigma).ravel()
+        return Jz
+
+    def calibration(self, res: Any, settings: MLX90393Settings) -> Calibration:
+        """The :class:`Calibration` of a ``least_squares`` result: fitted values and the
+        covariance ``s^2 (J^T J)^-1`` in SI units."""
+        free, scale = self.free, self.scale
+        p = self.params(res.x)
+        dof = max(res.fun.size - res.x.size, 1)
+        s2 = 2.0 * res.cost / dof
+        cov_z = s2 * np.linalg.pinv(res.jac.T @ res.jac)
+        cov = np.zeros((_N_PARAMS, _N_PARAMS))
+        cov[np.ix_(free, free)] = cov_z * np.outer(scale[free], scale[free])
+        stderr = dict(zip(PARAM_NAMES, np.sqrt(np.clip(np.diag(cov), 0.0, None)).tolist()))
+        r = res.fun.reshape(-1, 3) * self.sigma
+        return Calibration(
+            layout=_layout_of(self.layout0, p),
+            offset=p[7:10].copy(),
+            stderr=stderr,
+            residual_rms=np.sqrt(np.mean(r**2, axis=0)),
+            n_frames=len(self.q),
+            settings=settings,
+            cov=cov,
+            earth=p[10:].copy(),
+            sensor_arc=self.arc,
+        )
 
 
 def calibrate_pairs(
@@ -544,13 +608,32 @@ def calibrate_pairs(
     sensor_arcs: float | Sequence[float] | None = None,
     **kwargs: Any,
 ) -> list[Calibration]:
-    """:func:`calibrate` for every pair of a rod: ``B, q (N, n_segments, 3)``.
+    """:func:`calibrate` for every pair of a rod.
 
-    ``layouts0`` is one nominal layout for all pairs or one per pair. With
-    ``sensor_arcs`` (one arc length, m, for all pairs or one per pair) the Earth's field
-    is modelled as turning with each sensor; the segments' ``lengths`` (m) then give the
-    rotation of each segment's base from the previous segments' ground truth
-    (:func:`section_rotations`). Other keyword arguments go to :func:`calibrate`.
+    Parameters
+    ----------
+    B : (N, n_segments, 3) array
+        Measured field of every pair in its sensor frame (T), in time order.
+    q : (N, n_segments, 3) array
+        Ground-truth strains of every segment (rad/m).
+    layouts0 : Layout or sequence of Layout
+        One nominal layout for all pairs or one per pair.
+    lengths : sequence of float, optional
+        Segment lengths (m); needed with ``sensor_arcs`` for more than one segment, to
+        turn each segment's base by the previous segments' ground truth
+        (:func:`section_rotations`, eq. (4)).
+    sensor_arcs : float or sequence of float, optional
+        Arc length (m) of each sensor from its segment's base, one for all pairs or one
+        per pair: the Earth's field is then modelled as turning with each sensor
+        (``sensor_arc`` of :func:`calibrate`). None: it is part of each offset.
+    **kwargs
+        Passed to :func:`calibrate` (``duration``, ``t``, ``settings``, ``fixed``,
+        ``max_frames``...).
+
+    Returns
+    -------
+    list of Calibration
+        One per pair, base to tip.
     """
     B = as_batch(B, (None, 3), "B (field, T)")
     q = as_batch(q, (None, 3), "q (strains, rad/m)")
@@ -614,11 +697,26 @@ def calibration_table(
 ) -> pd.DataFrame:
     """The fitted parameters in display units (mm, deg, T, microtesla).
 
-    Columns: ``unit``, ``nominal`` (if given), ``fitted``, ``stderr``, and with the true
-    fabrication of a simulated device ``true``, ``error`` (fitted - true) and
-    ``error_sigmas`` (error / stderr; NaN for a fixed parameter). Index:
-    :data:`PARAM_NAMES`; the ``earth_*`` rows only when the calibration modelled the
-    Earth's field.
+    Parameters
+    ----------
+    calibration : Calibration
+        From :func:`calibrate`.
+    true_layout : Layout, optional
+        The true fabrication of a simulated device.
+    true_offset : (3,) array, optional
+        Its true field offset (T).
+    nominal : Layout, optional
+        The nominal layout the fit started from.
+    true_earth : (3,) array, optional
+        The true Earth's field in the base frame (T).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns: ``unit``, ``nominal`` (if given), ``fitted``, ``stderr``, and with any
+        truth ``true``, ``error`` (fitted - true) and ``error_sigmas`` (error / stderr;
+        NaN for a fixed parameter). Index: :data:`PARAM_NAMES`; the ``earth_*`` rows
+        only when the calibration modelled the Earth's field.
     """
     units = {
         "h": ("mm", 1e3),
@@ -878,7 +976,6 @@ def invert(
     B = as_batch(B, (3,), "B (field, T)")
     batch = B.shape[:-1]
     Bf = B.reshape(-1, 3)
-    n = len(Bf)
     if bound is None:
         bound = 3 * STRAIN_LIMIT
     if not np.isfinite(bound) or bound <= 0:
@@ -889,16 +986,68 @@ def invert(
         raise InputError(f"max_iter: expected a positive number of iterations, got {max_iter!r}")
     lo, hi = -float(bound), float(bound)
     sigma = measurement_sigma(cal.settings)
-    if R_prev is not None:
-        R_prev = as_batch(R_prev, (3, 3), "R_prev (rotation of the segment's base)")
-        if R_prev.shape[:-2] != batch:
-            raise InputError(
-                f"R_prev (rotation of the segment's base): expected shape {(*batch, 3, 3)}, got "
-                f"{R_prev.shape}"
-            )
-        R_prev = R_prev.reshape(-1, 3, 3)
-    model = _Model(cal, sigma, R_prev)
+    model = _Model(cal, sigma, _check_R_prev_batch(R_prev, batch))
+    q, F, J, conv, nit = _solve_chains(
+        model,
+        Bf,
+        lo,
+        hi,
+        warm_start=warm_start,
+        chain=int(chain),
+        max_iter=max_iter,
+        xtol=xtol,
+        n_grid=n_grid,
+    )
+    cov, std, worst, cond = _uncertainty(J, sigma)
+    ill = (worst > max_std) | (cond > max_cond) | ~np.isfinite(worst)
+    at_bound = np.any((q <= lo + 1e-12) | (q >= hi - 1e-12), axis=-1)
+    return Inversion(
+        q=q.reshape(*batch, 3),
+        cov=cov.reshape(*batch, 3, 3),
+        std=std.reshape(*batch, 3),
+        worst_std=worst.reshape(batch),
+        cond=cond.reshape(batch),
+        ill_conditioned=ill.reshape(batch),
+        residual=(F - Bf).reshape(*batch, 3),
+        at_bound=at_bound.reshape(batch),
+        converged=conv.reshape(batch),
+        n_iter=nit.reshape(batch),
+    )
 
+
+def _check_R_prev_batch(R_prev: np.ndarray | None, batch: tuple[int, ...]) -> np.ndarray | None:
+    """``R_prev (*batch, 3, 3)`` of :func:`invert`, flattened to ``(N, 3, 3)``."""
+    if R_prev is None:
+        return None
+    R_prev = as_batch(R_prev, (3, 3), "R_prev (rotation of the segment's base)")
+    if R_prev.shape[:-2] != batch:
+        raise InputError(
+            f"R_prev (rotation of the segment's base): expected shape {(*batch, 3, 3)}, got "
+            f"{R_prev.shape}"
+        )
+    return R_prev.reshape(-1, 3, 3)
+
+
+def _solve_chains(
+    model: _Model,
+    Bf: np.ndarray,
+    lo: float,
+    hi: float,
+    *,
+    warm_start: bool,
+    chain: int,
+    max_iter: int,
+    xtol: float,
+    n_grid: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The solves of :func:`invert` for fields ``Bf (N, 3)``: warm-started chains, then the
+    frames that stayed above the noise again from the lookup grid (see its Notes).
+
+    Returns strains ``(N, 3)``, fields ``(N, 3)``, Jacobians ``(N, 3, 3)``, converged and
+    iterations ``(N,)``.
+    """
+    n = len(Bf)
+    sigma = model.sigma
     q = np.zeros((n, 3))
     F = np.zeros((n, 3))
     J = np.zeros((n, 3, 3))
@@ -907,7 +1056,7 @@ def invert(
     nit = np.zeros(n, dtype=np.int64)
     if n:
         tree, Qg = _lookup(model, lo, hi, n_grid)
-        step = int(chain) if warm_start else 1
+        step = chain if warm_start else 1
         n_chains = -(-n // step)
         starts = np.arange(n_chains) * step
         for j in range(step):
@@ -930,22 +1079,7 @@ def invert(
             better = out[3] < cost[redo]
             b = redo[better]
             q[b], F[b], J[b], cost[b], conv[b], nit[b] = (o[better] for o in out)
-
-    cov, std, worst, cond = _uncertainty(J, sigma)
-    ill = (worst > max_std) | (cond > max_cond) | ~np.isfinite(worst)
-    at_bound = np.any((q <= lo + 1e-12) | (q >= hi - 1e-12), axis=-1)
-    return Inversion(
-        q=q.reshape(*batch, 3),
-        cov=cov.reshape(*batch, 3, 3),
-        std=std.reshape(*batch, 3),
-        worst_std=worst.reshape(batch),
-        cond=cond.reshape(batch),
-        ill_conditioned=ill.reshape(batch),
-        residual=(F - Bf).reshape(*batch, 3),
-        at_bound=at_bound.reshape(batch),
-        converged=conv.reshape(batch),
-        n_iter=nit.reshape(batch),
-    )
+    return q, F, J, conv, nit
 
 
 def _uncertainty(
@@ -978,12 +1112,28 @@ def invert_pairs(
     lengths: Sequence[float] | None = None,
     **kwargs: Any,
 ) -> Inversion:
-    """:func:`invert` for every pair of a rod: ``B (N, n_segments, 3)`` -> ``q (N,
-    n_segments, 3)``; one calibration per pair, keyword arguments to :func:`invert`.
+    """:func:`invert` for every pair of a rod.
 
     Pairs are solved from the base to the tip. Where a calibration models the Earth's
-    field (``sensor_arc``) behind the first segment, the segment lengths (m) turn it
-    through the previous segments' *estimated* strains (:func:`section_rotations`).
+    field (``sensor_arc``) behind the first segment, the segment lengths turn it
+    through the previous segments' *estimated* strains (PCAS, eq. (4)).
+
+    Parameters
+    ----------
+    calibrations : sequence of Calibration or Layout
+        One per pair (a bare Layout: zero offset, default settings).
+    B : (N, n_segments, 3) array
+        Measured field of every pair in its sensor frame (T), in time order.
+    lengths : sequence of float, optional
+        Segment lengths (m); needed where a pair behind the first models the Earth's field.
+    **kwargs
+        Passed to :func:`invert` (``bound``, ``warm_start``, ``chain``...).
+
+    Returns
+    -------
+    Inversion
+        Its arrays with a segment axis: ``q (N, n_segments, 3)`` rad/m,
+        ``cov (N, n_segments, 3, 3)``, flags ``(N, n_segments)``...
     """
     B = as_batch(B, (None, 3), "B (field, T)")
     if B.ndim != 3:
@@ -1019,9 +1169,28 @@ def invert_pairs(
 
 # ----------------------------------------------------------------------------- estimators
 class Estimator(Protocol):
-    """What :func:`learning_curve` needs of a fitted estimator."""
+    """What :func:`learning_curve` needs of a fitted estimator: ``predict(B) -> q``.
 
-    def predict(self, B: np.ndarray) -> np.ndarray: ...
+    Parameters
+    ----------
+    B : (N, 3) or (N, n_segments, 3) array
+        Measured field (T) given to ``predict``.
+    """
+
+    def predict(self, B: np.ndarray) -> np.ndarray:
+        """Strains of the fields ``B``.
+
+        Parameters
+        ----------
+        B : (N, 3) or (N, n_segments, 3) array
+            Measured field (T).
+
+        Returns
+        -------
+        array shaped like ``B``
+            Strains (rad/m).
+        """
+        ...
 
 
 def _pairs_view(x: np.ndarray, name: str) -> tuple[np.ndarray, bool]:
@@ -1043,6 +1212,29 @@ class InversionEstimator:
     inverts. Arrays ``(N, 3)`` for one pair or ``(N, n_segments, 3)``. With
     ``sensor_arcs`` (and, for several segments, ``lengths``) the Earth's field is
     modelled as turning with each sensor (:func:`calibrate_pairs`, :func:`invert_pairs`).
+
+    Parameters
+    ----------
+    layout0 : Layout or sequence of Layout
+        Nominal layout of every pair, or one per pair.
+    settings : MLX90393Settings, optional
+        Sensor settings (noise weights); default the banner's.
+    duration : float, optional
+        Calibrate on the first ``duration`` seconds of the training take (90 Hz frames);
+        None: all of it.
+    max_frames : int, optional
+        At most this many calibration frames, evenly spaced.
+    sensor_arcs : float or sequence of float, optional
+        Arc length (m) of each sensor from its segment's base (:func:`calibrate_pairs`).
+    lengths : sequence of float, optional
+        Segment lengths (m).
+    invert_kwargs : dict
+        Passed to :func:`invert_pairs` (``bound``, ``warm_start``...).
+
+    Attributes
+    ----------
+    calibrations : list of Calibration
+        Set by :meth:`fit`, one per pair.
     """
 
     layout0: Layout | Sequence[Layout] = RIG_LAYOUT
@@ -1055,6 +1247,20 @@ class InversionEstimator:
     calibrations: list[Calibration] = field(default_factory=list, init=False)
 
     def fit(self, B: np.ndarray, q: np.ndarray) -> InversionEstimator:
+        """Calibrate every pair on a training take (:func:`calibrate_pairs`).
+
+        Parameters
+        ----------
+        B : (N, 3) or (N, n_segments, 3) array
+            Measured field (T), in time order.
+        q : array shaped like ``B``
+            Ground-truth strains (rad/m).
+
+        Returns
+        -------
+        InversionEstimator
+            ``self``, with :attr:`calibrations` set.
+        """
         B3, _ = _pairs_view(B, "B (field, T)")
         q3, _ = _pairs_view(q, "q (strains, rad/m)")
         if q3.shape != B3.shape:
@@ -1072,7 +1278,18 @@ class InversionEstimator:
         return self
 
     def invert(self, B: np.ndarray) -> Inversion:
-        """The full :class:`Inversion` (with uncertainty) of ``B``, shaped like ``B``."""
+        """The full :class:`Inversion` (with uncertainty) of ``B``.
+
+        Parameters
+        ----------
+        B : (N, 3) or (N, n_segments, 3) array
+            Measured field (T), as many pairs as were fitted.
+
+        Returns
+        -------
+        Inversion
+            Shaped like ``B``: ``q`` in rad/m, its covariance and flags.
+        """
         if not self.calibrations:
             raise InputError("InversionEstimator: call fit(B, q) before predict")
         B3, flat = _pairs_view(B, "B (field, T)")
@@ -1086,6 +1303,18 @@ class InversionEstimator:
         return inv
 
     def predict(self, B: np.ndarray) -> np.ndarray:
+        """Strains of the fields ``B``.
+
+        Parameters
+        ----------
+        B : (N, 3) or (N, n_segments, 3) array
+            Measured field (T).
+
+        Returns
+        -------
+        array shaped like ``B``
+            Strains (rad/m), the ``q`` of :meth:`invert`.
+        """
         return self.invert(B).q
 
 
@@ -1096,6 +1325,13 @@ class ResidualModel:
     Inputs are standardised (training mean and std), features are every monomial up to
     ``degree``, the fit is ridge least squares with penalty ``ridge`` (on standardised
     features, the constant unpenalised). Per pair: ``(N, 3)`` arrays.
+
+    Parameters
+    ----------
+    degree : int
+        Largest total degree of the monomials, at least 1.
+    ridge : float
+        Ridge penalty per frame (on standardised features).
     """
 
     degree: int = 2
@@ -1109,6 +1345,22 @@ class ResidualModel:
         return poly_features(X, self.degree)
 
     def fit(self, B: np.ndarray, q_inv: np.ndarray, q_true: np.ndarray) -> ResidualModel:
+        """Fit the correction ``q_true - q_inv``.
+
+        Parameters
+        ----------
+        B : (N, 3) array
+            Measured field (T).
+        q_inv : (N, 3) array
+            Strains of the inversion (rad/m).
+        q_true : (N, 3) array
+            Ground-truth strains (rad/m).
+
+        Returns
+        -------
+        ResidualModel
+            ``self``.
+        """
         if int(self.degree) < 1:
             raise InputError(f"ResidualModel.degree: expected >= 1, got {self.degree!r}")
         X = np.concatenate([B, q_inv], axis=1)
@@ -1121,7 +1373,20 @@ class ResidualModel:
         return self
 
     def predict(self, B: np.ndarray, q_inv: np.ndarray) -> np.ndarray:
-        """The correction ``(N, 3)`` rad/m to add to ``q_inv``."""
+        """The correction to add to ``q_inv``.
+
+        Parameters
+        ----------
+        B : (N, 3) array
+            Measured field (T).
+        q_inv : (N, 3) array
+            Strains of the inversion (rad/m).
+
+        Returns
+        -------
+        (N, 3) array
+            The correction (rad/m).
+        """
         if self._W is None:
             raise InputError("ResidualModel: call fit before predict")
         return self._features(B, q_inv) @ self._W
@@ -1134,6 +1399,18 @@ class HybridEstimator:
     ``fit(B, q)`` calibrates (as :class:`InversionEstimator`), inverts the training
     fields and fits the residual model on ``q - q_inv``; ``predict(B)`` returns
     ``q_inv + correction``, clipped to the strain bound.
+
+    Parameters
+    ----------
+    inversion : InversionEstimator
+        The inversion it refines.
+    degree, ridge : int, float
+        Of each pair's :class:`ResidualModel`.
+
+    Attributes
+    ----------
+    models : list of ResidualModel
+        Set by :meth:`fit`, one per pair.
     """
 
     inversion: InversionEstimator = field(default_factory=InversionEstimator)
@@ -1142,6 +1419,20 @@ class HybridEstimator:
     models: list[ResidualModel] = field(default_factory=list, init=False)
 
     def fit(self, B: np.ndarray, q: np.ndarray) -> HybridEstimator:
+        """Calibrate, invert the training fields and fit the residual model per pair.
+
+        Parameters
+        ----------
+        B : (N, 3) or (N, n_segments, 3) array
+            Measured field (T), in time order.
+        q : array shaped like ``B``
+            Ground-truth strains (rad/m).
+
+        Returns
+        -------
+        HybridEstimator
+            ``self``.
+        """
         self.inversion.fit(B, q)
         B3, _ = _pairs_view(B, "B (field, T)")
         q3, _ = _pairs_view(q, "q (strains, rad/m)")
@@ -1153,6 +1444,18 @@ class HybridEstimator:
         return self
 
     def predict(self, B: np.ndarray) -> np.ndarray:
+        """Strains of the fields ``B``: the inversion plus each pair's correction.
+
+        Parameters
+        ----------
+        B : (N, 3) or (N, n_segments, 3) array
+            Measured field (T).
+
+        Returns
+        -------
+        array shaped like ``B``
+            Strains (rad/m), clipped to the inversion's ``bound``.
+        """
         B3, flat = _pairs_view(B, "B (field, T)")
         q_inv, _ = _pairs_view(self.inversion.predict(B), "q_inv")
         bound = self.inversion.invert_kwargs.get("bound", STRAIN_LIMIT) or 3 * STRAIN_LIMIT
@@ -1209,9 +1512,7 @@ def learning_curve(
             f"learning_curve: expected B and q of matching shapes, got train {Btr.shape} / "
             f"{qtr.shape}, test {Bte.shape} / {qte.shape}"
         )
-    fr = np.asarray(fractions, dtype=float)
-    if fr.ndim != 1 or fr.size == 0 or np.any(~np.isfinite(fr)) or np.any((fr <= 0) | (fr > 1)):
-        raise InputError(f"fractions: expected values in (0, 1], got {list(fractions)}")
+    fr = _check_fractions(fractions)
     if not estimators:
         raise InputError("estimators: expected at least one name -> factory")
     n = len(Btr)
@@ -1232,72 +1533,59 @@ def learning_curve(
                     f"estimator {name!r}: expected predictions of shape {qte.shape}, got "
                     f"{pred.shape}"
                 )
-            err = np.abs(p3 - qte)
-            for s in range(err.shape[1]):
-                for a, axis in enumerate(STRAIN_AXES):
-                    e = err[:, s, a]
-                    rows.append(
-                        {
-                            "estimator": name,
-                            "fraction": float(f),
-                            "n_train": k,
-                            "segment": s,
-                            "axis": axis,
-                            "mean_abs": float(e.mean()),
-                            "max_abs": float(e.max()),
-                            "rmse": float(np.sqrt(np.mean(e**2))),
-                            "fit_s": t1 - t0,
-                            "predict_s": t2 - t1,
-                        }
-                    )
+            run = {"estimator": name, "fraction": float(f), "n_train": k}
+            rows += _error_rows(run, np.abs(p3 - qte), {"fit_s": t1 - t0, "predict_s": t2 - t1})
     return pd.DataFrame(rows)
 
 
+def _check_fractions(fractions: Sequence[float]) -> np.ndarray:
+    fr = np.asarray(fractions, dtype=float)
+    if fr.ndim != 1 or fr.size == 0 or np.any(~np.isfinite(fr)) or np.any((fr <= 0) | (fr > 1)):
+        raise InputError(f"fractions: expected values in (0, 1], got {list(fractions)}")
+    return fr
+
+
+def _error_rows(run: dict, err: np.ndarray, timing: dict) -> list[dict]:
+    """Rows of :func:`learning_curve` for one estimator and fraction: ``run`` and
+    ``timing`` with the statistics of the absolute errors ``err (N, S, 3)`` per segment and
+    axis."""
+    rows = []
+    for s in range(err.shape[1]):
+        for a, axis in enumerate(STRAIN_AXES):
+            e = err[:, s, a]
+            rows.append(
+                {
+                    **run,
+                    "segment": s,
+                    "axis": axis,
+                    "mean_abs": float(e.mean()),
+                    "max_abs": float(e.max()),
+                    "rmse": float(np.sqrt(np.mean(e**2))),
+                    **timing,
+                }
+            )
+    return rows
+
+
 def learning_curve_table(df: pd.DataFrame, stat: str = "mean_abs") -> pd.DataFrame:
-    """Wide table of :func:`learning_curve`: rows (estimator, fraction, segment), one
-    column per axis of ``stat`` (``mean_abs``, ``max_abs`` or ``rmse``, rad/m)."""
+    """Wide table of :func:`learning_curve`.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        From :func:`learning_curve`.
+    stat : {"mean_abs", "max_abs", "rmse"}
+        The statistic shown (rad/m).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index (estimator, fraction, n_train, segment); one column per strain axis of
+        :data:`hallnb.kernels.rod.STRAIN_AXES`.
+    """
     if stat not in ("mean_abs", "max_abs", "rmse"):
         raise InputError(f"stat: expected 'mean_abs', 'max_abs' or 'rmse', got {stat!r}")
     wide = df.pivot_table(
         index=["estimator", "fraction", "n_train", "segment"], columns="axis", values=stat
     )
     return wide[[a for a in STRAIN_AXES if a in wide.columns]]
-
-
-def plot_learning_curve(df: pd.DataFrame, segment: int | None = None) -> Any:
-    """Test error against training fraction, one panel per strain axis.
-
-    Solid lines: mean absolute error; dashed: maximum (rad/m, log-log). ``segment``
-    picks one pair; None averages the means (and takes the largest maximum) over
-    pairs. Returns the matplotlib Figure.
-    """
-    import matplotlib.pyplot as plt
-
-    d = df if segment is None else df[df["segment"] == segment]
-    agg = d.groupby(["estimator", "fraction", "axis"], as_index=False).agg(
-        mean_abs=("mean_abs", "mean"), max_abs=("max_abs", "max")
-    )
-    from matplotlib.lines import Line2D
-
-    fig, axes = plt.subplots(1, 3, figsize=(12, 4.0), sharey=True, layout="constrained")
-    names = list(dict.fromkeys(agg["estimator"]))
-    colour = {name: f"C{i}" for i, name in enumerate(names)}
-    for ax, axis in zip(axes, STRAIN_AXES):
-        for name, g in agg[agg["axis"] == axis].groupby("estimator", sort=False):
-            g = g.sort_values("fraction")
-            c = colour[name]
-            ax.plot(g["fraction"] * 100, g["mean_abs"], "o-", color=c)
-            ax.plot(g["fraction"] * 100, g["max_abs"], "s--", color=c, alpha=0.6, ms=4)
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("share of the training take used (%)")
-        ax.set_title(axis.replace("_", " "))
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_ylabel("absolute strain error (rad/m)")
-    handles = [Line2D([], [], color=colour[n], lw=2, label=n) for n in names]
-    handles += [
-        Line2D([], [], color="k", marker="o", label="mean"),
-        Line2D([], [], color="k", marker="s", ls="--", alpha=0.6, label="max"),
-    ]
-    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8)
-    return fig

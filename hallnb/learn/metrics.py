@@ -1,36 +1,26 @@
-"""Errors of strain predictions, the paper's numbers beside ours, and the figures.
+"""Errors of strain predictions and the paper's numbers beside ours.
 
 Per-axis maximum and mean absolute error and RMSE in rad/m (Sec. III-C and III-D of
 the paper report the first two), with the median and the 95th and 99th percentile of the
-absolute error beside them (one wrong label can make the maximum), a comparison frame
-with the paper's values (SPEC section 8), and matplotlib figures in the style of the
-paper's Fig. 6 and Fig. 8 (true against predicted strain over time), an error histogram
-and the training curve. The figures are :class:`matplotlib.figure.Figure` objects built
-without pyplot; save them with :func:`hallnb.face.outputs.save_figure`.
+absolute error beside them (one wrong label can make the maximum), and a comparison frame
+with the paper's values (SPEC section 8). The figures (true against predicted strain over
+time in the style of the paper's Fig. 6 and Fig. 8, an error histogram, the training curve,
+the strain-rate check) are in :mod:`hallnb.learn._plot`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
 
 from hallnb.errors import InputError
 from hallnb.kernels._checks import as_batch
 from hallnb.kernels.rod import STRAIN_AXIS_LABELS
 from hallnb.paper import STRAIN_ERRORS
 
-__all__ = [
-    "compare_with_paper",
-    "plot_error_histogram",
-    "plot_rate_check",
-    "plot_strain_timeseries",
-    "plot_training_curve",
-    "strain_errors",
-]
+__all__ = ["compare_with_paper", "strain_errors"]
 
 
 def _pair(q_true: Any, q_pred: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -98,6 +88,7 @@ def compare_with_paper(errors: pd.DataFrame, case: str) -> pd.DataFrame:
         From :func:`strain_errors` (pooled over segments); only its ``max_abs``,
         ``mean_abs`` and ``rmse`` are used (the paper gives no percentiles).
     case : {"one segment", "three segments"}
+        Which of the paper's results (:data:`hallnb.paper.STRAIN_ERRORS`).
 
     Returns
     -------
@@ -125,150 +116,3 @@ def compare_with_paper(errors: pd.DataFrame, case: str) -> pd.DataFrame:
         },
         index=pd.Index(STRAIN_AXIS_LABELS, name="axis"),
     )
-
-
-def plot_strain_timeseries(
-    t: Any,
-    q_true: Any,
-    q_pred: Any,
-    *,
-    labels: tuple[str, str] = ("tracking", "network"),
-    title: str | None = None,
-) -> Figure:
-    """True against predicted strains over time, one panel per axis (Fig. 6 style) or
-    a grid of axes x segments for ``(n, n_segments, 3)`` input (Fig. 8 style).
-
-    Parameters
-    ----------
-    t : (n,)
-        Time (s).
-    q_true, q_pred : (n, 3) or (n, n_segments, 3)
-        Strains (rad/m).
-    """
-    a, b = _pair(q_true, q_pred)
-    t = np.asarray(t, dtype=float)
-    if t.shape != (a.shape[0],):
-        raise InputError(f"t: expected shape ({a.shape[0]},) like the strains, got {t.shape}")
-    if a.ndim == 2:
-        a, b = a[:, None], b[:, None]
-    n_seg = a.shape[1]
-    fig = Figure(figsize=(4.0 * n_seg, 6.0), layout="constrained")
-    axs = fig.subplots(3, n_seg, sharex=True, squeeze=False)
-    for s in range(n_seg):
-        for k in range(3):
-            ax = axs[k, s]
-            ax.plot(t, a[:, s, k], color="k", lw=1.0, label=labels[0])
-            ax.plot(t, b[:, s, k], color="tab:red", lw=0.8, ls="--", label=labels[1])
-            if s == 0:
-                ax.set_ylabel(f"{STRAIN_AXIS_LABELS[k]} (rad/m)")
-            if k == 0 and n_seg > 1:
-                ax.set_title(f"segment {s + 1}")
-            ax.grid(alpha=0.3)
-        axs[-1, s].set_xlabel("time (s)")
-    axs[0, 0].legend(loc="best", fontsize="small")
-    if title:
-        fig.suptitle(title)
-    return fig
-
-
-def plot_error_histogram(q_true: Any, q_pred: Any, *, bins: int = 60) -> Figure:
-    """Histogram of the signed error ``q_pred - q_true`` (rad/m) per axis, pooled over
-    segments."""
-    a, b = _pair(q_true, q_pred)
-    e = (b - a).reshape(-1, 3)
-    fig = Figure(figsize=(10.0, 3.0), layout="constrained")
-    axs = fig.subplots(1, 3, sharey=True)
-    for k, ax in enumerate(axs):
-        ax.hist(e[:, k], bins=bins, color="tab:blue", alpha=0.8)
-        ax.set_title(f"{STRAIN_AXIS_LABELS[k]}: mean |e| {np.abs(e[:, k]).mean():.3g}")
-        ax.set_xlabel("error (rad/m)")
-    axs[0].set_ylabel("frames")
-    return fig
-
-
-def plot_training_curve(
-    history: Any | Sequence[Any], *, labels: Sequence[str] | None = None
-) -> Figure:
-    """Training and validation MSE (scaled units) per epoch, log scale.
-
-    ``history`` is a :class:`hallnb.learn.strainnet.TrainHistory` (``net.history``) or a list of
-    them (one per segment, ``[n.history for n in net_set.nets]``).
-    """
-    hs = list(history) if isinstance(history, (list, tuple)) else [history]
-    if not hs or not all(hasattr(h, "train_mse") for h in hs):
-        raise InputError(f"history: expected TrainHistory objects, got {history!r}")
-    labels = list(labels) if labels is not None else [f"segment {i + 1}" for i in range(len(hs))]
-    from matplotlib.lines import Line2D
-
-    fig = Figure(figsize=(6.4, 4.2), layout="constrained")
-    ax = fig.subplots()
-    handles = []
-    for i, h in enumerate(hs):
-        ep = np.arange(1, len(h.train_mse) + 1)
-        line = ax.semilogy(ep, h.train_mse)[0]
-        c = line.get_color()
-        ax.semilogy(ep, h.val_mse, ls="--", color=c)
-        if h.best_epoch:
-            ax.axvline(h.best_epoch, color=c, lw=0.6, alpha=0.5)
-        stop = f", stopped by {h.stop_reason}" if getattr(h, "stop_reason", None) else ""
-        handles.append(Line2D([], [], color=c, label=f"{labels[i]}{stop}"))
-    handles += [
-        Line2D([], [], color="k", label="train"),
-        Line2D([], [], color="k", ls="--", label="validation"),
-        Line2D([], [], color="k", lw=0.6, alpha=0.5, label="best validation epoch"),
-    ]
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("MSE (scaled)")
-    ax.set_title(f"{hs[0].method.upper()} training", fontsize=9)
-    ax.legend(handles=handles, fontsize="small")
-    ax.grid(alpha=0.3, which="both")
-    return fig
-
-
-def plot_rate_check(rate_table: pd.DataFrame, title: str = "") -> Figure:
-    """The strain-rate check of notebook 04 as a picture: mean and max absolute error
-    (rad/m) of each comparison against the period of the motion block of a ``rate``
-    take (shorter period = faster motion). A flat line says the error does not grow
-    with the strain rate; the peak-amplitude ratio beside it says whether the network
-    keeps up with the motion (1 = same amplitude).
-
-    Parameters
-    ----------
-    rate_table : DataFrame
-        From :func:`hallnb.evaluation.strainnet.rate_check` (``compared``, ``period_s``,
-        ``mean_abs``, ``max_abs``, ``peak_ratio``).
-    """
-    need = {"compared", "period_s", "mean_abs", "max_abs", "peak_ratio"}
-    if not need <= set(rate_table.columns):
-        raise InputError(f"rate_table: expected columns {sorted(need)}, got {list(rate_table)}")
-    fig = Figure(figsize=(9, 3.4), constrained_layout=True)
-    ax_e, ax_r = fig.subplots(1, 2, gridspec_kw={"width_ratios": (1.6, 1)})
-    for k, (name, d) in enumerate(rate_table.groupby("compared", sort=False)):
-        d = d.sort_values("period_s")
-        color = f"C{k}"
-        ax_e.plot(d.period_s, d.mean_abs, "o-", color=color, label=f"{name}: mean")
-        ax_e.plot(d.period_s, d.max_abs, "^:", color=color, ms=4, label=f"{name}: max")
-        ax_r.plot(d.period_s, d.peak_ratio, "o-", color=color, label=name)
-    from matplotlib.ticker import NullFormatter, ScalarFormatter
-
-    periods = np.unique(rate_table["period_s"].to_numpy(dtype=float))
-    for ax in (ax_e, ax_r):
-        ax.set_xscale("log")
-        ax.set_xticks(periods)
-        ax.xaxis.set_major_formatter(ScalarFormatter())
-        ax.xaxis.set_minor_formatter(NullFormatter())
-        ax.tick_params(axis="x", labelsize=8)
-        ax.set_xlabel("period of the motion (s); left = faster")
-        ax.grid(alpha=0.3, which="major")
-    ax_e.set_yscale("log")
-    ax_e.yaxis.set_minor_formatter(NullFormatter())
-    ax_e.set_ylabel("absolute strain error (rad/m)")
-    ax_e.legend(fontsize=7, ncol=2)
-    ax_r.axhline(1.0, color="k", lw=0.8)
-    ax_r.set_ylabel("peak amplitude, predicted / reference")
-    fig.suptitle(
-        (f"{title}: " if title else "")
-        + "does the error grow with the strain rate? (the same motion at faster periods)",
-        fontsize=10,
-    )
-    return fig
