@@ -336,3 +336,18 @@ def test_physics_imports_neither_matplotlib_nor_the_face():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+@pytest.mark.parametrize("forced", ["0", "1", ""])
+def test_the_grid_search_bar_follows_the_interactive_switch(monkeypatch, forced):
+    """hallnb._progress (what the stages use) decides as hallnb.face.interactive does."""
+    from tqdm import tqdm
+
+    from hallnb import _progress
+    from hallnb.face import interactive
+
+    monkeypatch.setenv("HALLNB_INTERACTIVE", forced)
+    assert _progress.is_interactive() == interactive.is_interactive() == (forced == "1")
+    if forced != "1":
+        with _progress.progress(total=3, disable=True) as bar:
+            assert type(bar) is tqdm

@@ -234,7 +234,7 @@ def test_only_hallnb_interactive_builds_widgets():
 
     offenders = []
     for path in sorted((ROOT / "hallnb").rglob("*.py")):
-        if path.name == "interactive.py":
+        if path.name == "interactive.py" or path == ROOT / "hallnb" / "_progress.py":
             continue
         mods = set(_imports(ast.parse(path.read_text())))
         if any(
