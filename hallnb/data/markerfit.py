@@ -13,6 +13,15 @@ from scipy.ndimage import gaussian_filter1d
 from hallnb.errors import InputError
 from hallnb.kernels._checks import as_batch
 from hallnb.kernels.lanes import _MarkerKinematics
+from hallnb.kernels.lm import (
+    accept,
+    cholesky,
+    damped_step,
+    gain_ratio,
+    nielsen_damping,
+    predicted_reduction,
+    step_model,
+)
 from hallnb.kernels.manipulator import MARKER_LAYOUTS, Manipulator, MarkerLayout
 from hallnb.kernels.rod import STRAIN_AXES, Rod
 
@@ -103,49 +112,12 @@ class MarkerFit:
         return float(sigma) * self.crb_unit
 
 
-def _chol(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Lanes-last Cholesky factor ``L (n, n, K)`` of symmetric ``A (n, n, K)`` and a mask
-    ``(K,)`` of the lanes that were positive definite (the others get a unit pivot)."""
-    n, K = A.shape[0], A.shape[-1]
-    L = np.zeros_like(A)
-    ok = np.ones(K, dtype=bool)
-    for j in range(n):
-        d = A[j, j] - np.einsum("aK,aK->K", L[j, :j], L[j, :j]) if j else A[0, 0].copy()
-        pos = d > 0
-        ok &= pos
-        dj = np.sqrt(np.where(pos, d, 1.0))
-        L[j, j] = dj
-        if j + 1 < n:
-            s = A[j + 1 :, j]
-            if j:
-                s = s - np.einsum("iaK,aK->iK", L[j + 1 :, :j], L[j, :j])
-            L[j + 1 :, j] = s / dj
-    return L, ok
-
-
-def _chol_solve(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Solve ``A x = b`` for lanes-last symmetric positive definite ``A (n, n, K)`` and
-    ``b (n, K)`` by Cholesky, unrolled over the small dimension ``n`` so that every numpy
-    call runs over all ``K`` systems; returns ``x`` and a mask of the positive definite
-    systems."""
-    L, ok = _chol(A)
-    n = A.shape[0]
-    y = np.empty_like(b)
-    for i in range(n):  # forward substitution
-        s = b[i] - np.einsum("aK,aK->K", L[i, :i], y[:i]) if i else b[0]
-        y[i] = s / L[i, i]
-    x = np.empty_like(b)
-    for i in range(n - 1, -1, -1):  # back substitution
-        s = y[i] - np.einsum("aK,aK->K", L[i + 1 :, i], x[i + 1 :]) if i < n - 1 else y[i]
-        x[i] = s / L[i, i]
-    return x, ok
-
-
 def _normal_equations(J: np.ndarray, r: np.ndarray, beyond) -> tuple[np.ndarray, np.ndarray]:
     """Lanes last: ``J^T J (3N, 3N, K)`` and ``J^T r (3N, K)`` from the (weighted)
     Jacobian ``(M, N, 3, 3, K)`` and residual ``(M, 3, K)``. Block ``(i, j)`` of ``J^T J``
     sums only over ``beyond[j]``, the markers moved by segment ``j >= i`` (the other
-    markers' blocks are zero)."""
+    markers' blocks are zero): the marker chain's sparsity, which the dense normal
+    equations of :func:`hallnb.kernels.lm.least_squares_batch` do not use."""
     N, K = J.shape[1], J.shape[-1]
     H = np.empty((N, 3, N, 3, K))
     for j in range(N):
@@ -159,7 +131,9 @@ def _normal_equations(J: np.ndarray, r: np.ndarray, beyond) -> tuple[np.ndarray,
 
 class _Lanes:
     """The lanes of the batched fit, lanes last: each lane fits one frame at a time and
-    walks through its range of frames; all lanes take one LM iteration per step."""
+    walks through its range of frames; all lanes take one LM iteration per step, built
+    from the pieces of :mod:`hallnb.kernels.lm` (step, acceptance, gain ratio, Nielsen's
+    damping)."""
 
     def __init__(self, fit, f, q, lam, lo, hi, step, repair, cap):
         self.fit = fit
@@ -178,11 +152,8 @@ class _Lanes:
             setattr(self, name, getattr(self, name)[..., k])
 
     def run(self):
+        """Iterate until every lane has walked through its frames (or stopped)."""
         fit = self.fit
-        kin = fit.kin
-        n_q = fit.n_q
-        dg = np.arange(n_q)
-        seg_len = np.repeat(kin.L, 3)[:, None]
         alive = np.ones(self.f.size, dtype=bool)
         while True:
             if not np.all(alive):
@@ -191,33 +162,11 @@ class _Lanes:
                 if alive.sum() < 0.75 * alive.size or alive.size < 64:
                     self.keep(np.flatnonzero(alive))
                     alive = np.ones(self.f.size, dtype=bool)
-            K = self.f.size
-            # residual and normal equations at the current iterate and frame
-            r = (self.p - self.y) * self.w[:, None]
-            cost = np.einsum("maK,maK->K", r, r)
-            Jw = self.J if fit.all_present else self.J * self.w[:, None, None, None]
-            H, g = _normal_equations(Jw, r, kin.beyond)
-            if fit.bounded:
-                # strains held at the bound where the descent direction points outside it
-                # (active set): those rows and columns drop out of the step
-                b = fit.bound
-                act = ((self.q >= b * (1 - 1e-12)) & (g < 0)) | (
-                    (self.q <= -b * (1 - 1e-12)) & (g > 0)
-                )
-                if np.any(act):
-                    H = np.where(act[:, None] | act[None], 0.0, H)
-                    H[dg, dg] = np.where(act, 1.0, H[dg, dg])
-                    g = np.where(act, 0.0, g)
+            cost, H, g = self._normal_equations()
             # Levenberg-Marquardt step with Marquardt scaling diag(J^T J)
-            d = H[dg, dg]
-            d = np.maximum(d, 1e-12 * d.max(axis=0) + 1e-300)
-            A = H.copy()
-            A[dg, dg] += self.lam * d
-            dq, pd = _chol_solve(A, -g)
-            dq = np.where(pd, dq, 0.0)
+            dq, pd = damped_step(H, g, self.lam)
             # predicted reduction of the linear model; relative convergence tests
-            Hdq = np.einsum("ijK,jK->iK", H, dq)
-            pred = -np.einsum("iK,iK->K", dq, 2.0 * g + Hdq)
+            pred = predicted_reduction(H, g, dq)
             qn = np.sqrt(np.einsum("iK,iK->K", self.q, self.q))
             dn = np.sqrt(np.einsum("iK,iK->K", dq, dq))
             # (a slowly converging frame, a weak direction with model error, stops on the
@@ -231,77 +180,102 @@ class _Lanes:
             out_of_iter = (self.it >= fit.max_iter) & ~conv & ~stuck
             stop = np.flatnonzero(alive & (conv | stuck | out_of_iter))
             if stop.size:
-                # finished frames; the converged ones take their last, tiny step unevaluated
-                q_fin = self.q[:, stop] + np.where(conv[stop], dq[:, stop], 0.0)
-                if fit.bounded:
-                    q_fin = np.clip(q_fin, -fit.bound, fit.bound)
-                status = np.where(out_of_iter[stop], FIT_MAX_ITER, FIT_OK).astype(np.int8)
-                fs = self.f[stop]
-                go = fit.record(
-                    fs,
-                    q_fin,
-                    self.q[:, stop],
-                    cost[stop],
-                    H[..., stop],
-                    self.it[stop],
-                    status,
-                    self.repair,
-                )
-                # the next frame starts from this one's solution, damping carried
-                nxt = np.where(
-                    self.step[stop] > 0, fit.ge[np.minimum(fs + 1, fit.n)], fit.le_prev(fs)
-                )
-                inside = go & (nxt >= self.lo[stop]) & (nxt < self.hi[stop])
-                inside &= (nxt >= 0) & (nxt < fit.n)
-                alive[stop[~inside]] = False
-                cont = stop[inside]
-                if cont.size:
-                    fc = nxt[inside]
-                    self.f[cont] = fc
-                    self.y[..., cont] = fit.yT[..., fc]
-                    self.w[:, cont] = fit.wT[:, fc]
-                    self.it[cont] = 0
-                    self.lam[cont] = np.clip(self.lam[cont] * 10.0, fit.warm_damping, fit.damping)
-                    self.cap[cont] = fit.max_step
-                    self.alpha[cont] = 1.0
+                self._finish(stop, conv, out_of_iter, dq, cost, H, alive)
             # trial step for the lanes still iterating on their frame
             trial = alive.copy()
             trial[stop] = False
-            if not np.any(trial):
-                continue
-            dt = np.where(trial & pd, dq, 0.0)
-            rot = (dt * seg_len).reshape(kin.N, 3, K)
-            rot = np.sqrt(np.einsum("jaK,jaK->jK", rot, rot)).max(axis=0)
-            dt *= np.minimum(1.0, self.cap / np.maximum(rot, 1e-300)) * self.alpha
-            qt = self.q + dt
-            if fit.bounded:
-                qt = np.clip(qt, -fit.bound, fit.bound)
-                dt = qt - self.q
-            pt, Jt = kin.eval(qt.reshape(kin.N, 3, K))
-            rt = (pt - self.y) * self.w[:, None]
-            ct = np.einsum("maK,maK->K", rt, rt)
-            acc = trial & pd & np.isfinite(ct) & (ct < cost)
-            # gain ratio of the step (actual over predicted reduction): large residuals
-            # (model error) make the Gauss-Newton model too flat along weak directions;
-            # the damping follows the ratio (Nielsen) and the next step is shortened to
-            # the minimum of the parabola through the cost along this one
-            a = -2.0 * np.einsum("iK,iK->K", g, dt)
-            p_t = a - np.einsum("iK,ijK,jK->K", dt, H, dt)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                rho = (cost - ct) / p_t
-                b_true = ct - cost + a
-                alpha = np.where(b_true > 0, a / (2.0 * b_true), 1.0)
-            rho = np.where(np.isfinite(rho), rho, 0.0)
-            up = np.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-            self.alpha = np.where(acc, np.clip(np.nan_to_num(alpha, nan=1.0), 0.25, 1.0), 1.0)
-            self.q = np.where(acc, qt, self.q)
-            self.p = np.where(acc, pt, self.p)
-            self.J = np.where(acc, Jt, self.J)
-            self.lam = np.where(
-                acc,
-                np.maximum(self.lam * up, 1e-9),
-                np.where(trial, self.lam * 10.0, self.lam),
-            )
+            if np.any(trial):
+                self._try(trial, dq, pd, cost, H, g)
+
+    def _normal_equations(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cost ``(K,)``, ``J^T J (3N, 3N, K)`` and ``J^T r (3N, K)`` at the current
+        iterate and frame of every lane, the strains held at the bound taken out."""
+        fit = self.fit
+        r = (self.p - self.y) * self.w[:, None]
+        cost = np.einsum("maK,maK->K", r, r)
+        Jw = self.J if fit.all_present else self.J * self.w[:, None, None, None]
+        H, g = _normal_equations(Jw, r, fit.kin.beyond)
+        if fit.bounded:
+            # strains held at the bound where the descent direction points outside it
+            # (active set): those rows and columns drop out of the step
+            b = fit.bound
+            act = ((self.q >= b * (1 - 1e-12)) & (g < 0)) | ((self.q <= -b * (1 - 1e-12)) & (g > 0))
+            if np.any(act):
+                dg = np.arange(fit.n_q)
+                H = np.where(act[:, None] | act[None], 0.0, H)
+                H[dg, dg] = np.where(act, 1.0, H[dg, dg])
+                g = np.where(act, 0.0, g)
+        return cost, H, g
+
+    def _finish(self, stop, conv, out_of_iter, dq, cost, H, alive) -> None:
+        """Record the frames of lanes ``stop``; move those that go on to their next frame
+        (``alive`` is cleared for the others)."""
+        fit = self.fit
+        # finished frames; the converged ones take their last, tiny step unevaluated
+        q_fin = self.q[:, stop] + np.where(conv[stop], dq[:, stop], 0.0)
+        if fit.bounded:
+            q_fin = np.clip(q_fin, -fit.bound, fit.bound)
+        status = np.where(out_of_iter[stop], FIT_MAX_ITER, FIT_OK).astype(np.int8)
+        fs = self.f[stop]
+        go = fit.record(
+            fs,
+            q_fin,
+            self.q[:, stop],
+            cost[stop],
+            H[..., stop],
+            self.it[stop],
+            status,
+            self.repair,
+        )
+        # the next frame starts from this one's solution, damping carried
+        nxt = np.where(self.step[stop] > 0, fit.ge[np.minimum(fs + 1, fit.n)], fit.le_prev(fs))
+        inside = go & (nxt >= self.lo[stop]) & (nxt < self.hi[stop])
+        inside &= (nxt >= 0) & (nxt < fit.n)
+        alive[stop[~inside]] = False
+        cont = stop[inside]
+        if cont.size:
+            fc = nxt[inside]
+            self.f[cont] = fc
+            self.y[..., cont] = fit.yT[..., fc]
+            self.w[:, cont] = fit.wT[:, fc]
+            self.it[cont] = 0
+            self.lam[cont] = np.clip(self.lam[cont] * 10.0, fit.warm_damping, fit.damping)
+            self.cap[cont] = fit.max_step
+            self.alpha[cont] = 1.0
+
+    def _try(self, trial, dq, pd, cost, H, g) -> None:
+        """Evaluate the (capped, clipped, shortened) step of lanes ``trial``; take it where
+        it lowers the cost and update the damping."""
+        fit = self.fit
+        kin = fit.kin
+        K = self.f.size
+        seg_len = np.repeat(kin.L, 3)[:, None]
+        dt = np.where(trial & pd, dq, 0.0)
+        rot = (dt * seg_len).reshape(kin.N, 3, K)
+        rot = np.sqrt(np.einsum("jaK,jaK->jK", rot, rot)).max(axis=0)
+        dt *= np.minimum(1.0, self.cap / np.maximum(rot, 1e-300)) * self.alpha
+        qt = self.q + dt
+        if fit.bounded:
+            qt = np.clip(qt, -fit.bound, fit.bound)
+            dt = qt - self.q
+        pt, Jt = kin.eval(qt.reshape(kin.N, 3, K))
+        rt = (pt - self.y) * self.w[:, None]
+        ct = np.einsum("maK,maK->K", rt, rt)
+        acc = trial & accept(cost, ct, pd)
+        # gain ratio of the step (actual over predicted reduction): large residuals
+        # (model error) make the Gauss-Newton model too flat along weak directions;
+        # the damping follows the ratio (Nielsen) and the next step is shortened to
+        # the minimum of the parabola through the cost along this one
+        a, p_t = step_model(H, g, dt)
+        rho = gain_ratio(cost, ct, p_t)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            b_true = ct - cost + a
+            alpha = np.where(b_true > 0, a / (2.0 * b_true), 1.0)
+        self.alpha = np.where(acc, np.clip(np.nan_to_num(alpha, nan=1.0), 0.25, 1.0), 1.0)
+        self.q = np.where(acc, qt, self.q)
+        self.p = np.where(acc, pt, self.p)
+        self.J = np.where(acc, Jt, self.J)
+        self.lam = nielsen_damping(self.lam, rho, acc, trial, floor=1e-9, grow=10.0)
 
 
 class _Fit:
@@ -391,7 +365,7 @@ def _jtj_stats(H: np.ndarray, rcond_min: float, chunk: int = 8192):
         rc = np.sqrt(lo_ / hi_)
         rcond[a : a + chunk] = rc
         # diag(H^-1) = column sums of squares of L^-1 (lanes-last Cholesky)
-        L, ok = _chol(np.ascontiguousarray(Hc.transpose(1, 2, 0)))
+        L, ok = cholesky(np.ascontiguousarray(Hc.transpose(1, 2, 0)))
         X = np.zeros_like(L)  # X = L^-1, lower triangular
         for i in range(m):
             X[i, i] = 1.0 / L[i, i]

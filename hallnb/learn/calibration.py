@@ -45,6 +45,7 @@ from hallnb.errors import InputError
 from hallnb.kernels._checks import as_batch, positive_lengths
 from hallnb.kernels._poly import poly_features
 from hallnb.kernels.lie import exp_so3
+from hallnb.kernels.lm import least_squares_batch
 from hallnb.kernels.rod import STRAIN_AXES
 from hallnb.paper import TABLE1_RANGES
 from hallnb.physics.magnetics import RIG_LAYOUT, Layout, field_at_sensor
@@ -743,63 +744,63 @@ def _lm(
     max_iter: int,
     xtol: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Batched projected Levenberg-Marquardt on ``n`` independent 3x3 problems.
+    """Batched projected Levenberg-Marquardt on ``n`` independent 3x3 problems
+    (:func:`hallnb.kernels.lm.least_squares_batch` on the whitened residual).
 
-    Returns q, field, Jacobian, whitened cost, converged, iterations.
+    Parameters
+    ----------
+    model : _Model
+        The calibration's reading model.
+    rows : (n,) int array
+        Frames of the take (for ``R_prev``).
+    B : (n, 3) array
+        Measured field (T).
+    q0 : (n, 3) array
+        Starts (rad/m), clipped into ``[lo, hi]``.
+    lo, hi : float
+        Strain bounds (rad/m).
+    max_iter : int
+        Iterations at most.
+    xtol : float
+        Step (rad/m) below which a frame has converged.
+
+    Returns
+    -------
+    q : (n, 3) array
+        Strains (rad/m).
+    F : (n, 3) array
+        Modelled field at the last evaluated point (T).
+    J : (n, 3, 3) array
+        Its Jacobian (T per rad/m).
+    cost : (n,) array
+        Whitened cost ``|(F - B) / sigma|^2``.
+    converged : (n,) bool array
+    n_iter : (n,) int array
     """
     sigma = model.sigma
-    q = np.clip(q0, lo, hi)
-    F, J = model.eval_jac(q, rows)
-    r = (F - B) / sigma
-    cost = np.einsum("ni,ni->n", r, r)
-    lam = np.full(len(q), 1e-3)
-    active = np.ones(len(q), dtype=bool)
-    converged = np.zeros(len(q), dtype=bool)
-    n_iter = np.zeros(len(q), dtype=np.int64)
+
+    def whitened(q: np.ndarray, lanes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        F, J = model.eval_jac(q, rows[lanes])
+        return (F - B[lanes]) / sigma, J / sigma[:, None]
+
     tiny = 1e-24  # whitened cost below which a frame is solved (|r| < 1e-12 sigma)
-    done0 = cost < tiny
-    active &= ~done0
-    converged |= done0
-    eye = np.eye(3)
-    for _ in range(max_iter):
-        idx = np.flatnonzero(active)
-        if idx.size == 0:
-            break
-        Jw = J[idx] / sigma[:, None]
-        A = np.einsum("nki,nkj->nij", Jw, Jw)
-        g = np.einsum("nki,nk->ni", Jw, r[idx])
-        diagA = np.einsum("nii->ni", A)
-        Ad = A + lam[idx, None, None] * diagA[:, :, None] * eye
-        delta = -np.linalg.solve(Ad, g[..., None])[..., 0]
-        qt = np.clip(q[idx] + delta, lo, hi)
-        # A step below xtol ends the frame without a new evaluation: it is applied, and
-        # the field and Jacobian of the previous point (xtol away) are kept.
-        small = np.linalg.norm(qt - q[idx], axis=-1) < xtol
-        if small.any():
-            fin = idx[small]
-            q[fin] = qt[small]
-            n_iter[fin] += 1
-            converged[fin] = True
-            active[fin] = False
-            idx, qt = idx[~small], qt[~small]
-            if idx.size == 0:
-                break
-        Ft, Jt = model.eval_jac(qt, rows[idx])
-        rt = (Ft - B[idx]) / sigma
-        ct = np.einsum("ni,ni->n", rt, rt)
-        step = np.linalg.norm(qt - q[idx], axis=-1)
-        acc = ct <= cost[idx]
-        a = idx[acc]
-        q[a], F[a], J[a], r[a], cost[a] = qt[acc], Ft[acc], Jt[acc], rt[acc], ct[acc]
-        lam[a] = np.maximum(lam[a] / 3.0, 1e-9)
-        rj = idx[~acc]
-        lam[rj] *= 5.0
-        n_iter[idx] += 1
-        done = (acc & ((step < xtol) | (ct < tiny))) | (~acc & (step < xtol))
-        stuck = ~acc & (lam[idx] > 1e8)
-        converged[idx[done]] = True
-        active[idx[done | stuck]] = False
-    return q, F, J, cost, converged, n_iter
+    res = least_squares_batch(
+        whitened,
+        q0,
+        lower=lo,
+        upper=hi,
+        max_iter=max_iter,
+        xtol=xtol,
+        cost_tol=tiny,
+        damping=1e-3,
+        shrink=1.0 / 3.0,
+        grow=5.0,
+        floor=1e-9,
+        max_damping=1e8,
+    )
+    F = B + res.residual * sigma
+    J = res.jacobian * sigma[:, None]
+    return res.x, F, J, res.cost, res.converged, res.n_iter
 
 
 def _lookup(model: _Model, lo: float, hi: float, n_grid: int) -> tuple[cKDTree, np.ndarray]:
