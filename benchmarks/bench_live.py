@@ -24,8 +24,9 @@ from itertools import pairwise
 import numpy as np
 
 from hallnb.kernels.manipulator import Manipulator
+from hallnb.learn.numpy_net import NumpyMLP, NumpyMLPSet
 from hallnb.rig.board.protocol import Banner, format_data_line, parse_data_line
-from hallnb.shape.live import LiveEstimator, NumpyMLP, NumpyMLPSet
+from hallnb.shape.live import LiveEstimator
 from hallnb.shape.reconstruct import reconstruct
 
 RATE_HZ = 90.0

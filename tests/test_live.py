@@ -10,16 +10,18 @@ import torch
 
 from hallnb import InputError, ProtocolError
 from hallnb.kernels.manipulator import Manipulator
-from hallnb.physics.mlx90393 import MLX90393Settings
-from hallnb.rig.board.protocol import Banner, format_data_line, parse_data_line
-from hallnb.shape.live import (
-    FrameKinematics,
-    LiveEstimator,
+from hallnb.learn.numpy_net import (
     NumpyMLP,
     NumpyMLPSet,
     PerSensorModels,
     StrainModel,
     fast_model,
+)
+from hallnb.physics.mlx90393 import MLX90393Settings
+from hallnb.rig.board.protocol import Banner, format_data_line, parse_data_line
+from hallnb.shape.live import (
+    FrameKinematics,
+    LiveEstimator,
     parse_data_lines,
 )
 from hallnb.shape.reconstruct import reconstruct
@@ -267,7 +269,6 @@ def test_strainnet_fast_path_equals_predict():
     """The live fast path built from a trained StrainNetSet gives its predictions."""
     from hallnb.learn.strainnet import StrainNetSet
     from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
-    from hallnb.shape.live import fast_model
 
     rng = np.random.default_rng(3)
     q = rng.uniform(-20, 20, size=(600, 2, 3))

@@ -26,6 +26,7 @@ from hallnb.learn.metrics import (
     plot_training_curve,
     strain_errors,
 )
+from hallnb.learn.numpy_net import _tanh_inplace
 from hallnb.learn.strainnet import (
     MinMaxScaler,
     ModelFileError,
@@ -37,7 +38,6 @@ from hallnb.learn.strainnet import (
     _jacobian,
     _jtr,
     _layer_shapes,
-    _tanh_inplace,
     _unflatten,
     arrays_from_table,
     load_strainnet,

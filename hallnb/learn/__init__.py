@@ -1,4 +1,5 @@
-"""Learning: the strain network (:mod:`.strainnet`), the calibrated physics inversion
+"""Learning: the strain network (:mod:`.strainnet`, its numpy evaluator
+:mod:`.numpy_net`), the calibrated physics inversion
 (:mod:`.calibration`) and the error metrics (:mod:`.metrics`). It works on arrays and
 tables.
 """

@@ -49,6 +49,8 @@ import torch
 from hallnb._version import __version__
 from hallnb.errors import HallnbError, InputError
 from hallnb.kernels._checks import as_batch
+from hallnb.kernels.lm import accept, fixed_damping
+from hallnb.learn.numpy_net import _tanh_inplace
 
 __all__ = [
     "DEFAULT_HIDDEN",
@@ -95,6 +97,12 @@ class MinMaxScaler:
 
     ``y = (x - xmin) * gain - 1`` with ``gain = 2 / (xmax - xmin)``; an axis whose
     range is zero gets ``gain = 1`` (it is only shifted), as ``mapminmax`` does.
+
+    Parameters
+    ----------
+    xmin, xmax : (k,) arrays
+        Per-axis minimum and maximum of the fitted samples (their units: T for the
+        field, rad/m for the strains).
     """
 
     xmin: np.ndarray
@@ -102,27 +110,69 @@ class MinMaxScaler:
 
     @classmethod
     def fit(cls, x: np.ndarray) -> MinMaxScaler:
-        """Fit to samples ``x (n, k)``."""
+        """Fit to samples.
+
+        Parameters
+        ----------
+        x : (n, k) array
+            Samples, one row each.
+
+        Returns
+        -------
+        MinMaxScaler
+            With the per-axis minimum and maximum of ``x``.
+        """
         x = np.asarray(x, dtype=float)
         return cls(xmin=x.min(axis=0), xmax=x.max(axis=0))
 
     @property
     def gain(self) -> np.ndarray:
+        """``(k,)`` factor ``2 / (xmax - xmin)`` (1 on an axis of zero range)."""
         span = self.xmax - self.xmin
         return np.where(span > 0, 2.0 / np.where(span > 0, span, 1.0), 1.0)
 
     def apply(self, x: np.ndarray) -> np.ndarray:
-        """Scale ``x (..., k)`` into ``[-1, 1]`` (inside the fitted range)."""
+        """Scale into ``[-1, 1]`` (inside the fitted range).
+
+        Parameters
+        ----------
+        x : (..., k) array
+            Values in the fitted units.
+
+        Returns
+        -------
+        (..., k) array
+            ``(x - xmin) * gain - 1``.
+        """
         return (x - self.xmin) * self.gain - 1.0
 
     def reverse(self, y: np.ndarray) -> np.ndarray:
-        """Inverse of :meth:`apply`."""
+        """Inverse of :meth:`apply`.
+
+        Parameters
+        ----------
+        y : (..., k) array
+            Scaled values.
+
+        Returns
+        -------
+        (..., k) array
+            ``(y + 1) / gain + xmin``, in the fitted units.
+        """
         return (y + 1.0) / self.gain + self.xmin
 
 
 @dataclass(frozen=True)
 class TimeSplit:
-    """Index ranges of a time-ordered split: ``train`` < ``val`` < ``test`` in time."""
+    """Index ranges of a time-ordered split: ``train`` < ``val`` < ``test`` in time.
+
+    Parameters
+    ----------
+    train, val, test : slice
+        Frames of each block, along the frame axis.
+    n : int
+        Number of frames split.
+    """
 
     train: slice
     val: slice
@@ -130,6 +180,12 @@ class TimeSplit:
     n: int
 
     def sizes(self) -> tuple[int, int, int]:
+        """Number of frames of train, validation and test.
+
+        Returns
+        -------
+        tuple of 3 ints
+        """
         return tuple(len(range(*s.indices(self.n))) for s in (self.train, self.val, self.test))
 
 
@@ -176,7 +232,18 @@ def time_ordered_split(
 
 
 def data_hash(*arrays: np.ndarray) -> str:
-    """SHA-256 (hex) of the float64 bytes and shapes of ``arrays`` (training data id)."""
+    """SHA-256 of the float64 bytes and shapes of ``arrays`` (the training data's id).
+
+    Parameters
+    ----------
+    *arrays : array_like
+        Any shapes; hashed in order.
+
+    Returns
+    -------
+    str
+        64 hexadecimal digits.
+    """
     h = hashlib.sha256()
     for a in arrays:
         a = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
@@ -204,9 +271,12 @@ def arrays_from_table(
 
     Returns
     -------
-    t : (n,) or None
-    B : (n, 3) or (n, n_segments, 3)
-    q : same shape as ``B``
+    t : (n,) array or None
+        Times, in the table's unit, if ``time_column`` is given.
+    B : (n, 3) or (n, n_segments, 3) array
+        Field (T).
+    q : array of the shape of ``B``
+        Strains (rad/m).
     """
 
     def groups(cols: Sequence[Any], what: str) -> list[list[str]]:
@@ -425,7 +495,28 @@ class TrainOptions:
 
 @dataclass
 class TrainHistory:
-    """What happened during training; MSE in scaled output units (``[-1, 1]``)."""
+    """What happened during training; MSE in scaled output units (``[-1, 1]``).
+
+    Parameters
+    ----------
+    method : str
+        ``TrainOptions.method``.
+    train_mse, val_mse : list of float
+        Training and validation MSE after each epoch.
+    mu : list of float
+        LM damping after each epoch (empty for the first-order methods).
+    best_epoch : int
+        Epoch of the kept weights (0: the initial ones).
+    stop_reason : str
+        ``"max_fail"``, ``"goal"``, ``"time"``, ``"min_grad"``, ``"mu_max"``,
+        ``"epochs"`` or ``"diverged"``.
+    seconds : float
+        Training time (s).
+    n_train, n_val : int
+        Training and validation frames.
+    initial_val_mse : float
+        Validation MSE of the initial weights.
+    """
 
     method: str = ""
     train_mse: list[float] = field(default_factory=list)
@@ -440,6 +531,7 @@ class TrainHistory:
 
     @property
     def epochs(self) -> int:
+        """Number of epochs run."""
         return len(self.train_mse)
 
     @property
@@ -450,10 +542,26 @@ class TrainHistory:
         return self.val_mse[self.best_epoch - 1]
 
     def to_dict(self) -> dict[str, Any]:
+        """The fields as a dict (for the saved file's header).
+
+        Returns
+        -------
+        dict
+        """
         return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainHistory:
+        """Inverse of :meth:`to_dict`; unknown keys are ignored, missing ones default.
+
+        Parameters
+        ----------
+        d : dict
+
+        Returns
+        -------
+        TrainHistory
+        """
         return cls(**{f.name: d[f.name] for f in dataclasses.fields(cls) if f.name in d})
 
 
@@ -475,51 +583,50 @@ class _EarlyStop:
         return self.fails >= self.max_fail
 
 
-def _train_lm(theta, shapes, xt, yt, xv, yv, opt: TrainOptions, hist: TrainHistory):
-    """Levenberg-Marquardt as MATLAB trainlm, with ``J^T J`` accumulated in chunks."""
+def _train_lm(
+    theta: torch.Tensor,
+    shapes: list[tuple[int, int]],
+    xt: torch.Tensor,
+    yt: torch.Tensor,
+    xv: torch.Tensor,
+    yv: torch.Tensor,
+    opt: TrainOptions,
+    hist: TrainHistory,
+) -> torch.Tensor:
+    """Levenberg-Marquardt as MATLAB trainlm, with ``J^T J`` accumulated in chunks.
+
+    Parameters
+    ----------
+    theta : (P,) tensor
+        Initial flat weights (:func:`_unflatten`).
+    shapes : list of (out, in)
+        Layer shapes.
+    xt, yt : (n, 3) tensors
+        Scaled training inputs and targets.
+    xv, yv : (m, 3) tensors
+        Scaled validation inputs and targets.
+    opt : TrainOptions
+    hist : TrainHistory
+        Filled in place (MSEs, damping, stop reason, best epoch).
+
+    Returns
+    -------
+    (P,) tensor
+        The weights of the best validation epoch.
+    """
     t_start = time.perf_counter()
-    n_el = yt.numel()
-    P = theta.numel()
     mu = opt.mu
-    xt32 = xt.float()
     stop = _EarlyStop(opt.max_fail)
     hist.initial_val_mse = _mse(_unflatten(theta, shapes), xv, yv)
     stop.update(0, hist.initial_val_mse, theta)
     perf = _mse(_unflatten(theta, shapes), xt, yt)
     for epoch in range(1, opt.epochs + 1):
-        params = _unflatten(theta, shapes)
-        Jtr = torch.zeros(P, dtype=_DTYPE)
-        if opt.jtj_float32:  # J^T J from a float32 Jacobian, J^T r by float64 backprop
-            JtJ = torch.zeros(P, P, dtype=torch.float32)
-            params32 = _unflatten(theta.float(), shapes)
-            for s in range(0, len(xt), opt.chunk_size):
-                J = _jacobian(params32, xt32[s : s + opt.chunk_size])[1].reshape(-1, P)
-                JtJ.addmm_(J.T, J)
-                Jtr += _jtr(params, xt[s : s + opt.chunk_size], yt[s : s + opt.chunk_size])
-            JtJ = JtJ.to(_DTYPE)
-        else:
-            JtJ = torch.zeros(P, P, dtype=_DTYPE)
-            for s in range(0, len(xt), opt.chunk_size):
-                y, J = _jacobian(params, xt[s : s + opt.chunk_size])
-                J = J.reshape(-1, P)
-                JtJ.addmm_(J.T, J)
-                Jtr.addmv_(J.T, (y - yt[s : s + opt.chunk_size]).reshape(-1))
-        grad = 2.0 * Jtr / n_el
+        JtJ, Jtr = _gauss_newton(theta, shapes, xt, yt, opt)
+        grad = 2.0 * Jtr / yt.numel()
         if float(torch.linalg.vector_norm(grad)) < opt.min_grad:
             hist.stop_reason = "min_grad"
             break
-        eye = torch.eye(P, dtype=_DTYPE)
-        stepped = False
-        while mu <= opt.mu_max:
-            L, info = torch.linalg.cholesky_ex(JtJ + mu * eye)
-            if int(info) == 0:
-                trial = theta - torch.cholesky_solve(Jtr[:, None], L)[:, 0]
-                perf2 = _mse(_unflatten(trial, shapes), xt, yt)
-                if np.isfinite(perf2) and perf2 < perf:
-                    theta, perf, stepped = trial, perf2, True
-                    mu *= opt.mu_dec
-                    break
-            mu *= opt.mu_inc
+        theta, perf, mu, stepped = _lm_step(theta, JtJ, Jtr, mu, perf, shapes, xt, yt, opt)
         if not stepped:
             hist.stop_reason = "mu_max"
             break
@@ -533,6 +640,110 @@ def _train_lm(theta, shapes, xt, yt, xv, yv, opt: TrainOptions, hist: TrainHisto
         hist.stop_reason = "epochs"
     hist.best_epoch = stop.best_epoch
     return stop.theta
+
+
+def _gauss_newton(
+    theta: torch.Tensor,
+    shapes: list[tuple[int, int]],
+    xt: torch.Tensor,
+    yt: torch.Tensor,
+    opt: TrainOptions,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``J^T J (P, P)`` and ``J^T r (P,)`` of the training residual ``r = y(x) - target``,
+    accumulated over chunks of ``opt.chunk_size`` samples.
+
+    With ``opt.jtj_float32``, ``J^T J`` comes from a float32 Jacobian and ``J^T r`` from
+    float64 back-propagation (:func:`_jtr`); both are returned in float64.
+
+    Parameters
+    ----------
+    theta : (P,) tensor
+        Flat weights.
+    shapes : list of (out, in)
+        Layer shapes.
+    xt, yt : (n, 3) tensors
+        Scaled training inputs and targets.
+    opt : TrainOptions
+
+    Returns
+    -------
+    JtJ : (P, P) float64 tensor
+    Jtr : (P,) float64 tensor
+    """
+    P = theta.numel()
+    params = _unflatten(theta, shapes)
+    Jtr = torch.zeros(P, dtype=_DTYPE)
+    if opt.jtj_float32:  # J^T J from a float32 Jacobian, J^T r by float64 backprop
+        xt32 = xt.float()
+        JtJ = torch.zeros(P, P, dtype=torch.float32)
+        params32 = _unflatten(theta.float(), shapes)
+        for s in range(0, len(xt), opt.chunk_size):
+            J = _jacobian(params32, xt32[s : s + opt.chunk_size])[1].reshape(-1, P)
+            JtJ.addmm_(J.T, J)
+            Jtr += _jtr(params, xt[s : s + opt.chunk_size], yt[s : s + opt.chunk_size])
+        return JtJ.to(_DTYPE), Jtr
+    JtJ = torch.zeros(P, P, dtype=_DTYPE)
+    for s in range(0, len(xt), opt.chunk_size):
+        y, J = _jacobian(params, xt[s : s + opt.chunk_size])
+        J = J.reshape(-1, P)
+        JtJ.addmm_(J.T, J)
+        Jtr.addmv_(J.T, (y - yt[s : s + opt.chunk_size]).reshape(-1))
+    return JtJ, Jtr
+
+
+def _lm_step(
+    theta: torch.Tensor,
+    JtJ: torch.Tensor,
+    Jtr: torch.Tensor,
+    mu: float,
+    perf: float,
+    shapes: list[tuple[int, int]],
+    xt: torch.Tensor,
+    yt: torch.Tensor,
+    opt: TrainOptions,
+) -> tuple[torch.Tensor, float, float, bool]:
+    """One trainlm epoch's step: solve ``(J^T J + mu I) dtheta = -J^T r`` and raise ``mu``
+    until the step lowers the training MSE or ``mu`` passes ``opt.mu_max``.
+
+    The damping rule and the acceptance test are those of :mod:`hallnb.kernels.lm`
+    (:func:`~hallnb.kernels.lm.fixed_damping`, :func:`~hallnb.kernels.lm.accept`); the
+    solve is torch's Cholesky of the one ``P x P`` system (the module docstring of
+    :mod:`hallnb.kernels.lm` says why it is not the batched one).
+
+    Parameters
+    ----------
+    theta : (P,) tensor
+        Flat weights.
+    JtJ, Jtr : (P, P) and (P,) tensors
+        From :func:`_gauss_newton` at ``theta``.
+    mu : float
+        Damping (Levenberg's: times the identity).
+    perf : float
+        Training MSE at ``theta`` (scaled units).
+    shapes, xt, yt, opt
+        As for :func:`_gauss_newton`.
+
+    Returns
+    -------
+    theta : (P,) tensor
+        The new weights (``theta`` itself if no step was taken).
+    perf : float
+        Their training MSE.
+    mu : float
+        The damping after the step.
+    stepped : bool
+        Whether a step was taken (False: ``mu`` passed ``opt.mu_max``).
+    """
+    eye = torch.eye(theta.numel(), dtype=_DTYPE)
+    while mu <= opt.mu_max:
+        L, info = torch.linalg.cholesky_ex(JtJ + mu * eye)
+        if int(info) == 0:
+            trial = theta - torch.cholesky_solve(Jtr[:, None], L)[:, 0]
+            perf2 = _mse(_unflatten(trial, shapes), xt, yt)
+            if accept(perf, perf2):
+                return trial, perf2, float(fixed_damping(mu, True, opt.mu_dec, opt.mu_inc)), True
+        mu = float(fixed_damping(mu, False, opt.mu_dec, opt.mu_inc))
+    return theta, perf, mu, False
 
 
 def _end_of_epoch(
@@ -722,6 +933,7 @@ class StrainNet:
 
     @property
     def is_fitted(self) -> bool:
+        """Whether the network holds weights (trained or loaded)."""
         return self.theta is not None
 
     def _params(self) -> list[torch.Tensor]:
@@ -733,15 +945,30 @@ class StrainNet:
             raise InputError(f"StrainNet {self.name!r}: not trained yet (call fit or load)")
 
     def weights(self) -> list[np.ndarray]:
-        """``[W1, b1, W2, b2, ...]`` as float64 arrays (W: out x in)."""
+        """The weights in scaled units (the min-max scalings not folded in).
+
+        Returns
+        -------
+        list of arrays
+            ``[W1, b1, W2, b2, ...]``, float64 copies, ``W`` of shape ``(out, in)``,
+            ``b`` of shape ``(out,)``.
+        """
         return [p.detach().numpy().copy() for p in self._params()]
 
     def numpy_weights(self) -> dict[str, Any]:
-        """Weights for the numpy fast path of :mod:`hallnb.shape.live` (``NumpyMLP.from_weights``).
+        """Weights for the numpy evaluator of :mod:`hallnb.learn.numpy_net`
+        (``NumpyMLP.from_weights``, the live path).
 
         The min-max scalings are folded into the first and last layers, so the layers act
         on the raw field (T) and give rad/m; the scaling ranges returned are the identity
         ``[-1, 1]``.
+
+        Returns
+        -------
+        dict
+            ``layers`` (list of ``(W (out, in), b (out,))``), ``x_min``, ``x_max``,
+            ``y_min``, ``y_max`` (``(3,)`` each) and ``activation`` (``"tanh"``), the
+            format of :mod:`hallnb.learn.numpy_net`.
         """
         self._require_fitted()
         p = self._np_params
@@ -801,33 +1028,18 @@ class StrainNet:
             Trainer settings; keyword ``overrides`` replace single fields
             (``fit(B, q, method="adam", epochs=200)``).
 
+        Returns
+        -------
+        StrainNet
+            ``self``, trained (:attr:`history` says how).
+
         Notes
         -----
         The scaling is fitted on the frames actually used for training. The kept
         weights are those of the epoch with the lowest validation MSE.
         """
-        try:
-            opt = dataclasses.replace(options or TrainOptions(), **overrides)
-        except TypeError as exc:
-            known = [f.name for f in dataclasses.fields(TrainOptions)]
-            raise InputError(
-                f"training options: expected some of {known}, got {sorted(overrides)}"
-            ) from exc
-        B_train = _frames(B_train, "B_train (field, T)")
-        q_train = _frames(q_train, "q_train (strains, rad/m)")
-        _same_length(B_train, q_train, "B_train", "q_train")
-        if (B_val is None) != (q_val is None):
-            raise InputError("B_val and q_val: expected both or neither")
-        if B_val is None:
-            n_val = max(1, round(opt.val_fraction * len(B_train)))
-            if len(B_train) - n_val < 2:
-                raise InputError(f"B_train: expected at least 3 frames, got {len(B_train)}")
-            B_train, B_val = B_train[:-n_val], B_train[-n_val:]
-            q_train, q_val = q_train[:-n_val], q_train[-n_val:]
-        else:
-            B_val = _frames(B_val, "B_val (field, T)")
-            q_val = _frames(q_val, "q_val (strains, rad/m)")
-            _same_length(B_val, q_val, "B_val", "q_val")
+        opt = _options(options, overrides)
+        B_train, q_train, B_val, q_val = _fit_frames(B_train, q_train, B_val, q_val, opt)
         xs, ys = MinMaxScaler.fit(B_train), MinMaxScaler.fit(q_train)
 
         def t(a: np.ndarray) -> torch.Tensor:
@@ -838,16 +1050,7 @@ class StrainNet:
         gen = torch.Generator().manual_seed(int(opt.seed))
         theta = _init_weights(self._shapes, gen)
         hist = TrainHistory(method=opt.method, n_train=len(xt), n_val=len(xv))
-        t0 = time.perf_counter()
-        train = _train_lm if opt.method == "lm" else _train_first_order
-        threads = torch.get_num_threads()
-        try:
-            torch.set_num_threads(int(opt.threads))
-            with torch.no_grad() if opt.method == "lm" else contextlib.nullcontext():
-                best = train(theta, self._shapes, xt, yt, xv, yv, opt, hist)
-        finally:
-            torch.set_num_threads(threads)
-        hist.seconds = time.perf_counter() - t0
+        best = _train(theta, self._shapes, xt, yt, xv, yv, opt, hist)
         self.history = hist
         self._set(best, xs, ys)
         self.metadata.update(
@@ -863,9 +1066,19 @@ class StrainNet:
     # ---- prediction ------------------------------------------------------------------
 
     def predict(self, B: np.ndarray) -> np.ndarray:
-        """Strains ``(..., 3)`` rad/m for fields ``B (..., 3)`` T (float64, vectorised).
+        """Strains from fields (float64, vectorised).
 
         No range check: see :meth:`predict_with_flags`.
+
+        Parameters
+        ----------
+        B : (..., 3) array
+            Field at the sensor (T).
+
+        Returns
+        -------
+        (..., 3) array
+            Strains (torsion, bending y, bending z) in rad/m.
         """
         self._require_fitted()
         B = as_batch(B, (3,), "B (field, T)")
@@ -888,8 +1101,19 @@ class StrainNet:
         return a
 
     def out_of_range(self, B: np.ndarray) -> np.ndarray:
-        """``(...,)`` bool: True where some axis of ``B`` lies outside the training range
-        widened by ``range_margin`` of that axis' span on each side."""
+        """Where a field lies outside the training range.
+
+        Parameters
+        ----------
+        B : (..., 3) array
+            Field at the sensor (T).
+
+        Returns
+        -------
+        (...,) bool array
+            True where some axis of ``B`` lies outside the training range widened by
+            ``range_margin`` of that axis' span on each side.
+        """
         self._require_fitted()
         B = as_batch(B, (3,), "B (field, T)")
         lo, hi = self.input_range
@@ -897,15 +1121,33 @@ class StrainNet:
         return np.any((lo - pad > B) | (hi + pad < B), axis=-1)
 
     def predict_with_flags(self, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Strains ``(..., 3)`` and ``outside (...,)`` bool flags (see :meth:`out_of_range`).
+        """Strains and out-of-range flags.
 
         A flagged frame's strain is an extrapolation of the network and should not be
         trusted.
+
+        Parameters
+        ----------
+        B : (..., 3) array
+            Field at the sensor (T).
+
+        Returns
+        -------
+        q : (..., 3) array
+            Strains (rad/m), :meth:`predict`.
+        outside : (...,) bool array
+            :meth:`out_of_range`.
         """
         return self.predict(B), self.out_of_range(B)
 
     def torch_module(self) -> torch.nn.Module:
-        """The whole map (scaling, network, reverse scaling) as a float64 torch module."""
+        """The whole map (scaling, network, reverse scaling) as a float64 torch module.
+
+        Returns
+        -------
+        torch.nn.Module
+            In eval mode; ``module(B (n, 3) T) -> q (n, 3) rad/m``.
+        """
         return _Scaled(self).eval()
 
     # ---- saving ----------------------------------------------------------------------
@@ -959,6 +1201,16 @@ class StrainNet:
 
         Raises :class:`~hallnb.errors.InputError` (naming the file and the array) and
         writes nothing when a weight or a scaling bound is NaN or infinite.
+
+        Parameters
+        ----------
+        path : str or Path
+            The file to write (``.npz``).
+
+        Returns
+        -------
+        Path
+            ``path``.
         """
         arrays, header = self._state()
         return _write(path, _MAGIC, arrays, header)
@@ -969,6 +1221,15 @@ class StrainNet:
 
         Any damaged, truncated, foreign or non-finite file raises :class:`ModelFileError`
         naming it.
+
+        Parameters
+        ----------
+        path : str or Path
+            A file written by :meth:`save`.
+
+        Returns
+        -------
+        StrainNet
         """
         arrays, header = _read(path, _MAGIC)
         return cls._from_state(arrays, header.get("net"), "", str(path))
@@ -979,6 +1240,15 @@ class StrainNet:
         """Save the whole map as TorchScript (``torch.jit.load(path)(B) -> q``, float64).
 
         torch marks TorchScript as deprecated; :meth:`export_program` is its successor.
+
+        Parameters
+        ----------
+        path : str or Path
+            The file to write.
+
+        Returns
+        -------
+        Path
         """
         path = Path(path)
         with warnings.catch_warnings():
@@ -988,7 +1258,17 @@ class StrainNet:
 
     def export_program(self, path: str | Path) -> Path:
         """Save the map with ``torch.export`` (``torch.export.load(path).module()(B)``),
-        with a dynamic batch axis."""
+        with a dynamic batch axis.
+
+        Parameters
+        ----------
+        path : str or Path
+            The file to write (``.pt2``).
+
+        Returns
+        -------
+        Path
+        """
         path = Path(path)
         ep = torch.export.export(
             self.torch_module(),
@@ -1000,10 +1280,34 @@ class StrainNet:
 
     def c_header(self, prefix: str = "strainnet") -> str:
         """C source of the weights and scaling as ``static const float`` arrays plus
-        ``void <prefix>_eval(const float B[3], float q[3])`` (B in tesla, q in rad/m)."""
+        ``void <prefix>_eval(const float B[3], float q[3])`` (B in tesla, q in rad/m).
+
+        Parameters
+        ----------
+        prefix : str
+            Prefix of the C names (and the include guard).
+
+        Returns
+        -------
+        str
+            The header's text.
+        """
         return _c_header([self], [prefix], guard=prefix)
 
     def write_c_header(self, path: str | Path, prefix: str = "strainnet") -> Path:
+        """Write :meth:`c_header` to a file.
+
+        Parameters
+        ----------
+        path : str or Path
+            The file to write (``.h``).
+        prefix : str
+            Prefix of the C names.
+
+        Returns
+        -------
+        Path
+        """
         path = Path(path)
         path.write_text(self.c_header(prefix))
         return path
@@ -1013,16 +1317,64 @@ class StrainNet:
 _PREDICT_CHUNK = 4096
 
 
-def _tanh_inplace(a: np.ndarray) -> None:
-    """``a <- tanh(a)`` as ``1 - 2 / (1 + exp(2a))``: numpy's float64 ``exp`` is
-    vectorised and its ``tanh`` is not (2-3x faster here; error below 4e-16). Where
-    ``exp`` overflows to inf the result is exactly 1, as tanh is in float64."""
-    a *= 2.0
-    with np.errstate(over="ignore"):
-        np.exp(a, out=a)
-    a += 1.0
-    np.divide(2.0, a, out=a)
-    np.subtract(1.0, a, out=a)
+def _options(options: TrainOptions | None, overrides: dict[str, Any]) -> TrainOptions:
+    """``options`` (default :class:`TrainOptions`) with single fields replaced."""
+    try:
+        return dataclasses.replace(options or TrainOptions(), **overrides)
+    except TypeError as exc:
+        known = [f.name for f in dataclasses.fields(TrainOptions)]
+        raise InputError(
+            f"training options: expected some of {known}, got {sorted(overrides)}"
+        ) from exc
+
+
+def _fit_frames(
+    B_train: object, q_train: object, B_val: object, q_val: object, opt: TrainOptions
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Checked training and validation frames ``(n, 3)`` (T, rad/m) of
+    :meth:`StrainNet.fit`; without validation frames, the last ``opt.val_fraction`` of
+    the training frames."""
+    B_train = _frames(B_train, "B_train (field, T)")
+    q_train = _frames(q_train, "q_train (strains, rad/m)")
+    _same_length(B_train, q_train, "B_train", "q_train")
+    if (B_val is None) != (q_val is None):
+        raise InputError("B_val and q_val: expected both or neither")
+    if B_val is None:
+        n_val = max(1, round(opt.val_fraction * len(B_train)))
+        if len(B_train) - n_val < 2:
+            raise InputError(f"B_train: expected at least 3 frames, got {len(B_train)}")
+        B_train, B_val = B_train[:-n_val], B_train[-n_val:]
+        q_train, q_val = q_train[:-n_val], q_train[-n_val:]
+    else:
+        B_val = _frames(B_val, "B_val (field, T)")
+        q_val = _frames(q_val, "q_val (strains, rad/m)")
+        _same_length(B_val, q_val, "B_val", "q_val")
+    return B_train, q_train, B_val, q_val
+
+
+def _train(
+    theta: torch.Tensor,
+    shapes: list[tuple[int, int]],
+    xt: torch.Tensor,
+    yt: torch.Tensor,
+    xv: torch.Tensor,
+    yv: torch.Tensor,
+    opt: TrainOptions,
+    hist: TrainHistory,
+) -> torch.Tensor:
+    """Run the trainer of ``opt.method`` on ``opt.threads`` torch threads (restored after);
+    returns the kept weights ``(P,)`` and records the time in ``hist.seconds``."""
+    t0 = time.perf_counter()
+    train = _train_lm if opt.method == "lm" else _train_first_order
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(int(opt.threads))
+        with torch.no_grad() if opt.method == "lm" else contextlib.nullcontext():
+            best = train(theta, shapes, xt, yt, xv, yv, opt, hist)
+    finally:
+        torch.set_num_threads(threads)
+    hist.seconds = time.perf_counter() - t0
+    return best
 
 
 def _frames(x: object, name: str) -> np.ndarray:
@@ -1053,6 +1405,11 @@ class StrainNetSet:
 
     Segment ``i``'s network sees only sensor ``i`` (one sensor/magnet pair per segment,
     Sec. III-A and Sec. IV).
+
+    Parameters
+    ----------
+    nets : sequence of StrainNet
+        One per segment, base first.
     """
 
     def __init__(self, nets: Sequence[StrainNet]) -> None:
@@ -1063,8 +1420,20 @@ class StrainNetSet:
 
     @classmethod
     def new(cls, n_segments: int, **kwargs: Any) -> StrainNetSet:
-        """``n_segments`` untrained networks, each built with ``StrainNet(**kwargs)``;
-        ``layout`` and ``sensor`` may be lists with one entry per segment."""
+        """Untrained networks, one per segment.
+
+        Parameters
+        ----------
+        n_segments : int
+            Number of segments (networks).
+        **kwargs
+            Passed to :class:`StrainNet`; ``layout`` and ``sensor`` may be lists with one
+            entry per segment; ``name`` defaults to ``"segment <i>"``.
+
+        Returns
+        -------
+        StrainNetSet
+        """
         if int(n_segments) < 1:
             raise InputError(f"n_segments: expected >= 1, got {n_segments}")
         nets = []
@@ -1078,11 +1447,18 @@ class StrainNetSet:
         return cls(nets)
 
     def numpy_weights(self) -> list[dict[str, Any]]:
-        """One :meth:`StrainNet.numpy_weights` dict per segment (for :mod:`hallnb.shape.live`)."""
+        """Weights for the numpy evaluator (:mod:`hallnb.learn.numpy_net`, the live path).
+
+        Returns
+        -------
+        list of dict
+            One :meth:`StrainNet.numpy_weights` dict per segment.
+        """
         return [net.numpy_weights() for net in self.nets]
 
     @property
     def n_segments(self) -> int:
+        """Number of segments (networks)."""
         return len(self.nets)
 
     def __len__(self) -> int:
@@ -1104,7 +1480,22 @@ class StrainNetSet:
         options: TrainOptions | None = None,
         **overrides: Any,
     ) -> StrainNetSet:
-        """Train each segment's network on its own sensor; arrays ``(n, n_segments, 3)``."""
+        """Train each segment's network on its own sensor (:meth:`StrainNet.fit`).
+
+        Parameters
+        ----------
+        B_train, q_train : (n, n_segments, 3) arrays
+            Field (T) and strains (rad/m), in time order.
+        B_val, q_val : (m, n_segments, 3) arrays, optional
+            Validation frames (default: the end of the training frames).
+        options, overrides
+            See :meth:`StrainNet.fit`.
+
+        Returns
+        -------
+        StrainNetSet
+            ``self``, trained.
+        """
         B_train = self._check(B_train, "B_train (field, T)")
         q_train = self._check(q_train, "q_train (strains, rad/m)")
         if B_val is not None:
@@ -1123,20 +1514,64 @@ class StrainNetSet:
         return self
 
     def predict(self, B: np.ndarray) -> np.ndarray:
-        """Strains ``(..., n_segments, 3)`` rad/m for fields ``(..., n_segments, 3)`` T."""
+        """Strains of every segment from its sensor's field.
+
+        Parameters
+        ----------
+        B : (..., n_segments, 3) array
+            Fields (T).
+
+        Returns
+        -------
+        (..., n_segments, 3) array
+            Strains (rad/m).
+        """
         B = self._check(B, "B (field, T)")
         return np.stack([n.predict(B[..., i, :]) for i, n in enumerate(self.nets)], axis=-2)
 
     def out_of_range(self, B: np.ndarray) -> np.ndarray:
-        """``(..., n_segments)`` bool, per segment as :meth:`StrainNet.out_of_range`."""
+        """Out-of-range flags per segment (:meth:`StrainNet.out_of_range`).
+
+        Parameters
+        ----------
+        B : (..., n_segments, 3) array
+            Fields (T).
+
+        Returns
+        -------
+        (..., n_segments) bool array
+        """
         B = self._check(B, "B (field, T)")
         return np.stack([n.out_of_range(B[..., i, :]) for i, n in enumerate(self.nets)], axis=-1)
 
     def predict_with_flags(self, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict` and :meth:`out_of_range`.
+
+        Parameters
+        ----------
+        B : (..., n_segments, 3) array
+            Fields (T).
+
+        Returns
+        -------
+        q : (..., n_segments, 3) array
+            Strains (rad/m).
+        outside : (..., n_segments) bool array
+        """
         return self.predict(B), self.out_of_range(B)
 
     def save(self, path: str | Path) -> Path:
-        """All networks in one ``.npz`` file (same format as :meth:`StrainNet.save`)."""
+        """All networks in one ``.npz`` file (same format as :meth:`StrainNet.save`).
+
+        Parameters
+        ----------
+        path : str or Path
+            The file to write.
+
+        Returns
+        -------
+        Path
+        """
         arrays: dict[str, np.ndarray] = {}
         headers = []
         for i, net in enumerate(self.nets):
@@ -1147,6 +1582,16 @@ class StrainNetSet:
 
     @classmethod
     def load(cls, path: str | Path) -> StrainNetSet:
+        """Read a file written by :meth:`save` (checks as :meth:`StrainNet.load`).
+
+        Parameters
+        ----------
+        path : str or Path
+
+        Returns
+        -------
+        StrainNetSet
+        """
         arrays, header = _read(path, _MAGIC_SET)
         try:
             heads = header["net"]["nets"]
@@ -1161,18 +1606,51 @@ class StrainNetSet:
         )
 
     def c_header(self, prefix: str = "strainnet") -> str:
-        """One C header with ``<prefix>_seg<i>_eval`` per segment (i from 1)."""
+        """One C header with ``<prefix>_seg<i>_eval`` per segment (i from 1).
+
+        Parameters
+        ----------
+        prefix : str
+            Prefix of the C names (and the include guard).
+
+        Returns
+        -------
+        str
+        """
         prefixes = [f"{prefix}_seg{i + 1}" for i in range(self.n_segments)]
         return _c_header(self.nets, prefixes, guard=prefix)
 
     def write_c_header(self, path: str | Path, prefix: str = "strainnet") -> Path:
+        """Write :meth:`c_header` to a file.
+
+        Parameters
+        ----------
+        path : str or Path
+            The file to write (``.h``).
+        prefix : str
+            Prefix of the C names.
+
+        Returns
+        -------
+        Path
+        """
         path = Path(path)
         path.write_text(self.c_header(prefix))
         return path
 
 
 def load_strainnet(path: str | Path) -> StrainNet | StrainNetSet:
-    """Load either kind of saved file (one network or one per segment)."""
+    """Load either kind of saved file (one network or one per segment).
+
+    Parameters
+    ----------
+    path : str or Path
+        A file written by :meth:`StrainNet.save` or :meth:`StrainNetSet.save`.
+
+    Returns
+    -------
+    StrainNet or StrainNetSet
+    """
     arrays, header = _read(path, None)
     if header["magic"] == _MAGIC:
         return StrainNet._from_state(arrays, header.get("net"), "", str(path))
@@ -1220,7 +1698,52 @@ def _write(path: str | Path, magic: str, arrays: dict[str, np.ndarray], net: dic
 
 
 def _read(path: str | Path, magic: str | None) -> tuple[dict[str, np.ndarray], dict]:
+    """The arrays and the header of a file written by :func:`_write`, checked.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.npz`` file.
+    magic : str or None
+        The kind of file expected (one network or a set); None: either.
+
+    Returns
+    -------
+    arrays : dict of str to float64 array
+        The weights and scalings (finite).
+    header : dict
+        The JSON header (``magic``, ``format_version``, ``net``).
+
+    Raises
+    ------
+    ModelFileError
+        Naming the file, for anything but a complete, undamaged file of this format.
+    """
     path = Path(path)
+    data = _load_npz(path)
+    header_json, header, stored = _header(path, data, magic)
+    try:
+        digest = _digest(data, header_json)
+    except (TypeError, ValueError) as exc:
+        raise ModelFileError(f"{path}: expected arrays of numbers, got {exc}") from exc
+    if digest != stored:
+        raise ModelFileError(
+            f"{path}: checksum mismatch: the weights or header were changed after saving"
+        )
+    data = {k: np.asarray(v, dtype=np.float64) for k, v in data.items()}
+    for k, a in data.items():
+        n_bad = int(a.size - np.count_nonzero(np.isfinite(a)))
+        if n_bad:
+            raise ModelFileError(
+                f"{path}: array {k!r} holds {n_bad} NaN or infinite values; expected finite"
+                " weights and scaling"
+            )
+    return data, header
+
+
+def _load_npz(path: Path) -> dict[str, np.ndarray]:
+    """Every array of the ``.npz`` file ``path`` (no pickle); :class:`ModelFileError` if
+    it is missing, unreadable or not an ``.npz`` with a header and a checksum."""
     if not path.is_file():
         raise ModelFileError(f"{path}: no such file")
     try:
@@ -1241,6 +1764,12 @@ def _read(path: str | Path, magic: str | None) -> tuple[dict[str, np.ndarray], d
         ) from exc
     if "__header__" not in data or "__sha256__" not in data:
         raise ModelFileError(f"{path}: not a hallnb strain-network file (no header)")
+    return data
+
+
+def _header(path: Path, data: dict[str, np.ndarray], magic: str | None) -> tuple[str, dict, str]:
+    """The JSON text, the parsed header and the stored checksum, popped from ``data``;
+    checks the magic (the kind ``magic`` if given) and the format version."""
     try:
         header_json = data.pop("__header__").tobytes().decode()
         stored = data.pop("__sha256__").tobytes().decode()
@@ -1257,23 +1786,7 @@ def _read(path: str | Path, magic: str | None) -> tuple[dict[str, np.ndarray], d
     if magic is not None and header["magic"] != magic:
         want = "one network (StrainNet)" if magic == _MAGIC else "a set (StrainNetSet)"
         raise ModelFileError(f"{path}: expected {want}, got {header['magic']!r}")
-    try:
-        digest = _digest(data, header_json)
-    except (TypeError, ValueError) as exc:
-        raise ModelFileError(f"{path}: expected arrays of numbers, got {exc}") from exc
-    if digest != stored:
-        raise ModelFileError(
-            f"{path}: checksum mismatch: the weights or header were changed after saving"
-        )
-    data = {k: np.asarray(v, dtype=np.float64) for k, v in data.items()}
-    for k, a in data.items():
-        n_bad = int(a.size - np.count_nonzero(np.isfinite(a)))
-        if n_bad:
-            raise ModelFileError(
-                f"{path}: array {k!r} holds {n_bad} NaN or infinite values; expected finite"
-                " weights and scaling"
-            )
-    return data, header
+    return header_json, header, stored
 
 
 # --------------------------------------------------------------------------------------
@@ -1297,7 +1810,54 @@ def _c_array(name: str, a: np.ndarray) -> str:
     return f"static const float {name}[{a.shape[0]}][{a.shape[1]}] = {{\n    {rows}\n}};"
 
 
+def _c_net(net: StrainNet, pre: str) -> list[str]:
+    """C lines of one network: its arrays ``<pre>_XMIN ... <pre>_b<k>`` and
+    ``<pre>_eval``."""
+    lines: list[str] = []
+    p = net.weights()
+    n_layers = len(p) // 2
+    xmin, xgain, ymin, ygain = _scaling_arrays(net)
+    md = net.metadata
+    lines.append(
+        f"/* {pre}: {net.name or 'network'}, layers 3-{'-'.join(map(str, net.hidden))}-3,"
+        f" training data sha256 {str(md.get('train_data_sha256', ''))[:16]} */"
+    )
+    for nm, arr in (("XMIN", xmin), ("XGAIN", xgain), ("YMIN", ymin), ("YGAIN", ygain)):
+        lines.append(_c_array(f"{pre}_{nm}", arr))
+    for i in range(n_layers):
+        lines.append(_c_array(f"{pre}_W{i + 1}", p[2 * i]))
+        lines.append(_c_array(f"{pre}_b{i + 1}", p[2 * i + 1]))
+    width = max((*net.hidden, 3))
+    body = [
+        f"static void {pre}_eval(const float B[3], float q[3])",
+        "{",
+        f"    float a[{width}], z[{width}];",
+        "    int i, j;",
+        f"    for (i = 0; i < 3; ++i) a[i] = (B[i] - {pre}_XMIN[i]) * {pre}_XGAIN[i] - 1.0f;",
+    ]
+    sizes = [3, *net.hidden, 3]
+    for li in range(n_layers):
+        m, n = sizes[li + 1], sizes[li]
+        act = "tanhf(s)" if li < n_layers - 1 else "s"
+        body += [
+            f"    for (i = 0; i < {m}; ++i) {{",
+            f"        float s = {pre}_b{li + 1}[i];",
+            f"        for (j = 0; j < {n}; ++j) s += {pre}_W{li + 1}[i][j] * a[j];",
+            f"        z[i] = {act};",
+            "    }",
+            f"    for (i = 0; i < {m}; ++i) a[i] = z[i];",
+        ]
+    body += [
+        f"    for (i = 0; i < 3; ++i) q[i] = (a[i] + 1.0f) / {pre}_YGAIN[i] + {pre}_YMIN[i];",
+        "}",
+        "",
+    ]
+    lines += body
+    return lines
+
+
 def _c_header(nets: Sequence[StrainNet], prefixes: Sequence[str], guard: str) -> str:
+    """The C header of ``nets`` (one ``<prefix>_eval`` each) inside an include guard."""
     g = "".join(c if c.isalnum() else "_" for c in guard).upper() + "_H"
     lines = [
         f"/* Strain network(s) exported by hallnb {__version__}: field (T) -> strains (rad/m).",
@@ -1309,45 +1869,7 @@ def _c_header(nets: Sequence[StrainNet], prefixes: Sequence[str], guard: str) ->
         "",
     ]
     for net, pre in zip(nets, prefixes):
-        p = net.weights()
-        n_layers = len(p) // 2
-        xmin, xgain, ymin, ygain = _scaling_arrays(net)
-        md = net.metadata
-        lines.append(
-            f"/* {pre}: {net.name or 'network'}, layers 3-{'-'.join(map(str, net.hidden))}-3,"
-            f" training data sha256 {str(md.get('train_data_sha256', ''))[:16]} */"
-        )
-        for nm, arr in (("XMIN", xmin), ("XGAIN", xgain), ("YMIN", ymin), ("YGAIN", ygain)):
-            lines.append(_c_array(f"{pre}_{nm}", arr))
-        for i in range(n_layers):
-            lines.append(_c_array(f"{pre}_W{i + 1}", p[2 * i]))
-            lines.append(_c_array(f"{pre}_b{i + 1}", p[2 * i + 1]))
-        width = max((*net.hidden, 3))
-        body = [
-            f"static void {pre}_eval(const float B[3], float q[3])",
-            "{",
-            f"    float a[{width}], z[{width}];",
-            "    int i, j;",
-            f"    for (i = 0; i < 3; ++i) a[i] = (B[i] - {pre}_XMIN[i]) * {pre}_XGAIN[i] - 1.0f;",
-        ]
-        sizes = [3, *net.hidden, 3]
-        for li in range(n_layers):
-            m, n = sizes[li + 1], sizes[li]
-            act = "tanhf(s)" if li < n_layers - 1 else "s"
-            body += [
-                f"    for (i = 0; i < {m}; ++i) {{",
-                f"        float s = {pre}_b{li + 1}[i];",
-                f"        for (j = 0; j < {n}; ++j) s += {pre}_W{li + 1}[i][j] * a[j];",
-                f"        z[i] = {act};",
-                "    }",
-                f"    for (i = 0; i < {m}; ++i) a[i] = z[i];",
-            ]
-        body += [
-            f"    for (i = 0; i < 3; ++i) q[i] = (a[i] + 1.0f) / {pre}_YGAIN[i] + {pre}_YMIN[i];",
-            "}",
-            "",
-        ]
-        lines += body
+        lines += _c_net(net, pre)
     lines.append(f"#endif /* {g} */")
     return "\n".join(lines) + "\n"
 
@@ -1437,6 +1959,19 @@ def training_source(take_dir: str | Path, labels: str = "mocap") -> dict[str, An
     ``simulated`` is true and ``device_seed`` / ``segments`` / ``seed`` name the simulated
     device and take, so that a port of another device can be told apart
     (:func:`same_device`).
+
+    Parameters
+    ----------
+    take_dir : str or Path
+        The take's folder.
+    labels : str
+        What the training targets were.
+
+    Returns
+    -------
+    dict
+        ``take``, ``labels``, ``simulated`` and, for a simulated take, what its
+        ``take.json`` says of the device.
     """
     take_dir = Path(take_dir)
     out: dict[str, Any] = {"take": take_dir.name, "labels": str(labels), "simulated": False}
@@ -1455,7 +1990,19 @@ def training_source(take_dir: str | Path, labels: str = "mocap") -> dict[str, An
 
 def same_device(trained_on: dict[str, Any] | None, segments: int, device_seed: int) -> str:
     """One line saying whether a model's training take (``metadata["trained_on"]``) comes
-    from the simulated device ``(segments, device_seed)`` of a ``hallsim://`` port."""
+    from the simulated device ``(segments, device_seed)`` of a ``hallsim://`` port.
+
+    Parameters
+    ----------
+    trained_on : dict or None
+        :func:`training_source` of the model.
+    segments, device_seed : int
+        The port's simulated device.
+
+    Returns
+    -------
+    str
+    """
     if not trained_on:
         return "the model file does not say which device it was trained on"
     if not trained_on.get("simulated"):

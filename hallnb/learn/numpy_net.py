@@ -1,0 +1,320 @@
+"""The strain network evaluated with numpy, for the live path (:mod:`hallnb.shape.live`).
+
+:class:`NumpyMLP` is one sensor's network (a tanh MLP with min-max scaling) in numpy;
+:class:`NumpyMLPSet` stacks one per sensor into block-diagonal layers with the scaling
+folded into the first and last, so a frame costs one small matrix product per layer and
+no torch. :func:`fast_model` builds it from any model that hands over its weights; the
+trained :class:`~hallnb.learn.strainnet.StrainNet` does (tests/test_live.py checks both
+against torch).
+
+The strain model
+----------------
+Any object with ``predict(B) -> q`` works (:class:`StrainModel`): ``B`` is
+``(n, n_sensors, 3)`` tesla, ``q`` is ``(n, N, 3)`` rad/m, one sensor per segment. A list
+of per-sensor models each with ``predict((n, 3) T) -> (n, 3) rad/m`` is wrapped by
+:class:`PerSensorModels`. Such a generic model is called once per frame (slow if it runs
+torch). The fast path needs the weights, which a model hands over through a method
+``numpy_weights()`` returning, per sensor, a dict (or a list of them, one per sensor):
+
+- ``"layers"``: list of ``(W, b)``, ``W`` of shape ``(out, in)`` (torch ``Linear.weight``
+  layout), ``b`` of shape ``(out,)``, input layer first: ``h = act(W @ x + b)``;
+- ``"x_min"``, ``"x_max"``: ``(3,)`` input range in tesla; the network sees
+  ``2 (B - x_min) / (x_max - x_min) - 1`` (MATLAB ``mapminmax`` to [-1, 1]);
+- ``"y_min"``, ``"y_max"``: ``(3,)`` output range in rad/m; ``q = (y + 1) / 2 (y_max -
+  y_min) + y_min``;
+- ``"activation"`` (optional, default ``"tanh"``): the hidden activation; the output layer
+  is linear. Any other affine scaling (mean/std) maps onto this one with
+  ``min = c - s``, ``max = c + s``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from hallnb.errors import InputError
+from hallnb.kernels._checks import as_batch
+
+__all__ = [
+    "NumpyMLP",
+    "NumpyMLPSet",
+    "PerSensorModels",
+    "StrainModel",
+    "fast_model",
+]
+
+
+@runtime_checkable
+class StrainModel(Protocol):
+    """What the estimator needs of a strain network.
+
+    ``predict(B)`` maps fields ``B`` of shape ``(n, n_sensors, 3)`` (tesla, each sensor
+    in its own frame) to strains ``(n, N, 3)`` (rad/m, (torsion, bending y, bending z)),
+    sensor ``i`` giving segment ``i``. Optionally ``numpy_weights()`` (module docstring)
+    enables the fast numpy path.
+    """
+
+    def predict(self, B: np.ndarray) -> np.ndarray: ...
+
+
+class PerSensorModels:
+    """A :class:`StrainModel` from one model per sensor.
+
+    Parameters
+    ----------
+    models : sequence
+        ``models[i].predict((n, 3) T) -> (n, 3) rad/m`` for sensor ``i`` (segment ``i``),
+        for example one ``StrainNet`` per pair.
+    """
+
+    def __init__(self, models: Sequence[object]) -> None:
+        models = list(models)
+        if not models or not all(callable(getattr(m, "predict", None)) for m in models):
+            raise InputError("PerSensorModels: expected a non-empty list of objects with predict")
+        self.models = models
+
+    @property
+    def n_sensors(self) -> int:
+        return len(self.models)
+
+    def predict(self, B: np.ndarray) -> np.ndarray:
+        """``(n, n_sensors, 3)`` T -> ``(n, n_sensors, 3)`` rad/m."""
+        B = as_batch(B, (self.n_sensors, 3), "B (field, T)")
+        return np.stack(
+            [np.asarray(m.predict(B[..., i, :]), dtype=float) for i, m in enumerate(self.models)],
+            axis=-2,
+        )
+
+    def numpy_weights(self) -> list[dict]:
+        """The per-sensor weight dicts, if every model provides them."""
+        out = []
+        for m in self.models:
+            w = m.numpy_weights()
+            out.extend(w if isinstance(w, list) else [w])
+        return out
+
+
+def _vec3(x: object, name: str) -> np.ndarray:
+    """``x`` as a float array of shape ``(3,)``; :class:`~hallnb.errors.InputError` naming
+    ``name`` otherwise."""
+    arr = as_batch(x, (3,), name)
+    if arr.shape != (3,):
+        raise InputError(f"{name}: expected shape (3,), got {arr.shape}")
+    return arr
+
+
+class NumpyMLP:
+    """A tanh MLP with min-max scaling, evaluated with numpy: ``(n, 3)`` T -> ``(n, 3)`` rad/m.
+
+    Parameters
+    ----------
+    layers : list of (W, b)
+        ``W`` ``(out, in)``, ``b`` ``(out,)``, input layer first (3 inputs, 3 outputs;
+        the paper's net is 3-10-8-6-3).
+    x_min, x_max : (3,) arrays
+        Input range (T), mapped to [-1, 1].
+    y_min, y_max : (3,) arrays
+        Output range (rad/m), the network's [-1, 1] mapped back to it.
+    activation : {"tanh"}
+        Hidden activation; the last layer is linear.
+    """
+
+    def __init__(
+        self,
+        layers: Sequence[tuple[object, object]],
+        x_min: object,
+        x_max: object,
+        y_min: object,
+        y_max: object,
+        activation: str = "tanh",
+    ) -> None:
+        if activation != "tanh":
+            raise InputError(f"NumpyMLP: activation must be 'tanh', got {activation!r}")
+        if len(layers) < 1:
+            raise InputError("NumpyMLP: expected at least one (W, b) layer, got none")
+        Ws, bs = [], []
+        n_in = 3
+        for k, layer in enumerate(layers):
+            try:
+                W, b = layer
+            except (TypeError, ValueError) as exc:
+                raise InputError(f"NumpyMLP layer {k}: expected a pair (W, b)") from exc
+            W = as_batch(W, (None, None), f"NumpyMLP layer {k} W")
+            b = as_batch(b, (None,), f"NumpyMLP layer {k} b")
+            if W.ndim != 2 or W.shape[1] != n_in or b.shape != (W.shape[0],):
+                raise InputError(
+                    f"NumpyMLP layer {k}: expected W of shape (out, {n_in}) and b of shape "
+                    f"(out,), got W {W.shape} and b {b.shape}"
+                )
+            Ws.append(W)
+            bs.append(b)
+            n_in = W.shape[0]
+        if n_in != 3:
+            raise InputError(f"NumpyMLP: the last layer must have 3 outputs, got {n_in}")
+        self.layers = list(zip(Ws, bs))
+        self.x_min, self.x_max = _vec3(x_min, "x_min (T)"), _vec3(x_max, "x_max (T)")
+        self.y_min, self.y_max = _vec3(y_min, "y_min (rad/m)"), _vec3(y_max, "y_max (rad/m)")
+        for lo, hi, nm in ((self.x_min, self.x_max, "x"), (self.y_min, self.y_max, "y")):
+            if np.any(hi <= lo):
+                raise InputError(f"NumpyMLP: expected {nm}_max > {nm}_min, got {lo} and {hi}")
+
+    @classmethod
+    def from_weights(cls, w: dict) -> NumpyMLP:
+        """From a ``numpy_weights()`` dict (module docstring)."""
+        if not isinstance(w, dict):
+            raise InputError(f"numpy_weights: expected a dict per sensor, got {type(w).__name__}")
+        missing = {"layers", "x_min", "x_max", "y_min", "y_max"} - set(w)
+        if missing:
+            raise InputError(f"numpy_weights: missing key(s) {sorted(missing)}")
+        return cls(
+            w["layers"], w["x_min"], w["x_max"], w["y_min"], w["y_max"], w.get("activation", "tanh")
+        )
+
+    def numpy_weights(self) -> dict:
+        return {
+            "layers": [(W.copy(), b.copy()) for W, b in self.layers],
+            "x_min": self.x_min.copy(),
+            "x_max": self.x_max.copy(),
+            "y_min": self.y_min.copy(),
+            "y_max": self.y_max.copy(),
+            "activation": "tanh",
+        }
+
+    def folded(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The layers with the input and output scaling folded into the first and last."""
+        a = 2.0 / (self.x_max - self.x_min)
+        c = -2.0 * self.x_min / (self.x_max - self.x_min) - 1.0
+        d = 0.5 * (self.y_max - self.y_min)
+        e = self.y_min + d
+        layers = [(W.copy(), b.copy()) for W, b in self.layers]
+        W0, b0 = layers[0]
+        layers[0] = (W0 * a, W0 @ c + b0)
+        WL, bL = layers[-1]
+        layers[-1] = (d[:, None] * WL, d * bL + e)
+        return layers
+
+    def predict(self, B: object) -> np.ndarray:
+        """``(..., 3)`` T -> ``(..., 3)`` rad/m, scaling as written (no folding)."""
+        x = as_batch(B, (3,), "B (field, T)")
+        h = 2.0 * (x - self.x_min) / (self.x_max - self.x_min) - 1.0
+        for k, (W, b) in enumerate(self.layers):
+            h = h @ W.T + b
+            if k < len(self.layers) - 1:
+                h = np.tanh(h)
+        return (h + 1.0) * 0.5 * (self.y_max - self.y_min) + self.y_min
+
+
+def _tanh_inplace(a: np.ndarray) -> np.ndarray:
+    """``a <- tanh(a)``, in place, as ``1 - 2 / (1 + exp(2a))``.
+
+    numpy's float64 ``exp`` is vectorised and its ``tanh`` is not (2-3x faster on large
+    arrays; error below 4e-16). Where ``exp`` overflows to inf the result is exactly 1,
+    as tanh is in float64.
+
+    Parameters
+    ----------
+    a : float64 array, any shape
+        Pre-activations; overwritten.
+
+    Returns
+    -------
+    array
+        ``a`` itself, now ``tanh`` of its old values.
+    """
+    a *= 2.0
+    with np.errstate(over="ignore"):
+        np.exp(a, out=a)
+    a += 1.0
+    np.divide(2.0, a, out=a)
+    np.subtract(1.0, a, out=a)
+    return a
+
+
+def _block_diag(blocks: Sequence[np.ndarray]) -> np.ndarray:
+    """Block-diagonal matrix of ``blocks`` ``[(m_i, n_i)]``: ``(sum m_i, sum n_i)``."""
+    rows = sum(b.shape[0] for b in blocks)
+    cols = sum(b.shape[1] for b in blocks)
+    out = np.zeros((rows, cols))
+    r = c = 0
+    for b in blocks:
+        out[r : r + b.shape[0], c : c + b.shape[1]] = b
+        r += b.shape[0]
+        c += b.shape[1]
+    return out
+
+
+class NumpyMLPSet:
+    """One :class:`NumpyMLP` per sensor as a :class:`StrainModel`, with a per-frame fast path.
+
+    All networks must have the same number of layers (widths may differ). Layer ``k`` of
+    every network becomes one block-diagonal matrix, so a frame costs one small matrix
+    product and one ``tanh`` per layer.
+    """
+
+    def __init__(self, nets: Sequence[NumpyMLP]) -> None:
+        nets = list(nets)
+        if not nets or not all(isinstance(n, NumpyMLP) for n in nets):
+            raise InputError("NumpyMLPSet: expected a non-empty list of NumpyMLP")
+        depth = {len(n.layers) for n in nets}
+        if len(depth) != 1:
+            raise InputError(f"NumpyMLPSet: all networks need the same depth, got {sorted(depth)}")
+        self.nets = nets
+        folded = [n.folded() for n in nets]
+        self._W = [_block_diag([f[k][0] for f in folded]) for k in range(depth.pop())]
+        self._b = [np.concatenate([f[k][1] for f in folded]) for k in range(len(self._W))]
+        self._WT = [np.ascontiguousarray(W.T) for W in self._W]
+        self._last = len(self._W) - 1
+
+    @property
+    def n_sensors(self) -> int:
+        return len(self.nets)
+
+    def numpy_weights(self) -> list[dict]:
+        return [n.numpy_weights() for n in self.nets]
+
+    def predict(self, B: object) -> np.ndarray:
+        """``(n, n_sensors, 3)`` T -> ``(n, n_sensors, 3)`` rad/m (batch path)."""
+        B = as_batch(B, (self.n_sensors, 3), "B (field, T)")
+        h = B.reshape(-1, 3 * self.n_sensors)
+        for k in range(self._last):
+            h = _tanh_inplace(h @ self._WT[k] + self._b[k])
+        return (h @ self._WT[-1] + self._b[-1]).reshape(B.shape)
+
+    def predict_frame(self, B: np.ndarray) -> np.ndarray:
+        """One frame, ``(n_sensors, 3)`` T -> ``(n_sensors, 3)`` rad/m; no input checks."""
+        h = B.reshape(-1)
+        W, b = self._W, self._b
+        for k in range(self._last):
+            h = np.tanh(W[k] @ h + b[k])
+        return (W[-1] @ h + b[-1]).reshape(-1, 3)
+
+
+def fast_model(model: object) -> NumpyMLPSet | None:
+    """The numpy fast path for ``model``, or ``None`` if it has no weights to give.
+
+    Accepts a :class:`NumpyMLPSet`, a :class:`NumpyMLP` (one sensor), a list of models,
+    or any object whose ``numpy_weights()`` returns a dict or a list of dicts.
+    """
+    if isinstance(model, NumpyMLPSet):
+        return model
+    if isinstance(model, NumpyMLP):
+        return NumpyMLPSet([model])
+    if isinstance(model, (list, tuple)):
+        nets = []
+        for m in model:
+            fm = fast_model(m)
+            if fm is None:
+                return None
+            nets.extend(fm.nets)
+        return NumpyMLPSet(nets)
+    get = getattr(model, "numpy_weights", None)
+    if not callable(get):
+        return None
+    try:
+        w = get()
+    except (AttributeError, NotImplementedError):
+        return None
+    ws = w if isinstance(w, list) else [w]
+    return NumpyMLPSet([NumpyMLP.from_weights(d) for d in ws])
