@@ -383,6 +383,11 @@ def least_squares_batch(
     rejected step that left the damping above ``max_damping`` (no step lowers the cost:
     not converged), or after ``max_iter`` iterations.
 
+    The bounds are kept by clipping the step, without an active set: where a bound binds
+    and the unknowns are coupled (Rosenbrock with ``x_1 <= 0.5``), the iterates creep
+    along it and may end on ``max_iter`` or ``max_damping`` short of the constrained
+    optimum (the marker fit holds an active set for that reason).
+
     Parameters
     ----------
     fun : callable
