@@ -21,6 +21,7 @@ import torch
 from hallnb.errors import HallnbError, InputError
 from hallnb.learn._plot import plot_error_histogram, plot_strain_timeseries, plot_training_curve
 from hallnb.learn.metrics import compare_with_paper, strain_errors
+from hallnb.learn.numpy_net import _tanh_inplace
 from hallnb.learn.strainnet import (
     MinMaxScaler,
     ModelFileError,
@@ -32,7 +33,6 @@ from hallnb.learn.strainnet import (
     _jacobian,
     _jtr,
     _layer_shapes,
-    _tanh_inplace,
     _unflatten,
     arrays_from_table,
     load_strainnet,

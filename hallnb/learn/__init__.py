@@ -1,4 +1,5 @@
-"""Learning: the strain network (:mod:`.strainnet`), the calibrated physics inversion
-(:mod:`.calibration`) and the error metrics (:mod:`.metrics`); their figures in
-:mod:`._plot`. It works on arrays and tables, and only :mod:`._plot` imports matplotlib.
+"""Learning: the strain network (:mod:`.strainnet`, its numpy evaluator :mod:`.numpy_net`),
+the calibrated physics inversion (:mod:`.calibration`) and the error metrics
+(:mod:`.metrics`); their figures in :mod:`._plot`. It works on arrays and tables, and only
+:mod:`._plot` imports matplotlib.
 """
