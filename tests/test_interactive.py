@@ -14,13 +14,9 @@ from matplotlib.figure import Figure
 from nbclient import NotebookClient
 from nbformat.v4 import new_code_cell, new_notebook
 
+from hallnb._progress import _is_batch_argv, is_interactive
 from hallnb.errors import InputError
-from hallnb.face.interactive import (
-    _is_batch_argv,
-    default_values,
-    is_interactive,
-    slider_or_static,
-)
+from hallnb.face.interactive import default_values, slider_or_static
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -234,7 +230,7 @@ def test_only_hallnb_interactive_builds_widgets():
 
     offenders = []
     for path in sorted((ROOT / "hallnb").rglob("*.py")):
-        if path.name == "interactive.py":
+        if path.name in ("interactive.py", "_progress.py"):
             continue
         mods = set(_imports(ast.parse(path.read_text())))
         if any(

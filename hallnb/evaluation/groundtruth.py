@@ -365,7 +365,7 @@ def layout_study(
     import tempfile
     from pathlib import Path
 
-    from hallnb.face.interactive import progress as tqdm
+    from hallnb._progress import progress as tqdm
     from hallnb.kernels.manipulator import MARKER_LAYOUTS
 
     names = list(MARKER_LAYOUTS) if layouts is None else list(layouts)
@@ -488,7 +488,7 @@ def smoothing_study(
     import tempfile
     from pathlib import Path
 
-    from hallnb.face.interactive import progress as tqdm
+    from hallnb._progress import progress as tqdm
     from hallnb.kernels.manipulator import MARKER_LAYOUTS
 
     bad = [n for n in layouts if n not in MARKER_LAYOUTS]
