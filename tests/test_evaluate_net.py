@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from hallnb.data.tables import read_table
 from hallnb.errors import InputError
 from hallnb.evaluation.strainnet import (
     earth_field_summary,
@@ -112,7 +113,8 @@ def test_ensure_models_one_segment_round_trip(tmp_path, monkeypatch):
     net = load_strainnet(path)
     assert isinstance(net, StrainNetSet) and net.n_segments == 1
     take = tmp_path / "takes" / pipeline.sim_take_name(1, "train", pipeline.take_seed(0, "train"))
-    t, B, q = pipeline.load_table_arrays(pipeline.processed_path(take, tmp_path))
+    d = read_table(pipeline.processed_path(take, tmp_path))
+    t, B, q = d.t, d.B, d.q
     assert B.shape == q.shape == (len(t), 1, 3)
     q_hat = net.predict(B)
     assert q_hat.shape == B.shape and np.all(np.isfinite(q_hat))

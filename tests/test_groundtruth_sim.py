@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from hallnb import data as gt
+from hallnb.data.tables import table_strains
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.evaluation import groundtruth as ge
 from hallnb.kernels.manipulator import Manipulator
@@ -110,7 +111,7 @@ def test_three_segments_end_to_end(take3):
     assert np.all(cmp["max_abs_vs_pcas"] < 40.0), cmp
     # no fitted strain beyond the manipulator's bound
     man = Manipulator.load(take3 / "manipulator.json")
-    q = ge.table_arrays(res.table)
+    q = table_strains(res.table)
     assert np.nanmax(np.abs(q) / man.strain_bound) < 1.0
     res_m = ge.marker_residuals(res.fit)
     assert len(res_m) == 5 and np.all(res_m["mean_mm"] < 2.0)
@@ -313,8 +314,8 @@ def test_given_body_offsets_are_used_instead_of_the_estimate(tmp_path):
     assert np.all(np.isnan(cal.offset_std["Tip"]))
     # the 3 deg turn about z now sits on the Base side: its rotation is estimated too
     assert np.all(np.isfinite(cal.offset_std["Base"]))
-    q_est = ge.table_arrays(estimated.table)
-    q_given = ge.table_arrays(res.table)
+    q_est = table_strains(estimated.table)
+    q_given = table_strains(res.table)
     ok = np.all(np.isfinite(q_est) & np.isfinite(q_given), axis=(1, 2))
     assert np.sqrt(np.mean((q_est[ok] - q_given[ok]) ** 2)) > 0.1
     # both given: nothing is estimated, the strains follow them

@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 
 from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_NONE, LABEL_OK, LABEL_UNCERTAIN
+from hallnb.data.tables import read_table, table_arrays, table_strains
 from hallnb.data.takes import training_table
 from hallnb.errors import InputError
 from hallnb.evaluation.strainnet import error_rows, evaluate_device
@@ -133,7 +134,7 @@ def test_error_rows_flagged_fraction_and_the_unflagged_row():
     assert {"median_abs", "p95_abs", "p99_abs", "label_flagged"} <= set(empty.columns)
 
 
-def test_load_table_trains_on_valid_and_label_ok_rows_only(tmp_path):
+def test_read_table_trains_on_valid_and_label_ok_rows_only(tmp_path):
     tab = _table()
     path = tmp_path / "take.parquet"
     tab.to_parquet(path, index=False)
@@ -141,21 +142,22 @@ def test_load_table_trains_on_valid_and_label_ok_rows_only(tmp_path):
     valid = tab["valid"].to_numpy(bool)
     want = valid & np.isin(st, [LABEL_OK, LABEL_BRIDGED])
     assert 0 < want.sum() < valid.sum() < len(tab)
-    t, _, _ = pipeline.load_table_arrays(path, label_ok_only=True)
+    t = read_table(path, label_ok_only=True).t
     assert len(t) == want.sum()
     np.testing.assert_array_equal(t, tab["t"].to_numpy()[want])
     # the current callers: every valid row, flagged ones included
-    t_all, B_all, _ = pipeline.load_table_arrays(path)
+    all_rows = read_table(path)
+    t_all, B_all = all_rows.t, all_rows.B
     assert len(t_all) == valid.sum() and B_all.shape == (valid.sum(), 1, 3)
     # the flags and standard deviations of the rows returned
-    d = pipeline.load_table(path)
+    d = read_table(path)
     assert d.flags_known and len(d.t) == valid.sum()
     np.testing.assert_array_equal(d.label_flagged, st[valid] == LABEL_UNCERTAIN)
     np.testing.assert_array_equal(d.label_ok, want[valid])
     np.testing.assert_array_equal(d.label_status, st[valid])
     np.testing.assert_allclose(d.q_sd[d.label_flagged], 5.0)
     np.testing.assert_allclose(d.q_sd[~d.label_flagged], 0.1)
-    ok = pipeline.load_table(path, label_ok_only=True)
+    ok = read_table(path, label_ok_only=True)
     assert len(ok.t) == want.sum() and not ok.label_flagged.any()
 
 
@@ -165,25 +167,54 @@ def test_an_older_table_without_label_columns_still_loads(tmp_path):
     path = tmp_path / "old.parquet"
     tab.to_parquet(path, index=False)
     valid = tab["valid"].to_numpy(bool)
-    d = pipeline.load_table(path)
+    d = read_table(path)
     assert not d.flags_known and d.label_flagged is None and d.label_status is None
     assert d.label_ok.all() and len(d.t) == valid.sum()
     assert d.q_sd.shape == d.q.shape and np.isnan(d.q_sd).all()
-    t, _, _ = pipeline.load_table_arrays(path, label_ok_only=True)
+    t = read_table(path, label_ok_only=True).t
     assert len(t) == valid.sum()
     # and so does one of the processed tables that have label_ok but no label_status
     tab2 = _table(status=False)
     tab2["label_ok"] = tab2["truth_ok"]
     tab2.to_parquet(path, index=False)
-    d2 = pipeline.load_table(path)
+    d2 = read_table(path)
     assert not d2.flags_known and d2.label_ok.all() and len(d2.t) == valid.sum()
 
 
-def test_load_table_names_the_file_of_a_bad_table(tmp_path):
+def test_read_table_names_the_file_of_a_bad_table(tmp_path):
     path = tmp_path / "bad.parquet"
     _table().drop(columns=["t"]).to_parquet(path, index=False)
     with pytest.raises(InputError, match=r"bad\.parquet"):
-        pipeline.load_table(path)
+        read_table(path)
+
+
+def test_table_arrays_equal_the_column_by_column_reference(tmp_path):
+    """table_arrays against learn's arrays_from_table and a plain column loop."""
+    from hallnb.learn.strainnet import arrays_from_table
+
+    t, B, q = _arrays(300, 3, seed=4)
+    B[5:9, 1], q[40:50, 2] = np.nan, np.nan  # a sensor error, a gap in the labels
+    tab = training_table(t, B, q, label_status=np.zeros(300, np.int8))
+    assert 0 < tab["valid"].sum() < len(tab)
+    tab = tab.iloc[np.random.default_rng(1).permutation(len(tab))]  # out of time order
+    valid = tab[tab["valid"].to_numpy(bool)]
+    fields = [[f"B{i}_{a}" for a in "xyz"] for i in (1, 2, 3)]
+    strains = [[f"q{i}_{a}" for a in (1, 2, 3)] for i in (1, 2, 3)]
+    t, B, q = arrays_from_table(valid, fields, strains, "t")
+    d = table_arrays(tab)
+    np.testing.assert_array_equal(d.t, t)
+    np.testing.assert_array_equal(d.B, B)
+    np.testing.assert_array_equal(d.q, q)
+    kept = table_arrays(tab, sort=False)
+    np.testing.assert_array_equal(kept.t, valid["t"].to_numpy())
+    loop = np.array(
+        [[[row[f"q{i}_{a}"] for a in (1, 2, 3)] for i in (1, 2, 3)] for _, row in tab.iterrows()]
+    )
+    np.testing.assert_array_equal(table_strains(tab), loop)
+    tab.to_parquet(tmp_path / "t.parquet", index=False)
+    np.testing.assert_array_equal(read_table(tmp_path / "t.parquet").B, B)
+    with pytest.raises(InputError, match="strain columns"):
+        table_strains(tab[["t"]])
 
 
 def test_train_strainnet_leaves_the_rows_out_of_training_and_validation_only():

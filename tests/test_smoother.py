@@ -16,6 +16,7 @@ from hallnb.data.smoother import (
     smooth_strains,
     smoothing_factor,
 )
+from hallnb.data.tables import table_strains
 from hallnb.errors import InputError
 from hallnb.evaluation import groundtruth as ge
 from hallnb.kernels.manipulator import MARKER_LAYOUTS
@@ -270,7 +271,7 @@ def test_process_take_writes_label_sd_and_status(sim3):
     }
     expect_ok = tab["truth_ok"].to_numpy() & np.isin(status, (gt.LABEL_OK, gt.LABEL_BRIDGED))
     np.testing.assert_array_equal(tab["label_ok"].to_numpy(), expect_ok)
-    q = ge.table_arrays(tab)
+    q = table_strains(tab)
     none = status == gt.LABEL_NONE
     assert np.all(np.isnan(q[none]))
     assert np.all(np.isfinite(_table_sd(tab)[~none]))
@@ -295,11 +296,11 @@ def test_process_take_per_frame_ground_truth(sim3):
     mo = read_motive(folder / "motive.csv")
     tq = res.clock.to_mocap(pf.table["t"].to_numpy(float))
     expect, _ = gt.resample(tq, mo.time, pf.fit.q)
-    q = ge.table_arrays(pf.table)
+    q = table_strains(pf.table)
     np.testing.assert_allclose(q, expect, rtol=0, atol=1e-12)
     assert not np.any(pf.table["label_status"] == gt.LABEL_BRIDGED)
     # and it is not the smoothed ground truth
-    q_s = ge.table_arrays(res.table)
+    q_s = table_strains(res.table)
     both = np.isfinite(q) & np.isfinite(q_s)
     assert np.median(np.abs(q - q_s)[both]) > 0.01
 

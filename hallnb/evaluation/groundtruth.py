@@ -23,7 +23,8 @@ what one can see.
   per-frame fit of the noiseless markers (the PCAS model error alone), against the true
   PCAS strains, per marker layout; :func:`plot_smoothing` shows them over a stretch.
 - :func:`marker_residuals`: the eq. (7) fit residual per marker.
-- :func:`plot_alignment`, :func:`plot_strain_truth`: figures (no pyplot).
+- :func:`plot_alignment`, :func:`plot_strain_truth`, :func:`plot_strain_error_over_take`,
+  :func:`plot_smoothing`: figures (no pyplot), from :mod:`hallnb.evaluation._plot`.
 """
 
 from __future__ import annotations
@@ -32,15 +33,21 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
 
 from hallnb.data.baseframe import markers_in_rod_frame
 from hallnb.data.clock import ClockMap
 from hallnb.data.markerfit import MarkerFit, fit_strains
+from hallnb.data.tables import table_strains
 from hallnb.data.takes import ProcessedTake
 from hallnb.errors import HallnbWarning, InputError
+from hallnb.evaluation._plot import (
+    plot_alignment,
+    plot_smoothing,
+    plot_strain_error_over_take,
+    plot_strain_truth,
+)
 from hallnb.kernels.manipulator import Manipulator
-from hallnb.kernels.rod import STRAIN_AXES, STRAIN_AXIS_LABELS
+from hallnb.kernels.rod import STRAIN_AXES
 
 __all__ = [
     "clock_error",
@@ -55,7 +62,6 @@ __all__ = [
     "sample_time_clock_map",
     "smoothing_errors",
     "smoothing_study",
-    "table_arrays",
     "truth_comparison",
     "truth_rows",
 ]
@@ -106,15 +112,6 @@ def truth_rows(table: pd.DataFrame, truth: Any) -> np.ndarray:
     return truth.sample_index(table["t"].to_numpy(float))
 
 
-def table_arrays(table: pd.DataFrame) -> np.ndarray:
-    """Strains ``(n, N, 3)`` (rad/m) of a processed table (columns ``q{i}_{a}``)."""
-    n_q = sum(1 for c in table.columns if c.startswith("q") and c.endswith("_1"))
-    if n_q == 0:
-        raise InputError("table: expected strain columns q1_1, q1_2, q1_3, ...")
-    cols = [f"q{i}_{a}" for i in range(1, n_q + 1) for a in (1, 2, 3)]
-    return table[cols].to_numpy(float).reshape(len(table), n_q, 3)
-
-
 def _marker_sigma(truth: Any) -> float:
     """RMS of the take's per-marker noise (m, per coordinate)."""
     return float(np.sqrt(np.mean(np.asarray(truth["mocap_marker_noise"]) ** 2)))
@@ -133,7 +130,7 @@ def truth_comparison(res: ProcessedTake, truth: Any, *, sigma: float | None = No
     """
     table = res.table
     rows_i = truth_rows(table, truth)
-    q = table_arrays(table)
+    q = table_strains(table)
     have = (rows_i >= 0) & np.all(np.isfinite(q.reshape(len(q), -1)), axis=1)
     qs = q[have]
     pcas = np.asarray(truth["sensor_pcas"])[rows_i[have]]
@@ -516,57 +513,6 @@ def smoothing_study(
     return pd.concat(summaries, ignore_index=True), pd.concat(details, ignore_index=True), kept
 
 
-def plot_smoothing(
-    res: ProcessedTake,
-    truth: Any,
-    *,
-    segment: int = 3,
-    start_s: float = 0.0,
-    seconds: float = 20.0,
-    title: str = "",
-) -> Figure:
-    """One segment's three strains over a stretch of the take (mocap frames): the true
-    PCAS strain, the per-frame eq. (7) fit (dots), the smoothed ground truth with its
-    1-sigma band, and the flagged frames shaded."""
-    from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_OK
-
-    sm = res.smoothed
-    if res.fit is None or sm is None:
-        raise InputError("plot_smoothing: expected a marker take processed with smoothing")
-    t = np.asarray(truth["mocap_t"], dtype=float)
-    t = t - t[0]
-    keep = (t >= start_s) & (t <= start_s + seconds)
-    mp = np.asarray(truth["mocap_pcas"], dtype=float)
-    i = int(segment) - 1
-    flagged = ~((sm.status == LABEL_OK) | (sm.status == LABEL_BRIDGED))
-    fig = Figure(figsize=(9, 6), constrained_layout=True)
-    axs = fig.subplots(3, 1, sharex=True)
-    for a, ax in enumerate(axs):
-        tk = t[keep]
-        q, s = sm.q[keep, i, a], sm.sd[keep, i, a]
-        ax.fill_between(tk, q - s, q + s, color="tab:green", alpha=0.2, lw=0, label="1 sigma")
-        ax.plot(tk, mp[keep, i, a], color="k", lw=1.4, label="truth (PCAS)")
-        ax.plot(tk, res.fit.q[keep, i, a], ".", ms=1.5, color="tab:red", label="per-frame")
-        ax.plot(tk, q, color="tab:green", lw=1.0, label="smoothed")
-        lo, hi = np.nanmin(mp[keep, i, a]), np.nanmax(mp[keep, i, a])
-        pad = 0.3 * (hi - lo) + 3.0
-        ax.set_ylim(lo - pad, hi + pad)
-        fk = flagged[keep]
-        if fk.any():
-            ax.fill_between(tk, lo - pad, hi + pad, where=fk, color="0.85", lw=0,
-                            label="flagged", zorder=0)  # fmt: skip
-        ax.set_ylabel(f"{STRAIN_AXIS_LABELS[a]} (rad/m)", fontsize=8)
-        ax.grid(alpha=0.3)
-    axs[0].legend(fontsize=7, ncol=5, loc="upper right")
-    axs[-1].set_xlabel("mocap time (s)")
-    fig.suptitle(
-        (f"{title}: " if title else "") + f"segment {segment}, per-frame and smoothed ground "
-        "truth against the true PCAS strain",
-        fontsize=10,
-    )
-    return fig
-
-
 def marker_residuals(fit: MarkerFit, names: list[str] | None = None) -> pd.DataFrame:
     """Distance of each measured marker from the fitted model (eq. (7)), per marker:
     mean, RMS, 95th percentile and maximum (mm) over the fitted frames."""
@@ -586,126 +532,3 @@ def marker_residuals(fit: MarkerFit, names: list[str] | None = None) -> pd.DataF
             }
         )
     return pd.DataFrame(rows)
-
-
-def plot_alignment(clock: ClockMap, truth: Any | None = None, title: str = "") -> Figure:
-    """Window lags ``t_mocap - t_board`` (ms) against board time since the first sensor
-    line, relative to the estimated lag at that line (the board clock is never rebased:
-    the lag itself is about -4.2e3 s on a board that had been running for 70 minutes),
-    with the estimated line and, when given, the true one."""
-    fig = Figure(figsize=(6.4, 3.2), constrained_layout=True)
-    ax = fig.add_subplot()
-    W = np.asarray(clock.lags).reshape(-1, 3)
-    tb = (
-        np.asarray(truth["sensor_t_us"], dtype=float) * 1e-6
-        if truth is not None
-        else (W[:, 0] if len(W) else np.zeros(2))
-    )
-    t0 = float(clock.t_board_first) if np.isfinite(clock.t_board_first) else float(tb[0])
-    lag0 = float(clock.to_mocap(t0)) - t0  # the estimated lag at the first line
-    if len(W):
-        ax.plot(W[:, 0] - t0, 1e3 * (W[:, 1] - lag0), "o", ms=4, label="window lags")
-    ax.plot(tb - t0, 1e3 * (clock.to_mocap(tb) - tb - lag0), "-", label="estimated map")
-    if truth is not None:
-        tr = sample_time_clock_map(truth)
-        ax.plot(tb - t0, 1e3 * (tr.to_mocap(tb) - tb - lag0), "--", label="true map")
-    ax.set_xlabel("board time since the first sensor line (s)")
-    ax.set_ylabel("lag - lag at the first line (ms)")
-    ax.set_title(
-        (f"{title}\n" if title else "")
-        + f"first line at Motive {clock.to_mocap(t0):.4f} s, drift {1e6 * clock.drift:+.1f} ppm "
-        f"({clock.drift_source})",
-        fontsize=9,
-    )
-    ax.legend(fontsize=8)
-    return fig
-
-
-def plot_strain_error_over_take(
-    res: ProcessedTake, truth: Any, title: str = "", threshold: float = 5.0
-) -> Figure:
-    """Ground truth minus the true PCAS strain (``sensor_pcas``) over the *whole* take,
-    one panel per segment and axis, with its RMS and the share of frames more than
-    ``threshold`` rad/m off: where the eq. (7) fit switched minima shows as spikes."""
-    table = res.table
-    q = table_arrays(table)
-    rows_i = truth_rows(table, truth)
-    t = table["t"].to_numpy(float)
-    t = t - t[0]
-    keep = rows_i >= 0
-    err = q[keep] - np.asarray(truth["sensor_pcas"])[rows_i[keep]]
-    tk = t[keep]
-    N = q.shape[1]
-    fig = Figure(figsize=(9, 1.7 * N + 0.8), constrained_layout=True)
-    axs = fig.subplots(N, 3, squeeze=False, sharex=True, sharey=True)
-    for i in range(N):
-        for a in range(3):
-            ax = axs[i, a]
-            e = err[:, i, a]
-            ok = np.isfinite(e)
-            ax.plot(tk, e, lw=0.5, color="tab:red")
-            ax.axhline(0, color="k", lw=0.5)
-            rms = float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else float("nan")
-            far = float(np.mean(np.abs(e[ok]) > threshold)) if ok.any() else float("nan")
-            ax.set_title(
-                f"segment {i + 1}, {STRAIN_AXIS_LABELS[a]}: RMS {rms:.2f}, "
-                f"{100 * far:.1f} % > {threshold:g}",
-                fontsize=8,
-            )
-            ax.grid(alpha=0.3)
-            if a == 0:
-                ax.set_ylabel("error (rad/m)")
-    for a in range(3):
-        axs[-1, a].set_xlabel("board time (s)")
-    lim = np.nanpercentile(np.abs(err), 99.9) if np.isfinite(err).any() else 1.0
-    axs[0, 0].set_ylim(-1.2 * lim, 1.2 * lim)
-    span = f"the whole {tk[-1] - tk[0]:.0f} s take" if tk.size else "the take"
-    fig.suptitle(
-        (f"{title}: " if title else "") + f"ground truth minus the true PCAS strain over {span}",
-        fontsize=10,
-    )
-    return fig
-
-
-def plot_strain_truth(
-    res: ProcessedTake, truth: Any, seconds: float = 20.0, title: str = ""
-) -> Figure:
-    """Ground-truth strains of the table against the truth (``sensor_pcas``, and
-    ``sensor_u`` dotted) over the first ``seconds`` of the take, one panel per segment
-    and axis."""
-    table = res.table
-    q = table_arrays(table)
-    rows_i = truth_rows(table, truth)
-    t = table["t"].to_numpy(float)
-    t = t - t[0]
-    keep = (t <= seconds) & (rows_i >= 0)
-    N = q.shape[1]
-    fig = Figure(figsize=(9, 1.9 * N + 0.6), constrained_layout=True)
-    axs = fig.subplots(N, 3, squeeze=False, sharex=True)
-    for i in range(N):
-        for a in range(3):
-            ax = axs[i, a]
-            ax.plot(
-                t[keep],
-                np.asarray(truth["sensor_pcas"])[rows_i[keep], i, a],
-                lw=1.5,
-                label="truth (PCAS)",
-            )
-            ax.plot(
-                t[keep],
-                np.asarray(truth["sensor_u"])[rows_i[keep], i, a],
-                ":",
-                lw=1,
-                label="truth (mean)",
-            )
-            ax.plot(t[keep], q[keep, i, a], lw=0.8, label="ground truth")
-            ax.set_title(f"segment {i + 1}, {STRAIN_AXIS_LABELS[a]}", fontsize=8)
-            if a == 0:
-                ax.set_ylabel("rad/m")
-    for a in range(3):
-        axs[-1, a].set_xlabel("board time (s)")
-    axs[0, 0].legend(fontsize=7)
-    fig.suptitle(
-        (f"{title}: " if title else "") + f"the first {seconds:g} s of the take", fontsize=10
-    )
-    return fig

@@ -52,6 +52,8 @@ __all__ = [
     "compare_estimators",
     "coverage",
     "coverage_table",
+    "ground_truth_errors",
+    "load_rig_takes",
     "noise_only_errors",
     "shape_errors",
     "truth_at_table",
@@ -106,6 +108,97 @@ def truth_at_table(take_dir: str | Path, t: np.ndarray) -> TableTruth:
         B_true=np.asarray(truth.sensor_B_true[idx], float),
         index=idx,
     )
+
+
+def load_rig_takes(
+    takes: Mapping[str, tuple[Path, Path]], segments: int, device_seed: int = 0
+) -> dict[str, Any]:
+    """The arrays notebook 06 learns from and scores on, with the simulator's truth.
+
+    Parameters
+    ----------
+    takes : mapping
+        ``"train"`` and each test program -> ``(take folder, processed table)``, as
+        :func:`hallnb.face.pipeline.ensure_sim_rig` gives them.
+    segments : int
+        1 or 3: the simulated manipulator.
+    device_seed : int
+        Which simulated rig (:func:`hallnb.rig.sim.make_device`): its true fabrication.
+
+    Returns
+    -------
+    dict
+        ``train``: the training take's valid rows whose label is ok (``valid & label_ok``,
+        docs/strainnet.md); ``tests``: each test program's valid rows; each a dict of
+        ``take`` (folder), ``t`` (n,) s, ``B`` (n, S, 3) T, ``q`` (n, N, 3) rad/m and
+        ``truth`` (:class:`TableTruth`); ``manipulator``
+        (:class:`hallnb.kernels.manipulator.Manipulator`) and ``device``
+        (:class:`hallnb.rig.sim.SimDevice`).
+    """
+    from hallnb.data.tables import read_table
+    from hallnb.kernels.manipulator import Manipulator
+    from hallnb.rig.sim import make_device
+
+    take, table = takes["train"]
+    tab = read_table(table)
+    t, B, q = tab.t[tab.label_ok], tab.B[tab.label_ok], tab.q[tab.label_ok]
+    print(
+        f"{take.name}: {int((~tab.label_ok).sum())} of {len(tab.t)} valid rows left out"
+        " (flagged labels)"
+    )
+    train = dict(
+        take=take, t=t, B=as_pairs(B, "B"), q=as_pairs(q, "q"), truth=truth_at_table(take, t)
+    )
+    tests = {}
+    for prog, (tk, table) in takes.items():
+        if prog == "train":
+            continue
+        d = read_table(table)
+        tests[prog] = dict(
+            take=tk,
+            t=d.t,
+            B=as_pairs(d.B, "B"),
+            q=as_pairs(d.q, "q"),
+            truth=truth_at_table(tk, d.t),
+        )
+    man = Manipulator.load(take / "manipulator.json")
+    return dict(
+        train=train, tests=tests, manipulator=man, device=make_device(segments, device_seed)
+    )
+
+
+def ground_truth_errors(data: Mapping[int, Mapping[str, Any]]) -> pd.DataFrame:
+    """The error of the mocap ground truth itself: processed table against the truth.
+
+    Parameters
+    ----------
+    data : mapping
+        Segments -> :func:`load_rig_takes`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Indexed by ``(segments, take)``: ``frames``, and per axis (torsion, bending y,
+        bending z) ``mean``, ``max`` of the absolute error and ``bias`` (the mean signed
+        error), over all segments, rad/m.
+    """
+    rows = []
+    ax3 = ("torsion", "bending y", "bending z")
+    for n, d in data.items():
+        for name, part in [("train", d["train"]), *d["tests"].items()]:
+            err = part["q"] - part["truth"].q
+            e = np.abs(err)
+            rows.append(
+                {
+                    "segments": n,
+                    "take": name,
+                    "frames": len(e),
+                    **{f"mean {a}": e[..., i].mean() for i, a in enumerate(ax3)},
+                    **{f"max {a}": e[..., i].max() for i, a in enumerate(ax3)},
+                    **{f"bias {a}": err[..., i].mean() for i, a in enumerate(ax3)},
+                }
+            )
+    return pd.DataFrame(rows).set_index(["segments", "take"])
 
 
 # ----------------------------------------------------------------------------- uncertainty

@@ -38,7 +38,6 @@ __all__ = [
     "field_change",
     "load_take_arrays",
     "motion_blocks",
-    "prepare_device",
     "rate_check",
     "truth_on_samples",
 ]
@@ -292,7 +291,7 @@ class TakeArrays:
     whose label may train (all of them where the table does not flag its labels);
     ``label_flagged`` (n,) bool: the rows whose label is flagged, or None where the table
     does not say (an older table); ``q_sd`` (n, N, 3) the labels' standard deviations
-    (rad/m, NaN where unknown). See :class:`hallnb.face.pipeline.TableArrays`.
+    (rad/m, NaN where unknown). See :class:`hallnb.data.tables.TableArrays`.
     """
 
     name: str
@@ -311,14 +310,14 @@ class TakeArrays:
 
 
 def load_take_arrays(take_dir: str | Path, table: str | Path, target: str = "pcas") -> TakeArrays:
-    """:func:`hallnb.face.pipeline.load_table` of ``table`` (valid rows, flagged labels
+    """:func:`hallnb.data.tables.read_table` of ``table`` (valid rows, flagged labels
     included: scores need them), plus the true strains of those rows when ``take_dir``
     holds a ``truth.npz`` (simulated takes)."""
-    from hallnb.face.pipeline import load_table
+    from hallnb.data.tables import read_table
     from hallnb.rig.sim import load_truth
 
     take_dir = Path(take_dir)
-    d = load_table(table)
+    d = read_table(table)
     truth = q_truth = None
     if (take_dir / "truth.npz").exists():
         truth = load_truth(take_dir)
@@ -416,7 +415,8 @@ class DeviceRun:
     simulator's true strains of the same rows (None for a real take), saved at
     ``truth_model_path``; ``tests``: the test-program takes by program name;
     ``training_rows``: what the training rule left out
-    (:func:`hallnb.face.pipeline.training_row_counts`).
+    (:func:`hallnb.face.pipeline.training_row_counts`). Made by
+    :func:`hallnb.face.pipeline.prepare_rig_model`.
     """
 
     segments: int
@@ -428,82 +428,6 @@ class DeviceRun:
     truth_model_path: Path | None
     tests: dict[str, TakeArrays]
     training_rows: dict[str, int] | None = None
-
-
-def prepare_device(
-    segments: int,
-    *,
-    seed: int = 0,
-    quick: bool = True,
-    data_dir: str | Path | None = None,
-    out_dir: str | Path | None = None,
-    test_programs: list[str] | tuple[str, ...] = (),
-    target: str = "pcas",
-    truth_net: bool = True,
-    **train_options: Any,
-) -> DeviceRun:
-    """Train a device's networks and load its test takes (made if missing).
-
-    The training take and its table come from :mod:`hallnb.face.pipeline` at
-    :func:`~hallnb.face.pipeline.sizes` (``ensure_sim_take``, ``ensure_processed``); the
-    networks are (re)trained by :func:`~hallnb.face.pipeline.ensure_models` with
-    ``train_options`` (:class:`hallnb.learn.strainnet.TrainOptions`), so notebook 05 finds them
-    at :func:`~hallnb.face.pipeline.model_path`. With ``truth_net`` and a simulated take, a
-    second set is trained with the same options, split and rows on the true strains
-    (``target``) and saved under the tag ``truth``. Both train on the rows whose label is
-    ok (``label_ok``; flagged labels are left out of the training and validation blocks,
-    docs/strainnet.md); ``train`` and the test takes keep every valid row, for scoring.
-    Each test program is simulated at the pipeline's test length and processed likewise.
-    """
-    from hallnb.face import pipeline
-    from hallnb.learn.strainnet import (
-        StrainNet,
-        StrainNetSet,
-        load_strainnet,
-        time_ordered_split,
-        train_strainnet,
-        training_source,
-    )
-
-    root = pipeline.data_root(data_dir, out_dir)
-    sz = pipeline.sizes(segments, quick)
-
-    folders: dict[str, Path] = {}
-
-    def take(program: str, seconds: float | None) -> TakeArrays:
-        folder = folders[program] = pipeline.ensure_sim_take(
-            segments,
-            program,
-            seconds=seconds,
-            seed=pipeline.take_seed(seed, program),
-            data_dir=root,
-            progress=False,
-        )
-        return load_take_arrays(folder, pipeline.ensure_processed(folder, data_dir=root), target)
-
-    train = take("train", sz.train_seconds)
-    path = pipeline.ensure_models(
-        segments, seed=seed, quick=quick, data_dir=root, force=True, **train_options
-    )
-    net = load_strainnet(path)
-    split = time_ordered_split(len(train.t))
-    net_t, path_t = None, None
-    if truth_net and train.q_truth is not None:
-        if not np.all(np.isfinite(train.q_truth)):
-            raise InputError(f"{train.name}: some table rows match no simulator sample")
-        print(f"training {segments} network(s) on the true strains ({target}) of the same rows")
-        net_t, _ = train_strainnet(
-            train.B, train.q_truth, seed=seed, train_rows=train.label_ok, **train_options
-        )
-        if isinstance(net_t, StrainNet):
-            net_t = StrainNetSet([net_t])
-        for n in net_t.nets:
-            n.metadata["trained_on"] = training_source(folders["train"], "truth")
-        path_t = pipeline.model_path(segments, seed, 0, root, tag="truth")
-        net_t.save(path_t)
-    tests = {p: take(p, sz.test_seconds) for p in test_programs}
-    counts = pipeline.training_row_counts(train.label_ok, split)
-    return DeviceRun(segments, train, split, net, path, net_t, path_t, tests, counts)
 
 
 def evaluate_device(run: DeviceRun) -> pd.DataFrame:

@@ -39,16 +39,16 @@ __all__ = [
     "TEST_PROGRAMS",
     "TRAIN_TIME_LIMIT_S",
     "Sizes",
-    "TableArrays",
     "clock_path",
     "data_root",
     "drift_take",
     "ensure_models",
     "ensure_processed",
+    "ensure_sim_rig",
     "ensure_sim_take",
-    "load_table",
-    "load_table_arrays",
     "model_path",
+    "prepare_inversion_data",
+    "prepare_rig_model",
     "processed_path",
     "sim_take_name",
     "sizes",
@@ -254,123 +254,6 @@ def ensure_processed(
     return out
 
 
-@dataclass
-class TableArrays:
-    """Rows of a processed table (docs/groundtruth.md) as arrays, in time order.
-
-    Attributes
-    ----------
-    t : (n,) board time (s).
-    B : (n, S, 3) field (T).
-    q : (n, N, 3) strain labels (rad/m).
-    label_ok : (n,) bool
-        ``label_ok`` of the table: a label to train on. A table without ``label_status``
-        (an older one) has every label ok.
-    label_status : (n,) int8 or None
-        ``label_status`` (:data:`hallnb.data.markerfit.LABEL_OK` ...), None where the table
-        has none.
-    q_sd : (n, N, 3)
-        Standard deviation of each label (rad/m), NaN where the table does not give it.
-    """
-
-    t: np.ndarray
-    B: np.ndarray
-    q: np.ndarray
-    label_ok: np.ndarray
-    label_status: np.ndarray | None
-    q_sd: np.ndarray
-
-    @property
-    def flags_known(self) -> bool:
-        """Whether the table flags its labels (it has a ``label_status`` column)."""
-        return self.label_status is not None
-
-    @property
-    def label_flagged(self) -> np.ndarray | None:
-        """(n,) bool: a label that is there but not ok (flagged as uncertain); None where
-        the table does not flag its labels."""
-        if self.label_status is None:
-            return None
-        return np.all(np.isfinite(self.q.reshape(len(self.q), -1)), axis=1) & ~self.label_ok
-
-
-def load_table(
-    path: str | Path, *, valid_only: bool = True, label_ok_only: bool = False
-) -> TableArrays:
-    """The rows of a processed table with their label flags and standard deviations.
-
-    Parameters
-    ----------
-    path : str or Path
-        A processed table (Parquet, docs/groundtruth.md).
-    valid_only : bool
-        Keep the rows with ground truth and no sensor error (``valid``).
-    label_ok_only : bool
-        Keep the rows whose label is ok as well (``label_ok``: not flagged; a label
-        bridged over an occlusion gap is ok): the rows to train on
-        (docs/strainnet.md, *Which rows train*). A table without these columns (an older
-        one) counts every label as ok.
-
-    Returns
-    -------
-    TableArrays
-    """
-    import pandas as pd
-
-    from hallnb.learn.strainnet import arrays_from_table
-
-    df = pd.read_parquet(path)
-    if "t" not in df:
-        raise InputError(f"{path}: expected a processed table with a 't' column, got {list(df)}")
-    df = df.sort_values("t", kind="stable")
-    keep = np.ones(len(df), bool)
-    if valid_only and "valid" in df:
-        keep &= df["valid"].to_numpy(bool)
-    n_s = sum(1 for c in df.columns if c.endswith("_x") and c.startswith("B"))
-    n_q = sum(1 for c in df.columns if re.fullmatch(r"q\d+_1", str(c)))
-    strains = [[f"q{i}_{a}" for a in (1, 2, 3)] for i in range(1, n_q + 1)]
-    if "label_ok" in df and "label_status" in df:
-        label_ok = df["label_ok"].to_numpy(bool)
-    elif "label_status" in df:
-        from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_OK
-
-        st = df["label_status"].to_numpy()
-        label_ok = (st == LABEL_OK) | (st == LABEL_BRIDGED)
-    else:  # an older table: every label is ok
-        label_ok = np.ones(len(df), bool)
-    if label_ok_only:
-        keep &= label_ok
-    df = df[keep]
-    label_ok = label_ok[keep]
-    fields = [[f"B{i}_{a}" for a in "xyz"] for i in range(1, n_s + 1)]
-    try:
-        t, B, q = arrays_from_table(df, fields, strains, "t")
-    except InputError as exc:
-        raise InputError(f"{path}: {exc}") from exc
-    status = df["label_status"].to_numpy().astype(np.int8) if "label_status" in df else None
-    sd = np.full((len(df), n_q, 3), np.nan)
-    for i in range(n_q):
-        for a in range(3):
-            col = f"q{i + 1}_{a + 1}_sd"
-            if col in df:
-                sd[:, i, a] = df[col].to_numpy(float)
-    # arrays_from_table gives (n, 3) for one group; keep the segment axis: (n, 1, 3)
-    return TableArrays(
-        t, B.reshape(len(B), n_s, 3), q.reshape(len(q), n_q, 3), label_ok, status, sd
-    )
-
-
-def load_table_arrays(path: str | Path, valid_only: bool = True, *, label_ok_only: bool = False):
-    """``(t, B (n, S, 3), q (n, N, 3))`` from a processed table (docs/groundtruth.md).
-
-    With ``valid_only`` the rows without ground truth or with a sensor error are dropped;
-    with ``label_ok_only`` the rows with a flagged label too (the rows to train on). The
-    label flags and standard deviations of the rows: :func:`load_table`.
-    """
-    d = load_table(path, valid_only=valid_only, label_ok_only=label_ok_only)
-    return d.t, d.B, d.q
-
-
 def training_row_counts(train_rows: Any, split: Any) -> dict[str, int]:
     """What the training rule leaves out of a time-ordered split.
 
@@ -445,6 +328,7 @@ def ensure_models(
     Levenberg-Marquardt (:func:`hallnb.learn.strainnet.train_strainnet`); ``train_options`` go
     to :class:`hallnb.learn.strainnet.TrainOptions` (default: :func:`training_budget`).
     """
+    from hallnb.data.tables import read_table
     from hallnb.learn.strainnet import (
         StrainNet,
         StrainNetSet,
@@ -466,7 +350,7 @@ def ensure_models(
     table = ensure_processed(take, data_dir=root)
     if path.exists() and not force and path.stat().st_mtime >= table.stat().st_mtime:
         return path
-    d = load_table(table)
+    d = read_table(table)
     opts: dict[str, object] = dict(training_budget(segments, quick))
     opts.update(train_options)
     print(
@@ -482,3 +366,181 @@ def ensure_models(
     path.parent.mkdir(parents=True, exist_ok=True)
     net.save(path)
     return path
+
+
+def ensure_sim_rig(
+    segments: int,
+    programs: list[str] | tuple[str, ...] = (),
+    *,
+    seed: int = 0,
+    quick: bool = True,
+    device_seed: int = 0,
+    data_dir: str | Path | None = None,
+    out_dir: str | Path | None = None,
+) -> dict[str, tuple[Path, Path]]:
+    """The training take and the test takes of one simulated rig, made where missing.
+
+    The training take is simulated at :func:`sizes`' training length, each test program at
+    its test length, with :func:`take_seed`; each is processed by :func:`ensure_processed`.
+
+    Parameters
+    ----------
+    segments : int
+        1 or 3: the simulated manipulator (:func:`hallnb.rig.sim.make_device`).
+    programs : sequence of str
+        Test programs (e.g. :data:`TEST_PROGRAMS` ``[segments]``).
+    seed : int
+        Root seed of the run (:func:`take_seed`).
+    quick : bool
+        The quick take lengths (:func:`sizes`).
+    device_seed : int
+        Which simulated rig.
+    data_dir, out_dir : str or Path, optional
+        The data root (:func:`data_root`).
+
+    Returns
+    -------
+    dict
+        ``"train"`` and each program -> ``(take folder, processed table)``.
+    """
+    root = data_root(data_dir, out_dir)
+    sz = sizes(segments, quick)
+    takes = {}
+    for program in ("train", *programs):
+        folder = ensure_sim_take(
+            segments,
+            program,
+            seconds=sz.train_seconds if program == "train" else sz.test_seconds,
+            seed=take_seed(seed, program),
+            device_seed=device_seed,
+            data_dir=root,
+            progress=False,
+        )
+        takes[program] = (folder, ensure_processed(folder, data_dir=root))
+    return takes
+
+
+def prepare_rig_model(
+    segments: int,
+    *,
+    seed: int = 0,
+    quick: bool = True,
+    data_dir: str | Path | None = None,
+    out_dir: str | Path | None = None,
+    test_programs: list[str] | tuple[str, ...] = (),
+    target: str = "pcas",
+    truth_net: bool = True,
+    **train_options: Any,
+) -> Any:
+    """Train a simulated rig's strain networks and load its takes (made if missing).
+
+    The takes come from :func:`ensure_sim_rig`; the networks are (re)trained by
+    :func:`ensure_models` with ``train_options`` (:class:`hallnb.learn.strainnet.TrainOptions`),
+    so notebook 05 finds them at :func:`model_path`. With ``truth_net`` and a simulated take,
+    a second set is trained with the same options, split and rows on the true strains
+    (``target``) and saved under the tag ``truth``. Both train on the rows whose label is ok
+    (``label_ok``; flagged labels are left out of the training and validation blocks,
+    docs/strainnet.md); ``train`` and the test takes keep every valid row, for scoring.
+
+    Parameters
+    ----------
+    segments : int
+        1 or 3: the simulated manipulator.
+    seed : int
+        Root seed of the takes (:func:`take_seed`) and of the networks' initial weights.
+    quick : bool
+        The quick take lengths and training budget (:func:`sizes`, :func:`training_budget`).
+    data_dir, out_dir : str or Path, optional
+        The data root (:func:`data_root`).
+    test_programs : sequence of str
+        Test programs to simulate and load.
+    target : {"pcas", "u"}
+        The true strains (:data:`hallnb.evaluation.strainnet.TRUTH_TARGETS`).
+    truth_net : bool
+        Train the networks on the true strains as well.
+    **train_options
+        To :class:`hallnb.learn.strainnet.TrainOptions`.
+
+    Returns
+    -------
+    hallnb.evaluation.strainnet.DeviceRun
+    """
+    from hallnb.evaluation.strainnet import DeviceRun, load_take_arrays
+    from hallnb.learn.strainnet import (
+        StrainNet,
+        StrainNetSet,
+        load_strainnet,
+        time_ordered_split,
+        train_strainnet,
+        training_source,
+    )
+
+    root = data_root(data_dir, out_dir)
+    takes = ensure_sim_rig(segments, test_programs, seed=seed, quick=quick, data_dir=root)
+    arrays = {p: load_take_arrays(folder, table, target) for p, (folder, table) in takes.items()}
+    train = arrays.pop("train")
+    path = ensure_models(
+        segments, seed=seed, quick=quick, data_dir=root, force=True, **train_options
+    )
+    net = load_strainnet(path)
+    split = time_ordered_split(len(train.t))
+    net_t, path_t = None, None
+    if truth_net and train.q_truth is not None:
+        if not np.all(np.isfinite(train.q_truth)):
+            raise InputError(f"{train.name}: some table rows match no simulator sample")
+        print(f"training {segments} network(s) on the true strains ({target}) of the same rows")
+        net_t, _ = train_strainnet(
+            train.B, train.q_truth, seed=seed, train_rows=train.label_ok, **train_options
+        )
+        if isinstance(net_t, StrainNet):
+            net_t = StrainNetSet([net_t])
+        for n in net_t.nets:
+            n.metadata["trained_on"] = training_source(takes["train"][0], "truth")
+        path_t = model_path(segments, seed, 0, root, tag="truth")
+        net_t.save(path_t)
+    counts = training_row_counts(train.label_ok, split)
+    return DeviceRun(segments, train, split, net, path, net_t, path_t, arrays, counts)
+
+
+def prepare_inversion_data(
+    segments: list[int] | tuple[int, ...],
+    *,
+    seed: int = 0,
+    quick: bool = True,
+    device_seed: int = 0,
+    data_dir: str | Path | None = None,
+    out_dir: str | Path | None = None,
+) -> dict[int, dict[str, Any]]:
+    """Notebook 06's data: per simulated rig, its takes (:func:`ensure_sim_rig` with the
+    :data:`TEST_PROGRAMS`) as :func:`hallnb.evaluation.inversion.load_rig_takes` arrays.
+
+    Parameters
+    ----------
+    segments : sequence of int
+        The rigs (1 and/or 3 segments).
+    seed, quick, device_seed, data_dir, out_dir
+        As in :func:`ensure_sim_rig`.
+
+    Returns
+    -------
+    dict
+        Segments -> :func:`hallnb.evaluation.inversion.load_rig_takes`.
+    """
+    from hallnb.evaluation.inversion import load_rig_takes
+
+    root = data_root(data_dir, out_dir)
+    return {
+        n: load_rig_takes(
+            ensure_sim_rig(
+                n,
+                TEST_PROGRAMS[n],
+                seed=seed,
+                quick=quick,
+                device_seed=device_seed,
+                data_dir=root,
+            ),
+            n,
+            device_seed,
+        )
+        for n in segments
+    }

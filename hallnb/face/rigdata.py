@@ -301,9 +301,11 @@ def groundtruth_frame(processed: Any) -> pd.DataFrame:
     ``status`` (:data:`STATUS`: ``ok``, ``sensor_error``, ``fit_failed`` (the marker fit did
     not converge) or ``no_mocap`` (occluded, or outside the mocap recording)).
     """
+    from hallnb.data.tables import strain_columns, strain_sd_columns, table_sizes
+
     tab = processed.table
     t = tab["t"].to_numpy(float)
-    n_seg = sum(1 for c in tab.columns if c.startswith("q") and c.endswith("_1"))
+    n_seg = table_sizes(tab)[1]
     out = pd.DataFrame(
         {
             "seq": tab["seq"].to_numpy(np.int64) if "seq" in tab else np.arange(t.size),
@@ -312,11 +314,10 @@ def groundtruth_frame(processed: Any) -> pd.DataFrame:
         }
     )
     for i in range(1, n_seg + 1):
-        for k in (1, 2, 3):
-            out[f"q{i}_k{k}"] = tab[f"q{i}_{k}"].to_numpy(float)
+        for k, col in enumerate(strain_columns(i), 1):
+            out[f"q{i}_k{k}"] = tab[col].to_numpy(float)
     for i in range(1, n_seg + 1):
-        for k in (1, 2, 3):
-            col = f"q{i}_{k}_sd"
+        for k, col in enumerate(strain_sd_columns(i), 1):
             out[f"q{i}_k{k}_sd"] = tab[col].to_numpy(float) if col in tab else np.nan
     names = np.array(["ok", "uncertain", "bridged", "none"])
     if "label_status" in tab:
@@ -374,34 +375,6 @@ def process_rig(rig: Rig, out_root: str | Path, **options: Any) -> dict[str, Any
     return done
 
 
-def _arrays(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(t, B (n, S, 3), q (n, N, 3))`` of the valid rows of a processed table."""
-    tab = table[table["valid"].to_numpy(bool)]
-    n_s = sum(1 for c in tab.columns if c.startswith("B") and c.endswith("_x"))
-    n_q = sum(1 for c in tab.columns if c.startswith("q") and c.endswith("_1"))
-    B = np.stack([tab[[f"B{i}_{a}" for a in "xyz"]].to_numpy(float) for i in range(1, n_s + 1)], 1)
-    q = np.stack(
-        [tab[[f"q{i}_{a}" for a in (1, 2, 3)]].to_numpy(float) for i in range(1, n_q + 1)], 1
-    )
-    return tab["t"].to_numpy(float), B, q
-
-
-def _label_arrays(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray | None]:
-    """``(label_ok, label_flagged)`` of the valid rows of a processed table, in the order
-    of :func:`_arrays`: the labels to train on, and the flagged ones (``label_ok`` false),
-    None where the table does not flag its labels (an older one: every label ok)."""
-    tab = table[table["valid"].to_numpy(bool)]
-    if "label_status" not in tab:
-        return np.ones(len(tab), bool), None
-    if "label_ok" in tab:
-        ok = tab["label_ok"].to_numpy(bool)
-    else:
-        from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_OK
-
-        ok = tab["label_status"].isin([LABEL_OK, LABEL_BRIDGED]).to_numpy(bool)
-    return ok, ~ok
-
-
 @dataclass
 class RigModel:
     """What :func:`train_rig` made: the networks, where they are, and the data they saw.
@@ -441,18 +414,18 @@ def train_rig(
     ``OUT/data/models/<rig>/strainnet.npz``. ``processed`` maps each take's name to its
     :class:`hallnb.data.takes.ProcessedTake` or its processed table.
     """
+    from hallnb.data.tables import table_arrays
     from hallnb.face.pipeline import training_row_counts
     from hallnb.learn.strainnet import StrainNet, StrainNetSet, train_strainnet
 
     if not rig.train:
         raise InputError(f"{rig.path / 'train'}: no training take")
     tables = [getattr(processed[t.name], "table", processed[t.name]) for t in rig.train]
-    parts = [_arrays(tab) for tab in tables]
-    labels = [_label_arrays(tab) for tab in tables]
-    B = np.concatenate([p[1] for p in parts])
-    q = np.concatenate([p[2] for p in parts])
-    label_ok = np.concatenate([lab[0] for lab in labels])
-    flags = [lab[1] for lab in labels]
+    parts = [table_arrays(tab, sort=False) for tab in tables]
+    B = np.concatenate([p.B for p in parts])
+    q = np.concatenate([p.q for p in parts])
+    label_ok = np.concatenate([p.label_ok for p in parts])
+    flags = [p.label_flagged for p in parts]
     flagged = None if any(f is None for f in flags) else np.concatenate(flags)
     if len(B) < 20:
         raise InputError(
@@ -538,21 +511,18 @@ def _flags_of_take(out: RigOutputs, name: str) -> pd.DataFrame | None:
     path = out.processed / f"{name}.parquet"
     if not path.is_file():
         return None
+    from hallnb.data.tables import table_arrays
+
     tab = pd.read_parquet(path)
     if "label_status" not in tab or "t" not in tab:
         return None
     t = tab["t"].to_numpy(float)
-    ok = tab["label_ok"].to_numpy(bool) if "label_ok" in tab else None
-    if ok is None:
-        from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_OK
-
-        ok = tab["label_status"].isin([LABEL_OK, LABEL_BRIDGED]).to_numpy(bool)
-    has = tab["truth_ok"].to_numpy(bool) if "truth_ok" in tab else np.ones(t.size, bool)
+    flagged = table_arrays(tab, valid_only=False, sort=False).label_flagged
     return pd.DataFrame(
         {
             "seq": tab["seq"].to_numpy(np.int64) if "seq" in tab else np.arange(t.size),
             "t_us": _t_us_printed(t),
-            "label_flagged": has & ~ok,
+            "label_flagged": flagged,
         }
     )
 

@@ -156,45 +156,6 @@ def _has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-class _Plot:
-    """Tip position (estimated, true) and strains over time, redrawn a few times a second."""
-
-    def __init__(self, n_seg: int, with_truth: bool, window: int = 900) -> None:
-        import matplotlib.pyplot as plt
-
-        self.plt = plt
-        plt.ion()
-        self.fig, (self.ax_tip, self.ax_q) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-        self.ax_tip.set_ylabel("tip (mm)")
-        self.ax_q.set_ylabel("strain (rad/m)")
-        self.ax_q.set_xlabel("board time (s)")
-        self.window = window
-        self.t: list[float] = []
-        self.tip: list[np.ndarray] = []
-        self.true: list[np.ndarray] = []
-        self.q: list[np.ndarray] = []
-        self.with_truth = with_truth
-        self.n_seg = n_seg
-
-    def add(self, t: float, tip: np.ndarray, q: np.ndarray, true: np.ndarray | None) -> None:
-        for lst, v in ((self.t, t), (self.tip, tip), (self.q, q.ravel()), (self.true, true)):
-            lst.append(v)
-            del lst[: max(0, len(lst) - self.window)]
-
-    def draw(self) -> None:
-        t = np.asarray(self.t)
-        self.ax_tip.cla()
-        self.ax_q.cla()
-        tip = 1e3 * np.asarray(self.tip)
-        for a, c in zip(range(3), "rgb"):
-            self.ax_tip.plot(t, tip[:, a], c, label=f"{'xyz'[a]} est")
-            if self.with_truth and all(v is not None for v in self.true):
-                self.ax_tip.plot(t, 1e3 * np.asarray(self.true)[:, a], c + "--", label="true")
-        self.ax_tip.legend(loc="upper left", fontsize=7, ncol=3)
-        self.ax_q.plot(t, np.asarray(self.q))
-        self.plt.pause(0.001)
-
-
 def _fmt(v: np.ndarray, scale: float = 1.0, w: int = 6, d: int = 1) -> str:
     return " ".join(f"{x * scale:{w}.{d}f}" for x in np.ravel(v))
 
@@ -228,7 +189,9 @@ def run(args: argparse.Namespace) -> int:
     plot = None
     if args.plot:
         if _has_display():
-            plot = _Plot(man.n_segments, truth is not None)
+            from hallnb.face._plot import LivePlot
+
+            plot = LivePlot(man.n_segments, truth is not None)
         else:
             print("hallnb live: no display; printing instead of plotting", file=sys.stderr)
     n_seg = man.n_segments
