@@ -1,19 +1,19 @@
-"""Progress bars: tqdm's notebook widget in a live notebook, its text bar everywhere else.
+"""Is a person watching? Progress bars and widgets in a live notebook, text everywhere else.
 
-The stages report progress through :func:`progress` so that none of them imports the face.
-:func:`is_interactive` decides, by these rules in order:
+When is a session interactive? :func:`is_interactive` applies these rules in order:
 
 1. ``HALLNB_INTERACTIVE`` set to ``1/true/yes/on`` or ``0/false/no/off`` decides
    (``hallnb reproduce`` and the test suite set it to ``0``);
 2. ``PAPERMILL_EXECUTION`` set (to anything but ``0`` or empty): not interactive;
 3. not inside an IPython *kernel* (a plain script, a terminal IPython): not interactive;
 4. the kernel was started by a batch executor (its parent process runs papermill,
-   pytest/nbmake, ``jupyter nbconvert`` or ``jupyter execute``; checked on Linux through
-   ``/proc``): not interactive;
+   pytest/nbmake, ``jupyter nbconvert`` or ``jupyter execute``; checked on Linux
+   through ``/proc``): not interactive;
 5. otherwise (JupyterLab, Notebook, VS Code, Voila): interactive.
 
-``tqdm.auto`` would build a widget in any kernel, papermill's and nbmake's included, so
-nothing in the package imports it.
+Progress bars follow the same switch (:func:`progress`): a widget bar in a live
+notebook, a text bar everywhere else. ``tqdm.auto`` would build a widget in any kernel,
+papermill's and nbmake's included, so nothing else in the package imports it.
 """
 
 from __future__ import annotations
@@ -56,14 +56,12 @@ def _is_batch_argv(argv: list[str]) -> bool:
 
 
 def is_interactive() -> bool:
-    """Whether widgets would reach a person: a live kernel with a frontend (module docs).
+    """Whether widgets would reach a person: a live kernel with a frontend.
 
     Returns
     -------
     bool
-        True in a live notebook (JupyterLab, Notebook, VS Code, Voila); False in a script,
-        a terminal, under papermill, nbmake or ``jupyter execute``, or where
-        ``HALLNB_INTERACTIVE`` says so.
+        The rules of the module docstring, in order.
     """
     forced = os.environ.get("HALLNB_INTERACTIVE", "").strip().lower()
     if forced in _TRUE:
@@ -82,18 +80,19 @@ def is_interactive() -> bool:
 def progress(iterable: Any = None, **kwargs: Any) -> Any:
     """A tqdm progress bar: the notebook widget when :func:`is_interactive`, else text.
 
+    Under papermill and nbmake the text bar goes to the cell's stderr, no widget is built.
+
     Parameters
     ----------
     iterable : iterable, optional
-        What to iterate over; None for a bar advanced by hand (``update``).
+        What to iterate over (none: a bar updated by hand).
     **kwargs
         tqdm's arguments (``desc``, ``total``, ``unit``, ``leave``, ``disable`` ...).
 
     Returns
     -------
     tqdm.tqdm
-        The bar (``tqdm.notebook.tqdm`` in a live notebook). Under papermill and nbmake
-        the text bar goes to the cell's stderr, no widget is built.
+        The bar, an iterable over ``iterable``.
     """
     if is_interactive():
         try:
