@@ -28,6 +28,7 @@ from hallnb.kernels._checks import as_batch
 
 __all__ = [
     "ROTATION_TOL",
+    "SERIES_ANGLE",
     "SMALL_ANGLE",
     "ad_se3",
     "adjoint",
@@ -43,8 +44,16 @@ __all__ = [
     "vee_so3",
 ]
 
-#: Below this rotation angle (rad) the closed forms switch to their Taylor series.
+#: Below this rotation angle (rad) the tangent operator (:func:`right_jacobian_se3`) and
+#: ``V^-1`` of :func:`log_se3` switch to their Taylor series.
 SMALL_ANGLE = 1e-2
+
+#: Below this rotation angle (rad) the coefficients of the exponential, ``sin t / t``,
+#: ``(1 - cos t) / t^2``, ``(t - sin t) / t^3`` and the derivatives of the last two
+#: (:func:`exp_so3`, :func:`exp_se3`, :func:`log_so3` and the lanes-last kernels of
+#: :mod:`hallnb.kernels.lanes`), switch to their Taylor series. Above it the closed forms
+#: lose at most ``eps / t^2`` (``eps / t^4`` for the derivatives) to cancellation.
+SERIES_ANGLE = 0.1
 
 #: Largest ``|R^T R - I|`` entry, and ``|det R - 1|``, that :func:`log_so3` and
 #: :func:`log_se3` accept as a rotation: loose enough for a rotation built from data rounded
@@ -144,69 +153,181 @@ def _ad_se3(xi: np.ndarray) -> np.ndarray:
 
 
 def hat_so3(w: np.ndarray) -> np.ndarray:
-    """Skew-symmetric matrix of ``w``: ``(..., 3) -> (..., 3, 3)``, ``hat(w) @ u = w x u``.
+    """Skew-symmetric matrix of a vector, ``hat(w) @ u = w x u``.
 
-    Raises :class:`~hallnb.errors.InputError` for another trailing shape or non-finite
-    values.
+    Parameters
+    ----------
+    w : (..., 3) array
+        Vectors (a rotation vector in rad, an angular strain in rad/m, a position in m).
+
+    Returns
+    -------
+    (..., 3, 3) array
+        ``[[0, -w3, w2], [w3, 0, -w1], [-w2, w1, 0]]``, in the unit of ``w``.
+
+    Raises
+    ------
+    InputError
+        For another trailing shape or non-finite values.
     """
     return _hat_so3(as_batch(w, (3,), "vector"))
 
 
 def vee_so3(W: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`hat_so3` (of the skew part): ``(..., 3, 3) -> (..., 3)``."""
+    """Inverse of :func:`hat_so3`, applied to the skew part of ``W``.
+
+    Parameters
+    ----------
+    W : (..., 3, 3) array
+        Matrices; only ``(W - W^T) / 2`` counts.
+
+    Returns
+    -------
+    (..., 3) array
+        ``w`` with ``hat_so3(w) = (W - W^T) / 2``.
+    """
     return _vee_so3(as_batch(W, (3, 3), "skew matrix"))
 
 
 def hat_se3(xi: np.ndarray) -> np.ndarray:
-    """Twist ``[w; v]`` to its 4x4 matrix in se(3): ``(..., 6) -> (..., 4, 4)``."""
+    """A twist as its matrix in se(3).
+
+    Parameters
+    ----------
+    xi : (..., 6) array
+        Twists ``[w; v]``, angular part first (rad and m, or rad/m and 1 for a strain).
+
+    Returns
+    -------
+    (..., 4, 4) array
+        ``[[hat_so3(w), v], [0, 0]]``.
+    """
     return _hat_se3(as_batch(xi, (6,), "twist"))
 
 
 def vee_se3(X: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`hat_se3`: ``(..., 4, 4) -> (..., 6)``, angular part first."""
+    """Inverse of :func:`hat_se3`.
+
+    Parameters
+    ----------
+    X : (..., 4, 4) array
+        Matrices of se(3); of the top-left block only its skew part counts.
+
+    Returns
+    -------
+    (..., 6) array
+        The twist ``[w; v]``, angular part first.
+    """
     X = as_batch(X, (4, 4), "se(3) matrix")
     return np.concatenate([_vee_so3(X[..., :3, :3]), X[..., :3, 3]], axis=-1)
 
 
 def ad_se3(xi: np.ndarray) -> np.ndarray:
-    """Adjoint matrix of a twist, ``ad_xi = [[w^, 0], [v^, w^]]``: ``(..., 6) -> (..., 6, 6)``."""
+    """Adjoint matrix of a twist, ``ad_xi eta = vee([xi^, eta^])``.
+
+    Parameters
+    ----------
+    xi : (..., 6) array
+        Twists ``[w; v]``, angular part first.
+
+    Returns
+    -------
+    (..., 6, 6) array
+        ``[[w^, 0], [v^, w^]]``.
+    """
     return _ad_se3(as_batch(xi, (6,), "twist"))
 
 
 # ----------------------------------------------------------------------------- coefficients
-def _coef_1mcos_over_t2(t: np.ndarray) -> np.ndarray:
-    """(1 - cos t) / t^2, with its series below :data:`SMALL_ANGLE`."""
-    small = t < SMALL_ANGLE
-    ts = np.where(small, 1.0, t)
-    t2 = t * t
-    series = 0.5 - t2 / 24.0 + t2 * t2 / 720.0 - t2**3 / 40320.0
-    return np.where(small, series, (1.0 - np.cos(ts)) / (ts * ts))
+# The coefficients of the exponential of a rotation vector of angle ``t``, and the
+# derivatives of two of them, are computed in one place for every kernel (the reference
+# exponentials here and the lanes-last marker kinematics of :mod:`hallnb.kernels.lanes`):
+# from ``t^2``, closed forms above :data:`SERIES_ANGLE` and Taylor series below it.
+def _closed_coefficients(t2: np.ndarray, derivatives: bool) -> list[np.ndarray]:
+    """Closed forms of the coefficients of :func:`_rodrigues_coefficients`, 1-D ``t2 > 0``."""
+    t = np.sqrt(t2)
+    s, c = np.sin(t), np.cos(t)
+    inv2 = 1.0 / t2
+    inv3 = inv2 / t
+    out = [s / t, (1 - c) * inv2, (t - s) * inv3]
+    if derivatives:
+        out.append((t * s - 2 + 2 * c) * (inv2 * inv2))
+        out.append((3 * s - 2 * t - t * c) * (inv2 * inv3))
+    return out
 
 
-def _coef_tmsin_over_t3(t: np.ndarray) -> np.ndarray:
-    """(t - sin t) / t^3, with its series below :data:`SMALL_ANGLE`."""
-    small = t < SMALL_ANGLE
-    ts = np.where(small, 1.0, t)
-    t2 = t * t
-    series = 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0 - t2**3 / 362880.0
-    return np.where(small, series, (ts - np.sin(ts)) / ts**3)
+def _series_coefficients(u: np.ndarray, derivatives: bool) -> list[np.ndarray]:
+    """Taylor series (Horner in ``u = t^2``) of the coefficients of
+    :func:`_rodrigues_coefficients`, for ``t`` below :data:`SERIES_ANGLE`.
+
+    Five terms for the coefficients, four for the derivatives: the first term left out
+    is below 3e-18 relative at ``t = 0.1``.
+    """
+    out = [
+        1 + u * (-1 / 6 + u * (1 / 120 + u * (-1 / 5040 + u / 362880))),
+        0.5 + u * (-1 / 24 + u * (1 / 720 + u * (-1 / 40320 + u / 3628800))),
+        1 / 6 + u * (-1 / 120 + u * (1 / 5040 + u * (-1 / 362880 + u / 39916800))),
+    ]
+    if derivatives:
+        out.append(-1 / 12 + u * (1 / 180 + u * (-1 / 6720 + u / 453600)))
+        out.append(-1 / 60 + u * (1 / 1260 + u * (-1 / 60480 + u / 4989600)))
+    return out
 
 
-def _coef_sin_over_t(t: np.ndarray) -> np.ndarray:
-    """sin t / t, with its series below :data:`SMALL_ANGLE`."""
-    small = t < SMALL_ANGLE
-    ts = np.where(small, 1.0, t)
-    t2 = t * t
-    series = 1.0 - t2 / 6.0 + t2 * t2 / 120.0 - t2**3 / 5040.0
-    return np.where(small, series, np.sin(ts) / ts)
+def _rodrigues_coefficients(t2: np.ndarray, derivatives: bool = False) -> tuple[np.ndarray, ...]:
+    """Coefficients of the SO(3) and SE(3) exponentials from the squared angle.
+
+    Parameters
+    ----------
+    t2 : (...) array
+        Squared rotation angle ``t^2 = |w|^2`` (rad^2), finite and >= 0.
+    derivatives : bool
+        Also return ``a'(t) / t`` and ``b'(t) / t``.
+
+    Returns
+    -------
+    tuple of (...) arrays
+        ``sinc = sin t / t``, ``a = (1 - cos t) / t^2``, ``b = (t - sin t) / t^3`` (the
+        Appendix's closed form: ``exp(W) = I + sinc W + a W^2``, and
+        ``exp(X) = I + X + a X^2 + b X^3`` in SE(3)) and, with ``derivatives``,
+        ``da = a'(t) / t = (t sin t - 2 + 2 cos t) / t^4`` and
+        ``db = b'(t) / t = (3 sin t - 2 t - t cos t) / t^5``. Closed forms
+        (:func:`_closed_coefficients`) at and above :data:`SERIES_ANGLE`, Taylor series
+        (:func:`_series_coefficients`) below it.
+    """
+    shape = np.shape(t2)
+    t2 = np.asarray(t2, dtype=float).reshape(-1)
+    small = t2 < SERIES_ANGLE**2
+    out = _closed_coefficients(np.where(small, 1.0, t2), derivatives)
+    if np.any(small):
+        k = np.nonzero(small)
+        for c, series in zip(out, _series_coefficients(t2[k], derivatives)):
+            c[k] = series
+    return tuple(c.reshape(shape) for c in out)
 
 
 # ----------------------------------------------------------------------------- SO(3)
 def exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula, ``(..., 3) -> (..., 3, 3)``, series branch near zero.
+    """Rotation matrix of a rotation vector (Rodrigues' formula).
 
-    Raises :class:`~hallnb.errors.InputError` for a wrong shape, non-finite values, or an
-    angle so large (above about 1e154 rad) that its square overflows float64.
+    ``exp(w^) = I + (sin t / t) w^ + ((1 - cos t) / t^2) w^2`` with ``t = |w|``, the
+    coefficients in Taylor series below :data:`SERIES_ANGLE`.
+
+    Parameters
+    ----------
+    w : (..., 3) array
+        Rotation vectors (rad).
+
+    Returns
+    -------
+    (..., 3, 3) array
+        Rotation matrices.
+
+    Raises
+    ------
+    InputError
+        For a wrong shape, non-finite values, or an angle so large (above about 1e154 rad)
+        that its square overflows float64.
     """
     w = as_batch(w, (3,), "rotation vector")
     if np.max(np.abs(w), initial=0.0) < _SAFE_MAGNITUDE:
@@ -218,14 +339,14 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
 
 def _exp_so3(w: np.ndarray) -> np.ndarray:
     """:func:`exp_so3` of a checked rotation vector."""
-    t = np.linalg.norm(w, axis=-1)[..., None, None]
+    sinc, a, _ = _rodrigues_coefficients(np.einsum("...i,...i->...", w, w))
     W = _hat_so3(w)
     eye = np.broadcast_to(np.eye(3), W.shape)
-    return eye + _coef_sin_over_t(t) * W + _coef_1mcos_over_t2(t) * (W @ W)
+    return eye + sinc[..., None, None] * W + a[..., None, None] * (W @ W)
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:
-    """Rotation vector of ``R``: ``(..., 3, 3) -> (..., 3)`` with norm in ``[0, pi]``.
+    """Rotation vector of a rotation matrix, the inverse of :func:`exp_so3`.
 
     The angle comes from ``atan2(|vee(R - R^T)| / 2, (tr R - 1) / 2)``, accurate over the
     whole range. Near zero the axis scaling uses the series of ``t / sin t``; beyond
@@ -233,9 +354,21 @@ def log_so3(R: np.ndarray) -> np.ndarray:
     (1 - cos t) a a^T`` and its sign from the skew part, so the result stays finite and
     accurate up to and at ``pi``.
 
-    Raises :class:`~hallnb.errors.InputError` unless ``R`` is orthonormal with
-    ``det R = +1`` within :data:`ROTATION_TOL` (a zero matrix, a reflection or a scaled
-    matrix has no rotation vector).
+    Parameters
+    ----------
+    R : (..., 3, 3) array
+        Rotation matrices.
+
+    Returns
+    -------
+    (..., 3) array
+        Rotation vectors (rad), of norm in ``[0, pi]``.
+
+    Raises
+    ------
+    InputError
+        Unless ``R`` is orthonormal with ``det R = +1`` within :data:`ROTATION_TOL` (a
+        zero matrix, a reflection or a scaled matrix has no rotation vector).
     """
     R = as_batch(R, (3, 3), "rotation matrix")
     _check_rotation(R, "rotation matrix")
@@ -250,7 +383,7 @@ def _log_so3(R: np.ndarray) -> np.ndarray:
     t = np.arctan2(sin_t, cos_t)
 
     # generic / small-angle branch: w = s * t / sin t
-    w_gen = s / _coef_sin_over_t(t)[..., None]
+    w_gen = s / _rodrigues_coefficients(t * t)[0][..., None]
 
     # near-pi branch
     near_pi = t > 0.75 * np.pi
@@ -270,7 +403,7 @@ def _log_so3(R: np.ndarray) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- SE(3)
 def exp_se3(xi: np.ndarray) -> np.ndarray:
-    """Exponential map of se(3), ``(..., 6) -> (..., 4, 4)``.
+    """Exponential map of se(3): the pose reached along a constant twist.
 
     The closed form of the paper's Appendix (used in eq. (2), ``g_i(X) = exp(X xi^)``):
 
@@ -279,9 +412,23 @@ def exp_se3(xi: np.ndarray) -> np.ndarray:
         + \\frac{\\theta - \\sin\\theta}{\\theta^3}\\hat\\Omega^3,
         \\quad \\theta = \\|\\Omega_{1:3}\\|,
 
-    with the Taylor series of both coefficients below :data:`SMALL_ANGLE`. Raises
-    :class:`~hallnb.errors.InputError` for a wrong shape, non-finite values, or a twist
-    so large that the powers of ``Omega^`` overflow float64.
+    with the Taylor series of both coefficients below :data:`SERIES_ANGLE`.
+
+    Parameters
+    ----------
+    xi : (..., 6) array
+        Twists ``[w; v]``, angular part first (rad, m); in eq. (2) ``X xi_i``.
+
+    Returns
+    -------
+    (..., 4, 4) array
+        Rigid transforms (rotation and translation in m).
+
+    Raises
+    ------
+    InputError
+        For a wrong shape, non-finite values, or a twist so large that the powers of
+        ``Omega^`` overflow float64.
     """
     xi = as_batch(xi, (6,), "twist")
     if np.max(np.abs(xi), initial=0.0) < _SAFE_MAGNITUDE:
@@ -293,11 +440,12 @@ def exp_se3(xi: np.ndarray) -> np.ndarray:
 
 def _exp_se3(xi: np.ndarray) -> np.ndarray:
     """:func:`exp_se3` of a checked twist."""
-    t = np.linalg.norm(xi[..., :3], axis=-1)[..., None, None]
+    w = xi[..., :3]
+    _, a, b = _rodrigues_coefficients(np.einsum("...i,...i->...", w, w))
     X = _hat_se3(xi)
     X2 = X @ X
     eye = np.broadcast_to(np.eye(4), X.shape)
-    return eye + X + _coef_1mcos_over_t2(t) * X2 + _coef_tmsin_over_t3(t) * (X2 @ X)
+    return eye + X + a[..., None, None] * X2 + b[..., None, None] * (X2 @ X)
 
 
 def _coef_vinv(t: np.ndarray) -> np.ndarray:
@@ -317,16 +465,28 @@ def _coef_vinv(t: np.ndarray) -> np.ndarray:
 
 
 def log_se3(g: np.ndarray) -> np.ndarray:
-    """Logarithm of SE(3), ``(..., 4, 4) -> (..., 6)`` twist ``[w; v]``.
+    """Logarithm of SE(3), the inverse of :func:`exp_se3`.
 
     ``w = log_so3(R)`` and ``v = V(w)^{-1} r`` with
     ``V^{-1} = I - W/2 + c(t) W^2``. Exact near zero (series) and finite up to ``pi``;
     it replaces the Appendix's closed form, which is singular at ``theta = 0``.
     Used by eq. (6): ``xi_1 = log(g_tr)^vee / L_1``.
 
-    Raises :class:`~hallnb.errors.InputError` unless the rotation part is orthonormal
-    with ``det = +1`` and the last row is ``(0, 0, 0, 1)``, both within
-    :data:`ROTATION_TOL`.
+    Parameters
+    ----------
+    g : (..., 4, 4) array
+        Rigid transforms (translation in m).
+
+    Returns
+    -------
+    (..., 6) array
+        Twists ``[w; v]`` (rad, m), ``|w|`` in ``[0, pi]``.
+
+    Raises
+    ------
+    InputError
+        Unless the rotation part is orthonormal with ``det = +1`` and the last row is
+        ``(0, 0, 0, 1)``, both within :data:`ROTATION_TOL`.
     """
     g = as_batch(g, (4, 4), "pose")
     last = np.max(np.abs(g[..., 3, :] - (0.0, 0.0, 0.0, 1.0)), axis=-1)
@@ -346,7 +506,18 @@ def log_se3(g: np.ndarray) -> np.ndarray:
 
 
 def inverse_se3(g: np.ndarray) -> np.ndarray:
-    """Inverse of rigid transforms, ``(..., 4, 4) -> (..., 4, 4)``: ``[R^T, -R^T r]``."""
+    """Inverse of rigid transforms, in closed form.
+
+    Parameters
+    ----------
+    g : (..., 4, 4) array
+        Rigid transforms ``[R, r]`` (translation in m); not checked for orthonormality.
+
+    Returns
+    -------
+    (..., 4, 4) array
+        ``[R^T, -R^T r]``.
+    """
     g = as_batch(g, (4, 4), "pose")
     Rt = np.swapaxes(g[..., :3, :3], -1, -2)
     out = np.zeros_like(g)
@@ -357,7 +528,18 @@ def inverse_se3(g: np.ndarray) -> np.ndarray:
 
 
 def adjoint(g: np.ndarray) -> np.ndarray:
-    """Adjoint of a pose, ``Ad_g = [[R, 0], [r^ R, R]]`` (angular first): ``(..., 6, 6)``."""
+    """Adjoint of a pose, ``Ad_g eta = vee(g eta^ g^-1)`` for twists angular part first.
+
+    Parameters
+    ----------
+    g : (..., 4, 4) array
+        Rigid transforms ``[R, r]`` (translation in m).
+
+    Returns
+    -------
+    (..., 6, 6) array
+        ``[[R, 0], [r^ R, R]]``.
+    """
     g = as_batch(g, (4, 4), "pose")
     R = g[..., :3, :3]
     out = np.zeros((*g.shape[:-2], 6, 6))
@@ -368,7 +550,7 @@ def adjoint(g: np.ndarray) -> np.ndarray:
 
 
 def right_jacobian_se3(xi: np.ndarray, terms: int = 8) -> np.ndarray:
-    """Tangent operator ``T(xi)`` of the SE(3) exponential: ``(..., 6) -> (..., 6, 6)``.
+    """Tangent operator ``T(xi)`` of the SE(3) exponential.
 
     It satisfies ``exp(xi + d)  = exp(xi) exp((T(xi) d)^)`` to first order in ``d``, i.e.
     ``T = sum_k (-ad_xi)^k / (k+1)!``. Closed form (Boyer/Renda, as in SoRoSim):
@@ -379,8 +561,25 @@ def right_jacobian_se3(xi: np.ndarray, terms: int = 8) -> np.ndarray:
     with ``c_1 = (4 - 4 cos t - t sin t) / (2 t^2)``, ``c_2 = (4 t - 5 sin t + t cos t) /
     (2 t^3)``, ``c_3 = (2 - 2 cos t - t sin t) / (2 t^4)``, ``c_4 = (2 t - 3 sin t +
     t cos t) / (2 t^5)``; below :data:`SMALL_ANGLE` the power series (``terms`` terms).
-    Raises :class:`~hallnb.errors.InputError` for a wrong shape, non-finite values, or a
-    twist so large that these powers overflow float64.
+    :meth:`hallnb.kernels.rod.Rod.points_jacobian` builds the eq. (7) Jacobian on it.
+
+    Parameters
+    ----------
+    xi : (..., 6) array
+        Twists ``[w; v]``, angular part first (rad, m).
+    terms : int
+        Terms of the power series below :data:`SMALL_ANGLE`.
+
+    Returns
+    -------
+    (..., 6, 6) array
+        ``T(xi)``, dimensionless on twists.
+
+    Raises
+    ------
+    InputError
+        For a wrong shape, non-finite values, or a twist so large that these powers
+        overflow float64.
     """
     xi = as_batch(xi, (6,), "twist")
     if np.max(np.abs(xi), initial=0.0) < _SAFE_MAGNITUDE:
