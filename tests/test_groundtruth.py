@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from hallnb import data as gt
 from hallnb.errors import InputError
-from hallnb.kernels.lanes import _MarkerKinematics
+from hallnb.kernels.lanes import MarkerKinematics
 from hallnb.kernels.lie import exp_se3, inverse_se3
 from hallnb.kernels.manipulator import MARKER_LAYOUTS, Manipulator
 from hallnb.kernels.rod import Rod, screw_strain
@@ -42,7 +42,7 @@ def take3():
 # ----------------------------------------------------------------------------- kinematics
 def test_marker_kinematics_equal_rod_points_and_jacobian(rng):
     for layout in MARKER_LAYOUTS.values():
-        kin = _MarkerKinematics(ROD3, layout)
+        kin = MarkerKinematics(ROD3, layout)
         q = rng.uniform(-15, 15, (40, 3, 3))
         q[:5] *= 1e-5  # series branch
         q[5] = 0.0

@@ -9,11 +9,11 @@ import pytest
 import torch
 
 from hallnb import InputError, ProtocolError
+from hallnb.kernels.lanes import FrameKinematics
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.physics.mlx90393 import MLX90393Settings
 from hallnb.rig.board.protocol import Banner, format_data_line, parse_data_line
 from hallnb.shape.live import (
-    FrameKinematics,
     LiveEstimator,
     NumpyMLP,
     NumpyMLPSet,

@@ -12,7 +12,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from hallnb.errors import InputError
 from hallnb.kernels._checks import as_batch
-from hallnb.kernels.lanes import _MarkerKinematics
+from hallnb.kernels.lanes import MarkerKinematics
 from hallnb.kernels.manipulator import MARKER_LAYOUTS, Manipulator, MarkerLayout
 from hallnb.kernels.rod import STRAIN_AXES, Rod
 
@@ -520,7 +520,7 @@ def fit_strains(
     y = as_batch(markers, (len(layout), 3), "markers (m)", finite=False)
     if y.ndim != 3:
         raise InputError(f"markers (m): expected shape (n, {len(layout)}, 3), got {y.shape}")
-    kin = _MarkerKinematics(rod, layout)
+    kin = MarkerKinematics(rod, layout)
     n, M = y.shape[:2]
     N = rod.n_segments
     start_q = np.zeros((N, 3)) if q0 is None else rod.check_q(q0).reshape(N, 3)
@@ -704,7 +704,7 @@ def marker_conditioning(
     q = rod.check_q(q)
     if q.ndim == 2:
         q = q[None]
-    kin = _MarkerKinematics(rod, layout)
+    kin = MarkerKinematics(rod, layout)
     _, J = kin.points_and_jacobian(q.reshape(-1, rod.n_segments, 3))
     Jf = J.reshape(J.shape[0], -1, J.shape[-1])
     sv = np.linalg.svd(Jf, compute_uv=False)

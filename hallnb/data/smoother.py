@@ -407,7 +407,7 @@ def smooth_strains(
         _strain_bound,
         fit_strains,
     )
-    from hallnb.kernels.lanes import _MarkerKinematics
+    from hallnb.kernels.lanes import MarkerKinematics
 
     y = np.asarray(markers, dtype=float)
     N = rod.n_segments
@@ -415,7 +415,7 @@ def smooth_strains(
     if fit is None:
         fit = fit_strains(y, rod, layout, bound=bound, **(fit_options or {}))
     n = y.shape[0]
-    kin = _MarkerKinematics(rod, layout)
+    kin = MarkerKinematics(rod, layout)
     w_present = np.all(np.isfinite(y), axis=-1).astype(float)  # (n, M)
     # a frame whose markers are best fitted beyond the strain bound (a segment curled
     # through a turn: the rod cannot take it) tells nothing about the strains: bridged
@@ -568,12 +568,12 @@ def smooth_strains(
 def _profile_modes(rod: Rod, layout, sub: int = 4):
     """Kinematics of the rod cut into ``sub`` equal pieces per segment, and the weights
     ``(2, sub)`` of the Legendre profiles P1, P2 at the pieces' midpoints."""
-    from hallnb.kernels.lanes import _MarkerKinematics
+    from hallnb.kernels.lanes import MarkerKinematics
 
     L = np.asarray(rod.lengths, dtype=float)
     fine = Rod(tuple(np.repeat(L / sub, sub)))
     xs = (np.arange(sub) + 0.5) / sub * 2.0 - 1.0
-    return _MarkerKinematics(fine, layout), np.stack([xs, 0.5 * (3.0 * xs**2 - 1.0)])
+    return MarkerKinematics(fine, layout), np.stack([xs, 0.5 * (3.0 * xs**2 - 1.0)])
 
 
 def label_covariance(

@@ -9,8 +9,8 @@ numbers (tests/test_live.py checks frame by frame):
 - :meth:`LiveEstimator.update`, one frame at a time: the network is evaluated with numpy
   from its weights (:class:`NumpyMLPSet`, all sensors' networks in one block-diagonal
   matrix product per layer, the min-max scaling folded into the first and last layer) and
-  the rod with :class:`FrameKinematics` (closed forms on small fixed arrays, no input
-  checks); no torch in the loop;
+  the rod with :class:`~hallnb.kernels.lanes.FrameKinematics` (closed forms on small fixed
+  arrays, no input checks); no torch in the loop;
 - :meth:`LiveEstimator.replay` / :meth:`LiveEstimator.estimate`, all frames of a take at
   once (vectorised line parsing, one batched network pass, one batched rod pass).
 
@@ -38,14 +38,13 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from itertools import pairwise
-from math import cos, sin, sqrt
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from hallnb.errors import InputError, ProtocolError
 from hallnb.kernels._checks import as_batch
+from hallnb.kernels.lanes import FrameKinematics
 from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 from hallnb.kernels.rod import Rod
 from hallnb.rig.board.protocol import (
@@ -58,7 +57,6 @@ from hallnb.rig.board.protocol import (
 )
 
 __all__ = [
-    "FrameKinematics",
     "LiveBatch",
     "LiveEstimator",
     "LiveFrame",
@@ -327,266 +325,6 @@ def fast_model(model: object) -> NumpyMLPSet | None:
         return None
     ws = w if isinstance(w, list) else [w]
     return NumpyMLPSet([NumpyMLP.from_weights(d) for d in ws])
-
-
-# ============================================================================ kinematics
-def _segment_chain(q: Sequence[tuple], lengths: Sequence[float], sin, cos, sqrt) -> list[tuple]:
-    """Base frame of every PCAS segment, eq. (2) and (4), component by component.
-
-    ``q[i]`` is ``(k1, k2, k3)`` of segment ``i`` as floats (one frame) or as equal-shape
-    arrays (a batch, frames last); ``sin``, ``cos``, ``sqrt`` come from :mod:`math` or
-    numpy to match. Returns per segment ``(k, u, Rb, m1, m2, pb)``: ``|q|``, ``q / |q|``,
-    the base rotation (9 components, row-major), ``Rb (q x e1)``, ``Rb (u u1 - e1)`` and
-    the base origin. The rotation's first column ``Rb e1`` is ``Rb[0], Rb[3], Rb[6]``.
-
-    Written out so that one frame costs no numpy calls and a batch costs a fixed number
-    of operations on contiguous arrays, whatever its size.
-    """
-    tiny = FrameKinematics._TINY
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
-    px = py = pz = 0.0
-    out = []
-    last = len(q) - 1
-    for i, (a, b, c) in enumerate(q):
-        k = sqrt(a * a + b * b + c * c)
-        inv = 1.0 / (k + tiny)
-        ux, uy, uz = a * inv, b * inv, c * inv
-        m1 = (r01 * c - r02 * b, r11 * c - r12 * b, r21 * c - r22 * b)  # Rb (q x e1)
-        v0, v1, v2 = ux * ux - 1.0, uy * ux, uz * ux  # u (u . e1) - e1
-        m2 = (
-            r00 * v0 + r01 * v1 + r02 * v2,
-            r10 * v0 + r11 * v1 + r12 * v2,
-            r20 * v0 + r21 * v1 + r22 * v2,
-        )
-        out.append(
-            (k, (ux, uy, uz), (r00, r01, r02, r10, r11, r12, r20, r21, r22), m1, m2, (px, py, pz))
-        )
-        if i == last:
-            break
-        Li = lengths[i]
-        t = k * Li + tiny
-        h = 0.5 * t
-        sh = sin(h) / h
-        ch = cos(h)
-        cA = 0.5 * Li * Li * sh * sh  # (1 - cos t) / k^2
-        cB = Li * (1.0 - sh * ch)  # L (1 - sin t / t)
-        px = px + Li * r00 + cA * m1[0] + cB * m2[0]
-        py = py + Li * r10 + cA * m1[1] + cB * m2[1]
-        pz = pz + Li * r20 + cA * m1[2] + cB * m2[2]
-        # R_seg = I + sin t [u]x + (1 - cos t) [u]x^2, [u]x^2 = u u^T - |u|^2 I
-        st = 2.0 * t * 0.5 * sh * ch  # sin t = 2 sin(t/2) cos(t/2)
-        oc = 0.5 * t * t * sh * sh  # 1 - cos t = 2 sin^2(t/2)
-        uu = ux * ux + uy * uy + uz * uz
-        s00 = 1.0 + oc * (ux * ux - uu)
-        s11 = 1.0 + oc * (uy * uy - uu)
-        s22 = 1.0 + oc * (uz * uz - uu)
-        oxy, oxz, oyz = oc * ux * uy, oc * ux * uz, oc * uy * uz
-        sx, sy, sz = st * ux, st * uy, st * uz
-        s01, s10 = oxy - sz, oxy + sz
-        s02, s20 = oxz + sy, oxz - sy
-        s12, s21 = oyz - sx, oyz + sx
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
-            r00 * s00 + r01 * s10 + r02 * s20,
-            r00 * s01 + r01 * s11 + r02 * s21,
-            r00 * s02 + r01 * s12 + r02 * s22,
-            r10 * s00 + r11 * s10 + r12 * s20,
-            r10 * s01 + r11 * s11 + r12 * s21,
-            r10 * s02 + r11 * s12 + r12 * s22,
-            r20 * s00 + r21 * s10 + r22 * s20,
-            r20 * s01 + r21 * s11 + r22 * s21,
-            r20 * s02 + r21 * s12 + r22 * s22,
-        )
-    return out
-
-
-class FrameKinematics:
-    """Positions of fixed points of a PCAS rod, specialised for speed: eq. (2), (4).
-
-    The points (arc lengths ``s``, offsets ``p_local`` in their cross-sections) are fixed
-    at construction; :meth:`positions` (a batch) and :meth:`positions_frame` (one frame)
-    then map strains to positions with the exponential of the PCAS twist
-    ``X [q; 1, 0, 0]`` written out. With ``k = |q|``, ``u = q / k``, ``t = X k``,
-    ``sinc x = sin x / x``:
-
-    - ``R(X) = I + sin t [u]x + (1 - cos t) [u]x^2`` (Rodrigues),
-    - ``r(X) = X e1 + (X^2 / 2) sinc^2(t / 2) (q x e1) + X (1 - sinc t) (u (u . e1) - e1)``,
-
-    forms without cancellation as ``t -> 0``, so no series branch is needed; chained
-    over segments by eq. (4) (:func:`_segment_chain`). A point on segment ``i`` is then
-    ``pb_i + X Rb_i e1 + c1 Rb_i (q x e1) + c2 Rb_i (u u1 - e1)``. No input checks:
-    callers check once (:class:`LiveEstimator`). Agrees with :meth:`hallnb.kernels.rod.Rod.points`
-    to rounding (tests/test_live.py).
-    """
-
-    _TINY = 1e-300
-
-    def __init__(self, rod: Rod, s: object, p_local: object | None = None) -> None:
-        idx, X = rod.segment_of(s)
-        self.rod = rod
-        self.s = np.asarray(s, dtype=float).reshape(-1)
-        self._idx = idx
-        self._X = X
-        self._X2h = 0.5 * X * X
-        self._Lt = tuple(float(v) for v in rod.lengths)
-        self._N = rod.n_segments
-        # the batch path works on the points sorted by segment, so each is a slice
-        self._perm = np.argsort(idx, kind="stable")
-        self._inv = np.argsort(self._perm) if np.any(np.diff(self._perm) != 1) else None
-        bounds = np.searchsorted(idx[self._perm], np.arange(self._N + 1))
-        self._seg = [slice(int(a), int(b)) for a, b in pairwise(bounds)]
-        self._Xs = X[self._perm]
-        self._ap: list[tuple[float, float] | None] = []
-        for sl in self._seg:  # arithmetic runs (a backbone): (X_0, dX), else None
-            Xs = self._Xs[sl]
-            dX = (Xs[-1] - Xs[0]) / (Xs.size - 1) if Xs.size > 2 else 0.0
-            even = Xs.size > 2 and dX > 0 and np.allclose(np.diff(Xs), dX, rtol=1e-9, atol=0)
-            self._ap.append((float(Xs[0]), float(dX)) if even else None)
-        self._X2hs = 0.5 * self._Xs**2
-        self._off = np.zeros(0, dtype=np.intp)
-        self._p = np.zeros((0, 3))
-        if p_local is not None:
-            p = as_batch(p_local, (3,), "p_local (m)")
-            if p.shape != (idx.size, 3):
-                raise InputError(f"p_local (m): expected shape ({idx.size}, 3), got {p.shape}")
-            self._off = np.flatnonzero(np.any(p != 0.0, axis=1))
-            self._p = p[self._off]
-        self._off_idx = idx[self._off]
-        self._off_X = X[self._off]
-        # one-frame path: the fixed part of G (coefficient X and the origin one-hot)
-        P, N = idx.size, self._N
-        self._Xh = 0.5 * X
-        self._G = np.zeros((P, 4 * N))
-        self._g_rows = np.arange(P)
-        self._G[self._g_rows, 3 * idx] = X
-        self._G[self._g_rows, 3 * N + idx] = 1.0
-        self._g_c1 = 3 * idx + 1
-        self._g_c2 = 3 * idx + 2
-        self._off_list_frame = [
-            (int(m), int(j), float(x), tuple(float(v) for v in pm))
-            for m, j, x, pm in zip(self._off, self._off_idx, self._off_X, self._p)
-        ]
-        where = np.argsort(self._perm)  # original index -> sorted position
-        self._off_list = [
-            (int(where[m]), int(j), float(x), tuple(float(v) for v in pm))
-            for m, j, x, pm in zip(self._off, self._off_idx, self._off_X, self._p)
-        ]
-
-    @property
-    def n_points(self) -> int:
-        return self._idx.size
-
-    # ------------------------------------------------------------------ a batch
-    def positions(self, q: np.ndarray) -> np.ndarray:
-        """Point positions ``(..., P, 3)`` (m) for strains ``q`` ``(..., N, 3)`` rad/m.
-
-        Frames are put last internally, so every operation runs over contiguous arrays
-        of all frames at once.
-        """
-        q = np.asarray(q, dtype=float)
-        lead = q.shape[:-2]
-        qT = q.reshape(-1, self._N, 3).transpose(1, 2, 0)  # (N, 3, T)
-        comps = [tuple(np.ascontiguousarray(qT[i, j]) for j in range(3)) for i in range(self._N)]
-        chain = _segment_chain(comps, self._Lt, np.sin, np.cos, np.sqrt)
-        T = qT.shape[-1]
-        out = np.empty((3, self.n_points, T))
-        tmp = np.empty((max(sl.stop - sl.start for sl in self._seg), T))
-        for i, (k, _u, Rb, m1, m2, pb) in enumerate(chain):
-            sel = self._seg[i]
-            n = sel.stop - sel.start
-            if n == 0:
-                continue
-            X = self._Xs[sel][:, None]  # (p, 1)
-            # in place: large temporaries cost more than the arithmetic here
-            hp = np.multiply(0.5 * k, X)  # (p, T)
-            hp += self._TINY
-            ap = self._ap[i]
-            if ap is not None:
-                # evenly spaced points: sin and cos by rotation, z_j = z_0 w^j, |w| = 1
-                z = np.empty((n, T), dtype=complex)
-                np.exp(1j * (0.5 * k * ap[0] + self._TINY), out=z[0])
-                w = np.exp(1j * (0.5 * k * ap[1]))
-                for j in range(1, n):  # over points of the segment, not frames
-                    np.multiply(z[j - 1], w, out=z[j])
-                c1 = np.divide(z.imag, hp)  # sinc(t/2)
-                c2 = np.multiply(z.real, c1, out=hp)
-            else:
-                c1 = np.sin(hp)
-                c1 /= hp  # sinc(t/2)
-                c2 = np.cos(hp, out=hp)
-                c2 *= c1
-            np.subtract(1.0, c2, out=c2)
-            c2 *= X  # X (1 - sinc t)
-            c1 *= c1
-            c1 *= self._X2hs[sel][:, None]  # X^2/2 sinc^2(t/2)
-            t_ = tmp[:n]
-            m0 = (Rb[0], Rb[3], Rb[6])
-            for a in range(3):
-                o = out[a, sel]
-                np.multiply(X, m0[a], out=o)
-                o += pb[a]
-                np.multiply(c1, m1[a], out=t_)
-                o += t_
-                np.multiply(c2, m2[a], out=t_)
-                o += t_
-        for m, j, x, (p0, p1, p2) in self._off_list:  # offset points (markers)
-            k, (ux, uy, uz), R, *_ = chain[j]
-            t = k * x
-            st, oc = np.sin(t), 1.0 - np.cos(t)
-            w0, w1, w2 = uy * p2 - uz * p1, uz * p0 - ux * p2, ux * p1 - uy * p0  # u x p
-            up = ux * p0 + uy * p1 + uz * p2
-            d0 = st * w0 + oc * (ux * up - p0) + p0  # R(X) p
-            d1 = st * w1 + oc * (uy * up - p1) + p1
-            d2 = st * w2 + oc * (uz * up - p2) + p2
-            out[0, m] += R[0] * d0 + R[1] * d1 + R[2] * d2
-            out[1, m] += R[3] * d0 + R[4] * d1 + R[5] * d2
-            out[2, m] += R[6] * d0 + R[7] * d1 + R[8] * d2
-        if self._inv is not None:
-            out = out[:, self._inv]
-        return out.transpose(2, 1, 0).reshape(*lead, self.n_points, 3)
-
-    # ------------------------------------------------------------------ one frame
-    def positions_frame(self, q: np.ndarray) -> np.ndarray:
-        """:meth:`positions` for one frame ``(N, 3) -> (P, 3)``, the hot path.
-
-        The segment chain and the marker offsets run on Python floats (numpy's per-call
-        cost dominates arrays this small); it reuses an internal buffer, so use one
-        instance per thread; the rod's part of all points is one product
-        ``G @ H``: row ``p`` of ``G`` holds the point's coefficients ``(X, c1, c2)`` in
-        its segment's block and a 1 in its segment's origin column; ``H`` stacks every
-        segment's ``[Rb e1, Rb (q x e1), Rb (u u1 - e1)]^T`` and base origin.
-        """
-        chain = _segment_chain(q.tolist(), self._Lt, sin, cos, sqrt)
-        H = np.array(
-            [col for c in chain for col in ((c[2][0], c[2][3], c[2][6]), c[3], c[4])]
-            + [c[5] for c in chain]
-        )  # (4N, 3)
-        hp = np.array([c[0] for c in chain])[self._idx] * self._Xh
-        hp += self._TINY
-        shp = np.sin(hp)
-        shp /= hp  # sinc(t/2)
-        G = self._G
-        G[self._g_rows, self._g_c1] = self._X2h * shp * shp
-        G[self._g_rows, self._g_c2] = self._X - self._X * shp * np.cos(hp)
-        out = G @ H
-        if self._off_list_frame:
-            add = []
-            for _m, j, x, (p0, p1, p2) in self._off_list_frame:
-                k, (ux, uy, uz), R, *_ = chain[j]
-                t = k * x
-                st, oc = sin(t), 1.0 - cos(t)
-                up = ux * p0 + uy * p1 + uz * p2
-                d0 = p0 + st * (uy * p2 - uz * p1) + oc * (ux * up - p0)  # R(X) p
-                d1 = p1 + st * (uz * p0 - ux * p2) + oc * (uy * up - p1)
-                d2 = p2 + st * (ux * p1 - uy * p0) + oc * (uz * up - p2)
-                add.append(
-                    (
-                        R[0] * d0 + R[1] * d1 + R[2] * d2,
-                        R[3] * d0 + R[4] * d1 + R[5] * d2,
-                        R[6] * d0 + R[7] * d1 + R[8] * d2,
-                    )
-                )
-            out[self._off] += add
-        return out
 
 
 # ============================================================================ batch parsing
