@@ -30,7 +30,6 @@ from hallnb.learn.calibration import (
     measurement_sigma,
     model_field,
     plot_learning_curve,
-    section_rotations,
 )
 from hallnb.physics.magnetics import (
     EARTH_FIELD_WORLD,
@@ -361,7 +360,7 @@ def test_three_segments_turn_the_earth_field_through_the_previous_segments(rng):
     arcs = 0.04
     lays = [perturbed_layout(rng) for _ in lengths]
     q = np.stack([smooth_take(900, rng, amp=12.0) for _ in lengths], axis=1)
-    R_prev = section_rotations(q, lengths)
+    R_prev = Rod(lengths).segment_base_poses(q)[..., :3, :3]
     B = np.stack(
         [
             field_at_sensor(lay, q[:, i]) + off + earth_reading(lay, q[:, i], R_prev[:, i], arcs)
@@ -369,9 +368,11 @@ def test_three_segments_turn_the_earth_field_through_the_previous_segments(rng):
         ],
         axis=1,
     )
-    # first oracle: the composed rotations are the rod's own frames
-    g = Rod(lengths).segment_base_poses(q)
-    np.testing.assert_allclose(R_prev, g[..., :3, :3], atol=1e-12)
+    # first oracle: the rod's base frames are the composed rotations of eq. (4)
+    R = np.broadcast_to(np.eye(3), (len(q), 3, 3))
+    for i, L in enumerate(lengths):
+        np.testing.assert_allclose(R_prev[:, i], R, atol=1e-12)
+        R = R @ exp_so3(L * q[:, i])
     est = InversionEstimator(
         layout0=RIG_LAYOUT, sensor_arcs=arcs, lengths=lengths, max_frames=300
     ).fit(B, q)

@@ -45,7 +45,7 @@ from hallnb.errors import InputError
 from hallnb.kernels._checks import as_batch, positive_lengths
 from hallnb.kernels._poly import poly_features
 from hallnb.kernels.lie import exp_so3
-from hallnb.kernels.rod import STRAIN_AXES
+from hallnb.kernels.rod import STRAIN_AXES, Rod
 from hallnb.paper import TABLE1_RANGES
 from hallnb.physics.magnetics import RIG_LAYOUT, Layout, field_at_sensor
 from hallnb.physics.mlx90393 import MLX90393Settings
@@ -70,7 +70,6 @@ __all__ = [
     "measurement_sigma",
     "model_field",
     "plot_learning_curve",
-    "section_rotations",
 ]
 
 #: Table I of the paper: every strain in [-30, 30] rad/m.
@@ -168,28 +167,6 @@ def _earth_in_sensor(
         R = R_prev @ R
     e_sec = np.einsum("...ji,j->...i", R, earth)
     return e_sec @ exp_so3(np.asarray(layout.sensor_rotvec))
-
-
-def section_rotations(q: np.ndarray, lengths: Sequence[float]) -> np.ndarray:
-    """Rotation of each segment's base relative to the rod's base, ``(N, S, 3, 3)``.
-
-    PCAS (eq. (4)): the base of segment ``i`` is turned by
-    ``exp(L_0 q_0^) ... exp(L_{i-1} q_{i-1}^)``; the first is the identity. ``q (N, S,
-    3)`` rad/m, ``lengths`` the ``S`` segment lengths (m).
-    """
-    q = as_batch(q, (None, 3), "q (strains, rad/m)")
-    L = positive_lengths(lengths)
-    if q.ndim != 3 or q.shape[1] != len(L):
-        raise InputError(
-            f"q (strains, rad/m): expected shape (N, {len(L)}, 3) for {len(L)} segments, got "
-            f"{q.shape}"
-        )
-    out = np.empty((*q.shape[:2], 3, 3))
-    R = np.broadcast_to(np.eye(3), (len(q), 3, 3))
-    for i in range(len(L)):
-        out[:, i] = R
-        R = R @ exp_so3(L[i] * q[:, i])
-    return out
 
 
 # ----------------------------------------------------------------------------- calibration
@@ -393,8 +370,9 @@ def calibrate(
         Earth's field is part of the constant ``offset`` and ``earth_*`` are fixed at 0.
     R_prev : (N, 3, 3) array, optional
         With ``sensor_arc``: rotation of the segment's base relative to the rod's base
-        at each frame (from the previous segments' ground truth,
-        :func:`section_rotations`); None: identity (first segment).
+        at each frame (from the previous segments' ground truth, the rotation part of
+        :meth:`~hallnb.kernels.rod.Rod.segment_base_poses`); None: identity (first
+        segment).
 
     Returns
     -------
@@ -550,7 +528,8 @@ def calibrate_pairs(
     ``sensor_arcs`` (one arc length, m, for all pairs or one per pair) the Earth's field
     is modelled as turning with each sensor; the segments' ``lengths`` (m) then give the
     rotation of each segment's base from the previous segments' ground truth
-    (:func:`section_rotations`). Other keyword arguments go to :func:`calibrate`.
+    (:meth:`~hallnb.kernels.rod.Rod.segment_base_poses`). Other keyword arguments go to
+    :func:`calibrate`.
     """
     B = as_batch(B, (None, 3), "B (field, T)")
     q = as_batch(q, (None, 3), "q (strains, rad/m)")
@@ -592,7 +571,8 @@ def _earth_setup(
             "lengths: expected the segment lengths (m) to turn the Earth's field through the "
             "previous segments, got None"
         )
-    R_prev = None if q is None or n_pairs == 1 else section_rotations(q, lengths)
+    rod = None if q is None or n_pairs == 1 else Rod(lengths)
+    R_prev = None if rod is None else rod.segment_base_poses(q)[..., :3, :3]  # eq. (4)
     return [float(a) for a in arcs], R_prev
 
 
@@ -983,7 +963,8 @@ def invert_pairs(
 
     Pairs are solved from the base to the tip. Where a calibration models the Earth's
     field (``sensor_arc``) behind the first segment, the segment lengths (m) turn it
-    through the previous segments' *estimated* strains (:func:`section_rotations`).
+    through the previous segments' *estimated* strains (eq. (4), as
+    :meth:`~hallnb.kernels.rod.Rod.segment_base_poses`).
     """
     B = as_batch(B, (None, 3), "B (field, T)")
     if B.ndim != 3:
