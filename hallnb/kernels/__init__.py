@@ -1,3 +1,5 @@
-"""Kernels: SO(3)/SE(3) (:mod:`.lie`), PCAS kinematics eq. (2), (4) (:mod:`.rod`) and the
-manipulator's geometry (:mod:`.manipulator`). They import nothing else of hallnb.
+"""Kernels: SO(3)/SE(3) (:mod:`.lie`), PCAS kinematics eq. (2), (4) (:mod:`.rod`, the
+reference, and its fast twins for the marker fit and the live path, :mod:`.lanes`) and the
+manipulator's geometry (:mod:`.manipulator`). They import nothing of hallnb but
+:mod:`hallnb.errors` and each other.
 """

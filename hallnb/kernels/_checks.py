@@ -27,9 +27,29 @@ def as_batch(
 ) -> np.ndarray:
     """Convert ``x`` to a float array whose trailing axes are ``trailing``.
 
-    ``None`` in ``trailing`` accepts any size on that axis. Raises
-    :class:`~hallnb.errors.InputError` naming ``name`` when the shape is wrong,
-    the values are not numbers, or (with ``finite``) any value is NaN or infinite.
+    Parameters
+    ----------
+    x : array_like
+        The argument.
+    trailing : sequence of int or None
+        Sizes of the last axes; ``None`` accepts any size on that axis.
+    name : str
+        What ``x`` is, named in error messages (``"twist"``).
+    finite : bool
+        Refuse NaN and infinite values.
+    dtype : type
+        The array's dtype.
+
+    Returns
+    -------
+    (..., *trailing) array
+        ``x`` as an array (no copy where it already is one of ``dtype``).
+
+    Raises
+    ------
+    InputError
+        Naming ``name`` when the shape is wrong, the values are not numbers, or (with
+        ``finite``) any value is NaN or infinite.
     """
     try:
         arr = np.asarray(x, dtype=dtype)
@@ -48,7 +68,26 @@ def as_batch(
 
 
 def positive_lengths(lengths: object, name: str = "lengths") -> tuple[float, ...]:
-    """Validate a sequence of strictly positive, finite segment lengths (m)."""
+    """Validate a sequence of strictly positive, finite segment lengths.
+
+    Parameters
+    ----------
+    lengths : float or sequence of float
+        Segment lengths (m).
+    name : str
+        What they are, named in error messages.
+
+    Returns
+    -------
+    tuple of float
+        The lengths (m).
+
+    Raises
+    ------
+    InputError
+        For an empty or multi-dimensional sequence, or a length that is not positive
+        and finite.
+    """
     arr = np.atleast_1d(np.asarray(lengths, dtype=float))
     if arr.ndim != 1 or arr.size == 0:
         raise InputError(f"{name}: expected a non-empty 1-D sequence, got shape {arr.shape}")

@@ -146,7 +146,7 @@ class BodyOffset:
 
     @property
     def matrix(self) -> np.ndarray:
-        """The body's pose in the rod frame, ``(4, 4)`` (m)."""
+        """The body's pose in the rod frame, ``(4, 4)`` (translation in m)."""
         g = np.eye(4)
         g[:3, :3] = self.R_body_to_frame
         g[:3, 3] = self.p_m
@@ -154,18 +154,52 @@ class BodyOffset:
 
     @classmethod
     def from_matrix(cls, g: np.ndarray) -> BodyOffset:
-        """From a ``(4, 4)`` pose of the body in the rod frame."""
+        """An offset from the body's pose in the rod frame.
+
+        Parameters
+        ----------
+        g : (4, 4) array
+            The body's pose in the rod frame (translation in m).
+
+        Returns
+        -------
+        BodyOffset
+        """
         g = np.asarray(g, dtype=float)
         if g.shape != (4, 4):
             raise InputError(f"BodyOffset.from_matrix: expected a (4, 4) pose, got {g.shape}")
         return cls(tuple(map(tuple, g[:3, :3])), tuple(g[:3, 3]))
 
     def to_dict(self) -> dict:
+        """The offset as its JSON object.
+
+        Returns
+        -------
+        dict
+            ``{"R_body_to_frame": 3 rows of 3 numbers, "p_m": [x, y, z]}`` (m).
+        """
         return {"R_body_to_frame": [list(r) for r in self.R_body_to_frame], "p_m": list(self.p_m)}
 
     @classmethod
     def from_dict(cls, d: object, source: str) -> BodyOffset:
-        """An offset from its JSON object; messages name ``source`` and the field."""
+        """An offset from its JSON object (:meth:`to_dict`).
+
+        Parameters
+        ----------
+        d : object
+            The parsed JSON value.
+        source : str
+            Where it came from, named in error messages with the field.
+
+        Returns
+        -------
+        BodyOffset
+
+        Raises
+        ------
+        InputError
+            For a missing, unknown or ill-typed field, or a matrix that is not a rotation.
+        """
         if not isinstance(d, dict):
             raise InputError(
                 f"{source}: expected an object with R_body_to_frame and p_m, got {_show(d)}"
@@ -230,6 +264,7 @@ class MarkerLayout:
         object.__setattr__(self, "p_local", tuple(tuple(float(v) for v in row) for row in p))
 
     def __len__(self) -> int:
+        """Number of markers."""
         return len(self.names)
 
     @property
@@ -250,8 +285,24 @@ class MarkerLayout:
         angles_deg: object = None,
         prefix: str = "Rod:M",
     ) -> MarkerLayout:
-        """Markers at ``radius`` from the centreline, at ``angles_deg`` about the rod axis
-        (default: evenly spread over the markers, 0, 72, 144, ... for five)."""
+        """Markers on rings about the centreline.
+
+        Parameters
+        ----------
+        s : (n,) array
+            Arc length of each marker's cross-section (m).
+        radius : float
+            Distance of every marker from the centreline (m).
+        angles_deg : (n,) array, optional
+            Angle of each marker about the rod's local x axis, from local y towards
+            local z (degrees); default: evenly spread, 0, 72, 144, ... for five.
+        prefix : str
+            Names are ``prefix`` followed by 1, 2, ...
+
+        Returns
+        -------
+        MarkerLayout
+        """
         s = np.atleast_1d(np.asarray(s, dtype=float))
         if angles_deg is None:
             angles_deg = np.arange(len(s)) * 360.0 / len(s)
@@ -260,6 +311,13 @@ class MarkerLayout:
         return cls(tuple(f"{prefix}{i + 1}" for i in range(len(s))), tuple(s), tuple(map(tuple, p)))
 
     def to_dict(self) -> dict:
+        """The layout as its JSON object.
+
+        Returns
+        -------
+        dict
+            ``{"names": [...], "s": [...] (m), "p_local": [[x, y, z], ...] (m)}``.
+        """
         return {
             "names": list(self.names),
             "s": list(self.s),
@@ -268,8 +326,25 @@ class MarkerLayout:
 
     @classmethod
     def from_dict(cls, d: object, source: str = "markers") -> MarkerLayout:
-        """A layout from its JSON object (``to_dict``); every field is checked, and a
-        message names ``source`` and the field (``markers.s[2]``)."""
+        """A layout from its JSON object (:meth:`to_dict`).
+
+        Parameters
+        ----------
+        d : object
+            The parsed JSON value.
+        source : str
+            Where it came from, named in error messages with the field
+            (``markers.s[2]``).
+
+        Returns
+        -------
+        MarkerLayout
+
+        Raises
+        ------
+        InputError
+            For a missing or ill-typed field.
+        """
         if not isinstance(d, dict):
             raise InputError(
                 f"{source}: expected an object with names, s and p_local, got {_show(d)}"
@@ -401,11 +476,23 @@ class Manipulator:
 
     @property
     def rod(self) -> Rod:
+        """The PCAS rod of these segment lengths."""
         return Rod(self.lengths)
 
     def body_offset(self, name: str | None) -> np.ndarray | None:
-        """The measured pose ``(4, 4)`` of rigid body ``name`` in its rod frame, or None
-        when ``manipulator.json`` does not give it."""
+        """The measured pose of a rigid body in its rod frame.
+
+        Parameters
+        ----------
+        name : str or None
+            The body's name (:attr:`base_body` or :attr:`tip_body`).
+
+        Returns
+        -------
+        (4, 4) array or None
+            The pose (translation in m), or None when ``manipulator.json`` does not give
+            it.
+        """
         for n, off in self.rigid_bodies:
             if n == name:
                 return off.matrix
@@ -413,6 +500,7 @@ class Manipulator:
 
     @property
     def n_segments(self) -> int:
+        """Number of segments ``N``."""
         return len(self.lengths)
 
     @property
@@ -426,14 +514,36 @@ class Manipulator:
     # ------------------------------------------------------------------ presets
     @classmethod
     def one_segment(cls, length: float = 0.05) -> Manipulator:
-        """The paper's single-segment rod: 50 mm, sensor at mid-segment, tip rigid body."""
+        """The paper's single-segment rod: 50 mm, sensor at mid-segment, tip rigid body.
+
+        Parameters
+        ----------
+        length : float
+            Segment length (m).
+
+        Returns
+        -------
+        Manipulator
+        """
         return cls((length,), (length / 2,), None, name="one-segment")
 
     @classmethod
     def three_segment(
         cls, length: float = 0.08, markers: str | MarkerLayout = DEFAULT_MARKER_LAYOUT
     ) -> Manipulator:
-        """The paper's three-segment rod: 3 x 80 mm, sensors at mid-segment, five markers."""
+        """The paper's three-segment rod: 3 x 80 mm, sensors at mid-segment, five markers.
+
+        Parameters
+        ----------
+        length : float
+            Length of each segment (m).
+        markers : str or MarkerLayout
+            A name of :data:`MARKER_LAYOUTS` or a layout.
+
+        Returns
+        -------
+        Manipulator
+        """
         layout = MARKER_LAYOUTS[markers] if isinstance(markers, str) else markers
         lengths = (length,) * 3
         sensors = tuple(length * (i + 0.5) for i in range(3))
@@ -441,6 +551,12 @@ class Manipulator:
 
     # ------------------------------------------------------------------ JSON
     def to_dict(self) -> dict:
+        """The manipulator as the JSON object of ``manipulator.json`` (docs/data.md).
+
+        Returns
+        -------
+        dict
+        """
         return {
             "format": "hallnb-manipulator 1",
             "name": self.name,
@@ -459,9 +575,27 @@ class Manipulator:
 
     @classmethod
     def from_dict(cls, d: object, source: str = "manipulator description") -> Manipulator:
-        """A manipulator from its JSON object (docs/data.md). Every field's type is checked
-        (``true`` is not a length) and ``format``, when present, must be
-        :data:`MANIPULATOR_FORMAT`; messages name ``source`` and the field."""
+        """A manipulator from its JSON object (docs/data.md).
+
+        Every field's type is checked (``true`` is not a length) and ``format``, when
+        present, must be :data:`MANIPULATOR_FORMAT`.
+
+        Parameters
+        ----------
+        d : object
+            The parsed JSON value.
+        source : str
+            Where it came from, named in error messages with the field.
+
+        Returns
+        -------
+        Manipulator
+
+        Raises
+        ------
+        InputError
+            For a missing or ill-typed field, or values that do not make a manipulator.
+        """
         if not isinstance(d, dict):
             kind = "a list" if isinstance(d, list) else _show(d)
             raise InputError(f"{source}: expected a JSON object, got {kind}")
@@ -523,6 +657,18 @@ class Manipulator:
             raise InputError(f"{source}: {exc}") from exc
 
     def save(self, path: str | Path) -> Path:
+        """Write ``manipulator.json`` (:meth:`to_dict`, indented).
+
+        Parameters
+        ----------
+        path : str or Path
+            The file to write.
+
+        Returns
+        -------
+        Path
+            ``path``.
+        """
         path = Path(path)
         path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
         return path
@@ -530,6 +676,15 @@ class Manipulator:
     @classmethod
     def load(cls, path: str | Path) -> Manipulator:
         """Read ``manipulator.json`` (UTF-8, with or without a byte-order mark).
+
+        Parameters
+        ----------
+        path : str or Path
+            The file.
+
+        Returns
+        -------
+        Manipulator
 
         Raises
         ------

@@ -30,6 +30,7 @@ __all__ = [
     "STRAIN_AXIS_LABELS",
     "Rod",
     "screw_strain",
+    "strain_and_residual_from_relative_pose",
     "strain_from_relative_pose",
 ]
 
@@ -45,9 +46,19 @@ STRAIN_AXIS_LABELS: tuple[str, str, str] = tuple(a.replace("_", " ") for a in ST
 
 
 def screw_strain(q: np.ndarray) -> np.ndarray:
-    """Screw strain ``xi = [q; 1, 0, 0]`` of angular strains ``q``: ``(..., 3) -> (..., 6)``.
+    """Screw strain of angular strains, eq. (1).
 
     eq. (1) with the PCAS basis ``Phi_xi = [I_3, 0]^T`` and ``xi* = [0 0 0 1 0 0]^T``.
+
+    Parameters
+    ----------
+    q : (..., 3) array
+        Angular strains ``(k1, k2, k3)`` (rad/m).
+
+    Returns
+    -------
+    (..., 6) array
+        ``xi = [q; 1, 0, 0]`` (rad/m, then dimensionless).
     """
     q = np.asarray(q, dtype=float)
     return np.concatenate([q, np.broadcast_to(E_AXIAL, q.shape)], axis=-1)
@@ -76,11 +87,25 @@ def strain_from_relative_pose(g_rel: np.ndarray, length: float) -> np.ndarray:
 def strain_and_residual_from_relative_pose(
     g_rel: np.ndarray, length: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """eq. (6) and the linear-strain residual ``|v / L - (1, 0, 0)|`` (dimensionless).
+    """eq. (6) and the linear-strain residual ``|v / L - (1, 0, 0)|``.
 
     A large residual means the measured pose is not reachable by an inextensible,
     unsheared constant-strain segment of this length (wrong length, wrong frames, or
     marker error).
+
+    Parameters
+    ----------
+    g_rel : (..., 4, 4) array
+        Pose of the segment's tip frame in its base frame (m).
+    length : float
+        Segment length ``L`` (m), > 0.
+
+    Returns
+    -------
+    q : (..., 3) array
+        ``(k1, k2, k3)`` in rad/m, as :func:`strain_from_relative_pose`.
+    residual : (...) array
+        ``|v / L - (1, 0, 0)|``, dimensionless.
     """
     (L,) = positive_lengths([length], "length")
     xi = log_se3(g_rel) / L
@@ -95,6 +120,11 @@ class Rod:
     ----------
     lengths : sequence of float
         Segment lengths ``L_i`` in metres, each > 0.
+
+    Raises
+    ------
+    InputError
+        For an empty sequence or a length that is not positive and finite.
 
     Examples
     --------
@@ -127,7 +157,23 @@ class Rod:
         return self._cum[:-1].copy()
 
     def check_q(self, q: object) -> np.ndarray:
-        """Validate generalized coordinates: ``(..., N, 3)`` finite rad/m."""
+        """Validate generalized coordinates.
+
+        Parameters
+        ----------
+        q : (..., N, 3) array_like
+            Strains of the ``N`` segments (rad/m).
+
+        Returns
+        -------
+        (..., N, 3) array
+            ``q`` as float64.
+
+        Raises
+        ------
+        InputError
+            For another shape or non-finite values.
+        """
         arr = as_batch(q, (None, 3), "q (strains, rad/m)")
         if arr.shape[-2] != self.n_segments:
             raise InputError(
@@ -149,14 +195,39 @@ class Rod:
         return np.clip(arr, 0.0, self.total_length)
 
     def segment_of(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Segment index and local arc length ``X`` of arc lengths ``s`` along the rod."""
+        """The segment that holds each arc length, and the local arc length in it.
+
+        Parameters
+        ----------
+        s : (M,) array
+            Arc lengths from the base (m), in ``[0, total_length]``; a segment's end
+            belongs to the next segment, the tip to the last.
+
+        Returns
+        -------
+        idx : (M,) int array
+            Segment index ``i``.
+        X : (M,) array
+            Local arc length ``X = s - sum_{j < i} L_j`` in ``[0, L_i]`` (m).
+        """
         s = self._check_s(s)
         idx = np.clip(np.searchsorted(self._cum, s, side="right") - 1, 0, self.n_segments - 1)
         return idx, s - self._cum[idx]
 
     # ------------------------------------------------------------------ poses
     def segment_end_poses(self, q: object) -> np.ndarray:
-        """Poses ``g_s,i(L_i)`` of every segment's end, ``(..., N, 4, 4)``, eq. (2) and (4)."""
+        """Poses ``g_s,i(L_i)`` of every segment's end, eq. (2) and (4).
+
+        Parameters
+        ----------
+        q : (..., N, 3) array
+            Strains (rad/m).
+
+        Returns
+        -------
+        (..., N, 4, 4) array
+            Poses in the rod's base frame (m).
+        """
         q = self.check_q(q)
         L = np.asarray(self.lengths)
         local = exp_se3(screw_strain(q) * L[:, None])  # (..., N, 4, 4), eq. (2)
@@ -169,15 +240,41 @@ class Rod:
         return out
 
     def segment_base_poses(self, q: object) -> np.ndarray:
-        """Poses ``g_s,i-1(L_i-1)`` of every segment's base, ``(..., N, 4, 4)``."""
+        """Poses ``g_s,i-1(L_i-1)`` of every segment's base, eq. (4).
+
+        The rotation part is ``exp(L_0 q_0^) ... exp(L_i-1 q_i-1^)``; the first is the
+        identity.
+
+        Parameters
+        ----------
+        q : (..., N, 3) array
+            Strains (rad/m).
+
+        Returns
+        -------
+        (..., N, 4, 4) array
+            Poses in the rod's base frame (m).
+        """
         ends = self.segment_end_poses(q)
         base = np.broadcast_to(np.eye(4), ends[..., :1, :, :].shape)
         return np.concatenate([base, ends[..., :-1, :, :]], axis=-3)
 
     def poses(self, q: object, s: object) -> np.ndarray:
-        """Poses ``g_s(s)`` at arc lengths ``s`` (M,) along the rod: ``(..., M, 4, 4)``.
+        """Poses ``g_s(s)`` of cross-sections along the rod.
 
         eq. (4) with eq. (2) inside the segment that holds each ``s``.
+
+        Parameters
+        ----------
+        q : (..., N, 3) array
+            Strains (rad/m).
+        s : (M,) array
+            Arc lengths from the base (m), in ``[0, total_length]``.
+
+        Returns
+        -------
+        (..., M, 4, 4) array
+            Poses in the rod's base frame (m).
         """
         q = self.check_q(q)
         idx, X = self.segment_of(s)
@@ -186,23 +283,54 @@ class Rod:
         return base @ local
 
     def tip_pose(self, q: object) -> np.ndarray:
-        """Pose of the tip frame, ``(..., 4, 4)``."""
+        """Pose of the tip frame, eq. (4).
+
+        Parameters
+        ----------
+        q : (..., N, 3) array
+            Strains (rad/m).
+
+        Returns
+        -------
+        (..., 4, 4) array
+            Pose in the rod's base frame (m).
+        """
         return self.segment_end_poses(q)[..., -1, :, :]
 
     def backbone(self, q: object, n_points: int = 50) -> np.ndarray:
-        """Centreline points at ``n_points`` evenly spaced arc lengths, ``(..., n_points, 3)``."""
+        """Centreline points at evenly spaced arc lengths, base and tip included.
+
+        Parameters
+        ----------
+        q : (..., N, 3) array
+            Strains (rad/m).
+        n_points : int
+            Number of points.
+
+        Returns
+        -------
+        (..., n_points, 3) array
+            Positions in the rod's base frame (m).
+        """
         s = np.linspace(0.0, self.total_length, int(n_points))
         return self.poses(q, s)[..., :3, 3]
 
     def points(self, q: object, s: object, p_local: object) -> np.ndarray:
-        """Positions of points fixed in cross-sections, ``(..., M, 3)`` (m).
+        """Positions of points fixed in cross-sections, ``p_i = g_s(s_i) p_i,l`` (eq. (7)).
 
         Parameters
         ----------
-        q : (..., N, 3) strains (rad/m).
-        s : (M,) arc lengths of the cross-sections (m).
-        p_local : (M, 3) position of each point in its cross-section's frame (m),
-            ``p_i,l`` of eq. (7).
+        q : (..., N, 3) array
+            Strains (rad/m).
+        s : (M,) array
+            Arc lengths of the cross-sections (m).
+        p_local : (M, 3) array
+            Position of each point in its cross-section's frame (m), ``p_i,l`` of eq. (7).
+
+        Returns
+        -------
+        (..., M, 3) array
+            Positions in the rod's base frame (m).
         """
         s = self._check_s(s)
         p_local = as_batch(p_local, (3,), "p_local (m)")
@@ -223,6 +351,21 @@ class Rod:
           operator of the exponential (:func:`~hallnb.kernels.lie.right_jacobian_se3`), ``R_j`` the
           rotation of the frame at the end of that stretch, and ``y`` the point expressed in
           that frame.
+
+        Parameters
+        ----------
+        q : (..., N, 3) array
+            Strains (rad/m).
+        s : (M,) array
+            Arc lengths of the cross-sections (m).
+        p_local : (M, 3) array
+            Position of each point in its cross-section's frame (m).
+
+        Returns
+        -------
+        (..., M, 3, 3N) array
+            ``dp / dq`` (m per rad/m), column ``3 j + c`` for component ``c`` of segment
+            ``j``.
         """
         q = self.check_q(q)
         idx, X = self.segment_of(s)
