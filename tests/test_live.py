@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from hallnb import InputError, ProtocolError
+from hallnb.kernels.lanes import FrameKinematics
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.learn.numpy_net import (
     NumpyMLP,
@@ -20,7 +21,6 @@ from hallnb.learn.numpy_net import (
 from hallnb.physics.mlx90393 import MLX90393Settings
 from hallnb.rig.board.protocol import Banner, format_data_line, parse_data_line
 from hallnb.shape.live import (
-    FrameKinematics,
     LiveEstimator,
     parse_data_lines,
 )
