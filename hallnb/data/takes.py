@@ -30,6 +30,8 @@ from hallnb.kernels.lie import inverse_se3
 from hallnb.kernels.manipulator import Manipulator
 
 __all__ = [
+    "MIN_CLOCK_CORRELATION",
+    "WARN_CLOCK_CORRELATION",
     "ProcessedTake",
     "process_rig_takes",
     "process_take",
