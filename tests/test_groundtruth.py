@@ -1,4 +1,4 @@
-"""Ground truth: base calibration, eq. (6), batched eq. (7), conditioning, clock alignment."""
+"""Ground truth: base frame, eq. (6), batched eq. (7), conditioning, clock alignment."""
 
 from __future__ import annotations
 
@@ -62,40 +62,40 @@ def test_eq6_recovers_constant_strain_through_frames(rng):
     g_base = np.stack([_random_pose(rng) for _ in range(25)])
     g_tip_frame = g_base @ C @ exp_se3(screw_strain(q_true) * L)
     g_tip = g_tip_frame @ inverse_se3(D)
-    calib = gt.BaseCalibration(C, D, 1, 0.0, "tip")
-    q = gt.strains_from_tip(g_base, g_tip, L, calib)
+    frame = gt.BaseFrame(C, D, 1, 0.0, "tip")
+    q = gt.strains_from_tip(g_base, g_tip, L, frame)
     assert q.shape == (25, 1, 3)
     assert np.allclose(q[:, 0], q_true, atol=1e-9)
     # occluded frames stay NaN
     g_tip[3] = np.nan
-    assert np.isnan(gt.strains_from_tip(g_base, g_tip, L, calib)[3]).all()
+    assert np.isnan(gt.strains_from_tip(g_base, g_tip, L, frame)[3]).all()
 
 
-def test_calibrate_tip_from_straight_pose(rng):
+def test_base_frame_from_tip_in_the_straight_pose(rng):
     L = 0.05
     C = _random_pose(rng, 0.05)
     g_base = np.stack([_random_pose(rng) for _ in range(30)])
     straight = exp_se3(np.array([0, 0, 0, L, 0, 0.0]))
     g_tip = g_base @ C @ straight
     g_tip[4] = np.nan
-    calib = gt.calibrate_tip(g_base, g_tip, L)
-    assert calib.n_frames == 29
-    assert np.allclose(calib.base_to_rod, C, atol=1e-9)
-    q = gt.strains_from_tip(g_base, g_tip, L, calib)
+    frame = gt.base_frame_from_tip(g_base, g_tip, L)
+    assert frame.n_frames == 29
+    assert np.allclose(frame.base_to_rod, C, atol=1e-9)
+    q = gt.strains_from_tip(g_base, g_tip, L, frame)
     assert np.allclose(q[np.isfinite(q[:, 0, 0])], 0.0, atol=1e-7)
 
 
-def test_calibrate_markers_kabsch(rng):
+def test_base_frame_from_markers_kabsch(rng):
     C = _random_pose(rng, 0.05)
     P = ROD3.points(np.zeros((3, 3)), SPREAD.s_array, SPREAD.p_array)
     g_base = np.stack([_random_pose(rng) for _ in range(20)])
     g = g_base @ C
     x = np.einsum("kab,mb->kma", g[:, :3, :3], P) + g[:, None, :3, 3]
     x[2, 1] = np.nan
-    calib = gt.calibrate_markers(g_base, x, ROD3, SPREAD)
-    assert np.allclose(calib.base_to_rod, C, atol=1e-9)
-    assert calib.residual_m < 1e-9
-    y = gt.markers_in_rod_frame(g_base, x, calib)
+    frame = gt.base_frame_from_markers(g_base, x, ROD3, SPREAD)
+    assert np.allclose(frame.base_to_rod, C, atol=1e-9)
+    assert frame.residual_m < 1e-9
+    y = gt.markers_in_rod_frame(g_base, x, frame)
     assert np.allclose(y[0], P, atol=1e-9) and np.isnan(y[2, 1]).all()
 
 

@@ -42,7 +42,7 @@ def test_one_segment_end_to_end(take1, processed1):
     # the clock map: a few ms (the drift is not fitted on a short take: <= 20 s x 150 ppm)
     err = ge.clock_error(res.clock, truth)
     assert err["error_max_ms"] < 5.0, err
-    # eq. (6) on the noisy rigid bodies against the truth: body noise and calibration
+    # eq. (6) on the noisy rigid bodies against the truth: body noise and base frame
     cmp = ge.truth_comparison(res, truth)
     assert np.all(cmp["rms_vs_pcas"] < 0.5), cmp
     assert np.all(cmp["max_abs_vs_pcas"] < 2.0), cmp
@@ -244,7 +244,7 @@ def test_body_offsets_are_recovered(tmp_path, device_seed, base_pivot, tip_rot, 
     base, tip = _pose((0, 0, 0), base_pivot), _pose(tip_rot, tip_pivot)
     assert np.rad2deg(Rotation.from_matrix(tip[:3, :3]).magnitude()) <= 30.0 + 1e-9
     folder = _offset_take(tmp_path / "take", device_seed, base, tip, **NO_MODEL_ERROR)
-    cal = gt.process_take(folder).calibration  # no warning: well determined
+    cal = gt.process_take(folder).base_frame  # no warning: well determined
     assert cal.method == "bodies" and not cal.poorly_determined
     assert cal.offset_source == {"Base": "estimated", "Tip": "estimated"}
     # the Base body's axes are the clamp's: not estimated
@@ -306,7 +306,7 @@ def test_given_body_offsets_are_used_instead_of_the_estimate(tmp_path):
     )
     given.save(folder / "manipulator.json")
     res = gt.process_take(folder, clock=estimated.clock)
-    cal = res.calibration
+    cal = res.base_frame
     assert cal.offset_source == {"Base": "estimated", "Tip": "given"}
     assert np.allclose(cal.body_offsets["Tip"], wrong_tip)
     assert np.allclose(cal.tip_to_rod_tip, np.linalg.inv(wrong_tip))
@@ -326,24 +326,24 @@ def test_given_body_offsets_are_used_instead_of_the_estimate(tmp_path):
     )
     both.save(folder / "manipulator.json")
     res2 = gt.process_take(folder, clock=estimated.clock)
-    assert res2.calibration.offset_source == {"Base": "given", "Tip": "given"}
-    assert np.allclose(res2.calibration.base_to_rod, np.linalg.inv(base))
-    assert np.isnan(res2.calibration.condition)
+    assert res2.base_frame.offset_source == {"Base": "given", "Tip": "given"}
+    assert np.allclose(res2.base_frame.base_to_rod, np.linalg.inv(base))
+    assert np.isnan(res2.base_frame.condition)
     rms = ge.truth_comparison(res2, load_truth(folder))["rms_vs_pcas"].to_numpy()
     assert np.all(rms < 0.2), rms
 
 
-def test_poorly_determined_calibration_warns(tmp_path, processed1):
+def test_poorly_determined_base_frame_warns(tmp_path, processed1):
     # a take without deformation (the rod only turned with its clamp) shows nothing of
     # the pivots; a normal training take is well determined (processed1 gave no warning)
-    cal = processed1.calibration
-    assert not cal.poorly_determined and cal.condition < gt.CALIB_MAX_CONDITION
+    cal = processed1.base_frame
+    assert not cal.poorly_determined and cal.condition < gt.BASE_MAX_CONDITION
     folder = simulate(1, "rotate", 12.0, 1, 0, tmp_path / "still", progress=False)
     with pytest.warns(
         HallnbWarning, match=r"still/motive.csv: the rigid bodies' offsets .*poorly determined"
     ):
         res = gt.process_take(folder, clock=gt.ClockMap(0.0, 0.0))
-    assert res.calibration.poorly_determined
+    assert res.base_frame.poorly_determined
 
 
 def test_exports_start_at_a_nonzero_frame(take1, processed1):
@@ -375,7 +375,7 @@ def test_three_segments_base_body_turned_or_given(take3, tmp_path):
     turn = np.rad2deg(Rotation.from_matrix(true_off[:3, :3]).magnitude())
     assert turn > 5.0, turn
     res = gt.process_take(take3)
-    cal = res.calibration
+    cal = res.base_frame
     assert cal.offset_source == {"Base": "markers"}
     err = Rotation.from_matrix(cal.body_offsets["Base"][:3, :3] @ true_off[:3, :3].T)
     assert np.rad2deg(err.magnitude()) < 0.5
@@ -392,9 +392,9 @@ def test_three_segments_base_body_turned_or_given(take3, tmp_path):
     )
     given.save(folder / "manipulator.json")
     res2 = gt.process_take(folder, clock=res.clock)
-    assert res2.calibration.offset_source == {"Base": "given"}
-    assert np.allclose(res2.calibration.base_to_rod, np.linalg.inv(true_off))
+    assert res2.base_frame.offset_source == {"Base": "given"}
+    assert np.allclose(res2.base_frame.base_to_rod, np.linalg.inv(true_off))
     # the true offset fits the straight-pose markers about as well as Kabsch does
-    assert res2.calibration.residual_m < 2 * cal.residual_m + 2e-4
+    assert res2.base_frame.residual_m < 2 * cal.residual_m + 2e-4
     cmp = ge.truth_comparison(res2, truth)
     assert np.all(cmp["mean_abs_vs_pcas"] < 2.5), cmp

@@ -15,13 +15,13 @@ from hallnb.kernels.manipulator import MarkerLayout
 from hallnb.kernels.rod import Rod, strain_and_residual_from_relative_pose
 
 __all__ = [
-    "CALIB_MAX_CONDITION",
-    "CALIB_MAX_STD_DEG",
-    "CALIB_MAX_STD_MM",
-    "BaseCalibration",
-    "calibrate_bodies",
-    "calibrate_markers",
-    "calibrate_tip",
+    "BASE_MAX_CONDITION",
+    "BASE_MAX_STD_DEG",
+    "BASE_MAX_STD_MM",
+    "BaseFrame",
+    "base_frame_from_bodies",
+    "base_frame_from_markers",
+    "base_frame_from_tip",
     "markers_in_rod_frame",
     "reference_frames",
     "strains_from_tip",
@@ -30,7 +30,7 @@ __all__ = [
 
 # =============================================================================== frames
 @dataclass(frozen=True, eq=False)
-class BaseCalibration:
+class BaseFrame:
     """Fixed transforms between the rigid bodies and the rod frames of a take.
 
     Attributes
@@ -44,8 +44,8 @@ class BaseCalibration:
         Reference frames used.
     residual_m : float
         RMS misfit (m): marker distances in the reference pose (markers), the spread of
-        the per-frame calibrations (:func:`calibrate_tip`) or the residual of the
-        body-offset fit (:func:`calibrate_bodies`).
+        the per-frame estimates (:func:`base_frame_from_tip`) or the residual of the
+        body-offset fit (:func:`base_frame_from_bodies`).
     method : str
         ``"tip"``, ``"bodies"`` or ``"markers"``.
     body_offsets : dict of str to (4, 4) arrays
@@ -67,8 +67,8 @@ class BaseCalibration:
         Frames of the motion the body-offset fit used (besides the reference frames).
     poorly_determined : bool
         The fit's stated uncertainty or condition number is above
-        :data:`CALIB_MAX_STD_DEG`, :data:`CALIB_MAX_STD_MM` or
-        :data:`CALIB_MAX_CONDITION`: too little motion to see the offsets.
+        :data:`BASE_MAX_STD_DEG`, :data:`BASE_MAX_STD_MM` or
+        :data:`BASE_MAX_CONDITION`: too little motion to see the offsets.
     """
 
     base_to_rod: np.ndarray
@@ -159,13 +159,13 @@ def reference_frames(
     return min(k, n if max_frames is None else int(max_frames))
 
 
-def calibrate_tip(
+def base_frame_from_tip(
     g_base: np.ndarray,
     g_tip: np.ndarray,
     length: float,
     tip_to_rod_tip: np.ndarray | None = None,
-) -> BaseCalibration:
-    """Base calibration of a one-segment rod from reference frames where it is straight.
+) -> BaseFrame:
+    """The base frame of a one-segment rod from reference frames where it is straight.
 
     In the straight pose the rod's tip frame is its base frame moved by ``L`` along x, so
     the rod base frame in the Base body's frame is
@@ -186,7 +186,7 @@ def calibrate_tip(
     D = np.eye(4) if tip_to_rod_tip is None else as_batch(tip_to_rod_tip, (4, 4), "tip offset")
     ok = _finite_poses(g_base) & _finite_poses(g_tip)
     if not np.any(ok):
-        raise InputError("calibrate_tip: no reference frame with both Base and Tip tracked")
+        raise InputError("base_frame_from_tip: no reference frame with both Base and Tip tracked")
     back = exp_se3(np.array([0.0, 0.0, 0.0, -float(length), 0.0, 0.0]))
     C = inverse_se3(g_base[ok]) @ g_tip[ok] @ D @ back
     rot = Rotation.from_matrix(C[:, :3, :3])
@@ -196,18 +196,18 @@ def calibrate_tip(
     spread = float(np.sqrt(np.mean(np.sum((C[:, :3, 3] - mean[:3, 3]) ** 2, axis=1))))
     offsets = {"Base": inverse_se3(mean), "Tip": inverse_se3(D)}
     source = {"Base": "estimated", "Tip": "given" if tip_to_rod_tip is not None else "identity"}
-    return BaseCalibration(
+    return BaseFrame(
         mean, D, int(ok.sum()), spread, "tip", body_offsets=offsets, offset_source=source
     )
 
 
 #: :func:`process_take` warns when a body offset estimated from the take has a stated
-#: standard deviation (:attr:`BaseCalibration.offset_std`) above these: rotation, deg ...
-CALIB_MAX_STD_DEG = 0.5
+#: standard deviation (:attr:`BaseFrame.offset_std`) above these: rotation, deg ...
+BASE_MAX_STD_DEG = 0.5
 #: ... pivot, mm ...
-CALIB_MAX_STD_MM = 0.5
-#: ... or a condition number of the fit (:attr:`BaseCalibration.condition`) above this.
-CALIB_MAX_CONDITION = 1e4
+BASE_MAX_STD_MM = 0.5
+#: ... or a condition number of the fit (:attr:`BaseFrame.condition`) above this.
+BASE_MAX_CONDITION = 1e4
 
 
 def _mean_pose(g: np.ndarray) -> np.ndarray:
@@ -234,7 +234,7 @@ def _spread_frames(k: np.ndarray, candidates: np.ndarray, bin_size: float, max_f
         bin_size *= 1.5
 
 
-def calibrate_bodies(
+def base_frame_from_bodies(
     g_base: np.ndarray,
     g_tip: np.ndarray,
     length: float,
@@ -245,7 +245,7 @@ def calibrate_bodies(
     max_frames: int = 3000,
     bin_rad_per_m: float = 0.5,
     max_strain: float | None = None,
-) -> BaseCalibration:
+) -> BaseFrame:
     """Offsets of the Base and Tip rigid bodies from the rod frames, from a whole take.
 
     The relative pose ``A = g_w,B^-1 g_w,T`` of the two bodies is ``O_B^-1 P(k) O_T``
@@ -288,7 +288,7 @@ def calibrate_bodies(
 
     Returns
     -------
-    BaseCalibration
+    BaseFrame
         ``method="bodies"``, with ``body_offsets``, ``offset_std``, ``condition`` and
         ``poorly_determined``.
     """
@@ -299,14 +299,16 @@ def calibrate_bodies(
     gtp = as_batch(g_tip, (4, 4), "g_tip", finite=False).reshape(-1, 4, 4)
     if gb.shape != gtp.shape:
         raise InputError(
-            f"calibrate_bodies: expected as many Base as Tip poses, got {gb.shape[0]} and "
+            f"base_frame_from_bodies: expected as many Base as Tip poses, got {gb.shape[0]} and "
             f"{gtp.shape[0]}"
         )
     ok = _finite_poses(gb) & _finite_poses(gtp)
     n_ref = int(max(1, min(int(n_ref), gb.shape[0])))
     ref = np.flatnonzero(ok[:n_ref])
     if ref.size == 0:
-        raise InputError("calibrate_bodies: no reference frame with both Base and Tip tracked")
+        raise InputError(
+            "base_frame_from_bodies: no reference frame with both Base and Tip tracked"
+        )
     A = np.full_like(gb, np.nan)
     A[ok] = inverse_se3(gb[ok]) @ gtp[ok]
     if ref.size > 200:
@@ -408,16 +410,16 @@ def calibrate_bodies(
     poor = bool(
         n_p > 0
         and (
-            not cond <= CALIB_MAX_CONDITION
-            or np.any(np.nan_to_num(rot_sd, nan=0.0) > CALIB_MAX_STD_DEG)
-            or np.any(np.nan_to_num(piv_sd, nan=0.0) > CALIB_MAX_STD_MM)
+            not cond <= BASE_MAX_CONDITION
+            or np.any(np.nan_to_num(rot_sd, nan=0.0) > BASE_MAX_STD_DEG)
+            or np.any(np.nan_to_num(piv_sd, nan=0.0) > BASE_MAX_STD_MM)
         )
     )
     source = {
         "Base": "given" if given_b is not None else "estimated",
         "Tip": "given" if given_t is not None else "estimated",
     }
-    return BaseCalibration(
+    return BaseFrame(
         inverse_se3(OB),
         inverse_se3(OT),
         int(ref.size),
@@ -432,14 +434,14 @@ def calibrate_bodies(
     )
 
 
-def calibrate_markers(
+def base_frame_from_markers(
     g_base: np.ndarray,
     markers_world: np.ndarray,
     rod: Rod,
     layout: MarkerLayout,
     base_offset: np.ndarray | None = None,
-) -> BaseCalibration:
-    """Base calibration from markers in the straight reference pose (Kabsch/Procrustes).
+) -> BaseFrame:
+    """The base frame from markers in the straight reference pose (Kabsch/Procrustes).
 
     The markers seen in the Base body's frame, averaged over the reference frames, are
     matched to the straight-rod model positions ``p_i = (s_i, 0, 0) + p_i,l`` by the
@@ -465,14 +467,14 @@ def calibrate_markers(
     x = x.reshape(-1, len(layout), 3)
     ok = _finite_poses(g_base)
     if not np.any(ok):
-        raise InputError("calibrate_markers: the Base rigid body is not tracked in any frame")
+        raise InputError("base_frame_from_markers: the Base rigid body is not tracked in any frame")
     gi = inverse_se3(g_base[ok])
     yb = np.einsum("kab,kmb->kma", gi[:, :3, :3], x[ok]) + gi[:, None, :3, 3]
     Y = np.nanmean(np.where(np.isfinite(yb), yb, np.nan), axis=0) if yb.size else yb
     seen = np.all(np.isfinite(Y), axis=1)
     if seen.sum() < 3:
         raise InputError(
-            f"calibrate_markers: expected at least 3 markers seen in the reference pose, got "
+            f"base_frame_from_markers: expected at least 3 markers seen in the reference pose, got "
             f"{int(seen.sum())}"
         )
     P = rod.points(np.zeros((rod.n_segments, 3)), layout.s_array, layout.p_array)
@@ -490,7 +492,7 @@ def calibrate_markers(
         C = inverse_se3(as_batch(base_offset, (4, 4), "base offset"))
         R, source = C[:3, :3], "given"
     res = float(np.sqrt(np.mean(np.sum((P @ R.T + C[:3, 3] - Ys) ** 2, axis=1))))
-    return BaseCalibration(
+    return BaseFrame(
         C,
         None,
         int(ok.sum()),
@@ -502,12 +504,12 @@ def calibrate_markers(
 
 
 def markers_in_rod_frame(
-    g_base: np.ndarray, markers_world: np.ndarray, calib: BaseCalibration | None
+    g_base: np.ndarray, markers_world: np.ndarray, base_frame: BaseFrame | None
 ) -> np.ndarray:
     """Marker positions in the rod's base frame: ``(g_w,B C)^-1 x``, ``(n, M, 3)`` (m);
-    NaN where the marker or the Base body is missing. ``calib=None``: ``g_base`` already
+    NaN where the marker or the Base body is missing. ``base_frame=None``: ``g_base`` already
     is the rod's base frame (``C`` the identity)."""
-    g = g_base if calib is None else g_base @ calib.base_to_rod
+    g = g_base if base_frame is None else g_base @ base_frame.base_to_rod
     ok = _finite_poses(g)
     gi = np.full_like(g, np.nan)
     gi[ok] = inverse_se3(g[ok])
@@ -516,7 +518,7 @@ def markers_in_rod_frame(
 
 # =============================================================================== eq. (6)
 def strains_from_tip(
-    g_base: np.ndarray, g_tip: np.ndarray, length: float, base_calib: BaseCalibration
+    g_base: np.ndarray, g_tip: np.ndarray, length: float, base_frame: BaseFrame
 ) -> np.ndarray:
     """Strain of a one-segment rod from the Base and Tip rigid bodies, eq. (6).
 
@@ -527,7 +529,7 @@ def strains_from_tip(
     ----------
     g_base, g_tip : (n, 4, 4) poses in the mocap world (m); NaN where occluded.
     length : L_1 (m).
-    base_calib : from :func:`calibrate_tip`.
+    base_frame : from :func:`base_frame_from_tip` or :func:`base_frame_from_bodies`.
 
     Returns
     -------
@@ -536,8 +538,8 @@ def strains_from_tip(
     """
     g_base = as_batch(g_base, (4, 4), "g_base", finite=False)
     g_tip = as_batch(g_tip, (4, 4), "g_tip", finite=False)
-    D = np.eye(4) if base_calib.tip_to_rod_tip is None else base_calib.tip_to_rod_tip
-    g_rb = g_base @ base_calib.base_to_rod
+    D = np.eye(4) if base_frame.tip_to_rod_tip is None else base_frame.tip_to_rod_tip
+    g_rb = g_base @ base_frame.base_to_rod
     ok = _finite_poses(g_rb) & _finite_poses(g_tip)
     q = np.full((*ok.shape, 3), np.nan)
     if np.any(ok):

@@ -11,13 +11,13 @@ import pandas as pd
 from scipy.spatial.transform import Rotation
 
 from hallnb.data.baseframe import (
-    CALIB_MAX_CONDITION,
-    CALIB_MAX_STD_DEG,
-    CALIB_MAX_STD_MM,
-    BaseCalibration,
+    BASE_MAX_CONDITION,
+    BASE_MAX_STD_DEG,
+    BASE_MAX_STD_MM,
+    BaseFrame,
     _finite_poses,
-    calibrate_bodies,
-    calibrate_markers,
+    base_frame_from_bodies,
+    base_frame_from_markers,
     markers_in_rod_frame,
     reference_frames,
     strains_from_tip,
@@ -173,7 +173,7 @@ class ProcessedTake:
 
     table: pd.DataFrame
     clock: ClockMap
-    calibration: BaseCalibration
+    base_frame: BaseFrame
     fit: MarkerFit | None
     counts: dict
     #: The smoothed eq. (7) ground truth (:func:`hallnb.data.smoother.smooth_strains`) where
@@ -219,22 +219,22 @@ def _check_correlation(
     warnings.warn(what, HallnbWarning, stacklevel=3)
 
 
-def _check_calibration(calib: BaseCalibration, motive: Path) -> None:
+def _warn_poor_base_frame(frame: BaseFrame, motive: Path) -> None:
     """Warn about a take whose body offsets its motion does not determine."""
-    if not calib.poorly_determined:
+    if not frame.poorly_determined:
         return
-    sd = np.concatenate([v for _, v in sorted(calib.offset_std.items())])
+    sd = np.concatenate([v for _, v in sorted(frame.offset_std.items())])
     rot = float(np.nanmax(np.concatenate([sd[:3], sd[6:9], [0.0]])))
     piv = float(np.nanmax(np.concatenate([sd[3:6], sd[9:12], [0.0]])))
     warnings.warn(
         f"{motive}: the rigid bodies' offsets from the rod are poorly determined by this "
-        f"take (expected standard deviations up to {CALIB_MAX_STD_DEG:g} deg and "
-        f"{CALIB_MAX_STD_MM:g} mm and a condition number up to {CALIB_MAX_CONDITION:g}, "
-        f"got {rot:.3g} deg, {piv:.3g} mm and {calib.condition:.3g} from "
-        f"{calib.n_motion_frames} frames of motion): the take bends the rod too little or "
+        f"take (expected standard deviations up to {BASE_MAX_STD_DEG:g} deg and "
+        f"{BASE_MAX_STD_MM:g} mm and a condition number up to {BASE_MAX_CONDITION:g}, "
+        f"got {rot:.3g} deg, {piv:.3g} mm and {frame.condition:.3g} from "
+        f"{frame.n_motion_frames} frames of motion): the take bends the rod too little or "
         "in too few directions, so the tip position (and, with a large rotation "
         "uncertainty, the strains) may be off; give the offsets in manipulator.json "
-        "(rigid_bodies, docs/data.md) or calibrate on a take that bends the rod every way",
+        "(rigid_bodies, docs/data.md) or estimate them from a take that bends the rod every way",
         HallnbWarning,
         stacklevel=3,
     )
@@ -265,12 +265,12 @@ def process_take(
     ``manipulator``, a file or a Manipulator, when given: a rig's, docs/data.md), ``motive.csv``
     (:func:`hallnb.data.mocap.read_motive`) and ``serial.log``
     (``hallnb.rig.board.reader.read_capture``: ``t_board_s`` (n,), ``B`` (n, S, 3) T, ``seq``,
-    ``status``); calibrates the base frame from the first ``ref_s`` seconds (straight
+    ``status``); finds the base frame from the first ``ref_s`` seconds (straight
     reference pose; by default the frames before the rod first moves,
     :func:`reference_frames`) and, for one segment, the rigid bodies' offsets from the
-    whole take (:func:`calibrate_bodies`; offsets given in ``manipulator.json`` are used
+    whole take (:func:`base_frame_from_bodies`; offsets given in ``manipulator.json`` are used
     as they are; a :class:`~hallnb.errors.HallnbWarning` naming ``motive.csv`` when the
-    take determines them poorly, :attr:`BaseCalibration.poorly_determined`); finds the
+    take determines them poorly, :attr:`BaseFrame.poorly_determined`); finds the
     strains per mocap frame by eq. (6) (one segment, ``Tip`` rigid body) or eq. (7)
     (markers); estimates the clock map (unless ``clock`` is given);
     resamples the strains onto the sensor timestamps without bridging gaps; and writes the
@@ -349,7 +349,7 @@ def process_take(
         arm = np.array([[0.0, 0.0, 0.0], [0.0, 0.02, 0.0], [0.0, 0.0, 0.02]])
         pts = np.einsum("kab,mb->kma", g_tip[:, :3, :3], arm) + g_tip[:, None, :3, 3]
         n_ref = n_reference(pts)
-        calib = calibrate_bodies(
+        frame = base_frame_from_bodies(
             g_base,
             g_tip,
             man.lengths[0],
@@ -357,8 +357,8 @@ def process_take(
             base_offset=man.body_offset(man.base_body),
             tip_offset=man.body_offset(man.tip_body),
         )
-        _check_calibration(calib, take_dir / "motive.csv")
-        q_m = strains_from_tip(g_base, g_tip, man.lengths[0], calib)
+        _warn_poor_base_frame(frame, take_dir / "motive.csv")
+        q_m = strains_from_tip(g_base, g_tip, man.lengths[0], frame)
         motion = g_tip[:, :3, 3]
         fit_status = np.zeros(mo.n_frames, dtype=np.int8)
         fit_rms = np.full(mo.n_frames, np.nan)
@@ -368,10 +368,10 @@ def process_take(
     else:
         x = mo.marker_positions(man.markers.names)
         n_ref = n_reference(x)
-        calib = calibrate_markers(
+        frame = base_frame_from_markers(
             g_base[:n_ref], x[:n_ref], man.rod, man.markers, man.body_offset(man.base_body)
         )
-        y = markers_in_rod_frame(g_base, x, calib)
+        y = markers_in_rod_frame(g_base, x, frame)
         fit = fit_strains(
             y, man.rod, man.markers, **{"bound": man.strain_bound, **(fit_options or {})}
         )
@@ -453,7 +453,7 @@ def process_take(
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         table.to_parquet(out, index=False)
-    return ProcessedTake(table, clock, calib, fit, counts, smoothed)
+    return ProcessedTake(table, clock, frame, fit, counts, smoothed)
 
 
 def _manipulator_of(take_dir: Path, manipulator: str | Path | Manipulator | None) -> Manipulator:

@@ -273,7 +273,7 @@ def error_budget(
     oracle = fit_strains(y_true, man.rod, man.markers, **opts)
     mo = read_motive(take_dir / "motive.csv", length_units=length_units)
     g_base = mo.rigid_body_poses(man.base_body)
-    y_base = markers_in_rod_frame(g_base, pw, res.calibration)
+    y_base = markers_in_rod_frame(g_base, pw, res.base_frame)
     based = fit_strains(y_base, man.rod, man.markers, **opts)
     mp = np.asarray(truth["mocap_pcas"], dtype=float)
     if sigma is None:

@@ -11,8 +11,8 @@ For one take folder (docs/data.md) and a strain model, :func:`evaluate_take`
    backbone, tip and marker positions in the rod's base frame;
 3. brings the tracked markers (or, with one segment, the ``Tip`` body) into the rod's
    base frame with the base calibration of the ground truth
-   (:func:`hallnb.data.baseframe.calibrate_markers` /
-   :func:`~hallnb.data.baseframe.calibrate_tip`
+   (:func:`hallnb.data.baseframe.base_frame_from_markers` /
+   :func:`~hallnb.data.baseframe.base_frame_from_tip`
    on the first ``ref_s`` seconds) and onto the sensor samples with the take's clock map
    (:func:`hallnb.data.clock.estimate_clock_map`, the same call and inputs as
    :func:`hallnb.data.takes.process_take`), interpolating linearly without bridging
@@ -273,7 +273,7 @@ def evaluate_take(
         drift_from=drift_from,
         manipulator=man,
     )
-    calib, clock = gt.calibration, gt.clock
+    calib, clock = gt.base_frame, gt.clock
     tracked_tip_m = tracked_markers_m = None
     if man.markers is not None:
         x = mo.marker_positions(man.markers.names)
