@@ -103,12 +103,6 @@ class BaseFrame:
         return pd.DataFrame(rows)
 
 
-def _ref_frames(n_ref: int | None, n: int) -> int:
-    if n_ref is None:
-        return n
-    return int(max(1, min(n, n_ref)))
-
-
 def _finite_poses(g: np.ndarray) -> np.ndarray:
     return np.all(np.isfinite(g), axis=(-2, -1))
 
@@ -292,15 +286,56 @@ def base_frame_from_bodies(
         ``method="bodies"``, with ``body_offsets``, ``offset_std``, ``condition`` and
         ``poorly_determined``.
     """
-    from scipy.optimize import least_squares
-
     L = float(positive_lengths([length], "length")[0])
+    A, ok, n_ref, ref = _relative_poses(g_base, g_tip, n_ref)
+    given_b = None if base_offset is None else as_batch(base_offset, (4, 4), "base offset")
+    given_t = None if tip_offset is None else as_batch(tip_offset, (4, 4), "tip offset")
+    starts = _starting_offsets(_mean_pose(A[ref]), L, given_b, given_t)
+    free = _free_parameters(given_b, given_t)
+    n_p = sum(len(rot) + 3 * piv for rot, piv in free)
+    if max_strain is None:
+        max_strain = np.pi / L
+    mot = _motion_frames(A, ok, n_ref, starts, L, max_strain, bin_rad_per_m, max_frames)
+    A_ref, A_mot = A[ref], A[mot]
+
+    def residual(theta: np.ndarray) -> np.ndarray:
+        return _offsets_residual(theta, starts, free, A_ref, A_mot, L)
+
+    theta, std, cond = _fit_offsets(residual, n_p)
+    OB, OT = _offsets_at(theta, starts, free)
+    res_all = residual(theta)
+    sd = _std_per_body(std, free)
+    source = {
+        "Base": "given" if given_b is not None else "estimated",
+        "Tip": "given" if given_t is not None else "estimated",
+    }
+    return BaseFrame(
+        inverse_se3(OB),
+        inverse_se3(OT),
+        int(ref.size),
+        float(np.sqrt(np.mean(res_all**2))) if res_all.size else 0.0,
+        "bodies",
+        body_offsets={"Base": OB, "Tip": OT},
+        offset_std=sd,
+        offset_source=source,
+        condition=cond,
+        n_motion_frames=int(mot.size),
+        poorly_determined=_poorly_determined(n_p, cond, sd),
+    )
+
+
+def _relative_poses(
+    g_base: np.ndarray, g_tip: np.ndarray, n_ref: int
+) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+    """The relative poses ``A = g_w,B^-1 g_w,T`` ``(n, 4, 4)`` (NaN where a body is
+    missing), the mask ``(n,)`` of frames with both bodies, ``n_ref`` clipped to ``[1, n]``
+    and the reference frames used (at most 200, evenly spread)."""
     gb = as_batch(g_base, (4, 4), "g_base", finite=False).reshape(-1, 4, 4)
     gtp = as_batch(g_tip, (4, 4), "g_tip", finite=False).reshape(-1, 4, 4)
     if gb.shape != gtp.shape:
         raise InputError(
-            f"base_frame_from_bodies: expected as many Base as Tip poses, got {gb.shape[0]} and "
-            f"{gtp.shape[0]}"
+            f"base_frame_from_bodies: expected as many Base as Tip poses, got {gb.shape[0]} "
+            f"and {gtp.shape[0]}"
         )
     ok = _finite_poses(gb) & _finite_poses(gtp)
     n_ref = int(max(1, min(int(n_ref), gb.shape[0])))
@@ -313,12 +348,17 @@ def base_frame_from_bodies(
     A[ok] = inverse_se3(gb[ok]) @ gtp[ok]
     if ref.size > 200:
         ref = ref[np.linspace(0, ref.size - 1, 200).round().astype(int)]
-    A0 = _mean_pose(A[ref])
+    return A, ok, n_ref, ref
+
+
+def _starting_offsets(
+    A0: np.ndarray, L: float, given_b: np.ndarray | None, given_t: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Starting offsets ``(O_B, O_T)``, each ``(4, 4)``, from the mean relative pose ``A0``
+    of the reference frames: at rest ``O_B A0 O_T^-1 = exp(L e_x^)``, given offsets kept,
+    the Base body's axes the clamp's when neither is given."""
     TL = exp_se3(np.array([0.0, 0.0, 0.0, L, 0.0, 0.0]))
     TLi = inverse_se3(TL)
-    given_b = None if base_offset is None else as_batch(base_offset, (4, 4), "base offset")
-    given_t = None if tip_offset is None else as_batch(tip_offset, (4, 4), "tip offset")
-    # starting offsets: at rest O_B A0 O_T^-1 = T_L
     if given_b is not None:
         OB0 = given_b
     elif given_t is not None:
@@ -326,52 +366,91 @@ def base_frame_from_bodies(
     else:
         OB0 = np.eye(4)
     OT0 = given_t if given_t is not None else TLi @ OB0 @ A0
-    # free parameters: (which rotation components, pivot?) per body
+    return OB0, OT0
+
+
+def _free_parameters(given_b: np.ndarray | None, given_t: np.ndarray | None) -> tuple:
+    """Per body (Base, Tip), the rotation components and whether the pivot are estimated:
+    ``((rot, pivot), (rot, pivot))``."""
     if given_b is not None:
-        b_rot, b_piv = [], False
+        base = ([], False)
     elif given_t is not None:
-        b_rot, b_piv = [0, 1, 2], True
+        base = ([0, 1, 2], True)
     else:
-        b_rot, b_piv = [], True  # the Base body's axes are the clamp's
-    t_rot, t_piv = ([], False) if given_t is not None else ([0, 1, 2], True)
-    n_p = len(b_rot) + 3 * b_piv + len(t_rot) + 3 * t_piv
+        base = ([], True)  # the Base body's axes are the clamp's
+    tip = ([], False) if given_t is not None else ([0, 1, 2], True)
+    return base, tip
 
-    def offsets(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        i = 0
-        out = []
-        for g0, rot, piv in ((OB0, b_rot, b_piv), (OT0, t_rot, t_piv)):
-            w = np.zeros(3)
-            w[rot] = theta[i : i + len(rot)]
-            i += len(rot)
-            g = g0.copy()
-            g[:3, :3] = exp_so3(w) @ g0[:3, :3]
-            if piv:
-                g[:3, 3] = g0[:3, 3] + theta[i : i + 3]
-                i += 3
-            out.append(g)
-        return out[0], out[1]
 
-    ex = np.array([L, 0.0, 0.0])
-    if max_strain is None:
-        max_strain = np.pi / L
+def _offsets_at(theta: np.ndarray, starts: tuple, free: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """The offsets ``(O_B, O_T)`` at parameters ``theta``: per body a rotation vector
+    (rad) applied on the left of the start's rotation and a pivot shift (m)."""
+    i = 0
+    out = []
+    for g0, (rot, piv) in zip(starts, free, strict=True):
+        w = np.zeros(3)
+        w[rot] = theta[i : i + len(rot)]
+        i += len(rot)
+        g = g0.copy()
+        g[:3, :3] = exp_so3(w) @ g0[:3, :3]
+        if piv:
+            g[:3, 3] = g0[:3, 3] + theta[i : i + 3]
+            i += 3
+        out.append(g)
+    return out[0], out[1]
+
+
+def _motion_frames(
+    A: np.ndarray,
+    ok: np.ndarray,
+    n_ref: int,
+    starts: tuple,
+    L: float,
+    max_strain: float,
+    bin_rad_per_m: float,
+    max_frames: int,
+) -> np.ndarray:
+    """Indices of the motion frames of the fit: after the reference pose, both bodies
+    tracked, every strain at the starting offsets within ``max_strain`` (rad/m), spread
+    over the strains by :func:`_spread_frames`."""
+    OB0, OT0 = starts
+    n = A.shape[0]
     with np.errstate(invalid="ignore"):
         G0 = OB0 @ A[ok] @ inverse_se3(OT0)
-        k0 = np.full((gb.shape[0], 3), np.nan)
+        k0 = np.full((n, 3), np.nan)
         k0[ok] = log_se3(G0)[:, :3] / L
         cand = np.flatnonzero(
-            ok & (np.arange(gb.shape[0]) >= n_ref) & np.all(np.abs(k0) <= max_strain, axis=1)
+            ok & (np.arange(n) >= n_ref) & np.all(np.abs(k0) <= max_strain, axis=1)
         )
-    mot = _spread_frames(k0, cand, float(bin_rad_per_m), int(max_frames))
-    A_ref, A_mot = A[ref], A[mot]
+    return _spread_frames(k0, cand, float(bin_rad_per_m), int(max_frames))
 
-    def residual(theta: np.ndarray) -> np.ndarray:
-        OB, OT = offsets(theta)
-        OTi = inverse_se3(OT)
-        xr = log_se3(OB @ A_ref @ OTi)
-        xm = log_se3(OB @ A_mot @ OTi)
-        return np.concatenate(
-            [(L * xr[:, :3]).ravel(), (xr[:, 3:] - ex).ravel(), (xm[:, 3:] - ex).ravel()]
-        )
+
+def _offsets_residual(
+    theta: np.ndarray,
+    starts: tuple,
+    free: tuple,
+    A_ref: np.ndarray,
+    A_mot: np.ndarray,
+    L: float,
+) -> np.ndarray:
+    """Residual of the body-offset fit: ``L k`` (rad) and ``L (v - e_x)`` (m) on the
+    reference frames, ``L (v - e_x)`` on the motion frames, with
+    ``log(O_B A O_T^-1)^vee = L [k; v]``."""
+    OB, OT = _offsets_at(theta, starts, free)
+    OTi = inverse_se3(OT)
+    xr = log_se3(OB @ A_ref @ OTi)
+    xm = log_se3(OB @ A_mot @ OTi)
+    ex = np.array([L, 0.0, 0.0])
+    return np.concatenate(
+        [(L * xr[:, :3]).ravel(), (xr[:, 3:] - ex).ravel(), (xm[:, 3:] - ex).ravel()]
+    )
+
+
+def _fit_offsets(residual, n_p: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Levenberg-Marquardt over the ``n_p`` free parameters from zero; returns them, their
+    standard deviations ``sqrt(diag(s^2 (J^T J)^-1))`` (inf when there are no more
+    residuals than parameters) and the condition number of ``J`` with unit-norm columns."""
+    from scipy.optimize import least_squares
 
     theta = np.zeros(n_p)
     std = np.full(n_p, np.nan)
@@ -392,12 +471,15 @@ def base_frame_from_bodies(
         else:
             std[:] = np.inf
             cond = float("inf")
-    OB, OT = offsets(theta)
-    res_all = residual(theta)
-    # standard deviations per body: rotation (deg) then pivot (mm), NaN where not fitted
+    return theta, std, cond
+
+
+def _std_per_body(std: np.ndarray, free: tuple) -> dict:
+    """Standard deviations per body, ``{"Base": (6,), "Tip": (6,)}``: rotation (deg) then
+    pivot (mm), NaN where not fitted."""
     sd = {}
     i = 0
-    for name, rot, piv in (("Base", b_rot, b_piv), ("Tip", t_rot, t_piv)):
+    for name, (rot, piv) in zip(("Base", "Tip"), free, strict=True):
         v = np.full(6, np.nan)
         v[rot] = np.rad2deg(std[i : i + len(rot)])
         i += len(rot)
@@ -405,32 +487,21 @@ def base_frame_from_bodies(
             v[3:] = 1e3 * std[i : i + 3]
             i += 3
         sd[name] = v
+    return sd
+
+
+def _poorly_determined(n_p: int, cond: float, sd: dict) -> bool:
+    """Whether the fit's condition number or a standard deviation is above
+    :data:`BASE_MAX_CONDITION`, :data:`BASE_MAX_STD_DEG` or :data:`BASE_MAX_STD_MM`."""
     rot_sd = np.concatenate([sd["Base"][:3], sd["Tip"][:3]])
     piv_sd = np.concatenate([sd["Base"][3:], sd["Tip"][3:]])
-    poor = bool(
+    return bool(
         n_p > 0
         and (
             not cond <= BASE_MAX_CONDITION
             or np.any(np.nan_to_num(rot_sd, nan=0.0) > BASE_MAX_STD_DEG)
             or np.any(np.nan_to_num(piv_sd, nan=0.0) > BASE_MAX_STD_MM)
         )
-    )
-    source = {
-        "Base": "given" if given_b is not None else "estimated",
-        "Tip": "given" if given_t is not None else "estimated",
-    }
-    return BaseFrame(
-        inverse_se3(OB),
-        inverse_se3(OT),
-        int(ref.size),
-        float(np.sqrt(np.mean(res_all**2))) if res_all.size else 0.0,
-        "bodies",
-        body_offsets={"Base": OB, "Tip": OT},
-        offset_std=sd,
-        offset_source=source,
-        condition=cond,
-        n_motion_frames=int(mot.size),
-        poorly_determined=poor,
     )
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -275,63 +274,81 @@ def _refine_by_field_model(
     if groups is None:
         groups = [(np.arange(Y.shape[1]), np.arange(feats.shape[1]))]
     model = _FieldModel(tm, feats, degree, groups)
-    tc = 0.5 * (ts[0] + ts[-1])  # lag(t) = a + b (t - tc): a and b decouple
-    a = offset  # lag at tc (drift 0 so far)
-    lag_start = float(tm[0] - ts[0])  # both streams starting together
-    b = 0.0
-    stride = max(1, ts.size // max_samples)
-    tsub, Ysub = ts[::stride], Y[::stride]
-
-    def cost(a_, b_, sub=1, with_rows=False):
-        tq = tsub[::sub] + a_ + b_ * (tsub[::sub] - tc)
-        try:
-            P = model.fit(tq, Ysub[::sub])
-        except InputError:  # too little overlap at this trial map
-            return (np.nan, 0) if with_rows else np.nan
-        sse, rows = _sse_lag(tq, Ysub[::sub], tm, P, [0.0])
-        return (sse[0], rows) if with_rows else sse[0]
-
-    def search(f, centre, half, step):
-        x = centre + np.arange(-half, half + 0.5 * step, step)
-        y = np.array([f(v) for v in x])
-        if not np.any(np.isfinite(y)):  # too little overlap at every trial: keep
-            return float(centre)
-        return _parabola_min(x, np.where(np.isfinite(y), y, np.nanmax(y)))
-
-    # the model is refitted at every trial map (a model fitted at a wrong lag absorbs
-    # part of it and pulls the minimum towards that lag)
-    # coarse: the activity lag (``offset``) can pick a false peak on a short or slow
-    # take, so scan the model misfit over the whole plausible range on a coarse grid too
-    n_sub = max(1, tsub.size // 1000)
-    half = float(max_lag_s) if max_lag_s is not None else min(0.5 * (ts[-1] - ts[0]), 60.0)
-    step = 0.1 if half <= 20.0 else 0.2
-    grid = np.concatenate(
-        [lag_start + np.arange(-half, half + 0.5 * step, step), a + np.arange(-1.0, 1.01, 0.1)]
-    )
-    c_grid, n_grid = np.array([cost(v, b, n_sub, with_rows=True) for v in grid]).T
-    # a trial that overlaps the other stream in few samples fits them too easily
-    c_grid[n_grid < 0.7 * np.max(n_grid)] = np.nan
-    if np.any(np.isfinite(c_grid)):
-        a = float(grid[np.nanargmin(c_grid)])
-    a = search(lambda v: cost(v, b, 4), a, min(search_s, 0.3), 0.05)
-    a = search(lambda v: cost(v, b, 2), a, 0.06, 0.01)
-    a = search(lambda v: cost(v, b), a, 0.01, 0.002)
-    a = search(lambda v: cost(v, b), a, 0.002, 0.0004)
     span_all = float(ts[-1] - ts[0])
     if window_s is None:
         window_s = float(np.clip(span_all / 6.0, 5.0, 30.0))
+    fit = _ModelLagFit(ts, Y, tm, model, window_s, max_samples)
+    # lag(t) = a + b (t - tc): a and b decouple; b = 0 until the drift is fitted
+    a = _coarse_model_offset(fit, offset, float(tm[0] - ts[0]), max_lag_s, search_s)
+    se = float("nan")
+    if fit_drift is None:
+        fit_own, se = _drift_is_seen(fit, a, span_all, min_drift_span_s, drift_sigmas)
+    else:
+        fit_own = bool(fit_drift)
+    a0 = a
+    b = 0.0
+    if fit_own:
+        a, b = _drift_from_window_lags(fit, a, max_drift)
+    source = DRIFT_FITTED if fit_own else DRIFT_NONE
+    # the prior (the board's drift from a longer take) unless the drift was asked for, or
+    # the take's own drift is significant and differs from it by drift_sigmas errors
+    if drift_prior is not None and fit_drift is not True:
+        if not fit_own or abs(b - drift_prior) <= drift_sigmas * se:
+            b, source = float(drift_prior), prior_source
+            a = _search(lambda v: fit.cost(v, b), a0, 0.004, 0.0004)
+    # window lags against the final model (a diagnostic of the line's fit)
+    W = fit.window_lags(a, b)
+    tc = fit.tc
+    line = a + b * (W[:, 0] - tc)
+    resid = float(np.sqrt(np.mean((W[:, 1] - line) ** 2))) if len(W) else float("nan")
+    corr = _model_correlation(model, fit.tsub + a + b * (fit.tsub - tc), fit.Ysub)
+    return a - b * tc, b, resid, W, corr, se, source
 
-    @functools.cache  # the drift test, its fit and the diagnostic share maps
-    def window_lags(a_, b_):
-        # the lag of each window (50 % overlap) against the model fitted at the map (a_, b_)
+
+class _ModelLagFit:
+    """The field ``Y (n, c)`` (standardised, board times ``ts``) against its model in the
+    mocap features at trial maps ``t_mocap = t + a + b (t - tc)``, ``tc`` the take's
+    centre: the misfit of the whole take and the lags of windows along it. The model is
+    refitted at every trial map (a model fitted at a wrong lag absorbs part of it and
+    pulls the minimum towards that lag)."""
+
+    def __init__(self, ts, Y, tm, model: _FieldModel, window_s: float, max_samples: int):
+        self.ts, self.Y, self.tm, self.model = ts, Y, tm, model
+        self.tc = 0.5 * (ts[0] + ts[-1])
+        self.stride = max(1, ts.size // max_samples)
+        self.tsub, self.Ysub = ts[:: self.stride], Y[:: self.stride]
+        self.window_s = window_s
+        self._window_lags: dict = {}  # the drift test, its fit and the diagnostic share maps
+
+    def cost(self, a_, b_, sub=1, with_rows=False):
+        """Mean squared misfit at the map ``(a_, b_)`` on every ``sub``-th subsample (and
+        the number of samples it compares, with ``with_rows``); NaN without overlap."""
+        tq = self.tsub[::sub] + a_ + b_ * (self.tsub[::sub] - self.tc)
+        try:
+            P = self.model.fit(tq, self.Ysub[::sub])
+        except InputError:  # too little overlap at this trial map
+            return (np.nan, 0) if with_rows else np.nan
+        sse, rows = _sse_lag(tq, self.Ysub[::sub], self.tm, P, [0.0])
+        return (sse[0], rows) if with_rows else sse[0]
+
+    def window_lags(self, a_, b_):
+        """Rows ``(t_board, lag, score)`` of the windows (50 % overlap) against the model
+        fitted at the map ``(a_, b_)``."""
+        key = (a_, b_)
+        if key not in self._window_lags:
+            self._window_lags[key] = self._lags_of_windows(a_, b_)
+        return self._window_lags[key]
+
+    def _lags_of_windows(self, a_, b_):
+        ts, Y, tc, window_s = self.ts, self.Y, self.tc, self.window_s
         tq = ts + a_ + b_ * (ts - tc)
-        P = model.fit(tq[::stride], Y[::stride])
+        P = self.model.fit(tq[:: self.stride], Y[:: self.stride])
         lags = np.arange(-0.03, 0.0305, 0.001)
         rows = []
         w0 = ts[0]
         while w0 + window_s <= ts[-1] + 1e-9:
             sel = (ts >= w0) & (ts < w0 + window_s)
-            sse, n_ok = _sse_lag(tq[sel], Y[sel], tm, P, lags)
+            sse, n_ok = _sse_lag(tq[sel], Y[sel], self.tm, P, lags)
             if n_ok >= 0.5 * sel.sum() and np.all(np.isfinite(sse)):
                 d = _parabola_min(lags, sse)
                 t_w = float(np.mean(ts[sel]))
@@ -339,44 +356,75 @@ def _refine_by_field_model(
             w0 += 0.5 * window_s
         return np.asarray(rows).reshape(-1, 3)
 
+
+def _search(f, centre: float, half: float, step: float) -> float:
+    """The minimum of ``f`` on a grid of ``step`` within ``half`` of ``centre``, refined
+    by a parabola; ``centre`` where ``f`` is NaN everywhere (too little overlap)."""
+    x = centre + np.arange(-half, half + 0.5 * step, step)
+    y = np.array([f(v) for v in x])
+    if not np.any(np.isfinite(y)):  # too little overlap at every trial: keep
+        return float(centre)
+    return _parabola_min(x, np.where(np.isfinite(y), y, np.nanmax(y)))
+
+
+def _coarse_model_offset(
+    fit: _ModelLagFit, offset: float, lag_start: float, max_lag_s, search_s: float
+) -> float:
+    """The lag at the take's centre (drift 0): the activity lag ``offset`` can pick a
+    false peak on a short or slow take, so the model misfit is scanned over the whole
+    plausible range about ``lag_start`` (both streams starting together) on a coarse grid
+    too, then refined on finer grids."""
+    ts, b = fit.ts, 0.0
+    a = offset
+    n_sub = max(1, fit.tsub.size // 1000)
+    half = float(max_lag_s) if max_lag_s is not None else min(0.5 * (ts[-1] - ts[0]), 60.0)
+    step = 0.1 if half <= 20.0 else 0.2
+    grid = np.concatenate(
+        [lag_start + np.arange(-half, half + 0.5 * step, step), a + np.arange(-1.0, 1.01, 0.1)]
+    )
+    c_grid, n_grid = np.array([fit.cost(v, b, n_sub, with_rows=True) for v in grid]).T
+    # a trial that overlaps the other stream in few samples fits them too easily
+    c_grid[n_grid < 0.7 * np.max(n_grid)] = np.nan
+    if np.any(np.isfinite(c_grid)):
+        a = float(grid[np.nanargmin(c_grid)])
+    a = _search(lambda v: fit.cost(v, b, 4), a, min(search_s, 0.3), 0.05)
+    a = _search(lambda v: fit.cost(v, b, 2), a, 0.06, 0.01)
+    a = _search(lambda v: fit.cost(v, b), a, 0.01, 0.002)
+    return _search(lambda v: fit.cost(v, b), a, 0.002, 0.0004)
+
+
+def _drift_is_seen(
+    fit: _ModelLagFit, a: float, span_all: float, min_drift_span_s: float, drift_sigmas: float
+) -> tuple[bool, float]:
+    """Whether the take shows its own drift, and the standard error of the window lags'
+    slope (NaN where not tested): the drift is fitted only where the take is long enough
+    and the window lags of the offset-only map show a slope of more than ``drift_sigmas``
+    standard errors (a flat, noisy misfit otherwise walks the drift search to its
+    bounds)."""
     se = float("nan")
-    if fit_drift is None:
-        # fit the drift only where the take is long enough and the window lags of the
-        # offset-only map show a slope (a flat, noisy misfit otherwise walks the drift
-        # search to its bounds): |slope| above drift_sigmas standard errors
-        fit_own = span_all >= min_drift_span_s
-        if fit_own:
-            W0 = window_lags(a, 0.0)
-            fit_own = len(W0) >= 4
-            if fit_own:
-                slope, se = _slope_se(W0[:, 0], W0[:, 1])
-                fit_own = abs(slope) > drift_sigmas * se
-    else:
-        fit_own = bool(fit_drift)
-    a0 = a
+    fit_own = span_all >= min_drift_span_s
     if fit_own:
-        # the drift from the slope of the window lags (the misfit of the whole take is too
-        # flat in the drift to search it directly), the offset searched again at it
-        for _ in range(3):
-            Wd = window_lags(a, b)
-            if len(Wd) < 3:
-                break
-            c1 = np.polyfit(Wd[:, 0] - tc, Wd[:, 1], 1)
-            b = float(np.clip(c1[0], -max_drift, max_drift))
-            a = search(lambda v, b=b: cost(v, b), float(c1[1]), 0.004, 0.0004)
-    source = DRIFT_FITTED if fit_own else DRIFT_NONE
-    # the prior (the board's drift from a longer take) unless the drift was asked for, or
-    # the take's own drift is significant and differs from it by drift_sigmas errors
-    if drift_prior is not None and fit_drift is not True:
-        if not fit_own or abs(b - drift_prior) <= drift_sigmas * se:
-            b, source = float(drift_prior), prior_source
-            a = search(lambda v: cost(v, b), a0, 0.004, 0.0004)
-    # window lags against the final model (a diagnostic of the line's fit)
-    W = window_lags(a, b)
-    line = a + b * (W[:, 0] - tc)
-    resid = float(np.sqrt(np.mean((W[:, 1] - line) ** 2))) if len(W) else float("nan")
-    corr = _model_correlation(model, tsub + a + b * (tsub - tc), Ysub)
-    return a - b * tc, b, resid, W, corr, se, source
+        W0 = fit.window_lags(a, 0.0)
+        fit_own = len(W0) >= 4
+        if fit_own:
+            slope, se = _slope_se(W0[:, 0], W0[:, 1])
+            fit_own = abs(slope) > drift_sigmas * se
+    return fit_own, se
+
+
+def _drift_from_window_lags(fit: _ModelLagFit, a: float, max_drift: float) -> tuple[float, float]:
+    """Offset and drift ``(a, b)``: the drift from the slope of the window lags (the
+    misfit of the whole take is too flat in the drift to search it directly), the offset
+    searched again at it; three rounds."""
+    b = 0.0
+    for _ in range(3):
+        Wd = fit.window_lags(a, b)
+        if len(Wd) < 3:
+            break
+        c1 = np.polyfit(Wd[:, 0] - fit.tc, Wd[:, 1], 1)
+        b = float(np.clip(c1[0], -max_drift, max_drift))
+        a = _search(lambda v, b=b: fit.cost(v, b), float(c1[1]), 0.004, 0.0004)
+    return a, b
 
 
 def _slope_se(t: np.ndarray, lag: np.ndarray) -> tuple[float, float]:
@@ -502,6 +550,80 @@ def estimate_clock_map(
             f"estimate_clock_map: expected B with {ts.size} rows and motion with {tm.size}, "
             f"got {Bv.shape[0]} and {mo.shape[0]}"
         )
+    A, Mg, ua = _activity_on_grid(ts, Bv, tm, mo, grid_hz, smooth_s)
+    c0 = _coarse_lag_steps(A, Mg, max_lag_s, grid_hz)
+    if features is not None:
+        return _clock_by_field_model(
+            ts,
+            Bv,
+            tm,
+            features,
+            tm[0] - ts[0] + c0 * (1.0 / grid_hz),
+            feature_groups=feature_groups,
+            feature_smooth_s=feature_smooth_s,
+            degree=degree,
+            max_lag_s=max_lag_s,
+            window_s=window_s,
+            search_s=search_s,
+            fit_drift=fit_drift,
+            min_drift_span_s=min_drift_span_model_s,
+            drift_sigmas=drift_sigmas,
+            drift_prior=prior,
+            prior_source=prior_source,
+        )
+    if window_s is None:
+        window_s = float(np.clip(ua[-1] / 6.0, 5.0, 30.0))
+    W = _activity_window_lags(A, Mg, c0, ts[0], tm[0], grid_hz, window_s, search_s, min_corr)
+    meta = {"method": "activity correlation", "window_s": float(window_s), "t_board_first": ts[0]}
+    span = float(W[:, 0].max() - W[:, 0].min())
+    fit_own = span >= min_drift_span_s if fit_drift is None else bool(fit_drift)
+    if len(W) < 3 or not fit_own:
+        if prior is not None:
+            return _clock_at_drift(W, prior, prior_source, float("nan"), meta)
+        return _clock_at_drift(W, 0.0, DRIFT_NONE, float("nan"), meta)
+    keep, coef = _robust_line(W)
+    drift, offset = float(coef[0]), float(coef[1])
+    se = _slope_se(W[keep, 0], W[keep, 1])[1]
+    if prior is not None and fit_drift is not True and not abs(drift - prior) > drift_sigmas * se:
+        return _clock_at_drift(W, prior, prior_source, se, meta)
+    resid = float(np.sqrt(np.mean((W[keep, 1] - np.polyval(coef, W[keep, 0])) ** 2)))
+    return ClockMap(offset, drift, resid, W[keep], float("nan"), DRIFT_FITTED, se, **meta)
+
+
+def _clock_by_field_model(
+    ts: np.ndarray,
+    Bv: np.ndarray,
+    tm: np.ndarray,
+    features: np.ndarray,
+    offset: float,
+    *,
+    feature_groups: list | None,
+    feature_smooth_s: float,
+    degree: int | None,
+    window_s: float | None,
+    **refine: object,
+) -> ClockMap:
+    """The clock map from the field matched to its model in the mocap ``features``,
+    starting from the activity lag ``offset`` (s) (:func:`_refine_by_field_model`)."""
+    fv, Bm, groups = _model_streams(ts, Bv, tm, features, feature_groups, feature_smooth_s)
+    k = fv.shape[1] if groups is None else max(g[1].size for g in groups)
+    deg = _default_degree(k) if degree is None else int(degree)
+    offset, drift, resid, W, corr, se, source = _refine_by_field_model(
+        ts, Bm, tm, fv, offset, degree=deg, groups=groups, window_s=window_s, **refine
+    )
+    ts0 = ts[0]
+    win = float(np.clip((ts[-1] - ts0) / 6.0, 5.0, 30.0)) if window_s is None else window_s
+    return ClockMap(
+        offset, drift, resid, W, corr, source, se, "field model", float(win), float(ts0)
+    )
+
+
+def _activity_on_grid(
+    ts: np.ndarray, Bv: np.ndarray, tm: np.ndarray, mo: np.ndarray, grid_hz: float, smooth_s: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The field's activity ``A`` and the motion's ``Mg`` on ``grid_hz`` grids from each
+    stream's first sample (log-compressed, band-passed, standardised), and the board
+    stream's grid times ``ua`` (s from ``ts[0]``)."""
     ta, a = _activity_field(ts, Bv)
     tb, m = _activity_motion(tm, mo)
     dt = 1.0 / grid_hz
@@ -513,67 +635,74 @@ def estimate_clock_map(
     sig = smooth_s * grid_hz
     A = _on_grid(ta - ts0, a, ua, sig)
     Mg = _on_grid(tb - tm0, m, um, sig)
+    return A, Mg, ua
 
-    # coarse lag c: A(u) ~ Mg(u + c), c in grid steps
+
+def _coarse_lag_steps(A: np.ndarray, Mg: np.ndarray, max_lag_s, grid_hz: float) -> int:
+    """The coarse lag ``c`` (grid steps) of the full cross-correlation: ``A(u) ~ Mg(u + c)``,
+    ``|c|`` at most ``max_lag_s`` (s) when given."""
     xc = correlate(Mg, A, mode="full", method="fft")
     lags = np.arange(-A.size + 1, Mg.size)
     if max_lag_s is not None:
         keep = np.abs(lags) <= max_lag_s * grid_hz
         xc, lags = xc[keep], lags[keep]
-    c0 = int(lags[np.argmax(xc)])
-    if features is not None:
-        fv = np.asarray(features, dtype=float)
-        if fv.shape[0] != tm.size:
-            raise InputError(
-                f"estimate_clock_map: expected features with {tm.size} rows (one per mocap "
-                f"frame), got {fv.shape}"
-            )
-        fv = fv.reshape(tm.size, -1)
-        Bm = Bv
-        if feature_smooth_s > 0:
-            fv = _smooth_nan(fv, feature_smooth_s / float(np.median(np.diff(tm))))
-            Bm = _smooth_nan(
-                Bv.reshape(ts.size, -1), feature_smooth_s / float(np.median(np.diff(ts)))
-            ).reshape(Bv.shape)
-        n_s = Bv.reshape(Bv.shape[0], -1, 3).shape[1]
-        groups = None
-        if feature_groups is not None:
-            if len(feature_groups) != n_s:
-                raise InputError(
-                    f"feature_groups: expected one list of feature columns per sensor "
-                    f"({n_s}), got {len(feature_groups)}"
-                )
-            groups = [
-                (np.arange(3 * i, 3 * i + 3), np.asarray(fc, dtype=np.int64).ravel())
-                for i, fc in enumerate(feature_groups)
-            ]
-        k = fv.shape[1] if groups is None else max(g[1].size for g in groups)
-        deg = _default_degree(k) if degree is None else int(degree)
-        offset, drift, resid, W, corr, se, source = _refine_by_field_model(
-            ts,
-            Bm,
-            tm,
-            fv,
-            tm0 - ts0 + c0 * dt,
-            degree=deg,
-            groups=groups,
-            max_lag_s=max_lag_s,
-            window_s=window_s,
-            search_s=search_s,
-            fit_drift=fit_drift,
-            min_drift_span_s=min_drift_span_model_s,
-            drift_sigmas=drift_sigmas,
-            drift_prior=prior,
-            prior_source=prior_source,
-        )
-        win = float(np.clip((ts[-1] - ts0) / 6.0, 5.0, 30.0)) if window_s is None else window_s
-        return ClockMap(
-            offset, drift, resid, W, corr, source, se, "field model", float(win), float(ts0)
-        )
-    if window_s is None:
-        window_s = float(np.clip(ua[-1] / 6.0, 5.0, 30.0))
-    meta = {"method": "activity correlation", "window_s": float(window_s), "t_board_first": ts0}
+    return int(lags[np.argmax(xc)])
 
+
+def _model_streams(
+    ts: np.ndarray,
+    Bv: np.ndarray,
+    tm: np.ndarray,
+    features: np.ndarray,
+    feature_groups: list | None,
+    feature_smooth_s: float,
+) -> tuple[np.ndarray, np.ndarray, list | None]:
+    """The features ``(m, k)`` and the field, both smoothed by a Gaussian of
+    ``feature_smooth_s`` (s), and the per-sensor groups ``(field columns, feature
+    columns)`` (None: one group)."""
+    fv = np.asarray(features, dtype=float)
+    if fv.shape[0] != tm.size:
+        raise InputError(
+            f"estimate_clock_map: expected features with {tm.size} rows (one per mocap "
+            f"frame), got {fv.shape}"
+        )
+    fv = fv.reshape(tm.size, -1)
+    Bm = Bv
+    if feature_smooth_s > 0:
+        fv = _smooth_nan(fv, feature_smooth_s / float(np.median(np.diff(tm))))
+        Bm = _smooth_nan(
+            Bv.reshape(ts.size, -1), feature_smooth_s / float(np.median(np.diff(ts)))
+        ).reshape(Bv.shape)
+    n_s = Bv.reshape(Bv.shape[0], -1, 3).shape[1]
+    groups = None
+    if feature_groups is not None:
+        if len(feature_groups) != n_s:
+            raise InputError(
+                f"feature_groups: expected one list of feature columns per sensor "
+                f"({n_s}), got {len(feature_groups)}"
+            )
+        groups = [
+            (np.arange(3 * i, 3 * i + 3), np.asarray(fc, dtype=np.int64).ravel())
+            for i, fc in enumerate(feature_groups)
+        ]
+    return fv, Bm, groups
+
+
+def _activity_window_lags(
+    A: np.ndarray,
+    Mg: np.ndarray,
+    c0: int,
+    ts0: float,
+    tm0: float,
+    grid_hz: float,
+    window_s: float,
+    search_s: float,
+    min_corr: float,
+) -> np.ndarray:
+    """Rows ``(t_board, lag, peak correlation)`` of the windows of ``window_s`` (50 %
+    overlap) whose activity correlates with the motion's (peak at least ``min_corr``,
+    within ``search_s`` of the coarse lag ``c0``, refined by a parabola)."""
+    dt = 1.0 / grid_hz
     nw = round(window_s * grid_hz)
     ns = round(search_s * grid_hz)
     rows = []
@@ -603,21 +732,22 @@ def estimate_clock_map(
             f"estimate_clock_map: no window of {window_s:g} s correlates (peak >= "
             f"{min_corr}); the take is too short or too still to align"
         )
-    W = np.asarray(rows)
-    span = float(W[:, 0].max() - W[:, 0].min())
-    fit_own = span >= min_drift_span_s if fit_drift is None else bool(fit_drift)
+    return np.asarray(rows)
 
-    def at_drift(b: float, source: str, se: float) -> ClockMap:  # offset only, drift b
-        lag = W[:, 1] - b * W[:, 0]
-        med = float(np.median(lag))
-        keep = np.abs(lag - med) <= max(3 * 1.4826 * np.median(np.abs(lag - med)), 1e-4)
-        off = float(np.mean(lag[keep]))
-        return ClockMap(off, b, float(np.std(lag[keep])), W[keep], float("nan"), source, se, **meta)
 
-    if len(W) < 3 or not fit_own:
-        if prior is not None:
-            return at_drift(prior, prior_source, float("nan"))
-        return at_drift(0.0, DRIFT_NONE, float("nan"))
+def _clock_at_drift(W: np.ndarray, b: float, source: str, se: float, meta: dict) -> ClockMap:
+    """The map of drift ``b`` through the window lags ``W``: the offset is the mean of the
+    lags within 3 MADs of their median."""
+    lag = W[:, 1] - b * W[:, 0]
+    med = float(np.median(lag))
+    keep = np.abs(lag - med) <= max(3 * 1.4826 * np.median(np.abs(lag - med)), 1e-4)
+    off = float(np.mean(lag[keep]))
+    return ClockMap(off, b, float(np.std(lag[keep])), W[keep], float("nan"), source, se, **meta)
+
+
+def _robust_line(W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The line ``lag = offset + drift t_board`` through the window lags with rounds of
+    3-MAD outlier rejection: the windows kept and ``(drift, offset)``."""
     keep = np.ones(len(W), dtype=bool)
     for _ in range(3):
         coef = np.polyfit(W[keep, 0], W[keep, 1], 1)
@@ -627,13 +757,7 @@ def estimate_clock_map(
         if new.sum() < 2 or np.array_equal(new, keep):
             break
         keep = new
-    coef = np.polyfit(W[keep, 0], W[keep, 1], 1)
-    drift, offset = float(coef[0]), float(coef[1])
-    se = _slope_se(W[keep, 0], W[keep, 1])[1]
-    if prior is not None and fit_drift is not True and not abs(drift - prior) > drift_sigmas * se:
-        return at_drift(prior, prior_source, se)
-    resid = float(np.sqrt(np.mean((W[keep, 1] - np.polyval(coef, W[keep, 0])) ** 2)))
-    return ClockMap(offset, drift, resid, W[keep], float("nan"), DRIFT_FITTED, se, **meta)
+    return keep, np.polyfit(W[keep, 0], W[keep, 1], 1)
 
 
 def _drift_prior(drift_ppm: object, drift_from: object) -> tuple[float | None, str]:

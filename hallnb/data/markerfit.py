@@ -521,7 +521,6 @@ def fit_strains(
     if y.ndim != 3:
         raise InputError(f"markers (m): expected shape (n, {len(layout)}, 3), got {y.shape}")
     kin = _MarkerKinematics(rod, layout)
-    n, M = y.shape[:2]
     N = rod.n_segments
     start_q = np.zeros((N, 3)) if q0 is None else rod.check_q(q0).reshape(N, 3)
     w = np.all(np.isfinite(y), axis=-1).astype(float)
@@ -541,8 +540,35 @@ def fit_strains(
         bound=_strain_bound(bound, N),
     )
     fit = _Fit(kin, y, w, determined, opts)
+    blocks = _forward_pass(fit, start_q, damping, cold_step, min_block, max_blocks)
+    refitted = _repair(fit, blocks, repair_rounds, jump_factor, warm_damping, max_step)
+    left = np.flatnonzero(determined & ~np.isfinite(fit.qe[:, 0]))
+    if left.size:  # no fitted neighbour reached them: cold starts, frame by frame
+        fit.sweep(
+            left,
+            np.broadcast_to(start_q.reshape(-1), (left.size, 3 * N)),
+            left,
+            left + 1,
+            np.ones(left.size, dtype=np.int64),
+            np.full(left.size, float(damping)),
+            repair=False,
+            cap=cold_step,
+        )
+    return _marker_fit_result(fit, y, w, n_present, rcond_min, blocks[0], refitted)
 
-    # forward pass: one lane per block
+
+def _forward_pass(
+    fit: _Fit,
+    start_q: np.ndarray,
+    damping: float,
+    cold_step: float,
+    min_block: int,
+    max_blocks: int,
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """The forward pass, one lane per block of frames, each started cold from ``start_q``;
+    returns the number of blocks, their first frames, the first determined frame of each
+    and a mask of the blocks that have one."""
+    n, N = fit.n, fit.N
     n_blocks = int(max(1, min(max_blocks, n // max(1, min_block))))
     edges = np.linspace(0, n, n_blocks + 1).round().astype(np.int64)
     starts, ends = edges[:-1], edges[1:]
@@ -558,9 +584,20 @@ def fit_strains(
         repair=False,
         cap=cold_step,
     )
+    return n_blocks, starts, first, ok
 
-    # repair: refit from neighbours where a wrong minimum may sit, propagate improvements
-    seg = np.repeat(kin.L, 3)
+
+def _repair(
+    fit: _Fit,
+    blocks: tuple,
+    repair_rounds: int,
+    jump_factor: float,
+    warm_damping: float,
+    max_step: float,
+) -> int:
+    """Refit from neighbours where a wrong minimum may sit and propagate improvements
+    (:func:`fit_strains`); returns the number of block starts the first round improved."""
+    n_blocks, starts, first, ok = blocks
     refitted = 0
     fitted_idx = np.flatnonzero(np.isfinite(fit.qe[:, 0]))
     seeds_f: list[np.ndarray] = []  # frames to refit from their predecessor (forward)
@@ -569,78 +606,91 @@ def fit_strains(
         seeds_f.append(first[1:][ok[1:]])
         seeds_b.append(fit.le_prev(starts[1:]))
     for rnd in range(repair_rounds + 1 if fitted_idx.size > 1 else 0):
-        fi = np.flatnonzero(np.isfinite(fit.qe[:, 0]))
-        if rnd == 0:
-            # jumps between consecutive fitted frames, and frames at the iteration limit
-            dq = np.abs(np.diff(fit.qe[fi], axis=0)) * seg
-            jump = np.sqrt(np.add.reduceat(dq**2, np.arange(0, 3 * N, 3), axis=1)).max(axis=1)
-            from scipy.ndimage import median_filter
-
-            med = median_filter(jump, size=101, mode="nearest")
-            t = np.flatnonzero(jump > jump_factor * med + 1e-12)
-            seeds_f.append(fi[t + 1])
-            seeds_b.append(fi[t])
-            mi = np.flatnonzero(fit.status == FIT_MAX_ITER)
-            seeds_f.append(mi)
-            seeds_b.append(mi)
-        else:
-            ch = fit.changed.copy()
-            fit.changed[:] = False
-            c = np.flatnonzero(ch)
-            if c.size:
-                run_start = c[np.r_[True, np.diff(c) > 1]]
-                run_end = c[np.r_[np.diff(c) > 1, True]]
-                # the frames just outside a replaced run, refitted from the run's ends
-                seeds_f.append(fit.ge[np.minimum(run_end + 1, n)])
-                seeds_b.append(fit.le_prev(run_start))
+        more_f, more_b = _jump_seeds(fit, jump_factor) if rnd == 0 else _run_end_seeds(fit)
+        seeds_f += more_f
+        seeds_b += more_b
         # frames not fitted yet (the rest of a block whose lane stopped), from either side
-        unfitted = np.flatnonzero(determined & ~np.isfinite(fit.qe[:, 0]))
+        unfitted = np.flatnonzero(fit.det & ~np.isfinite(fit.qe[:, 0]))
         if rnd and not seeds_f and unfitted.size == 0:
             break
         seeds_f.append(unfitted)
         seeds_b.append(unfitted)
-        sf = np.unique(np.concatenate(seeds_f)) if seeds_f else np.zeros(0, np.int64)
-        sb = np.unique(np.concatenate(seeds_b)) if seeds_b else np.zeros(0, np.int64)
+        swept = _refit_from_neighbours(fit, seeds_f, seeds_b, warm_damping, max_step)
         seeds_f, seeds_b = [], []
-        sf = sf[(sf >= 0) & (sf < n)]
-        sb = sb[(sb >= 0) & (sb < n)]
-        src_f = fit.le_prev(sf)
-        src_b = fit.ge[np.minimum(sb + 1, n)]
-        okf = (src_f >= 0) & determined[sf] if sf.size else np.zeros(0, bool)
-        okb = (src_b < n) & determined[sb] if sb.size else np.zeros(0, bool)
-        okf[okf] = np.isfinite(fit.qe[src_f[okf], 0])
-        okb[okb] = np.isfinite(fit.qe[src_b[okb], 0])
-        sf, src_f, sb, src_b = sf[okf], src_f[okf], sb[okb], src_b[okb]
-        f_all = np.concatenate([sf, sb])
-        if f_all.size == 0:
-            continue
-        fit.sweep(
-            f_all,
-            fit.qe[np.concatenate([src_f, src_b])],
-            np.zeros(f_all.size, dtype=np.int64),
-            np.full(f_all.size, n, dtype=np.int64),
-            np.concatenate([np.ones(sf.size, np.int64), -np.ones(sb.size, np.int64)]),
-            np.full(f_all.size, float(warm_damping)),
-            repair=True,
-            cap=max_step,
-        )
-        if rnd == 0:
+        if swept and rnd == 0:
             refitted = int(np.sum(fit.changed[first[1:][ok[1:]]]))
+    return refitted
 
-    left = np.flatnonzero(determined & ~np.isfinite(fit.qe[:, 0]))
-    if left.size:  # no fitted neighbour reached them: cold starts, frame by frame
-        fit.sweep(
-            left,
-            np.broadcast_to(start_q.reshape(-1), (left.size, 3 * N)),
-            left,
-            left + 1,
-            np.ones(left.size, dtype=np.int64),
-            np.full(left.size, float(damping)),
-            repair=False,
-            cap=cold_step,
-        )
 
-    # the last, unevaluated step of converged frames: keep it where it lowers the cost
+def _jump_seeds(fit: _Fit, jump_factor: float) -> tuple[list, list]:
+    """Seeds of the first repair round: both sides of every jump between consecutive
+    fitted frames larger than ``jump_factor`` times its running median (the largest
+    rotation of a segment, rad), and the frames at the iteration limit."""
+    from scipy.ndimage import median_filter
+
+    N = fit.N
+    seg = np.repeat(fit.kin.L, 3)
+    fi = np.flatnonzero(np.isfinite(fit.qe[:, 0]))
+    dq = np.abs(np.diff(fit.qe[fi], axis=0)) * seg
+    jump = np.sqrt(np.add.reduceat(dq**2, np.arange(0, 3 * N, 3), axis=1)).max(axis=1)
+    med = median_filter(jump, size=101, mode="nearest")
+    t = np.flatnonzero(jump > jump_factor * med + 1e-12)
+    mi = np.flatnonzero(fit.status == FIT_MAX_ITER)
+    return [fi[t + 1], mi], [fi[t], mi]
+
+
+def _run_end_seeds(fit: _Fit) -> tuple[list, list]:
+    """Seeds of the later repair rounds: the frames just outside each run of frames the
+    last round replaced, refitted from the run's ends (none when nothing changed)."""
+    n = fit.n
+    ch = fit.changed.copy()
+    fit.changed[:] = False
+    c = np.flatnonzero(ch)
+    if not c.size:
+        return [], []
+    run_start = c[np.r_[True, np.diff(c) > 1]]
+    run_end = c[np.r_[np.diff(c) > 1, True]]
+    return [fit.ge[np.minimum(run_end + 1, n)]], [fit.le_prev(run_start)]
+
+
+def _refit_from_neighbours(
+    fit: _Fit, seeds_f: list, seeds_b: list, warm_damping: float, max_step: float
+) -> bool:
+    """Refit the seed frames from their fitted predecessor (``seeds_f``) or successor
+    (``seeds_b``) in repair mode; returns whether any frame was refitted."""
+    n, determined = fit.n, fit.det
+    sf = np.unique(np.concatenate(seeds_f)) if seeds_f else np.zeros(0, np.int64)
+    sb = np.unique(np.concatenate(seeds_b)) if seeds_b else np.zeros(0, np.int64)
+    sf = sf[(sf >= 0) & (sf < n)]
+    sb = sb[(sb >= 0) & (sb < n)]
+    src_f = fit.le_prev(sf)
+    src_b = fit.ge[np.minimum(sb + 1, n)]
+    okf = (src_f >= 0) & determined[sf] if sf.size else np.zeros(0, bool)
+    okb = (src_b < n) & determined[sb] if sb.size else np.zeros(0, bool)
+    okf[okf] = np.isfinite(fit.qe[src_f[okf], 0])
+    okb[okb] = np.isfinite(fit.qe[src_b[okb], 0])
+    sf, src_f, sb, src_b = sf[okf], src_f[okf], sb[okb], src_b[okb]
+    f_all = np.concatenate([sf, sb])
+    if f_all.size == 0:
+        return False
+    fit.sweep(
+        f_all,
+        fit.qe[np.concatenate([src_f, src_b])],
+        np.zeros(f_all.size, dtype=np.int64),
+        np.full(f_all.size, n, dtype=np.int64),
+        np.concatenate([np.ones(sf.size, np.int64), -np.ones(sb.size, np.int64)]),
+        np.full(f_all.size, float(warm_damping)),
+        repair=True,
+        cap=max_step,
+    )
+    return True
+
+
+def _final_strains(fit: _Fit, y: np.ndarray, w: np.ndarray):
+    """The strains ``(n, N, 3)``, model marker positions ``(n, M, 3)`` and cost ``(n,)``:
+    the last, unevaluated step of converged frames is kept where it lowers the cost."""
+    kin, n, N, M = fit.kin, fit.n, fit.N, fit.M
+    determined = fit.det
     out_q = fit.q.reshape(n, N, 3)
     p = kin.points(np.nan_to_num(out_q)) if n else np.zeros((0, M, 3))
     res2 = np.where(w[:, :, None] > 0, p - np.nan_to_num(y), 0.0)
@@ -651,9 +701,25 @@ def fit_strains(
         p[back] = kin.points(out_q[back])
         r_b = np.where(w[back, :, None] > 0, p[back] - np.nan_to_num(y[back]), 0.0)
         c_fin[back] = np.einsum("kma,kma->k", r_b, r_b)
+    return out_q, p, c_fin
+
+
+def _marker_fit_result(
+    fit: _Fit,
+    y: np.ndarray,
+    w: np.ndarray,
+    n_present: np.ndarray,
+    rcond_min: float,
+    n_blocks: int,
+    refitted: int,
+) -> MarkerFit:
+    """The :class:`MarkerFit`: the final strains, the frames' status (ill-conditioned, at
+    the bound) and NaN where a frame has no fit."""
+    n, N, M = fit.n, fit.N, fit.M
+    determined = fit.det
+    out_q, p, c_fin = _final_strains(fit, y, w)
     out_cost = np.where(determined, c_fin, np.nan)
     out_status = fit.status
-
     smin, rcond, crb = _jtj_stats(fit.H, rcond_min) if n else (np.zeros(0),) * 3
     ill = determined & (rcond < rcond_min)
     out_status[ill] = FIT_ILL_CONDITIONED
@@ -866,7 +932,6 @@ def check_marker_layout(
     q = _condition_samples(rod, n_samples, q_max, seed)  # the frames of the table
     radii = np.hypot(layout.p_array[:, 1], layout.p_array[:, 2])
     radius = float(np.median(radii[radii > 0])) if np.any(radii > 0) else 12e-3
-    starts = np.asarray(rod.segment_starts, dtype=float)
     messages, rows = [], []
     if not bool(tab["well_posed"].iloc[0]):
         messages.append(
@@ -875,44 +940,66 @@ def check_marker_layout(
             "starts): some strains cannot be told apart from the markers"
         )
     for seg, grp in tab[tab["over_bound"]].groupby("segment"):
-        i = int(seg) - 1
         worst = grp.loc[grp["crb_std_median_rad_per_m"].idxmax()]
         before = float(worst["crb_std_median_rad_per_m"])
-        for f in fractions:
-            s_new = float(starts[i] + f * rod.lengths[i])
-            for a in angles_deg:
-                ar = np.deg2rad(a)
-                p_new = (0.0, radius * np.cos(ar), radius * np.sin(ar))
-                trial = MarkerLayout(
-                    (*layout.names, "candidate"), (*layout.s, s_new), (*layout.p_local, p_new)
-                )
-                _, crb = marker_conditioning(rod, trial, q, sigma)
-                after = float(np.max(np.median(crb[:, i, :], axis=0)))
-                rows.append(
-                    {
-                        "segment": int(seg),
-                        "s_m": s_new,
-                        "angle_deg": float(a),
-                        "radius_m": radius,
-                        "bound_before": before,
-                        "bound_after": after,
-                    }
-                )
-        best = min((r for r in rows if r["segment"] == int(seg)), key=lambda r: r["bound_after"])
-        n_tried = len(fractions) * len(angles_deg)
+        tried = _candidate_markers(
+            rod, layout, q, sigma, int(seg), before, radius, fractions, angles_deg
+        )
+        rows += tried
+        best = min(tried, key=lambda r: r["bound_after"])
         messages.append(
             f"{name}, segment {int(seg)}: the Cramér-Rao bound of {worst['axis']} is "
-            f"{before:.2f} rad/m for {1e3 * sigma:g} mm marker noise (median over strains in "
-            f"+-{q_max:g} rad/m), above {max_bound:g} rad/m: the markers pin this segment's "
-            f"strains down poorly. One more marker at s = {1e3 * best['s_m']:.0f} mm "
-            f"({1e3 * radius:.0f} mm off the axis at {best['angle_deg']:.0f} deg) lowers the "
-            f"segment's worst bound to {best['bound_after']:.2f} rad/m (best of {n_tried} "
-            "positions tried)"
+            f"{before:.2f} rad/m for {1e3 * sigma:g} mm marker noise (median "
+            f"over strains in +-{q_max:g} rad/m), above {max_bound:g} rad/m: the markers pin "
+            f"this segment's strains down poorly. One more marker at s = "
+            f"{1e3 * best['s_m']:.0f} mm ({1e3 * radius:.0f} mm off the axis at "
+            f"{best['angle_deg']:.0f} deg) lowers the segment's worst bound to "
+            f"{best['bound_after']:.2f} rad/m (best of {len(tried)} positions tried)"
         )
     cand = pd.DataFrame(
         rows, columns=["segment", "s_m", "angle_deg", "radius_m", "bound_before", "bound_after"]
     )
     return LayoutCheck(tab, cand, messages, float(max_bound))
+
+
+def _candidate_markers(
+    rod: Rod,
+    layout: MarkerLayout,
+    q: np.ndarray,
+    sigma: float,
+    segment: int,
+    before: float,
+    radius: float,
+    fractions: tuple[float, ...],
+    angles_deg: tuple[float, ...],
+) -> list[dict]:
+    """One added marker on ``segment`` (1-based) at each of ``fractions`` of its length
+    and ``angles_deg`` about the axis, ``radius`` (m) off it: per position, the segment's
+    worst median Cramér-Rao bound (rad/m) over the strains ``q (K, N, 3)`` with it."""
+    i = segment - 1
+    start = float(np.asarray(rod.segment_starts, dtype=float)[i])
+    rows = []
+    for f in fractions:
+        s_new = float(start + f * rod.lengths[i])
+        for a in angles_deg:
+            ar = np.deg2rad(a)
+            p_new = (0.0, radius * np.cos(ar), radius * np.sin(ar))
+            trial = MarkerLayout(
+                (*layout.names, "candidate"), (*layout.s, s_new), (*layout.p_local, p_new)
+            )
+            _, crb = marker_conditioning(rod, trial, q, sigma)
+            after = float(np.max(np.median(crb[:, i, :], axis=0)))
+            rows.append(
+                {
+                    "segment": segment,
+                    "s_m": s_new,
+                    "angle_deg": float(a),
+                    "radius_m": radius,
+                    "bound_before": before,
+                    "bound_after": after,
+                }
+            )
+    return rows
 
 
 # =============================================================================== synthetic

@@ -406,6 +406,39 @@ def _source(fh: io.BufferedReader) -> io.BufferedReader | _Recoded:
 def _read_header(
     fh: io.BufferedReader | _Recoded, path: Path, length_units: str | None
 ) -> tuple[dict, int, int]:
+    """The header of an export: ``{"meta", "info", "columns"}`` (line 1 as a dict, its
+    checked format / rate / rotation type / unit, one ``(type, name, id, quantity, axis)``
+    key per value column), the number of header lines and of cells per row."""
+    lines = _header_lines(fh, path)
+    n_header = len(lines)
+    meta = _parse_meta(lines[0], path)
+    info = _check_meta(meta, path, length_units)
+
+    axis_row = lines[-1]
+    n_cols = len(axis_row)
+    if len(axis_row) < 2 or not axis_row[1].strip().startswith("Time"):
+        raise MocapFormatError(
+            f"{path}: line {n_header}: expected 'Frame,Time (Seconds),...' or 'Frame,Time,...', "
+            f"got {','.join(axis_row[:3])!r}"
+        )
+    rows = _header_rows(lines[2:-1], path, n_header, n_cols)
+    quantities = [rows["Quantity"][c].strip() for c in range(n_cols)]
+    columns = [
+        (
+            rows["Type"][c].strip(),
+            rows["Name"][c].strip(),
+            rows["ID"][c].strip().strip('"'),
+            QUANTITY_ALIASES.get(quantities[c], quantities[c]),
+            axis_row[c].strip(),
+        )
+        for c in range(2, n_cols)
+    ]
+    _check_rotation_axes(columns, info[2], path, n_header)
+    return {"meta": meta, "info": info, "columns": columns}, n_header, n_cols
+
+
+def _header_lines(fh: io.BufferedReader | _Recoded, path: Path) -> list[list[str]]:
+    """The cells of the header lines, up to and including the ``Frame,Time...`` row."""
     lines: list[list[str]] = []
     while True:
         raw = fh.readline()
@@ -424,24 +457,19 @@ def _read_header(
         if len(lines) == 1:
             _parse_meta(cells, path)  # fail early on a file that is not an export
         if len(lines) >= 3 and cells and cells[0].strip() == "Frame":
-            break
+            return lines
         if len(lines) > 12:
             raise MocapFormatError(
                 f"{path}: line {len(lines)}: expected the 'Frame,Time...' row within the "
                 "first 12 lines, not found (not a Motive CSV export?)"
             )
-    n_header = len(lines)
-    meta = _parse_meta(lines[0], path)
-    info = _check_meta(meta, path, length_units)
 
-    axis_row = lines[-1]
-    n_cols = len(axis_row)
-    if len(axis_row) < 2 or not axis_row[1].strip().startswith("Time"):
-        raise MocapFormatError(
-            f"{path}: line {n_header}: expected 'Frame,Time (Seconds),...' or 'Frame,Time,...', "
-            f"got {','.join(axis_row[:3])!r}"
-        )
-    body = lines[2:-1]  # Type / Name / ID / (Parent) / quantity
+
+def _header_rows(
+    body: list[list[str]], path: Path, n_header: int, n_cols: int
+) -> dict[str, list[str]]:
+    """The Type / Name / ID / (Parent) rows by their label (1.21 leaves the labels out:
+    then by their order) and the quantity row (``"Quantity"``), each of ``n_cols`` cells."""
     if len(body) < 4:
         raise MocapFormatError(
             f"{path}: line {n_header}: expected Type, Name, ID and quantity rows before the "
@@ -470,18 +498,11 @@ def _read_header(
                 f"{path}: line {line}: expected {n_cols} cells in the {label} row (as in the "
                 f"axis row, line {n_header}), got {len(cells)}"
             )
-    quantities = [rows["Quantity"][c].strip() for c in range(n_cols)]
-    columns = [
-        (
-            rows["Type"][c].strip(),
-            rows["Name"][c].strip(),
-            rows["ID"][c].strip().strip('"'),
-            QUANTITY_ALIASES.get(quantities[c], quantities[c]),
-            axis_row[c].strip(),
-        )
-        for c in range(2, n_cols)
-    ]
-    rot_type = info[2]
+    return rows
+
+
+def _check_rotation_axes(columns: list[tuple], rot_type: str, path: Path, n_header: int) -> None:
+    """Every Rotation column's axis fits the rotation type (X Y Z W or X Y Z)."""
     n_rot = 4 if rot_type == "Quaternion" else 3
     for c, col in enumerate(columns):
         if col[3] == "Rotation" and col[4] not in ("X", "Y", "Z", "W")[:n_rot]:
@@ -489,7 +510,6 @@ def _read_header(
                 f"{path}: line {n_header}, column {c + 3}: rotation axis {col[4]!r} does not "
                 f"fit Rotation Type {rot_type}"
             )
-    return {"meta": meta, "info": info, "columns": columns}, n_header, n_cols
 
 
 def _parse_meta(cells: list[str], path: Path) -> dict[str, str]:

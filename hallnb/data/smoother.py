@@ -398,15 +398,7 @@ def smooth_strains(
     -------
     SmoothedStrains
     """
-    from hallnb.data.markerfit import (
-        FIT_AT_BOUND,
-        LABEL_BRIDGED,
-        LABEL_NONE,
-        LABEL_OK,
-        LABEL_UNCERTAIN,
-        _strain_bound,
-        fit_strains,
-    )
+    from hallnb.data.markerfit import FIT_AT_BOUND, _strain_bound, fit_strains
     from hallnb.kernels.lanes import _MarkerKinematics
 
     y = np.asarray(markers, dtype=float)
@@ -429,36 +421,127 @@ def smooth_strains(
             f"frames fitted by eq. (7) (the noise levels come from their scatter), got "
             f"{int(fitted.sum())} of {n}"
         )
+    x = _interpolated_start(q_pf, fitted)
+    sig_est, sigma, noise_var, v = _take_noise(fit, q_pf, fitted, lag, marker_sigma, max_window)
+    bnd = _strain_bound(bound, N)
+    x, w, JtJ, r2, res, steps = _reweighted_gauss_newton(
+        kin,
+        np.clip(x, -bnd, bnd),
+        y,
+        w_present,
+        sigma,
+        v,
+        flicks(y, sigma, flick_sigmas),
+        bnd,
+        nu=nu,
+        max_iter=0 if per_frame_only else max_iter,
+        tol=tol,
+        resid_window=resid_window,
+    )
+    measured = _measured_frames(
+        w, m_present, d, min_weight, fitted if per_frame_only else None, JtJ
+    )
+    rho = np.ones(d) if per_frame_only else smoothing_factor(noise_var, v)
+    cov = label_covariance(
+        rod,
+        layout,
+        x.reshape(n, N, 3),
+        y,
+        JtJ,
+        r2,
+        measured,
+        sigma,
+        rho=rho,
+        window=resid_window,
+        stride=cov_stride,
+    )
+    var = np.einsum("kii->ki", cov).copy()
+    _bridge(var, cov, measured, v)
+    sd = np.sqrt(var)
+    status, none, typical = _label_status(sd, x, bnd, measured, flag_factor, per_frame_only)
+    q, sd = x.reshape(n, N, 3).copy(), sd.reshape(n, N, 3)
+    for a in (q, sd, cov):
+        a[none] = np.nan  # no label
+    res[m_present == 0] = np.nan
+    res[w_present == 0] = np.nan
+    moved = np.any(np.abs(q.reshape(n, d) - q_pf) > 5.0, axis=1) & fitted
+    counts = _smooth_counts(status, steps, w, m_present, min_weight, moved)
+    noise = {
+        "marker_sigma_m": sigma,
+        "typical_sd": typical.reshape(N, 3),
+        "marker_sigma_estimated_m": sig_est,
+        "process_sd": np.sqrt(v).reshape(N, 3),
+        "lag": int(lag),
+        "smoothing_factor": rho.reshape(N, 3),
+    }
+    return SmoothedStrains(q, sd, cov, status, w, res, fit, noise, counts)
 
-    # the start: the per-frame fit, NaN frames filled by linear interpolation
+
+def _interpolated_start(q_pf: np.ndarray, fitted: np.ndarray) -> np.ndarray:
+    """The start of the iteration: the per-frame strains ``(n, d)``, the frames not
+    fitted filled by linear interpolation."""
+    n, d = q_pf.shape
     idx = np.flatnonzero(fitted)
     x = np.empty((n, d))
     for j in range(d):
         x[:, j] = np.interp(np.arange(n), idx, q_pf[idx, j])
+    return x
 
-    # noise levels from the per-frame fit
+
+def _take_noise(
+    fit,
+    q_pf: np.ndarray,
+    fitted: np.ndarray,
+    lag: int,
+    marker_sigma: float | None,
+    max_window: float,
+) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """The noise levels of a take from its per-frame fit (:func:`noise_levels`): the
+    estimated and the used marker noise (m), each strain's per-frame noise variance
+    ``(d,)`` ((rad/m)^2) and the process noise ``(d,)`` raised to its floor."""
+    n, d = q_pf.shape
     crb2 = np.where(fitted[:, None], np.asarray(fit.crb_unit).reshape(n, d) ** 2, np.inf)
     sig_est, v = noise_levels(
         np.where(fitted[:, None], q_pf, np.nan), crb2, lag, need_sigma=marker_sigma is None
     )
     sigma = float(marker_sigma) if marker_sigma is not None else sig_est
-    inv_s2 = 1.0 / sigma**2
     noise_var = sigma**2 * np.nanmedian(np.where(np.isfinite(crb2), crb2, np.nan), axis=0)
     v = _process_floor(v, noise_var, max_window)
+    return sig_est, sigma, noise_var, v
 
-    # flicks: where the markers themselves jump (their second difference far above the
-    # noise), the prior lets the strains jump too; elsewhere a jump of the strains with
-    # markers that do not move is another minimum of eq. (7), not motion
-    flick = flicks(y, sigma, flick_sigmas)
+
+def _reweighted_gauss_newton(
+    kin,
+    x: np.ndarray,
+    y: np.ndarray,
+    w_present: np.ndarray,
+    sigma: float,
+    v: np.ndarray,
+    flick: np.ndarray,
+    bnd: np.ndarray,
+    *,
+    nu: float,
+    max_iter: int,
+    tol: float,
+    resid_window: int,
+):
+    """The MAP strains ``(n, d)`` by iteratively reweighted Gauss-Newton from ``x``, with
+    the frames' robust weights ``(n,)`` and ``J^T J``, ``|r|^2`` and the marker residuals
+    at the result, and the largest strain step (rad/m) of each iteration.
+
+    Where the markers themselves jump (``flick``: their second difference far above the
+    noise) the prior lets the strains jump too; elsewhere a jump of the strains with
+    markers that do not move is another minimum of eq. (7), not motion."""
+    n, d = x.shape
+    m_present = w_present.sum(axis=1)
+    inv_s2 = 1.0 / sigma**2
     omega = np.ones((n, d))
     omega[flick] = 1e-9
     ridge = 1e-9 / np.max(v)
-    bnd = _strain_bound(bound, N)
-    x = np.clip(x, -bnd, bnd)
     w = (m_present > 0).astype(float)
     eq = 3.0 * np.maximum(m_present, 1.0)
     steps = []
-    for it in range(1, 0 if per_frame_only else max_iter + 1):
+    for it in range(1, max_iter + 1):
         JtJ, Jtr, r2, res = _jacobians(kin, x, y, w_present)
         if it > 1:
             # robust weights at this path: the markers, against the local residual level
@@ -477,52 +560,71 @@ def smooth_strains(
         x = x_new
     else:
         JtJ, _, r2, res = _jacobians(kin, x, y, w_present)
+    return x, w, JtJ, r2, res, steps
+
+
+def _measured_frames(
+    w: np.ndarray,
+    m_present: np.ndarray,
+    d: int,
+    min_weight: float,
+    fitted: np.ndarray | None,
+    JtJ: np.ndarray,
+) -> np.ndarray:
+    """Frames ``(n,)`` the markers determine: weight at least ``min_weight``, enough
+    markers, ``J^T J`` not singular and, for the per-frame ground truth, ``fitted``."""
     measured = (w >= min_weight) & (3 * m_present >= d)
-    if per_frame_only:
+    if fitted is not None:
         measured &= fitted
     if np.any(measured):
         km = np.flatnonzero(measured)
         ev = np.linalg.eigvalsh(JtJ[km])
         measured[km[~(ev[:, 0] > 1e-12 * np.maximum(ev[:, -1], 1e-300))]] = False
-    rho = np.ones(d) if per_frame_only else smoothing_factor(noise_var, v)
-    cov = label_covariance(
-        rod,
-        layout,
-        x.reshape(n, N, 3),
-        y,
-        JtJ,
-        r2,
-        measured,
-        sigma,
-        rho=rho,
-        window=resid_window,
-        stride=cov_stride,
-    )
-    var = np.einsum("kii->ki", cov).copy()
+    return measured
+
+
+def _bridge(var: np.ndarray, cov: np.ndarray, measured: np.ndarray, v: np.ndarray) -> None:
+    """The variance ``(n, d)`` and covariance ``(n, d, d)`` of the frames not measured, in
+    place: the neighbours' variance, interpolated (their errors are alike: model error is
+    smooth in time), plus the prior's, one-sided extrapolations of a white acceleration,
+    ``v tau^3 / 2`` each, combined; inf without a measured neighbour."""
+    n, d = var.shape
     prev, nxt = _gaps(measured)
     bridged = ~measured
-    if np.any(bridged):
-        kb = np.flatnonzero(bridged)
-        ta = (kb - prev[kb]).astype(float)
-        tb = (nxt[kb] - kb).astype(float)
-        has_a, has_b = prev[kb] >= 0, nxt[kb] < n
-        va = var[np.maximum(prev[kb], 0)]
-        vb = var[np.minimum(nxt[kb], n - 1)]
-        # the neighbours' variance, interpolated (their errors are alike: model error is
-        # smooth in time), plus the prior's: one-sided extrapolations of a white
-        # acceleration, v tau^3 / 2 each, combined
-        both = (has_a & has_b)[:, None]
-        fa = (tb / np.maximum(ta + tb, 1.0))[:, None]
-        vn = np.where(both, fa * va + (1.0 - fa) * vb, np.where(has_a[:, None], va, vb))
-        ea = np.where(has_a[:, None], 0.5 * v * ta[:, None] ** 3, np.inf)
-        eb = np.where(has_b[:, None], 0.5 * v * tb[:, None] ** 3, np.inf)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            vbr = vn + 1.0 / (1.0 / ea + 1.0 / eb)
-        vbr = np.where((has_a | has_b)[:, None], vbr, np.inf)
-        var[kb] = vbr
-        cov[kb] = 0.0
-        cov[kb[:, None], np.arange(d), np.arange(d)] = vbr
-    sd = np.sqrt(var)
+    if not np.any(bridged):
+        return
+    kb = np.flatnonzero(bridged)
+    ta = (kb - prev[kb]).astype(float)
+    tb = (nxt[kb] - kb).astype(float)
+    has_a, has_b = prev[kb] >= 0, nxt[kb] < n
+    va = var[np.maximum(prev[kb], 0)]
+    vb = var[np.minimum(nxt[kb], n - 1)]
+    both = (has_a & has_b)[:, None]
+    fa = (tb / np.maximum(ta + tb, 1.0))[:, None]
+    vn = np.where(both, fa * va + (1.0 - fa) * vb, np.where(has_a[:, None], va, vb))
+    ea = np.where(has_a[:, None], 0.5 * v * ta[:, None] ** 3, np.inf)
+    eb = np.where(has_b[:, None], 0.5 * v * tb[:, None] ** 3, np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        vbr = vn + 1.0 / (1.0 / ea + 1.0 / eb)
+    vbr = np.where((has_a | has_b)[:, None], vbr, np.inf)
+    var[kb] = vbr
+    cov[kb] = 0.0
+    cov[kb[:, None], np.arange(d), np.arange(d)] = vbr
+
+
+def _label_status(
+    sd: np.ndarray,
+    x: np.ndarray,
+    bnd: np.ndarray,
+    measured: np.ndarray,
+    flag_factor: float,
+    per_frame_only: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Label status per frame (the rule of the module docs), the frames without a label,
+    and the take's typical standard deviation per strain ``(d,)`` (rad/m)."""
+    from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_NONE, LABEL_OK, LABEL_UNCERTAIN
+
+    n = sd.shape[0]
     # the rule (module docs): a label much less certain than the take's typical one
     typical = np.nanmedian(np.where(measured[:, None], sd, np.nan), axis=0)
     limit = flag_factor * typical
@@ -535,16 +637,22 @@ def smooth_strains(
     if per_frame_only:  # nothing is bridged
         none = ~measured
     status[none] = LABEL_NONE
-    q = x.reshape(n, N, 3).copy()
-    q[none] = np.nan
-    sd = sd.reshape(n, N, 3)
-    sd[none] = np.nan
-    cov[none] = np.nan
-    res[m_present == 0] = np.nan
-    res[w_present == 0] = np.nan
-    moved = np.any(np.abs(q.reshape(n, d) - q_pf) > 5.0, axis=1) & fitted
-    counts = {
-        "frames": int(n),
+    return status, none, typical
+
+
+def _smooth_counts(
+    status: np.ndarray,
+    steps: list,
+    w: np.ndarray,
+    m_present: np.ndarray,
+    min_weight: float,
+    moved: np.ndarray,
+) -> dict:
+    """:attr:`SmoothedStrains.counts`."""
+    from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_NONE, LABEL_OK, LABEL_UNCERTAIN
+
+    return {
+        "frames": int(status.size),
         "ok": int(np.sum(status == LABEL_OK)),
         "uncertain": int(np.sum(status == LABEL_UNCERTAIN)),
         "bridged": int(np.sum(status == LABEL_BRIDGED)),
@@ -554,15 +662,6 @@ def smooth_strains(
         "rejected": int(np.sum((w < min_weight) & (m_present > 0))),
         "changed_gt_5": int(np.sum(moved)),
     }
-    noise = {
-        "marker_sigma_m": sigma,
-        "typical_sd": typical.reshape(N, 3),
-        "marker_sigma_estimated_m": sig_est,
-        "process_sd": np.sqrt(v).reshape(N, 3),
-        "lag": int(lag),
-        "smoothing_factor": rho.reshape(N, 3),
-    }
-    return SmoothedStrains(q, sd, cov, status, w, res, fit, noise, counts)
 
 
 def _profile_modes(rod: Rod, layout, sub: int = 4):

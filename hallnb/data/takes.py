@@ -304,12 +304,7 @@ def process_take(
     from hallnb.rig.board.reader import read_capture  # the capture reader (rig stage)
 
     take_dir = Path(take_dir)
-    try:
-        r_min = float(min_correlation)
-    except (TypeError, ValueError):
-        r_min = float("nan")
-    if not -1.0 <= r_min <= 1.0:
-        raise InputError(f"min_correlation: expected a number in [-1, 1], got {min_correlation!r}")
+    r_min = _checked_min_correlation(min_correlation)
     if ground_truth not in ("smoothed", "per-frame"):
         raise InputError(f"ground_truth: expected 'smoothed' or 'per-frame', got {ground_truth!r}")
     man = _manipulator_of(take_dir, manipulator)
@@ -318,110 +313,213 @@ def process_take(
     t_board = np.asarray(cap.t_board_s, dtype=float)
     B = np.asarray(cap.B, dtype=float)
 
-    g_base = mo.rigid_body_poses(man.base_body)
+    g_base = _base_poses(mo, man.base_body, base)
+    if man.markers is None:
+        if man.tip_body is None:
+            raise InputError(f"{take_dir}: manipulator has neither markers nor a tip body")
+        st = _tip_body_strains(mo, man, g_base, ref_s, take_dir)
+    else:
+        st = _marker_strains(
+            mo, man, g_base, ref_s, take_dir, fit_options, ground_truth, smooth_options
+        )
+    if clock is None:
+        clock = _estimate_take_clock(
+            man, st, t_board, B, mo.time, clock_max_strain, drift_ppm, drift_from, clock_options
+        )
+        _check_correlation(
+            clock, take_dir / "serial.log", take_dir / "motive.csv", r_min, bool(force)
+        )
+    elif not np.isfinite(clock.t_board_first) and t_board.size:
+        clock = clock.with_first_line(float(t_board[0]))
+    table, n_missing = _table_on_board_clock(st, clock, t_board, B, mo.time, cap)
+    counts = _take_counts(st, table, t_board, mo.n_frames, n_missing, ground_truth)
+    if out is not None:
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        table.to_parquet(out, index=False)
+    return ProcessedTake(table, clock, st.frame, st.fit, counts, st.smoothed)
+
+
+def _checked_min_correlation(min_correlation: object) -> float:
+    """``min_correlation`` as a float in ``[-1, 1]``, or an :class:`InputError`."""
+    try:
+        r_min = float(min_correlation)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        r_min = float("nan")
+    if not -1.0 <= r_min <= 1.0:
+        raise InputError(f"min_correlation: expected a number in [-1, 1], got {min_correlation!r}")
+    return r_min
+
+
+def _base_poses(mo, base_body: str, base: str) -> np.ndarray:
+    """The Base body's poses ``(n, 4, 4)`` (m): tracked (``base="tracked"``) or their mean
+    over the take in every frame (``"static"``)."""
+    g_base = mo.rigid_body_poses(base_body)
     if base == "static":
         ok = _finite_poses(g_base)
         if not np.any(ok):
-            raise InputError(f"{mo.path}: the {man.base_body} rigid body is never tracked")
+            raise InputError(f"{mo.path}: the {base_body} rigid body is never tracked")
         mean = np.eye(4)
         mean[:3, :3] = Rotation.from_matrix(g_base[ok, :3, :3]).mean().as_matrix()
         mean[:3, 3] = g_base[ok, :3, 3].mean(axis=0)
         g_base = np.broadcast_to(mean, g_base.shape).copy()
     elif base != "tracked":
         raise InputError(f"base: expected 'tracked' or 'static', got {base!r}")
-    fit = None
-    smoothed = None
+    return g_base
+
+
+def _n_reference(mo, g_base: np.ndarray, points_world: np.ndarray, ref_s: float | None) -> int:
+    """Frames of the straight reference pose: those of the first ``ref_s`` seconds, or
+    :func:`reference_frames` of the points ``(n, k, 3)`` seen in the Base body's frame
+    (at most 5 s)."""
+    if ref_s is not None:
+        return max(1, int(np.sum(mo.time < mo.time[0] + ref_s)))
     gi = np.full_like(g_base, np.nan)
     okb = _finite_poses(g_base)
     gi[okb] = inverse_se3(g_base[okb])
+    pb = np.einsum("kab,kmb->kma", gi[:, :3, :3], points_world) + gi[:, None, :3, 3]
+    return reference_frames(pb, max_frames=int(np.sum(mo.time < mo.time[0] + 5.0)))
 
-    def n_reference(points_world: np.ndarray) -> int:
-        if ref_s is not None:
-            return max(1, int(np.sum(mo.time < mo.time[0] + ref_s)))
-        pb = np.einsum("kab,kmb->kma", gi[:, :3, :3], points_world) + gi[:, None, :3, 3]
-        return reference_frames(pb, max_frames=int(np.sum(mo.time < mo.time[0] + 5.0)))
 
-    if man.markers is None:
-        if man.tip_body is None:
-            raise InputError(f"{take_dir}: manipulator has neither markers nor a tip body")
-        g_tip = mo.rigid_body_poses(man.tip_body)
-        # the tip body's origin and two points 20 mm off it: twisting moves only these
-        arm = np.array([[0.0, 0.0, 0.0], [0.0, 0.02, 0.0], [0.0, 0.0, 0.02]])
-        pts = np.einsum("kab,mb->kma", g_tip[:, :3, :3], arm) + g_tip[:, None, :3, 3]
-        n_ref = n_reference(pts)
-        frame = base_frame_from_bodies(
-            g_base,
-            g_tip,
-            man.lengths[0],
-            n_ref,
-            base_offset=man.body_offset(man.base_body),
-            tip_offset=man.body_offset(man.tip_body),
-        )
-        _warn_poor_base_frame(frame, take_dir / "motive.csv")
-        q_m = strains_from_tip(g_base, g_tip, man.lengths[0], frame)
-        motion = g_tip[:, :3, 3]
-        fit_status = np.zeros(mo.n_frames, dtype=np.int8)
-        fit_rms = np.full(mo.n_frames, np.nan)
-        q_sd = np.full(q_m.shape, np.nan)
-        has_q = np.all(np.isfinite(q_m.reshape(len(q_m), -1)), axis=1)
-        label = np.where(has_q, LABEL_OK, LABEL_NONE)
-    else:
-        x = mo.marker_positions(man.markers.names)
-        n_ref = n_reference(x)
-        frame = base_frame_from_markers(
-            g_base[:n_ref], x[:n_ref], man.rod, man.markers, man.body_offset(man.base_body)
-        )
-        y = markers_in_rod_frame(g_base, x, frame)
-        fit = fit_strains(
-            y, man.rod, man.markers, **{"bound": man.strain_bound, **(fit_options or {})}
-        )
-        from hallnb.data.smoother import smooth_strains
+@dataclass(frozen=True, eq=False)
+class _MocapStrains:
+    """The strains of every mocap frame of a take and what came with them."""
 
-        try:
-            smoothed = smooth_strains(
-                y,
-                man.rod,
-                man.markers,
-                fit,
-                bound=man.strain_bound,
-                per_frame_only=ground_truth == "per-frame",
-                **(smooth_options or {}),
-            )
-        except InputError as exc:
-            raise InputError(f"{take_dir / 'motive.csv'}: {exc}") from None
-        q_m = smoothed.q
-        q_sd = smoothed.sd
-        label = smoothed.status
-        motion = x
-        fit_status = fit.status
-        r2 = np.where(np.isfinite(fit.residual), fit.residual**2, 0.0)
-        n_r = np.sum(np.isfinite(fit.residual), axis=1)
-        fit_rms = np.where(n_r > 0, np.sqrt(r2.sum(axis=1) / np.maximum(n_r, 1)), np.nan)
-    if clock is None:
-        # the field is a smooth function of the strains of the sensor's own segment: match
-        # it to a polynomial in them (see estimate_clock_map)
-        seg_of_sensor, _ = man.rod.segment_of(np.asarray(man.sensor_s, dtype=float))
-        feats = q_m.reshape(q_m.shape[0], -1).copy()
-        # frames with implausible strains (a wrong minimum) would only blur the model
-        feats[np.any(np.abs(feats) > clock_max_strain, axis=1)] = np.nan
-        opts = {
-            "features": feats,
-            "feature_groups": [[3 * j, 3 * j + 1, 3 * j + 2] for j in seg_of_sensor],
-            "drift_ppm": drift_ppm,
-            "drift_from": drift_from,
-            **(clock_options or {}),
-        }
-        clock = estimate_clock_map(t_board, B, mo.time, motion, **opts)
-        _check_correlation(
-            clock, take_dir / "serial.log", take_dir / "motive.csv", r_min, bool(force)
+    frame: BaseFrame
+    q: np.ndarray  # (n, N, 3) rad/m
+    sd: np.ndarray  # (n, N, 3) rad/m
+    label: np.ndarray  # (n,) label status
+    motion: np.ndarray  # what the activity correlation of the clock map follows
+    fit_status: np.ndarray  # (n,)
+    fit_rms: np.ndarray  # (n,) m
+    n_ref: int
+    fit: MarkerFit | None = None
+    smoothed: object | None = None
+
+
+def _tip_body_strains(mo, man: Manipulator, g_base: np.ndarray, ref_s, take_dir: Path):
+    """One segment: the body offsets from the whole take and eq. (6) in every frame."""
+    g_tip = mo.rigid_body_poses(man.tip_body)
+    # the tip body's origin and two points 20 mm off it: twisting moves only these
+    arm = np.array([[0.0, 0.0, 0.0], [0.0, 0.02, 0.0], [0.0, 0.0, 0.02]])
+    pts = np.einsum("kab,mb->kma", g_tip[:, :3, :3], arm) + g_tip[:, None, :3, 3]
+    n_ref = _n_reference(mo, g_base, pts, ref_s)
+    frame = base_frame_from_bodies(
+        g_base,
+        g_tip,
+        man.lengths[0],
+        n_ref,
+        base_offset=man.body_offset(man.base_body),
+        tip_offset=man.body_offset(man.tip_body),
+    )
+    _warn_poor_base_frame(frame, take_dir / "motive.csv")
+    q_m = strains_from_tip(g_base, g_tip, man.lengths[0], frame)
+    has_q = np.all(np.isfinite(q_m.reshape(len(q_m), -1)), axis=1)
+    return _MocapStrains(
+        frame,
+        q_m,
+        np.full(q_m.shape, np.nan),
+        np.where(has_q, LABEL_OK, LABEL_NONE),
+        g_tip[:, :3, 3],
+        np.zeros(mo.n_frames, dtype=np.int8),
+        np.full(mo.n_frames, np.nan),
+        n_ref,
+    )
+
+
+def _marker_strains(
+    mo,
+    man: Manipulator,
+    g_base: np.ndarray,
+    ref_s,
+    take_dir: Path,
+    fit_options: dict | None,
+    ground_truth: str,
+    smooth_options: dict | None,
+):
+    """Markers: the base frame from the reference pose, eq. (7) per frame and the
+    smoothed (or per-frame) ground truth with its uncertainty."""
+    from hallnb.data.smoother import smooth_strains
+
+    x = mo.marker_positions(man.markers.names)
+    n_ref = _n_reference(mo, g_base, x, ref_s)
+    frame = base_frame_from_markers(
+        g_base[:n_ref], x[:n_ref], man.rod, man.markers, man.body_offset(man.base_body)
+    )
+    y = markers_in_rod_frame(g_base, x, frame)
+    fit = fit_strains(y, man.rod, man.markers, **{"bound": man.strain_bound, **(fit_options or {})})
+    try:
+        smoothed = smooth_strains(
+            y,
+            man.rod,
+            man.markers,
+            fit,
+            bound=man.strain_bound,
+            per_frame_only=ground_truth == "per-frame",
+            **(smooth_options or {}),
         )
-    elif not np.isfinite(clock.t_board_first) and t_board.size:
-        clock = clock.with_first_line(float(t_board[0]))
+    except InputError as exc:
+        raise InputError(f"{take_dir / 'motive.csv'}: {exc}") from None
+    r2 = np.where(np.isfinite(fit.residual), fit.residual**2, 0.0)
+    n_r = np.sum(np.isfinite(fit.residual), axis=1)
+    fit_rms = np.where(n_r > 0, np.sqrt(r2.sum(axis=1) / np.maximum(n_r, 1)), np.nan)
+    return _MocapStrains(
+        frame,
+        smoothed.q,
+        smoothed.sd,
+        smoothed.status,
+        x,
+        fit.status,
+        fit_rms,
+        n_ref,
+        fit,
+        smoothed,
+    )
+
+
+def _estimate_take_clock(
+    man: Manipulator,
+    st: _MocapStrains,
+    t_board: np.ndarray,
+    B: np.ndarray,
+    t_mocap: np.ndarray,
+    clock_max_strain: float,
+    drift_ppm: float | None,
+    drift_from: str | None,
+    clock_options: dict | None,
+) -> ClockMap:
+    """The clock map of a take: the field matched to a polynomial in the strains of each
+    sensor's own segment (:func:`estimate_clock_map`)."""
+    seg_of_sensor, _ = man.rod.segment_of(np.asarray(man.sensor_s, dtype=float))
+    q_m = st.q
+    feats = q_m.reshape(q_m.shape[0], -1).copy()
+    # frames with implausible strains (a wrong minimum) would only blur the model
+    feats[np.any(np.abs(feats) > clock_max_strain, axis=1)] = np.nan
+    opts = {
+        "features": feats,
+        "feature_groups": [[3 * j, 3 * j + 1, 3 * j + 2] for j in seg_of_sensor],
+        "drift_ppm": drift_ppm,
+        "drift_from": drift_from,
+        **(clock_options or {}),
+    }
+    return estimate_clock_map(t_board, B, t_mocap, st.motion, **opts)
+
+
+def _table_on_board_clock(
+    st: _MocapStrains,
+    clock: ClockMap,
+    t_board: np.ndarray,
+    B: np.ndarray,
+    t_mocap: np.ndarray,
+    cap,
+) -> tuple[pd.DataFrame, int]:
+    """The training table: the strains resampled onto the sensor samples through the
+    clock map (no gap bridged), the quality columns of the nearest mocap frame."""
     tq = clock.to_mocap(t_board)
-    q_s, n_missing = resample(tq, mo.time, q_m)
-    near = _nearest(mo.time, tq)
+    q_s, n_missing = resample(tq, t_mocap, st.q)
+    near = _nearest(t_mocap, tq)
     label_s = np.where(
-        np.all(np.isfinite(q_s.reshape(len(q_s), -1)), axis=1), label[near], LABEL_NONE
+        np.all(np.isfinite(q_s.reshape(len(q_s), -1)), axis=1), st.label[near], LABEL_NONE
     )
     table = training_table(
         t_board,
@@ -429,17 +527,30 @@ def process_take(
         q_s,
         seq=getattr(cap, "seq", None),
         sensor_status=getattr(cap, "status", None),
-        fit_status=fit_status[near],
-        fit_rms_m=fit_rms[near],
-        q_sd=np.where(np.isfinite(q_s), q_sd[near], np.nan),
+        fit_status=st.fit_status[near],
+        fit_rms_m=st.fit_rms[near],
+        q_sd=np.where(np.isfinite(q_s), st.sd[near], np.nan),
         label_status=label_s,
     )
-    counts = {
+    return table, n_missing
+
+
+def _take_counts(
+    st: _MocapStrains,
+    table: pd.DataFrame,
+    t_board: np.ndarray,
+    n_frames: int,
+    n_missing: int,
+    ground_truth: str,
+) -> dict:
+    """:attr:`ProcessedTake.counts`."""
+    fit, smoothed = st.fit, st.smoothed
+    return {
         "sensor_samples": int(t_board.size),
-        "mocap_frames": int(mo.n_frames),
+        "mocap_frames": int(n_frames),
         "samples_without_truth": n_missing,
         "valid_samples": int(table["valid"].sum()),
-        "reference_frames": int(n_ref),
+        "reference_frames": int(st.n_ref),
         "ground_truth": "eq. (6)" if fit is None else ground_truth,
         "labels_flagged": int(np.sum(table["valid"] & ~table["label_ok"])),
         **({} if fit is None else {f"fit_{k}": v for k, v in fit.counts.items()}),
@@ -449,11 +560,6 @@ def process_take(
             else {f"smooth_{k}": v for k, v in smoothed.counts.items() if k != "steps"}
         ),
     }
-    if out is not None:
-        out = Path(out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        table.to_parquet(out, index=False)
-    return ProcessedTake(table, clock, frame, fit, counts, smoothed)
 
 
 def _manipulator_of(take_dir: Path, manipulator: str | Path | Manipulator | None) -> Manipulator:
