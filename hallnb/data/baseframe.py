@@ -84,8 +84,16 @@ class BaseFrame:
     poorly_determined: bool = False
 
     def offsets_table(self) -> pd.DataFrame:
-        """One row per rigid body: the offset's rotation vector (deg) and pivot (mm) in
-        its rod frame, their standard deviations (NaN: not estimated) and the source."""
+        """The body offsets as a table (notebook 03 prints it).
+
+        Returns
+        -------
+        DataFrame
+            One row per rigid body: ``body``, ``source``, the offset's rotation vector
+            ``rot_{x,y,z}_deg`` (deg) and pivot ``pivot_{x,y,z}_mm`` (mm) in its rod
+            frame, and their standard deviations ``rot_{x,y,z}_std_deg``,
+            ``pivot_{x,y,z}_std_mm`` (NaN: not estimated).
+        """
         rows = []
         for name, g in self.body_offsets.items():
             rv = np.rad2deg(Rotation.from_matrix(g[:3, :3]).as_rotvec())
@@ -104,6 +112,7 @@ class BaseFrame:
 
 
 def _finite_poses(g: np.ndarray) -> np.ndarray:
+    """Mask ``(...)`` of the poses ``(..., 4, 4)`` with every entry finite."""
     return np.all(np.isfinite(g), axis=(-2, -1))
 
 
@@ -112,14 +121,27 @@ def reference_frames(
 ) -> int:
     """Number of frames at the start of a take in which the rod still holds its first pose.
 
-    ``points`` (n, k, 3) are tracked positions in the Base body's frame (the tip body's
-    origin, or the markers; m; NaN where occluded). The reference pose lasts until any
-    point, averaged over 9 frames, has moved more than ``tol_m`` from its average over the
-    first 9 frames; ``tol_m`` defaults to 6 times the per-coordinate marker noise (from the
-    frame-to-frame differences of the first frames), at least 0.5 mm. At least 3 frames
-    (or ``n``) and at most ``max_frames``.
-    A take whose motion starts at once (no held pose) gets only its first few frames,
-    which are nearly straight; a held pose gets all of its frames.
+    The reference pose lasts until any point, averaged over 9 frames, has moved more than
+    ``tol_m`` from its average over the first 9 frames. A take whose motion starts at once
+    (no held pose) gets only its first few frames, which are nearly straight; a held pose
+    gets all of its frames.
+
+    Parameters
+    ----------
+    points : (n, k, 3) array
+        Tracked positions in the Base body's frame (the tip body's origin and two points
+        beside it, or the markers; m; NaN where occluded).
+    tol_m : float, optional
+        How far a point may move and still count as held (m); default 6 times the
+        per-coordinate marker noise (from the frame-to-frame differences of the first 50
+        frames), at least 0.5 mm.
+    max_frames : int, optional
+        The most frames returned.
+
+    Returns
+    -------
+    int
+        At least 3 (or ``n`` when the take is shorter), at most ``max_frames``.
     """
     x = as_batch(points, (3,), "points (m)", finite=False)
     x = x.reshape(x.shape[0], -1, 3)
@@ -174,6 +196,12 @@ def base_frame_from_tip(
     tip_to_rod_tip : (4, 4), optional
         ``D``, the rod tip frame in the Tip body's frame; identity when the Tip body's
         pivot and axes were set to the tip cross-section (x along the rod) in Motive.
+
+    Returns
+    -------
+    BaseFrame
+        ``method="tip"``: ``base_to_rod`` the mean ``C``, ``tip_to_rod_tip`` ``D``,
+        ``residual_m`` the RMS spread of the per-frame translations (m).
     """
     g_base = as_batch(g_base, (4, 4), "g_base", finite=False).reshape(-1, 4, 4)
     g_tip = as_batch(g_tip, (4, 4), "g_tip", finite=False).reshape(-1, 4, 4)
@@ -528,10 +556,24 @@ def base_frame_from_markers(
 
     Parameters
     ----------
-    g_base : (n, 4, 4) Base rigid-body poses in the mocap world (m).
-    markers_world : (n, M, 3) marker positions in the mocap world (m), NaN if occluded.
+    g_base : (n, 4, 4) array
+        Base rigid-body poses in the mocap world during the reference pose (m); NaN
+        frames are skipped.
+    markers_world : (n, M, 3) array
+        Marker positions in the mocap world (m), NaN if occluded.
+    rod : Rod
+        The segments (lengths, m).
+    layout : MarkerLayout
+        Arc length (m) and local offset (m) of each marker, in the order of
+        ``markers_world``.
     base_offset : (4, 4), optional
         The measured pose of the Base body in the rod's base frame.
+
+    Returns
+    -------
+    BaseFrame
+        ``method="markers"``, ``tip_to_rod_tip`` None, ``residual_m`` the RMS distance
+        (m) of the averaged markers from the straight-rod model under ``base_to_rod``.
     """
     g_base = as_batch(g_base, (4, 4), "g_base", finite=False).reshape(-1, 4, 4)
     x = as_batch(markers_world, (len(layout), 3), "markers_world", finite=False)
@@ -577,9 +619,24 @@ def base_frame_from_markers(
 def markers_in_rod_frame(
     g_base: np.ndarray, markers_world: np.ndarray, base_frame: BaseFrame | None
 ) -> np.ndarray:
-    """Marker positions in the rod's base frame: ``(g_w,B C)^-1 x``, ``(n, M, 3)`` (m);
-    NaN where the marker or the Base body is missing. ``base_frame=None``: ``g_base`` already
-    is the rod's base frame (``C`` the identity)."""
+    """Marker positions in the rod's base frame, ``(g_w,B C)^-1 x``.
+
+    Parameters
+    ----------
+    g_base : (n, 4, 4) array
+        Base rigid-body poses in the mocap world (m); NaN where occluded.
+    markers_world : (n, M, 3) array
+        Marker positions in the mocap world (m); NaN where occluded.
+    base_frame : BaseFrame or None
+        Its ``base_to_rod`` is ``C``; None: ``g_base`` already is the rod's base frame
+        (``C`` the identity).
+
+    Returns
+    -------
+    (n, M, 3) array
+        Positions in the rod's base frame (m); NaN where the marker or the Base body is
+        missing.
+    """
     g = g_base if base_frame is None else g_base @ base_frame.base_to_rod
     ok = _finite_poses(g)
     gi = np.full_like(g, np.nan)

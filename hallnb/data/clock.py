@@ -40,30 +40,58 @@ DRIFT_GIVEN = "given"
 
 
 def drift_from_take(name: str) -> str:
-    """:attr:`ClockMap.drift_source` of a drift taken from another take: ``"from take <name>"``."""
+    """:attr:`ClockMap.drift_source` of a drift taken from another take.
+
+    Parameters
+    ----------
+    name : str
+        The other take's name (its folder's).
+
+    Returns
+    -------
+    str
+        ``"from take <name>"``.
+    """
     return f"from take {name}"
 
 
 @dataclass(frozen=True)
 class ClockMap:
-    """Affine map from the board clock to the mocap clock.
+    """Affine map from the board clock to the mocap clock,
+    ``t_mocap = offset + (1 + drift) * t_board`` (s).
 
-    ``t_mocap = offset + (1 + drift) * t_board`` (s). ``lags`` holds, per window used, the
-    board time of its centre, the measured lag ``t_mocap - t_board`` (s) and the peak
-    correlation; ``residual_s`` is the RMS misfit of the lags to the line. ``correlation``
-    is that of the field with the field its model in the mocap features predicts at the
-    map, over the whole take (NaN when the map was found without features): near 1 when
-    the field follows the tracked strains, lower when the two files are not of the same
-    take (:func:`process_take` checks it).
-
-    How it was found: ``drift_source`` is :data:`DRIFT_FITTED` (``"fitted on this take"``),
-    ``"from take <name>"`` (:func:`drift_from_take`, a prior from a longer take of the same
-    board), :data:`DRIFT_NONE` (``"none"``: drift 0) or :data:`DRIFT_GIVEN` (made by hand);
-    ``drift_se`` is the standard error of the slope of the take's own window lags (NaN where
-    it was not tested); ``method`` is ``"field model"``, ``"activity correlation"`` or
-    ``"given"``; ``window_s`` the window length; ``t_board_first`` the board time of the
-    take's first sensor line (s), so that :attr:`first_line_mocap_s` gives the offset in a
-    form that does not depend on how long the board had been running.
+    Attributes
+    ----------
+    offset : float
+        Mocap time at board time 0 (s).
+    drift : float
+        ``d t_mocap / d t_board - 1`` (dimensionless; :attr:`drift_ppm` in ppm).
+    residual_s : float
+        RMS misfit of the window lags to the line (s).
+    lags : (w, 3) array
+        Per window used: the board time of its centre (s), the measured lag
+        ``t_mocap - t_board`` (s) and its score (the model's explained fraction, or the
+        peak correlation).
+    correlation : float
+        Correlation of the field with the field its model in the mocap features predicts
+        at the map, over the whole take (NaN when the map was found without features):
+        near 1 when the field follows the tracked strains, lower when the two files are
+        not of the same take (:func:`~hallnb.data.takes.process_take` checks it).
+    drift_source : str
+        :data:`DRIFT_FITTED` (``"fitted on this take"``), ``"from take <name>"``
+        (:func:`drift_from_take`, a prior from a longer take of the same board),
+        :data:`DRIFT_NONE` (``"none"``: drift 0) or :data:`DRIFT_GIVEN` (made by hand).
+    drift_se : float
+        Standard error of the slope of the take's own window lags (NaN where it was not
+        tested).
+    method : str
+        ``"field model"``, ``"activity correlation"`` or ``"given"``.
+    window_s : float
+        The window length (s).
+    t_board_first : float
+        Board time of the take's first sensor line (s), so that
+        :attr:`first_line_mocap_s` gives the offset in a form that does not depend on how
+        long the board had been running.
     """
 
     offset: float
@@ -78,13 +106,47 @@ class ClockMap:
     t_board_first: float = float("nan")
 
     def to_mocap(self, t_board: np.ndarray) -> np.ndarray:
+        """Mocap times of board times.
+
+        Parameters
+        ----------
+        t_board : (...) array
+            Board times (s, ``t_us * 1e-6`` unwrapped).
+
+        Returns
+        -------
+        (...) array
+            ``offset + (1 + drift) t_board`` (s).
+        """
         return self.offset + (1.0 + self.drift) * np.asarray(t_board, dtype=float)
 
     def to_board(self, t_mocap: np.ndarray) -> np.ndarray:
+        """Board times of mocap times, the inverse of :meth:`to_mocap`.
+
+        Parameters
+        ----------
+        t_mocap : (...) array
+            Mocap times (s, ``Frame / Export Frame Rate``).
+
+        Returns
+        -------
+        (...) array
+            ``(t_mocap - offset) / (1 + drift)`` (s).
+        """
         return (np.asarray(t_mocap, dtype=float) - self.offset) / (1.0 + self.drift)
 
     def with_first_line(self, t_board_first: float) -> ClockMap:
-        """The same map with ``t_board_first`` set (the board time of the first line, s)."""
+        """The same map with the board time of the first line set.
+
+        Parameters
+        ----------
+        t_board_first : float
+            Board time of the take's first sensor line (s).
+
+        Returns
+        -------
+        ClockMap
+        """
         from dataclasses import replace
 
         return replace(self, t_board_first=float(t_board_first))
@@ -103,8 +165,14 @@ class ClockMap:
         return float(self.to_mocap(self.t_board_first))
 
     def summary(self) -> str:
-        """One line for people: the Motive time of the first sensor line, the drift and
-        where it came from, the window-lag misfit."""
+        """The map in one line for people.
+
+        Returns
+        -------
+        str
+            The Motive time of the first sensor line (or the offset), the drift (ppm) and
+            where it came from, the window-lag misfit (ms).
+        """
         first = self.first_line_mocap_s
         head = (
             f"Motive time of the first sensor line {first:.4f} s"
@@ -527,8 +595,27 @@ def estimate_clock_map(
     t_mocap : (m,) mocap timestamps (s), increasing.
     motion : (m,) motion signal (for example marker speed, m/s) or (m, k, 3) positions
         (m) whose mean speed is used.
+    window_s : length of the windows along the take (s); a sixth of the take, between 5
+        and 30 s, by default.
+    search_s : how far from the coarse lag a window's lag is searched (s).
     max_lag_s : bound on the coarse lag ``|t_mocap - t_board - (t_mocap[0] - t_sensor[0])|``
         (s); the whole take by default.
+    grid_hz : rate of the activity grids (Hz).
+    smooth_s : the activity's band-pass, Gaussian ``smooth_s`` minus ``10 smooth_s`` (s).
+    min_corr : smallest peak correlation of a window that counts (activity correlation).
+    fit_drift : fit the drift (True), never (False) or by the rules above (None).
+    min_drift_span_s : span of the windows (s) from which the activity correlation fits
+        the drift.
+    min_drift_span_model_s : span of the take (s) from which the field model tests and
+        fits the drift.
+    features : (m, k) mocap-side quantities the field is a smooth function of (the
+        strains, rad/m), NaN where unknown; None: activity correlation only.
+    feature_groups : per sensor, the feature columns its field is fitted on.
+    degree : polynomial degree of the field model (default: 3 up to three features per
+        group, 2 up to nine, else 1).
+    feature_smooth_s : zero-phase Gaussian smoothing of the features and the field (s).
+    drift_sigmas : standard errors a slope must exceed to count (the drift test), and a
+        take's own drift must differ from ``drift_ppm`` by to replace it.
     drift_ppm : prior drift of the board (ppm of ``drift``: ``t_mocap = offset + (1 +
         drift_ppm 1e-6) t_board``), within +-500 ppm; ``None``: none.
     drift_from : name of the take ``drift_ppm`` was estimated on (``drift_source``
@@ -807,6 +894,7 @@ def write_clock_json(
     Returns
     -------
     Path
+        ``path``.
     """
     if isinstance(processed, ClockMap):
         clock = processed
@@ -864,6 +952,24 @@ def read_clock_json(path: str | Path) -> ClockMap:
     """The :class:`ClockMap` of a clock file written by :func:`write_clock_json`.
 
     Every field the map needs is checked; a message names the file and the field.
+
+    Parameters
+    ----------
+    path : str or Path
+        The clock file (format ``hallnb-clock 1``, docs/data.md).
+
+    Returns
+    -------
+    ClockMap
+        With the file's offset, drift, window lags, correlation, drift source and its
+        standard error, method, window length and first line's board time (NaN where the
+        file has null).
+
+    Raises
+    ------
+    InputError
+        For a missing file, text that is not JSON, another format or a field of the
+        wrong type.
     """
     path = Path(path)
     try:

@@ -98,8 +98,18 @@ class MarkerFit:
     counts: dict = field(default_factory=dict)
 
     def crb_std(self, sigma: float) -> np.ndarray:
-        """Cramér-Rao standard deviation ``(n, N, 3)`` (rad/m) for marker noise ``sigma``
-        (m, per coordinate)."""
+        """Cramér-Rao standard deviation of the strains for a marker noise.
+
+        Parameters
+        ----------
+        sigma : float
+            Marker noise (m, standard deviation per coordinate).
+
+        Returns
+        -------
+        (n, N, 3) array
+            ``sigma * crb_unit`` (rad/m).
+        """
         return float(sigma) * self.crb_unit
 
 
@@ -804,7 +814,29 @@ def conditioning_table(
     every take starts). Markers on the centreline see torsion only through the helix a
     bent, twisted segment makes: their Jacobian is singular at the straight rod and
     weak near it.
-    Defaults: :data:`hallnb.kernels.manipulator.MARKER_LAYOUTS` on three 80 mm segments.
+
+    Parameters
+    ----------
+    layouts : dict of str to MarkerLayout, optional
+        The layouts by name; :data:`hallnb.kernels.manipulator.MARKER_LAYOUTS` by default.
+    rod : Rod, optional
+        The segments; three of 80 mm by default.
+    sigma : float
+        Marker noise (m, standard deviation per coordinate).
+    n_samples : int
+        Sampled strain frames.
+    q_max : float
+        Bound of the uniform strains (rad/m).
+    seed : int
+        Seed of the samples (:func:`numpy.random.default_rng`).
+
+    Returns
+    -------
+    DataFrame
+        Columns ``layout``, ``segment`` (1-based), ``axis``,
+        ``sigma_min_median_m_per_rad_per_m``, ``sigma_min_straight_m_per_rad_per_m``,
+        ``crb_std_median_rad_per_m``, ``crb_std_rms_rad_per_m``,
+        ``crb_std_straight_rad_per_m`` and ``well_posed``.
     """
     layouts = MARKER_LAYOUTS if layouts is None else layouts
     rod = Rod((0.08, 0.08, 0.08)) if rod is None else rod
@@ -845,11 +877,20 @@ class LayoutCheck:
     """The conditioning of eq. (7) for one manipulator's marker layout
     (:func:`check_marker_layout`).
 
-    ``table``: :func:`conditioning_table`'s rows for the layout (per segment and axis),
-    with ``over_bound`` where the median Cramér-Rao bound exceeds ``max_bound``;
-    ``candidates``: per flagged segment, one added marker at each position tried and the
-    segment's worst median bound with it; ``messages``: what to tell the user (empty
-    when every segment is within the bound and the layout is well posed).
+    Attributes
+    ----------
+    table : DataFrame
+        :func:`conditioning_table`'s rows for the layout (per segment and axis), with
+        ``over_bound`` where the median Cramér-Rao bound exceeds ``max_bound``.
+    candidates : DataFrame
+        Per flagged segment, one added marker at each position tried (``segment``,
+        ``s_m`` (m), ``angle_deg``, ``radius_m`` (m)) and the segment's worst median
+        bound before and with it (``bound_before``, ``bound_after``, rad/m).
+    messages : list of str
+        What to tell the user (empty when every segment is within the bound and the
+        layout is well posed).
+    max_bound : float
+        The bound the medians were held to (rad/m).
     """
 
     table: pd.DataFrame
@@ -859,10 +900,19 @@ class LayoutCheck:
 
     @property
     def ok(self) -> bool:
+        """Whether there is nothing to tell the user (no message)."""
         return not self.messages
 
     def results(self) -> dict:
-        """An entry for :func:`hallnb.face.outputs.record_results` (the report shows it)."""
+        """An entry for :func:`hallnb.face.outputs.record_results` (the report shows it).
+
+        Returns
+        -------
+        dict
+            ``well_posed``, ``crb_median_worst_per_segment`` (rad/m), ``max_bound_rad_per_m``,
+            ``warnings`` and, where a segment was flagged, ``suggested_marker`` (the best
+            candidate per segment, mm and deg).
+        """
         worst = self.table.groupby("segment")["crb_std_median_rad_per_m"].max()
         out: dict = {
             "well_posed": bool(self.table["well_posed"].all()),
@@ -912,6 +962,20 @@ def check_marker_layout(
     median bound most is suggested. A layout that is singular (not ``well_posed``) is
     flagged too. Nothing is raised or warned through :mod:`warnings`: the messages are
     returned for the caller to print and record.
+
+    Parameters
+    ----------
+    manipulator : Manipulator
+        A rig with markers (``manipulator.markers``).
+    sigma, n_samples, q_max, seed
+        As :func:`conditioning_table` (m, -, rad/m, -).
+    max_bound : float
+        The largest median Cramér-Rao bound of a strain that passes (rad/m).
+    fractions : tuple of float
+        Where a candidate marker goes along a flagged segment, as fractions of its length
+        from its start.
+    angles_deg : tuple of float
+        Where it goes about the rod axis (deg).
 
     Returns
     -------
@@ -1017,6 +1081,24 @@ def synthetic_strains(
     Gaussian-filtered white noise (time scale ``corr_s``), standardised and squashed by
     ``q_max tanh(z / 1.5)`` so that every strain stays inside ``(-q_max, q_max)``; the
     first ``0.05 n`` frames (at most 1 s) ramp up from the straight rod.
+
+    Parameters
+    ----------
+    n_frames, n_segments : int
+        Frames ``n`` and segments ``N``.
+    rng : numpy.random.Generator
+        The source of randomness.
+    rate_hz : float
+        Frame rate (Hz).
+    q_max : float
+        Bound of every strain (rad/m).
+    corr_s : float
+        Time scale of the motion (s).
+
+    Returns
+    -------
+    (n, N, 3) array
+        Strains (rad/m).
     """
     z = rng.standard_normal((int(n_frames), int(n_segments), 3))
     z = gaussian_filter1d(z, corr_s * rate_hz, axis=0, mode="reflect")

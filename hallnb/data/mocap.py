@@ -134,11 +134,23 @@ class MotiveTake:
     # ------------------------------------------------------------------ selection
     @property
     def n_frames(self) -> int:
+        """Number of frames (data rows)."""
         return int(self.frame.size)
 
     def names(self, type_: str) -> list[str]:
-        """Names of the assets of one type (``"Rigid Body"``, ``"Marker"``, ...), in file
-        order; a name repeated within the type with another ID becomes ``"name [ID]"``."""
+        """Names of the assets of one type.
+
+        Parameters
+        ----------
+        type_ : str
+            ``"Rigid Body"``, ``"Marker"``, ``"Rigid Body Marker"``, ...
+
+        Returns
+        -------
+        list of str
+            In file order; a name repeated within the type with another ID becomes
+            ``"name [ID]"``.
+        """
         return list(self._assets(type_))
 
     def _assets(self, type_: str) -> dict[str, tuple[str, str]]:
@@ -185,9 +197,19 @@ class MotiveTake:
         return df[cols].to_numpy()
 
     def rigid_body(self, name: str) -> pd.DataFrame:
-        """One rigid body: columns ``qx qy qz qw`` (quaternion) or ``rx ry rz`` (Euler,
-        degrees), ``x y z`` (m) and, where exported, ``mean_marker_error`` (m); index
-        ``frame``."""
+        """One rigid body's columns.
+
+        Parameters
+        ----------
+        name : str
+            The rigid body's name (:meth:`names`).
+
+        Returns
+        -------
+        DataFrame
+            Columns ``qx qy qz qw`` (quaternion) or ``rx ry rz`` (Euler, degrees),
+            ``x y z`` (m) and, where exported, ``mean_marker_error`` (m); index ``frame``.
+        """
         return self._asset_frame("Rigid Body", name)
 
     @property
@@ -209,10 +231,22 @@ class MotiveTake:
         }
 
     def marker_positions(self, names: list[str] | tuple[str, ...]) -> np.ndarray:
-        """Positions of labelled markers, ``(n_frames, len(names), 3)`` (m), NaN if occluded.
+        """Positions of labelled markers.
 
-        Raises :class:`~hallnb.errors.MocapFormatError` naming the file, the missing marker
-        and the markers the file has.
+        Parameters
+        ----------
+        names : list or tuple of str
+            The markers (type ``Marker``), in the order wanted.
+
+        Returns
+        -------
+        (n_frames, len(names), 3) array
+            Positions in the Motive world (m), NaN if occluded.
+
+        Raises
+        ------
+        MocapFormatError
+            Naming the file, the missing marker and the markers the file has.
         """
         out = np.full((self.n_frames, len(names), 3), np.nan)
         for k, nm in enumerate(names):
@@ -221,8 +255,20 @@ class MotiveTake:
         return out
 
     def rotations(self, name: str) -> tuple[Rotation, np.ndarray]:
-        """Orientation of a rigid body as a scipy ``Rotation`` (identity where missing) and
-        a ``(n,)`` bool mask of the frames where it is valid."""
+        """Orientation of a rigid body.
+
+        Parameters
+        ----------
+        name : str
+            The rigid body's name.
+
+        Returns
+        -------
+        rotation : scipy.spatial.transform.Rotation
+            ``n`` rotations, body to Motive world (identity where missing).
+        valid : (n,) bool array
+            The frames where the rotation was exported.
+        """
         df = self.rigid_body(name)
         if self.rotation_type == "Quaternion":
             q = self._values(df, "Rigid Body", name, "Rotation", ["qx", "qy", "qz", "qw"])
@@ -238,8 +284,18 @@ class MotiveTake:
         return Rotation.from_euler(order, ang[:, idx], degrees=True), ok
 
     def rigid_body_poses(self, name: str) -> np.ndarray:
-        """Poses of a rigid body in the Motive world, ``(n, 4, 4)`` (m); NaN where
-        occluded. The world is right-handed and Y-up."""
+        """Poses of a rigid body in the Motive world (right-handed, Y-up).
+
+        Parameters
+        ----------
+        name : str
+            The rigid body's name.
+
+        Returns
+        -------
+        (n, 4, 4) array
+            Homogeneous poses (m); NaN where occluded.
+        """
         rot, ok = self.rotations(name)
         df = self.rigid_body(name)
         pos = self._values(df, "Rigid Body", name, "Position", ["x", "y", "z"])
@@ -287,6 +343,11 @@ def read_motive(
     length_units : {"Millimeters", "Centimeters", "Meters"}, optional
         The unit of a file whose first line has no ``Length Units`` key (such a file is
         refused without it). Where the file has the key, the two must agree.
+
+    Returns
+    -------
+    MotiveTake
+        Lengths in metres, time ``frame / frame_rate`` (s).
 
     Raises
     ------
@@ -342,9 +403,22 @@ def read_motive(
 def read_motive_assets(path: str | Path, *, length_units: str | None = None) -> dict[str, list]:
     """The assets a Motive CSV export tracks, from its header alone (the rows are not read).
 
-    Returns ``{type: [name, ...]}`` in file order (``"Rigid Body"``, ``"Marker"``, ...).
-    Raises :class:`MocapFormatError` naming the file and line for a header that
-    :func:`read_motive` would refuse (``length_units`` as there).
+    Parameters
+    ----------
+    path : str or Path
+        The ``.csv`` file.
+    length_units : {"Millimeters", "Centimeters", "Meters"}, optional
+        As :func:`read_motive`.
+
+    Returns
+    -------
+    dict of str to list of str
+        ``{type: [name, ...]}`` in file order (``"Rigid Body"``, ``"Marker"``, ...).
+
+    Raises
+    ------
+    MocapFormatError
+        Naming the file and line for a header that :func:`read_motive` would refuse.
     """
     path = Path(path)
     try:

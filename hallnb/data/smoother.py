@@ -177,12 +177,9 @@ def noise_levels(
         undetermined.
     lag : int
         The longer lag of the second differences (frames).
-    max_window : float
-        The prior never averages over more frames than about this: ``v_j`` is at least
-        ``s_j^2 / max_window^4`` with ``s_j^2`` the per-frame noise variance of strain
-        ``j`` (the steady-state smoother of a white acceleration averages over about
-        ``(s^2 / v)^(1/4)`` frames). Where the motion's part of the second differences
-        is lost in the noise (slow motion, a noisy strain), this is the prior.
+    need_sigma : bool
+        Raise an :class:`~hallnb.errors.InputError` when the marker noise cannot be
+        estimated (else it is NaN).
 
     Returns
     -------
@@ -226,9 +223,25 @@ def _process_floor(v: np.ndarray, noise_var: np.ndarray, max_window: float) -> n
 
 
 def flicks(y: np.ndarray, sigma: float, sigmas: float = 5.0) -> np.ndarray:
-    """Frames ``(n,)`` around which the markers jump: the median over the markers of
-    ``|y[k+1] - 2 y[k] + y[k-1]|`` above ``sigmas * sqrt(6 * 3) * sigma`` (the noise of a
-    second difference of one marker), at the frame and its two neighbours."""
+    """Frames around which the markers jump.
+
+    A jump: the median over the markers of ``|y[k+1] - 2 y[k] + y[k-1]|`` above
+    ``sigmas * sqrt(6 * 3) * sigma`` (the noise of a second difference of one marker).
+
+    Parameters
+    ----------
+    y : (n, M, 3) array
+        Marker positions (m), NaN where occluded.
+    sigma : float
+        Marker noise (m, per coordinate).
+    sigmas : float
+        The threshold in noise standard deviations.
+
+    Returns
+    -------
+    (n,) bool array
+        The frame of each jump and its two neighbours.
+    """
     n = y.shape[0]
     out = np.zeros(n, dtype=bool)
     if n < 3:
@@ -279,6 +292,20 @@ def smoothing_factor(noise_var: np.ndarray, v: np.ndarray, frames: int = 401) ->
     inverse of the scalar problem's banded matrix (``frames`` frames), times the
     measurement's information. 1 without smoothing; the steady state for a take whose
     noise level does not change.
+
+    Parameters
+    ----------
+    noise_var : (d,) array
+        Per-frame noise variance of each strain ((rad/m)^2).
+    v : (d,) array or float
+        Variance of each strain's second difference under the prior ((rad/m)^2).
+    frames : int
+        Length of the scalar problem (frames).
+
+    Returns
+    -------
+    (d,) array
+        The factor, in ``[0, 1]`` (1 where ``noise_var`` or ``v`` is not positive).
     """
     noise_var = np.atleast_1d(np.asarray(noise_var, dtype=float))
     v = np.broadcast_to(np.asarray(v, dtype=float), noise_var.shape)
@@ -709,6 +736,36 @@ def label_covariance(
 
     ``D`` costs a Jacobian on the finer rod: it is computed on every ``stride``-th measured
     frame and the model-error covariance interpolated linearly between them.
+
+    Parameters
+    ----------
+    rod : Rod
+    layout : MarkerLayout
+    q : (n, N, 3) array
+        The labels' strains (rad/m).
+    y : (n, M, 3) array
+        Marker positions in the rod's base frame (m), NaN where occluded.
+    JtJ : (n, 3N, 3N) array
+        ``J^T J`` of the present markers at ``q`` (m^2 per (rad/m)^2).
+    r2 : (n,) array
+        Squared residual of the markers at ``q`` (m^2).
+    measured : (n,) bool array
+        The frames the markers determine.
+    sigma : float
+        Marker noise (m, per coordinate).
+    rho : (3N,) array, optional
+        :func:`smoothing_factor` per strain.
+    window : int
+        Frames of the running median of the excess misfit.
+    stride : int
+        Every ``stride``-th measured frame gets ``D``.
+    sub : int
+        Pieces per segment of the finer rod.
+
+    Returns
+    -------
+    (n, 3N, 3N) array
+        The covariance ((rad/m)^2); zero on the frames not measured.
     """
     n, N = q.shape[:2]
     d = 3 * N

@@ -117,6 +117,13 @@ def training_table(
         :data:`LABEL_NONE` per row (column ``label_status``); ``label_ok`` is
         ``truth_ok`` and the status :data:`LABEL_OK` or :data:`LABEL_BRIDGED`. Without
         it ``label_ok`` equals ``truth_ok``.
+
+    Returns
+    -------
+    DataFrame
+        ``t``, ``seq``, ``B{i}_{x,y,z}`` (T), ``q{i}_{1,2,3}`` (rad/m), ``st{i}``,
+        ``fit_status``, ``fit_rms_m`` (m), ``q{i}_{a}_sd`` (rad/m), ``label_status``
+        (where given), then ``sensor_ok``, ``truth_ok``, ``valid`` and ``label_ok``.
     """
     t = np.asarray(t, dtype=float).ravel()
     B = np.asarray(B, dtype=float)
@@ -169,15 +176,31 @@ def training_table(
 
 @dataclass(frozen=True, eq=False)
 class ProcessedTake:
-    """What :func:`process_take` found: the table and how it was made."""
+    """What :func:`process_take` found: the table and how it was made.
+
+    Attributes
+    ----------
+    table : DataFrame
+        The training table, one row per sensor line (:func:`training_table`).
+    clock : ClockMap
+        The board-to-mocap clock map used.
+    base_frame : BaseFrame
+        The rod's base frame (and, one segment, the body offsets).
+    fit : MarkerFit or None
+        The per-frame eq. (7) fit (marker takes), else None.
+    counts : dict
+        Samples, frames, samples without ground truth, reference frames, the fit's and
+        the smoother's counts (``fit_*``, ``smooth_*``).
+    smoothed : SmoothedStrains or None
+        The smoothed eq. (7) ground truth (:func:`hallnb.data.smoother.smooth_strains`)
+        of marker takes (``ground_truth="per-frame"``: its per-frame form), else None.
+    """
 
     table: pd.DataFrame
     clock: ClockMap
     base_frame: BaseFrame
     fit: MarkerFit | None
     counts: dict
-    #: The smoothed eq. (7) ground truth (:func:`hallnb.data.smoother.smooth_strains`) where
-    #: the table holds it (``ground_truth="smoothed"``, marker takes), else None.
     smoothed: object | None = None
 
 
@@ -299,6 +322,53 @@ def process_take(
     per-frame fit the standard deviation is the smoother's covariance model at the
     per-frame strains and no frame is bridged. One-segment (eq. (6)) takes have no
     standard deviation (NaN) and status ok wherever there is a strain.
+
+    Parameters
+    ----------
+    take_dir : str or Path
+        The take folder (docs/data.md).
+    out : str or Path, optional
+        Where to write the table (Parquet).
+    ref_s : float, optional
+        Seconds of straight reference pose at the start; found by default.
+    base : {"tracked", "static"}
+        The Base body's pose of every frame, or its mean.
+    clock : ClockMap, optional
+        A clock map to use instead of estimating one.
+    fit_options : dict, optional
+        Passed to :func:`~hallnb.data.markerfit.fit_strains` (``bound`` defaults to the
+        manipulator's strain bound).
+    clock_options : dict, optional
+        Passed to :func:`~hallnb.data.clock.estimate_clock_map`.
+    clock_max_strain : float
+        Frames with a strain beyond this (rad/m) are left out of the clock map's field
+        model.
+    length_units : {"Millimeters", "Centimeters", "Meters"}, optional
+        The unit of a ``motive.csv`` without ``Length Units``.
+    min_correlation : float
+        In ``[-1, 1]``: below it the take is refused.
+    force : bool
+        Process a take below ``min_correlation`` anyway (with a warning).
+    drift_ppm : float, optional
+        The board's clock drift from a longer take (ppm).
+    drift_from : str, optional
+        The name of that take.
+    manipulator : str, Path or Manipulator, optional
+        The rig; the take folder's ``manipulator.json`` by default.
+    ground_truth : {"smoothed", "per-frame"}
+        The marker takes' ground truth.
+    smooth_options : dict, optional
+        Passed to :func:`hallnb.data.smoother.smooth_strains`.
+
+    Returns
+    -------
+    ProcessedTake
+
+    Raises
+    ------
+    InputError
+        For bad options, a take that is not of one recording (above), a manipulator with
+        neither markers nor a tip body, or a marker take too short to smooth.
     """
     from hallnb.data.mocap import read_motive
     from hallnb.rig.board.reader import read_capture  # the capture reader (rig stage)
