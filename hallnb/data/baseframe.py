@@ -15,13 +15,13 @@ from hallnb.kernels.manipulator import MarkerLayout
 from hallnb.kernels.rod import Rod, strain_and_residual_from_relative_pose
 
 __all__ = [
-    "CALIB_MAX_CONDITION",
-    "CALIB_MAX_STD_DEG",
-    "CALIB_MAX_STD_MM",
-    "BaseCalibration",
-    "calibrate_bodies",
-    "calibrate_markers",
-    "calibrate_tip",
+    "BASE_MAX_CONDITION",
+    "BASE_MAX_STD_DEG",
+    "BASE_MAX_STD_MM",
+    "BaseFrame",
+    "base_frame_from_bodies",
+    "base_frame_from_markers",
+    "base_frame_from_tip",
     "markers_in_rod_frame",
     "reference_frames",
     "strains_from_tip",
@@ -30,7 +30,7 @@ __all__ = [
 
 # =============================================================================== frames
 @dataclass(frozen=True, eq=False)
-class BaseCalibration:
+class BaseFrame:
     """Fixed transforms between the rigid bodies and the rod frames of a take.
 
     Attributes
@@ -44,8 +44,8 @@ class BaseCalibration:
         Reference frames used.
     residual_m : float
         RMS misfit (m): marker distances in the reference pose (markers), the spread of
-        the per-frame calibrations (:func:`calibrate_tip`) or the residual of the
-        body-offset fit (:func:`calibrate_bodies`).
+        the per-frame estimates (:func:`base_frame_from_tip`) or the residual of the
+        body-offset fit (:func:`base_frame_from_bodies`).
     method : str
         ``"tip"``, ``"bodies"`` or ``"markers"``.
     body_offsets : dict of str to (4, 4) arrays
@@ -67,8 +67,8 @@ class BaseCalibration:
         Frames of the motion the body-offset fit used (besides the reference frames).
     poorly_determined : bool
         The fit's stated uncertainty or condition number is above
-        :data:`CALIB_MAX_STD_DEG`, :data:`CALIB_MAX_STD_MM` or
-        :data:`CALIB_MAX_CONDITION`: too little motion to see the offsets.
+        :data:`BASE_MAX_STD_DEG`, :data:`BASE_MAX_STD_MM` or
+        :data:`BASE_MAX_CONDITION`: too little motion to see the offsets.
     """
 
     base_to_rod: np.ndarray
@@ -84,8 +84,16 @@ class BaseCalibration:
     poorly_determined: bool = False
 
     def offsets_table(self) -> pd.DataFrame:
-        """One row per rigid body: the offset's rotation vector (deg) and pivot (mm) in
-        its rod frame, their standard deviations (NaN: not estimated) and the source."""
+        """The body offsets as a table (notebook 03 prints it).
+
+        Returns
+        -------
+        DataFrame
+            One row per rigid body: ``body``, ``source``, the offset's rotation vector
+            ``rot_{x,y,z}_deg`` (deg) and pivot ``pivot_{x,y,z}_mm`` (mm) in its rod
+            frame, and their standard deviations ``rot_{x,y,z}_std_deg``,
+            ``pivot_{x,y,z}_std_mm`` (NaN: not estimated).
+        """
         rows = []
         for name, g in self.body_offsets.items():
             rv = np.rad2deg(Rotation.from_matrix(g[:3, :3]).as_rotvec())
@@ -103,13 +111,8 @@ class BaseCalibration:
         return pd.DataFrame(rows)
 
 
-def _ref_frames(n_ref: int | None, n: int) -> int:
-    if n_ref is None:
-        return n
-    return int(max(1, min(n, n_ref)))
-
-
 def _finite_poses(g: np.ndarray) -> np.ndarray:
+    """Mask ``(...)`` of the poses ``(..., 4, 4)`` with every entry finite."""
     return np.all(np.isfinite(g), axis=(-2, -1))
 
 
@@ -118,14 +121,27 @@ def reference_frames(
 ) -> int:
     """Number of frames at the start of a take in which the rod still holds its first pose.
 
-    ``points`` (n, k, 3) are tracked positions in the Base body's frame (the tip body's
-    origin, or the markers; m; NaN where occluded). The reference pose lasts until any
-    point, averaged over 9 frames, has moved more than ``tol_m`` from its average over the
-    first 9 frames; ``tol_m`` defaults to 6 times the per-coordinate marker noise (from the
-    frame-to-frame differences of the first frames), at least 0.5 mm. At least 3 frames
-    (or ``n``) and at most ``max_frames``.
-    A take whose motion starts at once (no held pose) gets only its first few frames,
-    which are nearly straight; a held pose gets all of its frames.
+    The reference pose lasts until any point, averaged over 9 frames, has moved more than
+    ``tol_m`` from its average over the first 9 frames. A take whose motion starts at once
+    (no held pose) gets only its first few frames, which are nearly straight; a held pose
+    gets all of its frames.
+
+    Parameters
+    ----------
+    points : (n, k, 3) array
+        Tracked positions in the Base body's frame (the tip body's origin and two points
+        beside it, or the markers; m; NaN where occluded).
+    tol_m : float, optional
+        How far a point may move and still count as held (m); default 6 times the
+        per-coordinate marker noise (from the frame-to-frame differences of the first 50
+        frames), at least 0.5 mm.
+    max_frames : int, optional
+        The most frames returned.
+
+    Returns
+    -------
+    int
+        At least 3 (or ``n`` when the take is shorter), at most ``max_frames``.
     """
     x = as_batch(points, (3,), "points (m)", finite=False)
     x = x.reshape(x.shape[0], -1, 3)
@@ -159,13 +175,13 @@ def reference_frames(
     return min(k, n if max_frames is None else int(max_frames))
 
 
-def calibrate_tip(
+def base_frame_from_tip(
     g_base: np.ndarray,
     g_tip: np.ndarray,
     length: float,
     tip_to_rod_tip: np.ndarray | None = None,
-) -> BaseCalibration:
-    """Base calibration of a one-segment rod from reference frames where it is straight.
+) -> BaseFrame:
+    """The base frame of a one-segment rod from reference frames where it is straight.
 
     In the straight pose the rod's tip frame is its base frame moved by ``L`` along x, so
     the rod base frame in the Base body's frame is
@@ -180,13 +196,19 @@ def calibrate_tip(
     tip_to_rod_tip : (4, 4), optional
         ``D``, the rod tip frame in the Tip body's frame; identity when the Tip body's
         pivot and axes were set to the tip cross-section (x along the rod) in Motive.
+
+    Returns
+    -------
+    BaseFrame
+        ``method="tip"``: ``base_to_rod`` the mean ``C``, ``tip_to_rod_tip`` ``D``,
+        ``residual_m`` the RMS spread of the per-frame translations (m).
     """
     g_base = as_batch(g_base, (4, 4), "g_base", finite=False).reshape(-1, 4, 4)
     g_tip = as_batch(g_tip, (4, 4), "g_tip", finite=False).reshape(-1, 4, 4)
     D = np.eye(4) if tip_to_rod_tip is None else as_batch(tip_to_rod_tip, (4, 4), "tip offset")
     ok = _finite_poses(g_base) & _finite_poses(g_tip)
     if not np.any(ok):
-        raise InputError("calibrate_tip: no reference frame with both Base and Tip tracked")
+        raise InputError("base_frame_from_tip: no reference frame with both Base and Tip tracked")
     back = exp_se3(np.array([0.0, 0.0, 0.0, -float(length), 0.0, 0.0]))
     C = inverse_se3(g_base[ok]) @ g_tip[ok] @ D @ back
     rot = Rotation.from_matrix(C[:, :3, :3])
@@ -196,18 +218,18 @@ def calibrate_tip(
     spread = float(np.sqrt(np.mean(np.sum((C[:, :3, 3] - mean[:3, 3]) ** 2, axis=1))))
     offsets = {"Base": inverse_se3(mean), "Tip": inverse_se3(D)}
     source = {"Base": "estimated", "Tip": "given" if tip_to_rod_tip is not None else "identity"}
-    return BaseCalibration(
+    return BaseFrame(
         mean, D, int(ok.sum()), spread, "tip", body_offsets=offsets, offset_source=source
     )
 
 
 #: :func:`process_take` warns when a body offset estimated from the take has a stated
-#: standard deviation (:attr:`BaseCalibration.offset_std`) above these: rotation, deg ...
-CALIB_MAX_STD_DEG = 0.5
+#: standard deviation (:attr:`BaseFrame.offset_std`) above these: rotation, deg ...
+BASE_MAX_STD_DEG = 0.5
 #: ... pivot, mm ...
-CALIB_MAX_STD_MM = 0.5
-#: ... or a condition number of the fit (:attr:`BaseCalibration.condition`) above this.
-CALIB_MAX_CONDITION = 1e4
+BASE_MAX_STD_MM = 0.5
+#: ... or a condition number of the fit (:attr:`BaseFrame.condition`) above this.
+BASE_MAX_CONDITION = 1e4
 
 
 def _mean_pose(g: np.ndarray) -> np.ndarray:
@@ -234,7 +256,7 @@ def _spread_frames(k: np.ndarray, candidates: np.ndarray, bin_size: float, max_f
         bin_size *= 1.5
 
 
-def calibrate_bodies(
+def base_frame_from_bodies(
     g_base: np.ndarray,
     g_tip: np.ndarray,
     length: float,
@@ -245,7 +267,7 @@ def calibrate_bodies(
     max_frames: int = 3000,
     bin_rad_per_m: float = 0.5,
     max_strain: float | None = None,
-) -> BaseCalibration:
+) -> BaseFrame:
     """Offsets of the Base and Tip rigid bodies from the rod frames, from a whole take.
 
     The relative pose ``A = g_w,B^-1 g_w,T`` of the two bodies is ``O_B^-1 P(k) O_T``
@@ -288,35 +310,83 @@ def calibrate_bodies(
 
     Returns
     -------
-    BaseCalibration
+    BaseFrame
         ``method="bodies"``, with ``body_offsets``, ``offset_std``, ``condition`` and
         ``poorly_determined``.
     """
-    from scipy.optimize import least_squares
-
     L = float(positive_lengths([length], "length")[0])
+    A, ok, n_ref, ref = _relative_poses(g_base, g_tip, n_ref)
+    given_b = None if base_offset is None else as_batch(base_offset, (4, 4), "base offset")
+    given_t = None if tip_offset is None else as_batch(tip_offset, (4, 4), "tip offset")
+    starts = _starting_offsets(_mean_pose(A[ref]), L, given_b, given_t)
+    free = _free_parameters(given_b, given_t)
+    n_p = sum(len(rot) + 3 * piv for rot, piv in free)
+    if max_strain is None:
+        max_strain = np.pi / L
+    mot = _motion_frames(A, ok, n_ref, starts, L, max_strain, bin_rad_per_m, max_frames)
+    A_ref, A_mot = A[ref], A[mot]
+
+    def residual(theta: np.ndarray) -> np.ndarray:
+        return _offsets_residual(theta, starts, free, A_ref, A_mot, L)
+
+    theta, std, cond = _fit_offsets(residual, n_p)
+    OB, OT = _offsets_at(theta, starts, free)
+    res_all = residual(theta)
+    sd = _std_per_body(std, free)
+    source = {
+        "Base": "given" if given_b is not None else "estimated",
+        "Tip": "given" if given_t is not None else "estimated",
+    }
+    return BaseFrame(
+        inverse_se3(OB),
+        inverse_se3(OT),
+        int(ref.size),
+        float(np.sqrt(np.mean(res_all**2))) if res_all.size else 0.0,
+        "bodies",
+        body_offsets={"Base": OB, "Tip": OT},
+        offset_std=sd,
+        offset_source=source,
+        condition=cond,
+        n_motion_frames=int(mot.size),
+        poorly_determined=_poorly_determined(n_p, cond, sd),
+    )
+
+
+def _relative_poses(
+    g_base: np.ndarray, g_tip: np.ndarray, n_ref: int
+) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+    """The relative poses ``A = g_w,B^-1 g_w,T`` ``(n, 4, 4)`` (NaN where a body is
+    missing), the mask ``(n,)`` of frames with both bodies, ``n_ref`` clipped to ``[1, n]``
+    and the reference frames used (at most 200, evenly spread)."""
     gb = as_batch(g_base, (4, 4), "g_base", finite=False).reshape(-1, 4, 4)
     gtp = as_batch(g_tip, (4, 4), "g_tip", finite=False).reshape(-1, 4, 4)
     if gb.shape != gtp.shape:
         raise InputError(
-            f"calibrate_bodies: expected as many Base as Tip poses, got {gb.shape[0]} and "
-            f"{gtp.shape[0]}"
+            f"base_frame_from_bodies: expected as many Base as Tip poses, got {gb.shape[0]} "
+            f"and {gtp.shape[0]}"
         )
     ok = _finite_poses(gb) & _finite_poses(gtp)
     n_ref = int(max(1, min(int(n_ref), gb.shape[0])))
     ref = np.flatnonzero(ok[:n_ref])
     if ref.size == 0:
-        raise InputError("calibrate_bodies: no reference frame with both Base and Tip tracked")
+        raise InputError(
+            "base_frame_from_bodies: no reference frame with both Base and Tip tracked"
+        )
     A = np.full_like(gb, np.nan)
     A[ok] = inverse_se3(gb[ok]) @ gtp[ok]
     if ref.size > 200:
         ref = ref[np.linspace(0, ref.size - 1, 200).round().astype(int)]
-    A0 = _mean_pose(A[ref])
+    return A, ok, n_ref, ref
+
+
+def _starting_offsets(
+    A0: np.ndarray, L: float, given_b: np.ndarray | None, given_t: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Starting offsets ``(O_B, O_T)``, each ``(4, 4)``, from the mean relative pose ``A0``
+    of the reference frames: at rest ``O_B A0 O_T^-1 = exp(L e_x^)``, given offsets kept,
+    the Base body's axes the clamp's when neither is given."""
     TL = exp_se3(np.array([0.0, 0.0, 0.0, L, 0.0, 0.0]))
     TLi = inverse_se3(TL)
-    given_b = None if base_offset is None else as_batch(base_offset, (4, 4), "base offset")
-    given_t = None if tip_offset is None else as_batch(tip_offset, (4, 4), "tip offset")
-    # starting offsets: at rest O_B A0 O_T^-1 = T_L
     if given_b is not None:
         OB0 = given_b
     elif given_t is not None:
@@ -324,52 +394,91 @@ def calibrate_bodies(
     else:
         OB0 = np.eye(4)
     OT0 = given_t if given_t is not None else TLi @ OB0 @ A0
-    # free parameters: (which rotation components, pivot?) per body
+    return OB0, OT0
+
+
+def _free_parameters(given_b: np.ndarray | None, given_t: np.ndarray | None) -> tuple:
+    """Per body (Base, Tip), the rotation components and whether the pivot are estimated:
+    ``((rot, pivot), (rot, pivot))``."""
     if given_b is not None:
-        b_rot, b_piv = [], False
+        base = ([], False)
     elif given_t is not None:
-        b_rot, b_piv = [0, 1, 2], True
+        base = ([0, 1, 2], True)
     else:
-        b_rot, b_piv = [], True  # the Base body's axes are the clamp's
-    t_rot, t_piv = ([], False) if given_t is not None else ([0, 1, 2], True)
-    n_p = len(b_rot) + 3 * b_piv + len(t_rot) + 3 * t_piv
+        base = ([], True)  # the Base body's axes are the clamp's
+    tip = ([], False) if given_t is not None else ([0, 1, 2], True)
+    return base, tip
 
-    def offsets(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        i = 0
-        out = []
-        for g0, rot, piv in ((OB0, b_rot, b_piv), (OT0, t_rot, t_piv)):
-            w = np.zeros(3)
-            w[rot] = theta[i : i + len(rot)]
-            i += len(rot)
-            g = g0.copy()
-            g[:3, :3] = exp_so3(w) @ g0[:3, :3]
-            if piv:
-                g[:3, 3] = g0[:3, 3] + theta[i : i + 3]
-                i += 3
-            out.append(g)
-        return out[0], out[1]
 
-    ex = np.array([L, 0.0, 0.0])
-    if max_strain is None:
-        max_strain = np.pi / L
+def _offsets_at(theta: np.ndarray, starts: tuple, free: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """The offsets ``(O_B, O_T)`` at parameters ``theta``: per body a rotation vector
+    (rad) applied on the left of the start's rotation and a pivot shift (m)."""
+    i = 0
+    out = []
+    for g0, (rot, piv) in zip(starts, free, strict=True):
+        w = np.zeros(3)
+        w[rot] = theta[i : i + len(rot)]
+        i += len(rot)
+        g = g0.copy()
+        g[:3, :3] = exp_so3(w) @ g0[:3, :3]
+        if piv:
+            g[:3, 3] = g0[:3, 3] + theta[i : i + 3]
+            i += 3
+        out.append(g)
+    return out[0], out[1]
+
+
+def _motion_frames(
+    A: np.ndarray,
+    ok: np.ndarray,
+    n_ref: int,
+    starts: tuple,
+    L: float,
+    max_strain: float,
+    bin_rad_per_m: float,
+    max_frames: int,
+) -> np.ndarray:
+    """Indices of the motion frames of the fit: after the reference pose, both bodies
+    tracked, every strain at the starting offsets within ``max_strain`` (rad/m), spread
+    over the strains by :func:`_spread_frames`."""
+    OB0, OT0 = starts
+    n = A.shape[0]
     with np.errstate(invalid="ignore"):
         G0 = OB0 @ A[ok] @ inverse_se3(OT0)
-        k0 = np.full((gb.shape[0], 3), np.nan)
+        k0 = np.full((n, 3), np.nan)
         k0[ok] = log_se3(G0)[:, :3] / L
         cand = np.flatnonzero(
-            ok & (np.arange(gb.shape[0]) >= n_ref) & np.all(np.abs(k0) <= max_strain, axis=1)
+            ok & (np.arange(n) >= n_ref) & np.all(np.abs(k0) <= max_strain, axis=1)
         )
-    mot = _spread_frames(k0, cand, float(bin_rad_per_m), int(max_frames))
-    A_ref, A_mot = A[ref], A[mot]
+    return _spread_frames(k0, cand, float(bin_rad_per_m), int(max_frames))
 
-    def residual(theta: np.ndarray) -> np.ndarray:
-        OB, OT = offsets(theta)
-        OTi = inverse_se3(OT)
-        xr = log_se3(OB @ A_ref @ OTi)
-        xm = log_se3(OB @ A_mot @ OTi)
-        return np.concatenate(
-            [(L * xr[:, :3]).ravel(), (xr[:, 3:] - ex).ravel(), (xm[:, 3:] - ex).ravel()]
-        )
+
+def _offsets_residual(
+    theta: np.ndarray,
+    starts: tuple,
+    free: tuple,
+    A_ref: np.ndarray,
+    A_mot: np.ndarray,
+    L: float,
+) -> np.ndarray:
+    """Residual of the body-offset fit: ``L k`` (rad) and ``L (v - e_x)`` (m) on the
+    reference frames, ``L (v - e_x)`` on the motion frames, with
+    ``log(O_B A O_T^-1)^vee = L [k; v]``."""
+    OB, OT = _offsets_at(theta, starts, free)
+    OTi = inverse_se3(OT)
+    xr = log_se3(OB @ A_ref @ OTi)
+    xm = log_se3(OB @ A_mot @ OTi)
+    ex = np.array([L, 0.0, 0.0])
+    return np.concatenate(
+        [(L * xr[:, :3]).ravel(), (xr[:, 3:] - ex).ravel(), (xm[:, 3:] - ex).ravel()]
+    )
+
+
+def _fit_offsets(residual, n_p: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Levenberg-Marquardt over the ``n_p`` free parameters from zero; returns them, their
+    standard deviations ``sqrt(diag(s^2 (J^T J)^-1))`` (inf when there are no more
+    residuals than parameters) and the condition number of ``J`` with unit-norm columns."""
+    from scipy.optimize import least_squares
 
     theta = np.zeros(n_p)
     std = np.full(n_p, np.nan)
@@ -390,12 +499,15 @@ def calibrate_bodies(
         else:
             std[:] = np.inf
             cond = float("inf")
-    OB, OT = offsets(theta)
-    res_all = residual(theta)
-    # standard deviations per body: rotation (deg) then pivot (mm), NaN where not fitted
+    return theta, std, cond
+
+
+def _std_per_body(std: np.ndarray, free: tuple) -> dict:
+    """Standard deviations per body, ``{"Base": (6,), "Tip": (6,)}``: rotation (deg) then
+    pivot (mm), NaN where not fitted."""
     sd = {}
     i = 0
-    for name, rot, piv in (("Base", b_rot, b_piv), ("Tip", t_rot, t_piv)):
+    for name, (rot, piv) in zip(("Base", "Tip"), free, strict=True):
         v = np.full(6, np.nan)
         v[rot] = np.rad2deg(std[i : i + len(rot)])
         i += len(rot)
@@ -403,43 +515,32 @@ def calibrate_bodies(
             v[3:] = 1e3 * std[i : i + 3]
             i += 3
         sd[name] = v
+    return sd
+
+
+def _poorly_determined(n_p: int, cond: float, sd: dict) -> bool:
+    """Whether the fit's condition number or a standard deviation is above
+    :data:`BASE_MAX_CONDITION`, :data:`BASE_MAX_STD_DEG` or :data:`BASE_MAX_STD_MM`."""
     rot_sd = np.concatenate([sd["Base"][:3], sd["Tip"][:3]])
     piv_sd = np.concatenate([sd["Base"][3:], sd["Tip"][3:]])
-    poor = bool(
+    return bool(
         n_p > 0
         and (
-            not cond <= CALIB_MAX_CONDITION
-            or np.any(np.nan_to_num(rot_sd, nan=0.0) > CALIB_MAX_STD_DEG)
-            or np.any(np.nan_to_num(piv_sd, nan=0.0) > CALIB_MAX_STD_MM)
+            not cond <= BASE_MAX_CONDITION
+            or np.any(np.nan_to_num(rot_sd, nan=0.0) > BASE_MAX_STD_DEG)
+            or np.any(np.nan_to_num(piv_sd, nan=0.0) > BASE_MAX_STD_MM)
         )
     )
-    source = {
-        "Base": "given" if given_b is not None else "estimated",
-        "Tip": "given" if given_t is not None else "estimated",
-    }
-    return BaseCalibration(
-        inverse_se3(OB),
-        inverse_se3(OT),
-        int(ref.size),
-        float(np.sqrt(np.mean(res_all**2))) if res_all.size else 0.0,
-        "bodies",
-        body_offsets={"Base": OB, "Tip": OT},
-        offset_std=sd,
-        offset_source=source,
-        condition=cond,
-        n_motion_frames=int(mot.size),
-        poorly_determined=poor,
-    )
 
 
-def calibrate_markers(
+def base_frame_from_markers(
     g_base: np.ndarray,
     markers_world: np.ndarray,
     rod: Rod,
     layout: MarkerLayout,
     base_offset: np.ndarray | None = None,
-) -> BaseCalibration:
-    """Base calibration from markers in the straight reference pose (Kabsch/Procrustes).
+) -> BaseFrame:
+    """The base frame from markers in the straight reference pose (Kabsch/Procrustes).
 
     The markers seen in the Base body's frame, averaged over the reference frames, are
     matched to the straight-rod model positions ``p_i = (s_i, 0, 0) + p_i,l`` by the
@@ -455,24 +556,38 @@ def calibrate_markers(
 
     Parameters
     ----------
-    g_base : (n, 4, 4) Base rigid-body poses in the mocap world (m).
-    markers_world : (n, M, 3) marker positions in the mocap world (m), NaN if occluded.
+    g_base : (n, 4, 4) array
+        Base rigid-body poses in the mocap world during the reference pose (m); NaN
+        frames are skipped.
+    markers_world : (n, M, 3) array
+        Marker positions in the mocap world (m), NaN if occluded.
+    rod : Rod
+        The segments (lengths, m).
+    layout : MarkerLayout
+        Arc length (m) and local offset (m) of each marker, in the order of
+        ``markers_world``.
     base_offset : (4, 4), optional
         The measured pose of the Base body in the rod's base frame.
+
+    Returns
+    -------
+    BaseFrame
+        ``method="markers"``, ``tip_to_rod_tip`` None, ``residual_m`` the RMS distance
+        (m) of the averaged markers from the straight-rod model under ``base_to_rod``.
     """
     g_base = as_batch(g_base, (4, 4), "g_base", finite=False).reshape(-1, 4, 4)
     x = as_batch(markers_world, (len(layout), 3), "markers_world", finite=False)
     x = x.reshape(-1, len(layout), 3)
     ok = _finite_poses(g_base)
     if not np.any(ok):
-        raise InputError("calibrate_markers: the Base rigid body is not tracked in any frame")
+        raise InputError("base_frame_from_markers: the Base rigid body is not tracked in any frame")
     gi = inverse_se3(g_base[ok])
     yb = np.einsum("kab,kmb->kma", gi[:, :3, :3], x[ok]) + gi[:, None, :3, 3]
     Y = np.nanmean(np.where(np.isfinite(yb), yb, np.nan), axis=0) if yb.size else yb
     seen = np.all(np.isfinite(Y), axis=1)
     if seen.sum() < 3:
         raise InputError(
-            f"calibrate_markers: expected at least 3 markers seen in the reference pose, got "
+            f"base_frame_from_markers: expected at least 3 markers seen in the reference pose, got "
             f"{int(seen.sum())}"
         )
     P = rod.points(np.zeros((rod.n_segments, 3)), layout.s_array, layout.p_array)
@@ -490,7 +605,7 @@ def calibrate_markers(
         C = inverse_se3(as_batch(base_offset, (4, 4), "base offset"))
         R, source = C[:3, :3], "given"
     res = float(np.sqrt(np.mean(np.sum((P @ R.T + C[:3, 3] - Ys) ** 2, axis=1))))
-    return BaseCalibration(
+    return BaseFrame(
         C,
         None,
         int(ok.sum()),
@@ -502,12 +617,27 @@ def calibrate_markers(
 
 
 def markers_in_rod_frame(
-    g_base: np.ndarray, markers_world: np.ndarray, calib: BaseCalibration | None
+    g_base: np.ndarray, markers_world: np.ndarray, base_frame: BaseFrame | None
 ) -> np.ndarray:
-    """Marker positions in the rod's base frame: ``(g_w,B C)^-1 x``, ``(n, M, 3)`` (m);
-    NaN where the marker or the Base body is missing. ``calib=None``: ``g_base`` already
-    is the rod's base frame (``C`` the identity)."""
-    g = g_base if calib is None else g_base @ calib.base_to_rod
+    """Marker positions in the rod's base frame, ``(g_w,B C)^-1 x``.
+
+    Parameters
+    ----------
+    g_base : (n, 4, 4) array
+        Base rigid-body poses in the mocap world (m); NaN where occluded.
+    markers_world : (n, M, 3) array
+        Marker positions in the mocap world (m); NaN where occluded.
+    base_frame : BaseFrame or None
+        Its ``base_to_rod`` is ``C``; None: ``g_base`` already is the rod's base frame
+        (``C`` the identity).
+
+    Returns
+    -------
+    (n, M, 3) array
+        Positions in the rod's base frame (m); NaN where the marker or the Base body is
+        missing.
+    """
+    g = g_base if base_frame is None else g_base @ base_frame.base_to_rod
     ok = _finite_poses(g)
     gi = np.full_like(g, np.nan)
     gi[ok] = inverse_se3(g[ok])
@@ -516,7 +646,7 @@ def markers_in_rod_frame(
 
 # =============================================================================== eq. (6)
 def strains_from_tip(
-    g_base: np.ndarray, g_tip: np.ndarray, length: float, base_calib: BaseCalibration
+    g_base: np.ndarray, g_tip: np.ndarray, length: float, base_frame: BaseFrame
 ) -> np.ndarray:
     """Strain of a one-segment rod from the Base and Tip rigid bodies, eq. (6).
 
@@ -527,7 +657,7 @@ def strains_from_tip(
     ----------
     g_base, g_tip : (n, 4, 4) poses in the mocap world (m); NaN where occluded.
     length : L_1 (m).
-    base_calib : from :func:`calibrate_tip`.
+    base_frame : from :func:`base_frame_from_tip` or :func:`base_frame_from_bodies`.
 
     Returns
     -------
@@ -536,8 +666,8 @@ def strains_from_tip(
     """
     g_base = as_batch(g_base, (4, 4), "g_base", finite=False)
     g_tip = as_batch(g_tip, (4, 4), "g_tip", finite=False)
-    D = np.eye(4) if base_calib.tip_to_rod_tip is None else base_calib.tip_to_rod_tip
-    g_rb = g_base @ base_calib.base_to_rod
+    D = np.eye(4) if base_frame.tip_to_rod_tip is None else base_frame.tip_to_rod_tip
+    g_rb = g_base @ base_frame.base_to_rod
     ok = _finite_poses(g_rb) & _finite_poses(g_tip)
     q = np.full((*ok.shape, 3), np.nan)
     if np.any(ok):

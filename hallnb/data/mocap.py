@@ -134,11 +134,23 @@ class MotiveTake:
     # ------------------------------------------------------------------ selection
     @property
     def n_frames(self) -> int:
+        """Number of frames (data rows)."""
         return int(self.frame.size)
 
     def names(self, type_: str) -> list[str]:
-        """Names of the assets of one type (``"Rigid Body"``, ``"Marker"``, ...), in file
-        order; a name repeated within the type with another ID becomes ``"name [ID]"``."""
+        """Names of the assets of one type.
+
+        Parameters
+        ----------
+        type_ : str
+            ``"Rigid Body"``, ``"Marker"``, ``"Rigid Body Marker"``, ...
+
+        Returns
+        -------
+        list of str
+            In file order; a name repeated within the type with another ID becomes
+            ``"name [ID]"``.
+        """
         return list(self._assets(type_))
 
     def _assets(self, type_: str) -> dict[str, tuple[str, str]]:
@@ -185,9 +197,19 @@ class MotiveTake:
         return df[cols].to_numpy()
 
     def rigid_body(self, name: str) -> pd.DataFrame:
-        """One rigid body: columns ``qx qy qz qw`` (quaternion) or ``rx ry rz`` (Euler,
-        degrees), ``x y z`` (m) and, where exported, ``mean_marker_error`` (m); index
-        ``frame``."""
+        """One rigid body's columns.
+
+        Parameters
+        ----------
+        name : str
+            The rigid body's name (:meth:`names`).
+
+        Returns
+        -------
+        DataFrame
+            Columns ``qx qy qz qw`` (quaternion) or ``rx ry rz`` (Euler, degrees),
+            ``x y z`` (m) and, where exported, ``mean_marker_error`` (m); index ``frame``.
+        """
         return self._asset_frame("Rigid Body", name)
 
     @property
@@ -209,10 +231,22 @@ class MotiveTake:
         }
 
     def marker_positions(self, names: list[str] | tuple[str, ...]) -> np.ndarray:
-        """Positions of labelled markers, ``(n_frames, len(names), 3)`` (m), NaN if occluded.
+        """Positions of labelled markers.
 
-        Raises :class:`~hallnb.errors.MocapFormatError` naming the file, the missing marker
-        and the markers the file has.
+        Parameters
+        ----------
+        names : list or tuple of str
+            The markers (type ``Marker``), in the order wanted.
+
+        Returns
+        -------
+        (n_frames, len(names), 3) array
+            Positions in the Motive world (m), NaN if occluded.
+
+        Raises
+        ------
+        MocapFormatError
+            Naming the file, the missing marker and the markers the file has.
         """
         out = np.full((self.n_frames, len(names), 3), np.nan)
         for k, nm in enumerate(names):
@@ -221,8 +255,20 @@ class MotiveTake:
         return out
 
     def rotations(self, name: str) -> tuple[Rotation, np.ndarray]:
-        """Orientation of a rigid body as a scipy ``Rotation`` (identity where missing) and
-        a ``(n,)`` bool mask of the frames where it is valid."""
+        """Orientation of a rigid body.
+
+        Parameters
+        ----------
+        name : str
+            The rigid body's name.
+
+        Returns
+        -------
+        rotation : scipy.spatial.transform.Rotation
+            ``n`` rotations, body to Motive world (identity where missing).
+        valid : (n,) bool array
+            The frames where the rotation was exported.
+        """
         df = self.rigid_body(name)
         if self.rotation_type == "Quaternion":
             q = self._values(df, "Rigid Body", name, "Rotation", ["qx", "qy", "qz", "qw"])
@@ -238,8 +284,18 @@ class MotiveTake:
         return Rotation.from_euler(order, ang[:, idx], degrees=True), ok
 
     def rigid_body_poses(self, name: str) -> np.ndarray:
-        """Poses of a rigid body in the Motive world, ``(n, 4, 4)`` (m); NaN where
-        occluded. The world is right-handed and Y-up."""
+        """Poses of a rigid body in the Motive world (right-handed, Y-up).
+
+        Parameters
+        ----------
+        name : str
+            The rigid body's name.
+
+        Returns
+        -------
+        (n, 4, 4) array
+            Homogeneous poses (m); NaN where occluded.
+        """
         rot, ok = self.rotations(name)
         df = self.rigid_body(name)
         pos = self._values(df, "Rigid Body", name, "Position", ["x", "y", "z"])
@@ -287,6 +343,11 @@ def read_motive(
     length_units : {"Millimeters", "Centimeters", "Meters"}, optional
         The unit of a file whose first line has no ``Length Units`` key (such a file is
         refused without it). Where the file has the key, the two must agree.
+
+    Returns
+    -------
+    MotiveTake
+        Lengths in metres, time ``frame / frame_rate`` (s).
 
     Raises
     ------
@@ -342,9 +403,22 @@ def read_motive(
 def read_motive_assets(path: str | Path, *, length_units: str | None = None) -> dict[str, list]:
     """The assets a Motive CSV export tracks, from its header alone (the rows are not read).
 
-    Returns ``{type: [name, ...]}`` in file order (``"Rigid Body"``, ``"Marker"``, ...).
-    Raises :class:`MocapFormatError` naming the file and line for a header that
-    :func:`read_motive` would refuse (``length_units`` as there).
+    Parameters
+    ----------
+    path : str or Path
+        The ``.csv`` file.
+    length_units : {"Millimeters", "Centimeters", "Meters"}, optional
+        As :func:`read_motive`.
+
+    Returns
+    -------
+    dict of str to list of str
+        ``{type: [name, ...]}`` in file order (``"Rigid Body"``, ``"Marker"``, ...).
+
+    Raises
+    ------
+    MocapFormatError
+        Naming the file and line for a header that :func:`read_motive` would refuse.
     """
     path = Path(path)
     try:
@@ -406,6 +480,39 @@ def _source(fh: io.BufferedReader) -> io.BufferedReader | _Recoded:
 def _read_header(
     fh: io.BufferedReader | _Recoded, path: Path, length_units: str | None
 ) -> tuple[dict, int, int]:
+    """The header of an export: ``{"meta", "info", "columns"}`` (line 1 as a dict, its
+    checked format / rate / rotation type / unit, one ``(type, name, id, quantity, axis)``
+    key per value column), the number of header lines and of cells per row."""
+    lines = _header_lines(fh, path)
+    n_header = len(lines)
+    meta = _parse_meta(lines[0], path)
+    info = _check_meta(meta, path, length_units)
+
+    axis_row = lines[-1]
+    n_cols = len(axis_row)
+    if len(axis_row) < 2 or not axis_row[1].strip().startswith("Time"):
+        raise MocapFormatError(
+            f"{path}: line {n_header}: expected 'Frame,Time (Seconds),...' or 'Frame,Time,...', "
+            f"got {','.join(axis_row[:3])!r}"
+        )
+    rows = _header_rows(lines[2:-1], path, n_header, n_cols)
+    quantities = [rows["Quantity"][c].strip() for c in range(n_cols)]
+    columns = [
+        (
+            rows["Type"][c].strip(),
+            rows["Name"][c].strip(),
+            rows["ID"][c].strip().strip('"'),
+            QUANTITY_ALIASES.get(quantities[c], quantities[c]),
+            axis_row[c].strip(),
+        )
+        for c in range(2, n_cols)
+    ]
+    _check_rotation_axes(columns, info[2], path, n_header)
+    return {"meta": meta, "info": info, "columns": columns}, n_header, n_cols
+
+
+def _header_lines(fh: io.BufferedReader | _Recoded, path: Path) -> list[list[str]]:
+    """The cells of the header lines, up to and including the ``Frame,Time...`` row."""
     lines: list[list[str]] = []
     while True:
         raw = fh.readline()
@@ -424,24 +531,19 @@ def _read_header(
         if len(lines) == 1:
             _parse_meta(cells, path)  # fail early on a file that is not an export
         if len(lines) >= 3 and cells and cells[0].strip() == "Frame":
-            break
+            return lines
         if len(lines) > 12:
             raise MocapFormatError(
                 f"{path}: line {len(lines)}: expected the 'Frame,Time...' row within the "
                 "first 12 lines, not found (not a Motive CSV export?)"
             )
-    n_header = len(lines)
-    meta = _parse_meta(lines[0], path)
-    info = _check_meta(meta, path, length_units)
 
-    axis_row = lines[-1]
-    n_cols = len(axis_row)
-    if len(axis_row) < 2 or not axis_row[1].strip().startswith("Time"):
-        raise MocapFormatError(
-            f"{path}: line {n_header}: expected 'Frame,Time (Seconds),...' or 'Frame,Time,...', "
-            f"got {','.join(axis_row[:3])!r}"
-        )
-    body = lines[2:-1]  # Type / Name / ID / (Parent) / quantity
+
+def _header_rows(
+    body: list[list[str]], path: Path, n_header: int, n_cols: int
+) -> dict[str, list[str]]:
+    """The Type / Name / ID / (Parent) rows by their label (1.21 leaves the labels out:
+    then by their order) and the quantity row (``"Quantity"``), each of ``n_cols`` cells."""
     if len(body) < 4:
         raise MocapFormatError(
             f"{path}: line {n_header}: expected Type, Name, ID and quantity rows before the "
@@ -470,18 +572,11 @@ def _read_header(
                 f"{path}: line {line}: expected {n_cols} cells in the {label} row (as in the "
                 f"axis row, line {n_header}), got {len(cells)}"
             )
-    quantities = [rows["Quantity"][c].strip() for c in range(n_cols)]
-    columns = [
-        (
-            rows["Type"][c].strip(),
-            rows["Name"][c].strip(),
-            rows["ID"][c].strip().strip('"'),
-            QUANTITY_ALIASES.get(quantities[c], quantities[c]),
-            axis_row[c].strip(),
-        )
-        for c in range(2, n_cols)
-    ]
-    rot_type = info[2]
+    return rows
+
+
+def _check_rotation_axes(columns: list[tuple], rot_type: str, path: Path, n_header: int) -> None:
+    """Every Rotation column's axis fits the rotation type (X Y Z W or X Y Z)."""
     n_rot = 4 if rot_type == "Quaternion" else 3
     for c, col in enumerate(columns):
         if col[3] == "Rotation" and col[4] not in ("X", "Y", "Z", "W")[:n_rot]:
@@ -489,7 +584,6 @@ def _read_header(
                 f"{path}: line {n_header}, column {c + 3}: rotation axis {col[4]!r} does not "
                 f"fit Rotation Type {rot_type}"
             )
-    return {"meta": meta, "info": info, "columns": columns}, n_header, n_cols
 
 
 def _parse_meta(cells: list[str], path: Path) -> dict[str, str]:
