@@ -10,7 +10,7 @@ Per slider move, as the kernel does it in JupyterLab:
 
 Notebook 05's take: a simulated 40 s three-segment ``combined`` program (its quick test
 length) with seeded random strains as the network's output (the timing does not depend on
-the values). The browser adds its own share (tests/test_lab_browser.py measures a whole
+the values). The browser adds its own share (tests/face/test_lab_browser.py measures a whole
 key press to changed canvas).
 
     PYTHONPATH=. python benchmarks/bench_sliders.py [--moves 20]

@@ -4,7 +4,7 @@ many frames at once.
 :class:`~hallnb.kernels.rod.Rod` is the reference: batch-first, checked, one exponential
 per segment and point. The two classes here compute the same positions, restructured for
 the two hot paths of the pipeline, and are tested against it
-(tests/test_kernels_equivalence.py):
+(tests/kernels/test_kernels_equivalence.py):
 
 - :class:`MarkerKinematics`: the marker positions ``p_i(q)`` of eq. (7) and their Jacobian
   in closed form, every frame along the last axis ("lanes last"); the twin of
@@ -128,7 +128,7 @@ class MarkerKinematics:
 
     The fast twin of :meth:`Rod.points <hallnb.kernels.rod.Rod.points>` and
     :meth:`Rod.points_jacobian <hallnb.kernels.rod.Rod.points_jacobian>`, equal to them
-    to rounding (tests/test_kernels_equivalence.py), restructured for the eq. (7) fit over
+    to rounding (tests/kernels/test_kernels_equivalence.py), restructured for the eq. (7) fit over
     a whole take: one rotation, end position and their derivatives per stretch (every
     segment but the last, and each marker's partial stretch of its own segment), by
     eq. (2) in SO(3) form (``R = exp(X q^)``, ``r = X V(X q) e_x``), composed along the
@@ -349,7 +349,7 @@ class FrameKinematics:
 
     The fast twin of :meth:`Rod.points <hallnb.kernels.rod.Rod.points>` for the live
     estimator (:class:`hallnb.shape.live.LiveEstimator`), equal to it to rounding
-    (tests/test_kernels_equivalence.py). The points (arc lengths ``s``, offsets
+    (tests/kernels/test_kernels_equivalence.py). The points (arc lengths ``s``, offsets
     ``p_local`` in their cross-sections) are fixed at construction; :meth:`positions` (a
     batch) and :meth:`positions_frame` (one frame) then map strains to positions with the
     exponential of the PCAS twist ``X [q; 1, 0, 0]`` written out. With ``k = |q|``,

@@ -4,7 +4,7 @@
 :class:`NumpyMLPSet` stacks one per sensor into block-diagonal layers with the scaling
 folded into the first and last, so a frame costs one small matrix product per layer and
 no torch. :func:`fast_model` builds it from any model that hands over its weights; the
-trained :class:`~hallnb.learn.strainnet.StrainNet` does (tests/test_live.py checks both
+trained :class:`~hallnb.learn.strainnet.StrainNet` does (tests/shape/test_live.py checks both
 against torch).
 
 The strain model

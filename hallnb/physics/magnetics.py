@@ -335,5 +335,5 @@ def earth_field_in_sensor(
 #: of Table I every field component stays inside the MLX90393's 50 mT range: peak 30.6 mT,
 #: 42.5 mT at the worst fabrication corner (+-0.3 mm in h and d, +-3 deg, +-5 % strength),
 #: where the literal paper design peaks at 59.6 mT (88.7 mT worst case). Notebook 01 and
-#: docs/design.md show the study; tests/test_magnetics.py checks the range.
+#: docs/design.md show the study; tests/physics/test_magnetics.py checks the range.
 RIG_LAYOUT = Layout.from_mm_deg(CHOSEN_DESIGN.h_mm, 6.0, CHOSEN_DESIGN.theta_deg)

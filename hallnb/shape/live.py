@@ -4,7 +4,7 @@ A :class:`LiveEstimator` takes the board's banner (for the counts-to-tesla scale
 strain model, and turns each data line (bytes, str or a parsed
 :class:`~hallnb.rig.board.protocol.DataLine`) into the strains of every segment, the
 backbone, the tip and the marker positions (eq. (2), (4)). Two paths give the same
-numbers (tests/test_live.py checks frame by frame):
+numbers (tests/shape/test_live.py checks frame by frame):
 
 - :meth:`LiveEstimator.update`, one frame at a time: the network is evaluated with numpy
   from its weights (:class:`~hallnb.learn.numpy_net.NumpyMLPSet`, all sensors' networks

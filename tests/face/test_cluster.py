@@ -2,7 +2,7 @@
 
 Each run on the cluster is compared with the same run on the process pool: the table of
 the grid search, and the seeds summary, results and failures of a two-seed reproduce of
-the throwaway notebooks of tests/test_reproduce.py.
+the throwaway notebooks of tests/face/test_reproduce.py.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from hallnb.errors import InputError
 from hallnb.face.cli import main
 from hallnb.face.cluster import connect
 from hallnb.face.reproduce import reproduce
-from tests.test_reproduce import STANDARD, make_notebooks, read_results, write_notebook
+from tests.face.test_reproduce import STANDARD, make_notebooks, read_results, write_notebook
 
 SEEDS = [0, 3]
 

@@ -18,7 +18,7 @@ from hallnb._progress import _is_batch_argv, is_interactive
 from hallnb.errors import InputError
 from hallnb.face.interactive import default_values, slider_or_static
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def line_plot(a=1.0, b=0, kind="line"):

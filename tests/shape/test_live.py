@@ -25,8 +25,7 @@ from hallnb.shape.live import (
     parse_data_lines,
 )
 from hallnb.shape.reconstruct import reconstruct
-
-from .conftest import TIGHT
+from tests.conftest import TIGHT
 
 SIZES = (3, 10, 8, 6, 3)  # the paper's network
 X_MIN, X_MAX = np.array([-0.04, -0.03, -0.05]), np.array([0.04, 0.05, 0.03])

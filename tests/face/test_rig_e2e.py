@@ -34,7 +34,7 @@ from hallnb.rig.board.recorder import (
 )
 from hallnb.rig.sim import load_truth, make_device, parse_faults, simulate_take, write_take
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FAULTS = "garbage:48,corrupt:0.03,drop:0.03,diag:0.02,error:0.02"
 
 

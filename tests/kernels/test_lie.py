@@ -23,8 +23,7 @@ from hallnb.kernels.lie import (
     vee_se3,
     vee_so3,
 )
-
-from .conftest import FD_TOL, TIGHT
+from tests.conftest import FD_TOL, TIGHT
 
 
 def random_twists(rng, n, max_angle=np.pi * 0.95, lin=0.1):

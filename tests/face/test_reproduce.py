@@ -608,7 +608,7 @@ def _recorded_earth_keys(stem: str) -> set[str]:
     """Top-level results keys of the Earth-field checks that notebook ``stem`` records."""
     import re
 
-    nb = nbformat.read(Path(__file__).resolve().parents[1] / "notebooks" / f"{stem}.ipynb", 4)
+    nb = nbformat.read(Path(__file__).resolve().parents[2] / "notebooks" / f"{stem}.ipynb", 4)
     src = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
     return set(re.findall(r'results\["(earth_field[a-z_]*)"\]\s*=', src))
 

@@ -279,7 +279,7 @@ def test_docs_example_parses_as_described():
     """The example block of docs/protocol.md reads as its annotations say."""
     from pathlib import Path
 
-    text = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "docs" / "protocol.md").read_text()
     block = text.split("## Example")[1].split("```")[1]
     lines = [ln.split("  <-")[0].rstrip() for ln in block.strip().splitlines()]
     lines[0] = "\x00\xfe boot"
@@ -489,9 +489,9 @@ def test_docs_fuzz_table_matches_the_tests():
     counts; a change in either shows here."""
     from pathlib import Path
 
-    from tests.test_protocol import GRAMMAR_EXAMPLES
+    from tests.rig.test_protocol import GRAMMAR_EXAMPLES
 
-    text = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "docs" / "protocol.md").read_text()
     section = text.split("## Fuzz tests of the reader")[1].split("\n## ")[0]
     table = next(b for b in section.split("\n\n") if b.startswith("| test |"))
     rows = {}

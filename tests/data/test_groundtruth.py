@@ -14,8 +14,7 @@ from hallnb.kernels.lanes import MarkerKinematics
 from hallnb.kernels.lie import exp_se3, inverse_se3
 from hallnb.kernels.manipulator import MARKER_LAYOUTS, Manipulator
 from hallnb.kernels.rod import Rod, screw_strain
-
-from .conftest import TIGHT
+from tests.conftest import TIGHT
 
 ROD3 = Rod((0.08, 0.08, 0.08))
 SPREAD = MARKER_LAYOUTS["spread"]

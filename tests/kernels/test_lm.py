@@ -20,8 +20,7 @@ from hallnb.kernels.lm import (
     predicted_reduction,
     step_model,
 )
-
-from .conftest import TIGHT
+from tests.conftest import TIGHT
 
 #: Agreement with scipy's optimum (both stop on a step or reduction test near it).
 OPT_TOL = 1e-7

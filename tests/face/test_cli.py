@@ -114,7 +114,7 @@ def test_lab_serves_the_checkout_notebooks_with_this_python(tmp_path):
         assert _get(f"{base}/api/status")[0] == 403  # the token is needed
         _, contents = _get(f"{base}/api/contents", token)
         names = {c["name"] for c in contents["content"]}
-        checkout = Path(__file__).resolve().parents[1]
+        checkout = Path(__file__).resolve().parents[2]
         assert names >= {p.name for p in (checkout / "notebooks").glob("*.ipynb")}, names
         _, specs = _get(f"{base}/api/kernelspecs", token)
         assert specs["kernelspecs"]["python3"]["spec"]["argv"][:3] == [

@@ -25,7 +25,7 @@ from hallnb.rig.board.recorder import LOG_NAME, SUMMARY_NAME, Recorder, record
 from tests.serial_server import BoardServer
 from tests.streams import make_stream
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def chunked(data: bytes, rng, max_chunk=200, delay=0.0):

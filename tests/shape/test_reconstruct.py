@@ -26,8 +26,7 @@ from hallnb.shape.reconstruct import (
     table_iii,
     tip_error_summary,
 )
-
-from .conftest import TIGHT
+from tests.conftest import TIGHT
 
 
 def test_zero_strain_gives_a_straight_rod_of_the_right_length():

@@ -8,8 +8,7 @@ import pytest
 from hallnb import InputError
 from hallnb.kernels.lie import exp_se3, inverse_se3
 from hallnb.kernels.rod import Rod, screw_strain, strain_from_relative_pose
-
-from .conftest import FD_TOL, TIGHT
+from tests.conftest import FD_TOL, TIGHT
 
 
 def test_zero_strain_is_straight():

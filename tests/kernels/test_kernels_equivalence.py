@@ -12,8 +12,7 @@ from hallnb.kernels.lanes import FrameKinematics, MarkerKinematics
 from hallnb.kernels.lie import SERIES_ANGLE, _rodrigues_coefficients
 from hallnb.kernels.manipulator import MARKER_LAYOUTS, Manipulator, MarkerLayout
 from hallnb.kernels.rod import Rod
-
-from .conftest import FD_TOL
+from tests.conftest import FD_TOL
 
 #: Positions (m) and Jacobians (m per rad/m) of the fast twins equal the reference's to
 #: this, absolute: rounding of a few operations on numbers of order 0.1.

@@ -29,7 +29,7 @@ from hallnb.rig.board.protocol_hallemu import (
 )
 from hallnb.rig.board.reader import BannerEvent, Diagnostic, Frame
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FW = ROOT / "firmware"
 ADDRS = (0x0C, 0x0D, 0x0E)
 #: The sketch's fast setting (firmware/README.md, "The board's rate").

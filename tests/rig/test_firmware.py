@@ -16,7 +16,7 @@ from hallnb.physics.mlx90393 import MLX90393Settings
 from hallnb.rig.board.protocol import UINT32, Banner, crc16, format_data_line, parse_data_line
 from hallnb.rig.board.reader import Diagnostic, Frame, StreamReader
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FW = ROOT / "firmware"
 CXX = shutil.which("g++") or shutil.which("clang++") or shutil.which("c++")
 
