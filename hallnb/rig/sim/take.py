@@ -304,7 +304,7 @@ def _no_progress(it, desc):
 
 
 def _tqdm_progress(it, desc):
-    from hallnb.face.interactive import progress as tqdm
+    from hallnb._progress import progress as tqdm
 
     return tqdm(it, desc=desc, unit="block", leave=False)
 
