@@ -20,7 +20,6 @@ from hallnb.shape.live import (
     PerSensorModels,
     StrainModel,
     fast_model,
-    parse_data_lines,
 )
 from hallnb.shape.reconstruct import reconstruct
 
@@ -187,33 +186,6 @@ def test_replay_drops_bad_lines_and_follows_banner_changes(three, rng, versions)
     got = [f for f in map(s.update, lines) if f is not None]
     assert s.n_bad == 2 and len(got) == 29
     assert np.allclose(np.stack([f.B for f in got]), want, atol=TIGHT)
-
-
-@pytest.mark.parametrize("version", [1, 2])
-def test_batch_parser_equals_the_line_parser(rng, version):
-    banner = Banner(version=version)
-    _, lines = _take(rng, 30, banner)
-    _, other = _take(rng, 3, Banner(version=3 - version))
-    lines[7] = lines[7].replace(b"*", b"x")
-    lines[9] = lines[9][:-4] + b"ZZ\r\n"
-    lines[11] = lines[11][:-3] + (b"0" if lines[11][-3:-2] != b"0" else b"1") + b"\r\n"
-    lines[13] = other[2]  # the other version's form
-    star = lines[15].rindex(b"*")  # two bytes swapped: XOR-8 cannot see it, CRC-16 can
-    lines[15] = lines[15][:1] + lines[15][2:3] + lines[15][1:2] + lines[15][3:]
-    seq, t_us, status, counts, ok = parse_data_lines(lines, 3, version)
-    assert star and not ok[13] and not ok[11] and ok[15] == (version == 1)
-    ref = []
-    for ln in lines:
-        try:
-            ref.append(parse_data_line(ln, 3, version))
-        except ProtocolError:
-            ref.append(None)
-    assert list(ok) == [r is not None for r in ref]
-    good = [r for r in ref if r is not None]
-    assert np.array_equal(seq, [r.seq for r in good])
-    assert np.array_equal(t_us, [r.t_us for r in good])
-    assert np.array_equal(status, [r.status for r in good])
-    assert np.array_equal(counts, np.stack([r.counts for r in good]))
 
 
 class Wrong:

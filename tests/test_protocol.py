@@ -10,13 +10,23 @@ from hypothesis import strategies as st
 from hallnb import InputError, ProtocolError
 from hallnb.physics.mlx90393 import MLX90393Settings
 from hallnb.rig.board.protocol import (
+    UINT32,
     Banner,
     checksum,
     crc16,
+    crc16_spans,
     format_data_line,
+    format_data_lines,
+    line_spans,
     parse_data_line,
+    parse_data_lines,
+    parse_data_spans,
+    xor8,
+    xor8_spans,
 )
 from hallnb.rig.board.reader import Frame, StreamReader
+
+from .streams import make_stream
 
 SPEC_BANNER = (
     "# hallnb-fw 1 sensors=3 addr=0x0C,0x0D,0x0E gain=0 res=1 osr=0 filt=2 hallconf=0xC rate=90"
@@ -105,6 +115,7 @@ def test_parse_data_line_refuses_what_the_reader_refuses(payload, version):
     line = with_cc(payload, version)
     with pytest.raises(ProtocolError, match="data line: "):
         parse_data_line(line, n_sensors=3, version=version)
+    assert parse_data_lines([line], 3, version).ok.tolist() == [False]
     r = StreamReader()
     r.feed((Banner(version=version).format() + "\r\n").encode() + line + b"\r\n")
     assert r.counters.frames == 0 and r.counters.malformed == 1
@@ -170,12 +181,17 @@ def test_parse_data_line_and_reader_accept_the_same_lines(fields, cc, n_banner, 
     r = StreamReader()
     got = [e for e in r.feed((banner.format() + "\r\n").encode() + line + b"\r\n")]
     frames = [e for e in got if isinstance(e, Frame)]
+    batch = parse_data_lines([line], n_banner, version)
     try:
         d = parse_data_line(line, n_sensors=n_banner, version=version)
     except ProtocolError:
         assert frames == []
         assert r.counters.dropped_lines == 1
+        assert batch.ok.tolist() == [False]
     else:
+        assert batch.ok.tolist() == [True]
+        assert (batch.seq[0], batch.t_us[0], tuple(batch.status[0])) == (d.seq, d.t_us, d.status)
+        assert np.array_equal(batch.counts[0], d.counts)
         assert len(frames) == 1
         f = frames[0]
         assert (f.raw_seq, f.raw_t_us, f.status) == (d.seq, d.t_us, d.status)
@@ -300,3 +316,191 @@ def test_banner_carries_the_version():
         Banner.parse(SPEC_BANNER.replace("fw 1", "fw 3"))
     with pytest.raises(InputError, match="banner version: expected 1 or 2, got 0"):
         Banner(version=0)
+
+
+# --------------------------------------------------------------------------- one parser, two forms
+def parse_batch(texts: list[bytes], n_sensors: int, version: int):
+    """:func:`parse_data_spans` over ``texts`` laid end to end (any bytes inside a text,
+    line ends included, stripped as :func:`parse_data_line` strips them)."""
+    texts = [t.rstrip(b"\r\n") for t in texts]
+    lens = np.array([len(t) for t in texts], dtype=np.int64)
+    ends = np.cumsum(lens)
+    arr = np.frombuffer(b"".join(texts) + b"\n", dtype=np.uint8)
+    return parse_data_spans(arr, ends - lens, ends, n_sensors, version)
+
+
+def assert_batch_equals_loop(texts: list[bytes], n_sensors: int, version: int) -> np.ndarray:
+    """The batch parser accepts exactly the lines :func:`parse_data_line` accepts, with the
+    same values; returns the ``ok`` mask."""
+    got = parse_batch(texts, n_sensors, version)
+    ref = []
+    for t in texts:
+        try:
+            ref.append(parse_data_line(t, n_sensors, version))
+        except ProtocolError:
+            ref.append(None)
+    assert got.ok.tolist() == [r is not None for r in ref]
+    good = [r for r in ref if r is not None]
+    assert got.seq.tolist() == [r.seq for r in good]
+    assert got.t_us.tolist() == [r.t_us for r in good]
+    assert [tuple(st) for st in got.status.tolist()] == [r.status for r in good]
+    want = np.array([r.counts for r in good], dtype=np.int64).reshape(-1, n_sensors, 3)
+    assert got.counts.dtype == np.int64 and np.array_equal(got.counts, want)
+    return got.ok
+
+
+def damaged(line: bytes, version: int) -> list[bytes]:
+    """Damaged forms of a data line (CRLF included): each byte replaced by characters
+    near the grammar, cut at every place, each byte deleted, neighbours swapped; each
+    once as it is (the check mostly disagrees) and once with the check made right again
+    (so the grammar alone decides)."""
+    body = line.rstrip(b"\r\n")
+    star = body.rindex(b"*")
+    out = []
+    for k in range(len(body)):
+        for ch in b"0-a,*$ 9F":
+            if body[k] != ch:
+                out.append(body[:k] + bytes([ch]) + body[k + 1 :])
+        out.append(body[:k])
+        out.append(body[:k] + body[k + 1 :])
+        out.append(body[:k] + body[k + 1 : k + 2] + body[k : k + 1] + body[k + 2 :])
+    fixed = []
+    for d in out:
+        s = d.rfind(b"*")
+        payload = d[1:s] if d[:1] == b"$" and s > 0 else d[1:star]
+        fixed.append(with_cc(payload, version))
+    return out + fixed
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_batch_parser_equals_the_line_parser_on_intact_and_damaged_lines(rng, version):
+    banner = Banner(version=version)
+    s = make_stream(rng, 6, banner, seq0=UINT32 - 3, t0=UINT32 - 20_000)  # both wrap
+    s.status[:] = [0x00, 0x10, 0xFF]
+    lines = [
+        format_data_line(s.seq[i], s.t_us[i], s.status[i], s.counts[i], version) for i in range(6)
+    ]
+    assert assert_batch_equals_loop(lines, 3, version).all()
+    texts = [t for ln in lines[:2] for t in damaged(ln, version)]
+    texts += [
+        with_cc(b"4294967296,0,00,1,2,3" + GOOD_SENSOR * 2, version),  # seq past uint32
+        with_cc(b"0,4294967296,00,1,2,3" + GOOD_SENSOR * 2, version),  # t_us past uint32
+        with_cc(b"9999999999,0,00,1,2,3" + GOOD_SENSOR * 2, version),
+        with_cc(b"0,0,00,99999,-99999,0" + GOOD_SENSOR * 2, version),  # the widest counts
+        with_cc(b"0,0,00,1,2,3" + GOOD_SENSOR, version),  # two sensors
+        with_cc(b"0,0,00,1,2,3" + GOOD_SENSOR * 3, version),  # four sensors
+        with_cc(b"0,0,00,1,2,3" + GOOD_SENSOR * 2, 3 - version),  # the other version
+        format_data_line(5, 6, [0x10], [[0, 0, 0]], version),  # one sensor
+        b"",
+        b"$",
+        b"$*",
+        b"*" + lines[0],
+    ]
+    ok = assert_batch_equals_loop(texts, 3, version)
+    assert 0 < ok.sum() < len(ok)  # both outcomes occur
+    assert_batch_equals_loop(texts, 1, version)  # under a one-sensor banner
+    assert_batch_equals_loop(texts, 4, version)
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_batch_parser_equals_the_line_parser(rng, version):
+    banner = Banner(version=version)
+    lines = make_stream(rng, 30, banner).lines
+    other = make_stream(rng, 3, Banner(version=3 - version)).lines
+    lines[7] = lines[7].replace(b"*", b"x")
+    lines[9] = lines[9][:-4] + b"ZZ\r\n"
+    lines[11] = lines[11][:-3] + (b"0" if lines[11][-3:-2] != b"0" else b"1") + b"\r\n"
+    lines[13] = other[2]  # the other version's form
+    lines[15] = lines[15][:1] + lines[15][2:3] + lines[15][1:2] + lines[15][3:]  # a swap
+    seq, _, _, counts, ok = parse_data_lines(lines, 3, version)
+    # XOR-8 cannot see the swap, CRC-16 can
+    assert not ok[13] and not ok[11] and ok[15] == (version == 1) and ok.sum() == 25 + ok[15]
+    assert ok.tolist() == assert_batch_equals_loop(lines, 3, version).tolist()
+    good = [parse_data_line(ln, 3, version) for ln, o in zip(lines, ok) if o]
+    assert np.array_equal(seq, [r.seq for r in good])
+    assert np.array_equal(counts, np.stack([r.counts for r in good]))
+    with pytest.raises(InputError, match="newline"):
+        parse_data_lines([lines[0] + lines[1]], 3, version)
+    with pytest.raises(InputError, match="expected 1 or 2, got 3"):
+        parse_data_lines(lines, 3, 3)
+    empty = parse_data_lines([], 3, version)
+    assert empty.counts.shape == (0, 3, 3) and empty.ok.shape == (0,)
+
+
+def test_check_of_many_spans_equals_the_check_of_each(rng):
+    data = rng.integers(0, 256, 400).astype(np.uint8)
+    ps = np.array([0, 0, 5, 17, 17, 100, 399, 250], dtype=np.int64)
+    pe = np.array([0, 9, 17, 17, 90, 180, 400, 260], dtype=np.int64)  # empty, touching, last
+    want_crc = [crc16(data[a:b].tobytes()) for a, b in zip(ps, pe)]
+    want_xor = [xor8(data[a:b].tobytes()) for a, b in zip(ps, pe)]
+    assert crc16_spans(data, ps, pe).tolist() == want_crc
+    assert xor8_spans(data, ps, pe).tolist() == want_xor
+    ps, pe = np.array([0, 10, 30]), np.array([10, 25, 31])  # the reduceat path
+    assert xor8_spans(data, ps, pe).tolist() == [xor8(data[a:b].tobytes()) for a, b in zip(ps, pe)]
+    assert xor8_spans(data, ps[:0], pe[:0]).shape == (0,)
+
+
+def test_line_spans_split_at_lf_and_drop_one_cr():
+    arr, starts, ends = line_spans(b"ab\r\ncd\n\r\n\re\r\r\nf")
+    got = [arr[a:b].tobytes() for a, b in zip(starts, ends)]
+    assert got == [b"ab", b"cd", b"", b"\re\r", b"f"]
+    arr, starts, ends = line_spans(b"")
+    assert starts.tolist() == [0] and ends.tolist() == [0]
+
+
+# --------------------------------------------------------------------------- one formatter
+def format_by_hand(seq, t_us, status, counts, version) -> bytes:
+    """The line written field by field from docs/protocol.md, with the bit-wise CRC."""
+    fields = [str(int(seq) % UINT32), str(int(t_us) % UINT32)]
+    for sb, (x, y, z) in zip(status, counts):
+        fields += [f"{int(sb) & 0xFF:02X}", str(int(x)), str(int(y)), str(int(z))]
+    payload = ",".join(fields).encode()
+    check = crc16_bitwise(payload) if version == 2 else xor8(payload)
+    return b"$" + payload + b"*" + f"{check:0{2 * version}X}".encode() + b"\r\n"
+
+
+@pytest.mark.parametrize("version", [1, 2])
+@pytest.mark.parametrize("n_sensors", [1, 3])
+def test_format_data_lines_round_trips_and_equals_the_line_by_hand(rng, version, n_sensors):
+    n = 64
+    seq = rng.integers(0, 2**33, n)  # past uint32 too: written modulo 2**32
+    t_us = rng.integers(0, 2**33, n)
+    status = rng.integers(0, 512, (n, n_sensors))  # written modulo 256
+    counts = rng.integers(-99999, 100000, (n, n_sensors, 3))
+    counts[0] = 0
+    counts[1] = [-99999, 99999, -1]
+    lines = format_data_lines(seq, t_us, status, counts, version)
+    assert len(lines) == n
+    for i in range(n):
+        want = format_by_hand(seq[i], t_us[i], status[i], counts[i], version)
+        assert lines[i] == want
+        assert format_data_line(seq[i], t_us[i], status[i], counts[i], version) == want
+        assert (
+            format_data_line(
+                int(seq[i]), int(t_us[i]), status[i].tolist(), counts[i].tolist(), version
+            )
+            == want
+        )
+    back = parse_data_lines(lines, n_sensors, version)
+    assert back.ok.all()
+    assert np.array_equal(back.seq, seq % UINT32) and np.array_equal(back.t_us, t_us % UINT32)
+    assert np.array_equal(back.status, status & 0xFF) and np.array_equal(back.counts, counts)
+    if version == 2:
+        assert lines == format_data_lines(seq, t_us, status, counts)  # the default
+    assert format_data_lines(seq[:0], t_us[:0], status[:0], counts[:0], version) == []
+
+
+def test_format_data_lines_refuses_what_the_grammar_cannot_carry():
+    z = np.zeros((2, 3), dtype=np.int64)
+    c = np.zeros((2, 3, 3), dtype=np.int64)
+    with pytest.raises(ProtocolError, match="unknown protocol version 3; expected 1 or 2"):
+        format_data_lines([1, 2], [1, 2], z, c, 3)
+    with pytest.raises(ProtocolError, match=r"expected counts of shape \(2, 3, 3\)"):
+        format_data_lines([1, 2], [1, 2], z, c[:, :2])
+    with pytest.raises(ProtocolError, match=r"status of shape \(T, n_sensors\)"):
+        format_data_lines([1, 2, 3], [1, 2], z, c)
+    c[1, 2, 0] = -100000
+    with pytest.raises(ProtocolError, match="at most 5 digits, got 100000"):
+        format_data_lines([1, 2], [1, 2], z, c)
+    with pytest.raises(ProtocolError, match="2 status bytes for 1 sensors"):
+        format_data_line(1, 2, [0, 0], [[1, 2, 3]])

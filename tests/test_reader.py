@@ -26,6 +26,7 @@ from hallnb.rig.board.reader import (
     read_capture,
 )
 from tests.streams import make_stream
+from tests.test_protocol import assert_batch_equals_loop
 
 BANNERS = [
     Banner(),
@@ -444,8 +445,10 @@ def seeded_fuzz_run(seed: int, n: int, version: int) -> dict:
     cases = dict.fromkeys(DAMAGE_KINDS, 0)
     kinds_accepted = dict.fromkeys(DAMAGE_KINDS, 0)
     out = [s.banner_line, s.lines[0]]
+    damaged = []
     for i in range(n):
         kind, bad = damage(s.lines[2 * i + 1], rng)
+        damaged.append(bad)
         cases[kind] += 1
         try:
             parse_data_line(bad, n_sensors=3, version=version)
@@ -454,6 +457,7 @@ def seeded_fuzz_run(seed: int, n: int, version: int) -> dict:
         except ProtocolError:
             refused += 1
         out += [bad, s.lines[2 * i + 2]]
+    batch_ok = assert_batch_equals_loop(damaged, 3, version)  # the vectorised parser agrees
     r = StreamReader()
     frames = frames_of(feed_chunked(r, b"".join(out), rng))
     key = lambda q, t, st, c: (int(q), int(t), tuple(map(int, st)), np.asarray(c).tobytes())  # noqa: E731
@@ -461,6 +465,7 @@ def seeded_fuzz_run(seed: int, n: int, version: int) -> dict:
     got = [key(f.raw_seq, f.raw_t_us, f.status, f.counts) for f in frames]
     return {
         "cases": n,
+        "batch_accepted": int(batch_ok.sum()),
         "refused": refused,
         "accepted": accepted,
         "intact_lost": len(intact - set(got)),
@@ -474,6 +479,7 @@ def seeded_fuzz_run(seed: int, n: int, version: int) -> dict:
 def test_seeded_fuzz_run_measures_what_the_docs_say(version):
     got = seeded_fuzz_run(SEEDED_FUZZ_SEED, SEEDED_FUZZ_CASES, version)
     assert got["refused"] + got["accepted"] == SEEDED_FUZZ_CASES
+    assert got["batch_accepted"] == got["accepted"]
     # one grammar for both; an accepted damaged line can still be dropped as a duplicate,
     # or take the seq of the intact line after it
     assert got["reader_accepted_damaged"] <= got["accepted"]

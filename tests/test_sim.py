@@ -14,12 +14,11 @@ from hallnb.face.cli import main
 from hallnb.kernels.rod import Rod
 from hallnb.physics.magnetics import field_at_sensor
 from hallnb.physics.mlx90393 import ANALOG_RANGE_T, STATUS_ERROR
-from hallnb.rig.board.protocol import Banner, format_data_line, parse_data_line
+from hallnb.rig.board.protocol import Banner, format_data_line, format_data_lines, parse_data_line
 from hallnb.rig.board.reader import read_capture
 from hallnb.rig.sim import (
     PROGRAMS,
     SerialFaults,
-    format_lines,
     load_truth,
     make_device,
     parse_faults,
@@ -182,13 +181,13 @@ def test_vectorised_lines_equal_the_protocol_formatter(rng, version):
     t_us = rng.integers(0, 2**32, n)
     status = rng.integers(0, 256, (n, 3))
     counts = rng.integers(-32768, 32768, (n, 3, 3))
-    lines = format_lines(seq, t_us, status, counts, version)
+    lines = format_data_lines(seq, t_us, status, counts, version)
     for i in range(n):
         assert lines[i] == format_data_line(seq[i], t_us[i], status[i], counts[i], version)
     if version == 2:
-        assert lines == format_lines(seq, t_us, status, counts)  # the default
-    with pytest.raises(InputError, match="protocol: expected 1 or 2, got 3"):
-        format_lines(seq, t_us, status, counts, 3)
+        assert lines == format_data_lines(seq, t_us, status, counts)  # the default
+    with pytest.raises(ProtocolError, match="unknown protocol version 3; expected 1 or 2"):
+        format_data_lines(seq, t_us, status, counts, 3)
 
 
 def test_serial_log_round_trip(take3):

@@ -51,10 +51,11 @@ from hallnb.kernels.rod import Rod
 from hallnb.rig.board.protocol import (
     BANNER_PREFIX,
     PROTOCOL_VERSION,
-    PROTOCOL_VERSIONS,
     Banner,
     DataLine,
+    line_spans,
     parse_data_line,
+    parse_data_spans,
 )
 
 __all__ = [
@@ -67,7 +68,6 @@ __all__ = [
     "PerSensorModels",
     "StrainModel",
     "fast_model",
-    "parse_data_lines",
 ]
 
 
@@ -589,191 +589,6 @@ class FrameKinematics:
         return out
 
 
-# ============================================================================ batch parsing
-_HEX = np.full(256, -1, dtype=np.int64)
-for _i, _ch in enumerate(b"0123456789ABCDEF"):
-    _HEX[_ch] = _i
-for _i, _ch in enumerate(b"abcdef"):
-    _HEX[_ch] = 10 + _i
-
-
-_DEC = np.full(256, -1, dtype=np.int64)
-_DEC[48:58] = np.arange(10)
-_P10 = 10 ** np.arange(19, dtype=np.int64)
-_P16 = 16 ** np.arange(16, dtype=np.int64)
-
-
-def _crc16_table() -> np.ndarray:
-    """CRC-16/CCITT-FALSE (poly 0x1021) of each byte value, for the byte-wise update."""
-    crc = np.arange(256, dtype=np.int64) << 8
-    for _ in range(8):
-        crc = np.where(crc & 0x8000, (crc << 1) ^ 0x1021, crc << 1) & 0xFFFF
-    return crc
-
-
-_CRC16 = _crc16_table()
-
-
-def _crc16_spans(arr: np.ndarray, ps: np.ndarray, pe: np.ndarray) -> np.ndarray:
-    """CRC-16/CCITT-FALSE of each span ``arr[ps[j]:pe[j]]`` (empty spans give 0xFFFF)."""
-    n = np.maximum(pe - ps, 0)
-    crc = np.full(ps.shape, 0xFFFF, dtype=np.int64)
-    if arr.size == 0:
-        return crc
-    for j in range(int(n.max(initial=0))):  # over byte positions, all lines at once
-        live = j < n
-        byte = np.take(arr, np.minimum(ps + j, arr.size - 1)).astype(np.int64)
-        nxt = ((crc << 8) & 0xFFFF) ^ _CRC16[(crc >> 8) ^ byte]
-        crc = np.where(live, nxt, crc)
-    return crc
-
-
-def _xor_spans(arr: np.ndarray, ps: np.ndarray, pe: np.ndarray) -> np.ndarray:
-    """XOR of each span ``arr[ps[j]:pe[j]]``."""
-    # pairs of reduceat bounds, every other result
-    bounds = np.column_stack([ps, pe]).ravel()
-    if np.all(np.diff(bounds) >= 0) and np.all(pe > ps) and pe[-1] < arr.size:
-        return np.bitwise_xor.reduceat(arr, bounds)[::2].astype(np.int64)
-    # overlapping or empty spans: only from malformed input; do it line by line
-    return np.array(
-        [np.bitwise_xor.reduce(arr[i:j]) if j > i else 0 for i, j in zip(ps, pe)], np.int64
-    )
-
-
-def _parse_spans(
-    arr: np.ndarray,
-    starts: np.ndarray,
-    ends: np.ndarray,
-    n_sensors: int,
-    version: int | np.ndarray = PROTOCOL_VERSION,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorised parse of the data lines ``arr[starts[j]:ends[j]]`` (CRLF removed).
-
-    Same checks as :func:`~hallnb.rig.board.protocol.parse_data_line`: ``$`` first, ``*``
-    and the check last (``*HHHH``, the CRC-16, in protocol v2; ``*HH``, the XOR-8, in v1;
-    ``version`` per line or for all), ``2 + 4 n`` fields, decimal numbers (counts may be
-    negative, ``seq`` and ``t_us`` uint32), status as two hex digits. Returns ``seq, t_us,
-    status, counts`` of the intact lines and the ``ok`` mask over all lines.
-    """
-    F = 2 + 4 * n_sensors
-    size = arr.size
-    if starts.size == 0 or size == 0:
-        empty = np.zeros(0, dtype=np.int64)
-        ok = np.zeros(starts.size, dtype=bool)
-        return empty, empty, empty.reshape(0, n_sensors), empty.reshape(0, n_sensors, 3), ok
-    starts = np.asarray(starts, dtype=np.int64)
-    ends = np.asarray(ends, dtype=np.int64)
-    v2 = np.broadcast_to(np.asarray(version) == 2, starts.shape)
-    k = np.where(v2, 4, 2)  # hex digits of the check
-    ok = (ends - starts) > 2 + k
-    ok &= np.take(arr, np.minimum(starts, size - 1)) == 36  # "$"
-    ok &= np.take(arr, np.clip(ends - 1 - k, 0, size - 1)) == 42  # "*"
-    ps, pe = starts + 1, np.clip(ends - 1 - k, starts + 1, size - 1)
-    want = np.zeros(starts.shape, dtype=np.int64)
-    for d in range(4):  # the check's hex digits, from the last
-        h = _HEX[np.take(arr, np.clip(ends - 1 - d, 0, size - 1))]
-        ok &= (h >= 0) | (d >= k)
-        want += np.where(d < k, np.maximum(h, 0) << (4 * d), 0)
-    got = np.zeros(starts.shape, dtype=np.int64)
-    if np.any(v2 & ok):
-        i = np.flatnonzero(v2 & ok)
-        got[i] = _crc16_spans(arr, ps[i], pe[i])
-    if np.any(~v2 & ok):
-        i = np.flatnonzero(~v2 & ok)
-        got[i] = _xor_spans(arr, ps[i], pe[i])
-    ok &= got == want
-    commas = np.flatnonzero(arr == 44)
-    first_comma = np.searchsorted(commas, ps)
-    ok &= (np.searchsorted(commas, pe) - first_comma) == F - 1
-    g = np.flatnonzero(ok)
-    ng = g.size
-    empty = np.zeros(0, dtype=np.int64)
-    if ng == 0:
-        return empty, empty, empty.reshape(0, n_sensors), empty.reshape(0, n_sensors, 3), ok
-    cpos = commas[first_comma[g][:, None] + np.arange(F - 1)]  # (ng, F - 1)
-    fstart = np.concatenate([ps[g][:, None], cpos + 1], axis=1)  # (ng, F)
-    fend = np.concatenate([cpos, pe[g][:, None]], axis=1)
-    col = np.arange(F)
-    hex_col = (col >= 2) & ((col - 2) % 4 == 0)
-    # decimal fields: read back from each field's end, digit j weighted by 10^j
-    W = 11  # uint32 has 10 digits
-    de = fend[:, ~hex_col]  # (ng, F_dec)
-    dl = de - fstart[:, ~hex_col]
-    signed = col[~hex_col] >= 2
-    bad = ((dl == 0) | (dl > W)).any(axis=1)
-    val_dec = np.zeros(de.shape, dtype=np.int64)
-    neg = np.zeros(de.shape, dtype=bool)
-    wrong = np.zeros(de.shape, dtype=bool)
-    for jj in range(min(W, int(dl.max()))):  # over digit positions only
-        c = np.take(arr, np.maximum(de - 1 - jj, 0))
-        inside = jj < dl
-        d = c - np.uint8(48)  # wraps for bytes below "0"
-        isdig = (d <= 9) & inside
-        val_dec += np.where(isdig, d, 0).astype(np.int64) * int(10**jj)
-        m = inside & (dl == jj + 1) & (c == 45)  # a leading "-"
-        neg |= m
-        wrong |= inside & ~isdig & ~m
-    bad |= wrong.any(axis=1) | (neg & ((dl == 1) | ~signed)).any(axis=1)
-    val_dec = np.where(neg, -val_dec, val_dec)
-    # status fields: two hex digits
-    hs, he = fstart[:, hex_col], fend[:, hex_col]
-    h1 = _HEX[np.take(arr, hs)]
-    h0 = _HEX[np.take(arr, np.minimum(hs + 1, size - 1))]
-    bad |= ((he - hs != 2) | (h1 < 0) | (h0 < 0)).any(axis=1)
-    bad |= (val_dec[:, 0] >= 1 << 32) | (val_dec[:, 1] >= 1 << 32)
-    ok[g[bad]] = False
-    keep = ~bad
-    val_dec = val_dec[keep]
-    seq, t_us = val_dec[:, 0], val_dec[:, 1]
-    counts = val_dec[:, 2:].reshape(-1, n_sensors, 3)
-    status = (h1 * 16 + h0)[keep]
-    return seq, t_us, status, counts, ok
-
-
-def _line_spans(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The buffer as uint8 and each line's start and end (``\\n`` and a ``\\r`` removed)."""
-    arr = np.frombuffer(data, dtype=np.uint8)
-    nl = np.flatnonzero(arr == 10)
-    starts = np.concatenate([[0], nl + 1])
-    ends = np.concatenate([nl, [arr.size]])
-    cr = (ends > starts) & (arr[np.maximum(ends - 1, 0)] == 13) if arr.size else ends > starts
-    return arr, starts, ends - cr
-
-
-def parse_data_lines(
-    lines: Sequence[bytes], n_sensors: int, version: int = PROTOCOL_VERSION
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Parse many data lines at once (the batch twin of ``parse_data_line``).
-
-    Parameters
-    ----------
-    lines : sequence of bytes
-        Data lines (CRLF optional), without other newlines inside.
-    n_sensors : int
-        Sensors per line (from the banner).
-    version : int
-        Protocol version of the lines (the banner's): 2 (CRC-16) or 1 (XOR-8).
-
-    Returns
-    -------
-    seq, t_us : (T,) int64
-    status : (T, n_sensors) int64
-    counts : (T, n_sensors, 3) int64
-    ok : (len(lines),) bool
-        Which input lines were intact (``$``, ``*CC``, checksum, field count, numbers);
-        the other arrays hold the intact lines only, in order.
-    """
-    lines = [bytes(ln).rstrip(b"\r\n") for ln in lines]
-    if any(b"\n" in ln for ln in lines):
-        raise InputError("parse_data_lines: a line holds a newline; pass one line per item")
-    if version not in PROTOCOL_VERSIONS or isinstance(version, bool):
-        raise InputError(f"parse_data_lines: version: expected 1 or 2, got {version!r}")
-    arr, starts, ends = _line_spans(b"\n".join(lines))
-    if not lines:
-        starts = ends = np.zeros(0, dtype=np.int64)
-    return _parse_spans(arr, starts, ends, int(n_sensors), int(version))
-
-
 # ============================================================================ estimator
 #: Lines per block when parsing a recorded take (bounds the temporary arrays).
 _BLOCK = 16384
@@ -1024,7 +839,7 @@ class LiveEstimator:
         """
         if not isinstance(data, (bytes, bytearray)):
             data = b"\n".join(bytes(ln).rstrip(b"\r\n") for ln in data)
-        arr, starts, ends = _line_spans(bytes(data))
+        arr, starts, ends = line_spans(bytes(data))
         first = arr[np.minimum(starts, max(arr.size - 1, 0))] if arr.size else starts * 0
         nonempty = ends > starts
         is_data = nonempty & (first == 36)
@@ -1050,7 +865,7 @@ class LiveEstimator:
         versions = np.array([PROTOCOL_VERSION if b is None else b.version for b in banners])
         ver = versions[run]
         parts = [
-            _parse_spans(
+            parse_data_spans(
                 arr,
                 starts[rows[a : a + _BLOCK]],
                 ends[rows[a : a + _BLOCK]],

@@ -10,8 +10,13 @@ ASCII lines ending in CRLF:
   takes) their XOR as two uppercase hex digits;
 - diagnostics: lines starting with ``! ``.
 
-This module formats and parses single lines; the stream reader (with counters, resync and
-unwrapping) builds on it.
+This module holds the one grammar of a data line (:func:`data_line_re`), the one formatter
+(:func:`format_data_lines`, vectorised; :func:`format_data_line` for one line) and the one
+parser, in two forms side by side: :func:`scan_data_line` for one line (under
+:func:`parse_data_line` and the stream reader, :mod:`hallnb.rig.board.reader`, which adds
+counters, resync and unwrapping) and :func:`parse_data_spans` for many lines at once (under
+:func:`parse_data_lines` and the live estimator's replay); tests/test_protocol.py checks
+that the two accept the same lines with the same values.
 """
 
 from __future__ import annotations
@@ -19,10 +24,11 @@ from __future__ import annotations
 import binascii
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cache, reduce
 from operator import xor
-from typing import NoReturn
+from typing import NamedTuple, NoReturn
 
 import numpy as np
 
@@ -32,17 +38,30 @@ from hallnb.physics.mlx90393 import MLX90393Settings
 __all__ = [
     "BANNER_PREFIX",
     "CHECK_DIGITS",
+    "LINE_BAD_CHECK",
+    "LINE_MALFORMED",
+    "LINE_OK",
+    "LINE_OUT_OF_RANGE",
+    "LINE_WRONG_COUNT",
     "PROTOCOL_VERSION",
     "PROTOCOL_VERSIONS",
     "Banner",
     "DataLine",
+    "DataLines",
     "checksum",
     "crc16",
+    "crc16_spans",
     "data_line_re",
     "format_data_line",
+    "format_data_lines",
+    "line_spans",
     "line_version",
     "parse_data_line",
+    "parse_data_lines",
+    "parse_data_spans",
+    "scan_data_line",
     "xor8",
+    "xor8_spans",
 ]
 
 #: The version the firmware and the simulator write.
@@ -238,7 +257,19 @@ class Banner:
 
 @dataclass(frozen=True)
 class DataLine:
-    """One parsed data line: ``counts`` has shape ``(n_sensors, 3)``."""
+    """One parsed data line.
+
+    Parameters
+    ----------
+    seq : int
+        The board's sequence counter, uint32 as sent.
+    t_us : int
+        The board's ``micros()`` at the trigger (us), uint32 as sent.
+    status : tuple of int
+        Status byte of each sensor, ``n_sensors`` of them.
+    counts : (n_sensors, 3) int64 array
+        Signed counts after the RES offset (x, y, z per sensor).
+    """
 
     seq: int
     t_us: int
@@ -246,10 +277,34 @@ class DataLine:
     counts: np.ndarray
 
 
-# The data line grammar (docs/protocol.md), one definition for parse_data_line and the
-# stream reader: decimal uint32 without leading zeros, counts of at most 5 digits (16-bit
-# counts after the RES offset) without leading zeros or "-0", status as two uppercase hex
-# digits, the check as two (v1) or four (v2) uppercase hex digits, ASCII only, nothing else.
+class DataLines(NamedTuple):
+    """Many parsed data lines (:func:`parse_data_lines`, :func:`parse_data_spans`).
+
+    Parameters
+    ----------
+    seq, t_us : (T,) int64 arrays
+        Sequence counter and ``micros()`` (us) of the ``T`` intact lines, uint32 as sent.
+    status : (T, n_sensors) int64 array
+        Status byte of each sensor.
+    counts : (T, n_sensors, 3) int64 array
+        Signed counts after the RES offset.
+    ok : (L,) bool array
+        Over all ``L`` input lines: which were intact data lines; the other fields hold
+        these only, in order.
+    """
+
+    seq: np.ndarray
+    t_us: np.ndarray
+    status: np.ndarray
+    counts: np.ndarray
+    ok: np.ndarray
+
+
+# ====================================================================== the grammar
+# The data line grammar (docs/protocol.md), one definition for every reader: decimal
+# uint32 without leading zeros, counts of at most 5 digits (16-bit counts after the RES
+# offset) without leading zeros or "-0", status as two uppercase hex digits, the check as
+# two (v1) or four (v2) uppercase hex digits, ASCII only, nothing else.
 _UINT = rb"(?:0|[1-9][0-9]{0,9})"
 _COUNT = rb"(?:0|-?[1-9][0-9]{0,4})"
 _HEX2 = rb"[0-9A-F]{2}"
@@ -257,6 +312,8 @@ _CHECK = {1: _HEX2, 2: rb"[0-9A-F]{4}", None: rb"[0-9A-F]{2}(?:[0-9A-F]{2})?"}
 _SENSOR = rb"," + _HEX2 + (rb"," + _COUNT) * 3
 #: Most digits a count may have in a data line.
 MAX_COUNT_DIGITS = 5
+#: Most digits of ``seq`` and ``t_us`` (uint32).
+MAX_UINT_DIGITS = 10
 _FIELD_RE = {
     "uint": (re.compile(_UINT), "a decimal uint32 with no sign, no leading zeros"),
     "status": (re.compile(_HEX2), "two uppercase hex digits"),
@@ -271,13 +328,23 @@ _FIELD_RE = {
 def data_line_re(n_sensors: int | None = None, version: int | None = None) -> re.Pattern[bytes]:
     """The compiled data line grammar (``fullmatch`` a line without its line end).
 
-    Group 1 is the payload (between ``$`` and ``*``), group 2 the check. With
-    ``n_sensors`` the line must carry exactly that many sensors, else one or more. With
-    ``version`` (1 or 2) the check must have that version's form (2 or 4 hex digits); with
-    None either form (the version is then the line's, by the check's length: see
-    :func:`line_version`). A line is a valid data line when it matches, its check agrees,
-    and ``seq`` and ``t_us`` are below 2**32; :func:`parse_data_line` and the stream reader
-    test exactly that.
+    A line is a valid data line when it matches, its check agrees, and ``seq`` and
+    ``t_us`` are below 2**32; :func:`scan_data_line` tests exactly that, for
+    :func:`parse_data_line` and the stream reader, and :func:`parse_data_spans` the same
+    over many lines at once.
+
+    Parameters
+    ----------
+    n_sensors : int, optional
+        The number of sensors the line must carry; None: one or more.
+    version : {1, 2}, optional
+        The check must have this version's form (2 or 4 hex digits); None: either form
+        (the version is then the line's, by the check's length: :func:`line_version`).
+
+    Returns
+    -------
+    re.Pattern of bytes
+        Group 1 is the payload (between ``$`` and ``*``), group 2 the check.
     """
     if version is not None:
         _check_version(version, "data_line_re")
@@ -286,25 +353,141 @@ def data_line_re(n_sensors: int | None = None, version: int | None = None) -> re
 
 
 def line_version(check: bytes) -> int:
-    """The protocol version a matched check field belongs to: 4 hex digits v2, 2 v1."""
+    """The protocol version a matched check field belongs to.
+
+    Parameters
+    ----------
+    check : bytes
+        The hex digits after ``*``.
+
+    Returns
+    -------
+    int
+        2 for four digits (CRC-16), 1 otherwise (two digits, XOR-8).
+    """
     return 2 if len(check) == 4 else 1
+
+
+# ====================================================================== formatting
+def format_data_lines(
+    seq: object,
+    t_us: object,
+    status: object,
+    counts: object,
+    version: int = PROTOCOL_VERSION,
+) -> list[bytes]:
+    """Data lines for a block of samples, CRLF included (vectorised).
+
+    The one formatter of the package: :func:`format_data_line` (one line) and the
+    simulator (:mod:`hallnb.rig.sim.serialstream`) write through it.
+
+    Parameters
+    ----------
+    seq, t_us : (T,) ints
+        Sequence counter and the board's ``micros()`` (us); both taken modulo 2**32.
+    status : (T, n_sensors) ints
+        Status byte of each sensor (taken modulo 256).
+    counts : (T, n_sensors, 3) ints
+        Signed counts after the RES offset, at most 5 digits each.
+    version : {2, 1}
+        Protocol version: 2 (CRC-16, ``*HHHH``, the default) or 1 (XOR-8, ``*HH``).
+
+    Returns
+    -------
+    list of bytes
+        ``T`` lines ``$<seq>,<t_us>,<st1>,<x1>,<y1>,<z1>,...*<check>\\r\\n``.
+
+    Raises
+    ------
+    ProtocolError
+        Shapes that disagree, a count with more digits than the grammar allows, or a
+        ``version`` other than 1 or 2.
+    """
+    version = _check_version(version, "data line")
+    seq = np.asarray(seq, dtype=np.int64).reshape(-1)
+    t_us = np.asarray(t_us, dtype=np.int64).reshape(-1)
+    status = np.asarray(status, dtype=np.int64)
+    counts = np.asarray(counts, dtype=np.int64)
+    T = seq.size
+    if status.ndim != 2 or status.shape[0] != T or t_us.size != T:
+        raise ProtocolError(
+            f"data lines: expected seq and t_us of shape (T,) and status of shape "
+            f"(T, n_sensors), got {seq.shape}, {t_us.shape} and {status.shape}"
+        )
+    if counts.shape != (*status.shape, 3):
+        raise ProtocolError(
+            f"data lines: expected counts of shape {(*status.shape, 3)} for status of shape "
+            f"{status.shape}, got {counts.shape}"
+        )
+    _check_count_digits(counts)
+    if T == 0:
+        return []
+    text = _payload_text(seq, t_us, status, counts)
+    if version == 2:
+        out = "".join(
+            f"${p}*{binascii.crc_hqx(p.encode('ascii'), 0xFFFF):04X}\r\n"
+            for p in text.split("\n")[:-1]
+        ).encode("ascii")
+        return out.splitlines(keepends=True)
+    return _xor8_lines(text)
+
+
+def _check_count_digits(counts: np.ndarray) -> None:
+    """Raise :class:`ProtocolError` if a count needs more than :data:`MAX_COUNT_DIGITS`."""
+    if counts.size and int(np.abs(counts).max()) >= 10**MAX_COUNT_DIGITS:
+        raise ProtocolError(
+            f"data line: counts must have at most 5 digits, got {int(np.abs(counts).max())}"
+        )
+
+
+def _payload_text(seq: np.ndarray, t_us: np.ndarray, status: np.ndarray, counts: np.ndarray) -> str:
+    """The payloads (between ``$`` and ``*``) of all lines, each followed by ``\\n``."""
+    T, N = status.shape
+    block = np.empty((T, 2 + 4 * N), dtype=np.int64)
+    block[:, 0], block[:, 1] = seq % UINT32, t_us % UINT32
+    block[:, 2::4] = status & 0xFF
+    for k in range(3):
+        block[:, 3 + k :: 4] = counts[:, :, k]
+    fmt = "%d,%d" + ",%02X,%d,%d,%d" * N
+    return ((fmt + "\n") * T) % tuple(block.ravel().tolist())
+
+
+def _xor8_lines(text: str) -> list[bytes]:
+    """Protocol v1 lines of the ``\\n``-terminated payloads ``text``: the XOR-8 of each
+    payload from one running XOR over all bytes."""
+    raw = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
+    nl = np.flatnonzero(raw == 10)
+    cum = np.bitwise_xor.accumulate(raw)
+    end = cum[nl - 1]  # xor up to the last payload byte
+    start = np.concatenate([[0], cum[nl[:-1]]]).astype(np.uint8)  # up to the previous '\n'
+    cc = end ^ start
+    payloads = text.split("\n")[:-1]
+    out = ("".join(f"${p}*{c:02X}\r\n" for p, c in zip(payloads, cc.tolist()))).encode("ascii")
+    lens = np.array([len(p) + 6 for p in payloads])
+    ends = np.cumsum(lens)
+    return [out[a:b] for a, b in zip(ends - lens, ends)]
 
 
 def format_data_line(
     seq: int, t_us: int, status: object, counts: object, version: int = PROTOCOL_VERSION
 ) -> bytes:
-    """A complete data line, CRLF included.
+    """A complete data line, CRLF included: :func:`format_data_lines` for one sample.
 
     Parameters
     ----------
     seq, t_us : int
-        Sequence counter and the board's ``micros()``; both taken modulo 2**32.
+        Sequence counter and the board's ``micros()`` (us); both taken modulo 2**32.
     status : sequence of int
         Status byte of each sensor (taken modulo 256).
     counts : (n_sensors, 3) ints
         Signed counts after the RES offset, at most 5 digits each.
-    version : int
+    version : {2, 1}
         Protocol version: 2 (CRC-16, ``*HHHH``, the default) or 1 (XOR-8, ``*HH``).
+
+    Returns
+    -------
+    bytes
+        ``$<seq>,<t_us>,<st1>,<x1>,<y1>,<z1>,...*<check>\\r\\n``.
 
     Raises
     ------
@@ -312,21 +495,72 @@ def format_data_line(
         Status and counts disagree in the number of sensors, a count has more digits
         than the grammar allows, or ``version`` is not 1 or 2.
     """
-    version = _check_version(version, "data line")
     counts = np.asarray(counts, dtype=np.int64).reshape(-1, 3)
     status = list(status)
     if len(status) != len(counts):
         raise ProtocolError(f"data line: {len(status)} status bytes for {len(counts)} sensors")
-    if counts.size and int(np.abs(counts).max()) >= 10**MAX_COUNT_DIGITS:
-        raise ProtocolError(
-            f"data line: counts must have at most 5 digits, got {int(np.abs(counts).max())}"
-        )
-    fields = [str(int(seq) % UINT32), str(int(t_us) % UINT32)]
-    for st, (x, y, z) in zip(status, counts):
-        fields += [f"{int(st) & 0xFF:02X}", str(int(x)), str(int(y)), str(int(z))]
-    payload = ",".join(fields).encode("ascii")
-    check = f"{checksum(payload, version):0{CHECK_DIGITS[version]}X}".encode("ascii")
-    return b"$" + payload + b"*" + check + b"\r\n"
+    st = np.asarray([int(s) for s in status], dtype=np.int64).reshape(1, -1)
+    lines = format_data_lines([int(seq) % UINT32], [int(t_us) % UINT32], st, counts[None], version)
+    return lines[0]
+
+
+# ====================================================================== parsing, one line
+#: What :func:`scan_data_line` found: an intact data line; not the grammar (of the
+#: version); a bad check; intact but another number of sensors; ``seq`` or ``t_us`` past
+#: uint32.
+LINE_OK, LINE_MALFORMED, LINE_BAD_CHECK, LINE_WRONG_COUNT, LINE_OUT_OF_RANGE = range(5)
+
+
+def scan_data_line(
+    text: bytes, pattern: re.Pattern[bytes], n_sensors: int | None = None
+) -> tuple[int, tuple]:
+    """Read one data line into its fields, or say why it is none (no exceptions).
+
+    The per-line form of the parser (:func:`parse_data_line` and the stream reader call
+    it; :func:`parse_data_spans` is its vectorised twin, tested to agree).
+
+    Parameters
+    ----------
+    text : bytes
+        The line without its line end.
+    pattern : re.Pattern of bytes
+        ``data_line_re(None, version)`` for the version in force.
+    n_sensors : int, optional
+        The number of sensors the line must carry (the banner's); None: any.
+
+    Returns
+    -------
+    code : int
+        :data:`LINE_OK`, :data:`LINE_MALFORMED`, :data:`LINE_BAD_CHECK`,
+        :data:`LINE_WRONG_COUNT` or :data:`LINE_OUT_OF_RANGE`, tested in this order.
+    fields : tuple
+        For :data:`LINE_OK` ``(seq, t_us, status, counts)`` with ``status`` a tuple of
+        ``n`` ints and ``counts`` a list of ``3 n`` ints (x, y, z per sensor); for a bad
+        check ``(version, check in the line, check of the bytes)``; for a wrong count
+        ``(n,)``; out of range ``(seq, t_us)``; malformed ``()``.
+    """
+    m = pattern.fullmatch(text)
+    if m is None:
+        return LINE_MALFORMED, ()
+    payload, cc = m.groups()
+    want = int(cc, 16)
+    if len(cc) == 4:
+        got, v = binascii.crc_hqx(payload, 0xFFFF), 2
+    else:
+        got, v = reduce(xor, payload, 0), 1
+    if got != want:
+        return LINE_BAD_CHECK, (v, want, got)
+    parts = payload.split(b",")
+    n = (len(parts) - 2) >> 2
+    if n_sensors is not None and n != n_sensors:
+        return LINE_WRONG_COUNT, (n,)
+    status = tuple([int(s, 16) for s in parts[2::4]])
+    del parts[2::4]
+    nums = list(map(int, parts))
+    seq, t_us = nums[0], nums[1]
+    if seq >= UINT32 or t_us >= UINT32:
+        return LINE_OUT_OF_RANGE, (seq, t_us)
+    return LINE_OK, (seq, t_us, status, nums[2:])
 
 
 def parse_data_line(
@@ -335,7 +569,8 @@ def parse_data_line(
     """Parse one data line (with or without its line end).
 
     Accepts exactly the lines the stream reader accepts (:func:`data_line_re`, the check,
-    uint32 ``seq`` and ``t_us``) under a banner of protocol ``version``.
+    uint32 ``seq`` and ``t_us``: :func:`scan_data_line`) under a banner of protocol
+    ``version``.
 
     Parameters
     ----------
@@ -343,9 +578,14 @@ def parse_data_line(
         The line.
     n_sensors : int, optional
         The number of sensors the line must carry.
-    version : int, optional
+    version : {1, 2}, optional
         1 (``*HH``, XOR-8) or 2 (``*HHHH``, CRC-16); None: the line's own form, by the
         check's length (the reader's rule for lines before any banner).
+
+    Returns
+    -------
+    DataLine
+        ``seq``, ``t_us``, ``status`` and ``counts`` ``(n_sensors, 3)``.
 
     Raises
     ------
@@ -359,28 +599,23 @@ def parse_data_line(
     if isinstance(line, str):
         line = line.encode("ascii", errors="replace")
     text = line.rstrip(b"\r\n")
-    m = data_line_re(None, version).fullmatch(text)
-    if m is None:
+    code, fields = scan_data_line(text, data_line_re(None, version), n_sensors)
+    if code == LINE_OK:
+        seq, t_us, status, counts = fields
+        counts = np.array(counts, dtype=np.int64).reshape(len(status), 3)
+        return DataLine(seq=seq, t_us=t_us, status=status, counts=counts)
+    if code == LINE_MALFORMED:
         _explain(text, version)
-    payload, cc = m.groups()
-    v = line_version(cc)
-    want, got = int(cc, 16), checksum(payload, v)
-    if got != want:
+    if code == LINE_BAD_CHECK:
+        v, want, got = fields
         what, k = ("CRC-16 checksum", 4) if v == 2 else ("checksum", 2)
         raise ProtocolError(
             f"data line: {what} mismatch (line says {want:0{k}X}, bytes give {got:0{k}X})"
         )
-    parts = payload.split(b",")
-    n = (len(parts) - 2) // 4
-    if n_sensors is not None and n != n_sensors:
-        raise ProtocolError(f"data line: expected {n_sensors} sensors, got {n}")
-    seq, t_us = int(parts[0]), int(parts[1])
-    if not (seq < UINT32 and t_us < UINT32):
-        raise ProtocolError(f"data line: seq and t_us must be uint32, got {seq}, {t_us}")
-    status = tuple(int(v, 16) for v in parts[2::4])
-    del parts[2::4]
-    counts = np.array([int(v) for v in parts[2:]], dtype=np.int64).reshape(n, 3)
-    return DataLine(seq=seq, t_us=t_us, status=status, counts=counts)
+    if code == LINE_WRONG_COUNT:
+        raise ProtocolError(f"data line: expected {n_sensors} sensors, got {fields[0]}")
+    seq, t_us = fields
+    raise ProtocolError(f"data line: seq and t_us must be uint32, got {seq}, {t_us}")
 
 
 def _field_name(i: int) -> str:
@@ -418,3 +653,287 @@ def _explain(text: bytes, version: int | None) -> NoReturn:
                 f"data line: field {i + 1} ({_field_name(i)}): expected {what}, got {v!r}"
             )
     raise ProtocolError(f"data line: does not follow the protocol: {text[:60]!r}")
+
+
+# ====================================================================== parsing, many lines
+#: Value of each byte as an uppercase hex digit, -1 for any other byte.
+_HEX_UPPER = np.full(256, -1, dtype=np.int64)
+_HEX_UPPER[np.frombuffer(b"0123456789ABCDEF", dtype=np.uint8)] = np.arange(16)
+_DOLLAR, _STAR, _COMMA, _MINUS, _ZERO = (ord(c) for c in "$*,-0")
+
+
+def _crc16_table() -> np.ndarray:
+    """CRC-16/CCITT-FALSE (poly 0x1021) of each byte value, for the byte-wise update."""
+    crc = np.arange(256, dtype=np.int64) << 8
+    for _ in range(8):
+        crc = np.where(crc & 0x8000, (crc << 1) ^ 0x1021, crc << 1) & 0xFFFF
+    return crc
+
+
+_CRC16 = _crc16_table()
+
+
+def crc16_spans(arr: np.ndarray, ps: np.ndarray, pe: np.ndarray) -> np.ndarray:
+    """:func:`crc16` of each span ``arr[ps[j]:pe[j]]``, all spans at once.
+
+    Parameters
+    ----------
+    arr : (n,) uint8 array
+        The bytes.
+    ps, pe : (L,) int arrays
+        Start and end (exclusive) of each span; an empty span gives 0xFFFF.
+
+    Returns
+    -------
+    (L,) int64 array
+        The CRC-16/CCITT-FALSE of each span.
+    """
+    n = np.maximum(pe - ps, 0)
+    crc = np.full(ps.shape, 0xFFFF, dtype=np.int64)
+    if arr.size == 0:
+        return crc
+    for j in range(int(n.max(initial=0))):  # over byte positions, all lines at once
+        live = j < n
+        byte = np.take(arr, np.minimum(ps + j, arr.size - 1)).astype(np.int64)
+        nxt = ((crc << 8) & 0xFFFF) ^ _CRC16[(crc >> 8) ^ byte]
+        crc = np.where(live, nxt, crc)
+    return crc
+
+
+def xor8_spans(arr: np.ndarray, ps: np.ndarray, pe: np.ndarray) -> np.ndarray:
+    """:func:`xor8` of each span ``arr[ps[j]:pe[j]]``, all spans at once.
+
+    Parameters
+    ----------
+    arr : (n,) uint8 array
+        The bytes.
+    ps, pe : (L,) int arrays
+        Start and end (exclusive) of each span; an empty span gives 0.
+
+    Returns
+    -------
+    (L,) int64 array
+        The XOR of the bytes of each span.
+    """
+    if ps.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    # pairs of reduceat bounds, every other result
+    bounds = np.column_stack([ps, pe]).ravel()
+    if np.all(np.diff(bounds) >= 0) and np.all(pe > ps) and pe[-1] < arr.size:
+        return np.bitwise_xor.reduceat(arr, bounds)[::2].astype(np.int64)
+    # overlapping or empty spans: only from malformed input; do it line by line
+    return np.array(
+        [np.bitwise_xor.reduce(arr[i:j]) if j > i else 0 for i, j in zip(ps, pe)], np.int64
+    )
+
+
+def line_spans(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The lines of a buffer as spans: split at ``\\n``, one ``\\r`` before it removed.
+
+    Parameters
+    ----------
+    data : bytes
+        The buffer (``serial.log`` bytes, for example).
+
+    Returns
+    -------
+    arr : (n,) uint8 array
+        The buffer's bytes (a view).
+    starts, ends : (L,) int64 arrays
+        Start and end (exclusive, line end removed) of each of the ``L`` lines; the text
+        after the last ``\\n`` is a line too (empty if ``data`` ends with one).
+    """
+    arr = np.frombuffer(data, dtype=np.uint8)
+    nl = np.flatnonzero(arr == 10)
+    starts = np.concatenate([[0], nl + 1])
+    ends = np.concatenate([nl, [arr.size]])
+    cr = (ends > starts) & (arr[np.maximum(ends - 1, 0)] == 13) if arr.size else ends > starts
+    return arr, starts, ends - cr
+
+
+def _empty_lines(n_lines: int, n_sensors: int) -> DataLines:
+    e = np.zeros(0, dtype=np.int64)
+    ok = np.zeros(n_lines, dtype=bool)
+    return DataLines(e, e, e.reshape(0, n_sensors), e.reshape(0, n_sensors, 3), ok)
+
+
+def parse_data_spans(
+    arr: np.ndarray,
+    starts: np.ndarray,
+    ends: np.ndarray,
+    n_sensors: int,
+    version: int | np.ndarray = PROTOCOL_VERSION,
+) -> DataLines:
+    """Parse the data lines ``arr[starts[j]:ends[j]]`` (line ends removed) all at once.
+
+    The vectorised twin of :func:`scan_data_line`, the same grammar
+    (:func:`data_line_re`) and checks: ``$`` first, ``*`` and the check last (``*HHHH``,
+    the CRC-16, in protocol v2; ``*HH``, the XOR-8, in v1), ``2 + 4 n_sensors`` fields,
+    decimal uint32 ``seq`` and ``t_us`` and counts of at most 5 digits without leading
+    zeros or ``-0``, status as two uppercase hex digits. A line is intact exactly when
+    :func:`parse_data_line` would return it (tests/test_protocol.py checks line by line).
+
+    Parameters
+    ----------
+    arr : (n,) uint8 array
+        The bytes.
+    starts, ends : (L,) int arrays
+        Start and end (exclusive) of each line in ``arr``, without its line end.
+    n_sensors : int
+        Sensors per line (the banner's).
+    version : {2, 1} or (L,) int array
+        Protocol version of all lines, or of each line (the banner in force).
+
+    Returns
+    -------
+    DataLines
+        ``seq``, ``t_us``, ``status``, ``counts`` of the intact lines, ``ok`` over all.
+    """
+    starts = np.asarray(starts, dtype=np.int64)
+    ends = np.asarray(ends, dtype=np.int64)
+    if starts.size == 0 or arr.size == 0:
+        return _empty_lines(starts.size, n_sensors)
+    v2 = np.broadcast_to(np.asarray(version) == 2, starts.shape)
+    ok, ps, pe = _frame_and_check(arr, starts, ends, v2)
+    F = 2 + 4 * n_sensors
+    fstart, fend, ok = _field_spans(arr, ps, pe, ok, F)
+    g = np.flatnonzero(ok)
+    if g.size == 0:
+        return _empty_lines(starts.size, n_sensors)
+    col = np.arange(F)
+    hex_col = (col >= 2) & ((col - 2) % 4 == 0)
+    uint_col = col < 2
+    cnt_col = ~hex_col & ~uint_col
+    seq_t, bad = _decimal_fields(
+        arr, fstart[:, uint_col], fend[:, uint_col], MAX_UINT_DIGITS, False
+    )
+    bad |= (seq_t >= UINT32).any(axis=1)
+    counts, bad_c = _decimal_fields(
+        arr, fstart[:, cnt_col], fend[:, cnt_col], MAX_COUNT_DIGITS, True
+    )
+    status, bad_s = _hex2_fields(arr, fstart[:, hex_col], fend[:, hex_col])
+    bad |= bad_c | bad_s
+    ok[g[bad]] = False
+    keep = ~bad
+    return DataLines(
+        seq=seq_t[keep, 0],
+        t_us=seq_t[keep, 1],
+        status=status[keep],
+        counts=counts[keep].reshape(-1, n_sensors, 3),
+        ok=ok,
+    )
+
+
+def _frame_and_check(
+    arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, v2: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``$`` first, ``*`` and the check (2 or 4 uppercase hex digits) last, and the check
+    agrees with the payload: the ``ok`` mask and each payload's span ``ps, pe``."""
+    size = arr.size
+    k = np.where(v2, 4, 2)  # hex digits of the check
+    ok = (ends - starts) > 1 + k
+    ok &= np.take(arr, np.minimum(starts, size - 1)) == _DOLLAR
+    ok &= np.take(arr, np.clip(ends - 1 - k, 0, size - 1)) == _STAR
+    ps, pe = starts + 1, np.clip(ends - 1 - k, starts + 1, size - 1)
+    want = np.zeros(starts.shape, dtype=np.int64)
+    for d in range(4):  # the check's hex digits, from the last
+        h = _HEX_UPPER[np.take(arr, np.clip(ends - 1 - d, 0, size - 1))]
+        ok &= (h >= 0) | (d >= k)
+        want += np.where(d < k, np.maximum(h, 0) << (4 * d), 0)
+    got = np.zeros(starts.shape, dtype=np.int64)
+    if np.any(v2 & ok):
+        i = np.flatnonzero(v2 & ok)
+        got[i] = crc16_spans(arr, ps[i], pe[i])
+    if np.any(~v2 & ok):
+        i = np.flatnonzero(~v2 & ok)
+        got[i] = xor8_spans(arr, ps[i], pe[i])
+    ok &= got == want
+    return ok, ps, pe
+
+
+def _field_spans(
+    arr: np.ndarray, ps: np.ndarray, pe: np.ndarray, ok: np.ndarray, F: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Start and end ``(G, F)`` of the ``F`` comma-separated fields of each line still
+    ``ok``, and ``ok`` without the lines that have another number of fields."""
+    lo, hi = int(ps.min()), int(pe.max())
+    commas = lo + np.flatnonzero(arr[lo:hi] == _COMMA)
+    first_comma = np.searchsorted(commas, ps)
+    ok = ok & ((np.searchsorted(commas, pe) - first_comma) == F - 1)
+    g = np.flatnonzero(ok)
+    cpos = commas[first_comma[g][:, None] + np.arange(F - 1)]  # (G, F - 1)
+    fstart = np.concatenate([ps[g][:, None], cpos + 1], axis=1)  # (G, F)
+    fend = np.concatenate([cpos, pe[g][:, None]], axis=1)
+    return fstart, fend, ok
+
+
+def _decimal_fields(
+    arr: np.ndarray, fstart: np.ndarray, fend: np.ndarray, max_digits: int, signed: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Values ``(G, K)`` int64 of decimal fields ``arr[fstart:fend]`` and, per line, whether
+    one breaks the grammar: ``0`` or a non-zero digit then up to ``max_digits - 1``
+    digits, with a ``-`` in front if ``signed`` (not before ``0``)."""
+    neg = np.zeros(fstart.shape, dtype=bool)
+    if signed:
+        neg = (np.take(arr, fstart) == _MINUS) & (fend > fstart)
+    ds = fstart + neg  # the first digit
+    nd = fend - ds
+    bad = (nd < 1) | (nd > max_digits)
+    bad |= (np.take(arr, ds) == _ZERO) & ((nd > 1) | neg)  # leading zero, "-0"
+    val = np.zeros(fstart.shape, dtype=np.int64)
+    for j in range(min(max_digits, int(nd.max()))):  # over digit positions, from the last
+        c = np.take(arr, np.maximum(fend - 1 - j, 0))
+        inside = j < nd
+        d = c - np.uint8(_ZERO)  # wraps for bytes below "0"
+        isdig = d <= 9
+        bad |= inside & ~isdig
+        val += np.where(inside & isdig, d, 0).astype(np.int64) * (10**j)
+    return np.where(neg, -val, val), bad.any(axis=1)
+
+
+def _hex2_fields(
+    arr: np.ndarray, fstart: np.ndarray, fend: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Values ``(G, K)`` int64 of two-uppercase-hex-digit fields, and per line whether one
+    is not."""
+    h1 = _HEX_UPPER[np.take(arr, fstart)]
+    h0 = _HEX_UPPER[np.take(arr, np.minimum(fstart + 1, arr.size - 1))]
+    bad = ((fend - fstart != 2) | (h1 < 0) | (h0 < 0)).any(axis=1)
+    return h1 * 16 + h0, bad
+
+
+def parse_data_lines(
+    lines: Sequence[bytes], n_sensors: int, version: int = PROTOCOL_VERSION
+) -> DataLines:
+    """Parse many data lines at once (the batch twin of :func:`parse_data_line`).
+
+    Parameters
+    ----------
+    lines : sequence of bytes
+        Data lines (CRLF optional), without other newlines inside.
+    n_sensors : int
+        Sensors per line (from the banner).
+    version : {2, 1}
+        Protocol version of the lines (the banner's): 2 (CRC-16) or 1 (XOR-8).
+
+    Returns
+    -------
+    DataLines
+        ``seq, t_us`` ``(T,)``, ``status`` ``(T, n_sensors)``, ``counts``
+        ``(T, n_sensors, 3)`` int64 of the ``T`` intact lines, in order, and ``ok``
+        ``(len(lines),)``: which input lines were intact.
+
+    Raises
+    ------
+    InputError
+        A line holds a newline, or ``version`` is not 1 or 2.
+    """
+    lines = [bytes(ln).rstrip(b"\r\n") for ln in lines]
+    if any(b"\n" in ln for ln in lines):
+        raise InputError("parse_data_lines: a line holds a newline; pass one line per item")
+    if version not in PROTOCOL_VERSIONS or isinstance(version, bool):
+        raise InputError(f"parse_data_lines: version: expected 1 or 2, got {version!r}")
+    if not lines:
+        return _empty_lines(0, int(n_sensors))
+    arr, starts, ends = line_spans(b"\n".join(lines))
+    return parse_data_spans(arr, starts, ends, int(n_sensors), int(version))

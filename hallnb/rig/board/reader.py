@@ -45,11 +45,14 @@ from hallnb.errors import InputError, ProtocolError
 from hallnb.physics.mlx90393 import STATUS_ERROR
 from hallnb.rig.board.protocol import (
     BANNER_PREFIX,
+    LINE_BAD_CHECK,
+    LINE_OK,
+    LINE_OUT_OF_RANGE,
+    LINE_WRONG_COUNT,
     UINT32,
     Banner,
-    checksum,
     data_line_re,
-    line_version,
+    scan_data_line,
 )
 
 __all__ = [
@@ -73,11 +76,6 @@ _BANNER_START = _BANNER[:1]
 
 
 _ANY_DATA = data_line_re(None)
-
-
-def _check_ok(payload: bytes, cc: bytes) -> bool:
-    """The check ``cc`` (2 hex digits: XOR-8, 4: CRC-16) agrees with ``payload``."""
-    return checksum(payload, line_version(cc)) == int(cc, 16)
 
 
 def _has_error(status: tuple[int, ...]) -> bool:
@@ -259,8 +257,8 @@ class StreamReader:
         self.segment = -1
         self._buf = b""
         self._offset = 0  # stream offset of _buf[0]
-        self._re: re.Pattern[bytes] | None = None
-        self._any: re.Pattern[bytes] = _ANY_DATA  # any sensor count, the banner's version
+        self._any: re.Pattern[bytes] = _ANY_DATA  # the grammar of the banner's version
+        self._n: int | None = None  # the banner's number of sensors
         self._sens: np.ndarray | None = None
         self._last_seq: int | None = None  # raw
         self._last_t: int = 0
@@ -400,53 +398,49 @@ class StreamReader:
         self.banners.append(banner)
         self.segment += 1
         self._seg_sens.append(banner.settings.sensitivity)
-        self._re = data_line_re(banner.n_sensors, banner.version)
         self._any = data_line_re(None, banner.version)
+        self._n = banner.n_sensors
         self._last_seq = None
         eb = self.counters.error_bits
         if len(eb) < banner.n_sensors:
             eb.extend([0] * (banner.n_sensors - len(eb)))
 
     def _data(self, line: bytes, out: list[tuple]) -> None:
+        """A text from ``$`` to the end of its line: a frame, or counted as dropped."""
         c = self.counters
-        m = self._re.fullmatch(line) if self._re is not None else None
-        if m is None:
-            m2 = self._any.fullmatch(line)
-            if m2 is None:
-                if self.banner is None:
-                    c.garbage_bytes_before_banner += len(line)
-                else:
-                    c.malformed += 1
-                return
-            if not _check_ok(*m2.groups()):
-                if self.banner is None:
-                    c.garbage_bytes_before_banner += len(line)
-                else:
-                    c.bad_checksum += 1
-            elif self.banner is None:
+        code, fields = scan_data_line(line, self._any, self._n)
+        if self.banner is None:  # settings unknown: dropped either way
+            if code in (LINE_OK, LINE_OUT_OF_RANGE):
                 c.data_before_banner += 1
             else:
+                c.garbage_bytes_before_banner += len(line)
+            return
+        if code != LINE_OK:
+            if code == LINE_BAD_CHECK:
+                c.bad_checksum += 1
+            elif code == LINE_WRONG_COUNT:
                 c.wrong_sensor_count += 1
+            else:
+                c.malformed += 1
             return
-        payload, cc = m.groups()
-        if not _check_ok(payload, cc):
-            c.bad_checksum += 1
+        rseq, rt, status, counts = fields
+        if not self._unwrap(rseq, rt):
             return
-        parts = payload.split(b",")
-        status = tuple([int(v, 16) for v in parts[2::4]])
-        del parts[2::4]
-        nums = list(map(int, parts))
-        rseq, rt = nums[0], nums[1]
-        counts = nums[2:]
-        if rseq >= UINT32 or rt >= UINT32:
-            c.malformed += 1
-            return
-        # ---- unwrap seq and t within the segment
+        c.frames += 1
+        if max(status) & 0xF0 and _has_error(status):
+            self._count_errors(status)
+        out.append((0, self._seq64, self._t64, rseq, rt, status, counts, self.segment))
+
+    def _unwrap(self, rseq: int, rt: int) -> bool:
+        """Advance the unwrapped ``seq`` and ``t_us`` by the modular steps to the raw
+        ``rseq`` and ``rt`` (a backwards seq jump starts a segment); False for a
+        duplicate (dropped)."""
+        c = self.counters
         if self._last_seq is not None:
             ds = (rseq - self._last_seq) % UINT32
             if ds == 0:
                 c.seq_duplicates += 1
-                return
+                return False
             if ds >= HALF:
                 c.seq_backwards += 1
                 c.resets += 1
@@ -469,14 +463,14 @@ class StreamReader:
                 c.t_wraps += 1
             self._t64 += dt
         self._last_seq, self._last_t = rseq, rt
-        c.frames += 1
-        if max(status) & 0xF0 and _has_error(status):
-            c.error_frames += 1
-            eb = c.error_bits
-            for i, s in enumerate(status):
-                if s & STATUS_ERROR:
-                    eb[i] += 1
-        out.append((0, self._seq64, self._t64, rseq, rt, status, counts, self.segment))
+        return True
+
+    def _count_errors(self, status: tuple[int, ...]) -> None:
+        c = self.counters
+        c.error_frames += 1
+        for i, s in enumerate(status):
+            if s & STATUS_ERROR:
+                c.error_bits[i] += 1
 
 
 # ====================================================================== whole capture

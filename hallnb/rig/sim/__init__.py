@@ -20,7 +20,7 @@ from pathlib import Path
 from hallnb.rig.sim.device import DeviceParams, SimDevice, make_device
 from hallnb.rig.sim.files import Truth, load_truth, write_take
 from hallnb.rig.sim.programs import PROGRAMS, Motion, default_seconds
-from hallnb.rig.sim.serialstream import SerialFaults, format_lines, parse_faults
+from hallnb.rig.sim.serialstream import SerialFaults, parse_faults
 from hallnb.rig.sim.take import SimTake, simulate_take
 
 __all__ = [
@@ -32,7 +32,6 @@ __all__ = [
     "SimTake",
     "Truth",
     "default_seconds",
-    "format_lines",
     "load_truth",
     "make_device",
     "parse_faults",

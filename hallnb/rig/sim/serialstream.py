@@ -12,7 +12,6 @@ bytes.
 
 from __future__ import annotations
 
-import binascii
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -21,7 +20,13 @@ from hallnb.errors import InputError, ProtocolError
 from hallnb.kernels.lie import exp_so3
 from hallnb.physics.magnetics import field_from_relative_pose
 from hallnb.physics.mlx90393 import STATUS_ERROR
-from hallnb.rig.board.protocol import PROTOCOL_VERSION, PROTOCOL_VERSIONS, Banner, parse_data_line
+from hallnb.rig.board.protocol import (
+    PROTOCOL_VERSION,
+    PROTOCOL_VERSIONS,
+    Banner,
+    format_data_lines,
+    parse_data_line,
+)
 from hallnb.rig.sim.device import SimDevice
 from hallnb.rig.sim.kinematics import Grid, node_poses, relative_pose
 from hallnb.rig.sim.programs import Motion
@@ -40,7 +45,6 @@ CHUNK = 900
 #: Line states recorded in the truth: intact, a byte changed, bytes dropped, replaced by
 #: a ``! `` diagnostic.
 LINE_INTACT, LINE_CORRUPT, LINE_DROPPED, LINE_DIAGNOSTIC = 0, 1, 2, 3
-UINT32 = 1 << 32
 #: Time the board takes to read and print one sensor after its conversion (s, guess).
 READ_TIME_S = 0.3e-3
 
@@ -192,50 +196,6 @@ def check_protocol(version: object) -> int:
     return int(version)
 
 
-def format_lines(
-    seq: np.ndarray,
-    t_us: np.ndarray,
-    status: np.ndarray,
-    counts: np.ndarray,
-    version: int = PROTOCOL_VERSION,
-) -> list[bytes]:
-    """Data lines for a block of samples, CRLF included (vectorised, equal byte for byte
-    to :func:`hallnb.rig.board.protocol.format_data_line` for each row and ``version``).
-
-    seq, t_us : (S,) ints (taken modulo 2**32); status : (S, N); counts : (S, N, 3);
-    version : 2 (CRC-16, the default) or 1 (XOR-8).
-    """
-    version = check_protocol(version)
-    S, N = status.shape
-    if S == 0:
-        return []
-    cols = [np.asarray(seq, np.int64) % UINT32, np.asarray(t_us, np.int64) % UINT32]
-    block = np.empty((S, 2 + 4 * N), dtype=np.int64)
-    block[:, 0], block[:, 1] = cols
-    block[:, 2::4] = np.asarray(status, np.int64) & 0xFF
-    for k in range(3):
-        block[:, 3 + k :: 4] = counts[:, :, k]
-    fmt = "%d,%d" + ",%02X,%d,%d,%d" * N
-    text = ((fmt + "\n") * S) % tuple(block.ravel().tolist())
-    if version == 2:
-        out = "".join(
-            f"${p}*{binascii.crc_hqx(p.encode('ascii'), 0xFFFF):04X}\r\n"
-            for p in text.split("\n")[:-1]
-        ).encode("ascii")
-        return out.splitlines(keepends=True)
-    raw = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
-    nl = np.flatnonzero(raw == 10)
-    cum = np.bitwise_xor.accumulate(raw.astype(np.uint8))
-    end = cum[nl - 1]  # xor up to the last payload byte
-    start = np.concatenate([[0], cum[nl[:-1]]]).astype(np.uint8)  # up to the previous '\n'
-    cc = end ^ start
-    payloads = text.split("\n")[:-1]
-    out = ("".join(f"${p}*{c:02X}\r\n" for p, c in zip(payloads, cc.tolist()))).encode("ascii")
-    lens = np.array([len(p) + 6 for p in payloads])
-    ends = np.cumsum(lens)
-    return [out[a:b] for a, b in zip(ends - lens, ends)]
-
-
 @dataclass
 class SensorChunk:
     """One chunk of the sensor stream and its truth (arrays over the chunk's samples)."""
@@ -324,7 +284,7 @@ def sensor_chunk(
     starts = np.concatenate([np.broadcast_to(np.eye(4), (k.size, 1, 4, 4)), ends[:, :-1]], axis=1)
     seg_rel = np.linalg.solve(starts, ends)
 
-    lines = format_lines(seq, t_us, status, counts, protocol)
+    lines = format_data_lines(seq, t_us, status, counts, protocol)
     state = np.full(k.size, LINE_INTACT)
     r = rng.uniform(size=(3, k.size))
     for j in np.flatnonzero(r[0] < faults.diag_rate):
