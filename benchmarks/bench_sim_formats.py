@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from hallnb.rig.board.protocol import format_data_line
-from hallnb.rig.sim import format_lines
+from hallnb.rig.board.protocol import format_data_lines as format_lines
 from hallnb.rig.sim.files import format_motive_rows
 
 

@@ -485,6 +485,7 @@ def test_format_data_lines_round_trips_and_equals_the_line_by_hand(rng, version,
     assert back.ok.all()
     assert np.array_equal(back.seq, seq % UINT32) and np.array_equal(back.t_us, t_us % UINT32)
     assert np.array_equal(back.status, status & 0xFF) and np.array_equal(back.counts, counts)
+    assert format_data_lines(seq[:5], t_us[:5], status[:5], counts[:5], version) == lines[:5]
     if version == 2:
         assert lines == format_data_lines(seq, t_us, status, counts)  # the default
     assert format_data_lines(seq[:0], t_us[:0], status[:0], counts[:0], version) == []

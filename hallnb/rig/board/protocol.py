@@ -429,7 +429,15 @@ def format_data_lines(
             for p in text.split("\n")[:-1]
         ).encode("ascii")
         return out.splitlines(keepends=True)
+    if T < _XOR8_BLOCK:  # a few lines: numpy's per-call cost would dominate
+        return [
+            f"${p}*{xor8(p.encode('ascii')):02X}\r\n".encode("ascii") for p in text.split("\n")[:-1]
+        ]
     return _xor8_lines(text)
+
+
+#: From this many lines on, the XOR-8 checks come from one running XOR over all bytes.
+_XOR8_BLOCK = 16
 
 
 def _check_count_digits(counts: np.ndarray) -> None:
