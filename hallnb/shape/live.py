@@ -53,6 +53,7 @@ from hallnb.rig.board.protocol import (
     PROTOCOL_VERSION,
     Banner,
     DataLine,
+    DataLines,
     line_spans,
     parse_data_line,
     parse_data_spans,
@@ -82,7 +83,20 @@ class StrainModel(Protocol):
     enables the fast numpy path.
     """
 
-    def predict(self, B: np.ndarray) -> np.ndarray: ...
+    def predict(self, B: np.ndarray) -> np.ndarray:
+        """Strains from fields.
+
+        Parameters
+        ----------
+        B : (n, n_sensors, 3) array
+            Field at each sensor (T).
+
+        Returns
+        -------
+        (n, N, 3) array
+            Strains of each segment (rad/m).
+        """
+        ...
 
 
 class PerSensorModels:
@@ -103,10 +117,22 @@ class PerSensorModels:
 
     @property
     def n_sensors(self) -> int:
+        """The number of sensors (one model each)."""
         return len(self.models)
 
     def predict(self, B: np.ndarray) -> np.ndarray:
-        """``(n, n_sensors, 3)`` T -> ``(n, n_sensors, 3)`` rad/m."""
+        """Strains from fields, sensor ``i``'s model for segment ``i``.
+
+        Parameters
+        ----------
+        B : (n, n_sensors, 3) array
+            Field at each sensor (T).
+
+        Returns
+        -------
+        (n, n_sensors, 3) array
+            Strains of each segment (rad/m).
+        """
         B = as_batch(B, (self.n_sensors, 3), "B (field, T)")
         return np.stack(
             [np.asarray(m.predict(B[..., i, :]), dtype=float) for i, m in enumerate(self.models)],
@@ -114,7 +140,13 @@ class PerSensorModels:
         )
 
     def numpy_weights(self) -> list[dict]:
-        """The per-sensor weight dicts, if every model provides them."""
+        """The per-sensor weight dicts (module docstring), if every model provides them.
+
+        Returns
+        -------
+        list of dict
+            One per sensor, in order.
+        """
         out = []
         for m in self.models:
             w = m.numpy_weights()
@@ -598,8 +630,20 @@ _BLOCK = 16384
 class LiveFrame:
     """The estimate for one data line (base frame, SI units).
 
-    ``B`` (S, 3) T; ``q`` (N, 3) rad/m; ``backbone`` (P, 3) m (base to tip); ``tip``
-    (3,) m; ``markers`` (M, 3) m or ``None``.
+    Parameters
+    ----------
+    seq, t_us : int
+        The line's sequence counter and board time (us), as sent.
+    B : (S, 3) array
+        Field at each sensor (T), in its own frame.
+    q : (N, 3) array
+        Strains of each segment (rad/m): torsion, bending y, bending z.
+    backbone : (P, 3) array
+        Centreline points (m), base first, tip last.
+    tip : (3,) array
+        Tip position (m).
+    markers : (M, 3) array or None
+        Marker positions (m), eq. (7), or None without a marker layout.
     """
 
     seq: int
@@ -613,8 +657,25 @@ class LiveFrame:
 
 @dataclass(frozen=True)
 class LiveBatch:
-    """The estimates for a whole take: the fields of :class:`LiveFrame` with a leading
-    frame axis ``T`` (``seq``, ``t_us`` ``(T,)``); ``n_bad`` counts dropped lines."""
+    """The estimates for a whole take: :class:`LiveFrame`'s fields over ``T`` frames.
+
+    Parameters
+    ----------
+    seq, t_us : (T,) int arrays
+        Sequence counter and board time (us) of each frame.
+    B : (T, S, 3) array
+        Fields (T).
+    q : (T, N, 3) array
+        Strains (rad/m).
+    backbone : (T, P, 3) array
+        Centreline points (m), base first.
+    tip : (T, 3) array
+        Tip positions (m).
+    markers : (T, M, 3) array or None
+        Marker positions (m), or None without a marker layout.
+    n_bad : int
+        Data lines dropped (malformed, bad check, wrong sensor count).
+    """
 
     seq: np.ndarray
     t_us: np.ndarray
@@ -624,6 +685,19 @@ class LiveBatch:
     tip: np.ndarray
     markers: np.ndarray | None
     n_bad: int = 0
+
+
+def _rod_and_markers(
+    manipulator: Manipulator | Rod, markers: MarkerLayout | None
+) -> tuple[Rod, MarkerLayout | None]:
+    """The rod and the marker layout (``markers``, else the Manipulator's) to estimate."""
+    if isinstance(manipulator, Manipulator):
+        return manipulator.rod, markers if markers is not None else manipulator.markers
+    if isinstance(manipulator, Rod):
+        return manipulator, markers
+    raise InputError(
+        f"manipulator: expected a Manipulator or a Rod, got {type(manipulator).__name__}"
+    )
 
 
 class LiveEstimator:
@@ -641,10 +715,20 @@ class LiveEstimator:
         The board's banner; needed before the first data line, and replaced by any
         banner line passed to :meth:`update`.
     n_points : int
-        Backbone points, evenly spaced from base (first) to tip (last).
+        Backbone points, evenly spaced from base (first) to tip (last), >= 2.
+    markers : MarkerLayout, optional
+        The markers to estimate; overrides the Manipulator's.
     skip_bad : bool
         If true, a malformed line counts in :attr:`n_bad` and :meth:`update` returns
         ``None``; if false (default) it raises :class:`~hallnb.errors.ProtocolError`.
+
+    Raises
+    ------
+    InputError
+        Not a Manipulator or Rod, no ``predict``, ``n_points`` below 2, or not one
+        network per segment.
+    ProtocolError
+        The banner does not parse, or has not one sensor per segment.
     """
 
     def __init__(
@@ -656,15 +740,7 @@ class LiveEstimator:
         markers: MarkerLayout | None = None,
         skip_bad: bool = False,
     ) -> None:
-        if isinstance(manipulator, Manipulator):
-            rod = manipulator.rod
-            markers = markers if markers is not None else manipulator.markers
-        elif isinstance(manipulator, Rod):
-            rod = manipulator
-        else:
-            raise InputError(
-                f"manipulator: expected a Manipulator or a Rod, got {type(manipulator).__name__}"
-            )
+        rod, markers = _rod_and_markers(manipulator, markers)
         if not callable(getattr(model, "predict", None)) and not isinstance(model, (list, tuple)):
             raise InputError(
                 f"model: expected a strain model with predict(B) (StrainModel), got "
@@ -685,16 +761,7 @@ class LiveEstimator:
             )
         self.s = np.linspace(0.0, rod.total_length, int(n_points))
         self._n_bb = self.s.size
-        s_all = self.s if markers is None else np.concatenate([self.s, markers.s_array])
-        p_all = None
-        if markers is not None:
-            p_all = np.concatenate([np.zeros((self._n_bb, 3)), markers.p_array])
-        self.kinematics = FrameKinematics(rod, s_all, p_all)  # one frame: all points at once
-        # the batch path: backbone and markers apart, each already in segment order
-        self._kin_backbone = FrameKinematics(rod, self.s)
-        self._kin_markers = (
-            None if markers is None else FrameKinematics(rod, markers.s_array, markers.p_array)
-        )
+        self._setup_kinematics(rod, markers)
         self.n_bad = 0
         self.n_frames = 0
         self.skip_bad = bool(skip_bad)
@@ -702,9 +769,38 @@ class LiveEstimator:
         if banner is not None:
             self.set_banner(banner)
 
+    def _setup_kinematics(self, rod: Rod, markers: MarkerLayout | None) -> None:
+        """The rod's kinematics for the fixed points: all at once for one frame, the
+        backbone and the markers apart for a batch (each already in segment order)."""
+        s_all = self.s if markers is None else np.concatenate([self.s, markers.s_array])
+        p_all = None
+        if markers is not None:
+            p_all = np.concatenate([np.zeros((self._n_bb, 3)), markers.p_array])
+        self.kinematics = FrameKinematics(rod, s_all, p_all)
+        self._kin_backbone = FrameKinematics(rod, self.s)
+        self._kin_markers = (
+            None if markers is None else FrameKinematics(rod, markers.s_array, markers.p_array)
+        )
+
     # ------------------------------------------------------------------ setup
     def set_banner(self, banner: Banner | str | bytes) -> None:
-        """Use this banner's sensor count and counts-to-tesla scale from now on."""
+        """Use this banner's sensor count, protocol version and counts-to-tesla scale.
+
+        Parameters
+        ----------
+        banner : Banner, str or bytes
+            The banner, or its line.
+
+        Raises
+        ------
+        ProtocolError
+            The line does not parse, or the banner has not one sensor per segment.
+        """
+        banner = self._checked_banner(banner)
+        self.banner = banner
+        self._sens = np.asarray(banner.settings.sensitivity, dtype=float)
+
+    def _checked_banner(self, banner: Banner | str | bytes) -> Banner:
         if not isinstance(banner, Banner):
             banner = Banner.parse(banner)
         if banner.n_sensors != self.rod.n_segments:
@@ -712,8 +808,7 @@ class LiveEstimator:
                 f"banner: {banner.n_sensors} sensors, but the rod has {self.rod.n_segments} "
                 "segments; expected one sensor per segment"
             )
-        self.banner = banner
-        self._sens = np.asarray(banner.settings.sensitivity, dtype=float)
+        return banner
 
     def _need_banner(self) -> Banner:
         if self.banner is None:
@@ -722,9 +817,19 @@ class LiveEstimator:
 
     # ------------------------------------------------------------------ one frame
     def estimate_frame(self, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Strains ``(N, 3)`` and all point positions ``(P + M, 3)`` for fields ``(S, 3)`` T.
+        """Strains and all point positions of one frame; the hot path, no input checks.
 
-        The hot path: no input checks.
+        Parameters
+        ----------
+        B : (S, 3) array
+            Field at each sensor (T).
+
+        Returns
+        -------
+        q : (N, 3) array
+            Strains (rad/m).
+        points : (P + M, 3) array
+            Backbone points then markers (m).
         """
         if self.fast is not None:
             q = self.fast.predict_frame(B)
@@ -745,31 +850,28 @@ class LiveEstimator:
     def update(self, item: bytes | str | DataLine) -> LiveFrame | None:
         """Process one line or parsed frame.
 
-        Banner lines set the scale and return ``None``; diagnostics (``!``) and empty
-        lines return ``None``; a data line returns its :class:`LiveFrame`.
+        Parameters
+        ----------
+        item : bytes, str or DataLine
+            A line of the stream (line end optional) or a parsed data line.
+
+        Returns
+        -------
+        LiveFrame or None
+            The frame's estimate for a data line; None for a banner line (which sets the
+            scale), a diagnostic (``!``), an empty line, or a bad line with ``skip_bad``.
+
+        Raises
+        ------
+        ProtocolError
+            A bad line (without ``skip_bad``), or a data line before any banner.
         """
         if isinstance(item, DataLine):
             frame = item
         else:
-            if isinstance(item, str):
-                item = item.encode("ascii", errors="replace")
-            if not isinstance(item, (bytes, bytearray)):
-                raise InputError(
-                    f"update: expected bytes, str or DataLine, got {type(item).__name__}"
-                )
-            head = item.lstrip()[:1]
-            if head != b"$":
-                if item.startswith(BANNER_PREFIX.encode()):
-                    self.set_banner(bytes(item))
-                    return None
-                if head in (b"!", b""):
-                    return None
-                return self._bad(ProtocolError(f"line: not a data line, got {bytes(item[:20])!r}"))
-            try:
-                banner = self._need_banner()
-                frame = parse_data_line(bytes(item), banner.n_sensors, banner.version)
-            except ProtocolError as exc:
-                return self._bad(exc)
+            frame = self._parse_item(item)
+            if frame is None:
+                return None
         banner = self._need_banner()
         if frame.counts.shape != (banner.n_sensors, 3):
             return self._bad(
@@ -780,8 +882,40 @@ class LiveEstimator:
             )
         return self.frame_from_counts(frame.seq, frame.t_us, frame.counts)
 
+    def _parse_item(self, item: bytes | str) -> DataLine | None:
+        """A line as a :class:`DataLine`, or None (a banner, diagnostic, empty or bad line)."""
+        if isinstance(item, str):
+            item = item.encode("ascii", errors="replace")
+        if not isinstance(item, (bytes, bytearray)):
+            raise InputError(f"update: expected bytes, str or DataLine, got {type(item).__name__}")
+        head = item.lstrip()[:1]
+        if head != b"$":
+            if item.startswith(BANNER_PREFIX.encode()):
+                self.set_banner(bytes(item))
+                return None
+            if head in (b"!", b""):
+                return None
+            return self._bad(ProtocolError(f"line: not a data line, got {bytes(item[:20])!r}"))
+        try:
+            banner = self._need_banner()
+            return parse_data_line(bytes(item), banner.n_sensors, banner.version)
+        except ProtocolError as exc:
+            return self._bad(exc)
+
     def frame_from_counts(self, seq: int, t_us: int, counts: np.ndarray) -> LiveFrame:
-        """The :class:`LiveFrame` of one frame's counts ``(S, 3)`` (after the parse)."""
+        """The estimate of one frame from its counts (after the parse).
+
+        Parameters
+        ----------
+        seq, t_us : int
+            The frame's sequence counter and board time (us).
+        counts : (S, 3) int array
+            Counts of each sensor, scaled to tesla by the banner in force.
+
+        Returns
+        -------
+        LiveFrame
+        """
         B = counts * self._sens
         q, pts = self.estimate_frame(B)
         self.n_frames += 1
@@ -806,7 +940,22 @@ class LiveEstimator:
     def estimate(
         self, B: object, seq: object | None = None, t_us: object | None = None, n_bad: int = 0
     ) -> LiveBatch:
-        """All frames at once: fields ``(T, S, 3)`` T -> :class:`LiveBatch`."""
+        """All frames at once: one network pass, one rod pass.
+
+        Parameters
+        ----------
+        B : (T, S, 3) array
+            Fields (T).
+        seq, t_us : (T,) int arrays, optional
+            Sequence counter and board time (us) of each frame (default ``0 .. T-1`` and
+            zeros).
+        n_bad : int
+            Dropped lines, passed through to the result.
+
+        Returns
+        -------
+        LiveBatch
+        """
         B = as_batch(B, (self.rod.n_segments, 3), "B (field, T)")
         if B.ndim != 3:
             raise InputError(f"B (field, T): expected shape (T, S, 3), got {B.shape}")
@@ -831,22 +980,55 @@ class LiveEstimator:
         )
 
     def replay(self, data: bytes | Iterable[bytes]) -> LiveBatch:
-        """A recorded take (``serial.log`` bytes or its lines) at once: the batch path.
+        """A recorded take at once: the batch path.
 
         Banner lines set the scale for the data lines after them; diagnostics, empty
         lines and garbage (before the first banner, for example) are skipped; malformed
         data lines are dropped and counted in ``n_bad`` (never raised).
+
+        Parameters
+        ----------
+        data : bytes or iterable of bytes
+            ``serial.log`` bytes, or its lines.
+
+        Returns
+        -------
+        LiveBatch
+            The intact data lines' estimates, in order.
+
+        Raises
+        ------
+        ProtocolError
+            A banner that does not parse or has not one sensor per segment, or data lines
+            before any banner when the estimator has none.
         """
         if not isinstance(data, (bytes, bytearray)):
             data = b"\n".join(bytes(ln).rstrip(b"\r\n") for ln in data)
         arr, starts, ends = line_spans(bytes(data))
         first = arr[np.minimum(starts, max(arr.size - 1, 0))] if arr.size else starts * 0
         nonempty = ends > starts
-        is_data = nonempty & (first == 36)
+        banners, banner_at = self._replay_banners(data, starts, ends, nonempty & (first == 35))
+        rows = np.flatnonzero(nonempty & (first == 36))  # "$"
+        run = np.searchsorted(banner_at, rows, side="right") - 1
+        if banners[0] is None and np.any(run == 0):
+            raise ProtocolError("data lines before any banner: pass banner= to the estimator")
+        versions = np.array([PROTOCOL_VERSION if b is None else b.version for b in banners])
+        parsed = _parse_blocks(arr, starts[rows], ends[rows], self.rod.n_segments, versions[run])
+        sens = np.array(
+            [np.zeros(3) if b is None else np.asarray(b.settings.sensitivity) for b in banners]
+        )
+        B = parsed.counts * sens[run[parsed.ok]][:, None, :]
+        return self.estimate(B, parsed.seq, parsed.t_us, int((~parsed.ok).sum()))
+
+    def _replay_banners(
+        self, data: bytes, starts: np.ndarray, ends: np.ndarray, maybe: np.ndarray
+    ) -> tuple[list[Banner | None], np.ndarray]:
+        """The banners in force: the estimator's (or None) from line -1, then each banner
+        line's (of the lines ``maybe`` starting ``#``) from its line index on."""
         prefix = BANNER_PREFIX.encode()
         banners: list[Banner | None] = [self.banner]
         banner_at = [-1]
-        for j in np.flatnonzero(nonempty & (first == ord(prefix[:1]))):
+        for j in np.flatnonzero(maybe):
             line = bytes(data[starts[j] : ends[j]])
             if line.startswith(prefix):
                 b = Banner.parse(line)
@@ -857,26 +1039,18 @@ class LiveEstimator:
                     )
                 banners.append(b)
                 banner_at.append(int(j))
-        rows = np.flatnonzero(is_data)
-        run = np.searchsorted(np.asarray(banner_at), rows, side="right") - 1
-        if banners[0] is None and np.any(run == 0):
-            raise ProtocolError("data lines before any banner: pass banner= to the estimator")
-        S = self.rod.n_segments
-        versions = np.array([PROTOCOL_VERSION if b is None else b.version for b in banners])
-        ver = versions[run]
-        parts = [
-            parse_data_spans(
-                arr,
-                starts[rows[a : a + _BLOCK]],
-                ends[rows[a : a + _BLOCK]],
-                S,
-                ver[a : a + _BLOCK],
-            )
-            for a in range(0, max(rows.size, 1), _BLOCK)  # blocks of lines, for the cache
-        ]
-        seq, t_us, counts, ok = (np.concatenate([p[i] for p in parts]) for i in (0, 1, 3, 4))
-        sens = np.array(
-            [np.zeros(3) if b is None else np.asarray(b.settings.sensitivity) for b in banners]
+        return banners, np.asarray(banner_at)
+
+
+def _parse_blocks(
+    arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, n_sensors: int, version: np.ndarray
+) -> DataLines:
+    """:func:`~hallnb.rig.board.protocol.parse_data_spans` in blocks of :data:`_BLOCK`
+    lines (for the cache), joined."""
+    parts = [
+        parse_data_spans(
+            arr, starts[a : a + _BLOCK], ends[a : a + _BLOCK], n_sensors, version[a : a + _BLOCK]
         )
-        B = counts * sens[run[ok]][:, None, :]
-        return self.estimate(B, seq, t_us, int((~ok).sum()))
+        for a in range(0, max(starts.size, 1), _BLOCK)
+    ]
+    return DataLines(*(np.concatenate([p[i] for p in parts]) for i in range(5)))
