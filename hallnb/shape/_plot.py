@@ -58,6 +58,28 @@ def _setup_axes(ax, centre: np.ndarray, half: float) -> None:
     ax.set_box_aspect((1, 1, 1))
 
 
+def _draw_snapshot(
+    ax, length_mm: float, bb: np.ndarray, mt: np.ndarray | None, mp: np.ndarray | None
+) -> None:
+    """One panel: the straight rod (``length_mm``), the reconstructed centreline ``bb``
+    ``(P, 3)`` m, its markers ``mp`` and the tracked ones ``mt`` ``(M, 3)`` m."""
+    ax.plot([0, length_mm], [0, 0], [0, 0], ":", color="0.5", lw=1, label="straight rod")
+    p = bb * _MM
+    ax.plot(p[:, 0], p[:, 1], p[:, 2], "-", color="C0", lw=2.5, label="reconstructed rod")
+    if mp is not None:
+        m = mp * _MM
+        ax.scatter(
+            m[:, 0], m[:, 1], m[:, 2], color="C0", marker="x", s=22,
+            label="reconstructed markers",
+        )  # fmt: skip
+    if mt is not None:
+        m = mt * _MM
+        ax.scatter(
+            m[:, 0], m[:, 1], m[:, 2], facecolors="none", edgecolors="C3", s=30,
+            label="tracked markers (mocap)",
+        )  # fmt: skip
+
+
 def plot_snapshots(
     backbone: object,
     frames: Sequence[int],
@@ -81,6 +103,14 @@ def plot_snapshots(
         Markers of the reconstructed shape (m), drawn as crosses.
     times : (T,) array, optional
         Time of each frame (s), for the panel titles.
+    title : str
+        The figure's title.
+    ncols : int
+        Panels per row.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
     """
     bb, mt = _check_take(backbone, markers_true)
     _, mp = _check_take(bb, markers_pred)
@@ -94,21 +124,8 @@ def plot_snapshots(
     length = float(np.linalg.norm(np.diff(bb[frames[0]], axis=0), axis=1).sum()) * _MM
     for k, f in enumerate(frames):
         ax = fig.add_subplot(nrows, ncols, k + 1, projection="3d")
-        ax.plot([0, length], [0, 0], [0, 0], ":", color="0.5", lw=1, label="straight rod")
-        p = bb[f] * _MM
-        ax.plot(p[:, 0], p[:, 1], p[:, 2], "-", color="C0", lw=2.5, label="reconstructed rod")
-        if mp is not None:
-            m = mp[f] * _MM
-            ax.scatter(
-                m[:, 0], m[:, 1], m[:, 2], color="C0", marker="x", s=22,
-                label="reconstructed markers",
-            )  # fmt: skip
-        if mt is not None:
-            m = mt[f] * _MM
-            ax.scatter(
-                m[:, 0], m[:, 1], m[:, 2], facecolors="none", edgecolors="C3", s=30,
-                label="tracked markers (mocap)",
-            )  # fmt: skip
+        _draw_snapshot(ax, length, bb[f], None if mt is None else mt[f],
+                       None if mp is None else mp[f])  # fmt: skip
         _setup_axes(ax, centre, half)
         ax.tick_params(labelsize=7, pad=0)
         ax.set_title(f"t = {float(np.asarray(times)[f]):.2f} s" if times is not None else f"#{f}")
@@ -135,10 +152,16 @@ def plot_marker_errors(
         Euclidean error per frame and marker (m), NaN where occluded
         (:func:`hallnb.shape.reconstruct.marker_distances`); ``(T,)`` for a tip error.
     names : sequence of M str
+        Marker names, for the legend.
     title : str
+        The axes' title.
     ylabel : str
         What is plotted (default "position error"); the unit, mm, is added here because
         this function scales the errors to mm.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
     """
     t = as_batch(t, (), "t (s)").reshape(-1)
     e = np.asarray(errors, dtype=float)

@@ -62,15 +62,22 @@ _MM = 1e3
 class Reconstruction:
     """The reconstructed shape of a take, all in the base frame (m).
 
-    Attributes
+    Parameters
     ----------
-    q : (T, N, 3) strains (rad/m) it was made from.
-    backbone : (T, P, 3) centreline points at ``s`` (m).
-    s : (P,) arc lengths of the backbone points (m).
-    tip : (T, 3) tip position (m).
-    tip_pose : (T, 4, 4) tip frame.
-    markers : (T, M, 3) marker positions, or ``None`` without a marker layout.
-    marker_names : names of the markers (empty without a layout).
+    q : (T, N, 3) array
+        Strains (rad/m) it was made from.
+    backbone : (T, P, 3) array
+        Centreline points at ``s`` (m), eq. (4).
+    s : (P,) array
+        Arc lengths of the backbone points (m).
+    tip : (T, 3) array
+        Tip position (m).
+    tip_pose : (T, 4, 4) array
+        Tip frame (rotation, position in m).
+    markers : (T, M, 3) array or None
+        Marker positions (m), eq. (7), or ``None`` without a marker layout.
+    marker_names : tuple of str
+        Names of the markers (empty without a layout).
     """
 
     q: np.ndarray
@@ -91,7 +98,22 @@ def _rod_of(model: Manipulator | Rod) -> Rod:
 
 
 def marker_positions(rod: Rod, q: object, layout: MarkerLayout) -> np.ndarray:
-    """Marker positions ``g_s(s_i) p_i,l`` (eq. (4), (7)): ``(..., N, 3) -> (..., M, 3)`` m."""
+    """Marker positions ``g_s(s_i) p_i,l`` (eq. (4), (7)).
+
+    Parameters
+    ----------
+    rod : Rod
+        The rod.
+    q : (..., N, 3) array
+        Strains per segment (rad/m).
+    layout : MarkerLayout
+        Arc length and cross-section offset of each marker.
+
+    Returns
+    -------
+    (..., M, 3) array
+        Marker positions in the base frame (m).
+    """
     if not isinstance(layout, MarkerLayout):
         raise InputError(f"layout: expected a MarkerLayout, got {type(layout).__name__}")
     return rod.points(q, layout.s_array, layout.p_array)
@@ -162,9 +184,20 @@ def _points_pair(pred: object, true: object, what: str) -> tuple[np.ndarray, np.
 
 
 def marker_distances(pred_pts: object, true_pts: object) -> np.ndarray:
-    """Euclidean distance per frame and marker, ``(T, M, 3) x2 -> (T, M)`` m.
+    """Euclidean distance per frame and marker.
 
-    NaN where the tracked marker is occluded (any NaN coordinate).
+    Parameters
+    ----------
+    pred_pts : (T, M, 3) array
+        Marker positions of the reconstructed shape (m), finite.
+    true_pts : (T, M, 3) array
+        Tracked marker positions (m), NaN where occluded.
+
+    Returns
+    -------
+    (T, M) array
+        ``|pred - true|`` (m); NaN where the tracked marker is occluded (any NaN
+        coordinate).
     """
     p, t = _points_pair(pred_pts, true_pts, "marker positions")
     return np.linalg.norm(p - t, axis=-1)
@@ -287,6 +320,13 @@ def table_iii(
     df = _errors_frame(results_by_mode).copy()
     labels = dict(labels or {})
     df["mode"] = df["mode"].map(lambda m: labels.get(m, m))
+    _check_one_table_per_mode(df)
+    ours = df.pivot_table(index="mode", columns="m", values=stat, aggfunc="first", dropna=False)
+    return _beside_the_paper(ours)
+
+
+def _check_one_table_per_mode(df: pd.DataFrame) -> None:
+    """Raise :class:`InputError` if a marker appears twice in a mode."""
     dup = df.duplicated(["mode", "m"])
     if dup.any():
         first = df.loc[dup, ["mode", "m"]].iloc[0].tolist()
@@ -295,7 +335,11 @@ def table_iii(
             "expected one marker_errors() table per mode (concatenate the frames of several "
             "takes of one mode before computing it)"
         )
-    ours = df.pivot_table(index="mode", columns="m", values=stat, aggfunc="first", dropna=False)
+
+
+def _beside_the_paper(ours: pd.DataFrame) -> pd.DataFrame:
+    """Our cells (index mode, columns ``m1`` ..) and Table III's, column by column, with
+    the largest cell of each row."""
     ms = sorted(set(ours.columns) | {f"m{i}" for i in range(1, 6)}, key=lambda m: int(m[1:]))
     modes = list(TABLE3) + [m for m in ours.index if m not in TABLE3]
     out = pd.DataFrame(index=pd.Index(modes, name="mode"))
@@ -317,11 +361,21 @@ def marker_error_summary(
 ) -> pd.DataFrame:
     """The headline of Sec. IV-B: the largest marker error and its share of the length.
 
-    Rows: ``largest table cell`` (the largest per-marker mean error over all modes, the
-    statistic the paper's "maximum marker position error of 11 mm" refers to), the same
-    as % of ``total_length``, the largest RMSE cell, and the largest single-frame error
-    (mm and %), which the paper does not give. Columns ``ours``, ``paper``, ``paper is``
-    (``"value"``, ``"upper bound"`` or ``"not reported"``), ``unit``.
+    Parameters
+    ----------
+    results_by_mode : mapping mode -> DataFrame, or one DataFrame
+        Outputs of :func:`marker_errors`, as for :func:`table_iii`.
+    total_length : float
+        The rod's length (m), for the % rows.
+
+    Returns
+    -------
+    DataFrame
+        Rows: the largest per-marker mean error over all modes (the statistic the
+        paper's "maximum marker position error of 11 mm" refers to), the same as % of
+        ``total_length``, the largest RMSE cell, and the largest single-frame error (mm
+        and %), which the paper does not give. Columns ``ours``, ``paper``, ``paper is``
+        (``"value"``, ``"upper bound"`` or ``"not reported"``), ``unit``.
     """
     if not (np.isfinite(total_length) and total_length > 0):
         raise InputError(f"total_length: expected a positive length in m, got {total_length}")
@@ -346,7 +400,20 @@ def marker_error_summary(
 
 
 def tip_errors(pred_tip: object, true_tip: object) -> np.ndarray:
-    """Tip position error per frame, ``(T, 3) x2 -> (T,)`` m; NaN where not tracked."""
+    """Tip position error per frame (Sec. IV-A).
+
+    Parameters
+    ----------
+    pred_tip : (T, 3) array
+        Reconstructed tip positions (m), finite.
+    true_tip : (T, 3) array
+        Tracked tip positions (m), NaN where not tracked.
+
+    Returns
+    -------
+    (T,) array
+        ``|pred - true|`` (m); NaN where not tracked.
+    """
     p, t = _points_pair(pred_tip, true_tip, "tip positions")
     return np.linalg.norm(p - t, axis=-1)
 
