@@ -75,7 +75,18 @@ UINT32 = 1 << 32
 
 
 def xor8(payload: bytes) -> int:
-    """XOR of all bytes of ``payload`` (protocol v1's checksum)."""
+    """XOR of all bytes of ``payload`` (protocol v1's checksum).
+
+    Parameters
+    ----------
+    payload : bytes
+        The bytes between ``$`` and ``*``.
+
+    Returns
+    -------
+    int
+        0-255.
+    """
     return reduce(xor, payload, 0)
 
 
@@ -84,6 +95,16 @@ def crc16(payload: bytes) -> int:
 
     Polynomial 0x1021, initial value 0xFFFF, no reflection of input or output, no final
     XOR; the check value of ``b"123456789"`` is 0x29B1.
+
+    Parameters
+    ----------
+    payload : bytes
+        The bytes between ``$`` and ``*``.
+
+    Returns
+    -------
+    int
+        0-0xFFFF.
     """
     return binascii.crc_hqx(payload, 0xFFFF)
 
@@ -95,8 +116,25 @@ def _check_version(version: object, what: str) -> int:
 
 
 def checksum(payload: bytes, version: int = PROTOCOL_VERSION) -> int:
-    """The check of ``payload`` (the text between ``$`` and ``*``) in protocol ``version``:
-    :func:`crc16` for 2, :func:`xor8` for 1."""
+    """The check of a payload in a protocol version.
+
+    Parameters
+    ----------
+    payload : bytes
+        The text between ``$`` and ``*``.
+    version : {2, 1}
+        2: :func:`crc16`; 1: :func:`xor8`.
+
+    Returns
+    -------
+    int
+        The check.
+
+    Raises
+    ------
+    ProtocolError
+        ``version`` is not 1 or 2.
+    """
     return crc16(payload) if _check_version(version, "checksum") == 2 else xor8(payload)
 
 
@@ -171,10 +209,17 @@ class Banner:
 
     @property
     def n_sensors(self) -> int:
+        """The number of sensors (one per address)."""
         return len(self.addresses)
 
     def format(self) -> str:
-        """The banner line without its CRLF."""
+        """The banner line.
+
+        Returns
+        -------
+        str
+            ``# hallnb-fw <version> sensors=... rate=...`` without its CRLF.
+        """
         f = self.settings.banner_fields()
         addr = ",".join(f"0x{a:02X}" for a in self.addresses)
         return (
@@ -190,42 +235,26 @@ class Banner:
         The grammar is strict (docs/protocol.md): version 1 or 2, single spaces between
         fields, each field once, no unknown field, values as the firmware writes them
         (decimal without sign or leading zeros, uppercase hex ``0xHH`` addresses of 7 bits,
-        a positional decimal rate > 0). Raises :class:`ProtocolError` saying which field
-        breaks it.
+        a positional decimal rate > 0).
+
+        Parameters
+        ----------
+        line : str or bytes
+            The line.
+
+        Returns
+        -------
+        Banner
+
+        Raises
+        ------
+        ProtocolError
+            Saying which field breaks the grammar.
         """
         if isinstance(line, bytes):
             line = line.decode("ascii", errors="replace")
         text = line.rstrip("\r\n")
-        if not text.startswith(BANNER_PREFIX):
-            raise ProtocolError(f"banner: expected a line starting {BANNER_PREFIX!r}, got {text!r}")
-        parts = text[len(BANNER_PREFIX) :].split(" ")
-        if "" in parts:
-            raise ProtocolError(f"banner: expected fields separated by single spaces, got {text!r}")
-        if _VERSION.fullmatch(parts[0]) is None:
-            raise ProtocolError(f"banner: version must be an integer, got {parts[0]!r}")
-        version = int(parts[0])
-        if version not in PROTOCOL_VERSIONS:
-            raise ProtocolError(
-                f"banner: protocol version {version} is not supported (want 1 or 2)"
-            )
-        kv: dict[str, str] = {}
-        for p in parts[1:]:
-            k, eq, v = p.partition("=")
-            if not eq:
-                raise ProtocolError(f"banner: expected key=value, got {p!r} in {text!r}")
-            if k not in _BANNER_VALUE:
-                raise ProtocolError(
-                    f"banner: unknown field {k!r} in {text!r}; expected {', '.join(_BANNER_VALUE)}"
-                )
-            if k in kv:
-                raise ProtocolError(f"banner: field {k} given twice in {text!r}")
-            pattern, what = _BANNER_VALUE[k]
-            if pattern.fullmatch(v) is None:
-                raise ProtocolError(f"banner: field {k}: expected {what}, got {v!r}")
-            kv[k] = v
-        missing = [k for k in _BANNER_REQUIRED if k not in kv]
-        if missing:
-            raise ProtocolError(f"banner: missing field(s) {', '.join(missing)} in {text!r}")
+        version, kv = _banner_fields(text)
         n = int(kv["sensors"])
         addresses = tuple(int(a, 16) for a in kv["addr"].split(","))
         if len(addresses) != n:
@@ -241,18 +270,56 @@ class Banner:
             raise ProtocolError(
                 f"banner: field rate: expected a finite rate > 0 Hz, got {kv['rate']!r}"
             )
-        try:
-            res_parts = [int(r) for r in kv["res"].split(":")]
-            settings = MLX90393Settings(
-                gain=int(kv["gain"]),
-                res=res_parts[0] if len(res_parts) == 1 else tuple(res_parts),
-                osr=int(kv["osr"]),
-                filt=int(kv["filt"]),
-                hallconf=int(kv.get("hallconf", "0xC"), 16),
-            )
-        except ValueError as exc:  # InputError from the settings
-            raise ProtocolError(f"banner: bad value in {text!r}: {exc}") from exc
+        settings = _banner_settings(kv, text)
         return cls(addresses=addresses, settings=settings, rate=rate, version=version)
+
+
+def _banner_fields(text: str) -> tuple[int, dict[str, str]]:
+    """The version and the ``key=value`` fields of a banner line, each in its grammar."""
+    if not text.startswith(BANNER_PREFIX):
+        raise ProtocolError(f"banner: expected a line starting {BANNER_PREFIX!r}, got {text!r}")
+    parts = text[len(BANNER_PREFIX) :].split(" ")
+    if "" in parts:
+        raise ProtocolError(f"banner: expected fields separated by single spaces, got {text!r}")
+    if _VERSION.fullmatch(parts[0]) is None:
+        raise ProtocolError(f"banner: version must be an integer, got {parts[0]!r}")
+    version = int(parts[0])
+    if version not in PROTOCOL_VERSIONS:
+        raise ProtocolError(f"banner: protocol version {version} is not supported (want 1 or 2)")
+    kv: dict[str, str] = {}
+    for p in parts[1:]:
+        k, eq, v = p.partition("=")
+        if not eq:
+            raise ProtocolError(f"banner: expected key=value, got {p!r} in {text!r}")
+        if k not in _BANNER_VALUE:
+            raise ProtocolError(
+                f"banner: unknown field {k!r} in {text!r}; expected {', '.join(_BANNER_VALUE)}"
+            )
+        if k in kv:
+            raise ProtocolError(f"banner: field {k} given twice in {text!r}")
+        pattern, what = _BANNER_VALUE[k]
+        if pattern.fullmatch(v) is None:
+            raise ProtocolError(f"banner: field {k}: expected {what}, got {v!r}")
+        kv[k] = v
+    missing = [k for k in _BANNER_REQUIRED if k not in kv]
+    if missing:
+        raise ProtocolError(f"banner: missing field(s) {', '.join(missing)} in {text!r}")
+    return version, kv
+
+
+def _banner_settings(kv: dict[str, str], text: str) -> MLX90393Settings:
+    """The sensor settings of a banner's fields (illegal combinations refused)."""
+    try:
+        res_parts = [int(r) for r in kv["res"].split(":")]
+        return MLX90393Settings(
+            gain=int(kv["gain"]),
+            res=res_parts[0] if len(res_parts) == 1 else tuple(res_parts),
+            osr=int(kv["osr"]),
+            filt=int(kv["filt"]),
+            hallconf=int(kv.get("hallconf", "0xC"), 16),
+        )
+    except ValueError as exc:  # InputError from the settings
+        raise ProtocolError(f"banner: bad value in {text!r}: {exc}") from exc
 
 
 @dataclass(frozen=True)

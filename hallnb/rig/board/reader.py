@@ -165,18 +165,43 @@ class ReaderCounters:
         )
 
     def as_dict(self) -> dict[str, object]:
-        """Plain dict (JSON-ready), ``dropped_lines`` included."""
+        """The counters as a plain dict.
+
+        Returns
+        -------
+        dict
+            Field name -> int (``error_bits``: a list), ``dropped_lines`` included;
+            JSON-ready.
+        """
         d = dataclasses.asdict(self)
         d["dropped_lines"] = self.dropped_lines
         return d
 
     def copy(self) -> ReaderCounters:
+        """An independent copy (``error_bits`` copied too).
+
+        Returns
+        -------
+        ReaderCounters
+        """
         return dataclasses.replace(self, error_bits=list(self.error_bits))
 
 
 @dataclass(frozen=True, slots=True)
 class BannerEvent:
-    """A banner. ``reset`` is False for the first banner of the stream, True afterwards."""
+    """A banner line of the stream.
+
+    Parameters
+    ----------
+    banner : Banner
+        The parsed banner, in force from here on.
+    segment : int
+        The segment it starts (0 for the first banner).
+    reset : bool
+        False for the first banner of the stream, True afterwards (a board reset).
+    offset : int
+        Stream offset of the banner's first byte.
+    """
 
     banner: Banner
     segment: int
@@ -186,7 +211,17 @@ class BannerEvent:
 
 @dataclass(frozen=True, slots=True)
 class Diagnostic:
-    """A ``! `` line from the board; ``text`` without the ``! `` and the line end."""
+    """A ``! `` line from the board.
+
+    Parameters
+    ----------
+    text : str
+        The line without the ``! `` and the line end.
+    segment : int
+        The segment it came in (-1 before the first banner).
+    offset : int
+        Stream offset of the line's first byte.
+    """
 
     text: str
     segment: int
@@ -226,6 +261,7 @@ class Frame:
 
     @property
     def t_board_s(self) -> float:
+        """Board time (s), unwrapped within the segment."""
         return self.t_us * 1e-6
 
     @property
@@ -270,8 +306,21 @@ class StreamReader:
     def feed(self, data: bytes) -> list[Event]:
         """Parse ``data`` (appended to what is pending) and return the complete events.
 
-        Any bytes are fine (bad input is counted, never raised); only a non-bytes argument
-        is an :class:`~hallnb.errors.InputError`.
+        Parameters
+        ----------
+        data : bytes, bytearray or memoryview
+            The next chunk of the stream, any length, any content (bad input is counted,
+            never raised).
+
+        Returns
+        -------
+        list of BannerEvent, Frame or Diagnostic
+            The events of the lines this chunk completed, in stream order.
+
+        Raises
+        ------
+        InputError
+            ``data`` is not bytes-like.
         """
         if not isinstance(data, bytes):
             if not isinstance(data, (bytearray, memoryview)):
@@ -280,7 +329,13 @@ class StreamReader:
         return self._events(self._feed_raw(data, final=False))
 
     def flush(self) -> list[Event]:
-        """Parse what is pending as a last line (the end of the stream)."""
+        """Parse what is pending as a last line (the end of the stream).
+
+        Returns
+        -------
+        list of BannerEvent, Frame or Diagnostic
+            The events of that line (none if nothing was pending).
+        """
         return self._events(self._feed_raw(b"", final=True))
 
     # ------------------------------------------------------------------ internals
@@ -528,10 +583,12 @@ class Capture:
 
     @property
     def n_frames(self) -> int:
+        """The number of frames ``n``."""
         return int(self.seq.shape[0])
 
     @property
     def n_sensors(self) -> int:
+        """The number of sensors (the largest of all segments)."""
         return int(self.counts.shape[1])
 
     @property
@@ -540,8 +597,15 @@ class Capture:
         return (self.status & STATUS_ERROR) != 0
 
     def to_dataframe(self) -> pd.DataFrame:
-        """One row per frame: ``segment, seq, t_board_s``, then per sensor ``i`` (1-based)
-        ``st{i}, cx{i}, cy{i}, cz{i}`` (counts) and ``Bx{i}, By{i}, Bz{i}`` (tesla)."""
+        """The capture as a table.
+
+        Returns
+        -------
+        DataFrame
+            One row per frame: ``segment, seq, t_board_s``, then per sensor ``i``
+            (1-based) ``st{i}, cx{i}, cy{i}, cz{i}`` (counts) and ``Bx{i}, By{i}, Bz{i}``
+            (tesla).
+        """
         cols: dict[str, np.ndarray] = {
             "segment": self.segment,
             "seq": self.seq,
@@ -567,12 +631,45 @@ def read_capture(path: str | Path, *, chunk_size: int = 1 << 22) -> Capture:
     chunk_size : int
         Bytes read at a time.
 
+    Returns
+    -------
+    Capture
+        The frames of every segment as arrays, the banners, diagnostics and counters.
+
     Raises
     ------
     ProtocolError
         The file does not exist, cannot be read, or holds no valid banner.
     """
     path = Path(path)
+    reader, raw = _read_raw(path, chunk_size)
+    frames = [r for r in raw if r[0] == 0]
+    diags = tuple(r[1].text for r in raw if r[0] == 1 and isinstance(r[1], Diagnostic))
+    n = len(frames)
+    seq = np.fromiter((r[1] for r in frames), dtype=np.int64, count=n)
+    t_us = np.fromiter((r[2] for r in frames), dtype=np.int64, count=n)
+    seg = np.fromiter((r[7] for r in frames), dtype=np.int64, count=n)
+    counts, status, B = _frame_arrays(frames, seg, reader)
+    t_board_s = t_us * 1e-6
+    for a in (seq, t_us, t_board_s, seg, counts, status, B):
+        a.flags.writeable = False
+    return Capture(
+        path=path,
+        banners=tuple(reader.banners),
+        seq=seq,
+        t_board_s=t_board_s,
+        t_us=t_us,
+        counts=counts,
+        B=B,
+        status=status,
+        segment=seg,
+        diagnostics=diags,
+        counters=reader.counters.copy(),
+    )
+
+
+def _read_raw(path: Path, chunk_size: int) -> tuple[StreamReader, list[tuple]]:
+    """The whole file through a :class:`StreamReader`: the reader and its raw events."""
     reader = StreamReader()
     raw: list[tuple] = []
     try:
@@ -591,13 +688,17 @@ def read_capture(path: str | Path, *, chunk_size: int = 1 << 22) -> Capture:
             f"{BANNER_PREFIX!r}) in {c.bytes} bytes / {c.lines} lines"
             + (f"; {c.bad_banner} malformed banner line(s)" if c.bad_banner else "")
         )
-    frames = [r for r in raw if r[0] == 0]
-    diags = tuple(r[1].text for r in raw if r[0] == 1 and isinstance(r[1], Diagnostic))
+    return reader, raw
+
+
+def _frame_arrays(
+    frames: list[tuple], seg: np.ndarray, reader: StreamReader
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Counts ``(n, S, 3)``, status ``(n, S)`` and field ``(n, S, 3)`` T of the raw frames,
+    ``S`` the most sensors of any segment; a segment with fewer has zero counts, status 0
+    and NaN field in the others."""
     n = len(frames)
     n_s = max(b.n_sensors for b in reader.banners)
-    seq = np.fromiter((r[1] for r in frames), dtype=np.int64, count=n)
-    t_us = np.fromiter((r[2] for r in frames), dtype=np.int64, count=n)
-    seg = np.fromiter((r[7] for r in frames), dtype=np.int64, count=n)
     counts = np.zeros((n, n_s, 3), dtype=np.int64)
     status = np.zeros((n, n_s), dtype=np.uint8)
     B = np.full((n, n_s, 3), np.nan)
@@ -610,19 +711,4 @@ def read_capture(path: str | Path, *, chunk_size: int = 1 << 22) -> Capture:
         counts[idx, :k] = np.array([r[6] for r in sub], dtype=np.int64).reshape(-1, k, 3)
         status[idx, :k] = np.array([r[5] for r in sub], dtype=np.uint8)
         B[idx, :k] = counts[idx, :k] * sens[seg[idx]][:, None, :]
-    t_board_s = t_us * 1e-6
-    for a in (seq, t_us, t_board_s, seg, counts, status, B):
-        a.flags.writeable = False
-    return Capture(
-        path=path,
-        banners=tuple(reader.banners),
-        seq=seq,
-        t_board_s=t_board_s,
-        t_us=t_us,
-        counts=counts,
-        B=B,
-        status=status,
-        segment=seg,
-        diagnostics=diags,
-        counters=reader.counters.copy(),
-    )
+    return counts, status, B
