@@ -235,15 +235,82 @@ def sensor_chunk(
     chunk: int,
     protocol: int = PROTOCOL_VERSION,
 ) -> SensorChunk:
-    """Simulate sampling instants ``chunk * CHUNK .. (chunk + 1) * CHUNK - 1``; the lines
-    in protocol version ``protocol`` (2 or 1)."""
-    p = device.params
+    """Simulate sampling instants ``chunk * CHUNK .. (chunk + 1) * CHUNK - 1``.
+
+    Parameters
+    ----------
+    device : SimDevice
+        The simulated rig.
+    motion : Motion
+        The actuation program.
+    grid : Grid
+        The rod's integration grid.
+    clock : BoardClock
+        The board session's timing.
+    seed : int
+        The take seed; the chunk's generator is ``default_rng([seed, 7, chunk])``.
+    faults : SerialFaults
+        Faults of the serial stream.
+    chunk : int
+        The chunk's index.
+    protocol : {2, 1}
+        Protocol version of the lines.
+
+    Returns
+    -------
+    SensorChunk
+        The chunk's samples (those not lost to a stall), their truth and their lines.
+    """
     n = device.n_segments
     rng = np.random.default_rng([int(seed), 7, int(chunk)])
     k = np.arange(chunk * CHUNK, (chunk + 1) * CHUNK)
-    jitter = rng.integers(0, p.timestamp_jitter_us + 1, size=k.size)
+    jitter = rng.integers(0, device.params.timestamp_jitter_us + 1, size=k.size)
     t_us = clock.nominal_us(k) + jitter
-    # stall: sampling instants inside it are never taken
+    keep, seq = _stall(clock, faults, k)
+    settings = device.settings
+    latency = settings.conversion_time / 2 + (n - 1) / 2 * device.params.trigger_spacing_s
+    t_stamp = clock.to_mocap(t_us)
+    t_meas = t_stamp + latency / clock.scale
+    t_emit = t_stamp + (settings.conversion_time + n * READ_TIME_S) / clock.scale
+
+    u = motion.strains(t_meas - clock.t_start)
+    G, steps = node_poses(grid, u)
+    base = world_base_pose(device, motion, t_meas - clock.t_start)
+    B_mag, B_earth = _sensor_fields(device, grid, G, steps, base)
+    B_true = B_mag + B_earth
+    counts = settings.measure(B_true, rng)
+    status = _status_bytes(device, faults, counts, rng)
+    ends = G[:, grid.seg_end]  # (S, N, 4, 4)
+    starts = np.concatenate([np.broadcast_to(np.eye(4), (k.size, 1, 4, 4)), ends[:, :-1]], axis=1)
+    seg_rel = np.linalg.solve(starts, ends)
+
+    lines = format_data_lines(seq, t_us, status, counts, protocol)
+    state = _line_faults(lines, device, faults, rng, protocol)
+    for j in np.flatnonzero(~keep):
+        lines[j] = b""
+    sel = keep
+    return SensorChunk(
+        k=k[sel],
+        seq=seq[sel],
+        t_us=t_us[sel],
+        t_stamp=t_stamp[sel],
+        t_meas=t_meas[sel],
+        t_emit=t_emit[sel],
+        status=status[sel],
+        counts=counts[sel],
+        B_true=B_true[sel],
+        B_earth=B_earth[sel],
+        u=u[sel],
+        base_pose=base[sel],
+        seg_rel=seg_rel[sel],
+        line_state=state[sel],
+        lines=[ln for ln, s in zip(lines, sel) if s],
+    )
+
+
+def _stall(clock: BoardClock, faults: SerialFaults, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which sampling instants ``k`` are taken (a stall skips those inside it) and the
+    seq of each (seq resumes after a stall without a gap)."""
     keep = np.ones(k.size, bool)
     n_skipped = np.zeros(k.size, np.int64)
     if faults.stall_at_s is not None:
@@ -254,18 +321,17 @@ def sensor_chunk(
         ka = int(np.ceil((a - clock.first_sample_us) * clock.rate_hz / 1e6))
         kb = int(np.ceil((b - clock.first_sample_us) * clock.rate_hz / 1e6))
         n_skipped = np.clip(k - ka, 0, max(kb - ka, 0))
-    seq = k - n_skipped
-    settings = device.settings
-    latency = settings.conversion_time / 2 + (n - 1) / 2 * p.trigger_spacing_s
-    t_stamp = clock.to_mocap(t_us)
-    t_meas = t_stamp + latency / clock.scale
-    t_emit = t_stamp + (settings.conversion_time + n * READ_TIME_S) / clock.scale
+    return keep, k - n_skipped
 
-    u = motion.strains(t_meas - clock.t_start)
-    G, steps = node_poses(grid, u)
-    base = world_base_pose(device, motion, t_meas - clock.t_start)
-    B_mag = np.empty((k.size, n, 3))
-    B_earth = np.empty((k.size, n, 3))
+
+def _sensor_fields(
+    device: SimDevice, grid: Grid, G: np.ndarray, steps: np.ndarray, base: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The magnet's field and the Earth's at each sensor, ``(S, N, 3)`` T each, in the
+    sensors' frames."""
+    S, n = base.shape[0], device.n_segments
+    B_mag = np.empty((S, n, 3))
+    B_earth = np.empty((S, n, 3))
     for i, lay in enumerate(device.layouts):
         g_rel = relative_pose(steps, grid.sensor[i], grid.magnet[i])
         B_mag[:, i] = field_from_relative_pose(lay, g_rel)
@@ -273,22 +339,36 @@ def sensor_chunk(
             base[:, :3, :3] @ G[:, grid.sensor[i], :3, :3] @ exp_so3(np.asarray(lay.sensor_rotvec))
         )
         B_earth[:, i] = np.einsum("tji,j->ti", R_ws, device.earth_field)
-    B_true = B_mag + B_earth
-    counts = settings.measure(B_true, rng)
-    status = np.full((k.size, n), p.status_ok, dtype=np.int64)
-    if p.error_bit_on_clip:
-        status[np.any(settings.clipped(counts), axis=-1)] |= STATUS_ERROR
-    if faults.error_rate > 0:
-        status[rng.uniform(size=(k.size, n)) < faults.error_rate] |= STATUS_ERROR
-    ends = G[:, grid.seg_end]  # (S, N, 4, 4)
-    starts = np.concatenate([np.broadcast_to(np.eye(4), (k.size, 1, 4, 4)), ends[:, :-1]], axis=1)
-    seg_rel = np.linalg.solve(starts, ends)
+    return B_mag, B_earth
 
-    lines = format_data_lines(seq, t_us, status, counts, protocol)
-    state = np.full(k.size, LINE_INTACT)
-    r = rng.uniform(size=(3, k.size))
+
+def _status_bytes(
+    device: SimDevice, faults: SerialFaults, counts: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    """Status ``(S, N)``: the board's OK value, the ERROR bit on clipping (if the device
+    sets it) and at random (``faults.error_rate``)."""
+    p = device.params
+    status = np.full(counts.shape[:2], p.status_ok, dtype=np.int64)
+    if p.error_bit_on_clip:
+        status[np.any(device.settings.clipped(counts), axis=-1)] |= STATUS_ERROR
+    if faults.error_rate > 0:
+        status[rng.uniform(size=counts.shape[:2]) < faults.error_rate] |= STATUS_ERROR
+    return status
+
+
+def _line_faults(
+    lines: list[bytes],
+    device: SimDevice,
+    faults: SerialFaults,
+    rng: np.random.Generator,
+    protocol: int,
+) -> np.ndarray:
+    """Damage ``lines`` in place: diagnostics instead of data, a byte changed, bytes
+    lost; returns each line's state (``LINE_*``)."""
+    state = np.full(len(lines), LINE_INTACT)
+    r = rng.uniform(size=(3, len(lines)))
     for j in np.flatnonzero(r[0] < faults.diag_rate):
-        addr = device.addresses[int(rng.integers(n))]
+        addr = device.addresses[int(rng.integers(device.n_segments))]
         lines[j] = f"! i2c error addr=0x{addr:02X} nack\r\n".encode("ascii")
         state[j] = LINE_DIAGNOSTIC
     for j in np.flatnonzero((r[1] < faults.corrupt_rate) & (state == LINE_INTACT)):
@@ -310,26 +390,7 @@ def sensor_chunk(
                 break
         lines[j] = cut
         state[j] = LINE_DROPPED
-    for j in np.flatnonzero(~keep):
-        lines[j] = b""
-    sel = keep
-    return SensorChunk(
-        k=k[sel],
-        seq=seq[sel],
-        t_us=t_us[sel],
-        t_stamp=t_stamp[sel],
-        t_meas=t_meas[sel],
-        t_emit=t_emit[sel],
-        status=status[sel],
-        counts=counts[sel],
-        B_true=B_true[sel],
-        B_earth=B_earth[sel],
-        u=u[sel],
-        base_pose=base[sel],
-        seg_rel=seg_rel[sel],
-        line_state=state[sel],
-        lines=[ln for ln, s in zip(lines, sel) if s],
-    )
+    return state
 
 
 def _parses(line: bytes, version: int) -> bool:

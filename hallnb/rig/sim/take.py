@@ -309,6 +309,71 @@ def _tqdm_progress(it, desc):
     return tqdm(it, desc=desc, unit="block", leave=False)
 
 
+def _sensor_stream(
+    device: SimDevice,
+    motion: Motion,
+    grid: Grid,
+    clock: BoardClock,
+    seed: int,
+    faults: SerialFaults,
+    protocol: int,
+    prog,
+) -> tuple[bytes, dict, int]:
+    """The board's side of a take: the ``serial.log`` bytes, the sensor truth and the
+    number of samples, through the end of the motion plus the serial tail."""
+    T = motion.duration
+    n_samples = clock.n_samples_until(clock.t_start + T + device.params.serial_tail_s)
+    chunks = [
+        sensor_chunk(device, motion, grid, clock, seed, faults, c, protocol)
+        for c in prog(range(-(-n_samples // CHUNK)), "sensor")
+    ]
+    lines = [ln for c in chunks for ln, k in zip(c.lines, c.k) if k < n_samples]
+    serial = preamble(device, seed, faults, protocol) + b"".join(lines)
+    n_keep = sum(int(np.sum(c.k < n_samples)) for c in chunks)
+    truth = _concat(chunks, n_keep)
+    truth["sensor_pcas"] = _pcas(truth.pop("sensor_seg_rel"), device.manipulator.lengths)
+    field_s = _field_s(device)
+    truth["sensor_field"] = strain_field(device, truth["sensor_u"], field_s).astype(np.float32)
+    truth["sensor_counts"] = truth["sensor_counts"].astype(np.int32)
+    truth["sensor_status"] = truth["sensor_status"].astype(np.uint8)
+    truth["sensor_line_state"] = truth["sensor_line_state"].astype(np.uint8)
+    return serial, truth, n_keep
+
+
+def _device_truth(device: SimDevice, clock: BoardClock) -> dict:
+    """The device's fabrication, clamp and clock, as truth entries."""
+    fab = device.fabrication_dict()
+    out = {f"fab_{k}": v for k, v in fab.items()}
+    out.update(
+        {
+            "clock_offset_us": np.float64(clock.offset_us),
+            "clock_drift_ppm": np.float64(clock.drift_ppm),
+            "clock_t_open": np.float64(clock.t_open),
+            "clock_t_sketch": np.float64(clock.t_sketch),
+            "micros_at_start": np.int64(clock.micros_at_start),
+            "profile": device.profile,
+            "R_clamp": device.R_clamp,
+            "p_clamp": device.p_clamp,
+            "base_body_offset": device.base_body_offset,
+            "tip_body_offset": device.tip_body_offset,
+            "segment_lengths": np.asarray(device.manipulator.lengths),
+        }
+    )
+    return out
+
+
+def _line_counts(line_state: np.ndarray, n_keep: int) -> dict:
+    """take.json's counts of samples and of lines per state."""
+    counts = np.bincount(line_state, minlength=4)
+    return {
+        "sensor_samples": int(n_keep),
+        "sensor_lines_intact": int(counts[0]),
+        "sensor_lines_corrupt": int(counts[1]),
+        "sensor_lines_dropped_bytes": int(counts[2]),
+        "sensor_diagnostics": int(counts[3]),
+    }
+
+
 def simulate_take(
     device: SimDevice,
     program: str,
@@ -344,54 +409,24 @@ def simulate_take(
     faults = SerialFaults() if faults is None else faults
     protocol = check_protocol(protocol)
     prog = _tqdm_progress if progress else _no_progress
-    n = device.n_segments
-    motion = make_motion(program, n, seconds, np.random.default_rng([int(seed), 1]))
+    motion = make_motion(program, device.n_segments, seconds, np.random.default_rng([int(seed), 1]))
     T = motion.duration
     grid = make_grid(device)
     clock = board_clock(device, seed)
-    n_samples = clock.n_samples_until(clock.t_start + T + device.params.serial_tail_s)
-    chunks = [
-        sensor_chunk(device, motion, grid, clock, seed, faults, c, protocol)
-        for c in prog(range(-(-n_samples // CHUNK)), "sensor")
-    ]
-    lines = [ln for c in chunks for ln, k in zip(c.lines, c.k) if k < n_samples]
-    serial = preamble(device, seed, faults, protocol) + b"".join(lines)
-    n_keep = sum(int(np.sum(c.k < n_samples)) for c in chunks)
-    truth = _concat(chunks, n_keep)
-    truth["sensor_pcas"] = _pcas(truth.pop("sensor_seg_rel"), device.manipulator.lengths)
-    field_s = _field_s(device)
-    truth["sensor_field"] = strain_field(device, truth["sensor_u"], field_s).astype(np.float32)
-    truth["sensor_counts"] = truth["sensor_counts"].astype(np.int32)
-    truth["sensor_status"] = truth["sensor_status"].astype(np.uint8)
-    truth["sensor_line_state"] = truth["sensor_line_state"].astype(np.uint8)
+    serial, truth, n_keep = _sensor_stream(
+        device, motion, grid, clock, seed, faults, protocol, prog
+    )
 
     frame0 = first_frame(device, seed)
     data, columns, mtruth = _mocap(device, motion, grid, T, seed, prog, frame0)
     truth.update(mtruth)
     truth["mocap_csv_values"] = data
     truth["mocap_csv_columns"] = np.array(["|".join(c) for c in columns])
-    fab = device.fabrication_dict()
-    truth.update({f"fab_{k}": v for k, v in fab.items()})
-    truth.update(
-        {
-            "clock_offset_us": np.float64(clock.offset_us),
-            "clock_drift_ppm": np.float64(clock.drift_ppm),
-            "clock_t_open": np.float64(clock.t_open),
-            "clock_t_sketch": np.float64(clock.t_sketch),
-            "micros_at_start": np.int64(clock.micros_at_start),
-            "profile": device.profile,
-            "R_clamp": device.R_clamp,
-            "p_clamp": device.p_clamp,
-            "base_body_offset": device.base_body_offset,
-            "tip_body_offset": device.tip_body_offset,
-            "segment_lengths": np.asarray(device.manipulator.lengths),
-        }
-    )
+    truth.update(_device_truth(device, clock))
     take_name = f"sim-{program}-seed{seed}-device{device.device_seed}"
     header = motive_header(
         columns, data.shape[0], device.params.mocap_rate_hz, take_name, seed, frame0
     )
-    counts = np.bincount(truth["sensor_line_state"], minlength=4)
     meta = {
         "format": TAKE_FORMAT,
         "source": "hallnb simulator",
@@ -400,16 +435,12 @@ def simulate_take(
         "seconds": T,
         "seed": int(seed),
         "device_seed": device.device_seed,
-        "segments": n,
+        "segments": device.n_segments,
         "faults": faults.as_dict(),
         "protocol": protocol,
         "sensor_rate_hz": device.params.rate_hz,
         "mocap_rate_hz": device.params.mocap_rate_hz,
-        "sensor_samples": int(n_keep),
-        "sensor_lines_intact": int(counts[0]),
-        "sensor_lines_corrupt": int(counts[1]),
-        "sensor_lines_dropped_bytes": int(counts[2]),
-        "sensor_diagnostics": int(counts[3]),
+        **_line_counts(truth["sensor_line_state"], n_keep),
         "mocap_frames": int(data.shape[0]),
         "mocap_first_frame": frame0,
         "clock": {
