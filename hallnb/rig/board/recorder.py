@@ -360,89 +360,123 @@ def record(
         drv.close()
         raise
     drv.on_bytes = rec.write
-    t0 = time.monotonic()
-    reason = "duration"
-    frames = 0
-    first: float | None = None  # time of the first frame (for the rate)
-    next_report = t0
+    tally = _Tally(t0=time.monotonic())
     interrupted: KeyboardInterrupt | None = None
     write_failed = False
     try:
         drv.wait_banner()
-        end = time.monotonic() + float(seconds)
-        while drv.is_open:
-            evs = drv.poll()
-            for ev in evs:
-                if isinstance(ev, Frame):
-                    frames += 1
-                    if first is None:
-                        first = time.monotonic()
-                elif isinstance(ev, Disconnected):
-                    reason = f"disconnected: {ev.reason}"
-                if on_event is not None:
-                    on_event(ev)
-            now = time.monotonic()
-            rec.tick()  # also while the board is silent
-            if progress is not None and now >= next_report:
-                next_report = now + 0.25
-                progress(_progress(drv, now - t0, frames, first, now))
-            if now >= end:
-                break
-            if not evs:
-                time.sleep(drv.poll_s)
+        _poll(drv, rec, tally, time.monotonic() + float(seconds), progress, on_event)
     except KeyboardInterrupt as exc:
         interrupted = exc
-        reason = f"interrupted: {exc.name}" if isinstance(exc, Interrupted) else "interrupted"
+        tally.reason = f"interrupted: {exc.name}" if isinstance(exc, Interrupted) else "interrupted"
     except ProtocolError as exc:
-        reason = f"error: {exc}"
+        tally.reason = f"error: {exc}"
         raise
     except HallnbError:
         if rec.error is None:
             raise
         write_failed = True
-        reason = f"error: {rec.error}"
+        tally.reason = f"error: {rec.error}"
     finally:
-        for ev in drv.close():
-            frames += isinstance(ev, Frame)
-        elapsed = time.monotonic() - t0
-        rec.close()
-        counters, banner = drv.counters.copy(), drv.banner
-        if rec.error is not None or interrupted is not None:
-            # count what the log holds, not what was read: a write that failed, or a signal
-            # between the write of a chunk and the counting of its frames, set them apart
-            counters, banner = _read_back(rec)
-            frames = counters.frames
-            if rec.error is not None:
-                reason = f"error: {rec.error}"
-        summary = RecordSummary(
-            log_path=rec.path,
-            port=port,
-            end_reason=reason,
-            elapsed_s=elapsed,
-            frames=frames,
-            bytes=rec.bytes_written,
-            stalls=drv.stalls,
-            banner=banner,
-            counters=counters,
-            bytes_read=drv.bytes_read,
-            bytes_lost=drv.bytes_read - rec.bytes_written,
-        )
-        try:
-            rec.write_summary(summary.as_dict())
-            saved = f"the summary is in {SUMMARY_NAME}"
-        except OSError as exc:
-            saved = f"{SUMMARY_NAME} could not be written either ({exc.strerror or exc})"
-        if progress is not None:
-            progress(_progress(drv, elapsed, frames, first, time.monotonic()))
+        summary, saved = _finish(drv, rec, port, tally, interrupted is not None, progress)
     if interrupted is not None:
         raise interrupted
     if write_failed or rec.error is not None:
         raise HallnbError(
             f"{rec.error}: kept {summary.bytes:,} bytes of whole lines ({summary.frames} "
             f"frames), lost {summary.bytes_lost:,} bytes read after them; the take stopped "
-            f"after {elapsed:.1f} s; {saved}"
+            f"after {summary.elapsed_s:.1f} s; {saved}"
         )
     return summary
+
+
+@dataclass
+class _Tally:
+    """What :func:`record` has seen so far (kept when the loop is cut short)."""
+
+    t0: float  # monotonic time of the start
+    reason: str = "duration"
+    frames: int = 0
+    first: float | None = None  # time of the first frame (for the rate)
+
+
+def _poll(
+    drv: Driver,
+    rec: Recorder,
+    tally: _Tally,
+    end: float,
+    progress: Callable[[Progress], None] | None,
+    on_event: Callable[[object], None] | None,
+) -> None:
+    """Read the port until monotonic time ``end`` or until it closes, counting frames and
+    reporting progress about 4 times a second."""
+    next_report = tally.t0
+    while drv.is_open:
+        evs = drv.poll()
+        for ev in evs:
+            if isinstance(ev, Frame):
+                tally.frames += 1
+                if tally.first is None:
+                    tally.first = time.monotonic()
+            elif isinstance(ev, Disconnected):
+                tally.reason = f"disconnected: {ev.reason}"
+            if on_event is not None:
+                on_event(ev)
+        now = time.monotonic()
+        rec.tick()  # also while the board is silent
+        if progress is not None and now >= next_report:
+            next_report = now + 0.25
+            progress(_progress(drv, now - tally.t0, tally.frames, tally.first, now))
+        if now >= end:
+            break
+        if not evs:
+            time.sleep(drv.poll_s)
+
+
+def _finish(
+    drv: Driver,
+    rec: Recorder,
+    port: str,
+    tally: _Tally,
+    interrupted: bool,
+    progress: Callable[[Progress], None] | None,
+) -> tuple[RecordSummary, str]:
+    """Close the port and the log, write the summary; returns it and where it went."""
+    frames = tally.frames
+    reason = tally.reason
+    for ev in drv.close():
+        frames += isinstance(ev, Frame)
+    elapsed = time.monotonic() - tally.t0
+    rec.close()
+    counters, banner = drv.counters.copy(), drv.banner
+    if rec.error is not None or interrupted:
+        # count what the log holds, not what was read: a write that failed, or a signal
+        # between the write of a chunk and the counting of its frames, set them apart
+        counters, banner = _read_back(rec)
+        frames = counters.frames
+        if rec.error is not None:
+            reason = f"error: {rec.error}"
+    summary = RecordSummary(
+        log_path=rec.path,
+        port=port,
+        end_reason=reason,
+        elapsed_s=elapsed,
+        frames=frames,
+        bytes=rec.bytes_written,
+        stalls=drv.stalls,
+        banner=banner,
+        counters=counters,
+        bytes_read=drv.bytes_read,
+        bytes_lost=drv.bytes_read - rec.bytes_written,
+    )
+    try:
+        rec.write_summary(summary.as_dict())
+        saved = f"the summary is in {SUMMARY_NAME}"
+    except OSError as exc:
+        saved = f"{SUMMARY_NAME} could not be written either ({exc.strerror or exc})"
+    if progress is not None:
+        progress(_progress(drv, elapsed, frames, tally.first, time.monotonic()))
+    return summary, saved
 
 
 def _read_back(rec: Recorder) -> tuple[ReaderCounters, Banner | None]:
