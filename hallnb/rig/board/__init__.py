@@ -1,6 +1,7 @@
 """The rig side: serial protocol v1 and v2, the stream reader, the driver and the recorder.
 
-- :mod:`hallnb.rig.board.protocol` -- one line: banner, data line, checksum;
+- :mod:`hallnb.rig.board.protocol` -- the lines: banner, the data line grammar, the one
+  formatter and the one parser (per line and vectorised over many lines), checks;
 - :mod:`hallnb.rig.board.reader` -- a byte stream: :class:`~hallnb.rig.board.reader.StreamReader`,
   :func:`~hallnb.rig.board.reader.read_capture`;
 - :mod:`hallnb.rig.board.driver` -- a serial port (any pyserial URL): reset, banner, stalls,
