@@ -45,11 +45,14 @@ from hallnb.errors import InputError, ProtocolError
 from hallnb.physics.mlx90393 import STATUS_ERROR
 from hallnb.rig.board.protocol import (
     BANNER_PREFIX,
+    LINE_BAD_CHECK,
+    LINE_OK,
+    LINE_OUT_OF_RANGE,
+    LINE_WRONG_COUNT,
     UINT32,
     Banner,
-    checksum,
     data_line_re,
-    line_version,
+    scan_data_line,
 )
 
 __all__ = [
@@ -73,11 +76,6 @@ _BANNER_START = _BANNER[:1]
 
 
 _ANY_DATA = data_line_re(None)
-
-
-def _check_ok(payload: bytes, cc: bytes) -> bool:
-    """The check ``cc`` (2 hex digits: XOR-8, 4: CRC-16) agrees with ``payload``."""
-    return checksum(payload, line_version(cc)) == int(cc, 16)
 
 
 def _has_error(status: tuple[int, ...]) -> bool:
@@ -167,18 +165,43 @@ class ReaderCounters:
         )
 
     def as_dict(self) -> dict[str, object]:
-        """Plain dict (JSON-ready), ``dropped_lines`` included."""
+        """The counters as a plain dict.
+
+        Returns
+        -------
+        dict
+            Field name -> int (``error_bits``: a list), ``dropped_lines`` included;
+            JSON-ready.
+        """
         d = dataclasses.asdict(self)
         d["dropped_lines"] = self.dropped_lines
         return d
 
     def copy(self) -> ReaderCounters:
+        """An independent copy (``error_bits`` copied too).
+
+        Returns
+        -------
+        ReaderCounters
+        """
         return dataclasses.replace(self, error_bits=list(self.error_bits))
 
 
 @dataclass(frozen=True, slots=True)
 class BannerEvent:
-    """A banner. ``reset`` is False for the first banner of the stream, True afterwards."""
+    """A banner line of the stream.
+
+    Parameters
+    ----------
+    banner : Banner
+        The parsed banner, in force from here on.
+    segment : int
+        The segment it starts (0 for the first banner).
+    reset : bool
+        False for the first banner of the stream, True afterwards (a board reset).
+    offset : int
+        Stream offset of the banner's first byte.
+    """
 
     banner: Banner
     segment: int
@@ -188,7 +211,17 @@ class BannerEvent:
 
 @dataclass(frozen=True, slots=True)
 class Diagnostic:
-    """A ``! `` line from the board; ``text`` without the ``! `` and the line end."""
+    """A ``! `` line from the board.
+
+    Parameters
+    ----------
+    text : str
+        The line without the ``! `` and the line end.
+    segment : int
+        The segment it came in (-1 before the first banner).
+    offset : int
+        Stream offset of the line's first byte.
+    """
 
     text: str
     segment: int
@@ -228,6 +261,7 @@ class Frame:
 
     @property
     def t_board_s(self) -> float:
+        """Board time (s), unwrapped within the segment."""
         return self.t_us * 1e-6
 
     @property
@@ -259,8 +293,8 @@ class StreamReader:
         self.segment = -1
         self._buf = b""
         self._offset = 0  # stream offset of _buf[0]
-        self._re: re.Pattern[bytes] | None = None
-        self._any: re.Pattern[bytes] = _ANY_DATA  # any sensor count, the banner's version
+        self._any: re.Pattern[bytes] = _ANY_DATA  # the grammar of the banner's version
+        self._n: int | None = None  # the banner's number of sensors
         self._sens: np.ndarray | None = None
         self._last_seq: int | None = None  # raw
         self._last_t: int = 0
@@ -272,8 +306,21 @@ class StreamReader:
     def feed(self, data: bytes) -> list[Event]:
         """Parse ``data`` (appended to what is pending) and return the complete events.
 
-        Any bytes are fine (bad input is counted, never raised); only a non-bytes argument
-        is an :class:`~hallnb.errors.InputError`.
+        Parameters
+        ----------
+        data : bytes, bytearray or memoryview
+            The next chunk of the stream, any length, any content (bad input is counted,
+            never raised).
+
+        Returns
+        -------
+        list of BannerEvent, Frame or Diagnostic
+            The events of the lines this chunk completed, in stream order.
+
+        Raises
+        ------
+        InputError
+            ``data`` is not bytes-like.
         """
         if not isinstance(data, bytes):
             if not isinstance(data, (bytearray, memoryview)):
@@ -282,7 +329,13 @@ class StreamReader:
         return self._events(self._feed_raw(data, final=False))
 
     def flush(self) -> list[Event]:
-        """Parse what is pending as a last line (the end of the stream)."""
+        """Parse what is pending as a last line (the end of the stream).
+
+        Returns
+        -------
+        list of BannerEvent, Frame or Diagnostic
+            The events of that line (none if nothing was pending).
+        """
         return self._events(self._feed_raw(b"", final=True))
 
     # ------------------------------------------------------------------ internals
@@ -400,53 +453,49 @@ class StreamReader:
         self.banners.append(banner)
         self.segment += 1
         self._seg_sens.append(banner.settings.sensitivity)
-        self._re = data_line_re(banner.n_sensors, banner.version)
         self._any = data_line_re(None, banner.version)
+        self._n = banner.n_sensors
         self._last_seq = None
         eb = self.counters.error_bits
         if len(eb) < banner.n_sensors:
             eb.extend([0] * (banner.n_sensors - len(eb)))
 
     def _data(self, line: bytes, out: list[tuple]) -> None:
+        """A text from ``$`` to the end of its line: a frame, or counted as dropped."""
         c = self.counters
-        m = self._re.fullmatch(line) if self._re is not None else None
-        if m is None:
-            m2 = self._any.fullmatch(line)
-            if m2 is None:
-                if self.banner is None:
-                    c.garbage_bytes_before_banner += len(line)
-                else:
-                    c.malformed += 1
-                return
-            if not _check_ok(*m2.groups()):
-                if self.banner is None:
-                    c.garbage_bytes_before_banner += len(line)
-                else:
-                    c.bad_checksum += 1
-            elif self.banner is None:
+        code, fields = scan_data_line(line, self._any, self._n)
+        if self.banner is None:  # settings unknown: dropped either way
+            if code in (LINE_OK, LINE_OUT_OF_RANGE):
                 c.data_before_banner += 1
             else:
+                c.garbage_bytes_before_banner += len(line)
+            return
+        if code != LINE_OK:
+            if code == LINE_BAD_CHECK:
+                c.bad_checksum += 1
+            elif code == LINE_WRONG_COUNT:
                 c.wrong_sensor_count += 1
+            else:
+                c.malformed += 1
             return
-        payload, cc = m.groups()
-        if not _check_ok(payload, cc):
-            c.bad_checksum += 1
+        rseq, rt, status, counts = fields
+        if not self._unwrap(rseq, rt):
             return
-        parts = payload.split(b",")
-        status = tuple([int(v, 16) for v in parts[2::4]])
-        del parts[2::4]
-        nums = list(map(int, parts))
-        rseq, rt = nums[0], nums[1]
-        counts = nums[2:]
-        if rseq >= UINT32 or rt >= UINT32:
-            c.malformed += 1
-            return
-        # ---- unwrap seq and t within the segment
+        c.frames += 1
+        if max(status) & 0xF0 and _has_error(status):
+            self._count_errors(status)
+        out.append((0, self._seq64, self._t64, rseq, rt, status, counts, self.segment))
+
+    def _unwrap(self, rseq: int, rt: int) -> bool:
+        """Advance the unwrapped ``seq`` and ``t_us`` by the modular steps to the raw
+        ``rseq`` and ``rt`` (a backwards seq jump starts a segment); False for a
+        duplicate (dropped)."""
+        c = self.counters
         if self._last_seq is not None:
             ds = (rseq - self._last_seq) % UINT32
             if ds == 0:
                 c.seq_duplicates += 1
-                return
+                return False
             if ds >= HALF:
                 c.seq_backwards += 1
                 c.resets += 1
@@ -469,14 +518,14 @@ class StreamReader:
                 c.t_wraps += 1
             self._t64 += dt
         self._last_seq, self._last_t = rseq, rt
-        c.frames += 1
-        if max(status) & 0xF0 and _has_error(status):
-            c.error_frames += 1
-            eb = c.error_bits
-            for i, s in enumerate(status):
-                if s & STATUS_ERROR:
-                    eb[i] += 1
-        out.append((0, self._seq64, self._t64, rseq, rt, status, counts, self.segment))
+        return True
+
+    def _count_errors(self, status: tuple[int, ...]) -> None:
+        c = self.counters
+        c.error_frames += 1
+        for i, s in enumerate(status):
+            if s & STATUS_ERROR:
+                c.error_bits[i] += 1
 
 
 # ====================================================================== whole capture
@@ -534,10 +583,12 @@ class Capture:
 
     @property
     def n_frames(self) -> int:
+        """The number of frames ``n``."""
         return int(self.seq.shape[0])
 
     @property
     def n_sensors(self) -> int:
+        """The number of sensors (the largest of all segments)."""
         return int(self.counts.shape[1])
 
     @property
@@ -546,8 +597,15 @@ class Capture:
         return (self.status & STATUS_ERROR) != 0
 
     def to_dataframe(self) -> pd.DataFrame:
-        """One row per frame: ``segment, seq, t_board_s``, then per sensor ``i`` (1-based)
-        ``st{i}, cx{i}, cy{i}, cz{i}`` (counts) and ``Bx{i}, By{i}, Bz{i}`` (tesla)."""
+        """The capture as a table.
+
+        Returns
+        -------
+        DataFrame
+            One row per frame: ``segment, seq, t_board_s``, then per sensor ``i``
+            (1-based) ``st{i}, cx{i}, cy{i}, cz{i}`` (counts) and ``Bx{i}, By{i}, Bz{i}``
+            (tesla).
+        """
         cols: dict[str, np.ndarray] = {
             "segment": self.segment,
             "seq": self.seq,
@@ -573,12 +631,45 @@ def read_capture(path: str | Path, *, chunk_size: int = 1 << 22) -> Capture:
     chunk_size : int
         Bytes read at a time.
 
+    Returns
+    -------
+    Capture
+        The frames of every segment as arrays, the banners, diagnostics and counters.
+
     Raises
     ------
     ProtocolError
         The file does not exist, cannot be read, or holds no valid banner.
     """
     path = Path(path)
+    reader, raw = _read_raw(path, chunk_size)
+    frames = [r for r in raw if r[0] == 0]
+    diags = tuple(r[1].text for r in raw if r[0] == 1 and isinstance(r[1], Diagnostic))
+    n = len(frames)
+    seq = np.fromiter((r[1] for r in frames), dtype=np.int64, count=n)
+    t_us = np.fromiter((r[2] for r in frames), dtype=np.int64, count=n)
+    seg = np.fromiter((r[7] for r in frames), dtype=np.int64, count=n)
+    counts, status, B = _frame_arrays(frames, seg, reader)
+    t_board_s = t_us * 1e-6
+    for a in (seq, t_us, t_board_s, seg, counts, status, B):
+        a.flags.writeable = False
+    return Capture(
+        path=path,
+        banners=tuple(reader.banners),
+        seq=seq,
+        t_board_s=t_board_s,
+        t_us=t_us,
+        counts=counts,
+        B=B,
+        status=status,
+        segment=seg,
+        diagnostics=diags,
+        counters=reader.counters.copy(),
+    )
+
+
+def _read_raw(path: Path, chunk_size: int) -> tuple[StreamReader, list[tuple]]:
+    """The whole file through a :class:`StreamReader`: the reader and its raw events."""
     reader = StreamReader()
     raw: list[tuple] = []
     try:
@@ -597,13 +688,17 @@ def read_capture(path: str | Path, *, chunk_size: int = 1 << 22) -> Capture:
             f"{BANNER_PREFIX!r}) in {c.bytes} bytes / {c.lines} lines"
             + (f"; {c.bad_banner} malformed banner line(s)" if c.bad_banner else "")
         )
-    frames = [r for r in raw if r[0] == 0]
-    diags = tuple(r[1].text for r in raw if r[0] == 1 and isinstance(r[1], Diagnostic))
+    return reader, raw
+
+
+def _frame_arrays(
+    frames: list[tuple], seg: np.ndarray, reader: StreamReader
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Counts ``(n, S, 3)``, status ``(n, S)`` and field ``(n, S, 3)`` T of the raw frames,
+    ``S`` the most sensors of any segment; a segment with fewer has zero counts, status 0
+    and NaN field in the others."""
     n = len(frames)
     n_s = max(b.n_sensors for b in reader.banners)
-    seq = np.fromiter((r[1] for r in frames), dtype=np.int64, count=n)
-    t_us = np.fromiter((r[2] for r in frames), dtype=np.int64, count=n)
-    seg = np.fromiter((r[7] for r in frames), dtype=np.int64, count=n)
     counts = np.zeros((n, n_s, 3), dtype=np.int64)
     status = np.zeros((n, n_s), dtype=np.uint8)
     B = np.full((n, n_s, 3), np.nan)
@@ -616,19 +711,4 @@ def read_capture(path: str | Path, *, chunk_size: int = 1 << 22) -> Capture:
         counts[idx, :k] = np.array([r[6] for r in sub], dtype=np.int64).reshape(-1, k, 3)
         status[idx, :k] = np.array([r[5] for r in sub], dtype=np.uint8)
         B[idx, :k] = counts[idx, :k] * sens[seg[idx]][:, None, :]
-    t_board_s = t_us * 1e-6
-    for a in (seq, t_us, t_board_s, seg, counts, status, B):
-        a.flags.writeable = False
-    return Capture(
-        path=path,
-        banners=tuple(reader.banners),
-        seq=seq,
-        t_board_s=t_board_s,
-        t_us=t_us,
-        counts=counts,
-        B=B,
-        status=status,
-        segment=seg,
-        diagnostics=diags,
-        counters=reader.counters.copy(),
-    )
+    return counts, status, B
