@@ -25,8 +25,7 @@ from hallnb.rig.board.protocol import (
     xor8_spans,
 )
 from hallnb.rig.board.reader import Frame, StreamReader
-
-from .streams import make_stream
+from tests.streams import make_stream
 
 SPEC_BANNER = (
     "# hallnb-fw 1 sensors=3 addr=0x0C,0x0D,0x0E gain=0 res=1 osr=0 filt=2 hallconf=0xC rate=90"

@@ -26,7 +26,7 @@ from hallnb.rig.board.reader import (
     read_capture,
 )
 from tests.streams import make_stream
-from tests.test_protocol import assert_batch_equals_loop
+from tests.rig.test_protocol import assert_batch_equals_loop
 
 BANNERS = [
     Banner(),
