@@ -11,6 +11,7 @@ from hallnb.errors import InputError
 from hallnb.evaluation import groundtruth as ge
 from hallnb.rig.board.reader import read_capture
 from hallnb.rig.sim import load_truth, make_device, simulate_take, write_take
+from tests.conftest import CLOSE, ROUND_OFF
 
 #: what a clock map must meet on a short take (ms, mean and max over the take)
 CLOCK_TOL_MS = 2.0
@@ -51,7 +52,7 @@ def test_short_takes_use_the_drift_of_the_longest(rigs, ppm):
         res = done[name]
         err = ge.clock_error(res.clock, load_truth(folders[key]))
         assert res.clock.drift_source == "from take train-180", (name, res.clock)
-        assert res.clock.drift == pytest.approx(long.drift, rel=1e-12)
+        assert res.clock.drift == pytest.approx(long.drift, rel=ROUND_OFF)
         assert err["error_mean_ms"] < CLOCK_TOL_MS and err["error_max_ms"] < CLOCK_TOL_MS, err
         assert res.counts["process_s"] > 0
 
@@ -94,7 +95,7 @@ def test_a_take_whose_own_drift_differs_keeps_it(rigs):
     # a short take cannot tell: it takes the prior
     res60 = gt.process_take(folders["60"], drift_ppm=+100.0)
     assert res60.clock.drift_source == gt.DRIFT_GIVEN
-    assert res60.clock.drift_ppm == pytest.approx(100.0, rel=1e-12)
+    assert res60.clock.drift_ppm == pytest.approx(100.0, rel=ROUND_OFF)
 
 
 def test_drift_prior_input_is_checked(rigs):
@@ -149,7 +150,7 @@ def test_clock_json_round_trip(rigs):
     # the first sensor line of serial.log, mapped, is the field (Motive's Frame / rate)
     t0 = read_capture(folders["60"] / "serial.log").t_board_s[0]
     assert doc["first_line_board_s"] == t0
-    assert float(back.to_mocap(t0)) == pytest.approx(doc["first_line_motive_s"], abs=1e-9)
+    assert float(back.to_mocap(t0)) == pytest.approx(doc["first_line_motive_s"], abs=CLOSE)
     assert doc["drift_ppm"] == pytest.approx(1e6 * c.drift)
     # a hand-made map of a ProcessedTake gets its first line from the table
     p2 = gt.write_clock_json(gt.ClockMap(c.offset, c.drift), processed / "given.json")
@@ -199,7 +200,7 @@ def test_pipeline_gives_a_test_take_the_drift_of_its_training_take(tmp_path, cap
     assert table == pipeline.processed_path(test, tmp_path) and table.exists()
     assert c_train.drift_source == gt.DRIFT_FITTED
     assert c_test.drift_source == f"from take {train.name}"
-    assert c_test.drift == pytest.approx(c_train.drift, rel=1e-12)
+    assert c_test.drift == pytest.approx(c_train.drift, rel=ROUND_OFF)
     assert ge.clock_error(c_test, load_truth(test))["error_max_ms"] < CLOCK_TOL_MS
     # made once: a second call finds both tables and clock files up to date
     pipeline.ensure_processed(test, data_dir=tmp_path)

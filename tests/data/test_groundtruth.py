@@ -14,7 +14,7 @@ from hallnb.kernels.lanes import MarkerKinematics
 from hallnb.kernels.lie import exp_se3, inverse_se3
 from hallnb.kernels.manipulator import MARKER_LAYOUTS, Manipulator
 from hallnb.kernels.rod import Rod, screw_strain
-from tests.conftest import TIGHT
+from tests.conftest import CLOSE, ROUND_OFF, TIGHT
 
 ROD3 = Rod((0.08, 0.08, 0.08))
 SPREAD = MARKER_LAYOUTS["spread"]
@@ -49,7 +49,7 @@ def test_marker_kinematics_equal_rod_points_and_jacobian(rng):
         assert np.allclose(p, ROD3.points(q, layout.s_array, layout.p_array), atol=TIGHT)
         assert np.allclose(kin.points(q), p, atol=TIGHT)
         J0 = ROD3.points_jacobian(q, layout.s_array, layout.p_array)
-        assert np.allclose(J, J0, atol=1e-12)
+        assert np.allclose(J, J0, atol=ROUND_OFF)
 
 
 # ----------------------------------------------------------------------------- eq. (6)
@@ -64,7 +64,7 @@ def test_eq6_recovers_constant_strain_through_frames(rng):
     frame = gt.BaseFrame(C, D, 1, 0.0, "tip")
     q = gt.strains_from_tip(g_base, g_tip, L, frame)
     assert q.shape == (25, 1, 3)
-    assert np.allclose(q[:, 0], q_true, atol=1e-9)
+    assert np.allclose(q[:, 0], q_true, atol=CLOSE)
     # occluded frames stay NaN
     g_tip[3] = np.nan
     assert np.isnan(gt.strains_from_tip(g_base, g_tip, L, frame)[3]).all()
@@ -79,7 +79,7 @@ def test_base_frame_from_tip_in_the_straight_pose(rng):
     g_tip[4] = np.nan
     frame = gt.base_frame_from_tip(g_base, g_tip, L)
     assert frame.n_frames == 29
-    assert np.allclose(frame.base_to_rod, C, atol=1e-9)
+    assert np.allclose(frame.base_to_rod, C, atol=CLOSE)
     q = gt.strains_from_tip(g_base, g_tip, L, frame)
     assert np.allclose(q[np.isfinite(q[:, 0, 0])], 0.0, atol=1e-7)
 
@@ -92,10 +92,10 @@ def test_base_frame_from_markers_kabsch(rng):
     x = np.einsum("kab,mb->kma", g[:, :3, :3], P) + g[:, None, :3, 3]
     x[2, 1] = np.nan
     frame = gt.base_frame_from_markers(g_base, x, ROD3, SPREAD)
-    assert np.allclose(frame.base_to_rod, C, atol=1e-9)
+    assert np.allclose(frame.base_to_rod, C, atol=CLOSE)
     assert frame.residual_m < 1e-9
     y = gt.markers_in_rod_frame(g_base, x, frame)
-    assert np.allclose(y[0], P, atol=1e-9) and np.isnan(y[2, 1]).all()
+    assert np.allclose(y[0], P, atol=CLOSE) and np.isnan(y[2, 1]).all()
 
 
 # ----------------------------------------------------------------------------- eq. (7)
@@ -270,7 +270,7 @@ def test_conditioning_table_ranks_layouts():
     q = np.random.default_rng(0).uniform(-10, 10, (40, 3, 3))
     J = ROD3.points_jacobian(q, SPREAD.s_array, SPREAD.p_array).reshape(40, 15, 9)
     sv = np.linalg.svd(J, compute_uv=False)[:, -1]
-    assert smin["spread"] == pytest.approx(np.median(sv), rel=1e-9)
+    assert smin["spread"] == pytest.approx(np.median(sv), rel=CLOSE)
 
 
 # ----------------------------------------------------------------------------- clocks
@@ -322,7 +322,7 @@ def test_resample_never_bridges_gaps():
     tt = np.linspace(-0.1, 2.1, 500)
     out, n_missing = gt.resample(tt, t_src, v_src)
     ok = np.isfinite(out[:, 0, 0])
-    assert np.allclose(out[ok, 0, 0], 3.0 * tt[ok] + 1.0, atol=1e-12)
+    assert np.allclose(out[ok, 0, 0], 3.0 * tt[ok] + 1.0, atol=ROUND_OFF)
     assert not ok[(tt < 0) | (tt > t_src[-1])].any()
     assert not ok[(tt > 0.49) & (tt < 0.55)].any()
     assert not ok[(tt > 1.195) & (tt < 1.225)].any()

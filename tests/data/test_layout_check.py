@@ -8,6 +8,7 @@ import pytest
 from hallnb import data as gt
 from hallnb.errors import InputError
 from hallnb.kernels.manipulator import Manipulator, MarkerLayout
+from tests.conftest import CLOSE
 
 #: two markers on the distal segment (160-240 mm): one 5 mm past its start, one at the tip
 TWO_DISTAL = MarkerLayout.rings(np.array([80.0, 140.0, 165.0, 240.0]) * 1e-3)
@@ -42,7 +43,7 @@ def test_two_markers_on_the_distal_segment_are_flagged_and_a_marker_suggested():
     )
     tab = gt.conditioning_table({"more": more}, man.rod, n_samples=60)
     after = tab[tab["segment"] == 3]["crb_std_median_rad_per_m"].max()
-    assert after == pytest.approx(best["bound_after"], rel=1e-9) and after < 0.5 * before
+    assert after == pytest.approx(best["bound_after"], rel=CLOSE) and after < 0.5 * before
     res = check.results()
     json.dumps(res)  # plain JSON for the results file
     assert res["suggested_marker"][0]["segment"] == 3 and res["warnings"] == check.messages

@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 import hallnb.data.mocap as mocap
 from hallnb.data.mocap import read_motive
 from hallnb.errors import MocapFormatError
+from tests.conftest import CLOSE, MACHINE, ROUND_OFF
 from tests.fixtures import SKIP_REASON, motive_fixtures_dir
 
 FIXTURES = motive_fixtures_dir()
@@ -52,15 +53,15 @@ def test_every_fixture_parses_and_matches_raw_text(name):
     for k in sorted({0, len(data_rows) // 2, len(data_rows) - 1}):
         raw = data_rows[k]
         assert take.frame[k] == int(raw[0])
-        assert take.time[k] == pytest.approx(int(raw[0]) / take.frame_rate, abs=1e-12)
-        assert take.time_column[k] == pytest.approx(float(raw[1]), abs=1e-12)
+        assert take.time[k] == pytest.approx(int(raw[0]) / take.frame_rate, abs=ROUND_OFF)
+        assert take.time_column[k] == pytest.approx(float(raw[1]), abs=ROUND_OFF)
         for c in range(2, len(raw)):
             got = take.data.iloc[k, c - 2]
             if raw[c] == "":
                 assert np.isnan(got)
             else:
                 s = scale if quantities[c] in ("Position", "Mean Marker Error") else 1.0
-                assert got == pytest.approx(float(raw[c]) * s, rel=1e-12, abs=1e-15)
+                assert got == pytest.approx(float(raw[c]) * s, rel=ROUND_OFF, abs=MACHINE)
     # blank cells are exactly the NaNs
     n_blank = sum(cell == "" for r in data_rows for cell in r[2:])
     assert int(np.isnan(take.data.to_numpy()).sum()) == n_blank
@@ -199,7 +200,7 @@ def test_euler_rotation_types_convert_like_scipy(tmp_path, order, convention):
     got, gok = take.rotations("RB")
     assert gok.all()
     want = rot[ok][:50]
-    assert np.allclose(got.as_matrix(), want.as_matrix(), atol=1e-9)
+    assert np.allclose(got.as_matrix(), want.as_matrix(), atol=CLOSE)
     assert take.rigid_body("RB")["x"].iloc[0] == pytest.approx(0.015)  # cm -> m
 
 
@@ -532,5 +533,5 @@ def test_error_per_marker_of_121_is_mean_marker_error_in_metres(tmp_path):
     assert take.data.columns.equals(ref.data.columns)
     err = take.data.xs("Mean Marker Error", axis=1, level="quantity")
     want = ref.data.xs("Mean Marker Error", axis=1, level="quantity")
-    assert np.allclose(err.to_numpy(), 1e-3 * want.to_numpy(), rtol=1e-12, equal_nan=True)
+    assert np.allclose(err.to_numpy(), 1e-3 * want.to_numpy(), rtol=ROUND_OFF, equal_nan=True)
     assert "mean_marker_error" in take.rigid_body("device02").columns

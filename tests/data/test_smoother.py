@@ -22,6 +22,7 @@ from hallnb.evaluation import groundtruth as ge
 from hallnb.kernels.manipulator import MARKER_LAYOUTS
 from hallnb.kernels.rod import Rod
 from hallnb.rig.sim import load_truth, simulate
+from tests.conftest import ROUND_OFF, TIGHT
 
 ROD3 = Rod((0.08, 0.08, 0.08))
 LAYOUT = MARKER_LAYOUTS["tip-weighted"]
@@ -95,7 +96,7 @@ def test_banded_solve_matches_a_dense_solve():
     ridge = 1e-6
     x = _banded_solve(Lam, rhs, pri, ridge)
     ref = np.linalg.solve(_dense_system(Lam, pri, ridge), rhs.ravel()).reshape(n, d)
-    np.testing.assert_allclose(x, ref, rtol=1e-8, atol=1e-12 * np.abs(ref).max())
+    np.testing.assert_allclose(x, ref, rtol=1e-8, atol=ROUND_OFF * np.abs(ref).max())
     # the prior couples the frames: without it the solve is block by block
     x0 = _banded_solve(Lam, rhs, np.zeros((n, d)), ridge)
     assert np.max(np.abs(x0 - x)) > 1e-3 * np.abs(x).max()
@@ -109,7 +110,7 @@ def test_smoothing_factor_against_a_dense_inverse():
     ref = np.linalg.inv(H)[m // 2, m // 2] / s2
     got = smoothing_factor(np.array([s2]), np.array([v]), frames=m)
     assert got.shape == (1,)
-    np.testing.assert_allclose(got[0], ref, rtol=1e-10)
+    np.testing.assert_allclose(got[0], ref, rtol=TIGHT)
     assert 0.01 < ref < 0.9  # a case where the prior matters but does not dominate
 
 
@@ -297,7 +298,7 @@ def test_process_take_per_frame_ground_truth(sim3):
     tq = res.clock.to_mocap(pf.table["t"].to_numpy(float))
     expect, _ = gt.resample(tq, mo.time, pf.fit.q)
     q = table_strains(pf.table)
-    np.testing.assert_allclose(q, expect, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(q, expect, rtol=0, atol=ROUND_OFF)
     assert not np.any(pf.table["label_status"] == gt.LABEL_BRIDGED)
     # and it is not the smoothed ground truth
     q_s = table_strains(res.table)

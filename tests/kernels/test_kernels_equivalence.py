@@ -12,7 +12,7 @@ from hallnb.kernels.lanes import FrameKinematics, MarkerKinematics
 from hallnb.kernels.lie import SERIES_ANGLE, _rodrigues_coefficients
 from hallnb.kernels.manipulator import MARKER_LAYOUTS, Manipulator, MarkerLayout
 from hallnb.kernels.rod import Rod
-from tests.conftest import FD_TOL
+from tests.conftest import FD_TOL, MACHINE
 
 #: Positions (m) and Jacobians (m per rad/m) of the fast twins equal the reference's to
 #: this, absolute: rounding of a few operations on numbers of order 0.1.
@@ -128,8 +128,8 @@ def test_marker_kinematics_batch_equals_loop(rng):
     p, J = kin.points_and_jacobian(q)
     for k in range(len(q)):
         pk, Jk = kin.points_and_jacobian(q[k : k + 1])
-        np.testing.assert_allclose(pk[0], p[k], rtol=0, atol=1e-15)
-        np.testing.assert_allclose(Jk[0], J[k], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(pk[0], p[k], rtol=0, atol=MACHINE)
+        np.testing.assert_allclose(Jk[0], J[k], rtol=0, atol=MACHINE)
 
 
 # ----------------------------------------------------------------------------- live points

@@ -23,7 +23,7 @@ from hallnb.kernels.lie import (
     vee_se3,
     vee_so3,
 )
-from tests.conftest import FD_TOL, TIGHT
+from tests.conftest import CLOSE, FD_TOL, ROUND_OFF, TIGHT
 
 
 def random_twists(rng, n, max_angle=np.pi * 0.95, lin=0.1):
@@ -92,7 +92,7 @@ def test_near_pi_finite_and_accurate(delta, rng):
     assert np.allclose(exp_so3(w_back), R, atol=TIGHT)
     assert np.isclose(np.linalg.norm(w_back), np.pi - delta, atol=TIGHT)
     if delta > 1e-6:
-        assert np.allclose(w_back, w, atol=1e-9)
+        assert np.allclose(w_back, w, atol=CLOSE)
     xi = np.concatenate([w, [0.01, 0.02, -0.03]])
     g = exp_se3(xi)
     assert np.allclose(exp_se3(log_se3(g)), g, atol=TIGHT)
@@ -207,7 +207,7 @@ def test_exp_large_but_finite_angles_stay_finite():
     w = np.array([[1e100, 0.0, 0.0], [3e5, -2e5, 1e5]])
     R = exp_so3(w)
     assert np.all(np.isfinite(R))
-    assert np.allclose(R @ np.swapaxes(R, -1, -2), np.eye(3), atol=1e-12)
+    assert np.allclose(R @ np.swapaxes(R, -1, -2), np.eye(3), atol=ROUND_OFF)
 
 
 def _pose(R, r=(0.1, 0.0, 0.0)):

@@ -20,7 +20,7 @@ from hallnb.kernels.lm import (
     predicted_reduction,
     step_model,
 )
-from tests.conftest import TIGHT
+from tests.conftest import CLOSE, ROUND_OFF, TIGHT
 
 #: Agreement with scipy's optimum (both stop on a step or reduction test near it).
 OPT_TOL = 1e-7
@@ -42,7 +42,7 @@ def test_cholesky_and_solve_equal_numpy(rng):
     x, ok = cholesky_solve(A, b)
     assert ok.all()
     want_x = np.linalg.solve(np.moveaxis(A, -1, 0), b.T[..., None])[..., 0]
-    assert np.allclose(x.T, want_x, rtol=1e-9, atol=TIGHT)
+    assert np.allclose(x.T, want_x, rtol=CLOSE, atol=TIGHT)
     # a lane that is not positive definite is flagged, the others are untouched
     A[:, :, 3] = -np.eye(9)
     A[4, 4, 7] = -1.0
@@ -65,13 +65,13 @@ def test_damped_step_solves_the_marquardt_system(rng):
     d = marquardt_diagonal(H)
     for k in range(K):
         A = H[..., k] + lam[k] * np.diag(d[:, k])
-        assert np.allclose(dx[:, k], np.linalg.solve(A, -g[:, k]), rtol=1e-9, atol=TIGHT)
+        assert np.allclose(dx[:, k], np.linalg.solve(A, -g[:, k]), rtol=CLOSE, atol=TIGHT)
     assert d[2, 0] > 0 and np.allclose(d[:, 1:], np.einsum("iik->ik", H)[:, 1:], rtol=0)
     # the model's reduction is |r|^2 - |r + J dx|^2, in both of its forms
     closed = np.sum(r**2, axis=1) - np.sum((r + np.einsum("kmi,ik->km", J, dx)) ** 2, axis=1)
-    assert np.allclose(predicted_reduction(H, g, dx), closed, rtol=1e-9)
+    assert np.allclose(predicted_reduction(H, g, dx), closed, rtol=CLOSE)
     linear, pred = step_model(H, g, dx)
-    assert np.allclose(pred, closed, rtol=1e-9)
+    assert np.allclose(pred, closed, rtol=CLOSE)
     assert np.allclose(linear, -2.0 * np.einsum("ik,ik->k", g, dx), rtol=0)
     # a linear residual: the quadratic model is exact, the gain ratio is 1
     ct = np.sum((r + np.einsum("kmi,ik->km", J, dx)) ** 2, axis=1)
@@ -141,7 +141,7 @@ def test_least_squares_batch_equals_scipy_lm_and_its_own_loop(problem, rng):
 
         ref = least_squares(one, x0[k], jac=jac, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
         assert np.allclose(res.x[k], ref.x, rtol=OPT_TOL, atol=OPT_TOL)
-        assert res.cost[k] == pytest.approx(2.0 * ref.cost, rel=1e-9, abs=1e-20)
+        assert res.cost[k] == pytest.approx(2.0 * ref.cost, rel=CLOSE, abs=1e-20)
         # batched equals one problem at a time
         alone = least_squares_batch(
             lambda x, lanes, k=k: fun(x, np.full(len(x), k)),
@@ -149,7 +149,7 @@ def test_least_squares_batch_equals_scipy_lm_and_its_own_loop(problem, rng):
             max_iter=200,
             xtol=1e-12,
         )
-        assert np.allclose(alone.x[0], res.x[k], rtol=1e-12, atol=1e-14)
+        assert np.allclose(alone.x[0], res.x[k], rtol=ROUND_OFF, atol=1e-14)
         assert alone.n_iter[0] == res.n_iter[k]
     assert np.allclose(res.residual, fun(res.x, np.arange(K))[0], atol=1e-6)
 
@@ -165,7 +165,7 @@ def test_least_squares_batch_bounds_and_stops(rng):
     # x0^2 = 4 with x0 <= 1.5: the optimum is on the bound (the steps are clipped)
     x0 = rng.uniform(0.5, 1.4, (6, 2))
     res = least_squares_batch(_decoupled, x0, upper=np.array([1.5, np.inf]))
-    assert np.allclose(res.x, [1.5, 0.3], atol=1e-9)
+    assert np.allclose(res.x, [1.5, 0.3], atol=CLOSE)
     ref = least_squares(
         lambda x: _decoupled(x[None], None)[0][0],
         x0[0],

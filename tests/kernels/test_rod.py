@@ -8,7 +8,7 @@ import pytest
 from hallnb import InputError
 from hallnb.kernels.lie import exp_se3, inverse_se3
 from hallnb.kernels.rod import Rod, screw_strain, strain_from_relative_pose
-from tests.conftest import FD_TOL, TIGHT
+from tests.conftest import CLOSE, FD_TOL, MACHINE, TIGHT
 
 
 def test_zero_strain_is_straight():
@@ -31,7 +31,7 @@ def test_pure_bending_about_z_is_a_circular_arc(k):
     # and every backbone point lies on the circle of radius 1/k centred at (0, 1/k)
     pts = rod.backbone(np.array([[0.0, 0.0, k]]), 11)
     r = np.hypot(pts[:, 0], pts[:, 1] - 1 / k)
-    assert np.allclose(r, abs(1 / k), rtol=1e-9)
+    assert np.allclose(r, abs(1 / k), rtol=CLOSE)
 
 
 def test_pure_bending_about_y_bends_towards_minus_z():
@@ -79,13 +79,13 @@ def test_eq6_recovers_constant_strain(rng):
     q = rng.uniform(-30, 30, size=(200, 3))
     rod = Rod((L,))
     g_tip = rod.tip_pose(q[:, None, :])
-    assert np.allclose(strain_from_relative_pose(g_tip, L), q, atol=1e-9)
+    assert np.allclose(strain_from_relative_pose(g_tip, L), q, atol=CLOSE)
     # relative pose of a middle segment in a longer rod
     rod3 = Rod((0.08,) * 3)
     q3 = rng.uniform(-10, 10, size=(50, 3, 3))
     ends = rod3.segment_end_poses(q3)
     g_rel = inverse_se3(ends[:, 0]) @ ends[:, 1]
-    assert np.allclose(strain_from_relative_pose(g_rel, 0.08), q3[:, 1], atol=1e-9)
+    assert np.allclose(strain_from_relative_pose(g_rel, 0.08), q3[:, 1], atol=CLOSE)
 
 
 def test_points_batch_equals_loop(rng):
@@ -98,7 +98,7 @@ def test_points_batch_equals_loop(rng):
     assert np.array_equal(batch, loop)
     J = rod.points_jacobian(q, s, p_local)
     loopJ = np.stack([rod.points_jacobian(qi, s, p_local) for qi in q])
-    assert np.allclose(J, loopJ, atol=1e-15)
+    assert np.allclose(J, loopJ, atol=MACHINE)
 
 
 @pytest.mark.parametrize("scale", [0.0, 1e-3, 5.0, 30.0])

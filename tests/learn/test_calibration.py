@@ -38,6 +38,7 @@ from hallnb.physics.magnetics import (
     field_at_sensor,
 )
 from hallnb.physics.mlx90393 import MLX90393Settings
+from tests.conftest import MACHINE, ROUND_OFF
 
 #: Strain recovery without noise or fabrication error (rad/m), issue 9.
 EXACT_TOL = 1e-6
@@ -111,7 +112,7 @@ def test_inversion_with_offset_and_mounting_error(rng):
     lay, off = perturbed_layout(rng)
     q = rng.uniform(-30, 30, (300, 3))
     cal = Calibration.nominal(lay, off)
-    np.testing.assert_allclose(cal.field(q), field_at_sensor(lay, q) + off, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(cal.field(q), field_at_sensor(lay, q) + off, rtol=0, atol=MACHINE)
     inv = invert(cal, model_field(lay, off, q))
     assert np.abs(inv.q - q).max() < EXACT_TOL
 
@@ -154,7 +155,7 @@ def test_invert_pairs_equals_single_pairs(rng):
     both = invert_pairs(cals, B)
     assert both.q.shape == (50, 2, 3)
     for i in range(2):
-        np.testing.assert_allclose(both.q[:, i], invert(cals[i], B[:, i]).q, atol=1e-12)
+        np.testing.assert_allclose(both.q[:, i], invert(cals[i], B[:, i]).q, atol=ROUND_OFF)
 
 
 def test_bounds_clip_and_flag():
@@ -191,7 +192,7 @@ def test_covariance_is_the_linearised_noise_propagation(rng):
     J = np.stack(cols, -1)
     Ji = np.linalg.inv(J)
     cov = Ji @ np.diag(measurement_sigma() ** 2) @ np.swapaxes(Ji, -1, -2)
-    np.testing.assert_allclose(inv.cov, cov, rtol=1e-3, atol=1e-12)
+    np.testing.assert_allclose(inv.cov, cov, rtol=1e-3, atol=ROUND_OFF)
 
 
 def test_ill_conditioned_where_the_map_is_mirror_symmetric():
@@ -371,7 +372,7 @@ def test_three_segments_turn_the_earth_field_through_the_previous_segments(rng):
     # first oracle: the rod's base frames are the composed rotations of eq. (4)
     R = np.broadcast_to(np.eye(3), (len(q), 3, 3))
     for i, L in enumerate(lengths):
-        np.testing.assert_allclose(R_prev[:, i], R, atol=1e-12)
+        np.testing.assert_allclose(R_prev[:, i], R, atol=ROUND_OFF)
         R = R @ exp_so3(L * q[:, i])
     est = InversionEstimator(
         layout0=RIG_LAYOUT, sensor_arcs=arcs, lengths=lengths, max_frames=300

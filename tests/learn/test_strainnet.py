@@ -41,6 +41,7 @@ from hallnb.learn.strainnet import (
 )
 from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
 from hallnb.physics.mlx90393 import MLX90393Settings
+from tests.conftest import MACHINE, ROUND_OFF, TIGHT
 
 #: Strain range of the synthetic data (rad/m) and the stated accuracy of a trained net.
 Q_RANGE = 20.0
@@ -161,15 +162,15 @@ def test_predict_batch_equals_loop_and_torch_module(trained) -> None:
     net, B_test, _ = trained
     q = net.predict(B_test[:20])
     loop = np.array([net.predict(b) for b in B_test[:20]])
-    np.testing.assert_allclose(q, loop, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(q, loop, rtol=0, atol=ROUND_OFF)
     with torch.no_grad():
         qt = net.torch_module()(torch.as_tensor(B_test[:20])).numpy()
-    np.testing.assert_allclose(q, qt, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(q, qt, rtol=0, atol=TIGHT)
     assert net.predict(B_test[:6].reshape(2, 3, 3)).shape == (2, 3, 3)
     a = np.array([-1e3, -30.0, -1.0, -1e-9, 0.0, 1e-9, 0.5, 30.0, 1e3])
     ref = np.tanh(a)
     _tanh_inplace(a)
-    np.testing.assert_allclose(a, ref, rtol=1e-15, atol=4e-16)
+    np.testing.assert_allclose(a, ref, rtol=MACHINE, atol=4e-16)
 
 
 def test_save_load_round_trip(trained, tmp_path) -> None:
@@ -299,11 +300,11 @@ def test_torchscript_and_export(trained, tmp_path) -> None:
         mod = torch.jit.load(str(ts))
     with torch.no_grad():
         q_ts = mod(torch.as_tensor(B_test)).numpy()
-    np.testing.assert_allclose(q_ts, net.predict(B_test), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(q_ts, net.predict(B_test), rtol=0, atol=TIGHT)
     ep = torch.export.load(str(net.export_program(tmp_path / "net.pt2")))
     with torch.no_grad():
         q_ep = ep.module()(torch.as_tensor(B_test[:7])).numpy()
-    np.testing.assert_allclose(q_ep, net.predict(B_test[:7]), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(q_ep, net.predict(B_test[:7]), rtol=0, atol=TIGHT)
 
 
 def test_strain_net_set(tmp_path) -> None:

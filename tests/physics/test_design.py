@@ -14,6 +14,7 @@ from hallnb.errors import InputError
 from hallnb.physics import _plot, design
 from hallnb.physics.magnetics import PAPER_LAYOUT, field_at_sensor
 from hallnb.physics.omega import omega, omega_bruteforce
+from tests.conftest import MACHINE, ROUND_OFF
 
 REL = 1e-9  # "exact": omega equals brute force to this relative tolerance
 
@@ -87,8 +88,8 @@ def test_omega_seeded_sizes(n, rng):
 def test_omega_n2_is_the_single_ratio():
     B = np.array([[0.0, 0.0, 0.0], [3.0, 4.0, 0.0]])
     xi = np.array([[1.0, 1.0, 1.0], [1.0, 1.0, 3.0]])
-    assert omega(B, xi) == pytest.approx(2.5, rel=1e-15)
-    assert omega_bruteforce(B, xi) == pytest.approx(2.5, rel=1e-15)
+    assert omega(B, xi) == pytest.approx(2.5, rel=MACHINE)
+    assert omega_bruteforce(B, xi) == pytest.approx(2.5, rel=MACHINE)
 
 
 def test_duplicate_strains_are_skipped():
@@ -283,9 +284,9 @@ def test_update_strain_state_moves_the_figure_to_the_new_strain():
     assert _plot.update_strain_state(fig, RIG_LAYOUT, q1) is fig
     moved = _strain_state_artists(fig)
     fresh = _strain_state_artists(_plot.plot_strain_state(RIG_LAYOUT, q1))
-    np.testing.assert_allclose(moved["rod"], fresh["rod"], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(moved["bars"], fresh["bars"], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(moved["limits"], fresh["limits"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(moved["rod"], fresh["rod"], rtol=0, atol=ROUND_OFF)
+    np.testing.assert_allclose(moved["bars"], fresh["bars"], rtol=0, atol=ROUND_OFF)
+    np.testing.assert_allclose(moved["limits"], fresh["limits"], rtol=0, atol=ROUND_OFF)
     assert moved["title"] == fresh["title"] != before["title"]
     assert not np.allclose(moved["bars"], before["bars"])
     np.testing.assert_allclose(fresh["bars"], field_at_sensor(RIG_LAYOUT, q1) * 1e3)

@@ -21,9 +21,10 @@ from hallnb.physics.magnetics import (
 )
 from hallnb.physics.mlx90393 import ANALOG_RANGE_T
 from hallnb.physics.omega import omega
+from tests.conftest import CLOSE, MACHINE, ROUND_OFF
 
 DIPOLE_TOL = 0.01  # far field against the dipole: 1 %
-CLOSED_FORM_TOL = 1e-9
+CLOSED_FORM_TOL = CLOSE
 
 
 def _dipole(J, volume, axis, r):
@@ -73,7 +74,7 @@ def test_coaxial_magnet_cannot_see_torsion():
     q[:, 0] = np.linspace(-30, 30, 21)
     coax = Layout(h=0.0, d=4.8e-3, theta=0.0)
     B = field_at_sensor(coax, q)
-    assert np.allclose(B, B[::-1], rtol=0, atol=1e-15)
+    assert np.allclose(B, B[::-1], rtol=0, atol=MACHINE)
     assert omega(B, q) < 1e-12
     assert omega(field_at_sensor(PAPER_LAYOUT, q), q) > 1e-6  # T per rad/m
 
@@ -83,7 +84,7 @@ def test_batch_equals_loop(rng):
     B = field_at_sensor(PAPER_LAYOUT, q)
     loop = np.array([[field_at_sensor(PAPER_LAYOUT, qq) for qq in row] for row in q])
     assert B.shape == (4, 5, 3)
-    np.testing.assert_allclose(B, loop, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(B, loop, rtol=ROUND_OFF, atol=0)
 
 
 def test_sensor_mounting_rotates_the_reading(rng):
@@ -91,7 +92,7 @@ def test_sensor_mounting_rotates_the_reading(rng):
     q = rng.uniform(-30, 30, size=(10, 3))
     B = field_at_sensor(PAPER_LAYOUT, q)
     Bm = field_at_sensor(PAPER_LAYOUT.with_(sensor_rotvec=rv), q)
-    np.testing.assert_allclose(Bm, B @ exp_so3(np.array(rv)), rtol=1e-12)
+    np.testing.assert_allclose(Bm, B @ exp_so3(np.array(rv)), rtol=ROUND_OFF)
 
 
 def test_earth_field_turns_with_the_sensor():

@@ -25,8 +25,9 @@ from hallnb.rig.board.reader import (
     StreamReader,
     read_capture,
 )
-from tests.streams import make_stream
+from tests.conftest import ROUND_OFF
 from tests.rig.test_protocol import assert_batch_equals_loop
+from tests.streams import make_stream
 
 BANNERS = [
     Banner(),
@@ -84,7 +85,7 @@ def test_read_capture_matches_stream_and_dataframe(tmp_path, rng):
     assert np.array_equal(cap.counts, s.counts) and np.array_equal(cap.status, s.status)
     assert np.array_equal(cap.B, s.banner.settings.counts_to_tesla(s.counts))
     assert np.array_equal(cap.seq, s.seq)
-    assert np.allclose(cap.t_board_s, s.t_us * 1e-6, rtol=0, atol=1e-12)
+    assert np.allclose(cap.t_board_s, s.t_us * 1e-6, rtol=0, atol=ROUND_OFF)
     assert cap.diagnostics == ("i2c addr=0x0D err=2",)
     assert cap.counters.garbage_bytes_before_banner == len(b"\x00\xffgarbage")
     df = cap.to_dataframe()

@@ -26,7 +26,7 @@ from hallnb.rig.sim import (
     write_take,
 )
 from hallnb.rig.sim.programs import TRAIN_LIMIT
-from tests.conftest import TIGHT
+from tests.conftest import CLOSE, ROUND_OFF, TIGHT
 
 #: A rig without fabrication errors or strain variation (for closed-form checks).
 IDEAL = dict(
@@ -136,7 +136,7 @@ def test_earth_field_turns_with_the_sensor_on_rotate():
     mag = tr["sensor_B_true"] - tr["sensor_B_earth"]
     assert np.abs(mag - mag[0]).max() < TIGHT  # no deformation: the magnet field is fixed
     norm = np.linalg.norm(tr["sensor_B_earth"], axis=-1)
-    assert np.allclose(norm, np.linalg.norm(dev.earth_field), rtol=1e-12)
+    assert np.allclose(norm, np.linalg.norm(dev.earth_field), rtol=ROUND_OFF)
     swing = np.ptp(tr["sensor_B_earth"], axis=0).max()
     assert 20e-6 < swing < 2 * np.linalg.norm(dev.earth_field) + 1e-9
 
@@ -161,16 +161,16 @@ def test_uniform_strain_matches_the_pcas_rod():
     dev = make_device(3, 0, **IDEAL)
     take = simulate_take(dev, "combined", seconds=4.0, seed=1)
     tr = take.truth
-    assert np.allclose(tr["mocap_pcas"], tr["mocap_u"], atol=1e-9)
+    assert np.allclose(tr["mocap_pcas"], tr["mocap_u"], atol=CLOSE)
     rod = Rod(dev.manipulator.lengths)
     mk = dev.manipulator.markers
     local = rod.points(tr["mocap_u"], mk.s_array, mk.p_array)
     base = tr["mocap_base_pose"]
     world = np.einsum("tij,tmj->tmi", base[:, :3, :3], local) + base[:, None, :3, 3]
-    assert np.allclose(tr["mocap_markers"], world, atol=1e-9)
+    assert np.allclose(tr["mocap_markers"], world, atol=CLOSE)
     B = field_at_sensor(dev.layouts[0], tr["sensor_u"][:, 0])
     mag = tr["sensor_B_true"][:, 0] - tr["sensor_B_earth"][:, 0]
-    assert np.allclose(mag, B, atol=1e-12)
+    assert np.allclose(mag, B, atol=ROUND_OFF)
 
 
 # ----------------------------------------------------------------------------- serial
@@ -303,7 +303,7 @@ def test_motive_csv_structure_and_values(tmp_path, take3, take1):
         names = rows[3].split(",")[2:]
         assert sorted(set(names)) == sorted(bodies + [f"Rod:M{i}" for i in range(1, markers + 1)])
         assert rows[4].split(",")[2].startswith('"')
-        assert np.allclose(df[1], df[0] / 100, atol=1e-9)
+        assert np.allclose(df[1], df[0] / 100, atol=CLOSE)
         written = take.truth["mocap_csv_values"]
         assert np.allclose(df.to_numpy(), written, atol=5.1e-7, rtol=0, equal_nan=True)
         assert list(take.truth["mocap_csv_columns"][:2]) == [
@@ -409,4 +409,4 @@ def test_rod_direction_and_clock_mapping(take1):
     assert np.allclose(down.R_clamp[:, 0], [0, -1, 0])
     truth = load_truth_from(take1)
     t = truth.sensor_t_stamp
-    assert np.allclose(truth.micros_to_mocap(truth.mocap_to_micros(t)), t, atol=1e-12)
+    assert np.allclose(truth.micros_to_mocap(truth.mocap_to_micros(t)), t, atol=ROUND_OFF)

@@ -24,7 +24,7 @@ from hallnb.shape.live import (
     LiveEstimator,
 )
 from hallnb.shape.reconstruct import reconstruct
-from tests.conftest import TIGHT
+from tests.conftest import CLOSE, TIGHT
 
 SIZES = (3, 10, 8, 6, 3)  # the paper's network
 X_MIN, X_MAX = np.array([-0.04, -0.03, -0.05]), np.array([0.04, 0.05, 0.03])
@@ -156,7 +156,7 @@ def test_stream_equals_batch_frame_by_frame(three, rng, fast):
     # and both equal the generic path: the network's own predict, then the Rod
     B = counts * banner.settings.sensitivity
     q = np.stack([n.predict(B[:, i]) for i, n in enumerate(nets)], axis=1)
-    assert np.allclose(batch.q, q, atol=1e-9)
+    assert np.allclose(batch.q, q, atol=CLOSE)
     rec = reconstruct(three, batch.q, n_points=30)
     assert np.allclose(batch.backbone, rec.backbone, atol=TIGHT)
     assert np.allclose(batch.markers, rec.markers, atol=TIGHT)
@@ -247,4 +247,4 @@ def test_strainnet_fast_path_equals_predict():
     nets = StrainNetSet.new(2).fit(B, q, epochs=5)
     fm = fast_model(nets)
     assert fm is not None
-    assert np.allclose(fm.predict(B), nets.predict(B), atol=1e-9)
+    assert np.allclose(fm.predict(B), nets.predict(B), atol=CLOSE)

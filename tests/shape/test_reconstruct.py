@@ -26,7 +26,7 @@ from hallnb.shape.reconstruct import (
     table_iii,
     tip_error_summary,
 )
-from tests.conftest import TIGHT
+from tests.conftest import ROUND_OFF, TIGHT
 
 
 def test_zero_strain_gives_a_straight_rod_of_the_right_length():
@@ -68,7 +68,7 @@ def test_true_strains_of_a_constant_strain_rod_give_the_markers_exactly(rng):
     lay = man.markers
     true = np.stack([_oracle_points(man.lengths, qt, lay.s, lay.p_array) for qt in q])
     rec = reconstruct(man, q)
-    assert np.allclose(rec.markers, true, atol=1e-12)
+    assert np.allclose(rec.markers, true, atol=ROUND_OFF)
     err = marker_errors(rec.markers, true, lay.names, "constant")
     assert np.all(err["max_mm"] < 1e-9)
     # the tip too, for the single segment with its own oracle
