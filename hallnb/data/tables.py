@@ -38,22 +38,70 @@ _STRAIN = re.compile(r"q(\d+)_1")
 
 
 def field_columns(sensor: int) -> list[str]:
-    """``B{sensor}_x, _y, _z``: the field of one sensor (1-based, T, sensor axes)."""
+    """``B{sensor}_x, _y, _z``: the field of one sensor (1-based, T, sensor axes).
+
+    Parameters
+    ----------
+    sensor : int
+        Sensor number, 1-based (sensor ``i`` sits on segment ``i``).
+
+    Returns
+    -------
+    list of str
+        The three column names, x, y, z; their values are in tesla, in the sensor's frame.
+    """
     return [f"B{sensor}_{a}" for a in "xyz"]
 
 
 def strain_columns(segment: int) -> list[str]:
-    """``q{segment}_1, _2, _3``: torsion, bending y, bending z of one segment (1-based, rad/m)."""
+    """``q{segment}_1, _2, _3``: torsion, bending y, bending z of one segment (1-based, rad/m).
+
+    Parameters
+    ----------
+    segment : int
+        Segment number, 1-based, from the base.
+
+    Returns
+    -------
+    list of str
+        The three column names, in the order torsion, bending y, bending z; their values
+        are the segment's constant strains (rad/m), the labels of eq. (6) or eq. (7).
+    """
     return [f"q{segment}_{a}" for a in (1, 2, 3)]
 
 
 def strain_sd_columns(segment: int) -> list[str]:
-    """``q{segment}_{a}_sd``: the standard deviations of one segment's labels (rad/m)."""
+    """``q{segment}_{a}_sd``: the standard deviations of one segment's labels (rad/m).
+
+    Parameters
+    ----------
+    segment : int
+        Segment number, 1-based, from the base.
+
+    Returns
+    -------
+    list of str
+        The three column names, ``a`` = 1, 2, 3 as in :func:`strain_columns`; their values
+        are in rad/m (NaN where a label has no standard deviation).
+    """
     return [f"{c}_sd" for c in strain_columns(segment)]
 
 
 def table_sizes(table: pd.DataFrame) -> tuple[int, int]:
-    """``(S, N)``: how many sensors (``B{i}_x`` columns) and segments (``q{i}_1``) a table has."""
+    """``(S, N)``: how many sensors (``B{i}_x`` columns) and segments (``q{i}_1``) a table has.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        A processed table, or any frame whose columns follow its names.
+
+    Returns
+    -------
+    S : int
+        Number of ``B{i}_x`` columns (sensors); 0 if it has none.
+    N : int
+        Number of ``q{i}_1`` columns (segments); 0 if it has none.
+    """
     names = [str(c) for c in table.columns]
     return (
         sum(1 for c in names if _FIELD.fullmatch(c)),

@@ -125,6 +125,16 @@ def measurement_sigma(settings: MLX90393Settings | None = None) -> np.ndarray:
 
     White noise (:attr:`MLX90393Settings.noise_rms`) and uniform quantisation
     (``sensitivity / sqrt(12)``) added in quadrature.
+
+    Parameters
+    ----------
+    settings : MLX90393Settings or None
+        Gain, resolution, oversampling and filter of the sensor; None: the defaults.
+
+    Returns
+    -------
+    (3,) array
+        ``sqrt(noise_rms**2 + sensitivity**2 / 12)`` for x, y, z (T).
     """
     s = MLX90393Settings() if settings is None else settings
     return np.sqrt(s.noise_rms**2 + s.sensitivity**2 / 12.0)
@@ -147,6 +157,28 @@ def model_field(
     frame: ``R_mount^T R_s^T earth`` with ``R_s = R_prev exp(sensor_arc q^)`` the
     rotation of the sensor's cross-section (PCAS, eq. (2) and (4)) and ``R_prev (N, 3,
     3)`` that of the segment's base (identity for the first segment).
+
+    Parameters
+    ----------
+    layout : Layout
+        The sensor/magnet pair (nominal or calibrated).
+    offset : (3,) array
+        Constant field offset in the sensor frame (T), added to every frame.
+    q : (N, 3) array
+        Strains of the pair's segment (torsion, bending y, bending z), rad/m.
+    earth : (3,) array or None
+        The Earth's field in the frame of the rod's base (T); None: not modelled.
+    sensor_arc : float or None
+        Arc length (m) of the sensor from its segment's base; None: the Earth's field
+        is not modelled (``earth`` is ignored).
+    R_prev : (N, 3, 3) array or None
+        Rotation of the segment's base in the frame of the rod's base, per frame; None:
+        the identity (the first segment). Used only with ``earth`` and ``sensor_arc``.
+
+    Returns
+    -------
+    (N, 3) array
+        Modelled reading in the sensor frame (T), without noise or quantisation.
     """
     B = field_at_sensor(layout, q) + np.asarray(offset, dtype=float)
     if sensor_arc is None or earth is None:
@@ -224,7 +256,28 @@ class Calibration:
         sensor_arc: float | None = None,
     ) -> Calibration:
         """A calibration that simply trusts ``layout``, ``offset`` and (with
-        ``sensor_arc``) the Earth's field ``earth`` in the base frame (no fit)."""
+        ``sensor_arc``) the Earth's field ``earth`` in the base frame (no fit).
+
+        Parameters
+        ----------
+        layout : Layout
+            The pair's layout, taken as it is.
+        offset : (3,) array_like
+            Constant field offset in the sensor frame (T).
+        settings : MLX90393Settings or None
+            Sensor settings for the inversion's noise model; None: the defaults.
+        earth : (3,) array_like or None
+            The Earth's field in the frame of the rod's base (T); None: zero.
+        sensor_arc : float or None
+            Arc length (m, >= 0) of the sensor from its segment's base, with which
+            ``earth`` turns with the sensor (:func:`model_field`); None: not modelled.
+
+        Returns
+        -------
+        Calibration
+            With zero standard errors and covariance, ``residual_rms`` NaN and
+            ``n_frames`` 0.
+        """
         off = as_batch(offset, (3,), "offset (T)").reshape(3)
         e = np.zeros(3) if earth is None else as_batch(earth, (3,), "earth (T)").reshape(3)
         return cls(
@@ -238,11 +291,36 @@ class Calibration:
         )
 
     def values(self) -> dict[str, float]:
-        """Fitted values of :data:`PARAM_NAMES` (SI units)."""
+        """Fitted values of :data:`PARAM_NAMES` (SI units).
+
+        Returns
+        -------
+        dict of str to float
+            One entry per name of :data:`PARAM_NAMES`, in its order: ``h``, ``d`` (m),
+            ``theta`` (rad), ``polarization`` (T), ``sensor_r*`` (rad, rotation vector),
+            ``offset_*`` (T, sensor frame), ``earth_*`` (T, base frame).
+        """
         return dict(zip(PARAM_NAMES, _params_of(self.layout, self.offset, self.earth)))
 
     def field(self, q: np.ndarray, R_prev: np.ndarray | None = None) -> np.ndarray:
-        """The calibrated model's reading ``(N, 3)`` T for strains ``q (N, 3)``."""
+        """The calibrated model's reading ``(N, 3)`` T for strains ``q (N, 3)``.
+
+        :func:`model_field` with this calibration's layout, offset, Earth's field and
+        ``sensor_arc``.
+
+        Parameters
+        ----------
+        q : (N, 3) array
+            Strains of the pair's segment (torsion, bending y, bending z), rad/m.
+        R_prev : (N, 3, 3) array or None
+            Rotation of the segment's base in the frame of the rod's base; None: the
+            identity. Used only when the Earth's field is modelled (``sensor_arc``).
+
+        Returns
+        -------
+        (N, 3) array
+            Modelled reading in the sensor frame (T).
+        """
         q = as_batch(q, (3,), "q (strains, rad/m)")
         return model_field(
             self.layout,

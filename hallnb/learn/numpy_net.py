@@ -56,7 +56,21 @@ class StrainModel(Protocol):
     enables the fast numpy path.
     """
 
-    def predict(self, B: np.ndarray) -> np.ndarray: ...
+    def predict(self, B: np.ndarray) -> np.ndarray:
+        """Strains from fields.
+
+        Parameters
+        ----------
+        B : (n, n_sensors, 3) array
+            Field of each sensor in its own frame (T).
+
+        Returns
+        -------
+        (n, N, 3) array
+            Strains of each segment (torsion, bending y, bending z), rad/m; segment ``i``
+            from sensor ``i``.
+        """
+        ...
 
 
 class PerSensorModels:
@@ -80,7 +94,19 @@ class PerSensorModels:
         return len(self.models)
 
     def predict(self, B: np.ndarray) -> np.ndarray:
-        """``(n, n_sensors, 3)`` T -> ``(n, n_sensors, 3)`` rad/m."""
+        """``(n, n_sensors, 3)`` T -> ``(n, n_sensors, 3)`` rad/m.
+
+        Parameters
+        ----------
+        B : (n, n_sensors, 3) array
+            Field of each sensor in its own frame (T); ``B[:, i]`` goes to ``models[i]``.
+
+        Returns
+        -------
+        (n, n_sensors, 3) array
+            Strains of each segment (torsion, bending y, bending z), rad/m; segment ``i``
+            from sensor ``i``.
+        """
         B = as_batch(B, (self.n_sensors, 3), "B (field, T)")
         return np.stack(
             [np.asarray(m.predict(B[..., i, :]), dtype=float) for i, m in enumerate(self.models)],
@@ -88,7 +114,16 @@ class PerSensorModels:
         )
 
     def numpy_weights(self) -> list[dict]:
-        """The per-sensor weight dicts, if every model provides them."""
+        """The per-sensor weight dicts, if every model provides them.
+
+        Returns
+        -------
+        list of dict
+            One dict per sensor in the format of the module docstring (``layers``,
+            ``x_min``, ``x_max``, ``y_min``, ``y_max``, ``activation``), the models' lists
+            concatenated in order. A model without ``numpy_weights`` raises
+            ``AttributeError`` (:func:`fast_model` then falls back to ``predict``).
+        """
         out = []
         for m in self.models:
             w = m.numpy_weights()
@@ -162,7 +197,21 @@ class NumpyMLP:
 
     @classmethod
     def from_weights(cls, w: dict) -> NumpyMLP:
-        """From a ``numpy_weights()`` dict (module docstring)."""
+        """From a ``numpy_weights()`` dict (module docstring).
+
+        Parameters
+        ----------
+        w : dict
+            ``layers`` (list of ``(W (out, in), b (out,))``, input layer first), ``x_min``,
+            ``x_max`` (``(3,)``, T), ``y_min``, ``y_max`` (``(3,)``, rad/m) and optionally
+            ``activation`` (default ``"tanh"``).
+
+        Returns
+        -------
+        NumpyMLP
+            The network; :class:`~hallnb.errors.InputError` if a key is missing or a shape
+            is wrong.
+        """
         if not isinstance(w, dict):
             raise InputError(f"numpy_weights: expected a dict per sensor, got {type(w).__name__}")
         missing = {"layers", "x_min", "x_max", "y_min", "y_max"} - set(w)
@@ -173,6 +222,15 @@ class NumpyMLP:
         )
 
     def numpy_weights(self) -> dict:
+        """The weights and scalings, as :meth:`from_weights` takes them.
+
+        Returns
+        -------
+        dict
+            ``layers`` (list of ``(W (out, in), b (out,))``, input layer first), ``x_min``,
+            ``x_max`` (``(3,)``, T), ``y_min``, ``y_max`` (``(3,)``, rad/m) and
+            ``activation`` (``"tanh"``); copies, the scalings not folded in.
+        """
         return {
             "layers": [(W.copy(), b.copy()) for W, b in self.layers],
             "x_min": self.x_min.copy(),
@@ -183,7 +241,18 @@ class NumpyMLP:
         }
 
     def folded(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The layers with the input and output scaling folded into the first and last."""
+        """The layers with the input and output scaling folded into the first and last.
+
+        With ``a = 2 / (x_max - x_min)``, ``c = -2 x_min / (x_max - x_min) - 1``,
+        ``d = (y_max - y_min) / 2`` and ``e = y_min + d``, the first layer becomes
+        ``(W_0 diag(a), W_0 c + b_0)`` and the last ``(diag(d) W_L, d b_L + e)``.
+
+        Returns
+        -------
+        list of (W, b)
+            Copies, ``W`` of shape ``(out, in)``, ``b`` of shape ``(out,)``, input layer
+            first; the first acts on the raw field (T), the last gives strains (rad/m).
+        """
         a = 2.0 / (self.x_max - self.x_min)
         c = -2.0 * self.x_min / (self.x_max - self.x_min) - 1.0
         d = 0.5 * (self.y_max - self.y_min)
@@ -196,7 +265,18 @@ class NumpyMLP:
         return layers
 
     def predict(self, B: object) -> np.ndarray:
-        """``(..., 3)`` T -> ``(..., 3)`` rad/m, scaling as written (no folding)."""
+        """``(..., 3)`` T -> ``(..., 3)`` rad/m, scaling as written (no folding).
+
+        Parameters
+        ----------
+        B : (..., 3) array_like
+            Field of the sensor in its own frame (T).
+
+        Returns
+        -------
+        (..., 3) array
+            Strains of its segment (torsion, bending y, bending z), rad/m.
+        """
         x = as_batch(B, (3,), "B (field, T)")
         h = 2.0 * (x - self.x_min) / (self.x_max - self.x_min) - 1.0
         for k, (W, b) in enumerate(self.layers):
@@ -272,10 +352,30 @@ class NumpyMLPSet:
         return len(self.nets)
 
     def numpy_weights(self) -> list[dict]:
+        """The weights of every sensor's network.
+
+        Returns
+        -------
+        list of dict
+            :meth:`NumpyMLP.numpy_weights` of each network, in sensor order (the scalings
+            not folded in).
+        """
         return [n.numpy_weights() for n in self.nets]
 
     def predict(self, B: object) -> np.ndarray:
-        """``(n, n_sensors, 3)`` T -> ``(n, n_sensors, 3)`` rad/m (batch path)."""
+        """``(n, n_sensors, 3)`` T -> ``(n, n_sensors, 3)`` rad/m (batch path).
+
+        Parameters
+        ----------
+        B : (..., n_sensors, 3) array_like
+            Field of each sensor in its own frame (T).
+
+        Returns
+        -------
+        (..., n_sensors, 3) array
+            Strains of each segment (torsion, bending y, bending z), rad/m; segment ``i``
+            from sensor ``i``.
+        """
         B = as_batch(B, (self.n_sensors, 3), "B (field, T)")
         h = B.reshape(-1, 3 * self.n_sensors)
         for k in range(self._last):
@@ -283,7 +383,18 @@ class NumpyMLPSet:
         return (h @ self._WT[-1] + self._b[-1]).reshape(B.shape)
 
     def predict_frame(self, B: np.ndarray) -> np.ndarray:
-        """One frame, ``(n_sensors, 3)`` T -> ``(n_sensors, 3)`` rad/m; no input checks."""
+        """One frame, ``(n_sensors, 3)`` T -> ``(n_sensors, 3)`` rad/m; no input checks.
+
+        Parameters
+        ----------
+        B : (n_sensors, 3) float array
+            Field of each sensor in its own frame (T), one frame; not checked.
+
+        Returns
+        -------
+        (n_sensors, 3) array
+            Strains of each segment (torsion, bending y, bending z), rad/m.
+        """
         h = B.reshape(-1)
         W, b = self._W, self._b
         for k in range(self._last):
@@ -296,6 +407,19 @@ def fast_model(model: object) -> NumpyMLPSet | None:
 
     Accepts a :class:`NumpyMLPSet`, a :class:`NumpyMLP` (one sensor), a list of models,
     or any object whose ``numpy_weights()`` returns a dict or a list of dicts.
+
+    Parameters
+    ----------
+    model : object
+        A :class:`StrainModel`, a list or tuple of them (one or more sensors each, in
+        sensor order), or a :class:`NumpyMLP` / :class:`NumpyMLPSet`.
+
+    Returns
+    -------
+    NumpyMLPSet or None
+        ``model`` itself if it is one; otherwise a set built from its weights, one
+        network per sensor. None where ``model`` (or one of a list) has no
+        ``numpy_weights`` or it raises ``AttributeError`` / ``NotImplementedError``.
     """
     if isinstance(model, NumpyMLPSet):
         return model
