@@ -25,7 +25,7 @@ from matplotlib.figure import Figure
 
 from hallnb.errors import InputError
 from hallnb.kernels.lie import exp_se3
-from hallnb.kernels.rod import screw_strain
+from hallnb.kernels.rod import STRAIN_AXIS_LABELS, screw_strain
 from hallnb.paper import TABLE1_RANGES
 from hallnb.physics.magnetics import Layout, field_at_sensor, magnet_rotation
 from hallnb.physics.mlx90393 import ANALOG_RANGE_T
@@ -127,7 +127,7 @@ def plot_field_vs_strain(
     """
     fig, ax = plt.subplots(1, 3, figsize=(12, 3.8), sharey=True, layout="constrained")
     s = np.linspace(*strain_range, n)
-    names = ("torsion k1", "bending y k2", "bending z k3")
+    names = tuple(f"{label} k{i + 1}" for i, label in enumerate(STRAIN_AXIS_LABELS))
     lim = ANALOG_RANGE_T * 1e3
     for i, a in enumerate(ax):
         q = np.zeros((n, 3))
