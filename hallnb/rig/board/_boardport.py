@@ -7,9 +7,62 @@ connected USB-serial adapter's, and asserting DTR again resets the board
 
 from __future__ import annotations
 
+import urllib.parse
+from collections.abc import Callable, Mapping
+from typing import Any
+
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
-__all__ = ["BoardPort"]
+__all__ = ["BoardPort", "url_options"]
+
+
+def url_options(
+    url: str,
+    scheme: str,
+    defaults: Mapping[str, Any],
+    convert: Mapping[str, Callable[[str], Any]],
+) -> dict[str, Any]:
+    """The options of a board URL ``scheme://?key=value&...``, over their defaults.
+
+    Parameters
+    ----------
+    url : str
+        The URL pyserial was given.
+    scheme : str
+        The scheme it must have (``hallsim``, ``hallemu``).
+    defaults : mapping
+        Every option the URL may set, with its default, in the order error messages list
+        them.
+    convert : mapping
+        How to read an option's text (``int``, ``float``, a path...); others stay text.
+        The last value of an option given twice wins.
+
+    Returns
+    -------
+    dict
+        ``defaults`` updated by the URL's query.
+
+    Raises
+    ------
+    serial.SerialException
+        For another scheme, an unknown option or a value ``convert`` refuses, naming the
+        URL and the option.
+    """
+    parts = urllib.parse.urlsplit(url)
+    if parts.scheme != scheme:
+        raise SerialException(f"expected a URL starting {scheme}://, got {url!r}")
+    opts = dict(defaults)
+    for key, values in urllib.parse.parse_qs(parts.query, keep_blank_values=True).items():
+        if key not in opts:
+            raise SerialException(
+                f"{scheme} URL {url!r}: unknown option {key!r}; expected {', '.join(opts)}"
+            )
+        val = values[-1]
+        try:
+            opts[key] = convert.get(key, str)(val)
+        except ValueError as exc:
+            raise SerialException(f"{scheme} URL {url!r}: bad value {val!r} for {key}") from exc
+    return opts
 
 
 class BoardPort(SerialBase):

@@ -27,7 +27,6 @@ import select
 import subprocess
 import tempfile
 import time
-import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,7 +35,7 @@ from serial.serialutil import PortNotOpenError, SerialException
 
 import hallnb
 from hallnb.errors import InputError
-from hallnb.rig.board._boardport import BoardPort
+from hallnb.rig.board._boardport import BoardPort, url_options
 
 __all__ = [
     "DEFAULT_ELF",
@@ -58,18 +57,6 @@ DEFAULT_EMULATOR = ROOT / "firmware" / "build" / "hallemu"
 #: CPU clock of the emulated ATmega328P (the log's times are in its cycles).
 F_CPU = 16_000_000
 
-_OPTIONS = (
-    "elf",
-    "emulator",
-    "fields",
-    "sensors",
-    "seconds",
-    "speed",
-    "faults",
-    "log",
-    "overhead_us",
-)
-
 
 def _path(value: str) -> Path:
     p = Path(value)
@@ -81,10 +68,7 @@ def _path(value: str) -> Path:
 def parse_url(url: str) -> dict:
     """Options of a ``hallemu://`` URL as a dict (with defaults); raises
     :class:`serial.SerialException` naming a bad option."""
-    parts = urllib.parse.urlsplit(url)
-    if parts.scheme != "hallemu":
-        raise SerialException(f"expected a URL starting hallemu://, got {url!r}")
-    opts: dict = {
+    defaults = {
         "elf": DEFAULT_ELF,
         "emulator": DEFAULT_EMULATOR,
         "fields": None,
@@ -95,23 +79,12 @@ def parse_url(url: str) -> dict:
         "log": None,
         "overhead_us": 0.0,
     }
-    for key, values in urllib.parse.parse_qs(parts.query, keep_blank_values=True).items():
-        if key not in _OPTIONS:
-            raise SerialException(
-                f"hallemu URL {url!r}: unknown option {key!r}; expected {', '.join(_OPTIONS)}"
-            )
-        val = values[-1]
-        try:
-            if key in ("seconds", "speed", "overhead_us"):
-                opts[key] = float(val)
-            elif key in ("elf", "emulator", "fields"):
-                opts[key] = _path(val)
-            elif key == "log":
-                opts[key] = Path(val)
-            else:
-                opts[key] = val
-        except ValueError as exc:
-            raise SerialException(f"hallemu URL {url!r}: bad value {val!r} for {key}") from exc
+    convert = {
+        **dict.fromkeys(("seconds", "speed", "overhead_us"), float),
+        **dict.fromkeys(("elf", "emulator", "fields"), _path),
+        "log": Path,
+    }
+    opts = url_options(url, "hallemu", defaults, convert)
     for key in ("speed", "seconds", "overhead_us"):
         if opts[key] is not None and opts[key] < 0:
             raise SerialException(f"hallemu URL {url!r}: {key} must be >= 0, got {opts[key]}")

@@ -23,63 +23,38 @@ lines, as the firmware before protocol v2 wrote them).
 from __future__ import annotations
 
 import time
-import urllib.parse
 from collections import deque
 
 import numpy as np
 from serial.serialutil import PortNotOpenError, SerialException
 
-from hallnb.rig.board._boardport import BoardPort
+from hallnb.rig.board._boardport import BoardPort, url_options
 
 __all__ = ["Serial", "parse_url"]
 
-_OPTIONS = (
-    "segments",
-    "seed",
-    "device_seed",
-    "program",
-    "seconds",
-    "speed",
-    "faults",
-    "micros_at_start",
-    "drift_ppm",
-    "protocol",
-)
+#: The options of a ``hallsim://`` URL and their defaults.
+_DEFAULTS: dict = {
+    "segments": 3,
+    "seed": 0,
+    "device_seed": 0,
+    "program": "train",
+    "seconds": None,
+    "speed": 1.0,
+    "faults": "",
+    "micros_at_start": 0,
+    "drift_ppm": None,
+    "protocol": 2,
+}
+_CONVERT = {
+    **dict.fromkeys(("segments", "seed", "device_seed", "micros_at_start", "protocol"), int),
+    **dict.fromkeys(("seconds", "speed", "drift_ppm"), float),
+}
 
 
 def parse_url(url: str) -> dict:
     """Options of a ``hallsim://`` URL as a dict (with defaults); raises
     :class:`serial.SerialException` naming a bad option."""
-    parts = urllib.parse.urlsplit(url)
-    if parts.scheme != "hallsim":
-        raise SerialException(f"expected a URL starting hallsim://, got {url!r}")
-    opts: dict = {
-        "segments": 3,
-        "seed": 0,
-        "device_seed": 0,
-        "program": "train",
-        "seconds": None,
-        "speed": 1.0,
-        "faults": "",
-        "micros_at_start": 0,
-        "drift_ppm": None,
-        "protocol": 2,
-    }
-    for key, values in urllib.parse.parse_qs(parts.query, keep_blank_values=True).items():
-        if key not in _OPTIONS:
-            raise SerialException(
-                f"hallsim URL {url!r}: unknown option {key!r}; expected {', '.join(_OPTIONS)}"
-            )
-        val = values[-1]
-        try:
-            if key in ("segments", "seed", "device_seed", "micros_at_start", "protocol"):
-                opts[key] = int(val)
-            elif key in ("seconds", "speed", "drift_ppm"):
-                opts[key] = float(val)
-            else:
-                opts[key] = val
-        except ValueError as exc:
-            raise SerialException(f"hallsim URL {url!r}: bad value {val!r} for {key}") from exc
+    opts = url_options(url, "hallsim", _DEFAULTS, _CONVERT)
     if opts["speed"] < 0:
         raise SerialException(f"hallsim URL {url!r}: speed must be >= 0, got {opts['speed']}")
     if opts["protocol"] not in (1, 2):
