@@ -11,6 +11,11 @@ Evaluation code, not a stage: it may read a simulated take's ``truth.npz``
 - :func:`rate_check` splits a take of the same deformation at several speeds (the
   ``rate`` program, Fig. 7) into its blocks and gives the error of each.
 
+Then the scores and reports of notebook 04: :func:`evaluate_device` (every comparison of a
+simulated manipulator), :func:`device_results` and :func:`summary_table` (what the notebook
+records and shows), :func:`evaluate_rate_take`, :func:`earth_field_table` and, for a user's
+rig, :func:`evaluate_rig_model` and :func:`rig_headline`.
+
 Units: SI inside (T, s, rad/m); the summaries say which unit each column has.
 """
 
@@ -27,18 +32,40 @@ import pandas as pd
 from hallnb.errors import InputError
 
 __all__ = [
+    "CASES",
+    "COMPARISON_COLUMNS",
     "ERROR_COLUMNS",
+    "HEADLINE_PROGRAMS",
+    "NETWORK_TAGS",
+    "RESULT_KEYS",
+    "SUMMARY_ROWS",
     "TRUTH_TARGETS",
     "UNFLAGGED",
     "DeviceRun",
     "TakeArrays",
+    "comparison",
+    "device_results",
+    "earth_field_results",
     "earth_field_summary",
+    "earth_field_table",
+    "earth_field_text",
+    "error_numbers",
     "error_rows",
     "evaluate_device",
+    "evaluate_rate_take",
+    "evaluate_rig_model",
     "field_change",
+    "headline_comparison",
     "load_take_arrays",
     "motion_blocks",
+    "out_of_range_fraction",
+    "paper_numbers",
+    "pooled_take_errors",
     "rate_check",
+    "rate_summary",
+    "results_by_device",
+    "rig_headline",
+    "summary_table",
     "truth_on_samples",
 ]
 
@@ -503,3 +530,522 @@ def _concat_takes(ds: list[TakeArrays]) -> TakeArrays:
         cat([d.label_flagged for d in ds]),
         cat([d.q_sd for d in ds]),
     )
+
+
+# ------------------------------------------------------------------ notebook 04's reports
+
+#: The paper's name of each manipulator (the keys of :data:`hallnb.paper.STRAIN_ERRORS`).
+CASES = {1: "one segment", 3: "three segments"}
+#: The results key of each manipulator (``tables/results_04_strain_network.json``).
+RESULT_KEYS = {1: "one_segment", 3: "three_segments"}
+#: The paper's "new experiment" of each manipulator: one segment, twist both ways then
+#: circumferential bending (Fig. 6); three segments, C and S bending about y (Fig. 8).
+HEADLINE_PROGRAMS = {1: "twist-circle", 3: "cs-y"}
+#: The results tag of each ``network`` of :func:`evaluate_device`.
+NETWORK_TAGS = {
+    "mocap-trained": "mocap_net",
+    "truth-trained": "truth_net",
+    "none (tracking)": "tracking",
+}
+#: The columns of :func:`comparison`: :data:`ERROR_COLUMNS` less ``case`` and ``axis``.
+COMPARISON_COLUMNS = ERROR_COLUMNS[2:]
+
+
+def error_numbers(errors: pd.DataFrame) -> dict[str, Any]:
+    """The recorded numbers of one comparison of :func:`error_rows`.
+
+    Parameters
+    ----------
+    errors : pandas.DataFrame
+        The three rows (torsion, bending y, bending z) of one case of :func:`error_rows`.
+
+    Returns
+    -------
+    dict
+        ``max``, ``mean``, ``median``, ``p95``, ``p99``, ``rmse``: lists of 3 (rad/m, per
+        axis), ``unit`` ``"rad/m"``, and ``label_flagged`` (the fraction of the scored
+        frames whose label is flagged) only where the flags are known.
+    """
+    out = {
+        "max": errors.max_abs.tolist(),
+        "mean": errors.mean_abs.tolist(),
+        "median": errors.median_abs.tolist(),
+        "p95": errors.p95_abs.tolist(),
+        "p99": errors.p99_abs.tolist(),
+        "rmse": errors.rmse.tolist(),
+        "unit": "rad/m",
+    }
+    flagged = float(errors.label_flagged.iloc[0])
+    if np.isfinite(flagged):
+        out["label_flagged"] = flagged
+    return out
+
+
+def paper_numbers(errors: pd.DataFrame, case: str) -> dict[str, dict[str, Any]]:
+    """Our per-axis maximum and mean error beside the paper's (Sec. III-B, Sec. IV-B).
+
+    Parameters
+    ----------
+    errors : pandas.DataFrame
+        The three rows of one comparison (:func:`error_rows` or :func:`comparison`), with
+        ``max_abs`` and ``mean_abs`` (rad/m).
+    case : {"one segment", "three segments"}
+        Which of the paper's results (:data:`hallnb.paper.STRAIN_ERRORS`).
+
+    Returns
+    -------
+    dict
+        ``strain_error_max`` and ``strain_error_mean``, each ``{"ours": [3], "paper": [3],
+        "unit": "rad/m"}`` in the order torsion, bending y, bending z.
+    """
+    from hallnb.paper import STRAIN_ERRORS
+
+    if case not in STRAIN_ERRORS:
+        raise InputError(f"case: expected one of {list(STRAIN_ERRORS)}, got {case!r}")
+    paper = STRAIN_ERRORS[case]
+    return {
+        "strain_error_max": {
+            "ours": errors["max_abs"].tolist(),
+            "paper": list(paper.max_abs),
+            "unit": "rad/m",
+        },
+        "strain_error_mean": {
+            "ours": errors["mean_abs"].tolist(),
+            "paper": list(paper.mean_abs),
+            "unit": "rad/m",
+        },
+    }
+
+
+def comparison(
+    errors: pd.DataFrame, data: str, network: str = "mocap-trained", reference: str = "mocap"
+) -> pd.DataFrame:
+    """One comparison of :func:`evaluate_device`'s table, indexed by axis.
+
+    Parameters
+    ----------
+    errors : pandas.DataFrame
+        :func:`evaluate_device` of one manipulator.
+    data, network, reference : str
+        The comparison's ``data`` (``test split``, ``new experiment: <program>``),
+        ``network`` (``mocap-trained``, ``truth-trained``, ``none (tracking)``) and
+        ``reference`` (``mocap``, ``truth``, ``... (unflagged labels)``).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index ``axis`` (torsion, bending y, bending z; empty where there is no such
+        comparison); columns :data:`COMPARISON_COLUMNS` (rad/m, ``n``, ``label_flagged``).
+    """
+    sel = errors[
+        (errors.data == data) & (errors.network == network) & (errors.reference == reference)
+    ]
+    return sel.set_index("axis")[list(COMPARISON_COLUMNS)]
+
+
+def headline_comparison(errors: pd.DataFrame, segments: int) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The paper's number of a manipulator: its new experiment, mocap-trained, vs mocap.
+
+    Parameters
+    ----------
+    errors : pandas.DataFrame
+        :func:`evaluate_device` of the manipulator.
+    segments : {1, 3}
+        Which manipulator (:data:`HEADLINE_PROGRAMS`, :data:`CASES`).
+
+    Returns
+    -------
+    vs_paper : pandas.DataFrame
+        :func:`hallnb.learn.metrics.compare_with_paper` of it (rad/m).
+    head : pandas.DataFrame
+        The comparison itself (:func:`comparison`).
+    """
+    from hallnb.learn.metrics import compare_with_paper
+
+    head = comparison(errors, f"new experiment: {HEADLINE_PROGRAMS[segments]}")
+    return compare_with_paper(head, CASES[segments]), head
+
+
+def out_of_range_fraction(net: Any, B: Any) -> float:
+    """The fraction of the samples where some sensor's field lies outside the training range.
+
+    Parameters
+    ----------
+    net : hallnb.learn.strainnet.StrainNetSet
+        The networks (:meth:`~hallnb.learn.strainnet.StrainNetSet.out_of_range`).
+    B : (n, N, 3)
+        Fields (T).
+
+    Returns
+    -------
+    float
+        In [0, 1].
+    """
+    return float(net.out_of_range(B).any(axis=-1).mean())
+
+
+def device_results(errors: pd.DataFrame, run: DeviceRun) -> dict[str, Any]:
+    """The recorded results of one manipulator.
+
+    Parameters
+    ----------
+    errors : pandas.DataFrame
+        :func:`evaluate_device` of ``run``.
+    run : DeviceRun
+        The manipulator's networks and takes.
+
+    Returns
+    -------
+    dict
+        :func:`paper_numbers` of the headline (:func:`headline_comparison`); per ``data``
+        (``test_split``, ``new_<program>``) the :func:`error_numbers` of every comparison as
+        ``<network tag>_vs_<reference>`` (:data:`NETWORK_TAGS`; ``..._unflagged`` over
+        the unflagged labels); ``samples_train``, ``training_rows``, ``model_path`` and
+        ``new_experiment_out_of_range_fraction`` per test program
+        (:func:`out_of_range_fraction`).
+    """
+    _, head = headline_comparison(errors, run.segments)
+    entry: dict[str, Any] = paper_numbers(head, CASES[run.segments])
+    for (data, network, reference), g in errors.groupby(["data", "network", "reference"]):
+        tag = data.replace("new experiment: ", "new_").replace(" ", "_")
+        ref = reference.replace(UNFLAGGED, "_unflagged")
+        entry.setdefault(tag, {})[f"{NETWORK_TAGS[network]}_vs_{ref}"] = error_numbers(g)
+    entry["samples_train"] = len(run.train.t)
+    entry["training_rows"] = run.training_rows
+    entry["model_path"] = str(run.model_path)
+    entry["new_experiment_out_of_range_fraction"] = {
+        p: out_of_range_fraction(run.net, d.B) for p, d in run.tests.items()
+    }
+    return entry
+
+
+def results_by_device(
+    errors: Mapping[int, pd.DataFrame], runs: Mapping[int, DeviceRun]
+) -> dict[str, dict[str, Any]]:
+    """:func:`device_results` of every manipulator, under its :data:`RESULT_KEYS` entry.
+
+    Parameters
+    ----------
+    errors : mapping
+        Segments -> :func:`evaluate_device` of that manipulator.
+    runs : mapping
+        Segments -> its :class:`DeviceRun`.
+
+    Returns
+    -------
+    dict
+        ``one_segment`` and/or ``three_segments`` -> :func:`device_results`.
+    """
+    return {RESULT_KEYS[n]: device_results(errors[n], run) for n, run in runs.items()}
+
+
+#: The rows of :func:`summary_table`: what, then the comparison (data, network, reference);
+#: ``{headline}`` is the manipulator's :data:`HEADLINE_PROGRAMS` entry.
+SUMMARY_ROWS = (
+    (
+        "paper's number: new experiment, mocap-trained, vs mocap",
+        "new experiment: {headline}",
+        "mocap-trained",
+        "mocap",
+    ),
+    (
+        "same, vs simulator truth (the reference on simulated takes)",
+        "new experiment: {headline}",
+        "mocap-trained",
+        "truth",
+    ),
+    (
+        "truth-trained network vs truth (the network's own cost)",
+        "new experiment: {headline}",
+        "truth-trained",
+        "truth",
+    ),
+    ("test split, mocap-trained, vs mocap", "test split", "mocap-trained", "mocap"),
+)
+
+
+def summary_table(
+    errors: Mapping[int, pd.DataFrame], runs: Mapping[int, DeviceRun]
+) -> pd.DataFrame:
+    """Notebook 04's summary: the main comparisons of every manipulator in one table.
+
+    Parameters
+    ----------
+    errors : mapping
+        Segments -> :func:`evaluate_device` of that manipulator.
+    runs : mapping
+        Segments -> its :class:`DeviceRun` (without a truth-trained network, its row is
+        left out).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per manipulator and :data:`SUMMARY_ROWS` entry: ``case``, ``what``,
+        ``mean <axis>``, ``max <axis>``, ``p99 <axis>`` (rad/m, per axis) and
+        ``label_flagged``.
+    """
+    rows = []
+    for n, err in errors.items():
+        for what, data, network, reference in SUMMARY_ROWS:
+            if network == "truth-trained" and runs[n].net_truth is None:
+                continue
+            p = comparison(err, data.format(headline=HEADLINE_PROGRAMS[n]), network, reference)
+            rows.append(
+                {
+                    "case": CASES[n],
+                    "what": what,
+                    **{f"mean {a}": v for a, v in p.mean_abs.items()},
+                    **{f"max {a}": v for a, v in p.max_abs.items()},
+                    **{f"p99 {a}": v for a, v in p.p99_abs.items()},
+                    "label_flagged": float(p.label_flagged.iloc[0]),
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def evaluate_rate_take(
+    run: DeviceRun, take_dir: str | Path, table: str | Path, target: str = "pcas"
+) -> pd.DataFrame:
+    """The strain-rate check of a manipulator's networks on a ``rate`` take (Fig. 7).
+
+    Parameters
+    ----------
+    run : DeviceRun
+        The networks (``net``, and ``net_truth`` where there is one).
+    take_dir : str or Path
+        The ``rate`` take (its ``truth.npz``, where it has one, gives the true strains).
+    table : str or Path
+        Its processed table.
+    target : {"pcas", "u"}
+        The true strains (:data:`TRUTH_TARGETS`).
+
+    Returns
+    -------
+    pandas.DataFrame
+        :func:`rate_check` of ``network vs tracking`` and, on a simulated take, ``network
+        vs truth``, ``tracking vs truth`` and ``truth-trained vs truth``; the blocks are
+        found on the truth (the tracking without one).
+    """
+    rate = load_take_arrays(take_dir, table, target)
+    q_hat = run.net.predict(rate.B)
+    comparisons = {"network vs tracking": (q_hat, rate.q)}
+    if rate.q_truth is not None:
+        comparisons["network vs truth"] = (q_hat, rate.q_truth)
+        comparisons["tracking vs truth"] = (rate.q, rate.q_truth)
+        if run.net_truth is not None:
+            comparisons["truth-trained vs truth"] = (run.net_truth.predict(rate.B), rate.q_truth)
+    reference = rate.q_truth if rate.q_truth is not None else rate.q
+    return rate_check(rate.t, reference, comparisons)
+
+
+def rate_summary(rate_table: pd.DataFrame) -> dict[str, dict[str, Any]]:
+    """The recorded numbers of :func:`rate_check`, per comparison, slowest block first.
+
+    Parameters
+    ----------
+    rate_table : pandas.DataFrame
+        :func:`rate_check` (or :func:`evaluate_rate_take`).
+
+    Returns
+    -------
+    dict
+        Comparison (spaces as ``_``) -> ``period_s`` (s, rounded to ms), ``mean_abs``
+        (rad/m), ``peak_ratio``, lists in the order of decreasing period, and ``unit``.
+    """
+    out = {}
+    for name, g in rate_table.groupby("compared"):
+        g = g.sort_values("period_s", ascending=False)
+        out[name.replace(" ", "_")] = {
+            "period_s": g.period_s.round(3).tolist(),
+            "mean_abs": g.mean_abs.tolist(),
+            "peak_ratio": g.peak_ratio.tolist(),
+            "unit": "rad/m",
+        }
+    return out
+
+
+def earth_field_table(
+    rotate_takes: Mapping[int, str | Path], B_deform: Mapping[int, Any]
+) -> pd.DataFrame:
+    """:func:`earth_field_summary` of every manipulator in one table (Sec. III-A).
+
+    Parameters
+    ----------
+    rotate_takes : mapping
+        Segments -> a simulated ``rotate`` take: the orientation alone is the simulator's
+        ``sensor_B_earth`` of its ``truth.npz``, the measured field its ``serial.log``.
+    B_deform : mapping
+        Segments -> the measured field of a take with deformation, ``(m, S, 3)`` (T).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``segments``, then :func:`earth_field_summary`'s columns (uT).
+    """
+    from hallnb.rig.board.reader import read_capture
+    from hallnb.rig.sim import load_truth
+
+    parts = []
+    for n, take in rotate_takes.items():
+        take = Path(take)
+        df = earth_field_summary(
+            load_truth(take)["sensor_B_earth"],
+            B_deform[n],
+            B_rotate_measured=read_capture(take / "serial.log").B,
+        )
+        df.insert(0, "segments", n)
+        parts.append(df)
+    return pd.concat(parts, ignore_index=True)
+
+
+def earth_field_results(earth: pd.DataFrame, segments: int) -> dict[str, Any]:
+    """The recorded Earth-field numbers beside the paper's (Sec. III-A: 37 uT, 1500 uT).
+
+    Parameters
+    ----------
+    earth : pandas.DataFrame
+        :func:`earth_field_table`.
+    segments : int
+        The manipulator whose numbers are the headline.
+
+    Returns
+    -------
+    dict
+        ``orientation`` (the largest ``max_uT`` of its ``orientation`` rows) and
+        ``deformation`` (the mean of its ``deformation`` rows' ``mean_uT``), each
+        ``{"ours", "paper", "unit": "uT"}``; ``ratio`` (orientation / deformation);
+        ``device_segments``; ``per_device``: ``<N>seg.<what>`` -> ``max`` and ``mean`` per
+        sensor (uT).
+    """
+    from hallnb.paper import EARTH_FIELD
+
+    e = earth[earth.segments == segments].set_index(["what", "sensor"])
+    orientation = float(e.loc["orientation", "max_uT"].max())
+    deformation = float(e.loc["deformation", "mean_uT"].mean())
+    return {
+        "orientation": {"ours": orientation, "paper": EARTH_FIELD.orientation_uT, "unit": "uT"},
+        "deformation": {"ours": deformation, "paper": EARTH_FIELD.deformation_uT, "unit": "uT"},
+        "ratio": orientation / deformation,
+        "device_segments": segments,
+        "per_device": {
+            f"{n}seg.{what.replace(', ', '_')}": {
+                "max": g.max_uT.tolist(),
+                "mean": g.mean_uT.tolist(),
+            }
+            for (n, what), g in earth.groupby(["segments", "what"])
+        },
+    }
+
+
+def earth_field_text(numbers: Mapping[str, Any]) -> str:
+    """Two lines: our orientation and deformation numbers and ratio, and the paper's.
+
+    Parameters
+    ----------
+    numbers : mapping
+        :func:`earth_field_results`.
+
+    Returns
+    -------
+    str
+    """
+    from hallnb.paper import EARTH_FIELD as P
+
+    o, d = numbers["orientation"]["ours"], numbers["deformation"]["ours"]
+    return (
+        f"orientation {o:.0f} uT, deformation {d:.0f} uT, ratio {o / d:.3f}\n"
+        f"paper: {P.orientation_uT} uT, {P.deformation_uT} uT,"
+        f" ratio {P.orientation_uT / P.deformation_uT:.3f}"
+    )
+
+
+def evaluate_rig_model(
+    model: Any, test_tables: Mapping[str, pd.DataFrame]
+) -> tuple[pd.DataFrame, dict[str, float]]:
+    """The errors of a rig's networks on its test split and on each of its test takes.
+
+    Parameters
+    ----------
+    model : hallnb.face.rigdata.RigModel
+        The networks (``net``), the training rows (``B``, ``q``, ``label_flagged``) and
+        their ``split``.
+    test_tables : mapping
+        Test take name -> its processed table (docs/groundtruth.md), every valid row
+        scored, in the table's order.
+
+    Returns
+    -------
+    errors : pandas.DataFrame
+        :func:`error_rows` with ``case`` named ``data``: ``test split``, ``test take:
+        <name>`` (and their ``(unflagged labels)`` rows).
+    out_of_range : dict
+        Test take name -> :func:`out_of_range_fraction`.
+    """
+    from hallnb.data.tables import table_arrays
+
+    te = model.split.test
+    fl_te = None if model.label_flagged is None else model.label_flagged[te]
+    cases = {"test split": (model.q[te], model.net.predict(model.B[te]), fl_te)}
+    out_of_range = {}
+    for name, tab in test_tables.items():
+        d = table_arrays(tab, sort=False)
+        cases[f"test take: {name}"] = (d.q, model.net.predict(d.B), d.label_flagged)
+        out_of_range[name] = out_of_range_fraction(model.net, d.B)
+    return error_rows(cases).rename(columns={"case": "data"}), out_of_range
+
+
+def pooled_take_errors(net: Any, tables: list[pd.DataFrame]) -> pd.DataFrame:
+    """:func:`error_rows` of a network on several processed tables pooled into one case.
+
+    Parameters
+    ----------
+    net : hallnb.learn.strainnet.StrainNetSet
+        The networks.
+    tables : list of pandas.DataFrame
+        Processed tables (docs/groundtruth.md), their valid rows concatenated in order.
+
+    Returns
+    -------
+    pandas.DataFrame
+        :func:`error_rows` with the case ``""`` (every valid row) and, where some label is
+        flagged, ``" (unflagged labels)"``.
+    """
+    from hallnb.data.tables import table_arrays
+
+    arrs = [table_arrays(t, sort=False) for t in tables]
+    flags = [a.label_flagged for a in arrs]
+    flagged = None if any(f is None for f in flags) else np.concatenate(flags)
+    q = np.concatenate([a.q for a in arrs])
+    q_hat = net.predict(np.concatenate([a.B for a in arrs]))
+    return error_rows({"": (q, q_hat, flagged)})
+
+
+def rig_headline(
+    errors: pd.DataFrame, case: str, out_of_range: Mapping[str, float]
+) -> dict[str, Any]:
+    """The recorded headline of a rig: its test takes pooled, beside the paper's numbers.
+
+    Parameters
+    ----------
+    errors : pandas.DataFrame
+        :func:`pooled_take_errors` of the rig's test takes.
+    case : {"one segment", "three segments"}
+        Which of the paper's results (:func:`paper_numbers`).
+    out_of_range : mapping
+        Test take name -> :func:`out_of_range_fraction`.
+
+    Returns
+    -------
+    dict
+        :func:`paper_numbers` of every label, ``new_experiment_out_of_range_fraction`` and
+        ``new_experiment_errors``: ``all labels`` and ``unflagged labels`` (where some label
+        is flagged) -> :func:`error_numbers`.
+    """
+    return {
+        **paper_numbers(errors[errors.case == ""], case),
+        "new_experiment_out_of_range_fraction": dict(out_of_range),
+        "new_experiment_errors": {
+            (c.strip(" ()") or "all labels"): error_numbers(g)
+            for c, g in errors.groupby("case", sort=False)
+        },
+    }

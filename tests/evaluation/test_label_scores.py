@@ -11,11 +11,26 @@ from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_NONE, LABEL_OK, LABEL_UNC
 from hallnb.data.tables import read_table, table_arrays, table_strains
 from hallnb.data.takes import training_table
 from hallnb.errors import InputError
-from hallnb.evaluation.strainnet import error_rows, evaluate_device
+from hallnb.evaluation.strainnet import (
+    comparison,
+    device_results,
+    error_numbers,
+    error_rows,
+    evaluate_device,
+    evaluate_rig_model,
+    headline_comparison,
+    out_of_range_fraction,
+    paper_numbers,
+    pooled_take_errors,
+    results_by_device,
+    rig_headline,
+    summary_table,
+)
 from hallnb.face import pipeline
 from hallnb.face import rigdata as R
 from hallnb.learn.metrics import compare_with_paper, strain_errors
 from hallnb.learn.strainnet import load_strainnet, time_ordered_split, train_strainnet
+from hallnb.paper import STRAIN_ERRORS
 
 
 def _arrays(n=400, n_seg=1, seed=0):
@@ -332,8 +347,10 @@ def test_ensure_models_trains_on_the_rows_whose_label_is_ok(tmp_path, monkeypatc
     assert f"{left} of {len(ok)} valid rows left out" in capsys.readouterr().out
 
 
-def _device_run(flags=True):
-    """A DeviceRun of synthetic takes: labels = truth, plus 40 rad/m on the flagged rows."""
+def _device_run(flags=True, program="cs-y", truth_net=False):
+    """A DeviceRun of synthetic takes: labels = truth, plus 40 rad/m on the flagged rows;
+    with ``truth_net``, a second network trained on the truth stands for the truth-trained
+    one."""
     from hallnb.evaluation.strainnet import DeviceRun, TakeArrays
 
     def take(name, n, seed):
@@ -346,8 +363,12 @@ def _device_run(flags=True):
 
     train = take("train", 600, 0)
     net, split = train_strainnet(train.B, train.q_truth, epochs=3, train_rows=train.label_ok)
-    tests = {"cs-y": take("cs-y", 300, 7)}
-    return DeviceRun(1, train, split, net, None, None, None, tests)
+    tests = {program: take(program, 300, 7)}
+    net_t = None
+    if truth_net:
+        net_t, _ = train_strainnet(train.B, train.q_truth, epochs=2, seed=1)
+    counts = pipeline.training_row_counts(train.label_ok, split)
+    return DeviceRun(1, train, split, net, "m.npz", net_t, None, tests, counts)
 
 
 def test_evaluate_device_scores_against_the_truth_first_and_without_flagged_labels():
@@ -376,3 +397,154 @@ def test_evaluate_device_scores_against_the_truth_first_and_without_flagged_labe
     # a take whose table does not flag its labels: the fraction is unknown, no second row
     old = evaluate_device(_device_run(flags=False))
     assert not old.reference.str.contains("unflagged").any() and old.label_flagged.isna().all()
+
+
+def test_error_numbers_and_paper_numbers_of_one_comparison():
+    k = np.arange(1.0, 101.0)
+    qt = np.zeros((100, 1, 3))
+    qp = np.stack([k, -2 * k, 3 * k], 1)[:, None, :]  # |e| = 1..100 times 1, 2, 3
+    flagged = np.zeros(100, bool)
+    flagged[:25] = True
+    df = error_rows({"a": (qt, qp, flagged), "b": (qt, qp)}, unflagged=False)
+    a = error_numbers(df[df.case == "a"])
+    np.testing.assert_allclose(a["max"], [100, 200, 300])
+    np.testing.assert_allclose(a["mean"], [50.5, 101, 151.5])
+    np.testing.assert_allclose(a["median"], [50.5, 101, 151.5])
+    np.testing.assert_allclose(a["p95"], np.array([1, 2, 3]) * (1 + 0.95 * 99))
+    np.testing.assert_allclose(a["rmse"], np.array([1, 2, 3]) * np.sqrt(np.mean(k**2)))
+    assert a["unit"] == "rad/m" and a["label_flagged"] == 0.25
+    assert "label_flagged" not in error_numbers(df[df.case == "b"])  # flags unknown
+    p = paper_numbers(df[df.case == "a"], "three segments")
+    assert p["strain_error_max"] == {
+        "ours": [100.0, 200.0, 300.0],
+        "paper": list(STRAIN_ERRORS["three segments"].max_abs),
+        "unit": "rad/m",
+    }
+    assert p["strain_error_mean"]["paper"] == list(STRAIN_ERRORS["three segments"].mean_abs)
+    with pytest.raises(InputError, match="case"):
+        paper_numbers(df, "two segments")
+
+
+def test_comparison_picks_one_row_per_axis_and_the_headline_is_the_papers():
+    run = _device_run(program="twist-circle")
+    df = evaluate_device(run)
+    d = run.tests["twist-circle"]
+    q_hat = run.net.predict(d.B)
+    c = comparison(df, "new experiment: twist-circle", "mocap-trained", "truth")
+    assert list(c.index) == ["torsion", "bending y", "bending z"]
+    ref = strain_errors(d.q_truth, q_hat)
+    np.testing.assert_allclose(c["mean_abs"], ref["mean_abs"], rtol=1e-12)
+    np.testing.assert_allclose(c["p99_abs"], ref["p99_abs"], rtol=1e-12)
+    assert comparison(df, "new experiment: twist-circle", "truth-trained").empty
+    vs, head = headline_comparison(df, 1)
+    mocap = strain_errors(d.q, q_hat)
+    np.testing.assert_allclose(head["max_abs"], mocap["max_abs"], rtol=1e-12)
+    np.testing.assert_allclose(vs["max_abs ours"], mocap["max_abs"], rtol=1e-12)
+    np.testing.assert_allclose(vs["max_abs paper"], STRAIN_ERRORS["one segment"].max_abs)
+
+
+class _Flags:
+    """A stand-in network whose out-of-range flags are given."""
+
+    def __init__(self, flags):
+        self.flags = np.asarray(flags, bool)
+
+    def out_of_range(self, B):
+        assert len(B) == len(self.flags)
+        return self.flags
+
+
+def test_out_of_range_fraction_counts_samples_with_any_sensor_out():
+    flags = [[False, False], [True, False], [False, True], [False, False]]
+    assert out_of_range_fraction(_Flags(flags), np.zeros((4, 2, 3))) == 0.5
+    assert out_of_range_fraction(_Flags([[False]] * 3), np.zeros((3, 1, 3))) == 0.0
+
+
+def test_device_results_name_every_comparison_and_the_headline():
+    run = _device_run(program="twist-circle", truth_net=True)
+    df = evaluate_device(run)
+    res = device_results(df, run)
+    _, head = headline_comparison(df, 1)
+    assert res["strain_error_max"]["ours"] == head["max_abs"].tolist()
+    assert res["strain_error_mean"]["ours"] == head["mean_abs"].tolist()
+    assert set(res["new_twist-circle"]) == {
+        "mocap_net_vs_mocap",
+        "mocap_net_vs_mocap_unflagged",
+        "mocap_net_vs_truth",
+        "truth_net_vs_mocap",
+        "truth_net_vs_mocap_unflagged",
+        "truth_net_vs_truth",
+        "tracking_vs_truth",
+        "tracking_vs_truth_unflagged",
+    }
+    g = df[(df.data == "test split") & (df.network == "truth-trained") & (df.reference == "truth")]
+    assert res["test_split"]["truth_net_vs_truth"]["p95"] == g.p95_abs.tolist()
+    # the tracking against the truth over the unflagged labels: the labels are the truth there
+    np.testing.assert_allclose(res["new_twist-circle"]["tracking_vs_truth_unflagged"]["max"], 0)
+    assert res["samples_train"] == len(run.train.t) and res["model_path"] == "m.npz"
+    assert res["training_rows"] == run.training_rows
+    d = run.tests["twist-circle"]
+    ood = float(run.net.out_of_range(d.B).any(axis=-1).mean())
+    assert res["new_experiment_out_of_range_fraction"] == {"twist-circle": ood}
+    assert list(results_by_device({1: df}, {1: run})) == ["one_segment"]
+
+
+def test_summary_table_rows_are_the_comparisons_and_skip_a_missing_truth_net():
+    run = _device_run(program="twist-circle", truth_net=True)
+    df = evaluate_device(run)
+    s = summary_table({1: df}, {1: run})
+    assert len(s) == 4 and (s.case == "one segment").all()
+    c = comparison(df, "new experiment: twist-circle", "truth-trained", "truth")
+    row = s[s.what.str.startswith("truth-trained")].iloc[0]
+    assert row["mean torsion"] == c.loc["torsion", "mean_abs"]
+    assert row["p99 bending z"] == c.loc["bending z", "p99_abs"]
+    t = comparison(df, "test split")
+    row = s[s.what.str.startswith("test split")].iloc[0]
+    assert row["max bending y"] == t.loc["bending y", "max_abs"]
+    assert row["label_flagged"] == t.label_flagged.iloc[0]
+    plain = _device_run(program="twist-circle")
+    s2 = summary_table({1: evaluate_device(plain)}, {1: plain})
+    assert len(s2) == 3 and not s2.what.str.startswith("truth-trained").any()
+
+
+def test_a_rigs_scores_are_the_error_rows_of_its_test_split_and_takes(tmp_path):
+    tabs = {"a": _table(500, seed=0), "cs-y": _table(300, seed=5)}
+    rig = R.Rig(
+        "rig",
+        tmp_path / "rig",
+        None,
+        (R.Take("a", tmp_path / "a", None),),
+        (R.Take("cs-y", tmp_path / "cs-y", None),),
+    )
+    model = R.train_rig(rig, tabs, tmp_path / "out", epochs=2, time_limit=30.0)
+    err, ood = evaluate_rig_model(model, {"cs-y": tabs["cs-y"]})
+    assert list(err.data.unique()) == [
+        "test split",
+        "test split (unflagged labels)",
+        "test take: cs-y",
+        "test take: cs-y (unflagged labels)",
+    ]
+    d = table_arrays(tabs["cs-y"], sort=False)
+    q_hat = model.net.predict(d.B)
+    ref = error_rows({"x": (d.q, q_hat, d.label_flagged)})
+    got = err[err.data.str.startswith("test take")]
+    np.testing.assert_allclose(got["p99_abs"], ref["p99_abs"], rtol=1e-12)
+    np.testing.assert_allclose(got["label_flagged"], ref["label_flagged"], rtol=1e-12)
+    te = model.split.test
+    ts = strain_errors(model.q[te], model.net.predict(model.B[te]))
+    np.testing.assert_allclose(err[err.data == "test split"]["mean_abs"], ts["mean_abs"])
+    assert ood == {"cs-y": out_of_range_fraction(model.net, d.B)}
+    # the test takes pooled: two copies of one take give that take's numbers
+    pooled = pooled_take_errors(model.net, [tabs["cs-y"], tabs["cs-y"]])
+    np.testing.assert_allclose(pooled["max_abs"], ref["max_abs"], rtol=1e-12)
+    np.testing.assert_allclose(pooled["median_abs"], ref["median_abs"], rtol=1e-12)
+    assert list(pooled.case.unique()) == ["", " (unflagged labels)"]
+    head = rig_headline(pooled, "one segment", ood)
+    assert list(head) == [
+        "strain_error_max",
+        "strain_error_mean",
+        "new_experiment_out_of_range_fraction",
+        "new_experiment_errors",
+    ]
+    assert list(head["new_experiment_errors"]) == ["all labels", "unflagged labels"]
+    assert head["strain_error_mean"]["ours"] == pooled[pooled.case == ""].mean_abs.tolist()

@@ -10,14 +10,22 @@ from scipy.spatial.transform import Rotation
 from hallnb.data.tables import read_table
 from hallnb.errors import InputError
 from hallnb.evaluation.strainnet import (
+    DeviceRun,
+    earth_field_results,
     earth_field_summary,
+    earth_field_table,
+    earth_field_text,
+    evaluate_rate_take,
     field_change,
+    load_take_arrays,
     motion_blocks,
     rate_check,
+    rate_summary,
     truth_on_samples,
 )
 from hallnb.face import pipeline
 from hallnb.learn.strainnet import StrainNetSet, load_strainnet, time_ordered_split
+from hallnb.paper import EARTH_FIELD
 from hallnb.rig.board.reader import read_capture
 from hallnb.rig.sim import load_truth, simulate
 
@@ -180,3 +188,96 @@ def test_rate_check_figure_plots_the_table():
     assert ax_r.get_ylabel().startswith("peak amplitude")
     with pytest.raises(InputError, match="rate_table: expected columns"):
         plot_rate_check(tab.drop(columns="peak_ratio"))
+
+
+def test_rate_summary_lists_each_comparison_slowest_block_first():
+    import pandas as pd
+
+    tab = pd.DataFrame(
+        {
+            "compared": ["network vs truth", "network vs truth", "a", "a"],
+            "period_s": [0.49261, 7.98765, 1.0, 4.0],
+            "mean_abs": [0.3, 0.1, 0.5, 0.6],
+            "peak_ratio": [0.9, 1.0, 1.1, 1.2],
+        }
+    )
+    s = rate_summary(tab)
+    assert list(s) == ["a", "network_vs_truth"]  # by name
+    assert s["network_vs_truth"] == {
+        "period_s": [7.988, 0.493],
+        "mean_abs": [0.1, 0.3],
+        "peak_ratio": [1.0, 0.9],
+        "unit": "rad/m",
+    }
+    assert s["a"]["period_s"] == [4.0, 1.0]
+
+
+def _earth_table():
+    import pandas as pd
+
+    rows = [
+        (1, "orientation", 1, 40.0, 20.0),
+        (1, "orientation", 2, 44.0, 21.0),
+        (1, "deformation", 1, 4000.0, 1800.0),
+        (1, "deformation", 2, 3000.0, 2200.0),
+        (3, "orientation, measured", 1, 50.0, 25.0),
+        (3, "orientation", 1, 30.0, 15.0),
+        (3, "deformation", 1, 900.0, 600.0),
+    ]
+    return pd.DataFrame(rows, columns=["segments", "what", "sensor", "max_uT", "mean_uT"])
+
+
+def test_earth_field_results_take_the_largest_orientation_and_the_mean_deformation():
+    r = earth_field_results(_earth_table(), 1)
+    assert r["orientation"] == {"ours": 44.0, "paper": EARTH_FIELD.orientation_uT, "unit": "uT"}
+    assert r["deformation"]["ours"] == 2000.0
+    assert r["ratio"] == 44.0 / 2000.0 and r["device_segments"] == 1
+    assert r["per_device"]["1seg.deformation"] == {
+        "max": [4000.0, 3000.0],
+        "mean": [1800.0, 2200.0],
+    }
+    assert r["per_device"]["3seg.orientation_measured"] == {"max": [50.0], "mean": [25.0]}
+    assert earth_field_results(_earth_table(), 3)["deformation"]["ours"] == 600.0
+    text = earth_field_text(r)
+    assert text.splitlines()[0] == "orientation 44 uT, deformation 2000 uT, ratio 0.022"
+    assert text.splitlines()[1].startswith(f"paper: {EARTH_FIELD.orientation_uT} uT")
+
+
+def test_earth_field_table_reads_the_simulators_earth_part_and_the_capture(rate_take):
+    B = read_capture(rate_take / "serial.log").B
+    df = earth_field_table({1: rate_take}, {1: B[::2]})
+    ref = earth_field_summary(load_truth(rate_take)["sensor_B_earth"], B[::2], B_rotate_measured=B)
+    assert list(df.columns) == ["segments", *ref.columns] and (df.segments == 1).all()
+    np.testing.assert_array_equal(df[ref.columns].to_numpy(), ref.to_numpy())
+
+
+class _Zero:
+    """A stand-in network that predicts zero strain."""
+
+    def predict(self, B):
+        return np.zeros(np.shape(B))
+
+
+@pytest.mark.filterwarnings("ignore:.*offsets from the rod are poorly determined")
+def test_evaluate_rate_take_compares_network_tracking_and_truth(rate_take, tmp_path):
+    table = pipeline.ensure_processed(rate_take, data_dir=tmp_path)
+    d = load_take_arrays(rate_take, table)
+    run = DeviceRun(1, d, None, _Zero(), tmp_path / "m.npz", None, None, {})
+    df = evaluate_rate_take(run, rate_take, table)
+    assert list(df.compared.unique()) == [
+        "network vs tracking",
+        "network vs truth",
+        "tracking vs truth",
+    ]
+    zero = np.zeros_like(d.q)
+    ref = rate_check(d.t, d.q_truth, {"network vs truth": (zero, d.q_truth)})
+    got = df[df.compared == "network vs truth"].reset_index(drop=True)
+    np.testing.assert_allclose(got.mean_abs, ref.mean_abs, rtol=1e-12)
+    np.testing.assert_allclose(got.max_abs, np.abs(ref.max_abs), rtol=1e-12)
+    # a zero prediction: its error against the truth is the truth's own size
+    a, b, _ = motion_blocks(d.t, d.q_truth[:, 0, 1])[0]
+    q = d.q_truth[a:b][np.all(np.isfinite(d.q_truth[a:b]), axis=(1, 2))]
+    assert got.mean_abs[0] == pytest.approx(np.abs(q).mean(), rel=1e-12)
+    # with a truth-trained network: a fourth comparison
+    run.net_truth = _Zero()
+    assert "truth-trained vs truth" in set(evaluate_rate_take(run, rate_take, table).compared)
