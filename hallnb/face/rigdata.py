@@ -42,6 +42,8 @@ __all__ = [
     "predict_rig",
     "process_rig",
     "rig_outputs",
+    "rig_segments",
+    "rig_tables",
     "shape_rows",
     "strain_errors_from_files",
     "train_rig",
@@ -373,6 +375,51 @@ def process_rig(rig: Rig, out_root: str | Path, **options: Any) -> dict[str, Any
         write_clock_json(res, out.clock / f"{take.name}.json", take=take.name)
         groundtruth_frame(res).to_csv(out.groundtruth / f"{take.name}.csv", index=False)
     return done
+
+
+def rig_tables(rig: Rig, out_root: str | Path) -> dict[str, pd.DataFrame]:
+    """The processed table of every take of ``rig``, made where one is missing.
+
+    Reads ``OUT/data/processed/<rig>/<take>.parquet`` (notebook 03's ground truth); where
+    some take's table is missing, :func:`process_rig` makes them all (and says so). Nothing
+    is simulated and nothing is written under the rig's folder.
+
+    Parameters
+    ----------
+    rig : Rig
+        The rig (:func:`find_rigs`).
+    out_root : str or Path
+        The results root.
+
+    Returns
+    -------
+    dict
+        Take name -> its processed table (docs/groundtruth.md), training takes first.
+    """
+    o = rig_outputs(out_root, rig)
+    paths = {t.name: o.processed / f"{t.name}.parquet" for t in rig.takes}
+    if not all(p.is_file() for p in paths.values()):
+        print(f"{rig.name}: no ground truth from notebook 03 under {o.processed}; making it")
+        process_rig(rig, out_root)
+    return {name: pd.read_parquet(p) for name, p in paths.items()}
+
+
+def rig_segments(tables: dict[str, pd.DataFrame], rig: Rig) -> int:
+    """The number of segments of ``rig``: the ``q{i}_1`` columns of its first training table.
+
+    Parameters
+    ----------
+    tables : dict
+        :func:`rig_tables`.
+    rig : Rig
+        The rig (it has a training take).
+
+    Returns
+    -------
+    int
+    """
+    columns = tables[rig.train[0].name].columns
+    return sum(1 for c in columns if c.startswith("q") and c.endswith("_1"))
 
 
 @dataclass
