@@ -127,6 +127,8 @@ def test_every_figure_the_notebooks_save_has_a_caption_in_the_report():
             names |= set(re.findall(r'save_figure\(\s*\w+,\s*f?"([^"]+)"', cell.source))
             names |= set(re.findall(r'save_as="([^"]+)"', cell.source))
             names |= set(re.findall(r'f?"(\d\d_[^"/]+)\.gif"', cell.source))
+    for steps in sorted((NOTEBOOKS_DIR.parent / "hallnb" / "face").glob("steps_*.py")):
+        names |= set(re.findall(r'save_figure\(\s*\w+,\s*f?"([^"]+)"', steps.read_text()))
     assert len(names) > 15, names
     # f-string fields become a sample value, as in 04_timeseries_3seg_cs-y
     missing = [n for n in sorted(names) if figure_caption(re.sub(r"\{[^}]*\}", "3", n)) is None]
