@@ -18,6 +18,8 @@ from hallnb.kernels.rod import STRAIN_AXIS_LABELS
 
 if TYPE_CHECKING:
     from hallnb.evaluation.shape import ShapeEvaluation
+    from hallnb.rig.board.reader import Capture
+    from hallnb.rig.board.recorder import Recording
 
 __all__ = [
     "plot_alignment",
@@ -320,3 +322,65 @@ def update_scrub_figure(fig, ev: ShapeEvaluation, frame: int):
         found["scrub-tracked"].set_data_3d(p[:, 0], p[:, 1], p[:, 2])
     found["scrub-rod-axes"].set_title(f"t = {tk:.2f} s")
     return fig
+
+
+# notebook 02: the field the sensors recorded
+
+__all__ += ["plot_recording", "plot_train_fields"]
+
+
+def plot_recording(recording: Recording, port: str) -> Figure:
+    """The field of a recording against board time, one panel per sensor
+    (:func:`hallnb.rig._plot.plot_fields`), titled with the port and how many seconds of
+    wall time gave how many seconds of board time.
+
+    Parameters
+    ----------
+    recording : Recording
+        What :func:`hallnb.rig.board.recorder.record_take` returned.
+    port : str
+        The port or URL it was recorded from.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Field in mT, one panel per sensor.
+    """
+    from hallnb.rig._plot import plot_fields
+
+    cap, s = recording.capture, recording.summary
+    span = float(cap.t_board_s[-1] - cap.t_board_s[0]) if cap.n_frames else 0.0
+    return plot_fields(
+        cap,
+        title=f"recorded from {port}\n{s.elapsed_s:.0f} s of wall time gave "
+        f"{span:.0f} s of board time"
+        + (" (speed=0: as fast as it is read)" if "speed=0" in port else ""),
+    )
+
+
+def plot_train_fields(capture: Capture, segments: int, seconds: float = 60.0) -> Figure:
+    """The field of a training take over its first ``seconds`` of board time, one panel
+    per sensor (:func:`hallnb.rig._plot.plot_fields`).
+
+    Parameters
+    ----------
+    capture : Capture
+        The take's ``serial.log`` read back (:func:`hallnb.rig.board.reader.read_capture`).
+    segments : int
+        The manipulator's segments (for the title).
+    seconds : float
+        The stretch shown, from the first frame (s).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Field in mT, one panel per sensor.
+    """
+    from hallnb.rig._plot import plot_fields
+
+    first = capture.t_board_s <= capture.t_board_s[0] + seconds
+    return plot_fields(
+        capture.t_board_s[first],
+        capture.B[first],
+        title=f"{segments} segment(s): training take, first {seconds:g} s",
+    )

@@ -120,13 +120,16 @@ def test_every_figure_the_notebooks_save_has_a_caption_in_the_report():
     from hallnb.face.report import figure_caption
 
     names = set()
+    # the notebooks' code cells and their steps in the package (hallnb/face/steps_NN.py)
+    steps = sorted((NOTEBOOKS_DIR.parent / "hallnb" / "face").glob("steps_*.py"))
+    sources = [p.read_text() for p in steps]
     for path in NOTEBOOKS:
-        for cell in nbformat.read(path, as_version=4).cells:
-            if cell.cell_type != "code":
-                continue
-            names |= set(re.findall(r'save_figure\(\s*\w+,\s*f?"([^"]+)"', cell.source))
-            names |= set(re.findall(r'save_as="([^"]+)"', cell.source))
-            names |= set(re.findall(r'f?"(\d\d_[^"/]+)\.gif"', cell.source))
+        cells = nbformat.read(path, as_version=4).cells
+        sources += [c.source for c in cells if c.cell_type == "code"]
+    for source in sources:
+        names |= set(re.findall(r'save_figure\(\s*\w+,\s*f?"([^"]+)"', source))
+        names |= set(re.findall(r'save_as="([^"]+)"', source))
+        names |= set(re.findall(r'f?"(\d\d_[^"/]+)\.gif"', source))
     assert len(names) > 15, names
     # f-string fields become a sample value, as in 04_timeseries_3seg_cs-y
     missing = [n for n in sorted(names) if figure_caption(re.sub(r"\{[^}]*\}", "3", n)) is None]
