@@ -25,10 +25,21 @@ what one can see.
 - :func:`marker_residuals`: the eq. (7) fit residual per marker.
 - :func:`plot_alignment`, :func:`plot_strain_truth`, :func:`plot_strain_error_over_take`,
   :func:`plot_smoothing`: figures (no pyplot), from :mod:`hallnb.evaluation._plot`.
+
+Notebook 03 gathers these over its processed takes (:class:`GroundTruthTake`):
+:func:`alignment_table`, :func:`truth_comparison_table`, :func:`error_budget_table`,
+:func:`marker_residual_table`, :func:`fit_counts_table` and :func:`crb_table`;
+:func:`conditioning_summary`, :func:`layout_summary`, :func:`smoothing_rms_table` and
+:func:`smoothing_coverage_table` condense the studies; :func:`alignment_figure` and
+:func:`strain_figures` draw a take against its truth; :func:`ground_truth_results` and
+:func:`rig_results` are what the notebook records.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -50,19 +61,34 @@ from hallnb.kernels.manipulator import Manipulator
 from hallnb.kernels.rod import STRAIN_AXES
 
 __all__ = [
+    "GroundTruthTake",
+    "alignment_figure",
+    "alignment_table",
     "clock_error",
+    "conditioning_summary",
+    "crb_table",
     "error_budget",
+    "error_budget_table",
+    "fit_counts_table",
+    "ground_truth_results",
     "layout_study",
+    "layout_summary",
+    "marker_residual_table",
     "marker_residuals",
     "noise_bound",
     "plot_alignment",
     "plot_smoothing",
     "plot_strain_error_over_take",
     "plot_strain_truth",
+    "rig_results",
     "sample_time_clock_map",
+    "smoothing_coverage_table",
     "smoothing_errors",
+    "smoothing_rms_table",
     "smoothing_study",
+    "strain_figures",
     "truth_comparison",
+    "truth_comparison_table",
     "truth_rows",
 ]
 
@@ -532,3 +558,440 @@ def marker_residuals(fit: MarkerFit, names: list[str] | None = None) -> pd.DataF
             }
         )
     return pd.DataFrame(rows)
+
+
+# notebook 03: the tables and results of its processed takes
+
+
+@dataclass(frozen=True)
+class GroundTruthTake:
+    """One processed take of notebook 03.
+
+    Attributes
+    ----------
+    name : str
+        The take folder's name.
+    segments : int
+        The manipulator's segments.
+    program : str
+        The simulator's program (``"train"``, a test program) or ``"take"`` (a take by name).
+    folder : Path
+        The take folder (``manipulator.json``, ``motive.csv``; ``truth.npz`` when simulated).
+    result : ProcessedTake
+        :func:`hallnb.data.takes.process_rig_takes`' result for it.
+    """
+
+    name: str
+    segments: int
+    program: str
+    folder: Path
+    result: ProcessedTake
+
+
+def _truth_of(take: GroundTruthTake) -> Any | None:
+    """The simulator's truth of a take, or ``None`` for a take without one (a real rig's)."""
+    from hallnb.rig.sim import load_truth
+
+    return load_truth(take.folder) if (take.folder / "truth.npz").exists() else None
+
+
+def conditioning_summary(cond: pd.DataFrame) -> pd.DataFrame:
+    """Per marker layout, the conditioning of eq. (7) in one row.
+
+    Parameters
+    ----------
+    cond : pandas.DataFrame
+        :func:`hallnb.data.markerfit.conditioning_table`: per layout, segment and axis.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index ``layout``; ``sigma_min_median`` and ``sigma_min_straight`` (the smallest
+        singular value of the marker Jacobian, m per rad/m: median over random strains and
+        at the straight rod), ``crb_median_worst`` and ``crb_straight_worst`` (the largest
+        Cramér-Rao bound over segments and axes, rad/m) and ``well_posed``.
+    """
+    return cond.groupby("layout").agg(
+        sigma_min_median=("sigma_min_median_m_per_rad_per_m", "first"),
+        sigma_min_straight=("sigma_min_straight_m_per_rad_per_m", "first"),
+        crb_median_worst=("crb_std_median_rad_per_m", "max"),
+        crb_straight_worst=("crb_std_straight_rad_per_m", "max"),
+        well_posed=("well_posed", "first"),
+    )
+
+
+def layout_summary(study: pd.DataFrame) -> pd.DataFrame:
+    """:func:`layout_study` per layout and segment: the error budget averaged over seeds.
+
+    Parameters
+    ----------
+    study : pandas.DataFrame
+        :func:`layout_study`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index ``(layout, segment)``; the means over seeds and axes of ``total_rms``,
+        ``model_rms``, ``noise_rms`` and ``crb_median`` (rad/m), the most frames more than
+        10 rad/m off (``frames_over_10``), and ``clock_max_ms``, ``at_bound``,
+        ``ill_conditioned`` of the first seed.
+    """
+    return study.groupby(["layout", "segment"]).agg(
+        total_rms=("total_rms", "mean"),
+        model_rms=("model_rms", "mean"),
+        noise_rms=("noise_rms", "mean"),
+        crb_median=("crb_median", "mean"),
+        frames_over_10=("total_over", "max"),
+        clock_max_ms=("clock_max_ms", "first"),
+        at_bound=("at_bound", "first"),
+        ill_conditioned=("ill_conditioned", "first"),
+    )
+
+
+def smoothing_rms_table(detail: pd.DataFrame) -> pd.DataFrame:
+    """The RMS error (rad/m) of :func:`smoothing_study`'s detail, one column per method.
+
+    Parameters
+    ----------
+    detail : pandas.DataFrame
+        The detail table of :func:`smoothing_study`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index ``(layout, segment, axis)``, columns the methods, in the order they come.
+    """
+    return detail.pivot_table(
+        index=["layout", "segment", "axis"], columns="method", values="rms", sort=False
+    )
+
+
+def smoothing_coverage_table(detail: pd.DataFrame) -> pd.DataFrame:
+    """The 1-sigma coverage of the smoothed labels' stated standard deviation.
+
+    Parameters
+    ----------
+    detail : pandas.DataFrame
+        The detail table of :func:`smoothing_study`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index ``(layout, segment)``, one column per strain axis: the share of frames whose
+        error is within the stated standard deviation.
+    """
+    return detail[detail["method"] == "smoothed"].pivot_table(
+        index=["layout", "segment"], columns="axis", values="coverage", sort=False
+    )
+
+
+def alignment_table(takes: Mapping[str, GroundTruthTake]) -> pd.DataFrame:
+    """The clock map of each take (the table ``03_alignment``), against the true one where
+    the take is simulated.
+
+    Parameters
+    ----------
+    takes : mapping of str to GroundTruthTake
+        Take name -> processed take.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per take: ``take``, ``segments``, ``program``, ``seconds`` (mocap frames at
+        100 Hz), ``first_line_motive_s``, ``drift_ppm``, ``drift_source``,
+        ``window_lag_rms_ms``, ``process_s``, ``reference_frames``; with a truth also the
+        further columns of :func:`clock_error` (``first_line_motive_true_s``,
+        ``drift_true_ppm``, ``error_max_ms``, ``error_mean_ms``, ``error_rms_ms``).
+    """
+    rows = []
+    for name, take in takes.items():
+        res = take.result
+        row = {
+            "take": name,
+            "segments": take.segments,
+            "program": take.program,
+            "seconds": res.counts["mocap_frames"] / 100,
+            "first_line_motive_s": res.clock.first_line_mocap_s,
+            "drift_ppm": 1e6 * res.clock.drift,
+            "drift_source": res.clock.drift_source,
+            "window_lag_rms_ms": 1e3 * res.clock.residual_s,
+            "process_s": res.counts["process_s"],
+            "reference_frames": res.counts["reference_frames"],
+        }
+        tr = _truth_of(take)
+        if tr is not None:
+            row.update({k: v for k, v in clock_error(res.clock, tr).items() if k not in row})
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def alignment_figure(take: GroundTruthTake) -> Any:
+    """:func:`plot_alignment` of a take's clock map, with the true map where simulated.
+
+    Parameters
+    ----------
+    take : GroundTruthTake
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Titled with the take's name.
+    """
+    return plot_alignment(take.result.clock, _truth_of(take), title=take.name)
+
+
+def strain_figures(take: GroundTruthTake, seconds: float = 20.0) -> tuple[Any, Any] | None:
+    """The ground truth of a simulated take against the true strains: over its first
+    ``seconds`` (:func:`plot_strain_truth`) and the error over the whole take
+    (:func:`plot_strain_error_over_take`).
+
+    Parameters
+    ----------
+    take : GroundTruthTake
+    seconds : float
+        The stretch of the first figure (s).
+
+    Returns
+    -------
+    (Figure, Figure) or None
+        ``None`` for a take without truth.
+    """
+    tr = _truth_of(take)
+    if tr is None:
+        return None
+    return (
+        plot_strain_truth(take.result, tr, seconds=seconds, title=take.name),
+        plot_strain_error_over_take(take.result, tr, title=take.name),
+    )
+
+
+def marker_residual_table(takes: Mapping[str, GroundTruthTake]) -> pd.DataFrame:
+    """:func:`marker_residuals` of every marker (eq. (7)) take, one under the other.
+
+    Parameters
+    ----------
+    takes : mapping of str to GroundTruthTake
+
+    Returns
+    -------
+    pandas.DataFrame
+        Column ``take`` first, then :func:`marker_residuals`' (mm), markers named as in the
+        take's ``manipulator.json``; empty without marker takes.
+    """
+    tables = []
+    for name, take in takes.items():
+        if take.result.fit is not None:
+            man = Manipulator.load(take.folder / "manipulator.json")
+            r = marker_residuals(take.result.fit, list(man.markers.names))
+            r.insert(0, "take", name)
+            tables.append(r)
+    return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+
+
+def fit_counts_table(takes: Mapping[str, GroundTruthTake]) -> pd.DataFrame:
+    """The eq. (7) fit's counts (``fit_*`` of the processed take's counts) per marker take.
+
+    Parameters
+    ----------
+    takes : mapping of str to GroundTruthTake
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index ``take``, one column per count; empty without marker takes.
+    """
+    rows = {
+        name: {k: v for k, v in take.result.counts.items() if k.startswith("fit_")}
+        for name, take in takes.items()
+        if take.result.fit is not None
+    }
+    return pd.DataFrame.from_dict(rows, orient="index").rename_axis("take")
+
+
+def crb_table(checks: Mapping[str, Any]) -> pd.DataFrame:
+    """The median Cramér-Rao bound (rad/m) of eq. (7) per segment and axis, per layout check.
+
+    Parameters
+    ----------
+    checks : mapping of str to LayoutCheck
+        Name (a take, a rig) -> :func:`hallnb.data.markerfit.check_marker_layout`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index ``(name, segment)``, one column per strain axis; empty without checks.
+    """
+    tables = {
+        name: c.table.pivot(index="segment", columns="axis", values="crb_std_median_rad_per_m")
+        for name, c in checks.items()
+    }
+    return pd.concat(tables, names=["check", "segment"]) if tables else pd.DataFrame()
+
+
+def truth_comparison_table(takes: Mapping[str, GroundTruthTake]) -> pd.DataFrame:
+    """:func:`truth_comparison` of every simulated take, one under the other (the table
+    ``03_truth_comparison``).
+
+    Parameters
+    ----------
+    takes : mapping of str to GroundTruthTake
+
+    Returns
+    -------
+    pandas.DataFrame
+        Column ``take`` first, then :func:`truth_comparison`'s (rad/m); empty without truth.
+    """
+    tables = []
+    for name, take in takes.items():
+        tr = _truth_of(take)
+        if tr is None:
+            continue
+        c = truth_comparison(take.result, tr)
+        c.insert(0, "take", name)
+        tables.append(c)
+    return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+
+
+def error_budget_table(takes: Mapping[str, GroundTruthTake]) -> pd.DataFrame:
+    """:func:`error_budget` of every simulated marker take, one under the other (the table
+    ``03_error_budget``).
+
+    Parameters
+    ----------
+    takes : mapping of str to GroundTruthTake
+
+    Returns
+    -------
+    pandas.DataFrame
+        Column ``take`` first, then :func:`error_budget`'s (rad/m); empty without such takes.
+    """
+    tables = []
+    for name, take in takes.items():
+        tr = _truth_of(take)
+        if tr is None or take.result.fit is None:
+            continue
+        b = error_budget(take.result, tr, take.folder)
+        b.insert(0, "take", name)
+        tables.append(b)
+    return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+
+
+def ground_truth_results(
+    takes: Mapping[str, GroundTruthTake],
+    alignment: pd.DataFrame,
+    truth_cmp: pd.DataFrame,
+    conditioning: pd.DataFrame,
+    study: pd.DataFrame,
+    smooth_summary: pd.DataFrame,
+    smooth_detail: pd.DataFrame,
+    layout_checks: Mapping[str, Any],
+) -> dict[str, Any]:
+    """The results of notebook 03 on simulated takes (``results_03_ground_truth.json``).
+
+    Parameters
+    ----------
+    takes : mapping of str to GroundTruthTake
+    alignment : pandas.DataFrame
+        :func:`alignment_table`.
+    truth_cmp : pandas.DataFrame
+        :func:`truth_comparison_table`.
+    conditioning : pandas.DataFrame
+        :func:`conditioning_summary`.
+    study : pandas.DataFrame
+        :func:`layout_study`.
+    smooth_summary, smooth_detail : pandas.DataFrame
+        :func:`smoothing_study`'s tables.
+    layout_checks : mapping of str to LayoutCheck
+        Take name -> :func:`hallnb.data.markerfit.check_marker_layout` of its manipulator.
+
+    Returns
+    -------
+    dict
+        ``one_segment`` / ``three_segments`` -> program -> ``process_s``, ``valid_samples``,
+        ``samples``, ``clock_error_max_ms`` (ms), ``gt_error_rms_vs_pcas`` and
+        ``crb_median`` (rad/m, per segment and axis); ``marker_layout``,
+        ``conditioning_default_well_posed``, ``layout_study_total_rms`` (rad/m per layout),
+        ``smoothing`` (share of frames more than 5 rad/m off, flagged share, 1-sigma
+        coverage) and ``marker_layout_check``.
+    """
+    from hallnb.kernels.manipulator import DEFAULT_MARKER_LAYOUT
+
+    out: dict[str, Any] = {}
+    for name, take in takes.items():
+        res = take.result
+        entry = out.setdefault("one_segment" if take.segments == 1 else "three_segments", {})
+        a = alignment[alignment["take"] == name].iloc[0]
+        item = {
+            "process_s": float(res.counts["process_s"]),
+            "valid_samples": int(res.counts["valid_samples"]),
+            "samples": int(res.counts["sensor_samples"]),
+        }
+        if "error_max_ms" in a:
+            item["clock_error_max_ms"] = float(a["error_max_ms"])
+        if len(truth_cmp) and name in set(truth_cmp["take"]):
+            c = truth_cmp[truth_cmp["take"] == name]
+            item["gt_error_rms_vs_pcas"] = {
+                "ours": c["rms_vs_pcas"].tolist(),
+                "unit": "rad/m",
+                "labels": [f"s{s} {ax}" for s, ax in zip(c["segment"], c["axis"])],
+            }
+            if "crb_median" in c:
+                item["crb_median"] = {"ours": c["crb_median"].tolist(), "unit": "rad/m"}
+        entry[take.program] = item
+    out["marker_layout"] = DEFAULT_MARKER_LAYOUT
+    out["conditioning_default_well_posed"] = bool(
+        conditioning.loc[DEFAULT_MARKER_LAYOUT, "well_posed"]
+    )
+    out["layout_study_total_rms"] = {
+        lay: [float(v) for v in g["total_rms"]] for lay, g in study.groupby("layout")
+    }
+    smoothed = smooth_detail[smooth_detail["method"] == "smoothed"]
+    out["smoothing"] = {
+        "source": "simulated three-segment takes, one per layout (smoothing_study)",
+        "over_5_rad_per_m": {
+            f"{r.layout} / {r.method}": float(r.over) for r in smooth_summary.itertuples()
+        },
+        "flagged": {
+            r.layout: float(r.flagged)
+            for r in smooth_summary.itertuples()
+            if r.method == "smoothed"
+        },
+        "coverage_1_sigma": {
+            lay: [float(v) for v in g["coverage"]] for lay, g in smoothed.groupby("layout")
+        },
+    }
+    out["marker_layout_check"] = {take: c.results() for take, c in layout_checks.items()}
+    return out
+
+
+def rig_results(
+    rig_table: pd.DataFrame, layout_checks: Mapping[str, Any], data_dir: Any
+) -> dict[str, Any]:
+    """The results of notebook 03 on your rigs (``results_03_ground_truth.json``).
+
+    Parameters
+    ----------
+    rig_table : pandas.DataFrame
+        One row per take: ``rig``, ``take``, ``samples``, ``valid_samples``, ``drift_ppm``
+        (the table ``03_rig_takes``).
+    layout_checks : mapping of str to LayoutCheck
+        Rig name -> :func:`hallnb.data.markerfit.check_marker_layout` of its manipulator.
+    data_dir : str or Path
+        The folder of the rigs.
+
+    Returns
+    -------
+    dict
+        ``source``, ``rigs`` (rig -> take -> ``samples``, ``valid_samples``, ``drift_ppm``)
+        and ``marker_layout_check`` (rig -> :meth:`LayoutCheck.results`).
+    """
+    rigs: dict[str, dict[str, Any]] = {}
+    for row in rig_table.to_dict("records"):
+        rigs.setdefault(row["rig"], {})[row["take"]] = {
+            k: row[k] for k in ("samples", "valid_samples", "drift_ppm")
+        }
+    return {
+        "source": f"your takes in {data_dir}",
+        "rigs": rigs,
+        "marker_layout_check": {rig: c.results() for rig, c in layout_checks.items()},
+    }
