@@ -1,7 +1,9 @@
 """Shape evaluation of whole takes: Section IV's tables from a take folder and a network.
 
-This is part of the face (ARCHITECTURE.md): it wires the stages together for notebook 05
-and the reproduction, and no stage imports it.
+Evaluation code (ARCHITECTURE.md): it may read the simulator's truth, and no stage imports
+it. Notebook 05's scoring steps are here (:func:`one_segment_tip_table`,
+:func:`table3_tables`, :func:`shape_results`, and :func:`rig_results` for a data folder of
+rigs); :mod:`hallnb.face.steps_05` finds or makes the takes and saves the figures.
 
 For one take folder (docs/data.md) and a strain model, :func:`evaluate_take`
 
@@ -49,15 +51,25 @@ from hallnb.shape.reconstruct import (
 __all__ = [
     "MODE_LABELS",
     "TABLE3_KEYS",
+    "Evaluations",
     "ShapeEvaluation",
+    "Table3Tables",
     "clock_error_text",
     "evaluate_take",
     "find_test_take",
     "headline_results",
     "marker_error_tables",
+    "one_segment_tip_table",
+    "position_errors",
+    "rig_results",
+    "rig_take_results",
+    "rod_lengths_mm",
     "scrub_figure",
+    "shape_results",
     "simulator_clock_map",
     "snapshot_frames",
+    "table3_tables",
+    "takes_of",
     "tip_error_table",
     "tracked_points",
     "tracking_errors",
@@ -467,6 +479,302 @@ def headline_results(
                     "unit": f"% of the rod length ({L:g} mm)",
                 }
     return res
+
+
+# ----------------------------------------------------------------------------- test takes
+#: The evaluated test takes of a run, keyed ``(segments, program)`` (notebook 05).
+Evaluations = Mapping[tuple[int, str], ShapeEvaluation]
+
+
+def takes_of(evals: Evaluations, segments: int) -> list[ShapeEvaluation]:
+    """The evaluated takes of the ``segments``-segment rod, in the order of ``evals``.
+
+    Parameters
+    ----------
+    evals : mapping
+        ``(segments, program)`` -> :class:`ShapeEvaluation`.
+    segments : int
+        Number of segments of the rod (1 or 3).
+
+    Returns
+    -------
+    list of ShapeEvaluation
+        Empty when ``evals`` holds no take of that rod.
+    """
+    return [ev for (s, _), ev in evals.items() if s == segments]
+
+
+def one_segment_tip_table(evals: Evaluations) -> pd.DataFrame | None:
+    """:func:`tip_error_table` of the first one-segment take (Sec. IV-A), or ``None``.
+
+    Parameters
+    ----------
+    evals : mapping
+        ``(segments, program)`` -> :class:`ShapeEvaluation`.
+
+    Returns
+    -------
+    pandas.DataFrame or None
+        The tip error (mm) vs the tracked tip, vs the truth and tracked vs truth, beside
+        the paper's; ``None`` without a one-segment take.
+    """
+    one = takes_of(evals, 1)
+    return tip_error_table(one[0]) if one else None
+
+
+@dataclass(frozen=True, eq=False)
+class Table3Tables:
+    """Table III of the three-segment takes, cell by cell (Sec. IV-B), several ways.
+
+    Attributes
+    ----------
+    mean, rmse, max : pandas.DataFrame
+        :func:`hallnb.shape.reconstruct.table_iii` of the reconstruction against the
+        tracked markers: the mean Euclidean error (Table III's cells), the RMSE and the
+        per-frame maximum, mm, beside the paper's.
+    summary : pandas.DataFrame
+        :func:`hallnb.shape.reconstruct.marker_error_summary` (largest cells and their
+        share of the rod length), with a column ``ours vs truth`` on simulated takes.
+    errors : pandas.DataFrame
+        :func:`marker_error_tables` against the tracked markers (per mode and marker).
+    vs_truth, true_strains, tracking : pandas.DataFrame or None
+        Simulated takes only (``None`` otherwise), mean error, mm: the reconstruction
+        against the simulator's true markers; the shape of the true strains against the
+        true markers (the floor of the PCAS model, :func:`with_strains`); the tracked
+        against the true markers (:func:`tracking_errors`).
+    errors_truth : pandas.DataFrame or None
+        :func:`marker_error_tables` against the true markers (simulated takes).
+    """
+
+    mean: pd.DataFrame
+    rmse: pd.DataFrame
+    max: pd.DataFrame
+    summary: pd.DataFrame
+    errors: pd.DataFrame
+    vs_truth: pd.DataFrame | None = None
+    true_strains: pd.DataFrame | None = None
+    tracking: pd.DataFrame | None = None
+    errors_truth: pd.DataFrame | None = None
+
+    @property
+    def simulated(self) -> bool:
+        """Whether the takes were simulated (their truth is in the tables)."""
+        return self.vs_truth is not None
+
+
+def table3_tables(evals: Evaluations) -> Table3Tables | None:
+    """Table III from the three-segment takes of a run (Sec. IV-B), or ``None``.
+
+    The comparisons with the simulator's truth are made when every three-segment take
+    has its true markers (``truth.npz``).
+
+    Parameters
+    ----------
+    evals : mapping
+        ``(segments, program)`` -> :class:`ShapeEvaluation`.
+
+    Returns
+    -------
+    Table3Tables or None
+        ``None`` without a three-segment take.
+    """
+    from hallnb.shape.reconstruct import marker_error_summary, table_iii
+
+    three = takes_of(evals, 3)
+    if not three:
+        return None
+    res = marker_error_tables(three, "tracked")
+    L3 = three[0].manipulator.rod.total_length
+    summary = marker_error_summary(res, L3)
+    if not all(ev.true_markers is not None for ev in three):
+        return Table3Tables(
+            mean=table_iii(res, "mean_mm"),
+            rmse=table_iii(res, "rmse_mm"),
+            max=table_iii(res, "max_mm"),
+            summary=summary,
+            errors=res,
+        )
+    res_truth = marker_error_tables(three, "truth")
+    floor = [with_strains(ev, ev.q_true) for ev in three]
+    summary["ours vs truth"] = marker_error_summary(res_truth, L3)["ours"]
+    return Table3Tables(
+        mean=table_iii(res, "mean_mm"),
+        rmse=table_iii(res, "rmse_mm"),
+        max=table_iii(res, "max_mm"),
+        summary=summary,
+        errors=res,
+        vs_truth=table_iii(res_truth, "mean_mm"),
+        true_strains=table_iii(marker_error_tables(floor, "truth"), "mean_mm"),
+        tracking=table_iii(tracking_errors(three), "mean_mm"),
+        errors_truth=res_truth,
+    )
+
+
+def position_errors(ev: ShapeEvaluation) -> tuple[np.ndarray, list[str]]:
+    """The reconstruction's error against the tracked positions over a take.
+
+    Parameters
+    ----------
+    ev : ShapeEvaluation
+        An evaluated take.
+
+    Returns
+    -------
+    err : (n, M) numpy.ndarray
+        Euclidean distance (m) of each marker (or, without markers, of the tip: ``M = 1``)
+        at each sample; NaN where it was not tracked.
+    names : list of str
+        ``m1 .. mM``, or ``["tip"]``.
+    """
+    from hallnb.shape.reconstruct import marker_distances, tip_errors
+
+    if ev.shape.markers is not None:
+        err = marker_distances(ev.shape.markers, ev.tracked_markers)
+        return err, [f"m{i + 1}" for i in range(err.shape[1])]
+    return tip_errors(ev.shape.tip, ev.tracked_tip)[:, None], ["tip"]
+
+
+def rod_lengths_mm(evals: Evaluations) -> dict[int, float]:
+    """The rod length of each number of segments in ``evals``, mm (``{1: 50.0, ...}``).
+
+    Parameters
+    ----------
+    evals : mapping
+        ``(segments, program)`` -> :class:`ShapeEvaluation`.
+
+    Returns
+    -------
+    dict
+        Segments -> the sum of the segment lengths, mm (for :func:`headline_results`).
+    """
+    return {s: 1e3 * float(sum(ev.manipulator.lengths)) for (s, _), ev in evals.items()}
+
+
+def shape_results(
+    evals: Evaluations, tip_table: pd.DataFrame | None, table3: Table3Tables | None
+) -> dict:
+    """Notebook 05's recorded results: :func:`headline_results` and, on simulated takes,
+    the same numbers against the truth, and the clock-map error of every take.
+
+    Parameters
+    ----------
+    evals : mapping
+        ``(segments, program)`` -> :class:`ShapeEvaluation`.
+    tip_table : pandas.DataFrame or None
+        :func:`one_segment_tip_table`.
+    table3 : Table3Tables or None
+        :func:`table3_tables`.
+
+    Returns
+    -------
+    dict
+        The headline keys (``one_segment``, ``table3``, ``three_segments``, mm and % of
+        the rod length), then ``one_segment_vs_truth`` (the tip error against the true
+        tip, mm), ``table3_vs_truth`` and ``three_segments_vs_truth`` (against the true
+        markers, mm) where there is a truth, and ``clock_error_ms`` (``"<N>seg_<program>"``
+        -> mean clock-map error, ms, simulated takes).
+    """
+    results = headline_results(
+        tip_table, None if table3 is None else table3.mean, rod_lengths_mm(evals)
+    )
+    extra: dict = {}
+    if tip_table is not None and "vs truth" in tip_table:
+        extra["one_segment_vs_truth"] = {
+            "tip_error_mean": {"ours": float(tip_table.loc["mean", "vs truth"]), "unit": "mm"},
+            "tip_error_max": {"ours": float(tip_table.loc["max", "vs truth"]), "unit": "mm"},
+        }
+    if table3 is not None and table3.simulated:
+        t3_truth = table3.vs_truth
+        extra["table3_vs_truth"] = {
+            TABLE3_KEYS[lab]: {
+                "ours": [float(t3_truth.loc[lab, f"m{i} ours"]) for i in range(1, 6)],
+                "unit": "mm",
+            }
+            for lab in TABLE3_KEYS
+            if np.isfinite(t3_truth.loc[lab, "m1 ours"])
+        }
+        extra["three_segments_vs_truth"] = {
+            "marker_error_max": {
+                "ours": float(np.nanmax(table3.errors_truth["mean_mm"])),
+                "unit": "mm",
+            }
+        }
+    extra["clock_error_ms"] = {
+        f"{s}seg_{p}": 1e3 * ev.clock_error_s
+        for (s, p), ev in evals.items()
+        if np.isfinite(ev.clock_error_s)
+    }
+    return {**results, **extra}
+
+
+# ----------------------------------------------------------------------------- your rigs
+def rig_take_results(rows: pd.DataFrame, strain_errors: pd.DataFrame) -> dict:
+    """The recorded results of one rig's test takes (notebook 05 on a data folder).
+
+    Parameters
+    ----------
+    rows : pandas.DataFrame
+        :func:`hallnb.face.rigdata.shape_rows` of the rig: one row per test take (``rig``,
+        ``take``, position errors in mm).
+    strain_errors : pandas.DataFrame
+        :func:`hallnb.face.rigdata.strain_errors_from_files` of the rig: one row per take
+        and axis, ``mean_abs`` and ``max_abs`` in rad/m.
+
+    Returns
+    -------
+    dict
+        ``takes``: take -> the other columns of its row; ``strain_errors``: take ->
+        ``{"mean": [3 axes], "max": [3 axes], "unit": "rad/m"}``.
+    """
+    return {
+        "takes": {
+            r["take"]: {k: v for k, v in r.items() if k not in ("rig", "take")}
+            for r in rows.to_dict("records")
+        },
+        "strain_errors": {
+            take: {"mean": g.mean_abs.tolist(), "max": g.max_abs.tolist(), "unit": "rad/m"}
+            for take, g in strain_errors.groupby("take", sort=False)
+        },
+    }
+
+
+def rig_results(shapes: pd.DataFrame, rigs: Mapping[str, dict], source: str) -> dict:
+    """Notebook 05's recorded results on a data folder of rigs.
+
+    Parameters
+    ----------
+    shapes : pandas.DataFrame
+        The :func:`hallnb.face.rigdata.shape_rows` of every rig, stacked (may be empty).
+    rigs : mapping
+        Rig name -> :func:`rig_take_results`.
+    source : str
+        Where the takes came from (``"your takes in <folder>"``).
+
+    Returns
+    -------
+    dict
+        ``source``, ``rigs`` and, with a one-segment rig, ``one_segment``: the mean tip
+        error of the first such rig's test takes (weighted by their tracked samples) and
+        their largest, mm, beside the paper's (Sec. IV-A).
+    """
+    results: dict = {"source": source, "rigs": dict(rigs)}
+    one = shapes[shapes["segments"] == 1] if len(shapes) else shapes
+    if len(one) and "tip_mean_mm" in one:  # the first one-segment rig's test takes
+        first = one[one["rig"] == one["rig"].iloc[0]]
+        results["one_segment"] = {
+            "rig": str(first["rig"].iloc[0]),
+            "tip_error_mean": {
+                "ours": float(np.average(first["tip_mean_mm"], weights=first["tracked"])),
+                "paper": TIP_ERROR.mean_mm,
+                "unit": "mm",
+            },
+            "tip_error_max": {
+                "ours": float(first["tip_max_mm"].max()),
+                "paper": TIP_ERROR.max_mm,
+                "unit": "mm",
+            },
+        }
+    return results
 
 
 # ----------------------------------------------------------------------------- figures

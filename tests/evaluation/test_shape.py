@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from hallnb import InputError
@@ -13,9 +14,17 @@ from hallnb.evaluation.shape import (
     find_test_take,
     headline_results,
     marker_error_tables,
+    one_segment_tip_table,
+    position_errors,
+    rig_results,
+    rig_take_results,
+    rod_lengths_mm,
     scrub_figure,
+    shape_results,
     simulator_clock_map,
     snapshot_frames,
+    table3_tables,
+    takes_of,
     tip_error_table,
     tracking_errors,
     update_scrub_figure,
@@ -208,3 +217,153 @@ def test_length_units_reach_evaluate_take(three_take, tmp_path):
     ref = evaluate_take(three_take, TruthModel(three_take), **kw)
     assert np.array_equal(ev.tracked_markers, ref.tracked_markers, equal_nan=True)
     assert np.nanmax(np.abs(ev.tracked_markers)) > 0.01  # metres, not kilometres or microns
+
+
+# ----------------------------------------------------------------------------- notebook 05
+@pytest.fixture(scope="module")
+def evals(one_take, three_take):
+    """Both takes as notebook 05 keys them, ``(segments, program)``."""
+    ev1 = evaluate_take(
+        one_take, TruthModel(one_take), name="twist-circle", clock=simulator_clock_map(one_take)
+    )
+    ev3 = evaluate_take(
+        three_take,
+        TruthModel(three_take),
+        name="combined",
+        clock=simulator_clock_map(three_take),
+        ref_s=0.1,  # the 5 s take rests for 0.15 s only
+    )
+    return {(1, "twist-circle"): ev1, (3, "combined"): ev3}
+
+
+def _mean_marker_error_mm(pred, ref):
+    """Per marker, the mean over the frames where both are finite of |pred - ref|, mm."""
+    d = np.sqrt(((pred - ref) ** 2).sum(axis=-1)) * 1e3
+    return np.array([d[np.isfinite(d[:, j]), j].mean() for j in range(d.shape[1])])
+
+
+def test_takes_are_picked_by_their_rod(evals):
+    assert takes_of(evals, 1) == [evals[(1, "twist-circle")]]
+    assert takes_of(evals, 3) == [evals[(3, "combined")]]
+    assert takes_of(evals, 2) == []
+    assert one_segment_tip_table({k: v for k, v in evals.items() if k[0] == 3}) is None
+    assert table3_tables({k: v for k, v in evals.items() if k[0] == 1}) is None
+
+
+def test_tip_table_of_the_run_is_that_of_its_one_segment_take(evals):
+    tab = one_segment_tip_table(evals)
+    ev = evals[(1, "twist-circle")]
+    pd.testing.assert_frame_equal(tab, tip_error_table(ev))
+    e = np.linalg.norm(ev.shape.tip - ev.tracked_tip, axis=1) * 1e3
+    assert tab.loc["mean", "vs tracked"] == pytest.approx(np.nanmean(e), rel=1e-12)
+
+
+def test_table3_cells_are_mean_euclidean_marker_errors(evals):
+    t3 = table3_tables(evals)
+    ev = evals[(3, "combined")]
+    row = MODE_LABELS["combined"]
+    cols = [f"m{i} ours" for i in range(1, 6)]
+    assert t3.simulated
+    # the cells by hand: mean over the frames of the Euclidean distance, mm
+    np.testing.assert_allclose(
+        t3.mean.loc[row, cols].to_numpy(float),
+        _mean_marker_error_mm(ev.shape.markers, ev.tracked_markers),
+        rtol=1e-12,
+    )
+    np.testing.assert_allclose(
+        t3.vs_truth.loc[row, cols].to_numpy(float),
+        _mean_marker_error_mm(ev.shape.markers, ev.true_markers),
+        rtol=1e-12,
+    )
+    tracked = np.where(np.isfinite(ev.tracked_markers), ev.true_markers, np.nan)
+    np.testing.assert_allclose(
+        t3.tracking.loc[row, cols].to_numpy(float),
+        _mean_marker_error_mm(ev.tracked_markers, tracked),
+        rtol=1e-12,
+    )
+    # the oracle model predicts the true strains: the floor is the reconstruction itself
+    np.testing.assert_allclose(t3.true_strains.loc[row, cols], t3.vs_truth.loc[row, cols])
+    assert (t3.rmse.loc[row, cols] >= t3.mean.loc[row, cols]).all()
+    assert (t3.max.loc[row, cols] >= t3.rmse.loc[row, cols]).all()
+    assert t3.summary.loc["largest mean marker error", "ours"] == pytest.approx(
+        t3.mean.loc[row, cols].max()
+    )
+    assert t3.summary.loc["largest mean marker error", "ours vs truth"] == pytest.approx(
+        t3.vs_truth.loc[row, cols].max()
+    )
+
+
+def test_position_errors_are_distances_to_the_tracked_points(evals):
+    ev = evals[(3, "combined")]
+    err, names = position_errors(ev)
+    assert names == ["m1", "m2", "m3", "m4", "m5"]
+    k = int(np.flatnonzero(np.isfinite(err).all(axis=1))[0])
+    want = [np.linalg.norm(ev.shape.markers[k, j] - ev.tracked_markers[k, j]) for j in range(5)]
+    np.testing.assert_allclose(err[k], want, rtol=1e-12)
+    ev = evals[(1, "twist-circle")]
+    err, names = position_errors(ev)
+    assert names == ["tip"] and err.shape == (ev.t.size, 1)
+    np.testing.assert_allclose(
+        err[:, 0], np.linalg.norm(ev.shape.tip - ev.tracked_tip, axis=1), rtol=1e-12
+    )
+
+
+def test_recorded_results_of_the_run(evals):
+    tip, t3 = one_segment_tip_table(evals), table3_tables(evals)
+    assert rod_lengths_mm(evals) == {
+        1: pytest.approx(1e3 * sum(evals[(1, "twist-circle")].manipulator.lengths)),
+        3: pytest.approx(1e3 * sum(evals[(3, "combined")].manipulator.lengths)),
+    }
+    res = shape_results(evals, tip, t3)
+    head = headline_results(tip, t3.mean, rod_lengths_mm(evals))
+    assert list(res)[: len(head)] == list(head)
+    assert all(res[k] == head[k] for k in head)
+    row = MODE_LABELS["combined"]
+    assert res["table3_vs_truth"]["combined_bending_torsion"]["ours"] == pytest.approx(
+        [t3.vs_truth.loc[row, f"m{i} ours"] for i in range(1, 6)]
+    )
+    assert res["one_segment_vs_truth"]["tip_error_mean"]["ours"] == tip.loc["mean", "vs truth"]
+    assert res["three_segments_vs_truth"]["marker_error_max"]["ours"] == pytest.approx(
+        t3.vs_truth.loc[row, [f"m{i} ours" for i in range(1, 6)]].max()
+    )
+    assert res["clock_error_ms"] == {
+        "1seg_twist-circle": pytest.approx(1e3 * evals[(1, "twist-circle")].clock_error_s),
+        "3seg_combined": pytest.approx(1e3 * evals[(3, "combined")].clock_error_s),
+    }
+
+
+def test_rig_results_weigh_the_tip_error_by_tracked_samples():
+    shapes = pd.DataFrame(
+        {
+            "rig": ["a", "a", "b", "c"],
+            "take": ["t1", "t2", "t3", "t4"],
+            "segments": [1, 1, 1, 3],
+            "samples": [10, 30, 5, 7],
+            "tracked": [10, 20, 5, 7],
+            "tip_mean_mm": [1.0, 4.0, 100.0, np.nan],
+            "tip_max_mm": [2.0, 6.0, 200.0, np.nan],
+        }
+    )
+    errs = pd.DataFrame(
+        {
+            "take": ["t1", "t1", "t1", "t2", "t2", "t2"],
+            "axis": ["torsion", "bending_y", "bending_z"] * 2,
+            "mean_abs": [0.1, 0.2, 0.3, 0.4, 0.5, 0.6],
+            "max_abs": [1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
+        }
+    )
+    per_rig = rig_take_results(shapes[shapes.rig == "a"], errs)
+    assert per_rig["takes"]["t2"] == {
+        "segments": 1, "samples": 30, "tracked": 20, "tip_mean_mm": 4.0, "tip_max_mm": 6.0
+    }  # fmt: skip
+    assert per_rig["strain_errors"]["t2"] == {
+        "mean": [0.4, 0.5, 0.6], "max": [4.0, 5.0, 6.0], "unit": "rad/m"
+    }  # fmt: skip
+    res = rig_results(shapes, {"a": per_rig}, "your takes in /x")
+    assert res["source"] == "your takes in /x" and list(res["rigs"]) == ["a"]
+    one = res["one_segment"]
+    assert one["rig"] == "a"  # the first one-segment rig only
+    assert one["tip_error_mean"]["ours"] == pytest.approx((10 * 1.0 + 20 * 4.0) / 30)
+    assert one["tip_error_max"]["ours"] == 6.0
+    assert "one_segment" not in rig_results(shapes[shapes.rig == "c"], {}, "s")
+    assert rig_results(pd.DataFrame(), {}, "s") == {"source": "s", "rigs": {}}
