@@ -45,18 +45,37 @@ from hallnb.learn.calibration import (
 )
 
 __all__ = [
+    "ESTIMATOR_KEYS",
     "Comparison",
+    "LearningCurves",
+    "RigCalibration",
+    "RigInversion",
     "TableTruth",
     "as_pairs",
+    "calibrate_rig",
+    "calibrate_rigs",
+    "calibration_overview",
     "calibration_tables",
     "compare_estimators",
     "coverage",
+    "coverage_of_rigs",
+    "coverage_summary",
     "coverage_table",
     "ground_truth_errors",
+    "inversion_results",
+    "invert_rig",
+    "invert_rigs",
+    "learning_curve_per_axis",
+    "learning_curve_summary",
+    "learning_curves",
     "load_rig_takes",
     "noise_only_errors",
+    "sensor_arcs",
+    "shape_error_summary",
     "shape_errors",
+    "stack_by_segments",
     "truth_at_table",
+    "winner_tables",
     "winners",
 ]
 
@@ -578,3 +597,603 @@ def shape_errors(
                 row["marker_max"] = float(d_m.max())
             rows.append(row)
     return pd.DataFrame(rows)
+
+
+# ----------------------------------------------------------------------------- notebook 06
+@dataclass(frozen=True, eq=False)
+class RigCalibration:
+    """One rig's pairs calibrated on the start of its training take (notebook 06, step 1).
+
+    Attributes
+    ----------
+    segments : int
+        Number of segments of the rig.
+    cals : list of Calibration
+        One per pair, fitted with the mocap ground-truth strains.
+    cals_true : list of Calibration
+        The same fit with the simulator's true strains (what perfect ground truth gives).
+    arcs : list of float
+        Arc length of each sensor from its segment's base (m): the Earth's field turns
+        with the sensor (:func:`hallnb.learn.calibration.calibrate_pairs`).
+    table : pandas.DataFrame
+        :func:`calibration_tables` of ``cals`` against the simulator's fabrication, with
+        the columns ``fitted (truth-calibrated)`` and ``error (truth-calibrated)`` of
+        ``cals_true``.
+    seconds : float
+        Wall time of the mocap calibration (s).
+    """
+
+    segments: int
+    cals: list[Calibration]
+    cals_true: list[Calibration]
+    arcs: list[float]
+    table: pd.DataFrame
+    seconds: float
+
+    def summary(self) -> str:
+        """One line: time, frames, residual RMS per pair against the sensor noise (uT)."""
+        from hallnb.learn.calibration import measurement_sigma
+
+        sig = measurement_sigma(self.cals[0].settings) * 1e6
+        return " ".join(
+            [
+                f"{self.segments} segment(s): calibrated in {self.seconds:.1f} s on "
+                f"{self.cals[0].n_frames} frames per pair;",
+                "residual RMS (uT):",
+                str([np.round(c.residual_rms * 1e6, 2).tolist() for c in self.cals]),
+                "| noise",
+                str(np.round(sig, 2).tolist()),
+                "| with truth strains:",
+                str([np.round(c.residual_rms * 1e6, 2).tolist() for c in self.cals_true]),
+            ]
+        )
+
+
+def sensor_arcs(manipulator: Any) -> list[float]:
+    """Arc length of each sensor from the base of its segment.
+
+    Parameters
+    ----------
+    manipulator : hallnb.kernels.manipulator.Manipulator
+        The rig (``sensor_s``: arc length of each sensor from the rod's base, m).
+
+    Returns
+    -------
+    list of float
+        One per sensor (m).
+    """
+    return [float(a) for a in manipulator.rod.segment_of(np.asarray(manipulator.sensor_s))[1]]
+
+
+def calibrate_rig(
+    rig: Mapping[str, Any], calib_seconds: float, max_frames: int = 3000
+) -> RigCalibration:
+    """Calibrate each pair of a rig on the first ``calib_seconds`` of its training take.
+
+    The layout of each pair (``h``, ``d``, ``theta``, magnet strength, sensor rotation,
+    offset, the Earth's field turning with the sensor) is fitted to the field by least
+    squares (:func:`hallnb.learn.calibration.calibrate_pairs`, docs/calibration.md),
+    once with the mocap strains and once with the simulator's true strains.
+
+    Parameters
+    ----------
+    rig : mapping
+        :func:`load_rig_takes` of the rig.
+    calib_seconds : float
+        The calibration window at the start of the training take (s).
+    max_frames : int
+        Frames at most (evenly spaced over the window).
+
+    Returns
+    -------
+    RigCalibration
+    """
+    from hallnb.learn.calibration import calibrate_pairs
+
+    man = rig["manipulator"]
+    arcs = sensor_arcs(man)
+    tr = rig["train"]
+    options = dict(
+        t=tr["t"],
+        duration=calib_seconds,
+        sensor_arcs=arcs,
+        lengths=man.lengths,
+        max_frames=max_frames,
+    )
+    t0 = time.perf_counter()
+    cals = calibrate_pairs(tr["B"], tr["q"], **options)
+    seconds = time.perf_counter() - t0
+    cals_true = calibrate_pairs(tr["B"], tr["truth"].q, **options)
+    tab = calibration_tables(cals, rig["device"].layouts)
+    tab_true = calibration_tables(cals_true, rig["device"].layouts)
+    tab["fitted (truth-calibrated)"] = tab_true["fitted"]
+    tab["error (truth-calibrated)"] = tab_true["error"]
+    return RigCalibration(man.n_segments, cals, cals_true, arcs, tab, seconds)
+
+
+def stack_by_segments(tables: Mapping[int, pd.DataFrame]) -> pd.DataFrame:
+    """Tables of several rigs as one, under a first index level ``segments``.
+
+    Parameters
+    ----------
+    tables : mapping
+        Segments -> a table of that rig.
+
+    Returns
+    -------
+    pandas.DataFrame
+    """
+    return pd.concat(dict(tables), names=["segments"])
+
+
+def calibration_overview(calibrations: Mapping[int, RigCalibration]) -> pd.DataFrame:
+    """The calibration tables of every rig as one.
+
+    Parameters
+    ----------
+    calibrations : mapping
+        Segments -> :class:`RigCalibration`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        :attr:`RigCalibration.table` of each rig under a first index level ``segments``
+        (fitted and true values, standard errors, errors; SI units).
+    """
+    return stack_by_segments({n: c.table for n, c in calibrations.items()})
+
+
+@dataclass(frozen=True, eq=False)
+class RigInversion:
+    """The test programs of one rig inverted frame by frame (notebook 06, step 2).
+
+    Attributes
+    ----------
+    segments : int
+        Number of segments of the rig.
+    inv, inv_true : Inversion
+        The inversion of the measured test fields with the mocap calibration and with
+        the truth calibration (:class:`RigCalibration`); ``q``, ``std`` ``(M, N, 3)``
+        rad/m.
+    B : (M, N, 3) numpy.ndarray
+        The test fields of every program, one after the other (T).
+    q_gt, q_true : (M, N, 3) numpy.ndarray
+        Their mocap ground-truth and true strains (rad/m).
+    coverage : pandas.DataFrame
+        :func:`coverage_table` of both inversions (index level ``calibration``:
+        ``mocap-calibrated``, ``truth-calibrated``) against ``noise only``,
+        ``simulator truth`` and ``mocap ground truth``.
+    seconds : float
+        Wall time of one inversion of the test fields (s).
+    """
+
+    segments: int
+    inv: Inversion
+    inv_true: Inversion
+    B: np.ndarray
+    q_gt: np.ndarray
+    q_true: np.ndarray
+    coverage: pd.DataFrame
+    seconds: float
+
+    def summary(self) -> str:
+        """One line: frames, pairs, time and the shares of ill-conditioned, clipped and
+        converged frames of the mocap-calibrated inversion."""
+        inv = self.inv
+        return (
+            f"{self.segments} segment(s): inverted {len(self.B)} frames x {self.B.shape[1]} "
+            f"pair(s) in {self.seconds:.1f} s; "
+            f"ill-conditioned {inv.ill_conditioned.mean():.2%}, at bound "
+            f"{inv.at_bound.mean():.2%}, converged {inv.converged.mean():.2%}"
+        )
+
+
+def invert_rig(rig: Mapping[str, Any], calibration: RigCalibration) -> RigInversion:
+    """Invert the calibrated model on every test program of a rig, with its uncertainty.
+
+    Each calibration (mocap and truth) inverts the measured fields and the simulator's
+    noise-free fields (:func:`noise_only_errors`); the coverage of the stated 1-sigma is
+    checked against the noise-only error, the simulator's true strains and the mocap
+    ground truth (:func:`coverage_table`, docs/calibration.md section 3).
+
+    Parameters
+    ----------
+    rig : mapping
+        :func:`load_rig_takes` of the rig.
+    calibration : RigCalibration
+        :func:`calibrate_rig` of the rig.
+
+    Returns
+    -------
+    RigInversion
+    """
+    tests = rig["tests"].values()
+    lengths = rig["manipulator"].lengths
+    B_te = np.concatenate([p["B"] for p in tests])
+    q_gt = np.concatenate([p["q"] for p in tests])
+    q_tr = np.concatenate([p["truth"].q for p in tests])
+    B0 = np.concatenate([p["truth"].B_true for p in tests])
+    t0 = time.perf_counter()
+    inv, e_noise = noise_only_errors(calibration.cals, B_te, B0, lengths=lengths)
+    seconds = (time.perf_counter() - t0) / 2
+    inv_t, e_noise_t = noise_only_errors(calibration.cals_true, B_te, B0, lengths=lengths)
+    cov = {
+        label: coverage_table(
+            i,
+            {
+                "noise only": e,
+                "simulator truth": i.q - q_tr,
+                "mocap ground truth": i.q - q_gt,
+            },
+        )
+        for label, i, e in (
+            ("mocap-calibrated", inv, e_noise),
+            ("truth-calibrated", inv_t, e_noise_t),
+        )
+    }
+    coverage = pd.concat(cov, names=["calibration"])
+    return RigInversion(calibration.segments, inv, inv_t, B_te, q_gt, q_tr, coverage, seconds)
+
+
+def calibrate_rigs(
+    data: Mapping[int, Mapping[str, Any]], calib_seconds: float, max_frames: int = 3000
+) -> dict[int, RigCalibration]:
+    """:func:`calibrate_rig` for every rig, printing :meth:`RigCalibration.summary`.
+
+    Parameters
+    ----------
+    data : mapping
+        Segments -> :func:`load_rig_takes`.
+    calib_seconds : float
+        The calibration window (s).
+    max_frames : int
+        Calibration frames at most.
+
+    Returns
+    -------
+    dict
+        Segments -> :class:`RigCalibration`.
+    """
+    out = {}
+    for n, d in data.items():
+        out[n] = calibrate_rig(d, calib_seconds, max_frames)
+        print(out[n].summary())
+    return out
+
+
+def invert_rigs(
+    data: Mapping[int, Mapping[str, Any]], calibrations: Mapping[int, RigCalibration]
+) -> dict[int, RigInversion]:
+    """:func:`invert_rig` for every rig, printing :meth:`RigInversion.summary`.
+
+    Parameters
+    ----------
+    data : mapping
+        Segments -> :func:`load_rig_takes`.
+    calibrations : mapping
+        Segments -> :class:`RigCalibration`.
+
+    Returns
+    -------
+    dict
+        Segments -> :class:`RigInversion`.
+    """
+    out = {}
+    for n, d in data.items():
+        out[n] = invert_rig(d, calibrations[n])
+        print(out[n].summary())
+    return out
+
+
+def coverage_of_rigs(inversions: Mapping[int, RigInversion]) -> pd.DataFrame:
+    """The coverage tables of every rig as one (``06_coverage``).
+
+    Parameters
+    ----------
+    inversions : mapping
+        Segments -> :class:`RigInversion`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Indexed by ``segments``, ``calibration``, ``reference``, ``segment``, ``axis``
+        (sorted); the columns of :func:`coverage_table`.
+    """
+    return stack_by_segments({n: r.coverage for n, r in inversions.items()}).sort_index()
+
+
+def coverage_summary(coverage: pd.DataFrame) -> pd.DataFrame:
+    """The coverage averaged over the segments and axes of each rig.
+
+    Parameters
+    ----------
+    coverage : pandas.DataFrame
+        :func:`coverage_of_rigs`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Indexed by ``segments``, ``calibration``, ``reference``: the mean of
+        ``within_1sigma``, ``within_2sigma``, ``rms_z``, ``mean_std`` and
+        ``mean_abs_err``.
+    """
+    return coverage.groupby(["segments", "calibration", "reference"])[
+        ["within_1sigma", "within_2sigma", "rms_z", "mean_std", "mean_abs_err"]
+    ].mean()
+
+
+@dataclass(frozen=True, eq=False)
+class LearningCurves:
+    """The learning curves of every rig (notebook 06, step 3).
+
+    Attributes
+    ----------
+    curve : pandas.DataFrame
+        :attr:`Comparison.curve` of every rig with a column ``segments``.
+    shape : pandas.DataFrame
+        :func:`shape_errors` of every rig's predictions with a column ``segments`` (mm).
+    seconds : dict
+        Segments -> wall time of the rig's learning curve (s).
+    """
+
+    curve: pd.DataFrame
+    shape: pd.DataFrame
+    seconds: dict[int, float]
+
+
+def learning_curves(
+    data: Mapping[int, Mapping[str, Any]],
+    calibrations: Mapping[int, RigCalibration],
+    inversions: Mapping[int, RigInversion],
+    *,
+    fractions: Sequence[float] = DEFAULT_FRACTIONS,
+    seed: int = 0,
+    test_stride: int = 1,
+    **options: Any,
+) -> LearningCurves:
+    """:func:`compare_estimators` and :func:`shape_errors` for every rig.
+
+    Each rig's estimators learn from its training take's mocap strains (and, as
+    diagnostics, from its true strains: ``inversion (truth)``, ``network (truth)``) and
+    are scored on its test programs against the mocap ground truth and the truth.
+    Prints the time of each rig.
+
+    Parameters
+    ----------
+    data : mapping
+        Segments -> :func:`load_rig_takes`.
+    calibrations : mapping
+        Segments -> :class:`RigCalibration` (its sensor arcs).
+    inversions : mapping
+        Segments -> :class:`RigInversion` (its test fields and strains).
+    fractions : sequence of float
+        Shares of the training take (:func:`compare_estimators`).
+    seed : int
+        Seed of the networks' initial weights.
+    test_stride : int
+        Score every ``test_stride``-th test frame.
+    **options
+        More keywords of :func:`compare_estimators` (``network``, ``max_frames``,
+        ``extra_fractions``, ``invert_kwargs``).
+
+    Returns
+    -------
+    LearningCurves
+    """
+    curves, shapes, seconds = [], [], {}
+    for n, d in data.items():
+        tr, man, r = d["train"], d["manipulator"], inversions[n]
+        t0 = time.perf_counter()
+        comp = compare_estimators(
+            tr["B"],
+            tr["q"],
+            r.B,
+            {"mocap": r.q_gt, "truth": r.q_true},
+            fractions=fractions,
+            seed=seed,
+            sensor_arcs=calibrations[n].arcs,
+            lengths=man.lengths,
+            extra_calibration_strains={"truth": tr["truth"].q},
+            test_stride=test_stride,
+            **options,
+        )
+        seconds[n] = time.perf_counter() - t0
+        print(f"{n} segment(s): learning curve in {seconds[n]:.0f} s")
+        curves.append(comp.curve.assign(segments=n))
+        refs = {"mocap": r.q_gt[::test_stride], "truth": r.q_true[::test_stride]}
+        shapes.append(shape_errors(man, comp.predictions, refs).assign(segments=n))
+    curve = pd.concat(curves, ignore_index=True)
+    return LearningCurves(curve, pd.concat(shapes, ignore_index=True), seconds)
+
+
+_CURVE_INDEX = ["segments", "reference", "estimator", "fraction"]
+
+
+def learning_curve_summary(curve: pd.DataFrame) -> pd.DataFrame:
+    """Mean and maximum strain error of every estimator at every fraction.
+
+    Parameters
+    ----------
+    curve : pandas.DataFrame
+        :attr:`LearningCurves.curve`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Indexed by ``segments``, ``reference``, ``estimator``; columns ``mean_abs`` (mean
+        over segments and axes) and ``max_abs`` (largest) per fraction, rad/m.
+    """
+    return (
+        curve.groupby(_CURVE_INDEX)
+        .agg(mean_abs=("mean_abs", "mean"), max_abs=("max_abs", "max"))
+        .unstack("fraction")
+    )
+
+
+def learning_curve_per_axis(curve: pd.DataFrame) -> pd.DataFrame:
+    """:func:`learning_curve_summary` per strain axis.
+
+    Parameters
+    ----------
+    curve : pandas.DataFrame
+        :attr:`LearningCurves.curve`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Indexed by ``segments``, ``reference``, ``estimator``, ``fraction``; columns
+        ``(mean_abs | max_abs, axis)``, rad/m (mean over segments, or the largest).
+    """
+    return pd.concat(
+        {
+            "mean_abs": curve.pivot_table(
+                index=_CURVE_INDEX, columns="axis", values="mean_abs", aggfunc="mean"
+            ),
+            "max_abs": curve.pivot_table(
+                index=_CURVE_INDEX, columns="axis", values="max_abs", aggfunc="max"
+            ),
+        },
+        axis=1,
+    )
+
+
+def shape_error_summary(shape: pd.DataFrame) -> pd.DataFrame:
+    """:attr:`LearningCurves.shape` indexed by segments, reference, estimator, fraction.
+
+    Parameters
+    ----------
+    shape : pandas.DataFrame
+        :attr:`LearningCurves.shape`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Sorted; ``tip_mean``, ``tip_max`` (and ``marker_mean``, ``marker_max``), mm.
+    """
+    return shape.set_index(_CURVE_INDEX).sort_index()
+
+
+def winner_tables(curve: pd.DataFrame, stat: str = "mean_abs") -> pd.DataFrame:
+    """:func:`winners` of every rig, for the estimators learnt from the mocap ground truth
+    (scored against it and against the truth) and for those learnt from the truth.
+
+    Parameters
+    ----------
+    curve : pandas.DataFrame
+        :attr:`LearningCurves.curve`.
+    stat : str
+        ``mean_abs``, ``rmse`` or ``max_abs``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Indexed by ``segments``, ``learnt from`` (``mocap ground truth``, ``simulator
+        truth``), ``scored against`` (``mocap``, ``truth``) and ``fraction``; one column
+        per axis naming the winner and its error (rad/m).
+    """
+    parts = {}
+    learnt_from_truth = curve.estimator.str.endswith("(truth)")
+    for n in pd.unique(curve.segments):
+        rig = curve.segments == n
+        for ref in ("mocap", "truth"):
+            w = winners(curve[rig & ~learnt_from_truth], ref, stat)
+            parts[(n, "mocap ground truth", ref)] = w
+        parts[(n, "simulator truth", "truth")] = winners(
+            curve[rig & learnt_from_truth], "truth", stat
+        )
+    return pd.concat(parts, names=["segments", "learnt from", "scored against"])
+
+
+#: Estimator of the learning curve -> its key in the recorded results.
+ESTIMATOR_KEYS: dict[str, str] = {
+    "network": "network",
+    "inversion": "inversion",
+    "hybrid": "hybrid",
+    "inversion (truth)": "inversion_on_true_strains",
+    "network (truth)": "network_on_true_strains",
+}
+
+
+def _axis_errors(curve: pd.DataFrame, n: int, ref: str, est: str, f: float, stat: str) -> list:
+    """Per-axis error of one estimator at one fraction: mean over segments, or largest."""
+    d = curve[
+        (curve.segments == n)
+        & (curve.reference == ref)
+        & (curve.estimator == est)
+        & (curve.fraction == f)
+    ]
+    g = d.groupby("axis")[stat].agg("max" if stat == "max_abs" else "mean")
+    return [float(g[a]) for a in ("torsion", "bending_y", "bending_z")]
+
+
+def inversion_results(
+    curves: LearningCurves,
+    coverage: pd.DataFrame,
+    calibrations: Mapping[int, RigCalibration],
+    inversions: Mapping[int, RigInversion],
+) -> dict:
+    """Notebook 06's recorded results (``results_06_calibration.json``).
+
+    Parameters
+    ----------
+    curves : LearningCurves
+        :func:`learning_curves`.
+    coverage : pandas.DataFrame
+        :func:`coverage_of_rigs`.
+    calibrations, inversions : mapping
+        Segments -> :class:`RigCalibration`, :class:`RigInversion` (their timings).
+
+    Returns
+    -------
+    dict
+        ``one_segment`` and/or ``three_segments``: per estimator
+        (:data:`ESTIMATOR_KEYS`), reference and fraction the per-axis
+        ``strain_error_mean`` and ``strain_error_max`` (rad/m; the network at 100 %
+        beside the paper's, :data:`hallnb.paper.STRAIN_ERRORS`), ``coverage_1sigma`` of
+        the mocap-calibrated inversion per reference (beside 0.683), the timings (s) and
+        ``tip_error_mean_mm`` at 100 % (``"<estimator> vs <reference>"``, mm).
+    """
+    from hallnb.paper import STRAIN_ERRORS
+
+    curve, shape = curves.curve, curves.shape
+    paper_errors = {
+        n: {"mean": list(e.mean_abs), "max": list(e.max_abs)}
+        for n, e in (
+            (1, STRAIN_ERRORS["one segment"]),
+            (3, STRAIN_ERRORS["three segments"]),
+        )
+    }
+    results = {}
+    for n in calibrations:
+        res: dict = {}
+        for est, est_key in ESTIMATOR_KEYS.items():
+            for ref in ("mocap", "truth"):
+                rows = curve[(curve.segments == n) & (curve.estimator == est)]
+                for f in sorted(set(rows.fraction)):
+                    for stat, lab in (("mean_abs", "mean"), ("max_abs", "max")):
+                        entry = {"ours": _axis_errors(curve, n, ref, est, f, stat), "unit": "rad/m"}
+                        if est == "network" and f == 1.0:
+                            entry["paper"] = paper_errors[n][lab]
+                        res.setdefault(est_key, {}).setdefault(ref, {}).setdefault(f"{f:g}", {})[
+                            f"strain_error_{lab}"
+                        ] = entry
+        cv = coverage.loc[n]
+        res["coverage_1sigma"] = {
+            ref: {
+                "ours": cv.loc[("mocap-calibrated", ref)]["within_1sigma"]
+                .groupby("axis")
+                .mean()[["torsion", "bending_y", "bending_z"]]
+                .tolist(),
+                "expected": 0.683,
+            }
+            for ref in ("noise only", "simulator truth", "mocap ground truth")
+        }
+        res["calibration_seconds"] = calibrations[n].seconds
+        res["inversion_seconds"] = inversions[n].seconds
+        res["learning_curve_seconds"] = curves.seconds[n]
+        s1 = shape[(shape.segments == n) & (shape.fraction == 1.0)]
+        res["tip_error_mean_mm"] = {
+            f"{e} vs {r_}": float(v) for e, r_, v in zip(s1.estimator, s1.reference, s1.tip_mean)
+        }
+        results["one_segment" if n == 1 else "three_segments"] = res
+    return results

@@ -227,3 +227,161 @@ def test_inversion_covariance_of_a_nearly_singular_jacobian_matches_the_pseudo_i
     np.testing.assert_allclose(cond, [3.0, 1e9], rtol=1e-6)
     np.testing.assert_allclose(worst[1], 1 / 3e-4, rtol=1e-6)
     assert np.all(np.isfinite(std))
+
+
+# ----------------------------------------------------------------------------- notebook 06
+@pytest.fixture(scope="module")
+def synthetic_rig(synthetic_pair):
+    """Notebook 06's data of a one-segment rig (as load_rig_takes gives it) from the
+    fabricated pair: biased mocap strains for training, two test programs."""
+    from types import SimpleNamespace
+
+    d = synthetic_pair
+    n = len(d["q_tr"])
+    man = Manipulator(lengths=(0.05,), sensor_s=(0.02,))
+
+    def part(B, q_gt, q_true):
+        B0 = field_at_sensor(d["true"], q_true)[:, None]
+        truth = ec.TableTruth(q=q_true[:, None], u=q_true[:, None], B_true=B0, index=None)
+        return dict(t=np.arange(len(B)) / RATE_HZ, B=B[:, None], q=q_gt[:, None], truth=truth)
+
+    k = 140
+    tests = {
+        "a": part(d["B_te"][:k], d["q_te"][:k] + 0.2, d["q_te"][:k]),
+        "b": part(d["B_te"][k:], d["q_te"][k:] + 0.2, d["q_te"][k:]),
+    }
+    rig = dict(
+        train=part(d["B_tr"], d["q_tr_bad"], d["q_tr"]),
+        tests=tests,
+        manipulator=man,
+        device=SimpleNamespace(layouts=(d["true"],)),
+    )
+    assert len(rig["train"]["t"]) == n
+    return {1: rig}
+
+
+def test_sensor_arcs_are_measured_from_the_segment_base():
+    man = Manipulator(lengths=(0.05, 0.08, 0.1), sensor_s=(0.02, 0.07, 0.2))
+    np.testing.assert_allclose(ec.sensor_arcs(man), [0.02, 0.02, 0.07], rtol=1e-12)
+
+
+def test_rig_calibration_is_calibrate_pairs_with_mocap_and_with_true_strains(synthetic_rig):
+    from hallnb.learn.calibration import calibrate_pairs
+
+    rig = synthetic_rig[1]
+    cal = ec.calibrate_rigs(synthetic_rig, calib_seconds=3.0, max_frames=200)[1]
+    tr = rig["train"]
+    kw = dict(t=tr["t"], duration=3.0, sensor_arcs=[0.02], lengths=(0.05,), max_frames=200)
+    direct = calibrate_pairs(tr["B"], tr["truth"].q, **kw)
+    assert cal.cals_true[0].values() == direct[0].values()
+    assert cal.cals[0].n_frames == direct[0].n_frames <= 200
+    tab = cal.table.loc[1]
+    # the true strains find the fabrication; the biased bending y does not
+    assert abs(tab.loc["h", "error (truth-calibrated)"]) < abs(tab.loc["h", "error"])
+    assert abs(tab.loc["h", "error (truth-calibrated)"]) < 0.05  # mm
+    over = ec.calibration_overview({1: cal})
+    assert over.index.names[0] == "segments"
+    assert "1 segment(s): calibrated in" in cal.summary()
+
+
+def test_rig_inversion_scores_every_test_program(synthetic_rig):
+    rig = synthetic_rig[1]
+    cals = ec.calibrate_rigs(synthetic_rig, calib_seconds=3.0, max_frames=200)
+    invs = ec.invert_rigs(synthetic_rig, cals)
+    r = invs[1]
+    np.testing.assert_array_equal(
+        r.B, np.concatenate([rig["tests"]["a"]["B"], rig["tests"]["b"]["B"]])
+    )
+    inv, _ = ec.noise_only_errors(
+        cals[1].cals, r.B, np.concatenate([p["truth"].B_true for p in rig["tests"].values()])
+    )
+    np.testing.assert_array_equal(r.inv.q, inv.q)
+    want = ec.coverage_table(inv, {"mocap ground truth": inv.q - r.q_gt})
+    got = r.coverage.sort_index().loc[("mocap-calibrated", "mocap ground truth")]
+    pd.testing.assert_frame_equal(got, want.loc["mocap ground truth"].sort_index())
+    # the mocap reference is off by 0.2 rad/m on every axis, far outside the stated sigma
+    assert np.all(got["within_1sigma"] < 0.2)
+    cov = ec.coverage_of_rigs(invs)
+    assert cov.index.names == ["segments", "calibration", "reference", "segment", "axis"]
+    summ = ec.coverage_summary(cov)
+    key = (1, "truth-calibrated", "noise only")
+    assert summ.loc[key, "within_1sigma"] == pytest.approx(
+        r.coverage.sort_index().loc[("truth-calibrated", "noise only")]["within_1sigma"].mean()
+    )
+
+
+def _tiny_curve():
+    """Two estimators, two fractions, two segments: errors one can add up by hand."""
+    rows = []
+    for est, base in (("network", 1.0), ("inversion", 2.0), ("network (truth)", 0.5)):
+        for f in (0.5, 1.0):
+            for seg in (1, 2):
+                for a, axis in enumerate(STRAIN_AXES):
+                    for ref in ("mocap", "truth"):
+                        e = base * (a + 1) * seg / f + (ref == "truth")
+                        rows.append(
+                            dict(reference=ref, estimator=est, fraction=f, segment=seg,
+                                 axis=axis, mean_abs=e, max_abs=10 * e, segments=3)
+                        )  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def test_learning_curve_tables_add_up_by_hand():
+    c = _tiny_curve()
+    summ = ec.learning_curve_summary(c)
+    # network, mocap, fraction 1: mean over segments 1, 2 and axes 1..3 of (a+1) seg
+    assert summ.loc[(3, "mocap", "network"), ("mean_abs", 1.0)] == pytest.approx(3.0)
+    assert summ.loc[(3, "mocap", "network"), ("max_abs", 0.5)] == pytest.approx(10 * 3 * 2 / 0.5)
+    per_axis = ec.learning_curve_per_axis(c)
+    assert per_axis.loc[(3, "truth", "inversion", 1.0), ("mean_abs", "bending_y")] == (
+        pytest.approx(2.0 * 2 * 1.5 + 1)
+    )
+    assert per_axis.loc[(3, "truth", "inversion", 1.0), ("max_abs", "torsion")] == (
+        pytest.approx(10 * (2.0 * 2 + 1))
+    )
+    win = ec.winner_tables(c)
+    assert win.index.names == ["segments", "learnt from", "scored against", "fraction"]
+    assert win.loc[(3, "mocap ground truth", "mocap", 1.0), "torsion"] == "network 1.5"
+    assert win.loc[(3, "simulator truth", "truth", 0.5), "torsion"] == "network (truth) 2.5"
+
+
+def test_recorded_results_come_from_the_curve(synthetic_rig):
+    cals = ec.calibrate_rigs(synthetic_rig, calib_seconds=3.0, max_frames=200)
+    invs = ec.invert_rigs(synthetic_rig, cals)
+    lc = ec.learning_curves(
+        synthetic_rig,
+        cals,
+        invs,
+        fractions=(0.5, 1.0),
+        test_stride=2,
+        network={"epochs": 3, "hidden": (6,)},
+        max_frames=200,
+        extra_fractions=(1.0,),
+    )
+    c = lc.curve
+    assert set(c.segments) == {1} and set(lc.shape.segments) == {1}
+    assert set(c.estimator) == {
+        "inversion", "hybrid", "network", "inversion (truth)", "network (truth)"
+    }  # fmt: skip
+    res = ec.inversion_results(lc, ec.coverage_of_rigs(invs), cals, invs)["one_segment"]
+    assert list(res)[:5] == list(ec.ESTIMATOR_KEYS.values())
+    assert list(res["inversion_on_true_strains"]["truth"]) == ["1"]  # extra fractions only
+    rows = c[(c.estimator == "hybrid") & (c.reference == "truth") & (c.fraction == 0.5)]
+    got = res["hybrid"]["truth"]["0.5"]["strain_error_mean"]["ours"]
+    assert got == rows.set_index("axis").loc[list(STRAIN_AXES), "mean_abs"].tolist()
+    net = res["network"]["mocap"]["1"]["strain_error_max"]
+    assert net["paper"] == list(ec_paper_one_segment().max_abs)
+    assert "paper" not in res["network"]["mocap"]["0.5"]["strain_error_max"]
+    s1 = lc.shape[(lc.shape.fraction == 1.0)]
+    assert len(res["tip_error_mean_mm"]) == len(s1)
+    assert res["tip_error_mean_mm"]["inversion vs truth"] == pytest.approx(
+        s1.set_index(["estimator", "reference"]).loc[("inversion", "truth"), "tip_mean"]
+    )
+    cov = res["coverage_1sigma"]["noise only"]
+    assert cov["expected"] == 0.683 and len(cov["ours"]) == 3
+
+
+def ec_paper_one_segment():
+    from hallnb.paper import STRAIN_ERRORS
+
+    return STRAIN_ERRORS["one segment"]
