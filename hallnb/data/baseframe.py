@@ -12,7 +12,11 @@ from hallnb.errors import InputError
 from hallnb.kernels._checks import as_batch, positive_lengths
 from hallnb.kernels.lie import exp_se3, exp_so3, inverse_se3, log_se3
 from hallnb.kernels.manipulator import MarkerLayout
-from hallnb.kernels.rod import Rod, strain_and_residual_from_relative_pose
+from hallnb.kernels.rod import (
+    Rod,
+    strain_and_residual_from_relative_pose,
+    strain_from_relative_pose,
+)
 
 __all__ = [
     "BASE_MAX_CONDITION",
@@ -446,7 +450,7 @@ def _motion_frames(
     with np.errstate(invalid="ignore"):
         G0 = OB0 @ A[ok] @ inverse_se3(OT0)
         k0 = np.full((n, 3), np.nan)
-        k0[ok] = log_se3(G0)[:, :3] / L
+        k0[ok] = strain_from_relative_pose(G0, L)  # eq. (6) at the starting offsets
         cand = np.flatnonzero(
             ok & (np.arange(n) >= n_ref) & np.all(np.abs(k0) <= max_strain, axis=1)
         )
