@@ -629,15 +629,45 @@ def gather(manifest: Mapping[str, Any]) -> Gathered:
 def write_report(run_dir: str | Path, manifest: Mapping[str, Any]) -> Path:
     """Write ``report.md`` (and ``report.html``) into ``run_dir`` from a run's manifest.
 
-    ``manifest`` is what :func:`hallnb.face.reproduce.reproduce` writes to ``run.json``.
     Missing stages, results and figures are named in the report, never fatal.
+
+    Parameters
+    ----------
+    run_dir : str or Path
+        The run's output folder (created if missing); the report's links are relative to it.
+    manifest : Mapping
+        What :func:`hallnb.face.reproduce.reproduce` writes to ``run.json``.
+
+    Returns
+    -------
+    Path
+        The written ``report.md``.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    seeds = list(manifest.get("seeds", [0]))
     gathered = gather(manifest)
-    summary, results, problems = gathered.summary, gathered.results, gathered.problems
+    summary, results = gathered.summary, gathered.results
+    md: list[str] = _report_header(manifest)
+    headlines, missing, catalogued = _headlines_section(results, summary, manifest)
+    md += headlines
+    md += _warnings_section(results, manifest)
+    md += _missing_section(missing)
+    md += _others_section(summary, results, catalogued)
+    md += _notebooks_section(manifest, run_dir)
+    md += _figures_section(gathered, run_dir)
+    md += _tables_section(gathered, run_dir)
+    md += _problems_section(gathered.problems)
+    md += _environment_section(manifest)
+    text = "\n".join(md)
+    path = run_dir / "report.md"
+    path.write_text(text)
+    (run_dir / "report.html").write_text(markdown_to_html(text, title="hallnb results report"))
+    return path
 
+
+def _report_header(manifest: Mapping[str, Any]) -> list[str]:
+    """The report's title and the run's facts (when, command, sizes, seeds, data, time)."""
+    seeds = list(manifest.get("seeds", [0]))
     md: list[str] = ["# hallnb results report", ""]
     sizes = (
         "quick (each notebook's small sizes)"
@@ -656,13 +686,22 @@ def write_report(run_dir: str | Path, manifest: Mapping[str, Any]) -> Path:
         f"- total wall time: {manifest.get('wall_s', 0):.1f} s",
         "",
     ]
+    return md
 
+
+def _headlines_section(
+    results: Mapping[str, Mapping[str, Entry]],
+    summary: Mapping[str, Any],
+    manifest: Mapping[str, Any],
+) -> tuple[list[str], list[str], set[str]]:
+    """The table of :data:`HEADLINES` beside ours with its notes; also the missing
+    headlines (one line each) and every key the table shows."""
     source = (
         f"your takes in {manifest['data_dir']}"
         if manifest.get("data_dir")
         else "the simulated manipulator"
     )
-    md += ["## Headline numbers: the paper beside ours", ""]
+    md = ["## Headline numbers: the paper beside ours", ""]
     md += [
         "*from* names the notebook that recorded a number and *source* what it was computed "
         f"on (this run's data: {source}).",
@@ -673,23 +712,14 @@ def write_report(run_dir: str | Path, manifest: Mapping[str, Any]) -> Path:
     notes: list[str] = []
     catalogued: set[str] = set()
     for h in HEADLINES:
-        absent = []
         mark = ""
         if h.note:
             if h.note not in notes:
                 notes.append(h.note)
             mark = f" [{notes.index(h.note) + 1}]"
-        for j, (key, label, paper) in enumerate(_expand(h)):
-            catalogued.add(key)
-            found = _lookup(key, results, summary) or _derived(key, results, summary)
-            if found is None:
-                absent.append(label or key)
-            ours, src, theirs = found if found is not None else ("missing", "", None)
-            if _disagrees(theirs, paper):
-                ours += f" (its paper value {_fmt(theirs)} differs)"
-            what = h.what + mark if j == 0 else ""
-            where = _stage_source(src, results, manifest) if src else ""
-            md.append(f"| {what} | {label} | {_fmt(paper)} | {ours} | {h.unit} | {src} | {where} |")
+        rows, absent = _headline_rows(h, mark, results, summary, manifest)
+        md += rows
+        catalogued.update(key for key, _, _ in _expand(h))
         if absent:
             which = "all" if len(absent) == len(_expand(h)) else ", ".join(absent)
             missing.append(f"{h.what} (`{h.key}`, {which}): {_missing_reason(h.stage, manifest)}")
@@ -697,25 +727,67 @@ def write_report(run_dir: str | Path, manifest: Mapping[str, Any]) -> Path:
     md += [f"[{i}] {n}" for i, n in enumerate(notes, 1)]
     if notes:
         md.append("")
+    return md, missing, catalogued
+
+
+def _headline_rows(
+    h: Headline,
+    mark: str,
+    results: Mapping[str, Mapping[str, Entry]],
+    summary: Mapping[str, Any],
+    manifest: Mapping[str, Any],
+) -> tuple[list[str], list[str]]:
+    """The table rows of one headline and the labels (or keys) of its missing numbers."""
+    rows: list[str] = []
+    absent: list[str] = []
+    for j, (key, label, paper) in enumerate(_expand(h)):
+        found = _lookup(key, results, summary) or _derived(key, results, summary)
+        if found is None:
+            absent.append(label or key)
+        ours, src, theirs = found if found is not None else ("missing", "", None)
+        if _disagrees(theirs, paper):
+            ours += f" (its paper value {_fmt(theirs)} differs)"
+        what = h.what + mark if j == 0 else ""
+        where = _stage_source(src, results, manifest) if src else ""
+        rows.append(f"| {what} | {label} | {_fmt(paper)} | {ours} | {h.unit} | {src} | {where} |")
+    return rows, absent
+
+
+def _warnings_section(
+    results: Mapping[str, Mapping[str, Entry]], manifest: Mapping[str, Any]
+) -> list[str]:
+    """The warnings the notebooks recorded (``...warnings[i]`` texts), if any."""
     warned = [
         (stage, key, e.ours)
         for stage, flat in results.items()
         for key, e in flat.items()
         if re.search(r"(^|\.)warnings\[\d+\]$", key) and isinstance(e.ours, str)
     ]
-    if warned:
-        md += ["## Warnings from the notebooks", ""]
-        md += [
-            f"- {stage} ({_stage_source(stage, results, manifest)}): {_cell(text, 400)}"
-            for stage, _, text in warned
-        ]
-        md.append("")
-    if missing:
-        md += ["### Missing", ""]
-        md += [f"- {m}" for m in missing]
-        md.append("")
+    if not warned:
+        return []
+    md = ["## Warnings from the notebooks", ""]
+    md += [
+        f"- {stage} ({_stage_source(stage, results, manifest)}): {_cell(text, 400)}"
+        for stage, _, text in warned
+    ]
+    md.append("")
+    return md
 
-    md += ["## Everything else the notebooks recorded", ""]
+
+def _missing_section(missing: list[str]) -> list[str]:
+    """The headlines no notebook recorded, with the reason, if any."""
+    if not missing:
+        return []
+    return ["### Missing", "", *(f"- {m}" for m in missing), ""]
+
+
+def _others_section(
+    summary: Mapping[str, Any],
+    results: Mapping[str, Mapping[str, Entry]],
+    catalogued: set[str],
+) -> list[str]:
+    """Every recorded number that is not a headline, folded per notebook."""
+    md = ["## Everything else the notebooks recorded", ""]
     md += [
         "Every other number, per notebook, folded (click to open). Keys are the notebooks' "
         "own names (`a.b[i]`: element i of the list b in a); the unit column says what each "
@@ -742,8 +814,12 @@ def write_report(run_dir: str | Path, manifest: Mapping[str, Any]) -> Path:
         md += [f'<details markdown="1"><summary>{html.escape(title)}</summary>', ""]
         md += ["| key | label | ours | paper | unit |", "|---|---|---|---|---|"]
         md += others[stage] + ["", "</details>", ""]
+    return md
 
-    md += ["## Notebooks", ""]
+
+def _notebooks_section(manifest: Mapping[str, Any], run_dir: Path) -> list[str]:
+    """The table of notebook runs (status, time, executed copy) and the absent stages."""
+    md = ["## Notebooks", ""]
     md += ["| notebook | seed | status | wall time | executed copy | parameters |"]
     md += ["|---|---|---|---|---|---|"]
     for r in manifest.get("runs", []):
@@ -764,8 +840,12 @@ def write_report(run_dir: str | Path, manifest: Mapping[str, Any]) -> Path:
     md.append("")
     if absent:
         md += ["Stages without a notebook in this run: " + "; ".join(absent) + ".", ""]
+    return md
 
-    md += ["## Figures", ""]
+
+def _figures_section(gathered: Gathered, run_dir: Path) -> list[str]:
+    """Every figure of the run's output folders, by name, with its caption."""
+    md = ["## Figures", ""]
     figs = sorted(
         (
             p
@@ -780,26 +860,33 @@ def write_report(run_dir: str | Path, manifest: Mapping[str, Any]) -> Path:
     for p in figs:
         caption = figure_caption(p.stem) or "(no caption)"
         md += [f"### {p.stem}", "", f"![{p.stem}]({_rel(p, run_dir)})", "", f"*{caption}*", ""]
+    return md
 
-    md += ["## Tables", ""]
+
+def _tables_section(gathered: Gathered, run_dir: Path) -> list[str]:
+    """Links to the Markdown tables of the run's output folders."""
+    md = ["## Tables", ""]
     tables = [
         p for root, keep in gathered.output_roots for p in _outputs(root, "tables", "*.md", keep)
     ]
     md += [f"- [{p.stem}]({_rel(p, run_dir)})" for p in tables] or ["(no tables were written)"]
     md.append("")
+    return md
 
-    if problems:
-        md += ["## Problems reading results", ""] + [f"- {p}" for p in problems] + [""]
 
-    md += ["## Environment", "", "| package | version |", "|---|---|"]
+def _problems_section(problems: list[str]) -> list[str]:
+    """The results files that could not be read, if any."""
+    if not problems:
+        return []
+    return ["## Problems reading results", "", *(f"- {p}" for p in problems), ""]
+
+
+def _environment_section(manifest: Mapping[str, Any]) -> list[str]:
+    """The table of package versions the run recorded."""
+    md = ["## Environment", "", "| package | version |", "|---|---|"]
     md += [f"| {k} | {v} |" for k, v in manifest.get("versions", {}).items()]
     md.append("")
-
-    text = "\n".join(md)
-    path = run_dir / "report.md"
-    path.write_text(text)
-    (run_dir / "report.html").write_text(markdown_to_html(text, title="hallnb results report"))
-    return path
+    return md
 
 
 def rewrite_report(run_dir: str | Path) -> Path:
