@@ -583,57 +583,105 @@ class _Chain:
 
 
 def _run_chain(chain: _Chain, log: Log = _print) -> list[NotebookRun]:
-    runs = []
-    n = len(chain.notebooks)
+    """Run a chain's notebooks in order at its seed; stop after the first that fails.
+
+    Parameters
+    ----------
+    chain : _Chain
+        The notebooks, seed, folders and options.
+    log : callable
+        Receives one progress line per notebook started and finished.
+
+    Returns
+    -------
+    list of NotebookRun
+        One per notebook that ran, in order; the last one failed if the chain stopped.
+
+    Raises
+    ------
+    _Interrupted
+        On Ctrl-C, with the runs so far (the last one interrupted).
+    """
+    runs: list[NotebookRun] = []
     for i, nb in enumerate(chain.notebooks, 1):
-        offered = {"out_dir": str(chain.out_dir), "seed": chain.seed, **chain.offered}
-        params = select_parameters(nb.parameters, offered)
-        log(f"{chain.label}[{i}/{n}] {nb.stem} ...")
-        # results of an earlier run of this notebook must not outlive a failure now
-        (chain.out_dir / "tables" / f"results_{nb.stem}.json").unlink(missing_ok=True)
-        executed = chain.executed_dir / f"{nb.stem}.ipynb"
-        t0 = time.perf_counter()
-        try:
-            run = run_notebook(
-                nb,
-                executed,
-                params,
-                chain.out_dir,
-                seed=chain.seed,
-                progress_bar=chain.progress_bar,
-                cell_timeout=chain.cell_timeout,
-                kernel_name=chain.kernel_name,
-            )
-        except KeyboardInterrupt as exc:
-            where = _failure_from_copy(executed, exc)
-            failure = replace(
-                where or CellFailure(0, None, "", "", ""),
-                ename="KeyboardInterrupt",
-                evalue="interrupted (Ctrl-C or a signal)",
-            )
-            run = NotebookRun(
-                nb.stem,
-                chain.seed,
-                str(executed),
-                str(chain.out_dir),
-                dict(params),
-                time.perf_counter() - t0,
-                False,
-                failure,
-            )
-            runs.append(run)
-            log(f"{chain.label}[{i}/{n}] {nb.stem} INTERRUPTED in {failure.describe()}")
-            raise _Interrupted(runs) from exc
+        run = _run_chain_step(chain, i, nb, runs, log)
         runs.append(run)
-        status = "ok" if run.ok else "FAILED"
-        where = f" in {run.failure.describe()}" if run.failure else ""
-        log(f"{chain.label}[{i}/{n}] {nb.stem} {status} in {run.wall_s:.1f} s{where}")
+        _log_chain_step(chain, i, run, log)
         if not run.ok:
-            skipped = [x.stem for x in chain.notebooks[i:]]
-            if skipped:
-                log(f"{chain.label}skipping the notebooks after it: {', '.join(skipped)}")
+            _log_chain_skipped(chain, i, log)
             break
     return runs
+
+
+def _run_chain_step(
+    chain: _Chain, i: int, nb: Notebook, runs: list[NotebookRun], log: Log
+) -> NotebookRun:
+    """Run the chain's ``i``-th notebook (from 1); Ctrl-C raises :class:`_Interrupted`."""
+    n = len(chain.notebooks)
+    offered = {"out_dir": str(chain.out_dir), "seed": chain.seed, **chain.offered}
+    params = select_parameters(nb.parameters, offered)
+    log(f"{chain.label}[{i}/{n}] {nb.stem} ...")
+    # results of an earlier run of this notebook must not outlive a failure now
+    (chain.out_dir / "tables" / f"results_{nb.stem}.json").unlink(missing_ok=True)
+    executed = chain.executed_dir / f"{nb.stem}.ipynb"
+    t0 = time.perf_counter()
+    try:
+        return run_notebook(
+            nb,
+            executed,
+            params,
+            chain.out_dir,
+            seed=chain.seed,
+            progress_bar=chain.progress_bar,
+            cell_timeout=chain.cell_timeout,
+            kernel_name=chain.kernel_name,
+        )
+    except KeyboardInterrupt as exc:
+        run = _interrupted_run(chain, nb, executed, params, t0, exc)
+        log(f"{chain.label}[{i}/{n}] {nb.stem} INTERRUPTED in {run.failure.describe()}")
+        raise _Interrupted([*runs, run]) from exc
+
+
+def _interrupted_run(
+    chain: _Chain,
+    nb: Notebook,
+    executed: Path,
+    params: dict[str, Any],
+    t0: float,
+    exc: KeyboardInterrupt,
+) -> NotebookRun:
+    """The run of a notebook stopped by Ctrl-C, naming the cell it was in if known."""
+    where = _failure_from_copy(executed, exc)
+    failure = replace(
+        where or CellFailure(0, None, "", "", ""),
+        ename="KeyboardInterrupt",
+        evalue="interrupted (Ctrl-C or a signal)",
+    )
+    return NotebookRun(
+        nb.stem,
+        chain.seed,
+        str(executed),
+        str(chain.out_dir),
+        dict(params),
+        time.perf_counter() - t0,
+        False,
+        failure,
+    )
+
+
+def _log_chain_step(chain: _Chain, i: int, run: NotebookRun, log: Log) -> None:
+    """Log how the chain's ``i``-th notebook ended: ok or failed (where), and its time."""
+    status = "ok" if run.ok else "FAILED"
+    where = f" in {run.failure.describe()}" if run.failure else ""
+    n = len(chain.notebooks)
+    log(f"{chain.label}[{i}/{n}] {run.notebook} {status} in {run.wall_s:.1f} s{where}")
+
+
+def _log_chain_skipped(chain: _Chain, i: int, log: Log) -> None:
+    """Log the notebooks after the ``i``-th that a failure leaves unrun, if any."""
+    skipped = [x.stem for x in chain.notebooks[i:]]
+    if skipped:
+        log(f"{chain.label}skipping the notebooks after it: {', '.join(skipped)}")
 
 
 class _Interrupted(KeyboardInterrupt):
@@ -807,6 +855,26 @@ def package_versions(names: Sequence[str] = VERSIONED_PACKAGES) -> dict[str, str
     return out
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """What a run is to do: which notebooks, from where, into which folders, how."""
+
+    nb_dir: Path
+    notebooks: list[Notebook]
+    run_dir: Path
+    results_root: Path
+    seeds: list[int]
+    #: Parameters offered to every notebook (each takes those it declares).
+    offered: dict[str, Any]
+    #: Notebooks left out because they run on the simulator only (``--data``).
+    skipped: list[str]
+
+    @property
+    def multi(self) -> bool:
+        """Whether the data-dependent notebooks run once per seed."""
+        return len(self.seeds) > 1
+
+
 def reproduce(
     notebooks_dir: str | Path | None = None,
     *,
@@ -851,7 +919,12 @@ def reproduce(
         loops and sockets when several run in threads of one process. The notebooks
         that run once run in this process (docs/reproduce.md, *On a cluster*).
     cell_timeout : seconds per cell (default: no limit).
+    kernel_name : the Jupyter kernel to run the notebooks in (default: each notebook's).
+    progress_bar : show papermill's progress bars (those of the per-seed chains only
+        with ``jobs=1``).
+    write_report : write ``report.md`` and ``report.html`` into the run folder.
     command : the command line, recorded in ``run.json`` and the report.
+    log : receives the progress lines (default: print them).
 
     Returns
     -------
@@ -862,145 +935,20 @@ def reproduce(
     from hallnb.face import report as report_mod
 
     t0 = time.perf_counter()
-    nb_dir = Path(notebooks_dir) if notebooks_dir is not None else default_notebooks_dir()
-    nb_dir = nb_dir.resolve()
-    notebooks = find_notebooks(nb_dir, only)
-    if not notebooks:
-        raise InputError(f"notebooks folder {nb_dir}: no NN_name.ipynb notebooks in it")
-    run_dir = Path(out).resolve() if out is not None else nb_dir.parent / "out"
-    results_root = run_dir if out is not None else nb_dir.parent
-    seeds = [int(s) for s in (seeds if seeds else [0])]
-    if len(set(seeds)) != len(seeds):
-        raise InputError(f"--seeds {seeds}: each seed once, please")
-
-    offered: dict[str, Any] = {"quick": bool(quick)}
-    skipped: list[str] = []
-    if data_dir is not None:
-        from hallnb.face.rigdata import check_out_dir, check_rigs, find_rigs
-
-        data = Path(data_dir).resolve()
-        rigs = find_rigs(data)
-        problems = check_rigs(rigs)
-        if problems:
-            raise InputError(
-                f"--data {data}: {len(problems)} problem(s), nothing was run:\n  "
-                + "\n  ".join(problems)
-            )
-        if out is None:
-            out = Path.cwd() / "out"
-            log(f"--data without --out: the results go to {out}")
-        run_dir = check_out_dir(data, out)
-        results_root = run_dir
-        for rig in rigs:
-            log(
-                f"--data {data}: rig {rig.name}: {len(rig.train)} training and "
-                f"{len(rig.test)} test take(s)"
-            )
-        offered["data_dir"] = str(data)
-        skipped = [nb.stem for nb in notebooks if not _own_data(nb.path)]
-        for stem in skipped:
-            log(f"{stem}: runs on the simulator only; not run with --data")
-        notebooks = [nb for nb in notebooks if nb.stem not in skipped]
-        if not any("data_dir" in nb.parameters for nb in notebooks):
-            log("note: no selected notebook declares data_dir; --data is not used")
-    for name, value in (params or {}).items():
-        if name in ("out_dir", "seed"):
-            raise InputError(f"--param {name}: set it with --out / --seeds instead")
-        takers = [nb.stem for nb in notebooks if name in nb.parameters]
-        if not takers:
-            declared = sorted({p for nb in notebooks for p in nb.parameters})
-            raise InputError(
-                f"--param {name}: no selected notebook declares it; they declare {declared}"
-            )
-        offered[name] = value
-
-    multi = len(seeds) > 1
-    sizes = "quick sizes" if quick else "full sizes"
-    log(
-        f"hallnb reproduce: {len(notebooks)} notebook(s) from {nb_dir}, {sizes}, "
-        f"seed(s) {seeds}; results in {results_root if not multi else run_dir / 'seeds'}, "
-        f"executed copies in {run_dir / 'executed'}"
-    )
+    plan = _plan_run(notebooks_dir, out, quick, seeds, data_dir, only, params, log)
+    _log_plan(plan, quick, log)
     common = {"cell_timeout": cell_timeout, "kernel_name": kernel_name}
-    runs: list[NotebookRun] = []
-    results_dirs: dict[int, Path] = {}
-    interrupted = False
-    if multi and not any(nb.seeded for nb in notebooks):
-        log("note: no selected notebook is data-dependent; --seeds has nothing to repeat")
-    shared = [nb for nb in notebooks if not (multi and nb.seeded)]
-    seeded = [nb for nb in notebooks if multi and nb.seeded]
-    if shared:
-        chain = _Chain(
-            tuple(shared),
-            seeds[0],
-            results_root,
-            run_dir / "executed",
-            offered,
-            "",
-            progress_bar,
-            **common,
-        )
-        try:
-            runs += _run_chain(chain, log)
-        except _Interrupted as exc:
-            runs += exc.runs
-            interrupted = True
-        if not multi:
-            results_dirs[seeds[0]] = results_root
-    if seeded and all(r.ok for r in runs) and not interrupted:
-        chains = [
-            _Chain(
-                tuple(seeded),
-                s,
-                run_dir / "seeds" / f"seed-{s}",
-                run_dir / "executed" / f"seed-{s}",
-                offered,
-                f"[seed {s}] ",
-                progress_bar and jobs == 1,
-                **common,
-            )
-            for s in seeds
-        ]
-        results_dirs = {c.seed: c.out_dir for c in chains}
-        runs += _run_chains(chains, jobs, executor, log)
-    elif seeded:
-        log("the notebooks before the per-seed ones failed; not running the seeds")
-
+    runs, results_dirs, interrupted = _run_plan(plan, jobs, executor, progress_bar, common, log)
+    run_dir = plan.run_dir
     result = ReproduceResult(run_dir, results_dirs, runs, time.perf_counter() - t0)
-    versions = package_versions()
-    manifest = {
-        "format": "hallnb-run 1",
-        "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "command": command,
-        "notebooks_dir": str(nb_dir),
-        "quick": bool(quick),
-        "seeds": seeds,
-        "data_dir": offered.get("data_dir"),
-        "skipped_with_data": skipped,
-        "params": {k: v for k, v in offered.items() if k not in ("quick", "data_dir")},
-        "results_root": str(results_root),
-        "results_dirs": {str(k): str(v) for k, v in results_dirs.items()},
-        "notebooks": [
-            {"stem": nb.stem, "seeded": multi and nb.seeded, "declares": sorted(nb.parameters)}
-            for nb in notebooks
-        ],
-        "interrupted": interrupted,
-        "runs": [asdict(r) for r in runs],
-        "wall_s": result.wall_s,
-        "versions": versions,
-    }
+    manifest = _manifest(plan, quick, command, results_dirs, runs, interrupted, result.wall_s)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "run.json").write_text(json.dumps(manifest, indent=2, default=str) + "\n")
-    if multi:
-        gathered = report_mod.gather(manifest)
-        for problem in gathered.problems:
-            log(f"problem: {problem}")
-        result.seeds_summary = gathered.summary
-        report_mod.write_seeds_summary(result.seeds_summary, run_dir)
-        log(report_mod.seeds_summary_markdown(result.seeds_summary))
-    at_checkout = out is None and data_dir is None and not multi and not only
+    if plan.multi:
+        _summarise_seeds(result, manifest, log)
+    at_checkout = out is None and data_dir is None and not plan.multi and not only
     if at_checkout and all(r.ok for r in runs) and not interrupted:
-        refresh_readme_figures(results_root, log)
+        refresh_readme_figures(plan.results_root, log)
     if write_report:
         result.report = report_mod.write_report(run_dir, manifest)
         log(f"report: {result.report}")
@@ -1014,6 +962,214 @@ def reproduce(
             f"of what finished are in {run_dir}"
         )
     return result
+
+
+def _plan_run(
+    notebooks_dir: str | Path | None,
+    out: str | Path | None,
+    quick: bool,
+    seeds: Sequence[int] | None,
+    data_dir: str | Path | None,
+    only: Sequence[str] | None,
+    params: Mapping[str, Any] | None,
+    log: Log,
+) -> _Plan:
+    """Find the notebooks and the run's folders; check the seeds, the takes, the parameters."""
+    nb_dir = Path(notebooks_dir) if notebooks_dir is not None else default_notebooks_dir()
+    nb_dir = nb_dir.resolve()
+    notebooks = find_notebooks(nb_dir, only)
+    if not notebooks:
+        raise InputError(f"notebooks folder {nb_dir}: no NN_name.ipynb notebooks in it")
+    run_dir = Path(out).resolve() if out is not None else nb_dir.parent / "out"
+    results_root = run_dir if out is not None else nb_dir.parent
+    seeds = [int(s) for s in (seeds if seeds else [0])]
+    if len(set(seeds)) != len(seeds):
+        raise InputError(f"--seeds {seeds}: each seed once, please")
+    offered: dict[str, Any] = {"quick": bool(quick)}
+    skipped: list[str] = []
+    if data_dir is not None:
+        data = Path(data_dir).resolve()
+        run_dir, notebooks, skipped = _plan_data(data, out, notebooks, log)
+        results_root = run_dir
+        offered["data_dir"] = str(data)
+    offered.update(_checked_params(params, notebooks))
+    return _Plan(nb_dir, notebooks, run_dir, results_root, seeds, offered, skipped)
+
+
+def _plan_data(
+    data: Path, out: str | Path | None, notebooks: list[Notebook], log: Log
+) -> tuple[Path, list[Notebook], list[str]]:
+    """The run folder, the notebooks to run and those left out for the takes in ``data``."""
+    from hallnb.face.rigdata import check_out_dir
+
+    rigs = _checked_rigs(data)
+    if out is None:
+        out = Path.cwd() / "out"
+        log(f"--data without --out: the results go to {out}")
+    run_dir = check_out_dir(data, out)
+    for rig in rigs:
+        log(
+            f"--data {data}: rig {rig.name}: {len(rig.train)} training and "
+            f"{len(rig.test)} test take(s)"
+        )
+    skipped = [nb.stem for nb in notebooks if not _own_data(nb.path)]
+    for stem in skipped:
+        log(f"{stem}: runs on the simulator only; not run with --data")
+    notebooks = [nb for nb in notebooks if nb.stem not in skipped]
+    if not any("data_dir" in nb.parameters for nb in notebooks):
+        log("note: no selected notebook declares data_dir; --data is not used")
+    return run_dir, notebooks, skipped
+
+
+def _checked_rigs(data: Path) -> list:
+    """The rigs of the takes in ``data``; any problem with them stops the run here."""
+    from hallnb.face.rigdata import check_rigs, find_rigs
+
+    rigs = find_rigs(data)
+    problems = check_rigs(rigs)
+    if problems:
+        raise InputError(
+            f"--data {data}: {len(problems)} problem(s), nothing was run:\n  "
+            + "\n  ".join(problems)
+        )
+    return rigs
+
+
+def _checked_params(params: Mapping[str, Any] | None, notebooks: list[Notebook]) -> dict[str, Any]:
+    """The ``--param`` pairs, each checked to be declared by a selected notebook."""
+    checked: dict[str, Any] = {}
+    for name, value in (params or {}).items():
+        if name in ("out_dir", "seed"):
+            raise InputError(f"--param {name}: set it with --out / --seeds instead")
+        takers = [nb.stem for nb in notebooks if name in nb.parameters]
+        if not takers:
+            declared = sorted({p for nb in notebooks for p in nb.parameters})
+            raise InputError(
+                f"--param {name}: no selected notebook declares it; they declare {declared}"
+            )
+        checked[name] = value
+    return checked
+
+
+def _log_plan(plan: _Plan, quick: bool, log: Log) -> None:
+    """Log what the run will do: how many notebooks, sizes, seeds, where the results go."""
+    sizes = "quick sizes" if quick else "full sizes"
+    results = plan.results_root if not plan.multi else plan.run_dir / "seeds"
+    log(
+        f"hallnb reproduce: {len(plan.notebooks)} notebook(s) from {plan.nb_dir}, {sizes}, "
+        f"seed(s) {plan.seeds}; results in {results}, "
+        f"executed copies in {plan.run_dir / 'executed'}"
+    )
+
+
+def _run_plan(
+    plan: _Plan,
+    jobs: int | None,
+    executor: Executor | Any | None,
+    progress_bar: bool,
+    common: dict[str, Any],
+    log: Log,
+) -> tuple[list[NotebookRun], dict[int, Path], bool]:
+    """Run the once-only notebooks, then the per-seed ones: (runs, results folders, Ctrl-C)."""
+    runs: list[NotebookRun] = []
+    results_dirs: dict[int, Path] = {}
+    interrupted = False
+    multi = plan.multi
+    if multi and not any(nb.seeded for nb in plan.notebooks):
+        log("note: no selected notebook is data-dependent; --seeds has nothing to repeat")
+    shared = [nb for nb in plan.notebooks if not (multi and nb.seeded)]
+    seeded = [nb for nb in plan.notebooks if multi and nb.seeded]
+    if shared:
+        chain = _Chain(
+            tuple(shared),
+            plan.seeds[0],
+            plan.results_root,
+            plan.run_dir / "executed",
+            plan.offered,
+            "",
+            progress_bar,
+            **common,
+        )
+        try:
+            runs += _run_chain(chain, log)
+        except _Interrupted as exc:
+            runs += exc.runs
+            interrupted = True
+        if not multi:
+            results_dirs[plan.seeds[0]] = plan.results_root
+    if seeded and all(r.ok for r in runs) and not interrupted:
+        chains = _seed_chains(plan, seeded, progress_bar and jobs == 1, common)
+        results_dirs = {c.seed: c.out_dir for c in chains}
+        runs += _run_chains(chains, jobs, executor, log)
+    elif seeded:
+        log("the notebooks before the per-seed ones failed; not running the seeds")
+    return runs, results_dirs, interrupted
+
+
+def _seed_chains(
+    plan: _Plan, seeded: list[Notebook], progress_bar: bool, common: dict[str, Any]
+) -> list[_Chain]:
+    """One chain of the data-dependent notebooks per seed, each in its own folders."""
+    return [
+        _Chain(
+            tuple(seeded),
+            s,
+            plan.run_dir / "seeds" / f"seed-{s}",
+            plan.run_dir / "executed" / f"seed-{s}",
+            plan.offered,
+            f"[seed {s}] ",
+            progress_bar,
+            **common,
+        )
+        for s in plan.seeds
+    ]
+
+
+def _manifest(
+    plan: _Plan,
+    quick: bool,
+    command: str | None,
+    results_dirs: dict[int, Path],
+    runs: list[NotebookRun],
+    interrupted: bool,
+    wall_s: float,
+) -> dict[str, Any]:
+    """What ``run.json`` holds: the run's options, folders, notebooks, runs, versions."""
+    versions = package_versions()
+    offered = plan.offered
+    return {
+        "format": "hallnb-run 1",
+        "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "command": command,
+        "notebooks_dir": str(plan.nb_dir),
+        "quick": bool(quick),
+        "seeds": plan.seeds,
+        "data_dir": offered.get("data_dir"),
+        "skipped_with_data": plan.skipped,
+        "params": {k: v for k, v in offered.items() if k not in ("quick", "data_dir")},
+        "results_root": str(plan.results_root),
+        "results_dirs": {str(k): str(v) for k, v in results_dirs.items()},
+        "notebooks": [
+            {"stem": nb.stem, "seeded": plan.multi and nb.seeded, "declares": sorted(nb.parameters)}
+            for nb in plan.notebooks
+        ],
+        "interrupted": interrupted,
+        "runs": [asdict(r) for r in runs],
+        "wall_s": wall_s,
+        "versions": versions,
+    }
+
+
+def _summarise_seeds(result: ReproduceResult, manifest: Mapping[str, Any], log: Log) -> None:
+    """Aggregate a several-seed run into ``result.seeds_summary``, write and log it."""
+    from hallnb.face import report as report_mod
+
+    gathered = report_mod.gather(manifest)
+    for problem in gathered.problems:
+        log(f"problem: {problem}")
+    result.seeds_summary = gathered.summary
+    report_mod.write_seeds_summary(result.seeds_summary, result.out)
+    log(report_mod.seeds_summary_markdown(result.seeds_summary))
 
 
 _README_FIGURE = re.compile(r"\]\(docs/figures/([A-Za-z0-9_.-]+\.(?:png|gif))\)")
