@@ -18,11 +18,18 @@ import os
 import sys
 from collections import OrderedDict
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hallnb.errors import HallnbError, InputError
 from hallnb.rig.board.driver import DEFAULT_BAUD
+
+if TYPE_CHECKING:
+    from hallnb.kernels.manipulator import Manipulator
+    from hallnb.rig.board.driver import Driver
+    from hallnb.rig.board.reader import Frame
+    from hallnb.shape.live import LiveEstimator
 
 __all__ = ["HallsimTruth", "register", "run"]
 
@@ -161,88 +168,185 @@ def _fmt(v: np.ndarray, scale: float = 1.0, w: int = 6, d: int = 1) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hallnb.kernels.manipulator import Manipulator
-    from hallnb.rig.board.driver import Disconnected, Driver, Stall
-    from hallnb.rig.board.reader import BannerEvent, Diagnostic, Frame
+    """Estimate and show the strains and tip of every ``--every``-th frame of ``--port``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The options of ``hallnb live`` (:func:`register`).
+
+    Returns
+    -------
+    int
+        The exit status: 0 once the port closes or ``--seconds`` have passed.
+    """
+    from hallnb.rig.board.driver import Driver
     from hallnb.shape.live import LiveEstimator
 
+    _check_args(args)
+    model = _load_model(args.model)
+    truth = _hallsim_truth(args.port)
+    man = _manipulator(args.manipulator, truth)
+    est = LiveEstimator(model, man)
+    plot = _live_plot(args.plot, man.n_segments, truth)
+    errs: list[float] = []
+    with Driver(args.port, args.baud, banner_timeout=args.banner_timeout) as drv:
+        _open(drv, est, model, truth, args.port)
+        print(_column_header(man.n_segments, truth), flush=True)
+        n = _stream(drv, est, truth, plot, args, errs)
+    print(_summary(n, errs), flush=True)
+    return 0
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    """Check ``--every`` and ``--seconds``."""
     if args.every < 1:
         raise InputError(f"--every: expected an integer >= 1, got {args.every}")
     if args.seconds is not None and not args.seconds > 0:
         raise InputError(f"--seconds: expected a duration > 0, got {args.seconds}")
-    model = _load_model(args.model)
-    truth = None
-    if args.port.startswith("hallsim://"):
-        try:
-            truth = HallsimTruth(args.port)
-        except Exception as exc:  # a bad URL: the driver names it clearly below
-            if isinstance(exc, HallnbError):
-                raise InputError(f"--port {args.port}: {exc}") from exc
-            truth = None
-    if args.manipulator is not None:
-        man = Manipulator.load(args.manipulator)
-    elif truth is not None:
-        man = truth.manipulator
-    else:
-        raise InputError("--manipulator: needed for a real board (the rod's manipulator.json)")
-    est = LiveEstimator(model, man)
-    plot = None
-    if args.plot:
-        if _has_display():
-            from hallnb.face._plot import LivePlot
 
-            plot = LivePlot(man.n_segments, truth is not None)
-        else:
-            print("hallnb live: no display; printing instead of plotting", file=sys.stderr)
-    n_seg = man.n_segments
-    qcols = " ".join(f"q{i + 1}(tor,by,bz)" for i in range(n_seg))
+
+def _hallsim_truth(port: str) -> HallsimTruth | None:
+    """The simulator's truth behind a ``hallsim://`` port; None for any other port."""
+    if not port.startswith("hallsim://"):
+        return None
+    try:
+        return HallsimTruth(port)
+    except Exception as exc:  # a bad URL: the driver names it clearly below
+        if isinstance(exc, HallnbError):
+            raise InputError(f"--port {port}: {exc}") from exc
+        return None
+
+
+def _manipulator(path: str | None, truth: HallsimTruth | None) -> Manipulator:
+    """The rod: ``--manipulator``, else the simulated device's."""
+    from hallnb.kernels.manipulator import Manipulator
+
+    if path is not None:
+        return Manipulator.load(path)
+    if truth is not None:
+        return truth.manipulator
+    raise InputError("--manipulator: needed for a real board (the rod's manipulator.json)")
+
+
+def _live_plot(wanted: bool, n_segments: int, truth: HallsimTruth | None) -> Any:
+    """A live plot if ``--plot`` and there is a display, else None (said on stderr)."""
+    if not wanted:
+        return None
+    if not _has_display():
+        print("hallnb live: no display; printing instead of plotting", file=sys.stderr)
+        return None
+    from hallnb.face._plot import LivePlot
+
+    return LivePlot(n_segments, truth is not None)
+
+
+def _open(
+    drv: Driver, est: LiveEstimator, model: Any, truth: HallsimTruth | None, port: str
+) -> None:
+    """Open the port, hand its banner to the estimator and print it (and, on hallsim://,
+    whether the model was trained on this device)."""
+    banner = drv.open()
+    est.set_banner(banner)
+    print(banner.format())
+    if truth is not None:
+        from hallnb.learn.strainnet import same_device
+        from hallnb.rig.board.protocol_hallsim import parse_url
+
+        o = parse_url(port)
+        trained_on = getattr(model, "nets", [model])[0].metadata.get("trained_on")
+        print(f"# {same_device(trained_on, o['segments'], o['device_seed'])}")
+
+
+def _column_header(n_segments: int, truth: HallsimTruth | None) -> str:
+    """The header line of the printed columns."""
+    qcols = " ".join(f"q{i + 1}(tor,by,bz)" for i in range(n_segments))
     head = f"{'seq':>7} {'t (s)':>8}  {'tip x y z (mm)':>20}"
     if truth is not None:
         head += f"  {'true x y z (mm)':>20} {'err mm':>7}"
-    errs: list[float] = []
-    n = 0
-    with Driver(args.port, args.baud, banner_timeout=args.banner_timeout) as drv:
-        banner = drv.open()
-        est.set_banner(banner)
-        print(banner.format())
-        if truth is not None:
-            from hallnb.learn.strainnet import same_device
-            from hallnb.rig.board.protocol_hallsim import parse_url
+    return f"{head}  {qcols} (rad/m)"
 
-            o = parse_url(args.port)
-            trained_on = getattr(model, "nets", [model])[0].metadata.get("trained_on")
-            print(f"# {same_device(trained_on, o['segments'], o['device_seed'])}")
-        print(f"{head}  {qcols} (rad/m)", flush=True)
-        for ev in drv.events(seconds=args.seconds):
-            if isinstance(ev, BannerEvent):
-                est.set_banner(ev.banner)
-                print("# board reset", flush=True)
-                continue
-            if isinstance(ev, (Diagnostic, Stall)):
-                print(f"# {ev}", file=sys.stderr)
-                continue
-            if isinstance(ev, Disconnected):
-                print(f"hallnb live: port closed: {ev}", file=sys.stderr)
+
+def _stream(
+    drv: Driver,
+    est: LiveEstimator,
+    truth: HallsimTruth | None,
+    plot: Any,
+    args: argparse.Namespace,
+    errs: list[float],
+) -> int:
+    """Estimate and show the port's frames until it closes or time is up; the frame count."""
+    from hallnb.rig.board.reader import Frame
+
+    n = 0
+    for ev in drv.events(seconds=args.seconds):
+        if not isinstance(ev, Frame):
+            if _note_event(ev, est):
                 break
-            if not isinstance(ev, Frame) or ev.error:
-                continue
-            q, pts = est.estimate_frame(np.asarray(ev.B, dtype=float))
-            tip = pts[est.s.size - 1]
-            true = truth.tip(ev.seq) if truth is not None else None
-            if true is not None:
-                errs.append(float(np.linalg.norm(tip - true)))
-            n += 1
-            if plot is not None:
-                plot.add(ev.t_board_s, tip, q, true)
-                if n % args.every == 0:
-                    plot.draw()
-                continue
-            if n % args.every:
-                continue
-            line = f"{ev.seq:7d} {ev.t_board_s:8.3f}  {_fmt(tip, 1e3, 7, 2)}"
-            if true is not None:
-                line += f"  {_fmt(true, 1e3, 7, 2)} {errs[-1] * 1e3:7.2f}"
-            print(f"{line}  {_fmt(q, 1.0, 5, 1)}", flush=True)
+            continue
+        if ev.error:
+            continue
+        q, tip, true = _estimate(ev, est, truth, errs)
+        n += 1
+        _show(ev, n, q, tip, true, errs, plot, args.every)
+    return n
+
+
+def _note_event(ev: object, est: LiveEstimator) -> bool:
+    """Act on an event that is not a frame; True when the port closed."""
+    from hallnb.rig.board.driver import Disconnected, Stall
+    from hallnb.rig.board.reader import BannerEvent, Diagnostic
+
+    if isinstance(ev, BannerEvent):
+        est.set_banner(ev.banner)
+        print("# board reset", flush=True)
+    elif isinstance(ev, (Diagnostic, Stall)):
+        print(f"# {ev}", file=sys.stderr)
+    elif isinstance(ev, Disconnected):
+        print(f"hallnb live: port closed: {ev}", file=sys.stderr)
+        return True
+    return False
+
+
+def _estimate(
+    ev: Frame, est: LiveEstimator, truth: HallsimTruth | None, errs: list[float]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Strains ``q (N, 3)`` (rad/m), tip ``(3,)`` (m) and true tip (m, or None) of a frame;
+    the tip error (m) is appended to ``errs``."""
+    q, pts = est.estimate_frame(np.asarray(ev.B, dtype=float))
+    tip = pts[est.s.size - 1]
+    true = truth.tip(ev.seq) if truth is not None else None
+    if true is not None:
+        errs.append(float(np.linalg.norm(tip - true)))
+    return q, tip, true
+
+
+def _show(
+    ev: Frame,
+    n: int,
+    q: np.ndarray,
+    tip: np.ndarray,
+    true: np.ndarray | None,
+    errs: list[float],
+    plot: Any,
+    every: int,
+) -> None:
+    """Plot the ``n``-th frame (drawn every ``every``-th), or print every ``every``-th."""
+    if plot is not None:
+        plot.add(ev.t_board_s, tip, q, true)
+        if n % every == 0:
+            plot.draw()
+        return
+    if n % every:
+        return
+    line = f"{ev.seq:7d} {ev.t_board_s:8.3f}  {_fmt(tip, 1e3, 7, 2)}"
+    if true is not None:
+        line += f"  {_fmt(true, 1e3, 7, 2)} {errs[-1] * 1e3:7.2f}"
+    print(f"{line}  {_fmt(q, 1.0, 5, 1)}", flush=True)
+
+
+def _summary(n: int, errs: list[float]) -> str:
+    """The closing line: frames seen and, against the truth, the tip error (mm)."""
     msg = f"# {n} frames"
     if errs:
         e = 1e3 * np.asarray(errs)
@@ -251,5 +355,4 @@ def run(args: argparse.Namespace) -> int:
             "it may be off by about 1 rad/m even at rest, a few mm at a 240 mm tip)\n" + msg
         )
         msg += f"; tip error vs the simulator's truth: mean {e.mean():.2f} mm, max {e.max():.2f} mm"
-    print(msg, flush=True)
-    return 0
+    return msg
