@@ -4,12 +4,29 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from hallnb.errors import InputError
 from hallnb.physics.mlx90393 import ANALOG_RANGE_T
 
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from hallnb.physics.design import Interpretation
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``hallnb design`` and its options to the CLI's subcommands.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        The subcommands of the ``hallnb`` parser.
+
+    Returns
+    -------
+    None
+    """
     p = subparsers.add_parser(
         "design",
         help="grid search of the layout (h, d, theta) by Omega, eq. (5)",
@@ -21,6 +38,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "infeasible and not ranked; the best feasible one is printed."
         ),
     )
+    _add_grid_options(p)
+    _add_model_options(p)
+    _add_compute_options(p)
+    _add_output_options(p)
+    p.set_defaults(func=run)
+
+
+def _add_grid_options(p: argparse.ArgumentParser) -> None:
+    """``--h-count`` / ``--h-mm`` and the same for d and theta: the grid's axes."""
     for name, (lo, hi), unit, n in (
         ("h", (1.5, 3.0), "mm", 4),
         ("d", (4.0, 6.0), "mm", 5),
@@ -42,6 +68,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             help=f"the values of {name} themselves, in {unit} (instead of --{name}-count)",
         )
         p.set_defaults(**{f"{name}_default": n})
+
+
+def _add_model_options(p: argparse.ArgumentParser) -> None:
+    """``--n-per-axis`` and ``--interpretation``: how Omega is evaluated."""
     p.add_argument(
         "--n-per-axis", type=int, default=11, help="strain samples per axis (default 11)"
     )
@@ -52,6 +82,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "geometry reading (see hallnb.physics.design.INTERPRETATIONS; default axis-tangential)"
         ),
     )
+
+
+def _add_compute_options(p: argparse.ArgumentParser) -> None:
+    """``--workers`` and ``--scheduler``: where the designs are evaluated."""
     p.add_argument(
         "--workers",
         type=int,
@@ -66,6 +100,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(tcp://host:8786), or 'local' to start one here; needs the cluster extra "
         '(pip install -e ".[cluster]"); see docs/design.md',
     )
+
+
+def _add_output_options(p: argparse.ArgumentParser) -> None:
+    """``--output`` and ``--quiet``."""
     p.add_argument(
         "-o",
         "--output",
@@ -74,20 +112,54 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="CSV file to write (default design_grid.csv)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    import concurrent.futures as cf
+    """Evaluate the grid, write the CSV and print the best feasible design.
 
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The options of ``hallnb design`` (:func:`register`).
+
+    Returns
+    -------
+    int
+        The exit status: 0, or 1 when no design of the grid is feasible.
+    """
+    from hallnb.physics import design
+
+    interp = _interpretation(args.interpretation)
+    axes = _grid_axes(args)
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers: expected at least 1 process, got {args.workers}")
+    with _pool(args.scheduler, args.workers) as ex:
+        df = design.grid_search(
+            axes["h"],
+            axes["d"],
+            axes["theta"],
+            interp=interp,
+            n_per_axis=args.n_per_axis,
+            executor=ex,
+            progress=not args.quiet,
+        )
+    df.to_csv(args.output, index=False)
+    return _print_outcome(df, args.output)
+
+
+def _interpretation(name: str) -> Interpretation:
+    """The geometry reading named by ``--interpretation``."""
     from hallnb.physics import design
 
     names = {it.name: it for it in design.INTERPRETATIONS}
-    if args.interpretation not in names:
-        raise InputError(
-            f"--interpretation: expected one of {sorted(names)}, got {args.interpretation!r}"
-        )
-    axes = {}
+    if name not in names:
+        raise InputError(f"--interpretation: expected one of {sorted(names)}, got {name!r}")
+    return names[name]
+
+
+def _grid_axes(args: argparse.Namespace) -> dict[str, list[float] | int]:
+    """Each axis (h, d, theta): its values (mm, deg) or how many of them."""
+    axes: dict[str, list[float] | int] = {}
     for name, unit in (("h", "mm"), ("d", "mm"), ("theta", "deg")):
         values = getattr(args, f"{name}_{unit}")
         count = getattr(args, f"{name}_count")
@@ -99,28 +171,27 @@ def run(args: argparse.Namespace) -> int:
             axes[name] = count
         else:
             axes[name] = getattr(args, f"{name}_default")
-    if args.workers is not None and args.workers < 1:
-        raise InputError(f"--workers: expected at least 1 process, got {args.workers}")
-    if args.scheduler is not None:
+    return axes
+
+
+def _pool(scheduler: str | None, workers: int | None) -> Any:
+    """A dask client on ``--scheduler``, else a pool of ``--workers`` processes."""
+    if scheduler is not None:
         from hallnb.face.cluster import connect
 
-        pool = connect(args.scheduler, workers=args.workers)
-    else:
-        pool = cf.ProcessPoolExecutor(args.workers)
-    with pool as ex:
-        df = design.grid_search(
-            axes["h"],
-            axes["d"],
-            axes["theta"],
-            interp=names[args.interpretation],
-            n_per_axis=args.n_per_axis,
-            executor=ex,
-            progress=not args.quiet,
-        )
-    df.to_csv(args.output, index=False)
+        return connect(scheduler, workers=workers)
+    import concurrent.futures as cf
+
+    return cf.ProcessPoolExecutor(workers)
+
+
+def _print_outcome(df: pd.DataFrame, output: Path) -> int:
+    """Print the CSV's size, the best feasible design, the largest Omega if infeasible."""
+    from hallnb.physics import design
+
     n_bad = int((~df.feasible).sum())
     print(
-        f"{len(df)} designs -> {args.output}; {n_bad} infeasible (field beyond the sensor's "
+        f"{len(df)} designs -> {output}; {n_bad} infeasible (field beyond the sensor's "
         f"{ANALOG_RANGE_T * 1e3:g} mT range over the fabrication tolerances, or not buildable)"
     )
     best = design.best_feasible(df)

@@ -19,8 +19,17 @@ __all__ = ["register", "run"]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from hallnb.face.reproduce import DEFAULT_CELL_TIMEOUT_S
+    """Add ``hallnb reproduce`` and its options to the CLI's subcommands.
 
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        The subcommands of the ``hallnb`` parser.
+
+    Returns
+    -------
+    None
+    """
     p = subparsers.add_parser(
         "reproduce",
         help="run the notebooks in order (papermill) and write the results report",
@@ -30,6 +39,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "under OUT/executed/ and write OUT/report.md. Exit status 1 if a notebook fails."
         ),
     )
+    _add_run_options(p)
+    _add_cluster_options(p)
+    _add_notebook_options(p)
+    _add_report_options(p)
+    p.set_defaults(func=run)
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    """``--quick``, ``--seeds``, ``--data``, ``--out``, ``--only``: what runs, where to."""
     p.add_argument("--quick", action="store_true", help="each notebook's small sizes (minutes)")
     p.add_argument(
         "--seeds",
@@ -47,6 +65,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "checkout; figures/ and tables/ then go to the checkout). Given, everything goes here",
     )
     p.add_argument("--only", nargs="+", metavar="NN", help="run only these notebooks (01 03)")
+
+
+def _add_cluster_options(p: argparse.ArgumentParser) -> None:
+    """``--jobs`` and ``--scheduler``: where the per-seed chains run."""
     p.add_argument(
         "--jobs", type=int, metavar="N", help="seed runs in parallel (default: min(seeds, CPUs))"
     )
@@ -57,6 +79,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(tcp://host:8786), or 'local' to start one here with --jobs workers; needs the "
         'cluster extra (pip install -e ".[cluster]"); see docs/reproduce.md',
     )
+
+
+def _add_notebook_options(p: argparse.ArgumentParser) -> None:
+    """``--param``, ``--notebooks``, ``--timeout``, ``--no-progress``: how notebooks run."""
+    from hallnb.face.reproduce import DEFAULT_CELL_TIMEOUT_S
+
     p.add_argument(
         "-p",
         "--param",
@@ -75,12 +103,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         f"(default: {DEFAULT_CELL_TIMEOUT_S:g}; 0: no limit)",
     )
     p.add_argument("--no-progress", action="store_true", help="no per-cell progress bar")
+
+
+def _add_report_options(p: argparse.ArgumentParser) -> None:
+    """``--report-only``."""
     p.add_argument(
         "--report-only",
         action="store_true",
         help="run nothing: rewrite OUT/report.md from OUT/run.json and the results files",
     )
-    p.set_defaults(func=run)
 
 
 def _cell_timeout(given: float | None, default: float) -> float | None:
