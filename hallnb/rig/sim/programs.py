@@ -9,6 +9,7 @@ amplitudes, periods and phases; the shapes are those of the paper's experiments
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,16 +69,74 @@ def _bend(n: int, signs: np.ndarray, ky: np.ndarray, kz: np.ndarray) -> np.ndarr
     return out
 
 
-def _schedule(program: str, n: int, rng: np.random.Generator | None) -> list:
-    """A test program as a list of ``(duration, f(tau) -> u (T, N, 3))`` phases (``rng``
-    None: the nominal schedule, without the take's variations)."""
-    jit = lambda: 1.0 if rng is None else 1.0 + 0.1 * rng.uniform(-1, 1)  # noqa: E731
-    A, At = TEST_BENDING[n] * jit(), TEST_TORSION[n] * jit()
-    ones = np.ones(n)
-    s_signs = np.where(np.arange(n) < n / 2, 1.0, -1.0)
-    rest = (2.0, lambda tau: np.zeros((*tau.shape, n, 3)))
+def _schedule(program: str, n: int, rng: np.random.Generator | None) -> list[_Phase]:
+    """A test program as a list of phases.
 
-    def torsion(P: float, amp: float):
+    Parameters
+    ----------
+    program : str
+        A test program of :data:`PROGRAMS` (not ``train``).
+    n : int
+        Number of segments (1 or 3).
+    rng : numpy.random.Generator or None
+        The take's generator, which varies amplitudes, periods and phases; None: the
+        nominal schedule, without the take's variations.
+
+    Returns
+    -------
+    list of (float, callable)
+        ``(duration, f)`` per phase: its length (s) and ``f(tau) -> u (T, N, 3)``, the
+        strains (rad/m) at times ``tau (T,)`` (s) from the phase's start.
+    """
+    jit = _jitter(rng)
+    shapes = _Shapes(n, TEST_BENDING[n] * jit(), TEST_TORSION[n] * jit())
+    build = _SCHEDULES.get(program)
+    if build is None:
+        raise InputError(f"program: unknown test program {program!r}")
+    return build(shapes, jit, rng, program)
+
+
+def _jitter(rng: np.random.Generator | None) -> Callable[[], float]:
+    """A draw of a factor 1 +- 10 % per call (always 1 without ``rng``)."""
+    return lambda: 1.0 if rng is None else 1.0 + 0.1 * rng.uniform(-1, 1)
+
+
+#: One phase of a schedule: duration (s) and ``f(tau) -> u (T, N, 3)`` (rad/m).
+_Phase = tuple[float, Callable[[np.ndarray], np.ndarray]]
+
+
+@dataclass(frozen=True)
+class _Shapes:
+    """The phase shapes of the test programs, for ``n`` segments at bending amplitude ``A``
+    and torsion amplitude ``At`` (rad/m)."""
+
+    n: int
+    A: float
+    At: float
+
+    @property
+    def ones(self) -> np.ndarray:
+        """All segments alike (a C shape)."""
+        return np.ones(self.n)
+
+    @property
+    def s_signs(self) -> np.ndarray:
+        """The proximal half one way, the distal half the other (an S shape)."""
+        return np.where(np.arange(self.n) < self.n / 2, 1.0, -1.0)
+
+    def zeros(self, tau: np.ndarray) -> np.ndarray:
+        """The straight rod ``(T, N, 3)`` at times ``tau (T,)``."""
+        return np.zeros((*tau.shape, self.n, 3))
+
+    @property
+    def rest(self) -> _Phase:
+        """Two seconds straight."""
+        return (2.0, self.zeros)
+
+    def torsion(self, P: float, amp: float) -> Callable[[np.ndarray], np.ndarray]:
+        """Torsion of every segment, ``amp sin(2 pi tau / P)``."""
+        n = self.n
+
         def f(tau):
             u = np.zeros((*tau.shape, n, 3))
             u[..., 0] = (amp * np.sin(2 * np.pi * tau / P))[..., None]
@@ -85,7 +144,11 @@ def _schedule(program: str, n: int, rng: np.random.Generator | None) -> list:
 
         return f
 
-    def bend_axis(P: float, signs: np.ndarray, axis_angle: float):
+    def bend_axis(
+        self, P: float, signs: np.ndarray, axis_angle: float
+    ) -> Callable[[np.ndarray], np.ndarray]:
+        """Bending ``A sin(2 pi tau / P)`` about an axis at ``axis_angle`` (rad) from y."""
+        n, A = self.n, self.A
         c, s = np.cos(axis_angle), np.sin(axis_angle)
 
         def f(tau):
@@ -94,7 +157,13 @@ def _schedule(program: str, n: int, rng: np.random.Generator | None) -> list:
 
         return f
 
-    def circle(P: float, signs: np.ndarray, direction: float, dur: float, amp: float = 1.0):
+    def circle(
+        self, P: float, signs: np.ndarray, direction: float, dur: float, amp: float = 1.0
+    ) -> Callable[[np.ndarray], np.ndarray]:
+        """Bending of magnitude ``A amp`` whose direction turns once per ``P`` (s), ramped
+        in and out over a phase of ``dur`` (s)."""
+        n, A = self.n, self.A
+
         def f(tau):
             a = A * amp * _window(tau, dur)
             phi = direction * 2 * np.pi * tau / P
@@ -102,69 +171,115 @@ def _schedule(program: str, n: int, rng: np.random.Generator | None) -> list:
 
         return f
 
-    def plus(f, g):
-        return lambda tau: f(tau) + g(tau)
 
-    if program == "twist-circle":
-        P = 10.0 * jit()
-        Pc = 8.0 * jit()
-        return [
-            rest,
-            (2 * P, torsion(P, At)),
-            rest,
-            (2 * Pc + 2, circle(Pc, ones, +1, 2 * Pc + 2)),
-            (2 * Pc + 2, circle(Pc, ones, -1, 2 * Pc + 2)),
-            rest,
-        ]
-    if program == "cs-y":
-        P = 8.0 * jit()
-        return [
-            rest,
-            (3 * P, bend_axis(P, ones, 0.0)),
-            rest,
-            (3 * P, bend_axis(P, s_signs, 0.0)),
-            rest,
-        ]
-    if program == "cs-yz":
-        P = 8.0 * jit()
-        Pc = 10.0 * jit()
-        return [
-            rest,
-            (2 * P, bend_axis(P, ones, np.pi / 4)),
-            (2 * Pc + 2, circle(Pc, ones, +1, 2 * Pc + 2)),
-            rest,
-            (2 * P, bend_axis(P, s_signs, -np.pi / 4)),
-            (2 * Pc + 2, circle(Pc, s_signs, -1, 2 * Pc + 2)),
-            rest,
-        ]
-    if program in ("c-torsion", "s-torsion"):
-        signs = ones if program == "c-torsion" else s_signs
-        Pc, Pt = 10.0 * jit(), 7.0 * jit()
-        dur = 4 * Pc + 2
-        return [rest, (dur, plus(circle(Pc, signs, +1, dur), torsion(Pt, At))), rest]
-    if program == "combined":
-        # every segment bends in its own rotating direction, with torsion: incommensurate
-        # periods so that the shapes do not repeat
-        r = np.random.default_rng(0) if rng is None else rng
-        periods = 6.0 + 6.0 * r.uniform(size=(n, 3))
-        phases = r.uniform(0, 2 * np.pi, size=(n, 3))
-        amps = np.array([At, A, A])
-        dur = 60.0
+def _plus(f: Callable, g: Callable) -> Callable[[np.ndarray], np.ndarray]:
+    """The sum of two phase shapes."""
+    return lambda tau: f(tau) + g(tau)
 
-        def f(tau):
-            w = _window(tau, dur)[..., None, None]
-            return w * amps * np.sin(2 * np.pi * tau[..., None, None] / periods + phases)
 
-        return [rest, (dur, f), rest]
-    if program == "rate":
-        # the same bending about y at several speeds (Fig. 7)
-        phases = []
-        for P in (8.0, 4.0, 2.0, 1.0, 0.5):
-            phases += [(3 * P, bend_axis(P, ones, 0.0)), (1.0, rest[1])]
-        return [rest, *phases, rest]
-    if program == "rotate":
-        return [(40.0, lambda tau: np.zeros((*tau.shape, n, 3)))]
-    raise InputError(f"program: unknown test program {program!r}")
+def _twist_circle(
+    sh: _Shapes, jit: Callable[[], float], rng: np.random.Generator | None, program: str
+) -> list[_Phase]:
+    """One segment: torsion back and forth, then a circle each way."""
+    P = 10.0 * jit()
+    Pc = 8.0 * jit()
+    return [
+        sh.rest,
+        (2 * P, sh.torsion(P, sh.At)),
+        sh.rest,
+        (2 * Pc + 2, sh.circle(Pc, sh.ones, +1, 2 * Pc + 2)),
+        (2 * Pc + 2, sh.circle(Pc, sh.ones, -1, 2 * Pc + 2)),
+        sh.rest,
+    ]
+
+
+def _cs_y(
+    sh: _Shapes, jit: Callable[[], float], rng: np.random.Generator | None, program: str
+) -> list[_Phase]:
+    """C, then S bending about y (Table III, first row)."""
+    P = 8.0 * jit()
+    return [
+        sh.rest,
+        (3 * P, sh.bend_axis(P, sh.ones, 0.0)),
+        sh.rest,
+        (3 * P, sh.bend_axis(P, sh.s_signs, 0.0)),
+        sh.rest,
+    ]
+
+
+def _cs_yz(
+    sh: _Shapes, jit: Callable[[], float], rng: np.random.Generator | None, program: str
+) -> list[_Phase]:
+    """C, then S bending about y and z: diagonal and circling (Table III, second row)."""
+    P = 8.0 * jit()
+    Pc = 10.0 * jit()
+    return [
+        sh.rest,
+        (2 * P, sh.bend_axis(P, sh.ones, np.pi / 4)),
+        (2 * Pc + 2, sh.circle(Pc, sh.ones, +1, 2 * Pc + 2)),
+        sh.rest,
+        (2 * P, sh.bend_axis(P, sh.s_signs, -np.pi / 4)),
+        (2 * Pc + 2, sh.circle(Pc, sh.s_signs, -1, 2 * Pc + 2)),
+        sh.rest,
+    ]
+
+
+def _circle_torsion(
+    sh: _Shapes, jit: Callable[[], float], rng: np.random.Generator | None, program: str
+) -> list[_Phase]:
+    """C (``c-torsion``) or S (``s-torsion``) circling with torsion (Table III)."""
+    signs = sh.ones if program == "c-torsion" else sh.s_signs
+    Pc, Pt = 10.0 * jit(), 7.0 * jit()
+    dur = 4 * Pc + 2
+    return [sh.rest, (dur, _plus(sh.circle(Pc, signs, +1, dur), sh.torsion(Pt, sh.At))), sh.rest]
+
+
+def _combined(
+    sh: _Shapes, jit: Callable[[], float], rng: np.random.Generator | None, program: str
+) -> list[_Phase]:
+    """Every segment bends in its own rotating direction, with torsion: incommensurate
+    periods so that the shapes do not repeat (Table III, last row)."""
+    r = np.random.default_rng(0) if rng is None else rng
+    periods = 6.0 + 6.0 * r.uniform(size=(sh.n, 3))
+    phases = r.uniform(0, 2 * np.pi, size=(sh.n, 3))
+    amps = np.array([sh.At, sh.A, sh.A])
+    dur = 60.0
+
+    def f(tau):
+        w = _window(tau, dur)[..., None, None]
+        return w * amps * np.sin(2 * np.pi * tau[..., None, None] / periods + phases)
+
+    return [sh.rest, (dur, f), sh.rest]
+
+
+def _rate(
+    sh: _Shapes, jit: Callable[[], float], rng: np.random.Generator | None, program: str
+) -> list[_Phase]:
+    """The same bending about y at several speeds (Fig. 7)."""
+    phases = []
+    for P in (8.0, 4.0, 2.0, 1.0, 0.5):
+        phases += [(3 * P, sh.bend_axis(P, sh.ones, 0.0)), (1.0, sh.rest[1])]
+    return [sh.rest, *phases, sh.rest]
+
+
+def _rotate(
+    sh: _Shapes, jit: Callable[[], float], rng: np.random.Generator | None, program: str
+) -> list[_Phase]:
+    """The rod straight for 40 s while the clamp turns (:meth:`Motion.clamp_rotation`)."""
+    return [(40.0, sh.zeros)]
+
+
+#: The schedule of each test program.
+_SCHEDULES: dict[str, Callable[..., list[_Phase]]] = {
+    "twist-circle": _twist_circle,
+    "cs-y": _cs_y,
+    "cs-yz": _cs_yz,
+    "c-torsion": _circle_torsion,
+    "s-torsion": _circle_torsion,
+    "combined": _combined,
+    "rate": _rate,
+    "rotate": _rotate,
+}
 
 
 @dataclass(frozen=True)
