@@ -13,7 +13,7 @@ from hallnb.errors import InputError
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.rod import strain_from_relative_pose
 from hallnb.rig.board.protocol import PROTOCOL_VERSION
-from hallnb.rig.sim.device import SimDevice
+from hallnb.rig.sim.device import DeviceParams, SimDevice
 from hallnb.rig.sim.kinematics import Grid, make_grid, node_poses, strain_field
 from hallnb.rig.sim.programs import Motion, make_motion
 from hallnb.rig.sim.serialstream import (
@@ -170,76 +170,176 @@ def _mocap(
     progress,
     frame0: int = 0,
 ):
+    """The Motive export of a take and its truth.
+
+    Parameters
+    ----------
+    device : SimDevice
+        The rig.
+    motion : Motion
+        The take's motion.
+    grid : Grid
+        The rod's integration grid (:func:`make_grid`).
+    seconds : float
+        Take length (s); ``F = round(seconds * mocap_rate_hz)`` frames.
+    seed : int
+        Take seed (the mocap noise and occlusions).
+    progress : callable
+        ``progress(iterable, desc)``: wraps the loop over blocks of frames.
+    frame0 : int
+        Frame number of the first frame.
+
+    Returns
+    -------
+    data : (F, C) float array
+        Frame, Time (s), then per rigid body quaternion (x, y, z, w), position (mm) and
+        mean marker error (mm), then per marker position (mm); NaN where occluded.
+    columns : list of (type, name, id, quantity, axis)
+        One entry per column after Frame and Time.
+    truth : dict of arrays
+        The ``mocap_*`` entries of the truth file.
+    """
     p = device.params
-    man = device.manipulator
+    markers = device.manipulator.markers
     fps = p.mocap_rate_hz
     F = round(seconds * fps)
     rng = np.random.default_rng([int(seed), 2])
-    markers = man.markers
     M = 0 if markers is None else len(markers)
     marker_sigma = rng.uniform(*p.marker_noise_range, size=M)
-    bodies = [("Base", p.base_body_radius)]
-    if man.tip_body is not None:
-        bodies.append((man.tip_body, p.tip_body_radius))
-    n_b = len(bodies)
+    bodies = _rigid_bodies(device)
     body_gaps = [_gaps(rng, F, p.body_occlusion_rate_hz, fps, p) for _ in bodies]
     marker_gaps = [_gaps(rng, F, p.marker_occlusion_rate_hz, fps, p) for _ in range(M)]
     field_s = _field_s(device)
-    n = device.n_segments
     t_all = np.arange(F) / fps  # the motion's time
-    tr = {
+    tr = _mocap_truth_arrays(F, device.n_segments, field_s.size, M, frame0, fps)
+    data = np.empty((F, 2 + 8 * len(bodies) + 3 * M))
+    data[:, 0] = frame0 + np.arange(F)
+    data[:, 1] = tr["mocap_t"]
+    for a in progress(range(0, F, MOCAP_BLOCK), "mocap"):
+        t = t_all[a : a + MOCAP_BLOCK]
+        sl = slice(a, a + t.size)
+        base, tip, G = _mocap_block_truth(device, motion, grid, t, field_s, tr, sl)
+        body_true = [base @ device.base_body_offset, tip @ device.tip_body_offset]
+        col = _write_bodies(p, rng, bodies, body_true, data, sl)
+        if M:
+            _write_markers(device, grid, rng, base, G, marker_sigma, tr, data, sl, col)
+    _blank_occlusions(data, body_gaps, marker_gaps)
+    tr["mocap_marker_noise"] = marker_sigma
+    tr["mocap_field_s"] = field_s
+    return data, _motive_columns(device, bodies), tr
+
+
+def _rigid_bodies(device: SimDevice) -> list[tuple[str, float]]:
+    """The Motive rigid bodies of the rig: (name, radius (m)), Base first, then the Tip."""
+    p = device.params
+    bodies = [("Base", p.base_body_radius)]
+    if device.manipulator.tip_body is not None:
+        bodies.append((device.manipulator.tip_body, p.tip_body_radius))
+    return bodies
+
+
+def _mocap_truth_arrays(
+    F: int, n: int, n_field: int, M: int, frame0: int, fps: float
+) -> dict[str, np.ndarray]:
+    """The mocap truth entries, allocated for ``F`` frames (``mocap_t`` filled in)."""
+    return {
         "mocap_t": (frame0 + np.arange(F)) / fps,  # Motive's clock
         "mocap_u": np.empty((F, n, 3)),
         "mocap_pcas": np.empty((F, n, 3)),
-        "mocap_field": np.empty((F, field_s.size, 3), np.float32),
+        "mocap_field": np.empty((F, n_field, 3), np.float32),
         "mocap_base_pose": np.empty((F, 4, 4)),
         "mocap_tip_pose": np.empty((F, 4, 4)),
         "mocap_markers": np.empty((F, M, 3)),
     }
-    ncol = 2 + 8 * n_b + 3 * M
-    data = np.empty((F, ncol))
-    data[:, 0] = frame0 + np.arange(F)
-    data[:, 1] = tr["mocap_t"]
+
+
+def _mocap_block_truth(
+    device: SimDevice,
+    motion: Motion,
+    grid: Grid,
+    t: np.ndarray,
+    field_s: np.ndarray,
+    tr: dict[str, np.ndarray],
+    sl: slice,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The true rod at frames ``sl`` (times ``t``) into ``tr``; base, tip and node poses."""
+    T = t.size
+    u = motion.strains(t)
+    G, _ = node_poses(grid, u)
+    base = world_base_pose(device, motion, t)
+    ends = G[:, grid.seg_end]
+    starts = np.concatenate([np.broadcast_to(np.eye(4), (T, 1, 4, 4)), ends[:, :-1]], axis=1)
+    tip = base @ ends[:, -1]
+    tr["mocap_u"][sl] = u
+    tr["mocap_pcas"][sl] = _pcas(np.linalg.solve(starts, ends), device.manipulator.lengths)
+    tr["mocap_field"][sl] = strain_field(device, u, field_s)
+    tr["mocap_base_pose"][sl] = base
+    tr["mocap_tip_pose"][sl] = tip
+    return base, tip, G
+
+
+def _write_bodies(
+    p: DeviceParams,
+    rng: np.random.Generator,
+    bodies: list[tuple[str, float]],
+    body_true: list[np.ndarray],
+    data: np.ndarray,
+    sl: slice,
+) -> int:
+    """The bodies' noisy poses and marker errors into ``data[sl]``; the next free column."""
     sig_pos = p.body_marker_noise / np.sqrt(p.body_n_markers)
-    blocks = range(0, F, MOCAP_BLOCK)
-    for a in progress(blocks, "mocap"):
-        t = t_all[a : a + MOCAP_BLOCK]
-        T = t.size
-        u = motion.strains(t)
-        G, _ = node_poses(grid, u)
-        base = world_base_pose(device, motion, t)
-        ends = G[:, grid.seg_end]
-        starts = np.concatenate([np.broadcast_to(np.eye(4), (T, 1, 4, 4)), ends[:, :-1]], axis=1)
-        tip = base @ ends[:, -1]
-        sl = slice(a, a + T)
-        tr["mocap_u"][sl] = u
-        tr["mocap_pcas"][sl] = _pcas(np.linalg.solve(starts, ends), man.lengths)
-        tr["mocap_field"][sl] = strain_field(device, u, field_s)
-        tr["mocap_base_pose"][sl] = base
-        tr["mocap_tip_pose"][sl] = tip
-        body_true = [base @ device.base_body_offset, tip @ device.tip_body_offset]
-        col = 2
-        for b, (_, radius) in enumerate(bodies):
-            g = body_true[b]
-            R = exp_so3(rng.normal(size=(T, 3)) * sig_pos / radius) @ g[:, :3, :3]
-            pos = g[:, :3, 3] + rng.normal(size=(T, 3)) * sig_pos
-            mme = np.abs(p.body_marker_noise * (1.6 + 0.3 * rng.normal(size=T)))
-            data[sl, col : col + 4] = _quat_xyzw(R)
-            data[sl, col + 4 : col + 7] = pos * 1e3
-            data[sl, col + 7] = mme * 1e3
-            col += 8
-        if M:
-            gm = base[:, None] @ G[:, grid.markers]
-            pw = np.einsum("tmij,mj->tmi", gm[..., :3, :3], markers.p_array) + gm[..., :3, 3]
-            tr["mocap_markers"][sl] = pw
-            noisy = pw + rng.normal(size=pw.shape) * marker_sigma[:, None]
-            data[sl, col:] = noisy.reshape(T, 3 * M) * 1e3
+    T = body_true[0].shape[0]
     col = 2
-    for b in range(n_b):
-        data[body_gaps[b], col : col + 8] = np.nan
+    for b, (_, radius) in enumerate(bodies):
+        g = body_true[b]
+        R = exp_so3(rng.normal(size=(T, 3)) * sig_pos / radius) @ g[:, :3, :3]
+        pos = g[:, :3, 3] + rng.normal(size=(T, 3)) * sig_pos
+        mme = np.abs(p.body_marker_noise * (1.6 + 0.3 * rng.normal(size=T)))
+        data[sl, col : col + 4] = _quat_xyzw(R)
+        data[sl, col + 4 : col + 7] = pos * 1e3
+        data[sl, col + 7] = mme * 1e3
         col += 8
-    for m in range(M):
-        data[marker_gaps[m], col + 3 * m : col + 3 * m + 3] = np.nan
+    return col
+
+
+def _write_markers(
+    device: SimDevice,
+    grid: Grid,
+    rng: np.random.Generator,
+    base: np.ndarray,
+    G: np.ndarray,
+    marker_sigma: np.ndarray,
+    tr: dict[str, np.ndarray],
+    data: np.ndarray,
+    sl: slice,
+    col: int,
+) -> None:
+    """The markers' true positions into ``tr`` and noisy ones (mm) into ``data[sl, col:]``."""
+    T = base.shape[0]
+    M = marker_sigma.size
+    gm = base[:, None] @ G[:, grid.markers]
+    p_local = device.manipulator.markers.p_array
+    pw = np.einsum("tmij,mj->tmi", gm[..., :3, :3], p_local) + gm[..., :3, 3]
+    tr["mocap_markers"][sl] = pw
+    noisy = pw + rng.normal(size=pw.shape) * marker_sigma[:, None]
+    data[sl, col:] = noisy.reshape(T, 3 * M) * 1e3
+
+
+def _blank_occlusions(
+    data: np.ndarray, body_gaps: list[np.ndarray], marker_gaps: list[np.ndarray]
+) -> None:
+    """Blank (NaN) the cells of occluded bodies and markers, as Motive leaves them."""
+    col = 2
+    for gaps in body_gaps:
+        data[gaps, col : col + 8] = np.nan
+        col += 8
+    for m, gaps in enumerate(marker_gaps):
+        data[gaps, col + 3 * m : col + 3 * m + 3] = np.nan
+
+
+def _motive_columns(device: SimDevice, bodies: list[tuple[str, float]]) -> list[tuple]:
+    """The (type, name, id, quantity, axis) of every column after Frame and Time."""
+    markers = device.manipulator.markers
     columns = []
     for name, _ in bodies:
         gid = _guid(device.device_seed, "rigid body", name)
@@ -252,9 +352,7 @@ def _mocap(
         mid = _guid(device.device_seed, "marker", mname)
         for axis in "XYZ":
             columns.append(("Marker", mname, mid, "Position", axis))
-    tr["mocap_marker_noise"] = marker_sigma
-    tr["mocap_field_s"] = field_s
-    return data, columns, tr
+    return columns
 
 
 def motive_header(
@@ -403,6 +501,11 @@ def simulate_take(
         as old takes).
     progress : bool
         Show tqdm progress bars.
+
+    Returns
+    -------
+    SimTake
+        The take: serial bytes, Motive CSV, truth and what ``take.json`` holds.
     """
     if not isinstance(device, SimDevice):
         raise InputError(f"device: expected a SimDevice (make_device), got {type(device).__name__}")
@@ -410,52 +513,26 @@ def simulate_take(
     protocol = check_protocol(protocol)
     prog = _tqdm_progress if progress else _no_progress
     motion = make_motion(program, device.n_segments, seconds, np.random.default_rng([int(seed), 1]))
-    T = motion.duration
     grid = make_grid(device)
     clock = board_clock(device, seed)
     serial, truth, n_keep = _sensor_stream(
         device, motion, grid, clock, seed, faults, protocol, prog
     )
-
     frame0 = first_frame(device, seed)
-    data, columns, mtruth = _mocap(device, motion, grid, T, seed, prog, frame0)
-    truth.update(mtruth)
-    truth["mocap_csv_values"] = data
-    truth["mocap_csv_columns"] = np.array(["|".join(c) for c in columns])
+    data, columns = _add_mocap(device, motion, grid, seed, prog, frame0, truth)
     truth.update(_device_truth(device, clock))
     take_name = f"sim-{program}-seed{seed}-device{device.device_seed}"
     header = motive_header(
         columns, data.shape[0], device.params.mocap_rate_hz, take_name, seed, frame0
     )
-    meta = {
-        "format": TAKE_FORMAT,
-        "source": "hallnb simulator",
-        "name": take_name,
-        "program": program,
-        "seconds": T,
-        "seed": int(seed),
-        "device_seed": device.device_seed,
-        "segments": device.n_segments,
-        "faults": faults.as_dict(),
-        "protocol": protocol,
-        "sensor_rate_hz": device.params.rate_hz,
-        "mocap_rate_hz": device.params.mocap_rate_hz,
-        **_line_counts(truth["sensor_line_state"], n_keep),
-        "mocap_frames": int(data.shape[0]),
-        "mocap_first_frame": frame0,
-        "clock": {
-            "offset_us": clock.offset_us,
-            "drift_ppm": clock.drift_ppm,
-            "t_open_s": clock.t_open,
-            "relation": "micros_unwrapped = offset_us + (1 + drift_ppm * 1e-6) * 1e6 * t_mocap",
-        },
-        "rod_direction": device.params.rod_direction,
-    }
+    counts = _line_counts(truth["sensor_line_state"], n_keep)
+    meta = _take_meta(device, program, take_name, motion.duration, seed, faults, protocol)
+    meta = _with_counts_and_clock(meta, counts, data.shape[0], frame0, clock, device)
     truth["meta_json"] = np.array(json.dumps(meta))
     return SimTake(
         device=device,
         program=program,
-        seconds=T,
+        seconds=motion.duration,
         seed=int(seed),
         faults=faults,
         motion=motion,
@@ -467,3 +544,65 @@ def simulate_take(
         truth=truth,
         meta=meta,
     )
+
+
+def _add_mocap(
+    device: SimDevice,
+    motion: Motion,
+    grid: Grid,
+    seed: int,
+    prog,
+    frame0: int,
+    truth: dict,
+) -> tuple[np.ndarray, list]:
+    """Simulate the Motive export and add its truth (and the CSV's values) to ``truth``."""
+    data, columns, mtruth = _mocap(device, motion, grid, motion.duration, seed, prog, frame0)
+    truth.update(mtruth)
+    truth["mocap_csv_values"] = data
+    truth["mocap_csv_columns"] = np.array(["|".join(c) for c in columns])
+    return data, columns
+
+
+def _take_meta(
+    device: SimDevice,
+    program: str,
+    take_name: str,
+    seconds: float,
+    seed: int,
+    faults: SerialFaults,
+    protocol: int,
+) -> dict:
+    """The first entries of ``take.json``: the take's name, options and rates."""
+    return {
+        "format": TAKE_FORMAT,
+        "source": "hallnb simulator",
+        "name": take_name,
+        "program": program,
+        "seconds": seconds,
+        "seed": int(seed),
+        "device_seed": device.device_seed,
+        "segments": device.n_segments,
+        "faults": faults.as_dict(),
+        "protocol": protocol,
+        "sensor_rate_hz": device.params.rate_hz,
+        "mocap_rate_hz": device.params.mocap_rate_hz,
+    }
+
+
+def _with_counts_and_clock(
+    meta: dict, line_counts: dict, n_frames: int, frame0: int, clock: BoardClock, device: SimDevice
+) -> dict:
+    """``meta`` followed by the sample and line counts, the frames and the clock."""
+    return {
+        **meta,
+        **line_counts,
+        "mocap_frames": int(n_frames),
+        "mocap_first_frame": frame0,
+        "clock": {
+            "offset_us": clock.offset_us,
+            "drift_ppm": clock.drift_ppm,
+            "t_open_s": clock.t_open,
+            "relation": "micros_unwrapped = offset_us + (1 + drift_ppm * 1e-6) * 1e6 * t_mocap",
+        },
+        "rod_direction": device.params.rod_direction,
+    }
