@@ -236,60 +236,27 @@ def make_device(segments: int, device_seed: int = 0, **overrides: object) -> Sim
     **overrides
         Any field of :class:`DeviceParams` (for example ``micros_at_start=2**32 - 10**6``,
         ``clock_drift_ppm=0.0``, ``h_std=0.0``).
+
+    Returns
+    -------
+    SimDevice
+        The rig as built, its imperfections drawn in a fixed order from ``device_seed``.
     """
-    names = {f.name for f in fields(DeviceParams)}
-    bad = sorted(set(overrides) - names)
-    if bad:
-        raise InputError(
-            f"make_device: unknown parameter(s) {bad}; expected fields of DeviceParams"
-        )
-    params = DeviceParams(segments=int(segments), **overrides)  # type: ignore[arg-type]
+    params = _device_params(segments, overrides)
     rng = np.random.default_rng([int(device_seed), 0xDE71CE])
-    if params.segments == 1:
-        man = Manipulator.one_segment(params.segment_length or 0.05)
-    else:
-        man = Manipulator.three_segment(params.segment_length or 0.08, params.marker_layout)
+    man = _nominal_manipulator(params)
     n = man.n_segments
-    nominal = params.layout
-    layouts = []
-    for _ in range(n):
-        layouts.append(
-            replace(
-                nominal,
-                h=max(0.0, nominal.h + rng.normal() * params.h_std),
-                d=nominal.d + rng.normal() * params.d_std,
-                theta=float(np.clip(nominal.theta + rng.normal() * params.theta_std, 0, np.pi / 2)),
-                polarization=nominal.polarization
-                * (1 + rng.normal() * params.polarization_rel_std),
-                sensor_rotvec=tuple(
-                    np.asarray(nominal.sensor_rotvec) + rng.normal(size=3) * params.sensor_rot_std
-                ),
-                magnet_rotvec=tuple(
-                    np.asarray(nominal.magnet_rotvec) + rng.normal(size=3) * params.magnet_rot_std
-                ),
-            )
-        )
+    layouts = tuple(_fabricated_layout(rng, params) for _ in range(n))
     sensor_s = np.asarray(man.sensor_s) + rng.normal(size=n) * params.sensor_s_std
-    # strain profile along each segment: P1 slope (taper + tendon friction) and P2 curvature
-    slope = np.array(
-        [params.profile_slope_torsion, params.profile_slope_bending, params.profile_slope_bending]
-    )
-    profile = np.empty((n, 3, 2))
-    profile[..., 0] = slope + rng.normal(size=(n, 3)) * params.profile_coef_std
-    profile[..., 1] = rng.normal(size=(n, 3)) * params.profile_coef_std
-    drift = params.clock_drift_ppm
-    drift_drawn = rng.normal() * params.clock_drift_ppm_std
-    if drift is None:
-        drift = drift_drawn
-    R0 = R_HANGING if params.rod_direction == "down" else R_STANDING
-    R_clamp = exp_so3(rng.normal(size=3) * params.clamp_tilt_std) @ R0
-    p_clamp = np.asarray(params.clamp_position) + rng.normal(size=3) * params.clamp_position_std
+    profile = _strain_profile(rng, params, n)
+    drift = _clock_drift(rng, params)
+    R_clamp, p_clamp = _clamp_pose(rng, params)
     base_off, tip_off = _body_offsets(rng, params, man.markers is not None)
     return SimDevice(
         params=params,
         device_seed=int(device_seed),
         manipulator=man,
-        layouts=tuple(layouts),
+        layouts=layouts,
         sensor_s=sensor_s,
         profile=profile,
         clock_drift_ppm=float(drift),
@@ -298,3 +265,65 @@ def make_device(segments: int, device_seed: int = 0, **overrides: object) -> Sim
         base_body_offset=base_off,
         tip_body_offset=tip_off,
     )
+
+
+def _device_params(segments: int, overrides: dict[str, object]) -> DeviceParams:
+    """The rig's parameters: the defaults with ``overrides``, each a field's name."""
+    names = {f.name for f in fields(DeviceParams)}
+    bad = sorted(set(overrides) - names)
+    if bad:
+        raise InputError(
+            f"make_device: unknown parameter(s) {bad}; expected fields of DeviceParams"
+        )
+    return DeviceParams(segments=int(segments), **overrides)  # type: ignore[arg-type]
+
+
+def _nominal_manipulator(params: DeviceParams) -> Manipulator:
+    """The rig's nominal description: one 50 mm segment or three of 80 mm by default."""
+    if params.segments == 1:
+        return Manipulator.one_segment(params.segment_length or 0.05)
+    return Manipulator.three_segment(params.segment_length or 0.08, params.marker_layout)
+
+
+def _fabricated_layout(rng: np.random.Generator, params: DeviceParams) -> Layout:
+    """One sensor/magnet pair as built: the nominal layout with its fabrication errors."""
+    nominal = params.layout
+    return replace(
+        nominal,
+        h=max(0.0, nominal.h + rng.normal() * params.h_std),
+        d=nominal.d + rng.normal() * params.d_std,
+        theta=float(np.clip(nominal.theta + rng.normal() * params.theta_std, 0, np.pi / 2)),
+        polarization=nominal.polarization * (1 + rng.normal() * params.polarization_rel_std),
+        sensor_rotvec=tuple(
+            np.asarray(nominal.sensor_rotvec) + rng.normal(size=3) * params.sensor_rot_std
+        ),
+        magnet_rotvec=tuple(
+            np.asarray(nominal.magnet_rotvec) + rng.normal(size=3) * params.magnet_rot_std
+        ),
+    )
+
+
+def _strain_profile(rng: np.random.Generator, params: DeviceParams, n: int) -> np.ndarray:
+    """Legendre coefficients ``(n, 3, 2)`` of the strain profile along each segment."""
+    # P1 slope (taper + tendon friction) and P2 curvature
+    slope = np.array(
+        [params.profile_slope_torsion, params.profile_slope_bending, params.profile_slope_bending]
+    )
+    profile = np.empty((n, 3, 2))
+    profile[..., 0] = slope + rng.normal(size=(n, 3)) * params.profile_coef_std
+    profile[..., 1] = rng.normal(size=(n, 3)) * params.profile_coef_std
+    return profile
+
+
+def _clock_drift(rng: np.random.Generator, params: DeviceParams) -> float:
+    """The board clock's rate error (ppm): the given one, else the drawn one (drawn always)."""
+    drift_drawn = rng.normal() * params.clock_drift_ppm_std
+    return drift_drawn if params.clock_drift_ppm is None else params.clock_drift_ppm
+
+
+def _clamp_pose(rng: np.random.Generator, params: DeviceParams) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation ``(3, 3)`` and position ``(3,)`` (m) of the rod's base frame in the world."""
+    R0 = R_HANGING if params.rod_direction == "down" else R_STANDING
+    R_clamp = exp_so3(rng.normal(size=3) * params.clamp_tilt_std) @ R0
+    p_clamp = np.asarray(params.clamp_position) + rng.normal(size=3) * params.clamp_position_std
+    return R_clamp, p_clamp
