@@ -23,6 +23,7 @@ __all__ = [
     "MANIPULATOR_FORMAT",
     "MARKER_LAYOUTS",
     "BodyOffset",
+    "MagnetPlacement",
     "Manipulator",
     "MarkerLayout",
 ]
@@ -226,6 +227,120 @@ class BodyOffset:
             raise InputError(f"{source}: {exc}") from exc
 
 
+#: The keys of one ``magnet_layout`` object of ``manipulator.json`` (docs/data.md).
+MAGNET_KEYS = (
+    "d_m",
+    "h_m",
+    "theta_deg",
+    "azimuth_deg",
+    "diameter_m",
+    "height_m",
+    "polarization_T",
+)
+
+
+@dataclass(frozen=True)
+class MagnetPlacement:
+    """Where one sensor's magnet sits, as designed (``manipulator.json``'s ``magnet_layout``).
+
+    At rest the magnet's centre sits ``d_m`` along the rod and ``h_m`` along the
+    cross-section's y axis from its sensor; its polarization (the cylinder's axis) is
+    ``(cos theta, sin theta cos phi, sin theta sin phi)`` in the cross-section frame,
+    ``theta = theta_deg``, ``phi = azimuth_deg``; the sensor's axes are the
+    cross-section's at the sensor. :func:`hallnb.physics.magnetics.layout_from_placement`
+    maps it onto the field model.
+
+    Parameters
+    ----------
+    d_m : float
+        Gap along the rod from the sensor to the magnet's centre (m), > 0.
+    h_m : float
+        Offset of the magnet's centre along the cross-section's y axis (m), >= 0.
+    theta_deg : float
+        Tilt of the polarization from the rod axis (deg), in [0, 90].
+    azimuth_deg : float
+        Direction of the tilt about the rod axis, from y towards z (deg).
+    diameter_m, height_m : float
+        The cylinder's size (m), > 0.
+    polarization_T : float
+        Its remanent polarization (T), > 0.
+    """
+
+    d_m: float
+    h_m: float
+    theta_deg: float
+    azimuth_deg: float
+    diameter_m: float = 0.006
+    height_m: float = 0.002
+    polarization_T: float = 1.44
+
+    def __post_init__(self) -> None:
+        for key in MAGNET_KEYS:
+            v = float(getattr(self, key))
+            if not np.isfinite(v):
+                raise InputError(f"MagnetPlacement.{key}: expected a finite number, got {v!r}")
+            object.__setattr__(self, key, v)
+        for key in ("d_m", "diameter_m", "height_m", "polarization_T"):
+            if getattr(self, key) <= 0:
+                raise InputError(f"MagnetPlacement.{key}: expected > 0, got {getattr(self, key)}")
+        if self.h_m < 0:
+            raise InputError(f"MagnetPlacement.h_m: expected >= 0 m, got {self.h_m}")
+        if not 0.0 <= self.theta_deg <= 90.0:
+            raise InputError(
+                f"MagnetPlacement.theta_deg: expected a tilt in [0, 90] deg, got {self.theta_deg}"
+            )
+
+    def to_dict(self) -> dict:
+        """The placement as its JSON object.
+
+        Returns
+        -------
+        dict
+            :data:`MAGNET_KEYS` to numbers (m, deg, T).
+        """
+        return {key: getattr(self, key) for key in MAGNET_KEYS}
+
+    @classmethod
+    def from_dict(cls, d: object, source: str) -> MagnetPlacement:
+        """A placement from its JSON object (:meth:`to_dict`).
+
+        Parameters
+        ----------
+        d : object
+            The parsed JSON value.
+        source : str
+            Where it came from, named in error messages with the field.
+
+        Returns
+        -------
+        MagnetPlacement
+
+        Raises
+        ------
+        InputError
+            For a missing, unknown or ill-typed field, or a value out of its range.
+        """
+        if not isinstance(d, dict):
+            raise InputError(
+                f"{source}: expected an object with {', '.join(MAGNET_KEYS[:4])}, got {_show(d)}"
+            )
+        for key in MAGNET_KEYS[:4]:
+            if key not in d:
+                raise InputError(f"{source}: missing key {key!r}")
+        extra = sorted(set(d) - set(MAGNET_KEYS))
+        if extra:
+            raise InputError(f"{source}: unknown key(s) {extra}; expected {', '.join(MAGNET_KEYS)}")
+        values = {
+            key: _json_number(d[key], f"{source}.{key}", "a number")
+            for key in MAGNET_KEYS
+            if key in d
+        }
+        try:
+            return cls(**values)
+        except InputError as exc:
+            raise InputError(f"{source}: {exc}") from exc
+
+
 @dataclass(frozen=True)
 class MarkerLayout:
     """Labelled mocap markers fixed in cross-sections of the rod.
@@ -420,6 +535,10 @@ class Manipulator:
         Measured offsets of the rigid bodies (``base_body``, ``tip_body``) from the rod
         frames they stand for; a body left out is calibrated from the take
         (docs/groundtruth.md). Stored as sorted ``(name, BodyOffset)`` pairs.
+    magnet_layout : tuple of MagnetPlacement, optional
+        The designed magnet of each sensor, one per sensor (a single placement stands
+        for all); ``None`` where the rig's file does not give it (the calibrated
+        inversion of notebook 06 needs it).
     """
 
     lengths: tuple[float, ...]
@@ -430,6 +549,7 @@ class Manipulator:
     name: str = field(default="manipulator")
     max_strain: float | None = None
     rigid_bodies: tuple[tuple[str, BodyOffset], ...] = ()
+    magnet_layout: tuple[MagnetPlacement, ...] | None = None
 
     def __post_init__(self) -> None:
         bodies = self.rigid_bodies
@@ -473,6 +593,20 @@ class Manipulator:
         object.__setattr__(self, "sensor_s", s)
         if self.markers is not None and any(v > total + 1e-12 for v in self.markers.s):
             raise InputError(f"Manipulator.markers: arc lengths beyond the rod's {total:g} m")
+        if self.magnet_layout is not None:
+            mags = (
+                (self.magnet_layout,)
+                if isinstance(self.magnet_layout, MagnetPlacement)
+                else tuple(self.magnet_layout)
+            )
+            if len(mags) == 1:
+                mags = mags * len(s)
+            if len(mags) != len(s) or not all(isinstance(m, MagnetPlacement) for m in mags):
+                raise InputError(
+                    f"Manipulator.magnet_layout: expected one MagnetPlacement per sensor "
+                    f"({len(s)}) or one for all, got {len(mags)}"
+                )
+            object.__setattr__(self, "magnet_layout", mags)
 
     @property
     def rod(self) -> Rod:
@@ -571,6 +705,11 @@ class Manipulator:
                 if self.rigid_bodies
                 else {}
             ),
+            **(
+                {"magnet_layout": [m.to_dict() for m in self.magnet_layout]}
+                if self.magnet_layout is not None
+                else {}
+            ),
         }
 
     @classmethod
@@ -642,6 +781,19 @@ class Manipulator:
                 )
             for bname, off in raw_bodies.items():
                 bodies[bname] = BodyOffset.from_dict(off, f"{where}rigid_bodies.{bname}")
+        raw_magnets = d.get("magnet_layout")
+        magnets = None
+        if isinstance(raw_magnets, list):
+            if not raw_magnets:
+                raise InputError(
+                    f"{where}magnet_layout: expected one object per sensor or one for all, got []"
+                )
+            magnets = tuple(
+                MagnetPlacement.from_dict(m, f"{where}magnet_layout[{i}]")
+                for i, m in enumerate(raw_magnets)
+            )
+        elif raw_magnets is not None:
+            magnets = (MagnetPlacement.from_dict(raw_magnets, f"{where}magnet_layout"),)
         try:
             return cls(
                 lengths,
@@ -652,6 +804,7 @@ class Manipulator:
                 name=_json_str(d, "name", where, "manipulator"),
                 max_strain=max_strain,
                 rigid_bodies=bodies,
+                magnet_layout=magnets,
             )
         except InputError as exc:
             raise InputError(f"{source}: {exc}") from exc

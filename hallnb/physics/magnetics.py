@@ -22,6 +22,7 @@ from magpylib.func import cylinder_field
 from hallnb.errors import InputError
 from hallnb.kernels._checks import as_batch
 from hallnb.kernels.lie import exp_se3, exp_so3
+from hallnb.kernels.manipulator import MagnetPlacement
 from hallnb.kernels.rod import screw_strain
 from hallnb.paper import CHOSEN_DESIGN, MAGNET
 
@@ -33,8 +34,10 @@ __all__ = [
     "earth_field_in_sensor",
     "field_at_sensor",
     "field_from_relative_pose",
+    "layout_from_placement",
     "magnet_axis",
     "magnet_pose",
+    "placement_from_layout",
 ]
 
 #: The Earth's field in the mocap world frame (Y up), tesla: about 48 microtesla with a
@@ -337,3 +340,64 @@ def earth_field_in_sensor(
 #: where the literal paper design peaks at 59.6 mT (88.7 mT worst case). Notebook 01 and
 #: docs/design.md show the study; tests/physics/test_magnetics.py checks the range.
 RIG_LAYOUT = Layout.from_mm_deg(CHOSEN_DESIGN.h_mm, 6.0, CHOSEN_DESIGN.theta_deg)
+
+
+def layout_from_placement(placement: MagnetPlacement, **errors: object) -> Layout:
+    """The field model's layout of a magnet as ``manipulator.json`` places it.
+
+    ``manipulator.json``'s ``magnet_layout`` (docs/data.md) measures the tilt from the rod
+    axis and turns it about that axis from y towards z, which is ``tilt_from="axis"``
+    with ``tilt_azimuth = azimuth_deg``.
+
+    Parameters
+    ----------
+    placement : hallnb.kernels.manipulator.MagnetPlacement
+        The designed placement (m, deg, T).
+    **errors
+        Fabrication errors to add as :class:`Layout` fields (``sensor_rotvec``,
+        ``magnet_rotvec``), SI units.
+
+    Returns
+    -------
+    Layout
+    """
+    return Layout(
+        h=placement.h_m,
+        d=placement.d_m,
+        theta=float(np.deg2rad(placement.theta_deg)),
+        magnet_diameter=placement.diameter_m,
+        magnet_height=placement.height_m,
+        polarization=placement.polarization_T,
+        tilt_from="axis",
+        tilt_azimuth=float(np.deg2rad(placement.azimuth_deg)),
+        **errors,  # type: ignore[arg-type]
+    )
+
+
+def placement_from_layout(layout: Layout) -> MagnetPlacement:
+    """The ``manipulator.json`` placement of a designed layout (:func:`layout_from_placement`'s
+    inverse; fabrication errors are not part of a placement).
+
+    Parameters
+    ----------
+    layout : Layout
+        A layout with ``tilt_from="axis"``.
+
+    Returns
+    -------
+    hallnb.kernels.manipulator.MagnetPlacement
+    """
+    if layout.tilt_from != "axis":
+        raise InputError(
+            "placement_from_layout: manipulator.json measures the tilt from the rod axis; "
+            f"expected a layout with tilt_from='axis', got {layout.tilt_from!r}"
+        )
+    return MagnetPlacement(
+        d_m=layout.d,
+        h_m=layout.h,
+        theta_deg=float(np.rad2deg(layout.theta)),
+        azimuth_deg=float(np.rad2deg(layout.tilt_azimuth)),
+        diameter_m=layout.magnet_diameter,
+        height_m=layout.magnet_height,
+        polarization_T=layout.polarization,
+    )

@@ -182,3 +182,49 @@ def test_rigid_body_offsets_round_trip_and_are_checked(tmp_path):
     for bodies, match in bad:
         with pytest.raises(InputError, match=match):
             Manipulator.load(_offset_json(tmp_path, bodies))
+
+
+MAGNET = {
+    "d_m": 0.007,
+    "h_m": 0.0025,
+    "theta_deg": 65,
+    "azimuth_deg": 20,
+    "diameter_m": 0.006,
+    "height_m": 0.002,
+    "polarization_T": 1.44,
+}
+
+
+def test_magnet_layout_one_for_all_or_one_per_sensor(tmp_path):
+    d = Manipulator.three_segment().to_dict()
+    assert "magnet_layout" not in d  # absent unless given
+    d["magnet_layout"] = MAGNET
+    man = Manipulator.from_dict(d)
+    assert len(man.magnet_layout) == 3 and len(set(man.magnet_layout)) == 1
+    assert man.magnet_layout[0].azimuth_deg == 20.0
+    per = [dict(MAGNET, d_m=0.007 + 1e-4 * i) for i in range(3)]
+    man2 = Manipulator.from_dict(dict(d, magnet_layout=per))
+    assert [m.d_m for m in man2.magnet_layout] == [0.007, 0.0071, 0.0072]
+    path = man2.save(tmp_path / "manipulator.json")
+    assert Manipulator.load(path) == man2
+    short = {k: MAGNET[k] for k in ("d_m", "h_m", "theta_deg", "azimuth_deg")}
+    assert Manipulator.from_dict(dict(d, magnet_layout=short)).magnet_layout[0].diameter_m == 0.006
+
+
+@pytest.mark.parametrize(
+    ("value", "match"),
+    [
+        ([MAGNET, MAGNET], r"one MagnetPlacement per sensor \(3\)"),
+        ([], r"magnet_layout: expected one object per sensor"),
+        ({k: v for k, v in MAGNET.items() if k != "h_m"}, r"magnet_layout: missing key 'h_m'"),
+        (dict(MAGNET, tilt=3), r"unknown key\(s\) \['tilt'\]"),
+        (dict(MAGNET, theta_deg=120), r"theta_deg: expected a tilt in \[0, 90\] deg"),
+        (dict(MAGNET, d_m=True), r"magnet_layout.d_m: expected a number, got true"),
+        (dict(MAGNET, polarization_T=-1), r"polarization_T: expected > 0"),
+        ([MAGNET, MAGNET, "x"], r"magnet_layout\[2\]: expected an object"),
+    ],
+)
+def test_magnet_layout_is_checked(value, match):
+    d = Manipulator.three_segment().to_dict()
+    with pytest.raises(InputError, match=match):
+        Manipulator.from_dict(dict(d, magnet_layout=value), source="rig/manipulator.json")

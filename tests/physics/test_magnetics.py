@@ -129,3 +129,30 @@ def test_rig_layout_stays_in_the_sensor_range():
     assert peak < ANALOG_RANGE_T
     # and the paper's design, read literally, does not (SPEC section 3)
     assert design.field_range(PAPER_LAYOUT, n_per_axis=7)["peak_component_T"] > ANALOG_RANGE_T
+
+
+def test_placement_maps_onto_the_field_model():
+    """manipulator.json's magnet_layout (docs/data.md): centre at (d, h, 0) from the sensor
+    at rest, polarization (cos t, sin t cos p, sin t sin p) in the cross-section frame."""
+    from hallnb.kernels.manipulator import MagnetPlacement
+    from hallnb.physics.magnetics import (
+        RIG_LAYOUT,
+        layout_from_placement,
+        magnet_axis,
+        magnet_pose,
+        placement_from_layout,
+    )
+
+    p = MagnetPlacement(d_m=0.007, h_m=0.0025, theta_deg=65.0, azimuth_deg=20.0)
+    lay = layout_from_placement(p)
+    t, a = np.deg2rad(65.0), np.deg2rad(20.0)
+    want = [np.cos(t), np.sin(t) * np.cos(a), np.sin(t) * np.sin(a)]
+    np.testing.assert_allclose(magnet_axis(lay), want, atol=MACHINE)
+    rest = exp_se3(screw_strain(np.zeros(3)) * lay.d)  # the straight rod
+    centre, R = magnet_pose(lay, rest)
+    np.testing.assert_allclose(centre, [0.007, 0.0025, 0.0], atol=MACHINE)
+    np.testing.assert_allclose(R[:, 2], want, atol=ROUND_OFF)  # the cylinder's axis
+    assert placement_from_layout(lay) == p
+    assert layout_from_placement(placement_from_layout(RIG_LAYOUT)) == RIG_LAYOUT
+    with pytest.raises(InputError, match="tilt_from='axis'"):
+        placement_from_layout(RIG_LAYOUT.with_(tilt_from="plane"))

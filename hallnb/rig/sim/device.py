@@ -16,7 +16,12 @@ import numpy as np
 from hallnb.errors import InputError
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.manipulator import DEFAULT_MARKER_LAYOUT, MARKER_LAYOUTS, Manipulator
-from hallnb.physics.magnetics import EARTH_FIELD_WORLD, RIG_LAYOUT, Layout
+from hallnb.physics.magnetics import (
+    EARTH_FIELD_WORLD,
+    RIG_LAYOUT,
+    Layout,
+    placement_from_layout,
+)
 from hallnb.physics.mlx90393 import STATUS_SM, MLX90393Settings
 
 __all__ = ["DeviceParams", "SimDevice", "make_device"]
@@ -281,8 +286,10 @@ def _device_params(segments: int, overrides: dict[str, object]) -> DeviceParams:
 def _nominal_manipulator(params: DeviceParams) -> Manipulator:
     """The rig's nominal description: one 50 mm segment or three of 80 mm by default."""
     if params.segments == 1:
-        return Manipulator.one_segment(params.segment_length or 0.05)
-    return Manipulator.three_segment(params.segment_length or 0.08, params.marker_layout)
+        man = Manipulator.one_segment(params.segment_length or 0.05)
+    else:
+        man = Manipulator.three_segment(params.segment_length or 0.08, params.marker_layout)
+    return replace(man, magnet_layout=(placement_from_layout(params.layout),))
 
 
 def _fabricated_layout(rng: np.random.Generator, params: DeviceParams) -> Layout:
