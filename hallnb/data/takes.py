@@ -657,6 +657,7 @@ def process_rig_takes(
     out_dir: str | Path | None = None,
     *,
     manipulators: list[str | Path | Manipulator | None] | None = None,
+    errors: dict[str, str] | None = None,
     **options: object,
 ) -> dict[str, ProcessedTake]:
     """Process the takes of one rig, the board's clock drift measured on the longest.
@@ -677,6 +678,10 @@ def process_rig_takes(
         file to ``<out_dir>/<name>.clock.json`` (:func:`write_clock_json`).
     manipulators : per take, its rig (a ``manipulator.json`` or a Manipulator; ``None``:
         the take folder's own), as :func:`process_take`'s ``manipulator``.
+    errors : a dict to collect the takes that cannot be processed (folder name ->
+        the :class:`InputError`'s message; e.g. a take whose field does not follow its
+        tracked strains); they are left out of the result and the others go on. Without
+        it the first such error is raised.
     **options : passed to :func:`process_take` for every take (not ``clock``,
         ``drift_ppm``, ``drift_from`` or ``manipulator``, which this sets).
 
@@ -710,17 +715,23 @@ def process_rig_takes(
         folder = folders[i]
         out = None if out_dir is None else Path(out_dir) / f"{folder.name}.parquet"
         t0 = time.perf_counter()
-        res = process_take(
-            folder,
-            out,
-            manipulator=mans[i],
-            **prior,
-            **options,  # type: ignore[arg-type]
-        )
+        try:
+            res = process_take(
+                folder,
+                out,
+                manipulator=mans[i],
+                **prior,
+                **options,  # type: ignore[arg-type]
+            )
+        except InputError as exc:
+            if errors is None:
+                raise
+            errors[folder.name] = str(exc)
+            continue
         res.counts["process_s"] = time.perf_counter() - t0
         if out is not None:
             write_clock_json(res, out.with_suffix(".clock.json"), take=folder.name)
         if i == first and res.clock.drift_source == DRIFT_FITTED:
             prior = {"drift_ppm": res.clock.drift_ppm, "drift_from": folder.name}
         done[folder.name] = res
-    return {n: done[n] for n in names}
+    return {n: done[n] for n in names if n in done}

@@ -1,45 +1,26 @@
 """How good is the ground truth of a simulated take? Clock map and strains against the truth.
 
-Evaluation only (ARCHITECTURE.md): these functions take the simulator's truth
-(:func:`hallnb.rig.sim.load_truth`, or any object with the same arrays) as an argument; the
-ground-truth stage itself (:mod:`hallnb.data`) never reads it. A real rig has no
-truth; there the fit residuals (:func:`marker_residuals`) and the Cramér-Rao bound are
-what one can see.
+Evaluation only (ARCHITECTURE.md): the only readers of ``truth.npz``; the ground-truth
+stage itself (:mod:`hallnb.data`) never reads it. Notebook 03's section "against the
+simulator's truth" runs these on the takes of its data folder that have a truth file:
 
 - :func:`sample_time_clock_map` / :func:`clock_error`: the board-to-mocap map that the truth
   implies (board stamp -> mocap time at which the field was sampled) and the error of an
-  estimated :class:`~hallnb.data.clock.ClockMap` against it.
+  estimated :class:`~hallnb.data.clock.ClockMap` against it;
 - :func:`truth_comparison`: per segment and axis, the error of the processed table's
   strains against the true segment strains (``sensor_pcas``: eq. (6) on each segment's
   true end-to-end pose; ``sensor_u``: the segment-mean strain), beside the Cramér-Rao
-  bound of the marker fit for the take's marker noise.
+  bound of the marker fit for the take's marker noise;
 - :func:`error_budget`: the error of the eq. (7) strains split into its causes: the PCAS
   model error (the same fit on the noiseless markers), the base frame (Base body noise,
-  calibration) and the marker noise, beside the Cramér-Rao bound.
-- :func:`layout_study`: that budget and the clock map's error on a simulated take per
-  marker layout (which layout to build).
-- :func:`smoothing_study` / :func:`smoothing_errors`: the smoothed ground truth
-  (:func:`hallnb.data.smoother.smooth_strains`) beside the per-frame eq. (7) fit and beside the
-  per-frame fit of the noiseless markers (the PCAS model error alone), against the true
-  PCAS strains, per marker layout; :func:`plot_smoothing` shows them over a stretch.
-- :func:`marker_residuals`: the eq. (7) fit residual per marker.
-- :func:`plot_alignment`, :func:`plot_strain_truth`, :func:`plot_strain_error_over_take`,
-  :func:`plot_smoothing`: figures (no pyplot), from :mod:`hallnb.evaluation._plot`.
-
-Notebook 03 gathers these over its processed takes (:class:`GroundTruthTake`):
-:func:`alignment_table`, :func:`truth_comparison_table`, :func:`error_budget_table`,
-:func:`marker_residual_table`, :func:`fit_counts_table` and :func:`crb_table`;
-:func:`conditioning_summary`, :func:`layout_summary`, :func:`smoothing_rms_table` and
-:func:`smoothing_coverage_table` condense the studies; :func:`alignment_figure` and
-:func:`strain_figures` draw a take against its truth; :func:`ground_truth_results` and
-:func:`rig_results` are what the notebook records.
+  calibration) and the marker noise, beside the Cramér-Rao bound;
+- :func:`truth_takes` and the tables over a data folder: :func:`clock_table`,
+  :func:`truth_comparison_table`, :func:`error_budget_table`, :func:`truth_results`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass
-from pathlib import Path
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -47,49 +28,26 @@ import pandas as pd
 
 from hallnb.data.baseframe import markers_in_rod_frame
 from hallnb.data.clock import ClockMap
+from hallnb.data.folder import Rig, Take
 from hallnb.data.markerfit import MarkerFit, fit_strains
 from hallnb.data.tables import table_strains
 from hallnb.data.takes import ProcessedTake
-from hallnb.errors import HallnbWarning, InputError
-from hallnb.evaluation._plot import (
-    plot_alignment,
-    plot_smoothing,
-    plot_strain_error_over_take,
-    plot_strain_truth,
-)
+from hallnb.errors import InputError
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.kernels.rod import STRAIN_AXES
 
 __all__ = [
-    "GroundTruthTake",
-    "alignment_figure",
-    "alignment_table",
     "clock_error",
-    "conditioning_summary",
-    "crb_table",
+    "clock_table",
     "error_budget",
     "error_budget_table",
-    "fit_counts_table",
-    "ground_truth_results",
-    "layout_study",
-    "layout_summary",
-    "marker_residual_table",
-    "marker_residuals",
     "noise_bound",
-    "plot_alignment",
-    "plot_smoothing",
-    "plot_strain_error_over_take",
-    "plot_strain_truth",
-    "rig_results",
     "sample_time_clock_map",
-    "smoothing_coverage_table",
-    "smoothing_errors",
-    "smoothing_rms_table",
-    "smoothing_study",
-    "strain_figures",
     "truth_comparison",
     "truth_comparison_table",
+    "truth_results",
     "truth_rows",
+    "truth_takes",
 ]
 
 
@@ -248,6 +206,7 @@ def error_budget(
     basin_sigmas: float = 5.0,
     bound_stride: int = 5,
     length_units: str | None = None,
+    manipulator: Manipulator | None = None,
 ) -> pd.DataFrame:
     """Where the error of the eq. (7) ground truth comes from, per segment and axis.
 
@@ -273,8 +232,9 @@ def error_budget(
     - ``total_over``/``model_over``: frames more than ``outlier`` rad/m off.
 
     All in rad/m, over the frames all fits give a strain for. ``take_dir`` is the take
-    folder (``manipulator.json`` and ``motive.csv`` are read from it; ``length_units``: the
-    unit of a ``motive.csv`` without a ``Length Units`` key, :func:`hallnb.data.mocap.read_motive`).
+    folder (its ``motive.csv`` is read, and its ``manipulator.json`` unless ``manipulator``
+    is given; ``length_units``: the unit of a ``motive.csv`` without a ``Length Units`` key,
+    :func:`hallnb.data.mocap.read_motive`).
     """
     from pathlib import Path
 
@@ -282,7 +242,7 @@ def error_budget(
 
     fit: MarkerFit | None = res.fit
     take_dir = Path(take_dir)
-    man = Manipulator.load(take_dir / "manipulator.json")
+    man = manipulator or Manipulator.load(take_dir / "manipulator.json")
     if fit is None or man.markers is None:
         raise InputError("error_budget: expected a marker (eq. (7)) take")
     gb = np.asarray(truth["mocap_base_pose"], dtype=float)
@@ -345,653 +305,139 @@ def error_budget(
     return pd.DataFrame(rows)
 
 
-def _layout_take(
-    folder: Any, layout: str, program: str, seconds: float, seed: int, device_seed: int
-) -> tuple[ProcessedTake, Any]:
-    """Simulate a three-segment take with the marker layout ``layout`` into ``folder`` and
-    process it (forced: a poor layout's clock correlation is reported, not refused);
-    returns the processed take and its truth."""
-    import warnings
-
-    from hallnb.data.takes import process_take
-    from hallnb.rig.sim import load_truth, make_device, simulate_take, write_take
-
-    dev = make_device(3, device_seed, marker_layout=layout)
-    write_take(simulate_take(dev, program, seconds, seed), folder)
-    truth = load_truth(folder)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", HallnbWarning)
-        res = process_take(folder, force=True)
-    return res, truth
+NO_TRUTH = "no take has a truth file (truth.npz): only a simulated rig's takes can be scored so"
 
 
-def layout_study(
-    layouts: list[str] | None = None,
-    *,
-    program: str = "train",
-    seconds: float = 60.0,
-    seeds: tuple[int, ...] = (6,),
-    device_seed: int = 0,
-    workdir: str | None = None,
-    progress: bool = True,
-) -> pd.DataFrame:
-    """:func:`error_budget` and :func:`clock_error` on simulated three-segment takes, one
-    per marker layout of :data:`hallnb.kernels.manipulator.MARKER_LAYOUTS` (default: all) and
-    take seed: the same device, motion and noise, only the markers move.
+def truth_takes(rigs: list[Rig], gt: dict[str, dict]) -> Iterator[tuple[Rig, Take, Any, Any]]:
+    """The processed takes of a data folder that have a truth file, with it.
 
-    One row per (layout, seed, segment, axis) with the budget's columns, ``clock_max_ms``,
-    ``clock_correlation`` (:attr:`~hallnb.data.clock.ClockMap.correlation`; the poor
-    layouts fall below the threshold of :func:`~hallnb.data.takes.process_take`, which is
-    forced here) and ``ill_conditioned`` / ``at_bound`` (frames the fit left without a
-    strain).
-    """
-    import tempfile
-    from pathlib import Path
+    Prints one line when none has one.
 
-    from hallnb._progress import progress as tqdm
-    from hallnb.kernels.manipulator import MARKER_LAYOUTS
-
-    names = list(MARKER_LAYOUTS) if layouts is None else list(layouts)
-    bad = [n for n in names if n not in MARKER_LAYOUTS]
-    if bad:
-        raise InputError(f"layout_study: unknown layouts {bad}; offered: {sorted(MARKER_LAYOUTS)}")
-    rows = []
-    with tempfile.TemporaryDirectory(dir=workdir) as tmp:
-        jobs = [(n, s) for n in names for s in seeds]
-        for name, seed in tqdm(jobs, desc="layouts", disable=not progress):
-            folder = Path(tmp) / f"{name}_{seed}"
-            res, truth = _layout_take(folder, name, program, seconds, seed, device_seed)
-            bud = error_budget(res, truth, folder)
-            bud.insert(0, "seed", seed)
-            bud.insert(0, "layout", name)
-            bud["clock_max_ms"] = clock_error(res.clock, truth)["error_max_ms"]
-            bud["clock_correlation"] = res.clock.correlation
-            bud["ill_conditioned"] = res.fit.counts["ill_conditioned"]
-            bud["at_bound"] = res.fit.counts["at_bound"]
-            rows.append(bud)
-    return pd.concat(rows, ignore_index=True)
-
-
-def smoothing_errors(
-    res: ProcessedTake, truth: Any, take_dir: Any, *, threshold: float = 5.0
-) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """The ground truth of a marker take, per-frame and smoothed, against the true PCAS
-    strains (``mocap_pcas``, every mocap frame).
-
-    Methods: ``per-frame`` (eq. (7) frame by frame, as the paper: ``res.fit``),
-    ``smoothed`` (``res.smoothed``), ``smoothed, unflagged`` (its frames with
-    ``label_status`` ok or bridged) and ``noiseless per-frame`` (eq. (7) on the noiseless
-    markers in the true base frame: the PCAS model error, which no motion prior can
-    remove). ``res`` must come from :func:`hallnb.data.takes.process_take` with the
-    default ``ground_truth="smoothed"``.
-
-    Returns
-    -------
-    summary : DataFrame
-        One row per method: ``frames`` (with a strain), ``over`` (share of them with some
-        strain more than ``threshold`` rad/m off), ``max_abs`` (rad/m), ``flagged`` (share
-        of the take's frames whose label is flagged, smoothed only).
-    detail : DataFrame
-        One row per method, segment and axis: ``rms``, ``max_abs``, ``over`` and, for the
-        smoothed labels, ``coverage`` (share of frames whose error is within the stated
-        standard deviation) and ``sd_median``.
-    """
-    from pathlib import Path
-
-    from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_OK
-
-    sm = res.smoothed
-    if res.fit is None or sm is None:
-        raise InputError("smoothing_errors: expected a marker take processed with smoothing")
-    man = Manipulator.load(Path(take_dir) / "manipulator.json")
-    mp = np.asarray(truth["mocap_pcas"], dtype=float)
-    gb = np.asarray(truth["mocap_base_pose"], dtype=float)
-    pw = np.asarray(truth["mocap_markers"], dtype=float)
-    oracle = fit_strains(markers_in_rod_frame(gb, pw, None), man.rod, man.markers,
-                         bound=man.strain_bound)  # fmt: skip
-    ok_lab = (sm.status == LABEL_OK) | (sm.status == LABEL_BRIDGED)
-    methods = {
-        "per-frame": (res.fit.q, None),
-        "smoothed": (sm.q, sm.sd),
-        "smoothed, unflagged": (np.where(ok_lab[:, None, None], sm.q, np.nan), sm.sd),
-        "noiseless per-frame": (oracle.q, None),
-    }
-    n = len(mp)
-    summary, detail = [], []
-    for name, (q, sd) in methods.items():
-        e = q - mp
-        have = np.all(np.isfinite(e.reshape(n, -1)), axis=1)
-        eh = np.abs(e[have])
-        over = np.any(eh > threshold, axis=(1, 2))
-        summary.append(
-            {
-                "method": name,
-                "frames": int(have.sum()),
-                "over": float(np.mean(over)) if have.any() else np.nan,
-                "max_abs": float(eh.max()) if have.any() else np.nan,
-                "flagged": float(np.mean(~ok_lab)) if name == "smoothed" else np.nan,
-            }
-        )
-        for i in range(mp.shape[1]):
-            for a, ax in enumerate(STRAIN_AXES):
-                ea = eh[:, i, a]
-                row = {
-                    "method": name,
-                    "segment": i + 1,
-                    "axis": ax,
-                    "rms": float(np.sqrt(np.mean(ea**2))) if ea.size else np.nan,
-                    "max_abs": float(ea.max()) if ea.size else np.nan,
-                    "over": float(np.mean(ea > threshold)) if ea.size else np.nan,
-                }
-                if sd is not None:
-                    s = sd[have][:, i, a]
-                    row["coverage"] = float(np.mean(ea <= s)) if ea.size else np.nan
-                    row["sd_median"] = float(np.median(s)) if ea.size else np.nan
-                detail.append(row)
-    return pd.DataFrame(summary), pd.DataFrame(detail)
-
-
-def smoothing_study(
-    layouts: tuple[str, ...] = ("tip-weighted", "two-distal"),
-    *,
-    program: str = "train",
-    seconds: float = 60.0,
-    seed: int = 6,
-    device_seed: int = 0,
-    workdir: str | None = None,
-    progress: bool = True,
-) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
-    """:func:`smoothing_errors` on simulated three-segment takes, one per marker layout:
-    the same device, motion and noise, only the markers move.
-
-    Returns the summary and detail tables (column ``layout`` first) and, per layout, the
-    processed take and its truth (``{layout: (ProcessedTake, truth, folder)}``, for
-    :func:`plot_smoothing`; the folders are kept in ``workdir`` when given).
-    """
-    import tempfile
-    from pathlib import Path
-
-    from hallnb._progress import progress as tqdm
-    from hallnb.kernels.manipulator import MARKER_LAYOUTS
-
-    bad = [n for n in layouts if n not in MARKER_LAYOUTS]
-    if bad:
-        raise InputError(
-            f"smoothing_study: unknown layouts {bad}; offered: {sorted(MARKER_LAYOUTS)}"
-        )
-    tmp = tempfile.mkdtemp(dir=workdir) if workdir is not None else None
-    ctx = tempfile.TemporaryDirectory() if tmp is None else None
-    base = Path(tmp if tmp is not None else ctx.name)  # type: ignore[union-attr]
-    summaries, details, kept = [], [], {}
-    try:
-        for name in tqdm(list(layouts), desc="layouts", disable=not progress):
-            folder = base / f"smoothing_{name}_{seed}"
-            res, truth = _layout_take(folder, name, program, seconds, seed, device_seed)
-            summ, det = smoothing_errors(res, truth, folder)
-            summ.insert(0, "layout", name)
-            det.insert(0, "layout", name)
-            summaries.append(summ)
-            details.append(det)
-            kept[name] = (res, truth, folder)
-    finally:
-        if ctx is not None:
-            ctx.cleanup()
-    return pd.concat(summaries, ignore_index=True), pd.concat(details, ignore_index=True), kept
-
-
-def marker_residuals(fit: MarkerFit, names: list[str] | None = None) -> pd.DataFrame:
-    """Distance of each measured marker from the fitted model (eq. (7)), per marker:
-    mean, RMS, 95th percentile and maximum (mm) over the fitted frames."""
-    r = 1e3 * np.asarray(fit.residual)
-    names = names or [f"M{i + 1}" for i in range(r.shape[1])]
-    rows = []
-    for i, nm in enumerate(names):
-        v = r[:, i][np.isfinite(r[:, i])]
-        rows.append(
-            {
-                "marker": nm,
-                "frames": int(v.size),
-                "mean_mm": float(v.mean()) if v.size else np.nan,
-                "rms_mm": float(np.sqrt(np.mean(v**2))) if v.size else np.nan,
-                "p95_mm": float(np.percentile(v, 95)) if v.size else np.nan,
-                "max_mm": float(v.max()) if v.size else np.nan,
-            }
-        )
-    return pd.DataFrame(rows)
-
-
-# notebook 03: the tables and results of its processed takes
-
-
-@dataclass(frozen=True)
-class GroundTruthTake:
-    """One processed take of notebook 03.
-
-    Attributes
+    Parameters
     ----------
-    name : str
-        The take folder's name.
-    segments : int
-        The manipulator's segments.
-    program : str
-        The simulator's program (``"train"``, a test program) or ``"take"`` (a take by name).
-    folder : Path
-        The take folder (``manipulator.json``, ``motive.csv``; ``truth.npz`` when simulated).
-    result : ProcessedTake
-        :func:`hallnb.data.takes.process_rig_takes`' result for it.
+    rigs : list of Rig
+    gt : dict
+        Rig name -> take name -> :class:`hallnb.data.takes.ProcessedTake`.
+
+    Yields
+    ------
+    (Rig, Take, ProcessedTake, hallnb.rig.sim.Truth)
     """
-
-    name: str
-    segments: int
-    program: str
-    folder: Path
-    result: ProcessedTake
-
-
-def _truth_of(take: GroundTruthTake) -> Any | None:
-    """The simulator's truth of a take, or ``None`` for a take without one (a real rig's)."""
     from hallnb.rig.sim import load_truth
 
-    return load_truth(take.folder) if (take.folder / "truth.npz").exists() else None
+    found = False
+    for rig in rigs:
+        for take in rig.takes:
+            res = gt.get(rig.name, {}).get(take.name)
+            if res is not None and (take.path / "truth.npz").is_file():
+                found = True
+                yield rig, take, res, load_truth(take.path)
+    if not found:
+        print(NO_TRUTH)
 
 
-def conditioning_summary(cond: pd.DataFrame) -> pd.DataFrame:
-    """Per marker layout, the conditioning of eq. (7) in one row.
+def _stacked(parts: list[pd.DataFrame]) -> pd.DataFrame:
+    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+
+
+def clock_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
+    """:func:`clock_error` of every take with a truth file (the table ``03_clock_vs_truth``).
 
     Parameters
     ----------
-    cond : pandas.DataFrame
-        :func:`hallnb.data.markerfit.conditioning_table`: per layout, segment and axis.
+    rigs : list of Rig
+    gt : dict
+        :func:`hallnb.face.pipeline.ground_truth`.
 
     Returns
     -------
     pandas.DataFrame
-        Index ``layout``; ``sigma_min_median`` and ``sigma_min_straight`` (the smallest
-        singular value of the marker Jacobian, m per rad/m: median over random strains and
-        at the straight rod), ``crb_median_worst`` and ``crb_straight_worst`` (the largest
-        Cramér-Rao bound over segments and axes, rad/m) and ``well_posed``.
+        ``rig``, ``take``, then :func:`clock_error`'s columns.
     """
-    return cond.groupby("layout").agg(
-        sigma_min_median=("sigma_min_median_m_per_rad_per_m", "first"),
-        sigma_min_straight=("sigma_min_straight_m_per_rad_per_m", "first"),
-        crb_median_worst=("crb_std_median_rad_per_m", "max"),
-        crb_straight_worst=("crb_std_straight_rad_per_m", "max"),
-        well_posed=("well_posed", "first"),
+    return pd.DataFrame(
+        [
+            {"rig": r.name, "take": t.name, **clock_error(res.clock, tr)}
+            for r, t, res, tr in truth_takes(rigs, gt)
+        ]
     )
 
 
-def layout_summary(study: pd.DataFrame) -> pd.DataFrame:
-    """:func:`layout_study` per layout and segment: the error budget averaged over seeds.
+def truth_comparison_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
+    """:func:`truth_comparison` of every take with a truth file, one under the other.
 
     Parameters
     ----------
-    study : pandas.DataFrame
-        :func:`layout_study`.
+    rigs : list of Rig
+    gt : dict
+        :func:`hallnb.face.pipeline.ground_truth`.
 
     Returns
     -------
     pandas.DataFrame
-        Index ``(layout, segment)``; the means over seeds and axes of ``total_rms``,
-        ``model_rms``, ``noise_rms`` and ``crb_median`` (rad/m), the most frames more than
-        10 rad/m off (``frames_over_10``), and ``clock_max_ms``, ``at_bound``,
-        ``ill_conditioned`` of the first seed.
+        ``rig``, ``take``, then :func:`truth_comparison`'s columns (rad/m).
     """
-    return study.groupby(["layout", "segment"]).agg(
-        total_rms=("total_rms", "mean"),
-        model_rms=("model_rms", "mean"),
-        noise_rms=("noise_rms", "mean"),
-        crb_median=("crb_median", "mean"),
-        frames_over_10=("total_over", "max"),
-        clock_max_ms=("clock_max_ms", "first"),
-        at_bound=("at_bound", "first"),
-        ill_conditioned=("ill_conditioned", "first"),
-    )
+    parts = []
+    for rig, take, res, tr in truth_takes(rigs, gt):
+        c = truth_comparison(res, tr)
+        c.insert(0, "take", take.name)
+        c.insert(0, "rig", rig.name)
+        parts.append(c)
+    return _stacked(parts)
 
 
-def smoothing_rms_table(detail: pd.DataFrame) -> pd.DataFrame:
-    """The RMS error (rad/m) of :func:`smoothing_study`'s detail, one column per method.
+def error_budget_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
+    """:func:`error_budget` of every marker take with a truth file, one under the other.
 
     Parameters
     ----------
-    detail : pandas.DataFrame
-        The detail table of :func:`smoothing_study`.
+    rigs : list of Rig
+    gt : dict
+        :func:`hallnb.face.pipeline.ground_truth`.
 
     Returns
     -------
     pandas.DataFrame
-        Index ``(layout, segment, axis)``, columns the methods, in the order they come.
+        ``rig``, ``take``, then :func:`error_budget`'s columns (rad/m).
     """
-    return detail.pivot_table(
-        index=["layout", "segment", "axis"], columns="method", values="rms", sort=False
-    )
-
-
-def smoothing_coverage_table(detail: pd.DataFrame) -> pd.DataFrame:
-    """The 1-sigma coverage of the smoothed labels' stated standard deviation.
-
-    Parameters
-    ----------
-    detail : pandas.DataFrame
-        The detail table of :func:`smoothing_study`.
-
-    Returns
-    -------
-    pandas.DataFrame
-        Index ``(layout, segment)``, one column per strain axis: the share of frames whose
-        error is within the stated standard deviation.
-    """
-    return detail[detail["method"] == "smoothed"].pivot_table(
-        index=["layout", "segment"], columns="axis", values="coverage", sort=False
-    )
-
-
-def alignment_table(takes: Mapping[str, GroundTruthTake]) -> pd.DataFrame:
-    """The clock map of each take (the table ``03_alignment``), against the true one where
-    the take is simulated.
-
-    Parameters
-    ----------
-    takes : mapping of str to GroundTruthTake
-        Take name -> processed take.
-
-    Returns
-    -------
-    pandas.DataFrame
-        One row per take: ``take``, ``segments``, ``program``, ``seconds`` (mocap frames at
-        100 Hz), ``first_line_motive_s``, ``drift_ppm``, ``drift_source``,
-        ``window_lag_rms_ms``, ``process_s``, ``reference_frames``; with a truth also the
-        further columns of :func:`clock_error` (``first_line_motive_true_s``,
-        ``drift_true_ppm``, ``error_max_ms``, ``error_mean_ms``, ``error_rms_ms``).
-    """
-    rows = []
-    for name, take in takes.items():
-        res = take.result
-        row = {
-            "take": name,
-            "segments": take.segments,
-            "program": take.program,
-            "seconds": res.counts["mocap_frames"] / 100,
-            "first_line_motive_s": res.clock.first_line_mocap_s,
-            "drift_ppm": 1e6 * res.clock.drift,
-            "drift_source": res.clock.drift_source,
-            "window_lag_rms_ms": 1e3 * res.clock.residual_s,
-            "process_s": res.counts["process_s"],
-            "reference_frames": res.counts["reference_frames"],
-        }
-        tr = _truth_of(take)
-        if tr is not None:
-            row.update({k: v for k, v in clock_error(res.clock, tr).items() if k not in row})
-        rows.append(row)
-    return pd.DataFrame(rows)
-
-
-def alignment_figure(take: GroundTruthTake) -> Any:
-    """:func:`plot_alignment` of a take's clock map, with the true map where simulated.
-
-    Parameters
-    ----------
-    take : GroundTruthTake
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        Titled with the take's name.
-    """
-    return plot_alignment(take.result.clock, _truth_of(take), title=take.name)
-
-
-def strain_figures(take: GroundTruthTake, seconds: float = 20.0) -> tuple[Any, Any] | None:
-    """The ground truth of a simulated take against the true strains: over its first
-    ``seconds`` (:func:`plot_strain_truth`) and the error over the whole take
-    (:func:`plot_strain_error_over_take`).
-
-    Parameters
-    ----------
-    take : GroundTruthTake
-    seconds : float
-        The stretch of the first figure (s).
-
-    Returns
-    -------
-    (Figure, Figure) or None
-        ``None`` for a take without truth.
-    """
-    tr = _truth_of(take)
-    if tr is None:
-        return None
-    return (
-        plot_strain_truth(take.result, tr, seconds=seconds, title=take.name),
-        plot_strain_error_over_take(take.result, tr, title=take.name),
-    )
-
-
-def marker_residual_table(takes: Mapping[str, GroundTruthTake]) -> pd.DataFrame:
-    """:func:`marker_residuals` of every marker (eq. (7)) take, one under the other.
-
-    Parameters
-    ----------
-    takes : mapping of str to GroundTruthTake
-
-    Returns
-    -------
-    pandas.DataFrame
-        Column ``take`` first, then :func:`marker_residuals`' (mm), markers named as in the
-        take's ``manipulator.json``; empty without marker takes.
-    """
-    tables = []
-    for name, take in takes.items():
-        if take.result.fit is not None:
-            man = Manipulator.load(take.folder / "manipulator.json")
-            r = marker_residuals(take.result.fit, list(man.markers.names))
-            r.insert(0, "take", name)
-            tables.append(r)
-    return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
-
-
-def fit_counts_table(takes: Mapping[str, GroundTruthTake]) -> pd.DataFrame:
-    """The eq. (7) fit's counts (``fit_*`` of the processed take's counts) per marker take.
-
-    Parameters
-    ----------
-    takes : mapping of str to GroundTruthTake
-
-    Returns
-    -------
-    pandas.DataFrame
-        Index ``take``, one column per count; empty without marker takes.
-    """
-    rows = {
-        name: {k: v for k, v in take.result.counts.items() if k.startswith("fit_")}
-        for name, take in takes.items()
-        if take.result.fit is not None
-    }
-    return pd.DataFrame.from_dict(rows, orient="index").rename_axis("take")
-
-
-def crb_table(checks: Mapping[str, Any]) -> pd.DataFrame:
-    """The median Cramér-Rao bound (rad/m) of eq. (7) per segment and axis, per layout check.
-
-    Parameters
-    ----------
-    checks : mapping of str to LayoutCheck
-        Name (a take, a rig) -> :func:`hallnb.data.markerfit.check_marker_layout`.
-
-    Returns
-    -------
-    pandas.DataFrame
-        Index ``(name, segment)``, one column per strain axis; empty without checks.
-    """
-    tables = {
-        name: c.table.pivot(index="segment", columns="axis", values="crb_std_median_rad_per_m")
-        for name, c in checks.items()
-    }
-    return pd.concat(tables, names=["check", "segment"]) if tables else pd.DataFrame()
-
-
-def truth_comparison_table(takes: Mapping[str, GroundTruthTake]) -> pd.DataFrame:
-    """:func:`truth_comparison` of every simulated take, one under the other (the table
-    ``03_truth_comparison``).
-
-    Parameters
-    ----------
-    takes : mapping of str to GroundTruthTake
-
-    Returns
-    -------
-    pandas.DataFrame
-        Column ``take`` first, then :func:`truth_comparison`'s (rad/m); empty without truth.
-    """
-    tables = []
-    for name, take in takes.items():
-        tr = _truth_of(take)
-        if tr is None:
+    parts = []
+    for rig, take, res, tr in truth_takes(rigs, gt):
+        if res.fit is None:
             continue
-        c = truth_comparison(take.result, tr)
-        c.insert(0, "take", name)
-        tables.append(c)
-    return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+        b = error_budget(res, tr, take.path, manipulator=rig.manipulator)
+        b.insert(0, "take", take.name)
+        b.insert(0, "rig", rig.name)
+        parts.append(b)
+    return _stacked(parts)
 
 
-def error_budget_table(takes: Mapping[str, GroundTruthTake]) -> pd.DataFrame:
-    """:func:`error_budget` of every simulated marker take, one under the other (the table
-    ``03_error_budget``).
-
-    Parameters
-    ----------
-    takes : mapping of str to GroundTruthTake
-
-    Returns
-    -------
-    pandas.DataFrame
-        Column ``take`` first, then :func:`error_budget`'s (rad/m); empty without such takes.
-    """
-    tables = []
-    for name, take in takes.items():
-        tr = _truth_of(take)
-        if tr is None or take.result.fit is None:
-            continue
-        b = error_budget(take.result, tr, take.folder)
-        b.insert(0, "take", name)
-        tables.append(b)
-    return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
-
-
-def ground_truth_results(
-    takes: Mapping[str, GroundTruthTake],
-    alignment: pd.DataFrame,
-    truth_cmp: pd.DataFrame,
-    conditioning: pd.DataFrame,
-    study: pd.DataFrame,
-    smooth_summary: pd.DataFrame,
-    smooth_detail: pd.DataFrame,
-    layout_checks: Mapping[str, Any],
-) -> dict[str, Any]:
-    """The results of notebook 03 on simulated takes (``results_03_ground_truth.json``).
+def truth_results(clock: pd.DataFrame, comparison: pd.DataFrame) -> dict[str, Any]:
+    """What notebook 03 records against the truth, per rig and take.
 
     Parameters
     ----------
-    takes : mapping of str to GroundTruthTake
-    alignment : pandas.DataFrame
-        :func:`alignment_table`.
-    truth_cmp : pandas.DataFrame
+    clock : pandas.DataFrame
+        :func:`clock_table`.
+    comparison : pandas.DataFrame
         :func:`truth_comparison_table`.
-    conditioning : pandas.DataFrame
-        :func:`conditioning_summary`.
-    study : pandas.DataFrame
-        :func:`layout_study`.
-    smooth_summary, smooth_detail : pandas.DataFrame
-        :func:`smoothing_study`'s tables.
-    layout_checks : mapping of str to LayoutCheck
-        Take name -> :func:`hallnb.data.markerfit.check_marker_layout` of its manipulator.
 
     Returns
     -------
     dict
-        ``one_segment`` / ``three_segments`` -> program -> ``process_s``, ``valid_samples``,
-        ``samples``, ``clock_error_max_ms`` (ms), ``gt_error_rms_vs_pcas`` and
-        ``crb_median`` (rad/m, per segment and axis); ``marker_layout``,
-        ``conditioning_default_well_posed``, ``layout_study_total_rms`` (rad/m per layout),
-        ``smoothing`` (share of frames more than 5 rad/m off, flagged share, 1-sigma
-        coverage) and ``marker_layout_check``.
+        ``vs_truth`` -> rig -> take -> ``clock_error_max_ms`` (ms), ``gt_error_rms_vs_pcas``
+        and ``crb_median`` (rad/m, per segment and axis); ``{}`` without truth.
     """
-    from hallnb.kernels.manipulator import DEFAULT_MARKER_LAYOUT
-
     out: dict[str, Any] = {}
-    for name, take in takes.items():
-        res = take.result
-        entry = out.setdefault("one_segment" if take.segments == 1 else "three_segments", {})
-        a = alignment[alignment["take"] == name].iloc[0]
-        item = {
-            "process_s": float(res.counts["process_s"]),
-            "valid_samples": int(res.counts["valid_samples"]),
-            "samples": int(res.counts["sensor_samples"]),
+    for row in clock.to_dict("records"):
+        out.setdefault(row["rig"], {})[row["take"]] = {"clock_error_max_ms": row["error_max_ms"]}
+    for (rig, take), c in (
+        comparison.groupby(["rig", "take"], sort=False) if len(comparison) else ()
+    ):
+        item = out.setdefault(rig, {}).setdefault(take, {})
+        item["gt_error_rms_vs_pcas"] = {
+            "ours": c["rms_vs_pcas"].tolist(),
+            "unit": "rad/m",
+            "labels": [f"s{s} {ax}" for s, ax in zip(c["segment"], c["axis"])],
         }
-        if "error_max_ms" in a:
-            item["clock_error_max_ms"] = float(a["error_max_ms"])
-        if len(truth_cmp) and name in set(truth_cmp["take"]):
-            c = truth_cmp[truth_cmp["take"] == name]
-            item["gt_error_rms_vs_pcas"] = {
-                "ours": c["rms_vs_pcas"].tolist(),
-                "unit": "rad/m",
-                "labels": [f"s{s} {ax}" for s, ax in zip(c["segment"], c["axis"])],
-            }
-            if "crb_median" in c:
-                item["crb_median"] = {"ours": c["crb_median"].tolist(), "unit": "rad/m"}
-        entry[take.program] = item
-    out["marker_layout"] = DEFAULT_MARKER_LAYOUT
-    out["conditioning_default_well_posed"] = bool(
-        conditioning.loc[DEFAULT_MARKER_LAYOUT, "well_posed"]
-    )
-    out["layout_study_total_rms"] = {
-        lay: [float(v) for v in g["total_rms"]] for lay, g in study.groupby("layout")
-    }
-    smoothed = smooth_detail[smooth_detail["method"] == "smoothed"]
-    out["smoothing"] = {
-        "source": "simulated three-segment takes, one per layout (smoothing_study)",
-        "over_5_rad_per_m": {
-            f"{r.layout} / {r.method}": float(r.over) for r in smooth_summary.itertuples()
-        },
-        "flagged": {
-            r.layout: float(r.flagged)
-            for r in smooth_summary.itertuples()
-            if r.method == "smoothed"
-        },
-        "coverage_1_sigma": {
-            lay: [float(v) for v in g["coverage"]] for lay, g in smoothed.groupby("layout")
-        },
-    }
-    out["marker_layout_check"] = {take: c.results() for take, c in layout_checks.items()}
-    return out
-
-
-def rig_results(
-    rig_table: pd.DataFrame, layout_checks: Mapping[str, Any], data_dir: Any
-) -> dict[str, Any]:
-    """The results of notebook 03 on your rigs (``results_03_ground_truth.json``).
-
-    Parameters
-    ----------
-    rig_table : pandas.DataFrame
-        One row per take: ``rig``, ``take``, ``samples``, ``valid_samples``, ``drift_ppm``
-        (the table ``03_rig_takes``).
-    layout_checks : mapping of str to LayoutCheck
-        Rig name -> :func:`hallnb.data.markerfit.check_marker_layout` of its manipulator.
-    data_dir : str or Path
-        The folder of the rigs.
-
-    Returns
-    -------
-    dict
-        ``source``, ``rigs`` (rig -> take -> ``samples``, ``valid_samples``, ``drift_ppm``)
-        and ``marker_layout_check`` (rig -> :meth:`LayoutCheck.results`).
-    """
-    rigs: dict[str, dict[str, Any]] = {}
-    for row in rig_table.to_dict("records"):
-        rigs.setdefault(row["rig"], {})[row["take"]] = {
-            k: row[k] for k in ("samples", "valid_samples", "drift_ppm")
-        }
-    return {
-        "source": f"your takes in {data_dir}",
-        "rigs": rigs,
-        "marker_layout_check": {rig: c.results() for rig, c in layout_checks.items()},
-    }
+        if "crb_median" in c and c["crb_median"].notna().any():
+            item["crb_median"] = {"ours": c["crb_median"].tolist(), "unit": "rad/m"}
+    return {"vs_truth": out} if out else {}

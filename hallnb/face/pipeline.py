@@ -1,257 +1,392 @@
-"""The chain of stages that the notebooks share: takes -> processed tables -> networks.
+"""The one road: a data folder's rigs through ground truth, strain networks and shapes.
 
-This is part of the face (ARCHITECTURE.md): it wires stages together and no stage imports
-it. Each notebook runs on its own (SPEC section 9): when the previous stage's output is
-missing, these helpers make it with the simulator at the notebook's sizes, and say so.
+Notebooks 02-06 run these steps on any data folder (docs/data.md), a lab's or the
+simulator's: :func:`open_data` is the only place that knows the difference, and only to
+say where the folder is (``data_dir``, or the paper's two rigs simulated under the results
+root by :func:`hallnb.rig.sim.folder.write_data_folder`). The data folder is only read;
+everything made from it goes under the results root ``OUT``
+(:func:`hallnb.face.outputs.output_root`)::
 
-Folder layout under the data root (``data_dir``, default ``<output root>/data``)::
+    OUT/data/simulated/<rig>/...              the paper's rigs (no data_dir given)
+    OUT/tables/groundtruth/<rig>/<take>.csv   ground truth per intact sensor line
+    OUT/tables/clock/<rig>/<take>.json        the clock map (hallnb-clock 1)
+    OUT/data/processed/<rig>/<take>.parquet   training tables (docs/groundtruth.md)
+    OUT/data/models/<rig>/strainnet.npz       one network per sensor (docs/strainnet.md)
+    OUT/tables/predictions/<rig>/<take>.csv   the networks' strains and tip (test takes)
 
-    takes/<name>/               take folders (docs/data.md); simulated ones are named
-                                sim-<N>seg-<program>-dev<device_seed>-seed<seed>
-    processed/<name>.parquet    training tables (docs/groundtruth.md)
-    processed/<name>.clock.json their clock maps (docs/data.md)
-    models/<name>.npz           trained strain networks (docs/strainnet.md)
-
-A real rig's takes go in ``takes/`` under any name; notebooks take their names as
-parameters.
-
-A take too short to measure the board's clock drift gets the drift of a longer take of the
-same board (docs/groundtruth.md): :func:`ensure_processed` gives a simulated test take its
-device's training take's drift (:func:`drift_take`); a real rig's takes go through
-:func:`hallnb.data.takes.process_rig_takes`.
+This is the face (ARCHITECTURE.md): it wires the stages and no stage imports it.
 """
 
 from __future__ import annotations
 
-import json
-import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
+from hallnb.data.folder import Rig, Take, check_rigs, find_rigs
 from hallnb.errors import InputError
 from hallnb.face.outputs import output_root
-from hallnb.paper import DATA
 
 __all__ = [
-    "TEST_PROGRAMS",
-    "TRAIN_TIME_LIMIT_S",
-    "Sizes",
-    "clock_path",
-    "data_root",
-    "drift_take",
-    "ensure_models",
-    "ensure_processed",
-    "ensure_sim_rig",
-    "ensure_sim_take",
-    "model_path",
-    "prepare_inversion_data",
-    "prepare_rig_model",
-    "processed_path",
-    "sim_take_name",
-    "sizes",
-    "take_seed",
+    "RigModel",
+    "RigOutputs",
+    "ground_truth",
+    "load_model",
+    "open_data",
+    "process_rig",
+    "rig_outputs",
+    "rig_tables",
+    "simulated_folder",
+    "train_rig",
     "training_budget",
-    "training_row_counts",
-    "training_rows_text",
 ]
 
-#: The test programs of the paper, per number of segments (Sec. III-B, IV-B, Table III).
-TEST_PROGRAMS: dict[int, tuple[str, ...]] = {
-    1: ("twist-circle",),
-    3: ("cs-y", "cs-yz", "c-torsion", "s-torsion", "combined"),
-}
-
-
-@dataclass(frozen=True)
-class Sizes:
-    """Take durations (s) for one run; ``None`` means the program's natural length."""
-
-    train_seconds: float
-    test_seconds: float | None
-
-
-def sizes(segments: int, quick: bool) -> Sizes:
-    """The training-take length: the paper's 5 min (one segment) and 25 min (three;
-    :data:`hallnb.paper.DATA`), or a quick 60 s / 150 s; test programs at their natural
-    length, or cut to 40 s when quick."""
-    if segments not in (1, 3):
-        raise ValueError(f"segments: expected 1 or 3, got {segments!r}")
-    if quick:
-        return Sizes(60.0 if segments == 1 else 150.0, 40.0)
-    return Sizes(60.0 * DATA[segments].minutes, None)
-
-
 #: Safety net on the training seconds of one network. Epochs and validation early stopping
-#: (:func:`training_budget`) end the training, so a seed gives the same networks on any
-#: machine; a network that this limit stopped has ``history.stop_reason == "time"``.
+#: end the training, so a seed gives the same networks on any machine; a network this
+#: limit stopped has ``history.stop_reason == "time"``.
 TRAIN_TIME_LIMIT_S = 900.0
 
 
-def training_budget(segments: int, quick: bool) -> dict[str, float]:
-    """Most Levenberg-Marquardt epochs per strain network, and the safety time limit.
+def simulated_folder(out_dir: str | Path | None = None) -> Path:
+    """``OUT/data/simulated``: where the paper's rigs are simulated when no data is given.
 
-    Quick: 15 epochs. The paper's sizes: 150 epochs for the one-segment rig (about 19k
-    training rows) and 25 for the three-segment one (about 95k rows per network, an
-    epoch several times dearer); validation early stopping (6 epochs without a new best)
-    may end either sooner. Returns ``{"epochs", "time_limit"}`` for
-    :class:`hallnb.learn.strainnet.TrainOptions`.
+    Parameters
+    ----------
+    out_dir : str or Path, optional
+        The results root.
+
+    Returns
+    -------
+    Path
     """
-    if segments not in (1, 3):
-        raise ValueError(f"segments: expected 1 or 3, got {segments!r}")
-    epochs = 15 if quick else (150 if segments == 1 else 25)
-    return {"epochs": epochs, "time_limit": TRAIN_TIME_LIMIT_S}
+    return output_root(out_dir) / "data" / "simulated"
 
 
-def take_seed(seed: int, program: str) -> int:
-    """The take seed of ``program`` in a run with root ``seed``: the training take uses
-    the seed itself, each test program its own offset (so their noise never repeats)."""
-    offsets = {"train": 0}
-    for progs in TEST_PROGRAMS.values():
-        for k, p in enumerate(progs):
-            offsets.setdefault(p, 101 + k)
-    offsets.setdefault("rate", 201)
-    offsets.setdefault("rotate", 202)
-    return 1000 * int(seed) + offsets.get(program, 300)
-
-
-def data_root(data_dir: str | Path | None = None, out_dir: str | Path | None = None) -> Path:
-    """``data_dir``, or ``<output root>/data`` (see :func:`hallnb.face.outputs.output_root`)."""
-    root = Path(data_dir) if data_dir is not None else output_root(out_dir) / "data"
-    root.mkdir(parents=True, exist_ok=True)
-    return root
-
-
-def sim_take_name(segments: int, program: str, seed: int, device_seed: int = 0) -> str:
-    return f"sim-{segments}seg-{program}-dev{device_seed}-seed{seed}"
-
-
-def ensure_sim_take(
-    segments: int,
-    program: str,
+def open_data(
+    data_dir: str | Path | None = None,
+    out_dir: str | Path | None = None,
     *,
-    seconds: float | None = None,
+    quick: bool = True,
     seed: int = 0,
     device_seed: int = 0,
-    data_dir: str | Path | None = None,
-    out_dir: str | Path | None = None,
-    progress: bool = True,
-) -> Path:
-    """The folder of a simulated take, simulating and writing it if it is missing.
+) -> list[Rig]:
+    """The rigs of a data folder, checked: every problem of the folder is named at once.
 
-    A take already on disk is reused when its ``take.json`` says it has the requested
-    length and its ``manipulator.json`` is the simulator's rig as it is now (the marker
-    layout, say, after an upgrade); otherwise it is made again. Prints what it did.
+    ``data_dir`` ``None`` means the paper's two rigs, simulated into
+    :func:`simulated_folder` where missing (:func:`hallnb.rig.sim.folder.write_data_folder`,
+    as ``hallnb reproduce`` does before the notebooks run); a given folder is only read.
+
+    Parameters
+    ----------
+    data_dir : str or Path, optional
+        The data folder (docs/data.md).
+    out_dir : str or Path, optional
+        The results root.
+    quick, seed, device_seed
+        The simulated folder's sizes and seeds (unused with ``data_dir``).
+
+    Returns
+    -------
+    list of Rig
     """
-    from hallnb.kernels.manipulator import Manipulator
-    from hallnb.rig.sim import default_seconds, make_device, simulate
+    if data_dir is None:
+        from hallnb.rig.sim.folder import write_data_folder
 
-    want = float(seconds) if seconds is not None else default_seconds(program, segments)
-    name = sim_take_name(segments, program, seed, device_seed)
-    folder = data_root(data_dir, out_dir) / "takes" / name
-    meta = folder / "take.json"
-    if meta.exists() and (folder / "serial.log").exists() and (folder / "motive.csv").exists():
-        try:
-            have = float(json.loads(meta.read_text()).get("seconds", -1))
-        except (ValueError, json.JSONDecodeError):
-            have = -1.0
-        try:
-            same_rig = Manipulator.load(folder / "manipulator.json") == (
-                make_device(segments, device_seed).manipulator
-            )
-        except InputError:
-            same_rig = False
-        if abs(have - want) < 1e-6 and same_rig:
-            return folder
-    print(f"simulating {name} ({want:g} s) into {folder}")
-    simulate(segments, program, want, seed, device_seed, folder, progress=progress)
-    return folder
+        data_dir = simulated_folder(out_dir)
+        print(f"no data_dir: the paper's two rigs, simulated into {data_dir}")
+        write_data_folder(data_dir, quick=quick, seed=seed, device_seed=device_seed, progress=False)
+    rigs = find_rigs(data_dir)
+    problems = check_rigs(rigs)
+    if problems:
+        raise InputError(f"{data_dir}: {len(problems)} problem(s):\n  " + "\n  ".join(problems))
+    for rig in rigs:
+        print(
+            f"{rig.name}: {rig.manipulator.n_segments} segment(s); "
+            f"train {[t.name for t in rig.train]}, test {[t.name for t in rig.test]}"
+        )
+    return rigs
 
 
-def processed_path(take_dir: str | Path, data_dir: str | Path | None = None) -> Path:
-    return data_root(data_dir) / "processed" / f"{Path(take_dir).name}.parquet"
+@dataclass(frozen=True)
+class RigOutputs:
+    """Where one rig's results go under a results root (module docstring)."""
+
+    groundtruth: Path
+    predictions: Path
+    clock: Path
+    processed: Path
+    models: Path
+
+    @property
+    def model(self) -> Path:
+        """``OUT/data/models/<rig>/strainnet.npz``."""
+        return self.models / "strainnet.npz"
+
+    def failed(self, take: str) -> Path:
+        """``OUT/data/processed/<rig>/<take>.failed.txt``: why a take has no ground truth."""
+        return self.processed / f"{take}.failed.txt"
 
 
-def clock_path(take_dir: str | Path, data_dir: str | Path | None = None) -> Path:
-    """``processed/<name>.clock.json``: the clock map of a processed take (docs/data.md)."""
-    return data_root(data_dir) / "processed" / f"{Path(take_dir).name}.clock.json"
+def rig_outputs(rig: Rig, out_dir: str | Path | None = None) -> RigOutputs:
+    """The output folders of ``rig`` under the results root.
 
+    Parameters
+    ----------
+    rig : Rig
+    out_dir : str or Path, optional
+        The results root.
 
-def drift_take(take_dir: str | Path) -> Path | None:
-    """The take whose clock drift a simulated test take of the pipeline is processed with.
-
-    The board's drift is measured best on its longest take; in the pipeline that is the
-    device's training take of the same run (:func:`sizes`): for
-    ``sim-<N>seg-<program>-dev<D>-seed<S>`` it is ``sim-<N>seg-train-dev<D>-seed<T>`` in the
-    same folder, ``T = take_seed(S // 1000, "train")``, when that folder is there. ``None``
-    for a training take, a take under another name (a real rig's) or when it is missing.
+    Returns
+    -------
+    RigOutputs
     """
-    take_dir = Path(take_dir)
-    m = re.fullmatch(r"sim-(\d+)seg-(.+)-dev(\d+)-seed(\d+)", take_dir.name)
-    if m is None or m.group(2) == "train":
-        return None
-    seed = take_seed(int(m.group(4)) // 1000, "train")
-    train = take_dir.parent / sim_take_name(int(m.group(1)), "train", seed, int(m.group(3)))
-    return train if (train / "serial.log").exists() else None
+    root = output_root(out_dir)
+    return RigOutputs(
+        groundtruth=root / "tables" / "groundtruth" / rig.name,
+        predictions=root / "tables" / "predictions" / rig.name,
+        clock=root / "tables" / "clock" / rig.name,
+        processed=root / "data" / "processed" / rig.name,
+        models=root / "data" / "models" / rig.name,
+    )
 
 
-def _has_label_columns(table: Path) -> bool:
-    """Whether a processed table has the label columns (``label_status``; tables made
-    before the smoothed ground truth do not, and are made again)."""
-    import pyarrow.parquet as pq
+def _t_us_printed(t_board_s: np.ndarray) -> np.ndarray:
+    return np.rint(np.asarray(t_board_s, dtype=float) * 1e6).astype(np.int64) % (1 << 32)
 
-    try:
-        return "label_status" in pq.read_schema(table).names
-    except (OSError, ValueError):
+
+def groundtruth_frame(processed: Any) -> pd.DataFrame:
+    """The ground-truth CSV of a processed take (:class:`hallnb.data.takes.ProcessedTake`).
+
+    One row per intact sensor line: ``seq``, ``t_us`` (as the board printed it, modulo
+    2**32), ``t_mocap_s`` (the clock map's Motive time, s, in the CSV's own time base
+    Frame / rate), ``q{i}_k1..k3`` per segment (rad/m: torsion, bending y, bending z; NaN
+    where there is no ground truth), ``q{i}_k1_sd..k3_sd`` (the label's standard deviation,
+    rad/m; NaN where unknown), ``label`` (``ok``, ``uncertain`` (flagged: left out of
+    training), ``bridged`` (over an occlusion gap by the motion prior) or ``none``) and
+    ``status`` (``ok``, ``sensor_error``, ``fit_failed`` (the marker fit did not converge)
+    or ``no_mocap`` (occluded, or outside the mocap recording)).
+
+    Parameters
+    ----------
+    processed : hallnb.data.takes.ProcessedTake
+
+    Returns
+    -------
+    pandas.DataFrame
+    """
+    from hallnb.data.tables import strain_columns, strain_sd_columns, table_sizes
+
+    tab = processed.table
+    t = tab["t"].to_numpy(float)
+    out = pd.DataFrame(
+        {
+            "seq": tab["seq"].to_numpy(np.int64) if "seq" in tab else np.arange(t.size),
+            "t_us": _t_us_printed(t),
+            "t_mocap_s": processed.clock.to_mocap(t),
+        }
+    )
+    n_seg = table_sizes(tab)[1]
+    for i in range(1, n_seg + 1):
+        for k, col in enumerate(strain_columns(i), 1):
+            out[f"q{i}_k{k}"] = tab[col].to_numpy(float)
+    for i in range(1, n_seg + 1):
+        for k, col in enumerate(strain_sd_columns(i), 1):
+            out[f"q{i}_k{k}_sd"] = tab[col].to_numpy(float) if col in tab else np.nan
+    labels = np.array(["ok", "uncertain", "bridged", "none"])
+    out["label"] = labels[np.clip(tab["label_status"].to_numpy(np.int64), 0, 3)]
+    fit_bad = tab["fit_status"].to_numpy() != 0 if "fit_status" in tab else np.zeros(t.size, bool)
+    valid, sensor_ok = tab["valid"].to_numpy(bool), tab["sensor_ok"].to_numpy(bool)
+    out["status"] = np.where(
+        valid,
+        "ok",
+        np.where(~sensor_ok, "sensor_error", np.where(fit_bad, "fit_failed", "no_mocap")),
+    )
+    return out
+
+
+def process_rig(rig: Rig, out_dir: str | Path | None = None, **options: Any) -> dict[str, Any]:
+    """Notebook 03's step: the ground truth of every take of ``rig``.
+
+    The takes go through :func:`hallnb.data.takes.process_rig_takes` (the longest first,
+    its clock drift the prior of the others), each with its manipulator. Writes per take
+    the training table, its clock map and the ground-truth CSV (module docstring); a take
+    that cannot be processed (its field does not follow its tracked strains, as in a
+    ``rotate`` take of an undeformed rod) is left out with its reason printed and written
+    to :meth:`RigOutputs.failed`. Nothing is written under the rig's folder.
+
+    Parameters
+    ----------
+    rig : Rig
+    out_dir : str or Path, optional
+        The results root.
+    **options
+        To :func:`hallnb.data.takes.process_take`.
+
+    Returns
+    -------
+    dict
+        Take name -> :class:`hallnb.data.takes.ProcessedTake`, training takes first;
+        takes without ground truth are absent.
+    """
+    from hallnb.data.clock import write_clock_json
+    from hallnb.data.takes import process_rig_takes
+
+    out = rig_outputs(rig, out_dir)
+    for d in (out.groundtruth, out.clock, out.processed):
+        d.mkdir(parents=True, exist_ok=True)
+    errors: dict[str, str] = {}
+    done = process_rig_takes(
+        [t.path for t in rig.takes],
+        manipulators=[t.manipulator_path for t in rig.takes],
+        errors=errors,
+        **options,
+    )
+    for take in rig.takes:
+        out.failed(take.name).unlink(missing_ok=True)
+        if take.name in errors:
+            print(f"{rig.name}/{take.name}: no ground truth: {errors[take.name]}")
+            out.failed(take.name).write_text(errors[take.name] + "\n")
+            continue
+        res = done[take.name]
+        res.table.to_parquet(out.processed / f"{take.name}.parquet", index=False)
+        write_clock_json(res, out.clock / f"{take.name}.json", take=take.name)
+        groundtruth_frame(res).to_csv(out.groundtruth / f"{take.name}.csv", index=False)
+    return done
+
+
+def _newest_input(take: Take) -> float:
+    files = [p for p in take.path.iterdir() if p.is_file()]
+    if take.manipulator_path is not None:
+        files.append(take.manipulator_path)
+    return max((p.stat().st_mtime for p in files), default=0.0)
+
+
+def rig_tables(rig: Rig, out_dir: str | Path | None = None) -> dict[str, pd.DataFrame]:
+    """The processed table of every take of ``rig`` with ground truth, made where missing.
+
+    Reads notebook 03's tables (module docstring); where one is missing or older than
+    its take's files, :func:`process_rig` makes them all again (and says so). A take
+    whose processing failed (:meth:`RigOutputs.failed`) is left out.
+
+    Parameters
+    ----------
+    rig : Rig
+    out_dir : str or Path, optional
+        The results root.
+
+    Returns
+    -------
+    dict
+        Take name -> its processed table (docs/groundtruth.md), training takes first.
+    """
+    o = rig_outputs(rig, out_dir)
+
+    def current(take: Take) -> bool:
+        for p in (o.processed / f"{take.name}.parquet", o.failed(take.name)):
+            if p.is_file() and p.stat().st_mtime >= _newest_input(take):
+                return True
         return False
 
+    if not all(current(t) for t in rig.takes):
+        print(f"{rig.name}: no current ground truth under {o.processed}; making it")
+        process_rig(rig, out_dir)
+    return {
+        t.name: pd.read_parquet(o.processed / f"{t.name}.parquet")
+        for t in rig.takes
+        if not o.failed(t.name).is_file()
+    }
 
-def ensure_processed(
-    take_dir: str | Path,
-    *,
-    data_dir: str | Path | None = None,
-    out_dir: str | Path | None = None,
-    force: bool = False,
-    drift_from: str | Path | None = "auto",
-) -> Path:
-    """The processed training table of a take (Parquet), made by
-    :func:`hallnb.data.takes.process_take` when missing, older than the take or without the
-    label columns (made before the smoothed ground truth), with its
-    clock map beside it (:func:`clock_path`, :func:`hallnb.data.clock.write_clock_json`).
 
-    ``drift_from`` is a longer take of the same board whose clock drift is the prior of
-    this take's (``"auto"``: :func:`drift_take`; ``None``: none): it is processed first
-    (this function), and its drift, where it was fitted on it, goes to ``process_take``
-    (``drift_ppm``, ``drift_from``); the table is made again when that take's clock file is
-    newer.
+def ground_truth(rigs: list[Rig], out_dir: str | Path | None = None) -> dict[str, dict]:
+    """:func:`process_rig` of every rig, with one line per take of what it gave.
+
+    Parameters
+    ----------
+    rigs : list of Rig
+    out_dir : str or Path, optional
+        The results root.
+
+    Returns
+    -------
+    dict
+        Rig name -> :func:`process_rig`.
     """
-    from hallnb.data.clock import DRIFT_FITTED, read_clock_json, write_clock_json
-    from hallnb.data.takes import process_take
+    done = {}
+    for rig in rigs:
+        done[rig.name] = process_rig(rig, out_dir)
+        for name, res in done[rig.name].items():
+            c = res.counts
+            print(
+                f"{rig.name}/{name}: {c['valid_samples']} of {c['sensor_samples']} samples "
+                f"with ground truth, {c['process_s']:.1f} s; {res.clock.summary()}"
+            )
+    return done
 
-    take_dir = Path(take_dir)
-    root = data_root(data_dir, out_dir)
-    out = root / "processed" / f"{take_dir.name}.parquet"
-    clock_out = clock_path(take_dir, root)
-    newest = max((p.stat().st_mtime for p in take_dir.iterdir() if p.is_file()), default=0.0)
-    auto = isinstance(drift_from, str) and drift_from == "auto"
-    src = drift_take(take_dir) if auto else drift_from
-    prior: dict[str, object] = {}
-    if src is not None and Path(src).resolve() != take_dir.resolve():
-        src = Path(src)
-        ensure_processed(src, data_dir=root, drift_from=None)
-        src_clock = read_clock_json(clock_path(src, root))
-        if src_clock.drift_source == DRIFT_FITTED:
-            prior = {"drift_ppm": src_clock.drift_ppm, "drift_from": src.name}
-            newest = max(newest, clock_path(src, root).stat().st_mtime)
-    stale = out.exists() and not _has_label_columns(out)  # made before the label columns
-    if force or stale or not out.exists() or not clock_out.exists() or out.stat().st_mtime < newest:
-        via = f" (clock drift of {prior['drift_from']})" if prior else ""
-        print(f"processing {take_dir.name} into {out}{via}")
-        res = process_take(take_dir, out, **prior)  # type: ignore[arg-type]
-        write_clock_json(res, clock_out, take=take_dir.name)
-    return out
+
+def training_budget(n_segments: int, quick: bool) -> int:
+    """Most Levenberg-Marquardt epochs per strain network.
+
+    Quick: 15 epochs. The paper's sizes: 150 epochs for a one-segment rig (about 19k
+    training rows) and 25 for more segments (about 95k rows per network, an epoch several
+    times dearer); validation early stopping (6 epochs without a new best) may end either
+    sooner.
+
+    Parameters
+    ----------
+    n_segments : int
+    quick : bool
+
+    Returns
+    -------
+    int
+    """
+    return 15 if quick else (150 if n_segments == 1 else 25)
+
+
+@dataclass
+class RigModel:
+    """What :func:`train_rig` made: the networks, where they are, and the data they saw.
+
+    ``t``, ``B``, ``q``: the valid rows of the training takes (board time, field,
+    labels), each take in time order, the takes in the order of their names; ``label_ok``:
+    those whose label may train; ``label_flagged``: those whose label is flagged;
+    ``split``: the time-ordered 70/15/15 split of those rows; ``training_rows``:
+    :func:`training_row_counts`; ``takes``: each training take's name and number of rows,
+    in the order of the rows; ``options``: what the training was given (seed, epochs,
+    time limit, other options), for a twin trained the same way.
+    """
+
+    rig: Rig
+    net: Any
+    path: Path
+    split: Any
+    t: np.ndarray
+    B: np.ndarray
+    q: np.ndarray
+    label_ok: np.ndarray
+    label_flagged: np.ndarray
+    training_rows: dict[str, int]
+    takes: tuple[tuple[str, int], ...] = ()
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def text(self) -> str:
+        """What the training did: rows, split, each network's epochs and stop."""
+        lines = [
+            f"{self.rig.name}: {len(self.B)} valid training rows, split "
+            f"{self.split.sizes()}, networks at {self.path}",
+            f"  {training_rows_text(self.training_rows)}",
+        ]
+        for i, net in enumerate(self.net.nets):
+            h = net.history
+            lines.append(
+                f"  segment {i + 1}: {h.epochs} epochs in {h.seconds:.1f} s, best validation "
+                f"MSE {h.best_val_mse:.2e} (epoch {h.best_epoch}), stop: {h.stop_reason}"
+                + ("  WARNING: stopped by the safety time limit" if h.stop_reason == "time" else "")
+            )
+        return "\n".join(lines)
 
 
 def training_row_counts(train_rows: Any, split: Any) -> dict[str, int]:
@@ -268,15 +403,9 @@ def training_row_counts(train_rows: Any, split: Any) -> dict[str, int]:
     -------
     dict
         ``valid`` (n), ``trained`` (rows of the training and validation blocks that
-        train), ``left_out_flagged`` (rows of those blocks left out: flagged labels),
-        ``test_block`` and ``test_block_flagged`` (the test block keeps every row; how
-        many of them are flagged).
+        train), ``left_out_flagged``, ``test_block`` and ``test_block_flagged``.
     """
     rows = np.asarray(train_rows, dtype=bool)
-    if rows.shape != (split.n,):
-        raise InputError(
-            f"train_rows: expected shape ({split.n},) like the split, got {rows.shape}"
-        )
     fit = np.r_[rows[split.train], rows[split.val]]
     test = rows[split.test]
     return {
@@ -299,248 +428,111 @@ def training_rows_text(counts: dict[str, int]) -> str:
     )
 
 
-def model_path(segments: int, seed: int, device_seed: int = 0, data_dir=None, tag: str = "mocap"):
-    return (
-        data_root(data_dir)
-        / "models"
-        / f"strainnet-{segments}seg-dev{device_seed}-seed{seed}-{tag}.npz"
-    )
-
-
-def ensure_models(
-    segments: int,
-    *,
-    seed: int = 0,
-    device_seed: int = 0,
-    quick: bool = True,
-    data_dir: str | Path | None = None,
+def train_rig(
+    rig: Rig,
+    tables: dict[str, pd.DataFrame],
     out_dir: str | Path | None = None,
-    force: bool = False,
-    **train_options: object,
-) -> Path:
-    """The strain networks of a device (one per sensor), trained if missing or older than
-    the processed training table.
-
-    Trains on the processed training take of the run (made if missing: the simulator at
-    :func:`sizes`, then :func:`ensure_processed`), with time-ordered 70/15/15 splits of its
-    valid rows, on those whose label is ok (``label_ok``: the flagged ones are left out of
-    the training and validation blocks, docs/strainnet.md; printed), and
-    Levenberg-Marquardt (:func:`hallnb.learn.strainnet.train_strainnet`); ``train_options`` go
-    to :class:`hallnb.learn.strainnet.TrainOptions` (default: :func:`training_budget`).
-    """
-    from hallnb.data.tables import read_table
-    from hallnb.learn.strainnet import (
-        StrainNet,
-        StrainNetSet,
-        train_strainnet,
-        training_source,
-    )
-
-    root = data_root(data_dir, out_dir)
-    path = model_path(segments, seed, device_seed, root)
-    sz = sizes(segments, quick)
-    take = ensure_sim_take(
-        segments,
-        "train",
-        seconds=sz.train_seconds,
-        seed=take_seed(seed, "train"),
-        device_seed=device_seed,
-        data_dir=root,
-    )
-    table = ensure_processed(take, data_dir=root)
-    if path.exists() and not force and path.stat().st_mtime >= table.stat().st_mtime:
-        return path
-    d = read_table(table)
-    opts: dict[str, object] = dict(training_budget(segments, quick))
-    opts.update(train_options)
-    print(
-        f"training {segments} strain network(s) on {take.name}: {len(d.B)} valid samples,"
-        f" {int((~d.label_ok).sum())} of them with a flagged label"
-    )
-    net, split = train_strainnet(d.B, d.q, seed=seed, train_rows=d.label_ok, **opts)
-    print(f"  {training_rows_text(training_row_counts(d.label_ok, split))}")
-    if isinstance(net, StrainNet):  # always a set: load_strainnet(path).predict((n, N, 3))
-        net = StrainNetSet([net])
-    for n in net.nets:  # which device and take, for hallnb live and readers of the file
-        n.metadata["trained_on"] = training_source(take, "mocap")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    net.save(path)
-    return path
-
-
-def ensure_sim_rig(
-    segments: int,
-    programs: list[str] | tuple[str, ...] = (),
     *,
     seed: int = 0,
     quick: bool = True,
-    device_seed: int = 0,
-    data_dir: str | Path | None = None,
-    out_dir: str | Path | None = None,
-) -> dict[str, tuple[Path, Path]]:
-    """The training take and the test takes of one simulated rig, made where missing.
-
-    The training take is simulated at :func:`sizes`' training length, each test program at
-    its test length, with :func:`take_seed`; each is processed by :func:`ensure_processed`.
-
-    Parameters
-    ----------
-    segments : int
-        1 or 3: the simulated manipulator (:func:`hallnb.rig.sim.make_device`).
-    programs : sequence of str
-        Test programs (e.g. :data:`TEST_PROGRAMS` ``[segments]``).
-    seed : int
-        Root seed of the run (:func:`take_seed`).
-    quick : bool
-        The quick take lengths (:func:`sizes`).
-    device_seed : int
-        Which simulated rig.
-    data_dir, out_dir : str or Path, optional
-        The data root (:func:`data_root`).
-
-    Returns
-    -------
-    dict
-        ``"train"`` and each program -> ``(take folder, processed table)``.
-    """
-    root = data_root(data_dir, out_dir)
-    sz = sizes(segments, quick)
-    takes = {}
-    for program in ("train", *programs):
-        folder = ensure_sim_take(
-            segments,
-            program,
-            seconds=sz.train_seconds if program == "train" else sz.test_seconds,
-            seed=take_seed(seed, program),
-            device_seed=device_seed,
-            data_dir=root,
-            progress=False,
-        )
-        takes[program] = (folder, ensure_processed(folder, data_dir=root))
-    return takes
-
-
-def prepare_rig_model(
-    segments: int,
-    *,
-    seed: int = 0,
-    quick: bool = True,
-    data_dir: str | Path | None = None,
-    out_dir: str | Path | None = None,
-    test_programs: list[str] | tuple[str, ...] = (),
-    target: str = "pcas",
-    truth_net: bool = True,
+    epochs: int | None = None,
+    time_limit: float = TRAIN_TIME_LIMIT_S,
     **train_options: Any,
-) -> Any:
-    """Train a simulated rig's strain networks and load its takes (made if missing).
+) -> RigModel:
+    """Notebook 04's step: one strain network per sensor on the rig's training takes.
 
-    The takes come from :func:`ensure_sim_rig`; the networks are (re)trained by
-    :func:`ensure_models` with ``train_options`` (:class:`hallnb.learn.strainnet.TrainOptions`),
-    so notebook 05 finds them at :func:`model_path`. With ``truth_net`` and a simulated take,
-    a second set is trained with the same options, split and rows on the true strains
-    (``target``) and saved under the tag ``truth``. Both train on the rows whose label is ok
-    (``label_ok``; flagged labels are left out of the training and validation blocks,
-    docs/strainnet.md); ``train`` and the test takes keep every valid row, for scoring.
+    The valid rows of the training takes (in the order of their names) are concatenated
+    and split in time order 70/15/15 (:func:`hallnb.learn.strainnet.train_strainnet`); those
+    whose label is flagged (``label_ok`` false) are left out of the training and
+    validation blocks (docs/strainnet.md). The set is saved to :attr:`RigOutputs.model`
+    with the rig and takes it was trained on.
 
     Parameters
     ----------
-    segments : int
-        1 or 3: the simulated manipulator.
+    rig : Rig
+    tables : dict
+        :func:`rig_tables`.
+    out_dir : str or Path, optional
+        The results root.
     seed : int
-        Root seed of the takes (:func:`take_seed`) and of the networks' initial weights.
+        The networks' initial weights.
     quick : bool
-        The quick take lengths and training budget (:func:`sizes`, :func:`training_budget`).
-    data_dir, out_dir : str or Path, optional
-        The data root (:func:`data_root`).
-    test_programs : sequence of str
-        Test programs to simulate and load.
-    target : {"pcas", "u"}
-        The true strains (:data:`hallnb.evaluation.strainnet.TRUTH_TARGETS`).
-    truth_net : bool
-        Train the networks on the true strains as well.
+        The quick training budget (:func:`training_budget`).
+    epochs : int, optional
+        Most epochs per network; None: :func:`training_budget`.
+    time_limit : float
+        Safety net per network (s).
     **train_options
         To :class:`hallnb.learn.strainnet.TrainOptions`.
 
     Returns
     -------
-    hallnb.evaluation.strainnet.DeviceRun
+    RigModel
     """
-    from hallnb.evaluation.strainnet import DeviceRun, load_take_arrays
-    from hallnb.learn.strainnet import (
-        StrainNet,
-        StrainNetSet,
-        load_strainnet,
-        time_ordered_split,
-        train_strainnet,
-        training_source,
-    )
+    from hallnb.data.tables import table_arrays
+    from hallnb.learn.strainnet import StrainNet, StrainNetSet, train_strainnet
 
-    root = data_root(data_dir, out_dir)
-    takes = ensure_sim_rig(segments, test_programs, seed=seed, quick=quick, data_dir=root)
-    arrays = {p: load_take_arrays(folder, table, target) for p, (folder, table) in takes.items()}
-    train = arrays.pop("train")
-    path = ensure_models(
-        segments, seed=seed, quick=quick, data_dir=root, force=True, **train_options
-    )
-    net = load_strainnet(path)
-    split = time_ordered_split(len(train.t))
-    net_t, path_t = None, None
-    if truth_net and train.q_truth is not None:
-        if not np.all(np.isfinite(train.q_truth)):
-            raise InputError(f"{train.name}: some table rows match no simulator sample")
-        print(f"training {segments} network(s) on the true strains ({target}) of the same rows")
-        net_t, _ = train_strainnet(
-            train.B, train.q_truth, seed=seed, train_rows=train.label_ok, **train_options
+    names = [t.name for t in rig.train if t.name in tables]
+    parts = [table_arrays(tables[name]) for name in names]
+    if not parts or sum(len(p.B) for p in parts) < 20:
+        raise InputError(
+            f"{rig.path / 'train'}: expected at least 20 sensor samples with ground truth "
+            f"in the training takes, got {sum(len(p.B) for p in parts)}"
         )
-        if isinstance(net_t, StrainNet):
-            net_t = StrainNetSet([net_t])
-        for n in net_t.nets:
-            n.metadata["trained_on"] = training_source(takes["train"][0], "truth")
-        path_t = model_path(segments, seed, 0, root, tag="truth")
-        net_t.save(path_t)
-    counts = training_row_counts(train.label_ok, split)
-    return DeviceRun(segments, train, split, net, path, net_t, path_t, arrays, counts)
+    t = np.concatenate([p.t for p in parts])
+    B = np.concatenate([p.B for p in parts])
+    q = np.concatenate([p.q for p in parts])
+    label_ok = np.concatenate([p.label_ok for p in parts])
+    flagged = np.concatenate([p.label_flagged for p in parts])
+    n_epochs = epochs or training_budget(rig.manipulator.n_segments, quick)
+    print(
+        f"training {rig.manipulator.n_segments} network(s) of {rig.name}: at most {n_epochs} epochs"
+    )
+    options = {"seed": seed, "epochs": n_epochs, "time_limit": time_limit, **train_options}
+    net, split = train_strainnet(B, q, train_rows=label_ok, **options)
+    if isinstance(net, StrainNet):
+        net = StrainNetSet([net])
+    for n in net.nets:
+        n.metadata["trained_on"] = {
+            "rig": rig.name,
+            "takes": [t.name for t in rig.train],
+            "labels": "mocap",
+            "source": rig.source(rig.train),
+        }
+    path = rig_outputs(rig, out_dir).model
+    path.parent.mkdir(parents=True, exist_ok=True)
+    net.save(path)
+    counts = training_row_counts(label_ok, split)
+    takes = tuple((name, len(p.t)) for name, p in zip(names, parts))
+    return RigModel(rig, net, path, split, t, B, q, label_ok, flagged, counts, takes, options)
 
 
-def prepare_inversion_data(
-    segments: list[int] | tuple[int, ...],
-    *,
-    seed: int = 0,
-    quick: bool = True,
-    device_seed: int = 0,
-    data_dir: str | Path | None = None,
-    out_dir: str | Path | None = None,
-) -> dict[int, dict[str, Any]]:
-    """Notebook 06's data: per simulated rig, its takes (:func:`ensure_sim_rig` with the
-    :data:`TEST_PROGRAMS`) as :func:`hallnb.evaluation.inversion.load_rig_takes` arrays.
+def load_model(rig: Rig, out_dir: str | Path | None = None, *, seed: int = 0, quick: bool = True):
+    """The rig's networks from notebook 04 (:attr:`RigOutputs.model`), trained here at
+    :func:`train_rig`'s defaults where missing or older than the training tables.
 
     Parameters
     ----------
-    segments : sequence of int
-        The rigs (1 and/or 3 segments).
-    seed, quick, device_seed, data_dir, out_dir
-        As in :func:`ensure_sim_rig`.
+    rig : Rig
+    out_dir : str or Path, optional
+        The results root.
+    seed : int
+        Initial weights, where it trains.
+    quick : bool
+        The quick training budget, where it trains.
 
     Returns
     -------
-    dict
-        Segments -> :func:`hallnb.evaluation.inversion.load_rig_takes`.
+    hallnb.learn.strainnet.StrainNetSet
     """
-    from hallnb.evaluation.inversion import load_rig_takes
+    from hallnb.learn.strainnet import load_strainnet
 
-    root = data_root(data_dir, out_dir)
-    return {
-        n: load_rig_takes(
-            ensure_sim_rig(
-                n,
-                TEST_PROGRAMS[n],
-                seed=seed,
-                quick=quick,
-                device_seed=device_seed,
-                data_dir=root,
-            ),
-            n,
-            device_seed,
-        )
-        for n in segments
-    }
+    o = rig_outputs(rig, out_dir)
+    tables = rig_tables(rig, out_dir)
+    newest = max(
+        (o.processed / f"{t.name}.parquet").stat().st_mtime for t in rig.train if t.name in tables
+    )
+    if not o.model.is_file() or o.model.stat().st_mtime < newest:
+        print(f"{rig.name}: no current networks from notebook 04 at {o.model}; training them")
+        return train_rig(rig, tables, out_dir, seed=seed, quick=quick).net
+    return load_strainnet(o.model)

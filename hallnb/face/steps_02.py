@@ -1,295 +1,275 @@
-"""The steps of notebook 02 (acquisition): what to record and simulate, and where.
+"""Notebook 02's steps: what each take's ``serial.log`` holds, a recording, the Earth's field.
 
-Wiring only (ARCHITECTURE.md): the recording goes through
-:func:`hallnb.rig.board.recorder.record_take`, the simulated takes through
-:func:`hallnb.face.pipeline.ensure_sim_take`; what they hold is read by
-:mod:`hallnb.evaluation.acquisition`.
+Wiring only (ARCHITECTURE.md): the captures are read by
+:func:`hallnb.rig.board.reader.read_capture` and a port is recorded by
+:func:`hallnb.rig.board.recorder.record_take`; the notebook draws what these return.
+Every function runs on the rigs of any data folder (:func:`hallnb.face.pipeline.open_data`).
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from hallnb.face import pipeline
-from hallnb.face.outputs import save_figure
-from hallnb.rig.board.recorder import Recording
+import numpy as np
+import pandas as pd
+
+from hallnb import paper
+from hallnb.data.folder import Rig
+from hallnb.face.outputs import output_root
+from hallnb.rig.board.reader import Capture, read_capture
 
 __all__ = [
-    "AcquisitionRun",
-    "chain_takes",
-    "earth_field_takes",
-    "plan",
+    "EARTH_WINDOW",
+    "EarthFieldCheck",
+    "earth_field_check",
+    "read_captures",
     "record",
-    "save_train_fields",
-    "train_take_name",
+    "sample_counts",
+    "takes_table",
 ]
 
-
-@dataclass(frozen=True)
-class AcquisitionRun:
-    """What one run of notebook 02 does.
-
-    Attributes
-    ----------
-    root : Path
-        The data root: simulated takes and the recording go under ``root / "takes"``.
-    port : str
-        The port or pyserial URL to record from.
-    record_seconds : float
-        Wall seconds to record (s).
-    segments : tuple of int
-        The segment counts to simulate.
-    own_takes : bool
-        A ``data_dir`` of takes was given: they are checked, nothing is simulated.
-    record : bool
-        Record from ``port`` (not when it is the simulated board and ``own_takes``).
-    simulate : bool
-        Simulate the takes of the data chain (``generate`` and not ``own_takes``).
-    quick : bool
-        The quick take lengths (:func:`hallnb.face.pipeline.sizes`).
-    t_start : float
-        ``time.monotonic()`` at the start of the run (s).
-    """
-
-    root: Path
-    port: str
-    record_seconds: float
-    segments: tuple[int, ...]
-    own_takes: bool
-    record: bool
-    simulate: bool
-    quick: bool
-    t_start: float
+#: Samples averaged against the sensor noise in the Earth-field check: 0.5 s at 90 Hz.
+EARTH_WINDOW = 45
+#: The test take whose rod is turned undeformed (Sec. III-A's check).
+ROTATE_TAKE = "rotate"
 
 
-def plan(
-    port: str,
-    *,
-    out_dir: str | None = None,
-    data_dir: str | None = None,
-    quick: bool = True,
-    record_seconds: float | None = None,
-    segments: int | list[int] = (1, 3),
-    generate: bool = True,
-) -> AcquisitionRun:
-    """The run of notebook 02 for its parameters; prints where the takes go.
+def read_captures(rigs: list[Rig]) -> dict[str, dict[str, Capture]]:
+    """Every take's ``serial.log``, read once.
 
     Parameters
     ----------
-    port : str
-        The port or pyserial URL to record from (``hallsim://...``, ``/dev/ttyACM0``).
-    out_dir : str, optional
-        The results root (:func:`hallnb.face.outputs.output_root`).
-    data_dir : str, optional
-        A folder of your takes: checked, nothing simulated and nothing written there.
-    quick : bool
-        The small sizes: 3 s of recording instead of 30 s when ``record_seconds`` is None,
-        and the quick take lengths.
-    record_seconds : float, optional
-        Wall seconds to record (s).
-    segments : int or list of int
-        The segment counts to simulate (1 and/or 3).
-    generate : bool
-        Simulate the takes of the data chain too.
+    rigs : list of Rig
 
     Returns
     -------
-    AcquisitionRun
+    dict
+        Rig name -> take name -> :class:`hallnb.rig.board.reader.Capture`.
     """
-    t_start = time.monotonic()
-    seconds = record_seconds or (3.0 if quick else 30.0)
-    seg = (segments,) if isinstance(segments, int) else tuple(int(s) for s in segments)
-    own_takes = data_dir is not None
-    root = pipeline.data_root(None, out_dir)
-    print(f"data root: {root}; record {seconds:g} s from {port}")
-    if own_takes:
-        print(f"data_dir given: your takes in {data_dir} are checked; nothing is simulated")
-    return AcquisitionRun(
-        root=root,
-        port=port,
-        record_seconds=seconds,
-        segments=seg,
-        own_takes=own_takes,
-        record=not (own_takes and port.startswith("hallsim://")),
-        simulate=generate and not own_takes,
-        quick=quick,
-        t_start=t_start,
-    )
+    return {r.name: {t.name: read_capture(t.path / "serial.log") for t in r.takes} for r in rigs}
 
 
-def record(run: AcquisitionRun, take_name: str = "recorded") -> Recording | None:
-    """Record ``run.record_seconds`` from ``run.port`` into ``<root>/takes/<take_name>``.
-
-    The folder is replaced if it exists; in JupyterLab the field is drawn while it records
-    (:class:`hallnb.rig._plot.LiveFieldPlot`). From the simulated board, its manipulator is
-    saved beside the log (``manipulator.json``), for a complete take folder. Prints what
-    was recorded.
+def takes_table(rigs: list[Rig], captures: dict[str, dict[str, Capture]]) -> pd.DataFrame:
+    """What each take's ``serial.log`` holds (the table ``02_takes``).
 
     Parameters
     ----------
-    run : AcquisitionRun
-        From :func:`plan`.
+    rigs : list of Rig
+    captures : dict
+        :func:`read_captures`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per take: ``rig``, ``take``, ``role``, ``source`` (simulated or
+        recorded), ``sensors``, ``frames``, ``board_s`` (board time spanned, s),
+        ``rate_hz`` (frames per board second) beside ``banner_rate_hz``, ``lost_frames``
+        (sequence numbers missing), ``dropped_lines`` (all reasons), ``bad_checksum``,
+        ``malformed``, ``diagnostics`` (``!`` lines), ``error_frames`` (a sensor's ERROR
+        bit set) and ``resets``.
+    """
+    rows = []
+    for rig in rigs:
+        for take in rig.takes:
+            c = captures[rig.name][take.name]
+            span = float(np.ptp(c.t_board_s)) if c.n_frames > 1 else 0.0
+            k = c.counters
+            rows.append(
+                {
+                    "rig": rig.name,
+                    "take": take.name,
+                    "role": take.role,
+                    "source": "simulated" if take.simulated else "recorded",
+                    "sensors": c.n_sensors,
+                    "frames": c.n_frames,
+                    "board_s": span,
+                    "rate_hz": (c.n_frames - 1) / span if span > 0 else float("nan"),
+                    "banner_rate_hz": c.banner.rate,
+                    "lost_frames": k.seq_missing,
+                    "dropped_lines": k.dropped_lines,
+                    "bad_checksum": k.bad_checksum,
+                    "malformed": k.malformed,
+                    "diagnostics": k.diagnostics,
+                    "error_frames": k.error_frames,
+                    "resets": k.resets,
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def record(
+    port: str | None,
+    seconds: float,
+    out_dir: str | Path | None = None,
+    take_name: str = "recorded",
+) -> Any:
+    """Record ``seconds`` from ``port`` into ``OUT/recordings/<take_name>`` (replaced if
+    there), drawing the field live in JupyterLab; ``None`` records nothing.
+
+    From the simulated board (``hallsim://``) its manipulator is saved beside the log,
+    for a complete take folder.
+
+    Parameters
+    ----------
+    port : str or None
+        A serial port or pyserial URL (``/dev/ttyACM0``, ``hallsim://...``).
+    seconds : float
+        Wall seconds to record.
+    out_dir : str or Path, optional
+        The results root.
     take_name : str
-        The take folder's name.
+        The recording's folder name.
 
     Returns
     -------
-    Recording or None
-        :func:`hallnb.rig.board.recorder.record_take`'s; ``None`` when ``run.record`` is
-        false (the simulated board with your takes).
+    hallnb.rig.board.recorder.Recording or None
     """
-    from hallnb.face.interactive import is_interactive
+    from hallnb._progress import is_interactive
     from hallnb.rig._plot import LiveFieldPlot
     from hallnb.rig.board.protocol_hallsim import parse_url
     from hallnb.rig.board.recorder import record_take
     from hallnb.rig.sim import make_device
 
-    if not run.record:
-        print(
-            "no recording: port is the simulated board and data_dir is given"
-            " (set port to your board)"
-        )
+    if port is None:
+        print("no port: nothing recorded (set port to your board, e.g. /dev/ttyACM0)")
         return None
-    port = run.port
-    rec_dir = run.root / "takes" / take_name
+    folder = output_root(out_dir) / "recordings" / take_name
     live = LiveFieldPlot(window_s=10.0) if is_interactive() else None
     hooks = {"on_event": live.on_event, "progress": live.on_progress} if live else {}
-    rec = record_take(port, run.record_seconds, rec_dir, if_exists="replace", **hooks)
-    if port.startswith("hallsim://"):  # the simulated board's manipulator, for a complete folder
+    rec = record_take(port, seconds, folder, if_exists="replace", **hooks)
+    if port.startswith("hallsim://"):
         u = parse_url(port)
-        make_device(u["segments"], u["device_seed"]).manipulator.save(rec_dir / "manipulator.json")
+        make_device(u["segments"], u["device_seed"]).manipulator.save(folder / "manipulator.json")
     cap, s = rec.capture, rec.summary
     print(
-        f"{rec_dir}: {cap.n_frames} frames of {cap.n_sensors} sensor(s) in {s.elapsed_s:.1f} s "
+        f"{folder}: {cap.n_frames} frames of {cap.n_sensors} sensor(s) in {s.elapsed_s:.1f} s "
         f"({s.end_reason}); delivered {rec.delivered_hz:.0f} frames/s, board rate "
         f"{rec.frame_rate_hz:.2f} Hz\n{cap.banner.format()}"
     )
     return rec
 
 
-def train_take_name(segments: int) -> str:
-    """The name of a simulated rig's training take in :func:`chain_takes`."""
-    return f"{segments}seg train"
+def sample_counts(rigs: list[Rig], captures: dict[str, dict[str, Capture]]) -> dict[str, Any]:
+    """The sensor frames of each rig's training takes beside the paper's sample counts.
 
-
-def chain_takes(
-    run: AcquisitionRun,
-    data_dir: str | Path | None = None,
-    *,
-    seed: int = 0,
-    device_seed: int = 0,
-) -> dict[str, Path]:
-    """The takes of the data chain: your takes, or the simulated ones, made where missing.
-
-    With your takes (``run.own_takes``): every folder under ``data_dir`` with a
-    ``serial.log``, named by its path relative to ``data_dir``. Otherwise, when
-    ``run.simulate``, for each segment count the training take and the paper's test programs
-    (:data:`hallnb.face.pipeline.TEST_PROGRAMS`) at :func:`hallnb.face.pipeline.sizes`, from one
-    simulated device (:func:`hallnb.face.pipeline.ensure_sim_take`; a take on disk at the
-    right length is reused).
+    The paper reports 28,450 aligned samples for one segment (5 min) and 150,054 for three
+    (25 min; :data:`hallnb.paper.DATA`). The first rig of each kind gives the headline
+    ``one_segment.samples`` / ``three_segments.samples``.
 
     Parameters
     ----------
-    run : AcquisitionRun
-        From :func:`plan`.
-    data_dir : str or Path, optional
-        The folder of your takes (with ``run.own_takes``).
-    seed : int
-        Root of the take seeds (:func:`hallnb.face.pipeline.take_seed`).
-    device_seed : int
-        The simulated device, shared by all its takes.
+    rigs : list of Rig
+    captures : dict
+        :func:`read_captures`.
 
     Returns
     -------
     dict
-        Take name (``"<n>seg <program>"`` for simulated takes) -> take folder.
+        ``one_segment`` / ``three_segments`` -> ``{"samples": {"ours", "paper", "unit",
+        "source"}, "train_seconds"}`` for the rigs of that kind.
     """
-    takes: dict[str, Path] = {}
-    if run.own_takes:
-        for p in sorted(pipeline.data_root(data_dir).glob("**/serial.log")):
-            takes[str(p.parent.relative_to(data_dir))] = p.parent
-    elif run.simulate:
-        for n in run.segments:
-            sz = pipeline.sizes(n, run.quick)
-            for program in ("train", *pipeline.TEST_PROGRAMS[n]):
-                sec = sz.train_seconds if program == "train" else sz.test_seconds
-                name = train_take_name(n) if program == "train" else f"{n}seg {program}"
-                takes[name] = pipeline.ensure_sim_take(
-                    n,
-                    program,
-                    seconds=sec,
-                    seed=pipeline.take_seed(seed, program),
-                    device_seed=device_seed,
-                    data_dir=run.root,
-                )
-    return takes
+    out: dict[str, Any] = {}
+    for rig in rigs:
+        n = rig.manipulator.n_segments
+        key = {1: "one_segment", 3: "three_segments"}.get(n)
+        if key is None or key in out:
+            continue
+        caps = [captures[rig.name][t.name] for t in rig.train]
+        out[key] = {
+            "samples": {
+                "ours": sum(c.n_frames for c in caps),
+                "paper": paper.DATA[n].samples,
+                "unit": "",
+                "source": rig.source(rig.train),
+            },
+            "train_seconds": sum(float(np.ptp(c.t_board_s)) for c in caps if c.n_frames > 1),
+        }
+    return out
 
 
-def save_train_fields(
-    run: AcquisitionRun, takes: dict[str, Path], out_dir: str | None = None
-) -> list[Path]:
-    """The field of each simulated training take over its first minute, saved as
-    ``figures/02_fields_train_<n>seg.png``
-    (:func:`hallnb.evaluation.acquisition.plot_train_fields`).
+@dataclass(frozen=True)
+class EarthFieldCheck:
+    """The paper's Earth-field check (Sec. III-A) on the rigs with a ``rotate`` take.
+
+    Attributes
+    ----------
+    table : pandas.DataFrame
+        One row per (rig, sensor): ``orientation_uT`` (the largest change of the field,
+        averaged over :data:`EARTH_WINDOW` samples, from its value at rest while the
+        undeformed rod is turned), ``deformation_mean_uT`` (the mean change over the
+        rig's training takes from the same rest value) and ``ratio_percent``.
+    headline : dict or None
+        The results entry ``earth_field_measured`` of the rig with the most segments:
+        the mean over its sensors beside the paper's (:data:`hallnb.paper.EARTH_FIELD`).
+    missing : list of str
+        The rigs without a ``rotate`` take.
+    """
+
+    table: pd.DataFrame
+    headline: dict[str, Any] | None
+    missing: list[str]
+
+
+def earth_field_check(
+    rigs: list[Rig], captures: dict[str, dict[str, Capture]], window: int = EARTH_WINDOW
+) -> EarthFieldCheck:
+    """The Earth-field check of every rig whose test takes hold a ``rotate`` take.
+
+    Per sensor: the largest distance of the field (a moving mean over ``window``
+    samples) from its value at rest over the ``rotate`` take (orientation alone), and the
+    mean distance over the training takes from the same rest value (deformation;
+    :func:`hallnb.rig._plot.earth_field_check`).
 
     Parameters
     ----------
-    run : AcquisitionRun
-        From :func:`plan`; nothing is drawn unless ``run.simulate``.
-    takes : dict
-        :func:`chain_takes`.
-    out_dir : str, optional
-        The results root.
+    rigs : list of Rig
+    captures : dict
+        :func:`read_captures`.
+    window : int
+        Samples averaged against the sensor noise (45: 0.5 s at 90 Hz).
 
     Returns
     -------
-    list of Path
-        The figures written.
+    EarthFieldCheck
     """
-    from hallnb.evaluation.acquisition import plot_train_fields
-    from hallnb.rig.board.reader import read_capture
+    from hallnb.rig._plot import earth_field_check as check
 
-    paths = []
-    for n in run.segments if run.simulate else ():
-        c = read_capture(takes[train_take_name(n)] / "serial.log")
-        fig = plot_train_fields(c, n)
-        paths.append(save_figure(fig, f"02_fields_train_{n}seg", out_dir))
-    return paths
-
-
-def earth_field_takes(
-    run: AcquisitionRun, takes: dict[str, Path], *, seed: int = 0, device_seed: int = 0
-) -> tuple[dict[int, Path], dict[int, Path]]:
-    """The takes of the Earth-field check: per simulated rig, its training take and a
-    ``rotate`` take of the same device (the undeformed rod turned by +-150 deg about the
-    vertical, then tilted by 30 deg all around), simulated where missing.
-
-    Parameters
-    ----------
-    run : AcquisitionRun
-        From :func:`plan`; no takes unless ``run.simulate``.
-    takes : dict
-        :func:`chain_takes`.
-    seed : int
-        Root of the take seeds.
-    device_seed : int
-        The simulated device.
-
-    Returns
-    -------
-    train, rotate : dict of int to Path
-        Segments -> take folder, in the order of ``run.segments``.
-    """
-    train, rotate = {}, {}
-    for n in run.segments if run.simulate else ():
-        train[n] = takes[train_take_name(n)]
-        rotate[n] = pipeline.ensure_sim_take(
-            n,
-            "rotate",
-            seed=pipeline.take_seed(seed, "rotate"),
-            device_seed=device_seed,
-            data_dir=run.root,
-        )
-    return train, rotate
+    rows, heads, missing = [], {}, []
+    for rig in rigs:
+        if ROTATE_TAKE not in {t.name for t in rig.test}:
+            missing.append(rig.name)
+            continue
+        b_train = np.concatenate([captures[rig.name][t.name].B for t in rig.train])
+        turned, deformed = check(captures[rig.name][ROTATE_TAKE].B, b_train, window=window)
+        for i, (o, d) in enumerate(zip(turned, deformed)):
+            rows.append(
+                {
+                    "rig": rig.name,
+                    "sensor": i + 1,
+                    "orientation_uT": o * 1e6,
+                    "deformation_mean_uT": d * 1e6,
+                    "ratio_percent": 100 * o / d,
+                }
+            )
+        heads[rig.manipulator.n_segments] = (rig, turned, deformed)
+    headline = None
+    if heads:
+        rig, turned, deformed = heads[max(heads)]
+        src = rig.source(tuple(t for t in rig.takes if t.role == "train" or t.name == ROTATE_TAKE))
+        headline = {
+            "orientation": {
+                "ours": turned.mean() * 1e6,
+                "paper": paper.EARTH_FIELD.orientation_uT,
+                "unit": "uT",
+                "source": f"{src}; mean over sensors of the largest change",
+            },
+            "deformation": {
+                "ours": deformed.mean() * 1e6,
+                "paper": paper.EARTH_FIELD.deformation_uT,
+                "unit": "uT",
+                "source": f"{src}; mean change over the training takes",
+            },
+        }
+    return EarthFieldCheck(pd.DataFrame(rows), headline, missing)

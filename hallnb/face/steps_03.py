@@ -1,333 +1,193 @@
-"""The steps of notebook 03 (ground truth): which takes, processed in which order, and the
-figures saved from them.
+"""Notebook 03's steps: the ground truth of every take, and what a lab can see of its quality.
 
-Wiring only (ARCHITECTURE.md): the takes come from :func:`hallnb.face.pipeline.ensure_sim_take`
-(or your rigs, :mod:`hallnb.face.rigdata`), go through :func:`hallnb.data.takes.process_rig_takes`,
-and are scored by :mod:`hallnb.evaluation.groundtruth`.
+Wiring only (ARCHITECTURE.md): the takes are processed by
+:func:`hallnb.face.pipeline.ground_truth`; these gather per take what the ground-truth
+stage reports (the clock map, labels, the eq. (7) fit's residuals and counts) and check
+each multi-segment rig's marker layout (:func:`hallnb.data.markerfit.check_marker_layout`).
 """
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
-from hallnb.evaluation.groundtruth import (
-    GroundTruthTake,
-    alignment_figure,
-    plot_smoothing,
-    strain_figures,
-)
-from hallnb.face import pipeline
-from hallnb.face.outputs import save_figure
-from hallnb.kernels.manipulator import Manipulator
+from hallnb.data.folder import Rig
+from hallnb.data.markerfit import LABEL_UNCERTAIN
+from hallnb.face.pipeline import rig_outputs
 
-__all__ = [
-    "check_marker_layouts",
-    "list_takes",
-    "process_takes",
-    "process_your_rigs",
-    "save_alignment_figures",
-    "save_smoothing_figures",
-    "save_strain_figures",
-]
+__all__ = ["fit_counts_table", "layout_checks", "marker_residual_table", "results", "takes_table"]
 
 
-def list_takes(
-    root: Path,
-    segments: list[int],
-    *,
-    quick: bool = True,
-    seed: int = 0,
-    test_programs: bool = True,
-    train_seconds: float | None = None,
-    test_seconds: float | None = None,
-    takes: list[str] | None = None,
-    data_dir: str | None = None,
-) -> list[tuple[int, str, Path]]:
-    """The takes notebook 03 processes: named ones, or the simulated training and test takes
-    (:func:`hallnb.face.pipeline.ensure_sim_take`, made where missing).
+def takes_table(
+    rigs: list[Rig], gt: dict[str, dict], out_dir: str | Path | None = None
+) -> pd.DataFrame:
+    """One row per take (the table ``03_takes``): what its ground truth holds.
 
     Parameters
     ----------
-    root : Path
-        The data root (:func:`hallnb.face.pipeline.data_root`).
-    segments : list of int
-        The simulated manipulators (1 and/or 3).
-    quick : bool
-        The quick take lengths (:func:`hallnb.face.pipeline.sizes`).
-    seed : int
-        Root of the take seeds (:func:`hallnb.face.pipeline.take_seed`).
-    test_programs : bool
-        Also the test programs (:data:`hallnb.face.pipeline.TEST_PROGRAMS`).
-    train_seconds, test_seconds : float, optional
-        Take lengths (s); ``None``: :func:`hallnb.face.pipeline.sizes`.
-    takes : list of str, optional
-        Take folder names under ``root / "takes"`` (else under ``data_dir``); then nothing
-        is simulated.
-    data_dir : str, optional
-        Where named takes are looked for when not under ``root / "takes"``.
+    rigs : list of Rig
+    gt : dict
+        :func:`hallnb.face.pipeline.ground_truth`.
+    out_dir : str or Path, optional
+        The results root (where a failed take's reason was written).
 
     Returns
     -------
-    list of (int, str, Path)
-        ``(segments, program, folder)`` per take; the program is ``"take"`` for named ones.
+    pandas.DataFrame
+        ``rig``, ``take``, ``role``, ``samples``, ``valid_samples`` (with ground truth),
+        ``flagged`` (share of them with a flagged label), ``first_line_motive_s``,
+        ``drift_ppm``, ``drift_source``, ``window_lag_rms_ms``, ``correlation`` (the field
+        against its model in the strains), ``process_s``; a take without ground truth has
+        its reason in ``no_ground_truth``.
     """
-    out = []
-    if takes is not None:
-        for name in takes:
-            folder = root / "takes" / name
-            if not folder.exists():
-                folder = Path(data_dir) / name
-            out.append((Manipulator.load(folder / "manipulator.json").n_segments, "take", folder))
-        return out
-    for n in segments:
-        sz = pipeline.sizes(n, quick)
-        programs = {"train": train_seconds if train_seconds is not None else sz.train_seconds}
-        if test_programs:
-            tt = test_seconds if test_seconds is not None else sz.test_seconds
-            programs.update({prog: tt for prog in pipeline.TEST_PROGRAMS[n]})
-        for prog, seconds in programs.items():
-            folder = pipeline.ensure_sim_take(
-                n,
-                prog,
-                seconds=seconds,
-                seed=pipeline.take_seed(seed, prog),
-                data_dir=root,
-                progress=False,
+    rows = []
+    for rig in rigs:
+        for take in rig.takes:
+            row: dict[str, Any] = {"rig": rig.name, "take": take.name, "role": take.role}
+            res = gt[rig.name].get(take.name)
+            if res is None:
+                why = rig_outputs(rig, out_dir).failed(take.name)
+                row["no_ground_truth"] = why.read_text().strip() if why.is_file() else "?"
+                rows.append(row)
+                continue
+            c, k, tab = res.counts, res.clock, res.table
+            valid = tab["valid"].to_numpy(bool)
+            row.update(
+                samples=int(c["sensor_samples"]),
+                valid_samples=int(c["valid_samples"]),
+                flagged=float(np.mean(tab["label_status"].to_numpy()[valid] == LABEL_UNCERTAIN)),
+                first_line_motive_s=k.first_line_mocap_s,
+                drift_ppm=k.drift_ppm,
+                drift_source=k.drift_source,
+                window_lag_rms_ms=1e3 * k.residual_s,
+                correlation=k.correlation,
+                process_s=c["process_s"],
             )
-            out.append((n, prog, folder))
-    return out
+            rows.append(row)
+    return pd.DataFrame(rows)
 
 
-def process_takes(listed: list[tuple[int, str, Path]], root: Path) -> dict[str, GroundTruthTake]:
-    """Process the takes of each manipulator together (:func:`hallnb.data.takes.process_rig_takes`:
-    the drift of the longest take's clock is the others' prior, docs/groundtruth.md) into
-    ``root / "processed"``; prints what each gave.
+def layout_checks(rigs: list[Rig], *, quick: bool = True, seed: int = 0) -> dict[str, Any]:
+    """The conditioning of eq. (7) for each multi-segment rig's own markers; prints each
+    one's warnings (a segment whose Cramér-Rao bound exceeds 1 rad/m, and the marker that
+    would help most).
 
     Parameters
     ----------
-    listed : list of (int, str, Path)
-        :func:`list_takes`.
-    root : Path
-        The data root.
-
-    Returns
-    -------
-    dict
-        Take folder name -> :class:`~hallnb.evaluation.groundtruth.GroundTruthTake`, in the
-        order of ``listed`` grouped by manipulator.
-    """
-    from hallnb.data.takes import process_rig_takes
-
-    done: dict[str, GroundTruthTake] = {}
-    for n_rig in dict.fromkeys(n for n, _, _ in listed):
-        rig = [(n, prog, folder) for n, prog, folder in listed if n == n_rig]
-        t0 = time.perf_counter()
-        results = process_rig_takes([folder for _, _, folder in rig], root / "processed")
-        wall_rig = time.perf_counter() - t0
-        print(f"{len(rig)} take(s) of the {n_rig}-segment manipulator in {wall_rig:.1f} s")
-        for n, prog, folder in rig:
-            res = results[folder.name]
-            done[folder.name] = GroundTruthTake(folder.name, n, prog, folder, res)
-            out = root / "processed" / f"{folder.name}.parquet"
-            print(
-                f"{folder.name}: {res.counts['sensor_samples']} samples, "
-                f"{res.counts['valid_samples']} valid, "
-                f"{res.counts['process_s']:.1f} s -> {out}; {res.clock.summary()}"
-            )
-            if res.base_frame.method == "bodies":  # one segment: the rigid bodies' offsets
-                print(res.base_frame.offsets_table().round(3).to_string(index=False))
-    return done
-
-
-def check_marker_layouts(
-    takes: dict[str, GroundTruthTake], *, quick: bool = True, seed: int = 0
-) -> dict[str, Any]:
-    """The conditioning of eq. (7) for each three-segment manipulator's own markers, once
-    per manipulator (:func:`hallnb.data.markerfit.check_marker_layout`); prints its warnings.
-
-    Parameters
-    ----------
-    takes : dict
-        :func:`process_takes`.
+    rigs : list of Rig
     quick : bool
         50 random strain samples instead of 200.
-    seed : int
-        The samples' seed.
-
-    Returns
-    -------
-    dict
-        Name of the first marker take of each manipulator -> its ``LayoutCheck``.
-    """
-    from hallnb.data.markerfit import check_marker_layout
-
-    checks: dict[str, Any] = {}
-    seen: list[Manipulator] = []
-    for name, take in takes.items():
-        if take.result.fit is None:
-            continue
-        man = Manipulator.load(take.folder / "manipulator.json")
-        if man.n_segments == 3 and not any(m == man for m in seen):
-            check = check_marker_layout(man, n_samples=50 if quick else 200, seed=seed)
-            seen.append(man)
-            checks[name] = check
-            print(f"marker layout of {name}:", "no warning" if check.ok else "WARNING")
-            for msg in check.messages:
-                print("  " + msg)
-    return checks
-
-
-def save_alignment_figures(takes: dict[str, GroundTruthTake], out_dir: str | None = None) -> Any:
-    """The clock map of each training (or named) take, saved as
-    ``figures/03_alignment_<n>seg.png`` (:func:`hallnb.evaluation.groundtruth.alignment_figure`).
-
-    Parameters
-    ----------
-    takes : dict
-        :func:`process_takes`.
-    out_dir : str, optional
-        The results root.
-
-    Returns
-    -------
-    matplotlib.figure.Figure or None
-        The last figure saved.
-    """
-    fig = None
-    for take in takes.values():
-        if take.program in ("train", "take"):
-            fig = alignment_figure(take)
-            save_figure(fig, f"03_alignment_{take.segments}seg", out_dir)
-    return fig
-
-
-def save_smoothing_figures(smooth_takes: dict[str, tuple], out_dir: str | None = None) -> list:
-    """The smoothed ground truth beside the per-frame fit, one figure per marker layout,
-    saved as ``figures/03_smoothing_<layout>.png``
-    (:func:`hallnb.evaluation.groundtruth.plot_smoothing`, the first 20 s).
-
-    Parameters
-    ----------
-    smooth_takes : dict
-        Layout -> ``(ProcessedTake, truth, folder)``, from
-        :func:`hallnb.evaluation.groundtruth.smoothing_study`.
-    out_dir : str, optional
-        The results root.
-
-    Returns
-    -------
-    list of matplotlib.figure.Figure
-    """
-    figs = []
-    for lay, (res_s, truth_s, _) in smooth_takes.items():
-        fig = plot_smoothing(res_s, truth_s, seconds=20.0, title=lay)
-        save_figure(fig, f"03_smoothing_{lay}", out_dir)
-        figs.append(fig)
-    return figs
-
-
-def save_strain_figures(takes: dict[str, GroundTruthTake], out_dir: str | None = None) -> Any:
-    """The ground truth of each simulated training take against the true strains, saved as
-    ``figures/03_strain_vs_truth_<n>seg_first20s.png`` (the first 20 s) and
-    ``figures/03_strain_vs_truth_<n>seg.png`` (the error over the whole take;
-    :func:`hallnb.evaluation.groundtruth.strain_figures`).
-
-    Parameters
-    ----------
-    takes : dict
-        :func:`process_takes`.
-    out_dir : str, optional
-        The results root.
-
-    Returns
-    -------
-    matplotlib.figure.Figure or None
-        The last figure saved.
-    """
-    fig = None
-    for take in takes.values():
-        figs = strain_figures(take, seconds=20.0) if take.program == "train" else None
-        if figs is not None:
-            first, fig = figs
-            save_figure(first, f"03_strain_vs_truth_{take.segments}seg_first20s", out_dir)
-            save_figure(fig, f"03_strain_vs_truth_{take.segments}seg", out_dir)
-    return fig
-
-
-def process_your_rigs(
-    data_dir: str, out_dir: str | None = None, *, quick: bool = True, seed: int = 0
-) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """Process every take of every rig under ``data_dir`` (docs/data.md), the takes of one
-    rig together (:func:`hallnb.face.rigdata.process_rig`), and check each multi-segment
-    rig's marker layout; nothing is simulated and nothing written under ``data_dir``.
-    Prints each take's clock map and each layout's warnings.
-
-    Parameters
-    ----------
-    data_dir : str
-        The folder of rigs.
-    out_dir : str, optional
-        The results root: the ground truth, clock maps and training tables go under it.
-    quick : bool
-        50 random strain samples for the layout check instead of 200.
     seed : int
         Their seed.
 
     Returns
     -------
-    rig_table : pandas.DataFrame
-        One row per take (the table ``03_rig_takes``): ``rig``, ``take``, ``role`` (train or
-        test), ``segments``, ``samples``, ``valid_samples``, ``first_line_motive_s`` (s),
-        ``drift_ppm``, ``drift_source``, ``window_lag_rms_ms``, ``process_s``.
-    layout_checks : dict
-        Rig name -> ``LayoutCheck`` (:func:`hallnb.data.markerfit.check_marker_layout`).
-
-    Raises
-    ------
-    InputError
-        Where :func:`hallnb.face.rigdata.check_rigs` finds problems.
+    dict
+        Rig name -> :func:`hallnb.data.markerfit.check_marker_layout`'s ``LayoutCheck``.
     """
     from hallnb.data.markerfit import check_marker_layout
-    from hallnb.errors import InputError
-    from hallnb.face import rigdata
-    from hallnb.face.outputs import output_root
 
-    rigs = rigdata.find_rigs(data_dir)
-    problems = rigdata.check_rigs(rigs)
-    if problems:
-        raise InputError(f"{data_dir}: " + "\n".join(problems))
+    checks = {}
+    for rig in rigs:
+        if rig.manipulator.markers is None:
+            continue
+        check = check_marker_layout(rig.manipulator, n_samples=50 if quick else 200, seed=seed)
+        checks[rig.name] = check
+        print(f"marker layout of {rig.name}:", "no warning" if check.ok else "WARNING")
+        for msg in check.messages:
+            print("  " + msg)
+    return checks
+
+
+def marker_residual_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
+    """Distance of each tracked marker from the fitted PCAS model (eq. (7)), per take and
+    marker: mean, RMS, 95th percentile and maximum (mm) over the fitted frames.
+
+    Parameters
+    ----------
+    rigs : list of Rig
+    gt : dict
+        :func:`hallnb.face.pipeline.ground_truth`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``rig``, ``take``, ``marker``, ``frames``, ``mean_mm``, ``rms_mm``, ``p95_mm``,
+        ``max_mm``; empty without marker takes.
+    """
     rows = []
     for rig in rigs:
-        done = rigdata.process_rig(rig, output_root(out_dir))
-        for take in rig.takes:
-            res = done[take.name]
-            rows.append(
-                {
-                    "rig": rig.name,
-                    "take": take.name,
-                    "role": "train" if take in rig.train else "test",
-                    "segments": Manipulator.load(take.manipulator_path).n_segments,
-                    "samples": int(res.counts["sensor_samples"]),
-                    "valid_samples": int(res.counts["valid_samples"]),
-                    "first_line_motive_s": res.clock.first_line_mocap_s,
-                    "drift_ppm": 1e6 * res.clock.drift,
-                    "drift_source": res.clock.drift_source,
-                    "window_lag_rms_ms": 1e3 * res.clock.residual_s,
-                    "process_s": res.counts["process_s"],
-                }
-            )
-            print(f"{rig.name}/{take.name}: {res.clock.summary()}")
-    checks = {}  # the conditioning and Cramer-Rao bound of eq. (7) for each rig's markers
-    for rig in rigs:
-        man = Manipulator.load(rig.manipulator_path or rig.takes[0].manipulator_path)
-        if man.n_segments > 1:
-            check = check_marker_layout(man, n_samples=50 if quick else 200, seed=seed)
-            checks[rig.name] = check
-            print(f"marker layout of {rig.name}:", "no warning" if check.ok else "WARNING")
-            for msg in check.messages:
-                print("  " + msg)
-    return pd.DataFrame(rows), checks
+        for name, res in gt[rig.name].items():
+            if res.fit is None:
+                continue
+            r = 1e3 * np.asarray(res.fit.residual)
+            for j, marker in enumerate(rig.manipulator.markers.names):
+                v = r[:, j][np.isfinite(r[:, j])]
+                rows.append(
+                    {
+                        "rig": rig.name,
+                        "take": name,
+                        "marker": marker,
+                        "frames": int(v.size),
+                        "mean_mm": float(v.mean()) if v.size else np.nan,
+                        "rms_mm": float(np.sqrt(np.mean(v**2))) if v.size else np.nan,
+                        "p95_mm": float(np.percentile(v, 95)) if v.size else np.nan,
+                        "max_mm": float(v.max()) if v.size else np.nan,
+                    }
+                )
+    return pd.DataFrame(rows)
+
+
+def fit_counts_table(gt: dict[str, dict]) -> pd.DataFrame:
+    """The eq. (7) fit's counts (``fit_*`` of each processed take's counts) per marker take.
+
+    Parameters
+    ----------
+    gt : dict
+        :func:`hallnb.face.pipeline.ground_truth`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index ``(rig, take)``, one column per count; empty without marker takes.
+    """
+    rows = {
+        (rig, name): {k: v for k, v in res.counts.items() if k.startswith("fit_")}
+        for rig, takes in gt.items()
+        for name, res in takes.items()
+        if res.fit is not None
+    }
+    return pd.DataFrame.from_dict(rows, orient="index").rename_axis(["rig", "take"])
+
+
+def results(rigs: list[Rig], table: pd.DataFrame, checks: dict[str, Any]) -> dict[str, Any]:
+    """What notebook 03 records of any data folder.
+
+    Parameters
+    ----------
+    rigs : list of Rig
+    table : pandas.DataFrame
+        :func:`takes_table`.
+    checks : dict
+        :func:`layout_checks`.
+
+    Returns
+    -------
+    dict
+        ``rigs`` -> rig -> ``source`` and per take ``samples``, ``valid_samples``,
+        ``flagged``, ``drift_ppm``, ``process_s`` (or ``no_ground_truth``);
+        ``marker_layout_check`` -> rig -> :meth:`LayoutCheck.results`.
+    """
+    keys = ("samples", "valid_samples", "flagged", "drift_ppm", "process_s", "no_ground_truth")
+    out: dict[str, Any] = {"rigs": {r.name: {"source": r.source()} for r in rigs}}
+    for row in table.to_dict("records"):
+        out["rigs"][row["rig"]][row["take"]] = {
+            k: row[k]
+            for k in keys
+            if k in row and not (isinstance(row[k], float) and np.isnan(row[k]))
+        }
+    out["marker_layout_check"] = {rig: c.results() for rig, c in checks.items()}
+    return out

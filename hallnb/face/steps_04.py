@@ -1,11 +1,10 @@
-"""Notebook 04's steps: train the strain networks, score them, save the figures and tables.
+"""Notebook 04's steps: train each rig's strain networks and score them against the labels.
 
-Each function is one step of ``notebooks/04_strain_network.ipynb`` (Sec. III-A of the
-paper; docs/strainnet.md): it wires the stages (:mod:`hallnb.face.pipeline` for the simulated
-manipulators, :mod:`hallnb.face.rigdata` for a user's rigs), the scores of
-:mod:`hallnb.evaluation.strainnet` and the figures of :mod:`hallnb.learn._plot`, and writes
-what the notebook writes (:func:`hallnb.face.outputs.save_table`, ``save_figure``) under the
-same names. The notebook records the results and shows the tables.
+Wiring only (ARCHITECTURE.md): the networks are trained by
+:func:`hallnb.face.pipeline.train_rig` on notebook 03's tables and scored with
+:func:`hallnb.learn.metrics.error_rows`; the notebook draws what these return. Every
+function runs on the rigs of any data folder; the scores against the simulator's truth
+are :mod:`hallnb.evaluation.strainnet`'s.
 """
 
 from __future__ import annotations
@@ -14,576 +13,324 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
-from hallnb.errors import InputError
-from hallnb.evaluation.strainnet import (
-    CASES,
-    HEADLINE_PROGRAMS,
-    RESULT_KEYS,
-    DeviceRun,
-    earth_field_table,
-    error_numbers,
-    evaluate_device,
-    evaluate_rate_take,
-    evaluate_rig_model,
-    headline_comparison,
-    pooled_take_errors,
-    rig_headline,
-    summary_table,
-)
-from hallnb.face import pipeline, rigdata
-from hallnb.face.outputs import output_root, save_figure, save_table
+from hallnb import paper
+from hallnb.data.folder import Rig
+from hallnb.face import pipeline
+from hallnb.learn.metrics import UNFLAGGED, compare_with_paper, error_rows, rate_check
 
 __all__ = [
-    "Settings",
-    "ensure_takes",
-    "rig_strain_networks",
-    "save_earth_field",
-    "save_error_tables",
-    "save_paper_comparisons",
-    "save_strain_rate",
-    "save_summary",
-    "save_timeseries",
-    "save_training_curves",
-    "settings",
-    "settings_text",
-    "train_devices",
-    "training_text",
+    "CASES",
+    "HEADLINE_TAKES",
+    "Scored",
+    "error_numbers",
+    "headline",
+    "rate_table",
+    "results",
+    "score",
+    "train",
 ]
 
-
-@dataclass(frozen=True)
-class Settings:
-    """The notebook's parameters, resolved.
-
-    Attributes
-    ----------
-    segments : tuple of int
-        The simulated manipulators (1 and/or 3).
-    epochs : dict
-        Segments (1 and 3) -> most Levenberg-Marquardt epochs per network.
-    time_limit_s : float
-        Safety net per network (s).
-    programs : dict
-        Segments (1 and 3) -> the test programs.
-    quick, seed, truth_target
-        As the notebook's parameters.
-    """
-
-    segments: tuple[int, ...]
-    epochs: dict[int, int]
-    time_limit_s: float
-    programs: dict[int, list[str]]
-    quick: bool
-    seed: int
-    truth_target: str
-
-    def rig_epochs(self, segments: int) -> int:
-        """The epochs for a rig of ``segments`` segments (one segment's for another number).
-
-        Parameters
-        ----------
-        segments : int
-
-        Returns
-        -------
-        int
-        """
-        return self.epochs[segments] if segments in (1, 3) else self.epochs[1]
-
-    def results(self) -> dict[str, Any]:
-        """The ``settings`` entry of the recorded results.
-
-        Returns
-        -------
-        dict
-            ``quick``, ``seed``, ``epochs`` and ``test_programs`` (keyed by the segments
-            run, as strings), ``time_limit_s`` (s), ``truth_target``.
-        """
-        return {
-            "quick": self.quick,
-            "seed": self.seed,
-            "epochs": {str(n): self.epochs[n] for n in self.segments},
-            "time_limit_s": self.time_limit_s,
-            "truth_target": self.truth_target,
-            "test_programs": {str(n): self.programs[n] for n in self.segments},
-        }
+#: The paper's name of each manipulator (the keys of :data:`hallnb.paper.STRAIN_ERRORS`).
+CASES = {1: "one segment", 3: "three segments"}
+#: The results key of each manipulator's headline.
+RESULT_KEYS = {1: "one_segment", 3: "three_segments"}
+#: The paper's "new experiment" of each manipulator, where a rig has a test take of that
+#: name: one segment, twist both ways then circumferential bending (Fig. 6); three
+#: segments, C and S bending about y (Fig. 8). Otherwise its test takes pooled.
+HEADLINE_TAKES = {1: "twist-circle", 3: "cs-y"}
+#: The ``data`` of a rig's test takes pooled.
+ALL_TEST = "all test takes"
 
 
-def settings(
+def train(
+    rigs: list[Rig],
+    out_dir: str | Path | None = None,
     *,
     seed: int = 0,
     quick: bool = True,
-    segments: Any = (1, 3),
     epochs: int | None = None,
     time_limit_s: float | None = None,
-    test_programs: list[str] | None = None,
-    truth_target: str = "pcas",
-) -> Settings:
-    """The notebook's parameters resolved against the pipeline's defaults.
+) -> dict[str, pipeline.RigModel]:
+    """One network per sensor for every rig (:func:`hallnb.face.pipeline.train_rig` on
+    notebook 03's tables, made where missing); prints what each training did.
 
     Parameters
     ----------
+    rigs : list of Rig
+    out_dir : str or Path, optional
+        The results root.
     seed : int
-        Root of every random generator.
+        Initial weights.
     quick : bool
-        Small sizes.
-    segments : int or sequence of int
-        The manipulators, 1 and/or 3.
+        The quick training budget (:func:`hallnb.face.pipeline.training_budget`).
     epochs : int, optional
-        Most epochs per network; None: :func:`hallnb.face.pipeline.training_budget`.
+        Most epochs per network; None: the budget.
     time_limit_s : float, optional
         Safety net per network (s); None: :data:`hallnb.face.pipeline.TRAIN_TIME_LIMIT_S`.
-    test_programs : list of str, optional
-        The three-segment test programs; None: ``cs-y`` quick, the five of Table III full.
-    truth_target : {"pcas", "u"}
-        The true strain (:data:`hallnb.evaluation.strainnet.TRUTH_TARGETS`).
 
     Returns
     -------
-    Settings
+    dict
+        Rig name -> :class:`hallnb.face.pipeline.RigModel`.
     """
-    segs = [int(segments)] if isinstance(segments, (int, float)) else [int(s) for s in segments]
-    budget = {n: pipeline.training_budget(n, quick) for n in (1, 3)}
-    return Settings(
-        segments=tuple(segs),
-        epochs={n: int(epochs or budget[n]["epochs"]) for n in (1, 3)},
-        time_limit_s=float(time_limit_s or pipeline.TRAIN_TIME_LIMIT_S),
-        programs={
-            1: list(pipeline.TEST_PROGRAMS[1]),
-            3: list(test_programs or (["cs-y"] if quick else pipeline.TEST_PROGRAMS[3])),
-        },
-        quick=quick,
-        seed=seed,
-        truth_target=truth_target,
-    )
-
-
-def settings_text(s: Settings) -> str:
-    """Two lines: the manipulators and the training budget, then the sizes and programs.
-
-    Parameters
-    ----------
-    s : Settings
-
-    Returns
-    -------
-    str
-    """
-    return (
-        f"segments {list(s.segments)}; LM, at most {[s.epochs[n] for n in s.segments]} epochs"
-        f" per network (validation early stopping; safety time limit {s.time_limit_s:g} s)\n"
-        f"{ {n: pipeline.sizes(n, s.quick) for n in s.segments} }"
-        f" { {n: s.programs[n] for n in s.segments} }"
-    )
-
-
-def ensure_takes(
-    s: Settings, *, data_dir: str | Path | None = None, out_dir: str | Path | None = None
-) -> None:
-    """The training and test takes of every manipulator and their processed tables, made
-    where missing (:func:`hallnb.face.pipeline.ensure_sim_rig`).
-
-    Parameters
-    ----------
-    s : Settings
-    data_dir, out_dir : str or Path, optional
-        The data root (:func:`hallnb.face.pipeline.data_root`).
-    """
-    for n in s.segments:
-        pipeline.ensure_sim_rig(
-            n, s.programs[n], seed=s.seed, quick=s.quick, data_dir=data_dir, out_dir=out_dir
+    models = {}
+    for rig in rigs:
+        models[rig.name] = pipeline.train_rig(
+            rig,
+            pipeline.rig_tables(rig, out_dir),
+            out_dir,
+            seed=seed,
+            quick=quick,
+            epochs=epochs,
+            time_limit=time_limit_s or pipeline.TRAIN_TIME_LIMIT_S,
         )
+        print(models[rig.name].text())
+    return models
 
 
-def training_text(run: DeviceRun, time_limit_s: float) -> str:
-    """What the training of one manipulator did: rows, split, and each network's epochs.
+@dataclass(frozen=True)
+class Scored:
+    """The valid rows of one take (or of the training takes' test split) with the
+    networks' predictions.
+
+    ``t`` (n,) board time (s); ``B`` (n, S, 3) field (T); ``q`` (n, N, 3) the labels of
+    notebook 03 (rad/m); ``q_hat`` (n, N, 3) the networks' strains; ``flagged`` (n,) the
+    rows whose label is flagged; ``q_sd`` (n, N, 3) the labels' standard deviations.
+    """
+
+    rig: str
+    take: str
+    t: np.ndarray
+    B: np.ndarray
+    q: np.ndarray
+    q_hat: np.ndarray
+    flagged: np.ndarray
+    q_sd: np.ndarray
+
+
+def _pooled(parts: list[Scored], rig: str) -> Scored:
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(p, name) for p in parts])
+
+    return Scored(rig, ALL_TEST, *(cat(k) for k in ("t", "B", "q", "q_hat", "flagged", "q_sd")))
+
+
+def score(
+    models: dict[str, pipeline.RigModel], out_dir: str | Path | None = None
+) -> tuple[dict[tuple[str, str], Scored], pd.DataFrame]:
+    """Every rig's networks on its test split and on each of its test takes with ground
+    truth, against notebook 03's labels.
 
     Parameters
     ----------
-    run : hallnb.evaluation.strainnet.DeviceRun
-    time_limit_s : float
-        The safety time limit (s): a network it stopped gets a warning.
+    models : dict
+        :func:`train`.
+    out_dir : str or Path, optional
+        The results root (notebook 03's tables).
 
     Returns
     -------
-    str
-        One line per manipulator, one on the rows left out, one per network.
+    scored : dict
+        ``(rig, data)`` -> :class:`Scored`; ``data`` is ``"test split"`` (the last 15 % of
+        the training takes), each test take's name, and :data:`ALL_TEST` (the test takes
+        pooled) where a rig has several.
+    errors : pandas.DataFrame
+        ``rig``, ``data``, ``reference`` (``mocap``: the labels; ``mocap (unflagged
+        labels)``: without the flagged ones), ``segment`` (``all``: pooled as the paper
+        does, then each segment), ``axis``, then :func:`hallnb.learn.metrics.error_rows`'
+        columns (rad/m).
     """
-    lines = [
-        f"{CASES[run.segments]}: {len(run.train.t)} valid training rows of {run.train.name};"
-        f" split {run.split.sizes()}; networks at {run.model_path}"
+    from hallnb.data.tables import table_arrays
+
+    scored: dict[tuple[str, str], Scored] = {}
+    for name, m in models.items():
+        te = m.split.test
+        sd = np.full_like(m.q[te], np.nan)
+        scored[name, "test split"] = Scored(
+            name, "test split", m.t[te], m.B[te], m.q[te], m.net.predict(m.B[te]),
+            m.label_flagged[te], sd,
+        )  # fmt: skip
+        tables = pipeline.rig_tables(m.rig, out_dir)
+        tests = []
+        for take in m.rig.test:
+            if take.name not in tables:
+                continue
+            d = table_arrays(tables[take.name])
+            s = Scored(name, take.name, d.t, d.B, d.q, m.net.predict(d.B), d.label_flagged, d.q_sd)
+            scored[name, take.name] = s
+            tests.append(s)
+        if len(tests) > 1:
+            scored[name, ALL_TEST] = _pooled(tests, name)
+    parts = []
+    for (rig, data), s in scored.items():
+        df = error_rows({"mocap": (s.q, s.q_hat, s.flagged)}, per_segment=True)
+        df = df.rename(columns={"case": "reference"})
+        df.insert(0, "data", data)
+        df.insert(0, "rig", rig)
+        parts.append(df)
+    return scored, pd.concat(parts, ignore_index=True)
+
+
+def headline(rig: Rig, errors: pd.DataFrame) -> tuple[str, pd.DataFrame]:
+    """The paper's number of a rig: its "new experiment" against the labels, pooled over
+    segments (:data:`HEADLINE_TAKES`, else its test takes pooled).
+
+    Parameters
+    ----------
+    rig : Rig
+    errors : pandas.DataFrame
+        :func:`score`'s.
+
+    Returns
+    -------
+    data : str
+        Which take (or :data:`ALL_TEST`).
+    rows : pandas.DataFrame
+        Index ``axis``; :func:`hallnb.learn.metrics.error_rows`' columns (rad/m).
+    """
+    have = set(errors.loc[errors.rig == rig.name, "data"])
+    name = HEADLINE_TAKES.get(rig.manipulator.n_segments)
+    data = name if name in have else (ALL_TEST if ALL_TEST in have else None)
+    if data is None:
+        data = next(iter(sorted(have - {"test split"})), "test split")
+    sel = errors[
+        (errors.rig == rig.name)
+        & (errors.data == data)
+        & (errors.reference == "mocap")
+        & (errors.segment == "all")
     ]
-    flags = "" if run.train.label_flagged is not None else " (the table flags no labels)"
-    lines.append(f"  {pipeline.training_rows_text(run.training_rows)}{flags}")
-    for i, net in enumerate(run.net.nets):
-        h = net.history
-        lines.append(
-            f"  segment {i + 1}: {h.epochs} epochs in {h.seconds:.1f} s, best validation MSE"
-            f" {h.best_val_mse:.2e} (epoch {h.best_epoch}), stop: {h.stop_reason}"
-        )
-        if h.stop_reason == "time":
-            lines.append(
-                f"  WARNING: the {time_limit_s:g} s safety time limit stopped this network"
-                " before its epochs or early stopping did: its numbers depend on this"
-                " machine's speed"
-            )
-    return "\n".join(lines)
+    return data, sel.set_index("axis")
 
 
-def train_devices(
-    s: Settings, *, data_dir: str | Path | None = None, out_dir: str | Path | None = None
-) -> dict[int, DeviceRun]:
-    """Train every manipulator's networks (:func:`hallnb.face.pipeline.prepare_rig_model`)
-    and print :func:`training_text` of each.
+def error_numbers(rows: pd.DataFrame) -> dict[str, Any]:
+    """The recorded numbers of one comparison: three rows (torsion, bending y, bending z).
 
     Parameters
     ----------
-    s : Settings
-    data_dir, out_dir : str or Path, optional
-        The data root.
+    rows : pandas.DataFrame
+        Of :func:`hallnb.learn.metrics.error_rows`.
 
     Returns
     -------
     dict
-        Segments -> :class:`hallnb.evaluation.strainnet.DeviceRun`.
+        ``max``, ``mean``, ``median``, ``p95``, ``p99``, ``rmse`` (lists of 3, rad/m),
+        ``unit``, and ``label_flagged`` where the flags are known.
     """
-    runs = {}
-    for n in s.segments:
-        runs[n] = pipeline.prepare_rig_model(
-            n,
-            seed=s.seed,
-            quick=s.quick,
-            data_dir=data_dir,
-            out_dir=out_dir,
-            test_programs=s.programs[n],
-            target=s.truth_target,
-            epochs=s.epochs[n],
-            time_limit=s.time_limit_s,
-        )
-        print(training_text(runs[n], s.time_limit_s))
-    return runs
+    out = {
+        "max": rows.max_abs.tolist(),
+        "mean": rows.mean_abs.tolist(),
+        "median": rows.median_abs.tolist(),
+        "p95": rows.p95_abs.tolist(),
+        "p99": rows.p99_abs.tolist(),
+        "rmse": rows.rmse.tolist(),
+        "unit": "rad/m",
+    }
+    flagged = float(rows.label_flagged.iloc[0])
+    if np.isfinite(flagged):
+        out["label_flagged"] = flagged
+    return out
 
 
-def save_training_curves(runs: dict[int, DeviceRun], out_dir: str | Path | None = None) -> Any:
-    """``figures/04_training_curve_<N>seg.png``: the training curve of each network.
+def results(
+    rigs: list[Rig], models: dict[str, pipeline.RigModel], scored: dict, errors: pd.DataFrame
+) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """The headline beside the paper's and what notebook 04 records of any data folder.
+
+    The first rig of each kind (one segment, three segments) gives the paper's headline
+    (:func:`headline`), with where it came from.
 
     Parameters
     ----------
-    runs : dict
-        :func:`train_devices`.
-    out_dir : str or Path, optional
-        The results root.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        The last manipulator's figure.
-    """
-    from hallnb.learn._plot import plot_training_curve
-
-    fig = None
-    for n, r in runs.items():
-        labels = [f"segment {i + 1}" for i in range(n)]
-        fig = plot_training_curve([net.history for net in r.net.nets], labels=labels)
-        fig.suptitle(f"{CASES[n]}: training curve (mocap ground truth)")
-        save_figure(fig, f"04_training_curve_{n}seg", out_dir)
-    return fig
-
-
-def save_error_tables(
-    runs: dict[int, DeviceRun], out_dir: str | Path | None = None
-) -> dict[int, pd.DataFrame]:
-    """``tables/04_strain_errors_<N>seg``: :func:`hallnb.evaluation.strainnet.evaluate_device`
-    of each manipulator.
-
-    Parameters
-    ----------
-    runs : dict
-        :func:`train_devices`.
-    out_dir : str or Path, optional
-        The results root.
-
-    Returns
-    -------
-    dict
-        Segments -> the error table (rad/m).
-    """
-    errors = {n: evaluate_device(r) for n, r in runs.items()}
-    for n, df in errors.items():
-        save_table(df, f"04_strain_errors_{n}seg", out_dir)
-    return errors
-
-
-def save_paper_comparisons(
-    errors: dict[int, pd.DataFrame], out_dir: str | Path | None = None
-) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """``tables/04_vs_paper_<N>seg``: each manipulator's headline beside the paper's
-    (:func:`hallnb.evaluation.strainnet.headline_comparison`).
-
-    Parameters
-    ----------
-    errors : dict
-        :func:`save_error_tables`.
-    out_dir : str or Path, optional
-        The results root.
+    rigs : list of Rig
+    models : dict
+        :func:`train`.
+    scored, errors
+        :func:`score`.
 
     Returns
     -------
     vs_paper : pandas.DataFrame
-        The saved tables, one above the other, indexed by (case, axis) (rad/m).
-    head : pandas.DataFrame
-        The headline comparisons with their robust figures and ``label_flagged``, likewise.
-    """
-    tables, heads = {}, {}
-    for n, df in errors.items():
-        table, head = headline_comparison(df, n)
-        save_table(table, f"04_vs_paper_{n}seg", out_dir)
-        case = f"{CASES[n]}, new experiment {HEADLINE_PROGRAMS[n]}"
-        tables[case], heads[case] = table, head.drop(columns="n")
-    return pd.concat(tables, names=["case"]), pd.concat(heads, names=["case"])
-
-
-def save_timeseries(runs: dict[int, DeviceRun], out_dir: str | Path | None = None) -> list[Any]:
-    """The strain time series of every new experiment (Fig. 6 and Fig. 8 style) and the
-    error histogram of the headline program.
-
-    Writes ``figures/04_timeseries_<N>seg_<program>.png`` (tracking against network),
-    ``..._truth.png`` (the simulator's truth against the network, simulated takes) and
-    ``figures/04_error_histogram_<N>seg.png`` (:data:`hallnb.evaluation.strainnet.
-    HEADLINE_PROGRAMS`).
-
-    Parameters
-    ----------
-    runs : dict
-        :func:`train_devices`.
-    out_dir : str or Path, optional
-        The results root.
-
-    Returns
-    -------
-    list of matplotlib.figure.Figure
-        The tracking time series and the histograms, in the order written.
-    """
-    from hallnb.learn._plot import plot_error_histogram, plot_strain_timeseries
-
-    shown = []
-    for n, r in runs.items():
-        for prog, d in r.tests.items():
-            q_hat = r.net.predict(d.B)
-            t0 = d.t - d.t[0]
-            fig = plot_strain_timeseries(
-                t0, d.q, q_hat, title=f"{CASES[n]}, {prog}: tracking vs network"
-            )
-            save_figure(fig, f"04_timeseries_{n}seg_{prog}", out_dir)
-            shown.append(fig)
-            if d.q_truth is not None:
-                fig = plot_strain_timeseries(
-                    t0,
-                    d.q_truth,
-                    q_hat,
-                    labels=("simulator truth", "network"),
-                    title=f"{CASES[n]}, {prog}: truth vs network",
-                )
-                save_figure(fig, f"04_timeseries_{n}seg_{prog}_truth", out_dir)
-            if prog == HEADLINE_PROGRAMS[n]:
-                fig = plot_error_histogram(d.q, q_hat)
-                fig.suptitle(f"{CASES[n]}, {prog}: network minus tracking")
-                save_figure(fig, f"04_error_histogram_{n}seg", out_dir)
-                shown.append(fig)
-    return shown
-
-
-def save_strain_rate(
-    runs: dict[int, DeviceRun],
-    s: Settings,
-    *,
-    data_dir: str | Path | None = None,
-    out_dir: str | Path | None = None,
-) -> tuple[pd.DataFrame, Any]:
-    """The strain-rate check (Fig. 7) on the ``rate`` take, made where missing.
-
-    The one-segment manipulator's networks (the first one run without it) on the ``rate``
-    program (:func:`hallnb.evaluation.strainnet.evaluate_rate_take`); writes
-    ``tables/04_strain_rate`` and ``figures/04_strain_rate.png``.
-
-    Parameters
-    ----------
-    runs : dict
-        :func:`train_devices`.
-    s : Settings
-    data_dir, out_dir : str or Path, optional
-        The data root and the results root.
-
-    Returns
-    -------
-    table : pandas.DataFrame
-        :func:`hallnb.evaluation.strainnet.rate_check` (rad/m, s).
-    figure : matplotlib.figure.Figure
-    """
-    from hallnb.learn._plot import plot_rate_check
-
-    n = 1 if 1 in runs else s.segments[0]
-    take = pipeline.ensure_sim_take(
-        n,
-        "rate",
-        seed=pipeline.take_seed(s.seed, "rate"),
-        data_dir=data_dir,
-        out_dir=out_dir,
-        progress=False,
-    )
-    table = pipeline.ensure_processed(take, data_dir=data_dir, out_dir=out_dir)
-    rate_table = evaluate_rate_take(runs[n], take, table, s.truth_target)
-    save_table(rate_table, "04_strain_rate", out_dir)
-    fig = plot_rate_check(rate_table, title=f"{CASES[n]}, rate take")
-    save_figure(fig, "04_strain_rate", out_dir)
-    return rate_table, fig
-
-
-def save_earth_field(
-    runs: dict[int, DeviceRun],
-    s: Settings,
-    *,
-    data_dir: str | Path | None = None,
-    out_dir: str | Path | None = None,
-) -> pd.DataFrame:
-    """``tables/04_earth_field``: the Earth's field against deformation (Sec. III-A).
-
-    Each manipulator's ``rotate`` take (made where missing) against its training take
-    (:func:`hallnb.evaluation.strainnet.earth_field_table`).
-
-    Parameters
-    ----------
-    runs : dict
-        :func:`train_devices`.
-    s : Settings
-    data_dir, out_dir : str or Path, optional
-        The data root and the results root.
-
-    Returns
-    -------
-    pandas.DataFrame
-        ``segments``, ``what``, ``sensor``, ``max_uT``, ``mean_uT``, ``ptp_max_uT`` (uT).
-    """
-    rotate = {
-        n: pipeline.ensure_sim_take(
-            n,
-            "rotate",
-            seed=pipeline.take_seed(s.seed, "rotate"),
-            data_dir=data_dir,
-            out_dir=out_dir,
-            progress=False,
-        )
-        for n in runs
-    }
-    earth = earth_field_table(rotate, {n: r.train.B for n, r in runs.items()})
-    save_table(earth, "04_earth_field", out_dir)
-    return earth
-
-
-def save_summary(
-    errors: dict[int, pd.DataFrame],
-    runs: dict[int, DeviceRun],
-    out_dir: str | Path | None = None,
-) -> pd.DataFrame:
-    """``tables/04_summary``: :func:`hallnb.evaluation.strainnet.summary_table`.
-
-    Parameters
-    ----------
-    errors : dict
-        :func:`save_error_tables`.
-    runs : dict
-        :func:`train_devices`.
-    out_dir : str or Path, optional
-        The results root.
-
-    Returns
-    -------
-    pandas.DataFrame
-    """
-    summary = summary_table(errors, runs)
-    save_table(summary, "04_summary", out_dir)
-    return summary
-
-
-# --------------------------------------------------------------------- your rigs
-
-
-def _rig_result(n_seg: int, model: Any, err: pd.DataFrame, ood: dict) -> dict:
-    return {
-        "segments": n_seg,
-        "samples_train": len(model.B),
-        "training_rows": model.training_rows,
-        "model_path": str(model.path),
-        "test_out_of_range_fraction": ood,
-        "strain_errors": {d: error_numbers(g) for d, g in err.groupby("data", sort=False)},
-    }
-
-
-def rig_strain_networks(
-    data_dir: str | Path, s: Settings, *, out_dir: str | Path | None = None
-) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """Notebook 04 on a user's rigs: train each rig's networks and score them.
-
-    Per rig (:func:`hallnb.face.rigdata.find_rigs`, refused with every problem of
-    :func:`hallnb.face.rigdata.check_rigs`): its processed tables
-    (:func:`hallnb.face.rigdata.rig_tables`, notebook 03's, made if missing), one network
-    per sensor trained on its training takes (:func:`hallnb.face.rigdata.train_rig`, saved
-    under the results root) and its errors on the test split and on each test take
-    (:func:`hallnb.evaluation.strainnet.evaluate_rig_model`). The headline of each kind
-    (one segment, three segments) is the first rig of that kind with test takes, its test
-    takes pooled. Nothing is simulated and nothing is written under ``data_dir``.
-
-    Parameters
-    ----------
-    data_dir : str or Path
-        The data folder (docs/data.md).
-    s : Settings
-        The seed, the epochs (:meth:`Settings.rig_epochs`) and the time limit.
-    out_dir : str or Path, optional
-        The results root.
-
-    Returns
-    -------
-    errors : pandas.DataFrame
-        ``rig``, ``data`` (``test split``, ``test take: <name>``, and their ``(unflagged
-        labels)`` rows), then :func:`hallnb.evaluation.strainnet.error_rows`' columns.
+        Index ``(rig, axis)``: :func:`hallnb.learn.metrics.compare_with_paper` of each
+        headline (rad/m).
     results : dict
-        The results to record: ``source``, ``rigs`` (per rig: segments, rows, model path,
-        out-of-range fractions, the errors of each ``data``) and, per kind, the headline
-        (:func:`hallnb.evaluation.strainnet.rig_headline` with the ``rig``).
+        ``one_segment`` / ``three_segments``: ``strain_error_max`` and
+        ``strain_error_mean`` beside the paper's with their ``source``, and the per-segment
+        means; ``rigs`` -> rig -> its rows and per ``data`` and reference the
+        :func:`error_numbers`, each segment's under ``segment_<i>``, and the share of each
+        take's fields outside the training range.
     """
-    from hallnb.learn.strainnet import load_strainnet
-
-    root = output_root(out_dir)
-    rigs = rigdata.find_rigs(data_dir)
-    problems = rigdata.check_rigs(rigs)
-    if problems:
-        raise InputError(f"{data_dir}: " + "\n".join(problems))
-    rig_results, rig_errors = {}, []
+    tables, out = {}, {"rigs": {}}
     for rig in rigs:
-        tables = rigdata.rig_tables(rig, root)
-        n_seg = rigdata.rig_segments(tables, rig)
-        model = rigdata.train_rig(
-            rig, tables, root, seed=s.seed, epochs=s.rig_epochs(n_seg), time_limit=s.time_limit_s
-        )
-        print(
-            f"{rig.name}: {len(model.B)} valid training rows, split {model.split.sizes()},"
-            f" {model.path}\n  {pipeline.training_rows_text(model.training_rows)}"
-        )
-        err, ood = evaluate_rig_model(model, {t.name: tables[t.name] for t in rig.test})
-        err.insert(0, "rig", rig.name)
-        rig_errors.append(err)
-        rig_results[rig.name] = _rig_result(n_seg, model, err, ood)
-    results: dict[str, Any] = {"source": f"your takes in {data_dir}", "rigs": rig_results}
-    for n_seg, key in RESULT_KEYS.items():
-        rig = next((r for r in rigs if rig_results[r.name]["segments"] == n_seg and r.test), None)
-        if rig is None:
+        m = models[rig.name]
+        sel = errors[errors.rig == rig.name]
+        entry: dict[str, Any] = {
+            "source": rig.source(),
+            "samples_train": len(m.B),
+            "training_rows": m.training_rows,
+            "model_path": str(m.path),
+            "out_of_range_fraction": {
+                d: float(m.net.out_of_range(s.B).any(axis=-1).mean())
+                for (r, d), s in scored.items()
+                if r == rig.name
+            },
+        }
+        for (data, ref, seg), g in sel.groupby(["data", "reference", "segment"], sort=False):
+            tag = ref.replace(UNFLAGGED, "_unflagged") + ("" if seg == "all" else f".segment_{seg}")
+            entry.setdefault(data, {})[tag] = error_numbers(g)
+        out["rigs"][rig.name] = entry
+        n = rig.manipulator.n_segments
+        if n not in CASES or RESULT_KEYS[n] in out:
             continue
-        o = rigdata.rig_outputs(root, rig)
-        tables = [pd.read_parquet(o.processed / f"{t.name}.parquet") for t in rig.test]
-        errors = pooled_take_errors(load_strainnet(o.model), tables)
-        ood = rig_results[rig.name]["test_out_of_range_fraction"]
-        results[key] = {"rig": rig.name, **rig_headline(errors, CASES[n_seg], ood)}
-    return pd.concat(rig_errors, ignore_index=True), results
+        data, head = headline(rig, errors)
+        tables[rig.name] = compare_with_paper(head, CASES[n])
+        src = rig.source(tuple(t for t in rig.test if data in (t.name, ALL_TEST)))
+        p = paper.STRAIN_ERRORS[CASES[n]]
+        per_seg = sel[(sel.data == data) & (sel.reference == "mocap") & (sel.segment != "all")]
+        out[RESULT_KEYS[n]] = {
+            "strain_error_max": {
+                "ours": head.max_abs.tolist(), "paper": list(p.max_abs), "unit": "rad/m",
+                "source": src,
+            },
+            "strain_error_mean": {
+                "ours": head.mean_abs.tolist(), "paper": list(p.mean_abs), "unit": "rad/m",
+                "source": src,
+            },
+            "strain_error_mean_per_segment": {
+                f"segment_{s}": g.mean_abs.tolist() for s, g in per_seg.groupby("segment")
+            },
+            "new_experiment": data,
+        }  # fmt: skip
+    vs_paper = pd.concat(tables, names=["rig"]) if tables else pd.DataFrame()
+    return vs_paper, out
+
+
+def rate_table(rigs: list[Rig], scored: dict) -> pd.DataFrame:
+    """The strain-rate check (Fig. 7) of every rig with a test take named ``rate``: the
+    error of the network against the labels per speed of its motion blocks
+    (:func:`hallnb.learn.metrics.rate_check`; blocks found on the labels' bending y of
+    segment 1).
+
+    Parameters
+    ----------
+    rigs : list of Rig
+    scored : dict
+        :func:`score`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``rig`` then :func:`hallnb.learn.metrics.rate_check`'s columns; empty without a
+        ``rate`` take.
+    """
+    parts = []
+    for rig in rigs:
+        s = scored.get((rig.name, "rate"))
+        if s is None:
+            continue
+        df = rate_check(s.t, s.q, {"network vs tracking": (s.q_hat, s.q)})
+        df.insert(0, "rig", rig.name)
+        parts.append(df)
+    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
