@@ -1,245 +1,278 @@
-"""Notebook 05's steps (shape reconstruction): finding or making the takes, saving figures.
+"""Notebook 05's steps: every test take reconstructed from its field, against the tracking.
 
-This is part of the face (ARCHITECTURE.md): it runs the stages in order and writes the
-outputs; the scoring is in :mod:`hallnb.evaluation.shape`.
-
-- :func:`reconstruct_rigs`: a data folder of rigs (docs/data.md): ground truth and
-  networks where notebooks 03 and 04 left none, then every test take reconstructed
-  (:func:`hallnb.face.rigdata.predict_rig`) and scored against its tracked shape and its
-  ground-truth file;
-- :func:`evaluate_test_takes`: the simulated test programs of each rod with notebook
-  04's networks (:func:`hallnb.face.pipeline.ensure_models`), each take evaluated by
-  :func:`hallnb.evaluation.shape.evaluate_take`;
-- :func:`save_take_figures`: the snapshots (Fig. 9 and 10 style) and the error over time
-  of every evaluated take.
+Wiring only (ARCHITECTURE.md): a take's capture, its motion capture and notebook 03's
+clock map and base frame (:func:`hallnb.data.takes.process_take`) align the tracked shape
+with the sensor samples; notebook 04's networks (:func:`hallnb.face.pipeline.load_model`)
+predict the strains; :mod:`hallnb.shape.reconstruct` makes the shape and the paper's error
+tables (tip error for one segment, Table III for several). The scores against the
+simulator's truth are :mod:`hallnb.evaluation.shape`'s.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
-from hallnb.evaluation import shape as E
+from hallnb import paper
+from hallnb.data.folder import Rig, Take
+from hallnb.errors import InputError
+from hallnb.face import pipeline
+from hallnb.shape.reconstruct import TABLE3_KEYS, TakeShape
 
-__all__ = [
-    "RigReconstruction",
-    "evaluate_test_takes",
-    "reconstruct_rigs",
-    "save_take_figures",
-]
-
-
-@dataclass(frozen=True, eq=False)
-class RigReconstruction:
-    """What :func:`reconstruct_rigs` found on a data folder of rigs.
-
-    Attributes
-    ----------
-    shapes : pandas.DataFrame
-        One row per test take (:func:`hallnb.face.rigdata.shape_rows`: ``rig``, ``take``,
-        ``segments``, ``samples``, ``tracked`` and the tip or marker errors, mm); empty
-        without test takes.
-    strains : pandas.DataFrame
-        The strain errors of the prediction files against the ground-truth files, one row
-        per rig, take and axis (:func:`hallnb.face.rigdata.strain_errors_from_files`,
-        rad/m); empty without test takes.
-    results : dict
-        :func:`hallnb.evaluation.shape.rig_results`, for ``record_results``.
-    evals : dict
-        Rig name -> test take -> :class:`hallnb.evaluation.shape.ShapeEvaluation`.
-    """
-
-    shapes: pd.DataFrame
-    strains: pd.DataFrame
-    results: dict
-    evals: dict[str, dict[str, E.ShapeEvaluation]] = field(default_factory=dict)
+__all__ = ["reconstruct", "reconstruct_take", "results", "tip_table"]
 
 
-def _ensure_rig_inputs(rig: Any, root_out: Path, seed: int) -> Path:
-    """The rig's ground truth (notebook 03) and networks (notebook 04), made where
-    missing; returns the networks' file."""
-    from hallnb.face import rigdata
+def _in_base(g: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """World points ``x`` (n, M, 3) in frames ``g`` (n, 4, 4); NaN frames stay NaN."""
+    from hallnb.kernels.lie import inverse_se3
 
-    o = rigdata.rig_outputs(root_out, rig)
-    if not all((o.clock / f"{t.name}.json").is_file() for t in rig.takes):
-        print(f"{rig.name}: no ground truth from notebook 03 under {o.clock}; making it")
-        rigdata.process_rig(rig, root_out)
-    if not o.model.is_file():
-        print(f"{rig.name}: no networks from notebook 04 at {o.model}; training them")
-        tabs = {t.name: pd.read_parquet(o.processed / f"{t.name}.parquet") for t in rig.takes}
-        rigdata.train_rig(rig, tabs, root_out, seed=seed, epochs=15)
-    return o.model
+    ok = np.all(np.isfinite(g), axis=(-2, -1))
+    gi = np.full_like(g, np.nan)
+    gi[ok] = inverse_se3(g[ok])
+    return np.einsum("kab,kmb->kma", gi[:, :3, :3], x) + gi[:, None, :3, 3]
 
 
-def reconstruct_rigs(
-    data_dir: str | Path, out_dir: str | Path | None = None, *, seed: int = 0
-) -> RigReconstruction:
-    """Notebook 05 on a data folder: reconstruct every test take of every rig.
+def reconstruct_take(take: Take, rig: Rig, model: Any, clock: Any, n_points: int = 50) -> TakeShape:
+    """Reconstruct a take from its sensor samples and align the tracked shape to them.
 
-    The folder is checked (:func:`hallnb.face.rigdata.check_rigs`) and only read. Each
-    rig's ground truth (``tables/clock/<rig>/``) and networks
-    (``data/models/<rig>/strainnet.npz``) are those of notebooks 03 and 04, made here
-    (15 epochs) where missing; each test take is reconstructed with its ground truth's
-    clock map and ``tables/predictions/<rig>/<take>.csv`` written
-    (:func:`hallnb.face.rigdata.predict_rig`). Prints one line per test take.
+    The tracked markers (or, with one segment, the ``Tip`` body) are brought into the
+    rod's base frame with the base frame of the ground truth and onto the sensor samples
+    with ``clock``, interpolated without bridging occlusion gaps
+    (:func:`hallnb.data.takes.resample`), exactly as the training tables were made.
 
     Parameters
     ----------
-    data_dir : str or Path
-        The data folder (docs/data.md).
-    out_dir : str or Path, optional
-        The results root (:func:`hallnb.face.outputs.output_root`).
-    seed : int
-        Seed of the networks' initial weights, where they are trained here.
+    take : Take
+    rig : Rig
+    model : object
+        ``predict((n, S, 3) T) -> (n, N, 3) rad/m``, e.g. a StrainNetSet.
+    clock : hallnb.data.clock.ClockMap
+        The take's clock map (notebook 03's).
+    n_points : int
+        Backbone points.
 
     Returns
     -------
-    RigReconstruction
+    hallnb.shape.reconstruct.TakeShape
     """
-    from hallnb.errors import InputError
-    from hallnb.face import rigdata
-    from hallnb.face.outputs import output_root
-    from hallnb.learn.strainnet import load_strainnet
+    from hallnb.data.baseframe import markers_in_rod_frame
+    from hallnb.data.mocap import read_motive
+    from hallnb.data.takes import process_take, resample
+    from hallnb.rig.board.reader import read_capture
+    from hallnb.shape.reconstruct import reconstruct as reconstruct_shape
 
-    rigs = rigdata.find_rigs(data_dir)
-    problems = rigdata.check_rigs(rigs)
-    if problems:
-        raise InputError(f"{data_dir}: " + "\n".join(problems))
-    root_out = output_root(out_dir)
-    shape_tables, strain_tables, rig_out, all_evals = [], [], {}, {}
-    for rig in rigs:
-        model = _ensure_rig_inputs(rig, root_out, seed)
-        if not rig.test:
-            print(f"{rig.name}: no test takes in {rig.path / 'test'}; nothing to reconstruct")
-            continue
-        evals = rigdata.predict_rig(rig, load_strainnet(model), root_out)
-        rows = rigdata.shape_rows(rig, evals)
-        errs = rigdata.strain_errors_from_files(rig, root_out)
-        errs.insert(0, "rig", rig.name)
-        shape_tables.append(rows)
-        strain_tables.append(errs)
-        rig_out[rig.name] = E.rig_take_results(rows, errs)
-        all_evals[rig.name] = evals
-        for name, ev in evals.items():
-            print(f"{rig.name}/{name}: {ev.t.size} samples, {E.clock_error_text(ev)}")
-    shapes = pd.concat(shape_tables, ignore_index=True) if shape_tables else pd.DataFrame()
-    strains = pd.concat(strain_tables, ignore_index=True) if strain_tables else pd.DataFrame()
-    results = E.rig_results(shapes, rig_out, f"your takes in {data_dir}")
-    return RigReconstruction(shapes, strains, results, all_evals)
+    man = rig.manipulator
+    cap = read_capture(take.path / "serial.log")
+    mo = read_motive(take.path / "motive.csv")
+    ok = np.all(np.isfinite(cap.B.reshape(cap.n_frames, -1)), axis=1)
+    ok &= np.all((cap.status.astype(np.int64) & 0x10) == 0, axis=1)  # ERROR bit
+    if not ok.any():
+        raise InputError(f"{take.path / 'serial.log'}: no intact sensor sample")
+    frame = process_take(take.path, clock=clock, manipulator=take.manipulator_path).base_frame
+    g_base = mo.rigid_body_poses(man.base_body)
+    t, B, seq = cap.t_board_s[ok], cap.B[ok], cap.seq[ok]
+    q_pred = np.asarray(model.predict(B), dtype=float)
+    if q_pred.shape != (len(t), man.n_segments, 3):
+        raise InputError(
+            f"model: expected strains of shape {(len(t), man.n_segments, 3)} for {rig.name}, "
+            f"got {q_pred.shape}"
+        )
+    tq = clock.to_mocap(t)
+    tracked_markers = tracked_tip = None
+    if man.markers is not None:
+        x = markers_in_rod_frame(g_base, mo.marker_positions(man.markers.names), frame)
+        tracked_markers, _ = resample(tq, mo.time, x)
+    else:
+        D = np.eye(4) if frame.tip_to_rod_tip is None else frame.tip_to_rod_tip
+        tip_w = (mo.rigid_body_poses(man.tip_body) @ D)[:, :3, 3]
+        tip = _in_base(g_base @ frame.base_to_rod, tip_w[:, None, :])[:, 0]
+        tracked_tip, _ = resample(tq, mo.time, tip)
+    shape = reconstruct_shape(man, q_pred, n_points=n_points)
+    return TakeShape(take.name, man, t, seq, B, q_pred, shape, tracked_markers, tracked_tip, clock)
 
 
-def evaluate_test_takes(
-    segments: Sequence[int],
-    *,
-    seed: int = 0,
-    quick: bool = True,
-    test_seconds: float | None = None,
-    data_dir: str | Path | None = None,
-    out_dir: str | Path | None = None,
-) -> dict[tuple[int, str], E.ShapeEvaluation]:
-    """The test programs of each rod, reconstructed with notebook 04's networks.
+def reconstruct(
+    rigs: list[Rig], out_dir: str | Path | None = None, *, seed: int = 0, quick: bool = True
+) -> dict[tuple[str, str], TakeShape]:
+    """Every test take with ground truth of every rig, reconstructed with its networks.
 
-    The networks come from :func:`hallnb.face.pipeline.ensure_models` (trained at the
-    notebook's sizes where missing); each program of
-    :data:`hallnb.face.pipeline.TEST_PROGRAMS` is a recorded take of ``data_dir``
-    (:func:`hallnb.evaluation.shape.find_test_take`) or a simulated one (made where
-    missing, seed :func:`hallnb.face.pipeline.take_seed`), evaluated by
-    :func:`hallnb.evaluation.shape.evaluate_take`. Prints one line per take.
+    The networks are notebook 04's (trained here where missing), the clock maps notebook
+    03's. Writes ``tables/predictions/<rig>/<take>.csv`` under the results root: ``seq``,
+    ``t_us``, ``t_mocap_s``, ``q{i}_k1..k3`` (rad/m) and ``tip_x``, ``tip_y``, ``tip_z``
+    (m, the rod's base frame). Prints one line per take.
 
     Parameters
     ----------
-    segments : sequence of int
-        The rods (1 and/or 3 segments).
-    seed : int
-        Root seed of the run (takes and networks).
-    quick : bool
-        The quick sizes (:func:`hallnb.face.pipeline.sizes`).
-    test_seconds : float, optional
-        Length of a simulated test take (s); ``None``: the run's test length.
-    data_dir, out_dir : str or Path, optional
-        The data root and the results root (:func:`hallnb.face.pipeline.data_root`).
+    rigs : list of Rig
+    out_dir : str or Path, optional
+        The results root.
+    seed, quick
+        For networks trained here.
 
     Returns
     -------
     dict
-        ``(segments, program)`` -> :class:`hallnb.evaluation.shape.ShapeEvaluation`.
+        ``(rig, take)`` -> :class:`hallnb.shape.reconstruct.TakeShape`.
     """
-    from hallnb.face import pipeline
-    from hallnb.learn.strainnet import load_strainnet
+    from hallnb.data.clock import read_clock_json
 
-    evals = {}
-    for seg in segments:
-        model = load_strainnet(
-            pipeline.ensure_models(seg, seed=seed, quick=quick, data_dir=data_dir, out_dir=out_dir)
-        )
-        secs = test_seconds if test_seconds is not None else pipeline.sizes(seg, quick).test_seconds
-        for prog in pipeline.TEST_PROGRAMS[seg]:
-            take = E.find_test_take(data_dir, seg, prog) or pipeline.ensure_sim_take(
-                seg,
-                prog,
-                seconds=secs,
-                seed=pipeline.take_seed(seed, prog),
-                data_dir=data_dir,
-                out_dir=out_dir,
-                progress=False,
+    out = {}
+    for rig in rigs:
+        model = pipeline.load_model(rig, out_dir, seed=seed, quick=quick)
+        o = pipeline.rig_outputs(rig, out_dir)
+        o.predictions.mkdir(parents=True, exist_ok=True)
+        for take in rig.test:
+            if not (o.clock / f"{take.name}.json").is_file():
+                continue  # no ground truth (notebook 03 said why)
+            clock = read_clock_json(o.clock / f"{take.name}.json")
+            ev = reconstruct_take(take, rig, model, clock)
+            df = pd.DataFrame(
+                {
+                    "seq": ev.seq,
+                    "t_us": np.rint(ev.t * 1e6).astype(np.int64) % (1 << 32),
+                    "t_mocap_s": clock.to_mocap(ev.t),
+                }
             )
-            ev = E.evaluate_take(take, model, name=prog)
-            evals[(seg, prog)] = ev
-            print(f"{seg} segment(s) {prog}: {ev.t.size} samples, {E.clock_error_text(ev)}")
-    return evals
+            for i in range(ev.n_segments):
+                for k in range(3):
+                    df[f"q{i + 1}_k{k + 1}"] = ev.q_pred[:, i, k]
+            for a, ax in enumerate("xyz"):
+                df[f"tip_{ax}"] = ev.shape.tip[:, a]
+            df.to_csv(o.predictions / f"{take.name}.csv", index=False)
+            out[rig.name, take.name] = ev
+            print(f"{rig.name}/{take.name}: {ev.t.size} samples reconstructed")
+    return out
 
 
-def save_take_figures(
-    evals: E.Evaluations, out_dir: str | Path | None = None, n_snapshots: int = 4
-) -> list[Path]:
-    """Two figures per evaluated take, saved under ``figures/``.
-
-    ``05_snapshots_<N>seg_<program>``: the reconstructed rod and the tracked markers (or
-    tip) at ``n_snapshots`` instants (Fig. 9 and 10 style,
-    :func:`hallnb.shape._plot.plot_snapshots`); ``05_errors_<N>seg_<program>``: the
-    position error of each marker (or the tip) over the take
-    (:func:`hallnb.evaluation.shape.position_errors`). The figures stay open, so a
-    notebook shows them.
+def tip_table(shapes: dict[tuple[str, str], TakeShape]) -> pd.DataFrame:
+    """The tip error of every one-segment take against its tracked tip (Sec. IV-A).
 
     Parameters
     ----------
-    evals : mapping
-        ``(segments, program)`` -> :class:`hallnb.evaluation.shape.ShapeEvaluation`.
-    out_dir : str or Path, optional
-        The results root.
-    n_snapshots : int
-        Instants per snapshot figure (:func:`hallnb.evaluation.shape.snapshot_frames`).
+    shapes : dict
+        :func:`reconstruct`.
 
     Returns
     -------
-    list of Path
-        The PNG files, two per take.
+    pandas.DataFrame
+        Index ``(rig, take)``; :func:`hallnb.shape.reconstruct.tip_error_summary`'s
+        ``ours`` as columns (mm, % of the rod length, frames).
     """
-    from hallnb.face.outputs import save_figure
-    from hallnb.shape._plot import plot_marker_errors, plot_snapshots
+    from hallnb.shape.reconstruct import tip_error_summary
 
-    paths = []
-    for (seg, prog), ev in evals.items():
-        fig = plot_snapshots(
-            ev.shape.backbone,
-            E.snapshot_frames(ev, n_snapshots),
-            markers_true=E.tracked_points(ev),
-            markers_pred=ev.shape.markers,
-            times=ev.t - ev.t[0],
-            title=f"{seg} segment(s), {E.MODE_LABELS.get(prog, prog)}",
-        )
-        paths.append(save_figure(fig, f"05_snapshots_{seg}seg_{prog}", out_dir))
-        err, names = E.position_errors(ev)
-        fig = plot_marker_errors(
-            ev.t - ev.t[0],
-            err,
-            names,
-            title=f"{seg} segment(s), {prog}: reconstructed vs tracked",
-            ylabel="position error",
-        )
-        paths.append(save_figure(fig, f"05_errors_{seg}seg_{prog}", out_dir))
-    return paths
+    rows = {
+        key: tip_error_summary(ev.shape.tip, ev.tracked_tip, ev.manipulator.rod.total_length)[
+            "ours"
+        ]
+        for key, ev in shapes.items()
+        if ev.tracked_tip is not None
+    }
+    return pd.DataFrame(rows).T.rename_axis(["rig", "take"]) if rows else pd.DataFrame()
+
+
+def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str, Any]:
+    """The headline numbers of notebook 05 beside the paper's, and each rig's rows.
+
+    The first one-segment rig's tip error (its ``twist-circle`` take where it has one, else
+    its test takes pooled by their frames) and the first three-segment rig's Table III
+    (its takes named like the paper's modes; the largest cell of those, else of all its
+    takes, is ``three_segments.marker_error_max``).
+
+    Parameters
+    ----------
+    rigs : list of Rig
+    tips : pandas.DataFrame
+        :func:`tip_table`.
+    t3 : dict
+        :func:`hallnb.shape.reconstruct.takes_table_iii`.
+
+    Returns
+    -------
+    dict
+        ``one_segment`` (``tip_error_mean``, ``tip_error_max``, their % of the rod
+        length), ``table3`` (the paper's row keys, m1..m5, mm), ``three_segments``
+        (``marker_error_max`` and its % of the length), each with its ``source``; and
+        ``rigs`` -> rig -> take -> the tip row or the Table III row (mm).
+    """
+    P1, P3 = paper.TIP_ERROR, paper.THREE_SEGMENT
+    res: dict[str, Any] = {"rigs": {}}
+    for rig in rigs:
+        n = rig.manipulator.n_segments
+        L = 1e3 * rig.manipulator.rod.total_length
+        if len(tips) and rig.name in tips.index.get_level_values(0):
+            rows = tips.loc[rig.name]
+            res["rigs"][rig.name] = rows.to_dict("index")
+            if n == 1 and "one_segment" not in res:
+                take = "twist-circle" if "twist-circle" in rows.index else None
+                mean = (
+                    rows.loc[take, "mean"]
+                    if take
+                    else np.average(rows["mean"], weights=rows["frames"])
+                )
+                mx = rows.loc[take, "max"] if take else rows["max"].max()
+                src = rig.source(
+                    tuple(t for t in rig.test if take in (None, t.name) and t.name in rows.index)
+                )
+                res["one_segment"] = {
+                    "tip_error_mean": {
+                        "ours": float(mean),
+                        "paper": P1.mean_mm,
+                        "unit": "mm",
+                        "source": src,
+                    },
+                    "tip_error_max": {
+                        "ours": float(mx),
+                        "paper": P1.max_mm,
+                        "unit": "mm",
+                        "source": src,
+                    },
+                    "tip_error_mean_percent_of_length": {
+                        "ours": 100 * float(mean) / L,
+                        "paper": f"< {P1.pct_of_length:g}",
+                        "unit": f"% of the rod length ({L:g} mm)",
+                    },
+                    "tip_error_max_percent_of_length": {
+                        "ours": 100 * float(mx) / L,
+                        "paper": P1.max_pct_of_length,
+                        "unit": f"% of the rod length ({L:g} mm; paper: {P1.max_mm:g} of "
+                        f"{P1.length_mm:g} mm)",
+                    },
+                }
+        if rig.name not in t3:
+            continue
+        mean = t3[rig.name]["mean"]
+        ours = mean[[c for c in mean.columns if c.endswith(" ours") and c != "max ours"]]
+        ours = ours.dropna(how="all")
+        res["rigs"][rig.name] = {mode: row.dropna().tolist() for mode, row in ours.iterrows()}
+        if n != 3 or "table3" in res:
+            continue
+        src = rig.source(rig.test)
+        paper_rows = [lab for lab in paper.TABLE3 if lab in ours.index]
+        res["table3"] = {
+            TABLE3_KEYS[lab]: {
+                "ours": ours.loc[lab].tolist()[:5],
+                "paper": list(paper.TABLE3[lab]),
+                "unit": "mm",
+                "source": src,
+            }
+            for lab in paper_rows
+        }
+        cells = ours.loc[paper_rows] if paper_rows else ours
+        top = float(np.nanmax(cells.to_numpy()))
+        res["three_segments"] = {
+            "marker_error_max": {
+                "ours": top,
+                "paper": P3.max_marker_mm,
+                "unit": "mm",
+                "source": src,
+            },
+            "marker_error_max_percent_of_length": {
+                "ours": 100 * top / L,
+                "paper": f"< {P3.pct_of_length:g}",
+                "unit": f"% of the rod length ({L:g} mm)",
+            },
+        }
+    return res

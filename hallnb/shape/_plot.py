@@ -4,7 +4,9 @@
   instants, one 3D panel each;
 - :func:`plot_marker_errors`: the error of each marker (or of the tip) over time;
 - :func:`animate_take`: an animation of one take, written to a GIF (Pillow) or returned
-  as HTML (``to_jshtml``).
+  as HTML (``to_jshtml``);
+- :func:`scrub_figure` / :func:`update_scrub_figure`: one instant of a take, moved in
+  place by a slider (notebook 05).
 
 Inputs are in metres in the base frame (x along the straight rod); the axes are in mm.
 Save figures with :func:`hallnb.face.outputs.save_figure`.
@@ -21,8 +23,15 @@ from matplotlib import animation
 
 from hallnb.errors import InputError
 from hallnb.kernels._checks import as_batch
+from hallnb.shape.reconstruct import TakeShape
 
-__all__ = ["animate_take", "plot_marker_errors", "plot_snapshots"]
+__all__ = [
+    "animate_take",
+    "plot_marker_errors",
+    "plot_snapshots",
+    "scrub_figure",
+    "update_scrub_figure",
+]
 
 _MM = 1e3
 
@@ -254,3 +263,111 @@ def animate_take(
         return path
     finally:
         plt.close(fig)
+
+
+def scrub_figure(ev: TakeShape, frame: int = 0):
+    """One instant of a take: the measured field, the predicted (and true) strains over
+    the take with a cursor at ``frame``, and the rod then over the tracked points.
+
+    Parameters
+    ----------
+    ev : hallnb.shape.reconstruct.TakeShape
+        The reconstructed take.
+    frame : int
+        The sample shown (clipped to the take).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        For :func:`hallnb.face.interactive.slider_or_static`; :func:`update_scrub_figure`
+        moves it to another frame in place.
+    """
+    from matplotlib.lines import Line2D
+
+    k = int(np.clip(frame, 0, ev.t.size - 1))
+    t = ev.t - ev.t[0]
+    fig = plt.figure(figsize=(13, 4.6))
+    gs = fig.add_gridspec(1, 3, width_ratios=(1, 1, 1.05), wspace=0.28, bottom=0.27)
+    ax_b = fig.add_subplot(gs[0])
+    ax_q = fig.add_subplot(gs[1])
+    ax_r = fig.add_subplot(gs[2], projection="3d", gid="scrub-rod-axes")
+    colours = ("C0", "C1", "C2")
+    styles = ("-", "--", ":", "-.")
+    S = ev.B.shape[1]
+    for i in range(S):
+        for a, c in enumerate(colours):
+            ax_b.plot(t, 1e3 * ev.B[:, i, a], color=c, ls=styles[i % 4], lw=0.8)
+    # one line per component through the sensors' values at the frame, markers only
+    for a, c in enumerate(colours):
+        ax_b.plot(np.full(S, t[k]), 1e3 * ev.B[k, :, a], "o", color=c, ms=4, gid=f"scrub-B{a}")
+    ax_b.axvline(t[k], color="k", lw=0.8, gid="scrub-cursor-B")
+    ax_b.set(xlabel="time (s)", ylabel="B (mT)", title="measured field")
+    comp = [Line2D([], [], color=c, label=f"B{x}") for c, x in zip(colours, "xyz")]
+    sens = [Line2D([], [], color="k", ls=styles[i % 4], label=f"sensor {i + 1}") for i in range(S)]
+    ax_b.legend(
+        handles=comp + sens, fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.17)
+    )
+    names = ("torsion", "bend y", "bend z")
+    for a, c in enumerate(colours):
+        ax_q.plot(t, ev.q_pred[:, -1, a], color=c, lw=0.9)
+        if ev.q_true is not None:
+            ax_q.plot(t, ev.q_true[:, -1, a], color=c, ls="--", lw=0.8)
+    ax_q.axvline(t[k], color="k", lw=0.8, gid="scrub-cursor-q")
+    ax_q.set(
+        xlabel="time (s)", ylabel="strain (rad/m)", title=f"segment {ev.n_segments} (tip) strains"
+    )
+    handles = [Line2D([], [], color=c, label=n) for c, n in zip(colours, names)]
+    handles.append(Line2D([], [], color="k", label="predicted (network)"))
+    if ev.q_true is not None:
+        handles.append(Line2D([], [], color="k", ls="--", label="true (simulator)"))
+    ax_q.legend(
+        handles=handles, fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.17)
+    )
+    L = 1e3 * ev.manipulator.rod.total_length
+    ax_r.plot([0, L], [0, 0], [0, 0], ":", color="0.5", lw=1, label="straight rod")
+    bb = 1e3 * ev.shape.backbone[k]
+    ax_r.plot(bb[:, 0], bb[:, 1], bb[:, 2], "-", color="C0", lw=2.5, label="reconstructed rod",
+              gid="scrub-rod")  # fmt: skip
+    if ev.shape.markers is not None:
+        m = 1e3 * ev.shape.markers[k]
+        ax_r.plot(m[:, 0], m[:, 1], m[:, 2], "x", color="C0", ms=5,
+                  label="reconstructed markers", gid="scrub-markers")  # fmt: skip
+    pts = ev.points()
+    if pts is not None:
+        p = 1e3 * pts[k]
+        ax_r.plot(p[:, 0], p[:, 1], p[:, 2], "o", mfc="none", mec="C3", ms=6,
+                  label="tracked (mocap)", gid="scrub-tracked")  # fmt: skip
+    ax_r.set(xlim=(0, L), ylim=(-L / 2, L / 2), zlim=(-L / 2, L / 2))
+    ax_r.set_box_aspect((1, 1, 1))
+    ax_r.tick_params(labelsize=7, pad=0)
+    ax_r.set(xlabel="x (mm)", ylabel="y (mm)", zlabel="z (mm)", title=f"t = {t[k]:.2f} s")
+    ax_r.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.02))
+    return fig
+
+
+def update_scrub_figure(fig, ev: TakeShape, frame: int):
+    """Move a figure of :func:`scrub_figure` to another ``frame`` of the same take.
+
+    Everything it shows is in ``ev`` already (the reconstructed rod of every sample):
+    the cursors, the field markers, the rod and the points move; nothing is computed
+    or rebuilt. Returns the figure.
+    """
+    found = {a.get_gid(): a for a in fig.findobj(lambda a: a.get_gid() is not None)}
+    if "scrub-rod" not in found:
+        raise InputError("fig: expected a figure of scrub_figure (no reconstructed rod in it)")
+    k = int(np.clip(frame, 0, ev.t.size - 1))
+    tk = float(ev.t[k] - ev.t[0])
+    for a in range(3):
+        found[f"scrub-B{a}"].set_data(np.full(ev.B.shape[1], tk), 1e3 * ev.B[k, :, a])
+    for name in ("scrub-cursor-B", "scrub-cursor-q"):
+        found[name].set_xdata([tk, tk])
+    bb = 1e3 * ev.shape.backbone[k]
+    found["scrub-rod"].set_data_3d(bb[:, 0], bb[:, 1], bb[:, 2])
+    if "scrub-markers" in found:
+        m = 1e3 * ev.shape.markers[k]
+        found["scrub-markers"].set_data_3d(m[:, 0], m[:, 1], m[:, 2])
+    if "scrub-tracked" in found:
+        p = 1e3 * ev.points()[k]
+        found["scrub-tracked"].set_data_3d(p[:, 0], p[:, 1], p[:, 2])
+    found["scrub-rod-axes"].set_title(f"t = {tk:.2f} s")
+    return fig

@@ -43,18 +43,42 @@ from hallnb.kernels.rod import Rod
 from hallnb.paper import TABLE3, THREE_SEGMENT, TIP_ERROR
 
 __all__ = [
+    "MODE_LABELS",
+    "TABLE3_KEYS",
     "Reconstruction",
+    "TakeShape",
     "marker_distances",
     "marker_error_summary",
     "marker_errors",
     "marker_positions",
     "reconstruct",
     "table_iii",
+    "takes_table_iii",
     "tip_error_summary",
     "tip_errors",
 ]
 
 _MM = 1e3
+
+#: The paper's Table III row -> its results key (``table3.<key>``).
+TABLE3_KEYS = dict(
+    zip(
+        TABLE3,
+        (
+            "c_s_bending_y",
+            "c_s_bending_yz",
+            "c_bending_yz_torsion",
+            "s_bending_yz_torsion",
+            "combined_bending_torsion",
+        ),
+    )
+)
+#: Test take name -> the paper's Table III row: the simulator's program names, and the
+#: results keys, by which a lab may name its takes (``c_s_bending_y``).
+MODE_LABELS: dict[str, str] = {
+    **dict(zip(("cs-y", "cs-yz", "c-torsion", "s-torsion", "combined"), TABLE3)),
+    **{key: label for label, key in TABLE3_KEYS.items()},
+}
 
 
 # ----------------------------------------------------------------------------- shapes
@@ -87,6 +111,115 @@ class Reconstruction:
     tip_pose: np.ndarray
     markers: np.ndarray | None
     marker_names: tuple[str, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class TakeShape:
+    """One take, reconstructed and aligned with what was tracked; positions in the rod's
+    base frame (m), on the sensor samples.
+
+    Attributes
+    ----------
+    name : str
+        The take's name.
+    manipulator : Manipulator
+        Its rig.
+    t, seq : (n,) arrays
+        Board time (s) and sequence number of each intact sensor sample.
+    B : (n, S, 3) array
+        Measured field (T).
+    q_pred : (n, N, 3) array
+        Predicted strains (rad/m).
+    shape : Reconstruction
+        The shape of ``q_pred`` (backbone, tip, markers).
+    tracked_markers : (n, M, 3) array or None
+        Tracked markers on the sensor samples, NaN in occlusion gaps (several segments).
+    tracked_tip : (n, 3) array or None
+        Tracked tip (one segment, the ``Tip`` body).
+    clock : hallnb.data.clock.ClockMap
+        The board-to-mocap map used.
+    true_markers, true_tip, q_true : arrays or None
+        The same from a simulator's truth (noise free, true base frame), where known.
+    clock_error_s : float
+        Mean of (estimated - true) mocap time of the samples (s); NaN without a truth.
+    """
+
+    name: str
+    manipulator: Manipulator
+    t: np.ndarray
+    seq: np.ndarray
+    B: np.ndarray
+    q_pred: np.ndarray
+    shape: Reconstruction
+    tracked_markers: np.ndarray | None
+    tracked_tip: np.ndarray | None
+    clock: object
+    true_markers: np.ndarray | None = None
+    true_tip: np.ndarray | None = None
+    q_true: np.ndarray | None = None
+    clock_error_s: float = float("nan")
+
+    @property
+    def n_segments(self) -> int:
+        """Number of segments."""
+        return self.manipulator.n_segments
+
+    def points(self, against: str = "tracked") -> np.ndarray | None:
+        """The markers, or with one segment the tip as one point, to compare with.
+
+        Parameters
+        ----------
+        against : {"tracked", "truth"}
+
+        Returns
+        -------
+        (n, M, 3) array or None
+        """
+        if against not in ("tracked", "truth"):
+            raise InputError(f"against: expected 'tracked' or 'truth', got {against!r}")
+        mk = self.tracked_markers if against == "tracked" else self.true_markers
+        tip = self.tracked_tip if against == "tracked" else self.true_tip
+        if mk is not None:
+            return mk
+        return None if tip is None else tip[:, None, :]
+
+    def position_errors(self) -> tuple[np.ndarray, list[str]]:
+        """The reconstruction's error against the tracked positions over the take.
+
+        Returns
+        -------
+        err : (n, M) array
+            Euclidean distance (m) of each marker (or of the tip: ``M = 1``); NaN where
+            it was not tracked.
+        names : list of str
+            ``m1 .. mM``, or ``["tip"]``.
+        """
+        if self.shape.markers is not None:
+            err = marker_distances(self.shape.markers, self.tracked_markers)
+            return err, [f"m{i + 1}" for i in range(err.shape[1])]
+        return tip_errors(self.shape.tip, self.tracked_tip)[:, None], ["tip"]
+
+    def snapshot_frames(self, n: int = 4) -> list[int]:
+        """``n`` sample indices spread over the take (10 % to 90 %), each with the tracked
+        shape seen.
+
+        Parameters
+        ----------
+        n : int
+
+        Returns
+        -------
+        list of int
+        """
+        ref = self.points()
+        if ref is None:
+            return []
+        seen = np.flatnonzero(np.all(np.isfinite(ref), axis=(1, 2)))
+        if seen.size == 0:
+            return []
+        want = np.linspace(0.1, 0.9, int(n)) * (self.t.size - 1)
+        pick = seen[np.clip(np.searchsorted(seen, want), 0, seen.size - 1)]
+        return sorted({int(k) for k in pick})
 
 
 def _rod_of(model: Manipulator | Rod) -> Rod:
@@ -458,3 +591,44 @@ def tip_error_summary(pred_tip: object, true_tip: object, length: float) -> pd.D
     return pd.DataFrame(rows, columns=["statistic", "ours", "paper", "paper is", "unit"]).set_index(
         "statistic"
     )
+
+
+def takes_table_iii(shapes: Mapping[tuple[str, str], TakeShape], against: str = "tracked") -> dict:
+    """Table III of every multi-segment rig at its own markers, one row per take.
+
+    A take named like one of the paper's modes (:data:`MODE_LABELS`) takes that row.
+
+    Parameters
+    ----------
+    shapes : mapping
+        ``(rig, take)`` -> :class:`TakeShape`.
+    against : {"tracked", "truth"}
+        The tracked markers (the paper's numbers) or a simulator's true ones.
+
+    Returns
+    -------
+    dict
+        Rig name -> ``{"mean", "rmse", "max"}`` (:func:`table_iii` of each statistic, mm),
+        ``"errors"`` (:func:`marker_errors` of every take) and ``"summary"``
+        (:func:`marker_error_summary`); rigs without markers are absent.
+    """
+    parts: dict[str, list[pd.DataFrame]] = {}
+    length = {}
+    for (rig, take), ev in shapes.items():
+        ref = ev.points(against)
+        if ev.shape.markers is None or ref is None:
+            continue
+        mode = MODE_LABELS.get(take, take)
+        parts.setdefault(rig, []).append(
+            marker_errors(ev.shape.markers, ref, ev.shape.marker_names, mode)
+        )
+        length[rig] = ev.manipulator.rod.total_length
+    out = {}
+    for rig, p in parts.items():
+        errors = pd.concat(p, ignore_index=True)
+        out[rig] = {
+            **{k: table_iii(errors, f"{k}_mm") for k in ("mean", "rmse", "max")},
+            "errors": errors,
+            "summary": marker_error_summary(errors, length[rig]),
+        }
+    return out
