@@ -3,7 +3,7 @@
 Per slider move, as the kernel does it in JupyterLab:
     live        the ``update`` of :func:`hallnb.face.interactive.slider_or_static` on the one
                 figure (notebook 01: ``_plot.update_strain_state``, one field evaluation;
-                notebook 05: ``evaluate_shape.update_scrub_figure``, nothing computed),
+                notebook 05: ``hallnb.shape._plot.update_scrub_figure``, nothing computed),
                 then the Agg redraw that ipympl's canvas sends to the browser
     baseline    what a slider without ``update`` does: ``plot_fn`` draws a new figure and
                 the inline backend renders it to PNG
@@ -27,10 +27,13 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from hallnb.evaluation import shape as E
+from hallnb.data.folder import find_rigs
+from hallnb.data.takes import process_take
+from hallnb.face.steps_05 import reconstruct_take
 from hallnb.physics import _plot
 from hallnb.physics.magnetics import RIG_LAYOUT
 from hallnb.rig.sim import simulate
+from hallnb.shape._plot import scrub_figure, update_scrub_figure
 
 
 class RandomStrains:
@@ -72,13 +75,17 @@ def main() -> None:
           f"ratio {base / live:.1f}")  # fmt: skip
 
     with tempfile.TemporaryDirectory() as tmp:
-        take = simulate(3, "combined", 40.0, 0, 0, Path(tmp) / "combined", progress=False)
-        ev = E.evaluate_take(take, RandomStrains(3), name="combined")
+        rig_dir = Path(tmp) / "three-segment"
+        simulate(3, "combined", 40.0, 0, 0, rig_dir / "test" / "combined", progress=False)
+        rig = find_rigs(rig_dir)[0]
+        take = rig.test[0]
+        clock = process_take(take.path).clock
+        ev = reconstruct_take(take, rig, RandomStrains(3), clock)
     frames = np.linspace(0, ev.t.size - 1, args.moves).astype(int)
-    fig = E.scrub_figure(ev, ev.t.size // 2)
+    fig = scrub_figure(ev, ev.t.size // 2)
     fig.canvas.draw()
-    live = per_move(lambda k: (E.update_scrub_figure(fig, ev, k), fig.canvas.draw()), frames)
-    base = per_move(lambda k: png(E.scrub_figure(ev, k)), frames)
+    live = per_move(lambda k: (update_scrub_figure(fig, ev, k), fig.canvas.draw()), frames)
+    base = per_move(lambda k: png(scrub_figure(ev, k)), frames)
     print(f"05 scrub slider ({ev.t.size} samples): live {1e3 * live:.0f} ms, "
           f"new PNG {1e3 * base:.0f} ms per move, ratio {base / live:.1f}")  # fmt: skip
 

@@ -33,6 +33,7 @@ __all__ = [
     "MIN_CLOCK_CORRELATION",
     "WARN_CLOCK_CORRELATION",
     "ProcessedTake",
+    "ground_truth_frame",
     "process_rig_takes",
     "process_take",
     "resample",
@@ -735,3 +736,57 @@ def process_rig_takes(
             prior = {"drift_ppm": res.clock.drift_ppm, "drift_from": folder.name}
         done[folder.name] = res
     return {n: done[n] for n in names if n in done}
+
+
+def _t_us_printed(t_board_s: np.ndarray) -> np.ndarray:
+    return np.rint(np.asarray(t_board_s, dtype=float) * 1e6).astype(np.int64) % (1 << 32)
+
+
+def ground_truth_frame(processed: ProcessedTake) -> pd.DataFrame:
+    """The ground-truth CSV of a processed take (:class:`hallnb.data.takes.ProcessedTake`).
+
+    One row per intact sensor line: ``seq``, ``t_us`` (as the board printed it, modulo
+    2**32), ``t_mocap_s`` (the clock map's Motive time, s, in the CSV's own time base
+    Frame / rate), ``q{i}_k1..k3`` per segment (rad/m: torsion, bending y, bending z; NaN
+    where there is no ground truth), ``q{i}_k1_sd..k3_sd`` (the label's standard deviation,
+    rad/m; NaN where unknown), ``label`` (``ok``, ``uncertain`` (flagged: left out of
+    training), ``bridged`` (over an occlusion gap by the motion prior) or ``none``) and
+    ``status`` (``ok``, ``sensor_error``, ``fit_failed`` (the marker fit did not converge)
+    or ``no_mocap`` (occluded, or outside the mocap recording)).
+
+    Parameters
+    ----------
+    processed : ProcessedTake
+
+    Returns
+    -------
+    pandas.DataFrame
+    """
+    from hallnb.data.tables import strain_columns, strain_sd_columns, table_sizes
+
+    tab = processed.table
+    t = tab["t"].to_numpy(float)
+    out = pd.DataFrame(
+        {
+            "seq": tab["seq"].to_numpy(np.int64) if "seq" in tab else np.arange(t.size),
+            "t_us": _t_us_printed(t),
+            "t_mocap_s": processed.clock.to_mocap(t),
+        }
+    )
+    n_seg = table_sizes(tab)[1]
+    for i in range(1, n_seg + 1):
+        for k, col in enumerate(strain_columns(i), 1):
+            out[f"q{i}_k{k}"] = tab[col].to_numpy(float)
+    for i in range(1, n_seg + 1):
+        for k, col in enumerate(strain_sd_columns(i), 1):
+            out[f"q{i}_k{k}_sd"] = tab[col].to_numpy(float) if col in tab else np.nan
+    labels = np.array(["ok", "uncertain", "bridged", "none"])
+    out["label"] = labels[np.clip(tab["label_status"].to_numpy(np.int64), 0, 3)]
+    fit_bad = tab["fit_status"].to_numpy() != 0 if "fit_status" in tab else np.zeros(t.size, bool)
+    valid, sensor_ok = tab["valid"].to_numpy(bool), tab["sensor_ok"].to_numpy(bool)
+    out["status"] = np.where(
+        valid,
+        "ok",
+        np.where(~sensor_ok, "sensor_error", np.where(fit_bad, "fit_failed", "no_mocap")),
+    )
+    return out

@@ -1,13 +1,14 @@
 """Evaluation: scores against the simulator's truth, one module per notebook.
 
-- :mod:`.acquisition`: notebook 02 (the takes, the reader's counters, the Earth's field);
-- :mod:`.groundtruth`: notebook 03 (the labels against the truth, the clock, the layouts);
-- :mod:`.strainnet`: notebook 04 (the networks' errors, against labels and against truth);
-- :mod:`.shape`: notebook 05 (tip and marker errors, Table III);
-- :mod:`.inversion`: notebook 06 (the calibrated inversion against the network);
+- :mod:`.acquisition`: notebook 02 (the Earth's part of the field alone);
+- :mod:`.groundtruth`: notebook 03 (the labels and the clock map against the truth);
+- :mod:`.strainnet`: notebook 04 (networks and labels against the truth, a truth-trained twin);
+- :mod:`.shape`: notebook 05 (the reconstruction against the true markers and tip);
+- :mod:`.inversion`: notebook 06 (the calibrated inversion against the truth);
+- :mod:`.studies`: notebook 08 (marker layouts and smoothing, on takes it simulates);
 - :mod:`._plot`: their figures.
 
 It is the only code that reads a simulated take's ``truth.npz``; no stage imports it, and
-it imports nothing of the face. On a user's own takes (no truth) it scores against the
-labels and says so.
+it imports nothing of the face. Each function runs on the takes of a data folder that have
+a truth file and says so in one line where none has one.
 """

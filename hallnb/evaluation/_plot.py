@@ -1,39 +1,27 @@
-"""The figures of the evaluation (notebooks 03, 05 and 06): the only evaluation module that
-imports matplotlib. :mod:`hallnb.evaluation.groundtruth` and :mod:`hallnb.evaluation.shape`
-re-export them under their own names.
+"""The figures of the evaluation (notebooks 03, 06 and 08): the ground truth against the
+simulator's truth; the only evaluation module that imports matplotlib.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
 
-from hallnb.data.clock import ClockMap
 from hallnb.data.tables import table_strains
 from hallnb.data.takes import ProcessedTake
 from hallnb.errors import InputError
 from hallnb.kernels.rod import STRAIN_AXIS_LABELS
 
-if TYPE_CHECKING:
-    from hallnb.evaluation.shape import ShapeEvaluation
-    from hallnb.rig.board.reader import Capture
-    from hallnb.rig.board.recorder import Recording
-
 __all__ = [
-    "plot_alignment",
     "plot_coverage",
     "plot_inversion_timeseries",
-    "plot_recording",
     "plot_rig_learning_curve",
     "plot_smoothing",
     "plot_strain_error_over_take",
     "plot_strain_truth",
-    "plot_train_fields",
-    "scrub_figure",
-    "update_scrub_figure",
 ]
 
 
@@ -85,41 +73,6 @@ def plot_smoothing(
         "truth against the true PCAS strain",
         fontsize=10,
     )
-    return fig
-
-
-def plot_alignment(clock: ClockMap, truth: Any | None = None, title: str = "") -> Figure:
-    """Window lags ``t_mocap - t_board`` (ms) against board time since the first sensor
-    line, relative to the estimated lag at that line (the board clock is never rebased:
-    the lag itself is about -4.2e3 s on a board that had been running for 70 minutes),
-    with the estimated line and, when given, the true one."""
-    from hallnb.evaluation.groundtruth import sample_time_clock_map
-
-    fig = Figure(figsize=(6.4, 3.2), constrained_layout=True)
-    ax = fig.add_subplot()
-    W = np.asarray(clock.lags).reshape(-1, 3)
-    tb = (
-        np.asarray(truth["sensor_t_us"], dtype=float) * 1e-6
-        if truth is not None
-        else (W[:, 0] if len(W) else np.zeros(2))
-    )
-    t0 = float(clock.t_board_first) if np.isfinite(clock.t_board_first) else float(tb[0])
-    lag0 = float(clock.to_mocap(t0)) - t0  # the estimated lag at the first line
-    if len(W):
-        ax.plot(W[:, 0] - t0, 1e3 * (W[:, 1] - lag0), "o", ms=4, label="window lags")
-    ax.plot(tb - t0, 1e3 * (clock.to_mocap(tb) - tb - lag0), "-", label="estimated map")
-    if truth is not None:
-        tr = sample_time_clock_map(truth)
-        ax.plot(tb - t0, 1e3 * (tr.to_mocap(tb) - tb - lag0), "--", label="true map")
-    ax.set_xlabel("board time since the first sensor line (s)")
-    ax.set_ylabel("lag - lag at the first line (ms)")
-    ax.set_title(
-        (f"{title}\n" if title else "")
-        + f"first line at Motive {clock.to_mocap(t0):.4f} s, drift {1e6 * clock.drift:+.1f} ppm "
-        f"({clock.drift_source})",
-        fontsize=9,
-    )
-    ax.legend(fontsize=8)
     return fig
 
 
@@ -214,119 +167,6 @@ def plot_strain_truth(
     fig.suptitle(
         (f"{title}: " if title else "") + f"the first {seconds:g} s of the take", fontsize=10
     )
-    return fig
-
-
-def scrub_figure(ev: ShapeEvaluation, frame: int = 0):
-    """One instant of a take: the measured field, the predicted (and true) strains over
-    the take with a cursor at ``frame``, and the rod then over the tracked points.
-
-    Parameters
-    ----------
-    ev : ShapeEvaluation
-        The evaluated take (:func:`evaluate_take`).
-    frame : int
-        The sample shown (clipped to the take).
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        For :func:`hallnb.face.interactive.slider_or_static`; :func:`update_scrub_figure`
-        moves it to another frame in place.
-    """
-    import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
-
-    from hallnb.evaluation.shape import tracked_points
-
-    k = int(np.clip(frame, 0, ev.t.size - 1))
-    t = ev.t - ev.t[0]
-    fig = plt.figure(figsize=(13, 4.6))
-    gs = fig.add_gridspec(1, 3, width_ratios=(1, 1, 1.05), wspace=0.28, bottom=0.27)
-    ax_b = fig.add_subplot(gs[0])
-    ax_q = fig.add_subplot(gs[1])
-    ax_r = fig.add_subplot(gs[2], projection="3d", gid="scrub-rod-axes")
-    colours = ("C0", "C1", "C2")
-    styles = ("-", "--", ":", "-.")
-    S = ev.B.shape[1]
-    for i in range(S):
-        for a, c in enumerate(colours):
-            ax_b.plot(t, 1e3 * ev.B[:, i, a], color=c, ls=styles[i % 4], lw=0.8)
-    # one line per component through the sensors' values at the frame, markers only
-    for a, c in enumerate(colours):
-        ax_b.plot(np.full(S, t[k]), 1e3 * ev.B[k, :, a], "o", color=c, ms=4, gid=f"scrub-B{a}")
-    ax_b.axvline(t[k], color="k", lw=0.8, gid="scrub-cursor-B")
-    ax_b.set(xlabel="time (s)", ylabel="B (mT)", title="measured field")
-    comp = [Line2D([], [], color=c, label=f"B{x}") for c, x in zip(colours, "xyz")]
-    sens = [Line2D([], [], color="k", ls=styles[i % 4], label=f"sensor {i + 1}") for i in range(S)]
-    ax_b.legend(
-        handles=comp + sens, fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.17)
-    )
-    names = ("torsion", "bend y", "bend z")
-    for a, c in enumerate(colours):
-        ax_q.plot(t, ev.q_pred[:, -1, a], color=c, lw=0.9)
-        if ev.q_true is not None:
-            ax_q.plot(t, ev.q_true[:, -1, a], color=c, ls="--", lw=0.8)
-    ax_q.axvline(t[k], color="k", lw=0.8, gid="scrub-cursor-q")
-    ax_q.set(
-        xlabel="time (s)", ylabel="strain (rad/m)", title=f"segment {ev.n_segments} (tip) strains"
-    )
-    handles = [Line2D([], [], color=c, label=n) for c, n in zip(colours, names)]
-    handles.append(Line2D([], [], color="k", label="predicted (network)"))
-    if ev.q_true is not None:
-        handles.append(Line2D([], [], color="k", ls="--", label="true (simulator)"))
-    ax_q.legend(
-        handles=handles, fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.17)
-    )
-    L = 1e3 * ev.manipulator.rod.total_length
-    ax_r.plot([0, L], [0, 0], [0, 0], ":", color="0.5", lw=1, label="straight rod")
-    bb = 1e3 * ev.shape.backbone[k]
-    ax_r.plot(bb[:, 0], bb[:, 1], bb[:, 2], "-", color="C0", lw=2.5, label="reconstructed rod",
-              gid="scrub-rod")  # fmt: skip
-    if ev.shape.markers is not None:
-        m = 1e3 * ev.shape.markers[k]
-        ax_r.plot(m[:, 0], m[:, 1], m[:, 2], "x", color="C0", ms=5,
-                  label="reconstructed markers", gid="scrub-markers")  # fmt: skip
-    pts = tracked_points(ev)
-    if pts is not None:
-        p = 1e3 * pts[k]
-        ax_r.plot(p[:, 0], p[:, 1], p[:, 2], "o", mfc="none", mec="C3", ms=6,
-                  label="tracked (mocap)", gid="scrub-tracked")  # fmt: skip
-    ax_r.set(xlim=(0, L), ylim=(-L / 2, L / 2), zlim=(-L / 2, L / 2))
-    ax_r.set_box_aspect((1, 1, 1))
-    ax_r.tick_params(labelsize=7, pad=0)
-    ax_r.set(xlabel="x (mm)", ylabel="y (mm)", zlabel="z (mm)", title=f"t = {t[k]:.2f} s")
-    ax_r.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.02))
-    return fig
-
-
-def update_scrub_figure(fig, ev: ShapeEvaluation, frame: int):
-    """Move a figure of :func:`scrub_figure` to another ``frame`` of the same take.
-
-    Everything it shows is in ``ev`` already (the reconstructed rod of every sample):
-    the cursors, the field markers, the rod and the points move; nothing is computed
-    or rebuilt. Returns the figure.
-    """
-    from hallnb.evaluation.shape import tracked_points
-
-    found = {a.get_gid(): a for a in fig.findobj(lambda a: a.get_gid() is not None)}
-    if "scrub-rod" not in found:
-        raise InputError("fig: expected a figure of scrub_figure (no reconstructed rod in it)")
-    k = int(np.clip(frame, 0, ev.t.size - 1))
-    tk = float(ev.t[k] - ev.t[0])
-    for a in range(3):
-        found[f"scrub-B{a}"].set_data(np.full(ev.B.shape[1], tk), 1e3 * ev.B[k, :, a])
-    for name in ("scrub-cursor-B", "scrub-cursor-q"):
-        found[name].set_xdata([tk, tk])
-    bb = 1e3 * ev.shape.backbone[k]
-    found["scrub-rod"].set_data_3d(bb[:, 0], bb[:, 1], bb[:, 2])
-    if "scrub-markers" in found:
-        m = 1e3 * ev.shape.markers[k]
-        found["scrub-markers"].set_data_3d(m[:, 0], m[:, 1], m[:, 2])
-    if "scrub-tracked" in found:
-        p = 1e3 * tracked_points(ev)[k]
-        found["scrub-tracked"].set_data_3d(p[:, 0], p[:, 1], p[:, 2])
-    found["scrub-rod-axes"].set_title(f"t = {tk:.2f} s")
     return fig
 
 
@@ -438,63 +278,3 @@ def plot_rig_learning_curve(curve: Any, segments: int, reference: str):
     what = "mocap ground truth" if reference == "mocap" else "simulator truth"
     fig.suptitle(f"{segments} segment(s), error against the {what}")
     return fig
-
-
-# ----------------------------------------------------------------------------- notebook 02
-
-
-def plot_recording(recording: Recording, port: str) -> Figure:
-    """The field of a recording against board time, one panel per sensor
-    (:func:`hallnb.rig._plot.plot_fields`), titled with the port and how many seconds of
-    wall time gave how many seconds of board time.
-
-    Parameters
-    ----------
-    recording : Recording
-        What :func:`hallnb.rig.board.recorder.record_take` returned.
-    port : str
-        The port or URL it was recorded from.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        Field in mT, one panel per sensor.
-    """
-    from hallnb.rig._plot import plot_fields
-
-    cap, s = recording.capture, recording.summary
-    span = float(cap.t_board_s[-1] - cap.t_board_s[0]) if cap.n_frames else 0.0
-    return plot_fields(
-        cap,
-        title=f"recorded from {port}\n{s.elapsed_s:.0f} s of wall time gave "
-        f"{span:.0f} s of board time"
-        + (" (speed=0: as fast as it is read)" if "speed=0" in port else ""),
-    )
-
-
-def plot_train_fields(capture: Capture, segments: int, seconds: float = 60.0) -> Figure:
-    """The field of a training take over its first ``seconds`` of board time, one panel
-    per sensor (:func:`hallnb.rig._plot.plot_fields`).
-
-    Parameters
-    ----------
-    capture : Capture
-        The take's ``serial.log`` read back (:func:`hallnb.rig.board.reader.read_capture`).
-    segments : int
-        The manipulator's segments (for the title).
-    seconds : float
-        The stretch shown, from the first frame (s).
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        Field in mT, one panel per sensor.
-    """
-    from hallnb.rig._plot import plot_fields
-
-    first = capture.t_board_s <= capture.t_board_s[0] + seconds
-    return plot_fields(
-        capture.t_board_s[first],
-        capture.B[first],
-        title=f"{segments} segment(s): training take, first {seconds:g} s",
-    )

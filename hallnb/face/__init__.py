@@ -1,10 +1,11 @@
 """The face: what a person runs. Stages never import it.
 
 - :mod:`.cli`: the ``hallnb`` command line;
-- :mod:`.pipeline` and :mod:`.rigdata`: the wiring of the stages, on simulated takes and on
-  a user's own rigs (read, never written);
-- :mod:`.steps_02` .. :mod:`.steps_06`: each notebook's steps that make, find or save
-  things (the notebooks call one function per step);
+- :mod:`.pipeline`: the one road of every rig, a data folder's rigs through ground truth,
+  strain networks and shapes (a user's folder is read, never written; without one, the
+  paper's rigs are simulated into one);
+- :mod:`.steps_02` .. :mod:`.steps_06`: each notebook's steps on the rigs of a data folder
+  (the notebooks call one function per step and draw what it returns);
 - :mod:`.reproduce` (papermill), :mod:`.report`, :mod:`.outputs`, :mod:`.interactive`
   (widgets in a live notebook), :mod:`.cluster` (dask), :mod:`._plot` (the live plot).
 """

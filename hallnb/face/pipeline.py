@@ -153,60 +153,6 @@ def rig_outputs(rig: Rig, out_dir: str | Path | None = None) -> RigOutputs:
     )
 
 
-def _t_us_printed(t_board_s: np.ndarray) -> np.ndarray:
-    return np.rint(np.asarray(t_board_s, dtype=float) * 1e6).astype(np.int64) % (1 << 32)
-
-
-def groundtruth_frame(processed: Any) -> pd.DataFrame:
-    """The ground-truth CSV of a processed take (:class:`hallnb.data.takes.ProcessedTake`).
-
-    One row per intact sensor line: ``seq``, ``t_us`` (as the board printed it, modulo
-    2**32), ``t_mocap_s`` (the clock map's Motive time, s, in the CSV's own time base
-    Frame / rate), ``q{i}_k1..k3`` per segment (rad/m: torsion, bending y, bending z; NaN
-    where there is no ground truth), ``q{i}_k1_sd..k3_sd`` (the label's standard deviation,
-    rad/m; NaN where unknown), ``label`` (``ok``, ``uncertain`` (flagged: left out of
-    training), ``bridged`` (over an occlusion gap by the motion prior) or ``none``) and
-    ``status`` (``ok``, ``sensor_error``, ``fit_failed`` (the marker fit did not converge)
-    or ``no_mocap`` (occluded, or outside the mocap recording)).
-
-    Parameters
-    ----------
-    processed : hallnb.data.takes.ProcessedTake
-
-    Returns
-    -------
-    pandas.DataFrame
-    """
-    from hallnb.data.tables import strain_columns, strain_sd_columns, table_sizes
-
-    tab = processed.table
-    t = tab["t"].to_numpy(float)
-    out = pd.DataFrame(
-        {
-            "seq": tab["seq"].to_numpy(np.int64) if "seq" in tab else np.arange(t.size),
-            "t_us": _t_us_printed(t),
-            "t_mocap_s": processed.clock.to_mocap(t),
-        }
-    )
-    n_seg = table_sizes(tab)[1]
-    for i in range(1, n_seg + 1):
-        for k, col in enumerate(strain_columns(i), 1):
-            out[f"q{i}_k{k}"] = tab[col].to_numpy(float)
-    for i in range(1, n_seg + 1):
-        for k, col in enumerate(strain_sd_columns(i), 1):
-            out[f"q{i}_k{k}_sd"] = tab[col].to_numpy(float) if col in tab else np.nan
-    labels = np.array(["ok", "uncertain", "bridged", "none"])
-    out["label"] = labels[np.clip(tab["label_status"].to_numpy(np.int64), 0, 3)]
-    fit_bad = tab["fit_status"].to_numpy() != 0 if "fit_status" in tab else np.zeros(t.size, bool)
-    valid, sensor_ok = tab["valid"].to_numpy(bool), tab["sensor_ok"].to_numpy(bool)
-    out["status"] = np.where(
-        valid,
-        "ok",
-        np.where(~sensor_ok, "sensor_error", np.where(fit_bad, "fit_failed", "no_mocap")),
-    )
-    return out
-
-
 def process_rig(rig: Rig, out_dir: str | Path | None = None, **options: Any) -> dict[str, Any]:
     """Notebook 03's step: the ground truth of every take of ``rig``.
 
@@ -232,7 +178,7 @@ def process_rig(rig: Rig, out_dir: str | Path | None = None, **options: Any) -> 
         takes without ground truth are absent.
     """
     from hallnb.data.clock import write_clock_json
-    from hallnb.data.takes import process_rig_takes
+    from hallnb.data.takes import ground_truth_frame, process_rig_takes
 
     out = rig_outputs(rig, out_dir)
     for d in (out.groundtruth, out.clock, out.processed):
@@ -253,7 +199,7 @@ def process_rig(rig: Rig, out_dir: str | Path | None = None, **options: Any) -> 
         res = done[take.name]
         res.table.to_parquet(out.processed / f"{take.name}.parquet", index=False)
         write_clock_json(res, out.clock / f"{take.name}.json", take=take.name)
-        groundtruth_frame(res).to_csv(out.groundtruth / f"{take.name}.csv", index=False)
+        ground_truth_frame(res).to_csv(out.groundtruth / f"{take.name}.csv", index=False)
     return done
 
 
@@ -354,9 +300,9 @@ class RigModel:
     labels), each take in time order, the takes in the order of their names; ``label_ok``:
     those whose label may train; ``label_flagged``: those whose label is flagged;
     ``split``: the time-ordered 70/15/15 split of those rows; ``training_rows``:
-    :func:`training_row_counts`; ``takes``: each training take's name and number of rows,
-    in the order of the rows; ``options``: what the training was given (seed, epochs,
-    time limit, other options), for a twin trained the same way.
+    :func:`hallnb.learn.strainnet.training_row_counts`; ``takes``: each training take's
+    name and number of rows, in the order of the rows; ``options``: what the training
+    was given (seed, epochs, time limit, other options), for a twin trained the same way.
     """
 
     rig: Rig
@@ -374,6 +320,8 @@ class RigModel:
 
     def text(self) -> str:
         """What the training did: rows, split, each network's epochs and stop."""
+        from hallnb.learn.strainnet import training_rows_text
+
         lines = [
             f"{self.rig.name}: {len(self.B)} valid training rows, split "
             f"{self.split.sizes()}, networks at {self.path}",
@@ -387,45 +335,6 @@ class RigModel:
                 + ("  WARNING: stopped by the safety time limit" if h.stop_reason == "time" else "")
             )
         return "\n".join(lines)
-
-
-def training_row_counts(train_rows: Any, split: Any) -> dict[str, int]:
-    """What the training rule leaves out of a time-ordered split.
-
-    Parameters
-    ----------
-    train_rows : (n,) bool
-        The rows whose label may train (``label_ok``), in the split's order.
-    split : hallnb.learn.strainnet.TimeSplit
-        The split of all ``n`` rows.
-
-    Returns
-    -------
-    dict
-        ``valid`` (n), ``trained`` (rows of the training and validation blocks that
-        train), ``left_out_flagged``, ``test_block`` and ``test_block_flagged``.
-    """
-    rows = np.asarray(train_rows, dtype=bool)
-    fit = np.r_[rows[split.train], rows[split.val]]
-    test = rows[split.test]
-    return {
-        "valid": int(split.n),
-        "trained": int(fit.sum()),
-        "left_out_flagged": int((~fit).sum()),
-        "test_block": int(test.size),
-        "test_block_flagged": int((~test).sum()),
-    }
-
-
-def training_rows_text(counts: dict[str, int]) -> str:
-    """One line saying how many rows :func:`training_row_counts` left out, and why."""
-    fit = counts["trained"] + counts["left_out_flagged"]
-    return (
-        f"{counts['trained']} of {fit} training/validation rows train; "
-        f"{counts['left_out_flagged']} of {counts['valid']} valid rows left out "
-        f"(flagged labels); the test block keeps its {counts['test_block']} rows "
-        f"({counts['test_block_flagged']} flagged)"
-    )
 
 
 def train_rig(
@@ -470,7 +379,12 @@ def train_rig(
     RigModel
     """
     from hallnb.data.tables import table_arrays
-    from hallnb.learn.strainnet import StrainNet, StrainNetSet, train_strainnet
+    from hallnb.learn.strainnet import (
+        StrainNet,
+        StrainNetSet,
+        train_strainnet,
+        training_row_counts,
+    )
 
     names = [t.name for t in rig.train if t.name in tables]
     parts = [table_arrays(tables[name]) for name in names]

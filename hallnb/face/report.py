@@ -21,9 +21,8 @@ import html
 import json
 import math
 import os
-import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -68,6 +67,7 @@ STAGES: dict[str, str] = {
     "04": "strain network (strain errors)",
     "05": "shape reconstruction (tip errors, Table III)",
     "06": "calibrated inversion (beyond the paper)",
+    "08": "simulator studies (marker layouts, smoothing)",
 }
 
 _MARKERS = ("m1", "m2", "m3", "m4", "m5")
@@ -99,6 +99,15 @@ class Headline:
     stage: str
     labels: tuple[str, ...] | None = None
     note: str | None = None
+
+    @property
+    def segments(self) -> int | None:
+        """The rig the number is of (1 or 3 segments), None for one of any run."""
+        if self.key.startswith("one_segment."):
+            return 1
+        if self.key.startswith(("three_segments.", "table3.")):
+            return 3
+        return None
 
 
 _TABLE3_NOTE = (
@@ -265,10 +274,24 @@ FIGURE_CAPTIONS: tuple[tuple[str, str], ...] = (
         "Field of a recording through the serial driver, against board time (with speed=0 "
         "the simulated board delivers as fast as it is read: more board time than wall time).",
     ),
-    ("02_fields_train_*", "Field of the training take at the sensor(s)."),
+    (
+        "02_fields_*",
+        "The field each sensor recorded over a take (a training take's first 60 s), per rig "
+        "and take.",
+    ),
+    (
+        "03_alignment_vs_truth_*",
+        "The estimated clock map beside the simulator's true one (board stamp to the mocap "
+        "time at which the field was sampled).",
+    ),
     (
         "03_alignment_*",
-        "Clock alignment of the board's stamps to Motive time: misfit against the lag.",
+        "Clock alignment of the board's stamps to Motive time: the window lags and the line.",
+    ),
+    (
+        "03_labels_*",
+        "The ground truth of a take: each segment's strains with the 1-sigma band of its "
+        "labels; flagged labels (left out of training) in red.",
     ),
     (
         "03_strain_vs_truth_*_first20s",
@@ -281,13 +304,13 @@ FIGURE_CAPTIONS: tuple[tuple[str, str], ...] = (
         "spikes are frames where the eq. (7) fit switched to a neighbouring minimum.",
     ),
     (
-        "03_smoothing_*",
+        "08_smoothing_*",
         "Simulated three-segment take, distal segment: the true PCAS strain, the per-frame "
         "eq. (7) fit (dots) and the smoothed ground truth with its 1-sigma band; flagged "
         "labels shaded (default layout and two markers on the distal segment).",
     ),
     ("04_training_curve_*", "Training and validation MSE of each strain network per epoch."),
-    ("04_error_histogram_*", "Distribution of the strain-network errors on the test takes."),
+    ("04_error_histogram_*", "Distribution of the strain-network errors on a rig's headline take."),
     (
         "04_timeseries_*_truth",
         "Predicted strains against the simulator's true strains over a test take.",
@@ -297,9 +320,9 @@ FIGURE_CAPTIONS: tuple[tuple[str, str], ...] = (
         "Predicted strains against the mocap ground truth over a test take (Fig. 7-8 style).",
     ),
     (
-        "04_strain_rate",
-        "Does the error grow with the speed of the motion? Network error against the strain "
-        "rate, on takes of the same motion at several periods.",
+        "04_strain_rate_*",
+        "Does the error grow with the speed of the motion? Network error against the period "
+        "of the motion, on a take of the same motion at several periods.",
     ),
     (
         "05_snapshots_*",
@@ -317,8 +340,8 @@ FIGURE_CAPTIONS: tuple[tuple[str, str], ...] = (
         "Error against the share of the training take used: network, calibrated inversion "
         "and their hybrid.",
     ),
-    ("06_coverage", "How often the inversion's stated 1-sigma covers the true error."),
-    ("06_inversion_timeseries", "Calibrated inversion against the truth over a test take."),
+    ("06_coverage*", "How often the inversion's stated 1-sigma covers the error."),
+    ("06_inversion_timeseries*", "Calibrated inversion over a test take."),
 )
 
 
@@ -344,6 +367,7 @@ class Entry:
     unit: str | None = None
     label: str | None = None
     note: str | None = None
+    source: str | None = None
 
 
 def _is_number(v: Any) -> bool:
@@ -356,14 +380,14 @@ def flatten_results(results: Mapping[str, Any], prefix: str = "") -> dict[str, E
 
     def leaf(key: str, d: Mapping[str, Any]) -> None:
         ours, paper = d.get("ours"), d.get("paper")
-        unit, note, labels = d.get("unit"), d.get("note"), d.get("labels")
+        unit, note, labels, src = d.get("unit"), d.get("note"), d.get("labels"), d.get("source")
         if isinstance(ours, (list, tuple)):
             for i, v in enumerate(ours):
                 p = paper[i] if isinstance(paper, (list, tuple)) and i < len(paper) else paper
                 lab = labels[i] if isinstance(labels, (list, tuple)) and i < len(labels) else None
-                out[f"{key}[{i}]"] = Entry(v, p, unit, lab, note)
+                out[f"{key}[{i}]"] = Entry(v, p, unit, lab, note, src)
         else:
-            out[key] = Entry(ours, paper, unit, None, note)
+            out[key] = Entry(ours, paper, unit, None, note, src)
 
     def walk(key: str, v: Any) -> None:
         if isinstance(v, Mapping):
@@ -431,7 +455,14 @@ def aggregate_seeds(per_seed: Mapping[int, Mapping[str, Mapping[str, Any]]]) -> 
                     continue
                 slot = collected.setdefault(
                     f"{stage}:{key}",
-                    {"seeds": [], "values": [], "paper": e.paper, "unit": e.unit, "label": e.label},
+                    {
+                        "seeds": [],
+                        "values": [],
+                        "paper": e.paper,
+                        "unit": e.unit,
+                        "label": e.label,
+                        "source": e.source,
+                    },
                 )
                 slot["seeds"].append(int(seed))
                 slot["values"].append(float(e.ours))
@@ -508,15 +539,16 @@ def _lookup(
     key: str,
     results: Mapping[str, Mapping[str, Entry]],
     summary: Mapping[str, Any],
-) -> tuple[str, str, Any] | None:
-    """(ours as text, stage, the notebook's paper value) for a flattened key, or None."""
+) -> tuple[str, str, Any, str | None] | None:
+    """(ours as text, stage, the notebook's paper value, its source) for a flattened key."""
     for name, s in summary.items():
         stage, _, k = name.partition(":")
         if k == key:
-            return _fmt_stats(s), stage, s.get("paper")
+            return _fmt_stats(s), stage, s.get("paper"), s.get("source")
     for stage, flat in results.items():
         if key in flat:
-            return _fmt(flat[key].ours), stage, flat[key].paper
+            e = flat[key]
+            return _fmt(e.ours), stage, e.paper, e.source
     return None
 
 
@@ -545,23 +577,24 @@ def _missing_reason(stage: str, manifest: Mapping[str, Any]) -> str:
 def _stage_source(
     stage: str, results: Mapping[str, Mapping[str, Entry]], manifest: Mapping[str, Any]
 ) -> str:
-    """What a notebook's numbers were computed on: its recorded ``source``, else the
-    simulated manipulator (or, for the design stage, the magnetic model alone)."""
+    """What a notebook's numbers were computed on where a number does not say: its
+    recorded ``source``, the magnetic model (the design stage), or the studies' own
+    simulated takes."""
     flat = results.get(stage, {})
     if "source" in flat and isinstance(flat["source"].ours, str):
         return flat["source"].ours
     if stage.startswith("01"):
         return "the magnetic model (Magpylib), no takes"
-    if manifest.get("data_dir"):
-        return "the simulated manipulator (this notebook does not read your takes)"
-    return "the simulated manipulator"
+    if stage.startswith("08"):
+        return "takes the studies simulated themselves"
+    return "(the notebook did not record it)"
 
 
 def _derived(
     key: str,
     results: Mapping[str, Mapping[str, Entry]],
     summary: Mapping[str, Any],
-) -> tuple[str, str, Any] | None:
+) -> tuple[str, str, Any, str | None] | None:
     """A :data:`DERIVED_PERCENT` key computed from its two recorded numbers (one run)."""
     if key not in DERIVED_PERCENT or summary:
         return None
@@ -570,7 +603,7 @@ def _derived(
         num, den = flat.get(num_key), flat.get(den_key)
         if num is not None and den is not None and _is_number(num.ours) and _is_number(den.ours):
             if den.ours:
-                return _fmt(100 * float(num.ours) / float(den.ours)), stage, None
+                return _fmt(100 * float(num.ours) / float(den.ours)), stage, None, num.source
     return None
 
 
@@ -583,6 +616,8 @@ class Gathered:
     problems: list[str]
     #: (results root, notebook numbers whose files count there or None for all)
     output_roots: list[tuple[Path, set[str] | None]]
+    #: The rigs of the run's data folder (``run.json``'s ``rigs``).
+    rigs: list[dict[str, Any]] = field(default_factory=list)
 
 
 def _outputs(root: Path, kind: str, pattern: str, keep: set[str] | None) -> list[Path]:
@@ -623,7 +658,7 @@ def gather(manifest: Mapping[str, Any]) -> Gathered:
         summary = {}
         results = {k: flatten_results(v) for k, v in load(results_root, None).items()}
         output_roots = [(results_root, None)]
-    return Gathered(summary, results, problems, output_roots)
+    return Gathered(summary, results, problems, output_roots, list(manifest.get("rigs") or []))
 
 
 def write_report(run_dir: str | Path, manifest: Mapping[str, Any]) -> Path:
@@ -674,7 +709,14 @@ def _report_header(manifest: Mapping[str, Any]) -> list[str]:
         if manifest.get("quick")
         else "full (the paper's sizes)"
     )
-    data = manifest.get("data_dir") or "the built-in simulated manipulator"
+    data = manifest.get("data_dir") or "the paper's two rigs, simulated into a data folder"
+    kinds = [
+        f"{r['name']}: {r['segments']} segment(s), "
+        + ("simulated" if r["simulated"] else "recorded")
+        for r in manifest.get("rigs") or []
+    ]
+    if kinds:
+        data += f" ({'; '.join(kinds)})"
     md += [
         f"- finished: {manifest.get('finished', '?')}",
         f"- command: `{manifest.get('command') or 'hallnb reproduce'}`",
@@ -697,21 +739,29 @@ def _headlines_section(
     """The table of :data:`HEADLINES` beside ours with its notes; also the missing
     headlines (one line each) and every key the table shows."""
     source = (
-        f"your takes in {manifest['data_dir']}"
+        f"the takes in {manifest['data_dir']}"
         if manifest.get("data_dir")
-        else "the simulated manipulator"
+        else "the paper's two rigs, simulated"
     )
+    rigs = manifest.get("rigs")
+    kinds = None if rigs is None else {r["segments"] for r in rigs}
     md = ["## Headline numbers: the paper beside ours", ""]
     md += [
-        "*from* names the notebook that recorded a number and *source* what it was computed "
-        f"on (this run's data: {source}).",
+        "*from* names the notebook that recorded a number and *source* the takes it was "
+        f"computed on, simulated or recorded (this run's data: {source}).",
         "",
     ]
+    for n, what in ((1, "one-segment"), (3, "three-segment")):
+        if kinds is not None and n not in kinds:
+            md += [f"No {what} rig in this run's data: its rows of the paper are left out.", ""]
     md += ["| what | | paper | ours | unit | from | source |", "|---|---|---|---|---|---|---|"]
     missing: list[str] = []
     notes: list[str] = []
     catalogued: set[str] = set()
     for h in HEADLINES:
+        if kinds is not None and h.segments is not None and h.segments not in kinds:
+            catalogued.update(key for key, _, _ in _expand(h))
+            continue
         mark = ""
         if h.note:
             if h.note not in notes:
@@ -744,11 +794,11 @@ def _headline_rows(
         found = _lookup(key, results, summary) or _derived(key, results, summary)
         if found is None:
             absent.append(label or key)
-        ours, src, theirs = found if found is not None else ("missing", "", None)
+        ours, src, theirs, origin = found if found is not None else ("missing", "", None, None)
         if _disagrees(theirs, paper):
             ours += f" (its paper value {_fmt(theirs)} differs)"
         what = h.what + mark if j == 0 else ""
-        where = _stage_source(src, results, manifest) if src else ""
+        where = (origin or _stage_source(src, results, manifest)) if src else ""
         rows.append(f"| {what} | {label} | {_fmt(paper)} | {ours} | {h.unit} | {src} | {where} |")
     return rows, absent
 
@@ -756,21 +806,15 @@ def _headline_rows(
 def _warnings_section(
     results: Mapping[str, Mapping[str, Entry]], manifest: Mapping[str, Any]
 ) -> list[str]:
-    """The warnings the notebooks recorded (``...warnings[i]`` texts), if any."""
-    warned = [
-        (stage, key, e.ours)
-        for stage, flat in results.items()
-        for key, e in flat.items()
-        if re.search(r"(^|\.)warnings\[\d+\]$", key) and isinstance(e.ours, str)
-    ]
-    if not warned:
+    """The warnings each notebook's cells printed (``run.json``'s ``warnings``), if any."""
+    runs = [r for r in manifest.get("runs", []) if r.get("warnings")]
+    if not runs:
         return []
-    md = ["## Warnings from the notebooks", ""]
-    md += [
-        f"- {stage} ({_stage_source(stage, results, manifest)}): {_cell(text, 400)}"
-        for stage, _, text in warned
-    ]
-    md.append("")
+    md = ["## Warnings", ""]
+    for r in runs:
+        md += [f"### {r['notebook']} (seed {r['seed']})", ""]
+        md += [f"- {_cell(w, 400)}" for w in r["warnings"]]
+        md.append("")
     return md
 
 
@@ -857,9 +901,16 @@ def _figures_section(gathered: Gathered, run_dir: Path) -> list[str]:
     )
     if not figs:
         md += ["(no figures were written)", ""]
+    rigs = sorted((r["name"] for r in gathered.rigs), key=len, reverse=True)
+    groups: dict[str, list[Path]] = {}
     for p in figs:
-        caption = figure_caption(p.stem) or "(no caption)"
-        md += [f"### {p.stem}", "", f"![{p.stem}]({_rel(p, run_dir)})", "", f"*{caption}*", ""]
+        rig = next((r for r in rigs if f"_{r}_" in f"{p.stem}_"), "")
+        groups.setdefault(rig, []).append(p)
+    for rig in sorted(groups, key=lambda r: (r != "", r)):
+        md += [f"### {'rig ' + rig if rig else 'Not of one rig'}", ""]
+        for p in groups[rig]:
+            caption = figure_caption(p.stem) or "(no caption)"
+            md += [f"#### {p.stem}", "", f"![{p.stem}]({_rel(p, run_dir)})", "", f"*{caption}*", ""]
     return md
 
 
@@ -904,76 +955,27 @@ def rewrite_report(run_dir: str | Path) -> Path:
 # --------------------------------------------------------------------- Markdown to HTML
 
 
-def _inline(text: str) -> str:
-    t = html.escape(text, quote=False)
-    t = re.sub(r"`([^`]+)`", r"<code>\1</code>", t)
-    t = re.sub(r"(?<![\w*])\*([^*\s][^*]*?)\*(?![\w*])", r"<em>\1</em>", t)
-    t = re.sub(r"!\[([^\]]*)\]\(([^)]+)\)", r'<img alt="\1" src="\2" style="max-width:100%">', t)
-    return re.sub(r"\[([^\]]+)\]\(([^)]+)\)", r'<a href="\2">\1</a>', t)
-
-
-def _cells(line: str) -> list[str]:
-    return [c.strip() for c in line.strip().strip("|").split("|")]
-
-
 def markdown_to_html(text: str, title: str = "report") -> str:
-    """HTML of the Markdown subset the report uses (headings, tables, lists, images, links).
+    """HTML of the report's Markdown (the ``markdown`` package, with tables and folds).
 
-    Uses the ``markdown`` package when it is installed; otherwise a small converter.
+    Parameters
+    ----------
+    text : str
+        Markdown.
+    title : str
+        The page's title.
+
+    Returns
+    -------
+    str
+        A whole HTML page.
     """
-    try:
-        import markdown  # optional
-    except ImportError:
-        body = _small_markdown(text)
-    else:
-        body = markdown.markdown(text, extensions=["tables", "md_in_html"])
+    import markdown
+
+    body = markdown.markdown(text, extensions=["tables", "md_in_html"])
     return (
         f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>{html.escape(title)}"
         "</title><style>body{font-family:sans-serif;max-width:70em;margin:auto}"
         "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}"
         f"</style></head><body>\n{body}\n</body></html>\n"
     )
-
-
-def _small_markdown(text: str) -> str:
-    out: list[str] = []
-    lines = text.splitlines()
-    i = 0
-    while i < len(lines):
-        line = lines[i]
-        if not line.strip():
-            i += 1
-        elif re.match(r"^</?details", line):
-            out.append(re.sub(r' markdown="1"', "", line))  # HTML of the report's own folds
-            i += 1
-        elif m := re.match(r"^(#{1,6}) (.*)", line):
-            n = len(m.group(1))
-            out.append(f"<h{n}>{_inline(m.group(2))}</h{n}>")
-            i += 1
-        elif line.startswith("|"):
-            block = []
-            while i < len(lines) and lines[i].startswith("|"):
-                block.append(lines[i])
-                i += 1
-            head, rows = block[0], [r for r in block[1:] if not re.match(r"^\|[-|: ]+\|$", r)]
-            out.append("<table><tr>" + "".join(f"<th>{_inline(c)}</th>" for c in _cells(head)))
-            for r in rows:
-                out.append("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in _cells(r)) + "</tr>")
-            out.append("</table>")
-        elif line.startswith("- "):
-            out.append("<ul>")
-            while i < len(lines) and lines[i].startswith("- "):
-                out.append(f"<li>{_inline(lines[i][2:])}</li>")
-                i += 1
-            out.append("</ul>")
-        else:
-            para = []
-            while (
-                i < len(lines)
-                and lines[i].strip()
-                and not re.match(r"^(#|\||- |</?details)", lines[i])
-            ):
-                para.append(lines[i])
-                i += 1
-            out.append(f"<p>{_inline(' '.join(para))}</p>")
-    return "\n".join(out)

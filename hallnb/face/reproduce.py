@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import ast
 import contextlib
+import io
 import json
 import logging
 import multiprocessing
@@ -72,7 +73,6 @@ __all__ = [
     "ReproduceResult",
     "default_notebooks_dir",
     "find_notebooks",
-    "find_takes",
     "notebook_parameters",
     "package_versions",
     "parameters_cell",
@@ -284,44 +284,6 @@ def parse_param(text: str) -> tuple[str, Any]:
         return name, value.strip()
 
 
-#: Files every take folder holds (docs/data.md); ``take.json`` and ``truth.npz`` are optional.
-TAKE_FILES = ("manipulator.json", "serial.log", "motive.csv")
-
-
-def find_takes(data_dir: str | Path) -> list[Path]:
-    """The take folders in ``data_dir`` (itself, or its sub-folders up to two levels down).
-
-    A take folder holds :data:`TAKE_FILES` (docs/data.md). Raises :class:`InputError`
-    naming what is missing when ``data_dir`` holds no complete take folder.
-    """
-    root = Path(data_dir)
-    if not root.is_dir():
-        raise InputError(f"--data {data_dir}: expected a folder of takes, it is not a directory")
-
-    def complete(d: Path) -> bool:
-        return all((d / f).is_file() for f in TAKE_FILES)
-
-    if complete(root):
-        return [root]
-    takes = sorted(d for d in [*root.glob("*/"), *root.glob("*/*/")] if d.is_dir() and complete(d))
-    if takes:
-        return takes
-    partial = sorted(
-        d
-        for d in [root, *root.glob("*/"), *root.glob("*/*/")]
-        if any((d / f).exists() for f in TAKE_FILES)
-    )
-    hint = ""
-    if partial:
-        d = partial[0]
-        lacking = [f for f in TAKE_FILES if not (d / f).is_file()]
-        hint = f"; {d} lacks {', '.join(lacking)}"
-    raise InputError(
-        f"--data {data_dir}: no take folder in it (a take folder holds "
-        f"{', '.join(TAKE_FILES)}; see docs/data.md){hint}"
-    )
-
-
 def default_notebooks_dir() -> Path:
     """``notebooks/`` of the checkout holding this package, else of the current directory's."""
     candidates = [Path(hallnb.__file__).resolve().parents[1]]
@@ -373,6 +335,8 @@ class NotebookRun:
     wall_s: float
     ok: bool
     failure: CellFailure | None = None
+    #: The warnings the notebook's cells printed (``HallnbWarning: ...``), in order, once each.
+    warnings: list[str] = field(default_factory=list)
 
     def describe_failure(self) -> str:
         where = self.failure.describe() if self.failure else "before its first cell"
@@ -423,6 +387,26 @@ def _failure_from_copy(path: Path, exc: BaseException) -> CellFailure | None:
         ename=errors[0]["ename"] if errors else type(exc).__name__,
         evalue=errors[0]["evalue"] if errors else (lines[0] if lines else ""),
     )
+
+
+_WARNING = re.compile(r"\b(\w*Warning): (.+)")
+
+
+def _warnings_of(path: Path) -> list[str]:
+    """The warnings an executed notebook's cells wrote to stderr (``Kind: message``), once each."""
+    try:
+        nb = nbformat.read(str(path), as_version=4)
+    except (OSError, ValueError):
+        return []
+    found: list[str] = []
+    for cell in nb.cells:
+        for out in cell.get("outputs", []):
+            if out.get("output_type") == "stream" and out.get("name") == "stderr":
+                for m in _WARNING.finditer(out.get("text", "")):
+                    text = f"{m.group(1)}: {m.group(2).strip()}"
+                    if text not in found:
+                        found.append(text)
+    return found
 
 
 class _KnownParameters(logging.Filter):
@@ -556,6 +540,7 @@ def run_notebook(
         wall_s=time.perf_counter() - t0,
         ok=failure is None,
         failure=failure,
+        warnings=_warnings_of(executed),
     )
 
 
@@ -580,6 +565,9 @@ class _Chain:
     sources: tuple[bytes, ...] = ()
     #: dask.distributed event topic for the progress lines; ``None``: print them.
     topic: str | None = None
+    #: Without ``--data``: the sizes of the paper's rigs to simulate into the chain's results
+    #: root before its first notebook that reads a data folder (``{"quick": ...}``).
+    simulate: dict[str, Any] | None = None
 
 
 def _run_chain(chain: _Chain, log: Log = _print) -> list[NotebookRun]:
@@ -603,6 +591,8 @@ def _run_chain(chain: _Chain, log: Log = _print) -> list[NotebookRun]:
         On Ctrl-C, with the runs so far (the last one interrupted).
     """
     runs: list[NotebookRun] = []
+    if chain.simulate is not None and any("data_dir" in nb.parameters for nb in chain.notebooks):
+        chain = replace(chain, offered={**chain.offered, "data_dir": str(_simulate(chain, log))})
     for i, nb in enumerate(chain.notebooks, 1):
         run = _run_chain_step(chain, i, nb, runs, log)
         runs.append(run)
@@ -611,6 +601,18 @@ def _run_chain(chain: _Chain, log: Log = _print) -> list[NotebookRun]:
             _log_chain_skipped(chain, i, log)
             break
     return runs
+
+
+def _simulate(chain: _Chain, log: Log) -> Path:
+    """The paper's two rigs simulated into the chain's results root (its data folder)."""
+    from hallnb.face.pipeline import simulated_folder
+    from hallnb.rig.sim.folder import write_data_folder
+
+    folder = simulated_folder(chain.out_dir)
+    log(f"{chain.label}simulating the paper's rigs into the data folder {folder}")
+    with contextlib.redirect_stdout(io.StringIO()):
+        write_data_folder(folder, seed=chain.seed, progress=False, **chain.simulate)
+    return folder
 
 
 def _run_chain_step(
@@ -868,6 +870,8 @@ class _Plan:
     offered: dict[str, Any]
     #: Notebooks left out because they run on the simulator only (``--data``).
     skipped: list[str]
+    #: Without ``--data``: the paper's rigs to simulate (:attr:`_Chain.simulate`).
+    simulate: dict[str, Any] | None = None
 
     @property
     def multi(self) -> bool:
@@ -952,6 +956,11 @@ def reproduce(
     if write_report:
         result.report = report_mod.write_report(run_dir, manifest)
         log(f"report: {result.report}")
+    warned = [(r.notebook, w) for r in runs for w in r.warnings]
+    if warned:
+        log(f"{len(warned)} warning(s) from the notebooks (also in the report):")
+        for stem, w in warned:
+            log(f"  {stem}: {w}")
     log(
         f"hallnb reproduce: {sum(r.ok for r in runs)}/{len(runs)} notebook run(s) ok "
         f"in {result.wall_s:.1f} s"
@@ -987,21 +996,73 @@ def _plan_run(
         raise InputError(f"--seeds {seeds}: each seed once, please")
     offered: dict[str, Any] = {"quick": bool(quick)}
     skipped: list[str] = []
+    simulate: dict[str, Any] | None = {"quick": bool(quick)}
     if data_dir is not None:
-        data = Path(data_dir).resolve()
+        data = Path(data_dir).absolute()
         run_dir, notebooks, skipped = _plan_data(data, out, notebooks, log)
         results_root = run_dir
-        offered["data_dir"] = str(data)
+        # nothing is simulated with your takes: not the simulated board either
+        offered.update(data_dir=str(data), port=None)
+        simulate = None
+    elif out is not None:
+        _check_out_folder(Path(out))
     offered.update(_checked_params(params, notebooks))
-    return _Plan(nb_dir, notebooks, run_dir, results_root, seeds, offered, skipped)
+    return _Plan(nb_dir, notebooks, run_dir, results_root, seeds, offered, skipped, simulate)
+
+
+def _check_out_folder(out: Path) -> None:
+    """``--out`` must be a folder (or not exist yet), not a file or below one."""
+    for p in (out, *out.parents):
+        if p.exists() and not p.is_dir():
+            raise InputError(f"--out {out}: expected a folder, but {p} is a file")
+
+
+def check_out_dir(data_dir: str | Path, out: str | Path) -> Path:
+    """``out``, resolved, refused where it lies inside the data folder or holds it.
+
+    Every path is compared as given and with its symbolic links resolved, and against
+    every rig and take folder of the data folder resolved too: a take linked in from
+    elsewhere is part of the data folder, and nothing may be written inside it.
+
+    Parameters
+    ----------
+    data_dir : str or Path
+        The data folder (``--data``).
+    out : str or Path
+        The run folder (``--out``).
+
+    Returns
+    -------
+    Path
+        ``out`` resolved.
+    """
+    from hallnb.data.folder import find_rigs
+
+    _check_out_folder(Path(out))
+    o_abs, o = Path(out).absolute(), Path(out).resolve()
+    data = Path(data_dir)
+    inside = {data.absolute(), data.resolve()}
+    for rig in find_rigs(data):
+        for folder in (rig.path, *(t.path for t in rig.takes)):
+            inside |= {folder.absolute(), folder.resolve()}
+    for d in sorted(inside):
+        if any(x == d or d in x.parents for x in (o_abs, o)):
+            raise InputError(
+                f"--out {out}: expected a folder outside the data folder {data} (it is never "
+                f"written to), got one inside {d}"
+            )
+    if any(x in data.resolve().parents or x in data.absolute().parents for x in (o, o_abs)):
+        raise InputError(
+            f"--out {out}: expected a folder that does not hold the data folder {data}, "
+            "got one of its parents; pick a results folder of its own"
+        )
+    return o
 
 
 def _plan_data(
     data: Path, out: str | Path | None, notebooks: list[Notebook], log: Log
 ) -> tuple[Path, list[Notebook], list[str]]:
     """The run folder, the notebooks to run and those left out for the takes in ``data``."""
-    from hallnb.face.rigdata import check_out_dir
-
     rigs = _checked_rigs(data)
     if out is None:
         out = Path.cwd() / "out"
@@ -1023,7 +1084,7 @@ def _plan_data(
 
 def _checked_rigs(data: Path) -> list:
     """The rigs of the takes in ``data``; any problem with them stops the run here."""
-    from hallnb.face.rigdata import check_rigs, find_rigs
+    from hallnb.data.folder import check_rigs, find_rigs
 
     rigs = find_rigs(data)
     problems = check_rigs(rigs)
@@ -1089,6 +1150,7 @@ def _run_plan(
             "",
             progress_bar,
             **common,
+            simulate=plan.simulate,
         )
         try:
             runs += _run_chain(chain, log)
@@ -1120,6 +1182,7 @@ def _seed_chains(
             f"[seed {s}] ",
             progress_bar,
             **common,
+            simulate=plan.simulate,
         )
         for s in plan.seeds
     ]
@@ -1153,11 +1216,29 @@ def _manifest(
             {"stem": nb.stem, "seeded": plan.multi and nb.seeded, "declares": sorted(nb.parameters)}
             for nb in plan.notebooks
         ],
+        "rigs": _rigs_of_run(plan, results_dirs),
         "interrupted": interrupted,
         "runs": [asdict(r) for r in runs],
         "wall_s": wall_s,
         "versions": versions,
     }
+
+
+def _rigs_of_run(plan: _Plan, results_dirs: dict[int, Path]) -> list[dict[str, Any]]:
+    """The rigs the run's data folder held: name, segments, simulated or recorded."""
+    from hallnb.data.folder import find_rigs
+    from hallnb.face.pipeline import simulated_folder
+
+    root = results_dirs.get(plan.seeds[0], plan.results_root)
+    folder = plan.offered.get("data_dir") or simulated_folder(root)
+    try:
+        rigs = find_rigs(folder)
+        return [
+            {"name": r.name, "segments": r.manipulator.n_segments, "simulated": r.simulated}
+            for r in rigs
+        ]
+    except InputError:
+        return []
 
 
 def _summarise_seeds(result: ReproduceResult, manifest: Mapping[str, Any], log: Log) -> None:

@@ -20,7 +20,7 @@ from hallnb import paper
 from hallnb.data.folder import Rig, Take
 from hallnb.errors import InputError
 from hallnb.face import pipeline
-from hallnb.shape.reconstruct import TABLE3_KEYS, TakeShape
+from hallnb.shape.reconstruct import MODE_LABELS, TABLE3_KEYS, TakeShape
 
 __all__ = ["reconstruct", "reconstruct_take", "results", "tip_table"]
 
@@ -233,12 +233,14 @@ def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str
                         "ours": 100 * float(mean) / L,
                         "paper": f"< {P1.pct_of_length:g}",
                         "unit": f"% of the rod length ({L:g} mm)",
+                        "source": src,
                     },
                     "tip_error_max_percent_of_length": {
                         "ours": 100 * float(mx) / L,
                         "paper": P1.max_pct_of_length,
                         "unit": f"% of the rod length ({L:g} mm; paper: {P1.max_mm:g} of "
                         f"{P1.length_mm:g} mm)",
+                        "source": src,
                     },
                 }
         if rig.name not in t3:
@@ -249,17 +251,19 @@ def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str
         res["rigs"][rig.name] = {mode: row.dropna().tolist() for mode, row in ours.iterrows()}
         if n != 3 or "table3" in res:
             continue
-        src = rig.source(rig.test)
         paper_rows = [lab for lab in paper.TABLE3 if lab in ours.index]
+        used = [t for t in rig.test if MODE_LABELS.get(t.name, t.name) in ours.index]
+        by_row = {MODE_LABELS.get(t.name, t.name): t for t in used}
         res["table3"] = {
             TABLE3_KEYS[lab]: {
                 "ours": ours.loc[lab].tolist()[:5],
                 "paper": list(paper.TABLE3[lab]),
                 "unit": "mm",
-                "source": src,
+                "source": rig.source((by_row[lab],)),
             }
             for lab in paper_rows
         }
+        src = rig.source(tuple(by_row[lab] for lab in paper_rows) or tuple(used))
         cells = ours.loc[paper_rows] if paper_rows else ours
         top = float(np.nanmax(cells.to_numpy()))
         res["three_segments"] = {
@@ -273,6 +277,7 @@ def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str
                 "ours": 100 * top / L,
                 "paper": f"< {P3.pct_of_length:g}",
                 "unit": f"% of the rod length ({L:g} mm)",
+                "source": src,
             },
         }
     return res

@@ -68,6 +68,8 @@ __all__ = [
     "same_device",
     "time_ordered_split",
     "train_strainnet",
+    "training_row_counts",
+    "training_rows_text",
     "training_source",
 ]
 
@@ -2020,4 +2022,43 @@ def same_device(trained_on: dict[str, Any] | None, segments: int, device_seed: i
         f"the model was trained on simulated device {dev} with {seg} segment(s), this port "
         f"simulates device {device_seed} with {segments}: not the same device, expect "
         "errors well beyond the model's own"
+    )
+
+
+def training_row_counts(train_rows: Any, split: Any) -> dict[str, int]:
+    """What the training rule leaves out of a time-ordered split.
+
+    Parameters
+    ----------
+    train_rows : (n,) bool
+        The rows whose label may train (``label_ok``), in the split's order.
+    split : hallnb.learn.strainnet.TimeSplit
+        The split of all ``n`` rows.
+
+    Returns
+    -------
+    dict
+        ``valid`` (n), ``trained`` (rows of the training and validation blocks that
+        train), ``left_out_flagged``, ``test_block`` and ``test_block_flagged``.
+    """
+    rows = np.asarray(train_rows, dtype=bool)
+    fit = np.r_[rows[split.train], rows[split.val]]
+    test = rows[split.test]
+    return {
+        "valid": int(split.n),
+        "trained": int(fit.sum()),
+        "left_out_flagged": int((~fit).sum()),
+        "test_block": int(test.size),
+        "test_block_flagged": int((~test).sum()),
+    }
+
+
+def training_rows_text(counts: dict[str, int]) -> str:
+    """One line saying how many rows :func:`training_row_counts` left out, and why."""
+    fit = counts["trained"] + counts["left_out_flagged"]
+    return (
+        f"{counts['trained']} of {fit} training/validation rows train; "
+        f"{counts['left_out_flagged']} of {counts['valid']} valid rows left out "
+        f"(flagged labels); the test block keeps its {counts['test_block']} rows "
+        f"({counts['test_block_flagged']} flagged)"
     )

@@ -350,7 +350,21 @@ def update_scrub_figure(fig, ev: TakeShape, frame: int):
 
     Everything it shows is in ``ev`` already (the reconstructed rod of every sample):
     the cursors, the field markers, the rod and the points move; nothing is computed
-    or rebuilt. Returns the figure.
+    or rebuilt.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        A figure of :func:`scrub_figure`.
+    ev : hallnb.shape.reconstruct.TakeShape
+        The same take.
+    frame : int
+        The sample to show (clipped to the take).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        ``fig``.
     """
     found = {a.get_gid(): a for a in fig.findobj(lambda a: a.get_gid() is not None)}
     if "scrub-rod" not in found:

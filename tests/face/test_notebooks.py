@@ -136,3 +136,20 @@ def test_every_figure_the_notebooks_save_has_a_caption_in_the_report():
     assert not missing, (
         f"figures without a caption in hallnb.face.report.FIGURE_CAPTIONS: {missing}"
     )
+
+
+def test_no_cell_branches_on_where_the_takes_come_from(path):
+    """One road: the same cells for a lab's data folder and the simulated one; only the
+    library resolves ``data_dir=None`` to the simulated folder (hallnb.face.pipeline)."""
+    import re
+
+    nb = nbformat.read(path, as_version=4)
+    switch = re.compile(r"\b(data_dir\s+is\s+(not\s+)?None|if\s+.*\b(simulated|own_takes)\b)")
+    bad = [
+        i + 1
+        for i, c in enumerate(nb.cells)
+        if c.cell_type == "code"
+        and "parameters" not in c.metadata.get("tags", [])
+        and switch.search(c.source)
+    ]
+    assert not bad, f"{path.name}: cells {bad} branch on where the takes come from"
