@@ -384,6 +384,7 @@ def train_rig(
         StrainNetSet,
         train_strainnet,
         training_row_counts,
+        training_source,
     )
 
     names = [t.name for t in rig.train if t.name in tables]
@@ -406,13 +407,14 @@ def train_rig(
     net, split = train_strainnet(B, q, train_rows=label_ok, **options)
     if isinstance(net, StrainNet):
         net = StrainNetSet([net])
+    trained_on = {  # which rig and takes; for a simulated take its device (hallnb live)
+        **training_source(rig.train[0].path, "mocap"),
+        "rig": rig.name,
+        "takes": names,
+        "source": rig.source(rig.train),
+    }
     for n in net.nets:
-        n.metadata["trained_on"] = {
-            "rig": rig.name,
-            "takes": [t.name for t in rig.train],
-            "labels": "mocap",
-            "source": rig.source(rig.train),
-        }
+        n.metadata["trained_on"] = dict(trained_on)
     path = rig_outputs(rig, out_dir).model
     path.parent.mkdir(parents=True, exist_ok=True)
     net.save(path)

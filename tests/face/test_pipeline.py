@@ -28,7 +28,10 @@ def one_rig(tmp_path_factory):
         data,
         "one",
         1,
-        {"train-a": ("train", "train", 30.0, 0), "twist-circle": ("test", "twist-circle", 20.0, 101)},
+        {
+            "train-a": ("train", "train", 30.0, 0),
+            "twist-circle": ("test", "twist-circle", 20.0, 101),
+        },
         truth,
     )
     return data, truth
@@ -41,8 +44,10 @@ def test_find_rigs_reads_the_layout_and_a_take_manipulator_overrides_the_rig(one
     assert [t.name for t in rig.train] == ["train-a"]
     assert [(t.name, t.role) for t in rig.test] == [("twist-circle", "test")]
     assert all(t.manipulator_path == rig.manipulator_path for t in rig.takes)
-    assert rig.manipulator.n_segments == 1 and not rig.simulated  # no take.json says so
-    assert rig.source() == "one: recorded takes train-a, twist-circle"
+    assert rig.manipulator.n_segments == 1 and rig.simulated  # their take.json says so
+    assert rig.source() == "one: simulated takes train-a, twist-circle"
+    (data / "one" / "test" / "twist-circle" / "take.json").unlink()  # as a lab's take
+    assert find_rigs(data)[0].source() == "one: mixed takes train-a, twist-circle"
     own = data / "one" / "test" / "twist-circle" / "manipulator.json"
     own.write_text((data / "one" / "manipulator.json").read_text())
     assert find_rigs(data)[0].test[0].manipulator_path == own
@@ -152,8 +157,8 @@ def test_the_steps_write_under_out_and_nothing_under_a_read_only_data_folder(one
     assert np.allclose(pr[["tip_x", "tip_y", "tip_z"]].to_numpy(), ev.shape.tip)
     assert o.model.is_file() and models["one"].path == o.model
     meta = models["one"].net.nets[0].metadata["trained_on"]
-    assert meta == {"rig": "one", "takes": ["train-a"], "labels": "mocap",
-                    "source": "one: recorded takes train-a"}  # fmt: skip
+    assert meta["rig"] == "one" and meta["takes"] == ["train-a"] and meta["labels"] == "mocap"
+    assert meta["source"] == "one: simulated takes train-a" and meta["device_seed"] == 0
     tips = steps_05.tip_table(shapes)
     assert list(tips.index) == [("one", "twist-circle")] and 0 < tips["mean"].iloc[0] < 5
 
