@@ -121,6 +121,35 @@ class MarkerFit:
         """
         return float(sigma) * self.crb_unit
 
+    def residual_table(self, names: list[str] | tuple[str, ...]) -> pd.DataFrame:
+        """Distance of each tracked marker from the fitted model, per marker: mean, RMS,
+        95th percentile and maximum (mm) over the fitted frames.
+
+        Parameters
+        ----------
+        names : sequence of str
+            The markers' names, in the layout's order.
+
+        Returns
+        -------
+        pandas.DataFrame
+            ``marker``, ``frames``, ``mean_mm``, ``rms_mm``, ``p95_mm``, ``max_mm``.
+        """
+        rows = []
+        for j, marker in enumerate(names):
+            v = 1e3 * self.residual[:, j]
+            v = v[np.isfinite(v)]
+            stats = (v.mean(), np.sqrt(np.mean(v**2)), np.percentile(v, 95), v.max())
+            rows.append(
+                {"marker": marker, "frames": int(v.size)}
+                | dict(
+                    zip(
+                        ("mean_mm", "rms_mm", "p95_mm", "max_mm"), stats if v.size else [np.nan] * 4
+                    )
+                )
+            )
+        return pd.DataFrame(rows)
+
 
 def _normal_equations(J: np.ndarray, r: np.ndarray, beyond) -> tuple[np.ndarray, np.ndarray]:
     """Lanes last: ``J^T J (3N, 3N, K)`` and ``J^T r (3N, K)`` from the (weighted)

@@ -23,7 +23,14 @@ from hallnb.data.baseframe import (
     strains_from_tip,
 )
 from hallnb.data.clock import DRIFT_FITTED, ClockMap, estimate_clock_map, write_clock_json
-from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_NONE, LABEL_OK, MarkerFit, fit_strains
+from hallnb.data.markerfit import (
+    LABEL_BRIDGED,
+    LABEL_NONE,
+    LABEL_OK,
+    LABEL_UNCERTAIN,
+    MarkerFit,
+    fit_strains,
+)
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.kernels._checks import as_batch
 from hallnb.kernels.lie import inverse_se3
@@ -203,6 +210,32 @@ class ProcessedTake:
     fit: MarkerFit | None
     counts: dict
     smoothed: object | None = None
+
+    def summary(self) -> dict:
+        """What the take's ground truth holds, in one row.
+
+        Returns
+        -------
+        dict
+            ``samples``, ``valid_samples`` (with ground truth), ``flagged`` (share of them
+            with a flagged label), ``first_line_motive_s``, ``drift_ppm``,
+            ``drift_source``, ``window_lag_rms_ms``, ``correlation`` (the field against
+            its model in the strains) and ``process_s``.
+        """
+        valid = self.table["valid"].to_numpy(bool)
+        status = self.table["label_status"].to_numpy()[valid]
+        k = self.clock
+        return {
+            "samples": int(self.counts["sensor_samples"]),
+            "valid_samples": int(self.counts["valid_samples"]),
+            "flagged": float(np.mean(status == LABEL_UNCERTAIN)) if status.size else np.nan,
+            "first_line_motive_s": k.first_line_mocap_s,
+            "drift_ppm": k.drift_ppm,
+            "drift_source": k.drift_source,
+            "window_lag_rms_ms": 1e3 * k.residual_s,
+            "correlation": k.correlation,
+            "process_s": self.counts.get("process_s", np.nan),
+        }
 
 
 def _nearest(t_src: np.ndarray, t: np.ndarray) -> np.ndarray:

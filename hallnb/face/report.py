@@ -559,7 +559,16 @@ def _disagrees(theirs: Any, paper: Any) -> bool:
     return not math.isclose(float(theirs), float(paper), rel_tol=1e-6)
 
 
-def _missing_reason(stage: str, manifest: Mapping[str, Any]) -> str:
+def _missing_reason(
+    stage: str,
+    manifest: Mapping[str, Any],
+    key: str = "",
+    results: Mapping[str, Mapping[str, Entry]] | None = None,
+) -> str:
+    for flat in (results or {}).values():  # a notebook said why (``not_recorded``)
+        for k, e in flat.items():
+            if k.startswith("not_recorded.") and key.startswith(k.removeprefix("not_recorded.")):
+                return str(e.ours)
     stems = [nb["stem"] for nb in manifest.get("notebooks", [])]
     runs = manifest.get("runs", [])
     mine = [s for s in stems if s.startswith(stage + "_")]
@@ -772,7 +781,8 @@ def _headlines_section(
         catalogued.update(key for key, _, _ in _expand(h))
         if absent:
             which = "all" if len(absent) == len(_expand(h)) else ", ".join(absent)
-            missing.append(f"{h.what} (`{h.key}`, {which}): {_missing_reason(h.stage, manifest)}")
+            why = _missing_reason(h.stage, manifest, h.key, results)
+            missing.append(f"{h.what} (`{h.key}`, {which}): {why}")
     md.append("")
     md += [f"[{i}] {n}" for i, n in enumerate(notes, 1)]
     if notes:

@@ -63,40 +63,24 @@ def takes_table(rigs: list[Rig], captures: dict[str, dict[str, Capture]]) -> pd.
     Returns
     -------
     pandas.DataFrame
-        One row per take: ``rig``, ``take``, ``role``, ``source`` (simulated or
-        recorded), ``sensors``, ``frames``, ``board_s`` (board time spanned, s),
-        ``rate_hz`` (frames per board second) beside ``banner_rate_hz``, ``lost_frames``
-        (sequence numbers missing), ``dropped_lines`` (all reasons), ``bad_checksum``,
-        ``malformed``, ``diagnostics`` (``!`` lines), ``error_frames`` (a sensor's ERROR
-        bit set) and ``resets``.
+        One row per take: ``rig``, ``take``, ``role``, ``source`` (simulated or recorded),
+        then :func:`hallnb.rig.board.recorder.capture_summary`.
     """
-    rows = []
-    for rig in rigs:
-        for take in rig.takes:
-            c = captures[rig.name][take.name]
-            span = float(np.ptp(c.t_board_s)) if c.n_frames > 1 else 0.0
-            k = c.counters
-            rows.append(
-                {
-                    "rig": rig.name,
-                    "take": take.name,
-                    "role": take.role,
-                    "source": "simulated" if take.simulated else "recorded",
-                    "sensors": c.n_sensors,
-                    "frames": c.n_frames,
-                    "board_s": span,
-                    "rate_hz": (c.n_frames - 1) / span if span > 0 else float("nan"),
-                    "banner_rate_hz": c.banner.rate,
-                    "lost_frames": k.seq_missing,
-                    "dropped_lines": k.dropped_lines,
-                    "bad_checksum": k.bad_checksum,
-                    "malformed": k.malformed,
-                    "diagnostics": k.diagnostics,
-                    "error_frames": k.error_frames,
-                    "resets": k.resets,
-                }
-            )
-    return pd.DataFrame(rows)
+    from hallnb.rig.board.recorder import capture_summary
+
+    return pd.DataFrame(
+        [
+            {
+                "rig": rig.name,
+                "take": take.name,
+                "role": take.role,
+                "source": "simulated" if take.simulated else "recorded",
+                **capture_summary(captures[rig.name][take.name]),
+            }
+            for rig in rigs
+            for take in rig.takes
+        ]
+    )
 
 
 def record(
@@ -210,6 +194,14 @@ class EarthFieldCheck:
     table: pd.DataFrame
     headline: dict[str, Any] | None
     missing: list[str]
+
+    @property
+    def results(self) -> dict[str, Any]:
+        """``earth_field_measured`` to record, or why it is not (``not_recorded``)."""
+        if self.headline is not None:
+            return {"earth_field_measured": self.headline}
+        why = f"no test take named rotate (the undeformed rod turned) in {self.missing}"
+        return {"not_recorded": {"earth_field_measured": why}}
 
 
 def earth_field_check(

@@ -15,7 +15,6 @@ import numpy as np
 import pandas as pd
 
 from hallnb.data.folder import Rig
-from hallnb.data.markerfit import LABEL_UNCERTAIN
 from hallnb.face.pipeline import rig_outputs
 
 __all__ = ["fit_counts_table", "layout_checks", "marker_residual_table", "results", "takes_table"]
@@ -37,36 +36,18 @@ def takes_table(
     Returns
     -------
     pandas.DataFrame
-        ``rig``, ``take``, ``role``, ``samples``, ``valid_samples`` (with ground truth),
-        ``flagged`` (share of them with a flagged label), ``first_line_motive_s``,
-        ``drift_ppm``, ``drift_source``, ``window_lag_rms_ms``, ``correlation`` (the field
-        against its model in the strains), ``process_s``; a take without ground truth has
-        its reason in ``no_ground_truth``.
+        ``rig``, ``take``, ``role``, then :meth:`hallnb.data.takes.ProcessedTake.summary`;
+        a take without ground truth has its reason in ``no_ground_truth``.
     """
     rows = []
     for rig in rigs:
         for take in rig.takes:
-            row: dict[str, Any] = {"rig": rig.name, "take": take.name, "role": take.role}
             res = gt[rig.name].get(take.name)
-            if res is None:
-                why = rig_outputs(rig, out_dir).failed(take.name)
-                row["no_ground_truth"] = why.read_text().strip() if why.is_file() else "?"
-                rows.append(row)
-                continue
-            c, k, tab = res.counts, res.clock, res.table
-            valid = tab["valid"].to_numpy(bool)
-            row.update(
-                samples=int(c["sensor_samples"]),
-                valid_samples=int(c["valid_samples"]),
-                flagged=float(np.mean(tab["label_status"].to_numpy()[valid] == LABEL_UNCERTAIN)),
-                first_line_motive_s=k.first_line_mocap_s,
-                drift_ppm=k.drift_ppm,
-                drift_source=k.drift_source,
-                window_lag_rms_ms=1e3 * k.residual_s,
-                correlation=k.correlation,
-                process_s=c["process_s"],
+            why = rig_outputs(rig, out_dir).failed(take.name)
+            more = (
+                res.summary() if res is not None else {"no_ground_truth": why.read_text().strip()}
             )
-            rows.append(row)
+            rows.append({"rig": rig.name, "take": take.name, "role": take.role, **more})
     return pd.DataFrame(rows)
 
 
@@ -104,7 +85,7 @@ def layout_checks(rigs: list[Rig], *, quick: bool = True, seed: int = 0) -> dict
 
 def marker_residual_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
     """Distance of each tracked marker from the fitted PCAS model (eq. (7)), per take and
-    marker: mean, RMS, 95th percentile and maximum (mm) over the fitted frames.
+    marker (:meth:`hallnb.data.markerfit.MarkerFit.residual_table`, mm).
 
     Parameters
     ----------
@@ -115,30 +96,18 @@ def marker_residual_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
     Returns
     -------
     pandas.DataFrame
-        ``rig``, ``take``, ``marker``, ``frames``, ``mean_mm``, ``rms_mm``, ``p95_mm``,
-        ``max_mm``; empty without marker takes.
+        ``rig``, ``take``, then the residual table's columns; empty without marker takes.
     """
-    rows = []
-    for rig in rigs:
-        for name, res in gt[rig.name].items():
-            if res.fit is None:
-                continue
-            r = 1e3 * np.asarray(res.fit.residual)
-            for j, marker in enumerate(rig.manipulator.markers.names):
-                v = r[:, j][np.isfinite(r[:, j])]
-                rows.append(
-                    {
-                        "rig": rig.name,
-                        "take": name,
-                        "marker": marker,
-                        "frames": int(v.size),
-                        "mean_mm": float(v.mean()) if v.size else np.nan,
-                        "rms_mm": float(np.sqrt(np.mean(v**2))) if v.size else np.nan,
-                        "p95_mm": float(np.percentile(v, 95)) if v.size else np.nan,
-                        "max_mm": float(v.max()) if v.size else np.nan,
-                    }
-                )
-    return pd.DataFrame(rows)
+    parts = [
+        res.fit.residual_table(rig.manipulator.markers.names).assign(rig=rig.name, take=name)
+        for rig in rigs
+        for name, res in gt[rig.name].items()
+        if res.fit is not None
+    ]
+    if not parts:
+        return pd.DataFrame()
+    df = pd.concat(parts, ignore_index=True)
+    return df[["rig", "take", *df.columns[:-2]]]
 
 
 def fit_counts_table(gt: dict[str, dict]) -> pd.DataFrame:

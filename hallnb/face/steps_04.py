@@ -39,8 +39,10 @@ CASES = {1: "one segment", 3: "three segments"}
 RESULT_KEYS = {1: "one_segment", 3: "three_segments"}
 #: The paper's "new experiment" of each manipulator, where a rig has a test take of that
 #: name: one segment, twist both ways then circumferential bending (Fig. 6); three
-#: segments, C and S bending about y (Fig. 8). Otherwise its test takes pooled.
-HEADLINE_TAKES = {1: "twist-circle", 3: "cs-y"}
+#: segments, C and S bending about y (Fig. 8; or a take named by its results key,
+#: ``c_s_bending_y``, :data:`hallnb.shape.reconstruct.MODE_LABELS`). Otherwise its test
+#: takes pooled.
+HEADLINE_TAKES = {1: ("twist-circle",), 3: ("cs-y", "c_s_bending_y")}
 #: The ``data`` of a rig's test takes pooled.
 ALL_TEST = "all test takes"
 
@@ -192,8 +194,9 @@ def headline(rig: Rig, errors: pd.DataFrame) -> tuple[str, pd.DataFrame]:
         Index ``axis``; :func:`hallnb.learn.metrics.error_rows`' columns (rad/m).
     """
     have = set(errors.loc[errors.rig == rig.name, "data"])
-    name = HEADLINE_TAKES.get(rig.manipulator.n_segments)
-    data = name if name in have else (ALL_TEST if ALL_TEST in have else None)
+    names = HEADLINE_TAKES.get(rig.manipulator.n_segments, ())
+    name = next((n for n in names if n in have), None)
+    data = name or (ALL_TEST if ALL_TEST in have else None)
     if data is None:
         data = next(iter(sorted(have - {"test split"})), "test split")
     sel = errors[

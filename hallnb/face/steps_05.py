@@ -264,6 +264,12 @@ def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str
             for lab in paper_rows
         }
         src = rig.source(tuple(by_row[lab] for lab in paper_rows) or tuple(used))
+        res["not_recorded"] = {
+            f"table3.{key}": f"{rig.name} has no test take of this mode (name one "
+            f"{' or '.join(n for n, lab2 in MODE_LABELS.items() if lab2 == lab)})"
+            for lab, key in TABLE3_KEYS.items()
+            if lab not in paper_rows
+        }
         cells = ours.loc[paper_rows] if paper_rows else ours
         top = float(np.nanmax(cells.to_numpy()))
         res["three_segments"] = {

@@ -42,6 +42,7 @@ __all__ = [
     "RecordSummary",
     "Recorder",
     "Recording",
+    "capture_summary",
     "check_take_folder",
     "counters_table",
     "interrupt_on_signals",
@@ -657,3 +658,39 @@ def record_take(
             (out / SUMMARY_NAME).unlink(missing_ok=True)
     summary = record(port, seconds, out, **options)
     return Recording(summary, read_capture(summary.log_path))
+
+
+def capture_summary(capture: Capture) -> dict[str, object]:
+    """What a capture holds and what the reader dropped, in one row.
+
+    Parameters
+    ----------
+    capture : Capture
+        A read ``serial.log`` (:func:`hallnb.rig.board.reader.read_capture`).
+
+    Returns
+    -------
+    dict
+        ``sensors``, ``frames``, ``board_s`` (board time spanned, s), ``rate_hz`` (frames
+        per board second) beside ``banner_rate_hz``, ``lost_frames`` (sequence numbers
+        missing), ``dropped_lines`` (all reasons), ``bad_checksum``, ``malformed``,
+        ``diagnostics`` (``!`` lines), ``error_frames`` (a sensor's ERROR bit set) and
+        ``resets``.
+    """
+    n = capture.n_frames
+    span = float(capture.t_board_s[-1] - capture.t_board_s[0]) if n > 1 else 0.0
+    k = capture.counters
+    return {
+        "sensors": capture.n_sensors,
+        "frames": n,
+        "board_s": span,
+        "rate_hz": (n - 1) / span if span > 0 else float("nan"),
+        "banner_rate_hz": capture.banner.rate,
+        "lost_frames": k.seq_missing,
+        "dropped_lines": k.dropped_lines,
+        "bad_checksum": k.bad_checksum,
+        "malformed": k.malformed,
+        "diagnostics": k.diagnostics,
+        "error_frames": k.error_frames,
+        "resets": k.resets,
+    }
