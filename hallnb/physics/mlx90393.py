@@ -4,8 +4,10 @@ One model used by the simulator, the serial driver and the firmware documentatio
 (SPEC section 4). All fields in tesla, times in seconds.
 
 Sources: Melexis MLX90393 datasheet (rev. 008): sensitivity table at HALLCONF 0xC,
-conversion-time formula, RES offsets, status byte; noise figures from SPEC section 4
-("seen in practice").
+conversion-time formula, RES offsets, status byte; the simulator's noise figures from SPEC
+section 4 ("seen in practice"); the datasheet's own noise figures
+(:data:`DATASHEET_NOISE_MG`, what ``hallnb check`` compares a rig's noise with) from the
+datasheet's rev. 012, section 13.1, Figures 2 and 3.
 """
 
 from __future__ import annotations
@@ -18,8 +20,10 @@ from hallnb.errors import InputError
 
 __all__ = [
     "ANALOG_RANGE_T",
+    "DATASHEET_NOISE_MG",
     "STATUS_ERROR",
     "MLX90393Settings",
+    "datasheet_field_noise",
     "i2c_address",
     "temperature_from_raw",
 ]
@@ -44,6 +48,54 @@ STATUS_RS = 1 << 2
 NOISE_REF_T = (0.7e-6, 0.7e-6, 1.2e-6)
 #: Reference OSR / DIG_FILT of the noise figures (a stated guess: the banner's defaults).
 NOISE_REF_OSR, NOISE_REF_FILT = 0, 2
+
+
+#: The datasheet's RMS noise of one measurement, (X/Y, Z) in milligauss (0.1 uT), per
+#: (OSR, DIG_FILT), at GAIN_SEL 7 and HALLCONF 0xC: Melexis MLX90393 datasheet rev. 012,
+#: section 13.1, Figures 2 and 3. The datasheet gives these only as plots (noise against
+#: the conversion time, one point per setting) and only at GAIN_SEL 7; the values are a
+#: public reading of those plots (to about +-0.5 mG), not checked against the PDF here.
+#: (0, 7) is not plotted: :func:`datasheet_field_noise` takes the setting of the nearest
+#: conversion time for it. DIG_FILT 0-1 with OSR 0-1 are plotted but not allowed at
+#: HALLCONF 0xC.
+DATASHEET_NOISE_MG: dict[tuple[int, int], tuple[float, float]] = {
+    (0, 0): (51.0, 77.0), (0, 1): (41.0, 61.5), (0, 2): (30.5, 46.5), (0, 3): (23.0, 35.5),
+    (0, 4): (16.0, 25.0), (0, 5): (11.5, 17.5), (0, 6): (8.0, 12.5),
+    (1, 0): (34.5, 52.5), (1, 1): (28.0, 44.5), (1, 2): (22.0, 33.5), (1, 3): (15.5, 24.5),
+    (1, 4): (11.0, 18.0), (1, 5): (8.0, 12.0), (1, 6): (6.0, 9.0), (1, 7): (4.0, 6.5),
+    (2, 0): (24.5, 37.5), (2, 1): (20.5, 30.5), (2, 2): (15.5, 24.0), (2, 3): (11.0, 17.0),
+    (2, 4): (8.0, 12.0), (2, 5): (5.5, 9.0), (2, 6): (4.0, 6.5), (2, 7): (3.0, 4.5),
+    (3, 0): (17.0, 25.5), (3, 1): (14.0, 22.5), (3, 2): (10.5, 16.5), (3, 3): (8.0, 12.0),
+    (3, 4): (6.0, 9.0), (3, 5): (4.0, 6.5), (3, 6): (3.0, 5.0), (3, 7): (2.0, 4.0),
+}  # fmt: skip
+
+
+def datasheet_field_noise(osr: int, filt: int) -> np.ndarray:
+    """The datasheet's RMS field noise of one x, y, z measurement (T), before quantisation.
+
+    Parameters
+    ----------
+    osr, filt : int
+        OSR 0..3 and DIG_FILT 0..7.
+
+    Returns
+    -------
+    (3,) array
+        Noise of x, y, z (T), from :data:`DATASHEET_NOISE_MG` (1 mG = 0.1 uT); for a
+        setting the datasheet does not plot, that of the plotted setting with the nearest
+        conversion time.
+    """
+    key = (int(osr), int(filt))
+    if key not in DATASHEET_NOISE_MG:
+        if not (0 <= key[0] <= 3 and 0 <= key[1] <= 7):
+            raise InputError(f"MLX90393 noise: expected OSR 0..3, DIG_FILT 0..7, got {key}")
+
+        def t_conv(k: tuple[int, int]) -> float:
+            return float(2 ** k[0] * (2 + 2 ** k[1]))
+
+        key = min(DATASHEET_NOISE_MG, key=lambda k: abs(np.log(t_conv(k) / t_conv(key))))
+    xy, z = DATASHEET_NOISE_MG[key]
+    return np.array([xy, xy, z]) * 1e-7
 
 
 def i2c_address(a1: int = 0, a0: int = 0, base: int = 0x0C) -> int:
@@ -261,6 +313,21 @@ class MLX90393Settings:
         t_ref = 2**NOISE_REF_OSR * (2 + 2**NOISE_REF_FILT)
         t = 2**self.osr * (2 + 2**self.filt)
         return np.asarray(NOISE_REF_T) * np.sqrt(t_ref / t)
+
+    @property
+    def datasheet_noise_rms(self) -> np.ndarray:
+        """The noise of the reported field per axis (T) that the datasheet leads one to
+        expect at these settings: its field noise (:func:`datasheet_field_noise`, given at
+        GAIN_SEL 7 and taken as it is at every gain, a stated assumption) and the
+        quantisation of one count, ``sensitivity / sqrt(12)``, added in quadrature.
+
+        Returns
+        -------
+        (3,) array
+            Noise RMS of x, y, z (T).
+        """
+        field = datasheet_field_noise(self.osr, self.filt)
+        return np.sqrt(field**2 + self.sensitivity**2 / 12.0)
 
     def measure(self, B: np.ndarray, rng: np.random.Generator, *, noise: bool = True) -> np.ndarray:
         """Counts that the sensor reports for true fields: noise, then quantisation and

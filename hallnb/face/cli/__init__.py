@@ -15,10 +15,12 @@ from hallnb._version import __version__
 from hallnb.errors import HallnbError
 
 #: Subcommand modules, in the order they appear in ``hallnb --help``.
-COMMANDS: list[str] = ["design", "simulate", "acquire", "live", "reproduce", "lab"]
+COMMANDS: list[str] = ["design", "simulate", "acquire", "check", "live", "reproduce", "lab"]
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The argument parser with the subcommands ``commands`` (default: all of
+    :data:`COMMANDS`)."""
     parser = argparse.ArgumentParser(
         prog="hallnb",
         description=(
@@ -28,14 +30,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"hallnb {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMANDS:
+    for name in COMMANDS if commands is None else commands:
         importlib.import_module(f"hallnb.face.cli.{name}").register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hallnb`` console script; returns the exit status."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # only the named command's module is imported: some pull in slow imports (nbformat)
+    first = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser([first] if first in COMMANDS else None)
     args = parser.parse_args(argv)
     if getattr(args, "func", None) is None:
         parser.print_help()

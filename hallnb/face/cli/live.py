@@ -47,27 +47,15 @@ class HallsimTruth:
     """
 
     def __init__(self, url: str, cache: int = 4) -> None:
-        from hallnb.rig.board.protocol_hallsim import parse_url
-        from hallnb.rig.sim import make_device, parse_faults
-        from hallnb.rig.sim.kinematics import make_grid
-        from hallnb.rig.sim.programs import make_motion
-        from hallnb.rig.sim.take import board_clock
+        from hallnb.rig.board.protocol_hallsim import hallsim_board
 
-        o = parse_url(url)
-        over = {"micros_at_start": o["micros_at_start"]}
-        if o["drift_ppm"] is not None:
-            over["clock_drift_ppm"] = o["drift_ppm"]
-        self.device = make_device(o["segments"], o["device_seed"], **over)
-        self.motion = make_motion(
-            o["program"],
-            self.device.n_segments,
-            o["seconds"],
-            np.random.default_rng([o["seed"], 1]),
-        )
-        self.grid = make_grid(self.device)
-        self.clock = board_clock(self.device, o["seed"])
-        self.faults = parse_faults(o["faults"])
-        self.seed = o["seed"]
+        b = hallsim_board(url)
+        self.device = b["device"]
+        self.motion = b["motion"]
+        self.grid = b["grid"]
+        self.clock = b["clock"]
+        self.faults = b["faults"]
+        self.seed = b["opts"]["seed"]
         self._cache: OrderedDict[int, tuple] = OrderedDict()
         self._size = int(cache)
 
@@ -210,12 +198,12 @@ def _hallsim_truth(port: str) -> HallsimTruth | None:
     """The simulator's truth behind a ``hallsim://`` port; None for any other port."""
     if not port.startswith("hallsim://"):
         return None
+    from serial import SerialException
+
     try:
         return HallsimTruth(port)
-    except Exception as exc:  # a bad URL: the driver names it clearly below
-        if isinstance(exc, HallnbError):
-            raise InputError(f"--port {port}: {exc}") from exc
-        return None
+    except (HallnbError, SerialException) as exc:  # a bad URL, named with its option
+        raise InputError(f"--port {port}: {exc}") from exc
 
 
 def _manipulator(path: str | None, truth: HallsimTruth | None) -> Manipulator:
