@@ -705,22 +705,30 @@ def _good_frames(rd: BoardReading) -> np.ndarray:
     return (rd.status & STATUS_ERROR) == 0
 
 
+def _i2c_failed(rd: BoardReading, i: int) -> np.ndarray:
+    """``(n,)``: frames in which sensor ``i`` did not answer (status exactly ERROR, counts
+    0: how the firmware reports a failed transfer)."""
+    return (rd.status[:, i] == STATUS_ERROR) & ~np.any(rd.counts[:, i], axis=-1)
+
+
 def _sensor_stream_rows(rd: BoardReading, b: Banner, i: int) -> list[CheckRow]:
     addr = b.addresses[i]
     n = max(rd.n_frames, 1)
     named = sum(
         1 for d in rd.diagnostics if (m := _ADDR_RE.search(d)) and int(m.group(1), 16) == addr
     )
-    frac = named / n
+    n_failed = int(_i2c_failed(rd, i).sum()) if rd.n_frames else 0
+    frac = max(named, n_failed) / n
     rows = [
         CheckRow(
             "i2c",
             i + 1,
-            PASS if named == 0 else FAIL if frac >= I2C_FAIL else WARN,
-            f"{named} '! i2c' lines for 0x{addr:02X} ({_pct(frac)} of frames)",
+            PASS if frac == 0 else FAIL if frac >= I2C_FAIL else WARN,
+            f"{named} '! i2c' lines for 0x{addr:02X}, {n_failed} frames with its I2C failure "
+            f"(status 10, counts 0): {_pct(frac)} of frames",
             f"0 (FAIL from {_pct(I2C_FAIL)})",
             ""
-            if named == 0
+            if frac == 0
             else f"sensor {i + 1} (0x{addr:02X}) does not always answer: check its SDA/SCL, "
             "supply, pull-ups and address pins A0/A1",
         )
@@ -728,8 +736,10 @@ def _sensor_stream_rows(rd: BoardReading, b: Banner, i: int) -> list[CheckRow]:
     if rd.n_frames == 0:
         return rows
     st = rd.status[:, i]
-    err = int(np.count_nonzero(st & STATUS_ERROR))
-    dead = err == rd.n_frames and not np.any(rd.counts[:, i])
+    failed = _i2c_failed(rd, i)
+    dead = bool(np.all(failed))
+    # the firmware reports a failed transfer as status 10 with zero counts: the i2c row's
+    err = int(np.count_nonzero(((st & STATUS_ERROR) != 0) & ~failed)) if not dead else rd.n_frames
     rs = int(np.count_nonzero(st & STATUS_RS))
     sed = int(np.count_nonzero(st & STATUS_SED))
     frac = err / n
@@ -756,8 +766,8 @@ def _sensor_stream_rows(rd: BoardReading, b: Banner, i: int) -> list[CheckRow]:
             "status",
             i + 1,
             status,
-            f"ERROR in {err} of {rd.n_frames} frames ({_pct(frac)}); RS {rs}, SED {sed}; "
-            f"mostly 0x{common:02X}",
+            f"ERROR in {err} of {rd.n_frames} frames ({_pct(frac)}; I2C failures apart: "
+            f"{int(failed.sum())}); RS {rs}, SED {sed}; mostly 0x{common:02X}",
             f"no ERROR (FAIL from {_pct(ERROR_FAIL)}), RS and SED clear",
             action,
         )
