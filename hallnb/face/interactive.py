@@ -40,7 +40,15 @@ from typing import Any
 from hallnb._progress import is_interactive, progress
 from hallnb.errors import InputError
 
-__all__ = ["default_values", "is_interactive", "live_canvas", "progress", "slider_or_static"]
+__all__ = [
+    "LiveRod",
+    "default_values",
+    "is_interactive",
+    "live_canvas",
+    "live_or_static",
+    "progress",
+    "slider_or_static",
+]
 
 
 def _spec(name: str, spec: Any) -> tuple[Any, Any]:
@@ -264,3 +272,321 @@ def _close(fig: Any) -> None:
     plt = sys.modules.get("matplotlib.pyplot")
     if plt is not None:
         plt.close(fig)
+
+
+# ============================================================================ the live rod
+#: The browser side of :class:`RodView` (an anywidget ES module): the rod in 3D (an
+#: orthographic view that turns with the mouse) and the strains beside it, drawn on a 2D
+#: canvas at the browser's frame rate whenever a new frame has come. The root element
+#: carries ``data-frames-drawn``, ``data-seq``, ``data-t-board`` and ``data-delay-ms`` (the
+#: time from the line's arrival at the port to its picture) for tests and benchmarks.
+_ROD_VIEW_ESM = r"""
+function render({ model, el }) {
+  const W = model.get("width"), H = model.get("height");
+  const root = document.createElement("div");
+  root.className = "hallnb-rodview";
+  const canvas = document.createElement("canvas");
+  const dpr = window.devicePixelRatio || 1;
+  canvas.width = W * dpr; canvas.height = H * dpr;
+  canvas.style.width = W + "px"; canvas.style.height = H + "px";
+  canvas.style.cursor = "grab";
+  const info = document.createElement("div");
+  info.style.font = "12px monospace";
+  root.append(canvas, info);
+  el.append(root);
+  const ctx = canvas.getContext("2d");
+  ctx.scale(dpr, dpr);
+  const L = model.get("length"), N = model.get("segments"), keep = model.get("history_s");
+  const colors = ["#1f77b4", "#d62728", "#2ca02c"], names = ["torsion", "bend y", "bend z"];
+  let az = -0.9, el_ = 0.35, drag = null;
+  let frame = null, hist = [], dirty = false, drawn = 0, times = [], fps = 0, delay = NaN;
+  canvas.addEventListener("mousedown", e => { drag = [e.clientX, e.clientY, az, el_]; });
+  window.addEventListener("mouseup", () => { drag = null; });
+  window.addEventListener("mousemove", e => {
+    if (!drag) return;
+    az = drag[2] + (e.clientX - drag[0]) * 0.01;
+    el_ = Math.max(-1.5, Math.min(1.5, drag[3] + (e.clientY - drag[1]) * 0.01));
+    dirty = true; requestAnimationFrame(draw);
+  });
+  function project(p) {  // rod frame (x along the rod) -> screen: x down, y/z across
+    const ca = Math.cos(az), sa = Math.sin(az), ce = Math.cos(el_), se = Math.sin(el_);
+    const u = ca * p[1] - sa * p[2];
+    const w = sa * p[1] + ca * p[2];
+    const v = ce * p[0] - se * w;
+    return [u, v];
+  }
+  function drawRod(x0, y0, size) {
+    ctx.strokeStyle = "#ccc"; ctx.lineWidth = 1;
+    ctx.strokeRect(x0, y0, size, size);
+    const s = 0.9 * size / (2 * L), cx = x0 + size / 2, cy = y0 + 0.05 * size;
+    const axes = [[L, 0, 0], [0, L / 3, 0], [0, 0, L / 3]];
+    const labels = ["x", "y", "z"];
+    for (let k = 0; k < 3; k++) {
+      const q = project(axes[k]);
+      ctx.strokeStyle = "#bbb"; ctx.beginPath(); ctx.moveTo(cx, cy);
+      ctx.lineTo(cx + s * q[0], cy + s * q[1]); ctx.stroke();
+      ctx.fillStyle = "#999"; ctx.fillText(labels[k], cx + s * q[0] + 3, cy + s * q[1]);
+    }
+    if (!frame) return;
+    const pts = frame.backbone, per = (pts.length - 1) / N;
+    ctx.lineWidth = 4; ctx.lineCap = "round";
+    for (let i = 0; i < pts.length - 1; i++) {
+      const a = project(pts[i]), b = project(pts[i + 1]);
+      ctx.strokeStyle = ["#444", "#888", "#444"][Math.min(N - 1, Math.floor(i / per)) % 3];
+      ctx.beginPath(); ctx.moveTo(cx + s * a[0], cy + s * a[1]);
+      ctx.lineTo(cx + s * b[0], cy + s * b[1]); ctx.stroke();
+    }
+    const t = project(pts[pts.length - 1]);
+    ctx.fillStyle = "#d62728"; ctx.beginPath();
+    ctx.arc(cx + s * t[0], cy + s * t[1], 4, 0, 2 * Math.PI); ctx.fill();
+  }
+  function drawStrains(x0, y0, w, h) {
+    const lim = model.get("strain_limit"), rowH = h / N;
+    const tEnd = hist.length ? hist[hist.length - 1][0] : 0;
+    for (let i = 0; i < N; i++) {
+      const top = y0 + i * rowH, mid = top + rowH / 2, k = (rowH / 2 - 6) / lim;
+      ctx.strokeStyle = "#ddd"; ctx.lineWidth = 1; ctx.strokeRect(x0, top + 2, w, rowH - 4);
+      ctx.beginPath(); ctx.moveTo(x0, mid); ctx.lineTo(x0 + w, mid); ctx.stroke();
+      ctx.fillStyle = "#555"; ctx.fillText(`segment ${i + 1} (rad/m, +-${lim})`, x0 + 4, top + 14);
+      for (let c = 0; c < 3; c++) {
+        ctx.strokeStyle = colors[c]; ctx.lineWidth = 1.5; ctx.beginPath();
+        let started = false;
+        for (const r of hist) {
+          const x = x0 + w * (1 - (tEnd - r[0]) / keep);
+          const y = mid - k * Math.max(-lim, Math.min(lim, r[1 + 3 * i + c]));
+          if (started) ctx.lineTo(x, y); else { ctx.moveTo(x, y); started = true; }
+        }
+        ctx.stroke();
+      }
+    }
+    for (let c = 0; c < 3; c++) {
+      ctx.fillStyle = colors[c]; ctx.fillText(names[c], x0 + w - 150 + 50 * c, y0 + 14);
+    }
+  }
+  function draw() {
+    if (!dirty) return;
+    dirty = false;
+    ctx.clearRect(0, 0, W, H);
+    ctx.font = "11px sans-serif";
+    const size = Math.min(H, W * 0.45);
+    drawRod(0, 0, size);
+    drawStrains(size + 10, 0, W - size - 10, H);
+    if (frame) {
+      const now = Date.now();
+      drawn += 1; times.push(now);
+      while (times.length && now - times[0] > 2000) times.shift();
+      fps = times.length > 1 ? 1000 * (times.length - 1) / (now - times[0]) : 0;
+      delay = now - frame.t_arrival_ms;
+      root.dataset.framesDrawn = drawn; root.dataset.seq = frame.seq;
+      root.dataset.tBoard = frame.t_board; root.dataset.delayMs = delay.toFixed(1);
+      root.dataset.fps = fps.toFixed(1);
+      info.textContent = `frame ${frame.n_frames} (seq ${frame.seq}, ` +
+        `board ${frame.t_board.toFixed(2)} s)` +
+        ` | drawn ${fps.toFixed(0)}/s | the picture is ${delay.toFixed(0)} ms behind the port` +
+        ` | ${frame.dropped} lines dropped`;
+    }
+  }
+  function onFrame() {
+    const f = model.get("frame");
+    if (!f || !f.backbone) return;
+    if (frame && f.start > frame.n_frames) hist = [];
+    for (const r of f.rows) hist.push(r);
+    const tEnd = hist.length ? hist[hist.length - 1][0] : 0;
+    let cut = 0;
+    while (cut < hist.length && tEnd - hist[cut][0] > keep) cut++;
+    if (cut) hist.splice(0, cut);
+    frame = f; dirty = true;
+    requestAnimationFrame(draw);
+  }
+  model.on("change:frame", onFrame);
+  dirty = true; draw(); onFrame();
+}
+export default { render };
+"""
+
+
+def _rod_view_class() -> Any:
+    """The :class:`RodView` widget class (built on first use: anywidget is imported then)."""
+    global _ROD_VIEW
+    if _ROD_VIEW is None:
+        import anywidget
+        import traitlets
+
+        class RodView(anywidget.AnyWidget):
+            """The rod in 3D and its strains beside it, redrawn as frames arrive."""
+
+            _esm = _ROD_VIEW_ESM
+            frame = traitlets.Dict().tag(sync=True)
+            length = traitlets.Float(0.24).tag(sync=True)
+            segments = traitlets.Int(3).tag(sync=True)
+            history_s = traitlets.Float(10.0).tag(sync=True)
+            strain_limit = traitlets.Float(30.0).tag(sync=True)
+            width = traitlets.Int(900).tag(sync=True)
+            height = traitlets.Int(420).tag(sync=True)
+
+        _ROD_VIEW = RodView
+    return _ROD_VIEW
+
+
+_ROD_VIEW: Any = None
+
+
+def _frame_message(state: Any, since: int) -> dict[str, Any]:
+    """What the browser draws of a :class:`hallnb.shape.live.LiveState`: the backbone, the
+    strain rows from ``since`` on ``[t, q...]`` and the stamps of the latest frame."""
+    import numpy as np
+
+    rows = np.concatenate(
+        [state.history_t[:, None], state.history_q.reshape(len(state.history_t), -1)], axis=1
+    )
+    return {
+        "backbone": np.round(state.backbone, 5).tolist(),
+        "rows": np.round(rows, 3).tolist(),
+        "start": int(state.start),
+        "n_frames": int(state.n_frames),
+        "seq": int(state.seq),
+        "t_board": float(state.t_board_s),
+        "t_arrival_ms": float(state.t_arrival * 1e3),
+        "dropped": int(state.dropped_lines),
+    }
+
+
+class LiveRod:
+    """A live view of a :class:`hallnb.shape.live.LiveStream`: the rod and its strains
+    (:func:`live_or_static` builds it), with Start and Stop buttons.
+
+    A thread sends the stream's latest frame to the browser at most ``fps`` times a
+    second (the stream itself estimates every frame); the browser draws each at its next
+    animation frame and says how far behind the port the picture is.
+
+    Attributes
+    ----------
+    widget : ipywidgets.VBox
+        The buttons, a status line and the drawing (:attr:`view`).
+    view : RodView
+        The drawing (an anywidget).
+    """
+
+    def __init__(self, stream: Any, *, fps: float = 30.0, history_s: float = 10.0) -> None:
+        import threading
+
+        import ipywidgets as w
+
+        if not fps > 0:
+            raise InputError(f"fps: expected frames per second > 0, got {fps!r}")
+        self.stream = stream
+        self.fps = float(fps)
+        est = stream.estimator
+        self.view = _rod_view_class()(
+            length=float(est.rod.total_length),
+            segments=int(est.rod.n_segments),
+            history_s=float(history_s),
+        )
+        self.start_button = w.Button(description="Start", icon="play")
+        self.stop_button = w.Button(description="Stop", icon="stop")
+        self.status = w.HTML("stopped")
+        self.start_button.on_click(lambda _: self.start())
+        self.stop_button.on_click(lambda _: self.stop())
+        self.widget = w.VBox(
+            [w.HBox([self.start_button, self.stop_button, self.status]), self.view]
+        )
+        self._halt = threading.Event()
+        self._pump: threading.Thread | None = None
+        self.messages = 0
+
+    def start(self) -> None:
+        """Start the stream (opening the port) and the sending thread."""
+        import threading
+
+        self.stream.start()
+        if self._pump is not None and self._pump.is_alive():
+            return
+        self._halt.clear()
+        self._pump = threading.Thread(target=self._send, name="hallnb-live-view", daemon=True)
+        self._pump.start()
+        self.status.value = f"reading {self.stream.port}"
+
+    def stop(self) -> None:
+        """Stop sending and reading (the port is closed)."""
+        self._halt.set()
+        self.stream.stop()
+        if self._pump is not None:
+            self._pump.join(5)
+        s = self.stream.snapshot(10**12)
+        self.status.value = f"stopped after {s.n_frames} frames" + (
+            f" ({s.error})" if s.error else ""
+        )
+
+    def _send(self) -> None:
+        import time
+
+        period = 1.0 / self.fps
+        since = 0
+        while not self._halt.is_set():
+            t0 = time.monotonic()
+            state = self.stream.snapshot(since)
+            if state.backbone is not None and state.n_frames > since:
+                self.view.frame = _frame_message(state, since)
+                since = state.n_frames
+                self.messages += 1
+            if not state.running and state.n_frames <= since:
+                if state.error:
+                    self.status.value = f"stopped: {state.error}"
+                break
+            self._halt.wait(max(0.0, period - (time.monotonic() - t0)))
+
+
+def live_or_static(
+    stream: Any,
+    *,
+    seconds: float = 3.0,
+    interactive: bool | None = None,
+    autostart: bool = True,
+    fps: float = 30.0,
+    save_as: str | None = None,
+    out_dir: str | Path | None = None,
+) -> Any:
+    """The rod live in a notebook, else a few seconds recorded and one static figure.
+
+    Parameters
+    ----------
+    stream : hallnb.shape.live.LiveStream
+        The board and its estimator.
+    seconds : float
+        Static mode: how long to record (s).
+    interactive : bool, optional
+        Force the mode; default :func:`is_interactive`.
+    autostart : bool
+        Live mode: start reading at once (else on the Start button).
+    fps : float
+        Live mode: the most frames a second sent to the browser.
+    save_as : str, optional
+        Static mode: save the figure as ``figures/<save_as>.png`` (into ``out_dir``).
+
+    Returns
+    -------
+    LiveRod or matplotlib.figure.Figure
+        The live view (displayed; its ``widget``), or the static figure of the last frame
+        and the recorded strains (displayed when running in IPython).
+    """
+    live = is_interactive() if interactive is None else bool(interactive)
+    display = _display()
+    if live:
+        view = LiveRod(stream, fps=fps)
+        if display is not None:
+            display(view.widget)
+        if autostart:
+            view.start()
+        return view
+    from hallnb.shape._plot import live_figure
+
+    state = stream.run(seconds)
+    fig = live_figure(state, stream.estimator.rod.n_segments)
+    if save_as is not None:
+        from hallnb.face.outputs import save_figure
+
+        save_figure(fig, save_as, out_dir)
+    if display is not None:
+        display(fig)
+        _close(fig)
+    return fig

@@ -3,6 +3,7 @@
 - :func:`plot_snapshots`: the reconstructed rod over the tracked markers at several
   instants, one 3D panel each;
 - :func:`plot_marker_errors`: the error of each marker (or of the tip) over time;
+- :func:`live_figure`: the rod of a live stream's latest frame and its strains over time;
 - :func:`animate_take`: an animation of one take, written to a GIF (Pillow) or returned
   as HTML (``to_jshtml``).
 
@@ -22,7 +23,7 @@ from matplotlib import animation
 from hallnb.errors import InputError
 from hallnb.kernels._checks import as_batch
 
-__all__ = ["animate_take", "plot_marker_errors", "plot_snapshots"]
+__all__ = ["animate_take", "live_figure", "plot_marker_errors", "plot_snapshots"]
 
 _MM = 1e3
 
@@ -254,3 +255,48 @@ def animate_take(
         return path
     finally:
         plt.close(fig)
+
+
+def live_figure(state: object, n_segments: int, history_s: float = 10.0) -> plt.Figure:
+    """The rod of a live stream's latest frame in 3D, its strains over time beside it.
+
+    Parameters
+    ----------
+    state : hallnb.shape.live.LiveState
+        What :meth:`hallnb.shape.live.LiveStream.run` returned.
+    n_segments : int
+        Segments of the rod.
+    history_s : float
+        The strains of the last this many seconds (s).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig = plt.figure(figsize=(11, 4.2))
+    gs = fig.add_gridspec(n_segments, 3)
+    ax = fig.add_subplot(gs[:, 0], projection="3d")
+    if state.backbone is not None:
+        bb = np.asarray(state.backbone)
+        centre, half = _limits(bb)
+        ax.plot(*(bb * _MM).T, "-", color="0.25", lw=3)
+        ax.plot(*(bb[-1:] * _MM).T, "o", color="tab:red")
+        _setup_axes(ax, centre, half)
+        ax.set_title(f"frame {state.n_frames} (board {state.t_board_s:.2f} s)", fontsize=9)
+    else:
+        ax.set_title("no frame came")
+    t = np.asarray(state.history_t)
+    q = np.asarray(state.history_q).reshape(t.size, n_segments, 3)
+    keep = t >= t[-1] - history_s if t.size else np.zeros(0, bool)
+    names = ("torsion", "bending y", "bending z")
+    for i in range(n_segments):
+        a = fig.add_subplot(gs[i, 1:])
+        for c in range(3):
+            a.plot(t[keep], q[keep, i, c], lw=1, label=names[c])
+        a.set_ylabel(f"segment {i + 1}\n(rad/m)", fontsize=8)
+        if i == 0:
+            a.legend(fontsize=7, ncol=3, loc="upper left")
+        if i == n_segments - 1:
+            a.set_xlabel("board time (s)")
+    fig.tight_layout()
+    return fig

@@ -49,6 +49,8 @@ __all__ = [
     "LiveBatch",
     "LiveEstimator",
     "LiveFrame",
+    "LiveState",
+    "LiveStream",
 ]
 
 
@@ -485,3 +487,247 @@ def _parse_blocks(
         for a in range(0, max(starts.size, 1), _BLOCK)
     ]
     return DataLines(*(np.concatenate([p[i] for p in parts]) for i in range(5)))
+
+
+# ============================================================================ a live stream
+@dataclass(frozen=True)
+class LiveState:
+    """What a :class:`LiveStream` has estimated so far (a snapshot, SI units).
+
+    Parameters
+    ----------
+    n_frames : int
+        Frames estimated (every frame read without an ERROR bit).
+    n_read : int
+        Frames read from the port (ERROR frames included).
+    seq, t_board_s : int, float
+        The latest frame's sequence counter and board time (s, unwrapped).
+    t_arrival : float
+        Wall-clock time (``time.time()``, s) when the latest frame's bytes were read.
+    q : (N, 3) array or None
+        The latest frame's strains (rad/m); None before the first frame.
+    backbone : (P, 3) array or None
+        The latest frame's centreline (m).
+    start : int
+        Index (in estimated frames) of the first history row below.
+    history_t : (k,) array
+        Board time (s) of the estimated frames from ``start`` on.
+    history_q : (k, N, 3) array
+        Their strains (rad/m).
+    running : bool
+        Whether the stream still reads.
+    error : str or None
+        Why it stopped, if it failed.
+    dropped_lines : int
+        Lines the reader dropped (bad check, malformed...).
+    """
+
+    n_frames: int
+    n_read: int
+    seq: int
+    t_board_s: float
+    t_arrival: float
+    q: np.ndarray | None
+    backbone: np.ndarray | None
+    start: int
+    history_t: np.ndarray
+    history_q: np.ndarray
+    running: bool
+    error: str | None
+    dropped_lines: int
+
+
+class LiveStream:
+    """A board read in a background thread, every frame through a :class:`LiveEstimator`.
+
+    The thread estimates each frame as it arrives (none is skipped, whatever a display
+    does) and keeps the latest estimate and the strains of the last ``history`` frames; a
+    display takes :meth:`snapshot` at its own pace, from any thread.
+
+    Parameters
+    ----------
+    port : str
+        Device path or pyserial URL (``hallsim://``...).
+    estimator : LiveEstimator
+        Its banner is set from the board's.
+    baudrate : int, optional
+        The port's baud rate (default the driver's).
+    history : int
+        Frames of strain history kept (default 1800: 20 s at 90 Hz).
+    banner_timeout : float
+        Seconds to wait for the banner.
+
+    Examples
+    --------
+    >>> stream = LiveStream("hallsim://?segments=3", LiveEstimator(model, manipulator))
+    >>> state = stream.run(3.0)             # read 3 s, then stop
+    >>> stream.start(); ...; stream.snapshot(); stream.stop()
+    """
+
+    def __init__(
+        self,
+        port: str,
+        estimator: LiveEstimator,
+        *,
+        baudrate: int | None = None,
+        history: int = 1800,
+        banner_timeout: float = 5.0,
+    ) -> None:
+        import threading
+
+        if int(history) < 1:
+            raise InputError(f"history: expected frames >= 1, got {history}")
+        self.port = port
+        self.estimator = estimator
+        self.baudrate = baudrate
+        self.banner_timeout = float(banner_timeout)
+        self._cap = int(history)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        self._t: list[float] = []
+        self._q: list[np.ndarray] = []
+        self._offset = 0
+        self._n = 0
+        self._read = 0
+        self._last: LiveFrame | None = None
+        self._arrival = float("nan")
+        self._t_board = float("nan")
+        self._error: str | None = None
+        self._dropped = 0
+
+    @property
+    def running(self) -> bool:
+        """Whether the reading thread runs."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self) -> None:
+        """Open the port and start reading in the background (no-op while running)."""
+        import threading
+
+        if self.running:
+            return
+        with self._lock:
+            self._reset_state()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._loop, name="hallnb-live", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop reading and close the port.
+
+        Parameters
+        ----------
+        timeout : float
+            Seconds to wait for the reading thread to end.
+        """
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def run(self, seconds: float) -> LiveState:
+        """Read for ``seconds`` (after the banner), stop, and return the whole state.
+
+        Parameters
+        ----------
+        seconds : float
+            How long to read (s).
+
+        Returns
+        -------
+        LiveState
+            With the history of every estimated frame (up to ``history``).
+        """
+        import time
+
+        self.start()
+        t0 = time.monotonic()
+        while self.running and self._n == 0 and time.monotonic() - t0 < self.banner_timeout + 1:
+            time.sleep(0.01)
+        t1 = time.monotonic()
+        while self.running and time.monotonic() - t1 < seconds:
+            time.sleep(0.02)
+        self.stop()
+        return self.snapshot(0)
+
+    def _loop(self) -> None:
+        import time
+
+        from hallnb.rig.board.driver import DEFAULT_BAUD, Disconnected, Driver
+        from hallnb.rig.board.reader import BannerEvent, Frame
+
+        est = self.estimator
+        baud = DEFAULT_BAUD if self.baudrate is None else int(self.baudrate)
+        try:
+            with Driver(self.port, baud, banner_timeout=self.banner_timeout) as drv:
+                est.set_banner(drv.open())
+                nb = est._n_bb
+                while not self._stop.is_set():
+                    evs = drv.poll()
+                    now = time.time()
+                    for ev in evs:
+                        if isinstance(ev, Frame):
+                            self._read += 1
+                            if ev.error:
+                                continue
+                            q, pts = est.estimate_frame(np.asarray(ev.B, dtype=float))
+                            with self._lock:
+                                self._q.append(q)
+                                self._t.append(ev.t_board_s)
+                                self._n += 1
+                                self._last = LiveFrame(
+                                    ev.seq, ev.t_us, ev.B, q, pts[:nb], pts[nb - 1], None
+                                )
+                                self._arrival = now
+                                self._t_board = ev.t_board_s
+                                if len(self._q) > 2 * self._cap:
+                                    del self._q[: self._cap], self._t[: self._cap]
+                                    self._offset += self._cap
+                        elif isinstance(ev, BannerEvent):
+                            est.set_banner(ev.banner)
+                        elif isinstance(ev, Disconnected):
+                            self._error = f"the port failed: {ev.reason}"
+                            return
+                    self._dropped = drv.counters.dropped_lines
+                    if not evs:
+                        time.sleep(0.002)
+        except Exception as exc:  # shown by snapshot(); the thread must not die silently
+            self._error = f"{type(exc).__name__}: {exc}"
+
+    def snapshot(self, since: int = 0) -> LiveState:
+        """The latest estimate and the strain history from frame ``since`` on.
+
+        Parameters
+        ----------
+        since : int
+            Index (in estimated frames, from the start) of the first history row wanted;
+            rows older than the kept history are gone.
+
+        Returns
+        -------
+        LiveState
+        """
+        with self._lock:
+            a = max(int(since) - self._offset, 0, len(self._q) - self._cap)
+            last = self._last
+            n_seg = self.estimator.rod.n_segments
+            hq = np.array(self._q[a:]).reshape(-1, n_seg, 3)
+            ht = np.array(self._t[a:], dtype=float)
+            return LiveState(
+                n_frames=self._n,
+                n_read=self._read,
+                seq=-1 if last is None else int(last.seq),
+                t_board_s=self._t_board,
+                t_arrival=self._arrival,
+                q=None if last is None else last.q,
+                backbone=None if last is None else last.backbone,
+                start=self._offset + a,
+                history_t=ht,
+                history_q=hq,
+                running=self.running,
+                error=self._error,
+                dropped_lines=self._dropped,
+            )

@@ -1,0 +1,155 @@
+"""Notebook 07's steps: the rig file, the strain network and the live stream of a port.
+
+- :func:`rig_for` -- the rod: ``manipulator.json``, or the simulated device's behind a
+  ``hallsim://`` port;
+- :func:`live_model` -- the strain networks: the user's file, notebook 04's, or (on the
+  simulated board, where neither is found) a small one trained here at the quick size on
+  a short simulated take, saying which;
+- :func:`live_stream` -- the port read in the background, every frame estimated
+  (:class:`hallnb.shape.live.LiveStream`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hallnb.errors import InputError
+
+__all__ = ["LiveModel", "live_model", "live_stream", "rig_for"]
+
+
+def _hallsim(port: str) -> dict | None:
+    if not port.startswith("hallsim://"):
+        return None
+    from hallnb.rig.board.protocol_hallsim import parse_url
+
+    return parse_url(port)
+
+
+def rig_for(port: str, manipulator_file: str | Path | None = None) -> Any:
+    """The rod behind ``port``.
+
+    Parameters
+    ----------
+    port : str
+        Device path or pyserial URL.
+    manipulator_file : str or Path, optional
+        The rig's ``manipulator.json``; needed unless the port is ``hallsim://``.
+
+    Returns
+    -------
+    hallnb.kernels.manipulator.Manipulator
+    """
+    from hallnb.kernels.manipulator import Manipulator
+
+    if manipulator_file is not None:
+        return Manipulator.load(manipulator_file)
+    o = _hallsim(port)
+    if o is None:
+        raise InputError(
+            f"manipulator_file: needed for {port} (the rig's manipulator.json, docs/data.md)"
+        )
+    from hallnb.rig.sim import make_device
+
+    return make_device(o["segments"], o["device_seed"]).manipulator
+
+
+@dataclass(frozen=True)
+class LiveModel:
+    """The strain networks of a live session and where they came from.
+
+    Attributes
+    ----------
+    model : StrainNetSet or StrainNet
+        One network per sensor.
+    path : Path
+        Its file.
+    note : str
+        Where it came from, in a sentence.
+    """
+
+    model: Any
+    path: Path
+    note: str
+
+
+def live_model(
+    port: str,
+    model_file: str | Path | None = None,
+    *,
+    seed: int = 0,
+    quick: bool = True,
+    out_dir: str | Path | None = None,
+) -> LiveModel:
+    """The strain networks for ``port``: ``model_file``, else notebook 04's for the
+    simulated device, else trained here (quick size, a short simulated take).
+
+    Parameters
+    ----------
+    port : str
+        Device path or pyserial URL.
+    model_file : str or Path, optional
+        A strain-network file (docs/strainnet.md); needed unless the port is ``hallsim://``.
+    seed : int
+        The run's seed (which of notebook 04's networks).
+    quick : bool
+        The size to train at when none is found.
+    out_dir : str or Path, optional
+        The results root (its ``data/models/``).
+
+    Returns
+    -------
+    LiveModel
+    """
+    from hallnb.learn.strainnet import load_strainnet
+
+    if model_file is not None:
+        path = Path(model_file)
+        if not path.is_file():
+            raise InputError(f"model_file {path}: no such file (a strain-network .npz)")
+        return LiveModel(load_strainnet(path), path, f"the networks of {path}")
+    o = _hallsim(port)
+    if o is None:
+        raise InputError(
+            f"model_file: needed for {port} (the strain networks of this rig, from notebook "
+            "04 on its takes, docs/strainnet.md)"
+        )
+    from hallnb.face import pipeline
+
+    seg, dev = o["segments"], o["device_seed"]
+    path = pipeline.model_path(seg, seed, dev, pipeline.data_root(None, out_dir))
+    if path.is_file():
+        note = f"notebook 04's networks ({path})"
+    else:
+        size = pipeline.sizes(seg, quick).train_seconds
+        path = pipeline.ensure_models(seg, seed=seed, device_seed=dev, quick=quick, out_dir=out_dir)
+        note = (
+            f"no networks of notebook 04 found: trained here at the {'quick' if quick else 'full'}"
+            f" size on a {size:g} s simulated training take ({path})"
+        )
+    return LiveModel(load_strainnet(path), path, note)
+
+
+def live_stream(port: str, model: Any, manipulator: Any, **options: Any) -> Any:
+    """The port read in the background, every frame through the networks.
+
+    Parameters
+    ----------
+    port : str
+        Device path or pyserial URL.
+    model : StrainNetSet or StrainNet
+        The strain networks.
+    manipulator : hallnb.kernels.manipulator.Manipulator
+        The rod.
+    **options
+        :class:`hallnb.shape.live.LiveStream`'s (``baudrate``, ``history``...).
+
+    Returns
+    -------
+    hallnb.shape.live.LiveStream
+    """
+    from hallnb.shape.live import LiveEstimator, LiveStream
+
+    return LiveStream(port, LiveEstimator(model, manipulator), **options)
