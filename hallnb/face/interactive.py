@@ -277,9 +277,12 @@ def _close(fig: Any) -> None:
 # ============================================================================ the live rod
 #: The browser side of :class:`RodView` (an anywidget ES module): the rod in 3D (an
 #: orthographic view that turns with the mouse) and the strains beside it, drawn on a 2D
-#: canvas at the browser's frame rate whenever a new frame has come. The root element
-#: carries ``data-frames-drawn``, ``data-seq``, ``data-t-board`` and ``data-delay-ms`` (the
-#: time from the line's arrival at the port to its picture) for tests and benchmarks.
+#: canvas as each frame comes (the strains at most 10 times a second), and at the next
+#: animation frame while the mouse turns it. The root element
+#: carries ``data-frames-drawn``, ``data-seq``, ``data-t-board``, ``data-delay-ms`` (the
+#: time from the line's arrival at the port to its picture), ``data-received`` (frames that
+#: came) and ``data-animation-frames`` (the browser's animation frames) for tests and
+#: benchmarks.
 _ROD_VIEW_ESM = r"""
 function render({ model, el }) {
   const W = model.get("width"), H = model.get("height");
@@ -363,14 +366,20 @@ function render({ model, el }) {
       ctx.fillStyle = colors[c]; ctx.fillText(names[c], x0 + w - 150 + 50 * c, y0 + 14);
     }
   }
+  let strainsAt = 0;
   function draw() {
     if (!dirty) return;
     dirty = false;
-    ctx.clearRect(0, 0, W, H);
     ctx.font = "11px sans-serif";
-    const size = Math.min(H, W * 0.45);
+    const size = Math.min(H, W * 0.45), t0 = performance.now();
+    ctx.clearRect(0, 0, size + 5, H);
     drawRod(0, 0, size);
-    drawStrains(size + 10, 0, W - size - 10, H);
+    if (t0 - strainsAt > 100) {  // the strains scroll slowly: 10 redraws a second suffice
+      strainsAt = t0;
+      ctx.clearRect(size + 5, 0, W - size - 5, H);
+      drawStrains(size + 10, 0, W - size - 10, H);
+    }
+    root.dataset.drawMs = (performance.now() - t0).toFixed(2);
     if (frame) {
       const now = Date.now();
       drawn += 1; times.push(now);
@@ -379,7 +388,7 @@ function render({ model, el }) {
       delay = now - frame.t_arrival_ms;
       root.dataset.framesDrawn = drawn; root.dataset.seq = frame.seq;
       root.dataset.tBoard = frame.t_board; root.dataset.delayMs = delay.toFixed(1);
-      root.dataset.fps = fps.toFixed(1);
+      root.dataset.fps = fps.toFixed(1); root.dataset.sent = frame.sent || 0;
       info.textContent = `frame ${frame.n_frames} (seq ${frame.seq}, ` +
         `board ${frame.t_board.toFixed(2)} s)` +
         ` | drawn ${fps.toFixed(0)}/s | the picture is ${delay.toFixed(0)} ms behind the port` +
@@ -395,9 +404,15 @@ function render({ model, el }) {
     let cut = 0;
     while (cut < hist.length && tEnd - hist[cut][0] > keep) cut++;
     if (cut) hist.splice(0, cut);
-    frame = f; dirty = true;
-    requestAnimationFrame(draw);
+    frame = f; dirty = true; received += 1;
+    root.dataset.received = received;
+    draw();  // at once: waiting for an animation frame would let frames pile up unseen
   }
+  let received = 0, ticks = 0;
+  function tick() {  // the browser's animation frames: how often it can show a new picture
+    ticks += 1; root.dataset.animationFrames = ticks; requestAnimationFrame(tick);
+  }
+  requestAnimationFrame(tick);
   model.on("change:frame", onFrame);
   dirty = true; draw(); onFrame();
 }
@@ -526,9 +541,11 @@ class LiveRod:
             t0 = time.monotonic()
             state = self.stream.snapshot(since)
             if state.backbone is not None and state.n_frames > since:
-                self.view.frame = _frame_message(state, since)
-                since = state.n_frames
+                msg = _frame_message(state, since)
                 self.messages += 1
+                msg["sent"] = self.messages
+                self.view.frame = msg
+                since = state.n_frames
             if not state.running and state.n_frames <= since:
                 if state.error:
                     self.status.value = f"stopped: {state.error}"

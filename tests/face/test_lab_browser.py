@@ -1,12 +1,15 @@
-"""The notebooks' sliders in a real JupyterLab, driven by headless Chromium.
+"""The notebooks' sliders and live rod in a real JupyterLab, driven by headless Chromium.
 
-``hallnb lab`` starts JupyterLab on copies of notebooks 01 and 05 (a temporary folder,
+``hallnb lab`` starts JupyterLab on copies of notebooks 01, 05 and 07 (a temporary folder,
 so nothing is saved into the checkout), on a free localhost port, with temporary Jupyter
 and IPython folders and ``HALLNB_INTERACTIVE=1`` in the server's environment, so that
 its kernels (this venv's Python) build the widgets. Chromium, through Debian's
 chromedriver and selenium, opens a notebook, runs all its cells at their quick defaults,
 moves a slider with the keyboard and checks that the figure's canvas changed, comparing
-PNG screenshots of it before and after (saved under the test's temporary folder).
+PNG screenshots of it before and after (saved under the test's temporary folder). For
+notebook 07 nothing is pressed: the rod of the simulated board must move by itself, and
+the test reports the frames drawn per second and the delay from a line's arrival at the
+port to its picture (the page's ``data-*`` stamps of :class:`hallnb.face.interactive.LiveRod`).
 
 Chromium and chromedriver come from Debian's ``chromium`` and ``chromium-driver``,
 installed by ``firmware/install-tools.sh`` (the README's second command, ``.ci/run``).
@@ -36,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = "/usr/bin/chromium"
 CHROMEDRIVER = "/usr/bin/chromedriver"
 INSTALL = "firmware/install-tools.sh"
-NOTEBOOKS = ("01_layout_design.ipynb", "05_shape_reconstruction.ipynb")
+NOTEBOOKS = ("01_layout_design.ipynb", "05_shape_reconstruction.ipynb", "07_live.ipynb")
 RUN_TIMEOUT_S = 240.0  # all cells of one notebook at its quick defaults (05: ~40 s alone)
 
 pytestmark = [pytest.mark.slow, pytest.mark.notebooks]
@@ -370,3 +373,66 @@ def test_notebook_01_torsion_slider_bends_the_rod(lab, browser, tmp_path):
 def test_notebook_05_scrub_slider_moves_through_the_take(lab, browser, tmp_path):
     got = _move_and_compare(browser, lab, tmp_path, NOTEBOOKS[1], "frame", 40, "ARROW_RIGHT")
     assert got["to"] == got["from"] + 40, got
+
+
+LIVE_SAMPLE_S = 8.0  # how long notebook 07's live rod is watched
+
+
+def _live_stamps(driver, el) -> dict:
+    return driver.execute_script(
+        "const d = arguments[0].dataset; return {drawn: +(d.framesDrawn || 0), "
+        "seq: +(d.seq || -1), t_board: +(d.tBoard || 0), delay_ms: +(d.delayMs || NaN), "
+        "fps: +(d.fps || 0), now: Date.now()};",
+        el,
+    )
+
+
+def test_notebook_07_rod_moves_live_without_a_key_press(lab, browser, tmp_path):
+    """Notebook 07 on hallsim://: the rod's picture changes over time by itself; the frames
+    drawn per second and the delay behind the port are printed and written to live.json."""
+    import statistics
+
+    from selenium.webdriver.common.by import By
+
+    shots: list[Path] = []
+    name = NOTEBOOKS[2]
+    _run_all(browser, lab, name, shots)
+
+    def rod():
+        found = browser.find_elements(By.CSS_SELECTOR, ".hallnb-rodview")
+        return found[0] if found and found[0].get_attribute("data-frames-drawn") else None
+
+    el = _wait("the live rod (a .hallnb-rodview with a drawn frame)", rod, 60, shots)
+    browser.execute_script("arguments[0].scrollIntoView({block: 'center'});", el)
+    canvas = el.find_element(By.CSS_SELECTOR, "canvas")
+    first = canvas.screenshot_as_png
+    (tmp_path / "07_first.png").write_bytes(first)
+    start = _live_stamps(browser, el)
+    samples = []
+    t_end = time.monotonic() + LIVE_SAMPLE_S
+    while time.monotonic() < t_end:
+        time.sleep(0.25)
+        samples.append(_live_stamps(browser, el))
+    last = samples[-1]
+    after = canvas.screenshot_as_png
+    (tmp_path / "07_last.png").write_bytes(after)
+    seconds = (last["now"] - start["now"]) / 1e3
+    delays = [s["delay_ms"] for s in samples if s["delay_ms"] == s["delay_ms"]]
+    got = {
+        "frames_drawn_per_s": (last["drawn"] - start["drawn"]) / seconds,
+        "delay_ms_median": statistics.median(delays),
+        "delay_ms_max": max(delays),
+        "board_seconds_shown": last["t_board"] - start["t_board"],
+        "watched_s": seconds,
+        "seq": [start["seq"], last["seq"]],
+        "shots": [str(tmp_path / "07_first.png"), str(tmp_path / "07_last.png")],
+    }
+    (tmp_path / "live.json").write_text(json.dumps(got, indent=1))
+    print(
+        f"\nnotebook 07 live rod in Chromium: {got['frames_drawn_per_s']:.1f} frames drawn/s, "
+        f"the picture {got['delay_ms_median']:.0f} ms (median; max {got['delay_ms_max']:.0f}) "
+        f"behind the port; {tmp_path / 'live.json'}"
+    )
+    assert after != first, f"the live rod did not change: {got}"
+    assert last["seq"] > start["seq"] and last["drawn"] > start["drawn"], got
+    assert got["board_seconds_shown"] > 0.5 * LIVE_SAMPLE_S, got  # it keeps up with the board
