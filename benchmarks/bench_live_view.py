@@ -217,9 +217,7 @@ def measure(driver, lab, stack: str, seconds: float) -> dict:
     delays = [s["delay"] for s in samples if s["delay"] is not None and s["delay"] == s["delay"]]
     _shutdown_kernels(lab)
     driver.get("about:blank")
-    rate = {
-        k: (last[k] - start[k]) / dt for k in ("received", "raf") if last.get(k) is not None
-    }
+    rate = {k: (last[k] - start[k]) / dt for k in ("received", "raf") if last.get(k) is not None}
     return {
         "frames_received_per_s": rate.get("received"),
         "animation_frames_per_s": rate.get("raf"),
