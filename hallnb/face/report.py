@@ -67,6 +67,7 @@ STAGES: dict[str, str] = {
     "04": "strain network (strain errors)",
     "05": "shape reconstruction (tip errors, Table III)",
     "06": "calibrated inversion (beyond the paper)",
+    "07": "a board live (the rig check, the rod as frames arrive)",
     "08": "simulator studies (marker layouts, smoothing)",
 }
 
@@ -341,6 +342,11 @@ FIGURE_CAPTIONS: tuple[tuple[str, str], ...] = (
         "and their hybrid.",
     ),
     ("06_coverage*", "How often the inversion's stated 1-sigma covers the error."),
+    (
+        "07_live",
+        "The rod reconstructed from the board's field as frames arrive (the last frame of a "
+        "few seconds recorded), its strains beside it.",
+    ),
     ("06_inversion_timeseries*", "Calibrated inversion over a test take."),
 )
 

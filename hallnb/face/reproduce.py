@@ -1075,7 +1075,7 @@ def _plan_data(
         )
     skipped = [nb.stem for nb in notebooks if not _own_data(nb.path)]
     for stem in skipped:
-        log(f"{stem}: runs on the simulator only; not run with --data")
+        log(f"{stem}: reads no data folder (the simulator or a board); not run with --data")
     notebooks = [nb for nb in notebooks if nb.stem not in skipped]
     if not any("data_dir" in nb.parameters for nb in notebooks):
         log("note: no selected notebook declares data_dir; --data is not used")

@@ -116,20 +116,30 @@ def live_model(
             f"model_file: needed for {port} (the strain networks of this rig, from notebook "
             "04 on its takes, docs/strainnet.md)"
         )
+    import dataclasses
+
+    from hallnb.data.folder import find_rigs
     from hallnb.face import pipeline
+    from hallnb.face.outputs import output_root
+    from hallnb.rig.sim.folder import RIG_NAMES, write_data_folder
 
     seg, dev = o["segments"], o["device_seed"]
-    path = pipeline.model_path(seg, seed, dev, pipeline.data_root(None, out_dir))
+    # notebook 04's networks of the simulated rig of device 0; another device's own root
+    root = output_root(out_dir) if dev == 0 else output_root(out_dir) / f"live-device{dev}"
+    folder = pipeline.simulated_folder(root)
+    path = root / "data" / "models" / RIG_NAMES.get(seg, "?") / "strainnet.npz"
     if path.is_file():
-        note = f"notebook 04's networks ({path})"
-    else:
-        size = pipeline.sizes(seg, quick).train_seconds
-        path = pipeline.ensure_models(seg, seed=seed, device_seed=dev, quick=quick, out_dir=out_dir)
-        note = (
-            f"no networks of notebook 04 found: trained here at the {'quick' if quick else 'full'}"
-            f" size on a {size:g} s simulated training take ({path})"
-        )
-    return LiveModel(load_strainnet(path), path, note)
+        return LiveModel(load_strainnet(path), path, f"notebook 04's networks ({path})")
+    # the training take of the simulated rig alone (its test takes are not needed here)
+    write_data_folder(folder, quick=quick, seed=seed, device_seed=dev, segments=(seg,))
+    rig = next(r for r in find_rigs(folder) if r.name == RIG_NAMES[seg])
+    rig = dataclasses.replace(rig, test=())
+    model = pipeline.load_model(rig, root, seed=seed, quick=quick)
+    note = (
+        f"no networks of notebook 04 found: trained here at the {'quick' if quick else 'full'}"
+        f" size on the simulated rig's training take ({path})"
+    )
+    return LiveModel(model, path, note)
 
 
 def live_stream(port: str, model: Any, manipulator: Any, **options: Any) -> Any:
