@@ -1,11 +1,10 @@
-"""The figures of the evaluation (notebooks 03, 05 and 06): the only evaluation module that
+"""The figures of the evaluation (notebooks 02, 03 and 05): the only evaluation module that
 imports matplotlib. :mod:`hallnb.evaluation.groundtruth` and :mod:`hallnb.evaluation.shape`
 re-export them under their own names.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -24,10 +23,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "plot_alignment",
-    "plot_coverage",
-    "plot_inversion_timeseries",
     "plot_recording",
-    "plot_rig_learning_curve",
     "plot_smoothing",
     "plot_strain_error_over_take",
     "plot_strain_truth",
@@ -327,116 +323,6 @@ def update_scrub_figure(fig, ev: ShapeEvaluation, frame: int):
         p = 1e3 * tracked_points(ev)[k]
         found["scrub-tracked"].set_data_3d(p[:, 0], p[:, 1], p[:, 2])
     found["scrub-rod-axes"].set_title(f"t = {tk:.2f} s")
-    return fig
-
-
-# ----------------------------------------------------------------------------- notebook 06
-def plot_coverage(coverage: Any, rigs: Sequence[int] | None = None) -> Any:
-    """How often the inversion's stated 1-sigma covers its error, one panel per rig.
-
-    Parameters
-    ----------
-    coverage : pandas.DataFrame
-        :func:`hallnb.evaluation.inversion.coverage_of_rigs` (index ``segments``,
-        ``calibration``, ``reference``, ``segment``, ``axis``; ``within_1sigma``).
-    rigs : sequence of int, optional
-        The rigs (segments) in the order of the panels; default: those of ``coverage``.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        Bars: the fraction of frames within 1 sigma (mean over segments and axes) per
-        reference and calibration; dashed: 68.3 % (Gaussian errors).
-    """
-    import matplotlib.pyplot as plt
-
-    if rigs is None:
-        rigs = list(dict.fromkeys(coverage.index.get_level_values("segments")))
-    fig, axes = plt.subplots(1, len(rigs), figsize=(5.5 * len(rigs), 3.4), squeeze=False)
-    for ax, n in zip(axes[0], rigs):
-        cv = coverage.loc[n].groupby(["calibration", "reference"])["within_1sigma"].mean()
-        cv.unstack(0).plot.bar(ax=ax, rot=0)
-        ax.axhline(0.683, color="k", ls="--", lw=1, label="68.3 % (Gaussian)")
-        ax.set_ylim(0, 1)
-        ax.set_ylabel("fraction within 1 sigma")
-        ax.set_title(f"{n} segment(s)")
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
-def plot_inversion_timeseries(inversion: Any, max_frames: int = 900, rate_hz: float = 90.0):
-    """The first segment's strains over the test programs: the inversion (mocap- and
-    truth-calibrated, with its 1-sigma band) against the truth and the mocap ground truth.
-
-    Parameters
-    ----------
-    inversion : hallnb.evaluation.inversion.RigInversion
-        One rig's inversion of its test fields.
-    max_frames : int
-        The first frames shown.
-    rate_hz : float
-        Sample rate of the time axis (Hz).
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        Two rows (mocap-, truth-calibrated), one column per strain axis (rad/m against
-        the test time, s).
-    """
-    import matplotlib.pyplot as plt
-
-    r = inversion
-    k = slice(0, min(len(r.B), max_frames))
-    tt = np.arange(len(r.B))[k] / rate_hz
-    names = ("torsion", "bending y", "bending z")
-    fig, axes = plt.subplots(2, 3, figsize=(14, 5.5), sharex=True)
-    for a in range(3):
-        for row, (lab, inv) in enumerate(
-            [("mocap-calibrated", r.inv), ("truth-calibrated", r.inv_true)]
-        ):
-            ax = axes[row, a]
-            q, s = inv.q[k, 0, a], inv.std[k, 0, a]
-            ax.plot(tt, r.q_true[k, 0, a], "k", lw=1, label="simulator truth")
-            ax.plot(tt, r.q_gt[k, 0, a], color="0.6", lw=0.8, label="mocap ground truth")
-            ax.plot(tt, q, "C0", lw=1, label=f"inversion ({lab})")
-            ax.fill_between(tt, q - s, q + s, color="C0", alpha=0.3, label="1 sigma")
-            ax.set_title(f"{names[a]}, {lab}", fontsize=9)
-            if a == 0:
-                ax.set_ylabel("rad/m")
-        axes[1, a].set_xlabel("test time (s)")
-    axes[0, 0].legend(fontsize=7)
-    fig.suptitle(
-        f"{r.segments} segment(s), segment 1: inversion against truth "
-        "(1-sigma band: sensor noise only)"
-    )
-    fig.tight_layout()
-    return fig
-
-
-def plot_rig_learning_curve(curve: Any, segments: int, reference: str):
-    """The learning curve of one rig against one reference.
-
-    Parameters
-    ----------
-    curve : pandas.DataFrame
-        :attr:`hallnb.evaluation.inversion.LearningCurves.curve`.
-    segments : int
-        The rig.
-    reference : {"mocap", "truth"}
-        Scored against the mocap ground truth or the simulator's truth.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        :func:`hallnb.learn._plot.plot_learning_curve` of those rows, titled.
-    """
-    from hallnb.learn._plot import plot_learning_curve
-
-    d = curve[(curve.segments == segments) & (curve.reference == reference)]
-    fig = plot_learning_curve(d.assign(segment=d.segment - 1))
-    what = "mocap ground truth" if reference == "mocap" else "simulator truth"
-    fig.suptitle(f"{segments} segment(s), error against the {what}")
     return fig
 
 

@@ -6,10 +6,12 @@
 - :func:`plot_training_curve`: the strain network's training and validation loss;
 - :func:`plot_rate_check`: the error against the speed of the motion (notebook 04);
 - :func:`plot_learning_curve`: test error against the share of the training take
-  (:func:`hallnb.learn.calibration.learning_curve`, notebook 06).
+  (:func:`hallnb.learn.calibration.curve_errors`, notebook 06);
+- :func:`plot_coverage`: how often the inversion's stated sigma covers its error;
+- :func:`plot_inversion_timeseries`: the inversion with its 1-sigma band over a take.
 
-Strains are in rad/m, times in s. All but :func:`plot_learning_curve` build their figure
-without pyplot. Save figures with :func:`hallnb.face.outputs.save_figure`.
+Strains are in rad/m, times in s. Every figure is built without pyplot. Save figures with
+:func:`hallnb.face.outputs.save_figure`.
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
@@ -25,11 +26,13 @@ from matplotlib.lines import Line2D
 from matplotlib.ticker import NullFormatter, ScalarFormatter
 
 from hallnb.errors import InputError
-from hallnb.kernels.rod import STRAIN_AXES, STRAIN_AXIS_LABELS
+from hallnb.kernels.rod import STRAIN_AXIS_LABELS
 from hallnb.learn.metrics import _pair
 
 __all__ = [
+    "plot_coverage",
     "plot_error_histogram",
+    "plot_inversion_timeseries",
     "plot_learning_curve",
     "plot_rate_check",
     "plot_strain_timeseries",
@@ -220,16 +223,18 @@ def plot_rate_check(rate_table: pd.DataFrame, title: str = "") -> Figure:
     return fig
 
 
-def plot_learning_curve(df: pd.DataFrame, segment: int | None = None) -> Figure:
-    """Test error against training fraction, one panel per strain axis.
+def plot_learning_curve(errors: pd.DataFrame, title: str = "") -> Figure:
+    """Test error against the share of the training take, one panel per strain axis.
 
     Parameters
     ----------
-    df : pandas.DataFrame
-        From :func:`hallnb.learn.calibration.learning_curve` (``estimator``,
-        ``fraction``, ``segment``, ``axis``, ``mean_abs``, ``max_abs``).
-    segment : int, optional
-        One pair; None averages the means (and takes the largest maximum) over pairs.
+    errors : pandas.DataFrame
+        Rows of :func:`hallnb.learn.calibration.curve_errors` for one rig and reference
+        (``estimator``, ``fraction``, ``take``, ``segment``, ``axis``, ``mean_abs``,
+        ``max_abs``); the rows of all test takes at once and all segments pooled are drawn
+        (``take`` :data:`hallnb.learn.calibration.ALL_TAKES`, ``segment`` ``all``).
+    title : str
+        The figure's title.
 
     Returns
     -------
@@ -237,24 +242,20 @@ def plot_learning_curve(df: pd.DataFrame, segment: int | None = None) -> Figure:
         Solid lines: mean absolute error; dashed: maximum (rad/m, log-log), against the
         share of the training take (%).
     """
-    d = df if segment is None else df[df["segment"] == segment]
-    agg = d.groupby(["estimator", "fraction", "axis"], as_index=False).agg(
-        mean_abs=("mean_abs", "mean"), max_abs=("max_abs", "max")
-    )
+    from hallnb.learn.calibration import ALL_TAKES
 
-    fig, axes = plt.subplots(1, 3, figsize=(12, 4.0), sharey=True, layout="constrained")
-    names = list(dict.fromkeys(agg["estimator"]))
+    d = errors[(errors["take"] == ALL_TAKES) & (errors["segment"] == "all")]
+    fig = Figure(figsize=(12, 4.0), layout="constrained")
+    axes = fig.subplots(1, 3, sharey=True)
+    names = list(dict.fromkeys(d["estimator"]))
     colour = {name: f"C{i}" for i, name in enumerate(names)}
-    for ax, axis in zip(axes, STRAIN_AXES):
-        for name, g in agg[agg["axis"] == axis].groupby("estimator", sort=False):
+    for ax, axis in zip(axes, STRAIN_AXIS_LABELS):
+        for name, g in d[d["axis"] == axis].groupby("estimator", sort=False):
             g = g.sort_values("fraction")
-            c = colour[name]
-            ax.plot(g["fraction"] * 100, g["mean_abs"], "o-", color=c)
-            ax.plot(g["fraction"] * 100, g["max_abs"], "s--", color=c, alpha=0.6, ms=4)
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("share of the training take used (%)")
-        ax.set_title(axis.replace("_", " "))
+            ax.plot(g["fraction"] * 100, g["mean_abs"], "o-", color=colour[name])
+            ax.plot(g["fraction"] * 100, g["max_abs"], "s--", color=colour[name], alpha=0.6, ms=4)
+        ax.set(xscale="log", yscale="log", xlabel="share of the training take used (%)")
+        ax.set_title(axis)
         ax.grid(True, which="both", alpha=0.3)
     axes[0].set_ylabel("absolute strain error (rad/m)")
     handles = [Line2D([], [], color=colour[n], lw=2, label=n) for n in names]
@@ -263,4 +264,102 @@ def plot_learning_curve(df: pd.DataFrame, segment: int | None = None) -> Figure:
         Line2D([], [], color="k", marker="s", ls="--", alpha=0.6, label="max"),
     ]
     fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def plot_coverage(
+    coverage: pd.DataFrame, x: str, hue: str | None = None, title: str = ""
+) -> Figure:
+    """How often an inversion's stated sigma covers its error: 1 and 2 sigma side by side.
+
+    Parameters
+    ----------
+    coverage : pandas.DataFrame
+        :func:`hallnb.learn.calibration.coverage_table` rows with more index levels
+        (``take``, ``calibration``...): ``within_1sigma``, ``within_2sigma``.
+    x, hue : str
+        The index levels of the bar groups and of the bars in a group; every other level
+        is averaged.
+    title : str
+        The figure's title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two panels (1 sigma, 2 sigma): the fraction of frames within, dashed at 68.3 % and
+        95.4 % (Gaussian errors).
+    """
+    levels = [x] if hue is None else [x, hue]
+    fig = Figure(figsize=(11, 3.6), layout="constrained")
+    for ax, (col, want) in zip(fig.subplots(1, 2, sharey=True), (("1", 0.683), ("2", 0.954))):
+        m = coverage.groupby(level=levels, sort=False)[f"within_{col}sigma"].mean()
+        wide = m.unstack(hue) if hue is not None else m.to_frame(f"within {col} sigma")
+        pos = np.arange(len(wide))
+        width = 0.8 / max(wide.shape[1], 1)
+        for k, name in enumerate(wide.columns):
+            ax.bar(pos + (k - (wide.shape[1] - 1) / 2) * width, wide[name], width, label=str(name))
+        ax.axhline(want, color="k", ls="--", lw=1, label=f"{100 * want:.1f} % (Gaussian)")
+        ax.set_xticks(pos, [str(i) for i in wide.index], rotation=20, fontsize=8)
+        ax.set(ylim=(0, 1), title=f"within {col} sigma")
+        ax.legend(fontsize=7)
+    fig.axes[0].set_ylabel("fraction of frames")
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def plot_inversion_timeseries(
+    t: Any,
+    inversions: dict[str, tuple[Any, Any]],
+    references: dict[str, Any],
+    *,
+    segment: int = 0,
+    max_frames: int = 900,
+    title: str = "",
+) -> Figure:
+    """Inverted strains with their 1-sigma band against reference strains, over time.
+
+    Parameters
+    ----------
+    t : (n,)
+        Time (s).
+    inversions : dict
+        A label -> ``(q, std)`` (n, N, 3) rad/m, one row of panels each.
+    references : dict
+        A label -> strains (n, N, 3) rad/m (the labels, the truth...).
+    segment : int
+        The segment shown (0-based).
+    max_frames : int
+        The first frames shown.
+    title : str
+        The figure's title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One row per inversion, one column per strain axis (rad/m against s).
+    """
+    k = slice(0, min(len(t), int(max_frames)))
+    tt = np.asarray(t, dtype=float)[k]
+    fig = Figure(figsize=(14, 2.8 * len(inversions) + 0.4), layout="constrained")
+    axes = fig.subplots(len(inversions), 3, sharex=True, squeeze=False)
+    for row, (label, (q, std)) in enumerate(inversions.items()):
+        for a in range(3):
+            ax = axes[row, a]
+            for c, (name, ref) in enumerate(references.items()):
+                ax.plot(tt, np.asarray(ref)[k, segment, a], color=("k", "0.6")[c % 2], lw=1,
+                        label=name)  # fmt: skip
+            qa, sa = np.asarray(q)[k, segment, a], np.asarray(std)[k, segment, a]
+            ax.plot(tt, qa, "C0", lw=1, label=label)
+            ax.fill_between(tt, qa - sa, qa + sa, color="C0", alpha=0.3, label="1 sigma")
+            ax.set_title(f"{STRAIN_AXIS_LABELS[a]}, {label}", fontsize=9)
+            ax.grid(alpha=0.3)
+        axes[row, 0].set_ylabel("rad/m")
+    for a in range(3):
+        axes[-1, a].set_xlabel("time (s)")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle((f"{title}: " if title else "") + f"segment {segment + 1} (1-sigma band: "
+                 "sensor noise only)")  # fmt: skip
     return fig

@@ -19,10 +19,14 @@ actual fabrication from a short take with ground-truth strains (default: its fir
    quantisation: covariance, 1-sigma per axis, and an ill-conditioning flag
    (:class:`Inversion`).
 
-On top: :class:`ResidualModel` / :class:`HybridEstimator` (the inversion refined by a
-polynomial regression on its residual), :class:`InversionEstimator`, and
-:func:`learning_curve` with :func:`learning_curve_table` for the comparison against the
-strain network (its figure: :func:`hallnb.learn._plot.plot_learning_curve`).
+For a rig (a :class:`~hallnb.kernels.manipulator.Manipulator` whose ``manipulator.json``
+gives ``magnet_layout``, docs/data.md): :func:`calibrate_rig` starts every pair at its
+designed magnet (:func:`nominal_layouts`); :func:`coverage_table` checks the stated
+1-sigma against any reference strains; :func:`learning_curve` fits the paper's network,
+the calibrated inversion and the hybrid (the inversion refined by a
+:class:`ResidualModel`) on growing leading parts of a training take, and
+:func:`curve_errors` scores their predictions on test takes (its figure:
+:func:`hallnb.learn._plot.plot_learning_curve`). Nothing here reads files or a truth.
 
 Conventions: SI units (T, rad/m, m, rad), strains ``q = (torsion, bending y,
 bending z)``; a pair's field depends only on its own segment's constant strain
@@ -32,9 +36,9 @@ bending z)``; a pair's field depends only on its own segment's constant strain
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Collection, Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -46,30 +50,40 @@ from hallnb.kernels._checks import as_batch, positive_lengths
 from hallnb.kernels._poly import poly_features
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.lm import least_squares_batch
-from hallnb.kernels.rod import STRAIN_AXES, Rod
+from hallnb.kernels.manipulator import Manipulator
+from hallnb.kernels.rod import STRAIN_AXIS_LABELS, Rod
 from hallnb.paper import TABLE1_RANGES
-from hallnb.physics.magnetics import RIG_LAYOUT, Layout, field_at_sensor
+from hallnb.physics.magnetics import Layout, field_at_sensor, layout_from_placement
 from hallnb.physics.mlx90393 import MLX90393Settings
 
 __all__ = [
+    "ALL_TAKES",
     "DEFAULT_FRACTIONS",
+    "ESTIMATORS",
     "PARAM_NAMES",
     "STRAIN_LIMIT",
     "Calibration",
-    "Estimator",
-    "HybridEstimator",
     "Inversion",
-    "InversionEstimator",
+    "LearningCurve",
     "ResidualModel",
     "calibrate",
     "calibrate_pairs",
+    "calibrate_rig",
     "calibration_table",
+    "calibration_tables",
+    "coverage",
+    "coverage_table",
+    "curve_errors",
+    "curve_results",
     "invert",
     "invert_pairs",
     "learning_curve",
-    "learning_curve_table",
+    "learning_curve_summary",
     "measurement_sigma",
     "model_field",
+    "nominal_layouts",
+    "sensor_arcs",
+    "winners",
 ]
 
 #: Table I of the paper: every strain in [-30, 30] rad/m.
@@ -248,7 +262,7 @@ class Calibration:
     @classmethod
     def nominal(
         cls,
-        layout: Layout = RIG_LAYOUT,
+        layout: Layout,
         offset: np.ndarray | Sequence[float] = (0.0, 0.0, 0.0),
         settings: MLX90393Settings | None = None,
         *,
@@ -400,7 +414,7 @@ def calibrate(
     B: np.ndarray,
     q: np.ndarray,
     *,
-    layout0: Layout = RIG_LAYOUT,
+    layout0: Layout,
     t: np.ndarray | None = None,
     duration: float | None = 30.0,
     rate_hz: float = 90.0,
@@ -660,7 +674,7 @@ def calibrate_pairs(
     B: np.ndarray,
     q: np.ndarray,
     *,
-    layouts0: Layout | Sequence[Layout] = RIG_LAYOUT,
+    layouts0: Layout | Sequence[Layout],
     lengths: Sequence[float] | None = None,
     sensor_arcs: float | Sequence[float] | None = None,
     **kwargs: Any,
@@ -1226,157 +1240,7 @@ def invert_pairs(
     )
 
 
-# ----------------------------------------------------------------------------- estimators
-class Estimator(Protocol):
-    """What :func:`learning_curve` needs of a fitted estimator: ``predict(B) -> q``.
-
-    Parameters
-    ----------
-    B : (N, 3) or (N, n_segments, 3) array
-        Measured field (T) given to ``predict``.
-    """
-
-    def predict(self, B: np.ndarray) -> np.ndarray:
-        """Strains of the fields ``B``.
-
-        Parameters
-        ----------
-        B : (N, 3) or (N, n_segments, 3) array
-            Measured field (T).
-
-        Returns
-        -------
-        array shaped like ``B``
-            Strains (rad/m).
-        """
-        ...
-
-
-def _pairs_view(x: np.ndarray, name: str) -> tuple[np.ndarray, bool]:
-    """``(N, 3)`` -> ``(N, 1, 3)``; ``(N, S, 3)`` as is; the flag says it was 2-D."""
-    x = as_batch(x, (3,), name)
-    if x.ndim == 2:
-        return x[:, None, :], True
-    if x.ndim == 3:
-        return x, False
-    raise InputError(f"{name}: expected shape (N, 3) or (N, n_segments, 3), got {x.shape}")
-
-
-@dataclass
-class InversionEstimator:
-    """Calibrate on a training take, then invert: the physics-based estimator.
-
-    ``fit(B, q)`` calibrates every pair on the training frames (all of them, or the
-    first ``duration`` seconds; at most ``max_frames`` evenly spaced), ``predict(B)``
-    inverts. Arrays ``(N, 3)`` for one pair or ``(N, n_segments, 3)``. With
-    ``sensor_arcs`` (and, for several segments, ``lengths``) the Earth's field is
-    modelled as turning with each sensor (:func:`calibrate_pairs`, :func:`invert_pairs`).
-
-    Parameters
-    ----------
-    layout0 : Layout or sequence of Layout
-        Nominal layout of every pair, or one per pair.
-    settings : MLX90393Settings, optional
-        Sensor settings (noise weights); default the banner's.
-    duration : float, optional
-        Calibrate on the first ``duration`` seconds of the training take (90 Hz frames);
-        None: all of it.
-    max_frames : int, optional
-        At most this many calibration frames, evenly spaced.
-    sensor_arcs : float or sequence of float, optional
-        Arc length (m) of each sensor from its segment's base (:func:`calibrate_pairs`).
-    lengths : sequence of float, optional
-        Segment lengths (m).
-    invert_kwargs : dict
-        Passed to :func:`invert_pairs` (``bound``, ``warm_start``...).
-
-    Attributes
-    ----------
-    calibrations : list of Calibration
-        Set by :meth:`fit`, one per pair.
-    """
-
-    layout0: Layout | Sequence[Layout] = RIG_LAYOUT
-    settings: MLX90393Settings | None = None
-    duration: float | None = None
-    max_frames: int | None = 3000
-    sensor_arcs: float | Sequence[float] | None = None
-    lengths: Sequence[float] | None = None
-    invert_kwargs: dict[str, Any] = field(default_factory=dict)
-    calibrations: list[Calibration] = field(default_factory=list, init=False)
-
-    def fit(self, B: np.ndarray, q: np.ndarray) -> InversionEstimator:
-        """Calibrate every pair on a training take (:func:`calibrate_pairs`).
-
-        Parameters
-        ----------
-        B : (N, 3) or (N, n_segments, 3) array
-            Measured field (T), in time order.
-        q : array shaped like ``B``
-            Ground-truth strains (rad/m).
-
-        Returns
-        -------
-        InversionEstimator
-            ``self``, with :attr:`calibrations` set.
-        """
-        B3, _ = _pairs_view(B, "B (field, T)")
-        q3, _ = _pairs_view(q, "q (strains, rad/m)")
-        if q3.shape != B3.shape:
-            raise InputError(f"fit: expected B and q of one shape, got {B3.shape} and {q3.shape}")
-        self.calibrations = calibrate_pairs(
-            B3,
-            q3,
-            layouts0=self.layout0,
-            lengths=self.lengths,
-            sensor_arcs=self.sensor_arcs,
-            duration=self.duration,
-            settings=self.settings,
-            max_frames=self.max_frames,
-        )
-        return self
-
-    def invert(self, B: np.ndarray) -> Inversion:
-        """The full :class:`Inversion` (with uncertainty) of ``B``.
-
-        Parameters
-        ----------
-        B : (N, 3) or (N, n_segments, 3) array
-            Measured field (T), as many pairs as were fitted.
-
-        Returns
-        -------
-        Inversion
-            Shaped like ``B``: ``q`` in rad/m, its covariance and flags.
-        """
-        if not self.calibrations:
-            raise InputError("InversionEstimator: call fit(B, q) before predict")
-        B3, flat = _pairs_view(B, "B (field, T)")
-        if B3.shape[1] != len(self.calibrations):
-            raise InputError(
-                f"B (field, T): expected {len(self.calibrations)} pairs, got {B3.shape[1]}"
-            )
-        inv = invert_pairs(self.calibrations, B3, lengths=self.lengths, **self.invert_kwargs)
-        if flat:
-            inv = Inversion(**{k: getattr(inv, k)[:, 0] for k in Inversion.__dataclass_fields__})
-        return inv
-
-    def predict(self, B: np.ndarray) -> np.ndarray:
-        """Strains of the fields ``B``.
-
-        Parameters
-        ----------
-        B : (N, 3) or (N, n_segments, 3) array
-            Measured field (T).
-
-        Returns
-        -------
-        array shaped like ``B``
-            Strains (rad/m), the ``q`` of :meth:`invert`.
-        """
-        return self.invert(B).q
-
-
+# ----------------------------------------------------------------------------- hybrid
 @dataclass
 class ResidualModel:
     """Polynomial ridge regression from ``(B, q_inv)`` to ``q_true - q_inv``.
@@ -1451,200 +1315,510 @@ class ResidualModel:
         return self._features(B, q_inv) @ self._W
 
 
-@dataclass
-class HybridEstimator:
-    """The calibrated inversion refined by a :class:`ResidualModel` per pair.
+# ----------------------------------------------------------------------------- a rig
+def nominal_layouts(manipulator: Manipulator) -> list[Layout] | None:
+    """The designed layout of every pair, from the rig's ``manipulator.json``.
 
-    ``fit(B, q)`` calibrates (as :class:`InversionEstimator`), inverts the training
-    fields and fits the residual model on ``q - q_inv``; ``predict(B)`` returns
-    ``q_inv + correction``, clipped to the strain bound.
+    Its ``magnet_layout`` (docs/data.md) mapped onto the field model by
+    :func:`hallnb.physics.magnetics.layout_from_placement`: the start of each pair's
+    calibration, which then fits the fabrication errors.
 
     Parameters
     ----------
-    inversion : InversionEstimator
-        The inversion it refines.
-    degree, ridge : int, float
-        Of each pair's :class:`ResidualModel`.
+    manipulator : Manipulator
+        The rig.
 
-    Attributes
-    ----------
-    models : list of ResidualModel
-        Set by :meth:`fit`, one per pair.
+    Returns
+    -------
+    list of Layout or None
+        One per sensor, base to tip; ``None`` where the rig gives no ``magnet_layout``.
     """
+    if manipulator.magnet_layout is None:
+        return None
+    return [layout_from_placement(p) for p in manipulator.magnet_layout]
 
-    inversion: InversionEstimator = field(default_factory=InversionEstimator)
-    degree: int = 2
-    ridge: float = 1e-3
-    models: list[ResidualModel] = field(default_factory=list, init=False)
 
-    def fit(self, B: np.ndarray, q: np.ndarray) -> HybridEstimator:
-        """Calibrate, invert the training fields and fit the residual model per pair.
+def sensor_arcs(manipulator: Manipulator) -> list[float]:
+    """Arc length of each sensor from the base of its segment (m), one per sensor.
 
-        Parameters
-        ----------
-        B : (N, 3) or (N, n_segments, 3) array
-            Measured field (T), in time order.
-        q : array shaped like ``B``
-            Ground-truth strains (rad/m).
+    Parameters
+    ----------
+    manipulator : Manipulator
+        The rig (``sensor_s``: arc length of each sensor from the rod's base, m).
 
-        Returns
-        -------
-        HybridEstimator
-            ``self``.
-        """
-        self.inversion.fit(B, q)
-        B3, _ = _pairs_view(B, "B (field, T)")
-        q3, _ = _pairs_view(q, "q (strains, rad/m)")
-        q_inv, _ = _pairs_view(self.inversion.predict(B), "q_inv")
-        self.models = [
-            ResidualModel(self.degree, self.ridge).fit(B3[:, i], q_inv[:, i], q3[:, i])
-            for i in range(B3.shape[1])
-        ]
-        return self
+    Returns
+    -------
+    list of float
+    """
+    return [float(a) for a in manipulator.rod.segment_of(np.asarray(manipulator.sensor_s))[1]]
 
-    def predict(self, B: np.ndarray) -> np.ndarray:
-        """Strains of the fields ``B``: the inversion plus each pair's correction.
 
-        Parameters
-        ----------
-        B : (N, 3) or (N, n_segments, 3) array
-            Measured field (T).
+def calibrate_rig(
+    manipulator: Manipulator,
+    B: np.ndarray,
+    q: np.ndarray,
+    *,
+    layouts0: Sequence[Layout] | None = None,
+    **kwargs: Any,
+) -> list[Calibration]:
+    """:func:`calibrate_pairs` for a rig, set up from its own description.
 
-        Returns
-        -------
-        array shaped like ``B``
-            Strains (rad/m), clipped to the inversion's ``bound``.
-        """
-        B3, flat = _pairs_view(B, "B (field, T)")
-        q_inv, _ = _pairs_view(self.inversion.predict(B), "q_inv")
-        bound = self.inversion.invert_kwargs.get("bound", STRAIN_LIMIT) or 3 * STRAIN_LIMIT
-        out = np.stack(
-            [q_inv[:, i] + m.predict(B3[:, i], q_inv[:, i]) for i, m in enumerate(self.models)],
-            axis=1,
+    Every pair starts from its designed magnet (:func:`nominal_layouts`), and the Earth's
+    field turns with each sensor (:func:`sensor_arcs`) through the previous segments
+    (the rig's segment lengths).
+
+    Parameters
+    ----------
+    manipulator : Manipulator
+        The rig; it must give ``magnet_layout`` unless ``layouts0`` does.
+    B : (N, n_segments, 3) array
+        Measured field of every pair (T), in time order.
+    q : (N, n_segments, 3) array
+        Ground-truth strains (rad/m).
+    layouts0 : sequence of Layout, optional
+        Another start than the rig's design (one per pair).
+    **kwargs
+        To :func:`calibrate` (``t``, ``duration``, ``max_frames``, ``fixed``...).
+
+    Returns
+    -------
+    list of Calibration
+        One per pair, base to tip.
+    """
+    layouts0 = nominal_layouts(manipulator) if layouts0 is None else list(layouts0)
+    if layouts0 is None:
+        raise InputError(
+            f"{manipulator.name}: no magnet_layout in its manipulator.json; a calibration "
+            "starts from each sensor's designed magnet (docs/data.md)"
         )
-        out = np.clip(out, -bound, bound)
-        return out[:, 0] if flat else out
+    return calibrate_pairs(
+        B,
+        q,
+        layouts0=layouts0,
+        lengths=manipulator.lengths,
+        sensor_arcs=sensor_arcs(manipulator),
+        **kwargs,
+    )
+
+
+def calibration_tables(
+    calibrations: Sequence[Calibration],
+    nominal: Sequence[Layout] | None = None,
+    true_layouts: Sequence[Layout] | None = None,
+) -> pd.DataFrame:
+    """:func:`calibration_table` of every pair, stacked with a ``pair`` level (1-based).
+
+    Parameters
+    ----------
+    calibrations : sequence of Calibration
+        One per pair.
+    nominal, true_layouts : sequence of Layout, optional
+        One per pair: where the fit started, and the true fabrication (a simulated rig's).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index ``(pair, parameter)``; the columns of :func:`calibration_table`.
+    """
+    parts = []
+    for i, cal in enumerate(calibrations):
+        df = calibration_table(
+            cal,
+            true_layout=None if true_layouts is None else true_layouts[i],
+            nominal=None if nominal is None else nominal[i],
+        )
+        parts.append(df.assign(pair=i + 1).set_index("pair", append=True))
+    return pd.concat(parts).reorder_levels(["pair", "parameter"])
+
+
+# ----------------------------------------------------------------------------- coverage
+def _pairs(x: Any, name: str) -> np.ndarray:
+    """``x`` as ``(N, n_segments, 3)``; ``(N, 3)`` is one pair."""
+    a = as_batch(x, (3,), name, finite=False)
+    if a.ndim not in (2, 3):
+        raise InputError(f"{name}: expected shape (N, 3) or (N, n_segments, 3), got {a.shape}")
+    return a[:, None, :] if a.ndim == 2 else a
+
+
+def coverage(err: np.ndarray, std: np.ndarray, k: float = 1.0) -> np.ndarray:
+    """Fraction of frames with ``|err| <= k std``, per segment and axis.
+
+    Parameters
+    ----------
+    err, std : (N, n_segments, 3) or (N, 3) arrays
+        Errors and stated standard deviations (rad/m); non-finite errors are left out.
+    k : float
+        In standard deviations: 0.683 of Gaussian errors fall within ``k = 1``, 0.954
+        within ``k = 2``.
+
+    Returns
+    -------
+    (n_segments, 3) array
+    """
+    e, s = _pairs(err, "err"), _pairs(std, "std")
+    if e.shape != s.shape:
+        raise InputError(f"coverage: expected err and std of one shape, got {e.shape}, {s.shape}")
+    ok = np.isfinite(e)
+    inside = (np.abs(e) <= k * s) & ok
+    return inside.sum(axis=0) / np.maximum(ok.sum(axis=0), 1)
+
+
+def coverage_table(inv: Inversion, errors: Mapping[str, np.ndarray]) -> pd.DataFrame:
+    """How often an inversion's stated 1-sigma (and 2-sigma) holds, for several errors.
+
+    Parameters
+    ----------
+    inv : Inversion
+        ``std (N, n_segments, 3)`` rad/m.
+    errors : mapping
+        A reference's name (``"mocap"``, ``"noise only"``...) to ``q_estimate -
+        q_reference`` ``(N, n_segments, 3)``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index ``(reference, segment, axis)``; ``within_1sigma``, ``within_2sigma``
+        (fractions; 0.683 and 0.954 for Gaussian errors), ``rms_z`` (RMS of err / std;
+        1 if the stated sigma is right), ``mean_std`` and ``mean_abs_err`` (rad/m).
+    """
+    std = _pairs(inv.std, "inv.std")
+    rows = []
+    for ref, err in errors.items():
+        e = _pairs(err, f"errors[{ref!r}]")
+        c1, c2 = coverage(e, std, 1.0), coverage(e, std, 2.0)
+        z = e / std
+        for s, a in np.ndindex(e.shape[1], 3):
+            zs = z[:, s, a][np.isfinite(z[:, s, a])]
+            rows.append(
+                {
+                    "reference": ref,
+                    "segment": s + 1,
+                    "axis": STRAIN_AXIS_LABELS[a],
+                    "within_1sigma": float(c1[s, a]),
+                    "within_2sigma": float(c2[s, a]),
+                    "rms_z": float(np.sqrt(np.mean(zs**2))) if zs.size else np.nan,
+                    "mean_std": float(np.mean(std[:, s, a])),
+                    "mean_abs_err": float(np.nanmean(np.abs(e[:, s, a]))),
+                }
+            )
+    return pd.DataFrame(rows).set_index(["reference", "segment", "axis"])
 
 
 # ----------------------------------------------------------------------------- learning curve
+#: The estimators of :func:`learning_curve`.
+ESTIMATORS = ("inversion", "hybrid", "network")
+#: The ``take`` of :func:`curve_errors`' rows over every test take at once.
+ALL_TAKES = "all test takes"
+
+
+@dataclass(frozen=True, eq=False)
+class LearningCurve:
+    """What :func:`learning_curve` fitted and predicted.
+
+    Attributes
+    ----------
+    predictions : dict
+        ``(estimator, fraction)`` -> test take -> strains ``(M, n_segments, 3)`` rad/m on
+        every ``test_stride``-th frame of the take.
+    runs : pandas.DataFrame
+        One row per estimator and fraction: ``n_train`` (training frames), ``fit_s`` and
+        ``predict_s`` (wall time, s).
+    calibrations : dict
+        Fraction -> the inversion's calibrations (one per pair).
+    options : dict
+        The keywords it ran with (not the arrays, estimators or fractions): a twin on
+        other strains of the same frames runs with the same.
+    seconds : float
+        Wall time (s).
+    """
+
+    predictions: dict[tuple[str, float], dict[str, np.ndarray]]
+    runs: pd.DataFrame
+    calibrations: dict[float, list[Calibration]]
+    options: dict[str, Any]
+    seconds: float
+
+
 def learning_curve(
     B_train: np.ndarray,
     q_train: np.ndarray,
-    B_test: np.ndarray,
-    q_test: np.ndarray,
-    estimators: Mapping[str, Callable[[np.ndarray, np.ndarray], Estimator]],
+    tests: Mapping[str, np.ndarray],
+    *,
+    layouts0: Sequence[Layout],
+    estimators: Sequence[str] = ESTIMATORS,
     fractions: Sequence[float] = DEFAULT_FRACTIONS,
-    predictions: dict[tuple[str, float], np.ndarray] | None = None,
-) -> pd.DataFrame:
-    """Test error of estimators trained on growing leading parts of a training take.
+    suffix: str = "",
+    network: Mapping[str, Any] | None = None,
+    seed: int = 0,
+    sensor_arcs: Sequence[float] | None = None,
+    lengths: Sequence[float] | None = None,
+    max_frames: int | None = 3000,
+    degree: int = 2,
+    ridge: float = 1e-3,
+    residual_frames: int | None = 20000,
+    test_stride: int = 1,
+    invert_kwargs: Mapping[str, Any] | None = None,
+) -> LearningCurve:
+    """The network, the calibrated inversion and the hybrid fitted on the first 1 %, 3 %,
+    10 %, 30 % and 100 % of a training take, and their predictions on test takes.
+
+    Fraction ``f`` uses the first ``ceil(f N)`` training frames (a shorter recording, not
+    a random subset). ``inversion``: :func:`calibrate_pairs` on those frames (at most
+    ``max_frames``, evenly spaced), then :func:`invert_pairs`; ``hybrid``: the same
+    calibration and test inversion plus a :class:`ResidualModel` per pair, fitted on at
+    most ``residual_frames`` of the training frames; ``network``: the paper's network
+    (:func:`hallnb.learn.strainnet.train_strainnet` with ``network``'s keywords).
 
     Parameters
     ----------
-    B_train, q_train : (N, 3) or (N, n_segments, 3) arrays
-        Training fields (T) and ground-truth strains (rad/m), in time order. Fraction
-        ``f`` trains on the first ``ceil(f N)`` frames (a shorter recording, not a random
-        subset).
-    B_test, q_test : arrays of the same trailing shape
-        The test set.
-    estimators : mapping name -> callable
-        ``factory(B_sub, q_sub)`` fits on a subset and returns an object with
-        ``predict(B) -> q`` (for example ``lambda B, q: InversionEstimator().fit(B, q)``).
+    B_train, q_train : (N, n_segments, 3) arrays
+        Training fields (T) and the strains the estimators learn (rad/m), in time order.
+    tests : mapping
+        Test take name -> its fields ``(M, n_segments, 3)`` (T), in time order.
+    layouts0 : sequence of Layout
+        Every pair's designed layout (:func:`nominal_layouts`).
+    estimators : sequence of str
+        Some of :data:`ESTIMATORS`.
     fractions : sequence of float
-        In ``(0, 1]``; default 1 %, 3 %, 10 %, 30 %, 100 %.
-    predictions : dict, optional
-        If given, filled with the test predictions, keyed ``(name, fraction)``, for
-        further metrics (tip or marker errors through the rod).
+        In ``(0, 1]``.
+    suffix : str
+        Appended to each estimator's name (e.g. ``" (truth)"`` for a twin on other strains).
+    network : mapping, optional
+        Keywords of ``train_strainnet`` (``epochs``, ``time_limit``...); required with
+        ``"network"``.
+    seed : int
+        The networks' initial weights.
+    sensor_arcs, lengths : sequence of float, optional
+        The Earth's-field model of :func:`calibrate_pairs` (m).
+    max_frames : int, optional
+        Calibration frames at most.
+    degree, ridge : int, float
+        The hybrid's :class:`ResidualModel`.
+    residual_frames : int, optional
+        Training frames at most that the hybrid inverts to fit its residual model.
+    test_stride : int
+        Predict every ``test_stride``-th test frame only.
+    invert_kwargs : mapping, optional
+        To :func:`invert` (``max_iter``, ``bound``...).
 
     Returns
     -------
-    pandas.DataFrame
-        One row per estimator, fraction, segment and axis: ``estimator``, ``fraction``,
-        ``n_train``, ``segment``, ``axis`` (:data:`hallnb.kernels.rod.STRAIN_AXES`), ``mean_abs``,
-        ``max_abs``, ``rmse`` (rad/m), ``fit_s``, ``predict_s`` (wall time, s).
+    LearningCurve
     """
-    Btr, _ = _pairs_view(B_train, "B_train (field, T)")
-    qtr, _ = _pairs_view(q_train, "q_train (strains, rad/m)")
-    Bte, _ = _pairs_view(B_test, "B_test (field, T)")
-    qte, _ = _pairs_view(q_test, "q_test (strains, rad/m)")
-    if qtr.shape != Btr.shape or qte.shape != Bte.shape or Btr.shape[1:] != Bte.shape[1:]:
+    t_start = time.perf_counter()
+    Btr, qtr = _pairs(B_train, "B_train (field, T)"), _pairs(q_train, "q_train (strains, rad/m)")
+    stride = int(test_stride)
+    if stride < 1:
+        raise InputError(f"test_stride: expected an integer >= 1, got {test_stride!r}")
+    Bte = {k: _pairs(v, f"tests[{k!r}] (field, T)")[::stride] for k, v in tests.items()}
+    if qtr.shape != Btr.shape or any(v.shape[1:] != Btr.shape[1:] for v in Bte.values()):
         raise InputError(
-            f"learning_curve: expected B and q of matching shapes, got train {Btr.shape} / "
-            f"{qtr.shape}, test {Bte.shape} / {qte.shape}"
+            f"learning_curve: expected B_train, q_train (N, S, 3) and tests (M, S, 3), got "
+            f"{Btr.shape}, {qtr.shape}, {[v.shape for v in Bte.values()]}"
         )
-    fr = _check_fractions(fractions)
-    if not estimators:
-        raise InputError("estimators: expected at least one name -> factory")
-    n = len(Btr)
-    rows = []
-    for name, factory in estimators.items():
-        for f in fr:
-            k = max(int(np.ceil(f * n)), 1)
-            t0 = time.perf_counter()
-            est = factory(B_train[:k], q_train[:k])
-            t1 = time.perf_counter()
-            pred = np.asarray(est.predict(B_test), dtype=float)
-            t2 = time.perf_counter()
-            if predictions is not None:
-                predictions[(name, float(f))] = pred
-            p3, _ = _pairs_view(pred, f"prediction of {name!r}")
-            if p3.shape != qte.shape:
-                raise InputError(
-                    f"estimator {name!r}: expected predictions of shape {qte.shape}, got "
-                    f"{pred.shape}"
-                )
-            run = {"estimator": name, "fraction": float(f), "n_train": k}
-            rows += _error_rows(run, np.abs(p3 - qte), {"fit_s": t1 - t0, "predict_s": t2 - t1})
-    return pd.DataFrame(rows)
-
-
-def _check_fractions(fractions: Sequence[float]) -> np.ndarray:
-    fr = np.asarray(fractions, dtype=float)
+    fr = np.asarray(list(fractions), dtype=float)
     if fr.ndim != 1 or fr.size == 0 or np.any(~np.isfinite(fr)) or np.any((fr <= 0) | (fr > 1)):
         raise InputError(f"fractions: expected values in (0, 1], got {list(fractions)}")
-    return fr
+    unknown = set(estimators) - set(ESTIMATORS)
+    if unknown or ("network" in estimators and network is None):
+        raise InputError(
+            f"estimators: expected some of {ESTIMATORS} (the network with its options), got "
+            f"{list(estimators)}"
+        )
+    options = dict(
+        layouts0=list(layouts0), network=network, seed=seed, sensor_arcs=sensor_arcs,
+        lengths=lengths, max_frames=max_frames, degree=degree, ridge=ridge,
+        residual_frames=residual_frames, test_stride=stride, invert_kwargs=invert_kwargs,
+    )  # fmt: skip
+    ikw = dict(invert_kwargs or {})
+    bound = ikw.get("bound", STRAIN_LIMIT) or 3 * STRAIN_LIMIT
+    preds: dict[tuple[str, float], dict[str, np.ndarray]] = {}
+    runs, cals = [], {}
+    n, n_seg = len(Btr), Btr.shape[1]
+
+    def record(name: str, f: float, k: int, fit_s: float, predict_s: float, out: dict) -> None:
+        if name in estimators:
+            preds[(name + suffix, f)] = out
+            runs.append(dict(estimator=name + suffix, fraction=f, n_train=k, fit_s=fit_s,
+                             predict_s=predict_s))  # fmt: skip
+
+    for f in map(float, fr):
+        k = max(int(np.ceil(f * n)), 1)
+        if "inversion" in estimators or "hybrid" in estimators:
+            t0 = time.perf_counter()
+            cals[f] = calibrate_pairs(
+                Btr[:k], qtr[:k], layouts0=options["layouts0"], lengths=lengths,
+                sensor_arcs=sensor_arcs, duration=None, max_frames=max_frames,
+            )  # fmt: skip
+            t1 = time.perf_counter()
+            q_inv = {
+                take: invert_pairs(cals[f], B, lengths=lengths, **ikw).q for take, B in Bte.items()
+            }
+            t2 = time.perf_counter()
+            record("inversion", f, k, t1 - t0, t2 - t1, q_inv)
+        if "hybrid" in estimators:
+            sel = np.arange(k)
+            if residual_frames is not None and k > residual_frames:
+                sel = np.unique(np.linspace(0, k - 1, int(residual_frames)).round().astype(int))
+            t3 = time.perf_counter()
+            q_sel = invert_pairs(cals[f], Btr[sel], lengths=lengths, **ikw).q
+            models = [
+                ResidualModel(degree, ridge).fit(Btr[sel, i], q_sel[:, i], qtr[sel, i])
+                for i in range(n_seg)
+            ]
+            t4 = time.perf_counter()
+
+            hyb = {take: _corrected(models, B, q_inv[take], bound) for take, B in Bte.items()}
+            t5 = time.perf_counter()
+            record("hybrid", f, k, (t1 - t0) + (t4 - t3), (t2 - t1) + (t5 - t4), hyb)
+        if "network" in estimators:
+            from hallnb.learn.strainnet import train_strainnet
+
+            t0 = time.perf_counter()
+            one = n_seg == 1  # a single pair trains one StrainNet on (k, 3) arrays
+            net, _ = train_strainnet(
+                Btr[:k, 0] if one else Btr[:k], qtr[:k, 0] if one else qtr[:k],
+                **{"seed": seed, **dict(network)},
+            )  # fmt: skip
+            t1 = time.perf_counter()
+            q_net = {
+                take: _pairs(net.predict(B[:, 0] if one else B), "network prediction")
+                for take, B in Bte.items()
+            }
+            record("network", f, k, t1 - t0, time.perf_counter() - t1, q_net)
+    runs_df = pd.DataFrame(runs, columns=["estimator", "fraction", "n_train", "fit_s", "predict_s"])
+    return LearningCurve(preds, runs_df, cals, options, time.perf_counter() - t_start)
 
 
-def _error_rows(run: dict, err: np.ndarray, timing: dict) -> list[dict]:
-    """Rows of :func:`learning_curve` for one estimator and fraction: ``run`` and
-    ``timing`` with the statistics of the absolute errors ``err (N, S, 3)`` per segment and
-    axis."""
-    rows = []
-    for s in range(err.shape[1]):
-        for a, axis in enumerate(STRAIN_AXES):
-            e = err[:, s, a]
-            rows.append(
-                {
-                    **run,
-                    "segment": s,
-                    "axis": axis,
-                    "mean_abs": float(e.mean()),
-                    "max_abs": float(e.max()),
-                    "rmse": float(np.sqrt(np.mean(e**2))),
-                    **timing,
-                }
-            )
-    return rows
+def _corrected(models: Sequence[ResidualModel], B: np.ndarray, q: np.ndarray, bound: float):
+    """The hybrid's strains: ``q`` plus each pair's residual model, clipped to ``bound``."""
+    dq = np.stack([m.predict(B[:, i], q[:, i]) for i, m in enumerate(models)], axis=1)
+    return np.clip(q + dq, -bound, bound)
 
 
-def learning_curve_table(df: pd.DataFrame, stat: str = "mean_abs") -> pd.DataFrame:
-    """Wide table of :func:`learning_curve`.
+def curve_errors(
+    curve: LearningCurve, references: Mapping[str, Mapping[str, np.ndarray]]
+) -> pd.DataFrame:
+    """The errors of a :class:`LearningCurve`'s predictions against reference strains.
 
     Parameters
     ----------
-    df : pandas.DataFrame
-        From :func:`learning_curve`.
-    stat : {"mean_abs", "max_abs", "rmse"}
-        The statistic shown (rad/m).
+    curve : LearningCurve
+    references : mapping
+        A reference's name (``"mocap"``, ``"truth"``...) -> test take -> strains
+        ``(M, n_segments, 3)`` (rad/m) on the predicted frames (every ``test_stride``-th).
 
     Returns
     -------
     pandas.DataFrame
-        Index (estimator, fraction, n_train, segment); one column per strain axis of
-        :data:`hallnb.kernels.rod.STRAIN_AXES`.
+        One row per reference, estimator, fraction, take (each take, then
+        :data:`ALL_TAKES`: all of them at once), segment (``all`` pooled, then 1, 2...)
+        and axis: :func:`hallnb.learn.metrics.error_rows`' columns (rad/m), then
+        ``n_train``, ``fit_s`` and ``predict_s``.
     """
-    if stat not in ("mean_abs", "max_abs", "rmse"):
-        raise InputError(f"stat: expected 'mean_abs', 'max_abs' or 'rmse', got {stat!r}")
-    wide = df.pivot_table(
-        index=["estimator", "fraction", "n_train", "segment"], columns="axis", values=stat
+    from hallnb.learn.metrics import error_rows
+
+    parts = []
+    for (est, f), preds in curve.predictions.items():
+        for ref, qs in references.items():
+            takes = [take for take in preds if take in qs]
+            cases = {take: (qs[take], preds[take]) for take in takes}
+            if takes:
+                cases[ALL_TAKES] = tuple(
+                    np.concatenate([c[j] for c in cases.values()]) for j in (0, 1)
+                )
+            df = error_rows(cases, unflagged=False, per_segment=True)
+            df = df.rename(columns={"case": "take"}).drop(columns="label_flagged")
+            parts.append(df.assign(reference=ref, estimator=est, fraction=f))
+    if not parts:
+        return pd.DataFrame()
+    out = pd.concat(parts, ignore_index=True)
+    first = ["reference", "estimator", "fraction", "take"]
+    out = out[first + [c for c in out.columns if c not in first]]
+    return out.merge(curve.runs, on=["estimator", "fraction"], how="left")
+
+
+def winners(errors: pd.DataFrame, reference: str, stat: str = "mean_abs") -> pd.DataFrame:
+    """The estimator with the lowest error at each fraction and axis, all test takes at once.
+
+    Parameters
+    ----------
+    errors : pandas.DataFrame
+        :func:`curve_errors` (rows ``take`` :data:`ALL_TAKES`, ``segment`` ``all`` used).
+    reference : str
+        Scored against this reference.
+    stat : str
+        ``mean_abs``, ``max_abs``, ``rmse``...
+
+    Returns
+    -------
+    pandas.DataFrame
+        Indexed by ``fraction``; one column per axis naming the winner and its error
+        (``"hybrid 0.41"``); empty without rows for ``reference``.
+    """
+    if errors.empty:
+        return pd.DataFrame()
+    d = errors[
+        (errors.reference == reference) & (errors["take"] == ALL_TAKES) & (errors.segment == "all")
+    ]
+    if d.empty:
+        return pd.DataFrame()
+    best = d.loc[d.groupby(["fraction", "axis"])[stat].idxmin()]
+    best = best.assign(winner=[f"{e} {v:.3g}" for e, v in zip(best.estimator, best[stat])])
+    wide = best.pivot(index="fraction", columns="axis", values="winner")
+    return wide[[a for a in STRAIN_AXIS_LABELS if a in wide.columns]]
+
+
+def learning_curve_summary(errors: pd.DataFrame) -> pd.DataFrame:
+    """Mean and largest error of every estimator at every fraction, per take.
+
+    Parameters
+    ----------
+    errors : pandas.DataFrame
+        :func:`curve_errors` with, optionally, more first columns (``rig``).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Indexed by the columns before ``fraction`` and ``take``; columns ``mean_abs``
+        (mean over the axes, segments pooled) and ``max_abs`` (largest) per fraction,
+        rad/m.
+    """
+    if errors.empty:
+        return pd.DataFrame()
+    cols = list(errors.columns)
+    keys = [*cols[: cols.index("fraction")], "take", "fraction"]
+    d = errors[errors.segment == "all"]
+    return (
+        d.groupby(keys, sort=False)
+        .agg(mean_abs=("mean_abs", "mean"), max_abs=("max_abs", "max"))
+        .unstack("fraction")
     )
-    return wide[[a for a in STRAIN_AXES if a in wide.columns]]
+
+
+def curve_results(errors: pd.DataFrame) -> dict[str, Any]:
+    """The per-axis numbers of :func:`curve_errors` as nested dicts (recorded results).
+
+    Parameters
+    ----------
+    errors : pandas.DataFrame
+        :func:`curve_errors` (its ``segment`` ``all`` rows are used).
+
+    Returns
+    -------
+    dict
+        Estimator -> reference -> take -> fraction (``"0.01"``..``"1"``) ->
+        ``strain_error_mean`` and ``strain_error_max``: ``{"ours": [torsion, bending y,
+        bending z], "unit": "rad/m"}``.
+    """
+    out: dict[str, Any] = {}
+    if errors.empty:
+        return out
+    keys = ["estimator", "reference", "take", "fraction"]
+    for (est, ref, take, f), g in errors[errors.segment == "all"].groupby(keys, sort=False):
+        g = g.set_index("axis").loc[list(STRAIN_AXIS_LABELS)]
+        out.setdefault(est, {}).setdefault(ref, {}).setdefault(take, {})[f"{f:g}"] = {
+            f"strain_error_{k}": {"ours": g[f"{k}_abs"].tolist(), "unit": "rad/m"}
+            for k in ("mean", "max")
+        }
+    return out

@@ -6,30 +6,38 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt
 import numpy as np
+import pandas as pd
 import pytest
 from scipy.optimize import least_squares
 
 from hallnb.errors import InputError
 from hallnb.kernels.lie import exp_so3
-from hallnb.kernels.rod import STRAIN_AXES, Rod
+from hallnb.kernels.rod import STRAIN_AXES, STRAIN_AXIS_LABELS, Rod
 from hallnb.learn._plot import plot_learning_curve
 from hallnb.learn.calibration import (
+    ALL_TAKES,
     PARAM_NAMES,
     STRAIN_LIMIT,
     Calibration,
-    HybridEstimator,
-    InversionEstimator,
     calibrate,
     calibrate_pairs,
+    calibrate_rig,
     calibration_table,
+    calibration_tables,
+    coverage,
+    coverage_table,
+    curve_errors,
+    curve_results,
     invert,
     invert_pairs,
     learning_curve,
-    learning_curve_table,
+    learning_curve_summary,
     measurement_sigma,
     model_field,
+    nominal_layouts,
+    sensor_arcs,
+    winners,
 )
 from hallnb.physics.magnetics import (
     EARTH_FIELD_WORLD,
@@ -212,7 +220,7 @@ def test_calibration_recovers_fabrication_within_its_uncertainty(seed):
     rng = np.random.default_rng(seed)
     lay, off = perturbed_layout(rng)
     q = smooth_take(int(45 * RATE_HZ), rng)  # 45 s; the first 30 s are used
-    cal = calibrate(measured(lay, q, rng, off), q)
+    cal = calibrate(measured(lay, q, rng, off), q, layout0=RIG_LAYOUT)
     assert cal.n_frames == int(30 * RATE_HZ)
     table = calibration_table(cal, lay, off, nominal=RIG_LAYOUT)
     assert list(table.index) == list(PARAM_NAMES[:10])  # no Earth model here
@@ -230,72 +238,193 @@ def test_calibration_window_and_fixed_parameters(rng):
     q = smooth_take(600, rng)
     B = measured(lay, q, rng, off)
     t = np.arange(len(q)) / 100.0
-    cal = calibrate(B, q, t=t, duration=3.0, fixed=["polarization"])
+    cal = calibrate(B, q, layout0=RIG_LAYOUT, t=t, duration=3.0, fixed=["polarization"])
     assert cal.n_frames == 300
     assert cal.layout.polarization == RIG_LAYOUT.polarization
     assert cal.stderr["polarization"] == 0.0
     assert abs(cal.layout.h - lay.h) < N_SIGMA * cal.stderr["h"]
-    two = calibrate_pairs(np.stack([B, B], 1), np.stack([q, q], 1), t=t, duration=1.0)
+    two = calibrate_pairs(
+        np.stack([B, B], 1), np.stack([q, q], 1), layouts0=RIG_LAYOUT, t=t, duration=1.0
+    )
     assert len(two) == 2 and two[0].layout == two[1].layout
 
 
-# ----------------------------------------------------------------------------- estimators
-def test_hybrid_removes_unmodelled_fabrication(rng):
-    """A magnet rotated about an axis the calibration does not fit leaves a systematic
-    inversion error; the residual model learns most of it."""
+# ----------------------------------------------------------------------------- a rig
+def designed_rig(segments: int = 1):
+    """A rig whose manipulator.json gives a design far from RIG_LAYOUT (h 2.4 mm, gap 5 mm,
+    tilt 50 deg), round-tripped through the file format."""
+    from hallnb.kernels.manipulator import MagnetPlacement, Manipulator
+
+    place = MagnetPlacement(d_m=5e-3, h_m=2.4e-3, theta_deg=50.0, azimuth_deg=90.0)
+    L = 0.05 if segments == 1 else 0.08
+    man = Manipulator(
+        lengths=(L,) * segments,
+        sensor_s=tuple(L * (i + 0.5) for i in range(segments)),
+        magnet_layout=(place,),
+    )
+    return Manipulator.from_dict(man.to_dict())
+
+
+def test_nominal_layouts_come_from_the_manipulator():
+    man = designed_rig(3)
+    lays = nominal_layouts(man)
+    assert len(lays) == 3 and all(lay == lays[0] for lay in lays)
+    np.testing.assert_allclose(
+        [lays[0].h, lays[0].d, np.rad2deg(lays[0].theta)], [2.4e-3, 5e-3, 50]
+    )
+    assert lays[0].tilt_from == "axis" and lays[0].tilt_azimuth == pytest.approx(np.pi / 2)
+    from dataclasses import replace
+
+    assert nominal_layouts(replace(man, magnet_layout=None)) is None
+    with pytest.raises(InputError, match="magnet_layout"):
+        calibrate_rig(replace(man, magnet_layout=None), np.zeros((50, 3, 3)), np.zeros((50, 3, 3)))
+    np.testing.assert_allclose(sensor_arcs(man), [0.04, 0.04, 0.04], rtol=1e-12)
+
+
+def test_calibrate_rig_starts_from_the_rigs_design(rng):
+    """A device built to the rig's own design (10 deg of tilt and more from RIG_LAYOUT,
+    beyond the fit's bounds around it) is found from its manipulator.json only."""
+    man = designed_rig()
+    nominal = nominal_layouts(man)[0]
+    true = nominal.with_(h=nominal.h + 0.1e-3, theta=nominal.theta + np.deg2rad(2.0))
+    q = smooth_take(1200, rng)
+    B = measured(true, q, rng)[:, None]
+    cals = calibrate_rig(man, B, q[:, None], duration=None, max_frames=600, fixed=["earth"])
+    tab = calibration_tables(cals, nominal=[nominal], true_layouts=[true]).loc[1]
+    assert np.all(np.abs(tab.loc[["h", "d", "theta", "polarization"], "error_sigmas"]) < N_SIGMA)
+    assert abs(tab.loc["theta", "nominal"] - 50.0) < 1e-9
+    wrong = calibrate_pairs(B, q[:, None], layouts0=RIG_LAYOUT, duration=None, max_frames=600)
+    assert np.all(wrong[0].residual_rms > 10 * cals[0].residual_rms)  # out of RIG_LAYOUT's reach
+
+
+# ----------------------------------------------------------------------------- coverage
+def test_coverage_of_gaussian_errors_matches_the_normal_cdf():
+    from scipy.stats import norm
+
+    rng = np.random.default_rng(1)
+    std = rng.uniform(0.01, 2.0, size=(40000, 2, 3))
+    err = rng.normal(size=std.shape) * std
+    for k in (0.5, 1.0, 2.0):
+        np.testing.assert_allclose(coverage(err, std, k), norm.cdf(k) - norm.cdf(-k), atol=0.012)
+    # a stated sigma twice too small covers what 2 sigma would
+    np.testing.assert_allclose(coverage(err, std / 2, 2.0), 0.683, atol=0.012)
+    e = np.array([[0.5, 2.0, np.nan], [0.1, 0.1, 0.1]])
+    np.testing.assert_allclose(coverage(e, np.ones((2, 3))), [[1.0, 0.5, 1.0]])
+    with pytest.raises(InputError, match="one shape"):
+        coverage(e, np.ones((3, 3)))
+
+
+def test_coverage_table_of_noise_only_errors(rng):
+    """The measured fields' inversion against the noise-free fields' (exact): the error the
+    covariance describes, so about 68 % fall within 1 sigma; a biased one does not."""
+    q = rng.uniform(-25, 25, size=(700, 1, 3))
+    B0 = field_at_sensor(RIG_LAYOUT, q)
+    Bm = B0 + rng.normal(size=B0.shape) * measurement_sigma(SETTINGS)
+    inv, inv0 = (invert_pairs([RIG_LAYOUT], B, warm_start=False) for B in (Bm, B0))
+    assert np.abs(inv0.q - q).max() < EXACT_TOL
+    err = inv.q - inv0.q
+    tab = coverage_table(inv, {"noise only": err, "biased": err + 10 * inv.std})
+    within = tab.loc["noise only"]["within_1sigma"].to_numpy()
+    assert np.all((within > 0.62) & (within < 0.74)), within
+    np.testing.assert_allclose(tab.loc["noise only"]["rms_z"], 1.0, atol=0.12)
+    assert np.all(tab.loc["biased"]["within_2sigma"] < 0.01)
+
+
+# ----------------------------------------------------------------------------- learning curve
+@pytest.fixture(scope="module")
+def fabricated_takes():
+    """A fabricated pair with a magnet rotated about an axis the calibration does not fit:
+    a 3000-frame training take and two test takes."""
+    rng = np.random.default_rng(11)
     lay, off = perturbed_layout(rng)
     lay = lay.with_(magnet_rotvec=(0.0, 0.0, np.deg2rad(4.0)))
-    q = smooth_take(4000, rng)
-    B = measured(lay, q, rng, off)
-    tr, te = slice(0, 3000), slice(3000, None)
-    hyb = HybridEstimator(InversionEstimator(max_frames=1000), degree=3).fit(B[tr], q[tr])
-    e_inv = np.abs(hyb.inversion.predict(B[te]) - q[te]).mean()
-    e_hyb = np.abs(hyb.predict(B[te]) - q[te]).mean()
-    assert e_hyb < 0.5 * e_inv, (e_inv, e_hyb)
+    q = smooth_take(4000, rng)[:, None]
+    B = measured(lay, q[:, 0], rng, off)[:, None]
+    tests = {"a": B[3000:3600], "b": B[3600:]}
+    return dict(B=B[:3000], q=q[:3000], tests=tests, q_tests={"a": q[3000:3600], "b": q[3600:]})
 
 
-class _MeanEstimator:
-    """Predicts the training mean: a baseline any estimator must beat."""
+def test_learning_curve_hybrid_removes_unmodelled_fabrication(fabricated_takes):
+    d = fabricated_takes
+    lc = learning_curve(
+        d["B"], d["q"], d["tests"], layouts0=[RIG_LAYOUT], estimators=("inversion", "hybrid"),
+        fractions=(0.1, 1.0), max_frames=1000, degree=3,
+    )  # fmt: skip
+    assert set(lc.predictions) == {(e, f) for e in ("inversion", "hybrid") for f in (0.1, 1.0)}
+    assert lc.runs.set_index(["estimator", "fraction"]).loc[("hybrid", 0.1), "n_train"] == 300
+    errs = {
+        e: np.mean([np.abs(lc.predictions[(e, 1.0)][k] - d["q_tests"][k]).mean() for k in "ab"])
+        for e in ("inversion", "hybrid")
+    }
+    assert errs["hybrid"] < 0.5 * errs["inversion"], errs
+    # the inversion's predictions are invert_pairs with the stored calibration
+    again = invert_pairs(lc.calibrations[1.0], d["tests"]["b"]).q
+    np.testing.assert_array_equal(again, lc.predictions[("inversion", 1.0)]["b"])
 
-    def __init__(self, B, q):
-        self.mean = q.mean(axis=0)
 
-    def predict(self, B):
-        return np.broadcast_to(self.mean, (*B.shape[:-1], 3)).copy()
-
-
-def test_learning_curve_table_and_plot(rng):
-    lay, off = perturbed_layout(rng)
-    q = smooth_take(2300, rng)
-    B = measured(lay, q, rng, off)
-    preds = {}
-    df = learning_curve(
-        B[:2000],
-        q[:2000],
-        B[2000:],
-        q[2000:],
-        {
-            "inversion": lambda b, s: InversionEstimator(max_frames=200).fit(b, s),
-            "mean": _MeanEstimator,
-        },
-        fractions=(0.1, 0.3, 1.0),
-        predictions=preds,
+def test_curve_errors_are_the_errors_of_the_stored_predictions(fabricated_takes):
+    d = fabricated_takes
+    lc = learning_curve(
+        d["B"], d["q"], d["tests"], layouts0=[RIG_LAYOUT], fractions=(0.3, 1.0), max_frames=300,
+        network={"epochs": 3, "hidden": (6,)}, test_stride=2, suffix=" (x)",
+    )  # fmt: skip
+    assert {e for e, _ in lc.predictions} == {"inversion (x)", "hybrid (x)", "network (x)"}
+    assert lc.predictions[("network (x)", 1.0)]["a"].shape == (300, 1, 3)
+    assert lc.options["test_stride"] == 2 and lc.options["layouts0"] == [RIG_LAYOUT]
+    refs = {k: q[::2] for k, q in d["q_tests"].items()}
+    df = curve_errors(lc, {"mocap": refs, "shifted": {k: q + 1.0 for k, q in refs.items()}})
+    assert set(df["take"]) == {"a", "b", ALL_TAKES} and set(df.segment) == {"all", 1}
+    row = df.set_index(
+        ["reference", "estimator", "fraction", "take", "segment", "axis"]
+    ).sort_index()
+    p = lc.predictions[("inversion (x)", 1.0)]
+    e = np.abs(np.concatenate([p["a"], p["b"]]) - np.concatenate([refs["a"], refs["b"]]))
+    got = row.loc[("mocap", "inversion (x)", 1.0, ALL_TAKES, "all", "bending y")]
+    assert got["mean_abs"] == pytest.approx(e[:, 0, 1].mean())
+    assert got["max_abs"] == pytest.approx(e[:, 0, 1].max())
+    assert got["n_train"] == 3000
+    # the inversion recovers this pair to a small fraction of the 30 rad/m range
+    assert row.loc[("mocap", "inversion (x)", 1.0, ALL_TAKES, "all")]["mean_abs"].max() < 0.5
+    # a reference shifted by 1 rad/m costs about 1 rad/m
+    shifted = row.loc[("shifted", "inversion (x)", 1.0, ALL_TAKES, "all")]["mean_abs"]
+    np.testing.assert_allclose(shifted, 1.0, atol=0.5)
+    res = curve_results(df)
+    one = res["hybrid (x)"]["mocap"]["a"]["0.3"]["strain_error_mean"]["ours"]
+    want = row.loc[("mocap", "hybrid (x)", 0.3, "a", "all")]["mean_abs"]
+    assert one == want.loc[list(STRAIN_AXIS_LABELS)].tolist()
+    summ = learning_curve_summary(df.assign(rig="r")[["rig", *df.columns]])
+    assert summ.loc[("r", "mocap", "hybrid (x)", "a"), ("mean_abs", 0.3)] == pytest.approx(
+        np.mean(one)
     )
-    assert len(df) == 2 * 3 * 3
-    assert set(df["axis"]) == set(STRAIN_AXES)
-    assert sorted(set(df["n_train"])) == [200, 600, 2000]
-    # the numbers are the errors of the stored predictions
-    p = preds[("inversion", 1.0)]
-    row = df[(df.estimator == "inversion") & (df.fraction == 1.0) & (df.axis == "bending_y")]
-    assert row["mean_abs"].item() == pytest.approx(np.abs(p[:, 1] - q[2000:, 1]).mean())
-    assert row["max_abs"].item() == pytest.approx(np.abs(p[:, 1] - q[2000:, 1]).max())
-    wide = learning_curve_table(df)
-    inv = wide.loc["inversion"]
-    assert np.all(inv.to_numpy() < 0.1 * wide.loc["mean"].to_numpy())
-    assert np.all(inv.xs(1.0, level="fraction").to_numpy() < 0.1)
-    fig = plot_learning_curve(df)
+    fig = plot_learning_curve(df[df.reference == "mocap"], title="t")
     assert len(fig.axes) == 3
-    plt.close(fig)
+
+
+def test_winners_pick_the_lowest_error():
+    rows = []
+    for est, errs in {"a": (1.0, 2.0, 3.0), "b": (2.0, 1.0, 0.5)}.items():
+        for axis, e in zip(STRAIN_AXIS_LABELS, errs):
+            for take in ("x", ALL_TAKES):
+                rows.append(dict(reference="r", estimator=est, fraction=1.0, take=take,
+                                 segment="all", axis=axis, mean_abs=e, max_abs=10 * e))  # fmt: skip
+    df = pd.DataFrame(rows)
+    win = winners(df, "r")
+    assert [w.split()[0] for w in win.loc[1.0]] == ["a", "b", "b"]
+    assert win.loc[1.0, "torsion"] == "a 1"
+    assert winners(df, "other").empty
+
+
+def test_learning_curve_rejects_bad_input(fabricated_takes):
+    d = fabricated_takes
+    args = (d["B"], d["q"], d["tests"])
+    with pytest.raises(InputError, match="fractions"):
+        learning_curve(*args, layouts0=[RIG_LAYOUT], fractions=[0.0])
+    with pytest.raises(InputError, match="test_stride"):
+        learning_curve(*args, layouts0=[RIG_LAYOUT], test_stride=0)
+    with pytest.raises(InputError, match="estimators"):
+        learning_curve(*args, layouts0=[RIG_LAYOUT], estimators=("network",))  # no options
+    with pytest.raises(InputError, match="expected B_train"):
+        learning_curve(d["B"], d["q"], {"a": np.zeros((5, 2, 3))}, layouts0=[RIG_LAYOUT])
 
 
 # ----------------------------------------------------------------------------- bad input
@@ -311,21 +440,17 @@ def test_bad_inputs_raise_clear_errors(rng):
     with pytest.raises(InputError, match="bound"):
         invert(RIG_LAYOUT, B, bound=-1.0)
     with pytest.raises(InputError, match="same shape"):
-        calibrate(B, q[:40])
+        calibrate(B, q[:40], layout0=RIG_LAYOUT)
     with pytest.raises(InputError, match="fixed"):
-        calibrate(B, q, fixed=["gap"])
+        calibrate(B, q, layout0=RIG_LAYOUT, fixed=["gap"])
     with pytest.raises(InputError, match="duration"):
-        calibrate(B, q, duration=0.0)
+        calibrate(B, q, layout0=RIG_LAYOUT, duration=0.0)
     with pytest.raises(InputError, match=r"t \(s\): expected shape \(50,\)"):
-        calibrate(B, q, t=np.arange(10.0))
+        calibrate(B, q, layout0=RIG_LAYOUT, t=np.arange(10.0))
     with pytest.raises(InputError, match="frames in the window"):
-        calibrate(B, q, duration=0.02)
-    with pytest.raises(InputError, match="fractions"):
-        learning_curve(B, q, B, q, {"mean": _MeanEstimator}, fractions=(0.0, 1.0))
+        calibrate(B, q, layout0=RIG_LAYOUT, duration=0.02)
     with pytest.raises(InputError, match="one per pair"):
         invert_pairs([RIG_LAYOUT], np.stack([B, B], 1))
-    with pytest.raises(InputError, match="call fit"):
-        InversionEstimator().predict(B)
 
 
 # ----------------------------------------------------------------------------- Earth's field
@@ -345,8 +470,8 @@ def test_earth_field_turning_with_the_sensor_is_calibrated_and_inverted():
     B_true = field_at_sensor(lay, q) + off + earth_reading(lay, q, R_base[None], arc)
     B = SETTINGS.counts_to_tesla(SETTINGS.measure(B_true, rng))
     tr, te = slice(0, int(30 * RATE_HZ)), slice(int(30 * RATE_HZ), None)
-    cal = calibrate(B[tr], q[tr], sensor_arc=arc, max_frames=1500)
-    plain = calibrate(B[tr], q[tr], max_frames=600)
+    cal = calibrate(B[tr], q[tr], layout0=RIG_LAYOUT, sensor_arc=arc, max_frames=1500)
+    plain = calibrate(B[tr], q[tr], layout0=RIG_LAYOUT, max_frames=600)
     table = calibration_table(cal, lay, off, true_earth=R_base.T @ EARTH_FIELD_WORLD)
     assert np.all(np.abs(table["error_sigmas"].to_numpy()) < N_SIGMA), table.to_string()
     np.testing.assert_allclose(cal.residual_rms, measurement_sigma(), rtol=0.1)
@@ -374,15 +499,15 @@ def test_three_segments_turn_the_earth_field_through_the_previous_segments(rng):
     for i, L in enumerate(lengths):
         np.testing.assert_allclose(R_prev[:, i], R, atol=ROUND_OFF)
         R = R @ exp_so3(L * q[:, i])
-    est = InversionEstimator(
-        layout0=RIG_LAYOUT, sensor_arcs=arcs, lengths=lengths, max_frames=300
-    ).fit(B, q)
-    assert [c.sensor_arc for c in est.calibrations] == [arcs] * 3
-    inv = est.invert(B)
+    cals = calibrate_pairs(
+        B, q, layouts0=RIG_LAYOUT, sensor_arcs=arcs, lengths=lengths, duration=None, max_frames=300
+    )
+    assert [c.sensor_arc for c in cals] == [arcs] * 3
+    inv = invert_pairs(cals, B, lengths=lengths)
     assert inv.q.shape == (900, 3, 3)
     assert np.abs(inv.q - q).max() < 1e-4  # noiseless: exact up to the calibration's fit
     with pytest.raises(InputError, match="lengths"):
-        invert_pairs(est.calibrations, B)
+        invert_pairs(cals, B)
 
 
 def test_calibration_and_metrics_import_no_matplotlib():
