@@ -204,3 +204,35 @@ def test_notebook_on_a_rig_with_magnet_layout_and_no_truth(tmp_path):
     assert (tmp_path / "out" / "figures" / "06_learning_curve_one.png").is_file()
     assert (tmp_path / "out" / "figures" / "06_inversion_one_twist-circle.png").is_file()
     assert snapshot(data) == before
+
+
+def test_load_puts_the_training_takes_one_after_another(tmp_path, monkeypatch):
+    """Two training takes on their own board clocks: the rows that train (valid, label not
+    flagged) in the order of the takes' names, their time running on across the takes so
+    that the first calib_seconds are the start of the recording."""
+    import pandas as pd
+
+    from hallnb.data.folder import Rig, Take
+    from hallnb.data.tables import field_columns, strain_columns
+    from hallnb.face import pipeline
+
+    man = make_device(1, 0).manipulator
+    man.save(tmp_path / "manipulator.json")
+
+    def table(t0, n, flagged):
+        df = pd.DataFrame({"t": t0 + np.arange(n) / 90.0, "valid": True, "label_status": 0})
+        df.loc[flagged, "label_status"] = 1  # uncertain: left out
+        for c in field_columns(1) + strain_columns(1):
+            df[c] = 1e-3
+        return df
+
+    tables = {"a": table(100.0, 20, [3]), "b": table(5.0, 10, [])}
+    monkeypatch.setattr(pipeline, "rig_tables", lambda rig, out_dir=None: tables)
+    takes = tuple(Take(k, tmp_path / k, "train", tmp_path / "manipulator.json") for k in "ab")
+    rig = Rig("r", tmp_path, tmp_path / "manipulator.json", takes, ())  # by name, as find_rigs
+    d = steps_06.load([rig], tmp_path)["r"]
+    assert d.takes == (("a", 19), ("b", 10)) and d.tests == {}
+    np.testing.assert_allclose(d.t_board[:19], np.delete(tables["a"]["t"].to_numpy(), 3))
+    np.testing.assert_allclose(d.t[:19], d.t_board[:19] - 100.0)
+    np.testing.assert_allclose(d.t[19:], d.t[18] + np.arange(10) / 90.0)
+    assert d.sizes == steps_06.sizes(1, True)
