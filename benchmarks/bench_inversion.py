@@ -59,7 +59,7 @@ def main() -> None:
     B = settings.counts_to_tesla(settings.measure(field_at_sensor(true, q) + offset, rng))
 
     t0 = time.perf_counter()
-    cal = calibrate(B, q, duration=30.0, rate_hz=RATE_HZ, settings=settings)
+    cal = calibrate(B, q, layout0=RIG_LAYOUT, duration=30.0, rate_hz=RATE_HZ, settings=settings)
     t_cal = time.perf_counter() - t0
 
     t0 = time.perf_counter()

@@ -337,17 +337,34 @@ FIGURE_CAPTIONS: tuple[tuple[str, str], ...] = (
     ("05_scrub", "One instant of a test take: field, predicted and true strains, and the rod."),
     ("05_animation_*", "Animation of a test take: reconstructed rod and tracked markers."),
     (
+        "06_learning_curve_vs_truth_*",
+        "Error against the simulator's truth against the share of the training takes used: "
+        "network, calibrated inversion, hybrid, and the same learnt from the true strains.",
+    ),
+    (
         "06_learning_curve_*",
         "Error against the share of the training take used: network, calibrated inversion "
         "and their hybrid.",
     ),
-    ("06_coverage*", "How often the inversion's stated 1-sigma covers the error."),
+    (
+        "06_coverage_vs_truth_*",
+        "How often the inversion's stated 1-sigma covers its error against the simulator's "
+        "truth: noise only, the whole error, and against the mocap labels.",
+    ),
+    (
+        "06_coverage_*",
+        "How often the inversion's stated 1-sigma covers its error against the labels.",
+    ),
+    (
+        "06_inversion_vs_truth_*",
+        "Calibrated inversion against the simulator's true strains over a test take.",
+    ),
     (
         "07_live",
         "The rod reconstructed from the board's field as frames arrive (the last frame of a "
         "few seconds recorded), its strains beside it.",
     ),
-    ("06_inversion_timeseries*", "Calibrated inversion over a test take."),
+    ("06_inversion_*", "Calibrated inversion against the mocap labels over a test take."),
 )
 
 
