@@ -2054,7 +2054,17 @@ def training_row_counts(train_rows: Any, split: Any) -> dict[str, int]:
 
 
 def training_rows_text(counts: dict[str, int]) -> str:
-    """One line saying how many rows :func:`training_row_counts` left out, and why."""
+    """One line saying how many rows :func:`training_row_counts` left out, and why.
+
+    Parameters
+    ----------
+    counts : dict
+        :func:`training_row_counts`.
+
+    Returns
+    -------
+    str
+    """
     fit = counts["trained"] + counts["left_out_flagged"]
     return (
         f"{counts['trained']} of {fit} training/validation rows train; "
