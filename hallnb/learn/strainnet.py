@@ -1601,9 +1601,14 @@ class StrainNetSet:
             raise ModelFileError(
                 f"{path}: expected a non-empty list of networks in the header, got {heads!r}"
             )
-        return cls(
+        nets = cls(
             [StrainNet._from_state(arrays, h, f"net{i}/", str(path)) for i, h in enumerate(heads)]
         )
+        if any("earth_chain" in n.metadata for n in nets.nets):  # hallnb.learn.earth's file
+            from hallnb.learn.earth import EarthChainNetSet
+
+            return EarthChainNetSet.from_set(nets, str(path))
+        return nets
 
     def c_header(self, prefix: str = "strainnet") -> str:
         """One C header with ``<prefix>_seg<i>_eval`` per segment (i from 1).
