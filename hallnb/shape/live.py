@@ -14,6 +14,14 @@ numbers (tests/shape/test_live.py checks frame by frame):
 - :meth:`LiveEstimator.replay` / :meth:`LiveEstimator.estimate`, all frames of a take at
   once (vectorised line parsing, one batched network pass, one batched rod pass).
 
+A model that removes the Earth's field along the chain
+(:class:`hallnb.learn.earth.EarthChainNetSet`, also what
+:func:`~hallnb.learn.strainnet.load_strainnet` gives for its file) is applied the same
+way in both paths: segment by segment from the base, each network reading its field
+without the Earth's part that the chain below turns; per frame through its
+:meth:`~hallnb.learn.earth.EarthChainNetSet.frame_estimator` (numpy networks, rotations
+on Python floats), in a batch through its ``predict``.
+
 The strain model
 ----------------
 Any object with ``predict(B (n, n_sensors, 3) T) -> q (n, N, 3) rad/m`` works
@@ -33,6 +41,7 @@ from hallnb.kernels._checks import as_batch
 from hallnb.kernels.lanes import FrameKinematics
 from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 from hallnb.kernels.rod import Rod
+from hallnb.learn.earth import EarthChainNetSet
 from hallnb.learn.numpy_net import PerSensorModels, fast_model
 from hallnb.rig.board.protocol import (
     BANNER_PREFIX,
@@ -139,7 +148,9 @@ class LiveEstimator:
     model : StrainModel
         ``predict((n, S, 3) T) -> (n, N, 3) rad/m``; with ``numpy_weights()`` (or a
         :class:`NumpyMLPSet`, :class:`NumpyMLP` or list of them) the fast numpy path is
-        used, otherwise ``predict`` is called per frame.
+        used, for an :class:`~hallnb.learn.earth.EarthChainNetSet` its frame estimator
+        (the Earth's field of the chain removed), otherwise ``predict`` is called per
+        frame.
     manipulator : Manipulator or Rod
         The rod (one sensor per segment); a Manipulator's markers are estimated too.
     banner : Banner, str or bytes, optional
@@ -156,8 +167,8 @@ class LiveEstimator:
     Raises
     ------
     InputError
-        Not a Manipulator or Rod, no ``predict``, ``n_points`` below 2, or not one
-        network per segment.
+        Not a Manipulator or Rod, no ``predict``, ``n_points`` below 2, not one
+        network per segment, or an Earth-compensated model of other segment lengths.
     ProtocolError
         The banner does not parse, or has not one sensor per segment.
     """
@@ -181,7 +192,15 @@ class LiveEstimator:
             raise InputError(f"n_points: expected an integer >= 2, got {n_points}")
         self.rod = rod
         self.markers = markers
-        self.fast = fast_model(model)
+        self.chain = model.frame_estimator() if isinstance(model, EarthChainNetSet) else None
+        if self.chain is not None and (
+            model.n_segments != rod.n_segments or not np.allclose(model.lengths, rod.lengths)
+        ):
+            raise InputError(
+                f"model: its Earth compensation is for segments of {model.lengths.tolist()} m, "
+                f"the rod has {list(rod.lengths)} m"
+            )
+        self.fast = None if self.chain is not None else fast_model(model)
         if isinstance(model, (list, tuple)):
             model = self.fast if self.fast is not None else PerSensorModels(model)
         self.model = model
@@ -262,7 +281,9 @@ class LiveEstimator:
         points : (P + M, 3) array
             Backbone points then markers (m).
         """
-        if self.fast is not None:
+        if self.chain is not None:
+            q = self.chain.predict_frame(B)
+        elif self.fast is not None:
             q = self.fast.predict_frame(B)
         else:
             q = self._predict_generic(B[None])[0]

@@ -248,3 +248,35 @@ def test_strainnet_fast_path_equals_predict():
     fm = fast_model(nets)
     assert fm is not None
     assert np.allclose(fm.predict(B), nets.predict(B), atol=CLOSE)
+
+
+def test_the_earth_compensation_runs_the_same_per_frame_and_in_batch(three):
+    """An EarthChainNetSet (hallnb.learn.earth) goes through its frame estimator per frame
+    and its predict in a batch; both give its predictions and their shapes."""
+    from hallnb.learn.earth import EarthChainNetSet, sensor_arcs_of
+    from hallnb.learn.strainnet import StrainNetSet
+    from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
+
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-20, 20, size=(800, 3, 3))
+    nets = StrainNetSet.new(3).fit(field_at_sensor(RIG_LAYOUT, q), q, epochs=5)
+    earth = np.array([42e-6, 21e-6, 6e-6])
+    model = EarthChainNetSet(nets.nets, earth, three.lengths, sensor_arcs_of(three))
+    banner = Banner()
+    est = LiveEstimator(model, three, banner, n_points=30)
+    assert est.chain is not None and est.fast is None
+    counts = banner.settings.tesla_to_counts(field_at_sensor(RIG_LAYOUT, q[:60]))
+    lines = [format_data_line(i, 11111 * i, [0] * 3, c) for i, c in enumerate(counts)]
+    frames = [est.update(ln) for ln in lines]
+    batch = LiveEstimator(model, three, banner, n_points=30).replay(b"".join(lines))
+    B = counts * banner.settings.sensitivity
+    want = model.predict(B)
+    assert np.abs(want - nets.predict(B))[:, 1:].max() > 0.01  # the compensation acts
+    assert np.allclose(np.stack([f.q for f in frames]), want, atol=CLOSE)
+    assert np.allclose(batch.q, want, atol=CLOSE)
+    rec = reconstruct(three, want, n_points=30)
+    assert np.allclose(np.stack([f.markers for f in frames]), rec.markers, atol=CLOSE)
+    assert np.allclose(batch.backbone, rec.backbone, atol=CLOSE)
+    other = Manipulator((0.07, 0.08, 0.08), (0.035, 0.11, 0.19))
+    with pytest.raises(InputError, match="Earth compensation"):
+        LiveEstimator(model, other, banner)
