@@ -1,4 +1,5 @@
-"""Learning: the strain network (:mod:`.strainnet`, its numpy evaluator :mod:`.numpy_net`),
+"""Learning: the strain network (:mod:`.strainnet`, its numpy evaluator :mod:`.numpy_net`,
+the Earth's field of the chain removed in :mod:`.earth`),
 the calibrated physics inversion (:mod:`.calibration`) and the error metrics
 (:mod:`.metrics`); their figures in :mod:`._plot`. It works on arrays and tables, and only
 :mod:`._plot` imports matplotlib.

@@ -533,6 +533,11 @@ class EarthChainNetSet(StrainNetSet):
         self.sensor_arcs = X
         self.n_iter = int(n_iter)
         self.fit_info = fit.to_dict() if isinstance(fit, EarthFit) else dict(fit or {})
+        # the networks read compensated fields: they carry that with them, so that any
+        # set saved from them loads back compensated
+        meta = self.chain_metadata()
+        for net in self.nets:
+            net.metadata["earth_chain"] = meta
 
     # ------------------------------------------------------------------ prediction
     def _solve(self, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -698,8 +703,8 @@ class EarthChainNetSet(StrainNetSet):
     def save(self, path: str | Path) -> Path:
         """The networks and the compensation in one model file.
 
-        The format is :meth:`StrainNetSet.save`'s; every network's metadata gets
-        ``earth_chain`` (:meth:`chain_metadata`), and
+        The format is :meth:`StrainNetSet.save`'s; every network's metadata holds
+        ``earth_chain`` (:meth:`chain_metadata`, set when the estimator is made), and
         :func:`~hallnb.learn.strainnet.load_strainnet` gives this class back.
 
         Parameters
@@ -711,7 +716,7 @@ class EarthChainNetSet(StrainNetSet):
         -------
         Path
         """
-        meta = self.chain_metadata()
+        meta = self.chain_metadata()  # n_iter may have been changed since
         for net in self.nets:
             net.metadata["earth_chain"] = meta
         return super().save(path)
