@@ -682,7 +682,9 @@ def calibrate_pairs(
     sensor_arcs : float or sequence of float, optional
         Arc length (m) of each sensor from its segment's base, one for all pairs or one
         per pair: the Earth's field is then modelled as turning with each sensor
-        (``sensor_arc`` of :func:`calibrate`). None: it is part of each offset.
+        (``sensor_arc`` of :func:`calibrate`). None: it is part of each offset; a
+        None entry: that pair's only (for example ``[None, 0.04, 0.04]``: the Earth
+        turned through the chain behind segment 1, docs/strainnet.md).
     **kwargs
         Passed to :func:`calibrate` (``duration``, ``t``, ``settings``, ``fixed``,
         ``max_frames``...).
@@ -734,7 +736,7 @@ def _earth_setup(
         )
     rod = None if q is None or n_pairs == 1 else Rod(lengths)
     R_prev = None if rod is None else rod.segment_base_poses(q)[..., :3, :3]  # eq. (4)
-    return [float(a) for a in arcs], R_prev
+    return [None if a is None else float(a) for a in arcs], R_prev
 
 
 def _per_pair(x: Any, n: int, name: str) -> list[Any]:

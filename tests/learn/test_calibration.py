@@ -383,6 +383,14 @@ def test_three_segments_turn_the_earth_field_through_the_previous_segments(rng):
     assert np.abs(inv.q - q).max() < 1e-4  # noiseless: exact up to the calibration's fit
     with pytest.raises(InputError, match="lengths"):
         invert_pairs(est.calibrations, B)
+    # the Earth turned through the chain behind segment 1 only: pair 1 keeps it in its
+    # offset, the others still turn it through the estimated segments before them
+    behind = InversionEstimator(
+        layout0=RIG_LAYOUT, sensor_arcs=[None, arcs, arcs], lengths=lengths, max_frames=300
+    ).fit(B, q)
+    assert [c.sensor_arc for c in behind.calibrations] == [None, arcs, arcs]
+    assert np.all(behind.calibrations[0].earth == 0)
+    assert behind.invert(B).q.shape == (900, 3, 3)
 
 
 def test_calibration_and_metrics_import_no_matplotlib():
