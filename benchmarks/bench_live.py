@@ -8,6 +8,11 @@ Batch replay (serial.log bytes -> all frames):
     fast path   LiveEstimator.replay(log)
     baseline    parse_data_line per line, then the same batch network and Rod reconstruction
 
+Earth's field along the chain (hallnb.learn.earth.EarthChainNetSet, per frame):
+    chain path  LiveEstimator.update(DataLine) with the compensated model (segments in
+                order, three own-rotation passes), against the fast path above on the same
+                networks, in the same process (``--earth-frames``)
+
 Three 80 mm segments, 5 markers, 50 backbone points, the paper's 3-10-8-6-3 tanh network
 per sensor with seeded random weights (the timing does not depend on the values).
 
@@ -24,7 +29,9 @@ from itertools import pairwise
 import numpy as np
 
 from hallnb.kernels.manipulator import Manipulator
+from hallnb.learn.earth import EarthChainNetSet, sensor_arcs_of
 from hallnb.learn.numpy_net import NumpyMLP, NumpyMLPSet
+from hallnb.learn.strainnet import StrainNetSet
 from hallnb.rig.board.protocol import Banner, format_data_line, parse_data_line
 from hallnb.shape.live import LiveEstimator
 from hallnb.shape.reconstruct import reconstruct
@@ -54,6 +61,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=20000, help="frames for the fast paths")
     ap.add_argument("--baseline-frames", type=int, default=2000, help="frames for the baseline")
+    ap.add_argument("--earth-frames", type=int, default=20000, help="frames for the chain path")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
@@ -141,6 +149,53 @@ def main() -> None:
     print(f"  baseline        {base_s:.3f} s  = {real_s / base_s:,.0f}x real time")
     print(f"  target >= 1000x real time: {'met' if real_s / best >= 1000 else 'NOT met'}")
     print(f"batch replay speed-up {base_s / best:.1f}x")
+
+    # ---------------------------------------------------------------- Earth compensation
+    earth_section(man, banner, rng, args.earth_frames)
+
+
+def earth_section(man: Manipulator, banner: Banner, rng: np.random.Generator, n: int) -> None:
+    """Per-frame latency of the Earth-compensated model against the plain fast path of
+    the same networks, interleaved in one process (so machine load hits both alike)."""
+    q = rng.uniform(-20, 20, size=(1000, 3, 3))
+    Bt = rng.uniform(-0.03, 0.03, size=(1000, 3, 3))
+    nets = StrainNetSet.new(3).fit(Bt, q, epochs=1)  # weights only matter for timing
+    chain = EarthChainNetSet(nets.nets, [42e-6, 21e-6, 6e-6], man.lengths, sensor_arcs_of(man))
+    plain = LiveEstimator(nets, man, banner, n_points=50)
+    comp = LiveEstimator(chain, man, banner, n_points=50)
+    B = rng.uniform(-0.03, 0.03, size=(n, 3, 3))
+    counts = banner.settings.tesla_to_counts(B)
+    lines = [
+        format_data_line(i, int(i * 1e6 / RATE_HZ), [0, 0, 0], c) for i, c in enumerate(counts)
+    ]
+    parsed = [parse_data_line(ln, 3) for ln in lines]
+    for d in parsed[:200]:
+        plain.update(d)
+        comp.update(d)
+    clock, cpu = time.perf_counter_ns, time.thread_time_ns
+    tp, tc, cp, cc = (np.empty(n, dtype=np.int64) for _ in range(4))
+    for k, d in enumerate(parsed):  # interleaved: the same load on both
+        c0, t0 = cpu(), clock()
+        plain.update(d)
+        c1, t1 = cpu(), clock()
+        comp.update(d)
+        tc[k], cc[k] = clock() - t1, cpu() - c1
+        tp[k], cp[k] = t1 - t0, c1 - c0
+    print(f"Earth's field along the chain, per frame, {n} frames (interleaved with the plain)")
+    print(f"  plain fast path     {percentiles(tp)}  (wall)")
+    print(f"  compensated         {percentiles(tc)}  (wall)")
+    print(f"  plain fast path CPU {percentiles(cp)}  (thread CPU time)")
+    print(f"  compensated CPU     {percentiles(cc)}  (thread CPU time)")
+    for what, a, b in (("wall", tc, tp), ("CPU", cc, cp)):
+        print(
+            f"  ratio compensated / plain ({what}): p50 {np.median(a) / np.median(b):.2f}x, "
+            f"p99 {np.percentile(a, 99) / np.percentile(b, 99):.2f}x"
+        )
+    p99, p99c = np.percentile(tc, 99) / 1e3, np.percentile(cc, 99) / 1e3
+    print(
+        f"  target p99 < 1000 us: wall {'met' if p99 < 1000 else 'NOT met'} ({p99:.1f} us), "
+        f"CPU {'met' if p99c < 1000 else 'NOT met'} ({p99c:.1f} us)"
+    )
 
 
 if __name__ == "__main__":
