@@ -508,6 +508,15 @@ def test_three_segments_turn_the_earth_field_through_the_previous_segments(rng):
     assert np.abs(inv.q - q).max() < 1e-4  # noiseless: exact up to the calibration's fit
     with pytest.raises(InputError, match="lengths"):
         invert_pairs(cals, B)
+    # the Earth turned through the chain behind segment 1 only: pair 1 keeps it in its
+    # offset, the others still turn it through the estimated segments before them
+    behind = calibrate_pairs(
+        B, q, layouts0=RIG_LAYOUT, sensor_arcs=[None, arcs, arcs], lengths=lengths,
+        duration=None, max_frames=300,
+    )  # fmt: skip
+    assert [c.sensor_arc for c in behind] == [None, arcs, arcs]
+    assert np.all(behind[0].earth == 0)
+    assert invert_pairs(behind, B, lengths=lengths).q.shape == (900, 3, 3)
 
 
 def test_calibration_and_metrics_import_no_matplotlib():
