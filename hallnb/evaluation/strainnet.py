@@ -28,7 +28,9 @@ from hallnb.learn.metrics import error_rows, rate_check
 __all__ = [
     "TRUTH_TARGETS",
     "TruthScores",
+    "earth_chain_truth",
     "rate_truth_table",
+    "regression_shares",
     "summary_table",
     "truth_on_samples",
     "truth_results",
@@ -117,7 +119,14 @@ def _train_truth(rig: Rig, model: Any, target: str) -> tuple[Any, Any]:
     if not np.all(np.isfinite(q)):
         raise InputError(f"{rig.name}: some training rows match no simulator sample")
     print(f"training {rig.name}'s networks on the true strains ({target}) of the same rows")
-    net, _ = train_strainnet(model.B, q, train_rows=model.label_ok, **model.options)
+    if getattr(model.net, "earth", None) is not None:  # the same compensation as the rig's
+        from hallnb.learn.earth import train_earth_chain
+
+        net, _ = train_earth_chain(
+            model.B, q, rig.manipulator, label_ok=model.label_ok, **model.options
+        )
+    else:
+        net, _ = train_strainnet(model.B, q, train_rows=model.label_ok, **model.options)
     return q, net if not isinstance(net, StrainNet) else StrainNetSet([net])
 
 
@@ -312,3 +321,114 @@ def truth_results(truth: TruthScores, rate: pd.DataFrame) -> dict[str, Any]:
             "unit": "rad/m",
         }
     return res
+
+
+def _quadratic(x: np.ndarray) -> np.ndarray:
+    """1, x and every product of two columns of ``x`` (n, m)."""
+    i, j = np.triu_indices(x.shape[1])
+    return np.column_stack([np.ones(len(x)), x, x[:, i] * x[:, j]])
+
+
+def _r2(y: np.ndarray, X: np.ndarray) -> float:
+    ok = np.isfinite(y) & np.all(np.isfinite(X), axis=1)
+    w, *_ = np.linalg.lstsq(X[ok], y[ok], rcond=None)
+    return float(1.0 - np.var(y[ok] - X[ok] @ w) / np.var(y[ok]))
+
+
+def regression_shares(err: np.ndarray, q_true: np.ndarray) -> pd.DataFrame:
+    """How much of each segment's strain error the true strains explain: R^2 of a
+    quadratic regression on the strains of the segments below (``below``) and on the
+    segment's own (``own``). A sensor turned by the segments below it sees the Earth's
+    field turn with them (docs/strainnet.md): an error the strains below explain.
+
+    Parameters
+    ----------
+    err : (n, N, 3) array
+        Predicted minus true strains (rad/m).
+    q_true : (n, N, 3) array
+        The true strains (rad/m).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per segment and axis: ``segment``, ``axis``, ``own``, ``below`` (NaN for
+        segment 1).
+    """
+    from hallnb.kernels.rod import STRAIN_AXIS_LABELS
+
+    rows = []
+    for i in range(err.shape[1]):
+        below = q_true[:, :i].reshape(len(err), -1)
+        for k, ax in enumerate(STRAIN_AXIS_LABELS):
+            rows.append(
+                {
+                    "segment": i + 1,
+                    "axis": ax,
+                    "own": _r2(err[:, i, k], _quadratic(q_true[:, i])),
+                    "below": _r2(err[:, i, k], _quadratic(below)) if i else np.nan,
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def earth_chain_truth(
+    scored: dict, paper_nets: dict[str, Any], truth: TruthScores
+) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, Any]]:
+    """The rigs' networks with the Earth's field of the chain removed, and the paper's
+    networks without, against the simulator's truth, per segment; and the share of each
+    one's errors the strains explain (:func:`regression_shares`, on the test split of the
+    training takes, where the segments move independently).
+
+    Parameters
+    ----------
+    scored : dict
+        :func:`hallnb.face.steps_04.score`.
+    paper_nets : dict
+        Rig name -> the paper's networks (:func:`hallnb.face.steps_04.earth_chain`).
+    truth : TruthScores
+        :func:`truth_scores`.
+
+    Returns
+    -------
+    errors : pandas.DataFrame
+        ``rig``, ``data``, ``networks`` (``chain``, ``paper``), ``segment``, ``axis``,
+        then :func:`hallnb.learn.metrics.error_rows`' columns against the truth (rad/m).
+    shares : pandas.DataFrame
+        ``rig``, ``networks``, then :func:`regression_shares`' columns.
+    results : dict
+        ``earth_chain_vs_truth`` -> rig -> data -> networks -> segment -> mean error
+        per axis, and ``regression_R2``; ``{}`` without a truth or a multi-segment rig.
+    """
+    parts, shares, res = [], [], {}
+    for (rig, data), q in truth.q_truth.items():
+        if rig not in paper_nets:
+            continue
+        sc = scored[rig, data]
+        for name, q_hat in (("chain", sc.q_hat), ("paper", paper_nets[rig].predict(sc.B))):
+            df = error_rows({"truth": (q, q_hat, sc.flagged)}, unflagged=False, per_segment=True)
+            df = df.drop(columns="case")
+            df.insert(0, "networks", name)
+            df.insert(0, "data", data)
+            df.insert(0, "rig", rig)
+            parts.append(df)
+            item = res.setdefault(rig, {}).setdefault(data, {})
+            item[name] = {
+                f"segment_{seg}": g.mean_abs.tolist()
+                for seg, g in df[df.segment != "all"].groupby("segment")
+            }
+            if data == "test split":
+                sh = regression_shares(q_hat - q, q)
+                sh.insert(0, "networks", name)
+                sh.insert(0, "rig", rig)
+                shares.append(sh)
+                res[rig].setdefault("regression_R2", {})[name] = {
+                    f"{r.segment}.{r.axis}": {"own": r.own, "below": r.below}
+                    for r in sh.itertuples()
+                }
+    if not parts:
+        return pd.DataFrame(), pd.DataFrame(), {}
+    return (
+        pd.concat(parts, ignore_index=True),
+        pd.concat(shares, ignore_index=True) if shares else pd.DataFrame(),
+        {"earth_chain_vs_truth": res},
+    )

@@ -322,9 +322,15 @@ class RigModel:
         """What the training did: rows, split, each network's epochs and stop."""
         from hallnb.learn.strainnet import training_rows_text
 
+        earth = getattr(self.net, "earth", None)
         lines = [
             f"{self.rig.name}: {len(self.B)} valid training rows, split "
             f"{self.split.sizes()}, networks at {self.path}",
+            *(
+                [f"  the Earth's field along the chain removed: E = {1e6 * earth} uT (base frame)"]
+                if earth is not None
+                else []
+            ),
             f"  {training_rows_text(self.training_rows)}",
         ]
         for i, net in enumerate(self.net.nets):
@@ -346,6 +352,8 @@ def train_rig(
     quick: bool = True,
     epochs: int | None = None,
     time_limit: float = TRAIN_TIME_LIMIT_S,
+    earth: bool | None = None,
+    save: bool = True,
     **train_options: Any,
 ) -> RigModel:
     """Notebook 04's step: one strain network per sensor on the rig's training takes.
@@ -353,8 +361,12 @@ def train_rig(
     The valid rows of the training takes (in the order of their names) are concatenated
     and split in time order 70/15/15 (:func:`hallnb.learn.strainnet.train_strainnet`); those
     whose label is flagged (``label_ok`` false) are left out of the training and
-    validation blocks (docs/strainnet.md). The set is saved to :attr:`RigOutputs.model`
-    with the rig and takes it was trained on.
+    validation blocks (docs/strainnet.md). With several segments the networks remove the
+    Earth's field that the segments below turn at each sensor
+    (:func:`hallnb.learn.earth.train_earth_chain`, docs/strainnet.md: the best of the
+    methods measured there); with one there is nothing below a sensor and they are the
+    paper's. The set is saved to :attr:`RigOutputs.model` with the rig and takes it was
+    trained on.
 
     Parameters
     ----------
@@ -371,6 +383,11 @@ def train_rig(
         Most epochs per network; None: :func:`training_budget`.
     time_limit : float
         Safety net per network (s).
+    earth : bool, optional
+        Compensate the Earth's field along the chain; None: with more than one segment.
+        False gives the paper's networks (3-10-8-6-3 on the measured field).
+    save : bool
+        Save the set to :attr:`RigOutputs.model` (where notebook 05 loads it).
     **train_options
         To :class:`hallnb.learn.strainnet.TrainOptions`.
 
@@ -379,6 +396,7 @@ def train_rig(
     RigModel
     """
     from hallnb.data.tables import table_arrays
+    from hallnb.learn.earth import train_earth_chain
     from hallnb.learn.strainnet import (
         StrainNet,
         StrainNetSet,
@@ -404,7 +422,10 @@ def train_rig(
         f"training {rig.manipulator.n_segments} network(s) of {rig.name}: at most {n_epochs} epochs"
     )
     options = {"seed": seed, "epochs": n_epochs, "time_limit": time_limit, **train_options}
-    net, split = train_strainnet(B, q, train_rows=label_ok, **options)
+    if earth if earth is not None else rig.manipulator.n_segments > 1:
+        net, split = train_earth_chain(B, q, rig.manipulator, label_ok=label_ok, **options)
+    else:
+        net, split = train_strainnet(B, q, train_rows=label_ok, **options)
     if isinstance(net, StrainNet):
         net = StrainNetSet([net])
     trained_on = {  # which rig and takes; for a simulated take its device (hallnb live)
@@ -416,8 +437,9 @@ def train_rig(
     for n in net.nets:
         n.metadata["trained_on"] = dict(trained_on)
     path = rig_outputs(rig, out_dir).model
-    path.parent.mkdir(parents=True, exist_ok=True)
-    net.save(path)
+    if save:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        net.save(path)
     counts = training_row_counts(label_ok, split)
     takes = tuple((name, len(p.t)) for name, p in zip(names, parts))
     return RigModel(rig, net, path, split, t, B, q, label_ok, flagged, counts, takes, options)

@@ -106,7 +106,7 @@ class Headline:
         """The rig the number is of (1 or 3 segments), None for one of any run."""
         if self.key.startswith("one_segment."):
             return 1
-        if self.key.startswith(("three_segments.", "table3.")):
+        if self.key.startswith(("three_segments", "table3.")):
             return 3
         return None
 
@@ -117,6 +117,13 @@ _TABLE3_NOTE = (
     "are nearer the clamped base and much smaller. Our cells are the mean Euclidean error "
     "per marker (docs/reconstruct.md; RMSE and max are in tables/05_table3_*); the paper's "
     "header says MSE, but its values read as millimetres of distance."
+)
+
+_PER_SEGMENT_NOTE = (
+    "Per segment: the paper pools the three segments' errors. A sensor on segment 2 or 3 is "
+    "turned by the segments below it and sees the Earth's field turn with them; the pipeline's "
+    "networks remove that (hallnb.learn.earth), the paper's do not (docs/strainnet.md, "
+    "'The Earth's field along the chain')."
 )
 
 #: Every headline number of the paper (SPEC section 8, values from :mod:`hallnb.paper`),
@@ -182,6 +189,40 @@ HEADLINES: tuple[Headline, ...] = (
         "rad/m",
         "04",
         STRAIN_AXIS_LABELS,
+    ),
+    *(
+        Headline(
+            f"three_segments.strain_error_mean_per_segment.segment_{i}",
+            f"three segments: mean absolute strain error, segment {i} (the pipeline's "
+            "networks: the Earth's field along the chain removed)",
+            [None, None, None],
+            "rad/m",
+            "04",
+            STRAIN_AXIS_LABELS,
+            note=_PER_SEGMENT_NOTE,
+        )
+        for i in (1, 2, 3)
+    ),
+    Headline(
+        "three_segments_paper_networks.strain_error_mean",
+        "three segments: mean absolute strain error, the paper's networks (no compensation)",
+        list(STRAIN_ERRORS["three segments"].mean_abs),
+        "rad/m",
+        "04",
+        STRAIN_AXIS_LABELS,
+        note=_PER_SEGMENT_NOTE,
+    ),
+    *(
+        Headline(
+            f"three_segments_paper_networks.strain_error_mean_per_segment.segment_{i}",
+            f"three segments: mean absolute strain error, segment {i}, the paper's networks",
+            [None, None, None],
+            "rad/m",
+            "04",
+            STRAIN_AXIS_LABELS,
+            note=_PER_SEGMENT_NOTE,
+        )
+        for i in (1, 2, 3)
     ),
     Headline(
         "one_segment.tip_error_mean",
@@ -319,6 +360,11 @@ FIGURE_CAPTIONS: tuple[tuple[str, str], ...] = (
     (
         "04_timeseries_*",
         "Predicted strains against the mocap ground truth over a test take (Fig. 7-8 style).",
+    ),
+    (
+        "04_earth_chain_*",
+        "Mean error per segment and axis against the labels, with the Earth's field along the "
+        "chain removed (the pipeline's networks) and without (the paper's).",
     ),
     (
         "04_strain_rate_*",

@@ -25,6 +25,7 @@ __all__ = [
     "CASES",
     "HEADLINE_TAKES",
     "Scored",
+    "earth_chain",
     "error_numbers",
     "headline",
     "rate_table",
@@ -176,6 +177,27 @@ def score(
     return scored, pd.concat(parts, ignore_index=True)
 
 
+def headline_take(rig: Rig, have: set[str]) -> str:
+    """Which of a rig's scored ``data`` gives the paper's number (:data:`HEADLINE_TAKES`,
+    else its test takes pooled, else its test split).
+
+    Parameters
+    ----------
+    rig : Rig
+    have : set of str
+        The rig's ``data`` of :func:`score`.
+
+    Returns
+    -------
+    str
+    """
+    names = HEADLINE_TAKES.get(rig.manipulator.n_segments, ())
+    found = next((n for n in names if n in have), None)
+    if found is None:
+        found = ALL_TEST if ALL_TEST in have else None
+    return found or next(iter(sorted(have - {"test split"})), "test split")
+
+
 def headline(rig: Rig, errors: pd.DataFrame) -> tuple[str, pd.DataFrame]:
     """The paper's number of a rig: its "new experiment" against the labels, pooled over
     segments (:data:`HEADLINE_TAKES`, else its test takes pooled).
@@ -193,12 +215,7 @@ def headline(rig: Rig, errors: pd.DataFrame) -> tuple[str, pd.DataFrame]:
     rows : pandas.DataFrame
         Index ``axis``; :func:`hallnb.learn.metrics.error_rows`' columns (rad/m).
     """
-    have = set(errors.loc[errors.rig == rig.name, "data"])
-    names = HEADLINE_TAKES.get(rig.manipulator.n_segments, ())
-    name = next((n for n in names if n in have), None)
-    data = name or (ALL_TEST if ALL_TEST in have else None)
-    if data is None:
-        data = next(iter(sorted(have - {"test split"})), "test split")
+    data = headline_take(rig, set(errors.loc[errors.rig == rig.name, "data"]))
     sel = errors[
         (errors.rig == rig.name)
         & (errors.data == data)
@@ -337,3 +354,82 @@ def rate_table(rigs: list[Rig], scored: dict) -> pd.DataFrame:
         df.insert(0, "rig", rig.name)
         parts.append(df)
     return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+
+
+def earth_chain(
+    rigs: list[Rig],
+    models: dict[str, pipeline.RigModel],
+    scored: dict[tuple[str, str], Scored],
+    out_dir: str | Path | None = None,
+) -> tuple[pd.DataFrame, dict[str, Any], dict[str, Any]]:
+    """The Earth's field along the chain: every multi-segment rig's networks (which remove
+    what the segments below turn, :func:`hallnb.learn.earth.train_earth_chain`) beside
+    the paper's networks trained on the same rows with the same options, per segment.
+
+    Parameters
+    ----------
+    rigs : list of Rig
+    models : dict
+        :func:`train`.
+    scored : dict
+        :func:`score`.
+    out_dir : str or Path, optional
+        The results root (notebook 03's tables).
+
+    Returns
+    -------
+    errors : pandas.DataFrame
+        ``rig``, ``data``, ``networks`` (``chain``: the pipeline's; ``paper``: without the
+        compensation), ``segment``, ``axis``, then :func:`hallnb.learn.metrics.error_rows`'
+        columns against the labels (rad/m); empty without a multi-segment rig.
+    paper_nets : dict
+        Rig name -> the paper's networks (for the truth section).
+    results : dict
+        ``earth_chain`` -> rig -> the fitted ``E`` (uT, base frame) and per ``data`` and
+        networks the mean error per segment (rad/m).
+    """
+    parts, paper_nets, res = [], {}, {}
+    for rig in rigs:
+        m = models[rig.name]
+        if rig.manipulator.n_segments < 2 or getattr(m.net, "earth", None) is None:
+            continue
+        opts = {k: v for k, v in m.options.items() if k not in ("seed", "epochs", "time_limit")}
+        print(f"{rig.name}: the paper's networks, without the compensation, for comparison")
+        paper_nets[rig.name] = pipeline.train_rig(
+            rig, pipeline.rig_tables(rig, out_dir), out_dir, seed=m.options["seed"],
+            epochs=m.options["epochs"], time_limit=m.options["time_limit"], earth=False,
+            save=False, **opts,
+        ).net  # fmt: skip
+        entry: dict[str, Any] = {"E_uT": (1e6 * np.asarray(m.net.earth)).tolist()}
+        for (r, data), sc in scored.items():
+            if r != rig.name:
+                continue
+            for name, q_hat in (("chain", sc.q_hat), ("paper", paper_nets[rig.name].predict(sc.B))):
+                df = error_rows({"mocap": (sc.q, q_hat, sc.flagged)}, unflagged=False,
+                                per_segment=True).drop(columns="case")  # fmt: skip
+                df.insert(0, "networks", name)
+                df.insert(0, "data", data)
+                df.insert(0, "rig", rig.name)
+                parts.append(df)
+                entry.setdefault(data, {})[name] = {
+                    f"segment_{seg}": g.mean_abs.tolist()
+                    for seg, g in df[df.segment != "all"].groupby("segment")
+                }
+        res[rig.name] = entry
+    errors = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+    out: dict[str, Any] = {"earth_chain": res} if res else {}
+    first = next((r for r in rigs if r.name in res and r.manipulator.n_segments == 3), None)
+    if first is not None:  # the paper's networks on the headline, for the report
+        data = headline_take(first, {d for r, d in scored if r == first.name})
+        sel = errors[(errors.rig == first.name) & (errors.data == data)]
+        pooled = sel[(sel.networks == "paper") & (sel.segment == "all")]
+        p = paper.STRAIN_ERRORS["three segments"]
+        src = first.source(tuple(t for t in first.test if data in (t.name, ALL_TEST)))
+        out["three_segments_paper_networks"] = {
+            "strain_error_mean": {
+                "ours": pooled.mean_abs.tolist(), "paper": list(p.mean_abs), "unit": "rad/m",
+                "source": src,
+            },
+            "strain_error_mean_per_segment": res[first.name][data]["paper"],
+        }  # fmt: skip
+    return errors, paper_nets, out
