@@ -8,6 +8,7 @@ where the markers sit decides whether eq. (7) can be solved at all (SPEC section
 
 from __future__ import annotations
 
+import difflib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,8 +21,12 @@ from hallnb.kernels.rod import Rod
 
 __all__ = [
     "DEFAULT_MARKER_LAYOUT",
+    "LENGTH_RANGE_M",
     "MANIPULATOR_FORMAT",
+    "MANIPULATOR_KEYS",
     "MARKER_LAYOUTS",
+    "MAX_OFFSET_M",
+    "MAX_STRAIN_LIMIT",
     "BodyOffset",
     "MagnetPlacement",
     "Manipulator",
@@ -30,6 +35,29 @@ __all__ = [
 
 #: The ``format`` field of ``manipulator.json`` (docs/data.md).
 MANIPULATOR_FORMAT = "hallnb-manipulator 1"
+#: The keys of ``manipulator.json``'s object; any other is refused (docs/data.md).
+MANIPULATOR_KEYS = (
+    "format",
+    "name",
+    "lengths_m",
+    "sensor_s_m",
+    "markers",
+    "base_body",
+    "tip_body",
+    "max_strain_rad_per_m",
+    "rigid_bodies",
+    "magnet_layout",
+)
+#: Segment lengths ``manipulator.json`` accepts (m): a millimetre to ten metres.
+LENGTH_RANGE_M = (1e-3, 10.0)
+#: Largest offset ``manipulator.json`` accepts (m): a marker's distance from its
+#: cross-section's centre, a rigid body's pivot from its rod frame, a magnet's size or
+#: distance from its sensor.
+MAX_OFFSET_M = 1.0
+#: Largest ``max_strain_rad_per_m`` accepted (rad/m): a bending radius of 1 mm.
+MAX_STRAIN_LIMIT = 1000.0
+#: Largest magnet polarization accepted (T); no permanent magnet reaches 1.6 T.
+MAX_POLARIZATION_T = 3.0
 
 
 # ------------------------------------------------------------------ JSON field checks
@@ -91,6 +119,40 @@ def _json_numbers(
     return tuple(
         _json_number(v, f"{where}[{i}]", each, minimum, strict) for i, v in enumerate(items)
     )
+
+
+def _refuse_unknown_keys(d: dict, known: tuple[str, ...] | list[str], where: str) -> None:
+    """An :class:`InputError` for every key of ``d`` not in ``known``, with the nearest
+    known key where one is close (a typo such as ``max_strain_rad_per_meter``)."""
+    extra = sorted(str(k) for k in set(d) - set(known))
+    if not extra:
+        return
+    hints = []
+    for k in extra:
+        near = difflib.get_close_matches(k, list(known), n=1, cutoff=0.6)
+        if near:
+            hints.append(f"did you mean {near[0]!r} for {k!r}?")
+    hint = f" ({' '.join(hints)})" if hints else ""
+    raise InputError(f"{where}unknown key(s) {extra}{hint}; expected {', '.join(known)}")
+
+
+def _within(value: float, where: str, what: str, lo: float, hi: float) -> float:
+    """``value`` if in ``[lo, hi]``, else an :class:`InputError` naming ``where``."""
+    if not lo <= value <= hi:
+        raise InputError(f"{where}: expected {what}, got {value:g}")
+    return value
+
+
+def _offset_norm(p: tuple[float, ...], where: str, what: str) -> None:
+    """An :class:`InputError` when the vector ``p`` (m) is longer than
+    :data:`MAX_OFFSET_M`."""
+    n = float(np.max(np.abs(p)))  # no overflow on 1e300
+    n = n if n > MAX_OFFSET_M else float(np.linalg.norm(p))
+    if n > MAX_OFFSET_M:
+        raise InputError(
+            f"{where}: expected {what} within {MAX_OFFSET_M:g} m, got {_show(list(p))} "
+            f"({n:.3g} m away)"
+        )
 
 
 def _json_str(d: dict, key: str, where: str, default: object, nullable: bool = False) -> object:
@@ -208,9 +270,7 @@ class BodyOffset:
         for key in ("R_body_to_frame", "p_m"):
             if key not in d:
                 raise InputError(f"{source}: missing key {key!r}")
-        extra = sorted(set(d) - {"R_body_to_frame", "p_m"})
-        if extra:
-            raise InputError(f"{source}: unknown key(s) {extra}; expected R_body_to_frame, p_m")
+        _refuse_unknown_keys(d, ("R_body_to_frame", "p_m"), f"{source}: ")
         rows = _json_list(d["R_body_to_frame"], f"{source}.R_body_to_frame", "3 rows")
         if len(rows) != 3:
             raise InputError(
@@ -221,6 +281,7 @@ class BodyOffset:
         if len(p) != 3:
             raise InputError(f"{source}.p_m: expected 3 numbers [x, y, z] (m), got {_show(p)}")
         pm = tuple(_json_number(v, f"{source}.p_m[{j}]", "a number (m)") for j, v in enumerate(p))
+        _offset_norm(pm, f"{source}.p_m", "the body's pivot")
         try:
             return cls(tuple(R), pm)
         except InputError as exc:
@@ -327,14 +388,22 @@ class MagnetPlacement:
         for key in MAGNET_KEYS[:4]:
             if key not in d:
                 raise InputError(f"{source}: missing key {key!r}")
-        extra = sorted(set(d) - set(MAGNET_KEYS))
-        if extra:
-            raise InputError(f"{source}: unknown key(s) {extra}; expected {', '.join(MAGNET_KEYS)}")
+        _refuse_unknown_keys(d, MAGNET_KEYS, f"{source}: ")
         values = {
             key: _json_number(d[key], f"{source}.{key}", "a number")
             for key in MAGNET_KEYS
             if key in d
         }
+        for key in ("d_m", "h_m", "diameter_m", "height_m"):
+            if key in values and values[key] > MAX_OFFSET_M:
+                raise InputError(
+                    f"{source}.{key}: expected at most {MAX_OFFSET_M:g} m, got {values[key]:g}"
+                )
+        if values.get("polarization_T", 0.0) > MAX_POLARIZATION_T:
+            raise InputError(
+                f"{source}.polarization_T: expected at most {MAX_POLARIZATION_T:g} T (N52 "
+                f"NdFeB is about 1.44 T), got {values['polarization_T']:g}"
+            )
         try:
             return cls(**values)
         except InputError as exc:
@@ -467,6 +536,7 @@ class MarkerLayout:
         for key in ("names", "s", "p_local"):
             if key not in d:
                 raise InputError(f"{source}: missing key {key!r}")
+        _refuse_unknown_keys(d, ("names", "s", "p_local"), f"{source}: ")
         names = _json_list(d["names"], f"{source}.names", "strings")
         for i, n in enumerate(names):
             if not isinstance(n, str):
@@ -480,6 +550,8 @@ class MarkerLayout:
         p_local = _json_triples(
             rows, f"{source}.p_local", "3 numbers [x, y, z] (m)", "a number (m)"
         )
+        for i, p in enumerate(p_local):
+            _offset_norm(p, f"{source}.p_local[{i}]", "a marker position in its cross-section")
         try:
             return cls(tuple(names), tuple(s), tuple(p_local))
         except InputError as exc:
@@ -753,6 +825,9 @@ class Manipulator:
             0.0,
             strict=True,
         )
+        lo, hi = LENGTH_RANGE_M
+        for i, v in enumerate(lengths):
+            _within(v, f"{where}lengths_m[{i}]", f"a segment length of {lo:g} to {hi:g} m", lo, hi)
         sensor_s = _json_numbers(
             d["sensor_s_m"],
             f"{where}sensor_s_m",
@@ -770,6 +845,14 @@ class Manipulator:
                 "a positive number (rad/m) or null",
                 0.0,
                 strict=True,
+            )
+            _within(
+                max_strain,
+                f"{where}max_strain_rad_per_m",
+                f"a positive number (rad/m) up to {MAX_STRAIN_LIMIT:g} (a bending radius of "
+                "1 mm), or null",
+                0.0,
+                MAX_STRAIN_LIMIT,
             )
         raw_bodies = d.get("rigid_bodies")
         bodies = {}
@@ -794,6 +877,8 @@ class Manipulator:
             )
         elif raw_magnets is not None:
             magnets = (MagnetPlacement.from_dict(raw_magnets, f"{where}magnet_layout"),)
+        # last, so that a field's own error (named) comes first
+        _refuse_unknown_keys(d, MANIPULATOR_KEYS, where)
         try:
             return cls(
                 lengths,

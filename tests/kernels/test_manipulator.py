@@ -228,3 +228,85 @@ def test_magnet_layout_is_checked(value, match):
     d = Manipulator.three_segment().to_dict()
     with pytest.raises(InputError, match=match):
         Manipulator.from_dict(dict(d, magnet_layout=value), source="rig/manipulator.json")
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "match"),
+    [
+        # a typo is refused with the key it was meant to be, not read as the default
+        (
+            '"tip_body": null',
+            '"tip_body": null, "max_strain_rad_per_meter": 20',
+            r"m.json: unknown key\(s\) \['max_strain_rad_per_meter'\] \(did you mean "
+            r"'max_strain_rad_per_m' for 'max_strain_rad_per_meter'\?\); expected format, name",
+        ),
+        ('"tip_body": null', '"tip_body": null, "colour": 1', r"unknown key\(s\) \['colour'\];"),
+        (
+            '"p_local"',
+            '"p_locals": [], "p_local"',
+            r"markers: unknown key\(s\) \['p_locals'\] \(did",
+        ),
+        # values beyond any rig, each named with its field
+        (
+            "[0.08, 0.08, 0.08]",
+            "[0.08, 0.08, 1e300]",
+            r"m.json: lengths_m\[2\]: expected a segment length of 0.001 to 10 m, got 1e\+300",
+        ),
+        ("[0.08, 0.08, 0.08]", "[0.08, 0.0001, 0.08]", r"lengths_m\[1\]: .* got 0.0001"),
+        (
+            "[[0, 0.012, 0]]",
+            "[[0, 1e6, 0]]",
+            r"markers.p_local\[0\]: expected a marker position in its cross-section within 1 m,"
+            r" got \[0.0, 1000000.0, 0.0\] \(1e\+06 m away\)",
+        ),
+        (
+            '"tip_body": null',
+            '"tip_body": null, "max_strain_rad_per_m": 1e9',
+            r"max_strain_rad_per_m: expected a positive number \(rad/m\) up to 1000 .*got 1e\+09",
+        ),
+        (
+            '"tip_body": null',
+            '"tip_body": null, "rigid_bodies": {"Base": {"R_body_to_frame": '
+            '[[1, 0, 0], [0, 1, 0], [0, 0, 1]], "p_m": [0, 1e300, 0]}}',
+            r"rigid_bodies.Base.p_m: expected the body's pivot within 1 m, "
+            r"got \[0.0, 1e\+300, 0.0\]",
+        ),
+        (
+            '"tip_body": null',
+            '"tip_body": null, "rigid_bodies": {"Base": {"R_body_to_frame": '
+            '[[1, 0, 0], [0, 1, 0], [0, 0, 1]], "pm": [0, 0, 0]}}',
+            r"rigid_bodies.Base: missing key 'p_m'",
+        ),
+    ],
+)
+def test_load_refuses_unknown_keys_and_values_beyond_any_rig(tmp_path, old, new, match):
+    path = tmp_path / "m.json"
+    path.write_text(GOOD.replace(old, new, 1))
+    assert path.read_text() != GOOD
+    with pytest.raises(InputError, match=match):
+        Manipulator.load(path)
+
+
+@pytest.mark.parametrize(
+    ("value", "match"),
+    [
+        (dict(MAGNET, theta=3), r"unknown key\(s\) \['theta'\] \(did you mean 'theta_deg'"),
+        (dict(MAGNET, d_m=5.0), r"magnet_layout.d_m: expected at most 1 m, got 5"),
+        (dict(MAGNET, polarization_T=40.0), r"polarization_T: expected at most 3 T"),
+    ],
+)
+def test_magnet_layout_names_typos_and_absurd_values(value, match):
+    d = Manipulator.three_segment().to_dict()
+    with pytest.raises(InputError, match=match):
+        Manipulator.from_dict(dict(d, magnet_layout=value), source="rig/manipulator.json")
+
+
+def test_the_limits_keep_every_rig_hallnb_writes(tmp_path):
+    from hallnb.rig.sim import make_device
+
+    for seg in (1, 3):
+        man = make_device(seg, 0).manipulator
+        assert Manipulator.load(man.save(tmp_path / f"{seg}.json")) == man
+    for layout in MARKER_LAYOUTS.values():
+        man = Manipulator.three_segment(markers=layout)
+        assert Manipulator.load(man.save(tmp_path / "m.json")) == man
