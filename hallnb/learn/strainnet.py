@@ -38,6 +38,7 @@ import io
 import json
 import time
 import warnings
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -79,6 +80,13 @@ FORMAT_VERSION = 1
 
 _MAGIC = "hallnb-strainnet"
 _MAGIC_SET = "hallnb-strainnet-set"
+#: Largest model file read (bytes): a network set of tens of networks with long training
+#: histories is well under a megabyte.
+MAX_MODEL_FILE_BYTES = 64 << 20
+#: Largest member of a model file, as declared in the zip directory and as read (bytes).
+MAX_MODEL_MEMBER_BYTES = 16 << 20
+#: Most members a model file may have (five arrays per network, a header, a checksum).
+MAX_MODEL_MEMBERS = 1000
 _DTYPE = torch.float64
 
 
@@ -1041,6 +1049,13 @@ class StrainNet:
         opt = _options(options, overrides)
         B_train, q_train, B_val, q_val = _fit_frames(B_train, q_train, B_val, q_val, opt)
         xs, ys = MinMaxScaler.fit(B_train), MinMaxScaler.fit(q_train)
+        flat = np.flatnonzero(~(xs.xmin < xs.xmax))
+        if flat.size:
+            raise InputError(
+                f"B_train: field axis {'xyz'[int(flat[0])]} never changes over the "
+                f"{len(B_train)} training frames (always {xs.xmin[flat[0]]:g} T): the network "
+                "cannot learn from it (a sensor axis stuck, or clipped)"
+            )
 
         def t(a: np.ndarray) -> torch.Tensor:
             return torch.as_tensor(np.ascontiguousarray(a), dtype=_DTYPE)
@@ -1189,9 +1204,25 @@ class StrainNet:
         if theta.shape != (net.n_params,) or any(
             a.shape != (3,) for a in (xs.xmin, xs.xmax, ys.xmin, ys.xmax)
         ):
+            shapes = {
+                k: arrays[f"{prefix}{k}"].shape
+                for k in ("theta", "x_min", "x_max", "y_min", "y_max")
+            }
             raise ModelFileError(
-                f"{src}: expected {net.n_params} weights for hidden={net.hidden} and (3,)"
-                f" scaling arrays, got {theta.shape}"
+                f"{src}: expected {net.n_params} weights ({prefix}theta) for "
+                f"hidden={net.hidden} and (3,) scaling arrays, got shapes {shapes}"
+            )
+        bad = np.flatnonzero(~(xs.xmin < xs.xmax))
+        if bad.size:
+            raise ModelFileError(
+                f"{src}: {prefix}x_min and {prefix}x_max: expected the training range of "
+                f"the field, x_min < x_max on every axis, got x_min {xs.xmin.tolist()} and "
+                f"x_max {xs.xmax.tolist()} (axis {'xyz'[int(bad[0])]})"
+            )
+        if np.any(ys.xmin > ys.xmax):
+            raise ModelFileError(
+                f"{src}: {prefix}y_min and {prefix}y_max: expected the training range of the "
+                f"strains, y_min <= y_max, got {ys.xmin.tolist()} and {ys.xmax.tolist()}"
             )
         net._set(torch.as_tensor(theta, dtype=_DTYPE), xs, ys)
         return net
@@ -1722,6 +1753,12 @@ def _read(path: str | Path, magic: str | None) -> tuple[dict[str, np.ndarray], d
     path = Path(path)
     data = _load_npz(path)
     header_json, header, stored = _header(path, data, magic)
+    for k, a in data.items():
+        if a.dtype.kind != "f":
+            raise ModelFileError(
+                f"{path}: array {k!r}: expected real floating-point weights and scaling "
+                f"(float64, as StrainNet.save writes), got dtype {a.dtype}"
+            )
     try:
         digest = _digest(data, header_json)
     except (TypeError, ValueError) as exc:
@@ -1743,16 +1780,30 @@ def _read(path: str | Path, magic: str | None) -> tuple[dict[str, np.ndarray], d
 
 def _load_npz(path: Path) -> dict[str, np.ndarray]:
     """Every array of the ``.npz`` file ``path`` (no pickle); :class:`ModelFileError` if
-    it is missing, unreadable or not an ``.npz`` with a header and a checksum."""
+    it is missing, unreadable, larger than the limits or not an ``.npz`` with a header
+    and a checksum.
+
+    Nothing is read beyond the limits before it is checked: the file's size
+    (:data:`MAX_MODEL_FILE_BYTES`), the number of members (:data:`MAX_MODEL_MEMBERS`),
+    each member's uncompressed size as the zip directory declares it and as it is read
+    (:data:`MAX_MODEL_MEMBER_BYTES`, a bounded read), and each array's size as its
+    ``.npy`` header declares it against the bytes that are there."""
     if not path.is_file():
         raise ModelFileError(f"{path}: no such file")
     try:
+        size = path.stat().st_size
+        if size > MAX_MODEL_FILE_BYTES:
+            raise ModelFileError(
+                f"{path}: {size} bytes, more than a strain-network file has (at most "
+                f"{MAX_MODEL_FILE_BYTES} bytes)"
+            )
         raw = path.read_bytes()
     except OSError as exc:
         raise ModelFileError(f"{path}: cannot read the file ({exc})") from exc
     try:
-        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
+        data = _npz_members(path, raw)
+    except ModelFileError:
+        raise
     except Exception as exc:
         # A damaged zip or .npy header fails in many ways: zipfile raises BadZipFile,
         # NotImplementedError (an unknown compression method) or RuntimeError (the
@@ -1767,6 +1818,64 @@ def _load_npz(path: Path) -> dict[str, np.ndarray]:
     return data
 
 
+def _npz_members(path: Path, raw: bytes) -> dict[str, np.ndarray]:
+    """The arrays of the zip archive ``raw``, each read with the limits of
+    :func:`_load_npz`."""
+    with zipfile.ZipFile(io.BytesIO(raw)) as zf:
+        infos = zf.infolist()
+        if len(infos) > MAX_MODEL_MEMBERS:
+            raise ModelFileError(
+                f"{path}: {len(infos)} members, more than a strain-network file has (at "
+                f"most {MAX_MODEL_MEMBERS})"
+            )
+        for info in infos:
+            if info.file_size > MAX_MODEL_MEMBER_BYTES:
+                raise ModelFileError(
+                    f"{path}: member {info.filename!r} declares {info.file_size} bytes "
+                    f"uncompressed, more than a strain-network file holds (at most "
+                    f"{MAX_MODEL_MEMBER_BYTES}); refused before reading it"
+                )
+        data = {}
+        for info in infos:
+            with zf.open(info) as fh:
+                blob = fh.read(MAX_MODEL_MEMBER_BYTES + 1)
+            if len(blob) > MAX_MODEL_MEMBER_BYTES:
+                raise ModelFileError(
+                    f"{path}: member {info.filename!r} holds more than "
+                    f"{MAX_MODEL_MEMBER_BYTES} bytes uncompressed (its directory entry says "
+                    f"{info.file_size})"
+                )
+            name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+            data[name] = _npy_array(path, info.filename, blob)
+    return data
+
+
+def _npy_array(path: Path, member: str, blob: bytes) -> np.ndarray:
+    """The array of one ``.npy`` member, its header checked against its bytes (no pickle,
+    no allocation of what the header merely claims)."""
+    fh = io.BytesIO(blob)
+    version = np.lib.format.read_magic(fh)
+    if version == (1, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+    elif version == (2, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+    else:
+        raise ModelFileError(f"{path}: member {member!r}: .npy format {version} not read")
+    if dtype.hasobject:
+        raise ModelFileError(f"{path}: member {member!r}: expected numbers, got Python objects")
+    count = 1
+    for n in shape:
+        count *= int(n)
+    have = len(blob) - fh.tell()
+    if count * dtype.itemsize != have:
+        raise ModelFileError(
+            f"{path}: member {member!r}: its header declares shape {shape} of {dtype} "
+            f"({count * dtype.itemsize} bytes), the member holds {have}"
+        )
+    arr = np.frombuffer(blob, dtype=dtype, count=count, offset=fh.tell()).copy()
+    return arr.reshape(shape, order="F" if fortran else "C")
+
+
 def _header(path: Path, data: dict[str, np.ndarray], magic: str | None) -> tuple[str, dict, str]:
     """The JSON text, the parsed header and the stored checksum, popped from ``data``;
     checks the magic (the kind ``magic`` if given) and the format version."""
@@ -1776,6 +1885,8 @@ def _header(path: Path, data: dict[str, np.ndarray], magic: str | None) -> tuple
         header = json.loads(header_json)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModelFileError(f"{path}: unreadable header ({exc})") from exc
+    except RecursionError as exc:
+        raise ModelFileError(f"{path}: unreadable header (JSON nested too deep)") from exc
     if not isinstance(header, dict) or header.get("magic") not in (_MAGIC, _MAGIC_SET):
         raise ModelFileError(f"{path}: not a hallnb strain-network file (wrong magic)")
     if header.get("format_version") != FORMAT_VERSION:

@@ -439,7 +439,7 @@ def _zip_header_bytes(data: bytes) -> list[int]:
 
 #: Outcome of the bit-flip test below for the file of ``_small_net`` (docs/strainnet.md,
 #: "File format"): cases, clear ModelFileError, loads that gave the same weights.
-BITFLIP_COUNTS = (8056, 4209, 3847)
+BITFLIP_COUNTS = (8056, 4265, 3791)
 
 
 def test_every_bit_flip_in_the_zip_structure_is_caught_or_harmless(tmp_path) -> None:
@@ -510,3 +510,115 @@ def test_non_finite_weights_are_refused_at_save(tmp_path) -> None:
     nets = StrainNetSet([_small_net(), net])
     with pytest.raises(InputError, match=r"set\.npz: refusing to save array 'net1/theta'"):
         nets.save(tmp_path / "set.npz")
+
+
+def _arrays_and_header(path) -> tuple[dict, str]:
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    header_json = arrays.pop("__header__").tobytes().decode()
+    arrays.pop("__sha256__")
+    return arrays, header_json
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "match"),
+    [
+        ("theta", lambda a: a.astype(np.complex128) + 1j, r"array 'theta': expected real float"),
+        ("theta", lambda a: np.rint(a * 10).astype(np.int64), r"'theta': .*got dtype int64"),
+        ("x_min", lambda a: a.astype(np.int32), r"array 'x_min': .*got dtype int32"),
+        ("theta", lambda a: a[:-1], r"expected 31 weights \(theta\) for hidden=\(4,\)"),
+        (
+            "x_max",
+            lambda a: np.zeros((3, 1)),
+            r"\(3,\) scaling arrays, got shapes .*'x_max': \(3, 1\)",
+        ),
+    ],
+)
+def test_weights_of_the_wrong_kind_are_refused_even_with_a_recomputed_checksum(
+    tmp_path, key, value, match
+) -> None:
+    arrays, header_json = _arrays_and_header(_small_net().save(tmp_path / "net.npz"))
+    arrays[key] = value(arrays[key])
+    bad = tmp_path / "bad.npz"
+    with warnings.catch_warnings():  # the checksum of complex numbers drops their imaginary part
+        warnings.simplefilter("ignore", np.exceptions.ComplexWarning)
+        _write_unchecked(bad, arrays, header_json)
+    with pytest.raises(ModelFileError, match=rf"bad\.npz: .*{match}"):
+        load_strainnet(bad)
+
+
+def test_a_scaling_without_a_range_is_refused(tmp_path) -> None:
+    arrays, header_json = _arrays_and_header(_small_net().save(tmp_path / "net.npz"))
+    arrays["x_max"] = arrays["x_min"].copy()
+    bad = tmp_path / "flat.npz"
+    _write_unchecked(bad, arrays, header_json)
+    with pytest.raises(ModelFileError, match=r"flat\.npz: x_min and x_max: expected .*x_min < x"):
+        StrainNet.load(bad)
+    arrays, header_json = _arrays_and_header(_small_net().save(tmp_path / "net.npz"))
+    arrays["y_min"], arrays["y_max"] = arrays["y_max"], arrays["y_min"]
+    _write_unchecked(bad, arrays, header_json)
+    with pytest.raises(ModelFileError, match=r"y_min and y_max: expected .*y_min <= y_max"):
+        StrainNet.load(bad)
+    # and a network is never trained (and saved) on a field axis that does not change
+    B, q = _data(200, seed=2)
+    B[:, 1] = 1e-3
+    with pytest.raises(InputError, match=r"B_train: field axis y never changes"):
+        StrainNet().fit(B, q, epochs=1)
+
+
+def test_a_header_nested_too_deep_is_a_clear_error(tmp_path, capsys) -> None:
+    from hallnb.face.cli import main
+
+    deep = '{"magic": ' + "[" * 100_000 + "]" * 100_000 + "}"
+    path = tmp_path / "deep.npz"
+    np.savez(
+        path,
+        __header__=np.frombuffer(deep.encode(), dtype=np.uint8),
+        __sha256__=np.frombuffer(b"0" * 64, dtype=np.uint8),
+    )
+    with pytest.raises(ModelFileError, match=r"deep\.npz: unreadable header \(JSON nested too"):
+        load_strainnet(path)
+    assert main(["live", "--port", "hallsim://?segments=1", "--model", str(path)]) == 1
+    assert "hallnb live: error: --model " in capsys.readouterr().err
+
+
+def test_a_compressed_member_is_refused_before_it_is_inflated(tmp_path) -> None:
+    import tracemalloc
+
+    good = _small_net().save(tmp_path / "net.npz")
+    bomb = tmp_path / "bomb.npz"
+    with zipfile.ZipFile(good) as src, zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            dst.writestr(info.filename, src.read(info))
+        with dst.open("pad.npy", "w", force_zip64=True) as fh:  # 400 MB of zeros
+            np.lib.format.write_array_header_1_0(
+                fh, {"descr": "<f8", "fortran_order": False, "shape": (50_000_000,)}
+            )
+            block = bytes(1 << 20)
+            for _ in range(400):
+                fh.write(block)
+    assert bomb.stat().st_size < 2 << 20
+    tracemalloc.start()
+    try:
+        with pytest.raises(
+            ModelFileError,
+            match=r"bomb\.npz: member 'pad.npy' declares 4\d+ "
+            r"bytes uncompressed, .*refused before reading it",
+        ):
+            load_strainnet(bomb)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 20 << 20, peak
+    # an .npy header that claims more than its member holds allocates nothing either
+    claim = tmp_path / "claim.npz"
+    with zipfile.ZipFile(good) as src, zipfile.ZipFile(claim, "w") as dst:
+        for info in src.infolist():
+            dst.writestr(info.filename, src.read(info))
+        buf = io.BytesIO()
+        np.lib.format.write_array_header_1_0(
+            buf, {"descr": "<f8", "fortran_order": False, "shape": (10**12,)}
+        )
+        dst.writestr("huge.npy", buf.getvalue())
+    with pytest.raises(ModelFileError, match=r"member 'huge.npy': its header declares shape"):
+        load_strainnet(claim)
