@@ -232,7 +232,7 @@ def test_design_cli_counts_and_values(tmp_path, capsys):
     from hallnb.face.cli import main
 
     out = tmp_path / "g.csv"
-    common = ["--n-per-axis", "3", "--workers", "1", "--quiet", "-o", str(out)]
+    common = ["--n-per-axis", "3", "--workers", "1", "--quiet", "--force", "-o", str(out)]
     assert main(["design", "--h-count", "1", "--d-mm", "6.0", "--theta-deg", "65", *common]) == 0
     df = pd.read_csv(out)
     assert df.h_mm.tolist() == [2.25] and df.d_mm.tolist() == [6.0]  # a count, the middle
@@ -240,8 +240,10 @@ def test_design_cli_counts_and_values(tmp_path, capsys):
     assert main(["design", "--h-mm", "1.5", "--d-mm", "4", "--theta-deg", "90", *common]) == 1
     said = capsys.readouterr().out
     assert "1 infeasible" in said and "no feasible design" in said
-    assert main(["design", "--h-count", "0", *common]) == 1
-    assert "--h-count: expected at least 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # refused by the argument parser
+        main(["design", "--h-count", "0", *common])
+    assert exc.value.code == 2
+    assert "--h-count: expected an integer 1 to 1000, got '0'" in capsys.readouterr().err
 
 
 def test_design_cli_rejects_a_worker_count_below_one(tmp_path, capsys):
@@ -249,8 +251,10 @@ def test_design_cli_rejects_a_worker_count_below_one(tmp_path, capsys):
 
     out = tmp_path / "g.csv"
     argv = ["design", "--h-count", "1", "--d-count", "1", "--theta-count", "1", "--quiet"]
-    assert main([*argv, "--n-per-axis", "3", "--workers", "0", "-o", str(out)]) == 1
-    assert "--workers: expected at least 1 process, got 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # refused by the argument parser
+        main([*argv, "--n-per-axis", "3", "--workers", "0", "-o", str(out)])
+    assert exc.value.code == 2
+    assert "--workers: expected an integer 1 to 1024, got '0'" in capsys.readouterr().err
     assert not out.exists()
 
 

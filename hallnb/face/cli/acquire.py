@@ -6,6 +6,10 @@
 Writes ``<out>/serial.log`` (raw bytes, synced every 0.5 s) and ``serial.summary.json``;
 prints a live progress line to stderr. Ctrl-C, SIGTERM and SIGHUP end the take with the
 log closed and the summary written (exit status 130, 143, 129: 128 + the signal).
+Nothing recorded is ever overwritten: a folder whose ``serial.log`` already holds a take
+is refused unless ``--append``, which adds this recording after it (read back as a board
+reset; each board session is aligned on its own) and keeps the earlier summaries in the
+new one (``previous_runs``).
 """
 
 from __future__ import annotations
@@ -13,14 +17,24 @@ from __future__ import annotations
 import argparse
 import sys
 
+from hallnb.errors import InputError
+from hallnb.face.cli._args import integer, real
 from hallnb.rig.board.driver import DEFAULT_BAUD
 from hallnb.rig.board.recorder import (
+    LOG_NAME,
     Interrupted,
     Progress,
     check_take_folder,
     interrupt_on_signals,
     record,
 )
+
+#: Longest recording (s): a week.
+MAX_RECORD_S = 604800.0
+#: Baud rates the command takes.
+BAUD_RANGE = (300, 4_000_000)
+#: Longest banner and stall timeouts (s).
+MAX_TIMEOUT_S = 3600.0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -30,11 +44,41 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__.split("\n\n")[0],
     )
     p.add_argument("--port", required=True, help="device (/dev/ttyACM0, COM3) or pyserial URL")
-    p.add_argument("--seconds", type=float, required=True, help="duration to record (s)")
-    p.add_argument("--out", required=True, help="take folder (serial.log is appended to)")
-    p.add_argument("--baud", type=int, default=DEFAULT_BAUD, help=f"default {DEFAULT_BAUD}")
-    p.add_argument("--banner-timeout", type=float, default=5.0, help="seconds (default 5)")
-    p.add_argument("--stall-timeout", type=float, default=2.0, help="seconds (default 2)")
+    p.add_argument(
+        "--seconds",
+        type=real(0.0, MAX_RECORD_S, "s", low_open=True),
+        required=True,
+        help=f"duration to record, above 0 to {MAX_RECORD_S:g} s (a week)",
+    )
+    p.add_argument(
+        "--out",
+        required=True,
+        help="take folder; one whose serial.log holds a take is refused unless --append",
+    )
+    p.add_argument(
+        "--append",
+        action="store_true",
+        help="add this recording after the serial.log already in --out (a second board "
+        "session, read back as a board reset)",
+    )
+    p.add_argument(
+        "--baud",
+        type=integer(*BAUD_RANGE),
+        default=DEFAULT_BAUD,
+        help=f"{BAUD_RANGE[0]} to {BAUD_RANGE[1]} (default {DEFAULT_BAUD})",
+    )
+    p.add_argument(
+        "--banner-timeout",
+        type=real(0.0, MAX_TIMEOUT_S, "s", low_open=True),
+        default=5.0,
+        help=f"seconds, above 0 to {MAX_TIMEOUT_S:g} (default 5)",
+    )
+    p.add_argument(
+        "--stall-timeout",
+        type=real(0.0, MAX_TIMEOUT_S, "s", low_open=True),
+        default=2.0,
+        help=f"seconds, above 0 to {MAX_TIMEOUT_S:g} (default 2)",
+    )
     p.add_argument("--no-reset", action="store_true", help="never toggle DTR")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)
@@ -50,6 +94,13 @@ def _show(p: Progress) -> None:
 
 def run(args: argparse.Namespace) -> int:
     out = check_take_folder(args.out, "--out")
+    log = out / LOG_NAME
+    if log.is_file() and log.stat().st_size > 0 and not args.append:
+        raise InputError(
+            f"--out {out}: {LOG_NAME} already holds a recording ({log.stat().st_size} bytes); "
+            "pass --append to add this one after it (read back as a board reset), or choose "
+            "another folder"
+        )
     try:
         try:
             with interrupt_on_signals():

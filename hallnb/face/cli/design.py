@@ -7,12 +7,23 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from hallnb.errors import InputError
+from hallnb.face.cli._args import check_output_file, integer, real
 from hallnb.physics.mlx90393 import ANALOG_RANGE_T
 
 if TYPE_CHECKING:
     import pandas as pd
 
     from hallnb.physics.design import Interpretation
+
+
+#: Largest count of an axis of the grid (``--h-count``, ...).
+MAX_COUNT = 1000
+#: Largest offset or gap (mm) ``--h-mm`` and ``--d-mm`` take.
+MAX_GEOMETRY_MM = 100.0
+#: Largest ``--n-per-axis`` (its cube of strain samples per design).
+MAX_N_PER_AXIS = 101
+#: Largest ``--workers``.
+MAX_WORKERS = 1024
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -47,25 +58,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _add_grid_options(p: argparse.ArgumentParser) -> None:
     """``--h-count`` / ``--h-mm`` and the same for d and theta: the grid's axes."""
-    for name, (lo, hi), unit, n in (
-        ("h", (1.5, 3.0), "mm", 4),
-        ("d", (4.0, 6.0), "mm", 5),
-        ("theta", (10.0, 90.0), "deg", 9),
+    for name, (lo, hi), unit, n, (vlo, vhi) in (
+        ("h", (1.5, 3.0), "mm", 4, (0.0, MAX_GEOMETRY_MM)),
+        ("d", (4.0, 6.0), "mm", 5, (0.0, MAX_GEOMETRY_MM)),
+        ("theta", (10.0, 90.0), "deg", 9, (0.0, 90.0)),
     ):
         g = p.add_mutually_exclusive_group()
         g.add_argument(
             f"--{name}-count",
-            type=int,
+            type=integer(1, MAX_COUNT),
             metavar="N",
-            help=f"how many values of {name}, evenly spread over Table I's [{lo:g}, {hi:g}] "
-            f"{unit} (default {n})",
+            help=f"how many values of {name} (1 to {MAX_COUNT}), evenly spread over Table I's "
+            f"[{lo:g}, {hi:g}] {unit} (default {n})",
         )
         g.add_argument(
             f"--{name}-{unit}",
-            type=float,
+            type=real(vlo, vhi, unit, low_open=name != "theta"),
             nargs="+",
             metavar="V",
-            help=f"the values of {name} themselves, in {unit} (instead of --{name}-count)",
+            help=f"the values of {name} themselves, in {unit} "
+            f"({'above ' if name != 'theta' else ''}{vlo:g} to {vhi:g}; instead of "
+            f"--{name}-count)",
         )
         p.set_defaults(**{f"{name}_default": n})
 
@@ -73,7 +86,10 @@ def _add_grid_options(p: argparse.ArgumentParser) -> None:
 def _add_model_options(p: argparse.ArgumentParser) -> None:
     """``--n-per-axis`` and ``--interpretation``: how Omega is evaluated."""
     p.add_argument(
-        "--n-per-axis", type=int, default=11, help="strain samples per axis (default 11)"
+        "--n-per-axis",
+        type=integer(2, MAX_N_PER_AXIS),
+        default=11,
+        help=f"strain samples per axis, 2 to {MAX_N_PER_AXIS} (default 11)",
     )
     p.add_argument(
         "--interpretation",
@@ -88,10 +104,11 @@ def _add_compute_options(p: argparse.ArgumentParser) -> None:
     """``--workers`` and ``--scheduler``: where the designs are evaluated."""
     p.add_argument(
         "--workers",
-        type=int,
+        type=integer(1, MAX_WORKERS),
         default=None,
         metavar="N",
-        help="processes (default: all cores); with --scheduler local, the local cluster's workers",
+        help=f"processes, 1 to {MAX_WORKERS} (default: all cores); with --scheduler local, the "
+        "local cluster's workers",
     )
     p.add_argument(
         "--scheduler",
@@ -109,8 +126,10 @@ def _add_output_options(p: argparse.ArgumentParser) -> None:
         "--output",
         type=Path,
         default=Path("design_grid.csv"),
-        help="CSV file to write (default design_grid.csv)",
+        help="CSV file to write (default design_grid.csv); checked before the search, an "
+        "existing one is refused unless --force",
     )
+    p.add_argument("--force", action="store_true", help="replace an existing --output file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -133,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
     axes = _grid_axes(args)
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers: expected at least 1 process, got {args.workers}")
+    check_output_file(args.output, "--output", args.force)  # before the search, not after
     with _pool(args.scheduler, args.workers) as ex:
         df = design.grid_search(
             axes["h"],

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hallnb.errors import HallnbError, InputError
+from hallnb.face.cli._args import integer, real
 from hallnb.rig.board.driver import DEFAULT_BAUD
 
 if TYPE_CHECKING:
@@ -134,8 +135,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="manipulator.json of the rod (default: the simulated device's with hallsim://)",
     )
-    p.add_argument("--seconds", type=float, default=None, help="stop after this long (s)")
-    p.add_argument("--every", type=int, default=10, help="show every N-th frame (default 10)")
+    p.add_argument(
+        "--seconds",
+        type=real(0.0, 604800.0, "s", low_open=True),
+        default=None,
+        help="stop after this long, above 0 to 604800 s (default: when the port closes)",
+    )
+    p.add_argument(
+        "--every",
+        type=integer(1, 10**6),
+        default=10,
+        help="show every N-th frame, 1 to 1000000 (default 10)",
+    )
     p.add_argument("--plot", action="store_true", help="plot with matplotlib (needs a display)")
     p.add_argument("--baud", type=int, default=DEFAULT_BAUD, help=f"default {DEFAULT_BAUD}")
     p.add_argument("--banner-timeout", type=float, default=5.0, help="seconds (default 5)")

@@ -3,9 +3,21 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
-from hallnb.rig.sim import PROGRAMS, default_seconds, simulate
+from hallnb.errors import InputError
+from hallnb.face.cli._args import integer, real, span
+from hallnb.rig.board.recorder import check_take_folder
+from hallnb.rig.sim import PROGRAMS, default_seconds, make_device, parse_faults, simulate_take
+from hallnb.rig.sim.files import TAKE_FILES, write_take
+from hallnb.rig.sim.take import MAX_TAKE_S, MIN_TAKE_S
+
+#: Largest seed the command line takes (``--seed``, ``--device-seed``).
+MAX_SEED = 2**32 - 1
+#: From this length on (s) the command says how long it will take before it starts.
+LONG_TAKE_S = 600.0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -20,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             + ", ".join(PROGRAMS[1])
             + "; three segments "
             + ", ".join(PROGRAMS[3])
-            + "."
+            + ". A folder that already holds a take is refused unless --force."
         ),
     )
     p.add_argument(
@@ -38,12 +50,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--seconds",
-        type=float,
+        type=real(MIN_TAKE_S, MAX_TAKE_S, "s"),
         default=None,
-        help="take length in s (default: 300 / 1500 for train, the schedule for tests)",
+        help=f"take length, {span(MIN_TAKE_S, MAX_TAKE_S, 's')} (the whole take is held in "
+        "memory, about 0.6 MB per second of a three-segment take; default: 300 / 1500 for "
+        "train, the schedule for tests)",
     )
-    p.add_argument("--seed", type=int, default=0, help="take seed (motion, noise, faults)")
-    p.add_argument("--device-seed", type=int, default=0, help="device seed (fabrication)")
+    p.add_argument(
+        "--seed",
+        type=integer(0, MAX_SEED),
+        default=0,
+        help=f"take seed (motion, noise, faults), 0 to {MAX_SEED} (default 0)",
+    )
+    p.add_argument(
+        "--device-seed",
+        type=integer(0, MAX_SEED),
+        default=0,
+        help=f"device seed (fabrication), 0 to {MAX_SEED} (default 0)",
+    )
     p.add_argument(
         "--faults",
         default="",
@@ -56,27 +80,80 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=2,
         help="serial protocol of serial.log: 2 (CRC-16, default) or 1 (XOR-8, as old takes)",
     )
-    p.add_argument("--out", required=True, help="take folder to write")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="take folder to write (created; one that holds a take is refused unless --force)",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help=f"replace the take files ({', '.join(TAKE_FILES)}) of a folder that has them",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
 
+def check_out(out: str, force: bool) -> Path:
+    """The take folder ``--out``, checked before anything is simulated.
+
+    Parameters
+    ----------
+    out : str
+        The folder given.
+    force : bool
+        Whether take files already there may be replaced.
+
+    Returns
+    -------
+    Path
+        The folder (it may not exist yet).
+
+    Raises
+    ------
+    InputError
+        ``out`` is empty, a file or under one, or (without ``force``) holds a take.
+    """
+    path = check_take_folder(out, "--out")
+    there = [n for n in TAKE_FILES if (path / n).exists()] if path.is_dir() else []
+    if there and not force:
+        raise InputError(
+            f"--out {path}: already holds a take ({', '.join(there)}); pass --force to "
+            "replace it, or choose another folder"
+        )
+    return path
+
+
 def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
+    out = check_out(args.out, args.force)
+    if args.program not in PROGRAMS[args.segments]:
+        raise InputError(
+            f"--program: expected one of {', '.join(PROGRAMS[args.segments])} for "
+            f"{args.segments} segment(s), got {args.program!r}"
+        )
     seconds = args.seconds
-    if seconds is None and args.program in PROGRAMS.get(args.segments, ()):
+    if seconds is None:
         seconds = default_seconds(args.program, args.segments)
-    out = simulate(
-        segments=args.segments,
-        program=args.program,
-        seconds=seconds,
-        seed=args.seed,
-        device_seed=args.device_seed,
-        out=args.out,
-        faults=args.faults,
-        progress=not args.quiet,
+    faults = parse_faults(args.faults)
+    if seconds >= LONG_TAKE_S and not args.quiet:
+        print(
+            f"hallnb simulate: {seconds:g} s of take, about {seconds / 60 * 1.5:.0f} s of "
+            "computing on an idle core (1.5 s per minute of take; progress below)",
+            file=sys.stderr,
+            flush=True,
+        )
+    device = make_device(args.segments, args.device_seed)
+    take = simulate_take(
+        device,
+        args.program,
+        seconds,
+        args.seed,
+        faults,
         protocol=args.protocol,
+        progress=not args.quiet,
     )
+    write_take(take, out)
     print(
         f"hallnb simulate: wrote {out} ({args.segments} segment(s), program {args.program},"
         f" {seconds:g} s) in {time.perf_counter() - t0:.1f} s"

@@ -85,6 +85,24 @@ def check_take_folder(out: object, name: str = "out") -> Path:
     return path
 
 
+def _previous_runs(path: Path) -> list:
+    """The summaries in an existing ``serial.summary.json``: its ``previous_runs`` and
+    itself (oldest first); one that cannot be read is kept as its text."""
+    if not path.is_file():
+        return []
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError, RecursionError):
+        try:
+            return [{"unreadable_summary": path.read_text(errors="replace")}]
+        except OSError:
+            return []
+    if not isinstance(old, dict):
+        return [{"unreadable_summary": old}]
+    runs = old.pop("previous_runs", [])
+    return [*(runs if isinstance(runs, list) else [runs]), old]
+
+
 class Recorder:
     """Append-only, regularly synced writer of ``<out>/serial.log``.
 
@@ -194,9 +212,15 @@ class Recorder:
         self._last_sync = time.monotonic()
 
     def write_summary(self, summary: dict[str, object]) -> Path:
-        """Write ``serial.summary.json`` (atomically: a temporary file, then rename)."""
+        """Write ``serial.summary.json`` (atomically: a temporary file, then rename).
+
+        The summary of an earlier recording into the same log (appended) is kept in the
+        new one, under ``previous_runs`` (oldest first)."""
         path = self.out / SUMMARY_NAME
         tmp = path.with_suffix(".json.tmp")
+        previous = _previous_runs(path)
+        if previous:
+            summary = {**summary, "previous_runs": previous}
         try:
             tmp.write_text(json.dumps(summary, indent=2) + "\n")
             os.replace(tmp, path)

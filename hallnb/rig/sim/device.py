@@ -247,6 +247,12 @@ def make_device(segments: int, device_seed: int = 0, **overrides: object) -> Sim
     SimDevice
         The rig as built, its imperfections drawn in a fixed order from ``device_seed``.
     """
+    if (
+        isinstance(device_seed, bool)
+        or not isinstance(device_seed, (int, np.integer))
+        or device_seed < 0
+    ):
+        raise InputError(f"device_seed: expected a non-negative integer, got {device_seed!r}")
     params = _device_params(segments, overrides)
     rng = np.random.default_rng([int(device_seed), 0xDE71CE])
     man = _nominal_manipulator(params)

@@ -359,9 +359,12 @@ def make_motion(
             f"segment(s), got {program!r}"
         )
     natural = default_seconds(program, n_segments)
-    duration = float(natural if seconds is None else seconds)
-    if not duration > 0:
-        raise InputError(f"seconds: expected > 0, got {seconds!r}")
+    try:
+        duration = float(natural if seconds is None else seconds)
+    except (TypeError, ValueError, OverflowError):
+        duration = float("nan")
+    if not 0 < duration < np.inf:
+        raise InputError(f"seconds: expected a finite duration > 0 (s), got {seconds!r}")
     if program == "train":
         shape = (n_segments, 3, TRAIN_N_SINES)
         lo, hi = np.log(TRAIN_BAND_HZ[0]), np.log(TRAIN_BAND_HZ[1])

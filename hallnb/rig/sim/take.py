@@ -27,10 +27,24 @@ from hallnb.rig.sim.serialstream import (
     world_base_pose,
 )
 
-__all__ = ["SimTake", "board_clock", "first_frame", "simulate_take"]
+__all__ = [
+    "MAX_TAKE_S",
+    "MIN_TAKE_S",
+    "SimTake",
+    "board_clock",
+    "check_seed",
+    "first_frame",
+    "simulate_take",
+]
 
 #: Mocap frames per computation block.
 MOCAP_BLOCK = 10_000
+#: Shortest take :func:`simulate_take` writes (s): 100 mocap frames, 90 sensor lines.
+MIN_TAKE_S = 1.0
+#: Longest take :func:`simulate_take` writes (s): an hour, 2.4 times the paper's longest
+#: (1500 s); the whole take is held in memory (about 0.6 MB per second of a three-segment
+#: take, 2 GB for an hour; docs/simulator.md).
+MAX_TAKE_S = 3600.0
 #: Strain-field samples per segment kept in the truth (at x = 1/8, 3/8, 5/8, 7/8).
 FIELD_SAMPLES = 4
 TAKE_FORMAT = "hallnb-sim-take 1"
@@ -95,6 +109,25 @@ class SimTake:
     def t_us(self) -> np.ndarray:
         """micros() stamps as printed (uint32, wrapped)."""
         return self.truth["sensor_t_us"] % (1 << 32)
+
+
+def check_seed(seed: object, name: str) -> int:
+    """A seed as an ``int``: a non-negative integer (not a bool, not a float).
+
+    Parameters
+    ----------
+    seed : object
+        The value given.
+    name : str
+        What it is, named in the error.
+
+    Returns
+    -------
+    int
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"{name}: expected a non-negative integer, got {seed!r}")
+    return int(seed)
 
 
 def board_clock(device: SimDevice, seed: int) -> BoardClock:
@@ -509,10 +542,16 @@ def simulate_take(
     """
     if not isinstance(device, SimDevice):
         raise InputError(f"device: expected a SimDevice (make_device), got {type(device).__name__}")
+    seed = check_seed(seed, "seed")
     faults = SerialFaults() if faults is None else faults
     protocol = check_protocol(protocol)
     prog = _tqdm_progress if progress else _no_progress
     motion = make_motion(program, device.n_segments, seconds, np.random.default_rng([int(seed), 1]))
+    if not MIN_TAKE_S <= motion.duration <= MAX_TAKE_S:
+        raise InputError(
+            f"seconds: expected a take of {MIN_TAKE_S:g} to {MAX_TAKE_S:g} s, "
+            f"got {motion.duration:g}"
+        )
     grid = make_grid(device)
     clock = board_clock(device, seed)
     serial, truth, n_keep = _sensor_stream(
