@@ -175,3 +175,102 @@ def test_lab_needs_a_checkout_and_a_port_number(tmp_path, capsys):
         main(["lab", "--port", "0"])
     assert exc.value.code == 2
     assert "expected a port number 1-65535, got '0'" in capsys.readouterr().err
+
+
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (Linux /proc)."""
+    from pathlib import Path
+
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    from pathlib import Path
+
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_lab_keeps_its_token_off_the_command_line_and_stops_on_sighup(tmp_path):
+    import json
+    import queue
+    import signal
+    import socket
+    import threading
+    import time
+    import urllib.request
+    from pathlib import Path
+    from urllib.parse import parse_qs, urlparse
+
+    import pytest
+
+    if not Path("/proc/self/cmdline").exists():
+        pytest.skip("needs Linux /proc")
+    port = _free_port()
+    log = (tmp_path / "lab.log").open("w")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hallnb", "lab", "--no-browser", "--port", str(port)],
+        stdout=subprocess.PIPE,
+        stderr=log,
+        text=True,
+        env=_lab_env(tmp_path),
+        start_new_session=True,
+    )
+    lines = queue.Queue()
+    reader = threading.Thread(target=lambda: [lines.put(ln) for ln in proc.stdout], daemon=True)
+    reader.start()
+    try:
+        url = None
+        while url is None:
+            line = lines.get(timeout=180)
+            if line.startswith("URL: "):
+                url = line.split(" ", 1)[1].strip()
+        token = parse_qs(urlparse(url).query)["token"][0]
+        (server,) = _children(proc.pid)
+        for pid in (proc.pid, server):  # what `ps` shows any user
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().decode()
+            assert token not in cmdline, cmdline
+        base = f"http://127.0.0.1:{port}"
+        assert _get(f"{base}/api/status", token)[0] == 200
+        request = urllib.request.Request(
+            f"{base}/api/kernels",
+            data=json.dumps({"name": "python3"}).encode(),
+            headers={"Authorization": f"token {token}", "Content-Type": "application/json"},
+            method="POST",
+        )
+        with urllib.request.urlopen(request, timeout=60) as r:
+            assert r.status == 201
+        kernels = [c for c in _children(server) if _alive(c)]
+        assert kernels, "no kernel process started"
+        proc.send_signal(signal.SIGHUP)  # the terminal closed
+        code = proc.wait(timeout=90)
+        # before the cleanup below kills whatever is left of the process group
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline and (_alive(server) or any(_alive(k) for k in kernels)):
+            time.sleep(0.2)
+        left = [pid for pid in (server, *kernels) if _alive(pid)]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        reader.join(timeout=10)
+        if not reader.is_alive():
+            proc.stdout.close()
+        log.close()
+    assert code == 0, (tmp_path / "lab.log").read_text()[-2000:]
+    assert "hallnb lab: stopped (SIGHUP)" in (tmp_path / "lab.log").read_text()
+    assert not left, f"JupyterLab ({server}) or its kernels ({kernels}) still run: {left}"
+    with socket.socket() as s:
+        assert s.connect_ex(("127.0.0.1", port)) != 0, "the server still answers"

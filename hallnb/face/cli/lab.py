@@ -7,8 +7,13 @@ Starts ``python -m jupyterlab`` on ``notebooks/`` of the checkout that holds the
 (an editable install, ``pip install -e .``), on 127.0.0.1 only, waits until the server
 answers and prints its URL with the access token. The notebooks' kernel ``python3`` is
 this interpreter (``sys.executable -m ipykernel_launcher``), whatever other ``python3``
-kernels the machine has, and ``import hallnb`` finds this checkout. Ctrl-C stops the
-server and its kernels.
+kernels the machine has, and ``import hallnb`` finds this checkout. Ctrl-C, SIGTERM and
+SIGHUP (a closed terminal) stop the server and its kernels.
+
+The token reaches JupyterLab through its environment (``JUPYTER_TOKEN``, which
+jupyter_server's IdentityProvider reads), never its command line: any local user can
+read a process's command line (``ps``, ``/proc/PID/cmdline``), only its owner its
+environment.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ from hallnb.errors import HallnbError, InputError
 __all__ = [
     "checkout_notebooks",
     "lab_command",
+    "lab_env",
     "register",
     "run",
     "wait_for_server",
@@ -80,9 +86,10 @@ def write_kernel_spec(folder: str | Path, python: str | None = None) -> Path:
     return path
 
 
-def lab_command(notebook_dir: str | Path, port: int, token: str, browser: bool) -> list[str]:
+def lab_command(notebook_dir: str | Path, port: int, browser: bool) -> list[str]:
     """The command line of the JupyterLab server: localhost only, no port retries (the
-    printed URL is the server's), the given token; as root (a container) it allows root."""
+    printed URL is the server's); as root (a container) it allows root. The token is not
+    on it: :func:`lab_env` passes it."""
     cmd = [
         sys.executable,
         "-m",
@@ -91,13 +98,32 @@ def lab_command(notebook_dir: str | Path, port: int, token: str, browser: bool) 
         "--ServerApp.ip=127.0.0.1",
         f"--ServerApp.port={port}",
         "--ServerApp.port_retries=0",
-        f"--IdentityProvider.token={token}",
     ]
     if not browser:
         cmd.append("--no-browser")
     if hasattr(os, "geteuid") and os.geteuid() == 0:
         cmd.append("--ServerApp.allow_root=True")  # containers; localhost and a token only
     return cmd
+
+
+def lab_env(env: dict[str, str], token: str) -> dict[str, str]:
+    """``env`` with the server's token in ``JUPYTER_TOKEN``: jupyter_server's
+    IdentityProvider reads it when no token is configured (before ``JUPYTER_TOKEN_FILE``),
+    and a process's environment is readable by its owner alone, unlike its command line.
+
+    Parameters
+    ----------
+    env : dict of str to str
+        The environment to start JupyterLab with.
+    token : str
+        The access token.
+
+    Returns
+    -------
+    dict of str to str
+        A copy of ``env`` with ``JUPYTER_TOKEN`` set.
+    """
+    return {**env, "JUPYTER_TOKEN": token}
 
 
 def wait_for_server(
@@ -173,12 +199,19 @@ def _stop(proc: subprocess.Popen) -> None:
             proc.wait()
 
 
+#: The signals that stop the server: Ctrl-C, ``kill``, and a closed terminal (SIGHUP).
+STOP_SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
+)
+
+
 def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
+    raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Start JupyterLab, print its URL when it answers, stop it on Ctrl-C or SIGTERM."""
+    """Start JupyterLab, print its URL when it answers, stop it on Ctrl-C, SIGTERM or
+    SIGHUP."""
     if args.notebook_dir is None:
         notebooks = checkout_notebooks()
     else:
@@ -199,12 +232,14 @@ def run(args: argparse.Namespace) -> int:
                     [str(checkout), *filter(None, env.get("PYTHONPATH", "").split(os.pathsep))]
                 )
             )
-        # Ctrl-C and SIGTERM stop the server; SIGINT explicitly, since a shell that starts
-        # a command in the background leaves SIGINT ignored, and Python then never turns
-        # it into KeyboardInterrupt
-        previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGTERM, signal.SIGINT)}
+        # Ctrl-C, SIGTERM and SIGHUP stop the server and its kernels; SIGINT explicitly,
+        # since a shell that starts a command in the background leaves SIGINT ignored, and
+        # Python then never turns it into KeyboardInterrupt; SIGHUP (the terminal closed)
+        # would otherwise end this process alone and leave JupyterLab listening
+        previous = {sig: signal.signal(sig, _interrupt) for sig in STOP_SIGNALS}
         proc = subprocess.Popen(
-            lab_command(notebooks, args.port, token, browser=not args.no_browser), env=env
+            lab_command(notebooks, args.port, browser=not args.no_browser),
+            env=lab_env(env, token),
         )
         try:
             base = f"http://127.0.0.1:{args.port}"
@@ -214,9 +249,10 @@ def run(args: argparse.Namespace) -> int:
             print("Ctrl-C stops the server and its kernels.", flush=True)
             try:
                 status = proc.wait()
-            except KeyboardInterrupt:
+            except KeyboardInterrupt as exc:
                 _stop(proc)
-                print("hallnb lab: stopped", file=sys.stderr)
+                why = f" ({exc})" if str(exc) and str(exc) != "SIGINT" else ""
+                print(f"hallnb lab: stopped{why}", file=sys.stderr)
                 return 0
             return 0 if status == 0 else 1
         finally:
