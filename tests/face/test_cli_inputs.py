@@ -147,3 +147,23 @@ def test_acquire_appends_only_when_asked_and_keeps_every_summary(tmp_path, capsy
         summary,
         {k: v for k, v in now.items() if k != "previous_runs"},
     ]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "said"),
+    [
+        ({"seconds": 1e-9}, r"seconds: expected a take of 1 to 3600 s, got 1e-09"),
+        ({"seconds": 1e9}, r"seconds: expected a take of 1 to 3600 s, got 1e\+09"),
+        ({"seconds": float("inf")}, r"seconds: expected a finite duration > 0 \(s\), got inf"),
+        ({"seed": -1}, r"seed: expected a non-negative integer, got -1"),
+        ({"seed": 1.5}, r"seed: expected a non-negative integer, got 1.5"),
+    ],
+)
+def test_the_simulator_refuses_what_the_command_line_refuses(kwargs, said):
+    from hallnb.errors import InputError
+    from hallnb.rig.sim import make_device, simulate_take
+
+    with pytest.raises(InputError, match=said):
+        simulate_take(make_device(1, 0), "train", **{"seconds": 2.0, **kwargs})
+    with pytest.raises(InputError, match=r"device_seed: expected a non-negative integer, got -1"):
+        make_device(1, -1)
