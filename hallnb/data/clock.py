@@ -92,6 +92,15 @@ class ClockMap:
         Board time of the take's first sensor line (s), so that
         :attr:`first_line_mocap_s` gives the offset in a form that does not depend on how
         long the board had been running.
+    holdout_misfit : float
+        A field model's misfit on data it was not fitted to, at the map: the take is cut
+        into :data:`HOLDOUT_BLOCKS` contiguous blocks of equal duration, an affine model
+        of the field in the strains (per sensor, its own segment's), fitted on the other
+        blocks, predicts each, and this is the median over the blocks of the fraction of
+        the (standardised) field's variance it leaves unexplained (NaN without features).
+        Near 0 when the field follows the tracked strains; about 1 (no better than the
+        field's mean) when what was fitted was a coincidence, the two files not of the same
+        take (:func:`~hallnb.data.takes.process_take` checks it).
     """
 
     offset: float
@@ -104,6 +113,7 @@ class ClockMap:
     method: str = "given"
     window_s: float = float("nan")
     t_board_first: float = float("nan")
+    holdout_misfit: float = float("nan")
 
     def to_mocap(self, t_board: np.ndarray) -> np.ndarray:
         """Mocap times of board times.
@@ -369,8 +379,13 @@ def _refine_by_field_model(
     tc = fit.tc
     line = a + b * (W[:, 0] - tc)
     resid = float(np.sqrt(np.mean((W[:, 1] - line) ** 2))) if len(W) else float("nan")
-    corr = _model_correlation(model, fit.tsub + a + b * (fit.tsub - tc), fit.Ysub)
-    return a - b * tc, b, resid, W, corr, se, source
+    tq = fit.tsub + a + b * (fit.tsub - tc)
+    corr = _model_correlation(model, tq, fit.Ysub)
+    affine = model if degree == HOLDOUT_DEGREE else _FieldModel(tm, feats, HOLDOUT_DEGREE, groups)
+    blocks = _holdout_blocks(affine, tq, fit.Ysub)
+    ok = np.isfinite(blocks[:, 0])
+    holdout = float(np.median(blocks[ok, 0] / blocks[ok, 1])) if ok.any() else float("nan")
+    return a - b * tc, b, resid, W, corr, se, source, holdout
 
 
 class _ModelLagFit:
@@ -453,12 +468,42 @@ def _coarse_model_offset(
     c_grid, n_grid = np.array([fit.cost(v, b, n_sub, with_rows=True) for v in grid]).T
     # a trial that overlaps the other stream in few samples fits them too easily
     c_grid[n_grid < 0.7 * np.max(n_grid)] = np.nan
-    if np.any(np.isfinite(c_grid)):
-        a = float(grid[np.nanargmin(c_grid)])
-    a = _search(lambda v: fit.cost(v, b, 4), a, min(search_s, 0.3), 0.05)
-    a = _search(lambda v: fit.cost(v, b, 2), a, 0.06, 0.01)
-    a = _search(lambda v: fit.cost(v, b), a, 0.01, 0.002)
-    return _search(lambda v: fit.cost(v, b), a, 0.002, 0.0004)
+    # the true minimum is narrow (tens of ms) and the grid's steps wide, so a broad false
+    # minimum can look lower on the grid than the true one: refine the best few
+    starts = _grid_minima(grid, c_grid, COARSE_CANDIDATES) or [a]
+    best, best_cost = a, np.inf
+    for a in starts:
+        a = _search(lambda v: fit.cost(v, b, 4), a, min(search_s, 0.3), 0.05)
+        a = _search(lambda v: fit.cost(v, b, 2), a, 0.06, 0.01)
+        a = _search(lambda v: fit.cost(v, b), a, 0.01, 0.002)
+        a = _search(lambda v: fit.cost(v, b), a, 0.002, 0.0004)
+        c = fit.cost(a, b)
+        if np.isfinite(c) and c < best_cost:
+            best, best_cost = a, c
+    return best
+
+
+#: Local minima of the coarse lag grid refined before the best is kept.
+COARSE_CANDIDATES = 3
+
+
+def _grid_minima(grid: np.ndarray, cost: np.ndarray, k: int) -> list[float]:
+    """The ``k`` lowest local minima of ``cost`` over the (sorted) trial lags ``grid``
+    (NaN: no trial), at least 0.3 s apart; empty where every trial is NaN."""
+    order = np.argsort(grid, kind="stable")
+    g, c = grid[order], np.where(np.isfinite(cost[order]), cost[order], np.inf)
+    if not np.any(np.isfinite(c)):
+        return []
+    left = np.concatenate([[np.inf], c[:-1]])
+    right = np.concatenate([c[1:], [np.inf]])
+    idx = np.flatnonzero(np.isfinite(c) & (c <= left) & (c <= right))
+    out: list[float] = []
+    for i in idx[np.argsort(c[idx], kind="stable")]:
+        if all(abs(g[i] - v) >= 0.3 for v in out):
+            out.append(float(g[i]))
+        if len(out) == k:
+            break
+    return out
 
 
 def _drift_is_seen(
@@ -522,6 +567,40 @@ def _model_correlation(model: _FieldModel, tq: np.ndarray, Y: np.ndarray) -> flo
     p = P[ok] - P[ok].mean(axis=0)
     den = float(np.sqrt(np.sum(y * y) * np.sum(p * p)))
     return float(np.sum(y * p) / den) if den > 0 else 0.0
+
+
+#: Contiguous blocks of the hold-out test of the field model (:func:`_holdout_blocks`).
+HOLDOUT_BLOCKS = 3
+#: Polynomial degree of the field model of the hold-out test: affine. A cubic model
+#: extrapolates wildly into a held-out block of a short take even for a take's own files
+#: (docs/groundtruth.md, "Are serial.log and motive.csv of the same take?").
+HOLDOUT_DEGREE = 1
+
+
+def _holdout_blocks(
+    model: _FieldModel, tq: np.ndarray, Y: np.ndarray, k: int = HOLDOUT_BLOCKS
+) -> np.ndarray:
+    """The field model's misfit on data it was not fitted to: the take (field ``Y (n, c)``,
+    standardised, at mocap times ``tq``) is cut into ``k`` contiguous blocks of equal
+    duration; the model is fitted on the other blocks and predicts each one. Rows
+    ``(sum of squared misfits, number of values)`` per block whose prediction exists
+    (NaN rows where a block could not be predicted)."""
+    out = np.full((k, 2), np.nan)
+    if tq.size < 2:
+        return out
+    edges = np.linspace(tq[0], tq[-1], k + 1)
+    blk = np.clip(np.searchsorted(edges, tq, side="right") - 1, 0, k - 1)
+    for j in range(k):
+        held = blk == j
+        try:
+            P = model.fit(tq[~held], Y[~held])
+        except InputError:  # too little overlap left to fit
+            continue
+        pred = _interp_rows(tq[held], model.t, P)
+        ok = np.all(np.isfinite(pred), axis=1) & np.all(np.isfinite(Y[held]), axis=1)
+        if ok.sum() >= 10:
+            out[j] = (float(np.sum((Y[held][ok] - pred[ok]) ** 2)), float(ok.sum() * Y.shape[1]))
+    return out
 
 
 def estimate_clock_map(
@@ -695,13 +774,23 @@ def _clock_by_field_model(
     fv, Bm, groups = _model_streams(ts, Bv, tm, features, feature_groups, feature_smooth_s)
     k = fv.shape[1] if groups is None else max(g[1].size for g in groups)
     deg = _default_degree(k) if degree is None else int(degree)
-    offset, drift, resid, W, corr, se, source = _refine_by_field_model(
+    offset, drift, resid, W, corr, se, source, holdout = _refine_by_field_model(
         ts, Bm, tm, fv, offset, degree=deg, groups=groups, window_s=window_s, **refine
     )
     ts0 = ts[0]
     win = float(np.clip((ts[-1] - ts0) / 6.0, 5.0, 30.0)) if window_s is None else window_s
     return ClockMap(
-        offset, drift, resid, W, corr, source, se, "field model", float(win), float(ts0)
+        offset,
+        drift,
+        resid,
+        W,
+        corr,
+        source,
+        se,
+        "field model",
+        float(win),
+        float(ts0),
+        holdout_misfit=holdout,
     )
 
 
@@ -923,6 +1012,8 @@ def write_clock_json(
         "window_s": _finite_or_none(clock.window_s),
         "window_lag_rms_ms": _finite_or_none(1e3 * clock.residual_s),
         "correlation": _finite_or_none(clock.correlation),
+        "holdout_misfit": _finite_or_none(clock.holdout_misfit),
+        **_sessions_doc(processed),
         "windows_columns": ["t_board_s", "lag_s", "score"],
         "windows": [[_finite_or_none(v) for v in row] for row in W],
     }
@@ -934,6 +1025,32 @@ def write_clock_json(
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("{\n" + ",\n".join(lines) + "\n}\n")
     return path
+
+
+def _sessions_doc(processed: object) -> dict:
+    """``{"board_sessions": [...]}`` for a processed take whose board was reset (one entry
+    per board session: where it starts, its samples and its own map), else ``{}``."""
+    sessions = getattr(processed, "sessions", ())
+    if len(sessions) < 2:
+        return {}
+    out = []
+    for s in sessions:
+        c = s.clock
+        entry = {"reset_line": s.line, "samples": int(s.rows.size), "span_s": float(s.span_s)}
+        if c is None:
+            entry["aligned"] = False
+        else:
+            entry.update(
+                aligned=True,
+                first_line_board_s=_finite_or_none(c.t_board_first),
+                first_line_motive_s=_finite_or_none(c.first_line_mocap_s),
+                offset_s=float(c.offset),
+                drift_ppm=float(c.drift_ppm),
+                correlation=_finite_or_none(c.correlation),
+                holdout_misfit=_finite_or_none(c.holdout_misfit),
+            )
+        out.append(entry)
+    return {"board_sessions": out}
 
 
 def _clock_number(doc: dict, key: str, path: Path, *, optional: bool = False) -> float:
@@ -1009,4 +1126,9 @@ def read_clock_json(path: str | Path) -> ClockMap:
         method=doc["method"],
         window_s=_clock_number(doc, "window_s", path, optional=True),
         t_board_first=_clock_number(doc, "first_line_board_s", path, optional=True),
+        holdout_misfit=(
+            _clock_number(doc, "holdout_misfit", path, optional=True)
+            if "holdout_misfit" in doc
+            else float("nan")  # a file written before it was recorded
+        ),
     )
