@@ -169,7 +169,7 @@ class TableArrays:
         the table does not flag its labels."""
         if self.label_status is None:
             return None
-        return np.all(np.isfinite(self.q.reshape(len(self.q), -1)), axis=1) & ~self.label_ok
+        return np.all(np.isfinite(self.q), axis=(1, 2)) & ~self.label_ok
 
 
 def _label_ok(df: pd.DataFrame) -> np.ndarray:

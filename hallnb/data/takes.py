@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -30,8 +31,16 @@ from hallnb.kernels.lie import inverse_se3
 from hallnb.kernels.manipulator import Manipulator
 
 __all__ = [
+    "BODY_SCALE_WARN",
+    "MARKER_SCALE_WARN",
+    "MAX_HOLDOUT_MISFIT",
     "MIN_CLOCK_CORRELATION",
+    "MIN_HOLDOUT_S",
+    "MIN_SESSION_S",
+    "SCALE_REFUSE",
     "WARN_CLOCK_CORRELATION",
+    "WARN_HOLDOUT_MISFIT",
+    "BoardSession",
     "ProcessedTake",
     "process_rig_takes",
     "process_take",
@@ -142,13 +151,13 @@ def training_table(
     for i in range(q.shape[1]):
         for a in range(3):
             cols[f"q{i + 1}_{a + 1}"] = q[:, i, a]
-    sensor_ok = np.all(np.isfinite(B.reshape(n, -1)), axis=1)
+    sensor_ok = np.all(np.isfinite(B), axis=(1, 2))
     if sensor_status is not None:
-        st = np.asarray(sensor_status).astype(np.uint8).reshape(n, -1)
+        st = np.asarray(sensor_status).astype(np.uint8).reshape(n, B.shape[1])
         for i in range(st.shape[1]):
             cols[f"st{i + 1}"] = st[:, i]
         sensor_ok &= np.all((st & 0x10) == 0, axis=1)  # ERROR bit (SPEC section 4)
-    truth_ok = np.all(np.isfinite(q.reshape(n, -1)), axis=1)
+    truth_ok = np.all(np.isfinite(q), axis=(1, 2))
     if fit_status is not None:
         cols["fit_status"] = np.asarray(fit_status).astype(np.int8)
     if fit_rms_m is not None:
@@ -194,6 +203,10 @@ class ProcessedTake:
     smoothed : SmoothedStrains or None
         The smoothed eq. (7) ground truth (:func:`hallnb.data.smoother.smooth_strains`)
         of marker takes (``ground_truth="per-frame"``: its per-frame form), else None.
+    sessions : tuple of BoardSession
+        The board sessions of ``serial.log`` (one, unless the board was reset during the
+        take; :class:`BoardSession`): where each starts, its clock map (None for one too
+        short to align, whose samples are left out of the table).
     """
 
     table: pd.DataFrame
@@ -202,6 +215,49 @@ class ProcessedTake:
     fit: MarkerFit | None
     counts: dict
     smoothed: object | None = None
+    sessions: tuple = ()
+
+
+@dataclass(frozen=True, eq=False)
+class BoardSession:
+    """The sensor lines between two resets of the board (``serial.log``, docs/data.md).
+
+    A reset (a second banner, or ``seq`` running backwards) restarts the board's
+    ``seq`` and ``micros()``, so each session has its own clock map to Motive's.
+
+    Attributes
+    ----------
+    rows : (k,) int array
+        The session's frames in the capture (``read_capture``'s order).
+    line : int or None
+        The 1-based line of ``serial.log`` where the reset that starts it is (its banner;
+        its first data line after a reset without one); None for the first session.
+    span_s : float
+        Board time from its first line to its last (s).
+    clock : ClockMap or None
+        Its clock map; None where it is too short to align (:data:`MIN_SESSION_S`).
+    """
+
+    rows: np.ndarray
+    line: int | None
+    span_s: float
+    clock: ClockMap | None = None
+
+    def where(self) -> str:
+        """``"board reset at line N"`` (or ``"the first board session"``).
+
+        Returns
+        -------
+        str
+        """
+        return (
+            "the first board session" if self.line is None else f"board reset at line {self.line}"
+        )
+
+
+#: Shortest board session (s) that :func:`process_take` aligns on its own after a reset;
+#: a shorter one is left out of the table with a warning.
+MIN_SESSION_S = 10.0
 
 
 def _nearest(t_src: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -214,31 +270,74 @@ def _nearest(t_src: np.ndarray, t: np.ndarray) -> np.ndarray:
 MIN_CLOCK_CORRELATION = 0.95
 #: Below this correlation :func:`process_take` warns (docs/groundtruth.md).
 WARN_CLOCK_CORRELATION = 0.98
+#: Above this hold-out misfit of the field model (:attr:`ClockMap.holdout_misfit`)
+#: :func:`process_take` refuses a take unless forced: its ``serial.log`` and ``motive.csv``
+#: are not of the same take (docs/groundtruth.md, measured on the simulator).
+MAX_HOLDOUT_MISFIT = 0.5
+#: Above this hold-out misfit :func:`process_take` warns.
+WARN_HOLDOUT_MISFIT = 0.3
+#: The hold-out misfit is checked on takes (board sessions) whose sensor lines and mocap
+#: frames both span at least this long (s); on shorter ones a take's own files fail it
+#: too (docs/groundtruth.md).
+MIN_HOLDOUT_S = 10.0
+#: The largest hold-out misfit of a take's own files measured on the simulator, and the
+#: smallest of the files of two takes whose motions are not alike (docs/groundtruth.md),
+#: quoted in the messages.
+RIGHT_HOLDOUT_MAX = 0.22
+WRONG_HOLDOUT_MIN = 0.57
 
 
 def _check_correlation(
-    clock: ClockMap, serial: Path, motive: Path, min_correlation: float, force: bool
+    clock: ClockMap,
+    serial: Path,
+    motive: Path,
+    min_correlation: float,
+    force: bool,
+    session: str = "",
+    max_holdout: float | None = None,
+    span_s: float = np.inf,
 ) -> None:
-    """Refuse (or, forced, warn about) a take whose field does not follow its strains."""
-    r = clock.correlation
-    if not np.isfinite(r) or r >= max(min_correlation, WARN_CLOCK_CORRELATION):
-        return
-    if r < min_correlation:
-        what = (
-            f"{serial} and {motive}: the field does not follow the tracked strains (expected "
-            f"a correlation of at least {min_correlation:g} of the field with its model in "
-            f"the strains at the clock map, got {r:.3f}); are the serial capture and the "
-            "mocap export of the same take?"
+    """Refuse (or, forced, warn about) a take whose field does not follow its strains, or
+    whose field model does not carry over from one part of the take to another (the two
+    files are not of the same take); warn where either is short of the usual."""
+    r, h = clock.correlation, clock.holdout_misfit
+    if span_s < MIN_HOLDOUT_S:  # too short for the test: a take's own files fail it too
+        h = float("nan")
+    h_max = MAX_HOLDOUT_MISFIT if max_holdout is None else max_holdout
+    refuse, warn = [], []
+    if np.isfinite(r) and r < min_correlation:
+        refuse.append(
+            f"the field does not follow the tracked strains (expected a correlation of at "
+            f"least {min_correlation:g} of the field with its model in the strains at the "
+            f"clock map, got {r:.3f})"
         )
+    elif np.isfinite(r) and r < WARN_CLOCK_CORRELATION:
+        warn.append(
+            f"the field follows the tracked strains less well than usual (correlation "
+            f"{r:.3f}, below {WARN_CLOCK_CORRELATION:g})"
+        )
+    holdout = (
+        f"an affine model of the field in the tracked strains, fitted on two thirds of the "
+        f"take, leaves {h:.0%} of the field's variance in the other third unexplained"
+    )
+    if np.isfinite(h) and h > h_max:
+        refuse.append(
+            f"{holdout} (expected at most {h_max:.0%}; on the simulator a take's own files "
+            f"leave at most {RIGHT_HOLDOUT_MAX:.0%}, the files of two takes {WRONG_HOLDOUT_MIN:.0%}"
+            " or more unless their motions are alike; docs/groundtruth.md)"
+        )
+    elif np.isfinite(h) and h > min(WARN_HOLDOUT_MISFIT, h_max):
+        warn.append(f"{holdout} (usually at most {WARN_HOLDOUT_MISFIT:.0%})")
+    if not refuse and not warn:
+        return
+    head = f"{serial}{session} and {motive}: "
+    if refuse:
+        what = head + "; ".join(refuse + warn) + ": are they of the same take?"
         if not force:
             raise InputError(f"{what} process_take(..., force=True) processes it anyway")
         what += " Processed anyway (force=True)."
     else:
-        what = (
-            f"{serial} and {motive}: the field follows the tracked strains less well than "
-            f"usual (correlation {r:.3f}, below {WARN_CLOCK_CORRELATION:g}); check that "
-            "they are of the same take"
-        )
+        what = head + "; ".join(warn) + "; check that they are of the same take"
     warnings.warn(what, HallnbWarning, stacklevel=3)
 
 
@@ -275,6 +374,7 @@ def process_take(
     clock_max_strain: float = 60.0,
     length_units: str | None = None,
     min_correlation: float = MIN_CLOCK_CORRELATION,
+    max_holdout_misfit: float = MAX_HOLDOUT_MISFIT,
     force: bool = False,
     drift_ppm: float | None = None,
     drift_from: str | None = None,
@@ -303,12 +403,19 @@ def process_take(
     the take (a clamp that does not move; less noise). ``length_units`` is the unit of a
     ``motive.csv`` without a ``Length Units`` key (:func:`hallnb.data.mocap.read_motive`).
 
-    The estimated clock map's :attr:`ClockMap.correlation` (the field against its model
-    in the tracked strains) tells whether ``serial.log`` and ``motive.csv`` are of the
-    same take: below ``min_correlation`` (default :data:`MIN_CLOCK_CORRELATION`, 0.95)
-    the take is refused with an :class:`~hallnb.errors.InputError` naming both files,
-    unless ``force``; below :data:`WARN_CLOCK_CORRELATION` (0.98), or forced, a
-    :class:`~hallnb.errors.HallnbWarning` is given. A ``clock`` passed in is not checked.
+    The estimated clock map tells whether ``serial.log`` and ``motive.csv`` are of the
+    same take: its :attr:`ClockMap.correlation` (the field against its model in the
+    tracked strains) below ``min_correlation`` (default :data:`MIN_CLOCK_CORRELATION`,
+    0.95), or its :attr:`ClockMap.holdout_misfit` (an affine model fitted on two thirds of
+    the take predicting the third) above ``max_holdout_misfit`` (default
+    :data:`MAX_HOLDOUT_MISFIT`, 0.5), and the take is refused with an
+    :class:`~hallnb.errors.InputError` naming both files, unless ``force``; below
+    :data:`WARN_CLOCK_CORRELATION` (0.98), above :data:`WARN_HOLDOUT_MISFIT` (0.3), or
+    forced, a :class:`~hallnb.errors.HallnbWarning` is given. A ``clock`` passed in is not
+    checked. A board reset splits ``serial.log`` into sessions aligned and checked one by
+    one (:class:`BoardSession`, docs/groundtruth.md); the take's lengths are checked
+    against the rig's first (bodies or markers at rest against ``manipulator.json``;
+    beyond a factor of 5 refused unless ``force``).
 
     ``drift_ppm`` (and ``drift_from``, the name of the take it was found on) is the board's
     clock drift from a longer take of the same rig, for a take too short to measure its own
@@ -347,8 +454,11 @@ def process_take(
         The unit of a ``motive.csv`` without ``Length Units``.
     min_correlation : float
         In ``[-1, 1]``: below it the take is refused.
+    max_holdout_misfit : float
+        At least 0: above it (:attr:`ClockMap.holdout_misfit`) the take is refused.
     force : bool
-        Process a take below ``min_correlation`` anyway (with a warning).
+        Process a take refused by the checks of its two files (``min_correlation``,
+        ``max_holdout_misfit``) or of its lengths against the rig anyway (with a warning).
     drift_ppm : float, optional
         The board's clock drift from a longer take (ppm).
     drift_from : str, optional
@@ -375,39 +485,202 @@ def process_take(
 
     take_dir = Path(take_dir)
     r_min = _checked_min_correlation(min_correlation)
+    try:
+        h_max = float(max_holdout_misfit)
+    except (TypeError, ValueError):
+        h_max = float("nan")
+    if not h_max >= 0:
+        raise InputError(f"max_holdout_misfit: expected a number >= 0, got {max_holdout_misfit!r}")
     if ground_truth not in ("smoothed", "per-frame"):
         raise InputError(f"ground_truth: expected 'smoothed' or 'per-frame', got {ground_truth!r}")
     man = _manipulator_of(take_dir, manipulator)
     mo = read_motive(take_dir / "motive.csv", length_units=length_units)
-    cap = read_capture(take_dir / "serial.log")
+    serial, motive = take_dir / "serial.log", take_dir / "motive.csv"
+    cap = read_capture(serial)
     t_board = np.asarray(cap.t_board_s, dtype=float)
     B = np.asarray(cap.B, dtype=float)
+    _check_sensor_samples(cap, B, serial)
+    sessions = _board_sessions(cap, t_board, serial)
+    if clock is not None and len(sessions) > 1:
+        raise InputError(
+            f"{serial}: {sessions[1].where()}: the board's clock restarted, so one given clock "
+            "map cannot map every line; process the take without clock= (each board session "
+            "is then aligned on its own)"
+        )
 
     g_base = _base_poses(mo, man.base_body, base)
     if man.markers is None:
         if man.tip_body is None:
             raise InputError(f"{take_dir}: manipulator has neither markers nor a tip body")
-        st = _tip_body_strains(mo, man, g_base, ref_s, take_dir)
+        st = _tip_body_strains(mo, man, g_base, ref_s, take_dir, bool(force))
     else:
         st = _marker_strains(
-            mo, man, g_base, ref_s, take_dir, fit_options, ground_truth, smooth_options
+            mo, man, g_base, ref_s, take_dir, fit_options, ground_truth, smooth_options, bool(force)
         )
-    if clock is None:
-        clock = _estimate_take_clock(
-            man, st, t_board, B, mo.time, clock_max_strain, drift_ppm, drift_from, clock_options
+    clock_args = (clock_max_strain, drift_ppm, drift_from, clock_options)
+    if len(sessions) > 1:
+        sessions = _align_sessions(
+            man,
+            st,
+            t_board,
+            B,
+            mo.time,
+            sessions,
+            clock_args,
+            (r_min, h_max),
+            bool(force),
+            serial,
+            motive,
         )
-        _check_correlation(
-            clock, take_dir / "serial.log", take_dir / "motive.csv", r_min, bool(force)
-        )
-    elif not np.isfinite(clock.t_board_first) and t_board.size:
-        clock = clock.with_first_line(float(t_board[0]))
-    table, n_missing = _table_on_board_clock(st, clock, t_board, B, mo.time, cap)
+        clock, rows, t_table, tq = _session_times(sessions, t_board)
+    else:
+        if clock is None:
+            clock = _estimate_take_clock(man, st, t_board, B, mo.time, *clock_args)
+            span = min(np.ptp(t_board), np.ptp(mo.time)) if mo.n_frames else 0.0
+            _check_correlation(clock, serial, motive, r_min, bool(force), "", h_max, span)
+        elif not np.isfinite(clock.t_board_first) and t_board.size:
+            clock = clock.with_first_line(float(t_board[0]))
+        sessions = (replace(sessions[0], clock=clock),)
+        rows, t_table, tq = np.arange(t_board.size), t_board, clock.to_mocap(t_board)
+    table, n_missing = _table_on_board_clock(st, tq, t_table, B[rows], mo.time, cap, rows)
+    if len(sessions) > 1:
+        table.insert(2, "board_session", _session_of_rows(sessions, rows))
     counts = _take_counts(st, table, t_board, mo.n_frames, n_missing, ground_truth)
+    counts["board_sessions"] = len(sessions)
+    counts["samples_left_out"] = int(t_board.size - rows.size)
     if out is not None:
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         table.to_parquet(out, index=False)
-    return ProcessedTake(table, clock, st.frame, st.fit, counts, st.smoothed)
+    return ProcessedTake(table, clock, st.frame, st.fit, counts, st.smoothed, tuple(sessions))
+
+
+def _check_sensor_samples(cap, B: np.ndarray, serial: Path) -> None:
+    """Refuse a capture without one sample to label: no data line, or every line with a
+    sensor's ERROR bit (SPEC section 4) or no field."""
+    n = int(B.shape[0])
+    if n == 0:
+        raise InputError(
+            f"{serial}: no intact data line (docs/data.md, serial.log): nothing to process"
+        )
+    err = np.any((np.asarray(cap.status) & 0x10) != 0, axis=1)
+    finite = np.all(np.isfinite(B), axis=(1, 2))
+    if not np.any(finite & ~err):
+        raise InputError(
+            f"{serial}: every one of its {n} data lines reports a sensor error (the ERROR bit "
+            f"0x10 of the status byte, SPEC section 4: {int(err.sum())} lines) or has no "
+            "field: no sample has a field to label; check the sensors' wiring and settings"
+        )
+
+
+def _board_sessions(cap, t_board: np.ndarray, serial: Path) -> list[BoardSession]:
+    """The capture cut at every board reset (``cap.segment`` changes), each session with
+    the line of ``serial.log`` where its reset is."""
+    seg = np.asarray(cap.segment)
+    n = seg.size
+    starts = np.flatnonzero(np.diff(seg) != 0) + 1 if n else np.zeros(0, int)
+    bounds = [0, *starts.tolist(), n]
+    lines = _reset_lines(cap, starts, serial) if starts.size else []
+    out = []
+    for i, (a, b) in enumerate(itertools.pairwise(bounds)):
+        span = float(t_board[b - 1] - t_board[a]) if b > a else 0.0
+        out.append(BoardSession(np.arange(a, b), None if i == 0 else lines[i - 1], span))
+    return out
+
+
+def _reset_lines(cap, starts: np.ndarray, serial: Path) -> list[int | None]:
+    """The 1-based line of ``serial.log`` of each reset before the frames ``starts``: the
+    last banner between the previous session's first line and the session's first data
+    line, or that data line itself (a reset whose banner was lost)."""
+    data = serial.read_bytes()
+    out: list[int | None] = []
+    pos = 0
+    for k in starts:
+        # the first frame of a session: seq and t_us as printed (unwrapping starts there)
+        at = data.find(b"$%d,%d," % (int(cap.seq[k]), int(cap.t_us[k])), pos)
+        if at < 0:
+            out.append(None)
+            continue
+        banner = data.rfind(b"# hallnb-fw", pos, at)
+        mark = banner if banner >= 0 else at
+        out.append(data.count(b"\n", 0, mark) + 1)
+        pos = at + 1
+    return out
+
+
+def _align_sessions(
+    man: Manipulator,
+    st: _MocapStrains,
+    t_board: np.ndarray,
+    B: np.ndarray,
+    t_mocap: np.ndarray,
+    sessions: list[BoardSession],
+    clock_args: tuple,
+    limits: tuple[float, float],
+    force: bool,
+    serial: Path,
+    motive: Path,
+) -> list[BoardSession]:
+    """Each board session's own clock map (docs/groundtruth.md, "Board resets"): sessions
+    of :data:`MIN_SESSION_S` or more are aligned on the mocap frames from where the
+    previous one ended; shorter ones are left out with a warning."""
+    done = []
+    lower = float(t_mocap[0])  # no session starts before the previous one ended
+    for s in sessions:
+        if s.span_s < MIN_SESSION_S:
+            warnings.warn(
+                f"{serial}: {s.where() if s.line is not None else 'before the first reset'}: "
+                f"the {s.span_s:.1f} s of sensor lines of this board session "
+                f"({s.rows.size} samples) are too short to align on their own (at least "
+                f"{MIN_SESSION_S:g} s) and are left out of the table",
+                HallnbWarning,
+                stacklevel=3,
+            )
+            done.append(s)
+            lower += s.span_s
+            continue
+        m0 = int(np.searchsorted(t_mocap, lower - 1.0))
+        if t_mocap.size - m0 < 10:
+            raise InputError(
+                f"{serial}: {s.where()}: {motive} ends before this board session starts"
+            )
+        sub = replace(st, q=st.q[m0:], motion=st.motion[m0:])
+        ts = t_board[s.rows]
+        cm = _estimate_take_clock(man, sub, ts, B[s.rows], t_mocap[m0:], *clock_args)
+        label = f" ({s.where()}, board session {len(done) + 1} of {len(sessions)})"
+        span = min(s.span_s, float(np.ptp(t_mocap)))
+        _check_correlation(cm, serial, motive, limits[0], force, label, limits[1], span)
+        done.append(replace(s, clock=cm))
+        lower = float(cm.to_mocap(ts[-1]))
+    if all(s.clock is None for s in done):
+        raise InputError(
+            f"{serial}: {sessions[1].where()}: no board session is long enough to align on "
+            f"its own (at least {MIN_SESSION_S:g} s; got "
+            f"{', '.join(f'{s.span_s:.1f}' for s in sessions)} s)"
+        )
+    return done
+
+
+def _session_times(
+    sessions: list[BoardSession], t_board: np.ndarray
+) -> tuple[ClockMap, np.ndarray, np.ndarray, np.ndarray]:
+    """The rows of the aligned sessions, their Motive times through each session's own map,
+    and their times on the first aligned session's board clock (the table's ``t``: one
+    clock for the whole take, increasing across the resets), with that session's map."""
+    aligned = [s for s in sessions if s.clock is not None]
+    ref = aligned[0].clock
+    rows = np.concatenate([s.rows for s in aligned])
+    tq = np.concatenate([s.clock.to_mocap(t_board[s.rows]) for s in aligned])
+    t_table = ref.to_board(tq)
+    return ref.with_first_line(float(t_table[0])), rows, t_table, tq
+
+
+def _session_of_rows(sessions: list[BoardSession], rows: np.ndarray) -> np.ndarray:
+    """The 0-based board session of each capture row in ``rows``."""
+    of = np.empty(sum(s.rows.size for s in sessions), dtype=np.int16)
+    for i, s in enumerate(sessions):
+        of[s.rows] = i
+    return of[rows]
 
 
 def _checked_min_correlation(min_correlation: object) -> float:
@@ -451,6 +724,89 @@ def _n_reference(mo, g_base: np.ndarray, points_world: np.ndarray, ref_s: float 
     return reference_frames(pb, max_frames=int(np.sum(mo.time < mo.time[0] + 5.0)))
 
 
+#: At rest the Tip body sits about a rod's length from the Base body (both bodies sit
+#: near the rod's ends, their pivots millimetres off): beyond this factor either way
+#: :func:`process_take` warns (docs/groundtruth.md, "Units and scales").
+BODY_SCALE_WARN = 2.0
+#: At rest the markers sit as far apart as ``manipulator.json`` places them on the straight
+#: rod: beyond this factor either way :func:`process_take` warns.
+MARKER_SCALE_WARN = 1.25
+#: Beyond this factor either way (a unit error is 10 or more) :func:`process_take`
+#: refuses the take unless forced.
+SCALE_REFUSE = 5.0
+
+
+def _check_body_scale(
+    mo, man: Manipulator, g_base: np.ndarray, g_tip: np.ndarray, motive: Path, force: bool
+) -> None:
+    """One segment: the Tip body's distance from the Base body at rest against the rod's
+    length."""
+    d = np.linalg.norm(g_tip[:, :3, 3] - g_base[:, :3, 3], axis=1)
+    d = d[np.isfinite(d)]
+    if d.size == 0:
+        return
+    dist, L = float(np.median(d)), float(man.lengths[0])
+    seen = (
+        f"at rest the {man.tip_body} body sits {dist:.4g} m from the {man.base_body} body, "
+        f"{dist / L:.3g} times the rod's length (manipulator.json lengths_m: {L:g} m; "
+        f"expected within a factor of {BODY_SCALE_WARN:g}: the bodies sit near the rod's ends)"
+    )
+    _check_scale(dist / L, BODY_SCALE_WARN, mo, motive, seen, "lengths_m", force)
+
+
+def _check_marker_scale(
+    mo, man: Manipulator, x_rest: np.ndarray, motive: Path, force: bool
+) -> None:
+    """Markers: their distances from each other at rest against the straight rod's of
+    ``manipulator.json``."""
+    lay = man.markers
+    model = np.array([lay.s_array, np.zeros(len(lay)), np.zeros(len(lay))]).T + lay.p_array
+    i, j = np.triu_indices(len(lay), 1)
+    d_model = np.linalg.norm(model[i] - model[j], axis=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a marker occluded at rest
+        d_seen = np.nanmedian(np.linalg.norm(x_rest[:, i] - x_rest[:, j], axis=2), axis=0)
+    ok = np.isfinite(d_seen) & (d_model > 1e-3)
+    if not ok.any():
+        return
+    ratio = float(np.median(d_seen[ok] / d_model[ok]))
+    seen = (
+        f"at rest the markers sit {ratio:.3g} times as far apart as manipulator.json places "
+        f"them on the straight rod (markers.s, markers.p_local; expected within a factor of "
+        f"{MARKER_SCALE_WARN:g})"
+    )
+    _check_scale(ratio, MARKER_SCALE_WARN, mo, motive, seen, "markers and lengths_m", force)
+
+
+def _check_scale(
+    ratio: float, band: float, mo, motive: Path, seen: str, fields: str, force: bool
+) -> None:
+    """Warn (beyond ``band``) or refuse (beyond :data:`SCALE_REFUSE`, unless ``force``) a
+    take whose mocap lengths are ``ratio`` times what the rig says, naming the Length
+    Units that would explain it."""
+    from hallnb.data.mocap import LENGTH_UNITS
+
+    if not np.isfinite(ratio) or ratio <= 0 or max(ratio, 1.0 / ratio) <= band:
+        return
+    unit = mo.length_unit
+    alt = {u: ratio * m / LENGTH_UNITS[unit] for u, m in LENGTH_UNITS.items() if u != unit}
+    best = min(alt, key=lambda u: abs(np.log(alt[u]))) if unit in LENGTH_UNITS else None
+    if best is not None and max(alt[best], 1.0 / alt[best]) <= band:
+        hint = (
+            f"motive.csv says its Length Units are {unit}, but in {best} the factor would be "
+            f"{alt[best]:.3g}: the file is probably in {best} (or {fields} in "
+            "manipulator.json are wrong)"
+        )
+    else:
+        hint = f"check {fields} in manipulator.json and the Length Units of motive.csv ({unit})"
+    what = f"{motive}: {seen}; {hint}."
+    if max(ratio, 1.0 / ratio) > SCALE_REFUSE:
+        if not force:
+            raise InputError(f"{what} process_take(..., force=True) processes it anyway")
+        what += " Processed anyway (force=True)."
+    warnings.warn(what, HallnbWarning, stacklevel=4)
+
+
 @dataclass(frozen=True, eq=False)
 class _MocapStrains:
     """The strains of every mocap frame of a take and what came with them."""
@@ -467,13 +823,16 @@ class _MocapStrains:
     smoothed: object | None = None
 
 
-def _tip_body_strains(mo, man: Manipulator, g_base: np.ndarray, ref_s, take_dir: Path):
+def _tip_body_strains(
+    mo, man: Manipulator, g_base: np.ndarray, ref_s, take_dir: Path, force: bool = False
+):
     """One segment: the body offsets from the whole take and eq. (6) in every frame."""
     g_tip = mo.rigid_body_poses(man.tip_body)
     # the tip body's origin and two points 20 mm off it: twisting moves only these
     arm = np.array([[0.0, 0.0, 0.0], [0.0, 0.02, 0.0], [0.0, 0.0, 0.02]])
     pts = np.einsum("kab,mb->kma", g_tip[:, :3, :3], arm) + g_tip[:, None, :3, 3]
     n_ref = _n_reference(mo, g_base, pts, ref_s)
+    _check_body_scale(mo, man, g_base[:n_ref], g_tip[:n_ref], take_dir / "motive.csv", force)
     frame = base_frame_from_bodies(
         g_base,
         g_tip,
@@ -484,7 +843,7 @@ def _tip_body_strains(mo, man: Manipulator, g_base: np.ndarray, ref_s, take_dir:
     )
     _warn_poor_base_frame(frame, take_dir / "motive.csv")
     q_m = strains_from_tip(g_base, g_tip, man.lengths[0], frame)
-    has_q = np.all(np.isfinite(q_m.reshape(len(q_m), -1)), axis=1)
+    has_q = np.all(np.isfinite(q_m), axis=(1, 2))
     return _MocapStrains(
         frame,
         q_m,
@@ -506,6 +865,7 @@ def _marker_strains(
     fit_options: dict | None,
     ground_truth: str,
     smooth_options: dict | None,
+    force: bool = False,
 ):
     """Markers: the base frame from the reference pose, eq. (7) per frame and the
     smoothed (or per-frame) ground truth with its uncertainty."""
@@ -513,6 +873,7 @@ def _marker_strains(
 
     x = mo.marker_positions(man.markers.names)
     n_ref = _n_reference(mo, g_base, x, ref_s)
+    _check_marker_scale(mo, man, x[:n_ref], take_dir / "motive.csv", force)
     frame = base_frame_from_markers(
         g_base[:n_ref], x[:n_ref], man.rod, man.markers, man.body_offset(man.base_body)
     )
@@ -577,26 +938,27 @@ def _estimate_take_clock(
 
 def _table_on_board_clock(
     st: _MocapStrains,
-    clock: ClockMap,
-    t_board: np.ndarray,
+    tq: np.ndarray,
+    t_table: np.ndarray,
     B: np.ndarray,
     t_mocap: np.ndarray,
     cap,
+    rows: np.ndarray,
 ) -> tuple[pd.DataFrame, int]:
-    """The training table: the strains resampled onto the sensor samples through the
-    clock map (no gap bridged), the quality columns of the nearest mocap frame."""
-    tq = clock.to_mocap(t_board)
+    """The training table of the capture's frames ``rows``: the strains resampled onto the
+    sensor samples at their Motive times ``tq`` (no gap bridged), the quality columns of
+    the nearest mocap frame; ``t_table`` is the table's ``t``."""
     q_s, n_missing = resample(tq, t_mocap, st.q)
     near = _nearest(t_mocap, tq)
-    label_s = np.where(
-        np.all(np.isfinite(q_s.reshape(len(q_s), -1)), axis=1), st.label[near], LABEL_NONE
-    )
+    label_s = np.where(np.all(np.isfinite(q_s), axis=(1, 2)), st.label[near], LABEL_NONE)
+    seq = getattr(cap, "seq", None)
+    status = getattr(cap, "status", None)
     table = training_table(
-        t_board,
+        t_table,
         B,
         q_s,
-        seq=getattr(cap, "seq", None),
-        sensor_status=getattr(cap, "status", None),
+        seq=None if seq is None else np.asarray(seq)[rows],
+        sensor_status=None if status is None else np.asarray(status)[rows],
         fit_status=st.fit_status[near],
         fit_rms_m=st.fit_rms[near],
         q_sd=np.where(np.isfinite(q_s), st.sd[near], np.nan),
@@ -643,13 +1005,15 @@ def _manipulator_of(take_dir: Path, manipulator: str | Path | Manipulator | None
 
 # =============================================================================== a rig's takes
 def _take_span_s(take_dir: Path) -> float:
-    """Board-time span of a take's sensor lines (s)."""
+    """Board-time span of a take's sensor lines (s), summed over its board sessions."""
     from hallnb.rig.board.reader import read_capture
 
     if not (take_dir / "serial.log").exists():
         raise InputError(f"{take_dir}: not a take folder (no serial.log; see docs/data.md)")
-    t = np.asarray(read_capture(take_dir / "serial.log").t_board_s, dtype=float)
-    return float(t.max() - t.min()) if t.size else 0.0
+    cap = read_capture(take_dir / "serial.log")
+    t, seg = np.asarray(cap.t_board_s, dtype=float), np.asarray(cap.segment)
+    # each board session's own span: a reset restarts the board's clock
+    return float(sum(np.ptp(t[seg == k]) for k in np.unique(seg))) if t.size else 0.0
 
 
 def process_rig_takes(

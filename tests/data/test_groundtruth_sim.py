@@ -194,9 +194,11 @@ def test_serial_log_of_another_take_is_refused(tmp_path):
     with pytest.warns(HallnbWarning, match=r"got 0\.\d{3}\).*Processed anyway"):
         forced = gt.process_take(mixed, force=True)
     assert forced.clock.correlation < gt.MIN_CLOCK_CORRELATION < right.clock.correlation
-    # a lower threshold of one's own: only the warning below 0.98
-    with pytest.warns(HallnbWarning, match=r"less well than usual"):
-        gt.process_take(mixed, min_correlation=0.5)
+    # thresholds of one's own: only the warnings (below 0.98, above 30 %)
+    with pytest.warns(HallnbWarning, match=r"less well than usual.*other third unexplained"):
+        gt.process_take(mixed, min_correlation=0.5, max_holdout_misfit=100.0)
+    with pytest.raises(InputError, match=r"max_holdout_misfit: expected a number >= 0"):
+        gt.process_take(a, max_holdout_misfit=-1)
     with pytest.raises(InputError, match=r"min_correlation: expected a number in \[-1, 1\]"):
         gt.process_take(a, min_correlation=2)
 
