@@ -23,6 +23,8 @@ __all__ = [
     "DRIFT_FITTED",
     "DRIFT_GIVEN",
     "DRIFT_NONE",
+    "HOLDOUT_BLOCKS",
+    "HOLDOUT_DEGREE",
     "ClockMap",
     "drift_from_take",
     "estimate_clock_map",
