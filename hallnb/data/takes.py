@@ -225,6 +225,32 @@ class ProcessedTake:
     smoothed: object | None = None
     sessions: tuple = ()
 
+    def summary(self) -> dict:
+        """What the take's ground truth holds, in one row.
+
+        Returns
+        -------
+        dict
+            ``samples``, ``valid_samples`` (with ground truth), ``flagged`` (share of them
+            with a flagged label), ``first_line_motive_s``, ``drift_ppm``,
+            ``drift_source``, ``window_lag_rms_ms``, ``correlation`` (the field against
+            its model in the strains) and ``process_s``.
+        """
+        valid = self.table["valid"].to_numpy(bool)
+        status = self.table["label_status"].to_numpy()[valid]
+        k = self.clock
+        return {
+            "samples": int(self.counts["sensor_samples"]),
+            "valid_samples": int(self.counts["valid_samples"]),
+            "flagged": float(np.mean(status == LABEL_UNCERTAIN)) if status.size else np.nan,
+            "first_line_motive_s": k.first_line_mocap_s,
+            "drift_ppm": k.drift_ppm,
+            "drift_source": k.drift_source,
+            "window_lag_rms_ms": 1e3 * k.residual_s,
+            "correlation": k.correlation,
+            "process_s": self.counts.get("process_s", np.nan),
+        }
+
 
 @dataclass(frozen=True, eq=False)
 class BoardSession:
@@ -266,32 +292,6 @@ class BoardSession:
 #: Shortest board session (s) that :func:`process_take` aligns on its own after a reset;
 #: a shorter one is left out of the table with a warning.
 MIN_SESSION_S = 10.0
-
-    def summary(self) -> dict:
-        """What the take's ground truth holds, in one row.
-
-        Returns
-        -------
-        dict
-            ``samples``, ``valid_samples`` (with ground truth), ``flagged`` (share of them
-            with a flagged label), ``first_line_motive_s``, ``drift_ppm``,
-            ``drift_source``, ``window_lag_rms_ms``, ``correlation`` (the field against
-            its model in the strains) and ``process_s``.
-        """
-        valid = self.table["valid"].to_numpy(bool)
-        status = self.table["label_status"].to_numpy()[valid]
-        k = self.clock
-        return {
-            "samples": int(self.counts["sensor_samples"]),
-            "valid_samples": int(self.counts["valid_samples"]),
-            "flagged": float(np.mean(status == LABEL_UNCERTAIN)) if status.size else np.nan,
-            "first_line_motive_s": k.first_line_mocap_s,
-            "drift_ppm": k.drift_ppm,
-            "drift_source": k.drift_source,
-            "window_lag_rms_ms": 1e3 * k.residual_s,
-            "correlation": k.correlation,
-            "process_s": self.counts.get("process_s", np.nan),
-        }
 
 
 def _nearest(t_src: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -1163,11 +1163,18 @@ def ground_truth_frame(processed: ProcessedTake) -> pd.DataFrame:
 
     tab = processed.table
     t = tab["t"].to_numpy(float)
+    tq = processed.clock.to_mocap(t)
+    printed = t.copy()  # after a board reset a line's micros() is its own session's
+    if "board_session" in tab:
+        ks = tab["board_session"].to_numpy()
+        for k, session in enumerate(processed.sessions):
+            if session.clock is not None:
+                printed[ks == k] = session.clock.to_board(tq[ks == k])
     out = pd.DataFrame(
         {
             "seq": tab["seq"].to_numpy(np.int64) if "seq" in tab else np.arange(t.size),
-            "t_us": _t_us_printed(t),
-            "t_mocap_s": processed.clock.to_mocap(t),
+            "t_us": _t_us_printed(printed),
+            "t_mocap_s": tq,
         }
     )
     n_seg = table_sizes(tab)[1]

@@ -59,7 +59,7 @@ def _truth_at(take_dir: Path, ev: TakeShape) -> TakeShape:
         true_markers=markers,
         true_tip=_in_base(g_base, tip_w[:, None, :])[:, 0],
         q_true=np.asarray(tr.sensor_pcas)[idx],
-        clock_error_s=float(np.mean(ev.clock.to_mocap(ev.t) - t_stamp)),
+        clock_error_s=float(np.mean(ev.t_mocap - t_stamp)),
     )
 
 

@@ -71,7 +71,16 @@ def reconstruct_take(take: Take, rig: Rig, model: Any, clock: Any, n_points: int
     ok &= np.all((cap.status.astype(np.int64) & 0x10) == 0, axis=1)  # ERROR bit
     if not ok.any():
         raise InputError(f"{take.path / 'serial.log'}: no intact sensor sample")
-    frame = process_take(take.path, clock=clock, manipulator=take.manipulator_path).base_frame
+    # the base frame of the ground truth; a board reset restarts micros(): then each board
+    # session has its own clock map (process_take aligns them), else notebook 03's
+    reset = cap.counters.resets > 0
+    pt = process_take(take.path, clock=None if reset else clock, manipulator=take.manipulator_path)
+    frame = pt.base_frame
+    tq_all = np.full(cap.n_frames, np.nan)
+    for session in pt.sessions:
+        if session.clock is not None:
+            tq_all[session.rows] = session.clock.to_mocap(cap.t_board_s[session.rows])
+    ok &= np.isfinite(tq_all)
     g_base = mo.rigid_body_poses(man.base_body)
     t, B, seq = cap.t_board_s[ok], cap.B[ok], cap.seq[ok]
     q_pred = np.asarray(model.predict(B), dtype=float)
@@ -80,7 +89,7 @@ def reconstruct_take(take: Take, rig: Rig, model: Any, clock: Any, n_points: int
             f"model: expected strains of shape {(len(t), man.n_segments, 3)} for {rig.name}, "
             f"got {q_pred.shape}"
         )
-    tq = clock.to_mocap(t)
+    tq = tq_all[ok]
     tracked_markers = tracked_tip = None
     if man.markers is not None:
         x = markers_in_rod_frame(g_base, mo.marker_positions(man.markers.names), frame)
@@ -91,7 +100,9 @@ def reconstruct_take(take: Take, rig: Rig, model: Any, clock: Any, n_points: int
         tip = _in_base(g_base @ frame.base_to_rod, tip_w[:, None, :])[:, 0]
         tracked_tip, _ = resample(tq, mo.time, tip)
     shape = reconstruct_shape(man, q_pred, n_points=n_points)
-    return TakeShape(take.name, man, t, seq, B, q_pred, shape, tracked_markers, tracked_tip, clock)
+    return TakeShape(
+        take.name, man, t, seq, B, q_pred, shape, tracked_markers, tracked_tip, pt.clock, tq
+    )
 
 
 def reconstruct(
@@ -133,7 +144,7 @@ def reconstruct(
                 {
                     "seq": ev.seq,
                     "t_us": np.rint(ev.t * 1e6).astype(np.int64) % (1 << 32),
-                    "t_mocap_s": clock.to_mocap(ev.t),
+                    "t_mocap_s": ev.t_mocap,
                 }
             )
             for i in range(ev.n_segments):

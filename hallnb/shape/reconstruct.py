@@ -137,7 +137,9 @@ class TakeShape:
     tracked_tip : (n, 3) array or None
         Tracked tip (one segment, the ``Tip`` body).
     clock : hallnb.data.clock.ClockMap
-        The board-to-mocap map used.
+        The board-to-mocap map used (the first board session's, after a reset).
+    t_mocap : (n,) array
+        The Motive time of each sample (s), through its board session's map.
     true_markers, true_tip, q_true : arrays or None
         The same from a simulator's truth (noise free, true base frame), where known.
     clock_error_s : float
@@ -154,6 +156,7 @@ class TakeShape:
     tracked_markers: np.ndarray | None
     tracked_tip: np.ndarray | None
     clock: object
+    t_mocap: np.ndarray | None = None
     true_markers: np.ndarray | None = None
     true_tip: np.ndarray | None = None
     q_true: np.ndarray | None = None
