@@ -21,6 +21,7 @@ import html
 import json
 import math
 import os
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -885,15 +886,21 @@ def _headline_rows(
 def _warnings_section(
     results: Mapping[str, Mapping[str, Entry]], manifest: Mapping[str, Any]
 ) -> list[str]:
-    """The warnings each notebook's cells printed (``run.json``'s ``warnings``), if any."""
-    runs = [r for r in manifest.get("runs", []) if r.get("warnings")]
-    if not runs:
+    """What each notebook warned about: the warnings its cells printed (``run.json``'s
+    ``warnings``) and those it recorded (``...warnings[i]`` texts, e.g. a marker layout's)."""
+    by_stage: dict[str, list[str]] = {}
+    for r in manifest.get("runs", []):
+        by_stage.setdefault(f"{r['notebook']} (seed {r['seed']})", []).extend(r.get("warnings", []))
+    for stage, flat in results.items():
+        for key, e in flat.items():
+            if re.search(r"(^|\.)warnings\[\d+\]$", key) and isinstance(e.ours, str):
+                by_stage.setdefault(stage, []).append(f"{key.split('.warnings')[0]}: {e.ours}")
+    by_stage = {k: v for k, v in by_stage.items() if v}
+    if not by_stage:
         return []
     md = ["## Warnings", ""]
-    for r in runs:
-        md += [f"### {r['notebook']} (seed {r['seed']})", ""]
-        md += [f"- {_cell(w, 400)}" for w in r["warnings"]]
-        md.append("")
+    for stage, texts in by_stage.items():
+        md += [f"### {stage}", "", *(f"- {_cell(w, 400)}" for w in texts), ""]
     return md
 
 
