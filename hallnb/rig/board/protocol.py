@@ -31,6 +31,7 @@ from operator import xor
 from typing import NamedTuple, NoReturn
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from hallnb.errors import InputError, ProtocolError
 from hallnb.physics.mlx90393 import MLX90393Settings
@@ -735,6 +736,8 @@ def _explain(text: bytes, version: int | None) -> NoReturn:
 _HEX_UPPER = np.full(256, -1, dtype=np.int64)
 _HEX_UPPER[np.frombuffer(b"0123456789ABCDEF", dtype=np.uint8)] = np.arange(16)
 _DOLLAR, _STAR, _COMMA, _MINUS, _ZERO = (ord(c) for c in "$*,-0")
+#: Spans up to this long get their CRC-16 from the column tables; longer ones one by one.
+_CRC_COLUMNS = 512
 
 
 def _crc16_table() -> np.ndarray:
@@ -746,6 +749,84 @@ def _crc16_table() -> np.ndarray:
 
 
 _CRC16 = _crc16_table()
+
+
+@cache
+def _crc16_columns(width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Tables of the CRC-16's linearity, for spans of up to ``width`` bytes.
+
+    The CRC register of a span ``b[0..L-1]`` (initial value 0xFFFF) is
+    ``init[L] ^ XOR_i byte[d_i][b[i]]``, ``d_i = L - 1 - i`` the byte's distance from the
+    span's end: ``byte[d][v]`` is the register after the byte ``v`` and ``d`` zero bytes
+    from a zero register, ``init[L]`` the register after ``L`` zero bytes from 0xFFFF.
+    Returned as ``byte`` ``(width, 256)`` uint16 and ``init`` ``(width + 1,)`` uint16.
+    """
+    byte = np.zeros((max(width, 1), 256), dtype=np.int64)
+    byte[0] = _CRC16
+    for d in range(1, width):
+        prev = byte[d - 1]
+        byte[d] = ((prev << 8) & 0xFFFF) ^ _CRC16[prev >> 8]
+    init = np.zeros(width + 1, dtype=np.int64)
+    crc = 0xFFFF
+    for n in range(width + 1):
+        init[n] = crc
+        crc = ((crc << 8) & 0xFFFF) ^ int(_CRC16[crc >> 8])
+    return byte.astype(np.uint16), init.astype(np.uint16)
+
+
+def _padded(arr: np.ndarray, lo: int, hi: int, front: int) -> np.ndarray:
+    """``arr[lo:hi]`` with ``front`` zero bytes before it and 8 after (windows that reach
+    past the region stay inside the copy)."""
+    pad = np.zeros(hi - lo + front + 8, dtype=np.uint8)
+    pad[front : front + hi - lo] = arr[lo:hi]
+    return pad
+
+
+#: The CRC-16 tables of byte pairs (see :func:`_crc16_pair_table`), the largest built.
+_PAIR_TABLE: list[np.ndarray] = []
+#: Spans up to this long use the byte-pair tables (64 pairs: 8 MiB of tables).
+_CRC_PAIRS = 128
+
+
+def _crc16_pair_table(pairs: int) -> np.ndarray:
+    """``table[q][v]``: the linear part of the CRC-16 register after the byte pair ``v``
+    (``v & 0xFF`` first, ``v >> 8`` second, as a little-endian uint16 reads them) and
+    ``2 q`` zero bytes: :func:`_crc16_columns` for two bytes at once. Built for at least
+    ``pairs`` pairs (a multiple of 16) and kept."""
+    if not _PAIR_TABLE or _PAIR_TABLE[0].shape[0] < pairs:
+        q = -(-pairs // 16) * 16
+        byte, _ = _crc16_columns(2 * q)
+        v = np.arange(65536)
+        _PAIR_TABLE[:] = [byte[1::2][:, v & 0xFF] ^ byte[0::2][:, v >> 8]]
+    return _PAIR_TABLE[0]
+
+
+def _crc16_right_aligned(pad: np.ndarray, pe: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """:func:`crc16` of the spans ``pad[pe - n : pe]`` (``n`` at most :data:`_CRC_COLUMNS`,
+    at least that many bytes plus one before each ``pe`` in ``pad``): the spans as the
+    rows of a matrix aligned at their ends, the bytes before each span zeroed (a zero
+    byte adds nothing to the linear part), one table look-up per column, or per pair of
+    columns for spans up to :data:`_CRC_PAIRS` bytes."""
+    width = int(n.max(initial=0))
+    if width == 0:
+        return np.full(pe.shape, 0xFFFF, dtype=np.int64)
+    width += width & 1
+    rows = sliding_window_view(pad, width)[pe - width]  # (G, width), a copy
+    rows *= np.arange(width) >= (width - n)[:, None]
+    _, init = _crc16_columns(width)
+    acc = init[n]
+    if width <= _CRC_PAIRS:
+        cols = np.ascontiguousarray(rows.view("<u2").T)  # (width / 2, G) byte pairs
+        table = _crc16_pair_table(width // 2)
+        q = width // 2
+        for j in range(q):
+            acc ^= table[q - 1 - j][cols[j]]
+    else:
+        cols = np.ascontiguousarray(rows.T)
+        byte, _ = _crc16_columns(width)
+        for j in range(width):
+            acc ^= byte[width - 1 - j][cols[j]]
+    return acc.astype(np.int64)
 
 
 def crc16_spans(arr: np.ndarray, ps: np.ndarray, pe: np.ndarray) -> np.ndarray:
@@ -763,15 +844,18 @@ def crc16_spans(arr: np.ndarray, ps: np.ndarray, pe: np.ndarray) -> np.ndarray:
     (L,) int64 array
         The CRC-16/CCITT-FALSE of each span.
     """
+    ps = np.asarray(ps, dtype=np.int64)
+    pe = np.asarray(pe, dtype=np.int64)
     n = np.maximum(pe - ps, 0)
     crc = np.full(ps.shape, 0xFFFF, dtype=np.int64)
-    if arr.size == 0:
-        return crc
-    for j in range(int(n.max(initial=0))):  # over byte positions, all lines at once
-        live = j < n
-        byte = np.take(arr, np.minimum(ps + j, arr.size - 1)).astype(np.int64)
-        nxt = ((crc << 8) & 0xFFFF) ^ _CRC16[(crc >> 8) ^ byte]
-        crc = np.where(live, nxt, crc)
+    short = np.flatnonzero((n > 0) & (n <= _CRC_COLUMNS))
+    if short.size:
+        lo, hi = int(ps[short].min()), int(pe[short].max())
+        front = int(n[short].max()) + 1
+        pad = _padded(np.asarray(arr, dtype=np.uint8), lo, hi, front)
+        crc[short] = _crc16_right_aligned(pad, pe[short] - lo + front, n[short])
+    for j in np.flatnonzero(n > _CRC_COLUMNS):  # long spans: one call each
+        crc[j] = binascii.crc_hqx(np.asarray(arr[ps[j] : pe[j]], dtype=np.uint8).tobytes(), 0xFFFF)
     return crc
 
 
@@ -866,115 +950,191 @@ def parse_data_spans(
     """
     starts = np.asarray(starts, dtype=np.int64)
     ends = np.asarray(ends, dtype=np.int64)
+    n_sensors = int(n_sensors)
     if starts.size == 0 or arr.size == 0:
         return _empty_lines(starts.size, n_sensors)
     v2 = np.broadcast_to(np.asarray(version) == 2, starts.shape)
-    ok, ps, pe = _frame_and_check(arr, starts, ends, v2)
+    k = np.where(v2, 4, 2)  # hex digits of the check
     F = 2 + 4 * n_sensors
-    fstart, fend, ok = _field_spans(arr, ps, pe, ok, F)
-    g = np.flatnonzero(ok)
-    if g.size == 0:
+    # the shortest and longest lines the grammar allows ("$", fields, commas, "*", check)
+    length = ends - starts
+    shortest = 1 + (2 + 5 * n_sensors) + (F - 1) + 1
+    longest = 1 + (2 * MAX_UINT_DIGITS + (2 + 3 * (MAX_COUNT_DIGITS + 1)) * n_sensors) + F
+    cand = np.flatnonzero((length >= shortest + k) & (length <= longest + k))
+    if cand.size == 0:
         return _empty_lines(starts.size, n_sensors)
-    col = np.arange(F)
-    hex_col = (col >= 2) & ((col - 2) % 4 == 0)
-    uint_col = col < 2
-    cnt_col = ~hex_col & ~uint_col
-    seq_t, bad = _decimal_fields(
-        arr, fstart[:, uint_col], fend[:, uint_col], MAX_UINT_DIGITS, False
-    )
-    bad |= (seq_t >= UINT32).any(axis=1)
-    counts, bad_c = _decimal_fields(
-        arr, fstart[:, cnt_col], fend[:, cnt_col], MAX_COUNT_DIGITS, True
-    )
-    status, bad_s = _hex2_fields(arr, fstart[:, hex_col], fend[:, hex_col])
+    lo, hi = int(starts[cand].min()), int(ends[cand].max())
+    front = longest + 16  # room for the windows before the first line
+    pad = _padded(np.asarray(arr, dtype=np.uint8), lo, hi, front)
+    s, e, kc = starts[cand] - lo + front, ends[cand] - lo + front, k[cand]
+    good, want = _frame_and_check_digits(pad, s, e, kc)
+    g = np.flatnonzero(good)
+    cand, s, star, want, v2c = cand[g], s[g], e[g] - 1 - kc[g], want[g], v2[cand[g]]
+    delim, keep = _delimiters(pad, s, star, F)
+    if not keep.all():
+        cand, star, want, v2c = cand[keep], star[keep], want[keep], v2c[keep]
+    if cand.size == 0:
+        return _empty_lines(starts.size, n_sensors)
+    # one row per field, contiguous: its end and its length
+    delim = np.ascontiguousarray(delim.T)  # (F + 1, G)
+    width = np.diff(delim, axis=0) - 1  # (F, G)
+    fend = delim[1:]
+    words = np.ndarray((pad.size - 7,), dtype="<u8", buffer=pad, strides=(1,))
+    seq_t, bad = _uint_fields(pad, words, fend[:2], width[:2])
+    col = np.arange(2, F)
+    cnt = col[(col - 2) % 4 != 0]  # x, y, z of each sensor
+    status, bad_s = _hex2_fields(pad, fend[2::4], width[2::4])
+    counts, bad_c = _count_fields(pad, words, fend[cnt], width[cnt])
     bad |= bad_c | bad_s
-    ok[g[bad]] = False
+    ps = delim[0] + 1
+    got = np.zeros(star.shape, dtype=np.int64)
+    i = np.flatnonzero(v2c & ~bad)
+    if i.size:
+        got[i] = _crc16_right_aligned(pad, star[i], star[i] - ps[i])
+    i = np.flatnonzero(~v2c & ~bad)
+    if i.size:
+        got[i] = xor8_spans(pad, ps[i], star[i])
+    bad |= got != want
     keep = ~bad
+    ok = np.zeros(starts.size, dtype=bool)
+    ok[cand[keep]] = True
+    if not keep.all():
+        seq_t, status, counts = seq_t[:, keep], status[:, keep], counts[:, keep]
     return DataLines(
-        seq=seq_t[keep, 0],
-        t_us=seq_t[keep, 1],
-        status=status[keep],
-        counts=counts[keep].reshape(-1, n_sensors, 3),
+        seq=seq_t[0],
+        t_us=seq_t[1],
+        status=np.ascontiguousarray(status.T),
+        counts=np.ascontiguousarray(counts.T).reshape(-1, n_sensors, 3),
         ok=ok,
     )
 
 
-def _frame_and_check(
-    arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, v2: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``$`` first, ``*`` and the check (2 or 4 uppercase hex digits) last, and the check
-    agrees with the payload: the ``ok`` mask and each payload's span ``ps, pe``."""
-    size = arr.size
-    k = np.where(v2, 4, 2)  # hex digits of the check
-    ok = (ends - starts) > 1 + k
-    ok &= np.take(arr, np.minimum(starts, size - 1)) == _DOLLAR
-    ok &= np.take(arr, np.clip(ends - 1 - k, 0, size - 1)) == _STAR
-    ps, pe = starts + 1, np.clip(ends - 1 - k, starts + 1, size - 1)
-    want = np.zeros(starts.shape, dtype=np.int64)
+def _delimiters(
+    pad: np.ndarray, s: np.ndarray, star: np.ndarray, F: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Positions ``(G, F + 1)`` of the ``$``, the ``F - 1`` commas and the ``*`` of each
+    line (``$`` at ``s``, ``*`` at ``star``) that has exactly ``F - 1`` commas between
+    them, and the mask of those lines. When the region holds no other ``$ , *`` (an
+    intact stream), the sorted positions of all of them are already the table."""
+    isdelim = pad == _COMMA
+    isdelim |= pad == _DOLLAR
+    isdelim |= pad == _STAR
+    pos = np.flatnonzero(isdelim)
+    del isdelim
+    if pos.size == s.size * (F + 1):
+        table = pos.reshape(-1, F + 1)
+        if np.array_equal(table[:, 0], s) and np.array_equal(table[:, F], star):
+            return table, np.ones(s.size, dtype=bool)
+    commas = pos[pad[pos] == _COMMA]
+    first = np.searchsorted(commas, s)
+    keep = np.searchsorted(commas, star) - first == F - 1
+    g = np.flatnonzero(keep)
+    table = np.empty((g.size, F + 1), dtype=np.int64)
+    table[:, 0] = s[g]
+    table[:, 1:F] = commas[first[g][:, None] + np.arange(F - 1)]
+    table[:, F] = star[g]
+    return table, keep
+
+
+def _frame_and_check_digits(
+    pad: np.ndarray, s: np.ndarray, e: np.ndarray, k: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``$`` first, ``*`` and ``k`` uppercase hex digits last: the mask, and the check
+    the digits give."""
+    ok = (pad[s] == _DOLLAR) & (pad[e - 1 - k] == _STAR)
+    want = np.zeros(s.shape, dtype=np.int64)
     for d in range(4):  # the check's hex digits, from the last
-        h = _HEX_UPPER[np.take(arr, np.clip(ends - 1 - d, 0, size - 1))]
-        ok &= (h >= 0) | (d >= k)
-        want += np.where(d < k, np.maximum(h, 0) << (4 * d), 0)
-    got = np.zeros(starts.shape, dtype=np.int64)
-    if np.any(v2 & ok):
-        i = np.flatnonzero(v2 & ok)
-        got[i] = crc16_spans(arr, ps[i], pe[i])
-    if np.any(~v2 & ok):
-        i = np.flatnonzero(~v2 & ok)
-        got[i] = xor8_spans(arr, ps[i], pe[i])
-    ok &= got == want
-    return ok, ps, pe
+        h = _HEX_UPPER[pad[e - 1 - d]]
+        inside = d < k
+        ok &= (h >= 0) | ~inside
+        want += np.where(inside, np.maximum(h, 0) << (4 * d), 0)
+    return ok, want
 
 
-def _field_spans(
-    arr: np.ndarray, ps: np.ndarray, pe: np.ndarray, ok: np.ndarray, F: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Start and end ``(G, F)`` of the ``F`` comma-separated fields of each line still
-    ``ok``, and ``ok`` without the lines that have another number of fields."""
-    lo, hi = int(ps.min()), int(pe.max())
-    commas = lo + np.flatnonzero(arr[lo:hi] == _COMMA)
-    first_comma = np.searchsorted(commas, ps)
-    ok = ok & ((np.searchsorted(commas, pe) - first_comma) == F - 1)
-    g = np.flatnonzero(ok)
-    cpos = commas[first_comma[g][:, None] + np.arange(F - 1)]  # (G, F - 1)
-    fstart = np.concatenate([ps[g][:, None], cpos + 1], axis=1)  # (G, F)
-    fend = np.concatenate([cpos, pe[g][:, None]], axis=1)
-    return fstart, fend, ok
+#: Per number of digits ``m`` (0-8): the bits of an 8-byte little-endian word that hold
+#: its last ``m`` bytes.
+_KEEP = np.array([~((1 << (8 * (8 - m))) - 1) & (2**64 - 1) for m in range(9)], dtype=np.uint64)
 
 
-def _decimal_fields(
-    arr: np.ndarray, fstart: np.ndarray, fend: np.ndarray, max_digits: int, signed: bool
+def _eight_digits(
+    words: np.ndarray, end: np.ndarray, m: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Values ``(G, K)`` int64 of decimal fields ``arr[fstart:fend]`` and, per line, whether
-    one breaks the grammar: ``0`` or a non-zero digit then up to ``max_digits - 1``
-    digits, with a ``-`` in front if ``signed`` (not before ``0``)."""
-    neg = np.zeros(fstart.shape, dtype=bool)
-    if signed:
-        neg = (np.take(arr, fstart) == _MINUS) & (fend > fstart)
-    ds = fstart + neg  # the first digit
-    nd = fend - ds
-    bad = (nd < 1) | (nd > max_digits)
-    bad |= (np.take(arr, ds) == _ZERO) & ((nd > 1) | neg)  # leading zero, "-0"
-    val = np.zeros(fstart.shape, dtype=np.int64)
-    for j in range(min(max_digits, int(nd.max()))):  # over digit positions, from the last
-        c = np.take(arr, np.maximum(fend - 1 - j, 0))
-        inside = j < nd
-        d = c - np.uint8(_ZERO)  # wraps for bytes below "0"
-        isdig = d <= 9
-        bad |= inside & ~isdig
-        val += np.where(inside & isdig, d, 0).astype(np.int64) * (10**j)
-    return np.where(neg, -val, val), bad.any(axis=1)
+    """The decimal value of the ``m`` (0-8) bytes before each ``end`` and whether they are
+    all digits: the 8 bytes before ``end`` as one little-endian word, XOR "0" (digits
+    become 0-9, with no borrow), the bytes before the ``m`` cleared, then tested (a byte
+    is above 9 when adding 0x76 sets its top bit, or the top bit is set) and combined in
+    pairs, fours and eights (SWAR). In place where it can: these arrays are large."""
+    x = words[end - 8]
+    x ^= np.uint64(0x3030303030303030)
+    x &= _KEEP[m]
+    t = x + np.uint64(0x7676767676767676)
+    t |= x
+    t &= np.uint64(0x8080808080808080)
+    digits = t == 0
+    del t
+    for mul, shift, mask in (
+        (10 * 256 + 1, 8, 0x00FF00FF00FF00FF),
+        (100 * 65536 + 1, 16, 0x0000FFFF0000FFFF),
+        (10000 * 2**32 + 1, 32, 2**64 - 1),
+    ):
+        x *= np.uint64(mul)
+        x >>= np.uint64(shift)
+        x &= np.uint64(mask)
+    return x.view(np.int64), digits
 
 
-def _hex2_fields(
-    arr: np.ndarray, fstart: np.ndarray, fend: np.ndarray
+def _uint_fields(
+    pad: np.ndarray, words: np.ndarray, fend: np.ndarray, n: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Values ``(G, K)`` int64 of two-uppercase-hex-digit fields, and per line whether one
-    is not."""
-    h1 = _HEX_UPPER[np.take(arr, fstart)]
-    h0 = _HEX_UPPER[np.take(arr, np.minimum(fstart + 1, arr.size - 1))]
-    bad = ((fend - fstart != 2) | (h1 < 0) | (h0 < 0)).any(axis=1)
-    return h1 * 16 + h0, bad
+    """Values ``(K, G)`` of the uint32 fields of ``n`` bytes before ``fend`` (``K`` fields
+    of ``G`` lines; ``0`` or a non-zero digit and up to 9 more, below 2**32) and, per line,
+    whether one is not."""
+    bad = (n < 1) | (n > MAX_UINT_DIGITS) | ((pad[fend - n] == _ZERO) & (n > 1))
+    val, ok = _eight_digits(words, fend, np.clip(n, 0, 8))
+    bad |= ~ok
+    two = np.flatnonzero(n > 8)  # 9 or 10 digits: the first 1 or 2 in a second word
+    if two.size:
+        end, k = fend.ravel()[two], n.ravel()[two]
+        high, ok = _eight_digits(words, end - 8, np.clip(k - 8, 0, 8))
+        val.ravel()[two] += high * 10**8
+        bad.ravel()[two] |= ~ok
+    bad |= val >= UINT32
+    return val, bad.any(axis=0)
+
+
+def _count_fields(
+    pad: np.ndarray, words: np.ndarray, fend: np.ndarray, n: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Values ``(K, G)`` of the count fields of ``n`` bytes before ``fend`` (``0``, or an
+    optional ``-`` and a non-zero digit and up to 4 more) and, per line, whether one is
+    not."""
+    fstart = fend - n
+    neg = pad[fstart] == _MINUS
+    fstart += neg
+    lead = pad[fstart] == _ZERO
+    del fstart
+    n = np.minimum(n, 64).astype(np.int8)  # (small ints: less to move)
+    m = n - neg.view(np.int8)  # digits
+    bad = (m < 1) | (m > MAX_COUNT_DIGITS)
+    bad |= lead & (n > 1)  # a leading zero, "-0"
+    np.clip(m, 0, 8, out=m)
+    val, ok = _eight_digits(words, fend, m)
+    bad |= ~ok
+    np.negative(val, out=val, where=neg)
+    return val, bad.any(axis=0)
+
+
+#: Value of each byte as an uppercase hex digit, -1 for any other byte (int16).
+_HEX16 = _HEX_UPPER.astype(np.int16)
+
+
+def _hex2_fields(pad: np.ndarray, fend: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Values ``(K, G)`` int64 of the two-uppercase-hex-digit fields ending at ``fend``
+    (``n`` bytes long), and per line whether one is not."""
+    h1 = _HEX16[pad[fend - 2]]
+    h0 = _HEX16[pad[fend - 1]]
+    bad = ((n != 2) | (h1 < 0) | (h0 < 0)).any(axis=0)
+    return (h1 * 16 + h0).astype(np.int64), bad
 
 
 def parse_data_lines(
