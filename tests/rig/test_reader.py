@@ -23,8 +23,12 @@ from hallnb.rig.board.reader import (
     Diagnostic,
     Frame,
     StreamReader,
+    _Batches,
+    _Block,
+    _read_capture_by_line,
     read_capture,
 )
+from hallnb.rig.sim import make_device, parse_faults, simulate_take
 from tests.conftest import ROUND_OFF
 from tests.rig.test_protocol import assert_batch_equals_loop
 from tests.streams import make_stream
@@ -511,6 +515,8 @@ def test_docs_fuzz_table_matches_the_tests():
         "test_parse_data_line_and_reader_accept_the_same_lines": GRAMMAR_EXAMPLES,
         "test_seeded_fuzz_run_measures_what_the_docs_say": SEEDED_FUZZ_CASES,
         "test_random_corruptions_keep_the_check_at_its_rate": RANDOM_CORRUPTIONS,
+        "test_fuzz_batch_reader_equals_the_line_reader": BATCH_EXAMPLES,
+        "test_fuzz_batch_reader_equals_the_line_reader_on_arbitrary_bytes": ARBITRARY_EXAMPLES,
     }
     assert set(rows) == set(want)
     for name, n in want.items():
@@ -651,3 +657,207 @@ def test_random_corruptions_keep_the_check_at_its_rate():
     for version, bits in ((1, 8), (2, 16)):  # about 2**-bits, within 4 standard deviations
         mean = RANDOM_CORRUPTIONS / 2**bits
         assert abs(kept[version] - mean) < 4 * mean**0.5, (version, kept[version], mean)
+
+
+# --------------------------------------------------------------------------- batch vs per-line
+def assert_same_capture(got, want) -> None:
+    """Two Captures are the same, byte for byte: every array (dtype, shape, bytes, read-only),
+    the banners, the diagnostics and every counter."""
+    assert got.path == want.path and got.banners == want.banners
+    for name in ("seq", "t_board_s", "t_us", "counts", "B", "status", "segment"):
+        a, b = getattr(got, name), getattr(want, name)
+        assert (a.dtype, a.shape) == (b.dtype, b.shape), name
+        assert a.tobytes() == b.tobytes(), name
+        assert not a.flags.writeable, name
+    assert got.diagnostics == want.diagnostics
+    assert got.counters.as_dict() == want.counters.as_dict()
+
+
+def both_readers(path, chunk_size: int = 1 << 22):
+    """read_capture and the per-line reader it replaced (every line through the
+    StreamReader): the same Capture, or the same error. Returns the Capture (or None)."""
+    try:
+        want = _read_capture_by_line(path, chunk_size=chunk_size)
+    except ProtocolError as exc:
+        with pytest.raises(ProtocolError) as got:
+            read_capture(path, chunk_size=chunk_size)
+        assert str(got.value) == str(exc)
+        return None
+    got = read_capture(path, chunk_size=chunk_size)
+    assert_same_capture(got, want)
+    return got
+
+
+def batched_frames(data: bytes) -> int:
+    """Frames the batch path unwrapped as arrays (not line by line) for ``data``."""
+    parts = _Batches(StreamReader(), data, 1 << 22).read()
+    return sum(p.seq.size for p in parts if isinstance(p, _Block))
+
+
+SIM_FAULTS = [
+    "none",
+    "",  # the default: garbage before the banner
+    "corrupt:0.05,drop:0.05,diag:0.02,garbage:64,error:0.05,stall:4/2",
+    "corrupt:0.3,drop:0.3,diag:0.1",
+]
+
+
+@pytest.mark.parametrize("faults", SIM_FAULTS, ids=["none", "default", "mixed", "heavy"])
+@pytest.mark.parametrize("protocol", [1, 2])
+def test_batch_reader_equals_the_line_reader_on_simulated_takes(tmp_path, faults, protocol):
+    rng = np.random.default_rng([protocol, len(faults)])
+    takes = [
+        simulate_take(
+            make_device(n_seg, 0), "train", 12.0, 3 + n_seg, parse_faults(faults), protocol=protocol
+        ).serial
+        for n_seg in (1, 3)
+    ]
+    one, three = takes
+    cut = int(rng.integers(len(three) // 3, len(three)))
+    streams = {
+        "take": three,
+        "reset": three + three,  # a second banner, the same settings
+        "other sensors": one + three + one,  # resets to 1, 3 and 1 sensors
+        "torn before a reset": three[:cut] + three,
+        "cut at the end": three[:cut],
+        "LF only": three.replace(b"\r\n", b"\n"),
+        "CR only": three.replace(b"\r\n", b"\r"),
+    }
+    totals = dict.fromkeys(["frames", "bad_checksum", "malformed", "diagnostics", "resets"], 0)
+    for data in streams.values():
+        path = tmp_path / "serial.log"
+        path.write_bytes(data)
+        for chunk in (1 << 22, 4096, 257):
+            cap = both_readers(path, chunk)
+        for k in totals:
+            totals[k] += getattr(cap.counters, k)
+    assert totals["frames"] > 0 and totals["resets"] > 0
+    if "0.3" not in faults:  # most intact lines come in runs: the batch path reads them
+        (tmp_path / "serial.log").write_bytes(three)
+        assert batched_frames(three) > 0.5 * read_capture(tmp_path / "serial.log").n_frames
+    if faults.startswith("corrupt"):  # the faults reach the state machine
+        assert totals["bad_checksum"] > 0 and totals["malformed"] > 0
+        assert totals["diagnostics"] > 0
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_batch_reader_equals_the_line_reader_on_the_seeded_damage_run(tmp_path, version):
+    """The stream of :func:`seeded_fuzz_run` (every other line damaged), read both ways."""
+    rng = np.random.default_rng(SEEDED_FUZZ_SEED)
+    b = BANNERS[0]
+    banner = Banner(addresses=b.addresses, settings=b.settings, rate=b.rate, version=version)
+    n = SEEDED_FUZZ_CASES
+    s = make_stream(rng, 2 * n + 1, banner)
+    out = [s.banner_line, s.lines[0]]
+    for i in range(n):
+        out += [damage(s.lines[2 * i + 1], rng)[1], s.lines[2 * i + 2]]
+    # the intact lines in runs too: 50 lines, then the damaged ones, then duplicates
+    out += [b"".join(s.lines[:50]), *out[2:400], s.lines[398] * 3]
+    path = tmp_path / "serial.log"
+    path.write_bytes(b"".join(out))
+    cap = both_readers(path)
+    assert cap.counters.malformed + cap.counters.bad_checksum > n // 2
+    assert cap.counters.seq_backwards > 0 and cap.counters.seq_duplicates > 0
+
+
+def test_batch_reader_equals_the_line_reader_on_edge_streams(tmp_path, rng):
+    b1 = BANNERS[1]
+    s = make_stream(rng, 40, seq0=UINT32 - 20, t0=UINT32 - 200_000)  # both wrap
+    lines = list(s.lines)
+    dup = [*lines[:12], lines[11], lines[11], *lines[12:]]  # duplicates inside a run
+    back = lines[:15] + lines[3:40]  # seq goes backwards: an unannounced reset
+    t_back = [
+        format_data_line(i, t, [0] * 3, [[1, 2, 3]] * 3)
+        for i, t in enumerate([50_000 * k for k in range(12)] + [10, 20] + [700_000] * 12)
+    ]
+    many = Banner(addresses=tuple(i % 0x80 for i in range(230)), settings=MLX90393Settings(res=0))
+    wide = make_stream(rng, 12, many)  # data lines longer than MAX_LINE
+    assert len(wide.lines[0]) > MAX_LINE
+    streams = [
+        s.bytes(),
+        s.banner_line + b"".join(dup),
+        s.banner_line + b"".join(back),
+        s.banner_line + b"".join(t_back),
+        wide.bytes() + s.bytes(),
+        b"".join(lines[:5]) + s.bytes(),  # data before any banner
+        s.bytes() + make_stream(rng, 30, b1).bytes() + b"".join(lines[:20]),
+        s.banner_line + b"x" * (3 * MAX_LINE) + b"".join(lines),  # over-long garbage
+        s.banner_line + b"".join(lines[:20]) + b"$" + b"7" * (2 * MAX_LINE) + b"".join(lines),
+        s.banner_line + b"".join(lines[:20]) + (b"#" * 5000) + s.banner_line[:-2] + lines[20],
+        s.banner_line + b"".join(ln[:-2] + b"\n\r\n" for ln in lines),
+        s.banner_line + b"".join(lines)[:-2],  # the last line without its line end
+        s.banner_line,  # a banner and no data
+    ]
+    for data in streams:
+        path = tmp_path / "serial.log"
+        path.write_bytes(data)
+        for chunk in (1 << 22, MAX_LINE, 1000, 97):
+            both_readers(path, chunk)
+
+
+BATCH_EXAMPLES = 200
+stream_op = st.tuples(
+    st.sampled_from(
+        ["none"] * 6
+        + ["flip", "truncate", "garbage", "noise", "dup", "back", "reset", "diag", "long", "crlf"]
+    ),
+    st.floats(0, 1),
+    garbage,
+)
+
+
+@settings(
+    max_examples=BATCH_EXAMPLES,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+@given(
+    ops=st.lists(stream_op, min_size=1, max_size=60),
+    seed=st.integers(0, 2**32 - 1),
+    pre=garbage,
+    banner_i=st.integers(0, len(BANNERS) - 1),
+    chunk=st.sampled_from([1 << 22, 4096, 300, 17]),
+)
+def test_fuzz_batch_reader_equals_the_line_reader(tmp_path, ops, seed, pre, banner_i, chunk):
+    rng = np.random.default_rng(seed)
+    s = make_stream(rng, len(ops), BANNERS[banner_i], seq0=int(rng.integers(0, UINT32)))
+    out = [pre, s.banner_line]
+    for (kind, frac, junk), line in zip(ops, s.lines):
+        k = int(frac * (len(line) - 1))
+        if kind == "flip":
+            line = line[:k] + bytes([(line[k] + 1 + junk[0] % 255) % 256]) + line[k + 1 :]
+        elif kind == "truncate":
+            line = line[:k]
+        elif kind == "noise":
+            line = line[:k] + junk + line[k:]
+        elif kind == "garbage":
+            line = junk + line
+        elif kind == "dup":
+            line = line + line
+        elif kind == "back":
+            line = s.lines[0] + line
+        elif kind == "reset":
+            line = BANNERS[int(frac * 2.99)].format().encode() + b"\r\n" + line
+        elif kind == "diag":
+            line = b"! i2c addr=0x0D op=RM err=2\r\n" + line
+        elif kind == "long":
+            line = junk * (MAX_LINE // len(junk) + 1) + line
+        elif kind == "crlf":
+            line = line[:-2] + junk[:1] * 3
+        out.append(line)
+    path = tmp_path / "serial.log"
+    path.write_bytes(b"".join(out))
+    both_readers(path, chunk)
+
+
+@settings(
+    max_examples=ARBITRARY_EXAMPLES,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
+@given(data=st.binary(max_size=3000), with_banner=st.booleans())
+def test_fuzz_batch_reader_equals_the_line_reader_on_arbitrary_bytes(tmp_path, data, with_banner):
+    head = (Banner().format() + "\r\n").encode() if with_banner else b""
+    path = tmp_path / "serial.log"
+    path.write_bytes(head + data)
+    both_readers(path, 64)
