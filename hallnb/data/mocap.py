@@ -28,9 +28,11 @@ degrees) and :meth:`MotiveTake.rotations` turns them into
 (some exports round the ``Time`` column to milliseconds; the column is kept as
 ``time_column``).
 
-The data rows are parsed block by block by pandas' C parser, after a vectorised check of
-the number of cells per line, so a 150,000-frame take of dozens of columns needs only the
-memory of its float array plus one block (see ``benchmarks/bench_mocap_read.py``).
+The data rows are parsed block by block by pandas' C parser, after checks vectorised over
+the block (a block that fails them is checked line by line, to name the bad line), and
+the blocks are copied into one array as they are let go, so a 150,000-frame take of
+dozens of columns needs about the memory of its float array twice (see
+``benchmarks/bench_mocap_read.py``).
 
 Euler convention
 ----------------
@@ -371,13 +373,10 @@ def read_motive(
     with fh:
         src = _source(fh)
         header, n_header_lines, n_cols = _read_header(src, path, length_units)
-        frames, times, values = _read_rows(src, path, n_header_lines, n_cols)
-    meta, fmt, rate, rot_type, unit = header["meta"], *header["info"]
-
-    cols = header["columns"]
-    scale = np.array([LENGTH_UNITS[unit] if c[3] in LENGTH_QUANTITIES else 1.0 for c in cols])
-    if np.any(scale != 1.0):
-        values *= scale
+        meta, fmt, rate, rot_type, unit = header["meta"], *header["info"]
+        cols = header["columns"]
+        scale = np.array([LENGTH_UNITS[unit] if c[3] in LENGTH_QUANTITIES else 1.0 for c in cols])
+        frames, times, values = _read_rows(src, path, n_header_lines, n_cols, scale)
     frame = frames.astype(np.int64)  # finite integers, checked block by block
     data = pd.DataFrame(
         values,
@@ -671,9 +670,10 @@ def _check_frames(frames: np.ndarray, lines: np.ndarray, last: float, path: Path
 
 
 def _read_rows(
-    fh: io.BufferedReader | _Recoded, path: Path, first_line: int, n_cols: int
+    fh: io.BufferedReader | _Recoded, path: Path, first_line: int, n_cols: int, scale: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Parse the data rows block by block; returns frame, time column, values."""
+    """Parse the data rows block by block; returns frame, time column and the values
+    (times ``scale``, per value column)."""
     blocks: list[np.ndarray] = []
     line0 = first_line + 1  # 1-based number of the next line to parse
     last_frame = -np.inf
@@ -695,22 +695,95 @@ def _read_rows(
         arr, n_lines, row_lines = _parse_block(buf, path, line0, n_cols)
         if arr is not None:
             last_frame = _check_frames(arr[:, 0], row_lines, last_frame, path)
+            if np.any(scale != 1.0):
+                arr[:, 2:] *= scale
             blocks.append(arr)
         line0 += n_lines
         if not chunk:
             break
-    if not blocks:
-        return np.zeros(0), np.zeros(0), np.zeros((0, n_cols - 2))
-    full = blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=0)
-    del blocks
-    return full[:, 0].copy(), full[:, 1].copy(), np.ascontiguousarray(full[:, 2:])
+    return _joined(blocks, n_cols)
+
+
+def _joined(blocks: list[np.ndarray], n_cols: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frame, time column and values of the blocks, one array each; each block is let go
+    once copied (the memory of the values plus one block)."""
+    n = sum(b.shape[0] for b in blocks)
+    frames, times = np.empty(n), np.empty(n)
+    values = np.empty((n, n_cols - 2))
+    i = 0
+    blocks.reverse()
+    while blocks:
+        b = blocks.pop()
+        k = b.shape[0]
+        frames[i : i + k], times[i : i + k], values[i : i + k] = b[:, 0], b[:, 1], b[:, 2:]
+        i += k
+        del b
+    return frames, times, values
 
 
 def _parse_block(
     buf: bytes, path: Path, line0: int, n_cols: int
 ) -> tuple[np.ndarray | None, int, np.ndarray]:
     """Parse whole lines (``buf`` ends with LF); returns the values, the number of lines
-    and the 1-based line number of each row."""
+    and the 1-based line number of each row.
+
+    The checks are done on the whole block at once: no carriage return but before a line
+    feed (the number of CR equals the number of CR before an LF), no quote, the first row
+    of the header's number of cells and as many commas in all as the rows need; pandas'
+    C parser then refuses a row with more cells than the first and gives one row per
+    non-blank line, so each row has exactly the header's number of cells. Anything else
+    goes to :func:`_parse_block_checked`, which finds the first bad line (the errors of
+    both are the same)."""
+    raw = np.frombuffer(buf, dtype=np.uint8)
+    nl = np.flatnonzero(raw == 10)
+    n_lines = nl.size
+    cr_end = raw[nl - 1] == 13  # nl[0] == 0 reads raw[-1], the last LF: not a CR
+    starts = np.concatenate([[0], nl[:-1] + 1])
+    blank = nl - starts - cr_end <= 0
+    rows = n_lines - int(np.count_nonzero(blank))
+    row_lines = line0 + np.flatnonzero(~blank)
+    if rows == 0:
+        if buf.count(b"\r") != int(np.count_nonzero(cr_end)):
+            return _parse_block_checked(buf, path, line0, n_cols)
+        return None, n_lines, row_lines
+    k = int(row_lines[0] - line0)
+    fast = (
+        buf.count(b"\r") == int(np.count_nonzero(cr_end))
+        and buf.count(b",") == rows * (n_cols - 1)
+        and buf.find(b'"') < 0
+        and buf.count(b",", int(starts[k]), int(nl[k])) == n_cols - 1
+    )
+    if not fast:
+        return _parse_block_checked(buf, path, line0, n_cols)
+    try:
+        arr = _read_csv(buf, n_cols)
+    except (ValueError, pd.errors.ParserError):
+        return _parse_block_checked(buf, path, line0, n_cols)
+    if arr.shape[0] != rows:
+        return _parse_block_checked(buf, path, line0, n_cols)
+    return arr, n_lines, row_lines
+
+
+def _read_csv(buf: bytes, n_cols: int) -> np.ndarray:
+    df = pd.read_csv(
+        io.BytesIO(buf),
+        header=None,
+        names=range(n_cols),
+        dtype=np.float64,
+        engine="c",
+        skip_blank_lines=True,
+        na_values=[""],
+        keep_default_na=False,
+    )
+    return df.to_numpy(dtype=np.float64)
+
+
+def _parse_block_checked(
+    buf: bytes, path: Path, line0: int, n_cols: int
+) -> tuple[np.ndarray | None, int, np.ndarray]:
+    """:func:`_parse_block` line by line (vectorised): the first carriage return inside a
+    line, then the first line with another number of cells, then the first cell that is
+    not a number, each an error naming the line."""
     raw = np.frombuffer(buf, dtype=np.uint8)
     nl = np.flatnonzero(raw == 10)
     n_lines = nl.size
@@ -718,8 +791,8 @@ def _parse_block(
     stray = cr[raw[cr + 1] != 10]
     if stray.size:
         raise _stray_cr(path, line0 + int(np.searchsorted(nl, stray[0])))
-    commas = np.cumsum(raw == 44, dtype=np.int64)[nl]
-    per_line = np.diff(commas, prepend=0)
+    commas = np.flatnonzero(raw == 44)
+    per_line = np.diff(np.searchsorted(commas, nl), prepend=0)
     starts = np.concatenate([[0], nl[:-1] + 1])
     length = nl - starts - (raw[np.maximum(nl - 1, 0)] == 13)
     blank = length <= 0
@@ -733,19 +806,10 @@ def _parse_block(
     if np.all(blank):
         return None, n_lines, np.zeros(0, dtype=np.int64)
     try:
-        df = pd.read_csv(
-            io.BytesIO(buf),
-            header=None,
-            names=range(n_cols),
-            dtype=np.float64,
-            engine="c",
-            skip_blank_lines=True,
-            na_values=[""],
-            keep_default_na=False,
-        )
+        arr = _read_csv(buf, n_cols)
     except (ValueError, pd.errors.ParserError) as exc:
         raise _locate_bad_cell(buf, path, line0, n_cols) from exc
-    return df.to_numpy(dtype=np.float64), n_lines, line0 + np.flatnonzero(~blank)
+    return arr, n_lines, line0 + np.flatnonzero(~blank)
 
 
 def _locate_bad_cell(buf: bytes, path: Path, line0: int, n_cols: int) -> MocapFormatError:

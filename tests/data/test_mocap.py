@@ -535,3 +535,80 @@ def test_error_per_marker_of_121_is_mean_marker_error_in_metres(tmp_path):
     want = ref.data.xs("Mean Marker Error", axis=1, level="quantity")
     assert np.allclose(err.to_numpy(), 1e-3 * want.to_numpy(), rtol=ROUND_OFF, equal_nan=True)
     assert "mean_marker_error" in take.rigid_body("device02").columns
+
+
+# ------------------------------------------------------------------ the block checks
+def _synthetic(rng: np.random.Generator, n: int, end: str) -> list[str]:
+    """A small export (mm, one rigid body, two markers), values of varied widths, some
+    blank cells and blank lines."""
+    head = [
+        "Format Version,1.23,Capture Frame Rate,120.0,Export Frame Rate,120.0,"
+        "Rotation Type,Quaternion,Length Units,Millimeters",
+        "",
+        ",Type," + ",".join(["Rigid Body"] * 7 + ["Marker"] * 6),
+        ",Name," + ",".join(["RB"] * 7 + ["M1"] * 3 + ["M2"] * 3),
+        ",ID," + ",".join(["1"] * 7 + ["2"] * 3 + ["3"] * 3),
+        ",," + ",".join(["Rotation"] * 4 + ["Position"] * 9),
+        "Frame,Time (Seconds)," + ",".join(list("XYZW") + list("XYZ") * 3),
+    ]
+    rows = []
+    for k in range(n):
+        v = rng.normal(0, 10.0 ** rng.integers(-2, 4), 13)
+        cells = [f"{x:.{int(rng.integers(0, 9))}f}" for x in v]
+        for c in np.flatnonzero(rng.random(13) < 0.1):
+            cells[c] = ""
+        rows.append(f"{3 * k + 7},{(3 * k + 7) / 120:.6f}," + ",".join(cells))
+        if rng.random() < 0.01:
+            rows.append("")
+    return [ln + end for ln in head + rows]
+
+
+def _oracle(lines: list[str]) -> np.ndarray:
+    """Frame and values of the data rows by the csv module (mm to m for positions)."""
+    rows = [r for r in csv.reader(ln.rstrip("\r\n") for ln in lines[7:]) if r]
+    out = np.array([[float(c) if c else np.nan for c in r] for r in rows])
+    out = np.column_stack([out[:, 0], out[:, 2:]])  # the time column is kept apart
+    out[:, 5:] *= 1e-3
+    return out
+
+
+DEFECTS = {
+    "extra cell": (lambda ln: ln.rstrip("\r\n") + ",1" + ln[len(ln.rstrip("\r\n")) :], "cells"),
+    "missing cell": (lambda ln: ln.split(",", 1)[1], "cells"),
+    "not a number": (lambda ln: ln.replace(",", ",x", 1), "expected a number"),
+    "stray CR": (lambda ln: ln.replace(",", ",\r", 1), "carriage return"),
+    "quoted comma": (lambda ln: ln.replace(",", ',"1,', 1).replace(",", '2",', 2), "cells"),
+    "spaces only": (lambda ln: "   " + ln[len(ln.rstrip("\r\n")) :], "cells"),
+}
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_block_checks_read_what_the_csv_module_reads(tmp_path, monkeypatch, seed):
+    rng = np.random.default_rng(seed)
+    end = "\r\n" if seed % 2 else "\n"
+    lines = _synthetic(rng, 300, end)
+    p = tmp_path / "take.csv"
+    p.write_text("".join(lines), newline="")
+    want = _oracle(lines)
+    for block in (8 << 20, 4096, 777, 97):
+        monkeypatch.setattr(mocap, "_BLOCK_BYTES", block)
+        take = read_motive(p)
+        got = np.column_stack([take.frame, take.data.to_numpy()])
+        assert np.array_equal(np.isnan(got), np.isnan(want))
+        assert np.allclose(got, want, rtol=1e-15, atol=0, equal_nan=True)
+    # one defect on a random data line: the same error, naming that line, whatever the blocks
+    for name, (edit, what) in DEFECTS.items():
+        k = int(rng.integers(7, len(lines)))
+        while not lines[k].strip():
+            k -= 1
+        bad = list(lines)
+        bad[k] = edit(bad[k])
+        p.write_text("".join(bad), newline="")
+        msgs = set()
+        for block in (8 << 20, 4096, 777, 97):
+            monkeypatch.setattr(mocap, "_BLOCK_BYTES", block)
+            with pytest.raises(MocapFormatError) as exc:
+                read_motive(p)
+            msgs.add(str(exc.value))
+        (msg,) = msgs
+        assert f"line {k + 1}" in msg and what in msg, (name, msg)
