@@ -34,6 +34,13 @@ the blocks are copied into one array as they are let go, so a 150,000-frame take
 dozens of columns needs about the memory of its float array twice (see
 ``benchmarks/bench_mocap_read.py``).
 
+What is read before it is checked is bounded: a header line longer than
+:data:`MAX_HEADER_LINE`, or a data row longer than :data:`MAX_ROW` without a line end, is
+refused. Error messages quote at most :data:`EXCERPT` characters of the file, escaped. A
+last line without a line end that looks cut short is dropped with a
+:class:`~hallnb.errors.HallnbWarning` (the rows before it are kept), and values beyond
+:data:`MAX_ABS_VALUE` are read as occluded, with a warning (docs/groundtruth.md).
+
 Euler convention
 ----------------
 For ``Rotation Type`` ``XYZ`` (or another order), the three angles are read in the order
@@ -51,6 +58,7 @@ import codecs
 import csv
 import io
 import re
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -58,7 +66,7 @@ import numpy as np
 import pandas as pd
 from scipy.spatial.transform import Rotation
 
-from hallnb.errors import MocapFormatError
+from hallnb.errors import HallnbWarning, MocapFormatError
 
 __all__ = [
     "EULER_ORDERS",
@@ -82,6 +90,18 @@ _BLOCK_BYTES = 8 << 20
 _HEAD_BYTES = 64 << 10  # what is looked at to find the encoding and the line ends
 _MAX_FRAME = 2.0**53  # frame numbers beyond it are not exact integers in float64
 _MAX_NAMES_SHOWN = 20
+#: Longest header line read (bytes): a longer one is refused before it is parsed.
+MAX_HEADER_LINE = 4 << 20
+#: Longest data row (bytes, at least; 256 per cell for wide files) read while looking for
+#: its line end.
+MAX_ROW = 1 << 20
+#: Values beyond this magnitude (in SI units: metres, degrees, quaternion components) are
+#: not measurements: they are read as occluded (NaN), with a warning.
+MAX_ABS_VALUE = 1e6
+#: The frame rates (Hz) an export may state.
+FRAME_RATES = (1.0, 10_000.0)
+#: Characters of file content quoted in an error message (escaped with repr).
+EXCERPT = 60
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,7 +190,7 @@ class MotiveTake:
     def _missing(self, type_: str, key: str, assets: dict) -> MocapFormatError:
         types = list(dict.fromkeys(self.data.columns.get_level_values(0)))
         if assets:
-            shown = [repr(k) for k in list(assets)[:_MAX_NAMES_SHOWN]]
+            shown = [_excerpt(k) for k in list(assets)[:_MAX_NAMES_SHOWN]]
             more = f" ... ({len(assets)} in all)" if len(assets) > _MAX_NAMES_SHOWN else ""
             have = f"its {type_} names are {', '.join(shown)}{more}"
         else:
@@ -194,7 +214,8 @@ class MotiveTake:
         if not all(c in df.columns for c in cols):
             raise MocapFormatError(
                 f"{self.path}: {type_} {key!r}: expected the {quantity} columns "
-                f"{', '.join(cols)}, got columns {', '.join(df.columns) or 'none'}"
+                f"{', '.join(cols)}, got columns "
+                f"{', '.join(_excerpt(c, 30) for c in df.columns[:20]) or 'none'}"
             )
         return df[cols].to_numpy()
 
@@ -319,6 +340,11 @@ def _short(quantity: str, axis: str, rotation_type: str) -> str:
     return base if not axis else f"{base}_{axis.lower()}"
 
 
+def _excerpt(text: str, n: int = EXCERPT) -> str:
+    """At most ``n`` characters of file content, escaped (``repr``), ``...`` if cut."""
+    return repr(text[:n]) + ("..." if len(text) > n else "")
+
+
 # ---------------------------------------------------------------------------- parsing
 def _header_cells(text: str, path: Path, line: int) -> list[str]:
     try:
@@ -354,10 +380,18 @@ def read_motive(
     Raises
     ------
     MocapFormatError
-        For a truncated header, a row with the wrong number of cells, a missing or
-        unknown length unit, an unknown rotation type, a non-numeric cell, a frame
-        number that is not a finite integer or does not increase, or a carriage return
-        inside a line; the message names the file and the 1-based line number.
+        For a truncated header, a header line or data row longer than the bounds, a row
+        with the wrong number of cells, a missing or unknown length unit, an unknown
+        rotation type, a frame rate outside 1-10,000 Hz, a non-numeric cell, a frame
+        number that is not a finite integer or does not increase, a carriage return
+        inside a line, or no data row at all; the message names the file and the 1-based
+        line number.
+
+    Warns
+    -----
+    HallnbWarning
+        A torn last line (dropped), or values beyond :data:`MAX_ABS_VALUE` (read as
+        occluded).
     """
     path = Path(path)
     if euler not in ("extrinsic", "intrinsic"):
@@ -377,6 +411,11 @@ def read_motive(
         cols = header["columns"]
         scale = np.array([LENGTH_UNITS[unit] if c[3] in LENGTH_QUANTITIES else 1.0 for c in cols])
         frames, times, values = _read_rows(src, path, n_header_lines, n_cols, scale)
+    if frames.size == 0:
+        raise MocapFormatError(
+            f"{path}: no frames: no data row after the header (line {n_header_lines}); "
+            "expected one row per frame (an empty take, or a file cut after its header?)"
+        )
     frame = frames.astype(np.int64)  # finite integers, checked block by block
     data = pd.DataFrame(
         values,
@@ -440,8 +479,8 @@ class _Recoded:
     def __init__(self, text: io.TextIOWrapper) -> None:
         self._text = text
 
-    def readline(self) -> bytes:
-        return self._text.readline().encode("utf-8", "surrogateescape")
+    def readline(self, size: int = -1) -> bytes:
+        return self._text.readline(size).encode("utf-8", "surrogateescape")
 
     def read(self, n: int) -> bytes:
         return self._text.read(n).encode("utf-8", "surrogateescape")
@@ -492,7 +531,7 @@ def _read_header(
     if len(axis_row) < 2 or not axis_row[1].strip().startswith("Time"):
         raise MocapFormatError(
             f"{path}: line {n_header}: expected 'Frame,Time (Seconds),...' or 'Frame,Time,...', "
-            f"got {','.join(axis_row[:3])!r}"
+            f"got {_excerpt(','.join(axis_row[:3]))}"
         )
     rows = _header_rows(lines[2:-1], path, n_header, n_cols)
     quantities = [rows["Quantity"][c].strip() for c in range(n_cols)]
@@ -514,7 +553,12 @@ def _header_lines(fh: io.BufferedReader | _Recoded, path: Path) -> list[list[str
     """The cells of the header lines, up to and including the ``Frame,Time...`` row."""
     lines: list[list[str]] = []
     while True:
-        raw = fh.readline()
+        raw = fh.readline(MAX_HEADER_LINE + 2)
+        if len(raw) > MAX_HEADER_LINE + 1 and not raw.endswith(b"\n"):
+            raise MocapFormatError(
+                f"{path}: line {len(lines) + 1}: longer than {MAX_HEADER_LINE} bytes without a "
+                "line end; expected a header line of a Motive CSV export"
+            )
         if not raw:
             raise MocapFormatError(
                 f"{path}: line {len(lines) + 1}: the header ends before the "
@@ -555,7 +599,8 @@ def _header_rows(
         if label not in _HEADER_WORDS:
             if label:
                 raise MocapFormatError(
-                    f"{path}: line {3 + k}: expected a Type, Name, ID or Parent row, got {label!r}"
+                    f"{path}: line {3 + k}: expected a Type, Name, ID or Parent row, got "
+                    f"{_excerpt(label)}"
                 )
             label = _HEADER_WORDS[unlabelled] if unlabelled < len(_HEADER_WORDS) else "?"
             unlabelled += 1
@@ -580,8 +625,8 @@ def _check_rotation_axes(columns: list[tuple], rot_type: str, path: Path, n_head
     for c, col in enumerate(columns):
         if col[3] == "Rotation" and col[4] not in ("X", "Y", "Z", "W")[:n_rot]:
             raise MocapFormatError(
-                f"{path}: line {n_header}, column {c + 3}: rotation axis {col[4]!r} does not "
-                f"fit Rotation Type {rot_type}"
+                f"{path}: line {n_header}, column {c + 3}: rotation axis "
+                f"{_excerpt(col[4])} does not fit Rotation Type {rot_type}"
             )
 
 
@@ -589,7 +634,7 @@ def _parse_meta(cells: list[str], path: Path) -> dict[str, str]:
     if not cells or cells[0].strip() != "Format Version":
         raise MocapFormatError(
             f"{path}: line 1: expected 'Format Version,...' key/value pairs, got "
-            f"{','.join(cells[:2])!r}"
+            f"{_excerpt(','.join(cells[:2]))}"
         )
     meta: dict[str, str] = {}
     for k in range(0, len(cells) - 1, 2):
@@ -599,24 +644,41 @@ def _parse_meta(cells: list[str], path: Path) -> dict[str, str]:
     return meta
 
 
+_RATE_KEYS = ("Export Frame Rate", "Capture Frame Rate")
+
+
+def _frame_rate(meta: dict[str, str], key: str, path: Path) -> float:
+    """The rate of field ``key`` of line 1: a finite number of Hz in :data:`FRAME_RATES`."""
+    text = meta[key]
+    try:
+        rate = float(text)
+    except ValueError:
+        rate = float("nan")
+    lo, hi = FRAME_RATES
+    if not (lo <= rate <= hi):  # NaN too
+        raise MocapFormatError(
+            f"{path}: line 1: field '{key}': expected a frame rate from {lo:g} to {hi:g} Hz, "
+            f"got {_excerpt(text)}"
+        )
+    return rate
+
+
 def _check_meta(
     meta: dict[str, str], path: Path, length_units: str | None
 ) -> tuple[str, float, str, str]:
     fmt = meta.get("Format Version", "")
-    rate_txt = meta.get("Export Frame Rate", meta.get("Capture Frame Rate", ""))
-    try:
-        rate = float(rate_txt)
-    except ValueError:
-        rate = float("nan")
-    if not np.isfinite(rate) or rate <= 0:
+    rates = {k: _frame_rate(meta, k, path) for k in _RATE_KEYS if k in meta}
+    if not rates:
         raise MocapFormatError(
-            f"{path}: line 1: expected a positive 'Export Frame Rate', got {rate_txt!r}"
+            f"{path}: line 1: no 'Export Frame Rate' (nor 'Capture Frame Rate'); expected "
+            "'Export Frame Rate,<Hz>'"
         )
+    rate = next(iter(rates.values()))  # the export's rate, else the capture's
     rot = meta.get("Rotation Type", "Quaternion")
     if rot != "Quaternion" and rot not in EULER_ORDERS:
         raise MocapFormatError(
-            f"{path}: line 1: unknown Rotation Type {rot!r}; expected Quaternion or one of "
-            f"{', '.join(EULER_ORDERS)}"
+            f"{path}: line 1: unknown Rotation Type {_excerpt(rot)}; expected Quaternion or "
+            f"one of {', '.join(EULER_ORDERS)}"
         )
     unit = meta.get("Length Units") or None
     if unit is None:
@@ -630,12 +692,13 @@ def _check_meta(
         unit = length_units
     elif length_units is not None and unit != length_units:
         raise MocapFormatError(
-            f"{path}: line 1: Length Units is {unit!r} but length_units={length_units!r} was "
-            "passed; expected the two to agree (or no length_units argument)"
+            f"{path}: line 1: Length Units is {_excerpt(unit)} but "
+            f"length_units={length_units!r} was passed; expected the two to agree (or no "
+            "length_units argument)"
         )
     if unit not in LENGTH_UNITS:
         raise MocapFormatError(
-            f"{path}: line 1: unknown Length Units {unit!r}; expected one of "
+            f"{path}: line 1: unknown Length Units {_excerpt(unit)}; expected one of "
             f"{', '.join(LENGTH_UNITS)}"
         )
     return fmt, rate, rot, unit
@@ -673,34 +736,56 @@ def _read_rows(
     fh: io.BufferedReader | _Recoded, path: Path, first_line: int, n_cols: int, scale: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Parse the data rows block by block; returns frame, time column and the values
-    (times ``scale``, per value column)."""
+    (times ``scale``, per value column), values beyond :data:`MAX_ABS_VALUE` read as NaN
+    with one warning, and a torn last line (:func:`_torn`) dropped with a warning."""
     blocks: list[np.ndarray] = []
     line0 = first_line + 1  # 1-based number of the next line to parse
     last_frame = -np.inf
     tail = b""
+    prev = b""  # the end of the last block parsed (the rows before a torn last line)
+    absurd = _Absurd(path)
+    max_row = max(MAX_ROW, 256 * n_cols)
     while True:
         chunk = fh.read(_BLOCK_BYTES)
         buf = tail + chunk
         if not chunk:
             if not buf.strip():
                 break
+            why = _torn(buf, prev, n_cols)
+            if why:
+                warnings.warn(
+                    f"{path}: line {line0}: the last line has no line end and {why} (the "
+                    "file was cut while it was written?); dropped that frame, kept the rows "
+                    "before it",
+                    HallnbWarning,
+                    stacklevel=3,
+                )
+                break
             buf = buf + b"\n"  # last line without its newline
             tail = b""
         else:
             cut = buf.rfind(b"\n") + 1
             if cut == 0:
+                if len(buf) > max_row:
+                    raise _too_long(path, line0, max_row, n_cols)
                 tail = buf
                 continue
             buf, tail = buf[:cut], buf[cut:]
+            if len(tail) > max_row:
+                raise _too_long(path, line0 + buf.count(b"\n"), max_row, n_cols)
         arr, n_lines, row_lines = _parse_block(buf, path, line0, n_cols)
         if arr is not None:
             last_frame = _check_frames(arr[:, 0], row_lines, last_frame, path)
+            values = arr[:, 2:]
             if np.any(scale != 1.0):
-                arr[:, 2:] *= scale
+                values *= scale
+            absurd.check(values, row_lines)
             blocks.append(arr)
+        prev = buf[-(64 << 10) :]
         line0 += n_lines
         if not chunk:
             break
+    absurd.warn()
     return _joined(blocks, n_cols)
 
 
@@ -719,6 +804,79 @@ def _joined(blocks: list[np.ndarray], n_cols: int) -> tuple[np.ndarray, np.ndarr
         i += k
         del b
     return frames, times, values
+
+
+def _too_long(path: Path, line: int, max_row: int, n_cols: int) -> MocapFormatError:
+    return MocapFormatError(
+        f"{path}: line {line}: longer than {max_row} bytes without a line end; expected rows "
+        f"of {n_cols} cells"
+    )
+
+
+def _torn(line: bytes, prev: bytes, n_cols: int) -> str:
+    """Why the last line of a file, which has no line end, looks cut short ("" if it looks
+    whole). ``prev`` ends with the rows before it. Cut short: fewer cells than the
+    header's, or a last cell that is a prefix of a number where the rows before it have
+    one: blank where the row before has a value, ending in ``.``, ``-``, ``+`` or an
+    exponent's ``e``, or with fewer decimals than that column has in each of the (up to
+    50) rows before it, when they all have the same number (an export that writes a fixed
+    number of decimals, as Motive does). A cut that leaves a whole-looking number in a
+    column without a fixed number of decimals cannot be seen; such a line is kept."""
+    if line.endswith(b"\r"):
+        return ""  # its line end (CRLF) was cut after the CR: the row is whole
+    cells = line.split(b",")
+    if len(cells) < n_cols:
+        return f"has {len(cells)} of the {n_cols} cells"
+    if len(cells) > n_cols:
+        return ""  # not a cut: refused as a row with too many cells
+    last = cells[-1].strip()
+    rows = [r.rstrip(b"\r") for r in prev.split(b"\n")[-51:-1] if r.strip()]
+    before = [r.rsplit(b",", 1)[-1].strip() for r in rows]
+    shown = _excerpt(last.decode("ascii", "replace"), 20)
+    if not last:
+        return "a blank last cell, where the row before has a value" if any(before[-1:]) else ""
+    if last[-1:] in (b".", b"-", b"+", b"e", b"E"):
+        return f"its last cell {shown} is not a whole number"
+    before = [c for c in before if c]
+    if not before or any(b"e" in c.lower() for c in [*before, last]):
+        return ""
+    places = {len(c) - c.index(b".") - 1 if b"." in c else 0 for c in before}
+    got = len(last) - last.index(b".") - 1 if b"." in last else 0
+    if len(places) == 1 and got < min(places):
+        return f"its last cell {shown} has {got} decimals, where the rows before have {min(places)}"
+    return ""
+
+
+class _Absurd:
+    """Values beyond :data:`MAX_ABS_VALUE` (or infinite), block by block: set to NaN,
+    counted, the first remembered for the warning."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.n = 0
+        self.first: tuple[int, int, float] | None = None
+
+    def check(self, values: np.ndarray, row_lines: np.ndarray) -> None:
+        bad = np.abs(values) > MAX_ABS_VALUE  # NaN is not
+        if not bad.any():
+            return
+        if self.first is None:
+            r, c = np.unravel_index(int(np.argmax(bad)), bad.shape)
+            self.first = (int(row_lines[r]), int(c) + 3, float(values[r, c]))
+        self.n += int(np.count_nonzero(bad))
+        values[bad] = np.nan
+
+    def warn(self) -> None:
+        if self.first is None:
+            return
+        line, col, value = self.first
+        warnings.warn(
+            f"{self.path}: line {line}, column {col}: {value!r} (in SI units: metres, degrees) "
+            f"is beyond {MAX_ABS_VALUE:g}, not a measurement; read as occluded (NaN), "
+            f"{self.n} such cell(s) in all",
+            HallnbWarning,
+            stacklevel=4,
+        )
 
 
 def _parse_block(
@@ -820,7 +978,7 @@ def _locate_bad_cell(buf: bytes, path: Path, line0: int, n_cols: int) -> MocapFo
             if cell and not _is_number(cell):
                 return MocapFormatError(
                     f"{path}: line {line0 + k}, column {c + 1}: expected a number or a blank "
-                    f"cell, got {cell[:40]!r}"
+                    f"cell, got {_excerpt(cell, 40)}"
                 )
     return MocapFormatError(f"{path}: lines {line0}..: could not parse the data rows")
 

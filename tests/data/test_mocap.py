@@ -11,8 +11,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import hallnb.data.mocap as mocap
-from hallnb.data.mocap import read_motive
-from hallnb.errors import MocapFormatError
+from hallnb.data.mocap import read_motive, read_motive_assets
+from hallnb.errors import HallnbWarning, MocapFormatError
 from tests.conftest import CLOSE, MACHINE, ROUND_OFF
 from tests.fixtures import SKIP_REASON, motive_fixtures_dir
 
@@ -535,6 +535,177 @@ def test_error_per_marker_of_121_is_mean_marker_error_in_metres(tmp_path):
     want = ref.data.xs("Mean Marker Error", axis=1, level="quantity")
     assert np.allclose(err.to_numpy(), 1e-3 * want.to_numpy(), rtol=ROUND_OFF, equal_nan=True)
     assert "mean_marker_error" in take.rigid_body("device02").columns
+
+
+# ------------------------------------------------------------------ bad inputs
+def _rigid_lines() -> list[bytes]:
+    return _fixture(RIGID).read_bytes().split(b"\r\n")  # the last item is b""
+
+
+@needs_fixtures
+@pytest.mark.parametrize(
+    ("name", "cut"),
+    [
+        ("inside_the_last_cell", lambda ln: ln[:-3]),  # 149.873291 -> 149.873
+        ("after_the_point", lambda ln: ln[: ln.rindex(b".") + 1]),
+        ("before_the_point", lambda ln: ln[: ln.rindex(b".")]),  # 149: no decimals
+        ("before_the_last_cell", lambda ln: ln[: ln.rindex(b",") + 1]),  # a blank last cell
+        ("inside_an_earlier_cell", lambda ln: ln[: len(ln) // 2]),  # fewer cells
+        ("inside_the_frame_number", lambda ln: ln[:1]),
+    ],
+)
+@pytest.mark.parametrize("fixture", [ROFUNC, RIGID])
+def test_a_torn_last_line_is_dropped_with_a_warning(tmp_path, name, cut, fixture):
+    raw = _fixture(fixture).read_bytes()
+    end = b"\r\n" if b"\r\n" in raw else b"\n"
+    lines = raw.split(end)  # the last item is b""
+    last = cut(lines[-2])
+    if fixture == RIGID and name in ("inside_the_last_cell", "before_the_point"):
+        # its numbers have no fixed number of decimals (0.0001, 0.000162): a cut that
+        # leaves a whole-looking number cannot be seen, and the row is kept
+        return
+    ref = read_motive(_fixture(fixture))
+    p = tmp_path / f"torn_{name}.csv"
+    p.write_bytes(end.join(lines[:-2]) + end + last)  # no line end at EOF
+    with pytest.warns(HallnbWarning, match=rf"torn_{name}\.csv: line {len(lines) - 1}: ") as rec:
+        take = read_motive(p)
+    assert "dropped" in str(rec[0].message)
+    assert take.n_frames == ref.n_frames - 1
+    assert take.data.equals(ref.data.iloc[:-1]) and np.array_equal(take.frame, ref.frame[:-1])
+
+
+@needs_fixtures
+def test_a_complete_last_line_without_a_line_end_is_kept(tmp_path):
+    ref = read_motive(_fixture(ROFUNC))
+    p = tmp_path / "no_final_newline.csv"
+    p.write_bytes(_fixture(ROFUNC).read_bytes().rstrip(b"\n"))
+    take = read_motive(p)  # no warning (warnings are errors in the tests)
+    assert take.data.equals(ref.data)
+
+
+@needs_fixtures
+@pytest.mark.parametrize("text", ["1e308", "-1e308", "inf", "2e9", "1e400"])
+def test_absurd_values_are_read_as_occluded_with_a_warning(tmp_path, text):
+    lines = _text(ROFUNC).split("\n")
+    cells = lines[8].split(",")
+    cells[7] = text  # a Position cell (mm): 2e9 mm is 2e6 m, beyond 1e6 m
+    lines[8] = ",".join(cells)
+    p = tmp_path / "absurd.csv"
+    p.write_text("\n".join(lines), encoding="utf-8")
+    ref = read_motive(_fixture(ROFUNC))
+    with pytest.warns(HallnbWarning, match=r"absurd\.csv: line 9, column 8: .*occluded"):
+        take = read_motive(p)
+    assert np.isnan(take.data.iloc[1, 5])
+    want = ref.data.copy()
+    want.iloc[1, 5] = np.nan
+    assert take.data.equals(want)
+    # up to 1e6 m is data
+    cells[7] = "999999000"
+    lines[8] = ",".join(cells)
+    p.write_text("\n".join(lines), encoding="utf-8")
+    assert read_motive(p).data.iloc[1, 5] == pytest.approx(999999.0)
+
+
+@needs_fixtures
+@pytest.mark.parametrize("rate", ["1e-300", "0.5", "20000", "inf", "nan", "-100", "fast", ""])
+@pytest.mark.parametrize("field", ["Export Frame Rate", "Capture Frame Rate"])
+def test_frame_rates_outside_a_physical_range_are_refused(tmp_path, rate, field):
+    path = _variant(
+        tmp_path,
+        "rate",
+        lambda ls: ls.__setitem__(0, re.sub(rf"{field},[^,]*", f"{field},{rate}", ls[0])),
+    )
+    with pytest.raises(MocapFormatError) as exc:
+        read_motive(path)
+    msg = str(exc.value)
+    assert path.name in msg and "line 1" in msg and f"'{field}'" in msg and "Hz" in msg
+
+
+@needs_fixtures
+def test_a_header_only_file_has_no_frames(tmp_path):
+    lines = _text(ROFUNC).split("\n")
+    for name, text in (
+        ("header_only", "\n".join(lines[:7]) + "\n"),
+        ("blank_rows", "\n".join(lines[:7]) + "\n\n\r\n"),
+    ):
+        p = tmp_path / f"{name}.csv"
+        p.write_text(text, encoding="utf-8")
+        with pytest.raises(MocapFormatError, match=rf"{name}\.csv: no frames"):
+            read_motive(p)
+    assert read_motive_assets(p)  # the header alone is still readable
+
+
+def test_an_over_long_header_line_is_refused_with_bounded_memory(tmp_path):
+    import tracemalloc
+
+    p = tmp_path / "one_line.csv"
+    with open(p, "wb") as fh:
+        fh.write(b"Format Version,1.23,Export Frame Rate,100,Length Units,Meters,")
+        for _ in range(48):
+            fh.write(b"x," * (1 << 19))  # 48 MiB, no line end
+    tracemalloc.start()
+    try:
+        with pytest.raises(MocapFormatError, match=r"one_line\.csv: line 1: .*longer than"):
+            read_motive(p)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 32e6, peak
+
+
+@needs_fixtures
+def test_an_over_long_data_line_is_refused(tmp_path, monkeypatch):
+    lines = _text(ROFUNC).split("\n")
+    p = tmp_path / "long_row.csv"
+    p.write_text("\n".join(lines[:9]) + "\n" + "1" * 3_000_000, encoding="utf-8")
+    monkeypatch.setattr(mocap, "_BLOCK_BYTES", 4096)
+    with pytest.raises(MocapFormatError, match=r"long_row\.csv: line 10: .*longer than"):
+        read_motive(p)
+
+
+@needs_fixtures
+@pytest.mark.parametrize(
+    ("name", "first"),
+    [
+        ("other", "Format Vrsion," + "SECRET-" * 40),
+        ("binary", "\x00\x01\x1b[2J" + "é" * 100),
+        (
+            "rotation",
+            "Format Version,1.23,Export Frame Rate,100,Rotation Type,"
+            + "Q" * 500
+            + ",Length Units,m",
+        ),
+        ("unit", "Format Version,1.23,Export Frame Rate,100,Length Units," + "m" * 500),
+        ("rate", "Format Version,1.23,Export Frame Rate," + "9" * 500 + ",Length Units,Meters"),
+    ],
+)
+def test_errors_quote_a_short_escaped_excerpt(tmp_path, name, first):
+    other = tmp_path / f"{name}.txt"
+    rest = _text(ROFUNC).split("\n")[1:]
+    other.write_text("\n".join([first, *rest]), encoding="utf-8")
+    link = tmp_path / "motive.csv"
+    link.symlink_to(other)
+    with pytest.raises(MocapFormatError) as exc:
+        read_motive(link)
+    msg = str(exc.value)
+    assert "motive.csv" in msg and "line 1" in msg
+    assert len(msg) < len(str(link)) + 300, msg
+    assert "SECRET-" * 10 not in msg and "\x1b" not in msg and "Q" * 100 not in msg
+
+
+@needs_fixtures
+def test_header_errors_quote_a_short_excerpt(tmp_path):
+    long = "Z" * 5000
+    edits = {
+        "axis": lambda ls: ls.__setitem__(6, long + "," + ls[6]),
+        "label": lambda ls: ls.__setitem__(3, "," + long + ls[3][len(",Name") :]),
+        "cell": _cell(8, 5, "x" + long),
+    }
+    for name, edit in edits.items():
+        path = _variant(tmp_path, name, edit)
+        with pytest.raises(MocapFormatError) as exc:
+            read_motive(path)
+        assert "Z" * 100 not in str(exc.value) and len(str(exc.value)) < 600, str(exc.value)
 
 
 # ------------------------------------------------------------------ the block checks
