@@ -24,7 +24,7 @@ from hallnb.data.baseframe import (
 )
 from hallnb.data.clock import DRIFT_FITTED, ClockMap, estimate_clock_map, write_clock_json
 from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_NONE, LABEL_OK, MarkerFit, fit_strains
-from hallnb.errors import HallnbWarning, InputError
+from hallnb.errors import HallnbWarning, InputError, ProtocolError
 from hallnb.kernels._checks import as_batch
 from hallnb.kernels.lie import inverse_se3
 from hallnb.kernels.manipulator import Manipulator
@@ -263,6 +263,26 @@ def _warn_poor_base_frame(frame: BaseFrame, motive: Path) -> None:
     )
 
 
+def _no_data_line(cap) -> ProtocolError:
+    """The error for a capture with a banner but no frame, with what its lines were."""
+    c = cap.counters
+    seen = ", ".join(
+        f"{getattr(c, k)} {what}"
+        for k, what in (
+            ("bad_checksum", "with a bad check"),
+            ("malformed", "malformed"),
+            ("wrong_sensor_count", "with another number of sensors"),
+            ("diagnostics", "diagnostics"),
+        )
+        if getattr(c, k)
+    )
+    return ProtocolError(
+        f"{cap.path}: no intact data line after the banner ({c.lines} line(s) in all"
+        + (f": {seen}" if seen else "")
+        + "); expected '$seq,t_us,...*check' lines (docs/protocol.md)"
+    )
+
+
 def process_take(
     take_dir: str | Path,
     out: str | Path | None = None,
@@ -369,6 +389,10 @@ def process_take(
     InputError
         For bad options, a take that is not of one recording (above), a manipulator with
         neither markers nor a tip body, or a marker take too short to smooth.
+    MocapFormatError
+        ``motive.csv`` is malformed or has no frames (:func:`hallnb.data.mocap.read_motive`).
+    ProtocolError
+        ``serial.log`` has no banner, or no intact data line after it.
     """
     from hallnb.data.mocap import read_motive
     from hallnb.rig.board.reader import read_capture  # the capture reader (rig stage)
@@ -380,6 +404,8 @@ def process_take(
     man = _manipulator_of(take_dir, manipulator)
     mo = read_motive(take_dir / "motive.csv", length_units=length_units)
     cap = read_capture(take_dir / "serial.log")
+    if cap.n_frames == 0:
+        raise _no_data_line(cap)
     t_board = np.asarray(cap.t_board_s, dtype=float)
     B = np.asarray(cap.B, dtype=float)
 
