@@ -967,7 +967,8 @@ def parse_data_spans(
     front = longest + 16  # room for the windows before the first line
     pad = _padded(np.asarray(arr, dtype=np.uint8), lo, hi, front)
     s, e, kc = starts[cand] - lo + front, ends[cand] - lo + front, k[cand]
-    good, want = _frame_and_check_digits(pad, s, e, kc)
+    words = np.ndarray((pad.size - 7,), dtype="<u8", buffer=pad, strides=(1,))
+    good, want = _frame_and_check_digits(pad, words, s, e, v2[cand])
     g = np.flatnonzero(good)
     cand, s, star, want, v2c = cand[g], s[g], e[g] - 1 - kc[g], want[g], v2[cand[g]]
     delim, keep = _delimiters(pad, s, star, F)
@@ -979,7 +980,6 @@ def parse_data_spans(
     delim = np.ascontiguousarray(delim.T)  # (F + 1, G)
     width = np.diff(delim, axis=0) - 1  # (F, G)
     fend = delim[1:]
-    words = np.ndarray((pad.size - 7,), dtype="<u8", buffer=pad, strides=(1,))
     seq_t, bad = _uint_fields(pad, words, fend[:2], width[:2])
     col = np.arange(2, F)
     cnt = col[(col - 2) % 4 != 0]  # x, y, z of each sensor
@@ -1036,18 +1036,29 @@ def _delimiters(
     return table, keep
 
 
+#: Value of each pair of bytes (the first in the low byte) as two uppercase hex digits,
+#: -1 where either is not one.
+_HEX_PAIR = np.where(
+    (_HEX_UPPER[np.arange(65536) & 0xFF] >= 0) & (_HEX_UPPER[np.arange(65536) >> 8] >= 0),
+    _HEX_UPPER[np.arange(65536) & 0xFF] * 16 + _HEX_UPPER[np.arange(65536) >> 8],
+    -1,
+).astype(np.int32)
+
+
 def _frame_and_check_digits(
-    pad: np.ndarray, s: np.ndarray, e: np.ndarray, k: np.ndarray
+    pad: np.ndarray, words: np.ndarray, s: np.ndarray, e: np.ndarray, v2: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``$`` first, ``*`` and ``k`` uppercase hex digits last: the mask, and the check
-    the digits give."""
-    ok = (pad[s] == _DOLLAR) & (pad[e - 1 - k] == _STAR)
-    want = np.zeros(s.shape, dtype=np.int64)
-    for d in range(4):  # the check's hex digits, from the last
-        h = _HEX_UPPER[pad[e - 1 - d]]
-        inside = d < k
-        ok &= (h >= 0) | ~inside
-        want += np.where(inside, np.maximum(h, 0) << (4 * d), 0)
+    """``$`` first, ``*`` and the check's uppercase hex digits last (four in v2, two in v1):
+    the mask, and the check the digits give, from the last 8 bytes of each line as one
+    little-endian word."""
+    w = words[e - 8]
+    last2 = _HEX_PAIR[w >> np.uint64(48)]  # the last two digits
+    first2 = _HEX_PAIR[(w >> np.uint64(32)) & np.uint64(0xFFFF)]  # the two before (v2)
+    star = np.where(
+        v2, (w >> np.uint64(24)) & np.uint64(0xFF), (w >> np.uint64(40)) & np.uint64(0xFF)
+    )
+    ok = (pad[s] == _DOLLAR) & (star == _STAR) & (last2 >= 0) & ((first2 >= 0) | ~v2)
+    want = np.where(v2, first2.astype(np.int64) * 256 + last2, last2)
     return ok, want
 
 

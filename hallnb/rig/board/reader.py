@@ -731,7 +731,8 @@ class _Batches:
 
     def _lines(self) -> tuple[np.ndarray, np.ndarray]:
         """Start and end of each line: the runs of bytes between CR and LF bytes."""
-        sep = np.flatnonzero((self.arr == 10) | (self.arr == 13))
+        sep = np.flatnonzero(self.arr <= 13)  # one pass; then only CR and LF
+        sep = sep[(self.arr[sep] == 10) | (self.arr[sep] == 13)]
         prev = np.concatenate([[-1], sep])
         nxt = np.concatenate([sep, [self.arr.size]])
         g = np.flatnonzero(nxt - prev > 1)
@@ -740,12 +741,9 @@ class _Batches:
     def _special(self, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
         """Lines that must go through the stream reader: those holding a banner (they
         may change the settings) and those longer than :data:`MAX_LINE`."""
-        at = []
-        i = self.data.find(_BANNER)
-        while i >= 0:
-            at.append(i)
-            i = self.data.find(_BANNER, i + 1)
-        banner_lines = np.searchsorted(starts, np.array(at, dtype=np.int64), side="right") - 1
+        hashes = np.flatnonzero(self.arr == _BANNER[0])  # "#": rare outside banners
+        at = np.array([i for i in hashes.tolist() if self.data.startswith(_BANNER, i)], np.int64)
+        banner_lines = np.searchsorted(starts, at, side="right") - 1
         long_lines = np.flatnonzero(ends - starts > MAX_LINE)
         return np.union1d(banner_lines, long_lines)
 
@@ -959,7 +957,10 @@ def _capture(
     sensors), the field in tesla added."""
     n, n_s = counts.shape[:2]
     sens = np.array(reader._seg_sens)  # (n_segments, 3)
-    if n and np.all(nk == n_s):  # every segment has all sensors
+    if n and np.all(nk == n_s) and np.all(seg == seg[0]):  # one segment, all sensors
+        B = counts.astype(np.float64)  # as counts * sens below: exact for int counts
+        B *= sens[seg[0]]
+    elif n and np.all(nk == n_s):  # every segment has all sensors
         B = counts * sens[seg][:, None, :]
     else:
         B = np.full((n, n_s, 3), np.nan)
