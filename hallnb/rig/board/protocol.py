@@ -803,27 +803,29 @@ def _crc16_pair_table(pairs: int) -> np.ndarray:
 
 def _crc16_right_aligned(pad: np.ndarray, pe: np.ndarray, n: np.ndarray) -> np.ndarray:
     """:func:`crc16` of the spans ``pad[pe - n : pe]`` (``n`` at most :data:`_CRC_COLUMNS`,
-    at least that many bytes plus one before each ``pe`` in ``pad``): the spans as the
-    rows of a matrix aligned at their ends, the bytes before each span zeroed (a zero
-    byte adds nothing to the linear part), one table look-up per column, or per pair of
-    columns for spans up to :data:`_CRC_PAIRS` bytes."""
+    at least that many bytes plus one before each ``pe`` in ``pad``), from the tables of
+    its linear part: the spans as the rows of a matrix aligned at their ends, the bytes
+    before each span zeroed (a zero byte adds nothing to the linear part; only the
+    columns left of the shortest span need it), one table look-up per column
+    (:func:`_crc16_columns`), or per pair of columns for spans up to :data:`_CRC_PAIRS`
+    bytes (:func:`_crc16_pair_table`)."""
     width = int(n.max(initial=0))
     if width == 0:
         return np.full(pe.shape, 0xFFFF, dtype=np.int64)
     width += width & 1
     rows = sliding_window_view(pad, width)[pe - width]  # (G, width), a copy
-    rows *= np.arange(width) >= (width - n)[:, None]
-    _, init = _crc16_columns(width)
+    left = width - int(n.min())  # the columns where some row is not its span yet
+    rows[:, :left] *= np.arange(left) >= (width - n)[:, None]
+    byte, init = _crc16_columns(width)
     acc = init[n]
     if width <= _CRC_PAIRS:
-        cols = np.ascontiguousarray(rows.view("<u2").T)  # (width / 2, G) byte pairs
+        cols = rows.view("<u2")  # (G, width / 2) byte pairs
         table = _crc16_pair_table(width // 2)
         q = width // 2
         for j in range(q):
-            acc ^= table[q - 1 - j][cols[j]]
+            acc ^= table[q - 1 - j][cols[:, j]]
     else:
         cols = np.ascontiguousarray(rows.T)
-        byte, _ = _crc16_columns(width)
         for j in range(width):
             acc ^= byte[width - 1 - j][cols[j]]
     return acc.astype(np.int64)
