@@ -504,3 +504,21 @@ def test_format_data_lines_refuses_what_the_grammar_cannot_carry():
         format_data_lines([1, 2], [1, 2], z, c)
     with pytest.raises(ProtocolError, match="2 status bytes for 1 sensors"):
         format_data_line(1, 2, [0, 0], [[1, 2, 3]])
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_batch_parser_in_blocks_equals_the_batch_parser_at_once(monkeypatch, rng, version):
+    """parse_data_spans parses many lines in blocks of _SPAN_BLOCK: any block size gives the
+    same result, blocks that end inside runs of damaged lines included."""
+    import hallnb.rig.board.protocol as protocol
+
+    lines = make_stream(rng, 60, Banner(version=version)).lines
+    texts = [t for ln in lines[:3] for t in damaged(ln, version)][::7] + lines
+    texts = [texts[i] for i in rng.permutation(len(texts))]
+    whole = parse_batch(texts, 3, version)
+    assert 0 < whole.ok.sum() < len(texts)
+    for block in (1, 2, 7, 64):
+        monkeypatch.setattr(protocol, "_SPAN_BLOCK", block)
+        got = parse_batch(texts, 3, version)
+        for a, b in zip(got, whole):
+            assert a.dtype == b.dtype and np.array_equal(a, b)

@@ -956,6 +956,29 @@ def parse_data_spans(
     if starts.size == 0 or arr.size == 0:
         return _empty_lines(starts.size, n_sensors)
     v2 = np.broadcast_to(np.asarray(version) == 2, starts.shape)
+    if starts.size > _SPAN_BLOCK:  # in blocks whose arrays stay in the CPU's caches
+        parts = [
+            _parse_spans(
+                arr,
+                starts[i : i + _SPAN_BLOCK],
+                ends[i : i + _SPAN_BLOCK],
+                n_sensors,
+                v2[i : i + _SPAN_BLOCK],
+            )
+            for i in range(0, starts.size, _SPAN_BLOCK)
+        ]
+        return DataLines(*(np.concatenate([p[k] for p in parts]) for k in range(5)))
+    return _parse_spans(arr, starts, ends, n_sensors, v2)
+
+
+#: Lines parsed at a time by :func:`parse_data_spans`.
+_SPAN_BLOCK = 16384
+
+
+def _parse_spans(
+    arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, n_sensors: int, v2: np.ndarray
+) -> DataLines:
+    """:func:`parse_data_spans` of one block of lines (``v2``: which are of protocol v2)."""
     k = np.where(v2, 4, 2)  # hex digits of the check
     F = 2 + 4 * n_sensors
     # the shortest and longest lines the grammar allows ("$", fields, commas, "*", check)
@@ -1016,14 +1039,20 @@ def _delimiters(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Positions ``(G, F + 1)`` of the ``$``, the ``F - 1`` commas and the ``*`` of each
     line (``$`` at ``s``, ``*`` at ``star``) that has exactly ``F - 1`` commas between
-    them, and the mask of those lines. When the region holds no other ``$ , *`` (an
-    intact stream), the sorted positions of all of them are already the table."""
+    them, and the mask of those lines. When the region holds no other ``$`` or ``*`` and
+    no other comma (an intact stream), the sorted positions of all of them are already
+    the table."""
     isdelim = pad == _COMMA
-    isdelim |= pad == _DOLLAR
-    isdelim |= pad == _STAR
+    dollar, asterisk = pad == _DOLLAR, pad == _STAR
+    # one "$" and one "*" per line in all: those of the table's first and last columns,
+    # so that every other delimiter is a comma
+    only_ends = np.count_nonzero(dollar) == s.size == np.count_nonzero(asterisk)
+    isdelim |= dollar
+    isdelim |= asterisk
+    del dollar, asterisk
     pos = np.flatnonzero(isdelim)
     del isdelim
-    if pos.size == s.size * (F + 1):
+    if only_ends and pos.size == s.size * (F + 1):
         table = pos.reshape(-1, F + 1)
         if np.array_equal(table[:, 0], s) and np.array_equal(table[:, F], star):
             return table, np.ones(s.size, dtype=bool)
