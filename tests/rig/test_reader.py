@@ -760,6 +760,14 @@ def test_batch_reader_equals_the_line_reader_on_the_seeded_damage_run(tmp_path, 
     assert cap.counters.seq_backwards > 0 and cap.counters.seq_duplicates > 0
 
 
+def swapped(line: bytes, delim: bytes, version: int = 2) -> bytes:
+    """A data line whose third comma is ``delim``, with the check made right again."""
+    body = line[1 : line.rindex(b"*")]
+    i = [k for k, c in enumerate(body) if c == ord(",")][2]
+    body = body[:i] + delim + body[i + 1 :]
+    return b"$" + body + b"*" + f"{checksum(body, version):0{2 * version}X}".encode() + b"\r\n"
+
+
 def test_batch_reader_equals_the_line_reader_on_edge_streams(tmp_path, rng):
     b1 = BANNERS[1]
     s = make_stream(rng, 40, seq0=UINT32 - 20, t0=UINT32 - 200_000)  # both wrap
@@ -787,6 +795,8 @@ def test_batch_reader_equals_the_line_reader_on_edge_streams(tmp_path, rng):
         s.banner_line + b"".join(ln[:-2] + b"\n\r\n" for ln in lines),
         s.banner_line + b"".join(lines)[:-2],  # the last line without its line end
         s.banner_line,  # a banner and no data
+        s.banner_line + b"".join(lines[:20]) + swapped(lines[20], b"$") + b"".join(lines[21:]),
+        s.banner_line + b"".join(lines[:20]) + swapped(lines[20], b"*") + b"".join(lines[21:]),
     ]
     for data in streams:
         path = tmp_path / "serial.log"
@@ -800,6 +810,7 @@ stream_op = st.tuples(
     st.sampled_from(
         ["none"] * 6
         + ["flip", "truncate", "garbage", "noise", "dup", "back", "reset", "diag", "long", "crlf"]
+        + ["delim"]
     ),
     st.floats(0, 1),
     garbage,
@@ -844,6 +855,13 @@ def test_fuzz_batch_reader_equals_the_line_reader(tmp_path, ops, seed, pre, bann
             line = junk * (MAX_LINE // len(junk) + 1) + line
         elif kind == "crlf":
             line = line[:-2] + junk[:1] * 3
+        elif kind == "delim":  # a comma becomes "$" or "*", the check made right again
+            body = line[1 : line.rindex(b"*")]
+            commas = [i for i, c in enumerate(body) if c == ord(",")]
+            i = commas[int(frac * (len(commas) - 1))]
+            body = body[:i] + (b"$" if junk[0] % 2 else b"*") + body[i + 1 :]
+            v = s.banner.version
+            line = b"$" + body + b"*" + f"{checksum(body, v):0{2 * v}X}".encode() + b"\r\n"
         out.append(line)
     path = tmp_path / "serial.log"
     path.write_bytes(b"".join(out))
