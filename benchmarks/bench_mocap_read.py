@@ -59,8 +59,8 @@ def write_take(path: Path, n: int, rng: np.random.Generator) -> None:
             )
 
 
-def _pandas(path: Path) -> np.ndarray:
-    return pd.read_csv(path, skiprows=7, header=None, dtype=np.float64, engine="c").to_numpy()
+def _pandas(path: Path) -> pd.DataFrame:
+    return pd.read_csv(path, skiprows=7, header=None, dtype=np.float64, engine="c")
 
 
 def _peak(fn) -> float:
@@ -83,9 +83,9 @@ def main() -> None:
         write_take(path, args.frames, np.random.default_rng(0))
         size = path.stat().st_size
         take = read_motive(path)
-        assert np.array_equal(np.isnan(take.data.to_numpy()), np.isnan(_pandas(path)[:, 2:])), (
-            "the same cells occluded"
-        )
+        assert np.array_equal(
+            np.isnan(take.data.to_numpy()), np.isnan(_pandas(path).to_numpy()[:, 2:])
+        ), "the same cells occluded"
         print(
             f"file: {args.frames} frames x {take.data.shape[1]} value columns, {size / 1e6:.1f} MB"
         )

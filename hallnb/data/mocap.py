@@ -28,11 +28,11 @@ degrees) and :meth:`MotiveTake.rotations` turns them into
 (some exports round the ``Time`` column to milliseconds; the column is kept as
 ``time_column``).
 
-The data rows are parsed block by block by pandas' C parser, after checks vectorised over
-the block (a block that fails them is checked line by line, to name the bad line), and
-the blocks are copied into one array as they are let go, so a 150,000-frame take of
-dozens of columns needs about the memory of its float array twice (see
-``benchmarks/bench_mocap_read.py``).
+The data rows are checked block by block, each block at once, then parsed by pandas' C
+parser in one go, its array kept as it is; a file whose blocks do not all pass the checks
+is parsed block by block, a failing block checked line by line to name the bad line. A
+150,000-frame take of dozens of columns needs about the memory of its float array twice
+(see ``benchmarks/bench_mocap_read.py``).
 
 What is read before it is checked is bounded: a header line longer than
 :data:`MAX_HEADER_LINE`, or a data row longer than :data:`MAX_ROW` without a line end, is
@@ -735,45 +735,87 @@ def _check_frames(frames: np.ndarray, lines: np.ndarray, last: float, path: Path
 def _read_rows(
     fh: io.BufferedReader | _Recoded, path: Path, first_line: int, n_cols: int, scale: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Parse the data rows block by block; returns frame, time column and the values
-    (times ``scale``, per value column), values beyond :data:`MAX_ABS_VALUE` read as NaN
-    with one warning, and a torn last line (:func:`_torn`) dropped with a warning."""
-    blocks: list[np.ndarray] = []
-    line0 = first_line + 1  # 1-based number of the next line to parse
-    last_frame = -np.inf
-    tail = b""
-    prev = b""  # the end of the last block parsed (the rows before a torn last line)
-    absurd = _Absurd(path)
+    """Parse the data rows; returns frame, time column and the values (times ``scale``,
+    per value column), values beyond :data:`MAX_ABS_VALUE` read as NaN with one warning,
+    and a torn last line (:func:`_torn`) dropped with a warning.
+
+    A plain file is checked block by block first (:func:`_plan_rows`), then parsed by
+    pandas in one go, its array used as it is; a file whose blocks do not all pass the
+    checks, and a re-encoded one, is parsed block by block (:func:`_read_blocks`), which
+    names the first bad line."""
+    if isinstance(fh, io.BufferedReader) and fh.seekable():
+        start = fh.tell()
+        plan = _plan_rows(fh, first_line, n_cols)
+        fh.seek(start)
+        if plan is not None:
+            got = _read_at_once(fh, plan, path, n_cols, scale)
+            if got is not None:
+                return got
+            fh.seek(start)
+    return _read_blocks(fh, path, first_line, n_cols, scale)
+
+
+def _row_blocks(fh: io.BufferedReader | _Recoded, first_line: int, n_cols: int):
+    """The data rows in blocks of whole lines: yields ``("block", buf, line0, n_lines)``
+    (``buf`` ends with LF, ``line0`` the 1-based number of its first line), then possibly
+    ``("torn", why, line, 0)`` for a last line without a line end that looks cut short,
+    or ``("long", max_row, line, 0)`` for a row longer than the bound without a line end."""
+    line0 = first_line + 1
+    tail = prev = b""  # prev: the end of the last block (the rows before a torn line)
     max_row = max(MAX_ROW, 256 * n_cols)
     while True:
         chunk = fh.read(_BLOCK_BYTES)
         buf = tail + chunk
         if not chunk:
             if not buf.strip():
-                break
+                return
             why = _torn(buf, prev, n_cols)
             if why:
-                warnings.warn(
-                    f"{path}: line {line0}: the last line has no line end and {why} (the "
-                    "file was cut while it was written?); dropped that frame, kept the rows "
-                    "before it",
-                    HallnbWarning,
-                    stacklevel=3,
-                )
-                break
-            buf = buf + b"\n"  # last line without its newline
-            tail = b""
-        else:
-            cut = buf.rfind(b"\n") + 1
-            if cut == 0:
-                if len(buf) > max_row:
-                    raise _too_long(path, line0, max_row, n_cols)
-                tail = buf
-                continue
-            buf, tail = buf[:cut], buf[cut:]
-            if len(tail) > max_row:
-                raise _too_long(path, line0 + buf.count(b"\n"), max_row, n_cols)
-        arr, n_lines, row_lines = _parse_block(buf, path, line0, n_cols)
+                yield "torn", why, line0, 0
+            else:
+                yield "block", buf + b"\n", line0, 1  # last line without its newline
+            return
+        cut = buf.rfind(b"\n") + 1
+        if cut == 0:
+            if len(buf) > max_row:
+                yield "long", max_row, line0, 0
+                return
+            tail = buf
+            continue
+        buf, tail = buf[:cut], buf[cut:]
+        n_lines = int(np.count_nonzero(np.frombuffer(buf, dtype=np.uint8) == 10))
+        yield "block", buf, line0, n_lines
+        line0 += n_lines
+        prev = buf[-(64 << 10) :]
+        if len(tail) > max_row:
+            yield "long", max_row, line0, 0
+            return
+
+
+def _torn_warning(path: Path, why: str, line: int) -> None:
+    warnings.warn(
+        f"{path}: line {line}: the last line has no line end and {why} (the file was cut "
+        "while it was written?); dropped that frame, kept the rows before it",
+        HallnbWarning,
+        stacklevel=5,
+    )
+
+
+def _read_blocks(
+    fh: io.BufferedReader | _Recoded, path: Path, first_line: int, n_cols: int, scale: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_read_rows` block by block: each block checked (:func:`_parse_block`, which
+    names the first bad line), parsed, its frames checked."""
+    blocks: list[np.ndarray] = []
+    last_frame = -np.inf
+    absurd = _Absurd(path)
+    for kind, what, line0, _ in _row_blocks(fh, first_line, n_cols):
+        if kind == "long":
+            raise _too_long(path, line0, what, n_cols)
+        if kind == "torn":
+            _torn_warning(path, what, line0)
+            break
+        arr, _, row_lines = _parse_block(what, path, line0, n_cols)
         if arr is not None:
             last_frame = _check_frames(arr[:, 0], row_lines, last_frame, path)
             values = arr[:, 2:]
@@ -781,12 +823,66 @@ def _read_rows(
                 values *= scale
             absurd.check(values, row_lines)
             blocks.append(arr)
-        prev = buf[-(64 << 10) :]
-        line0 += n_lines
-        if not chunk:
-            break
     absurd.warn()
     return _joined(blocks, n_cols)
+
+
+def _plan_rows(
+    fh: io.BufferedReader, first_line: int, n_cols: int
+) -> tuple[int, np.ndarray, tuple[str, int] | None] | None:
+    """The checks of :func:`_parse_block` on every block, nothing parsed: the number of
+    rows, their line numbers and the torn last line (why, line), or None where a block
+    fails them (or a row is too long): then the file is read block by block."""
+    rows = 0
+    lines: list[np.ndarray] = []
+    torn = None
+    for kind, what, line0, _ in _row_blocks(fh, first_line, n_cols):
+        if kind == "long":
+            return None
+        if kind == "torn":
+            torn = (what, line0)
+            break
+        _, row_lines, fast = _layout(what, line0, n_cols)
+        if not fast:
+            return None
+        rows += row_lines.size
+        lines.append(row_lines)
+    return rows, np.concatenate(lines) if lines else np.zeros(0, dtype=np.int64), torn
+
+
+def _read_at_once(
+    fh: io.BufferedReader,
+    plan: tuple[int, np.ndarray, tuple[str, int] | None],
+    path: Path,
+    n_cols: int,
+    scale: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """:func:`_read_rows` of a file whose blocks passed the checks: pandas parses the rows
+    in one go from the file (the torn last line left out), and its array is the result
+    (the values a view of it); None where pandas refuses a cell (the block-by-block
+    reading then names it)."""
+    rows, row_lines, torn = plan
+    if rows:
+        try:
+            arr = _read_csv(fh, n_cols, nrows=rows if torn else None)
+        except (ValueError, pd.errors.ParserError):
+            return None
+        if arr.shape[0] != rows:
+            return None
+        _check_frames(arr[:, 0], row_lines, -np.inf, path)
+    else:
+        arr = np.zeros((0, n_cols))
+    values = arr[:, 2:]
+    absurd = _Absurd(path)
+    for i in range(0, rows, 1 << 16):  # in pieces: small temporaries
+        piece = values[i : i + (1 << 16)]
+        if np.any(scale != 1.0):
+            piece *= scale
+        absurd.check(piece, row_lines[i : i + (1 << 16)])
+    if torn:
+        _torn_warning(path, *torn)
+    absurd.warn()
+    return arr[:, 0], arr[:, 1], values
 
 
 def _joined(blocks: list[np.ndarray], n_cols: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -875,56 +971,60 @@ class _Absurd:
             f"is beyond {MAX_ABS_VALUE:g}, not a measurement; read as occluded (NaN), "
             f"{self.n} such cell(s) in all",
             HallnbWarning,
-            stacklevel=4,
+            stacklevel=5,
         )
+
+
+def _layout(buf: bytes, line0: int, n_cols: int) -> tuple[int, np.ndarray, bool]:
+    """The number of lines of ``buf`` (whole lines, ending with LF), the 1-based line
+    number of each non-blank one (a row), and whether the block passes the checks done
+    on it at once: no carriage return but before a line feed (the number of CR equals
+    the number of CR before an LF), no quote, the first row of the header's number of
+    cells and as many commas in all as the rows need. pandas' C parser then refuses a row
+    with more cells than the first and gives one row per non-blank line, so each row has
+    exactly the header's number of cells."""
+    raw = np.frombuffer(buf, dtype=np.uint8)
+    nl = np.flatnonzero(raw == 10)
+    cr_end = raw[nl - 1] == 13  # nl[0] == 0 reads raw[-1], the last LF: not a CR
+    starts = np.concatenate([[0], nl[:-1] + 1])
+    blank = nl - starts - cr_end <= 0
+    row_lines = line0 + np.flatnonzero(~blank)
+    fast = int(np.count_nonzero(raw == 13)) == int(np.count_nonzero(cr_end))
+    if fast and row_lines.size:
+        k = int(row_lines[0] - line0)
+        fast = (
+            int(np.count_nonzero(raw == 44)) == row_lines.size * (n_cols - 1)
+            and buf.find(b'"') < 0
+            and buf.count(b",", int(starts[k]), int(nl[k])) == n_cols - 1
+        )
+    return nl.size, row_lines, fast
 
 
 def _parse_block(
     buf: bytes, path: Path, line0: int, n_cols: int
 ) -> tuple[np.ndarray | None, int, np.ndarray]:
     """Parse whole lines (``buf`` ends with LF); returns the values, the number of lines
-    and the 1-based line number of each row.
-
-    The checks are done on the whole block at once: no carriage return but before a line
-    feed (the number of CR equals the number of CR before an LF), no quote, the first row
-    of the header's number of cells and as many commas in all as the rows need; pandas'
-    C parser then refuses a row with more cells than the first and gives one row per
-    non-blank line, so each row has exactly the header's number of cells. Anything else
-    goes to :func:`_parse_block_checked`, which finds the first bad line (the errors of
-    both are the same)."""
-    raw = np.frombuffer(buf, dtype=np.uint8)
-    nl = np.flatnonzero(raw == 10)
-    n_lines = nl.size
-    cr_end = raw[nl - 1] == 13  # nl[0] == 0 reads raw[-1], the last LF: not a CR
-    starts = np.concatenate([[0], nl[:-1] + 1])
-    blank = nl - starts - cr_end <= 0
-    rows = n_lines - int(np.count_nonzero(blank))
-    row_lines = line0 + np.flatnonzero(~blank)
-    if rows == 0:
-        if buf.count(b"\r") != int(np.count_nonzero(cr_end)):
-            return _parse_block_checked(buf, path, line0, n_cols)
-        return None, n_lines, row_lines
-    k = int(row_lines[0] - line0)
-    fast = (
-        buf.count(b"\r") == int(np.count_nonzero(cr_end))
-        and buf.count(b",") == rows * (n_cols - 1)
-        and buf.find(b'"') < 0
-        and buf.count(b",", int(starts[k]), int(nl[k])) == n_cols - 1
-    )
+    and the 1-based line number of each row: the checks of :func:`_layout`, then pandas;
+    a block that fails either goes to :func:`_parse_block_checked`, which finds the first
+    bad line (the errors of both are the same)."""
+    n_lines, row_lines, fast = _layout(buf, line0, n_cols)
     if not fast:
         return _parse_block_checked(buf, path, line0, n_cols)
+    if row_lines.size == 0:
+        return None, n_lines, row_lines
     try:
-        arr = _read_csv(buf, n_cols)
+        arr = _read_csv(io.BytesIO(buf), n_cols)
     except (ValueError, pd.errors.ParserError):
         return _parse_block_checked(buf, path, line0, n_cols)
-    if arr.shape[0] != rows:
+    if arr.shape[0] != row_lines.size:
         return _parse_block_checked(buf, path, line0, n_cols)
     return arr, n_lines, row_lines
 
 
-def _read_csv(buf: bytes, n_cols: int) -> np.ndarray:
+def _read_csv(src: io.IOBase, n_cols: int, nrows: int | None = None) -> np.ndarray:
+    """The rows of ``src`` by pandas' C parser: floats, a blank cell NaN (nothing else)."""
     df = pd.read_csv(
-        io.BytesIO(buf),
+        src,
         header=None,
         names=range(n_cols),
         dtype=np.float64,
@@ -932,6 +1032,7 @@ def _read_csv(buf: bytes, n_cols: int) -> np.ndarray:
         skip_blank_lines=True,
         na_values=[""],
         keep_default_na=False,
+        nrows=nrows,
     )
     return df.to_numpy(dtype=np.float64)
 
@@ -964,7 +1065,7 @@ def _parse_block_checked(
     if np.all(blank):
         return None, n_lines, np.zeros(0, dtype=np.int64)
     try:
-        arr = _read_csv(buf, n_cols)
+        arr = _read_csv(io.BytesIO(buf), n_cols)
     except (ValueError, pd.errors.ParserError) as exc:
         raise _locate_bad_cell(buf, path, line0, n_cols) from exc
     return arr, n_lines, line0 + np.flatnonzero(~blank)
