@@ -462,8 +462,16 @@ def _kernel_manager_class(env: Mapping[str, str]) -> type:
     return HallnbKernelManager
 
 
+#: BLAS threads of the kernels where the user set none: hallnb's matrices are small (a
+#: few hundred columns at most), and on a 2-core machine with anything else running a
+#: threaded BLAS spent 2-6x as long in the ground truth's clock fit as one thread
+#: (docs/reproduce.md, *What the kernels see*); one thread is never slower there.
+ONE_THREAD = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 def _kernel_environment(out_dir: Path) -> dict[str, str]:
     env = {ENV_OUT: str(out_dir), ENV_INTERACTIVE: "0"}
+    env.update({k: os.environ.get(k, "1") for k in ONE_THREAD})
     checkout = Path(hallnb.__file__).resolve().parents[1]
     if (checkout / "pyproject.toml").is_file():  # running from a source checkout
         paths = [str(checkout), *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
