@@ -1,8 +1,10 @@
 """Small simulated rigs in the data-folder layout (docs/data.md), for the tests.
 
-The simulator writes a take folder with its own ``manipulator.json`` and ``truth.npz``;
-here the manipulator moves up to the rig's folder and the truth out of the data folder
-(a recorded rig has none), into ``truth_dir/<rig>/<take>.npz``.
+The simulator writes a take folder with its own ``manipulator.json``, ``take.json`` and
+``truth.npz``; here the manipulator moves up to the rig's folder. A *simulated* rig keeps
+``take.json`` and ``truth.npz`` in each take (as :func:`hallnb.rig.sim.folder.write_data_folder`
+writes them); a *recorded* one has neither (as a lab's takes): the truth moves out of the
+data folder, into ``truth_dir/<rig>/<take>.npz``, or is removed.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import shutil
 import stat
 from pathlib import Path
 
-from hallnb.rig.sim import simulate
+from hallnb.rig.sim import make_device, parse_faults, simulate_take, write_take
 
 
 def make_rig(
@@ -22,14 +24,38 @@ def make_rig(
     segments: int,
     takes: dict[str, tuple[str, str, float, int]],
     truth_dir: Path | None = None,
+    *,
+    simulated: bool = False,
+    faults: dict[str, str] | None = None,
+    device_seed: int = 0,
+    **device: object,
 ) -> Path:
     """Simulate the takes ``{folder name: (role, program, seconds, seed)}`` of one device
-    into ``data_dir/<name>/<role>/<folder name>/``; returns the rig's folder."""
+    into ``data_dir/<name>/<role>/<folder name>/``; returns the rig's folder.
+
+    Parameters
+    ----------
+    simulated : bool
+        Keep each take's ``take.json`` and ``truth.npz`` in place (a simulated rig);
+        otherwise the truth goes to ``truth_dir`` (or is removed) and ``take.json`` is
+        removed (a recorded rig).
+    faults : dict, optional
+        Take name -> serial faults (:func:`hallnb.rig.sim.parse_faults`).
+    device_seed, **device
+        The device: :func:`hallnb.rig.sim.make_device`'s seed and
+        :class:`hallnb.rig.sim.device.DeviceParams` overrides (``marker_layout``,
+        ``clock_drift_ppm``, ``body_pivot_max``, ...).
+    """
     rig = Path(data_dir) / name
+    dev = make_device(segments, device_seed, **device)
     for take, (role, program, seconds, seed) in takes.items():
         folder = rig / role / take
-        simulate(segments, program, seconds, seed, 0, folder)
+        fault = parse_faults(faults[take]) if faults and take in faults else None
+        write_take(simulate_take(dev, program, seconds, seed, fault), folder)
         shutil.move(folder / "manipulator.json", rig / "manipulator.json")
+        if simulated:
+            continue
+        (folder / "take.json").unlink()
         truth = folder / "truth.npz"
         if truth_dir is not None:
             (truth_dir / name).mkdir(parents=True, exist_ok=True)
@@ -68,3 +94,10 @@ def make_writable(folder: Path) -> None:
         for n in dirs + files:
             p = Path(root) / n
             p.chmod(p.stat().st_mode | stat.S_IWUSR)
+
+
+def copy_writable(src: Path, dst: Path) -> Path:
+    """A copy of ``src`` (e.g. a read-only data folder) at ``dst`` that may be changed."""
+    shutil.copytree(src, dst)
+    make_writable(dst)
+    return Path(dst)
