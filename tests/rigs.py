@@ -101,3 +101,49 @@ def copy_writable(src: Path, dst: Path) -> Path:
     shutil.copytree(src, dst)
     make_writable(dst)
     return Path(dst)
+
+
+def table_rig(root: Path, tables: dict, *, truths: dict | None = None, segments: int = 1):
+    """A rig of hand-made processed tables, as notebook 03 leaves them.
+
+    ``tables`` is ``{take: (role, table)}`` (tables of
+    :func:`hallnb.data.takes.training_table`): each take gets a folder
+    ``root/data/rig/<role>/<take>/`` with empty ``serial.log`` and ``motive.csv`` and its
+    table goes to ``root/out``'s processed folder, newer than the take's files (so
+    :func:`hallnb.face.pipeline.rig_tables` reads it as current). ``truths`` ``{take: q
+    (n, N, 3)}`` gives a take a ``truth.npz`` whose samples are the table's rows
+    (``sensor_t_us`` its stamps, ``sensor_pcas`` and ``sensor_u`` the strains ``q``).
+
+    Returns
+    -------
+    (Rig, Path)
+        The rig and the results root ``root/out``.
+    """
+    import numpy as np
+
+    from hallnb.data.folder import find_rigs
+    from hallnb.face.pipeline import rig_outputs
+    from hallnb.kernels.manipulator import Manipulator
+
+    rig_dir = Path(root) / "data" / "rig"
+    for take, (role, _) in tables.items():
+        folder = rig_dir / role / take
+        folder.mkdir(parents=True)
+        for f in ("serial.log", "motive.csv"):
+            (folder / f).write_text("")
+    for take, q in (truths or {}).items():
+        t = tables[take][1]["t"].to_numpy(float)
+        stamps = np.rint(t * 1e6).astype(np.int64)
+        q = np.asarray(q, dtype=float)
+        np.savez(rig_dir / tables[take][0] / take / "truth.npz", sensor_t_us=stamps,
+                 sensor_pcas=q, sensor_u=q)  # fmt: skip
+    lengths = (0.05,) if segments == 1 else (0.08,) * segments
+    sensor_s = tuple(0.5 * lengths[0] + lengths[0] * i for i in range(segments))
+    Manipulator(lengths, sensor_s).save(rig_dir / "manipulator.json")
+    rig = find_rigs(rig_dir)[0]
+    out = Path(root) / "out"
+    processed = rig_outputs(rig, out).processed
+    processed.mkdir(parents=True)
+    for take, (_, table) in tables.items():
+        table.to_parquet(processed / f"{take}.parquet", index=False)
+    return rig, out

@@ -1,7 +1,11 @@
 """Label flags of the processed table in training and in the scores: the training filter
-(``valid & label_ok``), the robust error figures and the flagged fraction."""
+(``valid & label_ok``), the robust error figures, the flagged fraction, and notebook 04's
+training and scores of a rig (hallnb.face.pipeline.train_rig, hallnb.face.steps_04) on
+hand-made tables whose labels are the truth plus 40 rad/m where flagged."""
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 import pandas as pd
@@ -11,26 +15,17 @@ from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_NONE, LABEL_OK, LABEL_UNC
 from hallnb.data.tables import read_table, table_arrays, table_strains
 from hallnb.data.takes import training_table
 from hallnb.errors import InputError
-from hallnb.evaluation.strainnet import (
-    comparison,
-    device_results,
-    error_numbers,
-    error_rows,
-    evaluate_device,
-    evaluate_rig_model,
-    headline_comparison,
-    out_of_range_fraction,
-    paper_numbers,
-    pooled_take_errors,
-    results_by_device,
-    rig_headline,
-    summary_table,
+from hallnb.face import pipeline, steps_04
+from hallnb.learn.metrics import compare_with_paper, error_rows, strain_errors
+from hallnb.learn.strainnet import (
+    load_strainnet,
+    time_ordered_split,
+    train_strainnet,
+    training_row_counts,
+    training_rows_text,
 )
-from hallnb.face import pipeline
-from hallnb.face import rigdata as R
-from hallnb.learn.metrics import compare_with_paper, strain_errors
-from hallnb.learn.strainnet import load_strainnet, time_ordered_split, train_strainnet
 from hallnb.paper import STRAIN_ERRORS
+from tests.rigs import table_rig
 
 
 def _arrays(n=400, n_seg=1, seed=0):
@@ -256,7 +251,7 @@ def test_training_row_counts_say_what_was_left_out():
     rows = np.ones(100, bool)
     rows[[3, 50, 80, 90, 95]] = False
     split = time_ordered_split(100)
-    c = pipeline.training_row_counts(rows, split)
+    c = training_row_counts(rows, split)
     assert c == {
         "valid": 100,
         "trained": 70 - 2 + 15 - 1,
@@ -264,287 +259,319 @@ def test_training_row_counts_say_what_was_left_out():
         "test_block": 15,
         "test_block_flagged": 2,
     }
-    assert "3 of 100" in pipeline.training_rows_text(c)
+    assert "3 of 100" in training_rows_text(c)
 
 
-def test_train_rig_and_its_scores_use_the_flags(tmp_path):
-    tabs = {"a": _table(500, seed=0), "b": _table(300, seed=5)}
-    rig = R.Rig(
-        "rig",
-        tmp_path / "rig",
-        None,
-        (R.Take("a", tmp_path / "a", None), R.Take("b", tmp_path / "b", None)),
-        (),
-    )
-    model = R.train_rig(rig, tabs, tmp_path / "out", epochs=2, time_limit=30.0)
-    valid = np.concatenate([tb["valid"].to_numpy(bool) for tb in tabs.values()])
-    ok = np.concatenate([tb["label_ok"].to_numpy(bool) for tb in tabs.values()])[valid]
-    st = np.concatenate([tb["label_status"].to_numpy() for tb in tabs.values()])[valid]
-    assert len(model.B) == valid.sum()
+# ----------------------------------------------------------------- a rig of hand-made tables
+def _labelled(n, seed, n_seg=1):
+    """A take's table whose labels are the truth plus 40 rad/m where flagged (NaN where
+    there is none; stated standard deviation 5 rad/m flagged, 0.1 else), and its truth."""
+    t, B, q_true = _arrays(n, n_seg, seed)
+    st = _status(n, seed + 1)
+    q = q_true.copy()
+    q[st == LABEL_UNCERTAIN] += 40.0
+    q[st == LABEL_NONE] = np.nan
+    sd = np.where((st == LABEL_UNCERTAIN)[:, None, None], 5.0, 0.1) * np.ones(q.shape)
+    return training_table(t, B, q, seq=np.arange(n), q_sd=sd, label_status=st), q_true
+
+
+TAKES = {"a": ("train", 500, 0), "b": ("train", 300, 5), "cs-y": ("test", 300, 7),
+         "twist-circle": ("test", 200, 9)}  # fmt: skip
+
+
+def _make_rig(root, takes=TAKES, truth=tuple(TAKES)):
+    made = {name: _labelled(n, seed) for name, (_, n, seed) in takes.items()}
+    tables = {name: (takes[name][0], tab) for name, (tab, _) in made.items()}
+    truths = {name: made[name][1] for name in truth}
+    rig, out = table_rig(root, tables, truths=truths)
+    return rig, out, {k: v[0] for k, v in made.items()}, truths
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """The rig of :data:`TAKES` with truth, its networks (2 epochs) and their scores."""
+    rig, out, tables, truths = _make_rig(tmp_path_factory.mktemp("rig"))
+    model = pipeline.train_rig(rig, pipeline.rig_tables(rig, out), out, epochs=2, time_limit=30.0)
+    scored, errors = steps_04.score({"rig": model}, out)
+    return rig, out, tables, truths, model, scored, errors
+
+
+def _valid(tab):
+    return table_arrays(tab)
+
+
+def test_train_rig_trains_on_the_rows_whose_label_is_ok_and_says_what_it_left_out(trained):
+    rig, out, tables, _, model, _, _ = trained
+    parts = [_valid(tables[n]) for n in ("a", "b")]  # the training takes, by name
+    ok = np.concatenate([p.label_ok for p in parts])
+    assert len(model.B) == sum(len(p.t) for p in parts) == len(ok)
+    np.testing.assert_array_equal(model.t, np.concatenate([p.t for p in parts]))
     np.testing.assert_array_equal(model.label_ok, ok)
-    np.testing.assert_array_equal(model.label_flagged, st == LABEL_UNCERTAIN)
+    flagged = np.concatenate([p.label_status for p in parts]) == LABEL_UNCERTAIN
+    np.testing.assert_array_equal(model.label_flagged, flagged)
+    assert model.takes == (("a", len(parts[0].t)), ("b", len(parts[1].t)))
     sp = model.split
-    n_block = len(range(*sp.train.indices(sp.n)))
-    assert model.net.nets[0].history.n_train == ok[sp.train].sum() < n_block
-    assert model.net.nets[0].history.n_val == ok[sp.val].sum()
-    assert model.training_rows == pipeline.training_row_counts(ok, sp)
+    hist = model.net.nets[0].history
+    assert hist.n_train == ok[sp.train].sum() < len(range(*sp.train.indices(sp.n)))
+    assert hist.n_val == ok[sp.val].sum()
+    assert model.training_rows == training_row_counts(ok, sp)
+    left = (~ok[sp.train]).sum() + (~ok[sp.val]).sum()
+    assert f"{left} of {len(ok)} valid rows left out" in model.text()
+    assert model.options == {"seed": 0, "epochs": 2, "time_limit": 30.0}
+    assert model.path == pipeline.rig_outputs(rig, out).model
+    saved = load_strainnet(model.path)
+    np.testing.assert_array_equal(saved.predict(model.B[:20]), model.net.predict(model.B[:20]))
+    assert saved.nets[0].metadata["trained_on"] == {
+        "rig": "rig", "takes": ["a", "b"], "labels": "mocap", "source": "rig: recorded takes a, b"
+    }  # fmt: skip
 
 
-def test_strain_errors_from_files_reads_the_flags_of_the_processed_table(tmp_path):
-    n = 200
-    tab = _table(n)
-    rig = R.Rig("rig", tmp_path / "rig", None, (), (R.Take("cs-y", tmp_path / "cs-y", None),))
-    o = R.rig_outputs(tmp_path / "out", rig)
-    for d in (o.groundtruth, o.predictions, o.processed):
-        d.mkdir(parents=True, exist_ok=True)
-    t_us = R._t_us_printed(tab["t"].to_numpy())
-    gt = pd.DataFrame({"seq": np.arange(n), "t_us": t_us, "t_mocap_s": tab["t"]})
-    pr = gt.copy()
-    for k in (1, 2, 3):
-        gt[f"q1_k{k}"] = tab[f"q1_{k}"]
-        pr[f"q1_k{k}"] = tab[f"q1_{k}"] + 0.5
-    pr.loc[tab["label_status"] == LABEL_UNCERTAIN, "q1_k2"] += 20.0
-    gt["status"] = np.where(tab["valid"], "ok", "no_mocap")
-    gt.to_csv(o.groundtruth / "cs-y.csv", index=False)
-    pr.to_csv(o.predictions / "cs-y.csv", index=False)
-    # without the processed table: flags unknown
-    plain = R.strain_errors_from_files(rig, tmp_path / "out")
-    assert list(plain["take"].unique()) == ["cs-y"] and plain["label_flagged"].isna().all()
-    tab.to_parquet(o.processed / "cs-y.parquet", index=False)
-    errs = R.strain_errors_from_files(rig, tmp_path / "out")
-    assert list(errs["take"].unique()) == ["cs-y", "cs-y (unflagged labels)"]
+def test_load_model_trains_where_missing_or_older_than_the_tables(tmp_path, capsys):
+    rig, out, tables, _ = _make_rig(tmp_path, {"a": ("train", 400, 0)}, ())
+    path = pipeline.rig_outputs(rig, out).processed / "a.parquet"
+    tab = tables["a"].assign(label_status=LABEL_OK)
+    tab["label_ok"] = tab["truth_ok"]
+    tab.to_parquet(path, index=False)  # nothing flagged
+    net = pipeline.load_model(rig, out)
+    assert "no current networks" in capsys.readouterr().out
     valid = tab["valid"].to_numpy(bool)
-    flagged = tab["label_status"].to_numpy()[valid] == LABEL_UNCERTAIN
-    np.testing.assert_allclose(errs[errs["take"] == "cs-y"]["label_flagged"], flagged.mean())
-    un = errs[errs["take"] == "cs-y (unflagged labels)"]
-    np.testing.assert_allclose(un["max_abs"], 0.5, rtol=1e-9)
-    assert (un["n"] == (~flagged).sum()).all()
-
-
-def test_ensure_models_trains_on_the_rows_whose_label_is_ok(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(pipeline, "sizes", lambda segments, quick: pipeline.Sizes(20.0, 5.0))
-    path = pipeline.ensure_models(1, data_dir=tmp_path, epochs=2, time_limit=20.0)
-    take = tmp_path / "takes" / pipeline.sim_take_name(1, "train", pipeline.take_seed(0, "train"))
-    table = pipeline.processed_path(take, tmp_path)
-    tab = pd.read_parquet(table)
-    valid = tab["valid"].to_numpy(bool)
-    n_all = time_ordered_split(valid.sum()).sizes()[0]
-    assert load_strainnet(path)[0].history.n_train == n_all  # nothing flagged yet
-    # the ground-truth stage flags every 4th row: they are left out of training
+    assert net.nets[0].history.n_train == time_ordered_split(valid.sum()).sizes()[0]
+    model_file = pipeline.rig_outputs(rig, out).model
+    stamp = model_file.stat().st_mtime_ns
+    pipeline.load_model(rig, out)  # current: read, not trained
+    assert "training" not in capsys.readouterr().out and model_file.stat().st_mtime_ns == stamp
+    # notebook 03 flags every 4th row: a newer table, the networks are trained again without them
     st = np.where(np.arange(len(tab)) % 4 == 0, LABEL_UNCERTAIN, LABEL_OK).astype(np.int8)
     tab["label_status"] = st
     tab["label_ok"] = tab["truth_ok"] & (st == LABEL_OK)
-    tab.to_parquet(table, index=False)
-    capsys.readouterr()
-    pipeline.ensure_models(1, data_dir=tmp_path, epochs=2, time_limit=20.0, force=True)
-    ok = tab["label_ok"].to_numpy(bool)[np.argsort(tab["t"].to_numpy(), kind="stable")]
-    ok = ok[valid[np.argsort(tab["t"].to_numpy(), kind="stable")]]
+    tab.to_parquet(path, index=False)
+    os.utime(path, ns=(stamp + 10**9, stamp + 10**9))
+    net = pipeline.load_model(rig, out)
+    assert "training them" in capsys.readouterr().out
+    ok = tab["label_ok"].to_numpy(bool)[valid]
     split = time_ordered_split(len(ok))
-    hist = load_strainnet(path)[0].history
-    assert hist.n_train == ok[split.train].sum() < n_all
-    assert hist.n_val == ok[split.val].sum()
-    left = (~ok[split.train]).sum() + (~ok[split.val]).sum()
-    assert f"{left} of {len(ok)} valid rows left out" in capsys.readouterr().out
+    assert net.nets[0].history.n_train == ok[split.train].sum() < split.sizes()[0]
+    assert net.nets[0].history.n_val == ok[split.val].sum()
 
 
-def _device_run(flags=True, program="cs-y", truth_net=False):
-    """A DeviceRun of synthetic takes: labels = truth, plus 40 rad/m on the flagged rows;
-    with ``truth_net``, a second network trained on the truth stands for the truth-trained
-    one."""
-    from hallnb.evaluation.strainnet import DeviceRun, TakeArrays
-
-    def take(name, n, seed):
-        t, B, q_truth = _arrays(n, 1, seed)
-        flagged = np.zeros(n, bool)
-        flagged[np.random.default_rng(seed).choice(n, n // 10, replace=False)] = True
-        q = q_truth.copy()
-        q[flagged] += 40.0
-        return TakeArrays(name, t, B, q, q_truth, None, ~flagged, flagged if flags else None, None)
-
-    train = take("train", 600, 0)
-    net, split = train_strainnet(train.B, train.q_truth, epochs=3, train_rows=train.label_ok)
-    tests = {program: take(program, 300, 7)}
-    net_t = None
-    if truth_net:
-        net_t, _ = train_strainnet(train.B, train.q_truth, epochs=2, seed=1)
-    counts = pipeline.training_row_counts(train.label_ok, split)
-    return DeviceRun(1, train, split, net, "m.npz", net_t, None, tests, counts)
+def test_score_reads_the_flags_of_the_processed_tables(trained):
+    _, _, tables, _, model, scored, errors = trained
+    d = _valid(tables["cs-y"])
+    s = scored["rig", "cs-y"]
+    np.testing.assert_array_equal(s.q, d.q)
+    np.testing.assert_array_equal(s.q_hat, model.net.predict(d.B))
+    np.testing.assert_array_equal(s.q_sd, d.q_sd)
+    e = errors[(errors.data == "cs-y") & (errors.segment == "all")]
+    assert list(e.reference.unique()) == ["mocap", "mocap (unflagged labels)"]
+    np.testing.assert_allclose(e[e.reference == "mocap"].label_flagged, d.label_flagged.mean())
+    keep = ~d.label_flagged
+    ref = strain_errors(d.q[keep], s.q_hat[keep])
+    un = e[e.reference == "mocap (unflagged labels)"].set_index("axis")
+    for col in ("max_abs", "mean_abs", "p99_abs", "rmse", "n"):
+        np.testing.assert_allclose(un[col].to_numpy(), ref[col].to_numpy(), rtol=1e-12)
+    assert (un["n"] == keep.sum()).all() and (un["label_flagged"] == 0).all()
+    # the flagged labels (40 rad/m off) make the maximum against mocap, not the network
+    assert (e[e.reference == "mocap"].max_abs > 30).all() and (un.max_abs < 30).all()
 
 
-def test_evaluate_device_scores_against_the_truth_first_and_without_flagged_labels():
-    run = _device_run()
-    df = evaluate_device(run)
-    d = df[(df.data == "new experiment: cs-y") & (df.network == "mocap-trained")]
-    assert list(d.reference.unique()) == ["truth", "mocap", "mocap (unflagged labels)"]
-    test = run.tests["cs-y"]
-    q_hat = run.net.predict(test.B)
-    np.testing.assert_allclose(d[d.reference == "mocap"].label_flagged, test.label_flagged.mean())
-    keep = ~test.label_flagged
-    ref = strain_errors(test.q[keep], q_hat[keep])
-    un = d[d.reference == "mocap (unflagged labels)"].set_index("axis")
-    np.testing.assert_allclose(un["p99_abs"].to_numpy(), ref["p99_abs"].to_numpy(), rtol=1e-12)
-    np.testing.assert_allclose(un["max_abs"].to_numpy(), ref["max_abs"].to_numpy(), rtol=1e-12)
-    # the flagged labels make the maximum against mocap, not the network
-    assert (d[d.reference == "mocap"].max_abs > 30).all() and (un.max_abs < 30).all()
-    tr = df[(df.data == "new experiment: cs-y") & (df.network == "none (tracking)")]
+def test_truth_scores_against_the_truth_first_and_without_flagged_labels(trained, capsys):
+    from hallnb.evaluation.strainnet import truth_scores
+
+    rig, _, tables, truths, model, scored, _ = trained
+    truth = truth_scores([rig], {"rig": model}, scored)
+    e = truth.errors[truth.errors.segment == "all"]
+    d = _valid(tables["cs-y"])
+    q_true = truths["cs-y"][tables["cs-y"]["valid"].to_numpy(bool)]
+    np.testing.assert_array_equal(truth.q_truth["rig", "cs-y"], q_true)
+    s = scored["rig", "cs-y"]
+    got = e[(e.data == "cs-y") & (e.network == "mocap-trained")]
+    assert list(got.reference.unique()) == ["truth"]
+    ref = strain_errors(q_true, s.q_hat)
+    np.testing.assert_allclose(got.p99_abs, ref.p99_abs, rtol=1e-12)
+    np.testing.assert_allclose(got.max_abs, ref.max_abs, rtol=1e-12)
+    # the tracking against the truth: the labels are the truth where they are not flagged
+    tr = e[(e.data == "cs-y") & (e.network == "none (tracking)")]
     assert list(tr.reference) == ["truth"] * 3 + ["truth (unflagged labels)"] * 3
+    np.testing.assert_allclose(tr[tr.reference == "truth"].max_abs, 40.0, rtol=1e-12)
     np.testing.assert_allclose(tr[tr.reference == "truth (unflagged labels)"].max_abs, 0.0)
-    # the test split is scored on every row of the test block, flagged ones included
-    ts = df[(df.data == "test split") & (df.reference == "mocap")]
-    f = run.train.label_flagged[run.split.test]
-    np.testing.assert_allclose(ts.label_flagged, f.mean())
-    assert (ts.n == len(f)).all()
-    # a take whose table does not flag its labels: the fraction is unknown, no second row
-    old = evaluate_device(_device_run(flags=False))
-    assert not old.reference.str.contains("unflagged").any() and old.label_flagged.isna().all()
+    np.testing.assert_allclose(tr.label_flagged.iloc[0], d.label_flagged.mean())
+    # the twin trained on the true strains of the same rows, split and options
+    tw = e[(e.data == "cs-y") & (e.network == "truth-trained")]
+    assert list(tw.reference.unique()) == ["truth", "mocap", "mocap (unflagged labels)"]
+    q_t = truth.nets["rig"].predict(s.B)
+    np.testing.assert_allclose(tw[tw.reference == "truth"].mean_abs,
+                               strain_errors(q_true, q_t).mean_abs, rtol=1e-12)  # fmt: skip
+    assert truth.nets["rig"].nets[0].history.epochs <= 2
+    # the test split: the true strains of the training rows' test block, flagged ones kept
+    te = model.split.test
+    q_train = np.concatenate([truths[n][tables[n]["valid"].to_numpy(bool)] for n in ("a", "b")])
+    np.testing.assert_array_equal(truth.q_truth["rig", "test split"], q_train[te])
+    ts = e[(e.data == "test split") & (e.network == "mocap-trained")]
+    assert (ts.n == len(model.t[te])).all()
+    # the test takes pooled: the takes one after the other
+    pooled = np.concatenate([truth.q_truth["rig", t] for t in ("cs-y", "twist-circle")])
+    np.testing.assert_array_equal(truth.q_truth["rig", steps_04.ALL_TEST], pooled)
+    # a rig without truth files: one line, no rows
+    capsys.readouterr()
+    plain, out2, _, _ = _make_rig(trained[1].parent / "plain", truth=())
+    m2 = pipeline.train_rig(plain, pipeline.rig_tables(plain, out2), out2, epochs=1)
+    none = truth_scores([plain], {"rig": m2}, steps_04.score({"rig": m2}, out2)[0])
+    assert none.errors.empty and none.nets == {"rig": None}
+    assert "no take has a truth file" in capsys.readouterr().out
 
 
-def test_error_numbers_and_paper_numbers_of_one_comparison():
+def test_error_numbers_of_one_comparison_and_the_papers_beside_them(trained):
     k = np.arange(1.0, 101.0)
     qt = np.zeros((100, 1, 3))
     qp = np.stack([k, -2 * k, 3 * k], 1)[:, None, :]  # |e| = 1..100 times 1, 2, 3
     flagged = np.zeros(100, bool)
     flagged[:25] = True
     df = error_rows({"a": (qt, qp, flagged), "b": (qt, qp)}, unflagged=False)
-    a = error_numbers(df[df.case == "a"])
+    a = steps_04.error_numbers(df[df.case == "a"])
     np.testing.assert_allclose(a["max"], [100, 200, 300])
     np.testing.assert_allclose(a["mean"], [50.5, 101, 151.5])
     np.testing.assert_allclose(a["median"], [50.5, 101, 151.5])
     np.testing.assert_allclose(a["p95"], np.array([1, 2, 3]) * (1 + 0.95 * 99))
+    np.testing.assert_allclose(a["p99"], np.array([1, 2, 3]) * (1 + 0.99 * 99))
     np.testing.assert_allclose(a["rmse"], np.array([1, 2, 3]) * np.sqrt(np.mean(k**2)))
     assert a["unit"] == "rad/m" and a["label_flagged"] == 0.25
-    assert "label_flagged" not in error_numbers(df[df.case == "b"])  # flags unknown
-    p = paper_numbers(df[df.case == "a"], "three segments")
-    assert p["strain_error_max"] == {
-        "ours": [100.0, 200.0, 300.0],
-        "paper": list(STRAIN_ERRORS["three segments"].max_abs),
-        "unit": "rad/m",
-    }
-    assert p["strain_error_mean"]["paper"] == list(STRAIN_ERRORS["three segments"].mean_abs)
-    with pytest.raises(InputError, match="case"):
-        paper_numbers(df, "two segments")
+    assert "label_flagged" not in steps_04.error_numbers(df[df.case == "b"])  # flags unknown
+    rig, _, _, _, model, scored, errors = trained
+    _, res = steps_04.results([rig], {"rig": model}, scored, errors)
+    one = res["one_segment"]
+    _, head = steps_04.headline(rig, errors)
+    assert one["strain_error_max"] == {
+        "ours": head.max_abs.tolist(), "paper": list(STRAIN_ERRORS["one segment"].max_abs),
+        "unit": "rad/m", "source": "rig: recorded takes twist-circle",
+    }  # fmt: skip
+    assert one["strain_error_mean"]["paper"] == list(STRAIN_ERRORS["one segment"].mean_abs)
+    assert one["new_experiment"] == "twist-circle" and "three_segments" not in res
 
 
-def test_comparison_picks_one_row_per_axis_and_the_headline_is_the_papers():
-    run = _device_run(program="twist-circle")
-    df = evaluate_device(run)
-    d = run.tests["twist-circle"]
-    q_hat = run.net.predict(d.B)
-    c = comparison(df, "new experiment: twist-circle", "mocap-trained", "truth")
-    assert list(c.index) == ["torsion", "bending y", "bending z"]
-    ref = strain_errors(d.q_truth, q_hat)
-    np.testing.assert_allclose(c["mean_abs"], ref["mean_abs"], rtol=1e-12)
-    np.testing.assert_allclose(c["p99_abs"], ref["p99_abs"], rtol=1e-12)
-    assert comparison(df, "new experiment: twist-circle", "truth-trained").empty
-    vs, head = headline_comparison(df, 1)
-    mocap = strain_errors(d.q, q_hat)
-    np.testing.assert_allclose(head["max_abs"], mocap["max_abs"], rtol=1e-12)
-    np.testing.assert_allclose(vs["max_abs ours"], mocap["max_abs"], rtol=1e-12)
+def test_the_headline_is_the_papers_new_experiment_else_the_test_takes_pooled(trained):
+    rig, _, tables, _, model, _, errors = trained
+    data, head = steps_04.headline(rig, errors)
+    assert data == "twist-circle" and list(head.index) == ["torsion", "bending y", "bending z"]
+    d = _valid(tables["twist-circle"])
+    ref = strain_errors(d.q, model.net.predict(d.B))
+    np.testing.assert_allclose(head["mean_abs"], ref["mean_abs"], rtol=1e-12)
+    np.testing.assert_allclose(head["p99_abs"], ref["p99_abs"], rtol=1e-12)
+    vs = compare_with_paper(head, "one segment")
+    np.testing.assert_allclose(vs["max_abs ours"], ref["max_abs"], rtol=1e-12)
     np.testing.assert_allclose(vs["max_abs paper"], STRAIN_ERRORS["one segment"].max_abs)
+    other = errors[errors.data != "twist-circle"]
+    assert steps_04.headline(rig, other)[0] == steps_04.ALL_TEST
+    assert steps_04.headline(rig, errors[errors.data == "cs-y"])[0] == "cs-y"
+    assert steps_04.headline(rig, errors[errors.data == "test split"])[0] == "test split"
 
 
 class _Flags:
-    """A stand-in network whose out-of-range flags are given."""
+    """A stand-in network: sensor 1's field x above zero is out of range, and so on."""
 
-    def __init__(self, flags):
-        self.flags = np.asarray(flags, bool)
+    def __init__(self, net):
+        self.net = net
 
     def out_of_range(self, B):
-        assert len(B) == len(self.flags)
-        return self.flags
+        return np.asarray(B)[..., 0] > 2e-4
+
+    def predict(self, B):
+        return self.net.predict(B)
 
 
-def test_out_of_range_fraction_counts_samples_with_any_sensor_out():
-    flags = [[False, False], [True, False], [False, True], [False, False]]
-    assert out_of_range_fraction(_Flags(flags), np.zeros((4, 2, 3))) == 0.5
-    assert out_of_range_fraction(_Flags([[False]] * 3), np.zeros((3, 1, 3))) == 0.0
+def test_out_of_range_fraction_counts_samples_with_any_sensor_out(trained):
+    import dataclasses
+
+    rig, _, _, _, model, scored, errors = trained
+    stand_in = dataclasses.replace(model, net=_Flags(model.net))
+    _, res = steps_04.results([rig], {"rig": stand_in}, scored, errors)
+    got = res["rigs"]["rig"]["out_of_range_fraction"]
+    assert list(got) == [d for r, d in scored if r == "rig"]
+    for data, frac in got.items():
+        B = scored["rig", data].B
+        loop = np.mean([any(b[s, 0] > 2e-4 for s in range(B.shape[1])) for b in B])
+        assert frac == pytest.approx(loop, rel=1e-12) and 0 < frac < 1
 
 
-def test_device_results_name_every_comparison_and_the_headline():
-    run = _device_run(program="twist-circle", truth_net=True)
-    df = evaluate_device(run)
-    res = device_results(df, run)
-    _, head = headline_comparison(df, 1)
-    assert res["strain_error_max"]["ours"] == head["max_abs"].tolist()
-    assert res["strain_error_mean"]["ours"] == head["mean_abs"].tolist()
-    assert set(res["new_twist-circle"]) == {
-        "mocap_net_vs_mocap",
-        "mocap_net_vs_mocap_unflagged",
-        "mocap_net_vs_truth",
-        "truth_net_vs_mocap",
-        "truth_net_vs_mocap_unflagged",
-        "truth_net_vs_truth",
-        "tracking_vs_truth",
-        "tracking_vs_truth_unflagged",
-    }
-    g = df[(df.data == "test split") & (df.network == "truth-trained") & (df.reference == "truth")]
-    assert res["test_split"]["truth_net_vs_truth"]["p95"] == g.p95_abs.tolist()
-    # the tracking against the truth over the unflagged labels: the labels are the truth there
-    np.testing.assert_allclose(res["new_twist-circle"]["tracking_vs_truth_unflagged"]["max"], 0)
-    assert res["samples_train"] == len(run.train.t) and res["model_path"] == "m.npz"
-    assert res["training_rows"] == run.training_rows
-    d = run.tests["twist-circle"]
-    ood = float(run.net.out_of_range(d.B).any(axis=-1).mean())
-    assert res["new_experiment_out_of_range_fraction"] == {"twist-circle": ood}
-    assert list(results_by_device({1: df}, {1: run})) == ["one_segment"]
+def test_results_name_every_comparison(trained):
+    from hallnb.evaluation.strainnet import truth_results, truth_scores
+
+    rig, _, _, _, model, scored, errors = trained
+    truth = truth_scores([rig], {"rig": model}, scored)
+    res = truth_results(truth, pd.DataFrame())
+    assert set(res) == {"vs_truth"}
+    got = res["vs_truth"]["rig"]["twist-circle"]
+    assert {k for k in got if "segment" not in k} == {
+        "none_vs_truth", "none_vs_truth_unflagged", "mocap-trained_vs_truth",
+        "truth-trained_vs_truth", "truth-trained_vs_mocap", "truth-trained_vs_mocap_unflagged",
+    }  # fmt: skip
+    assert "mocap-trained_vs_truth.segment_1" in got
+    np.testing.assert_allclose(got["none_vs_truth_unflagged"]["max"], 0.0)
+    e = truth.errors
+    g = e[(e.data == "test split") & (e.network == "truth-trained") & (e.reference == "truth")]
+    g = g[g.segment == "all"]
+    assert (
+        res["vs_truth"]["rig"]["test split"]["truth-trained_vs_truth"]["max"] == g.max_abs.tolist()
+    )
+    _, r04 = steps_04.results([rig], {"rig": model}, scored, errors)
+    entry = r04["rigs"]["rig"]
+    assert set(entry["cs-y"]) == {"mocap", "mocap_unflagged", "mocap.segment_1",
+                                  "mocap_unflagged.segment_1"}  # fmt: skip
+    assert entry["samples_train"] == len(model.B) and entry["model_path"] == str(model.path)
+    assert entry["training_rows"] == model.training_rows
+    assert entry["source"] == "rig: recorded takes a, b, cs-y, twist-circle"
 
 
-def test_summary_table_rows_are_the_comparisons_and_skip_a_missing_truth_net():
-    run = _device_run(program="twist-circle", truth_net=True)
-    df = evaluate_device(run)
-    s = summary_table({1: df}, {1: run})
-    assert len(s) == 4 and (s.case == "one segment").all()
-    c = comparison(df, "new experiment: twist-circle", "truth-trained", "truth")
+def test_summary_table_rows_are_the_comparisons_and_skip_a_missing_truth_net(trained, tmp_path):
+    from hallnb.evaluation.strainnet import SUMMARY_ROWS, summary_table, truth_scores
+
+    rig, _, _, _, model, scored, errors = trained
+    truth = truth_scores([rig], {"rig": model}, scored)
+    s = summary_table([rig], errors, truth, {"rig": "twist-circle"})
+    assert list(s.what) == [w for w, *_ in SUMMARY_ROWS] and (s.rig == "rig").all()
+    e = truth.errors[truth.errors.segment == "all"]
+    c = e[(e.data == "twist-circle") & (e.network == "truth-trained") & (e.reference == "truth")]
     row = s[s.what.str.startswith("truth-trained")].iloc[0]
-    assert row["mean torsion"] == c.loc["torsion", "mean_abs"]
-    assert row["p99 bending z"] == c.loc["bending z", "p99_abs"]
-    t = comparison(df, "test split")
+    assert row["mean torsion"] == c.set_index("axis").loc["torsion", "mean_abs"]
+    assert row["p99 bending z"] == c.set_index("axis").loc["bending z", "p99_abs"]
+    t = errors[(errors.data == "test split") & (errors.reference == "mocap")]
+    t = t[t.segment == "all"].set_index("axis")
     row = s[s.what.str.startswith("test split")].iloc[0]
     assert row["max bending y"] == t.loc["bending y", "max_abs"]
     assert row["label_flagged"] == t.label_flagged.iloc[0]
-    plain = _device_run(program="twist-circle")
-    s2 = summary_table({1: evaluate_device(plain)}, {1: plain})
+    # the training takes without truth: no twin, no test split against the truth
+    rig2, out2, _, _ = _make_rig(tmp_path, truth=("cs-y", "twist-circle"))
+    m2 = pipeline.train_rig(rig2, pipeline.rig_tables(rig2, out2), out2, epochs=1)
+    sc2, er2 = steps_04.score({"rig": m2}, out2)
+    tr2 = truth_scores([rig2], {"rig": m2}, sc2)
+    s2 = summary_table([rig2], er2, tr2, {"rig": "twist-circle"})
     assert len(s2) == 3 and not s2.what.str.startswith("truth-trained").any()
+    assert tr2.nets == {"rig": None} and ("rig", "test split") not in tr2.q_truth
 
 
-def test_a_rigs_scores_are_the_error_rows_of_its_test_split_and_takes(tmp_path):
-    tabs = {"a": _table(500, seed=0), "cs-y": _table(300, seed=5)}
-    rig = R.Rig(
-        "rig",
-        tmp_path / "rig",
-        None,
-        (R.Take("a", tmp_path / "a", None),),
-        (R.Take("cs-y", tmp_path / "cs-y", None),),
-    )
-    model = R.train_rig(rig, tabs, tmp_path / "out", epochs=2, time_limit=30.0)
-    err, ood = evaluate_rig_model(model, {"cs-y": tabs["cs-y"]})
-    assert list(err.data.unique()) == [
-        "test split",
-        "test split (unflagged labels)",
-        "test take: cs-y",
-        "test take: cs-y (unflagged labels)",
-    ]
-    d = table_arrays(tabs["cs-y"], sort=False)
-    q_hat = model.net.predict(d.B)
-    ref = error_rows({"x": (d.q, q_hat, d.label_flagged)})
-    got = err[err.data.str.startswith("test take")]
-    np.testing.assert_allclose(got["p99_abs"], ref["p99_abs"], rtol=1e-12)
-    np.testing.assert_allclose(got["label_flagged"], ref["label_flagged"], rtol=1e-12)
+def test_a_rigs_scores_are_the_error_rows_of_its_test_split_and_takes(trained, tmp_path):
+    _, _, tables, _, model, _, errors = trained
+    assert list(dict.fromkeys(errors.data)) == [
+        "test split", "cs-y", "twist-circle", steps_04.ALL_TEST
+    ]  # fmt: skip
+    for take in ("cs-y", "twist-circle"):
+        d = _valid(tables[take])
+        ref = error_rows({"mocap": (d.q, model.net.predict(d.B), d.label_flagged)},
+                         per_segment=True)  # fmt: skip
+        got = errors[errors.data == take]
+        np.testing.assert_allclose(got["p99_abs"], ref["p99_abs"], rtol=1e-12)
+        np.testing.assert_allclose(got["label_flagged"], ref["label_flagged"], rtol=1e-12)
     te = model.split.test
     ts = strain_errors(model.q[te], model.net.predict(model.B[te]))
-    np.testing.assert_allclose(err[err.data == "test split"]["mean_abs"], ts["mean_abs"])
-    assert ood == {"cs-y": out_of_range_fraction(model.net, d.B)}
+    got = errors[(errors.data == "test split") & (errors.segment == "all")]
+    got = got[got.reference == "mocap"]
+    np.testing.assert_allclose(got["mean_abs"], ts["mean_abs"], rtol=1e-12)
+    assert got["label_flagged"].notna().all()
     # the test takes pooled: two copies of one take give that take's numbers
-    pooled = pooled_take_errors(model.net, [tabs["cs-y"], tabs["cs-y"]])
-    np.testing.assert_allclose(pooled["max_abs"], ref["max_abs"], rtol=1e-12)
-    np.testing.assert_allclose(pooled["median_abs"], ref["median_abs"], rtol=1e-12)
-    assert list(pooled.case.unique()) == ["", " (unflagged labels)"]
-    head = rig_headline(pooled, "one segment", ood)
-    assert list(head) == [
-        "strain_error_max",
-        "strain_error_mean",
-        "new_experiment_out_of_range_fraction",
-        "new_experiment_errors",
-    ]
-    assert list(head["new_experiment_errors"]) == ["all labels", "unflagged labels"]
-    assert head["strain_error_mean"]["ours"] == pooled[pooled.case == ""].mean_abs.tolist()
+    copies = {"a": TAKES["a"], "x": TAKES["cs-y"], "y": TAKES["cs-y"]}
+    rig2, out2, _, _ = _make_rig(tmp_path, copies, truth=())
+    m2 = pipeline.train_rig(rig2, pipeline.rig_tables(rig2, out2), out2, epochs=1)
+    er2 = steps_04.score({"rig": m2}, out2)[1]
+    pool, one = er2[er2.data == steps_04.ALL_TEST], er2[er2.data == "x"]
+    for col in ("max_abs", "median_abs", "mean_abs", "rmse"):  # not p99: it interpolates
+        np.testing.assert_allclose(pool[col].to_numpy(), one[col].to_numpy(), rtol=1e-12)
+    assert (pool["n"].to_numpy() == 2 * one["n"].to_numpy()).all()
