@@ -5,8 +5,8 @@ The session fixtures, from the data folder to the reconstructed shapes, are thos
 run of notebooks 03-05 on a small simulated data folder (docs/data.md):
 
 - :func:`sim_data`: a data folder, read-only, with a one-segment rig ``one`` (a 30 s
-  training take ``random``; test takes ``twist-circle`` 20 s, ``rate`` 15 s and ``rotate``
-  15 s) and a three-segment rig ``three`` (``random`` 30 s; ``cs-y`` 15 s), each one
+  training take ``random``; test takes ``twist-circle`` 20 s, ``rate`` 55.5 s and
+  ``rotate`` 15 s) and a three-segment rig ``three`` (``random`` 30 s; ``cs-y`` 15 s), each one
   simulated device, every take with its ``take.json`` and ``truth.npz``;
 - :func:`sim_gt` (notebook 03's ground truth, under :func:`sim_out`), :func:`sim_models`
   (notebook 04's networks, 8 epochs), :func:`sim_scored` and :func:`sim_shapes`
@@ -35,7 +35,7 @@ FD_TOL = 1e-6  # finite-difference checks (relative)
 SIM_ONE_TAKES = {
     "random": ("train", "train", 30.0, 0),
     "twist-circle": ("test", "twist-circle", 20.0, 101),
-    "rate": ("test", "rate", 15.0, 201),
+    "rate": ("test", "rate", 55.5, 201),  # its natural length: shorter squeezes the rests
     "rotate": ("test", "rotate", 15.0, 202),
 }
 SIM_THREE_TAKES = {
@@ -78,27 +78,28 @@ def sim_out(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("sim-out")
 
 
-_GT_WARNINGS: list[str] = []
+#: The HallnbWarnings of the session fixtures, by fixture (the takes that bend the rod in
+#: one plane only leave its rigid bodies' offsets poorly determined: they warn).
+SIM_WARNINGS: dict[str, list[str]] = {}
+
+
+def _recording_warnings(name: str, make):
+    from hallnb.errors import HallnbWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", HallnbWarning)
+        out = make()
+    SIM_WARNINGS[name] = [str(w.message) for w in caught if w.category is HallnbWarning]
+    return out
 
 
 @pytest.fixture(scope="session")
 def sim_gt(sim_rigs, sim_out) -> dict:
     """:func:`hallnb.face.pipeline.ground_truth` of the shared rigs (rig -> take ->
-    ProcessedTake); its warnings are in :func:`sim_gt_warnings`."""
-    from hallnb.errors import HallnbWarning
+    ProcessedTake); its warnings are in ``SIM_WARNINGS["sim_gt"]``."""
     from hallnb.face import pipeline
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", HallnbWarning)
-        gt = pipeline.ground_truth(sim_rigs, sim_out)
-    _GT_WARNINGS.extend(str(w.message) for w in caught)
-    return gt
-
-
-@pytest.fixture(scope="session")
-def sim_gt_warnings(sim_gt) -> list[str]:
-    """The warnings the shared ground truth gave (the ``rotate`` take's base frame)."""
-    return list(_GT_WARNINGS)
+    return _recording_warnings("sim_gt", lambda: pipeline.ground_truth(sim_rigs, sim_out))
 
 
 @pytest.fixture(scope="session")
@@ -119,7 +120,8 @@ def sim_scored(sim_models, sim_out) -> tuple:
 
 @pytest.fixture(scope="session")
 def sim_shapes(sim_rigs, sim_out, sim_models) -> dict:
-    """:func:`hallnb.face.steps_05.reconstruct` of the shared rigs' test takes."""
+    """:func:`hallnb.face.steps_05.reconstruct` of the shared rigs' test takes (its
+    warnings in ``SIM_WARNINGS["sim_shapes"]``)."""
     from hallnb.face import steps_05
 
-    return steps_05.reconstruct(sim_rigs, sim_out)
+    return _recording_warnings("sim_shapes", lambda: steps_05.reconstruct(sim_rigs, sim_out))

@@ -1,90 +1,103 @@
-"""Evaluation against the simulator's truth (hallnb.evaluation.strainnet) and the one-segment
-model round trip through hallnb.face.pipeline.ensure_models."""
+"""Notebook 04 against the simulator's truth (hallnb.evaluation.strainnet): the networks of
+a simulated data folder's rigs (steps_04.score) against the truth, the strain-rate check,
+and the networks' file round trip (hallnb.face.pipeline.load_model)."""
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
-from scipy.spatial.transform import Rotation
+import dataclasses
+import json
 
-from hallnb.data.tables import read_table
+import numpy as np
+import pandas as pd
+import pytest
+
+from hallnb.data.folder import find_rigs
 from hallnb.errors import InputError
-from hallnb.evaluation.strainnet import (
-    DeviceRun,
-    earth_field_results,
-    earth_field_summary,
-    earth_field_table,
-    earth_field_text,
-    evaluate_rate_take,
-    field_change,
-    load_take_arrays,
-    motion_blocks,
-    rate_check,
-    rate_summary,
-    truth_on_samples,
-)
+from hallnb.evaluation import strainnet as es
 from hallnb.face import pipeline
+from hallnb.learn.metrics import motion_blocks, rate_check
 from hallnb.learn.strainnet import StrainNetSet, load_strainnet, time_ordered_split
-from hallnb.paper import EARTH_FIELD
 from hallnb.rig.board.reader import read_capture
-from hallnb.rig.sim import load_truth, simulate
+from hallnb.rig.sim import load_truth
+from hallnb.rig.sim.folder import write_data_folder
+from tests.rigs import snapshot
+
+
+def _take(rigs, rig, name):
+    r = next(r for r in rigs if r.name == rig)
+    return next(t for t in r.takes if t.name == name)
 
 
 @pytest.fixture(scope="module")
-def rate_take(tmp_path_factory):
-    return simulate(1, "rate", 12.0, seed=3, out=tmp_path_factory.mktemp("rate") / "take")
+def truth(sim_rigs, sim_models, sim_scored):
+    return es.truth_scores(sim_rigs, sim_models, sim_scored[0])
 
 
-def test_truth_on_samples_matches_the_sample_each_row_came_from(rate_take):
-    cap = read_capture(rate_take / "serial.log")
-    truth = load_truth(rate_take)
-    q, idx = truth_on_samples(cap.t_board_s, truth)
+def test_truth_on_samples_matches_the_sample_each_row_came_from(sim_rigs):
+    take = _take(sim_rigs, "one", "rate")
+    cap = read_capture(take.path / "serial.log")
+    tr = load_truth(take.path)
+    q = es.truth_on_samples(cap.t_board_s, tr)
+    idx = tr.sample_index(cap.t_board_s)
     assert np.all(idx >= 0) and len(np.unique(idx)) == len(idx)
     # oracle: the matched sample's counts are the counts the reader parsed from that line
-    np.testing.assert_array_equal(truth["sensor_counts"][idx], cap.counts)
-    np.testing.assert_array_equal(q, truth["sensor_pcas"][idx])
-    q_u, _ = truth_on_samples(cap.t_board_s, truth, "u")
-    np.testing.assert_array_equal(q_u, truth["sensor_u"][idx])
+    np.testing.assert_array_equal(tr["sensor_counts"][idx], cap.counts)
+    np.testing.assert_array_equal(q, tr["sensor_pcas"][idx])
+    np.testing.assert_array_equal(es.truth_on_samples(cap.t_board_s, tr, "u"), tr["sensor_u"][idx])
     # a row whose stamp is 0.5 ms off matches nothing
     t = np.array(cap.t_board_s[:5]) + np.array([0, 5e-4, 0, 0, 0])
-    q5, idx5 = truth_on_samples(t, truth)
-    assert idx5[1] == -1 and np.all(np.isnan(q5[1])) and np.all(idx5[[0, 2, 3, 4]] >= 0)
+    q5 = es.truth_on_samples(t, tr)
+    assert np.all(np.isnan(q5[1])) and np.all(np.isfinite(q5[[0, 2, 3, 4]]))
 
 
-def test_truth_on_samples_rejects_bad_input(rate_take):
-    truth = load_truth(rate_take)
+def test_truth_on_samples_rejects_bad_input(sim_rigs):
+    tr = load_truth(_take(sim_rigs, "one", "rate").path)
     with pytest.raises(InputError, match="target"):
-        truth_on_samples(np.zeros(3), truth, "mocap")
+        es.truth_on_samples(np.zeros(3), tr, "mocap")
     with pytest.raises(InputError, match="t_board_s"):
-        truth_on_samples(np.zeros((3, 2)), truth)
+        es.truth_on_samples(np.zeros((3, 2)), tr)
 
 
-def test_earth_field_summary_closed_form():
-    # a 48 uT field turned by 90 deg about z and back: |dB| peaks at sqrt(2) * 48 uT
-    b0 = np.array([48e-6, 0.0, 0.0])
-    ang = np.concatenate([np.zeros(45), np.linspace(0, np.pi / 2, 200)])
-    B = Rotation.from_rotvec(np.outer(ang, [0, 0, 1])).apply(b0)[:, None, :]
-    # deformation: the field moves by exactly 1.5 mT in y on every sample after the rest
-    Bd = np.zeros((145, 1, 3))
-    Bd[45:, 0, 1] = 1.5e-3
-    df = earth_field_summary(B, Bd).set_index("what")
-    assert df.loc["orientation", "max_uT"] == pytest.approx(np.sqrt(2) * 48, rel=1e-9)
-    assert df.loc["orientation", "ptp_max_uT"] == pytest.approx(48, rel=1e-9)
-    assert df.loc["deformation", "mean_uT"] == pytest.approx(1500 * 100 / 145, rel=1e-9)
-    assert df.loc["deformation", "max_uT"] == pytest.approx(1500, rel=1e-9)
-    np.testing.assert_allclose(field_change(B)[:, 0], 2 * 48e-6 * np.sin(ang / 2), atol=1e-18)
-    with pytest.raises(InputError, match="orientation"):
-        earth_field_summary(B[:, 0], Bd)
+def test_the_networks_of_the_simulated_rigs_against_the_truth(sim_rigs, sim_scored, truth):
+    """The labels (eq. 6 on the rigid bodies, eq. 7 on the markers) and the networks
+    trained on them, against the simulator's true PCAS strains of the same samples."""
+    scored, _ = sim_scored
+    keys = ["rig", "data", "network", "reference", "segment", "axis"]
+    e = truth.errors.astype({"segment": str}).set_index(keys).sort_index()
+    assert set(truth.q_truth) == set(scored)  # every take has its truth here
+    for (rig, data), s in scored.items():
+        take = next((t for r in sim_rigs for t in r.test if (r.name, t.name) == (rig, data)), None)
+        if take is not None:  # the rows of a take are its samples: the truth of each
+            q = es.truth_on_samples(s.t, load_truth(take.path))
+            np.testing.assert_array_equal(truth.q_truth[rig, data], q)
+    one = e.loc[("one", "twist-circle")]
+    # eq. (6) on two tracked bodies: noise, offsets and the clock map, a tenth of a rad/m
+    assert (one.loc[("none (tracking)", "truth", "all"), "mean_abs"] < 0.3).all()
+    # a 30 s take and 8 epochs: within a rad/m of the truth on average, and the twin
+    # trained on the true strains no better by more than a fraction of that
+    net = one.loc[("mocap-trained", "truth", "all"), "mean_abs"]
+    twin = one.loc[("truth-trained", "truth", "all"), "mean_abs"]
+    assert (net < 1.5).all() and (twin < 1.5).all() and (twin > 0.5 * net).all()
+    three = e.loc[("three", "cs-y")]
+    # eq. (7): the PCAS model error of the 80 mm segments, under a rad/m on average
+    assert (three.loc[("none (tracking)", "truth", "all"), "mean_abs"] < 1.0).all()
+    assert (three.loc[("mocap-trained", "truth", "all"), "mean_abs"] < 2.0).all()
+    per_seg = three.loc[("mocap-trained", "truth")].drop(index="all", level="segment")
+    assert sorted(per_seg.index.get_level_values("segment").unique()) == ["1", "2", "3"]
+    # the pooled rows are the segments pooled: their mean is the mean of the segments'
+    pooled = three.loc[("mocap-trained", "truth", "all"), "mean_abs"]
+    by_axis = per_seg["mean_abs"].groupby(level="axis").mean()
+    np.testing.assert_allclose(pooled, by_axis[pooled.index], rtol=1e-12)
 
 
-def _rate_signal(periods=(8.0, 4.0, 2.0, 1.0, 0.5), fs=90.0, amp=20.0):
-    """Three cycles at each period with 1 s rests between, as the rate program."""
-    parts, t0 = [np.zeros(int(fs))], 0.0
-    for P in periods:
-        tau = np.arange(round(3 * P * fs)) / fs
-        parts += [amp * np.sin(2 * np.pi * tau / P), np.zeros(int(fs))]
-    r = np.concatenate(parts)
-    return np.arange(len(r)) / fs + t0, r
+def test_the_truth_trained_twin_is_trained_as_the_networks_were(sim_models, truth):
+    for name, model in sim_models.items():
+        twin = truth.nets[name]
+        assert isinstance(twin, StrainNetSet) and twin.n_segments == model.net.n_segments
+        for a, b in zip(twin.nets, model.net.nets, strict=True):
+            assert a.history.n_train == b.history.n_train  # same rows, same split
+            assert a.history.epochs <= model.options["epochs"]
+        assert not np.allclose(twin.predict(model.B[:50]), model.net.predict(model.B[:50]))
 
 
 def test_motion_blocks_finds_each_speed():
@@ -94,6 +107,17 @@ def test_motion_blocks_finds_each_speed():
     np.testing.assert_allclose([b[2] for b in blocks], [8, 4, 2, 1, 0.5], rtol=0.1)
     for (a, b, _), P0 in zip(blocks, [8, 4, 2, 1, 0.5], strict=True):
         assert (t[b - 1] - t[a]) == pytest.approx(3 * P0, rel=0.1)
+    assert motion_blocks(t, np.zeros_like(t)) == []
+
+
+def _rate_signal(periods=(8.0, 4.0, 2.0, 1.0, 0.5), fs=90.0, amp=20.0):
+    """Three cycles at each period with 1 s rests between, as the rate program."""
+    parts = [np.zeros(int(fs))]
+    for P in periods:
+        tau = np.arange(round(3 * P * fs)) / fs
+        parts += [amp * np.sin(2 * np.pi * tau / P), np.zeros(int(fs))]
+    r = np.concatenate(parts)
+    return np.arange(len(r)) / fs, r
 
 
 def test_rate_check_per_block_errors():
@@ -113,61 +137,71 @@ def test_rate_check_per_block_errors():
     np.testing.assert_allclose(o.peak_rate, 2 * np.pi * 20 / np.array([8, 4, 2, 1, 0.5]), rtol=0.05)
 
 
-def test_ensure_models_one_segment_round_trip(tmp_path, monkeypatch):
-    """One segment: the saved file is a set; load_strainnet(path).predict((n, 1, 3)) works."""
-    monkeypatch.setattr(pipeline, "sizes", lambda segments, quick: pipeline.Sizes(20.0, 5.0))
-    path = pipeline.ensure_models(1, data_dir=tmp_path, epochs=20, time_limit=20.0)
-    assert path == pipeline.model_path(1, 0, 0, tmp_path)
-    net = load_strainnet(path)
-    assert isinstance(net, StrainNetSet) and net.n_segments == 1
-    take = tmp_path / "takes" / pipeline.sim_take_name(1, "train", pipeline.take_seed(0, "train"))
-    d = read_table(pipeline.processed_path(take, tmp_path))
-    t, B, q = d.t, d.B, d.q
-    assert B.shape == q.shape == (len(t), 1, 3)
-    q_hat = net.predict(B)
-    assert q_hat.shape == B.shape and np.all(np.isfinite(q_hat))
-    np.testing.assert_array_equal(q_hat[:, 0], net[0].predict(B[:, 0]))
-    # the file holds the trained weights: its history and the data hash came along
-    hist = net[0].history
-    assert hist.n_train == time_ordered_split(len(B)).sizes()[0]
-    assert 0 < hist.epochs <= 20 and min(hist.train_mse) < hist.train_mse[0]
-    assert net[0].metadata["train_data_sha256"]
+def test_the_simulated_rate_take_has_the_five_speeds(sim_scored, truth):
+    q = truth.q_truth["one", "rate"]
+    blocks = motion_blocks(sim_scored[0]["one", "rate"].t, q[:, 0, 1])
+    np.testing.assert_allclose([b[2] for b in blocks], [8, 4, 2, 1, 0.5], rtol=0.15)
 
 
-def test_cached_takes_and_models_follow_the_rig_and_the_table(tmp_path, monkeypatch):
-    """A cached take whose manipulator.json is not the simulator's rig any more (an older
-    marker layout, say) is simulated again; a model older than its table is retrained."""
-    import json
-    import os
+class _Zero:
+    """A stand-in network that predicts zero strain."""
 
-    monkeypatch.setattr(pipeline, "sizes", lambda segments, quick: pipeline.Sizes(20.0, 5.0))
-    path = pipeline.ensure_models(1, data_dir=tmp_path, epochs=5, time_limit=10.0)
-    take = tmp_path / "takes" / pipeline.sim_take_name(1, "train", pipeline.take_seed(0, "train"))
-    table = pipeline.processed_path(take, tmp_path)
-    # unchanged: nothing is made again
-    stamp = (take / "serial.log").stat().st_mtime_ns, path.stat().st_mtime_ns
-    assert pipeline.ensure_models(1, data_dir=tmp_path, epochs=5, time_limit=10.0) == path
-    assert ((take / "serial.log").stat().st_mtime_ns, path.stat().st_mtime_ns) == stamp
-    # a table newer than the model: retrained
-    os.utime(table, ns=(stamp[1] + 10**9, stamp[1] + 10**9))
-    pipeline.ensure_models(1, data_dir=tmp_path, epochs=5, time_limit=10.0)
-    assert path.stat().st_mtime_ns > stamp[1]
-    # a take of another rig: simulated again, with the simulator's rig
-    d = json.loads((take / "manipulator.json").read_text())
-    d["lengths_m"] = [0.06]
-    d["sensor_s_m"] = [0.03]
-    (take / "manipulator.json").write_text(json.dumps(d))
-    again = pipeline.ensure_sim_take(
-        1, "train", seconds=20.0, seed=pipeline.take_seed(0, "train"), data_dir=tmp_path
+    def predict(self, B):
+        return np.zeros(np.shape(B))
+
+
+def test_rate_truth_table_compares_network_tracking_and_truth(sim_rigs, sim_scored, truth):
+    scored, _ = sim_scored
+    s = scored["one", "rate"]
+    zero = dict(scored)
+    zero["one", "rate"] = dataclasses.replace(s, q_hat=np.zeros_like(s.q))
+    plain = dataclasses.replace(truth, nets={"one": None, "three": None})
+    df = es.rate_truth_table(sim_rigs, zero, plain)
+    assert set(df.rig) == {"one"}  # the three-segment rig has no rate take
+    assert list(df.compared.unique()) == ["network vs tracking", "network vs truth",
+                                          "tracking vs truth"]  # fmt: skip
+    q_truth = truth.q_truth["one", "rate"]
+    ref = rate_check(s.t, q_truth, {"network vs truth": (np.zeros_like(q_truth), q_truth)})
+    got = df[df.compared == "network vs truth"].reset_index(drop=True)
+    np.testing.assert_allclose(got.mean_abs, ref.mean_abs, rtol=1e-12)
+    np.testing.assert_allclose(got.max_abs, ref.max_abs, rtol=1e-12)
+    assert len(got) == 5  # the five speeds
+    # a zero prediction: its error against the truth is the truth's own size
+    a, b, _ = motion_blocks(s.t, q_truth[:, 0, 1])[0]
+    assert got.mean_abs[0] == pytest.approx(np.abs(q_truth[a:b]).mean(), rel=1e-12)
+    # the tracking follows the truth at every speed; with the twin, a fourth comparison
+    tr = df[df.compared == "tracking vs truth"]
+    assert (tr.mean_abs < 0.5).all() and (np.abs(tr.peak_ratio - 1) < 0.1).all()
+    twin = dataclasses.replace(truth, nets={"one": _Zero(), "three": None})
+    both = es.rate_truth_table(sim_rigs, zero, twin)
+    tw = both[both.compared == "truth-trained vs truth"].reset_index(drop=True)
+    np.testing.assert_allclose(tw.mean_abs, got.mean_abs, rtol=1e-12)
+    assert es.rate_truth_table(sim_rigs[1:], scored, truth).empty
+
+
+def test_truth_results_list_each_rate_comparison_slowest_block_first():
+    tab = pd.DataFrame(
+        {
+            "compared": ["network vs truth", "network vs truth", "a", "a"],
+            "period_s": [0.49261, 7.98765, 1.0, 4.0],
+            "mean_abs": [0.3, 0.1, 0.5, 0.6],
+            "peak_ratio": [0.9, 1.0, 1.1, 1.2],
+        }
     )
-    assert again == take
-    assert json.loads((take / "manipulator.json").read_text())["lengths_m"] == [0.05]
-    assert (take / "serial.log").stat().st_mtime_ns > stamp[0]
+    empty = es.TruthScores(pd.DataFrame(), {}, {})
+    s = es.truth_results(empty, tab)
+    assert list(s) == ["strain_rate"] and list(s["strain_rate"]) == ["a", "network_vs_truth"]
+    assert s["strain_rate"]["network_vs_truth"] == {
+        "period_s": [7.988, 0.493],
+        "mean_abs": [0.1, 0.3],
+        "peak_ratio": [1.0, 0.9],
+        "unit": "rad/m",
+    }
+    assert s["strain_rate"]["a"]["period_s"] == [4.0, 1.0]
+    assert es.truth_results(empty, tab.iloc[:0]) == {}
 
 
 def test_rate_check_figure_plots_the_table():
-    import pandas as pd
-
     from hallnb.learn._plot import plot_rate_check
 
     tab = pd.DataFrame(
@@ -190,94 +224,42 @@ def test_rate_check_figure_plots_the_table():
         plot_rate_check(tab.drop(columns="peak_ratio"))
 
 
-def test_rate_summary_lists_each_comparison_slowest_block_first():
-    import pandas as pd
-
-    tab = pd.DataFrame(
-        {
-            "compared": ["network vs truth", "network vs truth", "a", "a"],
-            "period_s": [0.49261, 7.98765, 1.0, 4.0],
-            "mean_abs": [0.3, 0.1, 0.5, 0.6],
-            "peak_ratio": [0.9, 1.0, 1.1, 1.2],
-        }
-    )
-    s = rate_summary(tab)
-    assert list(s) == ["a", "network_vs_truth"]  # by name
-    assert s["network_vs_truth"] == {
-        "period_s": [7.988, 0.493],
-        "mean_abs": [0.1, 0.3],
-        "peak_ratio": [1.0, 0.9],
-        "unit": "rad/m",
-    }
-    assert s["a"]["period_s"] == [4.0, 1.0]
-
-
-def _earth_table():
-    import pandas as pd
-
-    rows = [
-        (1, "orientation", 1, 40.0, 20.0),
-        (1, "orientation", 2, 44.0, 21.0),
-        (1, "deformation", 1, 4000.0, 1800.0),
-        (1, "deformation", 2, 3000.0, 2200.0),
-        (3, "orientation, measured", 1, 50.0, 25.0),
-        (3, "orientation", 1, 30.0, 15.0),
-        (3, "deformation", 1, 900.0, 600.0),
-    ]
-    return pd.DataFrame(rows, columns=["segments", "what", "sensor", "max_uT", "mean_uT"])
+def test_the_saved_networks_round_trip(sim_rigs, sim_out, sim_models, sim_gt):
+    """One segment: the saved file is a set; load_model reads it back (not trained again)."""
+    rig = sim_rigs[0]
+    model = sim_models["one"]
+    stamp = model.path.stat().st_mtime_ns
+    net = pipeline.load_model(rig, sim_out)
+    assert model.path.stat().st_mtime_ns == stamp  # current: read, not trained again
+    assert isinstance(net, StrainNetSet) and net.n_segments == 1
+    B = model.B
+    q_hat = net.predict(B)
+    assert q_hat.shape == B.shape == (len(model.t), 1, 3) and np.all(np.isfinite(q_hat))
+    np.testing.assert_array_equal(q_hat, model.net.predict(B))
+    np.testing.assert_array_equal(q_hat[:, 0], net[0].predict(B[:, 0]))
+    hist = net[0].history  # the file holds the trained weights, its history and data hash
+    assert hist.n_train == time_ordered_split(len(B)).sizes()[0]  # nothing flagged in eq. (6)
+    assert 0 < hist.epochs <= 8 and min(hist.train_mse) < hist.train_mse[0]
+    assert net[0].metadata["train_data_sha256"]
+    assert net[0].metadata["trained_on"]["source"] == "one: simulated takes random"
+    assert load_strainnet(pipeline.rig_outputs(sim_rigs[1], sim_out).model).n_segments == 3
 
 
-def test_earth_field_results_take_the_largest_orientation_and_the_mean_deformation():
-    r = earth_field_results(_earth_table(), 1)
-    assert r["orientation"] == {"ours": 44.0, "paper": EARTH_FIELD.orientation_uT, "unit": "uT"}
-    assert r["deformation"]["ours"] == 2000.0
-    assert r["ratio"] == 44.0 / 2000.0 and r["device_segments"] == 1
-    assert r["per_device"]["1seg.deformation"] == {
-        "max": [4000.0, 3000.0],
-        "mean": [1800.0, 2200.0],
-    }
-    assert r["per_device"]["3seg.orientation_measured"] == {"max": [50.0], "mean": [25.0]}
-    assert earth_field_results(_earth_table(), 3)["deformation"]["ours"] == 600.0
-    text = earth_field_text(r)
-    assert text.splitlines()[0] == "orientation 44 uT, deformation 2000 uT, ratio 0.022"
-    assert text.splitlines()[1].startswith(f"paper: {EARTH_FIELD.orientation_uT} uT")
-
-
-def test_earth_field_table_reads_the_simulators_earth_part_and_the_capture(rate_take):
-    B = read_capture(rate_take / "serial.log").B
-    df = earth_field_table({1: rate_take}, {1: B[::2]})
-    ref = earth_field_summary(load_truth(rate_take)["sensor_B_earth"], B[::2], B_rotate_measured=B)
-    assert list(df.columns) == ["segments", *ref.columns] and (df.segments == 1).all()
-    np.testing.assert_array_equal(df[ref.columns].to_numpy(), ref.to_numpy())
-
-
-class _Zero:
-    """A stand-in network that predicts zero strain."""
-
-    def predict(self, B):
-        return np.zeros(np.shape(B))
-
-
-@pytest.mark.filterwarnings("ignore:.*offsets from the rod are poorly determined")
-def test_evaluate_rate_take_compares_network_tracking_and_truth(rate_take, tmp_path):
-    table = pipeline.ensure_processed(rate_take, data_dir=tmp_path)
-    d = load_take_arrays(rate_take, table)
-    run = DeviceRun(1, d, None, _Zero(), tmp_path / "m.npz", None, None, {})
-    df = evaluate_rate_take(run, rate_take, table)
-    assert list(df.compared.unique()) == [
-        "network vs tracking",
-        "network vs truth",
-        "tracking vs truth",
-    ]
-    zero = np.zeros_like(d.q)
-    ref = rate_check(d.t, d.q_truth, {"network vs truth": (zero, d.q_truth)})
-    got = df[df.compared == "network vs truth"].reset_index(drop=True)
-    np.testing.assert_allclose(got.mean_abs, ref.mean_abs, rtol=1e-12)
-    np.testing.assert_allclose(got.max_abs, np.abs(ref.max_abs), rtol=1e-12)
-    # a zero prediction: its error against the truth is the truth's own size
-    a, b, _ = motion_blocks(d.t, d.q_truth[:, 0, 1])[0]
-    q = d.q_truth[a:b][np.all(np.isfinite(d.q_truth[a:b]), axis=(1, 2))]
-    assert got.mean_abs[0] == pytest.approx(np.abs(q).mean(), rel=1e-12)
-    # with a truth-trained network: a fourth comparison
-    run.net_truth = _Zero()
-    assert "truth-trained vs truth" in set(evaluate_rate_take(run, rate_take, table).compared)
+def test_a_simulated_take_of_another_rig_is_simulated_again(tmp_path, capsys):
+    """A take folder on disk whose manipulator.json is not the simulator's rig any more
+    (an older rig, say) is simulated again; the others are kept as they are."""
+    root = write_data_folder(tmp_path / "sim", segments=(1,), progress=False)
+    rig = find_rigs(root)[0]
+    train = rig.train[0].path
+    d = json.loads((train / "manipulator.json").read_text())
+    d["lengths_m"] = [0.06]
+    d["sensor_s_m"] = [0.03]
+    (train / "manipulator.json").write_text(json.dumps(d))
+    others = {t.name: snapshot(t.path) for t in rig.test}
+    stamp = (train / "serial.log").stat().st_mtime_ns
+    capsys.readouterr()
+    write_data_folder(root, segments=(1,), progress=False)
+    assert capsys.readouterr().out.splitlines() == ["simulating one-segment/train/random (60 s)"]
+    assert json.loads((train / "manipulator.json").read_text())["lengths_m"] == [0.05]
+    assert (train / "serial.log").stat().st_mtime_ns > stamp
+    assert {t.name: snapshot(t.path) for t in rig.test} == others
