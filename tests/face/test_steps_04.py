@@ -1,5 +1,5 @@
-"""Notebook 04's parameters resolved (hallnb.face.steps_04.settings) and a rig's processed
-tables read back (hallnb.face.rigdata.rig_tables, rig_segments)."""
+"""Notebook 04's training budget and options (hallnb.face.pipeline, steps_04.train) and a
+rig's processed tables read back (hallnb.face.pipeline.rig_tables)."""
 
 from __future__ import annotations
 
@@ -7,52 +7,44 @@ import numpy as np
 
 from hallnb.data.takes import training_table
 from hallnb.face import pipeline, steps_04
-from hallnb.face import rigdata as R
+from tests.evaluation.test_label_scores import _labelled
+from tests.rigs import table_rig
 
 
-def test_settings_fill_in_the_pipelines_defaults():
-    s = steps_04.settings(quick=True, segments=[1, 3])
-    assert s.segments == (1, 3)
-    assert s.epochs == {1: 15, 3: 15} and s.time_limit_s == pipeline.TRAIN_TIME_LIMIT_S
-    assert s.programs == {1: ["twist-circle"], 3: ["cs-y"]}
-    full = steps_04.settings(quick=False, segments=3, seed=2, time_limit_s=60)
-    assert full.segments == (3,) and full.seed == 2 and full.time_limit_s == 60.0
-    assert full.epochs == {1: 150, 3: 25}
-    assert full.programs[3] == list(pipeline.TEST_PROGRAMS[3])
-    given = steps_04.settings(segments=(3.0,), epochs=4, test_programs=["combined"])
-    assert given.epochs == {1: 4, 3: 4} and given.programs[3] == ["combined"]
-    assert given.rig_epochs(3) == 4 and steps_04.settings().rig_epochs(2) == 15
-    assert full.results() == {
-        "quick": False,
-        "seed": 2,
-        "epochs": {"3": 25},
-        "time_limit_s": 60.0,
-        "truth_target": "pcas",
-        "test_programs": {"3": list(pipeline.TEST_PROGRAMS[3])},
-    }
-    text = steps_04.settings_text(s)
-    assert text.startswith("segments [1, 3]; LM, at most [15, 15] epochs per network")
-    assert "{1: ['twist-circle'], 3: ['cs-y']}" in text
+def test_the_training_budget_and_what_train_passes_on(tmp_path, capsys):
+    assert pipeline.training_budget(1, True) == pipeline.training_budget(3, True) == 15
+    assert pipeline.training_budget(1, False) == 150
+    assert pipeline.training_budget(3, False) == 25
+    assert pipeline.TRAIN_TIME_LIMIT_S == 900.0
+    rig, out = table_rig(tmp_path, {"a": ("train", _labelled(300, 0)[0])})
+    models = steps_04.train([rig], out, seed=2, epochs=3, time_limit_s=60)
+    m = models["rig"]
+    assert m.options == {"seed": 2, "epochs": 3, "time_limit": 60.0}
+    assert m.net.nets[0].history.epochs <= 3
+    said = capsys.readouterr().out
+    assert "training 1 network(s) of rig: at most 3 epochs" in said and m.text() in said
+    quick = steps_04.train([rig], out)["rig"]  # the budget and the safety net
+    assert quick.options == {"seed": 0, "epochs": 15, "time_limit": pipeline.TRAIN_TIME_LIMIT_S}
+    full = pipeline.train_rig(rig, pipeline.rig_tables(rig, out), out, quick=False, epochs=None)
+    assert full.options["epochs"] == 150
+    # the same seed, the same networks
+    again = steps_04.train([rig], out, seed=2, epochs=3, time_limit_s=60)["rig"]
+    np.testing.assert_array_equal(again.net.predict(m.B[:30]), m.net.predict(m.B[:30]))
 
 
-def test_rig_tables_read_the_processed_tables_and_count_the_segments(tmp_path, capsys):
-    rig = R.Rig(
-        "rig",
-        tmp_path / "rig",
-        None,
-        (R.Take("a", tmp_path / "a", None),),
-        (R.Take("cs-y", tmp_path / "cs-y", None),),
-    )
-    o = R.rig_outputs(tmp_path / "out", rig)
-    o.processed.mkdir(parents=True)
+def test_rig_tables_read_the_processed_tables_and_leave_out_a_failed_take(tmp_path, capsys):
     rng = np.random.default_rng(0)
     tabs = {}
-    for name, n in (("a", 50), ("cs-y", 30)):
+    for name, n in (("a", 50), ("cs-y", 30), ("rotate", 20)):
         B, q = rng.normal(size=(n, 3, 3)) * 1e-3, rng.normal(size=(n, 3, 3))
         tabs[name] = training_table(np.arange(n) / 90.0, B, q)
-        tabs[name].to_parquet(o.processed / f"{name}.parquet", index=False)
-    got = R.rig_tables(rig, tmp_path / "out")
-    assert list(got) == ["a", "cs-y"]
+    roles = {"a": "train", "cs-y": "test", "rotate": "test"}
+    rig, out = table_rig(tmp_path, {k: (roles[k], v) for k, v in tabs.items()}, segments=3)
+    o = pipeline.rig_outputs(rig, out)
+    (o.processed / "rotate.parquet").unlink()
+    o.failed("rotate").write_text("the field does not follow the tracked strains\n")
+    got = pipeline.rig_tables(rig, out)
+    assert list(got) == ["a", "cs-y"]  # training takes first; the failed take left out
     np.testing.assert_array_equal(got["cs-y"]["q3_2"], tabs["cs-y"]["q3_2"])
     assert "making it" not in capsys.readouterr().out  # nothing made again
-    assert R.rig_segments(got, rig) == 3
+    assert o.failed("rotate").is_file() and rig.manipulator.n_segments == 3
