@@ -1,6 +1,7 @@
 """hallnb reproduce on throwaway notebooks: parameters, layout, failures, seeds, report.
 
-The notebooks here are tiny but real: papermill runs them in real kernels.
+The notebooks here are tiny but real: papermill runs them in real kernels (seconds each:
+those tests are marked slow).
 """
 
 from __future__ import annotations
@@ -24,9 +25,7 @@ from hallnb.face.report import (
     write_report,
 )
 from hallnb.face.reproduce import (
-    TAKE_FILES,
     find_notebooks,
-    find_takes,
     parse_param,
     parse_parameters,
     reproduce,
@@ -34,6 +33,7 @@ from hallnb.face.reproduce import (
 )
 from tests.rigs import make_rig
 
+NOTEBOOKS = Path(__file__).resolve().parents[2] / "notebooks"
 STANDARD = "out_dir: str | None = None  # results root\nseed: int = 0  # root of the generators\n"
 
 
@@ -75,11 +75,12 @@ def make_notebooks(d: Path) -> Path:
     )
     write_notebook(
         d / "02_beta.ipynb",
-        STANDARD + "data_dir: str | None = None  # the user's takes\n",
+        STANDARD + "data_dir: str | None = None  # the user's takes\n"
+        'port: str | None = "hallsim://"  # a board; None: none\n',
         'assert "quick" not in dir(), "quick was passed although 02 does not declare it"\n'
         "import os\n"
         "from hallnb.face.outputs import record_results\n"
-        'record_results("02_beta", {"data_dir": data_dir, "samples": 100 + seed,'
+        'record_results("02_beta", {"data_dir": data_dir, "samples": 100 + seed, "port": port,'
         ' "env_out": os.environ["HALLNB_OUT"],'
         ' "nested": {"errors": [seed, 2 * seed]}}, out_dir)',
     )
@@ -134,10 +135,11 @@ def test_select_parameters_passes_only_what_a_notebook_declares(notebooks):
         "quick": False,
         "n": 3,
     }
-    assert select_parameters(found["02_beta"].parameters, offered) == {
+    assert select_parameters(found["02_beta"].parameters, {**offered, "port": None}) == {
         "out_dir": "o",
         "seed": 1,
         "data_dir": "d",
+        "port": None,
     }
     # data-dependent (declares data_dir) notebooks are the ones rerun per seed
     assert [s for s, nb in found.items() if nb.seeded] == ["02_beta"]
@@ -169,27 +171,10 @@ def test_parse_param():
         parse_param("3=x")
 
 
-def test_find_takes_and_a_clear_error_for_a_wrong_folder(tmp_path):
-    for name in ("b/train", "a"):
-        for f in TAKE_FILES:
-            (tmp_path / name).mkdir(parents=True, exist_ok=True)
-            (tmp_path / name / f).write_text("")
-    assert find_takes(tmp_path) == [tmp_path / "a", tmp_path / "b" / "train"]
-    assert find_takes(tmp_path / "a") == [tmp_path / "a"]
-    half = tmp_path / "half"
-    (half / "t").mkdir(parents=True)
-    (half / "t" / "serial.log").write_text("")
-    with pytest.raises(
-        InputError, match=r"no take folder in it .*t lacks manipulator.json, motive"
-    ):
-        find_takes(half)
-    with pytest.raises(InputError, match="not a directory"):
-        find_takes(tmp_path / "nope")
-
-
 # --------------------------------------------------------------------- runs
 
 
+@pytest.mark.slow
 def test_quick_run_writes_results_executed_copies_and_report(notebooks, tmp_path, capsys):
     takes = tmp_path / "takes"  # a rig of one short take, checked before anything runs
     make_rig(takes, "one_segment", 1, {"t": ("train", "train", 5.0, 0)})
@@ -199,10 +184,13 @@ def test_quick_run_writes_results_executed_copies_and_report(notebooks, tmp_path
     printed = capsys.readouterr().out
     assert rc == 0, printed
     assert "[1/2] 01_alpha ..." in printed and "[2/2] 02_beta ok in" in printed
+    assert "rig one_segment: 1 training and 0 test take(s)" in printed
     a = read_results(out, "01_alpha")
     assert a["quick"] is True and a["n"] == 2  # the notebook's own small size
     assert a["interactive"] is False and a["env_out"] == str(out)
-    assert read_results(out, "02_beta")["data_dir"] == str(takes.resolve())
+    b = read_results(out, "02_beta")
+    assert b["data_dir"] == str(takes.resolve())
+    assert b["port"] is None  # with --data nothing is simulated: no simulated board either
     # executed copies under OUT/executed, nothing written beside the sources
     assert sorted(p.name for p in (out / "executed").iterdir()) == [
         "01_alpha.ipynb",
@@ -222,11 +210,21 @@ def test_quick_run_writes_results_executed_copies_and_report(notebooks, tmp_path
         "out_dir": str(out),
         "seed": 0,
         "data_dir": str(takes.resolve()),
+        "port": None,
     }
+    assert run["rigs"] == [{"name": "one_segment", "segments": 1, "simulated": False}]
     report = (out / "report.md").read_text()
-    assert "| one segment: max tip error |  | 3.1 | 2.25 | mm | 01_alpha |" in report
-    assert "| 1.5 | mm" not in report and "| 20.6 | 1.5 | 1e-3 mT/(rad/m) | 01_alpha |" in report
+    magnetic = "the magnetic model (Magpylib), no takes"
+    assert f"| one segment: max tip error |  | 3.1 | 2.25 | mm | 01_alpha | {magnetic} |" in report
+    assert "| 1.5 | mm" not in report
+    assert f"| 20.6 | 1.5 | 1e-3 mT/(rad/m) | 01_alpha | {magnetic} |" in report
     assert "notebook 05 (shape reconstruction" in report and "was not run" in report
+    assert f"- data: {takes.resolve()} (one_segment: 1 segment(s), recorded)" in report
+    # a one-segment rig only: the three-segment rows are left out, in one line
+    assert "No three-segment rig in this run's data: its rows of the paper are left out." in report
+    rows = [ln for ln in report.splitlines() if ln.startswith("| ")]
+    assert not [r for r in rows if r.startswith(("| three segments", "| Table III"))]
+    assert "`three_segments." not in report and "`table3." not in report  # not "missing"
     assert (out / "report.html").read_text().count("<table>") >= 3
     # the report can be rewritten from run.json without running anything
     (out / "report.md").unlink()
@@ -236,6 +234,7 @@ def test_quick_run_writes_results_executed_copies_and_report(notebooks, tmp_path
     assert "run.json: no such file" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_full_sizes_by_default_and_extra_parameters(notebooks, tmp_path, capsys):
     out = tmp_path / "out"
     base = ["reproduce", "--notebooks", str(notebooks), "--out", str(out), "--only", "01"]
@@ -248,6 +247,7 @@ def test_full_sizes_by_default_and_extra_parameters(notebooks, tmp_path, capsys)
     assert "--param segments: no selected notebook declares it" in err and "'n'" in err
 
 
+@pytest.mark.slow
 def test_a_failing_notebook_names_notebook_cell_and_executed_copy(notebooks, tmp_path, capsys):
     out = tmp_path / "out"
     argv = ["reproduce", "--quick", "--notebooks", str(notebooks), "--out", str(out)]
@@ -268,6 +268,7 @@ def test_a_failing_notebook_names_notebook_cell_and_executed_copy(notebooks, tmp
     assert not (out / "executed" / "04_delta.ipynb").exists()
 
 
+@pytest.mark.slow
 def test_a_cell_timeout_and_a_dead_kernel_are_reported_with_their_cell(tmp_path):
     d = tmp_path / "nb"
     write_notebook(d / "01_slow.ipynb", STANDARD, "import time", "time.sleep(60)")
@@ -283,6 +284,7 @@ def test_a_cell_timeout_and_a_dead_kernel_are_reported_with_their_cell(tmp_path)
     assert dead.failure.ename == "DeadKernelError"
 
 
+@pytest.mark.slow
 def test_seeds_run_in_parallel_and_report_mean_and_spread(notebooks, tmp_path):
     out = tmp_path / "out"
     seeds = [0, 3]
@@ -326,7 +328,15 @@ def test_flatten_results_nested_lists_and_leaves():
     flat = flatten_results(
         {
             "a": 1,
-            "b": {"c": {"ours": [1.0, 2.0], "paper": [3, 4], "unit": "mm", "labels": ["x", "y"]}},
+            "b": {
+                "c": {
+                    "ours": [1.0, 2.0],
+                    "paper": [3, 4],
+                    "unit": "mm",
+                    "labels": ["x", "y"],
+                    "source": "rig: recorded takes t",
+                }
+            },
             "d": [5, {"e": 6}],
             "f": {"ours": 7.5, "paper": "< 8", "note": "n"},
             "g": "text",
@@ -335,6 +345,8 @@ def test_flatten_results_nested_lists_and_leaves():
     assert list(flat) == ["a", "b.c[0]", "b.c[1]", "d[0]", "d[1].e", "f", "g"]
     assert flat["b.c[1]"].ours == 2.0 and flat["b.c[1]"].paper == 4
     assert flat["b.c[1]"].label == "y" and flat["b.c[1]"].unit == "mm"
+    assert flat["b.c[0]"].source == flat["b.c[1]"].source == "rig: recorded takes t"
+    assert flat["f"].source is None
     assert flat["f"].paper == "< 8" and flat["f"].note == "n" and flat["g"].ours == "text"
 
 
@@ -393,23 +405,28 @@ def test_report_puts_the_paper_beside_ours_and_names_what_is_missing(tmp_path):
     }
     path = write_report(tmp_path / "out", manifest)
     md = path.read_text()
-    assert "| one segment: mean tip error |  | < 1 | 0.84 | mm | 05_shape | the simulated" in md
+    unknown = "(the notebook did not record it)"  # where its takes came from
+    assert f"| one segment: mean tip error |  | < 1 | 0.84 | mm | 05_shape | {unknown} |" in md
     assert "| Table III: C & S bending (y) [1] | m1 | 4.3 | 4 | mm | 05_shape |" in md
     assert "[1] Table III: the paper's m1..m5 sit 160-240 mm along the rod" in md
     assert "mean Euclidean error per marker" in md and "header says MSE" in md
     assert "| what | | paper | ours | unit | from | source |" in md
-    assert "this run's data: the simulated manipulator" in md
+    assert "this run's data: the paper's two rigs, simulated)" in md
     assert "|  | m5 | 5.5 | 5 | mm | 05_shape |" in md
     assert "| extra |  | 1.25 | 2 | s |" in md
     assert '<details markdown="1"><summary>05_shape (1 numbers)</summary>' in md
     assert "*Reconstructed rod" not in md and "*(no caption)*" in md  # 05_shape.png
+    assert "### Not of one rig" in md  # no rig in its name
     assert "| 3.1 | 2.5 (its paper value 3 differs) | mm | 05_shape |" in md
     assert "`table2.omega`, all): notebook 01 (layout design (Table II)) was not run" in md
     assert "`one_segment.strain_error_max`, all): 04_net failed" in md
     assert "FAILED in cell 3: KeyError: 'x' / y" in md  # a | would break the table
     assert "![05_shape](../res/figures/05_shape.png)" in md
     assert "[04_net.ipynb](executed/04_net.ipynb)" in md and "| numpy | 9.9 |" in md
-    assert 'src="../res/figures/05_shape.png"' in (tmp_path / "out" / "report.html").read_text()
+    page = (tmp_path / "out" / "report.html").read_text()
+    assert 'src="../res/figures/05_shape.png"' in page
+    assert "<details>" in page and "<td>1.25</td>" in page  # the fold's table, rendered
+    assert "## Warnings" not in md  # no notebook printed one
     n_numbers = sum(len(h.paper) if isinstance(h.paper, list) else 1 for h in HEADLINES)
     assert md.count(" | 05_shape |") == 2 + 5  # every found number once, the rest "missing"
     assert md.count("| missing |") == n_numbers - 7
@@ -422,14 +439,35 @@ def test_load_results_names_a_broken_file(tmp_path):
         load_results(tmp_path)
 
 
-def test_markdown_to_html_small_converter():
-    text = "# T\n\n- a `b`\n\n| x | y |\n|---|---|\n| [l](p.md) | ![i](f.png) |\n\npara\ngraph"
-    page = markdown_to_html(text)
+def test_markdown_to_html_tables_folds_links_and_images():
+    text = (
+        "# T\n\n- a `b`\n\n| x | y |\n|---|---|\n| [l](p.md) | ![i](f.png) |\n\npara\ngraph\n\n"
+        '<details markdown="1"><summary>s &amp; t</summary>\n\n| k | v |\n|---|---|\n'
+        "| 1 | 2 |\n\n</details>\n"
+    )
+    page = markdown_to_html(text, title="a <b>")
+    assert page.startswith("<!DOCTYPE html>") and "<title>a &lt;b&gt;</title>" in page
     assert "<h1>T</h1>" in page and "<li>a <code>b</code></li>" in page
     assert "<th>x</th>" in page and '<td><a href="p.md">l</a></td>' in page
-    assert 'src="f.png"' in page and "<p>para graph</p>" in page
+    assert 'src="f.png"' in page and "<p>para\ngraph</p>" in page
+    # the Markdown inside a fold is rendered too (md_in_html), not left as text
+    fold = page[page.index("<details>") : page.index("</details>")]
+    assert "<summary>s &amp; t</summary>" in fold and "<td>2</td>" in fold and "|" not in fold
 
 
+def _running(executed: Path, source: str) -> bool:
+    """Whether papermill has marked the cell ``source`` of an executed copy as running."""
+    try:
+        nb = nbformat.read(executed, as_version=4)
+    except (OSError, ValueError, KeyError):  # not there yet, or being written
+        return False
+    return any(
+        c.source == source and c.metadata.get("papermill", {}).get("status") == "running"
+        for c in nb.cells
+    )
+
+
+@pytest.mark.slow
 def test_interrupting_reproduce_names_the_cell_and_keeps_a_manifest(tmp_path):
     import os
     import signal
@@ -469,7 +507,10 @@ def test_interrupting_reproduce_names_the_cell_and_keeps_a_manifest(tmp_path):
             started = True
             break
     assert started, "".join(lines)
-    time.sleep(6)  # let the kernel enter the sleeping cell
+    executed = out / "executed" / "02_slow.ipynb"
+    while time.monotonic() < deadline and not _running(executed, "time.sleep(120)"):
+        time.sleep(0.2)  # until papermill has started the sleeping cell
+    assert _running(executed, "time.sleep(120)")
     proc.send_signal(signal.SIGINT)
     try:
         _, err = proc.communicate(timeout=60)
@@ -497,22 +538,58 @@ def test_reproduce_has_a_default_cell_timeout():
         _cell_timeout(-1.0, DEFAULT_CELL_TIMEOUT_S)
 
 
-def test_report_derives_the_papers_percentages_and_captions_figures(tmp_path):
-    from hallnb.evaluation.shape import headline_results
-    from hallnb.face.report import figure_caption
+def _rigs(tmp_path, spec):
+    """Rig folders ``{name: (segments, [test takes])}`` (empty take folders, a rig's
+    manipulator.json), as find_rigs reads them."""
+    from hallnb.data.folder import find_rigs
+    from hallnb.kernels.manipulator import Manipulator
 
+    for name, (segments, tests) in spec.items():
+        for role, take in [("train", "a"), *(("test", t) for t in tests)]:
+            (tmp_path / "data" / name / role / take).mkdir(parents=True)
+        man = Manipulator.one_segment() if segments == 1 else Manipulator.three_segment()
+        man.save(tmp_path / "data" / name / "manipulator.json")
+    return find_rigs(tmp_path / "data")
+
+
+def _manifest(root, stems, rigs=None, runs=(), data_dir="/data/my rig"):
+    m = {
+        "seeds": [0],
+        "results_root": str(root),
+        "results_dirs": {"0": str(root)},
+        "data_dir": data_dir,
+        "notebooks": [{"stem": s} for s in stems],
+        "runs": list(runs),
+    }
+    if rigs is not None:
+        m["rigs"] = rigs
+    return m
+
+
+def test_report_derives_the_papers_percentages_and_groups_the_figures_by_rig(tmp_path):
+    import pandas as pd
+
+    from hallnb.face import steps_05
+    from hallnb.face.report import figure_caption
+    from hallnb.shape.reconstruct import MODE_LABELS
+
+    rigs = _rigs(tmp_path, {"one": (1, ["twist-circle"]), "one-b": (1, []),
+                            "three": (3, ["cs-y"])})  # fmt: skip
     root = tmp_path / "res"
     (root / "tables").mkdir(parents=True)
     (root / "figures").mkdir()
-    for name in ("05_snapshots_3seg_cs-y.png", "05_animation_3seg_combined.gif"):
+    names = ("05_snapshots_three_cs-y.png", "05_animation_three_cs-y.gif",
+             "02_fields_one_a.png", "02_fields_one-b_a.png", "01_layout.png")  # fmt: skip
+    for name in names:
         (root / "figures" / name).write_bytes(b"x")
-    import pandas as pd
-
-    tip = pd.DataFrame({"vs tracked": {"mean": 0.5, "max": 1.5}})
-    t3 = pd.DataFrame(
-        {f"m{i} ours": [float(i)] for i in range(1, 6)}, index=["C & S bending (y-axis)"]
+    tips = pd.DataFrame(
+        {"mean": [0.5], "max": [1.5], "frames": [100.0]},
+        index=pd.MultiIndex.from_tuples([("one", "twist-circle")], names=["rig", "take"]),
     )
-    res = headline_results(tip, t3, {1: 50.0, 3: 240.0})
+    mean = pd.DataFrame(
+        {f"m{i} ours": [float(i)] for i in range(1, 6)}, index=[MODE_LABELS["cs-y"]]
+    )
+    res = steps_05.results(rigs, tips, {"three": {"mean": mean}})
     assert res["one_segment"]["tip_error_mean_percent_of_length"]["ours"] == pytest.approx(1.0)
     assert res["one_segment"]["tip_error_max_percent_of_length"]["ours"] == pytest.approx(3.0)
     pct = res["three_segments"]["marker_error_max_percent_of_length"]["ours"]
@@ -523,27 +600,59 @@ def test_report_derives_the_papers_percentages_and_captions_figures(tmp_path):
             {"earth_field_measured": {"orientation": {"ours": 40.0}, "deformation": {"ours": 2000}}}
         )
     )
-    manifest = {
-        "seeds": [0],
-        "results_root": str(root),
-        "results_dirs": {"0": str(root)},
-        "data_dir": "/data/my rig",
-        "notebooks": [{"stem": "02_acq"}, {"stem": "05_shape"}],
-        "runs": [],
-    }
-    md = write_report(tmp_path / "out", manifest).read_text()
+    kinds = [{"name": r.name, "segments": r.manipulator.n_segments, "simulated": False}
+             for r in rigs]  # fmt: skip
+    md = write_report(tmp_path / "out", _manifest(root, ["02_acq", "05_shape"], kinds)).read_text()
     assert "| one segment: mean tip error, % of the rod length" in md
-    assert "| < 2 | 1 | % | 05_shape | the simulated manipulator (this notebook does" in md
-    assert "| < 5 | 2.08 | % | 05_shape |" in md
+    assert "| < 2 | 1 | % | 05_shape | one: recorded takes twist-circle |" in md
+    assert "| < 5 | 2.08 | % | 05_shape | three: recorded takes cs-y |" in md
     assert "| < 3 | 2 | % | 02_acq |" in md  # 40 / 2000 uT, computed by the report
-    assert "this run's data: your takes in /data/my rig" in md
-    assert "![05_animation_3seg_combined](../res/figures/05_animation_3seg_combined.gif)" in md
-    assert f"*{figure_caption('05_snapshots_3seg_cs-y')}*" in md
-    assert figure_caption("05_errors_1seg_twist-circle").startswith("Distance between")
-    assert figure_caption("04_timeseries_3seg_cs-y_truth") != figure_caption(
-        "04_timeseries_3seg_cs-y"
+    assert "this run's data: the takes in /data/my rig" in md
+    assert "- data: /data/my rig (one: 1 segment(s), recorded; one-b: 1 segment(s), " in md
+    # the figures of each rig under its own heading ("one-b" is not "one"'s)
+    figs = md[md.index("## Figures") : md.index("## Tables")]
+    groups, head = {}, None
+    for ln in figs.splitlines():
+        if ln.startswith("### "):
+            head = ln[4:]
+        elif ln.startswith("#### "):
+            groups.setdefault(head, []).append(ln[5:])
+    assert groups == {
+        "rig one": ["02_fields_one_a"],
+        "rig one-b": ["02_fields_one-b_a"],
+        "rig three": ["05_animation_three_cs-y", "05_snapshots_three_cs-y"],
+        "Not of one rig": ["01_layout"],
+    }
+    assert "![05_animation_three_cs-y](../res/figures/05_animation_three_cs-y.gif)" in figs
+    assert f"*{figure_caption('05_snapshots_three_cs-y')}*" in figs
+    assert figure_caption("05_errors_one_twist-circle").startswith("Distance between")
+    assert figure_caption("04_timeseries_three_cs-y_truth") != figure_caption(
+        "04_timeseries_three_cs-y"
     )
     assert figure_caption("99_unknown") is None
+
+
+def test_report_leaves_out_the_rows_of_a_rig_kind_not_in_the_run(tmp_path):
+    root = tmp_path / "res"
+    (root / "tables").mkdir(parents=True)
+    (root / "tables" / "results_02_acq.json").write_text(
+        json.dumps({"three_segments": {"samples": {"ours": 2700, "source": "lab: recorded"}}})
+    )
+    rigs = [{"name": "lab", "segments": 3, "simulated": False}]
+    md = write_report(tmp_path / "out", _manifest(root, ["02_acq", "04_net"], rigs)).read_text()
+    assert md.count("rig in this run's data") == 1
+    assert "No one-segment rig in this run's data: its rows of the paper are left out." in md
+    rows = [ln for ln in md.splitlines() if ln.startswith("| ")]
+    assert not [r for r in rows if r.startswith("| one segment")]
+    assert (
+        "| three segments: samples in the take |  | 150054 | 2700 |  | 02_acq | lab: recorded |"
+        in md
+    )
+    assert "`one_segment." not in md  # not listed as missing either
+    assert "`three_segments.strain_error_max`, all): 04_net was skipped" in md
+    # without rigs in run.json (an older run): every row
+    md = write_report(tmp_path / "out2", _manifest(root, ["02_acq"])).read_text()
+    assert "rig in this run's data" not in md and "| one segment: samples in the take |" in md
 
 
 def test_readme_figures_are_refreshed_from_the_run(tmp_path):
@@ -567,14 +676,28 @@ def test_readme_figures_are_refreshed_from_the_run(tmp_path):
     assert any("did not make" in s and "03_c.png" in s for s in said)
 
 
+def _warnings_section(md: str) -> str:
+    """The report's warnings section, up to the next section (or the missing numbers)."""
+    rest = md[md.index("## Warnings") + 3 :]
+    ends = [i for i in (rest.find("\n## "), rest.find("\n### Missing")) if i >= 0]
+    return rest[: min(ends)] if ends else rest
+
+
 def test_report_says_per_number_what_it_was_computed_on_and_lists_warnings(tmp_path):
     root = tmp_path / "res"
     (root / "tables").mkdir(parents=True)
     (root / "tables" / "results_05_shape.json").write_text(
         json.dumps(
             {
-                "source": "your takes in /data/rigs",
-                "one_segment": {"tip_error_mean": {"ours": 0.9, "unit": "mm"}},
+                "source": "the takes in /data/rigs",
+                "one_segment": {
+                    "tip_error_mean": {"ours": 0.9, "unit": "mm"},
+                    "tip_error_max": {
+                        "ours": 2.0,
+                        "unit": "mm",
+                        "source": "rig-a: recorded takes t",
+                    },
+                },
             }
         )
     )
@@ -583,41 +706,64 @@ def test_report_says_per_number_what_it_was_computed_on_and_lists_warnings(tmp_p
             {"earth_field_measured": {"orientation": {"ours": 40.0}, "deformation": {"ours": 2e3}}}
         )
     )
+    runs = [
+        {"notebook": "02_acq", "seed": 0, "ok": True, "wall_s": 1.0, "executed": "e/02.ipynb",
+         "parameters": {}, "warnings": []},
+        {"notebook": "03_gt", "seed": 0, "ok": True, "wall_s": 1.0, "executed": "e/03.ipynb",
+         "parameters": {}, "warnings": ["HallnbWarning: rig-a/t/motive.csv: poorly determined",
+                                        "UserWarning: a | b"]},
+    ]  # fmt: skip
+    manifest = _manifest(root, ["02_acq", "03_gt", "05_shape"], runs=runs, data_dir="/data/rigs")
+    md = write_report(tmp_path / "out", manifest).read_text()
+    assert "| < 1 | 0.9 | mm | 05_shape | the takes in /data/rigs |" in md  # the notebook's
+    assert "| 3.1 | 2 | mm | 05_shape | rig-a: recorded takes t |" in md  # its own source
+    assert "| 02_acq | (the notebook did not record it) |" in md
+    warned = _warnings_section(md)
+    assert "### 03_gt (seed 0)" in warned and "02_acq" not in warned
+    assert "- HallnbWarning: rig-a/t/motive.csv: poorly determined" in warned
+    assert "- UserWarning: a / b" in warned  # a | would break the Markdown
+
+
+def test_the_report_lists_a_marker_layout_warning_among_the_warnings(tmp_path):
+    """Notebook 03 records the marker-layout check's warnings (they are printed, not
+    raised through the warnings module): the report's warnings section shows them."""
+    root = tmp_path / "res"
+    (root / "tables").mkdir(parents=True)
     (root / "tables" / "results_03_gt.json").write_text(
         json.dumps(
             {"marker_layout_check": {"rig-a": {"warnings": ["segment 3: torsion bound 4.7"]}}}
         )
     )
-    manifest = {
-        "seeds": [0],
-        "results_root": str(root),
-        "results_dirs": {"0": str(root)},
-        "data_dir": "/data/rigs",
-        "notebooks": [{"stem": "02_acq"}, {"stem": "03_gt"}, {"stem": "05_shape"}],
-        "runs": [],
-    }
-    md = write_report(tmp_path / "out", manifest).read_text()
-    assert "| < 1 | 0.9 | mm | 05_shape | your takes in /data/rigs |" in md
-    assert "| 02_acq | the simulated manipulator (this notebook does not read your takes) |" in md
-    assert "## Warnings from the notebooks" in md
-    assert "- 03_gt (the simulated manipulator (this notebook does not read your takes)): " in md
-    assert "segment 3: torsion bound 4.7" in md
+    md = write_report(tmp_path / "out", _manifest(root, ["03_gt"])).read_text()
+    assert "## Warnings" in md, "the layout check's warning is only in the folded numbers"
+    warned = _warnings_section(md)
+    assert "rig-a" in warned and "segment 3: torsion bound 4.7" in warned
 
 
 def _recorded_earth_keys(stem: str) -> set[str]:
     """Top-level results keys of the Earth-field checks that notebook ``stem`` records."""
     import re
 
-    nb = nbformat.read(Path(__file__).resolve().parents[2] / "notebooks" / f"{stem}.ipynb", 4)
+    nb = nbformat.read(NOTEBOOKS / f"{stem}.ipynb", 4)
     src = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
     return set(re.findall(r'results\["(earth_field[a-z_]*)"\]\s*=', src))
 
 
 def test_the_two_earth_field_checks_record_distinct_keys_and_the_report_reads_02s():
+    import inspect
+    import re
+
+    from hallnb.evaluation.acquisition import earth_field_truth
+
     measured = _recorded_earth_keys("02_acquisition")  # the captures alone
-    truth = _recorded_earth_keys("04_strain_network")  # the simulator's Earth part
+    # the simulator's Earth part, recorded by notebook 02's truth section
+    truth = set(re.findall(r'"(earth_field[a-z_]*)":', inspect.getsource(earth_field_truth)))
     assert len(measured) == 1 and len(truth) == 1
     assert measured != truth
+    nb = nbformat.read(
+        Path(__file__).resolve().parents[2] / "notebooks" / "02_acquisition.ipynb", 4
+    )
+    assert "results.update(earth_truth_results)" in "\n".join(c.source for c in nb.cells)
     (key,) = measured
     earth = [h for h in HEADLINES if h.key.startswith("earth_field")]
     assert len(earth) == 3
