@@ -13,6 +13,7 @@ run of notebooks 03-05 on a small simulated data folder (docs/data.md):
   (notebook 05's reconstruction);
 
 Tests read these; one that changes a file works on a copy (:func:`tests.rigs.copy_writable`).
+A test that uses the processed ones is marked slow (:data:`SLOW_FIXTURES`).
 """
 
 from __future__ import annotations
@@ -44,6 +45,17 @@ SIM_THREE_TAKES = {
 }
 #: Most epochs of the shared networks (seconds of training, errors of a few rad/m).
 SIM_EPOCHS = 8
+
+
+#: The session fixtures whose first use costs minutes (processing and training): a test
+#: that uses one is marked slow (``-m "not slow"`` leaves it out).
+SLOW_FIXTURES = frozenset({"sim_gt", "sim_models", "sim_scored", "sim_shapes"})
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture

@@ -23,6 +23,7 @@ from tests.face.test_reproduce import STANDARD, make_notebooks, read_results, wr
 SEEDS = [0, 3]
 
 
+@pytest.mark.slow
 def test_grid_search_on_a_local_cluster_gives_the_process_pools_table(tmp_path, capsys):
     box = ["design", "--h-count", "2", "--d-mm", "4", "6", "--theta-count", "3"]
     box += ["--n-per-axis", "5", "--workers", "2", "--quiet"]
@@ -64,6 +65,7 @@ def _outcome(out: Path) -> list[tuple]:
     ]
 
 
+@pytest.mark.slow
 def test_two_seed_reproduce_on_a_local_cluster_matches_the_process_pool(tmp_path, capsys):
     nbs = _with_a_failing_seed(tmp_path / "notebooks")
     pool, cluster = tmp_path / "pool", tmp_path / "cluster"
@@ -109,6 +111,7 @@ def test_two_seed_reproduce_on_a_local_cluster_matches_the_process_pool(tmp_path
     assert (cluster / "report.md").is_file()
 
 
+@pytest.mark.slow
 def test_without_dask_distributed_the_commands_say_how_to_install_it(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)  # as if not installed
     design = ["design", "--h-count", "1", "--d-count", "1", "--theta-count", "1"]

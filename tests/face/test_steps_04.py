@@ -48,3 +48,22 @@ def test_rig_tables_read_the_processed_tables_and_leave_out_a_failed_take(tmp_pa
     np.testing.assert_array_equal(got["cs-y"]["q3_2"], tabs["cs-y"]["q3_2"])
     assert "making it" not in capsys.readouterr().out  # nothing made again
     assert o.failed("rotate").is_file() and rig.manipulator.n_segments == 3
+
+
+def test_rig_tables_make_them_again_where_a_take_is_newer(tmp_path, monkeypatch, capsys):
+    import os
+
+    tab = training_table(np.arange(20) / 90.0, np.zeros((20, 1, 3)), np.zeros((20, 1, 3)))
+    rig, out = table_rig(tmp_path, {"a": ("train", tab), "b": ("test", tab)})
+    calls = []
+    monkeypatch.setattr(pipeline, "process_rig", lambda r, o: calls.append((r, o)))
+    pipeline.rig_tables(rig, out)
+    assert calls == [] and "making it" not in capsys.readouterr().out
+    table = pipeline.rig_outputs(rig, out).processed / "b.parquet"
+    later = table.stat().st_mtime_ns + 10**9
+    os.utime(rig.test[0].path / "motive.csv", ns=(later, later))  # the take changed
+    pipeline.rig_tables(rig, out)
+    assert calls == [(rig, out)]  # every take of the rig, once
+    assert (
+        f"rig: no current ground truth under {table.parent}; making it" in capsys.readouterr().out
+    )
