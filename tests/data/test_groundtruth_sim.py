@@ -32,6 +32,17 @@ def processed1(take1):
     return gt.process_take(take1, take1.parent / "t.parquet")
 
 
+@pytest.fixture(scope="module")
+def processed3(take3):
+    return gt.process_take(take3)
+
+
+@pytest.fixture(scope="module")
+def budget3(take3, processed3):
+    return ge.error_budget(processed3, load_truth(take3), take3)
+
+
+@pytest.mark.slow
 def test_one_segment_end_to_end(take1, processed1):
     res = processed1
     truth = load_truth(take1)
@@ -49,6 +60,7 @@ def test_one_segment_end_to_end(take1, processed1):
     assert np.all(cmp["max_abs_vs_pcas"] < 2.0), cmp
 
 
+@pytest.mark.slow
 def test_clock_map_is_needed(take1, processed1):
     # a clock map 20 ms off (what the activity correlation alone gave) makes the table
     # measurably worse: the check above can fail
@@ -95,8 +107,9 @@ def test_no_interpolation_across_occlusion(take1, processed1, tmp_path):
     assert res.table["truth_ok"].to_numpy()[near].mean() > 0.9
 
 
-def test_three_segments_end_to_end(take3):
-    res = gt.process_take(take3)
+@pytest.mark.slow
+def test_three_segments_end_to_end(take3, processed3):
+    res = processed3
     truth = load_truth(take3)
     assert res.fit is not None and res.counts["fit_frames"] == res.counts["mocap_frames"]
     # a 12 s take: 3 s straight rest, then motion; the capture starts 1-3 s before the
@@ -113,14 +126,15 @@ def test_three_segments_end_to_end(take3):
     man = Manipulator.load(take3 / "manipulator.json")
     q = table_strains(res.table)
     assert np.nanmax(np.abs(q) / man.strain_bound) < 1.0
-    res_m = ge.marker_residuals(res.fit)
-    assert len(res_m) == 5 and np.all(res_m["mean_mm"] < 2.0)
+    # every marker within a mm or two of the fitted PCAS model, on every fitted frame
+    r = 1e3 * np.asarray(res.fit.residual)
+    assert r.shape == (res.counts["mocap_frames"], 5)
+    assert np.all(np.nanmean(r, axis=0) < 2.0) and np.all(np.isfinite(r).mean(axis=0) > 0.8)
 
 
-def test_error_budget_splits_model_error_from_noise(take3):
-    res = gt.process_take(take3)
-    truth = load_truth(take3)
-    bud = ge.error_budget(res, truth, take3)
+@pytest.mark.slow
+def test_error_budget_splits_model_error_from_noise(budget3):
+    bud = budget3
     assert len(bud) == 9 and set(bud["segment"]) == {1, 2, 3}
     # the noiseless markers through the same fit leave only the model error; the marker
     # noise alone, in the frames that stay in the same minimum, is at the bound (the fit
@@ -159,23 +173,25 @@ def _without_length_units(take_dir, tmp_path):
     return copy
 
 
-def test_length_units_reach_process_take_and_error_budget(take3, tmp_path):
+@pytest.mark.slow
+def test_length_units_reach_process_take_and_error_budget(take3, processed3, budget3, tmp_path):
     from hallnb.errors import MocapFormatError
 
     copy = _without_length_units(take3, tmp_path)
     no_key = r"motive.csv: line 1: no 'Length Units'.*length_units="
     with pytest.raises(MocapFormatError, match=no_key):
         gt.process_take(copy)
-    res = gt.process_take(take3)
+    res = processed3
     got = gt.process_take(copy, length_units="Millimeters")
     assert got.table.equals(res.table)
     truth = load_truth(take3)
     with pytest.raises(MocapFormatError, match="Length Units"):
         ge.error_budget(res, truth, copy)
     bud = ge.error_budget(res, truth, copy, length_units="Millimeters")
-    assert bud.equals(ge.error_budget(res, truth, take3))
+    assert bud.equals(budget3)
 
 
+@pytest.mark.slow
 def test_serial_log_of_another_take_is_refused(tmp_path):
     # two 30 s takes of the same rig, different seeds: the serial.log of one beside the
     # motive.csv of the other gave a plausible clock map and a full table, without a word
@@ -239,6 +255,7 @@ NO_MODEL_ERROR = {
         (3, (0, -10, 0), (-25, 10, 0), (5, 5, -5)),
     ],
 )
+@pytest.mark.slow
 def test_body_offsets_are_recovered(tmp_path, device_seed, base_pivot, tip_rot, tip_pivot):
     from scipy.spatial.transform import Rotation
 
@@ -272,6 +289,7 @@ def test_body_offsets_are_recovered(tmp_path, device_seed, base_pivot, tip_rot, 
     )
 
 
+@pytest.mark.slow
 def test_offset_bodies_give_the_ground_truth_of_perfectly_placed_ones(tmp_path):
     # the same device, motion and noise, with the bodies placed perfectly and with the
     # Tip body turned by 30 deg and both pivots 8-10 mm off (what Motive gives on a real
@@ -289,6 +307,7 @@ def test_offset_bodies_give_the_ground_truth_of_perfectly_placed_ones(tmp_path):
     assert np.all(rms["offset"] < 1.05 * rms["perfect"] + 0.005), rms
 
 
+@pytest.mark.slow
 def test_given_body_offsets_are_used_instead_of_the_estimate(tmp_path):
     base, tip = _pose((0, 0, 0), (4, 0, -3)), _pose((0, 20, 0), (0, 5, 0))
     folder = _offset_take(tmp_path / "take", 6, base, tip, seconds=15.0)
@@ -363,7 +382,8 @@ def test_exports_start_at_a_nonzero_frame(take1, processed1):
     assert ge.clock_error(processed1.clock, truth)["error_max_ms"] < 5.0
 
 
-def test_three_segments_base_body_turned_or_given(take3, tmp_path):
+@pytest.mark.slow
+def test_three_segments_base_body_turned_or_given(take3, processed3, tmp_path):
     # the markers fix the whole base frame (Kabsch): the Base body's axes may be anywhere
     # (the simulator turns the three-segment rod's Base body by up to 30 deg); a Base
     # offset given in manipulator.json is used instead
@@ -375,7 +395,7 @@ def test_three_segments_base_body_turned_or_given(take3, tmp_path):
     true_off = truth["base_body_offset"]
     turn = np.rad2deg(Rotation.from_matrix(true_off[:3, :3]).magnitude())
     assert turn > 5.0, turn
-    res = gt.process_take(take3)
+    res = processed3
     cal = res.base_frame
     assert cal.offset_source == {"Base": "markers"}
     err = Rotation.from_matrix(cal.body_offsets["Base"][:3, :3] @ true_off[:3, :3].T)
