@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from hallnb import __version__
 from hallnb.face.cli import main
 
@@ -21,6 +23,7 @@ def test_version_and_help(capsys):
     assert "usage: hallnb" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_module_entry_point():
     out = subprocess.run([sys.executable, "-m", "hallnb", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "hallnb" in out.stdout
@@ -78,6 +81,7 @@ def _get(url, token=None):
         return exc.code, None
 
 
+@pytest.mark.slow
 def test_lab_serves_the_checkout_notebooks_with_this_python(tmp_path):
     import queue
     import signal
@@ -140,6 +144,7 @@ def test_lab_serves_the_checkout_notebooks_with_this_python(tmp_path):
         assert s.connect_ex(("127.0.0.1", port)) != 0, "the server still answers"
 
 
+@pytest.mark.slow
 def test_lab_names_a_port_in_use(tmp_path):
     import socket
 

@@ -176,6 +176,7 @@ def test_recording_of_hallsim_reads_back_exactly(tmp_path, take3_faulty):
         record_take(url(3, 7, "cs-yz", 6, 0), 0.2, tmp_path / "x", if_exists="keep")
 
 
+@pytest.mark.slow
 def test_real_time_pacing_and_non_blocking_reads():
     """speed=1 delivers the board's 90 Hz, and a read with timeout=0 never waits for data
     (the driver relies on it); the input-buffer flush pyserial does on open keeps the
@@ -245,6 +246,7 @@ def test_motive_csv_reads_back_to_the_written_precision(tmp_path, segments, prog
 
 
 # ----------------------------------------------------------------- a killed recording
+@pytest.mark.slow
 def test_killed_recording_of_hallsim_keeps_all_but_the_last_second(tmp_path):
     out = tmp_path / "take"
     port = url(1, 4, "twist-circle", 20, 1)
@@ -259,7 +261,9 @@ def test_killed_recording_of_hallsim_keeps_all_but_the_last_second(tmp_path):
             time.sleep(0.02)
         t_open = time.monotonic()  # the port was opened before the file was created
         assert log.exists(), proc.stderr.read().decode(errors="replace")
-        time.sleep(3.0)
+        # until the recorder has synced 2.5 s of lines (225 at 90 Hz; it syncs every 0.5 s)
+        while time.monotonic() < deadline + 30 and log.read_bytes().count(b"\n") < 225:
+            time.sleep(0.05)
         os.kill(proc.pid, signal.SIGKILL)
         t_kill = time.monotonic()
         _, err = proc.communicate(timeout=10)

@@ -442,6 +442,7 @@ def _zip_header_bytes(data: bytes) -> list[int]:
 BITFLIP_COUNTS = (8056, 4209, 3847)
 
 
+@pytest.mark.slow
 def test_every_bit_flip_in_the_zip_structure_is_caught_or_harmless(tmp_path) -> None:
     net = _small_net()
     good = net.save(tmp_path / "small.npz").read_bytes()
