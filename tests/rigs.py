@@ -1,10 +1,11 @@
 """Small simulated rigs in the data-folder layout (docs/data.md), for the tests.
 
 The simulator writes a take folder with its own ``manipulator.json``, ``take.json`` and
-``truth.npz``; here the manipulator moves up to the rig's folder. A *simulated* rig keeps
-``take.json`` and ``truth.npz`` in each take (as :func:`hallnb.rig.sim.folder.write_data_folder`
-writes them); a *recorded* one has neither (as a lab's takes): the truth moves out of the
-data folder, into ``truth_dir/<rig>/<take>.npz``, or is removed.
+``truth.npz``. A *simulated* rig keeps all three in each take and a copy of the manipulator
+in the rig's folder (as :func:`hallnb.rig.sim.folder.write_data_folder` writes them); a
+*recorded* one has the manipulator in the rig's folder only and neither ``take.json`` nor
+the truth (as a lab's takes): the truth moves out of the data folder, into
+``truth_dir/<rig>/<take>.npz``, or is removed.
 """
 
 from __future__ import annotations
@@ -36,9 +37,9 @@ def make_rig(
     Parameters
     ----------
     simulated : bool
-        Keep each take's ``take.json`` and ``truth.npz`` in place (a simulated rig);
-        otherwise the truth goes to ``truth_dir`` (or is removed) and ``take.json`` is
-        removed (a recorded rig).
+        Keep each take's ``manipulator.json``, ``take.json`` and ``truth.npz`` in place (a
+        simulated rig); otherwise the manipulator moves to the rig's folder, the truth to
+        ``truth_dir`` (or is removed) and ``take.json`` is removed (a recorded rig).
     faults : dict, optional
         Take name -> serial faults (:func:`hallnb.rig.sim.parse_faults`).
     device_seed, **device
@@ -52,9 +53,10 @@ def make_rig(
         folder = rig / role / take
         fault = parse_faults(faults[take]) if faults and take in faults else None
         write_take(simulate_take(dev, program, seconds, seed, fault), folder)
-        shutil.move(folder / "manipulator.json", rig / "manipulator.json")
-        if simulated:
+        if simulated:  # as write_data_folder: the take keeps its own, the rig has one too
+            shutil.copy(folder / "manipulator.json", rig / "manipulator.json")
             continue
+        shutil.move(folder / "manipulator.json", rig / "manipulator.json")
         (folder / "take.json").unlink()
         truth = folder / "truth.npz"
         if truth_dir is not None:

@@ -1,4 +1,7 @@
-"""The clock map of a rig's takes: the board's drift from its longest take, clock.json."""
+"""The clock map of a rig's takes: the board's drift from its longest take, clock.json.
+
+The rigs are data folders processed as notebook 03 does (hallnb.face.pipeline.process_rig:
+hallnb.data.takes.process_rig_takes, the longest take first)."""
 
 import json
 
@@ -7,13 +10,18 @@ import pandas as pd
 import pytest
 
 from hallnb import data as gt
+from hallnb.data.folder import find_rigs
 from hallnb.errors import InputError
 from hallnb.evaluation import groundtruth as ge
+from hallnb.face import pipeline
 from hallnb.rig.board.reader import read_capture
-from hallnb.rig.sim import load_truth, make_device, simulate_take, write_take
+from hallnb.rig.sim import load_truth
 from tests.conftest import CLOSE, ROUND_OFF
+from tests.rigs import make_rig
 
 #: what a clock map must meet on a short take (ms, mean and max over the take)
+pytestmark = pytest.mark.slow  # every test here shares the processed rigs (minutes)
+
 CLOCK_TOL_MS = 2.0
 #: board micros() when the sketch starts: a board that had been running for 70 minutes
 #: (the raw offset reads about -4.2e3 s); it wraps 95 s later
@@ -23,28 +31,37 @@ LONG_S = 180.0  # the rig's longest take (a 300 s one takes 17 s to process)
 
 @pytest.fixture(scope="module")
 def rigs(tmp_path_factory):
-    """Per board drift (+-100 ppm): a 180 s training take and 60 s and 120 s test takes of
-    one one-segment device, processed together by process_rig_takes."""
+    """Per board drift (+-100 ppm): a simulated rig of one one-segment device with a 180 s
+    training take and 60 s and 120 s test takes, processed by notebook 03's step.
+
+    Per drift: ``(folders, done, clock_dir, rig, out)``; ``folders`` maps ``long``, ``60``
+    and ``120`` to the take folders, ``done`` is :func:`pipeline.process_rig`'s."""
     out = {}
     for ppm in (100.0, -100.0):
-        dev = make_device(1, 0, clock_drift_ppm=ppm, micros_at_start=MICROS_AT_START)
         root = tmp_path_factory.mktemp(f"rig{ppm:+.0f}")
-        folders = {
-            "long": write_take(simulate_take(dev, "train", LONG_S, 1), root / "train-180"),
-            "60": write_take(simulate_take(dev, "twist-circle", 60.0, 2), root / "twist-60"),
-            "120": write_take(simulate_take(dev, "twist-circle", 120.0, 3), root / "twist-120"),
+        takes = {
+            "train-180": ("train", "train", LONG_S, 1),
+            "twist-60": ("test", "twist-circle", 60.0, 2),
+            "twist-120": ("test", "twist-circle", 120.0, 3),
         }
-        done = gt.process_rig_takes(
-            [folders["60"], folders["long"], folders["120"]], out_dir=root / "processed"
-        )
-        out[ppm] = (folders, done, root / "processed")
+        folder = make_rig(root / "data", "rig", 1, takes, simulated=True,
+                          clock_drift_ppm=ppm, micros_at_start=MICROS_AT_START)  # fmt: skip
+        rig = find_rigs(folder)[0]
+        done = pipeline.process_rig(rig, root / "out")
+        folders = {
+            "long": folder / "train" / "train-180",
+            "60": folder / "test" / "twist-60",
+            "120": folder / "test" / "twist-120",
+        }
+        clock_dir = pipeline.rig_outputs(rig, root / "out").clock
+        out[ppm] = (folders, done, clock_dir, rig, root / "out")
     return out
 
 
 @pytest.mark.parametrize("ppm", [100.0, -100.0])
 def test_short_takes_use_the_drift_of_the_longest(rigs, ppm):
-    folders, done, _ = rigs[ppm]
-    assert list(done) == ["twist-60", "train-180", "twist-120"]  # the order given
+    folders, done, *_ = rigs[ppm]
+    assert list(done) == ["train-180", "twist-120", "twist-60"]  # the rig's takes, in order
     long = done["train-180"].clock
     assert long.drift_source == gt.DRIFT_FITTED
     assert long.drift_ppm == pytest.approx(-ppm, abs=3.0)  # the board runs fast: map drift < 0
@@ -60,7 +77,7 @@ def test_short_takes_use_the_drift_of_the_longest(rigs, ppm):
 @pytest.mark.parametrize("ppm", [100.0, -100.0])
 def test_without_the_prior_a_short_take_is_worse(rigs, ppm):
     # 60 s: too short to fit its own drift (drift 0): ~3.5 ms max at 100 ppm
-    folders, done, _ = rigs[ppm]
+    folders, done, *_ = rigs[ppm]
     truth = load_truth(folders["60"])
     alone = gt.process_take(folders["60"])
     assert alone.clock.drift_source == gt.DRIFT_NONE and alone.clock.drift == 0.0
@@ -87,7 +104,7 @@ def test_without_the_prior_a_short_take_is_worse(rigs, ppm):
 
 def test_a_take_whose_own_drift_differs_keeps_it(rigs):
     # a prior of the wrong sign: the 120 s take's own slope is significant and differs
-    folders, _, _ = rigs[100.0]
+    folders, *_ = rigs[100.0]
     res = gt.process_take(folders["120"], drift_ppm=+100.0, drift_from="another board")
     assert res.clock.drift_source == gt.DRIFT_FITTED
     assert res.clock.drift_ppm == pytest.approx(-100.0, abs=10.0)
@@ -99,7 +116,7 @@ def test_a_take_whose_own_drift_differs_keeps_it(rigs):
 
 
 def test_drift_prior_input_is_checked(rigs):
-    folders, _, _ = rigs[100.0]
+    folders, *_ = rigs[100.0]
     for bad in ("fast", float("nan"), 2000.0, True):
         with pytest.raises(InputError, match="drift_ppm: expected a number of ppm"):
             gt.process_take(folders["60"], drift_ppm=bad)
@@ -113,7 +130,7 @@ def test_offset_is_reported_at_the_first_sensor_line(rigs):
     # the board had been running 70 minutes: the raw offset is thousands of seconds (4.2e3 s
     # of board time against a Motive export whose first Frame is below 200,000 at 100 Hz);
     # the Motive time of the first sensor line is what a user can check in the CSV
-    folders, done, _ = rigs[-100.0]
+    folders, done, *_ = rigs[-100.0]
     clock = done["twist-60"].clock
     truth = load_truth(folders["60"])
     assert -4300.0 < clock.offset < -2100.0
@@ -130,9 +147,9 @@ def test_offset_is_reported_at_the_first_sensor_line(rigs):
 
 
 def test_clock_json_round_trip(rigs):
-    folders, done, processed = rigs[100.0]
+    folders, done, clock_dir, *_ = rigs[100.0]
     res = done["twist-60"]
-    path = processed / "twist-60.clock.json"  # written by process_rig_takes
+    path = clock_dir / "twist-60.json"  # written by notebook 03's step
     assert path.exists()
     back = gt.read_clock_json(path)
     c = res.clock
@@ -153,13 +170,13 @@ def test_clock_json_round_trip(rigs):
     assert float(back.to_mocap(t0)) == pytest.approx(doc["first_line_motive_s"], abs=CLOSE)
     assert doc["drift_ppm"] == pytest.approx(1e6 * c.drift)
     # a hand-made map of a ProcessedTake gets its first line from the table
-    p2 = gt.write_clock_json(gt.ClockMap(c.offset, c.drift), processed / "given.json")
+    p2 = gt.write_clock_json(gt.ClockMap(c.offset, c.drift), clock_dir.parent / "given.json")
     assert gt.read_clock_json(p2).drift_source == gt.DRIFT_GIVEN
 
 
 def test_clock_json_errors_name_the_file_and_field(tmp_path, rigs):
-    _, _, processed = rigs[100.0]
-    doc = json.loads((processed / "twist-60.clock.json").read_text())
+    _, _, clock_dir, *_ = rigs[100.0]
+    doc = json.loads((clock_dir / "twist-60.json").read_text())
     bad = tmp_path / "bad.json"
     for key, value, match in (
         ("drift_ppm", "fast", "field 'drift_ppm': expected a number, got 'fast'"),
@@ -176,79 +193,76 @@ def test_clock_json_errors_name_the_file_and_field(tmp_path, rigs):
         gt.read_clock_json(bad)
 
 
-def test_pipeline_gives_a_test_take_the_drift_of_its_training_take(tmp_path, capsys):
-    from hallnb.face import pipeline
-
-    train = pipeline.ensure_sim_take(
-        1, "train", seconds=100.0, seed=pipeline.take_seed(0, "train"), data_dir=tmp_path
-    )
-    test = pipeline.ensure_sim_take(
-        1,
-        "twist-circle",
-        seconds=30.0,
-        seed=pipeline.take_seed(0, "twist-circle"),
-        data_dir=tmp_path,
-    )
-    assert pipeline.drift_take(test) == train and pipeline.drift_take(train) is None
-    assert pipeline.drift_take(tmp_path / "my-rig-take") is None
-    capsys.readouterr()
-    table = pipeline.ensure_processed(test, data_dir=tmp_path)
-    said = capsys.readouterr().out
-    assert said.index(train.name) < said.index(f"processing {test.name}")  # train first
-    c_train = gt.read_clock_json(pipeline.clock_path(train, tmp_path))
-    c_test = gt.read_clock_json(pipeline.clock_path(test, tmp_path))
-    assert table == pipeline.processed_path(test, tmp_path) and table.exists()
+def test_notebook_03_writes_each_takes_clock_map_and_ground_truth(rigs, capsys):
+    folders, done, clock_dir, rig, out = rigs[100.0]
+    o = pipeline.rig_outputs(rig, out)
+    for take in rig.takes:
+        c = gt.read_clock_json(clock_dir / f"{take.name}.json")
+        assert c.drift == done[take.name].clock.drift
+        g = pd.read_csv(o.groundtruth / f"{take.name}.csv")
+        t = done[take.name].table["t"].to_numpy()
+        np.testing.assert_allclose(g["t_mocap_s"], c.to_mocap(t), rtol=0, atol=1e-6)
+        assert len(t) == read_capture(take.path / "serial.log").n_frames
+        assert (o.processed / f"{take.name}.parquet").is_file()
+    c_train = gt.read_clock_json(clock_dir / "train-180.json")
+    c_test = gt.read_clock_json(clock_dir / "twist-60.json")
     assert c_train.drift_source == gt.DRIFT_FITTED
-    assert c_test.drift_source == f"from take {train.name}"
+    assert c_test.drift_source == "from take train-180"
     assert c_test.drift == pytest.approx(c_train.drift, rel=ROUND_OFF)
-    assert ge.clock_error(c_test, load_truth(test))["error_max_ms"] < CLOCK_TOL_MS
-    # made once: a second call finds both tables and clock files up to date
-    pipeline.ensure_processed(test, data_dir=tmp_path)
-    assert "processing" not in capsys.readouterr().out
-    # a table made before the label columns (label_status, q*_sd) is made again
-    old = pd.read_parquet(table)
-    old.drop(columns=[c for c in old.columns if c.startswith("label_") or c.endswith("_sd")])\
-        .to_parquet(table, index=False)  # fmt: skip
-    pipeline.ensure_processed(test, data_dir=tmp_path)
-    assert f"processing {test.name}" in capsys.readouterr().out
-    assert "label_status" in pd.read_parquet(table).columns
-    alone = pipeline.ensure_processed(test, data_dir=tmp_path, drift_from=None, force=True)
-    assert alone == table
-    assert gt.read_clock_json(pipeline.clock_path(test, tmp_path)).drift_source == gt.DRIFT_NONE
+    assert ge.clock_error(c_test, load_truth(folders["60"]))["error_max_ms"] < CLOCK_TOL_MS
+    # made once: the tables are current, nothing is made again
+    capsys.readouterr()
+    assert list(pipeline.rig_tables(rig, out)) == ["train-180", "twist-120", "twist-60"]
+    assert "making it" not in capsys.readouterr().out
 
 
 class _StraightRod:
-    """A strain model that predicts the straight rod (what evaluate_take needs of one)."""
+    """A strain model that predicts the straight rod (what reconstruct_take needs of one)."""
 
     def predict(self, B):
         return np.zeros((len(B), 1, 3))
 
 
-def test_clock_error_is_printed_only_where_there_is_a_truth(rigs, tmp_path):
+def test_the_clock_error_is_known_only_where_there_is_a_truth(rigs, tmp_path, capsys):
+    import dataclasses
     import shutil
 
     from hallnb.evaluation import shape as E
+    from hallnb.face import steps_05
 
-    folders, _, _ = rigs[100.0]
-    recorded = tmp_path / "recorded"
-    shutil.copytree(folders["60"], recorded)
-    (recorded / "truth.npz").unlink()  # as a real rig's take
-    ev = E.evaluate_take(recorded, _StraightRod())
-    text = E.clock_error_text(ev)
-    assert "n/a (recorded take: no truth)" in text and "nan" not in text
-    assert f"{ev.clock.first_line_mocap_s:.4f} s" in text
-    sim = E.evaluate_take(folders["60"], _StraightRod(), drift_ppm=-100.0, drift_from="long")
-    text = E.clock_error_text(sim)
-    assert f"{1e3 * sim.clock_error_s:+.1f} ms" in text and "from take long" in text
+    folders, done, _, rig, _ = rigs[100.0]
+    take = next(t for t in rig.test if t.name == "twist-60")
+    clock = done["twist-60"].clock
+    ev = steps_05.reconstruct_take(take, rig, _StraightRod(), clock)
+    assert np.isnan(ev.clock_error_s) and ev.clock is clock
+    recorded = dataclasses.replace(take, path=tmp_path / "twist-60")
+    shutil.copytree(take.path, recorded.path, ignore=shutil.ignore_patterns("truth.npz"))
+    lab = dataclasses.replace(rig, train=(), test=(recorded,))
+    capsys.readouterr()
+    assert E.with_truth([lab], {("rig", "twist-60"): ev}) == {}  # a real rig's take: none
+    assert "no take has a truth file" in capsys.readouterr().out
+    sim = E.with_truth([rig], {("rig", "twist-60"): ev})["rig", "twist-60"]
+    # the mean over the samples of the mapped stamp minus the true one: well within a ms
+    tr = load_truth(folders["60"])
+    k = np.searchsorted(tr.sensor_seq, ev.seq)
+    want = np.mean(clock.to_mocap(ev.t) - tr.sensor_t_stamp[k])
+    assert sim.clock_error_s == pytest.approx(want, rel=1e-9) and abs(sim.clock_error_s) < 1e-3
+    res = E.truth_results({("rig", "twist-60"): sim}, pd.DataFrame(), {})
+    assert res["clock_error_ms"] == {"rig/twist-60": pytest.approx(1e3 * sim.clock_error_s)}
 
 
 def test_alignment_plot_is_relative_to_the_first_line(rigs):
-    folders, done, _ = rigs[-100.0]
+    from hallnb.data._plot import plot_alignment
+
+    folders, done, *_ = rigs[-100.0]
     clock = done["twist-120"].clock
-    fig = ge.plot_alignment(clock, load_truth(folders["120"]), title="t")
+    true = ge.sample_time_clock_map(load_truth(folders["120"]))
+    fig = plot_alignment(clock, title="t", true_clock=true)
     ax = fig.axes[0]
     assert f"{clock.offset:.1f}" not in ax.get_ylabel() + ax.get_title()
     assert f"{clock.first_line_mocap_s:.4f} s" in ax.get_title()
+    assert [ln.get_label() for ln in ax.get_lines()] == ["window lags", "estimated map",
+                                                         "true map"]  # fmt: skip
     for line in ax.get_lines():  # lags within a few ms of the first line's, from 0 s
         x, y = line.get_data()
         assert np.min(x) > -1.0 and np.max(x) < 125.0 and np.max(np.abs(y)) < 50.0

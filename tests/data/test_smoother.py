@@ -21,7 +21,7 @@ from hallnb.errors import InputError
 from hallnb.evaluation import groundtruth as ge
 from hallnb.kernels.manipulator import MARKER_LAYOUTS
 from hallnb.kernels.rod import Rod
-from hallnb.rig.sim import load_truth, simulate
+from hallnb.rig.sim import load_truth
 from tests.conftest import ROUND_OFF, TIGHT
 
 ROD3 = Rod((0.08, 0.08, 0.08))
@@ -244,10 +244,11 @@ def test_per_frame_only_keeps_the_per_frame_fit(gap_take):
 
 # ------------------------------------------------------------------ process_take
 @pytest.fixture(scope="module")
-def sim3(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("smooth_sim3") / "take"
-    simulate(3, "train", 20.0, 0, 0, folder, progress=False)
-    return folder, gt.process_take(folder)
+def sim3(sim_rigs, sim_gt):
+    """The shared three-segment rig's 30 s training take, processed by notebook 03's step
+    (smoothed ground truth): ``(folder, ProcessedTake, manipulator.json)``."""
+    rig = sim_rigs[1]
+    return rig.train[0].path, sim_gt["three"]["random"], rig.manipulator_path
 
 
 def _table_sd(table) -> np.ndarray:
@@ -257,7 +258,7 @@ def _table_sd(table) -> np.ndarray:
 
 
 def test_process_take_writes_label_sd_and_status(sim3):
-    folder, res = sim3
+    folder, res, _ = sim3
     tab = res.table
     assert res.counts["ground_truth"] == "smoothed" and res.smoothed is not None
     for i in (1, 2, 3):
@@ -277,7 +278,7 @@ def test_process_take_writes_label_sd_and_status(sim3):
     assert np.all(np.isnan(q[none]))
     assert np.all(np.isfinite(_table_sd(tab)[~none]))
     # the label standard deviation covers the error against the truth about as a
-    # standard deviation should (measured on this 20 s take: 0.62-0.73 on segment 1,
+    # standard deviation should (measured on a 20 s take: 0.62-0.73 on segment 1,
     # 0.80-0.91 on segment 2, 0.82-0.89 on segment 3; on a 120 s take 0.63-0.73 on
     # segments 1-2 and 0.90 on segment 3)
     truth = load_truth(folder)
@@ -290,8 +291,8 @@ def test_process_take_writes_label_sd_and_status(sim3):
 
 
 def test_process_take_per_frame_ground_truth(sim3):
-    folder, res = sim3
-    pf = gt.process_take(folder, ground_truth="per-frame", clock=res.clock)
+    folder, res, man = sim3
+    pf = gt.process_take(folder, ground_truth="per-frame", clock=res.clock, manipulator=man)
     assert pf.counts["ground_truth"] == "per-frame"
     # the table's strains: the per-frame fit resampled onto the sensor's stamps
     mo = read_motive(folder / "motive.csv")
@@ -307,9 +308,9 @@ def test_process_take_per_frame_ground_truth(sim3):
 
 
 def test_process_take_refuses_an_unknown_ground_truth(sim3):
-    folder, _ = sim3
+    folder, _, man = sim3
     with pytest.raises(InputError, match="ground_truth: expected 'smoothed' or 'per-frame'"):
-        gt.process_take(folder, ground_truth="smooth")
+        gt.process_take(folder, ground_truth="smooth", manipulator=man)
 
 
 def test_a_take_too_short_to_smooth_says_so():
