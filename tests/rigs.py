@@ -105,12 +105,19 @@ def copy_writable(src: Path, dst: Path) -> Path:
     return Path(dst)
 
 
-def table_rig(root: Path, tables: dict, *, truths: dict | None = None, segments: int = 1):
+def table_rig(
+    root: Path,
+    tables: dict,
+    *,
+    truths: dict | None = None,
+    segments: int = 1,
+    name: str = "rig",
+):
     """A rig of hand-made processed tables, as notebook 03 leaves them.
 
     ``tables`` is ``{take: (role, table)}`` (tables of
     :func:`hallnb.data.takes.training_table`): each take gets a folder
-    ``root/data/rig/<role>/<take>/`` with empty ``serial.log`` and ``motive.csv`` and its
+    ``root/data/<name>/<role>/<take>/`` with empty ``serial.log`` and ``motive.csv`` and its
     table goes to ``root/out``'s processed folder, newer than the take's files (so
     :func:`hallnb.face.pipeline.rig_tables` reads it as current). ``truths`` ``{take: q
     (n, N, 3)}`` gives a take a ``truth.npz`` whose samples are the table's rows
@@ -127,7 +134,7 @@ def table_rig(root: Path, tables: dict, *, truths: dict | None = None, segments:
     from hallnb.face.pipeline import rig_outputs
     from hallnb.kernels.manipulator import Manipulator
 
-    rig_dir = Path(root) / "data" / "rig"
+    rig_dir = Path(root) / "data" / name
     for take, (role, _) in tables.items():
         folder = rig_dir / role / take
         folder.mkdir(parents=True)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 from scipy.spatial.transform import Rotation
 
@@ -178,3 +179,37 @@ def test_record_without_a_port_records_nothing_and_with_hallsim_a_take_folder(tm
     assert np.array_equal(read_capture(folder / "serial.log").counts, rec.capture.counts)
     again = steps_02.record(port, 0.2, tmp_path, "mine")  # replaced, not appended
     assert again.capture.counters.resets == 0
+
+
+def test_earth_field_truth_takes_the_largest_orientation_and_the_mean_deformation(tmp_path):
+    """Of the rig with the most segments: the largest Earth-part change over its sensors
+    and the mean over its sensors of the mean measured change."""
+    from types import SimpleNamespace
+
+    from tests.rigs import table_rig
+
+    n = 100
+    earth = np.zeros((n, 3, 3))  # the Earth's part: sensor s turns by s + 1 times 10 uT
+    for s in range(3):
+        earth[60:, s, 0] = 10e-6 * (s + 1)
+    deform = np.zeros((n, 3, 3))
+    deform[45:, :, 1] = np.array([1.0, 2.0, 3.0]) * 1e-3  # 1, 2, 3 mT after the rest
+    tab = pd.DataFrame({"t": np.arange(n) / 90.0})
+    rigs = []
+    for name, segments in (("one", 1), ("three", 3)):
+        rig, _ = table_rig(tmp_path, {"a": ("train", tab), "rotate": ("test", tab)},
+                           segments=segments, name=name)  # fmt: skip
+        np.savez(rig.test[0].path / "truth.npz", sensor_B_earth=earth[:, :segments])
+        rigs.append(rig)
+    captures = {"one": {"a": SimpleNamespace(B=10 * deform[:, :1])},
+                "three": {"a": SimpleNamespace(B=deform)}}  # fmt: skip
+    table, res = ea.earth_field_truth(rigs, captures)
+    r = res["earth_field_truth"]
+    assert r["orientation"]["ours"] == pytest.approx(30.0, rel=1e-12)  # the largest: sensor 3
+    assert r["deformation"]["ours"] == pytest.approx(1e3 * 2.0 * (n - 45) / n, rel=1e-12)
+    assert r["ratio"] == pytest.approx(r["orientation"]["ours"] / r["deformation"]["ours"])
+    assert r["orientation"]["paper"] == paper.EARTH_FIELD.orientation_uT
+    assert r["source"] == "three: simulated takes rotate (its truth) and a"  # it has a truth
+    assert list(table["rig"]) == ["one"] * 2 + ["three"] * 6  # every rig, each sensor
+    one = table[table.rig == "one"].set_index("what")
+    assert one.loc["orientation", "max_uT"] == pytest.approx(10.0, rel=1e-12)
