@@ -28,7 +28,10 @@ def one_rig(tmp_path_factory):
         data,
         "one",
         1,
-        {"train-a": ("train", "train", 30.0, 0), "twist-circle": ("test", "twist-circle", 20.0, 101)},
+        {
+            "train-a": ("train", "train", 30.0, 0),
+            "twist-circle": ("test", "twist-circle", 20.0, 101),
+        },
         truth,
     )
     return data, truth
@@ -116,6 +119,7 @@ def test_the_simulated_data_folder_is_in_the_documented_layout_and_reused(tmp_pa
     assert take_seed(0, "twist-circle") == 101 and take_seed(0, "rotate") == 202
 
 
+@pytest.mark.slow
 def test_the_steps_write_under_out_and_nothing_under_a_read_only_data_folder(one_rig, tmp_path):
     data = shutil.copytree(one_rig[0], tmp_path / "data")
     before = snapshot(data)
@@ -158,6 +162,7 @@ def test_the_steps_write_under_out_and_nothing_under_a_read_only_data_folder(one
     assert list(tips.index) == [("one", "twist-circle")] and 0 < tips["mean"].iloc[0] < 5
 
 
+@pytest.mark.slow
 def test_a_take_without_ground_truth_is_left_out_with_its_reason(tmp_path):
     """A rotate take (the undeformed rod turned) has no strain signal to align the clocks
     with: notebook 03 says why it has no ground truth and the rest goes on."""
