@@ -6,11 +6,11 @@ run of notebooks 03-05 on a small simulated data folder (docs/data.md):
 
 - :func:`sim_data`: a data folder, read-only, with a one-segment rig ``one`` (a 30 s
   training take ``random``; test takes ``twist-circle`` 20 s, ``rate`` 55.5 s and
-  ``rotate`` 15 s) and a three-segment rig ``three`` (``random`` 30 s; ``cs-y`` 15 s), each one
-  simulated device, every take with its ``take.json`` and ``truth.npz``;
+  ``rotate`` 15 s) and a three-segment rig ``three`` (``random`` 30 s; ``cs-y`` 15 s),
+  each one simulated device, every take with its ``take.json`` and ``truth.npz``;
 - :func:`sim_gt` (notebook 03's ground truth, under :func:`sim_out`), :func:`sim_models`
   (notebook 04's networks, 8 epochs), :func:`sim_scored` and :func:`sim_shapes`
-  (notebook 05's reconstruction);
+  (notebook 05's reconstruction); the warnings they gave are in :data:`SIM_WARNINGS`.
 
 Tests read these; one that changes a file works on a copy (:func:`tests.rigs.copy_writable`).
 A test that uses the processed ones is marked slow (:data:`SLOW_FIXTURES`).
