@@ -85,10 +85,15 @@ def test_two_seed_reproduce_on_a_local_cluster_matches_the_process_pool(tmp_path
     # the workers' files came back under the driver's OUT, with the driver's paths in them
     for s in SEEDS:
         root = cluster / "seeds" / f"seed-{s}"
+        on_pool = read_results(pool / "seeds" / f"seed-{s}", "02_beta")
+        # without --data each seed's chain simulates the paper's rigs into its own root
+        assert on_pool["data_dir"] == str(pool / "seeds" / f"seed-{s}" / "data" / "simulated")
         assert read_results(root, "02_beta") == {
-            **read_results(pool / "seeds" / f"seed-{s}", "02_beta"),
+            **on_pool,
             "env_out": str(root),
+            "data_dir": str(root / "data" / "simulated"),
         }
+        assert (root / "data" / "simulated" / "one-segment" / "manipulator.json").is_file()
         assert (root / "figures" / "eps.txt").read_text() == f"seed {s} in {root}"
         executed = nbformat.read(cluster / "executed" / f"seed-{s}" / "05_eps.ipynb", 4)
         injected = next(c for c in executed.cells if "injected-parameters" in c.metadata.tags)

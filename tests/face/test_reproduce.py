@@ -14,6 +14,7 @@ import nbformat
 import pytest
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
+from hallnb.data.folder import find_rigs
 from hallnb.errors import InputError
 from hallnb.face.cli import main
 from hallnb.face.report import (
@@ -308,6 +309,12 @@ def test_seeds_run_in_parallel_and_report_mean_and_spread(notebooks, tmp_path):
     for s in seeds:
         b = read_results(out / "seeds" / f"seed-{s}", "02_beta")
         assert b["samples"] == 100 + s and b["env_out"] == str(out / "seeds" / f"seed-{s}")
+        # 02 reads a data folder: without --data its chain simulated the paper's rigs there
+        sim = out / "seeds" / f"seed-{s}" / "data" / "simulated"
+        assert b["data_dir"] == str(sim) and b["port"] == "hallsim://"  # its own default
+        rigs = find_rigs(sim)
+        assert [r.name for r in rigs] == ["one-segment", "three-segment"]
+        assert json.loads((rigs[0].train[0].path / "take.json").read_text())["seed"] == 1000 * s
         assert (out / "executed" / f"seed-{s}" / "02_beta.ipynb").is_file()
     samples = result.seeds_summary["02_beta:samples"]
     values = [100 + s for s in seeds]
@@ -511,12 +518,14 @@ def test_interrupting_reproduce_names_the_cell_and_keeps_a_manifest(tmp_path):
     while time.monotonic() < deadline and not _running(executed, "time.sleep(120)"):
         time.sleep(0.2)  # until papermill has started the sleeping cell
     assert _running(executed, "time.sleep(120)")
+    time.sleep(1.0)  # papermill marks the cell before it sends it to the kernel
     proc.send_signal(signal.SIGINT)
     try:
         _, err = proc.communicate(timeout=60)
     except subprocess.TimeoutExpired:
         proc.kill()
-        raise
+        _, err = proc.communicate()
+        pytest.fail(f"hallnb reproduce did not end 60 s after SIGINT; its stderr:\n{err[-4000:]}")
     assert proc.returncode == 130, err
     assert "interrupted in 02_slow (seed 0) failed in cell 3" in err, err
     manifest = json.loads((out / "run.json").read_text())
