@@ -27,6 +27,7 @@ def make_rig(
     truth_dir: Path | None = None,
     *,
     simulated: bool = False,
+    take_json: bool | None = None,
     faults: dict[str, str] | None = None,
     device_seed: int = 0,
     **device: object,
@@ -40,6 +41,9 @@ def make_rig(
         Keep each take's ``manipulator.json``, ``take.json`` and ``truth.npz`` in place (a
         simulated rig); otherwise the manipulator moves to the rig's folder, the truth to
         ``truth_dir`` (or is removed) and ``take.json`` is removed (a recorded rig).
+    take_json : bool, optional
+        Keep each take's ``take.json`` (default: only in a simulated rig); a recorded rig
+        that keeps it reads as simulated takes whose truth is elsewhere.
     faults : dict, optional
         Take name -> serial faults (:func:`hallnb.rig.sim.parse_faults`).
     device_seed, **device
@@ -57,7 +61,8 @@ def make_rig(
             shutil.copy(folder / "manipulator.json", rig / "manipulator.json")
             continue
         shutil.move(folder / "manipulator.json", rig / "manipulator.json")
-        (folder / "take.json").unlink()
+        if not take_json:
+            (folder / "take.json").unlink()
         truth = folder / "truth.npz"
         if truth_dir is not None:
             (truth_dir / name).mkdir(parents=True, exist_ok=True)

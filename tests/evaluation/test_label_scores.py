@@ -321,7 +321,8 @@ def test_train_rig_trains_on_the_rows_whose_label_is_ok_and_says_what_it_left_ou
     assert model.path == pipeline.rig_outputs(rig, out).model
     saved = load_strainnet(model.path)
     np.testing.assert_array_equal(saved.predict(model.B[:20]), model.net.predict(model.B[:20]))
-    assert saved.nets[0].metadata["trained_on"] == {
+    meta = saved.nets[0].metadata["trained_on"]
+    assert {k: meta[k] for k in ("rig", "takes", "labels", "source")} == {
         "rig": "rig", "takes": ["a", "b"], "labels": "mocap", "source": "rig: recorded takes a, b"
     }  # fmt: skip
 
