@@ -23,6 +23,7 @@ from tests.face.test_reproduce import STANDARD, make_notebooks, read_results, wr
 SEEDS = [0, 3]
 
 
+@pytest.mark.slow
 def test_grid_search_on_a_local_cluster_gives_the_process_pools_table(tmp_path, capsys):
     box = ["design", "--h-count", "2", "--d-mm", "4", "6", "--theta-count", "3"]
     box += ["--n-per-axis", "5", "--workers", "2", "--quiet"]
@@ -64,6 +65,7 @@ def _outcome(out: Path) -> list[tuple]:
     ]
 
 
+@pytest.mark.slow
 def test_two_seed_reproduce_on_a_local_cluster_matches_the_process_pool(tmp_path, capsys):
     nbs = _with_a_failing_seed(tmp_path / "notebooks")
     pool, cluster = tmp_path / "pool", tmp_path / "cluster"
@@ -83,10 +85,15 @@ def test_two_seed_reproduce_on_a_local_cluster_matches_the_process_pool(tmp_path
     # the workers' files came back under the driver's OUT, with the driver's paths in them
     for s in SEEDS:
         root = cluster / "seeds" / f"seed-{s}"
+        on_pool = read_results(pool / "seeds" / f"seed-{s}", "02_beta")
+        # without --data each seed's chain simulates the paper's rigs into its own root
+        assert on_pool["data_dir"] == str(pool / "seeds" / f"seed-{s}" / "data" / "simulated")
         assert read_results(root, "02_beta") == {
-            **read_results(pool / "seeds" / f"seed-{s}", "02_beta"),
+            **on_pool,
             "env_out": str(root),
+            "data_dir": str(root / "data" / "simulated"),
         }
+        assert (root / "data" / "simulated" / "one-segment" / "manipulator.json").is_file()
         assert (root / "figures" / "eps.txt").read_text() == f"seed {s} in {root}"
         executed = nbformat.read(cluster / "executed" / f"seed-{s}" / "05_eps.ipynb", 4)
         injected = next(c for c in executed.cells if "injected-parameters" in c.metadata.tags)
@@ -109,6 +116,7 @@ def test_two_seed_reproduce_on_a_local_cluster_matches_the_process_pool(tmp_path
     assert (cluster / "report.md").is_file()
 
 
+@pytest.mark.slow
 def test_without_dask_distributed_the_commands_say_how_to_install_it(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)  # as if not installed
     design = ["design", "--h-count", "1", "--d-count", "1", "--theta-count", "1"]
