@@ -33,6 +33,7 @@ fitted ``E`` travels in the model file (:meth:`EarthChainNetSet.save`; header me
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import combinations_with_replacement
@@ -42,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from hallnb.errors import InputError
+from hallnb.errors import HallnbWarning, InputError
 from hallnb.kernels._checks import as_batch, positive_lengths
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.manipulator import Manipulator
@@ -59,6 +60,7 @@ from hallnb.learn.strainnet import (
 
 __all__ = [
     "EARTH_CHAIN_FORMAT",
+    "EARTH_FIELD_MAX_T",
     "EarthChainFrame",
     "EarthChainNetSet",
     "EarthFit",
@@ -76,6 +78,13 @@ EARTH_CHAIN_FORMAT = 1
 #: magnet's sensitivity to the strains (under 0.25 on the simulated rig): three passes
 #: leave under 0.01 rad/m at the 99th percentile there (docs/strainnet.md).
 DEFAULT_N_ITER = 3
+
+#: Largest plausible magnitude of the fitted ``E`` (T). The geomagnetic field at the
+#: Earth's surface is 22-67 uT (strongest near the south magnetic pole); a fit beyond
+#: 70 uT has taken up label errors of a short or poorly labelled training take, not
+#: the Earth's field, and compensating with it makes the distal networks worse than
+#: the paper's (docs/strainnet.md). :func:`train_earth_chain` then trains the paper's.
+EARTH_FIELD_MAX_T = 70e-6
 
 
 # =========================================================================== geometry
@@ -811,8 +820,9 @@ def train_earth_chain(
     options: TrainOptions | None = None,
     layout: Any = None,
     sensor: Any = None,
+    fallback: bool = True,
     **overrides: Any,
-) -> tuple[EarthChainNetSet, TimeSplit]:
+) -> tuple[EarthChainNetSet | StrainNetSet, TimeSplit]:
     """Train the per-sensor networks with the Earth's field of the chain removed.
 
     1. ``E`` from the training block (the first ``fractions[0]`` of the frames, the
@@ -824,7 +834,10 @@ def train_earth_chain(
        (same split, rows, options and seed as the paper's networks).
 
     With one segment nothing is compensated (``dE = 0``, ``E`` not fitted) and the
-    networks are those :func:`~hallnb.learn.strainnet.train_strainnet` trains.
+    networks are those :func:`~hallnb.learn.strainnet.train_strainnet` trains. A
+    fitted ``E`` stronger than :data:`EARTH_FIELD_MAX_T` is no Earth's field (the fit
+    took up label errors): a :class:`~hallnb.errors.HallnbWarning` names it and, with
+    ``fallback``, the paper's networks are trained instead.
 
     Parameters
     ----------
@@ -847,12 +860,15 @@ def train_earth_chain(
         The time-ordered split (:func:`~hallnb.learn.strainnet.time_ordered_split`).
     hidden, options, layout, sensor, **overrides
         As :func:`~hallnb.learn.strainnet.train_strainnet` (``epochs``, ``seed``, ...).
+    fallback : bool
+        Train the paper's networks where the fitted ``E`` is implausible.
 
     Returns
     -------
-    model : EarthChainNetSet
+    model : EarthChainNetSet or StrainNetSet
         ``model.predict(B (m, N, 3)) -> q (m, N, 3)``; ``model.earth`` is ``E``,
-        ``model.fit_info`` how it was found.
+        ``model.fit_info`` how it was found. The plain
+        :class:`~hallnb.learn.strainnet.StrainNetSet` where ``fallback`` applied.
     split : TimeSplit
         Of all ``n`` frames, as :func:`~hallnb.learn.strainnet.train_strainnet`'s.
     """
@@ -879,18 +895,27 @@ def train_earth_chain(
         rows = np.zeros(n, bool)
         rows[split.train] = True
         fit = estimate_earth_field(B, q, lengths, arcs, rows=rows & ok, degree=degree)
+    strength = float(np.linalg.norm(fit.earth))
+    train = dict(fractions=fractions, gap=gap, hidden=hidden, options=options, layout=layout)
+    train.update(sensor=sensor, train_rows=None if label_ok is None else ok, **overrides)
+    if fit.source == "fit" and strength > EARTH_FIELD_MAX_T:
+        warnings.warn(
+            f"the Earth's field fitted on the training rows, E = "
+            f"({', '.join(f'{1e6 * v:.1f}' for v in fit.earth)}) uT ({1e6 * strength:.0f} uT), "
+            f"is stronger than any on the Earth's surface (at most "
+            f"{1e6 * EARTH_FIELD_MAX_T:.0f} uT): most likely it took up label errors of the "
+            "training take; "
+            + (
+                "the networks are the paper's, without the chain's compensation"
+                if fallback
+                else "compensating with it anyway"
+            ),
+            HallnbWarning,
+            stacklevel=2,
+        )
+        if fallback:
+            return train_strainnet(B, q, **train)
     Bc = B if N == 1 else B - earth_change(q, fit.earth, lengths, arcs)
-    nets, split = train_strainnet(
-        Bc,
-        q,
-        fractions=fractions,
-        gap=gap,
-        hidden=hidden,
-        options=options,
-        layout=layout,
-        sensor=sensor,
-        train_rows=None if label_ok is None else ok,
-        **overrides,
-    )
+    nets, split = train_strainnet(Bc, q, **train)
     model = EarthChainNetSet(nets.nets, fit.earth, lengths, arcs, n_iter, fit)
     return model, split

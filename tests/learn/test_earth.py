@@ -10,10 +10,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hallnb.errors import InputError
+from hallnb.errors import HallnbWarning, InputError
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.learn.earth import (
+    EARTH_FIELD_MAX_T,
     EarthChainNetSet,
     earth_change,
     estimate_earth_field,
@@ -149,6 +150,24 @@ def test_the_own_rotation_passes_converge(rig, models):
         assert np.abs(chain.predict(B_test) - ref).max() > 0.01  # the passes do something
     finally:
         chain.n_iter = keep
+
+
+def test_a_field_stronger_than_the_earths_trains_the_papers_networks():
+    # a fit of 144 uT (three times the Earth's) is label error, not the Earth's field
+    man = Manipulator.three_segment()
+    q = _smooth_strains(1500, 3, 7)
+    B = _fields(man, q, 3 * EARTH, 8)
+    with pytest.warns(HallnbWarning, match=r"stronger than any .* the paper's") as rec:
+        net, split = train_earth_chain(B, q, man, epochs=2, seed=0)
+    assert "uT (14" in str(rec[0].message)  # |E| in the message
+    plain, split_plain = train_strainnet(B, q, epochs=2, seed=0)
+    assert not isinstance(net, EarthChainNetSet) and getattr(net, "earth", None) is None
+    assert np.array_equal(net.predict(B), plain.predict(B))
+    assert np.array_equal(split.train, split_plain.train)
+    with pytest.warns(HallnbWarning, match="compensating with it anyway"):
+        forced, _ = train_earth_chain(B, q, man, epochs=2, seed=0, fallback=False)
+    assert np.linalg.norm(forced.earth - 3 * EARTH) < 5e-6
+    assert EARTH_FIELD_MAX_T < np.linalg.norm(3 * EARTH)
 
 
 def test_one_segment_is_the_plain_network():
