@@ -141,6 +141,18 @@ DISTINCTIVE = {
 #: Numbers of the paper that are a copy when the line they stand on says "paper".
 ON_A_PAPER_LINE = DISTINCTIVE | {37, 1500, 3.1, 6.2, 11, 50, 240, 3.4, 0.6, 5.5, 9.5, 9.0}
 ALLOWED = {"hallnb/paper.py"}
+#: Tables of other sources whose cells may equal a paper number by chance: module -> name.
+OTHER_SOURCES = {"hallnb/physics/mlx90393.py": {"DATASHEET_NOISE_MG"}}  # the datasheet's
+
+
+def _lines_of(source: str, names: set[str]) -> set[int]:
+    """The line numbers of the module-level assignments to ``names``."""
+    lines: set[int] = set()
+    for node in ast.parse(source).body:
+        targets = node.targets if isinstance(node, ast.Assign) else [getattr(node, "target", None)]
+        if any(isinstance(t, ast.Name) and t.id in names for t in targets):
+            lines.update(range(node.lineno, node.end_lineno + 1))
+    return lines
 
 
 def _number_tokens(source: str):
@@ -167,7 +179,10 @@ def _sources():
 
 def _copies(name: str, source: str) -> list[str]:
     found = []
+    skip = _lines_of(source, OTHER_SOURCES[name]) if name in OTHER_SOURCES else set()
     for line, value, text in _number_tokens(source):
+        if line in skip:
+            continue
         if value in DISTINCTIVE or (value in ON_A_PAPER_LINE and "paper" in text.lower()):
             found.append(f"{name}:{line}: {value!r} in {text.strip()!r}")
     return found
@@ -176,6 +191,12 @@ def _copies(name: str, source: str) -> list[str]:
 def test_the_scan_finds_a_copy():
     src = 'x = {"paper": 37, "unit": "uT"}\ny = (0.89, 0.82, 0.6)\nz = 37\n'
     assert [c.split(":")[1] for c in _copies("m.py", src)] == ["1", "2", "2"]
+
+
+def test_the_scan_skips_only_the_named_table_of_another_source():
+    src = 'DATASHEET_NOISE_MG = {\n    (0, 5): (11.5, 17.5),\n}\nOTHER = 11.5\n'
+    assert [c.split(":")[1] for c in _copies("hallnb/physics/mlx90393.py", src)] == ["4"]
+    assert len(_copies("hallnb/other.py", src)) == 2
 
 
 def test_no_module_or_notebook_holds_a_paper_number():

@@ -33,6 +33,7 @@ def one_rig(tmp_path_factory):
             "twist-circle": ("test", "twist-circle", 20.0, 101),
         },
         truth,
+        take_json=True,  # simulated takes whose truth is kept aside
     )
     return data, truth
 

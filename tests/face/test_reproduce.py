@@ -414,8 +414,8 @@ def test_report_puts_the_paper_beside_ours_and_names_what_is_missing(tmp_path):
     md = path.read_text()
     unknown = "(the notebook did not record it)"  # where its takes came from
     assert f"| one segment: mean tip error |  | < 1 | 0.84 | mm | 05_shape | {unknown} |" in md
-    assert "| Table III: C & S bending (y) [1] | m1 | 4.3 | 4 | mm | 05_shape |" in md
-    assert "[1] Table III: the paper's m1..m5 sit 160-240 mm along the rod" in md
+    assert "| Table III: C & S bending (y) [2] | m1 | 4.3 | 4 | mm | 05_shape |" in md
+    assert "[2] Table III: the paper's m1..m5 sit 160-240 mm along the rod" in md
     assert "mean Euclidean error per marker" in md and "header says MSE" in md
     assert "| what | | paper | ours | unit | from | source |" in md
     assert "this run's data: the paper's two rigs, simulated)" in md
@@ -749,30 +749,24 @@ def test_the_report_lists_a_marker_layout_warning_among_the_warnings(tmp_path):
     assert "rig-a" in warned and "segment 3: torsion bound 4.7" in warned
 
 
-def _recorded_earth_keys(stem: str) -> set[str]:
-    """Top-level results keys of the Earth-field checks that notebook ``stem`` records."""
-    import re
-
-    nb = nbformat.read(NOTEBOOKS / f"{stem}.ipynb", 4)
-    src = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
-    return set(re.findall(r'results\["(earth_field[a-z_]*)"\]\s*=', src))
-
-
 def test_the_two_earth_field_checks_record_distinct_keys_and_the_report_reads_02s():
     import inspect
     import re
 
     from hallnb.evaluation.acquisition import earth_field_truth
+    from hallnb.face.steps_02 import EarthFieldCheck
 
-    measured = _recorded_earth_keys("02_acquisition")  # the captures alone
-    # the simulator's Earth part, recorded by notebook 02's truth section
+    # the captures alone (notebook 02's check) and the simulator's Earth part (its truth
+    # section): the keys each library call hands the notebook to record
+    measured = set(re.findall(r'"(earth_field[a-z_]*)":', inspect.getsource(EarthFieldCheck)))
     truth = set(re.findall(r'"(earth_field[a-z_]*)":', inspect.getsource(earth_field_truth)))
     assert len(measured) == 1 and len(truth) == 1
     assert measured != truth
     nb = nbformat.read(
         Path(__file__).resolve().parents[2] / "notebooks" / "02_acquisition.ipynb", 4
     )
-    assert "results.update(earth_truth_results)" in "\n".join(c.source for c in nb.cells)
+    src = "\n".join(c.source for c in nb.cells)
+    assert "results.update(earth.results)" in src and "results.update(earth_truth_results)" in src
     (key,) = measured
     earth = [h for h in HEADLINES if h.key.startswith("earth_field")]
     assert len(earth) == 3
