@@ -194,7 +194,7 @@ def test_the_scan_finds_a_copy():
 
 
 def test_the_scan_skips_only_the_named_table_of_another_source():
-    src = 'DATASHEET_NOISE_MG = {\n    (0, 5): (11.5, 17.5),\n}\nOTHER = 11.5\n'
+    src = "DATASHEET_NOISE_MG = {\n    (0, 5): (11.5, 17.5),\n}\nOTHER = 11.5\n"
     assert [c.split(":")[1] for c in _copies("hallnb/physics/mlx90393.py", src)] == ["4"]
     assert len(_copies("hallnb/other.py", src)) == 2
 
