@@ -10,8 +10,15 @@
   checkout's own ``figures/`` and ``tables/``;
 - ``HALLNB_INTERACTIVE=0``: widget cells draw static figures (hallnb.face.interactive).
 
-Notebook items carry the ``notebooks`` marker: ``python -m pytest -m "not notebooks"``
-runs the unit tests alone.
+Notebook items carry the ``notebooks`` and ``slow`` markers: ``python -m pytest -m "not
+notebooks"`` runs the unit tests alone, ``-m "not slow"`` the development loop (README).
+
+The suite runs on pytest-xdist's workers (``-n auto --dist loadgroup`` in pyproject's
+addopts; ``-n 0`` runs it in this process). A worker runs whole groups: the notebooks and
+the browser tests, in this order, form one (later notebooks read earlier ones' outputs,
+and the browser's notebooks start from them: :func:`notebook_out`); tests/conftest.py
+groups the rest by module, or with the shared simulated rigs. The notebooks' group is
+handed out first: it is the longest.
 """
 
 from __future__ import annotations
@@ -41,10 +48,35 @@ def _notebook_out(config: pytest.Config) -> Path:
     return out
 
 
+#: The xdist group of the notebooks and of the browser tests that follow them.
+NOTEBOOK_GROUP = "notebooks"
+
+
+def _is_notebook(item: pytest.Item) -> bool:
+    return item.path.suffix == ".ipynb"
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
-        if item.path.suffix == ".ipynb":
+        if _is_notebook(item):
             item.add_marker(pytest.mark.notebooks)
+            item.add_marker(pytest.mark.slow)
+            item.add_marker(pytest.mark.xdist_group(NOTEBOOK_GROUP))
+
+    # the notebooks in their order, then the tests of their group, then the rest
+    def rank(item: pytest.Item) -> int:
+        if _is_notebook(item):
+            return 0
+        groups = [m.args[0] for m in item.iter_markers("xdist_group") if m.args]
+        return 1 if NOTEBOOK_GROUP in groups else 2
+
+    items.sort(key=rank)  # a stable sort: each part keeps its collection order
+
+
+@pytest.fixture(scope="session")
+def notebook_out(request: pytest.FixtureRequest) -> Path:
+    """The results root the notebooks of this session (this worker) write to."""
+    return _notebook_out(request.config)
 
 
 def pytest_runtest_setup(item: pytest.Item) -> None:

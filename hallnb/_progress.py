@@ -8,7 +8,8 @@ When is a session interactive? :func:`is_interactive` applies these rules in ord
 3. not inside an IPython *kernel* (a plain script, a terminal IPython): not interactive;
 4. the kernel was started by a batch executor (its parent process runs papermill,
    pytest/nbmake, ``jupyter nbconvert`` or ``jupyter execute``; checked on Linux
-   through ``/proc``): not interactive;
+   through ``/proc``; or ``PYTEST_XDIST_WORKER`` is set: a pytest-xdist worker, whose
+   command line names none of them): not interactive;
 5. otherwise (JupyterLab, Notebook, VS Code, Voila): interactive.
 
 Progress bars follow the same switch (:func:`progress`): a widget bar in a live
@@ -73,6 +74,8 @@ def is_interactive() -> bool:
     ipython = sys.modules.get("IPython")
     shell = ipython.get_ipython() if ipython is not None else None
     if shell is None or getattr(shell, "kernel", None) is None:
+        return False
+    if os.environ.get("PYTEST_XDIST_WORKER"):
         return False
     return not _is_batch_argv(_parent_argv())
 

@@ -52,10 +52,21 @@ SIM_EPOCHS = 8
 SLOW_FIXTURES = frozenset({"sim_gt", "sim_models", "sim_scored", "sim_shapes"})
 
 
+#: Every session fixture of the shared simulated rigs: the tests that use one run on one
+#: pytest-xdist worker (the group ``sim``), which makes them once.
+SHARED_FIXTURES = frozenset({"sim_data", "sim_rigs", "sim_out"}) | SLOW_FIXTURES
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
-        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+        used = set(getattr(item, "fixturenames", ()))
+        if SLOW_FIXTURES & used:
             item.add_marker(pytest.mark.slow)
+        if item.get_closest_marker("xdist_group") is not None:
+            continue  # a group of its own (the notebooks')
+        # a module's tests share its module-scoped fixtures: one worker runs them all
+        group = "sim" if SHARED_FIXTURES & used else item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 @pytest.fixture

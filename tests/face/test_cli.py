@@ -207,6 +207,7 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+@pytest.mark.slow
 def test_lab_keeps_its_token_off_the_command_line_and_stops_on_sighup(tmp_path):
     import json
     import queue

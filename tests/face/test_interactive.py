@@ -93,9 +93,10 @@ def test_batch_executors_are_recognised_by_their_command_line(argv, batch):
     assert _is_batch_argv(argv) is batch
 
 
-def _run_in_live_kernel(tmp_path, code: str) -> str:
+def _run_in_live_kernel(tmp_path, code: str, **env_vars: str) -> str:
     """Run ``code`` in a kernel driven by a client that is not a batch executor, as
-    JupyterLab drives it; returns its printed text, then one ``MIME <types>`` line per
+    JupyterLab drives it (in the environment of a terminal: no pytest-xdist worker's,
+    plus ``env_vars``); returns its printed text, then one ``MIME <types>`` line per
     display message."""
     client = tmp_path / "frontend.py"
     client.write_text(
@@ -125,7 +126,8 @@ def _run_in_live_kernel(tmp_path, code: str) -> str:
     )
     source = tmp_path / "code.py"
     source.write_text(textwrap.dedent(code))
-    env = {k: v for k, v in os.environ.items() if k not in ("HALLNB_INTERACTIVE",)}
+    dropped = ("HALLNB_INTERACTIVE", "PYTEST_XDIST_WORKER")
+    env = {k: v for k, v in os.environ.items() if k not in dropped} | env_vars
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
     out = subprocess.run(
         [sys.executable, str(client), str(source)],
@@ -153,6 +155,14 @@ def test_a_live_kernel_with_a_frontend_gets_sliders(tmp_path):
         """,
     )
     assert "RESULT True interactive 1.0" in out, out
+
+
+def test_a_kernel_of_a_pytest_xdist_worker_is_not_interactive(tmp_path):
+    """A worker's command line (``python -c ...``) names no executor; its environment does."""
+    code = "from hallnb._progress import is_interactive\nprint('RESULT', is_interactive())"
+    assert "RESULT True" in _run_in_live_kernel(tmp_path, code), "the frontend itself"
+    out = _run_in_live_kernel(tmp_path, code, PYTEST_XDIST_WORKER="gw0")
+    assert "RESULT False" in out, out
 
 
 def test_an_update_function_moves_one_live_canvas_in_place(tmp_path):

@@ -42,7 +42,8 @@ INSTALL = "firmware/install-tools.sh"
 NOTEBOOKS = ("01_layout_design.ipynb", "05_shape_reconstruction.ipynb", "07_live.ipynb")
 RUN_TIMEOUT_S = 240.0  # all cells of one notebook at its quick defaults (05: ~40 s alone)
 
-pytestmark = [pytest.mark.slow, pytest.mark.notebooks]
+#: after the notebooks, on their worker: the lab's kernels start from their outputs
+pytestmark = [pytest.mark.slow, pytest.mark.notebooks, pytest.mark.xdist_group("notebooks")]
 
 
 def _require_browser() -> None:
@@ -104,17 +105,23 @@ def _jupyter_folders(base: Path) -> dict[str, str]:
 class Lab:
     """A ``hallnb lab`` server on a temporary folder; :meth:`stop` ends it."""
 
-    def __init__(self, base: Path) -> None:
+    def __init__(self, base: Path, start_from: Path | None = None) -> None:
         self.notebooks = base / "notebooks"
         self.notebooks.mkdir(parents=True)
         for name in NOTEBOOKS:
             shutil.copy(ROOT / "notebooks" / name, self.notebooks / name)
         self.out = base / "out"
+        for kind in ("data", "tables"):
+            if start_from is not None and (start_from / kind).is_dir():
+                # the session's notebooks ran before: their simulated rigs, ground truth
+                # and networks (notebook 05 loads them; without them it makes its own)
+                shutil.copytree(start_from / kind, self.out / kind)
         self.log = base / "jupyterlab.log"
         self.port = _free_port()
         env = {**os.environ, **_jupyter_folders(base / "jupyter")}
         env.update(HALLNB_INTERACTIVE="1", HALLNB_OUT=str(self.out))
         env.pop("PAPERMILL_EXECUTION", None)
+        env.pop("PYTEST_XDIST_WORKER", None)  # as from a terminal
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
         cmd = [sys.executable, "-m", "hallnb", "lab", "--no-browser", f"--port={self.port}"]
         cmd.append(f"--notebook-dir={self.notebooks}")
@@ -171,9 +178,9 @@ class Lab:
 
 
 @pytest.fixture(scope="module")
-def lab(tmp_path_factory):
+def lab(tmp_path_factory, notebook_out):
     _require_browser()
-    server = Lab(tmp_path_factory.mktemp("lab"))
+    server = Lab(tmp_path_factory.mktemp("lab"), start_from=notebook_out)
     try:
         yield server
     finally:

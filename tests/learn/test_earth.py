@@ -108,6 +108,7 @@ def test_the_fit_recovers_the_earths_field(rig):
     assert np.linalg.norm(fit_n.earth - EARTH) < 3e-6, fit_n.earth * 1e6
 
 
+@pytest.mark.slow  # the module's networks: seconds of training
 def test_the_compensation_removes_the_error_behind_segment_1(rig, models):
     man, q, _, q_test, B_test = rig
     chain, plain, _ = models
@@ -124,6 +125,7 @@ def test_the_compensation_removes_the_error_behind_segment_1(rig, models):
     assert np.all(err_chain[1:] < 1.25 * err_free[1:] + 0.01), (err_chain, err_free)
 
 
+@pytest.mark.slow  # the module's networks: seconds of training
 def test_the_batch_equals_the_frame_loop(rig, models):
     _, _, _, _, B_test = rig
     chain = models[0]
@@ -137,6 +139,7 @@ def test_the_batch_equals_the_frame_loop(rig, models):
     assert np.allclose(four.reshape(300, 3, 3), q, rtol=0, atol=ROUND_OFF)
 
 
+@pytest.mark.slow  # the module's networks: seconds of training
 def test_the_own_rotation_passes_converge(rig, models):
     _, _, _, _, B_test = rig
     chain = models[0]
@@ -183,6 +186,7 @@ def test_one_segment_is_the_plain_network():
     assert np.array_equal(chain.predict(B), plain.predict(B))
 
 
+@pytest.mark.slow  # the module's networks: seconds of training
 def test_the_model_file_keeps_the_compensation(tmp_path, rig, models):
     _, _, _, _, B_test = rig
     chain, plain, _ = models
@@ -203,6 +207,7 @@ def test_the_model_file_keeps_the_compensation(tmp_path, rig, models):
         EarthChainNetSet.load(old)
 
 
+@pytest.mark.slow  # the module's networks: seconds of training
 def test_a_damaged_compensation_is_refused(tmp_path, models):
     chain = models[0]
     nets = StrainNetSet(chain.nets)
@@ -232,6 +237,7 @@ def test_a_damaged_compensation_is_refused(tmp_path, models):
             n.metadata["earth_chain"] = meta
 
 
+@pytest.mark.slow  # the module's networks: seconds of training
 def test_the_plain_fast_path_is_refused(models):
     chain = models[0]
     assert fast_model(chain) is None  # the weights alone would ignore the compensation
@@ -239,6 +245,7 @@ def test_the_plain_fast_path_is_refused(models):
         chain.c_header()
 
 
+@pytest.mark.slow  # the module's networks: seconds of training
 def test_wrong_inputs_are_refused(rig, models):
     man, q, B, _, _ = rig
     chain = models[0]

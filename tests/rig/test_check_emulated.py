@@ -20,6 +20,9 @@ from tests.rig.test_firmware_emulated import build  # noqa: F401 - the fixture
 
 SECONDS = 3.0
 
+#: each check reads the emulated board for seconds, in real time
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def rest_fields(tmp_path_factory):
