@@ -15,6 +15,7 @@ folder (it holds ``train/`` or ``test/``) or one take folder with its own
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -224,6 +225,8 @@ def _take_problems(
         problems.append(
             f"{take.path}: a hidden take folder (its name starts with '.'); rename it to use it"
         )
+    if not _utf8(take.name):  # its other problems would not print either
+        return [f"{_shown(take.path)}: {_NOT_UTF8}"], None
     if take.manipulator_path is None:
         problems.append(f"{take.path}: no manipulator.json, neither in it nor in {rig.path}")
         return problems, None
@@ -256,6 +259,24 @@ def _take_problems(
     return problems, man
 
 
+_NOT_UTF8 = "the folder's name is not valid UTF-8 (it names the output files and tables); rename it"
+
+
+def _utf8(name: str) -> bool:
+    """Whether a file name decoded by the file system (undecodable bytes as surrogates)
+    is valid UTF-8."""
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+def _shown(path: Path) -> str:
+    """A path for a message, undecodable bytes as ``\\xNN``."""
+    return os.fsencode(path).decode("utf-8", "backslashreplace")
+
+
 def check_rigs(rigs: list[Rig], *, read_headers: bool = True) -> list[str]:
     """Every problem of a data folder's rigs that would stop the notebooks, one line each.
 
@@ -263,9 +284,10 @@ def check_rigs(rigs: list[Rig], *, read_headers: bool = True) -> list[str]:
     ``serial.log`` or ``motive.csv``, a hidden take folder that holds take files, a take
     without a ``manipulator.json`` (its own or the rig's), a ``manipulator.json`` that does
     not load, a take name used twice, takes of one rig with different segments or
-    sensors, and (``read_headers``) a ``motive.csv`` whose header does not read or that
-    lacks a marker or rigid body the rig names. Every take is checked: one problem does
-    not hide another.
+    sensors, a rig or take folder whose name is not valid UTF-8 (its only problem named),
+    and (``read_headers``) a ``motive.csv`` whose header does not read or that lacks a
+    marker or rigid body the rig names. Every take is checked: one problem does not hide
+    another.
 
     Parameters
     ----------
@@ -281,6 +303,9 @@ def check_rigs(rigs: list[Rig], *, read_headers: bool = True) -> list[str]:
     """
     problems: list[str] = []
     for rig in rigs:
+        if not _utf8(rig.name):  # its other problems would not print either
+            problems.append(f"{_shown(rig.path)}: {_NOT_UTF8}")
+            continue
         if not rig.train:
             problems.append(
                 f"{rig.path / 'train'}: no training take (expected train/<take>/ with "

@@ -89,6 +89,8 @@ MAX_MODEL_FILE_BYTES = 64 << 20
 MAX_MODEL_MEMBER_BYTES = 16 << 20
 #: Most members a model file may have (five arrays per network, a header, a checksum).
 MAX_MODEL_MEMBERS = 1000
+#: Most bytes all members together may hold uncompressed, as declared and as read.
+MAX_MODEL_TOTAL_BYTES = 64 << 20
 _DTYPE = torch.float64
 
 
@@ -1793,7 +1795,8 @@ def _load_npz(path: Path) -> dict[str, np.ndarray]:
     Nothing is read beyond the limits before it is checked: the file's size
     (:data:`MAX_MODEL_FILE_BYTES`), the number of members (:data:`MAX_MODEL_MEMBERS`),
     each member's uncompressed size as the zip directory declares it and as it is read
-    (:data:`MAX_MODEL_MEMBER_BYTES`, a bounded read), and each array's size as its
+    (:data:`MAX_MODEL_MEMBER_BYTES`, a bounded read) and all of them together
+    (:data:`MAX_MODEL_TOTAL_BYTES`), and each array's size as its
     ``.npy`` header declares it against the bytes that are there."""
     if not path.is_file():
         raise ModelFileError(f"{path}: no such file")
@@ -1842,14 +1845,24 @@ def _npz_members(path: Path, raw: bytes) -> dict[str, np.ndarray]:
                     f"uncompressed, more than a strain-network file holds (at most "
                     f"{MAX_MODEL_MEMBER_BYTES}); refused before reading it"
                 )
+        declared = sum(info.file_size for info in infos)
+        if declared > MAX_MODEL_TOTAL_BYTES:
+            raise ModelFileError(
+                f"{path}: its {len(infos)} members declare {declared} bytes uncompressed "
+                f"together, more than a strain-network file holds (at most "
+                f"{MAX_MODEL_TOTAL_BYTES}); refused before reading them"
+            )
         data = {}
+        total = 0
         for info in infos:
             with zf.open(info) as fh:
                 blob = fh.read(MAX_MODEL_MEMBER_BYTES + 1)
-            if len(blob) > MAX_MODEL_MEMBER_BYTES:
+            total += len(blob)
+            if len(blob) > MAX_MODEL_MEMBER_BYTES or total > MAX_MODEL_TOTAL_BYTES:
                 raise ModelFileError(
                     f"{path}: member {info.filename!r} holds more than "
-                    f"{MAX_MODEL_MEMBER_BYTES} bytes uncompressed (its directory entry says "
+                    f"{MAX_MODEL_MEMBER_BYTES} bytes uncompressed, or the members so far "
+                    f"more than {MAX_MODEL_TOTAL_BYTES} together (its directory entry says "
                     f"{info.file_size})"
                 )
             name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename

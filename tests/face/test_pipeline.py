@@ -93,6 +93,27 @@ def test_check_rigs_names_every_problem_at_once(one_rig, tmp_path):
     assert f"{data / 'other' / 'test' / 'x'}: no manipulator.json, neither in it nor in" in text
 
 
+def test_a_rig_or_take_name_that_is_not_utf8_is_named_printably(one_rig, tmp_path):
+    import os
+
+    data = tmp_path / "data"
+    rig = data / os.fsdecode(b"rig\xff")  # a byte no UTF-8 name holds
+    shutil.copytree(one_rig[0] / "one", rig)
+    shutil.copytree(one_rig[0] / "one", data / "fine")
+    (data / "fine" / "test" / "twist-circle").rename(data / "fine" / "test" / os.fsdecode(b"t\xfe"))
+    problems = check_rigs(find_rigs(data))
+    assert sorted(problems) == [
+        f"{data}/fine/test/t\\xfe: the folder's name is not valid UTF-8 (it names the output "
+        "files and tables); rename it",
+        f"{data}/rig\\xff: the folder's name is not valid UTF-8 (it names the output files "
+        "and tables); rename it",
+    ]
+    for p in problems:
+        p.encode("utf-8")  # printable on any terminal
+    with pytest.raises(InputError, match=r"2 problem\(s\), nothing was run:\n"):
+        reproduce(data_dir=data, out=tmp_path / "out", write_report=False, log=lambda m: None)
+
+
 def test_check_rigs_names_a_marker_missing_from_the_csv(tmp_path):
     rig = make_rig(tmp_path / "data", "three", 3, {"t": ("train", "train", 5.0, 0)})
     d = json.loads((rig / "manipulator.json").read_text())

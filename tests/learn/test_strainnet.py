@@ -583,6 +583,24 @@ def test_a_header_nested_too_deep_is_a_clear_error(tmp_path, capsys) -> None:
     assert "hallnb live: error: --model " in capsys.readouterr().err
 
 
+def test_many_members_each_below_the_bound_are_refused_together(tmp_path) -> None:
+    """Members of 16 MiB each would pass one by one: their sum is bounded too."""
+    from hallnb.learn.strainnet import MAX_MODEL_MEMBER_BYTES, MAX_MODEL_TOTAL_BYTES
+
+    good = _small_net().save(tmp_path / "net.npz")
+    bomb = tmp_path / "many.npz"
+    n = MAX_MODEL_TOTAL_BYTES // MAX_MODEL_MEMBER_BYTES + 1
+    block = bytes(MAX_MODEL_MEMBER_BYTES - 128)
+    with zipfile.ZipFile(good) as src, zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            dst.writestr(info.filename, src.read(info))
+        for i in range(n):
+            dst.writestr(f"pad{i}.npy", block)
+    assert bomb.stat().st_size < 2 << 20
+    with pytest.raises(ModelFileError, match=r"many\.npz: its \d+ members declare \d+ bytes"):
+        load_strainnet(bomb)
+
+
 def test_a_compressed_member_is_refused_before_it_is_inflated(tmp_path) -> None:
     import tracemalloc
 
