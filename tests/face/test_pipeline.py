@@ -222,6 +222,12 @@ def test_out_inside_the_data_folder_or_a_linked_take_or_holding_it_is_refused(on
     for bad in (tmp_path / "a-file", tmp_path / "a-file" / "sub"):
         with pytest.raises(InputError, match=r"--out .*: expected a folder, but .* is a file"):
             reproduce(data_dir=data, out=bad, write_report=False, log=lambda m: None)
+        # without --data too, before the paper's rigs are simulated
+        said: list[str] = []
+        with pytest.raises(InputError, match=r"--out .*: expected a folder, but .* is a file"):
+            reproduce(out=bad, quick=True, write_report=False, log=said.append)
+        assert not any("simulat" in m for m in said), said
+    assert (tmp_path / "a-file").read_text() == "x"
     assert check_out_dir(data, tmp_path / "res") == (tmp_path / "res").resolve()
     assert not (tmp_path / "elsewhere" / "out2").exists()
 
