@@ -120,6 +120,18 @@ def test_acquire_refuses_numbers_out_of_range(tmp_path, capsys, argv, said):
     assert not (tmp_path / "t").exists()
 
 
+@pytest.mark.parametrize(
+    ("argv", "said"),
+    [
+        (["--seconds", "inf"], "argument --seconds: expected a number above 0 to 3600 s"),
+        (["--seconds", "0"], "argument --seconds: expected a number above 0 to 3600 s"),
+        (["--baud", "0"], "argument --baud: expected an integer 300 to 4000000"),
+    ],
+)
+def test_check_refuses_numbers_out_of_range(capsys, argv, said):
+    assert said in _parse_error(["check", "--port", "hallsim://", *argv], capsys)
+
+
 def test_acquire_appends_only_when_asked_and_keeps_every_summary(tmp_path, capsys):
     import json
 

@@ -18,6 +18,10 @@ from hallnb.errors import InputError
 __all__ = ["check_output_file", "integer", "real", "span"]
 
 
+#: Baud rates the commands that open a board take.
+BAUD_RANGE = (300, 4_000_000)
+
+
 def span(lo: float, hi: float, unit: str = "") -> str:
     """``"lo to hi unit"`` as the help texts write a range."""
     return f"{lo:g} to {hi:g}{' ' + unit if unit else ''}"

@@ -18,7 +18,7 @@ import argparse
 import sys
 
 from hallnb.errors import InputError
-from hallnb.face.cli._args import integer, real
+from hallnb.face.cli._args import BAUD_RANGE, integer, real
 from hallnb.rig.board.driver import DEFAULT_BAUD
 from hallnb.rig.board.recorder import (
     LOG_NAME,
@@ -31,8 +31,6 @@ from hallnb.rig.board.recorder import (
 
 #: Longest recording (s): a week.
 MAX_RECORD_S = 604800.0
-#: Baud rates the command takes.
-BAUD_RANGE = (300, 4_000_000)
 #: Longest banner and stall timeouts (s).
 MAX_TIMEOUT_S = 3600.0
 

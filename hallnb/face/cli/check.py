@@ -19,11 +19,13 @@ import json
 import shutil
 import sys
 
-from hallnb.errors import InputError
+from hallnb.face.cli._args import BAUD_RANGE, integer, real
 
 #: The driver's default baud rate (:data:`hallnb.rig.board.driver.DEFAULT_BAUD`, not
 #: imported here: the driver's imports are slow and count into ``--seconds``).
 DEFAULT_BAUD = 115200
+#: Longest check (s).
+MAX_CHECK_S = 3600.0
 
 __all__ = ["register", "run"]
 
@@ -43,11 +45,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--seconds",
-        type=float,
+        type=real(0.0, MAX_CHECK_S, "s", low_open=True),
         default=10.0,
-        help="how long to read, opening the port included (default 10)",
+        help=f"how long to read, opening the port included, above 0 to {MAX_CHECK_S:g} s "
+        "(default 10)",
     )
-    p.add_argument("--baud", type=int, default=DEFAULT_BAUD, help=f"default {DEFAULT_BAUD}")
+    p.add_argument(
+        "--baud",
+        type=integer(*BAUD_RANGE),
+        default=DEFAULT_BAUD,
+        help=f"{BAUD_RANGE[0]} to {BAUD_RANGE[1]} (default {DEFAULT_BAUD})",
+    )
     p.add_argument("--no-reset", action="store_true", help="never toggle DTR")
     p.add_argument("--json", default=None, help="also write the rows to this JSON file")
     p.set_defaults(func=run)
@@ -68,8 +76,6 @@ def run(args: argparse.Namespace) -> int:
     """
     from hallnb.rig.board.check import check_rig
 
-    if not args.seconds > 0:
-        raise InputError(f"--seconds: expected a duration > 0, got {args.seconds}")
     print(f"# reading {args.port} for {args.seconds:g} s; keep the rod still", flush=True)
     result = check_rig(
         args.port,
