@@ -21,6 +21,7 @@ from hallnb.face.cli import main
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.rig.sim import load_truth
 from hallnb.shape.reconstruct import reconstruct
+from tests.face.test_reproduce import figure_groups
 from tests.rigs import make_read_only, make_rig, make_writable, snapshot
 
 pytestmark = pytest.mark.slow
@@ -131,14 +132,7 @@ def _figures(rig, takes):
 
 def test_each_rig_has_the_figures_of_each_notebook_in_the_report_under_its_name(run):
     out, _ = run
-    report = (out / "report.md").read_text()
-    figs = report[report.index("## Figures") : report.index("## Tables")]
-    groups, head = {}, None
-    for ln in figs.splitlines():
-        if ln.startswith("### "):
-            head = ln[4:]
-        elif ln.startswith("#### "):
-            groups.setdefault(head, []).append(ln[5:])
+    figs, groups = figure_groups((out / "report.md").read_text())
     for rig, (_, takes, _) in RIGS.items():
         want = _figures(rig, takes)
         for name in want:

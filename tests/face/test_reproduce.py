@@ -104,6 +104,20 @@ def read_results(root: Path, stage: str) -> dict:
 # --------------------------------------------------------------------- parameters
 
 
+def figure_groups(md: str) -> tuple[str, dict[str, list[str]]]:
+    """The report's *Figures* section, and its headings (``rig one``, ...) -> the names of
+    the figures under each."""
+    figs = md[md.index("## Figures") : md.index("## Tables")]
+    groups: dict[str, list[str]] = {}
+    head = None
+    for ln in figs.splitlines():
+        if ln.startswith("### "):
+            head = ln[4:]
+        elif ln.startswith("#### "):
+            groups.setdefault(head, []).append(ln[5:])
+    return figs, groups
+
+
 def test_parse_parameters_reads_annotations_comments_and_multiline_defaults():
     src = (
         "# a comment line\n"
@@ -619,13 +633,7 @@ def test_report_derives_the_papers_percentages_and_groups_the_figures_by_rig(tmp
     assert "this run's data: the takes in /data/my rig" in md
     assert "- data: /data/my rig (one: 1 segment(s), recorded; one-b: 1 segment(s), " in md
     # the figures of each rig under its own heading ("one-b" is not "one"'s)
-    figs = md[md.index("## Figures") : md.index("## Tables")]
-    groups, head = {}, None
-    for ln in figs.splitlines():
-        if ln.startswith("### "):
-            head = ln[4:]
-        elif ln.startswith("#### "):
-            groups.setdefault(head, []).append(ln[5:])
+    figs, groups = figure_groups(md)
     assert groups == {
         "rig one": ["02_fields_one_a"],
         "rig one-b": ["02_fields_one-b_a"],
