@@ -2,8 +2,8 @@
 
 Per slider move, as the kernel does it in JupyterLab:
     live        the ``update`` of :func:`hallnb.face.interactive.slider_or_static` on the one
-                figure (notebook 01: ``_plot.update_strain_state``, one field evaluation;
-                notebook 05: ``hallnb.shape._plot.update_scrub_figure``, nothing computed),
+                figure (notebook 01: ``plot.update_strain_state``, one field evaluation;
+                notebook 05: ``hallnb.shape.plot.update_scrub_figure``, nothing computed),
                 then the Agg redraw that ipympl's canvas sends to the browser
     baseline    what a slider without ``update`` does: ``plot_fn`` draws a new figure and
                 the inline backend renders it to PNG
@@ -30,10 +30,10 @@ import numpy as np
 from hallnb.data.folder import find_rigs
 from hallnb.data.takes import process_take
 from hallnb.face.steps_05 import reconstruct_take
-from hallnb.physics import _plot
+from hallnb.physics import plot
 from hallnb.physics.magnetics import RIG_LAYOUT
 from hallnb.rig.sim import simulate
-from hallnb.shape._plot import scrub_figure, update_scrub_figure
+from hallnb.shape.plot import scrub_figure, update_scrub_figure
 
 
 class RandomStrains:
@@ -64,13 +64,13 @@ def main() -> None:
     args = ap.parse_args()
 
     k1 = np.linspace(-30, 30, args.moves)
-    fig = _plot.plot_strain_state(RIG_LAYOUT, [15.0, -10.0, 20.0])
+    fig = plot.plot_strain_state(RIG_LAYOUT, [15.0, -10.0, 20.0])
     fig.canvas.draw()
     live = per_move(
-        lambda v: (_plot.update_strain_state(fig, RIG_LAYOUT, [v, -10, 20]), fig.canvas.draw()),
+        lambda v: (plot.update_strain_state(fig, RIG_LAYOUT, [v, -10, 20]), fig.canvas.draw()),
         k1,
     )
-    base = per_move(lambda v: png(_plot.plot_strain_state(RIG_LAYOUT, [v, -10, 20])), k1)
+    base = per_move(lambda v: png(plot.plot_strain_state(RIG_LAYOUT, [v, -10, 20])), k1)
     print(f"01 strain sliders: live {1e3 * live:.0f} ms, new PNG {1e3 * base:.0f} ms per move, "
           f"ratio {base / live:.1f}")  # fmt: skip
 

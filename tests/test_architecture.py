@@ -1,5 +1,5 @@
 """The import graph follows the house (ARCHITECTURE in the README): data flows one way, stages
-never import the face or the evaluation, matplotlib only in ``_plot.py``, the simulator's truth
+never import the face or the evaluation, matplotlib only in ``plot.py``, the simulator's truth
 only in evaluation.
 
 Every ``import`` and ``from`` of every hallnb module is read with :mod:`ast`, those inside
@@ -13,7 +13,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("kernels", "physics", "rig", "data", "learn", "shape")  # in the order data flows
-BASE = ("hallnb.paper", "hallnb.errors", "hallnb._version", "hallnb._progress")
+BASE = ("hallnb.paper", "hallnb.errors", "hallnb._version", "hallnb.progress")
 TRUTH_READERS = ("hallnb.evaluation", "hallnb.rig.sim")  # rig.sim writes the truth
 
 
@@ -39,7 +39,7 @@ def rules_broken(module: str, target: str) -> list[str]:
     """The rules that ``import target`` in ``module`` breaks (none: an empty list)."""
     stage = module.split(".")[1] if module.count(".") else ""
     if _within(target, "matplotlib"):
-        return [] if module.endswith("._plot") else ["matplotlib outside a _plot.py"]
+        return [] if module.endswith(".plot") else ["matplotlib outside a plot.py"]
     if not _within(target, "hallnb"):
         return []
     bad = []
@@ -86,8 +86,8 @@ def test_the_rules_can_fail():
     assert rules_broken("hallnb.evaluation.x", "hallnb.face.pipeline")
     assert rules_broken("hallnb.face.x", "matplotlib.pyplot")
     assert not rules_broken("hallnb.kernels.x", "hallnb.errors.InputError")
-    assert not rules_broken("hallnb.shape.x", "hallnb._progress.progress")
-    assert not rules_broken("hallnb.face._plot", "matplotlib.figure.Figure")
+    assert not rules_broken("hallnb.shape.x", "hallnb.progress.progress")
+    assert not rules_broken("hallnb.face.plot", "matplotlib.figure.Figure")
 
 
 def test_imports_follow_the_house():

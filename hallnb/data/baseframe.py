@@ -9,7 +9,7 @@ import pandas as pd
 from scipy.spatial.transform import Rotation
 
 from hallnb.errors import InputError
-from hallnb.kernels._checks import as_batch, positive_lengths
+from hallnb.kernels.checks import as_batch, positive_lengths
 from hallnb.kernels.lie import exp_se3, exp_so3, inverse_se3, log_se3
 from hallnb.kernels.manipulator import MarkerLayout
 from hallnb.kernels.rod import (

@@ -12,8 +12,8 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.signal import correlate
 
 from hallnb.errors import InputError
-from hallnb.kernels._checks import as_batch
-from hallnb.kernels._poly import poly_features
+from hallnb.kernels.checks import as_batch
+from hallnb.kernels.poly import poly_features
 
 if TYPE_CHECKING:
     from hallnb.data.takes import ProcessedTake

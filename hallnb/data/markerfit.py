@@ -11,7 +11,7 @@ import pandas as pd
 from scipy.ndimage import gaussian_filter1d
 
 from hallnb.errors import InputError
-from hallnb.kernels._checks import as_batch
+from hallnb.kernels.checks import as_batch
 from hallnb.kernels.lanes import MarkerKinematics
 from hallnb.kernels.lm import (
     accept,

@@ -33,7 +33,7 @@ from hallnb.data.markerfit import (
     fit_strains,
 )
 from hallnb.errors import HallnbWarning, InputError, ProtocolError
-from hallnb.kernels._checks import as_batch
+from hallnb.kernels.checks import as_batch
 from hallnb.kernels.lie import inverse_se3
 from hallnb.kernels.manipulator import Manipulator
 

@@ -6,7 +6,7 @@
 - :mod:`.shape`: notebook 05 (the reconstruction against the true markers and tip);
 - :mod:`.inversion`: notebook 06 (the calibrated inversion against the truth);
 - :mod:`.studies`: notebook 08 (marker layouts and smoothing, on takes it simulates);
-- :mod:`._plot`: their figures.
+- :mod:`.plot`: their figures.
 
 It is the only code that reads a simulated take's ``truth.npz``; no stage imports it, and
 it imports nothing of the face. Each function runs on the takes of a data folder that have

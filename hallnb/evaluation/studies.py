@@ -83,8 +83,8 @@ def layout_study(
     import tempfile
     from pathlib import Path
 
-    from hallnb._progress import progress as tqdm
     from hallnb.kernels.manipulator import MARKER_LAYOUTS
+    from hallnb.progress import progress as tqdm
 
     names = list(MARKER_LAYOUTS) if layouts is None else list(layouts)
     bad = [n for n in names if n not in MARKER_LAYOUTS]
@@ -206,8 +206,8 @@ def smoothing_study(
     import tempfile
     from pathlib import Path
 
-    from hallnb._progress import progress as tqdm
     from hallnb.kernels.manipulator import MARKER_LAYOUTS
+    from hallnb.progress import progress as tqdm
 
     bad = [n for n in layouts if n not in MARKER_LAYOUTS]
     if bad:

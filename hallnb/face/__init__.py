@@ -7,5 +7,5 @@
 - :mod:`.steps_02` .. :mod:`.steps_07`: each notebook's steps on the rigs of a data folder
   (the notebooks call one function per step and draw what it returns);
 - :mod:`.reproduce` (papermill), :mod:`.report`, :mod:`.outputs`, :mod:`.interactive`
-  (widgets in a live notebook), :mod:`.cluster` (dask), :mod:`._plot` (the live plot).
+  (widgets in a live notebook), :mod:`.cluster` (dask), :mod:`.plot` (the live plot).
 """

@@ -27,7 +27,7 @@ In a live notebook the figure is then drawn once on matplotlib's interactive can
 ``update`` each move draws a new figure and shows it as a PNG.
 
 When a session is interactive, and the progress bars that follow the same switch:
-:mod:`hallnb._progress`.
+:mod:`hallnb.progress`.
 """
 
 from __future__ import annotations
@@ -37,8 +37,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from hallnb._progress import is_interactive, progress
 from hallnb.errors import InputError
+from hallnb.progress import is_interactive, progress
 
 __all__ = [
     "LiveRod",
@@ -595,7 +595,7 @@ def live_or_static(
         if autostart:
             view.start()
         return view
-    from hallnb.shape._plot import live_figure
+    from hallnb.shape.plot import live_figure
 
     state = stream.run(seconds)
     fig = live_figure(state, stream.estimator.rod.n_segments)

@@ -110,10 +110,10 @@ def record(
     -------
     hallnb.rig.board.recorder.Recording or None
     """
-    from hallnb._progress import is_interactive
-    from hallnb.rig._plot import LiveFieldPlot
+    from hallnb.progress import is_interactive
     from hallnb.rig.board.protocol_hallsim import parse_url
     from hallnb.rig.board.recorder import record_take
+    from hallnb.rig.plot import LiveFieldPlot
     from hallnb.rig.sim import make_device
 
     if port is None:
@@ -212,7 +212,7 @@ def earth_field_check(
     Per sensor: the largest distance of the field (a moving mean over ``window``
     samples) from its value at rest over the ``rotate`` take (orientation alone), and the
     mean distance over the training takes from the same rest value (deformation;
-    :func:`hallnb.rig._plot.earth_field_check`).
+    :func:`hallnb.rig.plot.earth_field_check`).
 
     Parameters
     ----------
@@ -226,7 +226,7 @@ def earth_field_check(
     -------
     EarthFieldCheck
     """
-    from hallnb.rig._plot import earth_field_check as check
+    from hallnb.rig.plot import earth_field_check as check
 
     rows, heads, missing = [], {}, []
     for rig in rigs:

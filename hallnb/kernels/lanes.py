@@ -29,7 +29,7 @@ from math import cos, sin, sqrt
 import numpy as np
 
 from hallnb.errors import InputError
-from hallnb.kernels._checks import as_batch
+from hallnb.kernels.checks import as_batch
 from hallnb.kernels.lie import _hat_so3, _rodrigues_coefficients
 from hallnb.kernels.manipulator import MarkerLayout
 from hallnb.kernels.rod import Rod

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from hallnb.errors import InputError
-from hallnb.kernels._checks import as_batch
+from hallnb.kernels.checks import as_batch
 
 __all__ = [
     "ROTATION_TOL",

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from hallnb.errors import InputError
-from hallnb.kernels._checks import positive_lengths
+from hallnb.kernels.checks import positive_lengths
 from hallnb.kernels.rod import Rod
 
 __all__ = [

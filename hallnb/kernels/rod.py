@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hallnb.errors import InputError
-from hallnb.kernels._checks import as_batch, positive_lengths
+from hallnb.kernels.checks import as_batch, positive_lengths
 from hallnb.kernels.lie import _hat_so3, exp_se3, log_se3, right_jacobian_se3
 
 __all__ = [

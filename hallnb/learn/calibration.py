@@ -26,7 +26,7 @@ designed magnet (:func:`nominal_layouts`); :func:`coverage_table` checks the sta
 the calibrated inversion and the hybrid (the inversion refined by a
 :class:`ResidualModel`) on growing leading parts of a training take, and
 :func:`curve_errors` scores their predictions on test takes (its figure:
-:func:`hallnb.learn._plot.plot_learning_curve`). Nothing here reads files or a truth.
+:func:`hallnb.learn.plot.plot_learning_curve`). Nothing here reads files or a truth.
 
 Conventions: SI units (T, rad/m, m, rad), strains ``q = (torsion, bending y,
 bending z)``; a pair's field depends only on its own segment's constant strain
@@ -46,11 +46,11 @@ from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
 from hallnb.errors import InputError
-from hallnb.kernels._checks import as_batch, positive_lengths
-from hallnb.kernels._poly import poly_features
+from hallnb.kernels.checks import as_batch, positive_lengths
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.lm import least_squares_batch
 from hallnb.kernels.manipulator import Manipulator
+from hallnb.kernels.poly import poly_features
 from hallnb.kernels.rod import STRAIN_AXIS_LABELS, Rod
 from hallnb.paper import TABLE1_RANGES
 from hallnb.physics.magnetics import Layout, field_at_sensor, layout_from_placement

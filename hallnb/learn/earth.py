@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from hallnb.errors import HallnbWarning, InputError
-from hallnb.kernels._checks import as_batch, positive_lengths
+from hallnb.kernels.checks import as_batch, positive_lengths
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.learn.strainnet import (

@@ -5,7 +5,7 @@ the paper report the first two), with the median and the 95th and 99th percentil
 absolute error beside them (one wrong label can make the maximum), and a comparison frame
 with the paper's values (SPEC section 8). The figures (true against predicted strain over
 time in the style of the paper's Fig. 6 and Fig. 8, an error histogram, the training curve,
-the strain-rate check) are in :mod:`hallnb.learn._plot`.
+the strain-rate check) are in :mod:`hallnb.learn.plot`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from hallnb.errors import InputError
-from hallnb.kernels._checks import as_batch
+from hallnb.kernels.checks import as_batch
 from hallnb.kernels.rod import STRAIN_AXIS_LABELS
 from hallnb.paper import STRAIN_ERRORS
 

@@ -35,7 +35,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from hallnb.errors import InputError
-from hallnb.kernels._checks import as_batch
+from hallnb.kernels.checks import as_batch
 
 __all__ = [
     "NumpyMLP",

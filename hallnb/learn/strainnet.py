@@ -49,7 +49,7 @@ import torch
 
 from hallnb._version import __version__
 from hallnb.errors import HallnbError, InputError
-from hallnb.kernels._checks import as_batch
+from hallnb.kernels.checks import as_batch
 from hallnb.kernels.lm import accept, fixed_damping
 from hallnb.learn.numpy_net import _tanh_inplace
 

@@ -7,7 +7,7 @@ the readings of the geometry the paper leaves open (:data:`INTERPRETATIONS`), th
 range against the MLX90393's (:func:`field_range`, :func:`worst_case_peak_field` over the
 fabrication tolerances), the ten rows of Table II (:func:`table2`), the grid search over
 (h, d, theta) (:func:`grid_search`) and the studies of notebook 01. Figures are in
-:mod:`hallnb.physics._plot`.
+:mod:`hallnb.physics.plot`.
 """
 
 from __future__ import annotations
@@ -21,13 +21,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from hallnb._progress import progress as progress_bar
 from hallnb.errors import InputError
-from hallnb.kernels._checks import as_batch
+from hallnb.kernels.checks import as_batch
 from hallnb.paper import TABLE1_RANGES, table2_frame
 from hallnb.physics.magnetics import Layout, field_at_sensor
 from hallnb.physics.mlx90393 import ANALOG_RANGE_T
 from hallnb.physics.omega import omega
+from hallnb.progress import progress as progress_bar
 
 __all__ = [
     "INTERPRETATIONS",

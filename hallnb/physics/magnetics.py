@@ -20,7 +20,7 @@ import numpy as np
 from magpylib.func import cylinder_field
 
 from hallnb.errors import InputError
-from hallnb.kernels._checks import as_batch
+from hallnb.kernels.checks import as_batch
 from hallnb.kernels.lie import exp_se3, exp_so3
 from hallnb.kernels.manipulator import MagnetPlacement
 from hallnb.kernels.rod import screw_strain

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hallnb.errors import InputError
-from hallnb.kernels._checks import as_batch
+from hallnb.kernels.checks import as_batch
 
 __all__ = ["LEAF_SIZE", "omega", "omega_bruteforce"]
 

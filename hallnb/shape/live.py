@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hallnb.errors import InputError, ProtocolError
-from hallnb.kernels._checks import as_batch
+from hallnb.kernels.checks import as_batch
 from hallnb.kernels.lanes import FrameKinematics
 from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 from hallnb.kernels.rod import Rod

@@ -37,7 +37,7 @@ import numpy as np
 import pandas as pd
 
 from hallnb.errors import InputError
-from hallnb.kernels._checks import as_batch
+from hallnb.kernels.checks import as_batch
 from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 from hallnb.kernels.rod import Rod
 from hallnb.paper import TABLE3, THREE_SEGMENT, TIP_ERROR

@@ -252,7 +252,7 @@ def test_the_clock_error_is_known_only_where_there_is_a_truth(rigs, tmp_path, ca
 
 
 def test_alignment_plot_is_relative_to_the_first_line(rigs):
-    from hallnb.data._plot import plot_alignment
+    from hallnb.data.plot import plot_alignment
 
     folders, done, *_ = rigs[-100.0]
     clock = done["twist-120"].clock

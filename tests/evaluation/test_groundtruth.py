@@ -12,11 +12,11 @@ import pandas as pd
 import pytest
 
 from hallnb.data import DRIFT_NONE
-from hallnb.data._plot import plot_alignment, plot_labels
 from hallnb.data.markerfit import LABEL_UNCERTAIN
+from hallnb.data.plot import plot_alignment, plot_labels
 from hallnb.evaluation import groundtruth as ge
 from hallnb.evaluation import studies
-from hallnb.evaluation._plot import plot_strain_error_over_take, plot_strain_truth
+from hallnb.evaluation.plot import plot_strain_error_over_take, plot_strain_truth
 from hallnb.face import pipeline, steps_03
 from hallnb.kernels.manipulator import DEFAULT_MARKER_LAYOUT
 from hallnb.rig.sim import load_truth

@@ -20,7 +20,7 @@ from hallnb.face.report import HEADLINES
 from hallnb.paper import TABLE3
 from hallnb.rig.board.reader import read_capture
 from hallnb.rig.sim import load_truth
-from hallnb.shape._plot import scrub_figure, update_scrub_figure
+from hallnb.shape.plot import scrub_figure, update_scrub_figure
 from hallnb.shape.reconstruct import (
     MODE_LABELS,
     TABLE3_KEYS,

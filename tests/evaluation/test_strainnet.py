@@ -202,7 +202,7 @@ def test_truth_results_list_each_rate_comparison_slowest_block_first():
 
 
 def test_rate_check_figure_plots_the_table():
-    from hallnb.learn._plot import plot_rate_check
+    from hallnb.learn.plot import plot_rate_check
 
     tab = pd.DataFrame(
         {

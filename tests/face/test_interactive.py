@@ -14,9 +14,9 @@ from matplotlib.figure import Figure
 from nbclient import NotebookClient
 from nbformat.v4 import new_code_cell, new_notebook
 
-from hallnb._progress import _is_batch_argv, is_interactive
 from hallnb.errors import InputError
 from hallnb.face.interactive import default_values, slider_or_static
+from hallnb.progress import _is_batch_argv, is_interactive
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -159,7 +159,7 @@ def test_a_live_kernel_with_a_frontend_gets_sliders(tmp_path):
 
 def test_a_kernel_of_a_pytest_xdist_worker_is_not_interactive(tmp_path):
     """A worker's command line (``python -c ...``) names no executor; its environment does."""
-    code = "from hallnb._progress import is_interactive\nprint('RESULT', is_interactive())"
+    code = "from hallnb.progress import is_interactive\nprint('RESULT', is_interactive())"
     assert "RESULT True" in _run_in_live_kernel(tmp_path, code), "the frontend itself"
     out = _run_in_live_kernel(tmp_path, code, PYTEST_XDIST_WORKER="gw0")
     assert "RESULT False" in out, out
@@ -240,7 +240,7 @@ def test_only_hallnb_interactive_builds_widgets():
 
     offenders = []
     for path in sorted((ROOT / "hallnb").rglob("*.py")):
-        if path.name in ("interactive.py", "_progress.py"):
+        if path.name in ("interactive.py", "progress.py"):
             continue
         mods = set(_imports(ast.parse(path.read_text())))
         if any(

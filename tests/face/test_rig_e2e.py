@@ -22,7 +22,6 @@ from hallnb.data.mocap import read_motive
 from hallnb.errors import InputError
 from hallnb.face.cli import main
 from hallnb.physics.mlx90393 import STATUS_ERROR
-from hallnb.rig._plot import LiveFieldPlot, earth_field_check, field_variation, plot_fields
 from hallnb.rig.board.driver import Driver
 from hallnb.rig.board.reader import BannerEvent, Diagnostic, Frame, StreamReader, read_capture
 from hallnb.rig.board.recorder import (
@@ -32,6 +31,7 @@ from hallnb.rig.board.recorder import (
     counters_table,
     record_take,
 )
+from hallnb.rig.plot import LiveFieldPlot, earth_field_check, field_variation, plot_fields
 from hallnb.rig.sim import load_truth, make_device, parse_faults, simulate_take, write_take
 
 ROOT = Path(__file__).resolve().parents[2]

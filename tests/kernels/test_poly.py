@@ -1,4 +1,4 @@
-"""Tests of hallnb.kernels._poly: the polynomial features of the field model and the calibration."""
+"""Tests of hallnb.kernels.poly: the polynomial features of the field model and the calibration."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from hallnb.kernels._poly import poly_features
+from hallnb.kernels.poly import poly_features
 
 
 @pytest.mark.parametrize(("k", "degree"), [(1, 0), (1, 3), (3, 3), (6, 2), (9, 2), (12, 1)])

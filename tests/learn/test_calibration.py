@@ -14,7 +14,6 @@ from scipy.optimize import least_squares
 from hallnb.errors import InputError
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.rod import STRAIN_AXES, STRAIN_AXIS_LABELS, Rod
-from hallnb.learn._plot import plot_learning_curve
 from hallnb.learn.calibration import (
     ALL_TAKES,
     PARAM_NAMES,
@@ -39,6 +38,7 @@ from hallnb.learn.calibration import (
     sensor_arcs,
     winners,
 )
+from hallnb.learn.plot import plot_learning_curve
 from hallnb.physics.magnetics import (
     EARTH_FIELD_WORLD,
     RIG_LAYOUT,
@@ -520,7 +520,7 @@ def test_three_segments_turn_the_earth_field_through_the_previous_segments(rng):
 
 
 def test_calibration_and_metrics_import_no_matplotlib():
-    """Only the _plot modules draw: the maths of learn imports no matplotlib."""
+    """Only the plot modules draw: the maths of learn imports no matplotlib."""
     import subprocess
     import sys
 

@@ -19,9 +19,9 @@ import pytest
 import torch
 
 from hallnb.errors import HallnbError, InputError
-from hallnb.learn._plot import plot_error_histogram, plot_strain_timeseries, plot_training_curve
 from hallnb.learn.metrics import compare_with_paper, strain_errors
 from hallnb.learn.numpy_net import _tanh_inplace
+from hallnb.learn.plot import plot_error_histogram, plot_strain_timeseries, plot_training_curve
 from hallnb.learn.strainnet import (
     MinMaxScaler,
     ModelFileError,

@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hallnb.errors import InputError
-from hallnb.physics import _plot, design
+from hallnb.physics import design, plot
 from hallnb.physics.magnetics import PAPER_LAYOUT, field_at_sensor
 from hallnb.physics.omega import omega, omega_bruteforce
 from tests.conftest import MACHINE, ROUND_OFF
@@ -283,11 +283,11 @@ def test_update_strain_state_moves_the_figure_to_the_new_strain():
     from hallnb.physics.magnetics import RIG_LAYOUT
 
     q0, q1 = [15.0, -10.0, 20.0], [-25.0, 5.0, 0.0]
-    fig = _plot.plot_strain_state(RIG_LAYOUT, q0)
-    before = _strain_state_artists(_plot.plot_strain_state(RIG_LAYOUT, q0))
-    assert _plot.update_strain_state(fig, RIG_LAYOUT, q1) is fig
+    fig = plot.plot_strain_state(RIG_LAYOUT, q0)
+    before = _strain_state_artists(plot.plot_strain_state(RIG_LAYOUT, q0))
+    assert plot.update_strain_state(fig, RIG_LAYOUT, q1) is fig
     moved = _strain_state_artists(fig)
-    fresh = _strain_state_artists(_plot.plot_strain_state(RIG_LAYOUT, q1))
+    fresh = _strain_state_artists(plot.plot_strain_state(RIG_LAYOUT, q1))
     np.testing.assert_allclose(moved["rod"], fresh["rod"], rtol=0, atol=ROUND_OFF)
     np.testing.assert_allclose(moved["bars"], fresh["bars"], rtol=0, atol=ROUND_OFF)
     np.testing.assert_allclose(moved["limits"], fresh["limits"], rtol=0, atol=ROUND_OFF)
@@ -296,7 +296,7 @@ def test_update_strain_state_moves_the_figure_to_the_new_strain():
     np.testing.assert_allclose(fresh["bars"], field_at_sensor(RIG_LAYOUT, q1) * 1e3)
     other, _ = plt.subplots()
     with pytest.raises(InputError, match="expected a figure of plot_strain_state"):
-        _plot.update_strain_state(other, RIG_LAYOUT, q1)
+        plot.update_strain_state(other, RIG_LAYOUT, q1)
     plt.close(other)
 
 
@@ -345,14 +345,14 @@ def test_physics_imports_neither_matplotlib_nor_the_face():
 
 @pytest.mark.parametrize("forced", ["0", "1", ""])
 def test_the_grid_search_bar_follows_the_interactive_switch(monkeypatch, forced):
-    """hallnb._progress (what the stages use) decides as hallnb.face.interactive does."""
+    """hallnb.progress (what the stages use) decides as hallnb.face.interactive does."""
     from tqdm import tqdm
 
-    from hallnb import _progress
+    from hallnb import progress as prog
     from hallnb.face import interactive
 
     monkeypatch.setenv("HALLNB_INTERACTIVE", forced)
-    assert _progress.is_interactive() == interactive.is_interactive() == (forced == "1")
+    assert prog.is_interactive() == interactive.is_interactive() == (forced == "1")
     if forced != "1":
-        with _progress.progress(total=3, disable=True) as bar:
+        with prog.progress(total=3, disable=True) as bar:
             assert type(bar) is tqdm

@@ -17,7 +17,7 @@ from hallnb.kernels.lie import hat_se3
 from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 from hallnb.kernels.rod import screw_strain
 from hallnb.paper import TABLE3
-from hallnb.shape._plot import animate_take, plot_marker_errors, plot_snapshots
+from hallnb.shape.plot import animate_take, plot_marker_errors, plot_snapshots
 from hallnb.shape.reconstruct import (
     marker_distances,
     marker_error_summary,

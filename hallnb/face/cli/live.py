@@ -235,7 +235,7 @@ def _live_plot(wanted: bool, n_segments: int, truth: HallsimTruth | None) -> Any
     if not _has_display():
         print("hallnb live: no display; printing instead of plotting", file=sys.stderr)
         return None
-    from hallnb.face._plot import LivePlot
+    from hallnb.face.plot import LivePlot
 
     return LivePlot(n_segments, truth is not None)
 

@@ -7,7 +7,7 @@
 - :mod:`hallnb.rig.board.driver` -- a serial port (any pyserial URL): reset, banner, stalls,
   disconnects;
 - :mod:`hallnb.rig.board.recorder` -- the raw bytes to ``<take>/serial.log`` as they come;
-- :mod:`hallnb.rig._plot` -- the field per sensor: figures (after and during a take);
+- :mod:`hallnb.rig.plot` -- the field per sensor: figures (after and during a take);
 - :mod:`hallnb.rig.board.protocol_hallsim` -- the simulated board behind ``hallsim://``;
 - :mod:`hallnb.rig.board.protocol_hallemu` -- the emulated board behind ``hallemu://`` (the
   real firmware on simavr against MLX90393 models).

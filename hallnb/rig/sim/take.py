@@ -435,7 +435,7 @@ def _no_progress(it, desc):
 
 
 def _tqdm_progress(it, desc):
-    from hallnb._progress import progress as tqdm
+    from hallnb.progress import progress as tqdm
 
     return tqdm(it, desc=desc, unit="block", leave=False)
 

@@ -22,7 +22,7 @@ import numpy as np
 from matplotlib import animation
 
 from hallnb.errors import InputError
-from hallnb.kernels._checks import as_batch
+from hallnb.kernels.checks import as_batch
 from hallnb.shape.reconstruct import TakeShape
 
 __all__ = [
