@@ -32,6 +32,7 @@ from hallnb import data as gt
 from hallnb.data.smoother import smooth_strains
 from hallnb.kernels.manipulator import DEFAULT_MARKER_LAYOUT, MARKER_LAYOUTS
 from hallnb.kernels.rod import Rod
+from tests.data.strains import synthetic_strains
 
 
 def main() -> None:
@@ -46,7 +47,7 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     rod = Rod((0.08, 0.08, 0.08))
     lay = MARKER_LAYOUTS[args.layout]
-    q_true = gt.synthetic_strains(args.frames, 3, rng)
+    q_true = synthetic_strains(args.frames, 3, rng)
     y = rod.points(q_true, lay.s_array, lay.p_array)
     y = y + args.noise * rng.standard_normal(y.shape)
 

@@ -18,19 +18,6 @@ from hallnb.kernels.rod import (
     strain_from_relative_pose,
 )
 
-__all__ = [
-    "BASE_MAX_CONDITION",
-    "BASE_MAX_STD_DEG",
-    "BASE_MAX_STD_MM",
-    "BaseFrame",
-    "base_frame_from_bodies",
-    "base_frame_from_markers",
-    "base_frame_from_tip",
-    "markers_in_rod_frame",
-    "reference_frames",
-    "strains_from_tip",
-]
-
 
 # =============================================================================== frames
 @dataclass(frozen=True, eq=False)

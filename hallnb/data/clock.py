@@ -18,19 +18,6 @@ from hallnb.kernels.poly import poly_features
 if TYPE_CHECKING:
     from hallnb.data.takes import ProcessedTake
 
-__all__ = [
-    "CLOCK_FORMAT",
-    "DRIFT_FITTED",
-    "DRIFT_GIVEN",
-    "DRIFT_NONE",
-    "HOLDOUT_BLOCKS",
-    "HOLDOUT_DEGREE",
-    "ClockMap",
-    "drift_from_take",
-    "estimate_clock_map",
-    "read_clock_json",
-    "write_clock_json",
-]
 
 # =============================================================================== clocks
 #: :attr:`ClockMap.drift_source` of a drift fitted on the take's own window lags.

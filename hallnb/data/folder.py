@@ -23,8 +23,6 @@ from pathlib import Path
 from hallnb.errors import HallnbError, InputError
 from hallnb.kernels.manipulator import Manipulator
 
-__all__ = ["Rig", "Take", "check_rigs", "find_rigs"]
-
 #: Files every take folder holds; ``manipulator.json`` may be the rig's instead.
 TAKE_FILES = ("serial.log", "motive.csv")
 ROLES = ("train", "test")

@@ -15,8 +15,6 @@ from hallnb.data.markerfit import LABEL_UNCERTAIN
 from hallnb.data.tables import strain_sd_columns, table_sizes, table_strains
 from hallnb.kernels.rod import STRAIN_AXIS_LABELS
 
-__all__ = ["plot_alignment", "plot_labels"]
-
 
 def plot_alignment(
     clock: ClockMap,

@@ -67,15 +67,6 @@ from scipy.ndimage import median_filter
 from hallnb.errors import InputError
 from hallnb.kernels.rod import Rod
 
-__all__ = [
-    "SmoothedStrains",
-    "flicks",
-    "label_covariance",
-    "noise_levels",
-    "smooth_strains",
-    "smoothing_factor",
-]
-
 #: Median of |x| / sigma for a normal x: the median absolute deviation's factor.
 _MAD = 0.6744897501960817
 
@@ -137,7 +128,7 @@ class SmoothedStrains:
 def _jacobians(kin, q: np.ndarray, y: np.ndarray, w: np.ndarray, chunk: int = 20000):
     """``J^T J (n, d, d)``, ``J^T r (n, d)`` and ``|r|^2 (n,)`` at strains ``q (n, d)``
     for markers ``y (n, M, 3)`` with presence weights ``w (n, M)``, in chunks of frames."""
-    from hallnb.data.markerfit import _normal_equations
+    from hallnb.data.markerfit import normal_equations
 
     n, d = q.shape
     N = d // 3
@@ -151,7 +142,7 @@ def _jacobians(kin, q: np.ndarray, y: np.ndarray, w: np.ndarray, chunk: int = 20
         p, J = kin.eval(qt)
         wt = w[a:b].T  # (M, K)
         r = (np.nan_to_num(y[a:b]).transpose(1, 2, 0) - p) * wt[:, None, :]
-        H, g = _normal_equations(J * wt[:, None, None, None, :], r, kin.beyond)
+        H, g = normal_equations(J * wt[:, None, None, None, :], r, kin.beyond)
         JtJ[a:b] = H.transpose(2, 0, 1)
         Jtr[a:b] = g.T
         r2[a:b] = np.einsum("maK,maK->K", r, r)

@@ -19,18 +19,6 @@ import pandas as pd
 from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_OK
 from hallnb.errors import InputError
 
-__all__ = [
-    "TIME_COLUMN",
-    "TableArrays",
-    "field_columns",
-    "read_table",
-    "strain_columns",
-    "strain_sd_columns",
-    "table_arrays",
-    "table_sizes",
-    "table_strains",
-]
-
 #: Board time of each row (s, micros() unwrapped).
 TIME_COLUMN = "t"
 _FIELD = re.compile(r"B(\d+)_x")

@@ -37,25 +37,6 @@ from hallnb.kernels.checks import as_batch
 from hallnb.kernels.lie import inverse_se3
 from hallnb.kernels.manipulator import Manipulator
 
-__all__ = [
-    "BODY_SCALE_WARN",
-    "MARKER_SCALE_WARN",
-    "MAX_HOLDOUT_MISFIT",
-    "MIN_CLOCK_CORRELATION",
-    "MIN_HOLDOUT_S",
-    "MIN_SESSION_S",
-    "SCALE_REFUSE",
-    "WARN_CLOCK_CORRELATION",
-    "WARN_HOLDOUT_MISFIT",
-    "BoardSession",
-    "ProcessedTake",
-    "ground_truth_frame",
-    "process_rig_takes",
-    "process_take",
-    "resample",
-    "training_table",
-]
-
 
 def resample(
     t_target: np.ndarray,

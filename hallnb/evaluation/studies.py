@@ -240,7 +240,7 @@ def conditioning_summary(cond: pd.DataFrame) -> pd.DataFrame:
     Parameters
     ----------
     cond : pandas.DataFrame
-        :func:`hallnb.data.markerfit.conditioning_table`: per layout, segment and axis.
+        :func:`hallnb.data.layout.conditioning_table`: per layout, segment and axis.
 
     Returns
     -------

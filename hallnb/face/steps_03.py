@@ -3,7 +3,7 @@
 Wiring only (ARCHITECTURE.md): the takes are processed by
 :func:`hallnb.face.pipeline.ground_truth`; these gather per take what the ground-truth
 stage reports (the clock map, labels, the eq. (7) fit's residuals and counts) and check
-each multi-segment rig's marker layout (:func:`hallnb.data.markerfit.check_marker_layout`).
+each multi-segment rig's marker layout (:func:`hallnb.data.layout.check_marker_layout`).
 """
 
 from __future__ import annotations
@@ -67,9 +67,9 @@ def layout_checks(rigs: list[Rig], *, quick: bool = True, seed: int = 0) -> dict
     Returns
     -------
     dict
-        Rig name -> :func:`hallnb.data.markerfit.check_marker_layout`'s ``LayoutCheck``.
+        Rig name -> :func:`hallnb.data.layout.check_marker_layout`'s ``LayoutCheck``.
     """
-    from hallnb.data.markerfit import check_marker_layout
+    from hallnb.data.layout import check_marker_layout
 
     checks = {}
     for rig in rigs:

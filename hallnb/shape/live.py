@@ -54,15 +54,6 @@ from hallnb.rig.board.protocol import (
     parse_data_spans,
 )
 
-__all__ = [
-    "LiveBatch",
-    "LiveEstimator",
-    "LiveFrame",
-    "LiveState",
-    "LiveStream",
-]
-
-
 # ============================================================================ estimator
 #: Lines per block when parsing a recorded take (bounds the temporary arrays).
 _BLOCK = 16384

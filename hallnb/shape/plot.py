@@ -25,15 +25,6 @@ from hallnb.errors import InputError
 from hallnb.kernels.checks import as_batch
 from hallnb.shape.reconstruct import TakeShape
 
-__all__ = [
-    "animate_take",
-    "live_figure",
-    "plot_marker_errors",
-    "plot_snapshots",
-    "scrub_figure",
-    "update_scrub_figure",
-]
-
 _MM = 1e3
 
 

@@ -42,22 +42,6 @@ from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 from hallnb.kernels.rod import Rod
 from hallnb.paper import TABLE3, THREE_SEGMENT, TIP_ERROR
 
-__all__ = [
-    "MODE_LABELS",
-    "TABLE3_KEYS",
-    "Reconstruction",
-    "TakeShape",
-    "marker_distances",
-    "marker_error_summary",
-    "marker_errors",
-    "marker_positions",
-    "reconstruct",
-    "table_iii",
-    "takes_table_iii",
-    "tip_error_summary",
-    "tip_errors",
-]
-
 _MM = 1e3
 
 #: The paper's Table III row -> its results key (``table3.<key>``).

@@ -10,6 +10,7 @@ import pandas as pd
 import pytest
 
 from hallnb import data as gt
+from hallnb.data.clock import DRIFT_FITTED, DRIFT_GIVEN, DRIFT_NONE
 from hallnb.data.folder import find_rigs
 from hallnb.errors import InputError
 from hallnb.evaluation import groundtruth as ge
@@ -63,7 +64,7 @@ def test_short_takes_use_the_drift_of_the_longest(rigs, ppm):
     folders, done, *_ = rigs[ppm]
     assert list(done) == ["train-180", "twist-120", "twist-60"]  # the rig's takes, in order
     long = done["train-180"].clock
-    assert long.drift_source == gt.DRIFT_FITTED
+    assert long.drift_source == DRIFT_FITTED
     assert long.drift_ppm == pytest.approx(-ppm, abs=3.0)  # the board runs fast: map drift < 0
     for key, name in (("60", "twist-60"), ("120", "twist-120")):
         res = done[name]
@@ -80,7 +81,7 @@ def test_without_the_prior_a_short_take_is_worse(rigs, ppm):
     folders, done, *_ = rigs[ppm]
     truth = load_truth(folders["60"])
     alone = gt.process_take(folders["60"])
-    assert alone.clock.drift_source == gt.DRIFT_NONE and alone.clock.drift == 0.0
+    assert alone.clock.drift_source == DRIFT_NONE and alone.clock.drift == 0.0
     e_alone = ge.clock_error(alone.clock, truth)
     e_prior = ge.clock_error(done["twist-60"].clock, truth)
     assert e_alone["error_max_ms"] > CLOCK_TOL_MS > e_prior["error_max_ms"], (e_alone, e_prior)
@@ -91,7 +92,7 @@ def test_without_the_prior_a_short_take_is_worse(rigs, ppm):
     unfitted = gt.process_take(folders["120"], clock_options={"fit_drift": False})
     e_unfit = ge.clock_error(unfitted.clock, truth)
     e_prior = ge.clock_error(done["twist-120"].clock, truth)
-    assert unfitted.clock.drift_source == gt.DRIFT_NONE
+    assert unfitted.clock.drift_source == DRIFT_NONE
     assert e_unfit["error_max_ms"] > 2 * CLOCK_TOL_MS > 2 * e_prior["error_max_ms"]
     assert e_unfit["error_mean_ms"] > CLOCK_TOL_MS > e_prior["error_mean_ms"]
     # fit_drift=False with the prior: the prior, the offset of this take
@@ -106,12 +107,12 @@ def test_a_take_whose_own_drift_differs_keeps_it(rigs):
     # a prior of the wrong sign: the 120 s take's own slope is significant and differs
     folders, *_ = rigs[100.0]
     res = gt.process_take(folders["120"], drift_ppm=+100.0, drift_from="another board")
-    assert res.clock.drift_source == gt.DRIFT_FITTED
+    assert res.clock.drift_source == DRIFT_FITTED
     assert res.clock.drift_ppm == pytest.approx(-100.0, abs=10.0)
     assert np.isfinite(res.clock.drift_se) and res.clock.drift_se > 0
     # a short take cannot tell: it takes the prior
     res60 = gt.process_take(folders["60"], drift_ppm=+100.0)
-    assert res60.clock.drift_source == gt.DRIFT_GIVEN
+    assert res60.clock.drift_source == DRIFT_GIVEN
     assert res60.clock.drift_ppm == pytest.approx(100.0, rel=ROUND_OFF)
 
 
@@ -171,7 +172,7 @@ def test_clock_json_round_trip(rigs):
     assert doc["drift_ppm"] == pytest.approx(1e6 * c.drift)
     # a hand-made map of a ProcessedTake gets its first line from the table
     p2 = gt.write_clock_json(gt.ClockMap(c.offset, c.drift), clock_dir.parent / "given.json")
-    assert gt.read_clock_json(p2).drift_source == gt.DRIFT_GIVEN
+    assert gt.read_clock_json(p2).drift_source == DRIFT_GIVEN
 
 
 def test_clock_json_errors_name_the_file_and_field(tmp_path, rigs):
@@ -206,7 +207,7 @@ def test_notebook_03_writes_each_takes_clock_map_and_ground_truth(rigs, capsys):
         assert (o.processed / f"{take.name}.parquet").is_file()
     c_train = gt.read_clock_json(clock_dir / "train-180.json")
     c_test = gt.read_clock_json(clock_dir / "twist-60.json")
-    assert c_train.drift_source == gt.DRIFT_FITTED
+    assert c_train.drift_source == DRIFT_FITTED
     assert c_test.drift_source == "from take train-180"
     assert c_test.drift == pytest.approx(c_train.drift, rel=ROUND_OFF)
     assert ge.clock_error(c_test, load_truth(folders["60"]))["error_max_ms"] < CLOCK_TOL_MS

@@ -9,12 +9,15 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from hallnb import data as gt
+from hallnb.data.layout import marker_conditioning
+from hallnb.data.markerfit import FIT_AT_BOUND, FIT_OK, FIT_TOO_FEW_MARKERS
 from hallnb.errors import InputError
 from hallnb.kernels.lanes import MarkerKinematics
 from hallnb.kernels.lie import exp_se3, inverse_se3
 from hallnb.kernels.manipulator import MARKER_LAYOUTS, Manipulator
 from hallnb.kernels.rod import Rod, screw_strain
 from tests.conftest import CLOSE, ROUND_OFF, TIGHT
+from tests.data.strains import synthetic_strains
 
 ROD3 = Rod((0.08, 0.08, 0.08))
 SPREAD = MARKER_LAYOUTS["spread"]
@@ -32,7 +35,7 @@ def _random_pose(rng, scale=0.5):
 def take3():
     """A seeded synthetic three-segment take: smooth strains, markers from Rod.points."""
     rng = np.random.default_rng(7)
-    q = gt.synthetic_strains(600, 3, rng)
+    q = synthetic_strains(600, 3, rng)
     y = ROD3.points(q, SPREAD.s_array, SPREAD.p_array)
     noise = NOISE * rng.standard_normal(y.shape)
     return q, y, noise
@@ -117,7 +120,7 @@ def test_eq7_noise_degrades_gracefully_and_meets_the_cramer_rao_bound(take3):
     # the marker residuals are of the size of the noise
     assert 0.5 * NOISE < np.sqrt(np.nanmean(fit.residual**2)) < 2.0 * NOISE
     # the bound from the fit equals the one from marker_conditioning
-    _, crb = gt.marker_conditioning(ROD3, SPREAD, fit.q[:20], NOISE)
+    _, crb = marker_conditioning(ROD3, SPREAD, fit.q[:20], NOISE)
     assert np.allclose(crb, fit.crb_std(NOISE)[:20], rtol=1e-3)
     # half the noise, about half the error
     fit2 = gt.fit_strains(y + 0.5 * noise, ROD3, SPREAD)
@@ -158,9 +161,9 @@ def test_missing_markers(take3):
     fit = gt.fit_strains(ym, ROD3, SPREAD)
     assert fit.counts["too_few_markers"] == 10
     assert fit.counts["frames_with_missing_markers"] == 60
-    assert np.all(fit.status[200:210] == gt.FIT_TOO_FEW_MARKERS)
+    assert np.all(fit.status[200:210] == FIT_TOO_FEW_MARKERS)
     assert np.isnan(fit.q[200:210]).all() and np.isnan(fit.residual[200:210]).all()
-    assert np.all(fit.status[100:150] == gt.FIT_OK)
+    assert np.all(fit.status[100:150] == FIT_OK)
     assert np.isnan(fit.residual[100:150, 2]).all()
     err = np.abs(fit.q[100:150] - q[100:150])
     assert np.all(np.isfinite(err)) and np.median(err) < 1.0
@@ -198,11 +201,11 @@ def test_bounded_fit_inside_equals_unbounded_and_flags_the_bound(take3):
     outside = np.any(np.abs(free.q.reshape(len(q), -1)) > b, axis=1)
     assert 0.05 < outside.mean() < 0.95
     # where the unbounded optimum lies inside the box, the bounded fit finds it
-    inside = ~outside & (fit.status == gt.FIT_OK)
+    inside = ~outside & (fit.status == FIT_OK)
     assert inside.sum() > 0.9 * (~outside).sum()
     assert np.allclose(fit.q[inside], free.q[inside], atol=1e-6)
     # where it lies outside, the box's optimum is on its surface: flagged, no strain
-    assert np.all(fit.status[outside] == gt.FIT_AT_BOUND)
+    assert np.all(fit.status[outside] == FIT_AT_BOUND)
     assert np.isnan(fit.q[outside]).all() and np.isnan(fit.cost[outside]).all()
     assert fit.counts["at_bound"] == int(outside.sum())
     # the box's optimum is the one of scipy's bounded trust-region fit
@@ -232,14 +235,14 @@ def test_eq7_has_curled_minima_beyond_the_default_bound():
     q0 = np.zeros((3, 3))
     q0[2] = [-180.0, -39.0, 107.0]
     free = gt.fit_strains(y, ROD3, SPREAD, q0=q0)
-    assert free.status[0] == gt.FIT_OK
+    assert free.status[0] == FIT_OK
     assert np.abs(free.q[0, 2]).max() > 2 * np.pi / 0.08  # a local minimum, curled
     assert free.cost[0] > 1e-6  # m^2: not the straight rod (cost 0)
     bound = Manipulator.three_segment(markers="spread").strain_bound
     assert np.allclose(bound, np.pi / 0.08)
     fit = gt.fit_strains(y, ROD3, SPREAD, q0=np.clip(q0, -bound, bound), bound=bound)
-    assert fit.status[0] in (gt.FIT_OK, gt.FIT_AT_BOUND)
-    if fit.status[0] == gt.FIT_OK:
+    assert fit.status[0] in (FIT_OK, FIT_AT_BOUND)
+    if fit.status[0] == FIT_OK:
         assert np.abs(fit.q[0]).max() < np.pi / 0.08
 
 
@@ -351,8 +354,8 @@ def test_eq7_converges_with_model_error():
     three): the residual stays far above the noise, yet every frame converges (relative
     tests) to the per-frame optimum of scipy, started from the previous frame."""
     rng = np.random.default_rng(11)
-    q3 = gt.synthetic_strains(300, 3, rng)
-    q6 = np.repeat(q3, 2, axis=1) + 0.8 * gt.synthetic_strains(300, 6, rng)
+    q3 = synthetic_strains(300, 3, rng)
+    q6 = np.repeat(q3, 2, axis=1) + 0.8 * synthetic_strains(300, 6, rng)
     fine = Rod((0.04,) * 6)
     y = fine.points(q6, SPREAD.s_array, SPREAD.p_array) + NOISE * rng.standard_normal((300, 5, 3))
     fit = gt.fit_strains(y, ROD3, SPREAD)

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from hallnb import data as gt
+from hallnb.data.baseframe import BASE_MAX_CONDITION, reference_frames
 from hallnb.data.tables import table_strains
+from hallnb.data.takes import MIN_CLOCK_CORRELATION, WARN_CLOCK_CORRELATION
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.evaluation import groundtruth as ge
 from hallnb.kernels.manipulator import Manipulator
@@ -76,9 +78,9 @@ def test_reference_pose_detection():
     rng = np.random.default_rng(0)
     x = 1e-4 * rng.standard_normal((300, 2, 3))
     x[120:] += np.linspace(0, 0.02, 180)[:, None, None]  # moves from frame 120
-    k = gt.reference_frames(x)
+    k = reference_frames(x)
     assert 110 <= k <= 125
-    assert gt.reference_frames(x, max_frames=50) == 50
+    assert reference_frames(x, max_frames=50) == 50
 
 
 def test_no_interpolation_across_occlusion(take1, processed1, tmp_path):
@@ -155,7 +157,7 @@ def test_reference_pose_detection_with_realistic_marker_noise():
     rng = np.random.default_rng(1)
     x = 3e-4 * rng.standard_normal((600, 5, 3))
     x[300:] += np.linspace(0, 0.03, 300)[:, None, None]
-    k = gt.reference_frames(x)
+    k = reference_frames(x)
     assert 280 <= k <= 305
 
 
@@ -203,13 +205,13 @@ def test_serial_log_of_another_take_is_refused(tmp_path):
         shutil.copy(a / name, mixed / name)
     shutil.copy(b / "serial.log", mixed / "serial.log")
     right = gt.process_take(a)  # no warning (warnings are errors here)
-    assert right.clock.correlation > gt.WARN_CLOCK_CORRELATION
+    assert right.clock.correlation > WARN_CLOCK_CORRELATION
     pattern = r"mixed/serial.log and .*mixed/motive.csv: .*got 0\.\d{3}\).*force=True"
     with pytest.raises(InputError, match=pattern):
         gt.process_take(mixed)
     with pytest.warns(HallnbWarning, match=r"got 0\.\d{3}\).*Processed anyway"):
         forced = gt.process_take(mixed, force=True)
-    assert forced.clock.correlation < gt.MIN_CLOCK_CORRELATION < right.clock.correlation
+    assert forced.clock.correlation < MIN_CLOCK_CORRELATION < right.clock.correlation
     # thresholds of one's own: only the warnings (below 0.98, above 30 %)
     with pytest.warns(HallnbWarning, match=r"less well than usual.*other third unexplained"):
         gt.process_take(mixed, min_correlation=0.5, max_holdout_misfit=100.0)
@@ -359,7 +361,7 @@ def test_poorly_determined_base_frame_warns(tmp_path, processed1):
     # a take without deformation (the rod only turned with its clamp) shows nothing of
     # the pivots; a normal training take is well determined (processed1 gave no warning)
     cal = processed1.base_frame
-    assert not cal.poorly_determined and cal.condition < gt.BASE_MAX_CONDITION
+    assert not cal.poorly_determined and cal.condition < BASE_MAX_CONDITION
     folder = simulate(1, "rotate", 12.0, 1, 0, tmp_path / "still", progress=False)
     with pytest.warns(
         HallnbWarning, match=r"still/motive.csv: the rigid bodies' offsets .*poorly determined"

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+import hallnb.data._motive_rows as motive_rows
 import hallnb.data.mocap as mocap
 from hallnb.data.mocap import read_motive, read_motive_assets
 from hallnb.errors import HallnbWarning, MocapFormatError
@@ -292,7 +293,7 @@ def test_block_boundaries_do_not_change_the_result(tmp_path, monkeypatch):
     p = tmp_path / "big.csv"
     p.write_text("\r\n".join(head + big) + "\r\n")
     one = read_motive(p)
-    monkeypatch.setattr(mocap, "_BLOCK_BYTES", 4096)
+    monkeypatch.setattr(motive_rows, "_BLOCK_BYTES", 4096)
     many = read_motive(p)
     assert one.n_frames == 5000
     assert one.data.equals(many.data) and np.array_equal(one.frame, many.frame)
@@ -349,8 +350,8 @@ def test_frame_errors_give_the_line_across_blocks_and_blank_lines(tmp_path, monk
     body = [*big[:100], "", "", *big[100:]]
     p = tmp_path / "late_backwards.csv"
     p.write_text("\n".join(head + body) + "\n")
-    for block in (mocap._BLOCK_BYTES, 4096):
-        monkeypatch.setattr(mocap, "_BLOCK_BYTES", block)
+    for block in (motive_rows._BLOCK_BYTES, 4096):
+        monkeypatch.setattr(motive_rows, "_BLOCK_BYTES", block)
         with pytest.raises(MocapFormatError, match=rf"line {7 + 2500 + 1 + 2}: .*frame 17"):
             read_motive(p)
 
@@ -435,7 +436,7 @@ def test_cr_only_file_reads_across_blocks(tmp_path, monkeypatch):
     ref = read_motive(_fixture(RIGID))
     p = tmp_path / "cr.csv"
     p.write_bytes(_fixture(RIGID).read_bytes().replace(b"\r\n", b"\r"))
-    monkeypatch.setattr(mocap, "_BLOCK_BYTES", 4096)
+    monkeypatch.setattr(motive_rows, "_BLOCK_BYTES", 4096)
     take = read_motive(p)
     assert take.data.equals(ref.data) and np.array_equal(take.frame, ref.frame)
 
@@ -658,7 +659,7 @@ def test_an_over_long_data_line_is_refused(tmp_path, monkeypatch):
     lines = _text(ROFUNC).split("\n")
     p = tmp_path / "long_row.csv"
     p.write_text("\n".join(lines[:9]) + "\n" + "1" * 3_000_000, encoding="utf-8")
-    monkeypatch.setattr(mocap, "_BLOCK_BYTES", 4096)
+    monkeypatch.setattr(motive_rows, "_BLOCK_BYTES", 4096)
     with pytest.raises(MocapFormatError, match=r"long_row\.csv: line 10: .*longer than"):
         read_motive(p)
 
@@ -762,7 +763,7 @@ def test_the_block_checks_read_what_the_csv_module_reads(tmp_path, monkeypatch, 
     p.write_text("".join(lines), newline="")
     want = _oracle(lines)
     for block in (8 << 20, 4096, 777, 97):
-        monkeypatch.setattr(mocap, "_BLOCK_BYTES", block)
+        monkeypatch.setattr(motive_rows, "_BLOCK_BYTES", block)
         take = read_motive(p)
         got = np.column_stack([take.frame, take.data.to_numpy()])
         assert np.array_equal(np.isnan(got), np.isnan(want))
@@ -777,7 +778,7 @@ def test_the_block_checks_read_what_the_csv_module_reads(tmp_path, monkeypatch, 
         p.write_text("".join(bad), newline="")
         msgs = set()
         for block in (8 << 20, 4096, 777, 97):
-            monkeypatch.setattr(mocap, "_BLOCK_BYTES", block)
+            monkeypatch.setattr(motive_rows, "_BLOCK_BYTES", block)
             with pytest.raises(MocapFormatError) as exc:
                 read_motive(p)
             msgs.add(str(exc.value))

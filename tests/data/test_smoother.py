@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from hallnb import data as gt
+from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_NONE, LABEL_OK, LABEL_UNCERTAIN
 from hallnb.data.mocap import read_motive
 from hallnb.data.smoother import (
     _banded_solve,
@@ -23,6 +24,7 @@ from hallnb.kernels.manipulator import MARKER_LAYOUTS
 from hallnb.kernels.rod import Rod
 from hallnb.rig.sim import load_truth
 from tests.conftest import ROUND_OFF, TIGHT
+from tests.data.strains import synthetic_strains
 
 ROD3 = Rod((0.08, 0.08, 0.08))
 LAYOUT = MARKER_LAYOUTS["tip-weighted"]
@@ -37,14 +39,14 @@ def _markers(q: np.ndarray, rng: np.random.Generator, noise: float = NOISE) -> n
 
 def _held_pose(rng: np.random.Generator) -> np.ndarray:
     """One bent, twisted pose ``(3, 3)`` (rad/m) of the synthetic strains."""
-    return gt.synthetic_strains(400, 3, rng)[300]
+    return synthetic_strains(400, 3, rng)[300]
 
 
 @pytest.fixture(scope="module")
 def smooth_take():
     """A 3000-frame synthetic take (30 s at 100 Hz): truth, markers, per-frame fit."""
     rng = np.random.default_rng(2)
-    q = gt.synthetic_strains(3000, 3, rng)
+    q = synthetic_strains(3000, 3, rng)
     y = _markers(q, rng)
     return q, y, gt.fit_strains(y, ROD3, LAYOUT)
 
@@ -154,7 +156,7 @@ def test_constant_take_is_smoothed_below_the_per_frame_bound(constant_take):
     np.testing.assert_allclose(rms_pf, crb, rtol=0.15)
     # the motion prior averages the noise over many frames (measured: 0.12-0.24 of it)
     assert np.all(rms_sm < 0.35 * rms_pf), rms_sm / rms_pf
-    assert np.all(np.isin(sm.status, (gt.LABEL_OK, gt.LABEL_UNCERTAIN)))
+    assert np.all(np.isin(sm.status, (LABEL_OK, LABEL_UNCERTAIN)))
     assert sm.counts["none"] == 0 and sm.counts["bridged"] == 0
 
 
@@ -165,7 +167,7 @@ def test_noise_only_take_flags_almost_no_label(constant_take):
     sm = smooth_strains(y, ROD3, LAYOUT, fit, marker_sigma=NOISE)
     # (the model-error term once read the residual's scatter as model error and flagged
     # 28-34% of such a take; the running median of the misfit over every frame reads 0)
-    assert np.mean(sm.status == gt.LABEL_UNCERTAIN) < 0.05
+    assert np.mean(sm.status == LABEL_UNCERTAIN) < 0.05
 
 
 # ------------------------------------------------------------------ a flick
@@ -201,7 +203,7 @@ def test_run_of_wrong_minima_is_bridged(smooth_take):
     # the markers agree with the truth: relinearising at the smooth path finds it
     assert np.max(np.abs(sm.q[run] - q[run])) < 1.0
     assert sm.counts["changed_gt_5"] >= 20
-    assert np.all(np.isin(sm.status[run], (gt.LABEL_OK, gt.LABEL_UNCERTAIN)))
+    assert np.all(np.isin(sm.status[run], (LABEL_OK, LABEL_UNCERTAIN)))
 
 
 # ------------------------------------------------------------------ occlusion
@@ -209,11 +211,11 @@ def test_short_gap_is_bridged_and_long_gap_has_no_label(gap_take):
     q, y, fit = gap_take
     sm = smooth_strains(y, ROD3, LAYOUT, fit)
     short = slice(1000, 1005)
-    assert np.all(sm.status[short] == gt.LABEL_BRIDGED)
+    assert np.all(sm.status[short] == LABEL_BRIDGED)
     assert np.all(np.isfinite(sm.q[short]))
     assert np.max(np.abs(sm.q[short] - q[short])) < 1.0
     middle = slice(2050, 2150)
-    assert np.all(sm.status[middle] == gt.LABEL_NONE)
+    assert np.all(sm.status[middle] == LABEL_NONE)
     assert np.all(np.isnan(sm.q[middle])) and np.all(np.isnan(sm.sd[middle]))
     assert sm.counts["none"] >= 100 and sm.counts["bridged"] >= 5
 
@@ -225,7 +227,7 @@ def test_bridged_label_is_less_certain_than_its_neighbours(gap_take):
     # v tau_a^3 tau_b^3 / (2 (tau_a^3 + tau_b^3)) over the gap, so never below theirs
     # (combining the neighbours as independent measurements gave frame 1002 0.71-0.92 of
     # frame 998's standard deviation on eight of the nine strains)
-    assert np.all(sm.status[1000:1005] == gt.LABEL_BRIDGED)
+    assert np.all(sm.status[1000:1005] == LABEL_BRIDGED)
     assert np.all(sm.sd[1002] >= np.minimum(sm.sd[999], sm.sd[1005]))
 
 
@@ -236,8 +238,8 @@ def test_per_frame_only_keeps_the_per_frame_fit(gap_take):
     fitted = np.all(np.isfinite(fit.q.reshape(n, -1)), axis=1)
     assert (~fitted).sum() == 205  # both gaps
     np.testing.assert_array_equal(sm.q[fitted], fit.q[fitted])
-    assert not np.any(sm.status == gt.LABEL_BRIDGED)
-    assert np.all(sm.status[~fitted] == gt.LABEL_NONE)
+    assert not np.any(sm.status == LABEL_BRIDGED)
+    assert np.all(sm.status[~fitted] == LABEL_NONE)
     assert np.all(np.isnan(sm.q[~fitted]))
     assert sm.counts["iterations"] == 0
 
@@ -266,15 +268,15 @@ def test_process_take_writes_label_sd_and_status(sim3):
             assert f"q{i}_{a}_sd" in tab.columns
     status = tab["label_status"].to_numpy()
     assert set(np.unique(status)) <= {
-        gt.LABEL_OK,
-        gt.LABEL_UNCERTAIN,
-        gt.LABEL_BRIDGED,
-        gt.LABEL_NONE,
+        LABEL_OK,
+        LABEL_UNCERTAIN,
+        LABEL_BRIDGED,
+        LABEL_NONE,
     }
-    expect_ok = tab["truth_ok"].to_numpy() & np.isin(status, (gt.LABEL_OK, gt.LABEL_BRIDGED))
+    expect_ok = tab["truth_ok"].to_numpy() & np.isin(status, (LABEL_OK, LABEL_BRIDGED))
     np.testing.assert_array_equal(tab["label_ok"].to_numpy(), expect_ok)
     q = table_strains(tab)
-    none = status == gt.LABEL_NONE
+    none = status == LABEL_NONE
     assert np.all(np.isnan(q[none]))
     assert np.all(np.isfinite(_table_sd(tab)[~none]))
     # the label standard deviation covers the error against the truth about as a
@@ -300,7 +302,7 @@ def test_process_take_per_frame_ground_truth(sim3):
     expect, _ = gt.resample(tq, mo.time, pf.fit.q)
     q = table_strains(pf.table)
     np.testing.assert_allclose(q, expect, rtol=0, atol=ROUND_OFF)
-    assert not np.any(pf.table["label_status"] == gt.LABEL_BRIDGED)
+    assert not np.any(pf.table["label_status"] == LABEL_BRIDGED)
     # and it is not the smoothed ground truth
     q_s = table_strains(res.table)
     both = np.isfinite(q) & np.isfinite(q_s)
@@ -315,7 +317,7 @@ def test_process_take_refuses_an_unknown_ground_truth(sim3):
 
 def test_a_take_too_short_to_smooth_says_so():
     rng = np.random.default_rng(5)
-    q = gt.synthetic_strains(12, 3, rng)
+    q = synthetic_strains(12, 3, rng)
     y = ROD3.points(q, LAYOUT.s_array, LAYOUT.p_array) + NOISE * rng.standard_normal((12, 5, 3))
     with pytest.raises(InputError, match=r"too short for the smoothed ground truth.*got 12 of 12"):
         smooth_strains(y, ROD3, LAYOUT)

@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hallnb.data import DRIFT_NONE
+from hallnb.data.clock import DRIFT_NONE
 from hallnb.data.markerfit import LABEL_UNCERTAIN
 from hallnb.data.plot import plot_alignment, plot_labels
 from hallnb.evaluation import groundtruth as ge
