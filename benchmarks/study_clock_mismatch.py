@@ -37,8 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hallnb.data import clock as C
-from hallnb.data import takes as T
+from hallnb.data import _lags as C
+from hallnb.data import _take_strains as T
+from hallnb.data import sessions as S
 from hallnb.data.mocap import read_motive
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.rig.board.reader import read_capture
@@ -160,7 +161,7 @@ def _one(out: Path, seg, program, secs, serial_seed, motive: str, m, b) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
-            cm = T._estimate_take_clock(man, st, ts, B, mo.time, 60.0, None, None, None)
+            cm = S._estimate_take_clock(man, st, ts, B, mo.time, 60.0, None, None, None)
         except Exception as exc:
             rec = {"error": f"{type(exc).__name__}: {exc}"}
         else:

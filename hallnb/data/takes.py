@@ -2,39 +2,41 @@
 
 from __future__ import annotations
 
-import itertools
-import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.spatial.transform import Rotation
 
-from hallnb.data.baseframe import (
-    BASE_MAX_CONDITION,
-    BASE_MAX_STD_DEG,
-    BASE_MAX_STD_MM,
-    BaseFrame,
-    _finite_poses,
-    base_frame_from_bodies,
-    base_frame_from_markers,
-    markers_in_rod_frame,
-    reference_frames,
-    strains_from_tip,
+from hallnb.data._take_strains import (
+    _base_poses,
+    _marker_strains,
+    _MocapStrains,
+    _tip_body_strains,
 )
-from hallnb.data.clock import DRIFT_FITTED, ClockMap, estimate_clock_map, write_clock_json
+from hallnb.data.baseframe import BaseFrame
+from hallnb.data.clock import DRIFT_FITTED, ClockMap, write_clock_json
 from hallnb.data.markerfit import (
     LABEL_BRIDGED,
     LABEL_NONE,
     LABEL_OK,
     LABEL_UNCERTAIN,
     MarkerFit,
-    fit_strains,
 )
-from hallnb.errors import HallnbWarning, InputError, ProtocolError
+from hallnb.data.sessions import (
+    MAX_HOLDOUT_MISFIT,
+    MIN_CLOCK_CORRELATION,
+    BoardSession,
+    _align_sessions,
+    _board_sessions,
+    _check_correlation,
+    _checked_min_correlation,
+    _estimate_take_clock,
+    _session_of_rows,
+    _session_times,
+)
+from hallnb.errors import InputError, ProtocolError
 from hallnb.kernels.checks import as_batch
-from hallnb.kernels.lie import inverse_se3
 from hallnb.kernels.manipulator import Manipulator
 
 
@@ -194,8 +196,8 @@ class ProcessedTake:
         of marker takes (``ground_truth="per-frame"``: its per-frame form), else None.
     sessions : tuple of BoardSession
         The board sessions of ``serial.log`` (one, unless the board was reset during the
-        take; :class:`BoardSession`): where each starts, its clock map (None for one too
-        short to align, whose samples are left out of the table).
+        take; :class:`~hallnb.data.sessions.BoardSession`): where each starts, its clock
+        map (None for one too short to align, whose samples are left out of the table).
     """
 
     table: pd.DataFrame
@@ -204,7 +206,7 @@ class ProcessedTake:
     fit: MarkerFit | None
     counts: dict
     smoothed: object | None = None
-    sessions: tuple = ()
+    sessions: tuple[BoardSession, ...] = ()
 
     def summary(self) -> dict:
         """What the take's ground truth holds, in one row.
@@ -233,148 +235,9 @@ class ProcessedTake:
         }
 
 
-@dataclass(frozen=True, eq=False)
-class BoardSession:
-    """The sensor lines between two resets of the board (``serial.log``, docs/data.md).
-
-    A reset (a second banner, or ``seq`` running backwards) restarts the board's
-    ``seq`` and ``micros()``, so each session has its own clock map to Motive's.
-
-    Attributes
-    ----------
-    rows : (k,) int array
-        The session's frames in the capture (``read_capture``'s order).
-    line : int or None
-        The 1-based line of ``serial.log`` where the reset that starts it is (its banner;
-        its first data line after a reset without one); None for the first session.
-    span_s : float
-        Board time from its first line to its last (s).
-    clock : ClockMap or None
-        Its clock map; None where it is too short to align (:data:`MIN_SESSION_S`).
-    """
-
-    rows: np.ndarray
-    line: int | None
-    span_s: float
-    clock: ClockMap | None = None
-
-    def where(self) -> str:
-        """``"board reset at line N"`` (or ``"the first board session"``).
-
-        Returns
-        -------
-        str
-        """
-        return (
-            "the first board session" if self.line is None else f"board reset at line {self.line}"
-        )
-
-
-#: Shortest board session (s) that :func:`process_take` aligns on its own after a reset;
-#: a shorter one is left out of the table with a warning.
-MIN_SESSION_S = 10.0
-
-
 def _nearest(t_src: np.ndarray, t: np.ndarray) -> np.ndarray:
     i = np.clip(np.searchsorted(t_src, t), 1, t_src.size - 1)
     return np.where(np.abs(t - t_src[i - 1]) <= np.abs(t_src[i] - t), i - 1, i)
-
-
-#: Below this correlation of the field with its model in the tracked strains
-#: (:attr:`ClockMap.correlation`) :func:`process_take` refuses a take unless forced.
-MIN_CLOCK_CORRELATION = 0.95
-#: Below this correlation :func:`process_take` warns (docs/groundtruth.md).
-WARN_CLOCK_CORRELATION = 0.98
-#: Above this hold-out misfit of the field model (:attr:`ClockMap.holdout_misfit`)
-#: :func:`process_take` refuses a take unless forced: its ``serial.log`` and ``motive.csv``
-#: are not of the same take (docs/groundtruth.md, measured on the simulator).
-MAX_HOLDOUT_MISFIT = 0.5
-#: Above this hold-out misfit :func:`process_take` warns.
-WARN_HOLDOUT_MISFIT = 0.3
-#: The hold-out misfit is checked on takes (board sessions) whose sensor lines and mocap
-#: frames both span at least this long (s); on shorter ones a take's own files fail it
-#: too (docs/groundtruth.md).
-MIN_HOLDOUT_S = 10.0
-#: The largest hold-out misfit of a take's own files measured on the simulator, and the
-#: smallest of the files of two takes whose motions are not alike (docs/groundtruth.md),
-#: quoted in the messages.
-RIGHT_HOLDOUT_MAX = 0.22
-WRONG_HOLDOUT_MIN = 0.57
-
-
-def _check_correlation(
-    clock: ClockMap,
-    serial: Path,
-    motive: Path,
-    min_correlation: float,
-    force: bool,
-    session: str = "",
-    max_holdout: float | None = None,
-    span_s: float = np.inf,
-) -> None:
-    """Refuse (or, forced, warn about) a take whose field does not follow its strains, or
-    whose field model does not carry over from one part of the take to another (the two
-    files are not of the same take); warn where either is short of the usual."""
-    r, h = clock.correlation, clock.holdout_misfit
-    if span_s < MIN_HOLDOUT_S:  # too short for the test: a take's own files fail it too
-        h = float("nan")
-    h_max = MAX_HOLDOUT_MISFIT if max_holdout is None else max_holdout
-    refuse, warn = [], []
-    if np.isfinite(r) and r < min_correlation:
-        refuse.append(
-            f"the field does not follow the tracked strains (expected a correlation of at "
-            f"least {min_correlation:g} of the field with its model in the strains at the "
-            f"clock map, got {r:.3f})"
-        )
-    elif np.isfinite(r) and r < WARN_CLOCK_CORRELATION:
-        warn.append(
-            f"the field follows the tracked strains less well than usual (correlation "
-            f"{r:.3f}, below {WARN_CLOCK_CORRELATION:g})"
-        )
-    holdout = (
-        f"an affine model of the field in the tracked strains, fitted on two thirds of the "
-        f"take, leaves {h:.0%} of the field's variance in the other third unexplained"
-    )
-    if np.isfinite(h) and h > h_max:
-        refuse.append(
-            f"{holdout} (expected at most {h_max:.0%}; on the simulator a take's own files "
-            f"leave at most {RIGHT_HOLDOUT_MAX:.0%}, the files of two takes {WRONG_HOLDOUT_MIN:.0%}"
-            " or more unless their motions are alike; docs/groundtruth.md)"
-        )
-    elif np.isfinite(h) and h > min(WARN_HOLDOUT_MISFIT, h_max):
-        warn.append(f"{holdout} (usually at most {WARN_HOLDOUT_MISFIT:.0%})")
-    if not refuse and not warn:
-        return
-    head = f"{serial}{session} and {motive}: "
-    if refuse:
-        what = head + "; ".join(refuse + warn) + ": are they of the same take?"
-        if not force:
-            raise InputError(f"{what} process_take(..., force=True) processes it anyway")
-        what += " Processed anyway (force=True)."
-    else:
-        what = head + "; ".join(warn) + "; check that they are of the same take"
-    warnings.warn(what, HallnbWarning, stacklevel=3)
-
-
-def _warn_poor_base_frame(frame: BaseFrame, motive: Path) -> None:
-    """Warn about a take whose body offsets its motion does not determine."""
-    if not frame.poorly_determined:
-        return
-    sd = np.concatenate([v for _, v in sorted(frame.offset_std.items())])
-    rot = float(np.nanmax(np.concatenate([sd[:3], sd[6:9], [0.0]])))
-    piv = float(np.nanmax(np.concatenate([sd[3:6], sd[9:12], [0.0]])))
-    warnings.warn(
-        f"{motive}: the rigid bodies' offsets from the rod are poorly determined by this "
-        f"take (expected standard deviations up to {BASE_MAX_STD_DEG:g} deg and "
-        f"{BASE_MAX_STD_MM:g} mm and a condition number up to {BASE_MAX_CONDITION:g}, "
-        f"got {rot:.3g} deg, {piv:.3g} mm and {frame.condition:.3g} from "
-        f"{frame.n_motion_frames} frames of motion): the take bends the rod too little or "
-        "in too few directions, so the tip position (and, with a large rotation "
-        "uncertainty, the strains) may be off; give the offsets in manipulator.json "
-        "(rigid_bodies, docs/data.md) or estimate them from a take that bends the rod every way",
-        HallnbWarning,
-        stacklevel=3,
-    )
 
 
 def _no_data_line(cap) -> ProtocolError:
@@ -448,9 +311,9 @@ def process_take(
     :data:`WARN_CLOCK_CORRELATION` (0.98), above :data:`WARN_HOLDOUT_MISFIT` (0.3), or
     forced, a :class:`~hallnb.errors.HallnbWarning` is given. A ``clock`` passed in is not
     checked. A board reset splits ``serial.log`` into sessions aligned and checked one by
-    one (:class:`BoardSession`, docs/groundtruth.md); the take's lengths are checked
-    against the rig's first (bodies or markers at rest against ``manipulator.json``;
-    beyond a factor of 5 refused unless ``force``).
+    one (:class:`~hallnb.data.sessions.BoardSession`, docs/groundtruth.md); the take's
+    lengths are checked against the rig's first (bodies or markers at rest against
+    ``manipulator.json``; beyond a factor of 5 refused unless ``force``).
 
     ``drift_ppm`` (and ``drift_from``, the name of the take it was found on) is the board's
     clock drift from a longer take of the same rig, for a take too short to measure its own
@@ -612,369 +475,6 @@ def _check_sensor_samples(cap, B: np.ndarray, serial: Path) -> None:
             f"0x10 of the status byte, SPEC section 4: {int(err.sum())} lines) or has no "
             "field: no sample has a field to label; check the sensors' wiring and settings"
         )
-
-
-def _board_sessions(cap, t_board: np.ndarray, serial: Path) -> list[BoardSession]:
-    """The capture cut at every board reset (``cap.segment`` changes), each session with
-    the line of ``serial.log`` where its reset is."""
-    seg = np.asarray(cap.segment)
-    n = seg.size
-    starts = np.flatnonzero(np.diff(seg) != 0) + 1 if n else np.zeros(0, int)
-    bounds = [0, *starts.tolist(), n]
-    lines = _reset_lines(cap, starts, serial) if starts.size else []
-    out = []
-    for i, (a, b) in enumerate(itertools.pairwise(bounds)):
-        span = float(t_board[b - 1] - t_board[a]) if b > a else 0.0
-        out.append(BoardSession(np.arange(a, b), None if i == 0 else lines[i - 1], span))
-    return out
-
-
-def _reset_lines(cap, starts: np.ndarray, serial: Path) -> list[int | None]:
-    """The 1-based line of ``serial.log`` of each reset before the frames ``starts``: the
-    last banner between the previous session's first line and the session's first data
-    line, or that data line itself (a reset whose banner was lost)."""
-    data = serial.read_bytes()
-    out: list[int | None] = []
-    pos = 0
-    for k in starts:
-        # the first frame of a session: seq and t_us as printed (unwrapping starts there)
-        at = data.find(b"$%d,%d," % (int(cap.seq[k]), int(cap.t_us[k])), pos)
-        if at < 0:
-            out.append(None)
-            continue
-        banner = data.rfind(b"# hallnb-fw", pos, at)
-        mark = banner if banner >= 0 else at
-        out.append(data.count(b"\n", 0, mark) + 1)
-        pos = at + 1
-    return out
-
-
-def _align_sessions(
-    man: Manipulator,
-    st: _MocapStrains,
-    t_board: np.ndarray,
-    B: np.ndarray,
-    t_mocap: np.ndarray,
-    sessions: list[BoardSession],
-    clock_args: tuple,
-    limits: tuple[float, float],
-    force: bool,
-    serial: Path,
-    motive: Path,
-) -> list[BoardSession]:
-    """Each board session's own clock map (docs/groundtruth.md, "Board resets"): sessions
-    of :data:`MIN_SESSION_S` or more are aligned on the mocap frames from where the
-    previous one ended; shorter ones are left out with a warning."""
-    done = []
-    lower = float(t_mocap[0])  # no session starts before the previous one ended
-    for s in sessions:
-        if s.span_s < MIN_SESSION_S:
-            warnings.warn(
-                f"{serial}: {s.where() if s.line is not None else 'before the first reset'}: "
-                f"the {s.span_s:.1f} s of sensor lines of this board session "
-                f"({s.rows.size} samples) are too short to align on their own (at least "
-                f"{MIN_SESSION_S:g} s) and are left out of the table",
-                HallnbWarning,
-                stacklevel=3,
-            )
-            done.append(s)
-            lower += s.span_s
-            continue
-        m0 = int(np.searchsorted(t_mocap, lower - 1.0))
-        if t_mocap.size - m0 < 10:
-            raise InputError(
-                f"{serial}: {s.where()}: {motive} ends before this board session starts"
-            )
-        sub = replace(st, q=st.q[m0:], motion=st.motion[m0:])
-        ts = t_board[s.rows]
-        cm = _estimate_take_clock(man, sub, ts, B[s.rows], t_mocap[m0:], *clock_args)
-        label = f" ({s.where()}, board session {len(done) + 1} of {len(sessions)})"
-        span = min(s.span_s, float(np.ptp(t_mocap)))
-        _check_correlation(cm, serial, motive, limits[0], force, label, limits[1], span)
-        done.append(replace(s, clock=cm))
-        lower = float(cm.to_mocap(ts[-1]))
-    if all(s.clock is None for s in done):
-        raise InputError(
-            f"{serial}: {sessions[1].where()}: no board session is long enough to align on "
-            f"its own (at least {MIN_SESSION_S:g} s; got "
-            f"{', '.join(f'{s.span_s:.1f}' for s in sessions)} s)"
-        )
-    return done
-
-
-def _session_times(
-    sessions: list[BoardSession], t_board: np.ndarray
-) -> tuple[ClockMap, np.ndarray, np.ndarray, np.ndarray]:
-    """The rows of the aligned sessions, their Motive times through each session's own map,
-    and their times on the first aligned session's board clock (the table's ``t``: one
-    clock for the whole take, increasing across the resets), with that session's map."""
-    aligned = [s for s in sessions if s.clock is not None]
-    ref = aligned[0].clock
-    rows = np.concatenate([s.rows for s in aligned])
-    tq = np.concatenate([s.clock.to_mocap(t_board[s.rows]) for s in aligned])
-    t_table = ref.to_board(tq)
-    return ref.with_first_line(float(t_table[0])), rows, t_table, tq
-
-
-def _session_of_rows(sessions: list[BoardSession], rows: np.ndarray) -> np.ndarray:
-    """The 0-based board session of each capture row in ``rows``."""
-    of = np.empty(sum(s.rows.size for s in sessions), dtype=np.int16)
-    for i, s in enumerate(sessions):
-        of[s.rows] = i
-    return of[rows]
-
-
-def _checked_min_correlation(min_correlation: object) -> float:
-    """``min_correlation`` as a float in ``[-1, 1]``, or an :class:`InputError`."""
-    try:
-        r_min = float(min_correlation)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        r_min = float("nan")
-    if not -1.0 <= r_min <= 1.0:
-        raise InputError(f"min_correlation: expected a number in [-1, 1], got {min_correlation!r}")
-    return r_min
-
-
-def _base_poses(mo, base_body: str, base: str) -> np.ndarray:
-    """The Base body's poses ``(n, 4, 4)`` (m): tracked (``base="tracked"``) or their mean
-    over the take in every frame (``"static"``)."""
-    g_base = mo.rigid_body_poses(base_body)
-    if base == "static":
-        ok = _finite_poses(g_base)
-        if not np.any(ok):
-            raise InputError(f"{mo.path}: the {base_body} rigid body is never tracked")
-        mean = np.eye(4)
-        mean[:3, :3] = Rotation.from_matrix(g_base[ok, :3, :3]).mean().as_matrix()
-        mean[:3, 3] = g_base[ok, :3, 3].mean(axis=0)
-        g_base = np.broadcast_to(mean, g_base.shape).copy()
-    elif base != "tracked":
-        raise InputError(f"base: expected 'tracked' or 'static', got {base!r}")
-    return g_base
-
-
-def _n_reference(mo, g_base: np.ndarray, points_world: np.ndarray, ref_s: float | None) -> int:
-    """Frames of the straight reference pose: those of the first ``ref_s`` seconds, or
-    :func:`reference_frames` of the points ``(n, k, 3)`` seen in the Base body's frame
-    (at most 5 s)."""
-    if ref_s is not None:
-        return max(1, int(np.sum(mo.time < mo.time[0] + ref_s)))
-    gi = np.full_like(g_base, np.nan)
-    okb = _finite_poses(g_base)
-    gi[okb] = inverse_se3(g_base[okb])
-    pb = np.einsum("kab,kmb->kma", gi[:, :3, :3], points_world) + gi[:, None, :3, 3]
-    return reference_frames(pb, max_frames=int(np.sum(mo.time < mo.time[0] + 5.0)))
-
-
-#: At rest the Tip body sits about a rod's length from the Base body (both bodies sit
-#: near the rod's ends, their pivots millimetres off): beyond this factor either way
-#: :func:`process_take` warns (docs/groundtruth.md, "Units and scales").
-BODY_SCALE_WARN = 2.0
-#: At rest the markers sit as far apart as ``manipulator.json`` places them on the straight
-#: rod: beyond this factor either way :func:`process_take` warns.
-MARKER_SCALE_WARN = 1.25
-#: Beyond this factor either way (a unit error is 10 or more) :func:`process_take`
-#: refuses the take unless forced.
-SCALE_REFUSE = 5.0
-
-
-def _check_body_scale(
-    mo, man: Manipulator, g_base: np.ndarray, g_tip: np.ndarray, motive: Path, force: bool
-) -> None:
-    """One segment: the Tip body's distance from the Base body at rest against the rod's
-    length."""
-    d = np.linalg.norm(g_tip[:, :3, 3] - g_base[:, :3, 3], axis=1)
-    d = d[np.isfinite(d)]
-    if d.size == 0:
-        return
-    dist, L = float(np.median(d)), float(man.lengths[0])
-    seen = (
-        f"at rest the {man.tip_body} body sits {dist:.4g} m from the {man.base_body} body, "
-        f"{dist / L:.3g} times the rod's length (manipulator.json lengths_m: {L:g} m; "
-        f"expected within a factor of {BODY_SCALE_WARN:g}: the bodies sit near the rod's ends)"
-    )
-    _check_scale(dist / L, BODY_SCALE_WARN, mo, motive, seen, "lengths_m", force)
-
-
-def _check_marker_scale(
-    mo, man: Manipulator, x_rest: np.ndarray, motive: Path, force: bool
-) -> None:
-    """Markers: their distances from each other at rest against the straight rod's of
-    ``manipulator.json``."""
-    lay = man.markers
-    model = np.array([lay.s_array, np.zeros(len(lay)), np.zeros(len(lay))]).T + lay.p_array
-    i, j = np.triu_indices(len(lay), 1)
-    d_model = np.linalg.norm(model[i] - model[j], axis=1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # a marker occluded at rest
-        d_seen = np.nanmedian(np.linalg.norm(x_rest[:, i] - x_rest[:, j], axis=2), axis=0)
-    ok = np.isfinite(d_seen) & (d_model > 1e-3)
-    if not ok.any():
-        return
-    ratio = float(np.median(d_seen[ok] / d_model[ok]))
-    seen = (
-        f"at rest the markers sit {ratio:.3g} times as far apart as manipulator.json places "
-        f"them on the straight rod (markers.s, markers.p_local; expected within a factor of "
-        f"{MARKER_SCALE_WARN:g})"
-    )
-    _check_scale(ratio, MARKER_SCALE_WARN, mo, motive, seen, "markers and lengths_m", force)
-
-
-def _check_scale(
-    ratio: float, band: float, mo, motive: Path, seen: str, fields: str, force: bool
-) -> None:
-    """Warn (beyond ``band``) or refuse (beyond :data:`SCALE_REFUSE`, unless ``force``) a
-    take whose mocap lengths are ``ratio`` times what the rig says, naming the Length
-    Units that would explain it."""
-    from hallnb.data.mocap import LENGTH_UNITS
-
-    if not np.isfinite(ratio) or ratio <= 0 or max(ratio, 1.0 / ratio) <= band:
-        return
-    unit = mo.length_unit
-    alt = {u: ratio * m / LENGTH_UNITS[unit] for u, m in LENGTH_UNITS.items() if u != unit}
-    best = min(alt, key=lambda u: abs(np.log(alt[u]))) if unit in LENGTH_UNITS else None
-    if best is not None and max(alt[best], 1.0 / alt[best]) <= band:
-        hint = (
-            f"motive.csv says its Length Units are {unit}, but in {best} the factor would be "
-            f"{alt[best]:.3g}: the file is probably in {best} (or {fields} in "
-            "manipulator.json are wrong)"
-        )
-    else:
-        hint = f"check {fields} in manipulator.json and the Length Units of motive.csv ({unit})"
-    what = f"{motive}: {seen}; {hint}."
-    if max(ratio, 1.0 / ratio) > SCALE_REFUSE:
-        if not force:
-            raise InputError(f"{what} process_take(..., force=True) processes it anyway")
-        what += " Processed anyway (force=True)."
-    warnings.warn(what, HallnbWarning, stacklevel=4)
-
-
-@dataclass(frozen=True, eq=False)
-class _MocapStrains:
-    """The strains of every mocap frame of a take and what came with them."""
-
-    frame: BaseFrame
-    q: np.ndarray  # (n, N, 3) rad/m
-    sd: np.ndarray  # (n, N, 3) rad/m
-    label: np.ndarray  # (n,) label status
-    motion: np.ndarray  # what the activity correlation of the clock map follows
-    fit_status: np.ndarray  # (n,)
-    fit_rms: np.ndarray  # (n,) m
-    n_ref: int
-    fit: MarkerFit | None = None
-    smoothed: object | None = None
-
-
-def _tip_body_strains(
-    mo, man: Manipulator, g_base: np.ndarray, ref_s, take_dir: Path, force: bool = False
-):
-    """One segment: the body offsets from the whole take and eq. (6) in every frame."""
-    g_tip = mo.rigid_body_poses(man.tip_body)
-    # the tip body's origin and two points 20 mm off it: twisting moves only these
-    arm = np.array([[0.0, 0.0, 0.0], [0.0, 0.02, 0.0], [0.0, 0.0, 0.02]])
-    pts = np.einsum("kab,mb->kma", g_tip[:, :3, :3], arm) + g_tip[:, None, :3, 3]
-    n_ref = _n_reference(mo, g_base, pts, ref_s)
-    _check_body_scale(mo, man, g_base[:n_ref], g_tip[:n_ref], take_dir / "motive.csv", force)
-    frame = base_frame_from_bodies(
-        g_base,
-        g_tip,
-        man.lengths[0],
-        n_ref,
-        base_offset=man.body_offset(man.base_body),
-        tip_offset=man.body_offset(man.tip_body),
-    )
-    _warn_poor_base_frame(frame, take_dir / "motive.csv")
-    q_m = strains_from_tip(g_base, g_tip, man.lengths[0], frame)
-    has_q = np.all(np.isfinite(q_m), axis=(1, 2))
-    return _MocapStrains(
-        frame,
-        q_m,
-        np.full(q_m.shape, np.nan),
-        np.where(has_q, LABEL_OK, LABEL_NONE),
-        g_tip[:, :3, 3],
-        np.zeros(mo.n_frames, dtype=np.int8),
-        np.full(mo.n_frames, np.nan),
-        n_ref,
-    )
-
-
-def _marker_strains(
-    mo,
-    man: Manipulator,
-    g_base: np.ndarray,
-    ref_s,
-    take_dir: Path,
-    fit_options: dict | None,
-    ground_truth: str,
-    smooth_options: dict | None,
-    force: bool = False,
-):
-    """Markers: the base frame from the reference pose, eq. (7) per frame and the
-    smoothed (or per-frame) ground truth with its uncertainty."""
-    from hallnb.data.smoother import smooth_strains
-
-    x = mo.marker_positions(man.markers.names)
-    n_ref = _n_reference(mo, g_base, x, ref_s)
-    _check_marker_scale(mo, man, x[:n_ref], take_dir / "motive.csv", force)
-    frame = base_frame_from_markers(
-        g_base[:n_ref], x[:n_ref], man.rod, man.markers, man.body_offset(man.base_body)
-    )
-    y = markers_in_rod_frame(g_base, x, frame)
-    fit = fit_strains(y, man.rod, man.markers, **{"bound": man.strain_bound, **(fit_options or {})})
-    try:
-        smoothed = smooth_strains(
-            y,
-            man.rod,
-            man.markers,
-            fit,
-            bound=man.strain_bound,
-            per_frame_only=ground_truth == "per-frame",
-            **(smooth_options or {}),
-        )
-    except InputError as exc:
-        raise InputError(f"{take_dir / 'motive.csv'}: {exc}") from None
-    r2 = np.where(np.isfinite(fit.residual), fit.residual**2, 0.0)
-    n_r = np.sum(np.isfinite(fit.residual), axis=1)
-    fit_rms = np.where(n_r > 0, np.sqrt(r2.sum(axis=1) / np.maximum(n_r, 1)), np.nan)
-    return _MocapStrains(
-        frame,
-        smoothed.q,
-        smoothed.sd,
-        smoothed.status,
-        x,
-        fit.status,
-        fit_rms,
-        n_ref,
-        fit,
-        smoothed,
-    )
-
-
-def _estimate_take_clock(
-    man: Manipulator,
-    st: _MocapStrains,
-    t_board: np.ndarray,
-    B: np.ndarray,
-    t_mocap: np.ndarray,
-    clock_max_strain: float,
-    drift_ppm: float | None,
-    drift_from: str | None,
-    clock_options: dict | None,
-) -> ClockMap:
-    """The clock map of a take: the field matched to a polynomial in the strains of each
-    sensor's own segment (:func:`estimate_clock_map`)."""
-    seg_of_sensor, _ = man.rod.segment_of(np.asarray(man.sensor_s, dtype=float))
-    q_m = st.q
-    feats = q_m.reshape(q_m.shape[0], -1).copy()
-    # frames with implausible strains (a wrong minimum) would only blur the model
-    feats[np.any(np.abs(feats) > clock_max_strain, axis=1)] = np.nan
-    opts = {
-        "features": feats,
-        "feature_groups": [[3 * j, 3 * j + 1, 3 * j + 2] for j in seg_of_sensor],
-        "drift_ppm": drift_ppm,
-        "drift_from": drift_from,
-        **(clock_options or {}),
-    }
-    return estimate_clock_map(t_board, B, t_mocap, st.motion, **opts)
 
 
 def _table_on_board_clock(

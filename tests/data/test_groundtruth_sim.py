@@ -7,8 +7,8 @@ import pytest
 
 from hallnb import data as gt
 from hallnb.data.baseframe import BASE_MAX_CONDITION, reference_frames
+from hallnb.data.sessions import MIN_CLOCK_CORRELATION, WARN_CLOCK_CORRELATION
 from hallnb.data.tables import table_strains
-from hallnb.data.takes import MIN_CLOCK_CORRELATION, WARN_CLOCK_CORRELATION
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.evaluation import groundtruth as ge
 from hallnb.kernels.manipulator import Manipulator

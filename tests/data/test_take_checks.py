@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from hallnb.data.clock import ClockMap, read_clock_json, write_clock_json
+from hallnb.data.sessions import MIN_SESSION_S
 from hallnb.data.tables import table_arrays
-from hallnb.data.takes import MIN_SESSION_S, process_take
+from hallnb.data.takes import process_take
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.rig.board.reader import read_capture
 from hallnb.rig.sim import load_truth, simulate
