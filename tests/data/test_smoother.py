@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from hallnb import data as gt
+from hallnb.data._labels import smoothing_factor
 from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_NONE, LABEL_OK, LABEL_UNCERTAIN
 from hallnb.data.mocap import read_motive
 from hallnb.data.smoother import (
@@ -15,7 +16,6 @@ from hallnb.data.smoother import (
     flicks,
     noise_levels,
     smooth_strains,
-    smoothing_factor,
 )
 from hallnb.data.tables import table_strains
 from hallnb.errors import InputError
