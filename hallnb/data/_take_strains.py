@@ -24,9 +24,10 @@ from hallnb.data.baseframe import (
     strains_from_tip,
 )
 from hallnb.data.markerfit import LABEL_NONE, LABEL_OK, MarkerFit, fit_strains
+from hallnb.data.smoother import SmoothedStrains, smooth_strains
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.kernels.lie import inverse_se3
-from hallnb.kernels.manipulator import Manipulator
+from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 
 
 def _warn_poor_base_frame(frame: BaseFrame, motive: Path) -> None:
@@ -115,11 +116,10 @@ def _check_body_scale(
 
 
 def _check_marker_scale(
-    mo, man: Manipulator, x_rest: np.ndarray, motive: Path, force: bool
+    mo, lay: MarkerLayout, x_rest: np.ndarray, motive: Path, force: bool
 ) -> None:
     """Markers: their distances from each other at rest against the straight rod's of
     ``manipulator.json``."""
-    lay = man.markers
     model = np.array([lay.s_array, np.zeros(len(lay)), np.zeros(len(lay))]).T + lay.p_array
     i, j = np.triu_indices(len(lay), 1)
     d_model = np.linalg.norm(model[i] - model[j], axis=1)
@@ -180,7 +180,7 @@ class _MocapStrains:
     fit_rms: np.ndarray  # (n,) m
     n_ref: int
     fit: MarkerFit | None = None
-    smoothed: object | None = None
+    smoothed: SmoothedStrains | None = None
 
 
 def _tip_body_strains(
@@ -229,21 +229,22 @@ def _marker_strains(
 ):
     """Markers: the base frame from the reference pose, eq. (7) per frame and the
     smoothed (or per-frame) ground truth with its uncertainty."""
-    from hallnb.data.smoother import smooth_strains
-
-    x = mo.marker_positions(man.markers.names)
+    layout = man.markers
+    if layout is None:
+        raise InputError(f"{take_dir}: manipulator has no markers")
+    x = mo.marker_positions(layout.names)
     n_ref = _n_reference(mo, g_base, x, ref_s)
-    _check_marker_scale(mo, man, x[:n_ref], take_dir / "motive.csv", force)
+    _check_marker_scale(mo, layout, x[:n_ref], take_dir / "motive.csv", force)
     frame = base_frame_from_markers(
-        g_base[:n_ref], x[:n_ref], man.rod, man.markers, man.body_offset(man.base_body)
+        g_base[:n_ref], x[:n_ref], man.rod, layout, man.body_offset(man.base_body)
     )
     y = markers_in_rod_frame(g_base, x, frame)
-    fit = fit_strains(y, man.rod, man.markers, **{"bound": man.strain_bound, **(fit_options or {})})
+    fit = fit_strains(y, man.rod, layout, **{"bound": man.strain_bound, **(fit_options or {})})
     try:
         smoothed = smooth_strains(
             y,
             man.rod,
-            man.markers,
+            layout,
             fit,
             bound=man.strain_bound,
             per_frame_only=ground_truth == "per-frame",

@@ -391,6 +391,7 @@ def _starting_offsets(
 def _free_parameters(given_b: np.ndarray | None, given_t: np.ndarray | None) -> tuple:
     """Per body (Base, Tip), the rotation components and whether the pivot are estimated:
     ``((rot, pivot), (rot, pivot))``."""
+    base: tuple[list[int], bool]
     if given_b is not None:
         base = ([], False)
     elif given_t is not None:

@@ -119,7 +119,7 @@ class ClockMap:
     t_board_first: float = float("nan")
     holdout_misfit: float = float("nan")
 
-    def to_mocap(self, t_board: np.ndarray) -> np.ndarray:
+    def to_mocap(self, t_board: float | np.ndarray) -> np.ndarray:
         """Mocap times of board times.
 
         Parameters
@@ -134,7 +134,7 @@ class ClockMap:
         """
         return self.offset + (1.0 + self.drift) * np.asarray(t_board, dtype=float)
 
-    def to_board(self, t_mocap: np.ndarray) -> np.ndarray:
+    def to_board(self, t_mocap: float | np.ndarray) -> np.ndarray:
         """Board times of mocap times, the inverse of :meth:`to_mocap`.
 
         Parameters
@@ -465,12 +465,12 @@ def _clock_at_drift(W: np.ndarray, b: float, source: str, se: float, meta: dict)
     return ClockMap(off, b, float(np.std(lag[keep])), W[keep], float("nan"), source, se, **meta)
 
 
-def _drift_prior(drift_ppm: object, drift_from: object) -> tuple[float | None, str]:
+def _drift_prior(drift_ppm: float | None, drift_from: str | None) -> tuple[float | None, str]:
     """The checked prior drift (dimensionless, or ``None``) and its ``drift_source``."""
     if drift_ppm is None:
         return None, DRIFT_NONE
     try:
-        v = float(drift_ppm)  # type: ignore[arg-type]
+        v = float(drift_ppm)
     except (TypeError, ValueError):
         v = float("nan")
     if isinstance(drift_ppm, bool) or not abs(v) <= 500.0:

@@ -299,6 +299,18 @@ class _Lanes:
 class _Fit:
     """Data, options and per-frame results of one :func:`fit_strains` call."""
 
+    # the options of fit_strains, set from ``opts``
+    damping: float
+    warm_damping: float
+    max_iter: int
+    ftol: float
+    xtol: float
+    qtol: float
+    max_step: float
+    merge_tol: float
+    repair_gain: float
+    outlier: float
+
     def __init__(self, kin, y, w, det, opts):
         self.kin = kin
         self.M, self.N = kin.M, kin.N

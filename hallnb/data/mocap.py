@@ -388,8 +388,8 @@ def read_motive(
     with fh:
         src = _source(fh)
         header, n_header_lines, n_cols = _read_header(src, path, length_units)
-        meta, fmt, rate, rot_type, unit = header["meta"], *header["info"]
-        cols = header["columns"]
+        meta, cols = header["meta"], header["columns"]
+        fmt, rate, rot_type, unit = header["info"]
         scale = np.array([LENGTH_UNITS[unit] if c[3] in LENGTH_QUANTITIES else 1.0 for c in cols])
         frames, times, values = _read_rows(src, path, n_header_lines, n_cols, scale)
     if frames.size == 0:
@@ -469,7 +469,9 @@ def _source(fh: io.BufferedReader) -> io.BufferedReader | _Recoded:
     elif head.startswith(b"\x00F"):
         encoding = "utf-16-be"
     utf16 = encoding is not None and encoding.startswith("utf-16")
-    sample = head[: len(head) // 2 * 2].decode(encoding, "replace").encode() if utf16 else head
+    sample = (
+        head[: len(head) // 2 * 2].decode(encoding or "", "replace").encode() if utf16 else head
+    )
     cr_only = b"\r" in sample and b"\n" not in sample
     if not utf16 and not cr_only:
         fh.seek(len(codecs.BOM_UTF8) if encoding else 0)

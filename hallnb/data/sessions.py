@@ -241,10 +241,10 @@ def _session_times(
     """The rows of the aligned sessions, their Motive times through each session's own map,
     and their times on the first aligned session's board clock (the table's ``t``: one
     clock for the whole take, increasing across the resets), with that session's map."""
-    aligned = [s for s in sessions if s.clock is not None]
-    ref = aligned[0].clock
-    rows = np.concatenate([s.rows for s in aligned])
-    tq = np.concatenate([s.clock.to_mocap(t_board[s.rows]) for s in aligned])
+    aligned = [(s.rows, s.clock) for s in sessions if s.clock is not None]
+    ref = aligned[0][1]
+    rows = np.concatenate([r for r, _ in aligned])
+    tq = np.concatenate([c.to_mocap(t_board[r]) for r, c in aligned])
     t_table = ref.to_board(tq)
     return ref.with_first_line(float(t_table[0])), rows, t_table, tq
 
@@ -257,10 +257,10 @@ def _session_of_rows(sessions: list[BoardSession], rows: np.ndarray) -> np.ndarr
     return of[rows]
 
 
-def _checked_min_correlation(min_correlation: object) -> float:
+def _checked_min_correlation(min_correlation: float) -> float:
     """``min_correlation`` as a float in ``[-1, 1]``, or an :class:`InputError`."""
     try:
-        r_min = float(min_correlation)  # type: ignore[arg-type]
+        r_min = float(min_correlation)
     except (TypeError, ValueError):
         r_min = float("nan")
     if not -1.0 <= r_min <= 1.0:

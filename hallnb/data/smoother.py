@@ -507,7 +507,7 @@ def _reweighted_gauss_newton(
     ridge = 1e-9 / np.max(v)
     w = (m_present > 0).astype(float)
     eq = 3.0 * np.maximum(m_present, 1.0)
-    steps = []
+    steps: list[float] = []
     for it in range(1, max_iter + 1):
         JtJ, Jtr, r2, res = _jacobians(kin, x, y, w_present)
         if it > 1:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -38,6 +39,9 @@ from hallnb.data.sessions import (
 from hallnb.errors import InputError, ProtocolError
 from hallnb.kernels.checks import as_batch
 from hallnb.kernels.manipulator import Manipulator
+
+if TYPE_CHECKING:
+    from hallnb.data.smoother import SmoothedStrains
 
 
 def resample(
@@ -205,7 +209,7 @@ class ProcessedTake:
     base_frame: BaseFrame
     fit: MarkerFit | None
     counts: dict
-    smoothed: object | None = None
+    smoothed: SmoothedStrains | None = None
     sessions: tuple[BoardSession, ...] = ()
 
     def summary(self) -> dict:
@@ -444,7 +448,7 @@ def process_take(
             _check_correlation(clock, serial, motive, r_min, bool(force), "", h_max, span)
         elif not np.isfinite(clock.t_board_first) and t_board.size:
             clock = clock.with_first_line(float(t_board[0]))
-        sessions = (replace(sessions[0], clock=clock),)
+        sessions = [replace(sessions[0], clock=clock)]
         rows, t_table, tq = np.arange(t_board.size), t_board, clock.to_mocap(t_board)
     table, n_missing = _table_on_board_clock(st, tq, t_table, B[rows], mo.time, cap, rows)
     if len(sessions) > 1:
@@ -563,7 +567,7 @@ def process_rig_takes(
     *,
     manipulators: list[str | Path | Manipulator | None] | None = None,
     errors: dict[str, str] | None = None,
-    **options: object,
+    **options: Any,
 ) -> dict[str, ProcessedTake]:
     """Process the takes of one rig, the board's clock drift measured on the longest.
 
@@ -615,7 +619,8 @@ def process_rig_takes(
     first = int(np.argmax(spans))
     order = [first] + [i for i in range(len(folders)) if i != first]
     done: dict[str, ProcessedTake] = {}
-    prior: dict[str, object] = {}
+    drift_ppm: float | None = None  # the longest take's, once fitted
+    drift_from: str | None = None
     for i in order:
         folder = folders[i]
         out = None if out_dir is None else Path(out_dir) / f"{folder.name}.parquet"
@@ -625,8 +630,9 @@ def process_rig_takes(
                 folder,
                 out,
                 manipulator=mans[i],
-                **prior,
-                **options,  # type: ignore[arg-type]
+                drift_ppm=drift_ppm,
+                drift_from=drift_from,
+                **options,
             )
         except InputError as exc:
             if errors is None:
@@ -637,7 +643,7 @@ def process_rig_takes(
         if out is not None:
             write_clock_json(res, out.with_suffix(".clock.json"), take=folder.name)
         if i == first and res.clock.drift_source == DRIFT_FITTED:
-            prior = {"drift_ppm": res.clock.drift_ppm, "drift_from": folder.name}
+            drift_ppm, drift_from = res.clock.drift_ppm, folder.name
         done[folder.name] = res
     return {n: done[n] for n in names if n in done}
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -42,7 +43,7 @@ from hallnb.kernels.lanes import FrameKinematics
 from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 from hallnb.kernels.rod import Rod
 from hallnb.learn.earth import EarthChainNetSet
-from hallnb.learn.numpy_net import PerSensorModels, fast_model
+from hallnb.learn.numpy_net import PerSensorModels, StrainModel, fast_model
 from hallnb.rig.board.protocol import (
     BANNER_PREFIX,
     PROTOCOL_VERSION,
@@ -186,7 +187,7 @@ class LiveEstimator:
         self.rod = rod
         self.markers = markers
         self.chain = model.frame_estimator() if isinstance(model, EarthChainNetSet) else None
-        if self.chain is not None and (
+        if isinstance(model, EarthChainNetSet) and (
             model.n_segments != rod.n_segments or not np.allclose(model.lengths, rod.lengths)
         ):
             raise InputError(
@@ -196,7 +197,7 @@ class LiveEstimator:
         self.fast = None if self.chain is not None else fast_model(model)
         if isinstance(model, (list, tuple)):
             model = self.fast if self.fast is not None else PerSensorModels(model)
-        self.model = model
+        self.model = cast(StrainModel, model)  # it has predict (checked above)
         if self.fast is not None and self.fast.n_sensors != rod.n_segments:
             raise InputError(
                 f"model: {self.fast.n_sensors} sensor network(s) for a rod of "
@@ -311,20 +312,18 @@ class LiveEstimator:
         ProtocolError
             A bad line (without ``skip_bad``), or a data line before any banner.
         """
-        if isinstance(item, DataLine):
-            frame = item
-        else:
-            frame = self._parse_item(item)
-            if frame is None:
-                return None
+        frame = item if isinstance(item, DataLine) else self._parse_item(item)
+        if frame is None:
+            return None
         banner = self._need_banner()
         if frame.counts.shape != (banner.n_sensors, 3):
-            return self._bad(
+            self._bad(
                 ProtocolError(
                     f"data line: expected counts of shape ({banner.n_sensors}, 3), got "
                     f"{frame.counts.shape}"
                 )
             )
+            return None
         return self.frame_from_counts(frame.seq, frame.t_us, frame.counts)
 
     def _parse_item(self, item: bytes | str) -> DataLine | None:
@@ -340,12 +339,14 @@ class LiveEstimator:
                 return None
             if head in (b"!", b""):
                 return None
-            return self._bad(ProtocolError(f"line: not a data line, got {bytes(item[:20])!r}"))
+            self._bad(ProtocolError(f"line: not a data line, got {bytes(item[:20])!r}"))
+            return None
         try:
             banner = self._need_banner()
             return parse_data_line(bytes(item), banner.n_sensors, banner.version)
         except ProtocolError as exc:
-            return self._bad(exc)
+            self._bad(exc)
+            return None
 
     def frame_from_counts(self, seq: int, t_us: int, counts: np.ndarray) -> LiveFrame:
         """The estimate of one frame from its counts (after the parse).
@@ -379,7 +380,6 @@ class LiveEstimator:
         self.n_bad += 1
         if not self.skip_bad:
             raise exc
-        return None
 
     # ------------------------------------------------------------------ batch
     def estimate(

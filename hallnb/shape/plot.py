@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -24,6 +25,9 @@ from matplotlib import animation
 from hallnb.errors import InputError
 from hallnb.kernels.checks import as_batch
 from hallnb.shape.reconstruct import TakeShape
+
+if TYPE_CHECKING:
+    from hallnb.shape.live import LiveState
 
 _MM = 1e3
 
@@ -369,17 +373,18 @@ def update_scrub_figure(fig, ev: TakeShape, frame: int):
         found[name].set_xdata([tk, tk])
     bb = 1e3 * ev.shape.backbone[k]
     found["scrub-rod"].set_data_3d(bb[:, 0], bb[:, 1], bb[:, 2])
-    if "scrub-markers" in found:
-        m = 1e3 * ev.shape.markers[k]
+    markers, tracked = ev.shape.markers, ev.points()
+    if "scrub-markers" in found and markers is not None:
+        m = 1e3 * markers[k]
         found["scrub-markers"].set_data_3d(m[:, 0], m[:, 1], m[:, 2])
-    if "scrub-tracked" in found:
-        p = 1e3 * ev.points()[k]
+    if "scrub-tracked" in found and tracked is not None:
+        p = 1e3 * tracked[k]
         found["scrub-tracked"].set_data_3d(p[:, 0], p[:, 1], p[:, 2])
     found["scrub-rod-axes"].set_title(f"t = {tk:.2f} s")
     return fig
 
 
-def live_figure(state: object, n_segments: int, history_s: float = 10.0) -> plt.Figure:
+def live_figure(state: LiveState, n_segments: int, history_s: float = 10.0) -> plt.Figure:
     """The rod of a live stream's latest frame in 3D, its strains over time beside it.
 
     Parameters

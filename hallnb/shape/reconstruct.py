@@ -323,7 +323,7 @@ def marker_distances(pred_pts: object, true_pts: object) -> np.ndarray:
     return np.linalg.norm(p - t, axis=-1)
 
 
-def _stats(e: np.ndarray) -> dict[str, float]:
+def _stats(e: np.ndarray) -> dict[str, np.ndarray]:
     """Mean, RMSE, max (mm) and counts of distances ``e`` (m) along axis 0, NaN skipped."""
     ok = np.isfinite(e)
     n = ok.sum(axis=0)
