@@ -26,7 +26,6 @@ from hallnb.data.baseframe import (
 from hallnb.data.markerfit import LABEL_NONE, LABEL_OK, MarkerFit, fit_strains
 from hallnb.data.smoother import SmoothedStrains, smooth_strains
 from hallnb.errors import HallnbWarning, InputError
-from hallnb.kernels.lie import inverse_se3
 from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 
 
@@ -74,10 +73,7 @@ def _n_reference(mo, g_base: np.ndarray, points_world: np.ndarray, ref_s: float 
     (at most 5 s)."""
     if ref_s is not None:
         return max(1, int(np.sum(mo.time < mo.time[0] + ref_s)))
-    gi = np.full_like(g_base, np.nan)
-    okb = _finite_poses(g_base)
-    gi[okb] = inverse_se3(g_base[okb])
-    pb = np.einsum("kab,kmb->kma", gi[:, :3, :3], points_world) + gi[:, None, :3, 3]
+    pb = markers_in_rod_frame(g_base, points_world, None)
     return reference_frames(pb, max_frames=int(np.sum(mo.time < mo.time[0] + 5.0)))
 
 

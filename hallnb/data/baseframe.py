@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import pandas as pd
 from scipy.spatial.transform import Rotation
 
 from hallnb.errors import InputError
@@ -73,33 +72,6 @@ class BaseFrame:
     condition: float = float("nan")
     n_motion_frames: int = 0
     poorly_determined: bool = False
-
-    def offsets_table(self) -> pd.DataFrame:
-        """The body offsets as a table (notebook 03 prints it).
-
-        Returns
-        -------
-        DataFrame
-            One row per rigid body: ``body``, ``source``, the offset's rotation vector
-            ``rot_{x,y,z}_deg`` (deg) and pivot ``pivot_{x,y,z}_mm`` (mm) in its rod
-            frame, and their standard deviations ``rot_{x,y,z}_std_deg``,
-            ``pivot_{x,y,z}_std_mm`` (NaN: not estimated).
-        """
-        rows = []
-        for name, g in self.body_offsets.items():
-            rv = np.rad2deg(Rotation.from_matrix(g[:3, :3]).as_rotvec())
-            sd = self.offset_std.get(name, np.full(6, np.nan))
-            row = {"body": name, "source": self.offset_source.get(name, "")}
-            for i, ax in enumerate("xyz"):
-                row[f"rot_{ax}_deg"] = float(rv[i])
-            for i, ax in enumerate("xyz"):
-                row[f"pivot_{ax}_mm"] = float(1e3 * g[i, 3])
-            for i, ax in enumerate("xyz"):
-                row[f"rot_{ax}_std_deg"] = float(sd[i])
-            for i, ax in enumerate("xyz"):
-                row[f"pivot_{ax}_std_mm"] = float(sd[3 + i])
-            rows.append(row)
-        return pd.DataFrame(rows)
 
 
 def _finite_poses(g: np.ndarray) -> np.ndarray:

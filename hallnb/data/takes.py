@@ -36,6 +36,7 @@ from hallnb.data.sessions import (
     _session_of_rows,
     _session_times,
 )
+from hallnb.data.tables import field_columns, strain_columns, strain_sd_columns, table_sizes
 from hallnb.errors import InputError, ProtocolError
 from hallnb.kernels.checks import as_batch
 from hallnb.kernels.manipulator import Manipulator
@@ -141,11 +142,9 @@ def training_table(
     if seq is not None:
         cols["seq"] = np.asarray(seq).astype(np.int64)
     for i in range(B.shape[1]):
-        for a, ax in enumerate("xyz"):
-            cols[f"B{i + 1}_{ax}"] = B[:, i, a]
+        cols.update(zip(field_columns(i + 1), B[:, i].T, strict=True))
     for i in range(q.shape[1]):
-        for a in range(3):
-            cols[f"q{i + 1}_{a + 1}"] = q[:, i, a]
+        cols.update(zip(strain_columns(i + 1), q[:, i].T, strict=True))
     sensor_ok = np.all(np.isfinite(B), axis=(1, 2))
     if sensor_status is not None:
         st = np.asarray(sensor_status).astype(np.uint8).reshape(n, B.shape[1])
@@ -162,8 +161,7 @@ def training_table(
         if sd.shape != q.shape:
             raise InputError(f"q_sd (rad/m): expected shape {q.shape}, got {sd.shape}")
         for i in range(q.shape[1]):
-            for a in range(3):
-                cols[f"q{i + 1}_{a + 1}_sd"] = sd[:, i, a]
+            cols.update(zip(strain_sd_columns(i + 1), sd[:, i].T, strict=True))
     label_ok = truth_ok.copy()
     if label_status is not None:
         ls = np.asarray(label_status).astype(np.int8).ravel()
@@ -672,8 +670,6 @@ def ground_truth_frame(processed: ProcessedTake) -> pd.DataFrame:
     -------
     pandas.DataFrame
     """
-    from hallnb.data.tables import strain_columns, strain_sd_columns, table_sizes
-
     tab = processed.table
     t = tab["t"].to_numpy(float)
     tq = processed.clock.to_mocap(t)

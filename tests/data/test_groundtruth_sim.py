@@ -286,11 +286,6 @@ def test_body_offsets_are_recovered(tmp_path, device_seed, base_pivot, tip_rot, 
     for name, g in (("Base", base), ("Tip", tip)):
         err_mm = 1e3 * (cal.body_offsets[name][:3, 3] - g[:3, 3])
         assert np.all(np.abs(err_mm) < 4 * sd[name][3:] + 0.01), (name, err_mm, sd[name])
-    table = cal.offsets_table()
-    assert list(table["body"]) == ["Base", "Tip"]
-    assert np.allclose(
-        table.loc[1, ["pivot_x_mm", "pivot_y_mm", "pivot_z_mm"]], tip_pivot, atol=0.2
-    )
 
 
 @pytest.mark.slow
