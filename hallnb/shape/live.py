@@ -54,6 +54,7 @@ from hallnb.rig.board.protocol import (
     parse_data_line,
     parse_data_spans,
 )
+from hallnb.shape.reconstruct import _rod_and_markers
 
 # ============================================================================ estimator
 #: Lines per block when parsing a recorded take (bounds the temporary arrays).
@@ -121,19 +122,6 @@ class LiveBatch:
     n_bad: int = 0
 
 
-def _rod_and_markers(
-    manipulator: Manipulator | Rod, markers: MarkerLayout | None
-) -> tuple[Rod, MarkerLayout | None]:
-    """The rod and the marker layout (``markers``, else the Manipulator's) to estimate."""
-    if isinstance(manipulator, Manipulator):
-        return manipulator.rod, markers if markers is not None else manipulator.markers
-    if isinstance(manipulator, Rod):
-        return manipulator, markers
-    raise InputError(
-        f"manipulator: expected a Manipulator or a Rod, got {type(manipulator).__name__}"
-    )
-
-
 class LiveEstimator:
     """Strains, backbone, tip and markers from protocol frames (v1 or v2), frame by frame.
 
@@ -176,7 +164,7 @@ class LiveEstimator:
         markers: MarkerLayout | None = None,
         skip_bad: bool = False,
     ) -> None:
-        rod, markers = _rod_and_markers(manipulator, markers)
+        rod, markers = _rod_and_markers(manipulator, markers, "manipulator")
         if not callable(getattr(model, "predict", None)) and not isinstance(model, (list, tuple)):
             raise InputError(
                 f"model: expected a strain model with predict(B) (StrainModel), got "

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -41,6 +42,9 @@ from hallnb.kernels.checks import as_batch
 from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 from hallnb.kernels.rod import Rod
 from hallnb.paper import TABLE3, THREE_SEGMENT, TIP_ERROR
+
+if TYPE_CHECKING:
+    from hallnb.data.clock import ClockMap
 
 _MM = 1e3
 
@@ -139,7 +143,7 @@ class TakeShape:
     shape: Reconstruction
     tracked_markers: np.ndarray | None
     tracked_tip: np.ndarray | None
-    clock: object
+    clock: ClockMap
     t_mocap: np.ndarray | None = None
     true_markers: np.ndarray | None = None
     true_tip: np.ndarray | None = None
@@ -209,12 +213,15 @@ class TakeShape:
         return sorted({int(k) for k in pick})
 
 
-def _rod_of(model: Manipulator | Rod) -> Rod:
+def _rod_and_markers(
+    model: Manipulator | Rod, markers: MarkerLayout | None, name: str = "model"
+) -> tuple[Rod, MarkerLayout | None]:
+    """The rod and the marker layout (``markers``, else the Manipulator's)."""
     if isinstance(model, Manipulator):
-        return model.rod
+        return model.rod, markers if markers is not None else model.markers
     if isinstance(model, Rod):
-        return model
-    raise InputError(f"expected a Manipulator or a Rod, got {type(model).__name__}")
+        return model, markers
+    raise InputError(f"{name}: expected a Manipulator or a Rod, got {type(model).__name__}")
 
 
 def marker_positions(rod: Rod, q: object, layout: MarkerLayout) -> np.ndarray:
@@ -263,7 +270,7 @@ def reconstruct(
     Reconstruction
         With a leading frame axis even for a single ``(N, 3)`` frame.
     """
-    rod = _rod_of(model)
+    rod, layout = _rod_and_markers(model, markers)
     q = rod.check_q(q)
     if q.ndim == 2:
         q = q[None]
@@ -271,9 +278,6 @@ def reconstruct(
         raise InputError(f"q (strains, rad/m): expected shape (T, N, 3), got {q.shape}")
     if int(n_points) < 2:
         raise InputError(f"n_points: expected an integer >= 2, got {n_points}")
-    layout = markers
-    if layout is None and isinstance(model, Manipulator):
-        layout = model.markers
     s = np.linspace(0.0, rod.total_length, int(n_points))
     poses = rod.poses(q, s)
     tip_pose = poses[:, -1]
