@@ -10,6 +10,8 @@
   prior) and the labels' uncertainty;
 - :mod:`hallnb.data.clock`: the board-to-mocap clock map and its file;
 - :mod:`hallnb.data.takes`: a take folder to its training table (docs/groundtruth.md);
+- :mod:`hallnb.data.sessions`: a take's board sessions and the check that its two files
+  are of one recording;
 - :mod:`hallnb.data.tables`: the training table's columns and its reader.
 
 It reads what a rig writes and never imports the simulator: real and simulated takes take

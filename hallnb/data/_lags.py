@@ -4,6 +4,8 @@ its lag search and hold-out blocks, and the line fits of the lags."""
 
 from __future__ import annotations
 
+from math import comb
+
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.signal import correlate
@@ -78,7 +80,7 @@ class _FieldModel:
         for _, fc in groups:
             zg = self.z[:, fc]
             okm = np.all(np.isfinite(zg), axis=1)
-            Phi = np.full((zg.shape[0], _n_terms(len(fc), degree)), np.nan)
+            Phi = np.full((zg.shape[0], comb(len(fc) + degree, degree)), np.nan)
             Phi[okm] = poly_features(zg[okm], degree)
             self.phi_m.append(Phi)
 
@@ -101,12 +103,6 @@ class _FieldModel:
             W = np.linalg.solve(G, A.T @ Yo)
             P[:, yc] = Phi_m @ W
         return P
-
-
-def _n_terms(k: int, degree: int) -> int:
-    from math import comb
-
-    return comb(k + degree, degree)
 
 
 def _interp_rows(tq: np.ndarray, t: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -9,7 +9,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from hallnb.data.baseframe import (
     BASE_MAX_CONDITION,
@@ -17,6 +16,7 @@ from hallnb.data.baseframe import (
     BASE_MAX_STD_MM,
     BaseFrame,
     _finite_poses,
+    _mean_pose,
     base_frame_from_bodies,
     base_frame_from_markers,
     markers_in_rod_frame,
@@ -58,10 +58,7 @@ def _base_poses(mo, base_body: str, base: str) -> np.ndarray:
         ok = _finite_poses(g_base)
         if not np.any(ok):
             raise InputError(f"{mo.path}: the {base_body} rigid body is never tracked")
-        mean = np.eye(4)
-        mean[:3, :3] = Rotation.from_matrix(g_base[ok, :3, :3]).mean().as_matrix()
-        mean[:3, 3] = g_base[ok, :3, 3].mean(axis=0)
-        g_base = np.broadcast_to(mean, g_base.shape).copy()
+        g_base = np.broadcast_to(_mean_pose(g_base[ok]), g_base.shape).copy()
     elif base != "tracked":
         raise InputError(f"base: expected 'tracked' or 'static', got {base!r}")
     return g_base

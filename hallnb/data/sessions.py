@@ -257,15 +257,16 @@ def _session_of_rows(sessions: list[BoardSession], rows: np.ndarray) -> np.ndarr
     return of[rows]
 
 
-def _checked_min_correlation(min_correlation: float) -> float:
-    """``min_correlation`` as a float in ``[-1, 1]``, or an :class:`InputError`."""
+def _checked_limit(value: float, name: str, lo: float, hi: float, expected: str) -> float:
+    """A limit of the same-take check (``min_correlation``, ``max_holdout_misfit``) as a
+    float in ``[lo, hi]``, or an :class:`InputError` saying what was ``expected``."""
     try:
-        r_min = float(min_correlation)
+        v = float(value)
     except (TypeError, ValueError):
-        r_min = float("nan")
-    if not -1.0 <= r_min <= 1.0:
-        raise InputError(f"min_correlation: expected a number in [-1, 1], got {min_correlation!r}")
-    return r_min
+        v = float("nan")
+    if not lo <= v <= hi:
+        raise InputError(f"{name}: expected {expected}, got {value!r}")
+    return v
 
 
 def _estimate_take_clock(

@@ -31,7 +31,7 @@ from hallnb.data.sessions import (
     _align_sessions,
     _board_sessions,
     _check_correlation,
-    _checked_min_correlation,
+    _checked_limit,
     _estimate_take_clock,
     _session_of_rows,
     _session_times,
@@ -388,13 +388,8 @@ def process_take(
     from hallnb.rig.board.reader import read_capture  # the capture reader (rig stage)
 
     take_dir = Path(take_dir)
-    r_min = _checked_min_correlation(min_correlation)
-    try:
-        h_max = float(max_holdout_misfit)
-    except (TypeError, ValueError):
-        h_max = float("nan")
-    if not h_max >= 0:
-        raise InputError(f"max_holdout_misfit: expected a number >= 0, got {max_holdout_misfit!r}")
+    r_min = _checked_limit(min_correlation, "min_correlation", -1.0, 1.0, "a number in [-1, 1]")
+    h_max = _checked_limit(max_holdout_misfit, "max_holdout_misfit", 0.0, np.inf, "a number >= 0")
     if ground_truth not in ("smoothed", "per-frame"):
         raise InputError(f"ground_truth: expected 'smoothed' or 'per-frame', got {ground_truth!r}")
     man = _manipulator_of(take_dir, manipulator)
