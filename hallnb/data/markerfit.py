@@ -131,11 +131,28 @@ class MarkerFit:
 
 
 def normal_equations(J: np.ndarray, r: np.ndarray, beyond) -> tuple[np.ndarray, np.ndarray]:
-    """Lanes last: ``J^T J (3N, 3N, K)`` and ``J^T r (3N, K)`` from the (weighted)
-    Jacobian ``(M, N, 3, 3, K)`` and residual ``(M, 3, K)``. Block ``(i, j)`` of ``J^T J``
-    sums only over ``beyond[j]``, the markers moved by segment ``j >= i`` (the other
-    markers' blocks are zero): the marker chain's sparsity, which the dense normal
-    equations of :func:`hallnb.kernels.lm.least_squares_batch` do not use."""
+    """The normal equations of eq. (7) for ``K`` frames at once (lanes last).
+
+    Block ``(i, j)`` of ``J^T J`` sums only over ``beyond[j]``, the markers moved by
+    segment ``j >= i`` (the other markers' blocks are zero): the marker chain's sparsity,
+    which the dense normal equations of :func:`hallnb.kernels.lm.least_squares_batch` do
+    not use. The marker fit and the smoother (:mod:`hallnb.data.smoother`) share it.
+
+    Parameters
+    ----------
+    J : (M, N, 3, 3, K) array
+        The (weighted) marker Jacobian (m per rad/m).
+    r : (M, 3, K) array
+        The (weighted) marker residuals (m).
+    beyond : sequence of N index arrays
+        ``beyond[j]``: the markers segment ``j`` moves
+        (:attr:`hallnb.kernels.lanes.MarkerKinematics.beyond`).
+
+    Returns
+    -------
+    JtJ : (3N, 3N, K) array
+    Jtr : (3N, K) array
+    """
     N, K = J.shape[1], J.shape[-1]
     H = np.empty((N, 3, N, 3, K))
     for j in range(N):
