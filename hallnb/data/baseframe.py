@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import pandas as pd
 from scipy.spatial.transform import Rotation
 
 from hallnb.errors import InputError
@@ -17,19 +16,6 @@ from hallnb.kernels.rod import (
     strain_and_residual_from_relative_pose,
     strain_from_relative_pose,
 )
-
-__all__ = [
-    "BASE_MAX_CONDITION",
-    "BASE_MAX_STD_DEG",
-    "BASE_MAX_STD_MM",
-    "BaseFrame",
-    "base_frame_from_bodies",
-    "base_frame_from_markers",
-    "base_frame_from_tip",
-    "markers_in_rod_frame",
-    "reference_frames",
-    "strains_from_tip",
-]
 
 
 # =============================================================================== frames
@@ -86,33 +72,6 @@ class BaseFrame:
     condition: float = float("nan")
     n_motion_frames: int = 0
     poorly_determined: bool = False
-
-    def offsets_table(self) -> pd.DataFrame:
-        """The body offsets as a table (notebook 03 prints it).
-
-        Returns
-        -------
-        DataFrame
-            One row per rigid body: ``body``, ``source``, the offset's rotation vector
-            ``rot_{x,y,z}_deg`` (deg) and pivot ``pivot_{x,y,z}_mm`` (mm) in its rod
-            frame, and their standard deviations ``rot_{x,y,z}_std_deg``,
-            ``pivot_{x,y,z}_std_mm`` (NaN: not estimated).
-        """
-        rows = []
-        for name, g in self.body_offsets.items():
-            rv = np.rad2deg(Rotation.from_matrix(g[:3, :3]).as_rotvec())
-            sd = self.offset_std.get(name, np.full(6, np.nan))
-            row = {"body": name, "source": self.offset_source.get(name, "")}
-            for i, ax in enumerate("xyz"):
-                row[f"rot_{ax}_deg"] = float(rv[i])
-            for i, ax in enumerate("xyz"):
-                row[f"pivot_{ax}_mm"] = float(1e3 * g[i, 3])
-            for i, ax in enumerate("xyz"):
-                row[f"rot_{ax}_std_deg"] = float(sd[i])
-            for i, ax in enumerate("xyz"):
-                row[f"pivot_{ax}_std_mm"] = float(sd[3 + i])
-            rows.append(row)
-        return pd.DataFrame(rows)
 
 
 def _finite_poses(g: np.ndarray) -> np.ndarray:
@@ -404,6 +363,7 @@ def _starting_offsets(
 def _free_parameters(given_b: np.ndarray | None, given_t: np.ndarray | None) -> tuple:
     """Per body (Base, Tip), the rotation components and whether the pivot are estimated:
     ``((rot, pivot), (rot, pivot))``."""
+    base: tuple[list[int], bool]
     if given_b is not None:
         base = ([], False)
     elif given_t is not None:

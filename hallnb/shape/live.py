@@ -33,6 +33,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -42,7 +43,7 @@ from hallnb.kernels.lanes import FrameKinematics
 from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 from hallnb.kernels.rod import Rod
 from hallnb.learn.earth import EarthChainNetSet
-from hallnb.learn.numpy_net import PerSensorModels, fast_model
+from hallnb.learn.numpy_net import PerSensorModels, StrainModel, fast_model
 from hallnb.rig.board.protocol import (
     BANNER_PREFIX,
     PROTOCOL_VERSION,
@@ -53,15 +54,7 @@ from hallnb.rig.board.protocol import (
     parse_data_line,
     parse_data_spans,
 )
-
-__all__ = [
-    "LiveBatch",
-    "LiveEstimator",
-    "LiveFrame",
-    "LiveState",
-    "LiveStream",
-]
-
+from hallnb.shape.reconstruct import _rod_and_markers
 
 # ============================================================================ estimator
 #: Lines per block when parsing a recorded take (bounds the temporary arrays).
@@ -129,19 +122,6 @@ class LiveBatch:
     n_bad: int = 0
 
 
-def _rod_and_markers(
-    manipulator: Manipulator | Rod, markers: MarkerLayout | None
-) -> tuple[Rod, MarkerLayout | None]:
-    """The rod and the marker layout (``markers``, else the Manipulator's) to estimate."""
-    if isinstance(manipulator, Manipulator):
-        return manipulator.rod, markers if markers is not None else manipulator.markers
-    if isinstance(manipulator, Rod):
-        return manipulator, markers
-    raise InputError(
-        f"manipulator: expected a Manipulator or a Rod, got {type(manipulator).__name__}"
-    )
-
-
 class LiveEstimator:
     """Strains, backbone, tip and markers from protocol frames (v1 or v2), frame by frame.
 
@@ -184,7 +164,7 @@ class LiveEstimator:
         markers: MarkerLayout | None = None,
         skip_bad: bool = False,
     ) -> None:
-        rod, markers = _rod_and_markers(manipulator, markers)
+        rod, markers = _rod_and_markers(manipulator, markers, "manipulator")
         if not callable(getattr(model, "predict", None)) and not isinstance(model, (list, tuple)):
             raise InputError(
                 f"model: expected a strain model with predict(B) (StrainModel), got "
@@ -195,7 +175,7 @@ class LiveEstimator:
         self.rod = rod
         self.markers = markers
         self.chain = model.frame_estimator() if isinstance(model, EarthChainNetSet) else None
-        if self.chain is not None and (
+        if isinstance(model, EarthChainNetSet) and (
             model.n_segments != rod.n_segments or not np.allclose(model.lengths, rod.lengths)
         ):
             raise InputError(
@@ -205,7 +185,7 @@ class LiveEstimator:
         self.fast = None if self.chain is not None else fast_model(model)
         if isinstance(model, (list, tuple)):
             model = self.fast if self.fast is not None else PerSensorModels(model)
-        self.model = model
+        self.model = cast(StrainModel, model)  # it has predict (checked above)
         if self.fast is not None and self.fast.n_sensors != rod.n_segments:
             raise InputError(
                 f"model: {self.fast.n_sensors} sensor network(s) for a rod of "
@@ -320,20 +300,18 @@ class LiveEstimator:
         ProtocolError
             A bad line (without ``skip_bad``), or a data line before any banner.
         """
-        if isinstance(item, DataLine):
-            frame = item
-        else:
-            frame = self._parse_item(item)
-            if frame is None:
-                return None
+        frame = item if isinstance(item, DataLine) else self._parse_item(item)
+        if frame is None:
+            return None
         banner = self._need_banner()
         if frame.counts.shape != (banner.n_sensors, 3):
-            return self._bad(
+            self._bad(
                 ProtocolError(
                     f"data line: expected counts of shape ({banner.n_sensors}, 3), got "
                     f"{frame.counts.shape}"
                 )
             )
+            return None
         return self.frame_from_counts(frame.seq, frame.t_us, frame.counts)
 
     def _parse_item(self, item: bytes | str) -> DataLine | None:
@@ -349,12 +327,14 @@ class LiveEstimator:
                 return None
             if head in (b"!", b""):
                 return None
-            return self._bad(ProtocolError(f"line: not a data line, got {bytes(item[:20])!r}"))
+            self._bad(ProtocolError(f"line: not a data line, got {bytes(item[:20])!r}"))
+            return None
         try:
             banner = self._need_banner()
             return parse_data_line(bytes(item), banner.n_sensors, banner.version)
         except ProtocolError as exc:
-            return self._bad(exc)
+            self._bad(exc)
+            return None
 
     def frame_from_counts(self, seq: int, t_us: int, counts: np.ndarray) -> LiveFrame:
         """The estimate of one frame from its counts (after the parse).
@@ -388,7 +368,6 @@ class LiveEstimator:
         self.n_bad += 1
         if not self.skip_bad:
             raise exc
-        return None
 
     # ------------------------------------------------------------------ batch
     def estimate(

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -42,21 +43,8 @@ from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 from hallnb.kernels.rod import Rod
 from hallnb.paper import TABLE3, THREE_SEGMENT, TIP_ERROR
 
-__all__ = [
-    "MODE_LABELS",
-    "TABLE3_KEYS",
-    "Reconstruction",
-    "TakeShape",
-    "marker_distances",
-    "marker_error_summary",
-    "marker_errors",
-    "marker_positions",
-    "reconstruct",
-    "table_iii",
-    "takes_table_iii",
-    "tip_error_summary",
-    "tip_errors",
-]
+if TYPE_CHECKING:
+    from hallnb.data.clock import ClockMap
 
 _MM = 1e3
 
@@ -155,7 +143,7 @@ class TakeShape:
     shape: Reconstruction
     tracked_markers: np.ndarray | None
     tracked_tip: np.ndarray | None
-    clock: object
+    clock: ClockMap
     t_mocap: np.ndarray | None = None
     true_markers: np.ndarray | None = None
     true_tip: np.ndarray | None = None
@@ -225,12 +213,15 @@ class TakeShape:
         return sorted({int(k) for k in pick})
 
 
-def _rod_of(model: Manipulator | Rod) -> Rod:
+def _rod_and_markers(
+    model: Manipulator | Rod, markers: MarkerLayout | None, name: str = "model"
+) -> tuple[Rod, MarkerLayout | None]:
+    """The rod and the marker layout (``markers``, else the Manipulator's)."""
     if isinstance(model, Manipulator):
-        return model.rod
+        return model.rod, markers if markers is not None else model.markers
     if isinstance(model, Rod):
-        return model
-    raise InputError(f"expected a Manipulator or a Rod, got {type(model).__name__}")
+        return model, markers
+    raise InputError(f"{name}: expected a Manipulator or a Rod, got {type(model).__name__}")
 
 
 def marker_positions(rod: Rod, q: object, layout: MarkerLayout) -> np.ndarray:
@@ -279,7 +270,7 @@ def reconstruct(
     Reconstruction
         With a leading frame axis even for a single ``(N, 3)`` frame.
     """
-    rod = _rod_of(model)
+    rod, layout = _rod_and_markers(model, markers)
     q = rod.check_q(q)
     if q.ndim == 2:
         q = q[None]
@@ -287,9 +278,6 @@ def reconstruct(
         raise InputError(f"q (strains, rad/m): expected shape (T, N, 3), got {q.shape}")
     if int(n_points) < 2:
         raise InputError(f"n_points: expected an integer >= 2, got {n_points}")
-    layout = markers
-    if layout is None and isinstance(model, Manipulator):
-        layout = model.markers
     s = np.linspace(0.0, rod.total_length, int(n_points))
     poses = rod.poses(q, s)
     tip_pose = poses[:, -1]
@@ -339,7 +327,7 @@ def marker_distances(pred_pts: object, true_pts: object) -> np.ndarray:
     return np.linalg.norm(p - t, axis=-1)
 
 
-def _stats(e: np.ndarray) -> dict[str, float]:
+def _stats(e: np.ndarray) -> dict[str, np.ndarray]:
     """Mean, RMSE, max (mm) and counts of distances ``e`` (m) along axis 0, NaN skipped."""
     ok = np.isfinite(e)
     n = ok.sum(axis=0)
