@@ -32,7 +32,8 @@ from hallnb.kernels.manipulator import Manipulator
 from hallnb.learn.earth import EarthChainNetSet, sensor_arcs_of
 from hallnb.learn.numpy_net import NumpyMLP, NumpyMLPSet
 from hallnb.learn.strainnet import StrainNetSet
-from hallnb.rig.board.protocol import Banner, format_data_line, parse_data_line
+from hallnb.rig.board.banner import Banner
+from hallnb.rig.board.lines import format_data_line, parse_data_line
 from hallnb.shape.live import LiveEstimator
 from hallnb.shape.reconstruct import reconstruct
 

@@ -1,7 +1,7 @@
 """read_capture on a 25-min three-sensor capture (135,000 lines at 90 Hz).
 
 Baseline, in the same process: the same file split into lines and parsed line by line
-with ``hallnb.rig.board.protocol.parse_data_line`` (no unwrapping, no counters). Also
+with ``hallnb.rig.board.lines.parse_data_line`` (no unwrapping, no counters). Also
 timed: the per-line reader that ``read_capture`` replaced (every line through the
 ``StreamReader`` state machine, ``hallnb.rig.board.reader._read_capture_by_line``), which
 gives the same ``Capture``. The three run in turn ``--repeat`` times; the script prints
@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hallnb.rig.board.protocol import Banner, format_data_lines, parse_data_line
+from hallnb.rig.board.banner import Banner
+from hallnb.rig.board.lines import format_data_lines, parse_data_line
 from hallnb.rig.board.reader import _read_capture_by_line, read_capture
 
 

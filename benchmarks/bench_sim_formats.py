@@ -11,8 +11,8 @@ import time
 
 import numpy as np
 
-from hallnb.rig.board.protocol import format_data_line
-from hallnb.rig.board.protocol import format_data_lines as format_lines
+from hallnb.rig.board.lines import format_data_line
+from hallnb.rig.board.lines import format_data_lines as format_lines
 from hallnb.rig.sim.files import format_motive_rows
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from hallnb.rig.board.protocol import DataLine, format_data_line, parse_data_line
+from hallnb.rig.board.lines import DataLine, format_data_line, parse_data_line
 
 
 def data_lines(path: Path) -> tuple[list[bytes], list[int]]:

@@ -1,4 +1,4 @@
-"""Protocol v1 and v2 test streams built with hallnb.rig.board.protocol (the formatter under test
+"""Protocol v1 and v2 test streams built with hallnb.rig.board.lines (the formatter under test
 elsewhere), with the values they carry, for exact round trips."""
 
 from __future__ import annotations
@@ -7,7 +7,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hallnb.rig.board.protocol import UINT32, Banner, format_data_line
+from hallnb.rig.board.banner import Banner
+from hallnb.rig.board.checksums import crc16, xor8
+from hallnb.rig.board.lines import UINT32, format_data_line
+
+
+def checksum(payload: bytes, version: int = 2) -> int:
+    """The check of ``payload`` in protocol ``version``: CRC-16 (2) or XOR-8 (1)."""
+    return crc16(payload) if version == 2 else xor8(payload)
 
 
 @dataclass

@@ -2,7 +2,7 @@
 
 A :class:`LiveEstimator` takes the board's banner (for the counts-to-tesla scale) and a
 strain model, and turns each data line (bytes, str or a parsed
-:class:`~hallnb.rig.board.protocol.DataLine`) into the strains of every segment, the
+:class:`~hallnb.rig.board.lines.DataLine`) into the strains of every segment, the
 backbone, the tip and the marker positions (eq. (2), (4)). Two paths give the same
 numbers (tests/shape/test_live.py checks frame by frame):
 
@@ -43,16 +43,10 @@ from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 from hallnb.kernels.rod import Rod
 from hallnb.learn.earth import EarthChainNetSet
 from hallnb.learn.numpy_net import PerSensorModels, fast_model
-from hallnb.rig.board.protocol import (
-    BANNER_PREFIX,
-    PROTOCOL_VERSION,
-    Banner,
-    DataLine,
-    DataLines,
-    line_spans,
-    parse_data_line,
-    parse_data_spans,
-)
+from hallnb.rig.board.banner import BANNER_PREFIX, Banner
+from hallnb.rig.board.checksums import PROTOCOL_VERSION
+from hallnb.rig.board.lines import DataLine, parse_data_line
+from hallnb.rig.board.spans import DataLines, line_spans, parse_data_spans
 
 __all__ = [
     "LiveBatch",
@@ -499,7 +493,7 @@ class LiveEstimator:
 def _parse_blocks(
     arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, n_sensors: int, version: np.ndarray
 ) -> DataLines:
-    """:func:`~hallnb.rig.board.protocol.parse_data_spans` in blocks of :data:`_BLOCK`
+    """:func:`~hallnb.rig.board.spans.parse_data_spans` in blocks of :data:`_BLOCK`
     lines (for the cache), joined."""
     parts = [
         parse_data_spans(

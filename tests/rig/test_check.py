@@ -18,6 +18,7 @@ from hallnb.face.cli import main
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.physics.mlx90393 import MLX90393Settings
 from hallnb.rig.board import register_url_handlers
+from hallnb.rig.board.banner import Banner
 from hallnb.rig.board.check import (
     FAIL,
     PASS,
@@ -27,7 +28,6 @@ from hallnb.rig.board.check import (
     evaluate,
     read_board,
 )
-from hallnb.rig.board.protocol import Banner
 from hallnb.rig.board.protocol_hallsim import parse_url
 from hallnb.rig.sim import make_device
 

@@ -13,7 +13,9 @@ import pytest
 
 from hallnb import InputError
 from hallnb.physics.mlx90393 import MLX90393Settings
-from hallnb.rig.board.protocol import UINT32, Banner, crc16, format_data_line, parse_data_line
+from hallnb.rig.board.banner import Banner
+from hallnb.rig.board.checksums import crc16
+from hallnb.rig.board.lines import UINT32, format_data_line, parse_data_line
 from hallnb.rig.board.reader import Diagnostic, Frame, StreamReader
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -10,7 +10,8 @@ import serial
 
 from hallnb.errors import ProtocolError
 from hallnb.rig.board import register_url_handlers
-from hallnb.rig.board.protocol import Banner, parse_data_line
+from hallnb.rig.board.banner import Banner
+from hallnb.rig.board.lines import parse_data_line
 from hallnb.rig.sim import make_device, parse_faults, simulate_take
 
 register_url_handlers()

@@ -9,23 +9,12 @@ from hypothesis import strategies as st
 
 from hallnb import InputError, ProtocolError
 from hallnb.physics.mlx90393 import MLX90393Settings
-from hallnb.rig.board.protocol import (
-    UINT32,
-    Banner,
-    checksum,
-    crc16,
-    crc16_spans,
-    format_data_line,
-    format_data_lines,
-    line_spans,
-    parse_data_line,
-    parse_data_lines,
-    parse_data_spans,
-    xor8,
-    xor8_spans,
-)
+from hallnb.rig.board.banner import Banner
+from hallnb.rig.board.checksums import crc16, xor8, xor8_spans
+from hallnb.rig.board.lines import UINT32, format_data_line, format_data_lines, parse_data_line
 from hallnb.rig.board.reader import Frame, StreamReader
-from tests.streams import make_stream
+from hallnb.rig.board.spans import line_spans, parse_data_lines, parse_data_spans
+from tests.streams import checksum, make_stream
 
 SPEC_BANNER = (
     "# hallnb-fw 1 sensors=3 addr=0x0C,0x0D,0x0E gain=0 res=1 osr=0 filt=2 hallconf=0xC rate=90"
@@ -275,7 +264,7 @@ def test_crc16_check_value_and_oracle(rng):
     for n in (1, 2, 17, 90):
         data = rng.integers(0, 256, n).astype(np.uint8).tobytes()
         assert crc16(data) == crc16_bitwise(data)
-    assert checksum(b"123456789", 2) == 0x29B1 and checksum(b"123456789", 1) == 0x31
+    assert crc16(b"123456789") == 0x29B1 and xor8(b"123456789") == 0x31
 
 
 def test_v2_data_line_round_trip(rng):
@@ -426,13 +415,11 @@ def test_batch_parser_equals_the_line_parser(rng, version):
     assert empty.counts.shape == (0, 3, 3) and empty.ok.shape == (0,)
 
 
-def test_check_of_many_spans_equals_the_check_of_each(rng):
+def test_xor_of_many_spans_equals_the_xor_of_each(rng):
     data = rng.integers(0, 256, 400).astype(np.uint8)
     ps = np.array([0, 0, 5, 17, 17, 100, 399, 250], dtype=np.int64)
     pe = np.array([0, 9, 17, 17, 90, 180, 400, 260], dtype=np.int64)  # empty, touching, last
-    want_crc = [crc16(data[a:b].tobytes()) for a, b in zip(ps, pe)]
     want_xor = [xor8(data[a:b].tobytes()) for a, b in zip(ps, pe)]
-    assert crc16_spans(data, ps, pe).tolist() == want_crc
     assert xor8_spans(data, ps, pe).tolist() == want_xor
     ps, pe = np.array([0, 10, 30]), np.array([10, 25, 31])  # the reduceat path
     assert xor8_spans(data, ps, pe).tolist() == [xor8(data[a:b].tobytes()) for a, b in zip(ps, pe)]
@@ -510,7 +497,7 @@ def test_format_data_lines_refuses_what_the_grammar_cannot_carry():
 def test_batch_parser_in_blocks_equals_the_batch_parser_at_once(monkeypatch, rng, version):
     """parse_data_spans parses many lines in blocks of _SPAN_BLOCK: any block size gives the
     same result, blocks that end inside runs of damaged lines included."""
-    import hallnb.rig.board.protocol as protocol
+    import hallnb.rig.board.spans as spans
 
     lines = make_stream(rng, 60, Banner(version=version)).lines
     texts = [t for ln in lines[:3] for t in damaged(ln, version)][::7] + lines
@@ -518,7 +505,7 @@ def test_batch_parser_in_blocks_equals_the_batch_parser_at_once(monkeypatch, rng
     whole = parse_batch(texts, 3, version)
     assert 0 < whole.ok.sum() < len(texts)
     for block in (1, 2, 7, 64):
-        monkeypatch.setattr(protocol, "_SPAN_BLOCK", block)
+        monkeypatch.setattr(spans, "_SPAN_BLOCK", block)
         got = parse_batch(texts, 3, version)
         for a, b in zip(got, whole):
             assert a.dtype == b.dtype and np.array_equal(a, b)

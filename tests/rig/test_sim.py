@@ -14,7 +14,8 @@ from hallnb.face.cli import main
 from hallnb.kernels.rod import Rod
 from hallnb.physics.magnetics import field_at_sensor
 from hallnb.physics.mlx90393 import ANALOG_RANGE_T, STATUS_ERROR
-from hallnb.rig.board.protocol import Banner, format_data_line, format_data_lines, parse_data_line
+from hallnb.rig.board.banner import Banner
+from hallnb.rig.board.lines import format_data_line, format_data_lines, parse_data_line
 from hallnb.rig.board.reader import read_capture
 from hallnb.rig.sim import (
     PROGRAMS,

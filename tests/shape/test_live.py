@@ -19,7 +19,8 @@ from hallnb.learn.numpy_net import (
     fast_model,
 )
 from hallnb.physics.mlx90393 import MLX90393Settings
-from hallnb.rig.board.protocol import Banner, format_data_line, parse_data_line
+from hallnb.rig.board.banner import Banner
+from hallnb.rig.board.lines import format_data_line, parse_data_line
 from hallnb.shape.live import (
     LiveEstimator,
 )

@@ -1,7 +1,9 @@
 """The rig side: serial protocol v1 and v2, the stream reader, the driver and the recorder.
 
-- :mod:`hallnb.rig.board.protocol` -- the lines: banner, the data line grammar, the one
-  formatter and the one parser (per line and vectorised over many lines), checks;
+- the protocol: :mod:`~hallnb.rig.board.banner` (the banner), :mod:`~hallnb.rig.board.lines`
+  (the data line grammar, the one formatter, the per-line parser),
+  :mod:`~hallnb.rig.board.spans` (the vectorised parser over many lines),
+  :mod:`~hallnb.rig.board.checksums` (XOR-8, CRC-16, the versions);
 - :mod:`hallnb.rig.board.reader` -- a byte stream: :class:`~hallnb.rig.board.reader.StreamReader`,
   :func:`~hallnb.rig.board.reader.read_capture`;
 - :mod:`hallnb.rig.board.driver` -- a serial port (any pyserial URL): reset, banner, stalls,

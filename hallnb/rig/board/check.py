@@ -40,7 +40,7 @@ from hallnb.errors import InputError, ProtocolError
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.paper import TABLE1_RANGES
 from hallnb.physics.mlx90393 import STATUS_ERROR, STATUS_RS, STATUS_SED
-from hallnb.rig.board.protocol import Banner
+from hallnb.rig.board.banner import Banner
 
 if TYPE_CHECKING:
     from hallnb.rig.board.reader import ReaderCounters

@@ -33,7 +33,7 @@ import serial
 
 from hallnb.errors import InputError, ProtocolError
 from hallnb.rig.board import register_url_handlers
-from hallnb.rig.board.protocol import Banner
+from hallnb.rig.board.banner import Banner
 from hallnb.rig.board.reader import BannerEvent, Event, ReaderCounters, StreamReader
 
 __all__ = ["DEFAULT_BAUD", "Disconnected", "Driver", "DriverEvent", "Stall"]

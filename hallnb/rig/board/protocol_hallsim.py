@@ -209,7 +209,7 @@ def _dead_lines(chunk: object, device: object, dead: tuple[int, ...], protocol: 
     """Rewrite a chunk's intact lines as the firmware sends them when sensors ``dead`` never
     answer: a ``! i2c`` line for each, then the data line with status 10 and counts 0."""
     from hallnb.physics.mlx90393 import STATUS_ERROR
-    from hallnb.rig.board.protocol import format_data_lines
+    from hallnb.rig.board.lines import format_data_lines
     from hallnb.rig.sim.serialstream import LINE_INTACT
 
     rows = np.flatnonzero(chunk.line_state == LINE_INTACT)

@@ -18,7 +18,7 @@ ignored. Inside a line, the reader looks for the *last* ``$`` (a data line conta
 one), so garbage glued in front of an intact line does not cost the line; the text in front
 of a banner (a data line or diagnostic that lost its line end before a reset) is read as a
 line of its own. A data line is accepted only if it matches the grammar of
-:func:`~hallnb.rig.board.protocol.data_line_re` (the one :func:`~hallnb.rig.board.protocol.
+:func:`~hallnb.rig.board.lines.data_line_re` (the one :func:`~hallnb.rig.board.lines.
 parse_data_line` uses) and its check agrees: the CRC-16 (``*HHHH``) under a version 2
 banner, the XOR-8 (``*HH``) under a version 1 banner; the most recent banner decides, and
 a line in the other form is ``malformed``. Before any banner a line is judged by its own
@@ -43,18 +43,17 @@ import pandas as pd
 
 from hallnb.errors import InputError, ProtocolError
 from hallnb.physics.mlx90393 import STATUS_ERROR
-from hallnb.rig.board.protocol import (
-    BANNER_PREFIX,
+from hallnb.rig.board.banner import BANNER_PREFIX, Banner
+from hallnb.rig.board.lines import (
     LINE_BAD_CHECK,
     LINE_OK,
     LINE_OUT_OF_RANGE,
     LINE_WRONG_COUNT,
     UINT32,
-    Banner,
     data_line_re,
-    parse_data_spans,
     scan_data_line,
 )
+from hallnb.rig.board.spans import parse_data_spans
 
 __all__ = [
     "MAX_LINE",
@@ -627,7 +626,7 @@ def read_capture(path: str | Path, *, chunk_size: int = 1 << 22) -> Capture:
 
     The result is exactly what a :class:`StreamReader` fed the file in chunks of
     ``chunk_size`` bytes gives (every array, counter and diagnostic), but the intact data
-    lines are parsed many at a time (:func:`~hallnb.rig.board.protocol.parse_data_spans`)
+    lines are parsed many at a time (:func:`~hallnb.rig.board.spans.parse_data_spans`)
     and unwrapped as arrays; only the other lines (banners, diagnostics, damaged or torn
     lines, duplicates, backwards jumps, lines longer than :data:`MAX_LINE`) go through
     the stream reader one by one. tests/rig/test_reader.py compares the two on damaged,

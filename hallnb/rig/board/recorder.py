@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from hallnb.errors import HallnbError, InputError, ProtocolError
+from hallnb.rig.board.banner import Banner
 from hallnb.rig.board.driver import DEFAULT_BAUD, Disconnected, Driver
-from hallnb.rig.board.protocol import Banner
 from hallnb.rig.board.reader import Capture, Frame, ReaderCounters, StreamReader, read_capture
 
 __all__ = [

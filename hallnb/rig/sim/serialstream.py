@@ -20,13 +20,9 @@ from hallnb.errors import InputError, ProtocolError
 from hallnb.kernels.lie import exp_so3
 from hallnb.physics.magnetics import field_from_relative_pose
 from hallnb.physics.mlx90393 import STATUS_ERROR
-from hallnb.rig.board.protocol import (
-    PROTOCOL_VERSION,
-    PROTOCOL_VERSIONS,
-    Banner,
-    format_data_lines,
-    parse_data_line,
-)
+from hallnb.rig.board.banner import Banner
+from hallnb.rig.board.checksums import PROTOCOL_VERSION, PROTOCOL_VERSIONS
+from hallnb.rig.board.lines import format_data_lines, parse_data_line
 from hallnb.rig.sim.device import SimDevice
 from hallnb.rig.sim.kinematics import Grid, node_poses, relative_pose
 from hallnb.rig.sim.programs import Motion

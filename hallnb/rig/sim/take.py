@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from hallnb.errors import InputError
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.rod import strain_from_relative_pose
-from hallnb.rig.board.protocol import PROTOCOL_VERSION
+from hallnb.rig.board.checksums import PROTOCOL_VERSION
 from hallnb.rig.sim.device import DeviceParams, SimDevice
 from hallnb.rig.sim.kinematics import Grid, make_grid, node_poses, strain_field
 from hallnb.rig.sim.programs import Motion, make_motion
