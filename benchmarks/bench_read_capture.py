@@ -3,7 +3,7 @@
 Baseline, in the same process: the same file split into lines and parsed line by line
 with ``hallnb.rig.board.lines.parse_data_line`` (no unwrapping, no counters). Also
 timed: the per-line reader that ``read_capture`` replaced (every line through the
-``StreamReader`` state machine, ``hallnb.rig.board.reader._read_capture_by_line``), which
+``StreamReader`` state machine, ``hallnb.rig.board.capture._read_capture_by_line``), which
 gives the same ``Capture``. The three run in turn ``--repeat`` times; the script prints
 the median and range of each, wall-clock and CPU time, and the speed-ups (medians of the
 per-round ratios).
@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from hallnb.rig.board.banner import Banner
+from hallnb.rig.board.capture import _read_capture_by_line, read_capture
 from hallnb.rig.board.lines import format_data_lines, parse_data_line
-from hallnb.rig.board.reader import _read_capture_by_line, read_capture
 
 
 def _timed(fn) -> tuple[object, float, float]:

@@ -41,7 +41,7 @@ from hallnb.data import clock as C
 from hallnb.data import takes as T
 from hallnb.data.mocap import read_motive
 from hallnb.kernels.manipulator import Manipulator
-from hallnb.rig.board.reader import read_capture
+from hallnb.rig.board.capture import read_capture
 from hallnb.rig.sim import simulate
 
 #: (segments, program, seconds, seeds) of the takes compared with each other.

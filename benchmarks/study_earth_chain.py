@@ -75,7 +75,7 @@ from hallnb.learn import strainnet as sn
 from hallnb.learn.calibration import InversionEstimator
 from hallnb.learn.earth import sensor_arcs_of, train_earth_chain
 from hallnb.learn.strainnet import time_ordered_split, train_strainnet
-from hallnb.rig.board.reader import read_capture
+from hallnb.rig.board.capture import read_capture
 from hallnb.rig.sim import default_seconds, load_truth, make_device, simulate_take, write_take
 from hallnb.shape.reconstruct import marker_errors
 

@@ -441,7 +441,7 @@ def process_take(
     Reads ``manipulator.json`` (:class:`~hallnb.kernels.manipulator.Manipulator`; or
     ``manipulator``, a file or a Manipulator, when given: a rig's, docs/data.md), ``motive.csv``
     (:func:`hallnb.data.mocap.read_motive`) and ``serial.log``
-    (``hallnb.rig.board.reader.read_capture``: ``t_board_s`` (n,), ``B`` (n, S, 3) T, ``seq``,
+    (``hallnb.rig.board.capture.read_capture``: ``t_board_s`` (n,), ``B`` (n, S, 3) T, ``seq``,
     ``status``); finds the base frame from the first ``ref_s`` seconds (straight
     reference pose; by default the frames before the rod first moves,
     :func:`reference_frames`) and, for one segment, the rigid bodies' offsets from the
@@ -539,7 +539,7 @@ def process_take(
         ``serial.log`` has no banner, or no intact data line after it.
     """
     from hallnb.data.mocap import read_motive
-    from hallnb.rig.board.reader import read_capture  # the capture reader (rig stage)
+    from hallnb.rig.board.capture import read_capture  # the capture reader (rig stage)
 
     take_dir = Path(take_dir)
     r_min = _checked_min_correlation(min_correlation)
@@ -1066,7 +1066,7 @@ def _manipulator_of(take_dir: Path, manipulator: str | Path | Manipulator | None
 # =============================================================================== a rig's takes
 def _take_span_s(take_dir: Path) -> float:
     """Board-time span of a take's sensor lines (s), summed over its board sessions."""
-    from hallnb.rig.board.reader import read_capture
+    from hallnb.rig.board.capture import read_capture
 
     if not (take_dir / "serial.log").exists():
         raise InputError(f"{take_dir}: not a take folder (no serial.log; see docs/data.md)")

@@ -1,7 +1,7 @@
 """Notebook 02's steps: what each take's ``serial.log`` holds, a recording, the Earth's field.
 
 Wiring only (ARCHITECTURE.md): the captures are read by
-:func:`hallnb.rig.board.reader.read_capture` and a port is recorded by
+:func:`hallnb.rig.board.capture.read_capture` and a port is recorded by
 :func:`hallnb.rig.board.recorder.record_take`; the notebook draws what these return.
 Every function runs on the rigs of any data folder (:func:`hallnb.face.pipeline.open_data`).
 """
@@ -18,7 +18,7 @@ import pandas as pd
 from hallnb import paper
 from hallnb.data.folder import Rig
 from hallnb.face.outputs import output_root
-from hallnb.rig.board.reader import Capture, read_capture
+from hallnb.rig.board.capture import Capture, read_capture
 
 __all__ = [
     "EARTH_WINDOW",
@@ -46,7 +46,7 @@ def read_captures(rigs: list[Rig]) -> dict[str, dict[str, Capture]]:
     Returns
     -------
     dict
-        Rig name -> take name -> :class:`hallnb.rig.board.reader.Capture`.
+        Rig name -> take name -> :class:`hallnb.rig.board.capture.Capture`.
     """
     return {r.name: {t.name: read_capture(t.path / "serial.log") for t in r.takes} for r in rigs}
 

@@ -61,7 +61,7 @@ def reconstruct_take(take: Take, rig: Rig, model: Any, clock: Any, n_points: int
     from hallnb.data.baseframe import markers_in_rod_frame
     from hallnb.data.mocap import read_motive
     from hallnb.data.takes import process_take, resample
-    from hallnb.rig.board.reader import read_capture
+    from hallnb.rig.board.capture import read_capture
     from hallnb.shape.reconstruct import reconstruct as reconstruct_shape
 
     man = rig.manipulator

@@ -34,9 +34,6 @@ from hallnb.kernels.lie import _hat_so3, _rodrigues_coefficients
 from hallnb.kernels.manipulator import MarkerLayout
 from hallnb.kernels.rod import Rod
 
-__all__ = ["FrameKinematics", "MarkerKinematics"]
-
-
 # =============================================================================== lanes last
 # MarkerKinematics works "lanes last": every array holds one frame (or lane) per element of
 # its last axis, so that each numpy call runs over thousands of frames with contiguous

@@ -26,24 +26,6 @@ import numpy as np
 from hallnb.errors import InputError
 from hallnb.kernels.checks import as_batch
 
-__all__ = [
-    "ROTATION_TOL",
-    "SERIES_ANGLE",
-    "SMALL_ANGLE",
-    "ad_se3",
-    "adjoint",
-    "exp_se3",
-    "exp_so3",
-    "hat_se3",
-    "hat_so3",
-    "inverse_se3",
-    "log_se3",
-    "log_so3",
-    "right_jacobian_se3",
-    "vee_se3",
-    "vee_so3",
-]
-
 #: Below this rotation angle (rad) the tangent operator (:func:`right_jacobian_se3`) and
 #: ``V^-1`` of :func:`log_se3` switch to their Taylor series.
 SMALL_ANGLE = 1e-2

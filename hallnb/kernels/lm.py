@@ -45,21 +45,6 @@ import numpy as np
 
 from hallnb.errors import InputError
 
-__all__ = [
-    "LMResult",
-    "accept",
-    "cholesky",
-    "cholesky_solve",
-    "damped_step",
-    "fixed_damping",
-    "gain_ratio",
-    "least_squares_batch",
-    "marquardt_diagonal",
-    "nielsen_damping",
-    "predicted_reduction",
-    "step_model",
-]
-
 
 # =============================================================================== linear algebra
 def cholesky(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

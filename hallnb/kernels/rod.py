@@ -24,16 +24,6 @@ from hallnb.errors import InputError
 from hallnb.kernels.checks import as_batch, positive_lengths
 from hallnb.kernels.lie import _hat_so3, exp_se3, log_se3, right_jacobian_se3
 
-__all__ = [
-    "E_AXIAL",
-    "STRAIN_AXES",
-    "STRAIN_AXIS_LABELS",
-    "Rod",
-    "screw_strain",
-    "strain_and_residual_from_relative_pose",
-    "strain_from_relative_pose",
-]
-
 #: Linear strain of an inextensible, unsheared rod along its local +x axis (eq. (1)).
 E_AXIAL = np.array([1.0, 0.0, 0.0])
 

@@ -29,24 +29,6 @@ from hallnb.physics.mlx90393 import ANALOG_RANGE_T
 from hallnb.physics.omega import omega
 from hallnb.progress import progress as progress_bar
 
-__all__ = [
-    "INTERPRETATIONS",
-    "Interpretation",
-    "best_feasible",
-    "fabrication_corners",
-    "field_range",
-    "grid_search",
-    "interpretation_study",
-    "omega_of_layout",
-    "omega_vs_tilt",
-    "rig_layout_study",
-    "sampling_study",
-    "strain_grid",
-    "table2",
-    "table2_layouts",
-    "worst_case_peak_field",
-]
-
 # --------------------------------------------------------------------------- layouts
 
 

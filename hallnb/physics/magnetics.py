@@ -22,23 +22,9 @@ from magpylib.func import cylinder_field
 from hallnb.errors import InputError
 from hallnb.kernels.checks import as_batch
 from hallnb.kernels.lie import exp_se3, exp_so3
-from hallnb.kernels.manipulator import MagnetPlacement
+from hallnb.kernels.placement import MagnetPlacement
 from hallnb.kernels.rod import screw_strain
 from hallnb.paper import CHOSEN_DESIGN, MAGNET
-
-__all__ = [
-    "EARTH_FIELD_WORLD",
-    "PAPER_LAYOUT",
-    "RIG_LAYOUT",
-    "Layout",
-    "earth_field_in_sensor",
-    "field_at_sensor",
-    "field_from_relative_pose",
-    "layout_from_placement",
-    "magnet_axis",
-    "magnet_pose",
-    "placement_from_layout",
-]
 
 #: The Earth's field in the mocap world frame (Y up), tesla: about 48 microtesla with a
 #: downward inclination of about 60 deg (a stated guess for a mid-latitude lab).
@@ -351,7 +337,7 @@ def layout_from_placement(placement: MagnetPlacement, **errors: object) -> Layou
 
     Parameters
     ----------
-    placement : hallnb.kernels.manipulator.MagnetPlacement
+    placement : hallnb.kernels.placement.MagnetPlacement
         The designed placement (m, deg, T).
     **errors
         Fabrication errors to add as :class:`Layout` fields (``sensor_rotvec``,
@@ -385,7 +371,7 @@ def placement_from_layout(layout: Layout) -> MagnetPlacement:
 
     Returns
     -------
-    hallnb.kernels.manipulator.MagnetPlacement
+    hallnb.kernels.placement.MagnetPlacement
     """
     if layout.tilt_from != "axis":
         raise InputError(

@@ -18,16 +18,6 @@ import numpy as np
 
 from hallnb.errors import InputError
 
-__all__ = [
-    "ANALOG_RANGE_T",
-    "DATASHEET_NOISE_MG",
-    "STATUS_ERROR",
-    "MLX90393Settings",
-    "datasheet_field_noise",
-    "i2c_address",
-    "temperature_from_raw",
-]
-
 #: Sensitivity at HALLCONF 0xC, RES 0, microtesla per LSB, indexed by GAIN_SEL 0..7.
 SENS_XY_UT = (0.751, 0.601, 0.451, 0.376, 0.300, 0.250, 0.200, 0.150)
 SENS_Z_UT = (1.210, 0.968, 0.726, 0.605, 0.484, 0.403, 0.323, 0.242)

@@ -24,8 +24,6 @@ import numpy as np
 from hallnb.errors import InputError
 from hallnb.kernels.checks import as_batch
 
-__all__ = ["LEAF_SIZE", "omega", "omega_bruteforce"]
-
 LEAF_SIZE = 8  # points per leaf cell of the tree (brute-forced)
 _N_SEED = 8  # tree-order neighbours used for the first upper bound
 _PAIR_CHUNK = 16384  # leaf pairs per vectorised brute-force block

@@ -30,14 +30,6 @@ from hallnb.paper import TABLE1_RANGES
 from hallnb.physics.magnetics import Layout, field_at_sensor, magnet_rotation
 from hallnb.physics.mlx90393 import ANALOG_RANGE_T
 
-__all__ = [
-    "plot_field_vs_strain",
-    "plot_layout",
-    "plot_omega_slices",
-    "plot_strain_state",
-    "update_strain_state",
-]
-
 
 def _cylinder_outline(layout: Layout, n: int = 60) -> np.ndarray:
     """Points ``(2, n, 3)`` on the two rims of the magnet at rest, sensor frame (m)."""

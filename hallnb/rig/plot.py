@@ -1,7 +1,7 @@
 """What the sensors saw: the field of each sensor against time, and how much it varied.
 
 :func:`plot_fields` draws a whole take after the fact (from a
-:class:`~hallnb.rig.board.reader.Capture` or arrays). :class:`LiveFieldPlot` draws the last
+:class:`~hallnb.rig.board.capture.Capture` or arrays). :class:`LiveFieldPlot` draws the last
 seconds while :func:`hallnb.rig.board.recorder.record` runs: pass its
 :meth:`~LiveFieldPlot.on_event` and :meth:`~LiveFieldPlot.on_progress` to
 ``record`` (notebook 02 does so only in an interactive session,
@@ -23,9 +23,8 @@ from typing import Any
 import numpy as np
 
 from hallnb.errors import InputError
-from hallnb.rig.board.reader import BannerEvent, Capture, Frame
-
-__all__ = ["LiveFieldPlot", "earth_field_check", "field_variation", "plot_fields"]
+from hallnb.rig.board.capture import Capture
+from hallnb.rig.board.reader import BannerEvent, Frame
 
 _AXES = ("x", "y", "z")
 _COLOURS = ("tab:red", "tab:green", "tab:blue")

@@ -14,7 +14,7 @@ from hallnb.data.folder import find_rigs
 from hallnb.errors import InputError
 from hallnb.evaluation import groundtruth as ge
 from hallnb.face import pipeline
-from hallnb.rig.board.reader import read_capture
+from hallnb.rig.board.capture import read_capture
 from hallnb.rig.sim import load_truth
 from tests.conftest import CLOSE, ROUND_OFF
 from tests.rigs import make_rig

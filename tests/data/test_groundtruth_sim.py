@@ -317,7 +317,7 @@ def test_given_body_offsets_are_used_instead_of_the_estimate(tmp_path):
     man = Manipulator.load(folder / "manipulator.json")
     assert man.rigid_bodies == ()  # the simulator never writes the true offsets there
     # a measured Tip offset (here 3 deg off the truth, so that its use shows)
-    from hallnb.kernels.manipulator import BodyOffset
+    from hallnb.kernels.placement import BodyOffset
 
     wrong_tip = _pose((0, 20, 3), (0, 5, 0))
     given = Manipulator(
@@ -391,7 +391,7 @@ def test_three_segments_base_body_turned_or_given(take3, processed3, tmp_path):
     # offset given in manipulator.json is used instead
     from scipy.spatial.transform import Rotation
 
-    from hallnb.kernels.manipulator import BodyOffset
+    from hallnb.kernels.placement import BodyOffset
 
     truth = load_truth(take3)
     true_off = truth["base_body_offset"]

@@ -15,7 +15,7 @@ from hallnb.data.clock import ClockMap, read_clock_json, write_clock_json
 from hallnb.data.tables import table_arrays
 from hallnb.data.takes import MIN_SESSION_S, process_take
 from hallnb.errors import HallnbWarning, InputError
-from hallnb.rig.board.reader import read_capture
+from hallnb.rig.board.capture import read_capture
 from hallnb.rig.sim import load_truth, simulate
 from tests.serial_edit import insert_reset, with_error_bit
 

@@ -13,7 +13,7 @@ from hallnb.data.folder import find_rigs
 from hallnb.errors import InputError
 from hallnb.evaluation import acquisition as ea
 from hallnb.face import steps_02
-from hallnb.rig.board.reader import read_capture
+from hallnb.rig.board.capture import read_capture
 from hallnb.rig.sim import load_truth, make_device
 from tests.rigs import make_rig
 

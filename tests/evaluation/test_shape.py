@@ -18,7 +18,7 @@ from hallnb.evaluation import shape as es
 from hallnb.face import pipeline, steps_05
 from hallnb.face.report import HEADLINES
 from hallnb.paper import TABLE3
-from hallnb.rig.board.reader import read_capture
+from hallnb.rig.board.capture import read_capture
 from hallnb.rig.sim import load_truth
 from hallnb.shape.plot import scrub_figure, update_scrub_figure
 from hallnb.shape.reconstruct import (

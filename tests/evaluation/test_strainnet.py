@@ -17,7 +17,7 @@ from hallnb.evaluation import strainnet as es
 from hallnb.face import pipeline
 from hallnb.learn.metrics import motion_blocks, rate_check
 from hallnb.learn.strainnet import StrainNetSet, load_strainnet, time_ordered_split
-from hallnb.rig.board.reader import read_capture
+from hallnb.rig.board.capture import read_capture
 from hallnb.rig.sim import load_truth
 from hallnb.rig.sim.folder import write_data_folder
 from tests.rigs import snapshot

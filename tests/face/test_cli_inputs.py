@@ -135,7 +135,7 @@ def test_check_refuses_numbers_out_of_range(capsys, argv, said):
 def test_acquire_appends_only_when_asked_and_keeps_every_summary(tmp_path, capsys):
     import json
 
-    from hallnb.rig.board.reader import read_capture
+    from hallnb.rig.board.capture import read_capture
 
     out = tmp_path / "take"
     port = "hallsim://?segments=1&seed=3&program=twist-circle"

@@ -22,8 +22,9 @@ from hallnb.data.mocap import read_motive
 from hallnb.errors import InputError
 from hallnb.face.cli import main
 from hallnb.physics.mlx90393 import STATUS_ERROR
+from hallnb.rig.board.capture import read_capture
 from hallnb.rig.board.driver import Driver
-from hallnb.rig.board.reader import BannerEvent, Diagnostic, Frame, StreamReader, read_capture
+from hallnb.rig.board.reader import BannerEvent, Diagnostic, Frame, StreamReader
 from hallnb.rig.board.recorder import (
     LOG_NAME,
     SUMMARY_NAME,

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from hallnb import InputError
-from hallnb.kernels.manipulator import MARKER_LAYOUTS, BodyOffset, Manipulator, MarkerLayout
+from hallnb.kernels.manipulator import MARKER_LAYOUTS, Manipulator, MarkerLayout
+from hallnb.kernels.placement import BodyOffset
 
 
 def test_presets_and_round_trip(tmp_path):

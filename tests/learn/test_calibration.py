@@ -253,7 +253,8 @@ def test_calibration_window_and_fixed_parameters(rng):
 def designed_rig(segments: int = 1):
     """A rig whose manipulator.json gives a design far from RIG_LAYOUT (h 2.4 mm, gap 5 mm,
     tilt 50 deg), round-tripped through the file format."""
-    from hallnb.kernels.manipulator import MagnetPlacement, Manipulator
+    from hallnb.kernels.manipulator import Manipulator
+    from hallnb.kernels.placement import MagnetPlacement
 
     place = MagnetPlacement(d_m=5e-3, h_m=2.4e-3, theta_deg=50.0, azimuth_deg=90.0)
     L = 0.05 if segments == 1 else 0.08

@@ -134,7 +134,7 @@ def test_rig_layout_stays_in_the_sensor_range():
 def test_placement_maps_onto_the_field_model():
     """manipulator.json's magnet_layout (docs/data.md): centre at (d, h, 0) from the sensor
     at rest, polarization (cos t, sin t cos p, sin t sin p) in the cross-section frame."""
-    from hallnb.kernels.manipulator import MagnetPlacement
+    from hallnb.kernels.placement import MagnetPlacement
     from hallnb.physics.magnetics import (
         RIG_LAYOUT,
         layout_from_placement,

@@ -19,8 +19,9 @@ import serial
 from hallnb import InputError, ProtocolError
 from hallnb.face.cli import main
 from hallnb.rig.board import register_url_handlers
+from hallnb.rig.board.capture import read_capture
 from hallnb.rig.board.driver import Disconnected, Driver, Stall
-from hallnb.rig.board.reader import BannerEvent, Frame, read_capture
+from hallnb.rig.board.reader import BannerEvent, Frame
 from hallnb.rig.board.recorder import LOG_NAME, SUMMARY_NAME, Recorder, record
 from tests.serial_server import BoardServer
 from tests.streams import make_stream

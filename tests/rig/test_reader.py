@@ -10,19 +10,10 @@ from hypothesis import strategies as st
 from hallnb import InputError, ProtocolError
 from hallnb.physics.mlx90393 import MLX90393Settings
 from hallnb.rig.board.banner import Banner
+from hallnb.rig.board.capture import _Batches, _Block, _read_capture_by_line, read_capture
 from hallnb.rig.board.checksums import crc16
 from hallnb.rig.board.lines import UINT32, format_data_line, parse_data_line
-from hallnb.rig.board.reader import (
-    MAX_LINE,
-    BannerEvent,
-    Diagnostic,
-    Frame,
-    StreamReader,
-    _Batches,
-    _Block,
-    _read_capture_by_line,
-    read_capture,
-)
+from hallnb.rig.board.reader import MAX_LINE, BannerEvent, Diagnostic, Frame, StreamReader
 from hallnb.rig.sim import make_device, parse_faults, simulate_take
 from tests.conftest import ROUND_OFF
 from tests.rig.test_protocol import assert_batch_equals_loop

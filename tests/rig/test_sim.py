@@ -15,8 +15,8 @@ from hallnb.kernels.rod import Rod
 from hallnb.physics.magnetics import field_at_sensor
 from hallnb.physics.mlx90393 import ANALOG_RANGE_T, STATUS_ERROR
 from hallnb.rig.board.banner import Banner
+from hallnb.rig.board.capture import read_capture
 from hallnb.rig.board.lines import format_data_line, format_data_lines, parse_data_line
-from hallnb.rig.board.reader import read_capture
 from hallnb.rig.sim import (
     PROGRAMS,
     SerialFaults,

@@ -4,8 +4,10 @@
   (the data line grammar, the one formatter, the per-line parser),
   :mod:`~hallnb.rig.board.spans` (the vectorised parser over many lines),
   :mod:`~hallnb.rig.board.checksums` (XOR-8, CRC-16, the versions);
-- :mod:`hallnb.rig.board.reader` -- a byte stream: :class:`~hallnb.rig.board.reader.StreamReader`,
-  :func:`~hallnb.rig.board.reader.read_capture`;
+- :mod:`hallnb.rig.board.reader` -- a byte stream, incrementally:
+  :class:`~hallnb.rig.board.reader.StreamReader`;
+- :mod:`hallnb.rig.board.capture` -- a whole ``serial.log``:
+  :func:`~hallnb.rig.board.capture.read_capture`;
 - :mod:`hallnb.rig.board.driver` -- a serial port (any pyserial URL): reset, banner, stalls,
   disconnects;
 - :mod:`hallnb.rig.board.recorder` -- the raw bytes to ``<take>/serial.log`` as they come;

@@ -13,8 +13,6 @@ from typing import Any
 
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
-__all__ = ["BoardPort", "url_options"]
-
 
 def url_options(
     url: str,

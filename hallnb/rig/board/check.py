@@ -45,17 +45,6 @@ from hallnb.rig.board.banner import Banner
 if TYPE_CHECKING:
     from hallnb.rig.board.reader import ReaderCounters
 
-__all__ = [
-    "FAIL",
-    "PASS",
-    "WARN",
-    "BoardReading",
-    "CheckRow",
-    "RigCheck",
-    "check_rig",
-    "evaluate",
-    "read_board",
-]
 
 PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
 _RANK = {PASS: 0, WARN: 1, FAIL: 2}

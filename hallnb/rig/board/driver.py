@@ -36,8 +36,6 @@ from hallnb.rig.board import register_url_handlers
 from hallnb.rig.board.banner import Banner
 from hallnb.rig.board.reader import BannerEvent, Event, ReaderCounters, StreamReader
 
-__all__ = ["DEFAULT_BAUD", "Disconnected", "Driver", "DriverEvent", "Stall"]
-
 DEFAULT_BAUD = 115200
 
 

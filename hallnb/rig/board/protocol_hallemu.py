@@ -37,18 +37,6 @@ import hallnb
 from hallnb.errors import InputError
 from hallnb.rig.board._boardport import BoardPort, url_options
 
-__all__ = [
-    "DEFAULT_ELF",
-    "DEFAULT_EMULATOR",
-    "EmulatorLog",
-    "Serial",
-    "emulator_command",
-    "parse_url",
-    "read_log",
-    "simulated_fields",
-    "write_fields",
-]
-
 ROOT = Path(hallnb.__file__).resolve().parents[1]
 #: The sketch and the emulator as ``make -C firmware all emulator`` builds them.
 DEFAULT_ELF = ROOT / "firmware" / "build" / "hallnb_fw.elf"

@@ -45,8 +45,6 @@ from serial.serialutil import PortNotOpenError, SerialException
 
 from hallnb.rig.board._boardport import BoardPort, url_options
 
-__all__ = ["MAGNET_FAULTS", "Serial", "faulty_device", "hallsim_board", "parse_url"]
-
 #: The options of a ``hallsim://`` URL and their defaults.
 _DEFAULTS: dict = {
     "segments": 3,

@@ -3,7 +3,7 @@
 The log is the bytes exactly as read (garbage, broken lines and all), appended with
 unbuffered writes, so a killed process loses nothing it had read, and ``fsync``'d at least
 every ``sync_interval`` seconds (0.5 s by default), so a crash of the machine loses at most
-the last second. The file is always readable by :func:`hallnb.rig.board.reader.read_capture`
+the last second. The file is always readable by :func:`hallnb.rig.board.capture.read_capture`
 (a cut last line is counted, not fatal). At the end, when it can, the recorder writes a
 sidecar ``<out>/serial.summary.json`` (port, banner, end reason, counters).
 
@@ -13,7 +13,7 @@ to the last whole line, stops, writes the summary of what the log holds, and rai
 :func:`interrupt_on_signals` makes SIGTERM and SIGHUP end a take as Ctrl-C does.
 
 :func:`record_take` records and reads the log back (a :class:`Recording`: the summary and
-the :class:`~hallnb.rig.board.reader.Capture`); :func:`counters_table` puts the reader
+the :class:`~hallnb.rig.board.capture.Capture`); :func:`counters_table` puts the reader
 counters of several takes side by side (docs/acquisition.md).
 """
 
@@ -30,25 +30,9 @@ from pathlib import Path
 
 from hallnb.errors import HallnbError, InputError, ProtocolError
 from hallnb.rig.board.banner import Banner
+from hallnb.rig.board.capture import Capture, read_capture
 from hallnb.rig.board.driver import DEFAULT_BAUD, Disconnected, Driver
-from hallnb.rig.board.reader import Capture, Frame, ReaderCounters, StreamReader, read_capture
-
-__all__ = [
-    "COUNTER_HELP",
-    "LOG_NAME",
-    "SUMMARY_NAME",
-    "Interrupted",
-    "Progress",
-    "RecordSummary",
-    "Recorder",
-    "Recording",
-    "capture_summary",
-    "check_take_folder",
-    "counters_table",
-    "interrupt_on_signals",
-    "record",
-    "record_take",
-]
+from hallnb.rig.board.reader import Frame, ReaderCounters, StreamReader
 
 LOG_NAME = "serial.log"
 SUMMARY_NAME = "serial.summary.json"
@@ -606,7 +590,7 @@ class Recording:
     summary : RecordSummary
         The recorder's outcome (end reason, frames, the live reader's counters).
     capture : Capture
-        ``serial.log`` read back by :func:`~hallnb.rig.board.reader.read_capture`: frames
+        ``serial.log`` read back by :func:`~hallnb.rig.board.capture.read_capture`: frames
         ``(n,)``, ``counts`` / ``B`` ``(n, n_sensors, 3)`` (B in tesla), board time (s).
     """
 
@@ -690,7 +674,7 @@ def capture_summary(capture: Capture) -> dict[str, object]:
     Parameters
     ----------
     capture : Capture
-        A read ``serial.log`` (:func:`hallnb.rig.board.reader.read_capture`).
+        A read ``serial.log`` (:func:`hallnb.rig.board.capture.read_capture`).
 
     Returns
     -------

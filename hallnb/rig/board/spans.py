@@ -1,6 +1,6 @@
 """The vectorised parser: many data lines of a buffer at once (:func:`parse_data_spans`,
 :func:`parse_data_lines`), the twin of :func:`hallnb.rig.board.lines.scan_data_line` with the
-same grammar and checks, for :func:`~hallnb.rig.board.reader.read_capture` and the live
+same grammar and checks, for :func:`~hallnb.rig.board.capture.read_capture` and the live
 estimator's replay.
 """
 

@@ -24,8 +24,6 @@ from hallnb.physics.magnetics import (
 )
 from hallnb.physics.mlx90393 import STATUS_SM, MLX90393Settings
 
-__all__ = ["DeviceParams", "SimDevice", "make_device"]
-
 #: Rotation from the rod's base frame (x along the rod) to the mocap world (Y up) when the
 #: rod hangs down from its clamp: local x -> world -Y, local y -> world +X, local z -> +Z.
 R_HANGING = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])

@@ -12,8 +12,6 @@ import numpy as np
 from hallnb.errors import InputError
 from hallnb.rig.sim.take import SimTake
 
-__all__ = ["TAKE_FILES", "Truth", "format_motive_rows", "load_truth", "write_take"]
-
 #: The files :func:`write_take` writes into a take folder.
 TAKE_FILES = ("manipulator.json", "serial.log", "motive.csv", "take.json", "truth.npz")
 #: Rows per formatting block of the Motive CSV.

@@ -30,8 +30,6 @@ from hallnb.rig.sim.files import write_take
 from hallnb.rig.sim.programs import default_seconds
 from hallnb.rig.sim.take import simulate_take
 
-__all__ = ["RIG_NAMES", "TEST_PROGRAMS", "TRAIN_TAKE", "take_seed", "write_data_folder"]
-
 #: The rig folders of the paper's manipulators, by number of segments.
 RIG_NAMES = {1: "one-segment", 3: "three-segment"}
 #: The test takes of each rig: the paper's programs (Sec. III-B, IV-B, Table III), the

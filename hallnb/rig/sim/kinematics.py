@@ -23,8 +23,6 @@ from hallnb.kernels.lie import exp_se3
 from hallnb.kernels.rod import screw_strain
 from hallnb.rig.sim.device import SimDevice
 
-__all__ = ["Grid", "make_grid", "node_poses", "profile_weights", "strain_field"]
-
 
 def profile_weights(device: SimDevice, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Segment index ``(M,)`` and profile weights ``w (M, 3)`` at arc lengths ``s (M,)``."""

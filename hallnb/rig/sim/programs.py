@@ -18,8 +18,6 @@ from hallnb.errors import InputError
 from hallnb.kernels.lie import exp_so3
 from hallnb.paper import TABLE1_RANGES
 
-__all__ = ["PROGRAMS", "Motion", "default_seconds", "make_motion"]
-
 #: Programs per number of segments.
 PROGRAMS: dict[int, tuple[str, ...]] = {
     1: ("train", "twist-circle", "rate", "rotate"),

@@ -27,15 +27,6 @@ from hallnb.rig.sim.device import SimDevice
 from hallnb.rig.sim.kinematics import Grid, node_poses, relative_pose
 from hallnb.rig.sim.programs import Motion
 
-__all__ = [
-    "CHUNK",
-    "BoardClock",
-    "SensorChunk",
-    "SerialFaults",
-    "check_protocol",
-    "parse_faults",
-]
-
 #: Samples per generated chunk (10 s at 90 Hz).
 CHUNK = 900
 #: Line states recorded in the truth: intact, a byte changed, bytes dropped, replaced by

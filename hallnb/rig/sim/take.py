@@ -27,16 +27,6 @@ from hallnb.rig.sim.serialstream import (
     world_base_pose,
 )
 
-__all__ = [
-    "MAX_TAKE_S",
-    "MIN_TAKE_S",
-    "SimTake",
-    "board_clock",
-    "check_seed",
-    "first_frame",
-    "simulate_take",
-]
-
 #: Mocap frames per computation block.
 MOCAP_BLOCK = 10_000
 #: Shortest take :func:`simulate_take` writes (s): 100 mocap frames, 90 sensor lines.
