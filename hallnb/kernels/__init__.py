@@ -2,9 +2,9 @@
 reference, and its fast twins for the marker fit and the live path, :mod:`.lanes`), the
 manipulator's geometry (:mod:`.manipulator`; where its rigid bodies and magnets sit,
 :mod:`.placement`), the batched Levenberg-Marquardt core (:mod:`.lm`), the input checks
-every stage shares (:mod:`.checks`) and polynomial features (:mod:`.poly`). They import nothing of hallnb but
-:mod:`hallnb.errors` and each other. The names users call are re-exported here
-(``from hallnb.kernels import Rod, exp_se3``).
+every stage shares (:mod:`.checks`) and polynomial features (:mod:`.poly`). They import
+nothing of hallnb but :mod:`hallnb.errors` and each other. The names users call are
+re-exported here (``from hallnb.kernels import Rod, exp_se3``).
 """
 
 from hallnb.kernels.checks import as_batch

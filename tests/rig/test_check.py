@@ -19,15 +19,8 @@ from hallnb.kernels.manipulator import Manipulator
 from hallnb.physics.mlx90393 import MLX90393Settings
 from hallnb.rig.board import register_url_handlers
 from hallnb.rig.board.banner import Banner
-from hallnb.rig.board.check import (
-    FAIL,
-    PASS,
-    WARN,
-    BoardReading,
-    check_rig,
-    evaluate,
-    read_board,
-)
+from hallnb.rig.board.check import FAIL, PASS, WARN, BoardReading, check_rig, read_board
+from hallnb.rig.board.grading import evaluate
 from hallnb.rig.board.protocol_hallsim import parse_url
 from hallnb.rig.sim import make_device
 
