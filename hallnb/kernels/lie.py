@@ -204,22 +204,6 @@ def vee_se3(X: np.ndarray) -> np.ndarray:
     return np.concatenate([_vee_so3(X[..., :3, :3]), X[..., :3, 3]], axis=-1)
 
 
-def ad_se3(xi: np.ndarray) -> np.ndarray:
-    """Adjoint matrix of a twist, ``ad_xi eta = vee([xi^, eta^])``.
-
-    Parameters
-    ----------
-    xi : (..., 6) array
-        Twists ``[w; v]``, angular part first.
-
-    Returns
-    -------
-    (..., 6, 6) array
-        ``[[w^, 0], [v^, w^]]``.
-    """
-    return _ad_se3(as_batch(xi, (6,), "twist"))
-
-
 # ----------------------------------------------------------------------------- coefficients
 # The coefficients of the exponential of a rotation vector of angle ``t``, and the
 # derivatives of two of them, are computed in one place for every kernel (the reference
@@ -506,28 +490,6 @@ def inverse_se3(g: np.ndarray) -> np.ndarray:
     out[..., :3, :3] = Rt
     out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, g[..., :3, 3])
     out[..., 3, 3] = 1.0
-    return out
-
-
-def adjoint(g: np.ndarray) -> np.ndarray:
-    """Adjoint of a pose, ``Ad_g eta = vee(g eta^ g^-1)`` for twists angular part first.
-
-    Parameters
-    ----------
-    g : (..., 4, 4) array
-        Rigid transforms ``[R, r]`` (translation in m).
-
-    Returns
-    -------
-    (..., 6, 6) array
-        ``[[R, 0], [r^ R, R]]``.
-    """
-    g = as_batch(g, (4, 4), "pose")
-    R = g[..., :3, :3]
-    out = np.zeros((*g.shape[:-2], 6, 6))
-    out[..., :3, :3] = R
-    out[..., 3:, 3:] = R
-    out[..., 3:, :3] = _hat_so3(g[..., :3, 3]) @ R
     return out
 
 

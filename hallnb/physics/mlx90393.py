@@ -88,42 +88,6 @@ def datasheet_field_noise(osr: int, filt: int) -> np.ndarray:
     return np.array([xy, xy, z]) * 1e-7
 
 
-def i2c_address(a1: int = 0, a0: int = 0, base: int = 0x0C) -> int:
-    """7-bit I2C address of the sensor from its address pins.
-
-    Parameters
-    ----------
-    a1, a0 : {0, 1}
-        Levels of the A1 and A0 pins.
-    base : int
-        Base address (0x0C for the -011 part).
-
-    Returns
-    -------
-    int
-        ``base | A1 << 1 | A0``.
-    """
-    if a0 not in (0, 1) or a1 not in (0, 1):
-        raise InputError(f"address pins: expected A0, A1 in {{0, 1}}, got A0={a0}, A1={a1}")
-    return base | (a1 << 1) | a0
-
-
-def temperature_from_raw(raw: np.ndarray) -> np.ndarray:
-    """Temperature from the raw T reading.
-
-    Parameters
-    ----------
-    raw : (...) array
-        Raw T counts (uint16).
-
-    Returns
-    -------
-    (...) array
-        Temperature (deg C), ``25 + (raw - 46244) / 45.2``.
-    """
-    return 25.0 + (np.asarray(raw, dtype=float) - 46244.0) / 45.2
-
-
 @dataclass(frozen=True)
 class MLX90393Settings:
     """Measurement settings of one MLX90393 (registers 0x00 and 0x02).

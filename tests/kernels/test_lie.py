@@ -10,8 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from hallnb import InputError
 from hallnb.kernels.lie import (
-    ad_se3,
-    adjoint,
+    _ad_se3,
     exp_se3,
     exp_so3,
     hat_se3,
@@ -117,19 +116,15 @@ def test_batch_equals_loop(rng):
     assert np.array_equal(back, loop_back)
 
 
-def test_inverse_and_adjoint(rng):
+def test_inverse_and_ad(rng):
     xi = random_twists(rng, 20)
     g = exp_se3(xi)
     assert np.allclose(inverse_se3(g) @ g, np.eye(4), atol=TIGHT)
     assert np.allclose(inverse_se3(g), np.linalg.inv(g), atol=TIGHT)
-    # Ad_g eta = vee(g eta^ g^-1)
+    # ad_xi eta = vee([xi^, eta^]) (the adjoint matrix under right_jacobian_se3)
     eta = rng.normal(size=(20, 6))
-    lhs = np.einsum("nij,nj->ni", adjoint(g), eta)
-    rhs = vee_se3(g @ hat_se3(eta) @ np.linalg.inv(g))
-    assert np.allclose(lhs, rhs, atol=TIGHT)
-    # ad_xi eta = vee([xi^, eta^])
     A, E = hat_se3(xi), hat_se3(eta)
-    assert np.allclose(np.einsum("nij,nj->ni", ad_se3(xi), eta), vee_se3(A @ E - E @ A))
+    assert np.allclose(np.einsum("nij,nj->ni", _ad_se3(xi), eta), vee_se3(A @ E - E @ A))
 
 
 @pytest.mark.parametrize("scale", [1e-4, 1e-2, 0.3, 2.5])
@@ -162,8 +157,6 @@ def test_bad_input_messages():
         (vee_so3, np.zeros(3), r"\(\.\.\., 3, 3\), got \(3,\)"),
         (hat_se3, np.zeros((2, 5)), r"\(\.\.\., 6\), got \(2, 5\)"),
         (vee_se3, np.zeros((3, 3)), r"\(\.\.\., 4, 4\), got \(3, 3\)"),
-        (ad_se3, np.zeros(3), r"\(\.\.\., 6\), got \(3,\)"),
-        (ad_se3, np.zeros((2, 7)), r"\(\.\.\., 6\), got \(2, 7\)"),
     ],
 )
 def test_hat_vee_ad_refuse_wrong_shapes(func, arg, shape):
@@ -171,10 +164,10 @@ def test_hat_vee_ad_refuse_wrong_shapes(func, arg, shape):
         func(arg)
 
 
-@pytest.mark.parametrize("func", [hat_so3, hat_se3, ad_se3, vee_so3, vee_se3])
+@pytest.mark.parametrize("func", [hat_so3, hat_se3, vee_so3, vee_se3])
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
 def test_hat_vee_ad_refuse_non_finite(func, bad):
-    n = {hat_so3: (3,), hat_se3: (6,), ad_se3: (6,), vee_so3: (3, 3), vee_se3: (4, 4)}[func]
+    n = {hat_so3: (3,), hat_se3: (6,), vee_so3: (3, 3), vee_se3: (4, 4)}[func]
     x = np.zeros((2, *n))
     x[1].flat[1] = bad
     with pytest.raises(InputError, match="expected finite values"):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hallnb import InputError
-from hallnb.physics.mlx90393 import MLX90393Settings, i2c_address, temperature_from_raw
+from hallnb.physics.mlx90393 import MLX90393Settings
 
 
 def test_sensitivity_table_and_res_scaling():
@@ -47,8 +47,3 @@ def test_illegal_settings_are_refused():
         MLX90393Settings(osr=0, filt=1)
     with pytest.raises(InputError, match="gain"):
         MLX90393Settings(gain=8)
-
-
-def test_address_and_temperature():
-    assert i2c_address(0, 0) == 0x0C and i2c_address(1, 1) == 0x0F
-    assert temperature_from_raw(46244) == 25.0

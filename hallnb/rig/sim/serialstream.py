@@ -18,7 +18,7 @@ import numpy as np
 
 from hallnb.errors import InputError, ProtocolError
 from hallnb.kernels.lie import exp_so3
-from hallnb.physics.magnetics import field_from_relative_pose
+from hallnb.physics.magnetics import earth_field_in_sensor, field_from_relative_pose
 from hallnb.physics.mlx90393 import STATUS_ERROR
 from hallnb.rig.board.banner import Banner
 from hallnb.rig.board.checksums import PROTOCOL_VERSION, PROTOCOL_VERSIONS
@@ -325,7 +325,7 @@ def _sensor_fields(
         R_ws = (
             base[:, :3, :3] @ G[:, grid.sensor[i], :3, :3] @ exp_so3(np.asarray(lay.sensor_rotvec))
         )
-        B_earth[:, i] = np.einsum("tji,j->ti", R_ws, device.earth_field)
+        B_earth[:, i] = earth_field_in_sensor(R_ws, np.asarray(device.earth_field))
     return B_mag, B_earth
 
 
