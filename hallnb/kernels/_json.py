@@ -39,7 +39,7 @@ def _json_number(
     (above it with ``strict``); ``what`` says what was expected."""
     ok = isinstance(value, (int, float)) and not isinstance(value, bool)
     v = float("nan")
-    if ok:
+    if ok and isinstance(value, (int, float)):
         try:
             v = float(value)
         except OverflowError:  # an integer with hundreds of digits
@@ -117,9 +117,15 @@ def _offset_norm(p: tuple[float, ...], where: str, what: str) -> None:
         )
 
 
-def _json_str(d: dict, key: str, where: str, default: object, nullable: bool = False) -> object:
+def _json_str(d: dict, key: str, where: str, default: str) -> str:
     value = d.get(key, default)
-    if isinstance(value, str) or (nullable and value is None):
+    if isinstance(value, str):
         return value
-    want = "a string or null" if nullable else "a string"
-    raise InputError(f"{where}{key}: expected {want}, got {_show(value)}")
+    raise InputError(f"{where}{key}: expected a string, got {_show(value)}")
+
+
+def _json_str_or_null(d: dict, key: str, where: str) -> str | None:
+    value = d.get(key)
+    if value is None or isinstance(value, str):
+        return value
+    raise InputError(f"{where}{key}: expected a string or null, got {_show(value)}")

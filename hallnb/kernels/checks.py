@@ -52,7 +52,7 @@ def as_batch(
         ``finite``) any value is NaN or infinite.
     """
     try:
-        arr = np.asarray(x, dtype=dtype)
+        arr: np.ndarray = np.asarray(x, dtype=dtype)
     except (TypeError, ValueError) as exc:
         raise InputError(f"{name}: expected an array of numbers, got {type(x).__name__}") from exc
     k = len(trailing)

@@ -25,6 +25,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from itertools import pairwise
 from math import cos, sin, sqrt
+from typing import Literal, overload
 
 import numpy as np
 
@@ -166,6 +167,10 @@ class MarkerKinematics:
         self.flat_pair = self.pair_m * N + self.pair_j
         self.beyond = [np.flatnonzero(idx >= j) for j in range(N)]  # markers moved by q_j
 
+    @overload
+    def eval(self, qt: np.ndarray, jac: Literal[False]) -> np.ndarray: ...
+    @overload
+    def eval(self, qt: np.ndarray, jac: Literal[True] = True) -> tuple[np.ndarray, np.ndarray]: ...
     def eval(self, qt: np.ndarray, jac: bool = True) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """Marker positions and their Jacobian, lanes last.
 

@@ -22,6 +22,7 @@ from hallnb.kernels._json import (
     _json_number,
     _json_numbers,
     _json_str,
+    _json_str_or_null,
     _json_triples,
     _offset_norm,
     _refuse_unknown_keys,
@@ -524,10 +525,10 @@ class Manipulator:
                 sensor_s,
                 markers,
                 base_body=_json_str(d, "base_body", where, "Base"),
-                tip_body=_json_str(d, "tip_body", where, None, nullable=True),
+                tip_body=_json_str_or_null(d, "tip_body", where),
                 name=_json_str(d, "name", where, "manipulator"),
                 max_strain=max_strain,
-                rigid_bodies=bodies,
+                rigid_bodies=tuple(bodies.items()),
                 magnet_layout=magnets,
             )
         except InputError as exc:

@@ -138,7 +138,8 @@ class BodyOffset:
         p = _json_list(d["p_m"], f"{source}.p_m", "3 numbers (m)")
         if len(p) != 3:
             raise InputError(f"{source}.p_m: expected 3 numbers [x, y, z] (m), got {_show(p)}")
-        pm = tuple(_json_number(v, f"{source}.p_m[{j}]", "a number (m)") for j, v in enumerate(p))
+        x, y, z = (_json_number(v, f"{source}.p_m[{j}]", "a number (m)") for j, v in enumerate(p))
+        pm = (x, y, z)
         _offset_norm(pm, f"{source}.p_m", "the body's pivot")
         try:
             return cls(tuple(R), pm)

@@ -32,7 +32,7 @@ E_AXIAL = np.array([1.0, 0.0, 0.0])
 STRAIN_AXES: tuple[str, str, str] = ("torsion", "bending_y", "bending_z")
 
 #: :data:`STRAIN_AXES` for display (tables, figure labels): ``"bending y"``.
-STRAIN_AXIS_LABELS: tuple[str, str, str] = tuple(a.replace("_", " ") for a in STRAIN_AXES)
+STRAIN_AXIS_LABELS: tuple[str, ...] = tuple(a.replace("_", " ") for a in STRAIN_AXES)
 
 
 def screw_strain(q: np.ndarray) -> np.ndarray:
@@ -184,7 +184,7 @@ class Rod:
             )
         return np.clip(arr, 0.0, self.total_length)
 
-    def segment_of(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def segment_of(self, s: object) -> tuple[np.ndarray, np.ndarray]:
         """The segment that holds each arc length, and the local arc length in it.
 
         Parameters
