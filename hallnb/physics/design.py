@@ -467,15 +467,15 @@ def grid_search(
         (designs[i : i + batch], interp, int(n_per_axis), dict(layout_kw or {}))
         for i in range(0, len(designs), batch)
     ]
-    own = executor is None
-    ex = cf.ProcessPoolExecutor() if own else executor
+    own = cf.ProcessPoolExecutor() if executor is None else None
+    ex: Any = executor if own is None else own
     if _is_dask_client(ex):
         ex = ex.get_executor(pure=False)
     try:
         rows = _run_batches(ex, tasks, len(designs), progress)
     finally:
-        if own:
-            ex.shutdown()
+        if own is not None:
+            own.shutdown()
     return _ranked(rows)
 
 

@@ -14,7 +14,7 @@ all samples. SI units throughout: metres, radians, tesla.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from magpylib.func import cylinder_field
@@ -119,7 +119,7 @@ class Layout:
             )
 
     @classmethod
-    def from_mm_deg(cls, h_mm: float, d_mm: float, theta_deg: float, **kw: object) -> Layout:
+    def from_mm_deg(cls, h_mm: float, d_mm: float, theta_deg: float, **kw: Any) -> Layout:
         """Build a layout from the paper's units (mm, mm, deg).
 
         Parameters
@@ -137,7 +137,7 @@ class Layout:
         """
         return cls(h=h_mm * 1e-3, d=d_mm * 1e-3, theta=float(np.deg2rad(theta_deg)), **kw)
 
-    def with_(self, **changes: object) -> Layout:
+    def with_(self, **changes: Any) -> Layout:
         """A copy with some fields changed (validated again).
 
         Parameters

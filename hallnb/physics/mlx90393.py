@@ -13,6 +13,7 @@ datasheet's rev. 012, section 13.1, Figures 2 and 3.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -113,8 +114,9 @@ class MLX90393Settings:
     hallconf: int = 0xC
 
     def __post_init__(self) -> None:
-        res = (self.res,) * 3 if np.isscalar(self.res) else tuple(self.res)
-        object.__setattr__(self, "res", tuple(int(r) for r in res))
+        res = self.res
+        xyz = tuple(res) if isinstance(res, (tuple, list, np.ndarray)) else (res,) * 3
+        object.__setattr__(self, "res", tuple(int(r) for r in xyz))
         checks = [
             ("gain", self.gain, range(8)),
             ("osr", self.osr, range(4)),
@@ -123,7 +125,7 @@ class MLX90393Settings:
         for name, val, allowed in checks:
             if int(val) != val or int(val) not in allowed:
                 raise InputError(f"MLX90393 {name}: expected 0..{allowed[-1]}, got {val!r}")
-        if len(self.res) != 3 or any(r not in range(4) for r in self.res):
+        if len(self._res) != 3 or any(r not in range(4) for r in self._res):
             raise InputError(f"MLX90393 res: expected 0..3 per axis, got {self.res!r}")
         if self.hallconf != 0xC:
             raise InputError(f"MLX90393 hallconf: only 0xC is modelled, got {self.hallconf:#x}")
@@ -132,6 +134,11 @@ class MLX90393Settings:
                 f"MLX90393: DIG_FILT={self.filt} with OSR={self.osr} is not allowed at HALLCONF "
                 "0xC (needs DIG_FILT >= 2 or OSR >= 2)"
             )
+
+    @property
+    def _res(self) -> tuple[int, int, int]:
+        """``res`` per axis: ``__post_init__`` makes it a tuple of three ints."""
+        return cast("tuple[int, int, int]", self.res)
 
     # -------------------------------------------------------------- conversion
     @property
@@ -157,8 +164,8 @@ class MLX90393Settings:
         lo, hi : (3,) int arrays
             Smallest and largest count of x, y, z.
         """
-        lo = np.array([-32768 if r < 3 else -0x4000 for r in self.res])
-        hi = np.array([32767 if r < 3 else 0xFFFF - 0x4000 for r in self.res])
+        lo = np.array([-32768 if r < 3 else -0x4000 for r in self._res])
+        hi = np.array([32767 if r < 3 else 0xFFFF - 0x4000 for r in self._res])
         return lo, hi
 
     @property
@@ -316,7 +323,8 @@ class MLX90393Settings:
             ``gain``, ``res`` (one digit, or ``x:y:z``), ``osr``, ``filt`` and
             ``hallconf`` (hex).
         """
-        res = str(self.res[0]) if len(set(self.res)) == 1 else ":".join(map(str, self.res))
+        r = self._res
+        res = str(r[0]) if len(set(r)) == 1 else ":".join(map(str, r))
         return {
             "gain": str(self.gain),
             "res": res,

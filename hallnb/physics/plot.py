@@ -187,7 +187,8 @@ def plot_omega_slices(df: pd.DataFrame, n_panels: int = 4) -> Figure:
         a.set_title(f"theta = {t:g} deg", fontsize=10)
         a.set_xlabel("d (mm)")
     ax[0, 0].set_ylabel("h (mm)")
-    fig.colorbar(im, ax=ax[0].tolist(), label="Omega (uT per rad/m), log scale")
+    if im is not None:  # (pick holds at least one tilt)
+        fig.colorbar(im, ax=ax[0].tolist(), label="Omega (uT per rad/m), log scale")
     if "feasible" in df:
         fig.suptitle(
             "x: infeasible (field beyond the sensor's range)", fontsize=9, x=0.01, ha="left"
@@ -251,10 +252,10 @@ def plot_strain_state(
     bars = ax[1].bar(["Bx", "By", "Bz"], B, color=["tab:blue", "tab:orange", "tab:green"])
     for i, bar in enumerate(bars):
         bar.set_gid(f"strain-state-B{i}")
-    lim = ANALOG_RANGE_T * 1e3
-    ax[1].axhline(lim, color="r", ls="--", lw=0.8, label=f"sensor range +-{lim:g} mT")
-    ax[1].axhline(-lim, color="r", ls="--", lw=0.8)
-    ax[1].set_ylim(-1.2 * lim, 1.2 * lim)
+    range_mt = ANALOG_RANGE_T * 1e3
+    ax[1].axhline(range_mt, color="r", ls="--", lw=0.8, label=f"sensor range +-{range_mt:g} mT")
+    ax[1].axhline(-range_mt, color="r", ls="--", lw=0.8)
+    ax[1].set_ylim(-1.2 * range_mt, 1.2 * range_mt)
     ax[1].set_ylabel("field (mT)")
     ax[1].set_title("field at the sensor", fontsize=10)
     ax[1].legend(loc="lower left", fontsize=8)
