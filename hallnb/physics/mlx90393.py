@@ -125,7 +125,7 @@ class MLX90393Settings:
         for name, val, allowed in checks:
             if int(val) != val or int(val) not in allowed:
                 raise InputError(f"MLX90393 {name}: expected 0..{allowed[-1]}, got {val!r}")
-        if len(self._res) != 3 or any(r not in range(4) for r in self._res):
+        if len(self.res_xyz) != 3 or any(r not in range(4) for r in self.res_xyz):
             raise InputError(f"MLX90393 res: expected 0..3 per axis, got {self.res!r}")
         if self.hallconf != 0xC:
             raise InputError(f"MLX90393 hallconf: only 0xC is modelled, got {self.hallconf:#x}")
@@ -136,7 +136,7 @@ class MLX90393Settings:
             )
 
     @property
-    def _res(self) -> tuple[int, int, int]:
+    def res_xyz(self) -> tuple[int, int, int]:
         """``res`` per axis: ``__post_init__`` makes it a tuple of three ints."""
         return cast("tuple[int, int, int]", self.res)
 
@@ -164,8 +164,8 @@ class MLX90393Settings:
         lo, hi : (3,) int arrays
             Smallest and largest count of x, y, z.
         """
-        lo = np.array([-32768 if r < 3 else -0x4000 for r in self._res])
-        hi = np.array([32767 if r < 3 else 0xFFFF - 0x4000 for r in self._res])
+        lo = np.array([-32768 if r < 3 else -0x4000 for r in self.res_xyz])
+        hi = np.array([32767 if r < 3 else 0xFFFF - 0x4000 for r in self.res_xyz])
         return lo, hi
 
     @property
@@ -323,7 +323,7 @@ class MLX90393Settings:
             ``gain``, ``res`` (one digit, or ``x:y:z``), ``osr``, ``filt`` and
             ``hallconf`` (hex).
         """
-        r = self._res
+        r = self.res_xyz
         res = str(r[0]) if len(set(r)) == 1 else ":".join(map(str, r))
         return {
             "gain": str(self.gain),

@@ -188,10 +188,10 @@ def _banner_fields(text: str) -> tuple[int, dict[str, str]]:
 def _banner_settings(kv: dict[str, str], text: str) -> MLX90393Settings:
     """The sensor settings of a banner's fields (illegal combinations refused)."""
     try:
-        res_parts = [int(r) for r in kv["res"].split(":")]
+        r = [int(v) for v in kv["res"].split(":")]  # one digit or x:y:z (the grammar)
         return MLX90393Settings(
             gain=int(kv["gain"]),
-            res=res_parts[0] if len(res_parts) == 1 else tuple(res_parts),
+            res=r[0] if len(r) == 1 else (r[0], r[1], r[2]),
             osr=int(kv["osr"]),
             filt=int(kv["filt"]),
             hallconf=int(kv.get("hallconf", "0xC"), 16),

@@ -277,12 +277,13 @@ class _Batches:
     # ------------------------------------------------------------------ runs of lines
     def _run(self, a: int, b: int) -> None:
         """Lines ``a .. b - 1`` (no banner among them): the intact data lines at once."""
-        r = self.r
-        if r.banner is None:  # before the first banner: nothing is a frame
+        banner = self.r.banner
+        if banner is None:  # before the first banner: nothing is a frame
             for j in range(a, b):
                 self._line(j)
             return
-        p = parse_data_spans(self.arr, self.starts[a:b], self.ends[a:b], r._n, r.banner.version)
+        n, version = banner.n_sensors, banner.version
+        p = parse_data_spans(self.arr, self.starts[a:b], self.ends[a:b], n, version)
         bad = np.flatnonzero(~p.ok)
         k = 0  # index into the parsed lines
         pos = 0

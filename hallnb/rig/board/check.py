@@ -32,17 +32,13 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hallnb.errors import InputError, ProtocolError
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.rig.board.banner import Banner
-
-if TYPE_CHECKING:
-    from hallnb.rig.board.reader import ReaderCounters
-
+from hallnb.rig.board.reader import ReaderCounters
 
 PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
 _RANK = {PASS: 0, WARN: 1, FAIL: 2}
@@ -98,7 +94,7 @@ class BoardReading:
     B: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))
     t_host: np.ndarray = field(default_factory=lambda: np.zeros(0))
     diagnostics: list[str] = field(default_factory=list)
-    counters: ReaderCounters | None = None
+    counters: ReaderCounters = field(default_factory=ReaderCounters)
     stalls: int = 0
 
     @property
@@ -246,7 +242,7 @@ class RigCheck:
     @property
     def worst(self) -> str:
         """The worst status of all rows."""
-        return max((r.status for r in self.rows), key=_RANK.get, default=PASS)
+        return max((r.status for r in self.rows), key=_RANK.__getitem__, default=PASS)
 
     def failed(self) -> list[CheckRow]:
         """The rows that fail."""

@@ -199,10 +199,13 @@ class Driver:
                 )
 
     def _toggle_dtr(self) -> None:
+        ser = self._ser
+        if ser is None:
+            return
         try:
-            self._ser.dtr = False
+            ser.dtr = False
             time.sleep(0.1)
-            self._ser.dtr = True
+            ser.dtr = True
         except (serial.SerialException, OSError, ValueError):
             pass  # transports without DTR
 
@@ -254,7 +257,7 @@ class Driver:
         self.bytes_read += len(data)
         if self.on_bytes is not None:
             self.on_bytes(data)
-        return self.reader.feed(data)
+        return [*self.reader.feed(data)]
 
     def poll(self) -> list[DriverEvent]:
         """Events pending from :meth:`open`, then those of one non-blocking read."""

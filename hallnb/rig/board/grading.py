@@ -93,7 +93,7 @@ def evaluate(reading: BoardReading, manipulator: Manipulator | None = None) -> R
     good = _good_frames(reading)
     noise = np.full((n, 3), np.nan)
     B_rest = np.full((n, 3), np.nan)
-    rows.append(_still_row(reading, good))
+    rows.append(_still_row(reading, b, good))
     for i in range(n):
         rows += _sensor_stream_rows(reading, b, i)
     for i in range(n):
@@ -149,7 +149,7 @@ def _banner_rows(b: Banner, man: Manipulator | None) -> list[CheckRow]:
             "settings",
             None,
             PASS,
-            f"gain={s.gain} res={':'.join(map(str, s.res))} osr={s.osr} filt={s.filt} "
+            f"gain={s.gain} res={':'.join(map(str, s.res_xyz))} osr={s.osr} filt={s.filt} "
             f"hallconf=0x{s.hallconf:X} rate={b.rate:g} Hz",
             "legal at HALLCONF 0xC",
         ),
@@ -418,7 +418,7 @@ def _noise_row(b: Banner, i: int, noise: np.ndarray, n_good: int) -> CheckRow:
     want = s.datasheet_noise_rms
     exp = (
         f"datasheet {', '.join(f'{x * 1e6:.1f}' for x in want)} uT "
-        f"(gain {s.gain}, res {':'.join(map(str, s.res))}, osr {s.osr}, filt {s.filt}); "
+        f"(gain {s.gain}, res {':'.join(map(str, s.res_xyz))}, osr {s.osr}, filt {s.filt}); "
         f"PASS to {NOISE_TOL[0]:g}x"
     )
     if n_good < MIN_FRAMES:
@@ -454,9 +454,8 @@ def _noise_row(b: Banner, i: int, noise: np.ndarray, n_good: int) -> CheckRow:
     )
 
 
-def _still_row(rd: BoardReading, good: np.ndarray) -> CheckRow:
+def _still_row(rd: BoardReading, b: Banner, good: np.ndarray) -> CheckRow:
     """Whether the rod rested: the spread of the field's 0.25 s means over the check."""
-    b = rd.banner
     block = max(round(0.25 * b.rate), 1)
     moved = 0.0
     for i in range(b.n_sensors):

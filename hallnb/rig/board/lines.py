@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import binascii
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cache, reduce
 from operator import xor
@@ -213,7 +214,7 @@ def _xor8_lines(text: str) -> list[bytes]:
 
 
 def format_data_line(
-    seq: int, t_us: int, status: object, counts: object, version: int = PROTOCOL_VERSION
+    seq: int, t_us: int, status: Iterable[int], counts: object, version: int = PROTOCOL_VERSION
 ) -> bytes:
     """A complete data line, CRLF included: :func:`format_data_lines` for one sample.
 

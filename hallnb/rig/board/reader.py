@@ -449,7 +449,8 @@ class StreamReader:
         """A text from ``$`` to the end of its line: a frame, or counted as dropped."""
         c = self.counters
         code, fields = scan_data_line(line, self._any, self._n)
-        if self.banner is None:  # settings unknown: dropped either way
+        banner = self.banner
+        if banner is None:  # settings unknown: dropped either way
             if code in (LINE_OK, LINE_OUT_OF_RANGE):
                 c.data_before_banner += 1
             else:
@@ -464,17 +465,17 @@ class StreamReader:
                 c.malformed += 1
             return
         rseq, rt, status, counts = fields
-        if not self._unwrap(rseq, rt):
+        if not self._unwrap(rseq, rt, banner):
             return
         c.frames += 1
         if max(status) & 0xF0 and _has_error(status):
             self._count_errors(status)
         out.append((0, self._seq64, self._t64, rseq, rt, status, counts, self.segment))
 
-    def _unwrap(self, rseq: int, rt: int) -> bool:
+    def _unwrap(self, rseq: int, rt: int, banner: Banner) -> bool:
         """Advance the unwrapped ``seq`` and ``t_us`` by the modular steps to the raw
-        ``rseq`` and ``rt`` (a backwards seq jump starts a segment); False for a
-        duplicate (dropped)."""
+        ``rseq`` and ``rt`` (a backwards seq jump starts a segment under ``banner``, the
+        one in force); False for a duplicate (dropped)."""
         c = self.counters
         if self._last_seq is not None:
             ds = (rseq - self._last_seq) % UINT32
@@ -485,7 +486,7 @@ class StreamReader:
                 c.seq_backwards += 1
                 c.resets += 1
                 c.resets_unannounced += 1
-                self._start_segment(self.banner)
+                self._start_segment(banner)
         if self._last_seq is None:
             self._seq64, self._t64 = rseq, rt
         else:
