@@ -69,6 +69,7 @@ class BoardPort(SerialBase):
     ``reset_input_buffer`` and ``_reset_board``."""
 
     _last_dtr = True
+    is_open: bool  # set by pyserial's SerialBase
 
     def from_url(self, url: str) -> None:  # pragma: no cover - every port defines it
         raise NotImplementedError

@@ -29,6 +29,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 from serial.serialutil import PortNotOpenError, SerialException
@@ -162,7 +163,8 @@ def simulated_fields(
     grid = make_grid(device)
     clock = board_clock(device, seed)
     n = int(np.ceil(seconds * clock.rate_hz))
-    chunks, k = [], 0
+    chunks: list[np.ndarray] = []
+    k = 0
     while sum(len(c) for c in chunks) < n:
         c = sensor_chunk(device, motion, grid, clock, seed, parse_faults("none"), k)
         chunks.append(c.B_true)
@@ -267,7 +269,7 @@ class Serial(BoardPort):
         self._rx = bytearray()
         self._eof = False
         self._last_dtr = True
-        self._stderr = None
+        self._stderr: IO[bytes] | None = None
         super().__init__(*args, **kwargs)
 
     # ------------------------------------------------------------------ open / close
@@ -308,6 +310,8 @@ class Serial(BoardPort):
         self._eof = False
         if self._stderr is not None:
             self._stderr.close()
+        if self._opts is None:
+            raise SerialException("hallemu: the port has no URL to start the board from")
         self._stderr = tempfile.TemporaryFile()
         try:
             self._proc = subprocess.Popen(
@@ -321,7 +325,7 @@ class Serial(BoardPort):
 
     def _pump(self, wait: float) -> None:
         """Move what the board has sent into the input buffer (waiting up to ``wait`` s)."""
-        if self._proc is None or self._eof:
+        if self._proc is None or self._proc.stdout is None or self._eof:
             return
         fd = self._proc.stdout.fileno()
         ready, _, _ = select.select([fd], [], [], max(0.0, wait))

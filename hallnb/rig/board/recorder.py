@@ -27,6 +27,7 @@ from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from hallnb.errors import HallnbError, InputError, ProtocolError
 from hallnb.rig.board.banner import Banner
@@ -563,7 +564,7 @@ def counters_table(counters: Mapping[str, ReaderCounters | Mapping[str, object]]
 
     cols: dict[str, dict[str, int]] = {}
     for name, c in counters.items():
-        d = c.as_dict() if isinstance(c, ReaderCounters) else dict(c)
+        d: dict[str, Any] = c.as_dict() if isinstance(c, ReaderCounters) else dict(c)
         if "dropped_lines" not in d:
             raise InputError(f"counters of {name!r}: expected ReaderCounters, got keys {list(d)}")
         bits = d.pop("error_bits", [])
@@ -626,7 +627,7 @@ def record_take(
     out: str | Path,
     *,
     if_exists: str = "error",
-    **options: object,
+    **options: Any,
 ) -> Recording:
     """Record ``seconds`` from ``port`` into the take folder ``out`` and read it back.
 

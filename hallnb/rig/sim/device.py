@@ -79,7 +79,7 @@ class DeviceParams:
     clamp_position: tuple[float, float, float] = (0.0, 1.2, 0.0)
     clamp_position_std: float = 5e-3
     clamp_tilt_std: float = float(np.deg2rad(1.0))
-    earth_field: tuple[float, float, float] = tuple(float(v) for v in EARTH_FIELD_WORLD)
+    earth_field: tuple[float, ...] = tuple(float(v) for v in EARTH_FIELD_WORLD)
     # mocap
     mocap_rate_hz: float = 100.0
     marker_noise_range: tuple[float, float] = (0.1e-3, 0.3e-3)

@@ -149,15 +149,15 @@ def write_data_folder(
         for program in ("train", *TEST_PROGRAMS[n]):
             name = TRAIN_TAKE if program == "train" else program
             folder = rig / ("train" if program == "train" else "test") / name
+            seconds, tseed = take_seconds(program, n, quick), take_seed(seed, program)
             want = {
                 "program": program,
-                "seconds": take_seconds(program, n, quick),
-                "seed": take_seed(seed, program),
+                "seconds": seconds,
+                "seed": tseed,
                 "device_seed": device_seed,
             }
             if _is_current(folder, want, device.manipulator):
                 continue
-            print(f"simulating {RIG_NAMES[n]}/{folder.parent.name}/{name} ({want['seconds']:g} s)")
-            take = simulate_take(device, program, want["seconds"], want["seed"], progress=progress)
-            write_take(take, folder)
+            print(f"simulating {RIG_NAMES[n]}/{folder.parent.name}/{name} ({seconds:g} s)")
+            write_take(simulate_take(device, program, seconds, tseed, progress=progress), folder)
     return root

@@ -302,12 +302,15 @@ class Motion:
         n = self.n_segments
         inside = (t >= 0) & (t <= self.duration)
         if self.program == "train":
+            amps, freqs, phases = self.amps, self.freqs, self.phases
+            if amps is None or freqs is None or phases is None:
+                raise InputError("Motion 'train': expected its freqs, phases and amps")
             rest = min(TRAIN_REST_S, 0.2 * self.duration)
             ta = t - rest
             x = np.einsum(
                 "nck,tnck->tnc",
-                self.amps,
-                np.sin(2 * np.pi * self.freqs * ta[:, None, None, None] + self.phases),
+                amps,
+                np.sin(2 * np.pi * freqs * ta[:, None, None, None] + phases),
             )
             u = TRAIN_LIMIT * np.tanh(x / TRAIN_LIMIT)
             w = _window(ta, self.duration - rest) * inside * (ta >= 0)
@@ -373,7 +376,7 @@ def make_motion(
         amps *= TRAIN_SPREAD * TRAIN_LIMIT / np.sqrt(0.5 * np.sum(amps**2, -1, keepdims=True))
         return Motion(program, n_segments, duration, freqs=freqs, phases=phases, amps=amps)
     sched = tuple(_schedule(program, n_segments, rng))
-    rot = ()
+    rot: tuple[float, ...] = ()
     if program == "rotate":
         rot = (
             float(np.deg2rad(150.0) * (1 + 0.1 * rng.uniform(-1, 1))),

@@ -368,11 +368,11 @@ def _line_faults(
         lines[j] = bytes(b)
         state[j] = LINE_CORRUPT
     for j in np.flatnonzero((r[2] < faults.drop_rate) & (state == LINE_INTACT)):
-        b = lines[j]
+        line = lines[j]
         for _ in range(8):  # skip the rare losses that the check cannot see
             m = int(rng.integers(1, 9))
-            pos = int(rng.integers(0, len(b) - m + 1))
-            cut = b[:pos] + b[pos + m :]
+            pos = int(rng.integers(0, len(line) - m + 1))
+            cut = line[:pos] + line[pos + m :]
             if not _parses(cut, protocol):
                 break
         lines[j] = cut

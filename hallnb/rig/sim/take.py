@@ -341,7 +341,10 @@ def _write_markers(
     T = base.shape[0]
     M = marker_sigma.size
     gm = base[:, None] @ G[:, grid.markers]
-    p_local = device.manipulator.markers.p_array
+    markers = device.manipulator.markers
+    if markers is None:
+        raise InputError("simulate_take: the device's manipulator has no markers")
+    p_local = markers.p_array
     pw = np.einsum("tmij,mj->tmi", gm[..., :3, :3], p_local) + gm[..., :3, 3]
     tr["mocap_markers"][sl] = pw
     noisy = pw + rng.normal(size=pw.shape) * marker_sigma[:, None]
@@ -464,7 +467,7 @@ def _sensor_stream(
 def _device_truth(device: SimDevice, clock: BoardClock) -> dict:
     """The device's fabrication, clamp and clock, as truth entries."""
     fab = device.fabrication_dict()
-    out = {f"fab_{k}": v for k, v in fab.items()}
+    out: dict[str, object] = {f"fab_{k}": v for k, v in fab.items()}
     out.update(
         {
             "clock_offset_us": np.float64(clock.offset_us),
