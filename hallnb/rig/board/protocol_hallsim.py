@@ -38,12 +38,19 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from serial.serialutil import PortNotOpenError, SerialException
 
 from hallnb.rig.board._boardport import BoardPort, url_options
+
+if TYPE_CHECKING:  # the simulator loads when a port opens
+    from hallnb.rig.sim.device import SimDevice
+    from hallnb.rig.sim.kinematics import Grid
+    from hallnb.rig.sim.programs import Motion
+    from hallnb.rig.sim.serialstream import BoardClock, SensorChunk, SerialFaults
 
 #: The options of a ``hallsim://`` URL and their defaults.
 _DEFAULTS: dict = {
@@ -120,7 +127,7 @@ def _magnet_faults(url: str, text: str, n: int) -> tuple[tuple[str, int], ...]:
     return tuple(out)
 
 
-def faulty_device(device: object, magnet: tuple[tuple[str, int], ...]) -> object:
+def faulty_device(device: SimDevice, magnet: tuple[tuple[str, int], ...]) -> SimDevice:
     """The simulated device with the magnet faults of a ``magnet=`` option built in.
 
     Parameters
@@ -153,7 +160,7 @@ def faulty_device(device: object, magnet: tuple[tuple[str, int], ...]) -> object
     return replace(device, layouts=tuple(layouts))
 
 
-def hallsim_board(url: str) -> dict:
+def hallsim_board(url: str) -> dict[str, Any]:
     """What a ``hallsim://`` URL stands for: its options and the board they make.
 
     Parameters
@@ -203,7 +210,9 @@ def hallsim_board(url: str) -> dict:
     }
 
 
-def _dead_lines(chunk: object, device: object, dead: tuple[int, ...], protocol: int) -> None:
+def _dead_lines(
+    chunk: SensorChunk, device: SimDevice, dead: tuple[int, ...], protocol: int
+) -> None:
     """Rewrite a chunk's intact lines as the firmware sends them when sensors ``dead`` never
     answer: a ``! i2c`` line for each, then the data line with status 10 and counts 0."""
     from hallnb.physics.mlx90393 import STATUS_ERROR
@@ -226,11 +235,27 @@ def _dead_lines(chunk: object, device: object, dead: tuple[int, ...], protocol: 
         chunk.lines[j] = diag + line
 
 
+@dataclass(frozen=True)
+class _Board:
+    """The board behind an open port: :func:`hallsim_board` and the URL's pacing options."""
+
+    device: SimDevice
+    motion: Motion
+    grid: Grid
+    clock: BoardClock
+    faults: SerialFaults
+    seed: int
+    speed: float
+    protocol: int
+    dead: tuple[int, ...]
+    preamble: bytes
+
+
 class Serial(BoardPort):
     """A pyserial port whose other end is the simulated board (see the module doc)."""
 
     def __init__(self, *args, **kwargs) -> None:
-        self._board = None
+        self._board: _Board | None = None
         self._rx = bytearray()
         self._pending: deque = deque()
         self._t_reset = 0.0
@@ -244,14 +269,21 @@ class Serial(BoardPort):
 
         b = hallsim_board(url)
         o = b.pop("opts")
-        self._board = {
+        self._board = _Board(
             **b,
-            "seed": o["seed"],
-            "speed": o["speed"],
-            "protocol": o["protocol"],
-            "dead": o["dead"],
-            "preamble": preamble(b["device"], o["seed"], b["faults"], o["protocol"]),
-        }
+            seed=o["seed"],
+            speed=o["speed"],
+            protocol=o["protocol"],
+            dead=o["dead"],
+            preamble=preamble(b["device"], o["seed"], b["faults"], o["protocol"]),
+        )
+
+    @property
+    def _b(self) -> _Board:
+        """The board; a port opens it from its URL first (``open``)."""
+        if self._board is None:
+            raise SerialException("hallsim: the port has no URL to start the board from")
+        return self._board
 
     def close(self) -> None:
         self.is_open = False
@@ -265,13 +297,13 @@ class Serial(BoardPort):
     # ------------------------------------------------------------------ the board
     def _reset_board(self) -> None:
         """The board restarts: garbage and banner, then the take from its start."""
-        b = self._board
-        clock = b["clock"]
+        b = self._b
+        clock = b.clock
         self._t_reset = time.monotonic()
         self._rx.clear()
         self._pending.clear()
         self._next_chunk = 0
-        pre = b["preamble"]
+        pre = b.preamble
         banner_at = pre.rfind(b"# hallnb-fw")
         self._pending.append((0.0, pre[:banner_at]))
         self._pending.append((clock.boot_delay_s + clock.setup_s / 2, pre[banner_at:]))
@@ -279,26 +311,19 @@ class Serial(BoardPort):
     def _generate(self) -> None:
         from hallnb.rig.sim.serialstream import sensor_chunk
 
-        b = self._board
+        b = self._b
         c = sensor_chunk(
-            b["device"],
-            b["motion"],
-            b["grid"],
-            b["clock"],
-            b["seed"],
-            b["faults"],
-            self._next_chunk,
-            b["protocol"],
+            b.device, b.motion, b.grid, b.clock, b.seed, b.faults, self._next_chunk, b.protocol
         )
         self._next_chunk += 1
-        if b["dead"]:
-            _dead_lines(c, b["device"], b["dead"], b["protocol"])
-        t0 = b["clock"].t_open
+        if b.dead:
+            _dead_lines(c, b.device, b.dead, b.protocol)
+        t0 = b.clock.t_open
         for t, line in zip(c.t_emit, c.lines):
             self._pending.append((float(t - t0), line))
 
     def _stream_time(self) -> float:
-        speed = self._board["speed"]
+        speed = self._b.speed
         if speed == 0:
             return float("inf")
         return (time.monotonic() - self._t_reset) * speed
@@ -325,7 +350,7 @@ class Serial(BoardPort):
         """Wall seconds until the next line arrives."""
         if not self._pending:
             self._generate()
-        return max(0.0, (self._pending[0][0] - self._stream_time()) / self._board["speed"])
+        return max(0.0, (self._pending[0][0] - self._stream_time()) / self._b.speed)
 
     # ------------------------------------------------------------------ pyserial API
     @property
@@ -358,6 +383,6 @@ class Serial(BoardPort):
     def reset_input_buffer(self) -> None:
         if not self.is_open:
             raise PortNotOpenError()
-        if self._board["speed"] > 0:  # with no pacing nothing has arrived before a read
+        if self._b.speed > 0:  # with no pacing nothing has arrived before a read
             self._pump()
         self._rx.clear()
