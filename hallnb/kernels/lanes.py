@@ -25,7 +25,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from itertools import pairwise
 from math import cos, sin, sqrt
-from typing import Literal, overload
+from typing import cast
 
 import numpy as np
 
@@ -167,10 +167,6 @@ class MarkerKinematics:
         self.flat_pair = self.pair_m * N + self.pair_j
         self.beyond = [np.flatnonzero(idx >= j) for j in range(N)]  # markers moved by q_j
 
-    @overload
-    def eval(self, qt: np.ndarray, jac: Literal[False]) -> np.ndarray: ...
-    @overload
-    def eval(self, qt: np.ndarray, jac: Literal[True] = True) -> tuple[np.ndarray, np.ndarray]: ...
     def eval(self, qt: np.ndarray, jac: bool = True) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """Marker positions and their Jacobian, lanes last.
 
@@ -249,7 +245,8 @@ class MarkerKinematics:
             Marker positions in the rod's base frame (m).
         """
         qt = np.ascontiguousarray(np.moveaxis(np.asarray(q, dtype=float), 0, -1))
-        return np.moveaxis(self.eval(qt, jac=False), -1, 0)
+        p = cast(np.ndarray, self.eval(qt, jac=False))  # (no Jacobian: the array alone)
+        return np.moveaxis(p, -1, 0)
 
     def points_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Marker positions and their Jacobian, frames first: :meth:`Rod.points
