@@ -227,6 +227,25 @@ def _body_offsets(
     return base, tip
 
 
+def check_seed(seed: object, name: str) -> int:
+    """A seed as an ``int``: a non-negative integer (not a bool, not a float).
+
+    Parameters
+    ----------
+    seed : object
+        The value given.
+    name : str
+        What it is, named in the error.
+
+    Returns
+    -------
+    int
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"{name}: expected a non-negative integer, got {seed!r}")
+    return int(seed)
+
+
 def make_device(segments: int, device_seed: int = 0, **overrides: object) -> SimDevice:
     """Build a simulated rig: ``segments`` (1 or 3), fabrication errors from ``device_seed``.
 
@@ -245,14 +264,9 @@ def make_device(segments: int, device_seed: int = 0, **overrides: object) -> Sim
     SimDevice
         The rig as built, its imperfections drawn in a fixed order from ``device_seed``.
     """
-    if (
-        isinstance(device_seed, bool)
-        or not isinstance(device_seed, (int, np.integer))
-        or device_seed < 0
-    ):
-        raise InputError(f"device_seed: expected a non-negative integer, got {device_seed!r}")
+    device_seed = check_seed(device_seed, "device_seed")
     params = _device_params(segments, overrides)
-    rng = np.random.default_rng([int(device_seed), 0xDE71CE])
+    rng = np.random.default_rng([device_seed, 0xDE71CE])
     man = _nominal_manipulator(params)
     n = man.n_segments
     layouts = tuple(_fabricated_layout(rng, params) for _ in range(n))

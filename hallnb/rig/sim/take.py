@@ -13,7 +13,7 @@ from hallnb.errors import InputError
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.rod import strain_from_relative_pose
 from hallnb.rig.board.checksums import PROTOCOL_VERSION
-from hallnb.rig.sim.device import DeviceParams, SimDevice
+from hallnb.rig.sim.device import DeviceParams, SimDevice, check_seed
 from hallnb.rig.sim.kinematics import Grid, make_grid, node_poses, strain_field
 from hallnb.rig.sim.programs import Motion, make_motion
 from hallnb.rig.sim.serialstream import (
@@ -99,25 +99,6 @@ class SimTake:
     def t_us(self) -> np.ndarray:
         """micros() stamps as printed (uint32, wrapped)."""
         return self.truth["sensor_t_us"] % (1 << 32)
-
-
-def check_seed(seed: object, name: str) -> int:
-    """A seed as an ``int``: a non-negative integer (not a bool, not a float).
-
-    Parameters
-    ----------
-    seed : object
-        The value given.
-    name : str
-        What it is, named in the error.
-
-    Returns
-    -------
-    int
-    """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise InputError(f"{name}: expected a non-negative integer, got {seed!r}")
-    return int(seed)
 
 
 def board_clock(device: SimDevice, seed: int) -> BoardClock:
