@@ -42,7 +42,7 @@ from hallnb.data import _take_strains as T
 from hallnb.data import sessions as S
 from hallnb.data.mocap import read_motive
 from hallnb.kernels.manipulator import Manipulator
-from hallnb.rig.board.reader import read_capture
+from hallnb.rig.board.capture import read_capture
 from hallnb.rig.sim import simulate
 
 #: (segments, program, seconds, seeds) of the takes compared with each other.

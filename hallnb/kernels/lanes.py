@@ -25,6 +25,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from itertools import pairwise
 from math import cos, sin, sqrt
+from typing import cast
 
 import numpy as np
 
@@ -33,9 +34,6 @@ from hallnb.kernels.checks import as_batch
 from hallnb.kernels.lie import _hat_so3, _rodrigues_coefficients
 from hallnb.kernels.manipulator import MarkerLayout
 from hallnb.kernels.rod import Rod
-
-__all__ = ["FrameKinematics", "MarkerKinematics"]
-
 
 # =============================================================================== lanes last
 # MarkerKinematics works "lanes last": every array holds one frame (or lane) per element of
@@ -247,7 +245,8 @@ class MarkerKinematics:
             Marker positions in the rod's base frame (m).
         """
         qt = np.ascontiguousarray(np.moveaxis(np.asarray(q, dtype=float), 0, -1))
-        return np.moveaxis(self.eval(qt, jac=False), -1, 0)
+        p = cast(np.ndarray, self.eval(qt, jac=False))  # (no Jacobian: the array alone)
+        return np.moveaxis(p, -1, 0)
 
     def points_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Marker positions and their Jacobian, frames first: :meth:`Rod.points

@@ -26,24 +26,6 @@ import numpy as np
 from hallnb.errors import InputError
 from hallnb.kernels.checks import as_batch
 
-__all__ = [
-    "ROTATION_TOL",
-    "SERIES_ANGLE",
-    "SMALL_ANGLE",
-    "ad_se3",
-    "adjoint",
-    "exp_se3",
-    "exp_so3",
-    "hat_se3",
-    "hat_so3",
-    "inverse_se3",
-    "log_se3",
-    "log_so3",
-    "right_jacobian_se3",
-    "vee_se3",
-    "vee_so3",
-]
-
 #: Below this rotation angle (rad) the tangent operator (:func:`right_jacobian_se3`) and
 #: ``V^-1`` of :func:`log_se3` switch to their Taylor series.
 SMALL_ANGLE = 1e-2
@@ -220,22 +202,6 @@ def vee_se3(X: np.ndarray) -> np.ndarray:
     """
     X = as_batch(X, (4, 4), "se(3) matrix")
     return np.concatenate([_vee_so3(X[..., :3, :3]), X[..., :3, 3]], axis=-1)
-
-
-def ad_se3(xi: np.ndarray) -> np.ndarray:
-    """Adjoint matrix of a twist, ``ad_xi eta = vee([xi^, eta^])``.
-
-    Parameters
-    ----------
-    xi : (..., 6) array
-        Twists ``[w; v]``, angular part first.
-
-    Returns
-    -------
-    (..., 6, 6) array
-        ``[[w^, 0], [v^, w^]]``.
-    """
-    return _ad_se3(as_batch(xi, (6,), "twist"))
 
 
 # ----------------------------------------------------------------------------- coefficients
@@ -524,28 +490,6 @@ def inverse_se3(g: np.ndarray) -> np.ndarray:
     out[..., :3, :3] = Rt
     out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, g[..., :3, 3])
     out[..., 3, 3] = 1.0
-    return out
-
-
-def adjoint(g: np.ndarray) -> np.ndarray:
-    """Adjoint of a pose, ``Ad_g eta = vee(g eta^ g^-1)`` for twists angular part first.
-
-    Parameters
-    ----------
-    g : (..., 4, 4) array
-        Rigid transforms ``[R, r]`` (translation in m).
-
-    Returns
-    -------
-    (..., 6, 6) array
-        ``[[R, 0], [r^ R, R]]``.
-    """
-    g = as_batch(g, (4, 4), "pose")
-    R = g[..., :3, :3]
-    out = np.zeros((*g.shape[:-2], 6, 6))
-    out[..., :3, :3] = R
-    out[..., 3:, 3:] = R
-    out[..., 3:, :3] = _hat_so3(g[..., :3, 3]) @ R
     return out
 
 

@@ -8,7 +8,6 @@ where the markers sit decides whether eq. (7) can be solved at all (SPEC section
 
 from __future__ import annotations
 
-import difflib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,22 +15,23 @@ from pathlib import Path
 import numpy as np
 
 from hallnb.errors import InputError
+from hallnb.kernels._json import (
+    LENGTH_RANGE_M,
+    MAX_STRAIN_LIMIT,
+    _json_list,
+    _json_number,
+    _json_numbers,
+    _json_str,
+    _json_str_or_null,
+    _json_triples,
+    _offset_norm,
+    _refuse_unknown_keys,
+    _show,
+    _within,
+)
 from hallnb.kernels.checks import positive_lengths
+from hallnb.kernels.placement import BodyOffset, MagnetPlacement
 from hallnb.kernels.rod import Rod
-
-__all__ = [
-    "DEFAULT_MARKER_LAYOUT",
-    "LENGTH_RANGE_M",
-    "MANIPULATOR_FORMAT",
-    "MANIPULATOR_KEYS",
-    "MARKER_LAYOUTS",
-    "MAX_OFFSET_M",
-    "MAX_STRAIN_LIMIT",
-    "BodyOffset",
-    "MagnetPlacement",
-    "Manipulator",
-    "MarkerLayout",
-]
 
 #: The ``format`` field of ``manipulator.json`` (docs/data.md).
 MANIPULATOR_FORMAT = "hallnb-manipulator 1"
@@ -48,366 +48,6 @@ MANIPULATOR_KEYS = (
     "rigid_bodies",
     "magnet_layout",
 )
-#: Segment lengths ``manipulator.json`` accepts (m): a millimetre to ten metres.
-LENGTH_RANGE_M = (1e-3, 10.0)
-#: Largest offset ``manipulator.json`` accepts (m): a marker's distance from its
-#: cross-section's centre, a rigid body's pivot from its rod frame, a magnet's size or
-#: distance from its sensor.
-MAX_OFFSET_M = 1.0
-#: Largest ``max_strain_rad_per_m`` accepted (rad/m): a bending radius of 1 mm.
-MAX_STRAIN_LIMIT = 1000.0
-#: Largest magnet polarization accepted (T); no permanent magnet reaches 1.6 T.
-MAX_POLARIZATION_T = 3.0
-
-
-# ------------------------------------------------------------------ JSON field checks
-def _show(value: object) -> str:
-    """A JSON value as the file spells it (``true``, ``"0.08"``, ``[1]``), shortened."""
-    try:
-        text = json.dumps(value)
-    except (TypeError, ValueError):
-        text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-def _json_number(
-    value: object, where: str, what: str, minimum: float | None = None, strict: bool = False
-) -> float:
-    """A finite JSON number (``true`` and ``false`` are not numbers), at least ``minimum``
-    (above it with ``strict``); ``what`` says what was expected."""
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    v = float("nan")
-    if ok:
-        try:
-            v = float(value)
-        except OverflowError:  # an integer with hundreds of digits
-            v = float("inf")
-    if ok and np.isfinite(v) and minimum is not None:
-        ok = v > minimum if strict else v >= minimum
-    if not ok or not np.isfinite(v):
-        raise InputError(f"{where}: expected {what}, got {_show(value)}")
-    return v
-
-
-def _json_triples(rows: list, field: str, row_what: str, item_what: str) -> list[tuple]:
-    """Rows of 3 numbers from JSON, each row and number checked and named in the error."""
-    out = []
-    for i, row in enumerate(rows):
-        if not isinstance(row, list) or len(row) != 3:
-            raise InputError(f"{field}[{i}]: expected {row_what}, got {_show(row)}")
-        out.append(
-            tuple(_json_number(v, f"{field}[{i}][{j}]", item_what) for j, v in enumerate(row))
-        )
-    return out
-
-
-def _json_list(value: object, where: str, what: str) -> list:
-    """A JSON list; ``what`` names its elements (plural)."""
-    if not isinstance(value, list):
-        raise InputError(f"{where}: expected a list of {what}, got {_show(value)}")
-    return value
-
-
-def _json_numbers(
-    value: object, where: str, each: str, plural: str, minimum: float, strict: bool = False
-) -> tuple[float, ...]:
-    """A non-empty JSON list of numbers (see :func:`_json_number`); ``each`` describes one
-    element, ``plural`` the list's elements."""
-    items = _json_list(value, where, plural)
-    if not items:
-        raise InputError(f"{where}: expected a non-empty list of {plural}, got []")
-    return tuple(
-        _json_number(v, f"{where}[{i}]", each, minimum, strict) for i, v in enumerate(items)
-    )
-
-
-def _refuse_unknown_keys(d: dict, known: tuple[str, ...] | list[str], where: str) -> None:
-    """An :class:`InputError` for every key of ``d`` not in ``known``, with the nearest
-    known key where one is close (a typo such as ``max_strain_rad_per_meter``)."""
-    extra = sorted(str(k) for k in set(d) - set(known))
-    if not extra:
-        return
-    hints = []
-    for k in extra:
-        near = difflib.get_close_matches(k, list(known), n=1, cutoff=0.6)
-        if near:
-            hints.append(f"did you mean {near[0]!r} for {k!r}?")
-    hint = f" ({' '.join(hints)})" if hints else ""
-    raise InputError(f"{where}unknown key(s) {extra}{hint}; expected {', '.join(known)}")
-
-
-def _within(value: float, where: str, what: str, lo: float, hi: float) -> float:
-    """``value`` if in ``[lo, hi]``, else an :class:`InputError` naming ``where``."""
-    if not lo <= value <= hi:
-        raise InputError(f"{where}: expected {what}, got {value:g}")
-    return value
-
-
-def _offset_norm(p: tuple[float, ...], where: str, what: str) -> None:
-    """An :class:`InputError` when the vector ``p`` (m) is longer than
-    :data:`MAX_OFFSET_M`."""
-    n = float(np.max(np.abs(p)))  # no overflow on 1e300
-    n = n if n > MAX_OFFSET_M else float(np.linalg.norm(p))
-    if n > MAX_OFFSET_M:
-        raise InputError(
-            f"{where}: expected {what} within {MAX_OFFSET_M:g} m, got {_show(list(p))} "
-            f"({n:.3g} m away)"
-        )
-
-
-def _json_str(d: dict, key: str, where: str, default: object, nullable: bool = False) -> object:
-    value = d.get(key, default)
-    if isinstance(value, str) or (nullable and value is None):
-        return value
-    want = "a string or null" if nullable else "a string"
-    raise InputError(f"{where}{key}: expected {want}, got {_show(value)}")
-
-
-#: How far from orthonormal a given ``R_body_to_frame`` may be (largest entry of
-#: ``R^T R - I``); it is then made exactly orthonormal (nearest rotation).
-ROTATION_INPUT_TOL = 1e-3
-
-
-@dataclass(frozen=True)
-class BodyOffset:
-    """Where a Motive rigid body sits on the rod frame it stands for, as measured.
-
-    The body's pose in that frame (the ``Base`` body in the rod's base frame, the ``Tip``
-    body in the rod's tip frame): a point with body coordinates ``x`` has frame
-    coordinates ``R_body_to_frame x + p_m`` (docs/data.md).
-
-    Parameters
-    ----------
-    R_body_to_frame : 3 x 3 rotation (rows)
-        The body's axes in the frame's coordinates (columns: body x, y, z).
-    p_m : (x, y, z)
-        The body's pivot in the frame (m).
-    """
-
-    R_body_to_frame: tuple[tuple[float, float, float], ...]
-    p_m: tuple[float, float, float]
-
-    def __post_init__(self) -> None:
-        R = np.asarray(self.R_body_to_frame, dtype=float)
-        p = np.asarray(self.p_m, dtype=float)
-        if R.shape != (3, 3) or not np.all(np.isfinite(R)):
-            raise InputError(f"BodyOffset.R_body_to_frame: expected a finite 3 x 3 matrix, got {R}")
-        err = float(np.max(np.abs(R.T @ R - np.eye(3))))
-        if err > ROTATION_INPUT_TOL or np.linalg.det(R) <= 0:
-            raise InputError(
-                "BodyOffset.R_body_to_frame: expected a rotation matrix (orthonormal within "
-                f"{ROTATION_INPUT_TOL:g}, determinant +1), got one with |R^T R - I| = "
-                f"{err:.2g} and determinant {np.linalg.det(R):.3g}"
-            )
-        if p.shape != (3,) or not np.all(np.isfinite(p)):
-            raise InputError(f"BodyOffset.p_m: expected 3 finite numbers (m), got {p}")
-        if err > 1e-9:  # rounded by hand: the nearest rotation (a stored one stays as is)
-            U, _, Vt = np.linalg.svd(R)
-            R = U @ Vt
-        object.__setattr__(self, "R_body_to_frame", tuple(tuple(float(v) for v in r) for r in R))
-        object.__setattr__(self, "p_m", tuple(float(v) for v in p))
-
-    @property
-    def matrix(self) -> np.ndarray:
-        """The body's pose in the rod frame, ``(4, 4)`` (translation in m)."""
-        g = np.eye(4)
-        g[:3, :3] = self.R_body_to_frame
-        g[:3, 3] = self.p_m
-        return g
-
-    @classmethod
-    def from_matrix(cls, g: np.ndarray) -> BodyOffset:
-        """An offset from the body's pose in the rod frame.
-
-        Parameters
-        ----------
-        g : (4, 4) array
-            The body's pose in the rod frame (translation in m).
-
-        Returns
-        -------
-        BodyOffset
-        """
-        g = np.asarray(g, dtype=float)
-        if g.shape != (4, 4):
-            raise InputError(f"BodyOffset.from_matrix: expected a (4, 4) pose, got {g.shape}")
-        return cls(tuple(map(tuple, g[:3, :3])), tuple(g[:3, 3]))
-
-    def to_dict(self) -> dict:
-        """The offset as its JSON object.
-
-        Returns
-        -------
-        dict
-            ``{"R_body_to_frame": 3 rows of 3 numbers, "p_m": [x, y, z]}`` (m).
-        """
-        return {"R_body_to_frame": [list(r) for r in self.R_body_to_frame], "p_m": list(self.p_m)}
-
-    @classmethod
-    def from_dict(cls, d: object, source: str) -> BodyOffset:
-        """An offset from its JSON object (:meth:`to_dict`).
-
-        Parameters
-        ----------
-        d : object
-            The parsed JSON value.
-        source : str
-            Where it came from, named in error messages with the field.
-
-        Returns
-        -------
-        BodyOffset
-
-        Raises
-        ------
-        InputError
-            For a missing, unknown or ill-typed field, or a matrix that is not a rotation.
-        """
-        if not isinstance(d, dict):
-            raise InputError(
-                f"{source}: expected an object with R_body_to_frame and p_m, got {_show(d)}"
-            )
-        for key in ("R_body_to_frame", "p_m"):
-            if key not in d:
-                raise InputError(f"{source}: missing key {key!r}")
-        _refuse_unknown_keys(d, ("R_body_to_frame", "p_m"), f"{source}: ")
-        rows = _json_list(d["R_body_to_frame"], f"{source}.R_body_to_frame", "3 rows")
-        if len(rows) != 3:
-            raise InputError(
-                f"{source}.R_body_to_frame: expected 3 rows of 3 numbers, got {_show(rows)}"
-            )
-        R = _json_triples(rows, f"{source}.R_body_to_frame", "3 numbers", "a number")
-        p = _json_list(d["p_m"], f"{source}.p_m", "3 numbers (m)")
-        if len(p) != 3:
-            raise InputError(f"{source}.p_m: expected 3 numbers [x, y, z] (m), got {_show(p)}")
-        pm = tuple(_json_number(v, f"{source}.p_m[{j}]", "a number (m)") for j, v in enumerate(p))
-        _offset_norm(pm, f"{source}.p_m", "the body's pivot")
-        try:
-            return cls(tuple(R), pm)
-        except InputError as exc:
-            raise InputError(f"{source}: {exc}") from exc
-
-
-#: The keys of one ``magnet_layout`` object of ``manipulator.json`` (docs/data.md).
-MAGNET_KEYS = (
-    "d_m",
-    "h_m",
-    "theta_deg",
-    "azimuth_deg",
-    "diameter_m",
-    "height_m",
-    "polarization_T",
-)
-
-
-@dataclass(frozen=True)
-class MagnetPlacement:
-    """Where one sensor's magnet sits, as designed (``manipulator.json``'s ``magnet_layout``).
-
-    At rest the magnet's centre sits ``d_m`` along the rod and ``h_m`` along the
-    cross-section's y axis from its sensor; its polarization (the cylinder's axis) is
-    ``(cos theta, sin theta cos phi, sin theta sin phi)`` in the cross-section frame,
-    ``theta = theta_deg``, ``phi = azimuth_deg``; the sensor's axes are the
-    cross-section's at the sensor. :func:`hallnb.physics.magnetics.layout_from_placement`
-    maps it onto the field model.
-
-    Parameters
-    ----------
-    d_m : float
-        Gap along the rod from the sensor to the magnet's centre (m), > 0.
-    h_m : float
-        Offset of the magnet's centre along the cross-section's y axis (m), >= 0.
-    theta_deg : float
-        Tilt of the polarization from the rod axis (deg), in [0, 90].
-    azimuth_deg : float
-        Direction of the tilt about the rod axis, from y towards z (deg).
-    diameter_m, height_m : float
-        The cylinder's size (m), > 0.
-    polarization_T : float
-        Its remanent polarization (T), > 0.
-    """
-
-    d_m: float
-    h_m: float
-    theta_deg: float
-    azimuth_deg: float
-    diameter_m: float = 0.006
-    height_m: float = 0.002
-    polarization_T: float = 1.44
-
-    def __post_init__(self) -> None:
-        for key in MAGNET_KEYS:
-            v = float(getattr(self, key))
-            if not np.isfinite(v):
-                raise InputError(f"MagnetPlacement.{key}: expected a finite number, got {v!r}")
-            object.__setattr__(self, key, v)
-        for key in ("d_m", "diameter_m", "height_m", "polarization_T"):
-            if getattr(self, key) <= 0:
-                raise InputError(f"MagnetPlacement.{key}: expected > 0, got {getattr(self, key)}")
-        if self.h_m < 0:
-            raise InputError(f"MagnetPlacement.h_m: expected >= 0 m, got {self.h_m}")
-        if not 0.0 <= self.theta_deg <= 90.0:
-            raise InputError(
-                f"MagnetPlacement.theta_deg: expected a tilt in [0, 90] deg, got {self.theta_deg}"
-            )
-
-    def to_dict(self) -> dict:
-        """The placement as its JSON object.
-
-        Returns
-        -------
-        dict
-            :data:`MAGNET_KEYS` to numbers (m, deg, T).
-        """
-        return {key: getattr(self, key) for key in MAGNET_KEYS}
-
-    @classmethod
-    def from_dict(cls, d: object, source: str) -> MagnetPlacement:
-        """A placement from its JSON object (:meth:`to_dict`).
-
-        Parameters
-        ----------
-        d : object
-            The parsed JSON value.
-        source : str
-            Where it came from, named in error messages with the field.
-
-        Returns
-        -------
-        MagnetPlacement
-
-        Raises
-        ------
-        InputError
-            For a missing, unknown or ill-typed field, or a value out of its range.
-        """
-        if not isinstance(d, dict):
-            raise InputError(
-                f"{source}: expected an object with {', '.join(MAGNET_KEYS[:4])}, got {_show(d)}"
-            )
-        for key in MAGNET_KEYS[:4]:
-            if key not in d:
-                raise InputError(f"{source}: missing key {key!r}")
-        _refuse_unknown_keys(d, MAGNET_KEYS, f"{source}: ")
-        values = {
-            key: _json_number(d[key], f"{source}.{key}", "a number")
-            for key in MAGNET_KEYS
-            if key in d
-        }
-        for key in ("d_m", "h_m", "diameter_m", "height_m"):
-            if key in values and values[key] > MAX_OFFSET_M:
-                raise InputError(
-                    f"{source}.{key}: expected at most {MAX_OFFSET_M:g} m, got {values[key]:g}"
-                )
-        if values.get("polarization_T", 0.0) > MAX_POLARIZATION_T:
-            raise InputError(
-                f"{source}.polarization_T: expected at most {MAX_POLARIZATION_T:g} T (N52 "
-                f"NdFeB is about 1.44 T), got {values['polarization_T']:g}"
-            )
-        try:
-            return cls(**values)
-        except InputError as exc:
-            raise InputError(f"{source}: {exc}") from exc
 
 
 @dataclass(frozen=True)
@@ -885,10 +525,10 @@ class Manipulator:
                 sensor_s,
                 markers,
                 base_body=_json_str(d, "base_body", where, "Base"),
-                tip_body=_json_str(d, "tip_body", where, None, nullable=True),
+                tip_body=_json_str_or_null(d, "tip_body", where),
                 name=_json_str(d, "name", where, "manipulator"),
                 max_strain=max_strain,
-                rigid_bodies=bodies,
+                rigid_bodies=tuple(bodies.items()),
                 magnet_layout=magnets,
             )
         except InputError as exc:

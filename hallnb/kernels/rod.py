@@ -24,16 +24,6 @@ from hallnb.errors import InputError
 from hallnb.kernels.checks import as_batch, positive_lengths
 from hallnb.kernels.lie import _hat_so3, exp_se3, log_se3, right_jacobian_se3
 
-__all__ = [
-    "E_AXIAL",
-    "STRAIN_AXES",
-    "STRAIN_AXIS_LABELS",
-    "Rod",
-    "screw_strain",
-    "strain_and_residual_from_relative_pose",
-    "strain_from_relative_pose",
-]
-
 #: Linear strain of an inextensible, unsheared rod along its local +x axis (eq. (1)).
 E_AXIAL = np.array([1.0, 0.0, 0.0])
 
@@ -42,7 +32,7 @@ E_AXIAL = np.array([1.0, 0.0, 0.0])
 STRAIN_AXES: tuple[str, str, str] = ("torsion", "bending_y", "bending_z")
 
 #: :data:`STRAIN_AXES` for display (tables, figure labels): ``"bending y"``.
-STRAIN_AXIS_LABELS: tuple[str, str, str] = tuple(a.replace("_", " ") for a in STRAIN_AXES)
+STRAIN_AXIS_LABELS: tuple[str, ...] = tuple(a.replace("_", " ") for a in STRAIN_AXES)
 
 
 def screw_strain(q: np.ndarray) -> np.ndarray:
@@ -194,7 +184,7 @@ class Rod:
             )
         return np.clip(arr, 0.0, self.total_length)
 
-    def segment_of(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def segment_of(self, s: object) -> tuple[np.ndarray, np.ndarray]:
         """The segment that holds each arc length, and the local arc length in it.
 
         Parameters

@@ -13,20 +13,11 @@ datasheet's rev. 012, section 13.1, Figures 2 and 3.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
 from hallnb.errors import InputError
-
-__all__ = [
-    "ANALOG_RANGE_T",
-    "DATASHEET_NOISE_MG",
-    "STATUS_ERROR",
-    "MLX90393Settings",
-    "datasheet_field_noise",
-    "i2c_address",
-    "temperature_from_raw",
-]
 
 #: Sensitivity at HALLCONF 0xC, RES 0, microtesla per LSB, indexed by GAIN_SEL 0..7.
 SENS_XY_UT = (0.751, 0.601, 0.451, 0.376, 0.300, 0.250, 0.200, 0.150)
@@ -98,42 +89,6 @@ def datasheet_field_noise(osr: int, filt: int) -> np.ndarray:
     return np.array([xy, xy, z]) * 1e-7
 
 
-def i2c_address(a1: int = 0, a0: int = 0, base: int = 0x0C) -> int:
-    """7-bit I2C address of the sensor from its address pins.
-
-    Parameters
-    ----------
-    a1, a0 : {0, 1}
-        Levels of the A1 and A0 pins.
-    base : int
-        Base address (0x0C for the -011 part).
-
-    Returns
-    -------
-    int
-        ``base | A1 << 1 | A0``.
-    """
-    if a0 not in (0, 1) or a1 not in (0, 1):
-        raise InputError(f"address pins: expected A0, A1 in {{0, 1}}, got A0={a0}, A1={a1}")
-    return base | (a1 << 1) | a0
-
-
-def temperature_from_raw(raw: np.ndarray) -> np.ndarray:
-    """Temperature from the raw T reading.
-
-    Parameters
-    ----------
-    raw : (...) array
-        Raw T counts (uint16).
-
-    Returns
-    -------
-    (...) array
-        Temperature (deg C), ``25 + (raw - 46244) / 45.2``.
-    """
-    return 25.0 + (np.asarray(raw, dtype=float) - 46244.0) / 45.2
-
-
 @dataclass(frozen=True)
 class MLX90393Settings:
     """Measurement settings of one MLX90393 (registers 0x00 and 0x02).
@@ -159,8 +114,9 @@ class MLX90393Settings:
     hallconf: int = 0xC
 
     def __post_init__(self) -> None:
-        res = (self.res,) * 3 if np.isscalar(self.res) else tuple(self.res)
-        object.__setattr__(self, "res", tuple(int(r) for r in res))
+        res = self.res
+        xyz = tuple(res) if isinstance(res, (tuple, list, np.ndarray)) else (res,) * 3
+        object.__setattr__(self, "res", tuple(int(r) for r in xyz))
         checks = [
             ("gain", self.gain, range(8)),
             ("osr", self.osr, range(4)),
@@ -169,7 +125,7 @@ class MLX90393Settings:
         for name, val, allowed in checks:
             if int(val) != val or int(val) not in allowed:
                 raise InputError(f"MLX90393 {name}: expected 0..{allowed[-1]}, got {val!r}")
-        if len(self.res) != 3 or any(r not in range(4) for r in self.res):
+        if len(self.res_xyz) != 3 or any(r not in range(4) for r in self.res_xyz):
             raise InputError(f"MLX90393 res: expected 0..3 per axis, got {self.res!r}")
         if self.hallconf != 0xC:
             raise InputError(f"MLX90393 hallconf: only 0xC is modelled, got {self.hallconf:#x}")
@@ -178,6 +134,11 @@ class MLX90393Settings:
                 f"MLX90393: DIG_FILT={self.filt} with OSR={self.osr} is not allowed at HALLCONF "
                 "0xC (needs DIG_FILT >= 2 or OSR >= 2)"
             )
+
+    @property
+    def res_xyz(self) -> tuple[int, int, int]:
+        """``res`` per axis: ``__post_init__`` makes it a tuple of three ints."""
+        return cast("tuple[int, int, int]", self.res)
 
     # -------------------------------------------------------------- conversion
     @property
@@ -203,8 +164,8 @@ class MLX90393Settings:
         lo, hi : (3,) int arrays
             Smallest and largest count of x, y, z.
         """
-        lo = np.array([-32768 if r < 3 else -0x4000 for r in self.res])
-        hi = np.array([32767 if r < 3 else 0xFFFF - 0x4000 for r in self.res])
+        lo = np.array([-32768 if r < 3 else -0x4000 for r in self.res_xyz])
+        hi = np.array([32767 if r < 3 else 0xFFFF - 0x4000 for r in self.res_xyz])
         return lo, hi
 
     @property
@@ -362,7 +323,8 @@ class MLX90393Settings:
             ``gain``, ``res`` (one digit, or ``x:y:z``), ``osr``, ``filt`` and
             ``hallconf`` (hex).
         """
-        res = str(self.res[0]) if len(set(self.res)) == 1 else ":".join(map(str, self.res))
+        r = self.res_xyz
+        res = str(r[0]) if len(set(r)) == 1 else ":".join(map(str, r))
         return {
             "gain": str(self.gain),
             "res": res,

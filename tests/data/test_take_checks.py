@@ -16,7 +16,7 @@ from hallnb.data.sessions import MIN_SESSION_S
 from hallnb.data.tables import table_arrays
 from hallnb.data.takes import process_take
 from hallnb.errors import HallnbWarning, InputError
-from hallnb.rig.board.reader import read_capture
+from hallnb.rig.board.capture import read_capture
 from hallnb.rig.sim import load_truth, simulate
 from tests.serial_edit import insert_reset, with_error_bit
 

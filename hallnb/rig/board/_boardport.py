@@ -13,8 +13,6 @@ from typing import Any
 
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
-__all__ = ["BoardPort", "url_options"]
-
 
 def url_options(
     url: str,
@@ -71,6 +69,7 @@ class BoardPort(SerialBase):
     ``reset_input_buffer`` and ``_reset_board``."""
 
     _last_dtr = True
+    is_open: bool  # set by pyserial's SerialBase
 
     def from_url(self, url: str) -> None:  # pragma: no cover - every port defines it
         raise NotImplementedError

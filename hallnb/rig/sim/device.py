@@ -24,8 +24,6 @@ from hallnb.physics.magnetics import (
 )
 from hallnb.physics.mlx90393 import STATUS_SM, MLX90393Settings
 
-__all__ = ["DeviceParams", "SimDevice", "make_device"]
-
 #: Rotation from the rod's base frame (x along the rod) to the mocap world (Y up) when the
 #: rod hangs down from its clamp: local x -> world -Y, local y -> world +X, local z -> +Z.
 R_HANGING = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
@@ -81,7 +79,7 @@ class DeviceParams:
     clamp_position: tuple[float, float, float] = (0.0, 1.2, 0.0)
     clamp_position_std: float = 5e-3
     clamp_tilt_std: float = float(np.deg2rad(1.0))
-    earth_field: tuple[float, float, float] = tuple(float(v) for v in EARTH_FIELD_WORLD)
+    earth_field: tuple[float, ...] = tuple(float(v) for v in EARTH_FIELD_WORLD)
     # mocap
     mocap_rate_hz: float = 100.0
     marker_noise_range: tuple[float, float] = (0.1e-3, 0.3e-3)
@@ -229,6 +227,25 @@ def _body_offsets(
     return base, tip
 
 
+def check_seed(seed: object, name: str) -> int:
+    """A seed as an ``int``: a non-negative integer (not a bool, not a float).
+
+    Parameters
+    ----------
+    seed : object
+        The value given.
+    name : str
+        What it is, named in the error.
+
+    Returns
+    -------
+    int
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"{name}: expected a non-negative integer, got {seed!r}")
+    return int(seed)
+
+
 def make_device(segments: int, device_seed: int = 0, **overrides: object) -> SimDevice:
     """Build a simulated rig: ``segments`` (1 or 3), fabrication errors from ``device_seed``.
 
@@ -247,14 +264,9 @@ def make_device(segments: int, device_seed: int = 0, **overrides: object) -> Sim
     SimDevice
         The rig as built, its imperfections drawn in a fixed order from ``device_seed``.
     """
-    if (
-        isinstance(device_seed, bool)
-        or not isinstance(device_seed, (int, np.integer))
-        or device_seed < 0
-    ):
-        raise InputError(f"device_seed: expected a non-negative integer, got {device_seed!r}")
+    device_seed = check_seed(device_seed, "device_seed")
     params = _device_params(segments, overrides)
-    rng = np.random.default_rng([int(device_seed), 0xDE71CE])
+    rng = np.random.default_rng([device_seed, 0xDE71CE])
     man = _nominal_manipulator(params)
     n = man.n_segments
     layouts = tuple(_fabricated_layout(rng, params) for _ in range(n))

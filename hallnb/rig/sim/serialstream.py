@@ -18,27 +18,14 @@ import numpy as np
 
 from hallnb.errors import InputError, ProtocolError
 from hallnb.kernels.lie import exp_so3
-from hallnb.physics.magnetics import field_from_relative_pose
+from hallnb.physics.magnetics import earth_field_in_sensor, field_from_relative_pose
 from hallnb.physics.mlx90393 import STATUS_ERROR
-from hallnb.rig.board.protocol import (
-    PROTOCOL_VERSION,
-    PROTOCOL_VERSIONS,
-    Banner,
-    format_data_lines,
-    parse_data_line,
-)
+from hallnb.rig.board.banner import Banner
+from hallnb.rig.board.checksums import PROTOCOL_VERSION, PROTOCOL_VERSIONS
+from hallnb.rig.board.lines import format_data_lines, parse_data_line
 from hallnb.rig.sim.device import SimDevice
 from hallnb.rig.sim.kinematics import Grid, node_poses, relative_pose
 from hallnb.rig.sim.programs import Motion
-
-__all__ = [
-    "CHUNK",
-    "BoardClock",
-    "SensorChunk",
-    "SerialFaults",
-    "check_protocol",
-    "parse_faults",
-]
 
 #: Samples per generated chunk (10 s at 90 Hz).
 CHUNK = 900
@@ -338,7 +325,7 @@ def _sensor_fields(
         R_ws = (
             base[:, :3, :3] @ G[:, grid.sensor[i], :3, :3] @ exp_so3(np.asarray(lay.sensor_rotvec))
         )
-        B_earth[:, i] = np.einsum("tji,j->ti", R_ws, device.earth_field)
+        B_earth[:, i] = earth_field_in_sensor(R_ws, np.asarray(device.earth_field))
     return B_mag, B_earth
 
 
@@ -381,11 +368,11 @@ def _line_faults(
         lines[j] = bytes(b)
         state[j] = LINE_CORRUPT
     for j in np.flatnonzero((r[2] < faults.drop_rate) & (state == LINE_INTACT)):
-        b = lines[j]
+        line = lines[j]
         for _ in range(8):  # skip the rare losses that the check cannot see
             m = int(rng.integers(1, 9))
-            pos = int(rng.integers(0, len(b) - m + 1))
-            cut = b[:pos] + b[pos + m :]
+            pos = int(rng.integers(0, len(line) - m + 1))
+            cut = line[:pos] + line[pos + m :]
             if not _parses(cut, protocol):
                 break
         lines[j] = cut

@@ -12,8 +12,8 @@ from scipy.spatial.transform import Rotation
 from hallnb.errors import InputError
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.rod import strain_from_relative_pose
-from hallnb.rig.board.protocol import PROTOCOL_VERSION
-from hallnb.rig.sim.device import DeviceParams, SimDevice
+from hallnb.rig.board.checksums import PROTOCOL_VERSION
+from hallnb.rig.sim.device import DeviceParams, SimDevice, check_seed
 from hallnb.rig.sim.kinematics import Grid, make_grid, node_poses, strain_field
 from hallnb.rig.sim.programs import Motion, make_motion
 from hallnb.rig.sim.serialstream import (
@@ -26,16 +26,6 @@ from hallnb.rig.sim.serialstream import (
     sensor_chunk,
     world_base_pose,
 )
-
-__all__ = [
-    "MAX_TAKE_S",
-    "MIN_TAKE_S",
-    "SimTake",
-    "board_clock",
-    "check_seed",
-    "first_frame",
-    "simulate_take",
-]
 
 #: Mocap frames per computation block.
 MOCAP_BLOCK = 10_000
@@ -109,25 +99,6 @@ class SimTake:
     def t_us(self) -> np.ndarray:
         """micros() stamps as printed (uint32, wrapped)."""
         return self.truth["sensor_t_us"] % (1 << 32)
-
-
-def check_seed(seed: object, name: str) -> int:
-    """A seed as an ``int``: a non-negative integer (not a bool, not a float).
-
-    Parameters
-    ----------
-    seed : object
-        The value given.
-    name : str
-        What it is, named in the error.
-
-    Returns
-    -------
-    int
-    """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise InputError(f"{name}: expected a non-negative integer, got {seed!r}")
-    return int(seed)
 
 
 def board_clock(device: SimDevice, seed: int) -> BoardClock:
@@ -351,7 +322,10 @@ def _write_markers(
     T = base.shape[0]
     M = marker_sigma.size
     gm = base[:, None] @ G[:, grid.markers]
-    p_local = device.manipulator.markers.p_array
+    markers = device.manipulator.markers
+    if markers is None:
+        raise InputError("simulate_take: the device's manipulator has no markers")
+    p_local = markers.p_array
     pw = np.einsum("tmij,mj->tmi", gm[..., :3, :3], p_local) + gm[..., :3, 3]
     tr["mocap_markers"][sl] = pw
     noisy = pw + rng.normal(size=pw.shape) * marker_sigma[:, None]
@@ -474,7 +448,7 @@ def _sensor_stream(
 def _device_truth(device: SimDevice, clock: BoardClock) -> dict:
     """The device's fabrication, clamp and clock, as truth entries."""
     fab = device.fabrication_dict()
-    out = {f"fab_{k}": v for k, v in fab.items()}
+    out: dict[str, object] = {f"fab_{k}": v for k, v in fab.items()}
     out.update(
         {
             "clock_offset_us": np.float64(clock.offset_us),
