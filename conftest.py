@@ -32,7 +32,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent
 
 # One BLAS thread per process (this one and the notebooks' kernels), as hallnb reproduce
-# runs its kernels (hallnb.face.reproduce.ONE_THREAD): hallnb's matrices are small, and on
+# runs its kernels (hallnb.face.reproduce.execute.ONE_THREAD): hallnb's matrices are small, and on
 # a 2-core machine with anything else running, threaded BLAS spent 2-6x as long in the
 # ground truth's clock fit (docs/reproduce.md). numpy is not imported yet here.
 for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):

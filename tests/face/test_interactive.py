@@ -267,7 +267,8 @@ def test_notebook_01_never_builds_a_widget_under_papermill(tmp_path):
     limit; no widget may reach the executed copy and the static figure must be saved."""
     import nbformat
 
-    from hallnb.face.reproduce import find_notebooks, run_notebook
+    from hallnb.face.reproduce.execute import run_notebook
+    from hallnb.face.reproduce.notebooks import find_notebooks
 
     nb = find_notebooks(ROOT / "notebooks", ["01"])[0]
     for attempt in range(3):

@@ -11,7 +11,7 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from hallnb.face.reproduce import (
+from hallnb.face.reproduce.notebooks import (
     NOTEBOOK_NAME,
     find_notebooks,
     notebook_parameters,

@@ -13,7 +13,8 @@ import pytest
 from hallnb.data.folder import check_rigs, find_rigs
 from hallnb.errors import InputError
 from hallnb.face import pipeline, steps_04, steps_05
-from hallnb.face.reproduce import check_out_dir, reproduce
+from hallnb.face.reproduce import reproduce
+from hallnb.face.reproduce.plan import check_out_dir
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.rig.sim.folder import TEST_PROGRAMS, take_seconds, take_seed, write_data_folder
 from tests.rigs import make_read_only, make_rig, make_writable, snapshot

@@ -25,11 +25,11 @@ from hallnb.face.report import (
     markdown_to_html,
     write_report,
 )
-from hallnb.face.reproduce import (
+from hallnb.face.reproduce import reproduce
+from hallnb.face.reproduce.notebooks import (
     find_notebooks,
     parse_param,
     parse_parameters,
-    reproduce,
     select_parameters,
 )
 from tests.rigs import make_rig
@@ -673,7 +673,7 @@ def test_report_leaves_out_the_rows_of_a_rig_kind_not_in_the_run(tmp_path):
 
 
 def test_readme_figures_are_refreshed_from_the_run(tmp_path):
-    from hallnb.face.reproduce import refresh_readme_figures
+    from hallnb.face.reproduce.run import refresh_readme_figures
 
     (tmp_path / "README.md").write_text(
         "![a](docs/figures/01_a.png)\n![b](docs/figures/02_b.gif) ![c](docs/figures/03_c.png)\n"

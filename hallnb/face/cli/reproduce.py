@@ -123,7 +123,7 @@ def _cell_timeout(given: float | None, default: float) -> float | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hallnb.face.reproduce import default_notebooks_dir, parse_param
+    from hallnb.face.reproduce.notebooks import default_notebooks_dir, parse_param
 
     if args.report_only:
         from hallnb.face.report import rewrite_report
