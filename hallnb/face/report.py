@@ -8,10 +8,9 @@ names their elements). Nested keys join with dots and list elements get ``[i]``:
 ``{"one_segment": {"strain_error_mean": {"ours": [0.9, 0.8, 0.6]}}}`` gives the keys
 ``one_segment.strain_error_mean[0]`` .. ``[2]`` (:func:`flatten_results`).
 
-:data:`HEADLINES` lists every headline number of the paper under the key a notebook
-should record it with (docs/reproduce.md); the report puts each beside ours, or says
-which notebook should have produced it and why it is missing. Everything else that the
-notebooks record is listed per stage. ``--seeds`` runs show mean, spread (sample
+The paper's headline numbers (:data:`hallnb.face.headlines.HEADLINES`) are put beside
+ours, each missing one with the reason; everything else that the notebooks record is
+listed per stage. ``--seeds`` runs show mean, spread (sample
 standard deviation) and range over the seeds (:func:`aggregate_seeds`).
 """
 
@@ -30,400 +29,7 @@ from typing import Any
 import numpy as np
 
 from hallnb.errors import InputError
-from hallnb.kernels.rod import STRAIN_AXIS_LABELS
-from hallnb.paper import (
-    DATA,
-    EARTH_FIELD,
-    STRAIN_ERRORS,
-    TABLE2,
-    TABLE3,
-    THREE_SEGMENT,
-    TIP_ERROR,
-)
-
-__all__ = [
-    "DERIVED_PERCENT",
-    "FIGURE_CAPTIONS",
-    "HEADLINES",
-    "STAGES",
-    "Entry",
-    "Headline",
-    "aggregate_seeds",
-    "figure_caption",
-    "flatten_results",
-    "gather",
-    "load_results",
-    "markdown_to_html",
-    "rewrite_report",
-    "seeds_summary_markdown",
-    "write_report",
-    "write_seeds_summary",
-]
-
-#: The paper's pipeline stages by notebook number (the report says which are missing).
-STAGES: dict[str, str] = {
-    "01": "layout design (Table II)",
-    "02": "acquisition",
-    "03": "ground truth",
-    "04": "strain network (strain errors)",
-    "05": "shape reconstruction (tip errors, Table III)",
-    "06": "calibrated inversion (beyond the paper)",
-    "07": "a board live (the rig check, the rod as frames arrive)",
-    "08": "simulator studies (marker layouts, smoothing)",
-}
-
-_MARKERS = ("m1", "m2", "m3", "m4", "m5")
-#: Table III's rows (hallnb.paper.TABLE3 order): results key and the headline's wording.
-_TABLE3_KEYS = (
-    "c_s_bending_y",
-    "c_s_bending_yz",
-    "c_bending_yz_torsion",
-    "s_bending_yz_torsion",
-    "combined_bending_torsion",
-)
-_TABLE3_WHAT = (
-    "C & S bending (y)",
-    "C & S bending (y & z)",
-    "C bending (y & z) + torsion",
-    "S bending (y & z) + torsion",
-    "combined bending with torsion",
-)
-
-
-@dataclass(frozen=True)
-class Headline:
-    """One of the paper's headline numbers (or a row of them) and its results key."""
-
-    key: str
-    what: str
-    paper: Any
-    unit: str
-    stage: str
-    labels: tuple[str, ...] | None = None
-    note: str | None = None
-
-    @property
-    def segments(self) -> int | None:
-        """The rig the number is of (1 or 3 segments), None for one of any run."""
-        if self.key.startswith("one_segment."):
-            return 1
-        if self.key.startswith(("three_segments", "table3.")):
-            return 3
-        return None
-
-
-_TABLE3_NOTE = (
-    "Table III: the paper's m1..m5 sit 160-240 mm along the rod; ours are the markers of the "
-    "rig's manipulator.json (the simulated rig: 80, 140, 180, 210 and 240 mm), so our m1-m2 "
-    "are nearer the clamped base and much smaller. Our cells are the mean Euclidean error "
-    "per marker (docs/reconstruct.md; RMSE and max are in tables/05_table3_*); the paper's "
-    "header says MSE, but its values read as millimetres of distance."
-)
-
-_PER_SEGMENT_NOTE = (
-    "Per segment: the paper pools the three segments' errors. A sensor on segment 2 or 3 is "
-    "turned by the segments below it and sees the Earth's field turn with them; the pipeline's "
-    "networks remove that (hallnb.learn.earth), the paper's do not (docs/strainnet.md, "
-    "'The Earth's field along the chain')."
-)
-
-#: Every headline number of the paper (SPEC section 8, values from :mod:`hallnb.paper`),
-#: keyed as notebooks record them.
-HEADLINES: tuple[Headline, ...] = (
-    Headline(
-        "table2.omega",
-        "Table II: Omega at the cube's vertices, centroid and the chosen design",
-        [r.omega for r in TABLE2],
-        "1e-3 mT/(rad/m)",
-        "01",
-        tuple(
-            r.row if r.row == "centroid" else f"h {r.h_mm:g} d {r.d_mm:g} th {r.theta_deg:g}"
-            for r in TABLE2
-        ),
-    ),
-    Headline(
-        "earth_field_measured.orientation",
-        "field change from orientation alone",
-        EARTH_FIELD.orientation_uT,
-        "uT",
-        "02",
-    ),
-    Headline(
-        "earth_field_measured.deformation",
-        "field change from deformation",
-        EARTH_FIELD.deformation_uT,
-        "uT",
-        "02",
-    ),
-    Headline("one_segment.samples", "one segment: samples in the take", DATA[1].samples, "", "02"),
-    Headline(
-        "three_segments.samples", "three segments: samples in the take", DATA[3].samples, "", "02"
-    ),
-    Headline(
-        "one_segment.strain_error_max",
-        "one segment: max strain error",
-        list(STRAIN_ERRORS["one segment"].max_abs),
-        "rad/m",
-        "04",
-        STRAIN_AXIS_LABELS,
-    ),
-    Headline(
-        "one_segment.strain_error_mean",
-        "one segment: mean absolute strain error",
-        list(STRAIN_ERRORS["one segment"].mean_abs),
-        "rad/m",
-        "04",
-        STRAIN_AXIS_LABELS,
-    ),
-    Headline(
-        "three_segments.strain_error_max",
-        "three segments: max strain error",
-        list(STRAIN_ERRORS["three segments"].max_abs),
-        "rad/m",
-        "04",
-        STRAIN_AXIS_LABELS,
-    ),
-    Headline(
-        "three_segments.strain_error_mean",
-        "three segments: mean absolute strain error",
-        list(STRAIN_ERRORS["three segments"].mean_abs),
-        "rad/m",
-        "04",
-        STRAIN_AXIS_LABELS,
-    ),
-    *(
-        Headline(
-            f"three_segments.strain_error_mean_per_segment.segment_{i}",
-            f"three segments: mean absolute strain error, segment {i} (the pipeline's "
-            "networks: the Earth's field along the chain removed)",
-            [None, None, None],
-            "rad/m",
-            "04",
-            STRAIN_AXIS_LABELS,
-            note=_PER_SEGMENT_NOTE,
-        )
-        for i in (1, 2, 3)
-    ),
-    Headline(
-        "three_segments_paper_networks.strain_error_mean",
-        "three segments: mean absolute strain error, the paper's networks (no compensation)",
-        list(STRAIN_ERRORS["three segments"].mean_abs),
-        "rad/m",
-        "04",
-        STRAIN_AXIS_LABELS,
-        note=_PER_SEGMENT_NOTE,
-    ),
-    *(
-        Headline(
-            f"three_segments_paper_networks.strain_error_mean_per_segment.segment_{i}",
-            f"three segments: mean absolute strain error, segment {i}, the paper's networks",
-            [None, None, None],
-            "rad/m",
-            "04",
-            STRAIN_AXIS_LABELS,
-            note=_PER_SEGMENT_NOTE,
-        )
-        for i in (1, 2, 3)
-    ),
-    Headline(
-        "one_segment.tip_error_mean",
-        "one segment: mean tip error",
-        f"< {TIP_ERROR.mean_mm:g}",
-        "mm",
-        "05",
-    ),
-    Headline(
-        "one_segment.tip_error_max", "one segment: max tip error", TIP_ERROR.max_mm, "mm", "05"
-    ),
-    *(
-        Headline(
-            f"table3.{key}",
-            f"Table III: {what}",
-            list(TABLE3[label]),
-            "mm",
-            "05",
-            _MARKERS,
-            note=_TABLE3_NOTE,
-        )
-        for label, key, what in zip(TABLE3, _TABLE3_KEYS, _TABLE3_WHAT)
-    ),
-    Headline(
-        "three_segments.marker_error_max",
-        "three segments: max marker error",
-        THREE_SEGMENT.max_marker_mm,
-        "mm",
-        "05",
-    ),
-    Headline(
-        "one_segment.tip_error_mean_percent_of_length",
-        f"one segment: mean tip error, % of the rod length (abstract: less than "
-        f"{TIP_ERROR.pct_of_length:g} %)",
-        f"< {TIP_ERROR.pct_of_length:g}",
-        "%",
-        "05",
-    ),
-    Headline(
-        "one_segment.tip_error_max_percent_of_length",
-        f"one segment: max tip error, % of the rod length ({TIP_ERROR.max_mm:g} of "
-        f"{TIP_ERROR.length_mm:g} mm)",
-        TIP_ERROR.max_pct_of_length,
-        "%",
-        "05",
-    ),
-    Headline(
-        "three_segments.marker_error_max_percent_of_length",
-        f"three segments: max marker error, % of the rod length (Sec. IV-B: less than "
-        f"{THREE_SEGMENT.pct_of_length:g} %)",
-        f"< {THREE_SEGMENT.pct_of_length:g}",
-        "%",
-        "05",
-    ),
-    Headline(
-        "earth_field_measured.orientation_percent_of_deformation",
-        f"Earth field: orientation over deformation (Sec. III-A: less than "
-        f"{EARTH_FIELD.pct_of_deformation:g} %)",
-        f"< {EARTH_FIELD.pct_of_deformation:g}",
-        "%",
-        "02",
-    ),
-)
-
-#: Headline keys the report computes from two recorded numbers: ``key -> (numerator,
-#: denominator)``, in percent, when the notebooks did not record the key themselves.
-DERIVED_PERCENT: dict[str, tuple[str, str]] = {
-    "earth_field_measured.orientation_percent_of_deformation": (
-        "earth_field_measured.orientation",
-        "earth_field_measured.deformation",
-    ),
-}
-
-#: Captions of the figures in the report, by file-name pattern (fnmatch, first match).
-#: ``{n}`` is the number of segments and ``{take}`` the take named in the file, when the
-#: pattern has them.
-FIGURE_CAPTIONS: tuple[tuple[str, str], ...] = (
-    ("00_environment_rod", "A PCAS rod drawn by the installation check (notebook 00)."),
-    ("01_layout", "The sensor/magnet layout: offset h, gap d and tilt theta (Sec. II-B)."),
-    (
-        "01_omega_slices",
-        "Omega of eq. (5) over h and d at four tilts, on one shared colour scale (robust: "
-        "2nd to 98th percentile, log scale); a cross marks an infeasible design (field "
-        "beyond the sensor's range).",
-    ),
-    ("01_omega_vs_tilt", "Omega against the tilt at h = 1.8, d = 4.8 mm (Fig. 3f style)."),
-    ("01_field_vs_strain", "Field components at the sensor against each strain alone."),
-    ("01_strain_state", "One strain state: the rod and the field at its sensor (range +-50 mT)."),
-    (
-        "02_fields_recorded",
-        "Field of a recording through the serial driver, against board time (with speed=0 "
-        "the simulated board delivers as fast as it is read: more board time than wall time).",
-    ),
-    (
-        "02_fields_*",
-        "The field each sensor recorded over a take (a training take's first 60 s), per rig "
-        "and take.",
-    ),
-    (
-        "03_alignment_vs_truth_*",
-        "The estimated clock map beside the simulator's true one (board stamp to the mocap "
-        "time at which the field was sampled).",
-    ),
-    (
-        "03_alignment_*",
-        "Clock alignment of the board's stamps to Motive time: the window lags and the line.",
-    ),
-    (
-        "03_labels_*",
-        "The ground truth of a take: each segment's strains with the 1-sigma band of its "
-        "labels; flagged labels (left out of training) in red.",
-    ),
-    (
-        "03_strain_vs_truth_*_first20s",
-        "Ground truth (eq. 6 / eq. 7 from the markers) and the simulator's true PCAS strains "
-        "over the first 20 s of the training take.",
-    ),
-    (
-        "03_strain_vs_truth_*",
-        "Ground truth minus the simulator's true PCAS strain over the whole training take; "
-        "spikes are frames where the eq. (7) fit switched to a neighbouring minimum.",
-    ),
-    (
-        "08_smoothing_*",
-        "Simulated three-segment take, distal segment: the true PCAS strain, the per-frame "
-        "eq. (7) fit (dots) and the smoothed ground truth with its 1-sigma band; flagged "
-        "labels shaded (default layout and two markers on the distal segment).",
-    ),
-    ("04_training_curve_*", "Training and validation MSE of each strain network per epoch."),
-    ("04_error_histogram_*", "Distribution of the strain-network errors on a rig's headline take."),
-    (
-        "04_timeseries_*_truth",
-        "Predicted strains against the simulator's true strains over a test take.",
-    ),
-    (
-        "04_timeseries_*",
-        "Predicted strains against the mocap ground truth over a test take (Fig. 7-8 style).",
-    ),
-    (
-        "04_earth_chain_*",
-        "Mean error per segment and axis against the labels, with the Earth's field along the "
-        "chain removed (the pipeline's networks) and without (the paper's).",
-    ),
-    (
-        "04_strain_rate_*",
-        "Does the error grow with the speed of the motion? Network error against the period "
-        "of the motion, on a take of the same motion at several periods.",
-    ),
-    (
-        "05_snapshots_*",
-        "Reconstructed rod (PCAS from the predicted strains) over the tracked "
-        "markers, at four instants of a test take.",
-    ),
-    (
-        "05_errors_*",
-        "Distance between reconstructed and tracked markers (or tip) over a test take.",
-    ),
-    ("05_scrub", "One instant of a test take: field, predicted and true strains, and the rod."),
-    ("05_animation_*", "Animation of a test take: reconstructed rod and tracked markers."),
-    (
-        "06_learning_curve_vs_truth_*",
-        "Error against the simulator's truth against the share of the training takes used: "
-        "network, calibrated inversion, hybrid, and the same learnt from the true strains.",
-    ),
-    (
-        "06_learning_curve_*",
-        "Error against the share of the training take used: network, calibrated inversion "
-        "and their hybrid.",
-    ),
-    (
-        "06_coverage_vs_truth_*",
-        "How often the inversion's stated 1-sigma covers its error against the simulator's "
-        "truth: noise only, the whole error, and against the mocap labels.",
-    ),
-    (
-        "06_coverage_*",
-        "How often the inversion's stated 1-sigma covers its error against the labels.",
-    ),
-    (
-        "06_inversion_vs_truth_*",
-        "Calibrated inversion against the simulator's true strains over a test take.",
-    ),
-    (
-        "07_live",
-        "The rod reconstructed from the board's field as frames arrive (the last frame of a "
-        "few seconds recorded), its strains beside it.",
-    ),
-    ("06_inversion_*", "Calibrated inversion against the mocap labels over a test take."),
-)
-
-
-def figure_caption(stem: str) -> str | None:
-    """The caption of a figure by its file name without extension, or ``None``."""
-    import fnmatch
-
-    for pattern, caption in FIGURE_CAPTIONS:
-        if fnmatch.fnmatchcase(stem, pattern):
-            return caption
-    return None
-
+from hallnb.face.headlines import DERIVED_PERCENT, HEADLINES, STAGES, Headline, figure_caption
 
 # --------------------------------------------------------------------- reading results
 
@@ -474,14 +80,6 @@ def flatten_results(results: Mapping[str, Any], prefix: str = "") -> dict[str, E
 
     walk(prefix, results)
     return out
-
-
-def _expand(h: Headline) -> list[tuple[str, str, Any]]:
-    """(key, label, paper value) of each number of a headline row."""
-    if isinstance(h.paper, list):
-        labels = h.labels or tuple(str(i) for i in range(len(h.paper)))
-        return [(f"{h.key}[{i}]", labels[i], p) for i, p in enumerate(h.paper)]
-    return [(h.key, "", h.paper)]
 
 
 def load_results(results_root: str | Path) -> dict[str, dict[str, Any]]:
@@ -839,7 +437,7 @@ def _headlines_section(
     catalogued: set[str] = set()
     for h in HEADLINES:
         if kinds is not None and h.segments is not None and h.segments not in kinds:
-            catalogued.update(key for key, _, _ in _expand(h))
+            catalogued.update(key for key, _, _ in h.expand())
             continue
         mark = ""
         if h.note:
@@ -848,9 +446,9 @@ def _headlines_section(
             mark = f" [{notes.index(h.note) + 1}]"
         rows, absent = _headline_rows(h, mark, results, summary, manifest)
         md += rows
-        catalogued.update(key for key, _, _ in _expand(h))
+        catalogued.update(key for key, _, _ in h.expand())
         if absent:
-            which = "all" if len(absent) == len(_expand(h)) else ", ".join(absent)
+            which = "all" if len(absent) == len(h.expand()) else ", ".join(absent)
             why = _missing_reason(h.stage, manifest, h.key, results)
             missing.append(f"{h.what} (`{h.key}`, {which}): {why}")
     md.append("")
@@ -870,7 +468,7 @@ def _headline_rows(
     """The table rows of one headline and the labels (or keys) of its missing numbers."""
     rows: list[str] = []
     absent: list[str] = []
-    for j, (key, label, paper) in enumerate(_expand(h)):
+    for j, (key, label, paper) in enumerate(h.expand()):
         found = _lookup(key, results, summary) or _derived(key, results, summary)
         if found is None:
             absent.append(label or key)

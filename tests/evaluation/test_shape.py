@@ -16,7 +16,7 @@ from hallnb.data.mocap import read_motive
 from hallnb.errors import HallnbError
 from hallnb.evaluation import shape as es
 from hallnb.face import pipeline, steps_05
-from hallnb.face.report import HEADLINES
+from hallnb.face.headlines import HEADLINES
 from hallnb.paper import TABLE3
 from hallnb.rig.board.reader import read_capture
 from hallnb.rig.sim import load_truth

@@ -117,7 +117,7 @@ def test_outputs_go_through_out_dir(path):
 def test_every_figure_the_notebooks_save_has_a_caption_in_the_report():
     import re
 
-    from hallnb.face.report import figure_caption
+    from hallnb.face.headlines import figure_caption
 
     names = set()
     # the notebooks' code cells and their steps in the package (hallnb/face/steps_NN.py)
@@ -134,7 +134,7 @@ def test_every_figure_the_notebooks_save_has_a_caption_in_the_report():
     # f-string fields become a sample value, as in 04_timeseries_3seg_cs-y
     missing = [n for n in sorted(names) if figure_caption(re.sub(r"\{[^}]*\}", "3", n)) is None]
     assert not missing, (
-        f"figures without a caption in hallnb.face.report.FIGURE_CAPTIONS: {missing}"
+        f"figures without a caption in hallnb.face.headlines.FIGURE_CAPTIONS: {missing}"
     )
 
 

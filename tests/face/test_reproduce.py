@@ -17,8 +17,8 @@ from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 from hallnb.data.folder import find_rigs
 from hallnb.errors import InputError
 from hallnb.face.cli import main
+from hallnb.face.headlines import HEADLINES
 from hallnb.face.report import (
-    HEADLINES,
     aggregate_seeds,
     flatten_results,
     load_results,
@@ -593,7 +593,7 @@ def test_report_derives_the_papers_percentages_and_groups_the_figures_by_rig(tmp
     import pandas as pd
 
     from hallnb.face import steps_05
-    from hallnb.face.report import figure_caption
+    from hallnb.face.headlines import figure_caption
     from hallnb.shape.reconstruct import MODE_LABELS
 
     rigs = _rigs(tmp_path, {"one": (1, ["twist-circle"]), "one-b": (1, []),
