@@ -15,8 +15,7 @@ import pandas as pd
 from hallnb import paper
 from hallnb.data.folder import Rig
 from hallnb.errors import InputError
-
-__all__ = ["earth_field_summary", "earth_field_truth"]
+from hallnb.evaluation.truth import truth_of
 
 
 def earth_field_summary(B_rotate: Any, B_deform: Any, *, rest_samples: int = 45) -> pd.DataFrame:
@@ -78,15 +77,14 @@ def earth_field_truth(rigs: list[Rig], captures: dict) -> tuple[pd.DataFrame, di
         mean over sensors of the mean change), beside the paper's, and their ``ratio``;
         ``{}`` without a truth file.
     """
-    from hallnb.rig.sim import load_truth
-
     parts, heads = [], {}
     for rig in rigs:
         rot = next((t for t in rig.test if t.name == "rotate"), None)
-        if rot is None or not (rot.path / "truth.npz").is_file():
+        truth = None if rot is None else truth_of(rot)
+        if truth is None:
             continue
         b_train = np.concatenate([captures[rig.name][t.name].B for t in rig.train])
-        df = earth_field_summary(load_truth(rot.path)["sensor_B_earth"], b_train)
+        df = earth_field_summary(truth["sensor_B_earth"], b_train)
         df.insert(0, "rig", rig.name)
         parts.append(df)
         heads[rig.manipulator.n_segments] = (rig, df.set_index(["what", "sensor"]))

@@ -33,25 +33,13 @@ from hallnb.data.markerfit import MarkerFit, fit_strains
 from hallnb.data.tables import table_strains
 from hallnb.data.takes import ProcessedTake
 from hallnb.errors import InputError
+from hallnb.evaluation.truth import NO_TRUTH, truth_of, truth_rows
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.kernels.rod import STRAIN_AXES
-
-__all__ = [
-    "clock_error",
-    "clock_table",
-    "error_budget",
-    "error_budget_table",
-    "noise_bound",
-    "sample_time_clock_map",
-    "truth_comparison",
-    "truth_comparison_table",
-    "truth_results",
-    "truth_rows",
-    "truth_takes",
-]
+from hallnb.rig.sim import Truth
 
 
-def sample_time_clock_map(truth: Any) -> ClockMap:
+def sample_time_clock_map(truth: Truth) -> ClockMap:
     """The affine map board stamp (s) -> mocap time at which the field was sampled (s)
     of a simulated take: a line fitted to ``(sensor_t_us * 1e-6, sensor_t_meas)`` (exact
     up to the 8 us stamp jitter). This is what the ground truth's clock alignment
@@ -66,7 +54,7 @@ def sample_time_clock_map(truth: Any) -> ClockMap:
     return ClockMap(offset, drift, resid, t_board_first=float(tb[0]))
 
 
-def clock_error(clock: ClockMap, truth: Any) -> dict[str, Any]:
+def clock_error(clock: ClockMap, truth: Truth) -> dict[str, Any]:
     """Estimated against true clock map, over the take's sensor samples.
 
     The offsets as the Motive time of the first sensor sample (s; the board clock is never
@@ -90,18 +78,14 @@ def clock_error(clock: ClockMap, truth: Any) -> dict[str, Any]:
     }
 
 
-def truth_rows(table: pd.DataFrame, truth: Any) -> np.ndarray:
-    """Index into the truth's sensor arrays of every row of a processed table, matched by
-    the board stamp (``t`` against ``sensor_t_us``); -1 where none matches."""
-    return truth.sample_index(table["t"].to_numpy(float))
-
-
-def _marker_sigma(truth: Any) -> float:
+def _marker_sigma(truth: Truth) -> float:
     """RMS of the take's per-marker noise (m, per coordinate)."""
     return float(np.sqrt(np.mean(np.asarray(truth["mocap_marker_noise"]) ** 2)))
 
 
-def truth_comparison(res: ProcessedTake, truth: Any, *, sigma: float | None = None) -> pd.DataFrame:
+def truth_comparison(
+    res: ProcessedTake, truth: Truth, *, sigma: float | None = None
+) -> pd.DataFrame:
     """Error of the extracted ground truth against the simulator's truth.
 
     One row per segment and strain axis, over the table's rows with ground truth:
@@ -113,7 +97,7 @@ def truth_comparison(res: ProcessedTake, truth: Any, *, sigma: float | None = No
     take's per-marker noise). All in rad/m.
     """
     table = res.table
-    rows_i = truth_rows(table, truth)
+    rows_i = truth_rows(truth, table["t"].to_numpy(float))
     q = table_strains(table)
     have = (rows_i >= 0) & np.all(np.isfinite(q.reshape(len(q), -1)), axis=1)
     qs = q[have]
@@ -197,7 +181,7 @@ def noise_bound(
 
 def error_budget(
     res: ProcessedTake,
-    truth: Any,
+    truth: Truth,
     take_dir: Any,
     *,
     sigma: float | None = None,
@@ -305,10 +289,9 @@ def error_budget(
     return pd.DataFrame(rows)
 
 
-NO_TRUTH = "no take has a truth file (truth.npz): only a simulated rig's takes can be scored so"
-
-
-def truth_takes(rigs: list[Rig], gt: dict[str, dict]) -> Iterator[tuple[Rig, Take, Any, Any]]:
+def truth_takes(
+    rigs: list[Rig], gt: dict[str, dict]
+) -> Iterator[tuple[Rig, Take, ProcessedTake, Truth]]:
     """The processed takes of a data folder that have a truth file, with it.
 
     Prints one line when none has one.
@@ -323,15 +306,14 @@ def truth_takes(rigs: list[Rig], gt: dict[str, dict]) -> Iterator[tuple[Rig, Tak
     ------
     (Rig, Take, ProcessedTake, hallnb.rig.sim.Truth)
     """
-    from hallnb.rig.sim import load_truth
-
     found = False
     for rig in rigs:
         for take in rig.takes:
             res = gt.get(rig.name, {}).get(take.name)
-            if res is not None and (take.path / "truth.npz").is_file():
+            truth = truth_of(take) if res is not None else None
+            if truth is not None:
                 found = True
-                yield rig, take, res, load_truth(take.path)
+                yield rig, take, res, truth
     if not found:
         print(NO_TRUTH)
 

@@ -27,23 +27,11 @@ import numpy as np
 import pandas as pd
 
 from hallnb.errors import InputError
-from hallnb.evaluation.strainnet import truth_on_samples
+from hallnb.evaluation.truth import NO_TRUTH, truth_at, truth_of
 from hallnb.kernels.rod import STRAIN_AXIS_LABELS
 from hallnb.learn import calibration as cal
 from hallnb.learn.metrics import error_rows
-
-__all__ = [
-    "ESTIMATOR_KEYS",
-    "CalibrationTruth",
-    "RigTruth",
-    "calibration_vs_truth",
-    "coverage_vs_truth",
-    "ground_truth_errors",
-    "learning_curves_with_truth",
-    "references",
-    "truth_results",
-    "with_truth",
-]
+from hallnb.rig.sim import Truth
 
 #: Estimator of the learning curve -> its key in the recorded results.
 ESTIMATOR_KEYS = {
@@ -73,15 +61,15 @@ class RigTruth:
     layouts: tuple[Any, ...]
 
 
-def _rows(truth: Any, t: np.ndarray, where: str) -> tuple[np.ndarray, np.ndarray]:
+def _rows(truth: Truth, t: np.ndarray, where: str) -> tuple[np.ndarray, np.ndarray]:
     """True strains and noise-free field at the rows of board time ``t``."""
-    q = truth_on_samples(t, truth)
+    q = truth_at(truth, "sensor_pcas", t)
     if not np.all(np.isfinite(q)):
         raise InputError(f"{where}: some rows match no sample of its truth.npz")
-    return q, np.asarray(truth.sensor_B_true, float)[truth.sample_index(t, 1.0)]
+    return q, truth_at(truth, "sensor_B_true", t)
 
 
-def _true_layouts(truth: Any, nominal: list[Any]) -> tuple[Any, ...]:
+def _true_layouts(truth: Truth, nominal: list[Any]) -> tuple[Any, ...]:
     """Each pair's true fabrication: its design with the ``fab_*`` arrays of the truth."""
     f = {k: np.asarray(truth[f"fab_{k}"], float) for k in ("h", "d", "theta", "polarization")}
     return tuple(
@@ -108,15 +96,13 @@ def with_truth(data: Mapping[str, Any]) -> dict[str, RigTruth]:
     dict
         Rig name -> :class:`RigTruth`.
     """
-    from hallnb.rig.sim import load_truth
-
     out = {}
     for name, d in data.items():
-        paths = {t.name: t.path for t in d.rig.takes}
+        takes = {t.name: t for t in d.rig.takes}
         used = [k for k, _ in d.takes] + list(d.tests)
-        if not all((paths[k] / "truth.npz").is_file() for k in used):
+        truths = {k: truth_of(takes[k]) for k in used}
+        if any(tr is None for tr in truths.values()):
             continue
-        truths = {k: load_truth(paths[k]) for k in used}
         ends = np.cumsum([0] + [n for _, n in d.takes])
         q_train = np.concatenate([
             _rows(truths[k], d.t_board[a:b], f"{name}/{k}")[0]
@@ -131,7 +117,7 @@ def with_truth(data: Mapping[str, Any]) -> dict[str, RigTruth]:
             layouts,
         )
     if not out:
-        print("no take has a truth file (truth.npz): only a simulated rig's takes can be scored so")
+        print(NO_TRUTH)
     return out
 
 

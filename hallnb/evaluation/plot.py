@@ -4,26 +4,20 @@ simulator's truth; the only evaluation module that imports matplotlib.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 from matplotlib.figure import Figure
 
 from hallnb.data.tables import table_strains
 from hallnb.data.takes import ProcessedTake
 from hallnb.errors import InputError
+from hallnb.evaluation.truth import truth_rows
 from hallnb.kernels.rod import STRAIN_AXIS_LABELS
-
-__all__ = [
-    "plot_smoothing",
-    "plot_strain_error_over_take",
-    "plot_strain_truth",
-]
+from hallnb.rig.sim import Truth
 
 
 def plot_smoothing(
     res: ProcessedTake,
-    truth: Any,
+    truth: Truth,
     *,
     segment: int = 3,
     start_s: float = 0.0,
@@ -73,16 +67,14 @@ def plot_smoothing(
 
 
 def plot_strain_error_over_take(
-    res: ProcessedTake, truth: Any, title: str = "", threshold: float = 5.0
+    res: ProcessedTake, truth: Truth, title: str = "", threshold: float = 5.0
 ) -> Figure:
     """Ground truth minus the true PCAS strain (``sensor_pcas``) over the *whole* take,
     one panel per segment and axis, with its RMS and the share of frames more than
     ``threshold`` rad/m off: where the eq. (7) fit switched minima shows as spikes."""
-    from hallnb.evaluation.groundtruth import truth_rows
-
     table = res.table
     q = table_strains(table)
-    rows_i = truth_rows(table, truth)
+    rows_i = truth_rows(truth, table["t"].to_numpy(float))
     t = table["t"].to_numpy(float)
     t = t - t[0]
     keep = rows_i >= 0
@@ -121,16 +113,14 @@ def plot_strain_error_over_take(
 
 
 def plot_strain_truth(
-    res: ProcessedTake, truth: Any, seconds: float = 20.0, title: str = ""
+    res: ProcessedTake, truth: Truth, seconds: float = 20.0, title: str = ""
 ) -> Figure:
     """Ground-truth strains of the table against the truth (``sensor_pcas``, and
     ``sensor_u`` dotted) over the first ``seconds`` of the take, one panel per segment
     and axis."""
-    from hallnb.evaluation.groundtruth import truth_rows
-
     table = res.table
     q = table_strains(table)
-    rows_i = truth_rows(table, truth)
+    rows_i = truth_rows(truth, table["t"].to_numpy(float))
     t = table["t"].to_numpy(float)
     t = t - t[0]
     keep = (t <= seconds) & (rows_i >= 0)

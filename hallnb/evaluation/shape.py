@@ -18,47 +18,35 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from hallnb.data.baseframe import markers_in_rod_frame
 from hallnb.data.folder import Rig
 from hallnb.errors import InputError
+from hallnb.evaluation.truth import NO_TRUTH, truth_of, truth_rows
+from hallnb.rig.sim import Truth
 from hallnb.shape.reconstruct import TakeShape, reconstruct
 
-__all__ = ["table3_truth", "tip_truth_table", "truth_results", "with_truth"]
 
-
-def _in_base(g: np.ndarray, x: np.ndarray) -> np.ndarray:
-    from hallnb.kernels.lie import inverse_se3
-
-    ok = np.all(np.isfinite(g), axis=(-2, -1))
-    gi = np.full_like(g, np.nan)
-    gi[ok] = inverse_se3(g[ok])
-    return np.einsum("kab,kmb->kma", gi[:, :3, :3], x) + gi[:, None, :3, 3]
-
-
-def _truth_at(take_dir: Path, ev: TakeShape) -> TakeShape:
+def _truth_at(truth: Truth, ev: TakeShape, where: Path) -> TakeShape:
     """``ev`` with the truth of its samples: true markers, tip and strains, clock error."""
     from hallnb.data.takes import resample
-    from hallnb.rig.sim import load_truth
 
-    tr = load_truth(take_dir)
-    sseq = np.asarray(tr.sensor_seq)
-    order = np.argsort(sseq, kind="stable")
-    idx = order[np.clip(np.searchsorted(sseq[order], ev.seq), 0, sseq.size - 1)]
-    if not np.array_equal(sseq[idx], ev.seq):
-        raise InputError(f"{take_dir}: truth.npz does not hold every sample seq of serial.log")
-    t_meas = np.asarray(tr.sensor_t_meas)[idx]
-    g_base = np.asarray(tr.sensor_base_pose)[idx]
-    mt = np.asarray(tr.mocap_t)
-    tip_w, _ = resample(t_meas, mt, np.asarray(tr.mocap_tip_pose)[:, :3, 3], max_gap=1.0)
+    idx = truth_rows(truth, ev.t)
+    if np.any(idx < 0):
+        raise InputError(f"{where}: truth.npz does not hold every sample of serial.log")
+    t_meas = np.asarray(truth.sensor_t_meas)[idx]
+    g_base = np.asarray(truth.sensor_base_pose)[idx]
+    mt = np.asarray(truth.mocap_t)
+    tip_w, _ = resample(t_meas, mt, np.asarray(truth.mocap_tip_pose)[:, :3, 3], max_gap=1.0)
     markers = None
     if ev.manipulator.markers is not None:
-        mk_w, _ = resample(t_meas, mt, np.asarray(tr.mocap_markers), max_gap=1.0)
-        markers = _in_base(g_base, mk_w)
-    t_stamp = np.asarray(tr.sensor_t_stamp)[idx]
+        mk_w, _ = resample(t_meas, mt, np.asarray(truth.mocap_markers), max_gap=1.0)
+        markers = markers_in_rod_frame(g_base, mk_w, None)
+    t_stamp = np.asarray(truth.sensor_t_stamp)[idx]
     return dataclasses.replace(
         ev,
         true_markers=markers,
-        true_tip=_in_base(g_base, tip_w[:, None, :])[:, 0],
-        q_true=np.asarray(tr.sensor_pcas)[idx],
+        true_tip=markers_in_rod_frame(g_base, tip_w[:, None, :], None)[:, 0],
+        q_true=np.asarray(truth.sensor_pcas)[idx],
         clock_error_s=float(np.mean(ev.t_mocap - t_stamp)),
     )
 
@@ -80,14 +68,14 @@ def with_truth(
     dict
         ``(rig, take)`` -> :class:`hallnb.shape.reconstruct.TakeShape` with ``true_*``.
     """
-    paths = {(r.name, t.name): t.path for r in rigs for t in r.takes}
-    out = {
-        key: _truth_at(paths[key], ev)
-        for key, ev in shapes.items()
-        if (paths[key] / "truth.npz").is_file()
-    }
+    takes = {(r.name, t.name): t for r in rigs for t in r.takes}
+    out = {}
+    for key, ev in shapes.items():
+        truth = truth_of(takes[key])
+        if truth is not None:
+            out[key] = _truth_at(truth, ev, takes[key].path)
     if not out:
-        print("no take has a truth file (truth.npz): only a simulated rig's takes can be scored so")
+        print(NO_TRUTH)
     return out
 
 

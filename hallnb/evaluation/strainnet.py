@@ -23,19 +23,9 @@ import pandas as pd
 
 from hallnb.data.folder import Rig
 from hallnb.errors import InputError
+from hallnb.evaluation.truth import NO_TRUTH, truth_at, truth_of
 from hallnb.learn.metrics import error_rows, rate_check
-
-__all__ = [
-    "TRUTH_TARGETS",
-    "TruthScores",
-    "earth_chain_truth",
-    "rate_truth_table",
-    "regression_shares",
-    "summary_table",
-    "truth_on_samples",
-    "truth_results",
-    "truth_scores",
-]
+from hallnb.rig.sim import Truth
 
 #: The truth arrays that can stand for "the true strain" of a sensor sample
 #: (docs/data.md): ``pcas`` is eq. (6) on each segment's true end-to-end pose, the target
@@ -44,38 +34,16 @@ __all__ = [
 TRUTH_TARGETS = {"pcas": "sensor_pcas", "u": "sensor_u"}
 
 
-def truth_on_samples(t_board_s: Any, truth: Any, target: str = "pcas") -> np.ndarray:
-    """The true strains at the rows of a processed table.
-
-    Each row's board time ``t`` (s, micros() unwrapped, the table's ``t`` column) is the
-    stamp of the sample it came from; it is matched to the simulator's ``sensor_t_us``
-    and the truth of that sample (taken at the instant the field was measured) is
-    returned. No resampling and no clock map are involved.
-
-    Parameters
-    ----------
-    t_board_s : (n,)
-        Board time of each row (s).
-    truth : hallnb.rig.sim.Truth
-        ``load_truth(take_dir)``.
-    target : {"pcas", "u"}
-        See :data:`TRUTH_TARGETS`.
-
-    Returns
-    -------
-    (n, N, 3) array
-        True strains (rad/m); NaN for a row that matches no sample.
-    """
+def truth_on_samples(t_board_s: np.ndarray, truth: Truth, target: str = "pcas") -> np.ndarray:
+    """The true strains (rad/m) at the rows of board time ``t_board_s`` (n,): ``(n, N, 3)``,
+    NaN for a row that matches no sample (:func:`hallnb.evaluation.truth.truth_at`);
+    ``target`` is a key of :data:`TRUTH_TARGETS`."""
     if target not in TRUTH_TARGETS:
         raise InputError(f"target: expected one of {sorted(TRUTH_TARGETS)}, got {target!r}")
     t = np.asarray(t_board_s, dtype=float)
     if t.ndim != 1:
         raise InputError(f"t_board_s: expected shape (n,), got {t.shape}")
-    q_all = np.asarray(truth[TRUTH_TARGETS[target]], dtype=float)
-    index = truth.sample_index(t, 1.0)
-    q = np.full((len(t), *q_all.shape[1:]), np.nan)
-    q[index >= 0] = q_all[index[index >= 0]]
-    return q
+    return truth_at(truth, TRUTH_TARGETS[target], t)
 
 
 @dataclass
@@ -95,13 +63,9 @@ class TruthScores:
     nets: dict[str, Any]
 
 
-def _truth_of(rig: Rig, name: str) -> Any | None:
-    from hallnb.rig.sim import load_truth
-
+def _truth_of(rig: Rig, name: str) -> Truth | None:
     take = next((t for t in rig.takes if t.name == name), None)
-    if take is None or not (take.path / "truth.npz").is_file():
-        return None
-    return load_truth(take.path)
+    return None if take is None else truth_of(take)
 
 
 def _train_truth(rig: Rig, model: Any, target: str) -> tuple[Any, Any]:
@@ -188,7 +152,7 @@ def truth_scores(
                 df.insert(0, "rig", rig.name)
                 parts.append(df)
     if not parts:
-        print("no take has a truth file (truth.npz): only a simulated rig's takes can be scored so")
+        print(NO_TRUTH)
     errors = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
     return TruthScores(errors, q_truth, nets)
 

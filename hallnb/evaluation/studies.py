@@ -28,17 +28,6 @@ from hallnb.evaluation.groundtruth import clock_error, error_budget
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.kernels.rod import STRAIN_AXES
 
-__all__ = [
-    "conditioning_summary",
-    "layout_study",
-    "layout_summary",
-    "smoothing_coverage_table",
-    "smoothing_errors",
-    "smoothing_rms_table",
-    "smoothing_study",
-    "study_results",
-]
-
 
 def _layout_take(
     folder: Any, layout: str, program: str, seconds: float, seed: int, device_seed: int

@@ -21,8 +21,6 @@ from typing import Any
 
 from hallnb.errors import InputError
 
-__all__ = ["LOCAL", "connect", "is_client", "require_distributed"]
-
 #: The ``--scheduler`` value that starts a cluster on this machine.
 LOCAL = "local"
 

@@ -38,17 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from hallnb.errors import InputError
-from hallnb.progress import is_interactive, progress
-
-__all__ = [
-    "LiveRod",
-    "default_values",
-    "is_interactive",
-    "live_canvas",
-    "live_or_static",
-    "progress",
-    "slider_or_static",
-]
+from hallnb.progress import is_interactive
 
 
 def _spec(name: str, spec: Any) -> tuple[Any, Any]:

@@ -16,8 +16,6 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["output_root", "record_results", "results_path", "save_figure", "save_table"]
-
 
 def output_root(out_dir: str | Path | None = None) -> Path:
     """The folder that holds ``figures/``, ``tables/`` and ``data/``."""

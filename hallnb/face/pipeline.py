@@ -30,20 +30,6 @@ from hallnb.data.folder import Rig, Take, check_rigs, find_rigs
 from hallnb.errors import InputError
 from hallnb.face.outputs import output_root
 
-__all__ = [
-    "RigModel",
-    "RigOutputs",
-    "ground_truth",
-    "load_model",
-    "open_data",
-    "process_rig",
-    "rig_outputs",
-    "rig_tables",
-    "simulated_folder",
-    "train_rig",
-    "training_budget",
-]
-
 #: Safety net on the training seconds of one network. Epochs and validation early stopping
 #: end the training, so a seed gives the same networks on any machine; a network this
 #: limit stopped has ``history.stop_reason == "time"``.

@@ -7,8 +7,6 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-__all__ = ["LivePlot"]
-
 
 class LivePlot:
     """Tip position (estimated, true) and strains over time, redrawn a few times a second

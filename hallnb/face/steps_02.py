@@ -20,16 +20,6 @@ from hallnb.data.folder import Rig
 from hallnb.face.outputs import output_root
 from hallnb.rig.board.reader import Capture, read_capture
 
-__all__ = [
-    "EARTH_WINDOW",
-    "EarthFieldCheck",
-    "earth_field_check",
-    "read_captures",
-    "record",
-    "sample_counts",
-    "takes_table",
-]
-
 #: Samples averaged against the sensor noise in the Earth-field check: 0.5 s at 90 Hz.
 EARTH_WINDOW = 45
 #: The test take whose rod is turned undeformed (Sec. III-A's check).

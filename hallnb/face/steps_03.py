@@ -17,8 +17,6 @@ import pandas as pd
 from hallnb.data.folder import Rig
 from hallnb.face.pipeline import rig_outputs
 
-__all__ = ["fit_counts_table", "layout_checks", "marker_residual_table", "results", "takes_table"]
-
 
 def takes_table(
     rigs: list[Rig], gt: dict[str, dict], out_dir: str | Path | None = None

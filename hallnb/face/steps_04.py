@@ -21,19 +21,6 @@ from hallnb.data.folder import Rig
 from hallnb.face import pipeline
 from hallnb.learn.metrics import UNFLAGGED, compare_with_paper, error_rows, rate_check
 
-__all__ = [
-    "CASES",
-    "HEADLINE_TAKES",
-    "Scored",
-    "earth_chain",
-    "error_numbers",
-    "headline",
-    "rate_table",
-    "results",
-    "score",
-    "train",
-]
-
 #: The paper's name of each manipulator (the keys of :data:`hallnb.paper.STRAIN_ERRORS`).
 CASES = {1: "one segment", 3: "three segments"}
 #: The results key of each manipulator's headline.

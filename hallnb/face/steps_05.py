@@ -22,8 +22,6 @@ from hallnb.errors import InputError
 from hallnb.face import pipeline
 from hallnb.shape.reconstruct import MODE_LABELS, TABLE3_KEYS, TakeShape
 
-__all__ = ["reconstruct", "reconstruct_take", "results", "tip_table"]
-
 
 def _in_base(g: np.ndarray, x: np.ndarray) -> np.ndarray:
     """World points ``x`` (n, M, 3) in frames ``g`` (n, 4, 4); NaN frames stay NaN."""

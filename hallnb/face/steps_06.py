@@ -27,23 +27,6 @@ from hallnb.face import pipeline
 from hallnb.learn import calibration as cal
 from hallnb.learn.calibration import ALL_TAKES, DEFAULT_FRACTIONS
 
-__all__ = [
-    "NO_LAYOUT",
-    "RigCalibration",
-    "RigData",
-    "Sizes",
-    "TakeInversion",
-    "calibrate",
-    "coverage",
-    "curve_table",
-    "invert",
-    "learning_curves",
-    "load",
-    "results",
-    "shape_errors",
-    "sizes",
-]
-
 #: What a rig without ``magnet_layout`` is told.
 NO_LAYOUT = (
     "{rig}: skipped: its manipulator.json gives no magnet_layout, the designed magnet of "

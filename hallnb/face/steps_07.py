@@ -17,8 +17,6 @@ from typing import Any
 
 from hallnb.errors import InputError
 
-__all__ = ["LiveModel", "live_model", "live_stream", "rig_for"]
-
 
 def _hallsim(port: str) -> dict | None:
     if not port.startswith("hallsim://"):

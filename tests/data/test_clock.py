@@ -12,7 +12,7 @@ import pytest
 from hallnb import data as gt
 from hallnb.data.folder import find_rigs
 from hallnb.errors import InputError
-from hallnb.evaluation import groundtruth as ge
+from hallnb.evaluation import groundtruth as truth_03
 from hallnb.face import pipeline
 from hallnb.rig.board.reader import read_capture
 from hallnb.rig.sim import load_truth
@@ -67,7 +67,7 @@ def test_short_takes_use_the_drift_of_the_longest(rigs, ppm):
     assert long.drift_ppm == pytest.approx(-ppm, abs=3.0)  # the board runs fast: map drift < 0
     for key, name in (("60", "twist-60"), ("120", "twist-120")):
         res = done[name]
-        err = ge.clock_error(res.clock, load_truth(folders[key]))
+        err = truth_03.clock_error(res.clock, load_truth(folders[key]))
         assert res.clock.drift_source == "from take train-180", (name, res.clock)
         assert res.clock.drift == pytest.approx(long.drift, rel=ROUND_OFF)
         assert err["error_mean_ms"] < CLOCK_TOL_MS and err["error_max_ms"] < CLOCK_TOL_MS, err
@@ -81,16 +81,16 @@ def test_without_the_prior_a_short_take_is_worse(rigs, ppm):
     truth = load_truth(folders["60"])
     alone = gt.process_take(folders["60"])
     assert alone.clock.drift_source == gt.DRIFT_NONE and alone.clock.drift == 0.0
-    e_alone = ge.clock_error(alone.clock, truth)
-    e_prior = ge.clock_error(done["twist-60"].clock, truth)
+    e_alone = truth_03.clock_error(alone.clock, truth)
+    e_prior = truth_03.clock_error(done["twist-60"].clock, truth)
     assert e_alone["error_max_ms"] > CLOCK_TOL_MS > e_prior["error_max_ms"], (e_alone, e_prior)
     assert e_alone["error_mean_ms"] > 1.5 * e_prior["error_mean_ms"]
     # 120 s: the simulator's take fits its own drift (within 3 standard errors of the prior,
     # so the prior is kept); where the drift is not fitted (as on the rig) it is ~6 ms off
     truth = load_truth(folders["120"])
     unfitted = gt.process_take(folders["120"], clock_options={"fit_drift": False})
-    e_unfit = ge.clock_error(unfitted.clock, truth)
-    e_prior = ge.clock_error(done["twist-120"].clock, truth)
+    e_unfit = truth_03.clock_error(unfitted.clock, truth)
+    e_prior = truth_03.clock_error(done["twist-120"].clock, truth)
     assert unfitted.clock.drift_source == gt.DRIFT_NONE
     assert e_unfit["error_max_ms"] > 2 * CLOCK_TOL_MS > 2 * e_prior["error_max_ms"]
     assert e_unfit["error_mean_ms"] > CLOCK_TOL_MS > e_prior["error_mean_ms"]
@@ -99,7 +99,7 @@ def test_without_the_prior_a_short_take_is_worse(rigs, ppm):
         folders["120"], clock_options={"fit_drift": False}, drift_ppm=-ppm, drift_from="x"
     )
     assert with_prior.clock.drift_source == "from take x"
-    assert ge.clock_error(with_prior.clock, truth)["error_max_ms"] < CLOCK_TOL_MS
+    assert truth_03.clock_error(with_prior.clock, truth)["error_max_ms"] < CLOCK_TOL_MS
 
 
 def test_a_take_whose_own_drift_differs_keeps_it(rigs):
@@ -141,7 +141,7 @@ def test_offset_is_reported_at_the_first_sensor_line(rigs):
     text = clock.summary()
     assert f"{clock.first_line_mocap_s:.4f} s" in text and "from take train-180" in text
     assert f"{clock.offset:.1f}" not in text
-    err = ge.clock_error(clock, truth)
+    err = truth_03.clock_error(clock, truth)
     assert err["first_line_motive_s"] == pytest.approx(err["first_line_motive_true_s"], abs=2e-3)
     assert "offset_s" not in err
 
@@ -209,7 +209,7 @@ def test_notebook_03_writes_each_takes_clock_map_and_ground_truth(rigs, capsys):
     assert c_train.drift_source == gt.DRIFT_FITTED
     assert c_test.drift_source == "from take train-180"
     assert c_test.drift == pytest.approx(c_train.drift, rel=ROUND_OFF)
-    assert ge.clock_error(c_test, load_truth(folders["60"]))["error_max_ms"] < CLOCK_TOL_MS
+    assert truth_03.clock_error(c_test, load_truth(folders["60"]))["error_max_ms"] < CLOCK_TOL_MS
     # made once: the tables are current, nothing is made again
     capsys.readouterr()
     assert list(pipeline.rig_tables(rig, out)) == ["train-180", "twist-120", "twist-60"]
@@ -227,7 +227,7 @@ def test_the_clock_error_is_known_only_where_there_is_a_truth(rigs, tmp_path, ca
     import dataclasses
     import shutil
 
-    from hallnb.evaluation import shape as E
+    from hallnb.evaluation import shape as truth_05
     from hallnb.face import steps_05
 
     folders, done, _, rig, _ = rigs[100.0]
@@ -239,15 +239,15 @@ def test_the_clock_error_is_known_only_where_there_is_a_truth(rigs, tmp_path, ca
     shutil.copytree(take.path, recorded.path, ignore=shutil.ignore_patterns("truth.npz"))
     lab = dataclasses.replace(rig, train=(), test=(recorded,))
     capsys.readouterr()
-    assert E.with_truth([lab], {("rig", "twist-60"): ev}) == {}  # a real rig's take: none
+    assert truth_05.with_truth([lab], {("rig", "twist-60"): ev}) == {}  # a real rig's take: none
     assert "no take has a truth file" in capsys.readouterr().out
-    sim = E.with_truth([rig], {("rig", "twist-60"): ev})["rig", "twist-60"]
+    sim = truth_05.with_truth([rig], {("rig", "twist-60"): ev})["rig", "twist-60"]
     # the mean over the samples of the mapped stamp minus the true one: well within a ms
     tr = load_truth(folders["60"])
     k = np.searchsorted(tr.sensor_seq, ev.seq)
     want = np.mean(clock.to_mocap(ev.t) - tr.sensor_t_stamp[k])
     assert sim.clock_error_s == pytest.approx(want, rel=1e-9) and abs(sim.clock_error_s) < 1e-3
-    res = E.truth_results({("rig", "twist-60"): sim}, pd.DataFrame(), {})
+    res = truth_05.truth_results({("rig", "twist-60"): sim}, pd.DataFrame(), {})
     assert res["clock_error_ms"] == {"rig/twist-60": pytest.approx(1e3 * sim.clock_error_s)}
 
 
@@ -256,7 +256,7 @@ def test_alignment_plot_is_relative_to_the_first_line(rigs):
 
     folders, done, *_ = rigs[-100.0]
     clock = done["twist-120"].clock
-    true = ge.sample_time_clock_map(load_truth(folders["120"]))
+    true = truth_03.sample_time_clock_map(load_truth(folders["120"]))
     fig = plot_alignment(clock, title="t", true_clock=true)
     ax = fig.axes[0]
     assert f"{clock.offset:.1f}" not in ax.get_ylabel() + ax.get_title()

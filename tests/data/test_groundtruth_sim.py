@@ -8,7 +8,8 @@ import pytest
 from hallnb import data as gt
 from hallnb.data.tables import table_strains
 from hallnb.errors import HallnbWarning, InputError
-from hallnb.evaluation import groundtruth as ge
+from hallnb.evaluation import groundtruth as truth_03
+from hallnb.evaluation.truth import truth_rows
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.rig.sim import load_truth, simulate
 
@@ -39,7 +40,7 @@ def processed3(take3):
 
 @pytest.fixture(scope="module")
 def budget3(take3, processed3):
-    return ge.error_budget(processed3, load_truth(take3), take3)
+    return truth_03.error_budget(processed3, load_truth(take3), take3)
 
 
 @pytest.mark.slow
@@ -50,12 +51,12 @@ def test_one_segment_end_to_end(take1, processed1):
     assert (take1.parent / "t.parquet").exists()
     assert len(tab) == res.counts["sensor_samples"] and res.counts["valid_samples"] > 0.8 * len(tab)
     # every table row is a sample the board took
-    assert np.all(ge.truth_rows(tab, truth) >= 0)
+    assert np.all(truth_rows(truth, tab["t"].to_numpy(float)) >= 0)
     # the clock map: a few ms (the drift is not fitted on a short take: <= 20 s x 150 ppm)
-    err = ge.clock_error(res.clock, truth)
+    err = truth_03.clock_error(res.clock, truth)
     assert err["error_max_ms"] < 5.0, err
     # eq. (6) on the noisy rigid bodies against the truth: body noise and base frame
-    cmp = ge.truth_comparison(res, truth)
+    cmp = truth_03.truth_comparison(res, truth)
     assert np.all(cmp["rms_vs_pcas"] < 0.5), cmp
     assert np.all(cmp["max_abs_vs_pcas"] < 2.0), cmp
 
@@ -67,8 +68,8 @@ def test_clock_map_is_needed(take1, processed1):
     truth = load_truth(take1)
     c = processed1.clock
     off = gt.process_take(take1, clock=gt.ClockMap(c.offset + 0.05, c.drift))
-    rms_good = ge.truth_comparison(processed1, truth)["rms_vs_pcas"].to_numpy()
-    rms_off = ge.truth_comparison(off, truth)["rms_vs_pcas"].to_numpy()
+    rms_good = truth_03.truth_comparison(processed1, truth)["rms_vs_pcas"].to_numpy()
+    rms_off = truth_03.truth_comparison(off, truth)["rms_vs_pcas"].to_numpy()
     assert np.all(rms_off > 1.2 * rms_good)
 
 
@@ -115,9 +116,9 @@ def test_three_segments_end_to_end(take3, processed3):
     # a 12 s take: 3 s straight rest, then motion; the capture starts 1-3 s before the
     # mocap, so some samples have no truth
     assert res.counts["valid_samples"] > 0.7 * res.counts["sensor_samples"]
-    err = ge.clock_error(res.clock, truth)
+    err = truth_03.clock_error(res.clock, truth)
     assert err["error_max_ms"] < 30.0, err
-    cmp = ge.truth_comparison(res, truth)
+    cmp = truth_03.truth_comparison(res, truth)
     # every segment, the distal one included (three markers of the default layout sit on
     # it): PCAS model error and marker noise, a few rad/m (docs/groundtruth.md)
     assert np.all(cmp["mean_abs_vs_pcas"] < 2.5), cmp
@@ -186,8 +187,8 @@ def test_length_units_reach_process_take_and_error_budget(take3, processed3, bud
     assert got.table.equals(res.table)
     truth = load_truth(take3)
     with pytest.raises(MocapFormatError, match="Length Units"):
-        ge.error_budget(res, truth, copy)
-    bud = ge.error_budget(res, truth, copy, length_units="Millimeters")
+        truth_03.error_budget(res, truth, copy)
+    bud = truth_03.error_budget(res, truth, copy, length_units="Millimeters")
     assert bud.equals(budget3)
 
 
@@ -304,7 +305,7 @@ def test_offset_bodies_give_the_ground_truth_of_perfectly_placed_ones(tmp_path):
     rms = {}
     for name, folder in (("perfect", perfect), ("offset", offset)):
         res = gt.process_take(folder)
-        rms[name] = ge.truth_comparison(res, load_truth(folder))["rms_vs_pcas"].to_numpy()
+        rms[name] = truth_03.truth_comparison(res, load_truth(folder))["rms_vs_pcas"].to_numpy()
     assert np.all(rms["perfect"] < 0.2), rms  # the noise floor of this rig (rad/m)
     assert np.all(rms["offset"] < 1.05 * rms["perfect"] + 0.005), rms
 
@@ -351,7 +352,7 @@ def test_given_body_offsets_are_used_instead_of_the_estimate(tmp_path):
     assert res2.base_frame.offset_source == {"Base": "given", "Tip": "given"}
     assert np.allclose(res2.base_frame.base_to_rod, np.linalg.inv(base))
     assert np.isnan(res2.base_frame.condition)
-    rms = ge.truth_comparison(res2, load_truth(folder))["rms_vs_pcas"].to_numpy()
+    rms = truth_03.truth_comparison(res2, load_truth(folder))["rms_vs_pcas"].to_numpy()
     assert np.all(rms < 0.2), rms
 
 
@@ -381,7 +382,7 @@ def test_exports_start_at_a_nonzero_frame(take1, processed1):
     truth = load_truth(take1)
     assert truth["mocap_t"][0] == pytest.approx(first / 100.0)
     # the clock map lands on the true one (a few ms, as from frame 0)
-    assert ge.clock_error(processed1.clock, truth)["error_max_ms"] < 5.0
+    assert truth_03.clock_error(processed1.clock, truth)["error_max_ms"] < 5.0
 
 
 @pytest.mark.slow
@@ -419,5 +420,5 @@ def test_three_segments_base_body_turned_or_given(take3, processed3, tmp_path):
     assert np.allclose(res2.base_frame.base_to_rod, np.linalg.inv(true_off))
     # the true offset fits the straight-pose markers about as well as Kabsch does
     assert res2.base_frame.residual_m < 2 * cal.residual_m + 2e-4
-    cmp = ge.truth_comparison(res2, truth)
+    cmp = truth_03.truth_comparison(res2, truth)
     assert np.all(cmp["mean_abs_vs_pcas"] < 2.5), cmp

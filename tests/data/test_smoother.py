@@ -18,7 +18,7 @@ from hallnb.data.smoother import (
 )
 from hallnb.data.tables import table_strains
 from hallnb.errors import InputError
-from hallnb.evaluation import groundtruth as ge
+from hallnb.evaluation.truth import truth_rows
 from hallnb.kernels.manipulator import MARKER_LAYOUTS
 from hallnb.kernels.rod import Rod
 from hallnb.rig.sim import load_truth
@@ -282,7 +282,7 @@ def test_process_take_writes_label_sd_and_status(sim3):
     # 0.80-0.91 on segment 2, 0.82-0.89 on segment 3; on a 120 s take 0.63-0.73 on
     # segments 1-2 and 0.90 on segment 3)
     truth = load_truth(folder)
-    rows = ge.truth_rows(tab, truth)
+    rows = truth_rows(truth, tab["t"].to_numpy(float))
     have = (rows >= 0) & np.all(np.isfinite(q.reshape(len(q), -1)), axis=1)
     assert have.sum() > 0.7 * len(tab)
     err = np.abs(q[have] - np.asarray(truth["sensor_pcas"])[rows[have]])

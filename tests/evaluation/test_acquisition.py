@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from hallnb import paper
 from hallnb.data.folder import find_rigs
 from hallnb.errors import InputError
-from hallnb.evaluation import acquisition as ea
+from hallnb.evaluation import acquisition as truth_02
 from hallnb.face import steps_02
 from hallnb.rig.board.reader import read_capture
 from hallnb.rig.sim import load_truth, make_device
@@ -115,7 +115,7 @@ def test_earth_field_check_against_a_loop(sim_rigs, captures):
 
 
 def test_earth_field_truth_is_the_simulators_earth_part(sim_rigs, captures, capsys):
-    table, res = ea.earth_field_truth(sim_rigs, captures)
+    table, res = truth_02.earth_field_truth(sim_rigs, captures)
     rot = sim_rigs[0].test[[t.name for t in sim_rigs[0].test].index("rotate")]
     e = load_truth(rot.path)["sensor_B_earth"][:, 0]
     rest = e[:45].mean(0)
@@ -136,7 +136,7 @@ def test_earth_field_truth_is_the_simulators_earth_part(sim_rigs, captures, caps
     assert measured == pytest.approx(1e6 * earth, abs=8.0)
     # a rig without truth (or without a rotate take): one line, nothing else
     capsys.readouterr()
-    none, res_none = ea.earth_field_truth(sim_rigs[1:], captures)
+    none, res_none = truth_02.earth_field_truth(sim_rigs[1:], captures)
     assert none.empty and res_none == {}
     assert "only the simulator knows the Earth's part" in capsys.readouterr().out
 
@@ -150,7 +150,7 @@ def test_earth_field_summary_closed_form():
     Bd = np.zeros((145, 1, 3))
     Bd[45:, 0, 1] = 1.5e-3
     Bd[100, 0, 2] = np.nan  # a sample that did not read is left out
-    df = ea.earth_field_summary(B, Bd).set_index("what")
+    df = truth_02.earth_field_summary(B, Bd).set_index("what")
     assert df.loc["orientation", "max_uT"] == pytest.approx(np.sqrt(2) * 48, rel=1e-9)
     assert df.loc["orientation", "mean_uT"] == pytest.approx(
         1e6 * np.mean(2 * 48e-6 * np.sin(ang / 2)), rel=1e-9
@@ -158,9 +158,9 @@ def test_earth_field_summary_closed_form():
     assert df.loc["deformation", "mean_uT"] == pytest.approx(1500 * 99 / 144, rel=1e-9)
     assert df.loc["deformation", "max_uT"] == pytest.approx(1500, rel=1e-9)
     with pytest.raises(InputError, match="orientation"):
-        ea.earth_field_summary(B[:, 0], Bd)
+        truth_02.earth_field_summary(B[:, 0], Bd)
     with pytest.raises(InputError, match=r"deformation field: expected shape .* got \(1, 1, 3\)"):
-        ea.earth_field_summary(B, Bd[:1])
+        truth_02.earth_field_summary(B, Bd[:1])
 
 
 def test_record_without_a_port_records_nothing_and_with_hallsim_a_take_folder(tmp_path, capsys):
@@ -203,7 +203,7 @@ def test_earth_field_truth_takes_the_largest_orientation_and_the_mean_deformatio
         rigs.append(rig)
     captures = {"one": {"a": SimpleNamespace(B=10 * deform[:, :1])},
                 "three": {"a": SimpleNamespace(B=deform)}}  # fmt: skip
-    table, res = ea.earth_field_truth(rigs, captures)
+    table, res = truth_02.earth_field_truth(rigs, captures)
     r = res["earth_field_truth"]
     assert r["orientation"]["ours"] == pytest.approx(30.0, rel=1e-12)  # the largest: sensor 3
     assert r["deformation"]["ours"] == pytest.approx(1e3 * 2.0 * (n - 45) / n, rel=1e-12)

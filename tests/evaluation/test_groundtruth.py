@@ -14,7 +14,7 @@ import pytest
 from hallnb.data import DRIFT_NONE
 from hallnb.data.markerfit import LABEL_UNCERTAIN
 from hallnb.data.plot import plot_alignment, plot_labels
-from hallnb.evaluation import groundtruth as ge
+from hallnb.evaluation import groundtruth as truth_03
 from hallnb.evaluation import studies
 from hallnb.evaluation.plot import plot_strain_error_over_take, plot_strain_truth
 from hallnb.face import pipeline, steps_03
@@ -69,35 +69,35 @@ def test_takes_table_rows_are_the_clock_maps_and_the_failure(sim_rigs, sim_gt, s
 
 
 def test_clock_table_is_the_clock_error_of_every_take_with_truth(sim_rigs, sim_gt, tmp_path):
-    table = ge.clock_table(sim_rigs, sim_gt)
+    table = truth_03.clock_table(sim_rigs, sim_gt)
     have = [(r.name, t) for r in sim_rigs for t in sim_gt[r.name]]
     assert list(zip(table["rig"], table["take"])) == have  # not rotate: no ground truth
     for row in table.to_dict("records"):
         rig = next(r for r in sim_rigs if r.name == row["rig"])
         take = next(t for t in rig.takes if t.name == row["take"])
-        want = ge.clock_error(sim_gt[rig.name][take.name].clock, load_truth(take.path))
+        want = truth_03.clock_error(sim_gt[rig.name][take.name].clock, load_truth(take.path))
         assert {k: row[k] for k in want} == want
     one = table.set_index(["rig", "take"]).loc[("one", "random")]
     assert one["error_max_ms"] < 5.0 and one["error_rms_ms"] <= one["error_max_ms"]
-    assert ge.clock_table(_without_truth(sim_rigs, tmp_path), sim_gt).empty
+    assert truth_03.clock_table(_without_truth(sim_rigs, tmp_path), sim_gt).empty
 
 
 def test_truth_comparison_table_gathers_the_takes_with_truth(sim_rigs, sim_gt, tmp_path, capsys):
-    table = ge.truth_comparison_table(sim_rigs, sim_gt)
+    table = truth_03.truth_comparison_table(sim_rigs, sim_gt)
     keys = list(dict.fromkeys(zip(table["rig"], table["take"])))
     assert keys == [(r.name, t) for r in sim_rigs for t in sim_gt[r.name]]
     for rig in sim_rigs:
         for take in rig.takes:
             if take.name not in sim_gt[rig.name]:
                 continue
-            want = ge.truth_comparison(sim_gt[rig.name][take.name], load_truth(take.path))
+            want = truth_03.truth_comparison(sim_gt[rig.name][take.name], load_truth(take.path))
             got = table[(table["rig"] == rig.name) & (table["take"] == take.name)]
             got = got.drop(columns=["rig", "take"]).reset_index(drop=True)
             pd.testing.assert_frame_equal(got[want.columns], want)
     assert len(table[(table["rig"] == "three") & (table["take"] == "cs-y")]) == 9  # 3 x 3 axes
     capsys.readouterr()
-    assert ge.truth_comparison_table(_without_truth(sim_rigs, tmp_path), sim_gt).empty
-    assert ge.NO_TRUTH in capsys.readouterr().out
+    assert truth_03.truth_comparison_table(_without_truth(sim_rigs, tmp_path), sim_gt).empty
+    assert truth_03.NO_TRUTH in capsys.readouterr().out
 
 
 def test_marker_residuals_and_fit_counts_only_for_marker_takes(sim_rigs, sim_gt):
@@ -133,8 +133,8 @@ def test_error_budget_table_stacks_the_budget_of_each_marker_take_with_truth(
         assert np.array_equal(truth["sensor_t_us"], load_truth(take_dir)["sensor_t_us"])
         return pd.DataFrame({"segment": [1, 2], "total_rms": [float(len(calls)), 0.5]})
 
-    monkeypatch.setattr(ge, "error_budget", budget)
-    table = ge.error_budget_table(sim_rigs, sim_gt)
+    monkeypatch.setattr(truth_03, "error_budget", budget)
+    table = truth_03.error_budget_table(sim_rigs, sim_gt)
     three = sim_rigs[1]
     assert [(r, p, m) for r, p, m in calls] == [
         (sim_gt["three"][t.name], t.path, three.manipulator) for t in three.takes
@@ -143,7 +143,9 @@ def test_error_budget_table_stacks_the_budget_of_each_marker_take_with_truth(
     assert list(table["take"]) == ["random", "random", "cs-y", "cs-y"]
     assert list(table["total_rms"]) == [1.0, 0.5, 2.0, 0.5] and set(table["rig"]) == {"three"}
     calls.clear()
-    assert ge.error_budget_table(_without_truth(sim_rigs, tmp_path), sim_gt).empty and not calls
+    assert (
+        truth_03.error_budget_table(_without_truth(sim_rigs, tmp_path), sim_gt).empty and not calls
+    )
 
 
 def test_layout_checks_of_the_marker_rigs(sim_rigs, capsys):
@@ -164,11 +166,11 @@ def test_figures_of_a_take_with_and_without_truth(sim_rigs, sim_gt):
     fig = plot_alignment(res.clock, title="one / random")
     assert [ln.get_label() for ln in fig.axes[0].lines] == ["window lags", "estimated map"]
     assert f"{res.clock.first_line_mocap_s:.4f} s" in fig.axes[0].get_title()
-    fig = plot_alignment(res.clock, true_clock=ge.sample_time_clock_map(truth))
+    fig = plot_alignment(res.clock, true_clock=truth_03.sample_time_clock_map(truth))
     assert fig.axes[0].lines[-1].get_label() == "true map"
     # the true map and the estimated one agree within the clock error (ms)
     est, true = (np.asarray(ln.get_ydata()) for ln in fig.axes[0].lines[1:])
-    assert np.max(np.abs(est - true)) < ge.clock_error(res.clock, truth)["error_max_ms"] + 0.5
+    assert np.max(np.abs(est - true)) < truth_03.clock_error(res.clock, truth)["error_max_ms"] + 0.5
     first = plot_strain_truth(res, truth, seconds=20.0)
     cs_y = load_truth(sim_rigs[1].test[0].path)
     whole = plot_strain_error_over_take(sim_gt["three"]["cs-y"], cs_y)
@@ -275,9 +277,9 @@ def test_results_of_a_data_folder_by_hand(sim_rigs):
 
 
 def test_truth_results_carry_the_tables_numbers(sim_rigs, sim_gt):
-    clock = ge.clock_table(sim_rigs, sim_gt)
-    cmp = ge.truth_comparison_table(sim_rigs, sim_gt)
-    got = ge.truth_results(clock, cmp)["vs_truth"]
+    clock = truth_03.clock_table(sim_rigs, sim_gt)
+    cmp = truth_03.truth_comparison_table(sim_rigs, sim_gt)
+    got = truth_03.truth_results(clock, cmp)["vs_truth"]
     assert list(got) == ["one", "three"] and list(got["one"]) == list(sim_gt["one"])
     c = cmp[(cmp["rig"] == "three") & (cmp["take"] == "cs-y")]
     three = got["three"]["cs-y"]
@@ -287,7 +289,7 @@ def test_truth_results_carry_the_tables_numbers(sim_rigs, sim_gt):
     row = clock[(clock["rig"] == "three") & (clock["take"] == "cs-y")].iloc[0]
     assert three["clock_error_max_ms"] == row["error_max_ms"]
     assert "crb_median" not in got["one"]["random"]  # eq. (6): no marker fit, no bound
-    assert ge.truth_results(clock.iloc[:0], cmp.iloc[:0]) == {}
+    assert truth_03.truth_results(clock.iloc[:0], cmp.iloc[:0]) == {}
 
 
 def test_study_results_carry_the_tables_numbers():

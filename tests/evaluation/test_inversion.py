@@ -12,6 +12,7 @@ import pytest
 
 from hallnb.data.folder import find_rigs
 from hallnb.evaluation import inversion as truth_06
+from hallnb.evaluation.truth import truth_rows
 from hallnb.face import steps_06
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.learn.calibration import ALL_TAKES, calibrate_rig
@@ -54,14 +55,14 @@ def test_with_truth_puts_the_simulators_truth_on_the_rows_used(run):
     d, tr = run["data"]["one"], run["truth"]["one"]
     take = d.rig.path / "train" / "random"
     truth = load_truth(take)
-    idx = truth.sample_index(d.t_board)
+    idx = truth_rows(truth, d.t_board)
     assert np.all(idx >= 0) and len(idx) == len(d.B)
     np.testing.assert_array_equal(tr.q_train, truth.sensor_pcas[idx])
     # the rows' fields are the captured ones: the noise-free field is within a few uT
     t_test = d.tests["twist-circle"].t
     truth_t = load_truth(d.rig.path / "test" / "twist-circle")
     np.testing.assert_array_equal(
-        tr.B_true["twist-circle"], truth_t.sensor_B_true[truth_t.sample_index(t_test)]
+        tr.B_true["twist-circle"], truth_t.sensor_B_true[truth_rows(truth_t, t_test)]
     )
     assert np.abs(tr.B_true["twist-circle"] - d.tests["twist-circle"].B).max() < 20e-6
     # the true fabrication of truth.npz is the simulated device's

@@ -14,7 +14,7 @@ import pytest
 from hallnb import InputError
 from hallnb.data.mocap import read_motive
 from hallnb.errors import HallnbError
-from hallnb.evaluation import shape as es
+from hallnb.evaluation import shape as truth_05
 from hallnb.face import pipeline, steps_05
 from hallnb.face.headlines import HEADLINES
 from hallnb.paper import TABLE3
@@ -59,7 +59,7 @@ def oracle(sim_rigs, sim_gt):
         take = _take(rig, name)
         clock = sim_gt[rig.name][name].clock
         shapes[rig.name, name] = steps_05.reconstruct_take(take, rig, TruthModel(take.path), clock)
-    return es.with_truth(sim_rigs, shapes)
+    return truth_05.with_truth(sim_rigs, shapes)
 
 
 def test_true_strains_give_the_true_tip(oracle):
@@ -69,7 +69,7 @@ def test_true_strains_give_the_true_tip(oracle):
     # eq. (6)'s three strains cannot reach every end pose of the true strain profile:
     # up to ~1 mm of tip offset stays; a frame or sample mix-up would give tens of mm
     assert np.nanmean(e) < 1e-3 and np.nanmax(e) < 2e-3
-    tab = es.tip_truth_table(oracle)
+    tab = truth_05.tip_truth_table(oracle)
     assert list(tab.index) == [("one", "twist-circle", "vs truth"),
                                ("one", "twist-circle", "tracked vs truth")]  # fmt: skip
     assert tab.loc[("one", "twist-circle", "vs truth"), "mean"] == pytest.approx(
@@ -84,7 +84,7 @@ def test_true_strains_give_the_true_tip(oracle):
 def test_tracked_markers_follow_the_truth_and_gaps_stay_open(sim_rigs, oracle):
     ev = oracle["three", "cs-y"]
     assert ev.tracked_markers.shape == ev.true_markers.shape == ev.shape.markers.shape
-    t3 = es.table3_truth(oracle)
+    t3 = truth_05.table3_truth(oracle)
     assert list(t3) == ["three"]
     row = MODE_LABELS["cs-y"]
     cols = [f"m{i} ours" for i in range(1, 6)]
@@ -203,7 +203,7 @@ def test_tables_pick_the_takes_by_their_rod(oracle):
     assert list(steps_05.tip_table(oracle).index) == [("one", "twist-circle")]
     assert steps_05.tip_table(three).empty and takes_table_iii(one) == {}
     assert list(takes_table_iii(oracle)) == ["three"]
-    assert es.tip_truth_table(three).empty and es.table3_truth(one) == {}
+    assert truth_05.tip_truth_table(three).empty and truth_05.table3_truth(one) == {}
 
 
 def test_tip_table_rows_are_the_tip_error_of_each_take(sim_shapes):
@@ -222,8 +222,8 @@ def test_tip_table_rows_are_the_tip_error_of_each_take(sim_shapes):
 
 def test_table3_cells_are_mean_euclidean_marker_errors(sim_rigs, sim_shapes):
     t3 = takes_table_iii(sim_shapes)["three"]
-    truth = es.table3_truth(es.with_truth(sim_rigs, sim_shapes))["three"]
-    ev = es.with_truth(sim_rigs, sim_shapes)["three", "cs-y"]
+    truth = truth_05.table3_truth(truth_05.with_truth(sim_rigs, sim_shapes))["three"]
+    ev = truth_05.with_truth(sim_rigs, sim_shapes)["three", "cs-y"]
     row = MODE_LABELS["cs-y"]
     cols = [f"m{i} ours" for i in range(1, 6)]
     # the cells by hand: mean over the frames of the Euclidean distance, mm
@@ -288,10 +288,10 @@ def test_the_predictions_csv_is_the_reconstruction(sim_rigs, sim_out, sim_shapes
 
 
 def test_recorded_results_of_the_run(sim_rigs, sim_shapes):
-    shapes = es.with_truth(sim_rigs, sim_shapes)
-    tips = es.tip_truth_table(shapes)
-    t3 = es.table3_truth(shapes)
-    res = es.truth_results(shapes, tips, t3)
+    shapes = truth_05.with_truth(sim_rigs, sim_shapes)
+    tips = truth_05.tip_truth_table(shapes)
+    t3 = truth_05.table3_truth(shapes)
+    res = truth_05.truth_results(shapes, tips, t3)
     row = MODE_LABELS["cs-y"]
     assert res["vs_truth"]["three"][row]["markers_mean"] == pytest.approx(
         [t3["three"]["vs_truth"].loc[row, f"m{i} ours"] for i in range(1, 6)]
@@ -304,7 +304,7 @@ def test_recorded_results_of_the_run(sim_rigs, sim_shapes):
         f"{r}/{t}": pytest.approx(1e3 * ev.clock_error_s) for (r, t), ev in shapes.items()
     }
     assert all(abs(v) < 10.0 for v in res["clock_error_ms"].values())
-    assert es.truth_results({}, pd.DataFrame(), {}) == {}
+    assert truth_05.truth_results({}, pd.DataFrame(), {}) == {}
 
 
 def test_with_truth_of_a_recorded_take_says_so(sim_rigs, sim_shapes, tmp_path, capsys):
@@ -317,13 +317,13 @@ def test_with_truth_of_a_recorded_take_says_so(sim_rigs, sim_shapes, tmp_path, c
         moved.append(dataclasses.replace(rig, train=tuple(takes[t.name] for t in rig.train),
                                          test=tuple(takes[t.name] for t in rig.test)))  # fmt: skip
     capsys.readouterr()
-    assert es.with_truth(moved, sim_shapes) == {}
+    assert truth_05.with_truth(moved, sim_shapes) == {}
     assert "no take has a truth file" in capsys.readouterr().out
     # a take whose serial.log has samples its truth does not hold is refused
     first = dataclasses.replace(sim_shapes["one", "twist-circle"], name="x")
     bad = {("one", "twist-circle"): dataclasses.replace(first, seq=first.seq + 10**6)}
     with pytest.raises(InputError, match="does not hold every sample seq"):
-        es.with_truth(sim_rigs, bad)
+        truth_05.with_truth(sim_rigs, bad)
 
 
 def test_results_weigh_the_tip_error_of_the_test_takes_by_frames(sim_rigs):

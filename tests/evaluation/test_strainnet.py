@@ -13,7 +13,8 @@ import pytest
 
 from hallnb.data.folder import find_rigs
 from hallnb.errors import InputError
-from hallnb.evaluation import strainnet as es
+from hallnb.evaluation import strainnet as truth_04
+from hallnb.evaluation.truth import truth_rows
 from hallnb.face import pipeline
 from hallnb.learn.metrics import motion_blocks, rate_check
 from hallnb.learn.strainnet import StrainNetSet, load_strainnet, time_ordered_split
@@ -30,32 +31,34 @@ def _take(rigs, rig, name):
 
 @pytest.fixture(scope="module")
 def truth(sim_rigs, sim_models, sim_scored):
-    return es.truth_scores(sim_rigs, sim_models, sim_scored[0])
+    return truth_04.truth_scores(sim_rigs, sim_models, sim_scored[0])
 
 
 def test_truth_on_samples_matches_the_sample_each_row_came_from(sim_rigs):
     take = _take(sim_rigs, "one", "rate")
     cap = read_capture(take.path / "serial.log")
     tr = load_truth(take.path)
-    q = es.truth_on_samples(cap.t_board_s, tr)
-    idx = tr.sample_index(cap.t_board_s)
+    q = truth_04.truth_on_samples(cap.t_board_s, tr)
+    idx = truth_rows(tr, cap.t_board_s)
     assert np.all(idx >= 0) and len(np.unique(idx)) == len(idx)
     # oracle: the matched sample's counts are the counts the reader parsed from that line
     np.testing.assert_array_equal(tr["sensor_counts"][idx], cap.counts)
     np.testing.assert_array_equal(q, tr["sensor_pcas"][idx])
-    np.testing.assert_array_equal(es.truth_on_samples(cap.t_board_s, tr, "u"), tr["sensor_u"][idx])
+    np.testing.assert_array_equal(
+        truth_04.truth_on_samples(cap.t_board_s, tr, "u"), tr["sensor_u"][idx]
+    )
     # a row whose stamp is 0.5 ms off matches nothing
     t = np.array(cap.t_board_s[:5]) + np.array([0, 5e-4, 0, 0, 0])
-    q5 = es.truth_on_samples(t, tr)
+    q5 = truth_04.truth_on_samples(t, tr)
     assert np.all(np.isnan(q5[1])) and np.all(np.isfinite(q5[[0, 2, 3, 4]]))
 
 
 def test_truth_on_samples_rejects_bad_input(sim_rigs):
     tr = load_truth(_take(sim_rigs, "one", "rate").path)
     with pytest.raises(InputError, match="target"):
-        es.truth_on_samples(np.zeros(3), tr, "mocap")
+        truth_04.truth_on_samples(np.zeros(3), tr, "mocap")
     with pytest.raises(InputError, match="t_board_s"):
-        es.truth_on_samples(np.zeros((3, 2)), tr)
+        truth_04.truth_on_samples(np.zeros((3, 2)), tr)
 
 
 def test_the_networks_of_the_simulated_rigs_against_the_truth(sim_rigs, sim_scored, truth):
@@ -68,7 +71,7 @@ def test_the_networks_of_the_simulated_rigs_against_the_truth(sim_rigs, sim_scor
     for (rig, data), s in scored.items():
         take = next((t for r in sim_rigs for t in r.test if (r.name, t.name) == (rig, data)), None)
         if take is not None:  # the rows of a take are its samples: the truth of each
-            q = es.truth_on_samples(s.t, load_truth(take.path))
+            q = truth_04.truth_on_samples(s.t, load_truth(take.path))
             np.testing.assert_array_equal(truth.q_truth[rig, data], q)
     one = e.loc[("one", "twist-circle")]
     # eq. (6) on two tracked bodies: noise, offsets and the clock map, a tenth of a rad/m
@@ -156,7 +159,7 @@ def test_rate_truth_table_compares_network_tracking_and_truth(sim_rigs, sim_scor
     zero = dict(scored)
     zero["one", "rate"] = dataclasses.replace(s, q_hat=np.zeros_like(s.q))
     plain = dataclasses.replace(truth, nets={"one": None, "three": None})
-    df = es.rate_truth_table(sim_rigs, zero, plain)
+    df = truth_04.rate_truth_table(sim_rigs, zero, plain)
     assert set(df.rig) == {"one"}  # the three-segment rig has no rate take
     assert list(df.compared.unique()) == ["network vs tracking", "network vs truth",
                                           "tracking vs truth"]  # fmt: skip
@@ -173,10 +176,10 @@ def test_rate_truth_table_compares_network_tracking_and_truth(sim_rigs, sim_scor
     tr = df[df.compared == "tracking vs truth"]
     assert (tr.mean_abs < 0.5).all() and (np.abs(tr.peak_ratio - 1) < 0.1).all()
     twin = dataclasses.replace(truth, nets={"one": _Zero(), "three": None})
-    both = es.rate_truth_table(sim_rigs, zero, twin)
+    both = truth_04.rate_truth_table(sim_rigs, zero, twin)
     tw = both[both.compared == "truth-trained vs truth"].reset_index(drop=True)
     np.testing.assert_allclose(tw.mean_abs, got.mean_abs, rtol=1e-12)
-    assert es.rate_truth_table(sim_rigs[1:], scored, truth).empty
+    assert truth_04.rate_truth_table(sim_rigs[1:], scored, truth).empty
 
 
 def test_truth_results_list_each_rate_comparison_slowest_block_first():
@@ -188,8 +191,8 @@ def test_truth_results_list_each_rate_comparison_slowest_block_first():
             "peak_ratio": [0.9, 1.0, 1.1, 1.2],
         }
     )
-    empty = es.TruthScores(pd.DataFrame(), {}, {})
-    s = es.truth_results(empty, tab)
+    empty = truth_04.TruthScores(pd.DataFrame(), {}, {})
+    s = truth_04.truth_results(empty, tab)
     assert list(s) == ["strain_rate"] and list(s["strain_rate"]) == ["a", "network_vs_truth"]
     assert s["strain_rate"]["network_vs_truth"] == {
         "period_s": [7.988, 0.493],
@@ -198,7 +201,7 @@ def test_truth_results_list_each_rate_comparison_slowest_block_first():
         "unit": "rad/m",
     }
     assert s["strain_rate"]["a"]["period_s"] == [4.0, 1.0]
-    assert es.truth_results(empty, tab.iloc[:0]) == {}
+    assert truth_04.truth_results(empty, tab.iloc[:0]) == {}
 
 
 def test_rate_check_figure_plots_the_table():

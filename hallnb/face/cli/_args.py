@@ -15,9 +15,6 @@ from pathlib import Path
 
 from hallnb.errors import InputError
 
-__all__ = ["check_output_file", "integer", "real", "span"]
-
-
 #: Baud rates the commands that open a board take.
 BAUD_RANGE = (300, 4_000_000)
 

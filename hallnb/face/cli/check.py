@@ -27,8 +27,6 @@ DEFAULT_BAUD = 115200
 #: Longest check (s).
 MAX_CHECK_S = 3600.0
 
-__all__ = ["register", "run"]
-
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(

@@ -34,16 +34,6 @@ from pathlib import Path
 import hallnb
 from hallnb.errors import HallnbError, InputError
 
-__all__ = [
-    "checkout_notebooks",
-    "lab_command",
-    "lab_env",
-    "register",
-    "run",
-    "wait_for_server",
-    "write_kernel_spec",
-]
-
 #: Seconds to wait for JupyterLab to answer on its port.
 START_TIMEOUT_S = 120.0
 

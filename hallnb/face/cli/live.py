@@ -32,8 +32,6 @@ if TYPE_CHECKING:
     from hallnb.rig.board.reader import Frame
     from hallnb.shape.live import LiveEstimator
 
-__all__ = ["HallsimTruth", "register", "run"]
-
 
 class HallsimTruth:
     """The true shape behind a ``hallsim://`` stream, looked up by sequence number.

@@ -15,8 +15,6 @@ from typing import Any
 
 from hallnb.errors import InputError
 
-__all__ = ["register", "run"]
-
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``hallnb reproduce`` and its options to the CLI's subcommands.

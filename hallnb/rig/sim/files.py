@@ -87,23 +87,6 @@ class Truth:
     def keys(self) -> list[str]:
         return sorted(self.arrays)
 
-    def sample_index(self, t_board_s: np.ndarray, tol_us: float = 1.0) -> np.ndarray:
-        """Row of ``sensor_*`` of the sample each board time came from, ``-1`` for none.
-
-        ``t_board_s`` (n,) is the unwrapped ``micros()`` stamp in seconds (the ``t`` column
-        of a processed table, ``Capture.t_board_s``); it is matched to ``sensor_t_us``
-        within ``tol_us`` microseconds. No clock map is involved.
-        """
-        stamps = np.asarray(self.arrays["sensor_t_us"], dtype=np.int64)
-        us = np.rint(np.asarray(t_board_s, dtype=float) * 1e6).astype(np.int64)
-        order = np.argsort(stamps, kind="stable")
-        sorted_stamps = stamps[order]
-        pos = np.clip(np.searchsorted(sorted_stamps, us), 1, max(len(stamps) - 1, 1))
-        lo, hi = sorted_stamps[pos - 1], sorted_stamps[np.minimum(pos, len(stamps) - 1)]
-        best = np.where(np.abs(hi - us) < np.abs(lo - us), pos, pos - 1)
-        ok = np.abs(sorted_stamps[best] - us) <= tol_us
-        return np.where(ok, order[best], -1)
-
     def mocap_to_micros(self, t_mocap: np.ndarray) -> np.ndarray:
         """Unwrapped board micros() at mocap times (s)."""
         return self.arrays["clock_offset_us"] + (
