@@ -68,6 +68,13 @@ def _markdown(df: Any, floatfmt: str) -> str:
     return "\n".join(rows)
 
 
+def leaf(ours: Any, paper: Any, unit: str, source: str | None = None) -> dict[str, Any]:
+    """A results leaf: our number beside the paper's, its unit and the takes it came from
+    (:mod:`hallnb.face.report`)."""
+    out = {"ours": ours, "paper": paper, "unit": unit}
+    return out if source is None else {**out, "source": source}
+
+
 def results_path(stage: str, out_dir: str | Path | None = None) -> Path:
     return _dir("tables", out_dir) / f"results_{stage}.json"
 

@@ -17,7 +17,7 @@ import pandas as pd
 
 from hallnb import paper
 from hallnb.data.folder import Rig
-from hallnb.face.outputs import output_root
+from hallnb.face.outputs import leaf, output_root
 from hallnb.rig.board.reader import Capture, read_capture
 
 #: Samples averaged against the sensor noise in the Earth-field check: 0.5 s at 90 Hz.
@@ -152,12 +152,9 @@ def sample_counts(rigs: list[Rig], captures: dict[str, dict[str, Capture]]) -> d
             continue
         caps = [captures[rig.name][t.name] for t in rig.train]
         out[key] = {
-            "samples": {
-                "ours": sum(c.n_frames for c in caps),
-                "paper": paper.DATA[n].samples,
-                "unit": "",
-                "source": rig.source(rig.train),
-            },
+            "samples": leaf(
+                sum(c.n_frames for c in caps), paper.DATA[n].samples, "", rig.source(rig.train)
+            ),
             "train_seconds": sum(float(np.ptp(c.t_board_s)) for c in caps if c.n_frames > 1),
         }
     return out
@@ -241,17 +238,9 @@ def earth_field_check(
         rig, turned, deformed = heads[max(heads)]
         src = rig.source(tuple(t for t in rig.takes if t.role == "train" or t.name == ROTATE_TAKE))
         headline = {
-            "orientation": {
-                "ours": turned.mean() * 1e6,
-                "paper": paper.EARTH_FIELD.orientation_uT,
-                "unit": "uT",
-                "source": f"{src}; mean over sensors of the largest change",
-            },
-            "deformation": {
-                "ours": deformed.mean() * 1e6,
-                "paper": paper.EARTH_FIELD.deformation_uT,
-                "unit": "uT",
-                "source": f"{src}; mean change over the training takes",
-            },
-        }
+            "orientation": leaf(turned.mean() * 1e6, paper.EARTH_FIELD.orientation_uT, "uT",
+                                    f"{src}; mean over sensors of the largest change"),
+            "deformation": leaf(deformed.mean() * 1e6, paper.EARTH_FIELD.deformation_uT, "uT",
+                                    f"{src}; mean change over the training takes"),
+        }  # fmt: skip
     return EarthFieldCheck(pd.DataFrame(rows), headline, missing)

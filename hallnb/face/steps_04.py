@@ -19,6 +19,7 @@ import pandas as pd
 from hallnb import paper
 from hallnb.data.folder import Rig
 from hallnb.face import pipeline
+from hallnb.face.outputs import leaf
 from hallnb.learn.metrics import UNFLAGGED, compare_with_paper, error_rows, rate_check
 
 #: The paper's name of each manipulator (the keys of :data:`hallnb.paper.STRAIN_ERRORS`).
@@ -297,14 +298,8 @@ def results(
         p = paper.STRAIN_ERRORS[CASES[n]]
         per_seg = sel[(sel.data == data) & (sel.reference == "mocap") & (sel.segment != "all")]
         out[RESULT_KEYS[n]] = {
-            "strain_error_max": {
-                "ours": head.max_abs.tolist(), "paper": list(p.max_abs), "unit": "rad/m",
-                "source": src,
-            },
-            "strain_error_mean": {
-                "ours": head.mean_abs.tolist(), "paper": list(p.mean_abs), "unit": "rad/m",
-                "source": src,
-            },
+            "strain_error_max": leaf(head.max_abs.tolist(), list(p.max_abs), "rad/m", src),
+            "strain_error_mean": leaf(head.mean_abs.tolist(), list(p.mean_abs), "rad/m", src),
             "strain_error_mean_per_segment": {
                 f"segment_{s}": g.mean_abs.tolist() for s, g in per_seg.groupby("segment")
             },
@@ -413,10 +408,7 @@ def earth_chain(
         p = paper.STRAIN_ERRORS["three segments"]
         src = first.source(tuple(t for t in first.test if data in (t.name, ALL_TEST)))
         out["three_segments_paper_networks"] = {
-            "strain_error_mean": {
-                "ours": pooled.mean_abs.tolist(), "paper": list(p.mean_abs), "unit": "rad/m",
-                "source": src,
-            },
+            "strain_error_mean": leaf(pooled.mean_abs.tolist(), list(p.mean_abs), "rad/m", src),
             "strain_error_mean_per_segment": res[first.name][data]["paper"],
         }  # fmt: skip
     return errors, paper_nets, out

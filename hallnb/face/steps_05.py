@@ -20,6 +20,7 @@ from hallnb import paper
 from hallnb.data.folder import Rig, Take
 from hallnb.errors import InputError
 from hallnb.face import pipeline
+from hallnb.face.outputs import leaf
 from hallnb.shape.reconstruct import MODE_LABELS, TABLE3_KEYS, TakeShape
 
 
@@ -226,32 +227,18 @@ def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str
                     tuple(t for t in rig.test if take in (None, t.name) and t.name in rows.index)
                 )
                 res["one_segment"] = {
-                    "tip_error_mean": {
-                        "ours": float(mean),
-                        "paper": P1.mean_mm,
-                        "unit": "mm",
-                        "source": src,
-                    },
-                    "tip_error_max": {
-                        "ours": float(mx),
-                        "paper": P1.max_mm,
-                        "unit": "mm",
-                        "source": src,
-                    },
-                    "tip_error_mean_percent_of_length": {
-                        "ours": 100 * float(mean) / L,
-                        "paper": f"< {P1.pct_of_length:g}",
-                        "unit": f"% of the rod length ({L:g} mm)",
-                        "source": src,
-                    },
-                    "tip_error_max_percent_of_length": {
-                        "ours": 100 * float(mx) / L,
-                        "paper": P1.max_pct_of_length,
-                        "unit": f"% of the rod length ({L:g} mm; paper: {P1.max_mm:g} of "
-                        f"{P1.length_mm:g} mm)",
-                        "source": src,
-                    },
-                }
+                    "tip_error_mean": leaf(float(mean), P1.mean_mm, "mm", src),
+                    "tip_error_max": leaf(float(mx), P1.max_mm, "mm", src),
+                    "tip_error_mean_percent_of_length": leaf(
+                        100 * float(mean) / L, f"< {P1.pct_of_length:g}",
+                        f"% of the rod length ({L:g} mm)", src,
+                    ),
+                    "tip_error_max_percent_of_length": leaf(
+                        100 * float(mx) / L, P1.max_pct_of_length,
+                        f"% of the rod length ({L:g} mm; paper: {P1.max_mm:g} of "
+                        f"{P1.length_mm:g} mm)", src,
+                    ),
+                }  # fmt: skip
         if rig.name not in t3:
             continue
         mean = t3[rig.name]["mean"]
@@ -264,12 +251,12 @@ def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str
         used = [t for t in rig.test if MODE_LABELS.get(t.name, t.name) in ours.index]
         by_row = {MODE_LABELS.get(t.name, t.name): t for t in used}
         res["table3"] = {
-            TABLE3_KEYS[lab]: {
-                "ours": ours.loc[lab].tolist()[:5],
-                "paper": list(paper.TABLE3[lab]),
-                "unit": "mm",
-                "source": rig.source((by_row[lab],)),
-            }
+            TABLE3_KEYS[lab]: leaf(
+                ours.loc[lab].tolist()[:5],
+                list(paper.TABLE3[lab]),
+                "mm",
+                rig.source((by_row[lab],)),
+            )
             for lab in paper_rows
         }
         src = rig.source(tuple(by_row[lab] for lab in paper_rows) or tuple(used))
@@ -282,17 +269,9 @@ def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str
         cells = ours.loc[paper_rows] if paper_rows else ours
         top = float(np.nanmax(cells.to_numpy()))
         res["three_segments"] = {
-            "marker_error_max": {
-                "ours": top,
-                "paper": P3.max_marker_mm,
-                "unit": "mm",
-                "source": src,
-            },
-            "marker_error_max_percent_of_length": {
-                "ours": 100 * top / L,
-                "paper": f"< {P3.pct_of_length:g}",
-                "unit": f"% of the rod length ({L:g} mm)",
-                "source": src,
-            },
+            "marker_error_max": leaf(top, P3.max_marker_mm, "mm", src),
+            "marker_error_max_percent_of_length": leaf(
+                100 * top / L, f"< {P3.pct_of_length:g}", f"% of the rod length ({L:g} mm)", src
+            ),
         }
     return res
