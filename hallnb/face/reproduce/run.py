@@ -39,21 +39,9 @@ from hallnb.face.reproduce.pool import _run_chains
 
 #: Packages whose versions the run records.
 VERSIONED_PACKAGES = (
-    "hallnb",
-    "numpy",
-    "scipy",
-    "pandas",
-    "pyarrow",
-    "magpylib",
-    "torch",
-    "matplotlib",
-    "pyserial",
-    "papermill",
-    "nbclient",
-    "nbformat",
-    "ipykernel",
-    "ipywidgets",
-)
+    "hallnb", "numpy", "scipy", "pandas", "pyarrow", "magpylib", "torch", "matplotlib",
+    "pyserial", "papermill", "nbclient", "nbformat", "ipykernel", "ipywidgets",
+)  # fmt: skip
 
 
 @dataclass
@@ -203,52 +191,31 @@ def _run_plan(
         log("note: no selected notebook is data-dependent; --seeds has nothing to repeat")
     shared = [nb for nb in plan.notebooks if not (multi and nb.seeded)]
     seeded = [nb for nb in plan.notebooks if multi and nb.seeded]
+
+    def chain(nbs: list[Notebook], seed: int, out: Path, executed: Path, label: str, bar: bool):
+        return _Chain(tuple(nbs), seed, out, executed, plan.offered, label, bar, **common,
+                      simulate=plan.simulate)  # fmt: skip
+
     if shared:
-        chain = _Chain(
-            tuple(shared),
-            plan.seeds[0],
-            plan.results_root,
-            plan.run_dir / "executed",
-            plan.offered,
-            "",
-            progress_bar,
-            **common,
-            simulate=plan.simulate,
-        )
         try:
-            runs += _run_chain(chain, log)
+            runs += _run_chain(chain(shared, plan.seeds[0], plan.results_root,
+                                     plan.run_dir / "executed", "", progress_bar), log)  # fmt: skip
         except _Interrupted as exc:
             runs += exc.runs
             interrupted = True
         if not multi:
             results_dirs[plan.seeds[0]] = plan.results_root
     if seeded and all(r.ok for r in runs) and not interrupted:
-        chains = _seed_chains(plan, seeded, progress_bar and jobs == 1, common)
+        # one chain of the data-dependent notebooks per seed, each in its own folders
+        bar = progress_bar and jobs == 1
+        chains = [chain(seeded, s, plan.run_dir / "seeds" / f"seed-{s}",
+                        plan.run_dir / "executed" / f"seed-{s}", f"[seed {s}] ", bar)
+                  for s in plan.seeds]  # fmt: skip
         results_dirs = {c.seed: c.out_dir for c in chains}
         runs += _run_chains(chains, jobs, executor, log)
     elif seeded:
         log("the notebooks before the per-seed ones failed; not running the seeds")
     return runs, results_dirs, interrupted
-
-
-def _seed_chains(
-    plan: _Plan, seeded: list[Notebook], progress_bar: bool, common: dict[str, Any]
-) -> list[_Chain]:
-    """One chain of the data-dependent notebooks per seed, each in its own folders."""
-    return [
-        _Chain(
-            tuple(seeded),
-            s,
-            plan.run_dir / "seeds" / f"seed-{s}",
-            plan.run_dir / "executed" / f"seed-{s}",
-            plan.offered,
-            f"[seed {s}] ",
-            progress_bar,
-            **common,
-            simulate=plan.simulate,
-        )
-        for s in plan.seeds
-    ]
 
 
 def _manifest(
