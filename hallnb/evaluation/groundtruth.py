@@ -268,24 +268,14 @@ def error_budget(
     rows = []
     for i in range(mp.shape[1]):
         for a, ax in enumerate(STRAIN_AXES):
-            rows.append(
-                {
-                    "segment": i + 1,
-                    "axis": ax,
-                    "frames": int(ok.sum()),
-                    "total_rms": float(r_tot[i, a]),
-                    "model_rms": float(r_mod[i, a]),
-                    "base_rms": float(r_base[i, a]),
-                    "noise_rms": float(r_noi[i, a]),
-                    "noise_rms_same_basin": float(r_same[i, a]),
-                    "crb_median": float(crb[i, a]),
-                    "crb_rms": float(b_crb[i, a]),
-                    "sandwich_rms": float(b_sand[i, a]),
-                    "other_basin": int(other.sum()),
-                    "total_over": int(np.sum(np.abs(e_tot[:, i, a]) > outlier)),
-                    "model_over": int(np.sum(np.abs(e_mod[:, i, a]) > outlier)),
-                }
-            )
+            rows.append({"segment": i + 1, "axis": ax, "frames": int(ok.sum()),
+                        "total_rms": float(r_tot[i, a]), "model_rms": float(r_mod[i, a]),
+                        "base_rms": float(r_base[i, a]), "noise_rms": float(r_noi[i, a]),
+                        "noise_rms_same_basin": float(r_same[i, a]), "crb_median": float(crb[i, a]),
+                        "crb_rms": float(b_crb[i, a]), "sandwich_rms": float(b_sand[i, a]),
+                        "other_basin": int(other.sum()),
+                        "total_over": int(np.sum(np.abs(e_tot[:, i, a]) > outlier)),
+                        "model_over": int(np.sum(np.abs(e_mod[:, i, a]) > outlier)),})  # fmt: skip
     return pd.DataFrame(rows)
 
 
@@ -336,12 +326,8 @@ def clock_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
     pandas.DataFrame
         ``rig``, ``take``, then :func:`clock_error`'s columns.
     """
-    return pd.DataFrame(
-        [
-            {"rig": r.name, "take": t.name, **clock_error(res.clock, tr)}
-            for r, t, res, tr in truth_takes(rigs, gt)
-        ]
-    )
+    return pd.DataFrame([{"rig": r.name, "take": t.name, **clock_error(res.clock, tr)}
+                        for r, t, res, tr in truth_takes(rigs, gt)])  # fmt: skip
 
 
 def truth_comparison_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:

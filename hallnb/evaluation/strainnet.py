@@ -86,9 +86,8 @@ def _train_truth(rig: Rig, model: Any, target: str) -> tuple[Any, Any]:
     if getattr(model.net, "earth", None) is not None:  # the same compensation as the rig's
         from hallnb.learn.earth import train_earth_chain
 
-        net, _ = train_earth_chain(
-            model.B, q, rig.manipulator, label_ok=model.label_ok, **model.options
-        )
+        net, _ = train_earth_chain(model.B, q, rig.manipulator, label_ok=model.label_ok,
+                                   **model.options)  # fmt: skip
     else:
         net, _ = train_strainnet(model.B, q, train_rows=model.label_ok, **model.options)
     return q, net if not isinstance(net, StrainNet) else StrainNetSet([net])
@@ -200,16 +199,11 @@ def summary_table(
                 & (both.reference == reference)
             ].set_index("axis")
             if len(p):
-                rows.append(
-                    {
-                        "rig": rig.name,
-                        "what": what,
-                        **{f"mean {a}": v for a, v in p.mean_abs.items()},
-                        **{f"max {a}": v for a, v in p.max_abs.items()},
-                        **{f"p99 {a}": v for a, v in p.p99_abs.items()},
-                        "label_flagged": float(p.label_flagged.iloc[0]),
-                    }
-                )
+                rows.append({"rig": rig.name, "what": what,
+                            **{f"mean {a}": v for a, v in p.mean_abs.items()},
+                            **{f"max {a}": v for a, v in p.max_abs.items()},
+                            **{f"p99 {a}": v for a, v in p.p99_abs.items()},
+                            "label_flagged": float(p.label_flagged.iloc[0]),})  # fmt: skip
     return pd.DataFrame(rows)
 
 
@@ -325,13 +319,8 @@ def regression_shares(err: np.ndarray, q_true: np.ndarray) -> pd.DataFrame:
         below = q_true[:, :i].reshape(len(err), -1)
         for k, ax in enumerate(STRAIN_AXIS_LABELS):
             rows.append(
-                {
-                    "segment": i + 1,
-                    "axis": ax,
-                    "own": _r2(err[:, i, k], _quadratic(q_true[:, i])),
-                    "below": _r2(err[:, i, k], _quadratic(below)) if i else np.nan,
-                }
-            )
+                {"segment": i + 1, "axis": ax, "own": _r2(err[:, i, k], _quadratic(q_true[:, i])),
+                "below": _r2(err[:, i, k], _quadratic(below)) if i else np.nan,})  # fmt: skip
     return pd.DataFrame(rows)
 
 

@@ -147,15 +147,11 @@ def smoothing_errors(
         have = np.all(np.isfinite(e.reshape(n, -1)), axis=1)
         eh = np.abs(e[have])
         over = np.any(eh > threshold, axis=(1, 2))
-        summary.append(
-            {
-                "method": name,
-                "frames": int(have.sum()),
-                "over": float(np.mean(over)) if have.any() else np.nan,
-                "max_abs": float(eh.max()) if have.any() else np.nan,
-                "flagged": float(np.mean(~ok_lab)) if name == "smoothed" else np.nan,
-            }
-        )
+        summary.append({"method": name, "frames": int(have.sum()),
+                       "over": float(np.mean(over)) if have.any() else np.nan,
+                       "max_abs": float(eh.max()) if have.any() else np.nan,
+                       "flagged": float(np.mean(~ok_lab)) if name == "smoothed" else np.nan,
+                       })  # fmt: skip
         for i in range(mp.shape[1]):
             for a, ax in enumerate(STRAIN_AXES):
                 ea = eh[:, i, a]
@@ -244,8 +240,7 @@ def conditioning_summary(cond: pd.DataFrame) -> pd.DataFrame:
         sigma_min_straight=("sigma_min_straight_m_per_rad_per_m", "first"),
         crb_median_worst=("crb_std_median_rad_per_m", "max"),
         crb_straight_worst=("crb_std_straight_rad_per_m", "max"),
-        well_posed=("well_posed", "first"),
-    )
+        well_posed=("well_posed", "first"))  # fmt: skip
 
 
 def layout_summary(study: pd.DataFrame) -> pd.DataFrame:
@@ -265,15 +260,10 @@ def layout_summary(study: pd.DataFrame) -> pd.DataFrame:
         ``ill_conditioned`` of the first seed.
     """
     return study.groupby(["layout", "segment"]).agg(
-        total_rms=("total_rms", "mean"),
-        model_rms=("model_rms", "mean"),
-        noise_rms=("noise_rms", "mean"),
-        crb_median=("crb_median", "mean"),
-        frames_over_10=("total_over", "max"),
-        clock_max_ms=("clock_max_ms", "first"),
-        at_bound=("at_bound", "first"),
-        ill_conditioned=("ill_conditioned", "first"),
-    )
+        total_rms=("total_rms", "mean"), model_rms=("model_rms", "mean"),
+        noise_rms=("noise_rms", "mean"), crb_median=("crb_median", "mean"),
+        frames_over_10=("total_over", "max"), clock_max_ms=("clock_max_ms", "first"),
+        at_bound=("at_bound", "first"), ill_conditioned=("ill_conditioned", "first"))  # fmt: skip
 
 
 def smoothing_rms_table(detail: pd.DataFrame) -> pd.DataFrame:
@@ -289,9 +279,8 @@ def smoothing_rms_table(detail: pd.DataFrame) -> pd.DataFrame:
     pandas.DataFrame
         Index ``(layout, segment, axis)``, columns the methods, in the order they come.
     """
-    return detail.pivot_table(
-        index=["layout", "segment", "axis"], columns="method", values="rms", sort=False
-    )
+    return detail.pivot_table(index=["layout", "segment", "axis"], columns="method", values="rms",
+                              sort=False)  # fmt: skip
 
 
 def smoothing_coverage_table(detail: pd.DataFrame) -> pd.DataFrame:
@@ -309,8 +298,7 @@ def smoothing_coverage_table(detail: pd.DataFrame) -> pd.DataFrame:
         error is within the stated standard deviation.
     """
     return detail[detail["method"] == "smoothed"].pivot_table(
-        index=["layout", "segment"], columns="axis", values="coverage", sort=False
-    )
+        index=["layout", "segment"], columns="axis", values="coverage", sort=False)  # fmt: skip
 
 
 def study_results(

@@ -82,8 +82,7 @@ _NONE3 = [None, None, None]
 _PER_SEG = "three segments: mean absolute strain error, segment {i}"
 _TABLE2_LABELS = tuple(
     r.row if r.row == "centroid" else f"h {r.h_mm:g} d {r.d_mm:g} th {r.theta_deg:g}"
-    for r in TABLE2
-)
+    for r in TABLE2)  # fmt: skip
 
 #: Every headline number of the paper (SPEC section 8, values from :mod:`hallnb.paper`),
 #: keyed as notebooks record them.

@@ -85,14 +85,8 @@ def _widget(name: str, spec: Any, default: Any, continuous: bool = False) -> Any
         is_int = all(isinstance(v, int) for v in spec)
         step = spec[2] if len(spec) > 2 else (1 if is_int else (hi - lo) / 100)
         cls = w.IntSlider if is_int else w.FloatSlider
-        return cls(
-            value=default,
-            min=lo,
-            max=hi,
-            step=step,
-            description=name,
-            continuous_update=continuous,
-        )
+        return cls(value=default, min=lo, max=hi, step=step, description=name,
+                   continuous_update=continuous)  # fmt: skip
     if isinstance(spec, list):
         return w.Dropdown(options=spec, value=default, description=name)
     return w.fixed(spec)
@@ -348,19 +342,16 @@ class LiveRod:
         self.stream = stream
         self.fps = float(fps)
         est = stream.estimator
-        self.view = _rod_view_class()(
-            length=float(est.rod.total_length),
-            segments=int(est.rod.n_segments),
-            history_s=float(history_s),
-        )
+        self.view = _rod_view_class()(length=float(est.rod.total_length),
+                                      segments=int(est.rod.n_segments),
+                                      history_s=float(history_s))  # fmt: skip
         self.start_button = w.Button(description="Start", icon="play")
         self.stop_button = w.Button(description="Stop", icon="stop")
         self.status = w.HTML("stopped")
         self.start_button.on_click(lambda _: self.start())
         self.stop_button.on_click(lambda _: self.stop())
         self.widget = w.VBox(
-            [w.HBox([self.start_button, self.stop_button, self.status]), self.view]
-        )
+            [w.HBox([self.start_button, self.stop_button, self.status]), self.view])  # fmt: skip
         self._halt = threading.Event()
         self._pump: threading.Thread | None = None
         self.messages = 0

@@ -91,8 +91,7 @@ def open_data(
     for rig in rigs:
         print(
             f"{rig.name}: {rig.manipulator.n_segments} segment(s); "
-            f"train {[t.name for t in rig.train]}, test {[t.name for t in rig.test]}"
-        )
+            f"train {[t.name for t in rig.train]}, test {[t.name for t in rig.test]}")  # fmt: skip
     return rigs
 
 
@@ -130,13 +129,11 @@ def rig_outputs(rig: Rig, out_dir: str | Path | None = None) -> RigOutputs:
     RigOutputs
     """
     root = output_root(out_dir)
-    return RigOutputs(
-        groundtruth=root / "tables" / "groundtruth" / rig.name,
-        predictions=root / "tables" / "predictions" / rig.name,
-        clock=root / "tables" / "clock" / rig.name,
-        processed=root / "data" / "processed" / rig.name,
-        models=root / "data" / "models" / rig.name,
-    )
+    return RigOutputs(groundtruth=root / "tables" / "groundtruth" / rig.name,
+                      predictions=root / "tables" / "predictions" / rig.name,
+                      clock=root / "tables" / "clock" / rig.name,
+                      processed=root / "data" / "processed" / rig.name,
+                      models=root / "data" / "models" / rig.name)  # fmt: skip
 
 
 def process_rig(rig: Rig, out_dir: str | Path | None = None, **options: Any) -> dict[str, Any]:
@@ -170,12 +167,9 @@ def process_rig(rig: Rig, out_dir: str | Path | None = None, **options: Any) -> 
     for d in (out.groundtruth, out.clock, out.processed):
         d.mkdir(parents=True, exist_ok=True)
     errors: dict[str, str] = {}
-    done = process_rig_takes(
-        [t.path for t in rig.takes],
-        manipulators=[t.manipulator_path for t in rig.takes],
-        errors=errors,
-        **options,
-    )
+    done = process_rig_takes([t.path for t in rig.takes],
+                             manipulators=[t.manipulator_path for t in rig.takes], errors=errors,
+                             **options)  # fmt: skip
     for take in rig.takes:
         out.failed(take.name).unlink(missing_ok=True)
         if take.name in errors:
@@ -251,10 +245,8 @@ def ground_truth(rigs: list[Rig], out_dir: str | Path | None = None) -> dict[str
         done[rig.name] = process_rig(rig, out_dir)
         for name, res in done[rig.name].items():
             c = res.counts
-            print(
-                f"{rig.name}/{name}: {c['valid_samples']} of {c['sensor_samples']} samples "
-                f"with ground truth, {c['process_s']:.1f} s; {res.clock.summary()}"
-            )
+            print(f"{rig.name}/{name}: {c['valid_samples']} of {c['sensor_samples']} samples "
+                  f"with ground truth, {c['process_s']:.1f} s; {res.clock.summary()}")  # fmt: skip
     return done
 
 

@@ -121,28 +121,16 @@ def aggregate_seeds(per_seed: Mapping[int, Mapping[str, Mapping[str, Any]]]) -> 
             for key, e in flatten_results(results).items():
                 if not _is_number(e.ours):
                     continue
-                slot = collected.setdefault(
-                    f"{stage}:{key}",
-                    {
-                        "seeds": [],
-                        "values": [],
-                        "paper": e.paper,
-                        "unit": e.unit,
-                        "label": e.label,
-                        "source": e.source,
-                    },
-                )
+                slot = collected.setdefault(f"{stage}:{key}", {"seeds": [], "values": [],
+                                            "paper": e.paper, "unit": e.unit, "label": e.label,
+                                            "source": e.source,})  # fmt: skip
                 slot["seeds"].append(int(seed))
                 slot["values"].append(float(e.ours))
     for slot in collected.values():
         v = np.asarray(slot["values"])
-        slot.update(
-            n=int(v.size),
-            mean=float(v.mean()),
-            std=float(v.std(ddof=1)) if v.size > 1 else None,
-            min=float(v.min()),
-            max=float(v.max()),
-        )
+        slot.update(n=int(v.size), mean=float(v.mean()),
+                    std=float(v.std(ddof=1)) if v.size > 1 else None, min=float(v.min()),
+                    max=float(v.max()))  # fmt: skip
     return collected
 
 
@@ -172,10 +160,8 @@ def seeds_summary_markdown(summary: Mapping[str, Any]) -> str:
     ]
     for key, s in summary.items():
         name = f"{key} ({s['label']})" if s.get("label") else key
-        rows.append(
-            f"| {name} | {_fmt_stats(s)} | {_fmt(s['min'])} | {_fmt(s['max'])} | "
-            f"{_fmt(s['paper'])} | {s['unit'] or ''} |"
-        )
+        rows.append(f"| {name} | {_fmt_stats(s)} | {_fmt(s['min'])} | {_fmt(s['max'])} | "
+                    f"{_fmt(s['paper'])} | {s['unit'] or ''} |")  # fmt: skip
     if len(rows) == 2:
         rows.append("| (no numbers recorded) | | | | | |")
     return "\n".join(rows)
@@ -528,8 +514,7 @@ def _others_section(
         if key not in catalogued:
             others.setdefault(stage, []).append(
                 f"| {key} | {s.get('label') or ''} | {_fmt_stats(s)} | {_fmt(s['paper'])} | "
-                f"{s['unit'] or ''} |"
-            )
+                f"{s['unit'] or ''} |")  # fmt: skip
     for stage, flat in results.items():
         for key, e in flat.items():
             if key not in catalogued:
@@ -557,10 +542,8 @@ def _notebooks_section(manifest: Mapping[str, Any], run_dir: Path) -> list[str]:
             status += f" in cell {f['cell']}: {f['ename']}: {_cell(f['evalue'])}"
         params = ", ".join(f"{k}={v!r}" for k, v in r["parameters"].items() if k != "out_dir")
         link = f"[{Path(r['executed']).name}]({_rel(Path(r['executed']), run_dir)})"
-        md.append(
-            f"| {r['notebook']} | {r['seed']} | {status} | {r['wall_s']:.1f} s | {link} | "
-            f"{params} |"
-        )
+        md.append(f"| {r['notebook']} | {r['seed']} | {status} | {r['wall_s']:.1f} s | {link} | "
+                  f"{params} |")  # fmt: skip
     stems = [nb["stem"] for nb in manifest.get("notebooks", [])]
     absent = [
         f"{n} {w}" for n, w in STAGES.items() if not any(s.startswith(n + "_") for s in stems)
@@ -574,15 +557,9 @@ def _notebooks_section(manifest: Mapping[str, Any], run_dir: Path) -> list[str]:
 def _figures_section(gathered: Gathered, run_dir: Path) -> list[str]:
     """Every figure of the run's output folders, by name, with its caption."""
     md = ["## Figures", ""]
-    figs = sorted(
-        (
-            p
-            for root, keep in gathered.output_roots
-            for pattern in ("*.png", "*.gif")
-            for p in _outputs(root, "figures", pattern, keep)
-        ),
-        key=lambda p: p.name,
-    )
+    figs = sorted((p for root, keep in gathered.output_roots for pattern in ("*.png", "*.gif")
+                  for p in _outputs(root, "figures", pattern, keep)),
+                  key=lambda p: p.name)  # fmt: skip
     if not figs:
         md += ["(no figures were written)", ""]
     rigs = sorted((r["name"] for r in gathered.rigs), key=len, reverse=True)

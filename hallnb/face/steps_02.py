@@ -58,19 +58,10 @@ def takes_table(rigs: list[Rig], captures: dict[str, dict[str, Capture]]) -> pd.
     """
     from hallnb.rig.board.recorder import capture_summary
 
-    return pd.DataFrame(
-        [
-            {
-                "rig": rig.name,
-                "take": take.name,
-                "role": take.role,
-                "source": "simulated" if take.simulated else "recorded",
-                **capture_summary(captures[rig.name][take.name]),
-            }
-            for rig in rigs
-            for take in rig.takes
-        ]
-    )
+    return pd.DataFrame([{"rig": rig.name, "take": take.name, "role": take.role,
+                        "source": "simulated" if take.simulated else "recorded",
+                        **capture_summary(captures[rig.name][take.name]),} for rig in rigs
+                        for take in rig.takes])  # fmt: skip
 
 
 def record(
@@ -117,11 +108,9 @@ def record(
         u = parse_url(port)
         make_device(u["segments"], u["device_seed"]).manipulator.save(folder / "manipulator.json")
     cap, s = rec.capture, rec.summary
-    print(
-        f"{folder}: {cap.n_frames} frames of {cap.n_sensors} sensor(s) in {s.elapsed_s:.1f} s "
-        f"({s.end_reason}); delivered {rec.delivered_hz:.0f} frames/s, board rate "
-        f"{rec.frame_rate_hz:.2f} Hz\n{cap.banner.format()}"
-    )
+    print(f"{folder}: {cap.n_frames} frames of {cap.n_sensors} sensor(s) in {s.elapsed_s:.1f} s "
+          f"({s.end_reason}); delivered {rec.delivered_hz:.0f} frames/s, board rate "
+          f"{rec.frame_rate_hz:.2f} Hz\n{cap.banner.format()}")  # fmt: skip
     return rec
 
 
@@ -223,15 +212,8 @@ def earth_field_check(
         b_train = np.concatenate([captures[rig.name][t.name].B for t in rig.train])
         turned, deformed = check(captures[rig.name][ROTATE_TAKE].B, b_train, window=window)
         for i, (o, d) in enumerate(zip(turned, deformed)):
-            rows.append(
-                {
-                    "rig": rig.name,
-                    "sensor": i + 1,
-                    "orientation_uT": o * 1e6,
-                    "deformation_mean_uT": d * 1e6,
-                    "ratio_percent": 100 * o / d,
-                }
-            )
+            rows.append({"rig": rig.name, "sensor": i + 1, "orientation_uT": o * 1e6,
+                        "deformation_mean_uT": d * 1e6, "ratio_percent": 100 * o / d,})  # fmt: skip
         heads[rig.manipulator.n_segments] = (rig, turned, deformed)
     headline = None
     if heads:

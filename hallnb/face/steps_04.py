@@ -70,14 +70,8 @@ def train(
     models = {}
     for rig in rigs:
         models[rig.name] = pipeline.train_rig(
-            rig,
-            pipeline.rig_tables(rig, out_dir),
-            out_dir,
-            seed=seed,
-            quick=quick,
-            epochs=epochs,
-            time_limit=time_limit_s or pipeline.TRAIN_TIME_LIMIT_S,
-        )
+            rig, pipeline.rig_tables(rig, out_dir), out_dir, seed=seed, quick=quick, epochs=epochs,
+            time_limit=time_limit_s or pipeline.TRAIN_TIME_LIMIT_S)  # fmt: skip
         print(models[rig.name].text())
     return models
 

@@ -99,9 +99,8 @@ def reconstruct_take(take: Take, rig: Rig, model: Any, clock: Any, n_points: int
         tip = _in_base(g_base @ frame.base_to_rod, tip_w[:, None, :])[:, 0]
         tracked_tip, _ = resample(tq, mo.time, tip)
     shape = reconstruct_shape(man, q_pred, n_points=n_points)
-    return TakeShape(
-        take.name, man, t, seq, B, q_pred, shape, tracked_markers, tracked_tip, pt.clock, tq
-    )
+    return TakeShape(take.name, man, t, seq, B, q_pred, shape, tracked_markers, tracked_tip,
+                     pt.clock, tq)  # fmt: skip
 
 
 def reconstruct(
@@ -139,13 +138,9 @@ def reconstruct(
                 continue  # no ground truth (notebook 03 said why)
             clock = read_clock_json(o.clock / f"{take.name}.json")
             ev = reconstruct_take(take, rig, model, clock)
-            df = pd.DataFrame(
-                {
-                    "seq": ev.seq,
-                    "t_us": np.rint(ev.t * 1e6).astype(np.int64) % (1 << 32),
-                    "t_mocap_s": ev.t_mocap,
-                }
-            )
+            df = pd.DataFrame({"seq": ev.seq,
+                              "t_us": np.rint(ev.t * 1e6).astype(np.int64) % (1 << 32),
+                              "t_mocap_s": ev.t_mocap,})  # fmt: skip
             for i in range(ev.n_segments):
                 for k in range(3):
                     df[f"q{i + 1}_k{k + 1}"] = ev.q_pred[:, i, k]

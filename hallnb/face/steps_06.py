@@ -174,14 +174,9 @@ def load(
         if not parts:
             raise InputError(f"{rig.path / 'train'}: no training take with ground truth")
         tests = {k.name: table_arrays(tables[k.name]) for k in rig.test if k.name in tables}
-        out[rig.name] = RigData(
-            rig,
-            sizes(man.n_segments, quick, **given),
-            np.concatenate(t),
-            *(np.concatenate([p[j] for p in parts]) for j in range(3)),
-            tuple(takes),
-            tests,
-        )
+        out[rig.name] = RigData(rig, sizes(man.n_segments, quick, **given), np.concatenate(t),
+                                *(np.concatenate([p[j] for p in parts]) for j in range(3)),
+                                tuple(takes), tests)  # fmt: skip
     if not out:
         print("no rig gives magnet_layout: nothing to calibrate (every table below is empty)")
     return out
@@ -331,20 +326,12 @@ def learning_curves(
     for name, d in data.items():
         man, s = d.rig.manipulator, d.sizes
         out[name] = cal.learning_curve(
-            d.B,
-            d.q,
-            {take: a.B for take, a in d.tests.items()},
-            layouts0=cal.nominal_layouts(man),
+            d.B, d.q, {take: a.B for take, a in d.tests.items()}, layouts0=cal.nominal_layouts(man),
             fractions=s.fractions,
-            network={"epochs": net_epochs, "time_limit": pipeline.TRAIN_TIME_LIMIT_S},
-            seed=seed,
-            sensor_arcs=cal.sensor_arcs(man),
-            lengths=man.lengths,
-            max_frames=s.max_frames,
-            residual_frames=s.residual_frames,
-            test_stride=s.test_stride,
-            invert_kwargs={"chain": s.chain, "max_iter": s.max_iter},
-        )
+            network={"epochs": net_epochs, "time_limit": pipeline.TRAIN_TIME_LIMIT_S}, seed=seed,
+            sensor_arcs=cal.sensor_arcs(man), lengths=man.lengths, max_frames=s.max_frames,
+            residual_frames=s.residual_frames, test_stride=s.test_stride,
+            invert_kwargs={"chain": s.chain, "max_iter": s.max_iter})  # fmt: skip
         print(f"{name}: learning curve in {out[name].seconds:.0f} s")
     return out
 

@@ -79,7 +79,7 @@ def write_kernel_spec(folder: str | Path, python: str | None = None) -> Path:
 def lab_command(notebook_dir: str | Path, port: int, browser: bool) -> list[str]:
     """The command line of the JupyterLab server: localhost only, no port retries (the
     printed URL is the server's); as root (a container) it allows root. The token is not
-    on it: :func:`lab_env` passes it."""
+    on it: :func:`run` passes it in ``JUPYTER_TOKEN``."""
     cmd = [
         sys.executable,
         "-m",
@@ -96,26 +96,6 @@ def lab_command(notebook_dir: str | Path, port: int, browser: bool) -> list[str]
     return cmd
 
 
-def lab_env(env: dict[str, str], token: str) -> dict[str, str]:
-    """``env`` with the server's token in ``JUPYTER_TOKEN``: jupyter_server's
-    IdentityProvider reads it when no token is configured (before ``JUPYTER_TOKEN_FILE``),
-    and a process's environment is readable by its owner alone, unlike its command line.
-
-    Parameters
-    ----------
-    env : dict of str to str
-        The environment to start JupyterLab with.
-    token : str
-        The access token.
-
-    Returns
-    -------
-    dict of str to str
-        A copy of ``env`` with ``JUPYTER_TOKEN`` set.
-    """
-    return {**env, "JUPYTER_TOKEN": token}
-
-
 def wait_for_server(
     url: str, token: str, proc: subprocess.Popen | None = None, timeout: float = START_TIMEOUT_S
 ) -> dict:
@@ -125,9 +105,8 @@ def wait_for_server(
     ``timeout`` seconds.
     """
     deadline = time.monotonic() + timeout
-    request = urllib.request.Request(
-        f"{url}/api/status", headers={"Authorization": f"token {token}"}
-    )
+    request = urllib.request.Request(f"{url}/api/status",
+                                     headers={"Authorization": f"token {token}"})  # fmt: skip
     while True:
         if proc is not None and proc.poll() is not None:
             raise HallnbError(
@@ -155,27 +134,15 @@ def _port(text: str) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "lab",
-        help="open the notebooks in JupyterLab (sliders included)",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument(
-        "--port", type=_port, default=8888, help="localhost port of the server (default 8888)"
-    )
-    p.add_argument(
-        "--no-browser",
-        action="store_true",
-        help="do not open a browser; open the printed URL yourself",
-    )
-    p.add_argument(
-        "--notebook-dir",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="the folder to open (default: notebooks/ of the checkout)",
-    )
+    p = subparsers.add_parser("lab", help="open the notebooks in JupyterLab (sliders included)",
+                              description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p.add_argument("--port", type=_port, default=8888,
+                   help="localhost port of the server (default 8888)")  # fmt: skip
+    p.add_argument("--no-browser", action="store_true",
+                   help="do not open a browser; open the printed URL yourself")  # fmt: skip
+    p.add_argument("--notebook-dir", type=Path, default=None, metavar="DIR",
+                   help="the folder to open (default: notebooks/ of the checkout)")  # fmt: skip
     p.set_defaults(func=run)
 
 
@@ -214,8 +181,7 @@ def run(args: argparse.Namespace) -> int:
         write_kernel_spec(data)
         env = dict(os.environ)
         env["JUPYTER_PATH"] = os.pathsep.join(
-            [data, *filter(None, env.get("JUPYTER_PATH", "").split(os.pathsep))]
-        )
+            [data, *filter(None, env.get("JUPYTER_PATH", "").split(os.pathsep))])  # fmt: skip
         if (checkout / "notebooks").is_dir():  # a checkout, not site-packages
             env["PYTHONPATH"] = os.pathsep.join(
                 dict.fromkeys(
@@ -229,7 +195,10 @@ def run(args: argparse.Namespace) -> int:
         previous = {sig: signal.signal(sig, _interrupt) for sig in STOP_SIGNALS}
         proc = subprocess.Popen(
             lab_command(notebooks, args.port, browser=not args.no_browser),
-            env=lab_env(env, token),
+            # the token in the environment, which jupyter_server's IdentityProvider reads
+            # (before JUPYTER_TOKEN_FILE): only its owner may read a process's environment,
+            # anyone its command line
+            env={**env, "JUPYTER_TOKEN": token},
         )
         try:
             base = f"http://127.0.0.1:{args.port}"

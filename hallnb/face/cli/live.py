@@ -69,9 +69,8 @@ class HallsimTruth:
         if c in self._cache:
             self._cache.move_to_end(c)
             return self._cache[c]
-        ch = sensor_chunk(
-            self.device, self.motion, self.grid, self.clock, self.seed, self.faults, c
-        )
+        ch = sensor_chunk(self.device, self.motion, self.grid, self.clock, self.seed, self.faults,
+                          c)  # fmt: skip
         g = ch.seg_rel[:, 0]
         for i in range(1, ch.seg_rel.shape[1]):
             g = g @ ch.seg_rel[:, i]
@@ -110,10 +109,8 @@ class HallsimTruth:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "live",
-        help="estimate strains and the tip position live from a board or a pyserial URL",
-        description=__doc__.split("\n\n")[0],
-    )
+        "live", help="estimate strains and the tip position live from a board or a pyserial URL",
+        description=__doc__.split("\n\n")[0])  # fmt: skip
     p.add_argument("--port", required=True, help="device (/dev/ttyACM0, COM3) or pyserial URL")
     p.add_argument("--model", required=True, help="strain-network file (.npz, docs/strainnet.md)")
     p.add_argument(
@@ -127,12 +124,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="stop after this long, above 0 to 604800 s (default: when the port closes)",
     )
-    p.add_argument(
-        "--every",
-        type=integer(1, 10**6),
-        default=10,
-        help="show every N-th frame, 1 to 1000000 (default 10)",
-    )
+    p.add_argument("--every", type=integer(1, 10**6), default=10,
+                   help="show every N-th frame, 1 to 1000000 (default 10)")  # fmt: skip
     p.add_argument("--plot", action="store_true", help="plot with matplotlib (needs a display)")
     p.add_argument("--baud", type=int, default=DEFAULT_BAUD, help=f"default {DEFAULT_BAUD}")
     p.add_argument("--banner-timeout", type=float, default=5.0, help="seconds (default 5)")
@@ -180,7 +173,6 @@ def run(args: argparse.Namespace) -> int:
     from hallnb.rig.board.driver import Driver
     from hallnb.shape.live import LiveEstimator
 
-    _check_args(args)
     model = _load_model(args.model)
     truth = _hallsim_truth(args.port)
     man = _manipulator(args.manipulator, truth)
@@ -193,14 +185,6 @@ def run(args: argparse.Namespace) -> int:
         n = _stream(drv, est, truth, plot, args, errs)
     print(_summary(n, errs), flush=True)
     return 0
-
-
-def _check_args(args: argparse.Namespace) -> None:
-    """Check ``--every`` and ``--seconds``."""
-    if args.every < 1:
-        raise InputError(f"--every: expected an integer >= 1, got {args.every}")
-    if args.seconds is not None and not args.seconds > 0:
-        raise InputError(f"--seconds: expected a duration > 0, got {args.seconds}")
 
 
 def _hallsim_truth(port: str) -> HallsimTruth | None:

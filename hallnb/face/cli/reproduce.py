@@ -47,14 +47,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _add_run_options(p: argparse.ArgumentParser) -> None:
     """``--quick``, ``--seeds``, ``--data``, ``--out``, ``--only``: what runs, where to."""
     p.add_argument("--quick", action="store_true", help="each notebook's small sizes (minutes)")
-    p.add_argument(
-        "--seeds",
-        type=int,
-        nargs="+",
-        metavar="SEED",
-        help="seeds; several rerun the data-dependent notebooks per seed, in parallel, "
-        "and report mean and spread (default: 0)",
-    )
+    p.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
+                   help="seeds; several rerun the data-dependent notebooks per seed, in parallel, "
+                   "and report mean and spread (default: 0)")  # fmt: skip
     p.add_argument("--data", metavar="DIR", help="a folder of your own takes (docs/data.md)")
     p.add_argument(
         "--out",
@@ -67,16 +62,13 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
 
 def _add_cluster_options(p: argparse.ArgumentParser) -> None:
     """``--jobs`` and ``--scheduler``: where the per-seed chains run."""
+    p.add_argument("--jobs", type=int, metavar="N",
+                   help="seed runs in parallel (default: min(seeds, CPUs))")  # fmt: skip
     p.add_argument(
-        "--jobs", type=int, metavar="N", help="seed runs in parallel (default: min(seeds, CPUs))"
-    )
-    p.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
+        "--scheduler", metavar="ADDRESS",
         help="run the per-seed chains on a dask.distributed cluster: its scheduler's address "
         "(tcp://host:8786), or 'local' to start one here with --jobs workers; needs the "
-        'cluster extra (pip install -e ".[cluster]"); see docs/reproduce.md',
-    )
+        'cluster extra (pip install -e ".[cluster]"); see docs/reproduce.md')  # fmt: skip
 
 
 def _add_notebook_options(p: argparse.ArgumentParser) -> None:
@@ -93,13 +85,9 @@ def _add_notebook_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--notebooks", metavar="DIR", help="notebooks folder (default: the checkout's)")
     p.add_argument(
-        "--timeout",
-        type=float,
-        metavar="S",
-        default=None,
+        "--timeout", type=float, metavar="S", default=None,
         help="seconds one cell may run before the run fails naming that notebook and cell "
-        f"(default: {DEFAULT_CELL_TIMEOUT_S:g}; 0: no limit)",
-    )
+        f"(default: {DEFAULT_CELL_TIMEOUT_S:g}; 0: no limit)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no per-cell progress bar")
 
 
@@ -168,18 +156,8 @@ def _reproduce(args: argparse.Namespace, params: dict, jobs: int | None, executo
     from hallnb.face.reproduce import DEFAULT_CELL_TIMEOUT_S, reproduce
 
     return reproduce(
-        args.notebooks,
-        out=args.out,
-        quick=args.quick,
-        seeds=args.seeds,
-        data_dir=args.data,
-        only=args.only,
-        params=params,
-        jobs=jobs,
-        executor=executor,
+        args.notebooks, out=args.out, quick=args.quick, seeds=args.seeds, data_dir=args.data,
+        only=args.only, params=params, jobs=jobs, executor=executor,
         cell_timeout=_cell_timeout(args.timeout, DEFAULT_CELL_TIMEOUT_S),
-        progress_bar=not args.no_progress,
-        command=shlex.join(["hallnb", *sys.argv[1:]])
-        if sys.argv and sys.argv[1:2] == ["reproduce"]
-        else None,
-    )
+        progress_bar=not args.no_progress, command=shlex.join(["hallnb", *sys.argv[1:]])
+        if sys.argv and sys.argv[1:2] == ["reproduce"] else None)  # fmt: skip

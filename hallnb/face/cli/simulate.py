@@ -36,38 +36,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument(
-        "--segments",
-        type=int,
-        choices=(1, 3),
-        default=3,
-        help="the rig: 1 segment (Sec. III-B) or 3 segments (Sec. IV; default 3)",
-    )
+        "--segments", type=int, choices=(1, 3), default=3,
+        help="the rig: 1 segment (Sec. III-B) or 3 segments (Sec. IV; default 3)")  # fmt: skip
     p.add_argument(
-        "--program",
-        default="train",
+        "--program", default="train",
         help="the motion: 'train' (the long training take) or a test program of the rig, "
-        "see above (default train)",
-    )
+        "see above (default train)")  # fmt: skip
     p.add_argument(
-        "--seconds",
-        type=real(MIN_TAKE_S, MAX_TAKE_S, "s"),
-        default=None,
+        "--seconds", type=real(MIN_TAKE_S, MAX_TAKE_S, "s"), default=None,
         help=f"take length, {span(MIN_TAKE_S, MAX_TAKE_S, 's')} (the whole take is held in "
         "memory, about 0.6 MB per second of a three-segment take; default: 300 / 1500 for "
-        "train, the schedule for tests)",
-    )
+        "train, the schedule for tests)")  # fmt: skip
     p.add_argument(
-        "--seed",
-        type=integer(0, MAX_SEED),
-        default=0,
-        help=f"take seed (motion, noise, faults), 0 to {MAX_SEED} (default 0)",
-    )
-    p.add_argument(
-        "--device-seed",
-        type=integer(0, MAX_SEED),
-        default=0,
-        help=f"device seed (fabrication), 0 to {MAX_SEED} (default 0)",
-    )
+        "--seed", type=integer(0, MAX_SEED), default=0,
+        help=f"take seed (motion, noise, faults), 0 to {MAX_SEED} (default 0)")  # fmt: skip
+    p.add_argument("--device-seed", type=integer(0, MAX_SEED), default=0,
+                   help=f"device seed (fabrication), 0 to {MAX_SEED} (default 0)")  # fmt: skip
     p.add_argument(
         "--faults",
         default="",
@@ -137,25 +121,13 @@ def run(args: argparse.Namespace) -> int:
         seconds = default_seconds(args.program, args.segments)
     faults = parse_faults(args.faults)
     if seconds >= LONG_TAKE_S and not args.quiet:
-        print(
-            f"hallnb simulate: {seconds:g} s of take, about {seconds / 60 * 1.5:.0f} s of "
-            "computing on an idle core (1.5 s per minute of take; progress below)",
-            file=sys.stderr,
-            flush=True,
-        )
+        print(f"hallnb simulate: {seconds:g} s of take, about {seconds / 60 * 1.5:.0f} s of "
+              "computing on an idle core (1.5 s per minute of take; progress below)",
+              file=sys.stderr, flush=True)  # fmt: skip
     device = make_device(args.segments, args.device_seed)
-    take = simulate_take(
-        device,
-        args.program,
-        seconds,
-        args.seed,
-        faults,
-        protocol=args.protocol,
-        progress=not args.quiet,
-    )
+    take = simulate_take(device, args.program, seconds, args.seed, faults, protocol=args.protocol,
+                         progress=not args.quiet)  # fmt: skip
     write_take(take, out)
-    print(
-        f"hallnb simulate: wrote {out} ({args.segments} segment(s), program {args.program},"
-        f" {seconds:g} s) in {time.perf_counter() - t0:.1f} s"
-    )
+    print(f"hallnb simulate: wrote {out} ({args.segments} segment(s), program {args.program},"
+          f" {seconds:g} s) in {time.perf_counter() - t0:.1f} s")  # fmt: skip
     return 0

@@ -85,8 +85,7 @@ def _source_cell(nb: Any, exec_index: int) -> int:
     """1-based index in the source notebook of cell ``exec_index`` of the executed copy."""
     injected = next(
         (i for i, c in enumerate(nb.cells) if "injected-parameters" in c.metadata.get("tags", [])),
-        None,
-    )
+        None)  # fmt: skip
     shift = 1 if injected is not None and exec_index > injected else 0
     return exec_index - shift + 1
 
@@ -116,12 +115,9 @@ def _failure_from_copy(path: Path, exc: BaseException) -> CellFailure | None:
     errors = [o for o in cell.get("outputs", []) if o.get("output_type") == "error"]
     lines = str(exc).strip().splitlines()
     return CellFailure(
-        cell=_source_cell(nb, i),
-        execution_count=cell.get("execution_count"),
-        source=cell.source,
+        cell=_source_cell(nb, i), execution_count=cell.get("execution_count"), source=cell.source,
         ename=errors[0]["ename"] if errors else type(exc).__name__,
-        evalue=errors[0]["evalue"] if errors else (lines[0] if lines else ""),
-    )
+        evalue=errors[0]["evalue"] if errors else (lines[0] if lines else ""))  # fmt: skip
 
 
 _WARNING = re.compile(r"\b(\w*Warning): (.+)")
@@ -248,24 +244,14 @@ def run_notebook(
     with _quiet_papermill():
         try:
             papermill.execute_notebook(
-                str(notebook.path),
-                str(executed),
-                parameters=dict(parameters),
-                cwd=str(notebook.path.parent),
-                progress_bar=progress_bar,
-                kernel_name=kernel_name,
-                execution_timeout=cell_timeout,
-                kernel_manager_class=manager,
-            )
+                str(notebook.path), str(executed), parameters=dict(parameters),
+                cwd=str(notebook.path.parent), progress_bar=progress_bar, kernel_name=kernel_name,
+                execution_timeout=cell_timeout, kernel_manager_class=manager)  # fmt: skip
         except PapermillExecutionError as exc:
             nb = nbformat.read(str(executed), as_version=4)
-            failure = CellFailure(
-                cell=_source_cell(nb, exc.cell_index),
-                execution_count=exc.exec_count,
-                source=exc.source,
-                ename=exc.ename,
-                evalue=str(exc.evalue),
-            )
+            failure = CellFailure(cell=_source_cell(nb, exc.cell_index),
+                                  execution_count=exc.exec_count, source=exc.source,
+                                  ename=exc.ename, evalue=str(exc.evalue))  # fmt: skip
         except Exception as exc:  # kernel died, cell timeout, kernel not found
             failure = _failure_from_copy(executed, exc) or CellFailure(
                 0, None, "", type(exc).__name__, str(exc).strip()
@@ -274,14 +260,7 @@ def run_notebook(
                 failure = replace(
                     failure, ename="Timeout", evalue=f"the cell ran longer than {cell_timeout:g} s"
                 )
-    return NotebookRun(
-        notebook=notebook.stem,
-        seed=seed,
-        executed=str(executed),
-        out_dir=str(out_dir),
-        parameters=dict(parameters),
-        wall_s=time.perf_counter() - t0,
-        ok=failure is None,
-        failure=failure,
-        warnings=_warnings_of(executed),
-    )
+    return NotebookRun(notebook=notebook.stem, seed=seed, executed=str(executed),
+                       out_dir=str(out_dir), parameters=dict(parameters),
+                       wall_s=time.perf_counter() - t0, ok=failure is None, failure=failure,
+                       warnings=_warnings_of(executed))  # fmt: skip

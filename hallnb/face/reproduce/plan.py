@@ -131,10 +131,8 @@ def _plan_data(
         log(f"--data without --out: the results go to {out}")
     run_dir = check_out_dir(data, out)
     for rig in rigs:
-        log(
-            f"--data {data}: rig {rig.name}: {len(rig.train)} training and "
-            f"{len(rig.test)} test take(s)"
-        )
+        log(f"--data {data}: rig {rig.name}: {len(rig.train)} training and "
+            f"{len(rig.test)} test take(s)")  # fmt: skip
     skipped = [nb.stem for nb in notebooks if not nb.own_data]
     for stem in skipped:
         log(f"{stem}: reads no data folder (the simulator or a board); not run with --data")
@@ -178,8 +176,6 @@ def _log_plan(plan: _Plan, quick: bool, log: Log) -> None:
     """Log what the run will do: how many notebooks, sizes, seeds, where the results go."""
     sizes = "quick sizes" if quick else "full sizes"
     results = plan.results_root if not plan.multi else plan.run_dir / "seeds"
-    log(
-        f"hallnb reproduce: {len(plan.notebooks)} notebook(s) from {plan.nb_dir}, {sizes}, "
+    log(f"hallnb reproduce: {len(plan.notebooks)} notebook(s) from {plan.nb_dir}, {sizes}, "
         f"seed(s) {plan.seeds}; results in {results}, "
-        f"executed copies in {plan.run_dir / 'executed'}"
-    )
+        f"executed copies in {plan.run_dir / 'executed'}")  # fmt: skip

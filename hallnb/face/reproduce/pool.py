@@ -88,13 +88,8 @@ def _run_chain_detached(chain: _Chain, log: Log) -> _Shipped:
             path = nb_dir / nb.path.name
             path.write_bytes(source)
             notebooks.append(replace(nb, path=path))
-        local = replace(
-            chain,
-            notebooks=tuple(notebooks),
-            out_dir=root / "results",
-            executed_dir=root / "executed",
-            sources=(),
-        )
+        local = replace(chain, notebooks=tuple(notebooks), out_dir=root / "results",
+                        executed_dir=root / "executed", sources=())  # fmt: skip
         runs = _run_chain(local, log)
         renames = [
             (str(local.out_dir), str(chain.out_dir)),

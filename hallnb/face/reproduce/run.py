@@ -162,10 +162,8 @@ def reproduce(
         log(f"{len(warned)} warning(s) from the notebooks (also in the report):")
         for stem, w in warned:
             log(f"  {stem}: {w}")
-    log(
-        f"hallnb reproduce: {sum(r.ok for r in runs)}/{len(runs)} notebook run(s) ok "
-        f"in {result.wall_s:.1f} s"
-    )
+    log(f"hallnb reproduce: {sum(r.ok for r in runs)}/{len(runs)} notebook run(s) ok "
+        f"in {result.wall_s:.1f} s")  # fmt: skip
     if interrupted:
         raise KeyboardInterrupt(
             f"interrupted in {runs[-1].describe_failure()}; run.json and the report "
