@@ -179,19 +179,10 @@ def noise_bound(
     return crb.reshape(n, N, 3), sand.reshape(n, N, 3)
 
 
-def error_budget(
-    res: ProcessedTake,
-    truth: Truth,
-    take_dir: Any,
-    *,
-    sigma: float | None = None,
-    fit_options: dict | None = None,
-    outlier: float = 10.0,
-    basin_sigmas: float = 5.0,
-    bound_stride: int = 5,
-    length_units: str | None = None,
-    manipulator: Manipulator | None = None,
-) -> pd.DataFrame:
+def error_budget(res: ProcessedTake, truth: Truth, take_dir: Any, *, sigma: float | None = None,
+                 fit_options: dict | None = None, outlier: float = 10.0, basin_sigmas: float = 5.0,
+                 bound_stride: int = 5, length_units: str | None = None,
+                 manipulator: Manipulator | None = None) -> pd.DataFrame:  # fmt: skip
     """Where the error of the eq. (7) ground truth comes from, per segment and axis.
 
     The take's fit (``res.fit``: noisy markers in the base frame from the tracked Base

@@ -93,13 +93,8 @@ def _train_truth(rig: Rig, model: Any, target: str) -> tuple[Any, Any]:
     return q, net if not isinstance(net, StrainNet) else StrainNetSet([net])
 
 
-def truth_scores(
-    rigs: list[Rig],
-    models: dict[str, Any],
-    scored: dict[tuple[str, str], Any],
-    *,
-    target: str = "pcas",
-) -> TruthScores:
+def truth_scores(rigs: list[Rig], models: dict[str, Any], scored: dict[tuple[str, str], Any], *,
+                 target: str = "pcas") -> TruthScores:  # fmt: skip
     """The networks, the labels and truth-trained networks against the simulator's truth,
     on every scored take with a truth file; one line says so where none has one.
 

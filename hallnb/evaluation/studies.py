@@ -49,16 +49,9 @@ def _layout_take(
     return res, truth
 
 
-def layout_study(
-    layouts: list[str] | None = None,
-    *,
-    program: str = "train",
-    seconds: float = 60.0,
-    seeds: tuple[int, ...] = (6,),
-    device_seed: int = 0,
-    workdir: str | None = None,
-    progress: bool = True,
-) -> pd.DataFrame:
+def layout_study(layouts: list[str] | None = None, *, program: str = "train", seconds: float = 60.0,
+                 seeds: tuple[int, ...] = (6,), device_seed: int = 0, workdir: str | None = None,
+                 progress: bool = True) -> pd.DataFrame:  # fmt: skip
     """:func:`error_budget` and :func:`clock_error` on simulated three-segment takes, one
     per marker layout of :data:`hallnb.kernels.manipulator.MARKER_LAYOUTS` (default: all) and
     take seed: the same device, motion and noise, only the markers move.
@@ -171,16 +164,10 @@ def smoothing_errors(
     return pd.DataFrame(summary), pd.DataFrame(detail)
 
 
-def smoothing_study(
-    layouts: tuple[str, ...] = ("tip-weighted", "two-distal"),
-    *,
-    program: str = "train",
-    seconds: float = 60.0,
-    seed: int = 6,
-    device_seed: int = 0,
-    workdir: str | None = None,
-    progress: bool = True,
-) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+def smoothing_study(layouts: tuple[str, ...] = ("tip-weighted", "two-distal"), *,
+                    program: str = "train", seconds: float = 60.0, seed: int = 6,
+                    device_seed: int = 0, workdir: str | None = None,
+                    progress: bool = True) -> tuple[pd.DataFrame, pd.DataFrame, dict]:  # fmt: skip
     """:func:`smoothing_errors` on simulated three-segment takes, one per marker layout:
     the same device, motion and noise, only the markers move.
 
@@ -301,12 +288,8 @@ def smoothing_coverage_table(detail: pd.DataFrame) -> pd.DataFrame:
         index=["layout", "segment"], columns="axis", values="coverage", sort=False)  # fmt: skip
 
 
-def study_results(
-    conditioning: pd.DataFrame,
-    study: pd.DataFrame,
-    smooth_summary: pd.DataFrame,
-    smooth_detail: pd.DataFrame,
-) -> dict[str, Any]:
+def study_results(conditioning: pd.DataFrame, study: pd.DataFrame, smooth_summary: pd.DataFrame,
+                  smooth_detail: pd.DataFrame) -> dict[str, Any]:  # fmt: skip
     """What notebook 08 records.
 
     Parameters

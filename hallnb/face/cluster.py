@@ -53,13 +53,8 @@ def is_client(obj: object) -> bool:
 
 
 @contextlib.contextmanager
-def connect(
-    scheduler: str,
-    *,
-    workers: int | None = None,
-    timeout: float = CONNECT_TIMEOUT_S,
-    what: str = "--scheduler",
-) -> Iterator[Any]:
+def connect(scheduler: str, *, workers: int | None = None, timeout: float = CONNECT_TIMEOUT_S,
+            what: str = "--scheduler") -> Iterator[Any]:  # fmt: skip
     """A :class:`distributed.Client` of the scheduler at ``scheduler``, closed afterwards.
 
     Parameters

@@ -92,15 +92,9 @@ def _widget(name: str, spec: Any, default: Any, continuous: bool = False) -> Any
     return w.fixed(spec)
 
 
-def slider_or_static(
-    plot_fn: Callable[..., Any],
-    *,
-    update: Callable[..., Any] | None = None,
-    interactive: bool | None = None,
-    save_as: str | None = None,
-    out_dir: str | Path | None = None,
-    **ranges: Any,
-) -> Any:
+def slider_or_static(plot_fn: Callable[..., Any], *, update: Callable[..., Any] | None = None,
+                     interactive: bool | None = None, save_as: str | None = None,
+                     out_dir: str | Path | None = None, **ranges: Any) -> Any:  # fmt: skip
     """Sliders in a live notebook, else one static figure at the default values.
 
     Parameters
@@ -206,14 +200,9 @@ def live_canvas(fig: Any, max_width_px: float = MAX_CANVAS_PX) -> Any:
     return canvas
 
 
-def _live_canvas_view(
-    plot_fn: Callable[..., Any],
-    update: Callable[..., Any],
-    specs: dict[str, tuple[Any, Any]],
-    defaults: dict[str, Any],
-    save_as: str | None,
-    out_dir: str | Path | None,
-) -> Any:
+def _live_canvas_view(plot_fn: Callable[..., Any], update: Callable[..., Any],
+                      specs: dict[str, tuple[Any, Any]], defaults: dict[str, Any],
+                      save_as: str | None, out_dir: str | Path | None) -> Any:  # fmt: skip
     """Sliders over one ipympl canvas that ``update`` changes in place (or None)."""
     import ipywidgets
 
@@ -400,16 +389,9 @@ class LiveRod:
             self._halt.wait(max(0.0, period - (time.monotonic() - t0)))
 
 
-def live_or_static(
-    stream: Any,
-    *,
-    seconds: float = 3.0,
-    interactive: bool | None = None,
-    autostart: bool = True,
-    fps: float = 30.0,
-    save_as: str | None = None,
-    out_dir: str | Path | None = None,
-) -> Any:
+def live_or_static(stream: Any, *, seconds: float = 3.0, interactive: bool | None = None,
+                   autostart: bool = True, fps: float = 30.0, save_as: str | None = None,
+                   out_dir: str | Path | None = None) -> Any:  # fmt: skip
     """The rod live in a notebook, else a few seconds recorded and one static figure.
 
     Parameters

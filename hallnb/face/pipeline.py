@@ -51,14 +51,8 @@ def simulated_folder(out_dir: str | Path | None = None) -> Path:
     return output_root(out_dir) / "data" / "simulated"
 
 
-def open_data(
-    data_dir: str | Path | None = None,
-    out_dir: str | Path | None = None,
-    *,
-    quick: bool = True,
-    seed: int = 0,
-    device_seed: int = 0,
-) -> list[Rig]:
+def open_data(data_dir: str | Path | None = None, out_dir: str | Path | None = None, *,
+              quick: bool = True, seed: int = 0, device_seed: int = 0) -> list[Rig]:  # fmt: skip
     """The rigs of a data folder, checked: every problem of the folder is named at once.
 
     ``data_dir`` ``None`` means the paper's two rigs, simulated into
@@ -321,19 +315,10 @@ class RigModel:
         return "\n".join(lines)
 
 
-def train_rig(
-    rig: Rig,
-    tables: dict[str, pd.DataFrame],
-    out_dir: str | Path | None = None,
-    *,
-    seed: int = 0,
-    quick: bool = True,
-    epochs: int | None = None,
-    time_limit: float = TRAIN_TIME_LIMIT_S,
-    earth: bool | None = None,
-    save: bool = True,
-    **train_options: Any,
-) -> RigModel:
+def train_rig(rig: Rig, tables: dict[str, pd.DataFrame], out_dir: str | Path | None = None, *,
+              seed: int = 0, quick: bool = True, epochs: int | None = None,
+              time_limit: float = TRAIN_TIME_LIMIT_S, earth: bool | None = None, save: bool = True,
+              **train_options: Any) -> RigModel:  # fmt: skip
     """Notebook 04's step: one strain network per sensor on the rig's training takes.
 
     The valid rows of the training takes (in the order of their names) are concatenated

@@ -189,11 +189,8 @@ def _rel(path: Path, start: Path) -> str:
     return Path(os.path.relpath(path, start)).as_posix()
 
 
-def _lookup(
-    key: str,
-    results: Mapping[str, Mapping[str, Entry]],
-    summary: Mapping[str, Any],
-) -> tuple[str, str, Any, str | None] | None:
+def _lookup(key: str, results: Mapping[str, Mapping[str, Entry]],
+            summary: Mapping[str, Any]) -> tuple[str, str, Any, str | None] | None:  # fmt: skip
     """(ours as text, stage, the notebook's paper value, its source) for a flattened key."""
     for name, s in summary.items():
         stage, _, k = name.partition(":")
@@ -213,12 +210,8 @@ def _disagrees(theirs: Any, paper: Any) -> bool:
     return not math.isclose(float(theirs), float(paper), rel_tol=1e-6)
 
 
-def _missing_reason(
-    stage: str,
-    manifest: Mapping[str, Any],
-    key: str = "",
-    results: Mapping[str, Mapping[str, Entry]] | None = None,
-) -> str:
+def _missing_reason(stage: str, manifest: Mapping[str, Any], key: str = "",
+                    results: Mapping[str, Mapping[str, Entry]] | None = None) -> str:  # fmt: skip
     for flat in (results or {}).values():  # a notebook said why (``not_recorded``)
         for k, e in flat.items():
             if k.startswith("not_recorded.") and key.startswith(k.removeprefix("not_recorded.")):
@@ -253,11 +246,8 @@ def _stage_source(
     return "(the notebook did not record it)"
 
 
-def _derived(
-    key: str,
-    results: Mapping[str, Mapping[str, Entry]],
-    summary: Mapping[str, Any],
-) -> tuple[str, str, Any, str | None] | None:
+def _derived(key: str, results: Mapping[str, Mapping[str, Entry]],
+             summary: Mapping[str, Any]) -> tuple[str, str, Any, str | None] | None:  # fmt: skip
     """A :data:`DERIVED_PERCENT` key computed from its two recorded numbers (one run)."""
     if key not in DERIVED_PERCENT or summary:
         return None
@@ -444,13 +434,9 @@ def _headlines_section(
     return md, missing, catalogued
 
 
-def _headline_rows(
-    h: Headline,
-    mark: str,
-    results: Mapping[str, Mapping[str, Entry]],
-    summary: Mapping[str, Any],
-    manifest: Mapping[str, Any],
-) -> tuple[list[str], list[str]]:
+def _headline_rows(h: Headline, mark: str, results: Mapping[str, Mapping[str, Entry]],
+                   summary: Mapping[str, Any],
+                   manifest: Mapping[str, Any]) -> tuple[list[str], list[str]]:  # fmt: skip
     """The table rows of one headline and the labels (or keys) of its missing numbers."""
     rows: list[str] = []
     absent: list[str] = []
@@ -495,11 +481,8 @@ def _missing_section(missing: list[str]) -> list[str]:
     return ["### Missing", "", *(f"- {m}" for m in missing), ""]
 
 
-def _others_section(
-    summary: Mapping[str, Any],
-    results: Mapping[str, Mapping[str, Entry]],
-    catalogued: set[str],
-) -> list[str]:
+def _others_section(summary: Mapping[str, Any], results: Mapping[str, Mapping[str, Entry]],
+                    catalogued: set[str]) -> list[str]:  # fmt: skip
     """Every recorded number that is not a headline, folded per notebook."""
     md = ["## Everything else the notebooks recorded", ""]
     md += [

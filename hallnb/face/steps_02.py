@@ -64,12 +64,8 @@ def takes_table(rigs: list[Rig], captures: dict[str, dict[str, Capture]]) -> pd.
                         for take in rig.takes])  # fmt: skip
 
 
-def record(
-    port: str | None,
-    seconds: float,
-    out_dir: str | Path | None = None,
-    take_name: str = "recorded",
-) -> Any:
+def record(port: str | None, seconds: float, out_dir: str | Path | None = None,
+           take_name: str = "recorded") -> Any:  # fmt: skip
     """Record ``seconds`` from ``port`` into ``OUT/recordings/<take_name>`` (replaced if
     there), drawing the field live in JupyterLab; ``None`` records nothing.
 

@@ -36,15 +36,9 @@ HEADLINE_TAKES = {1: ("twist-circle",), 3: ("cs-y", "c_s_bending_y")}
 ALL_TEST = "all test takes"
 
 
-def train(
-    rigs: list[Rig],
-    out_dir: str | Path | None = None,
-    *,
-    seed: int = 0,
-    quick: bool = True,
-    epochs: int | None = None,
-    time_limit_s: float | None = None,
-) -> dict[str, pipeline.RigModel]:
+def train(rigs: list[Rig], out_dir: str | Path | None = None, *, seed: int = 0, quick: bool = True,
+          epochs: int | None = None,
+          time_limit_s: float | None = None) -> dict[str, pipeline.RigModel]:  # fmt: skip
     """One network per sensor for every rig (:func:`hallnb.face.pipeline.train_rig` on
     notebook 03's tables, made where missing); prints what each training did.
 

@@ -64,14 +64,8 @@ class Sizes:
     truth_net_fractions: tuple[float, ...] = DEFAULT_FRACTIONS
 
 
-def sizes(
-    n_segments: int,
-    quick: bool,
-    *,
-    fractions: Any = None,
-    max_frames: int | None = None,
-    test_stride: int | None = None,
-) -> Sizes:
+def sizes(n_segments: int, quick: bool, *, fractions: Any = None, max_frames: int | None = None,
+          test_stride: int | None = None) -> Sizes:  # fmt: skip
     """Notebook 06's sizes for a rig; ``None`` leaves one to ``quick``.
 
     Full: the five fractions, 1500 calibration frames per fraction, every test frame,
@@ -419,15 +413,10 @@ def shape_errors(
     return pd.DataFrame(rows)
 
 
-def results(
-    data: Mapping[str, RigData],
-    calibrations: Mapping[str, RigCalibration],
-    inversions: Mapping[tuple[str, str], TakeInversion],
-    curves: Mapping[str, Any],
-    errors: pd.DataFrame,
-    cover: pd.DataFrame,
-    shape: pd.DataFrame,
-) -> dict[str, Any]:
+def results(data: Mapping[str, RigData], calibrations: Mapping[str, RigCalibration],
+            inversions: Mapping[tuple[str, str], TakeInversion], curves: Mapping[str, Any],
+            errors: pd.DataFrame, cover: pd.DataFrame,
+            shape: pd.DataFrame) -> dict[str, Any]:  # fmt: skip
     """Notebook 06's recorded numbers, per rig, against the labels.
 
     Parameters

@@ -73,14 +73,8 @@ class LiveModel:
     note: str
 
 
-def live_model(
-    port: str,
-    model_file: str | Path | None = None,
-    *,
-    seed: int = 0,
-    quick: bool = True,
-    out_dir: str | Path | None = None,
-) -> LiveModel:
+def live_model(port: str, model_file: str | Path | None = None, *, seed: int = 0,
+               quick: bool = True, out_dir: str | Path | None = None) -> LiveModel:  # fmt: skip
     """The strain networks for ``port``: ``model_file``, else notebook 04's for the
     simulated device, else trained here (quick size, a short simulated take).
 

@@ -248,14 +248,8 @@ def _column_header(n_segments: int, truth: HallsimTruth | None) -> str:
     return f"{head}  {qcols} (rad/m)"
 
 
-def _stream(
-    drv: Driver,
-    est: LiveEstimator,
-    truth: HallsimTruth | None,
-    plot: Any,
-    args: argparse.Namespace,
-    errs: list[float],
-) -> int:
+def _stream(drv: Driver, est: LiveEstimator, truth: HallsimTruth | None, plot: Any,
+            args: argparse.Namespace, errs: list[float]) -> int:  # fmt: skip
     """Estimate and show the port's frames until it closes or time is up; the frame count."""
     from hallnb.rig.board.reader import Frame
 
@@ -302,16 +296,8 @@ def _estimate(
     return q, tip, true
 
 
-def _show(
-    ev: Frame,
-    n: int,
-    q: np.ndarray,
-    tip: np.ndarray,
-    true: np.ndarray | None,
-    errs: list[float],
-    plot: Any,
-    every: int,
-) -> None:
+def _show(ev: Frame, n: int, q: np.ndarray, tip: np.ndarray, true: np.ndarray | None,
+          errs: list[float], plot: Any, every: int) -> None:  # fmt: skip
     """Plot the ``n``-th frame (drawn every ``every``-th), or print every ``every``-th."""
     if plot is not None:
         plot.add(ev.t_board_s, tip, q, true)

@@ -210,17 +210,10 @@ def _kernel_environment(out_dir: Path) -> dict[str, str]:
     return env
 
 
-def run_notebook(
-    notebook: Notebook,
-    executed: str | Path,
-    parameters: Mapping[str, Any],
-    out_dir: str | Path,
-    *,
-    seed: int = 0,
-    progress_bar: bool = True,
-    cell_timeout: float | None = None,
-    kernel_name: str | None = None,
-) -> NotebookRun:
+def run_notebook(notebook: Notebook, executed: str | Path, parameters: Mapping[str, Any],
+                 out_dir: str | Path, *, seed: int = 0, progress_bar: bool = True,
+                 cell_timeout: float | None = None,
+                 kernel_name: str | None = None) -> NotebookRun:  # fmt: skip
     """Execute one notebook with papermill and say how it went; never raises for a cell error.
 
     Parameters

@@ -35,16 +35,9 @@ class _Plan:
         return len(self.seeds) > 1
 
 
-def _plan_run(
-    notebooks_dir: str | Path | None,
-    out: str | Path | None,
-    quick: bool,
-    seeds: Sequence[int] | None,
-    data_dir: str | Path | None,
-    only: Sequence[str] | None,
-    params: Mapping[str, Any] | None,
-    log: Log,
-) -> _Plan:
+def _plan_run(notebooks_dir: str | Path | None, out: str | Path | None, quick: bool,
+              seeds: Sequence[int] | None, data_dir: str | Path | None, only: Sequence[str] | None,
+              params: Mapping[str, Any] | None, log: Log) -> _Plan:  # fmt: skip
     """Find the notebooks and the run's folders; check the seeds, the takes, the parameters."""
     nb_dir = Path(notebooks_dir) if notebooks_dir is not None else default_notebooks_dir()
     nb_dir = nb_dir.resolve()

@@ -80,24 +80,13 @@ def package_versions(names: Sequence[str] = VERSIONED_PACKAGES) -> dict[str, str
     return out
 
 
-def reproduce(
-    notebooks_dir: str | Path | None = None,
-    *,
-    out: str | Path | None = None,
-    quick: bool = False,
-    seeds: Sequence[int] | None = None,
-    data_dir: str | Path | None = None,
-    only: Sequence[str] | None = None,
-    params: Mapping[str, Any] | None = None,
-    jobs: int | None = None,
-    executor: Executor | Any | None = None,
-    cell_timeout: float | None = None,
-    kernel_name: str | None = None,
-    progress_bar: bool = True,
-    write_report: bool = True,
-    command: str | None = None,
-    log: Log = _print,
-) -> ReproduceResult:
+def reproduce(notebooks_dir: str | Path | None = None, *, out: str | Path | None = None,
+              quick: bool = False, seeds: Sequence[int] | None = None,
+              data_dir: str | Path | None = None, only: Sequence[str] | None = None,
+              params: Mapping[str, Any] | None = None, jobs: int | None = None,
+              executor: Executor | Any | None = None, cell_timeout: float | None = None,
+              kernel_name: str | None = None, progress_bar: bool = True, write_report: bool = True,
+              command: str | None = None, log: Log = _print) -> ReproduceResult:  # fmt: skip
     """Run the notebooks in order, write ``run.json``, the seeds summary and the report.
 
     Parameters
@@ -172,14 +161,9 @@ def reproduce(
     return result
 
 
-def _run_plan(
-    plan: _Plan,
-    jobs: int | None,
-    executor: Executor | Any | None,
-    progress_bar: bool,
-    common: dict[str, Any],
-    log: Log,
-) -> tuple[list[NotebookRun], dict[int, Path], bool]:
+def _run_plan(plan: _Plan, jobs: int | None, executor: Executor | Any | None, progress_bar: bool,
+              common: dict[str, Any],
+              log: Log) -> tuple[list[NotebookRun], dict[int, Path], bool]:  # fmt: skip
     """Run the once-only notebooks, then the per-seed ones: (runs, results folders, Ctrl-C)."""
     runs: list[NotebookRun] = []
     results_dirs: dict[int, Path] = {}
@@ -216,15 +200,9 @@ def _run_plan(
     return runs, results_dirs, interrupted
 
 
-def _manifest(
-    plan: _Plan,
-    quick: bool,
-    command: str | None,
-    results_dirs: dict[int, Path],
-    runs: list[NotebookRun],
-    interrupted: bool,
-    wall_s: float,
-) -> dict[str, Any]:
+def _manifest(plan: _Plan, quick: bool, command: str | None, results_dirs: dict[int, Path],
+              runs: list[NotebookRun], interrupted: bool,
+              wall_s: float) -> dict[str, Any]:  # fmt: skip
     """What ``run.json`` holds: the run's options, folders, notebooks, runs, versions."""
     versions = package_versions()
     offered = plan.offered
