@@ -65,17 +65,13 @@ def clock_error(clock: ClockMap, truth: Truth) -> dict[str, Any]:
     true = sample_time_clock_map(truth)
     tb = np.asarray(truth["sensor_t_us"], dtype=float) * 1e-6
     err = clock.to_mocap(tb) - true.to_mocap(tb)
-    return {
-        "first_line_motive_s": float(clock.to_mocap(tb[0])),
-        "first_line_motive_true_s": float(true.to_mocap(tb[0])),
-        "drift_ppm": 1e6 * clock.drift,
-        "drift_true_ppm": 1e6 * true.drift,
-        "drift_source": clock.drift_source,
+    return {"first_line_motive_s": float(clock.to_mocap(tb[0])),
+        "first_line_motive_true_s": float(true.to_mocap(tb[0])), "drift_ppm": 1e6 * clock.drift,
+        "drift_true_ppm": 1e6 * true.drift, "drift_source": clock.drift_source,
         "error_max_ms": 1e3 * float(np.max(np.abs(err))),
         "error_mean_ms": 1e3 * float(np.mean(np.abs(err))),
         "error_rms_ms": 1e3 * float(np.sqrt(np.mean(err**2))),
-        "window_lag_rms_ms": 1e3 * clock.residual_s,
-    }
+        "window_lag_rms_ms": 1e3 * clock.residual_s}  # fmt: skip
 
 
 def _marker_sigma(truth: Truth) -> float:
@@ -115,17 +111,12 @@ def truth_comparison(
     for i in range(q.shape[1]):
         for a, ax in enumerate(STRAIN_AXES):
             ep, eu = qs[:, i, a] - pcas[:, i, a], qs[:, i, a] - u[:, i, a]
-            row = {
-                "segment": i + 1,
-                "axis": ax,
-                "samples": int(have.sum()),
+            row = {"segment": i + 1, "axis": ax, "samples": int(have.sum()),
                 "rms_vs_pcas": float(np.sqrt(np.mean(ep**2))),
                 "mean_abs_vs_pcas": float(np.mean(np.abs(ep))),
-                "max_abs_vs_pcas": float(np.max(np.abs(ep))),
-                "bias_vs_pcas": float(np.mean(ep)),
+                "max_abs_vs_pcas": float(np.max(np.abs(ep))), "bias_vs_pcas": float(np.mean(ep)),
                 "rms_vs_mean_strain": float(np.sqrt(np.mean(eu**2))),
-                "mean_abs_vs_mean_strain": float(np.mean(np.abs(eu))),
-            }
+                "mean_abs_vs_mean_strain": float(np.mean(np.abs(eu)))}  # fmt: skip
             if fit is not None:
                 row["fit_rms_vs_pcas_mocap"] = float(fit_rms[i, a])
                 row["crb_median"] = float(crb[i, a])
@@ -392,11 +383,8 @@ def truth_results(clock: pd.DataFrame, comparison: pd.DataFrame) -> dict[str, An
         comparison.groupby(["rig", "take"], sort=False) if len(comparison) else ()
     ):
         item = out.setdefault(rig, {}).setdefault(take, {})
-        item["gt_error_rms_vs_pcas"] = {
-            "ours": c["rms_vs_pcas"].tolist(),
-            "unit": "rad/m",
-            "labels": [f"s{s} {ax}" for s, ax in zip(c["segment"], c["axis"])],
-        }
+        item["gt_error_rms_vs_pcas"] = {"ours": c["rms_vs_pcas"].tolist(), "unit": "rad/m",
+            "labels": [f"s{s} {ax}" for s, ax in zip(c["segment"], c["axis"])]}  # fmt: skip
         if "crb_median" in c and c["crb_median"].notna().any():
             item["crb_median"] = {"ours": c["crb_median"].tolist(), "unit": "rad/m"}
     return {"vs_truth": out} if out else {}

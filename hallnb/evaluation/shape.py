@@ -142,15 +142,8 @@ def table3_truth(shapes: dict[tuple[str, str], TakeShape]) -> dict[str, dict[str
         tracked[k] = dataclasses.replace(
             ev, shape=shape, true_markers=np.where(ok, ev.true_markers, np.nan))  # fmt: skip
     vs, fl, tr = (takes_table_iii(d, "truth") for d in (marker, floor, tracked))
-    return {
-        rig: {
-            "vs_truth": vs[rig]["mean"],
-            "true_strains": fl[rig]["mean"],
-            "tracking": tr[rig]["mean"],
-            "errors": vs[rig]["errors"],
-        }
-        for rig in vs
-    }
+    return {rig: {"vs_truth": vs[rig]["mean"], "true_strains": fl[rig]["mean"],
+            "tracking": tr[rig]["mean"], "errors": vs[rig]["errors"]} for rig in vs}  # fmt: skip
 
 
 def truth_results(

@@ -157,8 +157,7 @@ SUMMARY_ROWS = (
     ("paper's number: new experiment, vs mocap", "{headline}", "mocap-trained", "mocap"),
     ("same, vs simulator truth (the reference)", "{headline}", "mocap-trained", "truth"),
     ("truth-trained network vs truth (its own cost)", "{headline}", "truth-trained", "truth"),
-    ("test split, mocap-trained, vs mocap", "test split", "mocap-trained", "mocap"),
-)
+    ("test split, mocap-trained, vs mocap", "test split", "mocap-trained", "mocap"))  # fmt: skip
 
 
 def summary_table(
@@ -224,11 +223,8 @@ def rate_truth_table(rigs: list[Rig], scored: dict, truth: TruthScores) -> pd.Da
         s, q = scored.get((rig.name, "rate")), truth.q_truth.get((rig.name, "rate"))
         if s is None or q is None:
             continue
-        comparisons = {
-            "network vs tracking": (s.q_hat, s.q),
-            "network vs truth": (s.q_hat, q),
-            "tracking vs truth": (s.q, q),
-        }
+        comparisons = {"network vs tracking": (s.q_hat, s.q), "network vs truth": (s.q_hat, q),
+            "tracking vs truth": (s.q, q)}  # fmt: skip
         if truth.nets.get(rig.name) is not None:
             comparisons["truth-trained vs truth"] = (truth.nets[rig.name].predict(s.B), q)
         df = rate_check(s.t, q, comparisons)
@@ -259,20 +255,14 @@ def truth_results(truth: TruthScores, rate: pd.DataFrame) -> dict[str, Any]:
         for (rig, data, net, ref, seg), g in truth.errors.groupby(keys, sort=False):
             tag = f"{net.split()[0]}_vs_{ref.replace(' (unflagged labels)', '_unflagged')}"
             tag += "" if seg == "all" else f".segment_{seg}"
-            out.setdefault(rig, {}).setdefault(data, {})[tag] = {
-                "mean": g.mean_abs.tolist(),
-                "max": g.max_abs.tolist(),
-                "unit": "rad/m",
-            }
+            out.setdefault(rig, {}).setdefault(data, {})[tag] = {"mean": g.mean_abs.tolist(),
+                "max": g.max_abs.tolist(), "unit": "rad/m"}  # fmt: skip
     res: dict[str, Any] = {"vs_truth": out} if out else {}
     for name, g in rate.groupby("compared") if len(rate) else ():
         g = g.sort_values("period_s", ascending=False)
         res.setdefault("strain_rate", {})[name.replace(" ", "_")] = {
-            "period_s": g.period_s.round(3).tolist(),
-            "mean_abs": g.mean_abs.tolist(),
-            "peak_ratio": g.peak_ratio.tolist(),
-            "unit": "rad/m",
-        }
+            "period_s": g.period_s.round(3).tolist(), "mean_abs": g.mean_abs.tolist(),
+            "peak_ratio": g.peak_ratio.tolist(), "unit": "rad/m"}  # fmt: skip
     return res
 
 
@@ -360,10 +350,8 @@ def earth_chain_truth(
             df.insert(0, "rig", rig)
             parts.append(df)
             item = res.setdefault(rig, {}).setdefault(data, {})
-            item[name] = {
-                f"segment_{seg}": g.mean_abs.tolist()
-                for seg, g in df[df.segment != "all"].groupby("segment")
-            }
+            item[name] = {f"segment_{seg}": g.mean_abs.tolist()
+                for seg, g in df[df.segment != "all"].groupby("segment")}  # fmt: skip
             if data == "test split":
                 sh = regression_shares(q_hat - q, q)
                 sh.insert(0, "networks", name)
@@ -371,12 +359,9 @@ def earth_chain_truth(
                 shares.append(sh)
                 res[rig].setdefault("regression_R2", {})[name] = {
                     f"{r.segment}.{r.axis}": {"own": r.own, "below": r.below}
-                    for r in sh.itertuples()
-                }
+                    for r in sh.itertuples()}  # fmt: skip
     if not parts:
         return pd.DataFrame(), pd.DataFrame(), {}
-    return (
-        pd.concat(parts, ignore_index=True),
+    return (pd.concat(parts, ignore_index=True),
         pd.concat(shares, ignore_index=True) if shares else pd.DataFrame(),
-        {"earth_chain_vs_truth": res},
-    )
+        {"earth_chain_vs_truth": res})  # fmt: skip

@@ -127,12 +127,9 @@ def smoothing_errors(
     oracle = fit_strains(markers_in_rod_frame(gb, pw, None), man.rod, man.markers,
                          bound=man.strain_bound)  # fmt: skip
     ok_lab = (sm.status == LABEL_OK) | (sm.status == LABEL_BRIDGED)
-    methods = {
-        "per-frame": (res.fit.q, None),
-        "smoothed": (sm.q, sm.sd),
+    methods = {"per-frame": (res.fit.q, None), "smoothed": (sm.q, sm.sd),
         "smoothed, unflagged": (np.where(ok_lab[:, None, None], sm.q, np.nan), sm.sd),
-        "noiseless per-frame": (oracle.q, None),
-    }
+        "noiseless per-frame": (oracle.q, None)}  # fmt: skip
     n = len(mp)
     summary, detail = [], []
     for name, (q, sd) in methods.items():
@@ -148,14 +145,10 @@ def smoothing_errors(
         for i in range(mp.shape[1]):
             for a, ax in enumerate(STRAIN_AXES):
                 ea = eh[:, i, a]
-                row = {
-                    "method": name,
-                    "segment": i + 1,
-                    "axis": ax,
+                row = {"method": name, "segment": i + 1, "axis": ax,
                     "rms": float(np.sqrt(np.mean(ea**2))) if ea.size else np.nan,
                     "max_abs": float(ea.max()) if ea.size else np.nan,
-                    "over": float(np.mean(ea > threshold)) if ea.size else np.nan,
-                }
+                    "over": float(np.mean(ea > threshold)) if ea.size else np.nan}  # fmt: skip
                 if sd is not None:
                     s = sd[have][:, i, a]
                     row["coverage"] = float(np.mean(ea <= s)) if ea.size else np.nan

@@ -39,11 +39,9 @@ def require_distributed(what: str = "--scheduler") -> Any:
     try:
         import distributed
     except ImportError as exc:
-        raise InputError(
-            f"{what}: expected dask.distributed to be installed, it is not ({exc}); "
+        raise InputError(f"{what}: expected dask.distributed to be installed, it is not ({exc}); "
             'install the cluster extra: pip install -e ".[cluster]" '
-            '(or pip install "dask[distributed]")'
-        ) from exc
+            '(or pip install "dask[distributed]")') from exc  # fmt: skip
     return distributed
 
 
@@ -96,16 +94,12 @@ def connect(scheduler: str, *, workers: int | None = None, timeout: float = CONN
             yield client
         return
     if workers is not None:
-        raise InputError(
-            f"{what} {scheduler}: the number of workers is the cluster's; "
-            "--jobs/--workers only size a --scheduler local cluster"
-        )
+        raise InputError(f"{what} {scheduler}: the number of workers is the cluster's; "
+            "--jobs/--workers only size a --scheduler local cluster")  # fmt: skip
     try:
         client = distributed.Client(scheduler, timeout=timeout)
     except (OSError, ValueError, TypeError) as exc:
-        raise InputError(
-            f"{what} {scheduler}: expected a running dask scheduler at that address "
-            f"(tcp://host:port), got {type(exc).__name__}: {exc}"
-        ) from exc
+        raise InputError(f"{what} {scheduler}: expected a running dask scheduler at that address "
+            f"(tcp://host:port), got {type(exc).__name__}: {exc}") from exc  # fmt: skip
     with client:
         yield client

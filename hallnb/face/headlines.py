@@ -18,16 +18,12 @@ from hallnb.paper import TIP_ERROR as TIP
 from hallnb.shape.reconstruct import TABLE3_KEYS
 
 #: The paper's pipeline stages by notebook number (the report says which are missing).
-STAGES: dict[str, str] = {
-    "01": "layout design (Table II)",
-    "02": "acquisition",
-    "03": "ground truth",
-    "04": "strain network (strain errors)",
+STAGES: dict[str, str] = {"01": "layout design (Table II)", "02": "acquisition",
+    "03": "ground truth", "04": "strain network (strain errors)",
     "05": "shape reconstruction (tip errors, Table III)",
     "06": "calibrated inversion (beyond the paper)",
     "07": "a board live (the rig check, the rod as frames arrive)",
-    "08": "simulator studies (marker layouts, smoothing)",
-}
+    "08": "simulator studies (marker layouts, smoothing)"}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -64,14 +60,12 @@ _TABLE3_NOTE = (
     "rig's manipulator.json (the simulated rig: 80, 140, 180, 210 and 240 mm), so our m1-m2 "
     "are nearer the clamped base and much smaller. Our cells are the mean Euclidean error "
     "per marker (docs/reconstruct.md; RMSE and max are in tables/05_table3_*); the paper's "
-    "header says MSE, but its values read as millimetres of distance."
-)
+    "header says MSE, but its values read as millimetres of distance.")  # fmt: skip
 _PER_SEGMENT_NOTE = (
     "Per segment: the paper pools the three segments' errors. A sensor on segment 2 or 3 is "
     "turned by the segments below it and sees the Earth's field turn with them; the pipeline's "
     "networks remove that (hallnb.learn.earth), the paper's do not (docs/strainnet.md, "
-    "'The Earth's field along the chain')."
-)
+    "'The Earth's field along the chain').")  # fmt: skip
 #: Table III's rows (hallnb.paper.TABLE3 order): the headline's wording.
 _TABLE3_WHAT = (
     "C & S bending (y)", "C & S bending (y & z)", "C bending (y & z) + torsion",

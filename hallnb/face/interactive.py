@@ -47,10 +47,8 @@ def _spec(name: str, spec: Any) -> tuple[Any, Any]:
         if len(spec) not in (2, 3, 4) or not all(
             isinstance(v, (int, float)) and not isinstance(v, bool) for v in spec
         ):
-            raise InputError(
-                f"range {name}={spec!r}: expected (min, max), (min, max, step) or "
-                "(min, max, step, default) numbers"
-            )
+            raise InputError(f"range {name}={spec!r}: expected (min, max), (min, max, step) or "
+                "(min, max, step, default) numbers")  # fmt: skip
         lo, hi = spec[0], spec[1]
         if not lo < hi:
             raise InputError(f"range {name}={spec!r}: expected min < max")
@@ -293,16 +291,10 @@ def _frame_message(state: Any, since: int) -> dict[str, Any]:
     rows = np.concatenate(
         [state.history_t[:, None], state.history_q.reshape(len(state.history_t), -1)], axis=1
     )
-    return {
-        "backbone": np.round(state.backbone, 5).tolist(),
-        "rows": np.round(rows, 3).tolist(),
-        "start": int(state.start),
-        "n_frames": int(state.n_frames),
-        "seq": int(state.seq),
-        "t_board": float(state.t_board_s),
-        "t_arrival_ms": float(state.t_arrival * 1e3),
-        "dropped": int(state.dropped_lines),
-    }
+    return {"backbone": np.round(state.backbone, 5).tolist(), "rows": np.round(rows, 3).tolist(),
+        "start": int(state.start), "n_frames": int(state.n_frames), "seq": int(state.seq),
+        "t_board": float(state.t_board_s), "t_arrival_ms": float(state.t_arrival * 1e3),
+        "dropped": int(state.dropped_lines)}  # fmt: skip
 
 
 class LiveRod:
@@ -365,8 +357,7 @@ class LiveRod:
             self._pump.join(5)
         s = self.stream.snapshot(10**12)
         self.status.value = f"stopped after {s.n_frames} frames" + (
-            f" ({s.error})" if s.error else ""
-        )
+            f" ({s.error})" if s.error else "")  # fmt: skip
 
     def _send(self) -> None:
         import time

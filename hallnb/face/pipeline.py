@@ -213,11 +213,8 @@ def rig_tables(rig: Rig, out_dir: str | Path | None = None) -> dict[str, pd.Data
     if not all(current(t) for t in rig.takes):
         print(f"{rig.name}: no current ground truth under {o.processed}; making it")
         process_rig(rig, out_dir)
-    return {
-        t.name: pd.read_parquet(o.processed / f"{t.name}.parquet")
-        for t in rig.takes
-        if not o.failed(t.name).is_file()
-    }
+    return {t.name: pd.read_parquet(o.processed / f"{t.name}.parquet") for t in rig.takes
+        if not o.failed(t.name).is_file()}  # fmt: skip
 
 
 def ground_truth(rigs: list[Rig], out_dir: str | Path | None = None) -> dict[str, dict]:
@@ -373,8 +370,7 @@ def train_rig(rig: Rig, tables: dict[str, pd.DataFrame], out_dir: str | Path | N
     if not parts or sum(len(p.B) for p in parts) < 20:
         raise InputError(
             f"{rig.path / 'train'}: expected at least 20 sensor samples with ground truth "
-            f"in the training takes, got {sum(len(p.B) for p in parts)}"
-        )
+            f"in the training takes, got {sum(len(p.B) for p in parts)}")  # fmt: skip
     t = np.concatenate([p.t for p in parts])
     B = np.concatenate([p.B for p in parts])
     q = np.concatenate([p.q for p in parts])

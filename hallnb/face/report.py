@@ -154,10 +154,8 @@ def _fmt_stats(s: Mapping[str, Any]) -> str:
 
 def seeds_summary_markdown(summary: Mapping[str, Any]) -> str:
     """The seeds summary as a Markdown table."""
-    rows = [
-        "| stage:key | mean ± std (n) | min | max | paper | unit |",
-        "|---|---|---|---|---|---|",
-    ]
+    rows = ["| stage:key | mean ± std (n) | min | max | paper | unit |",
+        "|---|---|---|---|---|---|"]  # fmt: skip
     for key, s in summary.items():
         name = f"{key} ({s['label']})" if s.get("label") else key
         rows.append(f"| {name} | {_fmt_stats(s)} | {_fmt(s['min'])} | {_fmt(s['max'])} | "
@@ -357,11 +355,8 @@ def _report_header(manifest: Mapping[str, Any]) -> list[str]:
     """The report's title and the run's facts (when, command, sizes, seeds, data, time)."""
     seeds = list(manifest.get("seeds", [0]))
     md: list[str] = ["# hallnb results report", ""]
-    sizes = (
-        "quick (each notebook's small sizes)"
-        if manifest.get("quick")
-        else "full (the paper's sizes)"
-    )
+    sizes = ("quick (each notebook's small sizes)" if manifest.get("quick")
+        else "full (the paper's sizes)")  # fmt: skip
     data = manifest.get("data_dir") or "the paper's two rigs, simulated into a data folder"
     kinds = [
         f"{r['name']}: {r['segments']} segment(s), "
@@ -370,17 +365,12 @@ def _report_header(manifest: Mapping[str, Any]) -> list[str]:
     ]
     if kinds:
         data += f" ({'; '.join(kinds)})"
-    md += [
-        f"- finished: {manifest.get('finished', '?')}",
-        f"- command: `{manifest.get('command') or 'hallnb reproduce'}`",
-        f"- sizes: {sizes}",
+    md += [f"- finished: {manifest.get('finished', '?')}",
+        f"- command: `{manifest.get('command') or 'hallnb reproduce'}`", f"- sizes: {sizes}",
         f"- seeds: {', '.join(map(str, seeds))}"
         + (" (mean ± sample standard deviation over seeds)" if len(seeds) > 1 else ""),
-        f"- data: {data}",
-        f"- extra parameters: {manifest.get('params') or 'none'}",
-        f"- total wall time: {manifest.get('wall_s', 0):.1f} s",
-        "",
-    ]
+        f"- data: {data}", f"- extra parameters: {manifest.get('params') or 'none'}",
+        f"- total wall time: {manifest.get('wall_s', 0):.1f} s", ""]  # fmt: skip
     return md
 
 
@@ -391,19 +381,13 @@ def _headlines_section(
 ) -> tuple[list[str], list[str], set[str]]:
     """The table of :data:`HEADLINES` beside ours with its notes; also the missing
     headlines (one line each) and every key the table shows."""
-    source = (
-        f"the takes in {manifest['data_dir']}"
-        if manifest.get("data_dir")
-        else "the paper's two rigs, simulated"
-    )
+    source = (f"the takes in {manifest['data_dir']}" if manifest.get("data_dir")
+        else "the paper's two rigs, simulated")  # fmt: skip
     rigs = manifest.get("rigs")
     kinds = None if rigs is None else {r["segments"] for r in rigs}
     md = ["## Headline numbers: the paper beside ours", ""]
-    md += [
-        "*from* names the notebook that recorded a number and *source* the takes it was "
-        f"computed on, simulated or recorded (this run's data: {source}).",
-        "",
-    ]
+    md += ["*from* names the notebook that recorded a number and *source* the takes it was "
+        f"computed on, simulated or recorded (this run's data: {source}).", ""]  # fmt: skip
     for n, what in ((1, "one-segment"), (3, "three-segment")):
         if kinds is not None and n not in kinds:
             md += [f"No {what} rig in this run's data: its rows of the paper are left out.", ""]
@@ -485,12 +469,9 @@ def _others_section(summary: Mapping[str, Any], results: Mapping[str, Mapping[st
                     catalogued: set[str]) -> list[str]:  # fmt: skip
     """Every recorded number that is not a headline, folded per notebook."""
     md = ["## Everything else the notebooks recorded", ""]
-    md += [
-        "Every other number, per notebook, folded (click to open). Keys are the notebooks' "
+    md += ["Every other number, per notebook, folded (click to open). Keys are the notebooks' "
         "own names (`a.b[i]`: element i of the list b in a); the unit column says what each "
-        "one measures.",
-        "",
-    ]
+        "one measures.", ""]  # fmt: skip
     others: dict[str, list[str]] = {}
     for name, s in summary.items():
         stage, _, key = name.partition(":")
@@ -528,9 +509,8 @@ def _notebooks_section(manifest: Mapping[str, Any], run_dir: Path) -> list[str]:
         md.append(f"| {r['notebook']} | {r['seed']} | {status} | {r['wall_s']:.1f} s | {link} | "
                   f"{params} |")  # fmt: skip
     stems = [nb["stem"] for nb in manifest.get("notebooks", [])]
-    absent = [
-        f"{n} {w}" for n, w in STAGES.items() if not any(s.startswith(n + "_") for s in stems)
-    ]
+    absent = [f"{n} {w}" for n, w in STAGES.items() if not any(s.startswith(n + "_") for s in stems)
+    ]  # fmt: skip
     md.append("")
     if absent:
         md += ["Stages without a notebook in this run: " + "; ".join(absent) + ".", ""]
@@ -617,9 +597,7 @@ def markdown_to_html(text: str, title: str = "report") -> str:
     import markdown
 
     body = markdown.markdown(text, extensions=["tables", "md_in_html"])
-    return (
-        f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>{html.escape(title)}"
+    return (f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>{html.escape(title)}"
         "</title><style>body{font-family:sans-serif;max-width:70em;margin:auto}"
         "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}"
-        f"</style></head><body>\n{body}\n</body></html>\n"
-    )
+        f"</style></head><body>\n{body}\n</body></html>\n")  # fmt: skip

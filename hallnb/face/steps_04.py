@@ -192,12 +192,8 @@ def headline(rig: Rig, errors: pd.DataFrame) -> tuple[str, pd.DataFrame]:
         Index ``axis``; :func:`hallnb.learn.metrics.error_rows`' columns (rad/m).
     """
     data = headline_take(rig, set(errors.loc[errors.rig == rig.name, "data"]))
-    sel = errors[
-        (errors.rig == rig.name)
-        & (errors.data == data)
-        & (errors.reference == "mocap")
-        & (errors.segment == "all")
-    ]
+    sel = errors[(errors.rig == rig.name) & (errors.data == data) & (errors.reference == "mocap")
+        & (errors.segment == "all")]  # fmt: skip
     return data, sel.set_index("axis")
 
 
@@ -215,15 +211,9 @@ def error_numbers(rows: pd.DataFrame) -> dict[str, Any]:
         ``max``, ``mean``, ``median``, ``p95``, ``p99``, ``rmse`` (lists of 3, rad/m),
         ``unit``, and ``label_flagged`` where the flags are known.
     """
-    out = {
-        "max": rows.max_abs.tolist(),
-        "mean": rows.mean_abs.tolist(),
-        "median": rows.median_abs.tolist(),
-        "p95": rows.p95_abs.tolist(),
-        "p99": rows.p99_abs.tolist(),
-        "rmse": rows.rmse.tolist(),
-        "unit": "rad/m",
-    }
+    out = {"max": rows.max_abs.tolist(), "mean": rows.mean_abs.tolist(),
+        "median": rows.median_abs.tolist(), "p95": rows.p95_abs.tolist(),
+        "p99": rows.p99_abs.tolist(), "rmse": rows.rmse.tolist(), "unit": "rad/m"}  # fmt: skip
     flagged = float(rows.label_flagged.iloc[0])
     if np.isfinite(flagged):
         out["label_flagged"] = flagged
@@ -381,10 +371,8 @@ def earth_chain(
                 df.insert(0, "data", data)
                 df.insert(0, "rig", rig.name)
                 parts.append(df)
-                entry.setdefault(data, {})[name] = {
-                    f"segment_{seg}": g.mean_abs.tolist()
-                    for seg, g in df[df.segment != "all"].groupby("segment")
-                }
+                entry.setdefault(data, {})[name] = {f"segment_{seg}": g.mean_abs.tolist()
+                    for seg, g in df[df.segment != "all"].groupby("segment")}  # fmt: skip
         res[rig.name] = entry
     errors = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
     out: dict[str, Any] = {"earth_chain": res} if res else {}

@@ -86,8 +86,7 @@ def reconstruct_take(take: Take, rig: Rig, model: Any, clock: Any, n_points: int
     if q_pred.shape != (len(t), man.n_segments, 3):
         raise InputError(
             f"model: expected strains of shape {(len(t), man.n_segments, 3)} for {rig.name}, "
-            f"got {q_pred.shape}"
-        )
+            f"got {q_pred.shape}")  # fmt: skip
     tq = tq_all[ok]
     tracked_markers = tracked_tip = None
     if man.markers is not None:
@@ -168,13 +167,8 @@ def tip_table(shapes: dict[tuple[str, str], TakeShape]) -> pd.DataFrame:
     """
     from hallnb.shape.reconstruct import tip_error_summary
 
-    rows = {
-        key: tip_error_summary(ev.shape.tip, ev.tracked_tip, ev.manipulator.rod.total_length)[
-            "ours"
-        ]
-        for key, ev in shapes.items()
-        if ev.tracked_tip is not None
-    }
+    rows = {key: tip_error_summary(ev.shape.tip, ev.tracked_tip, ev.manipulator.rod.total_length)[
+            "ours"] for key, ev in shapes.items() if ev.tracked_tip is not None}  # fmt: skip
     return pd.DataFrame(rows).T.rename_axis(["rig", "take"]) if rows else pd.DataFrame()
 
 
@@ -212,11 +206,8 @@ def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str
             res["rigs"][rig.name] = rows.to_dict("index")
             if n == 1 and "one_segment" not in res:
                 take = "twist-circle" if "twist-circle" in rows.index else None
-                mean = (
-                    rows.loc[take, "mean"]
-                    if take
-                    else np.average(rows["mean"], weights=rows["frames"])
-                )
+                mean = (rows.loc[take, "mean"] if take
+                    else np.average(rows["mean"], weights=rows["frames"]))  # fmt: skip
                 mx = rows.loc[take, "max"] if take else rows["max"].max()
                 src = rig.source(
                     tuple(t for t in rig.test if take in (None, t.name) and t.name in rows.index)
@@ -245,22 +236,13 @@ def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str
         paper_rows = [lab for lab in paper.TABLE3 if lab in ours.index]
         used = [t for t in rig.test if MODE_LABELS.get(t.name, t.name) in ours.index]
         by_row = {MODE_LABELS.get(t.name, t.name): t for t in used}
-        res["table3"] = {
-            TABLE3_KEYS[lab]: leaf(
-                ours.loc[lab].tolist()[:5],
-                list(paper.TABLE3[lab]),
-                "mm",
-                rig.source((by_row[lab],)),
-            )
-            for lab in paper_rows
-        }
+        res["table3"] = {TABLE3_KEYS[lab]: leaf(ours.loc[lab].tolist()[:5], list(paper.TABLE3[lab]),
+                "mm", rig.source((by_row[lab],))) for lab in paper_rows}  # fmt: skip
         src = rig.source(tuple(by_row[lab] for lab in paper_rows) or tuple(used))
         res["not_recorded"] = {
             f"table3.{key}": f"{rig.name} has no test take of this mode (name one "
             f"{' or '.join(n for n, lab2 in MODE_LABELS.items() if lab2 == lab)})"
-            for lab, key in TABLE3_KEYS.items()
-            if lab not in paper_rows
-        }
+            for lab, key in TABLE3_KEYS.items() if lab not in paper_rows}  # fmt: skip
         cells = ours.loc[paper_rows] if paper_rows else ours
         top = float(np.nanmax(cells.to_numpy()))
         res["three_segments"] = {

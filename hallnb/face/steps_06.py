@@ -28,11 +28,9 @@ from hallnb.learn import calibration as cal
 from hallnb.learn.calibration import ALL_TAKES, DEFAULT_FRACTIONS
 
 #: What a rig without ``magnet_layout`` is told.
-NO_LAYOUT = (
-    "{rig}: skipped: its manipulator.json gives no magnet_layout, the designed magnet of "
+NO_LAYOUT = ("{rig}: skipped: its manipulator.json gives no magnet_layout, the designed magnet of "
     "each sensor that the calibration starts from; add one object per sensor (d_m, h_m, "
-    "theta_deg, azimuth_deg; docs/data.md, manipulator.json)"
-)
+    "theta_deg, azimuth_deg; docs/data.md, manipulator.json)")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -334,8 +332,7 @@ def _labels(data: Mapping[str, RigData], curves: Mapping[str, Any]) -> dict[str,
     """Rig -> ``{"mocap": take -> labels}`` on each curve's test frames."""
     return {
         name: {"mocap": {k: a.q[:: c.options["test_stride"]] for k, a in data[name].tests.items()}}
-        for name, c in curves.items()
-    }
+        for name, c in curves.items()}  # fmt: skip
 
 
 def curve_table(

@@ -106,8 +106,7 @@ def live_model(port: str, model_file: str | Path | None = None, *, seed: int = 0
     if o is None:
         raise InputError(
             f"model_file: needed for {port} (the strain networks of this rig, from notebook "
-            "04 on its takes, docs/strainnet.md)"
-        )
+            "04 on its takes, docs/strainnet.md)")  # fmt: skip
     import dataclasses
 
     from hallnb.data.folder import find_rigs
@@ -127,10 +126,8 @@ def live_model(port: str, model_file: str | Path | None = None, *, seed: int = 0
     rig = next(r for r in find_rigs(folder) if r.name == RIG_NAMES[seg])
     rig = dataclasses.replace(rig, test=())
     model = pipeline.load_model(rig, root, seed=seed, quick=quick)
-    note = (
-        f"no networks of notebook 04 found: trained here at the {'quick' if quick else 'full'}"
-        f" size on the simulated rig's training take ({path})"
-    )
+    note = (f"no networks of notebook 04 found: trained here at the {'quick' if quick else 'full'}"
+        f" size on the simulated rig's training take ({path})")  # fmt: skip
     return LiveModel(model, path, note)
 
 

@@ -78,8 +78,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(
             f"--out {out}: {LOG_NAME} already holds a recording ({log.stat().st_size} bytes); "
             "pass --append to add this one after it (read back as a board reset), or choose "
-            "another folder"
-        )
+            "another folder")  # fmt: skip
     try:
         try:
             with interrupt_on_signals():

@@ -52,8 +52,7 @@ def checkout_notebooks(package_dir: str | Path | None = None) -> Path:
         raise InputError(
             f"no notebooks/ folder in {root}: expected the package in a checkout of the "
             "repository (installed with `pip install -e .`, the notebooks are not part of "
-            "a wheel), or pass --notebook-dir"
-        )
+            "a wheel), or pass --notebook-dir")  # fmt: skip
     return notebooks
 
 
@@ -80,15 +79,9 @@ def lab_command(notebook_dir: str | Path, port: int, browser: bool) -> list[str]
     """The command line of the JupyterLab server: localhost only, no port retries (the
     printed URL is the server's); as root (a container) it allows root. The token is not
     on it: :func:`run` passes it in ``JUPYTER_TOKEN``."""
-    cmd = [
-        sys.executable,
-        "-m",
-        "jupyterlab",
-        f"--ServerApp.root_dir={Path(notebook_dir).resolve()}",
-        "--ServerApp.ip=127.0.0.1",
-        f"--ServerApp.port={port}",
-        "--ServerApp.port_retries=0",
-    ]
+    cmd = [sys.executable, "-m", "jupyterlab",
+        f"--ServerApp.root_dir={Path(notebook_dir).resolve()}", "--ServerApp.ip=127.0.0.1",
+        f"--ServerApp.port={port}", "--ServerApp.port_retries=0"]  # fmt: skip
     if not browser:
         cmd.append("--no-browser")
     if hasattr(os, "geteuid") and os.geteuid() == 0:
@@ -111,8 +104,7 @@ def wait_for_server(
         if proc is not None and proc.poll() is not None:
             raise HallnbError(
                 f"JupyterLab exited with status {proc.returncode} before it answered at "
-                f"{url}; its log above says why (a port in use, say)"
-            )
+                f"{url}; its log above says why (a port in use, say)")  # fmt: skip
         try:
             with urllib.request.urlopen(request, timeout=5) as reply:
                 return json.loads(reply.read())

@@ -119,11 +119,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
 
     params = dict(parse_param(t) for t in args.param)
-    cluster = (
-        _cluster(args.scheduler, args.seeds, args.jobs)
-        if args.scheduler is not None
-        else contextlib.nullcontext((None, args.jobs))
-    )
+    cluster = (_cluster(args.scheduler, args.seeds, args.jobs) if args.scheduler is not None
+        else contextlib.nullcontext((None, args.jobs)))  # fmt: skip
     with cluster as (executor, jobs):
         result = _reproduce(args, params, jobs, executor)
     for r in result.failures:

@@ -103,8 +103,7 @@ def check_out(out: str, force: bool) -> Path:
     if there and not force:
         raise InputError(
             f"--out {path}: already holds a take ({', '.join(there)}); pass --force to "
-            "replace it, or choose another folder"
-        )
+            "replace it, or choose another folder")  # fmt: skip
     return path
 
 
@@ -112,10 +111,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     out = check_out(args.out, args.force)
     if args.program not in PROGRAMS[args.segments]:
-        raise InputError(
-            f"--program: expected one of {', '.join(PROGRAMS[args.segments])} for "
-            f"{args.segments} segment(s), got {args.program!r}"
-        )
+        raise InputError(f"--program: expected one of {', '.join(PROGRAMS[args.segments])} for "
+            f"{args.segments} segment(s), got {args.program!r}")  # fmt: skip
     seconds = args.seconds
     if seconds is None:
         seconds = default_seconds(args.program, args.segments)

@@ -75,10 +75,8 @@ class NotebookRun:
 
     def describe_failure(self) -> str:
         where = self.failure.describe() if self.failure else "before its first cell"
-        return (
-            f"{self.notebook} (seed {self.seed}) failed in {where}\n"
-            f"  the executed copy with the traceback: {self.executed}"
-        )
+        return (f"{self.notebook} (seed {self.seed}) failed in {where}\n"
+            f"  the executed copy with the traceback: {self.executed}")  # fmt: skip
 
 
 def _source_cell(nb: Any, exec_index: int) -> int:
@@ -103,11 +101,8 @@ def _failure_from_copy(path: Path, exc: BaseException) -> CellFailure | None:
     started = [
         i for i, c in enumerate(nb.cells) if c.metadata.get("papermill", {}).get("start_time")
     ]
-    with_error = [
-        i
-        for i, c in enumerate(nb.cells)
-        if any(o.get("output_type") == "error" for o in c.get("outputs", []))
-    ]
+    with_error = [i for i, c in enumerate(nb.cells)
+        if any(o.get("output_type") == "error" for o in c.get("outputs", []))]  # fmt: skip
     if not (with_error or started):
         return None
     i = (with_error or started)[-1]
@@ -247,8 +242,7 @@ def run_notebook(notebook: Notebook, executed: str | Path, parameters: Mapping[s
                                   ename=exc.ename, evalue=str(exc.evalue))  # fmt: skip
         except Exception as exc:  # kernel died, cell timeout, kernel not found
             failure = _failure_from_copy(executed, exc) or CellFailure(
-                0, None, "", type(exc).__name__, str(exc).strip()
-            )
+                0, None, "", type(exc).__name__, str(exc).strip())  # fmt: skip
             if cell_timeout and isinstance(exc, TimeoutError):  # nbclient's CellTimeoutError
                 failure = replace(
                     failure, ename="Timeout", evalue=f"the cell ran longer than {cell_timeout:g} s"

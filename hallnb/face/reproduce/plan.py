@@ -104,13 +104,11 @@ def check_out_dir(data_dir: str | Path, out: str | Path) -> Path:
         if any(x == d or d in x.parents for x in (o_abs, o)):
             raise InputError(
                 f"--out {out}: expected a folder outside the data folder {data} (it is never "
-                f"written to), got one inside {d}"
-            )
+                f"written to), got one inside {d}")  # fmt: skip
     if any(x in data.resolve().parents or x in data.absolute().parents for x in (o, o_abs)):
         raise InputError(
             f"--out {out}: expected a folder that does not hold the data folder {data}, "
-            "got one of its parents; pick a results folder of its own"
-        )
+            "got one of its parents; pick a results folder of its own")  # fmt: skip
     return o
 
 
@@ -142,10 +140,8 @@ def _checked_rigs(data: Path) -> list:
     rigs = find_rigs(data)
     problems = check_rigs(rigs)
     if problems:
-        raise InputError(
-            f"--data {data}: {len(problems)} problem(s), nothing was run:\n  "
-            + "\n  ".join(problems)
-        )
+        raise InputError(f"--data {data}: {len(problems)} problem(s), nothing was run:\n  "
+            + "\n  ".join(problems))  # fmt: skip
     return rigs
 
 

@@ -74,11 +74,9 @@ def _run_chain_detached(chain: _Chain, log: Log) -> _Shipped:
     """
     data_dir = chain.offered.get("data_dir")
     if data_dir is not None and not Path(data_dir).is_dir():
-        raise InputError(
-            f"--data {data_dir}: expected the takes at the same path on worker "
+        raise InputError(f"--data {data_dir}: expected the takes at the same path on worker "
             f"{_worker_name()}, it is not a folder there (on a cluster the takes must be on a "
-            "filesystem every worker sees; docs/reproduce.md)"
-        )
+            "filesystem every worker sees; docs/reproduce.md)")  # fmt: skip
     with tempfile.TemporaryDirectory(prefix=f"hallnb-seed-{chain.seed}-") as tmp:
         root = Path(tmp).resolve()
         nb_dir = root / "notebooks"
@@ -91,11 +89,9 @@ def _run_chain_detached(chain: _Chain, log: Log) -> _Shipped:
         local = replace(chain, notebooks=tuple(notebooks), out_dir=root / "results",
                         executed_dir=root / "executed", sources=())  # fmt: skip
         runs = _run_chain(local, log)
-        renames = [
-            (str(local.out_dir), str(chain.out_dir)),
+        renames = [(str(local.out_dir), str(chain.out_dir)),
             (str(local.executed_dir), str(chain.executed_dir)),
-            (str(nb_dir), str(chain.notebooks[0].path.parent)),
-        ]
+            (str(nb_dir), str(chain.notebooks[0].path.parent))]  # fmt: skip
 
         def rename(text: str) -> str:
             for a, b in renames:

@@ -156,8 +156,7 @@ def reproduce(notebooks_dir: str | Path | None = None, *, out: str | Path | None
     if interrupted:
         raise KeyboardInterrupt(
             f"interrupted in {runs[-1].describe_failure()}; run.json and the report "
-            f"of what finished are in {run_dir}"
-        )
+            f"of what finished are in {run_dir}")  # fmt: skip
     return result
 
 
@@ -239,10 +238,8 @@ def _rigs_of_run(plan: _Plan, results_dirs: dict[int, Path]) -> list[dict[str, A
     folder = plan.offered.get("data_dir") or simulated_folder(root)
     try:
         rigs = find_rigs(folder)
-        return [
-            {"name": r.name, "segments": r.manipulator.n_segments, "simulated": r.simulated}
-            for r in rigs
-        ]
+        return [{"name": r.name, "segments": r.manipulator.n_segments, "simulated": r.simulated}
+            for r in rigs]  # fmt: skip
     except InputError:
         return []
 
