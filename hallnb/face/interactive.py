@@ -65,16 +65,6 @@ def _spec(name: str, spec: Any) -> tuple[Any, Any]:
     return spec, spec  # a fixed value
 
 
-def default_values(**ranges: Any) -> dict[str, Any]:
-    """The values :func:`slider_or_static` uses for a static figure.
-
-    A tuple ``(min, max[, step[, default]])`` defaults to its ``default``, else the middle
-    of the range (as ipywidgets does); a list defaults to its first option; anything else
-    is a fixed value.
-    """
-    return {k: _spec(k, v)[1] for k, v in ranges.items()}
-
-
 def _widget(name: str, spec: Any, default: Any, continuous: bool = False) -> Any:
     import ipywidgets as w
 

@@ -322,7 +322,7 @@ def test_with_truth_of_a_recorded_take_says_so(sim_rigs, sim_shapes, tmp_path, c
     # a take whose serial.log has samples its truth does not hold is refused
     first = dataclasses.replace(sim_shapes["one", "twist-circle"], name="x")
     bad = {("one", "twist-circle"): dataclasses.replace(first, t=first.t + 1e3)}
-    with pytest.raises(InputError, match="does not hold every sample of serial.log"):
+    with pytest.raises(InputError, match=r"does not hold every sample of serial\.log"):
         truth_05.with_truth(sim_rigs, bad)
 
 

@@ -15,7 +15,7 @@ from nbclient import NotebookClient
 from nbformat.v4 import new_code_cell, new_notebook
 
 from hallnb.errors import InputError
-from hallnb.face.interactive import default_values, slider_or_static
+from hallnb.face.interactive import _spec, slider_or_static
 from hallnb.progress import _is_batch_argv, is_interactive
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -26,6 +26,10 @@ def line_plot(a=1.0, b=0, kind="line"):
     ax.plot([0, 1], [b, a], "-" if kind == "line" else "o")
     ax.set_title(f"a={a} b={b} {kind}")
     return fig
+
+
+def default_values(**ranges):
+    return {k: _spec(k, v)[1] for k, v in ranges.items()}
 
 
 def test_default_values_follow_ipywidgets_conventions():

@@ -14,7 +14,6 @@ import pytest
 from hallnb.face.reproduce.notebooks import (
     NOTEBOOK_NAME,
     find_notebooks,
-    notebook_parameters,
     parameters_cell,
 )
 
@@ -64,7 +63,7 @@ def test_one_parameters_cell_with_the_standard_names(path):
     assert len(tagged) == 1, f"{path.name}: expected one cell tagged parameters, got {tagged}"
     assert parameters_cell(nb) == tagged[0]
     assert nb.cells[tagged[0]].cell_type == "code"
-    params = notebook_parameters(path)
+    params = find_notebooks(path.parent, [path.stem])[0].parameters
     for name in ("out_dir", "seed"):
         assert name in params, f"{path.name}: the parameters cell must declare {name}"
     defaults = {k: ast.literal_eval(v["default"]) for k, v in params.items()}
@@ -78,7 +77,7 @@ def test_one_parameters_cell_with_the_standard_names(path):
 
 def test_parameter_defaults_are_literals(path):
     """papermill replaces them by value; a default that is an expression could not round-trip."""
-    for name, p in notebook_parameters(path).items():
+    for name, p in find_notebooks(path.parent, [path.stem])[0].parameters.items():
         try:
             ast.literal_eval(p["default"])
         except ValueError:

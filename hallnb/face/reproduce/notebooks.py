@@ -112,15 +112,6 @@ def _parameters(nb: Any, path: str | Path) -> dict[str, dict[str, Any]]:
     return parse_parameters(nb.cells[i].source, f"{path}, cell {i + 1} (parameters)")
 
 
-def notebook_parameters(path: str | Path) -> dict[str, dict[str, Any]]:
-    """Parameters declared in the notebook's cell tagged ``parameters`` ({} if none).
-
-    Raises :class:`InputError` if the file is not a readable notebook or the cell is not
-    valid Python.
-    """
-    return _parameters(_read(path), path)
-
-
 def find_notebooks(notebooks_dir: str | Path, only: Sequence[str] | None = None) -> list[Notebook]:
     """The pipeline notebooks of a folder, in the order of their numbers.
 
