@@ -257,7 +257,7 @@ def error_budget(res: ProcessedTake, truth: Truth, take_dir: Any, *, sigma: floa
                         "crb_rms": float(b_crb[i, a]), "sandwich_rms": float(b_sand[i, a]),
                         "other_basin": int(other.sum()),
                         "total_over": int(np.sum(np.abs(e_tot[:, i, a]) > outlier)),
-                        "model_over": int(np.sum(np.abs(e_mod[:, i, a]) > outlier)),})  # fmt: skip
+                        "model_over": int(np.sum(np.abs(e_mod[:, i, a]) > outlier))})  # fmt: skip
     return pd.DataFrame(rows)
 
 

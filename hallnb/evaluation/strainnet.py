@@ -197,7 +197,7 @@ def summary_table(
                             **{f"mean {a}": v for a, v in p.mean_abs.items()},
                             **{f"max {a}": v for a, v in p.max_abs.items()},
                             **{f"p99 {a}": v for a, v in p.p99_abs.items()},
-                            "label_flagged": float(p.label_flagged.iloc[0]),})  # fmt: skip
+                            "label_flagged": float(p.label_flagged.iloc[0])})  # fmt: skip
     return pd.DataFrame(rows)
 
 
@@ -305,7 +305,7 @@ def regression_shares(err: np.ndarray, q_true: np.ndarray) -> pd.DataFrame:
         for k, ax in enumerate(STRAIN_AXIS_LABELS):
             rows.append(
                 {"segment": i + 1, "axis": ax, "own": _r2(err[:, i, k], _quadratic(q_true[:, i])),
-                "below": _r2(err[:, i, k], _quadratic(below)) if i else np.nan,})  # fmt: skip
+                "below": _r2(err[:, i, k], _quadratic(below)) if i else np.nan})  # fmt: skip
     return pd.DataFrame(rows)
 
 

@@ -123,7 +123,7 @@ def aggregate_seeds(per_seed: Mapping[int, Mapping[str, Mapping[str, Any]]]) -> 
                     continue
                 slot = collected.setdefault(f"{stage}:{key}", {"seeds": [], "values": [],
                                             "paper": e.paper, "unit": e.unit, "label": e.label,
-                                            "source": e.source,})  # fmt: skip
+                                            "source": e.source})  # fmt: skip
                 slot["seeds"].append(int(seed))
                 slot["values"].append(float(e.ours))
     for slot in collected.values():

@@ -60,7 +60,7 @@ def takes_table(rigs: list[Rig], captures: dict[str, dict[str, Capture]]) -> pd.
 
     return pd.DataFrame([{"rig": rig.name, "take": take.name, "role": take.role,
                         "source": "simulated" if take.simulated else "recorded",
-                        **capture_summary(captures[rig.name][take.name]),} for rig in rigs
+                        **capture_summary(captures[rig.name][take.name])} for rig in rigs
                         for take in rig.takes])  # fmt: skip
 
 
@@ -209,7 +209,7 @@ def earth_field_check(
         turned, deformed = check(captures[rig.name][ROTATE_TAKE].B, b_train, window=window)
         for i, (o, d) in enumerate(zip(turned, deformed)):
             rows.append({"rig": rig.name, "sensor": i + 1, "orientation_uT": o * 1e6,
-                        "deformation_mean_uT": d * 1e6, "ratio_percent": 100 * o / d,})  # fmt: skip
+                        "deformation_mean_uT": d * 1e6, "ratio_percent": 100 * o / d})  # fmt: skip
         heads[rig.manipulator.n_segments] = (rig, turned, deformed)
     headline = None
     if heads:

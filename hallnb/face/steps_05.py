@@ -139,7 +139,7 @@ def reconstruct(
             ev = reconstruct_take(take, rig, model, clock)
             df = pd.DataFrame({"seq": ev.seq,
                               "t_us": np.rint(ev.t * 1e6).astype(np.int64) % (1 << 32),
-                              "t_mocap_s": ev.t_mocap,})  # fmt: skip
+                              "t_mocap_s": ev.t_mocap})  # fmt: skip
             for i in range(ev.n_segments):
                 for k in range(3):
                     df[f"q{i + 1}_k{k + 1}"] = ev.q_pred[:, i, k]
