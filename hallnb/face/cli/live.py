@@ -29,7 +29,6 @@ from hallnb.rig.board.driver import DEFAULT_BAUD
 if TYPE_CHECKING:
     from hallnb.kernels.manipulator import Manipulator
     from hallnb.rig.board.driver import Driver
-    from hallnb.rig.board.reader import Frame
     from hallnb.shape.live import LiveEstimator
 
 
@@ -261,9 +260,21 @@ def _stream(drv: Driver, est: LiveEstimator, truth: HallsimTruth | None, plot: A
             continue
         if ev.error:
             continue
-        q, tip, true = _estimate(ev, est, truth, errs)
+        q, pts = est.estimate_frame(np.asarray(ev.B, dtype=float))
+        tip = pts[est.s.size - 1]
+        true = truth.tip(ev.seq) if truth is not None else None
+        if true is not None:
+            errs.append(float(np.linalg.norm(tip - true)))
         n += 1
-        _show(ev, n, q, tip, true, errs, plot, args.every)
+        if plot is not None:  # every frame plotted, drawn every --every-th
+            plot.add(ev.t_board_s, tip, q, true)
+            if n % args.every == 0:
+                plot.draw()
+        elif n % args.every == 0:
+            line = f"{ev.seq:7d} {ev.t_board_s:8.3f}  {_fmt(tip, 1e3, 7, 2)}"
+            if true is not None:
+                line += f"  {_fmt(true, 1e3, 7, 2)} {errs[-1] * 1e3:7.2f}"
+            print(f"{line}  {_fmt(q, 1.0, 5, 1)}", flush=True)
     return n
 
 
@@ -281,35 +292,6 @@ def _note_event(ev: object, est: LiveEstimator) -> bool:
         print(f"hallnb live: port closed: {ev}", file=sys.stderr)
         return True
     return False
-
-
-def _estimate(
-    ev: Frame, est: LiveEstimator, truth: HallsimTruth | None, errs: list[float]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Strains ``q (N, 3)`` (rad/m), tip ``(3,)`` (m) and true tip (m, or None) of a frame;
-    the tip error (m) is appended to ``errs``."""
-    q, pts = est.estimate_frame(np.asarray(ev.B, dtype=float))
-    tip = pts[est.s.size - 1]
-    true = truth.tip(ev.seq) if truth is not None else None
-    if true is not None:
-        errs.append(float(np.linalg.norm(tip - true)))
-    return q, tip, true
-
-
-def _show(ev: Frame, n: int, q: np.ndarray, tip: np.ndarray, true: np.ndarray | None,
-          errs: list[float], plot: Any, every: int) -> None:  # fmt: skip
-    """Plot the ``n``-th frame (drawn every ``every``-th), or print every ``every``-th."""
-    if plot is not None:
-        plot.add(ev.t_board_s, tip, q, true)
-        if n % every == 0:
-            plot.draw()
-        return
-    if n % every:
-        return
-    line = f"{ev.seq:7d} {ev.t_board_s:8.3f}  {_fmt(tip, 1e3, 7, 2)}"
-    if true is not None:
-        line += f"  {_fmt(true, 1e3, 7, 2)} {errs[-1] * 1e3:7.2f}"
-    print(f"{line}  {_fmt(q, 1.0, 5, 1)}", flush=True)
 
 
 def _summary(n: int, errs: list[float]) -> str:
