@@ -114,48 +114,21 @@ def slider_or_static(plot_fn: Callable[..., Any], *, update: Callable[..., Any] 
     """
     specs = {k: _spec(k, v) for k, v in ranges.items()}
     defaults = {k: d for k, (_, d) in specs.items()}
-    live = is_interactive() if interactive is None else bool(interactive)
-    if live:
-        try:
-            import ipywidgets
-        except ImportError:  # pragma: no cover - ipywidgets is a dependency
-            live = False
-    display = _display()
-    if not live:
-        fig = plot_fn(**defaults)
-        if save_as is not None:
-            from hallnb.face.outputs import save_figure
-
-            save_figure(fig, save_as, out_dir)
-        if display is not None and fig is not None:
-            display(fig)
-            _close(fig)
+    if not (is_interactive() if interactive is None else bool(interactive)):
+        fig = _saved(plot_fn(**defaults), save_as, out_dir)
+        _show(fig)
         return fig
-
     if update is not None:
         view = _live_canvas_view(plot_fn, update, specs, defaults, save_as, out_dir)
-        if view is not None:
-            if display is not None:
-                display(view)
-            return view
+    else:
+        import ipywidgets
 
-    if save_as is not None:
-        from hallnb.face.outputs import save_figure
-
-        fig = plot_fn(**defaults)
-        save_figure(fig, save_as, out_dir)
-        _close(fig)
-
-    def redraw(**values: Any) -> None:
-        fig = plot_fn(**values)
-        if fig is not None and display is not None:
-            display(fig)
-            _close(fig)
-
-    widgets = {k: _widget(k, spec, d) for k, (spec, d) in specs.items()}
-    view = ipywidgets.interactive(redraw, **widgets)
-    if display is not None:
-        display(view)
+        if save_as is not None:
+            _close(_saved(plot_fn(**defaults), save_as, out_dir))
+        widgets = {k: _widget(k, spec, d) for k, (spec, d) in specs.items()}
+        view = ipywidgets.interactive(lambda **values: _show(plot_fn(**values)), **widgets)
+    if _display() is not None:
+        _display()(view)
     return view
 
 
@@ -164,17 +137,14 @@ MAX_CANVAS_PX = 960
 
 
 def live_canvas(fig: Any, max_width_px: float = MAX_CANVAS_PX) -> Any:
-    """Put a matplotlib figure on an interactive ipympl canvas (a widget), or None.
+    """Put a matplotlib figure on an interactive ipympl canvas (a widget).
 
     The figure leaves pyplot (the inline backend does not show it as a PNG as well) and
     its dpi shrinks so that it is at most ``max_width_px`` wide on screen;
-    ``fig.canvas.draw_idle()`` redraws the canvas in the notebook. None where ipympl is
-    not installed.
+    ``fig.canvas.draw_idle()`` redraws the canvas in the notebook.
     """
-    try:
-        from ipympl.backend_nbagg import Canvas, FigureManager
-    except ImportError:  # pragma: no cover - ipympl is a dependency
-        return None
+    from ipympl.backend_nbagg import Canvas, FigureManager
+
     _close(fig)
     width_px = fig.get_figwidth() * fig.dpi
     if width_px > max_width_px:
@@ -191,18 +161,11 @@ def live_canvas(fig: Any, max_width_px: float = MAX_CANVAS_PX) -> Any:
 def _live_canvas_view(plot_fn: Callable[..., Any], update: Callable[..., Any],
                       specs: dict[str, tuple[Any, Any]], defaults: dict[str, Any],
                       save_as: str | None, out_dir: str | Path | None) -> Any:  # fmt: skip
-    """Sliders over one ipympl canvas that ``update`` changes in place (or None)."""
+    """Sliders over one ipympl canvas that ``update`` changes in place."""
     import ipywidgets
 
-    fig = plot_fn(**defaults)
-    if save_as is not None:
-        from hallnb.face.outputs import save_figure
-
-        save_figure(fig, save_as, out_dir)
+    fig = _saved(plot_fn(**defaults), save_as, out_dir)
     canvas = live_canvas(fig)
-    if canvas is None:  # pragma: no cover - ipympl is a dependency
-        _close(fig)
-        return None
     shown = dict(defaults)
 
     def apply(**values: Any) -> None:
@@ -226,6 +189,23 @@ def _display() -> Callable[[Any], None] | None:
     from IPython.display import display
 
     return display
+
+
+def _saved(fig: Any, save_as: str | None, out_dir: str | Path | None) -> Any:
+    """``fig``, saved as ``figures/<save_as>.png`` first where ``save_as`` is given."""
+    if save_as is not None:
+        from hallnb.face.outputs import save_figure
+
+        save_figure(fig, save_as, out_dir)
+    return fig
+
+
+def _show(fig: Any) -> None:
+    """Show a figure once in IPython (none outside it)."""
+    display = _display()
+    if display is not None and fig is not None:
+        display(fig)
+        _close(fig)
 
 
 def _close(fig: Any) -> None:
@@ -407,13 +387,8 @@ def live_or_static(stream: Any, *, seconds: float = 3.0, interactive: bool | Non
         return view
     from hallnb.shape.plot import live_figure
 
-    state = stream.run(seconds)
-    fig = live_figure(state, stream.estimator.rod.n_segments)
-    if save_as is not None:
-        from hallnb.face.outputs import save_figure
-
-        save_figure(fig, save_as, out_dir)
-    if display is not None:
-        display(fig)
-        _close(fig)
+    fig = _saved(
+        live_figure(stream.run(seconds), stream.estimator.rod.n_segments), save_as, out_dir
+    )
+    _show(fig)
     return fig
