@@ -49,15 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "infeasible and not ranked; the best feasible one is printed."
         ),
     )
-    _add_grid_options(p)
-    _add_model_options(p)
-    _add_compute_options(p)
-    _add_output_options(p)
-    p.set_defaults(func=run)
-
-
-def _add_grid_options(p: argparse.ArgumentParser) -> None:
-    """``--h-count`` / ``--h-mm`` and the same for d and theta: the grid's axes."""
+    # ``--h-count`` / ``--h-mm`` and the same for d and theta: the grid's axes.
     for name, (lo, hi), unit, n, (vlo, vhi) in (
         ("h", (1.5, 3.0), "mm", 4, (0.0, MAX_GEOMETRY_MM)),
         ("d", (4.0, 6.0), "mm", 5, (0.0, MAX_GEOMETRY_MM)),
@@ -73,10 +65,7 @@ def _add_grid_options(p: argparse.ArgumentParser) -> None:
                        f"({'above ' if name != 'theta' else ''}{vlo:g} to {vhi:g}; instead of "
                        f"--{name}-count)")  # fmt: skip
         p.set_defaults(**{f"{name}_default": n})
-
-
-def _add_model_options(p: argparse.ArgumentParser) -> None:
-    """``--n-per-axis`` and ``--interpretation``: how Omega is evaluated."""
+    # ``--n-per-axis`` and ``--interpretation``: how Omega is evaluated.
     p.add_argument("--n-per-axis", type=integer(2, MAX_N_PER_AXIS), default=11,
                    help=f"strain samples per axis, 2 to {MAX_N_PER_AXIS} (default 11)")  # fmt: skip
     p.add_argument(
@@ -86,10 +75,7 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
             "geometry reading (see hallnb.physics.design.INTERPRETATIONS; default axis-tangential)"
         ),
     )
-
-
-def _add_compute_options(p: argparse.ArgumentParser) -> None:
-    """``--workers`` and ``--scheduler``: where the designs are evaluated."""
+    # ``--workers`` and ``--scheduler``: where the designs are evaluated.
     p.add_argument(
         "--workers", type=integer(1, MAX_WORKERS), default=None, metavar="N",
         help=f"processes, 1 to {MAX_WORKERS} (default: all cores); with --scheduler local, the "
@@ -99,16 +85,14 @@ def _add_compute_options(p: argparse.ArgumentParser) -> None:
         help="evaluate the designs on a dask.distributed cluster: its scheduler's address "
         "(tcp://host:8786), or 'local' to start one here; needs the cluster extra "
         '(pip install -e ".[cluster]"); see docs/design.md')  # fmt: skip
-
-
-def _add_output_options(p: argparse.ArgumentParser) -> None:
-    """``--output`` and ``--quiet``."""
+    # ``--output`` and ``--quiet``.
     p.add_argument(
         "-o", "--output", type=Path, default=Path("design_grid.csv"),
         help="CSV file to write (default design_grid.csv); checked before the search, an "
         "existing one is refused unless --force")  # fmt: skip
     p.add_argument("--force", action="store_true", help="replace an existing --output file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -37,15 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "under OUT/executed/ and write OUT/report.md. Exit status 1 if a notebook fails."
         ),
     )
-    _add_run_options(p)
-    _add_cluster_options(p)
-    _add_notebook_options(p)
-    _add_report_options(p)
-    p.set_defaults(func=run)
-
-
-def _add_run_options(p: argparse.ArgumentParser) -> None:
-    """``--quick``, ``--seeds``, ``--data``, ``--out``, ``--only``: what runs, where to."""
+    # ``--quick``, ``--seeds``, ``--data``, ``--out``, ``--only``: what runs, where to.
     p.add_argument("--quick", action="store_true", help="each notebook's small sizes (minutes)")
     p.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
                    help="seeds; several rerun the data-dependent notebooks per seed, in parallel, "
@@ -58,10 +50,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         "checkout; figures/ and tables/ then go to the checkout). Given, everything goes here",
     )
     p.add_argument("--only", nargs="+", metavar="NN", help="run only these notebooks (01 03)")
-
-
-def _add_cluster_options(p: argparse.ArgumentParser) -> None:
-    """``--jobs`` and ``--scheduler``: where the per-seed chains run."""
+    # ``--jobs`` and ``--scheduler``: where the per-seed chains run.
     p.add_argument("--jobs", type=int, metavar="N",
                    help="seed runs in parallel (default: min(seeds, CPUs))")  # fmt: skip
     p.add_argument(
@@ -69,10 +58,7 @@ def _add_cluster_options(p: argparse.ArgumentParser) -> None:
         help="run the per-seed chains on a dask.distributed cluster: its scheduler's address "
         "(tcp://host:8786), or 'local' to start one here with --jobs workers; needs the "
         'cluster extra (pip install -e ".[cluster]"); see docs/reproduce.md')  # fmt: skip
-
-
-def _add_notebook_options(p: argparse.ArgumentParser) -> None:
-    """``--param``, ``--notebooks``, ``--timeout``, ``--no-progress``: how notebooks run."""
+    # ``--param``, ``--notebooks``, ``--timeout``, ``--no-progress``: how notebooks run.
     from hallnb.face.reproduce import DEFAULT_CELL_TIMEOUT_S
 
     p.add_argument(
@@ -89,15 +75,13 @@ def _add_notebook_options(p: argparse.ArgumentParser) -> None:
         help="seconds one cell may run before the run fails naming that notebook and cell "
         f"(default: {DEFAULT_CELL_TIMEOUT_S:g}; 0: no limit)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no per-cell progress bar")
-
-
-def _add_report_options(p: argparse.ArgumentParser) -> None:
-    """``--report-only``."""
+    # ``--report-only``.
     p.add_argument(
         "--report-only",
         action="store_true",
         help="run nothing: rewrite OUT/report.md from OUT/run.json and the results files",
     )
+    p.set_defaults(func=run)
 
 
 def _cell_timeout(given: float | None, default: float) -> float | None:
