@@ -27,11 +27,12 @@ from hallnb.errors import HallnbWarning, InputError
 from hallnb.evaluation.groundtruth import clock_error, error_budget
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.kernels.rod import STRAIN_AXES
+from hallnb.rig.sim import Truth
 
 
 def _layout_take(
     folder: Any, layout: str, program: str, seconds: float, seed: int, device_seed: int
-) -> tuple[ProcessedTake, Any]:
+) -> tuple[ProcessedTake, Truth]:
     """Simulate a three-segment take with the marker layout ``layout`` into ``folder`` and
     process it (forced: a poor layout's clock correlation is reported, not refused);
     returns the processed take and its truth."""
@@ -90,7 +91,7 @@ def layout_study(layouts: list[str] | None = None, *, program: str = "train", se
 
 
 def smoothing_errors(
-    res: ProcessedTake, truth: Any, take_dir: Any, *, threshold: float = 5.0
+    res: ProcessedTake, truth: Truth, take_dir: Any, *, threshold: float = 5.0
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The ground truth of a marker take, per-frame and smoothed, against the true PCAS
     strains (``mocap_pcas``, every mocap frame).
