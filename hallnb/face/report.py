@@ -337,18 +337,29 @@ def write_report(run_dir: str | Path, manifest: Mapping[str, Any]) -> Path:
     headlines, missing, catalogued = _headlines_section(results, summary, manifest)
     md += headlines
     md += _warnings_section(results, manifest)
-    md += _missing_section(missing)
+    md += _bullets("### Missing", missing)
     md += _others_section(summary, results, catalogued)
     md += _notebooks_section(manifest, run_dir)
     md += _figures_section(gathered, run_dir)
-    md += _tables_section(gathered, run_dir)
-    md += _problems_section(gathered.problems)
-    md += _environment_section(manifest)
+    tables = [
+        p for root, keep in gathered.output_roots for p in _outputs(root, "tables", "*.md", keep)
+    ]
+    links = [f"- [{p.stem}]({_rel(p, run_dir)})" for p in tables] or ["(no tables were written)"]
+    md += ["## Tables", "", *links, ""]
+    md += _bullets("## Problems reading results", gathered.problems)
+    versions = manifest.get("versions", {}).items()
+    md += ["## Environment", "", "| package | version |", "|---|---|"]
+    md += [*(f"| {k} | {v} |" for k, v in versions), ""]
     text = "\n".join(md)
     path = run_dir / "report.md"
     path.write_text(text)
     (run_dir / "report.html").write_text(markdown_to_html(text, title="hallnb results report"))
     return path
+
+
+def _bullets(title: str, items: list[str]) -> list[str]:
+    """A section listing ``items``, or nothing without them."""
+    return [title, "", *(f"- {x}" for x in items), ""] if items else []
 
 
 def _report_header(manifest: Mapping[str, Any]) -> list[str]:
@@ -458,13 +469,6 @@ def _warnings_section(
     return md
 
 
-def _missing_section(missing: list[str]) -> list[str]:
-    """The headlines no notebook recorded, with the reason, if any."""
-    if not missing:
-        return []
-    return ["### Missing", "", *(f"- {m}" for m in missing), ""]
-
-
 def _others_section(summary: Mapping[str, Any], results: Mapping[str, Mapping[str, Entry]],
                     catalogued: set[str]) -> list[str]:  # fmt: skip
     """Every recorded number that is not a headline, folded per notebook."""
@@ -535,32 +539,6 @@ def _figures_section(gathered: Gathered, run_dir: Path) -> list[str]:
         for p in groups[rig]:
             caption = figure_caption(p.stem) or "(no caption)"
             md += [f"#### {p.stem}", "", f"![{p.stem}]({_rel(p, run_dir)})", "", f"*{caption}*", ""]
-    return md
-
-
-def _tables_section(gathered: Gathered, run_dir: Path) -> list[str]:
-    """Links to the Markdown tables of the run's output folders."""
-    md = ["## Tables", ""]
-    tables = [
-        p for root, keep in gathered.output_roots for p in _outputs(root, "tables", "*.md", keep)
-    ]
-    md += [f"- [{p.stem}]({_rel(p, run_dir)})" for p in tables] or ["(no tables were written)"]
-    md.append("")
-    return md
-
-
-def _problems_section(problems: list[str]) -> list[str]:
-    """The results files that could not be read, if any."""
-    if not problems:
-        return []
-    return ["## Problems reading results", "", *(f"- {p}" for p in problems), ""]
-
-
-def _environment_section(manifest: Mapping[str, Any]) -> list[str]:
-    """The table of package versions the run recorded."""
-    md = ["## Environment", "", "| package | version |", "|---|---|"]
-    md += [f"| {k} | {v} |" for k, v in manifest.get("versions", {}).items()]
-    md.append("")
     return md
 
 
