@@ -282,8 +282,8 @@ def truth_takes(
     for rig in rigs:
         for take in rig.takes:
             res = gt.get(rig.name, {}).get(take.name)
-            truth = truth_of(take) if res is not None else None
-            if truth is not None:
+            truth = None if res is None else truth_of(take)
+            if res is not None and truth is not None:
                 found = True
                 yield rig, take, res, truth
     if not found:

@@ -100,8 +100,9 @@ def with_truth(data: Mapping[str, Any]) -> dict[str, RigTruth]:
     for name, d in data.items():
         takes = {t.name: t for t in d.rig.takes}
         used = [k for k, _ in d.takes] + list(d.tests)
-        truths = {k: truth_of(takes[k]) for k in used}
-        if any(tr is None for tr in truths.values()):
+        found = {k: truth_of(takes[k]) for k in used}
+        truths = {k: tr for k, tr in found.items() if tr is not None}
+        if len(truths) < len(used):
             continue
         ends = np.cumsum([0] + [n for _, n in d.takes])
         q_train = np.concatenate([
