@@ -33,25 +33,13 @@ from hallnb.data.markerfit import MarkerFit, fit_strains
 from hallnb.data.tables import table_strains
 from hallnb.data.takes import ProcessedTake
 from hallnb.errors import InputError
+from hallnb.evaluation.truth import NO_TRUTH, truth_of, truth_rows
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.kernels.rod import STRAIN_AXES
-
-__all__ = [
-    "clock_error",
-    "clock_table",
-    "error_budget",
-    "error_budget_table",
-    "noise_bound",
-    "sample_time_clock_map",
-    "truth_comparison",
-    "truth_comparison_table",
-    "truth_results",
-    "truth_rows",
-    "truth_takes",
-]
+from hallnb.rig.sim import Truth
 
 
-def sample_time_clock_map(truth: Any) -> ClockMap:
+def sample_time_clock_map(truth: Truth) -> ClockMap:
     """The affine map board stamp (s) -> mocap time at which the field was sampled (s)
     of a simulated take: a line fitted to ``(sensor_t_us * 1e-6, sensor_t_meas)`` (exact
     up to the 8 us stamp jitter). This is what the ground truth's clock alignment
@@ -66,7 +54,7 @@ def sample_time_clock_map(truth: Any) -> ClockMap:
     return ClockMap(offset, drift, resid, t_board_first=float(tb[0]))
 
 
-def clock_error(clock: ClockMap, truth: Any) -> dict[str, Any]:
+def clock_error(clock: ClockMap, truth: Truth) -> dict[str, Any]:
     """Estimated against true clock map, over the take's sensor samples.
 
     The offsets as the Motive time of the first sensor sample (s; the board clock is never
@@ -77,31 +65,23 @@ def clock_error(clock: ClockMap, truth: Any) -> dict[str, Any]:
     true = sample_time_clock_map(truth)
     tb = np.asarray(truth["sensor_t_us"], dtype=float) * 1e-6
     err = clock.to_mocap(tb) - true.to_mocap(tb)
-    return {
-        "first_line_motive_s": float(clock.to_mocap(tb[0])),
-        "first_line_motive_true_s": float(true.to_mocap(tb[0])),
-        "drift_ppm": 1e6 * clock.drift,
-        "drift_true_ppm": 1e6 * true.drift,
-        "drift_source": clock.drift_source,
+    return {"first_line_motive_s": float(clock.to_mocap(tb[0])),
+        "first_line_motive_true_s": float(true.to_mocap(tb[0])), "drift_ppm": 1e6 * clock.drift,
+        "drift_true_ppm": 1e6 * true.drift, "drift_source": clock.drift_source,
         "error_max_ms": 1e3 * float(np.max(np.abs(err))),
         "error_mean_ms": 1e3 * float(np.mean(np.abs(err))),
         "error_rms_ms": 1e3 * float(np.sqrt(np.mean(err**2))),
-        "window_lag_rms_ms": 1e3 * clock.residual_s,
-    }
+        "window_lag_rms_ms": 1e3 * clock.residual_s}  # fmt: skip
 
 
-def truth_rows(table: pd.DataFrame, truth: Any) -> np.ndarray:
-    """Index into the truth's sensor arrays of every row of a processed table, matched by
-    the board stamp (``t`` against ``sensor_t_us``); -1 where none matches."""
-    return truth.sample_index(table["t"].to_numpy(float))
-
-
-def _marker_sigma(truth: Any) -> float:
+def _marker_sigma(truth: Truth) -> float:
     """RMS of the take's per-marker noise (m, per coordinate)."""
     return float(np.sqrt(np.mean(np.asarray(truth["mocap_marker_noise"]) ** 2)))
 
 
-def truth_comparison(res: ProcessedTake, truth: Any, *, sigma: float | None = None) -> pd.DataFrame:
+def truth_comparison(
+    res: ProcessedTake, truth: Truth, *, sigma: float | None = None
+) -> pd.DataFrame:
     """Error of the extracted ground truth against the simulator's truth.
 
     One row per segment and strain axis, over the table's rows with ground truth:
@@ -113,7 +93,7 @@ def truth_comparison(res: ProcessedTake, truth: Any, *, sigma: float | None = No
     take's per-marker noise). All in rad/m.
     """
     table = res.table
-    rows_i = truth_rows(table, truth)
+    rows_i = truth_rows(truth, table["t"].to_numpy(float))
     q = table_strains(table)
     have = (rows_i >= 0) & np.all(np.isfinite(q.reshape(len(q), -1)), axis=1)
     qs = q[have]
@@ -131,17 +111,12 @@ def truth_comparison(res: ProcessedTake, truth: Any, *, sigma: float | None = No
     for i in range(q.shape[1]):
         for a, ax in enumerate(STRAIN_AXES):
             ep, eu = qs[:, i, a] - pcas[:, i, a], qs[:, i, a] - u[:, i, a]
-            row = {
-                "segment": i + 1,
-                "axis": ax,
-                "samples": int(have.sum()),
+            row = {"segment": i + 1, "axis": ax, "samples": int(have.sum()),
                 "rms_vs_pcas": float(np.sqrt(np.mean(ep**2))),
                 "mean_abs_vs_pcas": float(np.mean(np.abs(ep))),
-                "max_abs_vs_pcas": float(np.max(np.abs(ep))),
-                "bias_vs_pcas": float(np.mean(ep)),
+                "max_abs_vs_pcas": float(np.max(np.abs(ep))), "bias_vs_pcas": float(np.mean(ep)),
                 "rms_vs_mean_strain": float(np.sqrt(np.mean(eu**2))),
-                "mean_abs_vs_mean_strain": float(np.mean(np.abs(eu))),
-            }
+                "mean_abs_vs_mean_strain": float(np.mean(np.abs(eu)))}  # fmt: skip
             if fit is not None:
                 row["fit_rms_vs_pcas_mocap"] = float(fit_rms[i, a])
                 row["crb_median"] = float(crb[i, a])
@@ -195,19 +170,10 @@ def noise_bound(
     return crb.reshape(n, N, 3), sand.reshape(n, N, 3)
 
 
-def error_budget(
-    res: ProcessedTake,
-    truth: Any,
-    take_dir: Any,
-    *,
-    sigma: float | None = None,
-    fit_options: dict | None = None,
-    outlier: float = 10.0,
-    basin_sigmas: float = 5.0,
-    bound_stride: int = 5,
-    length_units: str | None = None,
-    manipulator: Manipulator | None = None,
-) -> pd.DataFrame:
+def error_budget(res: ProcessedTake, truth: Truth, take_dir: Any, *, sigma: float | None = None,
+                 fit_options: dict | None = None, outlier: float = 10.0, basin_sigmas: float = 5.0,
+                 bound_stride: int = 5, length_units: str | None = None,
+                 manipulator: Manipulator | None = None) -> pd.DataFrame:  # fmt: skip
     """Where the error of the eq. (7) ground truth comes from, per segment and axis.
 
     The take's fit (``res.fit``: noisy markers in the base frame from the tracked Base
@@ -284,31 +250,20 @@ def error_budget(
     rows = []
     for i in range(mp.shape[1]):
         for a, ax in enumerate(STRAIN_AXES):
-            rows.append(
-                {
-                    "segment": i + 1,
-                    "axis": ax,
-                    "frames": int(ok.sum()),
-                    "total_rms": float(r_tot[i, a]),
-                    "model_rms": float(r_mod[i, a]),
-                    "base_rms": float(r_base[i, a]),
-                    "noise_rms": float(r_noi[i, a]),
-                    "noise_rms_same_basin": float(r_same[i, a]),
-                    "crb_median": float(crb[i, a]),
-                    "crb_rms": float(b_crb[i, a]),
-                    "sandwich_rms": float(b_sand[i, a]),
-                    "other_basin": int(other.sum()),
-                    "total_over": int(np.sum(np.abs(e_tot[:, i, a]) > outlier)),
-                    "model_over": int(np.sum(np.abs(e_mod[:, i, a]) > outlier)),
-                }
-            )
+            rows.append({"segment": i + 1, "axis": ax, "frames": int(ok.sum()),
+                        "total_rms": float(r_tot[i, a]), "model_rms": float(r_mod[i, a]),
+                        "base_rms": float(r_base[i, a]), "noise_rms": float(r_noi[i, a]),
+                        "noise_rms_same_basin": float(r_same[i, a]), "crb_median": float(crb[i, a]),
+                        "crb_rms": float(b_crb[i, a]), "sandwich_rms": float(b_sand[i, a]),
+                        "other_basin": int(other.sum()),
+                        "total_over": int(np.sum(np.abs(e_tot[:, i, a]) > outlier)),
+                        "model_over": int(np.sum(np.abs(e_mod[:, i, a]) > outlier))})  # fmt: skip
     return pd.DataFrame(rows)
 
 
-NO_TRUTH = "no take has a truth file (truth.npz): only a simulated rig's takes can be scored so"
-
-
-def truth_takes(rigs: list[Rig], gt: dict[str, dict]) -> Iterator[tuple[Rig, Take, Any, Any]]:
+def truth_takes(
+    rigs: list[Rig], gt: dict[str, dict]
+) -> Iterator[tuple[Rig, Take, ProcessedTake, Truth]]:
     """The processed takes of a data folder that have a truth file, with it.
 
     Prints one line when none has one.
@@ -323,15 +278,14 @@ def truth_takes(rigs: list[Rig], gt: dict[str, dict]) -> Iterator[tuple[Rig, Tak
     ------
     (Rig, Take, ProcessedTake, hallnb.rig.sim.Truth)
     """
-    from hallnb.rig.sim import load_truth
-
     found = False
     for rig in rigs:
         for take in rig.takes:
             res = gt.get(rig.name, {}).get(take.name)
-            if res is not None and (take.path / "truth.npz").is_file():
+            truth = None if res is None else truth_of(take)
+            if res is not None and truth is not None:
                 found = True
-                yield rig, take, res, load_truth(take.path)
+                yield rig, take, res, truth
     if not found:
         print(NO_TRUTH)
 
@@ -354,12 +308,8 @@ def clock_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
     pandas.DataFrame
         ``rig``, ``take``, then :func:`clock_error`'s columns.
     """
-    return pd.DataFrame(
-        [
-            {"rig": r.name, "take": t.name, **clock_error(res.clock, tr)}
-            for r, t, res, tr in truth_takes(rigs, gt)
-        ]
-    )
+    return pd.DataFrame([{"rig": r.name, "take": t.name, **clock_error(res.clock, tr)}
+                        for r, t, res, tr in truth_takes(rigs, gt)])  # fmt: skip
 
 
 def truth_comparison_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
@@ -433,11 +383,8 @@ def truth_results(clock: pd.DataFrame, comparison: pd.DataFrame) -> dict[str, An
         comparison.groupby(["rig", "take"], sort=False) if len(comparison) else ()
     ):
         item = out.setdefault(rig, {}).setdefault(take, {})
-        item["gt_error_rms_vs_pcas"] = {
-            "ours": c["rms_vs_pcas"].tolist(),
-            "unit": "rad/m",
-            "labels": [f"s{s} {ax}" for s, ax in zip(c["segment"], c["axis"])],
-        }
+        item["gt_error_rms_vs_pcas"] = {"ours": c["rms_vs_pcas"].tolist(), "unit": "rad/m",
+            "labels": [f"s{s} {ax}" for s, ax in zip(c["segment"], c["axis"])]}  # fmt: skip
         if "crb_median" in c and c["crb_median"].notna().any():
             item["crb_median"] = {"ours": c["crb_median"].tolist(), "unit": "rad/m"}
     return {"vs_truth": out} if out else {}

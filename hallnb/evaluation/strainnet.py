@@ -23,19 +23,9 @@ import pandas as pd
 
 from hallnb.data.folder import Rig
 from hallnb.errors import InputError
+from hallnb.evaluation.truth import NO_TRUTH, truth_at, truth_of
 from hallnb.learn.metrics import error_rows, rate_check
-
-__all__ = [
-    "TRUTH_TARGETS",
-    "TruthScores",
-    "earth_chain_truth",
-    "rate_truth_table",
-    "regression_shares",
-    "summary_table",
-    "truth_on_samples",
-    "truth_results",
-    "truth_scores",
-]
+from hallnb.rig.sim import Truth
 
 #: The truth arrays that can stand for "the true strain" of a sensor sample
 #: (docs/data.md): ``pcas`` is eq. (6) on each segment's true end-to-end pose, the target
@@ -44,38 +34,16 @@ __all__ = [
 TRUTH_TARGETS = {"pcas": "sensor_pcas", "u": "sensor_u"}
 
 
-def truth_on_samples(t_board_s: Any, truth: Any, target: str = "pcas") -> np.ndarray:
-    """The true strains at the rows of a processed table.
-
-    Each row's board time ``t`` (s, micros() unwrapped, the table's ``t`` column) is the
-    stamp of the sample it came from; it is matched to the simulator's ``sensor_t_us``
-    and the truth of that sample (taken at the instant the field was measured) is
-    returned. No resampling and no clock map are involved.
-
-    Parameters
-    ----------
-    t_board_s : (n,)
-        Board time of each row (s).
-    truth : hallnb.rig.sim.Truth
-        ``load_truth(take_dir)``.
-    target : {"pcas", "u"}
-        See :data:`TRUTH_TARGETS`.
-
-    Returns
-    -------
-    (n, N, 3) array
-        True strains (rad/m); NaN for a row that matches no sample.
-    """
+def truth_on_samples(t_board_s: np.ndarray, truth: Truth, target: str = "pcas") -> np.ndarray:
+    """The true strains (rad/m) at the rows of board time ``t_board_s`` (n,): ``(n, N, 3)``,
+    NaN for a row that matches no sample (:func:`hallnb.evaluation.truth.truth_at`);
+    ``target`` is a key of :data:`TRUTH_TARGETS`."""
     if target not in TRUTH_TARGETS:
         raise InputError(f"target: expected one of {sorted(TRUTH_TARGETS)}, got {target!r}")
     t = np.asarray(t_board_s, dtype=float)
     if t.ndim != 1:
         raise InputError(f"t_board_s: expected shape (n,), got {t.shape}")
-    q_all = np.asarray(truth[TRUTH_TARGETS[target]], dtype=float)
-    index = truth.sample_index(t, 1.0)
-    q = np.full((len(t), *q_all.shape[1:]), np.nan)
-    q[index >= 0] = q_all[index[index >= 0]]
-    return q
+    return truth_at(truth, TRUTH_TARGETS[target], t)
 
 
 @dataclass
@@ -95,13 +63,9 @@ class TruthScores:
     nets: dict[str, Any]
 
 
-def _truth_of(rig: Rig, name: str) -> Any | None:
-    from hallnb.rig.sim import load_truth
-
+def _truth_of(rig: Rig, name: str) -> Truth | None:
     take = next((t for t in rig.takes if t.name == name), None)
-    if take is None or not (take.path / "truth.npz").is_file():
-        return None
-    return load_truth(take.path)
+    return None if take is None else truth_of(take)
 
 
 def _train_truth(rig: Rig, model: Any, target: str) -> tuple[Any, Any]:
@@ -122,21 +86,15 @@ def _train_truth(rig: Rig, model: Any, target: str) -> tuple[Any, Any]:
     if getattr(model.net, "earth", None) is not None:  # the same compensation as the rig's
         from hallnb.learn.earth import train_earth_chain
 
-        net, _ = train_earth_chain(
-            model.B, q, rig.manipulator, label_ok=model.label_ok, **model.options
-        )
+        net, _ = train_earth_chain(model.B, q, rig.manipulator, label_ok=model.label_ok,
+                                   **model.options)  # fmt: skip
     else:
         net, _ = train_strainnet(model.B, q, train_rows=model.label_ok, **model.options)
     return q, net if not isinstance(net, StrainNet) else StrainNetSet([net])
 
 
-def truth_scores(
-    rigs: list[Rig],
-    models: dict[str, Any],
-    scored: dict[tuple[str, str], Any],
-    *,
-    target: str = "pcas",
-) -> TruthScores:
+def truth_scores(rigs: list[Rig], models: dict[str, Any], scored: dict[tuple[str, str], Any], *,
+                 target: str = "pcas") -> TruthScores:  # fmt: skip
     """The networks, the labels and truth-trained networks against the simulator's truth,
     on every scored take with a truth file; one line says so where none has one.
 
@@ -188,7 +146,7 @@ def truth_scores(
                 df.insert(0, "rig", rig.name)
                 parts.append(df)
     if not parts:
-        print("no take has a truth file (truth.npz): only a simulated rig's takes can be scored so")
+        print(NO_TRUTH)
     errors = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
     return TruthScores(errors, q_truth, nets)
 
@@ -199,8 +157,7 @@ SUMMARY_ROWS = (
     ("paper's number: new experiment, vs mocap", "{headline}", "mocap-trained", "mocap"),
     ("same, vs simulator truth (the reference)", "{headline}", "mocap-trained", "truth"),
     ("truth-trained network vs truth (its own cost)", "{headline}", "truth-trained", "truth"),
-    ("test split, mocap-trained, vs mocap", "test split", "mocap-trained", "mocap"),
-)
+    ("test split, mocap-trained, vs mocap", "test split", "mocap-trained", "mocap"))  # fmt: skip
 
 
 def summary_table(
@@ -236,16 +193,11 @@ def summary_table(
                 & (both.reference == reference)
             ].set_index("axis")
             if len(p):
-                rows.append(
-                    {
-                        "rig": rig.name,
-                        "what": what,
-                        **{f"mean {a}": v for a, v in p.mean_abs.items()},
-                        **{f"max {a}": v for a, v in p.max_abs.items()},
-                        **{f"p99 {a}": v for a, v in p.p99_abs.items()},
-                        "label_flagged": float(p.label_flagged.iloc[0]),
-                    }
-                )
+                rows.append({"rig": rig.name, "what": what,
+                            **{f"mean {a}": v for a, v in p.mean_abs.items()},
+                            **{f"max {a}": v for a, v in p.max_abs.items()},
+                            **{f"p99 {a}": v for a, v in p.p99_abs.items()},
+                            "label_flagged": float(p.label_flagged.iloc[0])})  # fmt: skip
     return pd.DataFrame(rows)
 
 
@@ -271,11 +223,8 @@ def rate_truth_table(rigs: list[Rig], scored: dict, truth: TruthScores) -> pd.Da
         s, q = scored.get((rig.name, "rate")), truth.q_truth.get((rig.name, "rate"))
         if s is None or q is None:
             continue
-        comparisons = {
-            "network vs tracking": (s.q_hat, s.q),
-            "network vs truth": (s.q_hat, q),
-            "tracking vs truth": (s.q, q),
-        }
+        comparisons = {"network vs tracking": (s.q_hat, s.q), "network vs truth": (s.q_hat, q),
+            "tracking vs truth": (s.q, q)}  # fmt: skip
         if truth.nets.get(rig.name) is not None:
             comparisons["truth-trained vs truth"] = (truth.nets[rig.name].predict(s.B), q)
         df = rate_check(s.t, q, comparisons)
@@ -306,20 +255,14 @@ def truth_results(truth: TruthScores, rate: pd.DataFrame) -> dict[str, Any]:
         for (rig, data, net, ref, seg), g in truth.errors.groupby(keys, sort=False):
             tag = f"{net.split()[0]}_vs_{ref.replace(' (unflagged labels)', '_unflagged')}"
             tag += "" if seg == "all" else f".segment_{seg}"
-            out.setdefault(rig, {}).setdefault(data, {})[tag] = {
-                "mean": g.mean_abs.tolist(),
-                "max": g.max_abs.tolist(),
-                "unit": "rad/m",
-            }
+            out.setdefault(rig, {}).setdefault(data, {})[tag] = {"mean": g.mean_abs.tolist(),
+                "max": g.max_abs.tolist(), "unit": "rad/m"}  # fmt: skip
     res: dict[str, Any] = {"vs_truth": out} if out else {}
     for name, g in rate.groupby("compared") if len(rate) else ():
         g = g.sort_values("period_s", ascending=False)
         res.setdefault("strain_rate", {})[name.replace(" ", "_")] = {
-            "period_s": g.period_s.round(3).tolist(),
-            "mean_abs": g.mean_abs.tolist(),
-            "peak_ratio": g.peak_ratio.tolist(),
-            "unit": "rad/m",
-        }
+            "period_s": g.period_s.round(3).tolist(), "mean_abs": g.mean_abs.tolist(),
+            "peak_ratio": g.peak_ratio.tolist(), "unit": "rad/m"}  # fmt: skip
     return res
 
 
@@ -361,13 +304,8 @@ def regression_shares(err: np.ndarray, q_true: np.ndarray) -> pd.DataFrame:
         below = q_true[:, :i].reshape(len(err), -1)
         for k, ax in enumerate(STRAIN_AXIS_LABELS):
             rows.append(
-                {
-                    "segment": i + 1,
-                    "axis": ax,
-                    "own": _r2(err[:, i, k], _quadratic(q_true[:, i])),
-                    "below": _r2(err[:, i, k], _quadratic(below)) if i else np.nan,
-                }
-            )
+                {"segment": i + 1, "axis": ax, "own": _r2(err[:, i, k], _quadratic(q_true[:, i])),
+                "below": _r2(err[:, i, k], _quadratic(below)) if i else np.nan})  # fmt: skip
     return pd.DataFrame(rows)
 
 
@@ -412,10 +350,8 @@ def earth_chain_truth(
             df.insert(0, "rig", rig)
             parts.append(df)
             item = res.setdefault(rig, {}).setdefault(data, {})
-            item[name] = {
-                f"segment_{seg}": g.mean_abs.tolist()
-                for seg, g in df[df.segment != "all"].groupby("segment")
-            }
+            item[name] = {f"segment_{seg}": g.mean_abs.tolist()
+                for seg, g in df[df.segment != "all"].groupby("segment")}  # fmt: skip
             if data == "test split":
                 sh = regression_shares(q_hat - q, q)
                 sh.insert(0, "networks", name)
@@ -423,12 +359,9 @@ def earth_chain_truth(
                 shares.append(sh)
                 res[rig].setdefault("regression_R2", {})[name] = {
                     f"{r.segment}.{r.axis}": {"own": r.own, "below": r.below}
-                    for r in sh.itertuples()
-                }
+                    for r in sh.itertuples()}  # fmt: skip
     if not parts:
         return pd.DataFrame(), pd.DataFrame(), {}
-    return (
-        pd.concat(parts, ignore_index=True),
+    return (pd.concat(parts, ignore_index=True),
         pd.concat(shares, ignore_index=True) if shares else pd.DataFrame(),
-        {"earth_chain_vs_truth": res},
-    )
+        {"earth_chain_vs_truth": res})  # fmt: skip

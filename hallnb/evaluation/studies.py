@@ -27,22 +27,12 @@ from hallnb.errors import HallnbWarning, InputError
 from hallnb.evaluation.groundtruth import clock_error, error_budget
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.kernels.rod import STRAIN_AXES
-
-__all__ = [
-    "conditioning_summary",
-    "layout_study",
-    "layout_summary",
-    "smoothing_coverage_table",
-    "smoothing_errors",
-    "smoothing_rms_table",
-    "smoothing_study",
-    "study_results",
-]
+from hallnb.rig.sim import Truth
 
 
 def _layout_take(
     folder: Any, layout: str, program: str, seconds: float, seed: int, device_seed: int
-) -> tuple[ProcessedTake, Any]:
+) -> tuple[ProcessedTake, Truth]:
     """Simulate a three-segment take with the marker layout ``layout`` into ``folder`` and
     process it (forced: a poor layout's clock correlation is reported, not refused);
     returns the processed take and its truth."""
@@ -60,16 +50,9 @@ def _layout_take(
     return res, truth
 
 
-def layout_study(
-    layouts: list[str] | None = None,
-    *,
-    program: str = "train",
-    seconds: float = 60.0,
-    seeds: tuple[int, ...] = (6,),
-    device_seed: int = 0,
-    workdir: str | None = None,
-    progress: bool = True,
-) -> pd.DataFrame:
+def layout_study(layouts: list[str] | None = None, *, program: str = "train", seconds: float = 60.0,
+                 seeds: tuple[int, ...] = (6,), device_seed: int = 0, workdir: str | None = None,
+                 progress: bool = True) -> pd.DataFrame:  # fmt: skip
     """:func:`error_budget` and :func:`clock_error` on simulated three-segment takes, one
     per marker layout of :data:`hallnb.kernels.manipulator.MARKER_LAYOUTS` (default: all) and
     take seed: the same device, motion and noise, only the markers move.
@@ -108,7 +91,7 @@ def layout_study(
 
 
 def smoothing_errors(
-    res: ProcessedTake, truth: Any, take_dir: Any, *, threshold: float = 5.0
+    res: ProcessedTake, truth: Truth, take_dir: Any, *, threshold: float = 5.0
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The ground truth of a marker take, per-frame and smoothed, against the true PCAS
     strains (``mocap_pcas``, every mocap frame).
@@ -145,12 +128,9 @@ def smoothing_errors(
     oracle = fit_strains(markers_in_rod_frame(gb, pw, None), man.rod, man.markers,
                          bound=man.strain_bound)  # fmt: skip
     ok_lab = (sm.status == LABEL_OK) | (sm.status == LABEL_BRIDGED)
-    methods = {
-        "per-frame": (res.fit.q, None),
-        "smoothed": (sm.q, sm.sd),
+    methods = {"per-frame": (res.fit.q, None), "smoothed": (sm.q, sm.sd),
         "smoothed, unflagged": (np.where(ok_lab[:, None, None], sm.q, np.nan), sm.sd),
-        "noiseless per-frame": (oracle.q, None),
-    }
+        "noiseless per-frame": (oracle.q, None)}  # fmt: skip
     n = len(mp)
     summary, detail = [], []
     for name, (q, sd) in methods.items():
@@ -158,26 +138,18 @@ def smoothing_errors(
         have = np.all(np.isfinite(e.reshape(n, -1)), axis=1)
         eh = np.abs(e[have])
         over = np.any(eh > threshold, axis=(1, 2))
-        summary.append(
-            {
-                "method": name,
-                "frames": int(have.sum()),
-                "over": float(np.mean(over)) if have.any() else np.nan,
-                "max_abs": float(eh.max()) if have.any() else np.nan,
-                "flagged": float(np.mean(~ok_lab)) if name == "smoothed" else np.nan,
-            }
-        )
+        summary.append({"method": name, "frames": int(have.sum()),
+                       "over": float(np.mean(over)) if have.any() else np.nan,
+                       "max_abs": float(eh.max()) if have.any() else np.nan,
+                       "flagged": float(np.mean(~ok_lab)) if name == "smoothed" else np.nan,
+                       })  # fmt: skip
         for i in range(mp.shape[1]):
             for a, ax in enumerate(STRAIN_AXES):
                 ea = eh[:, i, a]
-                row = {
-                    "method": name,
-                    "segment": i + 1,
-                    "axis": ax,
+                row = {"method": name, "segment": i + 1, "axis": ax,
                     "rms": float(np.sqrt(np.mean(ea**2))) if ea.size else np.nan,
                     "max_abs": float(ea.max()) if ea.size else np.nan,
-                    "over": float(np.mean(ea > threshold)) if ea.size else np.nan,
-                }
+                    "over": float(np.mean(ea > threshold)) if ea.size else np.nan}  # fmt: skip
                 if sd is not None:
                     s = sd[have][:, i, a]
                     row["coverage"] = float(np.mean(ea <= s)) if ea.size else np.nan
@@ -186,16 +158,10 @@ def smoothing_errors(
     return pd.DataFrame(summary), pd.DataFrame(detail)
 
 
-def smoothing_study(
-    layouts: tuple[str, ...] = ("tip-weighted", "two-distal"),
-    *,
-    program: str = "train",
-    seconds: float = 60.0,
-    seed: int = 6,
-    device_seed: int = 0,
-    workdir: str | None = None,
-    progress: bool = True,
-) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+def smoothing_study(layouts: tuple[str, ...] = ("tip-weighted", "two-distal"), *,
+                    program: str = "train", seconds: float = 60.0, seed: int = 6,
+                    device_seed: int = 0, workdir: str | None = None,
+                    progress: bool = True) -> tuple[pd.DataFrame, pd.DataFrame, dict]:  # fmt: skip
     """:func:`smoothing_errors` on simulated three-segment takes, one per marker layout:
     the same device, motion and noise, only the markers move.
 
@@ -255,8 +221,7 @@ def conditioning_summary(cond: pd.DataFrame) -> pd.DataFrame:
         sigma_min_straight=("sigma_min_straight_m_per_rad_per_m", "first"),
         crb_median_worst=("crb_std_median_rad_per_m", "max"),
         crb_straight_worst=("crb_std_straight_rad_per_m", "max"),
-        well_posed=("well_posed", "first"),
-    )
+        well_posed=("well_posed", "first"))  # fmt: skip
 
 
 def layout_summary(study: pd.DataFrame) -> pd.DataFrame:
@@ -276,15 +241,10 @@ def layout_summary(study: pd.DataFrame) -> pd.DataFrame:
         ``ill_conditioned`` of the first seed.
     """
     return study.groupby(["layout", "segment"]).agg(
-        total_rms=("total_rms", "mean"),
-        model_rms=("model_rms", "mean"),
-        noise_rms=("noise_rms", "mean"),
-        crb_median=("crb_median", "mean"),
-        frames_over_10=("total_over", "max"),
-        clock_max_ms=("clock_max_ms", "first"),
-        at_bound=("at_bound", "first"),
-        ill_conditioned=("ill_conditioned", "first"),
-    )
+        total_rms=("total_rms", "mean"), model_rms=("model_rms", "mean"),
+        noise_rms=("noise_rms", "mean"), crb_median=("crb_median", "mean"),
+        frames_over_10=("total_over", "max"), clock_max_ms=("clock_max_ms", "first"),
+        at_bound=("at_bound", "first"), ill_conditioned=("ill_conditioned", "first"))  # fmt: skip
 
 
 def smoothing_rms_table(detail: pd.DataFrame) -> pd.DataFrame:
@@ -300,9 +260,8 @@ def smoothing_rms_table(detail: pd.DataFrame) -> pd.DataFrame:
     pandas.DataFrame
         Index ``(layout, segment, axis)``, columns the methods, in the order they come.
     """
-    return detail.pivot_table(
-        index=["layout", "segment", "axis"], columns="method", values="rms", sort=False
-    )
+    return detail.pivot_table(index=["layout", "segment", "axis"], columns="method", values="rms",
+                              sort=False)  # fmt: skip
 
 
 def smoothing_coverage_table(detail: pd.DataFrame) -> pd.DataFrame:
@@ -320,16 +279,11 @@ def smoothing_coverage_table(detail: pd.DataFrame) -> pd.DataFrame:
         error is within the stated standard deviation.
     """
     return detail[detail["method"] == "smoothed"].pivot_table(
-        index=["layout", "segment"], columns="axis", values="coverage", sort=False
-    )
+        index=["layout", "segment"], columns="axis", values="coverage", sort=False)  # fmt: skip
 
 
-def study_results(
-    conditioning: pd.DataFrame,
-    study: pd.DataFrame,
-    smooth_summary: pd.DataFrame,
-    smooth_detail: pd.DataFrame,
-) -> dict[str, Any]:
+def study_results(conditioning: pd.DataFrame, study: pd.DataFrame, smooth_summary: pd.DataFrame,
+                  smooth_detail: pd.DataFrame) -> dict[str, Any]:  # fmt: skip
     """What notebook 08 records.
 
     Parameters

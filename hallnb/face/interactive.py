@@ -38,17 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from hallnb.errors import InputError
-from hallnb.progress import is_interactive, progress
-
-__all__ = [
-    "LiveRod",
-    "default_values",
-    "is_interactive",
-    "live_canvas",
-    "live_or_static",
-    "progress",
-    "slider_or_static",
-]
+from hallnb.progress import is_interactive
 
 
 def _spec(name: str, spec: Any) -> tuple[Any, Any]:
@@ -57,10 +47,8 @@ def _spec(name: str, spec: Any) -> tuple[Any, Any]:
         if len(spec) not in (2, 3, 4) or not all(
             isinstance(v, (int, float)) and not isinstance(v, bool) for v in spec
         ):
-            raise InputError(
-                f"range {name}={spec!r}: expected (min, max), (min, max, step) or "
-                "(min, max, step, default) numbers"
-            )
+            raise InputError(f"range {name}={spec!r}: expected (min, max), (min, max, step) or "
+                "(min, max, step, default) numbers")  # fmt: skip
         lo, hi = spec[0], spec[1]
         if not lo < hi:
             raise InputError(f"range {name}={spec!r}: expected min < max")
@@ -77,16 +65,6 @@ def _spec(name: str, spec: Any) -> tuple[Any, Any]:
     return spec, spec  # a fixed value
 
 
-def default_values(**ranges: Any) -> dict[str, Any]:
-    """The values :func:`slider_or_static` uses for a static figure.
-
-    A tuple ``(min, max[, step[, default]])`` defaults to its ``default``, else the middle
-    of the range (as ipywidgets does); a list defaults to its first option; anything else
-    is a fixed value.
-    """
-    return {k: _spec(k, v)[1] for k, v in ranges.items()}
-
-
 def _widget(name: str, spec: Any, default: Any, continuous: bool = False) -> Any:
     import ipywidgets as w
 
@@ -95,28 +73,16 @@ def _widget(name: str, spec: Any, default: Any, continuous: bool = False) -> Any
         is_int = all(isinstance(v, int) for v in spec)
         step = spec[2] if len(spec) > 2 else (1 if is_int else (hi - lo) / 100)
         cls = w.IntSlider if is_int else w.FloatSlider
-        return cls(
-            value=default,
-            min=lo,
-            max=hi,
-            step=step,
-            description=name,
-            continuous_update=continuous,
-        )
+        return cls(value=default, min=lo, max=hi, step=step, description=name,
+                   continuous_update=continuous)  # fmt: skip
     if isinstance(spec, list):
         return w.Dropdown(options=spec, value=default, description=name)
     return w.fixed(spec)
 
 
-def slider_or_static(
-    plot_fn: Callable[..., Any],
-    *,
-    update: Callable[..., Any] | None = None,
-    interactive: bool | None = None,
-    save_as: str | None = None,
-    out_dir: str | Path | None = None,
-    **ranges: Any,
-) -> Any:
+def slider_or_static(plot_fn: Callable[..., Any], *, update: Callable[..., Any] | None = None,
+                     interactive: bool | None = None, save_as: str | None = None,
+                     out_dir: str | Path | None = None, **ranges: Any) -> Any:  # fmt: skip
     """Sliders in a live notebook, else one static figure at the default values.
 
     Parameters
@@ -148,48 +114,21 @@ def slider_or_static(
     """
     specs = {k: _spec(k, v) for k, v in ranges.items()}
     defaults = {k: d for k, (_, d) in specs.items()}
-    live = is_interactive() if interactive is None else bool(interactive)
-    if live:
-        try:
-            import ipywidgets
-        except ImportError:  # pragma: no cover - ipywidgets is a dependency
-            live = False
-    display = _display()
-    if not live:
-        fig = plot_fn(**defaults)
-        if save_as is not None:
-            from hallnb.face.outputs import save_figure
-
-            save_figure(fig, save_as, out_dir)
-        if display is not None and fig is not None:
-            display(fig)
-            _close(fig)
+    if not (is_interactive() if interactive is None else bool(interactive)):
+        fig = _saved(plot_fn(**defaults), save_as, out_dir)
+        _show(fig)
         return fig
-
     if update is not None:
         view = _live_canvas_view(plot_fn, update, specs, defaults, save_as, out_dir)
-        if view is not None:
-            if display is not None:
-                display(view)
-            return view
+    else:
+        import ipywidgets
 
-    if save_as is not None:
-        from hallnb.face.outputs import save_figure
-
-        fig = plot_fn(**defaults)
-        save_figure(fig, save_as, out_dir)
-        _close(fig)
-
-    def redraw(**values: Any) -> None:
-        fig = plot_fn(**values)
-        if fig is not None and display is not None:
-            display(fig)
-            _close(fig)
-
-    widgets = {k: _widget(k, spec, d) for k, (spec, d) in specs.items()}
-    view = ipywidgets.interactive(redraw, **widgets)
-    if display is not None:
-        display(view)
+        if save_as is not None:
+            _close(_saved(plot_fn(**defaults), save_as, out_dir))
+        widgets = {k: _widget(k, spec, d) for k, (spec, d) in specs.items()}
+        view = ipywidgets.interactive(lambda **values: _show(plot_fn(**values)), **widgets)
+    if _display() is not None:
+        _display()(view)
     return view
 
 
@@ -198,17 +137,14 @@ MAX_CANVAS_PX = 960
 
 
 def live_canvas(fig: Any, max_width_px: float = MAX_CANVAS_PX) -> Any:
-    """Put a matplotlib figure on an interactive ipympl canvas (a widget), or None.
+    """Put a matplotlib figure on an interactive ipympl canvas (a widget).
 
     The figure leaves pyplot (the inline backend does not show it as a PNG as well) and
     its dpi shrinks so that it is at most ``max_width_px`` wide on screen;
-    ``fig.canvas.draw_idle()`` redraws the canvas in the notebook. None where ipympl is
-    not installed.
+    ``fig.canvas.draw_idle()`` redraws the canvas in the notebook.
     """
-    try:
-        from ipympl.backend_nbagg import Canvas, FigureManager
-    except ImportError:  # pragma: no cover - ipympl is a dependency
-        return None
+    from ipympl.backend_nbagg import Canvas, FigureManager
+
     _close(fig)
     width_px = fig.get_figwidth() * fig.dpi
     if width_px > max_width_px:
@@ -222,26 +158,14 @@ def live_canvas(fig: Any, max_width_px: float = MAX_CANVAS_PX) -> Any:
     return canvas
 
 
-def _live_canvas_view(
-    plot_fn: Callable[..., Any],
-    update: Callable[..., Any],
-    specs: dict[str, tuple[Any, Any]],
-    defaults: dict[str, Any],
-    save_as: str | None,
-    out_dir: str | Path | None,
-) -> Any:
-    """Sliders over one ipympl canvas that ``update`` changes in place (or None)."""
+def _live_canvas_view(plot_fn: Callable[..., Any], update: Callable[..., Any],
+                      specs: dict[str, tuple[Any, Any]], defaults: dict[str, Any],
+                      save_as: str | None, out_dir: str | Path | None) -> Any:  # fmt: skip
+    """Sliders over one ipympl canvas that ``update`` changes in place."""
     import ipywidgets
 
-    fig = plot_fn(**defaults)
-    if save_as is not None:
-        from hallnb.face.outputs import save_figure
-
-        save_figure(fig, save_as, out_dir)
+    fig = _saved(plot_fn(**defaults), save_as, out_dir)
     canvas = live_canvas(fig)
-    if canvas is None:  # pragma: no cover - ipympl is a dependency
-        _close(fig)
-        return None
     shown = dict(defaults)
 
     def apply(**values: Any) -> None:
@@ -267,6 +191,23 @@ def _display() -> Callable[[Any], None] | None:
     return display
 
 
+def _saved(fig: Any, save_as: str | None, out_dir: str | Path | None) -> Any:
+    """``fig``, saved as ``figures/<save_as>.png`` first where ``save_as`` is given."""
+    if save_as is not None:
+        from hallnb.face.outputs import save_figure
+
+        save_figure(fig, save_as, out_dir)
+    return fig
+
+
+def _show(fig: Any) -> None:
+    """Show a figure once in IPython (none outside it)."""
+    display = _display()
+    if display is not None and fig is not None:
+        display(fig)
+        _close(fig)
+
+
 def _close(fig: Any) -> None:
     """Detach a figure from pyplot so the inline backend does not show it a second time."""
     plt = sys.modules.get("matplotlib.pyplot")
@@ -275,149 +216,15 @@ def _close(fig: Any) -> None:
 
 
 # ============================================================================ the live rod
-#: The browser side of :class:`RodView` (an anywidget ES module): the rod in 3D (an
-#: orthographic view that turns with the mouse) and the strains beside it, drawn on a 2D
-#: canvas as each frame comes (the strains at most 10 times a second), and at the next
-#: animation frame while the mouse turns it. The root element
+#: The browser side of :class:`RodView`, an anywidget ES module (``rodview.js`` beside this
+#: file): the rod in 3D (an orthographic view that turns with the mouse) and the strains
+#: beside it, drawn on a 2D canvas as each frame comes (the strains at most 10 times a
+#: second), and at the next animation frame while the mouse turns it. The root element
 #: carries ``data-frames-drawn``, ``data-seq``, ``data-t-board``, ``data-delay-ms`` (the
 #: time from the line's arrival at the port to its picture), ``data-received`` (frames that
 #: came) and ``data-animation-frames`` (the browser's animation frames) for tests and
 #: benchmarks.
-_ROD_VIEW_ESM = r"""
-function render({ model, el }) {
-  const W = model.get("width"), H = model.get("height");
-  const root = document.createElement("div");
-  root.className = "hallnb-rodview";
-  const canvas = document.createElement("canvas");
-  const dpr = window.devicePixelRatio || 1;
-  canvas.width = W * dpr; canvas.height = H * dpr;
-  canvas.style.width = W + "px"; canvas.style.height = H + "px";
-  canvas.style.cursor = "grab";
-  const info = document.createElement("div");
-  info.style.font = "12px monospace";
-  root.append(canvas, info);
-  el.append(root);
-  const ctx = canvas.getContext("2d");
-  ctx.scale(dpr, dpr);
-  const L = model.get("length"), N = model.get("segments"), keep = model.get("history_s");
-  const colors = ["#1f77b4", "#d62728", "#2ca02c"], names = ["torsion", "bend y", "bend z"];
-  let az = -0.9, el_ = 0.35, drag = null;
-  let frame = null, hist = [], dirty = false, drawn = 0, times = [], fps = 0, delay = NaN;
-  canvas.addEventListener("mousedown", e => { drag = [e.clientX, e.clientY, az, el_]; });
-  window.addEventListener("mouseup", () => { drag = null; });
-  window.addEventListener("mousemove", e => {
-    if (!drag) return;
-    az = drag[2] + (e.clientX - drag[0]) * 0.01;
-    el_ = Math.max(-1.5, Math.min(1.5, drag[3] + (e.clientY - drag[1]) * 0.01));
-    dirty = true; requestAnimationFrame(draw);
-  });
-  function project(p) {  // rod frame (x along the rod) -> screen: x down, y/z across
-    const ca = Math.cos(az), sa = Math.sin(az), ce = Math.cos(el_), se = Math.sin(el_);
-    const u = ca * p[1] - sa * p[2];
-    const w = sa * p[1] + ca * p[2];
-    const v = ce * p[0] - se * w;
-    return [u, v];
-  }
-  function drawRod(x0, y0, size) {
-    ctx.strokeStyle = "#ccc"; ctx.lineWidth = 1;
-    ctx.strokeRect(x0, y0, size, size);
-    const s = 0.9 * size / (2 * L), cx = x0 + size / 2, cy = y0 + 0.05 * size;
-    const axes = [[L, 0, 0], [0, L / 3, 0], [0, 0, L / 3]];
-    const labels = ["x", "y", "z"];
-    for (let k = 0; k < 3; k++) {
-      const q = project(axes[k]);
-      ctx.strokeStyle = "#bbb"; ctx.beginPath(); ctx.moveTo(cx, cy);
-      ctx.lineTo(cx + s * q[0], cy + s * q[1]); ctx.stroke();
-      ctx.fillStyle = "#999"; ctx.fillText(labels[k], cx + s * q[0] + 3, cy + s * q[1]);
-    }
-    if (!frame) return;
-    const pts = frame.backbone, per = (pts.length - 1) / N;
-    ctx.lineWidth = 4; ctx.lineCap = "round";
-    for (let i = 0; i < pts.length - 1; i++) {
-      const a = project(pts[i]), b = project(pts[i + 1]);
-      ctx.strokeStyle = ["#444", "#888", "#444"][Math.min(N - 1, Math.floor(i / per)) % 3];
-      ctx.beginPath(); ctx.moveTo(cx + s * a[0], cy + s * a[1]);
-      ctx.lineTo(cx + s * b[0], cy + s * b[1]); ctx.stroke();
-    }
-    const t = project(pts[pts.length - 1]);
-    ctx.fillStyle = "#d62728"; ctx.beginPath();
-    ctx.arc(cx + s * t[0], cy + s * t[1], 4, 0, 2 * Math.PI); ctx.fill();
-  }
-  function drawStrains(x0, y0, w, h) {
-    const lim = model.get("strain_limit"), rowH = h / N;
-    const tEnd = hist.length ? hist[hist.length - 1][0] : 0;
-    for (let i = 0; i < N; i++) {
-      const top = y0 + i * rowH, mid = top + rowH / 2, k = (rowH / 2 - 6) / lim;
-      ctx.strokeStyle = "#ddd"; ctx.lineWidth = 1; ctx.strokeRect(x0, top + 2, w, rowH - 4);
-      ctx.beginPath(); ctx.moveTo(x0, mid); ctx.lineTo(x0 + w, mid); ctx.stroke();
-      ctx.fillStyle = "#555"; ctx.fillText(`segment ${i + 1} (rad/m, +-${lim})`, x0 + 4, top + 14);
-      for (let c = 0; c < 3; c++) {
-        ctx.strokeStyle = colors[c]; ctx.lineWidth = 1.5; ctx.beginPath();
-        let started = false;
-        for (const r of hist) {
-          const x = x0 + w * (1 - (tEnd - r[0]) / keep);
-          const y = mid - k * Math.max(-lim, Math.min(lim, r[1 + 3 * i + c]));
-          if (started) ctx.lineTo(x, y); else { ctx.moveTo(x, y); started = true; }
-        }
-        ctx.stroke();
-      }
-    }
-    for (let c = 0; c < 3; c++) {
-      ctx.fillStyle = colors[c]; ctx.fillText(names[c], x0 + w - 150 + 50 * c, y0 + 14);
-    }
-  }
-  let strainsAt = 0;
-  function draw() {
-    if (!dirty) return;
-    dirty = false;
-    ctx.font = "11px sans-serif";
-    const size = Math.min(H, W * 0.45), t0 = performance.now();
-    ctx.clearRect(0, 0, size + 5, H);
-    drawRod(0, 0, size);
-    if (t0 - strainsAt > 100) {  // the strains scroll slowly: 10 redraws a second suffice
-      strainsAt = t0;
-      ctx.clearRect(size + 5, 0, W - size - 5, H);
-      drawStrains(size + 10, 0, W - size - 10, H);
-    }
-    root.dataset.drawMs = (performance.now() - t0).toFixed(2);
-    if (frame) {
-      const now = Date.now();
-      drawn += 1; times.push(now);
-      while (times.length && now - times[0] > 2000) times.shift();
-      fps = times.length > 1 ? 1000 * (times.length - 1) / (now - times[0]) : 0;
-      delay = now - frame.t_arrival_ms;
-      root.dataset.framesDrawn = drawn; root.dataset.seq = frame.seq;
-      root.dataset.tBoard = frame.t_board; root.dataset.delayMs = delay.toFixed(1);
-      root.dataset.fps = fps.toFixed(1); root.dataset.sent = frame.sent || 0;
-      info.textContent = `frame ${frame.n_frames} (seq ${frame.seq}, ` +
-        `board ${frame.t_board.toFixed(2)} s)` +
-        ` | drawn ${fps.toFixed(0)}/s | the picture is ${delay.toFixed(0)} ms behind the port` +
-        ` | ${frame.dropped} lines dropped`;
-    }
-  }
-  function onFrame() {
-    const f = model.get("frame");
-    if (!f || !f.backbone) return;
-    if (frame && f.start > frame.n_frames) hist = [];
-    for (const r of f.rows) hist.push(r);
-    const tEnd = hist.length ? hist[hist.length - 1][0] : 0;
-    let cut = 0;
-    while (cut < hist.length && tEnd - hist[cut][0] > keep) cut++;
-    if (cut) hist.splice(0, cut);
-    frame = f; dirty = true; received += 1;
-    root.dataset.received = received;
-    draw();  // at once: waiting for an animation frame would let frames pile up unseen
-  }
-  let received = 0, ticks = 0;
-  function tick() {  // the browser's animation frames: how often it can show a new picture
-    ticks += 1; root.dataset.animationFrames = ticks; requestAnimationFrame(tick);
-  }
-  requestAnimationFrame(tick);
-  model.on("change:frame", onFrame);
-  dirty = true; draw(); onFrame();
-}
-export default { render };
-"""
+_ROD_VIEW_ESM = Path(__file__).with_name("rodview.js")
 
 
 def _rod_view_class() -> Any:
@@ -454,16 +261,10 @@ def _frame_message(state: Any, since: int) -> dict[str, Any]:
     rows = np.concatenate(
         [state.history_t[:, None], state.history_q.reshape(len(state.history_t), -1)], axis=1
     )
-    return {
-        "backbone": np.round(state.backbone, 5).tolist(),
-        "rows": np.round(rows, 3).tolist(),
-        "start": int(state.start),
-        "n_frames": int(state.n_frames),
-        "seq": int(state.seq),
-        "t_board": float(state.t_board_s),
-        "t_arrival_ms": float(state.t_arrival * 1e3),
-        "dropped": int(state.dropped_lines),
-    }
+    return {"backbone": np.round(state.backbone, 5).tolist(), "rows": np.round(rows, 3).tolist(),
+        "start": int(state.start), "n_frames": int(state.n_frames), "seq": int(state.seq),
+        "t_board": float(state.t_board_s), "t_arrival_ms": float(state.t_arrival * 1e3),
+        "dropped": int(state.dropped_lines)}  # fmt: skip
 
 
 class LiveRod:
@@ -492,19 +293,16 @@ class LiveRod:
         self.stream = stream
         self.fps = float(fps)
         est = stream.estimator
-        self.view = _rod_view_class()(
-            length=float(est.rod.total_length),
-            segments=int(est.rod.n_segments),
-            history_s=float(history_s),
-        )
+        self.view = _rod_view_class()(length=float(est.rod.total_length),
+                                      segments=int(est.rod.n_segments),
+                                      history_s=float(history_s))  # fmt: skip
         self.start_button = w.Button(description="Start", icon="play")
         self.stop_button = w.Button(description="Stop", icon="stop")
         self.status = w.HTML("stopped")
         self.start_button.on_click(lambda _: self.start())
         self.stop_button.on_click(lambda _: self.stop())
         self.widget = w.VBox(
-            [w.HBox([self.start_button, self.stop_button, self.status]), self.view]
-        )
+            [w.HBox([self.start_button, self.stop_button, self.status]), self.view])  # fmt: skip
         self._halt = threading.Event()
         self._pump: threading.Thread | None = None
         self.messages = 0
@@ -529,8 +327,7 @@ class LiveRod:
             self._pump.join(5)
         s = self.stream.snapshot(10**12)
         self.status.value = f"stopped after {s.n_frames} frames" + (
-            f" ({s.error})" if s.error else ""
-        )
+            f" ({s.error})" if s.error else "")  # fmt: skip
 
     def _send(self) -> None:
         import time
@@ -553,16 +350,9 @@ class LiveRod:
             self._halt.wait(max(0.0, period - (time.monotonic() - t0)))
 
 
-def live_or_static(
-    stream: Any,
-    *,
-    seconds: float = 3.0,
-    interactive: bool | None = None,
-    autostart: bool = True,
-    fps: float = 30.0,
-    save_as: str | None = None,
-    out_dir: str | Path | None = None,
-) -> Any:
+def live_or_static(stream: Any, *, seconds: float = 3.0, interactive: bool | None = None,
+                   autostart: bool = True, fps: float = 30.0, save_as: str | None = None,
+                   out_dir: str | Path | None = None) -> Any:  # fmt: skip
     """The rod live in a notebook, else a few seconds recorded and one static figure.
 
     Parameters
@@ -597,13 +387,8 @@ def live_or_static(
         return view
     from hallnb.shape.plot import live_figure
 
-    state = stream.run(seconds)
-    fig = live_figure(state, stream.estimator.rod.n_segments)
-    if save_as is not None:
-        from hallnb.face.outputs import save_figure
-
-        save_figure(fig, save_as, out_dir)
-    if display is not None:
-        display(fig)
-        _close(fig)
+    fig = _saved(
+        live_figure(stream.run(seconds), stream.estimator.rod.n_segments), save_as, out_dir
+    )
+    _show(fig)
     return fig

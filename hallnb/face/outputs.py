@@ -16,8 +16,6 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["output_root", "record_results", "results_path", "save_figure", "save_table"]
-
 
 def output_root(out_dir: str | Path | None = None) -> Path:
     """The folder that holds ``figures/``, ``tables/`` and ``data/``."""
@@ -68,6 +66,13 @@ def _markdown(df: Any, floatfmt: str) -> str:
     for idx, row in df.iterrows():
         rows.append("| " + " | ".join([fmt(idx)] + [fmt(v) for v in row]) + " |")
     return "\n".join(rows)
+
+
+def leaf(ours: Any, paper: Any, unit: str, source: str | None = None) -> dict[str, Any]:
+    """A results leaf: our number beside the paper's, its unit and the takes it came from
+    (:mod:`hallnb.face.report`)."""
+    out = {"ours": ours, "paper": paper, "unit": unit}
+    return out if source is None else {**out, "source": source}
 
 
 def results_path(stage: str, out_dir: str | Path | None = None) -> Path:

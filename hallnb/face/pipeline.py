@@ -30,20 +30,6 @@ from hallnb.data.folder import Rig, Take, check_rigs, find_rigs
 from hallnb.errors import InputError
 from hallnb.face.outputs import output_root
 
-__all__ = [
-    "RigModel",
-    "RigOutputs",
-    "ground_truth",
-    "load_model",
-    "open_data",
-    "process_rig",
-    "rig_outputs",
-    "rig_tables",
-    "simulated_folder",
-    "train_rig",
-    "training_budget",
-]
-
 #: Safety net on the training seconds of one network. Epochs and validation early stopping
 #: end the training, so a seed gives the same networks on any machine; a network this
 #: limit stopped has ``history.stop_reason == "time"``.
@@ -65,14 +51,8 @@ def simulated_folder(out_dir: str | Path | None = None) -> Path:
     return output_root(out_dir) / "data" / "simulated"
 
 
-def open_data(
-    data_dir: str | Path | None = None,
-    out_dir: str | Path | None = None,
-    *,
-    quick: bool = True,
-    seed: int = 0,
-    device_seed: int = 0,
-) -> list[Rig]:
+def open_data(data_dir: str | Path | None = None, out_dir: str | Path | None = None, *,
+              quick: bool = True, seed: int = 0, device_seed: int = 0) -> list[Rig]:  # fmt: skip
     """The rigs of a data folder, checked: every problem of the folder is named at once.
 
     ``data_dir`` ``None`` means the paper's two rigs, simulated into
@@ -105,8 +85,7 @@ def open_data(
     for rig in rigs:
         print(
             f"{rig.name}: {rig.manipulator.n_segments} segment(s); "
-            f"train {[t.name for t in rig.train]}, test {[t.name for t in rig.test]}"
-        )
+            f"train {[t.name for t in rig.train]}, test {[t.name for t in rig.test]}")  # fmt: skip
     return rigs
 
 
@@ -144,13 +123,11 @@ def rig_outputs(rig: Rig, out_dir: str | Path | None = None) -> RigOutputs:
     RigOutputs
     """
     root = output_root(out_dir)
-    return RigOutputs(
-        groundtruth=root / "tables" / "groundtruth" / rig.name,
-        predictions=root / "tables" / "predictions" / rig.name,
-        clock=root / "tables" / "clock" / rig.name,
-        processed=root / "data" / "processed" / rig.name,
-        models=root / "data" / "models" / rig.name,
-    )
+    return RigOutputs(groundtruth=root / "tables" / "groundtruth" / rig.name,
+                      predictions=root / "tables" / "predictions" / rig.name,
+                      clock=root / "tables" / "clock" / rig.name,
+                      processed=root / "data" / "processed" / rig.name,
+                      models=root / "data" / "models" / rig.name)  # fmt: skip
 
 
 def process_rig(rig: Rig, out_dir: str | Path | None = None, **options: Any) -> dict[str, Any]:
@@ -184,12 +161,9 @@ def process_rig(rig: Rig, out_dir: str | Path | None = None, **options: Any) -> 
     for d in (out.groundtruth, out.clock, out.processed):
         d.mkdir(parents=True, exist_ok=True)
     errors: dict[str, str] = {}
-    done = process_rig_takes(
-        [t.path for t in rig.takes],
-        manipulators=[t.manipulator_path for t in rig.takes],
-        errors=errors,
-        **options,
-    )
+    done = process_rig_takes([t.path for t in rig.takes],
+                             manipulators=[t.manipulator_path for t in rig.takes], errors=errors,
+                             **options)  # fmt: skip
     for take in rig.takes:
         out.failed(take.name).unlink(missing_ok=True)
         if take.name in errors:
@@ -239,11 +213,8 @@ def rig_tables(rig: Rig, out_dir: str | Path | None = None) -> dict[str, pd.Data
     if not all(current(t) for t in rig.takes):
         print(f"{rig.name}: no current ground truth under {o.processed}; making it")
         process_rig(rig, out_dir)
-    return {
-        t.name: pd.read_parquet(o.processed / f"{t.name}.parquet")
-        for t in rig.takes
-        if not o.failed(t.name).is_file()
-    }
+    return {t.name: pd.read_parquet(o.processed / f"{t.name}.parquet") for t in rig.takes
+        if not o.failed(t.name).is_file()}  # fmt: skip
 
 
 def ground_truth(rigs: list[Rig], out_dir: str | Path | None = None) -> dict[str, dict]:
@@ -265,10 +236,8 @@ def ground_truth(rigs: list[Rig], out_dir: str | Path | None = None) -> dict[str
         done[rig.name] = process_rig(rig, out_dir)
         for name, res in done[rig.name].items():
             c = res.counts
-            print(
-                f"{rig.name}/{name}: {c['valid_samples']} of {c['sensor_samples']} samples "
-                f"with ground truth, {c['process_s']:.1f} s; {res.clock.summary()}"
-            )
+            print(f"{rig.name}/{name}: {c['valid_samples']} of {c['sensor_samples']} samples "
+                  f"with ground truth, {c['process_s']:.1f} s; {res.clock.summary()}")  # fmt: skip
     return done
 
 
@@ -343,19 +312,10 @@ class RigModel:
         return "\n".join(lines)
 
 
-def train_rig(
-    rig: Rig,
-    tables: dict[str, pd.DataFrame],
-    out_dir: str | Path | None = None,
-    *,
-    seed: int = 0,
-    quick: bool = True,
-    epochs: int | None = None,
-    time_limit: float = TRAIN_TIME_LIMIT_S,
-    earth: bool | None = None,
-    save: bool = True,
-    **train_options: Any,
-) -> RigModel:
+def train_rig(rig: Rig, tables: dict[str, pd.DataFrame], out_dir: str | Path | None = None, *,
+              seed: int = 0, quick: bool = True, epochs: int | None = None,
+              time_limit: float = TRAIN_TIME_LIMIT_S, earth: bool | None = None, save: bool = True,
+              **train_options: Any) -> RigModel:  # fmt: skip
     """Notebook 04's step: one strain network per sensor on the rig's training takes.
 
     The valid rows of the training takes (in the order of their names) are concatenated
@@ -410,8 +370,7 @@ def train_rig(
     if not parts or sum(len(p.B) for p in parts) < 20:
         raise InputError(
             f"{rig.path / 'train'}: expected at least 20 sensor samples with ground truth "
-            f"in the training takes, got {sum(len(p.B) for p in parts)}"
-        )
+            f"in the training takes, got {sum(len(p.B) for p in parts)}")  # fmt: skip
     t = np.concatenate([p.t for p in parts])
     B = np.concatenate([p.B for p in parts])
     q = np.concatenate([p.q for p in parts])

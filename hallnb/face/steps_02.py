@@ -17,18 +17,8 @@ import pandas as pd
 
 from hallnb import paper
 from hallnb.data.folder import Rig
-from hallnb.face.outputs import output_root
+from hallnb.face.outputs import leaf, output_root
 from hallnb.rig.board.capture import Capture, read_capture
-
-__all__ = [
-    "EARTH_WINDOW",
-    "EarthFieldCheck",
-    "earth_field_check",
-    "read_captures",
-    "record",
-    "sample_counts",
-    "takes_table",
-]
 
 #: Samples averaged against the sensor noise in the Earth-field check: 0.5 s at 90 Hz.
 EARTH_WINDOW = 45
@@ -68,27 +58,14 @@ def takes_table(rigs: list[Rig], captures: dict[str, dict[str, Capture]]) -> pd.
     """
     from hallnb.rig.board.recorder import capture_summary
 
-    return pd.DataFrame(
-        [
-            {
-                "rig": rig.name,
-                "take": take.name,
-                "role": take.role,
-                "source": "simulated" if take.simulated else "recorded",
-                **capture_summary(captures[rig.name][take.name]),
-            }
-            for rig in rigs
-            for take in rig.takes
-        ]
-    )
+    return pd.DataFrame([{"rig": rig.name, "take": take.name, "role": take.role,
+                        "source": "simulated" if take.simulated else "recorded",
+                        **capture_summary(captures[rig.name][take.name])} for rig in rigs
+                        for take in rig.takes])  # fmt: skip
 
 
-def record(
-    port: str | None,
-    seconds: float,
-    out_dir: str | Path | None = None,
-    take_name: str = "recorded",
-) -> Any:
+def record(port: str | None, seconds: float, out_dir: str | Path | None = None,
+           take_name: str = "recorded") -> Any:  # fmt: skip
     """Record ``seconds`` from ``port`` into ``OUT/recordings/<take_name>`` (replaced if
     there), drawing the field live in JupyterLab; ``None`` records nothing.
 
@@ -127,11 +104,9 @@ def record(
         u = parse_url(port)
         make_device(u["segments"], u["device_seed"]).manipulator.save(folder / "manipulator.json")
     cap, s = rec.capture, rec.summary
-    print(
-        f"{folder}: {cap.n_frames} frames of {cap.n_sensors} sensor(s) in {s.elapsed_s:.1f} s "
-        f"({s.end_reason}); delivered {rec.delivered_hz:.0f} frames/s, board rate "
-        f"{rec.frame_rate_hz:.2f} Hz\n{cap.banner.format()}"
-    )
+    print(f"{folder}: {cap.n_frames} frames of {cap.n_sensors} sensor(s) in {s.elapsed_s:.1f} s "
+          f"({s.end_reason}); delivered {rec.delivered_hz:.0f} frames/s, board rate "
+          f"{rec.frame_rate_hz:.2f} Hz\n{cap.banner.format()}")  # fmt: skip
     return rec
 
 
@@ -162,12 +137,9 @@ def sample_counts(rigs: list[Rig], captures: dict[str, dict[str, Capture]]) -> d
             continue
         caps = [captures[rig.name][t.name] for t in rig.train]
         out[key] = {
-            "samples": {
-                "ours": sum(c.n_frames for c in caps),
-                "paper": paper.DATA[n].samples,
-                "unit": "",
-                "source": rig.source(rig.train),
-            },
+            "samples": leaf(
+                sum(c.n_frames for c in caps), paper.DATA[n].samples, "", rig.source(rig.train)
+            ),
             "train_seconds": sum(float(np.ptp(c.t_board_s)) for c in caps if c.n_frames > 1),
         }
     return out
@@ -236,32 +208,17 @@ def earth_field_check(
         b_train = np.concatenate([captures[rig.name][t.name].B for t in rig.train])
         turned, deformed = check(captures[rig.name][ROTATE_TAKE].B, b_train, window=window)
         for i, (o, d) in enumerate(zip(turned, deformed)):
-            rows.append(
-                {
-                    "rig": rig.name,
-                    "sensor": i + 1,
-                    "orientation_uT": o * 1e6,
-                    "deformation_mean_uT": d * 1e6,
-                    "ratio_percent": 100 * o / d,
-                }
-            )
+            rows.append({"rig": rig.name, "sensor": i + 1, "orientation_uT": o * 1e6,
+                        "deformation_mean_uT": d * 1e6, "ratio_percent": 100 * o / d})  # fmt: skip
         heads[rig.manipulator.n_segments] = (rig, turned, deformed)
     headline = None
     if heads:
         rig, turned, deformed = heads[max(heads)]
         src = rig.source(tuple(t for t in rig.takes if t.role == "train" or t.name == ROTATE_TAKE))
         headline = {
-            "orientation": {
-                "ours": turned.mean() * 1e6,
-                "paper": paper.EARTH_FIELD.orientation_uT,
-                "unit": "uT",
-                "source": f"{src}; mean over sensors of the largest change",
-            },
-            "deformation": {
-                "ours": deformed.mean() * 1e6,
-                "paper": paper.EARTH_FIELD.deformation_uT,
-                "unit": "uT",
-                "source": f"{src}; mean change over the training takes",
-            },
-        }
+            "orientation": leaf(turned.mean() * 1e6, paper.EARTH_FIELD.orientation_uT, "uT",
+                                    f"{src}; mean over sensors of the largest change"),
+            "deformation": leaf(deformed.mean() * 1e6, paper.EARTH_FIELD.deformation_uT, "uT",
+                                    f"{src}; mean change over the training takes"),
+        }  # fmt: skip
     return EarthFieldCheck(pd.DataFrame(rows), headline, missing)

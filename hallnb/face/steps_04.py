@@ -19,20 +19,8 @@ import pandas as pd
 from hallnb import paper
 from hallnb.data.folder import Rig
 from hallnb.face import pipeline
+from hallnb.face.outputs import leaf
 from hallnb.learn.metrics import UNFLAGGED, compare_with_paper, error_rows, rate_check
-
-__all__ = [
-    "CASES",
-    "HEADLINE_TAKES",
-    "Scored",
-    "earth_chain",
-    "error_numbers",
-    "headline",
-    "rate_table",
-    "results",
-    "score",
-    "train",
-]
 
 #: The paper's name of each manipulator (the keys of :data:`hallnb.paper.STRAIN_ERRORS`).
 CASES = {1: "one segment", 3: "three segments"}
@@ -48,15 +36,9 @@ HEADLINE_TAKES = {1: ("twist-circle",), 3: ("cs-y", "c_s_bending_y")}
 ALL_TEST = "all test takes"
 
 
-def train(
-    rigs: list[Rig],
-    out_dir: str | Path | None = None,
-    *,
-    seed: int = 0,
-    quick: bool = True,
-    epochs: int | None = None,
-    time_limit_s: float | None = None,
-) -> dict[str, pipeline.RigModel]:
+def train(rigs: list[Rig], out_dir: str | Path | None = None, *, seed: int = 0, quick: bool = True,
+          epochs: int | None = None,
+          time_limit_s: float | None = None) -> dict[str, pipeline.RigModel]:  # fmt: skip
     """One network per sensor for every rig (:func:`hallnb.face.pipeline.train_rig` on
     notebook 03's tables, made where missing); prints what each training did.
 
@@ -82,14 +64,8 @@ def train(
     models = {}
     for rig in rigs:
         models[rig.name] = pipeline.train_rig(
-            rig,
-            pipeline.rig_tables(rig, out_dir),
-            out_dir,
-            seed=seed,
-            quick=quick,
-            epochs=epochs,
-            time_limit=time_limit_s or pipeline.TRAIN_TIME_LIMIT_S,
-        )
+            rig, pipeline.rig_tables(rig, out_dir), out_dir, seed=seed, quick=quick, epochs=epochs,
+            time_limit=time_limit_s or pipeline.TRAIN_TIME_LIMIT_S)  # fmt: skip
         print(models[rig.name].text())
     return models
 
@@ -216,12 +192,8 @@ def headline(rig: Rig, errors: pd.DataFrame) -> tuple[str, pd.DataFrame]:
         Index ``axis``; :func:`hallnb.learn.metrics.error_rows`' columns (rad/m).
     """
     data = headline_take(rig, set(errors.loc[errors.rig == rig.name, "data"]))
-    sel = errors[
-        (errors.rig == rig.name)
-        & (errors.data == data)
-        & (errors.reference == "mocap")
-        & (errors.segment == "all")
-    ]
+    sel = errors[(errors.rig == rig.name) & (errors.data == data) & (errors.reference == "mocap")
+        & (errors.segment == "all")]  # fmt: skip
     return data, sel.set_index("axis")
 
 
@@ -239,15 +211,9 @@ def error_numbers(rows: pd.DataFrame) -> dict[str, Any]:
         ``max``, ``mean``, ``median``, ``p95``, ``p99``, ``rmse`` (lists of 3, rad/m),
         ``unit``, and ``label_flagged`` where the flags are known.
     """
-    out = {
-        "max": rows.max_abs.tolist(),
-        "mean": rows.mean_abs.tolist(),
-        "median": rows.median_abs.tolist(),
-        "p95": rows.p95_abs.tolist(),
-        "p99": rows.p99_abs.tolist(),
-        "rmse": rows.rmse.tolist(),
-        "unit": "rad/m",
-    }
+    out = {"max": rows.max_abs.tolist(), "mean": rows.mean_abs.tolist(),
+        "median": rows.median_abs.tolist(), "p95": rows.p95_abs.tolist(),
+        "p99": rows.p99_abs.tolist(), "rmse": rows.rmse.tolist(), "unit": "rad/m"}  # fmt: skip
     flagged = float(rows.label_flagged.iloc[0])
     if np.isfinite(flagged):
         out["label_flagged"] = flagged
@@ -310,14 +276,8 @@ def results(
         p = paper.STRAIN_ERRORS[CASES[n]]
         per_seg = sel[(sel.data == data) & (sel.reference == "mocap") & (sel.segment != "all")]
         out[RESULT_KEYS[n]] = {
-            "strain_error_max": {
-                "ours": head.max_abs.tolist(), "paper": list(p.max_abs), "unit": "rad/m",
-                "source": src,
-            },
-            "strain_error_mean": {
-                "ours": head.mean_abs.tolist(), "paper": list(p.mean_abs), "unit": "rad/m",
-                "source": src,
-            },
+            "strain_error_max": leaf(head.max_abs.tolist(), list(p.max_abs), "rad/m", src),
+            "strain_error_mean": leaf(head.mean_abs.tolist(), list(p.mean_abs), "rad/m", src),
             "strain_error_mean_per_segment": {
                 f"segment_{s}": g.mean_abs.tolist() for s, g in per_seg.groupby("segment")
             },
@@ -411,10 +371,8 @@ def earth_chain(
                 df.insert(0, "data", data)
                 df.insert(0, "rig", rig.name)
                 parts.append(df)
-                entry.setdefault(data, {})[name] = {
-                    f"segment_{seg}": g.mean_abs.tolist()
-                    for seg, g in df[df.segment != "all"].groupby("segment")
-                }
+                entry.setdefault(data, {})[name] = {f"segment_{seg}": g.mean_abs.tolist()
+                    for seg, g in df[df.segment != "all"].groupby("segment")}  # fmt: skip
         res[rig.name] = entry
     errors = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
     out: dict[str, Any] = {"earth_chain": res} if res else {}
@@ -426,10 +384,7 @@ def earth_chain(
         p = paper.STRAIN_ERRORS["three segments"]
         src = first.source(tuple(t for t in first.test if data in (t.name, ALL_TEST)))
         out["three_segments_paper_networks"] = {
-            "strain_error_mean": {
-                "ours": pooled.mean_abs.tolist(), "paper": list(p.mean_abs), "unit": "rad/m",
-                "source": src,
-            },
+            "strain_error_mean": leaf(pooled.mean_abs.tolist(), list(p.mean_abs), "rad/m", src),
             "strain_error_mean_per_segment": res[first.name][data]["paper"],
         }  # fmt: skip
     return errors, paper_nets, out

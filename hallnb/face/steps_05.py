@@ -20,9 +20,8 @@ from hallnb import paper
 from hallnb.data.folder import Rig, Take
 from hallnb.errors import InputError
 from hallnb.face import pipeline
+from hallnb.face.outputs import leaf
 from hallnb.shape.reconstruct import MODE_LABELS, TABLE3_KEYS, TakeShape
-
-__all__ = ["reconstruct", "reconstruct_take", "results", "tip_table"]
 
 
 def _in_base(g: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -87,8 +86,7 @@ def reconstruct_take(take: Take, rig: Rig, model: Any, clock: Any, n_points: int
     if q_pred.shape != (len(t), man.n_segments, 3):
         raise InputError(
             f"model: expected strains of shape {(len(t), man.n_segments, 3)} for {rig.name}, "
-            f"got {q_pred.shape}"
-        )
+            f"got {q_pred.shape}")  # fmt: skip
     tq = tq_all[ok]
     tracked_markers = tracked_tip = None
     if man.markers is not None:
@@ -100,9 +98,8 @@ def reconstruct_take(take: Take, rig: Rig, model: Any, clock: Any, n_points: int
         tip = _in_base(g_base @ frame.base_to_rod, tip_w[:, None, :])[:, 0]
         tracked_tip, _ = resample(tq, mo.time, tip)
     shape = reconstruct_shape(man, q_pred, n_points=n_points)
-    return TakeShape(
-        take.name, man, t, seq, B, q_pred, shape, tracked_markers, tracked_tip, pt.clock, tq
-    )
+    return TakeShape(take.name, man, t, seq, B, q_pred, shape, tracked_markers, tracked_tip,
+                     pt.clock, tq)  # fmt: skip
 
 
 def reconstruct(
@@ -140,13 +137,9 @@ def reconstruct(
                 continue  # no ground truth (notebook 03 said why)
             clock = read_clock_json(o.clock / f"{take.name}.json")
             ev = reconstruct_take(take, rig, model, clock)
-            df = pd.DataFrame(
-                {
-                    "seq": ev.seq,
-                    "t_us": np.rint(ev.t * 1e6).astype(np.int64) % (1 << 32),
-                    "t_mocap_s": ev.t_mocap,
-                }
-            )
+            df = pd.DataFrame({"seq": ev.seq,
+                              "t_us": np.rint(ev.t * 1e6).astype(np.int64) % (1 << 32),
+                              "t_mocap_s": ev.t_mocap})  # fmt: skip
             for i in range(ev.n_segments):
                 for k in range(3):
                     df[f"q{i + 1}_k{k + 1}"] = ev.q_pred[:, i, k]
@@ -174,13 +167,8 @@ def tip_table(shapes: dict[tuple[str, str], TakeShape]) -> pd.DataFrame:
     """
     from hallnb.shape.reconstruct import tip_error_summary
 
-    rows = {
-        key: tip_error_summary(ev.shape.tip, ev.tracked_tip, ev.manipulator.rod.total_length)[
-            "ours"
-        ]
-        for key, ev in shapes.items()
-        if ev.tracked_tip is not None
-    }
+    rows = {key: tip_error_summary(ev.shape.tip, ev.tracked_tip, ev.manipulator.rod.total_length)[
+            "ours"] for key, ev in shapes.items() if ev.tracked_tip is not None}  # fmt: skip
     return pd.DataFrame(rows).T.rename_axis(["rig", "take"]) if rows else pd.DataFrame()
 
 
@@ -218,42 +206,25 @@ def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str
             res["rigs"][rig.name] = rows.to_dict("index")
             if n == 1 and "one_segment" not in res:
                 take = "twist-circle" if "twist-circle" in rows.index else None
-                mean = (
-                    rows.loc[take, "mean"]
-                    if take
-                    else np.average(rows["mean"], weights=rows["frames"])
-                )
+                mean = (rows.loc[take, "mean"] if take
+                    else np.average(rows["mean"], weights=rows["frames"]))  # fmt: skip
                 mx = rows.loc[take, "max"] if take else rows["max"].max()
                 src = rig.source(
                     tuple(t for t in rig.test if take in (None, t.name) and t.name in rows.index)
                 )
                 res["one_segment"] = {
-                    "tip_error_mean": {
-                        "ours": float(mean),
-                        "paper": P1.mean_mm,
-                        "unit": "mm",
-                        "source": src,
-                    },
-                    "tip_error_max": {
-                        "ours": float(mx),
-                        "paper": P1.max_mm,
-                        "unit": "mm",
-                        "source": src,
-                    },
-                    "tip_error_mean_percent_of_length": {
-                        "ours": 100 * float(mean) / L,
-                        "paper": f"< {P1.pct_of_length:g}",
-                        "unit": f"% of the rod length ({L:g} mm)",
-                        "source": src,
-                    },
-                    "tip_error_max_percent_of_length": {
-                        "ours": 100 * float(mx) / L,
-                        "paper": P1.max_pct_of_length,
-                        "unit": f"% of the rod length ({L:g} mm; paper: {P1.max_mm:g} of "
-                        f"{P1.length_mm:g} mm)",
-                        "source": src,
-                    },
-                }
+                    "tip_error_mean": leaf(float(mean), P1.mean_mm, "mm", src),
+                    "tip_error_max": leaf(float(mx), P1.max_mm, "mm", src),
+                    "tip_error_mean_percent_of_length": leaf(
+                        100 * float(mean) / L, f"< {P1.pct_of_length:g}",
+                        f"% of the rod length ({L:g} mm)", src,
+                    ),
+                    "tip_error_max_percent_of_length": leaf(
+                        100 * float(mx) / L, P1.max_pct_of_length,
+                        f"% of the rod length ({L:g} mm; paper: {P1.max_mm:g} of "
+                        f"{P1.length_mm:g} mm)", src,
+                    ),
+                }  # fmt: skip
         if rig.name not in t3:
             continue
         mean = t3[rig.name]["mean"]
@@ -265,36 +236,19 @@ def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str
         paper_rows = [lab for lab in paper.TABLE3 if lab in ours.index]
         used = [t for t in rig.test if MODE_LABELS.get(t.name, t.name) in ours.index]
         by_row = {MODE_LABELS.get(t.name, t.name): t for t in used}
-        res["table3"] = {
-            TABLE3_KEYS[lab]: {
-                "ours": ours.loc[lab].tolist()[:5],
-                "paper": list(paper.TABLE3[lab]),
-                "unit": "mm",
-                "source": rig.source((by_row[lab],)),
-            }
-            for lab in paper_rows
-        }
+        res["table3"] = {TABLE3_KEYS[lab]: leaf(ours.loc[lab].tolist()[:5], list(paper.TABLE3[lab]),
+                "mm", rig.source((by_row[lab],))) for lab in paper_rows}  # fmt: skip
         src = rig.source(tuple(by_row[lab] for lab in paper_rows) or tuple(used))
         res["not_recorded"] = {
             f"table3.{key}": f"{rig.name} has no test take of this mode (name one "
             f"{' or '.join(n for n, lab2 in MODE_LABELS.items() if lab2 == lab)})"
-            for lab, key in TABLE3_KEYS.items()
-            if lab not in paper_rows
-        }
+            for lab, key in TABLE3_KEYS.items() if lab not in paper_rows}  # fmt: skip
         cells = ours.loc[paper_rows] if paper_rows else ours
         top = float(np.nanmax(cells.to_numpy()))
         res["three_segments"] = {
-            "marker_error_max": {
-                "ours": top,
-                "paper": P3.max_marker_mm,
-                "unit": "mm",
-                "source": src,
-            },
-            "marker_error_max_percent_of_length": {
-                "ours": 100 * top / L,
-                "paper": f"< {P3.pct_of_length:g}",
-                "unit": f"% of the rod length ({L:g} mm)",
-                "source": src,
-            },
+            "marker_error_max": leaf(top, P3.max_marker_mm, "mm", src),
+            "marker_error_max_percent_of_length": leaf(
+                100 * top / L, f"< {P3.pct_of_length:g}", f"% of the rod length ({L:g} mm)", src
+            ),
         }
     return res

@@ -11,10 +11,9 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from hallnb.face.reproduce import (
+from hallnb.face.reproduce.notebooks import (
     NOTEBOOK_NAME,
     find_notebooks,
-    notebook_parameters,
     parameters_cell,
 )
 
@@ -64,7 +63,7 @@ def test_one_parameters_cell_with_the_standard_names(path):
     assert len(tagged) == 1, f"{path.name}: expected one cell tagged parameters, got {tagged}"
     assert parameters_cell(nb) == tagged[0]
     assert nb.cells[tagged[0]].cell_type == "code"
-    params = notebook_parameters(path)
+    params = find_notebooks(path.parent, [path.stem])[0].parameters
     for name in ("out_dir", "seed"):
         assert name in params, f"{path.name}: the parameters cell must declare {name}"
     defaults = {k: ast.literal_eval(v["default"]) for k, v in params.items()}
@@ -78,7 +77,7 @@ def test_one_parameters_cell_with_the_standard_names(path):
 
 def test_parameter_defaults_are_literals(path):
     """papermill replaces them by value; a default that is an expression could not round-trip."""
-    for name, p in notebook_parameters(path).items():
+    for name, p in find_notebooks(path.parent, [path.stem])[0].parameters.items():
         try:
             ast.literal_eval(p["default"])
         except ValueError:
@@ -117,7 +116,7 @@ def test_outputs_go_through_out_dir(path):
 def test_every_figure_the_notebooks_save_has_a_caption_in_the_report():
     import re
 
-    from hallnb.face.report import figure_caption
+    from hallnb.face.headlines import figure_caption
 
     names = set()
     # the notebooks' code cells and their steps in the package (hallnb/face/steps_NN.py)
@@ -134,7 +133,7 @@ def test_every_figure_the_notebooks_save_has_a_caption_in_the_report():
     # f-string fields become a sample value, as in 04_timeseries_3seg_cs-y
     missing = [n for n in sorted(names) if figure_caption(re.sub(r"\{[^}]*\}", "3", n)) is None]
     assert not missing, (
-        f"figures without a caption in hallnb.face.report.FIGURE_CAPTIONS: {missing}"
+        f"figures without a caption in hallnb.face.headlines.FIGURE_CAPTIONS: {missing}"
     )
 
 

@@ -17,19 +17,19 @@ from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 from hallnb.data.folder import find_rigs
 from hallnb.errors import InputError
 from hallnb.face.cli import main
+from hallnb.face.headlines import HEADLINES
 from hallnb.face.report import (
-    HEADLINES,
     aggregate_seeds,
     flatten_results,
     load_results,
     markdown_to_html,
     write_report,
 )
-from hallnb.face.reproduce import (
+from hallnb.face.reproduce import reproduce
+from hallnb.face.reproduce.notebooks import (
     find_notebooks,
     parse_param,
     parse_parameters,
-    reproduce,
     select_parameters,
 )
 from tests.rigs import make_rig
@@ -593,7 +593,7 @@ def test_report_derives_the_papers_percentages_and_groups_the_figures_by_rig(tmp
     import pandas as pd
 
     from hallnb.face import steps_05
-    from hallnb.face.report import figure_caption
+    from hallnb.face.headlines import figure_caption
     from hallnb.shape.reconstruct import MODE_LABELS
 
     rigs = _rigs(tmp_path, {"one": (1, ["twist-circle"]), "one-b": (1, []),
@@ -673,7 +673,7 @@ def test_report_leaves_out_the_rows_of_a_rig_kind_not_in_the_run(tmp_path):
 
 
 def test_readme_figures_are_refreshed_from_the_run(tmp_path):
-    from hallnb.face.reproduce import refresh_readme_figures
+    from hallnb.face.reproduce.run import refresh_readme_figures
 
     (tmp_path / "README.md").write_text(
         "![a](docs/figures/01_a.png)\n![b](docs/figures/02_b.gif) ![c](docs/figures/03_c.png)\n"

@@ -29,10 +29,7 @@ from hallnb.rig.board.driver import DEFAULT_BAUD
 if TYPE_CHECKING:
     from hallnb.kernels.manipulator import Manipulator
     from hallnb.rig.board.driver import Driver
-    from hallnb.rig.board.reader import Frame
     from hallnb.shape.live import LiveEstimator
-
-__all__ = ["HallsimTruth", "register", "run"]
 
 
 class HallsimTruth:
@@ -71,9 +68,8 @@ class HallsimTruth:
         if c in self._cache:
             self._cache.move_to_end(c)
             return self._cache[c]
-        ch = sensor_chunk(
-            self.device, self.motion, self.grid, self.clock, self.seed, self.faults, c
-        )
+        ch = sensor_chunk(self.device, self.motion, self.grid, self.clock, self.seed, self.faults,
+                          c)  # fmt: skip
         g = ch.seg_rel[:, 0]
         for i in range(1, ch.seg_rel.shape[1]):
             g = g @ ch.seg_rel[:, i]
@@ -112,10 +108,8 @@ class HallsimTruth:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "live",
-        help="estimate strains and the tip position live from a board or a pyserial URL",
-        description=__doc__.split("\n\n")[0],
-    )
+        "live", help="estimate strains and the tip position live from a board or a pyserial URL",
+        description=__doc__.split("\n\n")[0])  # fmt: skip
     p.add_argument("--port", required=True, help="device (/dev/ttyACM0, COM3) or pyserial URL")
     p.add_argument("--model", required=True, help="strain-network file (.npz, docs/strainnet.md)")
     p.add_argument(
@@ -129,12 +123,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="stop after this long, above 0 to 604800 s (default: when the port closes)",
     )
-    p.add_argument(
-        "--every",
-        type=integer(1, 10**6),
-        default=10,
-        help="show every N-th frame, 1 to 1000000 (default 10)",
-    )
+    p.add_argument("--every", type=integer(1, 10**6), default=10,
+                   help="show every N-th frame, 1 to 1000000 (default 10)")  # fmt: skip
     p.add_argument("--plot", action="store_true", help="plot with matplotlib (needs a display)")
     p.add_argument("--baud", type=int, default=DEFAULT_BAUD, help=f"default {DEFAULT_BAUD}")
     p.add_argument("--banner-timeout", type=float, default=5.0, help="seconds (default 5)")
@@ -182,7 +172,6 @@ def run(args: argparse.Namespace) -> int:
     from hallnb.rig.board.driver import Driver
     from hallnb.shape.live import LiveEstimator
 
-    _check_args(args)
     model = _load_model(args.model)
     truth = _hallsim_truth(args.port)
     man = _manipulator(args.manipulator, truth)
@@ -195,14 +184,6 @@ def run(args: argparse.Namespace) -> int:
         n = _stream(drv, est, truth, plot, args, errs)
     print(_summary(n, errs), flush=True)
     return 0
-
-
-def _check_args(args: argparse.Namespace) -> None:
-    """Check ``--every`` and ``--seconds``."""
-    if args.every < 1:
-        raise InputError(f"--every: expected an integer >= 1, got {args.every}")
-    if args.seconds is not None and not args.seconds > 0:
-        raise InputError(f"--seconds: expected a duration > 0, got {args.seconds}")
 
 
 def _hallsim_truth(port: str) -> HallsimTruth | None:
@@ -266,14 +247,8 @@ def _column_header(n_segments: int, truth: HallsimTruth | None) -> str:
     return f"{head}  {qcols} (rad/m)"
 
 
-def _stream(
-    drv: Driver,
-    est: LiveEstimator,
-    truth: HallsimTruth | None,
-    plot: Any,
-    args: argparse.Namespace,
-    errs: list[float],
-) -> int:
+def _stream(drv: Driver, est: LiveEstimator, truth: HallsimTruth | None, plot: Any,
+            args: argparse.Namespace, errs: list[float]) -> int:  # fmt: skip
     """Estimate and show the port's frames until it closes or time is up; the frame count."""
     from hallnb.rig.board.reader import Frame
 
@@ -285,9 +260,21 @@ def _stream(
             continue
         if ev.error:
             continue
-        q, tip, true = _estimate(ev, est, truth, errs)
+        q, pts = est.estimate_frame(np.asarray(ev.B, dtype=float))
+        tip = pts[est.s.size - 1]
+        true = truth.tip(ev.seq) if truth is not None else None
+        if true is not None:
+            errs.append(float(np.linalg.norm(tip - true)))
         n += 1
-        _show(ev, n, q, tip, true, errs, plot, args.every)
+        if plot is not None:  # every frame plotted, drawn every --every-th
+            plot.add(ev.t_board_s, tip, q, true)
+            if n % args.every == 0:
+                plot.draw()
+        elif n % args.every == 0:
+            line = f"{ev.seq:7d} {ev.t_board_s:8.3f}  {_fmt(tip, 1e3, 7, 2)}"
+            if true is not None:
+                line += f"  {_fmt(true, 1e3, 7, 2)} {errs[-1] * 1e3:7.2f}"
+            print(f"{line}  {_fmt(q, 1.0, 5, 1)}", flush=True)
     return n
 
 
@@ -305,43 +292,6 @@ def _note_event(ev: object, est: LiveEstimator) -> bool:
         print(f"hallnb live: port closed: {ev}", file=sys.stderr)
         return True
     return False
-
-
-def _estimate(
-    ev: Frame, est: LiveEstimator, truth: HallsimTruth | None, errs: list[float]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Strains ``q (N, 3)`` (rad/m), tip ``(3,)`` (m) and true tip (m, or None) of a frame;
-    the tip error (m) is appended to ``errs``."""
-    q, pts = est.estimate_frame(np.asarray(ev.B, dtype=float))
-    tip = pts[est.s.size - 1]
-    true = truth.tip(ev.seq) if truth is not None else None
-    if true is not None:
-        errs.append(float(np.linalg.norm(tip - true)))
-    return q, tip, true
-
-
-def _show(
-    ev: Frame,
-    n: int,
-    q: np.ndarray,
-    tip: np.ndarray,
-    true: np.ndarray | None,
-    errs: list[float],
-    plot: Any,
-    every: int,
-) -> None:
-    """Plot the ``n``-th frame (drawn every ``every``-th), or print every ``every``-th."""
-    if plot is not None:
-        plot.add(ev.t_board_s, tip, q, true)
-        if n % every == 0:
-            plot.draw()
-        return
-    if n % every:
-        return
-    line = f"{ev.seq:7d} {ev.t_board_s:8.3f}  {_fmt(tip, 1e3, 7, 2)}"
-    if true is not None:
-        line += f"  {_fmt(true, 1e3, 7, 2)} {errs[-1] * 1e3:7.2f}"
-    print(f"{line}  {_fmt(q, 1.0, 5, 1)}", flush=True)
 
 
 def _summary(n: int, errs: list[float]) -> str:

@@ -15,8 +15,6 @@ from typing import Any
 
 from hallnb.errors import InputError
 
-__all__ = ["register", "run"]
-
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``hallnb reproduce`` and its options to the CLI's subcommands.
@@ -39,24 +37,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "under OUT/executed/ and write OUT/report.md. Exit status 1 if a notebook fails."
         ),
     )
-    _add_run_options(p)
-    _add_cluster_options(p)
-    _add_notebook_options(p)
-    _add_report_options(p)
-    p.set_defaults(func=run)
-
-
-def _add_run_options(p: argparse.ArgumentParser) -> None:
-    """``--quick``, ``--seeds``, ``--data``, ``--out``, ``--only``: what runs, where to."""
+    # ``--quick``, ``--seeds``, ``--data``, ``--out``, ``--only``: what runs, where to.
     p.add_argument("--quick", action="store_true", help="each notebook's small sizes (minutes)")
-    p.add_argument(
-        "--seeds",
-        type=int,
-        nargs="+",
-        metavar="SEED",
-        help="seeds; several rerun the data-dependent notebooks per seed, in parallel, "
-        "and report mean and spread (default: 0)",
-    )
+    p.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
+                   help="seeds; several rerun the data-dependent notebooks per seed, in parallel, "
+                   "and report mean and spread (default: 0)")  # fmt: skip
     p.add_argument("--data", metavar="DIR", help="a folder of your own takes (docs/data.md)")
     p.add_argument(
         "--out",
@@ -65,24 +50,15 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         "checkout; figures/ and tables/ then go to the checkout). Given, everything goes here",
     )
     p.add_argument("--only", nargs="+", metavar="NN", help="run only these notebooks (01 03)")
-
-
-def _add_cluster_options(p: argparse.ArgumentParser) -> None:
-    """``--jobs`` and ``--scheduler``: where the per-seed chains run."""
+    # ``--jobs`` and ``--scheduler``: where the per-seed chains run.
+    p.add_argument("--jobs", type=int, metavar="N",
+                   help="seed runs in parallel (default: min(seeds, CPUs))")  # fmt: skip
     p.add_argument(
-        "--jobs", type=int, metavar="N", help="seed runs in parallel (default: min(seeds, CPUs))"
-    )
-    p.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
+        "--scheduler", metavar="ADDRESS",
         help="run the per-seed chains on a dask.distributed cluster: its scheduler's address "
         "(tcp://host:8786), or 'local' to start one here with --jobs workers; needs the "
-        'cluster extra (pip install -e ".[cluster]"); see docs/reproduce.md',
-    )
-
-
-def _add_notebook_options(p: argparse.ArgumentParser) -> None:
-    """``--param``, ``--notebooks``, ``--timeout``, ``--no-progress``: how notebooks run."""
+        'cluster extra (pip install -e ".[cluster]"); see docs/reproduce.md')  # fmt: skip
+    # ``--param``, ``--notebooks``, ``--timeout``, ``--no-progress``: how notebooks run.
     from hallnb.face.reproduce import DEFAULT_CELL_TIMEOUT_S
 
     p.add_argument(
@@ -95,23 +71,17 @@ def _add_notebook_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--notebooks", metavar="DIR", help="notebooks folder (default: the checkout's)")
     p.add_argument(
-        "--timeout",
-        type=float,
-        metavar="S",
-        default=None,
+        "--timeout", type=float, metavar="S", default=None,
         help="seconds one cell may run before the run fails naming that notebook and cell "
-        f"(default: {DEFAULT_CELL_TIMEOUT_S:g}; 0: no limit)",
-    )
+        f"(default: {DEFAULT_CELL_TIMEOUT_S:g}; 0: no limit)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no per-cell progress bar")
-
-
-def _add_report_options(p: argparse.ArgumentParser) -> None:
-    """``--report-only``."""
+    # ``--report-only``.
     p.add_argument(
         "--report-only",
         action="store_true",
         help="run nothing: rewrite OUT/report.md from OUT/run.json and the results files",
     )
+    p.set_defaults(func=run)
 
 
 def _cell_timeout(given: float | None, default: float) -> float | None:
@@ -123,7 +93,7 @@ def _cell_timeout(given: float | None, default: float) -> float | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hallnb.face.reproduce import default_notebooks_dir, parse_param
+    from hallnb.face.reproduce.notebooks import default_notebooks_dir, parse_param
 
     if args.report_only:
         from hallnb.face.report import rewrite_report
@@ -133,11 +103,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
 
     params = dict(parse_param(t) for t in args.param)
-    cluster = (
-        _cluster(args.scheduler, args.seeds, args.jobs)
-        if args.scheduler is not None
-        else contextlib.nullcontext((None, args.jobs))
-    )
+    cluster = (_cluster(args.scheduler, args.seeds, args.jobs) if args.scheduler is not None
+        else contextlib.nullcontext((None, args.jobs)))  # fmt: skip
     with cluster as (executor, jobs):
         result = _reproduce(args, params, jobs, executor)
     for r in result.failures:
@@ -170,18 +137,8 @@ def _reproduce(args: argparse.Namespace, params: dict, jobs: int | None, executo
     from hallnb.face.reproduce import DEFAULT_CELL_TIMEOUT_S, reproduce
 
     return reproduce(
-        args.notebooks,
-        out=args.out,
-        quick=args.quick,
-        seeds=args.seeds,
-        data_dir=args.data,
-        only=args.only,
-        params=params,
-        jobs=jobs,
-        executor=executor,
+        args.notebooks, out=args.out, quick=args.quick, seeds=args.seeds, data_dir=args.data,
+        only=args.only, params=params, jobs=jobs, executor=executor,
         cell_timeout=_cell_timeout(args.timeout, DEFAULT_CELL_TIMEOUT_S),
-        progress_bar=not args.no_progress,
-        command=shlex.join(["hallnb", *sys.argv[1:]])
-        if sys.argv and sys.argv[1:2] == ["reproduce"]
-        else None,
-    )
+        progress_bar=not args.no_progress, command=shlex.join(["hallnb", *sys.argv[1:]])
+        if sys.argv and sys.argv[1:2] == ["reproduce"] else None)  # fmt: skip
