@@ -97,7 +97,11 @@ def earth_field_truth(rigs: list[Rig], captures: dict) -> tuple[pd.DataFrame, di
     src = (
         f"{rig.name}: simulated takes rotate (its truth) and {', '.join(t.name for t in rig.train)}"
     )
-    return pd.concat(parts, ignore_index=True), {"earth_field_truth": {
+    return pd.concat(parts, ignore_index=True), {
+        "earth_field_truth": {
             "orientation": {"ours": o, "paper": paper.EARTH_FIELD.orientation_uT, "unit": "uT"},
             "deformation": {"ours": d, "paper": paper.EARTH_FIELD.deformation_uT, "unit": "uT"},
-            "ratio": o / d, "source": src}}  # fmt: skip
+            "ratio": o / d,
+            "source": src,
+        }
+    }

@@ -65,13 +65,17 @@ def clock_error(clock: ClockMap, truth: Truth) -> dict[str, Any]:
     true = sample_time_clock_map(truth)
     tb = np.asarray(truth["sensor_t_us"], dtype=float) * 1e-6
     err = clock.to_mocap(tb) - true.to_mocap(tb)
-    return {"first_line_motive_s": float(clock.to_mocap(tb[0])),
-        "first_line_motive_true_s": float(true.to_mocap(tb[0])), "drift_ppm": 1e6 * clock.drift,
-        "drift_true_ppm": 1e6 * true.drift, "drift_source": clock.drift_source,
+    return {
+        "first_line_motive_s": float(clock.to_mocap(tb[0])),
+        "first_line_motive_true_s": float(true.to_mocap(tb[0])),
+        "drift_ppm": 1e6 * clock.drift,
+        "drift_true_ppm": 1e6 * true.drift,
+        "drift_source": clock.drift_source,
         "error_max_ms": 1e3 * float(np.max(np.abs(err))),
         "error_mean_ms": 1e3 * float(np.mean(np.abs(err))),
         "error_rms_ms": 1e3 * float(np.sqrt(np.mean(err**2))),
-        "window_lag_rms_ms": 1e3 * clock.residual_s}  # fmt: skip
+        "window_lag_rms_ms": 1e3 * clock.residual_s,
+    }
 
 
 def _marker_sigma(truth: Truth) -> float:
@@ -111,12 +115,17 @@ def truth_comparison(
     for i in range(q.shape[1]):
         for a, ax in enumerate(STRAIN_AXES):
             ep, eu = qs[:, i, a] - pcas[:, i, a], qs[:, i, a] - u[:, i, a]
-            row = {"segment": i + 1, "axis": ax, "samples": int(have.sum()),
+            row = {
+                "segment": i + 1,
+                "axis": ax,
+                "samples": int(have.sum()),
                 "rms_vs_pcas": float(np.sqrt(np.mean(ep**2))),
                 "mean_abs_vs_pcas": float(np.mean(np.abs(ep))),
-                "max_abs_vs_pcas": float(np.max(np.abs(ep))), "bias_vs_pcas": float(np.mean(ep)),
+                "max_abs_vs_pcas": float(np.max(np.abs(ep))),
+                "bias_vs_pcas": float(np.mean(ep)),
                 "rms_vs_mean_strain": float(np.sqrt(np.mean(eu**2))),
-                "mean_abs_vs_mean_strain": float(np.mean(np.abs(eu)))}  # fmt: skip
+                "mean_abs_vs_mean_strain": float(np.mean(np.abs(eu))),
+            }
             if fit is not None:
                 row["fit_rms_vs_pcas_mocap"] = float(fit_rms[i, a])
                 row["crb_median"] = float(crb[i, a])
@@ -170,10 +179,19 @@ def noise_bound(
     return crb.reshape(n, N, 3), sand.reshape(n, N, 3)
 
 
-def error_budget(res: ProcessedTake, truth: Truth, take_dir: Any, *, sigma: float | None = None,
-                 fit_options: dict | None = None, outlier: float = 10.0, basin_sigmas: float = 5.0,
-                 bound_stride: int = 5, length_units: str | None = None,
-                 manipulator: Manipulator | None = None) -> pd.DataFrame:  # fmt: skip
+def error_budget(
+    res: ProcessedTake,
+    truth: Truth,
+    take_dir: Any,
+    *,
+    sigma: float | None = None,
+    fit_options: dict | None = None,
+    outlier: float = 10.0,
+    basin_sigmas: float = 5.0,
+    bound_stride: int = 5,
+    length_units: str | None = None,
+    manipulator: Manipulator | None = None,
+) -> pd.DataFrame:
     """Where the error of the eq. (7) ground truth comes from, per segment and axis.
 
     The take's fit (``res.fit``: noisy markers in the base frame from the tracked Base
@@ -250,14 +268,24 @@ def error_budget(res: ProcessedTake, truth: Truth, take_dir: Any, *, sigma: floa
     rows = []
     for i in range(mp.shape[1]):
         for a, ax in enumerate(STRAIN_AXES):
-            rows.append({"segment": i + 1, "axis": ax, "frames": int(ok.sum()),
-                        "total_rms": float(r_tot[i, a]), "model_rms": float(r_mod[i, a]),
-                        "base_rms": float(r_base[i, a]), "noise_rms": float(r_noi[i, a]),
-                        "noise_rms_same_basin": float(r_same[i, a]), "crb_median": float(crb[i, a]),
-                        "crb_rms": float(b_crb[i, a]), "sandwich_rms": float(b_sand[i, a]),
-                        "other_basin": int(other.sum()),
-                        "total_over": int(np.sum(np.abs(e_tot[:, i, a]) > outlier)),
-                        "model_over": int(np.sum(np.abs(e_mod[:, i, a]) > outlier))})  # fmt: skip
+            rows.append(
+                {
+                    "segment": i + 1,
+                    "axis": ax,
+                    "frames": int(ok.sum()),
+                    "total_rms": float(r_tot[i, a]),
+                    "model_rms": float(r_mod[i, a]),
+                    "base_rms": float(r_base[i, a]),
+                    "noise_rms": float(r_noi[i, a]),
+                    "noise_rms_same_basin": float(r_same[i, a]),
+                    "crb_median": float(crb[i, a]),
+                    "crb_rms": float(b_crb[i, a]),
+                    "sandwich_rms": float(b_sand[i, a]),
+                    "other_basin": int(other.sum()),
+                    "total_over": int(np.sum(np.abs(e_tot[:, i, a]) > outlier)),
+                    "model_over": int(np.sum(np.abs(e_mod[:, i, a]) > outlier)),
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -308,8 +336,12 @@ def clock_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
     pandas.DataFrame
         ``rig``, ``take``, then :func:`clock_error`'s columns.
     """
-    return pd.DataFrame([{"rig": r.name, "take": t.name, **clock_error(res.clock, tr)}
-                        for r, t, res, tr in truth_takes(rigs, gt)])  # fmt: skip
+    return pd.DataFrame(
+        [
+            {"rig": r.name, "take": t.name, **clock_error(res.clock, tr)}
+            for r, t, res, tr in truth_takes(rigs, gt)
+        ]
+    )
 
 
 def truth_comparison_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
@@ -383,8 +415,11 @@ def truth_results(clock: pd.DataFrame, comparison: pd.DataFrame) -> dict[str, An
         comparison.groupby(["rig", "take"], sort=False) if len(comparison) else ()
     ):
         item = out.setdefault(rig, {}).setdefault(take, {})
-        item["gt_error_rms_vs_pcas"] = {"ours": c["rms_vs_pcas"].tolist(), "unit": "rad/m",
-            "labels": [f"s{s} {ax}" for s, ax in zip(c["segment"], c["axis"])]}  # fmt: skip
+        item["gt_error_rms_vs_pcas"] = {
+            "ours": c["rms_vs_pcas"].tolist(),
+            "unit": "rad/m",
+            "labels": [f"s{s} {ax}" for s, ax in zip(c["segment"], c["axis"])],
+        }
         if "crb_median" in c and c["crb_median"].notna().any():
             item["crb_median"] = {"ours": c["crb_median"].tolist(), "unit": "rad/m"}
     return {"vs_truth": out} if out else {}

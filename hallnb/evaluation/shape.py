@@ -42,10 +42,13 @@ def _truth_at(truth: Truth, ev: TakeShape, where: Path) -> TakeShape:
         mk_w, _ = resample(t_meas, mt, np.asarray(truth.mocap_markers), max_gap=1.0)
         markers = markers_in_rod_frame(g_base, mk_w, None)
     t_stamp = np.asarray(truth.sensor_t_stamp)[idx]
-    return dataclasses.replace(ev, true_markers=markers,
-                               true_tip=markers_in_rod_frame(g_base, tip_w[:, None, :], None)[:, 0],
-                               q_true=np.asarray(truth.sensor_pcas)[idx],
-                               clock_error_s=float(np.mean(ev.t_mocap - t_stamp)))  # fmt: skip
+    return dataclasses.replace(
+        ev,
+        true_markers=markers,
+        true_tip=markers_in_rod_frame(g_base, tip_w[:, None, :], None)[:, 0],
+        q_true=np.asarray(truth.sensor_pcas)[idx],
+        clock_error_s=float(np.mean(ev.t_mocap - t_stamp)),
+    )
 
 
 def with_truth(
@@ -140,10 +143,18 @@ def table3_truth(shapes: dict[tuple[str, str], TakeShape]) -> dict[str, dict[str
         ok = np.all(np.isfinite(ev.tracked_markers), axis=-1, keepdims=True)
         shape = dataclasses.replace(ev.shape, markers=np.nan_to_num(ev.tracked_markers))
         tracked[k] = dataclasses.replace(
-            ev, shape=shape, true_markers=np.where(ok, ev.true_markers, np.nan))  # fmt: skip
+            ev, shape=shape, true_markers=np.where(ok, ev.true_markers, np.nan)
+        )
     vs, fl, tr = (takes_table_iii(d, "truth") for d in (marker, floor, tracked))
-    return {rig: {"vs_truth": vs[rig]["mean"], "true_strains": fl[rig]["mean"],
-            "tracking": tr[rig]["mean"], "errors": vs[rig]["errors"]} for rig in vs}  # fmt: skip
+    return {
+        rig: {
+            "vs_truth": vs[rig]["mean"],
+            "true_strains": fl[rig]["mean"],
+            "tracking": tr[rig]["mean"],
+            "errors": vs[rig]["errors"],
+        }
+        for rig in vs
+    }
 
 
 def truth_results(

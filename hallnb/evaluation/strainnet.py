@@ -86,15 +86,21 @@ def _train_truth(rig: Rig, model: Any, target: str) -> tuple[Any, Any]:
     if getattr(model.net, "earth", None) is not None:  # the same compensation as the rig's
         from hallnb.learn.earth import train_earth_chain
 
-        net, _ = train_earth_chain(model.B, q, rig.manipulator, label_ok=model.label_ok,
-                                   **model.options)  # fmt: skip
+        net, _ = train_earth_chain(
+            model.B, q, rig.manipulator, label_ok=model.label_ok, **model.options
+        )
     else:
         net, _ = train_strainnet(model.B, q, train_rows=model.label_ok, **model.options)
     return q, net if not isinstance(net, StrainNet) else StrainNetSet([net])
 
 
-def truth_scores(rigs: list[Rig], models: dict[str, Any], scored: dict[tuple[str, str], Any], *,
-                 target: str = "pcas") -> TruthScores:  # fmt: skip
+def truth_scores(
+    rigs: list[Rig],
+    models: dict[str, Any],
+    scored: dict[tuple[str, str], Any],
+    *,
+    target: str = "pcas",
+) -> TruthScores:
     """The networks, the labels and truth-trained networks against the simulator's truth,
     on every scored take with a truth file; one line says so where none has one.
 
@@ -157,7 +163,8 @@ SUMMARY_ROWS = (
     ("paper's number: new experiment, vs mocap", "{headline}", "mocap-trained", "mocap"),
     ("same, vs simulator truth (the reference)", "{headline}", "mocap-trained", "truth"),
     ("truth-trained network vs truth (its own cost)", "{headline}", "truth-trained", "truth"),
-    ("test split, mocap-trained, vs mocap", "test split", "mocap-trained", "mocap"))  # fmt: skip
+    ("test split, mocap-trained, vs mocap", "test split", "mocap-trained", "mocap"),
+)
 
 
 def summary_table(
@@ -193,11 +200,16 @@ def summary_table(
                 & (both.reference == reference)
             ].set_index("axis")
             if len(p):
-                rows.append({"rig": rig.name, "what": what,
-                            **{f"mean {a}": v for a, v in p.mean_abs.items()},
-                            **{f"max {a}": v for a, v in p.max_abs.items()},
-                            **{f"p99 {a}": v for a, v in p.p99_abs.items()},
-                            "label_flagged": float(p.label_flagged.iloc[0])})  # fmt: skip
+                rows.append(
+                    {
+                        "rig": rig.name,
+                        "what": what,
+                        **{f"mean {a}": v for a, v in p.mean_abs.items()},
+                        **{f"max {a}": v for a, v in p.max_abs.items()},
+                        **{f"p99 {a}": v for a, v in p.p99_abs.items()},
+                        "label_flagged": float(p.label_flagged.iloc[0]),
+                    }
+                )
     return pd.DataFrame(rows)
 
 
@@ -223,8 +235,11 @@ def rate_truth_table(rigs: list[Rig], scored: dict, truth: TruthScores) -> pd.Da
         s, q = scored.get((rig.name, "rate")), truth.q_truth.get((rig.name, "rate"))
         if s is None or q is None:
             continue
-        comparisons = {"network vs tracking": (s.q_hat, s.q), "network vs truth": (s.q_hat, q),
-            "tracking vs truth": (s.q, q)}  # fmt: skip
+        comparisons = {
+            "network vs tracking": (s.q_hat, s.q),
+            "network vs truth": (s.q_hat, q),
+            "tracking vs truth": (s.q, q),
+        }
         if truth.nets.get(rig.name) is not None:
             comparisons["truth-trained vs truth"] = (truth.nets[rig.name].predict(s.B), q)
         df = rate_check(s.t, q, comparisons)
@@ -255,14 +270,20 @@ def truth_results(truth: TruthScores, rate: pd.DataFrame) -> dict[str, Any]:
         for (rig, data, net, ref, seg), g in truth.errors.groupby(keys, sort=False):
             tag = f"{net.split()[0]}_vs_{ref.replace(' (unflagged labels)', '_unflagged')}"
             tag += "" if seg == "all" else f".segment_{seg}"
-            out.setdefault(rig, {}).setdefault(data, {})[tag] = {"mean": g.mean_abs.tolist(),
-                "max": g.max_abs.tolist(), "unit": "rad/m"}  # fmt: skip
+            out.setdefault(rig, {}).setdefault(data, {})[tag] = {
+                "mean": g.mean_abs.tolist(),
+                "max": g.max_abs.tolist(),
+                "unit": "rad/m",
+            }
     res: dict[str, Any] = {"vs_truth": out} if out else {}
     for name, g in rate.groupby("compared") if len(rate) else ():
         g = g.sort_values("period_s", ascending=False)
         res.setdefault("strain_rate", {})[name.replace(" ", "_")] = {
-            "period_s": g.period_s.round(3).tolist(), "mean_abs": g.mean_abs.tolist(),
-            "peak_ratio": g.peak_ratio.tolist(), "unit": "rad/m"}  # fmt: skip
+            "period_s": g.period_s.round(3).tolist(),
+            "mean_abs": g.mean_abs.tolist(),
+            "peak_ratio": g.peak_ratio.tolist(),
+            "unit": "rad/m",
+        }
     return res
 
 
@@ -304,8 +325,13 @@ def regression_shares(err: np.ndarray, q_true: np.ndarray) -> pd.DataFrame:
         below = q_true[:, :i].reshape(len(err), -1)
         for k, ax in enumerate(STRAIN_AXIS_LABELS):
             rows.append(
-                {"segment": i + 1, "axis": ax, "own": _r2(err[:, i, k], _quadratic(q_true[:, i])),
-                "below": _r2(err[:, i, k], _quadratic(below)) if i else np.nan})  # fmt: skip
+                {
+                    "segment": i + 1,
+                    "axis": ax,
+                    "own": _r2(err[:, i, k], _quadratic(q_true[:, i])),
+                    "below": _r2(err[:, i, k], _quadratic(below)) if i else np.nan,
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -350,8 +376,10 @@ def earth_chain_truth(
             df.insert(0, "rig", rig)
             parts.append(df)
             item = res.setdefault(rig, {}).setdefault(data, {})
-            item[name] = {f"segment_{seg}": g.mean_abs.tolist()
-                for seg, g in df[df.segment != "all"].groupby("segment")}  # fmt: skip
+            item[name] = {
+                f"segment_{seg}": g.mean_abs.tolist()
+                for seg, g in df[df.segment != "all"].groupby("segment")
+            }
             if data == "test split":
                 sh = regression_shares(q_hat - q, q)
                 sh.insert(0, "networks", name)
@@ -359,9 +387,12 @@ def earth_chain_truth(
                 shares.append(sh)
                 res[rig].setdefault("regression_R2", {})[name] = {
                     f"{r.segment}.{r.axis}": {"own": r.own, "below": r.below}
-                    for r in sh.itertuples()}  # fmt: skip
+                    for r in sh.itertuples()
+                }
     if not parts:
         return pd.DataFrame(), pd.DataFrame(), {}
-    return (pd.concat(parts, ignore_index=True),
+    return (
+        pd.concat(parts, ignore_index=True),
         pd.concat(shares, ignore_index=True) if shares else pd.DataFrame(),
-        {"earth_chain_vs_truth": res})  # fmt: skip
+        {"earth_chain_vs_truth": res},
+    )

@@ -50,9 +50,16 @@ def _layout_take(
     return res, truth
 
 
-def layout_study(layouts: list[str] | None = None, *, program: str = "train", seconds: float = 60.0,
-                 seeds: tuple[int, ...] = (6,), device_seed: int = 0, workdir: str | None = None,
-                 progress: bool = True) -> pd.DataFrame:  # fmt: skip
+def layout_study(
+    layouts: list[str] | None = None,
+    *,
+    program: str = "train",
+    seconds: float = 60.0,
+    seeds: tuple[int, ...] = (6,),
+    device_seed: int = 0,
+    workdir: str | None = None,
+    progress: bool = True,
+) -> pd.DataFrame:
     """:func:`error_budget` and :func:`clock_error` on simulated three-segment takes, one
     per marker layout of :data:`hallnb.kernels.manipulator.MARKER_LAYOUTS` (default: all) and
     take seed: the same device, motion and noise, only the markers move.
@@ -128,9 +135,12 @@ def smoothing_errors(
     oracle = fit_strains(markers_in_rod_frame(gb, pw, None), man.rod, man.markers,
                          bound=man.strain_bound)  # fmt: skip
     ok_lab = (sm.status == LABEL_OK) | (sm.status == LABEL_BRIDGED)
-    methods = {"per-frame": (res.fit.q, None), "smoothed": (sm.q, sm.sd),
+    methods = {
+        "per-frame": (res.fit.q, None),
+        "smoothed": (sm.q, sm.sd),
         "smoothed, unflagged": (np.where(ok_lab[:, None, None], sm.q, np.nan), sm.sd),
-        "noiseless per-frame": (oracle.q, None)}  # fmt: skip
+        "noiseless per-frame": (oracle.q, None),
+    }
     n = len(mp)
     summary, detail = [], []
     for name, (q, sd) in methods.items():
@@ -138,18 +148,26 @@ def smoothing_errors(
         have = np.all(np.isfinite(e.reshape(n, -1)), axis=1)
         eh = np.abs(e[have])
         over = np.any(eh > threshold, axis=(1, 2))
-        summary.append({"method": name, "frames": int(have.sum()),
-                       "over": float(np.mean(over)) if have.any() else np.nan,
-                       "max_abs": float(eh.max()) if have.any() else np.nan,
-                       "flagged": float(np.mean(~ok_lab)) if name == "smoothed" else np.nan,
-                       })  # fmt: skip
+        summary.append(
+            {
+                "method": name,
+                "frames": int(have.sum()),
+                "over": float(np.mean(over)) if have.any() else np.nan,
+                "max_abs": float(eh.max()) if have.any() else np.nan,
+                "flagged": float(np.mean(~ok_lab)) if name == "smoothed" else np.nan,
+            }
+        )
         for i in range(mp.shape[1]):
             for a, ax in enumerate(STRAIN_AXES):
                 ea = eh[:, i, a]
-                row = {"method": name, "segment": i + 1, "axis": ax,
+                row = {
+                    "method": name,
+                    "segment": i + 1,
+                    "axis": ax,
                     "rms": float(np.sqrt(np.mean(ea**2))) if ea.size else np.nan,
                     "max_abs": float(ea.max()) if ea.size else np.nan,
-                    "over": float(np.mean(ea > threshold)) if ea.size else np.nan}  # fmt: skip
+                    "over": float(np.mean(ea > threshold)) if ea.size else np.nan,
+                }
                 if sd is not None:
                     s = sd[have][:, i, a]
                     row["coverage"] = float(np.mean(ea <= s)) if ea.size else np.nan
@@ -158,10 +176,16 @@ def smoothing_errors(
     return pd.DataFrame(summary), pd.DataFrame(detail)
 
 
-def smoothing_study(layouts: tuple[str, ...] = ("tip-weighted", "two-distal"), *,
-                    program: str = "train", seconds: float = 60.0, seed: int = 6,
-                    device_seed: int = 0, workdir: str | None = None,
-                    progress: bool = True) -> tuple[pd.DataFrame, pd.DataFrame, dict]:  # fmt: skip
+def smoothing_study(
+    layouts: tuple[str, ...] = ("tip-weighted", "two-distal"),
+    *,
+    program: str = "train",
+    seconds: float = 60.0,
+    seed: int = 6,
+    device_seed: int = 0,
+    workdir: str | None = None,
+    progress: bool = True,
+) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
     """:func:`smoothing_errors` on simulated three-segment takes, one per marker layout:
     the same device, motion and noise, only the markers move.
 
@@ -221,7 +245,8 @@ def conditioning_summary(cond: pd.DataFrame) -> pd.DataFrame:
         sigma_min_straight=("sigma_min_straight_m_per_rad_per_m", "first"),
         crb_median_worst=("crb_std_median_rad_per_m", "max"),
         crb_straight_worst=("crb_std_straight_rad_per_m", "max"),
-        well_posed=("well_posed", "first"))  # fmt: skip
+        well_posed=("well_posed", "first"),
+    )
 
 
 def layout_summary(study: pd.DataFrame) -> pd.DataFrame:
@@ -241,10 +266,15 @@ def layout_summary(study: pd.DataFrame) -> pd.DataFrame:
         ``ill_conditioned`` of the first seed.
     """
     return study.groupby(["layout", "segment"]).agg(
-        total_rms=("total_rms", "mean"), model_rms=("model_rms", "mean"),
-        noise_rms=("noise_rms", "mean"), crb_median=("crb_median", "mean"),
-        frames_over_10=("total_over", "max"), clock_max_ms=("clock_max_ms", "first"),
-        at_bound=("at_bound", "first"), ill_conditioned=("ill_conditioned", "first"))  # fmt: skip
+        total_rms=("total_rms", "mean"),
+        model_rms=("model_rms", "mean"),
+        noise_rms=("noise_rms", "mean"),
+        crb_median=("crb_median", "mean"),
+        frames_over_10=("total_over", "max"),
+        clock_max_ms=("clock_max_ms", "first"),
+        at_bound=("at_bound", "first"),
+        ill_conditioned=("ill_conditioned", "first"),
+    )
 
 
 def smoothing_rms_table(detail: pd.DataFrame) -> pd.DataFrame:
@@ -260,8 +290,9 @@ def smoothing_rms_table(detail: pd.DataFrame) -> pd.DataFrame:
     pandas.DataFrame
         Index ``(layout, segment, axis)``, columns the methods, in the order they come.
     """
-    return detail.pivot_table(index=["layout", "segment", "axis"], columns="method", values="rms",
-                              sort=False)  # fmt: skip
+    return detail.pivot_table(
+        index=["layout", "segment", "axis"], columns="method", values="rms", sort=False
+    )
 
 
 def smoothing_coverage_table(detail: pd.DataFrame) -> pd.DataFrame:
@@ -279,11 +310,16 @@ def smoothing_coverage_table(detail: pd.DataFrame) -> pd.DataFrame:
         error is within the stated standard deviation.
     """
     return detail[detail["method"] == "smoothed"].pivot_table(
-        index=["layout", "segment"], columns="axis", values="coverage", sort=False)  # fmt: skip
+        index=["layout", "segment"], columns="axis", values="coverage", sort=False
+    )
 
 
-def study_results(conditioning: pd.DataFrame, study: pd.DataFrame, smooth_summary: pd.DataFrame,
-                  smooth_detail: pd.DataFrame) -> dict[str, Any]:  # fmt: skip
+def study_results(
+    conditioning: pd.DataFrame,
+    study: pd.DataFrame,
+    smooth_summary: pd.DataFrame,
+    smooth_detail: pd.DataFrame,
+) -> dict[str, Any]:
     """What notebook 08 records.
 
     Parameters

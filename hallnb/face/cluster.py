@@ -39,9 +39,11 @@ def require_distributed(what: str = "--scheduler") -> Any:
     try:
         import distributed
     except ImportError as exc:
-        raise InputError(f"{what}: expected dask.distributed to be installed, it is not ({exc}); "
+        raise InputError(
+            f"{what}: expected dask.distributed to be installed, it is not ({exc}); "
             'install the cluster extra: pip install -e ".[cluster]" '
-            '(or pip install "dask[distributed]")') from exc  # fmt: skip
+            '(or pip install "dask[distributed]")'
+        ) from exc
     return distributed
 
 
@@ -51,8 +53,13 @@ def is_client(obj: object) -> bool:
 
 
 @contextlib.contextmanager
-def connect(scheduler: str, *, workers: int | None = None, timeout: float = CONNECT_TIMEOUT_S,
-            what: str = "--scheduler") -> Iterator[Any]:  # fmt: skip
+def connect(
+    scheduler: str,
+    *,
+    workers: int | None = None,
+    timeout: float = CONNECT_TIMEOUT_S,
+    what: str = "--scheduler",
+) -> Iterator[Any]:
     """A :class:`distributed.Client` of the scheduler at ``scheduler``, closed afterwards.
 
     Parameters
@@ -94,12 +101,16 @@ def connect(scheduler: str, *, workers: int | None = None, timeout: float = CONN
             yield client
         return
     if workers is not None:
-        raise InputError(f"{what} {scheduler}: the number of workers is the cluster's; "
-            "--jobs/--workers only size a --scheduler local cluster")  # fmt: skip
+        raise InputError(
+            f"{what} {scheduler}: the number of workers is the cluster's; "
+            "--jobs/--workers only size a --scheduler local cluster"
+        )
     try:
         client = distributed.Client(scheduler, timeout=timeout)
     except (OSError, ValueError, TypeError) as exc:
-        raise InputError(f"{what} {scheduler}: expected a running dask scheduler at that address "
-            f"(tcp://host:port), got {type(exc).__name__}: {exc}") from exc  # fmt: skip
+        raise InputError(
+            f"{what} {scheduler}: expected a running dask scheduler at that address "
+            f"(tcp://host:port), got {type(exc).__name__}: {exc}"
+        ) from exc
     with client:
         yield client

@@ -18,12 +18,16 @@ from hallnb.paper import TIP_ERROR as TIP
 from hallnb.shape.reconstruct import TABLE3_KEYS
 
 #: The paper's pipeline stages by notebook number (the report says which are missing).
-STAGES: dict[str, str] = {"01": "layout design (Table II)", "02": "acquisition",
-    "03": "ground truth", "04": "strain network (strain errors)",
+STAGES: dict[str, str] = {
+    "01": "layout design (Table II)",
+    "02": "acquisition",
+    "03": "ground truth",
+    "04": "strain network (strain errors)",
     "05": "shape reconstruction (tip errors, Table III)",
     "06": "calibrated inversion (beyond the paper)",
     "07": "a board live (the rig check, the rod as frames arrive)",
-    "08": "simulator studies (marker layouts, smoothing)"}  # fmt: skip
+    "08": "simulator studies (marker layouts, smoothing)",
+}
 
 
 @dataclass(frozen=True)
@@ -60,12 +64,14 @@ _TABLE3_NOTE = (
     "rig's manipulator.json (the simulated rig: 80, 140, 180, 210 and 240 mm), so our m1-m2 "
     "are nearer the clamped base and much smaller. Our cells are the mean Euclidean error "
     "per marker (docs/reconstruct.md; RMSE and max are in tables/05_table3_*); the paper's "
-    "header says MSE, but its values read as millimetres of distance.")  # fmt: skip
+    "header says MSE, but its values read as millimetres of distance."
+)
 _PER_SEGMENT_NOTE = (
     "Per segment: the paper pools the three segments' errors. A sensor on segment 2 or 3 is "
     "turned by the segments below it and sees the Earth's field turn with them; the pipeline's "
     "networks remove that (hallnb.learn.earth), the paper's do not (docs/strainnet.md, "
-    "'The Earth's field along the chain').")  # fmt: skip
+    "'The Earth's field along the chain')."
+)
 #: Table III's rows (hallnb.paper.TABLE3 order): the headline's wording.
 _TABLE3_WHAT = (
     "C & S bending (y)", "C & S bending (y & z)", "C bending (y & z) + torsion",
@@ -76,7 +82,8 @@ _NONE3 = [None, None, None]
 _PER_SEG = "three segments: mean absolute strain error, segment {i}"
 _TABLE2_LABELS = tuple(
     r.row if r.row == "centroid" else f"h {r.h_mm:g} d {r.d_mm:g} th {r.theta_deg:g}"
-    for r in TABLE2)  # fmt: skip
+    for r in TABLE2
+)
 
 #: Every headline number of the paper (SPEC section 8, values from :mod:`hallnb.paper`),
 #: keyed as notebooks record them.

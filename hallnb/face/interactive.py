@@ -47,8 +47,10 @@ def _spec(name: str, spec: Any) -> tuple[Any, Any]:
         if len(spec) not in (2, 3, 4) or not all(
             isinstance(v, (int, float)) and not isinstance(v, bool) for v in spec
         ):
-            raise InputError(f"range {name}={spec!r}: expected (min, max), (min, max, step) or "
-                "(min, max, step, default) numbers")  # fmt: skip
+            raise InputError(
+                f"range {name}={spec!r}: expected (min, max), (min, max, step) or "
+                "(min, max, step, default) numbers"
+            )
         lo, hi = spec[0], spec[1]
         if not lo < hi:
             raise InputError(f"range {name}={spec!r}: expected min < max")
@@ -73,16 +75,23 @@ def _widget(name: str, spec: Any, default: Any, continuous: bool = False) -> Any
         is_int = all(isinstance(v, int) for v in spec)
         step = spec[2] if len(spec) > 2 else (1 if is_int else (hi - lo) / 100)
         cls = w.IntSlider if is_int else w.FloatSlider
-        return cls(value=default, min=lo, max=hi, step=step, description=name,
-                   continuous_update=continuous)  # fmt: skip
+        return cls(
+            value=default, min=lo, max=hi, step=step, description=name, continuous_update=continuous
+        )
     if isinstance(spec, list):
         return w.Dropdown(options=spec, value=default, description=name)
     return w.fixed(spec)
 
 
-def slider_or_static(plot_fn: Callable[..., Any], *, update: Callable[..., Any] | None = None,
-                     interactive: bool | None = None, save_as: str | None = None,
-                     out_dir: str | Path | None = None, **ranges: Any) -> Any:  # fmt: skip
+def slider_or_static(
+    plot_fn: Callable[..., Any],
+    *,
+    update: Callable[..., Any] | None = None,
+    interactive: bool | None = None,
+    save_as: str | None = None,
+    out_dir: str | Path | None = None,
+    **ranges: Any,
+) -> Any:
     """Sliders in a live notebook, else one static figure at the default values.
 
     Parameters
@@ -158,9 +167,14 @@ def live_canvas(fig: Any, max_width_px: float = MAX_CANVAS_PX) -> Any:
     return canvas
 
 
-def _live_canvas_view(plot_fn: Callable[..., Any], update: Callable[..., Any],
-                      specs: dict[str, tuple[Any, Any]], defaults: dict[str, Any],
-                      save_as: str | None, out_dir: str | Path | None) -> Any:  # fmt: skip
+def _live_canvas_view(
+    plot_fn: Callable[..., Any],
+    update: Callable[..., Any],
+    specs: dict[str, tuple[Any, Any]],
+    defaults: dict[str, Any],
+    save_as: str | None,
+    out_dir: str | Path | None,
+) -> Any:
     """Sliders over one ipympl canvas that ``update`` changes in place."""
     import ipywidgets
 
@@ -261,10 +275,16 @@ def _frame_message(state: Any, since: int) -> dict[str, Any]:
     rows = np.concatenate(
         [state.history_t[:, None], state.history_q.reshape(len(state.history_t), -1)], axis=1
     )
-    return {"backbone": np.round(state.backbone, 5).tolist(), "rows": np.round(rows, 3).tolist(),
-        "start": int(state.start), "n_frames": int(state.n_frames), "seq": int(state.seq),
-        "t_board": float(state.t_board_s), "t_arrival_ms": float(state.t_arrival * 1e3),
-        "dropped": int(state.dropped_lines)}  # fmt: skip
+    return {
+        "backbone": np.round(state.backbone, 5).tolist(),
+        "rows": np.round(rows, 3).tolist(),
+        "start": int(state.start),
+        "n_frames": int(state.n_frames),
+        "seq": int(state.seq),
+        "t_board": float(state.t_board_s),
+        "t_arrival_ms": float(state.t_arrival * 1e3),
+        "dropped": int(state.dropped_lines),
+    }
 
 
 class LiveRod:
@@ -293,16 +313,19 @@ class LiveRod:
         self.stream = stream
         self.fps = float(fps)
         est = stream.estimator
-        self.view = _rod_view_class()(length=float(est.rod.total_length),
-                                      segments=int(est.rod.n_segments),
-                                      history_s=float(history_s))  # fmt: skip
+        self.view = _rod_view_class()(
+            length=float(est.rod.total_length),
+            segments=int(est.rod.n_segments),
+            history_s=float(history_s),
+        )
         self.start_button = w.Button(description="Start", icon="play")
         self.stop_button = w.Button(description="Stop", icon="stop")
         self.status = w.HTML("stopped")
         self.start_button.on_click(lambda _: self.start())
         self.stop_button.on_click(lambda _: self.stop())
         self.widget = w.VBox(
-            [w.HBox([self.start_button, self.stop_button, self.status]), self.view])  # fmt: skip
+            [w.HBox([self.start_button, self.stop_button, self.status]), self.view]
+        )
         self._halt = threading.Event()
         self._pump: threading.Thread | None = None
         self.messages = 0
@@ -327,7 +350,8 @@ class LiveRod:
             self._pump.join(5)
         s = self.stream.snapshot(10**12)
         self.status.value = f"stopped after {s.n_frames} frames" + (
-            f" ({s.error})" if s.error else "")  # fmt: skip
+            f" ({s.error})" if s.error else ""
+        )
 
     def _send(self) -> None:
         import time
@@ -350,9 +374,16 @@ class LiveRod:
             self._halt.wait(max(0.0, period - (time.monotonic() - t0)))
 
 
-def live_or_static(stream: Any, *, seconds: float = 3.0, interactive: bool | None = None,
-                   autostart: bool = True, fps: float = 30.0, save_as: str | None = None,
-                   out_dir: str | Path | None = None) -> Any:  # fmt: skip
+def live_or_static(
+    stream: Any,
+    *,
+    seconds: float = 3.0,
+    interactive: bool | None = None,
+    autostart: bool = True,
+    fps: float = 30.0,
+    save_as: str | None = None,
+    out_dir: str | Path | None = None,
+) -> Any:
     """The rod live in a notebook, else a few seconds recorded and one static figure.
 
     Parameters

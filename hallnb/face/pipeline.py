@@ -51,8 +51,14 @@ def simulated_folder(out_dir: str | Path | None = None) -> Path:
     return output_root(out_dir) / "data" / "simulated"
 
 
-def open_data(data_dir: str | Path | None = None, out_dir: str | Path | None = None, *,
-              quick: bool = True, seed: int = 0, device_seed: int = 0) -> list[Rig]:  # fmt: skip
+def open_data(
+    data_dir: str | Path | None = None,
+    out_dir: str | Path | None = None,
+    *,
+    quick: bool = True,
+    seed: int = 0,
+    device_seed: int = 0,
+) -> list[Rig]:
     """The rigs of a data folder, checked: every problem of the folder is named at once.
 
     ``data_dir`` ``None`` means the paper's two rigs, simulated into
@@ -85,7 +91,8 @@ def open_data(data_dir: str | Path | None = None, out_dir: str | Path | None = N
     for rig in rigs:
         print(
             f"{rig.name}: {rig.manipulator.n_segments} segment(s); "
-            f"train {[t.name for t in rig.train]}, test {[t.name for t in rig.test]}")  # fmt: skip
+            f"train {[t.name for t in rig.train]}, test {[t.name for t in rig.test]}"
+        )
     return rigs
 
 
@@ -123,11 +130,13 @@ def rig_outputs(rig: Rig, out_dir: str | Path | None = None) -> RigOutputs:
     RigOutputs
     """
     root = output_root(out_dir)
-    return RigOutputs(groundtruth=root / "tables" / "groundtruth" / rig.name,
-                      predictions=root / "tables" / "predictions" / rig.name,
-                      clock=root / "tables" / "clock" / rig.name,
-                      processed=root / "data" / "processed" / rig.name,
-                      models=root / "data" / "models" / rig.name)  # fmt: skip
+    return RigOutputs(
+        groundtruth=root / "tables" / "groundtruth" / rig.name,
+        predictions=root / "tables" / "predictions" / rig.name,
+        clock=root / "tables" / "clock" / rig.name,
+        processed=root / "data" / "processed" / rig.name,
+        models=root / "data" / "models" / rig.name,
+    )
 
 
 def process_rig(rig: Rig, out_dir: str | Path | None = None, **options: Any) -> dict[str, Any]:
@@ -161,9 +170,12 @@ def process_rig(rig: Rig, out_dir: str | Path | None = None, **options: Any) -> 
     for d in (out.groundtruth, out.clock, out.processed):
         d.mkdir(parents=True, exist_ok=True)
     errors: dict[str, str] = {}
-    done = process_rig_takes([t.path for t in rig.takes],
-                             manipulators=[t.manipulator_path for t in rig.takes], errors=errors,
-                             **options)  # fmt: skip
+    done = process_rig_takes(
+        [t.path for t in rig.takes],
+        manipulators=[t.manipulator_path for t in rig.takes],
+        errors=errors,
+        **options,
+    )
     for take in rig.takes:
         out.failed(take.name).unlink(missing_ok=True)
         if take.name in errors:
@@ -213,8 +225,11 @@ def rig_tables(rig: Rig, out_dir: str | Path | None = None) -> dict[str, pd.Data
     if not all(current(t) for t in rig.takes):
         print(f"{rig.name}: no current ground truth under {o.processed}; making it")
         process_rig(rig, out_dir)
-    return {t.name: pd.read_parquet(o.processed / f"{t.name}.parquet") for t in rig.takes
-        if not o.failed(t.name).is_file()}  # fmt: skip
+    return {
+        t.name: pd.read_parquet(o.processed / f"{t.name}.parquet")
+        for t in rig.takes
+        if not o.failed(t.name).is_file()
+    }
 
 
 def ground_truth(rigs: list[Rig], out_dir: str | Path | None = None) -> dict[str, dict]:
@@ -236,8 +251,10 @@ def ground_truth(rigs: list[Rig], out_dir: str | Path | None = None) -> dict[str
         done[rig.name] = process_rig(rig, out_dir)
         for name, res in done[rig.name].items():
             c = res.counts
-            print(f"{rig.name}/{name}: {c['valid_samples']} of {c['sensor_samples']} samples "
-                  f"with ground truth, {c['process_s']:.1f} s; {res.clock.summary()}")  # fmt: skip
+            print(
+                f"{rig.name}/{name}: {c['valid_samples']} of {c['sensor_samples']} samples "
+                f"with ground truth, {c['process_s']:.1f} s; {res.clock.summary()}"
+            )
     return done
 
 
@@ -312,10 +329,19 @@ class RigModel:
         return "\n".join(lines)
 
 
-def train_rig(rig: Rig, tables: dict[str, pd.DataFrame], out_dir: str | Path | None = None, *,
-              seed: int = 0, quick: bool = True, epochs: int | None = None,
-              time_limit: float = TRAIN_TIME_LIMIT_S, earth: bool | None = None, save: bool = True,
-              **train_options: Any) -> RigModel:  # fmt: skip
+def train_rig(
+    rig: Rig,
+    tables: dict[str, pd.DataFrame],
+    out_dir: str | Path | None = None,
+    *,
+    seed: int = 0,
+    quick: bool = True,
+    epochs: int | None = None,
+    time_limit: float = TRAIN_TIME_LIMIT_S,
+    earth: bool | None = None,
+    save: bool = True,
+    **train_options: Any,
+) -> RigModel:
     """Notebook 04's step: one strain network per sensor on the rig's training takes.
 
     The valid rows of the training takes (in the order of their names) are concatenated
@@ -370,7 +396,8 @@ def train_rig(rig: Rig, tables: dict[str, pd.DataFrame], out_dir: str | Path | N
     if not parts or sum(len(p.B) for p in parts) < 20:
         raise InputError(
             f"{rig.path / 'train'}: expected at least 20 sensor samples with ground truth "
-            f"in the training takes, got {sum(len(p.B) for p in parts)}")  # fmt: skip
+            f"in the training takes, got {sum(len(p.B) for p in parts)}"
+        )
     t = np.concatenate([p.t for p in parts])
     B = np.concatenate([p.B for p in parts])
     q = np.concatenate([p.q for p in parts])

@@ -121,16 +121,28 @@ def aggregate_seeds(per_seed: Mapping[int, Mapping[str, Mapping[str, Any]]]) -> 
             for key, e in flatten_results(results).items():
                 if not _is_number(e.ours):
                     continue
-                slot = collected.setdefault(f"{stage}:{key}", {"seeds": [], "values": [],
-                                            "paper": e.paper, "unit": e.unit, "label": e.label,
-                                            "source": e.source})  # fmt: skip
+                slot = collected.setdefault(
+                    f"{stage}:{key}",
+                    {
+                        "seeds": [],
+                        "values": [],
+                        "paper": e.paper,
+                        "unit": e.unit,
+                        "label": e.label,
+                        "source": e.source,
+                    },
+                )
                 slot["seeds"].append(int(seed))
                 slot["values"].append(float(e.ours))
     for slot in collected.values():
         v = np.asarray(slot["values"])
-        slot.update(n=int(v.size), mean=float(v.mean()),
-                    std=float(v.std(ddof=1)) if v.size > 1 else None, min=float(v.min()),
-                    max=float(v.max()))  # fmt: skip
+        slot.update(
+            n=int(v.size),
+            mean=float(v.mean()),
+            std=float(v.std(ddof=1)) if v.size > 1 else None,
+            min=float(v.min()),
+            max=float(v.max()),
+        )
     return collected
 
 
@@ -154,12 +166,16 @@ def _fmt_stats(s: Mapping[str, Any]) -> str:
 
 def seeds_summary_markdown(summary: Mapping[str, Any]) -> str:
     """The seeds summary as a Markdown table."""
-    rows = ["| stage:key | mean ± std (n) | min | max | paper | unit |",
-        "|---|---|---|---|---|---|"]  # fmt: skip
+    rows = [
+        "| stage:key | mean ± std (n) | min | max | paper | unit |",
+        "|---|---|---|---|---|---|",
+    ]
     for key, s in summary.items():
         name = f"{key} ({s['label']})" if s.get("label") else key
-        rows.append(f"| {name} | {_fmt_stats(s)} | {_fmt(s['min'])} | {_fmt(s['max'])} | "
-                    f"{_fmt(s['paper'])} | {s['unit'] or ''} |")  # fmt: skip
+        rows.append(
+            f"| {name} | {_fmt_stats(s)} | {_fmt(s['min'])} | {_fmt(s['max'])} | "
+            f"{_fmt(s['paper'])} | {s['unit'] or ''} |"
+        )
     if len(rows) == 2:
         rows.append("| (no numbers recorded) | | | | | |")
     return "\n".join(rows)
@@ -187,8 +203,9 @@ def _rel(path: Path, start: Path) -> str:
     return Path(os.path.relpath(path, start)).as_posix()
 
 
-def _lookup(key: str, results: Mapping[str, Mapping[str, Entry]],
-            summary: Mapping[str, Any]) -> tuple[str, str, Any, str | None] | None:  # fmt: skip
+def _lookup(
+    key: str, results: Mapping[str, Mapping[str, Entry]], summary: Mapping[str, Any]
+) -> tuple[str, str, Any, str | None] | None:
     """(ours as text, stage, the notebook's paper value, its source) for a flattened key."""
     for name, s in summary.items():
         stage, _, k = name.partition(":")
@@ -208,8 +225,12 @@ def _disagrees(theirs: Any, paper: Any) -> bool:
     return not math.isclose(float(theirs), float(paper), rel_tol=1e-6)
 
 
-def _missing_reason(stage: str, manifest: Mapping[str, Any], key: str = "",
-                    results: Mapping[str, Mapping[str, Entry]] | None = None) -> str:  # fmt: skip
+def _missing_reason(
+    stage: str,
+    manifest: Mapping[str, Any],
+    key: str = "",
+    results: Mapping[str, Mapping[str, Entry]] | None = None,
+) -> str:
     for flat in (results or {}).values():  # a notebook said why (``not_recorded``)
         for k, e in flat.items():
             if k.startswith("not_recorded.") and key.startswith(k.removeprefix("not_recorded.")):
@@ -244,8 +265,9 @@ def _stage_source(
     return "(the notebook did not record it)"
 
 
-def _derived(key: str, results: Mapping[str, Mapping[str, Entry]],
-             summary: Mapping[str, Any]) -> tuple[str, str, Any, str | None] | None:  # fmt: skip
+def _derived(
+    key: str, results: Mapping[str, Mapping[str, Entry]], summary: Mapping[str, Any]
+) -> tuple[str, str, Any, str | None] | None:
     """A :data:`DERIVED_PERCENT` key computed from its two recorded numbers (one run)."""
     if key not in DERIVED_PERCENT or summary:
         return None
@@ -366,8 +388,11 @@ def _report_header(manifest: Mapping[str, Any]) -> list[str]:
     """The report's title and the run's facts (when, command, sizes, seeds, data, time)."""
     seeds = list(manifest.get("seeds", [0]))
     md: list[str] = ["# hallnb results report", ""]
-    sizes = ("quick (each notebook's small sizes)" if manifest.get("quick")
-        else "full (the paper's sizes)")  # fmt: skip
+    sizes = (
+        "quick (each notebook's small sizes)"
+        if manifest.get("quick")
+        else "full (the paper's sizes)"
+    )
     data = manifest.get("data_dir") or "the paper's two rigs, simulated into a data folder"
     kinds = [
         f"{r['name']}: {r['segments']} segment(s), "
@@ -376,12 +401,17 @@ def _report_header(manifest: Mapping[str, Any]) -> list[str]:
     ]
     if kinds:
         data += f" ({'; '.join(kinds)})"
-    md += [f"- finished: {manifest.get('finished', '?')}",
-        f"- command: `{manifest.get('command') or 'hallnb reproduce'}`", f"- sizes: {sizes}",
+    md += [
+        f"- finished: {manifest.get('finished', '?')}",
+        f"- command: `{manifest.get('command') or 'hallnb reproduce'}`",
+        f"- sizes: {sizes}",
         f"- seeds: {', '.join(map(str, seeds))}"
         + (" (mean ± sample standard deviation over seeds)" if len(seeds) > 1 else ""),
-        f"- data: {data}", f"- extra parameters: {manifest.get('params') or 'none'}",
-        f"- total wall time: {manifest.get('wall_s', 0):.1f} s", ""]  # fmt: skip
+        f"- data: {data}",
+        f"- extra parameters: {manifest.get('params') or 'none'}",
+        f"- total wall time: {manifest.get('wall_s', 0):.1f} s",
+        "",
+    ]
     return md
 
 
@@ -392,13 +422,19 @@ def _headlines_section(
 ) -> tuple[list[str], list[str], set[str]]:
     """The table of :data:`HEADLINES` beside ours with its notes; also the missing
     headlines (one line each) and every key the table shows."""
-    source = (f"the takes in {manifest['data_dir']}" if manifest.get("data_dir")
-        else "the paper's two rigs, simulated")  # fmt: skip
+    source = (
+        f"the takes in {manifest['data_dir']}"
+        if manifest.get("data_dir")
+        else "the paper's two rigs, simulated"
+    )
     rigs = manifest.get("rigs")
     kinds = None if rigs is None else {r["segments"] for r in rigs}
     md = ["## Headline numbers: the paper beside ours", ""]
-    md += ["*from* names the notebook that recorded a number and *source* the takes it was "
-        f"computed on, simulated or recorded (this run's data: {source}).", ""]  # fmt: skip
+    md += [
+        "*from* names the notebook that recorded a number and *source* the takes it was "
+        f"computed on, simulated or recorded (this run's data: {source}).",
+        "",
+    ]
     for n, what in ((1, "one-segment"), (3, "three-segment")):
         if kinds is not None and n not in kinds:
             md += [f"No {what} rig in this run's data: its rows of the paper are left out.", ""]
@@ -429,9 +465,13 @@ def _headlines_section(
     return md, missing, catalogued
 
 
-def _headline_rows(h: Headline, mark: str, results: Mapping[str, Mapping[str, Entry]],
-                   summary: Mapping[str, Any],
-                   manifest: Mapping[str, Any]) -> tuple[list[str], list[str]]:  # fmt: skip
+def _headline_rows(
+    h: Headline,
+    mark: str,
+    results: Mapping[str, Mapping[str, Entry]],
+    summary: Mapping[str, Any],
+    manifest: Mapping[str, Any],
+) -> tuple[list[str], list[str]]:
     """The table rows of one headline and the labels (or keys) of its missing numbers."""
     rows: list[str] = []
     absent: list[str] = []
@@ -469,20 +509,25 @@ def _warnings_section(
     return md
 
 
-def _others_section(summary: Mapping[str, Any], results: Mapping[str, Mapping[str, Entry]],
-                    catalogued: set[str]) -> list[str]:  # fmt: skip
+def _others_section(
+    summary: Mapping[str, Any], results: Mapping[str, Mapping[str, Entry]], catalogued: set[str]
+) -> list[str]:
     """Every recorded number that is not a headline, folded per notebook."""
     md = ["## Everything else the notebooks recorded", ""]
-    md += ["Every other number, per notebook, folded (click to open). Keys are the notebooks' "
+    md += [
+        "Every other number, per notebook, folded (click to open). Keys are the notebooks' "
         "own names (`a.b[i]`: element i of the list b in a); the unit column says what each "
-        "one measures.", ""]  # fmt: skip
+        "one measures.",
+        "",
+    ]
     others: dict[str, list[str]] = {}
     for name, s in summary.items():
         stage, _, key = name.partition(":")
         if key not in catalogued:
             others.setdefault(stage, []).append(
                 f"| {key} | {s.get('label') or ''} | {_fmt_stats(s)} | {_fmt(s['paper'])} | "
-                f"{s['unit'] or ''} |")  # fmt: skip
+                f"{s['unit'] or ''} |"
+            )
     for stage, flat in results.items():
         for key, e in flat.items():
             if key not in catalogued:
@@ -510,8 +555,10 @@ def _notebooks_section(manifest: Mapping[str, Any], run_dir: Path) -> list[str]:
             status += f" in cell {f['cell']}: {f['ename']}: {_cell(f['evalue'])}"
         params = ", ".join(f"{k}={v!r}" for k, v in r["parameters"].items() if k != "out_dir")
         link = f"[{Path(r['executed']).name}]({_rel(Path(r['executed']), run_dir)})"
-        md.append(f"| {r['notebook']} | {r['seed']} | {status} | {r['wall_s']:.1f} s | {link} | "
-                  f"{params} |")  # fmt: skip
+        md.append(
+            f"| {r['notebook']} | {r['seed']} | {status} | {r['wall_s']:.1f} s | {link} | "
+            f"{params} |"
+        )
     stems = [nb["stem"] for nb in manifest.get("notebooks", [])]
     absent = [f"{n} {w}" for n, w in STAGES.items() if not any(s.startswith(n + "_") for s in stems)
     ]  # fmt: skip
@@ -524,9 +571,15 @@ def _notebooks_section(manifest: Mapping[str, Any], run_dir: Path) -> list[str]:
 def _figures_section(gathered: Gathered, run_dir: Path) -> list[str]:
     """Every figure of the run's output folders, by name, with its caption."""
     md = ["## Figures", ""]
-    figs = sorted((p for root, keep in gathered.output_roots for pattern in ("*.png", "*.gif")
-                  for p in _outputs(root, "figures", pattern, keep)),
-                  key=lambda p: p.name)  # fmt: skip
+    figs = sorted(
+        (
+            p
+            for root, keep in gathered.output_roots
+            for pattern in ("*.png", "*.gif")
+            for p in _outputs(root, "figures", pattern, keep)
+        ),
+        key=lambda p: p.name,
+    )
     if not figs:
         md += ["(no figures were written)", ""]
     rigs = sorted((r["name"] for r in gathered.rigs), key=len, reverse=True)
@@ -575,7 +628,9 @@ def markdown_to_html(text: str, title: str = "report") -> str:
     import markdown
 
     body = markdown.markdown(text, extensions=["tables", "md_in_html"])
-    return (f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>{html.escape(title)}"
+    return (
+        f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>{html.escape(title)}"
         "</title><style>body{font-family:sans-serif;max-width:70em;margin:auto}"
         "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}"
-        f"</style></head><body>\n{body}\n</body></html>\n")  # fmt: skip
+        f"</style></head><body>\n{body}\n</body></html>\n"
+    )

@@ -58,14 +58,24 @@ def takes_table(rigs: list[Rig], captures: dict[str, dict[str, Capture]]) -> pd.
     """
     from hallnb.rig.board.recorder import capture_summary
 
-    return pd.DataFrame([{"rig": rig.name, "take": take.name, "role": take.role,
-                        "source": "simulated" if take.simulated else "recorded",
-                        **capture_summary(captures[rig.name][take.name])} for rig in rigs
-                        for take in rig.takes])  # fmt: skip
+    return pd.DataFrame(
+        [
+            {
+                "rig": rig.name,
+                "take": take.name,
+                "role": take.role,
+                "source": "simulated" if take.simulated else "recorded",
+                **capture_summary(captures[rig.name][take.name]),
+            }
+            for rig in rigs
+            for take in rig.takes
+        ]
+    )
 
 
-def record(port: str | None, seconds: float, out_dir: str | Path | None = None,
-           take_name: str = "recorded") -> Any:  # fmt: skip
+def record(
+    port: str | None, seconds: float, out_dir: str | Path | None = None, take_name: str = "recorded"
+) -> Any:
     """Record ``seconds`` from ``port`` into ``OUT/recordings/<take_name>`` (replaced if
     there), drawing the field live in JupyterLab; ``None`` records nothing.
 
@@ -104,9 +114,11 @@ def record(port: str | None, seconds: float, out_dir: str | Path | None = None,
         u = parse_url(port)
         make_device(u["segments"], u["device_seed"]).manipulator.save(folder / "manipulator.json")
     cap, s = rec.capture, rec.summary
-    print(f"{folder}: {cap.n_frames} frames of {cap.n_sensors} sensor(s) in {s.elapsed_s:.1f} s "
-          f"({s.end_reason}); delivered {rec.delivered_hz:.0f} frames/s, board rate "
-          f"{rec.frame_rate_hz:.2f} Hz\n{cap.banner.format()}")  # fmt: skip
+    print(
+        f"{folder}: {cap.n_frames} frames of {cap.n_sensors} sensor(s) in {s.elapsed_s:.1f} s "
+        f"({s.end_reason}); delivered {rec.delivered_hz:.0f} frames/s, board rate "
+        f"{rec.frame_rate_hz:.2f} Hz\n{cap.banner.format()}"
+    )
     return rec
 
 
@@ -208,8 +220,15 @@ def earth_field_check(
         b_train = np.concatenate([captures[rig.name][t.name].B for t in rig.train])
         turned, deformed = check(captures[rig.name][ROTATE_TAKE].B, b_train, window=window)
         for i, (o, d) in enumerate(zip(turned, deformed)):
-            rows.append({"rig": rig.name, "sensor": i + 1, "orientation_uT": o * 1e6,
-                        "deformation_mean_uT": d * 1e6, "ratio_percent": 100 * o / d})  # fmt: skip
+            rows.append(
+                {
+                    "rig": rig.name,
+                    "sensor": i + 1,
+                    "orientation_uT": o * 1e6,
+                    "deformation_mean_uT": d * 1e6,
+                    "ratio_percent": 100 * o / d,
+                }
+            )
         heads[rig.manipulator.n_segments] = (rig, turned, deformed)
     headline = None
     if heads:

@@ -96,8 +96,12 @@ def marker_residual_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
     pandas.DataFrame
         ``rig``, ``take``, then the residual table's columns; empty without marker takes.
     """
-    parts = [res.fit.residual_table(rig.manipulator.markers.names).assign(rig=rig.name, take=name)
-        for rig in rigs for name, res in gt[rig.name].items() if res.fit is not None]  # fmt: skip
+    parts = [
+        res.fit.residual_table(rig.manipulator.markers.names).assign(rig=rig.name, take=name)
+        for rig in rigs
+        for name, res in gt[rig.name].items()
+        if res.fit is not None
+    ]
     if not parts:
         return pd.DataFrame()
     df = pd.concat(parts, ignore_index=True)
@@ -147,7 +151,10 @@ def results(rigs: list[Rig], table: pd.DataFrame, checks: dict[str, Any]) -> dic
     keys = ("samples", "valid_samples", "flagged", "drift_ppm", "process_s", "no_ground_truth")
     out: dict[str, Any] = {"rigs": {r.name: {"source": r.source()} for r in rigs}}
     for row in table.to_dict("records"):
-        out["rigs"][row["rig"]][row["take"]] = {k: row[k] for k in keys
-            if k in row and not (isinstance(row[k], float) and np.isnan(row[k]))}  # fmt: skip
+        out["rigs"][row["rig"]][row["take"]] = {
+            k: row[k]
+            for k in keys
+            if k in row and not (isinstance(row[k], float) and np.isnan(row[k]))
+        }
     out["marker_layout_check"] = {rig: c.results() for rig, c in checks.items()}
     return out

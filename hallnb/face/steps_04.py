@@ -36,9 +36,15 @@ HEADLINE_TAKES = {1: ("twist-circle",), 3: ("cs-y", "c_s_bending_y")}
 ALL_TEST = "all test takes"
 
 
-def train(rigs: list[Rig], out_dir: str | Path | None = None, *, seed: int = 0, quick: bool = True,
-          epochs: int | None = None,
-          time_limit_s: float | None = None) -> dict[str, pipeline.RigModel]:  # fmt: skip
+def train(
+    rigs: list[Rig],
+    out_dir: str | Path | None = None,
+    *,
+    seed: int = 0,
+    quick: bool = True,
+    epochs: int | None = None,
+    time_limit_s: float | None = None,
+) -> dict[str, pipeline.RigModel]:
     """One network per sensor for every rig (:func:`hallnb.face.pipeline.train_rig` on
     notebook 03's tables, made where missing); prints what each training did.
 
@@ -64,8 +70,14 @@ def train(rigs: list[Rig], out_dir: str | Path | None = None, *, seed: int = 0, 
     models = {}
     for rig in rigs:
         models[rig.name] = pipeline.train_rig(
-            rig, pipeline.rig_tables(rig, out_dir), out_dir, seed=seed, quick=quick, epochs=epochs,
-            time_limit=time_limit_s or pipeline.TRAIN_TIME_LIMIT_S)  # fmt: skip
+            rig,
+            pipeline.rig_tables(rig, out_dir),
+            out_dir,
+            seed=seed,
+            quick=quick,
+            epochs=epochs,
+            time_limit=time_limit_s or pipeline.TRAIN_TIME_LIMIT_S,
+        )
         print(models[rig.name].text())
     return models
 
@@ -192,8 +204,12 @@ def headline(rig: Rig, errors: pd.DataFrame) -> tuple[str, pd.DataFrame]:
         Index ``axis``; :func:`hallnb.learn.metrics.error_rows`' columns (rad/m).
     """
     data = headline_take(rig, set(errors.loc[errors.rig == rig.name, "data"]))
-    sel = errors[(errors.rig == rig.name) & (errors.data == data) & (errors.reference == "mocap")
-        & (errors.segment == "all")]  # fmt: skip
+    sel = errors[
+        (errors.rig == rig.name)
+        & (errors.data == data)
+        & (errors.reference == "mocap")
+        & (errors.segment == "all")
+    ]
     return data, sel.set_index("axis")
 
 
@@ -211,9 +227,15 @@ def error_numbers(rows: pd.DataFrame) -> dict[str, Any]:
         ``max``, ``mean``, ``median``, ``p95``, ``p99``, ``rmse`` (lists of 3, rad/m),
         ``unit``, and ``label_flagged`` where the flags are known.
     """
-    out = {"max": rows.max_abs.tolist(), "mean": rows.mean_abs.tolist(),
-        "median": rows.median_abs.tolist(), "p95": rows.p95_abs.tolist(),
-        "p99": rows.p99_abs.tolist(), "rmse": rows.rmse.tolist(), "unit": "rad/m"}  # fmt: skip
+    out = {
+        "max": rows.max_abs.tolist(),
+        "mean": rows.mean_abs.tolist(),
+        "median": rows.median_abs.tolist(),
+        "p95": rows.p95_abs.tolist(),
+        "p99": rows.p99_abs.tolist(),
+        "rmse": rows.rmse.tolist(),
+        "unit": "rad/m",
+    }
     flagged = float(rows.label_flagged.iloc[0])
     if np.isfinite(flagged):
         out["label_flagged"] = flagged
@@ -371,8 +393,10 @@ def earth_chain(
                 df.insert(0, "data", data)
                 df.insert(0, "rig", rig.name)
                 parts.append(df)
-                entry.setdefault(data, {})[name] = {f"segment_{seg}": g.mean_abs.tolist()
-                    for seg, g in df[df.segment != "all"].groupby("segment")}  # fmt: skip
+                entry.setdefault(data, {})[name] = {
+                    f"segment_{seg}": g.mean_abs.tolist()
+                    for seg, g in df[df.segment != "all"].groupby("segment")
+                }
         res[rig.name] = entry
     errors = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
     out: dict[str, Any] = {"earth_chain": res} if res else {}

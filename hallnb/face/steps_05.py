@@ -86,7 +86,8 @@ def reconstruct_take(take: Take, rig: Rig, model: Any, clock: Any, n_points: int
     if q_pred.shape != (len(t), man.n_segments, 3):
         raise InputError(
             f"model: expected strains of shape {(len(t), man.n_segments, 3)} for {rig.name}, "
-            f"got {q_pred.shape}")  # fmt: skip
+            f"got {q_pred.shape}"
+        )
     tq = tq_all[ok]
     tracked_markers = tracked_tip = None
     if man.markers is not None:
@@ -98,8 +99,9 @@ def reconstruct_take(take: Take, rig: Rig, model: Any, clock: Any, n_points: int
         tip = _in_base(g_base @ frame.base_to_rod, tip_w[:, None, :])[:, 0]
         tracked_tip, _ = resample(tq, mo.time, tip)
     shape = reconstruct_shape(man, q_pred, n_points=n_points)
-    return TakeShape(take.name, man, t, seq, B, q_pred, shape, tracked_markers, tracked_tip,
-                     pt.clock, tq)  # fmt: skip
+    return TakeShape(
+        take.name, man, t, seq, B, q_pred, shape, tracked_markers, tracked_tip, pt.clock, tq
+    )
 
 
 def reconstruct(
@@ -137,9 +139,13 @@ def reconstruct(
                 continue  # no ground truth (notebook 03 said why)
             clock = read_clock_json(o.clock / f"{take.name}.json")
             ev = reconstruct_take(take, rig, model, clock)
-            df = pd.DataFrame({"seq": ev.seq,
-                              "t_us": np.rint(ev.t * 1e6).astype(np.int64) % (1 << 32),
-                              "t_mocap_s": ev.t_mocap})  # fmt: skip
+            df = pd.DataFrame(
+                {
+                    "seq": ev.seq,
+                    "t_us": np.rint(ev.t * 1e6).astype(np.int64) % (1 << 32),
+                    "t_mocap_s": ev.t_mocap,
+                }
+            )
             for i in range(ev.n_segments):
                 for k in range(3):
                     df[f"q{i + 1}_k{k + 1}"] = ev.q_pred[:, i, k]
@@ -167,8 +173,13 @@ def tip_table(shapes: dict[tuple[str, str], TakeShape]) -> pd.DataFrame:
     """
     from hallnb.shape.reconstruct import tip_error_summary
 
-    rows = {key: tip_error_summary(ev.shape.tip, ev.tracked_tip, ev.manipulator.rod.total_length)[
-            "ours"] for key, ev in shapes.items() if ev.tracked_tip is not None}  # fmt: skip
+    rows = {
+        key: tip_error_summary(ev.shape.tip, ev.tracked_tip, ev.manipulator.rod.total_length)[
+            "ours"
+        ]
+        for key, ev in shapes.items()
+        if ev.tracked_tip is not None
+    }
     return pd.DataFrame(rows).T.rename_axis(["rig", "take"]) if rows else pd.DataFrame()
 
 
@@ -206,8 +217,11 @@ def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str
             res["rigs"][rig.name] = rows.to_dict("index")
             if n == 1 and "one_segment" not in res:
                 take = "twist-circle" if "twist-circle" in rows.index else None
-                mean = (rows.loc[take, "mean"] if take
-                    else np.average(rows["mean"], weights=rows["frames"]))  # fmt: skip
+                mean = (
+                    rows.loc[take, "mean"]
+                    if take
+                    else np.average(rows["mean"], weights=rows["frames"])
+                )
                 mx = rows.loc[take, "max"] if take else rows["max"].max()
                 src = rig.source(
                     tuple(t for t in rig.test if take in (None, t.name) and t.name in rows.index)
@@ -236,13 +250,22 @@ def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str
         paper_rows = [lab for lab in paper.TABLE3 if lab in ours.index]
         used = [t for t in rig.test if MODE_LABELS.get(t.name, t.name) in ours.index]
         by_row = {MODE_LABELS.get(t.name, t.name): t for t in used}
-        res["table3"] = {TABLE3_KEYS[lab]: leaf(ours.loc[lab].tolist()[:5], list(paper.TABLE3[lab]),
-                "mm", rig.source((by_row[lab],))) for lab in paper_rows}  # fmt: skip
+        res["table3"] = {
+            TABLE3_KEYS[lab]: leaf(
+                ours.loc[lab].tolist()[:5],
+                list(paper.TABLE3[lab]),
+                "mm",
+                rig.source((by_row[lab],)),
+            )
+            for lab in paper_rows
+        }
         src = rig.source(tuple(by_row[lab] for lab in paper_rows) or tuple(used))
         res["not_recorded"] = {
             f"table3.{key}": f"{rig.name} has no test take of this mode (name one "
             f"{' or '.join(n for n, lab2 in MODE_LABELS.items() if lab2 == lab)})"
-            for lab, key in TABLE3_KEYS.items() if lab not in paper_rows}  # fmt: skip
+            for lab, key in TABLE3_KEYS.items()
+            if lab not in paper_rows
+        }
         cells = ours.loc[paper_rows] if paper_rows else ours
         top = float(np.nanmax(cells.to_numpy()))
         res["three_segments"] = {

@@ -28,9 +28,11 @@ from hallnb.learn import calibration as cal
 from hallnb.learn.calibration import ALL_TAKES, DEFAULT_FRACTIONS
 
 #: What a rig without ``magnet_layout`` is told.
-NO_LAYOUT = ("{rig}: skipped: its manipulator.json gives no magnet_layout, the designed magnet of "
+NO_LAYOUT = (
+    "{rig}: skipped: its manipulator.json gives no magnet_layout, the designed magnet of "
     "each sensor that the calibration starts from; add one object per sensor (d_m, h_m, "
-    "theta_deg, azimuth_deg; docs/data.md, manipulator.json)")  # fmt: skip
+    "theta_deg, azimuth_deg; docs/data.md, manipulator.json)"
+)
 
 
 @dataclass(frozen=True)
@@ -62,8 +64,14 @@ class Sizes:
     truth_net_fractions: tuple[float, ...] = DEFAULT_FRACTIONS
 
 
-def sizes(n_segments: int, quick: bool, *, fractions: Any = None, max_frames: int | None = None,
-          test_stride: int | None = None) -> Sizes:  # fmt: skip
+def sizes(
+    n_segments: int,
+    quick: bool,
+    *,
+    fractions: Any = None,
+    max_frames: int | None = None,
+    test_stride: int | None = None,
+) -> Sizes:
     """Notebook 06's sizes for a rig; ``None`` leaves one to ``quick``.
 
     Full: the five fractions, 1500 calibration frames per fraction, every test frame,
@@ -166,9 +174,14 @@ def load(
         if not parts:
             raise InputError(f"{rig.path / 'train'}: no training take with ground truth")
         tests = {k.name: table_arrays(tables[k.name]) for k in rig.test if k.name in tables}
-        out[rig.name] = RigData(rig, sizes(man.n_segments, quick, **given), np.concatenate(t),
-                                *(np.concatenate([p[j] for p in parts]) for j in range(3)),
-                                tuple(takes), tests)  # fmt: skip
+        out[rig.name] = RigData(
+            rig,
+            sizes(man.n_segments, quick, **given),
+            np.concatenate(t),
+            *(np.concatenate([p[j] for p in parts]) for j in range(3)),
+            tuple(takes),
+            tests,
+        )
     if not out:
         print("no rig gives magnet_layout: nothing to calibrate (every table below is empty)")
     return out
@@ -318,12 +331,20 @@ def learning_curves(
     for name, d in data.items():
         man, s = d.rig.manipulator, d.sizes
         out[name] = cal.learning_curve(
-            d.B, d.q, {take: a.B for take, a in d.tests.items()}, layouts0=cal.nominal_layouts(man),
+            d.B,
+            d.q,
+            {take: a.B for take, a in d.tests.items()},
+            layouts0=cal.nominal_layouts(man),
             fractions=s.fractions,
-            network={"epochs": net_epochs, "time_limit": pipeline.TRAIN_TIME_LIMIT_S}, seed=seed,
-            sensor_arcs=cal.sensor_arcs(man), lengths=man.lengths, max_frames=s.max_frames,
-            residual_frames=s.residual_frames, test_stride=s.test_stride,
-            invert_kwargs={"chain": s.chain, "max_iter": s.max_iter})  # fmt: skip
+            network={"epochs": net_epochs, "time_limit": pipeline.TRAIN_TIME_LIMIT_S},
+            seed=seed,
+            sensor_arcs=cal.sensor_arcs(man),
+            lengths=man.lengths,
+            max_frames=s.max_frames,
+            residual_frames=s.residual_frames,
+            test_stride=s.test_stride,
+            invert_kwargs={"chain": s.chain, "max_iter": s.max_iter},
+        )
         print(f"{name}: learning curve in {out[name].seconds:.0f} s")
     return out
 
@@ -332,7 +353,8 @@ def _labels(data: Mapping[str, RigData], curves: Mapping[str, Any]) -> dict[str,
     """Rig -> ``{"mocap": take -> labels}`` on each curve's test frames."""
     return {
         name: {"mocap": {k: a.q[:: c.options["test_stride"]] for k, a in data[name].tests.items()}}
-        for name, c in curves.items()}  # fmt: skip
+        for name, c in curves.items()
+    }
 
 
 def curve_table(
@@ -410,10 +432,15 @@ def shape_errors(
     return pd.DataFrame(rows)
 
 
-def results(data: Mapping[str, RigData], calibrations: Mapping[str, RigCalibration],
-            inversions: Mapping[tuple[str, str], TakeInversion], curves: Mapping[str, Any],
-            errors: pd.DataFrame, cover: pd.DataFrame,
-            shape: pd.DataFrame) -> dict[str, Any]:  # fmt: skip
+def results(
+    data: Mapping[str, RigData],
+    calibrations: Mapping[str, RigCalibration],
+    inversions: Mapping[tuple[str, str], TakeInversion],
+    curves: Mapping[str, Any],
+    errors: pd.DataFrame,
+    cover: pd.DataFrame,
+    shape: pd.DataFrame,
+) -> dict[str, Any]:
     """Notebook 06's recorded numbers, per rig, against the labels.
 
     Parameters

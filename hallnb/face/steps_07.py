@@ -73,8 +73,14 @@ class LiveModel:
     note: str
 
 
-def live_model(port: str, model_file: str | Path | None = None, *, seed: int = 0,
-               quick: bool = True, out_dir: str | Path | None = None) -> LiveModel:  # fmt: skip
+def live_model(
+    port: str,
+    model_file: str | Path | None = None,
+    *,
+    seed: int = 0,
+    quick: bool = True,
+    out_dir: str | Path | None = None,
+) -> LiveModel:
     """The strain networks for ``port``: ``model_file``, else notebook 04's for the
     simulated device, else trained here (quick size, a short simulated take).
 
@@ -106,7 +112,8 @@ def live_model(port: str, model_file: str | Path | None = None, *, seed: int = 0
     if o is None:
         raise InputError(
             f"model_file: needed for {port} (the strain networks of this rig, from notebook "
-            "04 on its takes, docs/strainnet.md)")  # fmt: skip
+            "04 on its takes, docs/strainnet.md)"
+        )
     import dataclasses
 
     from hallnb.data.folder import find_rigs
@@ -126,8 +133,10 @@ def live_model(port: str, model_file: str | Path | None = None, *, seed: int = 0
     rig = next(r for r in find_rigs(folder) if r.name == RIG_NAMES[seg])
     rig = dataclasses.replace(rig, test=())
     model = pipeline.load_model(rig, root, seed=seed, quick=quick)
-    note = (f"no networks of notebook 04 found: trained here at the {'quick' if quick else 'full'}"
-        f" size on the simulated rig's training take ({path})")  # fmt: skip
+    note = (
+        f"no networks of notebook 04 found: trained here at the {'quick' if quick else 'full'}"
+        f" size on the simulated rig's training take ({path})"
+    )
     return LiveModel(model, path, note)
 
 

@@ -37,27 +37,46 @@ MAX_TIMEOUT_S = 3600.0
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "acquire", help="record the serial capture of a take from a board or a pyserial URL",
-        description=__doc__.split("\n\n")[0])  # fmt: skip
+        "acquire",
+        help="record the serial capture of a take from a board or a pyserial URL",
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument("--port", required=True, help="device (/dev/ttyACM0, COM3) or pyserial URL")
-    p.add_argument("--seconds", type=real(0.0, MAX_RECORD_S, "s", low_open=True), required=True,
-                   help=f"duration to record, above 0 to {MAX_RECORD_S:g} s (a week)")  # fmt: skip
+    p.add_argument(
+        "--seconds",
+        type=real(0.0, MAX_RECORD_S, "s", low_open=True),
+        required=True,
+        help=f"duration to record, above 0 to {MAX_RECORD_S:g} s (a week)",
+    )
     p.add_argument(
         "--out",
         required=True,
         help="take folder; one whose serial.log holds a take is refused unless --append",
     )
-    p.add_argument("--append", action="store_true",
-                   help="add this recording after the serial.log already in --out (a second board "
-                   "session, read back as a board reset)")  # fmt: skip
-    p.add_argument("--baud", type=integer(*BAUD_RANGE), default=DEFAULT_BAUD,
-                   help=f"{BAUD_RANGE[0]} to {BAUD_RANGE[1]} (default {DEFAULT_BAUD})")  # fmt: skip
-    p.add_argument("--banner-timeout", type=real(0.0, MAX_TIMEOUT_S, "s", low_open=True),
-                   default=5.0,
-                   help=f"seconds, above 0 to {MAX_TIMEOUT_S:g} (default 5)")  # fmt: skip
-    p.add_argument("--stall-timeout", type=real(0.0, MAX_TIMEOUT_S, "s", low_open=True),
-                   default=2.0,
-                   help=f"seconds, above 0 to {MAX_TIMEOUT_S:g} (default 2)")  # fmt: skip
+    p.add_argument(
+        "--append",
+        action="store_true",
+        help="add this recording after the serial.log already in --out (a second board "
+        "session, read back as a board reset)",
+    )
+    p.add_argument(
+        "--baud",
+        type=integer(*BAUD_RANGE),
+        default=DEFAULT_BAUD,
+        help=f"{BAUD_RANGE[0]} to {BAUD_RANGE[1]} (default {DEFAULT_BAUD})",
+    )
+    p.add_argument(
+        "--banner-timeout",
+        type=real(0.0, MAX_TIMEOUT_S, "s", low_open=True),
+        default=5.0,
+        help=f"seconds, above 0 to {MAX_TIMEOUT_S:g} (default 5)",
+    )
+    p.add_argument(
+        "--stall-timeout",
+        type=real(0.0, MAX_TIMEOUT_S, "s", low_open=True),
+        default=2.0,
+        help=f"seconds, above 0 to {MAX_TIMEOUT_S:g} (default 2)",
+    )
     p.add_argument("--no-reset", action="store_true", help="never toggle DTR")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)
@@ -78,14 +97,21 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(
             f"--out {out}: {LOG_NAME} already holds a recording ({log.stat().st_size} bytes); "
             "pass --append to add this one after it (read back as a board reset), or choose "
-            "another folder")  # fmt: skip
+            "another folder"
+        )
     try:
         try:
             with interrupt_on_signals():
-                summary = record(args.port, args.seconds, out, baudrate=args.baud,
-                                 reset=not args.no_reset, banner_timeout=args.banner_timeout,
-                                 stall_timeout=args.stall_timeout,
-                                 progress=None if args.quiet else _show)  # fmt: skip
+                summary = record(
+                    args.port,
+                    args.seconds,
+                    out,
+                    baudrate=args.baud,
+                    reset=not args.no_reset,
+                    banner_timeout=args.banner_timeout,
+                    stall_timeout=args.stall_timeout,
+                    progress=None if args.quiet else _show,
+                )
         finally:
             if not args.quiet:
                 sys.stderr.write("\n")  # end the progress line
@@ -93,9 +119,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"hallnb acquire: interrupted ({exc.name})", file=sys.stderr)
         return 128 + exc.signum
     c = summary.counters
-    print(f"{summary.log_path}: {summary.frames} frames in {summary.elapsed_s:.1f} s "
-          f"({summary.end_reason}); dropped {c.dropped_lines} lines "
-          f"(checksum {c.bad_checksum}, malformed {c.malformed}), {c.seq_missing} frames "
-          f"missing in {c.seq_gaps} gaps, {c.resets} resets, {c.diagnostics} diagnostics, "
-          f"{summary.stalls} stalls")  # fmt: skip
+    print(
+        f"{summary.log_path}: {summary.frames} frames in {summary.elapsed_s:.1f} s "
+        f"({summary.end_reason}); dropped {c.dropped_lines} lines "
+        f"(checksum {c.bad_checksum}, malformed {c.malformed}), {c.seq_missing} frames "
+        f"missing in {c.seq_gaps} gaps, {c.resets} resets, {c.diagnostics} diagnostics, "
+        f"{summary.stalls} stalls"
+    )
     return 0 if not summary.end_reason.startswith("disconnected") else 3

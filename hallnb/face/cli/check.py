@@ -32,18 +32,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "check",
         help="check a board and its rig at rest: banner, rate, lines, noise, field, headroom",
-        description=__doc__.split("\n\n")[0])  # fmt: skip
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument("--port", required=True, help="device (/dev/ttyACM0, COM3) or pyserial URL")
     p.add_argument(
-        "--manipulator", default=None,
+        "--manipulator",
+        default=None,
         help="manipulator.json of the rig (default: the simulated device's with hallsim://; "
-        "without it the rows against the rig file warn)")  # fmt: skip
+        "without it the rows against the rig file warn)",
+    )
     p.add_argument(
-        "--seconds", type=real(0.0, MAX_CHECK_S, "s", low_open=True), default=10.0,
+        "--seconds",
+        type=real(0.0, MAX_CHECK_S, "s", low_open=True),
+        default=10.0,
         help=f"how long to read, opening the port included, above 0 to {MAX_CHECK_S:g} s "
-        "(default 10)")  # fmt: skip
-    p.add_argument("--baud", type=integer(*BAUD_RANGE), default=DEFAULT_BAUD,
-                   help=f"{BAUD_RANGE[0]} to {BAUD_RANGE[1]} (default {DEFAULT_BAUD})")  # fmt: skip
+        "(default 10)",
+    )
+    p.add_argument(
+        "--baud",
+        type=integer(*BAUD_RANGE),
+        default=DEFAULT_BAUD,
+        help=f"{BAUD_RANGE[0]} to {BAUD_RANGE[1]} (default {DEFAULT_BAUD})",
+    )
     p.add_argument("--no-reset", action="store_true", help="never toggle DTR")
     p.add_argument("--json", default=None, help="also write the rows to this JSON file")
     p.set_defaults(func=run)
@@ -65,8 +75,9 @@ def run(args: argparse.Namespace) -> int:
     from hallnb.rig.board.check import check_rig
 
     print(f"# reading {args.port} for {args.seconds:g} s; keep the rod still", flush=True)
-    result = check_rig(args.port, args.manipulator, args.seconds, baudrate=args.baud,
-                       reset=not args.no_reset)  # fmt: skip
+    result = check_rig(
+        args.port, args.manipulator, args.seconds, baudrate=args.baud, reset=not args.no_reset
+    )
     width = shutil.get_terminal_size((0, 24)).columns if sys.stdout.isatty() else 0
     print(result.table(width=width), flush=True)
     if args.json:

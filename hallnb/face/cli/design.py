@@ -57,17 +57,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ):
         g = p.add_mutually_exclusive_group()
         g.add_argument(
-            f"--{name}-count", type=integer(1, MAX_COUNT), metavar="N",
+            f"--{name}-count",
+            type=integer(1, MAX_COUNT),
+            metavar="N",
             help=f"how many values of {name} (1 to {MAX_COUNT}), evenly spread over Table I's "
-            f"[{lo:g}, {hi:g}] {unit} (default {n})")  # fmt: skip
-        g.add_argument(f"--{name}-{unit}", type=real(vlo, vhi, unit, low_open=name != "theta"),
-                       nargs="+", metavar="V", help=f"the values of {name} themselves, in {unit} "
-                       f"({'above ' if name != 'theta' else ''}{vlo:g} to {vhi:g}; instead of "
-                       f"--{name}-count)")  # fmt: skip
+            f"[{lo:g}, {hi:g}] {unit} (default {n})",
+        )
+        g.add_argument(
+            f"--{name}-{unit}",
+            type=real(vlo, vhi, unit, low_open=name != "theta"),
+            nargs="+",
+            metavar="V",
+            help=f"the values of {name} themselves, in {unit} "
+            f"({'above ' if name != 'theta' else ''}{vlo:g} to {vhi:g}; instead of "
+            f"--{name}-count)",
+        )
         p.set_defaults(**{f"{name}_default": n})
     # ``--n-per-axis`` and ``--interpretation``: how Omega is evaluated.
-    p.add_argument("--n-per-axis", type=integer(2, MAX_N_PER_AXIS), default=11,
-                   help=f"strain samples per axis, 2 to {MAX_N_PER_AXIS} (default 11)")  # fmt: skip
+    p.add_argument(
+        "--n-per-axis",
+        type=integer(2, MAX_N_PER_AXIS),
+        default=11,
+        help=f"strain samples per axis, 2 to {MAX_N_PER_AXIS} (default 11)",
+    )
     p.add_argument(
         "--interpretation",
         default="axis-tangential",
@@ -77,19 +89,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     # ``--workers`` and ``--scheduler``: where the designs are evaluated.
     p.add_argument(
-        "--workers", type=integer(1, MAX_WORKERS), default=None, metavar="N",
+        "--workers",
+        type=integer(1, MAX_WORKERS),
+        default=None,
+        metavar="N",
         help=f"processes, 1 to {MAX_WORKERS} (default: all cores); with --scheduler local, the "
-        "local cluster's workers")  # fmt: skip
+        "local cluster's workers",
+    )
     p.add_argument(
-        "--scheduler", metavar="ADDRESS",
+        "--scheduler",
+        metavar="ADDRESS",
         help="evaluate the designs on a dask.distributed cluster: its scheduler's address "
         "(tcp://host:8786), or 'local' to start one here; needs the cluster extra "
-        '(pip install -e ".[cluster]"); see docs/design.md')  # fmt: skip
+        '(pip install -e ".[cluster]"); see docs/design.md',
+    )
     # ``--output`` and ``--quiet``.
     p.add_argument(
-        "-o", "--output", type=Path, default=Path("design_grid.csv"),
+        "-o",
+        "--output",
+        type=Path,
+        default=Path("design_grid.csv"),
         help="CSV file to write (default design_grid.csv); checked before the search, an "
-        "existing one is refused unless --force")  # fmt: skip
+        "existing one is refused unless --force",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing --output file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -114,9 +136,15 @@ def run(args: argparse.Namespace) -> int:
     axes = _grid_axes(args)
     check_output_file(args.output, "--output", args.force)  # before the search, not after
     with _pool(args.scheduler, args.workers) as ex:
-        df = design.grid_search(axes["h"], axes["d"], axes["theta"], interp=interp,
-                                n_per_axis=args.n_per_axis, executor=ex,
-                                progress=not args.quiet)  # fmt: skip
+        df = design.grid_search(
+            axes["h"],
+            axes["d"],
+            axes["theta"],
+            interp=interp,
+            n_per_axis=args.n_per_axis,
+            executor=ex,
+            progress=not args.quiet,
+        )
     df.to_csv(args.output, index=False)
     return _print_outcome(df, args.output)
 
@@ -177,6 +205,8 @@ def _print_outcome(df: pd.DataFrame, output: Path) -> int:
     )
     top = df.loc[df.omega_uT_per_rad_m.idxmax()] if df.omega_uT_per_rad_m.notna().any() else None
     if top is not None and not top.feasible:
-        print(f"(the largest Omega, {top.omega_uT_per_rad_m:.3g} at h={top.h_mm:g}, d={top.d_mm:g},"
-              f" theta={top.theta_deg:g}, is infeasible: {top.note})")  # fmt: skip
+        print(
+            f"(the largest Omega, {top.omega_uT_per_rad_m:.3g} at h={top.h_mm:g}, d={top.d_mm:g},"
+            f" theta={top.theta_deg:g}, is infeasible: {top.note})"
+        )
     return 0

@@ -52,7 +52,8 @@ def checkout_notebooks(package_dir: str | Path | None = None) -> Path:
         raise InputError(
             f"no notebooks/ folder in {root}: expected the package in a checkout of the "
             "repository (installed with `pip install -e .`, the notebooks are not part of "
-            "a wheel), or pass --notebook-dir")  # fmt: skip
+            "a wheel), or pass --notebook-dir"
+        )
     return notebooks
 
 
@@ -79,9 +80,15 @@ def lab_command(notebook_dir: str | Path, port: int, browser: bool) -> list[str]
     """The command line of the JupyterLab server: localhost only, no port retries (the
     printed URL is the server's); as root (a container) it allows root. The token is not
     on it: :func:`run` passes it in ``JUPYTER_TOKEN``."""
-    cmd = [sys.executable, "-m", "jupyterlab",
-        f"--ServerApp.root_dir={Path(notebook_dir).resolve()}", "--ServerApp.ip=127.0.0.1",
-        f"--ServerApp.port={port}", "--ServerApp.port_retries=0"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "jupyterlab",
+        f"--ServerApp.root_dir={Path(notebook_dir).resolve()}",
+        "--ServerApp.ip=127.0.0.1",
+        f"--ServerApp.port={port}",
+        "--ServerApp.port_retries=0",
+    ]
     if not browser:
         cmd.append("--no-browser")
     if hasattr(os, "geteuid") and os.geteuid() == 0:
@@ -98,13 +105,15 @@ def wait_for_server(
     ``timeout`` seconds.
     """
     deadline = time.monotonic() + timeout
-    request = urllib.request.Request(f"{url}/api/status",
-                                     headers={"Authorization": f"token {token}"})  # fmt: skip
+    request = urllib.request.Request(
+        f"{url}/api/status", headers={"Authorization": f"token {token}"}
+    )
     while True:
         if proc is not None and proc.poll() is not None:
             raise HallnbError(
                 f"JupyterLab exited with status {proc.returncode} before it answered at "
-                f"{url}; its log above says why (a port in use, say)")  # fmt: skip
+                f"{url}; its log above says why (a port in use, say)"
+            )
         try:
             with urllib.request.urlopen(request, timeout=5) as reply:
                 return json.loads(reply.read())
@@ -126,15 +135,27 @@ def _port(text: str) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("lab", help="open the notebooks in JupyterLab (sliders included)",
-                              description=__doc__,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    p.add_argument("--port", type=_port, default=8888,
-                   help="localhost port of the server (default 8888)")  # fmt: skip
-    p.add_argument("--no-browser", action="store_true",
-                   help="do not open a browser; open the printed URL yourself")  # fmt: skip
-    p.add_argument("--notebook-dir", type=Path, default=None, metavar="DIR",
-                   help="the folder to open (default: notebooks/ of the checkout)")  # fmt: skip
+    p = subparsers.add_parser(
+        "lab",
+        help="open the notebooks in JupyterLab (sliders included)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--port", type=_port, default=8888, help="localhost port of the server (default 8888)"
+    )
+    p.add_argument(
+        "--no-browser",
+        action="store_true",
+        help="do not open a browser; open the printed URL yourself",
+    )
+    p.add_argument(
+        "--notebook-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="the folder to open (default: notebooks/ of the checkout)",
+    )
     p.set_defaults(func=run)
 
 
@@ -173,7 +194,8 @@ def run(args: argparse.Namespace) -> int:
         write_kernel_spec(data)
         env = dict(os.environ)
         env["JUPYTER_PATH"] = os.pathsep.join(
-            [data, *filter(None, env.get("JUPYTER_PATH", "").split(os.pathsep))])  # fmt: skip
+            [data, *filter(None, env.get("JUPYTER_PATH", "").split(os.pathsep))]
+        )
         if (checkout / "notebooks").is_dir():  # a checkout, not site-packages
             env["PYTHONPATH"] = os.pathsep.join(
                 dict.fromkeys(

@@ -68,8 +68,9 @@ class HallsimTruth:
         if c in self._cache:
             self._cache.move_to_end(c)
             return self._cache[c]
-        ch = sensor_chunk(self.device, self.motion, self.grid, self.clock, self.seed, self.faults,
-                          c)  # fmt: skip
+        ch = sensor_chunk(
+            self.device, self.motion, self.grid, self.clock, self.seed, self.faults, c
+        )
         g = ch.seg_rel[:, 0]
         for i in range(1, ch.seg_rel.shape[1]):
             g = g @ ch.seg_rel[:, i]
@@ -108,8 +109,10 @@ class HallsimTruth:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "live", help="estimate strains and the tip position live from a board or a pyserial URL",
-        description=__doc__.split("\n\n")[0])  # fmt: skip
+        "live",
+        help="estimate strains and the tip position live from a board or a pyserial URL",
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument("--port", required=True, help="device (/dev/ttyACM0, COM3) or pyserial URL")
     p.add_argument("--model", required=True, help="strain-network file (.npz, docs/strainnet.md)")
     p.add_argument(
@@ -123,8 +126,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="stop after this long, above 0 to 604800 s (default: when the port closes)",
     )
-    p.add_argument("--every", type=integer(1, 10**6), default=10,
-                   help="show every N-th frame, 1 to 1000000 (default 10)")  # fmt: skip
+    p.add_argument(
+        "--every",
+        type=integer(1, 10**6),
+        default=10,
+        help="show every N-th frame, 1 to 1000000 (default 10)",
+    )
     p.add_argument("--plot", action="store_true", help="plot with matplotlib (needs a display)")
     p.add_argument("--baud", type=int, default=DEFAULT_BAUD, help=f"default {DEFAULT_BAUD}")
     p.add_argument("--banner-timeout", type=float, default=5.0, help="seconds (default 5)")
@@ -247,8 +254,14 @@ def _column_header(n_segments: int, truth: HallsimTruth | None) -> str:
     return f"{head}  {qcols} (rad/m)"
 
 
-def _stream(drv: Driver, est: LiveEstimator, truth: HallsimTruth | None, plot: Any,
-            args: argparse.Namespace, errs: list[float]) -> int:  # fmt: skip
+def _stream(
+    drv: Driver,
+    est: LiveEstimator,
+    truth: HallsimTruth | None,
+    plot: Any,
+    args: argparse.Namespace,
+    errs: list[float],
+) -> int:
     """Estimate and show the port's frames until it closes or time is up; the frame count."""
     from hallnb.rig.board.reader import Frame
 

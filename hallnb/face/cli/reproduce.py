@@ -39,9 +39,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     # ``--quick``, ``--seeds``, ``--data``, ``--out``, ``--only``: what runs, where to.
     p.add_argument("--quick", action="store_true", help="each notebook's small sizes (minutes)")
-    p.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
-                   help="seeds; several rerun the data-dependent notebooks per seed, in parallel, "
-                   "and report mean and spread (default: 0)")  # fmt: skip
+    p.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        metavar="SEED",
+        help="seeds; several rerun the data-dependent notebooks per seed, in parallel, "
+        "and report mean and spread (default: 0)",
+    )
     p.add_argument("--data", metavar="DIR", help="a folder of your own takes (docs/data.md)")
     p.add_argument(
         "--out",
@@ -51,13 +56,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--only", nargs="+", metavar="NN", help="run only these notebooks (01 03)")
     # ``--jobs`` and ``--scheduler``: where the per-seed chains run.
-    p.add_argument("--jobs", type=int, metavar="N",
-                   help="seed runs in parallel (default: min(seeds, CPUs))")  # fmt: skip
     p.add_argument(
-        "--scheduler", metavar="ADDRESS",
+        "--jobs", type=int, metavar="N", help="seed runs in parallel (default: min(seeds, CPUs))"
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
         help="run the per-seed chains on a dask.distributed cluster: its scheduler's address "
         "(tcp://host:8786), or 'local' to start one here with --jobs workers; needs the "
-        'cluster extra (pip install -e ".[cluster]"); see docs/reproduce.md')  # fmt: skip
+        'cluster extra (pip install -e ".[cluster]"); see docs/reproduce.md',
+    )
     # ``--param``, ``--notebooks``, ``--timeout``, ``--no-progress``: how notebooks run.
     from hallnb.face.reproduce import DEFAULT_CELL_TIMEOUT_S
 
@@ -71,9 +79,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--notebooks", metavar="DIR", help="notebooks folder (default: the checkout's)")
     p.add_argument(
-        "--timeout", type=float, metavar="S", default=None,
+        "--timeout",
+        type=float,
+        metavar="S",
+        default=None,
         help="seconds one cell may run before the run fails naming that notebook and cell "
-        f"(default: {DEFAULT_CELL_TIMEOUT_S:g}; 0: no limit)")  # fmt: skip
+        f"(default: {DEFAULT_CELL_TIMEOUT_S:g}; 0: no limit)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no per-cell progress bar")
     # ``--report-only``.
     p.add_argument(
@@ -103,8 +115,11 @@ def run(args: argparse.Namespace) -> int:
         return 0
 
     params = dict(parse_param(t) for t in args.param)
-    cluster = (_cluster(args.scheduler, args.seeds, args.jobs) if args.scheduler is not None
-        else contextlib.nullcontext((None, args.jobs)))  # fmt: skip
+    cluster = (
+        _cluster(args.scheduler, args.seeds, args.jobs)
+        if args.scheduler is not None
+        else contextlib.nullcontext((None, args.jobs))
+    )
     with cluster as (executor, jobs):
         result = _reproduce(args, params, jobs, executor)
     for r in result.failures:
@@ -137,8 +152,18 @@ def _reproduce(args: argparse.Namespace, params: dict, jobs: int | None, executo
     from hallnb.face.reproduce import DEFAULT_CELL_TIMEOUT_S, reproduce
 
     return reproduce(
-        args.notebooks, out=args.out, quick=args.quick, seeds=args.seeds, data_dir=args.data,
-        only=args.only, params=params, jobs=jobs, executor=executor,
+        args.notebooks,
+        out=args.out,
+        quick=args.quick,
+        seeds=args.seeds,
+        data_dir=args.data,
+        only=args.only,
+        params=params,
+        jobs=jobs,
+        executor=executor,
         cell_timeout=_cell_timeout(args.timeout, DEFAULT_CELL_TIMEOUT_S),
-        progress_bar=not args.no_progress, command=shlex.join(["hallnb", *sys.argv[1:]])
-        if sys.argv and sys.argv[1:2] == ["reproduce"] else None)  # fmt: skip
+        progress_bar=not args.no_progress,
+        command=shlex.join(["hallnb", *sys.argv[1:]])
+        if sys.argv and sys.argv[1:2] == ["reproduce"]
+        else None,
+    )

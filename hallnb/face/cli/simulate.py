@@ -36,22 +36,38 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument(
-        "--segments", type=int, choices=(1, 3), default=3,
-        help="the rig: 1 segment (Sec. III-B) or 3 segments (Sec. IV; default 3)")  # fmt: skip
+        "--segments",
+        type=int,
+        choices=(1, 3),
+        default=3,
+        help="the rig: 1 segment (Sec. III-B) or 3 segments (Sec. IV; default 3)",
+    )
     p.add_argument(
-        "--program", default="train",
+        "--program",
+        default="train",
         help="the motion: 'train' (the long training take) or a test program of the rig, "
-        "see above (default train)")  # fmt: skip
+        "see above (default train)",
+    )
     p.add_argument(
-        "--seconds", type=real(MIN_TAKE_S, MAX_TAKE_S, "s"), default=None,
+        "--seconds",
+        type=real(MIN_TAKE_S, MAX_TAKE_S, "s"),
+        default=None,
         help=f"take length, {span(MIN_TAKE_S, MAX_TAKE_S, 's')} (the whole take is held in "
         "memory, about 0.6 MB per second of a three-segment take; default: 300 / 1500 for "
-        "train, the schedule for tests)")  # fmt: skip
+        "train, the schedule for tests)",
+    )
     p.add_argument(
-        "--seed", type=integer(0, MAX_SEED), default=0,
-        help=f"take seed (motion, noise, faults), 0 to {MAX_SEED} (default 0)")  # fmt: skip
-    p.add_argument("--device-seed", type=integer(0, MAX_SEED), default=0,
-                   help=f"device seed (fabrication), 0 to {MAX_SEED} (default 0)")  # fmt: skip
+        "--seed",
+        type=integer(0, MAX_SEED),
+        default=0,
+        help=f"take seed (motion, noise, faults), 0 to {MAX_SEED} (default 0)",
+    )
+    p.add_argument(
+        "--device-seed",
+        type=integer(0, MAX_SEED),
+        default=0,
+        help=f"device seed (fabrication), 0 to {MAX_SEED} (default 0)",
+    )
     p.add_argument(
         "--faults",
         default="",
@@ -103,7 +119,8 @@ def check_out(out: str, force: bool) -> Path:
     if there and not force:
         raise InputError(
             f"--out {path}: already holds a take ({', '.join(there)}); pass --force to "
-            "replace it, or choose another folder")  # fmt: skip
+            "replace it, or choose another folder"
+        )
     return path
 
 
@@ -111,20 +128,34 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     out = check_out(args.out, args.force)
     if args.program not in PROGRAMS[args.segments]:
-        raise InputError(f"--program: expected one of {', '.join(PROGRAMS[args.segments])} for "
-            f"{args.segments} segment(s), got {args.program!r}")  # fmt: skip
+        raise InputError(
+            f"--program: expected one of {', '.join(PROGRAMS[args.segments])} for "
+            f"{args.segments} segment(s), got {args.program!r}"
+        )
     seconds = args.seconds
     if seconds is None:
         seconds = default_seconds(args.program, args.segments)
     faults = parse_faults(args.faults)
     if seconds >= LONG_TAKE_S and not args.quiet:
-        print(f"hallnb simulate: {seconds:g} s of take, about {seconds / 60 * 1.5:.0f} s of "
-              "computing on an idle core (1.5 s per minute of take; progress below)",
-              file=sys.stderr, flush=True)  # fmt: skip
+        print(
+            f"hallnb simulate: {seconds:g} s of take, about {seconds / 60 * 1.5:.0f} s of "
+            "computing on an idle core (1.5 s per minute of take; progress below)",
+            file=sys.stderr,
+            flush=True,
+        )
     device = make_device(args.segments, args.device_seed)
-    take = simulate_take(device, args.program, seconds, args.seed, faults, protocol=args.protocol,
-                         progress=not args.quiet)  # fmt: skip
+    take = simulate_take(
+        device,
+        args.program,
+        seconds,
+        args.seed,
+        faults,
+        protocol=args.protocol,
+        progress=not args.quiet,
+    )
     write_take(take, out)
-    print(f"hallnb simulate: wrote {out} ({args.segments} segment(s), program {args.program},"
-          f" {seconds:g} s) in {time.perf_counter() - t0:.1f} s")  # fmt: skip
+    print(
+        f"hallnb simulate: wrote {out} ({args.segments} segment(s), program {args.program},"
+        f" {seconds:g} s) in {time.perf_counter() - t0:.1f} s"
+    )
     return 0

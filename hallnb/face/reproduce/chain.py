@@ -98,12 +98,22 @@ def _run_chain(chain: _Chain, log: Log = _print) -> list[NotebookRun]:
                 kernel_name=chain.kernel_name,
             )  # fmt: skip
         except KeyboardInterrupt as exc:
-            failure = replace(_failure_from_copy(executed, exc) or CellFailure(0, None, "", "", ""),
-                              ename="KeyboardInterrupt",
-                              evalue="interrupted (Ctrl-C or a signal)")  # fmt: skip
+            failure = replace(
+                _failure_from_copy(executed, exc) or CellFailure(0, None, "", "", ""),
+                ename="KeyboardInterrupt",
+                evalue="interrupted (Ctrl-C or a signal)",
+            )
             wall = time.perf_counter() - t0
-            run = NotebookRun(nb.stem, chain.seed, str(executed), str(chain.out_dir),
-                              dict(params), wall, False, failure)  # fmt: skip
+            run = NotebookRun(
+                nb.stem,
+                chain.seed,
+                str(executed),
+                str(chain.out_dir),
+                dict(params),
+                wall,
+                False,
+                failure,
+            )
             log(f"{at} INTERRUPTED in {failure.describe()}")
             raise _Interrupted([*runs, run]) from exc
         runs.append(run)

@@ -75,15 +75,18 @@ class NotebookRun:
 
     def describe_failure(self) -> str:
         where = self.failure.describe() if self.failure else "before its first cell"
-        return (f"{self.notebook} (seed {self.seed}) failed in {where}\n"
-            f"  the executed copy with the traceback: {self.executed}")  # fmt: skip
+        return (
+            f"{self.notebook} (seed {self.seed}) failed in {where}\n"
+            f"  the executed copy with the traceback: {self.executed}"
+        )
 
 
 def _source_cell(nb: Any, exec_index: int) -> int:
     """1-based index in the source notebook of cell ``exec_index`` of the executed copy."""
     injected = next(
         (i for i, c in enumerate(nb.cells) if "injected-parameters" in c.metadata.get("tags", [])),
-        None)  # fmt: skip
+        None,
+    )
     shift = 1 if injected is not None and exec_index > injected else 0
     return exec_index - shift + 1
 
@@ -101,8 +104,11 @@ def _failure_from_copy(path: Path, exc: BaseException) -> CellFailure | None:
     started = [
         i for i, c in enumerate(nb.cells) if c.metadata.get("papermill", {}).get("start_time")
     ]
-    with_error = [i for i, c in enumerate(nb.cells)
-        if any(o.get("output_type") == "error" for o in c.get("outputs", []))]  # fmt: skip
+    with_error = [
+        i
+        for i, c in enumerate(nb.cells)
+        if any(o.get("output_type") == "error" for o in c.get("outputs", []))
+    ]
     if not (with_error or started):
         return None
     i = (with_error or started)[-1]
@@ -110,9 +116,12 @@ def _failure_from_copy(path: Path, exc: BaseException) -> CellFailure | None:
     errors = [o for o in cell.get("outputs", []) if o.get("output_type") == "error"]
     lines = str(exc).strip().splitlines()
     return CellFailure(
-        cell=_source_cell(nb, i), execution_count=cell.get("execution_count"), source=cell.source,
+        cell=_source_cell(nb, i),
+        execution_count=cell.get("execution_count"),
+        source=cell.source,
         ename=errors[0]["ename"] if errors else type(exc).__name__,
-        evalue=errors[0]["evalue"] if errors else (lines[0] if lines else ""))  # fmt: skip
+        evalue=errors[0]["evalue"] if errors else (lines[0] if lines else ""),
+    )
 
 
 _WARNING = re.compile(r"\b(\w*Warning): (.+)")
@@ -205,10 +214,17 @@ def _kernel_environment(out_dir: Path) -> dict[str, str]:
     return env
 
 
-def run_notebook(notebook: Notebook, executed: str | Path, parameters: Mapping[str, Any],
-                 out_dir: str | Path, *, seed: int = 0, progress_bar: bool = True,
-                 cell_timeout: float | None = None,
-                 kernel_name: str | None = None) -> NotebookRun:  # fmt: skip
+def run_notebook(
+    notebook: Notebook,
+    executed: str | Path,
+    parameters: Mapping[str, Any],
+    out_dir: str | Path,
+    *,
+    seed: int = 0,
+    progress_bar: bool = True,
+    cell_timeout: float | None = None,
+    kernel_name: str | None = None,
+) -> NotebookRun:
     """Execute one notebook with papermill and say how it went; never raises for a cell error.
 
     Parameters
@@ -232,22 +248,40 @@ def run_notebook(notebook: Notebook, executed: str | Path, parameters: Mapping[s
     with _quiet_papermill():
         try:
             papermill.execute_notebook(
-                str(notebook.path), str(executed), parameters=dict(parameters),
-                cwd=str(notebook.path.parent), progress_bar=progress_bar, kernel_name=kernel_name,
-                execution_timeout=cell_timeout, kernel_manager_class=manager)  # fmt: skip
+                str(notebook.path),
+                str(executed),
+                parameters=dict(parameters),
+                cwd=str(notebook.path.parent),
+                progress_bar=progress_bar,
+                kernel_name=kernel_name,
+                execution_timeout=cell_timeout,
+                kernel_manager_class=manager,
+            )
         except PapermillExecutionError as exc:
             nb = nbformat.read(str(executed), as_version=4)
-            failure = CellFailure(cell=_source_cell(nb, exc.cell_index),
-                                  execution_count=exc.exec_count, source=exc.source,
-                                  ename=exc.ename, evalue=str(exc.evalue))  # fmt: skip
+            failure = CellFailure(
+                cell=_source_cell(nb, exc.cell_index),
+                execution_count=exc.exec_count,
+                source=exc.source,
+                ename=exc.ename,
+                evalue=str(exc.evalue),
+            )
         except Exception as exc:  # kernel died, cell timeout, kernel not found
             failure = _failure_from_copy(executed, exc) or CellFailure(
-                0, None, "", type(exc).__name__, str(exc).strip())  # fmt: skip
+                0, None, "", type(exc).__name__, str(exc).strip()
+            )
             if cell_timeout and isinstance(exc, TimeoutError):  # nbclient's CellTimeoutError
                 failure = replace(
                     failure, ename="Timeout", evalue=f"the cell ran longer than {cell_timeout:g} s"
                 )
-    return NotebookRun(notebook=notebook.stem, seed=seed, executed=str(executed),
-                       out_dir=str(out_dir), parameters=dict(parameters),
-                       wall_s=time.perf_counter() - t0, ok=failure is None, failure=failure,
-                       warnings=_warnings_of(executed))  # fmt: skip
+    return NotebookRun(
+        notebook=notebook.stem,
+        seed=seed,
+        executed=str(executed),
+        out_dir=str(out_dir),
+        parameters=dict(parameters),
+        wall_s=time.perf_counter() - t0,
+        ok=failure is None,
+        failure=failure,
+        warnings=_warnings_of(executed),
+    )

@@ -92,9 +92,12 @@ def parse_parameters(source: str, where: str = "parameters cell") -> dict[str, d
             continue
         last = lines[node.end_lineno - 1]
         comment = last[node.end_col_offset :].strip()
-        out[name] = {"name": name, "inferred_type_name": annotation,
+        out[name] = {
+            "name": name,
+            "inferred_type_name": annotation,
             "default": ast.get_source_segment(source, value),
-            "help": comment[1:].strip() if comment.startswith("#") else ""}  # fmt: skip
+            "help": comment[1:].strip() if comment.startswith("#") else "",
+        }
     return out
 
 
@@ -133,8 +136,10 @@ def find_notebooks(notebooks_dir: str | Path, only: Sequence[str] | None = None)
         kept = [p for p in paths if p.name[:2] in wanted or p.stem in wanted]
         unknown = wanted - {p.name[:2] for p in kept} - {p.stem for p in kept}
         if unknown:
-            raise InputError(f"--only {sorted(unknown)}: no such notebook in {folder}; "
-                f"there are {[p.stem for p in paths]}")  # fmt: skip
+            raise InputError(
+                f"--only {sorted(unknown)}: no such notebook in {folder}; "
+                f"there are {[p.stem for p in paths]}"
+            )
         paths = kept
     out = []
     for p in paths:
@@ -175,5 +180,7 @@ def default_notebooks_dir() -> Path:
     for root in candidates:
         if (root / "notebooks").is_dir():
             return root / "notebooks"
-    raise InputError("no notebooks/ folder found beside the hallnb package or above the current "
-        f"directory ({here}); pass --notebooks DIR")  # fmt: skip
+    raise InputError(
+        "no notebooks/ folder found beside the hallnb package or above the current "
+        f"directory ({here}); pass --notebooks DIR"
+    )

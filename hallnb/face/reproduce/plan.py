@@ -35,9 +35,16 @@ class _Plan:
         return len(self.seeds) > 1
 
 
-def _plan_run(notebooks_dir: str | Path | None, out: str | Path | None, quick: bool,
-              seeds: Sequence[int] | None, data_dir: str | Path | None, only: Sequence[str] | None,
-              params: Mapping[str, Any] | None, log: Log) -> _Plan:  # fmt: skip
+def _plan_run(
+    notebooks_dir: str | Path | None,
+    out: str | Path | None,
+    quick: bool,
+    seeds: Sequence[int] | None,
+    data_dir: str | Path | None,
+    only: Sequence[str] | None,
+    params: Mapping[str, Any] | None,
+    log: Log,
+) -> _Plan:
     """Find the notebooks and the run's folders; check the seeds, the takes, the parameters."""
     nb_dir = Path(notebooks_dir) if notebooks_dir is not None else default_notebooks_dir()
     nb_dir = nb_dir.resolve()
@@ -104,11 +111,13 @@ def check_out_dir(data_dir: str | Path, out: str | Path) -> Path:
         if any(x == d or d in x.parents for x in (o_abs, o)):
             raise InputError(
                 f"--out {out}: expected a folder outside the data folder {data} (it is never "
-                f"written to), got one inside {d}")  # fmt: skip
+                f"written to), got one inside {d}"
+            )
     if any(x in data.resolve().parents or x in data.absolute().parents for x in (o, o_abs)):
         raise InputError(
             f"--out {out}: expected a folder that does not hold the data folder {data}, "
-            "got one of its parents; pick a results folder of its own")  # fmt: skip
+            "got one of its parents; pick a results folder of its own"
+        )
     return o
 
 
@@ -122,8 +131,10 @@ def _plan_data(
         log(f"--data without --out: the results go to {out}")
     run_dir = check_out_dir(data, out)
     for rig in rigs:
-        log(f"--data {data}: rig {rig.name}: {len(rig.train)} training and "
-            f"{len(rig.test)} test take(s)")  # fmt: skip
+        log(
+            f"--data {data}: rig {rig.name}: {len(rig.train)} training and "
+            f"{len(rig.test)} test take(s)"
+        )
     skipped = [nb.stem for nb in notebooks if not nb.own_data]
     for stem in skipped:
         log(f"{stem}: reads no data folder (the simulator or a board); not run with --data")
@@ -140,8 +151,10 @@ def _checked_rigs(data: Path) -> list:
     rigs = find_rigs(data)
     problems = check_rigs(rigs)
     if problems:
-        raise InputError(f"--data {data}: {len(problems)} problem(s), nothing was run:\n  "
-            + "\n  ".join(problems))  # fmt: skip
+        raise InputError(
+            f"--data {data}: {len(problems)} problem(s), nothing was run:\n  "
+            + "\n  ".join(problems)
+        )
     return rigs
 
 
@@ -165,6 +178,8 @@ def _log_plan(plan: _Plan, quick: bool, log: Log) -> None:
     """Log what the run will do: how many notebooks, sizes, seeds, where the results go."""
     sizes = "quick sizes" if quick else "full sizes"
     results = plan.results_root if not plan.multi else plan.run_dir / "seeds"
-    log(f"hallnb reproduce: {len(plan.notebooks)} notebook(s) from {plan.nb_dir}, {sizes}, "
+    log(
+        f"hallnb reproduce: {len(plan.notebooks)} notebook(s) from {plan.nb_dir}, {sizes}, "
         f"seed(s) {plan.seeds}; results in {results}, "
-        f"executed copies in {plan.run_dir / 'executed'}")  # fmt: skip
+        f"executed copies in {plan.run_dir / 'executed'}"
+    )

@@ -74,9 +74,11 @@ def _run_chain_detached(chain: _Chain, log: Log) -> _Shipped:
     """
     data_dir = chain.offered.get("data_dir")
     if data_dir is not None and not Path(data_dir).is_dir():
-        raise InputError(f"--data {data_dir}: expected the takes at the same path on worker "
+        raise InputError(
+            f"--data {data_dir}: expected the takes at the same path on worker "
             f"{_worker_name()}, it is not a folder there (on a cluster the takes must be on a "
-            "filesystem every worker sees; docs/reproduce.md)")  # fmt: skip
+            "filesystem every worker sees; docs/reproduce.md)"
+        )
     with tempfile.TemporaryDirectory(prefix=f"hallnb-seed-{chain.seed}-") as tmp:
         root = Path(tmp).resolve()
         nb_dir = root / "notebooks"
@@ -86,12 +88,19 @@ def _run_chain_detached(chain: _Chain, log: Log) -> _Shipped:
             path = nb_dir / nb.path.name
             path.write_bytes(source)
             notebooks.append(replace(nb, path=path))
-        local = replace(chain, notebooks=tuple(notebooks), out_dir=root / "results",
-                        executed_dir=root / "executed", sources=())  # fmt: skip
+        local = replace(
+            chain,
+            notebooks=tuple(notebooks),
+            out_dir=root / "results",
+            executed_dir=root / "executed",
+            sources=(),
+        )
         runs = _run_chain(local, log)
-        renames = [(str(local.out_dir), str(chain.out_dir)),
+        renames = [
+            (str(local.out_dir), str(chain.out_dir)),
             (str(local.executed_dir), str(chain.executed_dir)),
-            (str(nb_dir), str(chain.notebooks[0].path.parent))]  # fmt: skip
+            (str(nb_dir), str(chain.notebooks[0].path.parent)),
+        ]
 
         def rename(text: str) -> str:
             for a, b in renames:

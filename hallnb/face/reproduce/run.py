@@ -80,13 +80,24 @@ def package_versions(names: Sequence[str] = VERSIONED_PACKAGES) -> dict[str, str
     return out
 
 
-def reproduce(notebooks_dir: str | Path | None = None, *, out: str | Path | None = None,
-              quick: bool = False, seeds: Sequence[int] | None = None,
-              data_dir: str | Path | None = None, only: Sequence[str] | None = None,
-              params: Mapping[str, Any] | None = None, jobs: int | None = None,
-              executor: Executor | Any | None = None, cell_timeout: float | None = None,
-              kernel_name: str | None = None, progress_bar: bool = True, write_report: bool = True,
-              command: str | None = None, log: Log = _print) -> ReproduceResult:  # fmt: skip
+def reproduce(
+    notebooks_dir: str | Path | None = None,
+    *,
+    out: str | Path | None = None,
+    quick: bool = False,
+    seeds: Sequence[int] | None = None,
+    data_dir: str | Path | None = None,
+    only: Sequence[str] | None = None,
+    params: Mapping[str, Any] | None = None,
+    jobs: int | None = None,
+    executor: Executor | Any | None = None,
+    cell_timeout: float | None = None,
+    kernel_name: str | None = None,
+    progress_bar: bool = True,
+    write_report: bool = True,
+    command: str | None = None,
+    log: Log = _print,
+) -> ReproduceResult:
     """Run the notebooks in order, write ``run.json``, the seeds summary and the report.
 
     Parameters
@@ -151,18 +162,26 @@ def reproduce(notebooks_dir: str | Path | None = None, *, out: str | Path | None
         log(f"{len(warned)} warning(s) from the notebooks (also in the report):")
         for stem, w in warned:
             log(f"  {stem}: {w}")
-    log(f"hallnb reproduce: {sum(r.ok for r in runs)}/{len(runs)} notebook run(s) ok "
-        f"in {result.wall_s:.1f} s")  # fmt: skip
+    log(
+        f"hallnb reproduce: {sum(r.ok for r in runs)}/{len(runs)} notebook run(s) ok "
+        f"in {result.wall_s:.1f} s"
+    )
     if interrupted:
         raise KeyboardInterrupt(
             f"interrupted in {runs[-1].describe_failure()}; run.json and the report "
-            f"of what finished are in {run_dir}")  # fmt: skip
+            f"of what finished are in {run_dir}"
+        )
     return result
 
 
-def _run_plan(plan: _Plan, jobs: int | None, executor: Executor | Any | None, progress_bar: bool,
-              common: dict[str, Any],
-              log: Log) -> tuple[list[NotebookRun], dict[int, Path], bool]:  # fmt: skip
+def _run_plan(
+    plan: _Plan,
+    jobs: int | None,
+    executor: Executor | Any | None,
+    progress_bar: bool,
+    common: dict[str, Any],
+    log: Log,
+) -> tuple[list[NotebookRun], dict[int, Path], bool]:
     """Run the once-only notebooks, then the per-seed ones: (runs, results folders, Ctrl-C)."""
     runs: list[NotebookRun] = []
     results_dirs: dict[int, Path] = {}
@@ -174,13 +193,31 @@ def _run_plan(plan: _Plan, jobs: int | None, executor: Executor | Any | None, pr
     seeded = [nb for nb in plan.notebooks if multi and nb.seeded]
 
     def chain(nbs: list[Notebook], seed: int, out: Path, executed: Path, label: str, bar: bool):
-        return _Chain(tuple(nbs), seed, out, executed, plan.offered, label, bar, **common,
-                      simulate=plan.simulate)  # fmt: skip
+        return _Chain(
+            tuple(nbs),
+            seed,
+            out,
+            executed,
+            plan.offered,
+            label,
+            bar,
+            **common,
+            simulate=plan.simulate,
+        )
 
     if shared:
         try:
-            runs += _run_chain(chain(shared, plan.seeds[0], plan.results_root,
-                                     plan.run_dir / "executed", "", progress_bar), log)  # fmt: skip
+            runs += _run_chain(
+                chain(
+                    shared,
+                    plan.seeds[0],
+                    plan.results_root,
+                    plan.run_dir / "executed",
+                    "",
+                    progress_bar,
+                ),
+                log,
+            )
         except _Interrupted as exc:
             runs += exc.runs
             interrupted = True
@@ -189,9 +226,17 @@ def _run_plan(plan: _Plan, jobs: int | None, executor: Executor | Any | None, pr
     if seeded and all(r.ok for r in runs) and not interrupted:
         # one chain of the data-dependent notebooks per seed, each in its own folders
         bar = progress_bar and jobs == 1
-        chains = [chain(seeded, s, plan.run_dir / "seeds" / f"seed-{s}",
-                        plan.run_dir / "executed" / f"seed-{s}", f"[seed {s}] ", bar)
-                  for s in plan.seeds]  # fmt: skip
+        chains = [
+            chain(
+                seeded,
+                s,
+                plan.run_dir / "seeds" / f"seed-{s}",
+                plan.run_dir / "executed" / f"seed-{s}",
+                f"[seed {s}] ",
+                bar,
+            )
+            for s in plan.seeds
+        ]
         results_dirs = {c.seed: c.out_dir for c in chains}
         runs += _run_chains(chains, jobs, executor, log)
     elif seeded:
@@ -199,9 +244,15 @@ def _run_plan(plan: _Plan, jobs: int | None, executor: Executor | Any | None, pr
     return runs, results_dirs, interrupted
 
 
-def _manifest(plan: _Plan, quick: bool, command: str | None, results_dirs: dict[int, Path],
-              runs: list[NotebookRun], interrupted: bool,
-              wall_s: float) -> dict[str, Any]:  # fmt: skip
+def _manifest(
+    plan: _Plan,
+    quick: bool,
+    command: str | None,
+    results_dirs: dict[int, Path],
+    runs: list[NotebookRun],
+    interrupted: bool,
+    wall_s: float,
+) -> dict[str, Any]:
     """What ``run.json`` holds: the run's options, folders, notebooks, runs, versions."""
     versions = package_versions()
     offered = plan.offered
@@ -238,8 +289,10 @@ def _rigs_of_run(plan: _Plan, results_dirs: dict[int, Path]) -> list[dict[str, A
     folder = plan.offered.get("data_dir") or simulated_folder(root)
     try:
         rigs = find_rigs(folder)
-        return [{"name": r.name, "segments": r.manipulator.n_segments, "simulated": r.simulated}
-            for r in rigs]  # fmt: skip
+        return [
+            {"name": r.name, "segments": r.manipulator.n_segments, "simulated": r.simulated}
+            for r in rigs
+        ]
     except InputError:
         return []
 
