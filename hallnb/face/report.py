@@ -560,8 +560,9 @@ def _notebooks_section(manifest: Mapping[str, Any], run_dir: Path) -> list[str]:
             f"{params} |"
         )
     stems = [nb["stem"] for nb in manifest.get("notebooks", [])]
-    absent = [f"{n} {w}" for n, w in STAGES.items() if not any(s.startswith(n + "_") for s in stems)
-    ]  # fmt: skip
+    absent = [
+        f"{n} {w}" for n, w in STAGES.items() if not any(s.startswith(n + "_") for s in stems)
+    ]
     md.append("")
     if absent:
         md += ["Stages without a notebook in this run: " + "; ".join(absent) + ".", ""]

@@ -235,9 +235,17 @@ def earth_field_check(
         rig, turned, deformed = heads[max(heads)]
         src = rig.source(tuple(t for t in rig.takes if t.role == "train" or t.name == ROTATE_TAKE))
         headline = {
-            "orientation": leaf(turned.mean() * 1e6, paper.EARTH_FIELD.orientation_uT, "uT",
-                                    f"{src}; mean over sensors of the largest change"),
-            "deformation": leaf(deformed.mean() * 1e6, paper.EARTH_FIELD.deformation_uT, "uT",
-                                    f"{src}; mean change over the training takes"),
-        }  # fmt: skip
+            "orientation": leaf(
+                turned.mean() * 1e6,
+                paper.EARTH_FIELD.orientation_uT,
+                "uT",
+                f"{src}; mean over sensors of the largest change",
+            ),
+            "deformation": leaf(
+                deformed.mean() * 1e6,
+                paper.EARTH_FIELD.deformation_uT,
+                "uT",
+                f"{src}; mean change over the training takes",
+            ),
+        }
     return EarthFieldCheck(pd.DataFrame(rows), headline, missing)

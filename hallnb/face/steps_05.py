@@ -230,15 +230,19 @@ def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str
                     "tip_error_mean": leaf(float(mean), P1.mean_mm, "mm", src),
                     "tip_error_max": leaf(float(mx), P1.max_mm, "mm", src),
                     "tip_error_mean_percent_of_length": leaf(
-                        100 * float(mean) / L, f"< {P1.pct_of_length:g}",
-                        f"% of the rod length ({L:g} mm)", src,
+                        100 * float(mean) / L,
+                        f"< {P1.pct_of_length:g}",
+                        f"% of the rod length ({L:g} mm)",
+                        src,
                     ),
                     "tip_error_max_percent_of_length": leaf(
-                        100 * float(mx) / L, P1.max_pct_of_length,
+                        100 * float(mx) / L,
+                        P1.max_pct_of_length,
                         f"% of the rod length ({L:g} mm; paper: {P1.max_mm:g} of "
-                        f"{P1.length_mm:g} mm)", src,
+                        f"{P1.length_mm:g} mm)",
+                        src,
                     ),
-                }  # fmt: skip
+                }
         if rig.name not in t3:
             continue
         mean = t3[rig.name]["mean"]

@@ -93,10 +93,15 @@ def _run_chain(chain: _Chain, log: Log = _print) -> list[NotebookRun]:
         t0 = time.perf_counter()
         try:
             run = run_notebook(
-                nb, executed, params, chain.out_dir, seed=chain.seed,
-                progress_bar=chain.progress_bar, cell_timeout=chain.cell_timeout,
+                nb,
+                executed,
+                params,
+                chain.out_dir,
+                seed=chain.seed,
+                progress_bar=chain.progress_bar,
+                cell_timeout=chain.cell_timeout,
                 kernel_name=chain.kernel_name,
-            )  # fmt: skip
+            )
         except KeyboardInterrupt as exc:
             failure = replace(
                 _failure_from_copy(executed, exc) or CellFailure(0, None, "", "", ""),

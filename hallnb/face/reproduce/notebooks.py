@@ -146,8 +146,9 @@ def find_notebooks(notebooks_dir: str | Path, only: Sequence[str] | None = None)
         nb = _read(p)
         params, meta = _parameters(nb, p), nb.metadata.get("hallnb", {})
         seeded = bool(meta.get("seeded", "data_dir" in params))
-        out.append(Notebook(p, p.name[:2], p.stem, params, seeded, bool(meta.get("own_data", True)))
-        )  # fmt: skip
+        out.append(
+            Notebook(p, p.name[:2], p.stem, params, seeded, bool(meta.get("own_data", True)))
+        )
     return out
 
 
