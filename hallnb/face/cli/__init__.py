@@ -11,7 +11,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from hallnb._version import __version__
+from hallnb import __version__
 from hallnb.errors import HallnbError
 
 #: Subcommand modules, in the order they appear in ``hallnb --help``.
