@@ -19,7 +19,8 @@ import time
 import numpy as np
 from scipy.optimize import least_squares
 
-from hallnb.learn.calibration import STRAIN_LIMIT, calibrate, invert, measurement_sigma, model_field
+from hallnb.learn import calibrate, invert
+from hallnb.learn.field_model import STRAIN_LIMIT, measurement_sigma, model_field
 from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
 from hallnb.physics.mlx90393 import MLX90393Settings
 

@@ -29,7 +29,7 @@ from itertools import pairwise
 import numpy as np
 
 from hallnb.kernels.manipulator import Manipulator
-from hallnb.learn.earth import EarthChainNetSet, sensor_arcs_of
+from hallnb.learn import EarthChainNetSet, sensor_arcs_of
 from hallnb.learn.numpy_net import NumpyMLP, NumpyMLPSet
 from hallnb.learn.strainnet import StrainNetSet
 from hallnb.rig.board.protocol import Banner, format_data_line, parse_data_line

@@ -23,16 +23,8 @@ import time
 import numpy as np
 import torch
 
-from hallnb.learn.strainnet import (
-    StrainNetSet,
-    TrainOptions,
-    _forward,
-    _init_weights,
-    _jacobian,
-    _layer_shapes,
-    _unflatten,
-    train_strainnet,
-)
+from hallnb.learn import StrainNetSet, TrainOptions, train_strainnet
+from hallnb.learn._mlp import forward, init_weights, jacobian, layer_shapes, unflatten
 from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
 from hallnb.physics.mlx90393 import MLX90393Settings
 
@@ -100,13 +92,13 @@ def bench_predict(n_frames: int, rng: np.random.Generator) -> None:
 
 
 def bench_jacobian(n: int) -> tuple[float, float]:
-    shapes = _layer_shapes(3, (10, 8, 6), 3)
-    theta = _init_weights(shapes, torch.Generator().manual_seed(0))
+    shapes = layer_shapes(3, (10, 8, 6), 3)
+    theta = init_weights(shapes, torch.Generator().manual_seed(0))
     x = torch.rand(n, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) * 2 - 1
     P = theta.numel()
 
     def f1(t: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
-        return _forward(_unflatten(t, shapes), xi[None])[0]
+        return forward(unflatten(t, shapes), xi[None])[0]
 
     jac_func = torch.func.vmap(torch.func.jacrev(f1), in_dims=(None, 0))
     times = []
@@ -115,7 +107,7 @@ def bench_jacobian(n: int) -> tuple[float, float]:
         t0 = time.perf_counter()
         for s in range(0, n, 4096):
             if kind == "ours":
-                J = _jacobian(_unflatten(theta, shapes), x[s : s + 4096])[1]
+                J = jacobian(unflatten(theta, shapes), x[s : s + 4096])[1]
             else:
                 J = jac_func(theta, x[s : s + 4096])
             J = J.reshape(-1, P)

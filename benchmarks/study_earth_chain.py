@@ -71,10 +71,9 @@ from hallnb.face.pipeline import (
     training_budget,
 )
 from hallnb.kernels.lie import exp_so3
-from hallnb.learn import strainnet as sn
+from hallnb.learn import _mlp, _training, sensor_arcs_of, time_ordered_split, train_earth_chain
 from hallnb.learn.calibration import InversionEstimator
-from hallnb.learn.earth import sensor_arcs_of, train_earth_chain
-from hallnb.learn.strainnet import time_ordered_split, train_strainnet
+from hallnb.learn.strainnet import train_strainnet
 from hallnb.rig.board.reader import read_capture
 from hallnb.rig.sim import default_seconds, load_truth, make_device, simulate_take, write_take
 from hallnb.shape.reconstruct import marker_errors
@@ -127,18 +126,18 @@ class WideNet:
     trained by the project's Levenberg-Marquardt (hallnb.learn.strainnet internals)."""
 
     def __init__(self, n_in: int, hidden=(10, 8, 6)) -> None:
-        self.shapes = sn._layer_shapes(n_in, hidden, 3)
+        self.shapes = _mlp.layer_shapes(n_in, hidden, 3)
 
     def fit(self, x, y, xv, yv, **opts) -> WideNet:
-        opt = sn.TrainOptions(**opts)
-        self.xs, self.ys = sn.MinMaxScaler.fit(x), sn.MinMaxScaler.fit(y)
+        opt = _training.TrainOptions(**opts)
+        self.xs, self.ys = _mlp.MinMaxScaler.fit(x), _mlp.MinMaxScaler.fit(y)
 
         def t(a):
             return torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float64)
 
-        theta = sn._init_weights(self.shapes, torch.Generator().manual_seed(int(opt.seed)))
-        self.hist = sn.TrainHistory(method="lm", n_train=len(x), n_val=len(xv))
-        best = sn._train(
+        theta = _mlp.init_weights(self.shapes, torch.Generator().manual_seed(int(opt.seed)))
+        self.hist = _training.TrainHistory(method="lm", n_train=len(x), n_val=len(xv))
+        best = _training.train(
             theta,
             self.shapes,
             t(self.xs.apply(x)),
@@ -148,7 +147,7 @@ class WideNet:
             opt,
             self.hist,
         )
-        self.params = [p.numpy().copy() for p in sn._unflatten(best, self.shapes)]
+        self.params = [p.numpy().copy() for p in _mlp.unflatten(best, self.shapes)]
         return self
 
     def predict(self, x) -> np.ndarray:

@@ -26,10 +26,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from hallnb import learn
 from hallnb.errors import InputError
 from hallnb.evaluation.strainnet import truth_on_samples
 from hallnb.kernels.rod import STRAIN_AXIS_LABELS
-from hallnb.learn import calibration as cal
 from hallnb.learn.metrics import error_rows
 
 __all__ = [
@@ -123,7 +123,7 @@ def with_truth(data: Mapping[str, Any]) -> dict[str, RigTruth]:
             for (k, _), a, b in zip(d.takes, ends[:-1], ends[1:])
         ])  # fmt: skip
         tests = {k: _rows(truths[k], a.t, f"{name}/{k}") for k, a in d.tests.items()}
-        layouts = _true_layouts(truths[used[0]], cal.nominal_layouts(d.rig.manipulator))
+        layouts = _true_layouts(truths[used[0]], learn.nominal_layouts(d.rig.manipulator))
         out[name] = RigTruth(
             q_train,
             {k: v[0] for k, v in tests.items()},
@@ -203,9 +203,9 @@ def calibration_vs_truth(
     cals, tables = {}, {}
     for name, tr in truth.items():
         man, c = data[name].rig.manipulator, calibrations[name]
-        cals[name] = cal.calibrate_rig(man, data[name].B, tr.q_train, **c.options)
-        tab = cal.calibration_tables(c.calibrations, cal.nominal_layouts(man), tr.layouts)
-        twin = cal.calibration_tables(cals[name], true_layouts=tr.layouts)
+        cals[name] = learn.calibrate_rig(man, data[name].B, tr.q_train, **c.options)
+        tab = learn.calibration_tables(c.calibrations, learn.nominal_layouts(man), tr.layouts)
+        twin = learn.calibration_tables(cals[name], true_layouts=tr.layouts)
         tables[name] = tab.assign(
             **{f"{k} (truth-calibrated)": twin[k] for k in ("fitted", "error")}
         )
@@ -254,15 +254,15 @@ def coverage_vs_truth(
             truth[name].B_true[take][::k],
         )
         opts = dict(lengths=lengths, chain=d.sizes.chain)
-        inv_t = cal.invert_pairs(cal_truth.calibrations[name], r.B, **opts)
+        inv_t = learn.invert_pairs(cal_truth.calibrations[name], r.B, **opts)
         twins[name, take] = (inv_t, q_t)
         for label, cals, inv in (
             ("mocap-calibrated", calibrations[name].calibrations, r.inv),
             ("truth-calibrated", cal_truth.calibrations[name], inv_t),
         ):
-            q0 = cal.invert_pairs(cals, B0, **opts).q
+            q0 = learn.invert_pairs(cals, B0, **opts).q
             errors = {"noise only": inv.q - q0, "simulator truth": inv.q - q_t}
-            parts[name, take, label] = cal.coverage_table(inv, {**errors, "mocap": inv.q - r.q})
+            parts[name, take, label] = learn.coverage_table(inv, {**errors, "mocap": inv.q - r.q})
     table = pd.concat(parts, names=["rig", "take", "calibration"]) if parts else pd.DataFrame()
     return table, twins
 
@@ -296,7 +296,7 @@ def learning_curves_with_truth(
         sizes = (("inversion", d.sizes.truth_fractions), ("network", d.sizes.truth_net_fractions))
         for est, fr in sizes:
             opts = dict(estimators=(est,), fractions=fr, suffix=TRUTH)
-            twins.append(cal.learning_curve(d.B, tr.q_train, tests, **c.options, **opts))
+            twins.append(learn.learning_curve(d.B, tr.q_train, tests, **c.options, **opts))
         out[name] = dataclasses.replace(
             c,
             predictions={**c.predictions, **twins[0].predictions, **twins[1].predictions},
@@ -384,7 +384,7 @@ def truth_results(
     if len(errors):
         keep = (errors.reference == "truth") | errors.estimator.str.endswith(TRUTH)
         for name, g in errors[keep].groupby("rig", sort=False):
-            curve = cal.curve_results(g)
+            curve = learn.curve_results(g)
             out[name].update({ESTIMATOR_KEYS.get(k, k): v for k, v in curve.items()})
     for (name, take), g in (
         cover.xs("mocap-calibrated", level="calibration").groupby(level=["rig", "take"], sort=False)

@@ -320,7 +320,7 @@ class RigModel:
 
     def text(self) -> str:
         """What the training did: rows, split, each network's epochs and stop."""
-        from hallnb.learn.strainnet import training_rows_text
+        from hallnb.learn import training_rows_text
 
         earth = getattr(self.net, "earth", None)
         lines = [
@@ -396,14 +396,9 @@ def train_rig(
     RigModel
     """
     from hallnb.data.tables import table_arrays
+    from hallnb.learn import training_row_counts, training_source
     from hallnb.learn.earth import train_earth_chain
-    from hallnb.learn.strainnet import (
-        StrainNet,
-        StrainNetSet,
-        train_strainnet,
-        training_row_counts,
-        training_source,
-    )
+    from hallnb.learn.strainnet import StrainNet, StrainNetSet, train_strainnet
 
     names = [t.name for t in rig.train if t.name in tables]
     parts = [table_arrays(tables[name]) for name in names]

@@ -19,13 +19,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from hallnb import paper
+from hallnb import learn, paper
 from hallnb.data.folder import Rig
 from hallnb.data.tables import TableArrays, table_arrays
 from hallnb.errors import InputError
 from hallnb.face import pipeline
-from hallnb.learn import calibration as cal
-from hallnb.learn.calibration import ALL_TAKES, DEFAULT_FRACTIONS
+from hallnb.learn.estimators import ALL_TAKES, DEFAULT_FRACTIONS
 
 __all__ = [
     "NO_LAYOUT",
@@ -243,12 +242,12 @@ def calibrate(data: Mapping[str, RigData], calib_seconds: float) -> dict[str, Ri
         man = d.rig.manipulator
         options = dict(t=d.t, duration=calib_seconds, max_frames=d.sizes.calib_frames)
         t0 = time.perf_counter()
-        cals = cal.calibrate_rig(man, d.B, d.q, **options)
+        cals = learn.calibrate_rig(man, d.B, d.q, **options)
         seconds = time.perf_counter() - t0
-        table = cal.calibration_tables(cals, nominal=cal.nominal_layouts(man))
+        table = learn.calibration_tables(cals, nominal=learn.nominal_layouts(man))
         out[name] = RigCalibration(cals, table, options, seconds)
         rms = [np.round(c.residual_rms * 1e6, 2).tolist() for c in cals]
-        sig = np.round(cal.measurement_sigma(cals[0].settings) * 1e6, 2).tolist()
+        sig = np.round(learn.measurement_sigma(cals[0].settings) * 1e6, 2).tolist()
         print(f"{name}: calibrated in {seconds:.1f} s on {cals[0].n_frames} frames per pair; "
               f"residual RMS (uT) {rms} | noise {sig}")  # fmt: skip
     return out
@@ -291,7 +290,7 @@ def invert(
         for take, a in d.tests.items():
             t, B, q = a.t[::k], a.B[::k], a.q[::k]
             t0 = time.perf_counter()
-            inv = cal.invert_pairs(
+            inv = learn.invert_pairs(
                 calibrations[name].calibrations, B, lengths=d.rig.manipulator.lengths,
                 chain=d.sizes.chain,
             )  # fmt: skip
@@ -317,7 +316,9 @@ def coverage(inversions: Mapping[tuple[str, str], TakeInversion]) -> pd.DataFram
         Index ``(rig, take, reference, segment, axis)`` (reference ``mocap``);
         :func:`hallnb.learn.calibration.coverage_table`'s columns.
     """
-    parts = {k: cal.coverage_table(r.inv, {"mocap": r.inv.q - r.q}) for k, r in inversions.items()}
+    parts = {
+        k: learn.coverage_table(r.inv, {"mocap": r.inv.q - r.q}) for k, r in inversions.items()
+    }
     return pd.concat(parts, names=["rig", "take"]) if parts else pd.DataFrame()
 
 
@@ -347,15 +348,15 @@ def learning_curves(
     out = {}
     for name, d in data.items():
         man, s = d.rig.manipulator, d.sizes
-        out[name] = cal.learning_curve(
+        out[name] = learn.learning_curve(
             d.B,
             d.q,
             {take: a.B for take, a in d.tests.items()},
-            layouts0=cal.nominal_layouts(man),
+            layouts0=learn.nominal_layouts(man),
             fractions=s.fractions,
             network={"epochs": net_epochs, "time_limit": pipeline.TRAIN_TIME_LIMIT_S},
             seed=seed,
-            sensor_arcs=cal.sensor_arcs(man),
+            sensor_arcs=learn.sensor_arcs(man),
             lengths=man.lengths,
             max_frames=s.max_frames,
             residual_frames=s.residual_frames,
@@ -396,7 +397,7 @@ def curve_table(
     pandas.DataFrame
     """
     refs = _labels(data, curves) if references is None else references
-    parts = [cal.curve_errors(c, refs[name]).assign(rig=name) for name, c in curves.items()]
+    parts = [learn.curve_errors(c, refs[name]).assign(rig=name) for name, c in curves.items()]
     df = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=["rig"])
     return df[["rig", *[c for c in df.columns if c != "rig"]]]
 
@@ -483,7 +484,7 @@ def results(
         rig, n = d.rig, d.rig.manipulator.n_segments
         used = tuple(t for t in rig.takes if t.name in {k for k, _ in d.takes} | set(d.tests))
         res: dict[str, Any] = {"source": rig.source(used)}
-        res.update(cal.curve_results(errors[errors.rig == name]))
+        res.update(learn.curve_results(errors[errors.rig == name]))
         for by_f in res.get("network", {}).get("mocap", {}).values():
             if n in cases and "1" in by_f:
                 e = paper.STRAIN_ERRORS[cases[n]]

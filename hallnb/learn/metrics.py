@@ -21,16 +21,6 @@ from hallnb.kernels.checks import as_batch
 from hallnb.kernels.rod import STRAIN_AXIS_LABELS
 from hallnb.paper import STRAIN_ERRORS
 
-__all__ = [
-    "ERROR_COLUMNS",
-    "UNFLAGGED",
-    "compare_with_paper",
-    "error_rows",
-    "motion_blocks",
-    "rate_check",
-    "strain_errors",
-]
-
 #: Columns of :func:`error_rows`.
 ERROR_COLUMNS = (
     "case",

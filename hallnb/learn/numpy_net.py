@@ -37,14 +37,6 @@ import numpy as np
 from hallnb.errors import InputError
 from hallnb.kernels.checks import as_batch
 
-__all__ = [
-    "NumpyMLP",
-    "NumpyMLPSet",
-    "PerSensorModels",
-    "StrainModel",
-    "fast_model",
-]
-
 
 @runtime_checkable
 class StrainModel(Protocol):

@@ -29,16 +29,6 @@ from hallnb.errors import InputError
 from hallnb.kernels.rod import STRAIN_AXIS_LABELS
 from hallnb.learn.metrics import _pair
 
-__all__ = [
-    "plot_coverage",
-    "plot_error_histogram",
-    "plot_inversion_timeseries",
-    "plot_learning_curve",
-    "plot_rate_check",
-    "plot_strain_timeseries",
-    "plot_training_curve",
-]
-
 
 def plot_strain_timeseries(
     t: Any,
@@ -242,7 +232,7 @@ def plot_learning_curve(errors: pd.DataFrame, title: str = "") -> Figure:
         Solid lines: mean absolute error; dashed: maximum (rad/m, log-log), against the
         share of the training take (%).
     """
-    from hallnb.learn.calibration import ALL_TAKES
+    from hallnb.learn.estimators import ALL_TAKES
 
     d = errors[(errors["take"] == ALL_TAKES) & (errors["segment"] == "all")]
     fig = Figure(figsize=(12, 4.0), layout="constrained")

@@ -14,7 +14,8 @@ from hallnb.data.folder import find_rigs
 from hallnb.evaluation import inversion as truth_06
 from hallnb.face import steps_06
 from hallnb.kernels.manipulator import Manipulator
-from hallnb.learn.calibration import ALL_TAKES, calibrate_rig
+from hallnb.learn import calibrate_rig
+from hallnb.learn.estimators import ALL_TAKES
 from hallnb.rig.sim import load_truth, make_device, simulate
 from tests.rigs import snapshot
 

@@ -16,14 +16,14 @@ from hallnb.data.tables import read_table, table_arrays, table_strains
 from hallnb.data.takes import training_table
 from hallnb.errors import InputError
 from hallnb.face import pipeline, steps_04
-from hallnb.learn.metrics import compare_with_paper, error_rows, strain_errors
-from hallnb.learn.strainnet import (
+from hallnb.learn import (
     load_strainnet,
     time_ordered_split,
     train_strainnet,
     training_row_counts,
     training_rows_text,
 )
+from hallnb.learn.metrics import compare_with_paper, error_rows, strain_errors
 from hallnb.paper import STRAIN_ERRORS
 from tests.rigs import table_rig
 
@@ -199,9 +199,7 @@ def test_read_table_names_the_file_of_a_bad_table(tmp_path):
 
 
 def test_table_arrays_equal_the_column_by_column_reference(tmp_path):
-    """table_arrays against learn's arrays_from_table and a plain column loop."""
-    from hallnb.learn.strainnet import arrays_from_table
-
+    """table_arrays and table_strains against plain column loops."""
     t, B, q = _arrays(300, 3, seed=4)
     B[5:9, 1], q[40:50, 2] = np.nan, np.nan  # a sensor error, a gap in the labels
     tab = training_table(t, B, q, label_status=np.zeros(300, np.int8))
@@ -210,7 +208,10 @@ def test_table_arrays_equal_the_column_by_column_reference(tmp_path):
     valid = tab[tab["valid"].to_numpy(bool)]
     fields = [[f"B{i}_{a}" for a in "xyz"] for i in (1, 2, 3)]
     strains = [[f"q{i}_{a}" for a in (1, 2, 3)] for i in (1, 2, 3)]
-    t, B, q = arrays_from_table(valid, fields, strains, "t")
+    ref = valid.sort_values("t", kind="stable")
+    t = ref["t"].to_numpy(dtype=float)
+    B = np.stack([ref[g].to_numpy(dtype=float) for g in fields], axis=1)
+    q = np.stack([ref[g].to_numpy(dtype=float) for g in strains], axis=1)
     d = table_arrays(tab)
     np.testing.assert_array_equal(d.t, t)
     np.testing.assert_array_equal(d.B, B)

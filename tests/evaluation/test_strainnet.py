@@ -15,8 +15,8 @@ from hallnb.data.folder import find_rigs
 from hallnb.errors import InputError
 from hallnb.evaluation import strainnet as es
 from hallnb.face import pipeline
+from hallnb.learn import StrainNetSet, load_strainnet, time_ordered_split
 from hallnb.learn.metrics import motion_blocks, rate_check
-from hallnb.learn.strainnet import StrainNetSet, load_strainnet, time_ordered_split
 from hallnb.rig.board.reader import read_capture
 from hallnb.rig.sim import load_truth
 from hallnb.rig.sim.folder import write_data_folder

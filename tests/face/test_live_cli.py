@@ -80,7 +80,7 @@ def test_plot_without_a_display_prints(model_file, capsys, monkeypatch):
 
 
 def test_live_says_whether_the_model_is_of_the_ports_device(take, model_file, tmp_path, capsys):
-    from hallnb.learn.strainnet import load_strainnet, training_source
+    from hallnb.learn import load_strainnet, training_source
 
     net = load_strainnet(model_file)
     # the take folder of the same device says so; another device seed, or a file that

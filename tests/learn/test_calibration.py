@@ -15,29 +15,30 @@ from hallnb.errors import InputError
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.rod import STRAIN_AXES, STRAIN_AXIS_LABELS, Rod
 from hallnb.learn.calibration import (
-    ALL_TAKES,
-    PARAM_NAMES,
-    STRAIN_LIMIT,
-    Calibration,
     calibrate,
     calibrate_pairs,
     calibrate_rig,
     calibration_table,
     calibration_tables,
-    coverage,
-    coverage_table,
-    curve_errors,
-    curve_results,
-    invert,
-    invert_pairs,
-    learning_curve,
-    learning_curve_summary,
-    measurement_sigma,
-    model_field,
     nominal_layouts,
     sensor_arcs,
+)
+from hallnb.learn.estimators import (
+    ALL_TAKES,
+    curve_errors,
+    curve_results,
+    learning_curve,
+    learning_curve_summary,
     winners,
 )
+from hallnb.learn.field_model import (
+    PARAM_NAMES,
+    STRAIN_LIMIT,
+    Calibration,
+    measurement_sigma,
+    model_field,
+)
+from hallnb.learn.inversion import coverage, coverage_table, invert, invert_pairs
 from hallnb.learn.plot import plot_learning_curve
 from hallnb.physics.magnetics import (
     EARTH_FIELD_WORLD,
@@ -520,12 +521,13 @@ def test_three_segments_turn_the_earth_field_through_the_previous_segments(rng):
 
 
 def test_calibration_and_metrics_import_no_matplotlib():
-    """Only the plot modules draw: the maths of learn imports no matplotlib."""
+    """Only the plot modules draw: the maths of learn (all of it, by its package) imports no
+    matplotlib."""
     import subprocess
     import sys
 
     code = (
-        "import sys; import hallnb.learn.calibration, hallnb.learn.metrics; "
+        "import sys; import hallnb.learn; "
         "bad = [m for m in sys.modules if m.split('.')[0] == 'matplotlib' "
         "or m.startswith('hallnb.face')]; print(bad); sys.exit(bool(bad))"
     )

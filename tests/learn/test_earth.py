@@ -13,21 +13,11 @@ import pytest
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.manipulator import Manipulator
-from hallnb.learn.earth import (
-    EARTH_FIELD_MAX_T,
-    EarthChainNetSet,
-    earth_change,
-    estimate_earth_field,
-    sensor_arcs_of,
-    train_earth_chain,
-)
+from hallnb.learn import ModelFileError
+from hallnb.learn._earth_field import earth_change, estimate_earth_field, sensor_arcs_of
+from hallnb.learn.earth import EARTH_FIELD_MAX_T, EarthChainNetSet, train_earth_chain
 from hallnb.learn.numpy_net import fast_model
-from hallnb.learn.strainnet import (
-    ModelFileError,
-    StrainNetSet,
-    load_strainnet,
-    train_strainnet,
-)
+from hallnb.learn.strainnet import StrainNetSet, load_strainnet, train_strainnet
 from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
 from tests.conftest import CLOSE, ROUND_OFF
 

@@ -14,31 +14,24 @@ import warnings
 import zipfile
 
 import numpy as np
-import pandas as pd
 import pytest
 import torch
 
 from hallnb.errors import HallnbError, InputError
+from hallnb.learn import ModelFileError, TrainOptions, time_ordered_split
+from hallnb.learn._mlp import (
+    MinMaxScaler,
+    forward,
+    init_weights,
+    jacobian,
+    jtr,
+    layer_shapes,
+    unflatten,
+)
 from hallnb.learn.metrics import compare_with_paper, strain_errors
 from hallnb.learn.numpy_net import _tanh_inplace
 from hallnb.learn.plot import plot_error_histogram, plot_strain_timeseries, plot_training_curve
-from hallnb.learn.strainnet import (
-    MinMaxScaler,
-    ModelFileError,
-    StrainNet,
-    StrainNetSet,
-    TrainOptions,
-    _forward,
-    _init_weights,
-    _jacobian,
-    _jtr,
-    _layer_shapes,
-    _unflatten,
-    arrays_from_table,
-    load_strainnet,
-    time_ordered_split,
-    train_strainnet,
-)
+from hallnb.learn.strainnet import StrainNet, StrainNetSet, load_strainnet, train_strainnet
 from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
 from hallnb.physics.mlx90393 import MLX90393Settings
 from tests.conftest import MACHINE, ROUND_OFF, TIGHT
@@ -66,14 +59,14 @@ def trained() -> tuple[StrainNet, np.ndarray, np.ndarray]:
 
 
 def test_jacobian_matches_autograd() -> None:
-    shapes = _layer_shapes(3, (10, 8, 6), 3)
-    theta = _init_weights(shapes, torch.Generator().manual_seed(0))
+    shapes = layer_shapes(3, (10, 8, 6), 3)
+    theta = init_weights(shapes, torch.Generator().manual_seed(0))
     x = torch.randn(7, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
-    y, J = _jacobian(_unflatten(theta, shapes), x)
-    J_ref = torch.func.jacrev(lambda t: _forward(_unflatten(t, shapes), x))(theta)
+    y, J = jacobian(unflatten(theta, shapes), x)
+    J_ref = torch.func.jacrev(lambda t: forward(unflatten(t, shapes), x))(theta)
     assert J.shape == (7, 3, 203)
     torch.testing.assert_close(J, J_ref, rtol=0, atol=1e-13)
-    torch.testing.assert_close(y, _forward(_unflatten(theta, shapes), x))
+    torch.testing.assert_close(y, forward(unflatten(theta, shapes), x))
 
 
 def test_scaler_is_mapminmax() -> None:
@@ -331,30 +324,6 @@ def test_strain_net_set(tmp_path) -> None:
         StrainNet.load(tmp_path / "set.npz")
 
 
-def test_arrays_from_table_sorts_by_time() -> None:
-    df = pd.DataFrame(
-        {
-            "t": [0.2, 0.0, 0.1],
-            "Bx": [3.0, 1.0, 2.0],
-            "By": [0.0, 0.0, 0.0],
-            "Bz": [0.0, 0.0, 0.0],
-            "k1": [30.0, 10.0, 20.0],
-            "k2": [0.0, 0.0, 0.0],
-            "k3": [0.0, 0.0, 0.0],
-        }
-    )
-    t, B, q = arrays_from_table(df, ["Bx", "By", "Bz"], ["k1", "k2", "k3"], "t")
-    np.testing.assert_array_equal(t, [0.0, 0.1, 0.2])
-    np.testing.assert_array_equal(B[:, 0], [1.0, 2.0, 3.0])
-    np.testing.assert_array_equal(q[:, 0], [10.0, 20.0, 30.0])
-    _, B2, _ = arrays_from_table(
-        df, [["Bx", "By", "Bz"], ["Bz", "By", "Bx"]], [["k1", "k2", "k3"]] * 2
-    )
-    assert B2.shape == (3, 2, 3)
-    with pytest.raises(InputError, match="missing columns"):
-        arrays_from_table(df, ["Bx", "By", "Bq"], ["k1", "k2", "k3"])
-
-
 def test_error_metrics_closed_form_and_paper_frame() -> None:
     q_true = np.zeros((4, 3))
     q_pred = np.array([[1.0, 0, 0], [-3.0, 0, 2], [0, 0, 0], [0, 4.0, 0]])
@@ -394,13 +363,13 @@ def test_figures(trained, tmp_path) -> None:
 
 
 def test_float32_gauss_newton_option() -> None:
-    shapes = _layer_shapes(3, (10, 8, 6), 3)
-    theta = _init_weights(shapes, torch.Generator().manual_seed(2))
+    shapes = layer_shapes(3, (10, 8, 6), 3)
+    theta = init_weights(shapes, torch.Generator().manual_seed(2))
     x = torch.randn(9, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
     target = torch.randn(9, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(4))
-    y, J = _jacobian(_unflatten(theta, shapes), x)
+    y, J = jacobian(unflatten(theta, shapes), x)
     Jtr = J.reshape(-1, 203).T @ (y - target).reshape(-1)
-    torch.testing.assert_close(_jtr(_unflatten(theta, shapes), x, target), Jtr)
+    torch.testing.assert_close(jtr(unflatten(theta, shapes), x, target), Jtr)
     B, q = _data(800, seed=10)
     a, _ = train_strainnet(B, q, epochs=20, seed=1)
     b, _ = train_strainnet(B, q, epochs=20, seed=1, jtj_float32=True)
@@ -411,7 +380,7 @@ def _small_net() -> StrainNet:
     """A fitted 3-4-3 network with seeded weights and scaling (a file of about 3 kB)."""
     rng = np.random.default_rng(7)
     net = StrainNet((4,), name="small")
-    theta = _init_weights(net._shapes, torch.Generator().manual_seed(7))
+    theta = init_weights(net._shapes, torch.Generator().manual_seed(7))
     net._set(
         theta,
         MinMaxScaler.fit(rng.uniform(-1e-3, 1e-3, (50, 3))),
@@ -475,7 +444,7 @@ def test_every_bit_flip_in_the_zip_structure_is_caught_or_harmless(tmp_path) -> 
 
 def _write_unchecked(path, arrays: dict, header_json: str) -> None:
     """Write a model file with a valid checksum over whatever ``arrays`` hold."""
-    from hallnb.learn.strainnet import _digest
+    from hallnb.learn._model_file import _digest
 
     np.savez(
         path,
@@ -585,7 +554,7 @@ def test_a_header_nested_too_deep_is_a_clear_error(tmp_path, capsys) -> None:
 
 def test_many_members_each_below_the_bound_are_refused_together(tmp_path) -> None:
     """Members of 16 MiB each would pass one by one: their sum is bounded too."""
-    from hallnb.learn.strainnet import MAX_MODEL_MEMBER_BYTES, MAX_MODEL_TOTAL_BYTES
+    from hallnb.learn._model_file import MAX_MODEL_MEMBER_BYTES, MAX_MODEL_TOTAL_BYTES
 
     good = _small_net().save(tmp_path / "net.npz")
     bomb = tmp_path / "many.npz"

@@ -253,7 +253,7 @@ def test_strainnet_fast_path_equals_predict():
 def test_the_earth_compensation_runs_the_same_per_frame_and_in_batch(three):
     """An EarthChainNetSet (hallnb.learn.earth) goes through its frame estimator per frame
     and its predict in a batch; both give its predictions and their shapes."""
-    from hallnb.learn.earth import EarthChainNetSet, sensor_arcs_of
+    from hallnb.learn import EarthChainNetSet, sensor_arcs_of
     from hallnb.learn.strainnet import StrainNetSet
     from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
 

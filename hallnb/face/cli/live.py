@@ -249,7 +249,7 @@ def _open(
     est.set_banner(banner)
     print(banner.format())
     if truth is not None:
-        from hallnb.learn.strainnet import same_device
+        from hallnb.learn import same_device
         from hallnb.rig.board.protocol_hallsim import parse_url
 
         o = parse_url(port)
