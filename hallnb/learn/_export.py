@@ -26,6 +26,11 @@ if TYPE_CHECKING:
 class _Scaled(torch.nn.Module):
     """Scaling + network + reverse scaling as a torch module (for TorchScript/export)."""
 
+    xmin: torch.Tensor
+    xgain: torch.Tensor
+    ymin: torch.Tensor
+    ygain: torch.Tensor
+
     def __init__(self, net: StrainNet) -> None:
         super().__init__()
         self.n_layers = len(net._shapes)
@@ -51,7 +56,8 @@ class _Scaled(torch.nn.Module):
 
 
 def _scaling_arrays(net: StrainNet) -> tuple[np.ndarray, ...]:
-    return net.x_scaler.xmin, net.x_scaler.gain, net.y_scaler.xmin, net.y_scaler.gain
+    _, xs, ys, _ = net._fitted()
+    return xs.xmin, xs.gain, ys.xmin, ys.gain
 
 
 def torch_module(net: StrainNet) -> torch.nn.Module:

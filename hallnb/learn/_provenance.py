@@ -32,6 +32,7 @@ def data_hash(*arrays: np.ndarray) -> str:
         a = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
         h.update(str(a.shape).encode())
         h.update(a.tobytes())
+    return h.hexdigest()
 
 
 def versions() -> dict[str, str]:

@@ -66,6 +66,18 @@ DEFAULT_HIDDEN = (10, 8, 6)
 _PREDICT_CHUNK = 4096
 
 
+def _predict_chunk(p: list[np.ndarray], x: np.ndarray) -> np.ndarray:
+    """The folded layers ``p`` on raw fields ``x (n, 3)``: strains ``(n, 3)``."""
+    a = x
+    n_layers = len(p) // 2
+    for i in range(n_layers):
+        a = a @ p[2 * i].T
+        a += p[2 * i + 1]
+        if i < n_layers - 1:
+            _tanh_inplace(a)
+    return a
+
+
 class _StrainMap(ABC):
     """What one network and a set share: strains with flags, and the C header file."""
 
@@ -176,12 +188,16 @@ class StrainNet(_StrainMap):
         return self.theta is not None
 
     def _params(self) -> list[torch.Tensor]:
-        self._require_fitted()
-        return unflatten(self.theta, self._shapes)
+        return unflatten(self._fitted()[0], self._shapes)
 
-    def _require_fitted(self) -> None:
-        if self.theta is None:
+    def _fitted(self) -> tuple[torch.Tensor, MinMaxScaler, MinMaxScaler, list[np.ndarray]]:
+        """The weights ``(P,)``, the two scalings and the folded layers of :meth:`predict`
+        (``[W1, b1, ...]`` on the raw field, T, giving rad/m); InputError before
+        :meth:`fit` or :meth:`load`."""
+        t, xs, ys, p = self.theta, self.x_scaler, self.y_scaler, self._np_params
+        if t is None or xs is None or ys is None or p is None:
             raise InputError(f"StrainNet {self.name!r}: not trained yet (call fit or load)")
+        return t, xs, ys, p
 
     def weights(self) -> list[np.ndarray]:
         """The weights in scaled units (the min-max scalings not folded in).
@@ -209,8 +225,7 @@ class StrainNet(_StrainMap):
             ``y_min``, ``y_max`` (``(3,)`` each) and ``activation`` (``"tanh"``), the
             format of :mod:`hallnb.learn.numpy_net`.
         """
-        self._require_fitted()
-        p = self._np_params
+        p = self._fitted()[3]
         layers = [(p[i].copy(), p[i + 1].copy()) for i in range(0, len(p), 2)]
         one = np.ones(3)
         return {
@@ -225,8 +240,8 @@ class StrainNet(_StrainMap):
     @property
     def input_range(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-axis training minimum and maximum of the field (T), ``(3,)`` each."""
-        self._require_fitted()
-        return self.x_scaler.xmin.copy(), self.x_scaler.xmax.copy()
+        xs = self._fitted()[1]
+        return xs.xmin.copy(), xs.xmax.copy()
 
     def _set(self, theta: torch.Tensor, xs: MinMaxScaler, ys: MinMaxScaler) -> None:
         self.theta = theta.detach().to(DTYPE).clone()
@@ -308,25 +323,14 @@ class StrainNet(_StrainMap):
         (..., 3) array
             Strains (torsion, bending y, bending z) in rad/m.
         """
-        self._require_fitted()
+        p = self._fitted()[3]
         B = as_batch(B, (3,), "B (field, T)")
         shape = B.shape
         x = B.reshape(-1, 3)
         out = np.empty_like(x)
         for s in range(0, len(x), _PREDICT_CHUNK):  # chunks that stay in cache
-            out[s : s + _PREDICT_CHUNK] = self._predict_chunk(x[s : s + _PREDICT_CHUNK])
+            out[s : s + _PREDICT_CHUNK] = _predict_chunk(p, x[s : s + _PREDICT_CHUNK])
         return out.reshape(shape)
-
-    def _predict_chunk(self, x: np.ndarray) -> np.ndarray:
-        a = x
-        p = self._np_params
-        n_layers = len(p) // 2
-        for i in range(n_layers):
-            a = a @ p[2 * i].T
-            a += p[2 * i + 1]
-            if i < n_layers - 1:
-                _tanh_inplace(a)
-        return a
 
     def out_of_range(self, B: np.ndarray) -> np.ndarray:
         """Where a field lies outside the training range.
@@ -342,7 +346,6 @@ class StrainNet(_StrainMap):
             True where some axis of ``B`` lies outside the training range widened by
             ``range_margin`` of that axis' span on each side.
         """
-        self._require_fitted()
         B = as_batch(B, (3,), "B (field, T)")
         lo, hi = self.input_range
         pad = self.range_margin * (hi - lo)
@@ -359,13 +362,13 @@ class StrainNet(_StrainMap):
         return _export.torch_module(self)
 
     def _state(self, prefix: str = "") -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        self._require_fitted()
+        theta, xs, ys, _ = self._fitted()
         arrays = {
-            f"{prefix}theta": self.theta.numpy().copy(),
-            f"{prefix}x_min": self.x_scaler.xmin,
-            f"{prefix}x_max": self.x_scaler.xmax,
-            f"{prefix}y_min": self.y_scaler.xmin,
-            f"{prefix}y_max": self.y_scaler.xmax,
+            f"{prefix}theta": theta.numpy().copy(),
+            f"{prefix}x_min": xs.xmin,
+            f"{prefix}x_max": xs.xmax,
+            f"{prefix}y_min": ys.xmin,
+            f"{prefix}y_max": ys.xmax,
         }
         header = {
             "name": self.name,
@@ -381,7 +384,7 @@ class StrainNet(_StrainMap):
 
     @classmethod
     def _from_state(
-        cls, arrays: dict[str, np.ndarray], header: dict[str, Any], prefix: str, src: str
+        cls, arrays: dict[str, np.ndarray], header: Any, prefix: str, src: str
     ) -> StrainNet:
         try:
             net = cls(header["hidden"], range_margin=header["range_margin"], name=header["name"])
@@ -577,14 +580,13 @@ class StrainNetSet(_StrainMap):
         StrainNetSet
             ``self``, trained.
         """
-        names = ("B_train (field, T)", "q_train (strains, rad/m)", "B_val (field, T)")
-        frames = [
-            None if x is None else self._check(x, name)
-            for x, name in zip((B_train, q_train, B_val, q_val), (*names, "q_val (strains, rad/m)"))
-        ]
+        Bt = self._check(B_train, "B_train (field, T)")
+        qt = self._check(q_train, "q_train (strains, rad/m)")
+        Bv = None if B_val is None else self._check(B_val, "B_val (field, T)")
+        qv = None if q_val is None else self._check(q_val, "q_val (strains, rad/m)")
         for i, net in enumerate(self.nets):
-            Bt, qt, Bv, qv = (None if x is None else x[:, i] for x in frames)
-            net.fit(Bt, qt, Bv, qv, options=options, **overrides)
+            Bi, qi = (None if x is None else x[:, i] for x in (Bv, qv))
+            net.fit(Bt[:, i], qt[:, i], Bi, qi, options=options, **overrides)
         return self
 
     def predict(self, B: np.ndarray) -> np.ndarray:
