@@ -5,8 +5,6 @@ Each export is the whole map, field (T) -> strains (rad/m): input scaling, netwo
 output scaling, as :meth:`hallnb.learn.strainnet.StrainNet.predict`.
 """
 
-from __future__ import annotations
-
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -26,12 +24,14 @@ if TYPE_CHECKING:
 class _Scaled(torch.nn.Module):
     """Scaling + network + reverse scaling as a torch module (for TorchScript/export)."""
 
+    # torch.jit.script reads these annotations: this module has no
+    # ``from __future__ import annotations``, so they are types, not strings
     xmin: torch.Tensor
     xgain: torch.Tensor
     ymin: torch.Tensor
     ygain: torch.Tensor
 
-    def __init__(self, net: StrainNet) -> None:
+    def __init__(self, net: "StrainNet") -> None:
         super().__init__()
         self.n_layers = len(net._shapes)
         for name, t in zip(("xmin", "xgain", "ymin", "ygain"), _scaling_arrays(net)):
@@ -55,17 +55,17 @@ class _Scaled(torch.nn.Module):
         return (a + 1.0) / self.ygain + self.ymin
 
 
-def _scaling_arrays(net: StrainNet) -> tuple[np.ndarray, ...]:
+def _scaling_arrays(net: "StrainNet") -> tuple[np.ndarray, ...]:
     _, xs, ys, _ = net._fitted()
     return xs.xmin, xs.gain, ys.xmin, ys.gain
 
 
-def torch_module(net: StrainNet) -> torch.nn.Module:
+def torch_module(net: "StrainNet") -> torch.nn.Module:
     """``net``'s whole map as a float64 torch module in eval mode."""
     return _Scaled(net).eval()
 
 
-def write_torchscript(net: StrainNet, path: str | Path) -> Path:
+def write_torchscript(net: "StrainNet", path: str | Path) -> Path:
     """Save ``net`` as TorchScript (``torch.jit.load(path)(B) -> q``, float64)."""
     path = Path(path)
     with warnings.catch_warnings():
@@ -74,7 +74,7 @@ def write_torchscript(net: StrainNet, path: str | Path) -> Path:
     return path
 
 
-def write_program(net: StrainNet, path: str | Path) -> Path:
+def write_program(net: "StrainNet", path: str | Path) -> Path:
     """Save ``net`` with ``torch.export`` (a dynamic batch axis)."""
     path = Path(path)
     ep = torch.export.export(
@@ -102,7 +102,7 @@ def _c_array(name: str, a: np.ndarray) -> str:
     return f"static const float {name}[{a.shape[0]}][{a.shape[1]}] = {{\n    {rows}\n}};"
 
 
-def _c_net(net: StrainNet, pre: str) -> list[str]:
+def _c_net(net: "StrainNet", pre: str) -> list[str]:
     """C lines of one network: its arrays ``<pre>_XMIN ... <pre>_b<k>`` and
     ``<pre>_eval``."""
     lines: list[str] = []
@@ -148,7 +148,7 @@ def _c_net(net: StrainNet, pre: str) -> list[str]:
     return lines
 
 
-def c_header(nets: Sequence[StrainNet], prefixes: Sequence[str], guard: str) -> str:
+def c_header(nets: Sequence["StrainNet"], prefixes: Sequence[str], guard: str) -> str:
     """The C header of ``nets`` (one ``<prefix>_eval`` each) inside an include guard."""
     g = "".join(c if c.isalnum() else "_" for c in guard).upper() + "_H"
     lines = [

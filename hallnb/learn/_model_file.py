@@ -113,7 +113,7 @@ def write(path: str | Path, magic: str, arrays: dict[str, np.ndarray], net: dict
         buf,
         __header__=np.frombuffer(header_json.encode(), dtype=np.uint8),
         __sha256__=np.frombuffer(digest.encode(), dtype=np.uint8),
-        **arrays,
+        **arrays,  # type: ignore[arg-type]  # numpy's stub types **kwds like allow_pickle
     )
     path.write_bytes(buf.getvalue())
     return path

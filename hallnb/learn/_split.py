@@ -39,7 +39,8 @@ class TimeSplit:
         -------
         tuple of 3 ints
         """
-        return tuple(len(range(*s.indices(self.n))) for s in (self.train, self.val, self.test))
+        a, b, c = (len(range(*s.indices(self.n))) for s in (self.train, self.val, self.test))
+        return a, b, c
 
 
 def time_ordered_split(

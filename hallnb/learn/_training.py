@@ -190,6 +190,13 @@ class _EarlyStop:
         self.max_fail, self.best, self.fails, self.best_epoch = max_fail, np.inf, 0, 0
         self.theta: torch.Tensor | None = None
 
+    def kept(self) -> torch.Tensor:
+        """The weights of the best validation epoch."""
+        if self.theta is None:
+            raise InputError("training: no epoch, not even the initial weights, had a finite "
+                             "validation MSE (non-finite frames or weights)")  # fmt: skip
+        return self.theta
+
     def update(self, epoch: int, val: float, theta: torch.Tensor) -> bool:
         """Record the epoch; True when training should stop."""
         if val < self.best:
@@ -255,7 +262,7 @@ def _train_lm(
     else:
         hist.stop_reason = "epochs"
     hist.best_epoch = stop.best_epoch
-    return stop.theta
+    return stop.kept()
 
 
 def _gauss_newton(
@@ -356,7 +363,7 @@ def _lm_step(
         if int(info) == 0:
             trial = theta - torch.cholesky_solve(Jtr[:, None], L)[:, 0]
             perf2 = _mse(unflatten(trial, shapes), xt, yt)
-            if accept(perf, perf2):
+            if accept(np.asarray(perf), np.asarray(perf2)):
                 return trial, perf2, float(fixed_damping(mu, True, opt.mu_dec, opt.mu_inc)), True
         mu = float(fixed_damping(mu, False, opt.mu_dec, opt.mu_inc))
     return theta, perf, mu, False
@@ -417,7 +424,7 @@ def _train_first_order(theta, shapes, xt, yt, xv, yv, opt: TrainOptions, hist: T
                 loss.backward()
                 return loss
 
-            optim.step(closure)
+            optim.step(closure)  # type: ignore[arg-type]  # torch's stub: closure -> float
         with torch.no_grad():
             perf = _mse(unflatten(p, shapes), xt, yt)
             val = _mse(unflatten(p, shapes), xv, yv)
@@ -433,7 +440,7 @@ def _train_first_order(theta, shapes, xt, yt, xv, yv, opt: TrainOptions, hist: T
     else:
         hist.stop_reason = "epochs"
     hist.best_epoch = stop.best_epoch
-    return stop.theta
+    return stop.kept()
 
 
 def options_with(options: TrainOptions | None, overrides: dict[str, Any]) -> TrainOptions:

@@ -297,6 +297,7 @@ class _FitProblem:
             else:
                 e = np.zeros(3)
                 e[k - 10] = scale[k]
+                assert self.arc is not None  # earth_* are free only with an arc (_fixed_names)
                 Jz[:, c] = (_earth_in_sensor(lay, e, self.arc, qc, self.R_prev) / sigma).ravel()
         return Jz
 
@@ -395,7 +396,10 @@ def _earth_setup(
     """Per-pair sensor arcs and (from ground truth ``q``) base rotations."""
     if sensor_arcs is None:
         return [None] * n_pairs, None
-    arcs = [sensor_arcs] * n_pairs if np.isscalar(sensor_arcs) else list(sensor_arcs)
+    if isinstance(sensor_arcs, (int, float, np.number)):  # np.isscalar, for numbers
+        arcs: list[Any] = [sensor_arcs] * n_pairs
+    else:
+        arcs = list(sensor_arcs)
     if len(arcs) != n_pairs:
         raise InputError(f"sensor_arcs: expected one per pair ({n_pairs}), got {len(arcs)}")
     if n_pairs > 1 and lengths is None:
@@ -403,7 +407,7 @@ def _earth_setup(
             "lengths: expected the segment lengths (m) to turn the Earth's field through the "
             "previous segments, got None"
         )
-    rod = None if q is None or n_pairs == 1 else Rod(lengths)
+    rod = None if q is None or n_pairs == 1 or lengths is None else Rod(tuple(lengths))
     R_prev = None if rod is None else rod.segment_base_poses(q)[..., :3, :3]  # eq. (4)
     return [None if a is None else float(a) for a in arcs], R_prev
 

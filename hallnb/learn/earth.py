@@ -37,7 +37,7 @@ import warnings
 from collections.abc import Sequence
 from math import sin, sqrt
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -605,8 +605,10 @@ def train_earth_chain(
             stacklevel=2,
         )
         if fallback:
-            return train_strainnet(B, q, **train)
+            plain_nets, split = train_strainnet(B, q, **train)
+            return cast(StrainNetSet, plain_nets), split  # (n, N, 3) frames: a set
     Bc = B if N == 1 else B - earth_change(q, fit.earth, lengths, arcs)
     nets, split = train_strainnet(Bc, q, **train)
+    nets = cast(StrainNetSet, nets)  # (n, N, 3) frames: a set
     model = EarthChainNetSet(nets.nets, fit.earth, lengths, arcs, n_iter, fit)
     return model, split

@@ -251,7 +251,7 @@ def learning_curve(
         if "inversion" in estimators or "hybrid" in estimators:
             t0 = time.perf_counter()
             cals[f] = calibrate_pairs(
-                Btr[:k], qtr[:k], layouts0=options["layouts0"], lengths=lengths,
+                Btr[:k], qtr[:k], layouts0=list(layouts0), lengths=lengths,
                 sensor_arcs=sensor_arcs, duration=None, max_frames=max_frames,
             )  # fmt: skip
             t1 = time.perf_counter()
@@ -280,7 +280,7 @@ def learning_curve(
             one = n_seg == 1  # a single pair trains one StrainNet on (k, 3) arrays
             net, _ = train_strainnet(
                 Btr[:k, 0] if one else Btr[:k], qtr[:k, 0] if one else qtr[:k],
-                **{"seed": seed, **dict(network)},
+                **{"seed": seed, **dict(network or {})},
             )  # fmt: skip
             t1 = time.perf_counter()
             q_net = {
@@ -324,9 +324,8 @@ def curve_errors(
             takes = [take for take in preds if take in qs]
             cases = {take: (qs[take], preds[take]) for take in takes}
             if takes:
-                cases[ALL_TAKES] = tuple(
-                    np.concatenate([c[j] for c in cases.values()]) for j in (0, 1)
-                )
+                both = [np.concatenate([c[j] for c in cases.values()]) for j in (0, 1)]
+                cases[ALL_TAKES] = (both[0], both[1])
             df = error_rows(cases, unflagged=False, per_segment=True)
             df = df.rename(columns={"case": "take"}).drop(columns="label_flagged")
             parts.append(df.assign(reference=ref, estimator=est, fraction=f))

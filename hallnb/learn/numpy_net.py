@@ -30,7 +30,7 @@ torch). The fast path needs the weights, which a model hands over through a meth
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -75,7 +75,7 @@ class PerSensorModels:
         for example one ``StrainNet`` per pair.
     """
 
-    def __init__(self, models: Sequence[object]) -> None:
+    def __init__(self, models: Sequence[Any]) -> None:
         models = list(models)
         if not models or not all(callable(getattr(m, "predict", None)) for m in models):
             raise InputError("PerSensorModels: expected a non-empty list of objects with predict")

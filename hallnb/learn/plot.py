@@ -27,6 +27,7 @@ from matplotlib.ticker import NullFormatter, ScalarFormatter
 
 from hallnb.errors import InputError
 from hallnb.kernels.rod import STRAIN_AXIS_LABELS
+from hallnb.learn._training import TrainHistory
 from hallnb.learn.metrics import _pair
 
 
@@ -111,7 +112,7 @@ def plot_error_histogram(q_true: Any, q_pred: Any, *, bins: int = 60) -> Figure:
 
 
 def plot_training_curve(
-    history: Any | Sequence[Any], *, labels: Sequence[str] | None = None
+    history: TrainHistory | Sequence[TrainHistory], *, labels: Sequence[str] | None = None
 ) -> Figure:
     """Training and validation MSE (scaled units) per epoch, log scale.
 
@@ -128,7 +129,7 @@ def plot_training_curve(
     matplotlib.figure.Figure
         Solid: training, dashed: validation; a thin vertical line at each best epoch.
     """
-    hs = list(history) if isinstance(history, (list, tuple)) else [history]
+    hs: list[Any] = list(history) if isinstance(history, (list, tuple)) else [history]
     if not hs or not all(hasattr(h, "train_mse") for h in hs):
         raise InputError(f"history: expected TrainHistory objects, got {history!r}")
     labels = list(labels) if labels is not None else [f"segment {i + 1}" for i in range(len(hs))]
