@@ -15,7 +15,16 @@ from hallnb._version import __version__
 from hallnb.errors import HallnbError
 
 #: Subcommand modules, in the order they appear in ``hallnb --help``.
-COMMANDS: list[str] = ["design", "simulate", "acquire", "check", "live", "reproduce", "lab"]
+COMMANDS: list[str] = [
+    "design",
+    "simulate",
+    "acquire",
+    "check",
+    "live",
+    "export",
+    "reproduce",
+    "lab",
+]
 
 
 def build_parser(commands: Sequence[str] | None = None) -> argparse.ArgumentParser:
