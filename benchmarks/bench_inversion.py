@@ -3,7 +3,7 @@
 A simulated pair with fabrication errors (h, d, theta, J, sensor mounting, field
 offset) is driven through a smooth random take at 90 Hz; the MLX90393 adds noise and
 quantisation. The pair is calibrated on the first 30 s, then the whole take is inverted
-by :func:`hallnb.learn.calibration.invert`. The baseline solves each frame on its own with
+by :func:`hallnb.learn.inversion.invert`. The baseline solves each frame on its own with
 ``scipy.optimize.least_squares`` (same model, same bounds, started from the previous
 frame's solution) on a seeded sample of consecutive frames; its time per frame is
 scaled to the full take.

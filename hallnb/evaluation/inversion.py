@@ -238,7 +238,7 @@ def coverage_vs_truth(
     table : pandas.DataFrame
         Index ``(rig, take, calibration, reference, segment, axis)`` (calibration
         ``mocap-calibrated``, ``truth-calibrated``; reference ``noise only``, ``simulator
-        truth``, ``mocap``); :func:`hallnb.learn.calibration.coverage_table`'s columns.
+        truth``, ``mocap``); :func:`hallnb.learn.inversion.coverage_table`'s columns.
     truth_calibrated : dict
         ``(rig, take)`` -> the inversion with the truth-calibrated pairs and the true
         strains of its rows.
@@ -286,7 +286,7 @@ def learning_curves_with_truth(
     Returns
     -------
     dict
-        Rig name -> :class:`hallnb.learn.calibration.LearningCurve` with every estimator.
+        Rig name -> :class:`hallnb.learn.estimators.LearningCurve` with every estimator.
     """
     out = {}
     for name, tr in truth.items():

@@ -300,7 +300,7 @@ class RigModel:
     labels), each take in time order, the takes in the order of their names; ``label_ok``:
     those whose label may train; ``label_flagged``: those whose label is flagged;
     ``split``: the time-ordered 70/15/15 split of those rows; ``training_rows``:
-    :func:`hallnb.learn.strainnet.training_row_counts`; ``takes``: each training take's
+    :func:`hallnb.learn.training_row_counts`; ``takes``: each training take's
     name and number of rows, in the order of the rows; ``options``: what the training
     was given (seed, epochs, time limit, other options), for a twin trained the same way.
     """
@@ -389,7 +389,7 @@ def train_rig(
     save : bool
         Save the set to :attr:`RigOutputs.model` (where notebook 05 loads it).
     **train_options
-        To :class:`hallnb.learn.strainnet.TrainOptions`.
+        To :class:`hallnb.learn.TrainOptions`.
 
     Returns
     -------

@@ -58,11 +58,11 @@ class Sizes:
     ``fractions``: the learning curve's shares of the training takes; ``max_frames``:
     calibration frames per fraction; ``test_stride``: the learning curve scores every
     ``test_stride``-th test frame; ``max_iter``: its Levenberg-Marquardt iterations per
-    frame (30: :func:`hallnb.learn.calibration.invert`'s); ``residual_frames``: the
+    frame (30: :func:`hallnb.learn.inversion.invert`'s); ``residual_frames``: the
     training frames at most that fit the hybrid's residual model; ``calib_frames``: the
     frames of step 1's calibration; ``invert_stride``: step 2 inverts every
     ``invert_stride``-th test frame; ``chain``: frames per warm-started chain of the
-    inversions (:func:`hallnb.learn.calibration.invert`; fewer for strided frames, far
+    inversions (:func:`hallnb.learn.inversion.invert`; fewer for strided frames, far
     apart in time); ``truth_fractions`` and ``truth_net_fractions``:
     where the diagnostics learnt from the true strains run (simulated takes only),
     ``inversion (truth)`` and ``network (truth)``.
@@ -207,7 +207,7 @@ def load(
 class RigCalibration:
     """A rig's pairs calibrated on the start of its training takes (:func:`calibrate`).
 
-    ``calibrations``: one :class:`hallnb.learn.calibration.Calibration` per pair;
+    ``calibrations``: one :class:`hallnb.learn.field_model.Calibration` per pair;
     ``table``: :func:`hallnb.learn.calibration.calibration_tables` beside the design;
     ``options``: the keywords of :func:`hallnb.learn.calibration.calibrate_rig` beside
     the arrays (a twin calibrated on other strains of the same rows uses the same);
@@ -256,7 +256,7 @@ def calibrate(data: Mapping[str, RigData], calib_seconds: float) -> dict[str, Ri
 @dataclass(frozen=True, eq=False)
 class TakeInversion:
     """A test take inverted with its rig's calibration (:func:`invert`): the rows' board
-    time ``t``, fields ``B``, labels ``q``, the :class:`hallnb.learn.calibration.Inversion`
+    time ``t``, fields ``B``, labels ``q``, the :class:`hallnb.learn.inversion.Inversion`
     ``inv`` and its wall time ``seconds``."""
 
     t: np.ndarray
@@ -314,7 +314,7 @@ def coverage(inversions: Mapping[tuple[str, str], TakeInversion]) -> pd.DataFram
     -------
     pandas.DataFrame
         Index ``(rig, take, reference, segment, axis)`` (reference ``mocap``);
-        :func:`hallnb.learn.calibration.coverage_table`'s columns.
+        :func:`hallnb.learn.inversion.coverage_table`'s columns.
     """
     parts = {
         k: learn.coverage_table(r.inv, {"mocap": r.inv.q - r.q}) for k, r in inversions.items()
@@ -327,7 +327,7 @@ def learning_curves(
 ) -> dict[str, Any]:
     """Step 3: each rig's network, inversion and hybrid at growing shares of its labels.
 
-    :func:`hallnb.learn.calibration.learning_curve` at the rig's :class:`Sizes`; the
+    :func:`hallnb.learn.estimators.learning_curve` at the rig's :class:`Sizes`; the
     networks train for at most ``net_epochs`` epochs (validation early stopping; the time
     limit :data:`hallnb.face.pipeline.TRAIN_TIME_LIMIT_S` is a safety net only).
 
@@ -343,7 +343,7 @@ def learning_curves(
     Returns
     -------
     dict
-        Rig name -> :class:`hallnb.learn.calibration.LearningCurve`.
+        Rig name -> :class:`hallnb.learn.estimators.LearningCurve`.
     """
     out = {}
     for name, d in data.items():
@@ -380,14 +380,14 @@ def curve_table(
     curves: Mapping[str, Any],
     references: Mapping[str, Mapping[str, Mapping[str, np.ndarray]]] | None = None,
 ) -> pd.DataFrame:
-    """:func:`hallnb.learn.calibration.curve_errors` of every rig, with a column ``rig``.
+    """:func:`hallnb.learn.estimators.curve_errors` of every rig, with a column ``rig``.
 
     Parameters
     ----------
     data : mapping
         :func:`load`.
     curves : mapping
-        Rig name -> :class:`hallnb.learn.calibration.LearningCurve`.
+        Rig name -> :class:`hallnb.learn.estimators.LearningCurve`.
     references : mapping, optional
         Rig name -> reference -> take -> strains on the curve's test frames; default the
         labels (``mocap``).
@@ -423,7 +423,7 @@ def shape_errors(
     -------
     pandas.DataFrame
         One row per rig, reference, estimator, fraction and take (each, then
-        :data:`hallnb.learn.calibration.ALL_TAKES`): ``tip_mean``, ``tip_max`` and, with
+        :data:`hallnb.learn.estimators.ALL_TAKES`): ``tip_mean``, ``tip_max`` and, with
         markers, ``marker_mean``, ``marker_max`` (over every marker and frame, mm).
     """
     from hallnb.shape.reconstruct import marker_distances, reconstruct, tip_errors

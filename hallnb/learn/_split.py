@@ -92,7 +92,7 @@ def training_row_counts(train_rows: Any, split: Any) -> dict[str, int]:
     ----------
     train_rows : (n,) bool
         The rows whose label may train (``label_ok``), in the split's order.
-    split : hallnb.learn.strainnet.TimeSplit
+    split : hallnb.learn._split.TimeSplit
         The split of all ``n`` rows.
 
     Returns

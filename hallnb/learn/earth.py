@@ -45,7 +45,10 @@ from hallnb.errors import HallnbWarning, InputError
 from hallnb.kernels.checks import as_batch
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.manipulator import Manipulator
-from hallnb.learn._earth_field import (
+from hallnb.learn._model_file import ModelFileError
+from hallnb.learn._split import TimeSplit, time_ordered_split
+from hallnb.learn._training import TrainOptions
+from hallnb.learn.earth_field import (
     EarthFit,
     _earth3,
     _geometry,
@@ -53,9 +56,6 @@ from hallnb.learn._earth_field import (
     estimate_earth_field,
     sensor_arcs_of,
 )
-from hallnb.learn._model_file import ModelFileError
-from hallnb.learn._split import TimeSplit, time_ordered_split
-from hallnb.learn._training import TrainOptions
 from hallnb.learn.strainnet import DEFAULT_HIDDEN, StrainNet, StrainNetSet, train_strainnet
 
 #: Version of the ``earth_chain`` metadata in a model file (:meth:`EarthChainNetSet.save`).
@@ -548,7 +548,7 @@ def train_earth_chain(
     n_iter : int
         Own-rotation passes at prediction (:class:`EarthChainNetSet`).
     fractions, gap
-        The time-ordered split (:func:`~hallnb.learn.strainnet.time_ordered_split`).
+        The time-ordered split (:func:`~hallnb.learn.time_ordered_split`).
     hidden, options, layout, sensor, **overrides
         As :func:`~hallnb.learn.strainnet.train_strainnet` (``epochs``, ``seed``, ...).
     fallback : bool

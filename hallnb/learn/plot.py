@@ -6,7 +6,7 @@
 - :func:`plot_training_curve`: the strain network's training and validation loss;
 - :func:`plot_rate_check`: the error against the speed of the motion (notebook 04);
 - :func:`plot_learning_curve`: test error against the share of the training take
-  (:func:`hallnb.learn.calibration.curve_errors`, notebook 06);
+  (:func:`hallnb.learn.estimators.curve_errors`, notebook 06);
 - :func:`plot_coverage`: how often the inversion's stated sigma covers its error;
 - :func:`plot_inversion_timeseries`: the inversion with its 1-sigma band over a take.
 
@@ -119,7 +119,7 @@ def plot_training_curve(
     Parameters
     ----------
     history : TrainHistory or sequence of TrainHistory
-        A :class:`hallnb.learn.strainnet.TrainHistory` (``net.history``) or a list of them
+        A :class:`hallnb.learn._training.TrainHistory` (``net.history``) or a list of them
         (one per segment, ``[n.history for n in net_set.nets]``).
     labels : sequence of str, optional
         One per history; default ``segment 1``, ``segment 2``...
@@ -220,10 +220,10 @@ def plot_learning_curve(errors: pd.DataFrame, title: str = "") -> Figure:
     Parameters
     ----------
     errors : pandas.DataFrame
-        Rows of :func:`hallnb.learn.calibration.curve_errors` for one rig and reference
+        Rows of :func:`hallnb.learn.estimators.curve_errors` for one rig and reference
         (``estimator``, ``fraction``, ``take``, ``segment``, ``axis``, ``mean_abs``,
         ``max_abs``); the rows of all test takes at once and all segments pooled are drawn
-        (``take`` :data:`hallnb.learn.calibration.ALL_TAKES`, ``segment`` ``all``).
+        (``take`` :data:`hallnb.learn.estimators.ALL_TAKES`, ``segment`` ``all``).
     title : str
         The figure's title.
 
@@ -268,7 +268,7 @@ def plot_coverage(
     Parameters
     ----------
     coverage : pandas.DataFrame
-        :func:`hallnb.learn.calibration.coverage_table` rows with more index levels
+        :func:`hallnb.learn.inversion.coverage_table` rows with more index levels
         (``take``, ``calibration``...): ``within_1sigma``, ``within_2sigma``.
     x, hue : str
         The index levels of the bar groups and of the bars in a group; every other level

@@ -14,8 +14,8 @@ from hallnb.errors import HallnbWarning, InputError
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.learn import ModelFileError
-from hallnb.learn._earth_field import earth_change, estimate_earth_field, sensor_arcs_of
 from hallnb.learn.earth import EARTH_FIELD_MAX_T, EarthChainNetSet, train_earth_chain
+from hallnb.learn.earth_field import earth_change, estimate_earth_field, sensor_arcs_of
 from hallnb.learn.numpy_net import fast_model
 from hallnb.learn.strainnet import StrainNetSet, load_strainnet, train_strainnet
 from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
