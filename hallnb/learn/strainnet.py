@@ -182,11 +182,6 @@ class StrainNet(_StrainMap):
         """Number of weights and biases (203 for the paper's network)."""
         return sum(m * n + m for m, n in self._shapes)
 
-    @property
-    def is_fitted(self) -> bool:
-        """Whether the network holds weights (trained or loaded)."""
-        return self.theta is not None
-
     def _params(self) -> list[torch.Tensor]:
         return unflatten(self._fitted()[0], self._shapes)
 
