@@ -61,12 +61,35 @@ def _scaling_arrays(net: "StrainNet") -> tuple[np.ndarray, ...]:
 
 
 def torch_module(net: "StrainNet") -> torch.nn.Module:
-    """``net``'s whole map as a float64 torch module in eval mode."""
+    """``net``'s whole map (scaling, network, reverse scaling) as a torch module.
+
+    Parameters
+    ----------
+    net : StrainNet
+        A fitted network.
+
+    Returns
+    -------
+    torch.nn.Module
+        float64, in eval mode; ``module(B (n, 3) T) -> q (n, 3) rad/m``.
+    """
     return _Scaled(net).eval()
 
 
 def write_torchscript(net: "StrainNet", path: str | Path) -> Path:
-    """Save ``net`` as TorchScript (``torch.jit.load(path)(B) -> q``, float64)."""
+    """Save ``net`` as TorchScript (``torch.jit.load(path)(B) -> q``, float64).
+
+    Parameters
+    ----------
+    net : StrainNet
+        A fitted network.
+    path : str or Path
+        The file to write.
+
+    Returns
+    -------
+    Path
+    """
     path = Path(path)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
@@ -75,7 +98,20 @@ def write_torchscript(net: "StrainNet", path: str | Path) -> Path:
 
 
 def write_program(net: "StrainNet", path: str | Path) -> Path:
-    """Save ``net`` with ``torch.export`` (a dynamic batch axis)."""
+    """Save ``net`` with ``torch.export``, with a dynamic batch axis
+    (``torch.export.load(path).module()(B) -> q``).
+
+    Parameters
+    ----------
+    net : StrainNet
+        A fitted network.
+    path : str or Path
+        The file to write (``.pt2``).
+
+    Returns
+    -------
+    Path
+    """
     path = Path(path)
     ep = torch.export.export(
         torch_module(net),
@@ -149,7 +185,23 @@ def _c_net(net: "StrainNet", pre: str) -> list[str]:
 
 
 def c_header(nets: Sequence["StrainNet"], prefixes: Sequence[str], guard: str) -> str:
-    """The C header of ``nets`` (one ``<prefix>_eval`` each) inside an include guard."""
+    """The C header of ``nets`` (one ``<prefix>_eval`` each) inside an include guard.
+
+    Parameters
+    ----------
+    nets : sequence of StrainNet
+        Fitted networks.
+    prefixes : sequence of str
+        The C name prefix of each network.
+    guard : str
+        Stem of the include guard (``<GUARD>_H``).
+
+    Returns
+    -------
+    str
+        The header's text: ``static const float`` arrays and ``static void
+        <prefix>_eval(const float B[3], float q[3])`` per network (B in T, q in rad/m).
+    """
     g = "".join(c if c.isalnum() else "_" for c in guard).upper() + "_H"
     lines = [
         f"/* Strain network(s) exported by hallnb {__version__}: field (T) -> strains (rad/m).",

@@ -91,12 +91,38 @@ class MinMaxScaler:
 
 
 def layer_shapes(n_in: int, hidden: Sequence[int], n_out: int) -> list[tuple[int, int]]:
+    """``(out, in)`` of each layer.
+
+    Parameters
+    ----------
+    n_in, n_out : int
+        Input and output sizes.
+    hidden : sequence of int
+        Hidden layer sizes.
+
+    Returns
+    -------
+    list of (int, int)
+    """
     sizes = [n_in, *hidden, n_out]
     return [(sizes[i + 1], sizes[i]) for i in range(len(sizes) - 1)]
 
 
 def unflatten(theta: torch.Tensor, shapes: list[tuple[int, int]]) -> list[torch.Tensor]:
-    """Split the flat vector into ``[W1, b1, W2, b2, ...]`` (W row-major, out x in)."""
+    """Split the flat vector into ``[W1, b1, W2, b2, ...]`` (W row-major, out x in).
+
+    Parameters
+    ----------
+    theta : (P,) tensor
+        Flat weights.
+    shapes : list of (out, in)
+        :func:`layer_shapes`.
+
+    Returns
+    -------
+    list of tensors
+        Views into ``theta``.
+    """
     out, k = [], 0
     for m, n in shapes:
         out.append(theta[k : k + m * n].view(m, n))
@@ -107,7 +133,19 @@ def unflatten(theta: torch.Tensor, shapes: list[tuple[int, int]]) -> list[torch.
 
 
 def forward(params: list[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
-    """Network output in scaled units; ``x (n, n_in)`` scaled input."""
+    """Network output in scaled units.
+
+    Parameters
+    ----------
+    params : list of tensors
+        :func:`unflatten`.
+    x : (n, n_in) tensor
+        Scaled input.
+
+    Returns
+    -------
+    (n, n_out) tensor
+    """
     a = x
     n_layers = len(params) // 2
     for i in range(n_layers):
@@ -123,6 +161,18 @@ def jacobian(params: list[torch.Tensor], x: torch.Tensor) -> tuple[torch.Tensor,
     Back-propagation of the identity: ``delta_L = I``;
     ``delta_{l-1} = (delta_l W_l) * (1 - a_{l-1}^2)``; ``dy/dW_l = delta_l a_{l-1}^T``,
     ``dy/db_l = delta_l``. Columns in the order of :func:`unflatten`.
+
+    Parameters
+    ----------
+    params : list of tensors
+        :func:`unflatten`.
+    x : (n, n_in) tensor
+        Scaled input.
+
+    Returns
+    -------
+    y : (n, n_out) tensor
+    J : (n, n_out, P) tensor
     """
     acts = [x]
     n_layers = len(params) // 2
@@ -150,7 +200,21 @@ def jacobian(params: list[torch.Tensor], x: torch.Tensor) -> tuple[torch.Tensor,
 
 
 def jtr(params: list[torch.Tensor], x: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """``J^T r`` for ``r = y(x) - target``, flat ``(P,)``: one back-propagation of ``r``."""
+    """``J^T r`` for ``r = y(x) - target``: one back-propagation of ``r``.
+
+    Parameters
+    ----------
+    params : list of tensors
+        :func:`unflatten`.
+    x : (n, n_in) tensor
+        Scaled input.
+    target : (n, n_out) tensor
+        Scaled targets.
+
+    Returns
+    -------
+    (P,) tensor
+    """
     acts = [x]
     n_layers = len(params) // 2
     a = x
@@ -171,7 +235,19 @@ def jtr(params: list[torch.Tensor], x: torch.Tensor, target: torch.Tensor) -> to
 
 
 def init_weights(shapes: list[tuple[int, int]], gen: torch.Generator) -> torch.Tensor:
-    """Glorot-uniform weights and zero biases, drawn from ``gen`` (deterministic)."""
+    """Glorot-uniform weights and zero biases, drawn from ``gen`` (deterministic).
+
+    Parameters
+    ----------
+    shapes : list of (out, in)
+        :func:`layer_shapes`.
+    gen : torch.Generator
+        Seeded generator.
+
+    Returns
+    -------
+    (P,) float64 tensor
+    """
     parts = []
     for m, n in shapes:
         lim = float(np.sqrt(6.0 / (m + n)))
@@ -185,7 +261,21 @@ def fold_scaling(
 ) -> list[np.ndarray]:
     """``[W1, b1, ...]`` acting on the raw input and giving raw outputs: the scalings
     folded into the first and last layers (``W1 ((x - xmin) g - 1) = (W1 g) x +
-    W1 (-xmin g - 1)``; likewise at the output)."""
+    W1 (-xmin g - 1)``; likewise at the output).
+
+    Parameters
+    ----------
+    theta : (P,) tensor
+        Flat weights (scaled units).
+    shapes : list of (out, in)
+        :func:`layer_shapes`.
+    xs, ys : MinMaxScaler
+        Input and output scaling.
+
+    Returns
+    -------
+    list of float64 arrays
+    """
     p = [t.numpy().copy() for t in unflatten(theta, shapes)]
     p[1] = p[1] + p[0] @ (-xs.xmin * xs.gain - 1.0)
     p[0] = p[0] * xs.gain

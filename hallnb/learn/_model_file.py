@@ -40,7 +40,18 @@ class ModelFileError(HallnbError, ValueError):
 
 
 def plain(v: Any) -> Any:
-    """Dataclasses, numpy values and tuples as JSON-ready values."""
+    """Dataclasses, numpy values and tuples as JSON-ready values.
+
+    Parameters
+    ----------
+    v : object
+        Any value of a model's metadata.
+
+    Returns
+    -------
+    object
+        Dicts, lists, numbers and strings only (non-finite floats as strings).
+    """
     if dataclasses.is_dataclass(v) and not isinstance(v, type):
         return plain(dataclasses.asdict(v))
     if isinstance(v, dict):
@@ -59,9 +70,27 @@ def plain(v: Any) -> Any:
 def check_net_arrays(
     arrays: dict[str, np.ndarray], prefix: str, src: str, n_params: int, hidden: tuple[int, ...]
 ) -> None:
-    """Check one network's arrays ``<prefix>theta``, ``x_min`` ... ``y_max`` of file
-    ``src``: ``n_params`` weights, ``(3,)`` scalings, ``x_min < x_max`` and ``y_min <=
-    y_max``; :class:`ModelFileError` naming the file and the arrays otherwise."""
+    """Check one network's arrays ``<prefix>theta``, ``x_min`` ... ``y_max``.
+
+    Parameters
+    ----------
+    arrays : dict of str to array
+        The file's arrays.
+    prefix : str
+        The network's prefix (``""`` or ``"net<i>/"``).
+    src : str
+        The file, named in errors.
+    n_params : int
+        Weights the network's ``hidden`` sizes need.
+    hidden : tuple of int
+        Its hidden layer sizes.
+
+    Raises
+    ------
+    ModelFileError
+        Naming the file and the arrays, unless there are ``n_params`` weights, ``(3,)``
+        scalings, ``x_min < x_max`` and ``y_min <= y_max``.
+    """
     keys = ("theta", "x_min", "x_max", "y_min", "y_max")
     theta, x0, x1, y0, y1 = (arrays[f"{prefix}{k}"] for k in keys)
     if theta.shape != (n_params,) or any(a.shape != (3,) for a in (x0, x1, y0, y1)):
@@ -95,6 +124,28 @@ def _digest(arrays: dict[str, np.ndarray], header_json: str) -> str:
 
 
 def write(path: str | Path, magic: str, arrays: dict[str, np.ndarray], net: dict) -> Path:
+    """Write a model file: ``arrays`` and a JSON header checked by a SHA-256.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.npz`` file to write.
+    magic : str
+        :data:`MAGIC` (one network) or :data:`MAGIC_SET`.
+    arrays : dict of str to array
+        Weights and scalings.
+    net : dict
+        The header's ``net`` entry.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    InputError
+        Naming the file and the array, when a value is NaN or infinite (nothing written).
+    """
     path = Path(path)
     arrays = {k: np.asarray(v, dtype=np.float64) for k, v in arrays.items()}
     for k, a in arrays.items():

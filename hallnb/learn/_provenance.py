@@ -36,6 +36,13 @@ def data_hash(*arrays: np.ndarray) -> str:
 
 
 def versions() -> dict[str, str]:
+    """The versions that train a network.
+
+    Returns
+    -------
+    dict
+        ``hallnb``, ``torch`` and ``numpy`` version strings.
+    """
     return {"hallnb": __version__, "torch": torch.__version__, "numpy": np.__version__}
 
 

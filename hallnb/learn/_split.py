@@ -15,6 +15,35 @@ import numpy as np
 from hallnb.errors import InputError
 
 
+def frame_rows(rows: object, n: int, name: str) -> np.ndarray:
+    """``rows`` as ``(n,)`` booleans, one per frame.
+
+    Parameters
+    ----------
+    rows : array_like
+        The mask.
+    n : int
+        Frames.
+    name : str
+        The argument, named in errors.
+
+    Returns
+    -------
+    (n,) bool array
+
+    Raises
+    ------
+    InputError
+        Any other shape or dtype.
+    """
+    r = np.asarray(rows)
+    if r.shape != (n,) or r.dtype != bool:
+        raise InputError(
+            f"{name}: expected ({n},) booleans like the frames, got {r.dtype} of shape {r.shape}"
+        )
+    return r
+
+
 @dataclass(frozen=True)
 class TimeSplit:
     """Index ranges of a time-ordered split: ``train`` < ``val`` < ``test`` in time.

@@ -444,7 +444,18 @@ def _train_first_order(theta, shapes, xt, yt, xv, yv, opt: TrainOptions, hist: T
 
 
 def options_with(options: TrainOptions | None, overrides: dict[str, Any]) -> TrainOptions:
-    """``options`` (default :class:`TrainOptions`) with single fields replaced."""
+    """``options`` (default :class:`TrainOptions`) with single fields replaced.
+
+    Parameters
+    ----------
+    options : TrainOptions or None
+    overrides : dict
+        Field names to values.
+
+    Returns
+    -------
+    TrainOptions
+    """
     try:
         return dataclasses.replace(options or TrainOptions(), **overrides)
     except TypeError as exc:
@@ -457,9 +468,25 @@ def options_with(options: TrainOptions | None, overrides: dict[str, Any]) -> Tra
 def fit_frames(
     B_train: object, q_train: object, B_val: object, q_val: object, opt: TrainOptions
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Checked training and validation frames ``(n, 3)`` (T, rad/m) of
-    :meth:`StrainNet.fit`; without validation frames, the last ``opt.val_fraction`` of
-    the training frames."""
+    """Checked training and validation frames of :meth:`StrainNet.fit`.
+
+    Parameters
+    ----------
+    B_train, q_train : (n, 3) array_like
+        Field (T) and strains (rad/m).
+    B_val, q_val : (m, 3) array_like or None
+        Validation frames; None: the last ``opt.val_fraction`` of the training frames.
+    opt : TrainOptions
+
+    Returns
+    -------
+    B_train, q_train, B_val, q_val : arrays
+
+    Raises
+    ------
+    InputError
+        Wrong shapes, different lengths, too few frames, or a field axis that never changes.
+    """
     B_train = _frames(B_train, "B_train (field, T)")
     q_train = _frames(q_train, "q_train (strains, rad/m)")
     _same_length(B_train, q_train, "B_train", "q_train")
@@ -495,8 +522,27 @@ def train(
     opt: TrainOptions,
     hist: TrainHistory,
 ) -> torch.Tensor:
-    """Run the trainer of ``opt.method`` on ``opt.threads`` torch threads (restored after);
-    returns the kept weights ``(P,)`` and records the time in ``hist.seconds``."""
+    """Run the trainer of ``opt.method`` on ``opt.threads`` torch threads (restored after).
+
+    Parameters
+    ----------
+    theta : (P,) tensor
+        Initial flat weights.
+    shapes : list of (out, in)
+        Layer shapes.
+    xt, yt : (n, 3) tensors
+        Scaled training inputs and targets.
+    xv, yv : (m, 3) tensors
+        Scaled validation inputs and targets.
+    opt : TrainOptions
+    hist : TrainHistory
+        Filled in place, ``hist.seconds`` included.
+
+    Returns
+    -------
+    (P,) tensor
+        The weights of the best validation epoch.
+    """
     t0 = time.perf_counter()
     train = _train_lm if opt.method == "lm" else _train_first_order
     threads = torch.get_num_threads()

@@ -141,7 +141,7 @@ def calibrate(
             f"calibrate: expected B and q of the same shape (N, 3), got B {B.shape}, q {q.shape}"
         )
     arc = _check_arc(sensor_arc)
-    R_prev = _check_R_prev(R_prev, len(B))
+    R_prev = _check_R_prev(R_prev, (len(B),))
     settings = MLX90393Settings() if settings is None else settings
     names_fixed = _fixed_names(fixed, arc)
     idx = _calibration_frames(

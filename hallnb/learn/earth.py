@@ -46,7 +46,7 @@ from hallnb.kernels.checks import as_batch
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.learn._model_file import ModelFileError
-from hallnb.learn._split import TimeSplit, time_ordered_split
+from hallnb.learn._split import TimeSplit, frame_rows, time_ordered_split
 from hallnb.learn._training import TrainOptions
 from hallnb.learn.earth_field import (
     EarthFit,
@@ -574,9 +574,7 @@ def train_earth_chain(
         )
     n = len(B)
     split = time_ordered_split(n, fractions, gap)
-    ok = np.ones(n, bool) if label_ok is None else np.asarray(label_ok)
-    if ok.shape != (n,) or ok.dtype != bool:
-        raise InputError(f"label_ok: expected ({n},) booleans, got {ok.dtype} {ok.shape}")
+    ok = np.ones(n, bool) if label_ok is None else frame_rows(label_ok, n, "label_ok")
     nan3 = np.full(3, np.nan)
     if N == 1:
         fit = EarthFit(np.zeros(3), nan3, np.nan, np.nan, 0, 0, "one segment")

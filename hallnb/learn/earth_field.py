@@ -7,7 +7,6 @@ networks read the field; its module docstring derives the split.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from itertools import combinations_with_replacement
 from typing import Any
 
 import numpy as np
@@ -16,6 +15,8 @@ from hallnb.errors import InputError
 from hallnb.kernels.checks import as_batch, positive_lengths
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.manipulator import Manipulator
+from hallnb.kernels.poly import poly_features
+from hallnb.learn._split import frame_rows
 
 
 def sensor_arcs_of(manipulator: Manipulator) -> np.ndarray:
@@ -168,15 +169,6 @@ class EarthFit:
         }
 
 
-def _poly_features(z: np.ndarray, degree: int) -> np.ndarray:
-    """All monomials of the columns of ``z (n, 3)`` up to ``degree``, constant first."""
-    cols = [np.ones(len(z))]
-    for d in range(1, degree + 1):
-        for c in combinations_with_replacement(range(z.shape[1]), d):
-            cols.append(np.prod(z[:, list(c)], axis=1))
-    return np.stack(cols, axis=1)
-
-
 def estimate_earth_field(
     B: object,
     q: object,
@@ -248,14 +240,11 @@ def estimate_earth_field(
         np.isfinite(q.reshape(len(q), -1)), axis=1
     )
     if rows is not None:
-        r = np.asarray(rows)
-        if r.shape != (len(B),) or r.dtype != bool:
-            raise InputError(f"rows: expected ({len(B)},) booleans, got {r.dtype} {r.shape}")
-        keep &= r
+        keep &= frame_rows(rows, len(B), "rows")
     idx = np.flatnonzero(keep)
     if max_frames is not None and idx.size > int(max_frames):
         idx = idx[np.linspace(0, idx.size - 1, int(max_frames)).round().astype(int)]
-    n_feat = len(_poly_features(np.zeros((1, 3)), degree)[0])
+    n_feat = len(poly_features(np.zeros((1, 3)), degree)[0])
     if idx.size < 4 * n_feat:
         raise InputError(
             f"estimate_earth_field: expected at least {4 * n_feat} usable frames for degree "
@@ -279,7 +268,7 @@ def estimate_earth_field(
         out = []
         for i in range(1, N):
             z = (Bs[:, i] - M[:, i] @ e - mu[i]) / sd[i]
-            P = _poly_features(z, degree)
+            P = poly_features(z, degree)
             W, *_ = np.linalg.lstsq(P, qs[:, i], rcond=None)
             out.append((qs[:, i] - P @ W).ravel())
         return np.concatenate(out)

@@ -288,15 +288,17 @@ def _check_arc(sensor_arc: float | None) -> float | None:
     return float(sensor_arc)
 
 
-def _check_R_prev(R_prev: np.ndarray | None, n: int) -> np.ndarray | None:
+def _check_R_prev(R_prev: np.ndarray | None, batch: tuple[int, ...]) -> np.ndarray | None:
+    """``R_prev (*batch, 3, 3)``, flattened to ``(N, 3, 3)``."""
     if R_prev is None:
         return None
-    R = as_batch(R_prev, (3, 3), "R_prev (rotation of the segment's base)")
-    if R.shape != (n, 3, 3):
+    R_prev = as_batch(R_prev, (3, 3), "R_prev (rotation of the segment's base)")
+    if R_prev.shape[:-2] != batch:
         raise InputError(
-            f"R_prev (rotation of the segment's base): expected shape ({n}, 3, 3), got {R.shape}"
+            f"R_prev (rotation of the segment's base): expected shape {(*batch, 3, 3)}, got "
+            f"{R_prev.shape}"
         )
-    return R
+    return R_prev.reshape(-1, 3, 3)
 
 
 def _params_of(layout: Layout, offset: np.ndarray, earth: np.ndarray | None = None) -> np.ndarray:
@@ -326,6 +328,20 @@ def _layout_of(base: Layout, p: np.ndarray) -> Layout:
 
 
 def per_pair(x: Any, n: int, name: str) -> list[Any]:
+    """One entry per pair: ``x`` repeated if it is one Layout or Calibration.
+
+    Parameters
+    ----------
+    x : Layout, Calibration or sequence
+    n : int
+        Pairs.
+    name : str
+        The argument, named in errors.
+
+    Returns
+    -------
+    list
+    """
     if isinstance(x, (Layout, Calibration)):
         return [x] * n
     x = list(x)

@@ -27,6 +27,7 @@ from hallnb.kernels.rod import STRAIN_AXIS_LABELS
 from hallnb.learn.field_model import (
     STRAIN_LIMIT,
     Calibration,
+    _check_R_prev,
     _earth_in_sensor,
     measurement_sigma,
     per_pair,
@@ -262,7 +263,7 @@ def invert(
         raise InputError(f"max_iter: expected a positive number of iterations, got {max_iter!r}")
     lo, hi = -float(bound), float(bound)
     sigma = measurement_sigma(cal.settings)
-    model = _Model(cal, sigma, _check_R_prev_batch(R_prev, batch))
+    model = _Model(cal, sigma, _check_R_prev(R_prev, batch))
     q, F, J, conv, nit = _solve_chains(
         model,
         Bf,
@@ -289,19 +290,6 @@ def invert(
         converged=conv.reshape(batch),
         n_iter=nit.reshape(batch),
     )
-
-
-def _check_R_prev_batch(R_prev: np.ndarray | None, batch: tuple[int, ...]) -> np.ndarray | None:
-    """``R_prev (*batch, 3, 3)`` of :func:`invert`, flattened to ``(N, 3, 3)``."""
-    if R_prev is None:
-        return None
-    R_prev = as_batch(R_prev, (3, 3), "R_prev (rotation of the segment's base)")
-    if R_prev.shape[:-2] != batch:
-        raise InputError(
-            f"R_prev (rotation of the segment's base): expected shape {(*batch, 3, 3)}, got "
-            f"{R_prev.shape}"
-        )
-    return R_prev.reshape(-1, 3, 3)
 
 
 def _solve_chains(

@@ -55,7 +55,7 @@ from hallnb.learn._model_file import (
     write,
 )
 from hallnb.learn._provenance import data_hash, versions
-from hallnb.learn._split import TimeSplit, time_ordered_split
+from hallnb.learn._split import TimeSplit, frame_rows, time_ordered_split
 from hallnb.learn._training import TrainHistory, TrainOptions, fit_frames, options_with, train
 from hallnb.learn.numpy_net import _tanh_inplace
 
@@ -765,12 +765,7 @@ def train_strainnet(
     tr = np.arange(split.n)[split.train]
     va = np.arange(split.n)[split.val]
     if train_rows is not None:
-        rows = np.asarray(train_rows)
-        if rows.shape != (len(B),) or rows.dtype != bool:
-            raise InputError(
-                f"train_rows: expected ({len(B)},) booleans like the frames, got "
-                f"{rows.dtype} of shape {rows.shape}"
-            )
+        rows = frame_rows(train_rows, len(B), "train_rows")
         tr, va = tr[rows[tr]], va[rows[va]]
         if len(tr) < 2 or len(va) < 1:
             raise InputError(

@@ -610,3 +610,14 @@ def test_a_compressed_member_is_refused_before_it_is_inflated(tmp_path) -> None:
         dst.writestr("huge.npy", buf.getvalue())
     with pytest.raises(ModelFileError, match=r"member 'huge.npy': its header declares shape"):
         load_strainnet(claim)
+
+
+def test_fit_records_the_sha256_of_its_training_and_validation_frames() -> None:
+    from hallnb.learn._provenance import data_hash
+
+    rng = np.random.default_rng(3)
+    B, q = rng.uniform(-1e-3, 1e-3, (60, 3)), rng.uniform(-20.0, 20.0, (60, 3))
+    net = StrainNet((4,)).fit(B[:40], q[:40], B[40:], q[40:], epochs=1)
+    assert net.metadata["train_data_sha256"] == data_hash(B[:40], q[:40])
+    assert net.metadata["val_data_sha256"] == data_hash(B[40:], q[40:])
+    assert len(data_hash(B)) == 64 and data_hash(B) != data_hash(B[:-1])

@@ -69,8 +69,7 @@ def run(args: argparse.Namespace) -> int:
         )
     out = check_output_file(Path(args.out), "OUT", args.force)
     model = load_strainnet(args.model)
-    text = model.c_header(args.prefix)
-    out.write_text(text)
+    model.write_c_header(out, args.prefix)
     if isinstance(model, StrainNet):
         what = f"one network, {args.prefix}_eval"
     else:
