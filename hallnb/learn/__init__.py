@@ -5,7 +5,8 @@
   modules for the MLP and its scaling (``_mlp``), the trainers (``_training``), the model
   file (``_model_file``), the exports (``_export``), the time split (``_split``) and
   provenance (``_provenance``);
-- :mod:`.earth`: the networks with the Earth's field of the chain removed;
+- :mod:`.earth`: the networks with the Earth's field of the chain removed, over
+  :mod:`.earth_field` (the part of that field the chain turns, and its fit);
 - :mod:`.numpy_net`: the networks evaluated with numpy for the live path;
 - :mod:`.field_model`, :mod:`.calibration`, :mod:`.inversion`, :mod:`.estimators`: the
   reading model, the fabrication fit, the per-frame inversion with its covariance, and the
