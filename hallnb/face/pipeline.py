@@ -286,7 +286,7 @@ class RigModel:
     labels), each take in time order, the takes in the order of their names; ``label_ok``:
     those whose label may train; ``label_flagged``: those whose label is flagged;
     ``split``: the time-ordered 70/15/15 split of those rows; ``training_rows``:
-    :func:`hallnb.learn.strainnet.training_row_counts`; ``takes``: each training take's
+    :func:`hallnb.learn.training_row_counts`; ``takes``: each training take's
     name and number of rows, in the order of the rows; ``options``: what the training
     was given (seed, epochs, time limit, other options), for a twin trained the same way.
     """
@@ -306,7 +306,7 @@ class RigModel:
 
     def text(self) -> str:
         """What the training did: rows, split, each network's epochs and stop."""
-        from hallnb.learn.strainnet import training_rows_text
+        from hallnb.learn import training_rows_text
 
         earth = getattr(self.net, "earth", None)
         lines = [
@@ -375,21 +375,16 @@ def train_rig(
     save : bool
         Save the set to :attr:`RigOutputs.model` (where notebook 05 loads it).
     **train_options
-        To :class:`hallnb.learn.strainnet.TrainOptions`.
+        To :class:`hallnb.learn.TrainOptions`.
 
     Returns
     -------
     RigModel
     """
     from hallnb.data.tables import table_arrays
+    from hallnb.learn import training_row_counts, training_source
     from hallnb.learn.earth import train_earth_chain
-    from hallnb.learn.strainnet import (
-        StrainNet,
-        StrainNetSet,
-        train_strainnet,
-        training_row_counts,
-        training_source,
-    )
+    from hallnb.learn.strainnet import StrainNet, StrainNetSet, train_strainnet
 
     names = [t.name for t in rig.train if t.name in tables]
     parts = [table_arrays(tables[name]) for name in names]

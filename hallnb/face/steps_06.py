@@ -19,13 +19,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from hallnb import paper
+from hallnb import learn, paper
 from hallnb.data.folder import Rig
 from hallnb.data.tables import TableArrays, table_arrays
 from hallnb.errors import InputError
 from hallnb.face import pipeline
-from hallnb.learn import calibration as cal
-from hallnb.learn.calibration import ALL_TAKES, DEFAULT_FRACTIONS
+from hallnb.learn.estimators import ALL_TAKES, DEFAULT_FRACTIONS
 
 #: What a rig without ``magnet_layout`` is told.
 NO_LAYOUT = (
@@ -42,11 +41,11 @@ class Sizes:
     ``fractions``: the learning curve's shares of the training takes; ``max_frames``:
     calibration frames per fraction; ``test_stride``: the learning curve scores every
     ``test_stride``-th test frame; ``max_iter``: its Levenberg-Marquardt iterations per
-    frame (30: :func:`hallnb.learn.calibration.invert`'s); ``residual_frames``: the
+    frame (30: :func:`hallnb.learn.inversion.invert`'s); ``residual_frames``: the
     training frames at most that fit the hybrid's residual model; ``calib_frames``: the
     frames of step 1's calibration; ``invert_stride``: step 2 inverts every
     ``invert_stride``-th test frame; ``chain``: frames per warm-started chain of the
-    inversions (:func:`hallnb.learn.calibration.invert`; fewer for strided frames, far
+    inversions (:func:`hallnb.learn.inversion.invert`; fewer for strided frames, far
     apart in time); ``truth_fractions`` and ``truth_net_fractions``:
     where the diagnostics learnt from the true strains run (simulated takes only),
     ``inversion (truth)`` and ``network (truth)``.
@@ -191,7 +190,7 @@ def load(
 class RigCalibration:
     """A rig's pairs calibrated on the start of its training takes (:func:`calibrate`).
 
-    ``calibrations``: one :class:`hallnb.learn.calibration.Calibration` per pair;
+    ``calibrations``: one :class:`hallnb.learn.field_model.Calibration` per pair;
     ``table``: :func:`hallnb.learn.calibration.calibration_tables` beside the design;
     ``options``: the keywords of :func:`hallnb.learn.calibration.calibrate_rig` beside
     the arrays (a twin calibrated on other strains of the same rows uses the same);
@@ -226,12 +225,12 @@ def calibrate(data: Mapping[str, RigData], calib_seconds: float) -> dict[str, Ri
         man = d.rig.manipulator
         options = dict(t=d.t, duration=calib_seconds, max_frames=d.sizes.calib_frames)
         t0 = time.perf_counter()
-        cals = cal.calibrate_rig(man, d.B, d.q, **options)
+        cals = learn.calibrate_rig(man, d.B, d.q, **options)
         seconds = time.perf_counter() - t0
-        table = cal.calibration_tables(cals, nominal=cal.nominal_layouts(man))
+        table = learn.calibration_tables(cals, nominal=learn.nominal_layouts(man))
         out[name] = RigCalibration(cals, table, options, seconds)
         rms = [np.round(c.residual_rms * 1e6, 2).tolist() for c in cals]
-        sig = np.round(cal.measurement_sigma(cals[0].settings) * 1e6, 2).tolist()
+        sig = np.round(learn.measurement_sigma(cals[0].settings) * 1e6, 2).tolist()
         print(f"{name}: calibrated in {seconds:.1f} s on {cals[0].n_frames} frames per pair; "
               f"residual RMS (uT) {rms} | noise {sig}")  # fmt: skip
     return out
@@ -240,7 +239,7 @@ def calibrate(data: Mapping[str, RigData], calib_seconds: float) -> dict[str, Ri
 @dataclass(frozen=True, eq=False)
 class TakeInversion:
     """A test take inverted with its rig's calibration (:func:`invert`): the rows' board
-    time ``t``, fields ``B``, labels ``q``, the :class:`hallnb.learn.calibration.Inversion`
+    time ``t``, fields ``B``, labels ``q``, the :class:`hallnb.learn.inversion.Inversion`
     ``inv`` and its wall time ``seconds``."""
 
     t: np.ndarray
@@ -274,7 +273,7 @@ def invert(
         for take, a in d.tests.items():
             t, B, q = a.t[::k], a.B[::k], a.q[::k]
             t0 = time.perf_counter()
-            inv = cal.invert_pairs(
+            inv = learn.invert_pairs(
                 calibrations[name].calibrations, B, lengths=d.rig.manipulator.lengths,
                 chain=d.sizes.chain,
             )  # fmt: skip
@@ -298,9 +297,11 @@ def coverage(inversions: Mapping[tuple[str, str], TakeInversion]) -> pd.DataFram
     -------
     pandas.DataFrame
         Index ``(rig, take, reference, segment, axis)`` (reference ``mocap``);
-        :func:`hallnb.learn.calibration.coverage_table`'s columns.
+        :func:`hallnb.learn.inversion.coverage_table`'s columns.
     """
-    parts = {k: cal.coverage_table(r.inv, {"mocap": r.inv.q - r.q}) for k, r in inversions.items()}
+    parts = {
+        k: learn.coverage_table(r.inv, {"mocap": r.inv.q - r.q}) for k, r in inversions.items()
+    }
     return pd.concat(parts, names=["rig", "take"]) if parts else pd.DataFrame()
 
 
@@ -309,7 +310,7 @@ def learning_curves(
 ) -> dict[str, Any]:
     """Step 3: each rig's network, inversion and hybrid at growing shares of its labels.
 
-    :func:`hallnb.learn.calibration.learning_curve` at the rig's :class:`Sizes`; the
+    :func:`hallnb.learn.estimators.learning_curve` at the rig's :class:`Sizes`; the
     networks train for at most ``net_epochs`` epochs (validation early stopping; the time
     limit :data:`hallnb.face.pipeline.TRAIN_TIME_LIMIT_S` is a safety net only).
 
@@ -325,20 +326,20 @@ def learning_curves(
     Returns
     -------
     dict
-        Rig name -> :class:`hallnb.learn.calibration.LearningCurve`.
+        Rig name -> :class:`hallnb.learn.estimators.LearningCurve`.
     """
     out = {}
     for name, d in data.items():
         man, s = d.rig.manipulator, d.sizes
-        out[name] = cal.learning_curve(
+        out[name] = learn.learning_curve(
             d.B,
             d.q,
             {take: a.B for take, a in d.tests.items()},
-            layouts0=cal.nominal_layouts(man),
+            layouts0=learn.nominal_layouts(man),
             fractions=s.fractions,
             network={"epochs": net_epochs, "time_limit": pipeline.TRAIN_TIME_LIMIT_S},
             seed=seed,
-            sensor_arcs=cal.sensor_arcs(man),
+            sensor_arcs=learn.sensor_arcs(man),
             lengths=man.lengths,
             max_frames=s.max_frames,
             residual_frames=s.residual_frames,
@@ -362,14 +363,14 @@ def curve_table(
     curves: Mapping[str, Any],
     references: Mapping[str, Mapping[str, Mapping[str, np.ndarray]]] | None = None,
 ) -> pd.DataFrame:
-    """:func:`hallnb.learn.calibration.curve_errors` of every rig, with a column ``rig``.
+    """:func:`hallnb.learn.estimators.curve_errors` of every rig, with a column ``rig``.
 
     Parameters
     ----------
     data : mapping
         :func:`load`.
     curves : mapping
-        Rig name -> :class:`hallnb.learn.calibration.LearningCurve`.
+        Rig name -> :class:`hallnb.learn.estimators.LearningCurve`.
     references : mapping, optional
         Rig name -> reference -> take -> strains on the curve's test frames; default the
         labels (``mocap``).
@@ -379,7 +380,7 @@ def curve_table(
     pandas.DataFrame
     """
     refs = _labels(data, curves) if references is None else references
-    parts = [cal.curve_errors(c, refs[name]).assign(rig=name) for name, c in curves.items()]
+    parts = [learn.curve_errors(c, refs[name]).assign(rig=name) for name, c in curves.items()]
     df = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=["rig"])
     return df[["rig", *[c for c in df.columns if c != "rig"]]]
 
@@ -405,7 +406,7 @@ def shape_errors(
     -------
     pandas.DataFrame
         One row per rig, reference, estimator, fraction and take (each, then
-        :data:`hallnb.learn.calibration.ALL_TAKES`): ``tip_mean``, ``tip_max`` and, with
+        :data:`hallnb.learn.estimators.ALL_TAKES`): ``tip_mean``, ``tip_max`` and, with
         markers, ``marker_mean``, ``marker_max`` (over every marker and frame, mm).
     """
     from hallnb.shape.reconstruct import marker_distances, reconstruct, tip_errors
@@ -466,7 +467,7 @@ def results(
         rig, n = d.rig, d.rig.manipulator.n_segments
         used = tuple(t for t in rig.takes if t.name in {k for k, _ in d.takes} | set(d.tests))
         res: dict[str, Any] = {"source": rig.source(used)}
-        res.update(cal.curve_results(errors[errors.rig == name]))
+        res.update(learn.curve_results(errors[errors.rig == name]))
         for by_f in res.get("network", {}).get("mocap", {}).values():
             if n in cases and "1" in by_f:
                 e = paper.STRAIN_ERRORS[cases[n]]

@@ -6,7 +6,7 @@
 - :func:`plot_training_curve`: the strain network's training and validation loss;
 - :func:`plot_rate_check`: the error against the speed of the motion (notebook 04);
 - :func:`plot_learning_curve`: test error against the share of the training take
-  (:func:`hallnb.learn.calibration.curve_errors`, notebook 06);
+  (:func:`hallnb.learn.estimators.curve_errors`, notebook 06);
 - :func:`plot_coverage`: how often the inversion's stated sigma covers its error;
 - :func:`plot_inversion_timeseries`: the inversion with its 1-sigma band over a take.
 
@@ -27,17 +27,8 @@ from matplotlib.ticker import NullFormatter, ScalarFormatter
 
 from hallnb.errors import InputError
 from hallnb.kernels.rod import STRAIN_AXIS_LABELS
+from hallnb.learn._training import TrainHistory
 from hallnb.learn.metrics import _pair
-
-__all__ = [
-    "plot_coverage",
-    "plot_error_histogram",
-    "plot_inversion_timeseries",
-    "plot_learning_curve",
-    "plot_rate_check",
-    "plot_strain_timeseries",
-    "plot_training_curve",
-]
 
 
 def plot_strain_timeseries(
@@ -121,14 +112,14 @@ def plot_error_histogram(q_true: Any, q_pred: Any, *, bins: int = 60) -> Figure:
 
 
 def plot_training_curve(
-    history: Any | Sequence[Any], *, labels: Sequence[str] | None = None
+    history: TrainHistory | Sequence[TrainHistory], *, labels: Sequence[str] | None = None
 ) -> Figure:
     """Training and validation MSE (scaled units) per epoch, log scale.
 
     Parameters
     ----------
     history : TrainHistory or sequence of TrainHistory
-        A :class:`hallnb.learn.strainnet.TrainHistory` (``net.history``) or a list of them
+        A :class:`hallnb.learn._training.TrainHistory` (``net.history``) or a list of them
         (one per segment, ``[n.history for n in net_set.nets]``).
     labels : sequence of str, optional
         One per history; default ``segment 1``, ``segment 2``...
@@ -138,7 +129,7 @@ def plot_training_curve(
     matplotlib.figure.Figure
         Solid: training, dashed: validation; a thin vertical line at each best epoch.
     """
-    hs = list(history) if isinstance(history, (list, tuple)) else [history]
+    hs: list[Any] = list(history) if isinstance(history, (list, tuple)) else [history]
     if not hs or not all(hasattr(h, "train_mse") for h in hs):
         raise InputError(f"history: expected TrainHistory objects, got {history!r}")
     labels = list(labels) if labels is not None else [f"segment {i + 1}" for i in range(len(hs))]
@@ -229,10 +220,10 @@ def plot_learning_curve(errors: pd.DataFrame, title: str = "") -> Figure:
     Parameters
     ----------
     errors : pandas.DataFrame
-        Rows of :func:`hallnb.learn.calibration.curve_errors` for one rig and reference
+        Rows of :func:`hallnb.learn.estimators.curve_errors` for one rig and reference
         (``estimator``, ``fraction``, ``take``, ``segment``, ``axis``, ``mean_abs``,
         ``max_abs``); the rows of all test takes at once and all segments pooled are drawn
-        (``take`` :data:`hallnb.learn.calibration.ALL_TAKES`, ``segment`` ``all``).
+        (``take`` :data:`hallnb.learn.estimators.ALL_TAKES`, ``segment`` ``all``).
     title : str
         The figure's title.
 
@@ -242,7 +233,7 @@ def plot_learning_curve(errors: pd.DataFrame, title: str = "") -> Figure:
         Solid lines: mean absolute error; dashed: maximum (rad/m, log-log), against the
         share of the training take (%).
     """
-    from hallnb.learn.calibration import ALL_TAKES
+    from hallnb.learn.estimators import ALL_TAKES
 
     d = errors[(errors["take"] == ALL_TAKES) & (errors["segment"] == "all")]
     fig = Figure(figsize=(12, 4.0), layout="constrained")
@@ -277,7 +268,7 @@ def plot_coverage(
     Parameters
     ----------
     coverage : pandas.DataFrame
-        :func:`hallnb.learn.calibration.coverage_table` rows with more index levels
+        :func:`hallnb.learn.inversion.coverage_table` rows with more index levels
         (``take``, ``calibration``...): ``within_1sigma``, ``within_2sigma``.
     x, hue : str
         The index levels of the bar groups and of the bars in a group; every other level

@@ -16,8 +16,8 @@ from hallnb.errors import InputError
 from hallnb.evaluation import strainnet as truth_04
 from hallnb.evaluation.truth import truth_rows
 from hallnb.face import pipeline
+from hallnb.learn import StrainNetSet, load_strainnet, time_ordered_split
 from hallnb.learn.metrics import motion_blocks, rate_check
-from hallnb.learn.strainnet import StrainNetSet, load_strainnet, time_ordered_split
 from hallnb.rig.board.capture import read_capture
 from hallnb.rig.sim import load_truth
 from hallnb.rig.sim.folder import write_data_folder
