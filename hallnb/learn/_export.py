@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from hallnb._version import __version__
+from hallnb import __version__
 from hallnb.errors import InputError
 from hallnb.learn._mlp import DTYPE
 

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from hallnb._version import __version__
+from hallnb import __version__
 
 
 def data_hash(*arrays: np.ndarray) -> str:
