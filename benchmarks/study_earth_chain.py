@@ -75,7 +75,7 @@ from hallnb.learn import _mlp, _training, sensor_arcs_of, time_ordered_split, tr
 from hallnb.learn.calibration import InversionEstimator
 from hallnb.learn.strainnet import train_strainnet
 from hallnb.rig.board.capture import read_capture
-from hallnb.rig.sim import default_seconds, load_truth, make_device, simulate_take, write_take
+from hallnb.rig.sim import default_seconds, make_device, read_truth, simulate_take, write_take
 from hallnb.shape.reconstruct import marker_errors
 
 AXES = ("torsion", "bending_y", "bending_z")
@@ -98,7 +98,7 @@ def load_take(take: Path, table: Path, free: Path) -> dict:
     """A processed take's valid rows, their truth, and the Earth-free fields of the same
     samples."""
     d = read_table(table)
-    truth = load_truth(take)
+    truth = read_truth(take)
     q_true, _ = truth_on_samples(d.t, truth)
     cap = read_capture(free / "serial.log")
     j = np.clip(np.searchsorted(cap.t_board_s, d.t), 0, len(cap.t_board_s) - 1)

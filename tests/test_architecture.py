@@ -78,8 +78,8 @@ def rules_broken(module: str, target: str) -> list[str]:
         bad.append("evaluation imports the face")
     if stage == "data" and _within(target, "hallnb.rig.sim"):
         bad.append("data imports the simulator")
-    if target.endswith(".load_truth") and not _within(module, *TRUTH_READERS):
-        bad.append("load_truth outside evaluation")
+    if target.endswith(".read_truth") and not _within(module, *TRUTH_READERS):
+        bad.append("read_truth outside evaluation")
     return bad
 
 
@@ -94,7 +94,7 @@ def violations() -> list[str]:
         if not _within(module, *TRUTH_READERS):
             for node in ast.walk(ast.parse(source)):
                 if getattr(node, "value", None) == "truth.npz" or (
-                    getattr(node, "attr", None) == "load_truth"
+                    getattr(node, "attr", None) == "read_truth"
                 ):
                     out.append(f"{where}:{node.lineno}: truth outside evaluation: truth.npz")
     return out
@@ -103,7 +103,7 @@ def violations() -> list[str]:
 def test_the_rules_can_fail():
     src = "def f():\n    from .b import c\n    import matplotlib.pyplot\n"
     assert imports("hallnb.x.a", src) == [(2, "hallnb.x.b.c"), (3, "matplotlib.pyplot")]
-    assert rules_broken("hallnb.data.x", "hallnb.rig.sim.load_truth")
+    assert rules_broken("hallnb.data.x", "hallnb.rig.sim.read_truth")
     assert rules_broken("hallnb.physics.x", "hallnb.learn.y")
     assert rules_broken("hallnb.kernels.x", "hallnb.paper.TABLE")
     assert rules_broken("hallnb.evaluation.x", "hallnb.face.pipeline")

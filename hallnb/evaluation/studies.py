@@ -39,11 +39,11 @@ def _layout_take(
     import warnings
 
     from hallnb.data.takes import process_take
-    from hallnb.rig.sim import load_truth, make_device, simulate_take, write_take
+    from hallnb.rig.sim import make_device, read_truth, simulate_take, write_take
 
     dev = make_device(3, device_seed, marker_layout=layout)
     write_take(simulate_take(dev, program, seconds, seed), folder)
-    truth = load_truth(folder)
+    truth = read_truth(folder)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", HallnbWarning)
         res = process_take(folder, force=True)

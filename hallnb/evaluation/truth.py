@@ -1,6 +1,6 @@
 """A simulated take's truth and the one lookup of it at a table's rows.
 
-The only place that reads ``truth.npz`` (:func:`hallnb.rig.sim.load_truth`): every score
+The only place that reads ``truth.npz`` (:func:`hallnb.rig.sim.read_truth`): every score
 against the truth starts from :func:`truth_of` and finds the truth of a row, by the board
 stamp of the sample it came from, with :func:`truth_rows` (no clock map involved).
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from hallnb.data.folder import Take
-from hallnb.rig.sim import Truth, load_truth
+from hallnb.rig.sim import Truth, read_truth
 
 #: What a notebook's truth section prints where no take has a truth file.
 NO_TRUTH = "no take has a truth file (truth.npz): only a simulated rig's takes can be scored so"
@@ -18,7 +18,7 @@ NO_TRUTH = "no take has a truth file (truth.npz): only a simulated rig's takes c
 
 def truth_of(take: Take) -> Truth | None:
     """The take's truth, ``None`` where it has no truth file (a recorded take)."""
-    return load_truth(take.path) if (take.path / "truth.npz").is_file() else None
+    return read_truth(take.path) if (take.path / "truth.npz").is_file() else None
 
 
 def truth_rows(truth: Truth, t_board_s: np.ndarray, tol_us: float = 1.0) -> np.ndarray:

@@ -444,7 +444,7 @@ def load_model(rig: Rig, out_dir: str | Path | None = None, *, seed: int = 0, qu
     -------
     hallnb.learn.strainnet.StrainNetSet
     """
-    from hallnb.learn.strainnet import load_strainnet
+    from hallnb.learn.strainnet import read_strainnet
 
     o = rig_outputs(rig, out_dir)
     tables = rig_tables(rig, out_dir)
@@ -454,4 +454,4 @@ def load_model(rig: Rig, out_dir: str | Path | None = None, *, seed: int = 0, qu
     if not o.model.is_file() or o.model.stat().st_mtime < newest:
         print(f"{rig.name}: no current networks from notebook 04 at {o.model}; training them")
         return train_rig(rig, tables, out_dir, seed=seed, quick=quick).net
-    return load_strainnet(o.model)
+    return read_strainnet(o.model)

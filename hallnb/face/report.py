@@ -82,7 +82,7 @@ def flatten_results(results: Mapping[str, Any], prefix: str = "") -> dict[str, E
     return out
 
 
-def load_results(results_root: str | Path) -> dict[str, dict[str, Any]]:
+def read_results(results_root: str | Path) -> dict[str, dict[str, Any]]:
     """``stage -> results dict`` from ``<results_root>/tables/results_<stage>.json``, by stage."""
     tables = Path(results_root) / "tables"
     out = {}
@@ -105,7 +105,7 @@ def aggregate_seeds(per_seed: Mapping[int, Mapping[str, Mapping[str, Any]]]) -> 
 
     Parameters
     ----------
-    per_seed : ``seed -> stage -> results dict`` (as :func:`load_results` returns).
+    per_seed : ``seed -> stage -> results dict`` (as :func:`read_results` returns).
 
     Returns
     -------
@@ -316,7 +316,7 @@ def gather(manifest: Mapping[str, Any]) -> Gathered:
 
     def load(root: Path, keep: set[str] | None) -> dict[str, dict[str, Any]]:
         try:
-            found = load_results(root)
+            found = read_results(root)
         except InputError as exc:
             problems.append(str(exc))
             return {}

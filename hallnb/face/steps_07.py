@@ -101,13 +101,13 @@ def live_model(
     -------
     LiveModel
     """
-    from hallnb.learn.strainnet import load_strainnet
+    from hallnb.learn.strainnet import read_strainnet
 
     if model_file is not None:
         path = Path(model_file)
         if not path.is_file():
             raise InputError(f"model_file {path}: no such file (a strain-network .npz)")
-        return LiveModel(load_strainnet(path), path, f"the networks of {path}")
+        return LiveModel(read_strainnet(path), path, f"the networks of {path}")
     o = _hallsim(port)
     if o is None:
         raise InputError(
@@ -127,7 +127,7 @@ def live_model(
     folder = pipeline.simulated_folder(root)
     path = root / "data" / "models" / RIG_NAMES.get(seg, "?") / "strainnet.npz"
     if path.is_file():
-        return LiveModel(load_strainnet(path), path, f"notebook 04's networks ({path})")
+        return LiveModel(read_strainnet(path), path, f"notebook 04's networks ({path})")
     # the training take of the simulated rig alone (its test takes are not needed here)
     write_data_folder(folder, quick=quick, seed=seed, device_seed=dev, segments=(seg,))
     rig = next(r for r in find_rigs(folder) if r.name == RIG_NAMES[seg])

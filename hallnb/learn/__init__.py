@@ -41,7 +41,7 @@ from hallnb.learn.field_model import measurement_sigma
 from hallnb.learn.inversion import coverage_table, invert, invert_pairs
 from hallnb.learn.metrics import compare_with_paper, error_rows, rate_check, strain_errors
 from hallnb.learn.numpy_net import NumpyMLP, fast_model
-from hallnb.learn.strainnet import StrainNet, StrainNetSet, load_strainnet, train_strainnet
+from hallnb.learn.strainnet import StrainNet, StrainNetSet, read_strainnet, train_strainnet
 
 __all__ = [
     "EarthChainNetSet",
@@ -63,10 +63,10 @@ __all__ = [
     "invert_pairs",
     "learning_curve",
     "learning_curve_summary",
-    "load_strainnet",
     "measurement_sigma",
     "nominal_layouts",
     "rate_check",
+    "read_strainnet",
     "same_device",
     "sensor_arcs",
     "sensor_arcs_of",

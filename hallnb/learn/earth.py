@@ -28,7 +28,7 @@ one-segment rod, ``R_b = I`` and ``dE = 0``: it is the paper's network, unchange
 fields and the ground-truth strains; :func:`train_earth_chain` does all of it, and the
 fitted ``E`` travels in the model file (:meth:`EarthChainNetSet.save`; header metadata
 ``earth_chain``). Files without it load as the plain networks they are
-(:func:`hallnb.learn.strainnet.load_strainnet`).
+(:func:`hallnb.learn.strainnet.read_strainnet`).
 """
 
 from __future__ import annotations
@@ -405,7 +405,7 @@ class EarthChainNetSet(StrainNetSet):
 
         The format is :meth:`StrainNetSet.save`'s; every network's metadata holds
         ``earth_chain`` (:meth:`chain_metadata`, set when the estimator is made), and
-        :func:`~hallnb.learn.strainnet.load_strainnet` gives this class back.
+        :func:`~hallnb.learn.strainnet.read_strainnet` gives this class back.
 
         Parameters
         ----------
@@ -484,14 +484,14 @@ class EarthChainNetSet(StrainNetSet):
         ------
         ModelFileError
             For a damaged file, or one without the compensation (a plain set: load it
-            with :func:`~hallnb.learn.strainnet.load_strainnet`).
+            with :func:`~hallnb.learn.strainnet.read_strainnet`).
         """
         nets = StrainNetSet.load(path)
         if isinstance(nets, EarthChainNetSet):
             return nets
         raise ModelFileError(
             f"{path}: plain strain networks without the Earth compensation (no earth_chain "
-            "metadata); load them with load_strainnet"
+            "metadata); load them with read_strainnet"
         )
 
 

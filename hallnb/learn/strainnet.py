@@ -670,7 +670,7 @@ class StrainNetSet(_StrainMap):
         return _export.c_header(self.nets, prefixes, guard=prefix)
 
 
-def load_strainnet(path: str | Path) -> StrainNet | StrainNetSet:
+def read_strainnet(path: str | Path) -> StrainNet | StrainNetSet:
     """Load either kind of saved file (one network or one per segment).
 
     Parameters

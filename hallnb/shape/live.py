@@ -16,7 +16,7 @@ numbers (tests/shape/test_live.py checks frame by frame):
 
 A model that removes the Earth's field along the chain
 (:class:`hallnb.learn.earth.EarthChainNetSet`, also what
-:func:`~hallnb.learn.strainnet.load_strainnet` gives for its file) is applied the same
+:func:`~hallnb.learn.strainnet.read_strainnet` gives for its file) is applied the same
 way in both paths: segment by segment from the base, each network reading its field
 without the Earth's part that the chain below turns; per frame through its
 :meth:`~hallnb.learn.earth.EarthChainNetSet.frame_estimator` (numpy networks, rotations

@@ -16,7 +16,7 @@ from hallnb.errors import InputError
 from hallnb.evaluation import groundtruth as truth_03
 from hallnb.face import pipeline
 from hallnb.rig.board.capture import read_capture
-from hallnb.rig.sim import load_truth
+from hallnb.rig.sim import read_truth
 from tests.conftest import CLOSE, ROUND_OFF
 from tests.rigs import make_rig
 
@@ -68,7 +68,7 @@ def test_short_takes_use_the_drift_of_the_longest(rigs, ppm):
     assert long.drift_ppm == pytest.approx(-ppm, abs=3.0)  # the board runs fast: map drift < 0
     for key, name in (("60", "twist-60"), ("120", "twist-120")):
         res = done[name]
-        err = truth_03.clock_error(res.clock, load_truth(folders[key]))
+        err = truth_03.clock_error(res.clock, read_truth(folders[key]))
         assert res.clock.drift_source == "from take train-180", (name, res.clock)
         assert res.clock.drift == pytest.approx(long.drift, rel=ROUND_OFF)
         assert err["error_mean_ms"] < CLOCK_TOL_MS and err["error_max_ms"] < CLOCK_TOL_MS, err
@@ -79,7 +79,7 @@ def test_short_takes_use_the_drift_of_the_longest(rigs, ppm):
 def test_without_the_prior_a_short_take_is_worse(rigs, ppm):
     # 60 s: too short to fit its own drift (drift 0): ~3.5 ms max at 100 ppm
     folders, done, *_ = rigs[ppm]
-    truth = load_truth(folders["60"])
+    truth = read_truth(folders["60"])
     alone = gt.process_take(folders["60"])
     assert alone.clock.drift_source == DRIFT_NONE and alone.clock.drift == 0.0
     e_alone = truth_03.clock_error(alone.clock, truth)
@@ -88,7 +88,7 @@ def test_without_the_prior_a_short_take_is_worse(rigs, ppm):
     assert e_alone["error_mean_ms"] > 1.5 * e_prior["error_mean_ms"]
     # 120 s: the simulator's take fits its own drift (within 3 standard errors of the prior,
     # so the prior is kept); where the drift is not fitted (as on the rig) it is ~6 ms off
-    truth = load_truth(folders["120"])
+    truth = read_truth(folders["120"])
     unfitted = gt.process_take(folders["120"], clock_options={"fit_drift": False})
     e_unfit = truth_03.clock_error(unfitted.clock, truth)
     e_prior = truth_03.clock_error(done["twist-120"].clock, truth)
@@ -133,7 +133,7 @@ def test_offset_is_reported_at_the_first_sensor_line(rigs):
     # the Motive time of the first sensor line is what a user can check in the CSV
     folders, done, *_ = rigs[-100.0]
     clock = done["twist-60"].clock
-    truth = load_truth(folders["60"])
+    truth = read_truth(folders["60"])
     assert -4300.0 < clock.offset < -2100.0
     first = read_capture(folders["60"] / "serial.log").t_board_s[0]
     assert clock.t_board_first == first
@@ -210,7 +210,7 @@ def test_notebook_03_writes_each_takes_clock_map_and_ground_truth(rigs, capsys):
     assert c_train.drift_source == DRIFT_FITTED
     assert c_test.drift_source == "from take train-180"
     assert c_test.drift == pytest.approx(c_train.drift, rel=ROUND_OFF)
-    assert truth_03.clock_error(c_test, load_truth(folders["60"]))["error_max_ms"] < CLOCK_TOL_MS
+    assert truth_03.clock_error(c_test, read_truth(folders["60"]))["error_max_ms"] < CLOCK_TOL_MS
     # made once: the tables are current, nothing is made again
     capsys.readouterr()
     assert list(pipeline.rig_tables(rig, out)) == ["train-180", "twist-120", "twist-60"]
@@ -244,7 +244,7 @@ def test_the_clock_error_is_known_only_where_there_is_a_truth(rigs, tmp_path, ca
     assert "no take has a truth file" in capsys.readouterr().out
     sim = truth_05.with_truth([rig], {("rig", "twist-60"): ev})["rig", "twist-60"]
     # the mean over the samples of the mapped stamp minus the true one: well within a ms
-    tr = load_truth(folders["60"])
+    tr = read_truth(folders["60"])
     k = np.searchsorted(tr.sensor_seq, ev.seq)
     want = np.mean(clock.to_mocap(ev.t) - tr.sensor_t_stamp[k])
     assert sim.clock_error_s == pytest.approx(want, rel=1e-9) and abs(sim.clock_error_s) < 1e-3
@@ -257,7 +257,7 @@ def test_alignment_plot_is_relative_to_the_first_line(rigs):
 
     folders, done, *_ = rigs[-100.0]
     clock = done["twist-120"].clock
-    true = truth_03.sample_time_clock_map(load_truth(folders["120"]))
+    true = truth_03.sample_time_clock_map(read_truth(folders["120"]))
     fig = plot_alignment(clock, title="t", true_clock=true)
     ax = fig.axes[0]
     assert f"{clock.offset:.1f}" not in ax.get_ylabel() + ax.get_title()

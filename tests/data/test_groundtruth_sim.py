@@ -13,7 +13,7 @@ from hallnb.errors import HallnbWarning, InputError
 from hallnb.evaluation import groundtruth as truth_03
 from hallnb.evaluation.truth import truth_rows
 from hallnb.kernels.manipulator import Manipulator
-from hallnb.rig.sim import load_truth, simulate
+from hallnb.rig.sim import read_truth, simulate
 
 
 @pytest.fixture(scope="module")
@@ -42,13 +42,13 @@ def processed3(take3):
 
 @pytest.fixture(scope="module")
 def budget3(take3, processed3):
-    return truth_03.error_budget(processed3, load_truth(take3), take3)
+    return truth_03.error_budget(processed3, read_truth(take3), take3)
 
 
 @pytest.mark.slow
 def test_one_segment_end_to_end(take1, processed1):
     res = processed1
-    truth = load_truth(take1)
+    truth = read_truth(take1)
     tab = res.table
     assert (take1.parent / "t.parquet").exists()
     assert len(tab) == res.counts["sensor_samples"] and res.counts["valid_samples"] > 0.8 * len(tab)
@@ -67,7 +67,7 @@ def test_one_segment_end_to_end(take1, processed1):
 def test_clock_map_is_needed(take1, processed1):
     # a clock map 20 ms off (what the activity correlation alone gave) makes the table
     # measurably worse: the check above can fail
-    truth = load_truth(take1)
+    truth = read_truth(take1)
     c = processed1.clock
     off = gt.process_take(take1, clock=gt.ClockMap(c.offset + 0.05, c.drift))
     rms_good = truth_03.truth_comparison(processed1, truth)["rms_vs_pcas"].to_numpy()
@@ -113,7 +113,7 @@ def test_no_interpolation_across_occlusion(take1, processed1, tmp_path):
 @pytest.mark.slow
 def test_three_segments_end_to_end(take3, processed3):
     res = processed3
-    truth = load_truth(take3)
+    truth = read_truth(take3)
     assert res.fit is not None and res.counts["fit_frames"] == res.counts["mocap_frames"]
     # a 12 s take: 3 s straight rest, then motion; the capture starts 1-3 s before the
     # mocap, so some samples have no truth
@@ -187,7 +187,7 @@ def test_length_units_reach_process_take_and_error_budget(take3, processed3, bud
     res = processed3
     got = gt.process_take(copy, length_units="Millimeters")
     assert got.table.equals(res.table)
-    truth = load_truth(take3)
+    truth = read_truth(take3)
     with pytest.raises(MocapFormatError, match="Length Units"):
         truth_03.error_budget(res, truth, copy)
     bud = truth_03.error_budget(res, truth, copy, length_units="Millimeters")
@@ -302,7 +302,7 @@ def test_offset_bodies_give_the_ground_truth_of_perfectly_placed_ones(tmp_path):
     rms = {}
     for name, folder in (("perfect", perfect), ("offset", offset)):
         res = gt.process_take(folder)
-        rms[name] = truth_03.truth_comparison(res, load_truth(folder))["rms_vs_pcas"].to_numpy()
+        rms[name] = truth_03.truth_comparison(res, read_truth(folder))["rms_vs_pcas"].to_numpy()
     assert np.all(rms["perfect"] < 0.2), rms  # the noise floor of this rig (rad/m)
     assert np.all(rms["offset"] < 1.05 * rms["perfect"] + 0.005), rms
 
@@ -349,7 +349,7 @@ def test_given_body_offsets_are_used_instead_of_the_estimate(tmp_path):
     assert res2.base_frame.offset_source == {"Base": "given", "Tip": "given"}
     assert np.allclose(res2.base_frame.base_to_rod, np.linalg.inv(base))
     assert np.isnan(res2.base_frame.condition)
-    rms = truth_03.truth_comparison(res2, load_truth(folder))["rms_vs_pcas"].to_numpy()
+    rms = truth_03.truth_comparison(res2, read_truth(folder))["rms_vs_pcas"].to_numpy()
     assert np.all(rms < 0.2), rms
 
 
@@ -376,7 +376,7 @@ def test_exports_start_at_a_nonzero_frame(take1, processed1):
     first = meta["mocap_first_frame"]
     assert first > 0 and mo.frame[0] == first and np.all(np.diff(mo.frame) == 1)
     assert mo.time[0] == pytest.approx(first / 100.0)
-    truth = load_truth(take1)
+    truth = read_truth(take1)
     assert truth["mocap_t"][0] == pytest.approx(first / 100.0)
     # the clock map lands on the true one (a few ms, as from frame 0)
     assert truth_03.clock_error(processed1.clock, truth)["error_max_ms"] < 5.0
@@ -391,7 +391,7 @@ def test_three_segments_base_body_turned_or_given(take3, processed3, tmp_path):
 
     from hallnb.kernels.placement import BodyOffset
 
-    truth = load_truth(take3)
+    truth = read_truth(take3)
     true_off = truth["base_body_offset"]
     turn = np.rad2deg(Rotation.from_matrix(true_off[:3, :3]).magnitude())
     assert turn > 5.0, turn

@@ -22,7 +22,7 @@ from hallnb.errors import InputError
 from hallnb.evaluation.truth import truth_rows
 from hallnb.kernels.manipulator import MARKER_LAYOUTS
 from hallnb.kernels.rod import Rod
-from hallnb.rig.sim import load_truth
+from hallnb.rig.sim import read_truth
 from tests.conftest import ROUND_OFF, TIGHT
 from tests.data.strains import synthetic_strains
 
@@ -283,7 +283,7 @@ def test_process_take_writes_label_sd_and_status(sim3):
     # standard deviation should (measured on a 20 s take: 0.62-0.73 on segment 1,
     # 0.80-0.91 on segment 2, 0.82-0.89 on segment 3; on a 120 s take 0.63-0.73 on
     # segments 1-2 and 0.90 on segment 3)
-    truth = load_truth(folder)
+    truth = read_truth(folder)
     rows = truth_rows(truth, tab["t"].to_numpy(float))
     have = (rows >= 0) & np.all(np.isfinite(q.reshape(len(q), -1)), axis=1)
     assert have.sum() > 0.7 * len(tab)

@@ -17,7 +17,7 @@ from hallnb.data.tables import table_arrays
 from hallnb.data.takes import process_take
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.rig.board.capture import read_capture
-from hallnb.rig.sim import load_truth, simulate
+from hallnb.rig.sim import read_truth, simulate
 from tests.serial_edit import insert_reset, with_error_bit
 
 #: RMS error of the eq. (6) labels against the true PCAS strains on the simulator's
@@ -73,7 +73,7 @@ def test_a_board_reset_splits_the_take_into_sessions_aligned_on_their_own(one_se
     assert [s.line for s in res.sessions] == [None, reset["line"]]
     assert all(s.clock is not None and s.span_s > MIN_SESSION_S for s in res.sessions)
     # each session's labels are as good as a take without a reset
-    rms = _label_rms(res, load_truth(take), reset["seq_shift"])
+    rms = _label_rms(res, read_truth(take), reset["seq_shift"])
     assert set(rms) == {0, 1}
     for s, v in rms.items():
         assert np.all(v < LABEL_RMS_TOL), (s, v)
@@ -105,7 +105,7 @@ def test_a_session_too_short_to_align_is_left_out_and_named(one_segment, tmp_pat
     assert res.sessions[1].clock is None
     assert res.counts["samples_left_out"] == res.sessions[1].rows.size > 0
     assert "board_session" in res.table and set(res.table["board_session"]) == {0}
-    assert np.all(_label_rms(res, load_truth(take), reset["seq_shift"])[0] < LABEL_RMS_TOL)
+    assert np.all(_label_rms(res, read_truth(take), reset["seq_shift"])[0] < LABEL_RMS_TOL)
 
 
 def test_a_take_of_short_sessions_only_is_refused_with_the_reset_line(one_segment, tmp_path):

@@ -14,7 +14,7 @@ from hallnb.errors import InputError
 from hallnb.evaluation import acquisition as truth_02
 from hallnb.face import steps_02
 from hallnb.rig.board.capture import read_capture
-from hallnb.rig.sim import load_truth, make_device
+from hallnb.rig.sim import make_device, read_truth
 from tests.rigs import make_rig
 
 FAULTS = "garbage:48,corrupt:0.03,drop:0.03,diag:0.02,error:0.02"
@@ -117,7 +117,7 @@ def test_earth_field_check_against_a_loop(sim_rigs, captures):
 def test_earth_field_truth_is_the_simulators_earth_part(sim_rigs, captures, capsys):
     table, res = truth_02.earth_field_truth(sim_rigs, captures)
     rot = sim_rigs[0].test[[t.name for t in sim_rigs[0].test].index("rotate")]
-    e = load_truth(rot.path)["sensor_B_earth"][:, 0]
+    e = read_truth(rot.path)["sensor_B_earth"][:, 0]
     rest = e[:45].mean(0)
     earth = max(np.linalg.norm(x - rest) for x in e)
     b = captures["one"]["random"].B[:, 0]

@@ -19,7 +19,7 @@ from hallnb.evaluation import studies
 from hallnb.evaluation.plot import plot_strain_error_over_take, plot_strain_truth
 from hallnb.face import pipeline, steps_03
 from hallnb.kernels.manipulator import DEFAULT_MARKER_LAYOUT
-from hallnb.rig.sim import load_truth
+from hallnb.rig.sim import read_truth
 
 
 def _without_truth(rigs, tmp_path):
@@ -75,7 +75,7 @@ def test_clock_table_is_the_clock_error_of_every_take_with_truth(sim_rigs, sim_g
     for row in table.to_dict("records"):
         rig = next(r for r in sim_rigs if r.name == row["rig"])
         take = next(t for t in rig.takes if t.name == row["take"])
-        want = truth_03.clock_error(sim_gt[rig.name][take.name].clock, load_truth(take.path))
+        want = truth_03.clock_error(sim_gt[rig.name][take.name].clock, read_truth(take.path))
         assert {k: row[k] for k in want} == want
     one = table.set_index(["rig", "take"]).loc[("one", "random")]
     assert one["error_max_ms"] < 5.0 and one["error_rms_ms"] <= one["error_max_ms"]
@@ -90,7 +90,7 @@ def test_truth_comparison_table_gathers_the_takes_with_truth(sim_rigs, sim_gt, t
         for take in rig.takes:
             if take.name not in sim_gt[rig.name]:
                 continue
-            want = truth_03.truth_comparison(sim_gt[rig.name][take.name], load_truth(take.path))
+            want = truth_03.truth_comparison(sim_gt[rig.name][take.name], read_truth(take.path))
             got = table[(table["rig"] == rig.name) & (table["take"] == take.name)]
             got = got.drop(columns=["rig", "take"]).reset_index(drop=True)
             pd.testing.assert_frame_equal(got[want.columns], want)
@@ -130,7 +130,7 @@ def test_error_budget_table_stacks_the_budget_of_each_marker_take_with_truth(
 
     def budget(res, truth, take_dir, *, manipulator):  # what the table is made of
         calls.append((res, take_dir, manipulator))
-        assert np.array_equal(truth["sensor_t_us"], load_truth(take_dir)["sensor_t_us"])
+        assert np.array_equal(truth["sensor_t_us"], read_truth(take_dir)["sensor_t_us"])
         return pd.DataFrame({"segment": [1, 2], "total_rms": [float(len(calls)), 0.5]})
 
     monkeypatch.setattr(truth_03, "error_budget", budget)
@@ -162,7 +162,7 @@ def test_layout_checks_of_the_marker_rigs(sim_rigs, capsys):
 
 def test_figures_of_a_take_with_and_without_truth(sim_rigs, sim_gt):
     take = sim_rigs[0].train[0]
-    res, truth = sim_gt["one"]["random"], load_truth(take.path)
+    res, truth = sim_gt["one"]["random"], read_truth(take.path)
     fig = plot_alignment(res.clock, title="one / random")
     assert [ln.get_label() for ln in fig.axes[0].lines] == ["window lags", "estimated map"]
     assert f"{res.clock.first_line_mocap_s:.4f} s" in fig.axes[0].get_title()
@@ -172,7 +172,7 @@ def test_figures_of_a_take_with_and_without_truth(sim_rigs, sim_gt):
     est, true = (np.asarray(ln.get_ydata()) for ln in fig.axes[0].lines[1:])
     assert np.max(np.abs(est - true)) < truth_03.clock_error(res.clock, truth)["error_max_ms"] + 0.5
     first = plot_strain_truth(res, truth, seconds=20.0)
-    cs_y = load_truth(sim_rigs[1].test[0].path)
+    cs_y = read_truth(sim_rigs[1].test[0].path)
     whole = plot_strain_error_over_take(sim_gt["three"]["cs-y"], cs_y)
     assert len(first.axes) == 3 and len(whole.axes) == 9  # segments x axes
     x = first.axes[0].lines[0].get_xdata()

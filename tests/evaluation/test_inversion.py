@@ -17,7 +17,7 @@ from hallnb.face import steps_06
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.learn import calibrate_rig
 from hallnb.learn.estimators import ALL_TAKES
-from hallnb.rig.sim import load_truth, make_device, simulate
+from hallnb.rig.sim import make_device, read_truth, simulate
 from tests.rigs import snapshot
 
 TAKES = {"random": ("train", "train", 30.0, 0), "twist-circle": ("test", "twist-circle", 12.0, 101)}
@@ -55,13 +55,13 @@ def run(tmp_path_factory):
 def test_with_truth_puts_the_simulators_truth_on_the_rows_used(run):
     d, tr = run["data"]["one"], run["truth"]["one"]
     take = d.rig.path / "train" / "random"
-    truth = load_truth(take)
+    truth = read_truth(take)
     idx = truth_rows(truth, d.t_board)
     assert np.all(idx >= 0) and len(idx) == len(d.B)
     np.testing.assert_array_equal(tr.q_train, truth.sensor_pcas[idx])
     # the rows' fields are the captured ones: the noise-free field is within a few uT
     t_test = d.tests["twist-circle"].t
-    truth_t = load_truth(d.rig.path / "test" / "twist-circle")
+    truth_t = read_truth(d.rig.path / "test" / "twist-circle")
     np.testing.assert_array_equal(
         tr.B_true["twist-circle"], truth_t.sensor_B_true[truth_rows(truth_t, t_test)]
     )

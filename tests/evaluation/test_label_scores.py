@@ -17,7 +17,7 @@ from hallnb.data.takes import training_table
 from hallnb.errors import InputError
 from hallnb.face import pipeline, steps_04
 from hallnb.learn import (
-    load_strainnet,
+    read_strainnet,
     time_ordered_split,
     train_strainnet,
     training_row_counts,
@@ -320,7 +320,7 @@ def test_train_rig_trains_on_the_rows_whose_label_is_ok_and_says_what_it_left_ou
     assert f"{left} of {len(ok)} valid rows left out" in model.text()
     assert model.options == {"seed": 0, "epochs": 2, "time_limit": 30.0}
     assert model.path == pipeline.rig_outputs(rig, out).model
-    saved = load_strainnet(model.path)
+    saved = read_strainnet(model.path)
     np.testing.assert_array_equal(saved.predict(model.B[:20]), model.net.predict(model.B[:20]))
     meta = saved.nets[0].metadata["trained_on"]
     assert {k: meta[k] for k in ("rig", "takes", "labels", "source")} == {

@@ -19,7 +19,7 @@ from hallnb.face import pipeline, steps_05
 from hallnb.face.headlines import HEADLINES
 from hallnb.paper import TABLE3
 from hallnb.rig.board.capture import read_capture
-from hallnb.rig.sim import load_truth
+from hallnb.rig.sim import read_truth
 from hallnb.shape.plot import scrub_figure, update_scrub_figure
 from hallnb.shape.reconstruct import (
     MODE_LABELS,
@@ -34,7 +34,7 @@ class TruthModel:
     field (so a wrong row order or seq lookup shows up as a shape error)."""
 
     def __init__(self, take_dir) -> None:
-        tr = load_truth(take_dir)
+        tr = read_truth(take_dir)
         cap = read_capture(take_dir / "serial.log")
         idx = np.searchsorted(tr.sensor_seq, cap.seq)
         self.B = np.asarray(cap.B).reshape(cap.n_frames, -1)

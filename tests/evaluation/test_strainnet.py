@@ -16,10 +16,10 @@ from hallnb.errors import InputError
 from hallnb.evaluation import strainnet as truth_04
 from hallnb.evaluation.truth import truth_rows
 from hallnb.face import pipeline
-from hallnb.learn import StrainNetSet, load_strainnet, time_ordered_split
+from hallnb.learn import StrainNetSet, read_strainnet, time_ordered_split
 from hallnb.learn.metrics import motion_blocks, rate_check
 from hallnb.rig.board.capture import read_capture
-from hallnb.rig.sim import load_truth
+from hallnb.rig.sim import read_truth
 from hallnb.rig.sim.folder import write_data_folder
 from tests.rigs import snapshot
 
@@ -37,7 +37,7 @@ def truth(sim_rigs, sim_models, sim_scored):
 def test_truth_on_samples_matches_the_sample_each_row_came_from(sim_rigs):
     take = _take(sim_rigs, "one", "rate")
     cap = read_capture(take.path / "serial.log")
-    tr = load_truth(take.path)
+    tr = read_truth(take.path)
     q = truth_04.truth_on_samples(cap.t_board_s, tr)
     idx = truth_rows(tr, cap.t_board_s)
     assert np.all(idx >= 0) and len(np.unique(idx)) == len(idx)
@@ -54,7 +54,7 @@ def test_truth_on_samples_matches_the_sample_each_row_came_from(sim_rigs):
 
 
 def test_truth_on_samples_rejects_bad_input(sim_rigs):
-    tr = load_truth(_take(sim_rigs, "one", "rate").path)
+    tr = read_truth(_take(sim_rigs, "one", "rate").path)
     with pytest.raises(InputError, match="target"):
         truth_04.truth_on_samples(np.zeros(3), tr, "mocap")
     with pytest.raises(InputError, match="t_board_s"):
@@ -71,7 +71,7 @@ def test_the_networks_of_the_simulated_rigs_against_the_truth(sim_rigs, sim_scor
     for (rig, data), s in scored.items():
         take = next((t for r in sim_rigs for t in r.test if (r.name, t.name) == (rig, data)), None)
         if take is not None:  # the rows of a take are its samples: the truth of each
-            q = truth_04.truth_on_samples(s.t, load_truth(take.path))
+            q = truth_04.truth_on_samples(s.t, read_truth(take.path))
             np.testing.assert_array_equal(truth.q_truth[rig, data], q)
     one = e.loc[("one", "twist-circle")]
     # eq. (6) on two tracked bodies: noise, offsets and the clock map, a tenth of a rad/m
@@ -245,7 +245,7 @@ def test_the_saved_networks_round_trip(sim_rigs, sim_out, sim_models, sim_gt):
     assert 0 < hist.epochs <= 8 and min(hist.train_mse) < hist.train_mse[0]
     assert net[0].metadata["train_data_sha256"]
     assert net[0].metadata["trained_on"]["source"] == "one: simulated takes random"
-    assert load_strainnet(pipeline.rig_outputs(sim_rigs[1], sim_out).model).n_segments == 3
+    assert read_strainnet(pipeline.rig_outputs(sim_rigs[1], sim_out).model).n_segments == 3
 
 
 def test_a_simulated_take_of_another_rig_is_simulated_again(tmp_path, capsys):

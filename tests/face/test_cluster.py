@@ -18,7 +18,7 @@ from hallnb.errors import InputError
 from hallnb.face.cli import main
 from hallnb.face.cluster import connect
 from hallnb.face.reproduce import reproduce
-from tests.face.test_reproduce import STANDARD, make_notebooks, read_results, write_notebook
+from tests.face.test_reproduce import STANDARD, make_notebooks, stage_results, write_notebook
 
 SEEDS = [0, 3]
 
@@ -85,10 +85,10 @@ def test_two_seed_reproduce_on_a_local_cluster_matches_the_process_pool(tmp_path
     # the workers' files came back under the driver's OUT, with the driver's paths in them
     for s in SEEDS:
         root = cluster / "seeds" / f"seed-{s}"
-        on_pool = read_results(pool / "seeds" / f"seed-{s}", "02_beta")
+        on_pool = stage_results(pool / "seeds" / f"seed-{s}", "02_beta")
         # without --data each seed's chain simulates the paper's rigs into its own root
         assert on_pool["data_dir"] == str(pool / "seeds" / f"seed-{s}" / "data" / "simulated")
-        assert read_results(root, "02_beta") == {
+        assert stage_results(root, "02_beta") == {
             **on_pool,
             "env_out": str(root),
             "data_dir": str(root / "data" / "simulated"),

@@ -8,7 +8,7 @@ import pytest
 from hallnb.face.cli import main
 from hallnb.face.cli.live import HallsimTruth
 from hallnb.learn.strainnet import train_strainnet
-from hallnb.rig.sim import load_truth, simulate
+from hallnb.rig.sim import read_truth, simulate
 
 URL = "hallsim://?segments=1&program=twist-circle&seconds=20&seed=3&speed=0&faults=none"
 
@@ -21,7 +21,7 @@ def take(tmp_path_factory):
 @pytest.fixture(scope="module")
 def model_file(take, tmp_path_factory):
     # a small network trained on the simulator's truth of the same device
-    tr = load_truth(take)
+    tr = read_truth(take)
     net, _ = train_strainnet(
         tr.sensor_B_true[:, 0], tr.sensor_pcas[:, 0], seed=0, epochs=40, time_limit=5.0
     )
@@ -32,7 +32,7 @@ def model_file(take, tmp_path_factory):
 
 def test_truth_lookup_matches_the_take_of_the_same_seed(take):
     # the lookup re-simulates the stream; the take folder of the same seed is the oracle
-    tr = load_truth(take)
+    tr = read_truth(take)
     truth = HallsimTruth(URL)
     for k in (0, 450, 901, 1700):
         seq = int(tr.sensor_seq[k])
@@ -80,9 +80,9 @@ def test_plot_without_a_display_prints(model_file, capsys, monkeypatch):
 
 
 def test_live_says_whether_the_model_is_of_the_ports_device(take, model_file, tmp_path, capsys):
-    from hallnb.learn import load_strainnet, training_source
+    from hallnb.learn import read_strainnet, training_source
 
-    net = load_strainnet(model_file)
+    net = read_strainnet(model_file)
     # the take folder of the same device says so; another device seed, or a file that
     # says nothing, is named as such
     for dev, expect in ((0, "the device this port simulates"), (7, "not the same device")):
@@ -92,7 +92,7 @@ def test_live_says_whether_the_model_is_of_the_ports_device(take, model_file, tm
         net.metadata["trained_on"] = src
         path = tmp_path / f"net{dev}.npz"
         net.save(path)
-        assert load_strainnet(path).metadata["trained_on"]["device_seed"] == dev
+        assert read_strainnet(path).metadata["trained_on"]["device_seed"] == dev
         assert main(["live", "--port", URL, "--model", str(path), "--seconds", "0.5"]) == 0
         lines = capsys.readouterr().out.splitlines()
         assert lines[0].startswith("# hallnb-fw 2")

@@ -19,7 +19,7 @@ import pytest
 
 from hallnb.face.cli import main
 from hallnb.kernels.manipulator import Manipulator
-from hallnb.rig.sim import load_truth
+from hallnb.rig.sim import read_truth
 from hallnb.shape.reconstruct import reconstruct
 from tests.face.test_reproduce import figure_groups
 from tests.rigs import make_read_only, make_rig, make_writable, snapshot
@@ -167,7 +167,7 @@ def test_the_rigs_numbers_against_the_truth_kept_aside(outside, run):
     tables = out / "tables"
     for take in ("train-a", "twist-circle"):
         gt = pd.read_csv(tables / "groundtruth" / "lab-one" / f"{take}.csv")
-        tr = load_truth(truth_dir / "lab-one" / f"{take}.npz")
+        tr = read_truth(truth_dir / "lab-one" / f"{take}.npz")
         # the clock map against the simulator's (board stamp -> mocap time of the sample)
         k = np.searchsorted(tr["sensor_seq"], gt["seq"].to_numpy())
         assert np.all(tr["sensor_seq"][k] == gt["seq"].to_numpy())
@@ -180,7 +180,7 @@ def test_the_rigs_numbers_against_the_truth_kept_aside(outside, run):
         rms = np.sqrt(np.mean((q_gt - tr["sensor_pcas"][k][ok, 0]) ** 2, axis=0))
         assert np.all(rms < 1.5), rms  # rad/m, ground truth against the truth
     pr = pd.read_csv(tables / "predictions" / "lab-one" / "twist-circle.csv")
-    tr = load_truth(truth_dir / "lab-one" / "twist-circle.npz")
+    tr = read_truth(truth_dir / "lab-one" / "twist-circle.npz")
     k = np.searchsorted(tr["sensor_seq"], pr["seq"].to_numpy())
     q_true = tr["sensor_pcas"][k][:, 0]
     mae = np.mean(np.abs(pr[["q1_k1", "q1_k2", "q1_k3"]].to_numpy() - q_true), axis=0)
@@ -194,7 +194,7 @@ def test_the_rigs_numbers_against_the_truth_kept_aside(outside, run):
     cols = [f"q{i}_k{a}" for i in (1, 2, 3) for a in (1, 2, 3)]
     for take in ("train-a", "cs-y"):
         gt = pd.read_csv(tables / "groundtruth" / "lab-three" / f"{take}.csv")
-        tr = load_truth(truth_dir / "lab-three" / f"{take}.npz")
+        tr = read_truth(truth_dir / "lab-three" / f"{take}.npz")
         k = np.searchsorted(tr["sensor_seq"], gt["seq"].to_numpy())
         assert np.all(tr["sensor_seq"][k] == gt["seq"].to_numpy())
         clock_err = gt["t_mocap_s"].to_numpy() - tr["sensor_t_meas"][k]
@@ -205,7 +205,7 @@ def test_the_rigs_numbers_against_the_truth_kept_aside(outside, run):
         med = np.median(np.abs(q_gt - tr["sensor_pcas"][k][ok]), axis=0)
         assert np.all(med < 2.0), med  # rad/m per segment and axis (PCAS model error)
     pr = pd.read_csv(tables / "predictions" / "lab-three" / "cs-y.csv")
-    tr = load_truth(truth_dir / "lab-three" / "cs-y.npz")
+    tr = read_truth(truth_dir / "lab-three" / "cs-y.npz")
     k = np.searchsorted(tr["sensor_seq"], pr["seq"].to_numpy())
     mae = np.mean(np.abs(pr[cols].to_numpy().reshape(-1, 3, 3) - tr["sensor_pcas"][k]), axis=0)
     assert np.all(mae < 4.0), mae

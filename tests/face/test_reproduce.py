@@ -21,8 +21,8 @@ from hallnb.face.headlines import HEADLINES
 from hallnb.face.report import (
     aggregate_seeds,
     flatten_results,
-    load_results,
     markdown_to_html,
+    read_results,
     write_report,
 )
 from hallnb.face.reproduce import reproduce
@@ -97,7 +97,7 @@ def make_notebooks(d: Path) -> Path:
     return d
 
 
-def read_results(root: Path, stage: str) -> dict:
+def stage_results(root: Path, stage: str) -> dict:
     return json.loads((root / "tables" / f"results_{stage}.json").read_text())
 
 
@@ -200,10 +200,10 @@ def test_quick_run_writes_results_executed_copies_and_report(notebooks, tmp_path
     assert rc == 0, printed
     assert "[1/2] 01_alpha ..." in printed and "[2/2] 02_beta ok in" in printed
     assert "rig one_segment: 1 training and 0 test take(s)" in printed
-    a = read_results(out, "01_alpha")
+    a = stage_results(out, "01_alpha")
     assert a["quick"] is True and a["n"] == 2  # the notebook's own small size
     assert a["interactive"] is False and a["env_out"] == str(out)
-    b = read_results(out, "02_beta")
+    b = stage_results(out, "02_beta")
     assert b["data_dir"] == str(takes.resolve())
     assert b["port"] is None  # with --data nothing is simulated: no simulated board either
     # executed copies under OUT/executed, nothing written beside the sources
@@ -254,7 +254,7 @@ def test_full_sizes_by_default_and_extra_parameters(notebooks, tmp_path, capsys)
     out = tmp_path / "out"
     base = ["reproduce", "--notebooks", str(notebooks), "--out", str(out), "--only", "01"]
     assert main([*base, "-p", "n=7", "--no-progress"]) == 0
-    a = read_results(out, "01_alpha")
+    a = stage_results(out, "01_alpha")
     assert a["quick"] is False and a["n"] == 7
     capsys.readouterr()
     assert main([*base, "-p", "segments=3"]) == 1  # nobody declares it: say so, run nothing
@@ -321,7 +321,7 @@ def test_seeds_run_in_parallel_and_report_mean_and_spread(notebooks, tmp_path):
         ("02_beta", 3),
     ]
     for s in seeds:
-        b = read_results(out / "seeds" / f"seed-{s}", "02_beta")
+        b = stage_results(out / "seeds" / f"seed-{s}", "02_beta")
         assert b["samples"] == 100 + s and b["env_out"] == str(out / "seeds" / f"seed-{s}")
         # 02 reads a data folder: without --data its chain simulated the paper's rigs there
         sim = out / "seeds" / f"seed-{s}" / "data" / "simulated"
@@ -453,11 +453,11 @@ def test_report_puts_the_paper_beside_ours_and_names_what_is_missing(tmp_path):
     assert md.count("| missing |") == n_numbers - 7
 
 
-def test_load_results_names_a_broken_file(tmp_path):
+def test_read_results_names_a_broken_file(tmp_path):
     (tmp_path / "tables").mkdir()
     (tmp_path / "tables" / "results_02_x.json").write_text("{bad")
     with pytest.raises(InputError, match=r"results_02_x\.json: not valid JSON \(line 1"):
-        load_results(tmp_path)
+        read_results(tmp_path)
 
 
 def test_markdown_to_html_tables_folds_links_and_images():

@@ -33,7 +33,7 @@ from hallnb.rig.board.recorder import (
     record_take,
 )
 from hallnb.rig.plot import LiveFieldPlot, earth_field_check, field_variation, plot_fields
-from hallnb.rig.sim import load_truth, make_device, parse_faults, simulate_take, write_take
+from hallnb.rig.sim import make_device, parse_faults, read_truth, simulate_take, write_take
 
 ROOT = Path(__file__).resolve().parents[2]
 FAULTS = "garbage:48,corrupt:0.03,drop:0.03,diag:0.02,error:0.02"
@@ -227,7 +227,7 @@ def test_motive_csv_reads_back_to_the_written_precision(tmp_path, segments, prog
     take = simulate_take(make_device(segments, 0), program, seconds=4.0, seed=2)
     folder = write_take(take, tmp_path / "take")
     mt = read_motive(folder / "motive.csv")
-    tr = load_truth(folder)
+    tr = read_truth(folder)
     vals = tr["mocap_csv_values"]
     cols = [tuple(c.split("|")) for c in tr["mocap_csv_columns"]]
     assert mt.n_frames == vals.shape[0] and mt.frame_rate == 100.0

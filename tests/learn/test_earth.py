@@ -17,7 +17,7 @@ from hallnb.learn import ModelFileError
 from hallnb.learn.earth import EARTH_FIELD_MAX_T, EarthChainNetSet, train_earth_chain
 from hallnb.learn.earth_field import earth_change, estimate_earth_field, sensor_arcs_of
 from hallnb.learn.numpy_net import fast_model
-from hallnb.learn.strainnet import StrainNetSet, load_strainnet, train_strainnet
+from hallnb.learn.strainnet import StrainNetSet, read_strainnet, train_strainnet
 from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
 from tests.conftest import CLOSE, ROUND_OFF
 
@@ -181,7 +181,7 @@ def test_the_model_file_keeps_the_compensation(tmp_path, rig, models):
     _, _, _, _, B_test = rig
     chain, plain, _ = models
     path = chain.save(tmp_path / "chain.npz")
-    back = load_strainnet(path)
+    back = read_strainnet(path)
     assert isinstance(back, EarthChainNetSet)
     assert np.array_equal(back.earth, chain.earth)
     assert np.array_equal(back.lengths, chain.lengths)
@@ -191,7 +191,7 @@ def test_the_model_file_keeps_the_compensation(tmp_path, rig, models):
     assert isinstance(EarthChainNetSet.load(path), EarthChainNetSet)
     # an old file (no earth_chain metadata) loads as the plain networks it is
     old = plain.save(tmp_path / "plain.npz")
-    assert type(load_strainnet(old)) is StrainNetSet
+    assert type(read_strainnet(old)) is StrainNetSet
     assert type(StrainNetSet.load(old)) is StrainNetSet
     with pytest.raises(ModelFileError, match="without the Earth compensation"):
         EarthChainNetSet.load(old)
@@ -217,11 +217,11 @@ def test_a_damaged_compensation_is_refused(tmp_path, models):
                 n.metadata["earth_chain"] = bad
             path = nets.save(tmp_path / "bad.npz")
             with pytest.raises(ModelFileError, match=r"bad\.npz"):
-                load_strainnet(path)
+                read_strainnet(path)
             assert what
         nets.nets[0].metadata["earth_chain"] = meta  # networks that disagree
         with pytest.raises(ModelFileError, match="same earth_chain"):
-            load_strainnet(nets.save(tmp_path / "bad.npz"))
+            read_strainnet(nets.save(tmp_path / "bad.npz"))
     finally:
         for n in chain.nets:
             n.metadata["earth_chain"] = meta

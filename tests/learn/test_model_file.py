@@ -18,7 +18,7 @@ from hallnb.learn._mlp import (
     MinMaxScaler,
     init_weights,
 )
-from hallnb.learn.strainnet import StrainNet, StrainNetSet, load_strainnet
+from hallnb.learn.strainnet import StrainNet, StrainNetSet, read_strainnet
 from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
 
 
@@ -121,7 +121,7 @@ def test_non_finite_weights_are_refused_at_load(tmp_path, key, bad) -> None:
     with pytest.raises(ModelFileError, match=rf"nan\.npz: array '{key}' holds 1 NaN or infinite"):
         StrainNet.load(nan_file)
     with pytest.raises(ModelFileError, match=rf"array '{key}'"):
-        load_strainnet(nan_file)
+        read_strainnet(nan_file)
 
 
 def test_non_finite_weights_are_refused_at_save(tmp_path) -> None:
@@ -167,7 +167,7 @@ def test_weights_of_the_wrong_kind_are_refused_even_with_a_recomputed_checksum(
         warnings.simplefilter("ignore", np.exceptions.ComplexWarning)
         _write_unchecked(bad, arrays, header_json)
     with pytest.raises(ModelFileError, match=rf"bad\.npz: .*{match}"):
-        load_strainnet(bad)
+        read_strainnet(bad)
 
 
 def test_a_scaling_without_a_range_is_refused(tmp_path) -> None:
@@ -200,7 +200,7 @@ def test_a_header_nested_too_deep_is_a_clear_error(tmp_path, capsys) -> None:
         __sha256__=np.frombuffer(b"0" * 64, dtype=np.uint8),
     )
     with pytest.raises(ModelFileError, match=r"deep\.npz: unreadable header \(JSON nested too"):
-        load_strainnet(path)
+        read_strainnet(path)
     assert main(["live", "--port", "hallsim://?segments=1", "--model", str(path)]) == 1
     assert "hallnb live: error: --model " in capsys.readouterr().err
 
@@ -220,7 +220,7 @@ def test_many_members_each_below_the_bound_are_refused_together(tmp_path) -> Non
             dst.writestr(f"pad{i}.npy", block)
     assert bomb.stat().st_size < 2 << 20
     with pytest.raises(ModelFileError, match=r"many\.npz: its \d+ members declare \d+ bytes"):
-        load_strainnet(bomb)
+        read_strainnet(bomb)
 
 
 def test_a_compressed_member_is_refused_before_it_is_inflated(tmp_path) -> None:
@@ -246,7 +246,7 @@ def test_a_compressed_member_is_refused_before_it_is_inflated(tmp_path) -> None:
             match=r"bomb\.npz: member 'pad.npy' declares 4\d+ "
             r"bytes uncompressed, .*refused before reading it",
         ):
-            load_strainnet(bomb)
+            read_strainnet(bomb)
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
@@ -262,4 +262,4 @@ def test_a_compressed_member_is_refused_before_it_is_inflated(tmp_path) -> None:
         )
         dst.writestr("huge.npy", buf.getvalue())
     with pytest.raises(ModelFileError, match=r"member 'huge.npy': its header declares shape"):
-        load_strainnet(claim)
+        read_strainnet(claim)

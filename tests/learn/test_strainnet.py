@@ -29,7 +29,7 @@ from hallnb.learn._mlp import (
 from hallnb.learn.metrics import compare_with_paper, strain_errors
 from hallnb.learn.numpy_net import _tanh_inplace
 from hallnb.learn.plot import plot_error_histogram, plot_strain_timeseries, plot_training_curve
-from hallnb.learn.strainnet import StrainNet, StrainNetSet, load_strainnet, train_strainnet
+from hallnb.learn.strainnet import StrainNet, StrainNetSet, read_strainnet, train_strainnet
 from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
 from hallnb.physics.mlx90393 import MLX90393Settings
 from tests.conftest import MACHINE, ROUND_OFF, TIGHT
@@ -175,7 +175,7 @@ def test_save_load_round_trip(trained, tmp_path) -> None:
     assert back.metadata["sensor"]["gain"] == 0
     assert back.metadata["versions"]["torch"] == torch.__version__
     assert back.history.val_mse == net.history.val_mse
-    assert isinstance(load_strainnet(path), StrainNet)
+    assert isinstance(read_strainnet(path), StrainNet)
     with zipfile.ZipFile(path) as z:  # plain arrays only, no pickled objects
         assert all(n.endswith(".npy") for n in z.namelist())
 
@@ -311,7 +311,7 @@ def test_strain_net_set(tmp_path) -> None:
     np.testing.assert_array_equal(pred[:, 1], nets[1].predict(B[split.test][:, 1]))
     assert nets[1].metadata["layout"]["theta"] == pytest.approx(np.deg2rad(55.0))
     assert nets.out_of_range(B[:4]).shape == (4, 2)
-    back = load_strainnet(nets.save(tmp_path / "set.npz"))
+    back = read_strainnet(nets.save(tmp_path / "set.npz"))
     assert isinstance(back, StrainNetSet)
     np.testing.assert_array_equal(back.predict(B), nets.predict(B))
     header = nets.c_header("rod")

@@ -20,9 +20,9 @@ from hallnb.rig.board.lines import format_data_line, format_data_lines, parse_da
 from hallnb.rig.sim import (
     PROGRAMS,
     SerialFaults,
-    load_truth,
     make_device,
     parse_faults,
+    read_truth,
     simulate_take,
     write_take,
 )
@@ -229,7 +229,7 @@ def load_truth_from(take, tmp=None):
 
     with tempfile.TemporaryDirectory() as d:
         write_take(take, d)
-        return load_truth(d)
+        return read_truth(d)
 
 
 def test_faults_are_the_ones_asked_for():
@@ -346,12 +346,12 @@ def test_take_folder(tmp_path, take1):
     assert (out / "serial.log").read_bytes() == take1.serial
     meta = json.loads((out / "take.json").read_text())
     assert meta["program"] == "twist-circle" and meta["segments"] == 1
-    truth = load_truth(out)
+    truth = read_truth(out)
     assert truth.meta == meta
     assert np.array_equal(truth.sensor_counts, take1.counts)
     assert truth["mocap_u"].shape == (800, 1, 3)
     with pytest.raises(InputError, match="no truth file"):
-        load_truth(tmp_path / "missing")
+        read_truth(tmp_path / "missing")
 
 
 def test_cli_writes_a_take(tmp_path, capsys):

@@ -61,14 +61,14 @@ def run(args: argparse.Namespace) -> int:
         0 (errors raise :class:`~hallnb.errors.HallnbError`, which the command line turns
         into a message and exit status 1).
     """
-    from hallnb.learn import StrainNet, load_strainnet
+    from hallnb.learn import StrainNet, read_strainnet
 
     if not _C_NAME.fullmatch(args.prefix):
         raise InputError(
             f"--prefix: expected a C identifier ([A-Za-z_][A-Za-z0-9_]*), got {args.prefix!r}"
         )
     out = check_output_file(Path(args.out), "OUT", args.force)
-    model = load_strainnet(args.model)
+    model = read_strainnet(args.model)
     model.write_c_header(out, args.prefix)
     if isinstance(model, StrainNet):
         what = f"one network, {args.prefix}_eval"

@@ -139,12 +139,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _load_model(path: str):
-    from hallnb.learn.strainnet import load_strainnet
+    from hallnb.learn.strainnet import read_strainnet
 
     if not Path(path).is_file():
         raise InputError(f"--model {path}: no such file (a strain-network .npz)")
     try:
-        return load_strainnet(path)
+        return read_strainnet(path)
     except HallnbError as exc:
         raise InputError(f"--model {path}: {exc}") from exc
     except (ValueError, KeyError, OSError) as exc:

@@ -18,7 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from hallnb.rig.sim.device import DeviceParams, SimDevice, make_device
-from hallnb.rig.sim.files import Truth, load_truth, write_take
+from hallnb.rig.sim.files import Truth, read_truth, write_take
 from hallnb.rig.sim.programs import PROGRAMS, Motion, default_seconds
 from hallnb.rig.sim.serialstream import SerialFaults, parse_faults
 from hallnb.rig.sim.take import SimTake, simulate_take
@@ -32,9 +32,9 @@ __all__ = [
     "SimTake",
     "Truth",
     "default_seconds",
-    "load_truth",
     "make_device",
     "parse_faults",
+    "read_truth",
     "simulate",
     "simulate_take",
     "write_take",

@@ -99,7 +99,7 @@ class Truth:
         )
 
 
-def load_truth(path: str | Path) -> Truth:
+def read_truth(path: str | Path) -> Truth:
     """Read ``truth.npz`` (a take folder or the file itself) into a :class:`Truth`."""
     path = Path(path)
     if path.is_dir():

@@ -55,7 +55,7 @@ class SimTake:
     motive_columns : list of (type, name, id, quantity, axis)
         One entry per column after Frame and Time.
     truth : dict of arrays
-        See docs/simulator.md (and :func:`hallnb.rig.sim.load_truth`).
+        See docs/simulator.md (and :func:`hallnb.rig.sim.read_truth`).
     meta : dict
         What ``take.json`` holds.
     """
