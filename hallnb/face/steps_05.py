@@ -24,16 +24,6 @@ from hallnb.face.outputs import leaf
 from hallnb.shape.reconstruct import MODE_LABELS, TABLE3_KEYS, TakeShape
 
 
-def _in_base(g: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """World points ``x`` (n, M, 3) in frames ``g`` (n, 4, 4); NaN frames stay NaN."""
-    from hallnb.kernels.lie import inverse_se3
-
-    ok = np.all(np.isfinite(g), axis=(-2, -1))
-    gi = np.full_like(g, np.nan)
-    gi[ok] = inverse_se3(g[ok])
-    return np.einsum("kab,kmb->kma", gi[:, :3, :3], x) + gi[:, None, :3, 3]
-
-
 def reconstruct_take(take: Take, rig: Rig, model: Any, clock: Any, n_points: int = 50) -> TakeShape:
     """Reconstruct a take from its sensor samples and align the tracked shape to them.
 
@@ -96,7 +86,7 @@ def reconstruct_take(take: Take, rig: Rig, model: Any, clock: Any, n_points: int
     else:
         D = np.eye(4) if frame.tip_to_rod_tip is None else frame.tip_to_rod_tip
         tip_w = (mo.rigid_body_poses(man.tip_body) @ D)[:, :3, 3]
-        tip = _in_base(g_base @ frame.base_to_rod, tip_w[:, None, :])[:, 0]
+        tip = markers_in_rod_frame(g_base, tip_w[:, None, :], frame)[:, 0]
         tracked_tip, _ = resample(tq, mo.time, tip)
     shape = reconstruct_shape(man, q_pred, n_points=n_points)
     return TakeShape(
