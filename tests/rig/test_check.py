@@ -27,8 +27,9 @@ from hallnb.rig.sim import make_device
 register_url_handlers()
 
 #: The rod rests for a minute after each reset; no random faults.
-HEALTHY = "hallsim://?rest=60&faults=none&speed=4"
-SECONDS = 2.5
+SPEED = 8
+HEALTHY = f"hallsim://?rest=60&faults=none&speed={SPEED}"
+SECONDS = 1.5
 
 
 def url(**opts: object) -> str:
@@ -72,7 +73,7 @@ def test_a_healthy_board_passes_every_row(healthy):
     # the simulator's noise (SPEC section 4) is below the datasheet's at these settings
     want = MLX90393Settings().datasheet_noise_rms
     assert np.all(healthy.noise < want) and np.all(healthy.noise > 0.1 * want)
-    assert healthy.reading.n_frames > 0.8 * 4 * 90 * (SECONDS - 1)
+    assert healthy.reading.n_frames > 0.8 * SPEED * 90 * (SECONDS - 1)
     df = healthy.to_dataframe()
     assert list(df.columns) == ["check", "sensor", "result", "measured", "expected", "what to do"]
     assert "3 pass" not in healthy.table() and "0 fail: OK" in healthy.table()
