@@ -3,18 +3,43 @@
 (:mod:`.design`); their figures in :mod:`.plot`. It knows nothing of files, ports or
 notebooks, and only :mod:`.plot` imports matplotlib (it is not imported here). The names
 users call are re-exported here (``from hallnb.physics import field_at_sensor``).
+The names are imported on first use, so that a module of this stage (the MLX90393's
+constants, say) loads without the design study's pandas.
 """
 
-from hallnb.physics.design import Interpretation, grid_search, strain_grid, table2
-from hallnb.physics.magnetics import (
-    PAPER_LAYOUT,
-    RIG_LAYOUT,
-    Layout,
-    field_at_sensor,
-    field_from_relative_pose,
-    layout_from_placement,
-)
-from hallnb.physics.mlx90393 import ANALOG_RANGE_T, STATUS_ERROR, MLX90393Settings
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from hallnb.physics.design import Interpretation, grid_search, strain_grid, table2
+    from hallnb.physics.magnetics import (
+        PAPER_LAYOUT,
+        RIG_LAYOUT,
+        Layout,
+        field_at_sensor,
+        field_from_relative_pose,
+        layout_from_placement,
+    )
+    from hallnb.physics.mlx90393 import ANALOG_RANGE_T, STATUS_ERROR, MLX90393Settings
+
+#: Each public name and the module it lives in.
+_HOME = {
+    "ANALOG_RANGE_T": "hallnb.physics.mlx90393",
+    "Interpretation": "hallnb.physics.design",
+    "Layout": "hallnb.physics.magnetics",
+    "MLX90393Settings": "hallnb.physics.mlx90393",
+    "PAPER_LAYOUT": "hallnb.physics.magnetics",
+    "RIG_LAYOUT": "hallnb.physics.magnetics",
+    "STATUS_ERROR": "hallnb.physics.mlx90393",
+    "field_at_sensor": "hallnb.physics.magnetics",
+    "field_from_relative_pose": "hallnb.physics.magnetics",
+    "grid_search": "hallnb.physics.design",
+    "layout_from_placement": "hallnb.physics.magnetics",
+    "strain_grid": "hallnb.physics.design",
+    "table2": "hallnb.physics.design",
+}
 
 __all__ = [
     "ANALOG_RANGE_T",
@@ -31,3 +56,9 @@ __all__ = [
     "strain_grid",
     "table2",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _HOME:
+        raise AttributeError(f"module 'hallnb.physics' has no attribute {name!r}")
+    return getattr(importlib.import_module(_HOME[name]), name)
