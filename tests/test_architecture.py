@@ -14,7 +14,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("kernels", "physics", "rig", "data", "learn", "shape")  # in the order data flows
-BASE = ("hallnb.paper", "hallnb.errors", "hallnb._version", "hallnb.progress")
+BASE = ("hallnb.paper", "hallnb.errors", "hallnb._version", "hallnb.progress", "hallnb.lazy")
 TRUTH_READERS = ("hallnb.evaluation", "hallnb.rig.sim")  # rig.sim writes the truth
 
 

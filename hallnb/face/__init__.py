@@ -15,29 +15,28 @@ The names below are imported on first use, so that ``hallnb`` commands start fas
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from hallnb.lazy import lazy_attributes
 
 #: Each public name and the module it lives in.
 _HOME = {
-    "main": "cli",
-    "connect": "cluster",
-    "is_interactive": "interactive",
-    "live_or_static": "interactive",
-    "slider_or_static": "interactive",
-    "output_root": "outputs",
-    "record_results": "outputs",
-    "save_figure": "outputs",
-    "save_table": "outputs",
-    "ground_truth": "pipeline",
-    "load_model": "pipeline",
-    "open_data": "pipeline",
-    "rig_outputs": "pipeline",
-    "rig_tables": "pipeline",
-    "train_rig": "pipeline",
-    "rewrite_report": "report",
-    "write_report": "report",
-    "package_versions": "reproduce",
+    "main": ".cli",
+    "connect": ".cluster",
+    "is_interactive": ".interactive",
+    "live_or_static": ".interactive",
+    "slider_or_static": ".interactive",
+    "output_root": ".outputs",
+    "record_results": ".outputs",
+    "save_figure": ".outputs",
+    "save_table": ".outputs",
+    "ground_truth": ".pipeline",
+    "load_model": ".pipeline",
+    "open_data": ".pipeline",
+    "rig_outputs": ".pipeline",
+    "rig_tables": ".pipeline",
+    "train_rig": ".pipeline",
+    "rewrite_report": ".report",
+    "write_report": ".report",
+    "package_versions": ".reproduce",
 }
 
 __all__ = [
@@ -62,7 +61,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _HOME:
-        raise AttributeError(f"module 'hallnb.face' has no attribute {name!r}")
-    return getattr(importlib.import_module(f"hallnb.face.{_HOME[name]}"), name)
+__getattr__ = lazy_attributes(__name__, _HOME)

@@ -9,8 +9,9 @@ constants, say) loads without the design study's pandas.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from hallnb.lazy import lazy_attributes
 
 if TYPE_CHECKING:
     from hallnb.physics.design import Interpretation, grid_search, strain_grid, table2
@@ -26,19 +27,19 @@ if TYPE_CHECKING:
 
 #: Each public name and the module it lives in.
 _HOME = {
-    "ANALOG_RANGE_T": "hallnb.physics.mlx90393",
-    "Interpretation": "hallnb.physics.design",
-    "Layout": "hallnb.physics.magnetics",
-    "MLX90393Settings": "hallnb.physics.mlx90393",
-    "PAPER_LAYOUT": "hallnb.physics.magnetics",
-    "RIG_LAYOUT": "hallnb.physics.magnetics",
-    "STATUS_ERROR": "hallnb.physics.mlx90393",
-    "field_at_sensor": "hallnb.physics.magnetics",
-    "field_from_relative_pose": "hallnb.physics.magnetics",
-    "grid_search": "hallnb.physics.design",
-    "layout_from_placement": "hallnb.physics.magnetics",
-    "strain_grid": "hallnb.physics.design",
-    "table2": "hallnb.physics.design",
+    "ANALOG_RANGE_T": ".mlx90393",
+    "Interpretation": ".design",
+    "Layout": ".magnetics",
+    "MLX90393Settings": ".mlx90393",
+    "PAPER_LAYOUT": ".magnetics",
+    "RIG_LAYOUT": ".magnetics",
+    "STATUS_ERROR": ".mlx90393",
+    "field_at_sensor": ".magnetics",
+    "field_from_relative_pose": ".magnetics",
+    "grid_search": ".design",
+    "layout_from_placement": ".magnetics",
+    "strain_grid": ".design",
+    "table2": ".design",
 }
 
 __all__ = [
@@ -58,7 +59,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _HOME:
-        raise AttributeError(f"module 'hallnb.physics' has no attribute {name!r}")
-    return getattr(importlib.import_module(_HOME[name]), name)
+__getattr__ = lazy_attributes(__name__, _HOME)

@@ -10,8 +10,9 @@ others.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from hallnb.lazy import lazy_attributes
 
 if TYPE_CHECKING:
     from hallnb.rig.board.banner import Banner
@@ -23,14 +24,14 @@ if TYPE_CHECKING:
 
 #: Each public name and the module it lives in.
 _HOME = {
-    "Banner": "hallnb.rig.board.banner",
-    "Capture": "hallnb.rig.board.capture",
-    "Driver": "hallnb.rig.board.driver",
-    "Frame": "hallnb.rig.board.reader",
-    "StreamReader": "hallnb.rig.board.reader",
-    "check_rig": "hallnb.rig.board.check",
-    "read_capture": "hallnb.rig.board.capture",
-    "record_take": "hallnb.rig.board.recorder",
+    "Banner": ".board.banner",
+    "Capture": ".board.capture",
+    "Driver": ".board.driver",
+    "Frame": ".board.reader",
+    "StreamReader": ".board.reader",
+    "check_rig": ".board.check",
+    "read_capture": ".board.capture",
+    "record_take": ".board.recorder",
 }
 
 __all__ = [
@@ -45,7 +46,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _HOME:
-        raise AttributeError(f"module 'hallnb.rig' has no attribute {name!r}")
-    return getattr(importlib.import_module(_HOME[name]), name)
+__getattr__ = lazy_attributes(__name__, _HOME)

@@ -6,6 +6,7 @@ The live estimator's names are imported on first use: :mod:`.live` evaluates the
 network and brings in :mod:`hallnb.learn` (and torch), which reconstruction does not need.
 """
 
+from hallnb.lazy import lazy_attributes
 from hallnb.shape.reconstruct import (
     Reconstruction,
     TakeShape,
@@ -37,9 +38,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> object:
-    if name in ("LiveEstimator", "LiveStream"):
-        from hallnb.shape import live
-
-        return getattr(live, name)
-    raise AttributeError(f"module 'hallnb.shape' has no attribute {name!r}")
+__getattr__ = lazy_attributes(__name__, {"LiveEstimator": ".live", "LiveStream": ".live"})
