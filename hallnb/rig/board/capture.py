@@ -8,6 +8,7 @@ parse_data_spans`) and unwrapped as arrays; every other line goes through the st
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -468,6 +469,21 @@ def _capture(
         for k in np.unique(nk).tolist():
             idx = np.flatnonzero(nk == k)
             B[idx, :k] = counts[idx, :k] * sens[seg[idx]][:, None, :]
+    return _frozen(path, reader, diags, seq, t_us, seg, counts, status, B)
+
+
+def _frozen(
+    path: Path,
+    reader: StreamReader,
+    diags: Sequence[str],
+    seq: np.ndarray,
+    t_us: np.ndarray,
+    seg: np.ndarray,
+    counts: np.ndarray,
+    status: np.ndarray,
+    B: np.ndarray,
+) -> Capture:
+    """The :class:`Capture` of finished frame arrays, made read-only (both readers)."""
     t_board_s = t_us * 1e-6
     for a in (seq, t_us, t_board_s, seg, counts, status, B):
         a.flags.writeable = False
@@ -500,22 +516,7 @@ def _read_capture_by_line(path: str | Path, *, chunk_size: int = 1 << 22) -> Cap
     t_us = np.fromiter((r[2] for r in frames), dtype=np.int64, count=n)
     seg = np.fromiter((r[7] for r in frames), dtype=np.int64, count=n)
     counts, status, B = _frame_arrays(frames, seg, reader)
-    t_board_s = t_us * 1e-6
-    for a in (seq, t_us, t_board_s, seg, counts, status, B):
-        a.flags.writeable = False
-    return Capture(
-        path=path,
-        banners=tuple(reader.banners),
-        seq=seq,
-        t_board_s=t_board_s,
-        t_us=t_us,
-        counts=counts,
-        B=B,
-        status=status,
-        segment=seg,
-        diagnostics=diags,
-        counters=reader.counters.copy(),
-    )
+    return _frozen(path, reader, diags, seq, t_us, seg, counts, status, B)
 
 
 def _read_raw(path: Path, chunk_size: int) -> tuple[StreamReader, list[tuple]]:
