@@ -32,6 +32,7 @@ When a session is interactive, and the progress bars that follow the same switch
 
 from __future__ import annotations
 
+import functools
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -241,30 +242,25 @@ def _close(fig: Any) -> None:
 _ROD_VIEW_ESM = Path(__file__).with_name("rodview.js")
 
 
+@functools.cache
 def _rod_view_class() -> Any:
     """The :class:`RodView` widget class (built on first use: anywidget is imported then)."""
-    global _ROD_VIEW
-    if _ROD_VIEW is None:
-        import anywidget
-        import traitlets
+    import anywidget
+    import traitlets
 
-        class RodView(anywidget.AnyWidget):
-            """The rod in 3D and its strains beside it, redrawn as frames arrive."""
+    class RodView(anywidget.AnyWidget):
+        """The rod in 3D and its strains beside it, redrawn as frames arrive."""
 
-            _esm = _ROD_VIEW_ESM
-            frame = traitlets.Dict().tag(sync=True)
-            length = traitlets.Float(0.24).tag(sync=True)
-            segments = traitlets.Int(3).tag(sync=True)
-            history_s = traitlets.Float(10.0).tag(sync=True)
-            strain_limit = traitlets.Float(30.0).tag(sync=True)
-            width = traitlets.Int(900).tag(sync=True)
-            height = traitlets.Int(420).tag(sync=True)
+        _esm = _ROD_VIEW_ESM
+        frame = traitlets.Dict().tag(sync=True)
+        length = traitlets.Float(0.24).tag(sync=True)
+        segments = traitlets.Int(3).tag(sync=True)
+        history_s = traitlets.Float(10.0).tag(sync=True)
+        strain_limit = traitlets.Float(30.0).tag(sync=True)
+        width = traitlets.Int(900).tag(sync=True)
+        height = traitlets.Int(420).tag(sync=True)
 
-        _ROD_VIEW = RodView
-    return _ROD_VIEW
-
-
-_ROD_VIEW: Any = None
+    return RodView
 
 
 def _frame_message(state: Any, since: int) -> dict[str, Any]:

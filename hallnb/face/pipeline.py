@@ -393,11 +393,10 @@ def train_rig(
             f"{rig.path / 'train'}: expected at least 20 sensor samples with ground truth "
             f"in the training takes, got {sum(len(p.B) for p in parts)}"
         )
-    t = np.concatenate([p.t for p in parts])
-    B = np.concatenate([p.B for p in parts])
-    q = np.concatenate([p.q for p in parts])
-    label_ok = np.concatenate([p.label_ok for p in parts])
-    flagged = np.concatenate([p.label_flagged for p in parts])
+    t, B, q, label_ok, flagged = (
+        np.concatenate([getattr(p, k) for p in parts])
+        for k in ("t", "B", "q", "label_ok", "label_flagged")
+    )
     n_epochs = epochs or training_budget(rig.manipulator.n_segments, quick)
     print(
         f"training {rig.manipulator.n_segments} network(s) of {rig.name}: at most {n_epochs} epochs"

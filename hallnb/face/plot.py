@@ -23,7 +23,6 @@ class LivePlot:
     """
 
     def __init__(self, n_seg: int, with_truth: bool, window: int = 900) -> None:
-        self.plt = plt
         plt.ion()
         self.fig, (self.ax_tip, self.ax_q) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
         self.ax_tip.set_ylabel("tip (mm)")
@@ -50,10 +49,10 @@ class LivePlot:
         self.ax_tip.cla()
         self.ax_q.cla()
         tip = 1e3 * np.asarray(self.tip)
-        for a, c in zip(range(3), "rgb"):
+        for a, c in enumerate("rgb"):
             self.ax_tip.plot(t, tip[:, a], c, label=f"{'xyz'[a]} est")
             if self.with_truth and all(v is not None for v in self.true):
                 self.ax_tip.plot(t, 1e3 * np.asarray(self.true)[:, a], c + "--", label="true")
         self.ax_tip.legend(loc="upper left", fontsize=7, ncol=3)
         self.ax_q.plot(t, np.asarray(self.q))
-        self.plt.pause(0.001)
+        plt.pause(0.001)

@@ -121,17 +121,8 @@ def aggregate_seeds(per_seed: Mapping[int, Mapping[str, Mapping[str, Any]]]) -> 
             for key, e in flatten_results(results).items():
                 if not _is_number(e.ours):
                     continue
-                slot = collected.setdefault(
-                    f"{stage}:{key}",
-                    {
-                        "seeds": [],
-                        "values": [],
-                        "paper": e.paper,
-                        "unit": e.unit,
-                        "label": e.label,
-                        "source": e.source,
-                    },
-                )
+                meta = {k: getattr(e, k) for k in ("paper", "unit", "label", "source")}
+                slot = collected.setdefault(f"{stage}:{key}", {"seeds": [], "values": [], **meta})
                 slot["seeds"].append(int(seed))
                 slot["values"].append(float(e.ours))
     for slot in collected.values():
@@ -149,13 +140,7 @@ def aggregate_seeds(per_seed: Mapping[int, Mapping[str, Mapping[str, Any]]]) -> 
 def _fmt(v: Any) -> str:
     if v is None:
         return ""
-    if isinstance(v, bool) or not _is_number(v):
-        return str(v)
-    if isinstance(v, int):
-        return str(v)
-    if not math.isfinite(v):
-        return str(v)
-    return format(v, ".3g")
+    return format(v, ".3g") if isinstance(v, float) and math.isfinite(v) else str(v)
 
 
 def _fmt_stats(s: Mapping[str, Any]) -> str:
@@ -274,9 +259,8 @@ def _derived(
     num_key, den_key = DERIVED_PERCENT[key]
     for stage, flat in results.items():
         num, den = flat.get(num_key), flat.get(den_key)
-        if num is not None and den is not None and _is_number(num.ours) and _is_number(den.ours):
-            if den.ours:
-                return _fmt(100 * float(num.ours) / float(den.ours)), stage, None, num.source
+        if num and den and _is_number(num.ours) and _is_number(den.ours) and den.ours:
+            return _fmt(100 * float(num.ours) / float(den.ours)), stage, None, num.source
     return None
 
 
@@ -520,19 +504,16 @@ def _others_section(
         "one measures.",
         "",
     ]
-    others: dict[str, list[str]] = {}
+    found: list[tuple[str, str, Entry]] = []
     for name, s in summary.items():
         stage, _, key = name.partition(":")
+        found.append((stage, key, Entry(_fmt_stats(s), s["paper"], s["unit"], s.get("label"))))
+    found += [(stage, k, e) for stage, flat in results.items() for k, e in flat.items()]
+    others: dict[str, list[str]] = {}
+    for stage, key, e in found:
         if key not in catalogued:
-            others.setdefault(stage, []).append(
-                f"| {key} | {s.get('label') or ''} | {_fmt_stats(s)} | {_fmt(s['paper'])} | "
-                f"{s['unit'] or ''} |"
-            )
-    for stage, flat in results.items():
-        for key, e in flat.items():
-            if key not in catalogued:
-                row = f"| {key} | {e.label or ''} | {_fmt(e.ours)} | {_fmt(e.paper)} |"
-                others.setdefault(stage, []).append(f"{row} {e.unit or ''} |")
+            row = f"| {key} | {e.label or ''} | {_fmt(e.ours)} | {_fmt(e.paper)} |"
+            others.setdefault(stage, []).append(f"{row} {e.unit or ''} |")
     if not others:
         md += ["(nothing)", ""]
     for stage in sorted(others):

@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from hallnb.data.folder import Rig
+from hallnb.face.outputs import prepend
 from hallnb.face.pipeline import rig_outputs
 
 
@@ -97,15 +98,12 @@ def marker_residual_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
         ``rig``, ``take``, then the residual table's columns; empty without marker takes.
     """
     parts = [
-        res.fit.residual_table(rig.manipulator.markers.names).assign(rig=rig.name, take=name)
+        prepend(res.fit.residual_table(rig.manipulator.markers.names), rig=rig.name, take=name)
         for rig in rigs
         for name, res in gt[rig.name].items()
         if res.fit is not None
     ]
-    if not parts:
-        return pd.DataFrame()
-    df = pd.concat(parts, ignore_index=True)
-    return df[["rig", "take", *df.columns[:-2]]]
+    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
 
 
 def fit_counts_table(gt: dict[str, dict]) -> pd.DataFrame:

@@ -19,7 +19,7 @@ import pandas as pd
 from hallnb import paper
 from hallnb.data.folder import Rig
 from hallnb.face import pipeline
-from hallnb.face.outputs import leaf
+from hallnb.face.outputs import leaf, prepend
 from hallnb.learn.metrics import UNFLAGGED, compare_with_paper, error_rows, rate_check
 
 #: The paper's name of each manipulator (the keys of :data:`hallnb.paper.STRAIN_ERRORS`).
@@ -155,14 +155,11 @@ def score(
             tests.append(s)
         if len(tests) > 1:
             scored[name, ALL_TEST] = _pooled(tests, name)
-    parts = []
-    for (rig, data), s in scored.items():
-        df = error_rows({"mocap": (s.q, s.q_hat, s.flagged)}, per_segment=True)
-        df = df.rename(columns={"case": "reference"})
-        df.insert(0, "data", data)
-        df.insert(0, "rig", rig)
-        parts.append(df)
-    return scored, pd.concat(parts, ignore_index=True)
+    parts = [
+        prepend(error_rows({"mocap": (s.q, s.q_hat, s.flagged)}, per_segment=True), rig=r, data=d)
+        for (r, d), s in scored.items()
+    ]
+    return scored, pd.concat(parts, ignore_index=True).rename(columns={"case": "reference"})
 
 
 def headline_take(rig: Rig, have: set[str]) -> str:
@@ -179,11 +176,8 @@ def headline_take(rig: Rig, have: set[str]) -> str:
     -------
     str
     """
-    names = HEADLINE_TAKES.get(rig.manipulator.n_segments, ())
-    found = next((n for n in names if n in have), None)
-    if found is None:
-        found = ALL_TEST if ALL_TEST in have else None
-    return found or next(iter(sorted(have - {"test split"})), "test split")
+    order = [*HEADLINE_TAKES.get(rig.manipulator.n_segments, ()), ALL_TEST, *sorted(have)]
+    return next((d for d in order if d in have and d != "test split"), "test split")
 
 
 def headline(rig: Rig, errors: pd.DataFrame) -> tuple[str, pd.DataFrame]:
@@ -213,6 +207,10 @@ def headline(rig: Rig, errors: pd.DataFrame) -> tuple[str, pd.DataFrame]:
     return data, sel.set_index("axis")
 
 
+#: The statistics :func:`error_numbers` records: the columns ``<name>_abs`` and ``rmse``.
+_NUMBERS = ("max", "mean", "median", "p95", "p99", "rmse")
+
+
 def error_numbers(rows: pd.DataFrame) -> dict[str, Any]:
     """The recorded numbers of one comparison: three rows (torsion, bending y, bending z).
 
@@ -227,15 +225,8 @@ def error_numbers(rows: pd.DataFrame) -> dict[str, Any]:
         ``max``, ``mean``, ``median``, ``p95``, ``p99``, ``rmse`` (lists of 3, rad/m),
         ``unit``, and ``label_flagged`` where the flags are known.
     """
-    out = {
-        "max": rows.max_abs.tolist(),
-        "mean": rows.mean_abs.tolist(),
-        "median": rows.median_abs.tolist(),
-        "p95": rows.p95_abs.tolist(),
-        "p99": rows.p99_abs.tolist(),
-        "rmse": rows.rmse.tolist(),
-        "unit": "rad/m",
-    }
+    out = {k: rows[f"{k}_abs" if k != "rmse" else k].tolist() for k in _NUMBERS}
+    out["unit"] = "rad/m"
     flagged = float(rows.label_flagged.iloc[0])
     if np.isfinite(flagged):
         out["label_flagged"] = flagged
@@ -329,12 +320,9 @@ def rate_table(rigs: list[Rig], scored: dict) -> pd.DataFrame:
     """
     parts = []
     for rig in rigs:
-        s = scored.get((rig.name, "rate"))
-        if s is None:
-            continue
-        df = rate_check(s.t, s.q, {"network vs tracking": (s.q_hat, s.q)})
-        df.insert(0, "rig", rig.name)
-        parts.append(df)
+        if (s := scored.get((rig.name, "rate"))) is not None:
+            df = rate_check(s.t, s.q, {"network vs tracking": (s.q_hat, s.q)})
+            parts.append(prepend(df, rig=rig.name))
     return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
 
 
@@ -389,9 +377,7 @@ def earth_chain(
             for name, q_hat in (("chain", sc.q_hat), ("paper", paper_nets[rig.name].predict(sc.B))):
                 df = error_rows({"mocap": (sc.q, q_hat, sc.flagged)}, unflagged=False,
                                 per_segment=True).drop(columns="case")  # fmt: skip
-                df.insert(0, "networks", name)
-                df.insert(0, "data", data)
-                df.insert(0, "rig", rig.name)
+                df = prepend(df, rig=rig.name, data=data, networks=name)
                 parts.append(df)
                 entry.setdefault(data, {})[name] = {
                     f"segment_{seg}": g.mean_abs.tolist()
