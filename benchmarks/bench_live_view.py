@@ -47,10 +47,11 @@ SETUP = """
 import threading, time
 import numpy as np
 from hallnb.face import steps_07
+from hallnb.shape.live import LiveEstimator, LiveStream
 port = "hallsim://?segments=3&seed=0"
 rig = steps_07.rig_for(port)
 net = steps_07.live_model(port, {model!r})
-stream = steps_07.live_stream(port, net.model, rig)
+stream = LiveStream(port, LiveEstimator(net.model, rig))
 FPS = {fps}
 """
 

@@ -98,14 +98,10 @@ HEADLINES: tuple[Headline, ...] = (
     Headline("one_segment.samples", "one segment: samples in the take", DATA[1].samples, "", "02"),
     Headline("three_segments.samples", "three segments: samples in the take", DATA[3].samples,
              "", "02"),
-    Headline("one_segment.strain_error_max", "one segment: max strain error",
-             list(_S1.max_abs), "rad/m", "04", AXES),
-    Headline("one_segment.strain_error_mean", "one segment: mean absolute strain error",
-             list(_S1.mean_abs), "rad/m", "04", AXES),
-    Headline("three_segments.strain_error_max", "three segments: max strain error",
-             list(_S3.max_abs), "rad/m", "04", AXES),
-    Headline("three_segments.strain_error_mean", "three segments: mean absolute strain error",
-             list(_S3.mean_abs), "rad/m", "04", AXES),
+    *(Headline(f"{key}.strain_error_{stat}", f"{key.replace('_', ' ')}: {words} strain error",
+               list(getattr(e, f"{stat}_abs")), "rad/m", "04", AXES)
+      for key, e in (("one_segment", _S1), ("three_segments", _S3))
+      for stat, words in (("max", "max"), ("mean", "mean absolute"))),
     *(Headline(f"three_segments.strain_error_mean_per_segment.segment_{i}",
                _PER_SEG.format(i=i) + " (the pipeline's networks: the Earth's field along the "
                "chain removed)", _NONE3, "rad/m", "04", AXES, _PER_SEGMENT_NOTE)

@@ -82,15 +82,19 @@ def flatten_results(results: Mapping[str, Any], prefix: str = "") -> dict[str, E
     return out
 
 
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from exc
+
+
 def read_results(results_root: str | Path) -> dict[str, dict[str, Any]]:
     """``stage -> results dict`` from ``<results_root>/tables/results_<stage>.json``, by stage."""
     tables = Path(results_root) / "tables"
     out = {}
     for path in sorted(tables.glob("results_*.json")):
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from exc
+        data = _read_json(path)
         if not isinstance(data, dict):
             raise InputError(f"{path}: expected a JSON object, got {type(data).__name__}")
         out[path.stem.removeprefix("results_")] = data
@@ -580,13 +584,9 @@ def _figures_section(gathered: Gathered, run_dir: Path) -> list[str]:
 def rewrite_report(run_dir: str | Path) -> Path:
     """Rewrite ``report.md`` / ``.html`` of an earlier run from its ``run.json``."""
     manifest_path = Path(run_dir) / "run.json"
-    try:
-        manifest = json.loads(manifest_path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{manifest_path}: no such file; run hallnb reproduce first") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{manifest_path}: not valid JSON (line {exc.lineno}: {exc.msg})") from exc
-    return write_report(run_dir, manifest)
+    if not manifest_path.is_file():
+        raise InputError(f"{manifest_path}: no such file; run hallnb reproduce first")
+    return write_report(run_dir, _read_json(manifest_path))
 
 
 # --------------------------------------------------------------------- Markdown to HTML

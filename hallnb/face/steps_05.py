@@ -129,18 +129,14 @@ def reconstruct(
                 continue  # no ground truth (notebook 03 said why)
             clock = read_clock_json(o.clock / f"{take.name}.json")
             ev = reconstruct_take(take, rig, model, clock)
-            df = pd.DataFrame(
-                {
-                    "seq": ev.seq,
-                    "t_us": np.rint(ev.t * 1e6).astype(np.int64) % (1 << 32),
-                    "t_mocap_s": ev.t_mocap,
-                }
-            )
-            for i in range(ev.n_segments):
-                for k in range(3):
-                    df[f"q{i + 1}_k{k + 1}"] = ev.q_pred[:, i, k]
-            for a, ax in enumerate("xyz"):
-                df[f"tip_{ax}"] = ev.shape.tip[:, a]
+            q = {
+                f"q{i + 1}_k{k + 1}": ev.q_pred[:, i, k]
+                for i in range(ev.n_segments)
+                for k in range(3)
+            }
+            tip = {f"tip_{ax}": ev.shape.tip[:, a] for a, ax in enumerate("xyz")}
+            t_us = np.rint(ev.t * 1e6).astype(np.int64) % (1 << 32)
+            df = pd.DataFrame({"seq": ev.seq, "t_us": t_us, "t_mocap_s": ev.t_mocap, **q, **tip})
             df.to_csv(o.predictions / f"{take.name}.csv", index=False)
             out[rig.name, take.name] = ev
             print(f"{rig.name}/{take.name}: {ev.t.size} samples reconstructed")
@@ -207,30 +203,24 @@ def results(rigs: list[Rig], tips: pd.DataFrame, t3: dict[str, Any]) -> dict[str
             res["rigs"][rig.name] = rows.to_dict("index")
             if n == 1 and "one_segment" not in res:
                 take = "twist-circle" if "twist-circle" in rows.index else None
-                mean = (
-                    rows.loc[take, "mean"]
-                    if take
-                    else np.average(rows["mean"], weights=rows["frames"])
-                )
-                mx = rows.loc[take, "max"] if take else rows["max"].max()
+                if take:
+                    mean, mx = float(rows.loc[take, "mean"]), float(rows.loc[take, "max"])
+                else:
+                    mean = float(np.average(rows["mean"], weights=rows["frames"]))
+                    mx = float(rows["max"].max())
                 src = rig.source(
                     tuple(t for t in rig.test if take in (None, t.name) and t.name in rows.index)
                 )
+                pct = f"% of the rod length ({L:g} mm"
+                pct_max = f"{pct}; paper: {P1.max_mm:g} of {P1.length_mm:g} mm)"
                 res["one_segment"] = {
-                    "tip_error_mean": leaf(float(mean), P1.mean_mm, "mm", src),
-                    "tip_error_max": leaf(float(mx), P1.max_mm, "mm", src),
+                    "tip_error_mean": leaf(mean, P1.mean_mm, "mm", src),
+                    "tip_error_max": leaf(mx, P1.max_mm, "mm", src),
                     "tip_error_mean_percent_of_length": leaf(
-                        100 * float(mean) / L,
-                        f"< {P1.pct_of_length:g}",
-                        f"% of the rod length ({L:g} mm)",
-                        src,
+                        100 * mean / L, f"< {P1.pct_of_length:g}", f"{pct})", src
                     ),
                     "tip_error_max_percent_of_length": leaf(
-                        100 * float(mx) / L,
-                        P1.max_pct_of_length,
-                        f"% of the rod length ({L:g} mm; paper: {P1.max_mm:g} of "
-                        f"{P1.length_mm:g} mm)",
-                        src,
+                        100 * mx / L, P1.max_pct_of_length, pct_max, src
                     ),
                 }
         if rig.name not in t3:

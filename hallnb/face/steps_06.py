@@ -24,6 +24,7 @@ from hallnb.data.folder import Rig
 from hallnb.data.tables import TableArrays, table_arrays
 from hallnb.errors import InputError
 from hallnb.face import pipeline
+from hallnb.face.outputs import prepend
 from hallnb.learn.estimators import ALL_TAKES, DEFAULT_FRACTIONS
 
 #: What a rig without ``magnet_layout`` is told.
@@ -380,9 +381,8 @@ def curve_table(
     pandas.DataFrame
     """
     refs = _labels(data, curves) if references is None else references
-    parts = [learn.curve_errors(c, refs[name]).assign(rig=name) for name, c in curves.items()]
-    df = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=["rig"])
-    return df[["rig", *[c for c in df.columns if c != "rig"]]]
+    parts = [prepend(learn.curve_errors(c, refs[name]), rig=name) for name, c in curves.items()]
+    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=["rig"])
 
 
 def shape_errors(

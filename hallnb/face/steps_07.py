@@ -1,12 +1,13 @@
-"""Notebook 07's steps: the rig file, the strain network and the live stream of a port.
+"""Notebook 07's steps: the rig file and the strain network behind a port.
 
 - :func:`rig_for` -- the rod: ``manipulator.json``, or the simulated device's behind a
   ``hallsim://`` port;
 - :func:`live_model` -- the strain networks: the user's file, notebook 04's, or (on the
   simulated board, where neither is found) a small one trained here at the quick size on
-  a short simulated take, saying which;
-- :func:`live_stream` -- the port read in the background, every frame estimated
-  (:class:`hallnb.shape.live.LiveStream`).
+  a short simulated take, saying which.
+
+The notebook then reads the port in the background, every frame estimated
+(:class:`hallnb.shape.live.LiveStream`).
 """
 
 from __future__ import annotations
@@ -138,26 +139,3 @@ def live_model(
         f" size on the simulated rig's training take ({path})"
     )
     return LiveModel(model, path, note)
-
-
-def live_stream(port: str, model: Any, manipulator: Any, **options: Any) -> Any:
-    """The port read in the background, every frame through the networks.
-
-    Parameters
-    ----------
-    port : str
-        Device path or pyserial URL.
-    model : StrainNetSet or StrainNet
-        The strain networks.
-    manipulator : hallnb.kernels.manipulator.Manipulator
-        The rod.
-    **options
-        :class:`hallnb.shape.live.LiveStream`'s (``baudrate``, ``history``...).
-
-    Returns
-    -------
-    hallnb.shape.live.LiveStream
-    """
-    from hallnb.shape.live import LiveEstimator, LiveStream
-
-    return LiveStream(port, LiveEstimator(model, manipulator), **options)
