@@ -137,8 +137,7 @@ def slider_or_static(
             _close(_saved(plot_fn(**defaults), save_as, out_dir))
         widgets = {k: _widget(k, spec, d) for k, (spec, d) in specs.items()}
         view = ipywidgets.interactive(lambda **values: _show(plot_fn(**values)), **widgets)
-    if _display() is not None:
-        _display()(view)
+    _display(view)
     return view
 
 
@@ -197,13 +196,15 @@ def _live_canvas_view(
     return view
 
 
-def _display() -> Callable[[Any], None] | None:
+def _display(obj: Any) -> bool:
+    """Display ``obj`` in IPython; whether it was (never outside IPython)."""
     ipython = sys.modules.get("IPython")
     if ipython is None or ipython.get_ipython() is None:
-        return None
+        return False
     from IPython.display import display
 
-    return display
+    display(obj)
+    return True
 
 
 def _saved(fig: Any, save_as: str | None, out_dir: str | Path | None) -> Any:
@@ -217,9 +218,7 @@ def _saved(fig: Any, save_as: str | None, out_dir: str | Path | None) -> Any:
 
 def _show(fig: Any) -> None:
     """Show a figure once in IPython (none outside it)."""
-    display = _display()
-    if display is not None and fig is not None:
-        display(fig)
+    if fig is not None and _display(fig):
         _close(fig)
 
 
@@ -404,11 +403,9 @@ def live_or_static(
         and the recorded strains (displayed when running in IPython).
     """
     live = is_interactive() if interactive is None else bool(interactive)
-    display = _display()
     if live:
         view = LiveRod(stream, fps=fps)
-        if display is not None:
-            display(view.widget)
+        _display(view.widget)
         if autostart:
             view.start()
         return view
