@@ -281,9 +281,16 @@ class Gathered:
     rigs: list[dict[str, Any]] = field(default_factory=list)
 
 
-def _outputs(root: Path, kind: str, pattern: str, keep: set[str] | None) -> list[Path]:
-    files = sorted((root / kind).glob(pattern))
-    return [p for p in files if keep is None or p.name[:2] in keep]
+def _outputs(gathered: Gathered, kind: str, *patterns: str) -> list[Path]:
+    """The files of ``kind`` (``figures``, ``tables``) that count in the run's output
+    folders, each folder's in name order, pattern after pattern."""
+    return [
+        p
+        for root, keep in gathered.output_roots
+        for pattern in patterns
+        for p in sorted((root / kind).glob(pattern))
+        if keep is None or p.name[:2] in keep
+    ]
 
 
 def gather(manifest: Mapping[str, Any]) -> Gathered:
@@ -351,9 +358,7 @@ def write_report(run_dir: str | Path, manifest: Mapping[str, Any]) -> Path:
     md += _others_section(summary, results, catalogued)
     md += _notebooks_section(manifest, run_dir)
     md += _figures_section(gathered, run_dir)
-    tables = [
-        p for root, keep in gathered.output_roots for p in _outputs(root, "tables", "*.md", keep)
-    ]
+    tables = _outputs(gathered, "tables", "*.md")
     links = [f"- [{p.stem}]({_rel(p, run_dir)})" for p in tables] or ["(no tables were written)"]
     md += ["## Tables", "", *links, ""]
     md += _bullets("## Problems reading results", gathered.problems)
@@ -557,15 +562,7 @@ def _notebooks_section(manifest: Mapping[str, Any], run_dir: Path) -> list[str]:
 def _figures_section(gathered: Gathered, run_dir: Path) -> list[str]:
     """Every figure of the run's output folders, by name, with its caption."""
     md = ["## Figures", ""]
-    figs = sorted(
-        (
-            p
-            for root, keep in gathered.output_roots
-            for pattern in ("*.png", "*.gif")
-            for p in _outputs(root, "figures", pattern, keep)
-        ),
-        key=lambda p: p.name,
-    )
+    figs = sorted(_outputs(gathered, "figures", "*.png", "*.gif"), key=lambda p: p.name)
     if not figs:
         md += ["(no figures were written)", ""]
     rigs = sorted((r["name"] for r in gathered.rigs), key=len, reverse=True)
