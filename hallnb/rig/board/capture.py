@@ -8,7 +8,6 @@ parse_data_spans`) and unwrapped as arrays; every other line goes through the st
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -161,16 +160,19 @@ def read_capture(path: str | Path, *, chunk_size: int = 1 << 22) -> Capture:
         or chunk_size < 1
     ):
         raise InputError(f"read_capture: chunk_size: expected a positive int, got {chunk_size!r}")
+    reader = StreamReader()
+    parts = _Batches(reader, _read_bytes(path), int(chunk_size)).read()
+    _check_banner(reader, path)
+    return _capture_of_parts(path, reader, parts)
+
+
+def _read_bytes(path: Path) -> bytes:
     try:
-        data = path.read_bytes()
+        return path.read_bytes()
     except FileNotFoundError as exc:
         raise ProtocolError(f"serial capture {path}: no such file") from exc
     except OSError as exc:
         raise ProtocolError(f"serial capture {path}: cannot read it ({exc})") from exc
-    reader = StreamReader()
-    parts = _Batches(reader, data, int(chunk_size)).read()
-    _check_banner(reader, path)
-    return _capture_of_parts(path, reader, parts)
 
 
 def _check_banner(reader: StreamReader, path: Path) -> None:
@@ -416,12 +418,8 @@ def _capture_of_parts(path: Path, reader: StreamReader, parts: list) -> Capture:
     for p in parts:
         if isinstance(p, _Block):
             g, k = p.seq.size, p.status.shape[1]
-            seq[i : i + g], t_us[i : i + g], seg[i : i + g], nk[i : i + g] = (
-                p.seq,
-                p.t_us,
-                p.segment,
-                k,
-            )
+            seq[i : i + g], t_us[i : i + g] = p.seq, p.t_us
+            seg[i : i + g], nk[i : i + g] = p.segment, k
             counts[i : i + g, :k] = p.counts
             status[i : i + g, :k] = p.status
             i += g
@@ -456,7 +454,7 @@ def _capture(
     nk: np.ndarray,
 ) -> Capture:
     """The read-only :class:`Capture` of the frame arrays (``nk``: each frame's number of
-    sensors), the field in tesla added."""
+    sensors), the field in tesla added (both readers)."""
     n, n_s = counts.shape[:2]
     sens = np.array(reader._seg_sens)  # (n_segments, 3)
     if n and np.all(nk == n_s) and np.all(seg == seg[0]):  # one segment, all sensors
@@ -469,21 +467,6 @@ def _capture(
         for k in np.unique(nk).tolist():
             idx = np.flatnonzero(nk == k)
             B[idx, :k] = counts[idx, :k] * sens[seg[idx]][:, None, :]
-    return _frozen(path, reader, diags, seq, t_us, seg, counts, status, B)
-
-
-def _frozen(
-    path: Path,
-    reader: StreamReader,
-    diags: Sequence[str],
-    seq: np.ndarray,
-    t_us: np.ndarray,
-    seg: np.ndarray,
-    counts: np.ndarray,
-    status: np.ndarray,
-    B: np.ndarray,
-) -> Capture:
-    """The :class:`Capture` of finished frame arrays, made read-only (both readers)."""
     t_board_s = t_us * 1e-6
     for a in (seq, t_us, t_board_s, seg, counts, status, B):
         a.flags.writeable = False
@@ -506,54 +489,13 @@ def _frozen(
 def _read_capture_by_line(path: str | Path, *, chunk_size: int = 1 << 22) -> Capture:
     """:func:`read_capture` the plain way: the file fed to a :class:`StreamReader` chunk by
     chunk, every line through its state machine (the reference the tests compare the
-    batch reader with)."""
+    batch reader with); its events become arrays as the batch reader's do."""
     path = Path(path)
-    reader, raw = _read_raw(path, chunk_size)
-    frames = [r for r in raw if r[0] == 0]
-    diags = tuple(r[1].text for r in raw if r[0] == 1 and isinstance(r[1], Diagnostic))
-    n = len(frames)
-    seq = np.fromiter((r[1] for r in frames), dtype=np.int64, count=n)
-    t_us = np.fromiter((r[2] for r in frames), dtype=np.int64, count=n)
-    seg = np.fromiter((r[7] for r in frames), dtype=np.int64, count=n)
-    counts, status, B = _frame_arrays(frames, seg, reader)
-    return _frozen(path, reader, diags, seq, t_us, seg, counts, status, B)
-
-
-def _read_raw(path: Path, chunk_size: int) -> tuple[StreamReader, list[tuple]]:
-    """The whole file through a :class:`StreamReader`: the reader and its raw events."""
+    data = _read_bytes(path)
     reader = StreamReader()
     raw: list[tuple] = []
-    try:
-        with path.open("rb") as f:
-            while chunk := f.read(chunk_size):
-                raw += reader._feed_raw(chunk, final=False)
-    except FileNotFoundError as exc:
-        raise ProtocolError(f"serial capture {path}: no such file") from exc
-    except OSError as exc:
-        raise ProtocolError(f"serial capture {path}: cannot read it ({exc})") from exc
+    for i in range(0, len(data), chunk_size):
+        raw += reader._feed_raw(data[i : i + chunk_size], final=False)
     raw += reader._feed_raw(b"", final=True)
     _check_banner(reader, path)
-    return reader, raw
-
-
-def _frame_arrays(
-    frames: list[tuple], seg: np.ndarray, reader: StreamReader
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Counts ``(n, S, 3)``, status ``(n, S)`` and field ``(n, S, 3)`` T of the raw frames,
-    ``S`` the most sensors of any segment; a segment with fewer has zero counts, status 0
-    and NaN field in the others."""
-    n = len(frames)
-    n_s = max(b.n_sensors for b in reader.banners)
-    counts = np.zeros((n, n_s, 3), dtype=np.int64)
-    status = np.zeros((n, n_s), dtype=np.uint8)
-    B = np.full((n, n_s, 3), np.nan)
-    sens = np.array(reader._seg_sens)  # (n_segments, 3)
-    for k in sorted({b.n_sensors for b in reader.banners}):
-        idx = np.flatnonzero(np.array([len(r[5]) == k for r in frames], dtype=bool))
-        if idx.size == 0:
-            continue
-        sub = [frames[i] for i in idx]
-        counts[idx, :k] = np.array([r[6] for r in sub], dtype=np.int64).reshape(-1, k, 3)
-        status[idx, :k] = np.array([r[5] for r in sub], dtype=np.uint8)
-        B[idx, :k] = counts[idx, :k] * sens[seg[idx]][:, None, :]
-    return counts, status, B
+    return _capture_of_parts(path, reader, [raw])
