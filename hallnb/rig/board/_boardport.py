@@ -65,17 +65,51 @@ def url_options(
 
 class BoardPort(SerialBase):
     """Base of a pyserial port whose other end is a simulated board; subclasses define
-    ``from_url`` (read the URL's options), ``close``, ``read``, ``in_waiting``,
-    ``reset_input_buffer`` and ``_reset_board``."""
+    ``from_url`` (read the URL's options), ``read``, ``_pump`` (move what the board has
+    sent into the input buffer ``_rx``) and ``_reset_board``."""
 
     _last_dtr = True
     is_open: bool  # set by pyserial's SerialBase
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self._rx = bytearray()
+        super().__init__(*args, **kwargs)
 
     def from_url(self, url: str) -> None:  # pragma: no cover - every port defines it
         raise NotImplementedError
 
     def _reset_board(self) -> None:  # pragma: no cover - every port defines it
         raise NotImplementedError
+
+    def _pump(self) -> None:  # pragma: no cover - every port defines it
+        raise NotImplementedError
+
+    def _reconfigure_port(self, force_update: bool = False) -> None:
+        """Baud rate and framing do not matter to a simulated board."""
+
+    def close(self) -> None:
+        self.is_open = False
+        self._rx.clear()
+        super().close()
+
+    def _take(self, size: int) -> bytes:
+        """Up to ``size`` bytes off the front of the input buffer."""
+        out = bytes(self._rx[:size])
+        del self._rx[:size]
+        return out
+
+    @property
+    def in_waiting(self) -> int:
+        if not self.is_open:
+            raise PortNotOpenError()
+        self._pump()
+        return len(self._rx)
+
+    def reset_input_buffer(self) -> None:
+        if not self.is_open:
+            raise PortNotOpenError()
+        self._pump()
+        self._rx.clear()
 
     def open(self) -> None:
         """Read the URL's options and start the board, as plugging it in does."""

@@ -266,9 +266,7 @@ class Serial(BoardPort):
     def __init__(self, *args, **kwargs) -> None:
         self._opts: dict | None = None
         self._proc: subprocess.Popen | None = None
-        self._rx = bytearray()
         self._eof = False
-        self._last_dtr = True
         self._stderr: IO[bytes] | None = None
         super().__init__(*args, **kwargs)
 
@@ -291,16 +289,11 @@ class Serial(BoardPort):
             proc.stdout.close()
 
     def close(self) -> None:
-        self.is_open = False
         self._stop()
         if self._stderr is not None:
             self._stderr.close()
             self._stderr = None
-        self._rx.clear()
         super().close()
-
-    def _reconfigure_port(self, force_update: bool = False) -> None:
-        """The emulated UART's baud rate is the firmware's; the host side has none."""
 
     # ------------------------------------------------------------------ the board
     def _reset_board(self) -> None:
@@ -323,7 +316,7 @@ class Serial(BoardPort):
         except OSError as exc:
             raise SerialException(f"hallemu: cannot start the emulator ({exc})") from exc
 
-    def _pump(self, wait: float) -> None:
+    def _pump(self, wait: float = 0.0) -> None:
         """Move what the board has sent into the input buffer (waiting up to ``wait`` s)."""
         if self._proc is None or self._proc.stdout is None or self._eof:
             return
@@ -348,13 +341,6 @@ class Serial(BoardPort):
         )
 
     # ------------------------------------------------------------------ pyserial API
-    @property
-    def in_waiting(self) -> int:
-        if not self.is_open:
-            raise PortNotOpenError()
-        self._pump(0)
-        return len(self._rx)
-
     def read(self, size: int = 1) -> bytes:
         if not self.is_open:
             raise PortNotOpenError()
@@ -367,12 +353,4 @@ class Serial(BoardPort):
                 break
         if not self._rx and self._eof:
             raise self._gone()
-        out = bytes(self._rx[:size])
-        del self._rx[:size]
-        return out
-
-    def reset_input_buffer(self) -> None:
-        if not self.is_open:
-            raise PortNotOpenError()
-        self._pump(0)
-        self._rx.clear()
+        return self._take(size)

@@ -256,11 +256,9 @@ class Serial(BoardPort):
 
     def __init__(self, *args, **kwargs) -> None:
         self._board: _Board | None = None
-        self._rx = bytearray()
         self._pending: deque = deque()
         self._t_reset = 0.0
         self._next_chunk = 0
-        self._last_dtr = True
         super().__init__(*args, **kwargs)
 
     # ------------------------------------------------------------------ open / close
@@ -286,13 +284,8 @@ class Serial(BoardPort):
         return self._board
 
     def close(self) -> None:
-        self.is_open = False
         self._pending.clear()
-        self._rx.clear()
         super().close()
-
-    def _reconfigure_port(self, force_update: bool = False) -> None:
-        """Baud rate and framing do not matter to the simulated board."""
 
     # ------------------------------------------------------------------ the board
     def _reset_board(self) -> None:
@@ -353,13 +346,6 @@ class Serial(BoardPort):
         return max(0.0, (self._pending[0][0] - self._stream_time()) / self._b.speed)
 
     # ------------------------------------------------------------------ pyserial API
-    @property
-    def in_waiting(self) -> int:
-        if not self.is_open:
-            raise PortNotOpenError()
-        self._pump()
-        return len(self._rx)
-
     def read(self, size: int = 1) -> bytes:
         if not self.is_open:
             raise PortNotOpenError()
@@ -376,9 +362,7 @@ class Serial(BoardPort):
                     break
                 wait = min(wait, left)
             time.sleep(min(wait, 0.05))
-        out = bytes(self._rx[:size])
-        del self._rx[:size]
-        return out
+        return self._take(size)
 
     def reset_input_buffer(self) -> None:
         if not self.is_open:
