@@ -134,7 +134,7 @@ def read_board(
     if not (np.isfinite(seconds) and seconds > 0):
         raise InputError(f"seconds: expected a duration > 0 s, got {seconds!r}")
     t0 = time.monotonic()  # the driver's imports (pandas, for the reader) count as opening
-    from hallnb.rig.board.driver import DEFAULT_BAUD, Disconnected, Driver, Stall
+    from hallnb.rig.board.driver import DEFAULT_BAUD, Disconnected, Driver
     from hallnb.rig.board.reader import BannerEvent, Diagnostic, Frame
 
     out = BoardReading(port=port, seconds=float(seconds))
@@ -157,10 +157,8 @@ def read_board(
                 out.banner = ev.banner
             elif isinstance(ev, Diagnostic):
                 out.diagnostics.append(ev.text)
-            elif isinstance(ev, Disconnected):
+            elif isinstance(ev, Disconnected):  # (stalls: the driver counts them)
                 out.error = f"the port failed: {ev.reason}"
-            elif isinstance(ev, Stall):
-                pass  # counted by the driver
     except ProtocolError as exc:
         out.error = str(exc)
     finally:

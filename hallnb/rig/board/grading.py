@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import re
+from functools import partial
 
 import numpy as np
 
@@ -126,6 +127,13 @@ def _pct(x: float) -> str:
     return f"{100 * x:.3g} %"
 
 
+def _row(
+    check: str, sensor: int | None, status: str, measured: str, expected: str, action: str
+) -> CheckRow:
+    """A row whose ``action`` is shown only when it does not pass."""
+    return CheckRow(check, sensor, status, measured, expected, "" if status == PASS else action)
+
+
 def _grade(x: float, tol: tuple[float, float]) -> str:
     return PASS if x <= tol[0] else WARN if x <= tol[1] else FAIL
 
@@ -134,15 +142,13 @@ def _grade(x: float, tol: tuple[float, float]) -> str:
 def _banner_rows(b: Banner, man: Manipulator | None) -> list[CheckRow]:
     s = b.settings
     rows = [
-        CheckRow(
+        _row(
             "protocol",
             None,
             PASS if b.version == 2 else WARN,
             f"v{b.version}",
             "v2 (CRC-16 lines)",
-            ""
-            if b.version == 2
-            else "flash the current sketch (firmware/README.md): v1's "
+            "flash the current sketch (firmware/README.md): v1's "
             "XOR-8 check misses reordered bytes",
         ),
         CheckRow(
@@ -169,15 +175,13 @@ def _banner_rows(b: Banner, man: Manipulator | None) -> list[CheckRow]:
     else:
         ok = man.n_segments == b.n_sensors
         rows.append(
-            CheckRow(
+            _row(
                 "sensors",
                 None,
                 PASS if ok else FAIL,
                 f"{b.n_sensors} in the banner",
                 f"{man.n_segments} (manipulator.json: one per segment)",
-                ""
-                if ok
-                else "the board and the rig file disagree: fix ADDRS in the sketch, or "
+                "the board and the rig file disagree: fix ADDRS in the sketch, or "
                 "lengths_m / sensor_s_m in manipulator.json",
             )
         )
@@ -225,57 +229,49 @@ def _stream_rows(rd: BoardReading, b: Banner) -> list[CheckRow]:
     lines = max(c.lines, 1)
     frac = damaged / lines
     rows.append(
-        CheckRow(
+        _row(
             "damaged lines",
             None,
             PASS if damaged == 0 else FAIL if frac >= LOSS_FAIL else WARN,
             f"{damaged} of {c.lines} ({_pct(frac)}; {c.bad_checksum} bad check, "
             f"{c.malformed} malformed, {c.wrong_sensor_count} wrong count)",
             f"0 (FAIL from {_pct(LOSS_FAIL)})",
-            ""
-            if damaged == 0
-            else "electrical noise, a loose cable or the wrong baud rate: check the USB cable "
+            "electrical noise, a loose cable or the wrong baud rate: check the USB cable "
             "and --baud",
         )
     )
     missing = c.seq_missing
     frac = missing / max(n + missing, 1)
     rows.append(
-        CheckRow(
+        _row(
             "missing frames",
             None,
             PASS if missing == 0 else FAIL if frac >= LOSS_FAIL else WARN,
             f"{missing} ({_pct(frac)}; {c.seq_gaps} gaps)",
             f"0 (FAIL from {_pct(LOSS_FAIL)})",
-            ""
-            if missing == 0
-            else "lines lost on the way (damaged, replaced by ! lines, or the host read too "
+            "lines lost on the way (damaged, replaced by ! lines, or the host read too "
             "slowly): see the damaged-lines and i2c rows",
         )
     )
     rows.append(
-        CheckRow(
+        _row(
             "resets",
             None,
             PASS if c.resets == 0 else FAIL,
             f"{c.resets}",
             "0 after the first banner",
-            ""
-            if c.resets == 0
-            else "the board rebooted during the check: check the supply (brown-out) and the cable",
+            "the board rebooted during the check: check the supply (brown-out) and the cable",
         )
     )
     gap = float(np.max(np.diff(rd.t_host))) if n > 1 else 0.0
     rows.append(
-        CheckRow(
+        _row(
             "stalls",
             None,
             PASS if rd.stalls == 0 else FAIL,
             f"{rd.stalls} (longest silence {gap:.2f} s)",
             "0",
-            ""
-            if rd.stalls == 0
-            else "the board stopped talking: the sketch blocked (an I2C hang? a sensor "
+            "the board stopped talking: the sketch blocked (an I2C hang? a sensor "
             "holding SDA low); power-cycle and check the bus",
         )
     )
@@ -314,15 +310,13 @@ def _rate_row(rd: BoardReading, b: Banner) -> CheckRow:
     host = (rd.n_frames - 1) / host_s if host_s > 0 else float("nan")
     rel = abs(rate / b.rate - 1)
     status = _grade(rel, RATE_TOL)
-    return CheckRow(
+    return _row(
         "rate",
         None,
         status,
         f"{rate:.1f} Hz on the board's clock ({host:.1f} Hz arriving)",
         f"{b.rate:g} Hz (banner), within {_pct(RATE_TOL[0])}",
-        ""
-        if status == PASS
-        else "the board cannot keep its rate: the conversion time (OSR, DIG_FILT), the line "
+        "the board cannot keep its rate: the conversion time (OSR, DIG_FILT), the line "
         "at this baud rate or a slow sensor take longer than a period (firmware/README.md, "
         "'The board's rate')",
     )
@@ -350,16 +344,14 @@ def _sensor_stream_rows(rd: BoardReading, b: Banner, i: int) -> list[CheckRow]:
     n_failed = int(_i2c_failed(rd, i).sum()) if rd.n_frames else 0
     frac = max(named, n_failed) / n
     rows = [
-        CheckRow(
+        _row(
             "i2c",
             i + 1,
             PASS if frac == 0 else FAIL if frac >= I2C_FAIL else WARN,
             f"{named} '! i2c' lines for 0x{addr:02X}, {n_failed} frames with its I2C failure "
             f"(status 10, counts 0): {_pct(frac)} of frames",
             f"0 (FAIL from {_pct(I2C_FAIL)})",
-            ""
-            if frac == 0
-            else f"sensor {i + 1} (0x{addr:02X}) does not always answer: check its SDA/SCL, "
+            f"sensor {i + 1} (0x{addr:02X}) does not always answer: check its SDA/SCL, "
             "supply, pull-ups and address pins A0/A1",
         )
     ]
@@ -466,15 +458,13 @@ def _still_row(rd: BoardReading, b: Banner, good: np.ndarray) -> CheckRow:
         means = B[: k * block].reshape(k, block, 3).mean(axis=1)
         moved = max(moved, float(np.max(np.ptp(means, axis=0))))
     status = PASS if moved <= STILL_T else WARN
-    return CheckRow(
+    return _row(
         "at rest",
         None,
         status,
         f"field changed by up to {_ut(moved)} (0.25 s means)",
         f"at most {_ut(STILL_T)}: the rod still and straight",
-        ""
-        if status == PASS
-        else "the rod moved during the check: hold it straight and still, and run it again "
+        "the rod moved during the check: hold it straight and still, and run it again "
         "(the noise and field rows assume it rests)",
     )
 
@@ -483,10 +473,6 @@ def _placements(man: Manipulator | None, n: int) -> list:
     if man is None or man.magnet_layout is None or len(man.magnet_layout) != n:
         return [None] * n
     return list(man.magnet_layout)
-
-
-def _predicted_rest(placement: object) -> np.ndarray:
-    return _field_model(placement, np.zeros(3))
 
 
 def _field_row(
@@ -498,10 +484,9 @@ def _field_row(
     placement: object,
 ) -> CheckRow:
     settings = b.settings
+    row = partial(CheckRow, "field at rest", i + 1)
     if good.sum() < MIN_FRAMES:
-        return CheckRow(
-            "field at rest",
-            i + 1,
+        return row(
             WARN,
             f"{int(good.sum())} frames without ERROR",
             "the design's field",
@@ -510,15 +495,13 @@ def _field_row(
     sat = settings.clipped(rd.counts[good, i]).any(axis=-1).mean()
     mag = float(np.linalg.norm(B_rest))
     measured = f"|B| {_mt(mag)} {_vec_mt(B_rest)}"
-    pred = None if placement is None else _predicted_rest(placement)
+    pred = None if placement is None else _field_model(placement, np.zeros(3))
     if pred is None:
         expected = "no magnet_layout in manipulator.json"
     else:
         expected = f"|B| {_mt(float(np.linalg.norm(pred)))} {_vec_mt(pred)} (design, q = 0)"
     if sat > 0:
-        return CheckRow(
-            "field at rest",
-            i + 1,
+        return row(
             FAIL,
             measured + f"; saturated in {_pct(sat)} of frames",
             expected,
@@ -526,9 +509,7 @@ def _field_row(
             "(lower GAIN_SEL in the sketch)",
         )
     if mag < EARTH_LEVEL_T:
-        return CheckRow(
-            "field at rest",
-            i + 1,
+        return row(
             FAIL,
             measured,
             expected if pred is not None else f"above {_ut(EARTH_LEVEL_T)}",
@@ -536,9 +517,7 @@ def _field_row(
             "its sensor",
         )
     if pred is None:
-        return CheckRow(
-            "field at rest",
-            i + 1,
+        return row(
             WARN,
             measured,
             expected,
@@ -553,9 +532,7 @@ def _field_row(
         f"; PASS within {FIELD_RATIO[0][0]:g}-{FIELD_RATIO[0][1]:g}x and {FIELD_ANGLE[0]:g} deg"
     )
     if angle >= FLIPPED_ANGLE:
-        return CheckRow(
-            "field at rest",
-            i + 1,
+        return row(
             FAIL,
             measured,
             expected,
@@ -564,7 +541,7 @@ def _field_row(
         )
     lo, hi = FIELD_RATIO
     if lo[0] <= ratio <= lo[1] and angle <= FIELD_ANGLE[0]:
-        return CheckRow("field at rest", i + 1, PASS, measured, expected)
+        return row(PASS, measured, expected)
     bad = not (hi[0] <= ratio <= hi[1]) or angle > FIELD_ANGLE[1]
     if ratio < 1:
         why = "weaker than designed: the magnet further from the sensor, weaker, or offset"
@@ -572,7 +549,7 @@ def _field_row(
         why = "stronger than designed: the magnet closer to the sensor, or stronger"
     if angle > FIELD_ANGLE[0]:
         why += "; turned away from the design: check its tilt and the sensor's mounting"
-    return CheckRow("field at rest", i + 1, FAIL if bad else WARN, measured, expected, why)
+    return row(FAIL if bad else WARN, measured, expected, why)
 
 
 def _strain_bound(man: Manipulator | None) -> tuple[float, str]:
@@ -601,7 +578,7 @@ def _headroom_row(
     q = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
     Bq = _field_model(placement, q)
     scale, note = 1.0, ""
-    pred0 = _predicted_rest(placement)
+    pred0 = _field_model(placement, np.zeros(3))
     if np.all(np.isfinite(B_rest)):
         r = float(np.linalg.norm(B_rest) / np.linalg.norm(pred0))
         if 1.0 < r <= FIELD_RATIO[1][1]:
@@ -609,16 +586,14 @@ def _headroom_row(
     peak = scale * np.max(np.abs(Bq), axis=0) + EARTH_MAX_T
     frac = float(np.max(peak / full))
     status = _grade(frac, HEADROOM)
-    return CheckRow(
+    return _row(
         "headroom",
         i + 1,
         status,
         f"peak {', '.join(f'{x * 1e3:.1f}' for x in peak)} mT over +-{bound:g} rad/m "
         f"({source}){note}; {_pct(frac)} of the range",
         rng + f"; PASS to {_pct(HEADROOM[0])}",
-        ""
-        if status == PASS
-        else "the field will clip when the rod bends: lower GAIN_SEL, widen the gap, or "
+        "the field will clip when the rod bends: lower GAIN_SEL, widen the gap, or "
         "bound the strains (max_strain_rad_per_m)",
     )
 
