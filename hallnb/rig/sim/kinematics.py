@@ -103,6 +103,13 @@ def node_poses(grid: Grid, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return G, steps
 
 
+def segment_poses(grid: Grid, G: np.ndarray) -> np.ndarray:
+    """Each segment's end in its base frame ``(T, N, 4, 4)``, of the node poses ``G``."""
+    ends = G[:, grid.seg_end]
+    starts = np.concatenate([np.broadcast_to(np.eye(4), (len(G), 1, 4, 4)), ends[:, :-1]], axis=1)
+    return np.linalg.solve(starts, ends)
+
+
 def relative_pose(steps: np.ndarray, a: int, b: int) -> np.ndarray:
     """Pose of node ``b`` in node ``a``'s frame: the product of the sub-steps between."""
     g = steps[:, a]

@@ -24,7 +24,7 @@ from hallnb.rig.board.banner import Banner
 from hallnb.rig.board.checksums import PROTOCOL_VERSION, PROTOCOL_VERSIONS
 from hallnb.rig.board.lines import format_data_lines, parse_data_line
 from hallnb.rig.sim.device import SimDevice
-from hallnb.rig.sim.kinematics import Grid, node_poses, relative_pose
+from hallnb.rig.sim.kinematics import Grid, node_poses, relative_pose, segment_poses
 from hallnb.rig.sim.programs import Motion
 
 #: Samples per generated chunk (10 s at 90 Hz).
@@ -267,9 +267,7 @@ def sensor_chunk(
     B_true = B_mag + B_earth
     counts = settings.measure(B_true, rng)
     status = _status_bytes(device, faults, counts, rng)
-    ends = G[:, grid.seg_end]  # (S, N, 4, 4)
-    starts = np.concatenate([np.broadcast_to(np.eye(4), (k.size, 1, 4, 4)), ends[:, :-1]], axis=1)
-    seg_rel = np.linalg.solve(starts, ends)
+    seg_rel = segment_poses(grid, G)
 
     lines = format_data_lines(seq, t_us, status, counts, protocol)
     state = _line_faults(lines, device, faults, rng, protocol)

@@ -14,7 +14,7 @@ from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.rod import strain_from_relative_pose
 from hallnb.rig.board.checksums import PROTOCOL_VERSION
 from hallnb.rig.sim.device import DeviceParams, SimDevice, check_seed
-from hallnb.rig.sim.kinematics import Grid, make_grid, node_poses, strain_field
+from hallnb.rig.sim.kinematics import Grid, make_grid, node_poses, segment_poses, strain_field
 from hallnb.rig.sim.programs import Motion, make_motion
 from hallnb.rig.sim.serialstream import (
     CHUNK,
@@ -267,15 +267,12 @@ def _mocap_block_truth(
     sl: slice,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The true rod at frames ``sl`` (times ``t``) into ``tr``; base, tip and node poses."""
-    T = t.size
     u = motion.strains(t)
     G, _ = node_poses(grid, u)
     base = world_base_pose(device, motion, t)
-    ends = G[:, grid.seg_end]
-    starts = np.concatenate([np.broadcast_to(np.eye(4), (T, 1, 4, 4)), ends[:, :-1]], axis=1)
-    tip = base @ ends[:, -1]
+    tip = base @ G[:, grid.seg_end[-1]]
     tr["mocap_u"][sl] = u
-    tr["mocap_pcas"][sl] = _pcas(np.linalg.solve(starts, ends), device.manipulator.lengths)
+    tr["mocap_pcas"][sl] = _pcas(segment_poses(grid, G), device.manipulator.lengths)
     tr["mocap_field"][sl] = strain_field(device, u, field_s)
     tr["mocap_base_pose"][sl] = base
     tr["mocap_tip_pose"][sl] = tip
@@ -392,16 +389,8 @@ def _concat(chunks: list[SensorChunk], n_keep: int) -> dict[str, np.ndarray]:
     def cat(name: str) -> np.ndarray:
         return np.concatenate([getattr(c, name) for c in chunks])[:n_keep]
 
-    out = {
-        f"sensor_{k}": cat(k)
-        for k in ("k", "seq", "t_us", "t_stamp", "t_meas", "status", "counts", "B_true")
-    }
-    out["sensor_B_earth"] = cat("B_earth")
-    out["sensor_u"] = cat("u")
-    out["sensor_base_pose"] = cat("base_pose")
-    out["sensor_seg_rel"] = cat("seg_rel")
-    out["sensor_line_state"] = cat("line_state")
-    return out
+    names = ("k", "seq", "t_us", "t_stamp", "t_meas", "status", "counts", "B_true", "B_earth")
+    return {f"sensor_{k}": cat(k) for k in (*names, "u", "base_pose", "seg_rel", "line_state")}
 
 
 def _no_progress(it, desc):
