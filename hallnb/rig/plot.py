@@ -34,6 +34,7 @@ def _draw(fig: Any, t: np.ndarray, B: np.ndarray, title: str | None) -> Any:
     """Draw ``B (n, S, 3)`` tesla against ``t (n,)`` s on ``fig``, one row per sensor (mT)."""
     fig.clear()
     n_s = B.shape[1]
+    fig.set_size_inches(8, 1.1 + 1.6 * n_s)
     axes = fig.subplots(n_s, 1, sharex=True, squeeze=False)[:, 0]
     for i, ax in enumerate(axes):
         for j in range(3):
@@ -89,9 +90,7 @@ def plot_fields(
     if B.shape[1] == 0:
         raise InputError("plot_fields: B has no sensors")
     step = max(1, -(-t.size // int(max_points)))
-    n_s = B.shape[1]
-    fig = plt.figure(figsize=(8, 1.1 + 1.6 * n_s))
-    return _draw(fig, t[::step], B[::step], title)
+    return _draw(plt.figure(), t[::step], B[::step], title)
 
 
 class LiveFieldPlot:
@@ -162,8 +161,6 @@ class LiveFieldPlot:
         t, B = self.data()
         if t.size == 0:
             return
-        n_s = B.shape[1]
-        self.figure.set_size_inches(8, 1.1 + 1.6 * n_s)
         _draw(self.figure, t, B, f"last {self.window_s:g} s: {t.size} frames")
         self.draws += 1
         if self._display is None:

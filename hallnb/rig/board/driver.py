@@ -220,12 +220,11 @@ class Driver:
         if self._ser is None:
             return []
         tail: list[DriverEvent] = list(self.reader.flush())
-        if self._ser is not None:
-            try:
-                self._ser.close()
-            except (serial.SerialException, OSError):
-                pass
-            self._ser = None
+        try:
+            self._ser.close()
+        except (serial.SerialException, OSError):
+            pass
+        self._ser = None
         return tail
 
     def __enter__(self) -> Driver:

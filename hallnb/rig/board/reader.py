@@ -63,10 +63,6 @@ _BANNER_START = _BANNER[:1]
 _ANY_DATA = data_line_re(None)
 
 
-def _has_error(status: tuple[int, ...]) -> bool:
-    return any(st & STATUS_ERROR for st in status)
-
-
 @dataclass
 class ReaderCounters:
     """Everything the reader saw, dropped, and why (all ints; ``error_bits`` per sensor).
@@ -330,13 +326,10 @@ class StreamReader:
             if item[0] == 0:
                 _, seq, t, rseq, rt, st, cnt, seg = item
                 counts = np.array(cnt, dtype=np.int64).reshape(-1, 3)
-                out.append(Frame(seq, t, rseq, rt, st, counts, counts * self._sens_of(seg), seg))
+                out.append(Frame(seq, t, rseq, rt, st, counts, counts * self._seg_sens[seg], seg))
             else:
                 out.append(item[1])
         return out
-
-    def _sens_of(self, segment: int) -> np.ndarray:
-        return self._seg_sens[segment]
 
     def _feed_raw(self, data: bytes, final: bool) -> list[tuple]:
         """Core loop: returns ``(0, seq, t, raw_seq, raw_t, status, counts_flat, segment)``
@@ -468,7 +461,7 @@ class StreamReader:
         if not self._unwrap(rseq, rt, banner):
             return
         c.frames += 1
-        if max(status) & 0xF0 and _has_error(status):
+        if max(status) & 0xF0 and any(s & STATUS_ERROR for s in status):
             self._count_errors(status)
         out.append((0, self._seq64, self._t64, rseq, rt, status, counts, self.segment))
 
