@@ -292,14 +292,8 @@ class _Batches:
         pos = 0
         for q in [*bad.tolist(), b - a]:
             if q - pos >= _MIN_BATCH:
-                m = q - pos
-                self._intact(
-                    a + pos,
-                    p.seq[k : k + m],
-                    p.t_us[k : k + m],
-                    p.status[k : k + m],
-                    p.counts[k : k + m],
-                )
+                g = slice(k, k + q - pos)
+                self._intact(a + pos, p.seq[g], p.t_us[g], p.status[g], p.counts[g])
             else:
                 for j in range(a + pos, a + q):
                     self._line(j)

@@ -72,23 +72,20 @@ def evaluate(reading: BoardReading, manipulator: Manipulator | None = None) -> R
     -------
     RigCheck
     """
-    rows: list[CheckRow] = []
     b = reading.banner
     if b is None:
-        rows.append(
-            CheckRow(
-                "banner",
-                None,
-                FAIL,
-                f"none in {reading.elapsed_s:.1f} s ({reading.counters.bytes} bytes, "
-                f"{reading.counters.lines} lines)",
-                "# hallnb-fw 2 sensors=...",
-                f"{reading.error or 'no banner'}; check the port, the baud rate, that the "
-                "hallnb-fw sketch is flashed (firmware/README.md)",
-            )
+        none = CheckRow(
+            "banner",
+            None,
+            FAIL,
+            f"none in {reading.elapsed_s:.1f} s ({reading.counters.bytes} bytes, "
+            f"{reading.counters.lines} lines)",
+            "# hallnb-fw 2 sensors=...",
+            f"{reading.error or 'no banner'}; check the port, the baud rate, that the "
+            "hallnb-fw sketch is flashed (firmware/README.md)",
         )
-        return RigCheck(tuple(rows), reading, manipulator)
-    rows += _banner_rows(b, manipulator)
+        return RigCheck((none,), reading, manipulator)
+    rows = _banner_rows(b, manipulator)
     rows += _stream_rows(reading, b)
     n = b.n_sensors
     good = _good_frames(reading)
@@ -104,10 +101,8 @@ def evaluate(reading: BoardReading, manipulator: Manipulator | None = None) -> R
             B_rest[i] = np.median(reading.B[g, i], axis=0)
         rows.append(_noise_row(b, i, noise[i], int(g.sum())))
     placements = _placements(manipulator, n)
-    for i in range(n):
-        rows.append(_field_row(reading, b, i, good[:, i], B_rest[i], placements[i]))
-    for i in range(n):
-        rows.append(_headroom_row(b, i, manipulator, placements[i], B_rest[i]))
+    rows += [_field_row(reading, b, i, good[:, i], B_rest[i], placements[i]) for i in range(n)]
+    rows += [_headroom_row(b, i, manipulator, placements[i], B_rest[i]) for i in range(n)]
     return RigCheck(tuple(rows), reading, manipulator, B_rest, noise)
 
 

@@ -126,19 +126,13 @@ def parse_data_spans(
     if starts.size == 0 or arr.size == 0:
         return _empty_lines(starts.size, n_sensors)
     v2 = np.broadcast_to(np.asarray(version) == 2, starts.shape)
-    if starts.size > _SPAN_BLOCK:  # in blocks whose arrays stay in the CPU's caches
-        parts = [
-            _parse_spans(
-                arr,
-                starts[i : i + _SPAN_BLOCK],
-                ends[i : i + _SPAN_BLOCK],
-                n_sensors,
-                v2[i : i + _SPAN_BLOCK],
-            )
-            for i in range(0, starts.size, _SPAN_BLOCK)
-        ]
-        return DataLines(*(np.concatenate([p[k] for p in parts]) for k in range(5)))
-    return _parse_spans(arr, starts, ends, n_sensors, v2)
+    parts = []
+    for i in range(0, starts.size, _SPAN_BLOCK):  # in blocks whose arrays stay in the caches
+        b = slice(i, i + _SPAN_BLOCK)
+        parts.append(_parse_spans(arr, starts[b], ends[b], n_sensors, v2[b]))
+    if len(parts) == 1:
+        return parts[0]
+    return DataLines(*(np.concatenate([p[k] for p in parts]) for k in range(5)))
 
 
 #: Lines parsed at a time by :func:`parse_data_spans`.
