@@ -26,7 +26,7 @@ from typing import NoReturn
 import numpy as np
 
 from hallnb.errors import ProtocolError
-from hallnb.rig.board.checksums import CHECK_DIGITS, PROTOCOL_VERSION, _check_version, xor8
+from hallnb.rig.board.checksums import CHECK_DIGITS, PROTOCOL_VERSION, _check_version, xor8_spans
 
 UINT32 = 1 << 32
 
@@ -160,21 +160,17 @@ def format_data_lines(
     if T == 0:
         return []
     text = _payload_text(seq, t_us, status, counts)
+    payloads = text.split("\n")[:-1]
     if version == 2:
         out = "".join(
-            f"${p}*{binascii.crc_hqx(p.encode('ascii'), 0xFFFF):04X}\r\n"
-            for p in text.split("\n")[:-1]
-        ).encode("ascii")
-        return out.splitlines(keepends=True)
-    if T < _XOR8_BLOCK:  # a few lines: numpy's per-call cost would dominate
-        return [
-            f"${p}*{xor8(p.encode('ascii')):02X}\r\n".encode("ascii") for p in text.split("\n")[:-1]
-        ]
-    return _xor8_lines(text)
-
-
-#: From this many lines on, the XOR-8 checks come from one running XOR over all bytes.
-_XOR8_BLOCK = 16
+            f"${p}*{binascii.crc_hqx(p.encode('ascii'), 0xFFFF):04X}\r\n" for p in payloads
+        )
+    else:  # the XOR-8 of every payload at once
+        raw = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
+        nl = np.flatnonzero(raw == 10)
+        cc = xor8_spans(raw, np.concatenate([[0], nl[:-1] + 1]), nl).tolist()
+        out = "".join(f"${p}*{c:02X}\r\n" for p, c in zip(payloads, cc))
+    return out.encode("ascii").splitlines(keepends=True)
 
 
 def _check_count_digits(counts: np.ndarray) -> None:
@@ -195,22 +191,6 @@ def _payload_text(seq: np.ndarray, t_us: np.ndarray, status: np.ndarray, counts:
         block[:, 3 + k :: 4] = counts[:, :, k]
     fmt = "%d,%d" + ",%02X,%d,%d,%d" * N
     return ((fmt + "\n") * T) % tuple(block.ravel().tolist())
-
-
-def _xor8_lines(text: str) -> list[bytes]:
-    """Protocol v1 lines of the ``\\n``-terminated payloads ``text``: the XOR-8 of each
-    payload from one running XOR over all bytes."""
-    raw = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
-    nl = np.flatnonzero(raw == 10)
-    cum = np.bitwise_xor.accumulate(raw)
-    end = cum[nl - 1]  # xor up to the last payload byte
-    start = np.concatenate([[0], cum[nl[:-1]]]).astype(np.uint8)  # up to the previous '\n'
-    cc = end ^ start
-    payloads = text.split("\n")[:-1]
-    out = ("".join(f"${p}*{c:02X}\r\n" for p, c in zip(payloads, cc.tolist()))).encode("ascii")
-    lens = np.array([len(p) + 6 for p in payloads])
-    ends = np.cumsum(lens)
-    return [out[a:b] for a, b in zip(ends - lens, ends)]
 
 
 def format_data_line(
