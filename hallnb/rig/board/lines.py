@@ -15,18 +15,23 @@ tests/rig/test_protocol.py checks that the two accept the same lines with the sa
 
 from __future__ import annotations
 
-import binascii
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass
-from functools import cache, reduce
-from operator import xor
+from functools import cache
 from typing import NoReturn
 
 import numpy as np
 
 from hallnb.errors import ProtocolError
-from hallnb.rig.board.checksums import CHECK_DIGITS, PROTOCOL_VERSION, _check_version, xor8_spans
+from hallnb.rig.board.checksums import (
+    CHECK_DIGITS,
+    PROTOCOL_VERSION,
+    _check_version,
+    crc16,
+    xor8,
+    xor8_spans,
+)
 
 UINT32 = 1 << 32
 
@@ -162,9 +167,7 @@ def format_data_lines(
     text = _payload_text(seq, t_us, status, counts)
     payloads = text.split("\n")[:-1]
     if version == 2:
-        out = "".join(
-            f"${p}*{binascii.crc_hqx(p.encode('ascii'), 0xFFFF):04X}\r\n" for p in payloads
-        )
+        out = "".join(f"${p}*{crc16(p.encode('ascii')):04X}\r\n" for p in payloads)
     else:  # the XOR-8 of every payload at once
         raw = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
         nl = np.flatnonzero(raw == 10)
@@ -270,9 +273,9 @@ def scan_data_line(
     payload, cc = m.groups()
     want = int(cc, 16)
     if len(cc) == 4:
-        got, v = binascii.crc_hqx(payload, 0xFFFF), 2
+        got, v = crc16(payload), 2
     else:
-        got, v = reduce(xor, payload, 0), 1
+        got, v = xor8(payload), 1
     if got != want:
         return LINE_BAD_CHECK, (v, want, got)
     parts = payload.split(b",")
