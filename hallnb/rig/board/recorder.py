@@ -370,25 +370,25 @@ def record(
         drv.close()
         raise
     drv.on_bytes = rec.write
-    tally = _Tally(t0=time.monotonic())
+    take = _Session(drv, rec, port, progress, on_event)
     interrupted: KeyboardInterrupt | None = None
     write_failed = False
     try:
         drv.wait_banner()
-        _poll(drv, rec, tally, time.monotonic() + float(seconds), progress, on_event)
+        take.poll(time.monotonic() + float(seconds))
     except KeyboardInterrupt as exc:
         interrupted = exc
-        tally.reason = f"interrupted: {exc.name}" if isinstance(exc, Interrupted) else "interrupted"
+        take.reason = f"interrupted: {exc.name}" if isinstance(exc, Interrupted) else "interrupted"
     except ProtocolError as exc:
-        tally.reason = f"error: {exc}"
+        take.reason = f"error: {exc}"
         raise
     except HallnbError:
         if rec.error is None:
             raise
         write_failed = True
-        tally.reason = f"error: {rec.error}"
+        take.reason = f"error: {rec.error}"
     finally:
-        summary, saved = _finish(drv, rec, port, tally, interrupted is not None, progress)
+        summary, saved = take.finish(interrupted is not None)
     if interrupted is not None:
         raise interrupted
     if write_failed or rec.error is not None:
@@ -401,92 +401,96 @@ def record(
 
 
 @dataclass
-class _Tally:
-    """What :func:`record` has seen so far (kept when the loop is cut short)."""
+class _Session:
+    """One :func:`record`: the port, the log and what it has seen so far (kept when the
+    loop is cut short)."""
 
-    t0: float  # monotonic time of the start
+    drv: Driver
+    rec: Recorder
+    port: str
+    progress: Callable[[Progress], None] | None
+    on_event: Callable[[object], None] | None
+    t0: float = field(default_factory=time.monotonic)  # monotonic time of the start
     reason: str = "duration"
     frames: int = 0
     first: float | None = None  # time of the first frame (for the rate)
 
+    def poll(self, end: float) -> None:
+        """Read the port until monotonic time ``end`` or until it closes, counting frames
+        and reporting progress about 4 times a second."""
+        drv = self.drv
+        next_report = self.t0
+        while drv.is_open:
+            evs = drv.poll()
+            for ev in evs:
+                if isinstance(ev, Frame):
+                    self.frames += 1
+                    if self.first is None:
+                        self.first = time.monotonic()
+                elif isinstance(ev, Disconnected):
+                    self.reason = f"disconnected: {ev.reason}"
+                if self.on_event is not None:
+                    self.on_event(ev)
+            now = time.monotonic()
+            self.rec.tick()  # also while the board is silent
+            if self.progress is not None and now >= next_report:
+                next_report = now + 0.25
+                self.progress(self._progress(now - self.t0, self.frames, now))
+            if now >= end:
+                break
+            if not evs:
+                time.sleep(drv.poll_s)
 
-def _poll(
-    drv: Driver,
-    rec: Recorder,
-    tally: _Tally,
-    end: float,
-    progress: Callable[[Progress], None] | None,
-    on_event: Callable[[object], None] | None,
-) -> None:
-    """Read the port until monotonic time ``end`` or until it closes, counting frames and
-    reporting progress about 4 times a second."""
-    next_report = tally.t0
-    while drv.is_open:
-        evs = drv.poll()
-        for ev in evs:
-            if isinstance(ev, Frame):
-                tally.frames += 1
-                if tally.first is None:
-                    tally.first = time.monotonic()
-            elif isinstance(ev, Disconnected):
-                tally.reason = f"disconnected: {ev.reason}"
-            if on_event is not None:
-                on_event(ev)
-        now = time.monotonic()
-        rec.tick()  # also while the board is silent
-        if progress is not None and now >= next_report:
-            next_report = now + 0.25
-            progress(_progress(drv, now - tally.t0, tally.frames, tally.first, now))
-        if now >= end:
-            break
-        if not evs:
-            time.sleep(drv.poll_s)
+    def finish(self, interrupted: bool) -> tuple[RecordSummary, str]:
+        """Close the port and the log, write the summary; returns it and where it went."""
+        drv, rec = self.drv, self.rec
+        frames = self.frames
+        reason = self.reason
+        for ev in drv.close():
+            frames += isinstance(ev, Frame)
+        elapsed = time.monotonic() - self.t0
+        rec.close()
+        counters, banner = drv.counters.copy(), drv.banner
+        if rec.error is not None or interrupted:
+            # count what the log holds, not what was read: a write that failed, or a signal
+            # between the write of a chunk and the counting of its frames, set them apart
+            counters, banner = _read_back(rec)
+            frames = counters.frames
+            if rec.error is not None:
+                reason = f"error: {rec.error}"
+        summary = RecordSummary(
+            log_path=rec.path,
+            port=self.port,
+            end_reason=reason,
+            elapsed_s=elapsed,
+            frames=frames,
+            bytes=rec.bytes_written,
+            stalls=drv.stalls,
+            banner=banner,
+            counters=counters,
+            bytes_read=drv.bytes_read,
+            bytes_lost=drv.bytes_read - rec.bytes_written,
+        )
+        try:
+            rec.write_summary(summary.as_dict())
+            saved = f"the summary is in {SUMMARY_NAME}"
+        except OSError as exc:
+            saved = f"{SUMMARY_NAME} could not be written either ({exc.strerror or exc})"
+        if self.progress is not None:
+            self.progress(self._progress(elapsed, frames, time.monotonic()))
+        return summary, saved
 
-
-def _finish(
-    drv: Driver,
-    rec: Recorder,
-    port: str,
-    tally: _Tally,
-    interrupted: bool,
-    progress: Callable[[Progress], None] | None,
-) -> tuple[RecordSummary, str]:
-    """Close the port and the log, write the summary; returns it and where it went."""
-    frames = tally.frames
-    reason = tally.reason
-    for ev in drv.close():
-        frames += isinstance(ev, Frame)
-    elapsed = time.monotonic() - tally.t0
-    rec.close()
-    counters, banner = drv.counters.copy(), drv.banner
-    if rec.error is not None or interrupted:
-        # count what the log holds, not what was read: a write that failed, or a signal
-        # between the write of a chunk and the counting of its frames, set them apart
-        counters, banner = _read_back(rec)
-        frames = counters.frames
-        if rec.error is not None:
-            reason = f"error: {rec.error}"
-    summary = RecordSummary(
-        log_path=rec.path,
-        port=port,
-        end_reason=reason,
-        elapsed_s=elapsed,
-        frames=frames,
-        bytes=rec.bytes_written,
-        stalls=drv.stalls,
-        banner=banner,
-        counters=counters,
-        bytes_read=drv.bytes_read,
-        bytes_lost=drv.bytes_read - rec.bytes_written,
-    )
-    try:
-        rec.write_summary(summary.as_dict())
-        saved = f"the summary is in {SUMMARY_NAME}"
-    except OSError as exc:
-        saved = f"{SUMMARY_NAME} could not be written either ({exc.strerror or exc})"
-    if progress is not None:
-        progress(_progress(drv, elapsed, frames, tally.first, time.monotonic()))
-    return summary, saved
+    def _progress(self, elapsed: float, frames: int, now: float) -> Progress:
+        c = self.drv.counters
+        span = 0.0 if self.first is None else now - self.first
+        return Progress(
+            elapsed_s=elapsed,
+            frames=frames,
+            rate_hz=(frames - 1) / span if span > 0 else 0.0,
+            dropped_lines=c.dropped_lines,
+            missing_frames=c.seq_missing,
+            stalls=self.drv.stalls,
+        )
 
 
 def _read_back(rec: Recorder) -> tuple[ReaderCounters, Banner | None]:
@@ -500,21 +504,6 @@ def _read_back(rec: Recorder) -> tuple[ReaderCounters, Banner | None]:
             left -= len(chunk)
     reader.flush()
     return reader.counters.copy(), (reader.banners[0] if reader.banners else None)
-
-
-def _progress(
-    drv: Driver, elapsed: float, frames: int, first: float | None, now: float
-) -> Progress:
-    c = drv.counters
-    span = 0.0 if first is None else now - first
-    return Progress(
-        elapsed_s=elapsed,
-        frames=frames,
-        rate_hz=(frames - 1) / span if span > 0 else 0.0,
-        dropped_lines=c.dropped_lines,
-        missing_frames=c.seq_missing,
-        stalls=drv.stalls,
-    )
 
 
 # ====================================================================== a take in one call
