@@ -188,16 +188,9 @@ class SimDevice:
 
     def fabrication_dict(self) -> dict[str, np.ndarray]:
         """The true layouts as arrays (one row per pair), for the truth file."""
-        L = self.layouts
-        return {
-            "h": np.array([x.h for x in L]),
-            "d": np.array([x.d for x in L]),
-            "theta": np.array([x.theta for x in L]),
-            "polarization": np.array([x.polarization for x in L]),
-            "sensor_rotvec": np.array([x.sensor_rotvec for x in L]),
-            "magnet_rotvec": np.array([x.magnet_rotvec for x in L]),
-            "sensor_s": np.asarray(self.sensor_s),
-        }
+        names = ("h", "d", "theta", "polarization", "sensor_rotvec", "magnet_rotvec")
+        out = {k: np.array([getattr(x, k) for x in self.layouts]) for k in names}
+        return {**out, "sensor_s": np.asarray(self.sensor_s)}
 
 
 def _in_ball(rng: np.random.Generator, radius: float) -> np.ndarray:
