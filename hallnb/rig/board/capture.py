@@ -20,7 +20,6 @@ from hallnb.rig.board.banner import BANNER_PREFIX, Banner
 from hallnb.rig.board.lines import UINT32
 from hallnb.rig.board.reader import (
     _BANNER,
-    _BANNER_START,
     HALF,
     MAX_LINE,
     Diagnostic,
@@ -267,14 +266,8 @@ class _Batches:
         if e == n:
             ends.append(n)
         for p in ends:
-            rest = self.data[s:p]
-            if len(rest) <= MAX_LINE:
-                continue
-            cut = max(rest.rfind(b"$"), rest.rfind(_BANNER_START))
-            if cut <= 0 or len(rest) - cut > MAX_LINE:
-                cut = len(rest) - MAX_LINE
-            self.r._garbage(cut)
-            s += cut
+            if p - s > MAX_LINE:
+                s += self.r._cut_overlong(self.data[s:p])
         return s
 
     # ------------------------------------------------------------------ runs of lines

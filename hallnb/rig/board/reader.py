@@ -351,16 +351,21 @@ class StreamReader:
             base += len(rest)
             rest = b""
         elif len(rest) > MAX_LINE:
-            # No line end for too long: keep only from the last plausible line start.
-            cut = max(rest.rfind(b"$"), rest.rfind(_BANNER_START))
-            if cut <= 0 or len(rest) - cut > MAX_LINE:
-                cut = len(rest) - MAX_LINE
-            self._garbage(cut)
+            cut = self._cut_overlong(rest)
             rest = rest[cut:]
             base += cut
         self._buf = rest
         self._offset = base
         return out
+
+    def _cut_overlong(self, rest: bytes) -> int:
+        """Where pending text with no line end for too long (over :data:`MAX_LINE`) is cut,
+        to keep only from its last plausible line start; what goes is counted garbage."""
+        cut = max(rest.rfind(b"$"), rest.rfind(_BANNER_START))
+        if cut <= 0 or len(rest) - cut > MAX_LINE:
+            cut = len(rest) - MAX_LINE
+        self._garbage(cut)
+        return cut
 
     def _garbage(self, n: int) -> None:
         if self.banner is None:
