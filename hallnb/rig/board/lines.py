@@ -15,18 +15,23 @@ tests/rig/test_protocol.py checks that the two accept the same lines with the sa
 
 from __future__ import annotations
 
-import binascii
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass
-from functools import cache, reduce
-from operator import xor
+from functools import cache
 from typing import NoReturn
 
 import numpy as np
 
 from hallnb.errors import ProtocolError
-from hallnb.rig.board.checksums import CHECK_DIGITS, PROTOCOL_VERSION, _check_version, xor8
+from hallnb.rig.board.checksums import (
+    CHECK_DIGITS,
+    PROTOCOL_VERSION,
+    _check_version,
+    crc16,
+    xor8,
+    xor8_spans,
+)
 
 UINT32 = 1 << 32
 
@@ -160,21 +165,15 @@ def format_data_lines(
     if T == 0:
         return []
     text = _payload_text(seq, t_us, status, counts)
+    payloads = text.split("\n")[:-1]
     if version == 2:
-        out = "".join(
-            f"${p}*{binascii.crc_hqx(p.encode('ascii'), 0xFFFF):04X}\r\n"
-            for p in text.split("\n")[:-1]
-        ).encode("ascii")
-        return out.splitlines(keepends=True)
-    if T < _XOR8_BLOCK:  # a few lines: numpy's per-call cost would dominate
-        return [
-            f"${p}*{xor8(p.encode('ascii')):02X}\r\n".encode("ascii") for p in text.split("\n")[:-1]
-        ]
-    return _xor8_lines(text)
-
-
-#: From this many lines on, the XOR-8 checks come from one running XOR over all bytes.
-_XOR8_BLOCK = 16
+        out = "".join(f"${p}*{crc16(p.encode('ascii')):04X}\r\n" for p in payloads)
+    else:  # the XOR-8 of every payload at once
+        raw = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
+        nl = np.flatnonzero(raw == 10)
+        cc = xor8_spans(raw, np.concatenate([[0], nl[:-1] + 1]), nl).tolist()
+        out = "".join(f"${p}*{c:02X}\r\n" for p, c in zip(payloads, cc))
+    return out.encode("ascii").splitlines(keepends=True)
 
 
 def _check_count_digits(counts: np.ndarray) -> None:
@@ -195,22 +194,6 @@ def _payload_text(seq: np.ndarray, t_us: np.ndarray, status: np.ndarray, counts:
         block[:, 3 + k :: 4] = counts[:, :, k]
     fmt = "%d,%d" + ",%02X,%d,%d,%d" * N
     return ((fmt + "\n") * T) % tuple(block.ravel().tolist())
-
-
-def _xor8_lines(text: str) -> list[bytes]:
-    """Protocol v1 lines of the ``\\n``-terminated payloads ``text``: the XOR-8 of each
-    payload from one running XOR over all bytes."""
-    raw = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
-    nl = np.flatnonzero(raw == 10)
-    cum = np.bitwise_xor.accumulate(raw)
-    end = cum[nl - 1]  # xor up to the last payload byte
-    start = np.concatenate([[0], cum[nl[:-1]]]).astype(np.uint8)  # up to the previous '\n'
-    cc = end ^ start
-    payloads = text.split("\n")[:-1]
-    out = ("".join(f"${p}*{c:02X}\r\n" for p, c in zip(payloads, cc.tolist()))).encode("ascii")
-    lens = np.array([len(p) + 6 for p in payloads])
-    ends = np.cumsum(lens)
-    return [out[a:b] for a, b in zip(ends - lens, ends)]
 
 
 def format_data_line(
@@ -290,9 +273,9 @@ def scan_data_line(
     payload, cc = m.groups()
     want = int(cc, 16)
     if len(cc) == 4:
-        got, v = binascii.crc_hqx(payload, 0xFFFF), 2
+        got, v = crc16(payload), 2
     else:
-        got, v = reduce(xor, payload, 0), 1
+        got, v = xor8(payload), 1
     if got != want:
         return LINE_BAD_CHECK, (v, want, got)
     parts = payload.split(b",")
