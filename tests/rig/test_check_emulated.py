@@ -57,7 +57,9 @@ def test_a_healthy_emulated_board_passes(build, rest_fields, manipulator):  # no
         ("0x0D:dead:0", "i2c", 2, FAIL, "does not always answer"),
         ("0x0E:dead:1000", "i2c", 3, FAIL, "does not always answer"),
         ("0x0E:nack:500:3", "i2c", 3, WARN, "does not always answer"),
-        ("0x0C:error:500:2", "status", 1, WARN, "ERROR bits"),
+        # one ERROR reply: a WARN while the board gives over 100 frames (FAIL from 1 %),
+        # which holds well below test_a_healthy_emulated_board_passes' floor on a busy machine
+        ("0x0C:error:500:1", "status", 1, WARN, "ERROR bits"),
         ("0x0C:error:500:40", "status", 1, FAIL, "ERROR bits"),
     ],
 )
