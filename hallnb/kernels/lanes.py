@@ -274,6 +274,10 @@ class MarkerKinematics:
 
 
 # =============================================================================== one frame
+#: Added to angles so that ``sin(h) / h`` needs no branch at zero.
+_TINY = 1e-300
+
+
 def _segment_chain(q: Sequence[tuple], lengths: Sequence[float], sin, cos, sqrt) -> list[tuple]:
     """Base frame of every PCAS segment, eq. (2) and (4), component by component.
 
@@ -286,7 +290,7 @@ def _segment_chain(q: Sequence[tuple], lengths: Sequence[float], sin, cos, sqrt)
     Written out so that one frame costs no numpy calls and a batch costs a fixed number
     of operations on contiguous arrays, whatever its size.
     """
-    tiny = FrameKinematics._TINY
+    tiny = _TINY
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     px = py = pz = 0.0
     out = []
@@ -343,6 +347,29 @@ def _segment_chain(q: Sequence[tuple], lengths: Sequence[float], sin, cos, sqrt)
     return out
 
 
+def _turned_offsets(chain: list[tuple], offsets: list[tuple], sin, cos) -> list[tuple]:
+    """``Rb R(X) p`` of each offset point ``(segment, X, p)``, component by component:
+    the turn of its offset ``p`` in its cross-section (Rodrigues, from the segment's
+    ``(k, u, Rb)`` of :func:`_segment_chain`), floats or arrays as the chain's."""
+    out = []
+    for j, x, (p0, p1, p2) in offsets:
+        k, (ux, uy, uz), R, *_ = chain[j]
+        t = k * x
+        st, oc = sin(t), 1.0 - cos(t)
+        up = ux * p0 + uy * p1 + uz * p2
+        d0 = p0 + st * (uy * p2 - uz * p1) + oc * (ux * up - p0)  # R(X) p
+        d1 = p1 + st * (uz * p0 - ux * p2) + oc * (uy * up - p1)
+        d2 = p2 + st * (ux * p1 - uy * p0) + oc * (uz * up - p2)
+        out.append(
+            (
+                R[0] * d0 + R[1] * d1 + R[2] * d2,
+                R[3] * d0 + R[4] * d1 + R[5] * d2,
+                R[6] * d0 + R[7] * d1 + R[8] * d2,
+            )
+        )
+    return out
+
+
 class FrameKinematics:
     """Positions of fixed points of a PCAS rod, specialised for speed: eq. (2), (4).
 
@@ -373,23 +400,17 @@ class FrameKinematics:
         None: on the centreline (a backbone).
     """
 
-    _TINY = 1e-300
-
     def __init__(self, rod: Rod, s: object, p_local: object | None = None) -> None:
         idx, X = rod.segment_of(s)
-        self.rod = rod
-        self.s = np.asarray(s, dtype=float).reshape(-1)
-        self._idx = idx
-        self._X = X
-        self._X2h = 0.5 * X * X
+        self._idx, self._X = idx, X
         self._Lt = tuple(float(v) for v in rod.lengths)
-        self._N = rod.n_segments
+        self._N = N = rod.n_segments
         # the batch path works on the points sorted by segment, so each is a slice
-        self._perm = np.argsort(idx, kind="stable")
-        self._inv = np.argsort(self._perm) if np.any(np.diff(self._perm) != 1) else None
-        bounds = np.searchsorted(idx[self._perm], np.arange(self._N + 1))
+        perm = np.argsort(idx, kind="stable")
+        self._inv = np.argsort(perm) if np.any(np.diff(perm) != 1) else None
+        bounds = np.searchsorted(idx[perm], np.arange(N + 1))
         self._seg = [slice(int(a), int(b)) for a, b in pairwise(bounds)]
-        self._Xs = X[self._perm]
+        self._Xs = X[perm]
         self._ap: list[tuple[float, float] | None] = []
         for sl in self._seg:  # arithmetic runs (a backbone): (X_0, dX), else None
             Xs = self._Xs[sl]
@@ -397,34 +418,28 @@ class FrameKinematics:
             even = Xs.size > 2 and dX > 0 and np.allclose(np.diff(Xs), dX, rtol=1e-9, atol=0)
             self._ap.append((float(Xs[0]), float(dX)) if even else None)
         self._X2hs = 0.5 * self._Xs**2
+        # offset points (markers): their indices, and (segment, X, p_local) of each
         self._off = np.zeros(0, dtype=np.intp)
-        self._p = np.zeros((0, 3))
+        p = np.zeros((0, 3))
         if p_local is not None:
             p = as_batch(p_local, (3,), "p_local (m)")
             if p.shape != (idx.size, 3):
                 raise InputError(f"p_local (m): expected shape ({idx.size}, 3), got {p.shape}")
             self._off = np.flatnonzero(np.any(p != 0.0, axis=1))
-            self._p = p[self._off]
-        self._off_idx = idx[self._off]
-        self._off_X = X[self._off]
+            p = p[self._off]
+        self._off_sorted = np.argsort(perm)[self._off]  # their positions in the batch path
+        self._offsets = [
+            (int(idx[m]), float(X[m]), tuple(float(v) for v in pm)) for m, pm in zip(self._off, p)
+        ]
         # one-frame path: the fixed part of G (coefficient X and the origin one-hot)
-        P, N = idx.size, self._N
         self._Xh = 0.5 * X
-        self._G = np.zeros((P, 4 * N))
-        self._g_rows = np.arange(P)
+        self._X2h = 0.5 * X * X
+        self._G = np.zeros((idx.size, 4 * N))
+        self._g_rows = np.arange(idx.size)
         self._G[self._g_rows, 3 * idx] = X
         self._G[self._g_rows, 3 * N + idx] = 1.0
         self._g_c1 = 3 * idx + 1
         self._g_c2 = 3 * idx + 2
-        self._off_list_frame = [
-            (int(m), int(j), float(x), tuple(float(v) for v in pm))
-            for m, j, x, pm in zip(self._off, self._off_idx, self._off_X, self._p)
-        ]
-        where = np.argsort(self._perm)  # original index -> sorted position
-        self._off_list = [
-            (int(where[m]), int(j), float(x), tuple(float(v) for v in pm))
-            for m, j, x, pm in zip(self._off, self._off_idx, self._off_X, self._p)
-        ]
 
     @property
     def n_points(self) -> int:
@@ -464,12 +479,12 @@ class FrameKinematics:
             X = self._Xs[sel][:, None]  # (p, 1)
             # in place: large temporaries cost more than the arithmetic here
             hp = np.multiply(0.5 * k, X)  # (p, T)
-            hp += self._TINY
+            hp += _TINY
             ap = self._ap[i]
             if ap is not None:
                 # evenly spaced points: sin and cos by rotation, z_j = z_0 w^j, |w| = 1
                 z = np.empty((n, T), dtype=complex)
-                np.exp(1j * (0.5 * k * ap[0] + self._TINY), out=z[0])
+                np.exp(1j * (0.5 * k * ap[0] + _TINY), out=z[0])
                 w = np.exp(1j * (0.5 * k * ap[1]))
                 for j in range(1, n):  # over points of the segment, not frames
                     np.multiply(z[j - 1], w, out=z[j])
@@ -494,18 +509,9 @@ class FrameKinematics:
                 o += t_
                 np.multiply(c2, m2[a], out=t_)
                 o += t_
-        for m, j, x, (p0, p1, p2) in self._off_list:  # offset points (markers)
-            k, (ux, uy, uz), R, *_ = chain[j]
-            t = k * x
-            st, oc = np.sin(t), 1.0 - np.cos(t)
-            w0, w1, w2 = uy * p2 - uz * p1, uz * p0 - ux * p2, ux * p1 - uy * p0  # u x p
-            up = ux * p0 + uy * p1 + uz * p2
-            d0 = st * w0 + oc * (ux * up - p0) + p0  # R(X) p
-            d1 = st * w1 + oc * (uy * up - p1) + p1
-            d2 = st * w2 + oc * (uz * up - p2) + p2
-            out[0, m] += R[0] * d0 + R[1] * d1 + R[2] * d2
-            out[1, m] += R[3] * d0 + R[4] * d1 + R[5] * d2
-            out[2, m] += R[6] * d0 + R[7] * d1 + R[8] * d2
+        for m, d in zip(self._off_sorted, _turned_offsets(chain, self._offsets, np.sin, np.cos)):
+            for a in range(3):  # offset points (markers)
+                out[a, m] += d[a]
         if self._inv is not None:
             out = out[:, self._inv]
         return out.transpose(2, 1, 0).reshape(*lead, self.n_points, 3)
@@ -537,29 +543,13 @@ class FrameKinematics:
             + [c[5] for c in chain]
         )  # (4N, 3)
         hp = np.array([c[0] for c in chain])[self._idx] * self._Xh
-        hp += self._TINY
+        hp += _TINY
         shp = np.sin(hp)
         shp /= hp  # sinc(t/2)
         G = self._G
         G[self._g_rows, self._g_c1] = self._X2h * shp * shp
         G[self._g_rows, self._g_c2] = self._X - self._X * shp * np.cos(hp)
         out = G @ H
-        if self._off_list_frame:
-            add = []
-            for _m, j, x, (p0, p1, p2) in self._off_list_frame:
-                k, (ux, uy, uz), R, *_ = chain[j]
-                t = k * x
-                st, oc = sin(t), 1.0 - cos(t)
-                up = ux * p0 + uy * p1 + uz * p2
-                d0 = p0 + st * (uy * p2 - uz * p1) + oc * (ux * up - p0)  # R(X) p
-                d1 = p1 + st * (uz * p0 - ux * p2) + oc * (uy * up - p1)
-                d2 = p2 + st * (ux * p1 - uy * p0) + oc * (uz * up - p2)
-                add.append(
-                    (
-                        R[0] * d0 + R[1] * d1 + R[2] * d2,
-                        R[3] * d0 + R[4] * d1 + R[5] * d2,
-                        R[6] * d0 + R[7] * d1 + R[8] * d2,
-                    )
-                )
-            out[self._off] += add
+        if self._offsets:
+            out[self._off] += _turned_offsets(chain, self._offsets, sin, cos)
         return out

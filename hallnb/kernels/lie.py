@@ -21,6 +21,8 @@ the Appendix (closed-form exponential).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from hallnb.errors import InputError
@@ -55,16 +57,21 @@ def _first_bad(bad: np.ndarray) -> tuple[int, ...]:
     return tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), bad.shape))
 
 
-def _require_finite_result(out: np.ndarray, x: np.ndarray, name: str, k: int) -> np.ndarray:
-    """Raise if the result ``out`` of an exponential (``k`` matrix axes) overflowed.
+def _overflow_checked(kernel: Callable[..., np.ndarray], x: np.ndarray, name: str, *args: int):
+    """``kernel(x, *args)`` of an exponential, raising if its (matrix) result overflowed.
 
     The input ``x`` (``(..., 3)`` or ``(..., 6)``) is finite (checked at entry); a
-    non-finite result means powers of its angle or length overflowed float64.
+    non-finite result means powers of its angle or length overflowed float64. Inputs
+    below :data:`_SAFE_MAGNITUDE` cannot overflow and skip the check.
     """
+    if np.max(np.abs(x), initial=0.0) < _SAFE_MAGNITUDE:
+        return kernel(x, *args)
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = kernel(x, *args)
     ok = np.isfinite(out)
     if ok.all():
         return out
-    bad = ~ok.all(axis=tuple(range(-k, 0)))
+    bad = ~ok.all(axis=(-2, -1))
     idx = _first_bad(bad)
     row = x[idx]
     with np.errstate(over="ignore"):
@@ -153,55 +160,6 @@ def hat_so3(w: np.ndarray) -> np.ndarray:
         For another trailing shape or non-finite values.
     """
     return _hat_so3(as_batch(w, (3,), "vector"))
-
-
-def vee_so3(W: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`hat_so3`, applied to the skew part of ``W``.
-
-    Parameters
-    ----------
-    W : (..., 3, 3) array
-        Matrices; only ``(W - W^T) / 2`` counts.
-
-    Returns
-    -------
-    (..., 3) array
-        ``w`` with ``hat_so3(w) = (W - W^T) / 2``.
-    """
-    return _vee_so3(as_batch(W, (3, 3), "skew matrix"))
-
-
-def hat_se3(xi: np.ndarray) -> np.ndarray:
-    """A twist as its matrix in se(3).
-
-    Parameters
-    ----------
-    xi : (..., 6) array
-        Twists ``[w; v]``, angular part first (rad and m, or rad/m and 1 for a strain).
-
-    Returns
-    -------
-    (..., 4, 4) array
-        ``[[hat_so3(w), v], [0, 0]]``.
-    """
-    return _hat_se3(as_batch(xi, (6,), "twist"))
-
-
-def vee_se3(X: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`hat_se3`.
-
-    Parameters
-    ----------
-    X : (..., 4, 4) array
-        Matrices of se(3); of the top-left block only its skew part counts.
-
-    Returns
-    -------
-    (..., 6) array
-        The twist ``[w; v]``, angular part first.
-    """
-    X = as_batch(X, (4, 4), "se(3) matrix")
-    return np.concatenate([_vee_so3(X[..., :3, :3]), X[..., :3, 3]], axis=-1)
 
 
 # ----------------------------------------------------------------------------- coefficients
@@ -295,12 +253,7 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
         For a wrong shape, non-finite values, or an angle so large (above about 1e154 rad)
         that its square overflows float64.
     """
-    w = as_batch(w, (3,), "rotation vector")
-    if np.max(np.abs(w), initial=0.0) < _SAFE_MAGNITUDE:
-        return _exp_so3(w)
-    with np.errstate(over="ignore", invalid="ignore"):
-        out = _exp_so3(w)
-    return _require_finite_result(out, w, "rotation vector", 2)
+    return _overflow_checked(_exp_so3, as_batch(w, (3,), "rotation vector"), "rotation vector")
 
 
 def _exp_so3(w: np.ndarray) -> np.ndarray:
@@ -396,12 +349,7 @@ def exp_se3(xi: np.ndarray) -> np.ndarray:
         For a wrong shape, non-finite values, or a twist so large that the powers of
         ``Omega^`` overflow float64.
     """
-    xi = as_batch(xi, (6,), "twist")
-    if np.max(np.abs(xi), initial=0.0) < _SAFE_MAGNITUDE:
-        return _exp_se3(xi)
-    with np.errstate(over="ignore", invalid="ignore"):
-        out = _exp_se3(xi)
-    return _require_finite_result(out, xi, "twist", 2)
+    return _overflow_checked(_exp_se3, as_batch(xi, (6,), "twist"), "twist")
 
 
 def _exp_se3(xi: np.ndarray) -> np.ndarray:
@@ -525,12 +473,7 @@ def right_jacobian_se3(xi: np.ndarray, terms: int = 8) -> np.ndarray:
         For a wrong shape, non-finite values, or a twist so large that these powers
         overflow float64.
     """
-    xi = as_batch(xi, (6,), "twist")
-    if np.max(np.abs(xi), initial=0.0) < _SAFE_MAGNITUDE:
-        return _right_jacobian_se3(xi, terms)
-    with np.errstate(over="ignore", invalid="ignore"):
-        out = _right_jacobian_se3(xi, terms)
-    return _require_finite_result(out, xi, "twist", 2)
+    return _overflow_checked(_right_jacobian_se3, as_batch(xi, (6,), "twist"), "twist", terms)
 
 
 def _right_jacobian_se3(xi: np.ndarray, terms: int) -> np.ndarray:

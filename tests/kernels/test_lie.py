@@ -11,18 +11,27 @@ from scipy.spatial.transform import Rotation
 from hallnb import InputError
 from hallnb.kernels.lie import (
     _ad_se3,
+    _hat_se3,
+    _vee_so3,
     exp_se3,
     exp_so3,
-    hat_se3,
     hat_so3,
     inverse_se3,
     log_se3,
     log_so3,
     right_jacobian_se3,
-    vee_se3,
-    vee_so3,
 )
 from tests.conftest import CLOSE, FD_TOL, ROUND_OFF, TIGHT
+
+
+def hat_se3(xi):
+    """A twist's matrix in se(3) (the tests' oracles take matrices)."""
+    return _hat_se3(np.asarray(xi, dtype=float))
+
+
+def vee_se3(X):
+    """The twist of a matrix of se(3)."""
+    return np.concatenate([_vee_so3(X[..., :3, :3]), X[..., :3, 3]], axis=-1)
 
 
 def random_twists(rng, n, max_angle=np.pi * 0.95, lin=0.1):
@@ -37,7 +46,7 @@ def test_hat_vee_round_trip(rng):
     w = rng.normal(size=(7, 3))
     u = rng.normal(size=(7, 3))
     assert np.allclose(hat_so3(w) @ u[..., None], np.cross(w, u)[..., None])
-    assert np.allclose(vee_so3(hat_so3(w)), w)
+    assert np.allclose(_vee_so3(hat_so3(w)), w)
     xi = rng.normal(size=(2, 5, 6))
     assert np.allclose(vee_se3(hat_se3(xi)), xi)
 
@@ -153,10 +162,6 @@ def test_bad_input_messages():
     [
         (hat_so3, np.zeros(4), r"\(\.\.\., 3\), got \(4,\)"),
         (hat_so3, np.float64(1.0), r"\(\.\.\., 3\), got \(\)"),
-        (vee_so3, np.zeros((3, 4)), r"\(\.\.\., 3, 3\), got \(3, 4\)"),
-        (vee_so3, np.zeros(3), r"\(\.\.\., 3, 3\), got \(3,\)"),
-        (hat_se3, np.zeros((2, 5)), r"\(\.\.\., 6\), got \(2, 5\)"),
-        (vee_se3, np.zeros((3, 3)), r"\(\.\.\., 4, 4\), got \(3, 3\)"),
     ],
 )
 def test_hat_vee_ad_refuse_wrong_shapes(func, arg, shape):
@@ -164,11 +169,10 @@ def test_hat_vee_ad_refuse_wrong_shapes(func, arg, shape):
         func(arg)
 
 
-@pytest.mark.parametrize("func", [hat_so3, hat_se3, vee_so3, vee_se3])
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
-def test_hat_vee_ad_refuse_non_finite(func, bad):
-    n = {hat_so3: (3,), hat_se3: (6,), vee_so3: (3, 3), vee_se3: (4, 4)}[func]
-    x = np.zeros((2, *n))
+def test_hat_refuses_non_finite(bad):
+    func = hat_so3
+    x = np.zeros((2, 3))
     x[1].flat[1] = bad
     with pytest.raises(InputError, match="expected finite values"):
         func(x)

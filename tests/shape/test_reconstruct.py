@@ -13,7 +13,7 @@ import pytest
 from scipy.linalg import expm
 
 from hallnb import InputError
-from hallnb.kernels.lie import hat_se3
+from hallnb.kernels.lie import _hat_se3 as hat_se3
 from hallnb.kernels.manipulator import Manipulator, MarkerLayout
 from hallnb.kernels.rod import screw_strain
 from hallnb.paper import TABLE3
