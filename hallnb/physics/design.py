@@ -234,39 +234,18 @@ def worst_case_peak_field(layout: Layout, n_per_axis: int = 11, **tolerances: fl
     float
         The peak component (T) over all samples and corners.
     """
-    q = strain_grid(n_per_axis)
+    return _worst_peak(layout, strain_grid(n_per_axis), **tolerances)
+
+
+def _worst_peak(layout: Layout, q: np.ndarray, **tolerances: float) -> float:
+    """Largest |field component| (T) over the strains ``q`` and the fabrication corners."""
     return max(
-        field_range(c, q)["peak_component_T"] for c in fabrication_corners(layout, **tolerances)
+        float(np.abs(field_at_sensor(c, q)).max())
+        for c in fabrication_corners(layout, **tolerances)
     )
 
 
 # --------------------------------------------------------------------------- Table II
-
-
-def table2_layouts(interp: Interpretation = INTERPRETATIONS[0]) -> pd.DataFrame:
-    """The ten rows of Table II with their layouts.
-
-    Parameters
-    ----------
-    interp : Interpretation
-        The geometry reading.
-
-    Returns
-    -------
-    pandas.DataFrame
-        The columns of :func:`hallnb.paper.table2_frame` (h, d in mm, theta in deg, the
-        paper's Omega in microtesla per rad/m), ``layout`` (``None`` where not
-        buildable) and ``note`` (why not).
-    """
-    rows = []
-    for rec in table2_frame().itertuples(index=False):
-        try:
-            lay = interp.layout(rec.h_mm, rec.d_mm, rec.theta_deg)
-            note = ""
-        except InputError as exc:
-            lay, note = None, str(exc)
-        rows.append({**rec._asdict(), "layout": lay, "note": note})
-    return pd.DataFrame(rows)
 
 
 def table2(
@@ -284,56 +263,57 @@ def table2(
     Returns
     -------
     pandas.DataFrame
-        The rows of :func:`table2_layouts` without ``layout``, with
+        The columns of :func:`hallnb.paper.table2_frame` (h, d in mm, theta in deg, the
+        paper's Omega in microtesla per rad/m), with
         ``omega_ours_uT_per_rad_m`` (microtesla per rad/m, the paper's unit ``1e-3 mT``
         per rad/m), ``ratio_ours_over_paper`` and ``peak_component_mT`` (NaN where not
-        buildable), ``note`` last.
+        buildable), ``note`` last (why a row is not buildable).
     float
         Spearman's rank correlation of ours against the paper's over the buildable rows.
     """
     from scipy.stats import spearmanr
 
     q = strain_grid(n_per_axis)
-    df = table2_layouts(interp)
-    ours, peak = [], []
-    for lay in df["layout"]:
-        if lay is None:
-            ours.append(np.nan)
-            peak.append(np.nan)
+    rows = []
+    for rec in table2_frame().itertuples(index=False):
+        row = {**rec._asdict(), "omega_ours_uT_per_rad_m": np.nan, "peak_component_mT": np.nan}
+        try:
+            lay = interp.layout(rec.h_mm, rec.d_mm, rec.theta_deg)
+        except InputError as exc:
+            rows.append({**row, "note": str(exc)})
             continue
         B = field_at_sensor(lay, q)
-        ours.append(omega(B, q) * 1e6)
-        peak.append(np.abs(B).max() * 1e3)
-    df["omega_ours_uT_per_rad_m"] = ours
-    df["ratio_ours_over_paper"] = df["omega_ours_uT_per_rad_m"] / df["omega_paper_uT_per_rad_m"]
-    df["peak_component_mT"] = peak
-    df["note"] = df.pop("note")
+        row.update(
+            omega_ours_uT_per_rad_m=omega(B, q) * 1e6, peak_component_mT=np.abs(B).max() * 1e3
+        )
+        rows.append({**row, "note": ""})
+    df = pd.DataFrame(rows)
+    ratio = df["omega_ours_uT_per_rad_m"] / df["omega_paper_uT_per_rad_m"]
+    df.insert(df.columns.get_loc("peak_component_mT"), "ratio_ours_over_paper", ratio)
     ok = df["omega_ours_uT_per_rad_m"].notna()
     rho = float(
         spearmanr(df.loc[ok, "omega_paper_uT_per_rad_m"], df.loc[ok, "omega_ours_uT_per_rad_m"])[0]
     )
-    return df.drop(columns=["layout"]), rho
+    return df, rho
 
 
 # --------------------------------------------------------------------------- grid search
 
 
-def _unbuildable_row(rec: dict, note: str) -> dict:
-    """A :func:`grid_search` row of a design that cannot be built."""
-    return {
-        **rec,
-        "omega_uT_per_rad_m": np.nan,
-        "peak_component_mT": np.nan,
-        "worst_case_peak_mT": np.nan,
-        "feasible": False,
-        "note": note,
-    }
+#: The values of a :func:`grid_search` row, NaN for a design that cannot be built.
+_DESIGN_VALUES = ("omega_uT_per_rad_m", "peak_component_mT", "worst_case_peak_mT")
 
 
-def _design_row(rec: dict, lay: Layout, q: np.ndarray) -> dict:
-    """A :func:`grid_search` row: Omega, nominal and worst-case peak field, feasibility."""
+def _design_row(rec: dict, interp: Interpretation, layout_kw: dict, q: np.ndarray) -> dict:
+    """A :func:`grid_search` row: Omega, nominal and worst-case peak field, feasibility
+    (NaN, and why, for a design that cannot be built)."""
+    try:
+        lay = interp.layout(rec["h_mm"], rec["d_mm"], rec["theta_deg"], **layout_kw)
+    except InputError as exc:
+        unknown = dict.fromkeys(_DESIGN_VALUES, np.nan)
+        return {**rec, **unknown, "feasible": False, "note": str(exc)}
     B = field_at_sensor(lay, q)
-    worst = max(float(np.abs(field_at_sensor(c, q)).max()) for c in fabrication_corners(lay))
+    worst = _worst_peak(lay, q)
     feasible = worst < ANALOG_RANGE_T
     return {
         **rec,
@@ -354,16 +334,8 @@ def _evaluate_designs(args: tuple) -> list[dict]:
     """Worker of :func:`grid_search`: the rows of a batch of designs (picklable)."""
     designs, interp, n_per_axis, layout_kw = args
     q = strain_grid(n_per_axis)
-    out = []
-    for h_mm, d_mm, theta_deg in designs:
-        rec = {"h_mm": h_mm, "d_mm": d_mm, "theta_deg": theta_deg}
-        try:
-            lay = interp.layout(h_mm, d_mm, theta_deg, **layout_kw)
-        except InputError as exc:
-            out.append(_unbuildable_row(rec, str(exc)))
-            continue
-        out.append(_design_row(rec, lay, q))
-    return out
+    keys = ("h_mm", "d_mm", "theta_deg")
+    return [_design_row(dict(zip(keys, d)), interp, layout_kw, q) for d in designs]
 
 
 def _design_axes(
