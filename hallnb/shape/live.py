@@ -31,6 +31,8 @@ Any object with ``predict(B (n, n_sensors, 3) T) -> q (n, N, 3) rad/m`` works
 
 from __future__ import annotations
 
+import threading
+import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import cast
@@ -187,26 +189,23 @@ class LiveEstimator:
             )
         self.s = np.linspace(0.0, rod.total_length, int(n_points))
         self._n_bb = self.s.size
-        self._setup_kinematics(rod, markers)
-        self.n_bad = 0
-        self.n_frames = 0
-        self.skip_bad = bool(skip_bad)
-        self.banner: Banner | None = None
-        if banner is not None:
-            self.set_banner(banner)
-
-    def _setup_kinematics(self, rod: Rod, markers: MarkerLayout | None) -> None:
-        """The rod's kinematics for the fixed points: all at once for one frame, the
-        backbone and the markers apart for a batch (each already in segment order)."""
-        s_all = self.s if markers is None else np.concatenate([self.s, markers.s_array])
-        p_all = None
+        # all points at once for one frame; the backbone and the markers apart for a
+        # batch (each already in segment order)
+        s_all, p_all = self.s, None
         if markers is not None:
+            s_all = np.concatenate([self.s, markers.s_array])
             p_all = np.concatenate([np.zeros((self._n_bb, 3)), markers.p_array])
         self.kinematics = FrameKinematics(rod, s_all, p_all)
         self._kin_backbone = FrameKinematics(rod, self.s)
         self._kin_markers = (
             None if markers is None else FrameKinematics(rod, markers.s_array, markers.p_array)
         )
+        self.n_bad = 0
+        self.n_frames = 0
+        self.skip_bad = bool(skip_bad)
+        self.banner: Banner | None = None
+        if banner is not None:
+            self.set_banner(banner)
 
     # ------------------------------------------------------------------ setup
     def set_banner(self, banner: Banner | str | bytes) -> None:
@@ -222,9 +221,8 @@ class LiveEstimator:
         ProtocolError
             The line does not parse, or the banner has not one sensor per segment.
         """
-        banner = self._checked_banner(banner)
-        self.banner = banner
-        self._sens = np.asarray(banner.settings.sensitivity, dtype=float)
+        self.banner = self._checked_banner(banner)
+        self._sens = np.asarray(self.banner.settings.sensitivity, dtype=float)
 
     def _checked_banner(self, banner: Banner | str | bytes) -> Banner:
         if not isinstance(banner, Banner):
@@ -387,10 +385,7 @@ class LiveEstimator:
         if B.ndim != 3:
             raise InputError(f"B (field, T): expected shape (T, S, 3), got {B.shape}")
         T = B.shape[0]
-        if self.fast is not None:
-            q = self.fast.predict(B)
-        else:
-            q = self._predict_generic(B)
+        q = self._predict_generic(B) if self.fast is None else self.fast.predict(B)
         backbone = self._kin_backbone.positions(q)
         markers = None if self._kin_markers is None else self._kin_markers.positions(q)
         seq = np.arange(T) if seq is None else np.asarray(seq)
@@ -458,13 +453,7 @@ class LiveEstimator:
         for j in np.flatnonzero(maybe):
             line = bytes(data[starts[j] : ends[j]])
             if line.startswith(prefix):
-                b = Banner.parse(line)
-                if b.n_sensors != self.rod.n_segments:
-                    raise ProtocolError(
-                        f"banner: {b.n_sensors} sensors, but the rod has "
-                        f"{self.rod.n_segments} segments"
-                    )
-                banners.append(b)
+                banners.append(self._checked_banner(line))
                 banner_at.append(int(j))
         return banners, np.asarray(banner_at)
 
@@ -567,8 +556,6 @@ class LiveStream:
         history: int = 1800,
         banner_timeout: float = 5.0,
     ) -> None:
-        import threading
-
         if int(history) < 1:
             raise InputError(f"history: expected frames >= 1, got {history}")
         self.port = port
@@ -600,8 +587,6 @@ class LiveStream:
 
     def start(self) -> None:
         """Open the port and start reading in the background (no-op while running)."""
-        import threading
-
         if self.running:
             return
         with self._lock:
@@ -635,8 +620,6 @@ class LiveStream:
         LiveState
             With the history of every estimated frame (up to ``history``).
         """
-        import time
-
         self.start()
         t0 = time.monotonic()
         while self.running and self._n == 0 and time.monotonic() - t0 < self.banner_timeout + 1:
@@ -648,8 +631,6 @@ class LiveStream:
         return self.snapshot(0)
 
     def _loop(self) -> None:
-        import time
-
         from hallnb.rig.board.driver import DEFAULT_BAUD, Disconnected, Driver
         from hallnb.rig.board.reader import BannerEvent, Frame
 
