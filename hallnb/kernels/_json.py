@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import difflib
 import json
+from typing import Any
 
 import numpy as np
 
@@ -117,15 +118,10 @@ def _offset_norm(p: tuple[float, ...], where: str, what: str) -> None:
         )
 
 
-def _json_str(d: dict, key: str, where: str, default: str) -> str:
+def _json_str(d: dict, key: str, where: str, default: str | None, nullable: bool = False) -> Any:
+    """``d[key]`` (``default`` when absent), a JSON string, or with ``nullable`` also null."""
     value = d.get(key, default)
-    if isinstance(value, str):
+    if isinstance(value, str) or (nullable and value is None):
         return value
-    raise InputError(f"{where}{key}: expected a string, got {_show(value)}")
-
-
-def _json_str_or_null(d: dict, key: str, where: str) -> str | None:
-    value = d.get(key)
-    if value is None or isinstance(value, str):
-        return value
-    raise InputError(f"{where}{key}: expected a string or null, got {_show(value)}")
+    what = "a string or null" if nullable else "a string"
+    raise InputError(f"{where}{key}: expected {what}, got {_show(value)}")

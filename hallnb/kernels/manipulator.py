@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -22,7 +23,6 @@ from hallnb.kernels._json import (
     _json_number,
     _json_numbers,
     _json_str,
-    _json_str_or_null,
     _json_triples,
     _offset_norm,
     _refuse_unknown_keys,
@@ -267,8 +267,7 @@ class Manipulator:
         bodies = self.rigid_bodies
         items = bodies.items() if isinstance(bodies, dict) else tuple(bodies or ())
         pairs = []
-        for item in items:
-            name, off = item
+        for name, off in items:
             if name not in (self.base_body, self.tip_body):
                 known = [b for b in (self.base_body, self.tip_body) if b is not None]
                 raise InputError(
@@ -403,8 +402,8 @@ class Manipulator:
         -------
         dict
         """
-        return {
-            "format": "hallnb-manipulator 1",
+        d: dict[str, Any] = {
+            "format": MANIPULATOR_FORMAT,
             "name": self.name,
             "lengths_m": list(self.lengths),
             "sensor_s_m": list(self.sensor_s),
@@ -412,17 +411,12 @@ class Manipulator:
             "base_body": self.base_body,
             "tip_body": self.tip_body,
             "max_strain_rad_per_m": self.max_strain,
-            **(
-                {"rigid_bodies": {n: off.to_dict() for n, off in self.rigid_bodies}}
-                if self.rigid_bodies
-                else {}
-            ),
-            **(
-                {"magnet_layout": [m.to_dict() for m in self.magnet_layout]}
-                if self.magnet_layout is not None
-                else {}
-            ),
         }
+        if self.rigid_bodies:
+            d["rigid_bodies"] = {n: off.to_dict() for n, off in self.rigid_bodies}
+        if self.magnet_layout is not None:
+            d["magnet_layout"] = [m.to_dict() for m in self.magnet_layout]
+        return d
 
     @classmethod
     def from_dict(cls, d: object, source: str = "manipulator description") -> Manipulator:
@@ -494,16 +488,16 @@ class Manipulator:
                 0.0,
                 MAX_STRAIN_LIMIT,
             )
-        raw_bodies = d.get("rigid_bodies")
-        bodies = {}
-        if raw_bodies is not None:
-            if not isinstance(raw_bodies, dict):
-                raise InputError(
-                    f"{where}rigid_bodies: expected an object of body name to "
-                    f'{{"R_body_to_frame": ..., "p_m": ...}}, got {_show(raw_bodies)}'
-                )
-            for bname, off in raw_bodies.items():
-                bodies[bname] = BodyOffset.from_dict(off, f"{where}rigid_bodies.{bname}")
+        raw_bodies = {} if d.get("rigid_bodies") is None else d["rigid_bodies"]
+        if not isinstance(raw_bodies, dict):
+            raise InputError(
+                f"{where}rigid_bodies: expected an object of body name to "
+                f'{{"R_body_to_frame": ..., "p_m": ...}}, got {_show(raw_bodies)}'
+            )
+        bodies = {
+            b: BodyOffset.from_dict(off, f"{where}rigid_bodies.{b}")
+            for b, off in raw_bodies.items()
+        }
         raw_magnets = d.get("magnet_layout")
         magnets = None
         if isinstance(raw_magnets, list):
@@ -525,7 +519,7 @@ class Manipulator:
                 sensor_s,
                 markers,
                 base_body=_json_str(d, "base_body", where, "Base"),
-                tip_body=_json_str_or_null(d, "tip_body", where),
+                tip_body=_json_str(d, "tip_body", where, None, nullable=True),
                 name=_json_str(d, "name", where, "manipulator"),
                 max_strain=max_strain,
                 rigid_bodies=tuple(bodies.items()),

@@ -501,13 +501,9 @@ def marker_error_summary(
         and %), which the paper does not give. Columns ``ours``, ``paper``, ``paper is``
         (``"value"``, ``"upper bound"`` or ``"not reported"``), ``unit``.
     """
-    if not (np.isfinite(total_length) and total_length > 0):
-        raise InputError(f"total_length: expected a positive length in m, got {total_length}")
+    L_mm = _length_mm(total_length, "total_length")
     df = _errors_frame(results_by_mode)
-    L_mm = total_length * _MM
-    cell = float(np.nanmax(df["mean_mm"])) if df["mean_mm"].notna().any() else np.nan
-    rms = float(np.nanmax(df["rmse_mm"])) if df["rmse_mm"].notna().any() else np.nan
-    peak = float(np.nanmax(df["max_mm"])) if df["max_mm"].notna().any() else np.nan
+    cell, rms, peak = (float(df[c].max()) for c in ("mean_mm", "rmse_mm", "max_mm"))
     P = THREE_SEGMENT
     rows = [
         ("largest mean marker error", cell, P.max_marker_mm, "value", "mm"),
@@ -518,9 +514,20 @@ def marker_error_summary(
         ("largest single-frame marker error / length", 100 * peak / L_mm, np.nan,
          "not reported", "%"),
     ]  # fmt: skip
-    return pd.DataFrame(rows, columns=["statistic", "ours", "paper", "paper is", "unit"]).set_index(
-        "statistic"
-    )
+    return _summary(rows)
+
+
+def _length_mm(length: float, name: str) -> float:
+    """A rod's length (m), checked, in mm."""
+    if not (np.isfinite(length) and length > 0):
+        raise InputError(f"{name}: expected a positive length in m, got {length}")
+    return length * _MM
+
+
+def _summary(rows: list[tuple]) -> pd.DataFrame:
+    """A headline table: rows of (statistic, ours, paper, paper is, unit)."""
+    columns = ["statistic", "ours", "paper", "paper is", "unit"]
+    return pd.DataFrame(rows, columns=columns).set_index("statistic")
 
 
 def tip_errors(pred_tip: object, true_tip: object) -> np.ndarray:
@@ -561,14 +568,12 @@ def tip_error_summary(pred_tip: object, true_tip: object, length: float) -> pd.D
         bounds the mean (1 mm of 50 mm); its max of 3.1 mm is 6.2 % of 50 mm, shown
         as a value derived from the paper's two numbers.
     """
-    if not (np.isfinite(length) and length > 0):
-        raise InputError(f"length: expected a positive length in m, got {length}")
+    L_mm = _length_mm(length, "length")
     e = tip_errors(pred_tip, true_tip)
     if e.ndim != 1:
         raise InputError(f"tip positions: expected shape (T, 3), got {(*e.shape, 3)}")
     st = _stats(e[:, None])
     mean, rmse, mx = (float(st[k][0]) for k in ("mean_mm", "rmse_mm", "max_mm"))
-    L_mm = length * _MM
     P = TIP_ERROR
     rows = [
         ("mean", mean, P.mean_mm, "upper bound", "mm"),
@@ -579,9 +584,7 @@ def tip_error_summary(pred_tip: object, true_tip: object, length: float) -> pd.D
          "value (derived)", "%"),
         ("frames", float(st["n_frames"][0]), np.nan, "not reported", "count"),
     ]  # fmt: skip
-    return pd.DataFrame(rows, columns=["statistic", "ours", "paper", "paper is", "unit"]).set_index(
-        "statistic"
-    )
+    return _summary(rows)
 
 
 def takes_table_iii(shapes: Mapping[tuple[str, str], TakeShape], against: str = "tracked") -> dict:
