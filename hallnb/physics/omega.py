@@ -110,25 +110,16 @@ def omega_bruteforce(B: np.ndarray, xi: np.ndarray, chunk: int = 512) -> float:
 # --------------------------------------------------------------------------- fast exact
 
 
-def _affine_frames(B: np.ndarray, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rotate centred ``xi`` and ``B`` into the singular frames of their affine fit.
-
-    Returns ``(X, Y, s)``: rotated strains ``(n, k)``, rotated fields ``(n, m)`` and the
-    gains ``s (min(k, m),)`` so that ``Y[:, c] ~ s[c] X[:, c]``. Rotations keep every
-    distance, so bounds computed in these frames hold for eq. (5).
-    """
-    X, Y, s = _local_frames(B, xi, np.array([0, len(B)]))
-    return X, Y, s[0]
-
-
 def _local_frames(
     B: np.ndarray, xi: np.ndarray, starts: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`_affine_frames` for each contiguous segment ``[starts[r], starts[r+1])``.
+    """Rotate centred ``xi`` and ``B`` into the singular frames of their affine fit, for
+    each contiguous segment ``[starts[r], starts[r+1])``.
 
-    Returns per-point rotated coordinates ``X (n, k)``, ``Y (n, m)`` (each point in the
-    frames of its own segment) and the gains ``s (segments, min(k, m))``, clipped to a
-    range where ``Y - s X`` loses no precision.
+    In these frames ``Y[:, c] ~ s[c] X[:, c]``; rotations keep every distance, so bounds
+    computed in them hold for eq. (5). Returns per-point rotated coordinates ``X (n, k)``,
+    ``Y (n, m)`` (each point in the frames of its own segment) and the gains
+    ``s (segments, min(k, m))``, clipped to a range where ``Y - s X`` loses no precision.
     """
     s0 = starts[:-1]
     cnt = np.diff(starts).astype(float)[:, None]
@@ -308,7 +299,8 @@ def omega(B: np.ndarray, xi: np.ndarray, leaf_size: int = LEAF_SIZE) -> float:
     if depth == 0:
         return omega_bruteforce(B, xi)
 
-    X, Y, s0 = _affine_frames(B, xi)
+    X, Y, s = _local_frames(B, xi, np.array([0, n]))  # the global frame
+    s0 = s[0]
 
     # 2-3. tree orders and the first upper bound from their neighbours
     steps = range(1, min(_N_SEED, n - 1) + 1)
@@ -342,7 +334,7 @@ def _tree_frames(
     Returns one ``(level, X, Y, E, s)`` per frame level: rotated strains ``(n, k)`` and
     fields ``(n, m)`` of every point in the frame of its node, the residuals
     ``E = Y[:, :c] - s X[:, :c]`` ``(n, c)`` and the gains ``s (nodes, c)``. Level 0 is
-    the global frame ``X, Y, s0`` of :func:`_affine_frames`.
+    the global frame ``X, Y, s0`` (the whole set as one segment).
     """
     n = len(B)
     frames = []
