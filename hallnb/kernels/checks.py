@@ -94,3 +94,28 @@ def positive_lengths(lengths: object, name: str = "lengths") -> tuple[float, ...
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
         raise InputError(f"{name}: expected positive finite lengths in metres, got {arr.tolist()}")
     return tuple(float(v) for v in arr)
+
+
+def point_offsets(p_local: object, n: int) -> np.ndarray:
+    """Validate the offsets ``p_i,l`` (eq. (7)) of ``n`` points in their cross-sections.
+
+    Parameters
+    ----------
+    p_local : (n, 3) array_like
+        Position of each point in its cross-section's frame (m).
+    n : int
+        Number of points (their arc lengths).
+
+    Returns
+    -------
+    (n, 3) array
+
+    Raises
+    ------
+    InputError
+        For another shape or non-finite values.
+    """
+    p = as_batch(p_local, (3,), "p_local (m)")
+    if p.shape != (n, 3):
+        raise InputError(f"p_local (m): expected shape ({n}, 3), got {p.shape}")
+    return p

@@ -29,8 +29,7 @@ from typing import cast
 
 import numpy as np
 
-from hallnb.errors import InputError
-from hallnb.kernels.checks import as_batch
+from hallnb.kernels.checks import point_offsets
 from hallnb.kernels.lie import _hat_so3, _rodrigues_coefficients
 from hallnb.kernels.manipulator import MarkerLayout
 from hallnb.kernels.rod import Rod
@@ -51,6 +50,13 @@ def _cross_rows(d: np.ndarray, W: np.ndarray) -> np.ndarray:
     return d[:, [1, 2, 0], None] * W[:, [2, 0, 1]] - d[:, [2, 0, 1], None] * W[:, [1, 2, 0]]
 
 
+def _hat_lanes(v: np.ndarray) -> np.ndarray:
+    """Lanes last ``v^`` ``(S, 3, 3, K)`` of vectors ``v (S, 3, K)``."""
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    o = np.zeros_like(x)
+    return np.stack([np.stack(row, axis=1) for row in ((o, -z, y), (z, o, -x), (-y, x, o))], 1)
+
+
 def _stretch(phi: np.ndarray, ell: np.ndarray, jac: bool) -> tuple[np.ndarray, ...]:
     """Constant-strain stretches, lanes last: ``phi = ell q`` ``(S, 3, K)`` (rotation vector)
     over arc lengths ``ell (S,)``.
@@ -66,17 +72,8 @@ def _stretch(phi: np.ndarray, ell: np.ndarray, jac: bool) -> tuple[np.ndarray, .
     e = ell[:, None]
     # R = cos t I + a phi phi^T + sinc phi^  (one full-size product, the rest per entry)
     R = (a[:, None] * phi)[:, :, None] * phi[:, None, :]
-    sp = sinc[:, None] * phi
-    cs = 1.0 - a * t2
-    R[:, 0, 0] += cs
-    R[:, 1, 1] += cs
-    R[:, 2, 2] += cs
-    R[:, 0, 1] -= sp[:, 2]
-    R[:, 1, 0] += sp[:, 2]
-    R[:, 0, 2] += sp[:, 1]
-    R[:, 2, 0] -= sp[:, 1]
-    R[:, 1, 2] -= sp[:, 0]
-    R[:, 2, 1] += sp[:, 0]
+    R += _hat_lanes(sinc[:, None] * phi)
+    R[:, [0, 1, 2], [0, 1, 2]] += (1.0 - a * t2)[:, None]
     # V e_x = e_x + a (phi x e_x) + b (phi phi_1 - e_x t^2), r = ell V e_x
     bp0 = b * p0
     r = np.empty_like(phi)
@@ -87,17 +84,8 @@ def _stretch(phi: np.ndarray, ell: np.ndarray, jac: bool) -> tuple[np.ndarray, .
         return R, r
     # Jr = (1 - b t^2) I + b phi phi^T - a phi^
     Jr = (b[:, None] * phi)[:, :, None] * phi[:, None, :]
-    ap = a[:, None] * phi
-    cj = 1.0 - b * t2
-    Jr[:, 0, 0] += cj
-    Jr[:, 1, 1] += cj
-    Jr[:, 2, 2] += cj
-    Jr[:, 0, 1] += ap[:, 2]
-    Jr[:, 1, 0] -= ap[:, 2]
-    Jr[:, 0, 2] -= ap[:, 1]
-    Jr[:, 2, 0] += ap[:, 1]
-    Jr[:, 1, 2] += ap[:, 0]
-    Jr[:, 2, 1] -= ap[:, 0]
+    Jr -= _hat_lanes(a[:, None] * phi)
+    Jr[:, [0, 1, 2], [0, 1, 2]] += (1.0 - b * t2)[:, None]
     # dVe/dphi = (da pxe + db ppe) phi^T + b d(phi phi_1 - e_x t^2)/dphi - a e_x^, times ell^2
     da, db = derivatives
     e2 = e * e
@@ -422,9 +410,7 @@ class FrameKinematics:
         self._off = np.zeros(0, dtype=np.intp)
         p = np.zeros((0, 3))
         if p_local is not None:
-            p = as_batch(p_local, (3,), "p_local (m)")
-            if p.shape != (idx.size, 3):
-                raise InputError(f"p_local (m): expected shape ({idx.size}, 3), got {p.shape}")
+            p = point_offsets(p_local, idx.size)
             self._off = np.flatnonzero(np.any(p != 0.0, axis=1))
             p = p[self._off]
         self._off_sorted = np.argsort(perm)[self._off]  # their positions in the batch path

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hallnb.errors import InputError
-from hallnb.kernels.checks import as_batch, positive_lengths
+from hallnb.kernels.checks import as_batch, point_offsets, positive_lengths
 from hallnb.kernels.lie import _hat_so3, exp_se3, log_se3, right_jacobian_se3
 
 #: Linear strain of an inextensible, unsheared rod along its local +x axis (eq. (1)).
@@ -323,9 +323,7 @@ class Rod:
             Positions in the rod's base frame (m).
         """
         s = self._check_s(s)
-        p_local = as_batch(p_local, (3,), "p_local (m)")
-        if p_local.shape != (s.size, 3):
-            raise InputError(f"p_local (m): expected shape ({s.size}, 3), got {p_local.shape}")
+        p_local = point_offsets(p_local, s.size)
         g = self.poses(q, s)
         return np.einsum("...mij,mj->...mi", g[..., :3, :3], p_local) + g[..., :3, 3]
 
@@ -359,9 +357,7 @@ class Rod:
         """
         q = self.check_q(q)
         idx, X = self.segment_of(s)
-        p_local = as_batch(p_local, (3,), "p_local (m)")
-        if p_local.shape != (idx.size, 3):
-            raise InputError(f"p_local (m): expected shape ({idx.size}, 3), got {p_local.shape}")
+        p_local = point_offsets(p_local, idx.size)
         N, M = self.n_segments, idx.size
         batch = q.shape[:-2]
         L = np.asarray(self.lengths)
