@@ -35,6 +35,10 @@ EARTH_FIELD_WORLD = np.array([22e-6, -42e-6, 6e-6])
 MIN_CLEARANCE = 0.5e-3
 
 
+#: The :class:`Layout` fields that must be positive.
+_POSITIVE = ("d", "magnet_diameter", "magnet_height", "polarization")
+
+
 @dataclass(frozen=True)
 class Layout:
     """Geometry of one sensor/magnet pair (SI units).
@@ -79,19 +83,11 @@ class Layout:
     magnet_rotvec: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
-        for name in (
-            "h",
-            "d",
-            "theta",
-            "magnet_diameter",
-            "magnet_height",
-            "polarization",
-            "tilt_azimuth",
-        ):
+        for name in ("h", "theta", "tilt_azimuth", *_POSITIVE):
             val = getattr(self, name)
             if not np.isfinite(val):
                 raise InputError(f"Layout.{name}: expected a finite number, got {val!r}")
-        for name in ("d", "magnet_diameter", "magnet_height", "polarization"):
+        for name in _POSITIVE:
             if getattr(self, name) <= 0:
                 raise InputError(f"Layout.{name}: expected > 0, got {getattr(self, name)!r}")
         if self.h < 0:
@@ -185,9 +181,8 @@ def magnet_axis(layout: Layout) -> np.ndarray:
     """
     t = layout.theta
     radial = np.array([0.0, np.cos(layout.tilt_azimuth), np.sin(layout.tilt_azimuth)])
-    if layout.tilt_from == "axis":
-        return np.cos(t) * np.array([1.0, 0.0, 0.0]) + np.sin(t) * radial
-    return np.sin(t) * np.array([1.0, 0.0, 0.0]) + np.cos(t) * radial
+    along, across = (np.cos(t), np.sin(t)) if layout.tilt_from == "axis" else (np.sin(t), np.cos(t))
+    return along * np.array([1.0, 0.0, 0.0]) + across * radial
 
 
 def magnet_rotation(layout: Layout) -> np.ndarray:
