@@ -261,6 +261,11 @@ def animate_take(
         plt.close(fig)
 
 
+def _legend_below(ax, handles: list) -> None:
+    """A legend of ``handles`` in three columns under the axes."""
+    ax.legend(handles=handles, fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.17))
+
+
 def scrub_figure(ev: TakeShape, frame: int = 0):
     """One instant of a take: the measured field, the predicted (and true) strains over
     the take with a cursor at ``frame``, and the rod then over the tracked points.
@@ -300,9 +305,7 @@ def scrub_figure(ev: TakeShape, frame: int = 0):
     ax_b.set(xlabel="time (s)", ylabel="B (mT)", title="measured field")
     comp = [Line2D([], [], color=c, label=f"B{x}") for c, x in zip(colours, "xyz")]
     sens = [Line2D([], [], color="k", ls=styles[i % 4], label=f"sensor {i + 1}") for i in range(S)]
-    ax_b.legend(
-        handles=comp + sens, fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.17)
-    )
+    _legend_below(ax_b, comp + sens)
     names = ("torsion", "bend y", "bend z")
     for a, c in enumerate(colours):
         ax_q.plot(t, ev.q_pred[:, -1, a], color=c, lw=0.9)
@@ -316,9 +319,7 @@ def scrub_figure(ev: TakeShape, frame: int = 0):
     handles.append(Line2D([], [], color="k", label="predicted (network)"))
     if ev.q_true is not None:
         handles.append(Line2D([], [], color="k", ls="--", label="true (simulator)"))
-    ax_q.legend(
-        handles=handles, fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.17)
-    )
+    _legend_below(ax_q, handles)
     L = 1e3 * ev.manipulator.rod.total_length
     ax_r.plot([0, L], [0, 0], [0, 0], ":", color="0.5", lw=1, label="straight rod")
     bb = 1e3 * ev.shape.backbone[k]
@@ -371,15 +372,10 @@ def update_scrub_figure(fig, ev: TakeShape, frame: int):
         found[f"scrub-B{a}"].set_data(np.full(ev.B.shape[1], tk), 1e3 * ev.B[k, :, a])
     for name in ("scrub-cursor-B", "scrub-cursor-q"):
         found[name].set_xdata([tk, tk])
-    bb = 1e3 * ev.shape.backbone[k]
-    found["scrub-rod"].set_data_3d(bb[:, 0], bb[:, 1], bb[:, 2])
-    markers, tracked = ev.shape.markers, ev.points()
-    if "scrub-markers" in found and markers is not None:
-        m = 1e3 * markers[k]
-        found["scrub-markers"].set_data_3d(m[:, 0], m[:, 1], m[:, 2])
-    if "scrub-tracked" in found and tracked is not None:
-        p = 1e3 * tracked[k]
-        found["scrub-tracked"].set_data_3d(p[:, 0], p[:, 1], p[:, 2])
+    shown = {"rod": ev.shape.backbone, "markers": ev.shape.markers, "tracked": ev.points()}
+    for name, pts in shown.items():
+        if f"scrub-{name}" in found and pts is not None:
+            found[f"scrub-{name}"].set_data_3d(*(1e3 * pts[k]).T)
     found["scrub-rod-axes"].set_title(f"t = {tk:.2f} s")
     return fig
 
