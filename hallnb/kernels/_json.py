@@ -99,6 +99,18 @@ def _refuse_unknown_keys(d: dict, known: tuple[str, ...] | list[str], where: str
     raise InputError(f"{where}unknown key(s) {extra}{hint}; expected {', '.join(known)}")
 
 
+def _json_object(d: object, where: str, what: str, keys: tuple[str, ...], required: int) -> dict:
+    """A JSON object (``what`` says what was expected) with the first ``required`` of
+    ``keys`` and no key outside them."""
+    if not isinstance(d, dict):
+        raise InputError(f"{where}: expected {what}, got {_show(d)}")
+    for key in keys[:required]:
+        if key not in d:
+            raise InputError(f"{where}: missing key {key!r}")
+    _refuse_unknown_keys(d, keys, f"{where}: ")
+    return d
+
+
 def _within(value: float, where: str, what: str, lo: float, hi: float) -> float:
     """``value`` if in ``[lo, hi]``, else an :class:`InputError` naming ``where``."""
     if not lo <= value <= hi:

@@ -22,6 +22,7 @@ from hallnb.kernels._json import (
     _json_list,
     _json_number,
     _json_numbers,
+    _json_object,
     _json_str,
     _json_triples,
     _offset_norm,
@@ -169,14 +170,8 @@ class MarkerLayout:
         InputError
             For a missing or ill-typed field.
         """
-        if not isinstance(d, dict):
-            raise InputError(
-                f"{source}: expected an object with names, s and p_local, got {_show(d)}"
-            )
-        for key in ("names", "s", "p_local"):
-            if key not in d:
-                raise InputError(f"{source}: missing key {key!r}")
-        _refuse_unknown_keys(d, ("names", "s", "p_local"), f"{source}: ")
+        keys = ("names", "s", "p_local")
+        d = _json_object(d, source, "an object with names, s and p_local", keys, 3)
         names = _json_list(d["names"], f"{source}.names", "strings")
         for i, n in enumerate(names):
             if not isinstance(n, str):

@@ -15,9 +15,9 @@ from hallnb.kernels._json import (
     MAX_POLARIZATION_T,
     _json_list,
     _json_number,
+    _json_object,
     _json_triples,
     _offset_norm,
-    _refuse_unknown_keys,
     _show,
 )
 
@@ -121,14 +121,8 @@ class BodyOffset:
         InputError
             For a missing, unknown or ill-typed field, or a matrix that is not a rotation.
         """
-        if not isinstance(d, dict):
-            raise InputError(
-                f"{source}: expected an object with R_body_to_frame and p_m, got {_show(d)}"
-            )
-        for key in ("R_body_to_frame", "p_m"):
-            if key not in d:
-                raise InputError(f"{source}: missing key {key!r}")
-        _refuse_unknown_keys(d, ("R_body_to_frame", "p_m"), f"{source}: ")
+        keys = ("R_body_to_frame", "p_m")
+        d = _json_object(d, source, "an object with R_body_to_frame and p_m", keys, 2)
         rows = _json_list(d["R_body_to_frame"], f"{source}.R_body_to_frame", "3 rows")
         if len(rows) != 3:
             raise InputError(
@@ -240,14 +234,8 @@ class MagnetPlacement:
         InputError
             For a missing, unknown or ill-typed field, or a value out of its range.
         """
-        if not isinstance(d, dict):
-            raise InputError(
-                f"{source}: expected an object with {', '.join(MAGNET_KEYS[:4])}, got {_show(d)}"
-            )
-        for key in MAGNET_KEYS[:4]:
-            if key not in d:
-                raise InputError(f"{source}: missing key {key!r}")
-        _refuse_unknown_keys(d, MAGNET_KEYS, f"{source}: ")
+        what = f"an object with {', '.join(MAGNET_KEYS[:4])}"
+        d = _json_object(d, source, what, MAGNET_KEYS, 4)
         values = {
             key: _json_number(d[key], f"{source}.{key}", "a number")
             for key in MAGNET_KEYS
