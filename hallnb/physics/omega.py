@@ -17,7 +17,7 @@ are skipped by both functions; if no pair is left, they raise
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -168,8 +168,7 @@ def _starts(n: int, level: int) -> np.ndarray:
     return (np.arange(2**level + 1, dtype=np.int64) * n) >> level
 
 
-@dataclass
-class _Boxes:
+class _Boxes(NamedTuple):
     """Per-node bounding intervals of the rotated strain X, field Y and residual E."""
 
     xlo: np.ndarray
@@ -179,18 +178,11 @@ class _Boxes:
     elo: np.ndarray
     ehi: np.ndarray
 
-    @classmethod
-    def of(cls, X: np.ndarray, Y: np.ndarray, E: np.ndarray, starts: np.ndarray) -> _Boxes:
-        s0 = starts[:-1]
-        lo, hi = np.minimum.reduceat, np.maximum.reduceat
-        return cls(
-            lo(X, s0, axis=0),
-            hi(X, s0, axis=0),
-            lo(Y, s0, axis=0),
-            hi(Y, s0, axis=0),
-            lo(E, s0, axis=0),
-            hi(E, s0, axis=0),
-        )
+
+def _boxes(X: np.ndarray, Y: np.ndarray, E: np.ndarray, starts: np.ndarray) -> _Boxes:
+    """The :class:`_Boxes` of the nodes ``[starts[j], starts[j+1])``."""
+    lo, hi = np.minimum.reduceat, np.maximum.reduceat
+    return _Boxes(*(f(A, starts[:-1], axis=0) for A in (X, Y, E) for f in (lo, hi)))
 
 
 def _can_prune(bx: _Boxes, a: np.ndarray, b: np.ndarray, s: np.ndarray, r2: float) -> np.ndarray:
@@ -376,7 +368,7 @@ def _refine(
             sel = np.flatnonzero(which == t)
             if len(sel) == 0:
                 continue
-            bx = _Boxes.of(Xf, Yf, Ef, starts)
+            bx = _boxes(Xf, Yf, Ef, starts)
             keep[sel] = ~_can_prune(bx, a[sel], b[sel], sf[a[sel] >> (level - f)], r2)
             if t == 0:
                 # a cell that holds one strain only has no pair to offer (all are skipped)
