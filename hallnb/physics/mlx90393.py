@@ -27,9 +27,7 @@ SENS_Z_UT = (1.210, 0.968, 0.726, 0.605, 0.484, 0.403, 0.323, 0.242)
 #: fields beyond it saturate. 50 mT is taken for every axis (a stated simplification).
 ANALOG_RANGE_T = 50e-3
 
-#: Status byte bits.
-STATUS_BURST = 1 << 7
-STATUS_WOC = 1 << 6
+#: Status byte bits (BURST, WOC are bits 7 and 6).
 STATUS_SM = 1 << 5
 STATUS_ERROR = 1 << 4
 STATUS_SED = 1 << 3

@@ -346,15 +346,8 @@ class LiveEstimator:
         q, pts = self.estimate_frame(B)
         self.n_frames += 1
         nb = self._n_bb
-        return LiveFrame(
-            seq=seq,
-            t_us=t_us,
-            B=B,
-            q=q,
-            backbone=pts[:nb],
-            tip=pts[nb - 1],
-            markers=pts[nb:] if self.markers is not None else None,
-        )
+        markers = pts[nb:] if self.markers is not None else None
+        return LiveFrame(seq, t_us, B, q, backbone=pts[:nb], tip=pts[nb - 1], markers=markers)
 
     def _bad(self, exc: ProtocolError) -> None:
         self.n_bad += 1
@@ -390,16 +383,8 @@ class LiveEstimator:
         markers = None if self._kin_markers is None else self._kin_markers.positions(q)
         seq = np.arange(T) if seq is None else np.asarray(seq)
         t_us = np.zeros(T, dtype=np.int64) if t_us is None else np.asarray(t_us)
-        return LiveBatch(
-            seq=seq,
-            t_us=t_us,
-            B=B,
-            q=q,
-            backbone=backbone,
-            tip=backbone[:, -1],
-            markers=markers,
-            n_bad=int(n_bad),
-        )
+        tip = backbone[:, -1]
+        return LiveBatch(seq, t_us, B, q, backbone, tip, markers, n_bad=int(n_bad))
 
     def replay(self, data: bytes | Iterable[bytes]) -> LiveBatch:
         """A recorded take at once: the batch path.
