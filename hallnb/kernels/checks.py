@@ -12,11 +12,6 @@ import numpy as np
 from hallnb.errors import InputError
 
 
-def _shape_str(shape: Sequence[int | None]) -> str:
-    parts = ["..."] + ["?" if s is None else str(s) for s in shape]
-    return "(" + ", ".join(parts) + ")"
-
-
 def as_batch(
     x: object,
     trailing: Sequence[int | None],
@@ -60,7 +55,8 @@ def as_batch(
         want is None or got == want for got, want in zip(arr.shape[arr.ndim - k :], trailing)
     )
     if not ok:
-        raise InputError(f"{name}: expected shape {_shape_str(trailing)}, got {tuple(arr.shape)}")
+        want = ", ".join(["..."] + ["?" if s is None else str(s) for s in trailing])
+        raise InputError(f"{name}: expected shape ({want}), got {tuple(arr.shape)}")
     if finite and not np.all(np.isfinite(arr)):
         bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
         raise InputError(f"{name}: expected finite values, got {bad} NaN or infinite entries")

@@ -444,21 +444,16 @@ def table_iii(
     df = _errors_frame(results_by_mode).copy()
     labels = dict(labels or {})
     df["mode"] = df["mode"].map(lambda m: labels.get(m, m))
-    _check_one_table_per_mode(df)
-    ours = df.pivot_table(index="mode", columns="m", values=stat, aggfunc="first", dropna=False)
-    return _beside_the_paper(ours)
-
-
-def _check_one_table_per_mode(df: pd.DataFrame) -> None:
-    """Raise :class:`InputError` if a marker appears twice in a mode."""
     dup = df.duplicated(["mode", "m"])
     if dup.any():
-        first = df.loc[dup, ["mode", "m"]].iloc[0].tolist()
+        mode, m = df.loc[dup, ["mode", "m"]].iloc[0].tolist()
         raise InputError(
-            f"results_by_mode: marker {first[1]} of mode {first[0]!r} appears more than once; "
+            f"results_by_mode: marker {m} of mode {mode!r} appears more than once; "
             "expected one marker_errors() table per mode (concatenate the frames of several "
             "takes of one mode before computing it)"
         )
+    ours = df.pivot_table(index="mode", columns="m", values=stat, aggfunc="first", dropna=False)
+    return _beside_the_paper(ours)
 
 
 def _beside_the_paper(ours: pd.DataFrame) -> pd.DataFrame:
