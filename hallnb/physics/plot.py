@@ -208,10 +208,6 @@ def _strain_state_data(
     return p, limits, field_at_sensor(layout, q) * 1e3
 
 
-def _strain_state_title(q: np.ndarray) -> str:
-    return f"rod, q = ({q[0]:.0f}, {q[1]:.0f}, {q[2]:.0f}) rad/m\n(torsion, bend y, bend z)"
-
-
 def plot_strain_state(
     layout: Layout, q: np.ndarray, length: float = 50e-3, ax: Sequence[Any] | None = None
 ) -> Figure:
@@ -238,18 +234,14 @@ def plot_strain_state(
         fig = plt.figure(figsize=(10, 4.2))
         gs = fig.add_gridspec(1, 2, width_ratios=(1.25, 1), wspace=0.3)
         ax = (fig.add_subplot(gs[0], projection="3d"), fig.add_subplot(gs[1]))
-    p, limits, B = _strain_state_data(layout, q, length)
-    ax[0].plot(p[:, 0], p[:, 1], p[:, 2], lw=3, gid="strain-state-rod")
-    ax[0].scatter(*p[0], color="k", s=20, label="clamped base")
-    for set_lim, lim in zip((ax[0].set_xlim, ax[0].set_ylim, ax[0].set_zlim), limits):
-        set_lim(*lim)  # equal scale on the three axes
+    ax[0].plot([], [], [], lw=3, gid="strain-state-rod")  # drawn by update_strain_state
+    ax[0].scatter(0.0, 0.0, 0.0, color="k", s=20, label="clamped base")
     ax[0].set_xlabel("x (mm)", labelpad=2)
     ax[0].set_ylabel("y (mm)", labelpad=2)
     ax[0].set_zlabel("z (mm)", labelpad=2)
     ax[0].tick_params(labelsize=7, pad=0)
-    ax[0].set_title(_strain_state_title(q), fontsize=10)
     ax[0].set_gid("strain-state-rod-axes")
-    bars = ax[1].bar(["Bx", "By", "Bz"], B, color=["tab:blue", "tab:orange", "tab:green"])
+    bars = ax[1].bar(["Bx", "By", "Bz"], np.zeros(3), color=["tab:blue", "tab:orange", "tab:green"])
     for i, bar in enumerate(bars):
         bar.set_gid(f"strain-state-B{i}")
     range_mt = ANALOG_RANGE_T * 1e3
@@ -260,7 +252,7 @@ def plot_strain_state(
     ax[1].set_title("field at the sensor", fontsize=10)
     ax[1].legend(loc="lower left", fontsize=8)
     ax[1].grid(axis="y", alpha=0.3)
-    return ax[0].figure
+    return update_strain_state(ax[0].figure, layout, q, length)
 
 
 def _by_gid(fig: Figure, gid: str) -> Any:
@@ -301,8 +293,9 @@ def update_strain_state(
     rod.set_data_3d(p[:, 0], p[:, 1], p[:, 2])
     ax = _by_gid(fig, "strain-state-rod-axes")
     for set_lim, lim in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), limits):
-        set_lim(*lim)
-    ax.set_title(_strain_state_title(q), fontsize=10)
+        set_lim(*lim)  # equal scale on the three axes
+    title = f"rod, q = ({q[0]:.0f}, {q[1]:.0f}, {q[2]:.0f}) rad/m\n(torsion, bend y, bend z)"
+    ax.set_title(title, fontsize=10)
     for i in range(3):
         _by_gid(fig, f"strain-state-B{i}").set_height(B[i])
     return fig
