@@ -285,7 +285,6 @@ def scrub_figure(ev: TakeShape, frame: int = 0):
     """
     from matplotlib.lines import Line2D
 
-    k = int(np.clip(frame, 0, ev.t.size - 1))
     t = ev.t - ev.t[0]
     fig = plt.figure(figsize=(13, 4.6))
     gs = fig.add_gridspec(1, 3, width_ratios=(1, 1, 1.05), wspace=0.28, bottom=0.27)
@@ -298,10 +297,11 @@ def scrub_figure(ev: TakeShape, frame: int = 0):
     for i in range(S):
         for a, c in enumerate(colours):
             ax_b.plot(t, 1e3 * ev.B[:, i, a], color=c, ls=styles[i % 4], lw=0.8)
-    # one line per component through the sensors' values at the frame, markers only
+    # one line per component through the sensors' values at the frame, markers only (the
+    # frame's artists are drawn by update_scrub_figure)
     for a, c in enumerate(colours):
-        ax_b.plot(np.full(S, t[k]), 1e3 * ev.B[k, :, a], "o", color=c, ms=4, gid=f"scrub-B{a}")
-    ax_b.axvline(t[k], color="k", lw=0.8, gid="scrub-cursor-B")
+        ax_b.plot([], [], "o", color=c, ms=4, gid=f"scrub-B{a}")
+    ax_b.axvline(0.0, color="k", lw=0.8, gid="scrub-cursor-B")
     ax_b.set(xlabel="time (s)", ylabel="B (mT)", title="measured field")
     comp = [Line2D([], [], color=c, label=f"B{x}") for c, x in zip(colours, "xyz")]
     sens = [Line2D([], [], color="k", ls=styles[i % 4], label=f"sensor {i + 1}") for i in range(S)]
@@ -311,7 +311,7 @@ def scrub_figure(ev: TakeShape, frame: int = 0):
         ax_q.plot(t, ev.q_pred[:, -1, a], color=c, lw=0.9)
         if ev.q_true is not None:
             ax_q.plot(t, ev.q_true[:, -1, a], color=c, ls="--", lw=0.8)
-    ax_q.axvline(t[k], color="k", lw=0.8, gid="scrub-cursor-q")
+    ax_q.axvline(0.0, color="k", lw=0.8, gid="scrub-cursor-q")
     ax_q.set(
         xlabel="time (s)", ylabel="strain (rad/m)", title=f"segment {ev.n_segments} (tip) strains"
     )
@@ -322,24 +322,19 @@ def scrub_figure(ev: TakeShape, frame: int = 0):
     _legend_below(ax_q, handles)
     L = 1e3 * ev.manipulator.rod.total_length
     ax_r.plot([0, L], [0, 0], [0, 0], ":", color="0.5", lw=1, label="straight rod")
-    bb = 1e3 * ev.shape.backbone[k]
-    ax_r.plot(bb[:, 0], bb[:, 1], bb[:, 2], "-", color="C0", lw=2.5, label="reconstructed rod",
-              gid="scrub-rod")  # fmt: skip
+    ax_r.plot([], [], [], "-", color="C0", lw=2.5, label="reconstructed rod", gid="scrub-rod")
     if ev.shape.markers is not None:
-        m = 1e3 * ev.shape.markers[k]
-        ax_r.plot(m[:, 0], m[:, 1], m[:, 2], "x", color="C0", ms=5,
-                  label="reconstructed markers", gid="scrub-markers")  # fmt: skip
-    pts = ev.points()
-    if pts is not None:
-        p = 1e3 * pts[k]
-        ax_r.plot(p[:, 0], p[:, 1], p[:, 2], "o", mfc="none", mec="C3", ms=6,
-                  label="tracked (mocap)", gid="scrub-tracked")  # fmt: skip
+        ax_r.plot([], [], [], "x", color="C0", ms=5, label="reconstructed markers",
+                  gid="scrub-markers")  # fmt: skip
+    if ev.points() is not None:
+        ax_r.plot([], [], [], "o", mfc="none", mec="C3", ms=6, label="tracked (mocap)",
+                  gid="scrub-tracked")  # fmt: skip
     ax_r.set(xlim=(0, L), ylim=(-L / 2, L / 2), zlim=(-L / 2, L / 2))
     ax_r.set_box_aspect((1, 1, 1))
     ax_r.tick_params(labelsize=7, pad=0)
-    ax_r.set(xlabel="x (mm)", ylabel="y (mm)", zlabel="z (mm)", title=f"t = {t[k]:.2f} s")
+    ax_r.set(xlabel="x (mm)", ylabel="y (mm)", zlabel="z (mm)")
     ax_r.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.02))
-    return fig
+    return update_scrub_figure(fig, ev, frame)
 
 
 def update_scrub_figure(fig, ev: TakeShape, frame: int):
