@@ -115,14 +115,10 @@ class MLX90393Settings:
         res = self.res
         xyz = tuple(res) if isinstance(res, (tuple, list, np.ndarray)) else (res,) * 3
         object.__setattr__(self, "res", tuple(int(r) for r in xyz))
-        checks = [
-            ("gain", self.gain, range(8)),
-            ("osr", self.osr, range(4)),
-            ("filt", self.filt, range(8)),
-        ]
-        for name, val, allowed in checks:
-            if int(val) != val or int(val) not in allowed:
-                raise InputError(f"MLX90393 {name}: expected 0..{allowed[-1]}, got {val!r}")
+        for name, n in (("gain", 8), ("osr", 4), ("filt", 8)):
+            val = getattr(self, name)
+            if int(val) != val or int(val) not in range(n):
+                raise InputError(f"MLX90393 {name}: expected 0..{n - 1}, got {val!r}")
         if len(self.res_xyz) != 3 or any(r not in range(4) for r in self.res_xyz):
             raise InputError(f"MLX90393 res: expected 0..3 per axis, got {self.res!r}")
         if self.hallconf != 0xC:
