@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import difflib
 import json
+from typing import Any
 
 import numpy as np
 
@@ -98,6 +99,18 @@ def _refuse_unknown_keys(d: dict, known: tuple[str, ...] | list[str], where: str
     raise InputError(f"{where}unknown key(s) {extra}{hint}; expected {', '.join(known)}")
 
 
+def _json_object(d: object, where: str, what: str, keys: tuple[str, ...], required: int) -> dict:
+    """A JSON object (``what`` says what was expected) with the first ``required`` of
+    ``keys`` and no key outside them."""
+    if not isinstance(d, dict):
+        raise InputError(f"{where}: expected {what}, got {_show(d)}")
+    for key in keys[:required]:
+        if key not in d:
+            raise InputError(f"{where}: missing key {key!r}")
+    _refuse_unknown_keys(d, keys, f"{where}: ")
+    return d
+
+
 def _within(value: float, where: str, what: str, lo: float, hi: float) -> float:
     """``value`` if in ``[lo, hi]``, else an :class:`InputError` naming ``where``."""
     if not lo <= value <= hi:
@@ -117,15 +130,10 @@ def _offset_norm(p: tuple[float, ...], where: str, what: str) -> None:
         )
 
 
-def _json_str(d: dict, key: str, where: str, default: str) -> str:
+def _json_str(d: dict, key: str, where: str, default: str | None, nullable: bool = False) -> Any:
+    """``d[key]`` (``default`` when absent), a JSON string, or with ``nullable`` also null."""
     value = d.get(key, default)
-    if isinstance(value, str):
+    if isinstance(value, str) or (nullable and value is None):
         return value
-    raise InputError(f"{where}{key}: expected a string, got {_show(value)}")
-
-
-def _json_str_or_null(d: dict, key: str, where: str) -> str | None:
-    value = d.get(key)
-    if value is None or isinstance(value, str):
-        return value
-    raise InputError(f"{where}{key}: expected a string or null, got {_show(value)}")
+    what = "a string or null" if nullable else "a string"
+    raise InputError(f"{where}{key}: expected {what}, got {_show(value)}")

@@ -12,11 +12,6 @@ import numpy as np
 from hallnb.errors import InputError
 
 
-def _shape_str(shape: Sequence[int | None]) -> str:
-    parts = ["..."] + ["?" if s is None else str(s) for s in shape]
-    return "(" + ", ".join(parts) + ")"
-
-
 def as_batch(
     x: object,
     trailing: Sequence[int | None],
@@ -60,7 +55,8 @@ def as_batch(
         want is None or got == want for got, want in zip(arr.shape[arr.ndim - k :], trailing)
     )
     if not ok:
-        raise InputError(f"{name}: expected shape {_shape_str(trailing)}, got {tuple(arr.shape)}")
+        want = ", ".join(["..."] + ["?" if s is None else str(s) for s in trailing])
+        raise InputError(f"{name}: expected shape ({want}), got {tuple(arr.shape)}")
     if finite and not np.all(np.isfinite(arr)):
         bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
         raise InputError(f"{name}: expected finite values, got {bad} NaN or infinite entries")
@@ -94,3 +90,28 @@ def positive_lengths(lengths: object, name: str = "lengths") -> tuple[float, ...
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
         raise InputError(f"{name}: expected positive finite lengths in metres, got {arr.tolist()}")
     return tuple(float(v) for v in arr)
+
+
+def point_offsets(p_local: object, n: int) -> np.ndarray:
+    """Validate the offsets ``p_i,l`` (eq. (7)) of ``n`` points in their cross-sections.
+
+    Parameters
+    ----------
+    p_local : (n, 3) array_like
+        Position of each point in its cross-section's frame (m).
+    n : int
+        Number of points (their arc lengths).
+
+    Returns
+    -------
+    (n, 3) array
+
+    Raises
+    ------
+    InputError
+        For another shape or non-finite values.
+    """
+    p = as_batch(p_local, (3,), "p_local (m)")
+    if p.shape != (n, 3):
+        raise InputError(f"p_local (m): expected shape ({n}, 3), got {p.shape}")
+    return p

@@ -17,7 +17,7 @@ are skipped by both functions; if no pair is left, they raise
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -110,25 +110,16 @@ def omega_bruteforce(B: np.ndarray, xi: np.ndarray, chunk: int = 512) -> float:
 # --------------------------------------------------------------------------- fast exact
 
 
-def _affine_frames(B: np.ndarray, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rotate centred ``xi`` and ``B`` into the singular frames of their affine fit.
-
-    Returns ``(X, Y, s)``: rotated strains ``(n, k)``, rotated fields ``(n, m)`` and the
-    gains ``s (min(k, m),)`` so that ``Y[:, c] ~ s[c] X[:, c]``. Rotations keep every
-    distance, so bounds computed in these frames hold for eq. (5).
-    """
-    X, Y, s = _local_frames(B, xi, np.array([0, len(B)]))
-    return X, Y, s[0]
-
-
 def _local_frames(
     B: np.ndarray, xi: np.ndarray, starts: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`_affine_frames` for each contiguous segment ``[starts[r], starts[r+1])``.
+    """Rotate centred ``xi`` and ``B`` into the singular frames of their affine fit, for
+    each contiguous segment ``[starts[r], starts[r+1])``.
 
-    Returns per-point rotated coordinates ``X (n, k)``, ``Y (n, m)`` (each point in the
-    frames of its own segment) and the gains ``s (segments, min(k, m))``, clipped to a
-    range where ``Y - s X`` loses no precision.
+    In these frames ``Y[:, c] ~ s[c] X[:, c]``; rotations keep every distance, so bounds
+    computed in them hold for eq. (5). Returns per-point rotated coordinates ``X (n, k)``,
+    ``Y (n, m)`` (each point in the frames of its own segment) and the gains
+    ``s (segments, min(k, m))``, clipped to a range where ``Y - s X`` loses no precision.
     """
     s0 = starts[:-1]
     cnt = np.diff(starts).astype(float)[:, None]
@@ -177,8 +168,7 @@ def _starts(n: int, level: int) -> np.ndarray:
     return (np.arange(2**level + 1, dtype=np.int64) * n) >> level
 
 
-@dataclass
-class _Boxes:
+class _Boxes(NamedTuple):
     """Per-node bounding intervals of the rotated strain X, field Y and residual E."""
 
     xlo: np.ndarray
@@ -188,18 +178,11 @@ class _Boxes:
     elo: np.ndarray
     ehi: np.ndarray
 
-    @classmethod
-    def of(cls, X: np.ndarray, Y: np.ndarray, E: np.ndarray, starts: np.ndarray) -> _Boxes:
-        s0 = starts[:-1]
-        lo, hi = np.minimum.reduceat, np.maximum.reduceat
-        return cls(
-            lo(X, s0, axis=0),
-            hi(X, s0, axis=0),
-            lo(Y, s0, axis=0),
-            hi(Y, s0, axis=0),
-            lo(E, s0, axis=0),
-            hi(E, s0, axis=0),
-        )
+
+def _boxes(X: np.ndarray, Y: np.ndarray, E: np.ndarray, starts: np.ndarray) -> _Boxes:
+    """The :class:`_Boxes` of the nodes ``[starts[j], starts[j+1])``."""
+    lo, hi = np.minimum.reduceat, np.maximum.reduceat
+    return _Boxes(*(f(A, starts[:-1], axis=0) for A in (X, Y, E) for f in (lo, hi)))
 
 
 def _can_prune(bx: _Boxes, a: np.ndarray, b: np.ndarray, s: np.ndarray, r2: float) -> np.ndarray:
@@ -308,7 +291,8 @@ def omega(B: np.ndarray, xi: np.ndarray, leaf_size: int = LEAF_SIZE) -> float:
     if depth == 0:
         return omega_bruteforce(B, xi)
 
-    X, Y, s0 = _affine_frames(B, xi)
+    X, Y, s = _local_frames(B, xi, np.array([0, n]))  # the global frame
+    s0 = s[0]
 
     # 2-3. tree orders and the first upper bound from their neighbours
     steps = range(1, min(_N_SEED, n - 1) + 1)
@@ -342,7 +326,7 @@ def _tree_frames(
     Returns one ``(level, X, Y, E, s)`` per frame level: rotated strains ``(n, k)`` and
     fields ``(n, m)`` of every point in the frame of its node, the residuals
     ``E = Y[:, :c] - s X[:, :c]`` ``(n, c)`` and the gains ``s (nodes, c)``. Level 0 is
-    the global frame ``X, Y, s0`` of :func:`_affine_frames`.
+    the global frame ``X, Y, s0`` (the whole set as one segment).
     """
     n = len(B)
     frames = []
@@ -384,7 +368,7 @@ def _refine(
             sel = np.flatnonzero(which == t)
             if len(sel) == 0:
                 continue
-            bx = _Boxes.of(Xf, Yf, Ef, starts)
+            bx = _boxes(Xf, Yf, Ef, starts)
             keep[sel] = ~_can_prune(bx, a[sel], b[sel], sf[a[sel] >> (level - f)], r2)
             if t == 0:
                 # a cell that holds one strain only has no pair to offer (all are skipped)
