@@ -33,9 +33,16 @@ from hallnb.data.markerfit import MarkerFit, fit_strains
 from hallnb.data.tables import table_strains
 from hallnb.data.takes import ProcessedTake
 from hallnb.errors import InputError
-from hallnb.evaluation.truth import NO_TRUTH, truth_of, truth_rows
+from hallnb.evaluation.truth import (
+    NO_TRUTH,
+    axis_table,
+    column_mean,
+    stacked,
+    tagged,
+    truth_of,
+    truth_rows,
+)
 from hallnb.kernels.manipulator import Manipulator
-from hallnb.kernels.rod import STRAIN_AXES
 from hallnb.rig.sim import Truth
 
 
@@ -100,37 +107,25 @@ def truth_comparison(
     rows_i = truth_rows(truth, table["t"].to_numpy(float))
     q = table_strains(table)
     have = (rows_i >= 0) & np.all(np.isfinite(q.reshape(len(q), -1)), axis=1)
-    qs = q[have]
-    pcas = np.asarray(truth["sensor_pcas"])[rows_i[have]]
-    u = np.asarray(truth["sensor_u"])[rows_i[have]]
+    ep = q[have] - np.asarray(truth["sensor_pcas"])[rows_i[have]]
+    eu = q[have] - np.asarray(truth["sensor_u"])[rows_i[have]]
+    columns = {
+        "samples": int(have.sum()),
+        "rms_vs_pcas": np.sqrt(column_mean(ep**2)),
+        "mean_abs_vs_pcas": column_mean(np.abs(ep)),
+        "max_abs_vs_pcas": np.max(np.abs(ep), axis=0),
+        "bias_vs_pcas": column_mean(ep),
+        "rms_vs_mean_strain": np.sqrt(column_mean(eu**2)),
+        "mean_abs_vs_mean_strain": column_mean(np.abs(eu)),
+    }
     fit: MarkerFit | None = res.fit
     if fit is not None:
-        if sigma is None:
-            sigma = _marker_sigma(truth)
-        crb = np.nanmedian(fit.crb_std(sigma), axis=0)
         mp = np.asarray(truth["mocap_pcas"])
         okf = np.all(np.isfinite(fit.q.reshape(len(fit.q), -1)), axis=1)
-        fit_rms = np.sqrt(np.mean((fit.q[okf] - mp[okf]) ** 2, axis=0))
-    rows = []
-    for i in range(q.shape[1]):
-        for a, ax in enumerate(STRAIN_AXES):
-            ep, eu = qs[:, i, a] - pcas[:, i, a], qs[:, i, a] - u[:, i, a]
-            row = {
-                "segment": i + 1,
-                "axis": ax,
-                "samples": int(have.sum()),
-                "rms_vs_pcas": float(np.sqrt(np.mean(ep**2))),
-                "mean_abs_vs_pcas": float(np.mean(np.abs(ep))),
-                "max_abs_vs_pcas": float(np.max(np.abs(ep))),
-                "bias_vs_pcas": float(np.mean(ep)),
-                "rms_vs_mean_strain": float(np.sqrt(np.mean(eu**2))),
-                "mean_abs_vs_mean_strain": float(np.mean(np.abs(eu))),
-            }
-            if fit is not None:
-                row["fit_rms_vs_pcas_mocap"] = float(fit_rms[i, a])
-                row["crb_median"] = float(crb[i, a])
-            rows.append(row)
-    return pd.DataFrame(rows)
+        columns["fit_rms_vs_pcas_mocap"] = np.sqrt(np.mean((fit.q[okf] - mp[okf]) ** 2, axis=0))
+        sigma = _marker_sigma(truth) if sigma is None else sigma
+        columns["crb_median"] = np.nanmedian(fit.crb_std(sigma), axis=0)
+    return axis_table(q.shape[1], **columns)
 
 
 def noise_bound(
@@ -243,10 +238,8 @@ def error_budget(
     y_base = markers_in_rod_frame(g_base, pw, res.base_frame)
     based = fit_strains(y_base, man.rod, man.markers, **opts)
     mp = np.asarray(truth["mocap_pcas"], dtype=float)
-    if sigma is None:
-        sigma = _marker_sigma(truth)
+    sigma = _marker_sigma(truth) if sigma is None else sigma
     crb_f = fit.crb_std(sigma)
-    crb = np.nanmedian(crb_f, axis=0)
     n = len(mp)
     ok = np.ones(n, dtype=bool)
     for q in (fit.q, oracle.q, based.q):
@@ -257,36 +250,25 @@ def error_budget(
     # the bound the noise part should meet, on every bound_stride-th frame
     sub = np.flatnonzero(ok)[::bound_stride]
     crb_s, sand_s = noise_bound(man.rod, man.markers, based.q[sub], y_base[sub], sigma)
-    b_crb = np.sqrt(np.nanmean(crb_s**2, axis=0))
-    b_sand = np.sqrt(np.nanmean(sand_s**2, axis=0))
 
     def rms(e):
         return np.sqrt(np.mean(e**2, axis=0)) if len(e) else np.full(e.shape[1:], np.nan)
 
-    r_tot, r_mod, r_base, r_noi = rms(e_tot), rms(e_mod), rms(e_base), rms(e_noi)
-    r_same = rms(e_noi[~other])
-    rows = []
-    for i in range(mp.shape[1]):
-        for a, ax in enumerate(STRAIN_AXES):
-            rows.append(
-                {
-                    "segment": i + 1,
-                    "axis": ax,
-                    "frames": int(ok.sum()),
-                    "total_rms": float(r_tot[i, a]),
-                    "model_rms": float(r_mod[i, a]),
-                    "base_rms": float(r_base[i, a]),
-                    "noise_rms": float(r_noi[i, a]),
-                    "noise_rms_same_basin": float(r_same[i, a]),
-                    "crb_median": float(crb[i, a]),
-                    "crb_rms": float(b_crb[i, a]),
-                    "sandwich_rms": float(b_sand[i, a]),
-                    "other_basin": int(other.sum()),
-                    "total_over": int(np.sum(np.abs(e_tot[:, i, a]) > outlier)),
-                    "model_over": int(np.sum(np.abs(e_mod[:, i, a]) > outlier)),
-                }
-            )
-    return pd.DataFrame(rows)
+    return axis_table(
+        mp.shape[1],
+        frames=int(ok.sum()),
+        total_rms=rms(e_tot),
+        model_rms=rms(e_mod),
+        base_rms=rms(e_base),
+        noise_rms=rms(e_noi),
+        noise_rms_same_basin=rms(e_noi[~other]),
+        crb_median=np.nanmedian(crb_f, axis=0),
+        crb_rms=np.sqrt(np.nanmean(crb_s**2, axis=0)),
+        sandwich_rms=np.sqrt(np.nanmean(sand_s**2, axis=0)),
+        other_basin=int(other.sum()),
+        total_over=np.sum(np.abs(e_tot) > outlier, axis=0),
+        model_over=np.sum(np.abs(e_mod) > outlier, axis=0),
+    )
 
 
 def truth_takes(
@@ -316,10 +298,6 @@ def truth_takes(
                 yield rig, take, res, truth
     if not found:
         print(NO_TRUTH)
-
-
-def _stacked(parts: list[pd.DataFrame]) -> pd.DataFrame:
-    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
 
 
 def clock_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
@@ -358,13 +336,12 @@ def truth_comparison_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame
     pandas.DataFrame
         ``rig``, ``take``, then :func:`truth_comparison`'s columns (rad/m).
     """
-    parts = []
-    for rig, take, res, tr in truth_takes(rigs, gt):
-        c = truth_comparison(res, tr)
-        c.insert(0, "take", take.name)
-        c.insert(0, "rig", rig.name)
-        parts.append(c)
-    return _stacked(parts)
+    return stacked(
+        [
+            tagged(truth_comparison(res, tr), rig=rig.name, take=take.name)
+            for rig, take, res, tr in truth_takes(rigs, gt)
+        ]
+    )
 
 
 def error_budget_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
@@ -383,13 +360,10 @@ def error_budget_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
     """
     parts = []
     for rig, take, res, tr in truth_takes(rigs, gt):
-        if res.fit is None:
-            continue
-        b = error_budget(res, tr, take.path, manipulator=rig.manipulator)
-        b.insert(0, "take", take.name)
-        b.insert(0, "rig", rig.name)
-        parts.append(b)
-    return _stacked(parts)
+        if res.fit is not None:
+            b = error_budget(res, tr, take.path, manipulator=rig.manipulator)
+            parts.append(tagged(b, rig=rig.name, take=take.name))
+    return stacked(parts)
 
 
 def truth_results(clock: pd.DataFrame, comparison: pd.DataFrame) -> dict[str, Any]:

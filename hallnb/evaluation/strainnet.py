@@ -23,7 +23,7 @@ import pandas as pd
 
 from hallnb.data.folder import Rig
 from hallnb.errors import InputError
-from hallnb.evaluation.truth import NO_TRUTH, truth_at, truth_of
+from hallnb.evaluation.truth import NO_TRUTH, axis_table, stacked, tagged, truth_at, truth_of
 from hallnb.learn.metrics import error_rows, rate_check
 from hallnb.rig.sim import Truth
 
@@ -147,14 +147,10 @@ def truth_scores(
             for network, cases, unflagged in rows:
                 df = error_rows(cases, unflagged=unflagged, per_segment=True)
                 df = df.rename(columns={"case": "reference"})
-                df.insert(0, "network", network)
-                df.insert(0, "data", data)
-                df.insert(0, "rig", rig.name)
-                parts.append(df)
+                parts.append(tagged(df, rig=rig.name, data=data, network=network))
     if not parts:
         print(NO_TRUTH)
-    errors = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
-    return TruthScores(errors, q_truth, nets)
+    return TruthScores(stacked(parts), q_truth, nets)
 
 
 #: The rows of :func:`summary_table`: what, then the comparison (data, network, reference);
@@ -242,10 +238,8 @@ def rate_truth_table(rigs: list[Rig], scored: dict, truth: TruthScores) -> pd.Da
         }
         if truth.nets.get(rig.name) is not None:
             comparisons["truth-trained vs truth"] = (truth.nets[rig.name].predict(s.B), q)
-        df = rate_check(s.t, q, comparisons)
-        df.insert(0, "rig", rig.name)
-        parts.append(df)
-    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+        parts.append(tagged(rate_check(s.t, q, comparisons), rig=rig.name))
+    return stacked(parts)
 
 
 def truth_results(truth: TruthScores, rate: pd.DataFrame) -> dict[str, Any]:
@@ -320,19 +314,13 @@ def regression_shares(err: np.ndarray, q_true: np.ndarray) -> pd.DataFrame:
     """
     from hallnb.kernels.rod import STRAIN_AXIS_LABELS
 
-    rows = []
-    for i in range(err.shape[1]):
-        below = q_true[:, :i].reshape(len(err), -1)
-        for k, ax in enumerate(STRAIN_AXIS_LABELS):
-            rows.append(
-                {
-                    "segment": i + 1,
-                    "axis": ax,
-                    "own": _r2(err[:, i, k], _quadratic(q_true[:, i])),
-                    "below": _r2(err[:, i, k], _quadratic(below)) if i else np.nan,
-                }
-            )
-    return pd.DataFrame(rows)
+    n, N = err.shape[:2]
+    own = [[_r2(err[:, i, k], _quadratic(q_true[:, i])) for k in range(3)] for i in range(N)]
+    below = np.full((N, 3), np.nan)  # segment 1 has none below
+    for i in range(1, N):
+        x = _quadratic(q_true[:, :i].reshape(n, -1))
+        below[i] = [_r2(err[:, i, k], x) for k in range(3)]
+    return axis_table(N, STRAIN_AXIS_LABELS, own=own, below=below)
 
 
 def earth_chain_truth(
@@ -370,10 +358,7 @@ def earth_chain_truth(
         sc = scored[rig, data]
         for name, q_hat in (("chain", sc.q_hat), ("paper", paper_nets[rig].predict(sc.B))):
             df = error_rows({"truth": (q, q_hat, sc.flagged)}, unflagged=False, per_segment=True)
-            df = df.drop(columns="case")
-            df.insert(0, "networks", name)
-            df.insert(0, "data", data)
-            df.insert(0, "rig", rig)
+            df = tagged(df.drop(columns="case"), rig=rig, data=data, networks=name)
             parts.append(df)
             item = res.setdefault(rig, {}).setdefault(data, {})
             item[name] = {
@@ -382,17 +367,11 @@ def earth_chain_truth(
             }
             if data == "test split":
                 sh = regression_shares(q_hat - q, q)
-                sh.insert(0, "networks", name)
-                sh.insert(0, "rig", rig)
-                shares.append(sh)
+                shares.append(tagged(sh, rig=rig, networks=name))
                 res[rig].setdefault("regression_R2", {})[name] = {
                     f"{r.segment}.{r.axis}": {"own": r.own, "below": r.below}
                     for r in sh.itertuples()
                 }
     if not parts:
         return pd.DataFrame(), pd.DataFrame(), {}
-    return (
-        pd.concat(parts, ignore_index=True),
-        pd.concat(shares, ignore_index=True) if shares else pd.DataFrame(),
-        {"earth_chain_vs_truth": res},
-    )
+    return stacked(parts), stacked(shares), {"earth_chain_vs_truth": res}

@@ -15,6 +15,9 @@ they run where the simulator does, never on a lab's data folder:
 
 from __future__ import annotations
 
+import contextlib
+import tempfile
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,8 +28,8 @@ from hallnb.data.markerfit import fit_strains
 from hallnb.data.takes import ProcessedTake
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.evaluation.groundtruth import clock_error, error_budget
+from hallnb.evaluation.truth import axis_table, column_mean, tagged
 from hallnb.kernels.manipulator import Manipulator
-from hallnb.kernels.rod import STRAIN_AXES
 from hallnb.rig.sim import Truth
 
 
@@ -50,6 +53,16 @@ def _layout_take(
     return res, truth
 
 
+def _checked_layouts(layouts: Any, where: str) -> list[str]:
+    """The marker layouts named, each one of :data:`~hallnb.kernels.manipulator.MARKER_LAYOUTS`."""
+    from hallnb.kernels.manipulator import MARKER_LAYOUTS
+
+    bad = [n for n in layouts if n not in MARKER_LAYOUTS]
+    if bad:
+        raise InputError(f"{where}: unknown layouts {bad}; offered: {sorted(MARKER_LAYOUTS)}")
+    return list(layouts)
+
+
 def layout_study(
     layouts: list[str] | None = None,
     *,
@@ -70,25 +83,17 @@ def layout_study(
     forced here) and ``ill_conditioned`` / ``at_bound`` (frames the fit left without a
     strain).
     """
-    import tempfile
-    from pathlib import Path
-
     from hallnb.kernels.manipulator import MARKER_LAYOUTS
     from hallnb.progress import progress as tqdm
 
-    names = list(MARKER_LAYOUTS) if layouts is None else list(layouts)
-    bad = [n for n in names if n not in MARKER_LAYOUTS]
-    if bad:
-        raise InputError(f"layout_study: unknown layouts {bad}; offered: {sorted(MARKER_LAYOUTS)}")
+    names = list(MARKER_LAYOUTS) if layouts is None else _checked_layouts(layouts, "layout_study")
     rows = []
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         jobs = [(n, s) for n in names for s in seeds]
         for name, seed in tqdm(jobs, desc="layouts", disable=not progress):
             folder = Path(tmp) / f"{name}_{seed}"
             res, truth = _layout_take(folder, name, program, seconds, seed, device_seed)
-            bud = error_budget(res, truth, folder)
-            bud.insert(0, "seed", seed)
-            bud.insert(0, "layout", name)
+            bud = tagged(error_budget(res, truth, folder), layout=name, seed=seed)
             bud["clock_max_ms"] = clock_error(res.clock, truth)["error_max_ms"]
             bud["clock_correlation"] = res.clock.correlation
             bud["ill_conditioned"] = res.fit.counts["ill_conditioned"]
@@ -121,7 +126,6 @@ def smoothing_errors(
         smoothed labels, ``coverage`` (share of frames whose error is within the stated
         standard deviation) and ``sd_median``.
     """
-    from pathlib import Path
 
     from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_OK
 
@@ -157,23 +161,19 @@ def smoothing_errors(
                 "flagged": float(np.mean(~ok_lab)) if name == "smoothed" else np.nan,
             }
         )
-        for i in range(mp.shape[1]):
-            for a, ax in enumerate(STRAIN_AXES):
-                ea = eh[:, i, a]
-                row = {
-                    "method": name,
-                    "segment": i + 1,
-                    "axis": ax,
-                    "rms": float(np.sqrt(np.mean(ea**2))) if ea.size else np.nan,
-                    "max_abs": float(ea.max()) if ea.size else np.nan,
-                    "over": float(np.mean(ea > threshold)) if ea.size else np.nan,
-                }
-                if sd is not None:
-                    s = sd[have][:, i, a]
-                    row["coverage"] = float(np.mean(ea <= s)) if ea.size else np.nan
-                    row["sd_median"] = float(np.median(s)) if ea.size else np.nan
-                detail.append(row)
-    return pd.DataFrame(summary), pd.DataFrame(detail)
+        columns: dict[str, Any] = {"rms": np.nan, "max_abs": np.nan, "over": np.nan}
+        if have.any():
+            columns = {
+                "rms": np.sqrt(column_mean(eh**2)),
+                "max_abs": eh.max(axis=0),
+                "over": column_mean(eh > threshold),
+            }
+        if sd is not None:
+            s = sd[have]
+            columns["coverage"] = column_mean(eh <= s) if have.any() else np.nan
+            columns["sd_median"] = np.median(s, axis=0) if have.any() else np.nan
+        detail.append(tagged(axis_table(mp.shape[1], **columns), method=name))
+    return pd.DataFrame(summary), pd.concat(detail, ignore_index=True)
 
 
 def smoothing_study(
@@ -193,34 +193,19 @@ def smoothing_study(
     processed take and its truth (``{layout: (ProcessedTake, truth, folder)}``, for
     :func:`plot_smoothing`; the folders are kept in ``workdir`` when given).
     """
-    import tempfile
-    from pathlib import Path
-
-    from hallnb.kernels.manipulator import MARKER_LAYOUTS
     from hallnb.progress import progress as tqdm
 
-    bad = [n for n in layouts if n not in MARKER_LAYOUTS]
-    if bad:
-        raise InputError(
-            f"smoothing_study: unknown layouts {bad}; offered: {sorted(MARKER_LAYOUTS)}"
-        )
-    tmp = tempfile.mkdtemp(dir=workdir) if workdir is not None else None
-    ctx = tempfile.TemporaryDirectory() if tmp is None else None
-    base = Path(tmp if tmp is not None else ctx.name)  # type: ignore[union-attr]
+    _checked_layouts(layouts, "smoothing_study")
     summaries, details, kept = [], [], {}
-    try:
+    kept_dir = None if workdir is None else contextlib.nullcontext(tempfile.mkdtemp(dir=workdir))
+    with kept_dir or tempfile.TemporaryDirectory() as tmp:
         for name in tqdm(list(layouts), desc="layouts", disable=not progress):
-            folder = base / f"smoothing_{name}_{seed}"
+            folder = Path(tmp) / f"smoothing_{name}_{seed}"
             res, truth = _layout_take(folder, name, program, seconds, seed, device_seed)
             summ, det = smoothing_errors(res, truth, folder)
-            summ.insert(0, "layout", name)
-            det.insert(0, "layout", name)
-            summaries.append(summ)
-            details.append(det)
+            summaries.append(tagged(summ, layout=name))
+            details.append(tagged(det, layout=name))
             kept[name] = (res, truth, folder)
-    finally:
-        if ctx is not None:
-            ctx.cleanup()
     return pd.concat(summaries, ignore_index=True), pd.concat(details, ignore_index=True), kept
 
 

@@ -7,9 +7,14 @@ stamp of the sample it came from, with :func:`truth_rows` (no clock map involved
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Any
+
 import numpy as np
+import pandas as pd
 
 from hallnb.data.folder import Take
+from hallnb.kernels.rod import STRAIN_AXES
 from hallnb.rig.sim import Truth, read_truth
 
 #: What a notebook's truth section prints where no take has a truth file.
@@ -47,3 +52,33 @@ def truth_at(truth: Truth, key: str, t_board_s: np.ndarray) -> np.ndarray:
     out = np.full((len(index), *values.shape[1:]), np.nan)
     out[index >= 0] = values[index[index >= 0]]
     return out
+
+
+def column_mean(x: np.ndarray) -> np.ndarray:
+    """Mean over the first axis of ``x`` (n, ...), each column summed as a 1-D array (the
+    sums of a loop over the columns, to the last bit, which ``np.mean(x, axis=0)`` is not)."""
+    return np.apply_along_axis(np.mean, 0, x)
+
+
+def axis_table(
+    n_segments: int, labels: Sequence[str] = STRAIN_AXES, **columns: Any
+) -> pd.DataFrame:
+    """One row per segment and strain axis: ``segment`` (from 1), ``axis`` (``labels``),
+    then ``columns``, each an ``(n_segments, 3)`` array or one value for every row."""
+    return pd.DataFrame(
+        {
+            "segment": np.repeat(np.arange(1, n_segments + 1), 3),
+            "axis": list(labels) * n_segments,
+            **{k: np.ravel(v) if np.ndim(v) else v for k, v in columns.items()},
+        }
+    )
+
+
+def tagged(df: pd.DataFrame, **tags: Any) -> pd.DataFrame:
+    """``df`` with the columns ``tags`` first, one value each for every row."""
+    return pd.concat([pd.DataFrame(tags, index=df.index), df], axis=1)
+
+
+def stacked(parts: Sequence[pd.DataFrame]) -> pd.DataFrame:
+    """The tables one under the other; an empty table for none."""
+    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
