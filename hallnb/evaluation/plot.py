@@ -15,6 +15,12 @@ from hallnb.kernels.rod import STRAIN_AXIS_LABELS
 from hallnb.rig.sim import Truth
 
 
+def _rows_of(res: ProcessedTake, truth: Truth) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The table's board time from its first row (s), strains and rows of the truth."""
+    t = res.table["t"].to_numpy(float)
+    return t - t[0], table_strains(res.table), truth_rows(truth, t)
+
+
 def plot_smoothing(
     res: ProcessedTake,
     truth: Truth,
@@ -72,11 +78,7 @@ def plot_strain_error_over_take(
     """Ground truth minus the true PCAS strain (``sensor_pcas``) over the *whole* take,
     one panel per segment and axis, with its RMS and the share of frames more than
     ``threshold`` rad/m off: where the eq. (7) fit switched minima shows as spikes."""
-    table = res.table
-    q = table_strains(table)
-    rows_i = truth_rows(truth, table["t"].to_numpy(float))
-    t = table["t"].to_numpy(float)
-    t = t - t[0]
+    t, q, rows_i = _rows_of(res, truth)
     keep = rows_i >= 0
     err = q[keep] - np.asarray(truth["sensor_pcas"])[rows_i[keep]]
     tk = t[keep]
@@ -118,31 +120,18 @@ def plot_strain_truth(
     """Ground-truth strains of the table against the truth (``sensor_pcas``, and
     ``sensor_u`` dotted) over the first ``seconds`` of the take, one panel per segment
     and axis."""
-    table = res.table
-    q = table_strains(table)
-    rows_i = truth_rows(truth, table["t"].to_numpy(float))
-    t = table["t"].to_numpy(float)
-    t = t - t[0]
+    t, q, rows_i = _rows_of(res, truth)
     keep = (t <= seconds) & (rows_i >= 0)
+    rows = rows_i[keep]
+    pcas, u = np.asarray(truth["sensor_pcas"]), np.asarray(truth["sensor_u"])
     N = q.shape[1]
     fig = Figure(figsize=(9, 1.9 * N + 0.6), constrained_layout=True)
     axs = fig.subplots(N, 3, squeeze=False, sharex=True)
     for i in range(N):
         for a in range(3):
             ax = axs[i, a]
-            ax.plot(
-                t[keep],
-                np.asarray(truth["sensor_pcas"])[rows_i[keep], i, a],
-                lw=1.5,
-                label="truth (PCAS)",
-            )
-            ax.plot(
-                t[keep],
-                np.asarray(truth["sensor_u"])[rows_i[keep], i, a],
-                ":",
-                lw=1,
-                label="truth (mean)",
-            )
+            ax.plot(t[keep], pcas[rows, i, a], lw=1.5, label="truth (PCAS)")
+            ax.plot(t[keep], u[rows, i, a], ":", lw=1, label="truth (mean)")
             ax.plot(t[keep], q[keep, i, a], lw=0.8, label="ground truth")
             ax.set_title(f"segment {i + 1}, {STRAIN_AXIS_LABELS[a]}", fontsize=8)
             if a == 0:

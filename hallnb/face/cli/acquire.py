@@ -65,18 +65,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=DEFAULT_BAUD,
         help=f"{BAUD_RANGE[0]} to {BAUD_RANGE[1]} (default {DEFAULT_BAUD})",
     )
-    p.add_argument(
-        "--banner-timeout",
-        type=real(0.0, MAX_TIMEOUT_S, "s", low_open=True),
-        default=5.0,
-        help=f"seconds, above 0 to {MAX_TIMEOUT_S:g} (default 5)",
-    )
-    p.add_argument(
-        "--stall-timeout",
-        type=real(0.0, MAX_TIMEOUT_S, "s", low_open=True),
-        default=2.0,
-        help=f"seconds, above 0 to {MAX_TIMEOUT_S:g} (default 2)",
-    )
+    for name, default in (("banner", 5.0), ("stall", 2.0)):
+        p.add_argument(
+            f"--{name}-timeout",
+            type=real(0.0, MAX_TIMEOUT_S, "s", low_open=True),
+            default=default,
+            help=f"seconds, above 0 to {MAX_TIMEOUT_S:g} (default {default:g})",
+        )
     p.add_argument("--no-reset", action="store_true", help="never toggle DTR")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)

@@ -14,9 +14,9 @@ the error is visible live.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
-from collections import OrderedDict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -47,38 +47,24 @@ class HallsimTruth:
     def __init__(self, url: str, cache: int = 4) -> None:
         from hallnb.rig.board.protocol_hallsim import hallsim_board
 
-        b = hallsim_board(url)
-        self.device = b["device"]
-        self.motion = b["motion"]
-        self.grid = b["grid"]
-        self.clock = b["clock"]
-        self.faults = b["faults"]
-        self.seed = b["opts"]["seed"]
-        self._cache: OrderedDict[int, tuple] = OrderedDict()
-        self._size = int(cache)
+        self._board = hallsim_board(url)
+        self._chunk = functools.lru_cache(maxsize=int(cache))(self._simulate_chunk)
 
     @property
     def manipulator(self):
         """The nominal manipulator of the simulated device (``manipulator.json``)."""
-        return self.device.manipulator
+        return self._board["device"].manipulator
 
-    def _chunk(self, c: int) -> tuple:
+    def _simulate_chunk(self, c: int) -> tuple:
+        """Chunk ``c`` of the stream: its seq numbers, true tips and commanded strains."""
         from hallnb.rig.sim.serialstream import sensor_chunk
 
-        if c in self._cache:
-            self._cache.move_to_end(c)
-            return self._cache[c]
+        b = self._board
         ch = sensor_chunk(
-            self.device, self.motion, self.grid, self.clock, self.seed, self.faults, c
+            b["device"], b["motion"], b["grid"], b["clock"], b["opts"]["seed"], b["faults"], c
         )
-        g = ch.seg_rel[:, 0]
-        for i in range(1, ch.seg_rel.shape[1]):
-            g = g @ ch.seg_rel[:, i]
-        entry = (np.asarray(ch.seq), g[:, :3, 3].copy(), np.asarray(ch.u))
-        self._cache[c] = entry
-        while len(self._cache) > self._size:
-            self._cache.popitem(last=False)
-        return entry
+        g = functools.reduce(np.matmul, ch.seg_rel.swapaxes(0, 1))  # base to tip, (n, 4, 4)
+        return np.asarray(ch.seq), g[:, :3, 3].copy(), np.asarray(ch.u)
 
     def _find(self, seq: int) -> tuple[tuple, int]:
         from hallnb.rig.sim.serialstream import CHUNK

@@ -105,6 +105,7 @@ def _cell_timeout(given: float | None, default: float) -> float | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hallnb.face.reproduce import DEFAULT_CELL_TIMEOUT_S, reproduce
     from hallnb.face.reproduce.notebooks import default_notebooks_dir, parse_param
 
     if args.report_only:
@@ -121,7 +122,22 @@ def run(args: argparse.Namespace) -> int:
         else contextlib.nullcontext((None, args.jobs))
     )
     with cluster as (executor, jobs):
-        result = _reproduce(args, params, jobs, executor)
+        result = reproduce(
+            args.notebooks,
+            out=args.out,
+            quick=args.quick,
+            seeds=args.seeds,
+            data_dir=args.data,
+            only=args.only,
+            params=params,
+            jobs=jobs,
+            executor=executor,
+            cell_timeout=_cell_timeout(args.timeout, DEFAULT_CELL_TIMEOUT_S),
+            progress_bar=not args.no_progress,
+            command=shlex.join(["hallnb", *sys.argv[1:]])
+            if sys.argv and sys.argv[1:2] == ["reproduce"]
+            else None,
+        )
     for r in result.failures:
         print(f"hallnb reproduce: error: {r.describe_failure()}", file=sys.stderr)
     return 0 if result.ok else 1
@@ -146,24 +162,3 @@ def _cluster(
         n = len(client.nthreads())
         print(f"--scheduler {scheduler}: {client.scheduler.address}, {n} worker(s)")
         yield client, None
-
-
-def _reproduce(args: argparse.Namespace, params: dict, jobs: int | None, executor: Any) -> Any:
-    from hallnb.face.reproduce import DEFAULT_CELL_TIMEOUT_S, reproduce
-
-    return reproduce(
-        args.notebooks,
-        out=args.out,
-        quick=args.quick,
-        seeds=args.seeds,
-        data_dir=args.data,
-        only=args.only,
-        params=params,
-        jobs=jobs,
-        executor=executor,
-        cell_timeout=_cell_timeout(args.timeout, DEFAULT_CELL_TIMEOUT_S),
-        progress_bar=not args.no_progress,
-        command=shlex.join(["hallnb", *sys.argv[1:]])
-        if sys.argv and sys.argv[1:2] == ["reproduce"]
-        else None,
-    )

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 from hallnb.errors import InputError
 from hallnb.face.cli._args import integer, real, span
@@ -94,47 +93,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def check_out(out: str, force: bool) -> Path:
-    """The take folder ``--out``, checked before anything is simulated.
-
-    Parameters
-    ----------
-    out : str
-        The folder given.
-    force : bool
-        Whether take files already there may be replaced.
-
-    Returns
-    -------
-    Path
-        The folder (it may not exist yet).
-
-    Raises
-    ------
-    InputError
-        ``out`` is empty, a file or under one, or (without ``force``) holds a take.
-    """
-    path = check_take_folder(out, "--out")
-    there = [n for n in TAKE_FILES if (path / n).exists()] if path.is_dir() else []
-    if there and not force:
-        raise InputError(
-            f"--out {path}: already holds a take ({', '.join(there)}); pass --force to "
-            "replace it, or choose another folder"
-        )
-    return path
-
-
 def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
-    out = check_out(args.out, args.force)
+    out = check_take_folder(args.out, "--out")  # checked before anything is simulated
+    there = [n for n in TAKE_FILES if (out / n).exists()]
+    if there and not args.force:
+        raise InputError(
+            f"--out {out}: already holds a take ({', '.join(there)}); pass --force to "
+            "replace it, or choose another folder"
+        )
     if args.program not in PROGRAMS[args.segments]:
         raise InputError(
             f"--program: expected one of {', '.join(PROGRAMS[args.segments])} for "
             f"{args.segments} segment(s), got {args.program!r}"
         )
-    seconds = args.seconds
-    if seconds is None:
-        seconds = default_seconds(args.program, args.segments)
+    seconds = default_seconds(args.program, args.segments) if args.seconds is None else args.seconds
     faults = parse_faults(args.faults)
     if seconds >= LONG_TAKE_S and not args.quiet:
         print(

@@ -110,14 +110,7 @@ def _run_chain(chain: _Chain, log: Log = _print) -> list[NotebookRun]:
             )
             wall = time.perf_counter() - t0
             run = NotebookRun(
-                nb.stem,
-                chain.seed,
-                str(executed),
-                str(chain.out_dir),
-                dict(params),
-                wall,
-                False,
-                failure,
+                nb.stem, chain.seed, str(executed), str(chain.out_dir), params, wall, False, failure
             )
             log(f"{at} INTERRUPTED in {failure.describe()}")
             raise _Interrupted([*runs, run]) from exc

@@ -91,29 +91,32 @@ def _source_cell(nb: Any, exec_index: int) -> int:
     return exec_index - shift + 1
 
 
+def _read_copy(path: Path) -> Any:
+    """An executed copy, ``None`` where there is none or it cannot be read."""
+    try:
+        return nbformat.read(str(path), as_version=4)
+    except (OSError, ValueError):
+        return None
+
+
 def _failure_from_copy(path: Path, exc: BaseException) -> CellFailure | None:
     """Locate the failing cell in a (partially) executed copy after a kernel-level error.
 
     The cell with an error output, else the last cell papermill started (a dead kernel
     leaves no error output, and papermill marks that cell completed).
     """
-    try:
-        nb = nbformat.read(str(path), as_version=4)
-    except (OSError, ValueError):
+    nb = _read_copy(path)
+    if nb is None:
         return None
     started = [
         i for i, c in enumerate(nb.cells) if c.metadata.get("papermill", {}).get("start_time")
     ]
-    with_error = [
-        i
-        for i, c in enumerate(nb.cells)
-        if any(o.get("output_type") == "error" for o in c.get("outputs", []))
-    ]
-    if not (with_error or started):
+    errors_of = [[o for o in c.get("outputs", []) if o.output_type == "error"] for c in nb.cells]
+    found = [i for i, errors in enumerate(errors_of) if errors] or started
+    if not found:
         return None
-    i = (with_error or started)[-1]
-    cell = nb.cells[i]
-    errors = [o for o in cell.get("outputs", []) if o.get("output_type") == "error"]
+    i = found[-1]
+    cell, errors = nb.cells[i], errors_of[i]
     lines = str(exc).strip().splitlines()
     return CellFailure(
         cell=_source_cell(nb, i),
@@ -129,12 +132,9 @@ _WARNING = re.compile(r"\b(\w*Warning): (.+)")
 
 def _warnings_of(path: Path) -> list[str]:
     """The warnings an executed notebook's cells wrote to stderr (``Kind: message``), once each."""
-    try:
-        nb = nbformat.read(str(path), as_version=4)
-    except (OSError, ValueError):
-        return []
+    nb = _read_copy(path)
     found: list[str] = []
-    for cell in nb.cells:
+    for cell in nb.cells if nb is not None else []:
         for out in cell.get("outputs", []):
             if out.get("output_type") == "stream" and out.get("name") == "stderr":
                 for m in _WARNING.finditer(out.get("text", "")):
@@ -144,25 +144,21 @@ def _warnings_of(path: Path) -> list[str]:
     return found
 
 
-class _KnownParameters(logging.Filter):
+def _known_parameters(record: logging.LogRecord) -> bool:
     """Drop papermill's complaints about parameters: :func:`parse_parameters` reads them."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        msg = record.getMessage()
-        return not msg.startswith(("Passed unknown parameter", "Unable to parse line"))
+    return not record.getMessage().startswith(("Passed unknown parameter", "Unable to parse line"))
 
 
 @contextlib.contextmanager
 def _quiet_papermill() -> Iterator[None]:
     loggers = [logging.getLogger(n) for n in ("papermill", "papermill.translators")]
-    f = _KnownParameters()
     for logger in loggers:
-        logger.addFilter(f)
+        logger.addFilter(_known_parameters)
     try:
         yield
     finally:
         for logger in loggers:
-            logger.removeFilter(f)
+            logger.removeFilter(_known_parameters)
 
 
 def _kernel_manager_class(env: Mapping[str, str]) -> type:
@@ -258,14 +254,8 @@ def run_notebook(
                 kernel_manager_class=manager,
             )
         except PapermillExecutionError as exc:
-            nb = nbformat.read(str(executed), as_version=4)
-            failure = CellFailure(
-                cell=_source_cell(nb, exc.cell_index),
-                execution_count=exc.exec_count,
-                source=exc.source,
-                ename=exc.ename,
-                evalue=str(exc.evalue),
-            )
+            cell = _source_cell(nbformat.read(str(executed), as_version=4), exc.cell_index)
+            failure = CellFailure(cell, exc.exec_count, exc.source, exc.ename, str(exc.evalue))
         except Exception as exc:  # kernel died, cell timeout, kernel not found
             failure = _failure_from_copy(executed, exc) or CellFailure(
                 0, None, "", type(exc).__name__, str(exc).strip()

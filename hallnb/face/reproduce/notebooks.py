@@ -21,9 +21,6 @@ from hallnb.errors import InputError
 #: File names of pipeline notebooks: two digits, an underscore, a lower-case name.
 NOTEBOOK_NAME = re.compile(r"^(?P<number>\d{2})_(?P<name>[a-z0-9][a-z0-9_]*)\.ipynb$")
 
-#: Parameters with one meaning in every notebook (docs/reproduce.md).
-STANDARD_PARAMETERS = ("out_dir", "data_dir", "seed", "quick")
-
 
 @dataclass(frozen=True)
 class Notebook:

@@ -24,16 +24,16 @@ import shutil
 import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Executor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from hallnb import __version__
 from hallnb.errors import InputError
 from hallnb.face.reproduce.chain import Log, _Chain, _Interrupted, _print, _run_chain
 from hallnb.face.reproduce.execute import NotebookRun
-from hallnb.face.reproduce.notebooks import Notebook
 from hallnb.face.reproduce.plan import _log_plan, _Plan, _plan_run
 from hallnb.face.reproduce.pool import _run_chains
 
@@ -71,12 +71,7 @@ def package_versions(names: Sequence[str] = VERSIONED_PACKAGES) -> dict[str, str
         try:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
-            if name == "hallnb":
-                from hallnb import __version__
-
-                out[name] = f"{__version__} (source checkout)"
-            else:
-                out[name] = "not installed"
+            out[name] = f"{__version__} (source checkout)" if name == "hallnb" else "not installed"
     return out
 
 
@@ -142,9 +137,20 @@ def reproduce(
     t0 = time.perf_counter()
     plan = _plan_run(notebooks_dir, out, quick, seeds, data_dir, only, params, log)
     _log_plan(plan, quick, log)
-    common = {"cell_timeout": cell_timeout, "kernel_name": kernel_name}
-    runs, results_dirs, interrupted = _run_plan(plan, jobs, executor, progress_bar, common, log)
     run_dir = plan.run_dir
+    base = _Chain(
+        (),
+        plan.seeds[0],
+        plan.results_root,
+        run_dir / "executed",
+        plan.offered,
+        "",
+        progress_bar,
+        cell_timeout,
+        kernel_name,
+        simulate=plan.simulate,
+    )
+    runs, results_dirs, interrupted = _run_plan(plan, jobs, executor, base, log)
     result = ReproduceResult(run_dir, results_dirs, runs, time.perf_counter() - t0)
     manifest = _manifest(plan, quick, command, results_dirs, runs, interrupted, result.wall_s)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -175,49 +181,23 @@ def reproduce(
 
 
 def _run_plan(
-    plan: _Plan,
-    jobs: int | None,
-    executor: Executor | Any | None,
-    progress_bar: bool,
-    common: dict[str, Any],
-    log: Log,
+    plan: _Plan, jobs: int | None, executor: Executor | Any | None, base: _Chain, log: Log
 ) -> tuple[list[NotebookRun], dict[int, Path], bool]:
-    """Run the once-only notebooks, then the per-seed ones: (runs, results folders, Ctrl-C)."""
+    """Run the once-only notebooks, then the per-seed ones: (runs, results folders, Ctrl-C).
+
+    ``base`` is the chain of the once-only notebooks' seed and folders, with no notebooks.
+    """
     runs: list[NotebookRun] = []
     results_dirs: dict[int, Path] = {}
     interrupted = False
     multi = plan.multi
     if multi and not any(nb.seeded for nb in plan.notebooks):
         log("note: no selected notebook is data-dependent; --seeds has nothing to repeat")
-    shared = [nb for nb in plan.notebooks if not (multi and nb.seeded)]
-    seeded = [nb for nb in plan.notebooks if multi and nb.seeded]
-
-    def chain(nbs: list[Notebook], seed: int, out: Path, executed: Path, label: str, bar: bool):
-        return _Chain(
-            tuple(nbs),
-            seed,
-            out,
-            executed,
-            plan.offered,
-            label,
-            bar,
-            **common,
-            simulate=plan.simulate,
-        )
-
+    shared = tuple(nb for nb in plan.notebooks if not (multi and nb.seeded))
+    seeded = tuple(nb for nb in plan.notebooks if multi and nb.seeded)
     if shared:
         try:
-            runs += _run_chain(
-                chain(
-                    shared,
-                    plan.seeds[0],
-                    plan.results_root,
-                    plan.run_dir / "executed",
-                    "",
-                    progress_bar,
-                ),
-                log,
-            )
+            runs += _run_chain(replace(base, notebooks=shared), log)
         except _Interrupted as exc:
             runs += exc.runs
             interrupted = True
@@ -225,15 +205,15 @@ def _run_plan(
             results_dirs[plan.seeds[0]] = plan.results_root
     if seeded and all(r.ok for r in runs) and not interrupted:
         # one chain of the data-dependent notebooks per seed, each in its own folders
-        bar = progress_bar and jobs == 1
         chains = [
-            chain(
-                seeded,
-                s,
-                plan.run_dir / "seeds" / f"seed-{s}",
-                plan.run_dir / "executed" / f"seed-{s}",
-                f"[seed {s}] ",
-                bar,
+            replace(
+                base,
+                notebooks=seeded,
+                seed=s,
+                out_dir=plan.run_dir / "seeds" / f"seed-{s}",
+                executed_dir=base.executed_dir / f"seed-{s}",
+                label=f"[seed {s}] ",
+                progress_bar=base.progress_bar and jobs == 1,
             )
             for s in plan.seeds
         ]
@@ -254,7 +234,6 @@ def _manifest(
     wall_s: float,
 ) -> dict[str, Any]:
     """What ``run.json`` holds: the run's options, folders, notebooks, runs, versions."""
-    versions = package_versions()
     offered = plan.offered
     return {
         "format": "hallnb-run 1",
@@ -276,7 +255,7 @@ def _manifest(
         "interrupted": interrupted,
         "runs": [asdict(r) for r in runs],
         "wall_s": wall_s,
-        "versions": versions,
+        "versions": package_versions(),
     }
 
 
