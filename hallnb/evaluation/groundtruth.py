@@ -240,10 +240,8 @@ def error_budget(
     mp = np.asarray(truth["mocap_pcas"], dtype=float)
     sigma = _marker_sigma(truth) if sigma is None else sigma
     crb_f = fit.crb_std(sigma)
-    n = len(mp)
-    ok = np.ones(n, dtype=bool)
-    for q in (fit.q, oracle.q, based.q):
-        ok &= np.all(np.isfinite(q.reshape(n, -1)), axis=1)
+    fits = np.stack([fit.q, oracle.q, based.q])  # (3, n, N, 3)
+    ok = np.all(np.isfinite(fits.reshape(3, len(mp), -1)), axis=(0, 2))
     e_tot, e_mod = fit.q[ok] - mp[ok], oracle.q[ok] - mp[ok]
     e_base, e_noi = based.q[ok] - oracle.q[ok], fit.q[ok] - based.q[ok]
     other = np.any(np.abs(e_noi) > basin_sigmas * crb_f[ok], axis=(1, 2))

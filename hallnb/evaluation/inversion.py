@@ -28,7 +28,7 @@ import pandas as pd
 
 from hallnb import learn
 from hallnb.errors import InputError
-from hallnb.evaluation.truth import NO_TRUTH, truth_at, truth_of
+from hallnb.evaluation.truth import NO_TRUTH, stacked, truth_at, truth_of
 from hallnb.kernels.rod import STRAIN_AXIS_LABELS
 from hallnb.learn.metrics import error_rows
 from hallnb.rig.sim import Truth
@@ -100,8 +100,7 @@ def with_truth(data: Mapping[str, Any]) -> dict[str, RigTruth]:
     for name, d in data.items():
         takes = {t.name: t for t in d.rig.takes}
         used = [k for k, _ in d.takes] + list(d.tests)
-        found = {k: truth_of(takes[k]) for k in used}
-        truths = {k: tr for k, tr in found.items() if tr is not None}
+        truths = {k: tr for k in used if (tr := truth_of(takes[k])) is not None}
         if len(truths) < len(used):
             continue
         ends = np.cumsum([0] + [n for _, n in d.takes])
@@ -149,11 +148,7 @@ def ground_truth_errors(data: Mapping[str, Any], truth: Mapping[str, RigTruth]) 
         bias = {k: np.nanmean((p - q).reshape(-1, 3), axis=0) for k, (q, p) in cases.items()}
         df["bias"] = [bias[k][STRAIN_AXIS_LABELS.index(a)] for k, a in zip(df["take"], df.axis)]
         parts.append(df.drop(columns="label_flagged").assign(rig=name))
-    return (
-        pd.concat(parts, ignore_index=True).set_index(["rig", "take", "axis"])
-        if parts
-        else (pd.DataFrame())
-    )
+    return stacked(parts).set_index(["rig", "take", "axis"]) if parts else pd.DataFrame()
 
 
 @dataclass(frozen=True, eq=False)
@@ -235,12 +230,8 @@ def coverage_vs_truth(
         if name not in truth:
             continue
         d, k = data[name], data[name].sizes.invert_stride  # the rows step 2 inverted
-        lengths, q_t, B0 = (
-            d.rig.manipulator.lengths,
-            truth[name].q[take][::k],
-            truth[name].B_true[take][::k],
-        )
-        opts = dict(lengths=lengths, chain=d.sizes.chain)
+        q_t, B0 = truth[name].q[take][::k], truth[name].B_true[take][::k]
+        opts = dict(lengths=d.rig.manipulator.lengths, chain=d.sizes.chain)
         inv_t = learn.invert_pairs(cal_truth.calibrations[name], r.B, **opts)
         twins[name, take] = (inv_t, q_t)
         for label, cals, inv in (

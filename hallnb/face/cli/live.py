@@ -17,7 +17,6 @@ import argparse
 import functools
 import os
 import sys
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -69,17 +68,15 @@ class HallsimTruth:
     def _find(self, seq: int) -> tuple[tuple, int]:
         from hallnb.rig.sim.serialstream import CHUNK
 
-        c = max(int(seq) // CHUNK, 0)
-        for _ in range(64):  # a stall shifts seq below k: look further on
+        first = max(int(seq) // CHUNK, 0)
+        for c in range(first, first + 64):  # a stall shifts seq below k: look further on
             entry = self._chunk(c)
             s = entry[0]
-            if s.size and s[0] <= seq <= s[-1]:
-                j = int(np.searchsorted(s, seq))
-                if s[j] == seq:
-                    return entry, j
+            j = int(np.searchsorted(s, seq))
+            if j < s.size and s[j] == seq:
+                return entry, j
             if s.size and s[0] > seq:
                 break
-            c += 1
         raise InputError(f"hallsim truth: no sample with seq {seq}")
 
     def tip(self, seq: int) -> np.ndarray:
@@ -127,16 +124,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _load_model(path: str):
     from hallnb.learn.strainnet import read_strainnet
 
-    if not Path(path).is_file():
-        raise InputError(f"--model {path}: no such file (a strain-network .npz)")
     try:
         return read_strainnet(path)
-    except HallnbError as exc:
+    except HallnbError as exc:  # a missing, damaged or foreign file, named
         raise InputError(f"--model {path}: {exc}") from exc
-    except (ValueError, KeyError, OSError) as exc:
-        raise InputError(
-            f"--model {path}: not a hallnb strain-network file ({type(exc).__name__}: {exc})"
-        ) from exc
 
 
 def _has_display() -> bool:

@@ -55,18 +55,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "memory, about 0.6 MB per second of a three-segment take; default: 300 / 1500 for "
         "train, the schedule for tests)",
     )
-    p.add_argument(
-        "--seed",
-        type=integer(0, MAX_SEED),
-        default=0,
-        help=f"take seed (motion, noise, faults), 0 to {MAX_SEED} (default 0)",
-    )
-    p.add_argument(
-        "--device-seed",
-        type=integer(0, MAX_SEED),
-        default=0,
-        help=f"device seed (fabrication), 0 to {MAX_SEED} (default 0)",
-    )
+    for name, what in (
+        ("seed", "take seed (motion, noise, faults)"),
+        ("device-seed", "device seed (fabrication)"),
+    ):
+        p.add_argument(
+            f"--{name}",
+            type=integer(0, MAX_SEED),
+            default=0,
+            help=f"{what}, 0 to {MAX_SEED} (default 0)",
+        )
     p.add_argument(
         "--faults",
         default="",

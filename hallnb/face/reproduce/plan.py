@@ -125,7 +125,15 @@ def _plan_data(
     data: Path, out: str | Path | None, notebooks: list[Notebook], log: Log
 ) -> tuple[Path, list[Notebook], list[str]]:
     """The run folder, the notebooks to run and those left out for the takes in ``data``."""
-    rigs = _checked_rigs(data)
+    from hallnb.data.folder import check_rigs, find_rigs
+
+    rigs = find_rigs(data)
+    problems = check_rigs(rigs)
+    if problems:  # any problem with the takes stops the run here
+        raise InputError(
+            f"--data {data}: {len(problems)} problem(s), nothing was run:\n  "
+            + "\n  ".join(problems)
+        )
     if out is None:
         out = Path.cwd() / "out"
         log(f"--data without --out: the results go to {out}")
@@ -142,20 +150,6 @@ def _plan_data(
     if not any("data_dir" in nb.parameters for nb in notebooks):
         log("note: no selected notebook declares data_dir; --data is not used")
     return run_dir, notebooks, skipped
-
-
-def _checked_rigs(data: Path) -> list:
-    """The rigs of the takes in ``data``; any problem with them stops the run here."""
-    from hallnb.data.folder import check_rigs, find_rigs
-
-    rigs = find_rigs(data)
-    problems = check_rigs(rigs)
-    if problems:
-        raise InputError(
-            f"--data {data}: {len(problems)} problem(s), nothing was run:\n  "
-            + "\n  ".join(problems)
-        )
-    return rigs
 
 
 def _checked_params(params: Mapping[str, Any] | None, notebooks: list[Notebook]) -> dict[str, Any]:
