@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -24,13 +25,14 @@ import numpy as np
 import pandas as pd
 
 from hallnb.data.baseframe import markers_in_rod_frame
-from hallnb.data.markerfit import fit_strains
-from hallnb.data.takes import ProcessedTake
+from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_OK, fit_strains
+from hallnb.data.takes import ProcessedTake, process_take
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.evaluation.groundtruth import clock_error, error_budget
 from hallnb.evaluation.truth import axis_table, column_mean, tagged
-from hallnb.kernels.manipulator import Manipulator
-from hallnb.rig.sim import Truth
+from hallnb.kernels.manipulator import DEFAULT_MARKER_LAYOUT, MARKER_LAYOUTS, Manipulator
+from hallnb.progress import progress as tqdm
+from hallnb.rig.sim import Truth, make_device, read_truth, simulate_take, write_take
 
 
 def _layout_take(
@@ -39,11 +41,6 @@ def _layout_take(
     """Simulate a three-segment take with the marker layout ``layout`` into ``folder`` and
     process it (forced: a poor layout's clock correlation is reported, not refused);
     returns the processed take and its truth."""
-    import warnings
-
-    from hallnb.data.takes import process_take
-    from hallnb.rig.sim import make_device, read_truth, simulate_take, write_take
-
     dev = make_device(3, device_seed, marker_layout=layout)
     write_take(simulate_take(dev, program, seconds, seed), folder)
     truth = read_truth(folder)
@@ -55,8 +52,6 @@ def _layout_take(
 
 def _checked_layouts(layouts: Any, where: str) -> list[str]:
     """The marker layouts named, each one of :data:`~hallnb.kernels.manipulator.MARKER_LAYOUTS`."""
-    from hallnb.kernels.manipulator import MARKER_LAYOUTS
-
     bad = [n for n in layouts if n not in MARKER_LAYOUTS]
     if bad:
         raise InputError(f"{where}: unknown layouts {bad}; offered: {sorted(MARKER_LAYOUTS)}")
@@ -83,9 +78,6 @@ def layout_study(
     forced here) and ``ill_conditioned`` / ``at_bound`` (frames the fit left without a
     strain).
     """
-    from hallnb.kernels.manipulator import MARKER_LAYOUTS
-    from hallnb.progress import progress as tqdm
-
     names = list(MARKER_LAYOUTS) if layouts is None else _checked_layouts(layouts, "layout_study")
     rows = []
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
@@ -126,8 +118,6 @@ def smoothing_errors(
         smoothed labels, ``coverage`` (share of frames whose error is within the stated
         standard deviation) and ``sd_median``.
     """
-
-    from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_OK
 
     sm = res.smoothed
     if res.fit is None or sm is None:
@@ -193,8 +183,6 @@ def smoothing_study(
     processed take and its truth (``{layout: (ProcessedTake, truth, folder)}``, for
     :func:`plot_smoothing`; the folders are kept in ``workdir`` when given).
     """
-    from hallnb.progress import progress as tqdm
-
     _checked_layouts(layouts, "smoothing_study")
     summaries, details, kept = [], [], {}
     kept_dir = None if workdir is None else contextlib.nullcontext(tempfile.mkdtemp(dir=workdir))
@@ -323,8 +311,6 @@ def study_results(
         ``layout_study_total_rms`` (rad/m per layout), ``smoothing`` (share of frames more
         than 5 rad/m off, flagged share, 1-sigma coverage).
     """
-    from hallnb.kernels.manipulator import DEFAULT_MARKER_LAYOUT
-
     smoothed = smooth_detail[smooth_detail["method"] == "smoothed"]
     return {
         "marker_layout": DEFAULT_MARKER_LAYOUT,
