@@ -23,12 +23,7 @@ from hallnb.data.folder import Rig
 from hallnb.errors import InputError
 from hallnb.evaluation.truth import NO_TRUTH, truth_of, truth_rows
 from hallnb.rig.sim import Truth
-from hallnb.shape.reconstruct import (
-    TakeShape,
-    reconstruct,
-    takes_table_iii,
-    tip_error_summary,
-)
+from hallnb.shape.reconstruct import TakeShape, reconstruct
 
 
 def _truth_at(truth: Truth, ev: TakeShape, where: Path) -> TakeShape:
@@ -100,6 +95,8 @@ def tip_truth_table(shapes: dict[tuple[str, str], TakeShape]) -> pd.DataFrame:
         the true one: mocap, base frame and clock), with
         :func:`hallnb.shape.reconstruct.tip_error_summary`'s ``ours`` as columns (mm, %).
     """
+    from hallnb.shape.reconstruct import tip_error_summary
+
     rows = {}
     for (rig, take), ev in shapes.items():
         if ev.tracked_tip is None or ev.true_tip is None:
@@ -130,6 +127,8 @@ def table3_truth(shapes: dict[tuple[str, str], TakeShape]) -> dict[str, dict[str
         each :func:`hallnb.shape.reconstruct.table_iii` of the mean error (mm), and
         ``errors`` (:func:`hallnb.shape.reconstruct.marker_errors` against the truth).
     """
+    from hallnb.shape.reconstruct import takes_table_iii
+
     marker = {k: ev for k, ev in shapes.items() if ev.true_markers is not None}
     floor = {
         k: dataclasses.replace(

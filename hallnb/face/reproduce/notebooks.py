@@ -105,13 +105,6 @@ def _read(path: str | Path) -> Any:
         raise InputError(f"{path}: not a readable notebook ({type(exc).__name__}: {exc})") from exc
 
 
-def _parameters(nb: Any, path: str | Path) -> dict[str, dict[str, Any]]:
-    i = parameters_cell(nb)
-    if i is None:
-        return {}
-    return parse_parameters(nb.cells[i].source, f"{path}, cell {i + 1} (parameters)")
-
-
 def find_notebooks(notebooks_dir: str | Path, only: Sequence[str] | None = None) -> list[Notebook]:
     """The pipeline notebooks of a folder, in the order of their numbers.
 
@@ -141,7 +134,11 @@ def find_notebooks(notebooks_dir: str | Path, only: Sequence[str] | None = None)
     out = []
     for p in paths:
         nb = _read(p)
-        params, meta = _parameters(nb, p), nb.metadata.get("hallnb", {})
+        i = parameters_cell(nb)
+        params: dict[str, dict[str, Any]] = {}
+        if i is not None:
+            params = parse_parameters(nb.cells[i].source, f"{p}, cell {i + 1} (parameters)")
+        meta = nb.metadata.get("hallnb", {})
         seeded = bool(meta.get("seeded", "data_dir" in params))
         out.append(
             Notebook(p, p.name[:2], p.stem, params, seeded, bool(meta.get("own_data", True)))

@@ -109,7 +109,7 @@ def _run_chain_detached(chain: _Chain, log: Log) -> _Shipped:
 
         files: dict[str, bytes] = {}
         for kind, folder in (("results", local.out_dir), ("executed", local.executed_dir)):
-            for f in sorted(folder.rglob("*")) if folder.is_dir() else []:
+            for f in sorted(folder.rglob("*")):  # none where the chain wrote nothing
                 if not f.is_file():
                     continue
                 data = f.read_bytes()
