@@ -59,7 +59,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         g.add_argument(
             f"--{name}-count",
             type=integer(1, MAX_COUNT),
-            default=n,
             metavar="N",
             help=f"how many values of {name} (1 to {MAX_COUNT}), evenly spread over Table I's "
             f"[{lo:g}, {hi:g}] {unit} (default {n})",
@@ -73,6 +72,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             f"({'above ' if name != 'theta' else ''}{vlo:g} to {vhi:g}; instead of "
             f"--{name}-count)",
         )
+        p.set_defaults(**{f"{name}_default": n})
     # ``--n-per-axis`` and ``--interpretation``: how Omega is evaluated.
     p.add_argument(
         "--n-per-axis",
@@ -160,9 +160,11 @@ def _interpretation(name: str) -> Interpretation:
 
 
 def _grid_axes(args: argparse.Namespace) -> dict[str, list[float] | int]:
-    """Each axis (h, d, theta): its values (mm, deg), else how many of them."""
+    """Each axis (h, d, theta): its values (mm, deg) or how many of them."""
     return {
-        name: getattr(args, f"{name}_{unit}") or getattr(args, f"{name}_count")
+        name: getattr(args, f"{name}_{unit}")
+        or getattr(args, f"{name}_count")
+        or getattr(args, f"{name}_default")
         for name, unit in (("h", "mm"), ("d", "mm"), ("theta", "deg"))
     }
 

@@ -179,6 +179,11 @@ def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
+def _prepended(path: str, search_path: str) -> str:
+    """``search_path`` (``os.pathsep``-separated) with ``path`` first, once."""
+    return os.pathsep.join(dict.fromkeys([path, *filter(None, search_path.split(os.pathsep))]))
+
+
 def run(args: argparse.Namespace) -> int:
     """Start JupyterLab, print its URL when it answers, stop it on Ctrl-C, SIGTERM or
     SIGHUP."""
@@ -193,15 +198,9 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="hallnb-lab-") as data:
         write_kernel_spec(data)
         env = dict(os.environ)
-        env["JUPYTER_PATH"] = os.pathsep.join(
-            [data, *filter(None, env.get("JUPYTER_PATH", "").split(os.pathsep))]
-        )
+        env["JUPYTER_PATH"] = _prepended(data, env.get("JUPYTER_PATH", ""))
         if (checkout / "notebooks").is_dir():  # a checkout, not site-packages
-            env["PYTHONPATH"] = os.pathsep.join(
-                dict.fromkeys(
-                    [str(checkout), *filter(None, env.get("PYTHONPATH", "").split(os.pathsep))]
-                )
-            )
+            env["PYTHONPATH"] = _prepended(str(checkout), env.get("PYTHONPATH", ""))
         # Ctrl-C, SIGTERM and SIGHUP stop the server and its kernels; SIGINT explicitly,
         # since a shell that starts a command in the background leaves SIGINT ignored, and
         # Python then never turns it into KeyboardInterrupt; SIGHUP (the terminal closed)

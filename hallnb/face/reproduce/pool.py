@@ -6,6 +6,7 @@ cluster*)."""
 from __future__ import annotations
 
 import contextlib
+import functools
 import multiprocessing
 import os
 import platform
@@ -55,12 +56,7 @@ def _worker_log(topic: str | None) -> Log:
         return _print
     from distributed import get_worker
 
-    worker = get_worker()
-
-    def log(msg: str) -> None:
-        worker.log_event(topic, msg)
-
-    return log
+    return functools.partial(get_worker().log_event, topic)
 
 
 def _run_chain_detached(chain: _Chain, log: Log) -> _Shipped:
