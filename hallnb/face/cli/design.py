@@ -161,17 +161,12 @@ def _interpretation(name: str) -> Interpretation:
 
 def _grid_axes(args: argparse.Namespace) -> dict[str, list[float] | int]:
     """Each axis (h, d, theta): its values (mm, deg) or how many of them."""
-    axes: dict[str, list[float] | int] = {}
-    for name, unit in (("h", "mm"), ("d", "mm"), ("theta", "deg")):
-        values = getattr(args, f"{name}_{unit}")
-        count = getattr(args, f"{name}_count")
-        if values is not None:
-            axes[name] = values
-        elif count is not None:
-            axes[name] = count
-        else:
-            axes[name] = getattr(args, f"{name}_default")
-    return axes
+    return {
+        name: getattr(args, f"{name}_{unit}")
+        or getattr(args, f"{name}_count")
+        or getattr(args, f"{name}_default")
+        for name, unit in (("h", "mm"), ("d", "mm"), ("theta", "deg"))
+    }
 
 
 def _pool(scheduler: str | None, workers: int | None) -> Any:
