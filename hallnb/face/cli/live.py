@@ -127,7 +127,7 @@ def _load_model(path: str):
     try:
         return read_strainnet(path)
     except HallnbError as exc:  # a missing, damaged or foreign file, named
-        raise InputError(f"--model {path}: {exc}") from exc
+        raise InputError(f"--model: {exc}") from exc
 
 
 def _has_display() -> bool:
