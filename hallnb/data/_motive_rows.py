@@ -98,10 +98,10 @@ def _read_rows(
 
 
 def _row_blocks(fh: io.BufferedReader | _Recoded, first_line: int, n_cols: int):
-    """The data rows in blocks of whole lines: yields ``("block", buf, line0, n_lines)``
-    (``buf`` ends with LF, ``line0`` the 1-based number of its first line), then possibly
-    ``("torn", why, line, 0)`` for a last line without a line end that looks cut short,
-    or ``("long", max_row, line, 0)`` for a row longer than the bound without a line end."""
+    """The data rows in blocks of whole lines: yields ``("block", buf, line0)`` (``buf``
+    ends with LF, ``line0`` the 1-based number of its first line), then possibly
+    ``("torn", why, line)`` for a last line without a line end that looks cut short, or
+    ``("long", max_row, line)`` for a row longer than the bound without a line end."""
     line0 = first_line + 1
     tail = prev = b""  # prev: the end of the last block (the rows before a torn line)
     max_row = max(MAX_ROW, 256 * n_cols)
@@ -113,24 +113,23 @@ def _row_blocks(fh: io.BufferedReader | _Recoded, first_line: int, n_cols: int):
                 return
             why = _torn(buf, prev, n_cols)
             if why:
-                yield "torn", why, line0, 0
+                yield "torn", why, line0
             else:
-                yield "block", buf + b"\n", line0, 1  # last line without its newline
+                yield "block", buf + b"\n", line0  # last line without its newline
             return
         cut = buf.rfind(b"\n") + 1
         if cut == 0:
             if len(buf) > max_row:
-                yield "long", max_row, line0, 0
+                yield "long", max_row, line0
                 return
             tail = buf
             continue
         buf, tail = buf[:cut], buf[cut:]
-        n_lines = int(np.count_nonzero(np.frombuffer(buf, dtype=np.uint8) == 10))
-        yield "block", buf, line0, n_lines
-        line0 += n_lines
+        yield "block", buf, line0
+        line0 += int(np.count_nonzero(np.frombuffer(buf, dtype=np.uint8) == 10))
         prev = buf[-(64 << 10) :]
         if len(tail) > max_row:
-            yield "long", max_row, line0, 0
+            yield "long", max_row, line0
             return
 
 
@@ -146,24 +145,21 @@ def _torn_warning(path: Path, why: str, line: int) -> None:
 def _read_blocks(
     fh: io.BufferedReader | _Recoded, path: Path, first_line: int, n_cols: int, scale: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`_read_rows` block by block: each block checked (:func:`_parse_block`, which
-    names the first bad line), parsed, its frames checked."""
+    """:func:`_read_rows` block by block: each block checked and parsed
+    (:func:`_parse_block`, which names the first bad line), its frames checked."""
     blocks: list[np.ndarray] = []
     last_frame = -np.inf
-    absurd = _Absurd(path)
-    for kind, what, line0, _ in _row_blocks(fh, first_line, n_cols):
+    absurd = _Absurd(path, scale)
+    for kind, what, line0 in _row_blocks(fh, first_line, n_cols):
         if kind == "long":
             raise _too_long(path, line0, what, n_cols)
         if kind == "torn":
             _torn_warning(path, what, line0)
             break
-        arr, _, row_lines = _parse_block(what, path, line0, n_cols)
+        arr, row_lines = _parse_block(what, path, line0, n_cols)
         if arr is not None:
             last_frame = _check_frames(arr[:, 0], row_lines, last_frame, path)
-            values = arr[:, 2:]
-            if np.any(scale != 1.0):
-                values *= scale
-            absurd.check(values, row_lines)
+            absurd.check(arr[:, 2:], row_lines)
             blocks.append(arr)
     absurd.warn()
     return _joined(blocks, n_cols)
@@ -171,30 +167,28 @@ def _read_blocks(
 
 def _plan_rows(
     fh: io.BufferedReader, first_line: int, n_cols: int
-) -> tuple[int, np.ndarray, tuple[str, int] | None] | None:
-    """The checks of :func:`_parse_block` on every block, nothing parsed: the number of
-    rows, their line numbers and the torn last line (why, line), or None where a block
-    fails them (or a row is too long): then the file is read block by block."""
-    rows = 0
-    lines: list[np.ndarray] = []
+) -> tuple[np.ndarray, tuple[str, int] | None] | None:
+    """The checks of :func:`_layout` on every block, nothing parsed: the line numbers of
+    the rows and the torn last line (why, line), or None where a block fails them (or a
+    row is too long): then the file is read block by block."""
+    lines: list[np.ndarray] = [np.zeros(0, dtype=np.int64)]
     torn = None
-    for kind, what, line0, _ in _row_blocks(fh, first_line, n_cols):
+    for kind, what, line0 in _row_blocks(fh, first_line, n_cols):
         if kind == "long":
             return None
         if kind == "torn":
             torn = (what, line0)
             break
-        _, row_lines, fast = _layout(what, line0, n_cols)
+        row_lines, fast = _layout(what, line0, n_cols)
         if not fast:
             return None
-        rows += row_lines.size
         lines.append(row_lines)
-    return rows, np.concatenate(lines) if lines else np.zeros(0, dtype=np.int64), torn
+    return np.concatenate(lines), torn
 
 
 def _read_at_once(
     fh: io.BufferedReader,
-    plan: tuple[int, np.ndarray, tuple[str, int] | None],
+    plan: tuple[np.ndarray, tuple[str, int] | None],
     path: Path,
     n_cols: int,
     scale: np.ndarray,
@@ -203,24 +197,21 @@ def _read_at_once(
     in one go from the file (the torn last line left out), and its array is the result
     (the values a view of it); None where pandas refuses a cell (the block-by-block
     reading then names it)."""
-    rows, row_lines, torn = plan
-    if rows:
-        try:
-            arr = _read_csv(fh, n_cols, nrows=rows if torn else None)
-        except (ValueError, pd.errors.ParserError):
-            return None
-        if arr.shape[0] != rows:
-            return None
-        _check_frames(arr[:, 0], row_lines, -np.inf, path)
-    else:
-        arr = np.zeros((0, n_cols))
+    row_lines, torn = plan
+    rows = row_lines.size
+    if not rows:
+        return None  # read block by block, which finds no row either
+    try:
+        arr = _read_csv(fh, n_cols, nrows=rows if torn else None)
+    except (ValueError, pd.errors.ParserError):
+        return None
+    if arr.shape[0] != rows:
+        return None
+    _check_frames(arr[:, 0], row_lines, -np.inf, path)
     values = arr[:, 2:]
-    absurd = _Absurd(path)
+    absurd = _Absurd(path, scale)
     for i in range(0, rows, 1 << 16):  # in pieces: small temporaries
-        piece = values[i : i + (1 << 16)]
-        if np.any(scale != 1.0):
-            piece *= scale
-        absurd.check(piece, row_lines[i : i + (1 << 16)])
+        absurd.check(values[i : i + (1 << 16)], row_lines[i : i + (1 << 16)])
     if torn:
         _torn_warning(path, *torn)
     absurd.warn()
@@ -286,15 +277,19 @@ def _torn(line: bytes, prev: bytes, n_cols: int) -> str:
 
 
 class _Absurd:
-    """Values beyond :data:`MAX_ABS_VALUE` (or infinite), block by block: set to NaN,
-    counted, the first remembered for the warning."""
+    """The values block by block, in place: times ``scale`` (per column), then those
+    beyond :data:`MAX_ABS_VALUE` (or infinite) set to NaN, counted, the first remembered
+    for the warning."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, scale: np.ndarray) -> None:
         self.path = path
+        self.scale = scale if np.any(scale != 1.0) else None
         self.n = 0
         self.first: tuple[int, int, float] | None = None
 
     def check(self, values: np.ndarray, row_lines: np.ndarray) -> None:
+        if self.scale is not None:
+            values *= self.scale
         bad = np.abs(values) > MAX_ABS_VALUE  # NaN is not
         if not bad.any():
             return
@@ -317,14 +312,14 @@ class _Absurd:
         )
 
 
-def _layout(buf: bytes, line0: int, n_cols: int) -> tuple[int, np.ndarray, bool]:
-    """The number of lines of ``buf`` (whole lines, ending with LF), the 1-based line
-    number of each non-blank one (a row), and whether the block passes the checks done
-    on it at once: no carriage return but before a line feed (the number of CR equals
-    the number of CR before an LF), no quote, the first row of the header's number of
-    cells and as many commas in all as the rows need. pandas' C parser then refuses a row
-    with more cells than the first and gives one row per non-blank line, so each row has
-    exactly the header's number of cells."""
+def _layout(buf: bytes, line0: int, n_cols: int) -> tuple[np.ndarray, bool]:
+    """The 1-based line number of each non-blank line (a row) of ``buf`` (whole lines,
+    ending with LF), and whether the block passes the checks done on it at once: no
+    carriage return but before a line feed (the number of CR equals the number of CR
+    before an LF), no quote, the first row of the header's number of cells and as many
+    commas in all as the rows need. pandas' C parser then refuses a row with more cells
+    than the first and gives one row per non-blank line, so each row has exactly the
+    header's number of cells."""
     raw = np.frombuffer(buf, dtype=np.uint8)
     nl = np.flatnonzero(raw == 10)
     cr_end = raw[nl - 1] == 13  # nl[0] == 0 reads raw[-1], the last LF: not a CR
@@ -339,28 +334,7 @@ def _layout(buf: bytes, line0: int, n_cols: int) -> tuple[int, np.ndarray, bool]
             and buf.find(b'"') < 0
             and buf.count(b",", int(starts[k]), int(nl[k])) == n_cols - 1
         )
-    return nl.size, row_lines, fast
-
-
-def _parse_block(
-    buf: bytes, path: Path, line0: int, n_cols: int
-) -> tuple[np.ndarray | None, int, np.ndarray]:
-    """Parse whole lines (``buf`` ends with LF); returns the values, the number of lines
-    and the 1-based line number of each row: the checks of :func:`_layout`, then pandas;
-    a block that fails either goes to :func:`_parse_block_checked`, which finds the first
-    bad line (the errors of both are the same)."""
-    n_lines, row_lines, fast = _layout(buf, line0, n_cols)
-    if not fast:
-        return _parse_block_checked(buf, path, line0, n_cols)
-    if row_lines.size == 0:
-        return None, n_lines, row_lines
-    try:
-        arr = _read_csv(io.BytesIO(buf), n_cols)
-    except (ValueError, pd.errors.ParserError):
-        return _parse_block_checked(buf, path, line0, n_cols)
-    if arr.shape[0] != row_lines.size:
-        return _parse_block_checked(buf, path, line0, n_cols)
-    return arr, n_lines, row_lines
+    return row_lines, fast
 
 
 def _read_csv(src: io.IOBase, n_cols: int, nrows: int | None = None) -> np.ndarray:
@@ -379,15 +353,15 @@ def _read_csv(src: io.IOBase, n_cols: int, nrows: int | None = None) -> np.ndarr
     return df.to_numpy(dtype=np.float64)
 
 
-def _parse_block_checked(
+def _parse_block(
     buf: bytes, path: Path, line0: int, n_cols: int
-) -> tuple[np.ndarray | None, int, np.ndarray]:
-    """:func:`_parse_block` line by line (vectorised): the first carriage return inside a
-    line, then the first line with another number of cells, then the first cell that is
-    not a number, each an error naming the line."""
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """Parse whole lines (``buf`` ends with LF) checked line by line (vectorised): the
+    first carriage return inside a line, then the first line with another number of
+    cells, then the first cell that is not a number, each an error naming the line.
+    Returns the values and the 1-based line number of each row."""
     raw = np.frombuffer(buf, dtype=np.uint8)
     nl = np.flatnonzero(raw == 10)
-    n_lines = nl.size
     cr = np.flatnonzero(raw == 13)
     stray = cr[raw[cr + 1] != 10]
     if stray.size:
@@ -405,12 +379,12 @@ def _parse_block_checked(
             f"{per_line[k] + 1}"
         )
     if np.all(blank):
-        return None, n_lines, np.zeros(0, dtype=np.int64)
+        return None, np.zeros(0, dtype=np.int64)
     try:
         arr = _read_csv(io.BytesIO(buf), n_cols)
     except (ValueError, pd.errors.ParserError) as exc:
         raise _locate_bad_cell(buf, path, line0, n_cols) from exc
-    return arr, n_lines, line0 + np.flatnonzero(~blank)
+    return arr, line0 + np.flatnonzero(~blank)
 
 
 def _locate_bad_cell(buf: bytes, path: Path, line0: int, n_cols: int) -> MocapFormatError:

@@ -87,6 +87,14 @@ _HEAD_BYTES = 64 << 10  # what is looked at to find the encoding and the line en
 _MAX_NAMES_SHOWN = 20
 #: Longest header line read (bytes): a longer one is refused before it is parsed.
 MAX_HEADER_LINE = 4 << 20
+#: How a file starts, and its encoding ("F": "Format Version" without a byte-order mark).
+_ENCODINGS = {
+    codecs.BOM_UTF8: "utf-8-sig",
+    codecs.BOM_UTF16_LE: "utf-16",
+    codecs.BOM_UTF16_BE: "utf-16",
+    b"F\x00": "utf-16-le",
+    b"\x00F": "utf-16-be",
+}
 #: The frame rates (Hz) an export may state.
 FRAME_RATES = (1.0, 10_000.0)
 
@@ -222,23 +230,24 @@ class MotiveTake:
         """
         return self._asset_frame("Rigid Body", name)
 
+    def _every(self, type_: str) -> dict[str, pd.DataFrame]:
+        return {k: self._asset_frame(type_, k) for k in self._assets(type_)}
+
     @property
     def rigid_bodies(self) -> dict[str, pd.DataFrame]:
         """Every rigid body, by name (:meth:`rigid_body`)."""
-        return {k: self.rigid_body(k) for k in self.names("Rigid Body")}
+        return self._every("Rigid Body")
 
     @property
     def markers(self) -> dict[str, pd.DataFrame]:
         """Labelled and unlabelled markers (type ``Marker``), by name: ``x y z`` (m)."""
-        return {k: self._asset_frame("Marker", k) for k in self.names("Marker")}
+        return self._every("Marker")
 
     @property
     def rigid_body_markers(self) -> dict[str, pd.DataFrame]:
         """Rigid-body markers (type ``Rigid Body Marker``, the markers' ideal positions on
         their body), by name: ``x y z`` (m) and, where exported, ``marker_quality``."""
-        return {
-            k: self._asset_frame("Rigid Body Marker", k) for k in self.names("Rigid Body Marker")
-        }
+        return self._every("Rigid Body Marker")
 
     def marker_positions(self, names: list[str] | tuple[str, ...]) -> np.ndarray:
         """Positions of labelled markers.
@@ -381,11 +390,7 @@ def read_motive(
         raise MocapFormatError(
             f"length_units: expected one of {', '.join(LENGTH_UNITS)}, got {length_units!r}"
         )
-    try:
-        fh = open(path, "rb")
-    except OSError as exc:
-        raise MocapFormatError(f"{path}: cannot open ({exc.strerror})") from exc
-    with fh:
+    with _open(path) as fh:
         src = _source(fh)
         header, n_header_lines, n_cols = _read_header(src, path, length_units)
         meta, cols = header["meta"], header["columns"]
@@ -440,18 +445,19 @@ def read_motive_assets(path: str | Path, *, length_units: str | None = None) -> 
         Naming the file and line for a header that :func:`read_motive` would refuse.
     """
     path = Path(path)
+    with _open(path) as fh:
+        header, _, _ = _read_header(_source(fh), path, length_units)
+    out: dict[str, dict] = {}
+    for type_, name, *_ in header["columns"]:
+        out.setdefault(type_, {})[name] = None
+    return {type_: list(names) for type_, names in out.items()}
+
+
+def _open(path: Path) -> io.BufferedReader:
     try:
-        fh = open(path, "rb")
+        return open(path, "rb")
     except OSError as exc:
         raise MocapFormatError(f"{path}: cannot open ({exc.strerror})") from exc
-    with fh:
-        header, _, _ = _read_header(_source(fh), path, length_units)
-    out: dict[str, list] = {}
-    for type_, name, *_ in header["columns"]:
-        names = out.setdefault(type_, [])
-        if name not in names:
-            names.append(name)
-    return out
 
 
 def _source(fh: io.BufferedReader) -> io.BufferedReader | _Recoded:
@@ -459,15 +465,7 @@ def _source(fh: io.BufferedReader) -> io.BufferedReader | _Recoded:
     (past a byte-order mark), a re-encoding reader for UTF-16 or CR-only line ends."""
     head = fh.read(_HEAD_BYTES)
     fh.seek(0)
-    encoding = None
-    if head.startswith(codecs.BOM_UTF8):
-        encoding = "utf-8-sig"
-    elif head.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
-        encoding = "utf-16"
-    elif head.startswith(b"F\x00"):  # "Format Version" without a byte-order mark
-        encoding = "utf-16-le"
-    elif head.startswith(b"\x00F"):
-        encoding = "utf-16-be"
+    encoding = next((e for start, e in _ENCODINGS.items() if head.startswith(start)), None)
     utf16 = encoding is not None and encoding.startswith("utf-16")
     sample = (
         head[: len(head) // 2 * 2].decode(encoding or "", "replace").encode() if utf16 else head
