@@ -43,22 +43,6 @@ DRIFT_NONE = "none"
 DRIFT_GIVEN = "given"
 
 
-def drift_from_take(name: str) -> str:
-    """:attr:`ClockMap.drift_source` of a drift taken from another take.
-
-    Parameters
-    ----------
-    name : str
-        The other take's name (its folder's).
-
-    Returns
-    -------
-    str
-        ``"from take <name>"``.
-    """
-    return f"from take {name}"
-
-
 @dataclass(frozen=True)
 class ClockMap:
     """Affine map from the board clock to the mocap clock,
@@ -82,8 +66,8 @@ class ClockMap:
         near 1 when the field follows the tracked strains, lower when the two files are
         not of the same take (:func:`~hallnb.data.takes.process_take` checks it).
     drift_source : str
-        :data:`DRIFT_FITTED` (``"fitted on this take"``), ``"from take <name>"``
-        (:func:`drift_from_take`, a prior from a longer take of the same board),
+        :data:`DRIFT_FITTED` (``"fitted on this take"``), ``"from take <name>"`` (a prior
+        from a longer take of the same board),
         :data:`DRIFT_NONE` (``"none"``: drift 0) or :data:`DRIFT_GIVEN` (made by hand).
     drift_se : float
         Standard error of the slope of the take's own window lags (NaN where it was not
@@ -199,32 +183,35 @@ class ClockMap:
         return text
 
 
-def _refine_by_field_model(
+def _clock_by_field_model(
     ts,
     Bv,
     tm,
-    feats,
+    features,
     offset,
     *,
+    feature_groups,
+    feature_smooth_s,
     degree,
-    groups,
     window_s,
     search_s,
     fit_drift,
     min_drift_span_s,
-    max_lag_s=None,
+    max_lag_s,
+    drift_sigmas,
+    drift_prior,
+    prior_source,
     max_drift=5e-4,
     max_samples=16000,
-    drift_sigmas=3.0,
-    drift_prior=None,
-    prior_source=DRIFT_GIVEN,
-):
-    """Offset and drift refined by matching the field to its polynomial model in the mocap
-    features (see :func:`estimate_clock_map`). Returns ``offset, drift, residual, lags,
-    correlation, drift_se, drift_source``."""
-    Y = Bv.reshape(Bv.shape[0], -1)
+) -> ClockMap:
+    """The clock map from the field matched to its polynomial model in the mocap
+    ``features``, starting from the activity lag ``offset`` (s) (see
+    :func:`estimate_clock_map`)."""
+    feats, Bm, groups = _model_streams(ts, Bv, tm, features, feature_groups, feature_smooth_s)
+    k = feats.shape[1] if groups is None else max(g[1].size for g in groups)
+    degree = _default_degree(k) if degree is None else int(degree)
+    Y = Bm.reshape(Bm.shape[0], -1)
     Y = (Y - np.nanmean(Y, axis=0)) / (np.nanstd(Y, axis=0) + 1e-300)
-    feats = feats.reshape(feats.shape[0], -1)
     if groups is None:
         groups = [(np.arange(Y.shape[1]), np.arange(feats.shape[1]))]
     model = _FieldModel(tm, feats, degree, groups)
@@ -261,7 +248,19 @@ def _refine_by_field_model(
     blocks = _holdout_blocks(affine, tq, fit.Ysub)
     ok = np.isfinite(blocks[:, 0])
     holdout = float(np.median(blocks[ok, 0] / blocks[ok, 1])) if ok.any() else float("nan")
-    return a - b * tc, b, resid, W, corr, se, source, holdout
+    return ClockMap(
+        a - b * tc,
+        b,
+        resid,
+        W,
+        corr,
+        source,
+        se,
+        "field model",
+        float(window_s),
+        float(ts[0]),
+        holdout_misfit=holdout,
+    )
 
 
 def estimate_clock_map(
@@ -405,9 +404,8 @@ def estimate_clock_map(
     span = float(W[:, 0].max() - W[:, 0].min())
     fit_own = span >= min_drift_span_s if fit_drift is None else bool(fit_drift)
     if len(W) < 3 or not fit_own:
-        if prior is not None:
-            return _clock_at_drift(W, prior, prior_source, float("nan"), meta)
-        return _clock_at_drift(W, 0.0, DRIFT_NONE, float("nan"), meta)
+        b = 0.0 if prior is None else prior  # prior_source is DRIFT_NONE without a prior
+        return _clock_at_drift(W, b, prior_source, float("nan"), meta)
     keep, coef = _robust_line(W)
     drift, offset = float(coef[0]), float(coef[1])
     se = _slope_se(W[keep, 0], W[keep, 1])[1]
@@ -415,44 +413,6 @@ def estimate_clock_map(
         return _clock_at_drift(W, prior, prior_source, se, meta)
     resid = float(np.sqrt(np.mean((W[keep, 1] - np.polyval(coef, W[keep, 0])) ** 2)))
     return ClockMap(offset, drift, resid, W[keep], float("nan"), DRIFT_FITTED, se, **meta)
-
-
-def _clock_by_field_model(
-    ts: np.ndarray,
-    Bv: np.ndarray,
-    tm: np.ndarray,
-    features: np.ndarray,
-    offset: float,
-    *,
-    feature_groups: list | None,
-    feature_smooth_s: float,
-    degree: int | None,
-    window_s: float | None,
-    **refine: object,
-) -> ClockMap:
-    """The clock map from the field matched to its model in the mocap ``features``,
-    starting from the activity lag ``offset`` (s) (:func:`_refine_by_field_model`)."""
-    fv, Bm, groups = _model_streams(ts, Bv, tm, features, feature_groups, feature_smooth_s)
-    k = fv.shape[1] if groups is None else max(g[1].size for g in groups)
-    deg = _default_degree(k) if degree is None else int(degree)
-    offset, drift, resid, W, corr, se, source, holdout = _refine_by_field_model(
-        ts, Bm, tm, fv, offset, degree=deg, groups=groups, window_s=window_s, **refine
-    )
-    ts0 = ts[0]
-    win = float(np.clip((ts[-1] - ts0) / 6.0, 5.0, 30.0)) if window_s is None else window_s
-    return ClockMap(
-        offset,
-        drift,
-        resid,
-        W,
-        corr,
-        source,
-        se,
-        "field model",
-        float(win),
-        float(ts0),
-        holdout_misfit=holdout,
-    )
 
 
 def _clock_at_drift(W: np.ndarray, b: float, source: str, se: float, meta: dict) -> ClockMap:
@@ -477,7 +437,7 @@ def _drift_prior(drift_ppm: float | None, drift_from: str | None) -> tuple[float
         raise InputError(f"drift_ppm: expected a number of ppm in [-500, 500], got {drift_ppm!r}")
     if drift_from is None:
         return 1e-6 * v, DRIFT_GIVEN
-    return 1e-6 * v, drift_from_take(str(drift_from))
+    return 1e-6 * v, f"from take {drift_from}"
 
 
 # =============================================================================== clock.json
