@@ -174,10 +174,7 @@ def base_frame_from_tip(
         raise InputError("base_frame_from_tip: no reference frame with both Base and Tip tracked")
     back = exp_se3(np.array([0.0, 0.0, 0.0, -float(length), 0.0, 0.0]))
     C = inverse_se3(g_base[ok]) @ g_tip[ok] @ D @ back
-    rot = Rotation.from_matrix(C[:, :3, :3])
-    mean = np.eye(4)
-    mean[:3, :3] = rot.mean().as_matrix()
-    mean[:3, 3] = C[:, :3, 3].mean(axis=0)
+    mean = _mean_pose(C)
     spread = float(np.sqrt(np.mean(np.sum((C[:, :3, 3] - mean[:3, 3]) ** 2, axis=1))))
     offsets = {"Base": inverse_se3(mean), "Tip": inverse_se3(D)}
     source = {"Base": "estimated", "Tip": "given" if tip_to_rod_tip is not None else "identity"}

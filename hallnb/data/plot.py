@@ -12,7 +12,7 @@ from matplotlib.figure import Figure
 
 from hallnb.data.clock import ClockMap
 from hallnb.data.markerfit import LABEL_UNCERTAIN
-from hallnb.data.tables import strain_sd_columns, table_sizes, table_strains
+from hallnb.data.tables import _stacked, strain_sd_columns, table_sizes, table_strains
 from hallnb.kernels.rod import STRAIN_AXIS_LABELS
 
 
@@ -87,13 +87,8 @@ def plot_labels(table: pd.DataFrame, title: str = "", seconds: float | None = No
     keep = t <= seconds if seconds is not None else np.ones(t.size, bool)
     q = table_strains(table)[keep]
     n_seg = table_sizes(table)[1]
-    sd = (
-        np.stack([table[strain_sd_columns(i + 1)].to_numpy(float) for i in range(n_seg)], axis=1)[
-            keep
-        ]
-        if strain_sd_columns(1)[0] in table
-        else np.zeros_like(q)
-    )
+    has_sd = strain_sd_columns(1)[0] in table
+    sd = _stacked(table, strain_sd_columns, n_seg)[keep] if has_sd else np.zeros_like(q)
     flagged = (table["label_status"].to_numpy() == LABEL_UNCERTAIN)[keep]
     t = t[keep]
     fig = Figure(figsize=(9, 1.7 * n_seg + 0.8), constrained_layout=True)

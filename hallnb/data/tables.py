@@ -117,6 +117,14 @@ def table_strains(table: pd.DataFrame) -> np.ndarray:
     return table[cols].to_numpy(float).reshape(len(table), n_q, 3)
 
 
+def _stacked(table: pd.DataFrame, names, n: int) -> np.ndarray:
+    """The columns ``names(1) + ... + names(n)`` (three each: :func:`field_columns`,
+    :func:`strain_columns`, ...) as ``(len(table), n, 3)`` floats, NaN for a column the
+    table lacks."""
+    cols = [c for i in range(1, n + 1) for c in names(i)]
+    return table.reindex(columns=cols).to_numpy(float).reshape(len(table), n, 3)
+
+
 @dataclass
 class TableArrays:
     """Rows of a processed table (docs/groundtruth.md) as arrays.
@@ -219,14 +227,9 @@ def table_arrays(
             f"table: expected columns B{{i}}_x..z and q{{i}}_1..3, missing {missing}; "
             f"it has {[str(c) for c in df.columns]}"
         )
-    B = np.stack([df[g].to_numpy(dtype=float) for g in fields], axis=1)
-    q = np.stack([df[g].to_numpy(dtype=float) for g in strains], axis=1)
+    B, q = _stacked(df, field_columns, n_s), _stacked(df, strain_columns, n_q)
     status = df["label_status"].to_numpy().astype(np.int8) if "label_status" in df else None
-    sd = np.full((len(df), n_q, 3), np.nan)
-    for i in range(n_q):
-        for a, col in enumerate(strain_sd_columns(i + 1)):
-            if col in df:
-                sd[:, i, a] = df[col].to_numpy(float)
+    sd = _stacked(df, strain_sd_columns, n_q)
     return TableArrays(df[TIME_COLUMN].to_numpy(float), B, q, label_ok, status, sd)
 
 

@@ -36,7 +36,13 @@ from hallnb.data.sessions import (
     _session_of_rows,
     _session_times,
 )
-from hallnb.data.tables import field_columns, strain_columns, strain_sd_columns, table_sizes
+from hallnb.data.tables import (
+    _stacked,
+    field_columns,
+    strain_columns,
+    strain_sd_columns,
+    table_sizes,
+)
 from hallnb.errors import InputError, ProtocolError
 from hallnb.kernels.checks import as_batch
 from hallnb.kernels.manipulator import Manipulator
@@ -682,12 +688,10 @@ def ground_truth_frame(processed: ProcessedTake) -> pd.DataFrame:
         }
     )
     n_seg = table_sizes(tab)[1]
-    for i in range(1, n_seg + 1):
-        for k, col in enumerate(strain_columns(i), 1):
-            out[f"q{i}_k{k}"] = tab[col].to_numpy(float)
-    for i in range(1, n_seg + 1):
-        for k, col in enumerate(strain_sd_columns(i), 1):
-            out[f"q{i}_k{k}_sd"] = tab[col].to_numpy(float) if col in tab else np.nan
+    for suffix, names in (("", strain_columns), ("_sd", strain_sd_columns)):
+        v = _stacked(tab, names, n_seg)
+        for i, k in np.ndindex(n_seg, 3):
+            out[f"q{i + 1}_k{k + 1}{suffix}"] = v[:, i, k]
     labels = np.array(["ok", "uncertain", "bridged", "none"])
     out["label"] = labels[np.clip(tab["label_status"].to_numpy(np.int64), 0, 3)]
     fit_bad = tab["fit_status"].to_numpy() != 0 if "fit_status" in tab else np.zeros(t.size, bool)
