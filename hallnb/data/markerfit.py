@@ -32,6 +32,15 @@ FIT_ILL_CONDITIONED = 3  #: enough markers, but the Jacobian is (near) singular:
 #: rod cannot take, a wrong minimum): NaN
 FIT_AT_BOUND = 4
 
+#: The key of each fit status in :attr:`MarkerFit.counts`.
+_FIT_COUNTS = {
+    "ok": FIT_OK,
+    "max_iter": FIT_MAX_ITER,
+    "too_few_markers": FIT_TOO_FEW_MARKERS,
+    "ill_conditioned": FIT_ILL_CONDITIONED,
+    "at_bound": FIT_AT_BOUND,
+}
+
 #: Label status per frame (the ``label_status`` column of the processed table): a label
 #: whose uncertainty is within the rule of docs/groundtruth.md ...
 LABEL_OK = 0
@@ -118,15 +127,11 @@ class MarkerFit:
         for j, marker in enumerate(names):
             v = 1e3 * self.residual[:, j]
             v = v[np.isfinite(v)]
-            stats = (v.mean(), np.sqrt(np.mean(v**2)), np.percentile(v, 95), v.max())
-            rows.append(
-                {"marker": marker, "frames": int(v.size)}
-                | dict(
-                    zip(
-                        ("mean_mm", "rms_mm", "p95_mm", "max_mm"), stats if v.size else [np.nan] * 4
-                    )
-                )
-            )
+            stats = [np.nan] * 4  # a marker never seen
+            if v.size:
+                stats = [v.mean(), np.sqrt(np.mean(v**2)), np.percentile(v, 95), v.max()]
+            keys = ("mean_mm", "rms_mm", "p95_mm", "max_mm")
+            rows.append({"marker": marker, "frames": int(v.size), **dict(zip(keys, stats))})
         return pd.DataFrame(rows)
 
 
@@ -393,10 +398,14 @@ class _Fit:
         return go
 
     def sweep(self, f, q_start, lo, hi, step, lam, repair, cap):
+        """Fit from frames ``f`` (one lane each) on through ``[lo, hi)`` in the direction
+        ``step``; ``q_start``, ``lo``, ``hi``, ``step`` and ``lam`` per lane or one for all."""
         if f.size:
-            q = np.ascontiguousarray(q_start.T)
-            lanes = _Lanes(self, f, q, lam, lo, hi, step, repair, np.full(f.size, float(cap)))
-            lanes.run()
+            K = f.size
+            q = np.ascontiguousarray(np.broadcast_to(q_start, (K, self.n_q)).T)
+            lo, hi, step = (np.full(K, v, dtype=np.int64) for v in (lo, hi, step))
+            lam = np.full(K, lam, dtype=float)
+            _Lanes(self, f, q, lam, lo, hi, step, repair, np.full(K, float(cap))).run()
 
 
 def _jtj_stats(H: np.ndarray, rcond_min: float, chunk: int = 8192):
@@ -565,16 +574,7 @@ def fit_strains(
     refitted = _repair(fit, blocks, repair_rounds, jump_factor, warm_damping, max_step)
     left = np.flatnonzero(determined & ~np.isfinite(fit.qe[:, 0]))
     if left.size:  # no fitted neighbour reached them: cold starts, frame by frame
-        fit.sweep(
-            left,
-            np.broadcast_to(start_q.reshape(-1), (left.size, 3 * N)),
-            left,
-            left + 1,
-            np.ones(left.size, dtype=np.int64),
-            np.full(left.size, float(damping)),
-            repair=False,
-            cap=cold_step,
-        )
+        fit.sweep(left, start_q.reshape(-1), left, left + 1, 1, damping, False, cold_step)
     return _marker_fit_result(fit, y, w, n_present, rcond_min, blocks[0], refitted)
 
 
@@ -589,22 +589,13 @@ def _forward_pass(
     """The forward pass, one lane per block of frames, each started cold from ``start_q``;
     returns the number of blocks, their first frames, the first determined frame of each
     and a mask of the blocks that have one."""
-    n, N = fit.n, fit.N
+    n = fit.n
     n_blocks = int(max(1, min(max_blocks, n // max(1, min_block))))
     edges = np.linspace(0, n, n_blocks + 1).round().astype(np.int64)
     starts, ends = edges[:-1], edges[1:]
     first = fit.ge[starts] if n else starts
     ok = first < ends
-    fit.sweep(
-        first[ok],
-        np.broadcast_to(start_q.reshape(-1), (int(ok.sum()), 3 * N)),
-        starts[ok],
-        ends[ok],
-        np.ones(int(ok.sum()), dtype=np.int64),
-        np.full(int(ok.sum()), float(damping)),
-        repair=False,
-        cap=cold_step,
-    )
+    fit.sweep(first[ok], start_q.reshape(-1), starts[ok], ends[ok], 1, damping, False, cold_step)
     return n_blocks, starts, first, ok
 
 
@@ -680,30 +671,22 @@ def _refit_from_neighbours(
     """Refit the seed frames from their fitted predecessor (``seeds_f``) or successor
     (``seeds_b``) in repair mode; returns whether any frame was refitted."""
     n, determined = fit.n, fit.det
-    sf = np.unique(np.concatenate(seeds_f)) if seeds_f else np.zeros(0, np.int64)
-    sb = np.unique(np.concatenate(seeds_b)) if seeds_b else np.zeros(0, np.int64)
+    sf, sb = (np.unique(np.concatenate([np.zeros(0, np.int64), *s])) for s in (seeds_f, seeds_b))
     sf = sf[(sf >= 0) & (sf < n)]
     sb = sb[(sb >= 0) & (sb < n)]
     src_f = fit.le_prev(sf)
     src_b = fit.ge[np.minimum(sb + 1, n)]
-    okf = (src_f >= 0) & determined[sf] if sf.size else np.zeros(0, bool)
-    okb = (src_b < n) & determined[sb] if sb.size else np.zeros(0, bool)
+    okf = (src_f >= 0) & determined[sf]
+    okb = (src_b < n) & determined[sb]
     okf[okf] = np.isfinite(fit.qe[src_f[okf], 0])
     okb[okb] = np.isfinite(fit.qe[src_b[okb], 0])
     sf, src_f, sb, src_b = sf[okf], src_f[okf], sb[okb], src_b[okb]
     f_all = np.concatenate([sf, sb])
     if f_all.size == 0:
         return False
-    fit.sweep(
-        f_all,
-        fit.qe[np.concatenate([src_f, src_b])],
-        np.zeros(f_all.size, dtype=np.int64),
-        np.full(f_all.size, n, dtype=np.int64),
-        np.concatenate([np.ones(sf.size, np.int64), -np.ones(sb.size, np.int64)]),
-        np.full(f_all.size, float(warm_damping)),
-        repair=True,
-        cap=max_step,
-    )
+    q_start = fit.qe[np.concatenate([src_f, src_b])]
+    step = np.concatenate([np.ones(sf.size, np.int64), -np.ones(sb.size, np.int64)])
+    fit.sweep(f_all, q_start, 0, n, step, warm_damping, True, max_step)
     return True
 
 
@@ -757,11 +740,7 @@ def _marker_fit_result(
     resid[bad] = np.nan
     counts = {
         "frames": int(n),
-        "ok": int(np.sum(out_status == FIT_OK)),
-        "max_iter": int(np.sum(out_status == FIT_MAX_ITER)),
-        "too_few_markers": int(np.sum(out_status == FIT_TOO_FEW_MARKERS)),
-        "ill_conditioned": int(np.sum(out_status == FIT_ILL_CONDITIONED)),
-        "at_bound": int(np.sum(out_status == FIT_AT_BOUND)),
+        **{k: int(np.sum(out_status == code)) for k, code in _FIT_COUNTS.items()},
         "frames_with_missing_markers": int(np.sum(n_present < M)),
         "blocks": int(n_blocks),
         "blocks_refitted": int(refitted),
