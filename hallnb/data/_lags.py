@@ -165,12 +165,8 @@ class _ModelLagFit:
     def window_lags(self, a_, b_):
         """Rows ``(t_board, lag, score)`` of the windows (50 % overlap) against the model
         fitted at the map ``(a_, b_)``."""
-        key = (a_, b_)
-        if key not in self._window_lags:
-            self._window_lags[key] = self._lags_of_windows(a_, b_)
-        return self._window_lags[key]
-
-    def _lags_of_windows(self, a_, b_):
+        if (a_, b_) in self._window_lags:
+            return self._window_lags[a_, b_]
         ts, Y, tc, window_s = self.ts, self.Y, self.tc, self.window_s
         tq = ts + a_ + b_ * (ts - tc)
         P = self.model.fit(tq[:: self.stride], Y[:: self.stride])
@@ -185,7 +181,8 @@ class _ModelLagFit:
                 t_w = float(np.mean(ts[sel]))
                 rows.append((t_w, a_ + b_ * (t_w - tc) + d, 1.0 - float(np.min(sse)) / Y.shape[1]))
             w0 += 0.5 * window_s
-        return np.asarray(rows).reshape(-1, 3)
+        self._window_lags[a_, b_] = np.asarray(rows).reshape(-1, 3)
+        return self._window_lags[a_, b_]
 
 
 def _search(f, centre: float, half: float, step: float) -> float:
@@ -262,15 +259,11 @@ def _drift_is_seen(
     and the window lags of the offset-only map show a slope of more than ``drift_sigmas``
     standard errors (a flat, noisy misfit otherwise walks the drift search to its
     bounds)."""
-    se = float("nan")
-    fit_own = span_all >= min_drift_span_s
-    if fit_own:
-        W0 = fit.window_lags(a, 0.0)
-        fit_own = len(W0) >= 4
-        if fit_own:
-            slope, se = _slope_se(W0[:, 0], W0[:, 1])
-            fit_own = abs(slope) > drift_sigmas * se
-    return fit_own, se
+    W0 = fit.window_lags(a, 0.0) if span_all >= min_drift_span_s else np.zeros((0, 3))
+    if len(W0) < 4:
+        return False, float("nan")
+    slope, se = _slope_se(W0[:, 0], W0[:, 1])
+    return bool(abs(slope) > drift_sigmas * se), se
 
 
 def _drift_from_window_lags(fit: _ModelLagFit, a: float, max_drift: float) -> tuple[float, float]:

@@ -152,12 +152,18 @@ def _check_scale(
         )
     else:
         hint = f"check {fields} in manipulator.json and the Length Units of motive.csv ({unit})"
-    what = f"{motive}: {seen}; {hint}."
-    if max(ratio, 1.0 / ratio) > SCALE_REFUSE:
+    refuse = max(ratio, 1.0 / ratio) > SCALE_REFUSE
+    _refuse_or_warn(f"{motive}: {seen}; {hint}.", refuse, force, stacklevel=4)
+
+
+def _refuse_or_warn(what: str, refuse: bool, force: bool, stacklevel: int) -> None:
+    """Refuse a take with the message ``what`` (unless ``force``: then a warning saying it
+    was processed anyway), or warn (not ``refuse``); ``stacklevel`` as the caller's."""
+    if refuse:
         if not force:
             raise InputError(f"{what} process_take(..., force=True) processes it anyway")
         what += " Processed anyway (force=True)."
-    warnings.warn(what, HallnbWarning, stacklevel=4)
+    warnings.warn(what, HallnbWarning, stacklevel=stacklevel + 1)
 
 
 @dataclass(frozen=True, eq=False)

@@ -442,25 +442,20 @@ def _fit_offsets(residual, n_p: int) -> tuple[np.ndarray, np.ndarray, float]:
     from scipy.optimize import least_squares
 
     theta = np.zeros(n_p)
-    std = np.full(n_p, np.nan)
-    cond = float("nan")
-    if n_p:
-        r0 = residual(theta)
-        if r0.size > n_p:
-            sol = least_squares(residual, theta, method="lm", x_scale="jac")
-            theta, J, r = sol.x, sol.jac, sol.fun
-            s2 = float(r @ r) / max(r.size - n_p, 1)
-            _, S, Vt = np.linalg.svd(J, full_matrices=False)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                var = np.sum((Vt.T / np.where(S > 0, S, 0.0)) ** 2, axis=1) * s2
-                cn = np.linalg.norm(J, axis=0)
-                Sn = np.linalg.svd(J / np.where(cn > 0, cn, 1.0), compute_uv=False)
-                cond = float(Sn[0] / Sn[-1]) if Sn[-1] > 0 else float("inf")
-            std = np.sqrt(np.where(np.isfinite(var), var, np.inf))
-        else:
-            std[:] = np.inf
-            cond = float("inf")
-    return theta, std, cond
+    if not n_p:
+        return theta, np.zeros(0), float("nan")
+    if residual(theta).size <= n_p:
+        return theta, np.full(n_p, np.inf), float("inf")
+    sol = least_squares(residual, theta, method="lm", x_scale="jac")
+    theta, J, r = sol.x, sol.jac, sol.fun
+    s2 = float(r @ r) / max(r.size - n_p, 1)
+    _, S, Vt = np.linalg.svd(J, full_matrices=False)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        var = np.sum((Vt.T / np.where(S > 0, S, 0.0)) ** 2, axis=1) * s2
+        cn = np.linalg.norm(J, axis=0)
+        Sn = np.linalg.svd(J / np.where(cn > 0, cn, 1.0), compute_uv=False)
+        cond = float(Sn[0] / Sn[-1]) if Sn[-1] > 0 else float("inf")
+    return theta, np.sqrt(np.where(np.isfinite(var), var, np.inf)), cond
 
 
 def _std_per_body(std: np.ndarray, free: tuple) -> dict:

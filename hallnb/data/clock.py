@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -145,8 +145,6 @@ class ClockMap:
         -------
         ClockMap
         """
-        from dataclasses import replace
-
         return replace(self, t_board_first=float(t_board_first))
 
     @property

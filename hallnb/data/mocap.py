@@ -392,9 +392,9 @@ def read_motive(
         )
     with _open(path) as fh:
         src = _source(fh)
-        header, n_header_lines, n_cols = _read_header(src, path, length_units)
-        meta, cols = header["meta"], header["columns"]
-        fmt, rate, rot_type, unit = header["info"]
+        meta, (fmt, rate, rot_type, unit), cols, n_header_lines, n_cols = _read_header(
+            src, path, length_units
+        )
         scale = np.array([LENGTH_UNITS[unit] if c[3] in LENGTH_QUANTITIES else 1.0 for c in cols])
         frames, times, values = _read_rows(src, path, n_header_lines, n_cols, scale)
     if frames.size == 0:
@@ -446,9 +446,9 @@ def read_motive_assets(path: str | Path, *, length_units: str | None = None) -> 
     """
     path = Path(path)
     with _open(path) as fh:
-        header, _, _ = _read_header(_source(fh), path, length_units)
+        columns = _read_header(_source(fh), path, length_units)[2]
     out: dict[str, dict] = {}
-    for type_, name, *_ in header["columns"]:
+    for type_, name, *_ in columns:
         out.setdefault(type_, {})[name] = None
     return {type_: list(names) for type_, names in out.items()}
 
@@ -485,10 +485,10 @@ def _source(fh: io.BufferedReader) -> io.BufferedReader | _Recoded:
 
 def _read_header(
     fh: io.BufferedReader | _Recoded, path: Path, length_units: str | None
-) -> tuple[dict, int, int]:
-    """The header of an export: ``{"meta", "info", "columns"}`` (line 1 as a dict, its
-    checked format / rate / rotation type / unit, one ``(type, name, id, quantity, axis)``
-    key per value column), the number of header lines and of cells per row."""
+) -> tuple[dict[str, str], tuple[str, float, str, str], list[tuple], int, int]:
+    """The header of an export: line 1 as a dict, its checked format / rate / rotation
+    type / unit, one ``(type, name, id, quantity, axis)`` key per value column, the number
+    of header lines and of cells per row."""
     lines = _header_lines(fh, path)
     n_header = len(lines)
     meta = _parse_meta(lines[0], path)
@@ -514,7 +514,7 @@ def _read_header(
         for c in range(2, n_cols)
     ]
     _check_rotation_axes(columns, info[2], path, n_header)
-    return {"meta": meta, "info": info, "columns": columns}, n_header, n_cols
+    return meta, info, columns, n_header, n_cols
 
 
 def _header_lines(fh: io.BufferedReader | _Recoded, path: Path) -> list[list[str]]:
@@ -532,9 +532,7 @@ def _header_lines(fh: io.BufferedReader | _Recoded, path: Path) -> list[list[str
                 f"{path}: line {len(lines) + 1}: the header ends before the "
                 "'Frame,Time...' row (truncated file?)"
             )
-        text = raw.decode("utf-8", errors="replace")
-        text = text[:-1] if text.endswith("\n") else text
-        text = text[:-1] if text.endswith("\r") else text
+        text = raw.decode("utf-8", errors="replace").removesuffix("\n").removesuffix("\r")
         if "\r" in text:
             raise _stray_cr(path, len(lines) + 1)
         cells = _header_cells(text, path, len(lines) + 1)
@@ -604,12 +602,7 @@ def _parse_meta(cells: list[str], path: Path) -> dict[str, str]:
             f"{path}: line 1: expected 'Format Version,...' key/value pairs, got "
             f"{_excerpt(','.join(cells[:2]))}"
         )
-    meta: dict[str, str] = {}
-    for k in range(0, len(cells) - 1, 2):
-        key = cells[k].strip()
-        if key:
-            meta[key] = cells[k + 1].strip()
-    return meta
+    return {k.strip(): v.strip() for k, v in zip(cells[::2], cells[1::2]) if k.strip()}
 
 
 _RATE_KEYS = ("Export Frame Rate", "Capture Frame Rate")

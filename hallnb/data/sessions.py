@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hallnb.data._take_strains import _MocapStrains
+from hallnb.data._take_strains import _MocapStrains, _refuse_or_warn
 from hallnb.data.clock import ClockMap, estimate_clock_map
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.kernels.manipulator import Manipulator
@@ -136,15 +136,9 @@ def _check_correlation(
         warn.append(f"{holdout} (usually at most {WARN_HOLDOUT_MISFIT:.0%})")
     if not refuse and not warn:
         return
-    head = f"{serial}{session} and {motive}: "
-    if refuse:
-        what = head + "; ".join(refuse + warn) + ": are they of the same take?"
-        if not force:
-            raise InputError(f"{what} process_take(..., force=True) processes it anyway")
-        what += " Processed anyway (force=True)."
-    else:
-        what = head + "; ".join(warn) + "; check that they are of the same take"
-    warnings.warn(what, HallnbWarning, stacklevel=3)
+    tail = ": are they of the same take?" if refuse else "; check that they are of the same take"
+    what = f"{serial}{session} and {motive}: " + "; ".join(refuse + warn) + tail
+    _refuse_or_warn(what, bool(refuse), force, stacklevel=3)
 
 
 def _board_sessions(cap, t_board: np.ndarray, serial: Path) -> list[BoardSession]:

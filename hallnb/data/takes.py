@@ -398,9 +398,11 @@ def process_take(
     h_max = _checked_limit(max_holdout_misfit, "max_holdout_misfit", 0.0, np.inf, "a number >= 0")
     if ground_truth not in ("smoothed", "per-frame"):
         raise InputError(f"ground_truth: expected 'smoothed' or 'per-frame', got {ground_truth!r}")
-    man = _manipulator_of(take_dir, manipulator)
-    mo = read_motive(take_dir / "motive.csv", length_units=length_units)
+    man = manipulator
+    if not isinstance(man, Manipulator):
+        man = Manipulator.load(take_dir / "manipulator.json" if man is None else man)
     serial, motive = take_dir / "serial.log", take_dir / "motive.csv"
+    mo = read_motive(motive, length_units=length_units)
     cap = read_capture(serial)
     if cap.n_frames == 0:
         raise _no_data_line(cap)
@@ -536,15 +538,6 @@ def _take_counts(
             else {f"smooth_{k}": v for k, v in smoothed.counts.items() if k != "steps"}
         ),
     }
-
-
-def _manipulator_of(take_dir: Path, manipulator: str | Path | Manipulator | None) -> Manipulator:
-    """The take's rig: ``manipulator`` when given (a Manipulator or its file), else the
-    take folder's ``manipulator.json``."""
-    if isinstance(manipulator, Manipulator):
-        return manipulator
-    path = manipulator if manipulator is not None else take_dir / "manipulator.json"
-    return Manipulator.load(path)
 
 
 # =============================================================================== a rig's takes
