@@ -232,7 +232,7 @@ def label_covariance(
 
 
 def _gaps(measured: np.ndarray):
-    """Distance (frames) to the previous and next measured frame, and their indices
+    """Per frame, the last measured frame at or before it and the first at or after it
     (-1 / n where none)."""
     n = measured.size
     idx = np.arange(n)

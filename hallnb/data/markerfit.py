@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from hallnb.data._labels import _gaps
 from hallnb.errors import InputError
 from hallnb.kernels.checks import as_batch
 from hallnb.kernels.lanes import MarkerKinematics
@@ -346,10 +347,9 @@ class _Fit:
         self.wT = np.ascontiguousarray(w.T)  # (M, n)
         self.all_present = bool(np.all(w[det] > 0))
         self.det = det
-        idx = np.arange(n)
-        # first determined frame >= f (n if none) and last <= f (-1 if none)
-        self.ge = np.append(np.minimum.accumulate(np.where(det, idx, n)[::-1])[::-1], n)
-        self.le = np.maximum.accumulate(np.where(det, idx, -1))
+        # last determined frame <= f (-1 if none) and first >= f (n if none)
+        self.le, ge = _gaps(det)
+        self.ge = np.append(ge, n)
         self.q = np.full((n, self.n_q), np.nan)
         self.qe = np.full((n, self.n_q), np.nan)
         self.cost = np.full(n, np.inf)

@@ -689,9 +689,7 @@ def ground_truth_frame(processed: ProcessedTake) -> pd.DataFrame:
     out["label"] = labels[np.clip(tab["label_status"].to_numpy(np.int64), 0, 3)]
     fit_bad = tab["fit_status"].to_numpy() != 0 if "fit_status" in tab else np.zeros(t.size, bool)
     valid, sensor_ok = tab["valid"].to_numpy(bool), tab["sensor_ok"].to_numpy(bool)
-    out["status"] = np.where(
-        valid,
-        "ok",
-        np.where(~sensor_ok, "sensor_error", np.where(fit_bad, "fit_failed", "no_mocap")),
+    out["status"] = np.select(
+        [valid, ~sensor_ok, fit_bad], ["ok", "sensor_error", "fit_failed"], "no_mocap"
     )
     return out
