@@ -155,11 +155,6 @@ class TableArrays:
     q_sd: np.ndarray
 
     @property
-    def flags_known(self) -> bool:
-        """Whether the table flags its labels (it has a ``label_status`` column)."""
-        return self.label_status is not None
-
-    @property
     def label_flagged(self) -> np.ndarray | None:
         """(n,) bool: a label that is there but not ok (flagged as uncertain); None where
         the table does not flag its labels."""

@@ -161,7 +161,7 @@ def test_read_table_trains_on_valid_and_label_ok_rows_only(tmp_path):
     assert len(t_all) == valid.sum() and B_all.shape == (valid.sum(), 1, 3)
     # the flags and standard deviations of the rows returned
     d = read_table(path)
-    assert d.flags_known and len(d.t) == valid.sum()
+    assert d.label_status is not None and len(d.t) == valid.sum()
     np.testing.assert_array_equal(d.label_flagged, st[valid] == LABEL_UNCERTAIN)
     np.testing.assert_array_equal(d.label_ok, want[valid])
     np.testing.assert_array_equal(d.label_status, st[valid])
@@ -178,7 +178,7 @@ def test_an_older_table_without_label_columns_still_loads(tmp_path):
     tab.to_parquet(path, index=False)
     valid = tab["valid"].to_numpy(bool)
     d = read_table(path)
-    assert not d.flags_known and d.label_flagged is None and d.label_status is None
+    assert d.label_flagged is None and d.label_status is None
     assert d.label_ok.all() and len(d.t) == valid.sum()
     assert d.q_sd.shape == d.q.shape and np.isnan(d.q_sd).all()
     t = read_table(path, label_ok_only=True).t
@@ -188,7 +188,7 @@ def test_an_older_table_without_label_columns_still_loads(tmp_path):
     tab2["label_ok"] = tab2["truth_ok"]
     tab2.to_parquet(path, index=False)
     d2 = read_table(path)
-    assert not d2.flags_known and d2.label_ok.all() and len(d2.t) == valid.sum()
+    assert d2.label_status is None and d2.label_ok.all() and len(d2.t) == valid.sum()
 
 
 def test_read_table_names_the_file_of_a_bad_table(tmp_path):
