@@ -231,7 +231,6 @@ def _joined(blocks: list[np.ndarray], n_cols: int) -> tuple[np.ndarray, np.ndarr
         k = b.shape[0]
         frames[i : i + k], times[i : i + k], values[i : i + k] = b[:, 0], b[:, 1], b[:, 2:]
         i += k
-        del b
     return frames, times, values
 
 

@@ -449,10 +449,7 @@ def _interpolated_start(q_pf: np.ndarray, fitted: np.ndarray) -> np.ndarray:
     fitted filled by linear interpolation."""
     n, d = q_pf.shape
     idx = np.flatnonzero(fitted)
-    x = np.empty((n, d))
-    for j in range(d):
-        x[:, j] = np.interp(np.arange(n), idx, q_pf[idx, j])
-    return x
+    return np.stack([np.interp(np.arange(n), idx, q_pf[idx, j]) for j in range(d)], axis=1)
 
 
 def _take_noise(
