@@ -121,10 +121,8 @@ def reference_frames(
         if tol_m is None:
             tol_m = max(5e-4, 6.0 * noise)
         ok = np.isfinite(x)
-        csum = np.cumsum(np.where(ok, x, 0.0), axis=0)
-        ccnt = np.cumsum(ok, axis=0)
-        pad = lambda a: np.concatenate([np.zeros_like(a[:1]), a], axis=0)  # noqa: E731
-        csum, ccnt = pad(csum), pad(ccnt)
+        csum = np.concatenate([np.zeros_like(x[:1]), np.cumsum(np.where(ok, x, 0.0), axis=0)])
+        ccnt = np.concatenate([np.zeros_like(ok[:1], dtype=int), np.cumsum(ok, axis=0)])
         hi = np.minimum(np.arange(n) + w, n)
         xs = (csum[hi] - csum[np.arange(n)]) / (ccnt[hi] - ccnt[np.arange(n)])
         x0 = xs[0]

@@ -244,10 +244,9 @@ def _session_times(
 
 
 def _session_of_rows(sessions: list[BoardSession], rows: np.ndarray) -> np.ndarray:
-    """The 0-based board session of each capture row in ``rows``."""
-    of = np.empty(sum(s.rows.size for s in sessions), dtype=np.int16)
-    for i, s in enumerate(sessions):
-        of[s.rows] = i
+    """The 0-based board session of each capture row in ``rows`` (the sessions cut the
+    capture in order)."""
+    of = np.concatenate([np.full(s.rows.size, i, np.int16) for i, s in enumerate(sessions)])
     return of[rows]
 
 
