@@ -31,11 +31,8 @@ def marker_conditioning(
     crb_std : (K, N, 3) Cramér-Rao bound of the strains' standard deviation,
         ``sqrt(diag(sigma^2 (J^T J)^-1))`` (rad/m); ``inf`` along a null direction.
     """
-    q = rod.check_q(q)
-    if q.ndim == 2:
-        q = q[None]
-    kin = MarkerKinematics(rod, layout)
-    _, J = kin.points_and_jacobian(q.reshape(-1, rod.n_segments, 3))
+    q = rod.check_q(q).reshape(-1, rod.n_segments, 3)
+    _, J = MarkerKinematics(rod, layout).points_and_jacobian(q)
     Jf = J.reshape(J.shape[0], -1, J.shape[-1])
     sv = np.linalg.svd(Jf, compute_uv=False)
     smin = sv[:, -1]
