@@ -97,14 +97,11 @@ def _label_status(
     # the rule (module docs): a label much less certain than the take's typical one
     typical = np.nanmedian(np.where(measured[:, None], sd, np.nan), axis=0)
     limit = flag_factor * typical
-    within = np.all(sd <= limit, axis=1)
-    beyond = np.any(np.abs(x) >= bnd * (1 - 1e-9), axis=1)
+    good = np.all(sd <= limit, axis=1) & ~np.any(np.abs(x) >= bnd * (1 - 1e-9), axis=1)
     status = np.full(n, LABEL_OK, dtype=np.int8)
-    status[measured & ~(within & ~beyond)] = LABEL_UNCERTAIN
-    status[~measured & within & ~beyond] = LABEL_BRIDGED
-    none = ~measured & ~(within & ~beyond)
-    if per_frame_only:  # nothing is bridged
-        none = ~measured
+    status[measured & ~good] = LABEL_UNCERTAIN
+    status[~measured & good] = LABEL_BRIDGED
+    none = ~measured if per_frame_only else ~measured & ~good  # per frame: nothing bridged
     status[none] = LABEL_NONE
     return status, none, typical
 

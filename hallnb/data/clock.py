@@ -540,6 +540,20 @@ def _sessions_doc(processed: object) -> dict:
     return {"board_sessions": out}
 
 
+#: The numbers of a clock file read back: its key, the :class:`ClockMap` field, the factor
+#: to the field's unit, and whether null (NaN) is allowed.
+_CLOCK_NUMBERS = (
+    ("offset_s", "offset", 1.0, False),
+    ("drift_ppm", "drift", 1e-6, False),
+    ("window_lag_rms_ms", "residual_s", 1e-3, True),
+    ("correlation", "correlation", 1.0, True),
+    ("drift_se_ppm", "drift_se", 1e-6, True),
+    ("window_s", "window_s", 1.0, True),
+    ("first_line_board_s", "t_board_first", 1.0, True),
+    ("holdout_misfit", "holdout_misfit", 1.0, True),
+)
+
+
 def _clock_number(doc: dict, key: str, path: Path, *, optional: bool = False) -> float:
     if key not in doc:
         raise InputError(f"{path}: field {key!r}: expected a number, got nothing (missing)")
@@ -602,20 +616,9 @@ def read_clock_json(path: str | Path) -> ClockMap:
     for key in ("drift_source", "method"):
         if not isinstance(doc.get(key), str):
             raise InputError(f"{path}: field {key!r}: expected a string, got {doc.get(key)!r}")
-    return ClockMap(
-        offset=_clock_number(doc, "offset_s", path),
-        drift=1e-6 * _clock_number(doc, "drift_ppm", path),
-        residual_s=1e-3 * _clock_number(doc, "window_lag_rms_ms", path, optional=True),
-        lags=lags,
-        correlation=_clock_number(doc, "correlation", path, optional=True),
-        drift_source=doc["drift_source"],
-        drift_se=1e-6 * _clock_number(doc, "drift_se_ppm", path, optional=True),
-        method=doc["method"],
-        window_s=_clock_number(doc, "window_s", path, optional=True),
-        t_board_first=_clock_number(doc, "first_line_board_s", path, optional=True),
-        holdout_misfit=(
-            _clock_number(doc, "holdout_misfit", path, optional=True)
-            if "holdout_misfit" in doc
-            else float("nan")  # a file written before it was recorded
-        ),
-    )
+    numbers = {
+        name: scale * _clock_number(doc, key, path, optional=optional)
+        for key, name, scale, optional in _CLOCK_NUMBERS
+        if key in doc or key != "holdout_misfit"  # a file written before it was recorded
+    }
+    return ClockMap(lags=lags, drift_source=doc["drift_source"], method=doc["method"], **numbers)

@@ -154,8 +154,7 @@ def training_table(
     sensor_ok = np.all(np.isfinite(B), axis=(1, 2))
     if sensor_status is not None:
         st = np.asarray(sensor_status).astype(np.uint8).reshape(n, B.shape[1])
-        for i in range(st.shape[1]):
-            cols[f"st{i + 1}"] = st[:, i]
+        cols.update((f"st{i + 1}", st[:, i]) for i in range(st.shape[1]))
         sensor_ok &= np.all((st & 0x10) == 0, axis=1)  # ERROR bit (SPEC section 4)
     truth_ok = np.all(np.isfinite(q), axis=(1, 2))
     if fit_status is not None:
