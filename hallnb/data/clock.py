@@ -524,11 +524,9 @@ def _sessions_doc(processed: object) -> dict:
     for s in sessions:
         c = s.clock
         entry = {"reset_line": s.line, "samples": int(s.rows.size), "span_s": float(s.span_s)}
-        if c is None:
-            entry["aligned"] = False
-        else:
+        entry["aligned"] = c is not None
+        if c is not None:
             entry.update(
-                aligned=True,
                 first_line_board_s=_finite_or_none(c.t_board_first),
                 first_line_motive_s=_finite_or_none(c.first_line_mocap_s),
                 offset_s=float(c.offset),
