@@ -121,10 +121,8 @@ def reference_frames(
         if tol_m is None:
             tol_m = max(5e-4, 6.0 * noise)
         ok = np.isfinite(x)
-        csum = np.cumsum(np.where(ok, x, 0.0), axis=0)
-        ccnt = np.cumsum(ok, axis=0)
-        pad = lambda a: np.concatenate([np.zeros_like(a[:1]), a], axis=0)  # noqa: E731
-        csum, ccnt = pad(csum), pad(ccnt)
+        csum = np.concatenate([np.zeros_like(x[:1]), np.cumsum(np.where(ok, x, 0.0), axis=0)])
+        ccnt = np.concatenate([np.zeros_like(ok[:1], dtype=int), np.cumsum(ok, axis=0)])
         hi = np.minimum(np.arange(n) + w, n)
         xs = (csum[hi] - csum[np.arange(n)]) / (ccnt[hi] - ccnt[np.arange(n)])
         x0 = xs[0]
@@ -174,10 +172,7 @@ def base_frame_from_tip(
         raise InputError("base_frame_from_tip: no reference frame with both Base and Tip tracked")
     back = exp_se3(np.array([0.0, 0.0, 0.0, -float(length), 0.0, 0.0]))
     C = inverse_se3(g_base[ok]) @ g_tip[ok] @ D @ back
-    rot = Rotation.from_matrix(C[:, :3, :3])
-    mean = np.eye(4)
-    mean[:3, :3] = rot.mean().as_matrix()
-    mean[:3, 3] = C[:, :3, 3].mean(axis=0)
+    mean = _mean_pose(C)
     spread = float(np.sqrt(np.mean(np.sum((C[:, :3, 3] - mean[:3, 3]) ** 2, axis=1))))
     offsets = {"Base": inverse_se3(mean), "Tip": inverse_se3(D)}
     source = {"Base": "estimated", "Tip": "given" if tip_to_rod_tip is not None else "identity"}
@@ -445,25 +440,20 @@ def _fit_offsets(residual, n_p: int) -> tuple[np.ndarray, np.ndarray, float]:
     from scipy.optimize import least_squares
 
     theta = np.zeros(n_p)
-    std = np.full(n_p, np.nan)
-    cond = float("nan")
-    if n_p:
-        r0 = residual(theta)
-        if r0.size > n_p:
-            sol = least_squares(residual, theta, method="lm", x_scale="jac")
-            theta, J, r = sol.x, sol.jac, sol.fun
-            s2 = float(r @ r) / max(r.size - n_p, 1)
-            _, S, Vt = np.linalg.svd(J, full_matrices=False)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                var = np.sum((Vt.T / np.where(S > 0, S, 0.0)) ** 2, axis=1) * s2
-                cn = np.linalg.norm(J, axis=0)
-                Sn = np.linalg.svd(J / np.where(cn > 0, cn, 1.0), compute_uv=False)
-                cond = float(Sn[0] / Sn[-1]) if Sn[-1] > 0 else float("inf")
-            std = np.sqrt(np.where(np.isfinite(var), var, np.inf))
-        else:
-            std[:] = np.inf
-            cond = float("inf")
-    return theta, std, cond
+    if not n_p:
+        return theta, np.zeros(0), float("nan")
+    if residual(theta).size <= n_p:
+        return theta, np.full(n_p, np.inf), float("inf")
+    sol = least_squares(residual, theta, method="lm", x_scale="jac")
+    theta, J, r = sol.x, sol.jac, sol.fun
+    s2 = float(r @ r) / max(r.size - n_p, 1)
+    _, S, Vt = np.linalg.svd(J, full_matrices=False)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        var = np.sum((Vt.T / np.where(S > 0, S, 0.0)) ** 2, axis=1) * s2
+        cn = np.linalg.norm(J, axis=0)
+        Sn = np.linalg.svd(J / np.where(cn > 0, cn, 1.0), compute_uv=False)
+        cond = float(Sn[0] / Sn[-1]) if Sn[-1] > 0 else float("inf")
+    return theta, np.sqrt(np.where(np.isfinite(var), var, np.inf)), cond
 
 
 def _std_per_body(std: np.ndarray, free: tuple) -> dict:

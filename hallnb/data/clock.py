@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -43,22 +43,6 @@ DRIFT_NONE = "none"
 DRIFT_GIVEN = "given"
 
 
-def drift_from_take(name: str) -> str:
-    """:attr:`ClockMap.drift_source` of a drift taken from another take.
-
-    Parameters
-    ----------
-    name : str
-        The other take's name (its folder's).
-
-    Returns
-    -------
-    str
-        ``"from take <name>"``.
-    """
-    return f"from take {name}"
-
-
 @dataclass(frozen=True)
 class ClockMap:
     """Affine map from the board clock to the mocap clock,
@@ -82,8 +66,8 @@ class ClockMap:
         near 1 when the field follows the tracked strains, lower when the two files are
         not of the same take (:func:`~hallnb.data.takes.process_take` checks it).
     drift_source : str
-        :data:`DRIFT_FITTED` (``"fitted on this take"``), ``"from take <name>"``
-        (:func:`drift_from_take`, a prior from a longer take of the same board),
+        :data:`DRIFT_FITTED` (``"fitted on this take"``), ``"from take <name>"`` (a prior
+        from a longer take of the same board),
         :data:`DRIFT_NONE` (``"none"``: drift 0) or :data:`DRIFT_GIVEN` (made by hand).
     drift_se : float
         Standard error of the slope of the take's own window lags (NaN where it was not
@@ -161,8 +145,6 @@ class ClockMap:
         -------
         ClockMap
         """
-        from dataclasses import replace
-
         return replace(self, t_board_first=float(t_board_first))
 
     @property
@@ -199,32 +181,35 @@ class ClockMap:
         return text
 
 
-def _refine_by_field_model(
+def _clock_by_field_model(
     ts,
     Bv,
     tm,
-    feats,
+    features,
     offset,
     *,
+    feature_groups,
+    feature_smooth_s,
     degree,
-    groups,
     window_s,
     search_s,
     fit_drift,
     min_drift_span_s,
-    max_lag_s=None,
+    max_lag_s,
+    drift_sigmas,
+    drift_prior,
+    prior_source,
     max_drift=5e-4,
     max_samples=16000,
-    drift_sigmas=3.0,
-    drift_prior=None,
-    prior_source=DRIFT_GIVEN,
-):
-    """Offset and drift refined by matching the field to its polynomial model in the mocap
-    features (see :func:`estimate_clock_map`). Returns ``offset, drift, residual, lags,
-    correlation, drift_se, drift_source``."""
-    Y = Bv.reshape(Bv.shape[0], -1)
+) -> ClockMap:
+    """The clock map from the field matched to its polynomial model in the mocap
+    ``features``, starting from the activity lag ``offset`` (s) (see
+    :func:`estimate_clock_map`)."""
+    feats, Bm, groups = _model_streams(ts, Bv, tm, features, feature_groups, feature_smooth_s)
+    k = feats.shape[1] if groups is None else max(g[1].size for g in groups)
+    degree = _default_degree(k) if degree is None else int(degree)
+    Y = Bm.reshape(Bm.shape[0], -1)
     Y = (Y - np.nanmean(Y, axis=0)) / (np.nanstd(Y, axis=0) + 1e-300)
-    feats = feats.reshape(feats.shape[0], -1)
     if groups is None:
         groups = [(np.arange(Y.shape[1]), np.arange(feats.shape[1]))]
     model = _FieldModel(tm, feats, degree, groups)
@@ -261,7 +246,19 @@ def _refine_by_field_model(
     blocks = _holdout_blocks(affine, tq, fit.Ysub)
     ok = np.isfinite(blocks[:, 0])
     holdout = float(np.median(blocks[ok, 0] / blocks[ok, 1])) if ok.any() else float("nan")
-    return a - b * tc, b, resid, W, corr, se, source, holdout
+    return ClockMap(
+        a - b * tc,
+        b,
+        resid,
+        W,
+        corr,
+        source,
+        se,
+        "field model",
+        float(window_s),
+        float(ts[0]),
+        holdout_misfit=holdout,
+    )
 
 
 def estimate_clock_map(
@@ -405,9 +402,8 @@ def estimate_clock_map(
     span = float(W[:, 0].max() - W[:, 0].min())
     fit_own = span >= min_drift_span_s if fit_drift is None else bool(fit_drift)
     if len(W) < 3 or not fit_own:
-        if prior is not None:
-            return _clock_at_drift(W, prior, prior_source, float("nan"), meta)
-        return _clock_at_drift(W, 0.0, DRIFT_NONE, float("nan"), meta)
+        b = 0.0 if prior is None else prior  # prior_source is DRIFT_NONE without a prior
+        return _clock_at_drift(W, b, prior_source, float("nan"), meta)
     keep, coef = _robust_line(W)
     drift, offset = float(coef[0]), float(coef[1])
     se = _slope_se(W[keep, 0], W[keep, 1])[1]
@@ -415,44 +411,6 @@ def estimate_clock_map(
         return _clock_at_drift(W, prior, prior_source, se, meta)
     resid = float(np.sqrt(np.mean((W[keep, 1] - np.polyval(coef, W[keep, 0])) ** 2)))
     return ClockMap(offset, drift, resid, W[keep], float("nan"), DRIFT_FITTED, se, **meta)
-
-
-def _clock_by_field_model(
-    ts: np.ndarray,
-    Bv: np.ndarray,
-    tm: np.ndarray,
-    features: np.ndarray,
-    offset: float,
-    *,
-    feature_groups: list | None,
-    feature_smooth_s: float,
-    degree: int | None,
-    window_s: float | None,
-    **refine: object,
-) -> ClockMap:
-    """The clock map from the field matched to its model in the mocap ``features``,
-    starting from the activity lag ``offset`` (s) (:func:`_refine_by_field_model`)."""
-    fv, Bm, groups = _model_streams(ts, Bv, tm, features, feature_groups, feature_smooth_s)
-    k = fv.shape[1] if groups is None else max(g[1].size for g in groups)
-    deg = _default_degree(k) if degree is None else int(degree)
-    offset, drift, resid, W, corr, se, source, holdout = _refine_by_field_model(
-        ts, Bm, tm, fv, offset, degree=deg, groups=groups, window_s=window_s, **refine
-    )
-    ts0 = ts[0]
-    win = float(np.clip((ts[-1] - ts0) / 6.0, 5.0, 30.0)) if window_s is None else window_s
-    return ClockMap(
-        offset,
-        drift,
-        resid,
-        W,
-        corr,
-        source,
-        se,
-        "field model",
-        float(win),
-        float(ts0),
-        holdout_misfit=holdout,
-    )
 
 
 def _clock_at_drift(W: np.ndarray, b: float, source: str, se: float, meta: dict) -> ClockMap:
@@ -477,7 +435,7 @@ def _drift_prior(drift_ppm: float | None, drift_from: str | None) -> tuple[float
         raise InputError(f"drift_ppm: expected a number of ppm in [-500, 500], got {drift_ppm!r}")
     if drift_from is None:
         return 1e-6 * v, DRIFT_GIVEN
-    return 1e-6 * v, drift_from_take(str(drift_from))
+    return 1e-6 * v, f"from take {drift_from}"
 
 
 # =============================================================================== clock.json
@@ -566,11 +524,9 @@ def _sessions_doc(processed: object) -> dict:
     for s in sessions:
         c = s.clock
         entry = {"reset_line": s.line, "samples": int(s.rows.size), "span_s": float(s.span_s)}
-        if c is None:
-            entry["aligned"] = False
-        else:
+        entry["aligned"] = c is not None
+        if c is not None:
             entry.update(
-                aligned=True,
                 first_line_board_s=_finite_or_none(c.t_board_first),
                 first_line_motive_s=_finite_or_none(c.first_line_mocap_s),
                 offset_s=float(c.offset),
@@ -580,6 +536,20 @@ def _sessions_doc(processed: object) -> dict:
             )
         out.append(entry)
     return {"board_sessions": out}
+
+
+#: The numbers of a clock file read back: its key, the :class:`ClockMap` field, the factor
+#: to the field's unit, and whether null (NaN) is allowed.
+_CLOCK_NUMBERS = (
+    ("offset_s", "offset", 1.0, False),
+    ("drift_ppm", "drift", 1e-6, False),
+    ("window_lag_rms_ms", "residual_s", 1e-3, True),
+    ("correlation", "correlation", 1.0, True),
+    ("drift_se_ppm", "drift_se", 1e-6, True),
+    ("window_s", "window_s", 1.0, True),
+    ("first_line_board_s", "t_board_first", 1.0, True),
+    ("holdout_misfit", "holdout_misfit", 1.0, True),
+)
 
 
 def _clock_number(doc: dict, key: str, path: Path, *, optional: bool = False) -> float:
@@ -644,20 +614,9 @@ def read_clock_json(path: str | Path) -> ClockMap:
     for key in ("drift_source", "method"):
         if not isinstance(doc.get(key), str):
             raise InputError(f"{path}: field {key!r}: expected a string, got {doc.get(key)!r}")
-    return ClockMap(
-        offset=_clock_number(doc, "offset_s", path),
-        drift=1e-6 * _clock_number(doc, "drift_ppm", path),
-        residual_s=1e-3 * _clock_number(doc, "window_lag_rms_ms", path, optional=True),
-        lags=lags,
-        correlation=_clock_number(doc, "correlation", path, optional=True),
-        drift_source=doc["drift_source"],
-        drift_se=1e-6 * _clock_number(doc, "drift_se_ppm", path, optional=True),
-        method=doc["method"],
-        window_s=_clock_number(doc, "window_s", path, optional=True),
-        t_board_first=_clock_number(doc, "first_line_board_s", path, optional=True),
-        holdout_misfit=(
-            _clock_number(doc, "holdout_misfit", path, optional=True)
-            if "holdout_misfit" in doc
-            else float("nan")  # a file written before it was recorded
-        ),
-    )
+    numbers = {
+        name: scale * _clock_number(doc, key, path, optional=optional)
+        for key, name, scale, optional in _CLOCK_NUMBERS
+        if key in doc or key != "holdout_misfit"  # a file written before it was recorded
+    }
+    return ClockMap(lags=lags, drift_source=doc["drift_source"], method=doc["method"], **numbers)

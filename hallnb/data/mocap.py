@@ -87,6 +87,14 @@ _HEAD_BYTES = 64 << 10  # what is looked at to find the encoding and the line en
 _MAX_NAMES_SHOWN = 20
 #: Longest header line read (bytes): a longer one is refused before it is parsed.
 MAX_HEADER_LINE = 4 << 20
+#: How a file starts, and its encoding ("F": "Format Version" without a byte-order mark).
+_ENCODINGS = {
+    codecs.BOM_UTF8: "utf-8-sig",
+    codecs.BOM_UTF16_LE: "utf-16",
+    codecs.BOM_UTF16_BE: "utf-16",
+    b"F\x00": "utf-16-le",
+    b"\x00F": "utf-16-be",
+}
 #: The frame rates (Hz) an export may state.
 FRAME_RATES = (1.0, 10_000.0)
 
@@ -222,23 +230,24 @@ class MotiveTake:
         """
         return self._asset_frame("Rigid Body", name)
 
+    def _every(self, type_: str) -> dict[str, pd.DataFrame]:
+        return {k: self._asset_frame(type_, k) for k in self._assets(type_)}
+
     @property
     def rigid_bodies(self) -> dict[str, pd.DataFrame]:
         """Every rigid body, by name (:meth:`rigid_body`)."""
-        return {k: self.rigid_body(k) for k in self.names("Rigid Body")}
+        return self._every("Rigid Body")
 
     @property
     def markers(self) -> dict[str, pd.DataFrame]:
         """Labelled and unlabelled markers (type ``Marker``), by name: ``x y z`` (m)."""
-        return {k: self._asset_frame("Marker", k) for k in self.names("Marker")}
+        return self._every("Marker")
 
     @property
     def rigid_body_markers(self) -> dict[str, pd.DataFrame]:
         """Rigid-body markers (type ``Rigid Body Marker``, the markers' ideal positions on
         their body), by name: ``x y z`` (m) and, where exported, ``marker_quality``."""
-        return {
-            k: self._asset_frame("Rigid Body Marker", k) for k in self.names("Rigid Body Marker")
-        }
+        return self._every("Rigid Body Marker")
 
     def marker_positions(self, names: list[str] | tuple[str, ...]) -> np.ndarray:
         """Positions of labelled markers.
@@ -381,15 +390,11 @@ def read_motive(
         raise MocapFormatError(
             f"length_units: expected one of {', '.join(LENGTH_UNITS)}, got {length_units!r}"
         )
-    try:
-        fh = open(path, "rb")
-    except OSError as exc:
-        raise MocapFormatError(f"{path}: cannot open ({exc.strerror})") from exc
-    with fh:
+    with _open(path) as fh:
         src = _source(fh)
-        header, n_header_lines, n_cols = _read_header(src, path, length_units)
-        meta, cols = header["meta"], header["columns"]
-        fmt, rate, rot_type, unit = header["info"]
+        meta, (fmt, rate, rot_type, unit), cols, n_header_lines, n_cols = _read_header(
+            src, path, length_units
+        )
         scale = np.array([LENGTH_UNITS[unit] if c[3] in LENGTH_QUANTITIES else 1.0 for c in cols])
         frames, times, values = _read_rows(src, path, n_header_lines, n_cols, scale)
     if frames.size == 0:
@@ -440,18 +445,19 @@ def read_motive_assets(path: str | Path, *, length_units: str | None = None) -> 
         Naming the file and line for a header that :func:`read_motive` would refuse.
     """
     path = Path(path)
+    with _open(path) as fh:
+        columns = _read_header(_source(fh), path, length_units)[2]
+    out: dict[str, dict] = {}
+    for type_, name, *_ in columns:
+        out.setdefault(type_, {})[name] = None
+    return {type_: list(names) for type_, names in out.items()}
+
+
+def _open(path: Path) -> io.BufferedReader:
     try:
-        fh = open(path, "rb")
+        return open(path, "rb")
     except OSError as exc:
         raise MocapFormatError(f"{path}: cannot open ({exc.strerror})") from exc
-    with fh:
-        header, _, _ = _read_header(_source(fh), path, length_units)
-    out: dict[str, list] = {}
-    for type_, name, *_ in header["columns"]:
-        names = out.setdefault(type_, [])
-        if name not in names:
-            names.append(name)
-    return out
 
 
 def _source(fh: io.BufferedReader) -> io.BufferedReader | _Recoded:
@@ -459,15 +465,7 @@ def _source(fh: io.BufferedReader) -> io.BufferedReader | _Recoded:
     (past a byte-order mark), a re-encoding reader for UTF-16 or CR-only line ends."""
     head = fh.read(_HEAD_BYTES)
     fh.seek(0)
-    encoding = None
-    if head.startswith(codecs.BOM_UTF8):
-        encoding = "utf-8-sig"
-    elif head.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
-        encoding = "utf-16"
-    elif head.startswith(b"F\x00"):  # "Format Version" without a byte-order mark
-        encoding = "utf-16-le"
-    elif head.startswith(b"\x00F"):
-        encoding = "utf-16-be"
+    encoding = next((e for start, e in _ENCODINGS.items() if head.startswith(start)), None)
     utf16 = encoding is not None and encoding.startswith("utf-16")
     sample = (
         head[: len(head) // 2 * 2].decode(encoding or "", "replace").encode() if utf16 else head
@@ -487,10 +485,10 @@ def _source(fh: io.BufferedReader) -> io.BufferedReader | _Recoded:
 
 def _read_header(
     fh: io.BufferedReader | _Recoded, path: Path, length_units: str | None
-) -> tuple[dict, int, int]:
-    """The header of an export: ``{"meta", "info", "columns"}`` (line 1 as a dict, its
-    checked format / rate / rotation type / unit, one ``(type, name, id, quantity, axis)``
-    key per value column), the number of header lines and of cells per row."""
+) -> tuple[dict[str, str], tuple[str, float, str, str], list[tuple], int, int]:
+    """The header of an export: line 1 as a dict, its checked format / rate / rotation
+    type / unit, one ``(type, name, id, quantity, axis)`` key per value column, the number
+    of header lines and of cells per row."""
     lines = _header_lines(fh, path)
     n_header = len(lines)
     meta = _parse_meta(lines[0], path)
@@ -516,7 +514,7 @@ def _read_header(
         for c in range(2, n_cols)
     ]
     _check_rotation_axes(columns, info[2], path, n_header)
-    return {"meta": meta, "info": info, "columns": columns}, n_header, n_cols
+    return meta, info, columns, n_header, n_cols
 
 
 def _header_lines(fh: io.BufferedReader | _Recoded, path: Path) -> list[list[str]]:
@@ -534,9 +532,7 @@ def _header_lines(fh: io.BufferedReader | _Recoded, path: Path) -> list[list[str
                 f"{path}: line {len(lines) + 1}: the header ends before the "
                 "'Frame,Time...' row (truncated file?)"
             )
-        text = raw.decode("utf-8", errors="replace")
-        text = text[:-1] if text.endswith("\n") else text
-        text = text[:-1] if text.endswith("\r") else text
+        text = raw.decode("utf-8", errors="replace").removesuffix("\n").removesuffix("\r")
         if "\r" in text:
             raise _stray_cr(path, len(lines) + 1)
         cells = _header_cells(text, path, len(lines) + 1)
@@ -606,12 +602,7 @@ def _parse_meta(cells: list[str], path: Path) -> dict[str, str]:
             f"{path}: line 1: expected 'Format Version,...' key/value pairs, got "
             f"{_excerpt(','.join(cells[:2]))}"
         )
-    meta: dict[str, str] = {}
-    for k in range(0, len(cells) - 1, 2):
-        key = cells[k].strip()
-        if key:
-            meta[key] = cells[k + 1].strip()
-    return meta
+    return {k.strip(): v.strip() for k, v in zip(cells[::2], cells[1::2]) if k.strip()}
 
 
 _RATE_KEYS = ("Export Frame Rate", "Capture Frame Rate")

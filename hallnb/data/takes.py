@@ -36,7 +36,13 @@ from hallnb.data.sessions import (
     _session_of_rows,
     _session_times,
 )
-from hallnb.data.tables import field_columns, strain_columns, strain_sd_columns, table_sizes
+from hallnb.data.tables import (
+    _stacked,
+    field_columns,
+    strain_columns,
+    strain_sd_columns,
+    table_sizes,
+)
 from hallnb.errors import InputError, ProtocolError
 from hallnb.kernels.checks import as_batch
 from hallnb.kernels.manipulator import Manipulator
@@ -148,8 +154,7 @@ def training_table(
     sensor_ok = np.all(np.isfinite(B), axis=(1, 2))
     if sensor_status is not None:
         st = np.asarray(sensor_status).astype(np.uint8).reshape(n, B.shape[1])
-        for i in range(st.shape[1]):
-            cols[f"st{i + 1}"] = st[:, i]
+        cols.update((f"st{i + 1}", st[:, i]) for i in range(st.shape[1]))
         sensor_ok &= np.all((st & 0x10) == 0, axis=1)  # ERROR bit (SPEC section 4)
     truth_ok = np.all(np.isfinite(q), axis=(1, 2))
     if fit_status is not None:
@@ -392,9 +397,11 @@ def process_take(
     h_max = _checked_limit(max_holdout_misfit, "max_holdout_misfit", 0.0, np.inf, "a number >= 0")
     if ground_truth not in ("smoothed", "per-frame"):
         raise InputError(f"ground_truth: expected 'smoothed' or 'per-frame', got {ground_truth!r}")
-    man = _manipulator_of(take_dir, manipulator)
-    mo = read_motive(take_dir / "motive.csv", length_units=length_units)
+    man = manipulator
+    if not isinstance(man, Manipulator):
+        man = Manipulator.load(take_dir / "manipulator.json" if man is None else man)
     serial, motive = take_dir / "serial.log", take_dir / "motive.csv"
+    mo = read_motive(motive, length_units=length_units)
     cap = read_capture(serial)
     if cap.n_frames == 0:
         raise _no_data_line(cap)
@@ -530,15 +537,6 @@ def _take_counts(
             else {f"smooth_{k}": v for k, v in smoothed.counts.items() if k != "steps"}
         ),
     }
-
-
-def _manipulator_of(take_dir: Path, manipulator: str | Path | Manipulator | None) -> Manipulator:
-    """The take's rig: ``manipulator`` when given (a Manipulator or its file), else the
-    take folder's ``manipulator.json``."""
-    if isinstance(manipulator, Manipulator):
-        return manipulator
-    path = manipulator if manipulator is not None else take_dir / "manipulator.json"
-    return Manipulator.load(path)
 
 
 # =============================================================================== a rig's takes
@@ -682,19 +680,15 @@ def ground_truth_frame(processed: ProcessedTake) -> pd.DataFrame:
         }
     )
     n_seg = table_sizes(tab)[1]
-    for i in range(1, n_seg + 1):
-        for k, col in enumerate(strain_columns(i), 1):
-            out[f"q{i}_k{k}"] = tab[col].to_numpy(float)
-    for i in range(1, n_seg + 1):
-        for k, col in enumerate(strain_sd_columns(i), 1):
-            out[f"q{i}_k{k}_sd"] = tab[col].to_numpy(float) if col in tab else np.nan
+    for suffix, names in (("", strain_columns), ("_sd", strain_sd_columns)):
+        v = _stacked(tab, names, n_seg)
+        for i, k in np.ndindex(n_seg, 3):
+            out[f"q{i + 1}_k{k + 1}{suffix}"] = v[:, i, k]
     labels = np.array(["ok", "uncertain", "bridged", "none"])
     out["label"] = labels[np.clip(tab["label_status"].to_numpy(np.int64), 0, 3)]
     fit_bad = tab["fit_status"].to_numpy() != 0 if "fit_status" in tab else np.zeros(t.size, bool)
     valid, sensor_ok = tab["valid"].to_numpy(bool), tab["sensor_ok"].to_numpy(bool)
-    out["status"] = np.where(
-        valid,
-        "ok",
-        np.where(~sensor_ok, "sensor_error", np.where(fit_bad, "fit_failed", "no_mocap")),
+    out["status"] = np.select(
+        [valid, ~sensor_ok, fit_bad], ["ok", "sensor_error", "fit_failed"], "no_mocap"
     )
     return out
