@@ -202,7 +202,7 @@ def test_a_header_nested_too_deep_is_a_clear_error(tmp_path, capsys) -> None:
     with pytest.raises(ModelFileError, match=r"deep\.npz: unreadable header \(JSON nested too"):
         read_strainnet(path)
     assert main(["live", "--port", "hallsim://?segments=1", "--model", str(path)]) == 1
-    assert "hallnb live: error: --model " in capsys.readouterr().err
+    assert "hallnb live: error: --model: " in capsys.readouterr().err
 
 
 def test_many_members_each_below_the_bound_are_refused_together(tmp_path) -> None:
