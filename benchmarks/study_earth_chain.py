@@ -5,12 +5,18 @@ measures changes with the pose of the chain; the paper's per-sensor networks can
 that. This script measures it on the simulated rigs at the paper's sizes and compares
 ways to remove it, all on the same takes:
 
-- takes: the pipeline's simulated takes (``hallnb.face.pipeline.ensure_sim_rig``, full
-  sizes: three segments, 1500 s training take, test programs cs-y, cs-yz, c-torsion,
-  s-torsion, combined; one segment, 300 s, twist-circle), made and processed where
-  missing; and the same takes simulated without the Earth's field (``make_device(...,
-  earth_field=(0, 0, 0))``, same device seed, take seeds, motion and noise). The
-  Earth-free takes reuse the labels of the processed tables (the mocap is the same
+- takes: the paper's two rigs simulated into a data folder as ``hallnb reproduce`` does
+  (``hallnb.rig.sim.folder.write_data_folder``, docs/data.md: ``<rig>/train/random/``,
+  ``<rig>/test/<program>/``, each take's ``truth.npz`` beside its files; ``--data``,
+  default ``<out>/data/simulated``; takes already there are reused), their ground truth
+  made by notebook 03's step with ``<out>`` as the results root
+  (``hallnb.face.rig_tables``: ``<out>/data/processed/<rig>/<take>.parquet`` and the clock
+  maps), where missing. Full sizes: three segments, 1500 s training take, test programs
+  cs-y, cs-yz, c-torsion, s-torsion, combined; one segment, 300 s, twist-circle (the
+  folder's ``rate`` and ``rotate`` takes are not scored). And the same takes simulated
+  without the Earth's field (``make_device(..., earth_field=(0, 0, 0))``, same device
+  seed, take seeds, lengths, motion and noise) under ``<out>/takes-noearth/<rig>/<take>``.
+  The Earth-free takes reuse the labels of the processed tables (the mocap is the same
   take); only their fields differ, matched sample by sample on the board's stamps;
 - methods (each trained on the training take's mocap labels, rows ``valid & label_ok``,
   time-ordered 70/15/15 split, Levenberg-Marquardt, the pipeline's epochs, seed 0):
@@ -20,35 +26,52 @@ ways to remove it, all on the same takes:
   ``(a) chain, true E`` (diagnostic: the simulator's ``E``), ``(b) + R_b^T E`` (a
   departure from the paper: network ``i`` gets the fitted Earth field in its segment's
   base frame as 3 more inputs, 6-10-8-6-3), ``(b) + R_b`` (9 more inputs, the chain's
-  rotation, no ``E`` needed, 12-10-8-6-3), ``(c) inversion`` (hallnb.learn.calibration,
-  Earth in the offset), ``(c) inversion + chain`` (the Earth turned through the
-  estimated chain, ``sensor_arcs``, one Earth vector fitted per pair), ``(c) inversion +
-  chain behind 1`` (the same for pairs 2 and 3, pair 1 with the Earth in its offset) and
+  rotation, no ``E`` needed, 12-10-8-6-3; trained by the project's LM through the private
+  ``hallnb.learn._mlp`` and ``_training``: the public ``StrainNet`` takes 3 inputs only),
+  ``(c) inversion`` (every pair calibrated from the rig's designed magnet,
+  ``hallnb.learn.nominal_layouts`` and ``calibrate``, on all the training block's rows at
+  most 3000 frames, the Earth in the offset; inverted by ``hallnb.learn.invert_pairs``),
+  ``(c) inversion + chain`` (the Earth turned through the estimated chain,
+  ``hallnb.learn.calibrate_rig``: ``sensor_arcs``, one Earth vector fitted per pair),
+  ``(c) inversion + chain behind 1`` (the same for pairs 2 and 3, pair 1 with the Earth
+  in its offset: the pairs of the two above, each pair being calibrated on its own) and
   ``(c) inversion, Earth off``, calibrated on the same labels;
 - scores: per segment and axis, mean and largest absolute error against the simulator's
   true strains (``sensor_pcas``) and against the mocap labels, pooled over the test
   programs (and the test split); markers and tip (PCAS shape of the predictions,
-  ``hallnb.shape.reconstruct``) against the tracked markers (Table III's cells, the mean
+  ``hallnb.shape.reconstruct``; each test take aligned with its tracking by notebook 05's
+  ``hallnb.face.steps_05.reconstruct_take`` and given its truth by
+  ``hallnb.evaluation.shape.with_truth``) against the tracked markers (Table III's cells, the mean
   per program and marker) and against the true markers; the share of each error
   explained by the true strains of the segments below (quadratic regression, R^2) and
   by the segment's own; how many own-rotation passes the chain needs.
 
 Results go to ``<out>/results.json`` and ``<out>/results.md`` (default
-``out/earth-study``). Run from the repository root::
+``out/earth-study``); ``<out>`` is also the results root of the ground truth
+(``<out>/tables/``, ``<out>/data/processed/``). Run from the repository root::
 
     PYTHONPATH=. nice -n 10 python benchmarks/study_earth_chain.py [--quick]
 
+``--data DIR`` simulates into (or reuses the current takes of) another data folder, for
+example the ``OUT/data/simulated`` that ``hallnb reproduce`` made at the same sizes; it
+must be the simulator's (the study needs each take's truth and its Earth-free twin).
+
 Time on the shared 2-core development machine (load average about 8, other work beside
-it): 2 min to simulate the Earth-free takes and 4 min to simulate and process the
-pipeline's takes when they are missing, then 32-44 min for the trainings (six three-segment
-network sets of 25 LM epochs, 2.5-4 min each; three one-segment sets of 150), the
-calibrated inversions and the scores. ``--quick`` (the pipeline's quick sizes, 15 epochs):
-about 5 min. The trained networks are saved under ``<out>/models``.
+it), measured before the data folder: 2 min to simulate the Earth-free takes and 4 min to
+simulate and process the pipeline's takes when they are missing, then 32-44 min for the
+trainings (six three-segment network sets of 25 LM epochs, 2.5-4 min each; three
+one-segment sets of 150), the calibrated inversions and the scores. ``--quick`` (the
+pipeline's quick sizes, 15 epochs), with the data folder: 8 min from nothing at a load
+average of 5-10 (15 s to simulate the folder, 4 min to make the three-segment ground
+truth and the Earth-free takes, 3 min for the three-segment trainings, inversions and
+scores, 1 min for the one-segment rig); 2 min when all of those are there, with the same
+numbers. The trained networks are saved under ``<out>/models``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from itertools import combinations_with_replacement
@@ -57,57 +80,69 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hallnb.data.clock import read_clock_json
-from hallnb.data.tables import read_table
-from hallnb.evaluation.shape import evaluate_take, with_strains
-from hallnb.evaluation.strainnet import truth_on_samples
-from hallnb.face.pipeline import (
-    TEST_PROGRAMS,
-    clock_path,
-    ensure_sim_rig,
-    sim_take_name,
-    sizes,
-    take_seed,
-    training_budget,
-)
+from hallnb import learn
+from hallnb.data import read_clock_json, table_arrays
+from hallnb.evaluation.shape import with_truth
+from hallnb.evaluation.truth import truth_at
+from hallnb.face import open_data, rig_outputs, rig_tables
+from hallnb.face.pipeline import simulated_folder, training_budget
+from hallnb.face.steps_05 import reconstruct_take
 from hallnb.kernels.lie import exp_so3
-from hallnb.learn import _mlp, _training, sensor_arcs_of, time_ordered_split, train_earth_chain
-from hallnb.learn.calibration import InversionEstimator
-from hallnb.learn.strainnet import train_strainnet
-from hallnb.rig.board.capture import read_capture
-from hallnb.rig.sim import default_seconds, make_device, read_truth, simulate_take, write_take
-from hallnb.shape.reconstruct import marker_errors
+from hallnb.learn import _mlp, _training  # (b)'s wider networks: no public trainer for them
+from hallnb.rig import read_capture
+from hallnb.rig.sim import make_device, read_truth, simulate_take, write_take
+from hallnb.rig.sim.folder import RIG_NAMES, TRAIN_TAKE, take_seconds, take_seed, write_data_folder
+from hallnb.shape import marker_errors, reconstruct
 
 AXES = ("torsion", "bending_y", "bending_z")
+#: The paper's test programs, which the study scores on (the data folder's ``rate`` and
+#: ``rotate`` takes are not among them: Fig. 7's strain-rate check and the undeformed rod).
+PROGRAMS = {1: ("twist-circle",), 3: ("cs-y", "cs-yz", "c-torsion", "s-torsion", "combined")}
 
 
 # ============================================================================ takes
-def earth_free_take(root: Path, segments: int, program: str, seconds: float | None) -> Path:
-    """The Earth-free twin of a pipeline take (same device seed, take seed, length)."""
-    secs = float(seconds) if seconds is not None else default_seconds(program, segments)
-    name = sim_take_name(segments, program, take_seed(0, program), 0)
-    out = root / "takes-noearth" / name
-    if not (out / "serial.log").exists():
+def earth_free_take(
+    out: Path, rig: str, segments: int, program: str, quick: bool, seed: int = 0
+) -> Path:
+    """The Earth-free twin of a take of the simulated data folder (same device seed,
+    take seed and length: :func:`hallnb.rig.sim.folder.write_data_folder`'s), under
+    ``<out>/takes-noearth/<rig>/<take>``; reused when its ``take.json`` matches."""
+    name = TRAIN_TAKE if program == "train" else program
+    folder = out / "takes-noearth" / rig / name
+    want = {
+        "program": program,
+        "seconds": take_seconds(program, segments, quick),
+        "seed": take_seed(seed, program),
+        "device_seed": 0,
+    }
+    try:
+        meta = json.loads((folder / "take.json").read_text())
+        current = (folder / "serial.log").is_file() and all(
+            meta.get(k) == v for k, v in want.items()
+        )
+    except (OSError, ValueError):
+        current = False
+    if not current:
         dev = make_device(segments, 0, earth_field=(0.0, 0.0, 0.0))
-        write_take(simulate_take(dev, program, secs, take_seed(0, program)), out)
-        print(f"simulated {name} without the Earth's field", flush=True)
-    return out
+        write_take(simulate_take(dev, program, want["seconds"], want["seed"]), folder)
+        print(f"simulated {rig}/{name} without the Earth's field", flush=True)
+    return folder
 
 
-def load_take(take: Path, table: Path, free: Path) -> dict:
+def load_take(take, table, free: Path, segments: int) -> dict:
     """A processed take's valid rows, their truth, and the Earth-free fields of the same
     samples."""
-    d = read_table(table)
-    truth = read_truth(take)
-    q_true, _ = truth_on_samples(d.t, truth)
+    d = table_arrays(table)
+    truth = read_truth(take.path)
+    q_true = truth_at(truth, "sensor_pcas", d.t)
     cap = read_capture(free / "serial.log")
     j = np.clip(np.searchsorted(cap.t_board_s, d.t), 0, len(cap.t_board_s) - 1)
     if np.max(np.abs(cap.t_board_s[j] - d.t)) > 1e-6:
-        raise RuntimeError(f"{free}: its samples are not those of {take}")
-    E_base = truth["sensor_base_pose"][0, :3, :3].T @ make_device(len(d.B[0]), 0).earth_field
+        raise RuntimeError(f"{free}: its samples are not those of {take.path}")
+    E_base = truth["sensor_base_pose"][0, :3, :3].T @ make_device(segments, 0).earth_field
     return {
         "name": take.name,
-        "dir": take,
+        "take": take,
         "t": d.t,
         "B": d.B,
         "B_off": np.asarray(cap.B[j], dtype=float),
@@ -118,6 +153,38 @@ def load_take(take: Path, table: Path, free: Path) -> dict:
         "label_ok": d.label_ok,
         "E_true": E_base,
     }
+
+
+# ============================================================================ (c) inversion
+class CalibratedInversion:
+    """(c): every pair calibrated on the training rows (all of them, at most 3000 evenly
+    spaced frames, from the rig's designed magnets), then the field inverted frame by
+    frame (:func:`hallnb.learn.invert_pairs`)."""
+
+    def __init__(self, calibrations, lengths) -> None:
+        self.calibrations, self.lengths = list(calibrations), lengths
+
+    def predict(self, B: np.ndarray) -> np.ndarray:
+        return learn.invert_pairs(self.calibrations, B, lengths=self.lengths).q
+
+
+#: Frames per calibration, and all of the training rows' time (the former
+#: ``InversionEstimator``'s defaults).
+CALIBRATION = {"duration": None, "max_frames": 3000}
+
+
+def calibrate_offset(man, B: np.ndarray, q: np.ndarray) -> list:
+    """Every pair with the Earth's field in its constant offset (:func:`hallnb.learn.calibrate`)."""
+    lays = learn.nominal_layouts(man)
+    return [
+        learn.calibrate(B[:, i], q[:, i], layout0=lays[i], **CALIBRATION) for i in range(B.shape[1])
+    ]
+
+
+def calibrate_chain(man, B: np.ndarray, q: np.ndarray) -> list:
+    """Every pair with the Earth's field turned through the chain (one Earth vector
+    fitted per pair; :func:`hallnb.learn.calibrate_rig`)."""
+    return learn.calibrate_rig(man, B, q, **CALIBRATION)
 
 
 # ============================================================================ (b) nets
@@ -241,15 +308,22 @@ def strain_table(q_ref: np.ndarray, q_pred: np.ndarray) -> dict:
     }
 
 
+def with_strains(ev, q: np.ndarray):
+    """The take ``ev`` (a :class:`hallnb.shape.TakeShape`) reconstructed from strains ``q``."""
+    q = np.asarray(q, dtype=float)
+    shape = reconstruct(ev.manipulator, q, n_points=ev.shape.s.size)
+    return dataclasses.replace(ev, q_pred=q, shape=shape)
+
+
 def marker_table(evs: dict, preds: dict) -> dict:
     """Per program and marker: mean and largest error of the PCAS shape of ``preds`` (mm)
     against the tracked markers and the true ones."""
     out = {}
     for prog, ev in evs.items():
-        if ev.shape.markers is None:
-            tip_t = np.linalg.norm(with_strains(ev, preds[prog]).shape.tip - ev.true_tip, axis=-1)
-            ref = ev.tracked_tip
-            tip_m = np.linalg.norm(with_strains(ev, preds[prog]).shape.tip - ref, axis=-1)
+        shp = with_strains(ev, preds[prog]).shape
+        if shp.markers is None:
+            tip_t = np.linalg.norm(shp.tip - ev.true_tip, axis=-1)
+            tip_m = np.linalg.norm(shp.tip - ev.tracked_tip, axis=-1)
             out[prog] = {
                 "tip_vs_tracked_mean_mm": float(np.nanmean(tip_m) * 1e3),
                 "tip_vs_tracked_max_mm": float(np.nanmax(tip_m) * 1e3),
@@ -257,10 +331,9 @@ def marker_table(evs: dict, preds: dict) -> dict:
                 "tip_vs_true_max_mm": float(np.nanmax(tip_t) * 1e3),
             }
             continue
-        shp = with_strains(ev, preds[prog]).shape
         row = {}
         for ref_name, ref in (("tracked", ev.tracked_markers), ("true", ev.true_markers)):
-            me = marker_errors(shp.markers, ref, ev.marker_names, prog)
+            me = marker_errors(shp.markers, ref, shp.marker_names, prog)
             row[f"vs_{ref_name}_mean_mm"] = me["mean_mm"].round(2).tolist()
             row[f"vs_{ref_name}_max_mm"] = me["max_mm"].round(2).tolist()
         out[prog] = row
@@ -277,25 +350,30 @@ def earth_free_fields(ev, take: dict) -> np.ndarray:
 
 
 # ============================================================================ run
-def run_rig(segments: int, args, root: Path, results: dict) -> None:
+def run_rig(segments: int, args, rigs: list, results: dict) -> None:
     quick = args.quick
-    man = make_device(segments, 0).manipulator
+    out = Path(args.out)
+    rig = next(r for r in rigs if r.name == RIG_NAMES[segments])
+    man = rig.manipulator
     lengths = np.asarray(man.lengths)
-    programs = TEST_PROGRAMS[segments]
+    programs = PROGRAMS[segments]
     t0 = time.time()
-    takes = ensure_sim_rig(segments, programs, seed=0, quick=quick, data_dir=root)
-    sz = sizes(segments, quick)
+    tables = rig_tables(rig, out)  # notebook 03's step, where its tables are missing
+    takes = {"train": next(t for t in rig.train if t.name == TRAIN_TAKE)}
+    takes.update({t.name: t for t in rig.test if t.name in programs})
+    missing = [p for p in ("train", *programs) if p not in takes or takes[p].name not in tables]
+    if missing:
+        raise RuntimeError(f"{rig.path}: no take or no ground truth for {missing}")
     data = {}
-    for prog, (folder, table) in takes.items():
-        secs = sz.train_seconds if prog == "train" else sz.test_seconds
-        free = earth_free_take(root, segments, prog, secs)
-        data[prog] = load_take(folder, table, free)
+    for prog, take in takes.items():
+        free = earth_free_take(out, rig.name, segments, prog, quick)
+        data[prog] = load_take(take, tables[take.name], free, segments)
     print(f"{segments} segment(s): takes ready in {time.time() - t0:.0f} s", flush=True)
     train = data["train"]
     E_true = train["E_true"]
-    epochs = args.epochs or training_budget(segments, quick)["epochs"]
+    epochs = args.epochs or training_budget(segments, quick)
     opts = {"epochs": epochs, "seed": 0}
-    split = time_ordered_split(len(train["t"]))
+    split = learn.time_ordered_split(len(train["t"]))
     ok = train["label_ok"]
     res: dict = {
         "segments": segments,
@@ -313,13 +391,14 @@ def run_rig(segments: int, args, root: Path, results: dict) -> None:
         timing[name] = round(time.time() - t1, 1)
         print(f"trained {name!r} in {timing[name]} s", flush=True)
 
-    timed("paper", lambda: train_strainnet(train["B"], train["q"], train_rows=ok, **opts)[0])
+    timed("paper", lambda: learn.train_strainnet(train["B"], train["q"], train_rows=ok, **opts)[0])
     timed(
         "paper, Earth off",
-        lambda: train_strainnet(train["B_off"], train["q"], train_rows=ok, **opts)[0],
+        lambda: learn.train_strainnet(train["B_off"], train["q"], train_rows=ok, **opts)[0],
     )
     timed(
-        "(a) chain", lambda: train_earth_chain(train["B"], train["q"], man, label_ok=ok, **opts)[0]
+        "(a) chain",
+        lambda: learn.train_earth_chain(train["B"], train["q"], man, label_ok=ok, **opts)[0],
     )
     fit = models["(a) chain"].fit_info
     res["E_fit"] = fit
@@ -327,7 +406,7 @@ def run_rig(segments: int, args, root: Path, results: dict) -> None:
     if segments > 1:
         timed(
             "(a) chain, true E",
-            lambda: train_earth_chain(
+            lambda: learn.train_earth_chain(
                 train["B"], train["q"], man, label_ok=ok, earth=E_true, **opts
             )[0],
         )
@@ -344,23 +423,25 @@ def run_rig(segments: int, args, root: Path, results: dict) -> None:
         fit_rows = np.zeros(len(ok), bool)
         fit_rows[split.train] = True
         fit_rows &= ok
-        arcs = sensor_arcs_of(man)
-        variants = [
-            ("(c) inversion", {}),
-            ("(c) inversion + chain", {"sensor_arcs": arcs, "lengths": lengths}),
-        ]
+        Bf, qf, Bf_off = train["B"][fit_rows], train["q"][fit_rows], train["B_off"][fit_rows]
+        timed(
+            "(c) inversion",
+            lambda: CalibratedInversion(calibrate_offset(man, Bf, qf), lengths),
+        )
+        timed(
+            "(c) inversion + chain",
+            lambda: CalibratedInversion(calibrate_chain(man, Bf, qf), lengths),
+        )
         if segments > 1:
-            behind = [None, *arcs[1:]]
-            variants.append(
-                ("(c) inversion + chain behind 1", {"sensor_arcs": behind, "lengths": lengths})
-            )
-        for name, kw in variants:
-            est = InversionEstimator(**kw)
-            timed(name, lambda est=est: est.fit(train["B"][fit_rows], train["q"][fit_rows]))
-        est = InversionEstimator()
+            # pair 1 as in "(c) inversion", pairs 2.. as in "+ chain": each pair is
+            # calibrated on its own, so no calibration is needed for it
+            cals = models["(c) inversion"].calibrations[:1]
+            cals += models["(c) inversion + chain"].calibrations[1:]
+            models["(c) inversion + chain behind 1"] = CalibratedInversion(cals, lengths)
+            timing["(c) inversion + chain behind 1"] = "pairs of the two above"
         timed(
             "(c) inversion, Earth off",
-            lambda: est.fit(train["B_off"][fit_rows], train["q"][fit_rows]),
+            lambda: CalibratedInversion(calibrate_offset(man, Bf_off, qf), lengths),
         )
     res["train_seconds"] = timing
     for name, m in models.items():  # the networks, for readers of the results
@@ -419,7 +500,7 @@ def run_rig(segments: int, args, root: Path, results: dict) -> None:
         }
     res["regression_R2"] = shares
     # ---------------------------------------------------------------- own-rotation passes
-    if segments > 1:
+    if segments > 1 and isinstance(models["(a) chain"], learn.EarthChainNetSet):
         chain = models["(a) chain"]
         B_all = np.concatenate([data[p]["B"] for p in tests])
         keep = chain.n_iter
@@ -438,11 +519,13 @@ def run_rig(segments: int, args, root: Path, results: dict) -> None:
         res["n_iter_convergence"] = conv
     # ---------------------------------------------------------------- shapes
     t1 = time.time()
+    clocks = rig_outputs(rig, out).clock
     evs = {}
     for p in tests:
-        d = data[p]
-        clock = read_clock_json(clock_path(d["dir"], root))
-        evs[p] = evaluate_take(d["dir"], models["paper"], name=p, clock=clock)
+        take = data[p]["take"]
+        clock = read_clock_json(clocks / f"{take.name}.json")
+        ev = reconstruct_take(take, rig, models["paper"], clock)
+        evs[p] = with_truth([rig], {(rig.name, take.name): ev})[rig.name, take.name]
     shapes = {}
     for name in models:
         preds = {}
@@ -519,20 +602,30 @@ def markdown(results: dict) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default="out/earth-study/data", help="pipeline data root")
-    ap.add_argument("--out", default="out/earth-study", help="where results go")
+    ap.add_argument(
+        "--data",
+        default=None,
+        help="data folder the paper's rigs are simulated into, reused where current "
+        "(default: <out>/data/simulated)",
+    )
+    ap.add_argument(
+        "--out", default="out/earth-study", help="where results go (and the results root)"
+    )
     ap.add_argument("--quick", action="store_true", help="the pipeline's quick sizes")
     ap.add_argument("--epochs", type=int, default=None, help="LM epochs (default: pipeline)")
     ap.add_argument("--segments", type=int, nargs="+", default=[3, 1])
     ap.add_argument("--skip-inversion", action="store_true")
     args = ap.parse_args()
-    root = Path(args.data)
     out = Path(args.out)
+    data = Path(args.data) if args.data is not None else simulated_folder(out)
     (out / "models").mkdir(parents=True, exist_ok=True)
     results: dict = {}
     t0 = time.time()
+    write_data_folder(data, quick=args.quick, segments=tuple(args.segments), progress=False)
+    rigs = open_data(data, out)
+    print(f"data folder ready in {time.time() - t0:.0f} s", flush=True)
     for segs in args.segments:
-        run_rig(segs, args, root, results)
+        run_rig(segs, args, rigs, results)
         (out / "results.json").write_text(json.dumps(results, indent=1))
         (out / "results.md").write_text(markdown(results))
     print(f"done in {time.time() - t0:.0f} s: {out / 'results.md'}", flush=True)
