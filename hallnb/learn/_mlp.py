@@ -146,13 +146,17 @@ def forward(params: list[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
     -------
     (n, n_out) tensor
     """
-    a = x
+    return _activations(params, x)[-1]
+
+
+def _activations(params: list[torch.Tensor], x: torch.Tensor) -> list[torch.Tensor]:
+    """The input, every hidden layer's tanh output and the network's output, in order."""
+    acts = [x]
     n_layers = len(params) // 2
     for i in range(n_layers):
-        a = torch.addmm(params[2 * i + 1], a, params[2 * i].T)
-        if i < n_layers - 1:
-            a = torch.tanh(a)
-    return a
+        a = torch.addmm(params[2 * i + 1], acts[-1], params[2 * i].T)
+        acts.append(torch.tanh(a) if i < n_layers - 1 else a)
+    return acts
 
 
 def jacobian(params: list[torch.Tensor], x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -174,15 +178,9 @@ def jacobian(params: list[torch.Tensor], x: torch.Tensor) -> tuple[torch.Tensor,
     y : (n, n_out) tensor
     J : (n, n_out, P) tensor
     """
-    acts = [x]
+    acts = _activations(params, x)
     n_layers = len(params) // 2
-    a = x
-    for i in range(n_layers):
-        a = torch.addmm(params[2 * i + 1], a, params[2 * i].T)
-        if i < n_layers - 1:
-            a = torch.tanh(a)
-            acts.append(a)
-    y = a
+    y = acts[-1]
     n, n_out = y.shape
     P = sum(p.numel() for p in params)
     J = torch.empty(n, n_out, P, dtype=x.dtype)
@@ -215,15 +213,9 @@ def jtr(params: list[torch.Tensor], x: torch.Tensor, target: torch.Tensor) -> to
     -------
     (P,) tensor
     """
-    acts = [x]
+    acts = _activations(params, x)
     n_layers = len(params) // 2
-    a = x
-    for i in range(n_layers):
-        a = torch.addmm(params[2 * i + 1], a, params[2 * i].T)
-        if i < n_layers - 1:
-            a = torch.tanh(a)
-            acts.append(a)
-    delta = a - target
+    delta = acts[-1] - target
     grads: list[torch.Tensor] = []
     for i in reversed(range(n_layers)):
         prev = acts[i]

@@ -181,97 +181,100 @@ class TrainHistory:
         return cls(**{f.name: d[f.name] for f in dataclasses.fields(cls) if f.name in d})
 
 
-def _mse(params: list[torch.Tensor], x: torch.Tensor, y: torch.Tensor) -> float:
-    return float(torch.mean((forward(params, x) - y) ** 2))
+class _Run:
+    """One training run: the layer shapes, the scaled training and validation frames, the
+    options, the history it fills, and validation early stopping (the weights of the best
+    validation epoch are kept)."""
 
-
-class _EarlyStop:
-    def __init__(self, max_fail: int) -> None:
-        self.max_fail, self.best, self.fails, self.best_epoch = max_fail, np.inf, 0, 0
+    def __init__(
+        self,
+        shapes: list[tuple[int, int]],
+        frames: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+        opt: TrainOptions,
+        hist: TrainHistory,
+    ) -> None:
+        self.shapes, self.opt, self.hist = shapes, opt, hist
+        self.xt, self.yt, self.xv, self.yv = frames
+        self.t_start = time.perf_counter()
+        self.best, self.fails, self.best_epoch = np.inf, 0, 0
         self.theta: torch.Tensor | None = None
 
-    def kept(self) -> torch.Tensor:
-        """The weights of the best validation epoch."""
+    def mse(self, theta: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> float:
+        """MSE of the network ``theta`` on scaled frames ``x``, ``y``."""
+        return float(torch.mean((forward(unflatten(theta, self.shapes), x) - y) ** 2))
+
+    def keep(self, epoch: int, val: float, theta: torch.Tensor) -> bool:
+        """Record the epoch's validation MSE; True when training should stop (``max_fail``)."""
+        if val < self.best:
+            self.best, self.fails, self.best_epoch, self.theta = val, 0, epoch, theta.clone()
+        else:
+            self.fails += 1
+        return self.fails >= self.opt.max_fail
+
+    def start(self, theta: torch.Tensor) -> None:
+        """Score the initial weights on the validation frames (epoch 0)."""
+        self.hist.initial_val_mse = self.mse(theta, self.xv, self.yv)
+        self.keep(0, self.hist.initial_val_mse, theta)
+
+    def end_of_epoch(self, epoch: int, perf: float, val: float, theta: torch.Tensor) -> str | None:
+        """Record an epoch's MSEs and say why training stops now (``None``: go on):
+        validation early stopping, the MSE goal, or the time limit."""
+        self.hist.train_mse.append(perf)
+        self.hist.val_mse.append(val)
+        if self.keep(epoch, val, theta):
+            return "max_fail"
+        if perf <= self.opt.goal:
+            return "goal"
+        if time.perf_counter() - self.t_start > self.opt.time_limit:
+            return "time"
+        return None
+
+    def result(self, reason: str) -> torch.Tensor:
+        """Record why training stopped; the weights of the best validation epoch."""
+        self.hist.stop_reason = reason
+        self.hist.best_epoch = self.best_epoch
         if self.theta is None:
             raise InputError("training: no epoch, not even the initial weights, had a finite "
                              "validation MSE (non-finite frames or weights)")  # fmt: skip
         return self.theta
 
-    def update(self, epoch: int, val: float, theta: torch.Tensor) -> bool:
-        """Record the epoch; True when training should stop."""
-        if val < self.best:
-            self.best, self.fails, self.best_epoch, self.theta = val, 0, epoch, theta.clone()
-        else:
-            self.fails += 1
-        return self.fails >= self.max_fail
 
-
-def _train_lm(
-    theta: torch.Tensor,
-    shapes: list[tuple[int, int]],
-    xt: torch.Tensor,
-    yt: torch.Tensor,
-    xv: torch.Tensor,
-    yv: torch.Tensor,
-    opt: TrainOptions,
-    hist: TrainHistory,
-) -> torch.Tensor:
+def _train_lm(theta: torch.Tensor, run: _Run) -> torch.Tensor:
     """Levenberg-Marquardt as MATLAB trainlm, with ``J^T J`` accumulated in chunks.
 
     Parameters
     ----------
     theta : (P,) tensor
         Initial flat weights (:func:`unflatten`).
-    shapes : list of (out, in)
-        Layer shapes.
-    xt, yt : (n, 3) tensors
-        Scaled training inputs and targets.
-    xv, yv : (m, 3) tensors
-        Scaled validation inputs and targets.
-    opt : TrainOptions
-    hist : TrainHistory
-        Filled in place (MSEs, damping, stop reason, best epoch).
+    run : _Run
+        The frames and options; its history is filled in place (MSEs, damping, stop
+        reason, best epoch).
 
     Returns
     -------
     (P,) tensor
         The weights of the best validation epoch.
     """
-    t_start = time.perf_counter()
-    mu = opt.mu
-    stop = _EarlyStop(opt.max_fail)
-    hist.initial_val_mse = _mse(unflatten(theta, shapes), xv, yv)
-    stop.update(0, hist.initial_val_mse, theta)
-    perf = _mse(unflatten(theta, shapes), xt, yt)
+    opt, mu = run.opt, run.opt.mu
+    run.start(theta)
+    perf = run.mse(theta, run.xt, run.yt)
     for epoch in range(1, opt.epochs + 1):
-        JtJ, Jtr = _gauss_newton(theta, shapes, xt, yt, opt)
-        grad = 2.0 * Jtr / yt.numel()
+        JtJ, Jtr = _gauss_newton(theta, run)
+        grad = 2.0 * Jtr / run.yt.numel()
         if float(torch.linalg.vector_norm(grad)) < opt.min_grad:
-            hist.stop_reason = "min_grad"
-            break
-        theta, perf, mu, stepped = _lm_step(theta, JtJ, Jtr, mu, perf, shapes, xt, yt, opt)
+            return run.result("min_grad")
+        theta, perf, mu, stepped = _lm_step(theta, JtJ, Jtr, mu, perf, run)
         if not stepped:
-            hist.stop_reason = "mu_max"
-            break
-        val = _mse(unflatten(theta, shapes), xv, yv)
-        hist.mu.append(mu)
-        reason = _end_of_epoch(hist, stop, epoch, perf, val, theta, opt, t_start)
+            return run.result("mu_max")
+        val = run.mse(theta, run.xv, run.yv)
+        run.hist.mu.append(mu)
+        reason = run.end_of_epoch(epoch, perf, val, theta)
         if reason:
-            hist.stop_reason = reason
-            break
-    else:
-        hist.stop_reason = "epochs"
-    hist.best_epoch = stop.best_epoch
-    return stop.kept()
+            return run.result(reason)
+    return run.result("epochs")
 
 
-def _gauss_newton(
-    theta: torch.Tensor,
-    shapes: list[tuple[int, int]],
-    xt: torch.Tensor,
-    yt: torch.Tensor,
-    opt: TrainOptions,
-) -> tuple[torch.Tensor, torch.Tensor]:
+def _gauss_newton(theta: torch.Tensor, run: _Run) -> tuple[torch.Tensor, torch.Tensor]:
     """``J^T J (P, P)`` and ``J^T r (P,)`` of the training residual ``r = y(x) - target``,
     accumulated over chunks of ``opt.chunk_size`` samples.
 
@@ -282,48 +285,37 @@ def _gauss_newton(
     ----------
     theta : (P,) tensor
         Flat weights.
-    shapes : list of (out, in)
-        Layer shapes.
-    xt, yt : (n, 3) tensors
-        Scaled training inputs and targets.
-    opt : TrainOptions
+    run : _Run
+        The layer shapes, the scaled training frames and the options.
 
     Returns
     -------
     JtJ : (P, P) float64 tensor
     Jtr : (P,) float64 tensor
     """
-    P = theta.numel()
-    params = unflatten(theta, shapes)
+    P, xt, yt, chunk = theta.numel(), run.xt, run.yt, run.opt.chunk_size
+    params = unflatten(theta, run.shapes)
     Jtr = torch.zeros(P, dtype=DTYPE)
-    if opt.jtj_float32:  # J^T J from a float32 Jacobian, J^T r by float64 backprop
+    if run.opt.jtj_float32:  # J^T J from a float32 Jacobian, J^T r by float64 backprop
         xt32 = xt.float()
         JtJ = torch.zeros(P, P, dtype=torch.float32)
-        params32 = unflatten(theta.float(), shapes)
-        for s in range(0, len(xt), opt.chunk_size):
-            J = jacobian(params32, xt32[s : s + opt.chunk_size])[1].reshape(-1, P)
+        params32 = unflatten(theta.float(), run.shapes)
+        for s in range(0, len(xt), chunk):
+            J = jacobian(params32, xt32[s : s + chunk])[1].reshape(-1, P)
             JtJ.addmm_(J.T, J)
-            Jtr += jtr(params, xt[s : s + opt.chunk_size], yt[s : s + opt.chunk_size])
+            Jtr += jtr(params, xt[s : s + chunk], yt[s : s + chunk])
         return JtJ.to(DTYPE), Jtr
     JtJ = torch.zeros(P, P, dtype=DTYPE)
-    for s in range(0, len(xt), opt.chunk_size):
-        y, J = jacobian(params, xt[s : s + opt.chunk_size])
+    for s in range(0, len(xt), chunk):
+        y, J = jacobian(params, xt[s : s + chunk])
         J = J.reshape(-1, P)
         JtJ.addmm_(J.T, J)
-        Jtr.addmv_(J.T, (y - yt[s : s + opt.chunk_size]).reshape(-1))
+        Jtr.addmv_(J.T, (y - yt[s : s + chunk]).reshape(-1))
     return JtJ, Jtr
 
 
 def _lm_step(
-    theta: torch.Tensor,
-    JtJ: torch.Tensor,
-    Jtr: torch.Tensor,
-    mu: float,
-    perf: float,
-    shapes: list[tuple[int, int]],
-    xt: torch.Tensor,
-    yt: torch.Tensor,
-    opt: TrainOptions,
+    theta: torch.Tensor, JtJ: torch.Tensor, Jtr: torch.Tensor, mu: float, perf: float, run: _Run
 ) -> tuple[torch.Tensor, float, float, bool]:
     """One trainlm epoch's step: solve ``(J^T J + mu I) dtheta = -J^T r`` and raise ``mu``
     until the step lowers the training MSE or ``mu`` passes ``opt.mu_max``.
@@ -343,7 +335,7 @@ def _lm_step(
         Damping (Levenberg's: times the identity).
     perf : float
         Training MSE at ``theta`` (scaled units).
-    shapes, xt, yt, opt
+    run : _Run
         As for :func:`_gauss_newton`.
 
     Returns
@@ -357,50 +349,33 @@ def _lm_step(
     stepped : bool
         Whether a step was taken (False: ``mu`` passed ``opt.mu_max``).
     """
+    opt = run.opt
     eye = torch.eye(theta.numel(), dtype=DTYPE)
     while mu <= opt.mu_max:
         L, info = torch.linalg.cholesky_ex(JtJ + mu * eye)
         if int(info) == 0:
             trial = theta - torch.cholesky_solve(Jtr[:, None], L)[:, 0]
-            perf2 = _mse(unflatten(trial, shapes), xt, yt)
+            perf2 = run.mse(trial, run.xt, run.yt)
             if accept(np.asarray(perf), np.asarray(perf2)):
                 return trial, perf2, float(fixed_damping(mu, True, opt.mu_dec, opt.mu_inc)), True
         mu = float(fixed_damping(mu, False, opt.mu_dec, opt.mu_inc))
     return theta, perf, mu, False
 
 
-def _end_of_epoch(
-    hist: TrainHistory,
-    stop: _EarlyStop,
-    epoch: int,
-    perf: float,
-    val: float,
-    theta: torch.Tensor,
-    opt: TrainOptions,
-    t_start: float,
-) -> str | None:
-    """Record an epoch's MSEs and say why training stops now (``None``: go on):
-    validation early stopping, the MSE goal, or the time limit."""
-    hist.train_mse.append(perf)
-    hist.val_mse.append(val)
-    if stop.update(epoch, val, theta):
-        return "max_fail"
-    if perf <= opt.goal:
-        return "goal"
-    if time.perf_counter() - t_start > opt.time_limit:
-        return "time"
-    return None
-
-
-def _train_first_order(theta, shapes, xt, yt, xv, yv, opt: TrainOptions, hist: TrainHistory):
+def _train_first_order(theta: torch.Tensor, run: _Run) -> torch.Tensor:
     """Adam on seeded mini-batches, or full-batch L-BFGS, with validation early stopping."""
-    t_start = time.perf_counter()
+    opt, xt, yt = run.opt, run.xt, run.yt
     gen = torch.Generator().manual_seed(opt.seed + 1)
     p = theta.clone().requires_grad_(True)
-    stop = _EarlyStop(opt.max_fail)
     with torch.no_grad():
-        hist.initial_val_mse = _mse(unflatten(p, shapes), xv, yv)
-        stop.update(0, hist.initial_val_mse, p.detach())
+        run.start(p.detach())
+
+    def loss_on(idx: torch.Tensor | slice = slice(None)) -> torch.Tensor:
+        optim.zero_grad()
+        loss = torch.mean((forward(unflatten(p, run.shapes), xt[idx]) - yt[idx]) ** 2)
+        loss.backward()
+        return loss
+
     if opt.method == "adam":
         optim: torch.optim.Optimizer = torch.optim.Adam([p], lr=opt.lr)
     else:
@@ -411,36 +386,21 @@ def _train_first_order(theta, shapes, xt, yt, xv, yv, opt: TrainOptions, hist: T
         if opt.method == "adam":
             order = torch.randperm(len(xt), generator=gen)
             for s in range(0, len(xt), opt.batch_size):
-                idx = order[s : s + opt.batch_size]
-                optim.zero_grad()
-                loss = torch.mean((forward(unflatten(p, shapes), xt[idx]) - yt[idx]) ** 2)
-                loss.backward()
+                loss_on(order[s : s + opt.batch_size])
                 optim.step()
         else:
-
-            def closure() -> torch.Tensor:
-                optim.zero_grad()
-                loss = torch.mean((forward(unflatten(p, shapes), xt) - yt) ** 2)
-                loss.backward()
-                return loss
-
-            optim.step(closure)  # type: ignore[arg-type]  # torch's stub: closure -> float
+            optim.step(loss_on)  # type: ignore[arg-type]  # torch's stub: closure -> float
         with torch.no_grad():
-            perf = _mse(unflatten(p, shapes), xt, yt)
-            val = _mse(unflatten(p, shapes), xv, yv)
+            perf = run.mse(p, xt, yt)
+            val = run.mse(p, run.xv, run.yv)
         if not np.isfinite(perf):
-            hist.train_mse.append(perf)
-            hist.val_mse.append(val)
-            hist.stop_reason = "diverged"
-            break
-        reason = _end_of_epoch(hist, stop, epoch, perf, val, p.detach(), opt, t_start)
+            run.hist.train_mse.append(perf)
+            run.hist.val_mse.append(val)
+            return run.result("diverged")
+        reason = run.end_of_epoch(epoch, perf, val, p.detach())
         if reason:
-            hist.stop_reason = reason
-            break
-    else:
-        hist.stop_reason = "epochs"
-    hist.best_epoch = stop.best_epoch
-    return stop.kept()
+            return run.result(reason)
+    return run.result("epochs")
 
 
 def options_with(options: TrainOptions | None, overrides: dict[str, Any]) -> TrainOptions:
@@ -487,9 +447,7 @@ def fit_frames(
     InputError
         Wrong shapes, different lengths, too few frames, or a field axis that never changes.
     """
-    B_train = _frames(B_train, "B_train (field, T)")
-    q_train = _frames(q_train, "q_train (strains, rad/m)")
-    _same_length(B_train, q_train, "B_train", "q_train")
+    B_train, q_train = _frames(B_train, q_train, "train")
     if (B_val is None) != (q_val is None):
         raise InputError("B_val and q_val: expected both or neither")
     if B_val is None:
@@ -499,9 +457,7 @@ def fit_frames(
         B_train, B_val = B_train[:-n_val], B_train[-n_val:]
         q_train, q_val = q_train[:-n_val], q_train[-n_val:]
     else:
-        B_val = _frames(B_val, "B_val (field, T)")
-        q_val = _frames(q_val, "q_val (strains, rad/m)")
-        _same_length(B_val, q_val, "B_val", "q_val")
+        B_val, q_val = _frames(B_val, q_val, "val")
     flat = np.flatnonzero(~(B_train.min(axis=0) < B_train.max(axis=0)))
     if flat.size:
         raise InputError(
@@ -544,27 +500,29 @@ def train(
         The weights of the best validation epoch.
     """
     t0 = time.perf_counter()
-    train = _train_lm if opt.method == "lm" else _train_first_order
+    trainer = _train_lm if opt.method == "lm" else _train_first_order
     threads = torch.get_num_threads()
     try:
         torch.set_num_threads(int(opt.threads))
         with torch.no_grad() if opt.method == "lm" else contextlib.nullcontext():
-            best = train(theta, shapes, xt, yt, xv, yv, opt, hist)
+            best = trainer(theta, _Run(shapes, (xt, yt, xv, yv), opt, hist))
     finally:
         torch.set_num_threads(threads)
     hist.seconds = time.perf_counter() - t0
     return best
 
 
-def _frames(x: object, name: str) -> np.ndarray:
-    arr = as_batch(x, (3,), name)
-    if arr.ndim != 2:
-        raise InputError(f"{name}: expected shape (n, 3), got {arr.shape}")
-    return arr
-
-
-def _same_length(a: np.ndarray, b: np.ndarray, na: str, nb: str) -> None:
-    if len(a) != len(b):
+def _frames(B: object, q: object, which: str) -> tuple[np.ndarray, np.ndarray]:
+    """``B_<which>`` and ``q_<which>`` as ``(n, 3)`` arrays of the same length."""
+    out = []
+    for x, name in ((B, f"B_{which} (field, T)"), (q, f"q_{which} (strains, rad/m)")):
+        arr = as_batch(x, (3,), name)
+        if arr.ndim != 2:
+            raise InputError(f"{name}: expected shape (n, 3), got {arr.shape}")
+        out.append(arr)
+    if len(out[0]) != len(out[1]):
         raise InputError(
-            f"{na} and {nb}: expected the same number of frames, got {len(a)} and {len(b)}"
+            f"B_{which} and q_{which}: expected the same number of frames, got {len(out[0])} "
+            f"and {len(out[1])}"
         )
+    return out[0], out[1]
