@@ -50,12 +50,12 @@ from hallnb.learn._split import TimeSplit, frame_rows, time_ordered_split
 from hallnb.learn._training import TrainOptions
 from hallnb.learn.earth_field import (
     EarthFit,
-    _earth3,
     _geometry,
     earth_change,
     estimate_earth_field,
     sensor_arcs_of,
 )
+from hallnb.learn.numpy_net import _vec3, forward_frame
 from hallnb.learn.strainnet import DEFAULT_HIDDEN, StrainNet, StrainNetSet, train_strainnet
 
 #: Version of the ``earth_chain`` metadata in a model file (:meth:`EarthChainNetSet.save`).
@@ -133,14 +133,6 @@ class EarthChainFrame:
         self._N = len(self._layers)
         self._zero = not any(self._E)
 
-    def _net(self, i: int, x: np.ndarray) -> np.ndarray:
-        layers = self._layers[i]
-        h = x
-        for W, b in layers[:-1]:
-            h = np.tanh(W @ h + b)
-        W, b = layers[-1]
-        return W @ h + b
-
     def predict_frame(self, B: np.ndarray) -> np.ndarray:
         """Strains of one frame; no input checks (the hot path).
 
@@ -159,7 +151,7 @@ class EarthChainFrame:
         Rb = None
         for i in range(self._N):
             Bi = B[i]
-            qi = self._net(i, Bi)
+            qi = forward_frame(self._layers[i], Bi)
             if Rb is not None and not self._zero:
                 # v = (R_b^T - I) E
                 v0 = Rb[0] * E0 + Rb[3] * E1 + Rb[6] * E2 - E0
@@ -176,7 +168,7 @@ class EarthChainFrame:
                             R[2] * v0 + R[5] * v1 + R[8] * v2,
                         )
                     )
-                    qi = self._net(i, Bi - d)
+                    qi = forward_frame(self._layers[i], Bi - d)
             out[i] = qi
             if i < self._N - 1:
                 Li = self._L[i]
@@ -228,7 +220,7 @@ class EarthChainNetSet(StrainNetSet):
             raise InputError(f"lengths: expected one per network ({self.n_segments}), got {L.size}")
         if int(n_iter) < 0:
             raise InputError(f"n_iter: expected >= 0, got {n_iter}")
-        self.earth = _earth3(earth).copy()
+        self.earth = _vec3(earth, "earth (T, base frame)").copy()
         self.lengths = L
         self.sensor_arcs = X
         self.n_iter = int(n_iter)
@@ -579,7 +571,7 @@ def train_earth_chain(
     if N == 1:
         fit = EarthFit(np.zeros(3), nan3, np.nan, np.nan, 0, 0, "one segment")
     elif earth is not None:
-        fit = EarthFit(_earth3(earth), nan3, np.nan, np.nan, 0, 0, "given")
+        fit = EarthFit(_vec3(earth, "earth (T, base frame)"), nan3, np.nan, np.nan, 0, 0, "given")
     else:
         rows = np.zeros(n, bool)
         rows[split.train] = True

@@ -17,6 +17,7 @@ from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.kernels.poly import poly_features
 from hallnb.learn._split import frame_rows
+from hallnb.learn.numpy_net import _vec3
 
 
 def sensor_arcs_of(manipulator: Manipulator) -> np.ndarray:
@@ -68,13 +69,6 @@ def _geometry(lengths: object, sensor_arcs: object) -> tuple[np.ndarray, np.ndar
     return L, X
 
 
-def _earth3(earth: object) -> np.ndarray:
-    e = as_batch(earth, (3,), "earth (T, base frame)")
-    if e.shape != (3,):
-        raise InputError(f"earth (T, base frame): expected shape (3,), got {e.shape}")
-    return e
-
-
 def earth_change(q: object, earth: object, lengths: object, sensor_arcs: object) -> np.ndarray:
     """The part of the Earth's field at each sensor that the segments below turn.
 
@@ -98,7 +92,7 @@ def earth_change(q: object, earth: object, lengths: object, sensor_arcs: object)
         ``dE_i`` in each sensor's frame (T).
     """
     L, X = _geometry(lengths, sensor_arcs)
-    E = _earth3(earth)
+    E = _vec3(earth, "earth (T, base frame)")
     q = as_batch(q, (L.size, 3), "q (strains, rad/m)")
     out = np.zeros(q.shape)
     Rb = None

@@ -68,22 +68,48 @@ class StrainModel(Protocol):
 class PerSensorModels:
     """A :class:`StrainModel` from one model per sensor.
 
+    The base of the per-sensor sets (:class:`NumpyMLPSet`,
+    :class:`~hallnb.learn.strainnet.StrainNetSet`): model ``i`` sees only sensor ``i``.
+
     Parameters
     ----------
-    models : sequence
-        ``models[i].predict((n, 3) T) -> (n, 3) rad/m`` for sensor ``i`` (segment ``i``),
+    nets : sequence
+        ``nets[i].predict((n, 3) T) -> (n, 3) rad/m`` for sensor ``i`` (segment ``i``),
         for example one ``StrainNet`` per pair.
     """
 
-    def __init__(self, models: Sequence[Any]) -> None:
-        models = list(models)
-        if not models or not all(callable(getattr(m, "predict", None)) for m in models):
-            raise InputError("PerSensorModels: expected a non-empty list of objects with predict")
-        self.models = models
+    #: What every model must be (None: any object with ``predict``), named in errors.
+    _kind: type | None = None
+
+    def __init__(self, nets: Sequence[Any]) -> None:
+        nets = list(nets)
+        kind = self._kind
+        ok = [isinstance(n, kind) if kind else callable(getattr(n, "predict", None)) for n in nets]
+        if not nets or not all(ok):
+            what = kind.__name__ if kind else "objects with predict"
+            raise InputError(
+                f"{type(self).__name__}: expected a non-empty list of {what}, got {nets!r}"
+            )
+        self.nets = nets
 
     @property
     def n_sensors(self) -> int:
-        return len(self.models)
+        return len(self.nets)
+
+    def __len__(self) -> int:
+        return len(self.nets)
+
+    def __getitem__(self, i: int) -> Any:
+        return self.nets[i]
+
+    def _each(self, method: str, B: object, axis: int) -> np.ndarray:
+        """``<method>`` of each model on its sensor's field ``B (..., n_sensors, 3)``, stacked
+        along ``axis``."""
+        B = as_batch(B, (self.n_sensors, 3), "B (field, T)")
+        return np.stack(
+            [np.asarray(getattr(m, method)(B[..., i, :])) for i, m in enumerate(self.nets)],
+            axis=axis,
+        )
 
     def predict(self, B: np.ndarray) -> np.ndarray:
         """``(n, n_sensors, 3)`` T -> ``(n, n_sensors, 3)`` rad/m.
@@ -91,7 +117,7 @@ class PerSensorModels:
         Parameters
         ----------
         B : (n, n_sensors, 3) array
-            Field of each sensor in its own frame (T); ``B[:, i]`` goes to ``models[i]``.
+            Field of each sensor in its own frame (T); ``B[:, i]`` goes to ``nets[i]``.
 
         Returns
         -------
@@ -99,11 +125,7 @@ class PerSensorModels:
             Strains of each segment (torsion, bending y, bending z), rad/m; segment ``i``
             from sensor ``i``.
         """
-        B = as_batch(B, (self.n_sensors, 3), "B (field, T)")
-        return np.stack(
-            [np.asarray(m.predict(B[..., i, :]), dtype=float) for i, m in enumerate(self.models)],
-            axis=-2,
-        )
+        return self._each("predict", B, axis=-2).astype(float, copy=False)
 
     def numpy_weights(self) -> list[dict]:
         """The per-sensor weight dicts, if every model provides them.
@@ -117,7 +139,7 @@ class PerSensorModels:
             ``AttributeError`` (:func:`fast_model` then falls back to ``predict``).
         """
         out = []
-        for m in self.models:
+        for m in self.nets:
             w = m.numpy_weights()
             out.extend(w if isinstance(w, list) else [w])
         return out
@@ -317,42 +339,73 @@ def _block_diag(blocks: Sequence[np.ndarray]) -> np.ndarray:
     return out
 
 
-class NumpyMLPSet:
+def forward_rows(layers: Sequence[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
+    """A folded tanh network on rows: ``x (n, in)`` -> ``(n, out)``.
+
+    Parameters
+    ----------
+    layers : sequence of (W^T, b)
+        Each layer's transposed weights ``(in, out)`` and bias ``(out,)``, input first;
+        tanh (:func:`_tanh_inplace`) after every layer but the last.
+    x : (n, in) array
+        Inputs, one row each.
+
+    Returns
+    -------
+    (n, out) array
+    """
+    for WT, b in layers[:-1]:
+        x = _tanh_inplace(x @ WT + b)
+    WT, b = layers[-1]
+    return x @ WT + b
+
+
+def forward_frame(layers: Sequence[tuple[np.ndarray, np.ndarray]], h: np.ndarray) -> np.ndarray:
+    """A folded tanh network on one input vector (the per-frame hot path, ``np.tanh``).
+
+    Parameters
+    ----------
+    layers : sequence of (W, b)
+        Each layer's weights ``(out, in)`` and bias ``(out,)``, input first.
+    h : (in,) array
+        The input.
+
+    Returns
+    -------
+    (out,) array
+    """
+    for W, b in layers[:-1]:
+        h = np.tanh(W @ h + b)
+    W, b = layers[-1]
+    return W @ h + b
+
+
+class NumpyMLPSet(PerSensorModels):
     """One :class:`NumpyMLP` per sensor as a :class:`StrainModel`, with a per-frame fast path.
 
     All networks must have the same number of layers (widths may differ). Layer ``k`` of
     every network becomes one block-diagonal matrix, so a frame costs one small matrix
     product and one ``tanh`` per layer.
+
+    Parameters
+    ----------
+    nets : sequence of NumpyMLP
+        One per sensor, in sensor order.
     """
 
+    _kind = NumpyMLP
+
     def __init__(self, nets: Sequence[NumpyMLP]) -> None:
-        nets = list(nets)
-        if not nets or not all(isinstance(n, NumpyMLP) for n in nets):
-            raise InputError("NumpyMLPSet: expected a non-empty list of NumpyMLP")
-        depth = {len(n.layers) for n in nets}
+        super().__init__(nets)
+        depth = {len(n.layers) for n in self.nets}
         if len(depth) != 1:
             raise InputError(f"NumpyMLPSet: all networks need the same depth, got {sorted(depth)}")
-        self.nets = nets
-        folded = [n.folded() for n in nets]
-        self._W = [_block_diag([f[k][0] for f in folded]) for k in range(depth.pop())]
-        self._b = [np.concatenate([f[k][1] for f in folded]) for k in range(len(self._W))]
-        self._WT = [np.ascontiguousarray(W.T) for W in self._W]
-        self._last = len(self._W) - 1
-
-    @property
-    def n_sensors(self) -> int:
-        return len(self.nets)
-
-    def numpy_weights(self) -> list[dict]:
-        """The weights of every sensor's network.
-
-        Returns
-        -------
-        list of dict
-            :meth:`NumpyMLP.numpy_weights` of each network, in sensor order (the scalings
-            not folded in).
-        """
-        return [n.numpy_weights() for n in self.nets]
+        folded = [n.folded() for n in self.nets]
+        self._layers = [
+            (_block_diag([f[k][0] for f in folded]), np.concatenate([f[k][1] for f in folded]))
+            for k in range(depth.pop())
+        ]
+        self._layers_T = [(np.ascontiguousarray(W.T), b) for W, b in self._layers]
 
     def predict(self, B: object) -> np.ndarray:
         """``(n, n_sensors, 3)`` T -> ``(n, n_sensors, 3)`` rad/m (batch path).
@@ -369,10 +422,7 @@ class NumpyMLPSet:
             from sensor ``i``.
         """
         B = as_batch(B, (self.n_sensors, 3), "B (field, T)")
-        h = B.reshape(-1, 3 * self.n_sensors)
-        for k in range(self._last):
-            h = _tanh_inplace(h @ self._WT[k] + self._b[k])
-        return (h @ self._WT[-1] + self._b[-1]).reshape(B.shape)
+        return forward_rows(self._layers_T, B.reshape(-1, 3 * self.n_sensors)).reshape(B.shape)
 
     def predict_frame(self, B: np.ndarray) -> np.ndarray:
         """One frame, ``(n_sensors, 3)`` T -> ``(n_sensors, 3)`` rad/m; no input checks.
@@ -387,11 +437,7 @@ class NumpyMLPSet:
         (n_sensors, 3) array
             Strains of each segment (torsion, bending y, bending z), rad/m.
         """
-        h = B.reshape(-1)
-        W, b = self._W, self._b
-        for k in range(self._last):
-            h = np.tanh(W[k] @ h + b[k])
-        return (W[-1] @ h + b[-1]).reshape(-1, 3)
+        return forward_frame(self._layers, B.reshape(-1)).reshape(-1, 3)
 
 
 def fast_model(model: object) -> NumpyMLPSet | None:

@@ -57,25 +57,13 @@ from hallnb.learn._model_file import (
 from hallnb.learn._provenance import data_hash, versions
 from hallnb.learn._split import TimeSplit, frame_rows, time_ordered_split
 from hallnb.learn._training import TrainHistory, TrainOptions, fit_frames, options_with, train
-from hallnb.learn.numpy_net import _tanh_inplace
+from hallnb.learn.numpy_net import PerSensorModels, forward_rows
 
 #: Hidden layer sizes of the paper's network (Sec. III-A).
 DEFAULT_HIDDEN = (10, 8, 6)
 
 #: Rows per chunk in :meth:`StrainNet.predict`.
 _PREDICT_CHUNK = 4096
-
-
-def _predict_chunk(p: list[np.ndarray], x: np.ndarray) -> np.ndarray:
-    """The folded layers ``p`` on raw fields ``x (n, 3)``: strains ``(n, 3)``."""
-    a = x
-    n_layers = len(p) // 2
-    for i in range(n_layers):
-        a = a @ p[2 * i].T
-        a += p[2 * i + 1]
-        if i < n_layers - 1:
-            _tanh_inplace(a)
-    return a
 
 
 class _StrainMap(ABC):
@@ -322,9 +310,10 @@ class StrainNet(_StrainMap):
         B = as_batch(B, (3,), "B (field, T)")
         shape = B.shape
         x = B.reshape(-1, 3)
+        layers = [(p[i].T, p[i + 1]) for i in range(0, len(p), 2)]
         out = np.empty_like(x)
         for s in range(0, len(x), _PREDICT_CHUNK):  # chunks that stay in cache
-            out[s : s + _PREDICT_CHUNK] = _predict_chunk(p, x[s : s + _PREDICT_CHUNK])
+            out[s : s + _PREDICT_CHUNK] = forward_rows(layers, x[s : s + _PREDICT_CHUNK])
         return out.reshape(shape)
 
     def out_of_range(self, B: np.ndarray) -> np.ndarray:
@@ -479,7 +468,7 @@ class StrainNet(_StrainMap):
         return _export.c_header([self], [prefix], guard=prefix)
 
 
-class StrainNetSet(_StrainMap):
+class StrainNetSet(PerSensorModels, _StrainMap):
     """One :class:`StrainNet` per segment: ``B (..., n_segments, 3) -> q (..., n_segments, 3)``.
 
     Segment ``i``'s network sees only sensor ``i`` (one sensor/magnet pair per segment,
@@ -491,11 +480,7 @@ class StrainNetSet(_StrainMap):
         One per segment, base first.
     """
 
-    def __init__(self, nets: Sequence[StrainNet]) -> None:
-        nets = list(nets)
-        if not nets or not all(isinstance(n, StrainNet) for n in nets):
-            raise InputError(f"StrainNetSet: expected a non-empty list of StrainNet, got {nets!r}")
-        self.nets = nets
+    _kind = StrainNet
 
     @classmethod
     def new(cls, n_segments: int, **kwargs: Any) -> StrainNetSet:
@@ -525,26 +510,10 @@ class StrainNetSet(_StrainMap):
             nets.append(StrainNet(**kw))
         return cls(nets)
 
-    def numpy_weights(self) -> list[dict[str, Any]]:
-        """Weights for the numpy evaluator (:mod:`hallnb.learn.numpy_net`, the live path).
-
-        Returns
-        -------
-        list of dict
-            One :meth:`StrainNet.numpy_weights` dict per segment.
-        """
-        return [net.numpy_weights() for net in self.nets]
-
     @property
     def n_segments(self) -> int:
         """Number of segments (networks)."""
         return len(self.nets)
-
-    def __len__(self) -> int:
-        return len(self.nets)
-
-    def __getitem__(self, i: int) -> StrainNet:
-        return self.nets[i]
 
     def _check(self, x: object, name: str) -> np.ndarray:
         return as_batch(x, (self.n_segments, 3), name)
@@ -584,21 +553,6 @@ class StrainNetSet(_StrainMap):
             net.fit(Bt[:, i], qt[:, i], Bi, qi, options=options, **overrides)
         return self
 
-    def predict(self, B: np.ndarray) -> np.ndarray:
-        """Strains of every segment from its sensor's field.
-
-        Parameters
-        ----------
-        B : (..., n_segments, 3) array
-            Fields (T).
-
-        Returns
-        -------
-        (..., n_segments, 3) array
-            Strains (rad/m).
-        """
-        return self._each("predict", B, axis=-2)
-
     def out_of_range(self, B: np.ndarray) -> np.ndarray:
         """Out-of-range flags per segment (:meth:`StrainNet.out_of_range`).
 
@@ -612,13 +566,6 @@ class StrainNetSet(_StrainMap):
         (..., n_segments) bool array
         """
         return self._each("out_of_range", B, axis=-1)
-
-    def _each(self, method: str, B: np.ndarray, axis: int) -> np.ndarray:
-        """``StrainNet.<method>`` of each network on its sensor's field, stacked."""
-        B = self._check(B, "B (field, T)")
-        return np.stack(
-            [getattr(n, method)(B[..., i, :]) for i, n in enumerate(self.nets)], axis=axis
-        )
 
     def save(self, path: str | Path) -> Path:
         """All networks in one ``.npz`` file (same format as :meth:`StrainNet.save`).
