@@ -83,15 +83,26 @@ class Inversion:
 
 
 class _Model:
-    """A calibration's reading model with its forward-difference Jacobian."""
+    """A calibration's reading model with its forward-difference Jacobian, and the settings
+    of :func:`invert`'s solves (strain bounds ``lo``, ``hi`` in rad/m, ``max_iter``,
+    ``xtol``)."""
 
-    def __init__(self, cal: Calibration, sigma: np.ndarray, R_prev: np.ndarray | None) -> None:
+    def __init__(
+        self,
+        cal: Calibration,
+        R_prev: np.ndarray | None,
+        lo: float,
+        hi: float,
+        max_iter: int,
+        xtol: float,
+    ) -> None:
         self.layout = cal.layout
         self.offset = np.asarray(cal.offset, dtype=float)
         self.earth = np.asarray(cal.earth, dtype=float)
         self.arc = cal.sensor_arc
-        self.sigma = sigma
+        self.sigma = measurement_sigma(cal.settings)
         self.R_prev = R_prev
+        self.lo, self.hi, self.max_iter, self.xtol = lo, hi, max_iter, xtol
 
     def eval_jac(self, q: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Field ``(n, 3)`` and Jacobian ``(n, 3, 3)`` (T, T per rad/m) of frames
@@ -107,81 +118,66 @@ class _Model:
         J = np.moveaxis((F[1:] - F[0]) / FD_STEP, 0, -1)  # (n, 3 field, 3 strain)
         return F[0], J
 
+    def solve(
+        self, rows: np.ndarray, B: np.ndarray, q0: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Batched projected Levenberg-Marquardt on ``n`` independent 3x3 problems
+        (:func:`hallnb.kernels.lm.least_squares_batch` on the whitened residual).
 
-def _lm(
-    model: _Model,
-    rows: np.ndarray,
-    B: np.ndarray,
-    q0: np.ndarray,
-    lo: float,
-    hi: float,
-    max_iter: int,
-    xtol: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Batched projected Levenberg-Marquardt on ``n`` independent 3x3 problems
-    (:func:`hallnb.kernels.lm.least_squares_batch` on the whitened residual).
+        Parameters
+        ----------
+        rows : (n,) int array
+            Frames of the take (for ``R_prev``).
+        B : (n, 3) array
+            Measured field (T).
+        q0 : (n, 3) array
+            Starts (rad/m), clipped into ``[lo, hi]``.
 
-    Parameters
-    ----------
-    model : _Model
-        The calibration's reading model.
-    rows : (n,) int array
-        Frames of the take (for ``R_prev``).
-    B : (n, 3) array
-        Measured field (T).
-    q0 : (n, 3) array
-        Starts (rad/m), clipped into ``[lo, hi]``.
-    lo, hi : float
-        Strain bounds (rad/m).
-    max_iter : int
-        Iterations at most.
-    xtol : float
-        Step (rad/m) below which a frame has converged.
+        Returns
+        -------
+        q : (n, 3) array
+            Strains (rad/m).
+        F : (n, 3) array
+            Modelled field at the last evaluated point (T).
+        J : (n, 3, 3) array
+            Its Jacobian (T per rad/m).
+        cost : (n,) array
+            Whitened cost ``|(F - B) / sigma|^2``.
+        converged : (n,) bool array
+        n_iter : (n,) int array
+        """
+        sigma = self.sigma
 
-    Returns
-    -------
-    q : (n, 3) array
-        Strains (rad/m).
-    F : (n, 3) array
-        Modelled field at the last evaluated point (T).
-    J : (n, 3, 3) array
-        Its Jacobian (T per rad/m).
-    cost : (n,) array
-        Whitened cost ``|(F - B) / sigma|^2``.
-    converged : (n,) bool array
-    n_iter : (n,) int array
-    """
-    sigma = model.sigma
+        def whitened(q: np.ndarray, lanes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            F, J = self.eval_jac(q, rows[lanes])
+            return (F - B[lanes]) / sigma, J / sigma[:, None]
 
-    def whitened(q: np.ndarray, lanes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        F, J = model.eval_jac(q, rows[lanes])
-        return (F - B[lanes]) / sigma, J / sigma[:, None]
+        tiny = 1e-24  # whitened cost below which a frame is solved (|r| < 1e-12 sigma)
+        res = least_squares_batch(
+            whitened,
+            q0,
+            lower=self.lo,
+            upper=self.hi,
+            max_iter=self.max_iter,
+            xtol=self.xtol,
+            cost_tol=tiny,
+            damping=1e-3,
+            shrink=1.0 / 3.0,
+            grow=5.0,
+            floor=1e-9,
+            max_damping=1e8,
+        )
+        F = B + res.residual * sigma
+        J = res.jacobian * sigma[:, None]
+        return res.x, F, J, res.cost, res.converged, res.n_iter
 
-    tiny = 1e-24  # whitened cost below which a frame is solved (|r| < 1e-12 sigma)
-    res = least_squares_batch(
-        whitened,
-        q0,
-        lower=lo,
-        upper=hi,
-        max_iter=max_iter,
-        xtol=xtol,
-        cost_tol=tiny,
-        damping=1e-3,
-        shrink=1.0 / 3.0,
-        grow=5.0,
-        floor=1e-9,
-        max_damping=1e8,
-    )
-    F = B + res.residual * sigma
-    J = res.jacobian * sigma[:, None]
-    return res.x, F, J, res.cost, res.converged, res.n_iter
-
-
-def _lookup(model: _Model, lo: float, hi: float, n_grid: int) -> tuple[cKDTree, np.ndarray]:
-    g = np.linspace(lo, hi, n_grid)
-    Q = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
-    F = field_at_sensor(model.layout, Q) + model.offset  # the Earth term is left out here
-    return cKDTree(F / model.sigma), Q
+    def lookup(self, n_grid: int) -> tuple[cKDTree, np.ndarray]:
+        """A tree of the whitened fields of an ``n_grid^3`` grid of strains in the bounds,
+        and the grid ``(n_grid^3, 3)``; the Earth term is left out (it is only a start)."""
+        g = np.linspace(self.lo, self.hi, n_grid)
+        Q = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+        F = field_at_sensor(self.layout, Q) + self.offset
+        return cKDTree(F / self.sigma), Q
 
 
 def invert(
@@ -262,47 +258,17 @@ def invert(
     if int(max_iter) < 1:
         raise InputError(f"max_iter: expected a positive number of iterations, got {max_iter!r}")
     lo, hi = -float(bound), float(bound)
-    sigma = measurement_sigma(cal.settings)
-    model = _Model(cal, sigma, _check_R_prev(R_prev, batch))
-    q, F, J, conv, nit = _solve_chains(
-        model,
-        Bf,
-        lo,
-        hi,
-        warm_start=warm_start,
-        chain=int(chain),
-        max_iter=max_iter,
-        xtol=xtol,
-        n_grid=n_grid,
-    )
-    cov, std, worst, cond = _uncertainty(J, sigma)
+    model = _Model(cal, _check_R_prev(R_prev, batch), lo, hi, max_iter, xtol)
+    q, F, J, conv, nit = _solve_chains(model, Bf, warm_start, int(chain), n_grid)
+    cov, std, worst, cond = _uncertainty(J, model.sigma)
     ill = (worst > max_std) | (cond > max_cond) | ~np.isfinite(worst)
     at_bound = np.any((q <= lo + 1e-12) | (q >= hi - 1e-12), axis=-1)
-    return Inversion(
-        q=q.reshape(*batch, 3),
-        cov=cov.reshape(*batch, 3, 3),
-        std=std.reshape(*batch, 3),
-        worst_std=worst.reshape(batch),
-        cond=cond.reshape(batch),
-        ill_conditioned=ill.reshape(batch),
-        residual=(F - Bf).reshape(*batch, 3),
-        at_bound=at_bound.reshape(batch),
-        converged=conv.reshape(batch),
-        n_iter=nit.reshape(batch),
-    )
+    parts = (q, cov, std, worst, cond, ill, F - Bf, at_bound, conv, nit)  # Inversion's order
+    return Inversion(*(a.reshape(*batch, *a.shape[1:]) for a in parts))
 
 
 def _solve_chains(
-    model: _Model,
-    Bf: np.ndarray,
-    lo: float,
-    hi: float,
-    *,
-    warm_start: bool,
-    chain: int,
-    max_iter: int,
-    xtol: float,
-    n_grid: int,
+    model: _Model, Bf: np.ndarray, warm_start: bool, chain: int, n_grid: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The solves of :func:`invert` for fields ``Bf (N, 3)``: warm-started chains, then the
     frames that stayed above the noise again from the lookup grid (see its Notes).
@@ -319,7 +285,7 @@ def _solve_chains(
     conv = np.zeros(n, dtype=bool)
     nit = np.zeros(n, dtype=np.int64)
     if n:
-        tree, Qg = _lookup(model, lo, hi, n_grid)
+        tree, Qg = model.lookup(n_grid)
         step = chain if warm_start else 1
         n_chains = -(-n // step)
         starts = np.arange(n_chains) * step
@@ -334,12 +300,12 @@ def _solve_chains(
                 q0 = q[idx - 1]
             else:  # linear predictor from the two previous frames
                 q0 = 2.0 * q[idx - 1] - q[idx - 2]
-            out = _lm(model, idx, Bf[idx], q0, lo, hi, max_iter, xtol)
+            out = model.solve(idx, Bf[idx], q0)
             q[idx], F[idx], J[idx], cost[idx], conv[idx], nit[idx] = out
         redo = np.flatnonzero((cost > 1.0) | ~conv)
         if warm_start and redo.size:
             q0 = Qg[tree.query(Bf[redo] / sigma)[1]]
-            out = _lm(model, redo, Bf[redo], q0, lo, hi, max_iter, xtol)
+            out = model.solve(redo, Bf[redo], q0)
             better = out[3] < cost[redo]
             b = redo[better]
             q[b], F[b], J[b], cost[b], conv[b], nit[b] = (o[better] for o in out)
