@@ -442,21 +442,8 @@ def calibration_table(
         NaN for a fixed parameter). Index: :data:`PARAM_NAMES`; the ``earth_*`` rows
         only when the calibration modelled the Earth's field.
     """
-    units = {
-        "h": ("mm", 1e3),
-        "d": ("mm", 1e3),
-        "theta": ("deg", 180 / np.pi),
-        "polarization": ("T", 1.0),
-        "sensor_rx": ("deg", 180 / np.pi),
-        "sensor_ry": ("deg", 180 / np.pi),
-        "sensor_rz": ("deg", 180 / np.pi),
-        "offset_x": ("uT", 1e6),
-        "offset_y": ("uT", 1e6),
-        "offset_z": ("uT", 1e6),
-        "earth_x": ("uT", 1e6),
-        "earth_y": ("uT", 1e6),
-        "earth_z": ("uT", 1e6),
-    }
+    deg, uT = ("deg", 180 / np.pi), ("uT", 1e6)
+    units = dict(zip(PARAM_NAMES, [("mm", 1e3)] * 2 + [deg, ("T", 1.0)] + [deg] * 3 + [uT] * 6))
     k = np.array([units[n][1] for n in PARAM_NAMES])
     fitted = _params_of(calibration.layout, calibration.offset, calibration.earth)
     cols: dict[str, Any] = {"unit": [units[n][0] for n in PARAM_NAMES]}

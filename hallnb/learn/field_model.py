@@ -303,28 +303,16 @@ def _check_R_prev(R_prev: np.ndarray | None, batch: tuple[int, ...]) -> np.ndarr
 
 def _params_of(layout: Layout, offset: np.ndarray, earth: np.ndarray | None = None) -> np.ndarray:
     e = np.zeros(3) if earth is None else earth
+    lay = layout
     return np.array(
-        [
-            layout.h,
-            layout.d,
-            layout.theta,
-            layout.polarization,
-            *layout.sensor_rotvec,
-            *offset,
-            *e,
-        ],
-        dtype=float,
+        [lay.h, lay.d, lay.theta, lay.polarization, *lay.sensor_rotvec, *offset, *e], dtype=float
     )
 
 
 def _layout_of(base: Layout, p: np.ndarray) -> Layout:
-    return base.with_(
-        h=float(p[0]),
-        d=float(p[1]),
-        theta=float(p[2]),
-        polarization=float(p[3]),
-        sensor_rotvec=(float(p[4]), float(p[5]), float(p[6])),
-    )
+    h, d, theta, polarization = (float(v) for v in p[:4])
+    rotvec = (float(p[4]), float(p[5]), float(p[6]))
+    return base.with_(h=h, d=d, theta=theta, polarization=polarization, sensor_rotvec=rotvec)
 
 
 def per_pair(x: Any, n: int, name: str) -> list[Any]:
