@@ -76,8 +76,10 @@ EARTH_FIELD_MAX_T = 70e-6
 
 
 # =========================================================================== estimator
-def _rot(a: float, b: float, c: float) -> tuple[float, ...]:
-    """``exp(hat((a, b, c)))`` on Python floats, row-major (Rodrigues, half-angle form)."""
+def _rot(x: float, q: np.ndarray) -> tuple[float, ...]:
+    """``exp(hat(x q))`` for a scalar ``x`` and ``q (3,)``, on Python floats, row-major
+    (Rodrigues, half-angle form)."""
+    a, b, c = (x * v for v in q.tolist())
     t = sqrt(a * a + b * b + c * c)
     if t < 1e-8:
         s, k = 1.0 - t * t / 6.0, 0.5 - t * t / 24.0
@@ -105,6 +107,15 @@ def _mul(A: tuple[float, ...], B: tuple[float, ...]) -> tuple[float, ...]:
         A[3 * r] * B[c] + A[3 * r + 1] * B[3 + c] + A[3 * r + 2] * B[6 + c]
         for r in range(3)
         for c in range(3)
+    )
+
+
+def _tmul(R: tuple[float, ...], v: tuple[float, ...]) -> tuple[float, float, float]:
+    """``R^T v`` for a row-major 3 x 3 ``R`` on floats."""
+    return (
+        R[0] * v[0] + R[3] * v[1] + R[6] * v[2],
+        R[1] * v[0] + R[4] * v[1] + R[7] * v[2],
+        R[2] * v[0] + R[5] * v[1] + R[8] * v[2],
     )
 
 
@@ -147,33 +158,18 @@ class EarthChainFrame:
             Strains of each segment (rad/m).
         """
         out = np.empty((self._N, 3))
-        E0, E1, E2 = self._E
         Rb = None
         for i in range(self._N):
             Bi = B[i]
             qi = forward_frame(self._layers[i], Bi)
             if Rb is not None and not self._zero:
-                # v = (R_b^T - I) E
-                v0 = Rb[0] * E0 + Rb[3] * E1 + Rb[6] * E2 - E0
-                v1 = Rb[1] * E0 + Rb[4] * E1 + Rb[7] * E2 - E1
-                v2 = Rb[2] * E0 + Rb[5] * E1 + Rb[8] * E2 - E2
-                X = self._X[i]
+                v = tuple(a - e for a, e in zip(_tmul(Rb, self._E), self._E))  # (R_b^T - I) E
                 for _ in range(self._n_iter):
-                    a, b, c = qi.tolist()
-                    R = _rot(X * a, X * b, X * c)
-                    d = np.array(
-                        (
-                            R[0] * v0 + R[3] * v1 + R[6] * v2,
-                            R[1] * v0 + R[4] * v1 + R[7] * v2,
-                            R[2] * v0 + R[5] * v1 + R[8] * v2,
-                        )
-                    )
+                    d = np.array(_tmul(_rot(self._X[i], qi), v))
                     qi = forward_frame(self._layers[i], Bi - d)
             out[i] = qi
             if i < self._N - 1:
-                Li = self._L[i]
-                a, b, c = qi.tolist()
-                Ri = _rot(Li * a, Li * b, Li * c)
+                Ri = _rot(self._L[i], qi)
                 Rb = Ri if Rb is None else _mul(Rb, Ri)
         return out
 
