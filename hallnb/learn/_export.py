@@ -1,13 +1,12 @@
-"""Exports of a trained strain network: a torch module (TorchScript, ``torch.export``) and
-a C header that the board's firmware evaluates (docs/strainnet.md).
+"""Exports of a trained strain network: a torch module (which
+:class:`~hallnb.learn.strainnet.StrainNet` saves as TorchScript and with ``torch.export``)
+and a C header that the board's firmware evaluates (docs/strainnet.md).
 
 Each export is the whole map, field (T) -> strains (rad/m): input scaling, network and
 output scaling, as :meth:`hallnb.learn.strainnet.StrainNet.predict`.
 """
 
-import warnings
 from collections.abc import Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -58,68 +57,6 @@ class _Scaled(torch.nn.Module):
 def _scaling_arrays(net: "StrainNet") -> tuple[np.ndarray, ...]:
     _, xs, ys, _ = net._fitted()
     return xs.xmin, xs.gain, ys.xmin, ys.gain
-
-
-def torch_module(net: "StrainNet") -> torch.nn.Module:
-    """``net``'s whole map (scaling, network, reverse scaling) as a torch module.
-
-    Parameters
-    ----------
-    net : StrainNet
-        A fitted network.
-
-    Returns
-    -------
-    torch.nn.Module
-        float64, in eval mode; ``module(B (n, 3) T) -> q (n, 3) rad/m``.
-    """
-    return _Scaled(net).eval()
-
-
-def write_torchscript(net: "StrainNet", path: str | Path) -> Path:
-    """Save ``net`` as TorchScript (``torch.jit.load(path)(B) -> q``, float64).
-
-    Parameters
-    ----------
-    net : StrainNet
-        A fitted network.
-    path : str or Path
-        The file to write.
-
-    Returns
-    -------
-    Path
-    """
-    path = Path(path)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        torch.jit.script(torch_module(net)).save(str(path))
-    return path
-
-
-def write_program(net: "StrainNet", path: str | Path) -> Path:
-    """Save ``net`` with ``torch.export``, with a dynamic batch axis
-    (``torch.export.load(path).module()(B) -> q``).
-
-    Parameters
-    ----------
-    net : StrainNet
-        A fitted network.
-    path : str or Path
-        The file to write (``.pt2``).
-
-    Returns
-    -------
-    Path
-    """
-    path = Path(path)
-    ep = torch.export.export(
-        torch_module(net),
-        (torch.zeros(2, 3, dtype=DTYPE),),
-        dynamic_shapes=({0: torch.export.Dim("frames")},),
-    )
-    torch.export.save(ep, str(path))
-    return path
 
 
 def _c_array(name: str, a: np.ndarray) -> str:

@@ -26,6 +26,7 @@ docs/strainnet.md).
 
 from __future__ import annotations
 
+import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from pathlib import Path
@@ -211,14 +212,9 @@ class StrainNet(_StrainMap):
         p = self._fitted()[3]
         layers = [(p[i].copy(), p[i + 1].copy()) for i in range(0, len(p), 2)]
         one = np.ones(3)
-        return {
-            "layers": layers,
-            "x_min": -one,
-            "x_max": one.copy(),
-            "y_min": -one.copy(),
-            "y_max": one.copy(),
-            "activation": "tanh",
-        }
+        return dict(
+            layers=layers, x_min=-one, x_max=one, y_min=-one, y_max=one.copy(), activation="tanh"
+        )
 
     @property
     def input_range(self) -> tuple[np.ndarray, np.ndarray]:
@@ -343,7 +339,7 @@ class StrainNet(_StrainMap):
         torch.nn.Module
             In eval mode; ``module(B (n, 3) T) -> q (n, 3) rad/m``.
         """
-        return _export.torch_module(self)
+        return _export._Scaled(self).eval()
 
     def _state(self, prefix: str = "") -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         theta, xs, ys, _ = self._fitted()
@@ -434,7 +430,11 @@ class StrainNet(_StrainMap):
         -------
         Path
         """
-        return _export.write_torchscript(self, path)
+        path = Path(path)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            torch.jit.script(self.torch_module()).save(str(path))
+        return path
 
     def export_program(self, path: str | Path) -> Path:
         """Save the map with ``torch.export`` (``torch.export.load(path).module()(B)``),
@@ -449,7 +449,11 @@ class StrainNet(_StrainMap):
         -------
         Path
         """
-        return _export.write_program(self, path)
+        frames = torch.export.Dim("frames")
+        example = (torch.zeros(2, 3, dtype=DTYPE),)
+        ep = torch.export.export(self.torch_module(), example, dynamic_shapes=({0: frames},))
+        torch.export.save(ep, str(path))
+        return Path(path)
 
     def c_header(self, prefix: str = "strainnet") -> str:
         """C source of the weights and scaling as ``static const float`` arrays plus
