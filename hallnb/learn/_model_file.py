@@ -11,6 +11,7 @@ import dataclasses
 import hashlib
 import io
 import json
+import math
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,10 @@ MAX_MODEL_MEMBER_BYTES = 16 << 20
 MAX_MODEL_MEMBERS = 1000
 #: Most bytes all members together may hold uncompressed, as declared and as read.
 MAX_MODEL_TOTAL_BYTES = 64 << 20
+
+
+#: One network's arrays in a model file, each under its prefix (``""`` or ``"net<i>/"``).
+NET_ARRAYS = ("theta", "x_min", "x_max", "y_min", "y_max")
 
 
 class ModelFileError(HallnbError, ValueError):
@@ -91,10 +96,9 @@ def check_net_arrays(
         Naming the file and the arrays, unless there are ``n_params`` weights, ``(3,)``
         scalings, ``x_min < x_max`` and ``y_min <= y_max``.
     """
-    keys = ("theta", "x_min", "x_max", "y_min", "y_max")
-    theta, x0, x1, y0, y1 = (arrays[f"{prefix}{k}"] for k in keys)
+    theta, x0, x1, y0, y1 = (arrays[f"{prefix}{k}"] for k in NET_ARRAYS)
     if theta.shape != (n_params,) or any(a.shape != (3,) for a in (x0, x1, y0, y1)):
-        shapes = {k: arrays[f"{prefix}{k}"].shape for k in keys}
+        shapes = {k: arrays[f"{prefix}{k}"].shape for k in NET_ARRAYS}
         raise ModelFileError(
             f"{src}: expected {n_params} weights ({prefix}theta) for "
             f"hidden={hidden} and (3,) scaling arrays, got shapes {shapes}"
@@ -316,9 +320,7 @@ def _npy_array(path: Path, member: str, blob: bytes) -> np.ndarray:
         raise ModelFileError(f"{path}: member {member!r}: .npy format {version} not read")
     if dtype.hasobject:
         raise ModelFileError(f"{path}: member {member!r}: expected numbers, got Python objects")
-    count = 1
-    for n in shape:
-        count *= int(n)
+    count = math.prod(int(n) for n in shape)
     have = len(blob) - fh.tell()
     if count * dtype.itemsize != have:
         raise ModelFileError(

@@ -183,7 +183,7 @@ class NumpyMLP:
             raise InputError(f"NumpyMLP: activation must be 'tanh', got {activation!r}")
         if len(layers) < 1:
             raise InputError("NumpyMLP: expected at least one (W, b) layer, got none")
-        Ws, bs = [], []
+        self.layers = []
         n_in = 3
         for k, layer in enumerate(layers):
             try:
@@ -197,12 +197,10 @@ class NumpyMLP:
                     f"NumpyMLP layer {k}: expected W of shape (out, {n_in}) and b of shape "
                     f"(out,), got W {W.shape} and b {b.shape}"
                 )
-            Ws.append(W)
-            bs.append(b)
+            self.layers.append((W, b))
             n_in = W.shape[0]
         if n_in != 3:
             raise InputError(f"NumpyMLP: the last layer must have 3 outputs, got {n_in}")
-        self.layers = list(zip(Ws, bs))
         self.x_min, self.x_max = _vec3(x_min, "x_min (T)"), _vec3(x_max, "x_max (T)")
         self.y_min, self.y_max = _vec3(y_min, "y_min (rad/m)"), _vec3(y_max, "y_max (rad/m)")
         for lo, hi, nm in ((self.x_min, self.x_max, "x"), (self.y_min, self.y_max, "y")):
@@ -245,12 +243,10 @@ class NumpyMLP:
             ``x_max`` (``(3,)``, T), ``y_min``, ``y_max`` (``(3,)``, rad/m) and
             ``activation`` (``"tanh"``); copies, the scalings not folded in.
         """
+        ranges = {k: getattr(self, k).copy() for k in ("x_min", "x_max", "y_min", "y_max")}
         return {
             "layers": [(W.copy(), b.copy()) for W, b in self.layers],
-            "x_min": self.x_min.copy(),
-            "x_max": self.x_max.copy(),
-            "y_min": self.y_min.copy(),
-            "y_max": self.y_max.copy(),
+            **ranges,
             "activation": "tanh",
         }
 

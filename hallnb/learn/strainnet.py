@@ -49,6 +49,7 @@ from hallnb.learn._mlp import (
 from hallnb.learn._model_file import (
     MAGIC,
     MAGIC_SET,
+    NET_ARRAYS,
     ModelFileError,
     check_net_arrays,
     plain,
@@ -343,13 +344,8 @@ class StrainNet(_StrainMap):
 
     def _state(self, prefix: str = "") -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         theta, xs, ys, _ = self._fitted()
-        arrays = {
-            f"{prefix}theta": theta.numpy().copy(),
-            f"{prefix}x_min": xs.xmin,
-            f"{prefix}x_max": xs.xmax,
-            f"{prefix}y_min": ys.xmin,
-            f"{prefix}y_max": ys.xmax,
-        }
+        values = (theta.numpy().copy(), xs.xmin, xs.xmax, ys.xmin, ys.xmax)
+        arrays = {f"{prefix}{k}": v for k, v in zip(NET_ARRAYS, values)}
         header = {
             "name": self.name,
             "hidden": list(self.hidden),
@@ -370,13 +366,11 @@ class StrainNet(_StrainMap):
             net = cls(header["hidden"], range_margin=header["range_margin"], name=header["name"])
             net.metadata = dict(header["metadata"])
             net.history = TrainHistory.from_dict(header["history"])
-            theta = arrays[f"{prefix}theta"]
-            xs = MinMaxScaler(arrays[f"{prefix}x_min"], arrays[f"{prefix}x_max"])
-            ys = MinMaxScaler(arrays[f"{prefix}y_min"], arrays[f"{prefix}y_max"])
+            theta, x0, x1, y0, y1 = (arrays[f"{prefix}{k}"] for k in NET_ARRAYS)
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ModelFileError(f"{src}: incomplete network description ({exc})") from exc
         check_net_arrays(arrays, prefix, src, net.n_params, net.hidden)
-        net._set(torch.as_tensor(theta, dtype=DTYPE), xs, ys)
+        net._set(torch.as_tensor(theta, dtype=DTYPE), MinMaxScaler(x0, x1), MinMaxScaler(y0, y1))
         return net
 
     def save(self, path: str | Path) -> Path:
