@@ -277,16 +277,9 @@ def learning_curve(
             record("hybrid", f, k, (t1 - t0) + (t4 - t3), (t2 - t1) + (t5 - t4), hyb)
         if "network" in estimators:
             t0 = time.perf_counter()
-            one = n_seg == 1  # a single pair trains one StrainNet on (k, 3) arrays
-            net, _ = train_strainnet(
-                Btr[:k, 0] if one else Btr[:k], qtr[:k, 0] if one else qtr[:k],
-                **{"seed": seed, **dict(network or {})},
-            )  # fmt: skip
+            net, _ = train_strainnet(Btr[:k], qtr[:k], **{"seed": seed, **dict(network or {})})
             t1 = time.perf_counter()
-            q_net = {
-                take: _pairs(net.predict(B[:, 0] if one else B), "network prediction")
-                for take, B in Bte.items()
-            }
+            q_net = {take: net.predict(B) for take, B in Bte.items()}
             record("network", f, k, t1 - t0, time.perf_counter() - t1, q_net)
     runs_df = pd.DataFrame(runs, columns=["estimator", "fraction", "n_train", "fit_s", "predict_s"])
     return LearningCurve(preds, runs_df, cals, options, time.perf_counter() - t_start)
