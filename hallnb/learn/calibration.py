@@ -46,25 +46,6 @@ from hallnb.physics.magnetics import Layout, layout_from_placement
 from hallnb.physics.mlx90393 import MLX90393Settings
 
 
-def _take_window(
-    n: int, t: np.ndarray | None, duration: float | None, rate_hz: float
-) -> np.ndarray:
-    """Boolean mask of the frames in the first ``duration`` seconds."""
-    if duration is None:
-        return np.ones(n, dtype=bool)
-    if not np.isfinite(duration) or duration <= 0:
-        raise InputError(f"duration: expected a positive number of seconds, got {duration!r}")
-    if t is None:
-        if not np.isfinite(rate_hz) or rate_hz <= 0:
-            raise InputError(f"rate_hz: expected a positive sampling rate, got {rate_hz!r}")
-        t = np.arange(n) / rate_hz
-    else:
-        t = as_batch(t, (), "t (s)")
-        if t.shape != (n,):
-            raise InputError(f"t (s): expected shape ({n},) like B, got {t.shape}")
-    return (t - t[0]) < duration
-
-
 def calibrate(
     B: np.ndarray,
     q: np.ndarray,
@@ -147,15 +128,9 @@ def calibrate(
     idx = _calibration_frames(
         len(B), t, duration, rate_hz, max_frames, n_free=_N_PARAMS - len(names_fixed)
     )
-    problem = _FitProblem(
-        layout0,
-        names_fixed,
-        B[idx],
-        q[idx],
-        measurement_sigma(settings),
-        arc,
-        None if R_prev is None else R_prev[idx],
-    )
+    R_fit = None if R_prev is None else R_prev[idx]
+    sigma = measurement_sigma(settings)
+    problem = _FitProblem(layout0, names_fixed, B[idx], q[idx], sigma, arc, R_fit)
     res = least_squares(
         problem.residual,
         np.zeros(problem.cols.size),
@@ -206,9 +181,22 @@ def _calibration_frames(
     max_frames: int | None,
     n_free: int,
 ) -> np.ndarray:
-    """Indices of the frames :func:`calibrate` fits: the first ``duration`` seconds, at
-    most ``max_frames`` of them evenly spaced, more residuals than ``n_free`` parameters."""
-    idx = np.flatnonzero(_take_window(n, t, duration, rate_hz))
+    """Indices of the frames :func:`calibrate` fits: the first ``duration`` seconds (all
+    frames for None; ``t`` or uniform at ``rate_hz``), at most ``max_frames`` of them evenly
+    spaced, more residuals than ``n_free`` parameters."""
+    idx = np.arange(n)
+    if duration is not None:
+        if not np.isfinite(duration) or duration <= 0:
+            raise InputError(f"duration: expected a positive number of seconds, got {duration!r}")
+        if t is None:
+            if not np.isfinite(rate_hz) or rate_hz <= 0:
+                raise InputError(f"rate_hz: expected a positive sampling rate, got {rate_hz!r}")
+            t = np.arange(n) / rate_hz
+        else:
+            t = as_batch(t, (), "t (s)")
+            if t.shape != (n,):
+                raise InputError(f"t (s): expected shape ({n},) like B, got {t.shape}")
+        idx = np.flatnonzero((t - t[0]) < duration)
     if max_frames is not None:
         if int(max_frames) < 10:
             raise InputError(f"max_frames: expected at least 10, got {max_frames!r}")
