@@ -228,8 +228,24 @@ class EarthChainNetSet(StrainNetSet):
             net.metadata["earth_chain"] = meta
 
     # ------------------------------------------------------------------ prediction
-    def _solve(self, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Strains and the compensated fields of a checked ``(n, N, 3)`` batch."""
+    def predict_compensated(self, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Strains and the fields the networks read.
+
+        Parameters
+        ----------
+        B : (..., N, 3) array
+            Measured field of every sensor in its own frame (T).
+
+        Returns
+        -------
+        q : (..., N, 3) array
+            Strains (rad/m).
+        B_read : (..., N, 3) array
+            ``B - dE(q)`` (T): the fields after the last pass (segment 1: ``B``).
+        """
+        B = self._check(B, "B (field, T)")
+        shape = B.shape
+        B = B.reshape(-1, self.n_segments, 3)
         q = np.empty_like(B)
         Bc = B.copy()
         E = self.earth
@@ -247,27 +263,7 @@ class EarthChainNetSet(StrainNetSet):
             if i < self.n_segments - 1:
                 Ri = exp_so3(self.lengths[i] * qi)
                 Rb = Ri if Rb is None else Rb @ Ri
-        return q, Bc
-
-    def predict_compensated(self, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Strains and the fields the networks read.
-
-        Parameters
-        ----------
-        B : (..., N, 3) array
-            Measured field of every sensor in its own frame (T).
-
-        Returns
-        -------
-        q : (..., N, 3) array
-            Strains (rad/m).
-        B_read : (..., N, 3) array
-            ``B - dE(q)`` (T): the fields after the last pass (segment 1: ``B``).
-        """
-        B = self._check(B, "B (field, T)")
-        lead = B.shape[:-2]
-        q, Bc = self._solve(B.reshape(-1, self.n_segments, 3))
-        return q.reshape(B.shape), Bc.reshape(*lead, self.n_segments, 3)
+        return q.reshape(shape), Bc.reshape(shape)
 
     def predict(self, B: np.ndarray) -> np.ndarray:
         """Strains of every segment, estimated from the base to the tip.
@@ -314,8 +310,7 @@ class EarthChainNetSet(StrainNetSet):
         outside : (..., N) bool array
         """
         q, Bc = self.predict_compensated(B)
-        flags = np.stack([n.out_of_range(Bc[..., i, :]) for i, n in enumerate(self.nets)], -1)
-        return q, flags
+        return q, super().out_of_range(Bc)
 
     def frame_estimator(self) -> EarthChainFrame:
         """The one-frame evaluator of the live path (:class:`EarthChainFrame`).
