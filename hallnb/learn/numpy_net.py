@@ -145,6 +145,10 @@ class PerSensorModels:
         return out
 
 
+#: The keys of a ``numpy_weights()`` dict besides the optional ``"activation"``.
+_WEIGHT_KEYS = ("layers", "x_min", "x_max", "y_min", "y_max")
+
+
 def _vec3(x: object, name: str) -> np.ndarray:
     """``x`` as a float array of shape ``(3,)``; :class:`~hallnb.errors.InputError` naming
     ``name`` otherwise."""
@@ -226,12 +230,10 @@ class NumpyMLP:
         """
         if not isinstance(w, dict):
             raise InputError(f"numpy_weights: expected a dict per sensor, got {type(w).__name__}")
-        missing = {"layers", "x_min", "x_max", "y_min", "y_max"} - set(w)
+        missing = set(_WEIGHT_KEYS) - set(w)
         if missing:
             raise InputError(f"numpy_weights: missing key(s) {sorted(missing)}")
-        return cls(
-            w["layers"], w["x_min"], w["x_max"], w["y_min"], w["y_max"], w.get("activation", "tanh")
-        )
+        return cls(**{k: w[k] for k in _WEIGHT_KEYS}, activation=w.get("activation", "tanh"))
 
     def numpy_weights(self) -> dict:
         """The weights and scalings, as :meth:`from_weights` takes them.
@@ -243,12 +245,8 @@ class NumpyMLP:
             ``x_max`` (``(3,)``, T), ``y_min``, ``y_max`` (``(3,)``, rad/m) and
             ``activation`` (``"tanh"``); copies, the scalings not folded in.
         """
-        ranges = {k: getattr(self, k).copy() for k in ("x_min", "x_max", "y_min", "y_max")}
-        return {
-            "layers": [(W.copy(), b.copy()) for W, b in self.layers],
-            **ranges,
-            "activation": "tanh",
-        }
+        w = {k: getattr(self, k).copy() for k in _WEIGHT_KEYS[1:]}
+        return {"layers": [(W.copy(), b.copy()) for W, b in self.layers], **w, "activation": "tanh"}
 
     def folded(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """The layers with the input and output scaling folded into the first and last.
