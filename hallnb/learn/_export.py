@@ -93,7 +93,7 @@ def _c_net(net: "StrainNet", pre: str) -> list[str]:
         lines.append(_c_array(f"{pre}_W{i + 1}", p[2 * i]))
         lines.append(_c_array(f"{pre}_b{i + 1}", p[2 * i + 1]))
     width = max((*net.hidden, 3))
-    body = [
+    lines += [
         f"static void {pre}_eval(const float B[3], float q[3])",
         "{",
         f"    float a[{width}], z[{width}];",
@@ -104,7 +104,7 @@ def _c_net(net: "StrainNet", pre: str) -> list[str]:
     for li in range(n_layers):
         m, n = sizes[li + 1], sizes[li]
         act = "tanhf(s)" if li < n_layers - 1 else "s"
-        body += [
+        lines += [
             f"    for (i = 0; i < {m}; ++i) {{",
             f"        float s = {pre}_b{li + 1}[i];",
             f"        for (j = 0; j < {n}; ++j) s += {pre}_W{li + 1}[i][j] * a[j];",
@@ -112,13 +112,12 @@ def _c_net(net: "StrainNet", pre: str) -> list[str]:
             "    }",
             f"    for (i = 0; i < {m}; ++i) a[i] = z[i];",
         ]
-    body += [
+    return [
+        *lines,
         f"    for (i = 0; i < 3; ++i) q[i] = (a[i] + 1.0f) / {pre}_YGAIN[i] + {pre}_YMIN[i];",
         "}",
         "",
     ]
-    lines += body
-    return lines
 
 
 def c_header(nets: Sequence["StrainNet"], prefixes: Sequence[str], guard: str) -> str:
