@@ -230,9 +230,7 @@ def estimate_earth_field(
     nan3 = np.full(3, np.nan)
     if N == 1:
         return EarthFit(np.zeros(3), nan3, np.nan, np.nan, 0, 0, "one segment")
-    keep = np.all(np.isfinite(B.reshape(len(B), -1)), axis=1) & np.all(
-        np.isfinite(q.reshape(len(q), -1)), axis=1
-    )
+    keep = np.isfinite(B).all(axis=(1, 2)) & np.isfinite(q).all(axis=(1, 2))
     if rows is not None:
         keep &= frame_rows(rows, len(B), "rows")
     idx = np.flatnonzero(keep)
