@@ -81,7 +81,7 @@ def strain_errors(q_true: Any, q_pred: Any, *, per_segment: bool = False) -> pd.
     e = e.reshape(-1, 3)
     a = np.abs(e)
     p50, p95, p99 = np.percentile(a, [50.0, 95.0, 99.0], axis=0)
-    df = pd.DataFrame(
+    return pd.DataFrame(
         {
             "max_abs": a.max(axis=0),
             "mean_abs": a.mean(axis=0),
@@ -93,7 +93,6 @@ def strain_errors(q_true: Any, q_pred: Any, *, per_segment: bool = False) -> pd.
         },
         index=pd.Index(STRAIN_AXIS_LABELS, name="axis"),
     )
-    return df
 
 
 def compare_with_paper(errors: pd.DataFrame, case: str) -> pd.DataFrame:
@@ -242,9 +241,8 @@ def motion_blocks(
     cut = np.flatnonzero(np.diff(t[idx]) > min_rest_s)
     starts = np.concatenate([[idx[0]], idx[cut + 1]])
     stops = np.concatenate([idx[cut] + 1, [idx[-1] + 1]])
-    blocks = list(zip(starts.tolist(), stops.tolist(), strict=True))
     out = []
-    for a, b in blocks:
+    for a, b in zip(starts.tolist(), stops.tolist(), strict=True):
         seg = r[a:b]
         s = np.sign(seg[np.abs(seg) > rest_fraction * peak])
         n_cross = int(np.count_nonzero(s[1:] != s[:-1]))
