@@ -1,13 +1,12 @@
-"""Exports of a trained strain network: a torch module (TorchScript, ``torch.export``) and
-a C header that the board's firmware evaluates (docs/strainnet.md).
+"""Exports of a trained strain network: a torch module (which
+:class:`~hallnb.learn.strainnet.StrainNet` saves as TorchScript and with ``torch.export``)
+and a C header that the board's firmware evaluates (docs/strainnet.md).
 
 Each export is the whole map, field (T) -> strains (rad/m): input scaling, network and
 output scaling, as :meth:`hallnb.learn.strainnet.StrainNet.predict`.
 """
 
-import warnings
 from collections.abc import Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -60,68 +59,6 @@ def _scaling_arrays(net: "StrainNet") -> tuple[np.ndarray, ...]:
     return xs.xmin, xs.gain, ys.xmin, ys.gain
 
 
-def torch_module(net: "StrainNet") -> torch.nn.Module:
-    """``net``'s whole map (scaling, network, reverse scaling) as a torch module.
-
-    Parameters
-    ----------
-    net : StrainNet
-        A fitted network.
-
-    Returns
-    -------
-    torch.nn.Module
-        float64, in eval mode; ``module(B (n, 3) T) -> q (n, 3) rad/m``.
-    """
-    return _Scaled(net).eval()
-
-
-def write_torchscript(net: "StrainNet", path: str | Path) -> Path:
-    """Save ``net`` as TorchScript (``torch.jit.load(path)(B) -> q``, float64).
-
-    Parameters
-    ----------
-    net : StrainNet
-        A fitted network.
-    path : str or Path
-        The file to write.
-
-    Returns
-    -------
-    Path
-    """
-    path = Path(path)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        torch.jit.script(torch_module(net)).save(str(path))
-    return path
-
-
-def write_program(net: "StrainNet", path: str | Path) -> Path:
-    """Save ``net`` with ``torch.export``, with a dynamic batch axis
-    (``torch.export.load(path).module()(B) -> q``).
-
-    Parameters
-    ----------
-    net : StrainNet
-        A fitted network.
-    path : str or Path
-        The file to write (``.pt2``).
-
-    Returns
-    -------
-    Path
-    """
-    path = Path(path)
-    ep = torch.export.export(
-        torch_module(net),
-        (torch.zeros(2, 3, dtype=DTYPE),),
-        dynamic_shapes=({0: torch.export.Dim("frames")},),
-    )
-    torch.export.save(ep, str(path))
-    return path
-
-
 def _c_array(name: str, a: np.ndarray) -> str:
     a = np.asarray(a, dtype=np.float32)
 
@@ -156,7 +93,7 @@ def _c_net(net: "StrainNet", pre: str) -> list[str]:
         lines.append(_c_array(f"{pre}_W{i + 1}", p[2 * i]))
         lines.append(_c_array(f"{pre}_b{i + 1}", p[2 * i + 1]))
     width = max((*net.hidden, 3))
-    body = [
+    lines += [
         f"static void {pre}_eval(const float B[3], float q[3])",
         "{",
         f"    float a[{width}], z[{width}];",
@@ -167,7 +104,7 @@ def _c_net(net: "StrainNet", pre: str) -> list[str]:
     for li in range(n_layers):
         m, n = sizes[li + 1], sizes[li]
         act = "tanhf(s)" if li < n_layers - 1 else "s"
-        body += [
+        lines += [
             f"    for (i = 0; i < {m}; ++i) {{",
             f"        float s = {pre}_b{li + 1}[i];",
             f"        for (j = 0; j < {n}; ++j) s += {pre}_W{li + 1}[i][j] * a[j];",
@@ -175,13 +112,12 @@ def _c_net(net: "StrainNet", pre: str) -> list[str]:
             "    }",
             f"    for (i = 0; i < {m}; ++i) a[i] = z[i];",
         ]
-    body += [
+    return [
+        *lines,
         f"    for (i = 0; i < 3; ++i) q[i] = (a[i] + 1.0f) / {pre}_YGAIN[i] + {pre}_YMIN[i];",
         "}",
         "",
     ]
-    lines += body
-    return lines
 
 
 def c_header(nets: Sequence["StrainNet"], prefixes: Sequence[str], guard: str) -> str:

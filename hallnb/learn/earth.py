@@ -50,12 +50,12 @@ from hallnb.learn._split import TimeSplit, frame_rows, time_ordered_split
 from hallnb.learn._training import TrainOptions
 from hallnb.learn.earth_field import (
     EarthFit,
-    _earth3,
     _geometry,
     earth_change,
     estimate_earth_field,
     sensor_arcs_of,
 )
+from hallnb.learn.numpy_net import _vec3, forward_frame
 from hallnb.learn.strainnet import DEFAULT_HIDDEN, StrainNet, StrainNetSet, train_strainnet
 
 #: Version of the ``earth_chain`` metadata in a model file (:meth:`EarthChainNetSet.save`).
@@ -76,8 +76,10 @@ EARTH_FIELD_MAX_T = 70e-6
 
 
 # =========================================================================== estimator
-def _rot(a: float, b: float, c: float) -> tuple[float, ...]:
-    """``exp(hat((a, b, c)))`` on Python floats, row-major (Rodrigues, half-angle form)."""
+def _rot(x: float, q: np.ndarray) -> tuple[float, ...]:
+    """``exp(hat(x q))`` for a scalar ``x`` and ``q (3,)``, on Python floats, row-major
+    (Rodrigues, half-angle form)."""
+    a, b, c = (x * v for v in q.tolist())
     t = sqrt(a * a + b * b + c * c)
     if t < 1e-8:
         s, k = 1.0 - t * t / 6.0, 0.5 - t * t / 24.0
@@ -108,6 +110,15 @@ def _mul(A: tuple[float, ...], B: tuple[float, ...]) -> tuple[float, ...]:
     )
 
 
+def _tmul(R: tuple[float, ...], v: tuple[float, ...]) -> tuple[float, float, float]:
+    """``R^T v`` for a row-major 3 x 3 ``R`` on floats."""
+    return (
+        R[0] * v[0] + R[3] * v[1] + R[6] * v[2],
+        R[1] * v[0] + R[4] * v[1] + R[7] * v[2],
+        R[2] * v[0] + R[5] * v[1] + R[8] * v[2],
+    )
+
+
 class EarthChainFrame:
     """One frame at a time: :meth:`EarthChainNetSet.predict` for the live path.
 
@@ -133,14 +144,6 @@ class EarthChainFrame:
         self._N = len(self._layers)
         self._zero = not any(self._E)
 
-    def _net(self, i: int, x: np.ndarray) -> np.ndarray:
-        layers = self._layers[i]
-        h = x
-        for W, b in layers[:-1]:
-            h = np.tanh(W @ h + b)
-        W, b = layers[-1]
-        return W @ h + b
-
     def predict_frame(self, B: np.ndarray) -> np.ndarray:
         """Strains of one frame; no input checks (the hot path).
 
@@ -155,33 +158,18 @@ class EarthChainFrame:
             Strains of each segment (rad/m).
         """
         out = np.empty((self._N, 3))
-        E0, E1, E2 = self._E
         Rb = None
         for i in range(self._N):
             Bi = B[i]
-            qi = self._net(i, Bi)
+            qi = forward_frame(self._layers[i], Bi)
             if Rb is not None and not self._zero:
-                # v = (R_b^T - I) E
-                v0 = Rb[0] * E0 + Rb[3] * E1 + Rb[6] * E2 - E0
-                v1 = Rb[1] * E0 + Rb[4] * E1 + Rb[7] * E2 - E1
-                v2 = Rb[2] * E0 + Rb[5] * E1 + Rb[8] * E2 - E2
-                X = self._X[i]
+                v = tuple(a - e for a, e in zip(_tmul(Rb, self._E), self._E))  # (R_b^T - I) E
                 for _ in range(self._n_iter):
-                    a, b, c = qi.tolist()
-                    R = _rot(X * a, X * b, X * c)
-                    d = np.array(
-                        (
-                            R[0] * v0 + R[3] * v1 + R[6] * v2,
-                            R[1] * v0 + R[4] * v1 + R[7] * v2,
-                            R[2] * v0 + R[5] * v1 + R[8] * v2,
-                        )
-                    )
-                    qi = self._net(i, Bi - d)
+                    d = np.array(_tmul(_rot(self._X[i], qi), v))
+                    qi = forward_frame(self._layers[i], Bi - d)
             out[i] = qi
             if i < self._N - 1:
-                Li = self._L[i]
-                a, b, c = qi.tolist()
-                Ri = _rot(Li * a, Li * b, Li * c)
+                Ri = _rot(self._L[i], qi)
                 Rb = Ri if Rb is None else _mul(Rb, Ri)
         return out
 
@@ -228,7 +216,7 @@ class EarthChainNetSet(StrainNetSet):
             raise InputError(f"lengths: expected one per network ({self.n_segments}), got {L.size}")
         if int(n_iter) < 0:
             raise InputError(f"n_iter: expected >= 0, got {n_iter}")
-        self.earth = _earth3(earth).copy()
+        self.earth = _vec3(earth, "earth (T, base frame)").copy()
         self.lengths = L
         self.sensor_arcs = X
         self.n_iter = int(n_iter)
@@ -240,8 +228,24 @@ class EarthChainNetSet(StrainNetSet):
             net.metadata["earth_chain"] = meta
 
     # ------------------------------------------------------------------ prediction
-    def _solve(self, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Strains and the compensated fields of a checked ``(n, N, 3)`` batch."""
+    def predict_compensated(self, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Strains and the fields the networks read.
+
+        Parameters
+        ----------
+        B : (..., N, 3) array
+            Measured field of every sensor in its own frame (T).
+
+        Returns
+        -------
+        q : (..., N, 3) array
+            Strains (rad/m).
+        B_read : (..., N, 3) array
+            ``B - dE(q)`` (T): the fields after the last pass (segment 1: ``B``).
+        """
+        B = self._check(B, "B (field, T)")
+        shape = B.shape
+        B = B.reshape(-1, self.n_segments, 3)
         q = np.empty_like(B)
         Bc = B.copy()
         E = self.earth
@@ -259,27 +263,7 @@ class EarthChainNetSet(StrainNetSet):
             if i < self.n_segments - 1:
                 Ri = exp_so3(self.lengths[i] * qi)
                 Rb = Ri if Rb is None else Rb @ Ri
-        return q, Bc
-
-    def predict_compensated(self, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Strains and the fields the networks read.
-
-        Parameters
-        ----------
-        B : (..., N, 3) array
-            Measured field of every sensor in its own frame (T).
-
-        Returns
-        -------
-        q : (..., N, 3) array
-            Strains (rad/m).
-        B_read : (..., N, 3) array
-            ``B - dE(q)`` (T): the fields after the last pass (segment 1: ``B``).
-        """
-        B = self._check(B, "B (field, T)")
-        lead = B.shape[:-2]
-        q, Bc = self._solve(B.reshape(-1, self.n_segments, 3))
-        return q.reshape(B.shape), Bc.reshape(*lead, self.n_segments, 3)
+        return q.reshape(shape), Bc.reshape(shape)
 
     def predict(self, B: np.ndarray) -> np.ndarray:
         """Strains of every segment, estimated from the base to the tip.
@@ -326,8 +310,7 @@ class EarthChainNetSet(StrainNetSet):
         outside : (..., N) bool array
         """
         q, Bc = self.predict_compensated(B)
-        flags = np.stack([n.out_of_range(Bc[..., i, :]) for i, n in enumerate(self.nets)], -1)
-        return q, flags
+        return q, super().out_of_range(Bc)
 
     def frame_estimator(self) -> EarthChainFrame:
         """The one-frame evaluator of the live path (:class:`EarthChainFrame`).
@@ -579,7 +562,7 @@ def train_earth_chain(
     if N == 1:
         fit = EarthFit(np.zeros(3), nan3, np.nan, np.nan, 0, 0, "one segment")
     elif earth is not None:
-        fit = EarthFit(_earth3(earth), nan3, np.nan, np.nan, 0, 0, "given")
+        fit = EarthFit(_vec3(earth, "earth (T, base frame)"), nan3, np.nan, np.nan, 0, 0, "given")
     else:
         rows = np.zeros(n, bool)
         rows[split.train] = True
