@@ -231,6 +231,21 @@ def test_out_inside_the_data_folder_or_a_linked_take_or_holding_it_is_refused(on
     assert (tmp_path / "a-file").read_text() == "x"
     assert check_out_dir(data, tmp_path / "res") == (tmp_path / "res").resolve()
     assert not (tmp_path / "elsewhere" / "out2").exists()
+    # one file of a take linked in from a folder that --out would hold
+    take = data / "one" / "train" / "train-a"
+    (tmp_path / "res" / "kept").mkdir(parents=True)
+    moved = shutil.move(take / "motive.csv", tmp_path / "res" / "kept" / "motive.csv")
+    (take / "motive.csv").symlink_to(moved)
+    with pytest.raises(InputError, match=r"--out .*motive\.csv is a link into it"):
+        check_out_dir(data, tmp_path / "res")
+    assert check_out_dir(data, tmp_path / "res" / "other") == (tmp_path / "res" / "other").resolve()
+    # a whole take linked in from a folder that --out would hold
+    (take / "motive.csv").unlink()
+    shutil.move(moved, take / "motive.csv")
+    shutil.move(take, tmp_path / "res" / "kept" / "train-a")
+    take.symlink_to(tmp_path / "res" / "kept" / "train-a")
+    with pytest.raises(InputError, match=r"--out .*train-a is a link into it"):
+        check_out_dir(data, tmp_path / "res")
 
 
 def test_reproduce_with_data_reports_problems_before_any_notebook_runs(one_rig, tmp_path):

@@ -84,7 +84,8 @@ def check_out_dir(data_dir: str | Path, out: str | Path) -> Path:
 
     Every path is compared as given and with its symbolic links resolved, and against
     every rig and take folder of the data folder resolved too: a take linked in from
-    elsewhere is part of the data folder, and nothing may be written inside it.
+    elsewhere is part of the data folder, and nothing may be written inside it; nor may
+    ``out`` hold a take or a take's file that a symbolic link brings in.
 
     Parameters
     ----------
@@ -104,7 +105,8 @@ def check_out_dir(data_dir: str | Path, out: str | Path) -> Path:
     o_abs, o = Path(out).absolute(), Path(out).resolve()
     data = Path(data_dir)
     inside = {data.absolute(), data.resolve()}
-    for rig in find_rigs(data):
+    rigs = find_rigs(data)
+    for rig in rigs:
         for folder in (rig.path, *(t.path for t in rig.takes)):
             inside |= {folder.absolute(), folder.resolve()}
     for d in sorted(inside):
@@ -118,6 +120,13 @@ def check_out_dir(data_dir: str | Path, out: str | Path) -> Path:
             f"--out {out}: expected a folder that does not hold the data folder {data}, "
             "got one of its parents; pick a results folder of its own"
         )
+    linked = [p for rig in rigs for t in rig.takes for p in (t.path, *t.path.iterdir())]
+    for f in linked:
+        if o in f.resolve().parents:
+            raise InputError(
+                f"--out {out}: expected a folder outside the data folder {data} (it is never "
+                f"written to), but its {f} is a link into it"
+            )
     return o
 
 
