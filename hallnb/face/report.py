@@ -215,12 +215,9 @@ def _disagrees(theirs: Any, paper: Any) -> bool:
 
 
 def _missing_reason(
-    stage: str,
-    manifest: Mapping[str, Any],
-    key: str = "",
-    results: Mapping[str, Mapping[str, Entry]] | None = None,
+    stage: str, manifest: Mapping[str, Any], key: str, results: Mapping[str, Mapping[str, Entry]]
 ) -> str:
-    for flat in (results or {}).values():  # a notebook said why (``not_recorded``)
+    for flat in results.values():  # a notebook said why (``not_recorded``)
         for k, e in flat.items():
             if k.startswith("not_recorded.") and key.startswith(k.removeprefix("not_recorded.")):
                 return str(e.ours)
@@ -238,9 +235,7 @@ def _missing_reason(
     return f"{mine[0]} ran but did not record it"
 
 
-def _stage_source(
-    stage: str, results: Mapping[str, Mapping[str, Entry]], manifest: Mapping[str, Any]
-) -> str:
+def _stage_source(stage: str, results: Mapping[str, Mapping[str, Entry]]) -> str:
     """What a notebook's numbers were computed on where a number does not say: its
     recorded ``source``, the magnetic model (the design stage), or the studies' own
     simulated takes."""
@@ -444,7 +439,7 @@ def _headlines_section(
             if h.note not in notes:
                 notes.append(h.note)
             mark = f" [{notes.index(h.note) + 1}]"
-        rows, absent = _headline_rows(h, mark, results, summary, manifest)
+        rows, absent = _headline_rows(h, mark, results, summary)
         md += rows
         catalogued.update(key for key, _, _ in h.expand())
         if absent:
@@ -463,7 +458,6 @@ def _headline_rows(
     mark: str,
     results: Mapping[str, Mapping[str, Entry]],
     summary: Mapping[str, Any],
-    manifest: Mapping[str, Any],
 ) -> tuple[list[str], list[str]]:
     """The table rows of one headline and the labels (or keys) of its missing numbers."""
     rows: list[str] = []
@@ -476,7 +470,7 @@ def _headline_rows(
         if _disagrees(theirs, paper):
             ours += f" (its paper value {_fmt(theirs)} differs)"
         what = h.what + mark if j == 0 else ""
-        where = (origin or _stage_source(src, results, manifest)) if src else ""
+        where = (origin or _stage_source(src, results)) if src else ""
         rows.append(f"| {what} | {label} | {_fmt(paper)} | {ours} | {h.unit} | {src} | {where} |")
     return rows, absent
 
