@@ -25,6 +25,7 @@ from hallnb.data.tables import TableArrays, table_arrays
 from hallnb.errors import InputError
 from hallnb.face import pipeline
 from hallnb.face.outputs import prepend
+from hallnb.face.steps_04 import CASES
 from hallnb.learn.estimators import ALL_TAKES, DEFAULT_FRACTIONS
 
 #: What a rig without ``magnet_layout`` is told.
@@ -461,7 +462,6 @@ def results(
         beside 0.683), ``tip_error_mean_mm`` -> take -> estimator at 100 % (mm) and the
         wall times (s).
     """
-    cases = {1: "one segment", 3: "three segments"}
     out: dict[str, Any] = {}
     for name, d in data.items():
         rig, n = d.rig, d.rig.manipulator.n_segments
@@ -469,8 +469,8 @@ def results(
         res: dict[str, Any] = {"source": rig.source(used)}
         res.update(learn.curve_results(errors[errors.rig == name]))
         for by_f in res.get("network", {}).get("mocap", {}).values():
-            if n in cases and "1" in by_f:
-                e = paper.STRAIN_ERRORS[cases[n]]
+            if n in CASES and "1" in by_f:
+                e = paper.STRAIN_ERRORS[CASES[n]]
                 by_f["1"]["strain_error_mean"]["paper"] = list(e.mean_abs)
                 by_f["1"]["strain_error_max"]["paper"] = list(e.max_abs)
         if len(cover):
