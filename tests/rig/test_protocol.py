@@ -62,7 +62,7 @@ def test_bad_banner():
         Banner.parse("# hallnb-fw 1 sensors=1 addr=0x0C")
     with pytest.raises(ProtocolError, match="starting"):
         Banner.parse(" " + SPEC_BANNER)  # the reader takes it as garbage, then the banner
-    with pytest.raises(ProtocolError, match="not supported"):
+    with pytest.raises(ProtocolError, match="expected protocol version 1 or 2"):
         Banner.parse(SPEC_BANNER.replace("fw 1", "fw 3"))
     with pytest.raises(ProtocolError, match="bad value"):
         Banner.parse(SPEC_BANNER.replace("filt=2", "filt=0"))
@@ -291,7 +291,7 @@ def test_each_version_reads_only_its_own_checksum_form():
         parse_data_line(v2, version=1)
     with pytest.raises(ProtocolError, match=r"CRC-16 checksum mismatch \(line says 0000"):
         parse_data_line(v2[: v2.index(b"*")] + b"*0000", version=2)
-    with pytest.raises(ProtocolError, match="unknown protocol version 3"):
+    with pytest.raises(ProtocolError, match="expected protocol version 1 or 2, got 3"):
         parse_data_line(v2, version=3)
 
 
@@ -300,9 +300,9 @@ def test_banner_carries_the_version():
     assert Banner.parse(SPEC_BANNER).version == 1
     assert Banner.parse(v2).version == 2 and Banner.parse(v2).format() == v2
     assert Banner().version == 2 and Banner().format().startswith("# hallnb-fw 2 ")
-    with pytest.raises(ProtocolError, match=r"version 3 is not supported \(want 1 or 2\)"):
+    with pytest.raises(ProtocolError, match="banner: expected protocol version 1 or 2, got 3"):
         Banner.parse(SPEC_BANNER.replace("fw 1", "fw 3"))
-    with pytest.raises(InputError, match="banner version: expected 1 or 2, got 0"):
+    with pytest.raises(InputError, match="banner version: expected protocol version 1 or 2, got 0"):
         Banner(version=0)
 
 
@@ -409,7 +409,7 @@ def test_batch_parser_equals_the_line_parser(rng, version):
     assert np.array_equal(counts, np.stack([r.counts for r in good]))
     with pytest.raises(InputError, match="newline"):
         parse_data_lines([lines[0] + lines[1]], 3, version)
-    with pytest.raises(InputError, match="expected 1 or 2, got 3"):
+    with pytest.raises(InputError, match="expected protocol version 1 or 2, got 3"):
         parse_data_lines(lines, 3, 3)
     empty = parse_data_lines([], 3, version)
     assert empty.counts.shape == (0, 3, 3) and empty.ok.shape == (0,)
@@ -480,7 +480,7 @@ def test_format_data_lines_round_trips_and_equals_the_line_by_hand(rng, version,
 def test_format_data_lines_refuses_what_the_grammar_cannot_carry():
     z = np.zeros((2, 3), dtype=np.int64)
     c = np.zeros((2, 3, 3), dtype=np.int64)
-    with pytest.raises(ProtocolError, match="unknown protocol version 3; expected 1 or 2"):
+    with pytest.raises(ProtocolError, match="expected protocol version 1 or 2, got 3"):
         format_data_lines([1, 2], [1, 2], z, c, 3)
     with pytest.raises(ProtocolError, match=r"expected counts of shape \(2, 3, 3\)"):
         format_data_lines([1, 2], [1, 2], z, c[:, :2])

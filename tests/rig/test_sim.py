@@ -187,7 +187,7 @@ def test_vectorised_lines_equal_the_protocol_formatter(rng, version):
         assert lines[i] == format_data_line(seq[i], t_us[i], status[i], counts[i], version)
     if version == 2:
         assert lines == format_data_lines(seq, t_us, status, counts)  # the default
-    with pytest.raises(ProtocolError, match="unknown protocol version 3; expected 1 or 2"):
+    with pytest.raises(ProtocolError, match="expected protocol version 1 or 2, got 3"):
         format_data_lines(seq, t_us, status, counts, 3)
 
 

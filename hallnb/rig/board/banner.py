@@ -13,7 +13,7 @@ import numpy as np
 
 from hallnb.errors import InputError, ProtocolError
 from hallnb.physics.mlx90393 import MLX90393Settings
-from hallnb.rig.board.checksums import PROTOCOL_VERSION, PROTOCOL_VERSIONS
+from hallnb.rig.board.checksums import PROTOCOL_VERSION, check_version
 
 BANNER_PREFIX = "# hallnb-fw "
 #: Grammar of each banner field's value (ASCII only; ``fullmatch``).
@@ -80,9 +80,8 @@ class Banner:
             raise InputError(f"banner addresses: expected at most 999, got {len(addr)}")
         if not (math.isfinite(self.rate) and self.rate > 0):
             raise InputError(f"banner rate: expected a finite rate > 0 Hz, got {self.rate!r}")
-        if self.version not in PROTOCOL_VERSIONS or isinstance(self.version, bool):
-            raise InputError(f"banner version: expected 1 or 2, got {self.version!r}")
-        object.__setattr__(self, "version", int(self.version))
+        version = check_version(self.version, "banner version", InputError)
+        object.__setattr__(self, "version", version)
         object.__setattr__(self, "addresses", tuple(int(a) for a in addr))
 
     @property
@@ -161,9 +160,7 @@ def _banner_fields(text: str) -> tuple[int, dict[str, str]]:
         raise ProtocolError(f"banner: expected fields separated by single spaces, got {text!r}")
     if _VERSION.fullmatch(parts[0]) is None:
         raise ProtocolError(f"banner: version must be an integer, got {parts[0]!r}")
-    version = int(parts[0])
-    if version not in PROTOCOL_VERSIONS:
-        raise ProtocolError(f"banner: protocol version {version} is not supported (want 1 or 2)")
+    version = check_version(int(parts[0]), "banner")
     kv: dict[str, str] = {}
     for p in parts[1:]:
         k, eq, v = p.partition("=")

@@ -56,9 +56,11 @@ def crc16(payload: bytes) -> int:
     return binascii.crc_hqx(payload, 0xFFFF)
 
 
-def _check_version(version: object, what: str) -> int:
+def check_version(version: object, what: str, error: type[ValueError] = ProtocolError) -> int:
+    """``version`` as a protocol version the readers accept (1 or 2); else ``error``
+    naming ``what`` (the field or file the version came from)."""
     if version not in PROTOCOL_VERSIONS or isinstance(version, bool):
-        raise ProtocolError(f"{what}: unknown protocol version {version!r}; expected 1 or 2")
+        raise error(f"{what}: expected protocol version 1 or 2, got {version!r}")
     return int(version)
 
 

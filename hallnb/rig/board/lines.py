@@ -27,7 +27,7 @@ from hallnb.errors import ProtocolError
 from hallnb.rig.board.checksums import (
     CHECK_DIGITS,
     PROTOCOL_VERSION,
-    _check_version,
+    check_version,
     crc16,
     xor8,
     xor8_spans,
@@ -105,7 +105,7 @@ def data_line_re(n_sensors: int | None = None, version: int | None = None) -> re
         Group 1 is the payload (between ``$`` and ``*``), group 2 the check.
     """
     if version is not None:
-        _check_version(version, "data_line_re")
+        check_version(version, "data_line_re")
     body = _SENSOR * n_sensors if n_sensors else rb"(?:" + _SENSOR + rb")+"
     return re.compile(rb"\$(" + _UINT + rb"," + _UINT + body + rb")\*(" + _CHECK[version] + rb")")
 
@@ -145,7 +145,7 @@ def format_data_lines(
         Shapes that disagree, a count with more digits than the grammar allows, or a
         ``version`` other than 1 or 2.
     """
-    version = _check_version(version, "data line")
+    version = check_version(version, "data line")
     seq = np.asarray(seq, dtype=np.int64).reshape(-1)
     t_us = np.asarray(t_us, dtype=np.int64).reshape(-1)
     status = np.asarray(status, dtype=np.int64)
@@ -323,7 +323,7 @@ def parse_data_line(
         field breaks the grammar, what it expected and what it got.
     """
     if version is not None:
-        version = _check_version(version, "data line")
+        version = check_version(version, "data line")
     if isinstance(line, str):
         line = line.encode("ascii", errors="replace")
     text = line.rstrip(b"\r\n")

@@ -14,8 +14,8 @@ import numpy as np
 from hallnb.errors import InputError
 from hallnb.rig.board.checksums import (
     PROTOCOL_VERSION,
-    PROTOCOL_VERSIONS,
     _crc16_right_aligned,
+    check_version,
     xor8_spans,
 )
 from hallnb.rig.board.lines import MAX_COUNT_DIGITS, MAX_UINT_DIGITS, UINT32
@@ -372,8 +372,7 @@ def parse_data_lines(
     lines = [bytes(ln).rstrip(b"\r\n") for ln in lines]
     if any(b"\n" in ln for ln in lines):
         raise InputError("parse_data_lines: a line holds a newline; pass one line per item")
-    if version not in PROTOCOL_VERSIONS or isinstance(version, bool):
-        raise InputError(f"parse_data_lines: version: expected 1 or 2, got {version!r}")
+    check_version(version, "parse_data_lines: version", InputError)
     if not lines:
         return _empty_lines(0, int(n_sensors))
     arr, starts, ends = line_spans(b"\n".join(lines))

@@ -21,7 +21,7 @@ from hallnb.kernels.lie import exp_so3
 from hallnb.physics.magnetics import earth_field_in_sensor, field_from_relative_pose
 from hallnb.physics.mlx90393 import STATUS_ERROR
 from hallnb.rig.board.banner import Banner
-from hallnb.rig.board.checksums import PROTOCOL_VERSION, PROTOCOL_VERSIONS
+from hallnb.rig.board.checksums import PROTOCOL_VERSION, check_version
 from hallnb.rig.board.lines import format_data_lines, parse_data_line
 from hallnb.rig.sim.device import SimDevice
 from hallnb.rig.sim.kinematics import Grid, node_poses, relative_pose, segment_poses
@@ -174,13 +174,6 @@ class BoardClock:
         """Number of samples stamped before mocap time ``t_end``."""
         us = t_end * self.scale * 1e6 + self.offset_us
         return max(0, int(np.floor((us - self.first_sample_us) * self.rate_hz / 1e6)) + 1)
-
-
-def check_protocol(version: object) -> int:
-    """``version`` as the protocol version the simulated board writes (1 or 2)."""
-    if version not in PROTOCOL_VERSIONS or isinstance(version, bool):
-        raise InputError(f"protocol: expected 1 or 2, got {version!r}")
-    return int(version)
 
 
 @dataclass
@@ -404,6 +397,6 @@ def preamble(
         addresses=device.addresses,
         settings=device.settings,
         rate=device.params.rate_hz,
-        version=check_protocol(protocol),
+        version=check_version(protocol, "protocol", InputError),
     )
     return out + banner.format().encode("ascii") + b"\r\n"

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from hallnb.errors import InputError
 from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.rod import strain_from_relative_pose
-from hallnb.rig.board.checksums import PROTOCOL_VERSION
+from hallnb.rig.board.checksums import PROTOCOL_VERSION, check_version
 from hallnb.rig.sim.device import DeviceParams, SimDevice, check_seed
 from hallnb.rig.sim.kinematics import Grid, make_grid, node_poses, segment_poses, strain_field
 from hallnb.rig.sim.programs import Motion, make_motion
@@ -21,7 +21,6 @@ from hallnb.rig.sim.serialstream import (
     BoardClock,
     SensorChunk,
     SerialFaults,
-    check_protocol,
     preamble,
     sensor_chunk,
     world_base_pose,
@@ -169,10 +168,9 @@ def _mocap(
     device: SimDevice,
     motion: Motion,
     grid: Grid,
-    seconds: float,
     seed: int,
     progress,
-    frame0: int = 0,
+    frame0: int,
 ):
     """The Motive export of a take and its truth.
 
@@ -184,8 +182,6 @@ def _mocap(
         The take's motion.
     grid : Grid
         The rod's integration grid (:func:`make_grid`).
-    seconds : float
-        Take length (s); ``F = round(seconds * mocap_rate_hz)`` frames.
     seed : int
         Take seed (the mocap noise and occlusions).
     progress : callable
@@ -206,7 +202,7 @@ def _mocap(
     p = device.params
     markers = device.manipulator.markers
     fps = p.mocap_rate_hz
-    F = round(seconds * fps)
+    F = round(motion.duration * fps)  # the take's frames
     rng = np.random.default_rng([int(seed), 2])
     M = 0 if markers is None else len(markers)
     marker_sigma = rng.uniform(*p.marker_noise_range, size=M)
@@ -456,18 +452,6 @@ def _device_truth(device: SimDevice, clock: BoardClock) -> dict:
     return out
 
 
-def _line_counts(line_state: np.ndarray, n_keep: int) -> dict:
-    """take.json's counts of samples and of lines per state."""
-    counts = np.bincount(line_state, minlength=4)
-    return {
-        "sensor_samples": int(n_keep),
-        "sensor_lines_intact": int(counts[0]),
-        "sensor_lines_corrupt": int(counts[1]),
-        "sensor_lines_dropped_bytes": int(counts[2]),
-        "sensor_diagnostics": int(counts[3]),
-    }
-
-
 def simulate_take(
     device: SimDevice,
     program: str,
@@ -507,7 +491,7 @@ def simulate_take(
         raise InputError(f"device: expected a SimDevice (make_device), got {type(device).__name__}")
     seed = check_seed(seed, "seed")
     faults = SerialFaults() if faults is None else faults
-    protocol = check_protocol(protocol)
+    protocol = check_version(protocol, "protocol", InputError)
     prog = _tqdm_progress if progress else _no_progress
     motion = make_motion(program, device.n_segments, seconds, np.random.default_rng([int(seed), 1]))
     if not MIN_TAKE_S <= motion.duration <= MAX_TAKE_S:
@@ -521,15 +505,44 @@ def simulate_take(
         device, motion, grid, clock, seed, faults, protocol, prog
     )
     frame0 = first_frame(device, seed)
-    data, columns = _add_mocap(device, motion, grid, seed, prog, frame0, truth)
+    data, columns, mtruth = _mocap(device, motion, grid, seed, prog, frame0)
+    truth.update(mtruth)
+    truth["mocap_csv_values"] = data
+    truth["mocap_csv_columns"] = np.array(["|".join(c) for c in columns])
     truth.update(_device_truth(device, clock))
     take_name = f"sim-{program}-seed{seed}-device{device.device_seed}"
     header = motive_header(
         columns, data.shape[0], device.params.mocap_rate_hz, take_name, seed, frame0
     )
-    counts = _line_counts(truth["sensor_line_state"], n_keep)
-    meta = _take_meta(device, program, take_name, motion.duration, seed, faults, protocol)
-    meta = _with_counts_and_clock(meta, counts, data.shape[0], frame0, clock, device)
+    states = np.bincount(truth["sensor_line_state"], minlength=4)
+    meta = {
+        "format": TAKE_FORMAT,
+        "source": "hallnb simulator",
+        "name": take_name,
+        "program": program,
+        "seconds": motion.duration,
+        "seed": int(seed),
+        "device_seed": device.device_seed,
+        "segments": device.n_segments,
+        "faults": faults.as_dict(),
+        "protocol": protocol,
+        "sensor_rate_hz": device.params.rate_hz,
+        "mocap_rate_hz": device.params.mocap_rate_hz,
+        "sensor_samples": int(n_keep),
+        "sensor_lines_intact": int(states[0]),
+        "sensor_lines_corrupt": int(states[1]),
+        "sensor_lines_dropped_bytes": int(states[2]),
+        "sensor_diagnostics": int(states[3]),
+        "mocap_frames": int(data.shape[0]),
+        "mocap_first_frame": frame0,
+        "clock": {
+            "offset_us": clock.offset_us,
+            "drift_ppm": clock.drift_ppm,
+            "t_open_s": clock.t_open,
+            "relation": "micros_unwrapped = offset_us + (1 + drift_ppm * 1e-6) * 1e6 * t_mocap",
+        },
+        "rod_direction": device.params.rod_direction,
+    }
     truth["meta_json"] = np.array(json.dumps(meta))
     return SimTake(
         device=device,
@@ -546,65 +559,3 @@ def simulate_take(
         truth=truth,
         meta=meta,
     )
-
-
-def _add_mocap(
-    device: SimDevice,
-    motion: Motion,
-    grid: Grid,
-    seed: int,
-    prog,
-    frame0: int,
-    truth: dict,
-) -> tuple[np.ndarray, list]:
-    """Simulate the Motive export and add its truth (and the CSV's values) to ``truth``."""
-    data, columns, mtruth = _mocap(device, motion, grid, motion.duration, seed, prog, frame0)
-    truth.update(mtruth)
-    truth["mocap_csv_values"] = data
-    truth["mocap_csv_columns"] = np.array(["|".join(c) for c in columns])
-    return data, columns
-
-
-def _take_meta(
-    device: SimDevice,
-    program: str,
-    take_name: str,
-    seconds: float,
-    seed: int,
-    faults: SerialFaults,
-    protocol: int,
-) -> dict:
-    """The first entries of ``take.json``: the take's name, options and rates."""
-    return {
-        "format": TAKE_FORMAT,
-        "source": "hallnb simulator",
-        "name": take_name,
-        "program": program,
-        "seconds": seconds,
-        "seed": int(seed),
-        "device_seed": device.device_seed,
-        "segments": device.n_segments,
-        "faults": faults.as_dict(),
-        "protocol": protocol,
-        "sensor_rate_hz": device.params.rate_hz,
-        "mocap_rate_hz": device.params.mocap_rate_hz,
-    }
-
-
-def _with_counts_and_clock(
-    meta: dict, line_counts: dict, n_frames: int, frame0: int, clock: BoardClock, device: SimDevice
-) -> dict:
-    """``meta`` followed by the sample and line counts, the frames and the clock."""
-    return {
-        **meta,
-        **line_counts,
-        "mocap_frames": int(n_frames),
-        "mocap_first_frame": frame0,
-        "clock": {
-            "offset_us": clock.offset_us,
-            "drift_ppm": clock.drift_ppm,
-            "t_open_s": clock.t_open,
-            "relation": "micros_unwrapped = offset_us + (1 + drift_ppm * 1e-6) * 1e6 * t_mocap",
-        },
-        "rod_direction": device.params.rod_direction,
-    }
