@@ -135,7 +135,7 @@ def test_protocol_1_through_the_url():
         ok = [_parses(ln, version) for ln in data]
         assert not any(_parses(ln, 3 - version) for ln in data)  # the other version's form
         assert sum(ok) == take.meta["sensor_lines_intact"] and not all(ok)
-    with pytest.raises(serial.SerialException, match="protocol must be 1 or 2, got 3"):
+    with pytest.raises(serial.SerialException, match="protocol: expected protocol version 1 or 2"):
         open_url("protocol=3")
 
 

@@ -56,7 +56,7 @@ def crc16(payload: bytes) -> int:
     return binascii.crc_hqx(payload, 0xFFFF)
 
 
-def check_version(version: object, what: str, error: type[ValueError] = ProtocolError) -> int:
+def check_version(version: object, what: str, error: type[Exception] = ProtocolError) -> int:
     """``version`` as a protocol version the readers accept (1 or 2); else ``error``
     naming ``what`` (the field or file the version came from)."""
     if version not in PROTOCOL_VERSIONS or isinstance(version, bool):

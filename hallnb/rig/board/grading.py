@@ -156,49 +156,37 @@ def _banner_rows(b: Banner, man: Manipulator | None) -> list[CheckRow]:
         ),
     ]
     if man is None:
-        rows.append(
-            CheckRow(
-                "sensors",
-                None,
-                WARN,
-                f"{b.n_sensors}",
-                "manipulator.json's",
-                "no manipulator.json given: pass --manipulator to check the count, the field "
-                "at rest and the headroom",
-            )
+        sensors = (
+            WARN,
+            f"{b.n_sensors}",
+            "manipulator.json's",
+            "no manipulator.json given: pass --manipulator to check the count, the field "
+            "at rest and the headroom",
         )
     else:
-        ok = man.n_segments == b.n_sensors
-        rows.append(
-            _row(
-                "sensors",
-                None,
-                PASS if ok else FAIL,
-                f"{b.n_sensors} in the banner",
-                f"{man.n_segments} (manipulator.json: one per segment)",
-                "the board and the rig file disagree: fix ADDRS in the sketch, or "
-                "lengths_m / sensor_s_m in manipulator.json",
-            )
+        sensors = (
+            PASS if man.n_segments == b.n_sensors else FAIL,
+            f"{b.n_sensors} in the banner",
+            f"{man.n_segments} (manipulator.json: one per segment)",
+            "the board and the rig file disagree: fix ADDRS in the sketch, or "
+            "lengths_m / sensor_s_m in manipulator.json",
         )
     addr = b.addresses
     valid = all(0x0C <= a <= 0x1B for a in addr)
     dup = sorted({f"0x{a:02X}" for a in addr if addr.count(a) > 1})
-    status = FAIL if dup else PASS if valid else WARN
-    action = ""
-    if dup:
-        action = f"{', '.join(dup)} twice: give each sensor its own A0/A1 levels"
-    elif not valid:
-        action = "not an MLX90393 address (0x0C-0x1B): check ADDRS in the sketch"
-    rows.append(
-        CheckRow(
+    rows += [
+        _row("sensors", None, *sensors),
+        _row(
             "addresses",
             None,
-            status,
+            FAIL if dup else PASS if valid else WARN,
             ",".join(f"0x{a:02X}" for a in addr),
             "distinct, 0x0C | A1<<1 | A0 (0x0C-0x1B)",
-            action,
-        )
-    )
+            f"{', '.join(dup)} twice: give each sensor its own A0/A1 levels"
+            if dup
+            else "not an MLX90393 address (0x0C-0x1B): check ADDRS in the sketch",
+        ),
+    ]
     return rows
 
 
@@ -373,13 +361,11 @@ def _sensor_stream_rows(rd: BoardReading, b: Banner, i: int) -> list[CheckRow]:
             "ERROR bits: a field out of range (see the field row), a read before the "
             "conversion ended, or a rejected command"
         )
-    elif rs or sed:
-        action = "RS: the sensor reset itself (supply dips); SED: a corrected memory bit error"
     else:
-        action = ""
+        action = "RS: the sensor reset itself (supply dips); SED: a corrected memory bit error"
     common = np.bincount(st.astype(np.int64) & 0xFF, minlength=256).argmax()
     rows.append(
-        CheckRow(
+        _row(
             "status",
             i + 1,
             status,
@@ -419,19 +405,17 @@ def _noise_row(b: Banner, i: int, noise: np.ndarray, n_good: int) -> CheckRow:
         )
     ratio = float(np.max(noise / want))
     status = _grade(ratio, NOISE_TOL)
-    action = ""
-    if status != PASS:
-        action = (
-            "noisier than the datasheet: the rod moving or vibrating, a magnet loose in its "
-            "seat, a noisy supply or a motor/coil nearby; or raise OSR/DIG_FILT"
-        )
-    elif not np.any(noise > 0):
+    action = (
+        "noisier than the datasheet: the rod moving or vibrating, a magnet loose in its "
+        "seat, a noisy supply or a motor/coil nearby; or raise OSR/DIG_FILT"
+    )
+    if status == PASS and not np.any(noise > 0):
         status = WARN
         action = (
             "no noise at all: the counts never change, which a real sensor does not do "
             "(a stuck sensor, or an emulated board fed noise-free fields)"
         )
-    return CheckRow(
+    return _row(
         "noise",
         i + 1,
         status,

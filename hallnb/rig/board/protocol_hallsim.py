@@ -45,6 +45,7 @@ import numpy as np
 from serial.serialutil import PortNotOpenError, SerialException
 
 from hallnb.rig.board._boardport import BoardPort, url_options
+from hallnb.rig.board.checksums import check_version
 
 if TYPE_CHECKING:  # the simulator loads when a port opens
     from hallnb.rig.sim.device import SimDevice
@@ -84,10 +85,7 @@ def parse_url(url: str) -> dict:
     opts = url_options(url, "hallsim", _DEFAULTS, _CONVERT)
     if opts["speed"] < 0:
         raise SerialException(f"hallsim URL {url!r}: speed must be >= 0, got {opts['speed']}")
-    if opts["protocol"] not in (1, 2):
-        raise SerialException(
-            f"hallsim URL {url!r}: protocol must be 1 or 2, got {opts['protocol']}"
-        )
+    check_version(opts["protocol"], f"hallsim URL {url!r}: protocol", SerialException)
     if not (np.isfinite(opts["rest"]) and opts["rest"] >= 0):
         raise SerialException(f"hallsim URL {url!r}: rest must be seconds >= 0, got {opts['rest']}")
     n = opts["segments"]

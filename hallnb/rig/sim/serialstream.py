@@ -16,13 +16,13 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from hallnb.errors import InputError, ProtocolError
+from hallnb.errors import InputError
 from hallnb.kernels.lie import exp_so3
 from hallnb.physics.magnetics import earth_field_in_sensor, field_from_relative_pose
 from hallnb.physics.mlx90393 import STATUS_ERROR
 from hallnb.rig.board.banner import Banner
 from hallnb.rig.board.checksums import PROTOCOL_VERSION, check_version
-from hallnb.rig.board.lines import format_data_lines, parse_data_line
+from hallnb.rig.board.lines import LINE_OK, data_line_re, format_data_lines, scan_data_line
 from hallnb.rig.sim.device import SimDevice
 from hallnb.rig.sim.kinematics import Grid, node_poses, relative_pose, segment_poses
 from hallnb.rig.sim.programs import Motion
@@ -358,25 +358,18 @@ def _line_faults(
             b[pos] = 0x7E
         lines[j] = bytes(b)
         state[j] = LINE_CORRUPT
+    pattern = data_line_re(None, protocol)
     for j in np.flatnonzero((r[2] < faults.drop_rate) & (state == LINE_INTACT)):
         line = lines[j]
         for _ in range(8):  # skip the rare losses that the check cannot see
             m = int(rng.integers(1, 9))
             pos = int(rng.integers(0, len(line) - m + 1))
             cut = line[:pos] + line[pos + m :]
-            if not _parses(cut, protocol):
+            if scan_data_line(cut.split(b"\r\n")[0], pattern)[0] != LINE_OK:
                 break
         lines[j] = cut
         state[j] = LINE_DROPPED
     return state
-
-
-def _parses(line: bytes, version: int) -> bool:
-    try:
-        parse_data_line(line.split(b"\r\n")[0], version=version)
-        return True
-    except ProtocolError:
-        return False
 
 
 def preamble(
