@@ -178,7 +178,8 @@ class BoardClock:
 
 @dataclass
 class SensorChunk:
-    """One chunk of the sensor stream and its truth (arrays over the chunk's samples)."""
+    """One chunk of the sensor stream and its truth (arrays over the chunk's samples, in
+    this order: :func:`sensor_chunk` fills them by position)."""
 
     k: np.ndarray  # (S,) sampling-instant index (0 = first after the banner)
     seq: np.ndarray  # (S,)
@@ -194,7 +195,7 @@ class SensorChunk:
     base_pose: np.ndarray  # (S, 4, 4) rod base frame in the world
     seg_rel: np.ndarray  # (S, N, 4, 4) each segment's end in its base frame
     line_state: np.ndarray  # (S,)
-    lines: list  # bytes per sample (b"" where stalled)
+    lines: list  # bytes per sample
 
 
 def world_base_pose(device: SimDevice, motion: Motion, t: np.ndarray) -> np.ndarray:
@@ -264,25 +265,10 @@ def sensor_chunk(
 
     lines = format_data_lines(seq, t_us, status, counts, protocol)
     state = _line_faults(lines, device, faults, rng, protocol)
-    for j in np.flatnonzero(~keep):
-        lines[j] = b""
-    sel = keep
+    arrays = (k, seq, t_us, t_stamp, t_meas, t_emit, status, counts, B_true, B_earth, u, base)
     return SensorChunk(
-        k=k[sel],
-        seq=seq[sel],
-        t_us=t_us[sel],
-        t_stamp=t_stamp[sel],
-        t_meas=t_meas[sel],
-        t_emit=t_emit[sel],
-        status=status[sel],
-        counts=counts[sel],
-        B_true=B_true[sel],
-        B_earth=B_earth[sel],
-        u=u[sel],
-        base_pose=base[sel],
-        seg_rel=seg_rel[sel],
-        line_state=state[sel],
-        lines=[ln for ln, s in zip(lines, sel) if s],
+        *(a[keep] for a in (*arrays, seg_rel, state)),
+        lines=[ln for ln, s in zip(lines, keep) if s],
     )
 
 
