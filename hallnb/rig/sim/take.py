@@ -211,7 +211,16 @@ def _mocap(
     marker_gaps = [_gaps(rng, F, p.marker_occlusion_rate_hz, fps, p) for _ in range(M)]
     field_s = _field_s(device)
     t_all = np.arange(F) / fps  # the motion's time
-    tr = _mocap_truth_arrays(F, device.n_segments, field_s.size, M, frame0, fps)
+    n = device.n_segments
+    tr = {  # the mocap truth, filled block by block
+        "mocap_t": (frame0 + np.arange(F)) / fps,  # Motive's clock
+        "mocap_u": np.empty((F, n, 3)),
+        "mocap_pcas": np.empty((F, n, 3)),
+        "mocap_field": np.empty((F, field_s.size, 3), np.float32),
+        "mocap_base_pose": np.empty((F, 4, 4)),
+        "mocap_tip_pose": np.empty((F, 4, 4)),
+        "mocap_markers": np.empty((F, M, 3)),
+    }
     data = np.empty((F, 2 + 8 * len(bodies) + 3 * M))
     data[:, 0] = frame0 + np.arange(F)
     data[:, 1] = tr["mocap_t"]
@@ -236,21 +245,6 @@ def _rigid_bodies(device: SimDevice) -> list[tuple[str, float]]:
     if device.manipulator.tip_body is not None:
         bodies.append((device.manipulator.tip_body, p.tip_body_radius))
     return bodies
-
-
-def _mocap_truth_arrays(
-    F: int, n: int, n_field: int, M: int, frame0: int, fps: float
-) -> dict[str, np.ndarray]:
-    """The mocap truth entries, allocated for ``F`` frames (``mocap_t`` filled in)."""
-    return {
-        "mocap_t": (frame0 + np.arange(F)) / fps,  # Motive's clock
-        "mocap_u": np.empty((F, n, 3)),
-        "mocap_pcas": np.empty((F, n, 3)),
-        "mocap_field": np.empty((F, n_field, 3), np.float32),
-        "mocap_base_pose": np.empty((F, 4, 4)),
-        "mocap_tip_pose": np.empty((F, 4, 4)),
-        "mocap_markers": np.empty((F, M, 3)),
-    }
 
 
 def _mocap_block_truth(
