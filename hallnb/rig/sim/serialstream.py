@@ -178,9 +178,10 @@ class BoardClock:
 
 @dataclass
 class SensorChunk:
-    """One chunk of the sensor stream and its truth (arrays over the chunk's samples, in
-    this order: :func:`sensor_chunk` fills them by position)."""
+    """One chunk of the sensor stream and its truth (its lines, then arrays over the
+    chunk's samples, in this order: :func:`sensor_chunk` fills them by position)."""
 
+    lines: list  # bytes per sample
     k: np.ndarray  # (S,) sampling-instant index (0 = first after the banner)
     seq: np.ndarray  # (S,)
     t_us: np.ndarray  # (S,) unwrapped micros() stamp
@@ -195,7 +196,6 @@ class SensorChunk:
     base_pose: np.ndarray  # (S, 4, 4) rod base frame in the world
     seg_rel: np.ndarray  # (S, N, 4, 4) each segment's end in its base frame
     line_state: np.ndarray  # (S,)
-    lines: list  # bytes per sample
 
 
 def world_base_pose(device: SimDevice, motion: Motion, t: np.ndarray) -> np.ndarray:
@@ -266,10 +266,8 @@ def sensor_chunk(
     lines = format_data_lines(seq, t_us, status, counts, protocol)
     state = _line_faults(lines, device, faults, rng, protocol)
     arrays = (k, seq, t_us, t_stamp, t_meas, t_emit, status, counts, B_true, B_earth, u, base)
-    return SensorChunk(
-        *(a[keep] for a in (*arrays, seg_rel, state)),
-        lines=[ln for ln, s in zip(lines, keep) if s],
-    )
+    kept = [ln for ln, s in zip(lines, keep) if s]
+    return SensorChunk(kept, *(a[keep] for a in (*arrays, seg_rel, state)))
 
 
 def _stall(clock: BoardClock, faults: SerialFaults, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -212,7 +212,7 @@ def _mocap(
     field_s = _field_s(device)
     t_all = np.arange(F) / fps  # the motion's time
     n = device.n_segments
-    tr = {  # the mocap truth, filled block by block
+    tr: dict[str, np.ndarray] = {  # the mocap truth, filled block by block
         "mocap_t": (frame0 + np.arange(F)) / fps,  # Motive's clock
         "mocap_u": np.empty((F, n, 3)),
         "mocap_pcas": np.empty((F, n, 3)),
