@@ -16,13 +16,13 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from hallnb.errors import InputError, ProtocolError
+from hallnb.errors import InputError
 from hallnb.kernels.lie import exp_so3
 from hallnb.physics.magnetics import earth_field_in_sensor, field_from_relative_pose
 from hallnb.physics.mlx90393 import STATUS_ERROR
 from hallnb.rig.board.banner import Banner
-from hallnb.rig.board.checksums import PROTOCOL_VERSION, PROTOCOL_VERSIONS
-from hallnb.rig.board.lines import format_data_lines, parse_data_line
+from hallnb.rig.board.checksums import PROTOCOL_VERSION, check_version
+from hallnb.rig.board.lines import LINE_OK, data_line_re, format_data_lines, scan_data_line
 from hallnb.rig.sim.device import SimDevice
 from hallnb.rig.sim.kinematics import Grid, node_poses, relative_pose, segment_poses
 from hallnb.rig.sim.programs import Motion
@@ -176,17 +176,12 @@ class BoardClock:
         return max(0, int(np.floor((us - self.first_sample_us) * self.rate_hz / 1e6)) + 1)
 
 
-def check_protocol(version: object) -> int:
-    """``version`` as the protocol version the simulated board writes (1 or 2)."""
-    if version not in PROTOCOL_VERSIONS or isinstance(version, bool):
-        raise InputError(f"protocol: expected 1 or 2, got {version!r}")
-    return int(version)
-
-
 @dataclass
 class SensorChunk:
-    """One chunk of the sensor stream and its truth (arrays over the chunk's samples)."""
+    """One chunk of the sensor stream and its truth (its lines, then arrays over the
+    chunk's samples, in this order: :func:`sensor_chunk` fills them by position)."""
 
+    lines: list  # bytes per sample
     k: np.ndarray  # (S,) sampling-instant index (0 = first after the banner)
     seq: np.ndarray  # (S,)
     t_us: np.ndarray  # (S,) unwrapped micros() stamp
@@ -201,7 +196,6 @@ class SensorChunk:
     base_pose: np.ndarray  # (S, 4, 4) rod base frame in the world
     seg_rel: np.ndarray  # (S, N, 4, 4) each segment's end in its base frame
     line_state: np.ndarray  # (S,)
-    lines: list  # bytes per sample (b"" where stalled)
 
 
 def world_base_pose(device: SimDevice, motion: Motion, t: np.ndarray) -> np.ndarray:
@@ -271,26 +265,9 @@ def sensor_chunk(
 
     lines = format_data_lines(seq, t_us, status, counts, protocol)
     state = _line_faults(lines, device, faults, rng, protocol)
-    for j in np.flatnonzero(~keep):
-        lines[j] = b""
-    sel = keep
-    return SensorChunk(
-        k=k[sel],
-        seq=seq[sel],
-        t_us=t_us[sel],
-        t_stamp=t_stamp[sel],
-        t_meas=t_meas[sel],
-        t_emit=t_emit[sel],
-        status=status[sel],
-        counts=counts[sel],
-        B_true=B_true[sel],
-        B_earth=B_earth[sel],
-        u=u[sel],
-        base_pose=base[sel],
-        seg_rel=seg_rel[sel],
-        line_state=state[sel],
-        lines=[ln for ln, s in zip(lines, sel) if s],
-    )
+    arrays = (k, seq, t_us, t_stamp, t_meas, t_emit, status, counts, B_true, B_earth, u, base)
+    kept = [ln for ln, s in zip(lines, keep) if s]
+    return SensorChunk(kept, *(a[keep] for a in (*arrays, seg_rel, state)))
 
 
 def _stall(clock: BoardClock, faults: SerialFaults, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -365,25 +342,18 @@ def _line_faults(
             b[pos] = 0x7E
         lines[j] = bytes(b)
         state[j] = LINE_CORRUPT
+    pattern = data_line_re(None, protocol)
     for j in np.flatnonzero((r[2] < faults.drop_rate) & (state == LINE_INTACT)):
         line = lines[j]
         for _ in range(8):  # skip the rare losses that the check cannot see
             m = int(rng.integers(1, 9))
             pos = int(rng.integers(0, len(line) - m + 1))
             cut = line[:pos] + line[pos + m :]
-            if not _parses(cut, protocol):
+            if scan_data_line(cut.split(b"\r\n")[0], pattern)[0] != LINE_OK:
                 break
         lines[j] = cut
         state[j] = LINE_DROPPED
     return state
-
-
-def _parses(line: bytes, version: int) -> bool:
-    try:
-        parse_data_line(line.split(b"\r\n")[0], version=version)
-        return True
-    except ProtocolError:
-        return False
 
 
 def preamble(
@@ -404,6 +374,6 @@ def preamble(
         addresses=device.addresses,
         settings=device.settings,
         rate=device.params.rate_hz,
-        version=check_protocol(protocol),
+        version=check_version(protocol, "protocol", InputError),
     )
     return out + banner.format().encode("ascii") + b"\r\n"
