@@ -29,7 +29,7 @@ from itertools import pairwise
 import numpy as np
 
 from hallnb.kernels.manipulator import Manipulator
-from hallnb.learn import EarthChainNetSet, sensor_arcs_of
+from hallnb.learn import EarthChainNetSet, sensor_arcs
 from hallnb.learn.numpy_net import NumpyMLP, NumpyMLPSet
 from hallnb.learn.strainnet import StrainNetSet
 from hallnb.rig.board.banner import Banner
@@ -161,7 +161,7 @@ def earth_section(man: Manipulator, banner: Banner, rng: np.random.Generator, n:
     q = rng.uniform(-20, 20, size=(1000, 3, 3))
     Bt = rng.uniform(-0.03, 0.03, size=(1000, 3, 3))
     nets = StrainNetSet.new(3).fit(Bt, q, epochs=1)  # weights only matter for timing
-    chain = EarthChainNetSet(nets.nets, [42e-6, 21e-6, 6e-6], man.lengths, sensor_arcs_of(man))
+    chain = EarthChainNetSet(nets.nets, [42e-6, 21e-6, 6e-6], man.lengths, sensor_arcs(man))
     plain = LiveEstimator(nets, man, banner, n_points=50)
     comp = LiveEstimator(chain, man, banner, n_points=50)
     B = rng.uniform(-0.03, 0.03, size=(n, 3, 3))

@@ -27,9 +27,8 @@ from hallnb.learn.calibration import (
     calibrate_rig,
     calibration_tables,
     nominal_layouts,
-    sensor_arcs,
 )
-from hallnb.learn.earth import EarthChainNetSet, sensor_arcs_of, train_earth_chain
+from hallnb.learn.earth import EarthChainNetSet, sensor_arcs, train_earth_chain
 from hallnb.learn.estimators import (
     curve_errors,
     curve_results,
@@ -69,7 +68,6 @@ __all__ = [
     "read_strainnet",
     "same_device",
     "sensor_arcs",
-    "sensor_arcs_of",
     "strain_errors",
     "time_ordered_split",
     "train_earth_chain",

@@ -26,6 +26,7 @@ from hallnb.errors import InputError
 from hallnb.kernels.checks import as_batch
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.kernels.rod import Rod
+from hallnb.learn.earth_field import sensor_arcs
 from hallnb.learn.field_model import (
     _FIT_STEP,
     _N_PARAMS,
@@ -481,21 +482,6 @@ def nominal_layouts(manipulator: Manipulator) -> list[Layout] | None:
     if manipulator.magnet_layout is None:
         return None
     return [layout_from_placement(p) for p in manipulator.magnet_layout]
-
-
-def sensor_arcs(manipulator: Manipulator) -> list[float]:
-    """Arc length of each sensor from the base of its segment (m), one per sensor.
-
-    Parameters
-    ----------
-    manipulator : Manipulator
-        The rig (``sensor_s``: arc length of each sensor from the rod's base, m).
-
-    Returns
-    -------
-    list of float
-    """
-    return [float(a) for a in manipulator.rod.segment_of(np.asarray(manipulator.sensor_s))[1]]
 
 
 def calibrate_rig(

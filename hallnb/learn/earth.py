@@ -53,7 +53,7 @@ from hallnb.learn.earth_field import (
     _geometry,
     earth_change,
     estimate_earth_field,
-    sensor_arcs_of,
+    sensor_arcs,
 )
 from hallnb.learn.numpy_net import _vec3, forward_frame
 from hallnb.learn.strainnet import DEFAULT_HIDDEN, StrainNet, StrainNetSet, train_strainnet
@@ -193,7 +193,7 @@ class EarthChainNetSet(StrainNetSet):
     lengths : sequence of float
         Segment lengths (m).
     sensor_arcs : (N,) array
-        Arc length of each sensor in its segment (m), :func:`sensor_arcs_of`.
+        Arc length of each sensor in its segment (m), :func:`sensor_arcs`.
     n_iter : int
         Fixed-point passes on each segment's own rotation (>= 0; 0 leaves it at the
         network's reading of the uncompensated field).
@@ -521,7 +521,7 @@ def train_earth_chain(
     q : (n, N, 3) array
         Ground-truth strains (rad/m), the table's ``q``.
     manipulator : Manipulator
-        The rig (segment lengths, sensor arc lengths; :func:`sensor_arcs_of`).
+        The rig (segment lengths, sensor arc lengths; :func:`sensor_arcs`).
     label_ok : (n,) bool array, optional
         The rows whose label may train (the table's ``label_ok``); default all.
     earth : (3,) array, optional
@@ -546,7 +546,7 @@ def train_earth_chain(
     split : TimeSplit
         Of all ``n`` frames, as :func:`~hallnb.learn.strainnet.train_strainnet`'s.
     """
-    arcs = sensor_arcs_of(manipulator)
+    arcs = sensor_arcs(manipulator)
     lengths = np.asarray(manipulator.lengths, dtype=float)
     N = lengths.size
     B = as_batch(B, (N, 3), "B (field, T)")

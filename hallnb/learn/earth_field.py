@@ -20,7 +20,7 @@ from hallnb.learn._split import frame_rows
 from hallnb.learn.numpy_net import _vec3
 
 
-def sensor_arcs_of(manipulator: Manipulator) -> np.ndarray:
+def sensor_arcs(manipulator: Manipulator) -> np.ndarray:
     """Where each sensor sits in its own segment: ``X_i`` of the module docstring.
 
     Parameters
@@ -84,7 +84,7 @@ def earth_change(q: object, earth: object, lengths: object, sensor_arcs: object)
     lengths : sequence of N floats
         Segment lengths ``L_i`` (m).
     sensor_arcs : (N,) array
-        Arc length of each sensor in its segment ``X_i`` (m), :func:`sensor_arcs_of`.
+        Arc length of each sensor in its segment ``X_i`` (m), :func:`sensor_arcs`.
 
     Returns
     -------
@@ -194,7 +194,7 @@ def estimate_earth_field(
     lengths : sequence of N floats
         Segment lengths (m).
     sensor_arcs : (N,) array
-        Arc length of each sensor in its segment (m), :func:`sensor_arcs_of`.
+        Arc length of each sensor in its segment (m), :func:`sensor_arcs`.
     rows : (n,) bool array, optional
         The frames to fit on (the training block's ``label_ok``); default all.
         Frames with a non-finite value are left out.

@@ -15,7 +15,7 @@ from hallnb.kernels.lie import exp_so3
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.learn import ModelFileError
 from hallnb.learn.earth import EARTH_FIELD_MAX_T, EarthChainNetSet, train_earth_chain
-from hallnb.learn.earth_field import earth_change, estimate_earth_field, sensor_arcs_of
+from hallnb.learn.earth_field import earth_change, estimate_earth_field, sensor_arcs
 from hallnb.learn.numpy_net import fast_model
 from hallnb.learn.strainnet import StrainNetSet, read_strainnet, train_strainnet
 from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
@@ -68,7 +68,7 @@ def models(rig):
 def test_earth_change_is_the_chains_part_of_the_earths_field(rng):
     man = Manipulator.three_segment()
     q = rng.uniform(-25, 25, (200, 3, 3))
-    arcs = sensor_arcs_of(man)
+    arcs = sensor_arcs(man)
     dE = earth_change(q, EARTH, man.lengths, arcs)
     R = man.rod.poses(q, np.asarray(man.sensor_s))[..., :3, :3]
     whole = np.einsum("nsji,j->nsi", R, EARTH)
@@ -79,22 +79,22 @@ def test_earth_change_is_the_chains_part_of_the_earths_field(rng):
 
 
 def test_sensor_arcs_of_the_rigs():
-    assert np.allclose(sensor_arcs_of(Manipulator.three_segment()), [0.04, 0.04, 0.04])
-    assert np.allclose(sensor_arcs_of(Manipulator.one_segment()), [0.025])
+    assert np.allclose(sensor_arcs(Manipulator.three_segment()), [0.04, 0.04, 0.04])
+    assert np.allclose(sensor_arcs(Manipulator.one_segment()), [0.025])
     bad = Manipulator((0.08, 0.08), (0.04, 0.03))
     with pytest.raises(InputError, match="sensor 2 on segment 2"):
-        sensor_arcs_of(bad)
+        sensor_arcs(bad)
 
 
 def test_the_fit_recovers_the_earths_field(rig):
     man, q, B, _, _ = rig
-    fit = estimate_earth_field(B, q, man.lengths, sensor_arcs_of(man))
+    fit = estimate_earth_field(B, q, man.lengths, sensor_arcs(man))
     assert fit.source == "fit"
     assert np.linalg.norm(fit.earth - EARTH) < 1.5e-6, fit.earth * 1e6  # of 48 uT
     assert fit.residual_rms < 0.5 * fit.residual_rms_zero
     # label noise in the strains (the response) does not bias it
     noisy = q + np.random.default_rng(5).normal(0, 1.0, q.shape)
-    fit_n = estimate_earth_field(B, noisy, man.lengths, sensor_arcs_of(man))
+    fit_n = estimate_earth_field(B, noisy, man.lengths, sensor_arcs(man))
     assert np.linalg.norm(fit_n.earth - EARTH) < 3e-6, fit_n.earth * 1e6
 
 
@@ -248,4 +248,4 @@ def test_wrong_inputs_are_refused(rig, models):
     with pytest.raises(InputError, match="Manipulator"):
         train_earth_chain(B, q, man.rod)
     with pytest.raises(InputError, match="earth"):
-        EarthChainNetSet(chain.nets, [1.0, 2.0], man.lengths, sensor_arcs_of(man))
+        EarthChainNetSet(chain.nets, [1.0, 2.0], man.lengths, sensor_arcs(man))

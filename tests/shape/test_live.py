@@ -254,7 +254,7 @@ def test_strainnet_fast_path_equals_predict():
 def test_the_earth_compensation_runs_the_same_per_frame_and_in_batch(three):
     """An EarthChainNetSet (hallnb.learn.earth) goes through its frame estimator per frame
     and its predict in a batch; both give its predictions and their shapes."""
-    from hallnb.learn import EarthChainNetSet, sensor_arcs_of
+    from hallnb.learn import EarthChainNetSet, sensor_arcs
     from hallnb.learn.strainnet import StrainNetSet
     from hallnb.physics.magnetics import RIG_LAYOUT, field_at_sensor
 
@@ -262,7 +262,7 @@ def test_the_earth_compensation_runs_the_same_per_frame_and_in_batch(three):
     q = rng.uniform(-20, 20, size=(800, 3, 3))
     nets = StrainNetSet.new(3).fit(field_at_sensor(RIG_LAYOUT, q), q, epochs=5)
     earth = np.array([42e-6, 21e-6, 6e-6])
-    model = EarthChainNetSet(nets.nets, earth, three.lengths, sensor_arcs_of(three))
+    model = EarthChainNetSet(nets.nets, earth, three.lengths, sensor_arcs(three))
     banner = Banner()
     est = LiveEstimator(model, three, banner, n_points=30)
     assert est.chain is not None and est.fast is None
