@@ -362,7 +362,22 @@ def calibrate_pairs(
         )
     n_pairs = B.shape[1]
     lays = per_pair(layouts0, n_pairs, "layouts0")
-    arcs, R_prev = _earth_setup(q, n_pairs, lengths, sensor_arcs)
+    if sensor_arcs is None:
+        arcs: list[Any] = [None] * n_pairs
+    elif isinstance(sensor_arcs, (int, float, np.number)):  # np.isscalar, for numbers
+        arcs = [float(sensor_arcs)] * n_pairs
+    else:
+        arcs = [None if a is None else float(a) for a in sensor_arcs]
+    if len(arcs) != n_pairs:
+        raise InputError(f"sensor_arcs: expected one per pair ({n_pairs}), got {len(arcs)}")
+    R_prev = None
+    if sensor_arcs is not None and n_pairs > 1:
+        if lengths is None:
+            raise InputError(
+                "lengths: expected the segment lengths (m) to turn the Earth's field through "
+                "the previous segments, got None"
+            )
+        R_prev = Rod(tuple(lengths)).segment_base_poses(q)[..., :3, :3]  # eq. (4)
     return [
         calibrate(
             B[:, i],
@@ -374,31 +389,6 @@ def calibrate_pairs(
         )
         for i in range(n_pairs)
     ]
-
-
-def _earth_setup(
-    q: np.ndarray | None,
-    n_pairs: int,
-    lengths: Sequence[float] | None,
-    sensor_arcs: float | Sequence[float] | None,
-) -> tuple[list[float | None], np.ndarray | None]:
-    """Per-pair sensor arcs and (from ground truth ``q``) base rotations."""
-    if sensor_arcs is None:
-        return [None] * n_pairs, None
-    if isinstance(sensor_arcs, (int, float, np.number)):  # np.isscalar, for numbers
-        arcs: list[Any] = [sensor_arcs] * n_pairs
-    else:
-        arcs = list(sensor_arcs)
-    if len(arcs) != n_pairs:
-        raise InputError(f"sensor_arcs: expected one per pair ({n_pairs}), got {len(arcs)}")
-    if n_pairs > 1 and lengths is None:
-        raise InputError(
-            "lengths: expected the segment lengths (m) to turn the Earth's field through the "
-            "previous segments, got None"
-        )
-    rod = None if q is None or n_pairs == 1 or lengths is None else Rod(tuple(lengths))
-    R_prev = None if rod is None else rod.segment_base_poses(q)[..., :3, :3]  # eq. (4)
-    return [None if a is None else float(a) for a in arcs], R_prev
 
 
 def calibration_table(
