@@ -541,12 +541,12 @@ def calibration_tables(
     pandas.DataFrame
         Index ``(pair, parameter)``; the columns of :func:`calibration_table`.
     """
-    parts = []
-    for i, cal in enumerate(calibrations):
-        df = calibration_table(
+    tables = {
+        i + 1: calibration_table(
             cal,
             true_layout=None if true_layouts is None else true_layouts[i],
             nominal=None if nominal is None else nominal[i],
         )
-        parts.append(df.assign(pair=i + 1).set_index("pair", append=True))
-    return pd.concat(parts).reorder_levels(["pair", "parameter"])
+        for i, cal in enumerate(calibrations)
+    }
+    return pd.concat(tables, names=["pair"])

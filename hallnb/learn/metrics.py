@@ -72,12 +72,8 @@ def strain_errors(q_true: Any, q_pred: Any, *, per_segment: bool = False) -> pd.
     a, b = _pair(q_true, q_pred)
     e = b - a
     if per_segment and e.ndim == 3:
-        rows = []
-        for s in range(e.shape[1]):
-            df = strain_errors(a[:, s], b[:, s])
-            df.index = pd.MultiIndex.from_product([[s + 1], df.index], names=["segment", "axis"])
-            rows.append(df)
-        return pd.concat(rows)
+        per = {s + 1: strain_errors(a[:, s], b[:, s]) for s in range(e.shape[1])}
+        return pd.concat(per, names=["segment"])
     e = e.reshape(-1, 3)
     a = np.abs(e)
     p50, p95, p99 = np.percentile(a, [50.0, 95.0, 99.0], axis=0)
