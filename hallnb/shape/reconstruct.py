@@ -294,7 +294,8 @@ def reconstruct(
 
 
 # ----------------------------------------------------------------------------- errors
-def _points_pair(pred: object, true: object, what: str) -> tuple[np.ndarray, np.ndarray]:
+def _distances(pred: object, true: object, what: str) -> np.ndarray:
+    """``|pred - true|`` (m) of checked positions, NaN where ``true`` is."""
     p = as_batch(pred, (3,), f"{what} predicted (m)")
     t = as_batch(true, (3,), f"{what} tracked (m)", finite=False)
     if p.shape != t.shape:
@@ -304,7 +305,7 @@ def _points_pair(pred: object, true: object, what: str) -> tuple[np.ndarray, np.
         )
     if np.any(np.isinf(t)):
         raise InputError(f"{what} tracked (m): expected finite values or NaN (occluded), got inf")
-    return p, t
+    return np.linalg.norm(p - t, axis=-1)
 
 
 def marker_distances(pred_pts: object, true_pts: object) -> np.ndarray:
@@ -323,8 +324,7 @@ def marker_distances(pred_pts: object, true_pts: object) -> np.ndarray:
         ``|pred - true|`` (m); NaN where the tracked marker is occluded (any NaN
         coordinate).
     """
-    p, t = _points_pair(pred_pts, true_pts, "marker positions")
-    return np.linalg.norm(p - t, axis=-1)
+    return _distances(pred_pts, true_pts, "marker positions")
 
 
 def _stats(e: np.ndarray) -> dict[str, np.ndarray]:
@@ -369,13 +369,13 @@ def marker_errors(
         ``max_mm`` (largest single-frame distance), ``n_frames`` (frames with the marker
         seen), ``n_missing`` (occluded frames). Statistics are NaN for a marker never seen.
     """
-    p, t = _points_pair(pred_pts, true_pts, "marker positions")
-    if p.ndim != 3:
-        raise InputError(f"marker positions: expected shape (T, M, 3), got {p.shape}")
+    e = marker_distances(pred_pts, true_pts)
+    if e.ndim != 2:
+        raise InputError(f"marker positions: expected shape (T, M, 3), got {(*e.shape, 3)}")
     names = [str(n) for n in names]
-    if len(names) != p.shape[1]:
-        raise InputError(f"names: expected {p.shape[1]} marker names, got {len(names)}")
-    st = _stats(np.linalg.norm(p - t, axis=-1))
+    if len(names) != e.shape[1]:
+        raise InputError(f"names: expected {e.shape[1]} marker names, got {len(names)}")
+    st = _stats(e)
     return pd.DataFrame(
         {
             "mode": str(mode),
@@ -540,8 +540,7 @@ def tip_errors(pred_tip: object, true_tip: object) -> np.ndarray:
     (T,) array
         ``|pred - true|`` (m); NaN where not tracked.
     """
-    p, t = _points_pair(pred_tip, true_tip, "tip positions")
-    return np.linalg.norm(p - t, axis=-1)
+    return _distances(pred_tip, true_tip, "tip positions")
 
 
 def tip_error_summary(pred_tip: object, true_tip: object, length: float) -> pd.DataFrame:
