@@ -321,7 +321,7 @@ def calibrate_pairs(
     *,
     layouts0: Layout | Sequence[Layout],
     lengths: Sequence[float] | None = None,
-    sensor_arcs: float | Sequence[float] | None = None,
+    sensor_arcs: float | Sequence[float] | np.ndarray | None = None,
     **kwargs: Any,
 ) -> list[Calibration]:
     """:func:`calibrate` for every pair of a rod.
