@@ -26,6 +26,7 @@ from hallnb.errors import InputError
 from hallnb.kernels.checks import as_batch
 from hallnb.kernels.manipulator import Manipulator
 from hallnb.kernels.rod import Rod
+from hallnb.learn.earth_field import sensor_arcs
 from hallnb.learn.field_model import (
     _FIT_STEP,
     _N_PARAMS,
@@ -320,7 +321,7 @@ def calibrate_pairs(
     *,
     layouts0: Layout | Sequence[Layout],
     lengths: Sequence[float] | None = None,
-    sensor_arcs: float | Sequence[float] | None = None,
+    sensor_arcs: float | Sequence[float] | np.ndarray | None = None,
     **kwargs: Any,
 ) -> list[Calibration]:
     """:func:`calibrate` for every pair of a rod.
@@ -361,7 +362,22 @@ def calibrate_pairs(
         )
     n_pairs = B.shape[1]
     lays = per_pair(layouts0, n_pairs, "layouts0")
-    arcs, R_prev = _earth_setup(q, n_pairs, lengths, sensor_arcs)
+    if sensor_arcs is None:
+        arcs: list[Any] = [None] * n_pairs
+    elif isinstance(sensor_arcs, (int, float, np.number)):  # np.isscalar, for numbers
+        arcs = [float(sensor_arcs)] * n_pairs
+    else:
+        arcs = [None if a is None else float(a) for a in sensor_arcs]
+    if len(arcs) != n_pairs:
+        raise InputError(f"sensor_arcs: expected one per pair ({n_pairs}), got {len(arcs)}")
+    R_prev = None
+    if sensor_arcs is not None and n_pairs > 1:
+        if lengths is None:
+            raise InputError(
+                "lengths: expected the segment lengths (m) to turn the Earth's field through "
+                "the previous segments, got None"
+            )
+        R_prev = Rod(tuple(lengths)).segment_base_poses(q)[..., :3, :3]  # eq. (4)
     return [
         calibrate(
             B[:, i],
@@ -373,31 +389,6 @@ def calibrate_pairs(
         )
         for i in range(n_pairs)
     ]
-
-
-def _earth_setup(
-    q: np.ndarray | None,
-    n_pairs: int,
-    lengths: Sequence[float] | None,
-    sensor_arcs: float | Sequence[float] | None,
-) -> tuple[list[float | None], np.ndarray | None]:
-    """Per-pair sensor arcs and (from ground truth ``q``) base rotations."""
-    if sensor_arcs is None:
-        return [None] * n_pairs, None
-    if isinstance(sensor_arcs, (int, float, np.number)):  # np.isscalar, for numbers
-        arcs: list[Any] = [sensor_arcs] * n_pairs
-    else:
-        arcs = list(sensor_arcs)
-    if len(arcs) != n_pairs:
-        raise InputError(f"sensor_arcs: expected one per pair ({n_pairs}), got {len(arcs)}")
-    if n_pairs > 1 and lengths is None:
-        raise InputError(
-            "lengths: expected the segment lengths (m) to turn the Earth's field through the "
-            "previous segments, got None"
-        )
-    rod = None if q is None or n_pairs == 1 or lengths is None else Rod(tuple(lengths))
-    R_prev = None if rod is None else rod.segment_base_poses(q)[..., :3, :3]  # eq. (4)
-    return [None if a is None else float(a) for a in arcs], R_prev
 
 
 def calibration_table(
@@ -483,21 +474,6 @@ def nominal_layouts(manipulator: Manipulator) -> list[Layout] | None:
     return [layout_from_placement(p) for p in manipulator.magnet_layout]
 
 
-def sensor_arcs(manipulator: Manipulator) -> list[float]:
-    """Arc length of each sensor from the base of its segment (m), one per sensor.
-
-    Parameters
-    ----------
-    manipulator : Manipulator
-        The rig (``sensor_s``: arc length of each sensor from the rod's base, m).
-
-    Returns
-    -------
-    list of float
-    """
-    return [float(a) for a in manipulator.rod.segment_of(np.asarray(manipulator.sensor_s))[1]]
-
-
 def calibrate_rig(
     manipulator: Manipulator,
     B: np.ndarray,
@@ -565,12 +541,12 @@ def calibration_tables(
     pandas.DataFrame
         Index ``(pair, parameter)``; the columns of :func:`calibration_table`.
     """
-    parts = []
-    for i, cal in enumerate(calibrations):
-        df = calibration_table(
+    tables = {
+        i + 1: calibration_table(
             cal,
             true_layout=None if true_layouts is None else true_layouts[i],
             nominal=None if nominal is None else nominal[i],
         )
-        parts.append(df.assign(pair=i + 1).set_index("pair", append=True))
-    return pd.concat(parts).reorder_levels(["pair", "parameter"])
+        for i, cal in enumerate(calibrations)
+    }
+    return pd.concat(tables, names=["pair"])
