@@ -570,21 +570,16 @@ def fit_strains(
         bound=_strain_bound(bound, N),
     )
     fit = _Fit(kin, y, w, determined, opts)
-    blocks = _forward_pass(fit, start_q, damping, cold_step, min_block, max_blocks)
-    refitted = _repair(fit, blocks, repair_rounds, jump_factor, warm_damping, max_step)
+    blocks = _forward_pass(fit, start_q, cold_step, min_block, max_blocks)
+    refitted = _repair(fit, blocks, repair_rounds, jump_factor)
     left = np.flatnonzero(determined & ~np.isfinite(fit.qe[:, 0]))
     if left.size:  # no fitted neighbour reached them: cold starts, frame by frame
-        fit.sweep(left, start_q.reshape(-1), left, left + 1, 1, damping, False, cold_step)
+        fit.sweep(left, start_q.reshape(-1), left, left + 1, 1, fit.damping, False, cold_step)
     return _marker_fit_result(fit, y, w, n_present, rcond_min, blocks[0], refitted)
 
 
 def _forward_pass(
-    fit: _Fit,
-    start_q: np.ndarray,
-    damping: float,
-    cold_step: float,
-    min_block: int,
-    max_blocks: int,
+    fit: _Fit, start_q: np.ndarray, cold_step: float, min_block: int, max_blocks: int
 ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     """The forward pass, one lane per block of frames, each started cold from ``start_q``;
     returns the number of blocks, their first frames, the first determined frame of each
@@ -595,18 +590,13 @@ def _forward_pass(
     starts, ends = edges[:-1], edges[1:]
     first = fit.ge[starts] if n else starts
     ok = first < ends
-    fit.sweep(first[ok], start_q.reshape(-1), starts[ok], ends[ok], 1, damping, False, cold_step)
+    fit.sweep(
+        first[ok], start_q.reshape(-1), starts[ok], ends[ok], 1, fit.damping, False, cold_step
+    )
     return n_blocks, starts, first, ok
 
 
-def _repair(
-    fit: _Fit,
-    blocks: tuple,
-    repair_rounds: int,
-    jump_factor: float,
-    warm_damping: float,
-    max_step: float,
-) -> int:
+def _repair(fit: _Fit, blocks: tuple, repair_rounds: int, jump_factor: float) -> int:
     """Refit from neighbours where a wrong minimum may sit and propagate improvements
     (:func:`fit_strains`); returns the number of block starts the first round improved."""
     n_blocks, starts, first, ok = blocks
@@ -627,7 +617,7 @@ def _repair(
             break
         seeds_f.append(unfitted)
         seeds_b.append(unfitted)
-        swept = _refit_from_neighbours(fit, seeds_f, seeds_b, warm_damping, max_step)
+        swept = _refit_from_neighbours(fit, seeds_f, seeds_b)
         seeds_f, seeds_b = [], []
         if swept and rnd == 0:
             refitted = int(np.sum(fit.changed[first[1:][ok[1:]]]))
@@ -665,9 +655,7 @@ def _run_end_seeds(fit: _Fit) -> tuple[list, list]:
     return [fit.ge[np.minimum(run_end + 1, n)]], [fit.le_prev(run_start)]
 
 
-def _refit_from_neighbours(
-    fit: _Fit, seeds_f: list, seeds_b: list, warm_damping: float, max_step: float
-) -> bool:
+def _refit_from_neighbours(fit: _Fit, seeds_f: list, seeds_b: list) -> bool:
     """Refit the seed frames from their fitted predecessor (``seeds_f``) or successor
     (``seeds_b``) in repair mode; returns whether any frame was refitted."""
     n, determined = fit.n, fit.det
@@ -686,7 +674,7 @@ def _refit_from_neighbours(
         return False
     q_start = fit.qe[np.concatenate([src_f, src_b])]
     step = np.concatenate([np.ones(sf.size, np.int64), -np.ones(sb.size, np.int64)])
-    fit.sweep(f_all, q_start, 0, n, step, warm_damping, True, max_step)
+    fit.sweep(f_all, q_start, 0, n, step, fit.warm_damping, True, fit.max_step)
     return True
 
 
