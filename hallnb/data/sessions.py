@@ -97,11 +97,10 @@ def _check_correlation(
     clock: ClockMap,
     serial: Path,
     motive: Path,
-    min_correlation: float,
+    limits: tuple[float, float],
     force: bool,
-    session: str = "",
-    max_holdout: float | None = None,
-    span_s: float = np.inf,
+    session: str,
+    span_s: float,
 ) -> None:
     """Refuse (or, forced, warn about) a take whose field does not follow its strains, or
     whose field model does not carry over from one part of the take to another (the two
@@ -109,7 +108,7 @@ def _check_correlation(
     r, h = clock.correlation, clock.holdout_misfit
     if span_s < MIN_HOLDOUT_S:  # too short for the test: a take's own files fail it too
         h = float("nan")
-    h_max = MAX_HOLDOUT_MISFIT if max_holdout is None else max_holdout
+    min_correlation, h_max = limits
     refuse, warn = [], []
     if np.isfinite(r) and r < min_correlation:
         refuse.append(
@@ -217,7 +216,7 @@ def _align_sessions(
         cm = _estimate_take_clock(man, sub, ts, B[s.rows], t_mocap[m0:], *clock_args)
         label = f" ({s.where()}, board session {len(done) + 1} of {len(sessions)})"
         span = min(s.span_s, float(np.ptp(t_mocap)))
-        _check_correlation(cm, serial, motive, limits[0], force, label, limits[1], span)
+        _check_correlation(cm, serial, motive, limits, force, label, span)
         done.append(replace(s, clock=cm))
         lower = float(cm.to_mocap(ts[-1]))
     if all(s.clock is None for s in done):

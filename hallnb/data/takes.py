@@ -445,7 +445,7 @@ def process_take(
         if clock is None:
             clock = _estimate_take_clock(man, st, t_board, B, mo.time, *clock_args)
             span = min(np.ptp(t_board), np.ptp(mo.time)) if mo.n_frames else 0.0
-            _check_correlation(clock, serial, motive, r_min, bool(force), "", h_max, span)
+            _check_correlation(clock, serial, motive, (r_min, h_max), bool(force), "", span)
         elif not np.isfinite(clock.t_board_first) and t_board.size:
             clock = clock.with_first_line(float(t_board[0]))
         sessions = [replace(sessions[0], clock=clock)]
@@ -464,13 +464,9 @@ def process_take(
 
 
 def _check_sensor_samples(cap, B: np.ndarray, serial: Path) -> None:
-    """Refuse a capture without one sample to label: no data line, or every line with a
+    """Refuse a capture (with data lines) without one sample to label: every line with a
     sensor's ERROR bit (SPEC section 4) or no field."""
     n = int(B.shape[0])
-    if n == 0:
-        raise InputError(
-            f"{serial}: no intact data line (docs/data.md, serial.log): nothing to process"
-        )
     err = np.any((np.asarray(cap.status) & 0x10) != 0, axis=1)
     finite = np.all(np.isfinite(B), axis=(1, 2))
     if not np.any(finite & ~err):
@@ -639,10 +635,6 @@ def process_rig_takes(
     return {n: done[n] for n in names if n in done}
 
 
-def _t_us_printed(t_board_s: np.ndarray) -> np.ndarray:
-    return np.rint(np.asarray(t_board_s, dtype=float) * 1e6).astype(np.int64) % (1 << 32)
-
-
 def ground_truth_frame(processed: ProcessedTake) -> pd.DataFrame:
     """The ground-truth CSV of a processed take (:class:`hallnb.data.takes.ProcessedTake`).
 
@@ -675,7 +667,7 @@ def ground_truth_frame(processed: ProcessedTake) -> pd.DataFrame:
     out = pd.DataFrame(
         {
             "seq": tab["seq"].to_numpy(np.int64) if "seq" in tab else np.arange(t.size),
-            "t_us": _t_us_printed(printed),
+            "t_us": np.rint(printed * 1e6).astype(np.int64) % (1 << 32),
             "t_mocap_s": tq,
         }
     )
