@@ -71,14 +71,11 @@ class _FieldModel:
     def __init__(self, t_mocap, feats, degree, groups):
         self.t = t_mocap
         ok = np.all(np.isfinite(feats), axis=1)
-        self.mu = feats[ok].mean(axis=0)
-        self.sd = feats[ok].std(axis=0) + 1e-300
-        self.z = (feats - self.mu) / self.sd
-        self.degree = degree
+        z = (feats - feats[ok].mean(axis=0)) / (feats[ok].std(axis=0) + 1e-300)
         self.groups = groups
         self.phi_m = []
         for _, fc in groups:
-            zg = self.z[:, fc]
+            zg = z[:, fc]
             okm = np.all(np.isfinite(zg), axis=1)
             Phi = np.full((zg.shape[0], comb(len(fc) + degree, degree)), np.nan)
             Phi[okm] = poly_features(zg[okm], degree)
@@ -88,7 +85,7 @@ class _FieldModel:
         """Fit ``Y (n, c)`` at mocap times ``t_query``; return the prediction on the mocap
         timeline ``(m, c)`` (NaN where a feature is missing)."""
         tq, Yq = t_query[::stride], Y[::stride]
-        P = np.full((self.z.shape[0], Y.shape[1]), np.nan)
+        P = np.full((self.t.size, Y.shape[1]), np.nan)
         for (yc, _), Phi_m in zip(self.groups, self.phi_m, strict=True):
             Phi = _interp_rows(tq, self.t, Phi_m)
             ok = np.all(np.isfinite(Phi), axis=1) & np.all(np.isfinite(Yq[:, yc]), axis=1)
