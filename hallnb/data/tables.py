@@ -12,6 +12,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -123,6 +124,23 @@ def _stacked(table: pd.DataFrame, names, n: int) -> np.ndarray:
     table lacks."""
     cols = [c for i in range(1, n + 1) for c in names(i)]
     return table.reindex(columns=cols).to_numpy(float).reshape(len(table), n, 3)
+
+
+def tagged(df: pd.DataFrame, **tags: Any) -> pd.DataFrame:
+    """``df`` with one column per keyword (one value for every row) before its own, in
+    that order (the rig, take, ... of a step's or a score's table).
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+    **tags
+        Column name -> the value of every row.
+
+    Returns
+    -------
+    pandas.DataFrame
+    """
+    return df.assign(**tags)[[*tags, *df.columns]]
 
 
 @dataclass

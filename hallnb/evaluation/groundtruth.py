@@ -30,7 +30,7 @@ from hallnb.data.baseframe import markers_in_rod_frame
 from hallnb.data.clock import ClockMap
 from hallnb.data.folder import Rig, Take
 from hallnb.data.markerfit import MarkerFit, fit_strains
-from hallnb.data.tables import table_strains
+from hallnb.data.tables import table_strains, tagged
 from hallnb.data.takes import ProcessedTake
 from hallnb.errors import InputError
 from hallnb.evaluation.truth import (
@@ -38,7 +38,6 @@ from hallnb.evaluation.truth import (
     axis_table,
     column_mean,
     stacked,
-    tagged,
     truth_of,
     truth_rows,
 )

@@ -22,8 +22,9 @@ import numpy as np
 import pandas as pd
 
 from hallnb.data.folder import Rig
+from hallnb.data.tables import tagged
 from hallnb.errors import InputError
-from hallnb.evaluation.truth import NO_TRUTH, axis_table, stacked, tagged, truth_at, truth_of
+from hallnb.evaluation.truth import NO_TRUTH, axis_table, stacked, truth_at, truth_of
 from hallnb.learn.metrics import error_rows, rate_check
 from hallnb.rig.sim import Truth
 

@@ -26,10 +26,11 @@ import pandas as pd
 
 from hallnb.data.baseframe import markers_in_rod_frame
 from hallnb.data.markerfit import LABEL_BRIDGED, LABEL_OK, fit_strains
+from hallnb.data.tables import tagged
 from hallnb.data.takes import ProcessedTake, process_take
 from hallnb.errors import HallnbWarning, InputError
 from hallnb.evaluation.groundtruth import clock_error, error_budget
-from hallnb.evaluation.truth import axis_table, column_mean, tagged
+from hallnb.evaluation.truth import axis_table, column_mean
 from hallnb.kernels.manipulator import DEFAULT_MARKER_LAYOUT, MARKER_LAYOUTS, Manipulator
 from hallnb.progress import progress as tqdm
 from hallnb.rig.sim import Truth, make_device, read_truth, simulate_take, write_take

@@ -74,11 +74,6 @@ def axis_table(
     )
 
 
-def tagged(df: pd.DataFrame, **tags: Any) -> pd.DataFrame:
-    """``df`` with the columns ``tags`` first, one value each for every row."""
-    return pd.concat([pd.DataFrame(tags, index=df.index), df], axis=1)
-
-
 def stacked(parts: Sequence[pd.DataFrame]) -> pd.DataFrame:
     """The tables one under the other; an empty table for none."""
     return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()

@@ -68,11 +68,6 @@ def _markdown(df: Any, floatfmt: str) -> str:
     return "\n".join(rows)
 
 
-def prepend(df: Any, **columns: Any) -> Any:
-    """``df`` with one column per keyword (one value each) before its own, in that order."""
-    return df.assign(**columns)[[*columns, *df.columns]]
-
-
 def leaf(ours: Any, paper: Any, unit: str, source: str | None = None) -> dict[str, Any]:
     """A results leaf: our number beside the paper's, its unit and the takes it came from
     (:mod:`hallnb.face.report`)."""

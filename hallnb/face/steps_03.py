@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from hallnb.data.folder import Rig
-from hallnb.face.outputs import prepend
+from hallnb.data.tables import tagged
 from hallnb.face.pipeline import rig_outputs
 
 
@@ -98,7 +98,7 @@ def marker_residual_table(rigs: list[Rig], gt: dict[str, dict]) -> pd.DataFrame:
         ``rig``, ``take``, then the residual table's columns; empty without marker takes.
     """
     parts = [
-        prepend(res.fit.residual_table(rig.manipulator.markers.names), rig=rig.name, take=name)
+        tagged(res.fit.residual_table(rig.manipulator.markers.names), rig=rig.name, take=name)
         for rig in rigs
         for name, res in gt[rig.name].items()
         if res.fit is not None

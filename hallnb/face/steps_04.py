@@ -18,8 +18,9 @@ import pandas as pd
 
 from hallnb import paper
 from hallnb.data.folder import Rig
+from hallnb.data.tables import tagged
 from hallnb.face import pipeline
-from hallnb.face.outputs import leaf, prepend
+from hallnb.face.outputs import leaf
 from hallnb.learn.metrics import UNFLAGGED, compare_with_paper, error_rows, rate_check
 
 #: The paper's name of each manipulator (the keys of :data:`hallnb.paper.STRAIN_ERRORS`).
@@ -156,7 +157,7 @@ def score(
         if len(tests) > 1:
             scored[name, ALL_TEST] = _pooled(tests, name)
     parts = [
-        prepend(error_rows({"mocap": (s.q, s.q_hat, s.flagged)}, per_segment=True), rig=r, data=d)
+        tagged(error_rows({"mocap": (s.q, s.q_hat, s.flagged)}, per_segment=True), rig=r, data=d)
         for (r, d), s in scored.items()
     ]
     return scored, pd.concat(parts, ignore_index=True).rename(columns={"case": "reference"})
@@ -322,7 +323,7 @@ def rate_table(rigs: list[Rig], scored: dict) -> pd.DataFrame:
     for rig in rigs:
         if (s := scored.get((rig.name, "rate"))) is not None:
             df = rate_check(s.t, s.q, {"network vs tracking": (s.q_hat, s.q)})
-            parts.append(prepend(df, rig=rig.name))
+            parts.append(tagged(df, rig=rig.name))
     return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
 
 
@@ -377,7 +378,7 @@ def earth_chain(
             for name, q_hat in (("chain", sc.q_hat), ("paper", paper_nets[rig.name].predict(sc.B))):
                 df = error_rows({"mocap": (sc.q, q_hat, sc.flagged)}, unflagged=False,
                                 per_segment=True).drop(columns="case")  # fmt: skip
-                df = prepend(df, rig=rig.name, data=data, networks=name)
+                df = tagged(df, rig=rig.name, data=data, networks=name)
                 parts.append(df)
                 entry.setdefault(data, {})[name] = {
                     f"segment_{seg}": g.mean_abs.tolist()

@@ -21,10 +21,9 @@ import pandas as pd
 
 from hallnb import learn, paper
 from hallnb.data.folder import Rig
-from hallnb.data.tables import TableArrays, table_arrays
+from hallnb.data.tables import TableArrays, table_arrays, tagged
 from hallnb.errors import InputError
 from hallnb.face import pipeline
-from hallnb.face.outputs import prepend
 from hallnb.face.steps_04 import CASES
 from hallnb.learn.estimators import ALL_TAKES, DEFAULT_FRACTIONS
 
@@ -382,7 +381,7 @@ def curve_table(
     pandas.DataFrame
     """
     refs = _labels(data, curves) if references is None else references
-    parts = [prepend(learn.curve_errors(c, refs[name]), rig=name) for name, c in curves.items()]
+    parts = [tagged(learn.curve_errors(c, refs[name]), rig=name) for name, c in curves.items()]
     return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=["rig"])
 
 
